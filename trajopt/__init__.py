@@ -1,0 +1,47 @@
+"""trajopt: UAV trajectory optimisation for a cellular downlink, solved several ways.
+
+The physics is that of the paper in ``shared/paper`` as ``shared/MODEL.md`` pins it.
+
+>>> import trajopt
+>>> sc = trajopt.make_scenario(seed=0)              # 4 MBSs, 100 UEs, Table I defaults
+>>> res = trajopt.solve(sc, method="dp", objective="pf", T=240.0)
+>>> res.ok, res.waypoints.shape
+(True, (31, 2))
+"""
+
+from trajopt.api import solve
+from trajopt.channel import Channel, rate_matrix
+from trajopt.errors import MissionError, ScenarioError, TrajoptError
+from trajopt.evaluate import Evaluation, evaluate
+from trajopt.methods import METHODS
+from trajopt.network import make_scenario
+from trajopt.objectives import OBJECTIVES
+from trajopt.problem import Problem
+from trajopt.result import Result
+from trajopt.scenario import Scenario
+from trajopt.status import SOLUTION_PRESENT, Status
+from trajopt.trajectory import PiecewiseLinear, Trajectory
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "METHODS",
+    "OBJECTIVES",
+    "SOLUTION_PRESENT",
+    "Channel",
+    "Evaluation",
+    "MissionError",
+    "PiecewiseLinear",
+    "Problem",
+    "Result",
+    "Scenario",
+    "ScenarioError",
+    "Status",
+    "Trajectory",
+    "TrajoptError",
+    "__version__",
+    "evaluate",
+    "make_scenario",
+    "rate_matrix",
+    "solve",
+]

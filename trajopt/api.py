@@ -1,0 +1,90 @@
+"""The front door: :func:`solve` (the ``minimize(problem, algorithm)`` of trajopt)."""
+
+from __future__ import annotations
+
+import time
+import traceback
+from typing import Any
+
+from trajopt.errors import TrajoptError
+from trajopt.evaluate import evaluate
+from trajopt.methods import get_method
+from trajopt.problem import Problem
+from trajopt.result import Result, Solution
+from trajopt.scenario import Scenario
+from trajopt.status import Status
+
+__all__ = ["solve"]
+
+
+def solve(
+    scenario: Scenario,
+    method: str = "dp",
+    objective: str = "pf",
+    T: float = 240.0,
+    **options: Any,
+) -> Result:
+    """Solve problem (3) for ``scenario`` with ``method`` and evaluate the answer exactly.
+
+    Parameters
+    ----------
+    scenario
+        The network and mission.
+    method
+        A key of :data:`trajopt.methods.METHODS` (``"dp"``).
+    objective
+        A key of :data:`trajopt.objectives.OBJECTIVES` (``"pf"``, ``"sum"``, ``"p5"``).
+    T : float [s]
+        Mission duration: at least ``scenario.t_min`` and a multiple of ``scenario.delta``.
+    **options
+        Options of the method (see ``METHODS[method].options``).
+
+    Returns
+    -------
+    Result
+        ``result.objective`` is the discrete ``J`` recomputed from the waypoints.
+
+    Raises
+    ------
+    TrajoptError
+        For bad input: an unknown method, objective or option, an infeasible ``T``,
+        a start or destination off the grid. A backend that fails does not raise:
+        the result carries ``Status.SOLVER_ERROR`` and the message.
+    """
+    m = get_method(method)
+    problem = Problem(scenario, T, objective)
+    m.check_options(options)
+    t0 = time.perf_counter()
+    try:
+        sol = m.run(problem, **options)
+    except TrajoptError:
+        raise
+    except Exception as exc:  # a failing backend reports, it never crashes the run
+        sol = Solution(
+            status=Status.SOLVER_ERROR,
+            raw_status=type(exc).__name__,
+            solve_time=time.perf_counter() - t0,
+            message=f"{type(exc).__name__}: {exc}",
+            stats={"traceback": traceback.format_exc()},
+        )
+    ev = None
+    if sol.waypoints is not None:
+        target = sol.trajectory if sol.trajectory is not None else sol.waypoints
+        ev = evaluate(scenario, target, objective, T=problem.T, channel=problem.channel)
+    return Result(
+        method=m.name,
+        status=sol.status,
+        objective_name=objective,
+        T=problem.T,
+        dt=problem.dt,
+        waypoints=sol.waypoints,
+        objective=None if ev is None else ev.objective,
+        evaluation=ev,
+        solve_time=sol.solve_time,
+        build_time=sol.build_time,
+        iterations=sol.iterations,
+        raw_status=sol.raw_status,
+        message=sol.message,
+        stats=sol.stats,
+        trajectory_=sol.trajectory,
+    )

@@ -1,0 +1,50 @@
+"""Exceptions raised by trajopt.
+
+Every error caused by bad input derives from :class:`TrajoptError` (itself a
+:class:`ValueError`), so that the command line can print its message on one line
+and exit non-zero without a traceback.
+"""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+T = TypeVar("T")
+
+
+class TrajoptError(ValueError):
+    """Base class of every input error raised by trajopt."""
+
+
+class ScenarioError(TrajoptError):
+    """A scenario field is missing, malformed or out of its allowed range."""
+
+
+class MissionError(TrajoptError):
+    """The mission (T, start, destination) cannot be flown as asked."""
+
+
+class UnknownNameError(TrajoptError, KeyError):
+    """A name was looked up in a registry that does not hold it."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+def lookup(registry: dict[str, T], name: str, what: str) -> T:
+    """Return ``registry[name]`` or raise an error listing the valid names.
+
+    Parameters
+    ----------
+    registry
+        The registry dict.
+    name
+        The name asked for.
+    what
+        What the registry holds, for the message (``"method"``, ``"objective"``...).
+    """
+    try:
+        return registry[name]
+    except (KeyError, TypeError):
+        valid = ", ".join(sorted(registry))
+        raise UnknownNameError(f"unknown {what} {name!r}; valid: {valid}") from None

@@ -1,0 +1,150 @@
+"""Exact evaluation of a trajectory: the one metric every method is judged on.
+
+Discrete metric (MODEL.md, *Time, metrics and results*): with waypoints
+``r_0 .. r_N`` and interval ``i`` spent at ``r_i``,
+
+.. math::
+    J = \\sum_{i=0}^{N-1} C(r_i), \\quad c_k = \\frac1N \\sum_{i<N} R_k(r_i), \\quad
+    \\text{capacity} = \\operatorname{mean}_k c_k, \\quad
+    \\text{outage} = \\frac{\\#\\{(k, i) : R_k(r_i) < \\text{threshold}\\}}{KN}.
+
+Continuous metric: the trajectory as flown (straight segments between waypoints,
+or a smooth curve itself) sampled at ``M = max(N, ceil(T / sample_dt))`` times
+``t_j = j T / M``, ``j = 0 .. M-1`` (every ``sample_dt = 1`` s when ``T`` is a whole
+number of seconds; the left rule, like the discrete metric), and
+``J_cont = (N / M) sum_j C(r(t_j))`` so that ``J`` and ``J_cont`` share one scale.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.channel import Channel, channel_for
+from trajopt.objectives import LONGTERM_OBJECTIVES, get_objective
+from trajopt.scenario import Scenario
+from trajopt.trajectory import PiecewiseLinear, Trajectory
+
+__all__ = ["Evaluation", "evaluate"]
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """The exact metrics of one trajectory.
+
+    Attributes
+    ----------
+    objective_name : str
+    objective : float
+        Discrete ``J``.
+    per_step : (N,)
+        ``C(r_i)``.
+    per_ue_capacity : (K,) [bps/Hz]
+        ``c_k``.
+    capacity : float [bps/Hz]
+        Mean of ``c_k``.
+    outage : float
+        Fraction of ``(k, i)`` pairs below the outage threshold.
+    longterm : mapping
+        The long-term objectives of ``c`` (``pf_longterm``, ``p5_longterm``).
+    objective_continuous, capacity_continuous, outage_continuous : float
+        The same on the trajectory as flown, sampled ``n_samples`` times.
+    n_samples : int
+        ``M``.
+    """
+
+    objective_name: str
+    objective: float
+    per_step: NDArray[np.float64]
+    per_ue_capacity: NDArray[np.float64]
+    capacity: float
+    outage: float
+    longterm: Mapping[str, float]
+    objective_continuous: float
+    capacity_continuous: float
+    outage_continuous: float
+    n_samples: int
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready dict (arrays as lists)."""
+        return {
+            "objective_name": self.objective_name,
+            "objective": self.objective,
+            "capacity": self.capacity,
+            "outage": self.outage,
+            "per_ue_capacity": self.per_ue_capacity.tolist(),
+            **{k: v for k, v in self.longterm.items()},
+            "objective_continuous": self.objective_continuous,
+            "capacity_continuous": self.capacity_continuous,
+            "outage_continuous": self.outage_continuous,
+            "n_samples_continuous": self.n_samples,
+        }
+
+
+def evaluate(
+    scenario: Scenario,
+    waypoints: ArrayLike | Trajectory,
+    objective: str = "pf",
+    *,
+    T: float | None = None,
+    sample_dt: float = 1.0,
+    channel: Channel | None = None,
+) -> Evaluation:
+    """Evaluate a trajectory exactly, on the discrete and the continuous metric.
+
+    Parameters
+    ----------
+    scenario
+        The scenario.
+    waypoints : (N+1, 2) [m] or Trajectory
+        Waypoints at ``t_i = i T / N``, or a trajectory object (whose ``waypoints``
+        give the discrete metric and whose ``sample`` gives the continuous one).
+    objective
+        Per-step objective name.
+    T : float [s], optional
+        Duration, when ``waypoints`` is an array; default ``N * scenario.delta``.
+    sample_dt : float [s]
+        Sampling period of the continuous metric.
+    channel
+        A prebuilt channel of ``scenario`` (default: the cached one).
+    """
+    obj = get_objective(objective)
+    if isinstance(waypoints, Trajectory):
+        traj: Trajectory = waypoints
+    else:
+        pts = np.asarray(waypoints, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+            raise ValueError(f"waypoints must have shape (N+1, 2) with N >= 1; got {pts.shape}")
+        traj = PiecewiseLinear(pts, (pts.shape[0] - 1) * scenario.delta if T is None else T)
+    if not (math.isfinite(sample_dt) and sample_dt > 0):
+        raise ValueError(f"sample_dt must be a positive number of seconds; got {sample_dt!r}")
+    ch = channel_for(scenario) if channel is None else channel
+    wp = traj.waypoints
+    n = wp.shape[0] - 1
+    rates = ch.rates(wp[:n])  # (N, K)
+    per_step = obj(rates)
+    c = rates.mean(axis=0)
+    thr = scenario.outage_threshold
+
+    m = max(n, math.ceil(traj.T / sample_dt - 1e-9))
+    samples = traj.sample(np.arange(m) * (traj.T / m))
+    rates_c = ch.rates(samples)
+    for a in (per_step, c):
+        a.setflags(write=False)
+    return Evaluation(
+        objective_name=obj.name,
+        objective=float(per_step.sum()),
+        per_step=per_step,
+        per_ue_capacity=c,
+        capacity=float(c.mean()),
+        outage=float(np.mean(rates < thr)),
+        longterm={name: fn(c) for name, fn in LONGTERM_OBJECTIVES.items()},
+        objective_continuous=float(obj(rates_c).sum() * n / m),
+        capacity_continuous=float(rates_c.mean()),
+        outage_continuous=float(np.mean(rates_c < thr)),
+        n_samples=m,
+    )

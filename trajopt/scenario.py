@@ -1,0 +1,328 @@
+"""What the problem *is*: the network, the radio parameters and the mission.
+
+A :class:`Scenario` is a frozen dataclass whose defaults are the paper's Table I,
+read as ``shared/MODEL.md`` pins it. It holds no solver setting and no
+discretisation choice except the ones the paper itself fixes (the time step
+``delta`` and the DP grid's ``grid_spacing``), which solvers may override.
+
+Units: metres, seconds, dBm, MHz. Positions are horizontal ``(x, y)`` pairs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.errors import MissionError, ScenarioError
+
+__all__ = ["UAV_LINK_NAMES", "Scenario"]
+
+#: Names of the UAV -> UE link models the scenario accepts (see
+#: :data:`trajopt.channel.UAV_LINKS`, which must hold the same keys).
+UAV_LINK_NAMES: tuple[str, ...] = ("hata", "fspl")
+
+# Relative tolerance used to decide that T is a whole number of steps.
+_STEP_RTOL = 1e-9
+
+
+def _points(name: str, value: Any) -> NDArray[np.float64]:
+    """Convert ``value`` to a read-only ``(n, 2)`` float array or raise naming ``name``."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{name} must be a list of [x, y] pairs of numbers (metres)") from None
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ScenarioError(
+            f"{name} must be a list of [x, y] pairs (metres); got an array of shape {arr.shape}"
+        )
+    if arr.shape[0] == 0:
+        raise ScenarioError(f"{name} must hold at least one [x, y] position; got none")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
+        raise ScenarioError(f"{name}[{bad}] must be finite numbers; got {arr[bad].tolist()}")
+    arr.setflags(write=False)
+    return arr
+
+
+def _point(name: str, value: Any) -> tuple[float, float]:
+    arr = _points(name, [value]) if np.ndim(value) == 1 else None
+    if arr is None:
+        raise ScenarioError(f"{name} must be one [x, y] pair of numbers (metres)")
+    return float(arr[0, 0]), float(arr[0, 1])
+
+
+def _interval(name: str, value: Any) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{name} must be a pair [lo, hi] of numbers (metres)") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ScenarioError(f"{name} must be finite with lo < hi; got [{lo}, {hi}]")
+    return lo, hi
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """One network and one mission: everything problem (3) of the paper depends on.
+
+    Parameters
+    ----------
+    mbs : (M, 2) array_like [m]
+        Horizontal positions of the macro base stations, inside ``ue_square``.
+    ue : (K, 2) array_like [m]
+        Horizontal positions of the ground users, inside ``ue_square``.
+    p_mbs_dbm, p_uav_dbm : float [dBm]
+        Transmit powers of every MBS (46) and of the UAV (30).
+    h_uav, h_mbs, h_ue : float [m]
+        Heights of the UAV (120), the MBSs (30) and the UEs (2).
+    carrier_mhz : float [MHz]
+        Carrier frequency (1500).
+    v_max : float [m/s]
+        Maximum horizontal speed of the UAV (17.7).
+    delta : float [s]
+        Time step of the discretisation (8): waypoints are ``delta`` apart in time.
+    start, destination : (2,) [m]
+        Where the mission starts, (0, 0), and where it must end, (1000, 1000).
+    ue_square : (lo, hi) [m]
+        The square ``[lo, hi]^2`` holding MBSs and UEs, (0, 1000).
+    flight_square : (lo, hi) [m]
+        The square ``[lo, hi]^2`` the UAV must stay in, (-100, 1100).
+    grid_spacing : float [m]
+        Spacing of the DP grid over ``flight_square`` (100: 13 x 13 = 169 nodes).
+    alpha_los, alpha_nlos : float
+        Path-loss exponents of the LoS and NLoS parts of the mixture model (2.09, 3.75).
+    los_alpha, los_beta, los_gamma : float
+        ITU-R P.1410 built-up parameters: ratio of built-up land (0.1), buildings
+        per km^2 (100), and the Rayleigh scale of building heights in metres (10).
+    outage_threshold : float [bps/Hz]
+        A UE is in outage at a step when its rate is below this (0.05).
+    uav_link : str
+        Path-loss model of the UAV -> UE link: ``"hata"`` (default) or ``"fspl"``.
+        MBS -> UE always uses Okumura-Hata suburban.
+
+    Notes
+    -----
+    Validation happens in ``__post_init__`` and raises :class:`ScenarioError`
+    naming the field and its allowed range. Arrays are stored read-only.
+    """
+
+    mbs: NDArray[np.float64]
+    ue: NDArray[np.float64]
+    p_mbs_dbm: float = 46.0
+    p_uav_dbm: float = 30.0
+    h_uav: float = 120.0
+    h_mbs: float = 30.0
+    h_ue: float = 2.0
+    carrier_mhz: float = 1500.0
+    v_max: float = 17.7
+    delta: float = 8.0
+    start: tuple[float, float] = (0.0, 0.0)
+    destination: tuple[float, float] = (1000.0, 1000.0)
+    ue_square: tuple[float, float] = (0.0, 1000.0)
+    flight_square: tuple[float, float] = (-100.0, 1100.0)
+    grid_spacing: float = 100.0
+    alpha_los: float = 2.09
+    alpha_nlos: float = 3.75
+    los_alpha: float = 0.1
+    los_beta: float = 100.0
+    los_gamma: float = 10.0
+    outage_threshold: float = 0.05
+    uav_link: str = "hata"
+    _hash: int = field(init=False, repr=False, compare=False, default=0)
+
+    # ------------------------------------------------------------------ validation
+    def __post_init__(self) -> None:
+        setv = object.__setattr__
+        setv(self, "ue_square", _interval("ue_square", self.ue_square))
+        setv(self, "flight_square", _interval("flight_square", self.flight_square))
+        for name, lo, hi, unit in _SCALARS:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                raise ScenarioError(f"{name} must be a number; got {value!r}")
+            value = float(value)
+            if not (math.isfinite(value) and lo < value <= hi):
+                raise ScenarioError(
+                    f"{name} must be a finite number in ({lo:g}, {hi:g}] {unit}; got {value!r}"
+                )
+            setv(self, name, value)
+        if not self.h_uav > self.h_ue:
+            raise ScenarioError(f"h_uav must exceed h_ue ({self.h_ue:g} m); got {self.h_uav:g} m")
+        if not self.h_mbs > self.h_ue:
+            raise ScenarioError(f"h_mbs must exceed h_ue ({self.h_ue:g} m); got {self.h_mbs:g} m")
+        if self.uav_link not in UAV_LINK_NAMES:
+            raise ScenarioError(
+                f"uav_link must be one of {', '.join(UAV_LINK_NAMES)}; got {self.uav_link!r}"
+            )
+        lo, hi = self.ue_square
+        for name in ("mbs", "ue"):
+            arr = _points(name, getattr(self, name))
+            outside = np.flatnonzero(np.any((arr < lo) | (arr > hi), axis=1))
+            if outside.size:
+                i = int(outside[0])
+                raise ScenarioError(
+                    f"{name}[{i}] = {arr[i].tolist()} lies outside ue_square [{lo:g}, {hi:g}]^2 m"
+                )
+            setv(self, name, arr)
+        flo, fhi = self.flight_square
+        for name in ("start", "destination"):
+            x, y = _point(name, getattr(self, name))
+            if not (flo <= x <= fhi and flo <= y <= fhi):
+                raise ScenarioError(
+                    f"{name} = [{x:g}, {y:g}] lies outside flight_square [{flo:g}, {fhi:g}]^2 m"
+                )
+            setv(self, name, (x, y))
+        if not (flo <= lo and hi <= fhi):
+            raise ScenarioError(
+                f"flight_square [{flo:g}, {fhi:g}] must contain ue_square [{lo:g}, {hi:g}]"
+            )
+        setv(self, "_hash", hash(json.dumps(self.to_dict(), sort_keys=True)))
+
+    # ------------------------------------------------------------------ identity
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return self._hash
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def n_mbs(self) -> int:
+        """Number of MBSs, M."""
+        return int(self.mbs.shape[0])
+
+    @property
+    def n_ue(self) -> int:
+        """Number of UEs, K."""
+        return int(self.ue.shape[0])
+
+    @property
+    def t_min(self) -> float:
+        """Shortest mission duration, ``|destination - start| / v_max`` [s]."""
+        dx = self.destination[0] - self.start[0]
+        dy = self.destination[1] - self.start[1]
+        return math.hypot(dx, dy) / self.v_max
+
+    def steps(self, T: float) -> int:
+        """Number of steps ``N = T / delta`` of a mission of duration ``T``.
+
+        Raises
+        ------
+        MissionError
+            If ``T`` is not a positive finite number, is below :attr:`t_min`, or
+            is not a whole multiple of ``delta``.
+        """
+        if isinstance(T, bool) or not isinstance(T, int | float | np.number):
+            raise MissionError(f"T must be a positive number of seconds; got {T!r}")
+        T = float(T)
+        if not (math.isfinite(T) and T > 0):
+            raise MissionError(f"T must be a positive finite number of seconds; got {T!r}")
+        if T < self.t_min:
+            raise MissionError(
+                f"T = {T:g} s is below T_min = {self.t_min:.4g} s "
+                f"(|destination - start| / v_max): the mission is infeasible"
+            )
+        n = T / self.delta
+        n_int = round(n)
+        if n_int < 1 or abs(n - n_int) > _STEP_RTOL * max(1.0, n):
+            raise MissionError(f"T = {T:g} s must be a whole multiple of delta = {self.delta:g} s")
+        return int(n_int)
+
+    def replace(self, **changes: Any) -> Scenario:
+        """Return a copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    # ------------------------------------------------------------------ I/O
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict with every field; :meth:`from_dict` inverts it."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            if not f.init:
+                continue
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value = value.tolist()
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Scenario:
+        """Build a scenario from a mapping.
+
+        Only ``"mbs"`` and ``"ue"`` (lists of ``[x, y]`` in metres) are required;
+        every other key overrides the default of the field of the same name.
+        """
+        if not isinstance(data, Mapping):
+            raise ScenarioError(
+                f"a scenario must be a JSON object with keys 'mbs' and 'ue'; "
+                f"got {type(data).__name__}"
+            )
+        missing = [k for k in ("mbs", "ue") if k not in data]
+        if missing:
+            raise ScenarioError(f"scenario is missing the required key(s): {', '.join(missing)}")
+        unknown = sorted(set(data) - _FIELD_NAMES)
+        if unknown:
+            raise ScenarioError(
+                f"unknown scenario key(s) {', '.join(unknown)}; valid: "
+                f"{', '.join(sorted(_FIELD_NAMES))}"
+            )
+        return cls(**dict(data))
+
+    @classmethod
+    def from_json(cls, path: str | os.PathLike[str]) -> Scenario:
+        """Read a scenario from a JSON file (see :meth:`from_dict`)."""
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ScenarioError(f"scenario file not found: {p}") from None
+        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"cannot read scenario file {p}: {exc}") from None
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ScenarioError(
+                f"scenario file {p} is not valid JSON: {exc.msg} at line {exc.lineno}, "
+                f"column {exc.colno}"
+            ) from None
+        return cls.from_dict(data)
+
+    def to_json(self, path: str | os.PathLike[str]) -> None:
+        """Write the scenario to ``path`` as JSON, atomically."""
+        from trajopt.io import write_json_atomic
+
+        write_json_atomic(path, self.to_dict())
+
+
+# (field, exclusive lower bound, inclusive upper bound, unit) of every scalar field.
+_SCALARS: tuple[tuple[str, float, float, str], ...] = (
+    ("p_mbs_dbm", -100.0, 100.0, "dBm"),
+    ("p_uav_dbm", -100.0, 100.0, "dBm"),
+    ("h_uav", 0.0, 10_000.0, "m"),
+    ("h_mbs", 0.0, 10_000.0, "m"),
+    ("h_ue", 0.0, 10_000.0, "m"),
+    ("carrier_mhz", 0.0, 1e6, "MHz"),
+    ("v_max", 0.0, 1e4, "m/s"),
+    ("delta", 0.0, 1e6, "s"),
+    ("grid_spacing", 0.0, 1e6, "m"),
+    ("alpha_los", 0.0, 10.0, ""),
+    ("alpha_nlos", 0.0, 10.0, ""),
+    ("los_alpha", 0.0, 1.0, ""),
+    ("los_beta", 0.0, 1e6, "per km^2"),
+    ("los_gamma", 0.0, 1e4, "m"),
+    ("outage_threshold", 0.0, 1e3, "bps/Hz"),
+)
+
+_FIELD_NAMES = frozenset(f.name for f in dataclasses.fields(Scenario) if f.init)

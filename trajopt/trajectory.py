@@ -1,0 +1,99 @@
+"""Trajectories that can be sampled at any time.
+
+A trajectory is the UAV's horizontal position ``r(t)``, ``0 <= t <= T``.
+Arrays are time-major: ``waypoints: (N+1, 2) [m]`` at ``t_i = i T / N``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["PiecewiseLinear", "Trajectory"]
+
+
+@runtime_checkable
+class Trajectory(Protocol):
+    """What the evaluation needs of a trajectory.
+
+    Attributes
+    ----------
+    T : float [s]
+        Duration.
+    waypoints : (N+1, 2) [m]
+        Positions at ``t_i = i T / N``; interval ``i`` is spent at ``waypoints[i]``
+        for the discrete metric.
+    """
+
+    T: float
+
+    @property
+    def waypoints(self) -> NDArray[np.float64]: ...
+
+    def sample(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Positions ``(len(t), 2)`` [m] at times ``t`` [s] in ``[0, T]``."""
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class PiecewiseLinear:
+    """The trajectory as flown between waypoints: straight segments at constant speed.
+
+    Parameters
+    ----------
+    points : (N+1, 2) [m]
+        Waypoints at ``t_i = i T / N``.
+    T : float [s]
+        Duration.
+    """
+
+    points: NDArray[np.float64]
+    T: float
+
+    def __post_init__(self) -> None:
+        pts = np.array(self.points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+            raise ValueError(f"waypoints must have shape (N+1, 2) with N >= 1; got {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("waypoints must be finite")
+        if not (np.isfinite(self.T) and self.T > 0):
+            raise ValueError(f"T must be a positive finite number of seconds; got {self.T!r}")
+        pts.setflags(write=False)
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "T", float(self.T))
+
+    @property
+    def waypoints(self) -> NDArray[np.float64]:
+        """``(N+1, 2)`` [m]."""
+        return self.points
+
+    @property
+    def n_steps(self) -> int:
+        """N."""
+        return self.points.shape[0] - 1
+
+    @property
+    def times(self) -> NDArray[np.float64]:
+        """``t_i = i T / N``, ``(N+1,)`` [s]."""
+        return np.linspace(0.0, self.T, self.n_steps + 1)
+
+    def sample(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Linear interpolation between waypoints at times ``t`` [s] (clipped to ``[0, T]``)."""
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.T)
+        s = tt / self.T * self.n_steps
+        i = np.minimum(np.floor(s).astype(int), self.n_steps - 1)
+        w = (s - i)[:, None]
+        return (1.0 - w) * self.points[i] + w * self.points[i + 1]
+
+    def velocity(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Velocity ``(len(t), 2)`` [m/s] of the segment containing ``t``.
+
+        At a waypoint ``t_i`` (``i >= 1``) it is the velocity of the segment ending there.
+        """
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.T)
+        s = tt / self.T * self.n_steps
+        i = np.clip(np.ceil(s).astype(int) - 1, 0, self.n_steps - 1)
+        return (self.points[i + 1] - self.points[i]) * (self.n_steps / self.T)
