@@ -1,0 +1,87 @@
+"""Shared canonical problems with known answers, for every test module.
+
+``shared/`` lives beside the repository (``../shared`` from the repo root); it is
+located from this file, never from an absolute path, because CI clones the repo
+to another folder with a copy of ``shared/`` next to it.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajopt.scenario import Scenario
+
+#: The repository root (this file is ``<repo>/tests/problems.py``).
+REPO_ROOT: Path = Path(__file__).resolve().parents[1]
+#: ``shared/`` beside the repository.
+SHARED: Path = Path(__file__).resolve().parents[2] / "shared"
+REFERENCE_DIR: Path = SHARED / "reference"
+
+
+@lru_cache(maxsize=1)
+def reference_values() -> dict[str, Any]:
+    """The parsed ``shared/reference/values.json`` (test vectors of MODEL.md)."""
+    return json.loads((REFERENCE_DIR / "values.json").read_text(encoding="utf-8"))
+
+
+@lru_cache(maxsize=1)
+def reference_network() -> dict[str, Any]:
+    """The parsed ``shared/reference/network.json`` (4 MBSs, 100 UEs)."""
+    return json.loads((REFERENCE_DIR / "network.json").read_text(encoding="utf-8"))
+
+
+def reference_scenario(**overrides: Any) -> Scenario:
+    """The reference network with Table I defaults, plus ``overrides`` (e.g. ``uav_link``)."""
+    net = reference_network()
+    return Scenario(mbs=net["mbs"], ue=net["ue"], **overrides)
+
+
+def random_scenario(seed: int, n_mbs: int = 4, n_ue: int = 100, **overrides: Any) -> Scenario:
+    """A network drawn independently of ``trajopt.network`` (its own seeded generator).
+
+    MBSs and UEs are uniform in the default UE square ``[0, 1000]^2`` m.
+    """
+    rng = np.random.default_rng(seed)
+    lo, hi = overrides.get("ue_square", (0.0, 1000.0))
+    mbs = rng.uniform(lo, hi, size=(n_mbs, 2))
+    ue = rng.uniform(lo, hi, size=(n_ue, 2))
+    return Scenario(mbs=mbs, ue=ue, **overrides)
+
+
+def tiny_grid_scenario(
+    seed: int = 0,
+    *,
+    n_nodes: int = 4,
+    spacing: float = 100.0,
+    n_mbs: int = 2,
+    n_ue: int = 12,
+    **overrides: Any,
+) -> Scenario:
+    """A scenario whose DP grid has ``n_nodes x n_nodes`` nodes, for brute force.
+
+    The flight square is ``[0, (n_nodes - 1) spacing]^2`` and equals the UE square;
+    start is the corner (0, 0) and destination the opposite corner. ``v_max`` is
+    chosen so diagonal moves (``spacing * sqrt 2`` per ``delta``) are allowed, and
+    ``T = N delta`` with ``N >= n_nodes - 1`` is feasible.
+    """
+    side = (n_nodes - 1) * spacing
+    rng = np.random.default_rng(seed)
+    params: dict[str, Any] = {
+        "ue_square": (0.0, side),
+        "flight_square": (0.0, side),
+        "grid_spacing": spacing,
+        "start": (0.0, 0.0),
+        "destination": (side, side),
+        "delta": 8.0,
+        "v_max": 17.7 * spacing / 100.0,
+    }
+    params.update(overrides)
+    lo, hi = params["ue_square"]
+    mbs = rng.uniform(lo, hi, size=(n_mbs, 2))
+    ue = rng.uniform(lo, hi, size=(n_ue, 2))
+    return Scenario(mbs=mbs, ue=ue, **params)

@@ -1,0 +1,33 @@
+"""Numerical tolerances of the test suite, one place, each with its reason.
+
+Tests import ``TOL`` and never write a literal tolerance of their own. Add keys,
+don't duplicate or loosen existing ones to make a test pass.
+"""
+
+from __future__ import annotations
+
+TOL: dict[str, float] = {
+    # shared/reference/values.json was computed from MODEL.md by an independent
+    # implementation in float64; MODEL.md asks for a 1e-9 relative match.
+    "reference_rel": 1e-9,
+    # A closed form typed by hand in a test (Hata, FSPL at 1 km) and the library
+    # evaluate the same few float64 operations: only rounding separates them.
+    "closed_form_rel": 1e-12,
+    # Two exact optimisers (DP vs brute force, DP vs csgraph longest path) add
+    # the same per-step values in a different order: sums of ~30 terms of
+    # magnitude <= ~150 differ by a few ulps, far below 1e-9 relative.
+    "dp_value_rel": 1e-9,
+    # Absolute floor for comparing optima that can be close to zero (p5 sums),
+    # a few ulps of the largest term times the number of steps.
+    "dp_value_abs": 1e-9,
+    # The objective reported by solve()/evaluate() is recomputed from the
+    # waypoints; it must equal the DP's value up to summation order.
+    "objective_rel": 1e-9,
+    # The continuous metric of a trajectory that stays at one point equals the
+    # discrete one exactly in exact arithmetic; only rescaling rounding remains.
+    "continuous_rel": 1e-9,
+    # Geometric checks on waypoints (grid nodes, step lengths, endpoints) that
+    # are built from integer node indices times the spacing: 1e-9 m is ~1e-12
+    # relative on a 1 km square, tight enough to catch any off-grid point.
+    "position_abs": 1e-9,
+}
