@@ -1,0 +1,201 @@
+"""The ``trajopt`` command line.
+
+``trajopt scenario`` writes a seeded random network; ``trajopt solve`` solves one
+scenario with one method and prints a one-screen summary. Bad input exits with
+status 2 and one line on stderr naming the problem, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from trajopt.api import solve
+from trajopt.channel import UAV_LINKS
+from trajopt.errors import TrajoptError
+from trajopt.io import write_json_atomic
+from trajopt.methods import METHODS
+from trajopt.network import LAYOUTS, make_scenario
+from trajopt.objectives import OBJECTIVES
+from trajopt.scenario import Scenario
+
+__all__ = ["build_parser", "main"]
+
+EXIT_USAGE = 2
+
+
+class CLIError(Exception):
+    """A usage error, reported on one line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line, with no usage dump."""
+
+    def error(self, message: str) -> NoReturn:
+        raise CLIError(message)
+
+
+def _number(name: str, *, positive: bool = False) -> Any:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number; got {text!r}") from None
+        if positive and not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be a positive finite number; got {text!r}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def _count(name: str) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= 1; got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= 1; got {text!r}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0; got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0; got {text!r}")
+    return value
+
+
+def _option(text: str) -> tuple[str, Any]:
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--set takes KEY=VALUE; got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw  # a bare word is a string
+    return key.replace("-", "_"), value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``trajopt``."""
+    parser = _Parser(
+        prog="trajopt",
+        description="UAV trajectory optimisation for a cellular downlink (see README).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p_sc = sub.add_parser("scenario", help="write a seeded random network as a scenario file")
+    p_sc.add_argument("--seed", type=_seed, default=0, help="RNG seed (default 0)")
+    p_sc.add_argument("--layout", choices=sorted(LAYOUTS), default="fixed")
+    p_sc.add_argument("--n-mbs", type=_count("--n-mbs"), default=None, help="fixed: MBSs (4)")
+    p_sc.add_argument("--n-ue", type=_count("--n-ue"), default=None, help="fixed: UEs (100)")
+    p_sc.add_argument(
+        "--lambda-mbs",
+        type=_number("--lambda-mbs", positive=True),
+        default=None,
+        help="ppp: MBSs per km^2 (4)",
+    )
+    p_sc.add_argument(
+        "--lambda-ue",
+        type=_number("--lambda-ue", positive=True),
+        default=None,
+        help="ppp: UEs per km^2 (100)",
+    )
+    p_sc.add_argument("--out", required=True, help="scenario JSON to write")
+
+    p_so = sub.add_parser("solve", help="solve one scenario with one method")
+    p_so.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
+    p_so.add_argument("--seed", type=_seed, default=None, help="solve a seeded fixed network")
+    p_so.add_argument("--method", choices=sorted(METHODS), default="dp")
+    p_so.add_argument("--objective", choices=sorted(OBJECTIVES), default="pf")
+    p_so.add_argument(
+        "--T", type=_number("--T", positive=True), default=240.0, help="mission duration [s] (240)"
+    )
+    p_so.add_argument(
+        "--uav-link",
+        choices=sorted(UAV_LINKS),
+        default=None,
+        help="UAV -> UE path-loss model (scenario's, default hata)",
+    )
+    p_so.add_argument(
+        "--set",
+        type=_option,
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="a method option, VALUE read as JSON (repeatable)",
+    )
+    p_so.add_argument("--out", default=None, help="result JSON to write")
+    return parser
+
+
+def _load_scenario(args: argparse.Namespace) -> Scenario:
+    if args.scenario is not None and args.seed is not None:
+        raise CLIError("give a scenario file or --seed, not both")
+    sc = Scenario.from_json(args.scenario) if args.scenario else make_scenario(args.seed or 0)
+    if args.uav_link is not None:
+        sc = sc.replace(uav_link=args.uav_link)
+    return sc
+
+
+def _cmd_scenario(args: argparse.Namespace) -> int:
+    params = {
+        k: v
+        for k, v in (
+            ("n_mbs", args.n_mbs),
+            ("n_ue", args.n_ue),
+            ("lambda_mbs", args.lambda_mbs),
+            ("lambda_ue", args.lambda_ue),
+        )
+        if v is not None
+    }
+    sc = make_scenario(args.seed, args.layout, **params)
+    sc.to_json(args.out)
+    print(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {args.seed})")
+    return 0
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    sc = _load_scenario(args)
+    options = dict(args.set or [])
+    res = solve(sc, method=args.method, objective=args.objective, T=args.T, **options)
+    print(res.summary())
+    if args.out:
+        write_json_atomic(args.out, res.to_dict())
+        print(f"wrote {args.out}")
+    return 0 if res.ok else 1
+
+
+_COMMANDS = {"scenario": _cmd_scenario, "solve": _cmd_solve}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; return the exit status (0 ok, 1 solver failed, 2 bad input)."""
+    try:
+        args = build_parser().parse_args(argv)
+        return _COMMANDS[args.command](args)
+    except (CLIError, TrajoptError) as exc:
+        print(f"trajopt: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(
+            f"trajopt: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
