@@ -40,12 +40,12 @@ def _points(name: str, value: Any) -> NDArray[np.float64]:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ScenarioError(f"{name} must be a list of [x, y] pairs of numbers (metres)") from None
+    if arr.size == 0:
+        raise ScenarioError(f"{name} must hold at least one [x, y] position; got none")
     if arr.ndim != 2 or arr.shape[1] != 2:
         raise ScenarioError(
             f"{name} must be a list of [x, y] pairs (metres); got an array of shape {arr.shape}"
         )
-    if arr.shape[0] == 0:
-        raise ScenarioError(f"{name} must hold at least one [x, y] position; got none")
     if not np.all(np.isfinite(arr)):
         bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
         raise ScenarioError(f"{name}[{bad}] must be finite numbers; got {arr[bad].tolist()}")
