@@ -1,0 +1,152 @@
+"""The command line: outputs, and one-line errors with exit status 2 and no traceback."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import trajopt
+from trajopt.cli import main
+
+RESULT_KEYS = {
+    "method",
+    "status",
+    "objective",
+    "waypoints",
+    "dt",
+    "capacity",
+    "outage",
+    "per_ue_capacity",
+    "solve_time_s",
+}
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_scenario_then_solve_writes_the_documented_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scen, res = tmp_path / "scen.json", tmp_path / "res.json"
+    code, out, _ = run(
+        capsys, "scenario", "--seed", "3", "--n-mbs", "2", "--n-ue", "20", "--out", str(scen)
+    )
+    assert code == 0 and scen.exists()
+    sc = trajopt.Scenario.from_json(scen)
+    assert (sc.n_mbs, sc.n_ue) == (2, 20)
+    assert sc == trajopt.make_scenario(3, n_mbs=2, n_ue=20)
+
+    code, out, _ = run(
+        capsys, "solve", str(scen), "--objective", "sum", "--T", "160", "--out", str(res)
+    )
+    assert code == 0
+    assert "optimal" in out and "sum" in out
+    data = json.loads(res.read_text())
+    assert RESULT_KEYS <= set(data)
+    direct = trajopt.solve(sc, objective="sum", T=160.0)
+    assert data["objective"] == pytest.approx(direct.objective, rel=1e-12)
+    np.testing.assert_allclose(data["waypoints"], direct.waypoints)
+    assert len(data["waypoints"]) == 160 / 8 + 1
+    assert data["dt"] == 8.0
+    assert len(data["per_ue_capacity"]) == 20
+
+
+def test_solve_without_scenario_is_the_paper_default(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = run(capsys, "solve")
+    assert code == 0
+    expected = trajopt.solve(trajopt.make_scenario(0)).objective
+    assert f"{expected:.10g}" in out
+
+
+def test_uav_link_flag_changes_the_model(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    res = tmp_path / "r.json"
+    assert run(capsys, "solve", "--seed", "1", "--uav-link", "fspl", "--out", str(res))[0] == 0
+    fspl = trajopt.solve(trajopt.make_scenario(1).replace(uav_link="fspl"))
+    assert json.loads(res.read_text())["objective"] == pytest.approx(fspl.objective, rel=1e-12)
+
+
+def test_ppp_layout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "p.json"
+    assert run(capsys, "scenario", "--layout", "ppp", "--seed", "5", "--out", str(out))[0] == 0
+    assert trajopt.Scenario.from_json(out) == trajopt.make_scenario(5, "ppp")
+
+
+def _write(tmp_path: Path, name: str, text: str) -> str:
+    p = tmp_path / name
+    p.write_text(text)
+    return str(p)
+
+
+BAD_INPUTS = {
+    "T below T_min": (["solve", "--T", "40"], "T_min"),
+    "T not a number": (["solve", "--T", "abc"], "--T"),
+    "T negative": (["solve", "--T", "-8"], "--T"),
+    "T NaN": (["solve", "--T", "nan"], "--T"),
+    "T not a multiple of delta": (["solve", "--T", "244"], "multiple of delta"),
+    "missing file": (["solve", "does-not-exist.json"], "not found"),
+    "unknown objective": (["solve", "--objective", "max"], "--objective"),
+    "unknown method": (["solve", "--method", "magic"], "--method"),
+    "unknown option": (["solve", "--set", "bogus=1"], "bogus"),
+    "file and seed": (["solve", "x.json", "--seed", "1"], "not both"),
+    "bad count": (["scenario", "--n-ue", "0", "--out", "x.json"], "--n-ue"),
+}
+
+BAD_FILES = {
+    "malformed JSON": ('{"mbs": [[1, 2]], "ue": [[1', "not valid JSON"),
+    "no MBS": ('{"mbs": [], "ue": [[1, 2]]}', "mbs"),
+    "no UE": ('{"mbs": [[1, 2]], "ue": []}', "ue"),
+    "missing key": ('{"mbs": [[1, 2]]}', "ue"),
+    "NaN coordinate": ('{"mbs": [[NaN, 2]], "ue": [[1, 2]]}', "mbs[0]"),
+    "non-numeric coordinate": ('{"mbs": [["a", 2]], "ue": [[1, 2]]}', "mbs"),
+    "outside the square": ('{"mbs": [[1, 2]], "ue": [[1, 2000]]}', "ue[0]"),
+    "negative power": ('{"mbs": [[1, 2]], "ue": [[1, 2]], "v_max": -1}', "v_max"),
+    "not an object": ("[1, 2]", "JSON object"),
+}
+
+
+def _assert_one_line_error(code: int, out: str, err: str, needle: str) -> None:
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("trajopt: error: ")
+    assert needle in lines[0]
+    assert "Traceback" not in err + out
+
+
+@pytest.mark.parametrize("case", sorted(BAD_INPUTS))
+def test_bad_arguments_give_one_line(case: str, capsys: pytest.CaptureFixture[str]) -> None:
+    argv, needle = BAD_INPUTS[case]
+    _assert_one_line_error(*run(capsys, *argv), needle)
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_bad_scenario_files_give_one_line(
+    case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text, needle = BAD_FILES[case]
+    path = _write(tmp_path, "bad.json", text)
+    _assert_one_line_error(*run(capsys, "solve", path), needle)
+
+
+def test_console_script_exits_2_without_traceback(tmp_path: Path) -> None:
+    """The installed entry point, run as a process, behaves like ``main``."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "trajopt.cli", "solve", "--T", "10"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith("trajopt: error: T = 10 s is below T_min")
+    assert "Traceback" not in proc.stderr
