@@ -1,0 +1,239 @@
+"""Scenario: Table I defaults, JSON round trip, and validation messages naming the field."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from problems import reference_network, reference_scenario
+from tolerances import TOL
+
+from trajopt.errors import MissionError, ScenarioError, TrajoptError
+from trajopt.scenario import Scenario
+
+MBS = [[100.0, 200.0], [800.0, 900.0]]
+UE = [[500.0, 500.0], [10.0, 990.0], [0.0, 0.0]]
+
+
+def minimal() -> dict[str, object]:
+    return {"mbs": [list(p) for p in MBS], "ue": [list(p) for p in UE]}
+
+
+# ---------------------------------------------------------------- defaults
+def test_defaults_are_table_one_and_model_md() -> None:
+    sc = Scenario.from_dict(minimal())
+    # Table I of the paper and MODEL.md "Units and geometry", typed here by hand.
+    expected = {
+        "p_mbs_dbm": 46.0,
+        "p_uav_dbm": 30.0,
+        "carrier_mhz": 1500.0,
+        "alpha_los": 2.09,
+        "alpha_nlos": 3.75,
+        "h_uav": 120.0,
+        "h_mbs": 30.0,
+        "h_ue": 2.0,
+        "v_max": 17.7,
+        "delta": 8.0,
+        "start": (0.0, 0.0),
+        "destination": (1000.0, 1000.0),
+        "ue_square": (0.0, 1000.0),
+        "flight_square": (-100.0, 1100.0),
+        "grid_spacing": 100.0,
+        "los_alpha": 0.1,
+        "los_beta": 100.0,
+        "los_gamma": 10.0,
+        "outage_threshold": 0.05,
+        "uav_link": "hata",
+    }
+    for name, value in expected.items():
+        assert getattr(sc, name) == value, name
+
+
+def test_counts_and_t_min() -> None:
+    sc = reference_scenario()
+    assert (sc.n_mbs, sc.n_ue) == (4, 100)
+    # T_min = |(1000, 1000) - (0, 0)| / 17.7 by hand.
+    assert sc.t_min == pytest.approx(1000.0 * math.sqrt(2.0) / 17.7, rel=TOL["closed_form_rel"])
+
+
+def test_steps_counts_whole_steps() -> None:
+    sc = reference_scenario()
+    assert sc.steps(240.0) == 30
+    assert sc.steps(80) == 10
+    assert sc.replace(delta=4.0).steps(240.0) == 60
+
+
+@pytest.mark.parametrize(
+    ("T", "match"),
+    [
+        (40.0, "T_min"),
+        (244.0, "delta"),
+        (float("nan"), "T must be a positive"),
+        (-8.0, "T must be a positive"),
+        ("240", "T must be a positive"),
+        (True, "T must be a positive"),
+    ],
+)
+def test_steps_refuses(T: object, match: str) -> None:
+    with pytest.raises(MissionError, match=match):
+        reference_scenario().steps(T)  # type: ignore[arg-type]
+
+
+def test_arrays_are_read_only_and_shaped() -> None:
+    sc = reference_scenario()
+    assert sc.mbs.shape == (4, 2) and sc.ue.shape == (100, 2)
+    np.testing.assert_array_equal(sc.ue, np.asarray(reference_network()["ue"], dtype=float))
+    with pytest.raises(ValueError):
+        sc.ue[0, 0] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        sc.p_uav_dbm = 10.0  # type: ignore[misc]
+
+
+def test_equality_and_hash_follow_content() -> None:
+    a = Scenario.from_dict(minimal())
+    b = Scenario.from_dict(minimal())
+    c = a.replace(p_uav_dbm=20.0)
+    assert a == b and hash(a) == hash(b)
+    assert a != c
+    assert c.p_uav_dbm == 20.0 and a.p_uav_dbm == 30.0
+
+
+# ---------------------------------------------------------------- I/O
+def test_from_dict_needs_only_mbs_and_ue() -> None:
+    sc = Scenario.from_dict(minimal())
+    np.testing.assert_array_equal(sc.mbs, MBS)
+    np.testing.assert_array_equal(sc.ue, UE)
+
+
+def test_from_dict_overrides() -> None:
+    sc = Scenario.from_dict({**minimal(), "p_uav_dbm": 20, "uav_link": "fspl", "delta": 4.0})
+    assert sc.p_uav_dbm == 20.0 and isinstance(sc.p_uav_dbm, float)
+    assert sc.uav_link == "fspl" and sc.delta == 4.0
+
+
+def test_json_round_trip(tmp_path: Path) -> None:
+    sc = reference_scenario(uav_link="fspl", p_uav_dbm=33.5, start=(-100.0, 0.0))
+    path = tmp_path / "sub" / "scen.json"
+    sc.to_json(path)
+    data = json.loads(path.read_text())
+    assert data["uav_link"] == "fspl" and data["p_uav_dbm"] == 33.5
+    assert len(data["ue"]) == 100
+    back = Scenario.from_json(path)
+    assert back == sc
+    np.testing.assert_array_equal(back.ue, sc.ue)
+    np.testing.assert_array_equal(back.mbs, sc.mbs)
+    assert back.start == (-100.0, 0.0)
+    assert Scenario.from_dict(sc.to_dict()) == sc
+
+
+def test_from_json_minimal_file(tmp_path: Path) -> None:
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(minimal()))
+    assert Scenario.from_json(path) == Scenario.from_dict(minimal())
+
+
+def test_from_json_reference_network_file() -> None:
+    from problems import REFERENCE_DIR
+
+    assert Scenario.from_json(REFERENCE_DIR / "network.json") == reference_scenario()
+
+
+# ---------------------------------------------------------------- validation
+def _with(**changes: object) -> dict[str, object]:
+    return {**minimal(), **changes}
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        # non-finite
+        (_with(ue=[[1.0, float("nan")]]), r"ue\[0\]"),
+        (_with(mbs=[[1.0, 2.0], [float("inf"), 3.0]]), r"mbs\[1\]"),
+        (_with(p_uav_dbm=float("nan")), "p_uav_dbm"),
+        (_with(v_max=float("inf")), "v_max"),
+        # non-numeric
+        (_with(ue=[["a", 1.0]]), "ue"),
+        (_with(mbs=[[1.0, None]]), "mbs"),
+        (_with(p_mbs_dbm="46"), "p_mbs_dbm"),
+        (_with(delta=None), "delta"),
+        (_with(h_uav=True), "h_uav"),
+        # wrong shape
+        (_with(ue=[[1.0, 2.0, 3.0]]), "ue"),
+        (_with(mbs=[1.0, 2.0]), "mbs"),
+        # no MBS / no UE
+        (_with(mbs=[]), "mbs"),
+        (_with(ue=[]), "ue"),
+        # outside the UE square
+        (_with(ue=[[500.0, 1000.5]]), r"ue\[0\].*ue_square"),
+        (_with(mbs=[[-1.0, 5.0]]), r"mbs\[0\].*ue_square"),
+        # bad heights and powers, speeds
+        (_with(h_uav=-120.0), "h_uav"),
+        (_with(h_mbs=0.0), "h_mbs"),
+        (_with(h_ue=-2.0), "h_ue"),
+        (_with(h_uav=1.0), "h_uav"),  # below the UE height
+        (_with(v_max=0.0), "v_max"),
+        (_with(delta=-8.0), "delta"),
+        (_with(carrier_mhz=0.0), "carrier_mhz"),
+        (_with(grid_spacing=-1.0), "grid_spacing"),
+        # squares, mission
+        (_with(ue_square=[1000.0, 0.0]), "ue_square"),
+        (_with(flight_square=[0.0, 900.0]), "flight_square"),
+        (_with(start=[-500.0, 0.0]), "start"),
+        (_with(destination=[0.0, 5000.0]), "destination"),
+        # link model
+        (_with(uav_link="okumura"), "uav_link"),
+    ],
+)
+def test_validation_names_the_field(data: dict[str, object], match: str) -> None:
+    with pytest.raises(ScenarioError, match=match):
+        Scenario.from_dict(data)
+
+
+def test_validation_states_the_range() -> None:
+    with pytest.raises(ScenarioError, match=r"h_uav.*\(0, "):
+        Scenario.from_dict(_with(h_uav=-1.0))
+
+
+def test_unknown_key_is_named_and_valid_keys_listed() -> None:
+    with pytest.raises(ScenarioError, match="p_uav_dmb") as info:
+        Scenario.from_dict(_with(p_uav_dmb=30.0))
+    assert "p_uav_dbm" in str(info.value)
+
+
+@pytest.mark.parametrize("key", ["mbs", "ue"])
+def test_missing_required_key(key: str) -> None:
+    data = minimal()
+    del data[key]
+    with pytest.raises(ScenarioError, match=key):
+        Scenario.from_dict(data)
+
+
+@pytest.mark.parametrize("data", [[1, 2], "mbs", None, 3.0])
+def test_not_a_mapping(data: object) -> None:
+    with pytest.raises(ScenarioError, match="mbs"):
+        Scenario.from_dict(data)  # type: ignore[arg-type]
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    path = tmp_path / "nowhere.json"
+    with pytest.raises(ScenarioError, match="not found") as info:
+        Scenario.from_json(path)
+    assert "nowhere.json" in str(info.value)
+
+
+@pytest.mark.parametrize("text", ['{"mbs": [[1, 2]], "ue": [[3, 4]]', "", "mbs: []", "[1, 2,]"])
+def test_malformed_json(tmp_path: Path, text: str) -> None:
+    path = tmp_path / "bad.json"
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=r"bad\.json.*JSON"):
+        Scenario.from_json(path)
+
+
+def test_errors_are_trajopt_errors() -> None:
+    assert issubclass(ScenarioError, TrajoptError)
+    assert issubclass(MissionError, TrajoptError)
+    assert issubclass(TrajoptError, ValueError)
