@@ -1,15 +1,23 @@
 """Path loss, received power, association, SIR and round-robin rates (MODEL.md).
 
 Every function here is vectorised with NumPy over UAV positions, UEs and
-transmitters. The one entry point solvers use is :class:`Channel`, built once per
-scenario: it precomputes the MBS -> UE part, which does not depend on the UAV,
-and then gives the ``(P, K)`` rate matrix for any ``(P, 2)`` array of UAV
-positions with :meth:`Channel.rates`.
+transmitters. The one entry point solvers use is :func:`channel_for`, which builds
+(once per scenario) the channel class :data:`CHANNELS` holds for
+``scenario.backhaul``: :class:`Channel` (the UAV as a base station with an ideal
+backhaul) or :class:`RelayChannel` (the UAV as a two-hop AF relay). Both
+precompute the MBS -> UE part, which does not depend on the UAV, and then give
+the ``(P, K)`` rate matrix for any ``(P, 2)`` array of UAV positions with
+:meth:`Channel.rates`.
+
+Link models are registries: :data:`UAV_LINKS` (UAV -> UE: ``hata``, ``fspl``,
+``mixture``), :data:`BACKHAUL_LINKS` (MBS -> UAV: ``uma``, ``rma``),
+:data:`trajopt.antenna.ANTENNAS`, :data:`trajopt.backhaul.AF_FORMS` and
+:data:`trajopt.backhaul.SHARE_RULES`.
 
 Conventions (MODEL.md): ``log`` is base 10; Hata and FSPL take the carrier in
-MHz; distances are 3D unless called horizontal; no thermal noise (interference
-limited); the UAV always transmits; ties in association go to the lowest index,
-MBSs before the UAV.
+MHz, 3GPP in GHz, MPLM in Hz; distances are 3D unless called horizontal; no
+thermal noise (interference limited); the UAV always transmits; ties in
+association go to the lowest index, MBSs before the UAV.
 """
 
 from __future__ import annotations
@@ -20,19 +28,40 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.antenna import ANTENNAS, link_gain_dbi
+from trajopt.backhaul import AF_FORMS, SHARE_RULES, RelayState, relay_state
 from trajopt.errors import lookup
-from trajopt.scenario import UAV_LINK_NAMES, Scenario
+from trajopt.scenario import (
+    AF_NAMES,
+    ANTENNA_NAMES,
+    BACKHAUL_MODEL_NAMES,
+    RELAY_SHARE_NAMES,
+    UAV_LINK_NAMES,
+    Scenario,
+)
 
 __all__ = [
+    "BACKHAUL_LINKS",
+    "CHANNELS",
+    "SPEED_OF_LIGHT",
     "UAV_LINKS",
     "Channel",
     "PathLoss",
+    "RelayChannel",
     "channel_for",
     "fspl",
     "hata_suburban",
+    "mplm",
+    "p1410_los_probability",
     "rate_matrix",
     "received_power_mw",
+    "rma_av",
+    "shadowing_sigma_db",
+    "uma_av",
 ]
+
+#: Speed of light [m/s].
+SPEED_OF_LIGHT = 299_792_458.0
 
 #: A path-loss model: ``(horizontal_m, h_tx, h_rx, scenario) -> loss [dB]``,
 #: elementwise over ``horizontal_m`` (any shape), heights in metres.
@@ -82,9 +111,135 @@ def fspl(
     return 20.0 * np.log10(d_m) + 20.0 * np.log10(sc.carrier_mhz) - 27.55
 
 
+def p1410_los_probability(
+    horizontal_m: NDArray[np.float64],
+    h_tx: float,
+    h_rx: float,
+    alpha: float,
+    beta: float,
+    gamma: float,
+) -> NDArray[np.float64]:
+    r"""ITU-R P.1410 line-of-sight probability :math:`\tau_L` (MODEL.md, *MPLM*).
+
+    With :math:`r` the horizontal distance in km and
+    :math:`m = \lfloor r\sqrt{\alpha\beta} - 1 \rfloor`,
+
+    .. math::
+        \tau_L = \prod_{n=0}^{m}\left[1 - \exp\left(-\frac{\left(h_{tx}
+            - (n + \tfrac12)(h_{tx} - h_{rx})/(m + 1)\right)^2}{2\gamma^2}\right)\right],
+
+    and :math:`\tau_L = 1` when :math:`m < 0` (:math:`r < 1/\sqrt{\alpha\beta}`).
+    Piecewise constant in ``r`` (the floor), non-increasing, in ``[0, 1]``.
+
+    Parameters
+    ----------
+    horizontal_m : array_like [m]
+        Horizontal distances, any shape.
+    h_tx, h_rx : float [m]
+        Heights of the two ends (``h_tx >= h_rx``).
+    alpha : float
+        Ratio of built-up land to total land (0.1).
+    beta : float [1/km^2]
+        Buildings per unit area (100).
+    gamma : float [m]
+        Rayleigh scale of the building heights (10).
+
+    Returns
+    -------
+    ndarray
+        ``tau_L``, the shape of ``horizontal_m``.
+    """
+    r_km = np.asarray(horizontal_m, dtype=float) / 1000.0
+    m = np.floor(r_km * np.sqrt(alpha * beta) - 1.0).astype(np.int64)
+    m_max = int(m.max(initial=-1))
+    if m_max < 0:
+        return np.ones_like(r_km)
+    # All products at once: terms n = 0 .. m_max, with the factor 1 for n > m.
+    n = np.arange(m_max + 1)
+    shape = (1,) * r_km.ndim + (m_max + 1,)
+    n = n.reshape(shape)
+    mm = m[..., None]
+    h = h_tx - (n + 0.5) * (h_tx - h_rx) / np.maximum(mm + 1, 1)
+    terms = np.where(n <= mm, -np.expm1(-(h * h) / (2.0 * gamma * gamma)), 1.0)
+    return np.prod(terms, axis=-1)
+
+
+def mplm(
+    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
+) -> NDArray[np.float64]:
+    r"""Mixture LoS/NLoS path loss (MPLM, Azari et al.) [dB].
+
+    .. math::
+        g = \tau_L d^{-\alpha_L} + (1 - \tau_L) d^{-\alpha_N}, \qquad
+        L = 20\log(4\pi f / c) - 10\log g,
+
+    ``d`` the 3D distance in metres (free-space loss at 1 m as the intercept), ``f``
+    the carrier in Hz, :math:`\tau_L` from :func:`p1410_los_probability` with the
+    scenario's ``los_alpha``, ``los_beta``, ``los_gamma``, and :math:`\alpha_L`,
+    :math:`\alpha_N` the scenario's ``alpha_los``, ``alpha_nlos``.
+    """
+    tau = p1410_los_probability(horizontal_m, h_tx, h_rx, sc.los_alpha, sc.los_beta, sc.los_gamma)
+    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
+    g = tau * np.power(d_m, -sc.alpha_los) + (1.0 - tau) * np.power(d_m, -sc.alpha_nlos)
+    f_hz = sc.carrier_mhz * 1e6
+    return 20.0 * np.log10(4.0 * np.pi * f_hz / SPEED_OF_LIGHT) - 10.0 * np.log10(g)
+
+
 #: Registry of UAV -> UE path-loss models, keyed by ``Scenario.uav_link``.
-UAV_LINKS: dict[str, PathLoss] = {"hata": hata_suburban, "fspl": fspl}
+UAV_LINKS: dict[str, PathLoss] = {"hata": hata_suburban, "fspl": fspl, "mixture": mplm}
 assert set(UAV_LINKS) == set(UAV_LINK_NAMES), "scenario and channel disagree on link names"
+
+
+def uma_av(
+    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
+) -> NDArray[np.float64]:
+    r"""TR 36.777 Annex B UMa-AV, line of sight (``h_UT`` above 100 m) [dB].
+
+    :math:`L = 28.0 + 22\log d_{3D} + 20\log f_{GHz}`, ``d_3D`` in metres between
+    the MBS (``h_tx``) and the UAV (``h_rx = h_UT``).
+    """
+    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
+    f_ghz = sc.carrier_mhz / 1000.0
+    return 28.0 + 22.0 * np.log10(d_m) + 20.0 * np.log10(f_ghz)
+
+
+def rma_av(
+    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
+) -> NDArray[np.float64]:
+    r"""TR 36.777 Annex B RMa-AV, line of sight (``h_UT`` above 40 m) [dB].
+
+    :math:`L = \max(23.9 - 1.8\log h_{UT}, 20)\log d_{3D} + 20\log(40\pi f_{GHz}/3)`,
+    ``d_3D`` in metres, ``h_UT = h_rx`` the UAV's height in metres.
+    """
+    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
+    f_ghz = sc.carrier_mhz / 1000.0
+    slope = max(23.9 - 1.8 * np.log10(h_rx), 20.0)
+    return slope * np.log10(d_m) + 20.0 * np.log10(40.0 * np.pi * f_ghz / 3.0)
+
+
+#: Registry of MBS -> UAV (backhaul) path-loss models, keyed by ``Scenario.backhaul_model``.
+#: Called as ``loss(horizontal_m, h_mbs, h_uav, scenario)``.
+BACKHAUL_LINKS: dict[str, PathLoss] = {"uma": uma_av, "rma": rma_av}
+assert set(BACKHAUL_LINKS) == set(BACKHAUL_MODEL_NAMES), "scenario and channel disagree"
+
+#: Shadow-fading standard deviation [dB] of the LoS aerial links as a function of the
+#: UAV's height ``h_UT`` [m], 3GPP TR 36.777 Annex B, Table B-3 (LoS rows, valid for the
+#: heights at which the link is LoS: UMa-AV 22.5 m < h_UT <= 300 m, RMa-AV
+#: 10 m < h_UT <= 300 m). At h_UT = 120 m: UMa-AV 2.10 dB, RMa-AV 2.42 dB.
+_SHADOWING_SIGMA_DB: dict[str, Callable[[float], float]] = {
+    "uma": lambda h_ut: 4.64 * float(np.exp(-0.0066 * h_ut)),
+    "rma": lambda h_ut: 4.2 * float(np.exp(-0.0046 * h_ut)),
+}
+assert set(_SHADOWING_SIGMA_DB) == set(BACKHAUL_LINKS)
+
+assert set(ANTENNAS) == set(ANTENNA_NAMES), "scenario and antenna disagree on antenna names"
+assert set(AF_FORMS) == set(AF_NAMES), "scenario and backhaul disagree on AF forms"
+assert set(SHARE_RULES) == set(RELAY_SHARE_NAMES), "scenario and backhaul disagree on shares"
+
+
+def shadowing_sigma_db(model: str, h_ut: float) -> float:
+    """Table B-3 shadowing sigma [dB] of the LoS backhaul ``model`` at UAV height ``h_ut`` [m]."""
+    return lookup(_SHADOWING_SIGMA_DB, model, "backhaul_model")(float(h_ut))
 
 
 def received_power_mw(
@@ -94,34 +249,51 @@ def received_power_mw(
     return np.power(10.0, (p_dbm - np.asarray(loss_db) + np.asarray(gain_dbi)) / 10.0)
 
 
-def _horizontal(points: NDArray[np.float64], sites: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Horizontal distances ``(P, S)`` between ``points (P, 2)`` and ``sites (S, 2)``."""
-    diff = points[:, None, :] - sites[None, :, :]
+def _offsets(points: NDArray[np.float64], sites: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Horizontal offsets ``(P, S, 2)`` of ``points (P, 2)`` seen from ``sites (S, 2)``."""
+    return points[:, None, :] - sites[None, :, :]
+
+
+def _norm(diff: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.sqrt(np.einsum("psc,psc->ps", diff, diff))
 
 
+def _horizontal(points: NDArray[np.float64], sites: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Horizontal distances ``(P, S)`` between ``points (P, 2)`` and ``sites (S, 2)``."""
+    return _norm(_offsets(points, sites))
+
+
 class Channel:
-    """The downlink of one scenario, with its UAV-independent part precomputed.
+    """The downlink of one scenario, the UAV a base station with an ideal backhaul.
 
     Parameters
     ----------
     scenario
-        The scenario; its ``uav_link`` picks the UAV -> UE model from :data:`UAV_LINKS`.
+        The scenario; its ``uav_link`` picks the UAV -> UE model from :data:`UAV_LINKS`
+        and its ``antenna`` the transmitters' antennas from
+        :data:`trajopt.antenna.ANTENNAS` (transmitter-side gain on MBS -> UE and
+        UAV -> UE; UEs are isotropic).
 
     Attributes
     ----------
     s_mbs : (K, M) [mW]
-        Power received by each UE from each MBS.
+        Power received by each UE from each MBS (with the MBS antenna's gain).
     best_mbs : (K,) int
         Index of each UE's strongest MBS (lowest index on ties).
+    s_best_mbs, s_other_mbs, s_all_mbs : (K,) [mW]
+        Power at each UE from its strongest MBS, from the other MBSs, from all MBSs.
     """
 
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario
         self._uav_loss = lookup(UAV_LINKS, scenario.uav_link, "uav_link")
+        self._antenna = lookup(ANTENNAS, scenario.antenna, "antenna")
         sc = scenario
-        d_mbs = _horizontal(sc.ue, sc.mbs)  # (K, M)
-        self.s_mbs = received_power_mw(sc.p_mbs_dbm, hata_suburban(d_mbs, sc.h_mbs, sc.h_ue, sc))
+        diff = _offsets(sc.ue, sc.mbs)  # (K, M, 2): from each MBS to each UE
+        gain = link_gain_dbi(self._antenna, diff, sc.h_ue - sc.h_mbs)
+        self.s_mbs = received_power_mw(
+            sc.p_mbs_dbm, hata_suburban(_norm(diff), sc.h_mbs, sc.h_ue, sc), gain
+        )
         k = np.arange(sc.n_ue)
         self.best_mbs = np.argmax(self.s_mbs, axis=1)
         self.s_best_mbs = self.s_mbs[k, self.best_mbs]
@@ -142,8 +314,10 @@ class Channel:
         """Power received by every UE from the UAV at each position, ``(P, K)`` [mW]."""
         sc = self.scenario
         pos = _as_positions(positions)
-        loss = self._uav_loss(_horizontal(pos, sc.ue), sc.h_uav, sc.h_ue, sc)
-        return received_power_mw(sc.p_uav_dbm, loss)
+        diff = sc.ue[None, :, :] - pos[:, None, :]  # (P, K, 2): from the UAV to each UE
+        loss = self._uav_loss(_norm(diff), sc.h_uav, sc.h_ue, sc)
+        gain = link_gain_dbi(self._antenna, diff, sc.h_ue - sc.h_uav)
+        return received_power_mw(sc.p_uav_dbm, loss, gain)
 
     def link_state(
         self, positions: ArrayLike
@@ -157,7 +331,8 @@ class Channel:
         sir : (P, K)
             ``S_ki / sum_{j != i} S_kj`` of each UE from its serving transmitter.
         n_cell : (P, K) int
-            Number of UEs served by the same transmitter as each UE.
+            Number of UEs served by the same transmitter as each UE (the
+            round-robin divisor of its rate).
         """
         s_uav = self.uav_power(positions)  # (P, K)
         by_uav = s_uav > self.s_best_mbs  # ties go to the MBS
@@ -180,6 +355,79 @@ class Channel:
         return np.log2(1.0 + sir) / n_cell
 
 
+class RelayChannel(Channel):
+    """The downlink with the UAV as a two-hop amplify-and-forward relay (MODEL.md, *Backhaul*).
+
+    The MBS -> UE part and :meth:`uav_power` are those of :class:`Channel`; the UAV
+    is fed by its strongest MBS ``m*`` over the TR 36.777 link of
+    ``scenario.backhaul_model`` (:data:`BACKHAUL_LINKS`), with the antennas of both
+    ends and, if ``scenario.shadowing_seed`` is set, a frozen log-normal shadowing
+    per MBS (Table B-3 sigma). The association and shares are
+    :func:`trajopt.backhaul.relay_state`'s.
+
+    :meth:`link_state` keeps the meaning of :class:`Channel`'s for direct UEs;
+    ``serving == M`` marks a relayed UE, ``sir`` is its end-to-end SIR and
+    ``n_cell`` its round-robin divisor (``N_relayed``, or ``N_cell(m*) N_relayed``).
+
+    Attributes
+    ----------
+    shadowing_db : (M,) [dB]
+        Shadowing added to the loss of each MBS -> UAV link (zeros when off).
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        super().__init__(scenario)
+        sc = scenario
+        self._bh_loss = lookup(BACKHAUL_LINKS, sc.backhaul_model, "backhaul_model")
+        self._af = lookup(AF_FORMS, sc.af, "af")
+        self._share = lookup(SHARE_RULES, sc.relay_share, "relay_share")
+        if sc.shadowing_seed is None:
+            shadow = np.zeros(sc.n_mbs)
+        else:
+            sigma = shadowing_sigma_db(sc.backhaul_model, sc.h_uav)
+            shadow = np.random.default_rng(sc.shadowing_seed).normal(0.0, sigma, sc.n_mbs)
+        shadow.setflags(write=False)
+        self.shadowing_db = shadow
+
+    def backhaul_power(self, positions: ArrayLike) -> NDArray[np.float64]:
+        """Power received at the UAV from each MBS, ``(P, M)`` [mW].
+
+        ``S = 10^((P_mbs - L - X + G_tx(u) + G_rx(-u)) / 10)``, ``L`` the backhaul path
+        loss, ``X`` the shadowing [dB], ``u`` the direction from the MBS to the UAV.
+        """
+        sc = self.scenario
+        pos = _as_positions(positions)
+        diff = _offsets(pos, sc.mbs)  # (P, M, 2): from each MBS to the UAV
+        loss = self._bh_loss(_norm(diff), sc.h_mbs, sc.h_uav, sc) + self.shadowing_db
+        gain = link_gain_dbi(self._antenna, diff, sc.h_uav - sc.h_mbs, both_ends=True)
+        return received_power_mw(sc.p_mbs_dbm, loss, gain)
+
+    def relay_state(self, positions: ArrayLike) -> RelayState:
+        """Every quantity of the relay association for UAV positions ``(P, 2)``."""
+        pos = _as_positions(positions)
+        return relay_state(
+            self.backhaul_power(pos),
+            self.uav_power(pos),
+            self.best_mbs,
+            self.s_best_mbs,
+            self.s_other_mbs,
+            self.s_all_mbs,
+            self._af,
+            self._share,
+        )
+
+    def link_state(
+        self, positions: ArrayLike
+    ) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.int64]]:
+        """Association, SIR and round-robin divisor ``(P, K)`` each (see the class docstring)."""
+        st = self.relay_state(positions)
+        return st.serving, st.sir, st.divisor
+
+
+#: Channel classes keyed by ``Scenario.backhaul``.
+CHANNELS: dict[bool, type[Channel]] = {False: Channel, True: RelayChannel}
+
+
 def _as_positions(positions: ArrayLike) -> NDArray[np.float64]:
     pos = np.asarray(positions, dtype=float)
     if pos.ndim == 1:
@@ -191,8 +439,12 @@ def _as_positions(positions: ArrayLike) -> NDArray[np.float64]:
 
 @lru_cache(maxsize=64)
 def channel_for(scenario: Scenario) -> Channel:
-    """The :class:`Channel` of ``scenario``, built once and cached (scenarios are hashable)."""
-    return Channel(scenario)
+    """The channel of ``scenario``, built once and cached (scenarios are hashable).
+
+    A :class:`Channel`, or a :class:`RelayChannel` when ``scenario.backhaul`` (see
+    :data:`CHANNELS`).
+    """
+    return CHANNELS[scenario.backhaul](scenario)
 
 
 def rate_matrix(scenario: Scenario, positions: ArrayLike) -> NDArray[np.float64]:

@@ -24,11 +24,31 @@ from numpy.typing import NDArray
 
 from trajopt.errors import MissionError, ScenarioError
 
-__all__ = ["UAV_LINK_NAMES", "Scenario"]
+__all__ = [
+    "AF_NAMES",
+    "ANTENNA_NAMES",
+    "BACKHAUL_MODEL_NAMES",
+    "RELAY_SHARE_NAMES",
+    "UAV_LINK_NAMES",
+    "Scenario",
+]
 
 #: Names of the UAV -> UE link models the scenario accepts (see
 #: :data:`trajopt.channel.UAV_LINKS`, which must hold the same keys).
-UAV_LINK_NAMES: tuple[str, ...] = ("hata", "fspl")
+UAV_LINK_NAMES: tuple[str, ...] = ("hata", "fspl", "mixture")
+#: Antenna models (:data:`trajopt.antenna.ANTENNAS`).
+ANTENNA_NAMES: tuple[str, ...] = ("omni", "dipole")
+#: MBS -> UAV (backhaul) path-loss models (:data:`trajopt.channel.BACKHAUL_LINKS`).
+BACKHAUL_MODEL_NAMES: tuple[str, ...] = ("uma", "rma")
+#: End-to-end SIR forms of the AF relay (:data:`trajopt.backhaul.AF_FORMS`).
+AF_NAMES: tuple[str, ...] = ("paper", "exact")
+#: Share rules of the relayed UEs (:data:`trajopt.backhaul.SHARE_RULES`).
+RELAY_SHARE_NAMES: tuple[str, ...] = ("default", "backhaul_limited")
+
+# UAV heights [m] (exclusive lo, inclusive hi) for which each TR 36.777 aerial model is
+# line of sight with probability 1 (Annex B, Table B-1): UMa-AV above 100 m, RMa-AV above
+# 40 m, both up to 300 m. Only the LoS formulas are modelled, so backhaul mode requires these.
+_BACKHAUL_H_UAV: dict[str, tuple[float, float]] = {"uma": (100.0, 300.0), "rma": (40.0, 300.0)}
 
 # Relative tolerance used to decide that T is a whole number of steps.
 _STEP_RTOL = 1e-9
@@ -106,8 +126,34 @@ class Scenario:
     outage_threshold : float [bps/Hz]
         A UE is in outage at a step when its rate is below this (0.05).
     uav_link : str
-        Path-loss model of the UAV -> UE link: ``"hata"`` (default) or ``"fspl"``.
-        MBS -> UE always uses Okumura-Hata suburban.
+        Path-loss model of the UAV -> UE link: ``"hata"`` (default), ``"fspl"`` or
+        ``"mixture"`` (MPLM: P.1410 LoS probability, LoS/NLoS mixed in the linear
+        domain). MBS -> UE always uses Okumura-Hata suburban.
+    antenna : str
+        ``"omni"`` (default, 0 dBi) or ``"dipole"``: crossed half-wave dipoles at the
+        UAV and every MBS (transmitter side on the downlinks, both ends on MBS -> UAV).
+    backhaul : bool
+        False (default): the UAV is a base station with an ideal backhaul. True: it is
+        a two-hop amplify-and-forward relay of its strongest MBS (MODEL.md, *Backhaul*);
+        needs ``h_uav`` in the LoS range of ``backhaul_model`` (UMa-AV (100, 300] m,
+        RMa-AV (40, 300] m).
+    backhaul_model : str
+        MBS -> UAV path loss, TR 36.777 Annex B: ``"uma"`` (UMa-AV, default) or ``"rma"``.
+    af : str
+        End-to-end SIR of a relayed UE: ``"paper"`` (default, ``2ab/(a+b)``) or
+        ``"exact"`` (``ab/(a+b+1)``).
+    relay_share : str
+        Round-robin divisor of a relayed UE: ``"default"`` (``N_relayed``) or
+        ``"backhaul_limited"`` (``N_cell(m*) N_relayed``).
+    shadowing_seed : int or None
+        None (default): no shadowing. An integer ``>= 0``: seed of the log-normal
+        shadowing of the MBS -> UAV links (Table B-3 sigma, one frozen draw per MBS);
+        only with ``backhaul``.
+    a_max : float [m/s^2]
+        Maximum acceleration of the UAV (2), used only by the NLP's optional
+        kinematic limits (``method="ipopt", kinematic=True``).
+    turn_rate_max_deg_s : float [deg/s]
+        Maximum turn rate of the UAV (30), used only by the same kinematic limits.
 
     Notes
     -----
@@ -137,6 +183,14 @@ class Scenario:
     los_gamma: float = 10.0
     outage_threshold: float = 0.05
     uav_link: str = "hata"
+    antenna: str = "omni"
+    backhaul: bool = False
+    backhaul_model: str = "uma"
+    af: str = "paper"
+    relay_share: str = "default"
+    shadowing_seed: int | None = None
+    a_max: float = 2.0
+    turn_rate_max_deg_s: float = 30.0
     _hash: int = field(init=False, repr=False, compare=False, default=0)
 
     # ------------------------------------------------------------------ validation
@@ -158,10 +212,34 @@ class Scenario:
             raise ScenarioError(f"h_uav must exceed h_ue ({self.h_ue:g} m); got {self.h_uav:g} m")
         if not self.h_mbs > self.h_ue:
             raise ScenarioError(f"h_mbs must exceed h_ue ({self.h_ue:g} m); got {self.h_mbs:g} m")
-        if self.uav_link not in UAV_LINK_NAMES:
-            raise ScenarioError(
-                f"uav_link must be one of {', '.join(UAV_LINK_NAMES)}; got {self.uav_link!r}"
-            )
+        for name, names in _CHOICES:
+            if getattr(self, name) not in names:
+                raise ScenarioError(
+                    f"{name} must be one of {', '.join(names)}; got {getattr(self, name)!r}"
+                )
+        if not isinstance(self.backhaul, bool | np.bool_):
+            raise ScenarioError(f"backhaul must be true or false; got {self.backhaul!r}")
+        setv(self, "backhaul", bool(self.backhaul))
+        if self.backhaul:
+            h_lo, h_hi = _BACKHAUL_H_UAV[self.backhaul_model]
+            if not h_lo < self.h_uav <= h_hi:
+                raise ScenarioError(
+                    f"h_uav must be in ({h_lo:g}, {h_hi:g}] m with backhaul_model = "
+                    f"{self.backhaul_model!r} (the LoS range of TR 36.777); got {self.h_uav:g} m"
+                )
+        seed = self.shadowing_seed
+        if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+                raise ScenarioError(
+                    f"shadowing_seed must be null (no shadowing) or a whole number >= 0; "
+                    f"got {seed!r}"
+                )
+            if not self.backhaul:
+                raise ScenarioError(
+                    "shadowing_seed applies to the MBS -> UAV backhaul link: it needs backhaul "
+                    "= true"
+                )
+            setv(self, "shadowing_seed", int(seed))
         lo, hi = self.ue_square
         for name in ("mbs", "ue"):
             arr = _points(name, getattr(self, name))
@@ -323,6 +401,17 @@ _SCALARS: tuple[tuple[str, float, float, str], ...] = (
     ("los_beta", 0.0, 1e6, "per km^2"),
     ("los_gamma", 0.0, 1e4, "m"),
     ("outage_threshold", 0.0, 1e3, "bps/Hz"),
+    ("a_max", 0.0, 1e4, "m/s^2"),
+    ("turn_rate_max_deg_s", 0.0, 3600.0, "deg/s"),
+)
+
+# (field, allowed names) of every field chosen from a registry.
+_CHOICES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("uav_link", UAV_LINK_NAMES),
+    ("antenna", ANTENNA_NAMES),
+    ("backhaul_model", BACKHAUL_MODEL_NAMES),
+    ("af", AF_NAMES),
+    ("relay_share", RELAY_SHARE_NAMES),
 )
 
 _FIELD_NAMES = frozenset(f.name for f in dataclasses.fields(Scenario) if f.init)
