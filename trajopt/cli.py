@@ -16,6 +16,13 @@ from typing import Any, NoReturn
 
 from trajopt.api import solve
 from trajopt.channel import UAV_LINKS
+from trajopt.compare import (
+    aggregate,
+    available_methods,
+    compare,
+    compare_networks,
+    write_outputs,
+)
 from trajopt.errors import TrajoptError
 from trajopt.io import write_json_atomic
 from trajopt.methods import METHODS
@@ -138,6 +145,32 @@ def build_parser() -> argparse.ArgumentParser:
         help="a method option, VALUE read as JSON (repeatable)",
     )
     p_so.add_argument("--out", default=None, help="result JSON to write")
+
+    p_cmp = sub.add_parser("compare", help="every formulation on one scenario, one exact metric")
+    p_cmp.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
+    p_cmp.add_argument(
+        "--seed", type=_seed, default=None, help="seeded fixed network (first seed with --networks)"
+    )
+    p_cmp.add_argument(
+        "--networks",
+        type=_count("--networks"),
+        default=1,
+        help="aggregate over this many seeded networks (1)",
+    )
+    p_cmp.add_argument("--objective", choices=sorted(OBJECTIVES), default="pf")
+    p_cmp.add_argument(
+        "--T", type=_number("--T", positive=True), default=240.0, help="mission duration [s] (240)"
+    )
+    p_cmp.add_argument("--uav-link", choices=sorted(UAV_LINKS), default=None)
+    p_cmp.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated rows (default: every available one: "
+        + ",".join(available_methods())
+        + ")",
+    )
+    p_cmp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p_cmp.add_argument("--out", default="trajopt-out", help="output folder (trajopt-out)")
     return parser
 
 
@@ -178,7 +211,60 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     return 0 if res.ok else 1
 
 
-_COMMANDS = {"scenario": _cmd_scenario, "solve": _cmd_solve}
+def _cmd_compare(args: argparse.Namespace) -> int:
+    methods = None if args.methods is None else [m for m in args.methods.split(",") if m]
+    if args.networks > 1:
+        if args.scenario is not None:
+            raise CLIError("--networks draws seeded networks: give --seed, not a scenario file")
+        link = args.uav_link
+
+        def make(seed: int) -> Scenario:
+            sc = make_scenario(seed)
+            return sc if link is None else sc.replace(uav_link=link)
+
+        comps = compare_networks(
+            args.networks, args.seed or 0, args.T, args.objective, methods, make=make
+        )
+        agg = aggregate(comps)
+        first = args.seed or 0
+        print(
+            f"{args.networks} networks (seeds {first}..{first + args.networks - 1}), "
+            f"{args.objective}, T = {args.T:g} s; gap_rel = (J - J_dp) / |J_dp|"
+        )
+        print(_aggregate_table(agg))
+    else:
+        comps = [compare(_load_scenario(args), args.T, args.objective, methods)]
+        print(comps[0].table())
+    paths = write_outputs(comps, args.out, figures=not args.no_figures)
+    print("wrote " + ", ".join(str(p) for p in paths))
+    return 0 if all(r["ok"] for c in comps for r in c.records) else 1
+
+
+def _agg_cell(entry: dict[str, Any], key: str, stat: str, spec: str, width: int) -> str:
+    v = entry.get(key)
+    return f"{'-':>{width}}" if v is None else f"{format(v[stat], spec):>{width}}"
+
+
+def _aggregate_table(agg: dict[str, dict[str, Any]]) -> str:
+    head = (
+        f"{'method':<16}{'ok':>7}{'gap_rel mean':>14}{'median':>10}{'worst':>10}"
+        f"{'v excess':>10}{'accel max':>11}{'turn max':>10}{'time med':>10}"
+    )
+    lines = [head, "-" * len(head)]
+    for name, e in agg.items():
+        lines.append(
+            f"{name:<16}{e['n_ok']:>4}/{e['n']:<2}{_agg_cell(e, 'gap_rel', 'mean', '+.3%', 14)}"
+            f"{_agg_cell(e, 'gap_rel', 'median', '+.3%', 10)}"
+            f"{_agg_cell(e, 'gap_rel', 'worst', '+.3%', 10)}"
+            f"{_agg_cell(e, 'speed_excess', 'worst', '.3f', 10)}"
+            f"{_agg_cell(e, 'max_accel', 'worst', '.2f', 11)}"
+            f"{_agg_cell(e, 'max_turn_rate_deg_s', 'worst', '.1f', 10)}"
+            f"{_agg_cell(e, 'solve_time_s', 'median', '.4f', 10)}"
+        )
+    return "\n".join(lines)
+
+
+_COMMANDS = {"scenario": _cmd_scenario, "solve": _cmd_solve, "compare": _cmd_compare}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -12,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.evaluate import Evaluation
+from trajopt.io import jsonable
 from trajopt.status import SOLUTION_PRESENT, Status
 from trajopt.trajectory import PiecewiseLinear, Trajectory
 
@@ -140,9 +140,9 @@ class Result:
             "iterations": self.iterations,
             "raw_status": self.raw_status,
             "message": self.message,
-            "stats": _jsonable(dict(self.stats)),
+            "stats": jsonable(dict(self.stats)),
         }
-        return _jsonable(out)
+        return jsonable(out)
 
     def summary(self) -> str:
         """A one-screen human summary."""
@@ -176,20 +176,3 @@ class Result:
 
 def _fmt(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.10g}"
-
-
-def _jsonable(value: Any) -> Any:
-    """Make ``value`` JSON-safe: numpy scalars and arrays to Python, NaN/inf to None."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Status):
-        return str(value)
-    return value

@@ -1,0 +1,498 @@
+"""One scenario, every formulation, one exact metric.
+
+:func:`compare` runs each available entry of :data:`COMPARE_METHODS` on one scenario, T and
+objective, evaluates every trajectory on the exact discrete metric and on the continuous
+metric (the trajectory as flown, sampled every second), measures its kinematics from the
+trajectory alone (:mod:`trajopt.kinematics`), and reports the gap to the DP.
+
+Sign convention: every objective is maximised, and ``gap_abs = J_method - J_dp``,
+``gap_rel = gap_abs / |J_dp|``. A negative gap means worse than the DP; the DP's gap is 0.
+"""
+
+from __future__ import annotations
+
+import csv
+import inspect
+import io
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajopt.api import solve
+from trajopt.channel import hata_suburban, received_power_mw
+from trajopt.errors import TrajoptError, lookup
+from trajopt.formulations.grid import Grid
+from trajopt.io import jsonable, write_json_atomic, write_text_atomic
+from trajopt.kinematics import kinematics, speed_profile
+from trajopt.methods import METHODS
+from trajopt.network import make_scenario
+from trajopt.result import Result
+from trajopt.scenario import Scenario
+
+__all__ = [
+    "COMPARE_METHODS",
+    "CSV_COLUMNS",
+    "CompareMethod",
+    "Comparison",
+    "aggregate",
+    "available_methods",
+    "compare",
+    "compare_networks",
+    "sir_map_db",
+]
+
+
+@dataclass(frozen=True)
+class CompareMethod:
+    """One row of a comparison: a registry method with its solve options.
+
+    Attributes
+    ----------
+    name : str
+        The record's ``method`` (``"ipopt-warm"``...).
+    method : str
+        Key of :data:`trajopt.methods.METHODS`.
+    options : mapping
+        Options passed to :func:`trajopt.solve`.
+    description : str
+    """
+
+    name: str
+    method: str
+    options: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+
+    def available(self) -> bool:
+        """Whether the method is registered and takes every option of this row."""
+        m = METHODS.get(self.method)
+        if m is None:
+            return False
+        return all(k in m.options or k in _solve_params() for k in self.options)
+
+
+def _solve_params() -> frozenset[str]:
+    """Named parameters of :func:`trajopt.solve` itself (solve-level options such as ``smooth``)."""
+    params = inspect.signature(solve).parameters.values()
+    return frozenset(p.name for p in params if p.kind is not p.VAR_KEYWORD)
+
+
+#: Every row a comparison can have, in report order; rows whose method is not registered
+#: (yet) are left out.
+COMPARE_METHODS: dict[str, CompareMethod] = {
+    c.name: c
+    for c in (
+        CompareMethod("dp", "dp", {}, "exact DP on the grid (the reference)"),
+        CompareMethod("dp+bezier", "dp", {"smooth": "bezier"}, "DP smoothed by a Bezier curve"),
+        CompareMethod("ipopt-cold", "ipopt", {"warm_start": "line"}, "NLP from the straight line"),
+        CompareMethod("ipopt-warm", "ipopt", {"warm_start": "dp"}, "NLP warm-started from the DP"),
+        CompareMethod(
+            "ipopt-kinematic",
+            "ipopt",
+            {"warm_start": "dp", "kinematic": True},
+            "NLP warm-started from the DP with acceleration and turn-rate limits",
+        ),
+        CompareMethod("mip", "mip", {}, "MIP on the grid (HiGHS)"),
+    )
+}
+
+#: Columns of ``compare.csv`` (the records without the waypoints), in order.
+CSV_COLUMNS: tuple[str, ...] = (
+    "network",
+    "method",
+    "status",
+    "ok",
+    "objective",
+    "objective_continuous",
+    "gap_abs",
+    "gap_rel",
+    "gap_abs_continuous",
+    "gap_rel_continuous",
+    "capacity",
+    "outage",
+    "max_speed",
+    "speed_excess",
+    "max_accel",
+    "max_turn_rate_deg_s",
+    "endpoint_error_m",
+    "in_square",
+    "on_time",
+    "path_length_m",
+    "solve_time_s",
+    "build_time_s",
+    "iterations",
+    "message",
+)
+
+
+def available_methods() -> list[str]:
+    """Names of the comparison rows that can run in this installation."""
+    return [name for name, c in COMPARE_METHODS.items() if c.available()]
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The records of one comparison.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    T : float [s]
+    objective : str
+    records : list of dict
+        One per method, with the keys of :data:`CSV_COLUMNS` and ``waypoints``.
+    results : dict of str to Result
+        The raw results, by method name (those that produced one).
+    """
+
+    scenario: Scenario
+    T: float
+    objective: str
+    records: list[dict[str, Any]]
+    results: dict[str, Result]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The documented ``compare.json`` layout."""
+        return {
+            "scenario": self.scenario.to_dict(),
+            "T": self.T,
+            "objective": self.objective,
+            "gap_convention": "gap_abs = J_method - J_dp (maximisation: negative is worse); "
+            "gap_rel = gap_abs / |J_dp|",
+            "records": self.records,
+        }
+
+    def table(self) -> str:
+        """A terminal table of the records."""
+        head = (
+            f"{'method':<16}{'status':<18}{'objective':>14}{'gap_rel':>11}{'J_cont':>14}"
+            f"{'capacity':>10}{'outage':>8}{'v_max':>7}{'accel':>8}{'turn':>8}{'time_s':>9}"
+        )
+        lines = [head, "-" * len(head)]
+        for r in self.records:
+            lines.append(
+                f"{r['method']:<16}{r['status']:<18}{_f(r['objective'], 14, '.6g')}"
+                f"{_f(r['gap_rel'], 11, '+.3%')}{_f(r['objective_continuous'], 14, '.6g')}"
+                f"{_f(r['capacity'], 10, '.4f')}{_f(r['outage'], 8, '.3f')}"
+                f"{_f(r['max_speed'], 7, '.2f')}{_f(r['max_accel'], 8, '.2f')}"
+                f"{_f(r['max_turn_rate_deg_s'], 8, '.1f')}{_f(r['solve_time_s'], 9, '.4f')}"
+            )
+        return "\n".join(lines)
+
+
+def _f(x: Any, width: int, spec: str) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return f"{'-':>{width}}"
+    return f"{format(x, spec):>{width}}"
+
+
+def _record(
+    name: str,
+    sc: Scenario,
+    res: Result | None,
+    reference: Result | None,
+    error: str = "",
+) -> dict[str, Any]:
+    rec: dict[str, Any] = {c: None for c in CSV_COLUMNS if c != "network"}
+    rec.update(method=name, status="error" if res is None else str(res.status), ok=False)
+    rec["message"] = error if res is None else res.message
+    rec["waypoints"] = None
+    if res is None:
+        return rec
+    rec.update(
+        ok=res.ok,
+        solve_time_s=res.solve_time,
+        build_time_s=res.build_time,
+        iterations=res.iterations,
+    )
+    ev, traj = res.evaluation, res.trajectory
+    if ev is None or traj is None:
+        return rec
+    kin = kinematics(sc, traj)
+    rec.update(
+        objective=ev.objective,
+        objective_continuous=ev.objective_continuous,
+        capacity=ev.capacity,
+        outage=ev.outage,
+        waypoints=np.asarray(traj.waypoints).tolist(),
+        **{k: v for k, v in kin.to_dict().items() if k in rec},
+    )
+    ref = None if reference is None else reference.evaluation
+    if ref is not None:
+        for suffix, mine, theirs in (
+            ("", ev.objective, ref.objective),
+            ("_continuous", ev.objective_continuous, ref.objective_continuous),
+        ):
+            rec["gap_abs" + suffix] = mine - theirs
+            rec["gap_rel" + suffix] = (mine - theirs) / abs(theirs) if theirs != 0 else None
+    return rec
+
+
+def compare(
+    scenario: Scenario,
+    T: float = 240.0,
+    objective: str = "pf",
+    methods: Sequence[str] | None = None,
+) -> Comparison:
+    """Run every method on one problem and evaluate each on the exact metrics.
+
+    Parameters
+    ----------
+    scenario
+        The scenario.
+    T : float [s]
+        Mission duration.
+    objective
+        Per-step objective.
+    methods
+        Row names of :data:`COMPARE_METHODS` (default: every available one). The DP, the
+        reference of the gaps, always runs.
+
+    Raises
+    ------
+    TrajoptError
+        For an unknown row name or an infeasible mission (checked before any solve). A
+        method that fails gives a record with its status; the others still run.
+    """
+    names = available_methods() if methods is None else list(methods)
+    for name in names:
+        spec = lookup(COMPARE_METHODS, name, "comparison method")
+        if not spec.available():
+            raise TrajoptError(
+                f"comparison method {name!r} is not available in this installation; "
+                f"available: {', '.join(available_methods())}"
+            )
+    if "dp" not in names:
+        names = ["dp", *names]
+    scenario.steps(T)  # refuse an infeasible T before running anything
+    results: dict[str, Result] = {}
+    records: list[dict[str, Any]] = []
+    reference = solve(scenario, "dp", objective, T)
+    for name in names:
+        spec = COMPARE_METHODS[name]
+        if name == "dp":
+            res: Result | None = reference
+            err = ""
+        else:
+            try:
+                res, err = solve(scenario, spec.method, objective, T, **spec.options), ""
+            except TrajoptError as exc:  # a row that cannot run is reported, not fatal
+                res, err = None, str(exc)
+        if res is not None:
+            results[name] = res
+        records.append(_record(name, scenario, res, reference, err))
+    return Comparison(scenario, float(T), objective, records, results)
+
+
+# ---------------------------------------------------------------------------- many networks
+def _progress(i: int, n: int, started: float, stream: Any) -> None:
+    width = 30
+    done = int(width * i / n)
+    elapsed = time.perf_counter() - started
+    eta = elapsed / i * (n - i) if i else float("nan")
+    stream.write(
+        f"\r[{'#' * done}{'.' * (width - done)}] {i}/{n} networks  "
+        f"{elapsed:6.1f} s elapsed" + (f", ~{eta:5.1f} s left" if i else "")
+    )
+    if i == n:
+        stream.write("\n")
+    stream.flush()
+
+
+def compare_networks(
+    n_networks: int,
+    seed: int = 0,
+    T: float = 240.0,
+    objective: str = "pf",
+    methods: Sequence[str] | None = None,
+    *,
+    make: Callable[[int], Scenario] = make_scenario,
+    progress: bool = True,
+    stream: Any = None,
+) -> list[Comparison]:
+    """:func:`compare` on the networks of seeds ``seed .. seed + n_networks - 1``."""
+    if isinstance(n_networks, bool) or not isinstance(n_networks, int) or n_networks < 1:
+        raise TrajoptError(f"networks must be a whole number >= 1; got {n_networks!r}")
+    out = []
+    stream = sys.stderr if stream is None else stream
+    started = time.perf_counter()
+    if progress:
+        _progress(0, n_networks, started, stream)
+    for i in range(n_networks):
+        out.append(compare(make(seed + i), T, objective, methods))
+        if progress:
+            _progress(i + 1, n_networks, started, stream)
+    return out
+
+
+#: Record fields aggregated over networks, with the direction that is *worst*.
+_AGGREGATED: dict[str, str] = {
+    "gap_abs": "min",
+    "gap_rel": "min",
+    "gap_rel_continuous": "min",
+    "capacity": "min",
+    "outage": "max",
+    "speed_excess": "max",
+    "max_speed": "max",
+    "max_accel": "max",
+    "max_turn_rate_deg_s": "max",
+    "endpoint_error_m": "max",
+    "solve_time_s": "max",
+}
+
+
+def aggregate(comparisons: Iterable[Comparison]) -> dict[str, dict[str, Any]]:
+    """Mean, median and worst of gaps and kinematics per method over networks.
+
+    Returns ``{method: {"n": runs, "n_ok": ..., field: {"mean", "median", "worst"}}}``;
+    "worst" is the minimum of gaps and capacity and the maximum of the others.
+    """
+    by_method: dict[str, list[dict[str, Any]]] = {}
+    for comp in comparisons:
+        for rec in comp.records:
+            by_method.setdefault(rec["method"], []).append(rec)
+    out: dict[str, dict[str, Any]] = {}
+    for method, recs in by_method.items():
+        entry: dict[str, Any] = {"n": len(recs), "n_ok": sum(bool(r["ok"]) for r in recs)}
+        for key, worst in _AGGREGATED.items():
+            vals = np.array([r[key] for r in recs if r[key] is not None], dtype=float)
+            if vals.size == 0:
+                entry[key] = None
+                continue
+            entry[key] = {
+                "mean": float(vals.mean()),
+                "median": float(np.median(vals)),
+                "worst": float(vals.min() if worst == "min" else vals.max()),
+            }
+        out[method] = entry
+    return out
+
+
+# ---------------------------------------------------------------------------- output
+def to_csv(comparisons: Sequence[Comparison]) -> str:
+    """The records of every comparison as CSV (no waypoints), one row per method and network."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(CSV_COLUMNS), extrasaction="ignore")
+    writer.writeheader()
+    for i, comp in enumerate(comparisons):
+        for rec in comp.records:
+            writer.writerow({**{k: ("" if v is None else v) for k, v in rec.items()}, "network": i})
+    return buf.getvalue()
+
+
+def sir_map_db(scenario: Scenario, grid: Grid | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The SIR [dB] a UE at each grid node would get from the MBSs alone.
+
+    The map shows the network without the UAV: ``S_best / sum_{other MBSs} S`` of a test
+    UE at height ``h_ue`` at every node (Okumura-Hata suburban, as MBS -> UE). A single
+    MBS has no interferer: its map is +inf and is drawn at the colour scale's top.
+
+    Returns
+    -------
+    coords : (n,) [m]
+        Node coordinates on each axis.
+    sir_db : (n, n)
+        ``sir_db[ix, iy]``.
+    """
+    g = Grid.from_scenario(scenario) if grid is None else grid
+    diff = g.nodes[:, None, :] - scenario.mbs[None, :, :]
+    horiz = np.linalg.norm(diff, axis=2)
+    s = received_power_mw(
+        scenario.p_mbs_dbm, hata_suburban(horiz, scenario.h_mbs, scenario.h_ue, scenario)
+    )
+    best = s.max(axis=1)
+    with np.errstate(divide="ignore"):
+        sir = 10.0 * np.log10(best / (s.sum(axis=1) - best))
+    return g.coords, sir.reshape(g.n, g.n)
+
+
+def plot(comp: Comparison, out_dir: Path) -> list[Path]:
+    """Write ``trajectories.png`` (over the SIR map) and ``speed.png``; return their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = comp.scenario
+    coords, sir = sir_map_db(sc)
+    finite = sir[np.isfinite(sir)]
+    vmax = float(finite.max()) if finite.size else 1.0
+    paths = []
+    fig, ax = plt.subplots(figsize=(7, 6))
+    half = (coords[1] - coords[0]) / 2
+    im = ax.imshow(
+        np.where(np.isfinite(sir), sir, vmax).T,
+        origin="lower",
+        extent=(coords[0] - half, coords[-1] + half, coords[0] - half, coords[-1] + half),
+        cmap="viridis",
+    )
+    fig.colorbar(im, ax=ax, label="SIR of a UE at the node, MBSs only [dB]")
+    ax.scatter(sc.ue[:, 0], sc.ue[:, 1], s=6, c="white", alpha=0.6, label="UE")
+    ax.scatter(sc.mbs[:, 0], sc.mbs[:, 1], s=80, marker="^", c="red", label="MBS")
+    for name, res in comp.results.items():
+        traj = res.trajectory
+        if traj is None:
+            continue
+        pts = traj.sample(np.linspace(0.0, traj.T, 400))
+        ax.plot(pts[:, 0], pts[:, 1], lw=1.6, label=name)
+    ax.set(
+        xlabel="x [m]", ylabel="y [m]", title=f"Trajectories, {comp.objective}, T = {comp.T:g} s"
+    )
+    ax.legend(loc="lower right", fontsize=7)
+    paths.append(_save(fig, out_dir / "trajectories.png"))
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for name, res in comp.results.items():
+        traj = res.trajectory
+        if traj is None:
+            continue
+        t, v = speed_profile(traj)
+        ax.step(t, v, where="mid", lw=1.2, label=name)
+    ax.axhline(sc.v_max, color="k", ls="--", lw=1, label="V_max")
+    ax.set(xlabel="t [s]", ylabel="speed [m/s]", title="Speed as flown (sampled every 1 s)")
+    ax.legend(fontsize=7)
+    paths.append(_save(fig, out_dir / "speed.png"))
+    plt.close(fig)
+    return paths
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
+    tmp.replace(path)
+    return path
+
+
+def write_outputs(
+    comparisons: Sequence[Comparison], out_dir: str | Path, *, figures: bool = True
+) -> list[Path]:
+    """Write ``compare.json``, ``compare.csv`` and the figures of the first network, atomically.
+
+    With one network ``compare.json`` is that comparison's :meth:`Comparison.to_dict`; with
+    several it is ``{"networks": [...], "aggregate": ...}`` around the same layout.
+    """
+    out = Path(out_dir)
+    paths = [out / "compare.json", out / "compare.csv"]
+    if len(comparisons) == 1:
+        data: dict[str, Any] = comparisons[0].to_dict()
+    else:
+        first = comparisons[0]
+        data = {
+            "T": first.T,
+            "objective": first.objective,
+            "n_networks": len(comparisons),
+            "aggregate": aggregate(comparisons),
+            "networks": [c.to_dict() for c in comparisons],
+        }
+    write_json_atomic(paths[0], jsonable(data))
+    write_text_atomic(paths[1], to_csv(comparisons))
+    if figures:
+        paths += plot(comparisons[0], out)
+    return paths

@@ -1,0 +1,137 @@
+r"""Kinematics of a trajectory as flown, computed from the trajectory alone.
+
+The trajectory is sampled at ``t_j = j h``, ``j = 0 .. M`` with ``M = ceil(T / h)`` and
+``h = T / M`` (``h = 1`` s by default, as the continuous metric). With
+``r_j = r(t_j)``:
+
+.. math::
+    v_j = \frac{r_{j+1} - r_j}{h}, \qquad
+    a_j = \frac{|v_{j+1} - v_j|}{h}, \qquad
+    \omega_j = \frac{|\operatorname{wrap}(\phi_{j+1} - \phi_j)|}{h},
+
+``phi_j`` the heading of ``v_j``. The turn rate is taken only where both speeds exceed
+``min_speed`` (a heading is undefined while hovering). For straight segments between
+waypoints, a corner turned within one sample shows as an acceleration of
+``|dv| / h`` and a turn rate of ``angle / h``: the numbers are those of the trajectory
+as sampled, and they are stated with their ``h``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from trajopt.scenario import Scenario
+from trajopt.trajectory import Trajectory
+
+__all__ = ["Kinematics", "kinematics"]
+
+_IN_SQUARE_TOL_M = 1e-6
+_ON_TIME_TOL_M = 1e-3
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Kinematic summary of one trajectory.
+
+    Attributes
+    ----------
+    max_speed : float [m/s]
+    speed_excess : float [m/s]
+        ``max(0, max_speed - v_max)``.
+    max_accel : float [m/s^2]
+    max_turn_rate_deg_s : float [deg/s]
+    start_error_m, end_error_m : float [m]
+        Distance of ``r(0)`` from the start and of ``r(T)`` from the destination.
+    endpoint_error_m : float [m]
+        The larger of the two.
+    in_square : bool
+        Every sample lies in the flight square (to 1e-6 m).
+    on_time : bool
+        ``r(T)`` is at the destination (to 1e-3 m).
+    path_length_m : float [m]
+        Length of the sampled path.
+    sample_dt : float [s]
+        ``h``.
+    """
+
+    max_speed: float
+    speed_excess: float
+    max_accel: float
+    max_turn_rate_deg_s: float
+    start_error_m: float
+    end_error_m: float
+    endpoint_error_m: float
+    in_square: bool
+    on_time: bool
+    path_length_m: float
+    sample_dt: float
+
+    def to_dict(self) -> dict[str, float | bool]:
+        """Plain dict of the fields."""
+        return asdict(self)
+
+
+def speed_profile(traj: Trajectory, sample_dt: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Times ``(M,)`` [s] (interval midpoints) and speeds ``(M,)`` [m/s] of ``traj`` as sampled."""
+    t, r = _samples(traj, sample_dt)
+    h = t[1] - t[0]
+    return 0.5 * (t[:-1] + t[1:]), np.linalg.norm(np.diff(r, axis=0), axis=1) / h
+
+
+def _samples(traj: Trajectory, sample_dt: float) -> tuple[np.ndarray, np.ndarray]:
+    if not (math.isfinite(sample_dt) and sample_dt > 0):
+        raise ValueError(f"sample_dt must be a positive number of seconds; got {sample_dt!r}")
+    m = max(1, math.ceil(traj.T / sample_dt - 1e-9))
+    t = np.linspace(0.0, traj.T, m + 1)
+    return t, traj.sample(t)
+
+
+def kinematics(
+    scenario: Scenario,
+    traj: Trajectory,
+    *,
+    sample_dt: float = 1.0,
+    min_speed: float = 0.1,
+) -> Kinematics:
+    """Kinematic summary of ``traj`` against ``scenario``'s limits, square and endpoints.
+
+    Parameters
+    ----------
+    scenario
+        Gives ``v_max``, the flight square, start and destination.
+    traj
+        The trajectory as flown.
+    sample_dt : float [s]
+        Sampling period ``h``.
+    min_speed : float [m/s]
+        Below this speed the heading is undefined and no turn rate is counted.
+    """
+    t, r = _samples(traj, sample_dt)
+    h = t[1] - t[0]
+    v = np.diff(r, axis=0) / h  # (M, 2)
+    speed = np.linalg.norm(v, axis=1)
+    accel = np.linalg.norm(np.diff(v, axis=0), axis=1) / h if len(v) > 1 else np.zeros(0)
+    heading = np.arctan2(v[:, 1], v[:, 0])
+    dphi = np.angle(np.exp(1j * np.diff(heading)))  # wrapped to (-pi, pi]
+    moving = (speed[:-1] > min_speed) & (speed[1:] > min_speed)
+    turn = np.degrees(np.abs(dphi[moving])) / h
+    lo, hi = scenario.flight_square
+    start_err = float(np.hypot(*(r[0] - np.asarray(scenario.start))))
+    end_err = float(np.hypot(*(r[-1] - np.asarray(scenario.destination))))
+    max_speed = float(speed.max())
+    return Kinematics(
+        max_speed=max_speed,
+        speed_excess=max(0.0, max_speed - scenario.v_max),
+        max_accel=float(accel.max()) if accel.size else 0.0,
+        max_turn_rate_deg_s=float(turn.max()) if turn.size else 0.0,
+        start_error_m=start_err,
+        end_error_m=end_err,
+        endpoint_error_m=max(start_err, end_err),
+        in_square=bool(np.all((r >= lo - _IN_SQUARE_TOL_M) & (r <= hi + _IN_SQUARE_TOL_M))),
+        on_time=end_err <= _ON_TIME_TOL_M,
+        path_length_m=float(speed.sum() * h),
+        sample_dt=float(h),
+    )
