@@ -30,4 +30,12 @@ TOL: dict[str, float] = {
     # are built from integer node indices times the spacing: 1e-9 m is ~1e-12
     # relative on a 1 km square, tight enough to catch any off-grid point.
     "position_abs": 1e-9,
+    # Kinematic quantities that are zero in exact arithmetic (acceleration and turn
+    # rate of a straight line sampled at 1 s): finite differences of positions of
+    # ~1e3 m carry rounding of ~1e-13 m/s; 1e-9 is far above that and far below any
+    # physical value.
+    "kinematics_abs": 1e-9,
+    # Issue 4 asks the MIP to equal the DP to 1e-7 relative: HiGHS solves the LP/MIP in
+    # floating point with its own feasibility tolerances (~1e-7 on the 0/1 values).
+    "mip_dp_rel": 1e-7,
 }
