@@ -59,7 +59,9 @@ def test_gap_sign_convention(comparison: cmp.Comparison) -> None:
     rec = cmp._record("line", sc, res, ref)
     assert rec["gap_abs"] == pytest.approx(ev.objective - ref.objective, rel=TOL["objective_rel"])
     assert rec["gap_rel"] < 0
-    assert rec["gap_rel"] == pytest.approx(rec["gap_abs"] / abs(ref.objective), rel=TOL["closed_form_rel"])
+    assert rec["gap_rel"] == pytest.approx(
+        rec["gap_abs"] / abs(ref.objective), rel=TOL["closed_form_rel"]
+    )
 
 
 @pytest.mark.skipif("mip" not in cmp.available_methods(), reason="MIP not registered yet")

@@ -24,7 +24,9 @@ def test_straight_line_at_constant_speed() -> None:
     assert kin.max_turn_rate_deg_s == pytest.approx(0.0, abs=TOL["kinematics_abs"])
     assert kin.endpoint_error_m == pytest.approx(0.0, abs=TOL["position_abs"])
     assert kin.in_square and kin.on_time
-    assert kin.path_length_m == pytest.approx(math.hypot(1000.0, 1000.0), rel=TOL["closed_form_rel"])
+    assert kin.path_length_m == pytest.approx(
+        math.hypot(1000.0, 1000.0), rel=TOL["closed_form_rel"]
+    )
 
 
 def test_square_corner() -> None:
