@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import traceback
 from typing import Any
 
+from trajopt.bezier import get_smoother
 from trajopt.errors import TrajoptError
 from trajopt.evaluate import evaluate
 from trajopt.methods import get_method
@@ -22,6 +24,7 @@ def solve(
     method: str = "dp",
     objective: str = "pf",
     T: float = 240.0,
+    smooth: str | None = None,
     **options: Any,
 ) -> Result:
     """Solve problem (3) for ``scenario`` with ``method`` and evaluate the answer exactly.
@@ -36,6 +39,12 @@ def solve(
         A key of :data:`trajopt.objectives.OBJECTIVES` (``"pf"``, ``"sum"``, ``"p5"``).
     T : float [s]
         Mission duration: at least ``scenario.t_min`` and a multiple of ``scenario.delta``.
+    smooth
+        None (default), or a key of :data:`trajopt.bezier.SMOOTHERS` (``"bezier"``):
+        the method's waypoints become the control points of a smooth curve, and the
+        result's ``waypoints`` are the curve at ``t_i`` and its ``trajectory`` the
+        curve itself (both evaluated exactly; ``stats["control_points"]`` keeps the
+        method's waypoints).
     **options
         Options of the method (see ``METHODS[method].options``).
 
@@ -54,6 +63,7 @@ def solve(
     m = get_method(method)
     problem = Problem(scenario, T, objective)
     m.check_options(options)
+    smoother = None if smooth is None else get_smoother(smooth)
     t0 = time.perf_counter()
     try:
         sol = m.run(problem, **options)
@@ -66,6 +76,14 @@ def solve(
             solve_time=time.perf_counter() - t0,
             message=f"{type(exc).__name__}: {exc}",
             stats={"traceback": traceback.format_exc()},
+        )
+    if smoother is not None and sol.waypoints is not None:
+        traj = smoother(sol.waypoints, problem.T)
+        sol = dataclasses.replace(
+            sol,
+            waypoints=traj.waypoints,
+            trajectory=traj,
+            stats={**sol.stats, "smooth": smooth, "control_points": sol.waypoints},
         )
     ev = None
     if sol.waypoints is not None:
