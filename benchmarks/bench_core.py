@@ -37,7 +37,10 @@ median, min and max over the repeats):
   case and extrapolates that time linearly to N steps (every step visits every node
   and action, so each costs the same); the output then says so.
 
-Honesty checks (asserted, relative 1e-9): the baseline rewards equal the vectorised
+Honesty checks (asserted, relative 1e-9): first, the baseline itself against the
+shared reference vectors (``../shared/reference/values.json`` and ``network.json``,
+if present: ``pf`` at three UAV positions and the T = 240 s DP optimum, for the
+``hata`` and ``fspl`` UAV links); then, per case, the baseline rewards equal the vectorised
 ones at every node; the baseline optimum equals the DP optimum (with
 ``--baseline-steps K``: the baseline value function ``J_{N-K}`` equals the DP's
 ``values[N - K]`` at every node, with the same set of unreachable nodes); the
@@ -335,6 +338,42 @@ def baseline_pipeline(
         stages["channel+grid+rates"] = t1 - t0
         stages["bellman"] = t2 - t1
     return rewards, values, path
+
+
+def check_baseline_reference(values_path: Path) -> dict[str, float] | None:
+    """Validate the baseline itself against the shared reference vectors (MODEL.md).
+
+    For the network of ``network.json`` and the UAV links ``hata`` and ``fspl``: the
+    baseline ``pf`` at the reference UAV positions and its DP optimum (T = 240 s, the
+    paper's grid) must match ``values.json`` to ``RTOL``. Returns the largest relative
+    errors, or None when the reference files are absent.
+    """
+    network_path = values_path.with_name("network.json")
+    if not (values_path.is_file() and network_path.is_file()):
+        return None
+    ref = json.loads(values_path.read_text())["network_results"]
+    net = json.loads(network_path.read_text())
+    worst = {"pf_at_positions_max_rel_err": 0.0, "dp_optimum_max_rel_err": 0.0}
+    for key, link in (("omni-hata", "hata"), ("fspl", "fspl")):
+        sc = Scenario(mbs=net["mbs"], ue=net["ue"], uav_link=link)
+        s_mbs = naive_mbs_powers(sc)
+        at = ref[key]["rates_at_positions"]
+        pf = naive_rewards(sc, s_mbs, at["positions"])
+        for got, want in zip(pf, at["pf"], strict=True):
+            worst["pf_at_positions_max_rel_err"] = max(
+                worst["pf_at_positions_max_rel_err"], _rel_err(got, want)
+            )
+        grid = NaiveGrid.of(sc)
+        values, _ = naive_bellman(
+            grid, naive_rewards(sc, s_mbs, grid.positions()), sc.steps(T_MISSION)
+        )
+        worst["dp_optimum_max_rel_err"] = max(
+            worst["dp_optimum_max_rel_err"],
+            _rel_err(values[grid.start], ref[key]["dp_T240_pf"]["objective"]),
+        )
+    for name, err in worst.items():
+        assert err <= RTOL, f"baseline disagrees with the reference vectors: {name} = {err:.3g}"
+    return worst
 
 
 # --------------------------------------------------------------------------- timing
@@ -692,6 +731,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--quick", action="store_true", help="fewer repeats (5 / 2 / 1)")
     p.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
+    p.add_argument(
+        "--reference",
+        type=Path,
+        default=Path(__file__).resolve().parents[2] / "shared" / "reference" / "values.json",
+        help="values.json of the shared reference vectors, to validate the baseline "
+        "(default ../shared/reference/values.json next to the repository; skipped if absent)",
+    )
     p.add_argument("--json", type=Path, default=None, help="write the numbers to this file")
     p.add_argument("--_memory-child", dest="memory_child", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -712,6 +758,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{platform.python_version()}, {os.cpu_count()} CPUs, load average "
         f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}"
     )
+    reference = check_baseline_reference(args.reference)
+    if reference is None:
+        print(f"baseline vs reference vectors: skipped ({args.reference} not found)")
+    else:
+        print(
+            "baseline vs reference vectors (hata, fspl; pf at 3 positions, DP optimum): "
+            + ", ".join(f"{k} = {v:.3g}" for k, v in reference.items())
+        )
     results: dict[str, dict[str, Any]] = {}
     for name in args.cases:
         large = name == "fine"
@@ -733,6 +787,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "cpu_count": os.cpu_count(),
             "loadavg_end": os.getloadavg(),
             "argv": list(sys.argv[1:] if argv is None else argv),
+            "baseline_reference_check": reference,
             "cases": results,
         }
         args.json.parent.mkdir(parents=True, exist_ok=True)
