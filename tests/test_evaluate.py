@@ -190,11 +190,6 @@ def test_unknown_objective() -> None:
         evaluate(reference_scenario(), straight_line(3), "maxmin")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: evaluate() raises a plain ValueError for bad waypoints/sample_dt, "
-    "not a TrajoptError subclass as the project's input-error rule requires",
-)
 @pytest.mark.parametrize(
     ("waypoints", "kwargs"),
     [

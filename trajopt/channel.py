@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.antenna import ANTENNAS, link_gain_dbi
 from trajopt.backhaul import AF_FORMS, SHARE_RULES, RelayState, relay_state
-from trajopt.errors import lookup
+from trajopt.errors import TrajoptError, lookup
 from trajopt.scenario import (
     AF_NAMES,
     ANTENNA_NAMES,
@@ -433,7 +433,7 @@ def _as_positions(positions: ArrayLike) -> NDArray[np.float64]:
     if pos.ndim == 1:
         pos = pos[None, :]
     if pos.ndim != 2 or pos.shape[1] != 2:
-        raise ValueError(f"UAV positions must have shape (P, 2); got {pos.shape}")
+        raise TrajoptError(f"UAV positions must have shape (P, 2) [m]; got {pos.shape}")
     return pos
 
 

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.channel import Channel, channel_for
 from trajopt.objectives import LONGTERM_OBJECTIVES, get_objective
 from trajopt.scenario import Scenario
-from trajopt.trajectory import PiecewiseLinear, Trajectory
+from trajopt.trajectory import PiecewiseLinear, Trajectory, check_sample_dt, check_waypoints
 
 __all__ = ["Evaluation", "evaluate"]
 
@@ -116,12 +116,9 @@ def evaluate(
     if isinstance(waypoints, Trajectory):
         traj: Trajectory = waypoints
     else:
-        pts = np.asarray(waypoints, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
-            raise ValueError(f"waypoints must have shape (N+1, 2) with N >= 1; got {pts.shape}")
+        pts, _ = check_waypoints(waypoints, 1.0)
         traj = PiecewiseLinear(pts, (pts.shape[0] - 1) * scenario.delta if T is None else T)
-    if not (math.isfinite(sample_dt) and sample_dt > 0):
-        raise ValueError(f"sample_dt must be a positive number of seconds; got {sample_dt!r}")
+    check_sample_dt(sample_dt)
     ch = channel_for(scenario) if channel is None else channel
     wp = traj.waypoints
     n = wp.shape[0] - 1

@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from trajopt.scenario import Scenario
-from trajopt.trajectory import Trajectory
+from trajopt.trajectory import Trajectory, check_sample_dt
 
 __all__ = ["Kinematics", "kinematics"]
 
@@ -82,8 +82,7 @@ def speed_profile(traj: Trajectory, sample_dt: float = 1.0) -> tuple[np.ndarray,
 
 
 def _samples(traj: Trajectory, sample_dt: float) -> tuple[np.ndarray, np.ndarray]:
-    if not (math.isfinite(sample_dt) and sample_dt > 0):
-        raise ValueError(f"sample_dt must be a positive number of seconds; got {sample_dt!r}")
+    check_sample_dt(sample_dt)
     m = max(1, math.ceil(traj.T / sample_dt - 1e-9))
     t = np.linspace(0.0, traj.T, m + 1)
     return t, traj.sample(t)

@@ -6,13 +6,56 @@ Arrays are time-major: ``waypoints: (N+1, 2) [m]`` at ``t_i = i T / N``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["PiecewiseLinear", "Trajectory"]
+from trajopt.errors import TrajoptError
+
+__all__ = ["PiecewiseLinear", "Trajectory", "check_sample_dt", "check_waypoints"]
+
+
+def check_sample_dt(sample_dt: float) -> float:
+    """Validate a sampling period [s]; :class:`TrajoptError` unless positive and finite."""
+    if (
+        isinstance(sample_dt, bool)
+        or not isinstance(sample_dt, int | float | np.number)
+        or not (math.isfinite(sample_dt) and sample_dt > 0)
+    ):
+        raise TrajoptError(
+            f"sample_dt must be a positive finite number of seconds; got {sample_dt!r}"
+        )
+    return float(sample_dt)
+
+
+def check_waypoints(points: ArrayLike, T: float) -> tuple[NDArray[np.float64], float]:
+    """Validate waypoints ``(N+1, 2)`` [m] and a duration ``T`` [s]; return read-only copies.
+
+    Raises
+    ------
+    TrajoptError
+        If the shape is not ``(N+1, 2)`` with ``N >= 1``, a coordinate is not finite, or
+        ``T`` is not a positive finite number.
+    """
+    try:
+        pts = np.array(points, dtype=float)
+    except (TypeError, ValueError):
+        raise TrajoptError("waypoints must be an (N+1, 2) array of numbers [m]") from None
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+        raise TrajoptError(f"waypoints must have shape (N+1, 2) with N >= 1; got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise TrajoptError("waypoints must be finite numbers [m]")
+    if (
+        isinstance(T, bool)
+        or not isinstance(T, int | float | np.number)
+        or not (math.isfinite(T) and T > 0)
+    ):
+        raise TrajoptError(f"T must be a positive finite number of seconds; got {T!r}")
+    pts.setflags(write=False)
+    return pts, float(T)
 
 
 @runtime_checkable
@@ -54,16 +97,9 @@ class PiecewiseLinear:
     T: float
 
     def __post_init__(self) -> None:
-        pts = np.array(self.points, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
-            raise ValueError(f"waypoints must have shape (N+1, 2) with N >= 1; got {pts.shape}")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError("waypoints must be finite")
-        if not (np.isfinite(self.T) and self.T > 0):
-            raise ValueError(f"T must be a positive finite number of seconds; got {self.T!r}")
-        pts.setflags(write=False)
+        pts, T = check_waypoints(self.points, self.T)
         object.__setattr__(self, "points", pts)
-        object.__setattr__(self, "T", float(self.T))
+        object.__setattr__(self, "T", T)
 
     @property
     def waypoints(self) -> NDArray[np.float64]:
