@@ -237,3 +237,22 @@ def test_errors_are_trajopt_errors() -> None:
     assert issubclass(ScenarioError, TrajoptError)
     assert issubclass(MissionError, TrajoptError)
     assert issubclass(TrajoptError, ValueError)
+
+
+def test_json_nan_literal_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "nan.json"
+    path.write_text('{"mbs": [[1, 2]], "ue": [[3, NaN]]}')
+    with pytest.raises(ScenarioError, match=r"ue\[0\].*finite"):
+        Scenario.from_json(path)
+
+
+def test_json_non_numeric_coordinate_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "str.json"
+    path.write_text('{"mbs": [["x", 2]], "ue": [[3, 4]]}')
+    with pytest.raises(ScenarioError, match="mbs"):
+        Scenario.from_json(path)
+
+
+def test_directory_is_not_a_scenario_file(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match=str(tmp_path.name)):
+        Scenario.from_json(tmp_path)
