@@ -85,3 +85,23 @@ def tiny_grid_scenario(
     mbs = rng.uniform(lo, hi, size=(n_mbs, 2))
     ue = rng.uniform(lo, hi, size=(n_ue, 2))
     return Scenario(mbs=mbs, ue=ue, **params)
+
+
+#: Scenario overrides of every case of ``values.json["network_results"]`` (how the
+#: independent implementation named its options; MODEL.md for their meaning).
+REFERENCE_CASES: dict[str, dict[str, Any]] = {
+    "omni-hata": {},
+    "fspl": {"uav_link": "fspl"},
+    "mixture": {"uav_link": "mixture"},
+    "dipole": {"antenna": "dipole"},
+    "backhaul": {"backhaul": True},
+    "backhaul-af-exact": {"backhaul": True, "af": "exact"},
+    "backhaul-limited-share": {"backhaul": True, "relay_share": "backhaul_limited"},
+    "backhaul-rma": {"backhaul": True, "backhaul_model": "rma"},
+    "backhaul-mixture-dipole": {"backhaul": True, "uav_link": "mixture", "antenna": "dipole"},
+}
+
+
+def reference_case_scenario(case: str) -> Scenario:
+    """The reference network with the options of ``network_results[case]``."""
+    return reference_scenario(**REFERENCE_CASES[case])

@@ -38,4 +38,15 @@ TOL: dict[str, float] = {
     # Issue 4 asks the MIP to equal the DP to 1e-7 relative: HiGHS solves the LP/MIP in
     # floating point with its own feasibility tolerances (~1e-7 on the 0/1 values).
     "mip_dp_rel": 1e-7,
+    # Bezier curves: the log-space Bernstein weights carry a relative rounding of
+    # ~eps * |log C(N, i)| <= ~1e-13 at N = 300; on control points of ~1e3 m that is
+    # ~1e-10 m against the explicit sum or de Casteljau, so 1e-8 m is ~100x above
+    # rounding and far below any modelling difference (metres).
+    "bezier_abs_m": 1e-8,
+    # A speed that is a convex combination of steps each at most V_max: only a few
+    # ulps of rounding may push it above V_max.
+    "speed_rel": 1e-12,
+    # An inequality between SIRs that holds in exact arithmetic (AF bounds, the relay
+    # rule): a few ulps of slack for the different orders of operations.
+    "sir_rel": 1e-12,
 }
