@@ -133,12 +133,6 @@ def test_bad_seed(seed: object) -> None:
         make_scenario(seed)  # type: ignore[arg-type]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: make_scenario passes unknown keys to Scenario(**params), which raises a "
-    "bare TypeError instead of a ScenarioError naming the key (trajopt/network.py, "
-    "make_scenario, the final `return Scenario(mbs=mbs, ue=ue, **params)`)",
-)
 @pytest.mark.parametrize(
     ("layout", "kwargs", "match"),
     [("fixed", {"p_uav_dmb": 30.0}, "p_uav_dmb"), ("ppp", {"n_ue": 5}, "n_ue")],

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.errors import ScenarioError, lookup
-from trajopt.scenario import Scenario
+from trajopt.scenario import SCENARIO_FIELDS, Scenario
 
 __all__ = ["LAYOUTS", "fixed_layout", "make_scenario", "ppp_layout"]
 
@@ -103,6 +103,12 @@ def make_scenario(seed: int = 0, layout: str = "fixed", **params: Any) -> Scenar
         p.name for p in inspect.signature(make).parameters.values() if p.kind is p.KEYWORD_ONLY
     ]
     layout_params = {k: params.pop(k) for k in layout_keys if k in params}
+    unknown = sorted(set(params) - (SCENARIO_FIELDS - {"mbs", "ue"}))
+    if unknown:
+        raise ScenarioError(
+            f"unknown parameter(s) {', '.join(unknown)} for layout {layout!r}; valid: "
+            f"{', '.join(layout_keys)} and the scenario fields {', '.join(sorted(SCENARIO_FIELDS))}"
+        )
     square = params.get("ue_square", Scenario.__dataclass_fields__["ue_square"].default)
     rng = np.random.default_rng(seed)
     mbs, ue = make(rng, tuple(square), **layout_params)

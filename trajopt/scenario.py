@@ -29,6 +29,7 @@ __all__ = [
     "ANTENNA_NAMES",
     "BACKHAUL_MODEL_NAMES",
     "RELAY_SHARE_NAMES",
+    "SCENARIO_FIELDS",
     "UAV_LINK_NAMES",
     "Scenario",
 ]
@@ -350,11 +351,11 @@ class Scenario:
         missing = [k for k in ("mbs", "ue") if k not in data]
         if missing:
             raise ScenarioError(f"scenario is missing the required key(s): {', '.join(missing)}")
-        unknown = sorted(set(data) - _FIELD_NAMES)
+        unknown = sorted(set(data) - SCENARIO_FIELDS)
         if unknown:
             raise ScenarioError(
                 f"unknown scenario key(s) {', '.join(unknown)}; valid: "
-                f"{', '.join(sorted(_FIELD_NAMES))}"
+                f"{', '.join(sorted(SCENARIO_FIELDS))}"
             )
         return cls(**dict(data))
 
@@ -414,4 +415,5 @@ _CHOICES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("relay_share", RELAY_SHARE_NAMES),
 )
 
-_FIELD_NAMES = frozenset(f.name for f in dataclasses.fields(Scenario) if f.init)
+#: Names of every field a scenario file or :meth:`Scenario.from_dict` may set.
+SCENARIO_FIELDS: frozenset[str] = frozenset(f.name for f in dataclasses.fields(Scenario) if f.init)
