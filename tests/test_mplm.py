@@ -236,3 +236,9 @@ def test_new_options_round_trip_json(tmp_path: object) -> None:
     assert back == sc and hash(back) == hash(sc)
     assert back.shadowing_seed == 7 and back.backhaul is True
     assert sc != reference_scenario()
+
+
+def test_backhaul_requires_uav_above_mbs() -> None:
+    with pytest.raises(ScenarioError, match="h_uav must exceed h_mbs"):
+        reference_scenario(backhaul=True, h_mbs=200.0, h_uav=150.0)
+    reference_scenario(backhaul=False, h_mbs=200.0, h_uav=150.0)

@@ -228,6 +228,11 @@ class Scenario:
                     f"h_uav must be in ({h_lo:g}, {h_hi:g}] m with backhaul_model = "
                     f"{self.backhaul_model!r} (the LoS range of TR 36.777); got {self.h_uav:g} m"
                 )
+            if not self.h_uav > self.h_mbs:
+                raise ScenarioError(
+                    f"h_uav must exceed h_mbs ({self.h_mbs:g} m) with backhaul (the UAV is the "
+                    f"aerial UE of TR 36.777); got {self.h_uav:g} m"
+                )
         seed = self.shadowing_seed
         if seed is not None:
             if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
