@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tolerances import TOL
 
 import trajopt
 from trajopt.cli import main
@@ -52,7 +53,7 @@ def test_scenario_then_solve_writes_the_documented_json(
     data = json.loads(res.read_text())
     assert RESULT_KEYS <= set(data)
     direct = trajopt.solve(sc, objective="sum", T=160.0)
-    assert data["objective"] == pytest.approx(direct.objective, rel=1e-12)
+    assert data["objective"] == pytest.approx(direct.objective, rel=TOL["objective_rel"])
     np.testing.assert_allclose(data["waypoints"], direct.waypoints)
     assert len(data["waypoints"]) == 160 / 8 + 1
     assert data["dt"] == 8.0
@@ -72,7 +73,27 @@ def test_uav_link_flag_changes_the_model(
     res = tmp_path / "r.json"
     assert run(capsys, "solve", "--seed", "1", "--uav-link", "fspl", "--out", str(res))[0] == 0
     fspl = trajopt.solve(trajopt.make_scenario(1).replace(uav_link="fspl"))
-    assert json.loads(res.read_text())["objective"] == pytest.approx(fspl.objective, rel=1e-12)
+    assert json.loads(res.read_text())["objective"] == pytest.approx(
+        fspl.objective, rel=TOL["objective_rel"]
+    )
+
+
+def test_physics_flags_reach_the_scenario(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    res = tmp_path / "r.json"
+    argv = ["solve", "--seed", "2", "--T", "160", "--uav-link", "mixture", "--backhaul",
+            "--backhaul-model", "rma", "--af", "exact", "--relay-share", "backhaul-limited",
+            "--antenna", "dipole", "--smooth", "bezier", "--out", str(res)]  # fmt: skip
+    assert run(capsys, *argv)[0] == 0
+    sc = trajopt.make_scenario(2).replace(
+        uav_link="mixture", backhaul=True, backhaul_model="rma", af="exact",
+        relay_share="backhaul_limited", antenna="dipole",
+    )  # fmt: skip
+    direct = trajopt.solve(sc, T=160.0, smooth="bezier")
+    data = json.loads(res.read_text())
+    assert data["objective"] == pytest.approx(direct.objective, rel=TOL["objective_rel"])
+    np.testing.assert_allclose(data["waypoints"], direct.waypoints)
 
 
 def test_ppp_layout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -99,6 +120,9 @@ BAD_INPUTS = {
     "unknown option": (["solve", "--set", "bogus=1"], "bogus"),
     "file and seed": (["solve", "x.json", "--seed", "1"], "not both"),
     "bad count": (["scenario", "--n-ue", "0", "--out", "x.json"], "--n-ue"),
+    "unknown antenna": (["solve", "--antenna", "yagi"], "--antenna"),
+    "shadowing without backhaul": (["solve", "--shadowing-seed", "1"], "backhaul"),
+    "unknown smoother": (["solve", "--smooth", "spline"], "--smooth"),
 }
 
 BAD_FILES = {

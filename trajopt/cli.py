@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from typing import Any, NoReturn
 
 from trajopt.api import solve
-from trajopt.channel import UAV_LINKS
+from trajopt.bezier import SMOOTHERS
 from trajopt.compare import (
     aggregate,
     available_methods,
@@ -28,7 +28,14 @@ from trajopt.io import write_json_atomic
 from trajopt.methods import METHODS
 from trajopt.network import LAYOUTS, make_scenario
 from trajopt.objectives import OBJECTIVES
-from trajopt.scenario import Scenario
+from trajopt.scenario import (
+    AF_NAMES,
+    ANTENNA_NAMES,
+    BACKHAUL_MODEL_NAMES,
+    RELAY_SHARE_NAMES,
+    UAV_LINK_NAMES,
+    Scenario,
+)
 
 __all__ = ["build_parser", "main"]
 
@@ -130,11 +137,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_so.add_argument(
         "--T", type=_number("--T", positive=True), default=240.0, help="mission duration [s] (240)"
     )
+    _add_scenario_flags(p_so)
     p_so.add_argument(
-        "--uav-link",
-        choices=sorted(UAV_LINKS),
+        "--smooth",
+        choices=sorted(SMOOTHERS),
         default=None,
-        help="UAV -> UE path-loss model (scenario's, default hata)",
+        help="smooth the method's waypoints (reported: the curve at t_i)",
     )
     p_so.add_argument(
         "--set",
@@ -161,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_cmp.add_argument(
         "--T", type=_number("--T", positive=True), default=240.0, help="mission duration [s] (240)"
     )
-    p_cmp.add_argument("--uav-link", choices=sorted(UAV_LINKS), default=None)
+    _add_scenario_flags(p_cmp)
     p_cmp.add_argument(
         "--methods",
         default=None,
@@ -174,13 +182,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Scenario overrides on the command line: (flag, field, choices; None for a switch, a type
+#: otherwise, help). Choice values are written with hyphens on the command line
+#: (``backhaul-limited``) and with underscores in the scenario (``backhaul_limited``).
+_SCENARIO_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
+    ("--uav-link", "uav_link", UAV_LINK_NAMES, "UAV -> UE path-loss model (hata)"),
+    ("--antenna", "antenna", ANTENNA_NAMES, "antennas of the UAV and the MBSs (omni)"),
+    ("--backhaul", "backhaul", None, "the UAV is a two-hop AF relay of its MBS"),
+    ("--backhaul-model", "backhaul_model", BACKHAUL_MODEL_NAMES, "MBS -> UAV model (uma)"),
+    ("--af", "af", AF_NAMES, "end-to-end SIR of the AF relay (paper)"),
+    ("--relay-share", "relay_share", RELAY_SHARE_NAMES, "share of relayed UEs (default)"),
+    ("--shadowing-seed", "shadowing_seed", _seed, "seeded log-normal shadowing on MBS -> UAV"),
+)
+
+
+def _add_scenario_flags(parser: argparse.ArgumentParser) -> None:
+    for flag, dest, kind, text in _SCENARIO_FLAGS:
+        if kind is None:
+            parser.add_argument(flag, dest=dest, action="store_true", default=None, help=text)
+        elif isinstance(kind, tuple):
+            parser.add_argument(
+                flag, dest=dest, choices=[c.replace("_", "-") for c in kind], default=None,
+                help=text,
+            )  # fmt: skip
+        else:
+            parser.add_argument(flag, dest=dest, type=kind, default=None, help=text)
+
+
+def _scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    out = {}
+    for _, dest, kind, _ in _SCENARIO_FLAGS:
+        value = getattr(args, dest)
+        if value is not None:
+            out[dest] = value.replace("-", "_") if isinstance(kind, tuple) else value
+    return out
+
+
 def _load_scenario(args: argparse.Namespace) -> Scenario:
     if args.scenario is not None and args.seed is not None:
         raise CLIError("give a scenario file or --seed, not both")
     sc = Scenario.from_json(args.scenario) if args.scenario else make_scenario(args.seed or 0)
-    if args.uav_link is not None:
-        sc = sc.replace(uav_link=args.uav_link)
-    return sc
+    overrides = _scenario_overrides(args)
+    return sc.replace(**overrides) if overrides else sc
 
 
 def _cmd_scenario(args: argparse.Namespace) -> int:
@@ -203,7 +246,9 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 def _cmd_solve(args: argparse.Namespace) -> int:
     sc = _load_scenario(args)
     options = dict(args.set or [])
-    res = solve(sc, method=args.method, objective=args.objective, T=args.T, **options)
+    res = solve(
+        sc, method=args.method, objective=args.objective, T=args.T, smooth=args.smooth, **options
+    )
     print(res.summary())
     if args.out:
         write_json_atomic(args.out, res.to_dict())
@@ -216,11 +261,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if args.networks > 1:
         if args.scenario is not None:
             raise CLIError("--networks draws seeded networks: give --seed, not a scenario file")
-        link = args.uav_link
+        overrides = _scenario_overrides(args)
 
         def make(seed: int) -> Scenario:
-            sc = make_scenario(seed)
-            return sc if link is None else sc.replace(uav_link=link)
+            return make_scenario(seed, **overrides)
 
         comps = compare_networks(
             args.networks, args.seed or 0, args.T, args.objective, methods, make=make
@@ -275,6 +319,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CLIError, TrajoptError) as exc:
         print(f"trajopt: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # output piped into a closed reader (``| head``): not an error
+        return 0
     except OSError as exc:
         print(
             f"trajopt: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
