@@ -179,6 +179,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_cmp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p_cmp.add_argument("--out", default="trajopt-out", help="output folder (trajopt-out)")
+
+    p_rep = sub.add_parser(
+        "reproduce", help="the paper's studies over many seeded networks, on Dask (resumable)"
+    )
+    p_rep.add_argument(
+        "--studies", default=None, help="comma-separated study names (default: every study)"
+    )
+    p_rep.add_argument(
+        "--networks", type=_count("--networks"), default=None, help="networks per point (30)"
+    )
+    p_rep.add_argument(
+        "--quick", action="store_true", help="2 networks, T in {80, 240} s, extras on 1 network"
+    )
+    p_rep.add_argument(
+        "--cluster", default=None, metavar="tcp://HOST:PORT", help="a running Dask scheduler"
+    )
+    p_rep.add_argument(
+        "--workers", type=_count("--workers"), default=None, help="LocalCluster workers (cores)"
+    )
+    p_rep.add_argument(
+        "--out", default="trajopt-reproduce", help="output folder (trajopt-reproduce)"
+    )
     return parser
 
 
@@ -308,7 +330,52 @@ def _aggregate_table(agg: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-_COMMANDS = {"scenario": _cmd_scenario, "solve": _cmd_solve, "compare": _cmd_compare}
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from trajopt.studies import STUDIES, SweepConfig, reproduce
+
+    if args.cluster is not None and args.workers is not None:
+        raise CLIError("--workers sizes the local cluster: give --cluster or --workers, not both")
+    studies = (
+        tuple(STUDIES)
+        if args.studies is None
+        else tuple(s.strip() for s in args.studies.split(",") if s.strip())
+    )
+    changes: dict[str, Any] = {"studies": studies}
+    if args.networks is not None:
+        changes["networks"] = args.networks
+    config = SweepConfig.quick_config(**changes) if args.quick else SweepConfig(**changes)
+    try:
+        res, paths = reproduce(config, args.out, scheduler=args.cluster, workers=args.workers)
+    except KeyboardInterrupt:
+        print(
+            f"trajopt: interrupted; finished runs are cached in {args.out}/cache: run the same "
+            "command again to resume",
+            file=sys.stderr,
+        )
+        return 130
+    failed: dict[str, int] = {}
+    for r in res.rows:
+        if not r["ok"]:
+            failed[r["status"]] = failed.get(r["status"], 0) + 1
+    print(
+        f"{res.n_tasks} runs ({res.n_unique} distinct): {res.n_cached} cached, "
+        f"{res.n_submitted} computed on {res.n_workers} worker(s) in {res.elapsed_s:.1f} s"
+        + (
+            "; without a trajectory: " + ", ".join(f"{n} {st}" for st, n in sorted(failed.items()))
+            if failed
+            else ""
+        )
+    )
+    print(f"wrote {len(paths)} files in {args.out}: report.md, runs.csv, runs.json and figures")
+    return 0
+
+
+_COMMANDS = {
+    "scenario": _cmd_scenario,
+    "solve": _cmd_solve,
+    "compare": _cmd_compare,
+    "reproduce": _cmd_reproduce,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,38 @@
+"""The paper's studies over many seeded random networks, run on Dask.
+
+:mod:`~trajopt.studies.definitions` is the registry of studies (the paper's figures of
+sections 3 to 7), :mod:`~trajopt.studies.engine` turns them into tasks, caches their
+results and runs them on a ``distributed`` cluster, :mod:`~trajopt.studies.report`
+draws the figures and writes ``report.md``. :func:`reproduce` does all three; it is
+``trajopt reproduce`` on the command line.
+"""
+
+from trajopt.studies.definitions import STUDIES, Study, Variant, get_study
+from trajopt.studies.engine import (
+    COLUMNS,
+    SweepConfig,
+    SweepResult,
+    build_tasks,
+    code_version,
+    run_studies,
+    run_task,
+    task_key,
+)
+from trajopt.studies.report import reproduce, write_report
+
+__all__ = [
+    "COLUMNS",
+    "STUDIES",
+    "Study",
+    "SweepConfig",
+    "SweepResult",
+    "Variant",
+    "build_tasks",
+    "code_version",
+    "get_study",
+    "reproduce",
+    "run_studies",
+    "run_task",
+    "task_key",
+    "write_report",
+]

@@ -1,0 +1,298 @@
+"""The registry of the paper's studies (its figures of sections 3 to 7).
+
+A :class:`Study` compares a few :class:`Variant` s (schedulers, UAV -> UE path-loss
+models, backhaul settings, antennas, or the DP against its Bezier smoothing) over
+seeded random networks and a grid of mission durations ``T``. Each variant fixes the
+per-step objective, the comparison row that solves it (a key of
+:data:`trajopt.compare.COMPARE_METHODS`) and the :class:`~trajopt.scenario.Scenario`
+fields it overrides. Adding a study is adding one entry to :data:`STUDIES`.
+
+Settings follow the paper's text: sections 3 and 4 use the DP on the Okumura-Hata
+UAV -> UE link; "for the following sections, we will consider trajectories smoothed
+by Bezier curves" (end of section 4), so sections 5 to 7 use ``dp+bezier``; the
+backhaul study uses "OHPLM for MBS-to-UE link and MPLM for UAV-to-UE link" (end of
+section 5); the antenna study is "under backhaul, considering OHPLM" (figure
+``pf_cap_ant2``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+from trajopt.errors import TrajoptError, lookup
+
+__all__ = [
+    "EXTRA_METHODS",
+    "FULL_T_GRID",
+    "QUICK_T_GRID",
+    "SATURATION_T_EXTRA",
+    "STUDIES",
+    "T_MAIN",
+    "Study",
+    "Variant",
+    "check_t_grid",
+    "get_study",
+]
+
+#: Mission duration [s] of the paper's trajectory panels and of the NLP/MIP runs.
+T_MAIN: float = 240.0
+
+#: Default grid of mission durations [s]: from just above T_min = 1414.2 / 17.7 = 79.9 s
+#: (80 s, the first multiple of delta = 8 s above it) to 800 s, past which the mean pf
+#: capacity gains less than 5% of its gain from 80 s to 1600 s (measured on seeds 0..4,
+#: 4 MBSs; the ``saturation`` study measures it again on every run and the report
+#: states it from those numbers). Every value is a multiple of delta = 8 s.
+FULL_T_GRID: tuple[float, ...] = (
+    80.0,
+    120.0,
+    160.0,
+    200.0,
+    240.0,
+    320.0,
+    400.0,
+    480.0,
+    640.0,
+    800.0,
+)
+#: The ``--quick`` grid: T_min's neighbour and the paper's T = 240 s.
+QUICK_T_GRID: tuple[float, ...] = (80.0, 240.0)
+#: Longer durations [s] the ``saturation`` study adds to the grid (full runs only).
+SATURATION_T_EXTRA: tuple[float, ...] = (960.0, 1200.0, 1600.0)
+
+#: Comparison rows also run at ``T_MAIN`` on every variant whose ``extra`` is true (when
+#: registered), so the report can say whether the continuous optimum (NLP warm-started
+#: from the DP) or the MIP changes a study's conclusion. ``dp`` is there so that studies
+#: swept with ``dp+bezier`` have the unsmoothed reference as well.
+EXTRA_METHODS: tuple[str, ...] = ("dp", "ipopt-warm", "mip")
+
+
+def _frozen(mapping: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    return MappingProxyType(dict(mapping or {}))
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One line of a study's figures.
+
+    Attributes
+    ----------
+    name : str
+        The ``variant`` column of ``runs.csv`` (``"pf"``, ``"mixture"``, ``"backhaul"``...).
+    label : str
+        Legend text.
+    objective : str
+        Per-step objective (key of :data:`trajopt.objectives.OBJECTIVES`).
+    method : str
+        Comparison row swept over T (key of :data:`trajopt.compare.COMPARE_METHODS`).
+    scenario : mapping
+        :class:`~trajopt.scenario.Scenario` fields this variant sets (on top of the
+        study's ``base``).
+    extra : bool
+        Whether :data:`EXTRA_METHODS` also run on this variant at ``T_MAIN``.
+    """
+
+    name: str
+    label: str
+    objective: str = "pf"
+    method: str = "dp"
+    scenario: Mapping[str, Any] = field(default_factory=dict)
+    extra: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scenario", _frozen(self.scenario))
+
+
+@dataclass(frozen=True)
+class Study:
+    """One figure of the paper: variants compared over networks and mission durations.
+
+    Attributes
+    ----------
+    name : str
+        Registry key and the ``study`` column.
+    title : str
+    paper_figure : str
+        The figure's LaTeX label in the paper (``pf_cap_sch``...).
+    variants : tuple of Variant
+        In legend order; the first is the study's default (main) case.
+    base : mapping
+        Scenario fields shared by every variant.
+    n_mbs : tuple of int
+        Network sizes swept (fixed layout: exactly that many MBSs).
+    trajectories : bool
+        Whether the study has the "(a) trajectories over the SIR map" panel.
+    saturation : bool
+        Whether the T grid is extended by :data:`SATURATION_T_EXTRA` (full runs).
+    extras : bool
+        Whether :data:`EXTRA_METHODS` run at ``T_MAIN`` on its variants.
+    main_n_mbs : int
+        Network size of the main case (trajectory panel, extra methods): 4, the paper's.
+    question : str
+        What the figure compares, for the report.
+    """
+
+    name: str
+    title: str
+    paper_figure: str
+    variants: tuple[Variant, ...]
+    base: Mapping[str, Any] = field(default_factory=dict)
+    n_mbs: tuple[int, ...] = (4,)
+    trajectories: bool = True
+    saturation: bool = False
+    extras: bool = True
+    main_n_mbs: int = 4
+    question: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "base", _frozen(self.base))
+        names = [v.name for v in self.variants]
+        if not names or len(set(names)) != len(names):
+            raise TrajoptError(f"study {self.name!r} needs distinct variant names; got {names}")
+        if self.main_n_mbs not in self.n_mbs:
+            raise TrajoptError(
+                f"study {self.name!r}: main_n_mbs = {self.main_n_mbs} must be one of {self.n_mbs}"
+            )
+
+    def variant(self, name: str) -> Variant:
+        """The variant called ``name``."""
+        return lookup({v.name: v for v in self.variants}, name, f"variant of {self.name!r}")
+
+    def scenario_fields(self, variant: Variant) -> dict[str, Any]:
+        """The Scenario fields of ``variant``: the study's ``base`` updated by the variant's."""
+        return {**self.base, **variant.scenario}
+
+    def t_grid(self, grid: tuple[float, ...], quick: bool) -> tuple[float, ...]:
+        """The mission durations of this study for the sweep's ``grid``."""
+        if self.saturation and not quick:
+            return tuple(sorted({*grid, *SATURATION_T_EXTRA}))
+        return tuple(grid)
+
+
+_SCHED = Study(
+    name="schedulers",
+    title="Scheduling criteria: PF rate, max sum-rate and 5th-percentile rate",
+    paper_figure="pf_cap_sch",
+    variants=(
+        Variant("pf", "PF rate", objective="pf"),
+        Variant("sum", "Max sum-rate", objective="sum"),
+        Variant("p5", "5pSE rate", objective="p5"),
+    ),
+    n_mbs=(2, 3, 4),
+    question="per-UE capacity and outage of the three schedulers' optimal DP trajectories "
+    "against T, for 2, 3 and 4 MBSs (Okumura-Hata on every link)",
+)
+
+_BEZIER = Study(
+    name="bezier",
+    title="UAV mobility constraint: DP trajectory against its Bezier smoothing",
+    paper_figure="pf_cap_bez",
+    variants=(
+        Variant("dp", "PF rate (DP)", method="dp"),
+        Variant("bezier", "Smooth PF (Bezier)", method="dp+bezier", extra=False),
+    ),
+    question="capacity and outage of the PF DP trajectory and of the Bezier curve with the "
+    "DP waypoints as control points, against T (Okumura-Hata)",
+)
+
+_PATHLOSS = Study(
+    name="pathloss",
+    title="Path-loss models on the UAV -> UE link: OHPLM, MPLM and FSPL",
+    paper_figure="pf_cap_pl",
+    variants=(
+        Variant("hata", "OHPLM", method="dp+bezier", scenario={"uav_link": "hata"}),
+        Variant("mixture", "MPLM", method="dp+bezier", scenario={"uav_link": "mixture"}),
+        Variant("fspl", "FSPL", method="dp+bezier", scenario={"uav_link": "fspl"}),
+    ),
+    question="capacity and outage of the Bezier-smoothed PF trajectories with each UAV -> UE "
+    "path-loss model (MBS -> UE always Okumura-Hata), against T",
+)
+
+_BACKHAUL = Study(
+    name="backhaul",
+    title="Backhaul constraint: the UAV as an amplify-and-forward relay",
+    paper_figure="pf_cap_back",
+    base={"uav_link": "mixture"},
+    variants=(
+        Variant(
+            "no-backhaul", "Without backhaul", method="dp+bezier", scenario={"backhaul": False}
+        ),
+        Variant("backhaul", "With backhaul", method="dp+bezier", scenario={"backhaul": True}),
+    ),
+    question="capacity and outage of the Bezier-smoothed PF trajectories with an ideal backhaul "
+    "and with the UAV as a two-hop AF relay (TR 36.777 UMa-AV backhaul; MPLM on UAV -> UE)",
+)
+
+_BACKHAUL_PL = Study(
+    name="backhaul-pathloss",
+    title="Backhaul constraint with each UAV -> UE path-loss model",
+    paper_figure="pf_cap_back2",
+    base={"backhaul": True},
+    trajectories=False,
+    variants=(
+        Variant("hata", "OHPLM", method="dp+bezier", scenario={"uav_link": "hata"}),
+        Variant("mixture", "MPLM", method="dp+bezier", scenario={"uav_link": "mixture"}),
+        Variant("fspl", "FSPL", method="dp+bezier", scenario={"uav_link": "fspl"}),
+    ),
+    question="capacity and outage of the Bezier-smoothed PF trajectories under backhaul, for "
+    "each UAV -> UE path-loss model, against T",
+)
+
+_ANTENNA = Study(
+    name="antenna",
+    title="3D antenna radiation: omnidirectional against crossed dipoles, under backhaul",
+    paper_figure="pf_cap_ant2",
+    base={"backhaul": True, "uav_link": "hata"},
+    variants=(
+        Variant("omni", "Omnidirectional", method="dp+bezier", scenario={"antenna": "omni"}),
+        Variant("dipole", "Crossed dipoles", method="dp+bezier", scenario={"antenna": "dipole"}),
+    ),
+    question="capacity and outage of the Bezier-smoothed PF trajectories under backhaul with "
+    "omnidirectional antennas and with crossed dipoles at the UAV and MBSs (OHPLM), against T",
+)
+
+_SATURATION = Study(
+    name="saturation",
+    title="Where capacity saturates in T (choice of the T grid)",
+    paper_figure="(none: supports the T grid)",
+    variants=(Variant("pf", "PF rate (DP)", objective="pf"),),
+    trajectories=False,
+    saturation=True,
+    extras=False,
+    question="mean PF capacity of the DP against T up to 1600 s, to show where it saturates",
+)
+
+#: The studies, by name, in report order.
+STUDIES: dict[str, Study] = {
+    s.name: s for s in (_SCHED, _BEZIER, _PATHLOSS, _BACKHAUL, _BACKHAUL_PL, _ANTENNA, _SATURATION)
+}
+
+
+def get_study(name: str) -> Study:
+    """Look a study up; an unknown name lists the valid ones."""
+    return lookup(STUDIES, name, "study")
+
+
+def check_t_grid(grid: tuple[float, ...], t_min: float, delta: float) -> tuple[float, ...]:
+    """Validate a T grid: sorted distinct multiples of ``delta`` [s], each at least ``t_min``.
+
+    Raises
+    ------
+    TrajoptError
+        Naming the first bad value.
+    """
+    out = []
+    for T in grid:
+        if not (isinstance(T, int | float) and math.isfinite(T) and T >= t_min):
+            raise TrajoptError(
+                f"T grid values must be finite and >= T_min = {t_min:.4g} s; got {T!r}"
+            )
+        if abs(T / delta - round(T / delta)) > 1e-9:
+            raise TrajoptError(f"T grid values must be multiples of delta = {delta:g} s; got {T!r}")
+        out.append(float(T))
+    if not out or sorted(set(out)) != out:
+        raise TrajoptError(f"the T grid must be non-empty, sorted and distinct; got {list(grid)}")
+    return tuple(out)
