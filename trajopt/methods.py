@@ -19,6 +19,7 @@ from trajopt.formulations.grid import GridProblem
 from trajopt.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp import bellman
+from trajopt.solvers.ipopt import run_ipopt
 from trajopt.status import Status
 
 __all__ = ["METHODS", "Method", "get_method", "run_dp"]
@@ -102,6 +103,11 @@ def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
 #: Registry of methods, keyed by the name given to ``trajopt.solve(method=...)``.
 METHODS: dict[str, Method] = {
     "dp": Method("dp", run_dp, "exact dynamic programme on the grid (the reference)"),
+    "ipopt": Method(
+        "ipopt",
+        run_ipopt,
+        "continuous NLP under a smoothed rate (CasADi + IPOPT), beta continuation, DP warm start",
+    ),
 }
 
 

@@ -1,0 +1,599 @@
+r"""Continuous-time transcription of problem (3) as a smooth NLP in CasADi.
+
+Decision variables are the waypoints ``r_0 .. r_N`` in **kilometres** (IPOPT is
+sensitive to scaling; the flight square is about 1.2 km wide), stored column-wise
+in ``X (2, N+1)``, plus ``N`` auxiliary variables ``t_i`` [bps/Hz] for ``p5``.
+
+.. math::
+    \max_{r, t} \sum_{i=0}^{N-1} \tilde C_\beta(r_i, t_i)
+    \quad\text{s.t.}\quad r_0 = \text{start},\; r_N = \text{destination},\;
+    \frac{|r_{i+1} - r_i|^2}{(V_{max}\delta)^2} - 1 \le 0,\;
+    r_i \in \text{flight square}.
+
+The endpoints and the flight square are variable bounds; the speed limit is
+written squared, so that it is smooth. Optional kinematic limits (``kinematic``
+structure; values ``Scenario.a_max`` and ``Scenario.turn_rate_max_deg_s``):
+
+.. math::
+    \frac{|r_{i+1} - 2 r_i + r_{i-1}|^2}{(a_{max}\delta^2)^2} - 1 \le 0, \qquad
+    \cos\theta_{max}\,\bigl(\sqrt{|v_i|^2 |v_{i+1}|^2 + \epsilon^2} - \epsilon\bigr)
+    - v_i \cdot v_{i+1} \le 0,
+
+with ``v_i = (r_i - r_{i-1}) / (V_max delta)`` and ``theta_max = min(omega_max delta, pi)``
+the largest heading change in one step (the smoothed product vanishes when the UAV
+hovers, where the heading is undefined and any turn is allowed).
+
+The smooth surrogate :math:`\tilde C_\beta` of the per-step objective
+--------------------------------------------------------------------
+The exact per-step objective (MODEL.md) is piecewise smooth in ``r``: the serving
+transmitter of each UE and the cell sizes jump when the UAV's received power
+crosses the UE's strongest MBS power. Since the MBS -> UE powers do not depend on
+``r``, the strongest MBS ``m_k`` of UE ``k`` is fixed, and the only association that
+moves is the choice between ``m_k`` and the UAV. The surrogate replaces it by a
+softmax with temperature ``beta`` [1/dB] over the two candidates' received power in dB:
+
+.. math::
+    \Delta_k = P^{dB}_{uav,k}(r) - P^{dB}_{m_k,k}, \qquad
+    w_k = \frac{e^{\beta P^{dB}_{uav,k}}}{e^{\beta P^{dB}_{uav,k}} + e^{\beta P^{dB}_{m_k,k}}}
+        = \sigma(\beta \Delta_k),
+
+(the full softmax over all ``M + 1`` transmitters would also blur the fixed,
+r-independent ranking among the MBSs; restricting it to the two candidates is
+exact in that part and has the same limit). Soft cell sizes are
+``n_uav = sum_k w_k`` and ``n_m = sum_{k: m_k = m} (1 - w_k)``. With
+``rho_kj = log2(1 + SIR_kj)`` (SIR of UE k if served by j: MODEL.md), the soft
+rate of UE ``k`` is
+
+.. math::
+    \tilde R_k = w_k \rho_{k,uav} / n_{uav} + (1 - w_k) \rho_{k,m_k} / n_{m_k},
+
+and the per-step surrogates are
+
+* ``sum``: :math:`\sum_k \tilde R_k`;
+* ``pf``: the expected log-rate under the soft association,
+  :math:`\sum_k [w_k \log_{10}\rho_{k,uav} + (1 - w_k)\log_{10}\rho_{k,m_k}]
+  - \sum_j n_j \log_{10} n_j` (exact pf is
+  :math:`\sum_k \log_{10}\rho_{k,s_k} - \sum_j N_j \log_{10} N_j`);
+* ``p5``: the conditional value at risk of the soft rates at level
+  ``alpha = 0.05`` (Rockafellar-Uryasev), with one auxiliary variable ``t_i`` per
+  step and the hinge smoothed by a softplus of temperature ``tau`` [bps/Hz]:
+  :math:`t - \frac{1}{\alpha K}\sum_k \tau\,\mathrm{softplus}((t - \tilde R_k)/\tau)`.
+  Maximised over ``t`` it is the mean of the lowest ``alpha K`` soft rates
+  (as ``tau -> 0``): a concave, smooth lower bound of the 5th percentile that
+  raises exactly the lower tail the percentile measures. It does *not* converge
+  to the percentile (CVaR <= VaR); the pipeline judges every stage on the exact
+  objective instead.
+
+As ``beta -> inf``, ``w_k -> 1[Delta_k > 0]`` with ``|w_k - 1[Delta_k > 0]| <=
+exp(-beta |Delta_k|)``, so the pf and sum surrogates converge to the exact
+objective wherever no UE is at a tie (``tests/test_nlp.py`` checks this bound).
+Everything is computed in the log domain (softplus, log-sum-exp), so nothing
+underflows for sharp ``beta``: ``log n_j = logsumexp_k log w_kj``.
+
+Build once, solve many: :func:`surrogate_function` (one SX function of one
+position, per scenario and objective) and :func:`transcription` (the MX NLP with
+the stage function mapped over the ``N`` steps, per scenario, ``N``, objective and
+kinematic flag) are cached; ``beta``, ``tau`` and the limits are parameters ``p``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.channel import channel_for
+from trajopt.errors import TrajoptError, lookup
+from trajopt.objectives import OBJECTIVES
+from trajopt.scenario import Scenario
+
+__all__ = [
+    "CVAR_ALPHA",
+    "SURROGATES",
+    "SYMBOLIC_UAV_LINKS",
+    "Transcription",
+    "line_waypoints",
+    "surrogate_function",
+    "transcription",
+]
+
+#: Tail level of the CVaR surrogate of ``p5``.
+CVAR_ALPHA = 0.05
+#: Smoothing of ``|v_i||v_{i+1}|`` in the turn-rate constraint (normalised speeds).
+_TURN_EPS = 1e-3
+#: Parameter vector layout of the NLP.
+PARAM_NAMES: tuple[str, ...] = ("beta", "tau", "inv_step2", "inv_acc2", "cos_turn")
+_LN10 = math.log(10.0)
+_LN2 = math.log(2.0)
+#: Added to every soft cell size so that ``log n_j`` stays finite when a cell empties.
+_N_FLOOR = 1e-300
+#: How the per-step functions are mapped over the steps.
+_MAP_MODE = "serial"
+
+#: A UAV -> UE path-loss model the NLP supports, written as affine in the log of the
+#: squared 3D distance: ``scenario -> (c0, c1)`` with ``L = c0 + c1 ln(d^2 / m^2)`` [dB].
+LogAffineLoss = Callable[[Scenario], tuple[float, float]]
+
+
+def _hata_coeffs(sc: Scenario) -> tuple[float, float]:
+    """Okumura-Hata suburban (:func:`trajopt.channel.hata_suburban`) with ``h_b = h_uav``."""
+    log_f = math.log10(sc.carrier_mhz)
+    log_hb = math.log10(sc.h_uav)
+    a_hm = (1.1 * log_f - 0.7) * sc.h_ue - (1.56 * log_f - 0.8)
+    slope = 44.9 - 6.55 * log_hb  # dB per decade of d [km]
+    c0 = (
+        69.55
+        + 26.16 * log_f
+        - 13.82 * log_hb
+        - a_hm
+        - 2.0 * math.log10(sc.carrier_mhz / 28.0) ** 2
+        - 5.4
+        - 3.0 * slope  # d_km = d_m / 1000
+    )
+    return c0, slope / (2.0 * _LN10)  # log10 d = ln(d^2) / (2 ln 10)
+
+
+def _fspl_coeffs(sc: Scenario) -> tuple[float, float]:
+    """Free space (:func:`trajopt.channel.fspl`): ``20 log d_m + 20 log f_MHz - 27.55``."""
+    return 20.0 * math.log10(sc.carrier_mhz) - 27.55, 10.0 / _LN10
+
+
+#: The UAV -> UE link models of :data:`trajopt.channel.UAV_LINKS` the surrogate supports.
+SYMBOLIC_UAV_LINKS: dict[str, LogAffineLoss] = {"hata": _hata_coeffs, "fspl": _fspl_coeffs}
+
+
+def _sigmoid_pair(z: Any) -> tuple[Any, Any]:
+    """``(sigma(z), 1 - sigma(z))`` without overflow or cancellation, for any ``z``."""
+    e = ca.exp(-ca.fabs(z))
+    inv = 1.0 / (1.0 + e)
+    pos = z >= 0
+    return ca.if_else(pos, 1.0, e) * inv, ca.if_else(pos, e, 1.0) * inv
+
+
+@dataclass(frozen=True)
+class _Link:
+    """Symbolic soft link state of one UAV position (``(K, 1)`` SX unless said).
+
+    Attributes
+    ----------
+    w, wc
+        Soft association to the UAV, ``w_k``, and to the strongest MBS, ``1 - w_k``.
+    rho_uav, rho_mbs
+        ``ln(1 + SIR)`` of each UE if served by the UAV / by its strongest MBS
+        (the spectral efficiency is ``rho / ln 2``).
+    n_cells : tuple of SX scalars
+        Soft cell sizes, the UAV's first, then every MBS that is some UE's strongest.
+    n_of_ue
+        ``(K, 1)``: the soft size of each UE's MBS cell.
+    """
+
+    w: Any
+    wc: Any
+    rho_uav: Any
+    rho_mbs: Any
+    n_cells: tuple[Any, ...]
+    n_of_ue: Any
+
+
+def _check_supported(sc: Scenario) -> None:
+    unsupported = [
+        f"{name} = {getattr(sc, name)!r} (supported: {ok!r})"
+        for name, ok in (("antenna", "omni"), ("backhaul", False))
+        if getattr(sc, name, ok) != ok
+    ]
+    if unsupported:
+        raise TrajoptError(
+            "the NLP surrogate models the paper's downlink only; unsupported scenario "
+            "setting(s): " + "; ".join(unsupported)
+        )
+
+
+def _link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
+    _check_supported(sc)
+    ch = channel_for(sc)
+    c0, c1 = lookup(SYMBOLIC_UAV_LINKS, sc.uav_link, "uav_link (NLP surrogate)")(sc)
+    ue_km = sc.ue / 1000.0
+    # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
+    r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
+    const = 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2
+    ln_d2 = ca.log(r2 + (const - 2e6 * ue_km[:, 0] * r_km[0] - 2e6 * ue_km[:, 1] * r_km[1]))
+    # Delta_k = P_uav,k - P_best,k [dB], P_uav = p_uav - c0 - c1 ln d2.
+    p_best_db = 10.0 * np.log10(ch.s_best_mbs)
+    c1_ln_d2 = c1 * ln_d2
+    delta_db = (sc.p_uav_dbm - c0 - p_best_db) - c1_ln_d2
+    half = 0.5 * ca.tanh((0.5 * beta) * delta_db)  # sigma(z) = 1/2 + tanh(z / 2) / 2
+    w, wc = 0.5 + half, 0.5 - half
+    # S_uav / S_all,mbs = exp(ln10/10 P_uav - ln S_all); SIR_mbs = 1 / (o + SIR_uav q).
+    g = _LN10 / 10.0
+    sir_uav = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - g * c1_ln_d2)
+    sir_mbs = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_uav * (ch.s_all_mbs / ch.s_best_mbs))
+    n_cells = [ca.sum1(w)]
+    n_of_ue: list[Any] = [None] * sc.n_ue
+    for m in range(sc.n_mbs):
+        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        if not members:
+            continue
+        n_m = ca.sum1(wc[members])
+        n_cells.append(n_m)
+        for k in members:
+            n_of_ue[k] = n_m
+    return _Link(w, wc, ca.log1p(sir_uav), ca.log1p(sir_mbs), tuple(n_cells), ca.vertcat(*n_of_ue))
+
+
+def _soft_rates(lk: _Link) -> Any:
+    """Mean-field soft rates ``(K,)`` [bps/Hz].
+
+    ``R~_k = w_k rho_uav,k / (1 + n_uav - w_k) + (1 - w_k) rho_mbs,k / (1 + n_mk - (1 - w_k))``:
+    given that UE k is in cell j, the cell holds k and, softly, ``n_j - w_kj`` others.
+    """
+    return (
+        lk.w * lk.rho_uav / (1.0 + lk.n_cells[0] - lk.w)
+        + lk.wc * lk.rho_mbs / (1.0 + lk.n_of_ue - lk.wc)
+    ) / _LN2
+
+
+def _sur_sum(lk: _Link, t: Any, tau: Any, sc: Scenario) -> Any:
+    return ca.sum1(_soft_rates(lk))
+
+
+def _sur_pf(lk: _Link, t: Any, tau: Any, sc: Scenario) -> Any:
+    # sum_k [w log10 rho_uav + (1 - w) log10 rho_mbs] - sum_j n_j log10 n_j, with
+    # rho = ln(1 + SIR) / ln 2 and w + (1 - w) = 1; n log n -> 0 as n -> 0.
+    ln_u, ln_m = ca.log(lk.rho_uav), ca.log(lk.rho_mbs)
+    mixed = ca.sum1(ln_m + lk.w * (ln_u - ln_m))
+    n_ln_n = 0
+    for n in lk.n_cells:
+        n_ln_n = n_ln_n + n * ca.log(n + _N_FLOOR)
+    return (mixed - sc.n_ue * math.log(_LN2) - n_ln_n) / _LN10
+
+
+def _sur_p5(lk: _Link, t: Any, tau: Any, sc: Scenario) -> Any:
+    r = _soft_rates(lk)
+    z = (t - r) / tau
+    hinge = tau * (ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z))))  # tau softplus(z / tau)
+    return t - ca.sum1(hinge) / (CVAR_ALPHA * sc.n_ue)
+
+
+@dataclass(frozen=True)
+class Surrogate:
+    """A smooth per-step surrogate: ``n_aux`` auxiliary variables per step and its builder."""
+
+    name: str
+    n_aux: int
+    build: Callable[[_Link, Any, Any, Scenario], Any]
+    description: str
+
+
+#: Registry of per-step surrogates, keyed like :data:`trajopt.objectives.OBJECTIVES`.
+SURROGATES: dict[str, Surrogate] = {
+    "pf": Surrogate("pf", 0, _sur_pf, "expected log-rate under the soft association"),
+    "sum": Surrogate("sum", 0, _sur_sum, "sum of soft round-robin rates"),
+    "p5": Surrogate("p5", 1, _sur_p5, "CVaR_0.05 of the soft rates, softplus hinge"),
+}
+assert set(SURROGATES) == set(OBJECTIVES), "every objective needs a surrogate"
+
+
+@dataclass(frozen=True, eq=False)
+class StageFunctions:
+    """The per-step surrogate of one position and its derivatives, SX functions.
+
+    Each maps ``(r (2,) [km], t (n_aux,) [bps/Hz], beta [1/dB], tau [bps/Hz])`` to
+
+    * ``value``: ``C~`` (scalar);
+    * ``gradient``: ``(C~, dC~/dz)`` with ``z = (r, t)``, ``(d,)``;
+    * ``hessian``: ``(C~, dC~/dz, d2C~/dz2)``, the Hessian ``(d, d)`` dense;
+
+    ``d = 2 + n_aux``. Built once per scenario and objective, then mapped over steps.
+    """
+
+    value: ca.Function
+    gradient: ca.Function
+    hessian: ca.Function
+    n_aux: int
+
+
+@lru_cache(maxsize=64)
+def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
+    """The cached :class:`StageFunctions` of ``scenario`` and ``objective``."""
+    sur = lookup(SURROGATES, objective, "objective")
+    r = ca.SX.sym("r", 2)
+    t = ca.SX.sym("t", sur.n_aux)
+    beta = ca.SX.sym("beta")
+    tau = ca.SX.sym("tau")
+    value = sur.build(_link(scenario, r, beta), t, tau, scenario)
+    z = ca.vertcat(r, t)
+    hess, grad = ca.hessian(value, z)
+    ins, names = [r, t, beta, tau], ["r", "t", "beta", "tau"]
+    return StageFunctions(
+        ca.Function(f"C_{objective}", ins, [value], names, ["C"]),
+        ca.Function(f"dC_{objective}", ins, [value, grad], names, ["C", "grad"]),
+        ca.Function(f"d2C_{objective}", ins, [value, grad, hess], names, ["C", "grad", "hess"]),
+        sur.n_aux,
+    )
+
+
+def surrogate_function(scenario: Scenario, objective: str) -> ca.Function:
+    """The per-step surrogate ``C~(r, t; beta, tau)`` of one position (SX, cached).
+
+    Inputs: ``r`` (2,) [km], ``t`` (n_aux,) [bps/Hz], ``beta`` [1/dB], ``tau`` [bps/Hz].
+    Output: the scalar surrogate, in the units of the objective.
+    """
+    return stage_functions(scenario, objective).value
+
+
+def _kinematic_function() -> ca.Function:
+    """``(r_prev, r, r_next, inv_acc2, cos_turn, inv_step2) -> (g_acc, g_turn)`` (SX)."""
+    r0, r1, r2 = (ca.SX.sym(n, 2) for n in ("r0", "r1", "r2"))
+    inv_acc2, cos_turn, inv_step2 = ca.SX.sym("ia"), ca.SX.sym("ct"), ca.SX.sym("is")
+    g_acc = ca.sumsqr(r2 - 2 * r1 + r0) * inv_acc2 - 1.0
+    scale = ca.sqrt(inv_step2)
+    v1, v2 = (r1 - r0) * scale, (r2 - r1) * scale
+    prod = ca.sqrt(ca.sumsqr(v1) * ca.sumsqr(v2) + _TURN_EPS**2) - _TURN_EPS
+    g_turn = cos_turn * prod - ca.dot(v1, v2)
+    return ca.Function("kin", [r0, r1, r2, inv_acc2, cos_turn, inv_step2], [g_acc, g_turn])
+
+
+@dataclass(frozen=True, eq=False)
+class Transcription:
+    """The NLP of one structure (scenario, N, objective, kinematic), built once.
+
+    ``x`` interleaves each step's position and auxiliaries,
+    ``x = (r_0, t_0, r_1, t_1, ..., r_{N-1}, t_{N-1}, r_N)`` [km, bps/Hz], so that the
+    objective's Hessian is block diagonal with dense ``d x d`` blocks, ``d = 2 + n_aux``.
+
+    Attributes
+    ----------
+    nlp : dict
+        CasADi NLP ``{"x", "p", "f", "g"}`` (MX); ``f`` is the *negated* surrogate
+        divided by ``obj_scale`` (solvers minimise).
+    derivatives : dict
+        ``{"grad_f", "hess_lag"}`` passed to ``nlpsol`` instead of its autogenerated
+        ones: the objective's value, gradient and block-diagonal Hessian come from one
+        evaluation of the mapped per-step SX Hessian function, cached on ``(x, p)``
+        (IPOPT asks for the gradient and the Hessian at the same point), through two
+        :class:`casadi.Callback` objects; the constraints' Hessian is MX.
+    derivatives_mx : dict
+        The same two functions as plain MX graphs of the mapped per-step SX gradient
+        and Hessian (no cache): the reference the tests compare the cached ones with.
+    n_steps, n_aux, n_x, n_g : int
+    obj_scale : float
+        ``K``: the objective is per UE, so that its gradients are O(1).
+    """
+
+    scenario: Scenario
+    n_steps: int
+    objective: str
+    kinematic: bool
+    nlp: dict[str, Any]
+    derivatives: dict[str, ca.Function]
+    derivatives_mx: dict[str, ca.Function]
+    callbacks: tuple[Any, ...]
+    n_aux: int
+    n_x: int
+    n_g: int
+    obj_scale: float
+    f_fun: ca.Function
+
+    @property
+    def block(self) -> int:
+        """``d = 2 + n_aux``: variables per step."""
+        return 2 + self.n_aux
+
+    def pack(self, waypoints_m: ArrayLike, aux: ArrayLike | None = None) -> NDArray[np.float64]:
+        """``x`` from waypoints ``(N+1, 2)`` [m] and auxiliaries ``(N, n_aux)``."""
+        wp = np.asarray(waypoints_m, dtype=float)
+        n = self.n_steps
+        if wp.shape != (n + 1, 2):
+            raise TrajoptError(f"warm start waypoints must have shape ({n + 1}, 2); got {wp.shape}")
+        if not np.all(np.isfinite(wp)):
+            raise TrajoptError("warm start waypoints must be finite numbers (metres)")
+        z = np.zeros((n, self.block))
+        z[:, :2] = wp[:n] / 1000.0
+        if self.n_aux and aux is not None:
+            z[:, 2:] = np.asarray(aux, dtype=float).reshape(n, self.n_aux)
+        return np.concatenate([z.ravel(), wp[n] / 1000.0])
+
+    def unpack(self, x: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Waypoints ``(N+1, 2)`` [m] and auxiliaries ``(N, n_aux)`` from ``x``."""
+        x = np.asarray(x, dtype=float).ravel()
+        n = self.n_steps
+        z = x[: n * self.block].reshape(n, self.block)
+        wp = np.vstack([z[:, :2], x[n * self.block :][None, :]]) * 1000.0
+        return wp, z[:, 2:].copy()
+
+    def bounds(self) -> dict[str, NDArray[np.float64]]:
+        """``lbx, ubx, lbg, ubg``: the flight square, the fixed endpoints, ``g <= 0``."""
+        sc = self.scenario
+        lo, hi = (v / 1000.0 for v in sc.flight_square)
+        n, d = self.n_steps, self.block
+        lbx = np.full((n, d), -np.inf)
+        ubx = np.full((n, d), np.inf)
+        lbx[:, :2], ubx[:, :2] = lo, hi
+        lbx[0, :2] = ubx[0, :2] = np.asarray(sc.start) / 1000.0
+        end = np.asarray(sc.destination) / 1000.0
+        return {
+            "lbx": np.concatenate([lbx.ravel(), end]),
+            "ubx": np.concatenate([ubx.ravel(), end]),
+            "lbg": np.full(self.n_g, -np.inf),
+            "ubg": np.zeros(self.n_g),
+        }
+
+    def params(self, beta: float, tau: float = 0.01) -> NDArray[np.float64]:
+        """The parameter vector ``p`` (layout :data:`PARAM_NAMES`) of one stage."""
+        sc = self.scenario
+        step = sc.v_max * sc.delta / 1000.0  # km per step
+        acc = sc.a_max * sc.delta**2 / 1000.0  # km per step^2
+        theta = min(math.radians(sc.turn_rate_max_deg_s) * sc.delta, math.pi)
+        return np.array([beta, tau, 1.0 / step**2, 1.0 / acc**2, math.cos(theta)])
+
+    def surrogate_value(self, x: ArrayLike, beta: float, tau: float = 0.01) -> float:
+        """``sum_{i<N} C~(r_i, t_i)`` at ``x`` (units of the objective)."""
+        return -float(self.f_fun(np.asarray(x, float), self.params(beta, tau))) * self.obj_scale
+
+
+def _block_sparsity(n: int, d: int) -> ca.Sparsity:
+    """Sparsity of ``blockdiag(H_0 .. H_{N-1}, 0_{2x2})`` with dense ``d x d`` blocks.
+
+    Its nonzeros, in CasADi's column-major order, are exactly ``vec([H_0 ... H_{N-1}])``.
+    """
+    rows = [i * d + r for i in range(n) for c in range(d) for r in range(d)]
+    cols = [i * d + c for i in range(n) for c in range(d) for r in range(d)]
+    return ca.Sparsity.triplet(n * d + 2, n * d + 2, rows, cols)
+
+
+class _SharedEvaluation:
+    """One evaluation of the mapped ``(C~, grad, Hessian)`` per ``(x, p)``, cached."""
+
+    def __init__(self, e_map: ca.Function, n: int, d: int, scale: float, sp: ca.Sparsity):
+        self.e_map, self.n, self.d, self.scale, self.sparsity = e_map, n, d, scale, sp
+        self._key: bytes | None = None
+        self._value: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
+        self.n_evals = 0
+
+    def __call__(self, x: Any, p: Any) -> tuple[float, NDArray[np.float64], NDArray[np.float64]]:
+        xv = np.asarray(x, dtype=float).ravel()
+        pv = np.asarray(p, dtype=float).ravel()
+        key = xv.tobytes() + pv.tobytes()
+        if key != self._key or self._value is None:
+            n, d = self.n, self.d
+            z = xv[: n * d].reshape(n, d).T
+            c, g, h = self.e_map(z[:2], z[2:], pv[0], pv[1])
+            k = -1.0 / self.scale
+            f = float(np.sum(np.asarray(c))) * k
+            grad = np.concatenate([np.asarray(g).T.ravel(), np.zeros(2)]) * k
+            self._value = (f, grad, np.asarray(h).T.ravel() * k)
+            self._key = key
+            self.n_evals += 1
+        return self._value
+
+
+class _GradCallback(ca.Callback):
+    """``(x, p) -> (f, grad_f)`` from the shared evaluation."""
+
+    def __init__(self, name: str, shared: _SharedEvaluation) -> None:
+        ca.Callback.__init__(self)
+        self.shared = shared
+        self.n_x = shared.n * shared.d + 2
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 2
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.n_x if i == 0 else len(PARAM_NAMES), 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(1, 1) if i == 0 else ca.Sparsity.dense(self.n_x, 1)
+
+    def eval(self, arg: list[Any]) -> list[Any]:
+        f, grad, _ = self.shared(arg[0], arg[1])
+        return [ca.DM(f), ca.DM(grad)]
+
+
+class _HessCallback(ca.Callback):
+    """``(x, p) -> Hessian of f`` (block diagonal) from the shared evaluation."""
+
+    def __init__(self, name: str, shared: _SharedEvaluation) -> None:
+        ca.Callback.__init__(self)
+        self.shared = shared
+        self.n_x = shared.n * shared.d + 2
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.n_x if i == 0 else len(PARAM_NAMES), 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self.shared.sparsity
+
+    def eval(self, arg: list[Any]) -> list[Any]:
+        _, _, h = self.shared(arg[0], arg[1])
+        return [ca.DM(self.shared.sparsity, h)]
+
+
+def _build(sc: Scenario, n: int, objective: str, kinematic: bool) -> Transcription:
+    fns = stage_functions(sc, objective)
+    d = 2 + fns.n_aux
+    n_z = d * n
+    x = ca.MX.sym("x", n_z + 2)
+    p = ca.MX.sym("p", len(PARAM_NAMES))
+    beta, tau, inv_step2, inv_acc2, cos_turn = ca.vertsplit(p)
+    z = ca.reshape(x[:n_z], d, n)  # column i = (r_i, t_i)
+    pos = ca.horzcat(z[:2, :], x[n_z:])  # (2, N+1), column i = r_i
+    aux = z[2:, :]
+    scale = float(sc.n_ue)
+    args = (z[:2, :], aux, beta, tau)
+    f = -ca.sum2(fns.value.map(n, _MAP_MODE)(*args)) / scale
+    c_g, grad = fns.gradient.map(n, _MAP_MODE)(*args)
+    grad_f = ca.vertcat(ca.vec(grad), ca.MX(2, 1)) * (-1.0 / scale)
+    _, _, hess = fns.hessian.map(n, _MAP_MODE)(*args)  # (d, d N)
+    sp = _block_sparsity(n, d)
+    hess_f = ca.MX(sp, ca.vec(hess)) * (-1.0 / scale)
+    shared = _SharedEvaluation(fns.hessian.map(n, _MAP_MODE), n, d, scale, sp)
+    grad_cb = _GradCallback(f"grad_{objective}_{n}", shared)
+    hess_cb = _HessCallback(f"hess_{objective}_{n}", shared)
+
+    step = pos[:, 1:] - pos[:, :-1]
+    g_parts = [(ca.sum1(step**2) * inv_step2 - 1.0).T]
+    if kinematic and n >= 2:
+        kin = _kinematic_function().map(n - 1, _MAP_MODE)
+        g_acc, g_turn = kin(pos[:, :-2], pos[:, 1:-1], pos[:, 2:], inv_acc2, cos_turn, inv_step2)
+        g_parts += [g_acc.T, g_turn.T]
+    g = ca.vertcat(*g_parts)
+    n_g = int(g.numel())
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", n_g)
+    hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
+    ins = [x, p, lam_f, lam_g]
+    derivatives = {
+        "grad_f": ca.Function("nlp_grad_f", [x, p], list(grad_cb(x, p))),
+        "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(lam_f * hess_cb(x, p) + hess_g)]),
+    }
+    derivatives_mx = {
+        "grad_f": ca.Function("nlp_grad_f", [x, p], [-ca.sum2(c_g) / scale, grad_f]),
+        "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(lam_f * hess_f + hess_g)]),
+    }
+    return Transcription(
+        scenario=sc,
+        n_steps=n,
+        objective=objective,
+        kinematic=kinematic,
+        nlp={"x": x, "p": p, "f": f, "g": g},
+        derivatives=derivatives,
+        derivatives_mx=derivatives_mx,
+        callbacks=(shared, grad_cb, hess_cb),
+        n_aux=fns.n_aux,
+        n_x=int(x.numel()),
+        n_g=n_g,
+        obj_scale=scale,
+        f_fun=ca.Function("f", [x, p], [f]),
+    )
+
+
+@lru_cache(maxsize=32)
+def transcription(
+    scenario: Scenario, n_steps: int, objective: str, kinematic: bool = False
+) -> Transcription:
+    """The cached :class:`Transcription` of one structure (scenario, N, objective, kinematic)."""
+    return _build(scenario, int(n_steps), objective, bool(kinematic))
+
+
+def line_waypoints(scenario: Scenario, n_steps: int) -> NDArray[np.float64]:
+    """The straight line from start to destination flown at constant speed, ``(N+1, 2)`` [m]."""
+    s = np.asarray(scenario.start, float)
+    e = np.asarray(scenario.destination, float)
+    return s + np.linspace(0.0, 1.0, n_steps + 1)[:, None] * (e - s)
