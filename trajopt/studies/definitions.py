@@ -42,10 +42,10 @@ __all__ = [
 T_MAIN: float = 240.0
 
 #: Default grid of mission durations [s]: from just above T_min = 1414.2 / 17.7 = 79.9 s
-#: (80 s, the first multiple of delta = 8 s above it) to 800 s, past which the mean pf
-#: capacity gains less than 5% of its gain from 80 s to 1600 s (measured on seeds 0..4,
-#: 4 MBSs; the ``saturation`` study measures it again on every run and the report
-#: states it from those numbers). Every value is a multiple of delta = 8 s.
+#: (80 s, the first multiple of delta = 8 s above it) to 800 s, where the mean pf capacity
+#: of the DP has made about 95% of its gain from 80 s to 1600 s (measured on seeds 0..4,
+#: 4 MBSs, before choosing; the ``saturation`` study measures it again on every full run
+#: and the report states it from those numbers). Every value is a multiple of delta.
 FULL_T_GRID: tuple[float, ...] = (
     80.0,
     120.0,

@@ -56,6 +56,7 @@ key            the cache key (sha256 hex)
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import hashlib
 import io
@@ -74,6 +75,7 @@ from typing import Any
 import trajopt
 from trajopt.errors import TrajoptError
 from trajopt.io import jsonable, write_json_atomic, write_text_atomic
+from trajopt.scenario import Scenario
 from trajopt.studies.definitions import (
     EXTRA_METHODS,
     FULL_T_GRID,
@@ -225,6 +227,15 @@ class SweepConfig:
 
 
 # ---------------------------------------------------------------------------- tasks
+_MISSING = object()
+#: Scenario fields with a plain default value (Table I), to normalise specs.
+_DEFAULTS: dict[str, Any] = {
+    f.name: f.default
+    for f in dataclasses.fields(Scenario)
+    if f.init and f.default is not dataclasses.MISSING
+}
+
+
 @functools.cache
 def code_version() -> str:
     """sha256 of the installed ``trajopt`` package's ``.py`` files (paths and contents).
@@ -262,7 +273,12 @@ class Task:
     scenario: tuple[tuple[str, Any], ...] = ()
 
     def spec(self) -> dict[str, Any]:
-        """The computation: what :func:`run_task` needs, and what the cache key hashes."""
+        """The computation: what :func:`run_task` needs, and what the cache key hashes.
+
+        Scenario fields set to their Table I default are left out, so that a variant
+        spelling out a default (``uav_link="hata"``) shares the computation of one that
+        does not.
+        """
         return {
             "method": self.method,
             "objective": self.objective_name,
@@ -271,7 +287,7 @@ class Task:
             "n_ue": self.n_ue,
             "T": float(self.T),
             "seed": self.seed,
-            "scenario": dict(self.scenario),
+            "scenario": {k: v for k, v in self.scenario if _DEFAULTS.get(k, _MISSING) != v},
         }
 
     @property
@@ -541,7 +557,7 @@ def _start_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]
         n_workers=n,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",
         silence_logs=logging.ERROR,
     )
     return Client(cluster), cluster

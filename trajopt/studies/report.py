@@ -293,7 +293,7 @@ def _rank_reading(
     """Table rows and sentences: the best variant at each T and how sure that is."""
     best_word = "highest" if _METRICS[metric][1] == "max" else "lowest"
     table, best_at = [], []
-    disjoint, significant = [], []
+    disjoint, significant, tied = [], [], []
     for T in grid:
         cis = []
         for v in study.variants:
@@ -307,6 +307,11 @@ def _rank_reading(
         cis.sort(key=lambda x: sign * x[1].mean)
         (v1, c1, x1), (v2, c2, x2) = cis[0], cis[1]
         d = paired_ci(x1, x2)
+        common = set(x1) & set(x2)
+        if common and all(x1[s] == x2[s] for s in common) and c1.mean == c2.mean:
+            tied.append(T)  # the same numbers on every network (e.g. T = T_min's neighbour)
+            table.append(f"| {T:g} | {v1.label} = {v2.label} (tie) | - | yes | {d.fmt('+.4f')} |")
+            continue
         best_at.append((T, v1.label))
         if not c1.overlaps(c2):
             disjoint.append(T)
@@ -317,6 +322,11 @@ def _rank_reading(
             f"{d.fmt('+.4f')} |"
         )
     sentences = []
+    if tied:
+        sentences.append(
+            f"The best two variants have the same {metric} on every network at "
+            f"{len(tied)} T value(s) ({', '.join(f'{t:g}' for t in tied)} s): a tie."
+        )
     if best_at:
         counts: dict[str, list[float]] = {}
         for T, lab in best_at:
@@ -491,16 +501,20 @@ def _extras_section(
 
 
 def _failures(rows: Sequence[dict[str, Any]]) -> list[str]:
-    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
+    """A table of the runs without a trajectory, by study, variant, method and status."""
+    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = {}
     for r in rows:
         if not r["ok"]:
-            groups.setdefault((r["study"], r["method"], r["status"]), []).append(r)
+            groups.setdefault((r["study"], r["variant"], r["method"], r["status"]), []).append(r)
     if not groups:
         return ["Every run produced a trajectory."]
-    lines = ["| study | method | status | runs | first error |", "|---|---|---|---|---|"]
-    for (s, m, st), rs in sorted(groups.items()):
+    lines = [
+        "| study | variant | method | status | runs | error (first run) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for (s, v, m, st), rs in sorted(groups.items()):
         msg = (rs[0]["error"] or "").replace("|", "/")[:160]
-        lines.append(f"| {s} | {m} | {st} | {len(rs)} | {msg} |")
+        lines.append(f"| {s} | {v} | {m} | {st} | {len(rs)} | {msg} |")
     return lines
 
 

@@ -1,0 +1,125 @@
+"""Benchmark of ``trajopt reproduce``: the full run's time and how it scales with workers.
+
+For each worker count it runs the sweep of every study from an empty output folder on a
+fresh ``LocalCluster(n_workers=w, threads_per_worker=1, processes=True)`` (start-up
+included), then writes the figures and the report, then runs the sweep again to time a
+resume with everything cached. It prints, per worker count: wall time of the sweep and
+of the report, the core-seconds spent in tasks (sum of ``wall_time_s``), the parallel
+efficiency, the speed-up against one worker measured in the same run, and the
+core-seconds per method. With ``--networks K < 30`` the numbers are also extrapolated
+linearly in the number of networks to 30 (every task is per network, so the work is
+proportional to it; the cluster start-up and the report are not, and are kept apart).
+
+    python benchmarks/bench_studies.py                        # 30 networks, 1 and 2 workers
+    python benchmarks/bench_studies.py --workers 2            # the target: full run, 2 workers
+    python benchmarks/bench_studies.py --networks 10 --workers 1 2 --json out.json
+
+Target (issue 7): the full run (every study, 30 networks) in <= 5 minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+from trajopt.studies import SweepConfig, run_studies, write_report
+
+FULL_NETWORKS = 30
+TARGET_S = 300.0
+
+
+def one(config: SweepConfig, workers: int, keep: Path | None) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="bench-studies-") as tmp:
+        out = keep if keep is not None else Path(tmp)
+        t0 = time.perf_counter()
+        res = run_studies(config, out, workers=workers, progress=True)
+        t1 = time.perf_counter()
+        write_report(res, out)
+        t2 = time.perf_counter()
+        again = run_studies(config, out, workers=workers, progress=False, stream=io.StringIO())
+        t3 = time.perf_counter()
+    per_method: dict[str, float] = defaultdict(float)
+    seen = set()
+    for r in res.rows:
+        if r["key"] in seen or r["wall_time_s"] is None:
+            continue
+        seen.add(r["key"])
+        per_method[r["method"]] += float(r["wall_time_s"])
+    core_s = sum(per_method.values())
+    return {
+        "workers": workers,
+        "networks": config.networks,
+        "rows": res.n_tasks,
+        "computed": res.n_submitted,
+        "unavailable": res.n_unavailable,
+        "errors": sum(r["status"] == "error" for r in res.rows),
+        "sweep_s": t1 - t0,
+        "report_s": t2 - t1,
+        "resume_s": t3 - t2,
+        "resume_submitted": again.n_submitted,
+        "task_core_s": core_s,
+        "efficiency": core_s / (workers * (t1 - t0)),
+        "per_method_core_s": dict(per_method),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--networks", type=int, default=FULL_NETWORKS)
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--keep", type=Path, default=None, help="keep the last run's output here")
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    config = SweepConfig(networks=args.networks)
+    scale = FULL_NETWORKS / args.networks
+    results = []
+    for w in args.workers:
+        print(f"--- {w} worker(s), {args.networks} networks", file=sys.stderr)
+        keep = args.keep if (args.keep is not None and w == args.workers[-1]) else None
+        results.append(one(config, w, keep))
+    base = next((r for r in results if r["workers"] == 1), None)
+    print(f"\nAll studies, {args.networks} networks per point, {results[0]['rows']} rows "
+          f"({results[0]['computed']} computed, {results[0]['unavailable']} unavailable, "
+          f"{results[0]['errors']} error rows)")  # fmt: skip
+    head = (
+        f"{'workers':>7} {'sweep s':>9} {'report s':>9} {'resume s':>9} {'task core-s':>12} "
+        f"{'efficiency':>10} {'speed-up':>9}"
+        + (f" {'sweep s @30 (extrap.)':>22}" if scale != 1 else "")
+    )
+    print(head)
+    print("-" * len(head))
+    for r in results:
+        sp = base["sweep_s"] / r["sweep_s"] if base else float("nan")
+        line = (
+            f"{r['workers']:>7} {r['sweep_s']:>9.1f} {r['report_s']:>9.1f} {r['resume_s']:>9.1f} "
+            f"{r['task_core_s']:>12.1f} {r['efficiency']:>10.2f} {sp:>9.2f}"
+        )
+        if scale != 1:
+            r["sweep_s_extrapolated_30"] = r["sweep_s"] * scale
+            line += f" {r['sweep_s'] * scale:>22.1f}"
+        print(line)
+    for r in results:
+        total = r.get("sweep_s_extrapolated_30", r["sweep_s"]) + r["report_s"]
+        verdict = "meets" if total <= TARGET_S else "misses"
+        print(
+            f"{r['workers']} worker(s): full run (sweep + report) "
+            f"{'~' if scale != 1 else ''}{total:.0f} s: {verdict} the {TARGET_S:.0f} s target"
+        )
+    print("\ncore-seconds per method (sum of task wall times, distinct computations):")
+    for r in results:
+        cells = ", ".join(f"{m} {s:.1f}" for m, s in sorted(r["per_method_core_s"].items()))
+        print(f"  {r['workers']} worker(s): {cells}")
+    if args.json is not None:
+        args.json.write_text(json.dumps({"networks": args.networks, "results": results}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,360 @@
+"""The studies engine: resume, workers, failures, cache keys, statistics and the report.
+
+A tiny configuration (10 UEs, two T values, two networks) keeps the sweeps fast; one
+two-worker LocalCluster serves the module, a one-worker cluster is started for the
+worker-count test only.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from tolerances import TOL
+
+import trajopt
+from trajopt import compare as cmp
+from trajopt.cli import main
+from trajopt.io import write_json_atomic
+from trajopt.studies import definitions as defs
+from trajopt.studies import engine as eng
+from trajopt.studies import report as rep
+
+distributed = pytest.importorskip("distributed")
+
+TINY = {
+    "studies": ("schedulers", "backhaul"),
+    "networks": 2,
+    "n_ue": 10,
+    "t_grid": (80.0, 240.0),
+    "extra_methods": ("dp", "fake-row"),
+    "extra_networks": 1,
+}
+
+
+def _cluster(n: int) -> tuple[Any, Any]:
+    import logging
+
+    cluster = distributed.LocalCluster(
+        n_workers=n,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=":0",
+        silence_logs=logging.ERROR,
+    )
+    return distributed.Client(cluster), cluster
+
+
+@pytest.fixture(scope="module")
+def client():
+    c, cluster = _cluster(2)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(autouse=True)
+def _fake_row(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A comparison row whose method is never registered: it must be recorded, not run."""
+    monkeypatch.setitem(
+        cmp.COMPARE_METHODS, "fake-row", cmp.CompareMethod("fake-row", "no-such-method", {})
+    )
+
+
+def _numbers(rows: list[dict[str, Any]]) -> list[tuple[Any, ...]]:
+    """The rows without the columns that depend on the machine's speed."""
+    keep = [c for c in eng.COLUMNS if c not in eng.TIMING_COLUMNS]
+    return [tuple(r[c] for c in keep) for r in rows]
+
+
+def _cache_keys(out: Path) -> set[str]:
+    return {p.stem for p in (out / "cache").glob("*.json")}
+
+
+# ---------------------------------------------------------------------------- tasks and keys
+def test_tasks_cover_every_point_of_the_config() -> None:
+    config = eng.SweepConfig(**TINY)
+    tasks = eng.build_tasks(config)
+    sweep = [t for t in tasks if t.method == defs.get_study(t.study).variant(t.variant).method]
+    # schedulers: 3 variants x 3 sizes; backhaul: 2 variants; each x 2 T x 2 seeds
+    assert len(sweep) == (3 * 3 + 2) * 2 * 2
+    extra = [t for t in tasks if t not in sweep]
+    # extras on the main case only (4 MBSs), at T = 240, first network: dp (when it is not
+    # the sweep's method) and the fake row
+    assert {(t.n_mbs, t.T, t.seed) for t in extra} == {(4, 240.0, 0)}
+    assert {(t.study, t.variant, t.method) for t in extra} == {
+        ("schedulers", v, "fake-row") for v in ("pf", "sum", "p5")
+    } | {("backhaul", v, m) for v in ("no-backhaul", "backhaul") for m in ("dp", "fake-row")}
+
+
+def test_cache_key_changes_with_every_parameter() -> None:
+    base = eng.Task("schedulers", "pf", "dp", "pf", 4, 100, 240.0, 0, (("uav_link", "fspl"),))
+    k0 = eng.task_key(base.spec())
+    changes = {
+        "method": "dp+bezier",
+        "objective_name": "sum",
+        "n_mbs": 3,
+        "n_ue": 99,
+        "T": 248.0,
+        "seed": 1,
+        "scenario": (("uav_link", "mixture"),),
+    }
+    for name, value in changes.items():
+        t = eng.Task(**{**base.__dict__, name: value})
+        assert eng.task_key(t.spec()) != k0, name
+    assert eng.task_key(base.spec(), version="another code version") != k0
+    # labels are not part of the computation, and nor is a field spelled at its default
+    same = eng.Task(**{**base.__dict__, "study": "pathloss", "variant": "fspl"})
+    assert eng.task_key(same.spec()) == k0
+    spelled = eng.Task(**{**base.__dict__, "scenario": (("antenna", "omni"), ("uav_link", "fspl"))})
+    assert eng.task_key(spelled.spec()) == k0
+
+
+def test_worker_row_matches_a_direct_solve() -> None:
+    """run_task builds the seeded network and solves it as the public API does."""
+    for method, smooth in (("dp", None), ("dp+bezier", "bezier")):
+        t = eng.Task("s", "v", method, "p5", 3, 12, 160.0, 5, (("uav_link", "mixture"),))
+        row = eng.run_task(t.spec())
+        sc = trajopt.make_scenario(5, "fixed", n_mbs=3, n_ue=12, uav_link="mixture")
+        ref = trajopt.solve(sc, "dp", "p5", 160.0, smooth=smooth)
+        assert row["status"] == "optimal" and row["ok"] and row["error"] == ""
+        for col in ("objective", "capacity", "outage"):
+            assert row[col] == pytest.approx(getattr(ref.evaluation, col), rel=TOL["objective_rel"])
+        assert np.allclose(row["waypoints"], ref.waypoints, atol=TOL["position_abs"], rtol=0)
+
+
+# ---------------------------------------------------------------------------- the sweep
+@pytest.mark.slow
+def test_resume_recomputes_nothing_and_gives_the_same_table(client, tmp_path: Path) -> None:
+    config = eng.SweepConfig(**TINY, chunk_size=1)
+    full = eng.run_studies(config, tmp_path / "full", client=client, progress=False)
+    runnable = full.n_unique - full.n_unavailable
+    assert full.n_cached == 0 and full.n_submitted == runnable > 10
+
+    k = 7
+
+    def stop(n: int, row: dict[str, Any]) -> None:
+        if n == k:
+            raise KeyboardInterrupt
+
+    out = tmp_path / "resumed"
+    with pytest.raises(KeyboardInterrupt):
+        eng.run_studies(config, out, client=client, progress=False, on_result=stop)
+    done = _cache_keys(out)
+    assert k <= len(done) < runnable
+    again = eng.run_studies(config, out, client=client, progress=False)
+    assert again.n_cached == len(done)
+    assert again.n_submitted == runnable - len(done)
+    assert not set(again.submitted) & done  # nothing that finished is submitted again
+    assert _numbers(again.rows) == _numbers(full.rows)
+    # a third run computes nothing at all
+    third = eng.run_studies(config, out, client=client, progress=False)
+    assert third.n_submitted == 0 and _numbers(third.rows) == _numbers(full.rows)
+    text = (out / "runs.csv").read_text()
+    head = next(csv.reader([text.splitlines()[0]]))
+    assert tuple(head) == eng.COLUMNS
+    assert len(text.splitlines()) == 1 + full.n_tasks
+
+
+@pytest.mark.slow
+def test_one_and_two_workers_give_the_same_numbers(client, tmp_path: Path) -> None:
+    config = eng.SweepConfig(**{**TINY, "studies": ("schedulers",)})
+    two = eng.run_studies(config, tmp_path / "two", client=client, progress=False)
+    c1, cluster1 = _cluster(1)
+    try:
+        one = eng.run_studies(
+            eng.SweepConfig(**{**TINY, "studies": ("schedulers",)}, chunk_size=1),
+            tmp_path / "one",
+            client=c1,
+            progress=False,
+        )
+    finally:
+        c1.close()
+        cluster1.close()
+    assert one.n_workers == 1 and two.n_workers == 2
+    assert one.n_submitted == two.n_submitted > 0
+    assert _numbers(one.rows) == _numbers(two.rows)
+    assert all(r["ok"] for r in one.rows if r["method"] != "fake-row")
+
+
+@pytest.mark.slow
+def test_a_failing_task_is_recorded_and_the_others_finish(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One variant's solve raises (patched in: the workers are threads of this process),
+    another's scenario is invalid: both are error rows with their text, the rest finish."""
+    broken = defs.Study(
+        name="test-broken",
+        title="test only",
+        paper_figure="-",
+        variants=(
+            defs.Variant("good", "good"),
+            defs.Variant("boom", "boom", objective="sum"),  # the patched solve raises
+            defs.Variant("invalid", "invalid", scenario={"h_uav": -5.0}),  # ScenarioError
+        ),
+        trajectories=False,
+    )
+    monkeypatch.setitem(defs.STUDIES, broken.name, broken)
+    real_solve = trajopt.solve
+
+    def solve(scenario: Any, method: str, objective: str, T: float, **kw: Any) -> Any:
+        if objective == "sum":
+            raise RuntimeError("injected failure")
+        return real_solve(scenario, method, objective, T, **kw)
+
+    monkeypatch.setattr(trajopt, "solve", solve)
+    config = eng.SweepConfig(**{**TINY, "studies": (broken.name,), "extra_methods": ()})
+    with distributed.Client(
+        processes=False, n_workers=2, threads_per_worker=1, dashboard_address=":0"
+    ) as threads:
+        res = eng.run_studies(config, tmp_path, client=threads, progress=False)
+        by_variant: dict[str, list[dict[str, Any]]] = {}
+        for r in res.rows:
+            by_variant.setdefault(r["variant"], []).append(r)
+        assert len(res.rows) == 3 * 2 * 2
+        assert all(r["status"] == "optimal" and r["ok"] for r in by_variant["good"])
+        assert all(
+            r["status"] == "error" and not r["ok"] for r in res.rows if r["variant"] != "good"
+        )
+        assert all(r["error"] == "RuntimeError: injected failure" for r in by_variant["boom"])
+        assert all(
+            "ScenarioError" in r["error"] and "h_uav" in r["error"] for r in by_variant["invalid"]
+        )
+        # errors are results too: cached, not recomputed on a restart
+        again = eng.run_studies(config, tmp_path, client=threads, progress=False)
+    assert again.n_submitted == 0 and _numbers(again.rows) == _numbers(res.rows)
+    # and the report lists them
+    paths = rep.write_report(res, tmp_path)
+    text = (tmp_path / "report.md").read_text()
+    assert "RuntimeError: injected failure" in text and "ScenarioError" in text
+    assert all(p.exists() for p in paths)
+
+
+def test_unavailable_method_is_recorded_and_never_submitted(tmp_path: Path) -> None:
+    """Only the fake row is left to run: nothing reaches a cluster (none is given)."""
+    config = eng.SweepConfig(**{**TINY, "studies": ("backhaul",), "extra_methods": ("fake-row",)})
+    tasks = eng.build_tasks(config)
+    # pre-fill the cache with every runnable computation, by running it in this process
+    version = eng.code_version()
+    for t in tasks:
+        if t.method != "fake-row":
+            spec = t.spec()
+            k = eng.task_key(spec, version)
+            row = eng.run_task(spec)
+            write_json_atomic(
+                tmp_path / "cache" / f"{k}.json",
+                {"format": eng.CACHE_FORMAT, "code_version": version, "key": k, "row": row},
+            )
+    res = eng.run_studies(config, tmp_path, progress=False)  # would start a cluster if needed
+    assert res.n_submitted == 0 and res.n_workers == 0
+    fake = [r for r in res.rows if r["method"] == "fake-row"]
+    assert len(fake) == 2 and all(r["status"] == "unavailable" for r in fake)
+    assert all("not available" in r["error"] for r in fake)
+
+
+# ---------------------------------------------------------------------------- statistics
+def test_t_interval_against_the_table_quantile() -> None:
+    x = [1.0, 2.0, 3.0, 4.0]
+    ci = rep.mean_ci(x)
+    t975_df3 = 3.182446305284263  # Student t table, 0.975 quantile, 3 degrees of freedom
+    half = t975_df3 * math.sqrt(sum((v - 2.5) ** 2 for v in x) / 3) / 2
+    assert ci.n == 4 and ci.mean == pytest.approx(2.5, rel=TOL["closed_form_rel"])
+    assert (ci.lo, ci.hi) == pytest.approx((2.5 - half, 2.5 + half), rel=TOL["closed_form_rel"])
+    one = rep.mean_ci([3.0])
+    assert one.n == 1 and math.isnan(one.lo) and one.overlaps(ci)
+    assert not rep.mean_ci([10.0, 10.1, 9.9]).overlaps(ci)
+    d = rep.paired_ci({0: 2.0, 1: 3.0, 2: 4.5}, {0: 1.0, 1: 2.0, 2: 3.0, 3: 99.0})
+    assert d.n == 3 and d.mean == pytest.approx((1 + 1 + 1.5) / 3, rel=TOL["closed_form_rel"])
+
+
+def _synthetic(cap: dict[str, float], spread: float) -> eng.SweepResult:
+    """Rows of the bezier study with capacities ``cap[variant] + spread * seed``."""
+    config = eng.SweepConfig(
+        studies=("bezier",), networks=3, n_ue=10, t_grid=(80.0, 240.0), extra_methods=()
+    )
+    rows = []
+    for t in eng.build_tasks(config):
+        c = cap[t.variant] + spread * t.seed
+        rows.append(
+            {
+                **{col: None for col in eng.COLUMNS},
+                **t.labels,
+                "status": "optimal",
+                "ok": True,
+                "capacity": c,
+                "outage": 1.0 - c,
+                "objective": c,
+                "error": "",
+                "key": "k",
+                "waypoints": None,
+            }
+        )
+    rows.sort(key=eng.sort_key)
+    return eng.SweepResult(rows, config, len(rows), len(rows), 0, 0)
+
+
+@pytest.mark.parametrize(("better", "worse"), [("dp", "bezier"), ("bezier", "dp")])
+def test_report_reading_follows_the_numbers(tmp_path: Path, better: str, worse: str) -> None:
+    res = _synthetic({better: 0.2, worse: 0.1}, spread=0.001)
+    rep.write_report(res, tmp_path)
+    text = (tmp_path / "report.md").read_text()
+    label = defs.get_study("bezier").variant(better).label
+    assert f"The highest mean capacity is reached by {label} at 2 of 2 T values" in text
+    assert f"The lowest mean outage is reached by {label} at 2 of 2 T values" in text
+    assert "disjoint from the runner-up's at 2 of 2 T values" in text
+    # the numbers behind the figure: mean [lo, hi] of 0.2, 0.201, 0.202
+    ci = rep.mean_ci([0.2, 0.201, 0.202])
+    assert f"{ci.mean:.4f} [{ci.lo:.4f}, {ci.hi:.4f}]" in text
+    # overlapping intervals are reported as such
+    noisy = _synthetic({better: 0.2, worse: 0.19}, spread=0.05)
+    rep.write_report(noisy, tmp_path)
+    assert (
+        "disjoint from the runner-up's at 0 of 2 T values" in (tmp_path / "report.md").read_text()
+    )
+    # equal numbers on every network are a tie, not a win
+    rep.write_report(_synthetic({better: 0.2, worse: 0.2}, spread=0.001), tmp_path)
+    text = (tmp_path / "report.md").read_text()
+    assert "same capacity on every network at 2 T value(s) (80, 240 s): a tie" in text
+    assert "The highest mean capacity is reached by" not in text
+
+
+# ---------------------------------------------------------------------------- the command
+@pytest.mark.slow
+def test_reproduce_quick_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "rq"
+    code = main(["reproduce", "--quick", "--workers", "2", "--out", str(out)])
+    assert code == 0
+    rows = list(csv.DictReader((out / "runs.csv").open()))
+    assert len(rows) == len(eng.build_tasks(eng.SweepConfig.quick_config()))
+    assert {r["study"] for r in rows} == set(defs.STUDIES)
+    dp_rows = [r for r in rows if r["method"] in ("dp", "dp+bezier")]
+    assert dp_rows and all(r["status"] == "optimal" for r in dp_rows)
+    text = (out / "report.md").read_text()
+    for s in defs.STUDIES.values():
+        assert f"## {s.title}" in text
+    pngs = sorted(out.glob("*.png"))
+    assert len(pngs) >= 2 * len(defs.STUDIES)
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    # the capacity table of the bezier study holds the mean of runs.csv's rows
+    caps = [
+        float(r["capacity"])
+        for r in rows
+        if r["study"] == "bezier" and r["variant"] == "bezier" and float(r["T"]) == 240.0
+    ]
+    ci = rep.mean_ci(caps)
+    section = text.split("## UAV mobility constraint")[1].split("## ")[0]
+    row240 = next(line for line in section.splitlines() if re.match(r"\| 240 \|", line))
+    assert f"{ci.mean:.4f} [{ci.lo:.4f}, {ci.hi:.4f}]" in row240
+    assert "computed on 2 worker(s)" in capsys.readouterr().out
+
+
+def test_reproduce_cli_refuses_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["reproduce", "--studies", "nope", "--out", "x"]) == 2
+    assert "unknown study 'nope'" in capsys.readouterr().err
+    assert main(["reproduce", "--networks", "0"]) == 2
+    assert main(["reproduce", "--cluster", "tcp://h:1", "--workers", "2"]) == 2
