@@ -49,4 +49,19 @@ TOL: dict[str, float] = {
     # An inequality between SIRs that holds in exact arithmetic (AF bounds, the relay
     # rule): a few ulps of slack for the different orders of operations.
     "sir_rel": 1e-12,
+    # NLP surrogate (issue 3): the CasADi SX function and the NumPy oracle evaluate the
+    # same formulas in a different order (log-affine path loss vs Hata's log10 chain, sums
+    # of ~100 terms): ~1e-14 relative per term, with cancellation in pf sums of ~100;
+    # 1e-10 relative is ~100x above that and far below any modelling difference.
+    "nlp_surrogate_rel": 1e-10,
+    # Central differences: rounding error <= kappa eps |f| / h with kappa the relative
+    # rounding of one evaluation of f (a sum of K <= 100 terms: kappa ~ K); 1e3 leaves a
+    # 10x margin. The truncation part is estimated from FD(2h) - FD(h), not assumed.
+    "fd_rounding_factor": 1e3,
+    # Two AD implementations of the same NLP derivatives (per-step SX Hessian mapped and
+    # cached vs CasADi's MX AD of the whole graph): same operations, different order.
+    "nlp_derivative_rel": 1e-10,
+    # IPOPT stops with the constraint |r_{i+1} - r_i|^2 / (V_max delta)^2 - 1 <= tol = 1e-6,
+    # i.e. a step at most sqrt(1 + 1e-6) ~ 1 + 5e-7 times V_max delta.
+    "nlp_speed_rel": 1e-6,
 }

@@ -65,6 +65,8 @@ TAU_SCALE = 0.01
 SHARPEN = 4.0
 #: A stage whose speed / square / endpoint violation exceeds this (relative) is not kept.
 FEASIBILITY_TOL = 1e-6
+#: Trust-region radii [m] of the last local restarts from the DP.
+TRUST_RADII_M: tuple[float, ...] = (40.0, 10.0, 2.5)
 #: Relative slack below the DP value still reported as "not below" (rounding of J).
 REFERENCE_RTOL = 1e-12
 
@@ -121,6 +123,8 @@ class NLPSolver:
     dual_warm_start : bool
         Whether ``lam_x0`` / ``lam_g0`` are passed on between stages.
     description : str
+    derivatives : mapping
+        ``nlpsol`` option name -> key of ``Transcription.derivatives`` to pass under it.
     """
 
     name: str
@@ -129,6 +133,7 @@ class NLPSolver:
     status: Callable[[dict[str, Any]], tuple[Status, str]]
     dual_warm_start: bool
     description: str
+    derivatives: dict[str, str] = field(default_factory=dict)
 
 
 #: IPOPT options of the first stage from a primal-only warm start (the DP waypoints).
@@ -164,7 +169,13 @@ def _sqp_options(mode: str, max_iter: int, tol: float) -> dict[str, Any]:
 #: Registry of NLP backends that run on the transcription.
 NLP_SOLVERS: dict[str, NLPSolver] = {
     "ipopt": NLPSolver(
-        "ipopt", "ipopt", _ipopt_options, _status_ipopt, True, "interior point (IPOPT, MUMPS)"
+        "ipopt",
+        "ipopt",
+        _ipopt_options,
+        _status_ipopt,
+        True,
+        "interior point (IPOPT, MUMPS)",
+        {"grad_f": "grad_f", "hess_lag": "hess_lag"},
     ),
     "sqpmethod": NLPSolver(
         "sqpmethod",
@@ -173,6 +184,7 @@ NLP_SOLVERS: dict[str, NLPSolver] = {
         _status_sqp,
         True,
         "CasADi SQP, exact Hessian regularised to convexity, qrqp QPs",
+        {"hess_lag": "hess_lag_full"},
     ),
 }
 
@@ -183,7 +195,8 @@ def nlp_solver(tr: Any, solver: str, mode: str, max_iter: int, tol: float) -> An
     import casadi as ca
 
     spec = lookup(NLP_SOLVERS, solver, "NLP solver")
-    opts = {**spec.options(mode, max_iter, tol), **tr.derivatives}
+    opts = {**spec.options(mode, max_iter, tol)}
+    opts.update({opt: tr.derivatives[key] for opt, key in spec.derivatives.items()})
     return ca.nlpsol(f"{solver}_{mode}", spec.plugin, tr.nlp, opts)
 
 
@@ -271,14 +284,26 @@ def solve_stage(
     max_iter: int,
     tol: float,
     start: str = "",
+    weights: NDArray[np.float64] | None = None,
+    center: NDArray[np.float64] | None = None,
+    radius: float | None = None,
 ) -> StageResult:
-    """Solve one continuation stage; never raises (a failure is a status)."""
+    """Solve one stage; never raises (a failure is a status).
+
+    ``weights`` ``(N, K)`` switch ``p5`` from its CVaR surrogate to the frozen-rank
+    weighted soft rates (the auxiliaries are then fixed); ``center`` and ``radius``
+    [m] add a trust region around ``center``'s waypoints.
+    """
     t0 = time.perf_counter()
     tau = TAU_SCALE / beta
+    ranked = weights is not None and tr.n_weights > 0
     try:
         spec = lookup(NLP_SOLVERS, solver, "NLP solver")
         sol_fn = nlp_solver(tr, solver, mode, int(max_iter), float(tol))
-        args: dict[str, Any] = {"x0": x0, "p": tr.params(beta, tau), **tr.bounds()}
+        p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None)
+        bounds = tr.bounds(center, radius, fix_aux=ranked)
+        x0 = np.clip(x0, bounds["lbx"], bounds["ubx"])
+        args: dict[str, Any] = {"x0": x0, "p": p, **bounds}
         if spec.dual_warm_start and lam_x0 is not None and lam_g0 is not None:
             args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
         out = sol_fn(**args)
@@ -338,7 +363,7 @@ def solve_stage(
         lam_x=lam_x,
         lam_g=lam_g,
         waypoints=wp,
-        surrogate=tr.surrogate_value(x, beta, tau),
+        surrogate=tr.surrogate_value(x, p),
         exact=exact,
         violation=_violation(tr, x, g),
         start=start,
@@ -352,6 +377,28 @@ def _aux_start(problem: Problem, tr: Any, wp: NDArray[np.float64]) -> NDArray[np
         return None
     rates = problem.channel.rates(wp[:-1])
     return np.percentile(rates, 5.0, axis=1)[:, None]
+
+
+def rank_weights(problem: Problem, wp: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Frozen-rank weights ``(N, K)`` of the 5th percentile at waypoints ``wp``.
+
+    ``numpy.percentile(R, 5)`` with linear interpolation is ``(1 - f) R_(j) + f R_(j+1)``
+    over the sorted rates, ``q = 0.05 (K - 1)``, ``j = floor(q)``, ``f = q - j``. Holding
+    the ranks of the exact rates at ``wp`` fixed, ``sum_k a_ik R_k`` is the percentile
+    at ``r_i`` and a smooth function of the rates nearby.
+    """
+    rates = problem.channel.rates(wp[:-1])  # (N, K)
+    n, k = rates.shape
+    order = np.argsort(rates, axis=1, kind="stable")
+    q = 0.05 * (k - 1)
+    j = math.floor(q)
+    f = q - j
+    a = np.zeros((n, k))
+    rows = np.arange(n)
+    a[rows, order[:, j]] = 1.0 - f
+    if j + 1 < k:
+        a[rows, order[:, j + 1]] += f
+    return a
 
 
 def _check_betas(betas: Sequence[float] | None, objective: str) -> tuple[float, ...]:
@@ -465,22 +512,20 @@ def run_ipopt(
     first_mode = "cold" if start_name == "line" else "first"
 
     stages: list[StageResult] = []
+    ranked = tr.n_weights > 0  # p5: CVaR stages, then frozen-rank stages
+
+    def stage(x0: Any, lx: Any, lg: Any, **kw: Any) -> StageResult:
+        st = solve_stage(
+            problem, tr, solver=solver, x0=x0, lam_x0=lx, lam_g0=lg, max_iter=max_iter,
+            tol=tol, **kw,
+        )  # fmt: skip
+        stages.append(st)
+        return st
+
     x, lam_x, lam_g = x_start, None, None
     for j, beta in enumerate(schedule):
-        st = solve_stage(
-            problem,
-            tr,
-            solver=solver,
-            mode=first_mode if j == 0 else "warm",
-            beta=beta,
-            x0=x,
-            lam_x0=lam_x,
-            lam_g0=lam_g,
-            max_iter=max_iter,
-            tol=tol,
-            start=start_name,
-        )
-        stages.append(st)
+        mode = first_mode if j == 0 else "warm"
+        st = stage(x, lam_x, lam_g, mode=mode, beta=beta, start=start_name)
         if st.x is not None:
             x, lam_x, lam_g = st.x, st.lam_x, st.lam_g
 
@@ -496,29 +541,34 @@ def run_ipopt(
         )
 
     best = best_of()
-    if below(best):
-        # Try more: a sharper beta from the best point, then the DP again at that beta.
+    if ranked and best is not None:
+        # p5: the exact percentile's own local model, ranks frozen at the best point.
+        stage(
+            best.x, best.lam_x, best.lam_g, mode="warm", beta=schedule[-1], start="rank",
+            weights=rank_weights(problem, best.waypoints), center=best.waypoints,
+            radius=TRUST_RADII_M[0],
+        )  # fmt: skip
+        best = best_of()
+    if below(best) and best is not None:
+        # Try more: a sharper beta from the best point, the start again at that beta,
+        # then ever smaller trust regions around the start (where the sharp surrogate
+        # is the exact objective's local model, so the step cannot lose much).
         sharp = schedule[-1] * SHARPEN
-        assert best is not None
-        for x0, lx, lg, name in (
-            (best.x, best.lam_x, best.lam_g, "sharpen"),
-            (x_start, None, None, f"{start_name}-restart"),
-        ):
-            stages.append(
-                solve_stage(
-                    problem,
-                    tr,
-                    solver=solver,
-                    mode="warm",
-                    beta=sharp,
-                    x0=x0,
-                    lam_x0=lx,
-                    lam_g0=lg,
-                    max_iter=max_iter,
-                    tol=tol,
-                    start=name,
-                )
-            )
+        wp_start = tr.unpack(x_start)[0]
+        tries: list[tuple[Any, Any, Any, dict[str, Any]]] = [
+            (best.x, best.lam_x, best.lam_g, {"start": "sharpen"}),
+            (x_start, None, None, {"start": f"{start_name}-restart"}),
+        ]
+        for radius in TRUST_RADII_M:
+            tries.append(
+                (x_start, None, None, {"start": f"trust-{radius:g}m", "center": wp_start,
+                                       "radius": radius})
+            )  # fmt: skip
+        for x0, lx, lg, kw in tries:
+            origin = best.waypoints if kw["start"] == "sharpen" else wp_start
+            if ranked:
+                kw["weights"] = rank_weights(problem, origin)
+            stage(x0, lx, lg, mode="warm", beta=sharp, **kw)
             best = best_of()
             if not below(best):
                 break
