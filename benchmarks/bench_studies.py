@@ -10,7 +10,7 @@ core-seconds per method. With ``--networks K < 30`` the numbers are also extrapo
 linearly in the number of networks to 30 (every task is per network, so the work is
 proportional to it; the cluster start-up and the report are not, and are kept apart).
 
-    python benchmarks/bench_studies.py                        # 30 networks, 1 and 2 workers
+    python benchmarks/bench_studies.py                        # 30 networks, 2 then 1 worker
     python benchmarks/bench_studies.py --workers 2            # the target: full run, 2 workers
     python benchmarks/bench_studies.py --networks 10 --workers 1 2 --json out.json
 
@@ -73,7 +73,7 @@ def one(config: SweepConfig, workers: int, keep: Path | None) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--networks", type=int, default=FULL_NETWORKS)
-    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--workers", type=int, nargs="+", default=[2, 1])
     ap.add_argument("--keep", type=Path, default=None, help="keep the last run's output here")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
@@ -85,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         keep = args.keep if (args.keep is not None and w == args.workers[-1]) else None
         results.append(one(config, w, keep))
     base = next((r for r in results if r["workers"] == 1), None)
+    if len({(r["computed"], r["unavailable"]) for r in results}) > 1:
+        print("WARNING: the runs did not compute the same tasks (a method became available "
+              "between them?): the speed-up compares different work")  # fmt: skip
     print(f"\nAll studies, {args.networks} networks per point, {results[0]['rows']} rows "
           f"({results[0]['computed']} computed, {results[0]['unavailable']} unavailable, "
           f"{results[0]['errors']} error rows)")  # fmt: skip

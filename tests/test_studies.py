@@ -166,11 +166,11 @@ def test_one_and_two_workers_give_the_same_numbers(client, tmp_path: Path) -> No
     config = eng.SweepConfig(**{**TINY, "studies": ("schedulers",)})
     two = eng.run_studies(config, tmp_path / "two", client=client, progress=False)
     c1, cluster1 = _cluster(1)
-    try:
+    try:  # through the scheduler's address, as ``--cluster tcp://HOST:PORT`` does
         one = eng.run_studies(
             eng.SweepConfig(**{**TINY, "studies": ("schedulers",)}, chunk_size=1),
             tmp_path / "one",
-            client=c1,
+            scheduler=cluster1.scheduler_address,
             progress=False,
         )
     finally:
@@ -233,6 +233,27 @@ def test_a_failing_task_is_recorded_and_the_others_finish(
     text = (tmp_path / "report.md").read_text()
     assert "RuntimeError: injected failure" in text and "ScenarioError" in text
     assert all(p.exists() for p in paths)
+
+
+def test_a_worker_with_other_code_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Rows computed by another code version are errors and are not cached."""
+    driver = eng.code_version()
+    calls = iter([driver])  # the driver asks once; every later call is a worker's
+
+    def version() -> str:
+        return next(calls, "f" * 64)
+
+    monkeypatch.setattr(eng, "code_version", version)
+    config = eng.SweepConfig(**{**TINY, "studies": ("bezier",), "extra_methods": ()})
+    with distributed.Client(
+        processes=False, n_workers=1, threads_per_worker=1, dashboard_address=":0"
+    ) as threads:
+        res = eng.run_studies(config, tmp_path, client=threads, progress=False)
+    assert res.rows and all(r["status"] == "error" for r in res.rows)
+    assert all("code version" in r["error"] for r in res.rows)
+    assert not _cache_keys(tmp_path)
 
 
 def test_unavailable_method_is_recorded_and_never_submitted(tmp_path: Path) -> None:
