@@ -16,6 +16,7 @@ from typing import Any
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.grid import GridProblem
+from trajopt.formulations.mip import run_mip
 from trajopt.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp import bellman
@@ -107,6 +108,12 @@ METHODS: dict[str, Method] = {
         "ipopt",
         run_ipopt,
         "continuous NLP under a smoothed rate (CasADi + IPOPT), beta continuation, DP warm start",
+    ),
+    "mip": Method(
+        "mip",
+        run_mip,
+        "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, plus "
+        "QoS, no-fly, path-length and hover budgets and the long-term PF objective",
     ),
 }
 

@@ -1,0 +1,396 @@
+"""The mixed-integer grid formulation (issue 4): equal to the DP, and exact under the side
+constraints and the long-term objective the DP cannot carry, against brute force.
+
+Oracles: the DP (an independent exact solver of the unconstrained problem), the
+reference optima of ``shared/reference/values.json``, and enumeration of every
+path on a 4 x 4 grid with N = 5, filtered by each constraint.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from problems import random_scenario, reference_scenario, reference_values, tiny_grid_scenario
+from tolerances import TOL
+
+import trajopt
+from trajopt.channel import Channel
+from trajopt.errors import MissionError, TrajoptError, UnknownNameError
+from trajopt.formulations.grid import Grid
+from trajopt.formulations.mip import ArcSet, formulation_for, run_mip
+from trajopt.objectives import OBJECTIVES
+from trajopt.problem import Problem
+from trajopt.scenario import Scenario
+from trajopt.solvers.cvxpy_backend import MIP_SOLVERS, get_mip_solver
+from trajopt.status import Status
+
+N_TINY = 5
+T_TINY = N_TINY * 8.0
+OBJ_NAMES = ("pf", "sum", "p5")
+
+
+# ---------------------------------------------------------------- brute force
+class Paths:
+    """Every admissible path of N moves from start to destination on a tiny grid.
+
+    Built from the scenario's geometry alone (not from trajopt's Grid): nodes at
+    ``lo + spacing * k``, the moves of length at most ``v_max delta``.
+    """
+
+    def __init__(self, sc: Scenario, n_steps: int) -> None:
+        lo, hi = sc.flight_square
+        s = sc.grid_spacing
+        n = round((hi - lo) / s) + 1
+        moves = np.array(
+            [
+                (dx, dy)
+                for dx in (-1, 0, 1)
+                for dy in (-1, 0, 1)
+                if s * math.hypot(dx, dy) <= sc.v_max * sc.delta
+            ]
+        )
+        start = np.rint((np.asarray(sc.start) - lo) / s).astype(int)
+        dest = np.rint((np.asarray(sc.destination) - lo) / s).astype(int)
+        seqs = np.array(list(itertools.product(range(len(moves)), repeat=n_steps)))
+        steps = moves[seqs]  # (S, N, 2)
+        pos = start + np.concatenate(
+            [np.zeros((len(seqs), 1, 2), int), np.cumsum(steps, axis=1)], axis=1
+        )
+        ok = np.all((pos >= 0) & (pos < n), axis=(1, 2)) & np.all(pos[:, -1] == dest, axis=1)
+        self.pos = pos[ok]  # (P, N+1, 2) grid indices
+        self.steps = steps[ok]
+        self.xy = lo + s * self.pos  # (P, N+1, 2) metres
+        rates = Channel(sc).rates(self.xy[:, :-1].reshape(-1, 2))  # (P N, K)
+        self.rates = rates.reshape(len(self.pos), n_steps, -1)  # (P, N, K)
+        self.capacity = self.rates.mean(axis=1)  # (P, K)
+        self.length = s * np.hypot(self.steps[..., 0], self.steps[..., 1]).sum(axis=1)
+        self.hovers = np.all(self.steps == 0, axis=2).sum(axis=1)
+
+    def value(self, objective: str) -> np.ndarray:
+        """J of every path, (P,)."""
+        per_step = OBJECTIVES[objective](self.rates.reshape(-1, self.rates.shape[2]))
+        return per_step.reshape(self.rates.shape[:2]).sum(axis=1)
+
+    def longterm(self) -> np.ndarray:
+        """sum_k log10 c_k of every path, (P,)."""
+        return np.log10(self.capacity).sum(axis=1)
+
+    def visits(self, point: tuple[float, float]) -> np.ndarray:
+        """Whether each path has a waypoint at ``point``, (P,)."""
+        return np.any(np.all(np.abs(self.xy - np.asarray(point)) < 1e-9, axis=2), axis=1)
+
+
+def tiny(seed: int, n_ue: int = 12) -> tuple[Scenario, Paths]:
+    sc = tiny_grid_scenario(seed, n_nodes=4, n_ue=n_ue)
+    return sc, Paths(sc, N_TINY)
+
+
+def assert_equal_opt(value: float, best: float) -> None:
+    assert value == pytest.approx(best, rel=TOL["mip_dp_rel"], abs=TOL["dp_value_abs"])
+
+
+def path_index(paths: Paths, waypoints: np.ndarray) -> int:
+    hit = np.flatnonzero(np.all(np.abs(paths.xy - waypoints[None]) < 1e-9, axis=(1, 2)))
+    assert hit.size == 1, "the MIP's waypoints are not one admissible path"
+    return int(hit[0])
+
+
+# ---------------------------------------------------------------- equal to the DP
+@pytest.mark.parametrize("seed", [11, 12, 13])
+@pytest.mark.parametrize("objective", OBJ_NAMES)
+def test_mip_equals_dp_random_networks(seed: int, objective: str) -> None:
+    sc = random_scenario(seed, n_mbs=3, n_ue=20)
+    dp = trajopt.solve(sc, "dp", objective, 240.0)
+    res = trajopt.solve(sc, "mip", objective, 240.0)
+    assert res.status is Status.OPTIMAL and res.ok
+    assert res.objective == pytest.approx(dp.objective, rel=TOL["mip_dp_rel"])
+    # The solver's own optimum (shifted rewards plus offset) is the same number.
+    assert res.stats["mip_value"] == pytest.approx(dp.objective, rel=TOL["mip_dp_rel"])
+
+
+@pytest.mark.parametrize("objective", OBJ_NAMES)
+def test_mip_equals_reference_dp_optimum(objective: str) -> None:
+    ref = reference_values()["network_results"]["omni-hata"][f"dp_T240_{objective}"]
+    res = trajopt.solve(reference_scenario(), "mip", objective, 240.0)
+    assert res.status is Status.OPTIMAL
+    assert res.objective == pytest.approx(ref["objective"], rel=TOL["mip_dp_rel"])
+    # Pure flow: totally unimodular, so the LP relaxation is integral and equal.
+    assert res.stats["lp_relaxation_integral"] is True
+    assert res.stats["lp_relaxation_value"] == pytest.approx(
+        ref["objective"], rel=TOL["mip_dp_rel"]
+    )
+    assert res.stats["mip_gap"] is not None and res.stats["mip_gap"] <= TOL["mip_dp_rel"]
+
+
+@pytest.mark.parametrize("objective", OBJ_NAMES)
+def test_mip_equals_brute_force_tiny_grid(objective: str) -> None:
+    sc, paths = tiny(1)
+    res = trajopt.solve(sc, "mip", objective, T_TINY)
+    assert_equal_opt(res.objective, float(paths.value(objective).max()))
+
+
+def test_formulation_is_reused_across_objectives() -> None:
+    sc = random_scenario(21, n_mbs=2, n_ue=15)
+    first = trajopt.solve(sc, "mip", "pf", 240.0)
+    second = trajopt.solve(sc, "mip", "sum", 240.0)
+    dp = trajopt.solve(sc, "dp", "sum", 240.0)
+    assert first.ok and second.stats["formulation_cached"] is True
+    assert second.objective == pytest.approx(dp.objective, rel=TOL["mip_dp_rel"])
+
+
+# ---------------------------------------------------------------- the pruned graph
+def test_pruned_arcs_are_exactly_those_on_some_path() -> None:
+    sc, paths = tiny(2)
+    grid = Grid.from_scenario(sc)
+    arcs = ArcSet.build(grid, N_TINY, grid.index_of(sc.start), grid.index_of(sc.destination))
+    n = grid.n
+    node = paths.pos[..., 0] * n + paths.pos[..., 1]  # (P, N+1)
+    used = {(i, int(a), int(b)) for p in node for i, (a, b) in enumerate(itertools.pairwise(p))}
+    built = set(zip(arcs.step.tolist(), arcs.tail.tolist(), arcs.head.tolist(), strict=True))
+    assert built == used
+    # Incidence: every arc leaves one waypoint (+1) and enters one (-1).
+    d = arcs.incidence.toarray()
+    assert np.all((d == 1).sum(axis=0) == 1) and np.all((d == -1).sum(axis=0) == 1)
+
+
+def test_path_roundtrip_through_arc_vector() -> None:
+    sc, paths = tiny(2)
+    grid = Grid.from_scenario(sc)
+    arcs = ArcSet.build(grid, N_TINY, grid.index_of(sc.start), grid.index_of(sc.destination))
+    path = paths.pos[7, :, 0] * grid.n + paths.pos[7, :, 1]
+    x = arcs.indicator(path)
+    assert x is not None and x.sum() == N_TINY
+    assert np.array_equal(arcs.path_of(x), path)
+    bad = path.copy()
+    bad[2] = (bad[2] + 2 * grid.n) % grid.n_nodes  # a jump no move makes
+    assert arcs.indicator(bad) is None
+
+
+# ---------------------------------------------------------------- side constraints
+def _binding_case(pick, seeds=range(12)):
+    """First seed (deterministic) whose constraint from ``pick`` cuts off the optimum."""
+    for seed in seeds:
+        sc, paths = tiny(seed)
+        value = paths.value("pf")
+        got = pick(paths, int(np.argmax(value)))
+        if got is None:
+            continue
+        options, keep = got
+        if keep.any() and value[keep].max() < value.max() - 1e-6:
+            return sc, paths, options, keep
+    raise AssertionError("no seed gives a binding constraint")  # pragma: no cover
+
+
+def _min_rate(paths: Paths, best: int):
+    k = int(np.argmin(paths.capacity[best]))
+    q = 0.5 * (paths.capacity[best, k] + paths.capacity[:, k].max())
+    return {"min_rate": {k: float(q)}}, paths.capacity[:, k] >= q
+
+
+def _no_fly(paths: Paths, best: int):
+    cells = [tuple(paths.xy[best, 2]), tuple(paths.xy[best, 3])]
+    keep = ~(paths.visits(cells[0]) | paths.visits(cells[1]))
+    return {"no_fly": [list(c) for c in cells]}, keep
+
+
+def _max_length(paths: Paths, best: int):
+    if paths.length[best] <= paths.length.min() + 1e-9:
+        return None
+    budget = 0.5 * (paths.length[best] + paths.length.min())
+    return {"max_path_length": float(budget)}, paths.length <= budget
+
+
+def _max_hover(paths: Paths, best: int):
+    if paths.hovers[best] == 0:
+        return None
+    h = int(paths.hovers[best]) - 1
+    return {"max_hover_steps": h}, paths.hovers <= h
+
+
+def _all_four(paths: Paths, best: int):
+    """Loose budgets on all four at once; the cell on the optimum makes them bind."""
+    k = int(np.argmin(paths.capacity[best]))
+    q = float(np.quantile(paths.capacity[:, k], 0.25))
+    budget = float(np.median(paths.length))
+    h = int(np.median(paths.hovers))
+    cell = tuple(paths.xy[best, 2])
+    options = {
+        "min_rate": {k: q},
+        "max_path_length": budget,
+        "max_hover_steps": h,
+        "no_fly": [list(cell)],
+    }
+    keep = (
+        (paths.capacity[:, k] >= q)
+        & (paths.length <= budget)
+        & (paths.hovers <= h)
+        & ~paths.visits(cell)
+    )
+    return options, keep
+
+
+@pytest.mark.parametrize(
+    "pick", [_min_rate, _no_fly, _max_length, _max_hover, _all_four], ids=lambda f: f.__name__
+)
+def test_side_constraint_equals_brute_force(pick) -> None:
+    sc, paths, options, keep = _binding_case(pick)
+    value = paths.value("pf")
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, **options)
+    assert res.status is Status.OPTIMAL
+    assert_equal_opt(res.objective, float(value[keep].max()))
+    assert keep[path_index(paths, res.waypoints)], "the MIP's path breaks the constraint"
+    # The DP's path breaks the constraint, so it is not offered as a start.
+    assert res.stats["warm_start"].startswith("not passed")
+
+
+def test_no_fly_off_the_optimum_keeps_the_dp_start() -> None:
+    sc, paths = tiny(3)
+    value = paths.value("sum")
+    best = int(np.argmax(value))
+    spare = [(x, y) for x in (0.0, 300.0) for y in (0.0, 300.0)]
+    cell = next(c for c in spare[1:3] if not paths.visits(c)[best])
+    res = trajopt.solve(sc, "mip", "sum", T_TINY, no_fly=[cell])
+    assert res.stats["warm_start"] == "DP path passed as MIP start"
+    assert_equal_opt(res.objective, float(value[~paths.visits(cell)].max()))
+
+
+# ---------------------------------------------------------------- long-term PF
+@pytest.mark.parametrize("seed", [4, 5])
+def test_pf_longterm_within_its_gap_of_brute_force(seed: int) -> None:
+    sc, paths = tiny(seed, n_ue=10)
+    lt = paths.longterm()
+    best = float(lt.max())
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, longterm="pf_longterm", n_tangents=48)
+    assert res.ok and res.evaluation is not None
+    st = res.stats
+    exact = res.evaluation.longterm["pf_longterm"]
+    assert st["longterm_exact"] == pytest.approx(exact, rel=TOL["objective_rel"])
+    assert exact == pytest.approx(lt[path_index(paths, res.waypoints)], rel=TOL["objective_rel"])
+    slack = TOL["mip_dp_rel"] * abs(best)
+    # A feasible path cannot beat the optimum; the MILP (outer approximation) bounds it above.
+    assert exact <= best + slack
+    assert st["longterm_upper_bound"] >= best - slack
+    assert best - exact <= st["longterm_certified_gap"] + slack
+    # The per-step PF DP, evaluated on the long-term objective, for comparison.
+    dp = trajopt.solve(sc, "dp", "pf", T_TINY)
+    assert st["dp_longterm_exact"] == pytest.approx(
+        dp.evaluation.longterm["pf_longterm"], rel=TOL["objective_rel"]
+    )
+    assert st["dp_longterm_exact"] <= best + slack
+
+
+def test_pf_longterm_gap_shrinks_with_tangents() -> None:
+    sc, paths = tiny(6, n_ue=10)
+    best = float(paths.longterm().max())
+    gaps = []
+    for j in (3, 64):
+        res = trajopt.solve(sc, "mip", "pf", T_TINY, longterm="pf_longterm", n_tangents=j)
+        gaps.append(res.stats["longterm_upper_bound"] - best)
+    assert gaps[0] > gaps[1] >= -TOL["mip_dp_rel"] * abs(best)
+
+
+# ---------------------------------------------------------------- infeasible, relaxation
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"max_path_length": 300.0},  # start -> destination is 424 m
+        {"min_rate": {0: 50.0}},
+        {"no_fly": [[300.0, 300.0]]},  # the destination itself
+        {"no_fly": [[200.0, 0.0], [200.0, 100.0], [200.0, 200.0], [200.0, 300.0]]},  # a wall
+    ],
+    ids=["length", "rate", "destination", "wall"],
+)
+def test_infeasible_side_constraints_give_infeasible(options: dict) -> None:
+    sc, _ = tiny(0)
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, **options)
+    assert res.status is Status.INFEASIBLE
+    assert not res.ok and res.waypoints is None and res.objective is None
+
+
+def test_lp_relaxation_report() -> None:
+    """Integral for the pure flow; for QoS rows, it bounds the MIP and says when it is not."""
+    sc, paths = tiny(7)
+    pure = trajopt.solve(sc, "mip", "pf", T_TINY)
+    assert pure.stats["lp_relaxation_integral"] is True
+    assert pure.stats["lp_relaxation_value"] == pytest.approx(
+        pure.stats["mip_value"], rel=TOL["mip_dp_rel"]
+    )
+    fractional = 0
+    value = paths.value("pf")
+    for k in range(sc.n_ue):
+        q = float(np.quantile(paths.capacity[:, k], 0.9))
+        res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={k: q})
+        st = res.stats
+        assert_equal_opt(res.objective, float(value[paths.capacity[:, k] >= q].max()))
+        assert st["lp_relaxation_value"] >= st["mip_value"] - TOL["mip_dp_rel"] * abs(
+            st["mip_value"]
+        )
+        if not st["lp_relaxation_integral"]:
+            fractional += 1
+            assert st["lp_relaxation_max_fractionality"] > 1e-6
+    assert fractional > 0, "no QoS case had a fractional relaxation: the report is untested"
+
+
+# ---------------------------------------------------------------- backends, options
+def test_unknown_solver_lists_valid_ones() -> None:
+    with pytest.raises(UnknownNameError, match="HIGHS"):
+        get_mip_solver("NO_SUCH_SOLVER")
+    sc, _ = tiny(0)
+    with pytest.raises(TrajoptError, match=r"valid: .*HIGHS"):
+        trajopt.solve(sc, "mip", "pf", T_TINY, solver="NO_SUCH_SOLVER")
+
+
+@pytest.mark.parametrize("name", sorted(set(MIP_SOLVERS) - {"HIGHS"}))
+def test_other_installed_backends_agree(name: str) -> None:
+    sc, paths = tiny(8)
+    res = trajopt.solve(sc, "mip", "sum", T_TINY, solver=name, max_hover_steps=1)
+    assert res.status is Status.OPTIMAL
+    assert_equal_opt(res.objective, float(paths.value("sum")[paths.hovers <= 1].max()))
+    if not get_mip_solver(name).takes_mip_start:
+        assert "takes no MIP start" in res.stats["warm_start"]
+
+
+def test_warm_start_reported_and_optional() -> None:
+    sc, _ = tiny(9)
+    on = trajopt.solve(sc, "mip", "p5", T_TINY)
+    off = trajopt.solve(sc, "mip", "p5", T_TINY, warm_start=False)
+    assert on.stats["mip_start_passed"] is True and off.stats["warm_start"] == "off"
+    assert_equal_opt(on.objective, off.objective)
+
+
+@pytest.mark.parametrize(
+    ("options", "error"),
+    [
+        ({"min_rate": {99: 0.1}}, TrajoptError),
+        ({"min_rate": {0: -1.0}}, TrajoptError),
+        ({"min_rate": [0.1]}, TrajoptError),
+        ({"no_fly": [[150.0, 0.0]]}, MissionError),
+        ({"no_fly": [[0.0]]}, TrajoptError),
+        ({"max_path_length": -1.0}, TrajoptError),
+        ({"max_path_length": float("nan")}, TrajoptError),
+        ({"max_hover_steps": 1.5}, TrajoptError),
+        ({"longterm": "nope"}, UnknownNameError),
+        ({"longterm": "pf_longterm", "n_tangents": 1}, TrajoptError),
+        ({"time_limit": 0.0}, TrajoptError),
+    ],
+)
+def test_bad_options_raise_naming_the_field(options: dict, error: type) -> None:
+    sc, _ = tiny(0)
+    field = next(iter(options)) if "n_tangents" not in options else "n_tangents"
+    with pytest.raises(error, match=field):
+        run_mip(Problem(sc, T_TINY, "pf"), **options)
+
+
+def test_formulation_cache_is_keyed_on_shape() -> None:
+    sc, _ = tiny(0)
+    formulation_for.cache_clear()
+    a = trajopt.solve(sc, "mip", "pf", T_TINY, max_hover_steps=2)
+    b = trajopt.solve(sc.replace(ue=sc.ue[::-1].copy()), "mip", "pf", T_TINY, max_hover_steps=0)
+    c = trajopt.solve(sc, "mip", "pf", T_TINY + 8.0)
+    assert a.stats["formulation_cached"] is False
+    assert b.stats["formulation_cached"] is True  # same shape, other network and budget
+    assert c.stats["formulation_cached"] is False  # other N
+    assert b.stats["hover_steps"] == 0

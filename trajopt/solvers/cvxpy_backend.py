@@ -1,0 +1,351 @@
+"""Mixed-integer backends reached through CVXPY: a small interface and a registry.
+
+A :class:`MIPSolver` says how to hand a built ``cvxpy.Problem`` to one solver:
+what to pass as ``solver=``, how to express a time limit and a relative MIP gap
+in that solver's options, whether it takes a MIP start, and how to read the MIP
+gap, the dual bound and the node count back from ``problem.solver_stats``.
+:data:`MIP_SOLVERS` holds the ones installed here (``cp.installed_solvers()``);
+HiGHS ships with CVXPY and is the default.
+
+MIP starts in CVXPY 1.9
+-----------------------
+CVXPY only warm-starts HiGHS from the *previous solve of the same problem object*
+(its ``solver_cache``); a value assigned to ``Variable.value`` is not passed on
+(cvxpy issues #849 and #2510; pull request #3490, adding it for HiGHS, is still
+open). HiGHS itself takes a start through ``Highs.setSolution`` and uses it as
+the first incumbent ("MIP start solution is feasible" in its log). So for HiGHS
+this module uses a subclass of CVXPY's own HiGHS interface, named
+``HIGHS_MIPSTART`` (CVXPY refuses custom solvers under an official name), that
+maps a ``{Variable: value}`` start onto the solver's columns through the
+compiled problem's ``var_id_to_col`` and hands it over through that same cache
+before ``run()``. Everything else (compilation, status map, inversion) is
+CVXPY's HiGHS interface unchanged. SciPy's ``milp``, SCIP, GLPK_MI and CBC take
+no start through CVXPY 1.9 (their interfaces ignore ``warm_start``): with them a
+start is silently unused, and :attr:`MIPSolver.takes_mip_start` says so.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+from cvxpy import settings as cps
+from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as _CvxpyHighs
+from numpy.typing import ArrayLike
+
+from trajopt.errors import UnknownNameError
+from trajopt.status import CVXPY_STATUS, Status, from_raw
+
+__all__ = [
+    "KNOWN_MIP_SOLVERS",
+    "MIP_SOLVERS",
+    "BackendResult",
+    "MIPSolver",
+    "get_mip_solver",
+    "solve_cvxpy",
+]
+
+
+class HighsMipStart(_CvxpyHighs):
+    """CVXPY's HiGHS interface plus a MIP start taken from the solve options.
+
+    ``problem.solve(solver=HighsMipStart(), mip_start={x: x0, ...})`` passes
+    ``x0`` (any shape, flattened in CVXPY's column-major order) to
+    ``Highs.setSolution`` before ``Highs.run()``. Variables not named in the
+    start get 0. Without ``mip_start`` it behaves as CVXPY's HiGHS with no warm
+    start at all (not even from the previous solve, so repeated solves of a
+    cached problem are independent).
+    """
+
+    def name(self) -> str:
+        return "HIGHS_MIPSTART"
+
+    def solve_via_data(
+        self,
+        data: dict[str, Any],
+        warm_start: bool,
+        verbose: bool,
+        solver_opts: dict[str, Any],
+        solver_cache: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        import highspy
+
+        start: Mapping[cp.Variable, ArrayLike] | None = solver_opts.pop("mip_start", None)
+        cache: dict[str, Any] = {} if solver_cache is None else solver_cache
+        cache.pop(self.name(), None)
+        if start:
+            prog = data[cps.PARAM_PROB]
+            vec = np.zeros(prog.x.size)
+            for var, value in start.items():
+                col = prog.var_id_to_col.get(var.id)
+                if col is None:  # eliminated by a reduction: nothing to set
+                    continue
+                vec[col : col + var.size] = np.asarray(value, dtype=float).ravel(order="F")
+            sol = highspy.HighsSolution()
+            sol.col_value = vec
+            sol.value_valid = True
+            # CVXPY's interface calls setSolution() with the cached solution when warm_start.
+            cache[self.name()] = (None, None, {"model_status": "kOptimal", "solution": sol})
+        return super().solve_via_data(data, bool(start), verbose, solver_opts, cache)
+
+
+def _highs_stats(problem: cp.Problem) -> dict[str, float | int | None]:
+    info = problem.solver_stats.extra_stats
+    if info is None or problem.value is None or not np.isfinite(problem.value):
+        return {"mip_gap": None, "mip_dual_bound": None, "mip_node_count": None}
+    if int(info.primal_solution_status) != 2:  # kSolutionStatusFeasible: no incumbent
+        return {"mip_gap": None, "mip_dual_bound": None, "mip_node_count": None, "feasible": False}
+    # HiGHS minimises CVXPY's canonical objective: for Maximize(f) that is -f - offset.
+    sense = -1.0 if isinstance(problem.objective, cp.Maximize) else 1.0
+    offset = sense * problem.value - info.objective_function_value
+    bound = sense * (info.mip_dual_bound + offset)
+    gap = float(info.mip_gap)
+    return {
+        "mip_gap": gap if math.isfinite(gap) else None,
+        "mip_dual_bound": float(bound) if math.isfinite(bound) else None,
+        "mip_node_count": int(info.mip_node_count),
+    }
+
+
+def _scipy_stats(problem: cp.Problem) -> dict[str, float | int | None]:
+    res = problem.solver_stats.extra_stats
+    get = (lambda k: getattr(res, k, None)) if res is not None else (lambda k: None)
+    gap, nodes = get("mip_gap"), get("mip_node_count")
+    return {
+        "mip_gap": None if gap is None else float(gap),
+        "mip_dual_bound": None,  # SciPy reports it in the minimised sense only; not mapped
+        "mip_node_count": None if nodes is None else int(nodes),
+    }
+
+
+def _no_stats(problem: cp.Problem) -> dict[str, float | int | None]:
+    return {"mip_gap": None, "mip_dual_bound": None, "mip_node_count": None}
+
+
+@dataclass(frozen=True)
+class MIPSolver:
+    """How one MIP solver is driven through CVXPY.
+
+    Attributes
+    ----------
+    name : str
+        Registry key (CVXPY's name of the solver).
+    description : str
+    solver : str or cvxpy Solver
+        What ``problem.solve(solver=...)`` receives.
+    takes_mip_start : bool
+        Whether a MIP start reaches the solver through this interface.
+    options : callable
+        ``(time_limit [s] or None, mip_rel_gap or None) -> dict`` of solver options
+        (``mip_rel_gap`` is None for a continuous problem, the LP relaxation).
+    tuning : mapping
+        Options always applied (for HiGHS: presolve off; on this formulation its
+        probing of the ~20,000 binaries takes seconds and removes a few percent).
+    network_options : mapping
+        Extra options for a pure network-flow MIP (totally unimodular constraint
+        matrix, so the root LP is integral and primal heuristics only cost time).
+    stats : callable
+        ``problem -> {"mip_gap", "mip_dual_bound", "mip_node_count"}`` after a solve.
+    """
+
+    name: str
+    description: str
+    solver: Any
+    takes_mip_start: bool
+    options: Callable[[float | None, float | None], dict[str, Any]]
+    tuning: Mapping[str, Any] = field(default_factory=dict)
+    network_options: Mapping[str, Any] = field(default_factory=dict)
+    stats: Callable[[cp.Problem], dict[str, float | int | None]] = _no_stats
+
+
+def _highs_options(time_limit: float | None, gap: float | None) -> dict[str, Any]:
+    opts: dict[str, Any] = {} if gap is None else {"mip_rel_gap": gap}
+    if time_limit is not None:
+        opts["time_limit"] = float(time_limit)
+    return opts
+
+
+def _scipy_options(time_limit: float | None, gap: float | None) -> dict[str, Any]:
+    opts: dict[str, Any] = {} if gap is None else {"mip_rel_gap": gap}
+    if time_limit is not None:
+        opts["time_limit"] = float(time_limit)
+    return {"scipy_options": opts}
+
+
+def _scip_options(time_limit: float | None, gap: float | None) -> dict[str, Any]:
+    params: dict[str, Any] = {} if gap is None else {"limits/gap": gap}
+    if time_limit is not None:
+        params["limits/time"] = float(time_limit)
+    return {"scip_params": params}
+
+
+def _glpk_options(time_limit: float | None, gap: float | None) -> dict[str, Any]:
+    opts: dict[str, Any] = {} if gap is None else {"mip_gap": gap}
+    if time_limit is not None:
+        opts["tm_lim"] = max(1, round(1000 * time_limit))  # milliseconds
+    return opts
+
+
+def _cbc_options(time_limit: float | None, gap: float | None) -> dict[str, Any]:
+    opts: dict[str, Any] = {} if gap is None else {"allowableFractionGap": gap}
+    if time_limit is not None:
+        opts["maximumSeconds"] = max(1, math.ceil(time_limit))
+    return opts
+
+
+#: Every MIP solver this module knows how to drive (installed or not).
+KNOWN_MIP_SOLVERS: dict[str, MIPSolver] = {
+    "HIGHS": MIPSolver(
+        "HIGHS",
+        "HiGHS branch and cut (ships with CVXPY); takes the DP path as a MIP start",
+        HighsMipStart(),
+        True,
+        _highs_options,
+        {"presolve": "off"},
+        {"mip_heuristic_effort": 0.0, "mip_heuristic_run_feasibility_jump": False},
+        _highs_stats,
+    ),
+    "SCIPY": MIPSolver(
+        "SCIPY",
+        "scipy.optimize.milp (HiGHS inside SciPy); no MIP start through CVXPY",
+        "SCIPY",
+        False,
+        _scipy_options,
+        stats=_scipy_stats,
+    ),
+    "SCIP": MIPSolver(
+        "SCIP", "SCIP via PySCIPOpt; no MIP start through CVXPY", "SCIP", False, _scip_options
+    ),
+    "GLPK_MI": MIPSolver(
+        "GLPK_MI", "GLPK via CVXOPT; no MIP start through CVXPY", "GLPK_MI", False, _glpk_options
+    ),
+    "CBC": MIPSolver(
+        "CBC", "COIN-OR CBC via cylp; no MIP start through CVXPY", "CBC", False, _cbc_options
+    ),
+}
+
+#: The MIP solvers installed here, keyed by the name given to ``solver=``.
+MIP_SOLVERS: dict[str, MIPSolver] = {
+    name: spec for name, spec in KNOWN_MIP_SOLVERS.items() if name in cp.installed_solvers()
+}
+
+
+def get_mip_solver(name: str) -> MIPSolver:
+    """Look an installed MIP solver up; an unknown or missing one lists the valid names."""
+    key = name.upper() if isinstance(name, str) else name
+    if key in MIP_SOLVERS:
+        return MIP_SOLVERS[key]
+    valid = ", ".join(sorted(MIP_SOLVERS))
+    missing = sorted(set(KNOWN_MIP_SOLVERS) - set(MIP_SOLVERS))
+    note = f" (known but not installed: {', '.join(missing)})" if missing else ""
+    raise UnknownNameError(f"unknown MIP solver {name!r}; valid: {valid}{note}")
+
+
+@dataclass(frozen=True)
+class BackendResult:
+    """What one CVXPY solve reported.
+
+    Attributes
+    ----------
+    status : Status
+        ``problem.status`` mapped through :data:`trajopt.status.CVXPY_STATUS`.
+    raw_status : str
+        CVXPY's status string (or the exception's name).
+    value : float or None
+        The solver's objective value.
+    solve_time : float [s]
+        Wall time of ``problem.solve`` (compilation included).
+    iterations : int or None
+        LP iterations, where the solver reports them.
+    mip_gap, mip_dual_bound : float or None
+        Relative gap and best bound at exit (in the problem's own sense).
+    mip_node_count : int or None
+    mip_start_passed : bool
+        Whether a start was handed to the solver.
+    feasible : bool or None
+        False when the solver says its returned point is not feasible (e.g. it hit
+        the time limit before finding an incumbent); None when it does not say.
+    message : str
+    """
+
+    status: Status
+    raw_status: str
+    value: float | None
+    solve_time: float
+    iterations: int | None = None
+    mip_gap: float | None = None
+    mip_dual_bound: float | None = None
+    mip_node_count: int | None = None
+    mip_start_passed: bool = False
+    feasible: bool | None = None
+    message: str = ""
+
+
+def solve_cvxpy(
+    problem: cp.Problem,
+    solver: MIPSolver,
+    *,
+    time_limit: float | None = None,
+    mip_rel_gap: float | None = 1e-9,
+    mip_start: Mapping[cp.Variable, ArrayLike] | None = None,
+    network: bool = False,
+) -> BackendResult:
+    """Solve ``problem`` with ``solver``; never raise on a solver failure.
+
+    Parameters
+    ----------
+    problem
+        A built CVXPY problem (parameters set).
+    solver
+        The backend.
+    time_limit : float [s], optional
+    mip_rel_gap
+        Relative optimality gap at which branch and bound stops; None for a
+        continuous problem (the LP relaxation).
+    mip_start
+        ``{Variable: value}``; used only if ``solver.takes_mip_start``.
+    network
+        Apply ``solver.network_options`` (for a totally unimodular flow problem).
+    """
+    opts = {**solver.options(time_limit, mip_rel_gap), **solver.tuning}
+    if network:
+        opts.update(solver.network_options)
+    passed = bool(mip_start) and solver.takes_mip_start
+    if passed:
+        opts["mip_start"] = mip_start
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            # CVXPY warns "Solution may be inaccurate" at a time limit: the status says so.
+            warnings.simplefilter("ignore", UserWarning)
+            problem.solve(solver=solver.solver, **opts)
+    except (cp.error.SolverError, ValueError, ArithmeticError) as exc:
+        return BackendResult(
+            Status.SOLVER_ERROR,
+            type(exc).__name__,
+            None,
+            time.perf_counter() - t0,
+            mip_start_passed=passed,
+            message=f"{solver.name}: {exc}",
+        )
+    elapsed = time.perf_counter() - t0
+    raw = str(problem.status)
+    status = from_raw(CVXPY_STATUS, raw)
+    value = problem.value
+    value = float(value) if value is not None and np.isfinite(value) else None
+    iters = problem.solver_stats.num_iters
+    return BackendResult(
+        status,
+        raw,
+        value,
+        elapsed,
+        iterations=None if iters is None else int(iters),
+        mip_start_passed=passed,
+        **solver.stats(problem),
+    )
