@@ -230,12 +230,16 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"\nstarts on the paper scenario (median of {repeat}):")
     starts = {}
-    for name in ("dp", "line"):
-        runs = [pipeline_solve(sc, warm_start=name) for _ in range(repeat)]
+    for name, opts in (
+        ("dp", {"warm_start": "dp"}),
+        ("dp, first_init=warm", {"warm_start": "dp", "first_init": "warm"}),
+        ("line", {"warm_start": "line"}),
+    ):
+        runs = [pipeline_solve(sc, **opts) for _ in range(repeat)]
         starts[name] = runs
         t_med = _median([r["time_s"] for r in runs])
         print(
-            f"  {name:5s} iterations {runs[0]['iterations']:4d}  time {_fmt_ms(t_med)}"
+            f"  {name:20s} iterations {runs[0]['iterations']:4d}  time {_fmt_ms(t_med)}"
             f"  J = {runs[0]['objective']:.6f}  stages {runs[0]['stages']}"
         )
     out["starts"] = starts

@@ -262,6 +262,108 @@ def _sur_p5(lk: _Link, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> An
     return theta * cvar + (1.0 - theta) * ca.dot(a, r)
 
 
+def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
+    r"""``(pf~, gradient, Hessian)`` at one position, from the structure of pf~.
+
+    pf~ depends on ``r`` only through ``l_k = ln d_k^2`` and is
+    ``sum_k phi_k(l_k) - sum_j Psi(n_j)`` with ``Psi(n) = n log10 n`` and the cell sizes
+    ``n_j`` sums of univariate ``w_k(l_k)``. Hence, with ``J_k = grad l_k = 2e6 (r - u_k) / d_k^2``
+    (km units) and ``grad^2 l_k = (2e6 / d_k^2) I - J_k J_k^T``,
+
+    .. math::
+        \nabla C = \sum_k \Phi_k J_k, \qquad
+        \nabla^2 C = \sum_k \Big[\frac{2\cdot 10^6\,\Phi_k}{d_k^2} I
+            + (D_k - \Phi_k) J_k J_k^T\Big] - \sum_j \Psi''(n_j) G_j G_j^T,
+
+    ``Phi_k = dC/dl_k``, ``D_k`` the diagonal of ``d^2 C / dl^2`` and ``G_j = sum_k
+    (dn_j/dl_k) J_k``: a diagonal plus one rank-one term per cell, with the univariate
+    derivatives written out, instead of CasADi's forward-over-reverse sweep (less than
+    half the instructions). ``tests/test_nlp.py`` checks it against CasADi's AD of the
+    value and against finite differences.
+    """
+    ch = channel_for(sc)
+    c0, c1 = lookup(SYMBOLIC_UAV_LINKS, sc.uav_link, "uav_link (NLP surrogate)")(sc)
+    k_ue = sc.n_ue
+    ue_km = sc.ue / 1000.0
+    # The position: l_k = ln d_k^2.
+    r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
+    const = 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2
+    d2 = r2 + (const - 2e6 * ue_km[:, 0] * r_km[0] - 2e6 * ue_km[:, 1] * r_km[1])
+    ell = ca.log(d2)
+    # Univariate pieces and their first two derivatives in l, by hand (' = d/dl):
+    # SIR_uav = s = exp(b - gam l), s' = -gam s; rho_u = ln(1 + s), rho_u' = -gam p,
+    # rho_u'' = gam^2 p (1 - p) with p = s / (1 + s). SIR_mbs = 1 / D, D = o + e, e = q s;
+    # rho_m = ln(1 + 1/D), rho_m' = gam h with h = e / (D (D + 1)), rho_m'' =
+    # -gam^2 h (1 - (2D + 1) h). L = ln rho: L' = rho'/rho, L'' = rho''/rho - L'^2.
+    # w = (1 + t) / 2, t = tanh(beta (a - c1 l) / 2): w' = -beta c1 (1 - t^2) / 4,
+    # w'' = -(beta c1)^2 t (1 - t^2) / 4.
+    g = _LN10 / 10.0
+    gam = g * c1
+    a_k = sc.p_uav_dbm - c0 - 10.0 * np.log10(ch.s_best_mbs)
+    s_u = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - gam * ell)
+    p_u = s_u / (1.0 + s_u)
+    rho_u = ca.log1p(s_u)
+    lu = ca.log(rho_u)
+    lu1 = -gam * p_u / rho_u
+    lu2 = (gam * gam) * p_u * (1.0 - p_u) / rho_u - lu1 * lu1
+    e = s_u * (ch.s_all_mbs / ch.s_best_mbs)
+    dd = ch.s_other_mbs / ch.s_best_mbs + e
+    rho_m = ca.log1p(1.0 / dd)
+    lm = ca.log(rho_m)
+    h = e / (dd * (dd + 1.0))
+    lm1 = gam * h / rho_m
+    lm2 = -(gam * gam) * h * (1.0 - (2.0 * dd + 1.0) * h) / rho_m - lm1 * lm1
+    t = ca.tanh((0.5 * beta) * (a_k - c1 * ell))
+    w = 0.5 + 0.5 * t
+    bc = beta * c1
+    sech2 = 0.25 * (1.0 - t * t)
+    d_w = -bc * sech2
+    dd_w = -(bc * bc) * t * sech2
+    diff, diff1 = lu - lm, lu1 - lm1
+    phi = (lm + w * diff) / _LN10
+    d_phi = (lm1 + d_w * diff + w * diff1) / _LN10
+    dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / _LN10
+    inv_d2 = 2e6 / d2
+    jx = inv_d2 * (r_km[0] - ue_km[:, 0])
+    jy = inv_d2 * (r_km[1] - ue_km[:, 1])
+    # Cells: the UAV's, then every MBS that is some UE's strongest.
+    cells = [(list(range(k_ue)), w, 1.0)]
+    for m in range(sc.n_mbs):
+        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        if members:
+            cells.append((members, 1.0 - w[members], -1.0))
+    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
+    dpsi_of_ue: list[Any] = [None] * k_ue
+    hxx = hxy = hyy = 0
+    for idx, (members, n_terms, sign) in enumerate(cells):
+        n = ca.sum1(n_terms) + _N_FLOOR
+        ln_n = ca.log(n)
+        value = value - (n - _N_FLOOR) * ln_n / _LN10
+        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
+        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+        if idx == 0:
+            dpsi_u = dpsi
+        else:
+            for k in members:
+                dpsi_of_ue[k] = dpsi
+        gx = ca.dot(d_w[members], jx[members]) * sign
+        gy = ca.dot(d_w[members], jy[members]) * sign
+        hxx = hxx - ddpsi * gx * gx
+        hxy = hxy - ddpsi * gx * gy
+        hyy = hyy - ddpsi * gy * gy
+    dpsi_diff = dpsi_u - ca.vertcat(*dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
+    big_phi = d_phi - dpsi_diff * d_w
+    big_d = dd_phi - dpsi_diff * dd_w
+    coef = big_d - big_phi
+    iso = ca.dot(big_phi, inv_d2)
+    hxx = hxx + iso + ca.dot(coef, jx * jx)
+    hxy = hxy + ca.dot(coef, jx * jy)
+    hyy = hyy + iso + ca.dot(coef, jy * jy)
+    grad = ca.vertcat(ca.dot(big_phi, jx), ca.dot(big_phi, jy))
+    hess = ca.blockcat([[hxx, hxy], [hxy, hyy]])
+    return value, grad, hess
+
+
 @dataclass(frozen=True)
 class Surrogate:
     """A smooth per-step surrogate: ``n_aux`` auxiliary variables per step and its builder."""
@@ -271,11 +373,18 @@ class Surrogate:
     build: Callable[[_Link, Any, Any, Scenario, Any, Any], Any]
     description: str
     weighted: bool = False
+    structured: Callable[[Scenario, Any, Any], tuple[Any, Any, Any]] | None = None
 
 
 #: Registry of per-step surrogates, keyed like :data:`trajopt.objectives.OBJECTIVES`.
 SURROGATES: dict[str, Surrogate] = {
-    "pf": Surrogate("pf", 0, _sur_pf, "expected log-rate under the soft association"),
+    "pf": Surrogate(
+        "pf",
+        0,
+        _sur_pf,
+        "expected log-rate under the soft association",
+        structured=_pf_structured,
+    ),
     "sum": Surrogate("sum", 0, _sur_sum, "sum of soft round-robin rates"),
     "p5": Surrogate(
         "p5",
@@ -320,12 +429,16 @@ def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
     a = ca.SX.sym("a", scenario.n_ue if sur.weighted else 0)
     value = sur.build(_link(scenario, r, beta), t, tau, scenario, theta, a)
     z = ca.vertcat(r, t)
-    hess, grad = ca.hessian(value, z)
+    if sur.structured is not None and sur.n_aux == 0:
+        value_s, grad, hess = sur.structured(scenario, r, beta)
+    else:
+        hess, grad = ca.hessian(value, z)
+        value_s = value
     ins, names = [r, t, beta, tau, theta, a], ["r", "t", "beta", "tau", "theta", "a"]
     return StageFunctions(
         ca.Function(f"C_{objective}", ins, [value], names, ["C"]),
-        ca.Function(f"dC_{objective}", ins, [value, grad], names, ["C", "grad"]),
-        ca.Function(f"d2C_{objective}", ins, [value, grad, hess], names, ["C", "grad", "hess"]),
+        ca.Function(f"dC_{objective}", ins, [value_s, grad], names, ["C", "grad"]),
+        ca.Function(f"d2C_{objective}", ins, [value_s, grad, hess], names, ["C", "grad", "hess"]),
         sur.n_aux,
         int(a.numel()),
     )

@@ -10,9 +10,11 @@ cold start, for a warm-started stage, how to read its raw status into the one
 1. start from the DP waypoints (``warm_start="dp"``, the default), the straight line
    flown at constant speed (``"line"``: a cold start with the solver's defaults), or
    given waypoints;
-2. continuation on the surrogate's sharpness ``beta`` (soft to sharp): each stage is
-   started from the previous one, primal *and* dual (``lam_x``, ``lam_g``), with
-   IPOPT's warm-start options (``warm_start_init_point``, small ``mu_init``, small
+2. continuation on the surrogate's sharpness ``beta`` (soft to sharp): the first stage
+   starts from the primal point only (IPOPT estimates the multipliers, or, with
+   ``first_init="warm"``, its warm-start options are used with zero duals); every later
+   stage is started from the previous one, primal *and* dual (``lam_x``, ``lam_g``),
+   with IPOPT's warm-start options (``warm_start_init_point``, small ``mu_init``, small
    bound pushes);
 3. after every stage, the *exact* discrete objective of its waypoints
    (:meth:`trajopt.channel.Channel.rates` + the objective) is computed and the best
@@ -55,9 +57,9 @@ __all__ = [
 
 #: Default continuation schedules of ``beta`` [1/dB], per objective (soft to sharp).
 DEFAULT_BETAS: dict[str, tuple[float, ...]] = {
-    "pf": (0.5, 4.0),
-    "sum": (0.5, 4.0),
-    "p5": (0.5, 4.0),
+    "pf": (0.5, 2.0, 8.0),
+    "sum": (0.5, 2.0, 8.0),
+    "p5": (0.5, 2.0, 8.0),
 }
 #: Softplus temperature of the p5 hinge [bps/Hz] is ``TAU_SCALE / beta``.
 TAU_SCALE = 0.01
@@ -138,7 +140,14 @@ class NLPSolver:
 
 #: IPOPT options of the first stage from a primal-only warm start (the DP waypoints).
 _IPOPT_FIRST = {**_IPOPT_WARM, "ipopt.mu_init": 1e-2}
+#: IPOPT options per start mode: ``"cold"``, IPOPT's own initialisation of a primal start
+#: (least-squares constraint multipliers, default bound pushes); ``"first"``, the warm-start
+#: options on a primal-only start; ``"warm"``, a primal-dual warm-started stage.
 _IPOPT_MODES: dict[str, dict[str, Any]] = {"cold": {}, "first": _IPOPT_FIRST, "warm": _IPOPT_WARM}
+#: Options of every IPOPT solve. The adaptive barrier update took fewer iterations than the
+#: monotone one from the DP on 10 networks (benchmarks/bench_nlp.py); the primal tolerance
+#: is kept tight (speed limits hold to 1e-8) while the overall tolerance ``tol`` is loose.
+_IPOPT_COMMON = {"ipopt.mu_strategy": "adaptive", "ipopt.constr_viol_tol": 1e-8}
 
 
 def _ipopt_options(mode: str, max_iter: int, tol: float) -> dict[str, Any]:
@@ -147,6 +156,7 @@ def _ipopt_options(mode: str, max_iter: int, tol: float) -> dict[str, Any]:
         **_IPOPT_QUIET,
         "ipopt.max_iter": int(max_iter),
         "ipopt.tol": tol,
+        **_IPOPT_COMMON,
         **lookup(_IPOPT_MODES, mode, "IPOPT start mode"),
     }
 
@@ -448,6 +458,8 @@ def _start_line(problem: Problem) -> tuple[NDArray[np.float64], float | None, di
 
 
 WARM_STARTS: dict[str, WarmStart] = {"dp": _start_dp, "line": _start_line}
+#: ``first_init`` option -> IPOPT start mode of the first stage.
+FIRST_INITS: dict[str, str] = {"ipopt": "cold", "warm": "first"}
 
 
 def run_ipopt(
@@ -455,10 +467,11 @@ def run_ipopt(
     *,
     warm_start: str | ArrayLike = "dp",
     betas: Sequence[float] | None = None,
-    max_iter: int = 100,
-    tol: float = 1e-6,
+    max_iter: int = 50,
+    tol: float = 1e-4,
     kinematic: bool = False,
     solver: str = "ipopt",
+    first_init: str = "ipopt",
 ) -> Solution:
     """Continuous NLP of problem (3) under the smoothed rate, by continuation on ``beta``.
 
@@ -480,6 +493,14 @@ def run_ipopt(
         ``scenario.turn_rate_max_deg_s`` (off by default, as in the paper).
     solver : str
         A key of :data:`NLP_SOLVERS` (``"ipopt"``, ``"sqpmethod"``).
+    first_init : {"ipopt", "warm"}
+        How the first stage, started from primal waypoints only, initialises IPOPT:
+        ``"ipopt"`` (default) lets IPOPT estimate the multipliers (least squares) and
+        push the point off its bounds as usual; ``"warm"`` uses the warm-start options
+        (``warm_start_init_point``, ``mu_init = 1e-2``, bound pushes 1e-6) with zero
+        duals. On the 10 benchmark networks ``"ipopt"`` took fewer iterations
+        (``benchmarks/bench_nlp.py`` prints both). Later stages are always warm-started
+        primal and dual.
 
     Returns
     -------
@@ -509,7 +530,9 @@ def run_ipopt(
         wp0, reference, start_stats = np.asarray(warm_start, dtype=float), None, {}
         start_name = "waypoints"
     x_start = tr.pack(wp0, _aux_start(problem, tr, wp0))
-    first_mode = "cold" if start_name == "line" else "first"
+    first_mode = lookup(FIRST_INITS, first_init, "first_init")
+    if start_name == "line":
+        first_mode = "cold"  # the cold start: the solver's own initialisation
 
     stages: list[StageResult] = []
     ranked = tr.n_weights > 0  # p5: CVaR stages, then frozen-rank stages
@@ -579,6 +602,7 @@ def run_ipopt(
         "warm_start": start_name,
         "solver": solver,
         "kinematic": bool(kinematic),
+        "first_init": first_init,
         "betas": list(schedule),
         "stages": [s.summary() for s in stages],
         "n_stages": len(stages),
