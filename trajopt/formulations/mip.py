@@ -42,6 +42,7 @@ the built ones.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -437,6 +438,8 @@ class ArcMIP:
 
     Attributes
     ----------
+    lock : threading.Lock
+        Held by :func:`run_mip` from filling the parameters to reading the solution.
     mip, lp : cvxpy.Problem
         The MIP (``x`` boolean) and its relaxation (``0 <= x <= 1``), sharing parameters.
     x, x_lp : cvxpy.Variable (E,)
@@ -456,6 +459,7 @@ class ArcMIP:
 
     def __init__(self, arcs: ArcSet, spec: MIPSpec) -> None:
         self.arcs, self.spec = arcs, spec
+        self.lock = threading.Lock()
         e, g_n = arcs.n_arcs, arcs.n_nodes
         self.reward = cp.Parameter(e, nonpos=True, name="reward")
         self.reward_offset = cp.Parameter(name="reward_offset")
@@ -727,7 +731,6 @@ def run_mip(
             stats={**stats, "n_arcs": 0},
         )
     arcs = form.arcs
-    form.set_data(gp.rewards, rates, side)
     stats.update(
         n_arcs=arcs.n_arcs,
         n_arcs_unpruned=arcs.n_full,
@@ -741,39 +744,47 @@ def run_mip(
         dp_gp = GridProblem(grid, n, gp.start, gp.destination, OBJECTIVES[lt.per_step](rates))
     dp_path = bellman(dp_gp).path if (warm_start or lt is not None) else None
     stats["dp_time_s"] = time.perf_counter() - t_dp
-    mip_start = None
+    broken: list[str] = []
     if not warm_start:
         stats["warm_start"] = "off"
     elif not backend.takes_mip_start:
         stats["warm_start"] = f"not passed: {backend.name} takes no MIP start through CVXPY"
     else:
         broken = side.violations(dp_path, arcs, rates, grid)
-        mip_start = None if broken else form.start_values(dp_path, rates)
         stats["warm_start"] = (
             f"not passed: the DP path violates {', '.join(broken)}"
             if broken
             else "DP path passed as MIP start"
         )
-    build_time = time.perf_counter() - t_start
+    offer_start = warm_start and backend.takes_mip_start and not broken
 
     network = spec.network
-    if relaxation:
-        lp = solve_cvxpy(form.lp, backend, time_limit=time_limit, mip_rel_gap=None, network=network)
-        stats.update(_stats_of("lp_relaxation", lp))
-        frac = None
-        if lp.status in SOLUTION_PRESENT and form.x_lp.value is not None:
-            xv = form.x_lp.value
-            frac = float(np.max(np.abs(xv - np.round(xv)))) if xv.size else 0.0
-        stats["lp_relaxation_max_fractionality"] = frac
-        stats["lp_relaxation_integral"] = None if frac is None else frac <= _INTEGRAL_TOL
-    res = solve_cvxpy(
-        form.mip,
-        backend,
-        time_limit=time_limit,
-        mip_rel_gap=mip_rel_gap,
-        mip_start=mip_start,
-        network=network,
-    )
+    # A cached formulation is shared: one solve at a time fills its parameters and reads
+    # its variables (threads of one process, e.g. a study's workers).
+    with form.lock:
+        form.set_data(gp.rewards, rates, side)
+        mip_start = form.start_values(dp_path, rates) if offer_start else None
+        build_time = time.perf_counter() - t_start
+        if relaxation:
+            lp = solve_cvxpy(
+                form.lp, backend, time_limit=time_limit, mip_rel_gap=None, network=network
+            )
+            stats.update(_stats_of("lp_relaxation", lp))
+            frac = None
+            if lp.status in SOLUTION_PRESENT and form.x_lp.value is not None:
+                xv = form.x_lp.value
+                frac = float(np.max(np.abs(xv - np.round(xv)))) if xv.size else 0.0
+            stats["lp_relaxation_max_fractionality"] = frac
+            stats["lp_relaxation_integral"] = None if frac is None else frac <= _INTEGRAL_TOL
+        res = solve_cvxpy(
+            form.mip,
+            backend,
+            time_limit=time_limit,
+            mip_rel_gap=mip_rel_gap,
+            mip_start=mip_start,
+            network=network,
+        )
+        x_value = None if form.x.value is None else np.array(form.x.value)
     stats.update(
         mip_value=res.value,
         mip_gap=res.mip_gap,
@@ -786,8 +797,8 @@ def run_mip(
     waypoints = None
     status, message = res.status, res.message
     if status in SOLUTION_PRESENT:
-        usable = form.x.value is not None and res.feasible is not False
-        path = arcs.path_of(form.x.value) if usable else None
+        usable = x_value is not None and res.feasible is not False
+        path = arcs.path_of(x_value) if usable else None
         if path is None and status is Status.USER_LIMIT:
             message = message or "stopped at the limit before finding a feasible path"
         elif path is None:
