@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -70,20 +71,37 @@ def one(config: SweepConfig, workers: int, keep: Path | None) -> dict[str, Any]:
     }
 
 
+def _child(networks: int, workers: int, keep: Path | None, result: Path) -> int:
+    """One worker count, in its own process (see :func:`main`)."""
+    result.write_text(json.dumps(one(SweepConfig(networks=networks), workers, keep)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--networks", type=int, default=FULL_NETWORKS)
     ap.add_argument("--workers", type=int, nargs="+", default=[2, 1])
-    ap.add_argument("--keep", type=Path, default=None, help="keep the last run's output here")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the first run's output here")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    config = SweepConfig(networks=args.networks)
+    if args.child is not None:
+        return _child(args.networks, args.workers[0], args.keep, args.child)
     scale = FULL_NETWORKS / args.networks
     results = []
-    for w in args.workers:
+    # Each worker count runs in a fresh process, so that the driver's code version (hashed
+    # once per process) and its workers' are taken seconds apart, not minutes: on a tree
+    # that others edit, workers started much later would run other code and be refused.
+    for i, w in enumerate(args.workers):
         print(f"--- {w} worker(s), {args.networks} networks", file=sys.stderr)
-        keep = args.keep if (args.keep is not None and w == args.workers[-1]) else None
-        results.append(one(config, w, keep))
+        with tempfile.TemporaryDirectory(prefix="bench-studies-result-") as tmp:
+            res_path = Path(tmp) / "result.json"
+            cmd = [sys.executable, __file__, "--networks", str(args.networks), "--workers", str(w)]
+            cmd += ["--child", str(res_path)]
+            if args.keep is not None and i == 0:
+                cmd += ["--keep", str(args.keep)]
+            subprocess.run(cmd, check=True)
+            results.append(json.loads(res_path.read_text()))
     base = next((r for r in results if r["workers"] == 1), None)
     if len({(r["computed"], r["unavailable"]) for r in results}) > 1:
         print("WARNING: the runs did not compute the same tasks (a method became available "
