@@ -67,12 +67,14 @@ TAU_SCALE = 0.01
 SHARPEN = 4.0
 #: A stage whose speed / square / endpoint violation exceeds this (relative) is not kept.
 FEASIBILITY_TOL = 1e-6
+#: Convergence tolerance of the continuation stages before the last.
+INTERMEDIATE_TOL = 1e-2
 #: Trust-region radii [m] of the last local restarts from the DP.
 TRUST_RADII_M: tuple[float, ...] = (40.0, 10.0, 2.5)
 #: Relative slack below the DP value still reported as "not below" (rounding of J).
 REFERENCE_RTOL = 1e-12
 
-_QUIET = {"print_time": False}
+_QUIET = {"print_time": False, "calc_lam_p": False}
 _IPOPT_QUIET = {"ipopt.print_level": 0, "ipopt.sb": "yes"}
 #: IPOPT options of a warm-started stage (primal-dual start near a solution).
 _IPOPT_WARM = {
@@ -207,7 +209,7 @@ def nlp_solver(tr: Any, solver: str, mode: str, max_iter: int, tol: float) -> An
     spec = lookup(NLP_SOLVERS, solver, "NLP solver")
     opts = {**spec.options(mode, max_iter, tol)}
     opts.update({opt: tr.derivatives[key] for opt, key in spec.derivatives.items()})
-    return ca.nlpsol(f"{solver}_{mode}", spec.plugin, tr.nlp, opts)
+    return ca.nlpsol(f"{solver}_{mode}", spec.plugin, tr.nlp_cached, opts)
 
 
 @dataclass(frozen=True, eq=False)
@@ -537,10 +539,10 @@ def run_ipopt(
     stages: list[StageResult] = []
     ranked = tr.n_weights > 0  # p5: CVaR stages, then frozen-rank stages
 
-    def stage(x0: Any, lx: Any, lg: Any, **kw: Any) -> StageResult:
+    def stage(x0: Any, lx: Any, lg: Any, stage_tol: float = tol, **kw: Any) -> StageResult:
         st = solve_stage(
             problem, tr, solver=solver, x0=x0, lam_x0=lx, lam_g0=lg, max_iter=max_iter,
-            tol=tol, **kw,
+            tol=stage_tol, **kw,
         )  # fmt: skip
         stages.append(st)
         return st
@@ -548,7 +550,10 @@ def run_ipopt(
     x, lam_x, lam_g = x_start, None, None
     for j, beta in enumerate(schedule):
         mode = first_mode if j == 0 else "warm"
-        st = stage(x, lam_x, lam_g, mode=mode, beta=beta, start=start_name)
+        # Intermediate stages only bring the next one into its basin: a loose tolerance.
+        last = j == len(schedule) - 1
+        st_tol = tol if last else max(tol, INTERMEDIATE_TOL)
+        st = stage(x, lam_x, lam_g, st_tol, mode=mode, beta=beta, start=start_name)
         if st.x is not None:
             x, lam_x, lam_g = st.x, st.lam_x, st.lam_g
 
