@@ -353,6 +353,13 @@ def test_other_installed_backends_agree(name: str) -> None:
         assert "takes no MIP start" in res.stats["warm_start"]
 
 
+def test_min_rate_accepts_json_string_keys() -> None:
+    sc, paths = tiny(2)
+    q = float(np.quantile(paths.capacity[:, 3], 0.8))
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={"3": q})
+    assert_equal_opt(res.objective, float(paths.value("pf")[paths.capacity[:, 3] >= q].max()))
+
+
 def test_warm_start_reported_and_optional() -> None:
     sc, _ = tiny(9)
     on = trajopt.solve(sc, "mip", "p5", T_TINY)
@@ -365,6 +372,7 @@ def test_warm_start_reported_and_optional() -> None:
     ("options", "error"),
     [
         ({"min_rate": {99: 0.1}}, TrajoptError),
+        ({"min_rate": {"x": 0.1}}, TrajoptError),
         ({"min_rate": {0: -1.0}}, TrajoptError),
         ({"min_rate": [0.1]}, TrajoptError),
         ({"no_fly": [[150.0, 0.0]]}, MissionError),

@@ -308,14 +308,16 @@ class SideConstraints:
                     "min_rate must be a mapping {ue_index: bps_per_hz}; "
                     f"got {type(min_rate).__name__}"
                 )
-            for k, q in min_rate.items():
+            for key, q in min_rate.items():
+                # JSON objects (a scenario file, ``--set``) can only have string keys.
+                k = int(key) if isinstance(key, str) and key.strip().isdigit() else key
                 if (
                     isinstance(k, bool)
                     or not isinstance(k, int | np.integer)
                     or not (0 <= k < n_ue)
                 ):
                     raise TrajoptError(
-                        f"min_rate keys must be UE indices in [0, {n_ue - 1}]; got {k!r}"
+                        f"min_rate keys must be UE indices in [0, {n_ue - 1}]; got {key!r}"
                     )
                 if isinstance(q, bool) or not isinstance(q, int | float | np.number):
                     raise TrajoptError(f"min_rate[{k}] must be a number of bps/Hz; got {q!r}")
