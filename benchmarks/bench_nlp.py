@@ -33,10 +33,13 @@ nothing about time.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import json
 import statistics
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +105,11 @@ def _naive_stage_function(sc: trajopt.Scenario, beta: float) -> ca.Function:
 
 def naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
     """DP, then the naive NLP built from scratch and solved once with IPOPT defaults."""
+    with _no_gc():
+        return _naive_solve(sc)
+
+
+def _naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
     t0 = time.perf_counter()
     dp = trajopt.solve(sc, "dp", OBJECTIVE, T)
     n = dp.n_steps
@@ -145,10 +153,22 @@ def naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- pipeline
+@contextlib.contextmanager
+def _no_gc() -> Iterator[None]:
+    """Collect, then keep Python's garbage collector off while timing (as ``timeit`` does)."""
+    gc.collect()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+
+
 def pipeline_solve(sc: trajopt.Scenario, **options: Any) -> dict[str, Any]:
-    t0 = time.perf_counter()
-    res = trajopt.solve(sc, "ipopt", OBJECTIVE, T, **options)
-    elapsed = time.perf_counter() - t0
+    with _no_gc():
+        t0 = time.perf_counter()
+        res = trajopt.solve(sc, "ipopt", OBJECTIVE, T, **options)
+        elapsed = time.perf_counter() - t0
     st = res.stats
     ref = st.get("dp_value")
     return {
@@ -176,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeat", type=int, default=None)
     ap.add_argument("--networks", type=int, default=None)
+    ap.add_argument("--naive-repeat", type=int, default=None)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     repeat = args.repeat or (3 if args.quick else 9)
@@ -193,9 +214,11 @@ def main(argv: list[str] | None = None) -> int:
 
     pipe: list[dict[str, Any]] = []
     naive: list[dict[str, Any]] = []
-    for _ in range(repeat):  # interleaved, so that load on the machine hits both alike
+    naive_repeat = args.naive_repeat or (1 if args.quick else 3)
+    for i in range(repeat):  # interleaved, so that load on the machine hits both alike
         pipe.append(pipeline_solve(sc))
-        naive.append(naive_solve(sc))
+        if i < naive_repeat:
+            naive.append(naive_solve(sc))
     p_t = _median([r["time_s"] for r in pipe])
     n_t = _median([r["time_s"] for r in naive])
     p_it = pipe[0]["iterations"]
@@ -217,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = _median([r["solve_s"] for r in naive])
     print(
         f"naive baseline (beta = {NAIVE_BETA:g}/dB, IPOPT defaults, DP primal start), "
-        f"{repeat} runs:"
+        f"{len(naive)} runs:"
     )
     print(
         f"  median {_fmt_ms(n_t)}  (DP + build {_fmt_ms(nb)}, solve {_fmt_ms(ns)}); "
@@ -258,7 +281,10 @@ def main(argv: list[str] | None = None) -> int:
         )
     out["solvers"] = solvers
 
-    print(f"\n{n_net} seeded networks (seeds 0..{n_net - 1}): gain over the DP")
+    print(
+        f"\n{n_net} seeded networks (seeds 0..{n_net - 1}): gain over the DP "
+        "(pipeline times include each network's first-call build)"
+    )
     gains_p, gains_n = [], []
     for seed in range(n_net):
         s = _scenario(seed)

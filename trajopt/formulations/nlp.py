@@ -1,8 +1,8 @@
 r"""Continuous-time transcription of problem (3) as a smooth NLP in CasADi.
 
 Decision variables are the waypoints ``r_0 .. r_N`` in **kilometres** (IPOPT is
-sensitive to scaling; the flight square is about 1.2 km wide), stored column-wise
-in ``X (2, N+1)``, plus ``N`` auxiliary variables ``t_i`` [bps/Hz] for ``p5``.
+sensitive to scaling; the flight square is about 1.2 km wide), plus ``N`` auxiliary
+variables ``t_i`` [bps/Hz] for ``p5``. The objective is divided by ``K`` (per UE).
 
 .. math::
     \max_{r, t} \sum_{i=0}^{N-1} \tilde C_\beta(r_i, t_i)
@@ -42,45 +42,61 @@ r-independent ranking among the MBSs; restricting it to the two candidates is
 exact in that part and has the same limit). Soft cell sizes are
 ``n_uav = sum_k w_k`` and ``n_m = sum_{k: m_k = m} (1 - w_k)``. With
 ``rho_kj = log2(1 + SIR_kj)`` (SIR of UE k if served by j: MODEL.md), the soft
-rate of UE ``k`` is
+rate of UE ``k`` is the mean-field round robin
 
 .. math::
-    \tilde R_k = w_k \rho_{k,uav} / n_{uav} + (1 - w_k) \rho_{k,m_k} / n_{m_k},
+    \tilde R_k = \frac{w_k \rho_{k,uav}}{1 + n_{uav} - w_k}
+               + \frac{(1 - w_k) \rho_{k,m_k}}{1 + n_{m_k} - (1 - w_k)}
 
-and the per-step surrogates are
+(given that k is in cell j, the cell holds k and, softly, ``n_j - w_kj`` others; the
+plain ``w_kj rho_kj / n_j`` would not vanish for an empty cell, since ``w_kj / n_j``
+stays O(1) as every ``w_kj -> 0``), and the per-step surrogates are
 
 * ``sum``: :math:`\sum_k \tilde R_k`;
 * ``pf``: the expected log-rate under the soft association,
   :math:`\sum_k [w_k \log_{10}\rho_{k,uav} + (1 - w_k)\log_{10}\rho_{k,m_k}]
-  - \sum_j n_j \log_{10} n_j` (exact pf is
-  :math:`\sum_k \log_{10}\rho_{k,s_k} - \sum_j N_j \log_{10} N_j`);
+  - \sum_j n_j \log_{10} n_j`, since the exact pf is
+  :math:`\sum_k \log_{10}\rho_{k,s_k} - \sum_j N_j \log_{10} N_j`;
 * ``p5``: the conditional value at risk of the soft rates at level
   ``alpha = 0.05`` (Rockafellar-Uryasev), with one auxiliary variable ``t_i`` per
   step and the hinge smoothed by a softplus of temperature ``tau`` [bps/Hz]:
   :math:`t - \frac{1}{\alpha K}\sum_k \tau\,\mathrm{softplus}((t - \tilde R_k)/\tau)`.
   Maximised over ``t`` it is the mean of the lowest ``alpha K`` soft rates
-  (as ``tau -> 0``): a concave, smooth lower bound of the 5th percentile that
-  raises exactly the lower tail the percentile measures. It does *not* converge
-  to the percentile (CVaR <= VaR); the pipeline judges every stage on the exact
-  objective instead.
+  (as ``tau -> 0``): a concave function of the rates and a lower bound of the 5th
+  percentile that raises exactly the lower tail the percentile measures (the usual
+  tractable stand-in for a quantile). It does *not* converge to the percentile
+  (CVaR <= VaR), so the pipeline ends ``p5`` with the percentile's own local model:
+  with the ranks of the exact rates frozen at the current point, ``numpy.percentile``
+  is ``sum_k a_k R_k`` with two nonzero weights, smooth nearby (``theta = 0``; the
+  weights are parameters), solved in a trust region around that point.
 
-As ``beta -> inf``, ``w_k -> 1[Delta_k > 0]`` with ``|w_k - 1[Delta_k > 0]| <=
-exp(-beta |Delta_k|)``, so the pf and sum surrogates converge to the exact
-objective wherever no UE is at a tie (``tests/test_nlp.py`` checks this bound).
-Everything is computed in the log domain (softplus, log-sum-exp), so nothing
-underflows for sharp ``beta``: ``log n_j = logsumexp_k log w_kj``.
+Distance to the exact objective (paper network, 200 random positions, median
+``|C~ - C|`` per step; ``pf`` per step is about -100, ``sum`` about 13):
+``pf`` 0.66 at beta = 0.5/dB, 0.031 at 4, 2e-6 at 16, 2e-12 at 32; ``sum`` 0.17,
+0.0035, 3e-7, 3e-13. The maximum decays more slowly (0.28 and 0.05 at beta = 64):
+positions where some UE is within a fraction of a dB of a tie. As ``beta -> inf``,
+``|w_k - 1[Delta_k > 0]| <= exp(-beta |Delta_k|)``; ``tests/test_nlp.py`` asserts the
+pf error against the bound this implies and exactness once ``beta |Delta_k| >= 40``.
+The CVaR of ``p5`` stays about 13 % below the percentile at any beta.
+Sigmoids are evaluated as ``(1 + tanh(z/2))/2`` and cell sizes carry a 1e-300 floor
+inside logarithms, so nothing overflows or divides by zero for sharp ``beta``.
 
-Build once, solve many: :func:`surrogate_function` (one SX function of one
-position, per scenario and objective) and :func:`transcription` (the MX NLP with
-the stage function mapped over the ``N`` steps, per scenario, ``N``, objective and
-kinematic flag) are cached; ``beta``, ``tau`` and the limits are parameters ``p``.
+Build once, solve many: :func:`stage_functions` (SX functions of one position and
+their derivatives, per scenario and objective) and :func:`transcription` (the MX NLP
+with them mapped over the ``N`` steps, per scenario, ``N``, objective and kinematic
+flag) are cached; ``beta``, ``tau``, ``theta``, the ``p5`` weights and the limits are
+parameters ``p``. Variables are interleaved per step, ``x = (r_0, t_0, r_1, t_1, ...,
+r_N)``, so that the objective's Hessian is block diagonal. For ``pf`` the per-step
+Hessian is assembled from its structure (:func:`_pf_structured`); the others use
+CasADi's AD of the SX value.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
@@ -401,7 +417,8 @@ assert set(SURROGATES) == set(OBJECTIVES), "every objective needs a surrogate"
 class StageFunctions:
     """The per-step surrogate of one position and its derivatives, SX functions.
 
-    Each maps ``(r (2,) [km], t (n_aux,) [bps/Hz], beta [1/dB], tau [bps/Hz])`` to
+    Each maps ``(r (2,) [km], t (n_aux,) [bps/Hz], beta [1/dB], tau [bps/Hz], theta,
+    a (n_weights,))`` to
 
     * ``value``: ``C~`` (scalar);
     * ``gradient``: ``(C~, dC~/dz)`` with ``z = (r, t)``, ``(d,)``;
@@ -447,7 +464,8 @@ def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
 def surrogate_function(scenario: Scenario, objective: str) -> ca.Function:
     """The per-step surrogate ``C~(r, t; beta, tau)`` of one position (SX, cached).
 
-    Inputs: ``r`` (2,) [km], ``t`` (n_aux,) [bps/Hz], ``beta`` [1/dB], ``tau`` [bps/Hz].
+    Inputs: ``r`` (2,) [km], ``t`` (n_aux,) [bps/Hz], ``beta`` [1/dB], ``tau`` [bps/Hz],
+    ``theta`` and ``a`` (n_weights,) (``p5`` only: 1 and zeros give the CVaR surrogate).
     Output: the scalar surrogate, in the units of the objective.
     """
     return stage_functions(scenario, objective).value
@@ -498,6 +516,9 @@ class Transcription:
         ``K`` for ``p5`` (its frozen-rank weights are parameters), else 0.
     obj_scale : float
         ``K``: the objective is per UE, so that its gradients are O(1).
+    lock : threading.Lock
+        Held while one of its solvers runs: the solvers and the cached evaluation are
+        shared, so concurrent solves of one structure (threads) take turns.
     """
 
     scenario: Scenario
@@ -515,6 +536,7 @@ class Transcription:
     n_g: int
     obj_scale: float
     f_fun: ca.Function
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
     def block(self) -> int:

@@ -318,8 +318,9 @@ def solve_stage(
         args: dict[str, Any] = {"x0": x0, "p": p, **bounds}
         if spec.dual_warm_start and lam_x0 is not None and lam_g0 is not None:
             args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
-        out = sol_fn(**args)
-        stats = dict(sol_fn.stats())
+        with tr.lock:
+            out = sol_fn(**args)
+            stats = dict(sol_fn.stats())
         status, raw = spec.status(stats)
         x = np.asarray(out["x"], dtype=float).ravel()
         lam_x = np.asarray(out["lam_x"], dtype=float).ravel()
