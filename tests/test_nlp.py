@@ -297,7 +297,7 @@ def _check_feasible(sc, res):
     lo, hi = sc.flight_square
     assert np.all(wp >= lo) and np.all(wp <= hi)
     step = np.linalg.norm(np.diff(wp, axis=0), axis=1)
-    assert np.all(step <= sc.v_max * sc.delta * (1 + TOL["nlp_speed_rel"]))
+    assert np.all(step <= sc.v_max * sc.delta * (1 + TOL["speed_rel"]))
 
 
 @pytest.mark.slow
@@ -331,7 +331,7 @@ def test_kinematic_limits_hold_when_asked(small):
     _check_feasible(sc, res)
     wp = res.waypoints
     acc = np.linalg.norm(wp[2:] - 2 * wp[1:-1] + wp[:-2], axis=1)
-    assert np.all(acc <= sc.a_max * sc.delta**2 * (1 + TOL["nlp_speed_rel"]))
+    assert np.all(acc <= sc.a_max * sc.delta**2 * (1 + TOL["speed_rel"]))
     v1, v2 = np.diff(wp, axis=0)[:-1], np.diff(wp, axis=0)[1:]
     n1, n2 = np.linalg.norm(v1, axis=1), np.linalg.norm(v2, axis=1)
     moving = (n1 > 20.0) & (n2 > 20.0)  # a heading is defined
@@ -341,7 +341,7 @@ def test_kinematic_limits_hold_when_asked(small):
     # sqrt(|v1|^2 |v2|^2 + e^2) - e >= |v1||v2| - e, so it guarantees
     # cos >= cos(theta_max) (1 - e / (|v1||v2|)) with e = 1e-3.
     prod = (n1 * n2)[moving] / (sc.v_max * sc.delta) ** 2
-    assert np.all(cos >= limit * (1 - 1e-3 / prod) - TOL["nlp_speed_rel"])
+    assert np.all(cos >= limit * (1 - 1e-3 / prod) - TOL["speed_rel"])
     # and the DP path itself breaks the acceleration limit, so the limits did bind
     dp = trajopt.solve(sc, "dp", "pf", 160.0).waypoints
     assert np.max(np.linalg.norm(dp[2:] - 2 * dp[1:-1] + dp[:-2], axis=1)) > sc.a_max * sc.delta**2

@@ -61,7 +61,4 @@ TOL: dict[str, float] = {
     # Two AD implementations of the same NLP derivatives (per-step SX Hessian mapped and
     # cached vs CasADi's MX AD of the whole graph): same operations, different order.
     "nlp_derivative_rel": 1e-10,
-    # IPOPT stops with the constraint |r_{i+1} - r_i|^2 / (V_max delta)^2 - 1 <= tol = 1e-6,
-    # i.e. a step at most sqrt(1 + 1e-6) ~ 1 + 5e-7 times V_max delta.
-    "nlp_speed_rel": 1e-6,
 }

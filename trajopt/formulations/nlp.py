@@ -121,6 +121,10 @@ __all__ = [
 
 #: Tail level of the CVaR surrogate of ``p5``.
 CVAR_ALPHA = 0.05
+#: Every constraint is ``g <= -G_MARGIN`` (relative, on squared lengths): IPOPT may end up
+#: to ~1e-8 beyond a bound (``constr_viol_tol``, ``bound_relax_factor``), so the limits
+#: (speed, acceleration, turn) hold exactly, not just to IPOPT's tolerance.
+G_MARGIN = 1e-7
 #: Smoothing of ``|v_i||v_{i+1}|`` in the turn-rate constraint (normalised speeds).
 _TURN_EPS = 1e-3
 #: Parameter vector layout of the NLP.
@@ -571,7 +575,7 @@ class Transcription:
         radius_m: float | None = None,
         fix_aux: bool = False,
     ) -> dict[str, NDArray[np.float64]]:
-        """``lbx, ubx, lbg, ubg``: the flight square, the fixed endpoints, ``g <= 0``.
+        """``lbx, ubx, lbg, ubg``: the flight square, the fixed endpoints, ``g <= -G_MARGIN``.
 
         Parameters
         ----------
@@ -599,7 +603,7 @@ class Transcription:
             "lbx": np.concatenate([lbx.ravel(), end]),
             "ubx": np.concatenate([ubx.ravel(), end]),
             "lbg": np.full(self.n_g, -np.inf),
-            "ubg": np.zeros(self.n_g),
+            "ubg": np.full(self.n_g, -G_MARGIN),
         }
 
     def params(
