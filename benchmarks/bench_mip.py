@@ -214,6 +214,7 @@ def main() -> None:
             "naive_all_s": all_naive,
             "naive_status": naive_status,
             "ratio_cold_over_naive": ratio,
+            "ratio_mip_only_over_naive": t_mip / t_naive,
             "rel_err_vs_dp": err,
             "naive_rel_err_vs_dp": err_naive,
             "n_arcs": res.stats["n_arcs"],

@@ -634,8 +634,8 @@ def run_mip(
         Pass the DP's path as a MIP start when it satisfies the side constraints
         and the solver takes one (HiGHS does; see ``stats["warm_start"]``).
     time_limit : float [s], optional
-        Wall-time limit of the MIP solve; at the limit the incumbent is returned
-        with ``Status.USER_LIMIT``.
+        Wall-time limit of each solver call (the LP relaxation, then the MIP); at
+        the limit the MIP's incumbent is returned with ``Status.USER_LIMIT``.
     min_rate : {ue_index: bps_per_hz}, optional
         Minimum time-averaged rate ``c_k = (1/N) sum_{i<N} R_k(r_i)`` of chosen UEs.
     no_fly : list of [x, y] [m], optional
@@ -660,12 +660,30 @@ def run_mip(
         the MIP matches the DP to 1e-7).
     spacing : float [m], optional
         Grid spacing, as for the DP (default ``scenario.grid_spacing``).
+
+    Returns
+    -------
+    Solution
+        ``status`` is CVXPY's ``problem.status`` mapped through
+        :data:`trajopt.status.CVXPY_STATUS` (``INFEASIBLE`` also when pruning leaves
+        no path). ``stats`` holds: ``n_arcs`` / ``n_arcs_unpruned`` / ``n_rows`` (size),
+        ``formulation_cached``, ``warm_start`` (what was done with the DP's path, in
+        words) and ``mip_start_passed``; ``mip_value``, ``mip_gap``, ``mip_dual_bound``,
+        ``mip_node_count``, ``mip_time_s``; ``lp_relaxation_value`` / ``_status`` /
+        ``_time_s`` / ``_integral`` / ``_max_fractionality``; ``path_length_m``,
+        ``hover_steps``, ``min_rate_achieved``; with ``longterm``: ``longterm_exact``
+        (the returned path, evaluated exactly), ``longterm_milp_value`` and
+        ``longterm_upper_bound`` (the MILP's value and dual bound: upper bounds on the
+        true optimum), ``longterm_approx_gap`` (MILP value minus exact value),
+        ``longterm_certified_gap`` (upper bound minus exact value: the true optimum is
+        at most this far above the path returned), ``dp_longterm_exact`` (the per-step
+        DP's path on the long-term objective) and ``longterm_gain_over_dp``.
     """
     t_start = time.perf_counter()
     backend = get_mip_solver(solver)
-    if isinstance(warm_start, bool) is False:
+    if not isinstance(warm_start, bool):
         raise TrajoptError(f"warm_start must be True or False; got {warm_start!r}")
-    if isinstance(relaxation, bool) is False:
+    if not isinstance(relaxation, bool):
         raise TrajoptError(f"relaxation must be True or False; got {relaxation!r}")
     if time_limit is not None and not (
         isinstance(time_limit, int | float)
@@ -676,7 +694,7 @@ def run_mip(
         raise TrajoptError(f"time_limit must be a positive number of seconds; got {time_limit!r}")
     if not (isinstance(mip_rel_gap, int | float) and 0 <= mip_rel_gap < 1):
         raise TrajoptError(f"mip_rel_gap must be a number in [0, 1); got {mip_rel_gap!r}")
-    lt = None if longterm is None else lookup(LONGTERM_MILP, longterm, "long-term objective")
+    lt = None if longterm is None else lookup(LONGTERM_MILP, longterm, "longterm objective")
     if lt is not None and (
         isinstance(n_tangents, bool) or not isinstance(n_tangents, int) or n_tangents < 2
     ):
@@ -820,7 +838,7 @@ def run_mip(
                 exact = LONGTERM_OBJECTIVES[lt.name](c)
                 c_dp = rates[dp_path[:n]].mean(axis=0)
                 dp_exact = LONGTERM_OBJECTIVES[lt.name](c_dp)
-                bound = res.mip_dual_bound if res.mip_dual_bound is not None else res.value
+                bound = res.mip_dual_bound  # None where the backend reports no bound
                 stats.update(
                     longterm=lt.name,
                     n_tangents=n_tangents,
