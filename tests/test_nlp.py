@@ -26,6 +26,7 @@ from trajopt.formulations.nlp import (
     CVAR_ALPHA,
     SYMBOLIC_UAV_LINKS,
     line_waypoints,
+    shooting_transcription,
     stage_functions,
     transcription,
 )
@@ -409,8 +410,40 @@ def test_build_once_solve_many(small):
     assert shared.n_evals > evals  # the same cached functions did the work
 
 
-def test_sqpmethod_backend_runs(small):
-    res = trajopt.solve(small, "ipopt", "pf", 160.0, solver="sqpmethod")
+@pytest.mark.parametrize("solver", ["sqpmethod", "fatrop"])
+def test_other_backends_run(small, solver):
+    res = trajopt.solve(small, "ipopt", "pf", 160.0, solver=solver)
     assert res.status in {Status.OPTIMAL, Status.OPTIMAL_INACCURATE, Status.USER_LIMIT}
-    assert res.ok
+    assert res.ok and res.stats["solver"] == solver
     _check_feasible(small, res)
+    dp = trajopt.solve(small, "dp", "pf", 160.0)
+    assert res.objective >= dp.objective - TOL["objective_rel"] * abs(dp.objective)
+
+
+def test_shooting_form_is_the_same_nlp(small):
+    """fatrop's layout: same waypoints, same objective and feasibility as the direct one."""
+    direct = transcription(small, 20, "p5")
+    shoot = shooting_transcription(small, 20, "p5")
+    rng = np.random.default_rng(8)
+    wp = line_waypoints(small, 20) + rng.normal(0, 20, size=(21, 2))
+    aux = rng.uniform(0, 0.1, size=(20, 1))
+    xs = shoot.pack(wp, aux)
+    back, back_aux = shoot.unpack(xs)
+    np.testing.assert_allclose(back, wp, rtol=0, atol=TOL["position_abs"])
+    np.testing.assert_allclose(back_aux, aux, rtol=0, atol=1e-15)
+    p = direct.params(2.0, 0.005)
+    assert shoot.surrogate_value(xs, p) == pytest.approx(
+        direct.surrogate_value(direct.pack(wp, aux), p), rel=TOL["nlp_derivative_rel"]
+    )
+    # the dynamics hold at a packed point; the speed rows equal the direct ones
+    g_s = np.asarray(ca.Function("g", [shoot.nlp["x"], shoot.nlp["p"]], [shoot.nlp["g"]])(xs, p))
+    g_d = np.asarray(
+        ca.Function("g", [direct.nlp["x"], direct.nlp["p"]], [direct.nlp["g"]])(
+            direct.pack(wp, aux), p
+        )
+    ).ravel()
+    g_s = g_s.ravel().reshape(20, 3)
+    np.testing.assert_allclose(g_s[:, :2], 0.0, atol=1e-15)
+    np.testing.assert_allclose(g_s[:, 2], g_d, rtol=1e-12, atol=1e-15)
+    with pytest.raises(TrajoptError, match="kinematic"):
+        trajopt.solve(small, "ipopt", "pf", 160.0, solver="fatrop", kinematic=True)

@@ -129,6 +129,11 @@ class NLPSolver:
     description : str
     derivatives : mapping
         ``nlpsol`` option name -> key of ``Transcription.derivatives`` to pass under it.
+    layout : str
+        The transcription it runs on, a key of :data:`trajopt.formulations.nlp.LAYOUTS`
+        (``"direct"``, or ``"shooting"`` for fatrop's stage structure).
+    structure_options : callable or None
+        ``transcription -> dict`` of options that depend on it (fatrop's ``equality``).
     """
 
     name: str
@@ -138,6 +143,8 @@ class NLPSolver:
     dual_warm_start: bool
     description: str
     derivatives: dict[str, str] = field(default_factory=dict)
+    layout: str = "direct"
+    structure_options: Callable[[Any], dict[str, Any]] | None = None
 
 
 #: IPOPT options of the first stage from a primal-only warm start (the DP waypoints).
@@ -178,6 +185,32 @@ def _sqp_options(mode: str, max_iter: int, tol: float) -> dict[str, Any]:
     }
 
 
+def _fatrop_options(mode: str, max_iter: int, tol: float) -> dict[str, Any]:
+    return {
+        **_QUIET,
+        "structure_detection": "auto",
+        "fatrop": {"print_level": 0, "max_iter": int(max_iter), "tol": tol},
+    }
+
+
+def _status_fatrop(stats: dict[str, Any]) -> tuple[Status, str]:
+    raw = f"{stats.get('unified_return_status')} (fatrop {stats.get('return_status')})"
+    if stats.get("success"):
+        return Status.OPTIMAL, raw
+    return _FATROP_STATUS.get(stats.get("unified_return_status"), Status.SOLVER_ERROR), raw
+
+
+#: CasADi's unified return statuses as fatrop reports them. An iteration limit comes back
+#: as ``SOLVER_RET_UNKNOWN`` (fatrop's flag 1): the pipeline tells it by the count.
+_FATROP_STATUS: dict[str | None, Status] = {
+    "SOLVER_RET_SUCCESS": Status.OPTIMAL,
+    "SOLVER_RET_LIMITED": Status.USER_LIMIT,
+    "SOLVER_RET_NAN": Status.NUMERICAL_ERROR,
+    "SOLVER_RET_INFEASIBLE": Status.INFEASIBLE,
+    "SOLVER_RET_UNKNOWN": Status.SOLVER_ERROR,
+}
+
+
 #: Registry of NLP backends that run on the transcription.
 NLP_SOLVERS: dict[str, NLPSolver] = {
     "ipopt": NLPSolver(
@@ -198,6 +231,17 @@ NLP_SOLVERS: dict[str, NLPSolver] = {
         "CasADi SQP, exact Hessian regularised to convexity, qrqp QPs",
         {"hess_lag": "hess_lag_full"},
     ),
+    "fatrop": NLPSolver(
+        "fatrop",
+        "fatrop",
+        _fatrop_options,
+        _status_fatrop,
+        False,
+        "fatrop (structure-exploiting interior point) on the multiple-shooting form",
+        {},
+        "shooting",
+        lambda tr: {"equality": list(tr.equality)},
+    ),
 }
 
 
@@ -208,6 +252,8 @@ def nlp_solver(tr: Any, solver: str, mode: str, max_iter: int, tol: float) -> An
 
     spec = lookup(NLP_SOLVERS, solver, "NLP solver")
     opts = {**spec.options(mode, max_iter, tol)}
+    if spec.structure_options is not None:
+        opts.update(spec.structure_options(tr))
     opts.update({opt: tr.derivatives[key] for opt, key in spec.derivatives.items()})
     return ca.nlpsol(f"{solver}_{mode}", spec.plugin, tr.nlp_cached, opts)
 
@@ -322,6 +368,8 @@ def solve_stage(
             out = sol_fn(**args)
             stats = dict(sol_fn.stats())
         status, raw = spec.status(stats)
+        if status is Status.SOLVER_ERROR and int(stats.get("iter_count", -1)) >= max_iter:
+            status = Status.USER_LIMIT  # a backend that reports its iteration limit vaguely
         x = np.asarray(out["x"], dtype=float).ravel()
         lam_x = np.asarray(out["lam_x"], dtype=float).ravel()
         lam_g = np.asarray(out["lam_g"], dtype=float).ravel()
@@ -495,7 +543,8 @@ def run_ipopt(
         Add the acceleration and turn-rate limits ``scenario.a_max``,
         ``scenario.turn_rate_max_deg_s`` (off by default, as in the paper).
     solver : str
-        A key of :data:`NLP_SOLVERS` (``"ipopt"``, ``"sqpmethod"``).
+        A key of :data:`NLP_SOLVERS` (``"ipopt"``, ``"sqpmethod"``, ``"fatrop"``; fatrop
+        runs on the multiple-shooting form and has no kinematic limits).
     first_init : {"ipopt", "warm"}
         How the first stage, started from primal waypoints only, initialises IPOPT:
         ``"ipopt"`` (default) lets IPOPT estimate the multipliers (least squares) and
@@ -513,9 +562,9 @@ def run_ipopt(
         ``stats["gain_over_reference"]`` when started from the DP.
     """
     t_start = time.perf_counter()
-    from trajopt.formulations.nlp import transcription
+    from trajopt.formulations.nlp import LAYOUTS
 
-    lookup(NLP_SOLVERS, solver, "NLP solver")
+    spec = lookup(NLP_SOLVERS, solver, "NLP solver")
     schedule = _check_betas(betas, problem.objective)
     max_iter = _check_int("max_iter", max_iter, 1)
     if not (isinstance(tol, int | float) and math.isfinite(tol) and tol > 0):
@@ -523,7 +572,8 @@ def run_ipopt(
     if not isinstance(kinematic, bool | np.bool_):
         raise TrajoptError(f"kinematic must be true or false; got {kinematic!r}")
     t0 = time.perf_counter()
-    tr = transcription(problem.scenario, problem.n_steps, problem.objective, bool(kinematic))
+    build = LAYOUTS[spec.layout]
+    tr = build(problem.scenario, problem.n_steps, problem.objective, bool(kinematic))
     build_time = time.perf_counter() - t0
 
     if isinstance(warm_start, str):
