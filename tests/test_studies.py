@@ -238,18 +238,32 @@ def test_a_failing_task_is_recorded_and_the_others_finish(
 def test_a_worker_with_other_code_is_refused(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Rows computed by another code version are errors and are not cached."""
+    """Workers that run another code version: refused before anything is submitted, and a
+    row computed by other code (a worker changed after the check) is an error, not cached.
+
+    The workers are threads of this process; the patched version tells them from the
+    driver (the main thread).
+    """
+    import threading
+
     driver = eng.code_version()
-    calls = iter([driver])  # the driver asks once; every later call is a worker's
+    agree = {"n": 0}  # worker calls answered with the driver's version before differing
 
     def version() -> str:
-        return next(calls, "f" * 64)
+        if threading.current_thread() is threading.main_thread():
+            return driver
+        agree["n"] -= 1
+        return driver if agree["n"] >= 0 else "f" * 64
 
     monkeypatch.setattr(eng, "code_version", version)
     config = eng.SweepConfig(**{**TINY, "studies": ("bezier",), "extra_methods": ()})
     with distributed.Client(
         processes=False, n_workers=1, threads_per_worker=1, dashboard_address=":0"
     ) as threads:
+        with pytest.raises(trajopt.TrajoptError, match="code version"):
+            eng.run_studies(config, tmp_path, client=threads, progress=False)
+        assert not _cache_keys(tmp_path)
+        agree["n"] = 1  # the check passes (one worker), every row then says "ffff..."
         res = eng.run_studies(config, tmp_path, client=threads, progress=False)
     assert res.rows and all(r["status"] == "error" for r in res.rows)
     assert all("code version" in r["error"] for r in res.rows)

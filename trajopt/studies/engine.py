@@ -583,6 +583,134 @@ def sort_key(row: dict[str, Any]) -> tuple[Any, ...]:
     )
 
 
+@dataclass
+class _Plan:
+    """Keys of the tasks, what the cache holds, and what is left to run."""
+
+    keyed: list[tuple[Task, str]]
+    specs: dict[str, dict[str, Any]]
+    results: dict[str, dict[str, Any]]
+    unavailable: dict[str, dict[str, Any]]
+    pending: list[tuple[str, dict[str, Any]]]
+
+
+def _plan(tasks: Sequence[Task], cache_dir: Path, version: str) -> _Plan:
+    from trajopt.compare import COMPARE_METHODS
+
+    plan = _Plan([], {}, {}, {}, [])
+    for t in tasks:
+        spec = t.spec()
+        k = task_key(spec, version)
+        plan.keyed.append((t, k))
+        plan.specs.setdefault(k, spec)
+    for k, spec in plan.specs.items():
+        cached = _read_cache(cache_dir / f"{k}.json", version)
+        if cached is not None:
+            plan.results[k] = cached
+            continue
+        row_method = COMPARE_METHODS.get(spec["method"])
+        if row_method is None or not row_method.available():
+            plan.unavailable[k] = {
+                "status": "unavailable",
+                "ok": False,
+                "error": f"comparison method {spec['method']!r} is not available in this "
+                "installation (its solver is not registered)",
+            }
+            continue
+        plan.pending.append((k, spec))
+    return plan
+
+
+def _worker_version() -> str:
+    """The code version a worker runs (called on every worker by ``client.run``)."""
+    return code_version()
+
+
+def _agree_version(client: Any, version: str) -> str:
+    """The code version shared by the driver and every worker, before anything is submitted.
+
+    When the workers disagree with ``version``, the driver hashes its tree again (it may
+    have changed while the cluster started) and accepts the new hash if every worker has
+    it. Otherwise it refuses, naming both versions.
+
+    Raises
+    ------
+    TrajoptError
+        If the workers run other code than the driver.
+    """
+    theirs = set(client.run(_worker_version).values())
+    if theirs <= {version}:
+        return version
+    clear = getattr(code_version, "cache_clear", None)
+    if clear is not None:
+        clear()
+    again = code_version()
+    if theirs <= {again}:
+        return again
+    raise TrajoptError(
+        "the workers run trajopt code version(s) "
+        + ", ".join(sorted(v[:12] for v in theirs))
+        + f", the driver {again[:12]}: install the same trajopt on every worker"
+    )
+
+
+def _collect(
+    client: Any,
+    plan: _Plan,
+    config: SweepConfig,
+    cache_dir: Path,
+    version: str,
+    res: SweepResult,
+    bar: _Progress,
+    on_result: Callable[[int, dict[str, Any]], None] | None,
+) -> None:
+    """Submit the pending specs in chunks, cache each result as it arrives (in place)."""
+    from distributed import as_completed
+
+    futures: list[Any] = []
+    try:
+        res.n_workers = _n_workers(client)
+        size = config.chunk_size or max(1, min(32, len(plan.pending) // (8 * res.n_workers)))
+        chunks = _chunks(plan.pending, size)
+        futures = client.map(run_chunk, [[s for _, s in ch] for ch in chunks], pure=False)
+        by_future = dict(zip(futures, chunks, strict=True))
+        for ch in chunks:
+            res.submitted.extend(k for k, _ in ch)
+        bar.update(0, force=True)
+        n_done = 0
+        for fut in as_completed(futures):
+            chunk = by_future[fut]
+            try:
+                rows = fut.result()
+                cacheable = True
+            except Exception as exc:  # the worker died: rows are errors, not cached
+                rows = [{"status": "error", "ok": False, "error": _error_text(exc)} for _ in chunk]
+                cacheable = False
+            for (k, _), row in zip(chunk, rows, strict=True):
+                if cacheable and row.get("code_version") != version:
+                    row = {
+                        "status": "error",
+                        "ok": False,
+                        "error": f"worker runs trajopt code version "
+                        f"{str(row.get('code_version'))[:12]}, the driver {version[:12]}: "
+                        "install the same code on the cluster",
+                    }
+                elif cacheable:
+                    write_json_atomic(
+                        cache_dir / f"{k}.json",
+                        {"format": CACHE_FORMAT, "code_version": version, "key": k, "row": row},
+                    )
+                plan.results[k] = row
+                n_done += 1
+                bar.update()
+                if on_result is not None:
+                    on_result(n_done, row)
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        raise
+
+
 def run_studies(
     config: SweepConfig,
     out: str | os.PathLike[str],
@@ -626,102 +754,38 @@ def run_studies(
     cache_dir.mkdir(parents=True, exist_ok=True)
     stream = sys.stderr if stream is None else stream
     version = code_version()
-    from trajopt.compare import COMPARE_METHODS
-
     tasks = build_tasks(config)
-    keyed: list[tuple[Task, str]] = []
-    specs: dict[str, dict[str, Any]] = {}
-    for t in tasks:
-        spec = t.spec()
-        k = task_key(spec, version)
-        keyed.append((t, k))
-        specs.setdefault(k, spec)
-    results: dict[str, dict[str, Any]] = {}
-    unavailable: dict[str, dict[str, Any]] = {}
-    pending: list[tuple[str, dict[str, Any]]] = []
-    for k, spec in specs.items():
-        cached = _read_cache(cache_dir / f"{k}.json", version)
-        if cached is not None:
-            results[k] = cached
-            continue
-        row_method = COMPARE_METHODS.get(spec["method"])
-        if row_method is None or not row_method.available():
-            unavailable[k] = {
-                "status": "unavailable",
-                "ok": False,
-                "error": f"comparison method {spec['method']!r} is not available in this "
-                "installation (its solver is not registered)",
-            }
-            continue
-        pending.append((k, spec))
-    n_cached = len(results)
+    plan = _plan(tasks, cache_dir, version)
     res = SweepResult(
         rows=[],
         config=config,
         n_tasks=len(tasks),
-        n_unique=len(specs),
-        n_cached=n_cached,
-        n_unavailable=len(unavailable),
+        n_unique=len(plan.specs),
+        n_cached=len(plan.results),
+        n_unavailable=len(plan.unavailable),
         code_version=version,
     )
-    bar = _Progress(len(specs) - len(unavailable), n_cached, stream, progress)
-    if pending:
-        own = client is None
-        cluster = None
-        if own:
-            client, cluster = _start_client(scheduler, workers)
-        futures: list[Any] = []
-        try:
-            from distributed import as_completed
-
-            res.n_workers = _n_workers(client)
-            size = config.chunk_size or max(1, min(32, len(pending) // (8 * res.n_workers)))
-            chunks = _chunks(pending, size)
-            futures = client.map(run_chunk, [[s for _, s in ch] for ch in chunks], pure=False)
-            by_future = dict(zip(futures, chunks, strict=True))
-            for ch in chunks:
-                res.submitted.extend(k for k, _ in ch)
-            bar.update(0, force=True)
-            n_done = 0
-            for fut in as_completed(futures):
-                chunk = by_future[fut]
-                try:
-                    rows = fut.result()
-                    cacheable = True
-                except Exception as exc:  # the worker died: rows are errors, not cached
-                    rows = [
-                        {"status": "error", "ok": False, "error": _error_text(exc)} for _ in chunk
-                    ]
-                    cacheable = False
-                for (k, _), row in zip(chunk, rows, strict=True):
-                    if cacheable and row.get("code_version") != version:
-                        row = {
-                            "status": "error",
-                            "ok": False,
-                            "error": f"worker runs trajopt code version "
-                            f"{str(row.get('code_version'))[:12]}, the driver "
-                            f"{version[:12]}: install the same code on the cluster",
-                        }
-                    elif cacheable:
-                        write_json_atomic(
-                            cache_dir / f"{k}.json",
-                            {"format": CACHE_FORMAT, "code_version": version, "key": k, "row": row},
-                        )
-                    results[k] = row
-                    n_done += 1
-                    bar.update()
-                    if on_result is not None:
-                        on_result(n_done, row)
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
-        finally:
+    own = bool(plan.pending) and client is None
+    cluster = None
+    try:
+        if plan.pending:
             if own:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
-    res.rows = _assemble(keyed, {**results, **unavailable})
+                client, cluster = _start_client(scheduler, workers)
+            agreed = _agree_version(client, version)
+            if agreed != version:  # the tree changed while the cluster started: use the new
+                version = res.code_version = agreed
+                plan = _plan(tasks, cache_dir, version)
+                res.n_cached, res.n_unavailable = len(plan.results), len(plan.unavailable)
+        results = plan.results
+        bar = _Progress(len(plan.specs) - len(plan.unavailable), len(results), stream, progress)
+        if plan.pending:
+            _collect(client, plan, config, cache_dir, version, res, bar, on_result)
+    finally:
+        if own and client is not None:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    res.rows = _assemble(plan.keyed, {**results, **plan.unavailable})
     res.elapsed_s = time.perf_counter() - t0
     write_table(res.rows, out_dir, meta={"config": config.to_dict(), "code_version": version})
     return res
