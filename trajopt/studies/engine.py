@@ -15,8 +15,13 @@ computed once per process. Labels (study, variant) are not in the key, so that t
 studies sharing a computation (the PF/DP/Hata run of ``schedulers`` and ``bezier``...)
 compute it once. A cache file is written atomically as soon as its result reaches the
 driver; before submitting, every task with a cache file is skipped, so a sweep that is
-killed and restarted with the same arguments recomputes nothing that finished. A worker
-that runs another code version is refused (its rows are errors, not cached).
+killed and restarted with the same arguments recomputes nothing that finished. Before
+submitting, the driver asks every worker for its code version (``client.run``): if they
+differ, it hashes its own tree once more (it may have changed while the cluster started)
+and refuses with a :class:`~trajopt.errors.TrajoptError` unless they now agree; a row
+that still comes back from other code (a worker restarted later) is an error, not cached.
+Modules a worker imports lazily after its first task are not re-checked: do not edit the
+package under a running sweep.
 
 Execution: ``distributed.LocalCluster(n_workers, threads_per_worker=1, processes=True)``
 by default (``n_workers`` = ``os.cpu_count()`` unless given), or a ``Client`` connected to
