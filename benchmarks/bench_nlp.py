@@ -4,6 +4,7 @@ Run::
 
     python benchmarks/bench_nlp.py            # full run
     python benchmarks/bench_nlp.py --quick    # fewer repeats and networks
+    python benchmarks/bench_nlp.py --repeat 15 --naive-repeat 3
     python benchmarks/bench_nlp.py --json out.json
 
 Cases (T = 240 s, objective ``pf``, ``make_scenario(seed, "fixed", n_mbs=4, n_ue=100)``):
@@ -21,8 +22,11 @@ Cases (T = 240 s, objective ``pf``, ``make_scenario(seed, "fixed", n_mbs=4, n_ue
   script would), its DP included.
 * **networks**: the gain of the exact objective over the DP, ``(J - J_DP) / |J_DP|``,
   of both on seeds 0..9.
-* **starts**: warm start from the DP vs cold start from the straight line.
-* **solvers**: the registered NLP backends (``ipopt``, ``sqpmethod``) on the paper case.
+* **starts**: warm start from the DP (first stage with IPOPT's own initialisation, and
+  with ``first_init="warm"``: the warm-start options on the primal-only start) vs the
+  cold start from the straight line.
+* **solvers**: the registered NLP backends (``ipopt``, ``sqpmethod``, ``fatrop``) on the
+  paper case.
 
 Targets (issue 3): pipeline <= 0.15 s median and <= 0.1x the naive baseline's time;
 median gain over the DP across the 10 networks at least the naive baseline's, and never
