@@ -447,3 +447,13 @@ def test_shooting_form_is_the_same_nlp(small):
     np.testing.assert_allclose(g_s[:, 2], g_d, rtol=1e-12, atol=1e-15)
     with pytest.raises(TrajoptError, match="kinematic"):
         trajopt.solve(small, "ipopt", "pf", 160.0, solver="fatrop", kinematic=True)
+
+
+@pytest.mark.parametrize("objective", ["pf", "sum"])
+def test_stages_are_warm_started_primal_and_dual(small, objective):
+    """A second stage at the same beta starts at the first one's KKT point: IPOPT, given
+    its multipliers too, stops within 2 iterations (primal only, it takes 5-8 here)."""
+    res = trajopt.solve(small, "ipopt", objective, 160.0, betas=[1.0, 1.0])
+    first, second = res.stats["stages"][:2]
+    assert first["status"] == "optimal" and second["status"] == "optimal"
+    assert second["iterations"] <= 2

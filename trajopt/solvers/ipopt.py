@@ -1,4 +1,4 @@
-r"""NLP backends (IPOPT, and CasADi's ``sqpmethod``) and the continuation pipeline.
+r"""NLP backends (IPOPT; CasADi's ``sqpmethod`` and ``fatrop``) and the continuation pipeline.
 
 :data:`NLP_SOLVERS` is the registry of CasADi ``nlpsol`` plugins that run on the
 transcription of :mod:`trajopt.formulations.nlp`. Each entry knows its options for a
@@ -19,10 +19,19 @@ cold start, for a warm-started stage, how to read its raw status into the one
 3. after every stage, the *exact* discrete objective of its waypoints
    (:meth:`trajopt.channel.Channel.rates` + the objective) is computed and the best
    feasible stage kept;
-4. never below the DP: if the best ends below the DP value it started from, the
-   pipeline goes on (a sharper ``beta`` from the best point, then a restart from the
-   DP at that ``beta``); if it still ends below, it returns the best trajectory found
-   with :attr:`Status.BELOW_REFERENCE` and a message, never the DP's silently.
+4. ``p5`` only: a last stage on the percentile's own local model (ranks of the exact
+   rates frozen at the best point, in a 40 m trust region), since its CVaR surrogate
+   is only a lower bound of the percentile;
+5. never below the DP: if the best ends below the DP value it started from, the
+   pipeline goes on (a sharper ``beta`` from the best point, a restart from the DP at
+   that ``beta``, then trust regions of 40, 10 and 2.5 m around the DP, where the sharp
+   surrogate is the exact objective's local model); if it still ends below, it returns
+   the best trajectory found with :attr:`Status.BELOW_REFERENCE` and a message, never
+   the DP's silently.
+
+Options (keyword-only parameters of :func:`run_ipopt`, so ``trajopt.solve(...,
+method="ipopt", **options)``): ``warm_start``, ``betas``, ``max_iter``, ``tol``,
+``kinematic``, ``solver``, ``first_init``.
 
 Build once, solve many: the transcription and every ``nlpsol`` instance are cached
 per structure and reused across warm starts, stages and calls; only ``p`` changes.
