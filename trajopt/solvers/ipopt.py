@@ -637,23 +637,23 @@ def run_ipopt(
             radius=TRUST_RADII_M[0],
         )  # fmt: skip
         best = best_of()
-    if below(best) and best is not None:
+    if reference is not None and (best is None or below(best)):
         # Try more: a sharper beta from the best point, the start again at that beta,
         # then ever smaller trust regions around the start (where the sharp surrogate
         # is the exact objective's local model, so the step cannot lose much).
         sharp = schedule[-1] * SHARPEN
         wp_start = tr.unpack(x_start)[0]
-        tries: list[tuple[Any, Any, Any, dict[str, Any]]] = [
-            (best.x, best.lam_x, best.lam_g, {"start": "sharpen"}),
-            (x_start, None, None, {"start": f"{start_name}-restart"}),
-        ]
+        tries: list[tuple[Any, Any, Any, dict[str, Any]]] = []
+        if best is not None:
+            tries.append((best.x, best.lam_x, best.lam_g, {"start": "sharpen"}))
+        tries.append((x_start, None, None, {"start": f"{start_name}-restart"}))
         for radius in TRUST_RADII_M:
             tries.append(
                 (x_start, None, None, {"start": f"trust-{radius:g}m", "center": wp_start,
                                        "radius": radius})
             )  # fmt: skip
         for x0, lx, lg, kw in tries:
-            origin = best.waypoints if kw["start"] == "sharpen" else wp_start
+            origin = best.waypoints if kw["start"] == "sharpen" and best else wp_start
             if ranked:
                 kw["weights"] = rank_weights(problem, origin)
             stage(x0, lx, lg, mode="warm", beta=sharp, **kw)
@@ -696,8 +696,8 @@ def run_ipopt(
                 status = Status.BELOW_REFERENCE
                 message = (
                     f"the best NLP stage (exact J = {best.exact:.10g}) ends below the DP "
-                    f"optimum it started from ({reference:.10g}), even after a sharper beta "
-                    f"and a restart"
+                    f"optimum it started from ({reference:.10g}), even after a sharper beta, "
+                    f"a restart and trust regions around the DP"
                 )
     return Solution(
         status=status,
