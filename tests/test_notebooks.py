@@ -1,0 +1,130 @@
+"""The teaching notebooks (``notebooks/*.ipynb``, issue 8): committed clean, and they run.
+
+Each notebook ends with ``assert`` cells checking its key claim live (the DP equals brute
+force, the MIP equals the DP, the warm-started NLP is not below the DP...), so executing it
+is a test: :class:`nbclient.NotebookClient` raises on the first failing cell.
+
+The notebooks run in a kernel named ``python3``; the tests only run when that kernel starts
+the interpreter running the tests (its ``argv[0]`` is ``"python"``-like, which
+``jupyter_client`` resolves to ``sys.executable``, or is ``sys.executable`` itself), so that
+the notebooks see the same ``trajopt`` as the rest of the suite.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import nbformat
+import pytest
+
+NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
+#: The course, in order (issue 8).
+EXPECTED = (
+    "01_network_and_channel.ipynb",
+    "02_dynamic_programming.ipynb",
+    "03_nlp_continuous.ipynb",
+    "04_mip_time_expanded.ipynb",
+    "05_comparison_kinematics.ipynb",
+    "06_studies_quick.ipynb",
+)
+#: Per-cell execution limit [s]: each notebook runs in well under a minute; this only
+#: catches a hang.
+CELL_TIMEOUT_S = 120
+KERNEL = "python3"
+
+
+def _notebooks() -> list[Path]:
+    return sorted(NOTEBOOK_DIR.glob("*.ipynb"))
+
+
+def test_the_six_notebooks_are_there() -> None:
+    assert tuple(p.name for p in _notebooks()) == EXPECTED
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.stem)
+def test_notebook_is_committed_without_outputs(path: Path) -> None:
+    nb = nbformat.read(path, as_version=4)
+    nbformat.validate(nb)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert code, f"{path.name} has no code cell"
+    for i, cell in enumerate(nb.cells):
+        if cell.cell_type == "code":
+            assert cell.outputs == [], f"{path.name} cell {i} has outputs"
+            assert cell.execution_count is None, f"{path.name} cell {i} has an execution count"
+        assert not cell.metadata, f"{path.name} cell {i} carries metadata {dict(cell.metadata)}"
+    assert nb.metadata.get("kernelspec", {}).get("name") == KERNEL
+    assert set(nb.metadata) <= {"kernelspec", "language_info"}, sorted(nb.metadata)
+    # The key claims are asserted live: the last code cell checks them.
+    assert "assert " in code[-1].source, f"{path.name} does not end with its checks"
+
+
+def _kernel_runs_this_interpreter() -> str | None:
+    """None if kernel ``python3`` starts ``sys.executable``, else the reason it does not."""
+    from jupyter_client.kernelspec import KernelSpecManager, NoSuchKernel
+
+    try:
+        spec = KernelSpecManager().get_kernel_spec(KERNEL)
+    except NoSuchKernel:
+        return f"no Jupyter kernel named {KERNEL!r} is installed (pip install ipykernel)"
+    exe = spec.argv[0] if spec.argv else ""
+    major, minor = sys.version_info[:2]
+    if exe in {"python", f"python{major}", f"python{major}.{minor}"}:
+        return None  # jupyter_client replaces it by sys.executable
+    if os.path.realpath(exe) == os.path.realpath(sys.executable):
+        return None
+    return (
+        f"kernel {KERNEL!r} runs {exe!r} (from {spec.resource_dir}), not this interpreter "
+        f"{sys.executable!r}: the notebooks would not see the trajopt under test"
+    )
+
+
+def _execute(nb: nbformat.NotebookNode, cwd: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from nbclient import NotebookClient
+
+    reason = _kernel_runs_this_interpreter()
+    if reason is not None:
+        pytest.skip(reason)
+    monkeypatch.setenv("MPLBACKEND", "Agg")  # the kernel inherits the environment
+    client = NotebookClient(
+        nb,
+        timeout=CELL_TIMEOUT_S,
+        kernel_name=KERNEL,
+        resources={"metadata": {"path": str(cwd)}},  # the kernel's working folder
+    )
+    client.execute()
+
+
+def test_a_failing_assert_cell_fails_the_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The harness can fail: a notebook whose check does not hold raises."""
+    from nbclient.exceptions import CellExecutionError
+
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [
+        nbformat.v4.new_code_cell("x = 1 + 1"),
+        nbformat.v4.new_code_cell("assert x == 3, 'the claim does not hold'"),
+    ]
+    with pytest.raises(CellExecutionError, match="the claim does not hold"):
+        _execute(nb, tmp_path, monkeypatch)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.stem)
+def test_notebook_runs_and_its_checks_hold(
+    path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    nb = nbformat.read(path, as_version=4)
+    _execute(nb, tmp_path, monkeypatch)
+    errors = [
+        o
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.outputs
+        if o.get("output_type") == "error"
+    ]
+    assert not errors
+    executed = [c.execution_count for c in nb.cells if c.cell_type == "code"]
+    assert all(n is not None for n in executed), f"{path.name}: some cells did not run"
