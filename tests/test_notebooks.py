@@ -87,6 +87,7 @@ def _execute(nb: nbformat.NotebookNode, cwd: Path, monkeypatch: pytest.MonkeyPat
     if reason is not None:
         pytest.skip(reason)
     monkeypatch.setenv("MPLBACKEND", "Agg")  # the kernel inherits the environment
+    monkeypatch.setenv("TMPDIR", str(cwd))  # temporary folders (notebook 6's sweep) go here
     client = NotebookClient(
         nb,
         timeout=CELL_TIMEOUT_S,
