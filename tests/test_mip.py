@@ -99,13 +99,15 @@ def path_index(paths: Paths, waypoints: np.ndarray) -> int:
 
 
 # ---------------------------------------------------------------- equal to the DP
+@pytest.mark.parametrize("warm_start", [True, False], ids=["dp-start", "cold"])
 @pytest.mark.parametrize("seed", [11, 12, 13])
 @pytest.mark.parametrize("objective", OBJ_NAMES)
-def test_mip_equals_dp_random_networks(seed: int, objective: str) -> None:
+def test_mip_equals_dp_random_networks(seed: int, objective: str, warm_start: bool) -> None:
     sc = random_scenario(seed, n_mbs=3, n_ue=20)
     dp = trajopt.solve(sc, "dp", objective, 240.0)
-    res = trajopt.solve(sc, "mip", objective, 240.0)
+    res = trajopt.solve(sc, "mip", objective, 240.0, warm_start=warm_start)
     assert res.status is Status.OPTIMAL and res.ok
+    assert res.stats["dp_potentials"] is warm_start
     assert res.objective == pytest.approx(dp.objective, rel=TOL["mip_dp_rel"])
     # The solver's own optimum (shifted rewards plus offset) is the same number.
     assert res.stats["mip_value"] == pytest.approx(dp.objective, rel=TOL["mip_dp_rel"])

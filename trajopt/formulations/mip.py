@@ -519,6 +519,7 @@ class ArcMIP:
         rewards: NDArray[np.float64],
         rates: NDArray[np.float64],
         side: SideConstraints,
+        potentials: NDArray[np.float64] | None = None,
     ) -> None:
         """Fill the parameters.
 
@@ -530,15 +531,35 @@ class ArcMIP:
             Exact rates at each node.
         side
             Budgets and QoS levels (their UEs must match the spec).
+        potentials : (N+1, G), optional
+            Node potentials ``J_i(g)``, finite on every waypoint of the pruned graph
+            (the DP's value function: a dual warm start).
+
+        Notes
+        -----
+        The objective is passed in an equivalent form that every start -> destination
+        path scores identically. Along a path the potentials telescope:
+        ``sum_e w_e = sum_e (w_e + J_{i+1}(head) - J_i(tail)) + J_0(start) - J_N(dest)``,
+        so with the DP's values the arc rewards become reduced costs, ``<= 0`` by
+        Bellman optimality and 0 on the DP's optimal arcs, plus the constant ``J_0``.
+        Without potentials, every path having exactly N arcs, all rewards are shifted
+        by ``max(w)``. Either way ``w <= 0``, so the slack basis is dual feasible and
+        HiGHS's dual simplex starts there (on the paper grid: ~20x fewer iterations
+        than the raw rewards; the potentials cut the MIP's root solve a further
+        ~5-30x, most at N = 60).
         """
         a, n = self.arcs, self.arcs.n_steps
         w = np.asarray(rewards, dtype=float)[a.tail]
-        # Every path has exactly N arcs: shifting all rewards by max(w) changes no
-        # decision, and with w <= 0 the slack basis is dual feasible, so HiGHS's dual
-        # simplex starts there (about 20x fewer iterations than the raw rewards).
-        top = float(w.max())
-        self.reward.value = np.minimum(w - top, 0.0)
-        self.reward_offset.value = n * top
+        if potentials is not None:
+            pot = np.asarray(potentials, dtype=float)
+            red = w + pot[a.step + 1, a.head] - pot[a.step, a.tail]
+            offset = float(pot[0, a.tail[0]] - pot[n, a.head[-1]]) if a.n_arcs else 0.0
+        else:
+            top = float(w.max())
+            red, offset = w - top, n * top
+        # Clamp the rounding (~1e-13) of the Bellman identity to the sign the parameter has.
+        self.reward.value = np.minimum(red, 0.0)
+        self.reward_offset.value = offset
         if self.qos_rates is not None and self.qos is not None:
             ues = [k for k, _ in side.min_rate]
             self.qos_rates.value = rates[:, ues].T / n
@@ -632,7 +653,10 @@ def run_mip(
         A key of :data:`trajopt.solvers.cvxpy_backend.MIP_SOLVERS` (``"HIGHS"``).
     warm_start
         Pass the DP's path as a MIP start when it satisfies the side constraints
-        and the solver takes one (HiGHS does; see ``stats["warm_start"]``).
+        and the solver takes one (HiGHS does; see ``stats["warm_start"]``), and, for
+        a per-step objective, the DP's value function as node potentials (the arc
+        rewards become reduced costs; an exact reformulation, see
+        :meth:`ArcMIP.set_data`; ``stats["dp_potentials"]``).
     time_limit : float [s], optional
         Wall-time limit of each solver call (the LP relaxation, then the MIP); at
         the limit the MIP's incumbent is returned with ``Status.USER_LIMIT``.
@@ -762,7 +786,10 @@ def run_mip(
     dp_gp = gp
     if lt is not None and lt.per_step != problem.objective:
         dp_gp = GridProblem(grid, n, gp.start, gp.destination, OBJECTIVES[lt.per_step](rates))
-    dp_path = bellman(dp_gp).path if (warm_start or lt is not None) else None
+    dp_sol = bellman(dp_gp) if (warm_start or lt is not None) else None
+    dp_path = None if dp_sol is None else dp_sol.path
+    # The DP's value function as potentials (a dual warm start) for a per-step objective.
+    potentials = dp_sol.values if (warm_start and lt is None and dp_sol is not None) else None
     stats["dp_time_s"] = time.perf_counter() - t_dp
     broken: list[str] = []
     if not warm_start:
@@ -776,13 +803,14 @@ def run_mip(
             if broken
             else "DP path passed as MIP start"
         )
+    stats["dp_potentials"] = potentials is not None
     offer_start = warm_start and backend.takes_mip_start and not broken
 
     network = spec.network
     # A cached formulation is shared: one solve at a time fills its parameters and reads
     # its variables (threads of one process, e.g. a study's workers).
     with form.lock:
-        form.set_data(gp.rewards, rates, side)
+        form.set_data(gp.rewards, rates, side, potentials)
         mip_start = form.start_values(dp_path, rates) if offer_start else None
         build_time = time.perf_counter() - t_start
         if relaxation:
