@@ -43,6 +43,11 @@ def test_dp_row_is_the_reference(comparison: cmp.Comparison) -> None:
     assert dp["status"] == "optimal" and dp["ok"]
     assert dp["in_square"] and dp["on_time"] and dp["speed_excess"] == 0.0
     assert len(dp["waypoints"]) == 160 / 8 + 1
+    # per-step kinematics are the waypoints' own finite differences over delta
+    v = np.diff(np.asarray(dp["waypoints"]), axis=0) / 8.0
+    assert dp["max_accel_per_step"] == pytest.approx(
+        np.linalg.norm(np.diff(v, axis=0), axis=1).max() / 8.0, rel=TOL["closed_form_rel"]
+    )
 
 
 def test_gap_sign_convention(comparison: cmp.Comparison) -> None:

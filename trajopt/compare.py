@@ -5,6 +5,12 @@ objective, evaluates every trajectory on the exact discrete metric and on the co
 metric (the trajectory as flown, sampled every second), measures its kinematics from the
 trajectory alone (:mod:`trajopt.kinematics`), and reports the gap to the DP.
 
+Kinematics are reported twice: sampled every second (``max_accel``,
+``max_turn_rate_deg_s``: the trajectory as flown, where a corner between straight
+segments shows as ``|dv| / 1 s``) and at the mission's time step ``delta``
+(``max_accel_per_step``, ``max_turn_rate_per_step_deg_s``: the finite differences of
+the waypoints, the quantities the NLP's kinematic limits bound).
+
 Sign convention: every objective is maximised, and ``gap_abs = J_method - J_dp``,
 ``gap_rel = gap_abs / |J_dp|``. A negative gap means worse than the DP; the DP's gap is 0.
 """
@@ -119,6 +125,8 @@ CSV_COLUMNS: tuple[str, ...] = (
     "speed_excess",
     "max_accel",
     "max_turn_rate_deg_s",
+    "max_accel_per_step",
+    "max_turn_rate_per_step_deg_s",
     "endpoint_error_m",
     "in_square",
     "on_time",
@@ -214,6 +222,7 @@ def _record(
     if ev is None or traj is None:
         return rec
     kin = kinematics(sc, traj)
+    per_step = kinematics(sc, traj, sample_dt=sc.delta)
     rec.update(
         objective=ev.objective,
         objective_continuous=ev.objective_continuous,
@@ -221,6 +230,8 @@ def _record(
         outage=ev.outage,
         waypoints=np.asarray(traj.waypoints).tolist(),
         **{k: v for k, v in kin.to_dict().items() if k in rec},
+        max_accel_per_step=per_step.max_accel,
+        max_turn_rate_per_step_deg_s=per_step.max_turn_rate_deg_s,
     )
     ref = None if reference is None else reference.evaluation
     if ref is not None:
@@ -341,6 +352,8 @@ _AGGREGATED: dict[str, str] = {
     "max_speed": "max",
     "max_accel": "max",
     "max_turn_rate_deg_s": "max",
+    "max_accel_per_step": "max",
+    "max_turn_rate_per_step_deg_s": "max",
     "endpoint_error_m": "max",
     "solve_time_s": "max",
 }
