@@ -97,15 +97,25 @@ def _time(fn: Any, repeats: int) -> tuple[float, list[float], Any]:
 
 
 _MEM_CHILD = """
-import json, resource, sys
+import json, sys, tracemalloc
 sys.path.insert(0, {root!r})
 import trajopt
+def rss_kib(key="VmRSS"):
+    # /proc, not getrusage: ru_maxrss survives fork + exec and would report the parent's peak.
+    with open("/proc/self/status") as f:
+        return int(next(l for l in f if l.startswith(key)).split()[1])
 sc = trajopt.make_scenario(0)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = rss_kib("VmHWM")
+rss0 = rss_kib()
+tracemalloc.start()
 res = trajopt.solve(sc, "mip", "pf", {T!r})
+traced = tracemalloc.get_traced_memory()[1]
+tracemalloc.stop()
+rss1 = rss_kib()
 dp = trajopt.solve(sc, "dp", "pf", {T!r})
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({{"peak_kib": peak, "after_import_kib": before, "status": str(res.status),
+peak = rss_kib("VmHWM")
+print(json.dumps({{"peak_kib": peak, "after_import_kib": before, "rss_before_kib": rss0,
+                  "rss_after_kib": rss1, "tracemalloc_peak_b": traced, "status": str(res.status),
                   "rel_err_vs_dp": abs(res.objective - dp.objective) / abs(dp.objective),
                   "n_arcs": res.stats["n_arcs"], "solve_s": res.solve_time,
                   "build_s": res.build_time}}))
@@ -113,7 +123,7 @@ print(json.dumps({{"peak_kib": peak, "after_import_kib": before, "status": str(r
 
 
 def memory_case(T_mem: float) -> dict[str, Any]:
-    """Peak RSS of a fresh child process solving the MIP with duration ``T_mem``."""
+    """Peak RSS (``VmHWM``) of a fresh child process solving the MIP with duration ``T_mem``."""
     code = _MEM_CHILD.format(root=str(Path(__file__).resolve().parents[1]), T=T_mem)
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
@@ -231,7 +241,9 @@ def main() -> None:
     gib = mem["peak_kib"] / 2**20
     print(
         f"memory, N = 60: peak RSS {gib:.3f} GiB (after imports "
-        f"{mem['after_import_kib'] / 2**20:.3f} GiB), {mem['n_arcs']} arcs, "
+        f"{mem['after_import_kib'] / 2**20:.3f} GiB; RSS {mem['rss_before_kib'] / 1024:.0f} -> "
+        f"{mem['rss_after_kib'] / 1024:.0f} MiB over the solve, Python allocations peak "
+        f"{mem['tracemalloc_peak_b'] / 2**20:.0f} MiB), {mem['n_arcs']} arcs, "
         f"status {mem['status']}, rel. err vs DP {mem['rel_err_vs_dp']:.1e}"
     )
     cases = report["cases"].values()
