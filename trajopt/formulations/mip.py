@@ -33,6 +33,11 @@ relaxation is integral. Side constraints, each one vectorised expression:
   MILP's value bounds the true optimum from above; the exact value of the path it
   returns bounds it from below, and the difference is the approximation gap.
 
+The rewards reach the solver as reduced costs ``w_e + J_{i+1}(head) - J_i(tail) <= 0``
+with the DP's value function ``J`` as potentials (or shifted by ``max w`` without the
+DP): every path scores the same up to a constant, and HiGHS's dual simplex starts
+dual feasible (see :meth:`ArcMIP.set_data`).
+
 Rewards, rates, tangents and budgets are :class:`cvxpy.Parameter` objects, so one
 built :class:`ArcMIP` is re-solved for other objectives, networks (with the same
 number of UEs) or budget values of the same shape; :func:`formulation_for` caches
