@@ -841,6 +841,7 @@ def run_mip(
     stats.update(
         mip_value=res.value,
         mip_gap=res.mip_gap,
+        mip_gap_solver=res.mip_gap_solver,
         mip_dual_bound=res.mip_dual_bound,
         mip_node_count=res.mip_node_count,
         mip_time_s=res.solve_time,

@@ -105,9 +105,14 @@ def _highs_stats(problem: cp.Problem) -> dict[str, float | int | None]:
     sense = -1.0 if isinstance(problem.objective, cp.Maximize) else 1.0
     offset = sense * problem.value - info.objective_function_value
     bound = sense * (info.mip_dual_bound + offset)
-    gap = float(info.mip_gap)
+    raw = float(info.mip_gap)
+    # HiGHS's gap is relative to the objective it sees, which a constant offset (here the
+    # potentials' J_0) changes; report it relative to the problem's own objective too.
+    value = float(problem.value)
+    gap = abs(value - bound) / abs(value) if value != bound else 0.0
     return {
-        "mip_gap": gap if math.isfinite(gap) else None,
+        "mip_gap": float(gap) if math.isfinite(gap) else None,
+        "mip_gap_solver": raw if math.isfinite(raw) else None,
         "mip_dual_bound": float(bound) if math.isfinite(bound) else None,
         "mip_node_count": int(info.mip_node_count),
     }
@@ -264,7 +269,11 @@ class BackendResult:
     iterations : int or None
         LP iterations, where the solver reports them.
     mip_gap, mip_dual_bound : float or None
-        Relative gap and best bound at exit (in the problem's own sense).
+        Relative gap ``|value - bound| / |value|`` and best bound at exit, on the
+        problem's own objective.
+    mip_gap_solver : float or None
+        The gap as the solver reports it (on the objective it sees, without CVXPY's
+        constant offset); ``mip_rel_gap`` stops branch and bound on this one.
     mip_node_count : int or None
     mip_start_passed : bool
         Whether a start was handed to the solver.
@@ -280,6 +289,7 @@ class BackendResult:
     solve_time: float
     iterations: int | None = None
     mip_gap: float | None = None
+    mip_gap_solver: float | None = None
     mip_dual_bound: float | None = None
     mip_node_count: int | None = None
     mip_start_passed: bool = False
