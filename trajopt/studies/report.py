@@ -461,11 +461,20 @@ def _extras_section(
 
         a, b = order(theirs), order(mine)
         skipped = [v.label for v in variants if v.label not in theirs]
+
+        def top_two(
+            vals: dict[str, dict[int, float]], ranked: list[str], seeds: list[int] = common
+        ) -> str:
+            sub = {lab: {s: vals[lab][s] for s in seeds} for lab in ranked[:2]}
+            d = paired_ci(sub[ranked[0]], sub[ranked[1]])
+            sure = "excludes 0" if d.excludes_zero() else "includes 0"
+            return f"first - second, paired: {d.fmt('+.4f')}, {sure}"
+
         lines.append(
             f"- Ranking by mean capacity on the {len(common)} network(s) where all ran"
             + (f" (without {', '.join(skipped)}: no `{m}` trajectory)" if skipped else "")
-            + ": with "
-            f"`{m}` {' > '.join(a)}; with the study's own methods {' > '.join(b)}: "
+            + f": with `{m}` {' > '.join(a)} ({top_two(theirs, a)}); with the study's own "
+            f"methods {' > '.join(b)} ({top_two(mine, b)}): "
             f"{'the same order' if a == b else 'a different order'}."
         )
     # objective gap of each method to the DP, paired on networks
