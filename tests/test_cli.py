@@ -96,6 +96,24 @@ def test_physics_flags_reach_the_scenario(
     np.testing.assert_allclose(data["waypoints"], direct.waypoints)
 
 
+@pytest.mark.skipif("ipopt" not in trajopt.METHODS, reason="NLP not registered")
+def test_method_flags_reach_the_method(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    dp_json, res = tmp_path / "dp.json", tmp_path / "r.json"
+    assert run(capsys, "solve", "--seed", "4", "--T", "160", "--out", str(dp_json))[0] == 0
+    # the NLP warm-started from a result file equals the API called with those waypoints
+    argv = ["solve", "--seed", "4", "--T", "160", "--method", "ipopt", "--warm-start",
+            str(dp_json), "--max-iter", "30", "--out", str(res)]  # fmt: skip
+    run(capsys, *argv)
+    waypoints = json.loads(dp_json.read_text())["waypoints"]
+    direct = trajopt.solve(
+        trajopt.make_scenario(4), "ipopt", T=160.0, warm_start=waypoints, max_iter=30
+    )
+    data = json.loads(res.read_text())
+    assert data["method"] == "ipopt" and data["status"] == str(direct.status)
+    assert data["objective"] == pytest.approx(direct.objective, rel=TOL["objective_rel"])
+    assert data["iterations"] == direct.iterations
+
+
 def test_ppp_layout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "p.json"
     assert run(capsys, "scenario", "--layout", "ppp", "--seed", "5", "--out", str(out))[0] == 0
@@ -123,6 +141,9 @@ BAD_INPUTS = {
     "unknown antenna": (["solve", "--antenna", "yagi"], "--antenna"),
     "shadowing without backhaul": (["solve", "--shadowing-seed", "1"], "backhaul"),
     "unknown smoother": (["solve", "--smooth", "spline"], "--smooth"),
+    "option the method lacks": (["solve", "--kinematic"], "kinematic"),
+    "warm start file missing": (["solve", "--warm-start", "nowhere.json"], "--warm-start"),
+    "bad JSON option": (["solve", "--no-fly", "[[1,"], "--no-fly"),
 }
 
 BAD_FILES = {

@@ -12,6 +12,7 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from trajopt.api import solve
@@ -144,6 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="smooth the method's waypoints (reported: the curve at t_i)",
     )
+    for flag, dest, kind, text in _METHOD_FLAGS:
+        if kind is None:
+            p_so.add_argument(
+                flag, dest=f"opt_{dest}", action="store_true", default=None, help=text
+            )
+        else:
+            p_so.add_argument(flag, dest=f"opt_{dest}", type=kind, default=None, help=text)
     p_so.add_argument(
         "--set",
         type=_option,
@@ -218,6 +226,68 @@ _SCENARIO_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
 )
 
 
+_NONE = object()  # "--warm-start none": pass None to the method
+
+
+def _warm_start(text: str) -> Any:
+    """``dp``, ``line``, ``none``, or a JSON file of waypoints (a list, or a result's)."""
+    if text in ("dp", "line"):
+        return text
+    if text == "none":
+        return _NONE
+    try:
+        data = json.loads(Path(text).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise argparse.ArgumentTypeError(
+            f"must be dp, line, none or a JSON file of waypoints; no file {text!r}"
+        ) from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise argparse.ArgumentTypeError(f"cannot read waypoints from {text!r}: {exc}") from None
+    waypoints = data.get("waypoints") if isinstance(data, dict) else data
+    if not isinstance(waypoints, list):
+        raise argparse.ArgumentTypeError(f"{text!r} holds no list of [x, y] waypoints")
+    return waypoints
+
+
+def _json_value(name: str) -> Any:
+    def parse(text: str) -> Any:
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise argparse.ArgumentTypeError(f"must be JSON ({exc.msg}); got {text!r}") from None
+
+    parse.__name__ = name
+    return parse
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be comma-separated numbers; got {text!r}") from None
+
+
+#: Method options on the command line: (flag, option, type or None for a switch, help).
+#: A method that does not take an option refuses it with a message listing its own.
+_METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
+    ("--warm-start", "warm_start", _warm_start,
+     "start of the NLP: dp, line or a waypoints JSON file; of the MIP: dp or none"),
+    ("--solver", "solver", str, "backend: ipopt|sqpmethod|fatrop (ipopt), HIGHS|... (mip)"),
+    ("--kinematic", "kinematic", None, "NLP: add the acceleration and turn-rate limits"),
+    ("--max-iter", "max_iter", _count("--max-iter"), "NLP: iteration limit per stage"),
+    ("--betas", "betas", _floats, "NLP: continuation schedule, e.g. 0.5,2,8"),
+    ("--time-limit", "time_limit", _number("--time-limit", positive=True), "MIP: seconds"),
+    ("--min-rate", "min_rate", _json_value("--min-rate"),
+     'MIP: minimum time-averaged rates, JSON {"UE index": bps/Hz}'),
+    ("--no-fly", "no_fly", _json_value("--no-fly"), "MIP: no-fly nodes, JSON [[x, y], ...]"),
+    ("--max-path-length", "max_path_length", _number("--max-path-length", positive=True),
+     "MIP: path length budget [m]"),
+    ("--max-hover-steps", "max_hover_steps", _seed, "MIP: at most this many hover steps"),
+    ("--longterm", "longterm", str, "MIP: long-term objective (pf_longterm)"),
+    ("--n-tangents", "n_tangents", _count("--n-tangents"), "MIP: tangents of the log (24)"),
+)  # fmt: skip
+
+
 def _add_scenario_flags(parser: argparse.ArgumentParser) -> None:
     for flag, dest, kind, text in _SCENARIO_FLAGS:
         if kind is None:
@@ -268,6 +338,10 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
 def _cmd_solve(args: argparse.Namespace) -> int:
     sc = _load_scenario(args)
     options = dict(args.set or [])
+    for _, dest, _, _ in _METHOD_FLAGS:
+        value = getattr(args, f"opt_{dest}")
+        if value is not None:
+            options[dest] = None if value is _NONE else value
     res = solve(
         sc, method=args.method, objective=args.objective, T=args.T, smooth=args.smooth, **options
     )
