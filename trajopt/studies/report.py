@@ -467,7 +467,11 @@ def _extras_section(
         ) -> str:
             sub = {lab: {s: vals[lab][s] for s in seeds} for lab in ranked[:2]}
             d = paired_ci(sub[ranked[0]], sub[ranked[1]])
-            sure = "excludes 0" if d.excludes_zero() else "includes 0"
+            sure = (
+                "no interval"
+                if not math.isfinite(d.lo)
+                else ("excludes 0" if d.excludes_zero() else "includes 0")
+            )
             return f"first - second, paired: {d.fmt('+.4f')}, {sure}"
 
         lines.append(
