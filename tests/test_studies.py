@@ -8,6 +8,7 @@ worker-count test only.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import re
 from pathlib import Path
@@ -285,7 +286,11 @@ def test_unavailable_method_is_recorded_and_never_submitted(tmp_path: Path) -> N
                 tmp_path / "cache" / f"{k}.json",
                 {"format": eng.CACHE_FORMAT, "code_version": version, "key": k, "row": row},
             )
-    res = eng.run_studies(config, tmp_path, progress=False)  # would start a cluster if needed
+    bar = io.StringIO()
+    res = eng.run_studies(config, tmp_path, stream=bar)  # would start a cluster if needed
+    assert (
+        f"{res.n_unique - 2}/{res.n_unique - 2} runs ({res.n_unique - 2} cached)" in bar.getvalue()
+    )
     assert res.n_submitted == 0 and res.n_workers == 0
     fake = [r for r in res.rows if r["method"] == "fake-row"]
     assert len(fake) == 2 and all(r["status"] == "unavailable" for r in fake)

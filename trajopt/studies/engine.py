@@ -785,6 +785,8 @@ def run_studies(
         bar = _Progress(len(plan.specs) - len(plan.unavailable), len(results), stream, progress)
         if plan.pending:
             _collect(client, plan, config, cache_dir, version, res, bar, on_result)
+        else:
+            bar.update(0, force=True)  # everything cached: say so
     finally:
         if own and client is not None:
             client.close()
