@@ -99,15 +99,15 @@ def path_index(paths: Paths, waypoints: np.ndarray) -> int:
 
 
 # ---------------------------------------------------------------- equal to the DP
-@pytest.mark.parametrize("warm_start", [True, False], ids=["dp-start", "cold"])
+@pytest.mark.parametrize("warm_start", ["dp", None], ids=["dp-start", "cold"])
 @pytest.mark.parametrize("seed", [11, 12, 13])
 @pytest.mark.parametrize("objective", OBJ_NAMES)
-def test_mip_equals_dp_random_networks(seed: int, objective: str, warm_start: bool) -> None:
+def test_mip_equals_dp_random_networks(seed: int, objective: str, warm_start: str | None) -> None:
     sc = random_scenario(seed, n_mbs=3, n_ue=20)
     dp = trajopt.solve(sc, "dp", objective, 240.0)
     res = trajopt.solve(sc, "mip", objective, 240.0, warm_start=warm_start)
     assert res.status is Status.OPTIMAL and res.ok
-    assert res.stats["dp_potentials"] is warm_start
+    assert res.stats["dp_potentials"] is (warm_start == "dp")
     assert res.objective == pytest.approx(dp.objective, rel=TOL["mip_dp_rel"])
     # The solver's own optimum (shifted rewards plus offset) is the same number.
     assert res.stats["mip_value"] == pytest.approx(dp.objective, rel=TOL["mip_dp_rel"])
@@ -365,7 +365,7 @@ def test_min_rate_accepts_json_string_keys() -> None:
 def test_warm_start_reported_and_optional() -> None:
     sc, _ = tiny(9)
     on = trajopt.solve(sc, "mip", "p5", T_TINY)
-    off = trajopt.solve(sc, "mip", "p5", T_TINY, warm_start=False)
+    off = trajopt.solve(sc, "mip", "p5", T_TINY, warm_start=None)
     assert on.stats["mip_start_passed"] is True and off.stats["warm_start"] == "off"
     assert_equal_opt(on.objective, off.objective)
 
@@ -404,3 +404,17 @@ def test_formulation_cache_is_keyed_on_shape() -> None:
     assert b.stats["formulation_cached"] is True  # same shape, other network and budget
     assert c.stats["formulation_cached"] is False  # other N
     assert b.stats["hover_steps"] == 0
+
+
+def test_library_prints_nothing_on_stdout() -> None:
+    """HiGHS's copyright banner (printed from C++ by a process's first solver) is silenced."""
+    import subprocess
+    import sys
+
+    code = (
+        "import trajopt; sc = trajopt.make_scenario(0, n_mbs=2, n_ue=10); "
+        "r = trajopt.solve(sc, 'mip', 'pf', 160.0); assert r.ok"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout == ""

@@ -635,7 +635,7 @@ def run_mip(
     problem: Problem,
     *,
     solver: str = "HIGHS",
-    warm_start: bool = True,
+    warm_start: str | None = "dp",
     time_limit: float | None = None,
     min_rate: Mapping[int, float] | None = None,
     no_fly: Sequence[ArrayLike] | None = None,
@@ -656,8 +656,8 @@ def run_mip(
     ----------
     solver
         A key of :data:`trajopt.solvers.cvxpy_backend.MIP_SOLVERS` (``"HIGHS"``).
-    warm_start
-        Pass the DP's path as a MIP start when it satisfies the side constraints
+    warm_start : {"dp", None}
+        ``"dp"`` (default): pass the DP's path as a MIP start when it satisfies the side constraints
         and the solver takes one (HiGHS does; see ``stats["warm_start"]``), and, for
         a per-step objective, the DP's value function as node potentials (the arc
         rewards become reduced costs; an exact reformulation, see
@@ -710,8 +710,9 @@ def run_mip(
     """
     t_start = time.perf_counter()
     backend = get_mip_solver(solver)
-    if not isinstance(warm_start, bool):
-        raise TrajoptError(f"warm_start must be True or False; got {warm_start!r}")
+    if warm_start not in ("dp", None):
+        raise TrajoptError(f"warm_start must be 'dp' or None; got {warm_start!r}")
+    use_dp = warm_start == "dp"
     if not isinstance(relaxation, bool):
         raise TrajoptError(f"relaxation must be True or False; got {relaxation!r}")
     if time_limit is not None and not (
@@ -791,13 +792,13 @@ def run_mip(
     dp_gp = gp
     if lt is not None and lt.per_step != problem.objective:
         dp_gp = GridProblem(grid, n, gp.start, gp.destination, OBJECTIVES[lt.per_step](rates))
-    dp_sol = bellman(dp_gp) if (warm_start or lt is not None) else None
+    dp_sol = bellman(dp_gp) if (use_dp or lt is not None) else None
     dp_path = None if dp_sol is None else dp_sol.path
     # The DP's value function as potentials (a dual warm start) for a per-step objective.
-    potentials = dp_sol.values if (warm_start and lt is None and dp_sol is not None) else None
+    potentials = dp_sol.values if (use_dp and lt is None and dp_sol is not None) else None
     stats["dp_time_s"] = time.perf_counter() - t_dp
     broken: list[str] = []
-    if not warm_start:
+    if not use_dp:
         stats["warm_start"] = "off"
     elif not backend.takes_mip_start:
         stats["warm_start"] = f"not passed: {backend.name} takes no MIP start through CVXPY"
@@ -809,7 +810,7 @@ def run_mip(
             else "DP path passed as MIP start"
         )
     stats["dp_potentials"] = potentials is not None
-    offer_start = warm_start and backend.takes_mip_start and not broken
+    offer_start = use_dp and backend.takes_mip_start and not broken
 
     network = spec.network
     # A cached formulation is shared: one solve at a time fills its parameters and reads

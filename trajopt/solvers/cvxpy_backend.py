@@ -26,7 +26,10 @@ start is silently unused, and :attr:`MIPSolver.takes_mip_start` says so.
 
 from __future__ import annotations
 
+import functools
 import math
+import os
+import sys
 import time
 import warnings
 from collections.abc import Callable, Mapping
@@ -76,6 +79,7 @@ class HighsMipStart(_CvxpyHighs):
     ) -> dict[str, Any]:
         import highspy
 
+        _silence_highs_banner()
         start: Mapping[cp.Variable, ArrayLike] | None = solver_opts.pop("mip_start", None)
         cache: dict[str, Any] = {} if solver_cache is None else solver_cache
         cache.pop(self.name(), None)
@@ -93,6 +97,26 @@ class HighsMipStart(_CvxpyHighs):
             # CVXPY's interface calls setSolution() with the cached solution when warm_start.
             cache[self.name()] = (None, None, {"model_status": "kOptimal", "solution": sol})
         return super().solve_via_data(data, bool(start), verbose, solver_opts, cache)
+
+
+@functools.cache
+def _silence_highs_banner() -> None:
+    """Create the process's first ``highspy.Highs`` with file descriptor 1 sent to /dev/null.
+
+    HiGHS prints its copyright banner from C++ on the first instance of a process,
+    whatever ``output_flag`` says; a library must not write to its caller's stdout.
+    """
+    import highspy
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _highs_stats(problem: cp.Problem) -> dict[str, float | int | None]:
@@ -355,7 +379,9 @@ def solve_cvxpy(
         raw,
         value,
         elapsed,
-        iterations=None if iters is None else int(iters),
+        # HiGHS reports -1 (or a sum of them) where it ran no simplex, e.g. a MIP closed
+        # at the root by its heuristics: no iteration count then.
+        iterations=None if iters is None or iters < 0 else int(iters),
         mip_start_passed=passed,
         **solver.stats(problem),
     )
