@@ -356,8 +356,8 @@ def test_report_reading_follows_the_numbers(tmp_path: Path, better: str, worse: 
     assert (
         "disjoint from the runner-up's at 0 of 2 T values" in (tmp_path / "report.md").read_text()
     )
-    # equal numbers on every network are a tie, not a win
-    rep.write_report(_synthetic({better: 0.2, worse: 0.2}, spread=0.001), tmp_path)
+    # equal numbers on every network (up to float rounding) are a tie, not a win
+    rep.write_report(_synthetic({better: 0.2, worse: 0.2 + 1e-16}, spread=0.001), tmp_path)
     text = (tmp_path / "report.md").read_text()
     assert "same capacity on every network at 2 T value(s) (80, 240 s): a tie" in text
     assert "The highest mean capacity is reached by" not in text

@@ -287,6 +287,15 @@ def _longest_hover(wp: np.ndarray, steps: np.ndarray, T: float) -> str:
 
 
 # ---------------------------------------------------------------------------- readings
+#: Two per-network values this close are the same number (float rounding of one path
+#: computed two ways, e.g. a Bezier curve through collinear, evenly spaced waypoints).
+_TIE_REL = 1e-9
+
+
+def _same(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=_TIE_REL, abs_tol=_TIE_REL * 1e-3)
+
+
 def _rank_reading(
     idx: _Index, study: Study, grid: Sequence[float], metric: str, n: int
 ) -> tuple[list[str], list[str]]:
@@ -308,7 +317,7 @@ def _rank_reading(
         (v1, c1, x1), (v2, c2, x2) = cis[0], cis[1]
         d = paired_ci(x1, x2)
         common = set(x1) & set(x2)
-        if common and all(x1[s] == x2[s] for s in common) and c1.mean == c2.mean:
+        if common and set(x1) == set(x2) and all(_same(x1[s], x2[s]) for s in common):
             tied.append(T)  # the same numbers on every network (e.g. T = T_min's neighbour)
             table.append(f"| {T:g} | {v1.label} = {v2.label} (tie) | - | yes | {d.fmt('+.4f')} |")
             continue
