@@ -72,6 +72,8 @@ class Result:
     evaluation : Evaluation or None
         Every exact metric of the trajectory (capacity, outage, continuous metric...).
     solve_time, build_time : float [s]
+        Time to build the formulation (rates, graph, symbolic functions) and the rest
+        of the method's run (warm start, solver calls); their sum is the method's time.
     iterations : int or None
         None for the DP.
     raw_status : str

@@ -705,7 +705,8 @@ def run_ipopt(
         raw_status=raw,
         iterations=total_iter,
         build_time=build_time,
-        solve_time=time.perf_counter() - t_start,
+        # everything but the build: the warm start (the DP), the stages, the checks
+        solve_time=time.perf_counter() - t_start - build_time,
         message=message,
         stats=stats,
     )
