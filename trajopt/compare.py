@@ -179,7 +179,7 @@ class Comparison:
         """A terminal table of the records."""
         head = (
             f"{'method':<16}{'status':<18}{'objective':>14}{'gap_rel':>11}{'J_cont':>14}"
-            f"{'capacity':>10}{'outage':>8}{'v_max':>7}{'accel':>8}{'turn':>8}{'time_s':>9}"
+            f"{'capacity':>10}{'outage':>8}{'speed':>7}{'accel':>8}{'turn':>8}{'time_s':>9}"
         )
         lines = [head, "-" * len(head)]
         for r in self.records:
