@@ -68,28 +68,27 @@ def _number(name: str, *, positive: bool = False) -> Any:
     return parse
 
 
-def _count(name: str) -> Any:
+def _whole(name: str, minimum: int) -> Any:
+    """An argparse type: a whole number at least ``minimum``."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a whole number >= 1; got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"must be a whole number >= 1; got {text!r}")
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {minimum}; got {text!r}")
         return value
 
     parse.__name__ = name
     return parse
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0; got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 0; got {text!r}")
-    return value
+def _count(name: str) -> Any:
+    return _whole(name, 1)
+
+
+_seed = _whole("--seed", 0)
 
 
 def _option(text: str) -> tuple[str, Any]:

@@ -50,6 +50,7 @@ __all__ = [
     "available_methods",
     "compare",
     "compare_networks",
+    "draw_network",
     "sir_map_db",
 ]
 
@@ -424,6 +425,25 @@ def sir_map_db(scenario: Scenario, grid: Grid | None = None) -> tuple[np.ndarray
     return g.coords, sir.reshape(g.n, g.n)
 
 
+def draw_network(
+    ax: Any, scenario: Scenario, label: str = "SIR of a UE at the node, MBSs only [dB]"
+) -> None:
+    """Draw the :func:`sir_map_db` heat map of the grid nodes, the UEs and the MBSs on ``ax``."""
+    coords, sir = sir_map_db(scenario)
+    finite = sir[np.isfinite(sir)]
+    vmax = float(finite.max()) if finite.size else 1.0
+    half = (coords[1] - coords[0]) / 2
+    im = ax.imshow(
+        np.where(np.isfinite(sir), sir, vmax).T,
+        origin="lower",
+        extent=(coords[0] - half, coords[-1] + half, coords[0] - half, coords[-1] + half),
+        cmap="viridis",
+    )
+    ax.figure.colorbar(im, ax=ax, label=label)
+    ax.scatter(scenario.ue[:, 0], scenario.ue[:, 1], s=6, c="white", alpha=0.6, label="UE")
+    ax.scatter(scenario.mbs[:, 0], scenario.mbs[:, 1], s=80, marker="^", c="red", label="MBS")
+
+
 def plot(comp: Comparison, out_dir: Path) -> list[Path]:
     """Write ``trajectories.png`` (over the SIR map) and ``speed.png``; return their paths."""
     import matplotlib
@@ -432,21 +452,9 @@ def plot(comp: Comparison, out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     sc = comp.scenario
-    coords, sir = sir_map_db(sc)
-    finite = sir[np.isfinite(sir)]
-    vmax = float(finite.max()) if finite.size else 1.0
     paths = []
     fig, ax = plt.subplots(figsize=(7, 6))
-    half = (coords[1] - coords[0]) / 2
-    im = ax.imshow(
-        np.where(np.isfinite(sir), sir, vmax).T,
-        origin="lower",
-        extent=(coords[0] - half, coords[-1] + half, coords[0] - half, coords[-1] + half),
-        cmap="viridis",
-    )
-    fig.colorbar(im, ax=ax, label="SIR of a UE at the node, MBSs only [dB]")
-    ax.scatter(sc.ue[:, 0], sc.ue[:, 1], s=6, c="white", alpha=0.6, label="UE")
-    ax.scatter(sc.mbs[:, 0], sc.mbs[:, 1], s=80, marker="^", c="red", label="MBS")
+    draw_network(ax, sc)
     for name, res in comp.results.items():
         traj = res.trajectory
         if traj is None:

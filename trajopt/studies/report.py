@@ -225,7 +225,7 @@ def plot_trajectories(
     idx: _Index, study: Study, config: SweepConfig, path: Path
 ) -> tuple[Path | None, list[str]]:
     """The variants' trajectories of the first network at ``t_main`` over the SIR map."""
-    from trajopt.compare import sir_map_db
+    from trajopt.compare import draw_network
     from trajopt.network import make_scenario
 
     seed, n = config.first_seed, study.main_n_mbs
@@ -237,21 +237,9 @@ def plot_trajectories(
     if not paths:
         return None, []
     sc = make_scenario(seed, "fixed", n_mbs=n, n_ue=config.n_ue)
-    coords, sir = sir_map_db(sc)
-    finite = sir[np.isfinite(sir)]
-    vmax = float(finite.max()) if finite.size else 1.0
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 5.6))
-    half = (coords[1] - coords[0]) / 2
-    im = ax.imshow(
-        np.where(np.isfinite(sir), sir, vmax).T,
-        origin="lower",
-        extent=(coords[0] - half, coords[-1] + half, coords[0] - half, coords[-1] + half),
-        cmap="viridis",
-    )
-    fig.colorbar(im, ax=ax, label="SIR at the node, MBSs only, Okumura-Hata [dB]")
-    ax.scatter(sc.ue[:, 0], sc.ue[:, 1], s=6, c="white", alpha=0.6, label="UE")
-    ax.scatter(sc.mbs[:, 0], sc.mbs[:, 1], s=80, marker="^", c="red", label="MBS")
+    draw_network(ax, sc, label="SIR at the node, MBSs only, Okumura-Hata [dB]")
     notes = []
     for i, (v, wp) in enumerate(paths):
         ax.plot(wp[:, 0], wp[:, 1], color=_COLORS[i % 6], lw=3.2 - 0.8 * (i % 3), alpha=0.85,
