@@ -10,7 +10,9 @@ The physics is that of the paper in ``shared/paper`` as ``shared/MODEL.md`` pins
 """
 
 from trajopt.api import solve
-from trajopt.channel import Channel, rate_matrix
+from trajopt.bezier import BezierTrajectory
+from trajopt.channel import Channel, RelayChannel, channel_for, rate_matrix
+from trajopt.compare import compare
 from trajopt.errors import MissionError, ScenarioError, TrajoptError
 from trajopt.evaluate import Evaluation, evaluate
 from trajopt.methods import METHODS
@@ -28,11 +30,13 @@ __all__ = [
     "METHODS",
     "OBJECTIVES",
     "SOLUTION_PRESENT",
+    "BezierTrajectory",
     "Channel",
     "Evaluation",
     "MissionError",
     "PiecewiseLinear",
     "Problem",
+    "RelayChannel",
     "Result",
     "Scenario",
     "ScenarioError",
@@ -40,6 +44,8 @@ __all__ = [
     "Trajectory",
     "TrajoptError",
     "__version__",
+    "channel_for",
+    "compare",
     "evaluate",
     "make_scenario",
     "rate_matrix",
