@@ -116,10 +116,9 @@ def test_log_affine_links_match_the_channel(paper, name, fn):
 
 
 def test_unsupported_settings_are_refused(paper):
-    with pytest.raises(TrajoptError, match="antenna"):
-        stage_functions(paper.replace(antenna="dipole"), "pf")
-    with pytest.raises(TrajoptError, match="uav_link"):
-        stage_functions(paper.replace(uav_link="mixture"), "pf")
+    # mixture and dipole have surrogates now (tests/test_nlp_physics.py); backhaul not yet.
+    with pytest.raises(TrajoptError, match="backhaul"):
+        stage_functions(paper.replace(backhaul=True), "pf")
 
 
 # --------------------------------------------------------------------------- surrogate values

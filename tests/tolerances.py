@@ -61,4 +61,9 @@ TOL: dict[str, float] = {
     # Two AD implementations of the same NLP derivatives (per-step SX Hessian mapped and
     # cached vs CasADi's MX AD of the whole graph): same operations, different order.
     "nlp_derivative_rel": 1e-10,
+    # Crossed-dipole gain in CasADi (series-guarded, cancellation-free 1 - |c_z|) vs NumPy's
+    # (antenna.py, 1 - c^2 computed directly): ~10 float64 operations each, but NumPy's
+    # 1 - c^2 carries a relative rounding of ~eps / (1 - c^2) <= ~1e-13 for directions at
+    # least ~0.5 degrees off an axis; 1e-12 is 10x above that.
+    "dipole_sx_rel": 1e-12,
 }

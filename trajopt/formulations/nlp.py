@@ -81,6 +81,61 @@ The CVaR of ``p5`` stays about 13 % below the percentile at any beta.
 Sigmoids are evaluated as ``(1 + tanh(z/2))/2`` and cell sizes carry a 1e-300 floor
 inside logarithms, so nothing overflows or divides by zero for sharp ``beta``.
 
+The paper's other physics (issue 6)
+-----------------------------------
+Only the UAV -> UE power ``S_uav,k(r)`` depends on ``r``; every model enters the
+surrogate through ``ln S_uav,k`` (:func:`uav_log_power`: the link model's gain
+:data:`UAV_LINK_SURROGATES` plus the UAV antenna's :data:`ANTENNA_SURROGATES`), and the
+soft association, cell sizes and objectives above are unchanged. Backhaul mode is not
+modelled yet (refused with a :class:`~trajopt.errors.TrajoptError`).
+
+* ``uav_link = "mixture"`` (MPLM). P.1410's ``tau_L`` is piecewise constant in the
+  horizontal distance ``h``: ``tau_L(h) = 1 + sum_j Delta_j 1[h >= r_j]`` with jumps
+  ``Delta_j <= 0`` at ``r_j = (j + 1) / sqrt(alpha beta)`` (316, 632, 949, 1265,
+  1581 m in Table I; :func:`los_steps`, every jump the UAV can reach from the flight
+  square plus one). Each step becomes a sigmoid,
+
+  .. math::
+      \tilde\tau_L = 1 + \sum_j \Delta_j\,\sigma(z_j), \qquad
+      z_j = \beta\kappa\,\frac{h^2 - r_j^2}{2 r_j^2} \approx \beta\kappa\ln\frac{h}{r_j},
+      \qquad \kappa = \frac{10\,\alpha_L}{\ln 10} \text{ dB/neper}:
+
+  the temperature is tied to ``beta`` by measuring the distance to a jump in the dB by
+  which the LoS term ``d^-alpha_L`` changes over it, so the blend is ``1 / beta`` dB wide
+  like the association's (about ``r_j / (9.1 beta)`` m: 70 m at ``r_1`` for beta = 0.5,
+  1 m at beta = 32). It is smooth in ``r`` (a polynomial in the position inside
+  ``sigma``; no ``sqrt`` at ``h = 0``), stays in ``[0, 1]``, never increases with ``h``,
+  and ``|tau~ - tau| <= sum_j |Delta_j| sigma(-|z_j|)``, so it converges to the step
+  function as ``beta -> inf`` except on the jumps. The gain stays in the linear domain
+  exactly as :func:`trajopt.channel.mplm`:
+  ``ln g = -L0 ln10/10 - (alpha_L / 2) ln d^2 + ln(tau~ + (1 - tau~) d^-(alpha_N - alpha_L))``.
+* ``antenna = "dipole"``. The MBS -> UE gains are constants (in the channel). The UAV's
+  transmit gain towards UE ``k`` is :func:`dipole_gain_sx`, the crossed-dipole formula of
+  :mod:`trajopt.antenna` in SX, smooth in the direction (``F_z^2`` is analytic in
+  ``1 - |cos theta_z|``; its removable 0/0 straight down is evaluated by its series), so
+  the value, gradient and Hessian are right directly above a UE too.
+
+For these models the pf Hessian is CasADi's AD of the SX value (:func:`_pf_structured`
+assumes a log-affine path loss and no antenna). Distance to the exact objective, same
+200 positions of the paper network, median / max ``|C~ - C|`` per step:
+
+=================  =====  ===========  ===========  ============  ============  ============
+model              obj.   beta = 0.5   4            16            32            256
+=================  =====  ===========  ===========  ============  ============  ============
+hata (reference)   pf     0.66 / 4.9   0.031 / 2.1  2e-6 / 0.39   2e-12 / 0.37  1e-14 / 0.21
+mixture            pf     1.5 / 6.9    0.11 / 1.4   0.016 / 0.78  0.003 / 0.71  1.5e-5 / 0.15
+mixture            sum    0.18 / 0.89  0.013 / 0.48 0.0017 / 0.45 3e-4 / 0.41   1.6e-6 / 0.08
+dipole             pf     0.70 / 3.6   0.016 / 1.2  6e-8 / 1.2    3e-14 / 1.1   1e-14 / 0.41
+dipole             sum    0.16 / 0.89  0.0015 / 0.47 3e-9 / 0.45  7e-15 / 0.42  4e-15 / 0.13
+mixture + dipole   pf     1.4 / 6.8    0.14 / 2.4   0.017 / 1.0   0.0025 / 0.69 1.1e-5 / 0.46
+=================  =====  ===========  ===========  ============  ============  ============
+
+The mixture's median error decays more slowly than the association's: with 100 UEs and
+five jumps, some UE is usually within metres of a jump, where the blend is half-way
+(a jump is at most 0.9 dB of received power). ``tests/test_nlp_physics.py`` asserts the
+``tau_L`` bound, a mean-value bound on ``ln S_uav``, exactness (to 1e-10) once every
+sigmoid argument exceeds 40, and the monotone decrease of the median error with beta.
+
 Build once, solve many: :func:`stage_functions` (SX functions of one position and
 their derivatives, per scenario and objective) and :func:`transcription` (the MX NLP
 with them mapped over the ``N`` steps, per scenario, ``N``, objective and kinematic
@@ -104,22 +159,32 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.channel import channel_for
+from trajopt.antenna import DIPOLE_PEAK_GAIN
+from trajopt.channel import SPEED_OF_LIGHT, channel_for, p1410_los_probability
 from trajopt.errors import TrajoptError, lookup
 from trajopt.objectives import OBJECTIVES
 from trajopt.scenario import Scenario
 
 __all__ = [
+    "ANTENNA_SURROGATES",
     "CVAR_ALPHA",
     "LAYOUTS",
+    "LOS_DB_PER_NEPER",
     "SURROGATES",
     "SYMBOLIC_UAV_LINKS",
+    "UAV_LINK_SURROGATES",
+    "LosSteps",
     "ShootingTranscription",
     "Transcription",
+    "dipole_gain_sx",
     "line_waypoints",
+    "los_steps",
     "shooting_transcription",
+    "soft_los_probability",
+    "soft_uav_path_loss_db",
     "surrogate_function",
     "transcription",
+    "uav_log_power",
 ]
 
 #: Tail level of the CVaR surrogate of ``p5``.
@@ -206,36 +271,238 @@ class _Link:
 
 
 def _check_supported(sc: Scenario) -> None:
-    unsupported = [
-        f"{name} = {getattr(sc, name)!r} (supported: {ok!r})"
-        for name, ok in (("antenna", "omni"), ("backhaul", False))
-        if getattr(sc, name, ok) != ok
-    ]
-    if unsupported:
+    if sc.backhaul:
         raise TrajoptError(
-            "the NLP surrogate models the paper's downlink only; unsupported scenario "
-            "setting(s): " + "; ".join(unsupported)
+            "the NLP surrogate models the downlink with an ideal backhaul only; unsupported "
+            "scenario setting: backhaul = True (supported: False)"
         )
+    lookup(UAV_LINK_SURROGATES, sc.uav_link, "uav_link (NLP surrogate)")
+    lookup(ANTENNA_SURROGATES, sc.antenna, "antenna (NLP surrogate)")
+
+
+def _is_log_affine(sc: Scenario) -> bool:
+    """Whether ``ln S_uav`` is affine in ``ln d^2`` (what :func:`_pf_structured` assumes)."""
+    return sc.uav_link in SYMBOLIC_UAV_LINKS and sc.antenna == "omni"
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Symbolic geometry of one UAV position to every UE (``(K, 1)`` SX each).
+
+    ``dx, dy`` [m] the horizontal offset UE minus UAV, ``dz = h_ue - h_uav`` [m] (a
+    float), ``h2`` the squared horizontal distance [m^2], ``ln_d2`` the log of the
+    squared 3D distance [ln m^2].
+    """
+
+    dx: Any
+    dy: Any
+    dz: float
+    h2: Any
+    ln_d2: Any
+
+
+def _geometry(sc: Scenario, r_km: Any) -> _Geometry:
+    dx = sc.ue[:, 0] - 1000.0 * r_km[0]
+    dy = sc.ue[:, 1] - 1000.0 * r_km[1]
+    h2 = dx * dx + dy * dy
+    dz = float(sc.h_ue - sc.h_uav)
+    return _Geometry(dx, dy, dz, h2, ca.log(h2 + dz * dz))
+
+
+def _ln_gain_log_affine(sc: Scenario, geo: _Geometry, beta: Any) -> Any:
+    """``ln 10^(-L/10)`` of a :data:`SYMBOLIC_UAV_LINKS` model, ``L = c0 + c1 ln d^2``."""
+    c0, c1 = SYMBOLIC_UAV_LINKS[sc.uav_link](sc)
+    g = _LN10 / 10.0
+    return -g * c0 - (g * c1) * geo.ln_d2
+
+
+#: The soft LoS probability is ``beta * LOS_DB_PER_NEPER * alpha_L`` sharp per neper of
+#: horizontal distance around each jump of ``tau_L`` (see the module docstring).
+LOS_DB_PER_NEPER = 10.0 / _LN10
+
+
+@dataclass(frozen=True)
+class LosSteps:
+    """The piecewise-constant P.1410 ``tau_L`` of a scenario as jumps in ``r``.
+
+    ``tau_L(r) = 1 + sum_j (levels[j] - levels[j-1]) 1[r >= radii[j]]`` (``levels[-1] = 1``):
+    ``radii[j] = (j + 1) / sqrt(alpha beta)`` [m] is where ``m`` becomes ``j``, and
+    ``levels[j]`` is ``tau_L`` for ``m = j``, for every ``j`` the UAV can reach
+    from the flight square.
+    """
+
+    radii: NDArray[np.float64]
+    levels: NDArray[np.float64]
+
+    @property
+    def jumps(self) -> NDArray[np.float64]:
+        """``levels[j] - levels[j-1]`` (``<= 0``: ``tau_L`` never increases)."""
+        return np.diff(np.concatenate([[1.0], self.levels]))
+
+
+@lru_cache(maxsize=64)
+def los_steps(sc: Scenario) -> LosSteps:
+    """The :class:`LosSteps` of ``sc``'s UAV -> UE link (UAV anywhere in the flight square)."""
+    lo, hi = sc.flight_square
+    corners = np.array([[lo, lo], [lo, hi], [hi, lo], [hi, hi]], dtype=float)
+    reach_km = np.max(np.linalg.norm(sc.ue[:, None, :] - corners[None], axis=2)) / 1000.0
+    rate = math.sqrt(sc.los_alpha * sc.los_beta)  # [1/km]
+    m_max = math.floor(reach_km * rate - 1.0) + 1  # one past the reach
+    j = np.arange(max(m_max, 0) + 1, dtype=float)
+    mid_m = (j + 1.5) / rate * 1000.0  # between the jumps: floor is unambiguous
+    levels = p1410_los_probability(
+        mid_m, sc.h_uav, sc.h_ue, sc.los_alpha, sc.los_beta, sc.los_gamma
+    )
+    return LosSteps((j + 1.0) / rate * 1000.0, np.asarray(levels, dtype=float))
+
+
+def soft_los_probability(sc: Scenario, h2: Any, beta: Any) -> Any:
+    r"""The continuous surrogate of P.1410's ``tau_L`` at squared horizontal distances ``h2``.
+
+    .. math::
+        \tilde\tau_L = 1 + \sum_j \Delta_j\,\sigma(z_j), \qquad
+        z_j = \beta\,\kappa\,\frac{h^2 - r_j^2}{2 r_j^2}, \qquad
+        \kappa = \frac{10\,\alpha_L}{\ln 10}\ \text{dB per neper},
+
+    ``r_j``, ``Delta_j`` the radii and jumps of :func:`los_steps`. Works on CasADi SX/MX
+    and on NumPy arrays alike (``h2`` [m^2], ``beta`` [1/dB]).
+    """
+    steps = los_steps(sc)
+    kappa = LOS_DB_PER_NEPER * sc.alpha_los
+    tau = 1.0
+    tanh = ca.tanh if isinstance(h2, ca.SX | ca.MX) else np.tanh
+    for r_j, jump in zip(steps.radii, steps.jumps, strict=True):
+        z = (beta * kappa) * (h2 - r_j * r_j) / (2.0 * r_j * r_j)
+        tau = tau + jump * (0.5 + 0.5 * tanh(0.5 * z))
+    return tau
+
+
+def _ln_gain_mixture(sc: Scenario, geo: _Geometry, beta: Any) -> Any:
+    """``ln g`` of MPLM with the soft LoS probability, ``g`` in the linear domain.
+
+    ``g = 10^(-L0/10) (tau d^-aL + (1 - tau) d^-aN)``, ``L0 = 20 log10(4 pi f / c)``
+    (:func:`trajopt.channel.mplm`), as ``-aL/2 ln d^2 + ln(tau + (1 - tau) d^-(aN - aL))``.
+    """
+    l0 = 20.0 * math.log10(4.0 * math.pi * sc.carrier_mhz * 1e6 / SPEED_OF_LIGHT)
+    tau = soft_los_probability(sc, geo.h2, beta)
+    half_gap = 0.5 * (sc.alpha_nlos - sc.alpha_los)
+    mix = tau + (1.0 - tau) * ca.exp(-half_gap * geo.ln_d2)
+    return -(_LN10 / 10.0) * l0 - (0.5 * sc.alpha_los) * geo.ln_d2 + ca.log(mix)
+
+
+def soft_uav_path_loss_db(
+    sc: Scenario, horizontal_m: ArrayLike, beta: float
+) -> NDArray[np.float64]:
+    """The surrogate's UAV -> UE path loss [dB] at horizontal distances ``horizontal_m`` [m].
+
+    ``-10 log10`` of the :data:`UAV_LINK_SURROGATES` gain of ``sc.uav_link`` at
+    temperature ``beta`` [1/dB] (no antenna gain); the exact model's as ``beta -> inf``
+    away from the jumps of ``tau_L``. Elementwise over ``horizontal_m`` (any shape).
+    """
+    h = np.asarray(horizontal_m, dtype=float)
+    h2 = ca.SX.sym("h2")
+    b = ca.SX.sym("beta")
+    dz = float(sc.h_ue - sc.h_uav)
+    geo = _Geometry(ca.sqrt(h2), ca.SX(0.0), dz, h2, ca.log(h2 + dz * dz))
+    ln_g = lookup(UAV_LINK_SURROGATES, sc.uav_link, "uav_link (NLP surrogate)")(sc, geo, b)
+    fun = ca.Function("loss", [h2, b], [-(10.0 / _LN10) * ln_g])
+    out = fun.map(max(h.size, 1))(np.resize(h.ravel() ** 2, (1, max(h.size, 1))), float(beta))
+    return np.asarray(out, dtype=float).ravel()[: h.size].reshape(h.shape)
+
+
+#: ``scenario, geometry, beta -> ln`` of the UAV -> UE linear path gain ``10^(-L/10)``,
+#: for every :data:`trajopt.channel.UAV_LINKS` model.
+UAV_LINK_SURROGATES: dict[str, Callable[[Scenario, _Geometry, Any], Any]] = {
+    "hata": _ln_gain_log_affine,
+    "fspl": _ln_gain_log_affine,
+    "mixture": _ln_gain_mixture,
+}
+
+#: Below this ``1 - |cos theta_z|``, ``F(theta_z)^2`` is evaluated by its series (0/0 on the axis).
+_AXIS_EPS = 1e-8
+
+
+def dipole_gain_sx(dx: Any, dy: Any, dz: Any) -> Any:
+    r"""The crossed-dipole gain :func:`trajopt.antenna.crossed_dipole_gain` in CasADi.
+
+    For the direction ``u = (dx, dy, dz)`` (any length, ``dz != 0``),
+    ``G = 1.64 (F_z^2 + F_y^2) / 2`` with ``F^2 = cos^2(pi c / 2) / (1 - c^2)``.
+    ``F_y^2 = cos^2(pi u_y / 2|u|) |u|^2 / (dx^2 + dz^2)`` has no singularity for
+    ``dz != 0``. For ``F_z``, with ``eps = 1 - |c_z| = h^2 / (|u| (|u| + |dz|))``
+    computed without cancellation, ``cos(pi c_z / 2) = sin(pi eps / 2)`` and
+    ``1 - c_z^2 = eps (2 - eps)``: ``F_z^2 = sin^2(pi eps / 2) / (eps (2 - eps))``, an
+    analytic function of ``eps`` with a removable 0/0 on the axis (straight down). Below
+    :data:`_AXIS_EPS` it is evaluated as its series ``(pi^2 / 4) eps (1 - x^2 / 3) /
+    (2 - eps)``, ``x = pi eps / 2`` (truncation ``O(x^4) < 1e-31``), so that the value and
+    its first two derivatives are right on the axis too.
+    """
+    h2 = dx * dx + dy * dy
+    n2 = h2 + dz * dz
+    n = ca.sqrt(n2)
+    c_y = dy / n
+    cy = ca.cos(0.5 * math.pi * c_y)
+    f_y2 = cy * cy * n2 / (dx * dx + dz * dz)
+    eps = h2 / (n * (n + ca.fabs(dz)))
+    near = eps < _AXIS_EPS
+    safe = ca.if_else(near, 1.0, eps)  # keeps the unused branch finite
+    sz = ca.sin(0.5 * math.pi * safe)
+    x2 = (0.5 * math.pi * eps) ** 2
+    series = (0.25 * math.pi**2) * eps * (1.0 - x2 / 3.0) / (2.0 - eps)
+    f_z2 = ca.if_else(near, series, sz * sz / (safe * (2.0 - safe)))
+    return (0.5 * DIPOLE_PEAK_GAIN) * (f_z2 + f_y2)
+
+
+def _ln_antenna_omni(sc: Scenario, geo: _Geometry) -> Any:
+    return 0.0
+
+
+def _ln_antenna_dipole(sc: Scenario, geo: _Geometry) -> Any:
+    return ca.log(dipole_gain_sx(geo.dx, geo.dy, geo.dz))
+
+
+#: ``scenario, geometry -> ln G`` of the UAV's transmit antenna towards each UE, for every
+#: :data:`trajopt.antenna.ANTENNAS` model (the MBS -> UE gains are constant, in the channel).
+ANTENNA_SURROGATES: dict[str, Callable[[Scenario, _Geometry], Any]] = {
+    "omni": _ln_antenna_omni,
+    "dipole": _ln_antenna_dipole,
+}
+
+
+def uav_log_power(sc: Scenario, r_km: Any, beta: Any) -> Any:
+    """``ln S_uav,k`` [ln mW] ``(K, 1)`` at the UAV position ``r_km`` (SX), soft in ``beta``.
+
+    ``S = 10^(P_uav / 10) g(d) G(u)``: the link model's gain (:data:`UAV_LINK_SURROGATES`)
+    and the UAV antenna's (:data:`ANTENNA_SURROGATES`).
+    """
+    _check_supported(sc)
+    geo = _geometry(sc, r_km)
+    ln_g = UAV_LINK_SURROGATES[sc.uav_link](sc, geo, beta)
+    return (_LN10 / 10.0) * sc.p_uav_dbm + ln_g + ANTENNA_SURROGATES[sc.antenna](sc, geo)
 
 
 def _link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
     _check_supported(sc)
     ch = channel_for(sc)
-    c0, c1 = lookup(SYMBOLIC_UAV_LINKS, sc.uav_link, "uav_link (NLP surrogate)")(sc)
-    ue_km = sc.ue / 1000.0
-    # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
-    r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
-    const = 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2
-    ln_d2 = ca.log(r2 + (const - 2e6 * ue_km[:, 0] * r_km[0] - 2e6 * ue_km[:, 1] * r_km[1]))
-    # Delta_k = P_uav,k - P_best,k [dB], P_uav = p_uav - c0 - c1 ln d2.
-    p_best_db = 10.0 * np.log10(ch.s_best_mbs)
-    c1_ln_d2 = c1 * ln_d2
-    delta_db = (sc.p_uav_dbm - c0 - p_best_db) - c1_ln_d2
+    g = _LN10 / 10.0
+    if _is_log_affine(sc):
+        c0, c1 = SYMBOLIC_UAV_LINKS[sc.uav_link](sc)
+        ue_km = sc.ue / 1000.0
+        # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
+        r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
+        const = 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2
+        ln_d2 = ca.log(r2 + (const - 2e6 * ue_km[:, 0] * r_km[0] - 2e6 * ue_km[:, 1] * r_km[1]))
+        # Delta_k = P_uav,k - P_best,k [dB], P_uav = p_uav - c0 - c1 ln d2.
+        c1_ln_d2 = c1 * ln_d2
+        delta_db = (sc.p_uav_dbm - c0 - 10.0 * np.log10(ch.s_best_mbs)) - c1_ln_d2
+        # S_uav / S_all,mbs = exp(ln10/10 P_uav - ln S_all).
+        sir_uav = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - g * c1_ln_d2)
+    else:
+        ln_s = uav_log_power(sc, r_km, beta)
+        delta_db = ln_s / g - 10.0 * np.log10(ch.s_best_mbs)
+        sir_uav = ca.exp(ln_s - np.log(ch.s_all_mbs))
     half = 0.5 * ca.tanh((0.5 * beta) * delta_db)  # sigma(z) = 1/2 + tanh(z / 2) / 2
     w, wc = 0.5 + half, 0.5 - half
-    # S_uav / S_all,mbs = exp(ln10/10 P_uav - ln S_all); SIR_mbs = 1 / (o + SIR_uav q).
-    g = _LN10 / 10.0
-    sir_uav = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - g * c1_ln_d2)
+    # SIR_mbs = 1 / (o + SIR_uav q).
     sir_mbs = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_uav * (ch.s_all_mbs / ch.s_best_mbs))
     n_cells = [ca.sum1(w)]
     n_of_ue: list[Any] = [None] * sc.n_ue
@@ -453,7 +720,7 @@ def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
     a = ca.SX.sym("a", scenario.n_ue if sur.weighted else 0)
     value = sur.build(_link(scenario, r, beta), t, tau, scenario, theta, a)
     z = ca.vertcat(r, t)
-    if sur.structured is not None and sur.n_aux == 0:
+    if sur.structured is not None and sur.n_aux == 0 and _is_log_affine(scenario):
         value_s, grad, hess = sur.structured(scenario, r, beta)
     else:
         hess, grad = ca.hessian(value, z)
