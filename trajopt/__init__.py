@@ -12,7 +12,6 @@ The physics is that of the paper in ``shared/paper`` as ``shared/MODEL.md`` pins
 from trajopt.api import solve
 from trajopt.bezier import BezierTrajectory
 from trajopt.channel import Channel, RelayChannel, channel_for, rate_matrix
-from trajopt.compare import compare
 from trajopt.errors import MissionError, ScenarioError, TrajoptError
 from trajopt.evaluate import Evaluation, evaluate
 from trajopt.methods import METHODS
@@ -45,7 +44,6 @@ __all__ = [
     "TrajoptError",
     "__version__",
     "channel_for",
-    "compare",
     "evaluate",
     "make_scenario",
     "rate_matrix",
