@@ -115,12 +115,6 @@ def test_log_affine_links_match_the_channel(paper, name, fn):
     )
 
 
-def test_unsupported_settings_are_refused(paper):
-    # mixture and dipole have surrogates now (tests/test_nlp_physics.py); backhaul not yet.
-    with pytest.raises(TrajoptError, match="backhaul"):
-        stage_functions(paper.replace(backhaul=True), "pf")
-
-
 # --------------------------------------------------------------------------- surrogate values
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
 @pytest.mark.parametrize("beta", [0.3, 2.0, 25.0])

@@ -21,11 +21,12 @@ from tolerances import TOL
 
 import trajopt
 from trajopt.antenna import crossed_dipole_gain
-from trajopt.channel import channel_for, mplm, p1410_los_probability
-from trajopt.errors import TrajoptError
+from trajopt.channel import channel_for, mplm, p1410_los_probability, rma_av, uma_av
 from trajopt.formulations.nlp import (
     CVAR_ALPHA,
     LOS_DB_PER_NEPER,
+    SYMBOLIC_BACKHAUL_LINKS,
+    backhaul_log_power,
     dipole_gain_sx,
     los_steps,
     soft_los_probability,
@@ -339,9 +340,17 @@ def test_surrogate_error_shrinks_as_beta_grows(paper, variant):
     assert med[-1] <= TOL["nlp_surrogate_rel"] * np.abs(exact).max(), med
 
 
-def test_backhaul_is_still_refused(paper):
-    with pytest.raises(TrajoptError, match="backhaul"):
-        stage_functions(paper.replace(backhaul=True), "sum")
+def test_every_scenario_option_has_a_surrogate():
+    """The NLP refuses no physics the scenario accepts (its registries cover every name)."""
+    from trajopt import scenario as scn
+    from trajopt.formulations import nlp
+
+    assert set(nlp.UAV_LINK_SURROGATES) == set(scn.UAV_LINK_NAMES)
+    assert set(nlp.ANTENNA_SURROGATES) == set(scn.ANTENNA_NAMES)
+    assert set(nlp.SYMBOLIC_BACKHAUL_LINKS) == set(scn.BACKHAUL_MODEL_NAMES)
+    assert set(nlp.SOFT_AF_FORMS) == set(scn.AF_NAMES)
+    assert set(nlp.SOFT_SHARES) == set(scn.RELAY_SHARE_NAMES)
+    assert set(nlp.LINK_BUILDERS) == {False, True}
 
 
 # --------------------------------------------------------------------------- derivatives
@@ -416,6 +425,187 @@ def test_warm_started_nlp_never_below_the_dp(variant, seed, objective):
     assert np.all(
         np.linalg.norm(np.diff(wp, axis=0), axis=1) <= sc.v_max * sc.delta * (1 + TOL["speed_rel"])
     )
+    exact = trajopt.evaluate(sc, wp, objective, T=T).objective
+    assert res.objective == pytest.approx(exact, rel=TOL["objective_rel"])
+    assert res.objective >= dp.objective - TOL["objective_rel"] * abs(dp.objective)
+
+
+# --------------------------------------------------------------------------- backhaul
+#: Backhaul-mode variants (scenario overrides): the AF forms, the share rules, the RMa link
+#: with shadowing, and everything at once.
+RELAY_VARIANTS = {
+    "paper": {"backhaul": True},
+    "af_exact": {"backhaul": True, "af": "exact"},
+    "limited": {"backhaul": True, "relay_share": "backhaul_limited"},
+    "rma+shadow+dipole+mixture": {
+        "backhaul": True,
+        "backhaul_model": "rma",
+        "shadowing_seed": 3,
+        "antenna": "dipole",
+        "uav_link": "mixture",
+    },
+}
+
+
+def reference_relay_surrogate(sc, objective, pos_m, beta, t=None, tau=0.01):
+    """``C~`` in backhaul mode at positions ``(P, 2)`` [m] (module docstring of nlp.py),
+    from the library's NumPy backhaul powers and the soft UAV -> UE powers above."""
+    ch = channel_for(sc)
+    pos_m = np.atleast_2d(pos_m)
+    s_bh = ch.backhaul_power(pos_m)  # (P, M)
+    x = beta * 10 * np.log10(s_bh)
+    q = np.exp(x - x.max(axis=1, keepdims=True))
+    q /= q.sum(axis=1, keepdims=True)
+    m_all = np.arange(sc.n_mbs)
+    inv_bh_m = np.stack(
+        [s_bh[:, m_all != m].sum(axis=1) / s_bh[:, m] for m in m_all], axis=1
+    )  # sum of the others / S_m (0 with one MBS)
+    inv_bh = (q * inv_bh_m).sum(axis=1, keepdims=True)
+    s_uav = _soft_uav_power(sc, pos_m, beta)
+    acc = s_uav / ch.s_all_mbs
+    direct = ch.s_best_mbs / (ch.s_other_mbs + s_uav)
+    if sc.af == "paper":
+        e2e = 2 / (inv_bh + 1 / acc)
+    else:
+        e2e = 1 / (inv_bh + 1 / acc + inv_bh / acc)
+    v = expit(beta * 10 * (np.log10(e2e) - np.log10(direct)))
+    n_rel = v.sum(axis=1)
+    d = np.stack([(1 - v)[:, ch.best_mbs == m].sum(axis=1) for m in m_all], axis=1)  # (P, M)
+    n_star = (q * (d + 1)).sum(axis=1)
+    div_rel = 1 + n_rel[:, None] - v
+    if sc.relay_share == "backhaul_limited":
+        div_rel = div_rel * n_star[:, None]
+    div_dir = 1 + d[:, ch.best_mbs] + q[:, ch.best_mbs] - (1 - v)
+    rho_e, rho_d = np.log2(1 + e2e), np.log2(1 + direct)
+    if objective == "pf":
+        mixed = (v * np.log10(rho_e) + (1 - v) * np.log10(rho_d)).sum(axis=1)
+        rel = n_rel * np.log10(n_rel)
+        if sc.relay_share == "backhaul_limited":
+            rel = rel + n_rel * np.log10(n_star)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cells = np.where(d > 0, d * (q * np.log10(d + 1) + (1 - q) * np.log10(d)), 0.0)
+        return mixed - rel - cells.sum(axis=1)
+    soft = v * rho_e / div_rel + (1 - v) * rho_d / div_dir
+    if objective == "sum":
+        return soft.sum(axis=1)
+    t = np.asarray(t, float).reshape(-1, 1)
+    hinge = tau * np.logaddexp(0.0, (t - soft) / tau)
+    return t[:, 0] - hinge.sum(axis=1) / (CVAR_ALPHA * sc.n_ue)
+
+
+@pytest.mark.parametrize("name, fn", [("uma", uma_av), ("rma", rma_av)])
+def test_backhaul_links_are_log_affine(paper, name, fn):
+    sc = paper.replace(backhaul=True, backhaul_model=name)
+    c0, c1 = SYMBOLIC_BACKHAUL_LINKS[name](sc)
+    h = np.array([0.0, 1.0, 37.5, 100.0, 999.0, 1500.0])
+    d2 = h**2 + (sc.h_uav - sc.h_mbs) ** 2
+    np.testing.assert_allclose(
+        c0 + c1 * np.log(d2), fn(h, sc.h_mbs, sc.h_uav, sc), rtol=TOL["closed_form_rel"]
+    )
+
+
+@pytest.mark.parametrize("variant", list(RELAY_VARIANTS))
+def test_backhaul_log_power_is_the_channel(paper, variant):
+    sc = paper.replace(**RELAY_VARIANTS[variant])
+    r = ca.SX.sym("r", 2)
+    fun = ca.Function("lnS", [r], [backhaul_log_power(sc, r)])
+    pos = np.vstack([_positions(sc, 20, 8), sc.mbs[:1]])  # and straight above an MBS
+    got = np.stack([np.asarray(fun(p / 1000.0)).ravel() for p in pos])
+    want = np.log(channel_for(sc).backhaul_power(pos))
+    np.testing.assert_allclose(got, want, rtol=TOL["nlp_surrogate_rel"])
+
+
+@pytest.mark.parametrize("variant", list(RELAY_VARIANTS))
+@pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.parametrize("beta", [0.3, 2.0, 25.0])
+def test_relay_surrogate_matches_independent_numpy(paper, variant, objective, beta):
+    sc = paper.replace(**RELAY_VARIANTS[variant])
+    pos = _positions(sc, 5, 1)
+    t = np.full(5, 0.02)
+    want = reference_relay_surrogate(sc, objective, pos, beta, t, tau=0.004)
+    got = [_stage(sc, objective, p, beta, ti, 0.004)[0] for p, ti in zip(pos, t, strict=True)]
+    np.testing.assert_allclose(got, want, rtol=TOL["nlp_surrogate_rel"])
+
+
+def _relay_margins(sc, pos):
+    """Per position: the dB margin of m*, of every relay decision, and the LoS jump margin."""
+    ch = channel_for(sc)
+    bh = np.sort(10 * np.log10(ch.backhaul_power(pos)), axis=1)
+    m_star = bh[:, -1] - bh[:, -2] if sc.n_mbs > 1 else np.full(len(pos), np.inf)
+    st = ch.relay_state(pos)
+    relay = np.abs(10 * np.log10(st.gamma_e2e) - 10 * np.log10(st.direct)).min(axis=1)
+    return m_star, relay, _margins(sc, pos)[1]
+
+
+@pytest.mark.parametrize("variant", list(RELAY_VARIANTS))
+@pytest.mark.parametrize("objective", ["pf", "sum"])
+def test_relay_surrogate_is_exact_for_sharp_beta_away_from_ties(paper, variant, objective):
+    """Every sigmoid / softmax argument beyond 40: C~ is the exact backhaul-mode objective."""
+    sc = paper.replace(**RELAY_VARIANTS[variant])
+    pos = _positions(sc, 80, 4)
+    beta = 4000.0
+    m_star, relay, jump = _relay_margins(sc, pos)
+    kappa = LOS_DB_PER_NEPER * sc.alpha_los
+    keep = (beta * m_star >= 40) & (beta * relay >= 40) & (beta * kappa * jump >= 40)
+    assert keep.sum() >= 20
+    pos = pos[keep]
+    exact = trajopt.OBJECTIVES[objective](channel_for(sc).rates(pos))
+    sur = np.array([_stage(sc, objective, p, beta)[0] for p in pos])
+    np.testing.assert_allclose(sur, exact, rtol=TOL["nlp_surrogate_rel"])
+
+
+@pytest.mark.parametrize("variant", list(RELAY_VARIANTS))
+def test_relay_surrogate_error_shrinks_as_beta_grows(paper, variant):
+    sc = paper.replace(**RELAY_VARIANTS[variant])
+    pos = _positions(sc, 60, 5)
+    exact = trajopt.OBJECTIVES["pf"](channel_for(sc).rates(pos))
+    med = []
+    for beta in (0.5, 2.0, 8.0, 32.0, 128.0, 4096.0):
+        sur = np.array([_stage(sc, "pf", p, beta)[0] for p in pos])
+        med.append(np.median(np.abs(sur - exact)))
+    assert all(b <= a for a, b in itertools.pairwise(med)), med
+    assert med[0] > 1e3 * med[-1], med
+    assert med[-1] <= TOL["nlp_surrogate_rel"] * np.abs(exact).max(), med
+
+
+@pytest.mark.parametrize("variant", list(RELAY_VARIANTS))
+@pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.parametrize("beta", [0.5, 4.0])
+def test_relay_gradient_and_hessian_match_finite_differences(small, variant, objective, beta):
+    sc = small.replace(**RELAY_VARIANTS[variant])
+    tau = 0.01 / beta
+    for r in _positions(sc, 3, 9):
+        t0 = np.array([0.05]) if objective == "p5" else np.zeros(0)
+        z0 = np.concatenate([r / 1000.0, t0])
+
+        def value(z):
+            tt = z[2:] if objective == "p5" else None
+            return reference_relay_surrogate(sc, objective, z[None, :2] * 1000.0, beta, tt, tau)[0]
+
+        def grad(z):
+            return _stage(sc, objective, z[:2] * 1000.0, beta, z[2:] if z.size > 2 else None, tau)[
+                1
+            ]
+
+        c, g, hess = _stage(sc, objective, r, beta, t0 if t0.size else None, tau)
+        _assert_fd(g[None, :], value, z0, 1e-5, abs(c) + 1.0)
+        _assert_fd(hess, grad, z0, 1e-5, np.abs(g).max() + 1.0)
+        np.testing.assert_allclose(hess, hess.T, rtol=0, atol=1e-12 * np.abs(hess).max())
+
+
+@pytest.mark.parametrize("variant", ["paper", "limited", "rma+shadow+dipole+mixture"])
+@pytest.mark.parametrize("seed", range(2))
+@pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+def test_backhaul_nlp_never_below_the_dp(variant, seed, objective):
+    sc = random_scenario(300 + seed, n_mbs=2 + seed, n_ue=12 + 4 * seed, **RELAY_VARIANTS[variant])
+    T = 160.0
+    dp = trajopt.solve(sc, "dp", objective, T)
+    res = trajopt.solve(sc, "ipopt", objective, T, warm_start="dp")
+    assert res.status is not Status.BELOW_REFERENCE, res.message
+    wp = res.waypoints
+    np.testing.assert_allclose(wp[[0, -1]], [sc.start, sc.destination], atol=TOL["position_abs"])
+    step = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+    assert np.all(step <= sc.v_max * sc.delta * (1 + TOL["speed_rel"]))
     exact = trajopt.evaluate(sc, wp, objective, T=T).objective
     assert res.objective == pytest.approx(exact, rel=TOL["objective_rel"])
     assert res.objective >= dp.objective - TOL["objective_rel"] * abs(dp.objective)

@@ -86,8 +86,8 @@ The paper's other physics (issue 6)
 Only the UAV -> UE power ``S_uav,k(r)`` depends on ``r``; every model enters the
 surrogate through ``ln S_uav,k`` (:func:`uav_log_power`: the link model's gain
 :data:`UAV_LINK_SURROGATES` plus the UAV antenna's :data:`ANTENNA_SURROGATES`), and the
-soft association, cell sizes and objectives above are unchanged. Backhaul mode is not
-modelled yet (refused with a :class:`~trajopt.errors.TrajoptError`).
+soft association, cell sizes and objectives above are unchanged, except in backhaul
+mode, which has its own soft state (last item; :data:`LINK_BUILDERS`).
 
 * ``uav_link = "mixture"`` (MPLM). P.1410's ``tau_L`` is piecewise constant in the
   horizontal distance ``h``: ``tau_L(h) = 1 + sum_j Delta_j 1[h >= r_j]`` with jumps
@@ -115,6 +115,23 @@ modelled yet (refused with a :class:`~trajopt.errors.TrajoptError`).
   ``1 - |cos theta_z|``; its removable 0/0 straight down is evaluated by its series), so
   the value, gradient and Hessian are right directly above a UE too.
 
+* ``backhaul = True`` (the UAV a two-hop AF relay, :mod:`trajopt.backhaul`). The MBS ->
+  UAV powers ``S_m`` (:func:`backhaul_log_power`: TR 36.777 UMa-AV / RMa-AV, log-affine
+  in ``ln d^2`` (:data:`SYMBOLIC_BACKHAUL_LINKS`), the channel's frozen shadowing, the
+  dipoles at both ends) give a smooth choice of the UAV's MBS, the softmax
+  ``q_m = softmax_m(beta S_m^dB)``, and the soft inverse backhaul SIR
+  ``1/gamma~_bh = sum_m q_m sum_{j != m} S_j / S_m`` (0 for one MBS, so the AF forms are
+  written in inverse SIRs, :data:`SOFT_AF_FORMS`). The relay decision is
+  ``v_k = sigma(beta (gamma_e2e,k^dB - gamma_direct,k^dB))``; soft counts:
+  ``n_rel = sum_k v_k``, ``D_m = sum_{k: m_k = m} (1 - v_k)`` direct UEs at ``m``, the UAV's
+  slot ``q_m`` at ``m``, ``N~_cell(m*) = sum_m q_m (D_m + 1)``. Mean-field rates
+  ``R~_k = v_k rho_e2e,k / div_rel,k + (1 - v_k) rho_dir,k / (1 + D_{m_k} + q_{m_k} - (1 - v_k))``
+  with ``div_rel = 1 + n_rel - v_k`` (``default``) or ``N~_cell(m*) (1 + n_rel - v_k)``
+  (``backhaul_limited``, :data:`SOFT_SHARES`); the pf surrogate is the expected log-rate,
+  ``sum_k [v_k log10 rho_e2e + (1 - v_k) log10 rho_dir] - n_rel log10 n_rel
+  [- n_rel log10 N~_cell(m*)] - sum_m D_m (q_m log10(D_m + 1) + (1 - q_m) log10 D_m)``, which
+  is the exact pf when every ``v_k`` and ``q_m`` is 0/1.
+
 For these models the pf Hessian is CasADi's AD of the SX value (:func:`_pf_structured`
 assumes a log-affine path loss and no antenna). Distance to the exact objective, same
 200 positions of the paper network, median / max ``|C~ - C|`` per step:
@@ -128,13 +145,22 @@ mixture            sum    0.18 / 0.89  0.013 / 0.48 0.0017 / 0.45 3e-4 / 0.41   
 dipole             pf     0.70 / 3.6   0.016 / 1.2  6e-8 / 1.2    3e-14 / 1.1   1e-14 / 0.41
 dipole             sum    0.16 / 0.89  0.0015 / 0.47 3e-9 / 0.45  7e-15 / 0.42  4e-15 / 0.13
 mixture + dipole   pf     1.4 / 6.8    0.14 / 2.4   0.017 / 1.0   0.0025 / 0.69 1.1e-5 / 0.46
+backhaul           pf     0.89 / 3.8   0.035 / 0.74 2e-5 / 0.51   3e-10 / 0.32  1e-14 / 0.06
+backhaul           sum    0.34 / 1.2   0.0038 / 0.48 2e-6 / 0.33  2e-11 / 0.18  4e-15 / 0.004
+backhaul, AF exact pf     0.44 / 4.4   0.0017 / 1.3 4e-11 / 0.86  3e-14 / 0.55  1e-14 / 0.46
+bh, limited share  pf     0.27 / 3.9   0.031 / 1.3  1e-5 / 0.48   4e-10 / 0.36  1e-14 / 0.06
+bh, all options    pf     1.7 / 6.2    0.094 / 1.4  0.017 / 0.46  0.0028 / 0.32 9e-6 / 0.16
 =================  =====  ===========  ===========  ============  ============  ============
+
+("all options": RMa-AV with shadowing, dipoles, mixture; the max that stays at large beta
+is a position with a near tie, e.g. a UE whose relayed and direct SIRs differ by 3e-5 dB.)
 
 The mixture's median error decays more slowly than the association's: with 100 UEs and
 five jumps, some UE is usually within metres of a jump, where the blend is half-way
 (a jump is at most 0.9 dB of received power). ``tests/test_nlp_physics.py`` asserts the
 ``tau_L`` bound, a mean-value bound on ``ln S_uav``, exactness (to 1e-10) once every
-sigmoid argument exceeds 40, and the monotone decrease of the median error with beta.
+sigmoid argument exceeds 40, and the monotone decrease of the median error with beta,
+for every model and, in backhaul mode, every AF form and share rule.
 
 Build once, solve many: :func:`stage_functions` (SX functions of one position and
 their derivatives, per scenario and objective) and :func:`transcription` (the MX NLP
@@ -169,8 +195,12 @@ __all__ = [
     "ANTENNA_SURROGATES",
     "CVAR_ALPHA",
     "LAYOUTS",
+    "LINK_BUILDERS",
     "LOS_DB_PER_NEPER",
+    "SOFT_AF_FORMS",
+    "SOFT_SHARES",
     "SURROGATES",
+    "SYMBOLIC_BACKHAUL_LINKS",
     "SYMBOLIC_UAV_LINKS",
     "UAV_LINK_SURROGATES",
     "LosSteps",
@@ -269,20 +299,41 @@ class _Link:
     n_cells: tuple[Any, ...]
     n_of_ue: Any
 
+    def soft_rates(self) -> Any:
+        """Mean-field soft rates ``(K,)`` [bps/Hz].
+
+        ``R~_k = w_k rho_uav,k / (1 + n_uav - w_k) + (1 - w_k) rho_mbs,k / (1 + n_mk - (1 - w_k))``:
+        given that UE k is in cell j, the cell holds k and, softly, ``n_j - w_kj`` others.
+        """
+        return (
+            self.w * self.rho_uav / (1.0 + self.n_cells[0] - self.w)
+            + self.wc * self.rho_mbs / (1.0 + self.n_of_ue - self.wc)
+        ) / _LN2
+
+    def expected_log_rate(self) -> Any:
+        """``sum_k E[log10 R_k]`` under the soft association (the pf surrogate)."""
+        # sum_k [w log10 rho_uav + (1 - w) log10 rho_mbs] - sum_j n_j log10 n_j, with
+        # rho = ln(1 + SIR) / ln 2 and w + (1 - w) = 1; n log n -> 0 as n -> 0.
+        ln_u, ln_m = ca.log(self.rho_uav), ca.log(self.rho_mbs)
+        mixed = ca.sum1(ln_m + self.w * (ln_u - ln_m))
+        n_ln_n = 0
+        for n in self.n_cells:
+            n_ln_n = n_ln_n + n * ca.log(n + _N_FLOOR)
+        return (mixed - int(self.w.numel()) * math.log(_LN2) - n_ln_n) / _LN10
+
 
 def _check_supported(sc: Scenario) -> None:
-    if sc.backhaul:
-        raise TrajoptError(
-            "the NLP surrogate models the downlink with an ideal backhaul only; unsupported "
-            "scenario setting: backhaul = True (supported: False)"
-        )
     lookup(UAV_LINK_SURROGATES, sc.uav_link, "uav_link (NLP surrogate)")
     lookup(ANTENNA_SURROGATES, sc.antenna, "antenna (NLP surrogate)")
+    if sc.backhaul:
+        lookup(SYMBOLIC_BACKHAUL_LINKS, sc.backhaul_model, "backhaul_model (NLP surrogate)")
+        lookup(SOFT_AF_FORMS, sc.af, "af (NLP surrogate)")
+        lookup(SOFT_SHARES, sc.relay_share, "relay_share (NLP surrogate)")
 
 
 def _is_log_affine(sc: Scenario) -> bool:
     """Whether ``ln S_uav`` is affine in ``ln d^2`` (what :func:`_pf_structured` assumes)."""
-    return sc.uav_link in SYMBOLIC_UAV_LINKS and sc.antenna == "omni"
+    return sc.uav_link in SYMBOLIC_UAV_LINKS and sc.antenna == "omni" and not sc.backhaul
 
 
 @dataclass(frozen=True)
@@ -480,7 +531,7 @@ def uav_log_power(sc: Scenario, r_km: Any, beta: Any) -> Any:
     return (_LN10 / 10.0) * sc.p_uav_dbm + ln_g + ANTENNA_SURROGATES[sc.antenna](sc, geo)
 
 
-def _link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
+def _direct_link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
     _check_supported(sc)
     ch = channel_for(sc)
     g = _LN10 / 10.0
@@ -517,35 +568,178 @@ def _link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
     return _Link(w, wc, ca.log1p(sir_uav), ca.log1p(sir_mbs), tuple(n_cells), ca.vertcat(*n_of_ue))
 
 
-def _soft_rates(lk: _Link) -> Any:
-    """Mean-field soft rates ``(K,)`` [bps/Hz].
+def _uma_coeffs(sc: Scenario) -> tuple[float, float]:
+    """TR 36.777 UMa-AV (:func:`trajopt.channel.uma_av`): ``28 + 22 log d + 20 log f_GHz``."""
+    return 28.0 + 20.0 * math.log10(sc.carrier_mhz / 1000.0), 11.0 / _LN10
 
-    ``R~_k = w_k rho_uav,k / (1 + n_uav - w_k) + (1 - w_k) rho_mbs,k / (1 + n_mk - (1 - w_k))``:
-    given that UE k is in cell j, the cell holds k and, softly, ``n_j - w_kj`` others.
+
+def _rma_coeffs(sc: Scenario) -> tuple[float, float]:
+    """TR 36.777 RMa-AV (:func:`trajopt.channel.rma_av`), ``h_UT = h_uav``."""
+    slope = max(23.9 - 1.8 * math.log10(sc.h_uav), 20.0)
+    c0 = 20.0 * math.log10(40.0 * math.pi * (sc.carrier_mhz / 1000.0) / 3.0)
+    return c0, slope / (2.0 * _LN10)
+
+
+#: The MBS -> UAV models of :data:`trajopt.channel.BACKHAUL_LINKS`, log-affine in
+#: ``ln d^2``: ``scenario -> (c0, c1)``, ``L = c0 + c1 ln(d^2 / m^2)`` [dB].
+SYMBOLIC_BACKHAUL_LINKS: dict[str, LogAffineLoss] = {"uma": _uma_coeffs, "rma": _rma_coeffs}
+
+
+def _af_paper_soft(inv_bh: Any, inv_acc: Any) -> Any:
+    return 2.0 / (inv_bh + inv_acc)
+
+
+def _af_exact_soft(inv_bh: Any, inv_acc: Any) -> Any:
+    return 1.0 / (inv_bh + inv_acc + inv_bh * inv_acc)
+
+
+#: :data:`trajopt.backhaul.AF_FORMS` in terms of the inverse hop SIRs
+#: ``(1 / gamma_bh, 1 / gamma_acc) -> gamma`` (finite for a single MBS, ``1/gamma_bh = 0``).
+SOFT_AF_FORMS: dict[str, Callable[[Any, Any], Any]] = {
+    "paper": _af_paper_soft,
+    "exact": _af_exact_soft,
+}
+
+
+def _share_default_soft(n_cell_star: Any, n_rel: Any, v: Any) -> tuple[Any, Any]:
+    others = 1.0 + n_rel - v
+    return others, n_rel * ca.log(n_rel + _N_FLOOR)
+
+
+def _share_limited_soft(n_cell_star: Any, n_rel: Any, v: Any) -> tuple[Any, Any]:
+    others = 1.0 + n_rel - v
+    return n_cell_star * others, n_rel * (ca.log(n_rel + _N_FLOOR) + ca.log(n_cell_star))
+
+
+#: :data:`trajopt.backhaul.SHARE_RULES`, soft: ``(E[N_cell(m*)], n_relayed, v) ->
+#: (divisor of each relayed UE (K,), sum over the relayed UEs of ln divisor)``.
+SOFT_SHARES: dict[str, Callable[[Any, Any, Any], tuple[Any, Any]]] = {
+    "default": _share_default_soft,
+    "backhaul_limited": _share_limited_soft,
+}
+
+
+@dataclass(frozen=True)
+class _RelayLink:
+    """Symbolic soft relay state of one UAV position (backhaul mode), ``(K, 1)`` SX unless said.
+
+    Attributes
+    ----------
+    v
+        Soft relay decision of each UE, ``sigma(beta (SIR_e2e - SIR_direct) [dB])``.
+    rho_e2e, rho_dir
+        ``ln(1 + SIR)`` relayed (end to end) and direct (from the strongest MBS).
+    div_rel, div_dir
+        Mean-field round-robin divisors if relayed / if direct.
+    ln_div_sum
+        SX scalar: ``E[sum_k ln divisor_k]`` under the soft decisions.
     """
-    return (
-        lk.w * lk.rho_uav / (1.0 + lk.n_cells[0] - lk.w)
-        + lk.wc * lk.rho_mbs / (1.0 + lk.n_of_ue - lk.wc)
-    ) / _LN2
+
+    v: Any
+    rho_e2e: Any
+    rho_dir: Any
+    div_rel: Any
+    div_dir: Any
+    ln_div_sum: Any
+
+    def soft_rates(self) -> Any:
+        """``R~_k = v rho_e2e / div_rel + (1 - v) rho_dir / div_dir`` [bps/Hz], ``(K,)``."""
+        return (
+            self.v * self.rho_e2e / self.div_rel + (1.0 - self.v) * self.rho_dir / self.div_dir
+        ) / _LN2
+
+    def expected_log_rate(self) -> Any:
+        """``sum_k E[log10 R_k]``: mixed log spectral efficiencies minus the divisors' logs."""
+        ln_e, ln_d = ca.log(self.rho_e2e), ca.log(self.rho_dir)
+        mixed = ca.sum1(ln_d + self.v * (ln_e - ln_d))
+        k = int(self.v.numel())
+        return (mixed - k * math.log(_LN2) - self.ln_div_sum) / _LN10
 
 
-def _sur_sum(lk: _Link, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
-    return ca.sum1(_soft_rates(lk))
+def backhaul_log_power(sc: Scenario, r_km: Any) -> Any:
+    """``ln S_m,uav`` [ln mW] ``(M, 1)``: every MBS's power at the UAV (SX).
+
+    ``S = 10^((P_mbs - L(d) - X_m) / 10) G(u)^2``: the TR 36.777 loss
+    (:data:`SYMBOLIC_BACKHAUL_LINKS`), the frozen shadowing ``X_m`` of the channel, and the
+    antennas at both ends (``G(-u) = G(u)`` for the crossed dipoles, whose pattern is even).
+    """
+    ch = channel_for(sc)
+    c0, c1 = SYMBOLIC_BACKHAUL_LINKS[sc.backhaul_model](sc)
+    dx = 1000.0 * r_km[0] - sc.mbs[:, 0]
+    dy = 1000.0 * r_km[1] - sc.mbs[:, 1]
+    dz = float(sc.h_uav - sc.h_mbs)
+    ln_d2 = ca.log(dx * dx + dy * dy + dz * dz)
+    g = _LN10 / 10.0
+    out = g * (sc.p_mbs_dbm - c0 - np.asarray(ch.shadowing_db)) - (g * c1) * ln_d2
+    if sc.antenna != "omni":
+        out = out + 2.0 * ca.log(dipole_gain_sx(dx, dy, dz))
+    return out
 
 
-def _sur_pf(lk: _Link, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
-    # sum_k [w log10 rho_uav + (1 - w) log10 rho_mbs] - sum_j n_j log10 n_j, with
-    # rho = ln(1 + SIR) / ln 2 and w + (1 - w) = 1; n log n -> 0 as n -> 0.
-    ln_u, ln_m = ca.log(lk.rho_uav), ca.log(lk.rho_mbs)
-    mixed = ca.sum1(ln_m + lk.w * (ln_u - ln_m))
-    n_ln_n = 0
-    for n in lk.n_cells:
-        n_ln_n = n_ln_n + n * ca.log(n + _N_FLOOR)
-    return (mixed - sc.n_ue * math.log(_LN2) - n_ln_n) / _LN10
+def _relay_link(sc: Scenario, r_km: Any, beta: Any) -> _RelayLink:
+    r"""The soft relay state (module docstring, *Backhaul*)."""
+    _check_supported(sc)
+    ch = channel_for(sc)
+    g = _LN10 / 10.0
+    n_mbs = sc.n_mbs
+    # The UAV's MBS: softmax over the backhaul powers in dB, temperature beta.
+    ln_bh = backhaul_log_power(sc, r_km)
+    top = ca.mmax(ln_bh)
+    e = ca.exp((beta / g) * (ln_bh - top))
+    q = e / ca.sum1(e)
+    # 1 / gamma_bh if m feeds the UAV: sum_{j != m} S_j / S_m (0 with one MBS).
+    inv_bh_m = []
+    for m in range(n_mbs):
+        others = [ca.exp(ln_bh[j] - ln_bh[m]) for j in range(n_mbs) if j != m]
+        inv_bh_m.append(ca.sum1(ca.vertcat(*others)) if others else ca.SX(0.0))
+    inv_bh = ca.dot(q, ca.vertcat(*inv_bh_m))
+    # Access hop and direct link (the UAV always interferes).
+    ln_s = uav_log_power(sc, r_km, beta)
+    ln_acc = ln_s - np.log(ch.s_all_mbs)
+    sir_acc = ca.exp(ln_acc)
+    direct = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_acc * (ch.s_all_mbs / ch.s_best_mbs))
+    e2e = SOFT_AF_FORMS[sc.af](inv_bh, ca.exp(-ln_acc))
+    v = 0.5 + 0.5 * ca.tanh((0.5 * beta / g) * (ca.log(e2e) - ca.log(direct)))
+    vc = 1.0 - v
+    # Soft counts: direct UEs per MBS (D_m), the UAV's slot at m* (q_m), the relayed UEs.
+    n_rel = ca.sum1(v)
+    n_dir_of_ue: list[Any] = [None] * sc.n_ue
+    n_cell_star = 0
+    ln_div = 0
+    for m in range(n_mbs):
+        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        d_m = ca.sum1(vc[members]) if members else ca.SX(0.0)
+        n_cell_star = n_cell_star + q[m] * (d_m + 1.0)
+        for k in members:
+            n_dir_of_ue[k] = d_m + q[m]
+        # E[sum over m's direct UEs of ln N_cell(m)] = D_m [q_m ln(D_m + 1) + (1 - q_m) ln D_m].
+        ln_div = ln_div + d_m * (q[m] * ca.log1p(d_m) + (1.0 - q[m]) * ca.log(d_m + _N_FLOOR))
+    div_rel, ln_rel = SOFT_SHARES[sc.relay_share](n_cell_star, n_rel, v)
+    div_dir = 1.0 + ca.vertcat(*n_dir_of_ue) - vc
+    return _RelayLink(v, ca.log1p(e2e), ca.log1p(direct), div_rel, div_dir, ln_div + ln_rel)
 
 
-def _sur_p5(lk: _Link, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
-    r = _soft_rates(lk)
+#: How the soft link state of one position is built, keyed by ``Scenario.backhaul``.
+LINK_BUILDERS: dict[bool, Callable[[Scenario, Any, Any], Any]] = {
+    False: _direct_link,
+    True: _relay_link,
+}
+
+
+def _link(sc: Scenario, r_km: Any, beta: Any) -> Any:
+    return LINK_BUILDERS[sc.backhaul](sc, r_km, beta)
+
+
+def _sur_sum(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
+    return ca.sum1(lk.soft_rates())
+
+
+def _sur_pf(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
+    return lk.expected_log_rate()
+
+
+def _sur_p5(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
+    r = lk.soft_rates()
     z = (t - r) / tau
     hinge = tau * (ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z))))  # tau softplus(z / tau)
     cvar = t - ca.sum1(hinge) / (CVAR_ALPHA * sc.n_ue)
@@ -660,7 +854,7 @@ class Surrogate:
 
     name: str
     n_aux: int
-    build: Callable[[_Link, Any, Any, Scenario, Any, Any], Any]
+    build: Callable[[Any, Any, Any, Scenario, Any, Any], Any]
     description: str
     weighted: bool = False
     structured: Callable[[Scenario, Any, Any], tuple[Any, Any, Any]] | None = None
