@@ -34,7 +34,7 @@ from trajopt.api import solve
 from trajopt.channel import hata_suburban, received_power_mw
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.grid import Grid
-from trajopt.io import jsonable, write_json_atomic, write_text_atomic
+from trajopt.io import jsonable, save_figure_atomic, write_json_atomic, write_text_atomic
 from trajopt.kinematics import kinematics, speed_profile
 from trajopt.methods import METHODS
 from trajopt.network import make_scenario
@@ -465,7 +465,7 @@ def plot(comp: Comparison, out_dir: Path) -> list[Path]:
         xlabel="x [m]", ylabel="y [m]", title=f"Trajectories, {comp.objective}, T = {comp.T:g} s"
     )
     ax.legend(loc="lower right", fontsize=7)
-    paths.append(_save(fig, out_dir / "trajectories.png"))
+    paths.append(save_figure_atomic(fig, out_dir / "trajectories.png"))
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -478,17 +478,9 @@ def plot(comp: Comparison, out_dir: Path) -> list[Path]:
     ax.axhline(sc.v_max, color="k", ls="--", lw=1, label="V_max")
     ax.set(xlabel="t [s]", ylabel="speed [m/s]", title="Speed as flown (sampled every 1 s)")
     ax.legend(fontsize=7)
-    paths.append(_save(fig, out_dir / "speed.png"))
+    paths.append(save_figure_atomic(fig, out_dir / "speed.png"))
     plt.close(fig)
     return paths
-
-
-def _save(fig: Any, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
-    tmp.replace(path)
-    return path
 
 
 def write_outputs(

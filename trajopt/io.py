@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["jsonable", "write_json_atomic", "write_text_atomic"]
+__all__ = ["jsonable", "save_figure_atomic", "write_json_atomic", "write_text_atomic"]
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
@@ -52,3 +52,13 @@ def jsonable(value: Any) -> Any:
     if isinstance(value, Enum):
         return str(value.value)
     return value
+
+
+def save_figure_atomic(fig: Any, path: str | os.PathLike[str], dpi: int = 120) -> Path:
+    """Save a matplotlib figure as PNG through a temporary file in the same folder and a rename."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp")
+    fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format="png")
+    tmp.replace(target)
+    return target

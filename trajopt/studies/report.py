@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from scipy import stats as sstats
 
-from trajopt.io import write_text_atomic
+from trajopt.io import save_figure_atomic, write_text_atomic
 from trajopt.studies.definitions import Study, get_study
 from trajopt.studies.engine import (
     SweepConfig,
@@ -155,15 +155,6 @@ def _plt() -> Any:
     return plt
 
 
-def _save(fig: Any, path: Path) -> Path:
-    """Save a figure as PNG atomically (temporary file in the same folder, then rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight", format="png")
-    tmp.replace(path)
-    return path
-
-
 def _lines(study: Study) -> list[tuple[str, Any, int]]:
     """``(label, variant, n_mbs)`` of each line of a study's T figures, in legend order."""
     out = []
@@ -216,7 +207,7 @@ def plot_metric(
         f"{study.title}\n{_METRICS[metric][0]}: mean over networks, 95% t-interval shaded",
         fontsize=9,
     )
-    _save(fig, path)
+    save_figure_atomic(fig, path)
     plt.close(fig)
     return path
 
@@ -254,7 +245,7 @@ def plot_trajectories(
         f"{study.title}\ntrajectories, seed {seed}, {n} MBSs, T = {config.t_main:g} s", fontsize=9
     )
     ax.legend(loc="lower right", fontsize=7)
-    _save(fig, path)
+    save_figure_atomic(fig, path)
     plt.close(fig)
     return path, notes
 
