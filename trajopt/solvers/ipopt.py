@@ -304,6 +304,16 @@ class StageResult:
     start: str = ""
     stats: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def empty(
+        cls, beta: float, status: Status, raw: str, iterations: int, time_s: float, start: str
+    ) -> StageResult:
+        """A stage that produced no usable point (no solution, objective ``-inf``)."""
+        return cls(
+            beta, status, raw, iterations, time_s, None, None, None, None,
+            math.nan, -math.inf, math.inf, start,
+        )  # fmt: skip
+
     @property
     def usable(self) -> bool:
         """A solution is present, finite and feasible (within :data:`FEASIBILITY_TOL`)."""
@@ -385,38 +395,14 @@ def solve_stage(
         g = np.asarray(out["g"], dtype=float).ravel()
         iterations = int(stats.get("iter_count", 0))
     except Exception as exc:  # a failing backend reports, it never crashes the pipeline
-        return StageResult(
-            beta,
-            Status.SOLVER_ERROR,
-            f"{type(exc).__name__}: {exc}",
-            0,
-            time.perf_counter() - t0,
-            None,
-            None,
-            None,
-            None,
-            math.nan,
-            -math.inf,
-            math.inf,
-            start,
-        )
+        return StageResult.empty(
+            beta, Status.SOLVER_ERROR, f"{type(exc).__name__}: {exc}", 0,
+            time.perf_counter() - t0, start,
+        )  # fmt: skip
     elapsed = time.perf_counter() - t0
     if not np.all(np.isfinite(x)):
-        return StageResult(
-            beta,
-            status if status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR,
-            raw,
-            iterations,
-            elapsed,
-            None,
-            None,
-            None,
-            None,
-            math.nan,
-            -math.inf,
-            math.inf,
-            start,
-        )
+        bad = status if status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR
+        return StageResult.empty(beta, bad, raw, iterations, elapsed, start)
     wp, _ = tr.unpack(x)
     # The endpoints are fixed bounds; snap them (and the square) to remove float dust.
     sc = tr.scenario
