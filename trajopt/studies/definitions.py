@@ -198,15 +198,18 @@ _BEZIER = Study(
     "DP waypoints as control points, against T (Okumura-Hata)",
 )
 
+#: The three UAV -> UE path-loss models, Bezier-smoothed DP (used with and without backhaul).
+_PATHLOSS_VARIANTS = (
+    Variant("hata", "OHPLM", method="dp+bezier", scenario={"uav_link": "hata"}),
+    Variant("mixture", "MPLM", method="dp+bezier", scenario={"uav_link": "mixture"}),
+    Variant("fspl", "FSPL", method="dp+bezier", scenario={"uav_link": "fspl"}),
+)
+
 _PATHLOSS = Study(
     name="pathloss",
     title="Path-loss models on the UAV -> UE link: OHPLM, MPLM and FSPL",
     paper_figure="pf_cap_pl",
-    variants=(
-        Variant("hata", "OHPLM", method="dp+bezier", scenario={"uav_link": "hata"}),
-        Variant("mixture", "MPLM", method="dp+bezier", scenario={"uav_link": "mixture"}),
-        Variant("fspl", "FSPL", method="dp+bezier", scenario={"uav_link": "fspl"}),
-    ),
+    variants=_PATHLOSS_VARIANTS,
     question="capacity and outage of the Bezier-smoothed PF trajectories with each UAV -> UE "
     "path-loss model (MBS -> UE always Okumura-Hata), against T",
 )
@@ -232,11 +235,7 @@ _BACKHAUL_PL = Study(
     paper_figure="pf_cap_back2",
     base={"backhaul": True},
     trajectories=False,
-    variants=(
-        Variant("hata", "OHPLM", method="dp+bezier", scenario={"uav_link": "hata"}),
-        Variant("mixture", "MPLM", method="dp+bezier", scenario={"uav_link": "mixture"}),
-        Variant("fspl", "FSPL", method="dp+bezier", scenario={"uav_link": "fspl"}),
-    ),
+    variants=_PATHLOSS_VARIANTS,
     question="capacity and outage of the Bezier-smoothed PF trajectories under backhaul, for "
     "each UAV -> UE path-loss model, against T",
 )
