@@ -105,3 +105,28 @@ REFERENCE_CASES: dict[str, dict[str, Any]] = {
 def reference_case_scenario(case: str) -> Scenario:
     """The reference network with the options of ``network_results[case]``."""
     return reference_scenario(**REFERENCE_CASES[case])
+
+
+def hata_oracle_db(d_m: Any, hb: float, hm: float, f_mhz: float) -> Any:
+    """Okumura-Hata suburban loss [dB] typed from MODEL.md, independent of ``trajopt.channel``.
+
+    ``d_m``: 3D distance in metres (scalar or array); heights in metres; carrier in MHz.
+    """
+    lf = np.log10(f_mhz)
+    a = (1.1 * lf - 0.7) * hm - (1.56 * lf - 0.8)
+    return (
+        69.55
+        + 26.16 * lf
+        - 13.82 * np.log10(hb)
+        - a
+        + (44.9 - 6.55 * np.log10(hb)) * np.log10(np.asarray(d_m) / 1000.0)
+        - 2 * np.log10(f_mhz / 28) ** 2
+        - 5.4
+    )
+
+
+#: The keys a result JSON (``Result.to_dict``, ``trajopt solve --out``) must hold (issue 2).
+RESULT_KEYS: frozenset[str] = frozenset(
+    {"method", "status", "objective", "waypoints", "dt", "capacity", "outage",
+     "per_ue_capacity", "solve_time_s"}
+)  # fmt: skip

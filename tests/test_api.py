@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from problems import reference_scenario
+from problems import RESULT_KEYS, reference_scenario
 from tolerances import TOL
 
 import trajopt
@@ -85,18 +85,8 @@ def test_trajectory_is_the_flight(result: trajopt.Result) -> None:
 
 def test_to_dict_has_cli_keys_and_is_json(result: trajopt.Result) -> None:
     d = result.to_dict()
-    for key in (
-        "method",
-        "status",
-        "objective",
-        "waypoints",
-        "dt",
-        "capacity",
-        "outage",
-        "per_ue_capacity",
-        "solve_time_s",
-    ):
-        assert key in d, key
+    missing = RESULT_KEYS - set(d)
+    assert not missing, missing
     back = json.loads(json.dumps(d, allow_nan=False))
     assert back["status"] == "optimal" and back["method"] == "dp"
     assert back["objective"] == result.objective

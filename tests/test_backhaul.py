@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from problems import random_scenario, reference_scenario
+from problems import hata_oracle_db, random_scenario, reference_scenario
 from tolerances import TOL
 
 from trajopt.backhaul import (
@@ -74,17 +74,7 @@ def test_backhaul_sir_by_hand() -> None:
 
 # ---------------------------------------------------------------- oracle
 def _hata(d_m: float, hb: float, hm: float, f: float) -> float:
-    lf = math.log10(f)
-    a = (1.1 * lf - 0.7) * hm - (1.56 * lf - 0.8)
-    return (
-        69.55
-        + 26.16 * lf
-        - 13.82 * math.log10(hb)
-        - a
-        + (44.9 - 6.55 * math.log10(hb)) * math.log10(d_m / 1000)
-        - 2 * math.log10(f / 28) ** 2
-        - 5.4
-    )
+    return float(hata_oracle_db(d_m, hb, hm, f))
 
 
 def _uav_loss(sc: Scenario, r_m: float) -> float:

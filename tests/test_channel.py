@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from problems import random_scenario, reference_scenario, reference_values
+from problems import hata_oracle_db, random_scenario, reference_scenario, reference_values
 from tolerances import TOL
 
 from trajopt.channel import UAV_LINKS, Channel, channel_for, fspl, hata_suburban, rate_matrix
@@ -125,17 +125,7 @@ def brute_rates(sc: Scenario, positions: np.ndarray) -> tuple[np.ndarray, np.nda
     f = sc.carrier_mhz
 
     def hata(d_m: np.ndarray, hb: float, hm: float) -> np.ndarray:
-        lf = math.log10(f)
-        a = (1.1 * lf - 0.7) * hm - (1.56 * lf - 0.8)
-        return (
-            69.55
-            + 26.16 * lf
-            - 13.82 * math.log10(hb)
-            - a
-            + (44.9 - 6.55 * math.log10(hb)) * np.log10(d_m / 1000.0)
-            - 2 * math.log10(f / 28) ** 2
-            - 5.4
-        )
+        return hata_oracle_db(d_m, hb, hm, f)
 
     def free(d_m: np.ndarray, hb: float, hm: float) -> np.ndarray:
         return 20 * np.log10(d_m) + 20 * math.log10(f) - 27.55

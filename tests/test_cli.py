@@ -9,22 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from problems import RESULT_KEYS
 from tolerances import TOL
 
 import trajopt
 from trajopt.cli import main
-
-RESULT_KEYS = {
-    "method",
-    "status",
-    "objective",
-    "waypoints",
-    "dt",
-    "capacity",
-    "outage",
-    "per_ue_capacity",
-    "solve_time_s",
-}
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
