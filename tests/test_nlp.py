@@ -14,6 +14,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import assert_matches_fd
 from problems import random_scenario
 from scipy.special import expit
 from tolerances import TOL
@@ -31,8 +32,6 @@ from trajopt.formulations.nlp import (
     transcription,
 )
 from trajopt.status import Status
-
-EPS = np.finfo(float).eps
 
 
 # --------------------------------------------------------------------------- the oracle
@@ -127,29 +126,6 @@ def test_surrogate_matches_independent_numpy(paper, objective, beta):
 
 
 # --------------------------------------------------------------------------- derivatives
-def _central(fun, z, h):
-    """Central differences of ``fun: R^d -> R^m`` at ``z`` -> ``(m, d)``."""
-    cols = []
-    for j in range(z.size):
-        e = np.zeros_like(z)
-        e[j] = h
-        cols.append((np.atleast_1d(fun(z + e)) - np.atleast_1d(fun(z - e))) / (2 * h))
-    return np.stack(cols, axis=1)
-
-
-def _assert_fd(ad, fun, z, h, scale):
-    """``ad`` equals central differences up to their own error.
-
-    Central differences carry a truncation error ``~h^2 f'''/6`` and a rounding error
-    ``~eps |f| / h``. ``FD(2h) - FD(h)`` estimates 3x the truncation error of ``FD(h)``;
-    the rounding term is bounded by ``TOL["fd_rounding_factor"] * eps * scale / h``.
-    """
-    fd1, fd2 = _central(fun, z, h), _central(fun, z, 2 * h)
-    bound = np.abs(fd2 - fd1) + TOL["fd_rounding_factor"] * EPS * scale / h
-    err = np.abs(np.atleast_2d(ad) - fd1)
-    assert np.all(err <= bound), f"max excess {np.max(err - bound):.3g}"
-
-
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
 @pytest.mark.parametrize("beta", [0.5, 4.0])
 def test_gradient_and_hessian_match_finite_differences(small, objective, beta):
@@ -169,8 +145,8 @@ def test_gradient_and_hessian_match_finite_differences(small, objective, beta):
 
         c, g, hess = _stage(small, objective, r, beta, t0 if t0.size else None, tau)
         scale = abs(c) + 1.0
-        _assert_fd(g[None, :], value, z0, 1e-5, scale)  # h = 1 cm (km units)
-        _assert_fd(hess, grad, z0, 1e-5, np.abs(g).max() + 1.0)
+        assert_matches_fd(g[None, :], value, z0, 1e-5, scale)  # h = 1 cm (km units)
+        assert_matches_fd(hess, grad, z0, 1e-5, np.abs(g).max() + 1.0)
         np.testing.assert_allclose(hess, hess.T, rtol=0, atol=1e-12 * np.abs(hess).max())
 
 

@@ -15,6 +15,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from finite_differences import EPS, assert_matches_fd
 from problems import random_scenario, reference_values
 from scipy.special import expit
 from tolerances import TOL
@@ -36,7 +37,6 @@ from trajopt.formulations.nlp import (
 )
 from trajopt.status import Status
 
-EPS = np.finfo(float).eps
 C_LIGHT = 299_792_458.0
 
 #: The physics variants the NLP surrogate gained (scenario overrides).
@@ -279,8 +279,8 @@ def test_dipole_gain_is_smooth_on_the_axis():
         return np.asarray(fun(p[0], p[1])[1]).ravel()
 
     # Steps of 1 m leave the series branch (eps ~ 4e-5 > 1e-8): both branches agree.
-    _assert_fd(gradient(np.zeros(2))[None, :], value, np.zeros(2), 1.0, 1.0)
-    _assert_fd(h0, gradient, np.zeros(2), 1.0, np.abs(h0).max())
+    assert_matches_fd(gradient(np.zeros(2))[None, :], value, np.zeros(2), 1.0, 1.0)
+    assert_matches_fd(h0, gradient, np.zeros(2), 1.0, np.abs(h0).max())
 
 
 # --------------------------------------------------------------------------- surrogate values
@@ -354,23 +354,6 @@ def test_every_scenario_option_has_a_surrogate():
 
 
 # --------------------------------------------------------------------------- derivatives
-def _central(fun, z, h):
-    cols = []
-    for j in range(z.size):
-        e = np.zeros_like(z)
-        e[j] = h
-        cols.append((np.atleast_1d(fun(z + e)) - np.atleast_1d(fun(z - e))) / (2 * h))
-    return np.stack(cols, axis=1)
-
-
-def _assert_fd(ad, fun, z, h, scale):
-    """``ad`` equals central differences up to their own error (see tests/test_nlp.py)."""
-    fd1, fd2 = _central(fun, z, h), _central(fun, z, 2 * h)
-    bound = np.abs(fd2 - fd1) + TOL["fd_rounding_factor"] * EPS * scale / h
-    err = np.abs(np.atleast_2d(ad) - fd1)
-    assert np.all(err <= bound), f"max excess {np.max(err - bound):.3g}"
-
-
 @pytest.mark.parametrize("variant", list(VARIANTS))
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
 @pytest.mark.parametrize("beta", [0.5, 4.0])
@@ -401,8 +384,8 @@ def test_gradient_and_hessian_match_finite_differences(small, variant, objective
 
         c, g, hess = _stage(sc, objective, r, beta, t0 if t0.size else None, tau)
         h = 1e-6 if np.min(np.abs(sc.ue - r).sum(axis=1)) < 1.0 else 1e-5  # km
-        _assert_fd(g[None, :], value, z0, h, abs(c) + 1.0)
-        _assert_fd(hess, grad, z0, h, np.abs(g).max() + 1.0)
+        assert_matches_fd(g[None, :], value, z0, h, abs(c) + 1.0)
+        assert_matches_fd(hess, grad, z0, h, np.abs(g).max() + 1.0)
         np.testing.assert_allclose(hess, hess.T, rtol=0, atol=1e-12 * np.abs(hess).max())
 
 
@@ -588,8 +571,8 @@ def test_relay_gradient_and_hessian_match_finite_differences(small, variant, obj
             ]
 
         c, g, hess = _stage(sc, objective, r, beta, t0 if t0.size else None, tau)
-        _assert_fd(g[None, :], value, z0, 1e-5, abs(c) + 1.0)
-        _assert_fd(hess, grad, z0, 1e-5, np.abs(g).max() + 1.0)
+        assert_matches_fd(g[None, :], value, z0, 1e-5, abs(c) + 1.0)
+        assert_matches_fd(hess, grad, z0, 1e-5, np.abs(g).max() + 1.0)
         np.testing.assert_allclose(hess, hess.T, rtol=0, atol=1e-12 * np.abs(hess).max())
 
 
