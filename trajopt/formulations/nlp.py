@@ -1205,8 +1205,8 @@ class _ValueCallback(ca.Callback):
         )
 
 
-class _GradCallback(ca.Callback):
-    """``(x, p) -> (f, grad_f)`` from the shared evaluation."""
+class _SharedCallback(ca.Callback):
+    """A callback of ``(x, p)`` answered from the shared evaluation; subclasses give outputs."""
 
     def __init__(self, name: str, shared: _SharedEvaluation) -> None:
         ca.Callback.__init__(self)
@@ -1217,11 +1217,15 @@ class _GradCallback(ca.Callback):
     def get_n_in(self) -> int:
         return 2
 
-    def get_n_out(self) -> int:
-        return 2
-
     def get_sparsity_in(self, i: int) -> ca.Sparsity:
         return ca.Sparsity.dense(self.n_x if i == 0 else self.shared.n_p, 1)
+
+
+class _GradCallback(_SharedCallback):
+    """``(x, p) -> (f, grad_f)`` from the shared evaluation."""
+
+    def get_n_out(self) -> int:
+        return 2
 
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
         return ca.Sparsity.dense(1, 1) if i == 0 else ca.Sparsity.dense(self.n_x, 1)
@@ -1231,23 +1235,11 @@ class _GradCallback(ca.Callback):
         return [f, grad]
 
 
-class _HessCallback(ca.Callback):
+class _HessCallback(_SharedCallback):
     """``(x, p) -> Hessian of f`` (block diagonal) from the shared evaluation."""
-
-    def __init__(self, name: str, shared: _SharedEvaluation) -> None:
-        ca.Callback.__init__(self)
-        self.shared = shared
-        self.n_x = shared.n * shared.d + 2
-        self.construct(name, {})
-
-    def get_n_in(self) -> int:
-        return 2
 
     def get_n_out(self) -> int:
         return 1
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self.n_x if i == 0 else self.shared.n_p, 1)
 
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
         return self.shared.sparsity
