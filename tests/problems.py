@@ -1,8 +1,9 @@
 """Shared canonical problems with known answers, for every test module.
 
-``shared/`` lives beside the repository (``../shared`` from the repo root); it is
-located from this file, never from an absolute path, because CI clones the repo
-to another folder with a copy of ``shared/`` next to it.
+The reference vectors live in ``tests/data`` (see its README): the paper's network
+``network.json`` and the independent test vectors ``values.json``. They are located
+from this file, never from an absolute path or the working directory, so the suite
+runs from any clone, wherever it is checked out and wherever pytest is started.
 """
 
 from __future__ import annotations
@@ -18,20 +19,19 @@ from trajopt.scenario import Scenario
 
 #: The repository root (this file is ``<repo>/tests/problems.py``).
 REPO_ROOT: Path = Path(__file__).resolve().parents[1]
-#: ``shared/`` beside the repository.
-SHARED: Path = Path(__file__).resolve().parents[2] / "shared"
-REFERENCE_DIR: Path = SHARED / "reference"
+#: The reference vectors, committed with the tests (``tests/data``).
+REFERENCE_DIR: Path = Path(__file__).resolve().parent / "data"
 
 
 @lru_cache(maxsize=1)
 def reference_values() -> dict[str, Any]:
-    """The parsed ``shared/reference/values.json`` (test vectors of MODEL.md)."""
+    """The parsed ``tests/data/values.json`` (test vectors of the formulas of docs/model.md)."""
     return json.loads((REFERENCE_DIR / "values.json").read_text(encoding="utf-8"))
 
 
 @lru_cache(maxsize=1)
 def reference_network() -> dict[str, Any]:
-    """The parsed ``shared/reference/network.json`` (4 MBSs, 100 UEs)."""
+    """The parsed ``tests/data/network.json``, the paper's network (4 MBSs, 100 UEs)."""
     return json.loads((REFERENCE_DIR / "network.json").read_text(encoding="utf-8"))
 
 
@@ -88,7 +88,7 @@ def tiny_grid_scenario(
 
 
 #: Scenario overrides of every case of ``values.json["network_results"]`` (how the
-#: independent implementation named its options; MODEL.md for their meaning).
+#: independent implementation named its options; docs/model.md for their meaning).
 REFERENCE_CASES: dict[str, dict[str, Any]] = {
     "omni-hata": {},
     "fspl": {"uav_link": "fspl"},
@@ -108,7 +108,7 @@ def reference_case_scenario(case: str) -> Scenario:
 
 
 def hata_oracle_db(d_m: Any, hb: float, hm: float, f_mhz: float) -> Any:
-    """Okumura-Hata suburban loss [dB] typed from MODEL.md, independent of ``trajopt.channel``.
+    """Okumura-Hata suburban loss [dB] typed from docs/model.md, independent of trajopt.channel.
 
     ``d_m``: 3D distance in metres (scalar or array); heights in metres; carrier in MHz.
     """

@@ -7,8 +7,8 @@ don't duplicate or loosen existing ones to make a test pass.
 from __future__ import annotations
 
 TOL: dict[str, float] = {
-    # shared/reference/values.json was computed from MODEL.md by an independent
-    # implementation in float64; MODEL.md asks for a 1e-9 relative match.
+    # tests/data/values.json was computed from the formulas of docs/model.md by an
+    # independent implementation in float64; docs/model.md asks for a 1e-9 relative match.
     "reference_rel": 1e-9,
     # A closed form typed by hand in a test (Hata, FSPL at 1 km) and the library
     # evaluate the same few float64 operations: only rounding separates them.
