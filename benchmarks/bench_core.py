@@ -38,13 +38,13 @@ median, min and max over the repeats):
   and action, so each costs the same); the output then says so.
 
 Honesty checks (asserted, relative 1e-9): first, the baseline itself against the
-shared reference vectors (``../shared/reference/values.json`` and ``network.json``,
-if present: ``pf`` at three UAV positions and the T = 240 s DP optimum, for the
-``hata`` and ``fspl`` UAV links); then, per case, the baseline rewards equal the vectorised
-ones at every node; the baseline optimum equals the DP optimum (with
-``--baseline-steps K``: the baseline value function ``J_{N-K}`` equals the DP's
-``values[N - K]`` at every node, with the same set of unreachable nodes); the
-objective ``trajopt.solve`` reports equals the DP optimum.
+reference vectors committed with the tests (``tests/data/values.json`` and
+``network.json`` beside it, or ``--reference PATH``: ``pf`` at three UAV positions and
+the T = 240 s DP optimum, for the ``hata`` and ``fspl`` UAV links); then, per case,
+the baseline rewards equal the vectorised ones at every node; the baseline optimum
+equals the DP optimum (with ``--baseline-steps K``: the baseline value function
+``J_{N-K}`` equals the DP's ``values[N - K]`` at every node, with the same set of
+unreachable nodes); the objective ``trajopt.solve`` reports equals the DP optimum.
 
 Peak memory is measured in a child process (``subprocess`` running this file with a
 hidden flag, started before the case's timings while the parent is small), so the
@@ -92,6 +92,9 @@ SEED = 0
 RTOL = 1e-9
 MIB = 1024.0**2
 GIB = 1024.0**3
+#: The reference vectors the tests use, located from this file (``<repo>/benchmarks``)
+#: so the default holds wherever the repository is cloned and the script is started.
+REFERENCE_VALUES = Path(__file__).resolve().parents[1] / "tests" / "data" / "values.json"
 
 
 @dataclass(frozen=True)
@@ -169,7 +172,7 @@ def vectorised_pipeline(
 def _loss_coefficients(model: str, sc: Scenario, h_tx: float) -> tuple[float, float, float]:
     """Path loss as ``L = a + b log10(d * scale)`` [dB], ``d`` the 3D distance in metres.
 
-    Hata suburban (d in km) or FSPL (d in m), written out from MODEL.md
+    Hata suburban (d in km) or FSPL (d in m), written out from docs/model.md
     independently of ``trajopt.channel``.
     """
     f = sc.carrier_mhz
@@ -340,17 +343,24 @@ def baseline_pipeline(
     return rewards, values, path
 
 
-def check_baseline_reference(values_path: Path) -> dict[str, float] | None:
-    """Validate the baseline itself against the shared reference vectors (MODEL.md).
+def check_baseline_reference(values_path: Path) -> dict[str, float]:
+    """Validate the baseline itself against the reference vectors (docs/model.md).
 
-    For the network of ``network.json`` and the UAV links ``hata`` and ``fspl``: the
-    baseline ``pf`` at the reference UAV positions and its DP optimum (T = 240 s, the
-    paper's grid) must match ``values.json`` to ``RTOL``. Returns the largest relative
-    errors, or None when the reference files are absent.
+    For the network of ``network.json`` (beside ``values_path``) and the UAV links
+    ``hata`` and ``fspl``: the baseline ``pf`` at the reference UAV positions and its DP
+    optimum (T = 240 s, the paper's grid) must match ``values.json`` to ``RTOL``.
+    Returns the largest relative errors.
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``values_path`` or the ``network.json`` beside it is missing: the files are
+        part of the repository, so their absence is an error, not a reason to skip.
     """
     network_path = values_path.with_name("network.json")
-    if not (values_path.is_file() and network_path.is_file()):
-        return None
+    for path in (values_path, network_path):
+        if not path.is_file():
+            raise FileNotFoundError(f"reference vectors not found: {path}")
     ref = json.loads(values_path.read_text())["network_results"]
     net = json.loads(network_path.read_text())
     worst = {"pf_at_positions_max_rel_err": 0.0, "dp_optimum_max_rel_err": 0.0}
@@ -734,9 +744,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--reference",
         type=Path,
-        default=Path(__file__).resolve().parents[2] / "shared" / "reference" / "values.json",
-        help="values.json of the shared reference vectors, to validate the baseline "
-        "(default ../shared/reference/values.json next to the repository; skipped if absent)",
+        default=REFERENCE_VALUES,
+        help="values.json of the reference vectors (network.json must sit beside it), to "
+        "validate the baseline (default tests/data/values.json of the repository)",
     )
     p.add_argument("--json", type=Path, default=None, help="write the numbers to this file")
     p.add_argument("--_memory-child", dest="memory_child", default=None, help=argparse.SUPPRESS)
@@ -758,14 +768,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{platform.python_version()}, {os.cpu_count()} CPUs, load average "
         f"{', '.join(f'{x:.2f}' for x in os.getloadavg())}"
     )
-    reference = check_baseline_reference(args.reference)
-    if reference is None:
-        print(f"baseline vs reference vectors: skipped ({args.reference} not found)")
-    else:
-        print(
-            "baseline vs reference vectors (hata, fspl; pf at 3 positions, DP optimum): "
-            + ", ".join(f"{k} = {v:.3g}" for k, v in reference.items())
-        )
+    try:
+        reference = check_baseline_reference(args.reference)
+    except FileNotFoundError as exc:
+        p.error(str(exc))
+    print(
+        "baseline vs reference vectors (hata, fspl; pf at 3 positions, DP optimum): "
+        + ", ".join(f"{k} = {v:.3g}" for k, v in reference.items())
+    )
     results: dict[str, dict[str, Any]] = {}
     for name in args.cases:
         large = name == "fine"
