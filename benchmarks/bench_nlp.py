@@ -54,7 +54,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import trajopt
 from trajopt.channel import channel_for
-from trajopt.solvers.ipopt import NLP_SOLVERS
+from trajopt.solvers import NLP_SOLVERS
 
 T = 240.0
 OBJECTIVE = "pf"
@@ -273,9 +273,10 @@ def main(argv: list[str] | None = None) -> int:
 
     print("\nsolvers on the paper scenario:")
     solvers = {}
-    for name in NLP_SOLVERS:
-        pipeline_solve(sc, solver=name)  # build
-        runs = [pipeline_solve(sc, solver=name) for _ in range(max(1, repeat // 3))]
+    for name, spec in NLP_SOLVERS.items():
+        kw = {"solver": name, "transcription": spec.transcriptions[0]}
+        pipeline_solve(sc, **kw)  # build
+        runs = [pipeline_solve(sc, **kw) for _ in range(max(1, repeat // 3))]
         solvers[name] = runs
         r = runs[0]
         gain = "n/a" if r["gain"] is None else f"{r['gain'] * 100:+.3f} %"

@@ -1,4 +1,4 @@
-"""Crossed half-wave dipoles (MODEL.md, *3D antenna radiation*): gains at reference
+"""Crossed half-wave dipoles (docs/model.md, *3D antenna radiation*): gains at reference
 directions, the pattern written with explicit angles, and the gains inside the channel."""
 
 from __future__ import annotations

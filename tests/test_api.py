@@ -18,8 +18,10 @@ from trajopt.methods import METHODS, Method
 from trajopt.objectives import OBJECTIVES
 from trajopt.problem import Problem
 from trajopt.result import Solution
+from trajopt.solvers.cvxpy_backend import STATUS_MAP as CVXPY_STATUS
 from trajopt.solvers.dp import bellman
-from trajopt.status import CVXPY_STATUS, IPOPT_STATUS, SOLUTION_PRESENT, Status, from_raw
+from trajopt.solvers.ipopt import STATUS_MAP as IPOPT_STATUS
+from trajopt.status import SOLUTION_PRESENT, Status, from_raw
 from trajopt.trajectory import PiecewiseLinear
 
 REL = TOL["objective_rel"]

@@ -1,5 +1,5 @@
-"""The UAV as a two-hop AF relay (MODEL.md, *Backhaul*): AF bounds, the relay rule, the
-shares, shadowing, and every option against a loop-by-loop oracle written from MODEL.md."""
+"""The UAV as a two-hop AF relay (docs/model.md, *Backhaul*): AF bounds, the relay rule, the
+shares, shadowing, and every option against a loop-by-loop oracle written from docs/model.md."""
 
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ def test_af_bounds(a: float, b: float) -> None:
     assert 0.0 < paper <= 2.0 * weaker * (1 + SLACK)
     assert 0.0 < exact <= weaker * (1 + SLACK)
     assert exact <= paper * (1 + SLACK)
-    # The closed forms as MODEL.md writes them.
+    # The closed forms as docs/model.md writes them.
     assert paper == pytest.approx(2 * a * b / (a + b), rel=HAND)
     assert exact == pytest.approx(a * b / (a + b + 1), rel=HAND)
 
@@ -119,7 +119,7 @@ def _gain_db(sc: Scenario, dx: float, dy: float, dz: float) -> float:
 
 
 def oracle_rates(sc: Scenario, pos: tuple[float, float]) -> tuple[list[float], list[bool]]:
-    """Backhaul-mode rates of every UE for one UAV position, loop by loop from MODEL.md."""
+    """Backhaul-mode rates of every UE for one UAV position, loop by loop from docs/model.md."""
     M, K = sc.n_mbs, sc.n_ue
     ux, uy = pos
     s_mk = [[0.0] * M for _ in range(K)]

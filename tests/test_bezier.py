@@ -1,4 +1,4 @@
-"""Bezier smoothing (MODEL.md, *Bezier smoothing*): endpoints, the explicit Bernstein sum,
+"""Bezier smoothing (docs/model.md, *Bezier smoothing*): endpoints, the explicit Bernstein sum,
 de Casteljau, the derivative, speed <= V_max over random DP paths, stability at N = 300,
 and ``solve(..., smooth="bezier")``."""
 

@@ -2,7 +2,7 @@
 constraints and the long-term objective the DP cannot carry, against brute force.
 
 Oracles: the DP (an independent exact solver of the unconstrained problem), the
-reference optima of ``shared/reference/values.json``, and enumeration of every
+reference optima of ``tests/data/values.json``, and enumeration of every
 path on a 4 x 4 grid with N = 5, filtered by each constraint.
 """
 
@@ -20,7 +20,8 @@ import trajopt
 from trajopt.channel import Channel
 from trajopt.errors import MissionError, TrajoptError, UnknownNameError
 from trajopt.formulations.grid import Grid
-from trajopt.formulations.mip import ArcSet, formulation_for, run_mip
+from trajopt.formulations.mip import ArcSet, formulation_for
+from trajopt.methods.mip import run_mip
 from trajopt.objectives import OBJECTIVES
 from trajopt.problem import Problem
 from trajopt.scenario import Scenario

@@ -1,5 +1,5 @@
 """MPLM (ITU-R P.1410 LoS probability) and TR 36.777 Annex B aerial path loss, against
-hand computations from the formulas of MODEL.md and the reference vectors."""
+hand computations from the formulas of docs/model.md and the reference vectors."""
 
 from __future__ import annotations
 

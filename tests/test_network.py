@@ -1,4 +1,4 @@
-"""Seeded network layouts (MODEL.md, *Network*)."""
+"""Seeded network layouts (docs/model.md, *Network*)."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def test_different_seeds_differ(layout: str) -> None:
 
 
 def test_fixed_is_numpy_default_rng_uniform() -> None:
-    """MODEL.md: seeded with default_rng(seed); the same seed, the same network anywhere.
+    """docs/model.md: seeded with default_rng(seed); the same seed, the same network anywhere.
 
     network.py documents the draw order (MBS positions, then UE positions), so the
     network is reproducible from numpy alone.

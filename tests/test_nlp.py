@@ -20,7 +20,8 @@ from scipy.special import expit
 from tolerances import TOL
 
 import trajopt
-import trajopt.solvers.ipopt as ip
+import trajopt.methods.nlp as ip
+import trajopt.solvers.nlpsol as nlpsol
 from trajopt.channel import channel_for, fspl, hata_suburban
 from trajopt.errors import MissionError, TrajoptError
 from trajopt.formulations.nlp import (
@@ -36,7 +37,7 @@ from trajopt.status import Status
 
 # --------------------------------------------------------------------------- the oracle
 def _reference_parts(sc: trajopt.Scenario, pos_m: np.ndarray, beta: float) -> dict:
-    """Soft association and rates at positions ``(P, 2)`` [m], NumPy, from MODEL.md."""
+    """Soft association and rates at positions ``(P, 2)`` [m], NumPy, from docs/model.md."""
     ch = channel_for(sc)
     s_uav = ch.uav_power(pos_m)  # (P, K) mW, the library's NumPy path loss
     z = beta * (10 * np.log10(s_uav) - 10 * np.log10(ch.s_best_mbs))
@@ -369,19 +370,20 @@ def test_build_once_solve_many(small):
     tr = transcription(small, 20, "pf")
     assert transcription(small, 20, "pf") is tr
     trajopt.solve(small, "ipopt", "pf", 160.0)
-    before = ip.nlp_solver.cache_info()
+    before = nlpsol.nlp_solver.cache_info()
     shared = tr.callbacks[0]
     evals = shared.n_evals
     trajopt.solve(small, "ipopt", "pf", 160.0, warm_start="line")
     trajopt.solve(small, "ipopt", "pf", 160.0, betas=[0.7, 3.0, 9.0])
-    after = ip.nlp_solver.cache_info()
+    after = nlpsol.nlp_solver.cache_info()
     assert after.misses - before.misses <= 1  # only the "cold" solver of the line start is new
     assert shared.n_evals > evals  # the same cached functions did the work
 
 
 @pytest.mark.parametrize("solver", ["sqpmethod", "fatrop"])
 def test_other_backends_run(small, solver):
-    res = trajopt.solve(small, "ipopt", "pf", 160.0, solver=solver)
+    transcription = "shooting" if solver == "fatrop" else "direct"
+    res = trajopt.solve(small, "ipopt", "pf", 160.0, solver=solver, transcription=transcription)
     assert res.status in {Status.OPTIMAL, Status.OPTIMAL_INACCURATE, Status.USER_LIMIT}
     assert res.ok and res.stats["solver"] == solver
     _check_feasible(small, res)
@@ -415,7 +417,9 @@ def test_shooting_form_is_the_same_nlp(small):
     np.testing.assert_allclose(g_s[:, :2], 0.0, atol=1e-15)
     np.testing.assert_allclose(g_s[:, 2], g_d, rtol=1e-12, atol=1e-15)
     with pytest.raises(TrajoptError, match="kinematic"):
-        trajopt.solve(small, "ipopt", "pf", 160.0, solver="fatrop", kinematic=True)
+        trajopt.solve(
+            small, "ipopt", "pf", 160.0, solver="fatrop", transcription="shooting", kinematic=True
+        )
 
 
 @pytest.mark.parametrize("objective", ["pf", "sum"])

@@ -1,9 +1,9 @@
 """The NLP surrogate of the paper's other physics (issue 6): mixture LoS/NLoS, crossed dipoles.
 
-Oracles: the MODEL.md formulas typed here in NumPy (P.1410 product, MPLM linear-domain
+Oracles: the docs/model.md formulas typed here in NumPy (P.1410 product, MPLM linear-domain
 mixture, dipole pattern) on top of the library's NumPy channel, never the CasADi code;
 the exact channel (``trajopt.channel``, with the floor of P.1410) and the reference
-vectors of ``shared/reference/values.json``; central finite differences with a
+vectors of ``tests/data/values.json``; central finite differences with a
 self-calibrated error estimate; a-priori bounds on the soft LoS probability's error.
 """
 
@@ -49,7 +49,7 @@ VARIANTS = {
 
 # --------------------------------------------------------------------------- NumPy oracle
 def _tau_exact(r_m: np.ndarray, sc: trajopt.Scenario) -> np.ndarray:
-    """P.1410 ``tau_L`` typed from MODEL.md, one distance at a time (no vectorised tricks)."""
+    """P.1410 ``tau_L`` typed from docs/model.md, one distance at a time (no vectorised tricks)."""
     out = []
     for r in np.ravel(r_m):
         m = math.floor(r / 1000.0 * math.sqrt(sc.los_alpha * sc.los_beta) - 1.0)
@@ -100,7 +100,7 @@ def _soft_uav_power(sc: trajopt.Scenario, pos_m: np.ndarray, beta: float) -> np.
 
 
 def _dipole_oracle(u: np.ndarray) -> np.ndarray:
-    """MODEL.md's crossed-dipole gain, with ``F`` of the angle from each axis."""
+    """docs/model.md's crossed-dipole gain, with ``F`` of the angle from each axis."""
     n = np.linalg.norm(u, axis=-1)
 
     def f(c):
@@ -247,7 +247,7 @@ def test_dipole_gain_sx_equals_numpy_at_random_directions():
     got = np.asarray(fun(u[:, 0], u[:, 1], u[:, 2])).ravel()
     np.testing.assert_allclose(got, crossed_dipole_gain(u), rtol=TOL["dipole_sx_rel"])
     np.testing.assert_allclose(got, _dipole_oracle(u), rtol=TOL["dipole_sx_rel"])
-    # MODEL.md's reference directions (straight down is the z dipole's axis: F = 0).
+    # docs/model.md's reference directions (straight down is the z dipole's axis: F = 0).
     ref = reference_values()["dipole_gain_dBi"]
     cases = {"down": (0.0, 0.0, -1.0), "+x": (1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0)}
     one = ca.Function("g1", [x, y, z], [dipole_gain_sx(x, y, z)])

@@ -1,4 +1,4 @@
-"""Per-step objectives pf, sum, p5 and the long-term variants (MODEL.md, *Objectives*)."""
+"""Per-step objectives pf, sum, p5 and the long-term variants (docs/model.md, *Objectives*)."""
 
 from __future__ import annotations
 

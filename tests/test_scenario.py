@@ -26,7 +26,7 @@ def minimal() -> dict[str, object]:
 # ---------------------------------------------------------------- defaults
 def test_defaults_are_table_one_and_model_md() -> None:
     sc = Scenario.from_dict(minimal())
-    # Table I of the paper and MODEL.md "Units and geometry", typed here by hand.
+    # Table I of the paper and docs/model.md, "Units and geometry", typed here by hand.
     expected = {
         "p_mbs_dbm": 46.0,
         "p_uav_dbm": 30.0,

@@ -18,9 +18,13 @@ from numpy.typing import NDArray
 
 from trajopt.errors import lookup
 
-__all__ = ["LONGTERM_OBJECTIVES", "OBJECTIVES", "Objective", "get_objective"]
+__all__ = ["LONGTERM_OBJECTIVES", "OBJECTIVES", "P5_LEVEL", "Objective", "get_objective"]
 
 Array = NDArray[np.float64]
+
+#: The tail level of the ``p5`` scheduler: the 5th percentile of the rates (and the level of
+#: the CVaR that stands in for it in the smooth surrogate).
+P5_LEVEL = 0.05
 
 
 @dataclass(frozen=True)
@@ -54,7 +58,7 @@ def _sum(rates: Array) -> Array:
 
 
 def _p5(rates: Array) -> Array:
-    return np.percentile(rates, 5.0, axis=-1)
+    return np.percentile(rates, 100.0 * P5_LEVEL, axis=-1)
 
 
 #: Registry of the per-step objectives (the paper's schedulers).
@@ -67,7 +71,7 @@ OBJECTIVES: dict[str, Objective] = {
 #: Long-term objectives of the per-UE capacities ``c (K,)`` (beyond the paper).
 LONGTERM_OBJECTIVES: dict[str, Callable[[Array], float]] = {
     "pf_longterm": lambda c: float(np.log10(c).sum()),
-    "p5_longterm": lambda c: float(np.percentile(c, 5.0)),
+    "p5_longterm": lambda c: float(np.percentile(c, 100.0 * P5_LEVEL)),
 }
 
 

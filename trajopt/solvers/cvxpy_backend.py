@@ -43,11 +43,25 @@ from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as _CvxpyHi
 from numpy.typing import ArrayLike
 
 from trajopt.errors import UnknownNameError
-from trajopt.status import CVXPY_STATUS, Status, from_raw
+from trajopt.status import Status, from_raw
+
+#: CVXPY's ``problem.status`` strings (every CVXPY solver reports through these).
+STATUS_MAP: dict[str, Status] = {
+    "optimal": Status.OPTIMAL,
+    "optimal_inaccurate": Status.OPTIMAL_INACCURATE,
+    "user_limit": Status.USER_LIMIT,
+    "infeasible": Status.INFEASIBLE,
+    "infeasible_inaccurate": Status.INFEASIBLE,
+    "unbounded": Status.UNBOUNDED,
+    "unbounded_inaccurate": Status.UNBOUNDED,
+    "infeasible_or_unbounded": Status.INFEASIBLE,
+    "solver_error": Status.SOLVER_ERROR,
+}
 
 __all__ = [
     "KNOWN_MIP_SOLVERS",
     "MIP_SOLVERS",
+    "STATUS_MAP",
     "BackendResult",
     "MIPSolver",
     "get_mip_solver",
@@ -283,7 +297,7 @@ class BackendResult:
     Attributes
     ----------
     status : Status
-        ``problem.status`` mapped through :data:`trajopt.status.CVXPY_STATUS`.
+        ``problem.status`` mapped through :data:`STATUS_MAP`.
     raw_status : str
         CVXPY's status string (or the exception's name).
     value : float or None
@@ -370,7 +384,7 @@ def solve_cvxpy(
         )
     elapsed = time.perf_counter() - t0
     raw = str(problem.status)
-    status = from_raw(CVXPY_STATUS, raw)
+    status = from_raw(STATUS_MAP, raw)
     value = problem.value
     value = float(value) if value is not None and np.isfinite(value) else None
     iters = problem.solver_stats.num_iters

@@ -1,0 +1,760 @@
+r"""Smooth surrogates of the per-step objective of problem (3), in CasADi SX.
+
+The association, cell sizes and rates become soft in a temperature ``beta`` [1/dB]; the
+derivation and the measured distance to the exact objective are in ``docs/surrogates.md``.
+
+Build once, solve many: :func:`stage_functions` (SX functions of one position and their
+derivatives, per scenario and objective) is cached; every transcription maps them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.antenna import DIPOLE_PEAK_GAIN
+from trajopt.channel import SPEED_OF_LIGHT, channel_for, p1410_los_probability
+from trajopt.errors import lookup
+from trajopt.objectives import OBJECTIVES, P5_LEVEL
+from trajopt.scenario import Scenario
+
+__all__ = [
+    "ANTENNA_SURROGATES",
+    "CVAR_ALPHA",
+    "LINK_BUILDERS",
+    "LOS_DB_PER_NEPER",
+    "SOFT_AF_FORMS",
+    "SOFT_SHARES",
+    "SURROGATES",
+    "SYMBOLIC_BACKHAUL_LINKS",
+    "SYMBOLIC_UAV_LINKS",
+    "UAV_LINK_SURROGATES",
+    "LosSteps",
+    "StageFunctions",
+    "Surrogate",
+    "backhaul_log_power",
+    "dipole_gain_sx",
+    "los_steps",
+    "soft_los_probability",
+    "soft_uav_path_loss_db",
+    "stage_functions",
+    "surrogate_function",
+    "uav_log_power",
+]
+
+#: Tail level of the CVaR surrogate of ``p5``: the percentile's own level.
+CVAR_ALPHA = P5_LEVEL
+_LN10 = math.log(10.0)
+_LN2 = math.log(2.0)
+#: Added to every soft cell size so that ``log n_j`` stays finite when a cell empties.
+_N_FLOOR = 1e-300
+
+#: A UAV -> UE path-loss model the NLP supports, written as affine in the log of the
+#: squared 3D distance: ``scenario -> (c0, c1)`` with ``L = c0 + c1 ln(d^2 / m^2)`` [dB].
+LogAffineLoss = Callable[[Scenario], tuple[float, float]]
+
+
+def _hata_coeffs(sc: Scenario) -> tuple[float, float]:
+    """Okumura-Hata suburban (:func:`trajopt.channel.hata_suburban`) with ``h_b = h_uav``."""
+    log_f = math.log10(sc.carrier_mhz)
+    log_hb = math.log10(sc.h_uav)
+    a_hm = (1.1 * log_f - 0.7) * sc.h_ue - (1.56 * log_f - 0.8)
+    slope = 44.9 - 6.55 * log_hb  # dB per decade of d [km]
+    c0 = (
+        69.55
+        + 26.16 * log_f
+        - 13.82 * log_hb
+        - a_hm
+        - 2.0 * math.log10(sc.carrier_mhz / 28.0) ** 2
+        - 5.4
+        - 3.0 * slope  # d_km = d_m / 1000
+    )
+    return c0, slope / (2.0 * _LN10)  # log10 d = ln(d^2) / (2 ln 10)
+
+
+def _fspl_coeffs(sc: Scenario) -> tuple[float, float]:
+    """Free space (:func:`trajopt.channel.fspl`): ``20 log d_m + 20 log f_MHz - 27.55``."""
+    return 20.0 * math.log10(sc.carrier_mhz) - 27.55, 10.0 / _LN10
+
+
+#: The UAV -> UE link models of :data:`trajopt.channel.UAV_LINKS` the surrogate supports.
+SYMBOLIC_UAV_LINKS: dict[str, LogAffineLoss] = {"hata": _hata_coeffs, "fspl": _fspl_coeffs}
+
+
+def _sigmoid_pair(z: Any) -> tuple[Any, Any]:
+    """``(sigma(z), 1 - sigma(z))`` without overflow or cancellation, for any ``z``."""
+    e = ca.exp(-ca.fabs(z))
+    inv = 1.0 / (1.0 + e)
+    pos = z >= 0
+    return ca.if_else(pos, 1.0, e) * inv, ca.if_else(pos, e, 1.0) * inv
+
+
+@dataclass(frozen=True)
+class _Link:
+    """Symbolic soft link state of one UAV position (``(K, 1)`` SX unless said).
+
+    Attributes
+    ----------
+    w, wc
+        Soft association to the UAV, ``w_k``, and to the strongest MBS, ``1 - w_k``.
+    rho_uav, rho_mbs
+        ``ln(1 + SIR)`` of each UE if served by the UAV / by its strongest MBS
+        (the spectral efficiency is ``rho / ln 2``).
+    n_cells : tuple of SX scalars
+        Soft cell sizes, the UAV's first, then every MBS that is some UE's strongest.
+    n_of_ue
+        ``(K, 1)``: the soft size of each UE's MBS cell.
+    """
+
+    w: Any
+    wc: Any
+    rho_uav: Any
+    rho_mbs: Any
+    n_cells: tuple[Any, ...]
+    n_of_ue: Any
+
+    def soft_rates(self) -> Any:
+        """Mean-field soft rates ``(K,)`` [bps/Hz].
+
+        ``R~_k = w_k rho_uav,k / (1 + n_uav - w_k) + (1 - w_k) rho_mbs,k / (1 + n_mk - (1 - w_k))``:
+        given that UE k is in cell j, the cell holds k and, softly, ``n_j - w_kj`` others.
+        """
+        return (
+            self.w * self.rho_uav / (1.0 + self.n_cells[0] - self.w)
+            + self.wc * self.rho_mbs / (1.0 + self.n_of_ue - self.wc)
+        ) / _LN2
+
+    def expected_log_rate(self) -> Any:
+        """``sum_k E[log10 R_k]`` under the soft association (the pf surrogate)."""
+        # sum_k [w log10 rho_uav + (1 - w) log10 rho_mbs] - sum_j n_j log10 n_j, with
+        # rho = ln(1 + SIR) / ln 2 and w + (1 - w) = 1; n log n -> 0 as n -> 0.
+        ln_u, ln_m = ca.log(self.rho_uav), ca.log(self.rho_mbs)
+        mixed = ca.sum1(ln_m + self.w * (ln_u - ln_m))
+        n_ln_n = 0
+        for n in self.n_cells:
+            n_ln_n = n_ln_n + n * ca.log(n + _N_FLOOR)
+        return (mixed - int(self.w.numel()) * math.log(_LN2) - n_ln_n) / _LN10
+
+
+def _check_supported(sc: Scenario) -> None:
+    lookup(UAV_LINK_SURROGATES, sc.uav_link, "uav_link (NLP surrogate)")
+    lookup(ANTENNA_SURROGATES, sc.antenna, "antenna (NLP surrogate)")
+    if sc.backhaul:
+        lookup(SYMBOLIC_BACKHAUL_LINKS, sc.backhaul_model, "backhaul_model (NLP surrogate)")
+        lookup(SOFT_AF_FORMS, sc.af, "af (NLP surrogate)")
+        lookup(SOFT_SHARES, sc.relay_share, "relay_share (NLP surrogate)")
+
+
+def _is_log_affine(sc: Scenario) -> bool:
+    """Whether ``ln S_uav`` is affine in ``ln d^2`` (what :func:`_pf_structured` assumes)."""
+    return sc.uav_link in SYMBOLIC_UAV_LINKS and sc.antenna == "omni" and not sc.backhaul
+
+
+@dataclass(frozen=True)
+class _Geometry:
+    """Symbolic geometry of one UAV position to every UE (``(K, 1)`` SX each).
+
+    ``dx, dy`` [m] the horizontal offset UE minus UAV, ``dz = h_ue - h_uav`` [m] (a
+    float), ``h2`` the squared horizontal distance [m^2], ``ln_d2`` the log of the
+    squared 3D distance [ln m^2].
+    """
+
+    dx: Any
+    dy: Any
+    dz: float
+    h2: Any
+    ln_d2: Any
+
+
+def _geometry(sc: Scenario, r_km: Any) -> _Geometry:
+    dx = sc.ue[:, 0] - 1000.0 * r_km[0]
+    dy = sc.ue[:, 1] - 1000.0 * r_km[1]
+    h2 = dx * dx + dy * dy
+    dz = float(sc.h_ue - sc.h_uav)
+    return _Geometry(dx, dy, dz, h2, ca.log(h2 + dz * dz))
+
+
+def _ln_gain_log_affine(sc: Scenario, geo: _Geometry, beta: Any) -> Any:
+    """``ln 10^(-L/10)`` of a :data:`SYMBOLIC_UAV_LINKS` model, ``L = c0 + c1 ln d^2``."""
+    c0, c1 = SYMBOLIC_UAV_LINKS[sc.uav_link](sc)
+    g = _LN10 / 10.0
+    return -g * c0 - (g * c1) * geo.ln_d2
+
+
+#: The soft LoS probability is ``beta * LOS_DB_PER_NEPER * alpha_L`` sharp per neper of
+#: horizontal distance around each jump of ``tau_L`` (see the module docstring).
+LOS_DB_PER_NEPER = 10.0 / _LN10
+
+
+@dataclass(frozen=True)
+class LosSteps:
+    """The piecewise-constant P.1410 ``tau_L`` of a scenario as jumps in ``r``.
+
+    ``tau_L(r) = 1 + sum_j (levels[j] - levels[j-1]) 1[r >= radii[j]]`` (``levels[-1] = 1``):
+    ``radii[j] = (j + 1) / sqrt(alpha beta)`` [m] is where ``m`` becomes ``j``, and
+    ``levels[j]`` is ``tau_L`` for ``m = j``, for every ``j`` the UAV can reach
+    from the flight square.
+    """
+
+    radii: NDArray[np.float64]
+    levels: NDArray[np.float64]
+
+    @property
+    def jumps(self) -> NDArray[np.float64]:
+        """``levels[j] - levels[j-1]`` (``<= 0``: ``tau_L`` never increases)."""
+        return np.diff(np.concatenate([[1.0], self.levels]))
+
+
+@lru_cache(maxsize=64)
+def los_steps(sc: Scenario) -> LosSteps:
+    """The :class:`LosSteps` of ``sc``'s UAV -> UE link (UAV anywhere in the flight square)."""
+    lo, hi = sc.flight_square
+    corners = np.array([[lo, lo], [lo, hi], [hi, lo], [hi, hi]], dtype=float)
+    reach_km = np.max(np.linalg.norm(sc.ue[:, None, :] - corners[None], axis=2)) / 1000.0
+    rate = math.sqrt(sc.los_alpha * sc.los_beta)  # [1/km]
+    m_max = math.floor(reach_km * rate - 1.0) + 1  # one past the reach
+    j = np.arange(max(m_max, 0) + 1, dtype=float)
+    mid_m = (j + 1.5) / rate * 1000.0  # between the jumps: floor is unambiguous
+    levels = p1410_los_probability(
+        mid_m, sc.h_uav, sc.h_ue, sc.los_alpha, sc.los_beta, sc.los_gamma
+    )
+    return LosSteps((j + 1.0) / rate * 1000.0, np.asarray(levels, dtype=float))
+
+
+def soft_los_probability(sc: Scenario, h2: Any, beta: Any) -> Any:
+    r"""The continuous surrogate of P.1410's ``tau_L`` at squared horizontal distances ``h2``.
+
+    .. math::
+        \tilde\tau_L = 1 + \sum_j \Delta_j\,\sigma(z_j), \qquad
+        z_j = \beta\,\kappa\,\frac{h^2 - r_j^2}{2 r_j^2}, \qquad
+        \kappa = \frac{10\,\alpha_L}{\ln 10}\ \text{dB per neper},
+
+    ``r_j``, ``Delta_j`` the radii and jumps of :func:`los_steps`. Works on CasADi SX/MX
+    and on NumPy arrays alike (``h2`` [m^2], ``beta`` [1/dB]).
+    """
+    steps = los_steps(sc)
+    kappa = LOS_DB_PER_NEPER * sc.alpha_los
+    tau = 1.0
+    tanh = ca.tanh if isinstance(h2, ca.SX | ca.MX) else np.tanh
+    for r_j, jump in zip(steps.radii, steps.jumps, strict=True):
+        z = (beta * kappa) * (h2 - r_j * r_j) / (2.0 * r_j * r_j)
+        tau = tau + jump * (0.5 + 0.5 * tanh(0.5 * z))
+    return tau
+
+
+def _ln_gain_mixture(sc: Scenario, geo: _Geometry, beta: Any) -> Any:
+    """``ln g`` of MPLM with the soft LoS probability, ``g`` in the linear domain.
+
+    ``g = 10^(-L0/10) (tau d^-aL + (1 - tau) d^-aN)``, ``L0 = 20 log10(4 pi f / c)``
+    (:func:`trajopt.channel.mplm`), as ``-aL/2 ln d^2 + ln(tau + (1 - tau) d^-(aN - aL))``.
+    """
+    l0 = 20.0 * math.log10(4.0 * math.pi * sc.carrier_mhz * 1e6 / SPEED_OF_LIGHT)
+    tau = soft_los_probability(sc, geo.h2, beta)
+    half_gap = 0.5 * (sc.alpha_nlos - sc.alpha_los)
+    mix = tau + (1.0 - tau) * ca.exp(-half_gap * geo.ln_d2)
+    return -(_LN10 / 10.0) * l0 - (0.5 * sc.alpha_los) * geo.ln_d2 + ca.log(mix)
+
+
+def soft_uav_path_loss_db(
+    sc: Scenario, horizontal_m: ArrayLike, beta: float
+) -> NDArray[np.float64]:
+    """The surrogate's UAV -> UE path loss [dB] at horizontal distances ``horizontal_m`` [m].
+
+    ``-10 log10`` of the :data:`UAV_LINK_SURROGATES` gain of ``sc.uav_link`` at
+    temperature ``beta`` [1/dB] (no antenna gain); the exact model's as ``beta -> inf``
+    away from the jumps of ``tau_L``. Elementwise over ``horizontal_m`` (any shape).
+    """
+    h = np.asarray(horizontal_m, dtype=float)
+    h2 = ca.SX.sym("h2")
+    b = ca.SX.sym("beta")
+    dz = float(sc.h_ue - sc.h_uav)
+    geo = _Geometry(ca.sqrt(h2), ca.SX(0.0), dz, h2, ca.log(h2 + dz * dz))
+    ln_g = lookup(UAV_LINK_SURROGATES, sc.uav_link, "uav_link (NLP surrogate)")(sc, geo, b)
+    fun = ca.Function("loss", [h2, b], [-(10.0 / _LN10) * ln_g])
+    out = fun.map(max(h.size, 1))(np.resize(h.ravel() ** 2, (1, max(h.size, 1))), float(beta))
+    return np.asarray(out, dtype=float).ravel()[: h.size].reshape(h.shape)
+
+
+#: ``scenario, geometry, beta -> ln`` of the UAV -> UE linear path gain ``10^(-L/10)``,
+#: for every :data:`trajopt.channel.UAV_LINKS` model.
+UAV_LINK_SURROGATES: dict[str, Callable[[Scenario, _Geometry, Any], Any]] = {
+    "hata": _ln_gain_log_affine,
+    "fspl": _ln_gain_log_affine,
+    "mixture": _ln_gain_mixture,
+}
+
+#: Below this ``1 - |cos theta_z|``, ``F(theta_z)^2`` is evaluated by its series (0/0 on the axis).
+_AXIS_EPS = 1e-8
+
+
+def dipole_gain_sx(dx: Any, dy: Any, dz: Any) -> Any:
+    r"""The crossed-dipole gain :func:`trajopt.antenna.crossed_dipole_gain` in CasADi.
+
+    For the direction ``u = (dx, dy, dz)`` (any length, ``dz != 0``),
+    ``G = 1.64 (F_z^2 + F_y^2) / 2`` with ``F^2 = cos^2(pi c / 2) / (1 - c^2)``.
+    ``F_y^2 = cos^2(pi u_y / 2|u|) |u|^2 / (dx^2 + dz^2)`` has no singularity for
+    ``dz != 0``. For ``F_z``, with ``eps = 1 - |c_z| = h^2 / (|u| (|u| + |dz|))``
+    computed without cancellation, ``cos(pi c_z / 2) = sin(pi eps / 2)`` and
+    ``1 - c_z^2 = eps (2 - eps)``: ``F_z^2 = sin^2(pi eps / 2) / (eps (2 - eps))``, an
+    analytic function of ``eps`` with a removable 0/0 on the axis (straight down). Below
+    :data:`_AXIS_EPS` it is evaluated as its series ``(pi^2 / 4) eps (1 - x^2 / 3) /
+    (2 - eps)``, ``x = pi eps / 2`` (truncation ``O(x^4) < 1e-31``), so that the value and
+    its first two derivatives are right on the axis too.
+    """
+    h2 = dx * dx + dy * dy
+    n2 = h2 + dz * dz
+    n = ca.sqrt(n2)
+    c_y = dy / n
+    cy = ca.cos(0.5 * math.pi * c_y)
+    f_y2 = cy * cy * n2 / (dx * dx + dz * dz)
+    eps = h2 / (n * (n + ca.fabs(dz)))
+    near = eps < _AXIS_EPS
+    safe = ca.if_else(near, 1.0, eps)  # keeps the unused branch finite
+    sz = ca.sin(0.5 * math.pi * safe)
+    x2 = (0.5 * math.pi * eps) ** 2
+    series = (0.25 * math.pi**2) * eps * (1.0 - x2 / 3.0) / (2.0 - eps)
+    f_z2 = ca.if_else(near, series, sz * sz / (safe * (2.0 - safe)))
+    return (0.5 * DIPOLE_PEAK_GAIN) * (f_z2 + f_y2)
+
+
+def _ln_antenna_omni(sc: Scenario, geo: _Geometry) -> Any:
+    return 0.0
+
+
+def _ln_antenna_dipole(sc: Scenario, geo: _Geometry) -> Any:
+    return ca.log(dipole_gain_sx(geo.dx, geo.dy, geo.dz))
+
+
+#: ``scenario, geometry -> ln G`` of the UAV's transmit antenna towards each UE, for every
+#: :data:`trajopt.antenna.ANTENNAS` model (the MBS -> UE gains are constant, in the channel).
+ANTENNA_SURROGATES: dict[str, Callable[[Scenario, _Geometry], Any]] = {
+    "omni": _ln_antenna_omni,
+    "dipole": _ln_antenna_dipole,
+}
+
+
+def uav_log_power(sc: Scenario, r_km: Any, beta: Any) -> Any:
+    """``ln S_uav,k`` [ln mW] ``(K, 1)`` at the UAV position ``r_km`` (SX), soft in ``beta``.
+
+    ``S = 10^(P_uav / 10) g(d) G(u)``: the link model's gain (:data:`UAV_LINK_SURROGATES`)
+    and the UAV antenna's (:data:`ANTENNA_SURROGATES`).
+    """
+    _check_supported(sc)
+    geo = _geometry(sc, r_km)
+    ln_g = UAV_LINK_SURROGATES[sc.uav_link](sc, geo, beta)
+    return (_LN10 / 10.0) * sc.p_uav_dbm + ln_g + ANTENNA_SURROGATES[sc.antenna](sc, geo)
+
+
+def _direct_link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
+    _check_supported(sc)
+    ch = channel_for(sc)
+    g = _LN10 / 10.0
+    if _is_log_affine(sc):
+        c0, c1 = SYMBOLIC_UAV_LINKS[sc.uav_link](sc)
+        ue_km = sc.ue / 1000.0
+        # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
+        r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
+        const = 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2
+        ln_d2 = ca.log(r2 + (const - 2e6 * ue_km[:, 0] * r_km[0] - 2e6 * ue_km[:, 1] * r_km[1]))
+        # Delta_k = P_uav,k - P_best,k [dB], P_uav = p_uav - c0 - c1 ln d2.
+        c1_ln_d2 = c1 * ln_d2
+        delta_db = (sc.p_uav_dbm - c0 - 10.0 * np.log10(ch.s_best_mbs)) - c1_ln_d2
+        # S_uav / S_all,mbs = exp(ln10/10 P_uav - ln S_all).
+        sir_uav = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - g * c1_ln_d2)
+    else:
+        ln_s = uav_log_power(sc, r_km, beta)
+        delta_db = ln_s / g - 10.0 * np.log10(ch.s_best_mbs)
+        sir_uav = ca.exp(ln_s - np.log(ch.s_all_mbs))
+    half = 0.5 * ca.tanh((0.5 * beta) * delta_db)  # sigma(z) = 1/2 + tanh(z / 2) / 2
+    w, wc = 0.5 + half, 0.5 - half
+    # SIR_mbs = 1 / (o + SIR_uav q).
+    sir_mbs = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_uav * (ch.s_all_mbs / ch.s_best_mbs))
+    n_cells = [ca.sum1(w)]
+    n_of_ue: list[Any] = [None] * sc.n_ue
+    for m in range(sc.n_mbs):
+        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        if not members:
+            continue
+        n_m = ca.sum1(wc[members])
+        n_cells.append(n_m)
+        for k in members:
+            n_of_ue[k] = n_m
+    return _Link(w, wc, ca.log1p(sir_uav), ca.log1p(sir_mbs), tuple(n_cells), ca.vertcat(*n_of_ue))
+
+
+def _uma_coeffs(sc: Scenario) -> tuple[float, float]:
+    """TR 36.777 UMa-AV (:func:`trajopt.channel.uma_av`): ``28 + 22 log d + 20 log f_GHz``."""
+    return 28.0 + 20.0 * math.log10(sc.carrier_mhz / 1000.0), 11.0 / _LN10
+
+
+def _rma_coeffs(sc: Scenario) -> tuple[float, float]:
+    """TR 36.777 RMa-AV (:func:`trajopt.channel.rma_av`), ``h_UT = h_uav``."""
+    slope = max(23.9 - 1.8 * math.log10(sc.h_uav), 20.0)
+    c0 = 20.0 * math.log10(40.0 * math.pi * (sc.carrier_mhz / 1000.0) / 3.0)
+    return c0, slope / (2.0 * _LN10)
+
+
+#: The MBS -> UAV models of :data:`trajopt.channel.BACKHAUL_LINKS`, log-affine in
+#: ``ln d^2``: ``scenario -> (c0, c1)``, ``L = c0 + c1 ln(d^2 / m^2)`` [dB].
+SYMBOLIC_BACKHAUL_LINKS: dict[str, LogAffineLoss] = {"uma": _uma_coeffs, "rma": _rma_coeffs}
+
+
+def _af_paper_soft(inv_bh: Any, inv_acc: Any) -> Any:
+    return 2.0 / (inv_bh + inv_acc)
+
+
+def _af_exact_soft(inv_bh: Any, inv_acc: Any) -> Any:
+    return 1.0 / (inv_bh + inv_acc + inv_bh * inv_acc)
+
+
+#: :data:`trajopt.backhaul.AF_FORMS` in terms of the inverse hop SIRs
+#: ``(1 / gamma_bh, 1 / gamma_acc) -> gamma`` (finite for a single MBS, ``1/gamma_bh = 0``).
+SOFT_AF_FORMS: dict[str, Callable[[Any, Any], Any]] = {
+    "paper": _af_paper_soft,
+    "exact": _af_exact_soft,
+}
+
+
+def _share_default_soft(n_cell_star: Any, n_rel: Any, v: Any) -> tuple[Any, Any]:
+    others = 1.0 + n_rel - v
+    return others, n_rel * ca.log(n_rel + _N_FLOOR)
+
+
+def _share_limited_soft(n_cell_star: Any, n_rel: Any, v: Any) -> tuple[Any, Any]:
+    others = 1.0 + n_rel - v
+    return n_cell_star * others, n_rel * (ca.log(n_rel + _N_FLOOR) + ca.log(n_cell_star))
+
+
+#: :data:`trajopt.backhaul.SHARE_RULES`, soft: ``(E[N_cell(m*)], n_relayed, v) ->
+#: (divisor of each relayed UE (K,), sum over the relayed UEs of ln divisor)``.
+SOFT_SHARES: dict[str, Callable[[Any, Any, Any], tuple[Any, Any]]] = {
+    "default": _share_default_soft,
+    "backhaul_limited": _share_limited_soft,
+}
+
+
+@dataclass(frozen=True)
+class _RelayLink:
+    """Symbolic soft relay state of one UAV position (backhaul mode), ``(K, 1)`` SX unless said.
+
+    Attributes
+    ----------
+    v
+        Soft relay decision of each UE, ``sigma(beta (SIR_e2e - SIR_direct) [dB])``.
+    rho_e2e, rho_dir
+        ``ln(1 + SIR)`` relayed (end to end) and direct (from the strongest MBS).
+    div_rel, div_dir
+        Mean-field round-robin divisors if relayed / if direct.
+    ln_div_sum
+        SX scalar: ``E[sum_k ln divisor_k]`` under the soft decisions.
+    """
+
+    v: Any
+    rho_e2e: Any
+    rho_dir: Any
+    div_rel: Any
+    div_dir: Any
+    ln_div_sum: Any
+
+    def soft_rates(self) -> Any:
+        """``R~_k = v rho_e2e / div_rel + (1 - v) rho_dir / div_dir`` [bps/Hz], ``(K,)``."""
+        return (
+            self.v * self.rho_e2e / self.div_rel + (1.0 - self.v) * self.rho_dir / self.div_dir
+        ) / _LN2
+
+    def expected_log_rate(self) -> Any:
+        """``sum_k E[log10 R_k]``: mixed log spectral efficiencies minus the divisors' logs."""
+        ln_e, ln_d = ca.log(self.rho_e2e), ca.log(self.rho_dir)
+        mixed = ca.sum1(ln_d + self.v * (ln_e - ln_d))
+        k = int(self.v.numel())
+        return (mixed - k * math.log(_LN2) - self.ln_div_sum) / _LN10
+
+
+def backhaul_log_power(sc: Scenario, r_km: Any) -> Any:
+    """``ln S_m,uav`` [ln mW] ``(M, 1)``: every MBS's power at the UAV (SX).
+
+    ``S = 10^((P_mbs - L(d) - X_m) / 10) G(u)^2``: the TR 36.777 loss
+    (:data:`SYMBOLIC_BACKHAUL_LINKS`), the frozen shadowing ``X_m`` of the channel, and the
+    antennas at both ends (``G(-u) = G(u)`` for the crossed dipoles, whose pattern is even).
+    """
+    ch = channel_for(sc)
+    c0, c1 = SYMBOLIC_BACKHAUL_LINKS[sc.backhaul_model](sc)
+    dx = 1000.0 * r_km[0] - sc.mbs[:, 0]
+    dy = 1000.0 * r_km[1] - sc.mbs[:, 1]
+    dz = float(sc.h_uav - sc.h_mbs)
+    ln_d2 = ca.log(dx * dx + dy * dy + dz * dz)
+    g = _LN10 / 10.0
+    out = g * (sc.p_mbs_dbm - c0 - np.asarray(ch.shadowing_db)) - (g * c1) * ln_d2
+    if sc.antenna != "omni":
+        out = out + 2.0 * ca.log(dipole_gain_sx(dx, dy, dz))
+    return out
+
+
+def _relay_link(sc: Scenario, r_km: Any, beta: Any) -> _RelayLink:
+    r"""The soft relay state (module docstring, *Backhaul*)."""
+    _check_supported(sc)
+    ch = channel_for(sc)
+    g = _LN10 / 10.0
+    n_mbs = sc.n_mbs
+    # The UAV's MBS: softmax over the backhaul powers in dB, temperature beta.
+    ln_bh = backhaul_log_power(sc, r_km)
+    top = ca.mmax(ln_bh)
+    e = ca.exp((beta / g) * (ln_bh - top))
+    q = e / ca.sum1(e)
+    # 1 / gamma_bh if m feeds the UAV: sum_{j != m} S_j / S_m (0 with one MBS).
+    inv_bh_m = []
+    for m in range(n_mbs):
+        others = [ca.exp(ln_bh[j] - ln_bh[m]) for j in range(n_mbs) if j != m]
+        inv_bh_m.append(ca.sum1(ca.vertcat(*others)) if others else ca.SX(0.0))
+    inv_bh = ca.dot(q, ca.vertcat(*inv_bh_m))
+    # Access hop and direct link (the UAV always interferes).
+    ln_s = uav_log_power(sc, r_km, beta)
+    ln_acc = ln_s - np.log(ch.s_all_mbs)
+    sir_acc = ca.exp(ln_acc)
+    direct = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_acc * (ch.s_all_mbs / ch.s_best_mbs))
+    e2e = SOFT_AF_FORMS[sc.af](inv_bh, ca.exp(-ln_acc))
+    v = 0.5 + 0.5 * ca.tanh((0.5 * beta / g) * (ca.log(e2e) - ca.log(direct)))
+    vc = 1.0 - v
+    # Soft counts: direct UEs per MBS (D_m), the UAV's slot at m* (q_m), the relayed UEs.
+    n_rel = ca.sum1(v)
+    n_dir_of_ue: list[Any] = [None] * sc.n_ue
+    n_cell_star = 0
+    ln_div = 0
+    for m in range(n_mbs):
+        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        d_m = ca.sum1(vc[members]) if members else ca.SX(0.0)
+        n_cell_star = n_cell_star + q[m] * (d_m + 1.0)
+        for k in members:
+            n_dir_of_ue[k] = d_m + q[m]
+        # E[sum over m's direct UEs of ln N_cell(m)] = D_m [q_m ln(D_m + 1) + (1 - q_m) ln D_m].
+        ln_div = ln_div + d_m * (q[m] * ca.log1p(d_m) + (1.0 - q[m]) * ca.log(d_m + _N_FLOOR))
+    div_rel, ln_rel = SOFT_SHARES[sc.relay_share](n_cell_star, n_rel, v)
+    div_dir = 1.0 + ca.vertcat(*n_dir_of_ue) - vc
+    return _RelayLink(v, ca.log1p(e2e), ca.log1p(direct), div_rel, div_dir, ln_div + ln_rel)
+
+
+#: How the soft link state of one position is built, keyed by ``Scenario.backhaul``.
+LINK_BUILDERS: dict[bool, Callable[[Scenario, Any, Any], Any]] = {
+    False: _direct_link,
+    True: _relay_link,
+}
+
+
+def _link(sc: Scenario, r_km: Any, beta: Any) -> Any:
+    return LINK_BUILDERS[sc.backhaul](sc, r_km, beta)
+
+
+def _sur_sum(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
+    return ca.sum1(lk.soft_rates())
+
+
+def _sur_pf(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
+    return lk.expected_log_rate()
+
+
+def _sur_p5(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
+    r = lk.soft_rates()
+    z = (t - r) / tau
+    hinge = tau * (ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z))))  # tau softplus(z / tau)
+    cvar = t - ca.sum1(hinge) / (CVAR_ALPHA * sc.n_ue)
+    return theta * cvar + (1.0 - theta) * ca.dot(a, r)
+
+
+def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
+    r"""``(pf~, gradient, Hessian)`` at one position, from the structure of pf~.
+
+    pf~ depends on ``r`` only through ``l_k = ln d_k^2`` and is
+    ``sum_k phi_k(l_k) - sum_j Psi(n_j)`` with ``Psi(n) = n log10 n`` and the cell sizes
+    ``n_j`` sums of univariate ``w_k(l_k)``. Hence, with ``J_k = grad l_k = 2e6 (r - u_k) / d_k^2``
+    (km units) and ``grad^2 l_k = (2e6 / d_k^2) I - J_k J_k^T``,
+
+    .. math::
+        \nabla C = \sum_k \Phi_k J_k, \qquad
+        \nabla^2 C = \sum_k \Big[\frac{2\cdot 10^6\,\Phi_k}{d_k^2} I
+            + (D_k - \Phi_k) J_k J_k^T\Big] - \sum_j \Psi''(n_j) G_j G_j^T,
+
+    ``Phi_k = dC/dl_k``, ``D_k`` the diagonal of ``d^2 C / dl^2`` and ``G_j = sum_k
+    (dn_j/dl_k) J_k``: a diagonal plus one rank-one term per cell, with the univariate
+    derivatives written out, instead of CasADi's forward-over-reverse sweep (less than
+    half the instructions). ``tests/test_nlp.py`` checks it against CasADi's AD of the
+    value and against finite differences.
+    """
+    ch = channel_for(sc)
+    c0, c1 = lookup(SYMBOLIC_UAV_LINKS, sc.uav_link, "uav_link (NLP surrogate)")(sc)
+    k_ue = sc.n_ue
+    ue_km = sc.ue / 1000.0
+    # The position: l_k = ln d_k^2.
+    r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
+    const = 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2
+    d2 = r2 + (const - 2e6 * ue_km[:, 0] * r_km[0] - 2e6 * ue_km[:, 1] * r_km[1])
+    ell = ca.log(d2)
+    # Univariate pieces and their first two derivatives in l, by hand (' = d/dl):
+    # SIR_uav = s = exp(b - gam l), s' = -gam s; rho_u = ln(1 + s), rho_u' = -gam p,
+    # rho_u'' = gam^2 p (1 - p) with p = s / (1 + s). SIR_mbs = 1 / D, D = o + e, e = q s;
+    # rho_m = ln(1 + 1/D), rho_m' = gam h with h = e / (D (D + 1)), rho_m'' =
+    # -gam^2 h (1 - (2D + 1) h). L = ln rho: L' = rho'/rho, L'' = rho''/rho - L'^2.
+    # w = (1 + t) / 2, t = tanh(beta (a - c1 l) / 2): w' = -beta c1 (1 - t^2) / 4,
+    # w'' = -(beta c1)^2 t (1 - t^2) / 4.
+    g = _LN10 / 10.0
+    gam = g * c1
+    a_k = sc.p_uav_dbm - c0 - 10.0 * np.log10(ch.s_best_mbs)
+    s_u = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - gam * ell)
+    p_u = s_u / (1.0 + s_u)
+    rho_u = ca.log1p(s_u)
+    lu = ca.log(rho_u)
+    lu1 = -gam * p_u / rho_u
+    lu2 = (gam * gam) * p_u * (1.0 - p_u) / rho_u - lu1 * lu1
+    e = s_u * (ch.s_all_mbs / ch.s_best_mbs)
+    dd = ch.s_other_mbs / ch.s_best_mbs + e
+    rho_m = ca.log1p(1.0 / dd)
+    lm = ca.log(rho_m)
+    h = e / (dd * (dd + 1.0))
+    lm1 = gam * h / rho_m
+    lm2 = -(gam * gam) * h * (1.0 - (2.0 * dd + 1.0) * h) / rho_m - lm1 * lm1
+    t = ca.tanh((0.5 * beta) * (a_k - c1 * ell))
+    w = 0.5 + 0.5 * t
+    bc = beta * c1
+    sech2 = 0.25 * (1.0 - t * t)
+    d_w = -bc * sech2
+    dd_w = -(bc * bc) * t * sech2
+    diff, diff1 = lu - lm, lu1 - lm1
+    phi = (lm + w * diff) / _LN10
+    d_phi = (lm1 + d_w * diff + w * diff1) / _LN10
+    dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / _LN10
+    inv_d2 = 2e6 / d2
+    jx = inv_d2 * (r_km[0] - ue_km[:, 0])
+    jy = inv_d2 * (r_km[1] - ue_km[:, 1])
+    # Cells: the UAV's, then every MBS that is some UE's strongest.
+    cells = [(list(range(k_ue)), w, 1.0)]
+    for m in range(sc.n_mbs):
+        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        if members:
+            cells.append((members, 1.0 - w[members], -1.0))
+    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
+    dpsi_of_ue: list[Any] = [None] * k_ue
+    hxx = hxy = hyy = 0
+    for idx, (members, n_terms, sign) in enumerate(cells):
+        n = ca.sum1(n_terms) + _N_FLOOR
+        ln_n = ca.log(n)
+        value = value - (n - _N_FLOOR) * ln_n / _LN10
+        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
+        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+        if idx == 0:
+            dpsi_u = dpsi
+        else:
+            for k in members:
+                dpsi_of_ue[k] = dpsi
+        gx = ca.dot(d_w[members], jx[members]) * sign
+        gy = ca.dot(d_w[members], jy[members]) * sign
+        hxx = hxx - ddpsi * gx * gx
+        hxy = hxy - ddpsi * gx * gy
+        hyy = hyy - ddpsi * gy * gy
+    dpsi_diff = dpsi_u - ca.vertcat(*dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
+    big_phi = d_phi - dpsi_diff * d_w
+    big_d = dd_phi - dpsi_diff * dd_w
+    coef = big_d - big_phi
+    iso = ca.dot(big_phi, inv_d2)
+    hxx = hxx + iso + ca.dot(coef, jx * jx)
+    hxy = hxy + ca.dot(coef, jx * jy)
+    hyy = hyy + iso + ca.dot(coef, jy * jy)
+    grad = ca.vertcat(ca.dot(big_phi, jx), ca.dot(big_phi, jy))
+    hess = ca.blockcat([[hxx, hxy], [hxy, hyy]])
+    return value, grad, hess
+
+
+@dataclass(frozen=True)
+class Surrogate:
+    """A smooth per-step surrogate: ``n_aux`` auxiliary variables per step and its builder."""
+
+    name: str
+    n_aux: int
+    build: Callable[[Any, Any, Any, Scenario, Any, Any], Any]
+    description: str
+    weighted: bool = False
+    structured: Callable[[Scenario, Any, Any], tuple[Any, Any, Any]] | None = None
+
+
+#: Registry of per-step surrogates, keyed like :data:`trajopt.objectives.OBJECTIVES`.
+SURROGATES: dict[str, Surrogate] = {
+    "pf": Surrogate(
+        "pf",
+        0,
+        _sur_pf,
+        "expected log-rate under the soft association",
+        structured=_pf_structured,
+    ),
+    "sum": Surrogate("sum", 0, _sur_sum, "sum of soft round-robin rates"),
+    "p5": Surrogate(
+        "p5",
+        1,
+        _sur_p5,
+        "CVaR at P5_LEVEL of the soft rates (theta = 1) or frozen-rank percentile (theta = 0)",
+        weighted=True,
+    ),
+}
+assert set(SURROGATES) == set(OBJECTIVES), "every objective needs a surrogate"
+
+
+@dataclass(frozen=True, eq=False)
+class StageFunctions:
+    """The per-step surrogate of one position and its derivatives, SX functions.
+
+    Each maps ``(r (2,) [km], t (n_aux,) [bps/Hz], beta [1/dB], tau [bps/Hz], theta,
+    a (n_weights,))`` to
+
+    * ``value``: ``C~`` (scalar);
+    * ``gradient``: ``(C~, dC~/dz)`` with ``z = (r, t)``, ``(d,)``;
+    * ``hessian``: ``(C~, dC~/dz, d2C~/dz2)``, the Hessian ``(d, d)`` dense;
+
+    ``d = 2 + n_aux``. Built once per scenario and objective, then mapped over steps.
+    """
+
+    value: ca.Function
+    gradient: ca.Function
+    hessian: ca.Function
+    n_aux: int
+    n_weights: int
+
+
+@lru_cache(maxsize=64)
+def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
+    """The cached :class:`StageFunctions` of ``scenario`` and ``objective``."""
+    sur = lookup(SURROGATES, objective, "objective")
+    r = ca.SX.sym("r", 2)
+    t = ca.SX.sym("t", sur.n_aux)
+    beta = ca.SX.sym("beta")
+    tau = ca.SX.sym("tau")
+    theta = ca.SX.sym("theta")
+    a = ca.SX.sym("a", scenario.n_ue if sur.weighted else 0)
+    value = sur.build(_link(scenario, r, beta), t, tau, scenario, theta, a)
+    z = ca.vertcat(r, t)
+    if sur.structured is not None and sur.n_aux == 0 and _is_log_affine(scenario):
+        value_s, grad, hess = sur.structured(scenario, r, beta)
+    else:
+        hess, grad = ca.hessian(value, z)
+        value_s = value
+    ins, names = [r, t, beta, tau, theta, a], ["r", "t", "beta", "tau", "theta", "a"]
+    return StageFunctions(
+        ca.Function(f"C_{objective}", ins, [value], names, ["C"]),
+        ca.Function(f"dC_{objective}", ins, [value_s, grad], names, ["C", "grad"]),
+        ca.Function(f"d2C_{objective}", ins, [value_s, grad, hess], names, ["C", "grad", "hess"]),
+        sur.n_aux,
+        int(a.numel()),
+    )
+
+
+def surrogate_function(scenario: Scenario, objective: str) -> ca.Function:
+    """The per-step surrogate ``C~(r, t; beta, tau)`` of one position (SX, cached).
+
+    Inputs: ``r`` (2,) [km], ``t`` (n_aux,) [bps/Hz], ``beta`` [1/dB], ``tau`` [bps/Hz],
+    ``theta`` and ``a`` (n_weights,) (``p5`` only: 1 and zeros give the CVaR surrogate).
+    Output: the scalar surrogate, in the units of the objective.
+    """
+    return stage_functions(scenario, objective).value

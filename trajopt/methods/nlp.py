@@ -1,0 +1,522 @@
+r"""The ``"ipopt"`` method: a waypoint NLP transcription (:data:`trajopt.formulations.nlp.
+TRANSCRIPTIONS`) run by an NLP backend (:data:`trajopt.solvers.NLP_SOLVERS`), by continuation.
+
+The pipeline of :func:`run_ipopt`:
+
+
+1. start from the DP waypoints (``warm_start="dp"``, the default), the straight line
+   flown at constant speed (``"line"``: a cold start with the solver's defaults), or
+   given waypoints;
+2. continuation on the surrogate's sharpness ``beta`` (soft to sharp): the first stage
+   starts from the primal point only (IPOPT estimates the multipliers, or, with
+   ``first_init="warm"``, its warm-start options are used with zero duals); every later
+   stage is started from the previous one, primal *and* dual (``lam_x``, ``lam_g``),
+   with IPOPT's warm-start options (``warm_start_init_point``, small ``mu_init``, small
+   bound pushes);
+3. after every stage, the *exact* discrete objective of its waypoints
+   (:meth:`trajopt.channel.Channel.rates` + the objective) is computed and the best
+   feasible stage kept;
+4. ``p5`` only: a last stage on the percentile's own local model (ranks of the exact
+   rates frozen at the best point, in a 40 m trust region), since its CVaR surrogate
+   is only a lower bound of the percentile;
+5. never below the DP: if the best ends below the DP value it started from, the
+   pipeline goes on (a sharper ``beta`` from the best point, a restart from the DP at
+   that ``beta``, then trust regions of 40, 10 and 2.5 m around the DP, where the sharp
+   surrogate is the exact objective's local model); if it still ends below, it returns
+   the best trajectory found with :attr:`Status.BELOW_REFERENCE` and a message, never
+   the DP's silently.
+
+Options (keyword-only parameters of :func:`run_ipopt`, so ``trajopt.solve(...,
+method="ipopt", **options)``): ``warm_start``, ``betas``, ``max_iter``, ``tol``,
+``kinematic``, ``solver``, ``transcription``, ``first_init``, ``verbose``,
+``solver_options``.
+
+Build once, solve many: the transcription and every ``nlpsol`` instance are cached
+per structure and reused across warm starts, stages and calls; only ``p`` changes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.errors import TrajoptError, lookup
+from trajopt.formulations.nlp import TRANSCRIPTIONS, line_waypoints
+from trajopt.methods.dp import run_dp
+from trajopt.objectives import P5_LEVEL
+from trajopt.problem import Problem
+from trajopt.result import Solution
+from trajopt.solvers import get_nlp_solver
+from trajopt.solvers.nlpsol import solve_nlp
+from trajopt.status import SOLUTION_PRESENT, Status
+
+__all__ = [
+    "DEFAULT_BETAS",
+    "StageResult",
+    "rank_weights",
+    "run_ipopt",
+    "solve_stage",
+]
+
+#: Default continuation schedules of ``beta`` [1/dB], per objective (soft to sharp).
+DEFAULT_BETAS: dict[str, tuple[float, ...]] = {
+    "pf": (0.5, 2.0, 8.0),
+    "sum": (0.5, 2.0, 8.0),
+    "p5": (0.5, 2.0, 8.0),
+}
+#: Softplus temperature of the p5 hinge [bps/Hz] is ``TAU_SCALE / beta``.
+TAU_SCALE = 0.01
+#: How much sharper the extra stage is when the best stage ends below the DP.
+SHARPEN = 4.0
+#: A stage whose speed / square / endpoint violation exceeds this (relative) is not kept.
+FEASIBILITY_TOL = 1e-6
+#: Convergence tolerance of the continuation stages before the last.
+INTERMEDIATE_TOL = 1e-2
+#: Trust-region radii [m] of the last local restarts from the DP.
+TRUST_RADII_M: tuple[float, ...] = (40.0, 10.0, 2.5)
+#: Relative slack below the DP value still reported as "not below" (rounding of J).
+REFERENCE_RTOL = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class StageResult:
+    """One solve of the NLP.
+
+    Attributes
+    ----------
+    beta : float [1/dB]
+    status : Status
+    raw_status : str
+    iterations : int
+    time : float [s]
+    x, lam_x, lam_g : ndarray or None
+        Primal and dual solution (None if the solver produced nothing usable).
+    waypoints : (N+1, 2) [m] or None
+    surrogate : float
+        ``sum_i C~(r_i)`` at the solution.
+    exact : float
+        Exact discrete objective ``J`` of the waypoints (``-inf`` if none).
+    violation : float
+        Largest relative violation of the speed, square, endpoint (and kinematic) limits.
+    """
+
+    beta: float
+    status: Status
+    raw_status: str
+    iterations: int
+    time: float
+    x: NDArray[np.float64] | None
+    lam_x: NDArray[np.float64] | None
+    lam_g: NDArray[np.float64] | None
+    waypoints: NDArray[np.float64] | None
+    surrogate: float
+    exact: float
+    violation: float
+    start: str = ""
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def empty(
+        cls, beta: float, status: Status, raw: str, iterations: int, time_s: float, start: str
+    ) -> StageResult:
+        """A stage that produced no usable point (no solution, objective ``-inf``)."""
+        return cls(
+            beta, status, raw, iterations, time_s, None, None, None, None,
+            math.nan, -math.inf, math.inf, start,
+        )  # fmt: skip
+
+    @property
+    def usable(self) -> bool:
+        """A solution is present, finite and feasible (within :data:`FEASIBILITY_TOL`)."""
+        return (
+            self.waypoints is not None
+            and self.status in SOLUTION_PRESENT
+            and math.isfinite(self.exact)
+            and self.violation <= FEASIBILITY_TOL
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready record of the stage."""
+        return {
+            "start": self.start,
+            "beta": self.beta,
+            "status": str(self.status),
+            "raw_status": self.raw_status,
+            "iterations": self.iterations,
+            "time_s": self.time,
+            "surrogate": self.surrogate,
+            "exact": self.exact,
+            "violation": self.violation,
+        }
+
+
+def _violation(tr: Any, x: NDArray[np.float64], g: NDArray[np.float64]) -> float:
+    """Largest violation of the bounds (relative to the square's width) and of ``g <= 0``."""
+    b = tr.bounds()
+    width = (tr.scenario.flight_square[1] - tr.scenario.flight_square[0]) / 1000.0
+    vb = np.max(np.maximum(b["lbx"] - x, x - b["ubx"]), initial=0.0) / width
+    vg = np.max(np.maximum(g - b["ubg"], b["lbg"] - g), initial=0.0)
+    return float(max(vb, vg, 0.0))
+
+
+def solve_stage(
+    problem: Problem,
+    tr: Any,
+    *,
+    solver: str,
+    mode: str,
+    beta: float,
+    x0: NDArray[np.float64],
+    lam_x0: NDArray[np.float64] | None,
+    lam_g0: NDArray[np.float64] | None,
+    max_iter: int,
+    tol: float,
+    start: str = "",
+    weights: NDArray[np.float64] | None = None,
+    center: NDArray[np.float64] | None = None,
+    radius: float | None = None,
+    verbose: bool = False,
+    solver_options: Mapping[str, Any] | None = None,
+) -> StageResult:
+    """Solve one stage; never raises (a failure is a status).
+
+    ``weights`` ``(N, K)`` switch ``p5`` from its CVaR surrogate to the frozen-rank
+    weighted soft rates (the auxiliaries are then fixed); ``center`` and ``radius``
+    [m] add a trust region around ``center``'s waypoints.
+    """
+    tau = TAU_SCALE / beta
+    ranked = weights is not None and tr.n_weights > 0
+    p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None)
+    out = solve_nlp(
+        tr, get_nlp_solver(solver), x0=x0, p=p, bounds=tr.bounds(center, radius, fix_aux=ranked),
+        mode=mode, max_iter=max_iter, tol=tol, lam_x0=lam_x0, lam_g0=lam_g0, verbose=verbose,
+        options=solver_options,
+    )  # fmt: skip
+    if out.x is None:
+        return StageResult.empty(beta, out.status, out.raw_status, 0, out.time, start)
+    if not np.all(np.isfinite(out.x)):
+        bad = out.status if out.status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR
+        return StageResult.empty(beta, bad, out.raw_status, out.iterations, out.time, start)
+    wp, _ = tr.unpack(out.x)
+    # The endpoints are fixed bounds; snap them (and the square) to remove float dust.
+    sc = tr.scenario
+    wp[0], wp[-1] = sc.start, sc.destination
+    np.clip(wp, *sc.flight_square, out=wp)
+    exact = float(problem.objective_fn(problem.channel.rates(wp[:-1])).sum())
+    return StageResult(
+        beta=beta,
+        status=out.status,
+        raw_status=out.raw_status,
+        iterations=out.iterations,
+        time=out.time,
+        x=out.x,
+        lam_x=out.lam_x,
+        lam_g=out.lam_g,
+        waypoints=wp,
+        surrogate=tr.surrogate_value(out.x, p),
+        exact=exact,
+        violation=_violation(tr, out.x, out.g),
+        start=start,
+        stats={"t_wall_total": out.stats.get("t_wall_total")},
+    )
+
+
+def _aux_start(problem: Problem, tr: Any, wp: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """Auxiliaries at a start: ``t_i`` = the 5th percentile of the exact rates at ``r_i``."""
+    if not tr.n_aux:
+        return None
+    rates = problem.channel.rates(wp[:-1])
+    return problem.objective_fn(rates)[:, None]  # the p5 objective: the percentile
+
+
+def rank_weights(problem: Problem, wp: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Frozen-rank weights ``(N, K)`` of the 5th percentile at waypoints ``wp``.
+
+    ``numpy.percentile(R, 5)`` with linear interpolation is ``(1 - f) R_(j) + f R_(j+1)``
+    over the sorted rates, ``q = P5_LEVEL (K - 1)``, ``j = floor(q)``, ``f = q - j``. Holding
+    the ranks of the exact rates at ``wp`` fixed, ``sum_k a_ik R_k`` is the percentile
+    at ``r_i`` and a smooth function of the rates nearby.
+    """
+    rates = problem.channel.rates(wp[:-1])  # (N, K)
+    n, k = rates.shape
+    order = np.argsort(rates, axis=1, kind="stable")
+    q = P5_LEVEL * (k - 1)
+    j = math.floor(q)
+    f = q - j
+    a = np.zeros((n, k))
+    rows = np.arange(n)
+    a[rows, order[:, j]] = 1.0 - f
+    if j + 1 < k:
+        a[rows, order[:, j + 1]] += f
+    return a
+
+
+def _check_betas(betas: Sequence[float] | None, objective: str) -> tuple[float, ...]:
+    if betas is None:
+        return DEFAULT_BETAS[objective]
+    try:
+        out = tuple(float(b) for b in betas)
+    except (TypeError, ValueError):
+        raise TrajoptError(
+            f"betas must be a sequence of positive numbers [1/dB]; got {betas!r}"
+        ) from None
+    if not out or not all(math.isfinite(b) and b > 0 for b in out):
+        raise TrajoptError(f"betas must be a non-empty sequence of positive numbers; got {betas!r}")
+    return out
+
+
+def _check_solver_options(options: Any) -> dict[str, Any]:
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
+        raise TrajoptError(f"solver_options must be a mapping of option names; got {options!r}")
+    return dict(options)
+
+
+def _check_int(name: str, value: Any, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
+        raise TrajoptError(f"{name} must be a whole number >= {lo}; got {value!r}")
+    return int(value)
+
+
+#: Warm-start names and how they give ``(waypoints, reference value or None, stats)``.
+WarmStart = Callable[[Problem], tuple[NDArray[np.float64], float | None, dict[str, Any]]]
+
+
+def _start_dp(problem: Problem) -> tuple[NDArray[np.float64], float | None, dict[str, Any]]:
+    t0 = time.perf_counter()
+    dp = run_dp(problem)
+    value = float(dp.stats["dp_value"])
+    return (
+        np.asarray(dp.waypoints, float),
+        value,
+        {
+            "dp_value": value,
+            "dp_time_s": time.perf_counter() - t0,
+        },
+    )
+
+
+def _start_line(problem: Problem) -> tuple[NDArray[np.float64], float | None, dict[str, Any]]:
+    return line_waypoints(problem.scenario, problem.n_steps), None, {}
+
+
+WARM_STARTS: dict[str, WarmStart] = {"dp": _start_dp, "line": _start_line}
+#: ``first_init`` option -> IPOPT start mode of the first stage.
+FIRST_INITS: dict[str, str] = {"ipopt": "cold", "warm": "first"}
+
+
+def run_ipopt(
+    problem: Problem,
+    *,
+    warm_start: str | ArrayLike = "dp",
+    betas: Sequence[float] | None = None,
+    max_iter: int = 50,
+    tol: float = 1e-4,
+    kinematic: bool = False,
+    solver: str = "ipopt",
+    transcription: str = "direct",
+    first_init: str = "ipopt",
+    verbose: bool = False,
+    solver_options: Mapping[str, Any] | None = None,
+) -> Solution:
+    """Continuous NLP of problem (3) under the smoothed rate, by continuation on ``beta``.
+
+    Parameters
+    ----------
+    warm_start : {"dp", "line"} or (N+1, 2) array_like [m]
+        ``"dp"``: the DP waypoints (and the DP value as the reference the result must
+        not end below); ``"line"``: the straight line at constant speed, a cold start
+        with the solver's default options; an array: those waypoints (no reference).
+    betas : sequence of float [1/dB], optional
+        Continuation schedule of the softmax temperature (default
+        :data:`DEFAULT_BETAS` of the objective).
+    max_iter : int
+        Iteration limit of each stage.
+    tol : float
+        Convergence tolerance of each stage (IPOPT ``tol``; ``sqpmethod`` ``tol_du``).
+    kinematic : bool
+        Add the acceleration and turn-rate limits ``scenario.a_max``,
+        ``scenario.turn_rate_max_deg_s`` (off by default, as in the paper).
+    solver : str
+        A key of :data:`trajopt.solvers.NLP_SOLVERS` (``"ipopt"``, ``"sqpmethod"``,
+        ``"fatrop"``).
+    transcription : str
+        A key of :data:`trajopt.formulations.nlp.TRANSCRIPTIONS`: ``"direct"`` (default) or
+        ``"shooting"`` (stage-wise, what fatrop needs; it has no kinematic limits). Chosen
+        apart from the solver; a solver that cannot run it says so.
+    first_init : {"ipopt", "warm"}
+        How the first stage, started from primal waypoints only, initialises IPOPT:
+        ``"ipopt"`` (default) lets IPOPT estimate the multipliers (least squares) and
+        push the point off its bounds as usual; ``"warm"`` uses the warm-start options
+        (``warm_start_init_point``, ``mu_init = 1e-2``, bound pushes 1e-6) with zero
+        duals. On the 10 benchmark networks ``"ipopt"`` took fewer iterations
+        (``benchmarks/bench_nlp.py`` prints both). Later stages are always warm-started
+        primal and dual.
+
+    verbose : bool
+        Print the backend's own log (IPOPT's iteration table) for every stage.
+    solver_options : mapping, optional
+        Backend options passed through as given (e.g. ``{"ipopt.linear_solver": "ma27"}``);
+        they override trajopt's.
+
+    Returns
+    -------
+    Solution
+        The best feasible stage by the exact objective; ``iterations`` summed over the
+        stages; ``stats["stages"]`` one record per stage; ``stats["dp_value"]``,
+        ``stats["gain_over_reference"]`` when started from the DP.
+    """
+    t_start = time.perf_counter()
+    spec = get_nlp_solver(solver)
+    build = lookup(TRANSCRIPTIONS, transcription, "transcription")
+    if transcription not in spec.transcriptions:
+        raise TrajoptError(
+            f"solver {solver!r} runs on the transcription(s) {', '.join(spec.transcriptions)}, "
+            f"not {transcription!r}; pass transcription={spec.transcriptions[0]!r}"
+        )
+    if not isinstance(verbose, bool | np.bool_):
+        raise TrajoptError(f"verbose must be true or false; got {verbose!r}")
+    solver_options = _check_solver_options(solver_options)
+    schedule = _check_betas(betas, problem.objective)
+    max_iter = _check_int("max_iter", max_iter, 1)
+    if not (isinstance(tol, int | float) and math.isfinite(tol) and tol > 0):
+        raise TrajoptError(f"tol must be a positive number; got {tol!r}")
+    if not isinstance(kinematic, bool | np.bool_):
+        raise TrajoptError(f"kinematic must be true or false; got {kinematic!r}")
+    t0 = time.perf_counter()
+    tr = build(problem.scenario, problem.n_steps, problem.objective, bool(kinematic))
+    build_time = time.perf_counter() - t0
+
+    if isinstance(warm_start, str):
+        wp0, reference, start_stats = lookup(WARM_STARTS, warm_start, "warm_start")(problem)
+        start_name = warm_start
+    else:
+        wp0, reference, start_stats = np.asarray(warm_start, dtype=float), None, {}
+        start_name = "waypoints"
+    x_start = tr.pack(wp0, _aux_start(problem, tr, wp0))
+    first_mode = lookup(FIRST_INITS, first_init, "first_init")
+    if start_name == "line":
+        first_mode = "cold"  # the cold start: the solver's own initialisation
+
+    stages: list[StageResult] = []
+    ranked = tr.n_weights > 0  # p5: CVaR stages, then frozen-rank stages
+
+    def stage(x0: Any, lx: Any, lg: Any, stage_tol: float = tol, **kw: Any) -> StageResult:
+        st = solve_stage(
+            problem, tr, solver=solver, x0=x0, lam_x0=lx, lam_g0=lg, max_iter=max_iter,
+            tol=stage_tol, verbose=verbose, solver_options=solver_options, **kw,
+        )  # fmt: skip
+        stages.append(st)
+        return st
+
+    x, lam_x, lam_g = x_start, None, None
+    for j, beta in enumerate(schedule):
+        mode = first_mode if j == 0 else "warm"
+        # Intermediate stages only bring the next one into its basin: a loose tolerance.
+        last = j == len(schedule) - 1
+        st_tol = tol if last else max(tol, INTERMEDIATE_TOL)
+        st = stage(x, lam_x, lam_g, st_tol, mode=mode, beta=beta, start=start_name)
+        if st.x is not None:
+            x, lam_x, lam_g = st.x, st.lam_x, st.lam_g
+
+    def best_of() -> StageResult | None:
+        usable = [s for s in stages if s.usable]
+        return max(usable, key=lambda s: s.exact) if usable else None
+
+    def below(s: StageResult | None) -> bool:
+        return (
+            reference is not None
+            and s is not None
+            and s.exact < reference - REFERENCE_RTOL * abs(reference)
+        )
+
+    best = best_of()
+    if ranked and best is not None:
+        # p5: the exact percentile's own local model, ranks frozen at the best point.
+        stage(
+            best.x, best.lam_x, best.lam_g, mode="warm", beta=schedule[-1], start="rank",
+            weights=rank_weights(problem, best.waypoints), center=best.waypoints,
+            radius=TRUST_RADII_M[0],
+        )  # fmt: skip
+        best = best_of()
+    if reference is not None and (best is None or below(best)):
+        # Try more: a sharper beta from the best point, the start again at that beta,
+        # then ever smaller trust regions around the start (where the sharp surrogate
+        # is the exact objective's local model, so the step cannot lose much).
+        sharp = schedule[-1] * SHARPEN
+        wp_start = tr.unpack(x_start)[0]
+        tries: list[tuple[Any, Any, Any, dict[str, Any]]] = []
+        if best is not None:
+            tries.append((best.x, best.lam_x, best.lam_g, {"start": "sharpen"}))
+        tries.append((x_start, None, None, {"start": f"{start_name}-restart"}))
+        for radius in TRUST_RADII_M:
+            tries.append(
+                (x_start, None, None, {"start": f"trust-{radius:g}m", "center": wp_start,
+                                       "radius": radius})
+            )  # fmt: skip
+        for x0, lx, lg, kw in tries:
+            origin = best.waypoints if kw["start"] == "sharpen" and best else wp_start
+            if ranked:
+                kw["weights"] = rank_weights(problem, origin)
+            stage(x0, lx, lg, mode="warm", beta=sharp, **kw)
+            best = best_of()
+            if not below(best):
+                break
+
+    total_iter = sum(s.iterations for s in stages)
+    stats: dict[str, Any] = {
+        **start_stats,
+        "warm_start": start_name,
+        "solver": solver,
+        "transcription": transcription,
+        "kinematic": bool(kinematic),
+        "first_init": first_init,
+        "betas": list(schedule),
+        "stages": [s.summary() for s in stages],
+        "n_stages": len(stages),
+        "nlp_time_s": sum(s.time for s in stages),
+        "n_x": tr.n_x,
+        "n_g": tr.n_g,
+    }
+    message = ""
+    if best is None:
+        last = stages[-1]
+        status, raw = last.status, last.raw_status
+        if status in SOLUTION_PRESENT and status is not Status.USER_LIMIT:
+            status = Status.NUMERICAL_ERROR  # "converged" to a point that is not feasible
+        message = f"no stage produced a feasible point (last: {last.raw_status})"
+        waypoints = None
+        stats["constraint_violation"] = last.violation
+    else:
+        status, raw = best.status, best.raw_status
+        waypoints = best.waypoints
+        stats["constraint_violation"] = best.violation
+        stats["best_stage"] = stages.index(best)
+        stats["objective_exact"] = best.exact
+        if reference is not None:
+            stats["gain_over_reference"] = (best.exact - reference) / abs(reference)
+            if below(best):
+                status = Status.BELOW_REFERENCE
+                message = (
+                    f"the best NLP stage (exact J = {best.exact:.10g}) ends below the DP "
+                    f"optimum it started from ({reference:.10g}), even after a sharper beta, "
+                    f"a restart and trust regions around the DP"
+                )
+    return Solution(
+        status=status,
+        waypoints=waypoints,
+        raw_status=raw,
+        iterations=total_iter,
+        build_time=build_time,
+        # everything but the build: the warm start (the DP), the stages, the checks
+        solve_time=time.perf_counter() - t_start - build_time,
+        message=message,
+        stats=stats,
+    )

@@ -1,0 +1,200 @@
+"""What every CasADi ``nlpsol`` backend shares: its description, its cached instance per
+programme, and one solve that returns a raw outcome and never raises.
+
+A *programme* is any object with ``nlp_cached`` (CasADi's ``{"x", "p", "f", "g"}``),
+``derivatives`` (named CasADi functions a backend may take instead of its own), ``lock``
+(held while one of its solvers runs) and, for stage-structured solvers, ``equality``.
+Backends (:mod:`trajopt.solvers.ipopt`, :mod:`~trajopt.solvers.sqpmethod`,
+:mod:`~trajopt.solvers.fatrop`) each hold their options and their own status map.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.status import Status
+
+__all__ = ["QUIET", "NLPOutcome", "NLPSolver", "nlp_solver", "solve_nlp"]
+
+#: CasADi options of every backend: no timing printout, no parametric sensitivities.
+QUIET: dict[str, Any] = {"print_time": False, "calc_lam_p": False}
+
+
+@dataclass(frozen=True, eq=False)
+class NLPSolver:
+    """One CasADi ``nlpsol`` plugin.
+
+    Attributes
+    ----------
+    name : str
+        Registry key.
+    plugin : str
+        CasADi plugin name.
+    options : callable
+        ``(mode, max_iter, tol, verbose) -> dict`` of ``nlpsol`` options, ``mode`` one of
+        ``"cold"`` (the solver's defaults), ``"first"`` (a primal-only warm start),
+        ``"warm"`` (a primal-dual warm-started stage).
+    status : callable
+        ``stats -> (Status, raw status string)``, through the backend's status map.
+    dual_warm_start : bool
+        Whether ``lam_x0`` / ``lam_g0`` are passed on between stages.
+    description : str
+    derivatives : mapping
+        ``nlpsol`` option name -> key of the programme's ``derivatives`` to pass under it
+        (when the programme has it; otherwise CasADi differentiates).
+    transcriptions : tuple of str
+        The transcriptions it can run (fatrop needs a stage-wise structure).
+    structure_options : callable or None
+        ``programme -> dict`` of options that depend on it (fatrop's ``equality``).
+
+    Compared and hashed by identity: the backends are module-level singletons, and the
+    cache of built solvers is keyed on them.
+    """
+
+    name: str
+    plugin: str
+    options: Callable[[str, int, float, bool], dict[str, Any]]
+    status: Callable[[dict[str, Any]], tuple[Status, str]]
+    dual_warm_start: bool
+    description: str
+    derivatives: Mapping[str, str] = field(default_factory=dict)
+    transcriptions: tuple[str, ...] = ("direct", "shooting")
+    structure_options: Callable[[Any], dict[str, Any]] | None = None
+
+    def available(self) -> bool:
+        """Whether CasADi here has the plugin."""
+        import casadi as ca
+
+        return bool(ca.has_nlpsol(self.plugin))
+
+
+def _freeze(options: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
+    return tuple(sorted((options or {}).items()))
+
+
+@lru_cache(maxsize=64)
+def nlp_solver(
+    programme: Any,
+    spec: NLPSolver,
+    mode: str,
+    max_iter: int,
+    tol: float,
+    verbose: bool = False,
+    extra: tuple[tuple[str, Any], ...] = (),
+) -> Any:
+    """The cached ``nlpsol`` of ``programme`` for one backend, mode, limits and options.
+
+    Built once per structure and reused across warm starts, stages and calls; only the
+    parameters ``p``, the start and the bounds change between solves.
+    """
+    import casadi as ca
+
+    opts = {**spec.options(mode, max_iter, tol, verbose)}
+    if spec.structure_options is not None:
+        opts.update(spec.structure_options(programme))
+    derivatives = getattr(programme, "derivatives", {})
+    opts.update(
+        {opt: derivatives[key] for opt, key in spec.derivatives.items() if key in derivatives}
+    )
+    opts.update(dict(extra))
+    return ca.nlpsol(f"{spec.name}_{mode}", spec.plugin, programme.nlp_cached, opts)
+
+
+@dataclass(frozen=True, eq=False)
+class NLPOutcome:
+    """What one solve returned, before any interpretation by a method.
+
+    Attributes
+    ----------
+    status : Status
+    raw_status : str
+    iterations : int
+    time : float [s]
+    x, lam_x, lam_g, g : ndarray or None
+        Primal point, multipliers and constraint values (None when the backend raised).
+    stats : dict
+        The backend's own statistics (CasADi's ``stats()``), trimmed to plain values.
+    """
+
+    status: Status
+    raw_status: str
+    iterations: int
+    time: float
+    x: NDArray[np.float64] | None = None
+    lam_x: NDArray[np.float64] | None = None
+    lam_g: NDArray[np.float64] | None = None
+    g: NDArray[np.float64] | None = None
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+def solve_nlp(
+    programme: Any,
+    spec: NLPSolver,
+    *,
+    x0: NDArray[np.float64],
+    p: NDArray[np.float64],
+    bounds: Mapping[str, NDArray[np.float64]],
+    mode: str = "cold",
+    max_iter: int = 100,
+    tol: float = 1e-6,
+    lam_x0: NDArray[np.float64] | None = None,
+    lam_g0: NDArray[np.float64] | None = None,
+    verbose: bool = False,
+    options: Mapping[str, Any] | None = None,
+) -> NLPOutcome:
+    """Solve ``programme`` once with backend ``spec``; a failure is a status, never raised.
+
+    ``x0`` is clipped into the bounds; duals are passed on only to backends that take them.
+    ``options`` are backend options passed through as given (e.g. ``{"ipopt.linear_solver":
+    "ma27"}``), ``verbose`` turns the backend's own log on.
+    """
+    t0 = time.perf_counter()
+    try:
+        sol_fn = nlp_solver(
+            programme, spec, mode, int(max_iter), float(tol), bool(verbose), _freeze(options)
+        )
+        args: dict[str, Any] = {
+            "x0": np.clip(x0, bounds["lbx"], bounds["ubx"]),
+            "p": p,
+            **{k: bounds[k] for k in ("lbx", "ubx", "lbg", "ubg")},
+        }
+        if spec.dual_warm_start and lam_x0 is not None and lam_g0 is not None:
+            args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
+        with programme.lock:
+            out = sol_fn(**args)
+            stats = dict(sol_fn.stats())
+    except Exception as exc:  # a failing backend reports, it never crashes the caller
+        return NLPOutcome(
+            Status.SOLVER_ERROR, f"{type(exc).__name__}: {exc}", 0, time.perf_counter() - t0
+        )
+    status, raw = spec.status(stats)
+    iterations = int(stats.get("iter_count", 0))
+    if status is Status.SOLVER_ERROR and iterations >= max_iter:
+        status = Status.USER_LIMIT  # a backend that reports its iteration limit vaguely
+    return NLPOutcome(
+        status=status,
+        raw_status=raw,
+        iterations=iterations,
+        time=time.perf_counter() - t0,
+        x=np.asarray(out["x"], dtype=float).ravel(),
+        lam_x=np.asarray(out["lam_x"], dtype=float).ravel(),
+        lam_g=np.asarray(out["lam_g"], dtype=float).ravel(),
+        g=np.asarray(out["g"], dtype=float).ravel(),
+        stats={"t_wall_total": stats.get("t_wall_total"), "iterations": _iterations(stats)},
+    )
+
+
+def _iterations(stats: Mapping[str, Any]) -> dict[str, list[float]] | None:
+    """IPOPT's per-iteration record (objective, primal and dual infeasibility), if any."""
+    it = stats.get("iterations")
+    if not isinstance(it, Mapping):
+        return None
+    keep = {k: [float(v) for v in it[k]] for k in ("obj", "inf_pr", "inf_du") if k in it}
+    return keep or None
