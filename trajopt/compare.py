@@ -1,9 +1,9 @@
 """One scenario, every formulation, one exact metric.
 
-:func:`compare` runs each available entry of :data:`COMPARE_METHODS` on one scenario, T and
-objective, evaluates every trajectory on the exact discrete metric and on the continuous
-metric (the trajectory as flown, sampled every second), measures its kinematics from the
-trajectory alone (:mod:`trajopt.kinematics`), and reports the gap to the DP.
+:func:`compare` runs each available row of :data:`trajopt.presets.COMPARE_METHODS` on one
+scenario, T and objective, evaluates every trajectory on the exact discrete metric and on the
+continuous metric (the trajectory as flown, sampled every second), measures its kinematics
+from the trajectory alone (:mod:`trajopt.kinematics`), and reports the gap to the DP.
 
 Kinematics are reported twice: sampled every second (``max_accel``,
 ``max_turn_rate_deg_s``: the trajectory as flown, where a corner between straight
@@ -18,13 +18,12 @@ Sign convention: every objective is maximised, and ``gap_abs = J_method - J_dp``
 from __future__ import annotations
 
 import csv
-import inspect
 import io
 import math
 import sys
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +35,8 @@ from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.grid import Grid
 from trajopt.io import jsonable, save_figure_atomic, write_json_atomic, write_text_atomic
 from trajopt.kinematics import kinematics, speed_profile
-from trajopt.methods import METHODS
 from trajopt.network import make_scenario
+from trajopt.presets import COMPARE_METHODS, CompareMethod, available_methods
 from trajopt.result import Result
 from trajopt.scenario import Scenario
 
@@ -54,59 +53,6 @@ __all__ = [
     "sir_map_db",
 ]
 
-
-@dataclass(frozen=True)
-class CompareMethod:
-    """One row of a comparison: a registry method with its solve options.
-
-    Attributes
-    ----------
-    name : str
-        The record's ``method`` (``"ipopt-warm"``...).
-    method : str
-        Key of :data:`trajopt.methods.METHODS`.
-    options : mapping
-        Options passed to :func:`trajopt.solve`.
-    description : str
-    """
-
-    name: str
-    method: str
-    options: Mapping[str, Any] = field(default_factory=dict)
-    description: str = ""
-
-    def available(self) -> bool:
-        """Whether the method is registered and takes every option of this row."""
-        m = METHODS.get(self.method)
-        if m is None:
-            return False
-        return all(k in m.options or k in _solve_params() for k in self.options)
-
-
-def _solve_params() -> frozenset[str]:
-    """Named parameters of :func:`trajopt.solve` itself (solve-level options such as ``smooth``)."""
-    params = inspect.signature(solve).parameters.values()
-    return frozenset(p.name for p in params if p.kind is not p.VAR_KEYWORD)
-
-
-#: Every row a comparison can have, in report order; rows whose method is not registered
-#: (yet) are left out.
-COMPARE_METHODS: dict[str, CompareMethod] = {
-    c.name: c
-    for c in (
-        CompareMethod("dp", "dp", {}, "exact DP on the grid (the reference)"),
-        CompareMethod("dp+bezier", "dp", {"smooth": "bezier"}, "DP smoothed by a Bezier curve"),
-        CompareMethod("ipopt-cold", "ipopt", {"warm_start": "line"}, "NLP from the straight line"),
-        CompareMethod("ipopt-warm", "ipopt", {"warm_start": "dp"}, "NLP warm-started from the DP"),
-        CompareMethod(
-            "ipopt-kinematic",
-            "ipopt",
-            {"warm_start": "dp", "kinematic": True},
-            "NLP warm-started from the DP with acceleration and turn-rate limits",
-        ),
-        CompareMethod("mip", "mip", {}, "MIP on the grid (HiGHS)"),
-    )
-}
 
 #: Columns of ``compare.csv`` (the records without the waypoints), in order.
 CSV_COLUMNS: tuple[str, ...] = (
@@ -137,11 +83,6 @@ CSV_COLUMNS: tuple[str, ...] = (
     "iterations",
     "message",
 )
-
-
-def available_methods() -> list[str]:
-    """Names of the comparison rows that can run in this installation."""
-    return [name for name, c in COMPARE_METHODS.items() if c.available()]
 
 
 @dataclass(frozen=True)
