@@ -1,0 +1,164 @@
+"""The package's layers, read from its source: what may import what, no cycle (imports inside
+functions included), and an ``import trajopt`` that loads no heavy backend.
+
+Layers, bottom up: the problem (scenario, network, channel and link models, objectives);
+``trajopt/formulations`` (build a programme); ``trajopt/solvers`` (run one); the methods
+layer (``trajopt/methods``, presets) and what uses it (compare, studies, CLI, API).
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "trajopt"
+
+#: Modules (prefixes) of the layers above the solvers.
+METHOD_LAYER = ("trajopt.methods", "trajopt.presets")
+APPLICATIONS = (
+    "trajopt.compare",
+    "trajopt.studies",
+    "trajopt.cli",
+    "trajopt.api",
+    "trajopt.refinement",
+)
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _modules() -> dict[str, Path]:
+    return {_module_name(p): p for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    test = node.test
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
+
+
+def _imports(path: Path, name: str, known: set[str]) -> set[str]:
+    """Every trajopt module ``name`` imports, at any depth of its code (not under
+    ``if TYPE_CHECKING:``, which never runs)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    is_pkg = path.name == "__init__.py"
+    found: set[str] = set()
+
+    def resolve(target: str) -> None:
+        while target and target not in known:
+            target = target.rpartition(".")[0]
+        if target:
+            found.add(target)
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and _is_type_checking(node):
+            for child in node.orelse:
+                visit(child)
+            return
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                resolve(alias.name)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = name if is_pkg else name.rpartition(".")[0]
+                for _ in range(node.level - 1):
+                    base = base.rpartition(".")[0]
+                module = f"{base}.{node.module}" if node.module else base
+            else:
+                module = node.module or ""
+            for alias in node.names:
+                sub = f"{module}.{alias.name}"
+                resolve(sub if sub in known else module)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    found.discard(name)
+    return {m for m in found if m == "trajopt" or m.startswith("trajopt.")}
+
+
+@pytest.fixture(scope="module")
+def graph() -> dict[str, set[str]]:
+    mods = _modules()
+    known = set(mods)
+    return {name: _imports(path, name, known) for name, path in mods.items()}
+
+
+def _under(module: str, prefixes: tuple[str, ...]) -> bool:
+    return any(module == p or module.startswith(p + ".") for p in prefixes)
+
+
+def test_the_graph_is_read(graph: dict[str, set[str]]) -> None:
+    # The reader itself must see imports at module level and inside functions.
+    assert "trajopt.formulations.grid" in graph["trajopt.methods.dp"]
+    assert "trajopt.solvers.dp" in graph["trajopt.methods.dp"]
+    assert len(graph) > 30
+
+
+def test_no_import_cycle(graph: dict[str, set[str]]) -> None:
+    """Depth-first search for a back edge; the cycle found is named in the failure."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def dfs(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return [*stack[stack.index(nxt) :], nxt]
+            if nxt not in state and (cycle := dfs(nxt)) is not None:
+                return cycle
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for start in sorted(graph):
+        if start not in state:
+            cycle = dfs(start)
+            assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+@pytest.mark.parametrize(
+    ("layer", "forbidden"),
+    [
+        (("trajopt.formulations",), ("trajopt.solvers", *METHOD_LAYER, *APPLICATIONS)),
+        (("trajopt.solvers",), (*METHOD_LAYER, *APPLICATIONS)),
+    ],
+)
+def test_layers_import_downwards(
+    graph: dict[str, set[str]], layer: tuple[str, ...], forbidden: tuple[str, ...]
+) -> None:
+    bad = sorted(
+        f"{mod} imports {dep}"
+        for mod, deps in graph.items()
+        if _under(mod, layer)
+        for dep in deps
+        if _under(dep, forbidden) or dep == "trajopt"
+    )
+    assert not bad, "\n".join(bad)
+
+
+def test_import_trajopt_is_light() -> None:
+    """``import trajopt`` and a DP solve load none of the heavy backends."""
+    code = (
+        "import sys, trajopt\n"
+        "heavy = ('cvxpy', 'casadi', 'dask', 'distributed', 'matplotlib')\n"
+        "print([m for m in heavy if m in sys.modules])\n"
+        "trajopt.solve(trajopt.make_scenario(seed=0), 'dp')\n"
+        "print([m for m in heavy if m in sys.modules])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.split("\n")
+    assert out[0] == "[]", out[0]
+    assert out[1] == "[]", out[1]
