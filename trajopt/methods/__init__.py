@@ -33,11 +33,23 @@ class Method:
         ``run(problem, **options) -> Solution``, or where to find it as
         ``"package.module:function"`` (imported on first use).
     description : str
+    claim : {"none", "grid-optimum", "not-below-start"}
+        What the method promises, checked on every entry by the conformance tests:
+        ``"grid-optimum"``, a result it calls optimal is the grid's exact optimum;
+        ``"not-below-start"``, a result with a solution is never below the preset ``start``
+        it began from on ``metric``, or says so (:attr:`Status.BELOW_REFERENCE`).
+    start : str or None
+        The preset (:data:`trajopt.presets.COMPARE_METHODS`) of its default start.
+    metric : str
+        The :class:`~trajopt.evaluate.Evaluation` attribute the claim is on.
     """
 
     name: str
     target: Callable[..., Solution] | str
     description: str
+    claim: str = "none"
+    start: str | None = None
+    metric: str = "objective"
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -66,18 +78,24 @@ class Method:
 #: Registry of methods, keyed by the name given to ``trajopt.solve(method=...)``.
 METHODS: dict[str, Method] = {
     "dp": Method(
-        "dp", "trajopt.methods.dp:run_dp", "exact dynamic programme on the grid (the reference)"
+        "dp",
+        "trajopt.methods.dp:run_dp",
+        "exact dynamic programme on the grid (the reference)",
+        claim="grid-optimum",
     ),
     "ipopt": Method(
         "ipopt",
         "trajopt.methods.nlp:run_ipopt",
         "continuous NLP under a smoothed rate (CasADi + IPOPT), beta continuation, DP warm start",
+        claim="not-below-start",
+        start="dp",
     ),
     "mip": Method(
         "mip",
         "trajopt.methods.mip:run_mip",
         "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, plus "
         "QoS, no-fly, path-length and hover budgets and the long-term PF objective",
+        claim="grid-optimum",
     ),
 }
 
