@@ -1,6 +1,7 @@
 """trajopt: UAV trajectory optimisation for a cellular downlink, solved several ways.
 
-The physics is that of the paper in ``shared/paper`` as ``shared/MODEL.md`` pins it.
+The physics is that of *UAV trajectory optimisation in a cellular downlink* (IEEE Aerospace
+2019), stated in full in ``docs/model.md``.
 
 >>> import trajopt
 >>> sc = trajopt.make_scenario(seed=0)              # 4 MBSs, 100 UEs, Table I defaults

@@ -1,4 +1,4 @@
-"""Antenna gains: isotropic, or two crossed half-wave dipoles (MODEL.md, *3D antenna radiation*).
+"""Antenna gains: isotropic, or two crossed half-wave dipoles (docs/model.md, *3D antenna radiation*).
 
 The UAV and every MBS may carry two half-wave dipoles along the global ``z`` and
 ``y`` axes, fed in quadrature (circular polarisation); UEs are isotropic. For the

@@ -1,4 +1,4 @@
-"""The UAV as a two-hop amplify-and-forward relay (MODEL.md, *Backhaul*).
+"""The UAV as a two-hop amplify-and-forward relay (docs/model.md, *Backhaul*).
 
 Pure, vectorised functions of received powers; :class:`trajopt.channel.RelayChannel`
 feeds them from the path-loss models. Shapes: ``P`` UAV positions, ``K`` UEs,

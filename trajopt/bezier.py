@@ -1,4 +1,4 @@
-"""Bezier smoothing of a waypoint sequence (MODEL.md, *Bezier smoothing*; paper section 4).
+"""Bezier smoothing of a waypoint sequence (docs/model.md, *Bezier smoothing*; paper section 4).
 
 The ``N + 1`` waypoints ``P_0 .. P_N`` of a trajectory of duration ``T`` are the
 control points of the degree-``N`` Bezier curve

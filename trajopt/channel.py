@@ -1,4 +1,4 @@
-"""Path loss, received power, association, SIR and round-robin rates (MODEL.md).
+"""Path loss, received power, association, SIR and round-robin rates (docs/model.md).
 
 Every function here is vectorised with NumPy over UAV positions, UEs and
 transmitters. The one entry point solvers use is :func:`channel_for`, which builds
@@ -14,7 +14,7 @@ Link models are registries: :data:`UAV_LINKS` (UAV -> UE: ``hata``, ``fspl``,
 :data:`trajopt.antenna.ANTENNAS`, :data:`trajopt.backhaul.AF_FORMS` and
 :data:`trajopt.backhaul.SHARE_RULES`.
 
-Conventions (MODEL.md): ``log`` is base 10; Hata and FSPL take the carrier in
+Conventions (docs/model.md): ``log`` is base 10; Hata and FSPL take the carrier in
 MHz, 3GPP in GHz, MPLM in Hz; distances are 3D unless called horizontal; no
 thermal noise (interference limited); the UAV always transmits; ties in
 association go to the lowest index, MBSs before the UAV.
@@ -119,7 +119,7 @@ def p1410_los_probability(
     beta: float,
     gamma: float,
 ) -> NDArray[np.float64]:
-    r"""ITU-R P.1410 line-of-sight probability :math:`\tau_L` (MODEL.md, *MPLM*).
+    r"""ITU-R P.1410 line-of-sight probability :math:`\tau_L` (docs/model.md, *MPLM*).
 
     With :math:`r` the horizontal distance in km and
     :math:`m = \lfloor r\sqrt{\alpha\beta} - 1 \rfloor`,
@@ -356,7 +356,7 @@ class Channel:
 
 
 class RelayChannel(Channel):
-    """The downlink with the UAV as a two-hop amplify-and-forward relay (MODEL.md, *Backhaul*).
+    """The downlink with the UAV as a two-hop amplify-and-forward relay (docs/model.md, *Backhaul*).
 
     The MBS -> UE part and :meth:`uav_power` are those of :class:`Channel`; the UAV
     is fed by its strongest MBS ``m*`` over the TR 36.777 link of

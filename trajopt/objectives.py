@@ -1,4 +1,4 @@
-"""Per-step objectives ``C(r)`` of problem (3) and their registry (MODEL.md, *Objectives*).
+"""Per-step objectives ``C(r)`` of problem (3) and their registry (docs/model.md, *Objectives*).
 
 Each per-step objective maps a rate matrix ``R`` of shape ``(P, K)`` [bps/Hz]
 (one row per UAV position) to ``(P,)`` values. They are additive over time, so

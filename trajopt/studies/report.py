@@ -51,7 +51,7 @@ COLUMN_DOCS: dict[str, str] = {
     "status": "solver status (`optimal`...), `error` (the task raised; see `error`), "
     "`unavailable` (method not registered: not run)",
     "ok": "whether a trajectory came back",
-    "objective": "discrete J (MODEL.md), recomputed from the waypoints",
+    "objective": "discrete J (docs/model.md), recomputed from the waypoints",
     "objective_continuous": "J of the trajectory as flown, sampled every 1 s, on J's scale",
     "capacity": "per-UE capacity: mean over UEs of the time-averaged rate [bps/Hz]",
     "outage": "fraction of (UE, step) pairs below 0.05 bps/Hz",
