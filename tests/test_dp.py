@@ -42,15 +42,28 @@ def node_grid(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return coords, np.column_stack([xs.ravel(), ys.ravel()])
 
 
-def admissible_moves(sc: Scenario) -> list[tuple[int, int]]:
-    """Grid-step moves of at most V_max * delta (hover, axial, diagonal)."""
-    reach = sc.v_max * sc.delta
+def disk(spacing: float, reach: float) -> list[tuple[int, int]]:
+    """Every integer offset of length at most ``reach`` [m] on a grid of ``spacing`` [m],
+    in (dx, dy) lexicographic order."""
+    r = int(reach // spacing) + 1
     return [
         (dx, dy)
-        for dx in (-1, 0, 1)
-        for dy in (-1, 0, 1)
-        if math.hypot(dx, dy) * sc.grid_spacing <= reach * (1 + 1e-12)
+        for dx in range(-r, r + 1)
+        for dy in range(-r, r + 1)
+        if math.hypot(dx, dy) * spacing <= reach * (1 + 1e-12)
     ]
+
+
+def in_dp_order(moves: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """The DP's tie-break order: by length, then by angle from +x in degrees, [0, 360)."""
+    return sorted(
+        moves, key=lambda m: (m[0] ** 2 + m[1] ** 2, math.degrees(math.atan2(*m[::-1])) % 360)
+    )
+
+
+def admissible_moves(sc: Scenario) -> list[tuple[int, int]]:
+    """Grid moves of at most V_max * delta (on the paper's grid: hover, axial, diagonal)."""
+    return disk(sc.grid_spacing, sc.v_max * sc.delta)
 
 
 def node_rewards(sc: Scenario, objective: str) -> np.ndarray:
@@ -355,3 +368,267 @@ def test_refuses_grid_without_moves() -> None:
 def test_refusals_are_trajopt_errors() -> None:
     with pytest.raises(TrajoptError):
         trajopt.solve(reference_scenario(), "dp", "pf", T=8.0)
+
+
+# ---------------------------------------------------------------- every move within V_max delta
+# Oracles written here from the definitions, independent of trajopt.formulations.grid
+# and trajopt.solvers.dp: the move set, a gather recursion over it, path enumeration
+# and breadth-first search.
+PAPER_NINE = [(0, 0), (1, 0), (0, 1), (-1, 0), (0, -1), (1, 1), (-1, 1), (-1, -1), (1, -1)]
+REACH = 17.7 * 8.0  # the paper's V_max delta [m]
+
+
+def neighbour_table(n: int, moves: list[tuple[int, int]]) -> np.ndarray:
+    """(G, A): node g = ix n + iy moved by moves[a], or G off the grid."""
+    nb = np.full((n * n, len(moves)), n * n, dtype=np.intp)
+    for ix in range(n):
+        for iy in range(n):
+            for a, (dx, dy) in enumerate(moves):
+                if 0 <= ix + dx < n and 0 <= iy + dy < n:
+                    nb[ix * n + iy, a] = (ix + dx) * n + iy + dy
+    return nb
+
+
+def gather_bellman(
+    n: int, moves: list[tuple[int, int]], rewards: np.ndarray, n_steps: int, start: int, dest: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The (G, A) gather recursion: J_i = C + max_a J_{i+1}[nb(., a)], argmax's first maximiser.
+
+    Returns the values (N+1, G), the policy (N, G) and the path (N+1,).
+    """
+    g_n = n * n
+    nb = neighbour_table(n, moves)
+    values = np.full((n_steps + 1, g_n + 1), -np.inf)
+    values[n_steps, dest] = 0.0
+    policy = np.empty((n_steps, g_n), dtype=np.int64)
+    rows = np.arange(g_n)
+    for i in range(n_steps - 1, -1, -1):
+        q = values[i + 1][nb]
+        policy[i] = np.argmax(q, axis=1)
+        values[i, :g_n] = rewards + q[rows, policy[i]]
+    path = [start]
+    for i in range(n_steps):
+        path.append(int(nb[path[-1], policy[i, path[-1]]]))
+    return values[:, :g_n], policy, np.array(path)
+
+
+def enumerate_paths(
+    n: int, spacing: float, reach: float, rewards: np.ndarray, n_steps: int, start: int, dest: int
+) -> np.ndarray:
+    """Values of every node sequence start, g_1, .., g_{N-1}, dest whose every hop is at
+    most ``reach`` [m] (the sum of rewards at r_0 .. r_{N-1}); empty if there is none."""
+    g_n = n * n
+    inner = np.array(list(itertools.product(range(g_n), repeat=n_steps - 1)), dtype=np.intp)
+    inner = inner.reshape(g_n ** (n_steps - 1), n_steps - 1)  # N = 1: one empty middle
+    seqs = np.concatenate(
+        [np.full((len(inner), 1), start), inner, np.full((len(inner), 1), dest)], axis=1
+    )
+    ix, iy = np.divmod(seqs, n)
+    hop = np.hypot(np.diff(ix, axis=1), np.diff(iy, axis=1)) * spacing
+    ok = np.all(hop <= reach * (1 + 1e-12), axis=1)
+    return rewards[seqs[ok, :-1]].sum(axis=1)
+
+
+def bfs_steps(n: int, moves: list[tuple[int, int]], a: int) -> dict[int, int]:
+    """Fewest moves from node a to every node, by breadth-first search on the grid."""
+    dist = {a: 0}
+    frontier = [a]
+    while frontier:
+        nxt = []
+        for g in frontier:
+            ix, iy = divmod(g, n)
+            for dx, dy in moves:
+                jx, jy = ix + dx, iy + dy
+                h = jx * n + jy
+                if 0 <= jx < n and 0 <= jy < n and h not in dist:
+                    dist[h] = dist[g] + 1
+                    nxt.append(h)
+        frontier = nxt
+    return dist
+
+
+def test_paper_grid_moves_are_the_nine_in_order() -> None:
+    grid = Grid.from_scenario(reference_scenario())
+    assert grid.actions.tolist() == [list(m) for m in PAPER_NINE]
+    assert in_dp_order(disk(100.0, REACH)) == PAPER_NINE
+
+
+@pytest.mark.parametrize(
+    ("spacing", "v_max", "delta", "count"),
+    [
+        (100.0, 17.7, 8.0, 9),
+        (50.0, 17.7, 8.0, 25),
+        (25.0, 17.7, 8.0, 101),
+        (20.0, 17.7, 8.0, 161),
+        (10.0, 17.7, 8.0, 633),
+        (100.0, 15.0, 8.0, 5),
+        (10.0, 17.7, 0.8, 9),
+        (40.0, 17.7, 8.0, 37),
+    ],
+)
+def test_moves_are_every_offset_within_vmax_delta(
+    spacing: float, v_max: float, delta: float, count: int
+) -> None:
+    grid = Grid(-100.0, 1100.0, spacing, v_max * delta)
+    want = in_dp_order(disk(spacing, v_max * delta))
+    assert len(want) == count  # the disk's lattice-point count, so the oracle is not vacuous
+    assert grid.actions.tolist() == [list(m) for m in want]
+    lengths = np.hypot(*grid.actions.T) * spacing
+    assert np.all(lengths <= v_max * delta * (1 + 1e-12))
+    assert np.all(np.diff(lengths) >= 0)  # shortest first: hover, then the axial steps
+
+
+@pytest.mark.parametrize("objective", OBJ_NAMES)
+def test_bellman_equals_gather_recursion_paper_grid(objective: str) -> None:
+    """On the paper's grid the nine moves and every output are those of the gather."""
+    sc = reference_scenario()
+    gp = GridProblem.build(sc, 30, lambda nodes: OBJECTIVES[objective](Channel(sc).rates(nodes)))
+    values, policy, path = gather_bellman(13, PAPER_NINE, gp.rewards, 30, gp.start, gp.destination)
+    sol = bellman(gp)
+    assert sol.values.shape == (31, 169)
+    np.testing.assert_array_equal(sol.values, values)  # bit for bit (max is exact)
+    np.testing.assert_array_equal(sol.path, path)
+    np.testing.assert_array_equal(sol.policy, policy)
+    assert sol.policy.dtype == np.int8
+    assert sol.value == values[0, gp.start]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_bellman_equals_gather_recursion_fine_grid_with_ties(seed: int) -> None:
+    """20 m grid (161 moves), rewards in {0, 1, 2}: many ties, so the tie-break is tested."""
+    spacing, n, n_steps = 20.0, 61, 12
+    grid = Grid(-100.0, 1100.0, spacing, REACH)
+    rng = np.random.default_rng(seed)
+    rewards = rng.integers(0, 3, size=n * n).astype(float)
+    start, dest = 5 * n + 5, 30 * n + 40
+    gp = GridProblem(grid, n_steps, start, dest, rewards)
+    moves = in_dp_order(disk(spacing, REACH))
+    values, policy, path = gather_bellman(n, moves, rewards, n_steps, start, dest)
+    sol = bellman(gp)
+    np.testing.assert_array_equal(sol.values, values)
+    np.testing.assert_array_equal(sol.path, path)
+    np.testing.assert_array_equal(sol.policy, policy)
+    assert sol.policy.dtype == np.int16  # 161 moves do not fit int8
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    shape=st.sampled_from([(4, 40.0), (6, 30.0), (5, 45.0)]),
+    n_steps=st.integers(1, 4),
+    ends=st.tuples(st.integers(0, 35), st.integers(0, 35)),
+)
+def test_bellman_equals_path_enumeration_full_moves(
+    seed: int, shape: tuple[int, float], n_steps: int, ends: tuple[int, int]
+) -> None:
+    """Tiny grids whose disk of moves has radius 3.1 to 4.7 nodes (29 to 69 moves)."""
+    n, spacing = shape
+    start, dest = ends[0] % (n * n), ends[1] % (n * n)
+    side = (n - 1) * spacing
+    grid = Grid(0.0, side, spacing, REACH)
+    rewards = np.random.default_rng(seed).normal(size=n * n) * 10.0
+    values = enumerate_paths(n, spacing, REACH, rewards, n_steps, start, dest)
+    if grid.min_steps(start, dest) > n_steps:
+        assert values.size == 0
+        return
+    assert values.size > 0
+    sol = bellman(GridProblem(grid, n_steps, start, dest, rewards))
+    assert close(sol.value, float(values.max()))
+    assert close(float(rewards[sol.path[:-1]].sum()), float(values.max()))
+    assert sol.path[0] == start and sol.path[-1] == dest
+    hops = np.linalg.norm(np.diff(grid.nodes[sol.path], axis=0), axis=1)
+    assert np.all(hops <= REACH * (1 + 1e-12))
+
+
+@pytest.mark.parametrize("objective", OBJ_NAMES)
+def test_solve_equals_path_enumeration_fine_tiny_grid(objective: str) -> None:
+    # 4 x 4 nodes 40 m apart, V_max delta = 141.6 m: 37 moves, the corner (170 m) is 2 away.
+    sc = tiny_grid_scenario(4, n_nodes=4, spacing=40.0, v_max=17.7)
+    assert len(admissible_moves(sc)) == 37
+    _, nodes = node_grid(sc)
+    reward = OBJECTIVES[objective](Channel(sc).rates(nodes))
+    values = enumerate_paths(4, 40.0, REACH, reward, 4, 0, 15)
+    assert values.size > 100
+    res = trajopt.solve(sc, "dp", objective, T=32.0)
+    assert close(res.objective, float(values.max()))
+
+
+@pytest.mark.parametrize(("n", "spacing"), [(4, 40.0), (6, 30.0), (13, 100.0), (49, 25.0)])
+def test_min_steps_equals_breadth_first_search(n: int, spacing: float) -> None:
+    grid = Grid(0.0, (n - 1) * spacing, spacing, REACH)
+    moves = disk(spacing, REACH)
+    rng = np.random.default_rng(n)
+    for a in [*rng.integers(0, n * n, size=4).tolist(), 0, n * n - 1]:
+        dist = bfs_steps(n, moves, a)
+        assert len(dist) == n * n
+        want = np.array([dist[g] for g in range(n * n)])
+        got = np.array([grid.min_steps(a, g) for g in range(n * n)])
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(grid.steps_to(a), want)  # symmetric moves
+
+
+def test_refusal_names_the_needed_T_on_a_finer_grid() -> None:
+    # Destination 1000 m along x. On the 50 m grid no move advances more than 2 nodes in x
+    # ((3, 0) is 150 m > 141.6 m), so 20 nodes need >= 10 moves (T >= 80 s), and
+    # (2, 0) ten times achieves it. On the 25 m grid (5, 0) is 125 m: 8 moves (T = 64 s).
+    sc = reference_scenario(destination=(1000.0, 0.0))
+    assert sc.t_min < 64.0
+    with pytest.raises(MissionError, match=r"at least 10 steps, i\.e\. T >= 80 s"):
+        trajopt.solve(sc, "dp", "pf", T=64.0, spacing=50.0)
+    assert trajopt.solve(sc, "dp", "pf", T=80.0, spacing=50.0).ok
+    assert trajopt.solve(sc, "dp", "pf", T=64.0, spacing=25.0).ok
+
+
+@pytest.mark.parametrize(
+    ("sc", "objective"),
+    [(reference_scenario(), "pf"), (random_scenario(7, 3, 60), "sum")],
+    ids=["reference-pf", "random-sum"],
+)
+def test_finer_nested_grid_is_never_worse(sc: Scenario, objective: str) -> None:
+    """DP optimum at 100 m <= at 50 m <= at 25 m, every hop within V_max delta.
+
+    Why it must hold: with spacing h and h/2 over the same square from the same corner,
+    node ``lo + h k`` of the coarse grid is node ``lo + (h/2) 2k`` of the fine one, and a
+    coarse move ``(dx, dy)`` of length ``h hypot(dx, dy) <= V_max delta`` is the fine move
+    ``(2 dx, 2 dy)`` of the same length, landing on a coarse node, hence on the grid. So
+    every coarse path (same start, destination and N) is a fine path, with the same
+    objective since ``C`` depends on the position only; the fine optimum is a max over a
+    superset. (Not so for 25 m vs 20 m: neither grid contains the other.)
+    """
+    reach = sc.v_max * sc.delta
+    best = []
+    for spacing in (100.0, 50.0, 25.0):
+        res = trajopt.solve(sc, "dp", objective, T=240.0, spacing=spacing)
+        assert res.ok  # 25 m at T = 240 s is reachable (one grid step per move would not be)
+        assert res.stats["n_actions"] == len(disk(spacing, reach))
+        wp = res.waypoints
+        hops = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+        assert np.all(hops <= reach + TOL["position_abs"])
+        k = (wp - sc.flight_square[0]) / spacing
+        np.testing.assert_allclose(k, np.rint(k), rtol=0, atol=TOL["position_abs"])
+        best.append(res.objective)
+    slack = TOL["dp_value_rel"] * max(abs(v) for v in best)  # J is summed in path order
+    assert best[0] <= best[1] + slack
+    assert best[1] <= best[2] + slack
+
+
+def test_25m_grid_needs_ten_moves_not_forty() -> None:
+    # (4, 4) nodes at 25 m is 141.4 m <= 141.6 m: ten moves cross the 40-node diagonal.
+    grid = Grid.from_scenario(reference_scenario(), spacing=25.0)
+    sc = reference_scenario()
+    assert grid.min_steps(grid.index_of(sc.start), grid.index_of(sc.destination)) == 10
+    assert trajopt.solve(sc, "dp", "pf", T=240.0, spacing=25.0).ok
+
+
+def test_policy_rolls_out_to_the_path() -> None:
+    """The lazily computed policy, followed from the start, reproduces the rollout's path."""
+    sc = reference_scenario()
+    gp = GridProblem.build(
+        sc, 12, lambda nodes: OBJECTIVES["pf"](Channel(sc).rates(nodes)), spacing=50.0
+    )
+    sol = bellman(gp)
+    assert sol.policy.shape == (12, gp.grid.n_nodes)
+    g = gp.start
+    for i in range(12):
+        g = int(gp.grid.neighbours[g, sol.policy[i, g]])
+        assert g == sol.path[i + 1]

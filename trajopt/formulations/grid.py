@@ -1,13 +1,21 @@
-"""The paper's grid discretisation of problem (3) (MODEL.md, *The DP grid*).
+"""The grid discretisation of problem (3) (docs/model.md, *The DP grid*).
 
 The flight square is covered by a regular grid of nodes ``spacing`` apart; in
-each step of ``delta`` seconds the UAV hovers or moves to one of its eight
-neighbours, provided the move is at most ``V_max delta`` long and stays on the
-grid. Node ``g`` has the coordinates ``nodes[g]``; ``g = ix * ny + iy``.
+each step of ``delta`` seconds the UAV moves to any node at most ``V_max delta``
+away (hovering included), provided it stays on the grid. The moves are the
+integer offsets of a discrete disk,
+
+.. math::
+    \\mathcal{A} = \\{(d_x, d_y) \\in \\mathbb{Z}^2 :
+        h \\sqrt{d_x^2 + d_y^2} \\le V_{max} \\delta\\}, \\qquad h = \text{spacing},
+
+so the speed limit is the same on every grid; with the paper's ``h = 100 m`` and
+``V_max delta = 141.6 m`` these are the nine moves of :data:`ACTIONS`. Node ``g``
+has the coordinates ``nodes[g]``; ``g = ix * n + iy``.
 
 The time-expanded graph has ``N + 1`` layers of the grid's nodes; an arc from
-``(i, g)`` to ``(i + 1, neighbours[g, a])`` earns the reward ``C(nodes[g])``
-(interval ``i`` is spent at ``r_i``). Both the DP and the MIP use this object.
+``(i, g)`` to ``(i + 1, nb(g, a))`` earns the reward ``C(nodes[g])`` (interval
+``i`` is spent at ``r_i``). Both the DP and the MIP use this object.
 """
 
 from __future__ import annotations
@@ -15,25 +23,64 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.ndimage import maximum_filter1d
 
 from trajopt.errors import MissionError, ScenarioError
 from trajopt.scenario import Scenario
 
-__all__ = ["ACTIONS", "Grid", "GridProblem"]
+__all__ = ["ACTIONS", "Grid", "GridProblem", "disk_moves"]
 
-#: The nine moves in grid steps ``(dx, dy)``: hover, four axial, four diagonal.
+#: The paper's nine moves in grid steps ``(dx, dy)``: hover, four axial, four diagonal.
+#: :func:`disk_moves` gives exactly these, in this order, on the paper's grid.
 ACTIONS: NDArray[np.int64] = np.array(
     [[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1], [1, 1], [-1, 1], [-1, -1], [1, -1]]
 )
 ACTIONS.setflags(write=False)
 
 _ON_GRID_TOL_M = 1e-6
+#: Relative slack on ``V_max delta``: a move exactly as long as the limit is admissible
+#: even when ``spacing * hypot`` rounds one ulp above it.
+_REACH_RTOL = 1e-12
 
 #: ``nodes (G, 2) [m] -> C (G,)``: the per-step objective at each node.
 RewardFn = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+
+
+def disk_moves(spacing: float, max_step: float) -> NDArray[np.int64]:
+    """Every grid move of length at most ``max_step``, in the DP's tie-break order.
+
+    Parameters
+    ----------
+    spacing : float [m]
+        Grid spacing ``h``.
+    max_step : float [m]
+        Longest move in one step, ``V_max delta``.
+
+    Returns
+    -------
+    (A, 2) int
+        The offsets ``(dx, dy)`` [grid steps] with
+        ``hypot(dx, dy) h <= max_step (1 + 1e-12)``, sorted by length and then by
+        the angle ``atan2(dy, dx)`` counter-clockwise from ``+x`` in ``[0, 2 pi)``.
+        Hover ``(0, 0)`` comes first, then ``(1, 0), (0, 1), (-1, 0), (0, -1)``,
+        then the diagonals from ``(1, 1)`` on: the paper's :data:`ACTIONS` order,
+        which the DP's ties follow.
+    """
+    reach = max_step * (1 + _REACH_RTOL)
+    r = math.floor(reach / spacing) + 1  # a bound: the predicate below decides
+    d = np.arange(-r, r + 1)
+    dx, dy = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+    keep = np.hypot(dx, dy) * spacing <= reach
+    dx, dy = dx[keep], dy[keep]
+    # Equal lengths are equal integer squared lengths (exact); distinct moves of equal
+    # length have distinct angles, so the order is total.
+    angle = np.mod(np.arctan2(dy, dx), 2 * np.pi)
+    order = np.lexsort((angle, dx * dx + dy * dy))
+    return np.stack([dx[order], dy[order]], axis=1).astype(np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,10 +103,12 @@ class Grid:
     nodes : (G, 2) [m]
         Node positions, ``G = n^2``.
     actions : (A, 2) int
-        The admissible moves among :data:`ACTIONS`, in grid steps.
-    neighbours : (G, A) int
-        ``neighbours[g, a]`` is the node reached from ``g`` by action ``a``, or ``G``
-        (an absorbing "off the grid" index) when the move leaves the grid.
+        Every move of at most ``max_step``, in grid steps (:func:`disk_moves`):
+        the disk of radius ``max_step / spacing``, hover first.
+    half_widths : (R + 1,) int
+        ``half_widths[|dx|]`` is the largest ``|dy|`` with ``(dx, dy)`` in ``actions``;
+        the moves with a given ``dx`` are exactly ``|dy| <= half_widths[|dx|]``
+        (``R`` the largest ``|dx|``). This is what :meth:`best_neighbour` uses.
     """
 
     lo: float
@@ -69,7 +118,8 @@ class Grid:
     coords: NDArray[np.float64] = field(init=False, repr=False)
     nodes: NDArray[np.float64] = field(init=False, repr=False)
     actions: NDArray[np.int64] = field(init=False, repr=False)
-    neighbours: NDArray[np.intp] = field(init=False, repr=False)
+    half_widths: NDArray[np.int64] = field(init=False, repr=False)
+    _steps_to: dict[int, NDArray[np.int64]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not (self.spacing > 0 and math.isfinite(self.spacing)):
@@ -85,25 +135,25 @@ class Grid:
         coords = self.lo + self.spacing * np.arange(n)
         ix, iy = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
         nodes = np.stack([coords[ix.ravel()], coords[iy.ravel()]], axis=1)
-        length = np.hypot(*ACTIONS.T) * self.spacing
-        actions = ACTIONS[length <= self.max_step * (1 + 1e-12)]
+        actions = disk_moves(self.spacing, self.max_step)
         if actions.shape[0] < 2:
             raise MissionError(
                 f"no move fits in one step: grid_spacing = {self.spacing:g} m exceeds "
                 f"V_max * delta = {self.max_step:g} m"
             )
-        jx = ix.ravel()[:, None] + actions[None, :, 0]
-        jy = iy.ravel()[:, None] + actions[None, :, 1]
-        inside = (jx >= 0) & (jx < n) & (jy >= 0) & (jy < n)
-        neighbours = np.where(inside, jx * n + jy, n * n)
+        # The disk is symmetric and, for each dx, an interval of dy (hypot grows with |dy|).
+        radius = int(actions[:, 0].max())
+        half_widths = np.zeros(radius + 1, dtype=np.int64)
+        np.maximum.at(half_widths, np.abs(actions[:, 0]), np.abs(actions[:, 1]))
         for name, value in (
             ("coords", coords),
             ("nodes", nodes),
             ("actions", actions),
-            ("neighbours", neighbours),
+            ("half_widths", half_widths),
         ):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "_steps_to", {})
 
     @classmethod
     def from_scenario(cls, sc: Scenario, *, spacing: float | None = None) -> Grid:
@@ -124,9 +174,106 @@ class Grid:
         return int(self.nodes.shape[0])
 
     @property
+    def n_actions(self) -> int:
+        """A, the number of moves (hover included)."""
+        return int(self.actions.shape[0])
+
+    @property
     def diagonal(self) -> bool:
-        """Whether the diagonal moves are admissible."""
+        """Whether any move changes both coordinates (e.g. the paper's diagonals)."""
         return bool(np.any(np.all(self.actions != 0, axis=1)))
+
+    @cached_property
+    def neighbours(self) -> NDArray[np.intp]:
+        """``(G, A)`` int: the node reached from ``g`` by action ``a``, or ``G`` off the grid.
+
+        ``G`` is an absorbing "off the grid" index. Built on first use and kept:
+        ``G A`` entries (8 bytes each), which is what the MIP's arc set and small-grid
+        checks need, but not what the DP uses (1.2 GB on the 5 m grid).
+        """
+        n = self.n
+        ix, iy = np.divmod(np.arange(n * n), n)
+        jx = ix[:, None] + self.actions[None, :, 0]
+        jy = iy[:, None] + self.actions[None, :, 1]
+        inside = (jx >= 0) & (jx < n) & (jy >= 0) & (jy < n)
+        nb = np.where(inside, jx * n + jy, n * n).astype(np.intp)
+        nb.setflags(write=False)
+        return nb
+
+    def best_neighbour(self, values: NDArray[np.float64]) -> NDArray[np.float64]:
+        r"""``M(g) = max_a values(nb(g, a))`` over the moves that stay on the grid.
+
+        Parameters
+        ----------
+        values : (G,)
+            A value per node (``-inf`` allowed).
+
+        Returns
+        -------
+        (G,)
+            ``M``; ``-inf`` where every move's head has ``-inf``.
+
+        Notes
+        -----
+        The move set is a translation-invariant discrete disk: the moves with a given
+        ``dx`` are ``|dy| <= w(|dx|)`` (``w = half_widths``). So, on the ``(n, n)``
+        array ``V[ix, iy]`` padded with ``-inf`` off the grid,
+
+        .. math::
+            M[ix, iy] = \max_{|d_x| \le R} H_{w(|d_x|)}[ix + d_x, iy], \qquad
+            H_w[jx, iy] = \max_{|d_y| \le w} V[jx, iy + d_y],
+
+        one 1-D sliding max ``H_w`` along ``y`` per distinct width (van Herk /
+        Gil-Werman via :func:`scipy.ndimage.maximum_filter1d`, ``O(G)`` whatever ``w``)
+        and one shifted elementwise max per ``dx``: ``O(G R)`` per call instead of the
+        ``O(G A)`` = ``O(G R^2)`` of a gather over every move. A max only ever picks one of
+        its inputs, so ``M`` is bit-identical to the gather's.
+        """
+        n = self.n
+        v = np.asarray(values, dtype=float).reshape(n, n)
+        out = np.full((n, n), -np.inf)
+        h = v
+        last_w = -1
+        for d in range(min(self.half_widths.shape[0], n)):
+            w = int(self.half_widths[d])
+            if w != last_w:  # widths only shrink with |dx|: compute each once
+                h = maximum_filter1d(v, size=2 * w + 1, axis=1, mode="constant", cval=-np.inf)
+                last_w = w
+            np.maximum(out[: n - d], h[d:], out=out[: n - d])  # move dx = +d
+            if d:
+                np.maximum(out[d:], h[: n - d], out=out[d:])  # move dx = -d
+        return out.ravel()
+
+    def steps_to(self, b: int) -> NDArray[np.int64]:
+        """Fewest moves from every node to node ``b`` (``(G,)``, cached per ``b``).
+
+        Breadth-first search on the grid's own graph, one layer per call of
+        :meth:`best_neighbour` on the indicator ``0`` on the reached set, ``-inf``
+        elsewhere: ``g`` is within ``k + 1`` moves of ``b`` iff one of its moves lands
+        within ``k``. Exact for any move set and any grid (moves leaving the grid are
+        excluded, as in the DP). The move set is symmetric, so this is also the
+        distance from ``b``. The grid is connected (the four axial moves are the
+        shortest non-zero ones and are always admissible), so no entry is left at -1.
+        """
+        b = int(b)
+        dist = self._steps_to.get(b)
+        if dist is None:
+            dist = np.full(self.n_nodes, -1, dtype=np.int64)
+            dist[b] = 0
+            reached = np.full(self.n_nodes, -np.inf)
+            reached[b] = 0.0
+            k = 0
+            while np.any(dist < 0):
+                k += 1
+                near = self.best_neighbour(reached) == 0.0
+                new = near & (dist < 0)
+                if not new.any():  # cannot happen on a connected grid; never loop forever
+                    break
+                dist[new] = k
+                reached[near] = 0.0
+            dist.setflags(write=False)
+            self._steps_to[b] = dist
+        return dist
 
     def index_of(self, point: ArrayLike, name: str = "point") -> int:
         """Index of the node at ``point`` [m]; :class:`MissionError` if it is not a node."""
@@ -142,10 +289,8 @@ class Grid:
         )
 
     def min_steps(self, a: int, b: int) -> int:
-        """Fewest moves from node ``a`` to node ``b`` (Chebyshev with diagonals, else Manhattan)."""
-        da = abs(a // self.n - b // self.n)
-        db = abs(a % self.n - b % self.n)
-        return max(da, db) if self.diagonal else da + db
+        """Fewest moves from node ``a`` to node ``b`` on the grid (:meth:`steps_to`)."""
+        return int(self.steps_to(b)[a])
 
 
 @dataclass(frozen=True, eq=False)

@@ -3,22 +3,29 @@ for the additive per-step objectives.
 
 .. math::
     J_N(g) = 0 \\text{ if } g = \\text{destination else } -\\infty, \\qquad
-    J_i(g) = C(g) + \\max_{a} J_{i+1}(\\text{nb}(g, a)), \\quad i = N-1, \\dots, 0.
+    J_i(g) = C(g) + \\max_{a \\in \\mathcal{A}} J_{i+1}(\\text{nb}(g, a)),
+    \\quad i = N-1, \\dots, 0,
 
-Vectorised over nodes and actions: each step is one gather ``J_{i+1}[neighbours]``
-of shape ``(G, A)`` and one ``argmax`` along the actions (ties go to the first
-action in :data:`trajopt.formulations.grid.ACTIONS` order, hover first).
+with :math:`\\mathcal{A}` every grid move of at most ``V_max delta``
+(:attr:`trajopt.formulations.grid.Grid.actions`). The max over moves is
+:meth:`~trajopt.formulations.grid.Grid.best_neighbour`: the move set is a discrete
+disk, so it is one 1-D sliding max per row offset, ``O(G R)`` per step for a disk
+of radius ``R`` grid steps, not the ``O(G A)`` of a ``(G, A)`` gather (``A ~ pi R^2``).
+The path is recovered by a forward rollout that, at each step, looks at the current
+node's ``A`` moves only and takes the first maximiser in action order (hover first),
+which is the tie-break of an ``argmax`` over the gather.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.errors import MissionError
-from trajopt.formulations.grid import GridProblem
+from trajopt.formulations.grid import Grid, GridProblem
 
 __all__ = ["DPSolution", "bellman"]
 
@@ -37,41 +44,115 @@ class DPSolution:
         Their positions.
     values : (N+1, G)
         Value function ``J_i(g)`` (``-inf`` where the destination cannot be reached).
-    policy : (N, G) int8
-        Optimal action index at each step and node (into ``grid.actions``).
+    grid : Grid
+        The grid the problem was solved on (for :attr:`policy`).
     """
 
     value: float
     path: NDArray[np.intp]
     waypoints: NDArray[np.float64]
     values: NDArray[np.float64]
-    policy: NDArray[np.int8]
+    grid: Grid = field(repr=False)
+
+    @cached_property
+    def policy(self) -> NDArray[np.signedinteger]:
+        """``(N, G)`` int: the optimal action (index into ``grid.actions``) at each step and node.
+
+        The first maximiser of ``J_{i+1}(nb(g, a))`` in action order, ``0`` (hover)
+        where no move reaches the destination in time: what an ``argmax`` over the
+        ``(G, A)`` gather gives. Computed on first use from :attr:`values`, in
+        ``O(N G A)`` time and ``O(G)`` extra memory (one shifted comparison per move),
+        because nothing on the solve path needs it: ``int8`` while ``A <= 127`` (the
+        paper's nine moves), ``int16`` beyond.
+        """
+        grid, values = self.grid, self.values
+        n, n_steps = grid.n, values.shape[0] - 1
+        a_n = grid.n_actions
+        dtype = np.int8 if a_n <= 127 else np.int16 if a_n <= 32767 else np.int32
+        policy = np.zeros((n_steps, grid.n_nodes), dtype=dtype)
+        for i in range(n_steps):
+            head = values[i + 1].reshape(n, n)
+            best = np.full((n, n), -np.inf)
+            act = policy[i].reshape(n, n)
+            for a, (dx, dy) in enumerate(grid.actions.tolist()):
+                # Tails (ix, iy) whose head (ix + dx, iy + dy) is on the grid.
+                x0, x1 = max(0, -dx), min(n, n - dx)
+                y0, y1 = max(0, -dy), min(n, n - dy)
+                if x0 >= x1 or y0 >= y1:
+                    continue
+                cand = head[x0 + dx : x1 + dx, y0 + dy : y1 + dy]
+                cur = best[x0:x1, y0:y1]
+                better = cand > cur  # strict: an earlier action keeps a tie
+                act[x0:x1, y0:y1][better] = a
+                np.maximum(cur, cand, out=cur)
+        policy.setflags(write=False)
+        return policy
 
 
 def bellman(problem: GridProblem) -> DPSolution:
-    """Solve ``problem`` exactly by backward recursion and forward rollout."""
+    """Solve ``problem`` exactly by backward recursion and forward rollout.
+
+    Parameters
+    ----------
+    problem
+        The grid, ``N``, start, destination and per-node rewards ``C (G,)``.
+
+    Returns
+    -------
+    DPSolution
+        The optimum, its path and the value function ``(N+1, G)``.
+
+    Raises
+    ------
+    MissionError
+        If the destination cannot be reached from the start in ``N`` steps.
+
+    Notes
+    -----
+    ``O(N G R)`` time and ``O(N G)`` memory (the value function): the 10 m grid
+    (14,641 nodes, 633 moves, ``N = 30``) takes ~0.04 s, the 5 m grid
+    (58,081 nodes, 2,537 moves) ~0.2 s and ~0.3 GiB peak for the whole solve.
+    """
     grid = problem.grid
     n_nodes, n = grid.n_nodes, problem.n_steps
-    nbr = grid.neighbours  # (G, A), index G means "off the grid"
-    values = np.full((n + 1, n_nodes + 1), -np.inf)
+    values = np.empty((n + 1, n_nodes))
+    values[n] = -np.inf
     values[n, problem.destination] = 0.0
-    policy = np.empty((n, n_nodes), dtype=np.int8)
-    rows = np.arange(n_nodes)
     for i in range(n - 1, -1, -1):
-        q = values[i + 1][nbr]  # (G, A)
-        a = np.argmax(q, axis=1)
-        policy[i] = a
-        values[i, :n_nodes] = problem.rewards + q[rows, a]
+        values[i] = problem.rewards + grid.best_neighbour(values[i + 1])
     value = float(values[0, problem.start])
     if not np.isfinite(value):
         raise MissionError(
             f"the destination is not reachable on the grid in N = {n} steps from the start"
         )
-    path = np.empty(n + 1, dtype=np.intp)
-    path[0] = problem.start
-    for i in range(n):
-        path[i + 1] = nbr[path[i], policy[i, path[i]]]
-    values = values[:, :n_nodes]
-    for arr in (path, values, policy):
+    path = _rollout(grid, values, problem.start)
+    for arr in (path, values):
         arr.setflags(write=False)
-    return DPSolution(value, path, grid.nodes[path], values, policy)
+    return DPSolution(value, path, grid.nodes[path], values, grid)
+
+
+def _rollout(grid: Grid, values: NDArray[np.float64], start: int) -> NDArray[np.intp]:
+    """The optimal path from ``start``: at each step the first maximiser over the ``A`` moves.
+
+    ``values[i + 1]`` is copied into a buffer with an ``R``-node border of ``-inf``
+    (``R`` the longest axial move), so that every move of the current node is a flat
+    offset into the buffer and moves off the grid lose the ``argmax`` without a bounds
+    check: ``O(A)`` per step after the ``O(G)`` copy.
+    """
+    n, n_steps = grid.n, values.shape[0] - 1
+    r = grid.half_widths.shape[0] - 1
+    m = n + 2 * r
+    buf = np.full((m, m), -np.inf)
+    inner = buf[r : r + n, r : r + n]
+    flat = buf.reshape(-1)
+    offsets = grid.actions[:, 0] * m + grid.actions[:, 1]
+    ix, iy = divmod(int(start), n)
+    p = (ix + r) * m + iy + r
+    path = np.empty(n_steps + 1, dtype=np.intp)
+    path[0] = start
+    for i in range(n_steps):
+        inner[...] = values[i + 1].reshape(n, n)
+        p += int(offsets[int(np.argmax(flat[p + offsets]))])  # ties: the earlier move
+        jx, jy = divmod(p, m)
+        path[i + 1] = (jx - r) * n + jy - r
+    return path
