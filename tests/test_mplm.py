@@ -125,7 +125,7 @@ def test_mplm_reference_vector() -> None:
     ref = reference_values()["path_loss"]
     h = np.asarray(ref["horizontal_m"], dtype=float)
     np.testing.assert_allclose(mplm(h, 120.0, 2.0, SC), ref["mplm_uav_to_ue"], rtol=REL, atol=0)
-    assert UAV_LINKS["mixture"] is mplm
+    assert UAV_LINKS["mixture"].loss is mplm
 
 
 def test_mplm_uses_scenario_exponents() -> None:

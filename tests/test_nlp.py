@@ -26,12 +26,12 @@ from trajopt.channel import channel_for, fspl, hata_suburban
 from trajopt.errors import MissionError, TrajoptError
 from trajopt.formulations.nlp import (
     CVAR_ALPHA,
-    SYMBOLIC_UAV_LINKS,
     line_waypoints,
     shooting_transcription,
     stage_functions,
     transcription,
 )
+from trajopt.links import UAV_LINKS
 from trajopt.status import Status
 
 
@@ -107,7 +107,7 @@ def _positions(sc, n, seed):
 @pytest.mark.parametrize("name, fn", [("hata", hata_suburban), ("fspl", fspl)])
 def test_log_affine_links_match_the_channel(paper, name, fn):
     sc = paper.replace(uav_link=name)
-    c0, c1 = SYMBOLIC_UAV_LINKS[name](sc)
+    c0, c1 = UAV_LINKS[name].log_affine(sc)
     h = np.array([0.0, 1.0, 37.5, 100.0, 999.0, 1500.0])
     d2 = h**2 + (sc.h_uav - sc.h_ue) ** 2
     np.testing.assert_allclose(

@@ -21,19 +21,23 @@ from scipy.special import expit
 from tolerances import TOL
 
 import trajopt
-from trajopt.antenna import crossed_dipole_gain
+from trajopt.antenna import ANTENNAS, crossed_dipole_gain
+from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.channel import channel_for, mplm, p1410_los_probability, rma_av, uma_av
 from trajopt.formulations.nlp import (
     CVAR_ALPHA,
-    LOS_DB_PER_NEPER,
-    SYMBOLIC_BACKHAUL_LINKS,
     backhaul_log_power,
     dipole_gain_sx,
-    los_steps,
-    soft_los_probability,
     soft_uav_path_loss_db,
     stage_functions,
     uav_log_power,
+)
+from trajopt.links import (
+    BACKHAUL_LINKS,
+    LOS_DB_PER_NEPER,
+    UAV_LINKS,
+    los_steps,
+    soft_los_probability,
 )
 from trajopt.status import Status
 
@@ -345,11 +349,13 @@ def test_every_scenario_option_has_a_surrogate():
     from trajopt import scenario as scn
     from trajopt.formulations import nlp
 
-    assert set(nlp.UAV_LINK_SURROGATES) == set(scn.UAV_LINK_NAMES)
-    assert set(nlp.ANTENNA_SURROGATES) == set(scn.ANTENNA_NAMES)
-    assert set(nlp.SYMBOLIC_BACKHAUL_LINKS) == set(scn.BACKHAUL_MODEL_NAMES)
-    assert set(nlp.SOFT_AF_FORMS) == set(scn.AF_NAMES)
-    assert set(nlp.SOFT_SHARES) == set(scn.RELAY_SHARE_NAMES)
+    assert set(UAV_LINKS) == set(scn.UAV_LINK_NAMES)
+    assert all(m.smooth for m in UAV_LINKS.values())
+    assert all(a.isotropic or a.smooth_gain is not None for a in ANTENNAS.values())
+    assert set(BACKHAUL_LINKS) == set(scn.BACKHAUL_MODEL_NAMES)
+    assert all(m.log_affine is not None for m in BACKHAUL_LINKS.values())
+    assert set(AF_FORMS) == set(scn.AF_NAMES)
+    assert set(SHARE_RULES) == set(scn.RELAY_SHARE_NAMES)
     assert set(nlp.LINK_BUILDERS) == {False, True}
 
 
@@ -479,7 +485,7 @@ def reference_relay_surrogate(sc, objective, pos_m, beta, t=None, tau=0.01):
 @pytest.mark.parametrize("name, fn", [("uma", uma_av), ("rma", rma_av)])
 def test_backhaul_links_are_log_affine(paper, name, fn):
     sc = paper.replace(backhaul=True, backhaul_model=name)
-    c0, c1 = SYMBOLIC_BACKHAUL_LINKS[name](sc)
+    c0, c1 = BACKHAUL_LINKS[name].log_affine(sc)
     h = np.array([0.0, 1.0, 37.5, 100.0, 999.0, 1500.0])
     d2 = h**2 + (sc.h_uav - sc.h_mbs) ** 2
     np.testing.assert_allclose(

@@ -1,4 +1,5 @@
-"""Antenna gains: isotropic, or two crossed half-wave dipoles (docs/model.md, *3D antenna radiation*).
+"""Antenna gains: isotropic, or two crossed half-wave dipoles (docs/model.md, *3D antenna
+radiation*).
 
 The UAV and every MBS may carry two half-wave dipoles along the global ``z`` and
 ``y`` axes, fed in quadrature (circular polarisation); UEs are isotropic. For the
@@ -21,8 +22,10 @@ Every function is elementwise over leading axes: directions are arrays of shape
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -34,6 +37,7 @@ __all__ = [
     "DIPOLE_PEAK_GAIN",
     "Antenna",
     "crossed_dipole_gain",
+    "crossed_dipole_gain_smooth",
     "get_antenna",
     "half_wave_dipole_pattern",
     "link_gain_dbi",
@@ -85,6 +89,43 @@ def crossed_dipole_gain(u: ArrayLike) -> NDArray[np.float64]:
     return DIPOLE_PEAK_GAIN * 0.5 * (f_z * f_z + f_y * f_y)
 
 
+#: Below this ``1 - |cos theta_z|``, ``F(theta_z)^2`` is evaluated by its series (0/0 on the axis).
+_AXIS_EPS = 1e-8
+
+
+def crossed_dipole_gain_smooth(dx: Any, dy: Any, dz: Any, xp: Any) -> Any:
+    r"""The crossed-dipole gain :func:`crossed_dipole_gain`, smooth, for symbolic arguments.
+
+    ``xp`` is the math namespace of the arguments (``casadi`` for SX/MX): it must have
+    ``sqrt``, ``cos``, ``sin``, ``fabs`` and ``if_else(cond, a, b)``.
+
+    For the direction ``u = (dx, dy, dz)`` (any length, ``dz != 0``),
+    ``G = 1.64 (F_z^2 + F_y^2) / 2`` with ``F^2 = cos^2(pi c / 2) / (1 - c^2)``.
+    ``F_y^2 = cos^2(pi u_y / 2|u|) |u|^2 / (dx^2 + dz^2)`` has no singularity for
+    ``dz != 0``. For ``F_z``, with ``eps = 1 - |c_z| = h^2 / (|u| (|u| + |dz|))``
+    computed without cancellation, ``cos(pi c_z / 2) = sin(pi eps / 2)`` and
+    ``1 - c_z^2 = eps (2 - eps)``: ``F_z^2 = sin^2(pi eps / 2) / (eps (2 - eps))``, an
+    analytic function of ``eps`` with a removable 0/0 on the axis (straight down). Below
+    :data:`_AXIS_EPS` it is evaluated as its series ``(pi^2 / 4) eps (1 - x^2 / 3) /
+    (2 - eps)``, ``x = pi eps / 2`` (truncation ``O(x^4) < 1e-31``), so that the value and
+    its first two derivatives are right on the axis too.
+    """
+    h2 = dx * dx + dy * dy
+    n2 = h2 + dz * dz
+    n = xp.sqrt(n2)
+    c_y = dy / n
+    cy = xp.cos(0.5 * math.pi * c_y)
+    f_y2 = cy * cy * n2 / (dx * dx + dz * dz)
+    eps = h2 / (n * (n + xp.fabs(dz)))
+    near = eps < _AXIS_EPS
+    safe = xp.if_else(near, 1.0, eps)  # keeps the unused branch finite
+    sz = xp.sin(0.5 * math.pi * safe)
+    x2 = (0.5 * math.pi * eps) ** 2
+    series = (0.25 * math.pi**2) * eps * (1.0 - x2 / 3.0) / (2.0 - eps)
+    f_z2 = xp.if_else(near, series, sz * sz / (safe * (2.0 - safe)))
+    return (0.5 * DIPOLE_PEAK_GAIN) * (f_z2 + f_y2)
+
+
 @dataclass(frozen=True)
 class Antenna:
     """An antenna model.
@@ -97,11 +138,15 @@ class Antenna:
         ``u (..., 3) -> (...)`` linear gain in the direction ``u``; None for an
         isotropic antenna (gain 1, 0 dBi, and no geometry computed).
     description : str
+    smooth_gain : callable or None
+        What the NLP needs: ``(dx, dy, dz, xp) -> G`` for symbolic offsets, smooth in the
+        direction (None for an isotropic antenna).
     """
 
     name: str
     gain: Callable[[NDArray[np.float64]], NDArray[np.float64]] | None
     description: str
+    smooth_gain: Callable[[Any, Any, Any, Any], Any] | None = None
 
     @property
     def isotropic(self) -> bool:
@@ -123,6 +168,7 @@ ANTENNAS: dict[str, Antenna] = {
         "dipole",
         crossed_dipole_gain,
         "two half-wave dipoles along z and y, circularly polarised (2.15 dBi peak)",
+        crossed_dipole_gain_smooth,
     ),
 }
 

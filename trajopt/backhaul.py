@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,11 +42,58 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-#: ``(gamma_bh, gamma_acc) -> gamma`` (broadcasting), the end-to-end SIR of a relayed UE.
-AfForm = Callable[[Array, Array], Array]
 
-#: ``(n_cell_mstar, n_relayed) -> divisor`` of a relayed UE's rate (broadcasting).
-ShareRule = Callable[[NDArray[np.int64], NDArray[np.int64]], NDArray[np.int64]]
+@dataclass(frozen=True)
+class AfForm:
+    """An end-to-end SIR form of the AF relay, exact and as the NLP needs it.
+
+    Attributes
+    ----------
+    name : str
+        Registry key (``Scenario.af``).
+    exact : callable
+        ``(gamma_bh, gamma_acc) -> gamma`` (broadcasting), NumPy.
+    soft : callable
+        The same in the inverse hop SIRs, ``(1 / gamma_bh, 1 / gamma_acc) -> gamma``, plain
+        arithmetic (finite for a single MBS, ``1 / gamma_bh = 0``), for symbolic arguments.
+    description : str
+    """
+
+    name: str
+    exact: Callable[[Array, Array], Array]
+    soft: Callable[[Any, Any], Any]
+    description: str
+
+    def __call__(self, gamma_bh: Array, gamma_acc: Array) -> Array:
+        return self.exact(gamma_bh, gamma_acc)
+
+
+@dataclass(frozen=True)
+class ShareRule:
+    """How the relayed UEs share the UAV, exact and as the NLP needs it.
+
+    Attributes
+    ----------
+    name : str
+        Registry key (``Scenario.relay_share``).
+    divisor : callable
+        ``(n_cell_mstar, n_relayed) -> divisor`` of a relayed UE's rate (broadcasting).
+    soft : callable
+        ``(E[N_cell(m*)], n_relayed, v, safe_log) -> (divisor of each relayed UE, sum over
+        the relayed UEs of ln divisor)`` with soft counts, ``safe_log`` the caller's ``ln``
+        (floored so that an empty cell stays finite).
+    description : str
+    """
+
+    name: str
+    divisor: Callable[[NDArray[np.int64], NDArray[np.int64]], NDArray[np.int64]]
+    soft: Callable[[Any, Any, Any, Callable[[Any], Any]], tuple[Any, Any]]
+    description: str
+
+    def __call__(
+        self, n_cell_mstar: NDArray[np.int64], n_relayed: NDArray[np.int64]
+    ) -> NDArray[np.int64]:
+        return self.divisor(n_cell_mstar, n_relayed)
 
 
 def af_paper(gamma_bh: Array, gamma_acc: Array) -> Array:
@@ -75,7 +123,18 @@ def af_exact(gamma_bh: Array, gamma_acc: Array) -> Array:
 
 
 #: Registry of end-to-end SIR forms, keyed by ``Scenario.af``.
-AF_FORMS: dict[str, AfForm] = {"paper": af_paper, "exact": af_exact}
+AF_FORMS: dict[str, AfForm] = {
+    f.name: f
+    for f in (
+        AfForm("paper", af_paper, lambda ib, ia: 2.0 / (ib + ia), "the paper's 2 a b / (a + b)"),
+        AfForm(
+            "exact",
+            af_exact,
+            lambda ib, ia: 1.0 / (ib + ia + ib * ia),
+            "variable-gain AF, a b / (a + b + 1)",
+        ),
+    )
+}
 
 
 def share_default(
@@ -92,10 +151,27 @@ def share_backhaul_limited(
     return n_cell_mstar * n_relayed
 
 
-#: Registry of relay share rules, keyed by ``Scenario.relay_share``.
+def _soft_default(n_cell_star: Any, n_rel: Any, v: Any, log: Callable[[Any], Any]) -> Any:
+    return 1.0 + n_rel - v, n_rel * log(n_rel)
+
+
+def _soft_limited(n_cell_star: Any, n_rel: Any, v: Any, log: Callable[[Any], Any]) -> Any:
+    return n_cell_star * (1.0 + n_rel - v), n_rel * (log(n_rel) + log(n_cell_star))
+
+
+#: Registry of relay share rules, keyed by ``Scenario.relay_share``. Softly, a relayed UE
+#: shares with ``1 + n_relayed - v`` (itself and, softly, the others) as in the cells.
 SHARE_RULES: dict[str, ShareRule] = {
-    "default": share_default,
-    "backhaul_limited": share_backhaul_limited,
+    r.name: r
+    for r in (
+        ShareRule("default", share_default, _soft_default, "round robin among the relayed"),
+        ShareRule(
+            "backhaul_limited",
+            share_backhaul_limited,
+            _soft_limited,
+            "relayed only during the UAV's slot at m*",
+        ),
+    )
 }
 
 

@@ -9,8 +9,9 @@ precompute the MBS -> UE part, which does not depend on the UAV, and then give
 the ``(P, K)`` rate matrix for any ``(P, 2)`` array of UAV positions with
 :meth:`Channel.rates`.
 
-Link models are registries: :data:`UAV_LINKS` (UAV -> UE: ``hata``, ``fspl``,
-``mixture``), :data:`BACKHAUL_LINKS` (MBS -> UAV: ``uma``, ``rma``),
+Link models are registries of model objects: :data:`trajopt.links.UAV_LINKS` (UAV -> UE:
+``hata``, ``fspl``, ``mixture``), :data:`trajopt.links.BACKHAUL_LINKS` (MBS -> UAV: ``uma``,
+``rma``),
 :data:`trajopt.antenna.ANTENNAS`, :data:`trajopt.backhaul.AF_FORMS` and
 :data:`trajopt.backhaul.SHARE_RULES`.
 
@@ -22,7 +23,6 @@ association go to the lowest index, MBSs before the UAV.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from functools import lru_cache
 
 import numpy as np
@@ -31,14 +31,20 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.antenna import ANTENNAS, link_gain_dbi
 from trajopt.backhaul import AF_FORMS, SHARE_RULES, RelayState, relay_state
 from trajopt.errors import TrajoptError, lookup
-from trajopt.scenario import (
-    AF_NAMES,
-    ANTENNA_NAMES,
-    BACKHAUL_MODEL_NAMES,
-    RELAY_SHARE_NAMES,
-    UAV_LINK_NAMES,
-    Scenario,
+from trajopt.links import (
+    BACKHAUL_LINKS,
+    SPEED_OF_LIGHT,
+    UAV_LINKS,
+    PathLoss,
+    fspl,
+    hata_suburban,
+    mplm,
+    p1410_los_probability,
+    rma_av,
+    shadowing_sigma_db,
+    uma_av,
 )
+from trajopt.scenario import Scenario
 
 __all__ = [
     "BACKHAUL_LINKS",
@@ -59,188 +65,6 @@ __all__ = [
     "shadowing_sigma_db",
     "uma_av",
 ]
-
-#: Speed of light [m/s].
-SPEED_OF_LIGHT = 299_792_458.0
-
-#: A path-loss model: ``(horizontal_m, h_tx, h_rx, scenario) -> loss [dB]``,
-#: elementwise over ``horizontal_m`` (any shape), heights in metres.
-PathLoss = Callable[[NDArray[np.float64], float, float, Scenario], NDArray[np.float64]]
-
-
-def _distance_3d(
-    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float
-) -> NDArray[np.float64]:
-    return np.sqrt(np.square(horizontal_m) + (h_tx - h_rx) ** 2)
-
-
-def hata_suburban(
-    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
-) -> NDArray[np.float64]:
-    r"""Okumura-Hata path loss, suburban correction [dB].
-
-    .. math::
-        L = 69.55 + 26.16\log f - 13.82\log h_b - a(h_m)
-            + (44.9 - 6.55\log h_b)\log d - 2(\log(f/28))^2 - 5.4,
-
-    with :math:`a(h_m) = (1.1\log f - 0.7)h_m - (1.56\log f - 0.8)`, ``f`` the
-    carrier in MHz, ``d`` the 3D distance in km, ``h_b = h_tx`` and ``h_m = h_rx``
-    in metres.
-    """
-    f = sc.carrier_mhz
-    log_f = np.log10(f)
-    d_km = _distance_3d(horizontal_m, h_tx, h_rx) / 1000.0
-    a_hm = (1.1 * log_f - 0.7) * h_rx - (1.56 * log_f - 0.8)
-    log_hb = np.log10(h_tx)
-    return (
-        69.55
-        + 26.16 * log_f
-        - 13.82 * log_hb
-        - a_hm
-        + (44.9 - 6.55 * log_hb) * np.log10(d_km)
-        - 2.0 * np.log10(f / 28.0) ** 2
-        - 5.4
-    )
-
-
-def fspl(
-    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
-) -> NDArray[np.float64]:
-    r"""Free-space path loss [dB]: :math:`20\log d_m + 20\log f_{MHz} - 27.55`."""
-    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
-    return 20.0 * np.log10(d_m) + 20.0 * np.log10(sc.carrier_mhz) - 27.55
-
-
-def p1410_los_probability(
-    horizontal_m: NDArray[np.float64],
-    h_tx: float,
-    h_rx: float,
-    alpha: float,
-    beta: float,
-    gamma: float,
-) -> NDArray[np.float64]:
-    r"""ITU-R P.1410 line-of-sight probability :math:`\tau_L` (docs/model.md, *MPLM*).
-
-    With :math:`r` the horizontal distance in km and
-    :math:`m = \lfloor r\sqrt{\alpha\beta} - 1 \rfloor`,
-
-    .. math::
-        \tau_L = \prod_{n=0}^{m}\left[1 - \exp\left(-\frac{\left(h_{tx}
-            - (n + \tfrac12)(h_{tx} - h_{rx})/(m + 1)\right)^2}{2\gamma^2}\right)\right],
-
-    and :math:`\tau_L = 1` when :math:`m < 0` (:math:`r < 1/\sqrt{\alpha\beta}`).
-    Piecewise constant in ``r`` (the floor), non-increasing, in ``[0, 1]``.
-
-    Parameters
-    ----------
-    horizontal_m : array_like [m]
-        Horizontal distances, any shape.
-    h_tx, h_rx : float [m]
-        Heights of the two ends (``h_tx >= h_rx``).
-    alpha : float
-        Ratio of built-up land to total land (0.1).
-    beta : float [1/km^2]
-        Buildings per unit area (100).
-    gamma : float [m]
-        Rayleigh scale of the building heights (10).
-
-    Returns
-    -------
-    ndarray
-        ``tau_L``, the shape of ``horizontal_m``.
-    """
-    r_km = np.asarray(horizontal_m, dtype=float) / 1000.0
-    m = np.floor(r_km * np.sqrt(alpha * beta) - 1.0).astype(np.int64)
-    m_max = int(m.max(initial=-1))
-    if m_max < 0:
-        return np.ones_like(r_km)
-    # All products at once: terms n = 0 .. m_max, with the factor 1 for n > m.
-    n = np.arange(m_max + 1)
-    shape = (1,) * r_km.ndim + (m_max + 1,)
-    n = n.reshape(shape)
-    mm = m[..., None]
-    h = h_tx - (n + 0.5) * (h_tx - h_rx) / np.maximum(mm + 1, 1)
-    terms = np.where(n <= mm, -np.expm1(-(h * h) / (2.0 * gamma * gamma)), 1.0)
-    return np.prod(terms, axis=-1)
-
-
-def mplm(
-    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
-) -> NDArray[np.float64]:
-    r"""Mixture LoS/NLoS path loss (MPLM, Azari et al.) [dB].
-
-    .. math::
-        g = \tau_L d^{-\alpha_L} + (1 - \tau_L) d^{-\alpha_N}, \qquad
-        L = 20\log(4\pi f / c) - 10\log g,
-
-    ``d`` the 3D distance in metres (free-space loss at 1 m as the intercept), ``f``
-    the carrier in Hz, :math:`\tau_L` from :func:`p1410_los_probability` with the
-    scenario's ``los_alpha``, ``los_beta``, ``los_gamma``, and :math:`\alpha_L`,
-    :math:`\alpha_N` the scenario's ``alpha_los``, ``alpha_nlos``.
-    """
-    tau = p1410_los_probability(horizontal_m, h_tx, h_rx, sc.los_alpha, sc.los_beta, sc.los_gamma)
-    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
-    g = tau * np.power(d_m, -sc.alpha_los) + (1.0 - tau) * np.power(d_m, -sc.alpha_nlos)
-    f_hz = sc.carrier_mhz * 1e6
-    return 20.0 * np.log10(4.0 * np.pi * f_hz / SPEED_OF_LIGHT) - 10.0 * np.log10(g)
-
-
-#: Registry of UAV -> UE path-loss models, keyed by ``Scenario.uav_link``.
-UAV_LINKS: dict[str, PathLoss] = {"hata": hata_suburban, "fspl": fspl, "mixture": mplm}
-assert set(UAV_LINKS) == set(UAV_LINK_NAMES), "scenario and channel disagree on link names"
-
-
-def uma_av(
-    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
-) -> NDArray[np.float64]:
-    r"""TR 36.777 Annex B UMa-AV, line of sight (``h_UT`` above 100 m) [dB].
-
-    :math:`L = 28.0 + 22\log d_{3D} + 20\log f_{GHz}`, ``d_3D`` in metres between
-    the MBS (``h_tx``) and the UAV (``h_rx = h_UT``).
-    """
-    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
-    f_ghz = sc.carrier_mhz / 1000.0
-    return 28.0 + 22.0 * np.log10(d_m) + 20.0 * np.log10(f_ghz)
-
-
-def rma_av(
-    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
-) -> NDArray[np.float64]:
-    r"""TR 36.777 Annex B RMa-AV, line of sight (``h_UT`` above 40 m) [dB].
-
-    :math:`L = \max(23.9 - 1.8\log h_{UT}, 20)\log d_{3D} + 20\log(40\pi f_{GHz}/3)`,
-    ``d_3D`` in metres, ``h_UT = h_rx`` the UAV's height in metres.
-    """
-    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
-    f_ghz = sc.carrier_mhz / 1000.0
-    slope = max(23.9 - 1.8 * np.log10(h_rx), 20.0)
-    return slope * np.log10(d_m) + 20.0 * np.log10(40.0 * np.pi * f_ghz / 3.0)
-
-
-#: Registry of MBS -> UAV (backhaul) path-loss models, keyed by ``Scenario.backhaul_model``.
-#: Called as ``loss(horizontal_m, h_mbs, h_uav, scenario)``.
-BACKHAUL_LINKS: dict[str, PathLoss] = {"uma": uma_av, "rma": rma_av}
-assert set(BACKHAUL_LINKS) == set(BACKHAUL_MODEL_NAMES), "scenario and channel disagree"
-
-#: Shadow-fading standard deviation [dB] of the LoS aerial links as a function of the
-#: UAV's height ``h_UT`` [m], 3GPP TR 36.777 Annex B, Table B-3 (LoS rows, valid for the
-#: heights at which the link is LoS: UMa-AV 22.5 m < h_UT <= 300 m, RMa-AV
-#: 10 m < h_UT <= 300 m). At h_UT = 120 m: UMa-AV 2.10 dB, RMa-AV 2.42 dB.
-_SHADOWING_SIGMA_DB: dict[str, Callable[[float], float]] = {
-    "uma": lambda h_ut: 4.64 * float(np.exp(-0.0066 * h_ut)),
-    "rma": lambda h_ut: 4.2 * float(np.exp(-0.0046 * h_ut)),
-}
-assert set(_SHADOWING_SIGMA_DB) == set(BACKHAUL_LINKS)
-
-assert set(ANTENNAS) == set(ANTENNA_NAMES), "scenario and antenna disagree on antenna names"
-assert set(AF_FORMS) == set(AF_NAMES), "scenario and backhaul disagree on AF forms"
-assert set(SHARE_RULES) == set(RELAY_SHARE_NAMES), "scenario and backhaul disagree on shares"
-
-
-def shadowing_sigma_db(model: str, h_ut: float) -> float:
-    """Table B-3 shadowing sigma [dB] of the LoS backhaul ``model`` at UAV height ``h_ut`` [m]."""
-    return lookup(_SHADOWING_SIGMA_DB, model, "backhaul_model")(float(h_ut))
-
 
 def received_power_mw(
     p_dbm: float, loss_db: ArrayLike, gain_dbi: ArrayLike = 0.0

@@ -19,30 +19,22 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.antenna import DIPOLE_PEAK_GAIN
-from trajopt.channel import SPEED_OF_LIGHT, channel_for, p1410_los_probability
-from trajopt.errors import lookup
+from trajopt.antenna import ANTENNAS
+from trajopt.backhaul import AF_FORMS, SHARE_RULES
+from trajopt.channel import channel_for
+from trajopt.errors import TrajoptError, lookup
+from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
 from trajopt.objectives import OBJECTIVES, P5_LEVEL
 from trajopt.scenario import Scenario
 
 __all__ = [
-    "ANTENNA_SURROGATES",
     "CVAR_ALPHA",
     "LINK_BUILDERS",
-    "LOS_DB_PER_NEPER",
-    "SOFT_AF_FORMS",
-    "SOFT_SHARES",
     "SURROGATES",
-    "SYMBOLIC_BACKHAUL_LINKS",
-    "SYMBOLIC_UAV_LINKS",
-    "UAV_LINK_SURROGATES",
-    "LosSteps",
     "StageFunctions",
     "Surrogate",
     "backhaul_log_power",
     "dipole_gain_sx",
-    "los_steps",
-    "soft_los_probability",
     "soft_uav_path_loss_db",
     "stage_functions",
     "surrogate_function",
@@ -55,37 +47,6 @@ _LN10 = math.log(10.0)
 _LN2 = math.log(2.0)
 #: Added to every soft cell size so that ``log n_j`` stays finite when a cell empties.
 _N_FLOOR = 1e-300
-
-#: A UAV -> UE path-loss model the NLP supports, written as affine in the log of the
-#: squared 3D distance: ``scenario -> (c0, c1)`` with ``L = c0 + c1 ln(d^2 / m^2)`` [dB].
-LogAffineLoss = Callable[[Scenario], tuple[float, float]]
-
-
-def _hata_coeffs(sc: Scenario) -> tuple[float, float]:
-    """Okumura-Hata suburban (:func:`trajopt.channel.hata_suburban`) with ``h_b = h_uav``."""
-    log_f = math.log10(sc.carrier_mhz)
-    log_hb = math.log10(sc.h_uav)
-    a_hm = (1.1 * log_f - 0.7) * sc.h_ue - (1.56 * log_f - 0.8)
-    slope = 44.9 - 6.55 * log_hb  # dB per decade of d [km]
-    c0 = (
-        69.55
-        + 26.16 * log_f
-        - 13.82 * log_hb
-        - a_hm
-        - 2.0 * math.log10(sc.carrier_mhz / 28.0) ** 2
-        - 5.4
-        - 3.0 * slope  # d_km = d_m / 1000
-    )
-    return c0, slope / (2.0 * _LN10)  # log10 d = ln(d^2) / (2 ln 10)
-
-
-def _fspl_coeffs(sc: Scenario) -> tuple[float, float]:
-    """Free space (:func:`trajopt.channel.fspl`): ``20 log d_m + 20 log f_MHz - 27.55``."""
-    return 20.0 * math.log10(sc.carrier_mhz) - 27.55, 10.0 / _LN10
-
-
-#: The UAV -> UE link models of :data:`trajopt.channel.UAV_LINKS` the surrogate supports.
-SYMBOLIC_UAV_LINKS: dict[str, LogAffineLoss] = {"hata": _hata_coeffs, "fspl": _fspl_coeffs}
 
 
 def _sigmoid_pair(z: Any) -> tuple[Any, Any]:
@@ -144,17 +105,22 @@ class _Link:
 
 
 def _check_supported(sc: Scenario) -> None:
-    lookup(UAV_LINK_SURROGATES, sc.uav_link, "uav_link (NLP surrogate)")
-    lookup(ANTENNA_SURROGATES, sc.antenna, "antenna (NLP surrogate)")
-    if sc.backhaul:
-        lookup(SYMBOLIC_BACKHAUL_LINKS, sc.backhaul_model, "backhaul_model (NLP surrogate)")
-        lookup(SOFT_AF_FORMS, sc.af, "af (NLP surrogate)")
-        lookup(SOFT_SHARES, sc.relay_share, "relay_share (NLP surrogate)")
+    """Refuse, naming it, a model that has no smooth form (every registered one has one)."""
+    if not lookup(UAV_LINKS, sc.uav_link, "uav_link").smooth:
+        raise TrajoptError(f"uav_link {sc.uav_link!r} has no smooth form for the NLP")
+    antenna = lookup(ANTENNAS, sc.antenna, "antenna")
+    if not antenna.isotropic and antenna.smooth_gain is None:
+        raise TrajoptError(f"antenna {sc.antenna!r} has no smooth form for the NLP")
+    bh = lookup(BACKHAUL_LINKS, sc.backhaul_model, "backhaul_model")
+    if sc.backhaul and bh.log_affine is None:
+        raise TrajoptError(f"backhaul_model {sc.backhaul_model!r} is not log-affine in d")
 
 
 def _is_log_affine(sc: Scenario) -> bool:
     """Whether ``ln S_uav`` is affine in ``ln d^2`` (what :func:`_pf_structured` assumes)."""
-    return sc.uav_link in SYMBOLIC_UAV_LINKS and sc.antenna == "omni" and not sc.backhaul
+    return (
+        UAV_LINKS[sc.uav_link].log_affine is not None and sc.antenna == "omni" and not sc.backhaul
+    )
 
 
 @dataclass(frozen=True)
@@ -181,85 +147,16 @@ def _geometry(sc: Scenario, r_km: Any) -> _Geometry:
     return _Geometry(dx, dy, dz, h2, ca.log(h2 + dz * dz))
 
 
-def _ln_gain_log_affine(sc: Scenario, geo: _Geometry, beta: Any) -> Any:
-    """``ln 10^(-L/10)`` of a :data:`SYMBOLIC_UAV_LINKS` model, ``L = c0 + c1 ln d^2``."""
-    c0, c1 = SYMBOLIC_UAV_LINKS[sc.uav_link](sc)
-    g = _LN10 / 10.0
-    return -g * c0 - (g * c1) * geo.ln_d2
-
-
-#: The soft LoS probability is ``beta * LOS_DB_PER_NEPER * alpha_L`` sharp per neper of
-#: horizontal distance around each jump of ``tau_L`` (see the module docstring).
-LOS_DB_PER_NEPER = 10.0 / _LN10
-
-
-@dataclass(frozen=True)
-class LosSteps:
-    """The piecewise-constant P.1410 ``tau_L`` of a scenario as jumps in ``r``.
-
-    ``tau_L(r) = 1 + sum_j (levels[j] - levels[j-1]) 1[r >= radii[j]]`` (``levels[-1] = 1``):
-    ``radii[j] = (j + 1) / sqrt(alpha beta)`` [m] is where ``m`` becomes ``j``, and
-    ``levels[j]`` is ``tau_L`` for ``m = j``, for every ``j`` the UAV can reach
-    from the flight square.
-    """
-
-    radii: NDArray[np.float64]
-    levels: NDArray[np.float64]
-
-    @property
-    def jumps(self) -> NDArray[np.float64]:
-        """``levels[j] - levels[j-1]`` (``<= 0``: ``tau_L`` never increases)."""
-        return np.diff(np.concatenate([[1.0], self.levels]))
-
-
-@lru_cache(maxsize=64)
-def los_steps(sc: Scenario) -> LosSteps:
-    """The :class:`LosSteps` of ``sc``'s UAV -> UE link (UAV anywhere in the flight square)."""
-    lo, hi = sc.flight_square
-    corners = np.array([[lo, lo], [lo, hi], [hi, lo], [hi, hi]], dtype=float)
-    reach_km = np.max(np.linalg.norm(sc.ue[:, None, :] - corners[None], axis=2)) / 1000.0
-    rate = math.sqrt(sc.los_alpha * sc.los_beta)  # [1/km]
-    m_max = math.floor(reach_km * rate - 1.0) + 1  # one past the reach
-    j = np.arange(max(m_max, 0) + 1, dtype=float)
-    mid_m = (j + 1.5) / rate * 1000.0  # between the jumps: floor is unambiguous
-    levels = p1410_los_probability(
-        mid_m, sc.h_uav, sc.h_ue, sc.los_alpha, sc.los_beta, sc.los_gamma
-    )
-    return LosSteps((j + 1.0) / rate * 1000.0, np.asarray(levels, dtype=float))
-
-
-def soft_los_probability(sc: Scenario, h2: Any, beta: Any) -> Any:
-    r"""The continuous surrogate of P.1410's ``tau_L`` at squared horizontal distances ``h2``.
-
-    .. math::
-        \tilde\tau_L = 1 + \sum_j \Delta_j\,\sigma(z_j), \qquad
-        z_j = \beta\,\kappa\,\frac{h^2 - r_j^2}{2 r_j^2}, \qquad
-        \kappa = \frac{10\,\alpha_L}{\ln 10}\ \text{dB per neper},
-
-    ``r_j``, ``Delta_j`` the radii and jumps of :func:`los_steps`. Works on CasADi SX/MX
-    and on NumPy arrays alike (``h2`` [m^2], ``beta`` [1/dB]).
-    """
-    steps = los_steps(sc)
-    kappa = LOS_DB_PER_NEPER * sc.alpha_los
-    tau = 1.0
-    tanh = ca.tanh if isinstance(h2, ca.SX | ca.MX) else np.tanh
-    for r_j, jump in zip(steps.radii, steps.jumps, strict=True):
-        z = (beta * kappa) * (h2 - r_j * r_j) / (2.0 * r_j * r_j)
-        tau = tau + jump * (0.5 + 0.5 * tanh(0.5 * z))
-    return tau
-
-
-def _ln_gain_mixture(sc: Scenario, geo: _Geometry, beta: Any) -> Any:
-    """``ln g`` of MPLM with the soft LoS probability, ``g`` in the linear domain.
-
-    ``g = 10^(-L0/10) (tau d^-aL + (1 - tau) d^-aN)``, ``L0 = 20 log10(4 pi f / c)``
-    (:func:`trajopt.channel.mplm`), as ``-aL/2 ln d^2 + ln(tau + (1 - tau) d^-(aN - aL))``.
-    """
-    l0 = 20.0 * math.log10(4.0 * math.pi * sc.carrier_mhz * 1e6 / SPEED_OF_LIGHT)
-    tau = soft_los_probability(sc, geo.h2, beta)
-    half_gap = 0.5 * (sc.alpha_nlos - sc.alpha_los)
-    mix = tau + (1.0 - tau) * ca.exp(-half_gap * geo.ln_d2)
-    return -(_LN10 / 10.0) * l0 - (0.5 * sc.alpha_los) * geo.ln_d2 + ca.log(mix)
+def _ln_gain(sc: Scenario, geo: _Geometry, beta: Any) -> Any:
+    """``ln 10^(-L/10)`` of the UAV -> UE model: ``L = c0 + c1 ln d^2`` for a log-affine law,
+    else the model's own smooth surrogate at temperature ``beta``."""
+    model = UAV_LINKS[sc.uav_link]
+    if model.log_affine is not None:
+        c0, c1 = model.log_affine(sc)
+        g = _LN10 / 10.0
+        return -g * c0 - (g * c1) * geo.ln_d2
+    assert model.soft_ln_gain is not None
+    return model.soft_ln_gain(sc, geo.h2, geo.ln_d2, beta, ca)
 
 
 def soft_uav_path_loss_db(
@@ -267,7 +164,7 @@ def soft_uav_path_loss_db(
 ) -> NDArray[np.float64]:
     """The surrogate's UAV -> UE path loss [dB] at horizontal distances ``horizontal_m`` [m].
 
-    ``-10 log10`` of the :data:`UAV_LINK_SURROGATES` gain of ``sc.uav_link`` at
+    ``-10 log10`` of the smooth gain of the ``sc.uav_link`` model at
     temperature ``beta`` [1/dB] (no antenna gain); the exact model's as ``beta -> inf``
     away from the jumps of ``tau_L``. Elementwise over ``horizontal_m`` (any shape).
     """
@@ -276,80 +173,39 @@ def soft_uav_path_loss_db(
     b = ca.SX.sym("beta")
     dz = float(sc.h_ue - sc.h_uav)
     geo = _Geometry(ca.sqrt(h2), ca.SX(0.0), dz, h2, ca.log(h2 + dz * dz))
-    ln_g = lookup(UAV_LINK_SURROGATES, sc.uav_link, "uav_link (NLP surrogate)")(sc, geo, b)
+    _check_supported(sc)
+    ln_g = _ln_gain(sc, geo, b)
     fun = ca.Function("loss", [h2, b], [-(10.0 / _LN10) * ln_g])
     out = fun.map(max(h.size, 1))(np.resize(h.ravel() ** 2, (1, max(h.size, 1))), float(beta))
     return np.asarray(out, dtype=float).ravel()[: h.size].reshape(h.shape)
 
 
-#: ``scenario, geometry, beta -> ln`` of the UAV -> UE linear path gain ``10^(-L/10)``,
-#: for every :data:`trajopt.channel.UAV_LINKS` model.
-UAV_LINK_SURROGATES: dict[str, Callable[[Scenario, _Geometry, Any], Any]] = {
-    "hata": _ln_gain_log_affine,
-    "fspl": _ln_gain_log_affine,
-    "mixture": _ln_gain_mixture,
-}
-
-#: Below this ``1 - |cos theta_z|``, ``F(theta_z)^2`` is evaluated by its series (0/0 on the axis).
-_AXIS_EPS = 1e-8
-
-
 def dipole_gain_sx(dx: Any, dy: Any, dz: Any) -> Any:
-    r"""The crossed-dipole gain :func:`trajopt.antenna.crossed_dipole_gain` in CasADi.
-
-    For the direction ``u = (dx, dy, dz)`` (any length, ``dz != 0``),
-    ``G = 1.64 (F_z^2 + F_y^2) / 2`` with ``F^2 = cos^2(pi c / 2) / (1 - c^2)``.
-    ``F_y^2 = cos^2(pi u_y / 2|u|) |u|^2 / (dx^2 + dz^2)`` has no singularity for
-    ``dz != 0``. For ``F_z``, with ``eps = 1 - |c_z| = h^2 / (|u| (|u| + |dz|))``
-    computed without cancellation, ``cos(pi c_z / 2) = sin(pi eps / 2)`` and
-    ``1 - c_z^2 = eps (2 - eps)``: ``F_z^2 = sin^2(pi eps / 2) / (eps (2 - eps))``, an
-    analytic function of ``eps`` with a removable 0/0 on the axis (straight down). Below
-    :data:`_AXIS_EPS` it is evaluated as its series ``(pi^2 / 4) eps (1 - x^2 / 3) /
-    (2 - eps)``, ``x = pi eps / 2`` (truncation ``O(x^4) < 1e-31``), so that the value and
-    its first two derivatives are right on the axis too.
-    """
-    h2 = dx * dx + dy * dy
-    n2 = h2 + dz * dz
-    n = ca.sqrt(n2)
-    c_y = dy / n
-    cy = ca.cos(0.5 * math.pi * c_y)
-    f_y2 = cy * cy * n2 / (dx * dx + dz * dz)
-    eps = h2 / (n * (n + ca.fabs(dz)))
-    near = eps < _AXIS_EPS
-    safe = ca.if_else(near, 1.0, eps)  # keeps the unused branch finite
-    sz = ca.sin(0.5 * math.pi * safe)
-    x2 = (0.5 * math.pi * eps) ** 2
-    series = (0.25 * math.pi**2) * eps * (1.0 - x2 / 3.0) / (2.0 - eps)
-    f_z2 = ca.if_else(near, series, sz * sz / (safe * (2.0 - safe)))
-    return (0.5 * DIPOLE_PEAK_GAIN) * (f_z2 + f_y2)
+    """The crossed dipoles' gain in the direction ``(dx, dy, dz)`` as a CasADi expression."""
+    gain = ANTENNAS["dipole"].smooth_gain
+    assert gain is not None
+    return gain(dx, dy, dz, ca)
 
 
-def _ln_antenna_omni(sc: Scenario, geo: _Geometry) -> Any:
-    return 0.0
-
-
-def _ln_antenna_dipole(sc: Scenario, geo: _Geometry) -> Any:
-    return ca.log(dipole_gain_sx(geo.dx, geo.dy, geo.dz))
-
-
-#: ``scenario, geometry -> ln G`` of the UAV's transmit antenna towards each UE, for every
-#: :data:`trajopt.antenna.ANTENNAS` model (the MBS -> UE gains are constant, in the channel).
-ANTENNA_SURROGATES: dict[str, Callable[[Scenario, _Geometry], Any]] = {
-    "omni": _ln_antenna_omni,
-    "dipole": _ln_antenna_dipole,
-}
+def _ln_antenna(sc: Scenario, dx: Any, dy: Any, dz: Any) -> Any:
+    """``ln G`` of the scenario's antenna towards ``(dx, dy, dz)`` (0 when isotropic)."""
+    antenna = ANTENNAS[sc.antenna]
+    if antenna.isotropic:
+        return 0.0
+    assert antenna.smooth_gain is not None
+    return ca.log(antenna.smooth_gain(dx, dy, dz, ca))
 
 
 def uav_log_power(sc: Scenario, r_km: Any, beta: Any) -> Any:
     """``ln S_uav,k`` [ln mW] ``(K, 1)`` at the UAV position ``r_km`` (SX), soft in ``beta``.
 
-    ``S = 10^(P_uav / 10) g(d) G(u)``: the link model's gain (:data:`UAV_LINK_SURROGATES`)
-    and the UAV antenna's (:data:`ANTENNA_SURROGATES`).
+    ``S = 10^(P_uav / 10) g(d) G(u)``: the link model's smooth gain
+    and the UAV antenna's (its smooth gain).
     """
     _check_supported(sc)
     geo = _geometry(sc, r_km)
-    ln_g = UAV_LINK_SURROGATES[sc.uav_link](sc, geo, beta)
-    return (_LN10 / 10.0) * sc.p_uav_dbm + ln_g + ANTENNA_SURROGATES[sc.antenna](sc, geo)
+    ln_g = _ln_gain(sc, geo, beta)
+    return (_LN10 / 10.0) * sc.p_uav_dbm + ln_g + _ln_antenna(sc, geo.dx, geo.dy, geo.dz)
 
 
 def _direct_link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
@@ -357,7 +213,7 @@ def _direct_link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
     ch = channel_for(sc)
     g = _LN10 / 10.0
     if _is_log_affine(sc):
-        c0, c1 = SYMBOLIC_UAV_LINKS[sc.uav_link](sc)
+        c0, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
         ue_km = sc.ue / 1000.0
         # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
         r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
@@ -387,57 +243,6 @@ def _direct_link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
         for k in members:
             n_of_ue[k] = n_m
     return _Link(w, wc, ca.log1p(sir_uav), ca.log1p(sir_mbs), tuple(n_cells), ca.vertcat(*n_of_ue))
-
-
-def _uma_coeffs(sc: Scenario) -> tuple[float, float]:
-    """TR 36.777 UMa-AV (:func:`trajopt.channel.uma_av`): ``28 + 22 log d + 20 log f_GHz``."""
-    return 28.0 + 20.0 * math.log10(sc.carrier_mhz / 1000.0), 11.0 / _LN10
-
-
-def _rma_coeffs(sc: Scenario) -> tuple[float, float]:
-    """TR 36.777 RMa-AV (:func:`trajopt.channel.rma_av`), ``h_UT = h_uav``."""
-    slope = max(23.9 - 1.8 * math.log10(sc.h_uav), 20.0)
-    c0 = 20.0 * math.log10(40.0 * math.pi * (sc.carrier_mhz / 1000.0) / 3.0)
-    return c0, slope / (2.0 * _LN10)
-
-
-#: The MBS -> UAV models of :data:`trajopt.channel.BACKHAUL_LINKS`, log-affine in
-#: ``ln d^2``: ``scenario -> (c0, c1)``, ``L = c0 + c1 ln(d^2 / m^2)`` [dB].
-SYMBOLIC_BACKHAUL_LINKS: dict[str, LogAffineLoss] = {"uma": _uma_coeffs, "rma": _rma_coeffs}
-
-
-def _af_paper_soft(inv_bh: Any, inv_acc: Any) -> Any:
-    return 2.0 / (inv_bh + inv_acc)
-
-
-def _af_exact_soft(inv_bh: Any, inv_acc: Any) -> Any:
-    return 1.0 / (inv_bh + inv_acc + inv_bh * inv_acc)
-
-
-#: :data:`trajopt.backhaul.AF_FORMS` in terms of the inverse hop SIRs
-#: ``(1 / gamma_bh, 1 / gamma_acc) -> gamma`` (finite for a single MBS, ``1/gamma_bh = 0``).
-SOFT_AF_FORMS: dict[str, Callable[[Any, Any], Any]] = {
-    "paper": _af_paper_soft,
-    "exact": _af_exact_soft,
-}
-
-
-def _share_default_soft(n_cell_star: Any, n_rel: Any, v: Any) -> tuple[Any, Any]:
-    others = 1.0 + n_rel - v
-    return others, n_rel * ca.log(n_rel + _N_FLOOR)
-
-
-def _share_limited_soft(n_cell_star: Any, n_rel: Any, v: Any) -> tuple[Any, Any]:
-    others = 1.0 + n_rel - v
-    return n_cell_star * others, n_rel * (ca.log(n_rel + _N_FLOOR) + ca.log(n_cell_star))
-
-
-#: :data:`trajopt.backhaul.SHARE_RULES`, soft: ``(E[N_cell(m*)], n_relayed, v) ->
-#: (divisor of each relayed UE (K,), sum over the relayed UEs of ln divisor)``.
-SOFT_SHARES: dict[str, Callable[[Any, Any, Any], tuple[Any, Any]]] = {
-    "default": _share_default_soft,
-    "backhaul_limited": _share_limited_soft,
-}
 
 
 @dataclass(frozen=True)
@@ -481,19 +286,19 @@ def backhaul_log_power(sc: Scenario, r_km: Any) -> Any:
     """``ln S_m,uav`` [ln mW] ``(M, 1)``: every MBS's power at the UAV (SX).
 
     ``S = 10^((P_mbs - L(d) - X_m) / 10) G(u)^2``: the TR 36.777 loss
-    (:data:`SYMBOLIC_BACKHAUL_LINKS`), the frozen shadowing ``X_m`` of the channel, and the
+    (log-affine in ``ln d^2``: the model's coefficients), the frozen shadowing ``X_m`` of the
+    channel, and the
     antennas at both ends (``G(-u) = G(u)`` for the crossed dipoles, whose pattern is even).
     """
     ch = channel_for(sc)
-    c0, c1 = SYMBOLIC_BACKHAUL_LINKS[sc.backhaul_model](sc)
+    c0, c1 = BACKHAUL_LINKS[sc.backhaul_model].log_affine(sc)
     dx = 1000.0 * r_km[0] - sc.mbs[:, 0]
     dy = 1000.0 * r_km[1] - sc.mbs[:, 1]
     dz = float(sc.h_uav - sc.h_mbs)
     ln_d2 = ca.log(dx * dx + dy * dy + dz * dz)
     g = _LN10 / 10.0
     out = g * (sc.p_mbs_dbm - c0 - np.asarray(ch.shadowing_db)) - (g * c1) * ln_d2
-    if sc.antenna != "omni":
-        out = out + 2.0 * ca.log(dipole_gain_sx(dx, dy, dz))
+    out = out + 2.0 * _ln_antenna(sc, dx, dy, dz)
     return out
 
 
@@ -519,7 +324,7 @@ def _relay_link(sc: Scenario, r_km: Any, beta: Any) -> _RelayLink:
     ln_acc = ln_s - np.log(ch.s_all_mbs)
     sir_acc = ca.exp(ln_acc)
     direct = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_acc * (ch.s_all_mbs / ch.s_best_mbs))
-    e2e = SOFT_AF_FORMS[sc.af](inv_bh, ca.exp(-ln_acc))
+    e2e = AF_FORMS[sc.af].soft(inv_bh, ca.exp(-ln_acc))
     v = 0.5 + 0.5 * ca.tanh((0.5 * beta / g) * (ca.log(e2e) - ca.log(direct)))
     vc = 1.0 - v
     # Soft counts: direct UEs per MBS (D_m), the UAV's slot at m* (q_m), the relayed UEs.
@@ -535,7 +340,9 @@ def _relay_link(sc: Scenario, r_km: Any, beta: Any) -> _RelayLink:
             n_dir_of_ue[k] = d_m + q[m]
         # E[sum over m's direct UEs of ln N_cell(m)] = D_m [q_m ln(D_m + 1) + (1 - q_m) ln D_m].
         ln_div = ln_div + d_m * (q[m] * ca.log1p(d_m) + (1.0 - q[m]) * ca.log(d_m + _N_FLOOR))
-    div_rel, ln_rel = SOFT_SHARES[sc.relay_share](n_cell_star, n_rel, v)
+    div_rel, ln_rel = SHARE_RULES[sc.relay_share].soft(
+        n_cell_star, n_rel, v, lambda n: ca.log(n + _N_FLOOR)
+    )
     div_dir = 1.0 + ca.vertcat(*n_dir_of_ue) - vc
     return _RelayLink(v, ca.log1p(e2e), ca.log1p(direct), div_rel, div_dir, ln_div + ln_rel)
 
@@ -587,7 +394,7 @@ def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     value and against finite differences.
     """
     ch = channel_for(sc)
-    c0, c1 = lookup(SYMBOLIC_UAV_LINKS, sc.uav_link, "uav_link (NLP surrogate)")(sc)
+    c0, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
     k_ue = sc.n_ue
     ue_km = sc.ue / 1000.0
     # The position: l_k = ln d_k^2.
