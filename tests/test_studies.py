@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import re
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +25,7 @@ from tolerances import TOL
 import trajopt
 from trajopt import compare as cmp
 from trajopt.cli import main
-from trajopt.io import write_json_atomic
+from trajopt.studies import cache
 from trajopt.studies import definitions as defs
 from trajopt.studies import engine as eng
 from trajopt.studies import report as rep
@@ -256,7 +260,7 @@ def test_a_worker_with_other_code_is_refused(
         agree["n"] -= 1
         return driver if agree["n"] >= 0 else "f" * 64
 
-    monkeypatch.setattr(eng, "code_version", version)
+    monkeypatch.setattr(cache, "code_version", version)
     config = eng.SweepConfig(**{**TINY, "studies": ("bezier",), "extra_methods": ()})
     with distributed.Client(
         processes=False, n_workers=1, threads_per_worker=1, dashboard_address=":0"
@@ -281,11 +285,7 @@ def test_unavailable_method_is_recorded_and_never_submitted(tmp_path: Path) -> N
         if t.method != "fake-row":
             spec = t.spec()
             k = eng.task_key(spec, version)
-            row = eng.run_task(spec)
-            write_json_atomic(
-                tmp_path / "cache" / f"{k}.json",
-                {"format": eng.CACHE_FORMAT, "code_version": version, "key": k, "row": row},
-            )
+            cache.write_entry(tmp_path / "cache", k, spec, eng.run_task(spec), version)
     bar = io.StringIO()
     res = eng.run_studies(config, tmp_path, stream=bar)  # would start a cluster if needed
     assert (
@@ -295,6 +295,56 @@ def test_unavailable_method_is_recorded_and_never_submitted(tmp_path: Path) -> N
     fake = [r for r in res.rows if r["method"] == "fake-row"]
     assert len(fake) == 2 and all(r["status"] == "unavailable" for r in fake)
     assert all("not available" in r["error"] for r in fake)
+
+
+@pytest.mark.slow
+def test_a_swapped_or_damaged_cache_entry_is_recomputed(client, tmp_path: Path) -> None:
+    """Entries that do not verify (another key's file, truncated, edited, an old format)
+    are computed again and counted; the table keeps the right numbers."""
+    config = eng.SweepConfig(**{**TINY, "studies": ("bezier",), "extra_methods": ()})
+    first = eng.run_studies(config, tmp_path, client=client, progress=False)
+    assert first.n_recomputed == 0
+    a, b, c, d, e = sorted((tmp_path / "cache").glob("*.json"))[:5]
+    shutil.copyfile(a, b)  # another run's numbers under b's key
+    c.write_text(c.read_text()[:50])  # truncated by a crash
+    edited = json.loads(d.read_text())
+    edited["row"]["objective"] = 0.0  # the checksum no longer matches
+    d.write_text(json.dumps(edited))
+    old = json.loads(e.read_text())
+    old["format"] = 1
+    e.write_text(json.dumps(old))
+    again = eng.run_studies(config, tmp_path, client=client, progress=False)
+    assert again.n_recomputed == 4
+    assert sorted(again.submitted) == sorted(p.stem for p in (b, c, d, e))
+    assert _numbers(again.rows) == _numbers(first.rows)
+    third = eng.run_studies(config, tmp_path, client=client, progress=False)
+    assert third.n_recomputed == 0 and third.n_submitted == 0
+
+
+def test_a_second_sweep_on_the_same_folder_is_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    holder = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, time\nfrom trajopt.studies.cache import sweep_lock\n"
+         "with sweep_lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(120)",
+         str(tmp_path)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and ".lock is locked" in err[0] and f"pid {holder.pid}" in err[0]
+        with pytest.raises(cache.SweepLockedError):
+            eng.run_studies(eng.SweepConfig(**TINY), tmp_path, progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert not (tmp_path / "runs.csv").exists()
+    with cache.sweep_lock(tmp_path), cache.sweep_lock(tmp_path):  # free again, re-entrant
+        pass
 
 
 # ---------------------------------------------------------------------------- statistics
@@ -398,3 +448,5 @@ def test_reproduce_cli_refuses_bad_input(capsys: pytest.CaptureFixture[str]) -> 
     assert "unknown study 'nope'" in capsys.readouterr().err
     assert main(["reproduce", "--networks", "0"]) == 2
     assert main(["reproduce", "--cluster", "tcp://h:1", "--workers", "2"]) == 2
+    assert main(["reproduce", "--cluster", "notaurl"]) == 2
+    assert "--cluster" in capsys.readouterr().err

@@ -1,0 +1,221 @@
+"""The result cache of a sweep: keys, the code version, verified entries and the lock.
+
+``OUT/cache/<key>.json`` holds one computation's row: ``key = sha256(spec, code
+version)``, the code version being a hash of the contents of every ``.py`` file of the
+installed ``trajopt`` package, computed once per process. A cache file is written
+atomically (:func:`write_entry`) as ``{"format", "key", "code_version", "spec", "row",
+"checksum"}``, the checksum being the sha256 of the row's canonical JSON.
+
+:func:`read_entry` trusts an entry only if everything agrees: the format, the key in the
+file with the file's name and with the key asked for, the spec in the file with the spec
+asked for (and the key recomputed from it), the code version, and the checksum of the
+row. Anything else (a file copied over another, truncated, edited, or left by other
+code) is *invalid*: the computation runs again and the sweep counts it
+(:attr:`~trajopt.studies.engine.SweepResult.n_recomputed`).
+
+:func:`sweep_lock` keeps one sweep per output folder: ``OUT/.lock``, held with a
+non-blocking ``fcntl.flock`` for the whole run. A second sweep on the same folder is
+refused at once (:class:`SweepLockedError`) rather than made to wait: waiting would look
+like a hang, and the refused run loses nothing, since rerunning it after the first one
+finishes finds every result in the cache. The kernel drops the lock when its process
+dies, so a killed sweep leaves no stale lock. Where ``fcntl`` does not exist (Windows)
+the folder is not locked.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import hashlib
+import json
+import os
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import trajopt
+from trajopt.errors import TrajoptError
+from trajopt.io import write_json_atomic
+
+__all__ = [
+    "CACHE_FORMAT",
+    "SweepLockedError",
+    "canonical_json",
+    "code_version",
+    "read_entry",
+    "row_checksum",
+    "sweep_lock",
+    "task_key",
+    "write_entry",
+]
+
+#: Format version of a cache file (bump when the entry or row layout changes).
+CACHE_FORMAT = 2
+#: Name of the lock file in the output folder.
+LOCK_NAME = ".lock"
+
+
+@functools.cache
+def code_version() -> str:
+    """sha256 of the installed ``trajopt`` package's ``.py`` files (paths and contents).
+
+    Computed once per process: a sweep keys every result with the code that produced it.
+    """
+    root = Path(trajopt.__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        if "__pycache__" in path.parts:
+            continue
+        h.update(path.relative_to(root).as_posix().encode())
+        h.update(b"\0")
+        h.update(path.read_bytes())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def task_key(spec: dict[str, Any], version: str | None = None) -> str:
+    """Cache key of a spec: sha256 of its canonical JSON and the code version."""
+    payload = json.dumps(
+        {"spec": spec, "code_version": code_version() if version is None else version},
+        sort_keys=True,
+        separators=(",", ":"),
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def canonical_json(value: Any) -> str:
+    """The canonical JSON of ``value`` (sorted keys, no spaces): what keys and checksums hash."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def row_checksum(row: dict[str, Any]) -> str:
+    """sha256 of the canonical JSON of a row."""
+    return hashlib.sha256(canonical_json(row).encode()).hexdigest()
+
+
+def write_entry(
+    cache_dir: Path, key: str, spec: dict[str, Any], row: dict[str, Any], version: str
+) -> Path:
+    """Write the cache entry of one computation atomically; return its path."""
+    path = cache_dir / f"{key}.json"
+    write_json_atomic(
+        path,
+        {
+            "format": CACHE_FORMAT,
+            "key": key,
+            "code_version": version,
+            "spec": spec,
+            "row": row,
+            "checksum": row_checksum(row),
+        },
+    )
+    return path
+
+
+def read_entry(
+    cache_dir: Path, key: str, spec: dict[str, Any], version: str
+) -> tuple[dict[str, Any] | None, bool]:
+    """The cached row of ``key``, verified; and whether an invalid entry was found.
+
+    Returns
+    -------
+    row : dict or None
+        The row, if the entry exists and every check passes (see the module docstring).
+    invalid : bool
+        Whether an entry exists but failed a check (it is then recomputed and
+        overwritten). A missing file is not invalid.
+    """
+    path = cache_dir / f"{key}.json"
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None, False
+    except (OSError, ValueError):
+        return None, True  # unreadable or not UTF-8
+    try:
+        data = json.loads(text)
+    except (ValueError, RecursionError):
+        return None, True
+    if not isinstance(data, dict):
+        return None, True
+    row = data.get("row")
+    try:
+        ok = (
+            data.get("format") == CACHE_FORMAT
+            and data.get("key") == key == path.stem
+            and data.get("code_version") == version
+            and isinstance(row, dict)
+            and canonical_json(data.get("spec")) == canonical_json(spec)
+            and task_key(data["spec"], version) == key
+            and data.get("checksum") == row_checksum(row)
+        )
+    except (TypeError, ValueError):  # a spec or row that is not plain JSON
+        ok = False
+    return (row, False) if ok else (None, True)
+
+
+class SweepLockedError(TrajoptError):
+    """Another sweep holds the output folder's lock."""
+
+
+_held: dict[Path, list[Any]] = {}  # lock path -> [open file, depth] held by this process
+_held_guard = threading.Lock()
+
+
+@contextlib.contextmanager
+def sweep_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
+    """Hold ``OUT/.lock`` for the duration of a sweep; yield its path.
+
+    Re-entrant within one process (the command line holds it around the sweep and the
+    report, :func:`~trajopt.studies.engine.run_studies` takes it again).
+
+    Raises
+    ------
+    SweepLockedError
+        If another process holds the lock: naming the lock file and its holder's pid.
+    """
+    try:
+        import fcntl
+    except ImportError:  # no flock on this platform: the folder is not locked
+        yield Path(out_dir) / LOCK_NAME
+        return
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = (out / LOCK_NAME).resolve()
+    with _held_guard:
+        entry = _held.get(path)
+        if entry is not None:
+            entry[1] += 1
+        else:
+            fh = open(
+                path, "a+", encoding="utf-8"
+            )  # held past this block: closing it releases the lock
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                fh.seek(0)
+                holder = fh.read().strip() or "unknown"
+                fh.close()
+                raise SweepLockedError(
+                    f"another trajopt sweep (pid {holder}) is writing to {out}: {path} is "
+                    "locked; wait for it to finish (this run would then find its results "
+                    "cached) or give another --out"
+                ) from None
+            except BaseException:
+                fh.close()
+                raise
+            fh.seek(0)
+            fh.truncate()
+            fh.write(f"{os.getpid()}\n")
+            fh.flush()
+            _held[path] = [fh, 1]
+    try:
+        yield path
+    finally:
+        with _held_guard:
+            entry = _held[path]
+            entry[1] -= 1
+            if entry[1] == 0:
+                del _held[path]
+                entry[0].close()  # closing the file releases the flock
