@@ -1,23 +1,39 @@
 """The ``trajopt`` command line.
 
 ``trajopt scenario`` writes a seeded random network; ``trajopt solve`` solves one
-scenario with one method and prints a one-screen summary. Bad input exits with
-status 2 and one line on stderr naming the problem, never a traceback.
+scenario with one method and prints a one-screen summary; ``trajopt compare`` runs every
+method on one scenario; ``trajopt reproduce`` runs the paper's studies.
+
+Exit status, from one handler in :func:`main`: 0 done; 1 a solver failed (or, for
+``compare``, some method did), the machine ran out of memory, or an internal error;
+2 bad input (a malformed file or option, an infeasible mission, a request above the
+memory limit, an output path that cannot be written, a locked output folder); 130
+interrupted (Ctrl-C). Every error is one line on stderr; ``--debug`` adds the traceback.
+Everything the user gave is checked before the first solve: the files, the option
+values (in this layer, against the method's signature), the output paths and the
+memory estimate of :func:`trajopt.limits.check_request`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
+import os
 import sys
+import tempfile
+import traceback
+import types
+import typing
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+import numpy as np
+
 from trajopt.api import solve
 from trajopt.bezier import SMOOTHERS
 from trajopt.compare import (
+    COMPARE_METHODS,
     aggregate,
     available_methods,
     compare,
@@ -25,7 +41,8 @@ from trajopt.compare import (
     write_outputs,
 )
 from trajopt.errors import TrajoptError
-from trajopt.io import write_json_atomic
+from trajopt.io import JSONInputError, loads_json, read_json, write_json_atomic
+from trajopt.limits import check_request
 from trajopt.methods import METHODS
 from trajopt.network import LAYOUTS, make_scenario
 from trajopt.objectives import OBJECTIVES
@@ -36,11 +53,14 @@ from trajopt.scenario import (
     RELAY_SHARE_NAMES,
     UAV_LINK_NAMES,
     Scenario,
+    _check_pairs,
 )
 
 __all__ = ["build_parser", "main"]
 
+EXIT_FAILED = 1
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
 
 
 class CLIError(Exception):
@@ -96,21 +116,41 @@ def _option(text: str) -> tuple[str, Any]:
     if not sep or not key:
         raise argparse.ArgumentTypeError(f"--set takes KEY=VALUE; got {text!r}")
     try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
+        value = loads_json(raw, f"--set {key}")
+    except JSONInputError as exc:
+        if "not valid JSON" not in str(exc):
+            raise argparse.ArgumentTypeError(str(exc)) from None
         value = raw  # a bare word is a string
     return key.replace("-", "_"), value
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``trajopt``."""
+    # Global flags, accepted before or after the command (SUPPRESS: a subcommand's
+    # default does not overwrite the value given before it).
+    common = _Parser(add_help=False)
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
+    common.add_argument(
+        "--max-memory-gb",
+        type=_number("--max-memory-gb", positive=True),
+        default=argparse.SUPPRESS,
+        metavar="GB",
+        help="memory limit of one request [GiB] (TRAJOPT_MAX_MEMORY_GB; default 8, or half "
+        "the physical memory if less)",
+    )
     parser = _Parser(
         prog="trajopt",
         description="UAV trajectory optimisation for a cellular downlink (see README).",
+        parents=[common],
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    p_sc = sub.add_parser("scenario", help="write a seeded random network as a scenario file")
+    def add(name: str, text: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=text, parents=[common])
+
+    p_sc = add("scenario", "write a seeded random network as a scenario file")
     p_sc.add_argument("--seed", type=_seed, default=0, help="RNG seed (default 0)")
     p_sc.add_argument("--layout", choices=sorted(LAYOUTS), default="fixed")
     p_sc.add_argument("--n-mbs", type=_count("--n-mbs"), default=None, help="fixed: MBSs (4)")
@@ -129,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_sc.add_argument("--out", required=True, help="scenario JSON to write")
 
-    p_so = sub.add_parser("solve", help="solve one scenario with one method")
+    p_so = add("solve", "solve one scenario with one method")
     p_so.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
     p_so.add_argument("--seed", type=_seed, default=None, help="solve a seeded fixed network")
     p_so.add_argument("--method", choices=sorted(METHODS), default="dp")
@@ -161,7 +201,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_so.add_argument("--out", default=None, help="result JSON to write")
 
-    p_cmp = sub.add_parser("compare", help="every formulation on one scenario, one exact metric")
+    p_cmp = add("compare", "every formulation on one scenario, one exact metric")
     p_cmp.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
     p_cmp.add_argument(
         "--seed", type=_seed, default=None, help="seeded fixed network (first seed with --networks)"
@@ -187,9 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_cmp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p_cmp.add_argument("--out", default="trajopt-out", help="output folder (trajopt-out)")
 
-    p_rep = sub.add_parser(
-        "reproduce", help="the paper's studies over many seeded networks, on Dask (resumable)"
-    )
+    p_rep = add("reproduce", "the paper's studies over many seeded networks, on Dask (resumable)")
     p_rep.add_argument(
         "--studies", default=None, help="comma-separated study names (default: every study)"
     )
@@ -228,32 +266,44 @@ _SCENARIO_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
 _NONE = object()  # "--warm-start none": pass None to the method
 
 
+def _waypoint_list(value: Any, source: str) -> list[list[float]]:
+    """``value`` as a list of ``[x, y]`` floats, or ``TrajoptError`` naming ``source``."""
+    _check_pairs(source, value)
+    arr = np.array(value, dtype=float)
+    if arr.ndim != 2 or arr.shape[0] < 2 or not np.all(np.isfinite(arr)):
+        raise TrajoptError(f"{source} must be at least two [x, y] waypoints of finite numbers")
+    return arr.tolist()
+
+
 def _warm_start(text: str) -> Any:
     """``dp``, ``line``, ``none``, or a JSON file of waypoints (a list, or a result's)."""
     if text in ("dp", "line"):
         return text
     if text == "none":
         return _NONE
-    try:
-        data = json.loads(Path(text).read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    if not Path(text).exists():
         raise argparse.ArgumentTypeError(
             f"must be dp, line, none or a JSON file of waypoints; no file {text!r}"
-        ) from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise argparse.ArgumentTypeError(f"cannot read waypoints from {text!r}: {exc}") from None
-    waypoints = data.get("waypoints") if isinstance(data, dict) else data
-    if not isinstance(waypoints, list):
-        raise argparse.ArgumentTypeError(f"{text!r} holds no list of [x, y] waypoints")
-    return waypoints
+        )
+    try:
+        data = read_json(text, "waypoints file")
+        waypoints = data.get("waypoints") if isinstance(data, dict) else data
+        if not isinstance(waypoints, list):
+            raise TrajoptError(f"{text!r} holds no list of [x, y] waypoints")
+        return _waypoint_list(waypoints, f"{text}: waypoints")
+    except TrajoptError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+_warm_start.__name__ = "--warm-start"
 
 
 def _json_value(name: str) -> Any:
     def parse(text: str) -> Any:
         try:
-            return json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise argparse.ArgumentTypeError(f"must be JSON ({exc.msg}); got {text!r}") from None
+            return loads_json(text, "the value")
+        except JSONInputError as exc:
+            raise argparse.ArgumentTypeError(f"{exc}; got {text!r}") from None
 
     parse.__name__ = name
     return parse
@@ -261,9 +311,12 @@ def _json_value(name: str) -> Any:
 
 def _floats(text: str) -> list[float]:
     try:
-        return [float(v) for v in text.split(",") if v.strip()]
+        values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be comma-separated numbers; got {text!r}") from None
+        values = []
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"must be comma-separated positive numbers; got {text!r}")
+    return values
 
 
 #: Method options on the command line: (flag, option, type or None for a switch, help).
@@ -317,6 +370,132 @@ def _load_scenario(args: argparse.Namespace) -> Scenario:
     return sc.replace(**overrides) if overrides else sc
 
 
+# ---------------------------------------------------------------------------- checks
+def _nearest_existing(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _check_folder_writable(folder: Path, flag: str, given: str) -> None:
+    """Refuse ``folder`` unless a file can be created in it (the folder is created if missing).
+
+    Probed by creating (and removing) a file, since permissions alone do not tell (root
+    ignores them; a read-only or virtual file system refuses anyway).
+    """
+    base = _nearest_existing(folder)
+    if not base.is_dir():
+        raise CLIError(f"{flag} {given}: {base} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder, prefix=".trajopt-probe."):
+            pass
+    except OSError as exc:
+        raise CLIError(
+            f"{flag} {given}: cannot write in {folder} ({exc.strerror or exc})"
+        ) from None
+
+
+def _check_out_file(given: str, flag: str = "--out") -> None:
+    """Refuse an output file path that is a folder or sits where nothing can be written."""
+    path = Path(given)
+    if path.is_dir() or given.endswith(("/", os.sep)):
+        raise CLIError(f"{flag} {given} is a folder: give the path of a file to write")
+    _check_folder_writable(path.parent, flag, given)
+
+
+def _check_out_dir(given: str, flag: str = "--out") -> None:
+    """Refuse an output folder path that is a file or cannot be created or written."""
+    path = Path(given)
+    if path.exists() and not path.is_dir():
+        raise CLIError(f"{flag} {given} is a file: give a folder (it is created if missing)")
+    _check_folder_writable(path, flag, given)
+
+
+def _fits(value: Any, hint: Any) -> bool | None:
+    """Whether ``value`` fits the annotation ``hint``: True, False, or None (cannot tell)."""
+    if hint is Any:
+        return None
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        verdicts = [_fits(value, h) for h in typing.get_args(hint)]
+        if any(v is True for v in verdicts):
+            return True
+        return None if any(v is None for v in verdicts) else False
+    return None
+
+
+def _describe(hint: Any) -> str:
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_describe(h) for h in typing.get_args(hint))
+    names = {type(None): "null", bool: "true or false", int: "a whole number",
+             float: "a number", str: "a string"}  # fmt: skip
+    return names.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _check_option_values(method: str, options: dict[str, Any], given: dict[str, str]) -> None:
+    """Refuse a method option whose value the method's signature does not admit.
+
+    Checked here, before solving, because a value of the wrong type would otherwise
+    reach the backend and come back as a solver failure (exit 1) instead of bad input.
+    Options the method does not take are left to :func:`trajopt.solve` (it lists them).
+    """
+    run = getattr(METHODS.get(method), "run", None)
+    try:
+        hints = typing.get_type_hints(run) if run is not None else {}
+    except Exception:  # an annotation this module cannot resolve: leave it to the method
+        hints = {}
+    for key, value in options.items():
+        if key == "warm_start" and isinstance(value, list):
+            options[key] = _waypoint_list(value, given.get(key, key))
+            continue
+        if key == "no_fly" and value is not None:
+            _check_pairs(given.get(key, key), value)
+            continue
+        if key == "min_rate" and value is not None:
+            _check_min_rate(value, given.get(key, key))
+            continue
+        hint = hints.get(key)
+        if hint is not None and _fits(value, hint) is False:
+            raise CLIError(f"{given.get(key, key)} must be {_describe(hint)}; got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise CLIError(f"{given.get(key, key)} must be a finite number; got {value!r}")
+
+
+def _check_min_rate(value: Any, source: str) -> None:
+    if not isinstance(value, dict):
+        raise CLIError(f'{source} must be a JSON object {{"UE index": bps/Hz}}; got {value!r}')
+    for k, v in value.items():
+        if not str(k).strip().isdigit():
+            raise CLIError(f"{source}: key {k!r} is not a UE index (a whole number >= 0)")
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise CLIError(f"{source}: the rate of UE {k} must be a finite number; got {v!r}")
+
+
+def _memory_limit(args: argparse.Namespace) -> float | None:
+    return getattr(args, "max_memory_gb", None)
+
+
+# ---------------------------------------------------------------------------- commands
+def _say(text: str) -> None:
+    """Print to stdout; a closed pipe (``| head``) silences the rest instead of failing."""
+    try:
+        print(text)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _silence_stdout()
+
+
 def _cmd_scenario(args: argparse.Namespace) -> int:
     params = {
         k: v
@@ -328,31 +507,53 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
         )
         if v is not None
     }
+    _check_out_file(args.out)
     sc = make_scenario(args.seed, args.layout, **params)
     sc.to_json(args.out)
-    print(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {args.seed})")
+    _say(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {args.seed})")
     return 0
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
+    if args.out:
+        _check_out_file(args.out)
     sc = _load_scenario(args)
     options = dict(args.set or [])
-    for _, dest, _, _ in _METHOD_FLAGS:
+    given = {k: f"--set {k.replace('_', '-')}" for k in options}
+    for flag, dest, _, _ in _METHOD_FLAGS:
         value = getattr(args, f"opt_{dest}")
         if value is not None:
             options[dest] = None if value is _NONE else value
+            given[dest] = flag
+    _check_option_values(args.method, options, given)
+    check_request(sc, args.T, args.method, options, limit_gb=_memory_limit(args))
     res = solve(
         sc, method=args.method, objective=args.objective, T=args.T, smooth=args.smooth, **options
     )
-    print(res.summary())
-    if args.out:
+    if args.out:  # written before printing: a closed pipe must not lose it
         write_json_atomic(args.out, res.to_dict())
-        print(f"wrote {args.out}")
-    return 0 if res.ok else 1
+    _say(res.summary())
+    if args.out:
+        _say(f"wrote {args.out}")
+    return 0 if res.ok else EXIT_FAILED
+
+
+def _check_compare_memory(
+    sc: Scenario, T: float, methods: Sequence[str] | None, limit_gb: float | None
+) -> None:
+    """The memory check of every row of a comparison (unknown rows: compare names them)."""
+    names = available_methods() if methods is None else list(methods)
+    for name in dict.fromkeys(["dp", *names]):
+        row = COMPARE_METHODS.get(name)
+        if row is not None:
+            check_request(sc, T, row.method, dict(row.options), limit_gb=limit_gb)
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     methods = None if args.methods is None else [m for m in args.methods.split(",") if m]
+    if methods is not None and not methods:
+        raise CLIError(f"--methods names no method; got {args.methods!r}")
+    _check_out_dir(args.out)
     if args.networks > 1:
         if args.scenario is not None:
             raise CLIError("--networks draws seeded networks: give --seed, not a scenario file")
@@ -361,22 +562,31 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         def make(seed: int) -> Scenario:
             return make_scenario(seed, **overrides)
 
+        # every network of a sweep has the first one's sizes: one check covers them
+        _check_compare_memory(make(args.seed or 0), args.T, methods, _memory_limit(args))
         comps = compare_networks(
             args.networks, args.seed or 0, args.T, args.objective, methods, make=make
         )
         agg = aggregate(comps)
         first = args.seed or 0
-        print(
+        head = (
             f"{args.networks} networks (seeds {first}..{first + args.networks - 1}), "
             f"{args.objective}, T = {args.T:g} s; gap_rel = (J - J_dp) / |J_dp|"
         )
-        print(_aggregate_table(agg))
+        lines = [_aggregate_table(agg)]
     else:
-        comps = [compare(_load_scenario(args), args.T, args.objective, methods)]
-        print(comps[0].table())
+        sc = _load_scenario(args)
+        _check_compare_memory(sc, args.T, methods, _memory_limit(args))
+        comps = [compare(sc, args.T, args.objective, methods)]
+        lines = [comps[0].table()]
+    # the files first: a closed pipe on stdout must not lose them
     paths = write_outputs(comps, args.out, figures=not args.no_figures)
-    print("wrote " + ", ".join(str(p) for p in paths))
-    return 0 if all(r["ok"] for c in comps for r in c.records) else 1
+    if args.networks > 1:
+        _say(head)
+    for text in lines:
+        _say(text)
+    _say("wrote " + ", ".join(str(p) for p in paths))
+    return 0 if all(r["ok"] for c in comps for r in c.records) else EXIT_FAILED
 
 
 def _agg_cell(entry: dict[str, Any], key: str, stat: str, spec: str, width: int) -> str:
@@ -405,32 +615,43 @@ def _aggregate_table(agg: dict[str, dict[str, Any]]) -> str:
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from trajopt.studies import STUDIES, SweepConfig, reproduce
+    from trajopt.studies.cache import sweep_lock
+    from trajopt.studies.engine import check_scheduler
 
     if args.cluster is not None and args.workers is not None:
         raise CLIError("--workers sizes the local cluster: give --cluster or --workers, not both")
+    if args.cluster is not None:
+        try:
+            check_scheduler(args.cluster)
+        except TrajoptError as exc:
+            raise CLIError(f"--cluster: {exc}") from None
     studies = (
         tuple(STUDIES)
         if args.studies is None
         else tuple(s.strip() for s in args.studies.split(",") if s.strip())
     )
+    if not studies:
+        raise CLIError(f"--studies names no study; got {args.studies!r}")
+    _check_out_dir(args.out)
     changes: dict[str, Any] = {"studies": studies}
     if args.networks is not None:
         changes["networks"] = args.networks
     config = SweepConfig.quick_config(**changes) if args.quick else SweepConfig(**changes)
     try:
-        res, paths = reproduce(config, args.out, scheduler=args.cluster, workers=args.workers)
+        with sweep_lock(args.out):  # held over the sweep and the report
+            res, paths = reproduce(config, args.out, scheduler=args.cluster, workers=args.workers)
     except KeyboardInterrupt:
         print(
             f"trajopt: interrupted; finished runs are cached in {args.out}/cache: run the same "
             "command again to resume",
             file=sys.stderr,
         )
-        return 130
+        return EXIT_INTERRUPTED
     failed: dict[str, int] = {}
     for r in res.rows:
         if not r["ok"]:
             failed[r["status"]] = failed.get(r["status"], 0) + 1
-    print(
+    _say(
         f"{res.n_tasks} runs ({res.n_unique} distinct): {res.n_cached} cached, "
         f"{res.n_submitted} computed on {res.n_workers} worker(s) in {res.elapsed_s:.1f} s"
         + (
@@ -438,8 +659,13 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             if failed
             else ""
         )
+        + (
+            f"; {res.n_recomputed} cache entries failed verification and were recomputed"
+            if res.n_recomputed
+            else ""
+        )
     )
-    print(f"wrote {len(paths)} files in {args.out}: report.md, runs.csv, runs.json and figures")
+    _say(f"wrote {len(paths)} files in {args.out}: report.md, runs.csv, runs.json and figures")
     return 0
 
 
@@ -451,22 +677,66 @@ _COMMANDS = {
 }
 
 
+def _error(message: str, debug: bool) -> None:
+    if debug:
+        traceback.print_exc(file=sys.stderr)
+    print(f"trajopt: {message}".replace("\n", " "), file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; return the exit status (0 ok, 1 solver failed, 2 bad input)."""
+    """Run the CLI; return the exit status.
+
+    0 ok; 1 a solver failed, out of memory, or an internal error; 2 bad input; 130
+    interrupted. Every error is one line on stderr (``--debug``: with the traceback).
+    MemoryError is 1, not 2: the request passed the up-front checks (the memory estimate
+    among them), so the input is not at fault; the machine had less memory free than the
+    limit assumes (lower it with ``--max-memory-gb`` or ``TRAJOPT_MAX_MEMORY_GB``).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
     try:
         args = build_parser().parse_args(argv)
         return _COMMANDS[args.command](args)
     except (CLIError, TrajoptError) as exc:
-        print(f"trajopt: error: {exc}", file=sys.stderr)
+        _error(f"error: {exc}", debug)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        _error("interrupted", debug)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # output piped into a closed reader (``| head``): not an error
+        _silence_stdout()
         return 0
     except OSError as exc:
-        print(
-            f"trajopt: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
-            file=sys.stderr,
+        _error(
+            f"error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "),
+            debug,
         )
         return EXIT_USAGE
+    except MemoryError:
+        _error(
+            "error: out of memory: this machine has less free memory than the request "
+            "needs; lower --max-memory-gb (or TRAJOPT_MAX_MEMORY_GB) to what it can give",
+            debug,
+        )
+        return EXIT_FAILED
+    except RecursionError:
+        _error("error: input nested too deeply to be read", debug)
+        return EXIT_USAGE
+    except Exception as exc:  # a bug: one line, and the traceback on --debug
+        _error(
+            f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
+            debug,
+        )
+        return EXIT_FAILED
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush cannot fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # no real stdout (captured in tests)
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

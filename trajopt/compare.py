@@ -33,7 +33,13 @@ from trajopt.api import solve
 from trajopt.channel import hata_suburban, received_power_mw
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.grid import Grid
-from trajopt.io import jsonable, save_figure_atomic, write_json_atomic, write_text_atomic
+from trajopt.io import (
+    jsonable,
+    save_figure_atomic,
+    write_json_atomic,
+    write_progress,
+    write_text_atomic,
+)
 from trajopt.kinematics import kinematics, speed_profile
 from trajopt.network import make_scenario
 from trajopt.presets import COMPARE_METHODS, CompareMethod, available_methods
@@ -244,17 +250,15 @@ def compare(
 
 # ---------------------------------------------------------------------------- many networks
 def _progress(i: int, n: int, started: float, stream: Any) -> None:
+    """Progress after ``i`` of ``n`` networks: redrawn on a terminal, every 5 % elsewhere."""
     width = 30
     done = int(width * i / n)
     elapsed = time.perf_counter() - started
     eta = elapsed / i * (n - i) if i else float("nan")
-    stream.write(
-        f"\r[{'#' * done}{'.' * (width - done)}] {i}/{n} networks  "
-        f"{elapsed:6.1f} s elapsed" + (f", ~{eta:5.1f} s left" if i else "")
+    text = f"[{'#' * done}{'.' * (width - done)}] {i}/{n} networks  {elapsed:6.1f} s elapsed"
+    write_progress(
+        stream, text + (f", ~{eta:5.1f} s left" if i else ""), i, n, i - 1 if i else None
     )
-    if i == n:
-        stream.write("\n")
-    stream.flush()
 
 
 def compare_networks(

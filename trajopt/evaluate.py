@@ -1,6 +1,6 @@
 """Exact evaluation of a trajectory: the one metric every method is judged on.
 
-Discrete metric (MODEL.md, *Time, metrics and results*): with waypoints
+Discrete metric (docs/model.md, *Time, metrics and results*): with waypoints
 ``r_0 .. r_N`` and interval ``i`` spent at ``r_i``,
 
 .. math::
@@ -25,11 +25,29 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.channel import Channel, channel_for
+from trajopt.limits import EVAL_CHUNK_ELEMENTS
 from trajopt.objectives import LONGTERM_OBJECTIVES, get_objective
 from trajopt.scenario import Scenario
 from trajopt.trajectory import PiecewiseLinear, Trajectory, check_sample_dt, check_waypoints
 
 __all__ = ["Evaluation", "evaluate"]
+
+
+def _rates_in_chunks(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> NDArray[np.float64]:
+    """``ch.rates(positions)``, filled a chunk of positions at a time.
+
+    Each row of the rate matrix depends on its own position only, so the chunks give the
+    same bits as one call, while the channel's temporaries (a dozen arrays the size of a
+    chunk's rates) stay within :data:`trajopt.limits.EVAL_CHUNK_ELEMENTS` elements.
+    """
+    n = positions.shape[0]
+    step = max(1, EVAL_CHUNK_ELEMENTS // max(1, n_ue))
+    if n <= step:
+        return ch.rates(positions)
+    out = np.empty((n, n_ue))
+    for i in range(0, n, step):
+        out[i : i + step] = ch.rates(positions[i : i + step])
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,14 +140,15 @@ def evaluate(
     ch = channel_for(scenario) if channel is None else channel
     wp = traj.waypoints
     n = wp.shape[0] - 1
-    rates = ch.rates(wp[:n])  # (N, K)
+    k = scenario.n_ue
+    rates = _rates_in_chunks(ch, wp[:n], k)  # (N, K)
     per_step = obj(rates)
     c = rates.mean(axis=0)
     thr = scenario.outage_threshold
 
     m = max(n, math.ceil(traj.T / sample_dt - 1e-9))
     samples = traj.sample(np.arange(m) * (traj.T / m))
-    rates_c = ch.rates(samples)
+    rates_c = _rates_in_chunks(ch, samples, k)
     for a in (per_step, c):
         a.setflags(write=False)
     return Evaluation(

@@ -1,4 +1,4 @@
-"""Random network layouts, seeded (MODEL.md, *Network*).
+"""Random network layouts, seeded (docs/model.md, *Network*).
 
 ``fixed``: exactly ``n_mbs`` MBSs and ``n_ue`` UEs, i.i.d. uniform in the UE square.
 ``ppp``: counts drawn from Poisson(lambda * area), then positions uniform. The
@@ -10,6 +10,7 @@ every machine.
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -17,7 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.errors import ScenarioError, lookup
-from trajopt.scenario import SCENARIO_FIELDS, Scenario
+from trajopt.limits import check_network_counts
+from trajopt.scenario import SCENARIO_FIELDS, Scenario, _interval
 
 __all__ = ["LAYOUTS", "fixed_layout", "make_scenario", "ppp_layout"]
 
@@ -27,6 +29,7 @@ Layout = Callable[..., tuple[NDArray[np.float64], NDArray[np.float64]]]
 def _check_count(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
         raise ScenarioError(f"{name} must be a whole number >= 1; got {value!r}")
+    check_network_counts(**{name: value})  # before drawing: a huge count is refused, not drawn
     return int(value)
 
 
@@ -38,6 +41,8 @@ def fixed_layout(
     n_ue: int = 100,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Exactly ``n_mbs`` MBSs and ``n_ue`` UEs uniform in ``square^2``.
+
+    Each count is at most :data:`trajopt.limits.MAX_NETWORK_POINTS`.
 
     Returns
     -------
@@ -62,13 +67,21 @@ def ppp_layout(
     """Homogeneous Poisson point processes of intensities ``lambda_*`` per km^2.
 
     The counts are Poisson(lambda * area) conditioned on being at least one (a
-    draw of zero is redrawn), since a network needs one MBS and one UE.
+    draw of zero is redrawn), since a network needs one MBS and one UE. An expected
+    count ``lambda * area`` above :data:`trajopt.limits.MAX_NETWORK_POINTS` is refused
+    before anything is drawn.
     """
-    for name, lam in (("lambda_mbs", lambda_mbs), ("lambda_ue", lambda_ue)):
-        if not (isinstance(lam, int | float) and np.isfinite(lam) and lam > 0):
-            raise ScenarioError(f"{name} must be a positive finite number per km^2; got {lam!r}")
     lo, hi = square
     area_km2 = ((hi - lo) / 1000.0) ** 2
+    for name, lam in (("lambda_mbs", lambda_mbs), ("lambda_ue", lambda_ue)):
+        if (
+            isinstance(lam, bool)
+            or not isinstance(lam, int | float | np.integer | np.floating)
+            or not (math.isfinite(lam) and lam > 0)
+        ):
+            raise ScenarioError(f"{name} must be a positive finite number per km^2; got {lam!r}")
+        expected = {f"{name} ({lam:g} per km^2 x {area_km2:g} km^2)": lam * area_km2}
+        check_network_counts(**expected)
     counts = []
     for lam in (lambda_mbs, lambda_ue):
         n = 0
@@ -109,7 +122,9 @@ def make_scenario(seed: int = 0, layout: str = "fixed", **params: Any) -> Scenar
             f"unknown parameter(s) {', '.join(unknown)} for layout {layout!r}; valid: "
             f"{', '.join(layout_keys)} and the scenario fields {', '.join(sorted(SCENARIO_FIELDS))}"
         )
-    square = params.get("ue_square", Scenario.__dataclass_fields__["ue_square"].default)
+    square = _interval(
+        "ue_square", params.get("ue_square", Scenario.__dataclass_fields__["ue_square"].default)
+    )
     rng = np.random.default_rng(seed)
-    mbs, ue = make(rng, tuple(square), **layout_params)
+    mbs, ue = make(rng, square, **layout_params)
     return Scenario(mbs=mbs, ue=ue, **params)

@@ -1,7 +1,7 @@
 """What the problem *is*: the network, the radio parameters and the mission.
 
 A :class:`Scenario` is a frozen dataclass whose defaults are the paper's Table I,
-read as ``shared/MODEL.md`` pins it. It holds no solver setting and no
+as ``docs/model.md`` states them. It holds no solver setting and no
 discretisation choice except the ones the paper itself fixes (the time step
 ``delta`` and the DP grid's ``grid_spacing``), which solvers may override.
 
@@ -16,13 +16,15 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.antenna import ANTENNAS
+from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.errors import MissionError, ScenarioError
+from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
 
 __all__ = [
     "AF_NAMES",
@@ -34,32 +36,59 @@ __all__ = [
     "Scenario",
 ]
 
-#: Names of the UAV -> UE link models the scenario accepts (see
-#: :data:`trajopt.channel.UAV_LINKS`, which must hold the same keys).
-UAV_LINK_NAMES: tuple[str, ...] = ("hata", "fspl", "mixture")
-#: Antenna models (:data:`trajopt.antenna.ANTENNAS`).
-ANTENNA_NAMES: tuple[str, ...] = ("omni", "dipole")
-#: MBS -> UAV (backhaul) path-loss models (:data:`trajopt.channel.BACKHAUL_LINKS`).
-BACKHAUL_MODEL_NAMES: tuple[str, ...] = ("uma", "rma")
-#: End-to-end SIR forms of the AF relay (:data:`trajopt.backhaul.AF_FORMS`).
-AF_NAMES: tuple[str, ...] = ("paper", "exact")
-#: Share rules of the relayed UEs (:data:`trajopt.backhaul.SHARE_RULES`).
-RELAY_SHARE_NAMES: tuple[str, ...] = ("default", "backhaul_limited")
-
-# UAV heights [m] (exclusive lo, inclusive hi) for which each TR 36.777 aerial model is
-# line of sight with probability 1 (Annex B, Table B-1): UMa-AV above 100 m, RMa-AV above
-# 40 m, both up to 300 m. Only the LoS formulas are modelled, so backhaul mode requires these.
-_BACKHAUL_H_UAV: dict[str, tuple[float, float]] = {"uma": (100.0, 300.0), "rma": (40.0, 300.0)}
+#: The names the scenario accepts are the keys of the model registries, one object per model
+#: (adding a model there is all it takes for the scenario to accept its name).
+UAV_LINK_NAMES: tuple[str, ...] = tuple(UAV_LINKS)
+ANTENNA_NAMES: tuple[str, ...] = tuple(ANTENNAS)
+BACKHAUL_MODEL_NAMES: tuple[str, ...] = tuple(BACKHAUL_LINKS)
+AF_NAMES: tuple[str, ...] = tuple(AF_FORMS)
+RELAY_SHARE_NAMES: tuple[str, ...] = tuple(SHARE_RULES)
 
 # Relative tolerance used to decide that T is a whole number of steps.
 _STEP_RTOL = 1e-9
 
 
+def _is_number(x: Any) -> bool:
+    """A real number (a JSON number): bool, strings and None are not."""
+    return isinstance(x, int | float | np.integer | np.floating) and not isinstance(
+        x, bool | np.bool_
+    )
+
+
+def _check_pairs(name: str, value: Any) -> None:
+    """Refuse anything but a sequence of ``[x, y]`` pairs of numbers, naming the element."""
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "iuf":
+            raise ScenarioError(
+                f"{name} must be a list of [x, y] pairs of numbers (metres); got an array of "
+                f"{value.dtype}"
+            )
+        return
+    if isinstance(value, str | bytes) or not isinstance(value, list | tuple):
+        raise ScenarioError(
+            f"{name} must be a list of [x, y] pairs of numbers (metres); got {type(value).__name__}"
+        )
+    for i, row in enumerate(value):
+        if isinstance(row, np.ndarray) and row.dtype.kind in "iuf" and row.shape == (2,):
+            continue
+        if not isinstance(row, list | tuple | np.ndarray) or len(row) != 2:
+            raise ScenarioError(f"{name}[{i}] must be an [x, y] pair of numbers; got {row!r}")
+        for j, x in enumerate(row):
+            if not _is_number(x):
+                raise ScenarioError(f"{name}[{i}][{j}] must be a number (metres); got {x!r}")
+            if isinstance(x, int) and x.bit_length() > 1023:
+                raise ScenarioError(
+                    f"{name}[{i}][{j}] must be a finite number (metres); got an integer beyond "
+                    "the float range"
+                )
+
+
 def _points(name: str, value: Any) -> NDArray[np.float64]:
     """Convert ``value`` to a read-only ``(n, 2)`` float array or raise naming ``name``."""
+    _check_pairs(name, value)
     try:
         arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ScenarioError(f"{name} must be a list of [x, y] pairs of numbers (metres)") from None
     if arr.size == 0:
         raise ScenarioError(f"{name} must hold at least one [x, y] position; got none")
@@ -75,17 +104,23 @@ def _points(name: str, value: Any) -> NDArray[np.float64]:
 
 
 def _point(name: str, value: Any) -> tuple[float, float]:
-    arr = _points(name, [value]) if np.ndim(value) == 1 else None
-    if arr is None:
-        raise ScenarioError(f"{name} must be one [x, y] pair of numbers (metres)")
+    if not isinstance(value, list | tuple | np.ndarray) or np.ndim(value) != 1:
+        raise ScenarioError(f"{name} must be one [x, y] pair of numbers (metres); got {value!r}")
+    arr = _points(name, [value])
     return float(arr[0, 0]), float(arr[0, 1])
 
 
 def _interval(name: str, value: Any) -> tuple[float, float]:
+    if (
+        not isinstance(value, list | tuple | np.ndarray)
+        or len(value) != 2
+        or not all(_is_number(v) for v in value)
+    ):
+        raise ScenarioError(f"{name} must be a pair [lo, hi] of numbers (metres); got {value!r}")
     try:
         lo, hi = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ScenarioError(f"{name} must be a pair [lo, hi] of numbers (metres)") from None
+    except OverflowError:
+        raise ScenarioError(f"{name} must be finite with lo < hi; got {value!r}") from None
     if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
         raise ScenarioError(f"{name} must be finite with lo < hi; got [{lo}, {hi}]")
     return lo, hi
@@ -135,7 +170,7 @@ class Scenario:
         UAV and every MBS (transmitter side on the downlinks, both ends on MBS -> UAV).
     backhaul : bool
         False (default): the UAV is a base station with an ideal backhaul. True: it is
-        a two-hop amplify-and-forward relay of its strongest MBS (MODEL.md, *Backhaul*);
+        a two-hop amplify-and-forward relay of its strongest MBS (docs/model.md, *Backhaul*);
         needs ``h_uav`` in the LoS range of ``backhaul_model`` (UMa-AV (100, 300] m,
         RMa-AV (40, 300] m).
     backhaul_model : str
@@ -201,9 +236,12 @@ class Scenario:
         setv(self, "flight_square", _interval("flight_square", self.flight_square))
         for name, lo, hi, unit in _SCALARS:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+            if not _is_number(value):
                 raise ScenarioError(f"{name} must be a number; got {value!r}")
-            value = float(value)
+            try:
+                value = float(value)
+            except OverflowError:  # an integer beyond any float
+                value = math.inf
             if not (math.isfinite(value) and lo < value <= hi):
                 raise ScenarioError(
                     f"{name} must be a finite number in ({lo:g}, {hi:g}] {unit}; got {value!r}"
@@ -214,7 +252,7 @@ class Scenario:
         if not self.h_mbs > self.h_ue:
             raise ScenarioError(f"h_mbs must exceed h_ue ({self.h_ue:g} m); got {self.h_mbs:g} m")
         for name, names in _CHOICES:
-            if getattr(self, name) not in names:
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in names:
                 raise ScenarioError(
                     f"{name} must be one of {', '.join(names)}; got {getattr(self, name)!r}"
                 )
@@ -222,7 +260,7 @@ class Scenario:
             raise ScenarioError(f"backhaul must be true or false; got {self.backhaul!r}")
         setv(self, "backhaul", bool(self.backhaul))
         if self.backhaul:
-            h_lo, h_hi = _BACKHAUL_H_UAV[self.backhaul_model]
+            h_lo, h_hi = BACKHAUL_LINKS[self.backhaul_model].los_heights
             if not h_lo < self.h_uav <= h_hi:
                 raise ScenarioError(
                     f"h_uav must be in ({h_lo:g}, {h_hi:g}] m with backhaul_model = "
@@ -323,7 +361,19 @@ class Scenario:
         return int(n_int)
 
     def replace(self, **changes: Any) -> Scenario:
-        """Return a copy with some fields changed (validated again)."""
+        """Return a copy with some fields changed (validated again).
+
+        Raises
+        ------
+        ScenarioError
+            Naming an unknown field (and listing the valid ones) or a bad value.
+        """
+        unknown = sorted(set(changes) - SCENARIO_FIELDS)
+        if unknown:
+            raise ScenarioError(
+                f"unknown scenario field(s) {', '.join(unknown)}; valid: "
+                f"{', '.join(sorted(SCENARIO_FIELDS))}"
+            )
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ I/O
@@ -356,7 +406,7 @@ class Scenario:
         missing = [k for k in ("mbs", "ue") if k not in data]
         if missing:
             raise ScenarioError(f"scenario is missing the required key(s): {', '.join(missing)}")
-        unknown = sorted(set(data) - SCENARIO_FIELDS)
+        unknown = sorted((str(k) for k in set(data) - SCENARIO_FIELDS), key=str)
         if unknown:
             raise ScenarioError(
                 f"unknown scenario key(s) {', '.join(unknown)}; valid: "
@@ -366,21 +416,24 @@ class Scenario:
 
     @classmethod
     def from_json(cls, path: str | os.PathLike[str]) -> Scenario:
-        """Read a scenario from a JSON file (see :meth:`from_dict`)."""
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ScenarioError(f"scenario file not found: {p}") from None
-        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
-            raise ScenarioError(f"cannot read scenario file {p}: {exc}") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
+        """Read a scenario from a JSON file (see :meth:`from_dict`).
+
+        The file is read with :func:`trajopt.io.read_json`: at most
+        :data:`~trajopt.io.MAX_JSON_BYTES`, numbers of at most
+        :data:`~trajopt.io.MAX_JSON_DIGITS` characters, nesting at most
+        :data:`~trajopt.io.MAX_JSON_DEPTH` deep; every coordinate and numeric field must
+        be a JSON number (a string or ``true`` is refused, naming the field).
+        """
+        from trajopt.io import JSONInputError, read_json
+
+        if isinstance(path, bool) or not isinstance(path, str | os.PathLike):
             raise ScenarioError(
-                f"scenario file {p} is not valid JSON: {exc.msg} at line {exc.lineno}, "
-                f"column {exc.colno}"
-            ) from None
+                f"a scenario file must be a path (str or os.PathLike); got {type(path).__name__}"
+            )
+        try:
+            data = read_json(path, "scenario file")
+        except JSONInputError as exc:
+            raise ScenarioError(str(exc)) from None
         return cls.from_dict(data)
 
     def to_json(self, path: str | os.PathLike[str]) -> None:
