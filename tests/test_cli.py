@@ -133,6 +133,13 @@ BAD_INPUTS = {
     "option the method lacks": (["solve", "--kinematic"], "kinematic"),
     "warm start file missing": (["solve", "--warm-start", "nowhere.json"], "--warm-start"),
     "bad JSON option": (["solve", "--no-fly", "[[1,"], "--no-fly"),
+    "option of the wrong type": (["solve", "--set", "spacing=abc"], "--set spacing"),
+    "option nested too deeply": (["solve", "--set", "spacing=" + "[" * 100], "--set spacing"),
+    "output file is a folder": (["solve", "--out", "."], "is a folder"),
+    "empty list of studies": (["reproduce", "--studies", ","], "--studies"),
+    "not a scheduler address": (["reproduce", "--cluster", "notaurl"], "--cluster"),
+    "memory limit not a number": (["solve", "--max-memory-gb", "lots"], "--max-memory-gb"),
+    "request above the memory limit": (["solve", "--max-memory-gb", "1e-6"], "limit 1e-06 GiB"),
 }
 
 BAD_FILES = {
@@ -145,6 +152,11 @@ BAD_FILES = {
     "outside the square": ('{"mbs": [[1, 2]], "ue": [[1, 2000]]}', "ue[0]"),
     "negative power": ('{"mbs": [[1, 2]], "ue": [[1, 2]], "v_max": -1}', "v_max"),
     "not an object": ("[1, 2]", "JSON object"),
+    "string coordinates": ('{"mbs": [[500, 500]], "ue": [["1", "2"]]}', "ue[0][0]"),
+    "boolean coordinates": ('{"mbs": [[500, 500]], "ue": [[true, false]]}', "ue[0][0]"),
+    "string power": ('{"mbs": [[1, 2]], "ue": [[1, 2]], "p_mbs_dbm": "46"}', "p_mbs_dbm"),
+    "a 5000-digit number": ('{"mbs": [[1, 2]], "ue": [[1' + "0" * 5000 + ", 2]]}", "5001"),
+    "nested 100000 deep": ("[" * 100_000 + "]" * 100_000, "the limit is 64"),
 }
 
 

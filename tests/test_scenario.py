@@ -256,3 +256,93 @@ def test_json_non_numeric_coordinate_is_refused(tmp_path: Path) -> None:
 def test_directory_is_not_a_scenario_file(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match=str(tmp_path.name)):
         Scenario.from_json(tmp_path)
+
+
+def test_replace_names_an_unknown_field_and_lists_the_valid_ones() -> None:
+    sc = Scenario.from_dict(minimal())
+    with pytest.raises(ScenarioError, match="foo") as info:
+        sc.replace(foo=1)
+    assert "p_mbs_dbm" in str(info.value) and "uav_link" in str(info.value)
+    with pytest.raises(ScenarioError, match="_hash"):
+        sc.replace(_hash=1)
+    with pytest.raises(ScenarioError, match="h_uav"):
+        sc.replace(h_uav="120")
+
+
+@pytest.mark.parametrize("path", [None, 123, 1.5, True, b"x.json"])
+def test_from_json_refuses_what_is_not_a_path(path: object) -> None:
+    with pytest.raises(ScenarioError, match="path"):
+        Scenario.from_json(path)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ({"ue": [["1", "2"]]}, r"ue\[0\]\[0\] must be a number.*'1'"),
+        ({"ue": [[True, False]]}, r"ue\[0\]\[0\] must be a number.*True"),
+        ({"ue": [[1.0, True]]}, r"ue\[0\]\[1\] must be a number"),
+        ({"ue": [[1.0, None]]}, r"ue\[0\]\[1\] must be a number"),
+        ({"mbs": [[1.0, 2.0], [3.0]]}, r"mbs\[1\] must be an \[x, y\] pair"),
+        ({"mbs": "12"}, "mbs must be a list"),
+        ({"mbs": {"x": 1}}, "mbs must be a list"),
+        ({"p_mbs_dbm": "46"}, "p_mbs_dbm must be a number"),
+        ({"h_uav": True}, "h_uav must be a number"),
+        ({"h_uav": 10**400}, "h_uav must be a finite number"),
+        ({"ue_square": ["0", "1000"]}, "ue_square must be a pair"),
+        ({"ue_square": "01"}, "ue_square must be a pair"),
+        ({"flight_square": [False, 1100]}, "flight_square must be a pair"),
+        ({"start": "00"}, "start must be one"),
+        ({"start": [0, "0"]}, r"start\[0\]\[1\] must be a number"),
+        ({"destination": [[1000, 1000]]}, "destination must be one"),
+        ({"uav_link": ["hata"]}, "uav_link must be one of"),
+        ({"backhaul": "true"}, "backhaul must be true or false"),
+        ({"shadowing_seed": "1", "backhaul": True}, "shadowing_seed"),
+        ({"mbs": [[10**400, 1]]}, r"mbs\[0\]"),
+    ],
+)
+def test_every_field_must_have_its_json_type(data: dict[str, object], match: str) -> None:
+    with pytest.raises(ScenarioError, match=match):
+        Scenario.from_dict({**minimal(), **data})
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ('{"mbs": [[1, 2]], "ue": [[1' + "0" * 5000 + ", 2]]}", "number of 5001 characters"),
+        ('{"mbs": [[1, 2]], "ue": [[1.' + "5" * 200 + ", 2]]}", "the limit is 100"),
+        ("[" * 100_000 + "]" * 100_000, "100000 deep; the limit is 64"),
+        ('{"mbs": [[1, 2]], "ue": ' + "[" * 70 + "]" * 70 + "}", "71 deep"),
+    ],
+)
+def test_json_of_absurd_size_is_refused_in_one_line(tmp_path: Path, text: str, match: str) -> None:
+    path = tmp_path / "big.json"
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=match) as info:
+        Scenario.from_json(path)
+    assert "big.json" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_brackets_inside_strings_do_not_count_as_nesting(tmp_path: Path) -> None:
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps({**minimal(), "uav_link": "[" * 100 + '\\"{'}))
+    with pytest.raises(ScenarioError, match="uav_link must be one of"):
+        Scenario.from_json(path)
+
+
+def test_a_file_above_the_size_limit_is_refused_unread(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import trajopt.io
+
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(minimal()))
+    monkeypatch.setattr(trajopt.io, "MAX_JSON_BYTES", 10)
+    with pytest.raises(ScenarioError, match="larger than the limit"):
+        Scenario.from_json(path)
+
+
+def test_non_utf8_file_is_refused_naming_the_byte(tmp_path: Path) -> None:
+    path = tmp_path / "s.json"
+    path.write_bytes(b'{"mbs": [[1, 2]], "ue": [[1, 2]], "uav_link": "\xe9"}')
+    with pytest.raises(ScenarioError, match=r"not UTF-8.*0xe9"):
+        Scenario.from_json(path)
