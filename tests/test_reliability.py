@@ -109,7 +109,6 @@ _scenario = st.fixed_dictionaries(
 )
 
 
-@pytest.mark.slow
 @_SETTINGS
 @given(data=_scenario, T=st.sampled_from(["80", "160", "240", "41", "244", "1e9"]))
 def test_any_scenario_file_is_refused_in_one_line_or_solved(data: dict[str, Any], T: str) -> None:

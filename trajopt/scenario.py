@@ -11,6 +11,7 @@ Units: metres, seconds, dBm, MHz. Positions are horizontal ``(x, y)`` pairs.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -55,6 +56,18 @@ def _is_number(x: Any) -> bool:
     )
 
 
+def _plain_pairs(value: list[Any] | tuple[Any, ...]) -> bool:
+    """Whether ``value`` is rows of two plain floats or ints: checked at C speed (type sets),
+    since a network may hold a million points."""
+    if not set(map(type, value)) <= {list, tuple} or not set(map(len, value)) <= {2}:
+        return False
+    kinds = set(map(type, itertools.chain.from_iterable(value)))
+    if not kinds <= {float, int}:
+        return False
+    ints = (x for x in itertools.chain.from_iterable(value) if type(x) is int)
+    return int not in kinds or max(map(abs, ints)).bit_length() <= 1023
+
+
 def _check_pairs(name: str, value: Any) -> None:
     """Refuse anything but a sequence of ``[x, y]`` pairs of numbers, naming the element."""
     if isinstance(value, np.ndarray):
@@ -68,7 +81,9 @@ def _check_pairs(name: str, value: Any) -> None:
         raise ScenarioError(
             f"{name} must be a list of [x, y] pairs of numbers (metres); got {type(value).__name__}"
         )
-    for i, row in enumerate(value):
+    if _plain_pairs(value):
+        return
+    for i, row in enumerate(value):  # the slow path: find and name the first bad element
         if isinstance(row, np.ndarray) and row.dtype.kind in "iuf" and row.shape == (2,):
             continue
         if not isinstance(row, list | tuple | np.ndarray) or len(row) != 2:
