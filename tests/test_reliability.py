@@ -188,6 +188,36 @@ def test_any_solve_options_are_refused_in_one_line_or_solved(
     _refused_or_answered(*_main(*argv))
 
 
+_scenario_option = st.one_of(
+    st.tuples(st.just("--layout"), st.sampled_from(["fixed", "ppp", "grid"])),
+    st.tuples(
+        st.sampled_from(["--n-mbs", "--n-ue"]),
+        st.sampled_from(["1", "3", "0", "-1", "1.5", "x", "1000001", "10000000000"]),
+    ),
+    st.tuples(
+        st.sampled_from(["--lambda-mbs", "--lambda-ue"]),
+        st.sampled_from(["4", "0.5", "0", "-1", "nan", "inf", "1e7", "1e9", "1e400", "x"]),
+    ),
+    st.tuples(st.just("--seed"), st.sampled_from(["0", "7", "-1", "1e3", "9" * 40])),
+)
+
+
+@_SETTINGS
+@given(options=st.lists(_scenario_option, max_size=4))
+def test_any_scenario_options_are_refused_in_one_line_or_written(
+    options: list[tuple[str, ...]],
+) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "s.json"
+        code, stdout, err = _main("scenario", *[a for o in options for a in o], "--out", str(out))
+        assert "Traceback" not in stdout + err
+        event(f"exit {code}")
+        if code == 2:
+            assert _one_line(err).startswith("trajopt: error: ") and not out.exists()
+        else:
+            assert code == 0 and trajopt.Scenario.from_json(out).n_ue >= 1
+
+
 # ---------------------------------------------------------------------------- memory
 def _never(*args: Any, **kwargs: Any) -> Any:
     raise AssertionError("a refused request reached the solver")
