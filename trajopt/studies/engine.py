@@ -236,7 +236,7 @@ class _Plan:
 
 
 def _plan(tasks: Sequence[Task], cache_dir: Path, version: str) -> _Plan:
-    from trajopt.compare import COMPARE_METHODS
+    from trajopt.presets import COMPARE_METHODS
 
     plan = _Plan([], {}, {}, {}, [])
     for t in tasks:

@@ -17,7 +17,7 @@ Columns of ``runs.csv`` (:data:`COLUMNS`), one row per task, sorted by
 study          :data:`~trajopt.studies.definitions.STUDIES` key (``schedulers``...)
 variant        what the study compares: scheduler, UAV link, backhaul or antenna setting,
                or ``dp`` / ``bezier``
-method         comparison row (:data:`trajopt.compare.COMPARE_METHODS`): ``dp``,
+method         comparison row (:data:`trajopt.presets.COMPARE_METHODS`): ``dp``,
                ``dp+bezier``, ``ipopt-warm``, ``mip``
 objective_name per-step objective ``pf`` / ``sum`` / ``p5``
 n_mbs, n_ue    MBSs and UEs of the fixed-layout network
@@ -326,7 +326,7 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
         plus ``waypoints`` (``(N+1, 2)`` list [m] or None), ``traceback`` and
         ``code_version`` (of this worker).
     """
-    from trajopt.compare import COMPARE_METHODS
+    from trajopt.presets import COMPARE_METHODS
     from trajopt.errors import lookup
 
     t0 = time.perf_counter()
