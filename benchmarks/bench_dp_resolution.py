@@ -17,7 +17,8 @@ case       spacing  nodes   moves (``hypot(dx, dy) h <= V_max delta``)
 ``5m``     5 m      58,081  2,537
 =========  =======  ======  =====================================================
 
-What is timed, each as the median (min, max) of ``--repeat`` runs after one warm-up:
+What is timed, each as the median (min, max) of ``--repeat`` runs after one warm-up
+(``harness.timed``, Python's GC off during each run):
 
 * **pipeline**: ``GridProblem.build`` (grid, rates at every node, rewards, the
   reachability check) plus ``bellman``; the 10 m target is <= 2 s.
@@ -29,13 +30,15 @@ What is timed, each as the median (min, max) of ``--repeat`` runs after one warm
   stored policy. On large grids the gather is done in blocks of nodes, so that it
   needs at most ``--block-mib`` MiB at a time (same arithmetic, same result); on the
   5 m grid only the last ``--baseline-steps`` steps are run (default 3) and the time
-  is scaled to N, since each step costs the same. The ratio is baseline / bellman.
+  is scaled to N, since each step costs the same. Printed: bellman / baseline of the
+  medians (``x baseline``, with the speed-up); the JSON's ``ratio_*`` are the speed-ups
+  baseline / bellman.
   The DP's values must equal the baseline's bit for bit on every step both computed,
   and the path too when the baseline ran in full.
 
-Peak memory: a child process (this file with ``--child``) runs one case once and
-reads its ``VmHWM`` (peak resident set) from ``/proc/self/status``, before the solve
-(after imports and the scenario) and after it; both are printed. The DP (not the
+Peak memory: a child process (``harness.run_function`` running :func:`child`) runs one
+case once and reads its ``VmHWM`` (peak resident set) from ``/proc/self/status``, before
+the solve (after imports and the scenario) and after it; both are printed. The DP (not the
 baseline) of the 5 m grid must fit in memory comfortably: its value function is
 ``(N + 1) G`` floats (14 MB).
 Nothing is asserted about time; the script prints the numbers and whether the
@@ -45,16 +48,13 @@ Nothing is asserted about time; the script prints the numbers and whether the
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
-import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import harness
 import numpy as np
+from harness import MIB, Comparison, Measurement
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -67,7 +67,6 @@ from trajopt.solvers.dp import bellman
 
 T_MISSION = 240.0
 OBJECTIVE = "pf"
-MIB = 1024.0**2
 TARGET_10M_S = 2.0
 
 #: case name -> grid spacing [m]
@@ -157,50 +156,29 @@ def gather_bellman(
     return values[:, :g_n], path
 
 
-# --------------------------------------------------------------------------- timing
-def timed(fn: Callable[[], Any], repeat: int) -> tuple[dict[str, float], Any]:
-    """Median, min and max of ``repeat`` runs of ``fn`` after one warm-up; its last result."""
-    out = fn()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return {"median_s": statistics.median(times), "min_s": min(times), "max_s": max(times),
-            "repeat": repeat}, out  # fmt: skip
+# --------------------------------------------------------------------------- memory
+def child(probe: Any, case: str, impl: str, baseline_steps: int, block_mib: float) -> None:
+    """Body of the memory child (``harness.run_function``): one run of ``impl`` on ``case``.
 
-
-def vm_hwm_bytes() -> int:
-    """This process's peak resident set size (``VmHWM`` of ``/proc/self/status``) [bytes]."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) * 1024
-    raise RuntimeError("no VmHWM in /proc/self/status (Linux only)")
-
-
-def child(case: str, impl: str, baseline_steps: int, block_mib: float) -> None:
-    """Body of the memory child: one run of ``impl`` on ``case``, peak RSS printed as JSON."""
+    The post-import mark is taken after the imports and the scenario; the peak at the end.
+    """
     sc = scenario()
-    before = vm_hwm_bytes()
+    probe.mark()
     gp = build(sc, CASES[case])
     if impl == "dp":
         bellman(gp)
     else:
         nb = neighbour_table(gp.grid.n, disk(gp.grid.spacing, gp.grid.max_step))
         gather_bellman(gp, nb, baseline_steps if case == "5m" else None, block_mib)
-    print(json.dumps({"setup_bytes": before, "peak_bytes": vm_hwm_bytes()}))
 
 
 def peak_rss(case: str, impl: str, baseline_steps: int, block_mib: float) -> dict[str, int]:
     """Run :func:`child` in a fresh interpreter and return its memory marks."""
-    cmd = [sys.executable, __file__, "--child", case, impl, "--baseline-steps",
-           str(baseline_steps), "--block-mib", str(block_mib)]  # fmt: skip
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        raise RuntimeError(f"memory child {case}/{impl} failed:\n{proc.stderr}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    m = harness.run_function(__file__, "child", case, impl, baseline_steps, block_mib)
+    return {"setup_bytes": m.mark_bytes, "peak_bytes": m.peak_bytes}
 
 
+# --------------------------------------------------------------------------- driver
 def run_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
     """Memory first (children, while this process is small), then the timings and checks."""
     spacing = CASES[case]
@@ -215,18 +193,23 @@ def run_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
     }
     sc = scenario()
     gp = build(sc, spacing)
-    pipe_t, _ = timed(lambda: bellman(build(sc, spacing)), rep_dp)
-    dp_t, sol = timed(lambda: bellman(gp), rep_dp)
+    pipe_t = harness.timed(lambda: bellman(build(sc, spacing)), rep_dp)
+    dp_t = harness.timed(lambda: bellman(gp), rep_dp)
+    sol = dp_t.result
     moves = disk(spacing, gp.grid.max_step)
     assert np.array_equal(moves, gp.grid.actions), "the DP's moves are not the disk"
-    table_t, nb = timed(lambda: neighbour_table(gp.grid.n, moves), rep_base)
-    base_t, (values, path) = timed(lambda: gather_bellman(gp, nb, steps, args.block_mib), rep_base)
+    table_t = harness.timed(lambda: neighbour_table(gp.grid.n, moves), rep_base)
+    nb = table_t.result
+    base_t = harness.timed(lambda: gather_bellman(gp, nb, steps, args.block_mib), rep_base)
+    values, path = base_t.result
     n = gp.n_steps
     rows = slice(n - steps, n + 1) if partial else slice(None)
     same_values = bool(np.array_equal(sol.values[rows], values[rows]))
     same_path = None if path is None else bool(np.array_equal(sol.path, path))
     scale = n / steps if partial else 1.0
-    base_full = base_t["median_s"] * scale
+    base_full = base_t.scaled(scale)
+    recursion = Comparison("bellman vs the gather recursion", dp_t, base_full)
+    with_table = Comparison("bellman vs neighbour table + recursion", dp_t, base_full + table_t)
     return {
         "case": case,
         "spacing_m": spacing,
@@ -239,9 +222,10 @@ def run_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
         "baseline_table": table_t,
         "baseline_recursion": base_t,
         "baseline_steps_run": n if steps is None else steps,
-        "baseline_recursion_full_s": base_full,
-        "ratio_recursion": base_full / dp_t["median_s"],
-        "ratio_with_table": (base_full + table_t["median_s"]) / dp_t["median_s"],
+        "baseline_recursion_full_s": base_full.median,
+        "ratio_recursion": recursion.speedup,
+        "ratio_with_table": with_table.speedup,
+        "comparisons": [recursion, with_table],
         "values_bit_identical": same_values,
         "path_identical": same_path,
         "memory": mem,
@@ -251,10 +235,8 @@ def run_case(case: str, args: argparse.Namespace) -> dict[str, Any]:
 def report(r: dict[str, Any]) -> None:
     """Print one case."""
 
-    def fmt(t: dict[str, float]) -> str:
-        return (
-            f"{t['median_s']:.4f} s (min {t['min_s']:.4f}, max {t['max_s']:.4f}, n={t['repeat']})"
-        )
+    def fmt(m: Measurement) -> str:
+        return harness.fmt_stats(m, lambda s: harness.fmt_ms(s, 9))
 
     print(f"== {r['case']}: {r['spacing_m']:g} m, {r['nodes']} nodes, {r['moves']} moves, "
           f"N = {r['n_steps']}, J* = {r['dp_value']:.6f}")  # fmt: skip
@@ -266,41 +248,37 @@ def report(r: dict[str, Any]) -> None:
         ran, n = r["baseline_steps_run"], r["n_steps"]
         extra = f"  [{ran} of {n} steps; x{n / ran:g} -> {r['baseline_recursion_full_s']:.3f} s]"
     print(f"  baseline: gather recursion  {fmt(r['baseline_recursion'])}{extra}")
-    print(f"  ratio baseline / bellman    {r['ratio_recursion']:.1f}x (recursion), "
-          f"{r['ratio_with_table']:.1f}x (with the table)")  # fmt: skip
+    for c in r["comparisons"]:
+        print(f"  {c.line()}")
     same = f"values bit-identical: {r['values_bit_identical']}"
     print(f"  {same}, path identical: {r['path_identical']}")
     for impl, m in r["memory"].items():
-        print(f"  peak RSS ({impl:>6}): {m['peak_bytes'] / MIB:8.1f} MiB "
-              f"(after imports and scenario {m['setup_bytes'] / MIB:.1f} MiB)")  # fmt: skip
+        print(f"  peak RSS ({impl:>6}): {harness.fmt_mib(m['peak_bytes'], 8)} "
+              f"(after imports and scenario {harness.fmt_mib(m['setup_bytes'])})")  # fmt: skip
     if r["case"] == "10m":
-        ok = r["pipeline"]["median_s"] <= TARGET_10M_S
+        ok = r["pipeline"].median <= TARGET_10M_S
         print(f"  target pipeline <= {TARGET_10M_S:g} s: {'met' if ok else 'NOT met'}")
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        parents=[harness.common_parser("timed DP runs per case")],
+    )
     p.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES))
-    p.add_argument("--quick", action="store_true", help="fewer repeats")
-    p.add_argument("--repeat", type=int, default=0, help="timed DP runs per case")
-    p.add_argument("--baseline-repeat", type=int, default=0, help="timed baseline runs")
-    p.add_argument("--baseline-steps", type=int, default=3,
+    p.add_argument("--baseline-repeat", type=harness.positive_int, default=None,
+                   help="timed baseline runs")  # fmt: skip
+    p.add_argument("--baseline-steps", type=harness.positive_int, default=3,
                    help="steps of the baseline on the 5 m grid (scaled to N)")  # fmt: skip
     p.add_argument("--baseline-full", action="store_true", help="all N baseline steps on 5 m")
     p.add_argument("--block-mib", type=float, default=256.0, help="largest gather block [MiB]")
-    p.add_argument("--json", type=Path, help="also write every number here")
-    p.add_argument("--child", nargs=2, metavar=("CASE", "IMPL"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    if args.child:
-        child(args.child[0], args.child[1], args.baseline_steps, args.block_mib)
-        return 0
     results = []
     for case in args.cases:
         r = run_case(case, args)
         report(r)
         results.append(r)
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=2))
+    harness.write_json(args.json, results)
     return (
         0
         if all(r["values_bit_identical"] and r["path_identical"] is not False for r in results)

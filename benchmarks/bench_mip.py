@@ -1,9 +1,10 @@
-"""Benchmark of the MIP formulation (issue 4) against a naive CVXPY transcription.
+"""Benchmark of the MIP formulation against a naive CVXPY transcription.
 
 Run::
 
     python benchmarks/bench_mip.py            # full run
-    python benchmarks/bench_mip.py --quick    # fewer repeats
+    python benchmarks/bench_mip.py --quick    # fewer repeats (3, naive 1)
+    python benchmarks/bench_mip.py --repeat 5 --naive-repeat 2
     python benchmarks/bench_mip.py --json out.json
     python benchmarks/bench_mip.py --extras   # also side constraints and long-term PF
 
@@ -19,9 +20,14 @@ Cases (paper scenario: ``make_scenario(0)``, 4 MBSs, 100 UEs, 169 nodes, T = 240
   grid (no pruning), one CVXPY ``Variable`` and one flow-conservation constraint per step
   built in a Python loop, the raw rewards as objective, HiGHS with CVXPY's defaults;
   built from scratch at every call. Its optimum is checked against the DP.
-* **memory**: peak resident set size of a child process solving N = 60 (T = 480 s).
+* **memory**: peak resident set size (``VmHWM``) of a child process
+  (``harness.run_snippet``) solving N = 60 (T = 480 s), and its mark after the imports
+  and the scenario.
 
-Targets (issue 4): cold build + solve <= 1 s median for each of pf, sum, p5; <= 0.1x the
+Each is timed with ``harness.timed`` (no warm-up run, Python's GC off during each run;
+one untimed solve first loads the solvers): medians of ``--repeat`` runs.
+
+Targets: cold build + solve <= 1 s median for each of pf, sum, p5; <= 0.1x the
 naive baseline; peak memory < 2 GiB at N = 60. The script prints medians, ratios and
 whether each target is met; it asserts nothing about time.
 """
@@ -29,17 +35,16 @@ whether each target is met; it asserts nothing about time.
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import cvxpy as cp
+import harness
 import numpy as np
 import scipy.sparse as sp
+from harness import GIB, Comparison
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -87,48 +92,38 @@ def naive_solve(sc: trajopt.Scenario, objective: str, T: float) -> tuple[float, 
     return float(prob.value), str(prob.status)
 
 
-def _time(fn: Any, repeats: int) -> tuple[float, list[float], Any]:
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times, out
-
-
+#: The memory child (``harness.run_snippet``): the post-import mark after ``trajopt`` and
+#: the scenario, the peak at the end (after the MIP and the DP it is checked against).
 _MEM_CHILD = """
-import json, sys, tracemalloc
-sys.path.insert(0, {root!r})
+import tracemalloc
 import trajopt
-def rss_kib(key="VmRSS"):
-    # /proc, not getrusage: ru_maxrss survives fork + exec and would report the parent's peak.
-    with open("/proc/self/status") as f:
-        return int(next(l for l in f if l.startswith(key)).split()[1])
 sc = trajopt.make_scenario(0)
-before = rss_kib("VmHWM")
-rss0 = rss_kib()
+probe.mark()
 tracemalloc.start()
 res = trajopt.solve(sc, "mip", "pf", {T!r})
 traced = tracemalloc.get_traced_memory()[1]
 tracemalloc.stop()
-rss1 = rss_kib()
+rss1 = probe.rss_bytes()
 dp = trajopt.solve(sc, "dp", "pf", {T!r})
-peak = rss_kib("VmHWM")
-print(json.dumps({{"peak_kib": peak, "after_import_kib": before, "rss_before_kib": rss0,
-                  "rss_after_kib": rss1, "tracemalloc_peak_b": traced, "status": str(res.status),
-                  "rel_err_vs_dp": abs(res.objective - dp.objective) / abs(dp.objective),
-                  "n_arcs": res.stats["n_arcs"], "solve_s": res.solve_time,
-                  "build_s": res.build_time}}))
+probe.extra.update(
+    rss_after_bytes=rss1, tracemalloc_peak_b=traced, status=str(res.status),
+    rel_err_vs_dp=abs(res.objective - dp.objective) / abs(dp.objective),
+    n_arcs=res.stats["n_arcs"], solve_s=res.solve_time, build_s=res.build_time,
+)
 """
 
 
 def memory_case(T_mem: float) -> dict[str, Any]:
     """Peak RSS (``VmHWM``) of a fresh child process solving the MIP with duration ``T_mem``."""
-    code = _MEM_CHILD.format(root=str(Path(__file__).resolve().parents[1]), T=T_mem)
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    ).stdout
-    return json.loads(out.strip().splitlines()[-1])
+    m = harness.run_snippet(_MEM_CHILD.format(T=T_mem))
+    extra = dict(m.extra)
+    rss_after = extra.pop("rss_after_bytes")
+    return {
+        "peak_kib": m.peak_bytes // 1024,
+        "after_import_kib": m.mark_bytes // 1024,
+        "rss_before_kib": None if m.rss_mark_bytes is None else m.rss_mark_bytes // 1024,
+        "rss_after_kib": None if rss_after is None else rss_after // 1024,
+    } | extra
 
 
 def extras(sc: trajopt.Scenario) -> dict[str, Any]:
@@ -184,13 +179,19 @@ def extras(sc: trajopt.Scenario) -> dict[str, Any]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer repeats")
-    ap.add_argument("--json", type=Path, help="write the numbers here")
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        parents=[harness.common_parser("timed runs of each MIP call (7; --quick 3)")],
+    )
+    ap.add_argument(
+        "--naive-repeat", type=harness.positive_int, default=None,
+        help="timed runs of the naive baseline (3; --quick 1)",
+    )  # fmt: skip
     ap.add_argument("--extras", action="store_true", help="side constraints, long-term PF")
-    args = ap.parse_args()
-    reps, naive_reps = (3, 1) if args.quick else (7, 3)
+    args = ap.parse_args(argv)
+    reps = args.repeat or (3 if args.quick else 7)
+    naive_reps = args.naive_repeat or (1 if args.quick else 3)
     sc = trajopt.make_scenario(0)
     trajopt.solve(sc, "mip", "pf", T)  # warm-up: imports, HiGHS load, channel cache
     report: dict[str, Any] = {"repeats": reps, "naive_repeats": naive_reps, "cases": {}}
@@ -199,6 +200,7 @@ def main() -> None:
         f"{'obj':4s} {'cold':>8s} {'MIP only':>9s} {'cached':>8s} {'naive':>8s} "
         f"{'ratio':>7s}  arcs   rel.err vs DP (mip, naive)"
     )
+    comparisons = []
     for obj in OBJECTIVES_BENCH:
         dp = trajopt.solve(sc, "dp", obj, T)
 
@@ -206,25 +208,27 @@ def main() -> None:
             formulation_for.cache_clear()
             return trajopt.solve(sc, "mip", obj, T, **kw)
 
-        t_cold, all_cold, res = _time(cold, reps)
-        t_mip, _, _ = _time(lambda obj=obj: cold(obj, relaxation=False), reps)
-        t_cached, _, _ = _time(lambda obj=obj: trajopt.solve(sc, "mip", obj, T), reps)
-        t_naive, all_naive, (naive_value, naive_status) = _time(
-            lambda obj=obj: naive_solve(sc, obj, T), naive_reps
-        )
+        t_cold = harness.timed(cold, reps, warmup=0)
+        res = t_cold.result
+        t_mip = harness.timed(lambda obj=obj: cold(obj, relaxation=False), reps, warmup=0)
+        t_cached = harness.timed(lambda obj=obj: trajopt.solve(sc, "mip", obj, T), reps, warmup=0)
+        t_naive = harness.timed(lambda obj=obj: naive_solve(sc, obj, T), naive_reps, warmup=0)
+        naive_value, naive_status = t_naive.result
         err = abs(res.objective - dp.objective) / abs(dp.objective)
         err_naive = abs(naive_value - dp.objective) / abs(dp.objective)
-        ratio = t_cold / t_naive
+        vs_naive = Comparison(f"{obj} cold", t_cold, t_naive)
+        mip_vs_naive = Comparison(f"{obj} cold, MIP only", t_mip, t_naive)
+        comparisons += [vs_naive, mip_vs_naive]
         report["cases"][obj] = {
-            "cold_s": t_cold,
-            "cold_all_s": all_cold,
-            "cold_mip_only_s": t_mip,
-            "cached_s": t_cached,
-            "naive_s": t_naive,
-            "naive_all_s": all_naive,
+            "cold_s": t_cold.median,
+            "cold_all_s": list(t_cold.samples),
+            "cold_mip_only_s": t_mip.median,
+            "cached_s": t_cached.median,
+            "naive_s": t_naive.median,
+            "naive_all_s": list(t_naive.samples),
             "naive_status": naive_status,
-            "ratio_cold_over_naive": ratio,
-            "ratio_mip_only_over_naive": t_mip / t_naive,
+            "ratio_cold_over_naive": vs_naive.ratio,
+            "ratio_mip_only_over_naive": mip_vs_naive.ratio,
             "rel_err_vs_dp": err,
             "naive_rel_err_vs_dp": err_naive,
             "n_arcs": res.stats["n_arcs"],
@@ -233,18 +237,24 @@ def main() -> None:
             "mip_time_s": res.stats["mip_time_s"],
         }
         print(
-            f"{obj:4s} {t_cold:8.3f} {t_mip:9.3f} {t_cached:8.3f} {t_naive:8.3f} "
-            f"{ratio:7.3f}  {res.stats['n_arcs']}  {err:.1e}, {err_naive:.1e}"
+            f"{obj:4s} {t_cold.median:8.3f} {t_mip.median:9.3f} {t_cached.median:8.3f} "
+            f"{t_naive.median:8.3f} {vs_naive.ratio:7.3f}  {res.stats['n_arcs']}  "
+            f"{err:.1e}, {err_naive:.1e}"
         )
+    print("ratios to the naive baseline (medians):")
+    for c in comparisons:
+        print(f"  {c.line()}")
     mem = memory_case(2 * T)
     report["memory_N60"] = mem
-    gib = mem["peak_kib"] / 2**20
+    gib = mem["peak_kib"] * 1024 / GIB
     print(
-        f"memory, N = 60: peak RSS {gib:.3f} GiB (after imports "
-        f"{mem['after_import_kib'] / 2**20:.3f} GiB; RSS {mem['rss_before_kib'] / 1024:.0f} -> "
-        f"{mem['rss_after_kib'] / 1024:.0f} MiB over the solve, Python allocations peak "
-        f"{mem['tracemalloc_peak_b'] / 2**20:.0f} MiB), {mem['n_arcs']} arcs, "
-        f"status {mem['status']}, rel. err vs DP {mem['rel_err_vs_dp']:.1e}"
+        f"memory, N = 60: peak RSS {harness.fmt_gib(mem['peak_kib'] * 1024)} (after imports "
+        f"{harness.fmt_gib(mem['after_import_kib'] * 1024)}; RSS "
+        f"{mem['rss_before_kib'] / 1024:.0f} -> "
+        f"{harness.fmt_mib(mem['rss_after_kib'] * 1024, digits=0)} over the solve, Python "
+        f"allocations peak {harness.fmt_mib(mem['tracemalloc_peak_b'], digits=0)}), "
+        f"{mem['n_arcs']} arcs, status {mem['status']}, rel. err vs DP "
+        f"{mem['rel_err_vs_dp']:.1e}"
     )
     cases = report["cases"].values()
     met = {
@@ -261,8 +271,7 @@ def main() -> None:
     if args.extras:
         print("paper-scale extras (time limit 60 s each):")
         report["extras"] = extras(sc)
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2))
+    harness.write_json(args.json, report)
 
 
 if __name__ == "__main__":

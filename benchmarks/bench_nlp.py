@@ -1,4 +1,4 @@
-"""Benchmark of the NLP pipeline (issue 3): DP + IPOPT continuation vs a naive transcription.
+"""Benchmark of the NLP pipeline: DP + IPOPT continuation vs a naive transcription.
 
 Run::
 
@@ -28,7 +28,11 @@ Cases (T = 240 s, objective ``pf``, ``make_scenario(seed, "fixed", n_mbs=4, n_ue
 * **solvers**: the registered NLP backends (``ipopt``, ``sqpmethod``, ``fatrop``) on the
   paper case.
 
-Targets (issue 3): pipeline <= 0.15 s median and <= 0.1x the naive baseline's time;
+Each run is timed on its own with ``harness.sample`` (Python's GC collected, then off
+during the run); the pipeline's runs and the baseline's are interleaved, so that load on
+the machine hits both alike, and compared by their medians (``x baseline``).
+
+Targets: pipeline <= 0.15 s median and <= 0.1x the naive baseline's time;
 median gain over the DP across the 10 networks at least the naive baseline's, and never
 negative. The script prints the numbers and whether each target is met; it asserts
 nothing about time.
@@ -37,18 +41,15 @@ nothing about time.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import gc
-import json
-import statistics
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
+import harness
 import numpy as np
+from harness import Comparison, Measurement
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -108,9 +109,13 @@ def _naive_stage_function(sc: trajopt.Scenario, beta: float) -> ca.Function:
 
 
 def naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
-    """DP, then the naive NLP built from scratch and solved once with IPOPT defaults."""
-    with _no_gc():
-        return _naive_solve(sc)
+    """DP, then the naive NLP built from scratch and solved once with IPOPT defaults.
+
+    Timed as one ``harness.sample`` (GC off): ``time_s``; ``build_s`` (DP + build) and
+    ``solve_s`` are its parts.
+    """
+    elapsed, out = harness.sample(lambda: _naive_solve(sc))
+    return {"time_s": elapsed} | out
 
 
 def _naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
@@ -145,7 +150,6 @@ def _naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
     exact = trajopt.evaluate(sc, wp, OBJECTIVE, T=T).objective
     st = solver.stats()
     return {
-        "time_s": time.perf_counter() - t0,
         "build_s": t_build,
         "solve_s": t_solve,
         "iterations": int(st["iter_count"]),
@@ -157,22 +161,9 @@ def _naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------- pipeline
-@contextlib.contextmanager
-def _no_gc() -> Iterator[None]:
-    """Collect, then keep Python's garbage collector off while timing (as ``timeit`` does)."""
-    gc.collect()
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.enable()
-
-
 def pipeline_solve(sc: trajopt.Scenario, **options: Any) -> dict[str, Any]:
-    with _no_gc():
-        t0 = time.perf_counter()
-        res = trajopt.solve(sc, "ipopt", OBJECTIVE, T, **options)
-        elapsed = time.perf_counter() - t0
+    """``trajopt.solve(sc, "ipopt", ...)`` timed as one ``harness.sample`` (GC off)."""
+    elapsed, res = harness.sample(lambda: trajopt.solve(sc, "ipopt", OBJECTIVE, T, **options))
     st = res.stats
     ref = st.get("dp_value")
     return {
@@ -188,20 +179,25 @@ def pipeline_solve(sc: trajopt.Scenario, **options: Any) -> dict[str, Any]:
 
 
 def _median(values: list[float]) -> float:
-    return float(statistics.median(values))
+    return Measurement.of(values).median
 
 
 def _fmt_ms(s: float) -> str:
-    return f"{s * 1e3:8.1f} ms"
+    return harness.fmt_ms(s, 8, 1)
+
+
+def _times(runs: list[dict[str, Any]], key: str = "time_s") -> Measurement:
+    return Measurement.of(r[key] for r in runs)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--repeat", type=int, default=None)
-    ap.add_argument("--networks", type=int, default=None)
-    ap.add_argument("--naive-repeat", type=int, default=None)
-    ap.add_argument("--json", type=Path, default=None)
+    ap = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        parents=[harness.common_parser("timed pipeline runs (9; --quick 3)")],
+    )
+    pos = harness.positive_int
+    ap.add_argument("--networks", type=pos, default=None, help="seeded networks (10; --quick 4)")
+    ap.add_argument("--naive-repeat", type=pos, default=None, help="naive runs (3; --quick 1)")
     args = ap.parse_args(argv)
     repeat = args.repeat or (3 if args.quick else 9)
     n_net = args.networks or (4 if args.quick else 10)
@@ -209,12 +205,8 @@ def main(argv: list[str] | None = None) -> int:
 
     sc = _scenario(0)
     print(f"paper scenario: fixed layout, 4 MBSs, 100 UEs, seed 0, T = {T:g} s, {OBJECTIVE}")
-    t0 = time.perf_counter()
     first = pipeline_solve(sc)
-    print(
-        "first call (builds the cached transcription and solvers): "
-        f"{_fmt_ms(time.perf_counter() - t0)}"
-    )
+    print(f"first call (builds the cached transcription and solvers): {_fmt_ms(first['time_s'])}")
 
     pipe: list[dict[str, Any]] = []
     naive: list[dict[str, Any]] = []
@@ -223,15 +215,12 @@ def main(argv: list[str] | None = None) -> int:
         pipe.append(pipeline_solve(sc))
         if i < naive_repeat:
             naive.append(naive_solve(sc))
-    p_t = _median([r["time_s"] for r in pipe])
-    n_t = _median([r["time_s"] for r in naive])
+    p_m, n_m = _times(pipe), _times(naive)
+    p_t, n_t = p_m.median, n_m.median
     p_it = pipe[0]["iterations"]
     p_nlp = _median([r["nlp_time_s"] for r in pipe])
     print(f"\npipeline (DP + NLP), {repeat} runs:")
-    print(
-        f"  median {_fmt_ms(p_t)}  (min {_fmt_ms(min(r['time_s'] for r in pipe))}, "
-        f"max {_fmt_ms(max(r['time_s'] for r in pipe))})"
-    )
+    print(f"  {harness.fmt_stats(p_m, _fmt_ms)}")
     print(
         f"  iterations {p_it} over stages {pipe[0]['stages']}; NLP time {_fmt_ms(p_nlp)}, "
         f"{p_nlp / max(p_it, 1) * 1e3:.2f} ms per iteration"
@@ -241,7 +230,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{pipe[0]['dp_value']:.6f}, gain {pipe[0]['gain'] * 100:+.3f} %"
     )
     nb = _median([r["build_s"] for r in naive])
-    ns = _median([r["solve_s"] for r in naive])
+    ns_m = _times(naive, "solve_s")
+    ns = ns_m.median
     print(
         f"naive baseline (beta = {NAIVE_BETA:g}/dB, IPOPT defaults, DP primal start), "
         f"{len(naive)} runs:"
@@ -251,8 +241,10 @@ def main(argv: list[str] | None = None) -> int:
         f"iterations {naive[0]['iterations']}, {ns / max(naive[0]['iterations'], 1) * 1e3:.2f} "
         f"ms per iteration; status {naive[0]['status']}, gain {naive[0]['gain'] * 100:+.3f} %"
     )
-    ratio = p_t / n_t
-    print(f"  ratio pipeline / naive = {ratio:.3f}; pipeline / naive solve-only = {p_t / ns:.3f}")
+    vs_naive = Comparison("pipeline vs naive", p_m, n_m)
+    vs_solve = Comparison("pipeline vs the naive solve only", p_m, ns_m)
+    ratio = vs_naive.ratio
+    print(f"  {vs_naive.line()}\n  {vs_solve.line()}")
     out["paper"] = {"pipeline": pipe, "naive": naive, "first_call": first, "ratio": ratio}
 
     print(f"\nstarts on the paper scenario (median of {repeat}):")
@@ -264,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     ):
         runs = [pipeline_solve(sc, **opts) for _ in range(repeat)]
         starts[name] = runs
-        t_med = _median([r["time_s"] for r in runs])
+        t_med = _times(runs).median
         print(
             f"  {name:20s} iterations {runs[0]['iterations']:4d}  time {_fmt_ms(t_med)}"
             f"  J = {runs[0]['objective']:.6f}  stages {runs[0]['stages']}"
@@ -282,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
         gain = "n/a" if r["gain"] is None else f"{r['gain'] * 100:+.3f} %"
         print(
             f"  {name:10s} status {r['status']:16s} iterations {r['iterations']:4d}  "
-            f"time {_fmt_ms(_median([x['time_s'] for x in runs]))}  gain {gain}"
+            f"time {_fmt_ms(_times(runs).median)}  gain {gain}"
         )
     out["solvers"] = solvers
 
@@ -319,8 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, ok, value in checks:
         print(f"  [{'met ' if ok else 'MISS'}] {name}: {value}")
     out["targets"] = {name: {"met": ok, "value": value} for name, ok, value in checks}
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=2, default=str), encoding="utf-8")
+    harness.write_json(args.json, out)
     return 0
 
 

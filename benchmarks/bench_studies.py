@@ -14,7 +14,7 @@ proportional to it; the cluster start-up and the report are not, and are kept ap
     python benchmarks/bench_studies.py --workers 2            # the target: full run, 2 workers
     python benchmarks/bench_studies.py --networks 10 --workers 1 2 --json out.json
 
-Target (issue 7): the full run (every study, 30 networks) in <= 5 minutes on 2 cores.
+Target: the full run (every study, 30 networks) in <= 5 minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -25,10 +25,11 @@ import json
 import subprocess
 import sys
 import tempfile
-import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
+
+import harness
 
 from trajopt.studies import SweepConfig, run_studies, write_report
 
@@ -37,15 +38,18 @@ TARGET_S = 300.0
 
 
 def one(config: SweepConfig, workers: int, keep: Path | None) -> dict[str, Any]:
+    """Sweep, report and cached resume with ``workers`` workers; the times and the work."""
     with tempfile.TemporaryDirectory(prefix="bench-studies-") as tmp:
         out = keep if keep is not None else Path(tmp)
-        t0 = time.perf_counter()
-        res = run_studies(config, out, workers=workers, progress=True)
-        t1 = time.perf_counter()
-        write_report(res, out)
-        t2 = time.perf_counter()
-        again = run_studies(config, out, workers=workers, progress=False, stream=io.StringIO())
-        t3 = time.perf_counter()
+        # Single long runs: timed with the GC on (a sweep of minutes must not grow unboundedly).
+        sweep_s, res = harness.sample(
+            lambda: run_studies(config, out, workers=workers, progress=True), gc_off=False
+        )
+        report_s, _ = harness.sample(lambda: write_report(res, out), gc_off=False)
+        resume_s, again = harness.sample(
+            lambda: run_studies(config, out, workers=workers, progress=False, stream=io.StringIO()),
+            gc_off=False,
+        )
     per_method: dict[str, float] = defaultdict(float)
     seen = set()
     for r in res.rows:
@@ -61,12 +65,12 @@ def one(config: SweepConfig, workers: int, keep: Path | None) -> dict[str, Any]:
         "computed": res.n_submitted,
         "unavailable": res.n_unavailable,
         "errors": sum(r["status"] == "error" for r in res.rows),
-        "sweep_s": t1 - t0,
-        "report_s": t2 - t1,
-        "resume_s": t3 - t2,
+        "sweep_s": sweep_s,
+        "report_s": report_s,
+        "resume_s": resume_s,
         "resume_submitted": again.n_submitted,
         "task_core_s": core_s,
-        "efficiency": core_s / (workers * (t1 - t0)),
+        "efficiency": core_s / (workers * sweep_s),
         "per_method_core_s": dict(per_method),
     }
 
@@ -78,11 +82,14 @@ def _child(networks: int, workers: int, keep: Path | None, result: Path) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--networks", type=int, default=FULL_NETWORKS)
-    ap.add_argument("--workers", type=int, nargs="+", default=[2, 1])
+    ap = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        parents=[harness.common_parser(repeat=False, quick=False)],
+    )
+    pos = harness.positive_int
+    ap.add_argument("--networks", type=pos, default=FULL_NETWORKS, help="networks per point")
+    ap.add_argument("--workers", type=pos, nargs="+", default=[2, 1], help="worker counts")
     ap.add_argument("--keep", type=Path, default=None, help="keep the first run's output here")
-    ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child is not None:
@@ -137,8 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     for r in results:
         cells = ", ".join(f"{m} {s:.1f}" for m, s in sorted(r["per_method_core_s"].items()))
         print(f"  {r['workers']} worker(s): {cells}")
-    if args.json is not None:
-        args.json.write_text(json.dumps({"networks": args.networks, "results": results}, indent=2))
+    harness.write_json(args.json, {"networks": args.networks, "results": results})
     return 0
 
 
