@@ -21,6 +21,7 @@ from tolerances import TOL
 
 import trajopt
 import trajopt.methods.nlp as ip
+import trajopt.methods.starts as warm
 import trajopt.solvers.nlpsol as nlpsol
 from trajopt.channel import channel_for, fspl, hata_suburban
 from trajopt.errors import MissionError, TrajoptError
@@ -322,8 +323,11 @@ def test_explicit_waypoints_warm_start(small):
     wp = line_waypoints(small, 20)
     res = trajopt.solve(small, "ipopt", "sum", 160.0, warm_start=wp)
     assert res.ok and res.stats["warm_start"] == "waypoints"
+    # another length is resampled along the path (tests/test_starts.py); one point is no path
+    short = trajopt.solve(small, "ipopt", "sum", 160.0, warm_start=wp[::2])
+    assert short.ok and short.stats["warm_start_resampled"]["from_points"] == 11
     with pytest.raises(TrajoptError, match="shape"):
-        trajopt.solve(small, "ipopt", "sum", 160.0, warm_start=wp[:-1])
+        trajopt.solve(small, "ipopt", "sum", 160.0, warm_start=wp[:1])
     bad = wp.copy()
     bad[3, 0] = np.nan
     with pytest.raises(TrajoptError, match="finite"):
@@ -347,13 +351,13 @@ def test_forced_failure_gives_a_status_not_a_crash(small):
 
 def test_below_reference_is_reported_never_the_dp_silently(small, monkeypatch):
     """A reference no trajectory can reach: the best NLP stage comes back, flagged."""
-    real = ip.WARM_STARTS["dp"]
+    real = warm.WARM_STARTS["dp"]
 
     def inflated(problem):
         wp, value, stats = real(problem)
         return wp, value + 1e3 * abs(value), stats
 
-    monkeypatch.setitem(ip.WARM_STARTS, "dp", inflated)
+    monkeypatch.setitem(warm.WARM_STARTS, "dp", inflated)
     res = trajopt.solve(small, "ipopt", "pf", 160.0)
     assert res.status is Status.BELOW_REFERENCE and "below the DP" in res.message
     starts = [s["start"] for s in res.stats["stages"]]

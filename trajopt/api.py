@@ -10,6 +10,7 @@ from typing import Any
 from trajopt.bezier import get_smoother
 from trajopt.errors import TrajoptError
 from trajopt.evaluate import evaluate
+from trajopt.limits import check_request
 from trajopt.methods import get_method
 from trajopt.problem import Problem
 from trajopt.result import Result, Solution
@@ -57,10 +58,12 @@ def solve(
     ------
     TrajoptError
         For bad input: an unknown method, objective or option, an infeasible ``T``,
-        a start or destination off the grid. A backend that fails does not raise:
+        a start or destination off the grid, a request whose memory estimate exceeds the
+        limit (:func:`trajopt.limits.check_request`). A backend that fails does not raise:
         the result carries ``Status.SOLVER_ERROR`` and the message.
     """
     m = get_method(method)
+    check_request(scenario, T, method, options)  # before anything large is allocated
     problem = Problem(scenario, T, objective)
     m.check_options(options)
     smoother = None if smooth is None else get_smoother(smooth)

@@ -50,7 +50,7 @@ class Solution:
     trajectory: Trajectory | None = None
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class Result:
     """The outcome of :func:`trajopt.solve`.
 
@@ -146,8 +146,51 @@ class Result:
         }
         return jsonable(out)
 
+    def __repr__(self) -> str:
+        """A few lines: method, status, objective, mission and time (:meth:`summary` has more)."""
+        n = "?" if self.n_steps is None else self.n_steps
+        it = "" if self.iterations is None else f", {self.iterations} it"
+        msg = f"\n  message: {self.message}" if self.message else ""
+        return (
+            f"<Result {self.method} {self.status}: {self.objective_name} = "
+            f"{_fmt(self.objective)}>\n"
+            f"  T = {self.T:g} s, N = {n}, time {self.build_time + self.solve_time:.3g} s{it}" + msg
+        )
+
+    def plot(self, ax: Any = None, *, label: str | None = None, **style: Any) -> Any:
+        """Draw the trajectory as flown (and its waypoints) on ``ax``; returns the Figure.
+
+        Parameters
+        ----------
+        ax : matplotlib Axes, optional
+            Where to draw (a new figure when omitted).
+        label : str, optional
+            Legend entry (default: the method's name).
+        **style
+            Passed to ``ax.plot`` for the flown curve.
+        """
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            fig, ax = plt.subplots(figsize=(5, 5))
+        else:
+            fig = ax.figure
+        traj = self.trajectory
+        if traj is not None and self.waypoints is not None:
+            t = np.linspace(0.0, self.T, max(200, 8 * (self.n_steps or 1) + 1))
+            xy = np.asarray(traj.sample(t))
+            (line,) = ax.plot(xy[:, 0], xy[:, 1], label=label or self.method, **style)
+            ax.plot(*self.waypoints.T, ".", color=line.get_color(), ms=4)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal")
+        ax.set_title(
+            f"{self.method}: {self.status}, {self.objective_name} = {_fmt(self.objective)}"
+        )
+        return fig
+
     def summary(self) -> str:
-        """A one-screen human summary."""
+        """A one-screen human summary (``repr`` is the short form)."""
         lines = [
             f"method        {self.method}",
             f"status        {self.status}" + (f"  ({self.message})" if self.message else ""),

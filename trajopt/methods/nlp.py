@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,8 +47,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError, lookup
-from trajopt.formulations.nlp import TRANSCRIPTIONS, line_waypoints
+from trajopt.formulations.nlp import TRANSCRIPTIONS
 from trajopt.methods.dp import run_dp
+from trajopt.methods.starts import exact_objective, resolve_start
 from trajopt.objectives import P5_LEVEL
 from trajopt.problem import Problem
 from trajopt.result import Solution
@@ -271,6 +272,21 @@ def _check_betas(betas: Sequence[float] | None, objective: str) -> tuple[float, 
     return out
 
 
+def _gain(value: float, base: float | None) -> float | None:
+    """Relative gain ``(value - base) / |base|`` (None without a base)."""
+    if base is None or not math.isfinite(base) or base == 0:
+        return None
+    return (value - base) / abs(base)
+
+
+def _dp(problem: Problem) -> float | None:
+    """The grid optimum, for the gain over the DP of any start (None off the grid)."""
+    try:
+        return float(run_dp(problem).stats["dp_value"])
+    except TrajoptError:
+        return None
+
+
 def _check_solver_options(options: Any) -> dict[str, Any]:
     if options is None:
         return {}
@@ -285,29 +301,6 @@ def _check_int(name: str, value: Any, lo: int) -> int:
     return int(value)
 
 
-#: Warm-start names and how they give ``(waypoints, reference value or None, stats)``.
-WarmStart = Callable[[Problem], tuple[NDArray[np.float64], float | None, dict[str, Any]]]
-
-
-def _start_dp(problem: Problem) -> tuple[NDArray[np.float64], float | None, dict[str, Any]]:
-    t0 = time.perf_counter()
-    dp = run_dp(problem)
-    value = float(dp.stats["dp_value"])
-    return (
-        np.asarray(dp.waypoints, float),
-        value,
-        {
-            "dp_value": value,
-            "dp_time_s": time.perf_counter() - t0,
-        },
-    )
-
-
-def _start_line(problem: Problem) -> tuple[NDArray[np.float64], float | None, dict[str, Any]]:
-    return line_waypoints(problem.scenario, problem.n_steps), None, {}
-
-
-WARM_STARTS: dict[str, WarmStart] = {"dp": _start_dp, "line": _start_line}
 #: ``first_init`` option -> IPOPT start mode of the first stage.
 FIRST_INITS: dict[str, str] = {"ipopt": "cold", "warm": "first"}
 
@@ -330,10 +323,13 @@ def run_ipopt(
 
     Parameters
     ----------
-    warm_start : {"dp", "line"} or (N+1, 2) array_like [m]
+    warm_start : {"dp", "line", "none"}, None, array_like, Result or path
         ``"dp"``: the DP waypoints (and the DP value as the reference the result must
         not end below); ``"line"``: the straight line at constant speed, a cold start
-        with the solver's default options; an array: those waypoints (no reference).
+        with the solver's default options; ``"none"`` or None: the solver's own initial
+        point; waypoints ``(M, 2)`` [m] of any length (resampled along the path at
+        constant speed when ``M != N + 1``), a :class:`~trajopt.result.Result`, or a
+        result JSON file (:func:`trajopt.methods.starts.resolve_start`).
     betas : sequence of float [1/dB], optional
         Continuation schedule of the softmax temperature (default
         :data:`DEFAULT_BETAS` of the objective).
@@ -370,7 +366,9 @@ def run_ipopt(
     -------
     Solution
         The best feasible stage by the exact objective; ``iterations`` summed over the
-        stages; ``stats["stages"]`` one record per stage; ``stats["dp_value"]``,
+        stages; ``stats["stages"]`` one record per stage; ``stats["start_objective"]``,
+        ``stats["gain_over_start"]`` and ``stats["gain_over_dp"]`` for every start (None
+        where there is no start point or no grid); ``stats["dp_value"]`` and
         ``stats["gain_over_reference"]`` when started from the DP.
     """
     t_start = time.perf_counter()
@@ -394,15 +392,19 @@ def run_ipopt(
     tr = build(problem.scenario, problem.n_steps, problem.objective, bool(kinematic))
     build_time = time.perf_counter() - t0
 
-    if isinstance(warm_start, str):
-        wp0, reference, start_stats = lookup(WARM_STARTS, warm_start, "warm_start")(problem)
-        start_name = warm_start
+    start = resolve_start(problem, warm_start)
+    wp0, reference, start_stats, start_name = (
+        start.waypoints,
+        start.reference,
+        start.stats,
+        start.name,
+    )
+    if wp0 is None:  # "none": the solver's own initial point (CasADi's zeros, clipped)
+        x_start = np.zeros(tr.n_x)
     else:
-        wp0, reference, start_stats = np.asarray(warm_start, dtype=float), None, {}
-        start_name = "waypoints"
-    x_start = tr.pack(wp0, _aux_start(problem, tr, wp0))
+        x_start = tr.pack(wp0, _aux_start(problem, tr, wp0))
     first_mode = lookup(FIRST_INITS, first_init, "first_init")
-    if start_name == "line":
+    if start_name in ("line", "none"):
         first_mode = "cold"  # the cold start: the solver's own initialisation
 
     stages: list[StageResult] = []
@@ -500,6 +502,10 @@ def run_ipopt(
         stats["constraint_violation"] = best.violation
         stats["best_stage"] = stages.index(best)
         stats["objective_exact"] = best.exact
+        start_value = None if wp0 is None else exact_objective(problem, wp0)
+        stats["start_objective"] = start_value
+        stats["gain_over_start"] = _gain(best.exact, start_value)
+        stats["gain_over_dp"] = _gain(best.exact, reference if start_name == "dp" else _dp(problem))
         if reference is not None:
             stats["gain_over_reference"] = (best.exact - reference) / abs(reference)
             if below(best):
