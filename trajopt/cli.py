@@ -124,6 +124,20 @@ def _option(text: str) -> tuple[str, Any]:
     return key.replace("-", "_"), value
 
 
+def _solver_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` for the backend, the key as given (``ipopt.linear_solver=ma27``)."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--solver-option takes KEY=VALUE; got {text!r}")
+    try:
+        value = loads_json(raw, f"--solver-option {key}")
+    except JSONInputError as exc:
+        if "not valid JSON" not in str(exc):
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        value = raw  # a bare word is a string
+    return key, value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``trajopt``."""
     # Global flags, accepted before or after the command (SUPPRESS: a subcommand's
@@ -191,6 +205,15 @@ def build_parser() -> argparse.ArgumentParser:
             )
         else:
             p_so.add_argument(flag, dest=f"opt_{dest}", type=kind, default=None, help=text)
+    p_so.add_argument(
+        "--solver-option",
+        type=_solver_option,
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="a backend option passed through as given, VALUE read as JSON or as a word "
+        "(repeatable), e.g. ipopt.linear_solver=mumps",
+    )
     p_so.add_argument(
         "--set",
         type=_option,
@@ -326,6 +349,7 @@ _METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
      "start of the NLP: dp, line or a waypoints JSON file; of the MIP: dp or none"),
     ("--solver", "solver", str, "backend: ipopt|sqpmethod|fatrop (ipopt), HIGHS|... (mip)"),
     ("--kinematic", "kinematic", None, "NLP: add the acceleration and turn-rate limits"),
+    ("--verbose", "verbose", None, "show the solver's own log (IPOPT's iteration table...)"),
     ("--max-iter", "max_iter", _count("--max-iter"), "NLP: iteration limit per stage"),
     ("--betas", "betas", _floats, "NLP: continuation schedule, e.g. 0.5,2,8"),
     ("--time-limit", "time_limit", _number("--time-limit", positive=True), "MIP: seconds"),
@@ -525,6 +549,9 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         if value is not None:
             options[dest] = None if value is _NONE else value
             given[dest] = flag
+    if args.solver_option:
+        options["solver_options"] = dict(args.solver_option)
+        given["solver_options"] = "--solver-option"
     _check_option_values(args.method, options, given)
     check_request(sc, args.T, args.method, options, limit_gb=_memory_limit(args))
     res = solve(

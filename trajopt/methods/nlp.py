@@ -515,6 +515,14 @@ def run_ipopt(
                     f"optimum it started from ({reference:.10g}), even after a sharper beta, "
                     f"a restart and trust regions around the DP"
                 )
+    capped = [i for i, st in enumerate(stages) if st.status is Status.USER_LIMIT]
+    if capped:
+        stats["stages_at_cap"] = capped
+        note = (
+            f"stage(s) {', '.join(map(str, capped))} of {len(stages)} stopped at the "
+            f"iteration cap (max_iter = {max_iter} per stage)"
+        )
+        message = f"{message}; {note}" if message else note
     return Solution(
         status=status,
         waypoints=waypoints,

@@ -1,0 +1,48 @@
+"""Failures and limits one can diagnose: the solver's own log on request, options passed
+through to the backend, and a stage that stops at its iteration cap said in the message."""
+
+from __future__ import annotations
+
+import pytest
+from problems import random_scenario
+
+import trajopt
+from trajopt.status import Status
+
+T = 160.0
+
+
+@pytest.fixture(scope="module")
+def small() -> trajopt.Scenario:
+    return random_scenario(5, n_mbs=2, n_ue=10)
+
+
+def test_verbose_prints_ipopts_iteration_table(small, capfd: pytest.CaptureFixture[str]) -> None:
+    trajopt.solve(small, "ipopt", "pf", T, betas=[4.0])
+    quiet = capfd.readouterr().out
+    trajopt.solve(small, "ipopt", "pf", T, betas=[4.0], verbose=True)
+    loud = capfd.readouterr().out
+    assert "iter" not in quiet and "objective" not in quiet
+    assert "iter    objective" in loud and "EXIT" in loud
+
+
+def test_solver_options_reach_the_backend(small) -> None:
+    res = trajopt.solve(small, "ipopt", "pf", T, betas=[4.0], solver_options={"ipopt.max_iter": 1})
+    stage = res.stats["stages"][0]
+    assert stage["raw_status"] == "Maximum_Iterations_Exceeded" and stage["iterations"] == 1
+    with pytest.raises(trajopt.TrajoptError, match="solver_options"):
+        trajopt.solve(small, "ipopt", "pf", T, solver_options=[("ipopt.max_iter", 1)])
+
+
+def test_a_stage_at_its_cap_is_in_the_message(small) -> None:
+    res = trajopt.solve(small, "ipopt", "pf", T, betas=[0.5, 4.0], max_iter=2)
+    assert res.stats["stages_at_cap"], res.stats["stages"]
+    assert "iteration cap" in res.message and "max_iter = 2" in res.message
+    if res.stats["best_stage"] in res.stats["stages_at_cap"]:
+        assert res.status is Status.USER_LIMIT
+
+
+def test_no_message_when_every_stage_converged(small) -> None:
+    res = trajopt.solve(small, "ipopt", "pf", T)
+    assert res.status is Status.OPTIMAL
+    assert "stages_at_cap" not in res.stats and res.message == ""
