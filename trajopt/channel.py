@@ -66,6 +66,7 @@ __all__ = [
     "uma_av",
 ]
 
+
 def received_power_mw(
     p_dbm: float, loss_db: ArrayLike, gain_dbi: ArrayLike = 0.0
 ) -> NDArray[np.float64]:
