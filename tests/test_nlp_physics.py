@@ -39,6 +39,7 @@ from trajopt.links import (
     los_steps,
     soft_los_probability,
 )
+from trajopt.objectives import OBJECTIVES
 from trajopt.status import Status
 
 C_LIGHT = 299_792_458.0
@@ -357,6 +358,7 @@ def test_every_scenario_option_has_a_surrogate():
     assert set(AF_FORMS) == set(scn.AF_NAMES)
     assert set(SHARE_RULES) == set(scn.RELAY_SHARE_NAMES)
     assert set(nlp.LINK_BUILDERS) == {False, True}
+    assert set(nlp.SURROGATES) == set(OBJECTIVES)  # every objective has its smooth form
 
 
 # --------------------------------------------------------------------------- derivatives

@@ -24,7 +24,7 @@ from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.channel import channel_for
 from trajopt.errors import TrajoptError, lookup
 from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
-from trajopt.objectives import OBJECTIVES, P5_LEVEL
+from trajopt.objectives import P5_LEVEL
 from trajopt.scenario import Scenario
 
 __all__ = [
@@ -506,7 +506,6 @@ SURROGATES: dict[str, Surrogate] = {
         weighted=True,
     ),
 }
-assert set(SURROGATES) == set(OBJECTIVES), "every objective needs a surrogate"
 
 
 @dataclass(frozen=True, eq=False)
