@@ -124,3 +124,21 @@ def test_module_loads_no_back_end() -> None:
         [sys.executable, "-c", code], cwd=REPO_ROOT, capture_output=True, text=True, check=True
     )
     assert proc.stdout.strip() == "[]"
+
+
+def test_cli_compare_refine(tmp_path, capsys) -> None:
+    """``trajopt compare --refine``: the table printed, the same numbers in refinement.json."""
+    import json
+
+    from trajopt.cli import main
+
+    out = tmp_path / "ref"
+    code = main(
+        ["compare", "--seed", "3", "--refine", "100,50", "--methods", "dp", "--out", str(out)]
+    )
+    assert code == 0
+    data = json.loads((out / "refinement.json").read_text())
+    assert [r["spacing"] for r in data["rows"]] == [100.0, 50.0]
+    assert data["rows"][1]["objective"] >= data["rows"][0]["objective"] - 1e-9
+    assert "DP grid refinement" in capsys.readouterr().out
+    assert main(["compare", "--seed", "3", "--refine", "30", "--out", str(out)]) == 2

@@ -247,6 +247,14 @@ def build_parser() -> argparse.ArgumentParser:
         + ",".join(available_methods())
         + ")",
     )
+    p_cmp.add_argument(
+        "--refine",
+        type=_floats,
+        default=None,
+        metavar="SPACINGS",
+        help="instead of the rows, the DP's optimum at each grid spacing [m] (e.g. "
+        "100,50,25,20) beside the continuous methods' (writes refinement.json)",
+    )
     p_cmp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p_cmp.add_argument("--out", default="trajopt-out", help="output folder (trajopt-out)")
 
@@ -581,6 +589,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if methods is not None and not methods:
         raise CLIError(f"--methods names no method; got {args.methods!r}")
     _check_out_dir(args.out)
+    if args.refine is not None:
+        return _refine(args, methods)
     if args.networks > 1:
         if args.scenario is not None:
             raise CLIError("--networks draws seeded networks: give --seed, not a scenario file")
@@ -614,6 +624,25 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         _say(text)
     _say("wrote " + ", ".join(str(p) for p in paths))
     return 0 if all(r["ok"] for c in comps for r in c.records) else EXIT_FAILED
+
+
+def _refine(args: argparse.Namespace, methods: list[str] | None) -> int:
+    """``trajopt compare --refine``: the DP against the spacing, beside continuous optima."""
+    from trajopt.refinement import refine
+
+    if args.networks > 1:
+        raise CLIError("--refine studies one network: drop --networks")
+    sc = _load_scenario(args)
+    # the continuous methods' optima the refined DP tends to (every one registered here)
+    continuous = [m for m in ("ipopt", "ocp", "sca") if m in METHODS]
+    reference = continuous if methods is None else [m for m in methods if m in METHODS]
+    study = refine(sc, args.T, args.objective, args.refine, reference=reference)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "refinement.json", study.to_dict())
+    _say(study.table())
+    _say(f"wrote {out / 'refinement.json'}")
+    return 0
 
 
 def _agg_cell(entry: dict[str, Any], key: str, stat: str, spec: str, width: int) -> str:
