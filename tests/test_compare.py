@@ -160,3 +160,16 @@ def test_cli_compare(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     many = json.loads((tmp_path / "many" / "compare.json").read_text())
     assert many["n_networks"] == 2 and len(many["networks"]) == 2
     assert "dp" in many["aggregate"]
+
+
+def test_repr_is_short_and_coinciding_rows_stay_visible() -> None:
+    """The DP and the MIP fly the same path: the MIP is drawn dashed on top, labelled."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    comp = cmp.compare(trajopt.make_scenario(seed=0), methods=["dp", "mip", "dp+bezier"])
+    text = repr(comp)
+    assert len(text.splitlines()) <= 3 and "dp optimal" in text
+    lines = {ln.get_label(): ln for ln in comp.plot().axes[0].get_lines()}
+    assert "mip (on dp)" in lines and lines["mip (on dp)"].get_linestyle() == "--"
+    assert lines["dp"].get_linestyle() == "-" and lines["dp+bezier"].get_linestyle() == "-"

@@ -91,7 +91,7 @@ CSV_COLUMNS: tuple[str, ...] = (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Comparison:
     """The records of one comparison.
 
@@ -122,6 +122,25 @@ class Comparison:
             "gap_rel = gap_abs / |J_dp|",
             "records": self.records,
         }
+
+    def __repr__(self) -> str:
+        """A few lines: what was compared and each row's status and gap (:meth:`table`)."""
+        rows = ", ".join(
+            f"{r['method']} {r['status']}"
+            + ("" if r["gap_rel"] is None else f" {r['gap_rel']:+.2%}")
+            for r in self.records
+        )
+        return (
+            f"<Comparison {self.objective}, T = {self.T:g} s, {len(self.records)} rows>\n  {rows}"
+        )
+
+    def plot(self) -> Any:
+        """The trajectories over the network's SIR map; returns the matplotlib Figure.
+
+        Trajectories that would hide one another (within 10 m everywhere) are drawn dashed
+        over the first one and said so in the legend, so that every row stays visible.
+        """
+        return _trajectory_figure(self)
 
     def table(self) -> str:
         """A terminal table of the records."""
@@ -389,6 +408,40 @@ def draw_network(
     ax.scatter(scenario.mbs[:, 0], scenario.mbs[:, 1], s=80, marker="^", c="red", label="MBS")
 
 
+#: Two trajectories closer than this everywhere [m] would hide one another in the figure
+#: (about the width of a line over the 1.2 km square): the later one is drawn dashed on top.
+_COINCIDE_M = 10.0
+#: Line styles of the second, third... trajectory on one path.
+_OVERLAY_STYLES = ("--", ":", "-.", (0, (5, 1, 1, 1)))
+
+
+def _trajectory_figure(comp: Comparison) -> Any:
+    """Every row's trajectory over the SIR map, coinciding ones dashed on top and labelled."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 6))
+    draw_network(ax, comp.scenario)
+    drawn: list[tuple[str, np.ndarray]] = []
+    for name, res in comp.results.items():
+        traj = res.trajectory
+        if traj is None:
+            continue
+        pts = np.asarray(traj.sample(np.linspace(0.0, traj.T, 400)))
+        same = [n for n, p in drawn if np.max(np.hypot(*(p - pts).T)) <= _COINCIDE_M]
+        if same:
+            style = _OVERLAY_STYLES[(len(same) - 1) % len(_OVERLAY_STYLES)]
+            label = f"{name} (on {', '.join(same)})"
+            ax.plot(pts[:, 0], pts[:, 1], ls=style, lw=1.3, label=label, zorder=3)
+        else:
+            ax.plot(pts[:, 0], pts[:, 1], lw=2.4, alpha=0.85, label=name, zorder=2)
+        drawn.append((name, pts))
+    ax.set(
+        xlabel="x [m]", ylabel="y [m]", title=f"Trajectories, {comp.objective}, T = {comp.T:g} s"
+    )
+    ax.legend(loc="lower right", fontsize=7)
+    return fig
+
+
 def plot(comp: Comparison, out_dir: Path) -> list[Path]:
     """Write ``trajectories.png`` (over the SIR map) and ``speed.png``; return their paths."""
     import matplotlib
@@ -398,18 +451,7 @@ def plot(comp: Comparison, out_dir: Path) -> list[Path]:
 
     sc = comp.scenario
     paths = []
-    fig, ax = plt.subplots(figsize=(7, 6))
-    draw_network(ax, sc)
-    for name, res in comp.results.items():
-        traj = res.trajectory
-        if traj is None:
-            continue
-        pts = traj.sample(np.linspace(0.0, traj.T, 400))
-        ax.plot(pts[:, 0], pts[:, 1], lw=1.6, label=name)
-    ax.set(
-        xlabel="x [m]", ylabel="y [m]", title=f"Trajectories, {comp.objective}, T = {comp.T:g} s"
-    )
-    ax.legend(loc="lower right", fontsize=7)
+    fig = _trajectory_figure(comp)
     paths.append(save_figure_atomic(fig, out_dir / "trajectories.png"))
     plt.close(fig)
 
