@@ -90,6 +90,12 @@ METHODS: dict[str, Method] = {
         claim="not-below-start",
         start="dp",
     ),
+    "ocp": Method(
+        "ocp",
+        "trajopt.methods.ocp:run_ocp",
+        "continuous-time optimal control with UAV dynamics (double integrator or unicycle), "
+        "collocation or multiple shooting in CasADi, limits kept as flown",
+    ),
     "mip": Method(
         "mip",
         "trajopt.methods.mip:run_mip",

@@ -1,0 +1,248 @@
+"""The ``ocp`` method: dynamics, limits as flown, the interpolant, safeguards, failures.
+
+Oracles are independent of the transcriptions: ``scipy.integrate.solve_ivp`` integrates the
+returned controls; the limits are re-measured from positions (and, for the unicycle, its
+sampled state) by finite differences; the objective by :func:`trajopt.evaluate`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import trajopt
+from trajopt.formulations.ocp import OCP_TRANSCRIPTIONS, build
+from trajopt.vehicles import VEHICLES, get_vehicle
+
+#: Tolerances of this file (tests/tolerances.py belongs to the rest of the suite).
+OCP_TOL = {
+    # Dynamics defects in scaled units (km, V_max, rad): IPOPT's constr_viol_tol is 1e-8 on
+    # the normalised defects, ~1e-9 of these units; 1e-6 is the brief's bound.
+    "defect": 1e-6,
+    # Positions of the interpolant against solve_ivp (rtol = atol = 1e-11) of the returned
+    # controls: exact transcriptions (double integrator; RK4 with 4 substeps for the
+    # unicycle, local error ~1e-6 m per substep) must agree to 1 mm.
+    "ivp_m": 1e-3,
+    # Finite differences of positions sampled every 0.05 s: speed and acceleration are
+    # averages of the flown ones (never above their maxima); the heading change between two
+    # mean velocities can exceed the pointwise rate by second-order terms: 1e-3 relative.
+    "limits_rel": 1e-9,
+    "turn_fd_rel": 1e-3,
+    # Collocation and shooting are different discretisations with different local optima:
+    # the brief's 0.2 % on the paper network.
+    "transcriptions_rel": 2e-3,
+}
+T_SMALL = 96.0
+KINDS = tuple(OCP_TRANSCRIPTIONS)
+PAIRS = [(v, k) for v in VEHICLES for k in KINDS]
+
+
+def small(seed: int = 3) -> trajopt.Scenario:
+    return trajopt.make_scenario(seed, n_mbs=2, n_ue=10)
+
+
+_CACHE: dict[tuple, trajopt.Result] = {}
+
+
+def solved(vehicle: str, kind: str, seed: int = 3, **opts) -> trajopt.Result:
+    key = (vehicle, kind, seed, tuple(sorted(opts.items())))
+    if key not in _CACHE:
+        _CACHE[key] = trajopt.solve(
+            small(seed), "ocp", "pf", T_SMALL, vehicle=vehicle, transcription=kind, **opts
+        )
+    return _CACHE[key]
+
+
+@pytest.mark.parametrize(("vehicle", "kind"), PAIRS)
+def test_solves_with_tiny_defects_and_never_below_the_start(vehicle: str, kind: str) -> None:
+    res = solved(vehicle, kind)
+    assert res.status is trajopt.Status.OPTIMAL, res.message
+    assert res.stats["max_defect"] < OCP_TOL["defect"]
+    # the continuous metric as evaluated by trajopt.evaluate, from the result's trajectory
+    ev = trajopt.evaluate(small(), res.trajectory, "pf", T=T_SMALL)
+    assert ev.objective_continuous == res.evaluation.objective_continuous
+    assert res.stats["start_within_limits"]
+    assert ev.objective_continuous >= res.stats["start_value"]
+    assert res.stats["gain_over_start"] >= 0
+    # waypoints are the flight at t_i = i delta; the endpoints are the mission's
+    np.testing.assert_allclose(res.waypoints, res.trajectory.sample(np.arange(13) * 8.0))
+    np.testing.assert_allclose(res.waypoints[[0, -1]], [small().start, small().destination],
+                               atol=1e-9)  # fmt: skip
+
+
+def _fd_limits(vehicle: str, traj, dt: float = 0.05) -> dict[str, float]:
+    """Maxima of speed, acceleration and turn rate by finite differences of the samples."""
+    t = np.linspace(0.0, traj.T, round(traj.T / dt) + 1)
+    if vehicle == "double-integrator":
+        r = traj.sample(t)
+        v = np.diff(r, axis=0) / dt
+        speed = np.linalg.norm(v, axis=1)
+        acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / dt
+        head = np.arctan2(v[:, 1], v[:, 0])
+        moving = (speed[:-1] >= 1.0) & (speed[1:] >= 1.0)
+        turn = np.abs(np.angle(np.exp(1j * np.diff(head))))[moving] / dt
+        return {"speed": speed.max(), "accel": acc.max(), "turn": turn.max(initial=0.0)}
+    x = traj.sample_state(t)
+    return {
+        "speed": np.abs(x[:, 2]).max(),
+        "accel": np.abs(np.diff(x[:, 2])).max() / dt,
+        "turn": np.abs(np.diff(x[:, 3])).max() / dt,
+    }
+
+
+@pytest.mark.parametrize("seed", [5, 11])
+@pytest.mark.parametrize(("vehicle", "kind"), PAIRS)
+def test_limits_hold_as_flown(vehicle: str, kind: str, seed: int) -> None:
+    res = solved(vehicle, kind, seed)
+    assert res.ok, res.message
+    sc = small(seed)
+    fd = _fd_limits(vehicle, res.trajectory)
+    tol = OCP_TOL["limits_rel"]
+    assert fd["speed"] <= sc.v_max * (1 + tol)
+    assert fd["accel"] <= sc.a_max * (1 + tol)
+    assert fd["turn"] <= math.radians(sc.turn_rate_max_deg_s) * (1 + OCP_TOL["turn_fd_rel"])
+    assert all(res.stats["within_limits"].values())
+    assert res.stats["flown"]["sample_dt"] == 0.05
+
+
+def _integrate(vehicle: str, traj) -> float:
+    """Largest distance between the interpolant and solve_ivp of its controls from x(0)."""
+    veh = get_vehicle(vehicle)
+    x = traj.states[0].copy()
+    worst = 0.0
+    for k in range(traj.n_intervals):
+        a, b = k * traj.h, (k + 1) * traj.h
+
+        def rhs(t: float, z: np.ndarray, a: float = a, b: float = b) -> np.ndarray:
+            # the control of this interval (it may jump at the nodes)
+            return veh.f(z, traj.sample_control([min(max(t, a + 1e-9), b - 1e-9)])[0])
+
+        sol = solve_ivp(rhs, (a, b), x, t_eval=np.linspace(a, b, 5), rtol=1e-11, atol=1e-11,
+                        method="DOP853")  # fmt: skip
+        worst = max(worst, float(np.abs(sol.y[:2].T - traj.sample(sol.t)).max()))
+        x = sol.y[:, -1]  # carried on: an integration of the whole horizon
+    return worst
+
+
+@pytest.mark.parametrize(
+    ("vehicle", "kind"),
+    [("double-integrator", k) for k in KINDS] + [("unicycle", "multiple-shooting")],
+)
+def test_interpolant_is_the_flight_of_its_controls(vehicle: str, kind: str) -> None:
+    assert _integrate(vehicle, solved(vehicle, kind).trajectory) <= OCP_TOL["ivp_m"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["trapezoidal", "hermite-simpson"])
+def test_unicycle_collocation_drift_shrinks_with_h(kind: str) -> None:
+    """The unicycle's collocation polynomial is not the exact flight of its controls: the
+    drift of an integration of them is the collocation error, and shrinks with h."""
+    coarse = _integrate("unicycle", solved("unicycle", kind, h=4.0).trajectory)
+    fine = _integrate("unicycle", solved("unicycle", kind, h=1.0).trajectory)
+    assert fine < coarse
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_quadrature_points_are_the_trajectory(kind: str) -> None:
+    """What the NLP integrates is what the trajectory samples."""
+    res = solved("double-integrator", kind)
+    pr = build(small(), T_SMALL, "pf", "double-integrator", kind, 2.0)
+    assert pr.quad_weights.sum() == pytest.approx(T_SMALL)
+    x = pr.pack(res.trajectory.states, res.trajectory.controls, res.trajectory.mid_controls)
+    np.testing.assert_allclose(pr.positions(x), res.trajectory.sample(pr.quad_times), atol=1e-6)
+
+
+def test_state_control_sampling_and_velocity() -> None:
+    traj = solved("unicycle", "hermite-simpson").trajectory
+    t = np.linspace(0, T_SMALL, 97)
+    assert traj.sample_state(t).shape == (97, 4) and traj.sample_control(t).shape == (97, 2)
+    x = traj.sample_state(t)
+    np.testing.assert_allclose(traj.sample(t), x[:, :2])
+    # the velocity is the derivative of the position (central differences, smooth inside)
+    tm = t[1:-1] + 0.3
+    d = (traj.sample(tm + 1e-4) - traj.sample(tm - 1e-4)) / 2e-4
+    np.testing.assert_allclose(traj.velocity(tm), d, atol=1e-5)
+
+
+def test_warm_starts_line_array_result() -> None:
+    sc = small()
+    line = trajopt.solve(sc, "ocp", "pf", T_SMALL, transcription="multiple-shooting",
+                         warm_start="line")  # fmt: skip
+    assert line.ok and line.stats["warm_start"] == "line"
+    assert line.evaluation.objective_continuous >= line.stats["start_value"]
+    dp = trajopt.solve(sc, "dp", "pf", T_SMALL)
+    arr = trajopt.solve(sc, "ocp", "pf", T_SMALL, transcription="multiple-shooting",
+                        warm_start=dp.waypoints)  # fmt: skip
+    assert arr.ok and arr.stats["warm_start"] == "positions"
+    assert not arr.stats["start_within_limits"]  # straight segments turn corners
+    again = trajopt.solve(sc, "ocp", "pf", T_SMALL, transcription="multiple-shooting",
+                          warm_start=line)  # fmt: skip
+    assert again.ok and again.stats["warm_start"] == "trajectory"
+    assert again.evaluation.objective_continuous >= line.evaluation.objective_continuous * (
+        1 + 1e-9 * np.sign(line.evaluation.objective_continuous)
+    )
+
+
+def test_p5_runs_with_its_rank_stage() -> None:
+    res = trajopt.solve(small(), "ocp", "p5", T_SMALL, transcription="trapezoidal")
+    assert res.ok, res.message
+    assert any(s["start"] == "rank" for s in res.stats["stages"])
+    assert res.evaluation.objective_continuous >= res.stats["start_value"] or (
+        res.status is trajopt.Status.BELOW_REFERENCE
+    )
+
+
+def test_iteration_cap_is_a_status_with_a_message() -> None:
+    res = trajopt.solve(small(), "ocp", "pf", T_SMALL, max_iter=1)
+    assert res.status is not trajopt.Status.OPTIMAL
+    if res.status is trajopt.Status.USER_LIMIT:
+        assert "iteration cap" in res.message
+
+
+def test_infeasible_mission_is_a_status() -> None:
+    """At rest at both ends with a tiny acceleration, 1.4 km cannot be flown in 96 s."""
+    sc = small().replace(a_max=0.05)
+    res = trajopt.solve(sc, "ocp", "pf", T_SMALL, end_at_rest=True, max_iter=100)
+    assert not res.ok or res.status is trajopt.Status.USER_LIMIT
+    assert res.status is not trajopt.Status.OPTIMAL
+
+
+def test_bad_options_raise_naming_them() -> None:
+    sc = small()
+    with pytest.raises(trajopt.TrajoptError, match="multiple of the control step h"):
+        trajopt.solve(sc, "ocp", "pf", T_SMALL, h=5.0)
+    with pytest.raises(trajopt.TrajoptError, match="double-integrator, unicycle"):
+        trajopt.solve(sc, "ocp", "pf", T_SMALL, vehicle="plane")
+    with pytest.raises(trajopt.TrajoptError, match="hermite-simpson"):
+        trajopt.solve(sc, "ocp", "pf", T_SMALL, transcription="euler")
+    with pytest.raises(trajopt.TrajoptError, match="fatrop"):
+        trajopt.solve(sc, "ocp", "pf", T_SMALL, transcription="trapezoidal", solver="fatrop")
+    with pytest.raises(trajopt.TrajoptError, match="warm_start"):
+        trajopt.solve(sc, "ocp", "pf", T_SMALL, warm_start="nowhere")
+
+
+@pytest.mark.slow
+def test_collocation_and_shooting_agree_on_the_paper_network() -> None:
+    sc = trajopt.make_scenario(0)
+    vals = {
+        k: trajopt.solve(sc, "ocp", "pf", 240.0, transcription=k).evaluation.objective_continuous
+        for k in KINDS
+    }
+    ref = vals["multiple-shooting"]
+    for k, v in vals.items():
+        assert abs(v - ref) <= OCP_TOL["transcriptions_rel"] * abs(ref), (k, vals)
+
+
+@pytest.mark.slow
+def test_continuous_objective_converges_as_h_shrinks() -> None:
+    sc = small(7)
+    vals = [
+        trajopt.solve(
+            sc, "ocp", "pf", T_SMALL, h=h, transcription="trapezoidal"
+        ).evaluation.objective_continuous
+        for h in (4.0, 2.0, 1.0)
+    ]
+    assert abs(vals[2] - vals[1]) <= abs(vals[1] - vals[0]) + 1e-3 * abs(vals[2])

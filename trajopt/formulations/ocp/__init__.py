@@ -1,0 +1,81 @@
+"""Problem (3) as a continuous-time optimal control problem, transcribed for an NLP solver.
+
+:data:`OCP_TRANSCRIPTIONS` holds the transcriptions (chosen apart from the NLP solver):
+``"trapezoidal"`` and ``"hermite-simpson"`` collocation
+(:mod:`~trajopt.formulations.ocp.collocation`) and ``"multiple-shooting"`` with RK4
+(:mod:`~trajopt.formulations.ocp.multiple_shooting`). :func:`build` returns the cached
+:class:`~trajopt.formulations.ocp.base.OCPProgramme` of one structure, whose ``nlp`` holds
+the symbolic CasADi expressions (``print(build(...).nlp["g"])``). See ``docs/ocp.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import lru_cache
+
+from trajopt.errors import TrajoptError, lookup
+from trajopt.formulations.ocp.base import KM, PARAM_NAMES, OCPProgramme, check_grid
+from trajopt.formulations.ocp.collocation import build_collocation
+from trajopt.formulations.ocp.multiple_shooting import build_shooting, default_substeps
+from trajopt.scenario import Scenario
+from trajopt.vehicles import get_vehicle
+
+__all__ = [
+    "KM",
+    "OCP_TRANSCRIPTIONS",
+    "PARAM_NAMES",
+    "OCPProgramme",
+    "build",
+    "check_grid",
+    "default_substeps",
+]
+
+#: OCP transcriptions by the name given to ``transcription=``:
+#: ``(scenario, T, objective, vehicle, kind, h, end_at_rest, substeps) -> OCPProgramme``.
+OCP_TRANSCRIPTIONS: dict[str, Callable[..., OCPProgramme]] = {
+    "trapezoidal": build_collocation,
+    "hermite-simpson": build_collocation,
+    "multiple-shooting": build_shooting,
+}
+
+
+def build(
+    scenario: Scenario,
+    T: float,
+    objective: str = "pf",
+    vehicle: str = "double-integrator",
+    transcription: str = "hermite-simpson",
+    h: float = 2.0,
+    end_at_rest: bool = False,
+    substeps: int | None = None,
+) -> OCPProgramme:
+    """The cached programme of one structure (built once, solved many times).
+
+    Raises
+    ------
+    TrajoptError
+        For an unknown vehicle or transcription, or ``T`` not a multiple of ``h``.
+    """
+    builder = lookup(OCP_TRANSCRIPTIONS, transcription, "OCP transcription")
+    veh = get_vehicle(vehicle)
+    check_grid(float(T), h)
+    if substeps is not None and transcription != "multiple-shooting":
+        raise TrajoptError("substeps is an option of the multiple-shooting transcription only")
+    del builder
+    return _cached(scenario, float(T), str(objective), veh.name, transcription, float(h),
+                   bool(end_at_rest), substeps)  # fmt: skip
+
+
+@lru_cache(maxsize=32)
+def _cached(
+    sc: Scenario,
+    T: float,
+    objective: str,
+    vehicle: str,
+    transcription: str,
+    h: float,
+    end_at_rest: bool,
+    substeps: int | None,
+) -> OCPProgramme:
+    builder = OCP_TRANSCRIPTIONS[transcription]
+    return builder(sc, T, objective, get_vehicle(vehicle), transcription, h, end_at_rest, substeps)

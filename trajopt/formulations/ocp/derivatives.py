@@ -1,0 +1,85 @@
+r"""The objective's gradient and Hessian of an OCP programme, from the per-point stage functions.
+
+With ``f(x) = sum_j c_j C~(z_j(x))`` over the quadrature points (``z_j = (r_j, t_j)``),
+
+.. math::
+    \nabla f = J^T \operatorname{vec}(c \odot G), \qquad
+    \nabla^2 f = J^T \operatorname{blkdiag}(c_j H_j) J
+        + \sum_j c_j \sum_i G_{ij} \nabla^2 z_{ij},
+
+``J = dz/dx`` (constant where the points are linear in ``x``: every double-integrator
+transcription and the nodes), ``G_j``, ``H_j`` the mapped stage ``gradient`` and
+``hessian`` (:func:`trajopt.formulations.surrogates.stage_functions`, which for ``pf``
+writes them out from the objective's structure): CasADi never differentiates the
+surrogate itself. The constraints' Hessian is CasADi's.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from trajopt.formulations.ocp.base import MAP_MODE, weights_offset
+from trajopt.formulations.surrogates import stage_functions
+from trajopt.scenario import Scenario
+
+__all__ = ["objective_derivatives"]
+
+
+def _blocks(n: int, d: int) -> ca.Sparsity:
+    """``blkdiag`` of ``n`` dense ``d x d`` blocks, nonzeros in ``vec([H_0 .. H_{n-1}])`` order."""
+    rows = [i * d + r for i in range(n) for c in range(d) for r in range(d)]
+    cols = [i * d + c for i in range(n) for c in range(d) for r in range(d)]
+    return ca.Sparsity.triplet(n * d, n * d, rows, cols)
+
+
+def objective_derivatives(
+    sc: Scenario,
+    objective_name: str,
+    x: ca.MX,
+    p: ca.MX,
+    z: ca.MX,
+    c: np.ndarray,
+    g: ca.MX,
+    n: int,
+) -> dict[str, ca.Function]:
+    """``{"grad_f", "hess_lag", "hess_lag_full"}`` for ``nlpsol`` (see the module docstring).
+
+    ``z`` is ``(d, n_q)`` MX of ``x`` (and ``p``), ``c`` the ``(n_q,)`` weights of ``-f``
+    (``f = -sum_j c_j C~_j``, the sign included here).
+    """
+    fns = stage_functions(sc, objective_name)
+    d, n_q = int(z.size1()), int(z.size2())
+    n_head = weights_offset(n)
+    a = ca.reshape(p[n_head:], fns.n_weights, n_q) if fns.n_weights else ca.MX(0, n_q)
+    args = (z[:2, :], z[2:, :], p[0], p[1], p[2], a)
+    cw = -np.asarray(c, float)  # f = -sum_j c_j C~_j
+    cneg = ca.DM(cw).T
+    cmat = ca.repmat(cneg, d, 1)  # (d, n_q): MX does not broadcast
+    vals_g, grad = fns.gradient.map(n_q, MAP_MODE)(*args)
+    _, grad_h, hess = fns.hessian.map(n_q, MAP_MODE)(*args)
+    zv = ca.vec(z)
+    jac = ca.jacobian(zv, x)
+    grad_fun = ca.Function(
+        "nlp_grad_f",
+        [x, p],
+        [ca.dot(vals_g, cneg), ca.densify(ca.mtimes(jac.T, ca.vec(grad * cmat)))],
+    )
+    hb = ca.MX(_blocks(n_q, d), ca.vec(hess * ca.repmat(ca.DM(np.repeat(cw, d)).T, d, 1)))
+    hess_f = ca.mtimes(jac.T, ca.mtimes(hb, jac))
+    # Curvature of the points themselves (the unicycle's midpoints), weighted by c G.
+    w = ca.MX.sym("w", zv.numel())
+    curv, _ = ca.hessian(ca.dot(w, zv), x)
+    if curv.nnz():
+        curv_fun = ca.Function("z_curvature", [x, p, w], [curv])
+        hess_f = hess_f + curv_fun(x, p, ca.vec(grad_h * cmat))
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", g.numel())
+    hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
+    h_full = lam_f * hess_f + hess_g
+    ins = [x, p, lam_f, lam_g]
+    return {
+        "grad_f": grad_fun,
+        "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(h_full)]),
+        "hess_lag_full": ca.Function("nlp_hess_l", ins, [h_full]),
+    }

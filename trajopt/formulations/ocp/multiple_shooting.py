@@ -1,0 +1,140 @@
+r"""Direct multiple shooting of the OCP with an RK4 integrator, stage-wise (what fatrop needs).
+
+Piecewise-constant controls ``u_k`` on ``[t_k, t_{k+1})``; ``F(x_k, u_k)`` is ``substeps`` RK4
+steps of length ``h / substeps`` (one step is exact for the double integrator, whose flight
+under a constant acceleration is a quadratic); the gap-closing constraints are
+``x_{k+1} - F(x_k, u_k) = 0``. The objective is Simpson's rule on the integrated state,
+
+.. math::
+    \int_{t_k}^{t_{k+1}} C\,dt \approx
+    \tfrac h6 \big(C(r_k) + 4 C(r(t_k + h/2)) + C(F_r(x_k, u_k))\big),
+
+each interval from its own stage's variables. Limits:
+:func:`trajopt.formulations.ocp.rows.interval_rows` (exact between the nodes: the velocity
+is linear in an interval, the controls constant). Layout ``(x_0, u_0, t_0, ..., x_{n-1},
+u_{n-1}, t_{n-1}, x_n)`` with three auxiliaries per interval for ``p5``; ``g`` stage by
+stage (gap, limits).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from trajopt.errors import TrajoptError
+from trajopt.formulations.ocp.base import (
+    PARAM_NAMES,
+    OCPProgramme,
+    Scaling,
+    check_grid,
+    objective,
+    weights_offset,
+)
+from trajopt.formulations.ocp.derivatives import objective_derivatives
+from trajopt.formulations.ocp.rows import interval_rows
+from trajopt.ocp_trajectory import rk4_step
+from trajopt.scenario import Scenario
+from trajopt.vehicles import Vehicle
+
+__all__ = ["build_shooting", "default_substeps"]
+
+
+def default_substeps(veh: Vehicle) -> int:
+    """RK4 steps per interval: 1 for the double integrator (exact), 4 for the unicycle."""
+    return 1 if veh.name == "double-integrator" else 4
+
+
+def _stage_function(veh: Vehicle, sc: Scaling, h: float, d: int, substeps: int) -> ca.Function:
+    """``(b_k, x_{k+1}, caps) -> (gap, positions (2, 3) [km], rows)``."""
+    nx, nu = veh.n_x, veh.n_u
+    bk = ca.SX.sym("bk", d)
+    xk1 = ca.SX.sym("xk1", nx)
+    caps = ca.SX.sym("caps", 3)
+    xk, uk = sc.x(bk[:nx]), sc.u(bk[nx : nx + nu])
+    dt = h / substeps
+    x, mid = list(xk), None
+    for j in range(substeps):
+        x = rk4_step(veh, x, uk, dt, ca.cos, ca.sin)
+        if 2 * (j + 1) == substeps:
+            mid = x
+    if mid is None:  # one step: half an interval in one RK4 step (exact for the DI)
+        mid = rk4_step(veh, list(xk), uk, h / 2, ca.cos, ca.sin)
+    gap = ca.vertcat(*[xk1[i] - x[i] / float(sc.sx[i]) for i in range(nx)])
+    pos = ca.horzcat(ca.vertcat(*xk[:2]), ca.vertcat(*mid[:2]), ca.vertcat(*x[:2])) / 1000.0
+    rows = interval_rows(veh, "multiple-shooting", h, sc.limits, caps, xk, uk)
+    if veh.name == "double-integrator":  # the speed at the interval's end (v is linear)
+        rows.append((x[2] ** 2 + x[3] ** 2) / sc.limits.v_max**2 - caps[0] ** 2)
+    out = ca.vertcat(*rows) if rows else ca.SX(0, 1)
+    return ca.Function("shoot_" + veh.name.replace("-", "_"), [bk, xk1, caps], [gap, pos, out])
+
+
+def build_shooting(
+    scenario: Scenario,
+    T: float,
+    objective_name: str,
+    veh: Vehicle,
+    kind: str,
+    h: float,
+    end_at_rest: bool,
+    substeps: int | None = None,
+) -> OCPProgramme:
+    """The multiple-shooting programme of one structure (uncached)."""
+    from trajopt.formulations.surrogates import stage_functions
+
+    n = check_grid(T, h)
+    m = default_substeps(veh) if substeps is None else int(substeps)
+    if m < 1 or (m > 1 and m % 2):
+        raise TrajoptError(f"substeps must be 1 or an even whole number; got {substeps!r}")
+    sc = Scaling.of(veh, scenario)
+    fns = stage_functions(scenario, objective_name)
+    nx, nu, na = veh.n_x, veh.n_u, fns.n_aux
+    d = nx + nu + 3 * na
+    x = ca.MX.sym("x", d * n + nx)
+    n_q = 3 * n
+    p = ca.MX.sym("p", weights_offset(n) + n_q * fns.n_weights)
+    caps = ca.reshape(p[len(PARAM_NAMES) : weights_offset(n)], 3, n)  # one column per interval
+    B = ca.reshape(x[: d * n], d, n)
+    X = ca.horzcat(B[:nx, :], x[d * n :])
+    fun = _stage_function(veh, sc, h, d, m).map(n, "serial")
+    gap, pos, rows = fun(B, X[:, 1:], caps)
+    n_rows = int(rows.size1())
+    g = ca.vec(ca.vertcat(gap, rows)) if n_rows else ca.vec(gap)
+    equality = ((True,) * nx + (False,) * n_rows) * n
+    # Points interval by interval: (start, middle, end); auxiliaries (t_k0, t_k1, t_k2).
+    pts = ca.reshape(pos, 2, n_q)
+    aux = ca.reshape(B[nx + nu :, :], na, n_q) if na else ca.MX(0, n_q)
+    z = ca.vertcat(pts, aux)
+    weights = np.tile([h / 6, 2 * h / 3, h / 6], n)
+    times = (np.arange(n)[:, None] + np.array([0.0, 0.5, 1.0])[None, :]).ravel() * h
+    f = objective(scenario, objective_name, z, weights, p, n)
+    derivs = objective_derivatives(
+        scenario, objective_name, x, p, z, weights / (scenario.delta * scenario.n_ue), g, n
+    )
+    idx = np.arange(d * n).reshape(n, d)
+    ix_state = np.vstack([idx[:, :nx], d * n + np.arange(nx)[None, :]])
+    return OCPProgramme(
+        scenario=scenario,
+        vehicle=veh,
+        kind=kind,
+        objective_name=objective_name,
+        T=float(T),
+        h=float(h),
+        n=n,
+        substeps=m,
+        end_at_rest=end_at_rest,
+        scaling=sc,
+        nlp={"x": x, "p": p, "f": f, "g": g},
+        equality=equality,
+        ix_state=ix_state,
+        ix_control=idx[:, nx : nx + nu],
+        ix_mid=None,
+        ix_aux=idx[:, nx + nu :].reshape(n * 3, na) if na else np.zeros((n_q, 0), np.intp),
+        quad_times=times,
+        quad_weights=weights,
+        n_aux=na,
+        n_weights=fns.n_weights,
+        quad_positions=ca.Function("quad_positions", [x, p], [pts]),
+        defects=ca.Function("defects", [x, p], [gap]),
+        f_fun=ca.Function("f", [x, p], [f]),
+        derivatives=derivs,
+    )

@@ -1,0 +1,348 @@
+r"""The trajectory an OCP transcription flies between its nodes, and the formulas it is made of.
+
+One class, :class:`OCPTrajectory` (the :class:`~trajopt.trajectory.Trajectory` protocol plus
+``velocity``, ``acceleration``, ``sample_state``, ``sample_control``), and the per-interval
+formulas it shares with the CasADi transcriptions (:mod:`trajopt.formulations.ocp`): the
+same expressions, on NumPy arrays here and on CasADi SX there, so that what the NLP
+integrates and constrains is what the trajectory samples. With ``s = (t - t_k) / h``:
+
+* ``trapezoidal``: double integrator: the exact flight under the piecewise-constant
+  acceleration ``(a_k + a_{k+1}) / 2`` (quadratic position, linear velocity);
+  unicycle: quadratic position whose velocity is linear from ``f_k`` to ``f_{k+1}``,
+  ``v`` and ``phi`` quadratic (the integrals of the linear controls).
+* ``hermite-simpson``: double integrator: the exact flight under the quadratic control
+  through ``a_k, a_m, a_{k+1}`` (cubic Hermite velocity, its integral the position);
+  unicycle: the cubic Hermite polynomial of every state through ``x_k, f_k, x_{k+1},
+  f_{k+1}``, controls quadratic.
+* ``multiple-shooting``: RK4 with ``substeps`` steps per interval under the constant
+  control ``u_k`` (exact for the double integrator).
+
+Details and tolerances in ``docs/ocp.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.errors import TrajoptError
+from trajopt.vehicles import Limits, Vehicle, get_vehicle
+
+__all__ = [
+    "OCP_KINDS",
+    "OCPTrajectory",
+    "hermite",
+    "interval_flown",
+    "lagrange3",
+    "rk4_step",
+]
+
+#: Transcription kinds the interpolant knows.
+OCP_KINDS: tuple[str, ...] = ("trapezoidal", "hermite-simpson", "multiple-shooting")
+
+
+def hermite(s: Any, order: int = 0) -> tuple[Any, Any, Any, Any]:
+    """Cubic Hermite basis ``(H00, H10, H01, H11)`` on ``s in [0, 1]`` or its derivatives.
+
+    ``x(s) = H00 x_k + H10 h x'_k + H01 x_{k+1} + H11 h x'_{k+1}``. ``order`` is -1 (the
+    integral from 0), 0, 1 or 2 (derivatives in ``s``).
+    """
+    if order == -1:
+        return (s**4 / 2 - s**3 + s, s**4 / 4 - 2 * s**3 / 3 + s**2 / 2, -(s**4) / 2 + s**3,
+                s**4 / 4 - s**3 / 3)  # fmt: skip
+    if order == 0:
+        return 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+    if order == 1:
+        return 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
+    return 12 * s - 6, 6 * s - 4, -12 * s + 6, 6 * s - 2
+
+
+def lagrange3(s: Any, order: int = 0) -> tuple[Any, Any, Any]:
+    """Quadratic Lagrange basis on the nodes ``s = 0, 1/2, 1`` (or its first derivative)."""
+    if order == 0:
+        return 2 * (s - 0.5) * (s - 1), -4 * s * (s - 1), 2 * s * (s - 0.5)
+    return 4 * s - 3, -8 * s + 4, 4 * s - 1
+
+
+def rk4_step(
+    veh: Vehicle, x: Sequence[Any], u: Sequence[Any], dt: Any, cos: Callable, sin: Callable
+) -> list[Any]:
+    """One RK4 step of ``x' = f(x, u)`` with constant ``u`` (components as a list)."""
+
+    def f(z: Sequence[Any]) -> list[Any]:
+        return veh.rhs(z, u, cos, sin)
+
+    k1 = f(x)
+    k2 = f([xi + 0.5 * dt * ki for xi, ki in zip(x, k1, strict=True)])
+    k3 = f([xi + 0.5 * dt * ki for xi, ki in zip(x, k2, strict=True)])
+    k4 = f([xi + dt * ki for xi, ki in zip(x, k3, strict=True)])
+    return [
+        xi + dt / 6.0 * (a + 2 * b + 2 * c + d)
+        for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)
+    ]
+
+
+def _lin(a: Sequence[Any], b: Sequence[Any], ca_: Any, cb: Any) -> list[Any]:
+    return [ca_ * ai + cb * bi for ai, bi in zip(a, b, strict=True)]
+
+
+def interval_flown(
+    veh: Vehicle,
+    kind: str,
+    s: Any,
+    h: float,
+    xk: Sequence[Any],
+    uk: Sequence[Any],
+    xk1: Sequence[Any] | None = None,
+    uk1: Sequence[Any] | None = None,
+    um: Sequence[Any] | None = None,
+    cos: Callable = np.cos,
+    sin: Callable = np.sin,
+) -> tuple[list[Any], list[Any], list[Any], list[Any], list[Any]]:
+    """State, control, position, velocity and acceleration at ``s`` of one interval.
+
+    Parameters
+    ----------
+    veh, kind
+        The vehicle and the transcription kind (:data:`OCP_KINDS`; for
+        ``multiple-shooting`` only the double integrator, whose flight is polynomial).
+    s : float or array
+        ``(t - t_k) / h`` in ``[0, 1]``.
+    h : float [s]
+    xk, uk, xk1, uk1, um
+        Node states and controls (SI units) as component lists; ``um`` the midpoint
+        control (Hermite-Simpson).
+
+    Returns
+    -------
+    x, u, p, dp, ddp : lists of components
+        The state, the control, ``r``, ``r'`` and ``r''`` as flown.
+    """
+    fk = veh.rhs(xk, uk, cos, sin)
+    if veh.name == "double-integrator":
+        if kind in ("trapezoidal", "multiple-shooting"):
+            a = uk if kind == "multiple-shooting" else _lin(uk, uk1, 0.5, 0.5)
+            tau = s * h
+            v = [xk[2] + a[0] * tau, xk[3] + a[1] * tau]
+            p = [
+                xk[0] + xk[2] * tau + 0.5 * a[0] * tau**2,
+                xk[1] + xk[3] * tau + 0.5 * a[1] * tau**2,
+            ]
+            return [*p, *v], list(a), p, v, list(a)
+        h00, h10, h01, h11 = hermite(s)
+        g00, g10, g01, g11 = hermite(s, -1)
+        l0, lm, l1 = lagrange3(s)
+        v, p, a = [], [], []
+        for i in range(2):
+            vk, vk1, ak, ak1 = xk[2 + i], xk1[2 + i], uk[i], uk1[i]
+            v.append(h00 * vk + h10 * h * ak + h01 * vk1 + h11 * h * ak1)
+            p.append(xk[i] + h * (g00 * vk + g10 * h * ak + g01 * vk1 + g11 * h * ak1))
+            a.append(l0 * ak + lm * um[i] + l1 * ak1)
+        return [*p, *v], a, p, v, a
+    if kind == "trapezoidal":
+        fk1 = veh.rhs(xk1, uk1, cos, sin)
+        tau = s * h
+        x = [xk[i] + fk[i] * tau + (fk1[i] - fk[i]) * tau**2 / (2 * h) for i in range(4)]
+        u = _lin(uk, uk1, 1 - s, s)
+        dp = [fk[i] + (fk1[i] - fk[i]) * s for i in range(2)]
+        ddp = [(fk1[i] - fk[i]) / h for i in range(2)]
+        return x, u, x[:2], dp, ddp
+    if kind == "hermite-simpson":
+        fk1 = veh.rhs(xk1, uk1, cos, sin)
+        b0, b1, b2 = hermite(s), hermite(s, 1), hermite(s, 2)
+
+        def herm(b: tuple[Any, ...], i: int, scale: float) -> Any:
+            return (b[0] * xk[i] + b[1] * h * fk[i] + b[2] * xk1[i] + b[3] * h * fk1[i]) * scale
+
+        x = [herm(b0, i, 1.0) for i in range(4)]
+        dp = [herm(b1, i, 1.0 / h) for i in range(2)]
+        ddp = [herm(b2, i, 1.0 / h**2) for i in range(2)]
+        l0, lm, l1 = lagrange3(s)
+        u = [l0 * uk[i] + lm * um[i] + l1 * uk1[i] for i in range(2)]
+        return x, u, x[:2], dp, ddp
+    raise TrajoptError(f"no polynomial flight for {veh.name} with {kind}")
+
+
+def unicycle_accel(x: Sequence[Any], u: Sequence[Any], cos: Callable, sin: Callable) -> list[Any]:
+    """``r''`` of the unicycle: ``v' (cos phi, sin phi) + v phi' (-sin phi, cos phi)``."""
+    c, s_ = cos(x[3]), sin(x[3])
+    return [u[0] * c - x[2] * u[1] * s_, u[0] * s_ + x[2] * u[1] * c]
+
+
+@dataclass(frozen=True, eq=False)
+class OCPTrajectory:
+    """The flight of an OCP solution, sampled at any time.
+
+    Parameters
+    ----------
+    vehicle : str
+        A key of :data:`trajopt.vehicles.VEHICLES`.
+    kind : str
+        The transcription (:data:`OCP_KINDS`).
+    T, h : float [s]
+        Duration and interval length (``T = n h``).
+    delta : float [s]
+        The discrete metric's time step: :attr:`waypoints` are at ``t_i = i delta``.
+    states : (n+1, n_x)
+        Node states (SI units: m, m/s, rad).
+    controls : (n+1, n_u) or (n, n_u)
+        Node controls (collocation) or one control per interval (multiple shooting).
+    mid_controls : (n, n_u), optional
+        Hermite-Simpson's midpoint controls.
+    substeps : int
+        RK4 steps per interval (multiple shooting).
+    """
+
+    vehicle: str
+    kind: str
+    T: float
+    h: float
+    delta: float
+    states: NDArray[np.float64]
+    controls: NDArray[np.float64]
+    mid_controls: NDArray[np.float64] | None = None
+    substeps: int = 1
+    _sub: NDArray[np.float64] | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        veh = get_vehicle(self.vehicle)
+        if self.kind not in OCP_KINDS:
+            raise TrajoptError(f"unknown OCP kind {self.kind!r}; valid: {', '.join(OCP_KINDS)}")
+        x = np.array(self.states, float)
+        u = np.array(self.controls, float)
+        n = round(self.T / self.h)
+        if x.shape != (n + 1, veh.n_x):
+            raise TrajoptError(f"states must have shape ({n + 1}, {veh.n_x}); got {x.shape}")
+        n_u = n if self.kind == "multiple-shooting" else n + 1
+        if u.shape != (n_u, veh.n_u):
+            raise TrajoptError(f"controls must have shape ({n_u}, {veh.n_u}); got {u.shape}")
+        for a in (x, u):
+            a.setflags(write=False)
+        object.__setattr__(self, "states", x)
+        object.__setattr__(self, "controls", u)
+        if self.mid_controls is not None:
+            m = np.array(self.mid_controls, float)
+            m.setflags(write=False)
+            object.__setattr__(self, "mid_controls", m)
+        elif self.kind == "hermite-simpson":
+            raise TrajoptError("hermite-simpson needs mid_controls (n, n_u)")
+        if self.kind == "multiple-shooting" and veh.name != "double-integrator":
+            object.__setattr__(self, "_sub", self._substates())
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def n_intervals(self) -> int:
+        """``n = T / h``."""
+        return self.states.shape[0] - 1
+
+    @property
+    def times(self) -> NDArray[np.float64]:
+        """Node times ``t_k = k h``, ``(n+1,)`` [s]."""
+        return np.linspace(0.0, self.T, self.n_intervals + 1)
+
+    @property
+    def waypoints(self) -> NDArray[np.float64]:
+        """Positions at ``t_i = i delta``, ``(N+1, 2)`` [m] (what the discrete metric reads)."""
+        n_steps = round(self.T / self.delta)
+        return self.sample(np.linspace(0.0, self.T, n_steps + 1))
+
+    def _substates(self) -> NDArray[np.float64]:
+        """RK4 states at every substep start, ``(n, substeps + 1, n_x)``, from each node."""
+        veh = get_vehicle(self.vehicle)
+        dt = self.h / self.substeps
+        x = [self.states[:-1, i] for i in range(veh.n_x)]
+        u = [self.controls[:, i] for i in range(veh.n_u)]
+        out = [np.column_stack(x)]
+        for _ in range(self.substeps):
+            x = rk4_step(veh, x, u, dt, np.cos, np.sin)
+            out.append(np.column_stack(x))
+        return np.stack(out, axis=1)
+
+    def _locate(self, t: ArrayLike) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.T)
+        n = self.n_intervals
+        k = np.minimum(np.floor(tt / self.h + 1e-12).astype(int), n - 1)
+        s = np.clip((tt - k * self.h) / self.h, 0.0, 1.0)
+        return k, s
+
+    def _eval(self, t: ArrayLike) -> tuple[NDArray[np.float64], ...]:
+        """``(x, u, p, dp, ddp)`` at ``t``, each ``(M, .)``."""
+        veh = get_vehicle(self.vehicle)
+        k, s = self._locate(t)
+        X, U = self.states, self.controls
+        if self.kind == "multiple-shooting" and veh.name != "double-integrator":
+            dt = self.h / self.substeps
+            j = np.minimum(np.floor(s * self.substeps + 1e-12).astype(int), self.substeps - 1)
+            tau = s * self.h - j * dt
+            x0 = self._sub[k, j]
+            u = [U[k, i] for i in range(veh.n_u)]
+            x = np.column_stack(rk4_step(veh, list(x0.T), u, tau, np.cos, np.sin))
+            uu = U[k]
+            dp = np.column_stack(veh.velocity(list(x.T)))
+            ddp = np.column_stack(unicycle_accel(list(x.T), list(uu.T), np.cos, np.sin))
+            return x, uu, x[:, :2], dp, ddp
+        uk = U[k]
+        uk1 = None if self.kind == "multiple-shooting" else U[k + 1]
+        um = None if self.mid_controls is None else self.mid_controls[k]
+        out = interval_flown(
+            veh, self.kind, s, self.h, list(X[k].T), list(uk.T), list(X[k + 1].T),
+            None if uk1 is None else list(uk1.T), None if um is None else list(um.T),
+        )  # fmt: skip
+        return tuple(np.column_stack(np.broadcast_arrays(*c, s)[:-1]) for c in out)
+
+    # ------------------------------------------------------------------ sampling
+    def sample(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Positions ``(len(t), 2)`` [m] at times ``t`` [s] (clipped to ``[0, T]``)."""
+        return self._eval(t)[2]
+
+    def velocity(self, t: ArrayLike) -> NDArray[np.float64]:
+        """``r'(t)``, ``(len(t), 2)`` [m/s]."""
+        return self._eval(t)[3]
+
+    def acceleration(self, t: ArrayLike) -> NDArray[np.float64]:
+        """``r''(t)``, ``(len(t), 2)`` [m/s^2] (one-sided at a node: the interval after it)."""
+        return self._eval(t)[4]
+
+    def speed(self, t: ArrayLike) -> NDArray[np.float64]:
+        """``|r'(t)|``, ``(len(t),)`` [m/s]."""
+        return np.linalg.norm(self.velocity(t), axis=1)
+
+    def sample_state(self, t: ArrayLike) -> NDArray[np.float64]:
+        """States ``(len(t), n_x)`` at ``t`` (SI units; the vehicle's ``states`` order)."""
+        return self._eval(t)[0]
+
+    def sample_control(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Controls ``(len(t), n_u)`` as flown at ``t`` (for the trapezoidal double
+        integrator the interval's mean ``(a_k + a_{k+1}) / 2``, the acceleration flown)."""
+        return self._eval(t)[1]
+
+    def flown(
+        self, sample_dt: float = 0.05
+    ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
+        """Times and the limited quantities as flown, every ``sample_dt`` seconds and just
+        before every node (``r''`` is one-sided there).
+
+        The double integrator's are :meth:`trajopt.vehicles.Vehicle.flown` of ``r'``,
+        ``r''``; the unicycle's its state's speed ``v``, ``|v'|`` and ``|phi'|`` (its
+        controls as flown).
+        """
+        veh = get_vehicle(self.vehicle)
+        m = max(1, math.ceil(self.T / sample_dt - 1e-9))
+        t = np.concatenate([np.linspace(0.0, self.T, m + 1), self.times[1:] - 1e-9 * self.h])
+        x, u, _, dp, ddp = self._eval(t)
+        if veh.name == "double-integrator":
+            return t, veh.flown(dp, ddp)
+        return t, {"speed": np.abs(x[:, 2]), "accel": np.abs(u[:, 0]), "turn": np.abs(u[:, 1])}
+
+    def interval_of(self, t: ArrayLike) -> NDArray[np.intp]:
+        """The interval ``k`` holding each time (a node belongs to the interval after it)."""
+        return self._locate(t)[0]
+
+    def limit_excess(self, limits: Limits, sample_dt: float = 0.05) -> dict[str, float]:
+        """Relative excess over each limit as flown (<= 0 within), see :meth:`flown`."""
+        return get_vehicle(self.vehicle).limit_excess(limits, self.flown(sample_dt)[1])
