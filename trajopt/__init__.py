@@ -10,6 +10,7 @@ The physics is that of *UAV trajectory optimisation in a cellular downlink* (IEE
 (True, (31, 2))
 """
 
+from trajopt import explain
 from trajopt.api import solve
 from trajopt.bezier import BezierTrajectory
 from trajopt.channel import Channel, RelayChannel, channel_for, rate_matrix
@@ -46,6 +47,7 @@ __all__ = [
     "__version__",
     "channel_for",
     "evaluate",
+    "explain",
     "make_scenario",
     "rate_matrix",
     "solve",
