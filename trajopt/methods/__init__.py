@@ -103,6 +103,15 @@ METHODS: dict[str, Method] = {
         "QoS, no-fly, path-length and hover budgets and the long-term PF objective",
         claim="grid-optimum",
     ),
+    "sca": Method(
+        "sca",
+        "trajopt.methods.sca:run_sca",
+        "successive convexification (SCvx trust regions) of the waypoint problem in CVXPY: "
+        "exact cone constraints, linear or NSD-quadratic model of the smoothed objective",
+        claim="not-below-start",
+        start="dp",
+        metric="objective",
+    ),
 }
 
 

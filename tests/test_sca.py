@@ -1,0 +1,248 @@
+"""The ``sca`` method: successive convexification in CVXPY with SCvx trust regions.
+
+Checked on small networks: it converges to a first-order stationary point of the smoothed
+objective (IPOPT started there finds nothing better), never ends below the DP, keeps the
+best exact iterate, fails with a status or a clear error, and its subproblem is DPP,
+built once per structure and canonicalised once.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from problems import tiny_grid_scenario
+
+import trajopt
+from trajopt.errors import TrajoptError
+from trajopt.status import Status
+
+T = 160.0  # N = 20 waypoint steps
+#: Relative gain IPOPT may still find from SCA's converged point, on the same surrogate.
+STATIONARITY_RTOL = 2e-6
+
+
+def _net(seed: int) -> trajopt.Scenario:
+    return trajopt.make_scenario(seed=seed, n_mbs=2, n_ue=10)
+
+
+@pytest.mark.parametrize("model", ["second", "first"])
+@pytest.mark.parametrize(("seed", "objective"), [(0, "pf"), (2, "sum")])
+def test_converges_to_a_stationary_point(seed: int, objective: str, model: str) -> None:
+    """IPOPT started from the converged point, at the same beta, gains nothing."""
+    sc = _net(seed)
+    res = trajopt.solve(sc, "sca", objective, T, model=model)
+    assert res.status is Status.OPTIMAL, res.message
+    beta, mine = res.stats["final_beta"], res.stats["final_surrogate"]
+    ipopt = trajopt.solve(
+        sc, "ipopt", objective, T, warm_start=res.stats["final_iterate"], betas=[beta]
+    )
+    theirs = ipopt.stats["stages"][0]["surrogate"]
+    assert ipopt.stats["stages"][0]["status"] == "optimal"
+    assert theirs <= mine + STATIONARITY_RTOL * abs(mine)
+
+
+def test_stationarity_check_can_fail() -> None:
+    """The same check from a point that is not stationary (the DP's) does see a gain."""
+    sc = _net(0)
+    res = trajopt.solve(sc, "sca", "pf", T, max_iter=1)
+    beta = res.stats["history"][0]["beta"]
+    first = res.stats["history"][0]
+    ipopt = trajopt.solve(sc, "ipopt", "pf", T, warm_start="dp", betas=[beta])
+    mine = first["surrogate"] - first["actual"]  # the start's surrogate
+    assert ipopt.stats["stages"][0]["surrogate"] > mine + STATIONARITY_RTOL * abs(mine)
+
+
+@pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_never_below_the_dp(seed: int, objective: str) -> None:
+    sc = _net(seed)
+    res = trajopt.solve(sc, "sca", objective, T)
+    dp = trajopt.solve(sc, "dp", objective, T)
+    assert res.ok
+    assert res.status is not Status.BELOW_REFERENCE, res.message
+    assert res.objective >= dp.objective - 1e-12 * abs(dp.objective)
+    assert res.stats["gain_over_reference"] >= 0.0
+    assert res.stats["dp_value"] == pytest.approx(dp.objective, rel=1e-12)
+    # the limits hold as flown
+    steps = np.hypot(*np.diff(res.waypoints, axis=0).T)
+    assert np.all(steps <= sc.v_max * sc.delta * (1 + 1e-12))
+    lo, hi = sc.flight_square
+    assert np.all((res.waypoints >= lo) & (res.waypoints <= hi))
+
+
+def test_history_and_best_iterate() -> None:
+    sc = _net(1)
+    res = trajopt.solve(sc, "sca", "pf", T, model="first")  # the linear model has rejections
+    hist = res.stats["history"]
+    assert len(hist) == res.iterations == res.stats["n_subproblems"]
+    keys = {"objective", "best_objective", "model_objective", "trust_radius", "accepted",
+            "time_s", "rho", "beta", "stage", "surrogate"}  # fmt: skip
+    assert all(keys <= set(h) for h in hist)
+    assert any(h["accepted"] for h in hist) and not all(h["accepted"] for h in hist)
+    # time is cumulative; radii positive; a step is accepted exactly when rho > eta0
+    times = [h["time_s"] for h in hist]
+    assert times == sorted(times)
+    assert all(h["trust_radius"] > 0 for h in hist)
+    assert all(h["accepted"] == (h["model_objective"] > 1e-15 and h["rho"] > 0) for h in hist)
+    # the best exact J is monotone and is the answer
+    best = [h["best_objective"] for h in hist]
+    assert best == sorted(best)
+    assert best[-1] == pytest.approx(res.objective, rel=1e-12)
+    assert res.objective == max(h["objective"] for h in hist if h["accepted"])
+    # within a stage the smoothed objective of the accepted iterates increases (SCvx)
+    for stage in {h["stage"] for h in hist}:
+        sur = [h["surrogate"] for h in hist if h["stage"] == stage and h["accepted"]]
+        assert all(b > a for a, b in itertools.pairwise(sur))
+    # a rejected step leaves the iterate (and its exact J) where it was
+    for prev, h in itertools.pairwise(hist):
+        if not h["accepted"] and prev["stage"] == h["stage"]:
+            assert h["objective"] == prev["objective"]
+
+
+def test_second_model_needs_fewer_subproblems() -> None:
+    sc = _net(0)
+    first = trajopt.solve(sc, "sca", "pf", T, model="first")
+    second = trajopt.solve(sc, "sca", "pf", T, model="second")
+    assert second.iterations < first.iterations
+    assert second.objective == pytest.approx(first.objective, rel=1e-3)
+
+
+def test_line_start_and_given_waypoints() -> None:
+    sc = _net(0)
+    line = trajopt.solve(sc, "sca", "pf", T, warm_start="line")
+    assert line.ok and "gain_over_reference" not in line.stats
+    again = trajopt.solve(sc, "sca", "pf", T, warm_start=line.waypoints, betas=[8.0])
+    assert again.ok and again.objective >= line.objective - 1e-9 * abs(line.objective)
+
+
+def test_iteration_cap_is_a_status() -> None:
+    res = trajopt.solve(_net(0), "sca", "pf", T, max_iter=1)
+    assert res.status in (Status.USER_LIMIT, Status.BELOW_REFERENCE)
+    assert "max_iter=1" in res.message
+    assert res.iterations == 1 and res.waypoints is not None
+
+
+def test_conic_failure_is_a_status() -> None:
+    res = trajopt.solve(_net(0), "sca", "pf", T, solver_options={"max_iter": 1})
+    assert res.status is Status.SOLVER_ERROR and not res.ok
+    assert "CLARABEL" in res.message
+    # the cached problem keeps no trace of that call's options
+    assert trajopt.solve(_net(0), "sca", "pf", T).status is Status.OPTIMAL
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        ({"solver": "NO_SUCH_SOLVER"}, "unknown conic solver 'NO_SUCH_SOLVER'; valid"),
+        ({"model": "third"}, "unknown model 'third'; valid: first, second"),
+        ({"formulation": "ocp"}, "formulations/ocp"),
+        ({"formulation": "grid"}, "valid: waypoints, ocp"),
+        ({"trust_radius": 0.0}, "trust_radius"),
+        ({"betas": []}, "betas"),
+        ({"max_iter": 0}, "max_iter"),
+        ({"warm_start": "none"}, "warm_start"),
+    ],
+)
+def test_bad_options_are_errors(options: dict, match: str) -> None:
+    with pytest.raises(TrajoptError, match=match):
+        trajopt.solve(_net(0), "sca", "pf", T, **options)
+
+
+def test_solver_not_installed_is_an_error() -> None:
+    from trajopt.solvers.conic import CONIC_SOLVERS, KNOWN_CONIC_SOLVERS
+
+    missing = [s for s in KNOWN_CONIC_SOLVERS if s not in CONIC_SOLVERS]
+    if not missing:
+        pytest.skip("every known conic solver is installed here")
+    with pytest.raises(
+        TrajoptError, match=f"'{missing[0]}' is not installed here .*; installed: CLARABEL"
+    ):
+        trajopt.solve(_net(0), "sca", "pf", T, solver=missing[0])
+
+
+@pytest.mark.parametrize("solver", ["SCS"])
+def test_other_conic_solvers(solver: str) -> None:
+    from trajopt.solvers.conic import CONIC_SOLVERS
+
+    if solver not in CONIC_SOLVERS:
+        pytest.skip(f"{solver} is not installed")
+    sc = _net(0)
+    res = trajopt.solve(sc, "sca", "pf", T, solver=solver)
+    ref = trajopt.solve(sc, "sca", "pf", T)
+    assert res.ok and res.stats["solver"] == solver
+    assert res.objective == pytest.approx(ref.objective, rel=1e-3)
+
+
+@pytest.mark.parametrize("model", ["first", "second"])
+def test_subproblem_is_dpp_and_compiled_once(model: str) -> None:
+    from trajopt.formulations import sca
+
+    sc = tiny_grid_scenario(0, n_nodes=4, n_mbs=2, n_ue=10)
+    n = 7
+    sub = sca.subproblem(n, model)
+    assert sub.problem.is_dpp()
+    before = sca.BUILD_COUNT.get((n, model), 0)
+    trajopt.solve(sc, "sca", "pf", n * sc.delta, model=model)
+    chain = sub.problem._cache.param_prog
+    assert chain is not None, "CVXPY compiled the parametrised programme"
+    assert "CLARABEL" in sub.compiled
+    res = trajopt.solve(sc, "sca", "sum", n * sc.delta, model=model)
+    assert res.iterations > 1
+    assert sca.subproblem(n, model) is sub
+    assert sca.BUILD_COUNT[(n, model)] == max(before, 1)
+    assert sub.problem._cache.param_prog is chain, "no second canonicalisation"
+    assert sub.compile("CLARABEL") is False
+
+
+def test_nsd_factor() -> None:
+    from trajopt.formulations.sca import nsd_factor
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(50, 2, 2))
+    h = a + np.swapaxes(a, 1, 2)
+    h[0] = np.diag([-3.0, 2.0])  # one positive eigenvalue: clipped
+    h[1] = np.eye(2)  # convex block: no curvature kept
+    lf = nsd_factor(h)
+    lam, vec = np.linalg.eigh(h)
+    proj = np.einsum("nij,nj,nkj->nik", vec, np.minimum(lam, 0.0), vec)
+    np.testing.assert_allclose(lf @ np.swapaxes(lf, 1, 2), -0.5 * proj, atol=1e-12)
+    np.testing.assert_allclose(lf[0] @ lf[0].T, np.diag([1.5, 0.0]), atol=1e-12)
+    np.testing.assert_allclose(lf[1], 0.0, atol=1e-12)
+
+
+def test_p5_auxiliary_is_eliminated_exactly() -> None:
+    """t* zeroes dC~/dt, and the reduced gradient and Hessian match finite differences
+    of phi(r) = max_t C~(r, t) (the envelope theorem and the Schur complement)."""
+    from trajopt.formulations.sca import smoothed_objective
+
+    sc = _net(0)
+    n, beta = 5, 2.0
+    tau = 0.01 / beta
+    obj = smoothed_objective(sc, "p5", n)
+    r = np.random.default_rng(1).uniform(0.1, 0.9, size=(n, 2))
+    v, g, hess, t = obj.evaluate(r, beta, tau, order=2)
+    _, gz, _ = obj._hess(*obj._args(r, t, beta, tau, None))
+    assert np.max(np.abs(gz[:, 2])) < 1e-9
+    h = 1e-5
+    for i, j in [(0, 0), (3, 1)]:
+        e = np.zeros_like(r)
+        e[i, j] = h
+        vp, gp, _, _ = obj.evaluate(r + e, beta, tau, order=2)
+        vm, gm, _, _ = obj.evaluate(r - e, beta, tau, order=2)
+        assert (vp - vm) / (2 * h) == pytest.approx(g[i, j], rel=1e-5, abs=1e-8)
+        np.testing.assert_allclose((gp[i] - gm[i]) / (2 * h), hess[i, :, j], rtol=1e-3, atol=1e-5)
+    # the CVaR at t* is at least its value at any other t (t* maximises)
+    for shift in (-0.05, 0.05):
+        c, _, _ = obj._hess(*obj._args(r, t + shift, beta, tau, None))
+        assert c.sum() / obj.scale <= v + 1e-12
+
+
+def test_one_step_mission() -> None:
+    """N = 1: nothing to optimise; the only path comes back."""
+    sc = tiny_grid_scenario(0, n_nodes=2, n_mbs=2, n_ue=10)
+    res = trajopt.solve(sc, "sca", "pf", sc.delta)
+    assert res.ok and res.iterations == 0
+    assert math.isfinite(res.objective)
