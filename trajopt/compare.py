@@ -55,6 +55,8 @@ __all__ = [
     "available_methods",
     "compare",
     "compare_networks",
+    "convergence",
+    "convergence_figure",
     "draw_network",
     "sir_map_db",
 ]
@@ -468,6 +470,81 @@ def plot(comp: Comparison, out_dir: Path) -> list[Path]:
     paths.append(save_figure_atomic(fig, out_dir / "speed.png"))
     plt.close(fig)
     return paths
+
+
+def convergence(res: Result) -> dict[str, Any] | None:
+    """The best exact objective so far against iterations and time, from a result's stats.
+
+    ``sca`` reports one record per subproblem (``stats["history"]``); the NLP methods one
+    per stage (``stats["stages"]``: iterations, time and exact J at its end), so their
+    curve has a point per stage only. Time is since the method started, its start (the
+    DP) included. Returns ``{"iteration", "time_s", "objective"}`` arrays and ``"per"``
+    (``"subproblem"`` or ``"stage"``), or None if the result reports neither.
+    """
+    stats = res.stats
+    hist = stats.get("history")
+    if hist:
+        return {
+            "iteration": np.arange(1, len(hist) + 1),
+            "time_s": np.array([h["time_s"] for h in hist]),
+            "objective": np.array([h["best_objective"] for h in hist]),
+            "per": "subproblem",
+        }
+    stages = stats.get("stages")
+    if stages and all(isinstance(s, dict) and "exact" in s for s in stages):
+        exact = np.array([s["exact"] for s in stages], dtype=float)
+        exact[~np.isfinite(exact)] = -np.inf
+        return {
+            "iteration": np.cumsum([s["iterations"] for s in stages]),
+            "time_s": stats.get("dp_time_s", 0.0) + np.cumsum([s["time_s"] for s in stages]),
+            "objective": np.maximum.accumulate(exact),
+            "per": "stage",
+        }
+    return None
+
+
+def convergence_figure(comp: Comparison, methods: Sequence[str] = ("ipopt-warm", "sca")) -> Any:
+    """Objective against iteration and against time of ``methods`` (those in ``comp`` that
+    report a history), with the DP's value as a line; the matplotlib Figure, or None."""
+    import matplotlib.pyplot as plt
+
+    curves = {m: convergence(comp.results[m]) for m in methods if m in comp.results}
+    curves = {m: c for m, c in curves.items() if c is not None}
+    if not curves:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for name, c in curves.items():
+        style = {"marker": "o", "ms": 4} if c["per"] == "stage" else {"lw": 1.4}
+        label = f"{name} (per {c['per']})"
+        axes[0].step(c["iteration"], c["objective"], where="post", label=label, **style)
+        axes[1].step(c["time_s"], c["objective"], where="post", label=label, **style)
+    dp = comp.results.get("dp")
+    for ax in axes:
+        if dp is not None and dp.objective is not None:
+            ax.axhline(dp.objective, color="k", ls="--", lw=1, label="DP")
+        ax.grid(alpha=0.3)
+    axes[0].set(xlabel="iterations (IPOPT) / subproblems (SCA)",
+                ylabel=f"best exact {comp.objective} so far")  # fmt: skip
+    axes[1].set(xlabel="time since the method started [s]")
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Convergence, {comp.objective}, T = {comp.T:g} s")
+    fig.tight_layout()
+    return fig
+
+
+def plot_convergence(comp: Comparison, out_dir: str | Path) -> Path | None:
+    """Write ``convergence.png`` (:func:`convergence_figure`) to ``out_dir``; its path or None."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = convergence_figure(comp)
+    if fig is None:
+        return None
+    path = save_figure_atomic(fig, Path(out_dir) / "convergence.png")
+    plt.close(fig)
+    return path
 
 
 def write_outputs(

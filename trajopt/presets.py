@@ -64,6 +64,12 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
             "NLP warm-started from the DP with acceleration and turn-rate limits",
         ),
         CompareMethod("mip", "mip", {}, "MIP on the grid (HiGHS)"),
+        CompareMethod(
+            "sca",
+            "sca",
+            {"warm_start": "dp", "model": "second"},
+            "successive convexification (SCvx trust regions, CVXPY + CLARABEL) from the DP",
+        ),
     )
 }
 
