@@ -246,3 +246,40 @@ def test_continuous_objective_converges_as_h_shrinks() -> None:
         for h in (4.0, 2.0, 1.0)
     ]
     assert abs(vals[2] - vals[1]) <= abs(vals[1] - vals[0]) + 1e-3 * abs(vals[2])
+
+
+def test_fatrop_runs_multiple_shooting() -> None:
+    from trajopt.solvers import NLP_SOLVERS
+
+    if not NLP_SOLVERS["fatrop"].available():
+        pytest.skip("CasADi here has no fatrop plugin")
+    res = trajopt.solve(small(), "ocp", "pf", T_SMALL, transcription="multiple-shooting",
+                        solver="fatrop")  # fmt: skip
+    assert res.ok, res.message
+    assert res.stats["max_defect"] < OCP_TOL["defect"]
+    assert all(res.stats["within_limits"].values())
+
+
+def test_cached_derivatives_are_casadi_s() -> None:
+    """The shared evaluation's gradient and Hessian equal CasADi's AD of the plain NLP."""
+    import casadi as ca
+
+    for vehicle, kind in (
+        ("double-integrator", "hermite-simpson"),
+        ("unicycle", "hermite-simpson"),
+    ):
+        pr = build(small(), T_SMALL, "pf", vehicle, kind, 2.0)
+        traj = solved(vehicle, kind).trajectory
+        x = pr.pack(traj.states, traj.controls, traj.mid_controls)
+        p = pr.params(2.0, 0.005)
+        lam = np.random.default_rng(0).normal(size=pr.n_g)
+        X, P = pr.nlp["x"], pr.nlp["p"]
+        lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", pr.n_g)
+        lag = lf * pr.nlp["f"] + ca.dot(lg, pr.nlp["g"])
+        ad = ca.Function("ad", [X, P, lf, lg], [ca.gradient(pr.nlp["f"], X),
+                                                ca.triu(ca.hessian(lag, X)[0])])  # fmt: skip
+        g_ad, h_ad = (np.array(v) for v in ad(x, p, 0.7, lam))
+        _, g = pr.derivatives["grad_f"](x, p)
+        h = pr.derivatives["hess_lag"](x, p, 0.7, lam)
+        np.testing.assert_allclose(np.array(g).ravel(), g_ad.ravel(), atol=1e-10)
+        np.testing.assert_allclose(np.array(h), h_ad, atol=1e-9 * np.abs(h_ad).max())

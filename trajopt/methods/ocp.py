@@ -308,6 +308,8 @@ class _Runner:
         self.square_margin = 0.0
         self.limits = pr.scaling.limits
         self.n_tightened = 0
+        # A structure-exploiting backend reads the plain symbolic NLP.
+        self.programme = pr.plain if spec.structure_options is not None else pr
 
     def exact(self, traj: Trajectory) -> float:
         return continuous_metric(self.problem, traj)
@@ -334,7 +336,7 @@ class _Runner:
             p = pr.params(beta, TAU_SCALE / beta, 0.0 if ranked else 1.0, self.caps, weights)
             b = pr.bounds(self.caps, self.square_margin, center_m, radius, fix_aux=ranked)
             out = solve_nlp(
-                pr, self.spec, x0=x0, p=p, bounds=b, mode=mode, max_iter=self.max_iter,
+                self.programme, self.spec, x0=x0, p=p, bounds=b, mode=mode, max_iter=self.max_iter,
                 tol=tol, lam_x0=lx, lam_g0=lg, verbose=self.verbose, options=self.solver_options,
             )  # fmt: skip
             total_iter += out.iterations

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import casadi as ca
@@ -116,6 +117,16 @@ def objective(
 
 
 @dataclass(frozen=True, eq=False)
+class PlainProgramme:
+    """A programme of the plain symbolic NLP (no derivatives given)."""
+
+    nlp_cached: dict[str, Any]
+    equality: tuple[bool, ...]
+    lock: threading.Lock
+    derivatives: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
 class OCPProgramme:
     """One transcribed OCP (a *programme* for :func:`trajopt.solvers.nlpsol.solve_nlp`).
 
@@ -158,12 +169,21 @@ class OCPProgramme:
     defects: ca.Function
     f_fun: ca.Function
     derivatives: dict[str, Any] = field(default_factory=dict)
+    cached_nlp: dict[str, Any] | None = None
+    callbacks: tuple[Any, ...] = ()
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
     def nlp_cached(self) -> dict[str, Any]:
-        """The NLP the solvers are built on (no cached evaluation: the same as ``nlp``)."""
-        return self.nlp
+        """The NLP the solvers are built on: ``f`` read from the shared evaluation that also
+        gives ``derivatives`` (:mod:`trajopt.formulations.ocp.cached`)."""
+        return self.nlp if self.cached_nlp is None else self.cached_nlp
+
+    @cached_property
+    def plain(self) -> PlainProgramme:
+        """The same programme with CasADi's own derivatives (what fatrop's structure
+        detection reads: a sum of stage terms, not a callback)."""
+        return PlainProgramme(self.nlp, self.equality, self.lock)
 
     @property
     def _p0(self) -> NDArray[np.float64]:

@@ -99,7 +99,7 @@ def build_collocation(
         z = ca.horzcat(z, ca.vertcat(pm, M[nu:, :]))
     times, weights = KINDS[kind].quadrature(n, h)
     f = objective(scenario, objective_name, z, weights, p, n)
-    derivs = objective_derivatives(
+    derivs, f_cached, callbacks = objective_derivatives(
         scenario, objective_name, x, p, z, weights / (scenario.delta * scenario.n_ue), g, n
     )
 
@@ -136,4 +136,6 @@ def build_collocation(
         defects=ca.Function("defects", [x, p], [defect]),
         f_fun=ca.Function("f", [x, p], [f]),
         derivatives=derivs,
+        cached_nlp={"x": x, "p": p, "f": f_cached, "g": g},
+        callbacks=callbacks,
     )

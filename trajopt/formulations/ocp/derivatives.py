@@ -11,15 +11,25 @@ With ``f(x) = sum_j c_j C~(z_j(x))`` over the quadrature points (``z_j = (r_j, t
 transcription and the nodes), ``G_j``, ``H_j`` the mapped stage ``gradient`` and
 ``hessian`` (:func:`trajopt.formulations.surrogates.stage_functions`, which for ``pf``
 writes them out from the objective's structure): CasADi never differentiates the
-surrogate itself. The constraints' Hessian is CasADi's.
+surrogate itself, and the stage functions are evaluated once per point for all three
+(:mod:`trajopt.formulations.ocp.cached`). The constraints' Hessian is CasADi's.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from trajopt.formulations.ocp.base import MAP_MODE, weights_offset
+from trajopt.formulations.ocp.cached import (
+    GradCallback,
+    HessCallback,
+    LinearSharedStage,
+    SharedStage,
+    ValueCallback,
+)
 from trajopt.formulations.surrogates import stage_functions
 from trajopt.scenario import Scenario
 
@@ -42,29 +52,32 @@ def objective_derivatives(
     c: np.ndarray,
     g: ca.MX,
     n: int,
-) -> dict[str, ca.Function]:
-    """``{"grad_f", "hess_lag", "hess_lag_full"}`` for ``nlpsol`` (see the module docstring).
+) -> tuple[dict[str, ca.Function], ca.MX, tuple[Any, ...]]:
+    """``({"grad_f", "hess_lag", "hess_lag_full"}, f, callbacks)`` for ``nlpsol``.
 
     ``z`` is ``(d, n_q)`` MX of ``x`` (and ``p``), ``c`` the ``(n_q,)`` weights of ``-f``
-    (``f = -sum_j c_j C~_j``, the sign included here).
+    (``f = -sum_j c_j C~_j``, the sign included here); ``f`` the objective read from the
+    shared evaluation (:mod:`trajopt.formulations.ocp.cached`), ``callbacks`` what must
+    live as long as the solvers.
     """
     fns = stage_functions(sc, objective_name)
     d, n_q = int(z.size1()), int(z.size2())
     n_head = weights_offset(n)
     a = ca.reshape(p[n_head:], fns.n_weights, n_q) if fns.n_weights else ca.MX(0, n_q)
     args = (z[:2, :], z[2:, :], p[0], p[1], p[2], a)
+    points = ca.Function("quad_points", [x, p], list(args))
     cw = -np.asarray(c, float)  # f = -sum_j c_j C~_j
     cneg = ca.DM(cw).T
     cmat = ca.repmat(cneg, d, 1)  # (d, n_q): MX does not broadcast
-    vals_g, grad = fns.gradient.map(n_q, MAP_MODE)(*args)
-    _, grad_h, hess = fns.hessian.map(n_q, MAP_MODE)(*args)
     zv = ca.vec(z)
     jac = ca.jacobian(zv, x)
-    grad_fun = ca.Function(
-        "nlp_grad_f",
-        [x, p],
-        [ca.dot(vals_g, cneg), ca.densify(ca.mtimes(jac.T, ca.vec(grad * cmat)))],
-    )
+    linear = not ca.depends_on(jac, ca.vertcat(x, p))
+    if linear:  # points linear in x: J is a constant
+        jfun = ca.Function("J", [x, p], [jac, zv])
+        jac_dm, z0 = jfun(np.zeros(x.numel()), np.zeros(p.numel()))
+        jac = ca.MX(jac_dm)
+    vals, grad, hess = (ca.MX.sym(k, *sp) for k, sp in (
+        ("V", (1, n_q)), ("G", (d, n_q)), ("H", (d, d * n_q))))  # fmt: skip
     hb = ca.MX(_blocks(n_q, d), ca.vec(hess * ca.repmat(ca.DM(np.repeat(cw, d)).T, d, 1)))
     hess_f = ca.mtimes(jac.T, ca.mtimes(hb, jac))
     # Curvature of the points themselves (the unicycle's midpoints), weighted by c G.
@@ -72,14 +85,32 @@ def objective_derivatives(
     curv, _ = ca.hessian(ca.dot(w, zv), x)
     if curv.nnz():
         curv_fun = ca.Function("z_curvature", [x, p, w], [curv])
-        hess_f = hess_f + curv_fun(x, p, ca.vec(grad_h * cmat))
+        hess_f = hess_f + curv_fun(x, p, ca.vec(grad * cmat))
+    grad_f = ca.densify(ca.mtimes(jac.T, ca.vec(grad * cmat)))
+    assemble = ca.Function(
+        "assemble", [x, p, vals, grad, hess], [ca.dot(vals, cneg), grad_f, hess_f]
+    )
+    stage = fns.hessian.map(n_q, MAP_MODE)
+    if linear:
+        shared: SharedStage = LinearSharedStage(
+            jac_dm.sparse(), np.asarray(z0).ravel(), d, n_q, -cw, n_head, fns.n_weights,
+            stage, int(x.numel()), int(p.numel()),
+        )  # fmt: skip
+    else:
+        shared = SharedStage(points, stage, assemble)
+    tag = f"{objective_name}_{n_q}_{id(shared)}"
+    grad_cb = GradCallback(f"ocp_grad_{tag}", shared)
+    value_cb = ValueCallback(f"ocp_f_{tag}", shared)
+    value_cb.grad_cb = grad_cb
+    hess_cb = HessCallback(f"ocp_hess_{tag}", shared)
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", g.numel())
     hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
-    h_full = lam_f * hess_f + hess_g
+    h_full = lam_f * hess_cb(x, p) + hess_g
     ins = [x, p, lam_f, lam_g]
-    return {
-        "grad_f": grad_fun,
+    derivs = {
+        "grad_f": ca.Function("nlp_grad_f", [x, p], list(grad_cb(x, p))),
         "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(h_full)]),
         "hess_lag_full": ca.Function("nlp_hess_l", ins, [h_full]),
     }
+    return derivs, value_cb(x, p), (shared, grad_cb, value_cb, hess_cb)

@@ -107,7 +107,7 @@ def build_shooting(
     weights = np.tile([h / 6, 2 * h / 3, h / 6], n)
     times = (np.arange(n)[:, None] + np.array([0.0, 0.5, 1.0])[None, :]).ravel() * h
     f = objective(scenario, objective_name, z, weights, p, n)
-    derivs = objective_derivatives(
+    derivs, f_cached, callbacks = objective_derivatives(
         scenario, objective_name, x, p, z, weights / (scenario.delta * scenario.n_ue), g, n
     )
     idx = np.arange(d * n).reshape(n, d)
@@ -137,4 +137,6 @@ def build_shooting(
         defects=ca.Function("defects", [x, p], [gap]),
         f_fun=ca.Function("f", [x, p], [f]),
         derivatives=derivs,
+        cached_nlp={"x": x, "p": p, "f": f_cached, "g": g},
+        callbacks=callbacks,
     )

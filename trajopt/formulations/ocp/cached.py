@@ -1,0 +1,188 @@
+"""One evaluation of the mapped stage Hessian per point, shared by ``f``, ``grad f`` and the
+Hessian (IPOPT asks for all three at the same ``(x, p)``), through CasADi callbacks.
+
+The surrogate values, gradients and Hessians ``(V, G, H)`` at the quadrature points are
+computed once per ``(x, p)`` by the mapped SX ``hessian`` function and cached; ``assemble``
+(an MX function of ``(x, p, V, G, H)``, built by
+:func:`trajopt.formulations.ocp.derivatives.objective_derivatives`) turns them into ``f``,
+its gradient and its Hessian without differentiating the surrogate again.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["GradCallback", "HessCallback", "LinearSharedStage", "SharedStage", "ValueCallback"]
+
+
+def _dense(v: Any) -> np.ndarray:
+    return v.full().ravel() if isinstance(v, ca.DM) else np.asarray(v, dtype=float).ravel()
+
+
+class SharedStage:
+    """``(x, p) -> (f, grad f, Hessian of f)`` from one mapped stage evaluation, cached."""
+
+    def __init__(self, points: ca.Function, stage: ca.Function, assemble: ca.Function) -> None:
+        self.points, self.stage, self.assemble = points, stage, assemble
+        self.n_x = assemble.size1_in(0)
+        self.n_p = assemble.size1_in(1)
+        self._key: bytes | None = None
+        self._out: list[ca.DM] | None = None
+        self.n_evals = 0
+
+    def sparsity_out(self, i: int) -> ca.Sparsity:
+        """Sparsity of output ``i`` of ``(f, grad f, Hessian of f)``."""
+        return self.assemble.sparsity_out(i)
+
+    def compute(self, xv: np.ndarray, pv: np.ndarray) -> list[ca.DM]:
+        v, g, h = self.stage(*self.points(xv, pv))
+        return list(self.assemble(xv, pv, v, g, h))
+
+    def __call__(self, x: Any, p: Any) -> list[ca.DM]:
+        xv, pv = _dense(x), _dense(p)
+        key = xv.tobytes() + pv.tobytes()
+        if key != self._key or self._out is None:
+            self._out = self.compute(xv, pv)
+            self._key = key
+            self.n_evals += 1
+        return self._out
+
+
+class LinearSharedStage(SharedStage):
+    """The same when the points are linear in ``x``, ``vec(z) = J x + z_0``: the gradient
+    ``J^T vec(c G)`` and the Hessian ``J^T blkdiag(c H) J`` are sparse matrix-vector
+    products (the Hessian's nonzeros are linear in the blocks' entries: one map ``M``,
+    built once), with no CasADi graph between the stage function and IPOPT."""
+
+    def __init__(
+        self,
+        jac: Any,
+        z0: np.ndarray,
+        d: int,
+        n_q: int,
+        c: np.ndarray,
+        head: int,
+        n_w: int,
+        stage: ca.Function,
+        n_x: int,
+        n_p: int,
+    ) -> None:
+        import scipy.sparse as sp
+
+        self.stage = stage
+        self.n_x, self.n_p, self.d, self.n_q, self.head, self.n_w = n_x, n_p, d, n_q, head, n_w
+        self.jac = sp.csr_matrix(jac)
+        self.z0 = np.asarray(z0, float).ravel()
+        self.c = np.asarray(c, float)
+        self.crep = np.repeat(self.c, d)  # one weight per column of the blocks
+        self._key, self._out, self.n_evals = None, None, 0
+        # Structure of J^T blkdiag(H) J and the map from vec(blocks) to its nonzeros.
+        rows, cols, vals, cidx = [], [], [], []
+        jr = self.jac
+        for q in range(n_q):
+            for cc in range(d):
+                b = q * d + cc
+                jb = jr.indices[jr.indptr[b] : jr.indptr[b + 1]]
+                vb = jr.data[jr.indptr[b] : jr.indptr[b + 1]]
+                for r in range(d):
+                    a = q * d + r
+                    ja = jr.indices[jr.indptr[a] : jr.indptr[a + 1]]
+                    va = jr.data[jr.indptr[a] : jr.indptr[a + 1]]
+                    col = (q * d + cc) * d + r
+                    ii, jj = np.meshgrid(ja, jb, indexing="ij")
+                    rows.append(ii.ravel())
+                    cols.append(jj.ravel())
+                    vals.append(np.outer(va, vb).ravel())
+                    cidx.append(np.full(ii.size, col))
+        rr, cc_, vv, kk = (np.concatenate(v) for v in (rows, cols, vals, cidx))
+        self._sp = ca.Sparsity.triplet(n_x, n_x, rr.tolist(), cc_.tolist())
+        # Position of each (row, col) among the CCS nonzeros of the sparsity.
+        colind, row = np.array(self._sp.colind()), np.array(self._sp.row())
+        key = cc_ * n_x + rr
+        order = np.concatenate([j * n_x + row[colind[j] : colind[j + 1]] for j in range(n_x)])
+        pos = np.searchsorted(order, key)
+        self.hmap = sp.csr_matrix((vv, (pos, kk)), shape=(order.size, d * d * n_q))
+
+    def sparsity_out(self, i: int) -> ca.Sparsity:
+        if i == 0:
+            return ca.Sparsity.dense(1, 1)
+        if i == 1:
+            return ca.Sparsity.dense(self.n_x, 1)
+        return self._sp
+
+    def compute(self, xv: np.ndarray, pv: np.ndarray) -> list[ca.DM]:
+        d, n_q = self.d, self.n_q
+        z = (self.jac @ xv + self.z0).reshape(n_q, d).T
+        a = pv[self.head :].reshape(n_q, self.n_w).T
+        v, g, h = self.stage(z[:2], z[2:], pv[0], pv[1], pv[2], a)
+        v, g, h = v.full().ravel(), g.full(), h.full()
+        f = -float(v @ self.c)
+        grad = -(self.jac.T @ (g * self.c).T.ravel())
+        hnz = -(self.hmap @ (h * self.crep).T.ravel())
+        return [ca.DM(f), ca.DM(grad), ca.DM(self._sp, hnz)]
+
+
+class _Shared(ca.Callback):
+    """A callback of ``(x, p)`` answered from the shared evaluation."""
+
+    outputs: tuple[int, ...] = ()
+
+    def __init__(self, name: str, shared: SharedStage) -> None:
+        ca.Callback.__init__(self)
+        self.shared = shared
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return len(self.outputs)
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self.shared.n_x if i == 0 else self.shared.n_p, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return self.shared.sparsity_out(self.outputs[i])
+
+    def eval(self, arg: list[Any]) -> list[Any]:
+        out = self.shared(arg[0], arg[1])
+        return [out[i] for i in self.outputs]
+
+
+class GradCallback(_Shared):
+    """``(x, p) -> (f, grad f)``."""
+
+    outputs = (0, 1)
+
+
+class HessCallback(_Shared):
+    """``(x, p) -> Hessian of f``."""
+
+    outputs = (2,)
+
+
+class ValueCallback(_Shared):
+    """``(x, p) -> f``; its reverse derivative (asked for when a solver is built) is the
+    gradient from the same cache."""
+
+    outputs = (0,)
+    grad_cb: GradCallback | None = None
+
+    def has_reverse(self, nadj: int) -> bool:
+        return True
+
+    def get_reverse(
+        self, nadj: int, name: str, inames: list[str], onames: list[str], opts: dict[str, Any]
+    ) -> ca.Function:
+        x = ca.MX.sym("x", self.shared.n_x)
+        p = ca.MX.sym("p", self.shared.n_p)
+        out = ca.MX.sym("out", 1, nadj)
+        adj = ca.MX.sym("adj", 1, nadj)
+        assert self.grad_cb is not None
+        _, grad = self.grad_cb(x, p)
+        return ca.Function(
+            name, [x, p, out, adj], [grad @ adj, ca.MX(self.shared.n_p, nadj)], inames, onames
+        )
