@@ -1,0 +1,152 @@
+"""Benchmark of the ``sca`` method (successive convexification, SCvx) against ``ipopt-warm``.
+
+Run::
+
+    python benchmarks/bench_sca.py                 # paper scenario + 30 networks
+    python benchmarks/bench_sca.py --networks 8    # fewer networks
+    python benchmarks/bench_sca.py --quick         # paper scenario + 3 networks
+    python benchmarks/bench_sca.py --json out.json
+
+Cases (T = 240 s, objective ``pf`` unless ``--objective``): the paper scenario
+(``make_scenario(seed=0)``: 4 MBSs, 100 UEs) and ``--networks`` seeded networks
+(``make_scenario(seed=s)``, s = 1..n, the paper's sizes). On each, in the same run and
+interleaved so that load on the machine hits them alike:
+
+* ``ipopt-warm``: ``trajopt.solve(sc, "ipopt", warm_start="dp")``;
+* ``sca-second``, ``sca-first``: ``trajopt.solve(sc, "sca", model=...)`` from the DP.
+
+Reported per method: the gain of the exact objective over the DP, ``(J - J_DP) / |J_DP|``
+(median, min), iterations (IPOPT's summed over its stages; SCA's subproblems), wall time
+of the whole call (DP start included; each timed by ``harness.sample``, GC off), and
+for SCA the time per subproblem (CVXPY's data refill + the conic solve) and per
+iteration (the wall time over the subproblems). One untimed warm-up call per method
+builds the cached structures (CasADi functions, the CVXPY problem and its
+canonicalisation) first.
+
+Targets: median gain of ``sca-second`` at least half of ``ipopt-warm``'s; never below
+the DP (no negative gain, no ``below_reference``); median time at most 5x
+``ipopt-warm``'s. The script prints the numbers and whether each target is met.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+import harness
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import trajopt
+
+T = 240.0
+#: The methods benchmarked: name -> (registry method, options).
+CASES: dict[str, tuple[str, dict[str, Any]]] = {
+    "ipopt-warm": ("ipopt", {"warm_start": "dp"}),
+    "sca-second": ("sca", {"model": "second"}),
+    "sca-first": ("sca", {"model": "first"}),
+}
+
+
+def run_one(sc: trajopt.Scenario, name: str, objective: str) -> dict[str, Any]:
+    """One timed solve: the record of ``name`` on ``sc``."""
+    method, options = CASES[name]
+    wall, res = harness.sample(lambda: trajopt.solve(sc, method, objective, T, **options))
+    st = res.stats
+    iters = res.iterations or 0
+    return {
+        "status": str(res.status),
+        "objective": res.objective,
+        "gain": st.get("gain_over_reference"),
+        "iterations": iters,
+        "time_s": wall,
+        "per_subproblem_s": st.get("time_per_subproblem_s"),
+        "per_iteration_s": wall / iters if iters else None,
+    }
+
+
+def _median(values: list[float | None]) -> float:
+    vals = [v for v in values if v is not None]
+    return statistics.median(vals) if vals else float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n")[0], parents=[harness.common_parser(repeat=False)]
+    )
+    parser.add_argument("--networks", type=harness.positive_int, default=30,
+                        help="seeded networks besides the paper scenario (30)")  # fmt: skip
+    parser.add_argument("--objective", default="pf", help="per-step objective (pf)")
+    args = parser.parse_args(argv)
+    n_net = 3 if args.quick else args.networks
+    print(harness.environment_line())
+    scenarios = {"paper": trajopt.make_scenario(seed=0)}
+    scenarios.update({f"seed{s}": trajopt.make_scenario(seed=s) for s in range(1, n_net + 1)})
+
+    for method, options in CASES.values():  # warm-up: build the caches
+        trajopt.solve(scenarios["paper"], method, args.objective, T, **options)
+
+    records: dict[str, dict[str, dict[str, Any]]] = {}
+    for key, sc in scenarios.items():
+        records[key] = {name: run_one(sc, name, args.objective) for name in CASES}
+        row = "  ".join(
+            f"{name} {r['gain']:+.4%} {r['iterations']:4d} it {harness.fmt_time(r['time_s'])}"
+            for name, r in records[key].items()
+        )
+        print(f"{key:>7}  {row}", flush=True)
+
+    print(f"\nT = {T:g} s, {args.objective}; paper scenario + {n_net} networks")
+    head = (f"{'method':<12}{'gain paper':>11}{'median':>10}{'min':>10}{'iters':>7}"
+            f"{'time med':>10}{'per subpb':>11}{'per iter':>10}")  # fmt: skip
+    print(head + "\n" + "-" * len(head))
+    summary: dict[str, dict[str, Any]] = {}
+    for name in CASES:
+        rs = [records[k][name] for k in scenarios]
+        gains = [r["gain"] for r in rs]
+        summary[name] = {
+            "gain_paper": records["paper"][name]["gain"],
+            "gain_median": _median(gains),
+            "gain_min": min(g for g in gains if g is not None),
+            "iterations_median": _median([r["iterations"] for r in rs]),
+            "time_median_s": _median([r["time_s"] for r in rs]),
+            "time_paper_s": records["paper"][name]["time_s"],
+            "per_subproblem_median_s": _median([r["per_subproblem_s"] for r in rs]),
+            "per_iteration_median_s": _median([r["per_iteration_s"] for r in rs]),
+            "below_reference": sum(r["status"] == "below_reference" for r in rs),
+            "statuses": sorted({r["status"] for r in rs}),
+        }
+        s = summary[name]
+        per_sub = s["per_subproblem_median_s"]
+        print(
+            f"{name:<12}{s['gain_paper']:>+11.4%}{s['gain_median']:>+10.4%}{s['gain_min']:>+10.4%}"
+            f"{s['iterations_median']:>7.0f}{harness.fmt_time(s['time_median_s']):>10}"
+            f"{(harness.fmt_ms(per_sub) if per_sub == per_sub else '-'):>11}"
+            f"{harness.fmt_ms(s['per_iteration_median_s']):>10}  {','.join(s['statuses'])}"
+        )
+
+    ip, sca = summary["ipopt-warm"], summary["sca-second"]
+    ratio = sca["time_median_s"] / ip["time_median_s"]
+    targets = {
+        "median gain >= half of ipopt-warm's": sca["gain_median"] >= 0.5 * ip["gain_median"],
+        "never below the DP": all(
+            summary[m]["gain_min"] >= 0 and not summary[m]["below_reference"]
+            for m in ("sca-second", "sca-first")
+        ),
+        f"median time <= 5x ipopt-warm's ({ratio:.2f}x)": ratio <= 5.0,
+    }
+    print()
+    for text, ok in targets.items():
+        print(f"{'met ' if ok else 'MISSED'}  {text}")
+    harness.write_json(args.json, {
+        "environment": harness.environment(), "T": T, "objective": args.objective,
+        "networks": n_net, "records": records, "summary": summary,
+        "targets": {k: bool(v) for k, v in targets.items()},
+    })  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
