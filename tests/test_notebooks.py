@@ -1,4 +1,4 @@
-"""The teaching notebooks (``notebooks/*.ipynb``, issue 8): committed clean, and they run.
+"""The teaching notebooks (``notebooks/*.ipynb``): committed clean, public API only, and they run.
 
 Each notebook ends with ``assert`` cells checking its key claim live (the DP equals brute
 force, the MIP equals the DP, the warm-started NLP is not below the DP...), so executing it
@@ -8,11 +8,17 @@ The notebooks run in a kernel named ``python3``; the tests only run when that ke
 the interpreter running the tests (its ``argv[0]`` is ``"python"``-like, which
 ``jupyter_client`` resolves to ``sys.executable``, or is ``sys.executable`` itself), so that
 the notebooks see the same ``trajopt`` as the rest of the suite.
+
+They teach with the public API (:data:`PUBLIC_MODULES`; ``trajopt.explain`` shows the
+formulations' pieces) so that a reader can run what they read, and they cite the
+documentation, not the project's own records (:data:`FORBIDDEN_WORDS`).
 """
 
 from __future__ import annotations
 
+import ast
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -20,7 +26,7 @@ import nbformat
 import pytest
 
 NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
-#: The course, in order (issue 8).
+#: The course, in order.
 EXPECTED = (
     "01_network_and_channel.ipynb",
     "02_dynamic_programming.ipynb",
@@ -33,6 +39,13 @@ EXPECTED = (
 #: catches a hang.
 CELL_TIMEOUT_S = 120
 KERNEL = "python3"
+#: The ``trajopt`` modules a notebook may import: the package and its public modules.
+PUBLIC_MODULES = frozenset({"trajopt", "trajopt.compare", "trajopt.explain", "trajopt.studies"})
+#: Layers a notebook's code must not name, even without importing them.
+INTERNAL = re.compile(r"\btrajopt\.(formulations|solvers|methods)\b")
+#: Words of the project's own records, which a reader of the course has no use for.
+FORBIDDEN_WORDS = re.compile(r"\b(issues?|contracts?)\b", re.IGNORECASE)
+PACKAGE_DIR = NOTEBOOK_DIR.parent / "trajopt"
 
 
 def _notebooks() -> list[Path]:
@@ -58,6 +71,70 @@ def test_notebook_is_committed_without_outputs(path: Path) -> None:
     assert set(nb.metadata) <= {"kernelspec", "language_info"}, sorted(nb.metadata)
     # The key claims are asserted live: the last code cell checks them.
     assert "assert " in code[-1].source, f"{path.name} does not end with its checks"
+
+
+def _is_module(dotted: str) -> bool:
+    """Whether ``trajopt.x.y`` names a module or package of the source tree."""
+    rel = Path(*dotted.split(".")[1:])
+    return (PACKAGE_DIR / rel).with_suffix(".py").is_file() or (
+        PACKAGE_DIR / rel / "__init__.py"
+    ).is_file()
+
+
+def _private_imports(source: str) -> list[str]:
+    """The non-public ``trajopt`` modules a code cell imports or names.
+
+    IPython magics and shell lines (``%...``, ``!...``) are dropped before parsing.
+    ``from trajopt import x`` counts as importing ``trajopt.x`` when ``x`` is a module.
+    """
+    code = "\n".join(
+        "" if line.lstrip().startswith(("%", "!")) else line for line in source.splitlines()
+    )
+    found: list[str] = []
+    for node in ast.walk(ast.parse(code)):
+        if isinstance(node, ast.Import):
+            mods = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            base = node.module or ""
+            mods = [base] + [
+                f"{base}.{a.name}" for a in node.names if _is_module(f"{base}.{a.name}")
+            ]
+        else:
+            continue
+        found += [
+            m
+            for m in mods
+            if (m == "trajopt" or m.startswith("trajopt.")) and m not in PUBLIC_MODULES
+        ]
+    named = {f"trajopt.{m}" for m in INTERNAL.findall(code)}
+    found += sorted(n for n in named if not any(f.startswith(n) for f in found))
+    return found
+
+
+@pytest.mark.parametrize("path", _notebooks(), ids=lambda p: p.stem)
+def test_notebook_uses_the_public_api_only(path: Path) -> None:
+    nb = nbformat.read(path, as_version=4)
+    for i, cell in enumerate(nb.cells):
+        if cell.cell_type == "code":
+            bad = _private_imports(cell.source)
+            assert not bad, f"{path.name} cell {i} uses {sorted(set(bad))}"
+        words = FORBIDDEN_WORDS.findall(cell.source)
+        assert not words, f"{path.name} cell {i} mentions {sorted(set(words))}"
+
+
+def test_the_public_api_check_can_fail() -> None:
+    assert _private_imports("%matplotlib inline\nimport trajopt\nfrom trajopt import explain") == []
+    assert _private_imports("from trajopt.compare import compare\nimport trajopt.studies") == []
+    assert _private_imports("from trajopt import solve, channel_for") == []
+    assert _private_imports("from trajopt.formulations.grid import Grid") == [
+        "trajopt.formulations.grid"
+    ]
+    assert _private_imports("import trajopt.solvers.dp as dp") == ["trajopt.solvers.dp"]
+    assert _private_imports("from trajopt import methods") == ["trajopt.methods"]
+    assert _private_imports("from trajopt.channel import UAV_LINKS") == ["trajopt.channel"]
+    assert _private_imports("import trajopt\nx = trajopt.methods.METHODS") == ["trajopt.methods"]
+    assert FORBIDDEN_WORDS.findall("as the Contract says (issue 4)") == ["Contract", "issue"]
+    assert not FORBIDDEN_WORDS.findall("the tissue of the contractor")
 
 
 def _kernel_runs_this_interpreter() -> str | None:
