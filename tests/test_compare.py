@@ -90,10 +90,34 @@ def test_bezier_row_never_exceeds_v_max(comparison: cmp.Comparison) -> None:
     assert bez["speed_excess"] == 0.0
 
 
+@pytest.mark.skipif("ocp" not in cmp.available_methods(), reason="OCP not registered")
+def test_limits_as_flown_and_the_best_within_them(comparison: cmp.Comparison) -> None:
+    sc = comparison.scenario
+    for r in comparison.records:
+        assert set(r["within_limits"]) == {"speed", "accel", "turn"}
+        # an independent check of the acceleration flag: finite differences every 0.1 s
+        traj = comparison.results[r["method"]].trajectory
+        t = np.linspace(0.0, traj.T, round(traj.T / 0.1) + 1)
+        v = np.diff(traj.sample(t), axis=0) / 0.1
+        acc = np.linalg.norm(np.diff(v, axis=0), axis=1).max() / 0.1
+        assert r["within_limits"]["accel"] == (acc <= sc.a_max * (1 + 1e-9))
+    for name in ("ocp", "ocp-ms", "dp+bezier"):
+        assert all(_rec(comparison, name)["within_limits"].values()), name
+    assert not all(_rec(comparison, "dp")["within_limits"].values())  # corners
+    best = comparison.best_within_limits()
+    ok = [r for r in comparison.records if all(r["within_limits"].values())]
+    assert best["objective_continuous"] == max(r["objective_continuous"] for r in ok)
+    assert best["method"] in comparison.table().splitlines()[-1]
+    assert comparison.to_dict()["limits"] == {
+        "v_max": sc.v_max, "a_max": sc.a_max, "turn_rate_max_deg_s": sc.turn_rate_max_deg_s,
+        "sample_dt": 0.1,
+    }  # fmt: skip
+
+
 def test_outputs_json_csv_figures(comparison: cmp.Comparison, tmp_path: Path) -> None:
     paths = cmp.write_outputs([comparison], tmp_path)
     assert {p.name for p in paths} == {"compare.json", "compare.csv", "trajectories.png",
-                                       "speed.png"}  # fmt: skip
+                                       "speed.png", "kinematics.png"}  # fmt: skip
     data = json.loads((tmp_path / "compare.json").read_text())
     assert set(data) >= {"scenario", "T", "objective", "records"}
     assert data["T"] == 160.0 and data["objective"] == "pf"

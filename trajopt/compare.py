@@ -45,6 +45,7 @@ from trajopt.network import make_scenario
 from trajopt.presets import COMPARE_METHODS, CompareMethod, available_methods
 from trajopt.result import Result
 from trajopt.scenario import Scenario
+from trajopt.vehicles import TURN_MIN_SPEED
 
 __all__ = [
     "COMPARE_METHODS",
@@ -58,7 +59,11 @@ __all__ = [
     "convergence",
     "convergence_figure",
     "draw_network",
+    "kinematic_profile",
+    "kinematics_figure",
+    "limits_of",
     "sir_map_db",
+    "within_limits",
 ]
 
 
@@ -90,7 +95,15 @@ CSV_COLUMNS: tuple[str, ...] = (
     "build_time_s",
     "iterations",
     "message",
+    "within_speed",
+    "within_accel",
+    "within_turn",
 )
+#: Sampling period [s] of the check of the kinematic limits as flown (``within_limits``).
+LIMITS_SAMPLE_DT = 0.1
+#: Relative slack of "within a limit" (float rounding of finite differences).
+LIMITS_RTOL = 1e-9
+_LIMIT_KEYS = ("speed", "accel", "turn")
 
 
 @dataclass(frozen=True, repr=False)
@@ -122,8 +135,19 @@ class Comparison:
             "objective": self.objective,
             "gap_convention": "gap_abs = J_method - J_dp (maximisation: negative is worse); "
             "gap_rel = gap_abs / |J_dp|",
+            "limits": limits_of(self.scenario),
             "records": self.records,
         }
+
+    def best_within_limits(self, metric: str = "objective_continuous") -> dict[str, Any] | None:
+        """The record of highest ``metric`` among those whose flight keeps every kinematic
+        limit (``within_limits``, sampled every :data:`LIMITS_SAMPLE_DT`); None if none."""
+        ok = [
+            r for r in self.records
+            if r.get("within_limits") and all(r["within_limits"].values())
+            and r.get(metric) is not None
+        ]  # fmt: skip
+        return max(ok, key=lambda r: r[metric]) if ok else None
 
     def __repr__(self) -> str:
         """A few lines: what was compared and each row's status and gap (:meth:`table`)."""
@@ -148,7 +172,8 @@ class Comparison:
         """A terminal table of the records."""
         head = (
             f"{'method':<16}{'status':<18}{'objective':>14}{'gap_rel':>11}{'J_cont':>14}"
-            f"{'capacity':>10}{'outage':>8}{'speed':>7}{'accel':>8}{'turn':>8}{'time_s':>9}"
+            f"{'capacity':>10}{'outage':>8}{'speed':>7}{'accel':>8}{'turn':>8}{'limits':>8}"
+            f"{'time_s':>9}"
         )
         lines = [head, "-" * len(head)]
         for r in self.records:
@@ -157,9 +182,51 @@ class Comparison:
                 f"{_f(r['gap_rel'], 11, '+.3%')}{_f(r['objective_continuous'], 14, '.6g')}"
                 f"{_f(r['capacity'], 10, '.4f')}{_f(r['outage'], 8, '.3f')}"
                 f"{_f(r['max_speed'], 7, '.2f')}{_f(r['max_accel'], 8, '.2f')}"
-                f"{_f(r['max_turn_rate_deg_s'], 8, '.1f')}{_f(r['solve_time_s'], 9, '.4f')}"
+                f"{_f(r['max_turn_rate_deg_s'], 8, '.1f')}{_limits_cell(r, 8)}"
+                f"{_f(r['solve_time_s'], 9, '.4f')}"
             )
+        lim = limits_of(self.scenario)
+        best = self.best_within_limits()
+        lines.append(
+            f"limits (as flown, every {lim['sample_dt']:g} s): v <= {lim['v_max']:g} m/s, "
+            f"a <= {lim['a_max']:g} m/s^2, turn <= {lim['turn_rate_max_deg_s']:g} deg/s "
+            "(column: v a w kept, - broken); best within all: "
+            + ("none" if best is None
+               else f"{best['method']} (J_cont = {best['objective_continuous']:.6g})")
+        )  # fmt: skip
         return "\n".join(lines)
+
+
+def limits_of(sc: Scenario) -> dict[str, float]:
+    """The kinematic limits the records are checked against, and the sampling period."""
+    return {
+        "v_max": sc.v_max,
+        "a_max": sc.a_max,
+        "turn_rate_max_deg_s": sc.turn_rate_max_deg_s,
+        "sample_dt": LIMITS_SAMPLE_DT,
+    }
+
+
+def within_limits(sc: Scenario, traj: Any) -> dict[str, bool]:
+    """Whether the flight keeps each limit, by :func:`trajopt.kinematics.kinematics` every
+    :data:`LIMITS_SAMPLE_DT` seconds (the turn rate where the speed is at least
+    :data:`trajopt.vehicles.TURN_MIN_SPEED`, 1 m/s: below it the heading is undefined)."""
+    kin = kinematics(sc, traj, sample_dt=LIMITS_SAMPLE_DT, min_speed=TURN_MIN_SPEED)
+    tol = 1.0 + LIMITS_RTOL
+    return {
+        "speed": kin.max_speed <= sc.v_max * tol,
+        "accel": kin.max_accel <= sc.a_max * tol,
+        "turn": kin.max_turn_rate_deg_s <= sc.turn_rate_max_deg_s * tol,
+    }
+
+
+def _limits_cell(r: dict[str, Any], width: int) -> str:
+    w = r.get("within_limits")
+    if not w:
+        return f"{'-':>{width}}"
+    return (
+        f"{''.join(c if w[k] else '-' for c, k in zip('vaw', _LIMIT_KEYS, strict=True)):>{width}}"
+    )
 
 
 def _f(x: Any, width: int, spec: str) -> str:
@@ -202,6 +269,8 @@ def _record(
         max_accel_per_step=per_step.max_accel,
         max_turn_rate_per_step_deg_s=per_step.max_turn_rate_deg_s,
     )
+    rec["within_limits"] = within_limits(sc, traj)
+    rec.update({f"within_{k}": v for k, v in rec["within_limits"].items()})
     ref = None if reference is None else reference.evaluation
     if ref is not None:
         for suffix, mine, theirs in (
@@ -339,6 +408,9 @@ def aggregate(comparisons: Iterable[Comparison]) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
     for method, recs in by_method.items():
         entry: dict[str, Any] = {"n": len(recs), "n_ok": sum(bool(r["ok"]) for r in recs)}
+        entry["n_within_limits"] = sum(
+            bool(r.get("within_limits")) and all(r["within_limits"].values()) for r in recs
+        )
         for key, worst in _AGGREGATED.items():
             vals = np.array([r[key] for r in recs if r[key] is not None], dtype=float)
             if vals.size == 0:
@@ -445,7 +517,8 @@ def _trajectory_figure(comp: Comparison) -> Any:
 
 
 def plot(comp: Comparison, out_dir: Path) -> list[Path]:
-    """Write ``trajectories.png`` (over the SIR map) and ``speed.png``; return their paths."""
+    """Write ``trajectories.png`` (over the SIR map), ``speed.png`` and ``kinematics.png``;
+    return their paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -469,7 +542,57 @@ def plot(comp: Comparison, out_dir: Path) -> list[Path]:
     ax.legend(fontsize=7)
     paths.append(save_figure_atomic(fig, out_dir / "speed.png"))
     plt.close(fig)
+
+    fig = kinematics_figure(comp)
+    paths.append(save_figure_atomic(fig, out_dir / "kinematics.png"))
+    plt.close(fig)
     return paths
+
+
+def kinematic_profile(
+    traj: Any, sample_dt: float = LIMITS_SAMPLE_DT, min_speed: float = TURN_MIN_SPEED
+) -> dict[str, np.ndarray]:
+    """Acceleration [m/s^2] and turn rate [deg/s] as flown against time, by the finite
+    differences of :func:`trajopt.kinematics.kinematics` (turn rate NaN below
+    ``min_speed``)."""
+    m = max(2, math.ceil(traj.T / sample_dt - 1e-9))
+    t = np.linspace(0.0, traj.T, m + 1)
+    h = t[1] - t[0]
+    v = np.diff(traj.sample(t), axis=0) / h
+    speed = np.linalg.norm(v, axis=1)
+    head = np.arctan2(v[:, 1], v[:, 0])
+    turn = np.degrees(np.abs(np.angle(np.exp(1j * np.diff(head))))) / h
+    turn[(speed[:-1] <= min_speed) | (speed[1:] <= min_speed)] = np.nan
+    return {
+        "t": t[1:-1],
+        "accel": np.linalg.norm(np.diff(v, axis=0), axis=1) / h,
+        "turn": turn,
+    }
+
+
+def kinematics_figure(comp: Comparison) -> Any:
+    """Acceleration and turn rate as flown against time, every :data:`LIMITS_SAMPLE_DT`,
+    with the limits as lines; the matplotlib Figure."""
+    import matplotlib.pyplot as plt
+
+    sc = comp.scenario
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
+    for name, res in comp.results.items():
+        if res.trajectory is None:
+            continue
+        prof = kinematic_profile(res.trajectory)
+        axes[0].plot(prof["t"], prof["accel"], lw=1.0, label=name)
+        axes[1].plot(prof["t"], prof["turn"], lw=1.0, label=name)
+    axes[0].axhline(sc.a_max, color="k", ls="--", lw=1, label="a_max")
+    axes[1].axhline(sc.turn_rate_max_deg_s, color="k", ls="--", lw=1, label="turn rate max")
+    for ax, label in zip(axes, ("acceleration [m/s^2]", "turn rate [deg/s]"), strict=True):
+        ax.set(ylabel=label, yscale="symlog")
+        ax.grid(alpha=0.3)
+    axes[1].set(xlabel="t [s]")
+    axes[0].set_title(f"Kinematics as flown (sampled every {LIMITS_SAMPLE_DT:g} s)")
+    axes[0].legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    return fig
 
 
 def convergence(res: Result) -> dict[str, Any] | None:

@@ -60,10 +60,24 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
         CompareMethod(
             "ipopt-kinematic",
             "ipopt",
-            {"warm_start": "dp", "kinematic": True},
+            # 50 iterations per stage stopped it at its cap on 2 of 3 networks; 500 converge
+            {"warm_start": "dp", "kinematic": True, "max_iter": 500},
             "NLP warm-started from the DP with acceleration and turn-rate limits",
         ),
         CompareMethod("mip", "mip", {}, "MIP on the grid (HiGHS)"),
+        CompareMethod(
+            "ocp",
+            "ocp",
+            {},
+            "OCP with UAV dynamics (double integrator, Hermite-Simpson, h = 2 s) from the DP's "
+            "Bezier curve: the limits kept as flown",
+        ),
+        CompareMethod(
+            "ocp-ms",
+            "ocp",
+            {"transcription": "multiple-shooting"},
+            "OCP by RK4 multiple shooting (double integrator, h = 2 s)",
+        ),
         CompareMethod(
             "sca",
             "sca",
