@@ -196,3 +196,23 @@ def test_console_script_exits_2_without_traceback(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("trajopt: error: T = 10 s is below T_min")
     assert "Traceback" not in proc.stderr
+
+
+def test_solve_ocp_flags_and_samples(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scen, res = tmp_path / "scen.json", tmp_path / "res.json"
+    trajopt.make_scenario(3, n_mbs=2, n_ue=10).to_json(scen)
+    code, out, _ = run(
+        capsys, "solve", str(scen), "--method", "ocp", "--T", "96", "--vehicle", "unicycle",
+        "--transcription", "multiple-shooting", "--h", "4", "--sample-dt", "0.5",
+        "--out", str(res),
+    )  # fmt: skip
+    assert code == 0, out
+    data = json.loads(res.read_text())
+    assert data["stats"]["vehicle"] == "unicycle" and data["stats"]["h"] == 4.0
+    t = np.asarray(data["samples"]["t"])
+    np.testing.assert_allclose(t, np.arange(193) * 0.5)
+    pos = np.asarray(data["samples"]["position"])
+    assert pos.shape == (193, 2)
+    np.testing.assert_allclose(pos[::16], data["waypoints"], atol=1e-9)  # t_i = i delta
+    code, _, err = run(capsys, "solve", str(scen), "--method", "ocp", "--T", "96", "--h", "5")
+    assert code == 2 and "multiple of the control step h" in err

@@ -223,6 +223,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="a method option, VALUE read as JSON (repeatable)",
     )
     p_so.add_argument("--out", default=None, help="result JSON to write")
+    p_so.add_argument(
+        "--sample-dt",
+        type=_number("--sample-dt", positive=True),
+        default=None,
+        metavar="S",
+        help='also write "samples": the flight every S seconds (t, position) into --out',
+    )
 
     p_cmp = add("compare", "every formulation on one scenario, one exact metric")
     p_cmp.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
@@ -308,7 +315,7 @@ def _waypoint_list(value: Any, source: str) -> list[list[float]]:
 
 def _warm_start(text: str) -> Any:
     """``dp``, ``line``, ``none``, or a JSON file of waypoints (a list, or a result's)."""
-    if text in ("dp", "line"):
+    if text in ("dp", "line", "ipopt"):
         return text
     if text == "none":
         return _NONE
@@ -354,13 +361,18 @@ def _floats(text: str) -> list[float]:
 #: A method that does not take an option refuses it with a message listing its own.
 _METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--warm-start", "warm_start", _warm_start,
-     "start of the NLP: dp, line or a waypoints JSON file; of the MIP: dp or none"),
-    ("--solver", "solver", str,
-     "backend: ipopt|sqpmethod|fatrop (ipopt), HIGHS|... (mip), CLARABEL|SCS|... (sca)"),
+     "start of the NLP: dp, line or a waypoints JSON file; of the MIP: dp or none; "
+     "of the OCP: dp, ipopt, line or a waypoints JSON file"),
+    ("--solver", "solver", str, "backend: ipopt|sqpmethod|fatrop (ipopt), HIGHS|... (mip)"),
     ("--kinematic", "kinematic", None, "NLP: add the acceleration and turn-rate limits"),
     ("--verbose", "verbose", None, "show the solver's own log (IPOPT's iteration table...)"),
     ("--max-iter", "max_iter", _count("--max-iter"), "NLP: iteration limit per stage"),
     ("--betas", "betas", _floats, "NLP: continuation schedule, e.g. 0.5,2,8"),
+    ("--vehicle", "vehicle", str, "OCP: double-integrator (default) or unicycle"),
+    ("--transcription", "transcription", str,
+     "NLP: direct|shooting; OCP: hermite-simpson (default)|trapezoidal|multiple-shooting"),
+    ("--h", "h", _number("--h", positive=True), "OCP: control step [s] (2), dividing T"),
+    ("--end-at-rest", "end_at_rest", None, "OCP: at rest at both ends (free by default)"),
     ("--time-limit", "time_limit", _number("--time-limit", positive=True), "MIP: seconds"),
     ("--min-rate", "min_rate", _json_value("--min-rate"),
      'MIP: minimum time-averaged rates, JSON {"UE index": bps/Hz}'),
@@ -370,8 +382,6 @@ _METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--max-hover-steps", "max_hover_steps", _seed, "MIP: at most this many hover steps"),
     ("--longterm", "longterm", str, "MIP: long-term objective (pf_longterm)"),
     ("--n-tangents", "n_tangents", _count("--n-tangents"), "MIP: tangents of the log (24)"),
-    ("--model", "model", str, "SCA: objective model, first (linear) or second (second)"),
-    ("--formulation", "formulation", str, "SCA: waypoints (waypoints) or ocp"),
 )  # fmt: skip
 
 
@@ -549,6 +559,16 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _result_json(res: Any, sample_dt: float | None) -> dict[str, Any]:
+    """``res.to_dict()``, with ``"samples"``: the flight every ``sample_dt`` seconds."""
+    data = res.to_dict()
+    if sample_dt is not None and res.trajectory is not None:
+        n = max(1, math.ceil(res.T / sample_dt - 1e-9))
+        t = np.linspace(0.0, res.T, n + 1)
+        data["samples"] = {"t": t.tolist(), "position": res.trajectory.sample(t).tolist()}
+    return data
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     if args.out:
         _check_out_file(args.out)
@@ -569,7 +589,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         sc, method=args.method, objective=args.objective, T=args.T, smooth=args.smooth, **options
     )
     if args.out:  # written before printing: a closed pipe must not lose it
-        write_json_atomic(args.out, res.to_dict())
+        write_json_atomic(args.out, _result_json(res, args.sample_dt))
     _say(res.summary())
     if args.out:
         _say(f"wrote {args.out}")

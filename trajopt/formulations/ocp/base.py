@@ -229,9 +229,12 @@ class OCPProgramme:
         xv = np.asarray(x, float).ravel()
         sx, su = self.scaling.sx, self.scaling.su
         mid = None if self.ix_mid is None else xv[self.ix_mid] * su
+        states = xv[self.ix_state] * sx
+        # The ends are fixed bounds: snap them to the mission's points (km -> m rounding).
+        states[0, :2], states[-1, :2] = self.scenario.start, self.scenario.destination
         return OCPTrajectory(
             self.vehicle.name, self.kind, self.T, self.h, self.scenario.delta,
-            xv[self.ix_state] * sx, xv[self.ix_control] * su, mid, self.substeps,
+            states, xv[self.ix_control] * su, mid, self.substeps,
         )  # fmt: skip
 
     def positions(self, x: ArrayLike) -> NDArray[np.float64]:
