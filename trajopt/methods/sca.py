@@ -92,10 +92,14 @@ PRED_FLOOR = 1e-15
 FORMULATIONS: tuple[str, ...] = ("waypoints", "ocp")
 #: Why ``formulation="ocp"`` refuses, in this tree.
 OCP_MISSING = (
-    "formulation 'ocp' needs the double-integrator OCP of trajopt/formulations/ocp and "
-    "trajopt/vehicles.py, which are not committed in this tree (work in progress), and, from "
-    "them, the dynamics as matrices (x_{k+1} = A x_k + B u_k) with the speed and acceleration "
-    "limits as cone data for a convex subproblem; use formulation='waypoints'"
+    "formulation 'ocp' is not implemented for sca: the OCP programme of "
+    "trajopt.formulations.ocp gives its double-integrator dynamics and its speed, "
+    "acceleration and turn-rate limits only as CasADi rows g(x) = 0 / <= 0 (squared norms, "
+    "minimum-speed and Bernstein rows), while a convex subproblem needs the dynamics as "
+    "matrices (x_{k+1} = A x_k + B u_k), the speed and acceleration limits as second-order "
+    "cones of the node velocities and controls, and a convexification of the turn-rate rows "
+    "(linearised in the trust region with a penalty), none of which exists yet; use "
+    "formulation='waypoints'"
 )
 
 
