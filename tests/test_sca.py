@@ -138,7 +138,7 @@ def test_conic_failure_is_a_status() -> None:
     [
         ({"solver": "NO_SUCH_SOLVER"}, "unknown conic solver 'NO_SUCH_SOLVER'; valid"),
         ({"model": "third"}, "unknown model 'third'; valid: first, second"),
-        ({"formulation": "ocp"}, "formulations/ocp"),
+        ({"formulation": "ocp"}, "not implemented for sca: the OCP programme"),
         ({"formulation": "grid"}, "valid: waypoints, ocp"),
         ({"trust_radius": 0.0}, "trust_radius"),
         ({"betas": []}, "betas"),
