@@ -10,11 +10,19 @@ core-seconds per method. With ``--networks K < 30`` the numbers are also extrapo
 linearly in the number of networks to 30 (every task is per network, so the work is
 proportional to it; the cluster start-up and the report are not, and are kept apart).
 
+It also times the **naive loop** (``--naive-networks``, 10 by default; 0 skips it): the
+``schedulers`` study's DP runs (3 objectives x 3 network sizes x the T grid x the
+networks: 900 runs on 10 networks) in this one process, one plain ``trajopt.solve`` per
+run (rate map, DP, evaluation; the scenario built once per network), which is what one
+core spends on those runs without any engine. The sweep's cost per row is judged against
+it: the full run should take at most ``NAIVE_FACTOR`` = 6 times that loop.
+
     python benchmarks/bench_studies.py                        # 30 networks, 2 then 1 worker
     python benchmarks/bench_studies.py --workers 2            # the target: full run, 2 workers
     python benchmarks/bench_studies.py --networks 10 --workers 1 2 --json out.json
 
-Target: the full run (every study, 30 networks) in <= 5 minutes on 2 cores.
+Target: the full run (every study, 30 networks) in <= 5 minutes on 2 cores, and in at most
+6 times the naive loop.
 """
 
 from __future__ import annotations
@@ -35,6 +43,31 @@ from trajopt.studies import SweepConfig, run_studies, write_report
 
 FULL_NETWORKS = 30
 TARGET_S = 300.0
+#: The full run's target, as a multiple of the naive loop's time.
+NAIVE_FACTOR = 6.0
+NAIVE_NETWORKS = 10
+
+
+def naive_loop(networks: int) -> dict[str, Any]:
+    """The schedulers study's DP runs on ``networks`` networks, one ``trajopt.solve`` each."""
+    import trajopt
+    from trajopt.studies.definitions import FULL_T_GRID, get_study
+
+    study = get_study("schedulers")
+
+    def loop() -> int:
+        n = 0
+        for seed in range(networks):
+            for n_mbs in study.n_mbs:
+                sc = trajopt.make_scenario(seed, "fixed", n_mbs=n_mbs, n_ue=100)
+                for v in study.variants:
+                    for T in study.t_grid(FULL_T_GRID, quick=False):
+                        trajopt.solve(sc, "dp", v.objective, T)
+                        n += 1
+        return n
+
+    seconds, runs = harness.sample(loop, gc_off=False)
+    return {"networks": networks, "runs": runs, "seconds": seconds, "per_run_s": seconds / runs}
 
 
 def one(config: SweepConfig, workers: int, keep: Path | None) -> dict[str, Any]:
@@ -51,12 +84,14 @@ def one(config: SweepConfig, workers: int, keep: Path | None) -> dict[str, Any]:
             gc_off=False,
         )
     per_method: dict[str, float] = defaultdict(float)
+    per_method_rows: dict[str, int] = defaultdict(int)
     seen = set()
     for r in res.rows:
         if r["key"] in seen or r["wall_time_s"] is None:
             continue
         seen.add(r["key"])
         per_method[r["method"]] += float(r["wall_time_s"])
+        per_method_rows[r["method"]] += 1
     core_s = sum(per_method.values())
     return {
         "workers": workers,
@@ -72,6 +107,7 @@ def one(config: SweepConfig, workers: int, keep: Path | None) -> dict[str, Any]:
         "task_core_s": core_s,
         "efficiency": core_s / (workers * sweep_s),
         "per_method_core_s": dict(per_method),
+        "per_method_rows": dict(per_method_rows),
     }
 
 
@@ -90,10 +126,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--networks", type=pos, default=FULL_NETWORKS, help="networks per point")
     ap.add_argument("--workers", type=pos, nargs="+", default=[2, 1], help="worker counts")
     ap.add_argument("--keep", type=Path, default=None, help="keep the first run's output here")
+    ap.add_argument(
+        "--naive-networks",
+        type=int,
+        default=NAIVE_NETWORKS,
+        help="networks of the naive single-process loop (0: skip it)",
+    )
     ap.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child is not None:
         return _child(args.networks, args.workers[0], args.keep, args.child)
+    naive = None
+    if args.naive_networks > 0:
+        print(f"--- naive loop, {args.naive_networks} networks, one process", file=sys.stderr)
+        naive = naive_loop(args.naive_networks)
+        print(f"naive loop: {naive['runs']} schedulers DP runs in {naive['seconds']:.1f} s "
+              f"({1e3 * naive['per_run_s']:.1f} ms a run)")  # fmt: skip
     scale = FULL_NETWORKS / args.networks
     results = []
     # Each worker count runs in a fresh process, so that the driver's code version (hashed
@@ -140,11 +188,24 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['workers']} worker(s): full run (sweep + report) "
             f"{'~' if scale != 1 else ''}{total:.0f} s: {verdict} the {TARGET_S:.0f} s target"
         )
+        if naive is not None:
+            ratio = total / naive["seconds"]
+            r["ratio_to_naive"] = ratio
+            verdict = "meets" if ratio <= NAIVE_FACTOR else "misses"
+            print(f"  = {ratio:.1f} x the naive loop ({naive['seconds']:.1f} s): {verdict} the "
+                  f"{NAIVE_FACTOR:g} x target")  # fmt: skip
     print("\ncore-seconds per method (sum of task wall times, distinct computations):")
     for r in results:
         cells = ", ".join(f"{m} {s:.1f}" for m, s in sorted(r["per_method_core_s"].items()))
         print(f"  {r['workers']} worker(s): {cells}")
-    harness.write_json(args.json, {"networks": args.networks, "results": results})
+    print("milliseconds of worker time per row, by method:")
+    for r in results:
+        cells = ", ".join(
+            f"{m} {1e3 * s / r['per_method_rows'][m]:.1f}"
+            for m, s in sorted(r["per_method_core_s"].items())
+        )
+        print(f"  {r['workers']} worker(s): {cells}")
+    harness.write_json(args.json, {"networks": args.networks, "naive": naive, "results": results})
     return 0
 
 

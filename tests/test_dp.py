@@ -21,7 +21,7 @@ from trajopt.errors import MissionError, TrajoptError
 from trajopt.formulations.grid import Grid, GridProblem
 from trajopt.objectives import OBJECTIVES
 from trajopt.scenario import Scenario
-from trajopt.solvers.dp import bellman
+from trajopt.solvers.dp import bellman, bellman_horizons
 
 HYP = settings(max_examples=25, deadline=None)
 OBJ_NAMES = ("pf", "sum", "p5")
@@ -632,3 +632,89 @@ def test_policy_rolls_out_to_the_path() -> None:
     for i in range(12):
         g = int(gp.grid.neighbours[g, sol.policy[i, g]])
         assert g == sol.path[i + 1]
+
+
+# ---------------------------------------------------------------- every horizon at once
+def _same_solution(a, b) -> None:
+    """Two DP solutions agree exactly: value, path (ties included) and value function."""
+    assert a.value == b.value
+    np.testing.assert_array_equal(a.path, b.path)
+    np.testing.assert_array_equal(a.waypoints, b.waypoints)
+    np.testing.assert_array_equal(a.values, b.values)
+
+
+@pytest.mark.parametrize(
+    ("sc", "objective"),
+    [(reference_scenario(), "pf"), (random_scenario(7, 3, 60), "sum"), (random_scenario(2), "p5")],
+    ids=["reference-pf", "random-sum", "random-p5"],
+)
+def test_bellman_horizons_equals_one_solve_per_horizon(sc: Scenario, objective: str) -> None:
+    """One recursion to max N, rolled out from each horizon's own start layer, is each
+    horizon's own solve bit for bit (the T grid of the studies, out of order, repeated)."""
+    fn = OBJECTIVES[objective]
+    horizons = [30, 10, 100, 15, 60, 30, 200]
+    gp = GridProblem.build(sc, max(horizons), lambda nodes: fn(Channel(sc).rates(nodes)))
+    sols = bellman_horizons(gp, horizons)
+    assert sorted(sols) == sorted(set(horizons))
+    for n, sol in sols.items():
+        alone = bellman(GridProblem(gp.grid, n, gp.start, gp.destination, gp.rewards))
+        _same_solution(sol, alone)
+        assert sol.values.shape == (n + 1, gp.grid.n_nodes) and not sol.values.flags.writeable
+
+
+def test_bellman_horizons_keeps_the_tie_breaks_of_separate_solves() -> None:
+    """Rewards with many ties (all equal, then a few levels): every path of a length ties,
+    so the path is decided by the tie-break alone, which must be bellman's for every N."""
+    sc = tiny_grid_scenario(1, n_nodes=6)
+    grid = Grid.from_scenario(sc)
+    start, dest = grid.index_of(sc.start), grid.index_of(sc.destination)
+    rng = np.random.default_rng(5)
+    for rewards in (np.zeros(grid.n_nodes), rng.integers(0, 3, grid.n_nodes).astype(float)):
+        gp = GridProblem(grid, 12, start, dest, rewards)
+        sols = bellman_horizons(gp, range(5, 13))
+        for n, sol in sols.items():
+            alone = bellman(GridProblem(grid, n, start, dest, rewards))
+            _same_solution(sol, alone)
+            np.testing.assert_array_equal(sol.policy, alone.policy)
+
+
+@HYP
+@given(
+    seed=st.integers(0, 10_000),
+    horizons=st.lists(st.integers(0, 14), min_size=1, max_size=6),
+    levels=st.integers(1, 4),
+)
+def test_bellman_horizons_property(seed: int, horizons: list[int], levels: int) -> None:
+    """Random integer rewards (ties likely) and horizons, reachable or not: the same
+    solutions as separate solves, and MissionError exactly when one of them raises."""
+    sc = tiny_grid_scenario(0, n_nodes=5)
+    grid = Grid.from_scenario(sc)
+    start, dest = grid.index_of(sc.start), grid.index_of(sc.destination)
+    rewards = np.random.default_rng(seed).integers(0, levels, grid.n_nodes).astype(float)
+    separate = {}
+    unreachable = []
+    for n in sorted(set(horizons)):
+        try:
+            separate[n] = bellman(GridProblem(grid, n, start, dest, rewards))
+        except MissionError:
+            unreachable.append(n)
+    gp = GridProblem(grid, max(horizons), start, dest, rewards)
+    if unreachable:
+        with pytest.raises(MissionError, match=f"N = {unreachable[0]} steps"):
+            bellman_horizons(gp, horizons)
+        return
+    sols = bellman_horizons(gp, horizons)
+    assert sols.keys() == separate.keys()
+    for n, sol in sols.items():
+        _same_solution(sol, separate[n])
+
+
+def test_bellman_horizons_refuses_bad_horizons() -> None:
+    sc = tiny_grid_scenario(0, n_nodes=4)
+    gp = GridProblem.build(sc, 3, lambda nodes: np.ones(len(nodes)))
+    assert bellman_horizons(gp, []) == {}
+    for bad in (-1, 2.5, True, "3"):
+        with pytest.raises(TrajoptError, match="horizons must be whole numbers"):
+            bellman_horizons(gp, [3, bad])
+    with pytest.raises(MissionError, match="N = 2 steps"):
+        bellman_horizons(gp, [3, 2])

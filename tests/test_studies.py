@@ -25,7 +25,7 @@ from tolerances import TOL
 import trajopt
 from trajopt import compare as cmp
 from trajopt.cli import main
-from trajopt.studies import cache
+from trajopt.studies import cache, tasks
 from trajopt.studies import definitions as defs
 from trajopt.studies import engine as eng
 from trajopt.studies import report as rep
@@ -133,6 +133,120 @@ def test_worker_row_matches_a_direct_solve() -> None:
         assert np.allclose(row["waypoints"], ref.waypoints, atol=TOL["position_abs"], rtol=0)
 
 
+def _without_timing(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in row.items() if k not in eng.TIMING_COLUMNS}
+
+
+def test_a_network_chunk_gives_the_rows_of_separate_runs() -> None:
+    """run_chunk (shared scenario, rate map and one recursion per variant and objective)
+    against run_task on each spec alone: the same rows bit for bit, failures included
+    (an invalid variant, a T below T_min in a group, a row that is not registered)."""
+    net = {"layout": "fixed", "n_mbs": 3, "n_ue": 12, "seed": 4}
+    specs = [
+        {**net, "method": m, "objective": o, "T": T, "scenario": sc}
+        for sc in ({}, {"uav_link": "mixture"}, {"backhaul": True})
+        for o in ("pf", "p5")
+        for T in (240.0, 80.0, 400.0)
+        for m in ("dp", "dp+bezier")
+    ]
+    specs += [
+        {**net, "method": "dp", "objective": "sum", "T": T, "scenario": {}} for T in (80.0, 72.0)
+    ]
+    specs.append({**net, "method": "dp", "objective": "pf", "T": 80.0, "scenario": {"h_uav": -5.0}})
+    specs.append({**net, "method": "fake-row", "objective": "pf", "T": 80.0, "scenario": {}})
+    rows = tasks.run_chunk(specs)
+    alone = [tasks.run_task(s) for s in specs]
+    assert [_without_timing(r) for r in rows] == [_without_timing(r) for r in alone]
+    assert sum(r["status"] == "optimal" for r in rows) == 3 * 2 * 3 * 2 + 1
+    assert {r["error"].split(":")[0] for r in rows if r["status"] == "error"} == {
+        "MissionError",
+        "ScenarioError",
+        "UnknownNameError",
+    }
+    # a group's shared times are split equally among its rows
+    group = [r for s, r in zip(specs, rows, strict=True) if s["scenario"] == {"backhaul": True}
+             and s["objective"] == "p5"]  # fmt: skip
+    assert len(group) == 6 and len({(r["solve_time_s"], r["build_time_s"]) for r in group}) == 1
+
+
+def test_physics_are_shared_by_the_runs_of_a_network_variant() -> None:
+    spec = {"layout": "fixed", "n_mbs": 2, "n_ue": 10, "seed": 3, "scenario": {"antenna": "dipole"}}
+    p = tasks.physics_for({**spec, "method": "dp", "objective": "pf", "T": 80.0})
+    assert tasks.physics_for({**spec, "method": "mip", "objective": "sum", "T": 240.0}) is p
+    assert tasks.physics_for({**spec, "scenario": {}}) is not p
+    assert tasks.physics_for({**spec, "seed": 4}) is not p
+    a = p.grid_problem("pf", 12)
+    b = p.grid_problem("pf", 30)
+    assert a.rewards is b.rewards and a.n_steps == 12 and b.n_steps == 30
+    sc = trajopt.make_scenario(3, "fixed", n_mbs=2, n_ue=10, antenna="dipole")
+    ref = trajopt.methods.dp.grid_problem(trajopt.problem.Problem(sc, 240.0, "sum"))
+    np.testing.assert_array_equal(p.grid_problem("sum", 30).rewards, ref.rewards)
+
+
+def test_tasks_are_one_per_network_and_method_family_longest_first() -> None:
+    config = eng.SweepConfig(**{**TINY, "extra_methods": ("dp", "mip")})
+    specs = {}
+    for t in eng.build_tasks(config):
+        spec = t.spec()
+        specs[eng.task_key(spec, "v")] = spec
+    chunks = eng._chunks(list(specs.items()), 0)
+    families = [
+        {
+            (tasks.network_key(s), "dp" if s["method"].startswith("dp") else s["method"])
+            for _, s in ch
+        }
+        for ch in chunks
+    ]
+    assert all(len(f) == 1 for f in families)  # one network and family per task
+    assert len({next(iter(f)) for f in families}) == len(chunks)  # and one task for each
+    assert sum(len(ch) for ch in chunks) == len(specs)
+    assert chunks[0][0][1]["method"] == "mip"  # the long solves go first
+    # a size cuts tasks, never mixing networks
+    cut = eng._chunks(list(specs.items()), 4)
+    assert max(len(ch) for ch in cut) == 4 and sum(len(ch) for ch in cut) == len(specs)
+    assert all(len({tasks.network_key(s) for _, s in ch}) == 1 for ch in cut)
+
+
+_KILLED_SWEEP = """
+import os, signal, sys
+import distributed
+from trajopt.studies import engine as eng
+config = eng.SweepConfig(
+    studies=("schedulers",), networks=2, n_ue=10, t_grid=(80.0, 240.0), extra_methods=()
+)
+def die(n, row):
+    if n == int(sys.argv[2]):
+        os.kill(os.getpid(), signal.SIGKILL)
+with distributed.Client(processes=False, n_workers=1, threads_per_worker=1,
+                        dashboard_address=":0") as client:
+    eng.run_studies(config, sys.argv[1], client=client, progress=False, on_result=die)
+"""
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_mid_task_resumes_where_it_stopped(tmp_path: Path) -> None:
+    """kill -9 of the driver after 8 rows, in the middle of a network's task (6 rows each):
+    the rows cached before are kept, the lock is free, and the rerun computes the rest
+    only (the killed task's uncached rows included) and gives the table of a clean run."""
+    out = tmp_path / "killed"
+    proc = subprocess.run([sys.executable, "-c", _KILLED_SWEEP, str(out), "8"], timeout=300)
+    assert proc.returncode == -9
+    done = _cache_keys(out)
+    assert len(done) == 8
+    config = eng.SweepConfig(
+        studies=("schedulers",), networks=2, n_ue=10, t_grid=(80.0, 240.0), extra_methods=()
+    )
+    cache.code_version.cache_clear()  # the child hashed the tree just now: hash it again too
+    with distributed.Client(
+        processes=False, n_workers=1, threads_per_worker=1, dashboard_address=":0"
+    ) as threads:
+        again = eng.run_studies(config, out, client=threads, progress=False)
+        clean = eng.run_studies(config, tmp_path / "clean", client=threads, progress=False)
+    assert again.n_cached == 8 and again.n_recomputed == 0
+    assert again.n_submitted == clean.n_submitted - 8 and not set(again.submitted) & done
+    assert _numbers(again.rows) == _numbers(clean.rows)
+
+
 # ---------------------------------------------------------------------------- the sweep
 @pytest.mark.slow
 def test_resume_recomputes_nothing_and_gives_the_same_table(client, tmp_path: Path) -> None:
@@ -192,7 +306,10 @@ def test_a_failing_task_is_recorded_and_the_others_finish(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """One variant's solve raises (patched in: the workers are threads of this process),
-    another's scenario is invalid: both are error rows with their text, the rest finish."""
+    another's scenario is invalid: both are error rows with their text, the rest finish.
+
+    The DP rows of a network run on the shared path (:func:`tasks.run_dp_group`) and fall
+    back to :func:`tasks.run_task` when it raises, so the failure is injected in both."""
     broken = defs.Study(
         name="test-broken",
         title="test only",
@@ -213,6 +330,14 @@ def test_a_failing_task_is_recorded_and_the_others_finish(
         return real_solve(scenario, method, objective, T, **kw)
 
     monkeypatch.setattr(trajopt, "solve", solve)
+    real_group = tasks.run_dp_group
+
+    def run_dp_group(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        if any(s["objective"] == "sum" for s in specs):
+            raise RuntimeError("injected failure")
+        return real_group(specs)
+
+    monkeypatch.setattr(tasks, "run_dp_group", run_dp_group)
     config = eng.SweepConfig(**{**TINY, "studies": (broken.name,), "extra_methods": ()})
     with distributed.Client(
         processes=False, n_workers=2, threads_per_worker=1, dashboard_address=":0"

@@ -14,20 +14,25 @@ of radius ``R`` grid steps, not the ``O(G A)`` of a ``(G, A)`` gather (``A ~ pi 
 The path is recovered by a forward rollout that, at each step, looks at the current
 node's ``A`` moves only and takes the first maximiser in action order (hover first),
 which is the tie-break of an ``argmax`` over the gather.
+
+:func:`bellman_horizons` solves many mission lengths at once: the rewards and moves do
+not depend on the step, so the value ``k`` steps before the end is the same for every
+``N >= k`` and one recursion to the longest horizon serves them all (proof in its notes).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.errors import MissionError
+from trajopt.errors import MissionError, TrajoptError
 from trajopt.formulations.grid import Grid, GridProblem
 
-__all__ = ["DPSolution", "bellman"]
+__all__ = ["DPSolution", "bellman", "bellman_horizons"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,6 +134,82 @@ def bellman(problem: GridProblem) -> DPSolution:
     for arr in (path, values):
         arr.setflags(write=False)
     return DPSolution(value, path, grid.nodes[path], values, grid)
+
+
+def bellman_horizons(problem: GridProblem, horizons: Iterable[int]) -> dict[int, DPSolution]:
+    """Solve ``problem`` for every mission length in ``horizons`` with one backward recursion.
+
+    Parameters
+    ----------
+    problem
+        The grid, start, destination and per-node rewards ``C (G,)``; its ``n_steps``
+        is not used (the horizons replace it).
+    horizons
+        Mission lengths ``N`` (steps), each a whole number ``>= 0``; repeats are solved once.
+
+    Returns
+    -------
+    dict
+        ``{N: DPSolution}``, each identical (value, path with its tie-breaks, value
+        function) to ``bellman`` on the same problem with ``n_steps = N``. The value
+        functions are read-only views, newest step first, into one ``(max N + 1, G)``
+        array.
+
+    Raises
+    ------
+    MissionError
+        If the destination cannot be reached from the start in one of the ``N`` steps
+        (naming the shortest such ``N``).
+    TrajoptError
+        If a horizon is not a whole number ``>= 0``.
+
+    Notes
+    -----
+    Why one recursion serves every ``N``: let ``W_0 = 0`` at the destination and
+    ``-inf`` elsewhere, and ``W_k = C + M(W_{k-1})`` with ``M`` the max over moves
+    (:meth:`~trajopt.formulations.grid.Grid.best_neighbour`). :func:`bellman` for a
+    mission of ``N`` steps sets ``J_N = W_0`` and ``J_i = C + M(J_{i+1})``. By
+    induction on ``k``, ``J_{N-k} = W_k`` for ``k = 0..N``: true at ``k = 0``, and if
+    ``J_{N-k+1} = W_{k-1}`` then ``J_{N-k} = C + M(J_{N-k+1}) = C + M(W_{k-1}) = W_k``.
+    The step uses that neither ``C`` nor ``M`` depends on the layer ``i`` (rewards and
+    moves are time-invariant), so the value ``k`` steps from the end is the same array
+    whatever ``N`` is, computed by the same floating-point operations on the same
+    inputs: bit-identical, not only equal in exact arithmetic. So ``W_0 .. W_K``,
+    ``K = max N``, hold every horizon's value function (``J^{(N)}_i = W_{N-i}``), and
+    each horizon's rollout from its own start layer ``W_N``, which reads only
+    ``W_{N-1} .. W_0``, takes the same moves with the same ties as its own solve.
+    ``O(K G R)`` time for all horizons instead of ``O(sum N G R)``.
+    """
+    grid = problem.grid
+    wanted = sorted({_horizon(h) for h in horizons})
+    if not wanted:
+        return {}
+    k_max = wanted[-1]
+    steps_to_go = np.empty((k_max + 1, grid.n_nodes))
+    steps_to_go[0] = -np.inf
+    steps_to_go[0, problem.destination] = 0.0
+    for k in range(1, k_max + 1):
+        steps_to_go[k] = problem.rewards + grid.best_neighbour(steps_to_go[k - 1])
+    steps_to_go.setflags(write=False)
+    out: dict[int, DPSolution] = {}
+    for n in wanted:
+        value = float(steps_to_go[n, problem.start])
+        if not np.isfinite(value):
+            raise MissionError(
+                f"the destination is not reachable on the grid in N = {n} steps from the start"
+            )
+        values = steps_to_go[n::-1]  # values[i] = W_{n-i}: layer i of the n-step mission
+        path = _rollout(grid, values, problem.start)
+        path.setflags(write=False)
+        out[n] = DPSolution(value, path, grid.nodes[path], values, grid)
+    return out
+
+
+def _horizon(h: object) -> int:
+    """A mission length in steps, checked: a whole number >= 0 (``bool`` refused)."""
+    if isinstance(h, bool) or not isinstance(h, int | np.integer) or h < 0:
+        raise TrajoptError(f"horizons must be whole numbers of steps >= 0; got {h!r}")
+    return int(h)
 
 
 def _rollout(grid: Grid, values: NDArray[np.float64], start: int) -> NDArray[np.intp]:

@@ -3,8 +3,11 @@
 ``OUT/cache/<key>.json`` holds one computation's row: ``key = sha256(spec, code
 version)``, the code version being a hash of the contents of every ``.py`` file of the
 installed ``trajopt`` package, computed once per process. A cache file is written
-atomically (:func:`write_entry`) as ``{"format", "key", "code_version", "spec", "row",
-"checksum"}``, the checksum being the sha256 of the row's canonical JSON.
+atomically (:func:`write_entry`: a temporary file and a rename) as ``{"format", "key",
+"code_version", "spec", "row", "checksum"}``, the checksum being the sha256 of the row's
+canonical JSON. It is not fsynced: a killed sweep loses nothing the kernel has accepted,
+and an entry damaged by a power loss fails verification and is recomputed (below), so a
+per-entry fsync (two of them, longer than a DP run) would buy nothing.
 
 :func:`read_entry` trusts an entry only if everything agrees: the format, the key in the
 file with the file's name and with the key asked for, the spec in the file with the spec
@@ -29,6 +32,7 @@ import functools
 import hashlib
 import json
 import os
+import secrets
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,7 +40,6 @@ from typing import Any
 
 import trajopt
 from trajopt.errors import TrajoptError
-from trajopt.io import write_json_atomic
 
 __all__ = [
     "CACHE_FORMAT",
@@ -97,10 +100,13 @@ def row_checksum(row: dict[str, Any]) -> str:
 def write_entry(
     cache_dir: Path, key: str, spec: dict[str, Any], row: dict[str, Any], version: str
 ) -> Path:
-    """Write the cache entry of one computation atomically; return its path."""
+    """Write the cache entry of one computation atomically; return its path.
+
+    A temporary file beside it (created with mode 0o666, so the umask applies) renamed
+    over it: readers see the whole entry or none. No fsync: see the module docstring.
+    """
     path = cache_dir / f"{key}.json"
-    write_json_atomic(
-        path,
+    text = canonical_json(
         {
             "format": CACHE_FORMAT,
             "key": key,
@@ -108,8 +114,18 @@ def write_entry(
             "spec": spec,
             "row": row,
             "checksum": row_checksum(row),
-        },
+        }
     )
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 

@@ -15,9 +15,16 @@ not re-checked: do not edit the package under a running sweep.
 
 Execution: ``distributed.LocalCluster(n_workers, threads_per_worker=1, processes=True)``
 by default (``n_workers`` = ``os.cpu_count()`` unless given), or a ``Client`` connected to
-a running scheduler (``scheduler="tcp://HOST:PORT"``), or a client passed in. Tasks go in
-chunks of a few specs of the same network (``client.map(run_chunk, ..., pure=False)``),
-collected with ``as_completed``; a progress bar goes to stderr.
+a running scheduler (``scheduler="tcp://HOST:PORT"``), or a client passed in. A Dask task
+runs the pending specs of one network and method family (:func:`_chunks`): every ``dp`` /
+``dp+bezier`` spec of the network in one task, so that the worker builds each variant's
+scenario and rate map once and runs one backward recursion per variant and objective for
+every T (:func:`~trajopt.studies.tasks.run_chunk`); the specs of each other method of the
+network in another (their solves are long: the progress, and what a kill loses, stay at a
+few seconds). Tasks are submitted longest first (``client.map(run_chunk, ...,
+pure=False)``) and collected with ``as_completed``; each row is cached as soon as its
+task's result arrives, so a killed sweep loses only the tasks that were running. A
+progress bar goes to stderr.
 
 Tasks, specs and the worker are in :mod:`trajopt.studies.tasks`, the table
 (``runs.csv``, ``runs.json``) in :mod:`trajopt.studies.table`; their public names are
@@ -49,7 +56,9 @@ from trajopt.studies.tasks import (
     SweepConfig,
     Task,
     build_tasks,
+    dp_smoothing,
     error_text,
+    network_key,
     run_chunk,
     run_task,
 )
@@ -179,23 +188,54 @@ class _Progress:
             self.last, self.printed = now, self.done
 
 
+#: Rough cost of one row by registry method, relative to a DP row: only to submit the
+#: long tasks first, so that two workers do not end the sweep with one long task left.
+_ROW_COST: dict[str, float] = {"dp": 1.0, "mip": 50.0}
+_DEFAULT_ROW_COST = 200.0  # an NLP
+
+
+def _family(spec: dict[str, Any]) -> str:
+    """``"dp"`` for the specs :func:`~trajopt.studies.tasks.run_dp_group` shares work between,
+    else the spec's method."""
+    try:
+        plain_dp = dp_smoothing(spec)[0]
+    except Exception:  # malformed: its own task, where run_task reports it
+        plain_dp = False
+    return "dp" if plain_dp else str(spec["method"])
+
+
+def _row_cost(spec: dict[str, Any]) -> float:
+    from trajopt.compare import COMPARE_METHODS
+
+    row = COMPARE_METHODS.get(spec["method"])
+    return _ROW_COST.get(row.method, _DEFAULT_ROW_COST) if row is not None else 1.0
+
+
 def _chunks(
     specs: list[tuple[str, dict[str, Any]]], size: int
 ) -> list[list[tuple[str, dict[str, Any]]]]:
-    """Group specs of the same network together, then cut into chunks of ``size``."""
+    """The Dask tasks: the specs of one network and method family, longest task first.
+
+    ``size > 0`` cuts each into tasks of at most ``size`` specs (a DP group cut in two
+    runs two recursions: the same rows). Within a task, specs are ordered by variant,
+    objective, T and method, so that a cut keeps each variant's runs together.
+    """
 
     def order(item: tuple[str, dict[str, Any]]) -> tuple[Any, ...]:
         s = item[1]
-        return (
-            s["seed"],
-            s["n_mbs"],
-            json.dumps(s["scenario"], sort_keys=True),
-            s["T"],
-            s["method"],
-        )
+        return (json.dumps(s["scenario"], sort_keys=True), s["objective"], s["T"], s["method"])
 
-    ordered = sorted(specs, key=order)
-    return [ordered[i : i + size] for i in range(0, len(ordered), size)]
+    groups: dict[tuple[Any, ...], list[tuple[str, dict[str, Any]]]] = {}
+    for item in specs:
+        groups.setdefault((*network_key(item[1]), _family(item[1])), []).append(item)
+    chunks = []
+    for key in sorted(groups, key=repr):  # a deterministic submission order
+        ordered = sorted(groups[key], key=order)
+        step = size if size > 0 else len(ordered)
+        chunks.extend(ordered[i : i + step] for i in range(0, len(ordered), step))
+    # Longest first (a stable sort: equal costs keep the order above).
+    chunks.sort(key=lambda ch: -sum(_row_cost(s) for _, s in ch))
+    return chunks
 
 
 def _start_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
@@ -312,8 +352,7 @@ def _collect(
     futures: list[Any] = []
     try:
         res.n_workers = _n_workers(client)
-        size = config.chunk_size or max(1, min(32, len(plan.pending) // (8 * res.n_workers)))
-        chunks = _chunks(plan.pending, size)
+        chunks = _chunks(plan.pending, config.chunk_size)
         futures = client.map(run_chunk, [[s for _, s in ch] for ch in chunks], pure=False)
         by_future = dict(zip(futures, chunks, strict=True))
         for ch in chunks:

@@ -10,6 +10,14 @@ row with status ``"error"`` and the error text). Labels (study, variant) are not
 spec, so that two studies sharing a computation (the PF/DP/Hata run of ``schedulers``
 and ``bezier``...) compute it once.
 
+A Dask task runs many specs of one network with :func:`run_chunk`, which gives each the
+row :func:`run_task` would, but shares what the runs have in common: one scenario and
+channel per network and physics variant (:func:`physics_for`, a per-process LRU cache,
+with the rate map at the grid nodes and the per-objective rewards), and, for the DP rows
+(``dp``, ``dp+bezier``), one backward recursion per network, variant and objective for
+every T (:func:`run_dp_group`, :func:`trajopt.solvers.dp.bellman_horizons`). Specs of
+other methods run :func:`trajopt.solve` on the shared scenario.
+
 Columns of ``runs.csv`` (:data:`COLUMNS`), one row per task, sorted by
 ``(study, variant, method, objective_name, n_mbs, T, seed)``:
 
@@ -31,9 +39,15 @@ objective      discrete J of docs/model.md, recomputed from the waypoints
 objective_continuous  J of the trajectory as flown, sampled every 1 s, on J's scale
 capacity       per-UE capacity: mean over UEs of the time-averaged rate [bps/Hz]
 outage         fraction of (UE, step) pairs with rate below 0.05 bps/Hz
-solve_time_s   the solver's time [s] (build time apart)
-build_time_s   time to build the formulation [s]
-wall_time_s    the whole task on its worker: scenario, solve, evaluation [s]
+solve_time_s   the solver's time [s] (build time apart); the DP rows of one network,
+               variant and objective (``dp`` and ``dp+bezier`` at every T) share one
+               backward recursion: each gets an equal share of its time
+build_time_s   time to build the formulation [s]; for the DP rows, an equal share of the
+               grid problem and rewards they share (and of the scenario and rate map, for
+               the group that built them first in its worker)
+wall_time_s    the task on its worker: scenario, solve, evaluation [s]; for the DP rows,
+               the row's own smoothing and evaluation plus its shares of the two above, so
+               that the column still sums to the worker time spent
 error          the error text (exception type and message, or the solver's message)
 key            the cache key (sha256 hex)
 ============== ==========================================================================
@@ -41,16 +55,23 @@ key            the cache key (sha256 hex)
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
+import threading
 import time
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 import trajopt
+from trajopt.channel import Channel, channel_for
 from trajopt.errors import TrajoptError
+from trajopt.formulations.grid import GridProblem
 from trajopt.io import jsonable
 from trajopt.scenario import Scenario
 from trajopt.studies import cache
@@ -66,12 +87,18 @@ from trajopt.studies.definitions import (
 
 __all__ = [
     "COLUMNS",
+    "PHYSICS_CACHE_SIZE",
     "TIMING_COLUMNS",
+    "Physics",
     "SweepConfig",
     "Task",
     "build_tasks",
+    "dp_smoothing",
     "error_text",
+    "network_key",
+    "physics_for",
     "run_chunk",
+    "run_dp_group",
     "run_task",
 ]
 
@@ -128,7 +155,10 @@ class SweepConfig:
     quick : bool
         A quick run (the saturation study keeps ``t_grid``).
     chunk_size : int
-        Specs per Dask task; 0 chooses (about eight chunks per worker, at most 32 specs).
+        Specs per Dask task at most; 0 (default): one task per network and method family
+        (every ``dp`` / ``dp+bezier`` row of a network in one task, which shares its
+        scenarios, rate maps and backward recursions; the rows of each other method of a
+        network in one task; see :mod:`trajopt.studies.engine`).
     """
 
     studies: tuple[str, ...] = tuple(STUDIES)
@@ -315,22 +345,9 @@ def error_text(exc: BaseException) -> str:
     return text[:_ERROR_CHARS]
 
 
-def run_task(spec: dict[str, Any]) -> dict[str, Any]:
-    """Run one spec on this process and return its row (never raises).
-
-    Returns
-    -------
-    dict
-        The computation columns of :data:`COLUMNS` (``status``, ``ok``, ``objective``,
-        ``objective_continuous``, ``capacity``, ``outage``, the three times, ``error``)
-        plus ``waypoints`` (``(N+1, 2)`` list [m] or None), ``traceback`` and
-        ``code_version`` (of this worker).
-    """
-    from trajopt.presets import COMPARE_METHODS
-    from trajopt.errors import lookup
-
-    t0 = time.perf_counter()
-    row: dict[str, Any] = {
+def _empty_row() -> dict[str, Any]:
+    """A row before anything ran: an error until a result fills it."""
+    return {
         "status": "error",
         "ok": False,
         "objective": None,
@@ -345,15 +362,46 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
         "traceback": "",
         "code_version": cache.code_version(),
     }
+
+
+def _make_scenario(spec: dict[str, Any]) -> Scenario:
+    """The seeded network and physics variant of ``spec``."""
+    return trajopt.make_scenario(
+        spec["seed"],
+        spec.get("layout", "fixed"),
+        n_mbs=spec["n_mbs"],
+        n_ue=spec["n_ue"],
+        **spec["scenario"],
+    )
+
+
+def run_task(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run one spec on this process and return its row (never raises).
+
+    The reference path: a fresh scenario, :func:`trajopt.solve`, nothing shared with
+    other runs. :func:`run_chunk` gives the same rows faster.
+
+    Returns
+    -------
+    dict
+        The computation columns of :data:`COLUMNS` (``status``, ``ok``, ``objective``,
+        ``objective_continuous``, ``capacity``, ``outage``, the three times, ``error``)
+        plus ``waypoints`` (``(N+1, 2)`` list [m] or None), ``traceback`` and
+        ``code_version`` (of this worker).
+    """
+    return _solve_row(spec, None)
+
+
+def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any]:
+    """:func:`run_task` on ``scenario`` (the spec's, prebuilt) or on a fresh one (None)."""
+    from trajopt.compare import COMPARE_METHODS
+    from trajopt.errors import lookup
+
+    t0 = time.perf_counter()
+    row = _empty_row()
     try:
         row_method = lookup(COMPARE_METHODS, spec["method"], "comparison method")
-        sc = trajopt.make_scenario(
-            spec["seed"],
-            spec.get("layout", "fixed"),
-            n_mbs=spec["n_mbs"],
-            n_ue=spec["n_ue"],
-            **spec["scenario"],
-        )
+        sc = _make_scenario(spec) if scenario is None else scenario
         res = trajopt.solve(
             sc, row_method.method, spec["objective"], spec["T"], **dict(row_method.options)
         )
@@ -381,6 +429,224 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
     return jsonable(row)
 
 
+# ---------------------------------------------------------------------------- shared work
+def network_key(spec: dict[str, Any]) -> tuple[str, int, int, int]:
+    """``(layout, seed, n_mbs, n_ue)``: the specs of one network share a Dask task."""
+    return (spec.get("layout", "fixed"), spec["seed"], spec["n_mbs"], spec["n_ue"])
+
+
+def _physics_key(spec: dict[str, Any]) -> str:
+    """The network and its Scenario fields (not T, method or objective), as canonical JSON."""
+    return cache.canonical_json([*network_key(spec), spec["scenario"]])
+
+
+class Physics:
+    """One network under one physics variant: what every run on it shares.
+
+    Built by :func:`physics_for` (cached per process), from the spec's network and
+    Scenario fields. The rate map and rewards are filled on first use, once per grid
+    (and objective); they are read-only, so threads of one worker may share them.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    channel : Channel
+        ``channel_for(scenario)``.
+    """
+
+    def __init__(self, spec: dict[str, Any]) -> None:
+        self.scenario = _make_scenario(spec)
+        self.channel: Channel = channel_for(self.scenario)
+        self._rates: dict[tuple[float, float, float], NDArray[np.float64]] = {}
+        self._rewards: dict[tuple[tuple[float, float, float], str], NDArray[np.float64]] = {}
+        self._guard = threading.Lock()
+
+    def grid_problem(self, objective: str, n_steps: int) -> GridProblem:
+        """The grid problem of ``objective`` and ``N = n_steps`` on the default grid.
+
+        The same rewards, bit for bit, as :func:`trajopt.methods.dp.grid_problem`
+        (``objective(channel.rates(nodes))``), but the rates at the nodes are computed
+        once per grid and the rewards once per objective.
+        """
+        from trajopt.objectives import get_objective
+
+        fn = get_objective(objective)
+        sc = self.scenario
+
+        def rewards_of(nodes: NDArray[np.float64]) -> NDArray[np.float64]:
+            lo, hi = sc.flight_square
+            grid = (float(lo), float(hi), float(sc.grid_spacing))
+            with self._guard:
+                rewards = self._rewards.get((grid, objective))
+                if rewards is None:
+                    rates = self._rates.get(grid)
+                    if rates is None:
+                        rates = self._rates[grid] = self.channel.rates(nodes)
+                        rates.setflags(write=False)
+                    rewards = self._rewards[grid, objective] = np.asarray(fn(rates), dtype=float)
+                    rewards.setflags(write=False)
+            return rewards
+
+        return GridProblem.build(sc, n_steps, rewards_of)
+
+
+#: Physics kept per process: a worker may hold many networks' tasks in a row (a network
+#: with every study has about ten variants), and each holds a few small arrays.
+PHYSICS_CACHE_SIZE = 32
+_physics_cache: collections.OrderedDict[str, Physics] = collections.OrderedDict()
+_physics_guard = threading.Lock()
+
+
+def physics_for(spec: dict[str, Any]) -> Physics:
+    """The shared :class:`Physics` of the spec's network and Scenario fields.
+
+    Cached per process (least recently used, :data:`PHYSICS_CACHE_SIZE` entries), keyed
+    by the network and the Scenario fields: a worker that runs several tasks of one
+    network builds its scenario and rate map once. Raises what
+    :func:`trajopt.make_scenario` raises for a bad variant (nothing is cached then).
+    """
+    key = _physics_key(spec)
+    with _physics_guard:
+        hit = _physics_cache.get(key)
+        if hit is not None:
+            _physics_cache.move_to_end(key)
+            return hit
+    built = Physics(spec)  # outside the lock: threads building other networks do not wait
+    with _physics_guard:
+        physics = _physics_cache.setdefault(key, built)
+        _physics_cache.move_to_end(key)
+        while len(_physics_cache) > PHYSICS_CACHE_SIZE:
+            _physics_cache.popitem(last=False)
+    return physics
+
+
+def dp_smoothing(spec: dict[str, Any]) -> tuple[bool, str | None]:
+    """Whether ``spec`` is a plain DP row (:func:`run_dp_group` can run it), and its smoother.
+
+    True for a comparison row whose method is the registered DP
+    (:func:`trajopt.methods.dp.run_dp`) with no option but ``smooth``: ``dp`` and
+    ``dp+bezier``. Anything else (another method, a DP option such as ``spacing``, a
+    re-registered ``"dp"``) is left to :func:`trajopt.solve`.
+    """
+    from trajopt.compare import COMPARE_METHODS
+    from trajopt.methods import METHODS
+    from trajopt.methods.dp import run_dp
+
+    row_method = COMPARE_METHODS.get(spec["method"])
+    if row_method is None or row_method.method != "dp":
+        return False, None
+    options = dict(row_method.options)
+    smooth = options.pop("smooth", None)
+    m = METHODS.get("dp")
+    if options or m is None or m.run is not run_dp:
+        return False, None
+    return True, smooth
+
+
+def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of DP specs of one network, physics variant and objective, any T and smoother.
+
+    One scenario and rate map (:func:`physics_for`), one grid problem and one backward
+    recursion to the longest horizon (:func:`trajopt.solvers.dp.bellman_horizons`), then
+    per spec its rollout, smoothing and exact evaluation: the row :func:`run_task` gives
+    (statuses, numbers, waypoints), with the shared build and solve times divided
+    equally among the rows (see :data:`COLUMNS`).
+
+    Raises
+    ------
+    Exception
+        Whatever fails (a bad variant, an unreachable T, a failing smoother...): unlike
+        :func:`run_task` this does not make error rows; :func:`run_chunk` then runs each
+        spec through :func:`run_task`, which does.
+    """
+    from trajopt.bezier import get_smoother
+    from trajopt.evaluate import evaluate
+    from trajopt.problem import Problem
+    from trajopt.solvers.dp import bellman_horizons
+    from trajopt.status import Status
+
+    if not specs:
+        return []
+    t0 = time.perf_counter()
+    first = specs[0]
+    objective = first["objective"]
+    if any(_physics_key(s) != _physics_key(first) or s["objective"] != objective for s in specs):
+        raise TrajoptError("run_dp_group takes specs of one network, variant and objective")
+    physics = physics_for(first)
+    sc = physics.scenario
+    problems = [Problem(sc, s["T"], objective) for s in specs]
+    smoothers = []
+    for s in specs:
+        ok, smooth = dp_smoothing(s)
+        if not ok:
+            raise TrajoptError(f"comparison row {s['method']!r} is not a plain DP row")
+        smoothers.append(None if smooth is None else get_smoother(smooth))
+    gp = physics.grid_problem(objective, max(p.n_steps for p in problems))
+    t1 = time.perf_counter()
+    sols = bellman_horizons(gp, [p.n_steps for p in problems])
+    t2 = time.perf_counter()
+    n = len(specs)
+    build_share, solve_share = (t1 - t0) / n, (t2 - t1) / n
+    rows = []
+    for problem, smoother in zip(problems, smoothers, strict=True):
+        t_row = time.perf_counter()
+        # What trajopt.solve does with the DP's Solution: smooth, then evaluate exactly.
+        waypoints = sols[problem.n_steps].waypoints
+        target: Any = waypoints
+        if smoother is not None:
+            target = smoother(waypoints, problem.T)
+            waypoints = target.waypoints
+        ev = evaluate(sc, target, objective, T=problem.T, channel=physics.channel)
+        row = _empty_row()
+        row.update(
+            status=str(Status.OPTIMAL),
+            ok=True,
+            objective=float(ev.objective),
+            objective_continuous=float(ev.objective_continuous),
+            capacity=float(ev.capacity),
+            outage=float(ev.outage),
+            solve_time_s=solve_share,
+            build_time_s=build_share,
+            waypoints=[[float(x), float(y)] for x, y in waypoints],
+        )
+        row["wall_time_s"] = time.perf_counter() - t_row + build_share + solve_share
+        rows.append(jsonable(row))
+    return rows
+
+
 def run_chunk(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """:func:`run_task` on each spec (one Dask task: a few runs of the same network)."""
-    return [run_task(s) for s in specs]
+    """The rows of ``specs`` (one Dask task: runs of one network), in order; never raises.
+
+    Each row is the one :func:`run_task` gives (timing apart). The DP specs are grouped
+    by physics variant and objective, each group run by :func:`run_dp_group` (one
+    recursion for every T); a group that raises is run spec by spec through
+    :func:`run_task` instead, which turns the failure into its rows. The other specs run
+    :func:`trajopt.solve` on the shared scenario of :func:`physics_for`.
+    """
+    rows: list[dict[str, Any] | None] = [None] * len(specs)
+    groups: dict[tuple[str, str], list[int]] = {}
+    for i, spec in enumerate(specs):
+        try:
+            plain_dp = dp_smoothing(spec)[0]
+        except Exception:  # a malformed spec: run_task says what is wrong with it
+            plain_dp = False
+        if plain_dp:
+            groups.setdefault((_physics_key(spec), spec["objective"]), []).append(i)
+    for idx in groups.values():
+        group = [specs[i] for i in idx]
+        try:
+            done: list[dict[str, Any]] | None = run_dp_group(group)
+        except Exception:
+            done = None
+        if done is None:  # the reference path makes the error rows (or succeeds); run
+            done = [run_task(s) for s in group]  # outside the handler: tracebacks unchained
+        for i, row in zip(idx, done, strict=True):
+            rows[i] = row
+    for i, spec in enumerate(specs):
+        if rows[i] is None:
+            try:
+                physics: Physics | None = physics_for(spec)
+            except Exception:  # a bad variant: run_task makes its error row
+                physics = None
+            rows[i] = run_task(spec) if physics is None else _solve_row(spec, physics.scenario)
+    return [r for r in rows if r is not None]
