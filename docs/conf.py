@@ -1,0 +1,182 @@
+"""Sphinx configuration of trajopt's documentation site.
+
+Build it from the repository root (README, *Development*)::
+
+    sphinx-build -W --keep-going -b html docs docs/_build/html
+
+Sphinx rather than MkDocs: the API reference is autodoc of numpy-style docstrings with maths,
+which is what users of SciPy, CVXPY and CasADi read. The Markdown pages are MyST (myst-parser,
+through myst-nb), the notebooks in ``notebooks/`` are rendered by myst-nb without being executed
+(the test suite executes them; running all six takes minutes), and the theme is furo.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from docutils import nodes
+from docutils.parsers.rst import Directive
+from docutils.statemachine import StringList
+from sphinx.util.nodes import nested_parse_with_titles
+
+DOCS = Path(__file__).resolve().parent
+ROOT = DOCS.parent
+sys.path.insert(0, str(ROOT))
+
+import trajopt  # noqa: E402  (after the path: the checkout's trajopt, installed or not)
+from trajopt.methods import METHODS  # noqa: E402
+
+project = "trajopt"
+author = "trajopt developers"
+copyright = "trajopt developers"
+version = release = trajopt.__version__
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.napoleon",
+    "sphinx.ext.mathjax",
+    "myst_nb",  # the MyST Markdown parser (myst-parser) and the notebook reader
+]
+
+exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "**.ipynb_checkpoints"]
+root_doc = "index"
+
+# numpy-style docstrings (napoleon); cross-references to names Sphinx cannot resolve (types
+# written in prose, such as ``(N+1, 2) array_like``) are left as text, not warned about.
+napoleon_google_docstring = False
+napoleon_numpy_docstring = True
+nitpicky = False
+# docs/model.md links the folder tests/data/ of the repository, which is no document and no file
+# Sphinx can copy (its two files, linked too, are copied as downloads): the link stays as text
+# instead of a warning. Only this target is ignored; any other broken MyST link still fails.
+nitpick_ignore = [("myst", "../tests/data")]
+autodoc_member_order = "bysource"
+autodoc_typehints = "signature"
+# numpy.typing.ArrayLike shown by its name, not expanded into its long union.
+autodoc_type_aliases = {"ArrayLike": "ArrayLike"}
+autodoc_default_options = {"members": False}
+autosummary_generate = False  # tables only: the entries are autodoc'ed on the API page itself
+
+# MyST: $...$ and $$...$$ maths (MathJax), ::: fences, definition lists.
+myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
+myst_heading_anchors = 3
+
+# The notebooks are shown as committed (no outputs), not executed at build time.
+nb_execution_mode = "off"
+
+html_theme = "furo"
+html_title = f"trajopt {release}"
+html_static_path: list[str] = []
+
+
+# -- the notebooks ------------------------------------------------------------------------------
+# They live in notebooks/, outside the source folder: each build copies them into
+# docs/_notebooks/ (ignored by git), replacing a file only when it changed so that Sphinx does
+# not re-read it, and atomically so that two builds at once never read half a file.
+NOTEBOOKS_SRC = ROOT / "notebooks"
+NOTEBOOKS_DST = DOCS / "_notebooks"
+
+
+def _copy_notebooks() -> None:
+    NOTEBOOKS_DST.mkdir(exist_ok=True)
+    wanted = {p.name for p in NOTEBOOKS_SRC.glob("*.ipynb")}
+    for stale in NOTEBOOKS_DST.glob("*.ipynb"):
+        if stale.name not in wanted:
+            stale.unlink()
+    for name in sorted(wanted):
+        src, dst = NOTEBOOKS_SRC / name, NOTEBOOKS_DST / name
+        data = src.read_bytes()
+        if dst.exists() and dst.read_bytes() == data:
+            continue
+        fd, tmp = tempfile.mkstemp(dir=NOTEBOOKS_DST, suffix=".tmp")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        shutil.copystat(src, tmp)
+        os.replace(tmp, dst)
+
+
+_copy_notebooks()
+
+
+# -- the methods page ---------------------------------------------------------------------------
+class RegisteredMethods(Directive):
+    """``.. trajopt-methods::``: one section per entry of :data:`trajopt.methods.METHODS`,
+    with its description and the autodoc of its run function (its options), so that the page
+    follows the registry: a method added to it appears without editing the page."""
+
+    has_content = False
+
+    def run(self) -> list[nodes.Node]:
+        lines: list[str] = []
+        for name, method in METHODS.items():
+            target = method.target if isinstance(method.target, str) else None
+            if target is None:
+                fn = method.run
+                target = f"{fn.__module__}:{fn.__qualname__}"
+            module, _, func = target.partition(":")
+            title = f'``method="{name}"``'
+            lines += [title, "-" * len(title), ""]
+            lines += [method.description[0].upper() + method.description[1:] + ".", ""]
+            opts = ", ".join(f"``{o}``" for o in method.options) or "none"
+            lines += [f"Options: {opts}.", ""]
+            if method.claim != "none":
+                lines += [f"Claim checked by the conformance tests: ``{method.claim}``.", ""]
+            lines += [f".. autofunction:: {module}.{func}", ""]
+        container = nodes.section()
+        container.document = self.state.document
+        nested_parse_with_titles(self.state, StringList(lines, source="METHODS"), container)
+        return container.children
+
+
+def _describe(entry: object) -> str:
+    for attr in ("description", "title"):
+        text = getattr(entry, attr, None)
+        if isinstance(text, str) and text:
+            return text
+    doc = (getattr(entry, "__doc__", None) or "").strip()
+    return doc.splitlines()[0] if doc else ""
+
+
+class RegistryTable(Directive):
+    """``.. trajopt-registry:: module.NAME``: a table of a registry's keys and descriptions,
+    read from the registry when the site is built (so it lists what is registered)."""
+
+    required_arguments = 1
+
+    def run(self) -> list[nodes.Node]:
+        module, _, name = self.arguments[0].rpartition(".")
+        registry = getattr(importlib.import_module(module), name)
+        lines = [".. list-table::", "   :header-rows: 1", "   :widths: 1 4", ""]
+        lines += ["   * - name", "     - what it is"]
+        for key, entry in registry.items():
+            lines += [f"   * - ``{key}``", f"     - {_describe(entry)}"]
+        container = nodes.container()
+        self.state.nested_parse(StringList(lines, source=name), 0, container)
+        return container.children
+
+
+_ALIAS_REPR = re.compile(r"TypeAliasForwardRef\('([^']*)'\)")
+
+
+def _alias_names(app, what, name, obj, options, signature, return_annotation):
+    """Show an alias of ``autodoc_type_aliases`` by its name also inside a union: Sphinx 9
+    prints ``ArrayLike | Trajectory`` as ``TypeAliasForwardRef('ArrayLike') | Trajectory``."""
+    if signature is None:
+        return None
+    fix = _ALIAS_REPR.sub
+    ret = None if return_annotation is None else fix(r"\1", return_annotation)
+    return fix(r"\1", signature), ret
+
+
+def setup(app):  # Sphinx's hook
+    app.connect("autodoc-process-signature", _alias_names)
+    app.add_directive("trajopt-methods", RegisteredMethods)
+    app.add_directive("trajopt-registry", RegistryTable)
+    return {"parallel_read_safe": True}

@@ -1,0 +1,98 @@
+"""The documentation site builds from the repository with warnings as errors.
+
+``docs/`` is a Sphinx project (``docs/conf.py``): MyST pages, autodoc of the numpy-style
+docstrings, the notebooks of ``notebooks/`` rendered without running. The ``test`` extra
+installs what the build needs (the ``docs`` extra's packages), so ``.ci/run`` runs this test.
+"""
+
+from __future__ import annotations
+
+import html
+import inspect
+import os
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+from problems import REPO_ROOT
+
+DOCS = REPO_ROOT / "docs"
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pytest.importorskip("sphinx", reason="Sphinx is not installed: pip install '.[docs]'")
+    pytest.importorskip("myst_nb", reason="myst-nb is not installed: pip install '.[docs]'")
+    pytest.importorskip("furo", reason="furo is not installed: pip install '.[docs]'")
+    tmp = tmp_path_factory.mktemp("docs")
+    out = tmp / "html"
+    command = [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html"]
+    proc = subprocess.run(
+        [*command, "-d", str(tmp / "doctrees"), str(DOCS), str(out)],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
+    assert proc.returncode == 0, f"sphinx-build failed:\n{proc.stderr[-5000:]}{proc.stdout[-2000:]}"
+    return out
+
+
+def _text(fragment: str) -> str:
+    return html.unescape(re.sub(r"<[^>]+>", "", fragment))
+
+
+@pytest.mark.slow
+def test_api_page_documents_solve_with_its_signature(site: Path) -> None:
+    import trajopt
+
+    page = (site / "api.html").read_text(encoding="utf-8")
+    match = re.search(r'<dt class="sig sig-object py" id="trajopt\.solve">(.*?)</dt>', page, re.S)
+    assert match, "api.html has no entry for trajopt.solve"
+    signature = " ".join(_text(match.group(1)).split())
+    assert signature.startswith("trajopt.solve(")
+    # Every parameter, with its default, in the order of the function's signature.
+    at = 0
+    for p in inspect.signature(trajopt.solve).parameters.values():
+        if p.kind is p.VAR_KEYWORD:
+            shown = f"**{p.name}"
+        elif p.default is p.empty:
+            shown = p.name
+        else:
+            shown = f"{p.name}: "
+        found = signature.find(shown, at)
+        assert found >= 0, f"{shown!r} missing from the signature {signature!r}"
+        if p.default is not p.empty:
+            assert f"= {p.default!r}" in signature[found:], (p.name, signature)
+        at = found + len(shown)
+    # The docstring is rendered with it (its numpy-style sections became fields).
+    entry = page[match.end() : match.end() + 20000]
+    assert "Parameters" in entry and "Returns" in entry and "Raises" in entry
+
+
+@pytest.mark.slow
+def test_every_page_and_notebook_is_rendered(site: Path) -> None:
+    pages = {p.stem for p in DOCS.glob("*.md")} | {p.stem for p in DOCS.glob("*.rst")}
+    for name in pages:
+        assert (site / f"{name}.html").is_file(), f"docs/{name} was not rendered"
+    for nb in (REPO_ROOT / "notebooks").glob("*.ipynb"):
+        assert (site / "_notebooks" / f"{nb.stem}.html").is_file(), f"{nb.name} not rendered"
+    methods = _text((site / "methods.html").read_text(encoding="utf-8"))
+    from trajopt.methods import METHODS
+
+    for name in METHODS:
+        assert f'method="{name}"' in methods, f"methods.html lacks the registered method {name}"
+
+
+def test_the_readme_command_and_the_extras_build_it() -> None:
+    """The README's command is the build above, and the test extra brings what it needs."""
+    readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
+    assert ".venv/bin/pip install '.[docs]'" in readme
+    assert ".venv/bin/sphinx-build -W --keep-going -b html docs docs/_build/html" in readme
+    pyproject = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    extras = pyproject["project"]["optional-dependencies"]
+    assert set(extras["docs"]) <= set(extras["test"]), "the test extra must install the docs'"
