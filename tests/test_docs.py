@@ -96,3 +96,11 @@ def test_the_readme_command_and_the_extras_build_it() -> None:
     pyproject = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text(encoding="utf-8"))
     extras = pyproject["project"]["optional-dependencies"]
     assert set(extras["docs"]) <= set(extras["test"]), "the test extra must install the docs'"
+
+
+def test_the_comparison_page_describes_every_column() -> None:
+    from trajopt.compare import CSV_COLUMNS
+
+    page = (DOCS / "comparison.md").read_text(encoding="utf-8")
+    missing = [c for c in CSV_COLUMNS if f"`{c}`" not in page]
+    assert not missing, f"docs/comparison.md does not describe the column(s) {missing}"

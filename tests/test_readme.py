@@ -6,14 +6,15 @@ is run, in README order, in one temporary folder through :func:`trajopt.cli.main
 process, as these variants: every optional part left out and the first of each choice
 (the shortest form); every optional part given with the first of each choice (the longest
 form); and the longest form once more for each other alternative of each choice. Each must
-exit with status 0. The words in capitals stand for what the line before produced or for a
+exit with status 0 (or as :func:`_expected` says). The words in capitals stand for what the line before produced or for a
 name of the reader's (:data:`PLACEHOLDERS`); ``...`` after a comma-separated list (``dp,mip,...``)
 stands for more of the same and is dropped. The README's ``python`` blocks run through ``exec``
 in the same folder, with Matplotlib's Agg backend.
 
 What is not run, and why, is listed here: :data:`NOT_TRAJOPT_LINES` (lines that install),
 :data:`LEFT_OUT` (optional parts that need something this test cannot give) and
-:func:`_excluded` (variants too long for the test suite).
+:func:`_excluded` (variants too long for the test suite); :func:`_expected` holds the
+one variant that the README says fails, and how.
 """
 
 from __future__ import annotations
@@ -65,13 +66,18 @@ def _excluded(argv: list[str]) -> str | None:
     """Why a variant is not run (None: it is)."""
     if argv[:1] == ["reproduce"] and "--quick" not in argv:
         return "the full sweep of the paper's studies takes hours on 2 cores"
+    return None
+
+
+def _expected(argv: list[str]) -> tuple[int, str]:
+    """The exit status a variant must end with, and a text its output must hold."""
     if argv[:3] == ["solve", "--method", "mip"] and _has(argv, "--max-path-length", "1600"):
         if _has(argv, "--max-hover-steps", "2"):
-            return (
-                "infeasible as written: 1600 m of path allow at most 13 moves of the 30 steps, "
-                "2 hover steps need at least 28 (trajopt says so and exits 1)"
-            )
-    return None
+            # The README says so: with every bracketed option at once the MIP line is
+            # infeasible (1600 m allow at most 13 moves of the 30 steps, 2 hover steps need
+            # at least 28), and trajopt says why and exits 1.
+            return 1, "infeasible"
+    return 0, ""
 
 
 def _has(argv: list[str], flag: str, value: str) -> bool:
@@ -292,7 +298,10 @@ def test_readme_command(
     monkeypatch.setenv("MPLBACKEND", "Agg")
     code = main(argv)
     captured = capsys.readouterr()
-    assert code == 0, f"trajopt {' '.join(argv)} exited {code}: {captured.err or captured.out}"
+    expected, text = _expected(argv)
+    said = captured.err or captured.out
+    assert code == expected, f"trajopt {' '.join(argv)} exited {code}, not {expected}: {said}"
+    assert text in captured.out + captured.err, f"{text!r} not in the output: {said}"
 
 
 @pytest.mark.parametrize("index", range(len(_blocks("python"))))
