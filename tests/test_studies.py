@@ -140,7 +140,8 @@ def _without_timing(row: dict[str, Any]) -> dict[str, Any]:
 def test_a_network_chunk_gives_the_rows_of_separate_runs() -> None:
     """run_chunk (shared scenario, rate map and one recursion per variant and objective)
     against run_task on each spec alone: the same rows bit for bit, failures included
-    (an invalid variant, a T below T_min in a group, a row that is not registered)."""
+    (an invalid variant, a T below T_min in a group, a row that is not registered), and a
+    MIP row, which runs trajopt.solve on the shared scenario."""
     net = {"layout": "fixed", "n_mbs": 3, "n_ue": 12, "seed": 4}
     specs = [
         {**net, "method": m, "objective": o, "T": T, "scenario": sc}
@@ -154,10 +155,11 @@ def test_a_network_chunk_gives_the_rows_of_separate_runs() -> None:
     ]
     specs.append({**net, "method": "dp", "objective": "pf", "T": 80.0, "scenario": {"h_uav": -5.0}})
     specs.append({**net, "method": "fake-row", "objective": "pf", "T": 80.0, "scenario": {}})
+    specs.append({**net, "method": "mip", "objective": "pf", "T": 80.0, "scenario": {}})
     rows = tasks.run_chunk(specs)
     alone = [tasks.run_task(s) for s in specs]
     assert [_without_timing(r) for r in rows] == [_without_timing(r) for r in alone]
-    assert sum(r["status"] == "optimal" for r in rows) == 3 * 2 * 3 * 2 + 1
+    assert sum(r["status"] == "optimal" for r in rows) == 3 * 2 * 3 * 2 + 1 + 1
     assert {r["error"].split(":")[0] for r in rows if r["status"] == "error"} == {
         "MissionError",
         "ScenarioError",

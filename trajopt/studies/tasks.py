@@ -607,10 +607,14 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             outage=float(ev.outage),
             solve_time_s=solve_share,
             build_time_s=build_share,
-            waypoints=[[float(x), float(y)] for x, y in waypoints],
         )
+        row = jsonable(row)
+        # Finite waypoints need no walk through jsonable (it took 7% of a DP row's
+        # time): tolist gives the same floats as run_task's float(x).
+        wp = np.asarray(waypoints, dtype=float)
+        row["waypoints"] = wp.tolist() if np.isfinite(wp).all() else jsonable(wp.tolist())
         row["wall_time_s"] = time.perf_counter() - t_row + build_share + solve_share
-        rows.append(jsonable(row))
+        rows.append(row)
     return rows
 
 
