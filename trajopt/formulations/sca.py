@@ -162,33 +162,41 @@ class SmoothedObjective:
         *,
         order: int = 1,
         weights: NDArray[np.float64] | None = None,
+        row_weights: NDArray[np.float64] | None = None,
     ) -> tuple[float, NDArray | None, NDArray | None, NDArray | None]:
         """``(phi, grad (N, 2), hess (N, 2, 2) or None, t* (N,) or None)`` at ``r (N, 2)`` [km].
 
         ``order``: 0 the value only, 1 the gradient too, 2 the Hessian too. ``weights``
         ``(N, K)``: ``p5``'s frozen-rank model ``sum_k a_ik R~_k`` instead of its CVaR
-        (no auxiliary then).
+        (no auxiliary then). ``row_weights`` ``(N,)``: ``phi = sum_i w_i C~(r_i) / K``
+        (a quadrature; default all 1).
         """
         r_km = np.asarray(r_km, dtype=float)
+        w = np.ones(self.n_steps) if row_weights is None else np.asarray(row_weights, float)
+        wg, wh = w[:, None] / self.scale, w[:, None, None] / self.scale
         if self.n_aux and weights is None:
             t = self.solve_aux(r_km, beta, tau)
             c, g, h = self._hess(*self._args(r_km, t, beta, tau, None))
-            grad = g[:, :2] / self.scale
             # The Schur complement: the Hessian of t -> max eliminated (H_tt < 0).
             htt = np.minimum(h[:, 2, 2], -1e-300)
             hrt = h[:, :2, 2]
             hess = h[:, :2, :2] - hrt[:, :, None] * hrt[:, None, :] / htt[:, None, None]
-            return float(c.sum()) / self.scale, grad, hess / self.scale, t
+            return float(w @ c) / self.scale, g[:, :2] * wg, hess * wh, t
         t = np.zeros((self.n_steps, self.n_aux))
         args = self._args(r_km, t, beta, tau, weights)
         if order == 0:
-            return float(np.asarray(self.value_fn(*args)).sum()) / self.scale, None, None, None
+            return (
+                float(w @ np.asarray(self.value_fn(*args)).ravel()) / self.scale,
+                None,
+                None,
+                None,
+            )
         if order == 1:
             c, g = self.grad_fn(*args)
-            grad = np.asarray(g).T[:, :2] / self.scale
-            return float(np.asarray(c).sum()) / self.scale, grad, None, None
+            grad = np.asarray(g).T[:, :2] * wg
+            return float(w @ np.asarray(c).ravel()) / self.scale, grad, None, None
         c, g, h = self._hess(*args)
-        return float(c.sum()) / self.scale, g[:, :2] / self.scale, h[:, :2, :2] / self.scale, None
+        return float(w @ c) / self.scale, g[:, :2] * wg, h[:, :2, :2] * wh, None
 
 
 def smoothed_objective(scenario: Scenario, objective: str, n_steps: int) -> SmoothedObjective:

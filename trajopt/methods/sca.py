@@ -59,6 +59,15 @@ from trajopt.methods.nlp import (
     rank_weights,
 )
 from trajopt.methods.starts import exact_objective, resolve_start
+from trajopt.methods.trust_region import (
+    CONIC_TOL,
+    ETA,
+    INTERMEDIATE_TOL,
+    PRED_FLOOR,
+    RADIUS_TOL_M,
+    converged,
+    next_radius,
+)
 from trajopt.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.conic import (
@@ -71,23 +80,11 @@ from trajopt.status import Status
 
 __all__ = ["ETA", "FORMULATIONS", "RADIUS_TOL_M", "run_sca"]
 
-#: SCvx ratio thresholds ``(eta0, eta1, eta2)``: accept, keep, grow.
-ETA: tuple[float, float, float] = (0.0, 0.25, 0.7)
-#: Radius factors on a poor (``rho < eta1``) and a very good (``rho > eta2``) step.
-SHRINK, GROW = 0.5, 2.0
-#: A stage has converged when the trust radius falls below this [m].
-RADIUS_TOL_M = 1e-3
-#: Relative tolerance of the stages before the last (they only lead into a basin).
-INTERMEDIATE_TOL = 1e-4
 #: Trust radius [m] of the extra stage from the start when the best ends below it.
 FALLBACK_RADIUS_M = 10.0
-#: Conic solver tolerance: well below any step the trust region allows.
-CONIC_TOL = 1e-9
 #: Relative margin of the subproblem's speed cones, above the conic tolerance, so that a
 #: step rarely needs :func:`_repair` to meet the limit itself (which holds exactly).
 STEP_MARGIN = 1e-8
-#: A step predicted to gain less than this (phi per UE) is no step.
-PRED_FLOOR = 1e-15
 #: Formulations of ``formulation=``.
 FORMULATIONS: tuple[str, ...] = ("waypoints", "ocp")
 #: Why ``formulation="ocp"`` refuses, in this tree.
@@ -276,12 +273,9 @@ class _Runner:
                 self.candidates.append((j_now, cand * 1000.0))
                 self.best_j = max(self.best_j, j_now)
                 self.final.update(waypoints=cand * 1000.0, surrogate=st.value * self.obj.scale)
-            if rho < ETA[1]:
-                radius *= SHRINK
-            elif rho > ETA[2]:
-                radius = min(radius * GROW, max_radius_m)
+            radius = next_radius(rho, radius, max_radius_m)
             self._record(name, beta, j_now, pred, actual, rho, used, accepted, st)
-            if pred <= tol * (1.0 + abs(st.value)) or radius < RADIUS_TOL_M:
+            if converged(pred, st.value, tol, radius):
                 return st.wp, True
         return st.wp, False
 
@@ -408,7 +402,7 @@ def run_sca(
                   solver_options=options, verbose=bool(verbose), t_start=t_start)  # fmt: skip
     width = sc.flight_square[1] - sc.flight_square[0]
     stages: list[str] = []
-    converged = True
+    done = True  # whether the last stage run converged
     if sub is None:  # N = 1: the only path, nothing to optimise
         run.candidates.append((exact_objective(problem, wp0), wp0))
     else:
@@ -420,14 +414,14 @@ def run_sca(
             # stages before the last only lead into a basin: a looser tolerance
             stage_tol = tol if j == len(schedule) - 1 else max(tol, INTERMEDIATE_TOL)
             stages.append(f"beta{j}")
-            wp, converged = run.stage(wp, beta, stage_tol, stages[-1], radius_m=trust_radius,
+            wp, done = run.stage(wp, beta, stage_tol, stages[-1], radius_m=trust_radius,
                                       max_radius_m=width)  # fmt: skip
         top = run.best()
         if obj.n_weights and top is not None and not run.failure:
             # p5: the percentile's own local model, ranks frozen at the best point.
             stages.append("rank")
             radius = min(trust_radius, TRUST_RADII_M[0])
-            _, converged = run.stage(top[1] / 1000.0, schedule[-1], tol, "rank",
+            _, done = run.stage(top[1] / 1000.0, schedule[-1], tol, "rank",
                                      radius_m=radius, max_radius_m=TRUST_RADII_M[0],
                                      weights=rank_weights(problem, top[1]))  # fmt: skip
         top = run.best()
@@ -441,16 +435,16 @@ def run_sca(
             stages.append("fallback")
             radius = min(trust_radius, FALLBACK_RADIUS_M)
             weights = rank_weights(problem, wp0) if obj.n_weights else None
-            _, converged = run.stage(wp0 / 1000.0, schedule[-1] * SHARPEN, tol, "fallback",
+            _, done = run.stage(wp0 / 1000.0, schedule[-1] * SHARPEN, tol, "fallback",
                                      radius_m=radius, max_radius_m=radius,
                                      weights=weights)  # fmt: skip
-    return _solution(run, problem, wp0, start, reference, stages, converged, schedule,
+    return _solution(run, problem, wp0, start, reference, stages, done, schedule,
                      formulation, build_time, t_start)  # fmt: skip
 
 
 def _solution(
     run: _Runner, problem: Problem, wp0: NDArray, start: Any, reference: float | None,
-    stages: list[str], converged: bool, schedule: tuple[float, ...], formulation: str,
+    stages: list[str], done: bool, schedule: tuple[float, ...], formulation: str,
     build_time: float, t_start: float,
 ) -> Solution:  # fmt: skip
     """The :class:`Solution` of a run: the best exact iterate, its status and stats."""
@@ -480,7 +474,7 @@ def _solution(
         if top is not None:
             status = Status.FEASIBLE
             notes.append("the best iterate so far is returned")
-    elif iters >= run.max_iter and not converged:
+    elif iters >= run.max_iter and not done:
         status, raw = Status.USER_LIMIT, "max_iter"
         notes.append(f"stopped at the iteration cap max_iter={run.max_iter} before converging")
     else:
