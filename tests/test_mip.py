@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
+import time
 
 import numpy as np
 import pytest
@@ -20,7 +22,7 @@ import trajopt
 from trajopt.channel import Channel
 from trajopt.errors import MissionError, TrajoptError, UnknownNameError
 from trajopt.formulations.grid import Grid
-from trajopt.formulations.mip import ArcSet, formulation_for
+from trajopt.formulations.mip import ArcSet, WalkLengths, formulation_for
 from trajopt.methods.mip import run_mip
 from trajopt.objectives import OBJECTIVES
 from trajopt.problem import Problem
@@ -419,3 +421,354 @@ def test_library_prints_nothing_on_stdout() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == ""
+
+
+# ---------------------------------------------------------------- time limit
+def _calls(monkeypatch) -> list[dict]:
+    """Record the keyword arguments of every solver call :func:`run_mip` makes."""
+    import trajopt.methods.mip as mip_method
+
+    seen: list[dict] = []
+    real = mip_method.solve_cvxpy
+
+    def spy(problem, backend, **kw):
+        seen.append({"mixed_integer": problem.is_mixed_integer(), **kw})
+        return real(problem, backend, **kw)
+
+    monkeypatch.setattr(mip_method, "solve_cvxpy", spy)
+    return seen
+
+
+def test_default_time_limits_and_no_limit() -> None:
+    from trajopt.methods.mip import DEFAULT_TIME_LIMIT_S, LONGTERM_TIME_LIMIT_S
+
+    sc, _ = tiny(0, n_ue=10)
+    per_step = trajopt.solve(sc, "mip", "pf", T_TINY)
+    longterm = trajopt.solve(sc, "mip", "pf", T_TINY, longterm="pf_longterm")
+    unlimited = trajopt.solve(sc, "mip", "pf", T_TINY, time_limit=math.inf)
+    assert per_step.stats["time_limit_s"] == DEFAULT_TIME_LIMIT_S
+    assert longterm.stats["time_limit_s"] == LONGTERM_TIME_LIMIT_S
+    assert unlimited.stats["time_limit_s"] is None and unlimited.status is Status.OPTIMAL
+
+
+def test_one_deadline_shared_by_the_relaxation_and_the_mip(monkeypatch) -> None:
+    """Every call gets the same absolute deadline; the relaxation a share of what is left."""
+    from trajopt.methods.mip import RELAXATION_SHARE
+
+    calls = _calls(monkeypatch)
+    sc, _ = tiny(0, n_ue=10)
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, time_limit=50.0, min_rate={0: 0.0})
+    assert res.status is Status.OPTIMAL
+    lp, mip = calls
+    assert not lp["mixed_integer"] and mip["mixed_integer"]
+    assert lp["deadline"] == mip["deadline"]
+    assert lp["time_limit"] <= RELAXATION_SHARE * 50.0
+
+
+def test_a_relaxation_that_does_not_finish_goes_on_to_the_mip(monkeypatch) -> None:
+    """A stalled relaxation (HiGHS's unknown status) is reported, not waited on."""
+    import trajopt.methods.mip as mip_method
+    from trajopt.solvers.cvxpy_backend import BackendResult
+
+    real = mip_method.solve_cvxpy
+
+    def stalled(problem, backend, **kw):
+        if not problem.is_mixed_integer():
+            return BackendResult(Status.SOLVER_ERROR, "UNKNOWN", None, 0.0)
+        return real(problem, backend, **kw)
+
+    monkeypatch.setattr(mip_method, "solve_cvxpy", stalled)
+    sc, paths = tiny(3)
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, max_hover_steps=1)
+    assert res.status is Status.OPTIMAL
+    assert_equal_opt(res.objective, float(paths.value("pf")[paths.hovers <= 1].max()))
+    assert "went on to the MIP" in res.stats["lp_relaxation_note"]
+    assert res.stats["lp_relaxation_value"] is None
+
+
+@pytest.mark.slow
+def test_time_limit_bounds_the_whole_solve() -> None:
+    """The long-term MILP at paper scale takes minutes; with ``time_limit=T`` it returns
+    by ``T`` plus the work after the last solver call, with its incumbent.
+
+    The one wall-time assertion of the suite. It checks a promise of the interface, not
+    a speed: the limit bounds the whole call (relaxation, MIP and compilation), where a
+    limit per solver call let the same request run for twice ``T`` and more. The margin
+    (5 s) is the work outside the solvers (evaluating the path, CVXPY's inversion),
+    generous on a loaded machine.
+    """
+    limit = 5.0
+    problem = Problem(reference_scenario(), 240.0, "pf")
+    t0 = time.perf_counter()
+    sol = run_mip(problem, longterm="pf_longterm", time_limit=limit)
+    wall = time.perf_counter() - t0
+    assert wall <= limit + 5.0
+    assert sol.status is Status.USER_LIMIT and sol.waypoints is not None
+    assert "time limit" in sol.message and sol.stats["incumbent"] in ("mip", "dp")
+    assert sol.stats["longterm_exact"] >= sol.stats["dp_longterm_exact"] - 1e-9
+
+
+# ---------------------------------------------------------------- checks before solving
+def test_best_mean_is_each_ues_best_path_by_brute_force() -> None:
+    sc, paths = tiny(4)
+    grid = Grid.from_scenario(sc)
+    rates = Channel(sc).rates(grid.nodes)
+    start, dest = grid.index_of(sc.start), grid.index_of(sc.destination)
+    arcs = ArcSet.build(grid, N_TINY, start, dest)
+    np.testing.assert_allclose(arcs.best_mean(rates), paths.capacity.max(axis=0), rtol=1e-12)
+    cell = (100.0, 200.0)
+    keep = ~paths.visits(cell)
+    fenced = ArcSet.build(grid, N_TINY, start, dest, [grid.index_of(cell)])
+    np.testing.assert_allclose(
+        fenced.best_mean(rates), paths.capacity[keep].max(axis=0), rtol=1e-12
+    )
+
+
+def test_unreachable_qos_target_is_refused_before_solving(monkeypatch) -> None:
+    calls = _calls(monkeypatch)
+    sc, paths = tiny(5)
+    best = paths.capacity.max(axis=0)
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={2: 1.01 * best[2], 4: 0.5 * best[4]})
+    assert res.status is Status.INFEASIBLE and res.raw_status == "presolve"
+    assert calls == [], "an infeasible request on its face reaches no solver"
+    (reason,) = res.stats["infeasible_because"]
+    assert reason.startswith("min_rate") and "UE 2 asks" in reason and "UE 4" not in reason
+    assert f"its best is {best[2]:.4g}" in reason and reason in res.message
+    assert res.stats["min_rate_best_achievable"][2] == pytest.approx(best[2], rel=1e-12)
+    # Just below the best: solved, and met.
+    ok = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={2: (1 - 1e-6) * best[2]})
+    assert ok.status is Status.OPTIMAL
+    assert ok.stats["min_rate_achieved"][2] >= (1 - 1e-6) * best[2] * (1 - 1e-9)
+
+
+def test_unreachable_qos_names_the_no_fly_nodes_when_they_are_the_cause() -> None:
+    sc, paths = tiny(5)
+    k = 2
+    best = int(np.argmax(paths.capacity[:, k]))
+    cell = tuple(paths.xy[best, 1]) if paths.pos[best, 1].any() else tuple(paths.xy[best, 2])
+    fenced = paths.capacity[~paths.visits(cell), k].max()
+    q = 0.5 * (fenced + paths.capacity[best, k])
+    assert fenced < q < paths.capacity[best, k]
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={k: q}, no_fly=[list(cell)])
+    assert res.status is Status.INFEASIBLE and res.raw_status == "presolve"
+    assert "without the no-fly nodes" in res.message and "avoiding the no-fly nodes" in res.message
+
+
+def test_walk_lengths_by_brute_force() -> None:
+    sc, paths = tiny(0)
+    grid = Grid.from_scenario(sc)
+    start, dest = grid.index_of(sc.start), grid.index_of(sc.destination)
+    for cells in ([], [(100.0, 100.0), (200.0, 200.0)]):
+        forbidden = [grid.index_of(c) for c in cells]
+        keep = np.ones(len(paths.pos), dtype=bool)
+        for c in cells:
+            keep &= ~paths.visits(c)
+        walks = WalkLengths.build(grid, N_TINY, start, dest, forbidden)
+        moves = N_TINY - paths.hovers
+        for m in range(N_TINY + 1):
+            sel = keep & (moves == m)
+            want = paths.length[sel].min() if sel.any() else math.inf
+            assert walks.lengths[m] == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("options", "words"),
+    [
+        ({"max_path_length": 400.0}, ["max_path_length = 400 m", "424.3 m"]),
+        (
+            {"max_path_length": 430.0, "no_fly": [[100.0, 100.0]]},
+            ["avoiding the no-fly nodes", "without the no-fly nodes 424.3 m would do"],
+        ),
+        (
+            {"max_path_length": 450.0, "max_hover_steps": 0},
+            ["conflict", "at least 5 moves", "at most 3 moves", "at least 2 steps"],
+        ),
+    ],
+    ids=["length", "length-no-fly", "length-and-hover"],
+)
+def test_budgets_no_path_keeps_are_refused_with_the_closed_form(
+    options: dict, words: list[str], monkeypatch
+) -> None:
+    calls = _calls(monkeypatch)
+    sc, paths = tiny(0)
+    keep = paths.length <= options["max_path_length"]
+    keep &= paths.hovers <= options.get("max_hover_steps", N_TINY)
+    for c in options.get("no_fly", []):
+        keep &= ~paths.visits(tuple(c))
+    assert not keep.any(), "the case must be infeasible"
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, **options)
+    assert res.status is Status.INFEASIBLE and res.raw_status == "presolve" and calls == []
+    for w in words:
+        assert w in res.message
+
+
+@pytest.mark.parametrize(
+    ("n_steps", "cells", "words"),
+    [
+        (N_TINY, [[300.0, 300.0]], "the destination (300, 300) is a no-fly node"),
+        (N_TINY, [[0.0, 0.0]], "the start (0, 0) is a no-fly node"),
+        (N_TINY, [[200.0, y] for y in (0.0, 100.0, 200.0, 300.0)], "cut the start off"),
+        (3, [[100.0, 100.0]], "takes 4 moves, more than the N = 3 steps"),
+    ],
+    ids=["destination", "start", "wall", "detour"],
+)
+def test_no_path_says_why(n_steps: int, cells: list, words: str) -> None:
+    sc, _ = tiny(0)
+    res = trajopt.solve(sc, "mip", "pf", n_steps * 8.0, no_fly=cells)
+    assert res.status is Status.INFEASIBLE and res.raw_status == "no_path"
+    assert res.stats["infeasible_because"] == [res.message.removeprefix("infeasible: ")]
+    assert words in res.message
+
+
+# ---------------------------------------------------------------- diagnosis
+def test_infeasible_relaxation_ends_the_solve_and_is_diagnosed(monkeypatch) -> None:
+    """A budget of exactly the shortest path: every path in the relaxation is a shortest
+    one, so a QoS target above what those give makes the relaxation infeasible."""
+    calls = _calls(monkeypatch)
+    sc, paths = tiny(6)
+    budget = 300.0 * math.sqrt(2.0)
+    short = paths.length <= budget * (1 + 1e-9)
+    k = int(np.argmax(paths.capacity.max(axis=0) - paths.capacity[short].max(axis=0)))
+    q = 0.5 * (paths.capacity[short, k].max() + paths.capacity[:, k].max())
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={k: q}, max_path_length=budget)
+    assert res.status is Status.INFEASIBLE and res.raw_status == "lp_relaxation_infeasible"
+    assert res.stats["infeasible_proved_by"] == "the LP relaxation"
+    assert calls[0]["mixed_integer"] is False
+    # The MIP itself is not solved: the only mixed-integer calls are the diagnosis'.
+    assert all(c.get("feasibility") for c in calls if c["mixed_integer"])
+    d = res.stats["diagnosis"]
+    assert d == {"without min_rate": "feasible", "without max_path_length": "feasible"}
+    because = res.stats["infeasible_because"]
+    assert "dropping min_rate or max_path_length makes it feasible" in because
+    assert any(f"UE {k}" in b and "with max_path_length" in b for b in because)
+    assert all(b in res.message for b in because)
+
+
+def _jointly_unreachable(paths: Paths) -> tuple[int, int, float, float] | None:
+    """Two UEs, each with a target some path meets, that no path meets together."""
+    cap = paths.capacity
+    for a, b in itertools.combinations(range(cap.shape[1]), 2):
+        qa, qb = 0.98 * cap[:, a].max(), 0.98 * cap[:, b].max()
+        if not np.any((cap[:, a] >= qa) & (cap[:, b] >= qb)):
+            return a, b, float(qa), float(qb)
+    return None
+
+
+def test_diagnosis_names_targets_reachable_alone_but_not_together() -> None:
+    sc, paths = tiny(7)
+    a, b, qa, qb = _jointly_unreachable(paths)
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={a: qa, b: qb})
+    assert res.status is Status.INFEASIBLE
+    # Each target alone is met by the UE's best path: no re-solve needed to say so.
+    assert res.stats["diagnosis"] == {"without min_rate": "feasible"}
+    assert any(
+        "reachable alone" in r and "not all of them" in r for r in res.stats["infeasible_because"]
+    )
+
+
+def test_diagnosis_of_the_qos_and_the_budgets_by_brute_force() -> None:
+    """Each family dropped in turn; the verdicts are those of enumeration."""
+    sc, paths = tiny(8)
+    a, b, qa, qb = _jointly_unreachable(paths)
+    options = {"min_rate": {a: qa, b: qb}, "max_hover_steps": 3, "no_fly": [[100.0, 200.0]]}
+    keep = {
+        "min_rate": (paths.capacity[:, a] >= qa) & (paths.capacity[:, b] >= qb),
+        "max_hover_steps": paths.hovers <= 3,
+        "no_fly": ~paths.visits((100.0, 200.0)),
+    }
+    assert not np.all(list(keep.values()), axis=0).any()
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, **options)
+    assert res.status is Status.INFEASIBLE
+    for family in keep:
+        others = np.all([v for f, v in keep.items() if f != family], axis=0)
+        want = "feasible" if others.any() else "infeasible"
+        assert res.stats["diagnosis"][f"without {family}"] == want, family
+    budgets = keep["max_hover_steps"] & keep["no_fly"]
+    for k, q in ((a, qa), (b, qb)):
+        want = "feasible" if (budgets & (paths.capacity[:, k] >= q)).any() else "infeasible"
+        assert res.stats["diagnosis"][f"UE {k} alone"] == want
+
+
+# ---------------------------------------------------------------- log and solver options
+def test_verbose_shows_the_highs_log() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import trajopt; sc = trajopt.make_scenario(0, n_mbs=2, n_ue=10); "
+        "r = trajopt.solve(sc, 'mip', 'pf', 160.0, verbose=True); assert r.ok"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert "HiGHS" in proc.stdout and "Solving" in proc.stdout
+    assert "CVXPY" not in proc.stdout  # the solver's log, not CVXPY's compilation log
+
+
+def test_solver_options_reach_the_solver() -> None:
+    sc, _ = tiny(0, n_ue=10)
+    res = trajopt.solve(
+        sc, "mip", "pf", T_TINY, max_hover_steps=1, solver_options={"simplex_iteration_limit": 0}
+    )
+    assert res.stats["lp_relaxation_status"] == "user_limit"
+    assert "time limit" not in res.message  # a solver limit, not the deadline
+
+
+@pytest.mark.parametrize(
+    ("options", "words"),
+    [
+        ({"no_such_option": 1}, "does not take no_such_option"),
+        ({"presolve": "sometimes"}, "does not take presolve"),
+        ({"time_limit": 5.0}, "use time_limit="),
+        ({"mip_start": {}}, "set by trajopt"),
+        ([("presolve", "on")], "must be a mapping"),
+    ],
+)
+def test_bad_solver_options_are_bad_input(options, words: str) -> None:
+    sc, _ = tiny(0)
+    with pytest.raises(TrajoptError, match=re.escape(words)):
+        trajopt.solve(sc, "mip", "pf", T_TINY, solver_options=options)
+
+
+# ---------------------------------------------------------------- command line
+def test_cli_prints_the_diagnosis_and_n(capsys) -> None:
+    from trajopt.cli import main
+
+    code = main(
+        ["solve", "--method", "mip", "--no-fly", "[[500, 500]]", "--min-rate", '{"3": 0.1}',
+         "--max-path-length", "1600", "--max-hover-steps", "2", "--longterm", "pf_longterm",
+         "--time-limit", "60"]
+    )  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "N = 30" in out and "N = None" not in out
+    assert "because     max_path_length = 1600 m and max_hover_steps = 2 conflict" in out
+
+
+def test_cli_time_limit_inf_verbose_and_solver_option(tmp_path, capfd) -> None:
+    from trajopt.cli import main
+
+    sc, _ = tiny(0, n_ue=10)
+    path = tmp_path / "tiny.json"
+    sc.to_json(path)
+    args = ["solve", str(path), "--T", str(T_TINY), "--method", "mip"]
+    assert main([*args, "--time-limit", "inf", "--solver-option", "presolve=on"]) == 0
+    assert "status        optimal" in capfd.readouterr().out
+    assert main([*args, "--verbose"]) == 0
+    assert "HiGHS" in capfd.readouterr().out
+    assert main([*args, "--solver-option", "no_such_option=1"]) == 2
+    assert "no_such_option" in capfd.readouterr().err
+
+
+def test_no_time_left_for_the_mip_returns_the_dp_path() -> None:
+    """At the deadline before any solver ran, the DP path (a feasible incumbent) comes back."""
+    sc, paths = tiny(1)
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, time_limit=1e-9)
+    assert res.status is Status.USER_LIMIT and res.ok
+    assert res.stats["incumbent"] == "dp" and "DP path" in res.message
+    assert_equal_opt(res.objective, float(paths.value("pf").max()))  # the DP's optimum
+    # When the DP path breaks a side constraint there is no incumbent to return.
+    best = int(np.argmax(paths.value("pf")))
+    cell = [list(paths.xy[best, 2])]
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, time_limit=1e-9, no_fly=cell)
+    assert res.status is Status.USER_LIMIT and not res.ok
+    assert "before finding a feasible path" in res.message

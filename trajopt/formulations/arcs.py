@@ -170,3 +170,41 @@ class ArcSet:
         if not np.array_equal(tails[1:], heads[:-1]):
             return None
         return np.concatenate([tails, heads[-1:]])
+
+    def best_mean(self, values: ArrayLike) -> NDArray[np.float64]:
+        """Best time average ``max_path (1/N) sum_{i<N} values[r_i]``, one per column.
+
+        Parameters
+        ----------
+        values : (G,) or (G, U)
+            A value per grid node, per column (e.g. the rates of U UEs).
+
+        Returns
+        -------
+        (U,)
+            Over the paths of this arc set (so avoiding its forbidden nodes), each column
+            maximised on its own: the most a QoS target ``c_k >= q_k`` can ask for.
+
+        Notes
+        -----
+        Longest path on the time-expanded graph, one step at a time, all columns at once:
+        ``B_{i+1}(h) = max_{e: i, g -> h} B_i(g) + values[g]``, the max over the arcs
+        into each head taken by ``np.maximum.reduceat`` on the arcs sorted by head.
+        """
+        v = np.asarray(values, dtype=float)
+        v = v[:, None] if v.ndim == 1 else v
+        if not self.n_arcs:
+            return np.full(v.shape[1], -np.inf)
+        n = self.n_steps
+        best = np.full((self.n_nodes, v.shape[1]), -np.inf)
+        best[self.tail[0]] = 0.0  # every step-0 arc leaves the start
+        bounds = np.searchsorted(self.step, np.arange(n + 1))
+        for i in range(n):
+            tail, head = self.tail[bounds[i] : bounds[i + 1]], self.head[bounds[i] : bounds[i + 1]]
+            order = np.argsort(head, kind="stable")
+            heads = head[order]
+            first = np.flatnonzero(np.r_[True, heads[1:] != heads[:-1]])
+            cand = (best[tail] + v[tail])[order]
+            best = np.full_like(best, -np.inf)
+            best[heads[first]] = np.maximum.reduceat(cand, first, axis=0)
+        return best[self.head[-1]] / n

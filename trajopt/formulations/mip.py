@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -61,14 +61,22 @@ from trajopt.formulations.arcs import ArcSet
 from trajopt.formulations.grid import Grid
 
 __all__ = [
+    "FAMILIES",
     "FEAS_RTOL",
     "LONGTERM_MILP",
     "ArcMIP",
     "ArcSet",
     "MIPSpec",
     "SideConstraints",
+    "WalkLengths",
+    "arcs_for",
+    "budget_conflicts",
     "formulation_for",
+    "no_path_reason",
 ]
+
+#: The side-constraint families, by the name of their option.
+FAMILIES: tuple[str, ...] = ("min_rate", "no_fly", "max_path_length", "max_hover_steps")
 
 #: Relative slack with which a path is taken to satisfy a side constraint.
 FEAS_RTOL = 1e-9
@@ -205,6 +213,47 @@ class SideConstraints:
         return cls(tuple(sorted(rates)), tuple(sorted(set(cells))), length, hover)
 
     @property
+    def families(self) -> tuple[str, ...]:
+        """The families present (names of :data:`FAMILIES`, in that order)."""
+        present = (
+            bool(self.min_rate),
+            bool(self.no_fly),
+            self.max_path_length is not None,
+            self.max_hover_steps is not None,
+        )
+        return tuple(f for f, on in zip(FAMILIES, present, strict=True) if on)
+
+    def relaxed(
+        self,
+        drop: Collection[str],
+        *,
+        loose_length: float,
+        loose_hover: int,
+        keep_ues: Collection[int] | None = None,
+    ) -> SideConstraints:
+        """The same shape (same QoS UEs, same budgets present) with families made void.
+
+        A dropped QoS target becomes 0 and a dropped budget ``loose_length`` /
+        ``loose_hover`` (at least what any path uses), so an :class:`ArcMIP` built for
+        ``self`` takes the result as new parameter values; a dropped ``no_fly`` is
+        emptied (that one changes the arc set). ``keep_ues``: only these UEs keep
+        their targets.
+        """
+        drop = set(drop)
+        rates = tuple(
+            (k, q if "min_rate" not in drop and (keep_ues is None or k in keep_ues) else 0.0)
+            for k, q in self.min_rate
+        )
+        length = self.max_path_length
+        if length is not None and "max_path_length" in drop:
+            length = float(loose_length)
+        hover = self.max_hover_steps
+        if hover is not None and "max_hover_steps" in drop:
+            hover = int(loose_hover)
+        no_fly = () if "no_fly" in drop else self.no_fly
+        return SideConstraints(rates, no_fly, length, hover)
+
+    @property
     def any(self) -> bool:
         """Whether any constraint beyond the flow is present."""
         return bool(
@@ -234,6 +283,168 @@ class SideConstraints:
             if np.count_nonzero(np.all(moves == 0, axis=1)) > self.max_hover_steps:
                 out.append("max_hover_steps")
         return out
+
+
+# ---------------------------------------------------------------------------- closed forms
+@dataclass(frozen=True)
+class WalkLengths:
+    """Shortest start -> destination walks by their number of moves (hovers aside).
+
+    A path of ``N`` steps is a walk of ``m <= N`` moves padded with ``N - m`` hovers
+    (anywhere on it, e.g. at the start), so the path-length and hover budgets are
+    feasible together iff some ``m >= N - H`` has ``lengths[m] <= L``: these closed
+    forms decide the budgets and the no-fly nodes exactly, with no solver.
+
+    Attributes
+    ----------
+    lengths : (N+1,) [m]
+        ``lengths[m]``: the shortest walk of exactly ``m`` moves (``inf``: none).
+    n_steps : int
+        N.
+    """
+
+    lengths: NDArray[np.float64]
+    n_steps: int
+
+    @classmethod
+    def build(
+        cls, grid: Grid, n_steps: int, start: int, destination: int, forbidden: Sequence[int] = ()
+    ) -> WalkLengths:
+        """Min-plus recursion over the moves: ``L_{m+1}(h) = min_a L_m(h - a) + |a|``.
+
+        The move set is symmetric, so ``h - a`` is ``nb(h, -a)``, one gather per move
+        count over ``(G, A)``; forbidden nodes and off-grid heads are ``inf``.
+        """
+        g_n = grid.n_nodes
+        moving = np.any(grid.actions != 0, axis=1)
+        nb = grid.neighbours[:, moving]
+        step = grid.spacing * np.hypot(grid.actions[moving, 0], grid.actions[moving, 1])
+        allowed = np.ones(g_n, dtype=bool)
+        if len(forbidden):
+            allowed[np.asarray(forbidden, dtype=np.intp)] = False
+        dist = np.full(g_n + 1, np.inf)  # index G: off the grid
+        if allowed[start]:
+            dist[start] = 0.0
+        out = np.full(n_steps + 1, np.inf)
+        out[0] = dist[destination]
+        for m in range(1, n_steps + 1):
+            dist[:g_n] = np.where(allowed, np.min(dist[nb] + step[None, :], axis=1), np.inf)
+            out[m] = dist[destination]
+        out.setflags(write=False)
+        return cls(out, int(n_steps))
+
+    @property
+    def shortest(self) -> float:
+        """The shortest path of at most N moves [m] (``inf``: none)."""
+        return float(self.lengths.min())
+
+    def most_moves(self, max_length: float | None = None) -> int | None:
+        """The most moves a path within ``max_length`` makes (None: no such path)."""
+        ok = np.flatnonzero([np.isfinite(ln) and _within(ln, max_length) for ln in self.lengths])
+        return int(ok[-1]) if ok.size else None
+
+    def shortest_with(self, max_hover: int | None) -> float:
+        """The shortest path [m] with at most ``max_hover`` hover steps (``inf``: none)."""
+        lo = 0 if max_hover is None else max(self.n_steps - int(max_hover), 0)
+        return float(self.lengths[lo:].min()) if lo <= self.n_steps else math.inf
+
+    def feasible(self, max_length: float | None, max_hover: int | None) -> bool:
+        """Whether some path of N steps keeps both budgets (None: no budget)."""
+        need = self.shortest_with(max_hover)
+        return math.isfinite(need) and _within(need, max_length)
+
+
+def _within(length: float, budget: float | None) -> bool:
+    """Whether ``length`` keeps ``budget`` (None: no budget) with the MIP's slack."""
+    return budget is None or length <= budget * (1 + FEAS_RTOL)
+
+
+def budget_conflicts(
+    walks: WalkLengths, side: SideConstraints, free: WalkLengths | None = None
+) -> list[str]:
+    """Why the path-length and hover budgets admit no path, in words (empty: they do).
+
+    Parameters
+    ----------
+    walks
+        Of the grid less the no-fly nodes.
+    side
+        The budgets (``max_path_length``, ``max_hover_steps``; None: absent).
+    free
+        Of the whole grid, to say when the no-fly nodes are what makes a budget too
+        short (only read when ``side.no_fly``).
+    """
+    n, length, hover = walks.n_steps, side.max_path_length, side.max_hover_steps
+    out: list[str] = []
+    avoid = " avoiding the no-fly nodes" if side.no_fly else ""
+    if length is not None and not _within(walks.shortest, length):
+        text = (
+            f"max_path_length = {length:g} m is below the shortest start -> destination "
+            f"path{avoid} ({walks.shortest:.1f} m)"
+        )
+        if side.no_fly and free is not None and _within(free.shortest, length):
+            text += f"; without the no-fly nodes {free.shortest:.1f} m would do"
+        out.append(text)
+    most = walks.most_moves()
+    if hover is not None and most is not None and n - most > hover:
+        out.append(
+            f"max_hover_steps = {hover} is below the {n - most} hover steps every path of "
+            f"{n} steps needs (it makes at most {most} moves{avoid})"
+        )
+    if out or length is None or hover is None or walks.feasible(length, hover):
+        return out
+    need = walks.shortest_with(hover)
+    fit = walks.most_moves(length)
+    shortest = f"{need:.1f} m at the shortest" if math.isfinite(need) else "no such path exists"
+    text = (
+        f"max_path_length = {length:g} m and max_hover_steps = {hover} conflict: with at "
+        f"most {hover} hover steps the {n} steps make at least {n - hover} moves "
+        f"({shortest}{avoid})"
+    )
+    if fit is not None:
+        text += (
+            f", while a path within {length:g} m makes at most {fit} moves and so hovers "
+            f"at least {n - fit} steps"
+        )
+    out.append(text)
+    return out
+
+
+def no_path_reason(
+    grid: Grid, n_steps: int, start: int, destination: int, forbidden: Sequence[int]
+) -> str:
+    """Why no start -> destination path of ``n_steps`` avoids the ``forbidden`` nodes."""
+    bad = set(int(g) for g in forbidden)
+
+    def at(g: int) -> str:
+        x, y = grid.nodes[g]
+        return f"({x:g}, {y:g})"
+
+    if start in bad:
+        return f"no_fly: the start {at(start)} is a no-fly node"
+    if destination in bad:
+        return f"no_fly: the destination {at(destination)} is a no-fly node"
+    # Breadth-first search on the allowed nodes, for the fewest moves of a detour.
+    allowed = np.ones(grid.n_nodes + 1, dtype=bool)
+    allowed[list(bad)] = False
+    allowed[grid.n_nodes] = False
+    nb = grid.neighbours
+    reached = np.zeros(grid.n_nodes + 1, dtype=bool)
+    reached[start] = True
+    frontier = np.array([start])
+    k = 0
+    while frontier.size and not reached[destination]:
+        k += 1
+        nxt = np.unique(nb[frontier].ravel())
+        nxt = nxt[allowed[nxt] & ~reached[nxt]]
+        reached[nxt] = True
+        frontier = nxt
+    if not reached[destination]:
+        return "no_fly: the no-fly nodes cut the start off from the destination"
+    return (
+        f"no_fly: the shortest path avoiding the no-fly nodes takes {k} moves, "
+        f"more than the N = {n_steps} steps of the mission"
+    )
 
 
 @dataclass(frozen=True)
@@ -451,5 +662,21 @@ def formulation_for(
     spec
         The constraint families and the objective.
     """
-    arcs = ArcSet.build(Grid(*grid_key), n_steps, start, destination, no_fly)
+    arcs = arcs_for(grid_key, n_steps, start, destination, no_fly)
     return ArcMIP(arcs, spec) if arcs.n_arcs else None
+
+
+@lru_cache(maxsize=8)
+def arcs_for(
+    grid_key: tuple[float, float, float, float],
+    n_steps: int,
+    start: int,
+    destination: int,
+    no_fly: tuple[int, ...],
+) -> ArcSet:
+    """The pruned :class:`ArcSet` (cached; read-only arrays), as :func:`formulation_for` keys it.
+
+    Cheap next to the :class:`ArcMIP` (milliseconds at paper scale): the checks made
+    before any solve read it without building the CVXPY problem.
+    """
+    return ArcSet.build(Grid(*grid_key), n_steps, start, destination, no_fly)

@@ -22,6 +22,16 @@ before ``run()``. Everything else (compilation, status map, inversion) is
 CVXPY's HiGHS interface unchanged. SciPy's ``milp``, SCIP, GLPK_MI and CBC take
 no start through CVXPY 1.9 (their interfaces ignore ``warm_start``): with them a
 start is silently unused, and :attr:`MIPSolver.takes_mip_start` says so.
+
+Time limits and logs
+--------------------
+:func:`solve_cvxpy` takes an absolute ``deadline`` besides a ``time_limit``: the solver
+is given what is left of it. For HiGHS the remaining time is measured inside
+``solve_via_data``, after CVXPY's compilation, so that a first (slow) compilation
+does not push the solve past the deadline. ``verbose=True`` turns the solver's own
+log on (HiGHS: ``log_to_console``, without CVXPY's compilation log; the copyright
+banner is then not silenced either) and ``solver_options`` are passed on to the
+solver, over trajopt's own settings.
 """
 
 from __future__ import annotations
@@ -42,7 +52,7 @@ from cvxpy import settings as cps
 from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as _CvxpyHighs
 from numpy.typing import ArrayLike
 
-from trajopt.errors import UnknownNameError
+from trajopt.errors import TrajoptError, UnknownNameError
 from trajopt.status import Status, from_raw
 
 #: CVXPY's ``problem.status`` strings (every CVXPY solver reports through these).
@@ -64,9 +74,14 @@ __all__ = [
     "STATUS_MAP",
     "BackendResult",
     "MIPSolver",
+    "check_solver_options",
     "get_mip_solver",
     "solve_cvxpy",
 ]
+
+#: Shortest time [s] handed to a solver: a smaller (or negative) remainder of a deadline
+#: is not a solve worth starting (HiGHS refuses a time limit <= 0).
+MIN_SOLVER_TIME_S = 1e-3
 
 
 class HighsMipStart(_CvxpyHighs):
@@ -77,7 +92,9 @@ class HighsMipStart(_CvxpyHighs):
     ``Highs.setSolution`` before ``Highs.run()``. Variables not named in the
     start get 0. Without ``mip_start`` it behaves as CVXPY's HiGHS with no warm
     start at all (not even from the previous solve, so repeated solves of a
-    cached problem are independent).
+    cached problem are independent). A ``deadline`` option (``time.perf_counter()``
+    seconds) sets HiGHS's ``time_limit`` to what is left of it when HiGHS is called,
+    i.e. after CVXPY compiled the problem.
     """
 
     def name(self) -> str:
@@ -93,8 +110,15 @@ class HighsMipStart(_CvxpyHighs):
     ) -> dict[str, Any]:
         import highspy
 
-        _silence_highs_banner()
+        if not (verbose or solver_opts.get("log_to_console")):
+            _silence_highs_banner()  # a log asked for begins with the banner: keep it
         start: Mapping[cp.Variable, ArrayLike] | None = solver_opts.pop("mip_start", None)
+        deadline: float | None = solver_opts.pop("deadline", None)
+        if deadline is not None:
+            left = deadline - time.perf_counter()
+            solver_opts["time_limit"] = min(
+                float(solver_opts.get("time_limit", math.inf)), max(left, MIN_SOLVER_TIME_S)
+            )
         cache: dict[str, Any] = {} if solver_cache is None else solver_cache
         cache.pop(self.name(), None)
         if start:
@@ -195,6 +219,21 @@ class MIPSolver:
         matrix, so the root LP is integral and primal heuristics only cost time).
     stats : callable
         ``problem -> {"mip_gap", "mip_dual_bound", "mip_node_count"}`` after a solve.
+    reserved : tuple of str
+        Option names trajopt sets itself and ``solver_options`` may not (the time
+        limit, which :func:`trajopt.methods.mip.run_mip` spreads over its solver calls).
+    log_options : mapping or None
+        Options that turn the solver's own log on for ``verbose`` (HiGHS: its log
+        alone); None: CVXPY's ``verbose=True`` (its compilation log and the solver's).
+    feasibility_options : mapping
+        Options for a solve that only asks whether a feasible point exists (stop at
+        the first incumbent).
+    takes_deadline : bool
+        Whether the interface reads a ``deadline`` option (the time left is measured
+        after CVXPY's compilation; otherwise at the call).
+    validate : callable or None
+        ``(name, value) -> bool``: whether the solver accepts an option (checked before
+        solving, so that a misspelt option is bad input rather than a solver failure).
     """
 
     name: str
@@ -205,6 +244,24 @@ class MIPSolver:
     tuning: Mapping[str, Any] = field(default_factory=dict)
     network_options: Mapping[str, Any] = field(default_factory=dict)
     stats: Callable[[cp.Problem], dict[str, float | int | None]] = _no_stats
+    reserved: tuple[str, ...] = ()
+    log_options: Mapping[str, Any] | None = None
+    feasibility_options: Mapping[str, Any] = field(default_factory=dict)
+    takes_deadline: bool = False
+    validate: Callable[[str, Any], bool] | None = None
+
+
+def _highs_accepts(name: str, value: Any) -> bool:
+    """Whether HiGHS takes option ``name = value`` (tried on a scratch, silent instance)."""
+    import highspy
+
+    _silence_highs_banner()
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    try:
+        return bool(h.setOptionValue(name, value) != highspy.HighsStatus.kError)
+    except (TypeError, ValueError):  # a value highspy cannot convert
+        return False
 
 
 def _highs_options(time_limit: float | None, gap: float | None) -> dict[str, Any]:
@@ -253,6 +310,11 @@ KNOWN_MIP_SOLVERS: dict[str, MIPSolver] = {
         {"presolve": "off"},
         {"mip_heuristic_effort": 0.0, "mip_heuristic_run_feasibility_jump": False},
         _highs_stats,
+        reserved=("time_limit", "deadline", "mip_start"),
+        log_options={"output_flag": True, "log_to_console": True},
+        feasibility_options={"mip_max_improving_sols": 1},
+        takes_deadline=True,
+        validate=_highs_accepts,
     ),
     "SCIPY": MIPSolver(
         "SCIPY",
@@ -261,6 +323,7 @@ KNOWN_MIP_SOLVERS: dict[str, MIPSolver] = {
         False,
         _scipy_options,
         stats=_scipy_stats,
+        reserved=("mip_start",),
     ),
     "SCIP": MIPSolver(
         "SCIP", "SCIP via PySCIPOpt; no MIP start through CVXPY", "SCIP", False, _scip_options
@@ -288,6 +351,45 @@ def get_mip_solver(name: str) -> MIPSolver:
     missing = sorted(set(KNOWN_MIP_SOLVERS) - set(MIP_SOLVERS))
     note = f" (known but not installed: {', '.join(missing)})" if missing else ""
     raise UnknownNameError(f"unknown MIP solver {name!r}; valid: {valid}{note}")
+
+
+def check_solver_options(solver: MIPSolver, options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Validate ``solver_options`` for ``solver``; bad input raises :class:`TrajoptError`.
+
+    Returns a plain dict (empty for None). Refused: a non-mapping, a key that is not a
+    string, a key in :attr:`MIPSolver.reserved` (the time limit is ``time_limit=`` of
+    the method, which bounds the whole solve), and for a solver with
+    :attr:`MIPSolver.validate` an option name or value it does not take.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TrajoptError(
+            f"solver_options must be a mapping {{name: value}}; got {type(options).__name__}"
+        )
+    out: dict[str, Any] = {}
+    for key, value in options.items():
+        if not isinstance(key, str) or not key:
+            raise TrajoptError(f"solver_options keys must be option names; got {key!r}")
+        if key in solver.reserved:
+            hint = " (use time_limit=, which bounds the whole solve)" if "time" in key else ""
+            raise TrajoptError(f"solver_options: {key!r} is set by trajopt itself{hint}")
+        if solver.validate is not None and not isinstance(value, Mapping):
+            if not solver.validate(key, value):
+                raise TrajoptError(f"solver_options: {solver.name} does not take {key} = {value!r}")
+        out[key] = value
+    return out
+
+
+def _merge(base: dict[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` updated by ``extra``; a nested dict (``scipy_options``) is merged one level."""
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
 
 
 @dataclass(frozen=True)
@@ -340,9 +442,13 @@ def solve_cvxpy(
     solver: MIPSolver,
     *,
     time_limit: float | None = None,
+    deadline: float | None = None,
     mip_rel_gap: float | None = 1e-9,
     mip_start: Mapping[cp.Variable, ArrayLike] | None = None,
     network: bool = False,
+    feasibility: bool = False,
+    verbose: bool = False,
+    solver_options: Mapping[str, Any] | None = None,
 ) -> BackendResult:
     """Solve ``problem`` with ``solver``; never raise on a solver failure.
 
@@ -353,27 +459,57 @@ def solve_cvxpy(
     solver
         The backend.
     time_limit : float [s], optional
+        Wall-time limit of this call (None: none).
+    deadline : float, optional
+        ``time.perf_counter()`` by which the solver must stop; the limit handed over
+        is the smaller of ``time_limit`` and what is left. Already past: no solve, a
+        ``USER_LIMIT`` result at once.
     mip_rel_gap
         Relative optimality gap at which branch and bound stops; None for a
-        continuous problem (the LP relaxation).
+        continuous problem (the LP relaxation) or the solver's default.
     mip_start
         ``{Variable: value}``; used only if ``solver.takes_mip_start``.
     network
         Apply ``solver.network_options`` (for a totally unimodular flow problem).
+    feasibility
+        Apply ``solver.feasibility_options``: only whether a feasible point exists is
+        asked, and the first incumbent ends the solve.
+    verbose
+        The solver's own log on stdout (:attr:`MIPSolver.log_options`).
+    solver_options
+        Passed to the solver over trajopt's settings (checked by
+        :func:`check_solver_options`).
     """
-    opts = {**solver.options(time_limit, mip_rel_gap), **solver.tuning}
+    t0 = time.perf_counter()
+    limit = math.inf if time_limit is None else float(time_limit)
+    if deadline is not None:
+        limit = min(limit, deadline - t0)
+        if limit < MIN_SOLVER_TIME_S:
+            return BackendResult(
+                Status.USER_LIMIT, "deadline", None, 0.0, message="no time left for this solve"
+            )
+    finite = limit if math.isfinite(limit) else None
+    opts = {**solver.options(finite, mip_rel_gap), **solver.tuning}
     if network:
         opts.update(solver.network_options)
+    if feasibility:
+        opts.update(solver.feasibility_options)
+    if verbose and solver.log_options is not None:
+        opts.update(solver.log_options)
+    if solver_options:
+        opts = _merge(opts, solver_options)
     passed = bool(mip_start) and solver.takes_mip_start
     if passed:
         opts["mip_start"] = mip_start
-    t0 = time.perf_counter()
+    if finite is not None and solver.takes_deadline:
+        opts["deadline"] = t0 + finite
     try:
         with warnings.catch_warnings():
             # CVXPY warns "Solution may be inaccurate" at a time limit: the status says so.
             warnings.simplefilter("ignore", UserWarning)
-            problem.solve(solver=solver.solver, **opts)
-    except (cp.error.SolverError, ValueError, ArithmeticError) as exc:
+            cvxpy_log = bool(verbose) and solver.log_options is None
+            problem.solve(solver=solver.solver, verbose=cvxpy_log, **opts)
+    except (cp.error.SolverError, ValueError, TypeError, ArithmeticError) as exc:
         return BackendResult(
             Status.SOLVER_ERROR,
             type(exc).__name__,
