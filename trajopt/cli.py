@@ -347,6 +347,16 @@ def _json_value(name: str) -> Any:
     return parse
 
 
+def _time_limit(text: str) -> float:
+    """Seconds > 0, or ``inf`` for no limit."""
+    if text.strip().lower() == "inf":
+        return math.inf
+    return float(_number("--time-limit", positive=True)(text))
+
+
+_time_limit.__name__ = "--time-limit"
+
+
 def _floats(text: str) -> list[float]:
     try:
         values = [float(v) for v in text.split(",") if v.strip()]
@@ -373,7 +383,8 @@ _METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
      "NLP: direct|shooting; OCP: hermite-simpson (default)|trapezoidal|multiple-shooting"),
     ("--h", "h", _number("--h", positive=True), "OCP: control step [s] (2), dividing T"),
     ("--end-at-rest", "end_at_rest", None, "OCP: at rest at both ends (free by default)"),
-    ("--time-limit", "time_limit", _number("--time-limit", positive=True), "MIP: seconds"),
+    ("--time-limit", "time_limit", _time_limit,
+     "MIP: seconds for the whole solve, inf for none (300; 120 with --longterm)"),
     ("--min-rate", "min_rate", _json_value("--min-rate"),
      'MIP: minimum time-averaged rates, JSON {"UE index": bps/Hz}'),
     ("--no-fly", "no_fly", _json_value("--no-fly"), "MIP: no-fly nodes, JSON [[x, y], ...]"),
@@ -513,7 +524,7 @@ def _check_option_values(method: str, options: dict[str, Any], given: dict[str, 
         hint = hints.get(key)
         if hint is not None and _fits(value, hint) is False:
             raise CLIError(f"{given.get(key, key)} must be {_describe(hint)}; got {value!r}")
-        if isinstance(value, float) and not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value) and key != "time_limit":
             raise CLIError(f"{given.get(key, key)} must be a finite number; got {value!r}")
 
 
@@ -590,10 +601,27 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     )
     if args.out:  # written before printing: a closed pipe must not lose it
         write_json_atomic(args.out, _result_json(res, args.sample_dt))
-    _say(res.summary())
+    _say(_summary(res))
     if args.out:
         _say(f"wrote {args.out}")
     return 0 if res.ok else EXIT_FAILED
+
+
+def _summary(res: Any) -> str:
+    """``res.summary()`` with N from ``T / dt`` when no path came back, and the reasons of
+    an infeasible MIP (``stats["infeasible_because"]``) one a line under its status."""
+    lines = res.summary().splitlines()
+    because = [str(b) for b in res.stats.get("infeasible_because") or ()]
+    out = []
+    for line in lines:
+        if line.startswith("mission") and res.n_steps is None:
+            line = line.replace("N = None", f"N = {round(res.T / res.dt)}")
+        if line.startswith("status") and because:
+            out.append(f"status        {res.status}")
+            out += [f"  because     {b}" for b in because]
+            continue
+        out.append(line)
+    return "\n".join(out)
 
 
 def _check_compare_memory(
