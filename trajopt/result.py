@@ -148,7 +148,7 @@ class Result:
 
     def __repr__(self) -> str:
         """A few lines: method, status, objective, mission and time (:meth:`summary` has more)."""
-        n = "?" if self.n_steps is None else self.n_steps
+        n = round(self.T / self.dt)  # the mission's steps, with or without waypoints
         it = "" if self.iterations is None else f", {self.iterations} it"
         msg = f"\n  message: {self.message}" if self.message else ""
         return (
@@ -195,7 +195,7 @@ class Result:
             f"method        {self.method}",
             f"status        {self.status}" + (f"  ({self.message})" if self.message else ""),
             f"objective     {self.objective_name} = {_fmt(self.objective)}",
-            f"mission       T = {self.T:g} s, N = {self.n_steps}, dt = {self.dt:g} s",
+            f"mission       T = {self.T:g} s, N = {round(self.T / self.dt)}, dt = {self.dt:g} s",
         ]
         ev = self.evaluation
         if ev is not None:
