@@ -138,7 +138,7 @@ def test_conic_failure_is_a_status() -> None:
     [
         ({"solver": "NO_SUCH_SOLVER"}, "unknown conic solver 'NO_SUCH_SOLVER'; valid"),
         ({"model": "third"}, "unknown model 'third'; valid: first, second"),
-        ({"formulation": "ocp"}, "not implemented for sca: the OCP programme"),
+        ({"formulation": "ocp", "h": 3.0}, "multiple of the control step"),
         ({"formulation": "grid"}, "valid: waypoints, ocp"),
         ({"trust_radius": 0.0}, "trust_radius"),
         ({"betas": []}, "betas"),
@@ -246,3 +246,73 @@ def test_one_step_mission() -> None:
     res = trajopt.solve(sc, "sca", "pf", sc.delta)
     assert res.ok and res.iterations == 0
     assert math.isfinite(res.objective)
+
+
+# ---------------------------------------------------------------------------- formulation="ocp"
+def _ocp(seed: int, **options: object) -> trajopt.Result:
+    return trajopt.solve(_net(seed), "sca", "pf", T, formulation="ocp", h=4.0, **options)
+
+
+def test_ocp_formulation_keeps_the_limits_and_the_start() -> None:
+    from trajopt.methods.ocp import LIMIT_RTOL, flown_report
+    from trajopt.vehicles import Limits
+
+    sc = _net(1)
+    res = _ocp(1)
+    assert res.status is Status.OPTIMAL, res.message
+    assert res.trajectory is not None and res.stats["formulation"] == "ocp"
+    rep = flown_report(res.trajectory, Limits.of(sc))
+    assert max(rep["excess"].values()) <= LIMIT_RTOL, rep["excess"]
+    np.testing.assert_allclose(res.trajectory.sample([0.0, T]), [sc.start, sc.destination],
+                               atol=1e-6)  # fmt: skip
+    # never below the start, on the OCP's metric (the continuous one)
+    assert res.stats["gain_over_start"] >= 0.0
+    assert res.evaluation.objective_continuous == pytest.approx(
+        res.stats["objective_continuous_exact"], rel=1e-9
+    )
+    best = [h["best_objective"] for h in res.stats["history"] if h["best_objective"] is not None]
+    assert best == sorted(best) and best[-1] == res.stats["objective_continuous_exact"]
+
+
+def test_ocp_turn_rows_jacobian() -> None:
+    from trajopt.formulations.sca_ocp import turn_rows
+    from trajopt.vehicles import Limits
+
+    lim = Limits(v_max=17.7, a_max=2.0, omega_max=math.radians(30.0))
+    rng = np.random.default_rng(3)
+    v, u = rng.uniform(-0.6, 0.6, size=(5, 2)), rng.uniform(-0.8, 0.8, size=(5, 2))
+    rows, jac = turn_rows(v, u, 2.0, lim, 1.0)
+    assert rows.shape == (4, 2) and jac.shape == (4, 2, 6)
+    eps = 1e-6
+    for k, c in [(0, 0), (1, 3), (3, 5)]:
+        vp, up, vm, um = v.copy(), u.copy(), v.copy(), u.copy()
+        arr_p, arr_m, row, col = (vp, vm, k, c) if c < 2 else (up, um, k + (c >= 4), c % 2)
+        arr_p[row, col] += eps
+        arr_m[row, col] -= eps
+        fd = (turn_rows(vp, up, 2.0, lim, 1.0)[0] - turn_rows(vm, um, 2.0, lim, 1.0)[0]) / (2 * eps)
+        np.testing.assert_allclose(fd[k], jac[k, :, c], rtol=1e-5, atol=1e-7)
+
+
+def test_ocp_subproblem_is_dpp_and_built_once() -> None:
+    from trajopt.formulations import sca_ocp
+
+    n = 40  # T / h
+    _ocp(1, max_iter=2)
+    sub = sca_ocp.ocp_subproblem(n, "second")
+    assert sub.problem.is_dpp() and "CLARABEL" in sub.compiled
+    chain = sub.problem._cache.param_prog
+    builds = sca_ocp.BUILD_COUNT[(n, "second")]
+    _ocp(1, max_iter=2)
+    assert sca_ocp.BUILD_COUNT[(n, "second")] == builds == 1
+    assert sub.problem._cache.param_prog is chain
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", ["second", "first"])
+def test_ocp_formulation_matches_the_ocp_method(model: str) -> None:
+    """Same programme (double integrator, trapezoidal, h = 4 s), same start: SCA's gain
+    over the start is within a fifth of the OCP method's (IPOPT)."""
+    res = _ocp(0, model=model)
+    ocp = trajopt.solve(_net(0), "ocp", "pf", T, transcription="trapezoidal", h=4.0)
+    assert res.ok and ocp.ok
+    assert res.stats["gain_over_start"] >= 0.8 * ocp.stats["gain_over_start"]

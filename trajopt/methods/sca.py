@@ -85,19 +85,9 @@ FALLBACK_RADIUS_M = 10.0
 #: Relative margin of the subproblem's speed cones, above the conic tolerance, so that a
 #: step rarely needs :func:`_repair` to meet the limit itself (which holds exactly).
 STEP_MARGIN = 1e-8
-#: Formulations of ``formulation=``.
+#: Formulations of ``formulation=``: the waypoints at the DP's step, or the
+#: double-integrator OCP (:mod:`trajopt.methods.sca_ocp`).
 FORMULATIONS: tuple[str, ...] = ("waypoints", "ocp")
-#: Why ``formulation="ocp"`` refuses, in this tree.
-OCP_MISSING = (
-    "formulation 'ocp' is not implemented for sca: the OCP programme of "
-    "trajopt.formulations.ocp gives its double-integrator dynamics and its speed, "
-    "acceleration and turn-rate limits only as CasADi rows g(x) = 0 / <= 0 (squared norms, "
-    "minimum-speed and Bernstein rows), while a convex subproblem needs the dynamics as "
-    "matrices (x_{k+1} = A x_k + B u_k), the speed and acceleration limits as second-order "
-    "cones of the node velocities and controls, and a convexification of the turn-rate rows "
-    "(linearised in the trust region with a penalty), none of which exists yet; use "
-    "formulation='waypoints'"
-)
 
 
 @dataclass
@@ -317,6 +307,7 @@ def run_sca(
     trust_radius: float = 50.0,
     solver: str = DEFAULT_CONIC_SOLVER,
     formulation: str = "waypoints",
+    h: float = 2.0,
     verbose: bool = False,
     solver_options: Mapping[str, Any] | None = None,
 ) -> Solution:
@@ -343,8 +334,14 @@ def run_sca(
     solver : str
         A conic solver installed here (:data:`trajopt.solvers.conic.CONIC_SOLVERS`).
     formulation : {"waypoints", "ocp"}
-        ``"waypoints"``: positions at the DP's time step. ``"ocp"`` (the double-integrator
-        optimal control problem) refuses with what it still lacks.
+        ``"waypoints"``: positions at the DP's time step. ``"ocp"``: the double-integrator
+        OCP under trapezoidal collocation (:mod:`trajopt.methods.sca_ocp`): dynamics and
+        speed and acceleration cones exact, turn-rate rows linearised with an exact
+        penalty, the best iterate within every limit as flown by the exact continuous
+        metric; ``warm_start`` as for the ``ocp`` method (``"dp"``, ``"ipopt"``,
+        ``"line"``, a trajectory, a result or positions).
+    h : float [s]
+        ``formulation="ocp"`` only: the control step (``T`` a multiple of it).
     verbose : bool
         Print one line per subproblem (the conic solver's own log is not printed).
     solver_options : mapping, optional
@@ -362,8 +359,7 @@ def run_sca(
     Raises
     ------
     TrajoptError
-        For a bad option value, an unknown or not-installed solver, or
-        ``formulation="ocp"``.
+        For a bad option value or an unknown or not-installed solver.
     """
     t_start = time.perf_counter()
     schedule = _check_betas(betas, problem.objective)
@@ -372,10 +368,16 @@ def run_sca(
     options = _check_misc(max_iter, verbose, solver_options)
     lookup(MODELS, model, "model")
     spec = get_conic_solver(solver)
-    if formulation == "ocp":
-        raise TrajoptError(OCP_MISSING)
     if formulation not in FORMULATIONS:
         raise TrajoptError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
+    if formulation == "ocp":
+        from trajopt.methods.sca_ocp import run_sca_ocp
+
+        return run_sca_ocp(
+            problem, spec, warm_start=warm_start, model=model, schedule=schedule,
+            max_iter=int(max_iter), tol=tol, trust_radius=trust_radius,
+            h=_check_positive("h", h), verbose=bool(verbose), options=options, t_start=t_start,
+        )  # fmt: skip
 
     sc, n = problem.scenario, problem.n_steps
     t0 = time.perf_counter()

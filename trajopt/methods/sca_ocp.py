@@ -1,0 +1,367 @@
+r"""``sca`` on the double-integrator OCP (``formulation="ocp"``): SCvx with exact penalties.
+
+The programme is the OCP method's trapezoidal collocation (:func:`trajopt.formulations.ocp.
+build`, ``vehicle="double-integrator"``, ``transcription="trapezoidal"``, control step
+``h``); the convex subproblem is :mod:`trajopt.formulations.sca_ocp` (linear dynamics and
+the speed and acceleration cones exact, the objective modelled as on the waypoints, the
+turn-rate rows linearised with slacks). Steps are judged on the merit
+
+.. math::
+    \psi(x) = \phi(x) - \lambda \sum_j \max(0, \ell_j(x)),
+
+``phi`` the trapezoidal quadrature of ``(1/delta) int C~(r(t)) dt`` per UE and ``l_j`` the
+turn rows, with the rules of :mod:`trajopt.methods.trust_region`. Only iterates that keep
+every limit as flown (checked every 0.05 s as the OCP method does) are candidates; the
+best by the exact continuous metric is returned with its :class:`~trajopt.ocp_trajectory.
+OCPTrajectory`, never below the start (the OCP method's start, drawn into the limits) without
+:attr:`Status.BELOW_REFERENCE`.
+
+The start is first projected onto the convex part of the feasible set (dynamics, cones,
+square, end points) by one solve of the same subproblem with the objective
+``-|p - p_start|^2``, so that every later subproblem is feasible at its centre.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.formulations.ocp import OCPProgramme, build
+from trajopt.formulations.sca import SmoothedObjective, nsd_factor, smoothed_objective
+from trajopt.formulations.sca_ocp import OCPSubproblem, linear_offset, ocp_subproblem, turn_rows
+from trajopt.methods.nlp import REFERENCE_RTOL, TAU_SCALE
+from trajopt.methods.ocp import (
+    LIMIT_MARGIN,
+    LIMIT_RTOL,
+    _clip_controls,
+    _into_limits,
+    _start_point,
+    continuous_metric,
+    flown_report,
+    start_trajectory,
+)
+from trajopt.methods.trust_region import (
+    CONIC_TOL,
+    ETA,
+    INTERMEDIATE_TOL,
+    PRED_FLOOR,
+    converged,
+    next_radius,
+)
+from trajopt.problem import Problem
+from trajopt.result import Solution
+from trajopt.solvers.conic import ConicSolver, solve_conic
+from trajopt.status import Status
+from trajopt.vehicles import Limits
+
+__all__ = ["PENALTY", "run_sca_ocp"]
+
+#: Exact-penalty weight of the turn rows' violation (merit per UE per unit of a row).
+PENALTY = 10.0
+#: Boxes of the start's projection on the velocities (in V_max; 5x on the accelerations).
+RESTORE_BOXES: tuple[float, ...] = (0.02, 0.1, 0.5, 2.0)
+#: A turn row above this (normalised) is a violation: the iterate is no candidate.
+ROW_TOL = 1e-7
+
+
+@dataclass
+class _Point:
+    """An iterate: node positions [km], velocities and accelerations (scaled), its model."""
+
+    p: NDArray[np.float64]
+    v: NDArray[np.float64]
+    u: NDArray[np.float64]
+    phi: float
+    grad: NDArray[np.float64]
+    factor: NDArray[np.float64] | None
+    rows: NDArray[np.float64]
+    jac: NDArray[np.float64]
+
+    @property
+    def violation(self) -> float:
+        return float(np.maximum(self.rows, 0.0).sum())
+
+    def merit(self, penalty: float) -> float:
+        return self.phi - penalty * self.violation
+
+
+class _OCPRunner:
+    """One run of SCvx on the OCP: iterates, candidates (feasible as flown), history."""
+
+    def __init__(
+        self, problem: Problem, pr: OCPProgramme, obj: SmoothedObjective, sub: OCPSubproblem,
+        spec: ConicSolver, *, model: str, max_iter: int, options: dict[str, Any],
+        verbose: bool, t_start: float,
+    ) -> None:  # fmt: skip
+        sc = problem.scenario
+        self.problem, self.pr, self.obj, self.sub, self.spec = problem, pr, obj, sub, spec
+        self.model, self.max_iter, self.options, self.verbose = model, max_iter, options, verbose
+        self.t_start = t_start
+        self.limits = Limits.of(sc)
+        self.cap = 1.0 - LIMIT_MARGIN
+        h, lim = pr.h, self.limits
+        self.static = {
+            "k_pos": h * lim.v_max / 2000.0,
+            "k_vel": h * lim.a_max / (2.0 * lim.v_max),
+            "cap": self.cap,
+            "lo": sc.flight_square[0] / 1000.0,
+            "hi": sc.flight_square[1] / 1000.0,
+            "start": np.asarray(sc.start, float) / 1000.0,
+            "destination": np.asarray(sc.destination, float) / 1000.0,
+        }
+        # trapezoidal quadrature of (1 / delta) int C~ dt, per node
+        self.row_weights = np.asarray(pr.quad_weights, float) / sc.delta
+        self.history: list[dict[str, Any]] = []
+        self.candidates: list[tuple[float, Any]] = []  # (continuous J, OCPTrajectory)
+        self.iterations = 0
+        self.conic_time = 0.0
+        self.failure: tuple[Status, str] | None = None
+        self.best_j = -math.inf
+        self.final: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ evaluation
+    def point(self, p: NDArray, v: NDArray, u: NDArray, beta: float) -> _Point:
+        order = 2 if self.model == "second" else 1
+        phi, g, hess, _ = self.obj.evaluate(p, beta, TAU_SCALE / beta, order=order,
+                                            row_weights=self.row_weights)  # fmt: skip
+        factor = nsd_factor(hess) if order == 2 and hess is not None else None
+        rows, jac = turn_rows(v, u, self.pr.h, self.limits, self.cap)
+        return _Point(p, v, u, phi, g, factor, rows, jac)
+
+    def trajectory(self, pt: _Point) -> Any:
+        lim = self.limits
+        states = np.hstack([pt.p * 1000.0, pt.v * lim.v_max])
+        return self.pr.trajectory(self.pr.pack(states, pt.u * lim.a_max))
+
+    def judge(self, pt: _Point) -> float | None:
+        """The exact continuous metric of a point that keeps every limit as flown, else None."""
+        if np.max(pt.rows, initial=-np.inf) > ROW_TOL:
+            return None
+        traj = self.trajectory(pt)
+        rep = flown_report(traj, self.limits)
+        if max(rep["excess"].values()) > LIMIT_RTOL:
+            return None
+        lo, hi = self.problem.scenario.flight_square
+        if rep["positions"].min() < lo - 1e-9 or rep["positions"].max() > hi + 1e-9:
+            return None
+        j = continuous_metric(self.problem, traj)
+        self.candidates.append((j, traj))
+        return j
+
+    # ------------------------------------------------------------------ subproblems
+    def _set(self, pt: _Point, radius_m: float, *, restore: float = 0.0) -> None:
+        h, lim = self.pr.h, self.limits
+        n = self.pr.n
+        if restore:  # the projection of the start: -|d|^2, no turn rows, v and u nearby
+            grad, factor = np.zeros_like(pt.p), np.broadcast_to(np.eye(2), (n + 1, 2, 2))
+            offset, jac, penalty = np.full((n, 2), -1e3), np.zeros((n, 2, 6)), 0.0
+            rv, ru = restore, 5.0 * restore
+            radius_m = 1e6
+        else:
+            grad, factor, penalty = pt.grad, pt.factor, PENALTY
+            offset, jac = linear_offset(pt.rows, pt.jac, pt.v, pt.u), pt.jac
+            rv = radius_m / (h * lim.v_max)  # the velocity change that moves a node radius
+            ru = radius_m / (0.5 * h * h * lim.a_max)
+        self.sub.set(
+            **self.static, grad=grad,
+            factor=np.zeros((n + 1, 2, 2)) if factor is None else factor,
+            center=pt.p, v_center=pt.v, u_center=pt.u, radius=radius_m / 1000.0,
+            radius_v=rv, radius_u=ru, penalty=penalty, turn_offset=offset, turn_jac=jac,
+        )  # fmt: skip
+
+    def solve(self, pt: _Point, radius_m: float, *, restore: float = 0.0) -> Any:
+        """``(p, v, u, slack sum)`` of one subproblem, or None (failure recorded)."""
+        with self.sub.lock:
+            self._set(pt, radius_m, restore=restore)
+            try:
+                self.sub.compile(self.spec.name)  # once per structure and solver
+            except Exception as exc:  # the solver's refusal of the data: a status
+                self.failure = (
+                    Status.SOLVER_ERROR,
+                    f"{self.spec.name} {type(exc).__name__}: {exc}",
+                )
+                return None
+            out = solve_conic(self.sub.problem, self.spec, tol=CONIC_TOL, options=self.options)
+            var = self.sub.variables
+            vals = [var[k].value for k in ("d", "v", "u", "s")]
+        self.iterations += 0 if restore else 1
+        self.conic_time += out.time
+        if any(x is None for x in vals) or out.status not in (
+            Status.OPTIMAL, Status.OPTIMAL_INACCURATE,
+        ):  # fmt: skip
+            self.failure = (Status.SOLVER_ERROR,
+                            f"{self.spec.name} {out.raw_status} {out.message}".strip())  # fmt: skip
+            return None
+        d, v, u, s = (np.array(x) for x in vals)
+        p = np.clip(pt.p + d, self.static["lo"], self.static["hi"])
+        p[0], p[-1] = self.static["start"], self.static["destination"]
+        return p, v, u, float(s.sum())
+
+    def restore(self, p: NDArray, v: NDArray, u: NDArray, beta: float) -> _Point | None:
+        """The start projected onto the convex part of the feasible set."""
+        pt = _Point(p, v, u, 0.0, np.zeros_like(p), None, np.zeros((self.pr.n, 2)),
+                    np.zeros((self.pr.n, 2, 6)))  # fmt: skip
+        # v and u stay within a box around the start's (in V_max and a_max units), grown
+        # until the dynamics can be met: the solver would otherwise pick any of them.
+        for box in RESTORE_BOXES:
+            self.failure = None
+            out = self.solve(pt, 0.0, restore=box)
+            if out is not None:
+                return self.point(out[0], out[1], out[2], beta)
+        return None
+
+    def stage(self, pt: _Point, beta: float, tol: float, name: str, radius_m: float,
+              max_radius_m: float) -> tuple[_Point, bool]:  # fmt: skip
+        """SCvx at one ``beta`` from ``pt``: ``(last iterate, converged)``."""
+        pt = self.point(pt.p, pt.v, pt.u, beta)
+        radius = radius_m
+        j_now = self.judge(pt)
+        self.final = {"point": pt, "beta": beta}
+        while self.iterations < self.max_iter:
+            out = self.solve(pt, radius)
+            if out is None:
+                return pt, False
+            p, v, u, slack = out
+            d = (p - pt.p)[1:-1]
+            pred = float(np.sum(pt.grad[1:-1] * d)) - PENALTY * slack + PENALTY * pt.violation
+            if pt.factor is not None:
+                w = np.einsum("nab,na->nb", pt.factor[1:-1], d)
+                pred -= float(np.sum(w * w))
+            actual, rho, cand = 0.0, 0.0, None
+            if pred > PRED_FLOOR:
+                cand = self.point(p, v, u, beta)
+                actual = cand.merit(PENALTY) - pt.merit(PENALTY)
+                rho = actual / pred
+            accepted = bool(cand is not None and rho > ETA[0])
+            used = radius
+            if accepted:
+                pt = cand
+                j_now = self.judge(pt)
+                if j_now is not None:
+                    self.best_j = max(self.best_j, j_now)
+                self.final = {"point": pt, "beta": beta}
+            radius = next_radius(rho, radius, max_radius_m)
+            self.history.append({
+                "stage": name, "beta": beta, "objective": j_now,
+                "best_objective": self.best_j if math.isfinite(self.best_j) else None,
+                "model_objective": pred, "actual": actual, "rho": rho, "trust_radius": used,
+                "accepted": accepted, "surrogate": pt.phi * self.obj.scale,
+                "turn_violation": pt.violation, "time_s": time.perf_counter() - self.t_start,
+            })  # fmt: skip
+            if self.verbose:
+                print(f"sca-ocp {self.iterations:4d} {name:>6} beta={beta:<5g} J={j_now} "
+                      f"pred={pred:.3e} rho={rho:+.3f} radius={used:.3g} m "
+                      f"viol={pt.violation:.2e} {'acc' if accepted else 'rej'}")  # fmt: skip
+            if converged(pred, pt.merit(PENALTY), tol, radius):
+                return pt, True
+        return pt, False
+
+
+def run_sca_ocp(
+    problem: Problem, spec: ConicSolver, *, warm_start: Any, model: str,
+    schedule: tuple[float, ...], max_iter: int, tol: float, trust_radius: float, h: float,
+    verbose: bool, options: dict[str, Any], t_start: float,
+) -> Solution:  # fmt: skip
+    """``sca`` with ``formulation="ocp"`` (its options checked by ``run_sca``)."""
+    sc = problem.scenario
+    t0 = time.perf_counter()
+    pr = build(sc, problem.T, problem.objective, "double-integrator", "trapezoidal", h)
+    obj = smoothed_objective(sc, problem.objective, pr.n + 1)
+    sub = ocp_subproblem(pr.n, "second" if model == "second" else "first")
+    restore_sub = ocp_subproblem(pr.n, "second")
+    build_time = time.perf_counter() - t0
+
+    traj0, start_name, start_stats = start_trajectory(problem, warm_start)
+    traj0, lam = _into_limits(traj0, pr, Limits.of(sc))
+    reference = continuous_metric(problem, traj0)
+    states, controls, _ = _start_point(pr, traj0)
+    controls = _clip_controls(pr, controls)
+    lim = Limits.of(sc)
+
+    run = _OCPRunner(problem, pr, obj, restore_sub, spec, model=model, max_iter=max_iter,
+                     options=options, verbose=verbose, t_start=t_start)  # fmt: skip
+    pt = run.restore(states[:, :2] / 1000.0, states[:, 2:] / lim.v_max, controls / lim.a_max,
+                     schedule[0])  # fmt: skip
+    run.sub = sub
+    done, stages = True, []
+    width = sc.flight_square[1] - sc.flight_square[0]
+    if pt is not None:
+        for j, beta in enumerate(schedule):
+            stage_tol = tol if j == len(schedule) - 1 else max(tol, INTERMEDIATE_TOL)
+            stages.append(f"beta{j}")
+            pt, done = run.stage(pt, beta, stage_tol, stages[-1], trust_radius, width)
+            if run.failure:
+                break
+
+    top = max(run.candidates, key=lambda c: c[0]) if run.candidates else None
+    iters = run.iterations
+    final = run.final.get("point")
+    stats: dict[str, Any] = {
+        **start_stats,
+        "warm_start": start_name,
+        "start_blend": lam,
+        "start_value": reference,
+        "model": model,
+        "solver": spec.name,
+        "formulation": "ocp",
+        "vehicle": "double-integrator",
+        "transcription": "trapezoidal",
+        "h": pr.h,
+        "n_intervals": pr.n,
+        "metric": "objective_continuous",
+        "betas": list(schedule),
+        "stages": stages,
+        "history": run.history,
+        "penalty": PENALTY,
+        "final_beta": run.final.get("beta"),
+        "final_surrogate": None if final is None else final.phi * obj.scale,
+        "final_turn_violation": None if final is None else final.violation,
+        "n_subproblems": iters,
+        "n_accepted": sum(1 for r in run.history if r["accepted"]),
+        "subproblem_time_s": run.conic_time,
+        "time_per_subproblem_s": run.conic_time / iters if iters else None,
+    }
+    notes: list[str] = []
+    raw = "converged"
+    if run.failure:
+        status, raw = run.failure
+        notes.append(f"the conic solver failed (subproblem {iters}): {raw}")
+        if top is not None:
+            status = Status.FEASIBLE
+            notes.append("the best feasible iterate so far is returned")
+    elif iters >= max_iter and not done:
+        status, raw = Status.USER_LIMIT, "max_iter"
+        notes.append(f"stopped at the iteration cap max_iter={max_iter} before converging")
+    else:
+        status = Status.OPTIMAL
+    traj = None
+    if top is None:
+        if not run.failure:
+            status = Status.NUMERICAL_ERROR
+            notes.append("no iterate kept every limit as flown")
+    else:
+        traj = top[1]
+        stats["objective_continuous_exact"] = top[0]
+        stats["gain_over_start"] = (top[0] - reference) / abs(reference) if reference else None
+        if "dp_value" in start_stats:
+            stats["gain_over_reference"] = stats["gain_over_start"]
+        if top[0] < reference - REFERENCE_RTOL * abs(reference):
+            status = Status.BELOW_REFERENCE
+            notes.insert(0, f"the best SCA iterate (continuous J = {top[0]:.10g}) ends below "
+                            f"the start it came from ({reference:.10g})")  # fmt: skip
+    return Solution(
+        status=status,
+        waypoints=None if traj is None else traj.waypoints,
+        raw_status=raw,
+        iterations=iters,
+        build_time=build_time,
+        solve_time=time.perf_counter() - t_start - build_time,
+        message="; ".join(notes),
+        stats=stats,
+        trajectory=traj,
+    )
