@@ -84,6 +84,13 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
             {"warm_start": "dp", "model": "second"},
             "successive convexification (SCvx trust regions, CVXPY + CLARABEL) from the DP",
         ),
+        CompareMethod(
+            "sca-ocp",
+            "sca",
+            {"formulation": "ocp", "model": "second"},
+            "successive convexification of the double-integrator OCP (trapezoidal, h = 2 s) "
+            "from the DP's Bezier curve: the limits kept as flown",
+        ),
     )
 }
 
