@@ -607,10 +607,12 @@ def convergence(res: Result) -> dict[str, Any] | None:
     stats = res.stats
     hist = stats.get("history")
     if hist:
+        # None: no iterate within the limits yet (sca-ocp)
+        best = [np.nan if h["best_objective"] is None else h["best_objective"] for h in hist]
         return {
             "iteration": np.arange(1, len(hist) + 1),
             "time_s": np.array([h["time_s"] for h in hist]),
-            "objective": np.array([h["best_objective"] for h in hist]),
+            "objective": np.array(best, dtype=float),
             "per": "subproblem",
         }
     stages = stats.get("stages")
@@ -626,7 +628,9 @@ def convergence(res: Result) -> dict[str, Any] | None:
     return None
 
 
-def convergence_figure(comp: Comparison, methods: Sequence[str] = ("ipopt-warm", "sca")) -> Any:
+def convergence_figure(
+    comp: Comparison, methods: Sequence[str] = ("ipopt-warm", "sca", "ocp", "sca-ocp")
+) -> Any:
     """Objective against iteration and against time of ``methods`` (those in ``comp`` that
     report a history), with the DP's value as a line; the matplotlib Figure, or None."""
     import matplotlib.pyplot as plt
