@@ -238,14 +238,36 @@ def test_collocation_and_shooting_agree_on_the_paper_network() -> None:
 
 @pytest.mark.slow
 def test_continuous_objective_converges_as_h_shrinks() -> None:
+    """Refining h from the previous solution never lowers the continuous objective (a flight
+    on the grid h is one on h/2, and the method never ends below its start); and the
+    transcription's quadrature of a fixed flight converges to the integral (dense oracle)."""
     sc = small(7)
-    vals = [
-        trajopt.solve(
-            sc, "ocp", "pf", T_SMALL, h=h, transcription="trapezoidal"
-        ).evaluation.objective_continuous
-        for h in (4.0, 2.0, 1.0)
-    ]
-    assert abs(vals[2] - vals[1]) <= abs(vals[1] - vals[0]) + 1e-3 * abs(vals[2])
+    vals, start = [], "dp"
+    for h in (4.0, 2.0, 1.0):
+        start = trajopt.solve(sc, "ocp", "pf", T_SMALL, h=h, warm_start=start)
+        assert start.ok, start.message
+        vals.append(start.evaluation.objective_continuous)
+    assert np.all(np.diff(vals) >= -1e-9 * np.abs(vals[:-1])), vals
+
+    from trajopt.formulations.surrogates import stage_functions
+    from trajopt.methods.ocp import _start_point, start_trajectory
+    from trajopt.problem import Problem
+
+    value = stage_functions(sc, "pf").value
+    bez, _, _ = start_trajectory(Problem(sc, T_SMALL, "pf"), "dp")
+    t = np.linspace(0.0, T_SMALL, 19201)
+    for kind in ("trapezoidal", "hermite-simpson"):
+        errs = []
+        for h in (4.0, 2.0, 1.0):
+            pr = build(sc, T_SMALL, "pf", "double-integrator", kind, h)
+            x = pr.pack(*_start_point(pr, bez))
+            p = pr.params(2.0, 0.005)
+            r = pr.trajectory(x).sample(t).T / 1000.0
+            c = np.asarray(value.map(t.size)(r, np.zeros((0, t.size)), 2.0, 0.005, 1.0,
+                                             np.zeros((0, t.size)))).ravel()  # fmt: skip
+            dense = float(np.sum(0.5 * (c[1:] + c[:-1]) * np.diff(t))) / sc.delta
+            errs.append(abs(pr.surrogate_value(x, p) - dense))
+        assert errs[2] < errs[1] < errs[0], (kind, errs)
 
 
 def test_fatrop_runs_multiple_shooting() -> None:

@@ -69,7 +69,7 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
             "ocp",
             "ocp",
             {},
-            "OCP with UAV dynamics (double integrator, Hermite-Simpson, h = 2 s) from the DP's "
+            "OCP with UAV dynamics (double integrator, trapezoidal, h = 2 s) from the DP's "
             "Bezier curve: the limits kept as flown",
         ),
         CompareMethod(

@@ -393,14 +393,14 @@ def run_ocp(
     problem: Problem,
     *,
     vehicle: str = "double-integrator",
-    transcription: str = "hermite-simpson",
+    transcription: str = "trapezoidal",
     h: float = 2.0,
     warm_start: Any = "dp",
     end_at_rest: bool = False,
     substeps: int | None = None,
     solver: str = "ipopt",
     betas: Sequence[float] | None = None,
-    max_iter: int = 300,
+    max_iter: int = 500,
     tol: float = 1e-5,
     verbose: bool = False,
     solver_options: Mapping[str, Any] | None = None,
@@ -411,10 +411,12 @@ def run_ocp(
     ----------
     vehicle : {"double-integrator", "unicycle"}
         The vehicle model (:data:`trajopt.vehicles.VEHICLES`).
-    transcription : {"hermite-simpson", "trapezoidal", "multiple-shooting"}
+    transcription : {"trapezoidal", "hermite-simpson", "multiple-shooting"}
         The transcription (:data:`trajopt.formulations.ocp.OCP_TRANSCRIPTIONS`);
-        Hermite-Simpson by default (fourth-order, and its quadrature samples every
-        ``h / 2``).
+        trapezoidal by default: for the double integrator its flight is exact (a constant
+        acceleration per interval) and keeps every limit between the nodes by
+        construction, and it was the fastest with the largest gains in
+        ``benchmarks/bench_ocp.py``.
     h : float [s]
         Control step; ``T`` must be a whole multiple of it.
     warm_start : "dp", "ipopt", "line", Trajectory, Result or (M, 2) array_like

@@ -44,7 +44,7 @@ def build(
     T: float,
     objective: str = "pf",
     vehicle: str = "double-integrator",
-    transcription: str = "hermite-simpson",
+    transcription: str = "trapezoidal",
     h: float = 2.0,
     end_at_rest: bool = False,
     substeps: int | None = None,
