@@ -3,18 +3,18 @@
 The ``trajopt`` lines of the README's fenced ``bash`` blocks are a synopsis: ``[...]`` is an
 optional part, ``a|b`` (inside a word, or between the parts of a ``[...]``) a choice. Each line
 is run, in README order, in one temporary folder through :func:`trajopt.cli.main` in this
-process, as these variants: every optional part left out and the first of each choice
-(the shortest form); every optional part given with the first of each choice (the longest
-form); and the longest form once more for each other alternative of each choice. Each must
-exit with status 0 (or as :func:`_expected` says). The words in capitals stand for what the line before produced or for a
-name of the reader's (:data:`PLACEHOLDERS`); ``...`` after a comma-separated list (``dp,mip,...``)
-stands for more of the same and is dropped. The README's ``python`` blocks run through ``exec``
-in the same folder, with Matplotlib's Agg backend.
+process, as these variants: every optional part left out and the first of each choice (the
+shortest form); every optional part given with the first of each choice (the longest form);
+and the longest form once more for each other alternative of each choice. Each must exit with
+status 0 (or as :func:`_expected` says). The words in capitals stand for what the line before
+produced or for a name of the reader's (:data:`PLACEHOLDERS`); ``...`` after a comma-separated
+list (``dp,mip,...``) stands for more of the same and is dropped. The README's ``python``
+blocks run through ``exec`` in the same folder, with Matplotlib's Agg backend.
 
 What is not run, and why, is listed here: :data:`NOT_TRAJOPT_LINES` (lines that install),
 :data:`LEFT_OUT` (optional parts that need something this test cannot give) and
-:func:`_excluded` (variants too long for the test suite); :func:`_expected` holds the
-one variant that the README says fails, and how.
+:func:`_excluded` (variants too long for the test suite); :func:`_expected` holds the one
+variant that the README says fails, and how.
 """
 
 from __future__ import annotations
@@ -66,6 +66,11 @@ def _excluded(argv: list[str]) -> str | None:
     """Why a variant is not run (None: it is)."""
     if argv[:1] == ["reproduce"] and "--quick" not in argv:
         return "the full sweep of the paper's studies takes hours on 2 cores"
+    if argv[:3] == ["solve", "--method", "ocp"] and "multiple-shooting" in argv:
+        return (
+            "the OCP by RK4 multiple shooting takes 40 s (IPOPT) to 100 s (fatrop) on 2 cores; "
+            "the OCP's own tests run it, and the collocation variants of the line run here"
+        )
     return None
 
 
