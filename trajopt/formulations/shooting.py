@@ -26,7 +26,7 @@ class ShootingTranscription(Transcription):
     u_k[:2]`` as equality constraints, the speed limit a path constraint on ``u_k``:
     ``x = (r_0, u_0, r_1, u_1, ..., r_N)``, constraints ordered stage by stage (dynamics,
     then the path constraint), which is what fatrop's structure detection needs.
-    Derivatives are CasADi's (no cached evaluation; ``nlp_cached`` is ``nlp``). No
+    Derivatives are CasADi's own (``derivatives`` is empty). No
     kinematic limits.
     """
 
@@ -38,7 +38,7 @@ class ShootingTranscription(Transcription):
         return 4 + self.n_aux
 
     def pack(self, waypoints_m: ArrayLike, aux: ArrayLike | None = None) -> NDArray[np.float64]:
-        x = super().pack(waypoints_m, aux)  # validates; interleaved (r_k, t_k), r_N
+        x = self._pack_full(waypoints_m, aux)  # validates; interleaved (r_k, t_k), r_N
         n, d0 = self.n_steps, 2 + self.n_aux
         z0 = x[: n * d0].reshape(n, d0)
         wp = np.vstack([z0[:, :2], x[n * d0 :][None, :]])
@@ -61,7 +61,7 @@ class ShootingTranscription(Transcription):
         radius_m: float | None = None,
         fix_aux: bool = False,
     ) -> dict[str, NDArray[np.float64]]:
-        base = super().bounds(center_m, radius_m, fix_aux)
+        base = self._bounds_full(center_m, radius_m, fix_aux)
         n, d0 = self.n_steps, 2 + self.n_aux
         out = {}
         for key in ("lbx", "ubx"):
@@ -104,8 +104,6 @@ def _build_shooting(sc: Scenario, n: int, objective: str) -> ShootingTranscripti
         nlp=nlp,
         nlp_cached=nlp,
         derivatives={},
-        derivatives_mx={},
-        callbacks=(),
         n_aux=n_aux,
         n_weights=n_w,
         n_x=int(x.numel()),

@@ -476,6 +476,149 @@ def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     return value, grad, hess
 
 
+def _is_radial(sc: Scenario) -> bool:
+    """Whether ``ln S_uav`` depends on the horizontal distance alone, by a soft law
+    (what :func:`_pf_radial` assumes: omni antenna, no backhaul, not log-affine)."""
+    model = UAV_LINKS[sc.uav_link]
+    return (
+        model.log_affine is None
+        and model.soft_ln_gain is not None
+        and sc.antenna == "omni"
+        and not sc.backhaul
+    )
+
+
+@lru_cache(maxsize=64)
+def _radial_law(sc: Scenario, k_ue: int) -> ca.Function:
+    """``(v (K,) [m^2], beta) -> (lam, lam', lam'')``: the link's soft ``ln g`` of squared
+    horizontal distances ``v`` and its first two derivatives in ``v``, elementwise.
+
+    Each ``lam_k`` depends on ``v_k`` only, so one forward sweep with unit seeds gives
+    every ``lam'_k`` (and a second every ``lam''_k``): CasADi differentiates the law of
+    one distance, never the whole objective twice over two directions.
+    """
+    model = UAV_LINKS[sc.uav_link]
+    assert model.soft_ln_gain is not None
+    v = ca.SX.sym("v", k_ue)
+    beta = ca.SX.sym("beta")
+    dz = float(sc.h_ue - sc.h_uav)
+    lam = model.soft_ln_gain(sc, v, ca.log(v + dz * dz), beta, ca)
+    ones = ca.DM.ones(k_ue)
+    lam1 = ca.jtimes(lam, v, ones)
+    lam2 = ca.jtimes(lam1, v, ones)
+    return ca.Function("radial_law", [v, beta], [lam, lam1, lam2])
+
+
+def _pf_radial(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
+    r"""``(pf~, gradient, Hessian)`` at one position for a soft link of the horizontal
+    distance (MPLM's soft LoS mixture...), as :func:`_pf_structured` does for a
+    log-affine one.
+
+    pf~ depends on ``r`` only through the UAV powers ``s_k = ln S_uav,k = P + lam(v_k)``,
+    ``v_k = |r - u_k|^2`` [m^2]: with ``a_k = r - u_k`` [km], ``mu_k = 2 10^6 lam'_k``,
+    ``omega_k = 4 10^{12} lam''_k`` (so ``grad s_k = mu_k a_k``, ``grad^2 s_k = mu_k I +
+    omega_k a_k a_k^T``),
+
+    .. math::
+        \nabla C = \sum_k \Phi_k \mu_k a_k, \qquad
+        \nabla^2 C = \sum_k \Big[\Phi_k \mu_k I + (\Phi_k \omega_k + D_k \mu_k^2)
+            a_k a_k^T\Big] - \sum_j \Psi''(n_j) G_j G_j^T,
+
+    ``Phi_k = dC/ds_k``, ``D_k`` the diagonal of ``d^2 C / ds^2`` (written out, as in
+    :func:`_pf_structured`, with derivatives in ``s`` instead of ``ln d^2``) and ``G_j =
+    sum_k (dn_j/ds_k) mu_k a_k``. ``lam'`` and ``lam''`` come from CasADi's AD of the law
+    alone (:func:`_radial_law`): about half the instructions of AD of the whole value.
+    ``tests/test_nlp_physics.py`` checks it against finite differences of the NumPy
+    surrogate.
+    """
+    ch = channel_for(sc)
+    k_ue = sc.n_ue
+    geo = _geometry(sc, r_km)
+    lam, lam1, lam2 = _radial_law(sc, k_ue)(geo.h2, beta)
+    g = _LN10 / 10.0
+    s = g * sc.p_uav_dbm + lam  # ln S_uav [ln mW]
+    # Univariate pieces and their first two derivatives in s (' = d/ds), by hand:
+    # SIR_uav = e^(s - ln S_all): rho_u = ln(1 + SIR), rho_u' = p, rho_u'' = p (1 - p) with
+    # p = SIR / (1 + SIR); SIR_mbs = 1/D, D = o + e, e = q SIR_uav: rho_m = ln(1 + 1/D),
+    # rho_m' = -h with h = e / (D (D + 1)), rho_m'' = -h (1 - (2D + 1) h); L = ln rho:
+    # L' = rho'/rho, L'' = rho''/rho - L'^2; w = (1 + t) / 2, t = tanh(beta Delta / 2),
+    # Delta = s / g - 10 log10 S_best: w' = b (1 - t^2) / 4, w'' = -b^2 t (1 - t^2) / 4,
+    # b = beta / g.
+    s_u = ca.exp(s - np.log(ch.s_all_mbs))
+    p_u = s_u / (1.0 + s_u)
+    rho_u = ca.log1p(s_u)
+    lu = ca.log(rho_u)
+    lu1 = p_u / rho_u
+    lu2 = p_u * (1.0 - p_u) / rho_u - lu1 * lu1
+    e = s_u * (ch.s_all_mbs / ch.s_best_mbs)
+    dd = ch.s_other_mbs / ch.s_best_mbs + e
+    rho_m = ca.log1p(1.0 / dd)
+    lm = ca.log(rho_m)
+    h = e / (dd * (dd + 1.0))
+    lm1 = -h / rho_m
+    lm2 = -h * (1.0 - (2.0 * dd + 1.0) * h) / rho_m - lm1 * lm1
+    t = ca.tanh((0.5 * beta) * (s / g - 10.0 * np.log10(ch.s_best_mbs)))
+    w = 0.5 + 0.5 * t
+    b = beta / g
+    sech2 = 0.25 * (1.0 - t * t)
+    d_w = b * sech2
+    dd_w = -(b * b) * t * sech2
+    diff, diff1 = lu - lm, lu1 - lm1
+    phi = (lm + w * diff) / _LN10
+    d_phi = (lm1 + d_w * diff + w * diff1) / _LN10
+    dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / _LN10
+    ax = r_km[0] - sc.ue[:, 0] / 1000.0
+    ay = r_km[1] - sc.ue[:, 1] / 1000.0
+    mu = 2e6 * lam1
+    omega = 4e12 * lam2
+    jx, jy = mu * ax, mu * ay  # grad s_k
+    cells = [(list(range(k_ue)), w, 1.0)]
+    for m in range(sc.n_mbs):
+        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        if members:
+            cells.append((members, 1.0 - w[members], -1.0))
+    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
+    dpsi_of_ue: list[Any] = [None] * k_ue
+    hxx = hxy = hyy = 0
+    for idx, (members, n_terms, sign) in enumerate(cells):
+        n = ca.sum1(n_terms) + _N_FLOOR
+        ln_n = ca.log(n)
+        value = value - (n - _N_FLOOR) * ln_n / _LN10
+        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
+        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+        if idx == 0:
+            dpsi_u = dpsi
+        else:
+            for k in members:
+                dpsi_of_ue[k] = dpsi
+        gx = ca.dot(d_w[members], jx[members]) * sign
+        gy = ca.dot(d_w[members], jy[members]) * sign
+        hxx = hxx - ddpsi * gx * gx
+        hxy = hxy - ddpsi * gx * gy
+        hyy = hyy - ddpsi * gy * gy
+    dpsi_diff = dpsi_u - ca.vertcat(*dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
+    big_phi = d_phi - dpsi_diff * d_w
+    big_d = dd_phi - dpsi_diff * dd_w
+    curv = big_phi * omega  # Phi_k omega_k, the curvature of s_k itself
+    iso = ca.dot(big_phi, mu)
+    hxx = hxx + iso + ca.dot(big_d, jx * jx) + ca.dot(curv, ax * ax)
+    hxy = hxy + ca.dot(big_d, jx * jy) + ca.dot(curv, ax * ay)
+    hyy = hyy + iso + ca.dot(big_d, jy * jy) + ca.dot(curv, ay * ay)
+    grad = ca.vertcat(ca.dot(big_phi, jx), ca.dot(big_phi, jy))
+    hess = ca.blockcat([[hxx, hxy], [hxy, hyy]])
+    return value, grad, hess
+
+
+def _pf_any_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
+    """:func:`_pf_structured` on a log-affine link, else :func:`_pf_radial`."""
+    return (_pf_structured if _is_log_affine(sc) else _pf_radial)(sc, r_km, beta)
+
+
+def _has_structured(sc: Scenario) -> bool:
+    """Whether pf has written-out derivatives on ``sc`` (log-affine or radial link)."""
+    return _is_log_affine(sc) or _is_radial(sc)
+
+
 @dataclass(frozen=True)
 class Surrogate:
     """A smooth per-step surrogate: ``n_aux`` auxiliary variables per step and its builder."""
@@ -495,7 +638,7 @@ SURROGATES: dict[str, Surrogate] = {
         0,
         _sur_pf,
         "expected log-rate under the soft association",
-        structured=_pf_structured,
+        structured=_pf_any_structured,
     ),
     "sum": Surrogate("sum", 0, _sur_sum, "sum of soft round-robin rates"),
     "p5": Surrogate(
@@ -541,7 +684,7 @@ def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
     a = ca.SX.sym("a", scenario.n_ue if sur.weighted else 0)
     value = sur.build(_link(scenario, r, beta), t, tau, scenario, theta, a)
     z = ca.vertcat(r, t)
-    if sur.structured is not None and sur.n_aux == 0 and _is_log_affine(scenario):
+    if sur.structured is not None and sur.n_aux == 0 and _has_structured(scenario):
         value_s, grad, hess = sur.structured(scenario, r, beta)
     else:
         hess, grad = ca.hessian(value, z)
