@@ -13,7 +13,10 @@ Cases (T = 240 s, objective ``pf`` unless ``--objective``): the paper scenario
 interleaved so that load on the machine hits them alike:
 
 * ``ipopt-warm``: ``trajopt.solve(sc, "ipopt", warm_start="dp")``;
-* ``sca-second``, ``sca-first``: ``trajopt.solve(sc, "sca", model=...)`` from the DP.
+* ``sca-second``, ``sca-first``: ``trajopt.solve(sc, "sca", model=...)`` from the DP;
+* with ``--ocp``: ``ocp-trap`` (the ``ocp`` method, double integrator, trapezoidal, h = 2 s)
+  and ``sca-ocp`` (``formulation="ocp"``, the same programme and start); their gain is
+  over their start (the DP's Bezier curve drawn into the limits), on the continuous metric.
 
 Reported per method: the gain of the exact objective over the DP, ``(J - J_DP) / |J_DP|``
 (median, min), iterations (IPOPT's summed over its stages; SCA's subproblems), wall time
@@ -49,11 +52,16 @@ CASES: dict[str, tuple[str, dict[str, Any]]] = {
     "sca-second": ("sca", {"model": "second"}),
     "sca-first": ("sca", {"model": "first"}),
 }
+#: The OCP cases (``--ocp``): the OCP method and sca on the same programme and start.
+OCP_CASES: dict[str, tuple[str, dict[str, Any]]] = {
+    "ocp-trap": ("ocp", {"transcription": "trapezoidal"}),
+    "sca-ocp": ("sca", {"formulation": "ocp", "model": "second"}),
+}
 
 
 def run_one(sc: trajopt.Scenario, name: str, objective: str) -> dict[str, Any]:
     """One timed solve: the record of ``name`` on ``sc``."""
-    method, options = CASES[name]
+    method, options = {**CASES, **OCP_CASES}[name]
     wall, res = harness.sample(lambda: trajopt.solve(sc, method, objective, T, **options))
     st = res.stats
     iters = res.iterations or 0
@@ -80,18 +88,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--networks", type=harness.positive_int, default=30,
                         help="seeded networks besides the paper scenario (30)")  # fmt: skip
     parser.add_argument("--objective", default="pf", help="per-step objective (pf)")
+    parser.add_argument(
+        "--ocp", action="store_true", help="also sca-ocp against the ocp method (slower)"
+    )
     args = parser.parse_args(argv)
     n_net = 3 if args.quick else args.networks
     print(harness.environment_line())
     scenarios = {"paper": trajopt.make_scenario(seed=0)}
     scenarios.update({f"seed{s}": trajopt.make_scenario(seed=s) for s in range(1, n_net + 1)})
 
-    for method, options in CASES.values():  # warm-up: build the caches
+    cases = {**CASES, **(OCP_CASES if args.ocp else {})}
+    for method, options in cases.values():  # warm-up: build the caches
         trajopt.solve(scenarios["paper"], method, args.objective, T, **options)
 
     records: dict[str, dict[str, dict[str, Any]]] = {}
     for key, sc in scenarios.items():
-        records[key] = {name: run_one(sc, name, args.objective) for name in CASES}
+        records[key] = {name: run_one(sc, name, args.objective) for name in cases}
         row = "  ".join(
             f"{name} {r['gain']:+.4%} {r['iterations']:4d} it {harness.fmt_time(r['time_s'])}"
             for name, r in records[key].items()
@@ -100,10 +112,10 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"\nT = {T:g} s, {args.objective}; paper scenario + {n_net} networks")
     head = (f"{'method':<12}{'gain paper':>11}{'median':>10}{'min':>10}{'iters':>7}"
-            f"{'time med':>10}{'per subpb':>11}{'per iter':>10}")  # fmt: skip
+            f"{'time med':>10}{'per subpb':>12}{'per iter':>12}")  # fmt: skip
     print(head + "\n" + "-" * len(head))
     summary: dict[str, dict[str, Any]] = {}
-    for name in CASES:
+    for name in cases:
         rs = [records[k][name] for k in scenarios]
         gains = [r["gain"] for r in rs]
         summary[name] = {
@@ -123,8 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{name:<12}{s['gain_paper']:>+11.4%}{s['gain_median']:>+10.4%}{s['gain_min']:>+10.4%}"
             f"{s['iterations_median']:>7.0f}{harness.fmt_time(s['time_median_s']):>10}"
-            f"{(harness.fmt_ms(per_sub) if per_sub == per_sub else '-'):>11}"
-            f"{harness.fmt_ms(s['per_iteration_median_s']):>10}  {','.join(s['statuses'])}"
+            f"{(harness.fmt_ms(per_sub) if per_sub == per_sub else '-'):>12}"
+            f"{harness.fmt_ms(s['per_iteration_median_s']):>12}  {','.join(s['statuses'])}"
         )
 
     ip, sca = summary["ipopt-warm"], summary["sca-second"]
@@ -137,6 +149,11 @@ def main(argv: list[str] | None = None) -> int:
         ),
         f"median time <= 5x ipopt-warm's ({ratio:.2f}x)": ratio <= 5.0,
     }
+    if args.ocp:
+        so, oc = summary["sca-ocp"], summary["ocp-trap"]
+        targets["sca-ocp: median gain over its start >= half of the ocp method's"] = (
+            so["gain_median"] >= 0.5 * oc["gain_median"]
+        )
     print()
     for text, ok in targets.items():
         print(f"{'met ' if ok else 'MISSED'}  {text}")
