@@ -135,13 +135,14 @@ class RegisteredMethods(Directive):
         return container.children
 
 
-def _describe(entry: object) -> str:
+def _describe(entry: object) -> tuple[str, bool]:
+    """The entry's description, and whether it is reST (a docstring) or plain text."""
     for attr in ("description", "title"):
         text = getattr(entry, attr, None)
         if isinstance(text, str) and text:
-            return text
+            return text, False
     doc = (getattr(entry, "__doc__", None) or "").strip()
-    return doc.splitlines()[0] if doc else ""
+    return (doc.split("\n\n")[0] if doc else ""), True
 
 
 class RegistryTable(Directive):
@@ -153,13 +154,25 @@ class RegistryTable(Directive):
     def run(self) -> list[nodes.Node]:
         module, _, name = self.arguments[0].rpartition(".")
         registry = getattr(importlib.import_module(module), name)
-        lines = [".. list-table::", "   :header-rows: 1", "   :widths: 1 4", ""]
-        lines += ["   * - name", "     - what it is"]
+        group = nodes.tgroup(cols=2)
+        group += [nodes.colspec(colwidth=1), nodes.colspec(colwidth=4)]
+        head, body = nodes.thead(), nodes.tbody()
+        row = nodes.row()
+        row += [nodes.entry("", nodes.paragraph(t, t)) for t in ("name", "what it is")]
+        head += row
         for key, entry in registry.items():
-            lines += [f"   * - ``{key}``", f"     - {_describe(entry)}"]
-        container = nodes.container()
-        self.state.nested_parse(StringList(lines, source=name), 0, container)
-        return container.children
+            text, rst = _describe(entry)
+            cell = nodes.entry()
+            if rst:  # a docstring's first paragraph: its roles and literals rendered
+                self.state.nested_parse(StringList(text.splitlines(), source=name), 0, cell)
+            else:  # plain text, shown as written (a "|" is no substitution)
+                cell += nodes.paragraph(text, text)
+            row = nodes.row()
+            row += nodes.entry("", nodes.paragraph("", "", nodes.literal(str(key), str(key))))
+            row += cell
+            body += row
+        group += [head, body]
+        return [nodes.table("", group)]
 
 
 _ALIAS_REPR = re.compile(r"TypeAliasForwardRef\('([^']*)'\)")
