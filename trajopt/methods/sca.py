@@ -28,6 +28,9 @@ The pipeline of :func:`run_sca`, as the NLP's (:mod:`trajopt.methods.nlp`):
 
 Status: ``optimal`` when the last stage converged, ``user_limit`` when ``max_iter``
 subproblems were solved first. ``stats["history"]`` has one record per subproblem.
+
+``formulation="ocp"`` runs the same rules on the double-integrator OCP, judged on the
+continuous metric (:mod:`trajopt.methods.sca_ocp`). See ``docs/sca.md``.
 """
 
 from __future__ import annotations
