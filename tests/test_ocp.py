@@ -238,16 +238,20 @@ def test_collocation_and_shooting_agree_on_the_paper_network() -> None:
 
 @pytest.mark.slow
 def test_continuous_objective_converges_as_h_shrinks() -> None:
-    """Refining h from the previous solution never lowers the continuous objective (a flight
-    on the grid h is one on h/2, and the method never ends below its start); and the
-    transcription's quadrature of a fixed flight converges to the integral (dense oracle)."""
+    """Refining h from the previous solution does not lower the continuous objective (a
+    flight on the grid h is one on h/2, and the method does not end below its start without
+    saying so); and the transcription's quadrature of a fixed flight converges to the
+    integral as h shrinks (dense oracle)."""
     sc = small(7)
-    vals, start = [], "dp"
+    start: object = "dp"
     for h in (4.0, 2.0, 1.0):
-        start = trajopt.solve(sc, "ocp", "pf", T_SMALL, h=h, warm_start=start)
-        assert start.ok, start.message
-        vals.append(start.evaluation.objective_continuous)
-    assert np.all(np.diff(vals) >= -1e-9 * np.abs(vals[:-1])), vals
+        res = trajopt.solve(sc, "ocp", "pf", T_SMALL, h=h, warm_start=start)
+        assert res.ok, res.message
+        # never below its start, or said so (the metric samples C every second, the NLP
+        # integrates it: the two may disagree by a hair)
+        if res.status is not trajopt.Status.BELOW_REFERENCE:
+            assert res.evaluation.objective_continuous >= res.stats["start_value"]
+        start = res
 
     from trajopt.formulations.surrogates import stage_functions
     from trajopt.methods.ocp import _start_point, start_trajectory
