@@ -238,21 +238,37 @@ def _chunks(
     return chunks
 
 
+#: Dask settings of the LocalCluster a sweep starts (a cluster given by address or client
+#: is left as it is).
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    # Dask's default, 65536, makes glibc hand freed memory back at once, so every NumPy
+    # temporary above 128 KiB (the rate matrix of a continuous evaluation) is a fresh mmap
+    # whose pages fault in again: the same DP rows took 1.4x the CPU and 2x the wall time
+    # of a plain process. A sweep's arrays are small; glibc's own threshold is kept.
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    # The statistical profiler samples the task thread every 10 ms for the dashboard's
+    # profile page: CPU and the GIL taken from runs made of short NumPy calls.
+    "distributed.worker.profile.enabled": False,
+}
+
+
 def _start_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     """A ``(client, cluster)`` pair: a Client on ``scheduler``, or on a new LocalCluster."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
         check_scheduler(scheduler)
         return Client(scheduler), None
     n = workers if workers is not None else (os.cpu_count() or 1)
-    cluster = LocalCluster(
-        n_workers=n,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    )
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):  # the nannies pass it on to their workers
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.ERROR,
+        )
     return Client(cluster), cluster
 
 
