@@ -310,7 +310,7 @@ def run_sca(
     trust_radius: float = 50.0,
     solver: str = DEFAULT_CONIC_SOLVER,
     formulation: str = "waypoints",
-    h: float = 2.0,
+    h: float | None = None,
     verbose: bool = False,
     solver_options: Mapping[str, Any] | None = None,
 ) -> Solution:
@@ -343,8 +343,8 @@ def run_sca(
         penalty, the best iterate within every limit as flown by the exact continuous
         metric; ``warm_start`` as for the ``ocp`` method (``"dp"``, ``"ipopt"``,
         ``"line"``, a trajectory, a result or positions).
-    h : float [s]
-        ``formulation="ocp"`` only: the control step (``T`` a multiple of it).
+    h : float [s], optional
+        ``formulation="ocp"`` only: the control step (default 2 s; ``T`` a multiple of it).
     verbose : bool
         Print one line per subproblem (the conic solver's own log is not printed).
     solver_options : mapping, optional
@@ -379,8 +379,11 @@ def run_sca(
         return run_sca_ocp(
             problem, spec, warm_start=warm_start, model=model, schedule=schedule,
             max_iter=int(max_iter), tol=tol, trust_radius=trust_radius,
-            h=_check_positive("h", h), verbose=bool(verbose), options=options, t_start=t_start,
+            h=2.0 if h is None else _check_positive("h", h), verbose=bool(verbose),
+            options=options, t_start=t_start,
         )  # fmt: skip
+    if h is not None:
+        raise TrajoptError("h (the control step) is an option of formulation='ocp' only")
 
     sc, n = problem.scenario, problem.n_steps
     t0 = time.perf_counter()
