@@ -169,6 +169,7 @@ class OCPProgramme:
     defects: ca.Function
     f_fun: ca.Function
     derivatives: dict[str, Any] = field(default_factory=dict)
+    ix_unused: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, np.intp))
     cached_nlp: dict[str, Any] | None = None
     callbacks: tuple[Any, ...] = ()
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
@@ -291,6 +292,7 @@ class OCPProgramme:
                 lbx[self.ix_state[row, rest]] = ubx[self.ix_state[row, rest]] = 0.0
         if fix_aux and self.n_aux:
             lbx[self.ix_aux] = ubx[self.ix_aux] = 0.0
+        lbx[self.ix_unused] = ubx[self.ix_unused] = 0.0  # variables no term reads
         eq = np.asarray(self.equality, dtype=bool)
         return {
             "lbx": lbx,

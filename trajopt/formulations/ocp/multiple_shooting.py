@@ -9,7 +9,8 @@ under a constant acceleration is a quadratic); the gap-closing constraints are
     \int_{t_k}^{t_{k+1}} C\,dt \approx
     \tfrac h6 \big(C(r_k) + 4 C(r(t_k + h/2)) + C(F_r(x_k, u_k))\big),
 
-each interval from its own stage's variables. Limits:
+each interval's end shared with the next one's start (once the gaps close they are
+equal), so that every point belongs to one stage. Limits:
 :func:`trajopt.formulations.ocp.rows.interval_rows` (exact between the nodes: the velocity
 is linear in an interval, the controls constant). Layout ``(x_0, u_0, t_0, ..., x_{n-1},
 u_{n-1}, t_{n-1}, x_n)`` with three auxiliaries per interval for ``p5``; ``g`` stage by
@@ -90,7 +91,7 @@ def build_shooting(
     nx, nu, na = veh.n_x, veh.n_u, fns.n_aux
     d = nx + nu + 3 * na
     x = ca.MX.sym("x", d * n + nx)
-    n_q = 3 * n
+    n_q = 2 * n + 1
     p = ca.MX.sym("p", weights_offset(n) + n_q * fns.n_weights)
     caps = ca.reshape(p[len(PARAM_NAMES) : weights_offset(n)], 3, n)  # one column per interval
     B = ca.reshape(x[: d * n], d, n)
@@ -100,12 +101,18 @@ def build_shooting(
     n_rows = int(rows.size1())
     g = ca.vec(ca.vertcat(gap, rows)) if n_rows else ca.vec(gap)
     equality = ((True,) * nx + (False,) * n_rows) * n
-    # Points interval by interval: (start, middle, end); auxiliaries (t_k0, t_k1, t_k2).
-    pts = ca.reshape(pos, 2, n_q)
-    aux = ca.reshape(B[nx + nu :, :], na, n_q) if na else ca.MX(0, n_q)
+    # Simpson on every interval, its end shared with the next one's start (equal once the
+    # gaps close): the points are each stage's start and middle, and the last stage's end;
+    # each point is its own stage's (what fatrop's structure needs). Auxiliaries (t_k0,
+    # t_k1, t_k2) per stage; t_k2 is used by the last stage only, the others fixed at 0.
+    sel = [3 * k + j for k in range(n) for j in (0, 1)] + [3 * n - 1]
+    pts = ca.reshape(pos, 2, 3 * n)[:, sel]
+    aux = ca.reshape(B[nx + nu :, :], na, 3 * n)[:, sel] if na else ca.MX(0, n_q)
     z = ca.vertcat(pts, aux)
-    weights = np.tile([h / 6, 2 * h / 3, h / 6], n)
-    times = (np.arange(n)[:, None] + np.array([0.0, 0.5, 1.0])[None, :]).ravel() * h
+    weights = np.tile([h / 3, 2 * h / 3], n)
+    weights[0] = h / 6
+    weights = np.append(weights, h / 6)
+    times = np.append((np.arange(2 * n) / 2) * h, n * h)
     f = objective(scenario, objective_name, z, weights, p, n)
     derivs, f_cached, callbacks = objective_derivatives(
         scenario, objective_name, x, p, z, weights / (scenario.delta * scenario.n_ue), g, n
@@ -128,7 +135,10 @@ def build_shooting(
         ix_state=ix_state,
         ix_control=idx[:, nx : nx + nu],
         ix_mid=None,
-        ix_aux=idx[:, nx + nu :].reshape(n * 3, na) if na else np.zeros((n_q, 0), np.intp),
+        ix_aux=idx[:, nx + nu :].reshape(n * 3, na)[sel] if na else np.zeros((n_q, 0), np.intp),
+        ix_unused=np.delete(idx[:, nx + nu :].reshape(n * 3, na), sel, axis=0).ravel()
+        if na
+        else np.zeros(0, np.intp),
         quad_times=times,
         quad_weights=weights,
         n_aux=na,
