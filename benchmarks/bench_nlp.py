@@ -27,15 +27,21 @@ Cases (T = 240 s, objective ``pf``, ``make_scenario(seed, "fixed", n_mbs=4, n_ue
   cold start from the straight line.
 * **solvers**: the registered NLP backends (``ipopt``, ``sqpmethod``, ``fatrop``) on the
   paper case.
+* **physics**: the pipeline on new networks (seeds 100..100+n-1, which no other case
+  has built, each solved once, its build included, as a sweep meets them) for the
+  UAV -> UE and backhaul models of the paper's studies: ``hata`` (the default),
+  ``mixture`` (MPLM), ``backhaul`` (MPLM with the relay) and ``dipoles`` (Hata, relay,
+  crossed dipoles); time, CPU time (less sensitive to other load on the machine),
+  iterations and gain, and each one's median time over Hata's.
 
 Each run is timed on its own with ``harness.sample`` (Python's GC collected, then off
 during the run); the pipeline's runs and the baseline's are interleaved, so that load on
 the machine hits both alike, and compared by their medians (``x baseline``).
 
-Targets: pipeline <= 0.15 s median and <= 0.1x the naive baseline's time;
-median gain over the DP across the 10 networks at least the naive baseline's, and never
-negative. The script prints the numbers and whether each target is met; it asserts
-nothing about time.
+Targets: pipeline <= 0.15 s median and <= 0.05x the naive baseline's time; median gain
+over the DP across the 10 networks at least the naive baseline's, and never negative;
+each physics option's median time on new networks within 3x Hata's. The script prints
+the numbers and whether each target is met; it asserts nothing about time.
 """
 
 from __future__ import annotations
@@ -178,6 +184,27 @@ def pipeline_solve(sc: trajopt.Scenario, **options: Any) -> dict[str, Any]:
     }
 
 
+#: The physics options of the paper's studies (scenario overrides), Hata first.
+PHYSICS: dict[str, dict[str, Any]] = {
+    "hata": {},
+    "mixture": {"uav_link": "mixture"},
+    "backhaul": {"uav_link": "mixture", "backhaul": True},
+    "dipoles": {"uav_link": "hata", "backhaul": True, "antenna": "dipole"},
+}
+#: A physics option's median time on new networks may be this many times Hata's.
+PHYSICS_FACTOR = 3.0
+#: First seed of the physics case: networks no other case has built (cached) before.
+PHYSICS_SEED0 = 100
+
+
+def physics_solve(seed: int, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The pipeline on one new network, its build included, with its CPU time."""
+    sc = trajopt.make_scenario(seed, "fixed", n_mbs=4, n_ue=100, **overrides)
+    cpu = time.process_time()
+    run = pipeline_solve(sc)
+    return run | {"cpu_s": time.process_time() - cpu}
+
+
 def _median(values: list[float]) -> float:
     return Measurement.of(values).median
 
@@ -301,12 +328,35 @@ def main(argv: list[str] | None = None) -> int:
     )
     out["networks"] = {"pipeline": gains_p, "naive": gains_n}
 
+    seeds = range(PHYSICS_SEED0, PHYSICS_SEED0 + n_net)
+    print(f"\nphysics: new networks (seeds {seeds[0]}..{seeds[-1]}, each built and solved once)")
+    physics: dict[str, list[dict[str, Any]]] = {}
+    for name, overrides in PHYSICS.items():
+        runs = [physics_solve(seed, overrides) for seed in seeds]
+        physics[name] = runs
+        gains = [r["gain"] for r in runs]
+        print(
+            f"  {name:9s} median {_fmt_ms(_times(runs).median)}  CPU "
+            f"{_fmt_ms(_median([r['cpu_s'] for r in runs]))}  iterations "
+            f"{_median([r['iterations'] for r in runs]):5.0f}  gain median "
+            f"{_median(gains) * 100:+.3f} %  min {min(gains) * 100:+.3f} %"
+        )
+    hata_t = _times(physics["hata"]).median
+    factors = {k: _times(v).median / hata_t for k, v in physics.items()}
+    print("  median time over Hata's: " + ", ".join(f"{k} {v:.2f}x" for k, v in factors.items()))
+    out["physics"] = {"runs": physics, "over_hata": factors}
+
     print("\ntargets:")
     checks = [
         ("pipeline median <= 0.15 s", p_t <= 0.15, f"{p_t:.3f} s"),
-        ("pipeline <= 0.1 x naive", ratio <= 0.1, f"{ratio:.3f} x"),
+        ("pipeline <= 0.05 x naive", ratio <= 0.05, f"{ratio:.3f} x"),
         ("median gain >= naive's", med_p >= med_n, f"{med_p * 100:.3f} % vs {med_n * 100:.3f} %"),
         ("gain never negative", min(gains_p) >= 0, f"min {min(gains_p) * 100:+.3f} %"),
+        *(
+            (f"{k} within {PHYSICS_FACTOR:g}x Hata", v <= PHYSICS_FACTOR, f"{v:.2f} x")
+            for k, v in factors.items()
+            if k != "hata"
+        ),
     ]
     for name, ok, value in checks:
         print(f"  [{'met ' if ok else 'MISS'}] {name}: {value}")

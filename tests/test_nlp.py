@@ -450,6 +450,10 @@ def test_solvers_run_the_transcriptions_own_derivatives(small):
             np.testing.assert_array_equal(np.asarray(ca.densify(a)), np.asarray(ca.densify(b)))
     assert all(not f.has_free() for f in tr.derivatives.values())
     assert tr.codegen == "off"
+    out = nlpsol.solve_nlp(
+        tr, get_nlp_solver("ipopt"), x0=x, p=p, bounds=tr.bounds(), mode="warm", max_iter=50
+    )
+    assert out.stats["codegen"] == "off" and out.iterations > 0
 
 
 @pytest.mark.parametrize("solver", ["sqpmethod", "fatrop"])

@@ -120,7 +120,8 @@ class NLPOutcome:
     x, lam_x, lam_g, g : ndarray or None
         Primal point, multipliers and constraint values (None when the backend raised).
     stats : dict
-        The backend's own statistics (CasADi's ``stats()``), trimmed to plain values.
+        The backend's own statistics (CasADi's ``stats()``), trimmed to plain values,
+        and ``codegen``: the programme's ``codegen`` status when it has one.
     """
 
     status: Status
@@ -187,7 +188,13 @@ def solve_nlp(
         lam_x=np.asarray(out["lam_x"], dtype=float).ravel(),
         lam_g=np.asarray(out["lam_g"], dtype=float).ravel(),
         g=np.asarray(out["g"], dtype=float).ravel(),
-        stats={"t_wall_total": stats.get("t_wall_total"), "iterations": _iterations(stats)},
+        stats={
+            "t_wall_total": stats.get("t_wall_total"),
+            "iterations": _iterations(stats),
+            # how the programme's functions ran: "off" (CasADi's virtual machine) or the
+            # status of their compiled code, a fallback included (see formulations.codegen)
+            "codegen": getattr(programme, "codegen", None),
+        },
     )
 
 
