@@ -7,7 +7,7 @@ Build it from the repository root (README, *Development*)::
 Sphinx rather than MkDocs: the API reference is autodoc of numpy-style docstrings with maths,
 which is what users of SciPy, CVXPY and CasADi read. The Markdown pages are MyST (myst-parser,
 through myst-nb), the notebooks in ``notebooks/`` are rendered by myst-nb without being executed
-(the test suite executes them; running all six takes minutes), and the theme is furo.
+(the test suite executes them; running them all takes minutes), and the theme is furo.
 """
 
 from __future__ import annotations
@@ -54,8 +54,9 @@ napoleon_google_docstring = False
 napoleon_numpy_docstring = True
 nitpicky = False
 # docs/model.md links the folder tests/data/ of the repository, which is no document and no file
-# Sphinx can copy (its two files, linked too, are copied as downloads): the link stays as text
-# instead of a warning. Only this target is ignored; any other broken MyST link still fails.
+# Sphinx can copy (its two files, linked too, are copied as downloads): the link is shown as its
+# text (_unlink_ignored below) instead of a warning. Only this target is ignored; any other
+# broken MyST link still fails the build.
 nitpick_ignore = [("myst", "../tests/data")]
 autodoc_member_order = "bysource"
 autodoc_typehints = "signature"
@@ -188,7 +189,16 @@ def _alias_names(app, what, name, obj, options, signature, return_annotation):
     return fix(r"\1", signature), ret
 
 
+def _unlink_ignored(app, doctree, docname):
+    """Replace the dead in-page link MyST leaves for an ignored target by its text."""
+    ignored = {target for kind, target in app.config.nitpick_ignore if kind == "myst"}
+    for ref in list(doctree.findall(nodes.reference)):
+        if ref.get("refid") in ignored:
+            ref.replace_self(ref.children)
+
+
 def setup(app):  # Sphinx's hook
+    app.connect("doctree-resolved", _unlink_ignored)
     app.connect("autodoc-process-signature", _alias_names)
     app.add_directive("trajopt-methods", RegisteredMethods)
     app.add_directive("trajopt-registry", RegistryTable)
