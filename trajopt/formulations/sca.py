@@ -342,7 +342,9 @@ def _cached_subproblem(n: int, model: str) -> Subproblem:
         cp.norm(path[1:] - path[:-1], 2, axis=1) <= p["max_step"],
         r >= p["lo"],
         r <= p["hi"],
-        cp.abs(d) <= p["radius"],
+        # the trust region as two-sided bounds: abs() would add epigraph variables
+        d <= p["radius"],
+        d >= -p["radius"],
     ]
     problem = cp.Problem(cp.Maximize(gain), constraints)
     return Subproblem(n, model, problem, d, p)

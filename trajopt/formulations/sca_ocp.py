@@ -179,9 +179,13 @@ def _cached(n: int, model: str) -> OCPSubproblem:
         cp.norm(u, 2, axis=1) <= par["cap"],
         p >= par["lo"],
         p <= par["hi"],
-        cp.abs(d) <= par["radius"],
-        cp.abs(v - par["v_center"]) <= par["radius_v"],
-        cp.abs(u - par["u_center"]) <= par["radius_u"],
+        # the trust region as two-sided bounds: abs() would add epigraph variables
+        d <= par["radius"],
+        d >= -par["radius"],
+        v - par["v_center"] <= par["radius_v"],
+        v - par["v_center"] >= -par["radius_v"],
+        u - par["u_center"] <= par["radius_u"],
+        u - par["u_center"] >= -par["radius_u"],
     ]
     for r in range(2):
         lin = par["turn_offset"][r] + sum(cp.multiply(jac[6 * r + c], z[c]) for c in range(6))
