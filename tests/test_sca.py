@@ -317,3 +317,20 @@ def test_ocp_formulation_matches_the_ocp_method(model: str) -> None:
     ocp = trajopt.solve(_net(0), "ocp", "pf", T, transcription="trapezoidal", h=4.0)
     assert res.ok and ocp.ok
     assert res.stats["gain_over_start"] >= 0.8 * ocp.stats["gain_over_start"]
+
+
+def test_convergence_series_and_figure(tmp_path) -> None:
+    import trajopt.compare as cmp
+
+    comp = cmp.compare(_net(0), T=T, objective="pf", methods=["ipopt-warm", "sca"])
+    sca = cmp.convergence(comp.results["sca"])
+    ipopt = cmp.convergence(comp.results["ipopt-warm"])
+    assert sca["per"] == "subproblem" and ipopt["per"] == "stage"
+    assert len(sca["iteration"]) == comp.results["sca"].iterations
+    for c in (sca, ipopt):
+        assert np.all(np.diff(c["objective"]) >= 0) and np.all(np.diff(c["time_s"]) >= 0)
+    assert sca["objective"][-1] == pytest.approx(comp.results["sca"].objective, rel=1e-12)
+    assert cmp.convergence(comp.results["dp"]) is None
+    fig = cmp.convergence_figure(comp)
+    assert len(fig.axes) == 2 and len(fig.axes[0].get_lines()) >= 2
+    assert cmp.plot_convergence(comp, tmp_path).name == "convergence.png"
