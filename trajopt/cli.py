@@ -373,7 +373,8 @@ _METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--warm-start", "warm_start", _warm_start,
      "start of the NLP: dp, line or a waypoints JSON file; of the MIP: dp or none; "
      "of the OCP: dp, ipopt, line or a waypoints JSON file"),
-    ("--solver", "solver", str, "backend: ipopt|sqpmethod|fatrop (ipopt), HIGHS|... (mip)"),
+    ("--solver", "solver", str,
+     "backend: ipopt|sqpmethod|fatrop (ipopt), HIGHS|... (mip), CLARABEL|SCS|... (sca)"),
     ("--kinematic", "kinematic", None, "NLP: add the acceleration and turn-rate limits"),
     ("--verbose", "verbose", None, "show the solver's own log (IPOPT's iteration table...)"),
     ("--max-iter", "max_iter", _count("--max-iter"), "NLP: iteration limit per stage"),
@@ -393,6 +394,8 @@ _METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--max-hover-steps", "max_hover_steps", _seed, "MIP: at most this many hover steps"),
     ("--longterm", "longterm", str, "MIP: long-term objective (pf_longterm)"),
     ("--n-tangents", "n_tangents", _count("--n-tangents"), "MIP: tangents of the log (24)"),
+    ("--model", "model", str, "SCA: objective model, first (linear) or second (second)"),
+    ("--formulation", "formulation", str, "SCA: waypoints (waypoints) or ocp"),
 )  # fmt: skip
 
 
