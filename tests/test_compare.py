@@ -116,8 +116,8 @@ def test_limits_as_flown_and_the_best_within_them(comparison: cmp.Comparison) ->
 
 def test_outputs_json_csv_figures(comparison: cmp.Comparison, tmp_path: Path) -> None:
     paths = cmp.write_outputs([comparison], tmp_path)
-    assert {p.name for p in paths} == {"compare.json", "compare.csv", "trajectories.png",
-                                       "speed.png", "kinematics.png"}  # fmt: skip
+    figures = {"trajectories.png", "speed.png", "kinematics.png", "convergence.png"}
+    assert {p.name for p in paths} == {"compare.json", "compare.csv"} | figures
     data = json.loads((tmp_path / "compare.json").read_text())
     assert set(data) >= {"scenario", "T", "objective", "records"}
     assert data["T"] == 160.0 and data["objective"] == "pf"
@@ -197,3 +197,15 @@ def test_repr_is_short_and_coinciding_rows_stay_visible() -> None:
     lines = {ln.get_label(): ln for ln in comp.plot().axes[0].get_lines()}
     assert "mip (on dp)" in lines and lines["mip (on dp)"].get_linestyle() == "--"
     assert lines["dp"].get_linestyle() == "-" and lines["dp+bezier"].get_linestyle() == "-"
+
+
+def test_convergence_has_ipopts_own_log(comparison: cmp.Comparison) -> None:
+    """The NLP's curve carries IPOPT's smoothed objective at every iteration of every stage,
+    ending at each stage's reported surrogate value."""
+    c = cmp.convergence(comparison.results["ipopt-warm"])
+    sm = c["smoothed"]
+    stages = comparison.results["ipopt-warm"].stats["stages"]
+    assert len(sm["objective"]) == sum(s["iterations"] + 1 for s in stages)
+    ends = np.cumsum([s["iterations"] + 1 for s in stages]) - 1
+    np.testing.assert_allclose(sm["objective"][ends], [s["surrogate"] for s in stages], rtol=1e-9)
+    assert np.all(np.diff(sm["time_s"]) >= 0)

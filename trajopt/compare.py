@@ -619,12 +619,31 @@ def convergence(res: Result) -> dict[str, Any] | None:
     if stages and all(isinstance(s, dict) and "exact" in s for s in stages):
         exact = np.array([s["exact"] for s in stages], dtype=float)
         exact[~np.isfinite(exact)] = -np.inf
-        return {
+        t0 = stats.get("dp_time_s", 0.0)
+        out = {
             "iteration": np.cumsum([s["iterations"] for s in stages]),
-            "time_s": stats.get("dp_time_s", 0.0) + np.cumsum([s["time_s"] for s in stages]),
+            "time_s": t0 + np.cumsum([s["time_s"] for s in stages]),
             "objective": np.maximum.accumulate(exact),
             "per": "stage",
         }
+        logs = [s.get("surrogate_per_iteration") for s in stages]
+        if all(logs):
+            # the backend's own log: the smoothed objective at every iteration, each stage's
+            # iterations spread evenly over its time (IPOPT reports no per-iteration clock)
+            it, ts, obj, done, clock = [], [], [], 0, t0
+            for s, log in zip(stages, logs, strict=True):
+                k = np.arange(len(log))
+                it.append(done + k)
+                ts.append(clock + s["time_s"] * k / max(len(log) - 1, 1))
+                obj.append(np.asarray(log, dtype=float))
+                done += s["iterations"]
+                clock += s["time_s"]
+            out["smoothed"] = {
+                "iteration": np.concatenate(it),
+                "time_s": np.concatenate(ts),
+                "objective": np.concatenate(obj),
+            }
+        return out
     return None
 
 
@@ -643,15 +662,24 @@ def convergence_figure(
     for name, c in curves.items():
         style = {"marker": "o", "ms": 4} if c["per"] == "stage" else {"lw": 1.4}
         label = f"{name} (per {c['per']})"
-        axes[0].step(c["iteration"], c["objective"], where="post", label=label, **style)
-        axes[1].step(c["time_s"], c["objective"], where="post", label=label, **style)
+        (line,) = axes[0].step(c["iteration"], c["objective"], where="post", label=label, **style)
+        axes[1].step(c["time_s"], c["objective"], where="post", color=line.get_color(), **style)
+        sm = c.get("smoothed")
+        if sm is not None:
+            kw = {"color": line.get_color(), "lw": 0.9, "alpha": 0.6, "ls": ":"}
+            axes[0].plot(
+                sm["iteration"], sm["objective"], label=f"{name} (smoothed, per iteration)", **kw
+            )
+            axes[1].plot(sm["time_s"], sm["objective"], **kw)
     dp = comp.results.get("dp")
     for ax in axes:
         if dp is not None and dp.objective is not None:
             ax.axhline(dp.objective, color="k", ls="--", lw=1, label="DP")
         ax.grid(alpha=0.3)
-    axes[0].set(xlabel="iterations (IPOPT) / subproblems (SCA)",
-                ylabel=f"best exact {comp.objective} so far")  # fmt: skip
+    axes[0].set(
+        xlabel="iterations (IPOPT) / subproblems (SCA)",
+        ylabel=f"{comp.objective}: best exact so far (dotted: smoothed)",
+    )
     axes[1].set(xlabel="time since the method started [s]")
     axes[0].legend(fontsize=7)
     fig.suptitle(f"Convergence, {comp.objective}, T = {comp.T:g} s")
@@ -699,4 +727,7 @@ def write_outputs(
     write_text_atomic(paths[1], to_csv(comparisons))
     if figures:
         paths += plot(comparisons[0], out)
+        conv = plot_convergence(comparisons[0], out)
+        if conv is not None:
+            paths.append(conv)
     return paths

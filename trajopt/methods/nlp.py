@@ -154,6 +154,8 @@ class StageResult:
             "surrogate": self.surrogate,
             "exact": self.exact,
             "violation": self.violation,
+            # the smoothed objective at each of the backend's iterations (IPOPT's log)
+            "surrogate_per_iteration": self.stats.get("surrogate_per_iteration"),
         }
 
 
@@ -224,8 +226,19 @@ def solve_stage(
         exact=exact,
         violation=_violation(tr, out.x, out.g),
         start=start,
-        stats={"t_wall_total": out.stats.get("t_wall_total")},
+        stats={
+            "t_wall_total": out.stats.get("t_wall_total"),
+            "surrogate_per_iteration": _per_iteration(out.stats.get("iterations"), tr),
+        },
     )
+
+
+def _per_iteration(record: Any, tr: Any) -> list[float] | None:
+    """The backend's own objective at each iteration, in the objective's units (the NLP
+    minimises the negated surrogate divided by ``obj_scale``); None if it keeps no log."""
+    if not record or "obj" not in record:
+        return None
+    return [-v * tr.obj_scale for v in record["obj"]]
 
 
 def _aux_start(problem: Problem, tr: Any, wp: NDArray[np.float64]) -> NDArray[np.float64] | None:
