@@ -55,9 +55,12 @@ COLUMN_DOCS: dict[str, str] = {
     "objective_continuous": "J of the trajectory as flown, sampled every 1 s, on J's scale",
     "capacity": "per-UE capacity: mean over UEs of the time-averaged rate [bps/Hz]",
     "outage": "fraction of (UE, step) pairs below 0.05 bps/Hz",
-    "solve_time_s": "solver time [s]",
-    "build_time_s": "formulation build time [s]",
-    "wall_time_s": "whole task on its worker [s]",
+    "solve_time_s": "solver time [s]; the `dp` / `dp+bezier` rows of one network, variant and "
+    "objective share one backward recursion over every T, each row gets an equal share",
+    "build_time_s": "formulation build time [s]; for those DP rows, an equal share of the grid "
+    "problem, rewards and (for the first group on a worker) scenario and rate map they share",
+    "wall_time_s": "the run on its worker [s]; for those DP rows, its own smoothing and "
+    "evaluation plus its shares of the two above (the column sums to the worker time)",
     "error": "error text (exception or solver message)",
     "key": "cache key: sha256 of the computation and the code version",
 }
