@@ -178,6 +178,10 @@ def test_warm_starts_line_array_result() -> None:
                         warm_start=dp.waypoints)  # fmt: skip
     assert arr.ok and arr.stats["warm_start"] == "positions"
     assert not arr.stats["start_within_limits"]  # straight segments turn corners
+    from_nlp = trajopt.solve(sc, "ocp", "pf", T_SMALL, warm_start="ipopt")
+    assert from_nlp.ok and from_nlp.stats["warm_start"] == "ipopt"
+    assert from_nlp.stats["start_within_limits"]  # its Bezier curve, drawn into the limits
+    assert from_nlp.evaluation.objective_continuous >= from_nlp.stats["start_value"]
     again = trajopt.solve(sc, "ocp", "pf", T_SMALL, transcription="multiple-shooting",
                           warm_start=line)  # fmt: skip
     assert again.ok and again.stats["warm_start"] == "trajectory"
