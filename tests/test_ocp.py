@@ -313,3 +313,16 @@ def test_cached_derivatives_are_casadi_s() -> None:
         h = pr.derivatives["hess_lag"](x, p, 0.7, lam)
         np.testing.assert_allclose(np.array(g).ravel(), g_ad.ravel(), atol=1e-10)
         np.testing.assert_allclose(np.array(h), h_ad, atol=1e-9 * np.abs(h_ad).max())
+
+
+@pytest.mark.parametrize(
+    "physics",
+    [{"uav_link": "mixture"}, {"uav_link": "fspl"}, {"antenna": "dipole"}, {"backhaul": True}],
+    ids=lambda d: "-".join(f"{k}={v}" for k, v in d.items()),
+)
+def test_every_physics_option_of_the_surrogates(physics: dict) -> None:
+    sc = small().replace(**physics)
+    res = trajopt.solve(sc, "ocp", "sum", T_SMALL)
+    assert res.ok, res.message
+    assert all(res.stats["within_limits"].values())
+    assert res.evaluation.objective_continuous >= res.stats["start_value"]
