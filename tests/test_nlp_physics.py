@@ -600,3 +600,42 @@ def test_backhaul_nlp_never_below_the_dp(variant, seed, objective):
     exact = trajopt.evaluate(sc, wp, objective, T=T).objective
     assert res.objective == pytest.approx(exact, rel=TOL["objective_rel"])
     assert res.objective >= dp.objective - TOL["objective_rel"] * abs(dp.objective)
+
+
+# --------------------------------------------------------------------------- derivative paths
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"uav_link": "mixture"},
+        {"uav_link": "mixture", "backhaul": True},
+        {"uav_link": "mixture", "backhaul": True, "relay_share": "backhaul_limited"},
+        {"backhaul": True, "af": "exact"},
+    ],
+)
+@pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+def test_link_level_derivatives_equal_casadi_ad(small, overrides, objective):
+    """The derivatives through the links' log powers (and pf's written-out ones on a
+    radial law) equal CasADi's Hessian of the value, to rounding."""
+    from trajopt.formulations import surrogates as sur
+
+    sc = small.replace(**overrides)
+    spec = sur.SURROGATES[objective]
+    r, beta = ca.SX.sym("r", 2), ca.SX.sym("beta")
+    t, tau, theta = ca.SX.sym("t", spec.n_aux), ca.SX.sym("tau"), ca.SX.sym("theta")
+    a = ca.SX.sym("a", sc.n_ue if spec.weighted else 0)
+    value = spec.build(sur.LINK_BUILDERS[sc.backhaul](sc, r, beta), t, tau, sc, theta, a)
+    z = ca.vertcat(r, t)
+    hess_ad, grad_ad = ca.hessian(value, z)
+    ins = [r, t, beta, tau, theta, a]
+    ad = ca.Function("ad", ins, [value, grad_ad, hess_ad])
+    ours = sur.stage_functions(sc, objective).hessian
+    rng = np.random.default_rng(4)
+    for beta_v in (0.5, 4.0, 32.0):
+        for pos in _positions(sc, 2, int(beta_v)):
+            args = [pos / 1000.0, np.full(spec.n_aux, 0.04), beta_v, 0.01 / beta_v, 0.7,
+                    rng.uniform(0, 1, int(a.numel()))]  # fmt: skip
+            for got, want in zip(ours.call(args), ad.call(args), strict=True):
+                want = np.asarray(want)
+                np.testing.assert_allclose(
+                    np.asarray(got), want, rtol=0, atol=1e-12 * (np.abs(want).max() + 1.0)
+                )

@@ -45,6 +45,10 @@ __all__ = [
 CVAR_ALPHA = P5_LEVEL
 _LN10 = math.log(10.0)
 _LN2 = math.log(2.0)
+#: Differentiate through the links' log powers (:func:`_two_level`) where that pays
+#: (:func:`_two_level_pays`) and pf has no written-out derivatives; else CasADi's
+#: Hessian of the value.
+TWO_LEVEL = True
 #: Added to every soft cell size so that ``log n_j`` stays finite when a cell empties.
 _N_FLOOR = 1e-300
 
@@ -208,11 +212,12 @@ def uav_log_power(sc: Scenario, r_km: Any, beta: Any) -> Any:
     return (_LN10 / 10.0) * sc.p_uav_dbm + ln_g + _ln_antenna(sc, geo.dx, geo.dy, geo.dz)
 
 
-def _direct_link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
+def _direct_link(sc: Scenario, r_km: Any, beta: Any, ln_s: Any = None) -> _Link:
+    """The soft link state at ``r_km``, or of given UAV log powers ``ln_s`` (``(K, 1)``)."""
     _check_supported(sc)
     ch = channel_for(sc)
     g = _LN10 / 10.0
-    if _is_log_affine(sc):
+    if ln_s is None and _is_log_affine(sc):
         c0, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
         ue_km = sc.ue / 1000.0
         # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
@@ -225,7 +230,8 @@ def _direct_link(sc: Scenario, r_km: Any, beta: Any) -> _Link:
         # S_uav / S_all,mbs = exp(ln10/10 P_uav - ln S_all).
         sir_uav = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - g * c1_ln_d2)
     else:
-        ln_s = uav_log_power(sc, r_km, beta)
+        if ln_s is None:
+            ln_s = uav_log_power(sc, r_km, beta)
         delta_db = ln_s / g - 10.0 * np.log10(ch.s_best_mbs)
         sir_uav = ca.exp(ln_s - np.log(ch.s_all_mbs))
     half = 0.5 * ca.tanh((0.5 * beta) * delta_db)  # sigma(z) = 1/2 + tanh(z / 2) / 2
@@ -302,14 +308,18 @@ def backhaul_log_power(sc: Scenario, r_km: Any) -> Any:
     return out
 
 
-def _relay_link(sc: Scenario, r_km: Any, beta: Any) -> _RelayLink:
-    r"""The soft relay state (module docstring, *Backhaul*)."""
+def _relay_link(
+    sc: Scenario, r_km: Any, beta: Any, ln_s: Any = None, ln_bh: Any = None
+) -> _RelayLink:
+    r"""The soft relay state (module docstring, *Backhaul*), at ``r_km`` or of given log
+    powers ``ln_s`` (UAV -> UE, ``(K, 1)``) and ``ln_bh`` (MBS -> UAV, ``(M, 1)``)."""
     _check_supported(sc)
     ch = channel_for(sc)
     g = _LN10 / 10.0
     n_mbs = sc.n_mbs
     # The UAV's MBS: softmax over the backhaul powers in dB, temperature beta.
-    ln_bh = backhaul_log_power(sc, r_km)
+    if ln_bh is None:
+        ln_bh = backhaul_log_power(sc, r_km)
     top = ca.mmax(ln_bh)
     e = ca.exp((beta / g) * (ln_bh - top))
     q = e / ca.sum1(e)
@@ -320,7 +330,8 @@ def _relay_link(sc: Scenario, r_km: Any, beta: Any) -> _RelayLink:
         inv_bh_m.append(ca.sum1(ca.vertcat(*others)) if others else ca.SX(0.0))
     inv_bh = ca.dot(q, ca.vertcat(*inv_bh_m))
     # Access hop and direct link (the UAV always interferes).
-    ln_s = uav_log_power(sc, r_km, beta)
+    if ln_s is None:
+        ln_s = uav_log_power(sc, r_km, beta)
     ln_acc = ln_s - np.log(ch.s_all_mbs)
     sir_acc = ca.exp(ln_acc)
     direct = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_acc * (ch.s_all_mbs / ch.s_best_mbs))
@@ -619,6 +630,123 @@ def _has_structured(sc: Scenario) -> bool:
     return _is_log_affine(sc) or _is_radial(sc)
 
 
+def _links_radial(sc: Scenario) -> bool:
+    """Whether every link's log power depends on its own horizontal distance alone: an
+    omni antenna and a log-affine or soft UAV link (the backhaul's is log-affine)."""
+    model = UAV_LINKS[sc.uav_link]
+    return sc.antenna == "omni" and (model.log_affine is not None or model.soft_ln_gain is not None)
+
+
+def _two_level_pays(sc: Scenario) -> bool:
+    """Whether :func:`_two_level` takes fewer instructions than CasADi's Hessian of the
+    value: radial links with a soft UAV law (MPLM: about 20% fewer, measured on the paper's
+    networks); on a log-affine law the links are cheap and the two are within 1%."""
+    return _links_radial(sc) and UAV_LINKS[sc.uav_link].log_affine is None
+
+
+def _uav_law(sc: Scenario, v: Any, beta: Any) -> tuple[Any, Any, Any]:
+    """``ln S_uav,k`` of squared horizontal distances ``v`` [m^2] and its first two
+    derivatives in ``v`` (an omni antenna)."""
+    g = _LN10 / 10.0
+    model = UAV_LINKS[sc.uav_link]
+    if model.log_affine is not None:
+        c0, c1 = model.log_affine(sc)
+        dz = float(sc.h_ue - sc.h_uav)
+        inv = 1.0 / (v + dz * dz)
+        gc1 = g * c1
+        lam = -g * c0 - gc1 * ca.log(v + dz * dz)
+        return g * sc.p_uav_dbm + lam, -gc1 * inv, gc1 * inv * inv
+    lam, lam1, lam2 = _radial_law(sc, sc.n_ue)(v, beta)
+    return g * sc.p_uav_dbm + lam, lam1, lam2
+
+
+def _backhaul_law(sc: Scenario, r_km: Any) -> tuple[Any, Any, Any, Any]:
+    """``ln S_m,uav`` (:func:`backhaul_log_power`, omni), its first two derivatives in the
+    squared horizontal distance ``v_m`` [m^2], and ``r - mbs_m`` [km] ``(M, 2)``."""
+    ch = channel_for(sc)
+    c0, c1 = BACKHAUL_LINKS[sc.backhaul_model].log_affine(sc)
+    dx = 1000.0 * r_km[0] - sc.mbs[:, 0]
+    dy = 1000.0 * r_km[1] - sc.mbs[:, 1]
+    dz = float(sc.h_uav - sc.h_mbs)
+    d2 = dx * dx + dy * dy + dz * dz
+    g = _LN10 / 10.0
+    gc1 = g * c1
+    value = g * (sc.p_mbs_dbm - c0 - np.asarray(ch.shadowing_db)) - gc1 * ca.log(d2)
+    inv = 1.0 / d2
+    return value, -gc1 * inv, gc1 * inv * inv, ca.horzcat(dx, dy) / 1000.0
+
+
+def _two_level(
+    sc: Scenario, sur: Surrogate, r: Any, t: Any, beta: Any, tau: Any, theta: Any, a: Any
+) -> tuple[Any, Any, Any]:
+    r"""``(C~, gradient, Hessian)`` in ``z = (r, t)`` through the links' log powers.
+
+    ``C~ = F(y(r), t)`` with ``y`` the UAV -> UE powers ``s_k`` (and, with the backhaul,
+    the MBS -> UAV powers ``b_m``), each a function of its own squared horizontal
+    distance ``v_i``: ``grad y_i = mu_i a_i``, ``grad^2 y_i = mu_i I + omega_i a_i a_i^T``
+    (``a_i`` the offset [km], ``mu_i = 2 10^6 y_i'``, ``omega_i = 4 10^{12} y_i''``). With
+    ``J = dy/dz``,
+
+    .. math::
+        \nabla C = J^T \nabla F, \qquad
+        \nabla^2 C = J^T (\nabla^2 F\, J) + \sum_i \partial_i F\, \nabla^2 y_i,
+
+    ``nabla^2 F J`` by CasADi's forward-over-reverse of ``F`` alone in ``d`` directions,
+    the links' derivatives by :func:`_uav_law` and :func:`_backhaul_law`: the links are
+    never differentiated through the association, cells and relay twice over.
+    """
+    k_ue = sc.n_ue
+    n_aux = int(t.numel())
+    ys = ca.SX.sym("s", k_ue)
+    if sc.backhaul:
+        yb = ca.SX.sym("b", sc.n_mbs)
+        link = _relay_link(sc, None, beta, ln_s=ys, ln_bh=yb)
+    else:
+        yb = ca.SX(0, 1)
+        link = _direct_link(sc, None, beta, ln_s=ys)
+    tt = ca.SX.sym("tt", n_aux)
+    f_y = sur.build(link, tt, tau, sc, theta, a)
+    y = ca.vertcat(ys, yb, tt)
+    d = 2 + n_aux
+    jac = ca.SX.sym("J", int(y.numel()), d)
+    grad_f = ca.gradient(f_y, y)
+    outer = ca.Function(
+        "two_level", [y, jac, beta, tau, theta, a], [f_y, grad_f, ca.jtimes(grad_f, y, jac)]
+    )
+    # the links at r: values, derivatives in v, offsets
+    geo = _geometry(sc, r)
+    s_val, s1, s2 = _uav_law(sc, geo.h2, beta)
+    offs = [ca.horzcat(-geo.dx, -geo.dy) / 1000.0]  # r - u_k [km]
+    vals, d1, d2 = [s_val], [s1], [s2]
+    if sc.backhaul:
+        b_val, b1, b2, b_off = _backhaul_law(sc, r)
+        vals.append(b_val)
+        d1.append(b1)
+        d2.append(b2)
+        offs.append(b_off)
+    off = ca.vertcat(*offs)  # (n_links, 2)
+    mu = 2e6 * ca.vertcat(*d1)
+    omega = 4e12 * ca.vertcat(*d2)
+    n_links = int(mu.numel())
+    j_links = ca.horzcat(mu * off[:, 0], mu * off[:, 1], ca.SX(n_links, n_aux))
+    j_aux = ca.horzcat(ca.SX(n_aux, 2), ca.SX.eye(n_aux))
+    jac_v = ca.vertcat(j_links, j_aux)
+    value, g_y, hj = outer(ca.vertcat(*vals, t), jac_v, beta, tau, theta, a)
+    grad = ca.mtimes(jac_v.T, g_y)
+    hess = ca.mtimes(jac_v.T, hj)
+    # the links' own curvature, weighted by dF/dy_i (the r block only)
+    g_links = g_y[:n_links]
+    iso = ca.dot(g_links, mu)
+    cw = g_links * omega
+    hxx = iso + ca.dot(cw, off[:, 0] * off[:, 0])
+    hxy = ca.dot(cw, off[:, 0] * off[:, 1])
+    hyy = iso + ca.dot(cw, off[:, 1] * off[:, 1])
+    curv = ca.blockcat([[hxx, hxy], [hxy, hyy]])
+    hess = hess + ca.diagcat(curv, ca.SX(n_aux, n_aux))
+    # symmetric by construction up to rounding; average the two triangles
+    return value, grad, 0.5 * (hess + hess.T)
+
+
 @dataclass(frozen=True)
 class Surrogate:
     """A smooth per-step surrogate: ``n_aux`` auxiliary variables per step and its builder."""
@@ -686,6 +814,8 @@ def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
     z = ca.vertcat(r, t)
     if sur.structured is not None and sur.n_aux == 0 and _has_structured(scenario):
         value_s, grad, hess = sur.structured(scenario, r, beta)
+    elif TWO_LEVEL and _two_level_pays(scenario):
+        value_s, grad, hess = _two_level(scenario, sur, r, t, beta, tau, theta, a)
     else:
         hess, grad = ca.hessian(value, z)
         value_s = value
