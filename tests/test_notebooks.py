@@ -34,6 +34,7 @@ EXPECTED = (
     "04_mip_time_expanded.ipynb",
     "05_comparison_kinematics.ipynb",
     "06_studies_quick.ipynb",
+    "07_optimal_control.ipynb",
 )
 #: Per-cell execution limit [s]: each notebook runs in well under a minute; this only
 #: catches a hang.
@@ -52,7 +53,7 @@ def _notebooks() -> list[Path]:
     return sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 
 
-def test_the_six_notebooks_are_there() -> None:
+def test_the_notebooks_are_there() -> None:
     assert tuple(p.name for p in _notebooks()) == EXPECTED
 
 
