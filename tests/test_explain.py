@@ -219,7 +219,8 @@ def test_transcription_is_the_surrogate_programme(sc: trajopt.Scenario, name: st
     assert set(prog.nlp) == {"x", "p", "f", "g"}
     assert prog.nlp["x"].numel() == prog.n_x and prog.nlp["g"].numel() == prog.n_g
     if name == "direct":
-        assert (prog.n_x, prog.n_g) == (2 * (n + 1), n)  # waypoints; one speed limit per step
+        # the waypoints but the fixed endpoints; one speed limit per step
+        assert (prog.n_x, prog.n_g) == (2 * (n - 1), n)
     else:
         assert (prog.n_x, prog.n_g) == (4 * n + 2, 3 * n)  # + steps; dynamics (2) + speed
     assert prog.n_p == len(prog.parameter_names) == 6

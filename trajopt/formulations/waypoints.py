@@ -110,9 +110,10 @@ def _kinematic_function() -> ca.Function:
 class Transcription:
     """The NLP of one structure (scenario, N, objective, kinematic), built once.
 
-    ``x`` interleaves each step's position and auxiliaries,
-    ``x = (r_0, t_0, r_1, t_1, ..., r_{N-1}, t_{N-1}, r_N)`` [km, bps/Hz], so that the
-    objective's Hessian is block diagonal with dense ``d x d`` blocks, ``d = 2 + n_aux``.
+    ``x`` interleaves each step's position and auxiliaries without the fixed endpoints,
+    ``x = (t_0, r_1, t_1, ..., r_{N-1}, t_{N-1})`` [km, bps/Hz] (``2 (N - 1) + N n_aux``
+    variables), so that the objective's Hessian is block diagonal with dense ``d x d``
+    blocks, ``d = 2 + n_aux``.
 
     Attributes
     ----------
