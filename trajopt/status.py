@@ -46,6 +46,7 @@ SOLUTION_PRESENT: frozenset[Status] = frozenset(
     }
 )
 
+
 def from_raw(table: dict[str, Status], raw: str | None) -> Status:
     """Map a backend's raw status through ``table``; anything unknown is a solver error."""
     if raw is None:
