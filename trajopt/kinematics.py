@@ -20,13 +20,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
 from trajopt.scenario import Scenario
 from trajopt.trajectory import Trajectory, check_sample_dt
+from trajopt.vehicles import TURN_MIN_SPEED
 
-__all__ = ["Kinematics", "kinematics"]
+__all__ = [
+    "LIMITS_RTOL",
+    "LIMITS_SAMPLE_DT",
+    "LIMIT_KEYS",
+    "Kinematics",
+    "kinematic_profile",
+    "kinematics",
+    "limits_of",
+    "within_limits",
+]
 
 _IN_SQUARE_TOL_M = 1e-6
 _ON_TIME_TOL_M = 1e-3
@@ -134,3 +145,55 @@ def kinematics(
         path_length_m=float(speed.sum() * h),
         sample_dt=float(h),
     )
+
+
+#: Sampling period [s] of the check of the kinematic limits as flown (``within_limits``).
+LIMITS_SAMPLE_DT = 0.1
+#: Relative slack of "within a limit" (float rounding of finite differences).
+LIMITS_RTOL = 1e-9
+#: The limits checked, in the order of ``within_limits``.
+LIMIT_KEYS = ("speed", "accel", "turn")
+
+
+def limits_of(sc: Scenario) -> dict[str, float]:
+    """The kinematic limits the records are checked against, and the sampling period."""
+    return {
+        "v_max": sc.v_max,
+        "a_max": sc.a_max,
+        "turn_rate_max_deg_s": sc.turn_rate_max_deg_s,
+        "sample_dt": LIMITS_SAMPLE_DT,
+    }
+
+
+def within_limits(sc: Scenario, traj: Any) -> dict[str, bool]:
+    """Whether the flight keeps each limit, by :func:`trajopt.kinematics.kinematics` every
+    :data:`LIMITS_SAMPLE_DT` seconds (the turn rate where the speed is at least
+    :data:`trajopt.vehicles.TURN_MIN_SPEED`, 1 m/s: below it the heading is undefined)."""
+    kin = kinematics(sc, traj, sample_dt=LIMITS_SAMPLE_DT, min_speed=TURN_MIN_SPEED)
+    tol = 1.0 + LIMITS_RTOL
+    return {
+        "speed": kin.max_speed <= sc.v_max * tol,
+        "accel": kin.max_accel <= sc.a_max * tol,
+        "turn": kin.max_turn_rate_deg_s <= sc.turn_rate_max_deg_s * tol,
+    }
+
+
+def kinematic_profile(
+    traj: Any, sample_dt: float = LIMITS_SAMPLE_DT, min_speed: float = TURN_MIN_SPEED
+) -> dict[str, np.ndarray]:
+    """Acceleration [m/s^2] and turn rate [deg/s] as flown against time, by the finite
+    differences of :func:`trajopt.kinematics.kinematics` (turn rate NaN below
+    ``min_speed``)."""
+    m = max(2, math.ceil(traj.T / sample_dt - 1e-9))
+    t = np.linspace(0.0, traj.T, m + 1)
+    h = t[1] - t[0]
+    v = np.diff(traj.sample(t), axis=0) / h
+    speed = np.linalg.norm(v, axis=1)
+    head = np.arctan2(v[:, 1], v[:, 0])
+    turn = np.degrees(np.abs(np.angle(np.exp(1j * np.diff(head))))) / h
+    turn[(speed[:-1] <= min_speed) | (speed[1:] <= min_speed)] = np.nan
+    return {
+        "t": t[1:-1],
+        "accel": np.linalg.norm(np.diff(v, axis=0), axis=1) / h,
+        "turn": turn,
+    }

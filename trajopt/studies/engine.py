@@ -205,7 +205,7 @@ def _family(spec: dict[str, Any]) -> str:
 
 
 def _row_cost(spec: dict[str, Any]) -> float:
-    from trajopt.compare import COMPARE_METHODS
+    from trajopt.presets import COMPARE_METHODS
 
     row = COMPARE_METHODS.get(spec["method"])
     return _ROW_COST.get(row.method, _DEFAULT_ROW_COST) if row is not None else 1.0

@@ -219,7 +219,7 @@ def plot_trajectories(
     idx: _Index, study: Study, config: SweepConfig, path: Path
 ) -> tuple[Path | None, list[str]]:
     """The variants' trajectories of the first network at ``t_main`` over the SIR map."""
-    from trajopt.compare import draw_network
+    from trajopt.compare_figures import draw_network
     from trajopt.network import make_scenario
 
     seed, n = config.first_seed, study.main_n_mbs

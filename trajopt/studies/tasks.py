@@ -394,8 +394,8 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
 
 def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any]:
     """:func:`run_task` on ``scenario`` (the spec's, prebuilt) or on a fresh one (None)."""
-    from trajopt.compare import COMPARE_METHODS
     from trajopt.errors import lookup
+    from trajopt.presets import COMPARE_METHODS
 
     t0 = time.perf_counter()
     row = _empty_row()
@@ -528,9 +528,9 @@ def dp_smoothing(spec: dict[str, Any]) -> tuple[bool, str | None]:
     ``dp+bezier``. Anything else (another method, a DP option such as ``spacing``, a
     re-registered ``"dp"``) is left to :func:`trajopt.solve`.
     """
-    from trajopt.compare import COMPARE_METHODS
     from trajopt.methods import METHODS
     from trajopt.methods.dp import run_dp
+    from trajopt.presets import COMPARE_METHODS
 
     row_method = COMPARE_METHODS.get(spec["method"])
     if row_method is None or row_method.method != "dp":
