@@ -22,7 +22,8 @@ import trajopt
 from trajopt.channel import Channel
 from trajopt.errors import MissionError, TrajoptError, UnknownNameError
 from trajopt.formulations.grid import Grid
-from trajopt.formulations.mip import ArcSet, WalkLengths, formulation_for
+from trajopt.formulations.mip import ArcSet, formulation_for
+from trajopt.formulations.mip_feasibility import WalkLengths
 from trajopt.methods.mip import run_mip
 from trajopt.objectives import OBJECTIVES
 from trajopt.problem import Problem

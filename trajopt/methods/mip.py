@@ -30,12 +30,10 @@ from trajopt.formulations.mip import (
     ArcSet,
     MIPSpec,
     SideConstraints,
-    WalkLengths,
     arcs_for,
-    budget_conflicts,
     formulation_for,
-    no_path_reason,
 )
+from trajopt.formulations.mip_feasibility import WalkLengths, budget_conflicts, no_path_reason
 from trajopt.objectives import LONGTERM_OBJECTIVES, OBJECTIVES
 from trajopt.problem import Problem
 from trajopt.result import Solution
