@@ -26,7 +26,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt import cli, limits
+from trajopt import cli, cli_args, limits
 from trajopt import compare as cmp
 from trajopt.io import save_figure_atomic, write_json_atomic, write_progress, write_text_atomic
 
@@ -368,7 +368,7 @@ def test_bad_option_values_exit_2_naming_the_users_option(
 
 def test_a_good_warm_start_file_is_read_as_floats(tmp_path: Path) -> None:
     path = _file(tmp_path, "w.json", json.dumps({"waypoints": [[0, 0], [100, 100.5]]}).encode())
-    assert cli._warm_start(path) == [[0.0, 0.0], [100.0, 100.5]]
+    assert cli_args._warm_start(path) == [[0.0, 0.0], [100.0, 100.5]]
 
 
 # ---------------------------------------------------------------------------- output paths

@@ -1,0 +1,317 @@
+"""What the ``trajopt`` command line accepts: the types of its arguments, the tables of its
+scenario and method flags, and the checks it makes of option values and output paths before
+the first solve. Each refusal is a :class:`CLIError` or :class:`argparse.ArgumentTypeError`
+naming the user's flag or file (exit 2 from :func:`trajopt.cli.main`)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import tempfile
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajopt.errors import TrajoptError
+from trajopt.io import JSONInputError, loads_json, read_json
+from trajopt.methods import METHODS
+from trajopt.scenario import (
+    AF_NAMES,
+    ANTENNA_NAMES,
+    BACKHAUL_MODEL_NAMES,
+    RELAY_SHARE_NAMES,
+    UAV_LINK_NAMES,
+    _check_pairs,
+)
+
+
+class CLIError(Exception):
+    """A usage error, reported on one line."""
+
+
+def _number(name: str, *, positive: bool = False) -> Any:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number; got {text!r}") from None
+        if positive and not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be a positive finite number; got {text!r}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def _whole(name: str, minimum: int) -> Any:
+    """An argparse type: a whole number at least ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be a whole number >= {minimum}; got {text!r}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def _count(name: str) -> Any:
+    return _whole(name, 1)
+
+
+_seed = _whole("--seed", 0)
+
+
+def _option(text: str) -> tuple[str, Any]:
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--set takes KEY=VALUE; got {text!r}")
+    try:
+        value = loads_json(raw, f"--set {key}")
+    except JSONInputError as exc:
+        if "not valid JSON" not in str(exc):
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        value = raw  # a bare word is a string
+    return key.replace("-", "_"), value
+
+
+def _solver_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` for the backend, the key as given (``ipopt.linear_solver=ma27``)."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--solver-option takes KEY=VALUE; got {text!r}")
+    try:
+        value = loads_json(raw, f"--solver-option {key}")
+    except JSONInputError as exc:
+        if "not valid JSON" not in str(exc):
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        value = raw  # a bare word is a string
+    return key, value
+
+
+_SCENARIO_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
+    ("--uav-link", "uav_link", UAV_LINK_NAMES, "UAV -> UE path-loss model (hata)"),
+    ("--antenna", "antenna", ANTENNA_NAMES, "antennas of the UAV and the MBSs (omni)"),
+    ("--backhaul", "backhaul", None, "the UAV is a two-hop AF relay of its MBS"),
+    ("--backhaul-model", "backhaul_model", BACKHAUL_MODEL_NAMES, "MBS -> UAV model (uma)"),
+    ("--af", "af", AF_NAMES, "end-to-end SIR of the AF relay (paper)"),
+    ("--relay-share", "relay_share", RELAY_SHARE_NAMES, "share of relayed UEs (default)"),
+    ("--shadowing-seed", "shadowing_seed", _seed, "seeded log-normal shadowing on MBS -> UAV"),
+)
+
+
+_NONE = object()  # "--warm-start none": pass None to the method
+
+
+def _waypoint_list(value: Any, source: str) -> list[list[float]]:
+    """``value`` as a list of ``[x, y]`` floats, or ``TrajoptError`` naming ``source``."""
+    _check_pairs(source, value)
+    arr = np.array(value, dtype=float)
+    if arr.ndim != 2 or arr.shape[0] < 2 or not np.all(np.isfinite(arr)):
+        raise TrajoptError(f"{source} must be at least two [x, y] waypoints of finite numbers")
+    return arr.tolist()
+
+
+def _warm_start(text: str) -> Any:
+    """``dp``, ``line``, ``none``, or a JSON file of waypoints (a list, or a result's)."""
+    if text in ("dp", "line", "ipopt"):
+        return text
+    if text == "none":
+        return _NONE
+    if not Path(text).exists():
+        raise argparse.ArgumentTypeError(
+            f"must be dp, line, none or a JSON file of waypoints; no file {text!r}"
+        )
+    try:
+        data = read_json(text, "waypoints file")
+        waypoints = data.get("waypoints") if isinstance(data, dict) else data
+        if not isinstance(waypoints, list):
+            raise TrajoptError(f"{text!r} holds no list of [x, y] waypoints")
+        return _waypoint_list(waypoints, f"{text}: waypoints")
+    except TrajoptError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+_warm_start.__name__ = "--warm-start"
+
+
+def _json_value(name: str) -> Any:
+    def parse(text: str) -> Any:
+        try:
+            return loads_json(text, "the value")
+        except JSONInputError as exc:
+            raise argparse.ArgumentTypeError(f"{exc}; got {text!r}") from None
+
+    parse.__name__ = name
+    return parse
+
+
+def _time_limit(text: str) -> float:
+    """Seconds > 0, or ``inf`` for no limit."""
+    if text.strip().lower() == "inf":
+        return math.inf
+    return float(_number("--time-limit", positive=True)(text))
+
+
+_time_limit.__name__ = "--time-limit"
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        values = []
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"must be comma-separated positive numbers; got {text!r}")
+    return values
+
+
+#: Method options on the command line: (flag, option, type or None for a switch, help).
+#: A method that does not take an option refuses it with a message listing its own.
+_METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
+    ("--warm-start", "warm_start", _warm_start,
+     "start of the NLP: dp, line or a waypoints JSON file; of the MIP: dp or none; "
+     "of the OCP: dp, ipopt, line or a waypoints JSON file"),
+    ("--solver", "solver", str,
+     "backend: ipopt|sqpmethod|fatrop (ipopt), HIGHS|... (mip), CLARABEL|SCS|... (sca)"),
+    ("--kinematic", "kinematic", None, "NLP: add the acceleration and turn-rate limits"),
+    ("--verbose", "verbose", None, "show the solver's own log (IPOPT's iteration table...)"),
+    ("--max-iter", "max_iter", _count("--max-iter"), "NLP: iteration limit per stage"),
+    ("--betas", "betas", _floats, "NLP: continuation schedule, e.g. 0.5,2,8"),
+    ("--vehicle", "vehicle", str, "OCP: double-integrator (default) or unicycle"),
+    ("--transcription", "transcription", str,
+     "NLP: direct|shooting; OCP: trapezoidal (default)|hermite-simpson|multiple-shooting"),
+    ("--h", "h", _number("--h", positive=True), "OCP: control step [s] (2), dividing T"),
+    ("--end-at-rest", "end_at_rest", None, "OCP: at rest at both ends (free by default)"),
+    ("--time-limit", "time_limit", _time_limit,
+     "MIP: seconds for the whole solve, inf for none (300; 120 with --longterm)"),
+    ("--min-rate", "min_rate", _json_value("--min-rate"),
+     'MIP: minimum time-averaged rates, JSON {"UE index": bps/Hz}'),
+    ("--no-fly", "no_fly", _json_value("--no-fly"), "MIP: no-fly nodes, JSON [[x, y], ...]"),
+    ("--max-path-length", "max_path_length", _number("--max-path-length", positive=True),
+     "MIP: path length budget [m]"),
+    ("--max-hover-steps", "max_hover_steps", _seed, "MIP: at most this many hover steps"),
+    ("--longterm", "longterm", str, "MIP: long-term objective (pf_longterm)"),
+    ("--n-tangents", "n_tangents", _count("--n-tangents"), "MIP: tangents of the log (24)"),
+    ("--model", "model", str, "SCA: objective model, first (linear) or second (second)"),
+    ("--formulation", "formulation", str, "SCA: waypoints (waypoints) or ocp"),
+)  # fmt: skip
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def _check_folder_writable(folder: Path, flag: str, given: str) -> None:
+    """Refuse ``folder`` unless a file can be created in it (the folder is created if missing).
+
+    Probed by creating (and removing) a file, since permissions alone do not tell (root
+    ignores them; a read-only or virtual file system refuses anyway).
+    """
+    base = _nearest_existing(folder)
+    if not base.is_dir():
+        raise CLIError(f"{flag} {given}: {base} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder, prefix=".trajopt-probe."):
+            pass
+    except OSError as exc:
+        raise CLIError(
+            f"{flag} {given}: cannot write in {folder} ({exc.strerror or exc})"
+        ) from None
+
+
+def _check_out_file(given: str, flag: str = "--out") -> None:
+    """Refuse an output file path that is a folder or sits where nothing can be written."""
+    path = Path(given)
+    if path.is_dir() or given.endswith(("/", os.sep)):
+        raise CLIError(f"{flag} {given} is a folder: give the path of a file to write")
+    _check_folder_writable(path.parent, flag, given)
+
+
+def _check_out_dir(given: str, flag: str = "--out") -> None:
+    """Refuse an output folder path that is a file or cannot be created or written."""
+    path = Path(given)
+    if path.exists() and not path.is_dir():
+        raise CLIError(f"{flag} {given} is a file: give a folder (it is created if missing)")
+    _check_folder_writable(path, flag, given)
+
+
+def _fits(value: Any, hint: Any) -> bool | None:
+    """Whether ``value`` fits the annotation ``hint``: True, False, or None (cannot tell)."""
+    if hint is Any:
+        return None
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        verdicts = [_fits(value, h) for h in typing.get_args(hint)]
+        if any(v is True for v in verdicts):
+            return True
+        return None if any(v is None for v in verdicts) else False
+    return None
+
+
+def _describe(hint: Any) -> str:
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_describe(h) for h in typing.get_args(hint))
+    names = {type(None): "null", bool: "true or false", int: "a whole number",
+             float: "a number", str: "a string"}  # fmt: skip
+    return names.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _check_option_values(method: str, options: dict[str, Any], given: dict[str, str]) -> None:
+    """Refuse a method option whose value the method's signature does not admit.
+
+    Checked here, before solving, because a value of the wrong type would otherwise
+    reach the backend and come back as a solver failure (exit 1) instead of bad input.
+    Options the method does not take are left to :func:`trajopt.solve` (it lists them).
+    """
+    run = getattr(METHODS.get(method), "run", None)
+    try:
+        hints = typing.get_type_hints(run) if run is not None else {}
+    except Exception:  # an annotation this module cannot resolve: leave it to the method
+        hints = {}
+    for key, value in options.items():
+        if key == "warm_start" and isinstance(value, list):
+            options[key] = _waypoint_list(value, given.get(key, key))
+            continue
+        if key == "no_fly" and value is not None:
+            _check_pairs(given.get(key, key), value)
+            continue
+        if key == "min_rate" and value is not None:
+            _check_min_rate(value, given.get(key, key))
+            continue
+        hint = hints.get(key)
+        if hint is not None and _fits(value, hint) is False:
+            raise CLIError(f"{given.get(key, key)} must be {_describe(hint)}; got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value) and key != "time_limit":
+            raise CLIError(f"{given.get(key, key)} must be a finite number; got {value!r}")
+
+
+def _check_min_rate(value: Any, source: str) -> None:
+    if not isinstance(value, dict):
+        raise CLIError(f'{source} must be a JSON object {{"UE index": bps/Hz}}; got {value!r}')
+    for k, v in value.items():
+        if not str(k).strip().isdigit():
+            raise CLIError(f"{source}: key {k!r} is not a UE index (a whole number >= 0)")
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise CLIError(f"{source}: the rate of UE {k} must be a finite number; got {v!r}")
