@@ -65,9 +65,11 @@ SATURATION_T_EXTRA: tuple[float, ...] = (960.0, 1200.0, 1600.0)
 
 #: Comparison rows also run at ``T_MAIN`` on every variant whose ``extra`` is true (when
 #: registered), so the report can say whether the continuous optimum (NLP warm-started
-#: from the DP) or the MIP changes a study's conclusion. ``dp`` is there so that studies
-#: swept with ``dp+bezier`` have the unsmoothed reference as well.
-EXTRA_METHODS: tuple[str, ...] = ("dp", "ipopt-warm", "mip")
+#: from the DP, or successive convexification, the method most of the field uses) or the
+#: MIP changes a study's conclusion. ``dp`` is there so that studies swept with
+#: ``dp+bezier`` have the unsmoothed reference as well. The OCP rows (seconds each) are
+#: left to ``SweepConfig(extra_methods=...)``.
+EXTRA_METHODS: tuple[str, ...] = ("dp", "ipopt-warm", "sca", "mip")
 
 
 def _frozen(mapping: Mapping[str, Any] | None) -> Mapping[str, Any]:
