@@ -46,3 +46,21 @@ def test_no_message_when_every_stage_converged(small) -> None:
     res = trajopt.solve(small, "ipopt", "pf", T)
     assert res.status is Status.OPTIMAL
     assert "stages_at_cap" not in res.stats and res.message == ""
+
+
+def test_ctrl_c_during_ipopt_reaches_the_caller() -> None:
+    """CasADi turns an exception raised in a solve into a failed stage and returns; Ctrl-C
+    must still stop the whole run (the CLI then exits 130)."""
+    import os
+    import signal
+    import threading
+
+    sc = trajopt.make_scenario(seed=0).replace(uav_link="mixture", antenna="dipole")
+    trajopt.solve(sc, "dp")  # imports and the channel out of the way: the run below is IPOPT
+    timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            trajopt.solve(sc, "ipopt", "pf", 240.0, betas=[0.5, 1, 2, 4, 8, 16, 32], max_iter=500)
+    finally:
+        timer.cancel()

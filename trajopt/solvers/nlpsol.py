@@ -10,8 +10,11 @@ Backends (:mod:`trajopt.solvers.ipopt`, :mod:`~trajopt.solvers.sqpmethod`,
 
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -168,7 +171,7 @@ def solve_nlp(
         }
         if spec.dual_warm_start and lam_x0 is not None and lam_g0 is not None:
             args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
-        with programme.lock:
+        with programme.lock, _ctrl_c_survives_casadi():
             out = sol_fn(**args)
             stats = dict(sol_fn.stats())
     except Exception as exc:  # a failing backend reports, it never crashes the caller
@@ -196,6 +199,36 @@ def solve_nlp(
             "codegen": getattr(programme, "codegen", None),
         },
     )
+
+
+@contextlib.contextmanager
+def _ctrl_c_survives_casadi() -> Iterator[None]:
+    """Let a Ctrl-C during the solve reach the caller as :class:`KeyboardInterrupt`.
+
+    CasADi turns an exception raised inside a solve (Python's default SIGINT handler runs
+    when CasADi checks for signals) into a failed status and returns, so an interrupted
+    continuation would go on with its next stage. While the solve runs (main thread, the
+    default handler in place), a handler records the interrupt; it is raised on return.
+    """
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+    ):
+        yield
+        return
+    hit: list[bool] = []
+
+    def record(signum: int, frame: Any) -> None:
+        hit.append(True)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, record)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if hit:
+        raise KeyboardInterrupt
 
 
 def _iterations(stats: Mapping[str, Any]) -> dict[str, list[float]] | None:
