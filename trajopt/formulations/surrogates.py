@@ -385,6 +385,43 @@ def _sur_p5(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
     return theta * cvar + (1.0 - theta) * ca.dot(a, r)
 
 
+def _cell_terms(
+    sc: Scenario, ch: Any, w: Any, d_w: Any, jx: Any, jy: Any, phi: Any
+) -> tuple[Any, tuple[Any, Any, Any], Any]:
+    """The pf surrogate's cell terms, shared by both structured Hessians: its value
+    ``sum_k phi_k - K log10 ln2 - sum_j n_j log10 n_j``, the rank-one Hessian terms of the
+    cells ``-Psi''(n_j) G_j G_j^T`` (``G_j = sum_k dn_j/dl_k J_k``) and
+    ``Psi'_uav - Psi'_{m(k)}`` per UE (the cells: the UAV's, then every MBS that is some
+    UE's strongest)."""
+    k_ue = sc.n_ue
+    cells = [(list(range(k_ue)), w, 1.0)]
+    for m in range(sc.n_mbs):
+        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        if members:
+            cells.append((members, 1.0 - w[members], -1.0))
+    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
+    dpsi_of_ue: list[Any] = [None] * k_ue
+    hxx = hxy = hyy = 0
+    for idx, (members, n_terms, sign) in enumerate(cells):
+        n = ca.sum1(n_terms) + _N_FLOOR
+        ln_n = ca.log(n)
+        value = value - (n - _N_FLOOR) * ln_n / _LN10
+        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
+        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+        if idx == 0:
+            dpsi_u = dpsi
+        else:
+            for k in members:
+                dpsi_of_ue[k] = dpsi
+        gx = ca.dot(d_w[members], jx[members]) * sign
+        gy = ca.dot(d_w[members], jy[members]) * sign
+        hxx = hxx - ddpsi * gx * gx
+        hxy = hxy - ddpsi * gx * gy
+        hyy = hyy - ddpsi * gy * gy
+    dpsi_diff = dpsi_u - ca.vertcat(*dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
+    return value, (hxx, hxy, hyy), dpsi_diff
+
+
 def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     r"""``(pf~, gradient, Hessian)`` at one position, from the structure of pf~.
 
@@ -406,7 +443,6 @@ def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     """
     ch = channel_for(sc)
     c0, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
-    k_ue = sc.n_ue
     ue_km = sc.ue / 1000.0
     # The position: l_k = ln d_k^2.
     r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
@@ -449,32 +485,7 @@ def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     inv_d2 = 2e6 / d2
     jx = inv_d2 * (r_km[0] - ue_km[:, 0])
     jy = inv_d2 * (r_km[1] - ue_km[:, 1])
-    # Cells: the UAV's, then every MBS that is some UE's strongest.
-    cells = [(list(range(k_ue)), w, 1.0)]
-    for m in range(sc.n_mbs):
-        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
-        if members:
-            cells.append((members, 1.0 - w[members], -1.0))
-    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
-    dpsi_of_ue: list[Any] = [None] * k_ue
-    hxx = hxy = hyy = 0
-    for idx, (members, n_terms, sign) in enumerate(cells):
-        n = ca.sum1(n_terms) + _N_FLOOR
-        ln_n = ca.log(n)
-        value = value - (n - _N_FLOOR) * ln_n / _LN10
-        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
-        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
-        if idx == 0:
-            dpsi_u = dpsi
-        else:
-            for k in members:
-                dpsi_of_ue[k] = dpsi
-        gx = ca.dot(d_w[members], jx[members]) * sign
-        gy = ca.dot(d_w[members], jy[members]) * sign
-        hxx = hxx - ddpsi * gx * gx
-        hxy = hxy - ddpsi * gx * gy
-        hyy = hyy - ddpsi * gy * gy
-    dpsi_diff = dpsi_u - ca.vertcat(*dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
+    value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, ch, w, d_w, jx, jy, phi)
     big_phi = d_phi - dpsi_diff * d_w
     big_d = dd_phi - dpsi_diff * dd_w
     coef = big_d - big_phi
@@ -583,31 +594,7 @@ def _pf_radial(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     mu = 2e6 * lam1
     omega = 4e12 * lam2
     jx, jy = mu * ax, mu * ay  # grad s_k
-    cells = [(list(range(k_ue)), w, 1.0)]
-    for m in range(sc.n_mbs):
-        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
-        if members:
-            cells.append((members, 1.0 - w[members], -1.0))
-    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
-    dpsi_of_ue: list[Any] = [None] * k_ue
-    hxx = hxy = hyy = 0
-    for idx, (members, n_terms, sign) in enumerate(cells):
-        n = ca.sum1(n_terms) + _N_FLOOR
-        ln_n = ca.log(n)
-        value = value - (n - _N_FLOOR) * ln_n / _LN10
-        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
-        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
-        if idx == 0:
-            dpsi_u = dpsi
-        else:
-            for k in members:
-                dpsi_of_ue[k] = dpsi
-        gx = ca.dot(d_w[members], jx[members]) * sign
-        gy = ca.dot(d_w[members], jy[members]) * sign
-        hxx = hxx - ddpsi * gx * gx
-        hxy = hxy - ddpsi * gx * gy
-        hyy = hyy - ddpsi * gy * gy
-    dpsi_diff = dpsi_u - ca.vertcat(*dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
+    value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, ch, w, d_w, jx, jy, phi)
     big_phi = d_phi - dpsi_diff * d_w
     big_d = dd_phi - dpsi_diff * dd_w
     curv = big_phi * omega  # Phi_k omega_k, the curvature of s_k itself
