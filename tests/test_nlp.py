@@ -25,13 +25,9 @@ import trajopt.methods.starts as warm
 import trajopt.solvers.nlpsol as nlpsol
 from trajopt.channel import channel_for, fspl, hata_suburban
 from trajopt.errors import MissionError, TrajoptError
-from trajopt.formulations.nlp import (
-    CVAR_ALPHA,
-    line_waypoints,
-    shooting_transcription,
-    stage_functions,
-    transcription,
-)
+from trajopt.formulations.shooting import shooting_transcription
+from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
+from trajopt.formulations.waypoints import line_waypoints, transcription
 from trajopt.links import UAV_LINKS
 from trajopt.status import Status
 

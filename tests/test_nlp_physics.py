@@ -24,7 +24,7 @@ import trajopt
 from trajopt.antenna import ANTENNAS, crossed_dipole_gain
 from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.channel import channel_for, mplm, p1410_los_probability, rma_av, uma_av
-from trajopt.formulations.nlp import (
+from trajopt.formulations.surrogates import (
     CVAR_ALPHA,
     backhaul_log_power,
     dipole_gain_sx,
@@ -348,7 +348,7 @@ def test_surrogate_error_shrinks_as_beta_grows(paper, variant):
 def test_every_scenario_option_has_a_surrogate():
     """The NLP refuses no physics the scenario accepts (its registries cover every name)."""
     from trajopt import scenario as scn
-    from trajopt.formulations import nlp
+    from trajopt.formulations import surrogates as nlp
 
     assert set(UAV_LINKS) == set(scn.UAV_LINK_NAMES)
     assert all(m.smooth for m in UAV_LINKS.values())

@@ -578,7 +578,8 @@ def transcription(
         Its ``nlp`` dict, bounds and sizes; ``pack`` and ``parameters`` give an ``x`` and a
         ``p`` at which to evaluate it.
     """
-    from trajopt.formulations.nlp import PARAM_NAMES, TRANSCRIPTIONS
+    from trajopt.formulations.nlp import TRANSCRIPTIONS
+    from trajopt.formulations.waypoints import PARAM_NAMES
     from trajopt.problem import Problem
 
     build = lookup(TRANSCRIPTIONS, name, "transcription")

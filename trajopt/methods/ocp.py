@@ -25,8 +25,8 @@ from numpy.typing import NDArray
 from trajopt.bezier import BezierTrajectory
 from trajopt.errors import TrajoptError, lookup
 from trajopt.evaluate import evaluate
-from trajopt.formulations.nlp import line_waypoints
 from trajopt.formulations.ocp import OCP_TRANSCRIPTIONS, OCPProgramme, build
+from trajopt.formulations.waypoints import line_waypoints
 from trajopt.methods.continuation import run_continuation
 from trajopt.methods.dp import run_dp
 from trajopt.methods.nlp import (
