@@ -48,9 +48,10 @@ def test_no_message_when_every_stage_converged(small) -> None:
     assert "stages_at_cap" not in res.stats and res.message == ""
 
 
-def test_ctrl_c_during_ipopt_reaches_the_caller() -> None:
+def test_ctrl_c_during_ipopt_reaches_the_caller(capsys: pytest.CaptureFixture[str]) -> None:
     """CasADi turns an exception raised in a solve into a failed stage and returns; Ctrl-C
-    must still stop the whole run (the CLI then exits 130)."""
+    must still stop the whole run (the CLI then exits 130, saying so in one line of its own:
+    CasADi's warning about the interrupt it caught is not printed)."""
     import os
     import signal
     import threading
@@ -64,3 +65,4 @@ def test_ctrl_c_during_ipopt_reaches_the_caller() -> None:
             trajopt.solve(sc, "ipopt", "pf", 240.0, betas=[0.5, 1, 2, 4, 8, 16, 32], max_iter=500)
     finally:
         timer.cancel()
+    assert "WARNING(" not in capsys.readouterr().err

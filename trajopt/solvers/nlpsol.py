@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -223,12 +224,43 @@ def _ctrl_c_survives_casadi() -> Iterator[None]:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, record)
+    stderr, sys.stderr = sys.stderr, _WithoutCasadiInterruptWarning(sys.stderr, hit)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.stderr.flush()
+        sys.stderr = stderr
     if hit:
         raise KeyboardInterrupt
+
+
+class _WithoutCasadiInterruptWarning:
+    """``sys.stderr`` less CasADi's own warning about the interrupt it caught (once ``hit``
+    is set): the caller reports the interrupt in its own words. After an interrupt, text is
+    held line by line (CasADi writes a line in pieces) and every other line passes on."""
+
+    def __init__(self, stream: Any, hit: list[bool]) -> None:
+        self._stream, self._hit, self._line = stream, hit, ""
+
+    def write(self, text: str) -> int:
+        if not self._hit:
+            return self._stream.write(text)
+        self._line += text
+        *lines, self._line = self._line.split("\n")
+        for line in lines:
+            if not (line.startswith("CasADi - ") and "WARNING(" in line):
+                self._stream.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        if self._line and not self._line.startswith("CasADi - "):
+            self._stream.write(self._line)
+            self._line = ""
+        self._stream.flush()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
 
 
 def _iterations(stats: Mapping[str, Any]) -> dict[str, list[float]] | None:
