@@ -161,24 +161,25 @@ def solve_nlp(
     "ma27"}``), ``verbose`` turns the backend's own log on.
     """
     t0 = time.perf_counter()
-    try:
-        sol_fn = nlp_solver(
-            programme, spec, mode, int(max_iter), float(tol), bool(verbose), _freeze(options)
-        )
-        args: dict[str, Any] = {
-            "x0": np.clip(x0, bounds["lbx"], bounds["ubx"]),
-            "p": p,
-            **{k: bounds[k] for k in ("lbx", "ubx", "lbg", "ubg")},
-        }
-        if spec.dual_warm_start and lam_x0 is not None and lam_g0 is not None:
-            args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
-        with programme.lock, _ctrl_c_survives_casadi():
-            out = sol_fn(**args)
-            stats = dict(sol_fn.stats())
-    except Exception as exc:  # a failing backend reports, it never crashes the caller
-        return NLPOutcome(
-            Status.SOLVER_ERROR, f"{type(exc).__name__}: {exc}", 0, time.perf_counter() - t0
-        )
+    with _ctrl_c_survives_casadi():  # a Ctrl-C CasADi catches still stops the caller
+        try:
+            sol_fn = nlp_solver(
+                programme, spec, mode, int(max_iter), float(tol), bool(verbose), _freeze(options)
+            )
+            args: dict[str, Any] = {
+                "x0": np.clip(x0, bounds["lbx"], bounds["ubx"]),
+                "p": p,
+                **{k: bounds[k] for k in ("lbx", "ubx", "lbg", "ubg")},
+            }
+            if spec.dual_warm_start and lam_x0 is not None and lam_g0 is not None:
+                args["lam_x0"], args["lam_g0"] = lam_x0, lam_g0
+            with programme.lock:
+                out = sol_fn(**args)
+                stats = dict(sol_fn.stats())
+        except Exception as exc:  # a failing backend reports, it never crashes the caller
+            return NLPOutcome(
+                Status.SOLVER_ERROR, f"{type(exc).__name__}: {exc}", 0, time.perf_counter() - t0
+            )
     status, raw = spec.status(stats)
     iterations = int(stats.get("iter_count", 0))
     if status is Status.SOLVER_ERROR and iterations >= max_iter:
