@@ -70,6 +70,8 @@ from trajopt.methods.trust_region import (
     RADIUS_TOL_M,
     converged,
     next_radius,
+    run_counts,
+    run_status,
 )
 from trajopt.problem import Problem
 from trajopt.result import Solution
@@ -469,24 +471,9 @@ def _solution(
         "final_iterate": run.final.get("waypoints"),
         "final_surrogate": run.final.get("surrogate"),
         "final_beta": run.final.get("beta"),
-        "n_subproblems": iters,
-        "n_accepted": sum(1 for h in run.history if h["accepted"]),
-        "subproblem_time_s": run.conic_time,
-        "time_per_subproblem_s": run.conic_time / iters if iters else None,
+        **run_counts(run.history, iters, run.conic_time),
     }
-    notes: list[str] = []
-    raw = "converged"
-    if run.failure:
-        status, raw = run.failure
-        notes.append(f"the conic solver failed on subproblem {iters}: {raw}")
-        if top is not None:
-            status = Status.FEASIBLE
-            notes.append("the best iterate so far is returned")
-    elif iters >= run.max_iter and not done:
-        status, raw = Status.USER_LIMIT, "max_iter"
-        notes.append(f"stopped at the iteration cap max_iter={run.max_iter} before converging")
-    else:
-        status = Status.OPTIMAL
+    status, raw, notes = run_status(run.failure, top is not None, iters, run.max_iter, done)
     waypoints: NDArray[np.float64] | None = None
     if top is not None:
         waypoints = top[1].copy()

@@ -52,6 +52,8 @@ from trajopt.methods.trust_region import (
     PRED_FLOOR,
     converged,
     next_radius,
+    run_counts,
+    run_status,
 )
 from trajopt.problem import Problem
 from trajopt.result import Solution
@@ -321,24 +323,11 @@ def run_sca_ocp(
         "final_beta": run.final.get("beta"),
         "final_surrogate": None if final is None else final.phi * obj.scale,
         "final_turn_violation": None if final is None else final.violation,
-        "n_subproblems": iters,
-        "n_accepted": sum(1 for r in run.history if r["accepted"]),
-        "subproblem_time_s": run.conic_time,
-        "time_per_subproblem_s": run.conic_time / iters if iters else None,
+        **run_counts(run.history, iters, run.conic_time),
     }
-    notes: list[str] = []
-    raw = "converged"
-    if run.failure:
-        status, raw = run.failure
-        notes.append(f"the conic solver failed (subproblem {iters}): {raw}")
-        if top is not None:
-            status = Status.FEASIBLE
-            notes.append("the best feasible iterate so far is returned")
-    elif iters >= max_iter and not done:
-        status, raw = Status.USER_LIMIT, "max_iter"
-        notes.append(f"stopped at the iteration cap max_iter={max_iter} before converging")
-    else:
-        status = Status.OPTIMAL
+    status, raw, notes = run_status(
+        run.failure, top is not None, iters, max_iter, done, what="feasible iterate"
+    )
     traj = None
     if top is None:
         if not run.failure:
