@@ -70,31 +70,29 @@ def _count(name: str) -> Any:
 _seed = _whole("--seed", 0)
 
 
-def _option(text: str) -> tuple[str, Any]:
+def _key_value(text: str, flag: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``flag``, the value read as JSON, or as a string if it is a bare word."""
     key, sep, raw = text.partition("=")
     if not sep or not key:
-        raise argparse.ArgumentTypeError(f"--set takes KEY=VALUE; got {text!r}")
+        raise argparse.ArgumentTypeError(f"{flag} takes KEY=VALUE; got {text!r}")
     try:
-        value = loads_json(raw, f"--set {key}")
-    except JSONInputError as exc:
-        if "not valid JSON" not in str(exc):
-            raise argparse.ArgumentTypeError(str(exc)) from None
-        value = raw  # a bare word is a string
-    return key.replace("-", "_"), value
-
-
-def _solver_option(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` for the backend, the key as given (``ipopt.linear_solver=ma27``)."""
-    key, sep, raw = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"--solver-option takes KEY=VALUE; got {text!r}")
-    try:
-        value = loads_json(raw, f"--solver-option {key}")
+        value = loads_json(raw, f"{flag} {key}")
     except JSONInputError as exc:
         if "not valid JSON" not in str(exc):
             raise argparse.ArgumentTypeError(str(exc)) from None
         value = raw  # a bare word is a string
     return key, value
+
+
+def _option(text: str) -> tuple[str, Any]:
+    """``--set KEY=VALUE``: a method option, ``max-iter`` spelt as ``max_iter``."""
+    key, value = _key_value(text, "--set")
+    return key.replace("-", "_"), value
+
+
+def _solver_option(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` for the backend, the key as given (``ipopt.linear_solver=ma27``)."""
+    return _key_value(text, "--solver-option")
 
 
 _SCENARIO_FLAGS: tuple[tuple[str, str, Any, str], ...] = (

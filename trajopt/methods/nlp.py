@@ -211,7 +211,7 @@ def solve_stage(
     sc = tr.scenario
     wp[0], wp[-1] = sc.start, sc.destination
     np.clip(wp, *sc.flight_square, out=wp)
-    exact = float(problem.objective_fn(problem.channel.rates(wp[:-1])).sum())
+    exact = exact_objective(problem, wp)
     return StageResult(
         beta=beta,
         status=out.status,
