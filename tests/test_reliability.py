@@ -471,3 +471,24 @@ def test_compare_progress_off_a_terminal(monkeypatch: pytest.MonkeyPatch) -> Non
     assert "\r" not in text
     lines = text.splitlines()
     assert len(lines) == 21 and lines[-1].startswith("[" + "#" * 30 + "] 40/40 networks")
+
+
+def test_the_memory_limit_given_is_the_one_every_solve_uses(monkeypatch, tmp_path: Path) -> None:
+    """``--max-memory-gb`` raises the limit for the solve itself, not only for the CLI's own
+    check: a small environment default must not refuse what the flag allows."""
+    monkeypatch.setenv(limits.ENV_MAX_MEMORY_GB, "0.000001")  # about 1 kB: refuses anything
+    code, _, err = _main("solve", "--seed", "3", "--out", str(tmp_path / "r.json"))
+    assert code == 2 and "limit" in _one_line(err)
+    code, _, err = _main(
+        "solve", "--seed", "3", "--max-memory-gb", "8", "--out", str(tmp_path / "r.json")
+    )
+    assert code == 0, err
+    code, _, err = _main(
+        "compare", "--seed", "3", "--methods", "dp,mip", "--max-memory-gb", "8",
+        "--no-figures", "--out", str(tmp_path / "c"),
+    )  # fmt: skip
+    assert code == 0, err
+    sc = trajopt.make_scenario(seed=3)
+    assert trajopt.solve(sc, "dp", max_memory_gb=8).ok
+    with pytest.raises(limits.MemoryLimitError):
+        trajopt.solve(sc, "dp")

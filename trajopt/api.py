@@ -26,6 +26,7 @@ def solve(
     objective: str = "pf",
     T: float = 240.0,
     smooth: str | None = None,
+    max_memory_gb: float | None = None,
     **options: Any,
 ) -> Result:
     """Solve problem (3) for ``scenario`` with ``method`` and evaluate the answer exactly.
@@ -46,6 +47,9 @@ def solve(
         result's ``waypoints`` are the curve at ``t_i`` and its ``trajectory`` the
         curve itself (both evaluated exactly; ``stats["control_points"]`` keeps the
         method's waypoints).
+    max_memory_gb : float [GiB], optional
+        The memory limit of the request (default: ``TRAJOPT_MAX_MEMORY_GB``, else 8 GiB or
+        half the physical memory; :func:`trajopt.limits.memory_limit_bytes`).
     **options
         Options of the method (see ``METHODS[method].options``).
 
@@ -63,7 +67,8 @@ def solve(
         the result carries ``Status.SOLVER_ERROR`` and the message.
     """
     m = get_method(method)
-    check_request(scenario, T, method, options)  # before anything large is allocated
+    # before anything large is allocated
+    check_request(scenario, T, method, options, limit_gb=max_memory_gb)
     problem = Problem(scenario, T, objective)
     m.check_options(options)
     smoother = None if smooth is None else get_smoother(smooth)

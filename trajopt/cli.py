@@ -318,8 +318,9 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     _check_option_values(args.method, options, given)
     check_request(sc, args.T, args.method, options, limit_gb=_memory_limit(args))
     res = solve(
-        sc, method=args.method, objective=args.objective, T=args.T, smooth=args.smooth, **options
-    )
+        sc, method=args.method, objective=args.objective, T=args.T, smooth=args.smooth,
+        max_memory_gb=_memory_limit(args), **options,
+    )  # fmt: skip
     if args.out:  # written before printing: a closed pipe must not lose it
         write_json_atomic(args.out, _result_json(res, args.sample_dt))
     _say(_summary(res))
@@ -374,8 +375,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         # every network of a sweep has the first one's sizes: one check covers them
         _check_compare_memory(make(args.seed or 0), args.T, methods, _memory_limit(args))
         comps = compare_networks(
-            args.networks, args.seed or 0, args.T, args.objective, methods, make=make
-        )
+            args.networks, args.seed or 0, args.T, args.objective, methods, make=make,
+            max_memory_gb=_memory_limit(args),
+        )  # fmt: skip
         agg = aggregate(comps)
         first = args.seed or 0
         head = (
@@ -386,7 +388,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     else:
         sc = _load_scenario(args)
         _check_compare_memory(sc, args.T, methods, _memory_limit(args))
-        comps = [compare(sc, args.T, args.objective, methods)]
+        comps = [compare(sc, args.T, args.objective, methods, max_memory_gb=_memory_limit(args))]
         lines = [comps[0].table()]
     # the files first: a closed pipe on stdout must not lose them
     paths = write_outputs(comps, args.out, figures=not args.no_figures)

@@ -271,6 +271,8 @@ def compare(
     T: float = 240.0,
     objective: str = "pf",
     methods: Sequence[str] | None = None,
+    *,
+    max_memory_gb: float | None = None,
 ) -> Comparison:
     """Run every method on one problem and evaluate each on the exact metrics.
 
@@ -285,6 +287,8 @@ def compare(
     methods
         Row names of :data:`COMPARE_METHODS` (default: every available one). The DP, the
         reference of the gaps, always runs.
+    max_memory_gb : float [GiB], optional
+        The memory limit of each solve (:func:`trajopt.solve`).
 
     Raises
     ------
@@ -305,7 +309,7 @@ def compare(
     scenario.steps(T)  # refuse an infeasible T before running anything
     results: dict[str, Result] = {}
     records: list[dict[str, Any]] = []
-    reference = solve(scenario, "dp", objective, T)
+    reference = solve(scenario, "dp", objective, T, max_memory_gb=max_memory_gb)
     for name in names:
         spec = COMPARE_METHODS[name]
         if name == "dp":
@@ -313,7 +317,11 @@ def compare(
             err = ""
         else:
             try:
-                res, err = solve(scenario, spec.method, objective, T, **spec.options), ""
+                res = solve(
+                    scenario, spec.method, objective, T, max_memory_gb=max_memory_gb,
+                    **spec.options,
+                )  # fmt: skip
+                err = ""
             except TrajoptError as exc:  # a row that cannot run is reported, not fatal
                 res, err = None, str(exc)
         if res is not None:
@@ -345,6 +353,7 @@ def compare_networks(
     make: Callable[[int], Scenario] = make_scenario,
     progress: bool = True,
     stream: Any = None,
+    max_memory_gb: float | None = None,
 ) -> list[Comparison]:
     """:func:`compare` on the networks of seeds ``seed .. seed + n_networks - 1``."""
     if isinstance(n_networks, bool) or not isinstance(n_networks, int) or n_networks < 1:
@@ -355,7 +364,7 @@ def compare_networks(
     if progress:
         _progress(0, n_networks, started, stream)
     for i in range(n_networks):
-        out.append(compare(make(seed + i), T, objective, methods))
+        out.append(compare(make(seed + i), T, objective, methods, max_memory_gb=max_memory_gb))
         if progress:
             _progress(i + 1, n_networks, started, stream)
     return out
