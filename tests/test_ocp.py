@@ -206,6 +206,17 @@ def test_iteration_cap_is_a_status_with_a_message() -> None:
         assert "iteration cap" in res.message
 
 
+def test_acceptable_level_is_named_in_the_message() -> None:
+    """IPOPT's acceptable-level stop (forced: an acceptable tolerance met at once) is
+    ``optimal_inaccurate`` with a message naming the stage and the tolerance missed."""
+    opts = {"ipopt.acceptable_iter": 1, "ipopt.acceptable_tol": 1e6,
+            "ipopt.acceptable_constr_viol_tol": 1e6, "ipopt.acceptable_dual_inf_tol": 1e10,
+            "ipopt.acceptable_compl_inf_tol": 1e6}  # fmt: skip
+    res = trajopt.solve(small(), "ocp", "pf", T_SMALL, tol=1e-12, solver_options=opts)
+    assert res.status is trajopt.Status.OPTIMAL_INACCURATE, res.status
+    assert "acceptable" in res.message and "tol = 1e-12" in res.message
+
+
 def test_infeasible_mission_is_a_status() -> None:
     """At rest at both ends with a tiny acceleration, 1.4 km cannot be flown in 96 s."""
     sc = small().replace(a_max=0.05)

@@ -547,6 +547,12 @@ def run_ocp(
                 f"stage {stages.index(best)} (beta = {best.beta:g}) stopped at its iteration "
                 f"cap (max_iter = {max_iter}); its flight is feasible and returned"
             )
+        elif status is Status.OPTIMAL_INACCURATE:
+            message = (
+                f"stage {stages.index(best)} (beta = {best.beta:g}) met only the solver's "
+                f"acceptable tolerances ({raw}), not tol = {tol:g}; its flight is feasible "
+                f"and returned"
+            )
         if cont.below:
             status = Status.BELOW_REFERENCE
             message = (
