@@ -12,8 +12,8 @@ exactly; only the objective and the turn-rate rows are convexified:
     \begin{aligned}
     & p_{k+1} - p_k = \tfrac{h V}{2}(v_k + v_{k+1}),\;
       v_{k+1} - v_k = \tfrac{h a_{max}}{2 V}(u_k + u_{k+1}),\\
-    & \lVert v_k\rVert \le c,\; \lVert u_k\rVert \le c,\; lo \le p_k \le hi,\;
-      p_0, p_n \text{ fixed},\\
+    & \lVert v_k\rVert \le c,\; \lVert u_k\rVert \le c,\; p_k,\,
+      p_k + \tfrac{h V}{2} v_k \in [lo, hi],\; p_0, p_n \text{ fixed},\\
     & \bar\ell_j + G_j^\top (v_k, u_k, u_{k+1}) \le s_j,\; s \ge 0
       \quad\text{(the two turn rows of each interval, linearised)},\\
     & \lVert d_k\rVert_\infty \le \Delta,\; \lVert v_k - \bar v_k\rVert_\infty \le \Delta_v,\;
@@ -24,8 +24,9 @@ with :math:`d_k = p_k - \bar p_k`, :math:`c = 1 -` the OCP's margin, and the sla
 :math:`s` the exact-penalty buffers of SCvx (the linearised turn rows may be violated at a
 cost :math:`\lambda` per unit). With the trapezoidal rule the velocity is linear and the
 acceleration constant on each interval, so node cones bound the speed and the acceleration
-everywhere (the midpoint acceleration is a convex combination of the nodes'), and the turn
-rows at the interval's smallest speed bound its turn rate (``docs/ocp.md``).
+everywhere (the midpoint acceleration is a convex combination of the nodes'), the position
+is quadratic, so its middle Bernstein point in the square keeps the flight there, and the
+turn rows at the interval's smallest speed bound its turn rate (``docs/ocp.md``).
 
 Built once per structure (``n``, ``h``, model): every datum is a :class:`cvxpy.Parameter`
 (DPP), as in :mod:`trajopt.formulations.sca`. :func:`turn_rows` gives the rows and their
@@ -53,6 +54,9 @@ __all__ = ["BUILD_COUNT", "OCPSubproblem", "ocp_subproblem", "turn_rows"]
 
 #: Subproblems built so far, per structure (for the tests of "built once").
 BUILD_COUNT: dict[tuple[int, str], int] = {}
+#: Margin [km] of the middle Bernstein points inside the square: far above the conic
+#: solver's tolerance (its points are not clipped afterwards, the nodes are).
+SQUARE_MARGIN_KM = 1e-6
 
 
 @lru_cache(maxsize=16)
@@ -179,6 +183,10 @@ def _cached(n: int, model: str) -> OCPSubproblem:
         cp.norm(u, 2, axis=1) <= par["cap"],
         p >= par["lo"],
         p <= par["hi"],
+        # the flight between the nodes, a quadratic, lies in the hull of its Bernstein
+        # points p_k, p_k + h v_k / 2, p_{k+1}: the middle one in the square keeps it there
+        p[:-1] + par["k_pos"] * v[:-1] >= par["lo"] + SQUARE_MARGIN_KM,
+        p[:-1] + par["k_pos"] * v[:-1] <= par["hi"] - SQUARE_MARGIN_KM,
         # the trust region as two-sided bounds: abs() would add epigraph variables
         d <= par["radius"],
         d >= -par["radius"],
