@@ -1,9 +1,11 @@
 """The ``sca`` method: successive convexification in CVXPY with SCvx trust regions.
 
-Checked on small networks: it converges to a first-order stationary point of the smoothed
-objective (IPOPT started there finds nothing better), never ends below the DP, keeps the
-best exact iterate, fails with a status or a clear error, and its subproblem is DPP,
-built once per structure and canonicalised once.
+Checked on small networks: the exact objective of its accepted iterates never falls (the
+exact filter on top of the ratio test; also on the paper scenario, and for the OCP
+formulation), the ratio test alone converges to a first-order stationary point of the
+smoothed objective (IPOPT started there finds nothing better), it never ends below the
+DP, fails with a status or a clear error, and its subproblem is DPP, built once per
+structure and canonicalised once.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import math
 import numpy as np
 import pytest
 from problems import tiny_grid_scenario
+from tolerances import TOL
 
 import trajopt
 from trajopt.errors import TrajoptError
@@ -31,10 +34,14 @@ def _net(seed: int) -> trajopt.Scenario:
 @pytest.mark.parametrize("model", ["second", "first"])
 @pytest.mark.parametrize(("seed", "objective"), [(0, "pf"), (2, "sum")])
 def test_converges_to_a_stationary_point(seed: int, objective: str, model: str) -> None:
-    """IPOPT started from the converged point, at the same beta, gains nothing."""
+    """The ratio test alone (SCvx): IPOPT started from the converged point, at the same
+    beta, gains nothing. With the exact filter (the default) the run stops earlier where
+    the model's steps lower the exact objective, which a stationary point of the smoothed
+    one need not be (``final_stop == "exact"``; see ``docs/sca.md``)."""
     sc = _net(seed)
-    res = trajopt.solve(sc, "sca", objective, T, model=model)
+    res = trajopt.solve(sc, "sca", objective, T, model=model, acceptance="smoothed")
     assert res.status is Status.OPTIMAL, res.message
+    assert res.stats["final_stop"] == "model" and res.stats["n_rejected_exact"] == 0
     beta, mine = res.stats["final_beta"], res.stats["final_surrogate"]
     ipopt = trajopt.solve(
         sc, "ipopt", objective, T, warm_start=res.stats["final_iterate"], betas=[beta]
@@ -47,10 +54,11 @@ def test_converges_to_a_stationary_point(seed: int, objective: str, model: str) 
 def test_stationarity_check_can_fail() -> None:
     """The same check from a point that is not stationary (the DP's) does see a gain."""
     sc = _net(0)
-    res = trajopt.solve(sc, "sca", "pf", T, max_iter=1)
+    res = trajopt.solve(sc, "sca", "pf", T, max_iter=1, acceptance="smoothed")
     beta = res.stats["history"][0]["beta"]
     first = res.stats["history"][0]
     ipopt = trajopt.solve(sc, "ipopt", "pf", T, warm_start="dp", betas=[beta])
+    assert first["accepted"]
     mine = first["surrogate"] - first["actual"]  # the start's surrogate
     assert ipopt.stats["stages"][0]["surrogate"] > mine + STATIONARITY_RTOL * abs(mine)
 
@@ -78,20 +86,30 @@ def test_history_and_best_iterate() -> None:
     res = trajopt.solve(sc, "sca", "pf", T, model="first")  # the linear model has rejections
     hist = res.stats["history"]
     assert len(hist) == res.iterations == res.stats["n_subproblems"]
-    keys = {"objective", "best_objective", "model_objective", "trust_radius", "accepted",
-            "time_s", "rho", "beta", "stage", "surrogate"}  # fmt: skip
+    keys = {"objective", "best_objective", "candidate_objective", "model_objective",
+            "trust_radius", "accepted", "rejected_by", "time_s", "rho", "beta", "stage",
+            "surrogate"}  # fmt: skip
     assert all(keys <= set(h) for h in hist)
     assert any(h["accepted"] for h in hist) and not all(h["accepted"] for h in hist)
-    # time is cumulative; radii positive; a step is accepted exactly when rho > eta0
+    # time is cumulative; radii positive; a step is accepted exactly when rho > eta0 and
+    # its exact J is not below the current point's; rejected_by says which test failed
     times = [h["time_s"] for h in hist]
     assert times == sorted(times)
     assert all(h["trust_radius"] > 0 for h in hist)
-    assert all(h["accepted"] == (h["model_objective"] > 1e-15 and h["rho"] > 0) for h in hist)
-    # the best exact J is monotone and is the answer
+    for h in hist:
+        good_ratio = h["model_objective"] > 1e-15 and h["rho"] > 0
+        assert h["accepted"] == (h["rejected_by"] is None)
+        assert (h["rejected_by"] == "ratio") == (not good_ratio)
+        if good_ratio:  # the exact J of the candidate decides
+            assert (h["rejected_by"] == "exact") == (h["candidate_objective"] < h["objective"])
+        if h["accepted"]:
+            assert h["objective"] == h["candidate_objective"]
+    assert res.stats["n_rejected_exact"] == sum(h["rejected_by"] == "exact" for h in hist) > 0
+    # the best exact J is monotone and is the answer: the last accepted point
     best = [h["best_objective"] for h in hist]
     assert best == sorted(best)
-    assert best[-1] == pytest.approx(res.objective, rel=1e-12)
-    assert res.objective == max(h["objective"] for h in hist if h["accepted"])
+    assert best[-1] == pytest.approx(res.objective, rel=TOL["objective_rel"])
+    assert best[-1] == [h["objective"] for h in hist if h["accepted"]][-1]
     # within a stage the smoothed objective of the accepted iterates increases (SCvx)
     for stage in {h["stage"] for h in hist}:
         sur = [h["surrogate"] for h in hist if h["stage"] == stage and h["accepted"]]
@@ -100,6 +118,65 @@ def test_history_and_best_iterate() -> None:
     for prev, h in itertools.pairwise(hist):
         if not h["accepted"] and prev["stage"] == h["stage"]:
             assert h["objective"] == prev["objective"]
+
+
+def _exact_series(res: trajopt.Result) -> list[float | None]:
+    """The exact J of the start and of every accepted iterate, in order."""
+    accepted = [h["objective"] for h in res.stats["history"] if h["accepted"]]
+    return [res.stats["start_objective"], *accepted]
+
+
+def _non_decreasing(js: list[float | None]) -> bool:
+    """Whether ``js`` never falls; None (a point outside the limits, OCP only) ranks below
+    every number, so once a point has a J every later one has one too."""
+    ranked = [-math.inf if j is None else j for j in js]
+    return all(b >= a for a, b in itertools.pairwise(ranked))
+
+
+@pytest.mark.parametrize("model", ["second", "first"])
+@pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_accepted_iterates_are_monotone_in_the_exact_objective(
+    seed: int, objective: str, model: str
+) -> None:
+    """Over every stage (beta changes, p5's rank stage): the start's exact J, then the
+    accepted iterates', never fall, and the answer is the last of them."""
+    sc = _net(seed)
+    res = trajopt.solve(sc, "sca", objective, T, model=model)
+    assert res.ok, res.message
+    js = _exact_series(res)
+    assert _non_decreasing(js), js
+    assert len(js) > 2 and len({h["stage"] for h in res.stats["history"]}) >= 3
+    assert js[-1] == res.stats["objective_exact"]
+    assert res.objective == pytest.approx(js[-1], rel=TOL["objective_rel"])
+    # the start is the DP's path, so "never below the start" is by construction
+    assert js[0] == pytest.approx(res.stats["dp_value"], rel=TOL["objective_rel"])
+    # the filter did turn steps down, each one below the current point (the test bites)
+    exact = [h for h in res.stats["history"] if h["rejected_by"] == "exact"]
+    assert exact and all(h["candidate_objective"] < h["objective"] for h in exact)
+
+
+@pytest.mark.parametrize("model", ["second", "first"])
+def test_accepted_iterates_are_monotone_on_the_paper_scenario(model: str) -> None:
+    sc = trajopt.make_scenario(seed=0)
+    res = trajopt.solve(sc, "sca", "pf", 240.0, model=model)
+    assert res.status is Status.OPTIMAL, res.message
+    js = _exact_series(res)
+    assert _non_decreasing(js), js
+    assert res.stats["gain_over_reference"] >= 0.0
+    assert res.objective == pytest.approx(js[-1], rel=TOL["objective_rel"])
+
+
+def test_monotone_check_can_fail() -> None:
+    """The ratio test alone lets the exact J fall (where an association flips) on the paper
+    scenario: the check above sees it."""
+    sc = trajopt.make_scenario(seed=0)
+    res = trajopt.solve(sc, "sca", "pf", 240.0, acceptance="smoothed")
+    assert res.ok and res.stats["acceptance"] == "smoothed"
+    assert not _non_decreasing(_exact_series(res))
+    # the best of them is still what comes back, never below the start
+    assert res.stats["objective_exact"] == max(j for j in _exact_series(res))
+    assert res.stats["gain_over_reference"] >= 0.0
 
 
 def test_second_model_needs_fewer_subproblems() -> None:
@@ -273,6 +350,29 @@ def test_ocp_formulation_keeps_the_limits_and_the_start() -> None:
     )
     best = [h["best_objective"] for h in res.stats["history"] if h["best_objective"] is not None]
     assert best == sorted(best) and best[-1] == res.stats["objective_continuous_exact"]
+
+
+@pytest.mark.parametrize("model", ["second", "first"])
+@pytest.mark.parametrize(("seed", "objective"), [(1, "pf"), (0, "sum")])
+def test_ocp_accepted_iterates_are_monotone(seed: int, objective: str, model: str) -> None:
+    """The OCP formulation on the continuous metric: a point outside the limits has no
+    exact J, so once an accepted point keeps them every later one does, and its J never
+    falls; the answer is the last of them."""
+    res = trajopt.solve(_net(seed), "sca", objective, T, formulation="ocp", h=4.0, model=model)
+    assert res.ok, res.message
+    js = _exact_series(res)
+    assert _non_decreasing(js), js
+    kept = [j for j in js if j is not None]
+    assert len(kept) > 2 and kept[-1] == res.stats["objective_continuous_exact"]
+    assert any(h["rejected_by"] == "exact" for h in res.stats["history"])
+
+
+@pytest.mark.slow
+def test_ocp_accepted_iterates_are_monotone_on_the_paper_scenario() -> None:
+    res = trajopt.solve(trajopt.make_scenario(seed=0), "sca", "pf", 240.0, formulation="ocp")
+    assert res.ok, res.message
+    assert _non_decreasing(_exact_series(res))
+    assert res.stats["gain_over_start"] >= 0.0
 
 
 def test_ocp_turn_rows_jacobian() -> None:

@@ -9,22 +9,29 @@ and Acikmese) on the ratio of the actual to the predicted improvement,
 .. math::
     \rho = \frac{\phi(\bar r + d) - \phi(\bar r)}{m(d) - m(0)}:
 
-the step is accepted if :math:`\rho > \eta_0`, the radius halved if :math:`\rho < \eta_1`
-and doubled if :math:`\rho > \eta_2` (:data:`ETA`). A stage converges when the predicted
-improvement falls below ``tol`` (relative) or the radius below :data:`RADIUS_TOL_M`.
+the step passes if :math:`\rho > \eta_0`, the radius is halved if :math:`\rho < \eta_1` and
+doubled if :math:`\rho > \eta_2` (:data:`ETA`). With ``acceptance="exact"`` (the default) a
+step that passes is accepted only if its exact objective is also not below the current
+point's; one that fails this filter is rejected and the radius halved (from the step's
+length if shorter), so the exact objective of the accepted iterates never falls, over the
+whole run. A stage converges when the predicted improvement falls below ``tol``
+(relative) or the radius below :data:`RADIUS_TOL_M`; under the filter that may be where
+the model's steps lower the exact objective rather than a stationary point of
+:math:`\phi` (``stats["final_stop"]``).
 
 The pipeline of :func:`run_sca`, as the NLP's (:mod:`trajopt.methods.nlp`):
 
 1. start from the DP waypoints (``warm_start="dp"``), the straight line (``"line"``) or
    given waypoints;
 2. continuation on the surrogate's sharpness ``beta`` (soft to sharp, the radius reset
-   at each stage), loose tolerance on the stages before the last;
+   at each stage, each stage from the last accepted point), loose tolerance on the
+   stages before the last;
 3. ``p5`` only: a last stage on the frozen-rank model of the percentile at the best
    point (its CVaR surrogate is only a lower bound), the radius capped at 40 m;
-4. every accepted iterate is evaluated on the *exact* objective and the best kept;
-5. never below the start: if the best ends below the DP value it started from, a stage
-   at a sharper beta from the DP in a 10 m radius; if it is still below, the best
-   iterate comes back with :attr:`Status.BELOW_REFERENCE` and a message.
+4. the answer is the best of the start and the accepted iterates on the *exact*
+   objective (under the filter, the last accepted point), so never below the start; a
+   start itself below the DP value it came from (rounding beyond
+   :data:`~trajopt.methods.nlp.REFERENCE_RTOL`) would be :attr:`Status.BELOW_REFERENCE`.
 
 Status: ``optimal`` when the last stage converged, ``user_limit`` when ``max_iter``
 subproblems were solved first. ``stats["history"]`` has one record per subproblem.
@@ -56,7 +63,6 @@ from trajopt.formulations.sca import (
 from trajopt.methods.nlp import (
     DEFAULT_BETAS,
     REFERENCE_RTOL,
-    SHARPEN,
     TAU_SCALE,
     TRUST_RADII_M,
     rank_weights,
@@ -72,6 +78,7 @@ from trajopt.methods.trust_region import (
     next_radius,
     run_counts,
     run_status,
+    step_verdict,
 )
 from trajopt.problem import Problem
 from trajopt.result import Solution
@@ -83,16 +90,21 @@ from trajopt.solvers.conic import (
 )
 from trajopt.status import Status
 
-__all__ = ["ETA", "FORMULATIONS", "RADIUS_TOL_M", "run_sca"]
+__all__ = ["ACCEPTANCE", "ETA", "FORMULATIONS", "RADIUS_TOL_M", "run_sca"]
 
-#: Trust radius [m] of the extra stage from the start when the best ends below it.
-FALLBACK_RADIUS_M = 10.0
 #: Relative margin of the subproblem's speed cones, above the conic tolerance, so that a
 #: step rarely needs :func:`_repair` to meet the limit itself (which holds exactly).
 STEP_MARGIN = 1e-8
 #: Formulations of ``formulation=``: the waypoints at the DP's step, or the
 #: double-integrator OCP (:mod:`trajopt.methods.sca_ocp`).
 FORMULATIONS: tuple[str, ...] = ("waypoints", "ocp")
+#: Step acceptance rules of ``acceptance=``.
+ACCEPTANCE: dict[str, str] = {
+    "exact": "ratio test on the smoothed objective and the exact objective not below the "
+    "last accepted point's: accepted iterates monotone in the exact objective",
+    "smoothed": "ratio test on the smoothed objective only (SCvx): a first-order stationary "
+    "point of the smoothed objective, the exact one not monotone",
+}
 
 
 @dataclass
@@ -160,26 +172,29 @@ class _Runner:
     """One run of SCvx on one problem: the iterates, the candidates and the history.
 
     Positions are in km inside (the subproblem's and the surrogate's unit), in metres
-    in the history, the candidates and the result.
+    in the history, the iterates kept and the result.
     """
 
     def __init__(
         self, problem: Problem, sub: Subproblem | None, obj: SmoothedObjective, spec: ConicSolver,
-        *, model: str, max_iter: int, solver_options: dict[str, Any], verbose: bool,
-        t_start: float,
+        *, start_m: NDArray[np.float64], model: str, acceptance: str, max_iter: int,
+        solver_options: dict[str, Any], verbose: bool, t_start: float,
     ) -> None:  # fmt: skip
         sc = problem.scenario
         self.problem, self.sub, self.obj, self.spec = problem, sub, obj, spec
         self.model, self.max_iter, self.verbose = model, max_iter, verbose
+        self.exact_filter = acceptance == "exact"
         self.solver_options, self.t_start = solver_options, t_start
         self.max_step = sc.v_max * sc.delta / 1000.0
         self.square = (sc.flight_square[0] / 1000.0, sc.flight_square[1] / 1000.0)
         self.history: list[dict[str, Any]] = []
-        self.candidates: list[tuple[float, NDArray[np.float64]]] = []  # (exact J, wp [m])
+        # (exact J, wp [m]) of the last accepted point (or the start), and of the best of
+        # them: the same point under the exact filter, which keeps their J monotone
+        self.current = self.best = (exact_objective(problem, start_m), start_m)
+        self.start_j = self.best[0]
         self.iterations = 0
         self.conic_time = 0.0
         self.failure: tuple[Status, str] | None = None
-        self.best_j = -math.inf  # best exact J of the accepted iterates so far
         self.final: dict[str, Any] = {}  # the last iterate of the last stage run
 
     def state_at(self, wp: NDArray, beta: float, weights: NDArray | None) -> _State:
@@ -198,7 +213,7 @@ class _Runner:
             max_step_km=self.max_step * (1.0 - STEP_MARGIN), square_km=self.square,
         )  # fmt: skip
 
-    def compile(self, wp: NDArray, beta: float, radius_m: float) -> float:
+    def compile(self, beta: float, radius_m: float) -> float:
         """Canonicalise the subproblem for the solver (once per structure); its time [s].
 
         CVXPY would do it on the first solve; done here it is counted as build time.
@@ -206,7 +221,7 @@ class _Runner:
         assert self.sub is not None
         t0 = time.perf_counter()
         with self.sub.lock:
-            self.set_data(self.state_at(wp, beta, None), radius_m)
+            self.set_data(self.state_at(self.current[1] / 1000.0, beta, None), radius_m)
             try:
                 self.sub.compile(self.spec.name)
             except Exception as exc:  # the solver's refusal of the data: a status
@@ -236,62 +251,65 @@ class _Runner:
         return d * _repair(st.wp, d, self.max_step)
 
     def stage(
-        self, wp: NDArray, beta: float, tol: float, name: str, *, radius_m: float,
-        max_radius_m: float, weights: NDArray | None = None,
-    ) -> tuple[NDArray[np.float64], bool]:  # fmt: skip
-        """SCvx at one ``beta`` from ``wp`` [km]: ``(last iterate [km], converged)``."""
-        st = self.state_at(wp, beta, weights)
+        self, start: tuple[float, NDArray], beta: float, tol: float, name: str, *,
+        radius_m: float, max_radius_m: float, weights: NDArray | None = None,
+    ) -> bool:  # fmt: skip
+        """SCvx at one ``beta`` from ``start`` ``(exact J, wp [m])``; whether it converged."""
+        j_now, wp_m = start
+        st = self.state_at(wp_m / 1000.0, beta, weights)
         radius = radius_m
-        j_now = exact_objective(self.problem, st.wp * 1000.0)
-        self.final = {"waypoints": st.wp * 1000.0, "surrogate": st.value * self.obj.scale,
-                      "beta": beta}  # fmt: skip
+        self.final = {"waypoints": wp_m, "surrogate": st.value * self.obj.scale, "beta": beta}
         while self.iterations < self.max_iter:
             d = self._step(st, radius)
             if d is None:
-                return st.wp, False
+                return False
             cand = np.clip(st.wp + d, *self.square)
             pred = float(np.sum(st.grad[1:] * d[1:-1]))  # m(d) - m(0)
             if st.factor is not None:
                 u = np.einsum("nab,na->nb", st.factor, d[1:-1])
                 pred -= float(np.sum(u * u))
-            actual, rho = 0.0, 0.0
+            actual, rho, j_cand = 0.0, 0.0, None
             if pred > PRED_FLOOR:
                 v_new = self.obj.evaluate(cand[:-1], beta, TAU_SCALE / beta, order=0,
                                           weights=weights)[0]  # fmt: skip
                 actual = v_new - st.value
                 rho = actual / pred
-            accepted = bool(pred > PRED_FLOOR and rho > ETA[0])
+                if rho > ETA[0]:  # the exact filter is asked only of a good-ratio step
+                    j_cand = exact_objective(self.problem, cand * 1000.0)
+            rejected_by = step_verdict(pred, rho, j_cand, j_now if self.exact_filter else None)
             used = radius
-            if accepted:
+            if rejected_by is None:
+                assert j_cand is not None
                 st = self.state_at(cand, beta, weights)
-                j_now = exact_objective(self.problem, cand * 1000.0)
-                self.candidates.append((j_now, cand * 1000.0))
-                self.best_j = max(self.best_j, j_now)
+                j_now = j_cand
+                self.current = (j_now, cand * 1000.0)
+                if j_now >= self.best[0]:  # ties: the later point, where the run went on
+                    self.best = self.current
                 self.final.update(waypoints=cand * 1000.0, surrogate=st.value * self.obj.scale)
-            radius = next_radius(rho, radius, max_radius_m)
-            self._record(name, beta, j_now, pred, actual, rho, used, accepted, st)
+            radius = next_radius(rho, radius, max_radius_m, rejected_by,
+                                 step=float(np.max(np.abs(d))) * 1000.0)  # fmt: skip
+            self._record(name, beta, j_now, j_cand, pred, actual, rho, used, rejected_by, st)
             if converged(pred, st.value, tol, radius):
-                return st.wp, True
-        return st.wp, False
+                # "exact": the filter, not the model, stopped it (not a stationary point of phi)
+                self.final["stop"] = "exact" if rejected_by == "exact" else "model"
+                return True
+        return False
 
     def _record(
-        self, name: str, beta: float, j: float, pred: float, actual: float, rho: float,
-        radius_m: float, accepted: bool, st: _State,
+        self, name: str, beta: float, j: float, j_cand: float | None, pred: float,
+        actual: float, rho: float, radius_m: float, rejected_by: str | None, st: _State,
     ) -> None:  # fmt: skip
         self.history.append({
-            "stage": name, "beta": beta, "objective": j, "best_objective": self.best_j,
-            "model_objective": pred, "actual": actual, "rho": rho, "trust_radius": radius_m,
-            "accepted": accepted, "surrogate": st.value * self.obj.scale,
+            "stage": name, "beta": beta, "objective": j, "best_objective": self.best[0],
+            "candidate_objective": j_cand, "model_objective": pred, "actual": actual,
+            "rho": rho, "trust_radius": radius_m, "accepted": rejected_by is None,
+            "rejected_by": rejected_by, "surrogate": st.value * self.obj.scale,
             "time_s": time.perf_counter() - self.t_start,
         })  # fmt: skip
         if self.verbose:
+            verdict = "accepted" if rejected_by is None else f"rejected ({rejected_by})"
             print(f"sca {self.iterations:4d} {name:>8} beta={beta:<5g} J={j:.10g} "
-                  f"pred={pred:.3e} rho={rho:+.3f} radius={radius_m:.3g} m "
-                  f"{'accepted' if accepted else 'rejected'}")  # fmt: skip
-
-    def best(self) -> tuple[float, NDArray[np.float64]] | None:
-        """The accepted iterate of highest exact J (None before any)."""
-        return max(self.candidates, key=lambda c: c[0]) if self.candidates else None
+                  f"pred={pred:.3e} rho={rho:+.3f} radius={radius_m:.3g} m {verdict}")  # fmt: skip
 
 
 def _below(value: float | None, reference: float | None) -> bool:
@@ -306,6 +324,7 @@ def run_sca(
     *,
     warm_start: str | ArrayLike = "dp",
     model: str = "second",
+    acceptance: str = "exact",
     betas: Sequence[float] | None = None,
     max_iter: int = 300,
     tol: float = 1e-7,
@@ -327,6 +346,11 @@ def run_sca(
     model : {"first", "second"}
         The objective model (:data:`trajopt.formulations.sca.MODELS`): linear, or
         quadratic with each waypoint's 2 x 2 Hessian projected onto the NSD cone.
+    acceptance : {"exact", "smoothed"}
+        :data:`ACCEPTANCE`. ``"exact"``: the ratio test on the smoothed objective and the
+        exact objective not below the current point's (accepted iterates monotone in it).
+        ``"smoothed"``: the ratio test alone (SCvx's rule: a first-order stationary point of
+        the smoothed objective; the exact one of the iterates may fall, the best is kept).
     betas : sequence of float [1/dB], optional
         Continuation schedule (default :data:`trajopt.methods.nlp.DEFAULT_BETAS`).
     max_iter : int
@@ -355,11 +379,16 @@ def run_sca(
     Returns
     -------
     Solution
-        The best accepted iterate by the exact objective; ``iterations`` the subproblems
-        solved; ``stats["history"]`` one record per subproblem (``objective``: exact
-        objective of the current iterate after it, ``model_objective``: predicted
-        improvement of ``phi`` per UE, ``actual``, ``rho``, ``trust_radius`` [m] of the
-        subproblem, ``accepted``, ``beta``, ``stage``, ``time_s`` since the start).
+        The best of the start and the accepted iterates by the exact objective;
+        ``iterations`` the subproblems solved; ``stats["history"]`` one record per
+        subproblem (``objective``: exact objective of the current iterate after it,
+        ``candidate_objective``: the step's, when its ratio passed, ``best_objective``,
+        ``model_objective``: predicted improvement of ``phi`` per UE, ``actual``, ``rho``,
+        ``trust_radius`` [m] of the subproblem, ``accepted``, ``rejected_by``: None,
+        ``"ratio"`` or ``"exact"``, ``beta``, ``stage``, ``time_s`` since the start);
+        ``stats["start_objective"]``, ``stats["n_rejected_exact"]``, and
+        ``stats["final_stop"]``: ``"model"`` if the last stage converged on the SCvx test,
+        ``"exact"`` if on a step the filter rejected, None if it did not converge.
 
     Raises
     ------
@@ -372,6 +401,7 @@ def run_sca(
     trust_radius = _check_positive("trust_radius", trust_radius)
     options = _check_misc(max_iter, verbose, solver_options)
     lookup(MODELS, model, "model")
+    lookup(ACCEPTANCE, acceptance, "acceptance")
     spec = get_conic_solver(solver)
     if formulation not in FORMULATIONS:
         raise TrajoptError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
@@ -379,7 +409,8 @@ def run_sca(
         from trajopt.methods.sca_ocp import run_sca_ocp
 
         return run_sca_ocp(
-            problem, spec, warm_start=warm_start, model=model, schedule=schedule,
+            problem, spec, warm_start=warm_start, model=model, acceptance=acceptance,
+            schedule=schedule,
             max_iter=int(max_iter), tol=tol, trust_radius=trust_radius,
             h=2.0 if h is None else _check_positive("h", h), verbose=bool(verbose),
             options=options, t_start=t_start,
@@ -408,61 +439,45 @@ def run_sca(
     wp0[0], wp0[-1] = sc.start, sc.destination
     reference = start.reference
 
-    run = _Runner(problem, sub, obj, spec, model=model, max_iter=int(max_iter),
-                  solver_options=options, verbose=bool(verbose), t_start=t_start)  # fmt: skip
+    run = _Runner(problem, sub, obj, spec, start_m=wp0, model=model, acceptance=acceptance,
+                  max_iter=int(max_iter), solver_options=options, verbose=bool(verbose),
+                  t_start=t_start)  # fmt: skip
     width = sc.flight_square[1] - sc.flight_square[0]
     stages: list[str] = []
     done = True  # whether the last stage run converged
-    if sub is None:  # N = 1: the only path, nothing to optimise
-        run.candidates.append((exact_objective(problem, wp0), wp0))
-    else:
-        build_time += run.compile(wp0 / 1000.0, schedule[0], trust_radius)
-        wp = wp0 / 1000.0
+    if sub is not None:  # N = 1: the only path, nothing to optimise
+        build_time += run.compile(schedule[0], trust_radius)
         for j, beta in enumerate(schedule):
             if run.failure:
                 break
             # stages before the last only lead into a basin: a looser tolerance
             stage_tol = tol if j == len(schedule) - 1 else max(tol, INTERMEDIATE_TOL)
             stages.append(f"beta{j}")
-            wp, done = run.stage(wp, beta, stage_tol, stages[-1], radius_m=trust_radius,
-                                      max_radius_m=width)  # fmt: skip
-        top = run.best()
-        if obj.n_weights and top is not None and not run.failure:
+            done = run.stage(run.current, beta, stage_tol, stages[-1], radius_m=trust_radius,
+                             max_radius_m=width)  # fmt: skip
+        if obj.n_weights and not run.failure:
             # p5: the percentile's own local model, ranks frozen at the best point.
             stages.append("rank")
-            radius = min(trust_radius, TRUST_RADII_M[0])
-            _, done = run.stage(top[1] / 1000.0, schedule[-1], tol, "rank",
-                                     radius_m=radius, max_radius_m=TRUST_RADII_M[0],
-                                     weights=rank_weights(problem, top[1]))  # fmt: skip
-        top = run.best()
-        if (
-            _below(None if top is None else top[0], reference)
-            and not run.failure
-            and (run.iterations < run.max_iter)
-        ):
-            # Never below the start: the sharp surrogate near the DP is the exact
-            # objective's local model, so small steps from it cannot lose much.
-            stages.append("fallback")
-            radius = min(trust_radius, FALLBACK_RADIUS_M)
-            weights = rank_weights(problem, wp0) if obj.n_weights else None
-            _, done = run.stage(wp0 / 1000.0, schedule[-1] * SHARPEN, tol, "fallback",
-                                     radius_m=radius, max_radius_m=radius,
-                                     weights=weights)  # fmt: skip
-    return _solution(run, problem, wp0, start, reference, stages, done, schedule,
+            done = run.stage(run.best, schedule[-1], tol, "rank",
+                             radius_m=min(trust_radius, TRUST_RADII_M[0]),
+                             max_radius_m=TRUST_RADII_M[0],
+                             weights=rank_weights(problem, run.best[1]))  # fmt: skip
+    return _solution(run, problem, start, reference, stages, done, schedule,
                      formulation, build_time, t_start)  # fmt: skip
 
 
 def _solution(
-    run: _Runner, problem: Problem, wp0: NDArray, start: Any, reference: float | None,
-    stages: list[str], done: bool, schedule: tuple[float, ...], formulation: str,
-    build_time: float, t_start: float,
+    run: _Runner, problem: Problem, start: Any, reference: float | None, stages: list[str],
+    done: bool, schedule: tuple[float, ...], formulation: str, build_time: float,
+    t_start: float,
 ) -> Solution:  # fmt: skip
     """The :class:`Solution` of a run: the best exact iterate, its status and stats."""
-    top, iters = run.best(), run.iterations
+    iters = run.iterations
     stats: dict[str, Any] = {
         **start.stats,
         "warm_start": start.name,
         "model": run.model,
+        "acceptance": "exact" if run.exact_filter else "smoothed",
         "solver": run.spec.name,
         "formulation": formulation,
         "betas": list(schedule),
@@ -471,28 +486,29 @@ def _solution(
         "final_iterate": run.final.get("waypoints"),
         "final_surrogate": run.final.get("surrogate"),
         "final_beta": run.final.get("beta"),
+        "final_stop": run.final.get("stop"),
         **run_counts(run.history, iters, run.conic_time),
+        "start_objective": run.start_j,
     }
-    status, raw, notes = run_status(run.failure, top is not None, iters, run.max_iter, done)
+    # N = 1 has no step to accept: its only path counts as kept
+    kept = stats["n_accepted"] > 0 or run.sub is None
+    status, raw, notes = run_status(run.failure, kept, iters, run.max_iter, done)
     waypoints: NDArray[np.float64] | None = None
-    if top is not None:
-        waypoints = top[1].copy()
-        stats["objective_exact"] = top[0]
-    elif not run.failure:
-        # No step was accepted: the start is the last iterate (and feasible); say so.
-        waypoints = wp0.copy()
-        stats["objective_exact"] = exact_objective(problem, wp0)
-        notes.append("no step was accepted: the start is returned")
-    if waypoints is not None:
+    j_best, wp_best = run.best
+    if kept or not run.failure:
+        waypoints = wp_best.copy()
         waypoints[0], waypoints[-1] = problem.scenario.start, problem.scenario.destination
+        stats["objective_exact"] = j_best
+        if not kept:
+            notes.append("no step was accepted: the start is returned")
     if reference is not None and waypoints is not None:
-        stats["gain_over_reference"] = (stats["objective_exact"] - reference) / abs(reference)
-        if top is not None and _below(top[0], reference):
+        stats["gain_over_reference"] = (j_best - reference) / abs(reference)
+        if _below(j_best, reference):
+            # the filter keeps every accepted point at or above the start: only a start
+            # below its own reference (rounding beyond REFERENCE_RTOL) gets here
             status = Status.BELOW_REFERENCE
-            tried = (f", even after a sharper beta in a {FALLBACK_RADIUS_M:g} m trust region "
-                     "around the DP" if "fallback" in stages else "")  # fmt: skip
-            notes.insert(0, f"the best SCA iterate (exact J = {top[0]:.10g}) ends below the DP "
-                            f"optimum it started from ({reference:.10g}){tried}")  # fmt: skip
+            notes.insert(0, f"the SCA answer (exact J = {j_best:.10g}) ends below the DP "
+                            f"optimum it started from ({reference:.10g})")  # fmt: skip
     return Solution(
         status=status,
         waypoints=waypoints,

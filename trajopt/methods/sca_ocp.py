@@ -10,10 +10,14 @@ turn-rate rows linearised with slacks). Steps are judged on the merit
     \psi(x) = \phi(x) - \lambda \sum_j \max(0, \ell_j(x)),
 
 ``phi`` the trapezoidal quadrature of ``(1/delta) int C~(r(t)) dt`` per UE and ``l_j`` the
-turn rows, with the rules of :mod:`trajopt.methods.trust_region`. Only iterates that keep
-every limit as flown (checked every 0.05 s as the OCP method does) are candidates; the
-best by the exact continuous metric is returned with its :class:`~trajopt.ocp_trajectory.
-OCPTrajectory`, never below the start (the OCP method's start, drawn into the limits) without
+turn rows, with the rules of :mod:`trajopt.methods.trust_region`. The exact objective is
+the continuous metric of an iterate that keeps every limit as flown (checked every 0.05 s
+as the OCP method does); one that does not has none and ranks below every point that does,
+so under the exact filter (``acceptance="exact"``) a step from a point within the limits
+to one outside them is rejected, and the accepted iterates, once within the limits, stay
+within them with a continuous metric that never falls. The best point within the limits
+is returned with its :class:`~trajopt.ocp_trajectory.OCPTrajectory`, never below the
+start (the OCP method's start, drawn into the limits) without
 :attr:`Status.BELOW_REFERENCE`.
 
 The start is first projected onto the convex part of the feasible set (dynamics, cones,
@@ -23,7 +27,6 @@ square, end points) by one solve of the same subproblem with the objective
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -54,6 +57,7 @@ from trajopt.methods.trust_region import (
     next_radius,
     run_counts,
     run_status,
+    step_verdict,
 )
 from trajopt.problem import Problem
 from trajopt.result import Solution
@@ -97,13 +101,14 @@ class _OCPRunner:
 
     def __init__(
         self, problem: Problem, pr: OCPProgramme, obj: SmoothedObjective, sub: OCPSubproblem,
-        spec: ConicSolver, *, model: str, max_iter: int, options: dict[str, Any],
-        verbose: bool, t_start: float,
+        spec: ConicSolver, *, model: str, acceptance: str, max_iter: int,
+        options: dict[str, Any], verbose: bool, t_start: float,
     ) -> None:  # fmt: skip
         sc = problem.scenario
         self.problem, self.pr, self.obj, self.sub, self.spec = problem, pr, obj, sub, spec
         self.model, self.max_iter, self.options, self.verbose = model, max_iter, options, verbose
         self.t_start = t_start
+        self.exact_filter = acceptance == "exact"
         self.limits = Limits.of(sc)
         self.cap = 1.0 - LIMIT_MARGIN
         h, lim = pr.h, self.limits
@@ -119,11 +124,14 @@ class _OCPRunner:
         # trapezoidal quadrature of (1 / delta) int C~ dt, per node
         self.row_weights = np.asarray(pr.quad_weights, float) / sc.delta
         self.history: list[dict[str, Any]] = []
-        self.candidates: list[tuple[float, Any]] = []  # (continuous J, OCPTrajectory)
+        # the continuous J of the current point (None: outside the limits), and the best
+        # (J, OCPTrajectory) of the points accepted so far within every limit
+        self.current_j: float | None = None
+        self.start_j: float | None = None
+        self.best: tuple[float, Any] | None = None
         self.iterations = 0
         self.conic_time = 0.0
         self.failure: tuple[Status, str] | None = None
-        self.best_j = -math.inf
         self.final: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ evaluation
@@ -140,8 +148,9 @@ class _OCPRunner:
         states = np.hstack([pt.p * 1000.0, pt.v * lim.v_max])
         return self.pr.trajectory(self.pr.pack(states, pt.u * lim.a_max))
 
-    def judge(self, pt: _Point) -> float | None:
-        """The exact continuous metric of a point that keeps every limit as flown, else None."""
+    def judge(self, pt: _Point) -> tuple[float, Any] | None:
+        """``(exact continuous metric, trajectory)`` of a point that keeps every limit as
+        flown, else None."""
         if np.max(pt.rows, initial=-np.inf) > ROW_TOL:
             return None
         traj = self.trajectory(pt)
@@ -151,9 +160,13 @@ class _OCPRunner:
         lo, hi = self.problem.scenario.flight_square
         if rep["positions"].min() < lo - 1e-9 or rep["positions"].max() > hi + 1e-9:
             return None
-        j = continuous_metric(self.problem, traj)
-        self.candidates.append((j, traj))
-        return j
+        return continuous_metric(self.problem, traj), traj
+
+    def keep(self, judged: tuple[float, Any] | None) -> None:
+        """Make ``judged`` (of the point just accepted) the current J, and the best if it is."""
+        self.current_j = None if judged is None else judged[0]
+        if judged is not None and (self.best is None or judged[0] >= self.best[0]):
+            self.best = judged  # ties: the later point, where the run went on
 
     # ------------------------------------------------------------------ subproblems
     def _set(self, pt: _Point, radius_m: float, *, restore: float = 0.0) -> None:
@@ -219,11 +232,13 @@ class _OCPRunner:
 
     def stage(self, pt: _Point, beta: float, tol: float, name: str, radius_m: float,
               max_radius_m: float) -> tuple[_Point, bool]:  # fmt: skip
-        """SCvx at one ``beta`` from ``pt``: ``(last iterate, converged)``."""
+        """SCvx at one ``beta`` from ``pt`` (the current point): ``(last iterate,
+        converged)``."""
         pt = self.point(pt.p, pt.v, pt.u, beta)
         radius = radius_m
-        j_now = self.judge(pt)
+        j_now = self.current_j
         self.final = {"point": pt, "beta": beta}
+        lim, h = self.limits, self.pr.h
         while self.iterations < self.max_iter:
             out = self.solve(pt, radius)
             if out is None:
@@ -234,38 +249,49 @@ class _OCPRunner:
             if pt.factor is not None:
                 w = np.einsum("nab,na->nb", pt.factor[1:-1], d)
                 pred -= float(np.sum(w * w))
-            actual, rho, cand = 0.0, 0.0, None
+            actual, rho, cand, judged = 0.0, 0.0, None, None
             if pred > PRED_FLOOR:
                 cand = self.point(p, v, u, beta)
                 actual = cand.merit(PENALTY) - pt.merit(PENALTY)
                 rho = actual / pred
-            accepted = bool(cand is not None and rho > ETA[0])
+                if rho > ETA[0]:  # the exact filter is asked only of a good-ratio step
+                    judged = self.judge(cand)
+            j_cand = None if judged is None else judged[0]
+            rejected_by = step_verdict(pred, rho, j_cand, j_now if self.exact_filter else None)
             used = radius
-            if accepted:
+            # the smallest radius the step keeps (positions, velocities, accelerations)
+            step_m = max(1000.0 * float(np.max(np.abs(d), initial=0.0)),
+                         float(np.max(np.abs(v - pt.v))) * h * lim.v_max,
+                         float(np.max(np.abs(u - pt.u))) * 0.5 * h * h * lim.a_max)  # fmt: skip
+            if rejected_by is None:
+                assert cand is not None
                 pt = cand
-                j_now = self.judge(pt)
-                if j_now is not None:
-                    self.best_j = max(self.best_j, j_now)
+                self.keep(judged)
+                j_now = self.current_j
                 self.final = {"point": pt, "beta": beta}
-            radius = next_radius(rho, radius, max_radius_m)
+            radius = next_radius(rho, radius, max_radius_m, rejected_by, step=step_m)
             self.history.append({
                 "stage": name, "beta": beta, "objective": j_now,
-                "best_objective": self.best_j if math.isfinite(self.best_j) else None,
-                "model_objective": pred, "actual": actual, "rho": rho, "trust_radius": used,
-                "accepted": accepted, "surrogate": pt.phi * self.obj.scale,
+                "best_objective": None if self.best is None else self.best[0],
+                "candidate_objective": j_cand, "model_objective": pred, "actual": actual,
+                "rho": rho, "trust_radius": used, "accepted": rejected_by is None,
+                "rejected_by": rejected_by, "surrogate": pt.phi * self.obj.scale,
                 "turn_violation": pt.violation, "time_s": time.perf_counter() - self.t_start,
             })  # fmt: skip
             if self.verbose:
+                verdict = "acc" if rejected_by is None else f"rej ({rejected_by})"
                 print(f"sca-ocp {self.iterations:4d} {name:>6} beta={beta:<5g} J={j_now} "
                       f"pred={pred:.3e} rho={rho:+.3f} radius={used:.3g} m "
-                      f"viol={pt.violation:.2e} {'acc' if accepted else 'rej'}")  # fmt: skip
+                      f"viol={pt.violation:.2e} {verdict}")  # fmt: skip
             if converged(pred, pt.merit(PENALTY), tol, radius):
+                # "exact": the filter, not the model, stopped it (not a stationary point of phi)
+                self.final["stop"] = "exact" if rejected_by == "exact" else "model"
                 return pt, True
         return pt, False
 
 
 def run_sca_ocp(
-    problem: Problem, spec: ConicSolver, *, warm_start: Any, model: str,
+    problem: Problem, spec: ConicSolver, *, warm_start: Any, model: str, acceptance: str,
     schedule: tuple[float, ...], max_iter: int, tol: float, trust_radius: float, h: float,
     verbose: bool, options: dict[str, Any], t_start: float,
 ) -> Solution:  # fmt: skip
@@ -285,14 +311,17 @@ def run_sca_ocp(
     controls = _clip_controls(pr, controls)
     lim = Limits.of(sc)
 
-    run = _OCPRunner(problem, pr, obj, restore_sub, spec, model=model, max_iter=max_iter,
-                     options=options, verbose=verbose, t_start=t_start)  # fmt: skip
+    run = _OCPRunner(problem, pr, obj, restore_sub, spec, model=model, acceptance=acceptance,
+                     max_iter=max_iter, options=options, verbose=verbose,
+                     t_start=t_start)  # fmt: skip
     pt = run.restore(states[:, :2] / 1000.0, states[:, 2:] / lim.v_max, controls / lim.a_max,
                      schedule[0])  # fmt: skip
     run.sub = sub
     done, stages = True, []
     width = sc.flight_square[1] - sc.flight_square[0]
     if pt is not None:
+        run.keep(run.judge(pt))  # the start of the iterates: the first to be kept
+        run.start_j = run.current_j
         for j, beta in enumerate(schedule):
             stage_tol = tol if j == len(schedule) - 1 else max(tol, INTERMEDIATE_TOL)
             stages.append(f"beta{j}")
@@ -300,7 +329,7 @@ def run_sca_ocp(
             if run.failure:
                 break
 
-    top = max(run.candidates, key=lambda c: c[0]) if run.candidates else None
+    top = run.best
     iters = run.iterations
     final = run.final.get("point")
     stats: dict[str, Any] = {
@@ -309,6 +338,7 @@ def run_sca_ocp(
         "start_blend": lam,
         "start_value": reference,
         "model": model,
+        "acceptance": acceptance,
         "solver": spec.name,
         "formulation": "ocp",
         "vehicle": "double-integrator",
@@ -321,9 +351,11 @@ def run_sca_ocp(
         "history": run.history,
         "penalty": PENALTY,
         "final_beta": run.final.get("beta"),
+        "final_stop": run.final.get("stop"),
         "final_surrogate": None if final is None else final.phi * obj.scale,
         "final_turn_violation": None if final is None else final.violation,
         **run_counts(run.history, iters, run.conic_time),
+        "start_objective": run.start_j,
     }
     status, raw, notes = run_status(
         run.failure, top is not None, iters, max_iter, done, what="feasible iterate"

@@ -4,6 +4,14 @@ A step with predicted improvement ``pred = m(d) - m(0)`` of the model and actual
 improvement ``actual`` of the merit function has the ratio ``rho = actual / pred``; it is
 accepted if ``rho > eta0``, and the radius is halved if ``rho < eta1`` and doubled (up to a
 cap) if ``rho > eta2`` (Mao, Szmuk and Acikmese's SCvx).
+
+On top of the ratio test sits a filter on the exact objective: a step is accepted only if
+the candidate's exact objective is also not below the incumbent's (the last accepted point,
+or the start), and a step it turns down is rejected like a bad-ratio step (radius halved).
+The ratio test makes the smoothed merit a descent function of the method; the filter makes
+the exact objective of the accepted iterates monotone, which the smoothed one alone is not
+(it moves where the exact one jumps, at an association flip). The run's answer is then its
+last accepted point, and never below its start.
 """
 
 from __future__ import annotations
@@ -23,8 +31,10 @@ __all__ = [
     "SHRINK",
     "converged",
     "next_radius",
+    "not_below",
     "run_counts",
     "run_status",
+    "step_verdict",
 ]
 
 #: SCvx ratio thresholds ``(eta0, eta1, eta2)``: accept, keep, grow.
@@ -42,8 +52,44 @@ CONIC_TOL = 1e-9
 PRED_FLOOR = 1e-15
 
 
-def next_radius(rho: float, radius: float, max_radius: float) -> float:
-    """The trust radius after a step of ratio ``rho`` (same unit as ``radius``)."""
+def not_below(exact: float | None, incumbent: float | None) -> bool:
+    """Whether a candidate's exact objective ``exact`` is not below ``incumbent``'s.
+
+    None is a point with no exact objective (outside the limits, for the OCP), below every
+    number: an incumbent without one is beaten by any candidate, a candidate without one
+    beats none that has one.
+    """
+    if incumbent is None:
+        return True
+    return exact is not None and exact >= incumbent
+
+
+def step_verdict(
+    pred: float, rho: float, exact: float | None, incumbent: float | None
+) -> str | None:
+    """None if a step is accepted, else why not: ``"ratio"`` (``rho <= eta0``, or a step
+    predicted to gain nothing) or ``"exact"`` (its exact objective, ``exact``, is below the
+    ``incumbent``'s; only asked once the ratio test passed)."""
+    if not (pred > PRED_FLOOR and rho > ETA[0]):
+        return "ratio"
+    if not not_below(exact, incumbent):
+        return "exact"
+    return None
+
+
+def next_radius(
+    rho: float, radius: float, max_radius: float, rejected_by: str | None = None,
+    step: float = float("inf"),
+) -> float:  # fmt: skip
+    """The trust radius after a step of ratio ``rho`` (same unit as ``radius``).
+
+    A step the exact filter rejected shrinks it whatever its ratio, from the step's own
+    length ``step`` (infinity norm) if that is shorter: the model is good on the smoothed
+    objective, so the radius did not bind, and halving a radius the step stays well
+    inside would only solve the same subproblem again.
+    """
+    if rejected_by == "exact":
+        return min(radius, step) * SHRINK
     if rho < ETA[1]:
         return radius * SHRINK
     if rho > ETA[2]:
@@ -61,11 +107,13 @@ def run_counts(
     history: Sequence[dict[str, Any]], iterations: int, conic_time: float
 ) -> dict[str, Any]:
     """The stats every SCA run reports of its subproblems: their number, how many steps
-    were accepted, the conic solver's time and its time per subproblem."""
+    were accepted and how many the exact filter rejected, the conic solver's time and its
+    time per subproblem."""
     n = iterations
     return {
         "n_subproblems": n,
         "n_accepted": sum(1 for h in history if h["accepted"]),
+        "n_rejected_exact": sum(1 for h in history if h["rejected_by"] == "exact"),
         "subproblem_time_s": conic_time,
         "time_per_subproblem_s": conic_time / n if n else None,
     }
