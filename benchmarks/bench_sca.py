@@ -6,6 +6,7 @@ Run::
     python benchmarks/bench_sca.py --networks 8    # fewer networks
     python benchmarks/bench_sca.py --quick         # paper scenario + 3 networks
     python benchmarks/bench_sca.py --json out.json
+    python benchmarks/bench_sca.py --acceptance smoothed   # the ratio test alone
 
 Cases (T = 240 s, objective ``pf`` unless ``--objective``): the paper scenario
 (``make_scenario(seed=0)``: 4 MBSs, 100 UEs) and ``--networks`` seeded networks
@@ -24,7 +25,10 @@ of the whole call (DP start included; each timed by ``harness.sample``, GC off),
 for SCA the time per subproblem (CVXPY's data refill + the conic solve) and per
 iteration (the wall time over the subproblems). One untimed warm-up call per method
 builds the cached structures (CasADi functions, the CVXPY problem and its
-canonicalisation) first.
+canonicalisation) first. For SCA also: whether the exact objective of its accepted
+iterates (the start first) is monotone (``mono``: the runs where it is) and how many steps
+the exact filter rejected (``exact rej``, median); ``--acceptance`` sets SCA's rule
+(``exact``, the default, or ``smoothed``).
 
 Targets: median gain of ``sca-second`` at least half of ``ipopt-warm``'s; never below
 the DP (no negative gain, no ``below_reference``); median time at most 5x
@@ -34,6 +38,8 @@ the DP (no negative gain, no ``below_reference``); median time at most 5x
 from __future__ import annotations
 
 import argparse
+import itertools
+import math
 import statistics
 import sys
 from pathlib import Path
@@ -59,13 +65,31 @@ OCP_CASES: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def run_one(sc: trajopt.Scenario, name: str, objective: str) -> dict[str, Any]:
+def _monotone(stats: dict[str, Any]) -> bool | None:
+    """Whether the exact J of the start and the accepted iterates never falls (None: not
+    an SCA run). A None J (an OCP point outside the limits) ranks below every number."""
+    if "history" not in stats:
+        return None
+    js = [stats.get("start_objective")]
+    js += [h["objective"] for h in stats["history"] if h["accepted"]]
+    ranked = [(-math.inf if j is None else j) for j in js]
+    return all(b >= a for a, b in itertools.pairwise(ranked))
+
+
+def run_one(
+    sc: trajopt.Scenario, name: str, objective: str, acceptance: str = "exact"
+) -> dict[str, Any]:
     """One timed solve: the record of ``name`` on ``sc``."""
     method, options = {**CASES, **OCP_CASES}[name]
+    if method == "sca":
+        options = {**options, "acceptance": acceptance}
     wall, res = harness.sample(lambda: trajopt.solve(sc, method, objective, T, **options))
     st = res.stats
     iters = res.iterations or 0
     return {
+        "monotone": _monotone(st),
+        "rejected_exact": st.get("n_rejected_exact"),
+        "final_stop": st.get("final_stop"),
         "status": str(res.status),
         "objective": res.objective,
         "gain": st.get("gain_over_reference"),
@@ -91,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--ocp", action="store_true", help="also sca-ocp against the ocp method (slower)"
     )
+    parser.add_argument("--acceptance", default="exact", choices=("exact", "smoothed"),
+                        help="SCA's step acceptance rule (exact)")  # fmt: skip
     args = parser.parse_args(argv)
     n_net = 3 if args.quick else args.networks
     print(harness.environment_line())
@@ -99,20 +125,24 @@ def main(argv: list[str] | None = None) -> int:
 
     cases = {**CASES, **(OCP_CASES if args.ocp else {})}
     for method, options in cases.values():  # warm-up: build the caches
-        trajopt.solve(scenarios["paper"], method, args.objective, T, **options)
+        extra = {"acceptance": args.acceptance} if method == "sca" else {}
+        trajopt.solve(scenarios["paper"], method, args.objective, T, **options, **extra)
 
     records: dict[str, dict[str, dict[str, Any]]] = {}
     for key, sc in scenarios.items():
-        records[key] = {name: run_one(sc, name, args.objective) for name in cases}
+        records[key] = {name: run_one(sc, name, args.objective, args.acceptance)
+                        for name in cases}  # fmt: skip
         row = "  ".join(
             f"{name} {r['gain']:+.4%} {r['iterations']:4d} it {harness.fmt_time(r['time_s'])}"
             for name, r in records[key].items()
         )
         print(f"{key:>7}  {row}", flush=True)
 
-    print(f"\nT = {T:g} s, {args.objective}; paper scenario + {n_net} networks")
+    print(f"\nT = {T:g} s, {args.objective}; paper scenario + {n_net} networks; "
+          f"SCA acceptance {args.acceptance}")  # fmt: skip
     head = (f"{'method':<12}{'gain paper':>11}{'median':>10}{'min':>10}{'iters':>7}"
-            f"{'time med':>10}{'per subpb':>12}{'per iter':>12}")  # fmt: skip
+            f"{'time med':>10}{'per subpb':>12}{'per iter':>12}{'mono':>7}"
+            f"{'exact rej':>10}")  # fmt: skip
     print(head + "\n" + "-" * len(head))
     summary: dict[str, dict[str, Any]] = {}
     for name in cases:
@@ -128,15 +158,20 @@ def main(argv: list[str] | None = None) -> int:
             "per_subproblem_median_s": _median([r["per_subproblem_s"] for r in rs]),
             "per_iteration_median_s": _median([r["per_iteration_s"] for r in rs]),
             "below_reference": sum(r["status"] == "below_reference" for r in rs),
+            "monotone": sum(r["monotone"] is True for r in rs),
+            "rejected_exact_median": _median([r["rejected_exact"] for r in rs]),
             "statuses": sorted({r["status"] for r in rs}),
         }
         s = summary[name]
         per_sub = s["per_subproblem_median_s"]
+        mono = f"{s['monotone']}/{len(rs)}" if rs[0]["monotone"] is not None else "-"
+        rej = s["rejected_exact_median"]
         print(
             f"{name:<12}{s['gain_paper']:>+11.4%}{s['gain_median']:>+10.4%}{s['gain_min']:>+10.4%}"
             f"{s['iterations_median']:>7.0f}{harness.fmt_time(s['time_median_s']):>10}"
             f"{(harness.fmt_ms(per_sub) if per_sub == per_sub else '-'):>12}"
-            f"{harness.fmt_ms(s['per_iteration_median_s']):>12}  {','.join(s['statuses'])}"
+            f"{harness.fmt_ms(s['per_iteration_median_s']):>12}{mono:>7}"
+            f"{(f'{rej:.0f}' if rej == rej else '-'):>10}  {','.join(s['statuses'])}"
         )
 
     ip, sca = summary["ipopt-warm"], summary["sca-second"]
@@ -159,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'met ' if ok else 'MISSED'}  {text}")
     harness.write_json(args.json, {
         "environment": harness.environment(), "T": T, "objective": args.objective,
+        "acceptance": args.acceptance,
         "networks": n_net, "records": records, "summary": summary,
         "targets": {k: bool(v) for k, v in targets.items()},
     })  # fmt: skip
