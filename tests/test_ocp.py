@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -215,6 +216,35 @@ def test_acceptable_level_is_named_in_the_message() -> None:
     res = trajopt.solve(small(), "ocp", "pf", T_SMALL, tol=1e-12, solver_options=opts)
     assert res.status is trajopt.Status.OPTIMAL_INACCURATE, res.status
     assert "acceptable" in res.message and "tol = 1e-12" in res.message
+
+
+@pytest.mark.parametrize("vehicle", VEHICLES)
+@pytest.mark.parametrize("kind", KINDS)
+def test_effort_term_is_small_and_only_where_declared(vehicle: str, kind: str) -> None:
+    """The NLP's objective is the surrogate's quadrature plus the vehicle's effort term
+    (the unicycle's turn-rate control only), and the surrogate reported leaves it out."""
+    from trajopt.formulations.ocp.base import EFFORT_WEIGHTS
+
+    pr = build(small(), T_SMALL, "pf", vehicle, kind, 2.0)
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-1.0, 1.0, pr.n_x)
+    p = pr.params(8.0, 0.01)
+    f_nlp = float(ca.Function("f", [pr.nlp["x"], pr.nlp["p"]], [pr.nlp["f"]])(x, p))
+    extra = f_nlp + pr.surrogate_value(x, p) / pr.scenario.n_ue
+    w = EFFORT_WEIGHTS[vehicle]
+    u = x[pr.ix_control] if pr.ix_mid is None else np.vstack([x[pr.ix_control], x[pr.ix_mid]])
+    expected = sum(wi * np.mean(u[:, i] ** 2) for i, wi in enumerate(w))
+    assert extra == pytest.approx(expected, rel=1e-9, abs=1e-15)
+    assert (expected > 0) == (vehicle == "unicycle")
+
+
+@pytest.mark.slow
+def test_unicycle_shooting_converges_on_the_paper_network() -> None:
+    """Without the effort term the unicycle's heading at rest is a flat direction and
+    IPOPT stopped at its acceptable level here (``optimal_inaccurate``)."""
+    res = trajopt.solve(trajopt.make_scenario(0), "ocp", "pf", 240.0, vehicle="unicycle",
+                        transcription="multiple-shooting")  # fmt: skip
+    assert res.status is trajopt.Status.OPTIMAL, (res.status, res.message)
 
 
 def test_infeasible_mission_is_a_status() -> None:

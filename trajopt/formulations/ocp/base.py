@@ -31,6 +31,7 @@ __all__ = [
     "OCPProgramme",
     "Scaling",
     "check_grid",
+    "effort",
     "objective",
     "weights_offset",
 ]
@@ -42,6 +43,16 @@ KM = 1000.0
 PARAM_NAMES: tuple[str, ...] = ("beta", "tau", "theta")
 #: Map mode of the per-interval SX functions.
 MAP_MODE = "serial"
+#: Weights ``w_i`` of a small effort term ``sum_i w_i mean_j (u_ij / u_i,max)^2`` added to
+#: the NLP's objective (not to the surrogate it reports), per vehicle and control. The
+#: unicycle's turn-rate control moves a heading that nothing sees while it hovers: a flat
+#: direction along which IPOPT took long steps and stopped at its acceptable level on 2
+#: of 6 networks; 1e-4 pins it, at most 1e-4 against an objective of about -30 in these
+#: units. The double integrator has no such direction.
+EFFORT_WEIGHTS: dict[str, tuple[float, ...]] = {
+    "double-integrator": (0.0, 0.0),
+    "unicycle": (0.0, 1e-4),
+}
 
 
 def check_grid(T: float, h: float) -> int:
@@ -89,6 +100,14 @@ class Scaling:
     def u(self, us: Any) -> list[Any]:
         """SI components of a scaled control."""
         return [us[i] * float(self.su[i]) for i in range(len(self.su))]
+
+
+def effort(veh: Vehicle, controls: Any) -> Any:
+    """The effort term (MX scalar) of scaled controls ``(n_u, m)``, or None if it is 0."""
+    w = EFFORT_WEIGHTS[veh.name]
+    m = int(controls.size2())
+    terms = [wi * ca.sumsqr(controls[i, :]) / m for i, wi in enumerate(w) if wi]
+    return ca.sum1(ca.vertcat(*terms)) if terms else None
 
 
 def weights_offset(n: int) -> int:

@@ -18,6 +18,7 @@ from trajopt.formulations.ocp.base import (
     OCPProgramme,
     Scaling,
     check_grid,
+    effort,
     objective,
 )
 from trajopt.formulations.ocp.derivatives import objective_derivatives
@@ -99,8 +100,17 @@ def build_collocation(
         z = ca.horzcat(z, ca.vertcat(pm, M[nu:, :]))
     times, weights = KINDS[kind].quadrature(n, h)
     f = objective(scenario, objective_name, z, weights, p, n)
+    extra = effort(veh, ca.horzcat(B[nx : nx + nu, :], M[:nu, :]) if hs else B[nx : nx + nu, :])
     derivs, f_cached, callbacks = objective_derivatives(
-        scenario, objective_name, x, p, z, weights / (scenario.delta * scenario.n_ue), g, n
+        scenario,
+        objective_name,
+        x,
+        p,
+        z,
+        weights / (scenario.delta * scenario.n_ue),
+        g,
+        n,
+        extra,
     )
 
     idx = np.arange(n_node).reshape(n + 1, d)
@@ -122,7 +132,7 @@ def build_collocation(
         substeps=1,
         end_at_rest=end_at_rest,
         scaling=sc,
-        nlp={"x": x, "p": p, "f": f, "g": g},
+        nlp={"x": x, "p": p, "f": f if extra is None else f + extra, "g": g},
         equality=equality,
         ix_state=idx[:, :nx],
         ix_control=idx[:, nx : nx + nu],

@@ -52,12 +52,14 @@ def objective_derivatives(
     c: np.ndarray,
     g: ca.MX,
     n: int,
+    extra: ca.MX | None = None,
 ) -> tuple[dict[str, ca.Function], ca.MX, tuple[Any, ...]]:
     """``({"grad_f", "hess_lag", "hess_lag_full"}, f, callbacks)`` for ``nlpsol``.
 
     ``z`` is ``(d, n_q)`` MX of ``x`` (and ``p``), ``c`` the ``(n_q,)`` weights of ``-f``
     (``f = -sum_j c_j C~_j``, the sign included here); ``f`` the objective read from the
-    shared evaluation (:mod:`trajopt.formulations.ocp.cached`), ``callbacks`` what must
+    shared evaluation (:mod:`trajopt.formulations.ocp.cached`) plus ``extra`` (an MX
+    scalar of ``x``, differentiated by CasADi: the effort term), ``callbacks`` what must
     live as long as the solvers.
     """
     fns = stage_functions(sc, objective_name)
@@ -106,11 +108,16 @@ def objective_derivatives(
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", g.numel())
     hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
-    h_full = lam_f * hess_cb(x, p) + hess_g
+    f_val, f_grad = grad_cb(x, p)
+    f_hess, f = hess_cb(x, p), value_cb(x, p)
+    if extra is not None:
+        f_val, f_grad, f = f_val + extra, f_grad + ca.gradient(extra, x), f + extra
+        f_hess = f_hess + ca.hessian(extra, x)[0]
+    h_full = lam_f * f_hess + hess_g
     ins = [x, p, lam_f, lam_g]
     derivs = {
-        "grad_f": ca.Function("nlp_grad_f", [x, p], list(grad_cb(x, p))),
+        "grad_f": ca.Function("nlp_grad_f", [x, p], [f_val, f_grad]),
         "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(h_full)]),
         "hess_lag_full": ca.Function("nlp_hess_l", ins, [h_full]),
     }
-    return derivs, value_cb(x, p), (shared, grad_cb, value_cb, hess_cb)
+    return derivs, f, (shared, grad_cb, value_cb, hess_cb)

@@ -28,6 +28,7 @@ from trajopt.formulations.ocp.base import (
     OCPProgramme,
     Scaling,
     check_grid,
+    effort,
     objective,
     weights_offset,
 )
@@ -114,8 +115,17 @@ def build_shooting(
     weights = np.append(weights, h / 6)
     times = np.append((np.arange(2 * n) / 2) * h, n * h)
     f = objective(scenario, objective_name, z, weights, p, n)
+    extra = effort(veh, B[nx : nx + nu, :])
     derivs, f_cached, callbacks = objective_derivatives(
-        scenario, objective_name, x, p, z, weights / (scenario.delta * scenario.n_ue), g, n
+        scenario,
+        objective_name,
+        x,
+        p,
+        z,
+        weights / (scenario.delta * scenario.n_ue),
+        g,
+        n,
+        extra,
     )
     idx = np.arange(d * n).reshape(n, d)
     ix_state = np.vstack([idx[:, :nx], d * n + np.arange(nx)[None, :]])
@@ -130,7 +140,7 @@ def build_shooting(
         substeps=m,
         end_at_rest=end_at_rest,
         scaling=sc,
-        nlp={"x": x, "p": p, "f": f, "g": g},
+        nlp={"x": x, "p": p, "f": f if extra is None else f + extra, "g": g},
         equality=equality,
         ix_state=ix_state,
         ix_control=idx[:, nx : nx + nu],
