@@ -299,7 +299,7 @@ def test_continuous_objective_converges_as_h_shrinks() -> None:
         start = res
 
     from trajopt.formulations.surrogates import stage_functions
-    from trajopt.methods.ocp import _start_point, start_trajectory
+    from trajopt.methods.ocp_flight import start_point, start_trajectory
     from trajopt.problem import Problem
 
     value = stage_functions(sc, "pf").value
@@ -309,7 +309,7 @@ def test_continuous_objective_converges_as_h_shrinks() -> None:
         errs = []
         for h in (4.0, 2.0, 1.0):
             pr = build(sc, T_SMALL, "pf", "double-integrator", kind, h)
-            x = pr.pack(*_start_point(pr, bez))
+            x = pr.pack(*start_point(pr, bez))
             p = pr.params(2.0, 0.005)
             r = pr.trajectory(x).sample(t).T / 1000.0
             c = np.asarray(value.map(t.size)(r, np.zeros((0, t.size)), 2.0, 0.005, 1.0,

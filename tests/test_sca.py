@@ -332,7 +332,7 @@ def _ocp(seed: int, **options: object) -> trajopt.Result:
 
 
 def test_ocp_formulation_keeps_the_limits_and_the_start() -> None:
-    from trajopt.methods.ocp import LIMIT_RTOL, flown_report
+    from trajopt.methods.ocp_flight import LIMIT_RTOL, flown_report
     from trajopt.vehicles import Limits
 
     sc = _net(1)

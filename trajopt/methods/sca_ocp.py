@@ -38,14 +38,14 @@ from trajopt.formulations.ocp import OCPProgramme, build
 from trajopt.formulations.sca import SmoothedObjective, nsd_factor, smoothed_objective
 from trajopt.formulations.sca_ocp import OCPSubproblem, linear_offset, ocp_subproblem, turn_rows
 from trajopt.methods.nlp import REFERENCE_RTOL, TAU_SCALE
-from trajopt.methods.ocp import (
-    LIMIT_MARGIN,
+from trajopt.methods.ocp import LIMIT_MARGIN
+from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
-    _clip_controls,
-    _into_limits,
-    _start_point,
+    clip_controls,
     continuous_metric,
     flown_report,
+    into_limits,
+    start_point,
     start_trajectory,
 )
 from trajopt.methods.trust_region import (
@@ -305,10 +305,10 @@ def run_sca_ocp(
     build_time = time.perf_counter() - t0
 
     traj0, start_name, start_stats = start_trajectory(problem, warm_start)
-    traj0, lam = _into_limits(traj0, pr, Limits.of(sc))
+    traj0, lam = into_limits(traj0, pr, Limits.of(sc))
     reference = continuous_metric(problem, traj0)
-    states, controls, _ = _start_point(pr, traj0)
-    controls = _clip_controls(pr, controls)
+    states, controls, _ = start_point(pr, traj0)
+    controls = clip_controls(pr, controls)
     lim = Limits.of(sc)
 
     run = _OCPRunner(problem, pr, obj, restore_sub, spec, model=model, acceptance=acceptance,

@@ -1,0 +1,291 @@
+r"""The flights of the ``"ocp"`` method besides its solutions: where a run starts and how a
+flight is checked against the limits.
+
+A warm start (:func:`start_trajectory`: the DP's or the waypoint NLP's Bezier curve, the
+straight line, or any trajectory), drawn towards the straight line just enough to keep the
+limits (:func:`into_limits`) and read off as the transcription's node states and controls
+(:func:`start_point`); the exact continuous metric of a flight (:func:`continuous_metric`);
+its speed, acceleration and turn rate sampled every :data:`CHECK_DT` against the limits
+(:func:`flown_report`, :func:`flyable`). See ``docs/ocp.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.bezier import BezierTrajectory
+from trajopt.errors import TrajoptError, lookup
+from trajopt.evaluate import evaluate
+from trajopt.formulations.ocp import OCPProgramme
+from trajopt.formulations.waypoints import line_waypoints
+from trajopt.methods.dp import run_dp
+from trajopt.ocp_trajectory import OCPTrajectory
+from trajopt.problem import Problem
+from trajopt.result import Result
+from trajopt.trajectory import PiecewiseLinear, Trajectory
+from trajopt.vehicles import Limits
+
+__all__ = [
+    "CHECK_DT",
+    "LIMIT_RTOL",
+    "WARM_STARTS",
+    "BlendedTrajectory",
+    "clip_controls",
+    "continuous_metric",
+    "flight_derivatives",
+    "flown_report",
+    "flyable",
+    "into_limits",
+    "square_overshoot",
+    "start_point",
+    "start_trajectory",
+]
+
+#: Sampling period [s] of the check of the limits as flown after every solve.
+CHECK_DT = 0.05
+#: Relative excess over a limit as flown still counted as within (float rounding).
+LIMIT_RTOL = 1e-9
+#: Names of the warm starts (besides a Trajectory, a Result or an (M, 2) array).
+WARM_STARTS: tuple[str, ...] = ("dp", "ipopt", "line")
+
+
+# ---------------------------------------------------------------------------- starts
+def flight_derivatives(traj: Trajectory, t: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+    """Position, velocity and acceleration ``(M, 2)`` of ``traj`` at ``t`` (analytic where
+    the trajectory has them, else central differences on its samples)."""
+    eps = 1e-3
+    tt = np.clip(t, 0.0, traj.T)
+    p = traj.sample(tt)
+    if hasattr(traj, "acceleration") and hasattr(traj, "velocity"):
+        return p, traj.velocity(tt), traj.acceleration(tt)
+    if hasattr(traj, "velocity"):
+        v = traj.velocity(tt)
+        lo, hi = np.clip(tt - eps, 0, traj.T), np.clip(tt + eps, 0, traj.T)
+        a = (traj.velocity(hi) - traj.velocity(lo)) / (hi - lo)[:, None]
+        return p, v, a
+    lo, hi = np.clip(tt - eps, 0, traj.T), np.clip(tt + eps, 0, traj.T)
+    pl, ph = traj.sample(lo), traj.sample(hi)
+    v = (ph - pl) / (hi - lo)[:, None]
+    a = (ph - 2 * p + pl) / (0.5 * (hi - lo)[:, None]) ** 2
+    return p, v, a
+
+
+def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str, dict[str, Any]]:
+    """The flight a run starts from, its name, and statistics (``dp_value``...).
+
+    ``"dp"``: the DP's waypoints as Bezier control points (within ``V_max``);
+    ``"ipopt"``: the same of the waypoint NLP's solution; ``"line"``: the straight line at
+    constant speed; a :class:`~trajopt.trajectory.Trajectory` or a
+    :class:`~trajopt.result.Result` (its trajectory); an ``(M, 2)`` array: positions at
+    ``M`` equally spaced times over ``[0, T]``, flown straight between them.
+    """
+    sc, T = problem.scenario, problem.T
+    if isinstance(warm_start, str):
+        name = lookup({k: k for k in WARM_STARTS}, warm_start, "warm_start")
+        if name == "dp":
+            t0 = time.perf_counter()
+            dp = run_dp(problem)
+            stats = {"dp_value": float(dp.stats["dp_value"]),
+                     "dp_time_s": time.perf_counter() - t0}  # fmt: skip
+            return BezierTrajectory(dp.waypoints, T), name, stats
+        if name == "ipopt":
+            from trajopt.methods.nlp import run_ipopt
+
+            t0 = time.perf_counter()
+            sol = run_ipopt(problem)
+            if sol.waypoints is None:
+                raise TrajoptError(f"warm_start='ipopt': the waypoint NLP failed ({sol.status})")
+            stats = {"ipopt_status": str(sol.status), "ipopt_time_s": time.perf_counter() - t0}
+            return BezierTrajectory(sol.waypoints, T), name, stats
+        return PiecewiseLinear(line_waypoints(sc, problem.n_steps), T), name, {}
+    if isinstance(warm_start, Result):
+        if warm_start.trajectory is None:
+            raise TrajoptError("warm_start: the Result given has no trajectory")
+        warm_start = warm_start.trajectory
+    if isinstance(warm_start, Trajectory):
+        if abs(warm_start.T - T) > 1e-9 * T:
+            raise TrajoptError(
+                f"warm_start: the trajectory lasts {warm_start.T:g} s, not T = {T:g} s"
+            )
+        return warm_start, "trajectory", {}
+    try:
+        pts = np.asarray(warm_start, dtype=float)
+    except (TypeError, ValueError):
+        pts = np.zeros((0,))
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2 or not np.all(np.isfinite(pts)):
+        raise TrajoptError(
+            "warm_start must be 'dp', 'ipopt', 'line', a Trajectory, a Result or an (M, 2) "
+            f"array of finite positions [m] with M >= 2; got {warm_start!r:.80}"
+        )
+    return PiecewiseLinear(pts, T), "positions", {}
+
+
+@dataclass(frozen=True, eq=False)
+class _AtSteps:
+    """A trajectory whose ``waypoints`` are its positions at ``t_i = i delta`` (the discrete
+    and continuous metrics read ``N`` from them)."""
+
+    base: Trajectory
+    n_steps: int
+
+    @property
+    def T(self) -> float:
+        return self.base.T
+
+    @property
+    def waypoints(self) -> NDArray[np.float64]:
+        return self.base.sample(np.linspace(0.0, self.T, self.n_steps + 1))
+
+    def sample(self, t: Any) -> NDArray[np.float64]:
+        return self.base.sample(t)
+
+
+def continuous_metric(problem: Problem, traj: Trajectory) -> float:
+    """The exact continuous metric of ``traj`` (:func:`trajopt.evaluate`, 1 s samples)."""
+    ev = evaluate(problem.scenario, _AtSteps(traj, problem.n_steps), problem.objective,
+                  T=problem.T, channel=problem.channel)  # fmt: skip
+    return float(ev.objective_continuous)
+
+
+@dataclass(frozen=True, eq=False)
+class BlendedTrajectory:
+    """``r(t) = l(t) + lam (b(t) - l(t))``: a trajectory ``b`` drawn towards the straight
+    line ``l`` flown at constant speed (``lam = 1``: ``b`` itself). Speeds and
+    accelerations are convex combinations of the two, so they shrink with ``lam``."""
+
+    base: Trajectory
+    lam: float
+    start: NDArray[np.float64]
+    end: NDArray[np.float64]
+
+    @property
+    def T(self) -> float:
+        return self.base.T
+
+    @property
+    def waypoints(self) -> NDArray[np.float64]:
+        n = self.base.waypoints.shape[0] - 1
+        return self.sample(np.linspace(0.0, self.T, n + 1))
+
+    def _line(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.start + (np.clip(t, 0.0, self.T) / self.T)[:, None] * (self.end - self.start)
+
+    def sample(self, t: Any) -> NDArray[np.float64]:
+        tt = np.atleast_1d(np.asarray(t, float))
+        line = self._line(tt)
+        return line + self.lam * (self.base.sample(tt) - line)
+
+    def velocity(self, t: Any) -> NDArray[np.float64]:
+        tt = np.atleast_1d(np.asarray(t, float))
+        vl = (self.end - self.start) / self.T
+        return vl + self.lam * (flight_derivatives(self.base, tt)[1] - vl)
+
+    def acceleration(self, t: Any) -> NDArray[np.float64]:
+        return self.lam * flight_derivatives(self.base, np.atleast_1d(np.asarray(t, float)))[2]
+
+
+def into_limits(traj: Trajectory, pr: OCPProgramme, limits: Limits) -> tuple[Trajectory, float]:
+    """``traj`` drawn towards the straight line just enough to keep every limit as flown
+    (bisection on ``lam``; ``lam = 1`` when it keeps them already)."""
+    if flyable(traj, pr, limits):
+        return traj, 1.0
+    sc = pr.scenario
+    s, e = np.asarray(sc.start, float), np.asarray(sc.destination, float)
+    lo, hi = 0.0, 1.0
+    for _ in range(14):
+        mid = 0.5 * (lo + hi)
+        if flyable(BlendedTrajectory(traj, mid, s, e), pr, limits):
+            lo = mid
+        else:
+            hi = mid
+    return BlendedTrajectory(traj, lo, s, e), lo
+
+
+def start_point(
+    pr: OCPProgramme, traj: Trajectory
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
+    """Node states, controls (and midpoint controls) of ``pr`` read off ``traj``."""
+    veh, h, n = pr.vehicle, pr.h, pr.n
+    t = np.arange(n + 1) * h
+    p, v, a = flight_derivatives(traj, t)
+    states = veh.state_from(p, v)
+    if pr.kind == "multiple-shooting":
+        tm = (np.arange(n) + 0.5) * h
+        _, vm, am = flight_derivatives(traj, tm)
+        if veh.name == "double-integrator":
+            controls = np.diff(v, axis=0) / h  # closes the velocity gaps exactly
+        else:
+            controls = veh.control_from(vm, am)
+        return states, controls, None
+    controls = veh.control_from(v, a)
+    mid = None
+    if pr.ix_mid is not None:
+        _, vm, am = flight_derivatives(traj, (np.arange(n) + 0.5) * h)
+        mid = veh.control_from(vm, am)
+    return states, controls, mid
+
+
+def clip_controls(pr: OCPProgramme, u: NDArray[np.float64] | None) -> Any:
+    """Controls scaled into their limits (a start outside them is brought inside)."""
+    if u is None:
+        return None
+    lim = pr.scaling.limits
+    out = np.array(u, float)
+    if pr.vehicle.name == "double-integrator":
+        norm = np.linalg.norm(out, axis=1, keepdims=True)
+        out *= np.minimum(1.0, lim.a_max / np.maximum(norm, 1e-12))
+    else:
+        out[:, 0] = np.clip(out[:, 0], -lim.a_max, lim.a_max)
+        out[:, 1] = np.clip(out[:, 1], -lim.omega_max, lim.omega_max)
+    return out
+
+
+# ---------------------------------------------------------------------------- checks
+_KEYS = ("speed", "accel", "turn")
+
+
+def flown_report(
+    traj: OCPTrajectory, limits: Limits, sample_dt: float = CHECK_DT
+) -> dict[str, Any]:
+    """Maxima of speed, acceleration and turn rate as flown every ``sample_dt``, their
+    relative excess over the limits overall (``excess``) and per interval
+    (``interval_excess``, ``(3, n)``), and the positions sampled."""
+    t, fl = traj.flown(sample_dt)
+    caps = np.array([limits.v_max, limits.a_max, limits.omega_max])
+    k = traj.interval_of(t)
+    per = np.full((3, traj.n_intervals), -1.0)
+    for i, key in enumerate(_KEYS):
+        np.maximum.at(per[i], k, fl[key] / caps[i] - 1.0)
+    m = max(1, math.ceil(traj.T / sample_dt - 1e-9))
+    return {
+        "sample_dt": sample_dt,
+        "max_speed": float(fl["speed"].max()),
+        "max_accel": float(fl["accel"].max()),
+        "max_turn_rate_deg_s": float(np.degrees(fl["turn"].max())),
+        "excess": {key: float(per[i].max()) for i, key in enumerate(_KEYS)},
+        "interval_excess": per,
+        "positions": traj.sample(np.linspace(0.0, traj.T, m + 1)),
+    }
+
+
+def square_overshoot(pr: OCPProgramme, pos: NDArray[np.float64]) -> float:
+    lo, hi = pr.scenario.flight_square
+    return float(max(lo - pos.min(), pos.max() - hi, 0.0))
+
+
+def flyable(traj: Trajectory, pr: OCPProgramme, limits: Limits) -> bool:
+    """Whether a start keeps the vehicle's limits as flown (sampled every ``CHECK_DT``)."""
+    t = np.linspace(0.0, traj.T, max(2, math.ceil(traj.T / CHECK_DT) + 1))
+    _, v, a = flight_derivatives(traj, t)
+    veh = pr.vehicle
+    fl = veh.flown(v, a)
+    if veh.name == "unicycle":
+        u = veh.control_from(v, a)
+        fl = {"speed": fl["speed"], "accel": np.abs(u[:, 0]), "turn": np.abs(u[:, 1])}
+    return all(e <= 1e-6 for e in veh.limit_excess(limits, fl).values())
