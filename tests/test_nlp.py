@@ -421,10 +421,10 @@ def test_build_once_solve_many(small):
     tr = transcription(small, 20, "pf")
     assert transcription(small, 20, "pf") is tr
     trajopt.solve(small, "ipopt", "pf", 160.0)
-    before = nlpsol.nlp_solver.cache_info()
+    before = nlpsol._nlp_solver.cache_info()
     trajopt.solve(small, "ipopt", "pf", 160.0, warm_start="line")
     trajopt.solve(small, "ipopt", "pf", 160.0, betas=[0.7, 3.0, 9.0])
-    after = nlpsol.nlp_solver.cache_info()
+    after = nlpsol._nlp_solver.cache_info()
     assert after.misses - before.misses <= 1  # only the "cold" solver of the line start is new
     assert after.hits > before.hits  # the same built solvers did the work
 

@@ -7,16 +7,18 @@ directory keyed by a hash of the source, the compiler and its flags, and loaded 
 loads the library without compiling. Without a compiler, or when compiling or loading
 fails, the function itself comes back with a status saying why: never an exception.
 
-The NLP's stage functions embed the network (UE and MBS positions, powers) as
-constants, so their code is per network; ``benchmarks/bench_nlp.py`` measured the
-compilation (seconds to a minute per network with ``gcc -O1``) against what it saves
-per solve, which is why the waypoint NLP compiles only when asked
-(:data:`ENABLE_ENV`).
+The waypoint NLP's pf stage functions take the network as data (one programme per shape:
+sizes, physics options), so their code is per shape, not per network (sum and p5 still
+embed it); the compilation (seconds to a minute per function with ``gcc -O1``) is still
+long against one solve, which is why the waypoint NLP compiles only when asked
+(:data:`ENABLE_ENV`). Processes that ask for one library at once (a sweep's workers)
+compile it once: the others wait on a lock file beside it, then load it.
 
 Environment:
 
 * :data:`ENABLE_ENV` (``TRAJOPT_NLP_CODEGEN``): ``1`` compiles the waypoint NLP's
-  stage functions (default off: the CasADi virtual machine evaluates them);
+  stage functions where they are shared per shape (pf; default off: the CasADi virtual
+  machine evaluates them);
 * :data:`CACHE_ENV` (``TRAJOPT_CACHE_DIR``): the cache directory (default
   ``~/.cache/trajopt``; the libraries go in its ``codegen`` subdirectory);
 * ``CC``: the C compiler (default ``gcc``, else ``cc``).
@@ -24,12 +26,14 @@ Environment:
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,6 +92,24 @@ def enabled() -> bool:
     return os.environ.get(ENABLE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
 
 
+@contextlib.contextmanager
+def _file_lock(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` shared with other processes (POSIX ``flock``), so that
+    two processes asking for the same library compile it once; none where there is no
+    ``fcntl``."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: concurrent compilations only cost time
+        yield
+        return
+    with open(path, "a+b") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def cache_dir() -> Path:
     """The directory of the compiled libraries (:data:`CACHE_ENV`, else ``~/.cache/trajopt``)."""
     root = os.environ.get(CACHE_ENV) or os.path.join(Path.home(), ".cache", "trajopt")
@@ -133,25 +155,35 @@ def compiled(fun: ca.Function, flags: tuple[str, ...] = FLAGS, reverse: bool = F
             if lib.is_file():
                 return Compiled(ca.external(fun.name(), str(lib)), "cached", lib)
             directory.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=directory) as tmp:
-                src = Path(tmp) / f"{fun.name()}.c"
-                src.write_text(source, encoding="utf-8")
-                out = Path(tmp) / lib.name
-                run = subprocess.run(
-                    [compiler, *flags, str(src), "-o", str(out), "-lm"],
-                    capture_output=True,
-                    text=True,
-                    timeout=TIMEOUT_S,
-                    check=False,
-                )
-                if run.returncode != 0:
-                    tail = (run.stderr or run.stdout).strip().splitlines()[-1:] or ["?"]
-                    return Compiled(
-                        fun, f"failed: {Path(compiler).name} exit {run.returncode}: {tail[0][:200]}"
-                    )
-                # Atomic: a concurrent process that compiled the same source wrote the
-                # same library; either copy is fine, and no reader sees half a file.
-                os.replace(out, lib)
-            return Compiled(ca.external(fun.name(), str(lib)), "compiled", lib)
+            with _file_lock(lib.with_suffix(".lock")):
+                return _compile_locked(fun, source, compiler, flags, lib)
     except Exception as exc:  # no cache directory, a broken library, a timeout...
         return Compiled(fun, f"failed: {type(exc).__name__}: {exc}"[:300])
+
+
+def _compile_locked(
+    fun: ca.Function, source: str, compiler: str, flags: tuple[str, ...], lib: Path
+) -> Compiled:
+    """Compile ``source`` to ``lib`` (the file lock held), unless another process just did."""
+    if lib.is_file():
+        return Compiled(ca.external(fun.name(), str(lib)), "cached", lib)
+    with tempfile.TemporaryDirectory(dir=lib.parent) as tmp:
+        src = Path(tmp) / f"{fun.name()}.c"
+        src.write_text(source, encoding="utf-8")
+        out = Path(tmp) / lib.name
+        run = subprocess.run(
+            [compiler, *flags, str(src), "-o", str(out), "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT_S,
+            check=False,
+        )
+        if run.returncode != 0:
+            tail = (run.stderr or run.stdout).strip().splitlines()[-1:] or ["?"]
+            return Compiled(
+                fun, f"failed: {Path(compiler).name} exit {run.returncode}: {tail[0][:200]}"
+            )
+        # Atomic: a process without the lock (no fcntl) that compiled the same source
+        # wrote the same library; either copy is fine, and no reader sees half a file.
+        os.replace(out, lib)
+    return Compiled(ca.external(fun.name(), str(lib)), "compiled", lib)

@@ -5,11 +5,18 @@ derivation and the measured distance to the exact objective are in ``docs/surrog
 
 Build once, solve many: :func:`stage_functions` (SX functions of one position and their
 derivatives, per scenario and objective) is cached; every transcription maps them.
+:func:`parametric_stage_functions` are the same functions with the network (UE and MBS
+positions, the MBS powers at each UE, each UE's strongest MBS) as one more input, ``net``,
+built once per :func:`shape_key` (sizes and physics options) and given
+:func:`network_data` per network: their values, and pf's derivatives, are those of
+:func:`stage_functions` of that network, bit for bit (``tests/test_parametric.py``).
 """
 
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -23,18 +30,23 @@ from trajopt.antenna import ANTENNAS
 from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.channel import channel_for
 from trajopt.errors import TrajoptError, lookup
-from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
+from trajopt.links import BACKHAUL_LINKS, UAV_LINKS, los_steps
 from trajopt.objectives import P5_LEVEL
 from trajopt.scenario import Scenario
 
 __all__ = [
     "CVAR_ALPHA",
     "LINK_BUILDERS",
+    "PARAMETRIC_OBJECTIVES",
     "SURROGATES",
     "StageFunctions",
     "Surrogate",
     "backhaul_log_power",
     "dipole_gain_sx",
+    "network_data",
+    "parametric_stage_functions",
+    "shape_key",
+    "shared_stage_functions",
     "soft_uav_path_loss_db",
     "stage_functions",
     "surrogate_function",
@@ -51,6 +63,153 @@ _LN2 = math.log(2.0)
 TWO_LEVEL = True
 #: Added to every soft cell size so that ``log n_j`` stays finite when a cell empties.
 _N_FLOOR = 1e-300
+
+
+class _Net:
+    """The network data the surrogates read, by name: NumPy constants of one network
+    (``symbolic`` False: the functions of :func:`stage_functions`), or SX symbols of a
+    shape (``symbolic`` True: :func:`parametric_stage_functions`), ``(K, 1)`` or ``(M, 1)``.
+
+    The cells (each MBS's UEs) are index lists in the first case, a one-hot ``(K, M)``
+    matrix in the second, where an empty cell sums to exact zeros: every sum over a cell
+    adds the same nonzero terms in the same order either way, so both give the same
+    numbers.
+    """
+
+    def __init__(
+        self,
+        values: dict[str, Any],
+        members: list[list[int]] | None = None,
+        onehot: Any = None,
+        data: Any = None,
+    ) -> None:
+        self._values = values
+        self._members = members
+        self.onehot = onehot
+        self.data = data  # the SX vector a symbolic network is read from
+        self.symbolic = onehot is not None
+
+    def __getitem__(self, name: str) -> Any:
+        return self._values[name]
+
+    def members(self, m: int) -> list[int]:
+        """The UEs whose strongest MBS is ``m`` (constant networks only)."""
+        assert self._members is not None
+        return self._members[m]
+
+    def cell(self, m: int) -> Any:
+        """Column ``m`` of the one-hot membership (symbolic networks only)."""
+        return self.onehot[:, m]
+
+    def of_ue(self, per_cell: list[Any]) -> Any:
+        """``(K, 1)``: each UE's entry of ``per_cell`` (one SX scalar per MBS), symbolic."""
+        return ca.mtimes(self.onehot, ca.vertcat(*per_cell))
+
+
+def _network_fields(sc: Scenario) -> list[tuple[str, int]]:
+    """The names and lengths of :func:`network_data`, in order (set by the shape)."""
+    k, m = sc.n_ue, sc.n_mbs
+    names = ["ue_x", "ue_y", "ue_km_x", "ue_km_y", "const", "cx", "cy", "db_best", "ln_all"]
+    names += ["o", "q"]
+    if UAV_LINKS[sc.uav_link].log_affine is not None:
+        names += ["a_aff", "b_aff"]
+    out = [(n, k) for n in names]
+    if sc.backhaul:
+        out += [("mbs_x", m), ("mbs_y", m), ("bh0", m)]
+    return out
+
+
+def _network_values(sc: Scenario) -> tuple[dict[str, Any], NDArray[np.int64]]:
+    """The NumPy constants of ``sc``'s network the surrogates read, and ``best_mbs``.
+
+    Each is the expression the builders computed inline before they took a network as
+    data, evaluated the same way, so that both forms give the same numbers.
+    """
+    ch = channel_for(sc)
+    g = _LN10 / 10.0
+    ue_km = sc.ue / 1000.0
+    db_best = 10.0 * np.log10(ch.s_best_mbs)
+    ln_all = np.log(ch.s_all_mbs)
+    vals: dict[str, Any] = {
+        "ue_x": sc.ue[:, 0],
+        "ue_y": sc.ue[:, 1],
+        "ue_km_x": ue_km[:, 0],
+        "ue_km_y": ue_km[:, 1],
+        # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
+        "const": 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2,
+        "cx": 2e6 * ue_km[:, 0],
+        "cy": 2e6 * ue_km[:, 1],
+        "db_best": db_best,
+        "ln_all": ln_all,
+        "o": ch.s_other_mbs / ch.s_best_mbs,
+        "q": ch.s_all_mbs / ch.s_best_mbs,
+    }
+    model = UAV_LINKS[sc.uav_link]
+    if model.log_affine is not None:
+        c0, _ = model.log_affine(sc)
+        vals["a_aff"] = sc.p_uav_dbm - c0 - db_best
+        vals["b_aff"] = g * (sc.p_uav_dbm - c0) - ln_all
+    if sc.backhaul:
+        c0, _ = BACKHAUL_LINKS[sc.backhaul_model].log_affine(sc)
+        vals["mbs_x"] = sc.mbs[:, 0]
+        vals["mbs_y"] = sc.mbs[:, 1]
+        vals["bh0"] = g * (sc.p_mbs_dbm - c0 - np.asarray(ch.shadowing_db))
+    return vals, np.asarray(ch.best_mbs)
+
+
+def _constant_net(sc: Scenario) -> _Net:
+    vals, best = _network_values(sc)
+    members = [[int(k) for k in np.flatnonzero(best == m)] for m in range(sc.n_mbs)]
+    return _Net(vals, members=members)
+
+
+def network_data(scenario: Scenario) -> NDArray[np.float64]:
+    """The ``net`` input of :func:`parametric_stage_functions` for ``scenario``'s network.
+
+    The vectors of ``_network_fields`` in order, then the one-hot ``(K, M)`` membership
+    of each UE's strongest MBS, column-major.
+    """
+    _check_supported(scenario)
+    vals, best = _network_values(scenario)
+    parts = [
+        np.broadcast_to(np.asarray(vals[name], dtype=float), (n,))
+        for name, n in _network_fields(scenario)
+    ]
+    onehot = (best[:, None] == np.arange(scenario.n_mbs)[None, :]).astype(float)
+    return np.concatenate([*parts, onehot.ravel(order="F")])
+
+
+def _symbolic_net(sc: Scenario) -> tuple[_Net, Any]:
+    """A symbolic network of ``sc``'s shape, and the SX vector it is read from."""
+    fields = _network_fields(sc)
+    k, m = sc.n_ue, sc.n_mbs
+    data = ca.SX.sym("net", sum(n for _, n in fields) + k * m)
+    vals, off = {}, 0
+    for name, n in fields:
+        vals[name] = data[off : off + n]
+        off += n
+    return _Net(vals, onehot=ca.reshape(data[off:], k, m), data=data), data
+
+
+def shape_key(scenario: Scenario) -> tuple[Any, ...]:
+    """What :func:`parametric_stage_functions` are built for: every Scenario field but the
+    MBS and UE positions, the numbers of each, and, for a soft UAV link, the steps of its
+    LoS probability (how many UEs' distances reach, :func:`trajopt.links.los_steps`)."""
+    fields = {k: v for k, v in scenario.to_dict().items() if k not in ("mbs", "ue")}
+    key: tuple[Any, ...] = (tuple(sorted(fields.items(), key=lambda kv: kv[0])),)
+    key += (scenario.n_ue, scenario.n_mbs)
+    if UAV_LINKS[scenario.uav_link].log_affine is None:
+        steps = los_steps(scenario)
+        key += (tuple(steps.radii.tolist()), tuple(steps.levels.tolist()))
+    return tuple(_hashable(v) for v in key)
+
+
+def _hashable(value: Any) -> Any:
+    if isinstance(value, list | tuple):
+        return tuple(_hashable(v) for v in value)
+    if isinstance(value, dict):
+        return tuple(sorted((k, _hashable(v)) for k, v in value.items()))
+    return value
 
 
 def _sigmoid_pair(z: Any) -> tuple[Any, Any]:
@@ -143,9 +302,11 @@ class _Geometry:
     ln_d2: Any
 
 
-def _geometry(sc: Scenario, r_km: Any) -> _Geometry:
-    dx = sc.ue[:, 0] - 1000.0 * r_km[0]
-    dy = sc.ue[:, 1] - 1000.0 * r_km[1]
+def _geometry(sc: Scenario, r_km: Any, net: _Net | None = None) -> _Geometry:
+    if net is None:
+        net = _constant_net(sc)
+    dx = net["ue_x"] - 1000.0 * r_km[0]
+    dy = net["ue_y"] - 1000.0 * r_km[1]
     h2 = dx * dx + dy * dy
     dz = float(sc.h_ue - sc.h_uav)
     return _Geometry(dx, dy, dz, h2, ca.log(h2 + dz * dz))
@@ -200,55 +361,63 @@ def _ln_antenna(sc: Scenario, dx: Any, dy: Any, dz: Any) -> Any:
     return ca.log(antenna.smooth_gain(dx, dy, dz, ca))
 
 
-def uav_log_power(sc: Scenario, r_km: Any, beta: Any) -> Any:
+def uav_log_power(sc: Scenario, r_km: Any, beta: Any, net: _Net | None = None) -> Any:
     """``ln S_uav,k`` [ln mW] ``(K, 1)`` at the UAV position ``r_km`` (SX), soft in ``beta``.
 
     ``S = 10^(P_uav / 10) g(d) G(u)``: the link model's smooth gain
-    and the UAV antenna's (its smooth gain).
+    and the UAV antenna's (its smooth gain). ``net``: the network (default ``sc``'s own).
     """
     _check_supported(sc)
-    geo = _geometry(sc, r_km)
+    geo = _geometry(sc, r_km, net)
     ln_g = _ln_gain(sc, geo, beta)
     return (_LN10 / 10.0) * sc.p_uav_dbm + ln_g + _ln_antenna(sc, geo.dx, geo.dy, geo.dz)
 
 
-def _direct_link(sc: Scenario, r_km: Any, beta: Any, ln_s: Any = None) -> _Link:
-    """The soft link state at ``r_km``, or of given UAV log powers ``ln_s`` (``(K, 1)``)."""
+def _direct_link(
+    sc: Scenario, r_km: Any, beta: Any, ln_s: Any = None, net: _Net | None = None
+) -> _Link:
+    """The soft link state at ``r_km``, or of given UAV log powers ``ln_s`` (``(K, 1)``);
+    ``net``: the network (default ``sc``'s own)."""
     _check_supported(sc)
-    ch = channel_for(sc)
+    if net is None:
+        net = _constant_net(sc)
     g = _LN10 / 10.0
     if ln_s is None and _is_log_affine(sc):
-        c0, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
-        ue_km = sc.ue / 1000.0
+        _, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
         # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
         r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
-        const = 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2
-        ln_d2 = ca.log(r2 + (const - 2e6 * ue_km[:, 0] * r_km[0] - 2e6 * ue_km[:, 1] * r_km[1]))
+        ln_d2 = ca.log(r2 + (net["const"] - net["cx"] * r_km[0] - net["cy"] * r_km[1]))
         # Delta_k = P_uav,k - P_best,k [dB], P_uav = p_uav - c0 - c1 ln d2.
         c1_ln_d2 = c1 * ln_d2
-        delta_db = (sc.p_uav_dbm - c0 - 10.0 * np.log10(ch.s_best_mbs)) - c1_ln_d2
+        delta_db = net["a_aff"] - c1_ln_d2
         # S_uav / S_all,mbs = exp(ln10/10 P_uav - ln S_all).
-        sir_uav = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - g * c1_ln_d2)
+        sir_uav = ca.exp(net["b_aff"] - g * c1_ln_d2)
     else:
         if ln_s is None:
-            ln_s = uav_log_power(sc, r_km, beta)
-        delta_db = ln_s / g - 10.0 * np.log10(ch.s_best_mbs)
-        sir_uav = ca.exp(ln_s - np.log(ch.s_all_mbs))
+            ln_s = uav_log_power(sc, r_km, beta, net)
+        delta_db = ln_s / g - net["db_best"]
+        sir_uav = ca.exp(ln_s - net["ln_all"])
     half = 0.5 * ca.tanh((0.5 * beta) * delta_db)  # sigma(z) = 1/2 + tanh(z / 2) / 2
     w, wc = 0.5 + half, 0.5 - half
     # SIR_mbs = 1 / (o + SIR_uav q).
-    sir_mbs = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_uav * (ch.s_all_mbs / ch.s_best_mbs))
+    sir_mbs = 1.0 / (net["o"] + sir_uav * net["q"])
     n_cells = [ca.sum1(w)]
-    n_of_ue: list[Any] = [None] * sc.n_ue
-    for m in range(sc.n_mbs):
-        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
-        if not members:
-            continue
-        n_m = ca.sum1(wc[members])
-        n_cells.append(n_m)
-        for k in members:
-            n_of_ue[k] = n_m
-    return _Link(w, wc, ca.log1p(sir_uav), ca.log1p(sir_mbs), tuple(n_cells), ca.vertcat(*n_of_ue))
+    if net.symbolic:
+        per_cell = [ca.dot(net.cell(m), wc) for m in range(sc.n_mbs)]
+        n_cells += per_cell
+        n_ue = net.of_ue(per_cell)
+    else:
+        n_of_ue: list[Any] = [None] * sc.n_ue
+        for m in range(sc.n_mbs):
+            members = net.members(m)
+            if not members:
+                continue
+            n_m = ca.sum1(wc[members])
+            n_cells.append(n_m)
+            for k in members:
+                n_of_ue[k] = n_m
+        n_ue = ca.vertcat(*n_of_ue)
+    return _Link(w, wc, ca.log1p(sir_uav), ca.log1p(sir_mbs), tuple(n_cells), n_ue)
 
 
 @dataclass(frozen=True)
@@ -288,38 +457,47 @@ class _RelayLink:
         return (mixed - k * math.log(_LN2) - self.ln_div_sum) / _LN10
 
 
-def backhaul_log_power(sc: Scenario, r_km: Any) -> Any:
+def backhaul_log_power(sc: Scenario, r_km: Any, net: _Net | None = None) -> Any:
     """``ln S_m,uav`` [ln mW] ``(M, 1)``: every MBS's power at the UAV (SX).
 
     ``S = 10^((P_mbs - L(d) - X_m) / 10) G(u)^2``: the TR 36.777 loss
     (log-affine in ``ln d^2``: the model's coefficients), the frozen shadowing ``X_m`` of the
     channel, and the
     antennas at both ends (``G(-u) = G(u)`` for the crossed dipoles, whose pattern is even).
+    ``net``: the network (default ``sc``'s own).
     """
-    ch = channel_for(sc)
-    c0, c1 = BACKHAUL_LINKS[sc.backhaul_model].log_affine(sc)
-    dx = 1000.0 * r_km[0] - sc.mbs[:, 0]
-    dy = 1000.0 * r_km[1] - sc.mbs[:, 1]
+    if net is None:
+        net = _constant_net(sc)
+    _, c1 = BACKHAUL_LINKS[sc.backhaul_model].log_affine(sc)
+    dx = 1000.0 * r_km[0] - net["mbs_x"]
+    dy = 1000.0 * r_km[1] - net["mbs_y"]
     dz = float(sc.h_uav - sc.h_mbs)
     ln_d2 = ca.log(dx * dx + dy * dy + dz * dz)
     g = _LN10 / 10.0
-    out = g * (sc.p_mbs_dbm - c0 - np.asarray(ch.shadowing_db)) - (g * c1) * ln_d2
+    out = net["bh0"] - (g * c1) * ln_d2
     out = out + 2.0 * _ln_antenna(sc, dx, dy, dz)
     return out
 
 
 def _relay_link(
-    sc: Scenario, r_km: Any, beta: Any, ln_s: Any = None, ln_bh: Any = None
+    sc: Scenario,
+    r_km: Any,
+    beta: Any,
+    ln_s: Any = None,
+    ln_bh: Any = None,
+    net: _Net | None = None,
 ) -> _RelayLink:
     r"""The soft relay state (module docstring, *Backhaul*), at ``r_km`` or of given log
-    powers ``ln_s`` (UAV -> UE, ``(K, 1)``) and ``ln_bh`` (MBS -> UAV, ``(M, 1)``)."""
+    powers ``ln_s`` (UAV -> UE, ``(K, 1)``) and ``ln_bh`` (MBS -> UAV, ``(M, 1)``);
+    ``net``: the network (default ``sc``'s own)."""
     _check_supported(sc)
-    ch = channel_for(sc)
+    if net is None:
+        net = _constant_net(sc)
     g = _LN10 / 10.0
     n_mbs = sc.n_mbs
     # The UAV's MBS: softmax over the backhaul powers in dB, temperature beta.
     if ln_bh is None:
-        ln_bh = backhaul_log_power(sc, r_km)
+        ln_bh = backhaul_log_power(sc, r_km, net)
     top = ca.mmax(ln_bh)
     e = ca.exp((beta / g) * (ln_bh - top))
     q = e / ca.sum1(e)
@@ -331,22 +509,29 @@ def _relay_link(
     inv_bh = ca.dot(q, ca.vertcat(*inv_bh_m))
     # Access hop and direct link (the UAV always interferes).
     if ln_s is None:
-        ln_s = uav_log_power(sc, r_km, beta)
-    ln_acc = ln_s - np.log(ch.s_all_mbs)
+        ln_s = uav_log_power(sc, r_km, beta, net)
+    ln_acc = ln_s - net["ln_all"]
     sir_acc = ca.exp(ln_acc)
-    direct = 1.0 / (ch.s_other_mbs / ch.s_best_mbs + sir_acc * (ch.s_all_mbs / ch.s_best_mbs))
+    direct = 1.0 / (net["o"] + sir_acc * net["q"])
     e2e = AF_FORMS[sc.af].soft(inv_bh, ca.exp(-ln_acc))
     v = 0.5 + 0.5 * ca.tanh((0.5 * beta / g) * (ca.log(e2e) - ca.log(direct)))
     vc = 1.0 - v
     # Soft counts: direct UEs per MBS (D_m), the UAV's slot at m* (q_m), the relayed UEs.
     n_rel = ca.sum1(v)
     n_dir_of_ue: list[Any] = [None] * sc.n_ue
+    per_cell: list[Any] = []
     n_cell_star = 0
     ln_div = 0
     for m in range(n_mbs):
-        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
-        d_m = ca.sum1(vc[members]) if members else ca.SX(0.0)
+        if net.symbolic:
+            members: list[int] = []
+            d_m = ca.dot(net.cell(m), vc)
+        else:
+            members = net.members(m)
+            d_m = ca.sum1(vc[members]) if members else ca.SX(0.0)
         n_cell_star = n_cell_star + q[m] * (d_m + 1.0)
+        if net.symbolic:
+            per_cell.append(d_m + q[m])
         for k in members:
             n_dir_of_ue[k] = d_m + q[m]
         # E[sum over m's direct UEs of ln N_cell(m)] = D_m [q_m ln(D_m + 1) + (1 - q_m) ln D_m].
@@ -354,7 +539,8 @@ def _relay_link(
     div_rel, ln_rel = SHARE_RULES[sc.relay_share].soft(
         n_cell_star, n_rel, v, lambda n: ca.log(n + _N_FLOOR)
     )
-    div_dir = 1.0 + ca.vertcat(*n_dir_of_ue) - vc
+    n_dir = net.of_ue(per_cell) if net.symbolic else ca.vertcat(*n_dir_of_ue)
+    div_dir = 1.0 + n_dir - vc
     return _RelayLink(v, ca.log1p(e2e), ca.log1p(direct), div_rel, div_dir, ln_div + ln_rel)
 
 
@@ -365,8 +551,8 @@ LINK_BUILDERS: dict[bool, Callable[[Scenario, Any, Any], Any]] = {
 }
 
 
-def _link(sc: Scenario, r_km: Any, beta: Any) -> Any:
-    return LINK_BUILDERS[sc.backhaul](sc, r_km, beta)
+def _link(sc: Scenario, r_km: Any, beta: Any, net: _Net | None = None) -> Any:
+    return LINK_BUILDERS[sc.backhaul](sc, r_km, beta, net=net)
 
 
 def _sur_sum(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
@@ -386,17 +572,19 @@ def _sur_p5(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
 
 
 def _cell_terms(
-    sc: Scenario, ch: Any, w: Any, d_w: Any, jx: Any, jy: Any, phi: Any
+    sc: Scenario, net: _Net, w: Any, d_w: Any, jx: Any, jy: Any, phi: Any
 ) -> tuple[Any, tuple[Any, Any, Any], Any]:
     """The pf surrogate's cell terms, shared by both structured Hessians: its value
     ``sum_k phi_k - K log10 ln2 - sum_j n_j log10 n_j``, the rank-one Hessian terms of the
     cells ``-Psi''(n_j) G_j G_j^T`` (``G_j = sum_k dn_j/dl_k J_k``) and
     ``Psi'_uav - Psi'_{m(k)}`` per UE (the cells: the UAV's, then every MBS that is some
     UE's strongest)."""
+    if net.symbolic:
+        return _cell_terms_symbolic(sc, net, w, d_w, jx, jy, phi)
     k_ue = sc.n_ue
     cells = [(list(range(k_ue)), w, 1.0)]
     for m in range(sc.n_mbs):
-        members = [int(k) for k in np.flatnonzero(ch.best_mbs == m)]
+        members = net.members(m)
         if members:
             cells.append((members, 1.0 - w[members], -1.0))
     value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
@@ -422,7 +610,42 @@ def _cell_terms(
     return value, (hxx, hxy, hyy), dpsi_diff
 
 
-def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
+def _cell_terms_symbolic(
+    sc: Scenario, net: _Net, w: Any, d_w: Any, jx: Any, jy: Any, phi: Any
+) -> tuple[Any, tuple[Any, Any, Any], Any]:
+    """:func:`_cell_terms` with the cells as one-hot data: the same terms in the same
+    order, an empty cell adding exact zeros."""
+    k_ue = sc.n_ue
+    every = list(range(k_ue))
+    cells = [(None, w, 1.0)] + [(net.cell(m), 1.0 - w, -1.0) for m in range(sc.n_mbs)]
+    gx_terms, gy_terms = d_w * jx, d_w * jy
+    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
+    dpsi_cells: list[Any] = []
+    hxx = hxy = hyy = 0
+    for idx, (onehot, n_terms, sign) in enumerate(cells):
+        n = (ca.sum1(n_terms) if onehot is None else ca.dot(onehot, n_terms)) + _N_FLOOR
+        ln_n = ca.log(n)
+        value = value - (n - _N_FLOOR) * ln_n / _LN10
+        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
+        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+        if idx == 0:
+            dpsi_u = dpsi
+            gx = ca.dot(d_w[every], jx[every]) * sign
+            gy = ca.dot(d_w[every], jy[every]) * sign
+        else:
+            dpsi_cells.append(dpsi)
+            gx = ca.dot(onehot, gx_terms) * sign
+            gy = ca.dot(onehot, gy_terms) * sign
+        hxx = hxx - ddpsi * gx * gx
+        hxy = hxy - ddpsi * gx * gy
+        hyy = hyy - ddpsi * gy * gy
+    dpsi_diff = dpsi_u - net.of_ue(dpsi_cells)  # Psi'_uav - Psi'_{m(k)}
+    return value, (hxx, hxy, hyy), dpsi_diff
+
+
+def _pf_structured(
+    sc: Scenario, r_km: Any, beta: Any, net: _Net | None = None
+) -> tuple[Any, Any, Any]:
     r"""``(pf~, gradient, Hessian)`` at one position, from the structure of pf~.
 
     pf~ depends on ``r`` only through ``l_k = ln d_k^2`` and is
@@ -439,15 +662,14 @@ def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     (dn_j/dl_k) J_k``: a diagonal plus one rank-one term per cell, with the univariate
     derivatives written out, instead of CasADi's forward-over-reverse sweep (less than
     half the instructions). ``tests/test_nlp.py`` checks it against CasADi's AD of the
-    value and against finite differences.
+    value and against finite differences. ``net``: the network (default ``sc``'s own).
     """
-    ch = channel_for(sc)
-    c0, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
-    ue_km = sc.ue / 1000.0
+    if net is None:
+        net = _constant_net(sc)
+    _, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
     # The position: l_k = ln d_k^2.
     r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
-    const = 1e6 * np.sum(ue_km**2, axis=1) + (sc.h_uav - sc.h_ue) ** 2
-    d2 = r2 + (const - 2e6 * ue_km[:, 0] * r_km[0] - 2e6 * ue_km[:, 1] * r_km[1])
+    d2 = r2 + (net["const"] - net["cx"] * r_km[0] - net["cy"] * r_km[1])
     ell = ca.log(d2)
     # Univariate pieces and their first two derivatives in l, by hand (' = d/dl):
     # SIR_uav = s = exp(b - gam l), s' = -gam s; rho_u = ln(1 + s), rho_u' = -gam p,
@@ -458,15 +680,15 @@ def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     # w'' = -(beta c1)^2 t (1 - t^2) / 4.
     g = _LN10 / 10.0
     gam = g * c1
-    a_k = sc.p_uav_dbm - c0 - 10.0 * np.log10(ch.s_best_mbs)
-    s_u = ca.exp((g * (sc.p_uav_dbm - c0) - np.log(ch.s_all_mbs)) - gam * ell)
+    a_k = net["a_aff"]
+    s_u = ca.exp(net["b_aff"] - gam * ell)
     p_u = s_u / (1.0 + s_u)
     rho_u = ca.log1p(s_u)
     lu = ca.log(rho_u)
     lu1 = -gam * p_u / rho_u
     lu2 = (gam * gam) * p_u * (1.0 - p_u) / rho_u - lu1 * lu1
-    e = s_u * (ch.s_all_mbs / ch.s_best_mbs)
-    dd = ch.s_other_mbs / ch.s_best_mbs + e
+    e = s_u * net["q"]
+    dd = net["o"] + e
     rho_m = ca.log1p(1.0 / dd)
     lm = ca.log(rho_m)
     h = e / (dd * (dd + 1.0))
@@ -483,9 +705,9 @@ def _pf_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     d_phi = (lm1 + d_w * diff + w * diff1) / _LN10
     dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / _LN10
     inv_d2 = 2e6 / d2
-    jx = inv_d2 * (r_km[0] - ue_km[:, 0])
-    jy = inv_d2 * (r_km[1] - ue_km[:, 1])
-    value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, ch, w, d_w, jx, jy, phi)
+    jx = inv_d2 * (r_km[0] - net["ue_km_x"])
+    jy = inv_d2 * (r_km[1] - net["ue_km_y"])
+    value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, net, w, d_w, jx, jy, phi)
     big_phi = d_phi - dpsi_diff * d_w
     big_d = dd_phi - dpsi_diff * dd_w
     coef = big_d - big_phi
@@ -531,7 +753,7 @@ def _radial_law(sc: Scenario, k_ue: int) -> ca.Function:
     return ca.Function("radial_law", [v, beta], [lam, lam1, lam2])
 
 
-def _pf_radial(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
+def _pf_radial(sc: Scenario, r_km: Any, beta: Any, net: _Net | None = None) -> tuple[Any, Any, Any]:
     r"""``(pf~, gradient, Hessian)`` at one position for a soft link of the horizontal
     distance (MPLM's soft LoS mixture...), as :func:`_pf_structured` does for a
     log-affine one.
@@ -551,11 +773,12 @@ def _pf_radial(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     sum_k (dn_j/ds_k) mu_k a_k``. ``lam'`` and ``lam''`` come from CasADi's AD of the law
     alone (:func:`_radial_law`): about half the instructions of AD of the whole value.
     ``tests/test_nlp_physics.py`` checks it against finite differences of the NumPy
-    surrogate.
+    surrogate. ``net``: the network (default ``sc``'s own).
     """
-    ch = channel_for(sc)
+    if net is None:
+        net = _constant_net(sc)
     k_ue = sc.n_ue
-    geo = _geometry(sc, r_km)
+    geo = _geometry(sc, r_km, net)
     lam, lam1, lam2 = _radial_law(sc, k_ue)(geo.h2, beta)
     g = _LN10 / 10.0
     s = g * sc.p_uav_dbm + lam  # ln S_uav [ln mW]
@@ -566,20 +789,20 @@ def _pf_radial(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     # L' = rho'/rho, L'' = rho''/rho - L'^2; w = (1 + t) / 2, t = tanh(beta Delta / 2),
     # Delta = s / g - 10 log10 S_best: w' = b (1 - t^2) / 4, w'' = -b^2 t (1 - t^2) / 4,
     # b = beta / g.
-    s_u = ca.exp(s - np.log(ch.s_all_mbs))
+    s_u = ca.exp(s - net["ln_all"])
     p_u = s_u / (1.0 + s_u)
     rho_u = ca.log1p(s_u)
     lu = ca.log(rho_u)
     lu1 = p_u / rho_u
     lu2 = p_u * (1.0 - p_u) / rho_u - lu1 * lu1
-    e = s_u * (ch.s_all_mbs / ch.s_best_mbs)
-    dd = ch.s_other_mbs / ch.s_best_mbs + e
+    e = s_u * net["q"]
+    dd = net["o"] + e
     rho_m = ca.log1p(1.0 / dd)
     lm = ca.log(rho_m)
     h = e / (dd * (dd + 1.0))
     lm1 = -h / rho_m
     lm2 = -h * (1.0 - (2.0 * dd + 1.0) * h) / rho_m - lm1 * lm1
-    t = ca.tanh((0.5 * beta) * (s / g - 10.0 * np.log10(ch.s_best_mbs)))
+    t = ca.tanh((0.5 * beta) * (s / g - net["db_best"]))
     w = 0.5 + 0.5 * t
     b = beta / g
     sech2 = 0.25 * (1.0 - t * t)
@@ -589,12 +812,12 @@ def _pf_radial(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     phi = (lm + w * diff) / _LN10
     d_phi = (lm1 + d_w * diff + w * diff1) / _LN10
     dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / _LN10
-    ax = r_km[0] - sc.ue[:, 0] / 1000.0
-    ay = r_km[1] - sc.ue[:, 1] / 1000.0
+    ax = r_km[0] - net["ue_km_x"]
+    ay = r_km[1] - net["ue_km_y"]
     mu = 2e6 * lam1
     omega = 4e12 * lam2
     jx, jy = mu * ax, mu * ay  # grad s_k
-    value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, ch, w, d_w, jx, jy, phi)
+    value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, net, w, d_w, jx, jy, phi)
     big_phi = d_phi - dpsi_diff * d_w
     big_d = dd_phi - dpsi_diff * dd_w
     curv = big_phi * omega  # Phi_k omega_k, the curvature of s_k itself
@@ -607,9 +830,11 @@ def _pf_radial(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
     return value, grad, hess
 
 
-def _pf_any_structured(sc: Scenario, r_km: Any, beta: Any) -> tuple[Any, Any, Any]:
+def _pf_any_structured(
+    sc: Scenario, r_km: Any, beta: Any, net: _Net | None = None
+) -> tuple[Any, Any, Any]:
     """:func:`_pf_structured` on a log-affine link, else :func:`_pf_radial`."""
-    return (_pf_structured if _is_log_affine(sc) else _pf_radial)(sc, r_km, beta)
+    return (_pf_structured if _is_log_affine(sc) else _pf_radial)(sc, r_km, beta, net)
 
 
 def _has_structured(sc: Scenario) -> bool:
@@ -647,24 +872,31 @@ def _uav_law(sc: Scenario, v: Any, beta: Any) -> tuple[Any, Any, Any]:
     return g * sc.p_uav_dbm + lam, lam1, lam2
 
 
-def _backhaul_law(sc: Scenario, r_km: Any) -> tuple[Any, Any, Any, Any]:
+def _backhaul_law(sc: Scenario, r_km: Any, net: _Net) -> tuple[Any, Any, Any, Any]:
     """``ln S_m,uav`` (:func:`backhaul_log_power`, omni), its first two derivatives in the
     squared horizontal distance ``v_m`` [m^2], and ``r - mbs_m`` [km] ``(M, 2)``."""
-    ch = channel_for(sc)
-    c0, c1 = BACKHAUL_LINKS[sc.backhaul_model].log_affine(sc)
-    dx = 1000.0 * r_km[0] - sc.mbs[:, 0]
-    dy = 1000.0 * r_km[1] - sc.mbs[:, 1]
+    _, c1 = BACKHAUL_LINKS[sc.backhaul_model].log_affine(sc)
+    dx = 1000.0 * r_km[0] - net["mbs_x"]
+    dy = 1000.0 * r_km[1] - net["mbs_y"]
     dz = float(sc.h_uav - sc.h_mbs)
     d2 = dx * dx + dy * dy + dz * dz
     g = _LN10 / 10.0
     gc1 = g * c1
-    value = g * (sc.p_mbs_dbm - c0 - np.asarray(ch.shadowing_db)) - gc1 * ca.log(d2)
+    value = net["bh0"] - gc1 * ca.log(d2)
     inv = 1.0 / d2
     return value, -gc1 * inv, gc1 * inv * inv, ca.horzcat(dx, dy) / 1000.0
 
 
 def _two_level(
-    sc: Scenario, sur: Surrogate, r: Any, t: Any, beta: Any, tau: Any, theta: Any, a: Any
+    sc: Scenario,
+    sur: Surrogate,
+    r: Any,
+    t: Any,
+    beta: Any,
+    tau: Any,
+    theta: Any,
+    a: Any,
+    net: _Net | None = None,
 ) -> tuple[Any, Any, Any]:
     r"""``(C~, gradient, Hessian)`` in ``z = (r, t)`` through the links' log powers.
 
@@ -680,17 +912,23 @@ def _two_level(
 
     ``nabla^2 F J`` by CasADi's forward-over-reverse of ``F`` alone in ``d`` directions,
     the links' derivatives by :func:`_uav_law` and :func:`_backhaul_law`: the links are
-    never differentiated through the association, cells and relay twice over.
+    never differentiated through the association, cells and relay twice over. ``net``:
+    the network (default ``sc``'s own; symbolic, it is one more input of the inner
+    function).
     """
+    if net is None:
+        net = _constant_net(sc)
     k_ue = sc.n_ue
     n_aux = int(t.numel())
     ys = ca.SX.sym("s", k_ue)
+    # a symbolic network is an input of the inner function too (a constant one is in it)
+    inner, inner_data = _symbolic_net(sc) if net.symbolic else (net, ca.SX(0, 1))
     if sc.backhaul:
         yb = ca.SX.sym("b", sc.n_mbs)
-        link = _relay_link(sc, None, beta, ln_s=ys, ln_bh=yb)
+        link = _relay_link(sc, None, beta, ln_s=ys, ln_bh=yb, net=inner)
     else:
         yb = ca.SX(0, 1)
-        link = _direct_link(sc, None, beta, ln_s=ys)
+        link = _direct_link(sc, None, beta, ln_s=ys, net=inner)
     tt = ca.SX.sym("tt", n_aux)
     f_y = sur.build(link, tt, tau, sc, theta, a)
     y = ca.vertcat(ys, yb, tt)
@@ -698,15 +936,17 @@ def _two_level(
     jac = ca.SX.sym("J", int(y.numel()), d)
     grad_f = ca.gradient(f_y, y)
     outer = ca.Function(
-        "two_level", [y, jac, beta, tau, theta, a], [f_y, grad_f, ca.jtimes(grad_f, y, jac)]
+        "two_level",
+        [y, jac, beta, tau, theta, a, inner_data],
+        [f_y, grad_f, ca.jtimes(grad_f, y, jac)],
     )
     # the links at r: values, derivatives in v, offsets
-    geo = _geometry(sc, r)
+    geo = _geometry(sc, r, net)
     s_val, s1, s2 = _uav_law(sc, geo.h2, beta)
     offs = [ca.horzcat(-geo.dx, -geo.dy) / 1000.0]  # r - u_k [km]
     vals, d1, d2 = [s_val], [s1], [s2]
     if sc.backhaul:
-        b_val, b1, b2, b_off = _backhaul_law(sc, r)
+        b_val, b1, b2, b_off = _backhaul_law(sc, r, net)
         vals.append(b_val)
         d1.append(b1)
         d2.append(b2)
@@ -718,7 +958,8 @@ def _two_level(
     j_links = ca.horzcat(mu * off[:, 0], mu * off[:, 1], ca.SX(n_links, n_aux))
     j_aux = ca.horzcat(ca.SX(n_aux, 2), ca.SX.eye(n_aux))
     jac_v = ca.vertcat(j_links, j_aux)
-    value, g_y, hj = outer(ca.vertcat(*vals, t), jac_v, beta, tau, theta, a)
+    outer_data = net.data if net.symbolic else ca.SX(0, 1)
+    value, g_y, hj = outer(ca.vertcat(*vals, t), jac_v, beta, tau, theta, a, outer_data)
     grad = ca.mtimes(jac_v.T, g_y)
     hess = ca.mtimes(jac_v.T, hj)
     # the links' own curvature, weighted by dF/dy_i (the r block only)
@@ -743,7 +984,8 @@ class Surrogate:
     build: Callable[[Any, Any, Any, Scenario, Any, Any], Any]
     description: str
     weighted: bool = False
-    structured: Callable[[Scenario, Any, Any], tuple[Any, Any, Any]] | None = None
+    #: ``(scenario, r, beta, net=None) -> (value, gradient, Hessian)`` written out, if any.
+    structured: Callable[..., tuple[Any, Any, Any]] | None = None
 
 
 #: Registry of per-step surrogates, keyed like :data:`trajopt.objectives.OBJECTIVES`.
@@ -778,6 +1020,8 @@ class StageFunctions:
     * ``hessian``: ``(C~, dC~/dz, d2C~/dz2)``, the Hessian ``(d, d)`` dense;
 
     ``d = 2 + n_aux``. Built once per scenario and objective, then mapped over steps.
+    The parametric ones (:func:`parametric_stage_functions`, ``n_data > 0``) take the
+    network as a last input, ``net`` (``(n_data,)``, :func:`network_data`).
     """
 
     value: ca.Function
@@ -785,35 +1029,99 @@ class StageFunctions:
     hessian: ca.Function
     n_aux: int
     n_weights: int
+    n_data: int = 0
 
 
-@lru_cache(maxsize=64)
-def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
-    """The cached :class:`StageFunctions` of ``scenario`` and ``objective``."""
+def _build_stage(scenario: Scenario, objective: str, parametric: bool) -> StageFunctions:
     sur = lookup(SURROGATES, objective, "objective")
+    _check_supported(scenario)
     r = ca.SX.sym("r", 2)
     t = ca.SX.sym("t", sur.n_aux)
     beta = ca.SX.sym("beta")
     tau = ca.SX.sym("tau")
     theta = ca.SX.sym("theta")
     a = ca.SX.sym("a", scenario.n_ue if sur.weighted else 0)
-    value = sur.build(_link(scenario, r, beta), t, tau, scenario, theta, a)
+    if parametric:
+        net, data = _symbolic_net(scenario)
+    else:
+        net, data = _constant_net(scenario), ca.SX(0, 1)
+    value = sur.build(_link(scenario, r, beta, net), t, tau, scenario, theta, a)
     z = ca.vertcat(r, t)
     if sur.structured is not None and sur.n_aux == 0 and _has_structured(scenario):
-        value_s, grad, hess = sur.structured(scenario, r, beta)
+        value_s, grad, hess = sur.structured(scenario, r, beta, net)
     elif TWO_LEVEL and _two_level_pays(scenario):
-        value_s, grad, hess = _two_level(scenario, sur, r, t, beta, tau, theta, a)
+        value_s, grad, hess = _two_level(scenario, sur, r, t, beta, tau, theta, a, net)
     else:
         hess, grad = ca.hessian(value, z)
         value_s = value
     ins, names = [r, t, beta, tau, theta, a], ["r", "t", "beta", "tau", "theta", "a"]
+    if parametric:
+        ins, names = [*ins, data], [*names, "net"]
     return StageFunctions(
         ca.Function(f"C_{objective}", ins, [value], names, ["C"]),
         ca.Function(f"dC_{objective}", ins, [value_s, grad], names, ["C", "grad"]),
         ca.Function(f"d2C_{objective}", ins, [value_s, grad, hess], names, ["C", "grad", "hess"]),
         sur.n_aux,
         int(a.numel()),
+        int(data.numel()),
     )
+
+
+@lru_cache(maxsize=64)
+def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
+    """The cached :class:`StageFunctions` of ``scenario`` and ``objective``."""
+    return _build_stage(scenario, objective, parametric=False)
+
+
+#: Parametric stage functions kept per process, by shape and objective.
+PARAMETRIC_CACHE_SIZE = 64
+_parametric: OrderedDict[tuple[Any, str], StageFunctions] = OrderedDict()
+_parametric_guard = threading.Lock()
+
+
+def parametric_stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
+    """The cached :class:`StageFunctions` of ``scenario``'s shape (:func:`shape_key`) and
+    ``objective``, with the network as their last input ``net`` (:func:`network_data`).
+
+    Built once for every network of one shape: given ``network_data(sc)``, the value
+    (and, for pf, every output) is what ``stage_functions(sc, objective)`` returns, bit
+    for bit (the network's constants are the same numbers, its cells a one-hot matrix
+    whose empty cells add exact zeros; CasADi's AD, which sum and p5 differentiate with,
+    sums the one-hot terms in another order). The network of ``scenario`` is not read.
+    """
+    key = (shape_key(scenario), str(objective))
+    with _parametric_guard:
+        hit = _parametric.get(key)
+        if hit is not None:
+            _parametric.move_to_end(key)
+            return hit
+    built = _build_stage(scenario, objective, parametric=True)
+    with _parametric_guard:
+        fns = _parametric.setdefault(key, built)
+        _parametric.move_to_end(key)
+        while len(_parametric) > PARAMETRIC_CACHE_SIZE:
+            _parametric.popitem(last=False)
+    return fns
+
+
+#: Objectives whose transcriptions are built per shape on :func:`parametric_stage_functions`.
+#: pf's derivatives are written out (or, under backhaul, equal bit for bit on every network
+#: tried): the parametric functions give the same numbers. sum and p5 differentiate through
+#: the cells by CasADi's AD, which sums the one-hot cells' terms in another order (gradients
+#: 1e-15 apart, so IPOPT's iterates drift): they keep the network in the programme.
+PARAMETRIC_OBJECTIVES: frozenset[str] = frozenset({"pf"})
+
+
+def shared_stage_functions(
+    scenario: Scenario, objective: str, per_shape: bool = True
+) -> tuple[StageFunctions, Any]:
+    """The stage functions a transcription of ``scenario`` is built on, and the key of the
+    programmes that share them: the shape (:func:`shape_key`, parametric functions) for
+    :data:`PARAMETRIC_OBJECTIVES` when ``per_shape``, else the scenario itself (its network
+    in the functions)."""
+    if per_shape and objective in PARAMETRIC_OBJECTIVES:
+        return parametric_stage_functions(scenario, objective), ("shape", shape_key(scenario))
+    return stage_functions(scenario, objective), ("scenario", scenario)
 
 
 def surrogate_function(scenario: Scenario, objective: str) -> ca.Function:

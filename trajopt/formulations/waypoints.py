@@ -9,12 +9,23 @@ r"""The waypoint NLP of problem (3): positions ``r_0 .. r_N`` at the DP's time s
 in kilometres (IPOPT is sensitive to scaling), with ``N`` auxiliaries ``t_i`` for ``p5`` and
 the objective divided by ``K``; optional finite-difference acceleration and turn limits
 (``kinematic``). The derivation of the constraints is in ``docs/surrogates.md``.
+
+Build once, solve many: the programme is built once per scenario, N, objective and
+kinematic flag. With compiled functions (:func:`share_per_shape`), that of ``pf`` is built
+once per *shape* instead (the sizes and physics options of
+:func:`~trajopt.formulations.surrogates.shape_key`), the network as the tail of its
+parameters ``p`` (:func:`~trajopt.formulations.surrogates.network_data`): the transcription
+of a scenario is that programme with its network's data, so every network of the shape
+runs the same compiled code and the same solvers (``sum`` and ``p5`` keep their network in
+the programme: :data:`~trajopt.formulations.surrogates.PARAMETRIC_OBJECTIVES` says why).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -25,7 +36,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations import codegen
-from trajopt.formulations.surrogates import StageFunctions, stage_functions
+from trajopt.formulations.surrogates import (
+    StageFunctions,
+    network_data,
+    shared_stage_functions,
+)
 from trajopt.scenario import Scenario
 
 __all__ = [
@@ -35,6 +50,7 @@ __all__ = [
     "block_sparsity",
     "line_waypoints",
     "objective_functions",
+    "share_per_shape",
     "transcription",
 ]
 
@@ -44,8 +60,8 @@ __all__ = [
 G_MARGIN = 1e-7
 #: Smoothing of ``|v_i||v_{i+1}|`` in the turn-rate constraint (normalised speeds).
 _TURN_EPS = 1e-3
-#: Parameter vector layout of the NLP.
-#: (followed, for ``p5``, by the ``(K, N)`` rank weights ``a``, column-major).
+#: Parameter vector layout of the NLP (followed, for ``p5``, by the ``(K, N)`` rank weights
+#: ``a``, column-major, then by the network's data, ``n_data`` numbers).
 PARAM_NAMES: tuple[str, ...] = ("beta", "tau", "inv_step2", "inv_acc2", "cos_turn", "theta")
 #: How the per-step functions are mapped over the steps.
 MAP_MODE = "serial"
@@ -68,8 +84,9 @@ def objective_functions(
 
     Plain CasADi functions, with no Python on the path; IPOPT calls each at its own
     points (``f`` at every trial point, the gradient and the Hessian at accepted ones).
-    With ``native`` (default: :func:`trajopt.formulations.codegen.enabled`) the three
-    per-step functions are compiled C (:func:`~trajopt.formulations.codegen.compiled`,
+    With ``native`` (default: :func:`trajopt.formulations.codegen.enabled`; the
+    transcriptions ask for it only for the parametric functions they share per shape) the
+    three per-step functions are compiled C (:func:`~trajopt.formulations.codegen.compiled`,
     cached on disk), else CasADi's virtual machine evaluates them.
 
     Returns
@@ -136,6 +153,15 @@ class Transcription:
     n_steps, n_aux, n_x, n_g : int
     n_weights : int
         ``K`` for ``p5`` (its frozen-rank weights are parameters), else 0.
+    n_data : int
+        Length of the network's data at the end of ``p`` (0: the network is in the
+        programme).
+    data : ndarray
+        That data for ``scenario``'s network (:meth:`params` appends it).
+    shared : Transcription or None
+        The programme of the shape this one binds to a network (its ``nlp``,
+        ``derivatives`` and ``lock`` are the shared one's): solvers are cached on it, so
+        every network of a shape runs the same solver objects. None: this one.
     obj_scale : float
         ``K``: the objective is per UE, so that its gradients are O(1).
     codegen : str
@@ -161,6 +187,24 @@ class Transcription:
     f_fun: ca.Function
     codegen: str = "off"
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    n_data: int = 0
+    data: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0), repr=False)
+    shared: Transcription | None = field(default=None, repr=False)
+
+    @property
+    def solver_programme(self) -> Transcription:
+        """The programme its solvers are built on and cached by (the shape's)."""
+        return self if self.shared is None else self.shared
+
+    def bind(self, scenario: Scenario) -> Transcription:
+        """This shape's programme with ``scenario``'s network as its data (none when the
+        network is in the programme: ``n_data == 0``)."""
+        data = network_data(scenario) if self.n_data else np.zeros(0)
+        if data.size != self.n_data:
+            raise TrajoptError(
+                f"the network has {data.size} data values; the programme takes {self.n_data}"
+            )
+        return dataclasses.replace(self, scenario=scenario, data=data, shared=self.solver_programme)
 
     @property
     def block(self) -> int:
@@ -274,15 +318,30 @@ class Transcription:
         a = np.zeros((self.n_steps, self.n_weights))
         if weights is not None and self.n_weights:
             a[:] = np.asarray(weights, dtype=float).reshape(self.n_steps, self.n_weights)
-        return np.concatenate([np.asarray(head, dtype=float), a.ravel()])
+        return np.concatenate([np.asarray(head, dtype=float), a.ravel(), self.data])
 
     def surrogate_value(self, x: ArrayLike, p: ArrayLike) -> float:
         """``sum_{i<N} C~(r_i, t_i)`` at ``x`` for parameters ``p`` (units of the objective)."""
         return -float(self.f_fun(np.asarray(x, float), np.asarray(p, float))) * self.obj_scale
 
 
-def _build(sc: Scenario, n: int, objective: str, kinematic: bool) -> Transcription:
-    fns = stage_functions(sc, objective)
+def share_per_shape() -> bool:
+    """Whether ``pf`` programmes are built per shape: when their functions are compiled
+    (:func:`trajopt.formulations.codegen.enabled` and a compiler), which pays only if the
+    code is shared by a shape's networks. In CasADi's virtual machine the one-hot cells of
+    the parametric functions cost more per evaluation than the builds they save (pf on the
+    paper network: 15 516 instructions in the Hessian instead of 12 016; a repeated solve
+    0.158 s instead of 0.124 s, ``benchmarks/bench_nlp.py --quick``), so the network stays
+    in the programme."""
+    return codegen.enabled() and codegen.find_compiler() is not None
+
+
+def _build(
+    sc: Scenario, n: int, objective: str, kinematic: bool, per_shape: bool = False
+) -> Transcription:
+    """The programme of ``sc`` (``per_shape``: of its shape, not bound to a network; its
+    stage functions: :func:`~trajopt.formulations.surrogates.shared_stage_functions`)."""
+    fns, _ = shared_stage_functions(sc, objective, per_shape)
     d = 2 + fns.n_aux
     n_z = d * n
     # x leaves the fixed endpoints out (see Transcription.pack); ``full`` puts them back.
@@ -290,17 +349,21 @@ def _build(sc: Scenario, n: int, objective: str, kinematic: bool) -> Transcripti
     start = ca.DM(np.asarray(sc.start, float) / 1000.0)
     end = ca.DM(np.asarray(sc.destination, float) / 1000.0)
     full = ca.vertcat(start, x, end)
-    n_w = fns.n_weights
+    n_w, n_data = fns.n_weights, fns.n_data
     n_head = len(PARAM_NAMES)
-    p = ca.MX.sym("p", n_head + n * n_w)
+    p = ca.MX.sym("p", n_head + n * n_w + n_data)
     beta, tau, inv_step2, inv_acc2, cos_turn, theta = ca.vertsplit(p[:n_head])
-    weights = ca.reshape(p[n_head:], n_w, n) if n_w else ca.MX(0, n)
+    weights = ca.reshape(p[n_head : n_head + n * n_w], n_w, n) if n_w else ca.MX(0, n)
+    net = p[n_head + n * n_w :]  # the same for every step: the maps repeat it
     z = ca.reshape(full[:n_z], d, n)  # column i = (r_i, t_i)
     pos = ca.horzcat(z[:2, :], end)  # (2, N+1), column i = r_i
     aux = z[2:, :]
     scale = float(sc.n_ue)
-    args = (z[:2, :], aux, beta, tau, theta, weights)
-    (value_map, grad_map, hess_map), native = objective_functions(fns, n)
+    args = (z[:2, :], aux, beta, tau, theta, weights, *([net] if n_data else []))
+    # Compiled code pays only when shared by a shape's networks: a per-network programme
+    # would compile a library per network, seconds to a minute each.
+    shared = codegen.enabled() and fns.n_data > 0
+    (value_map, grad_map, hess_map), native = objective_functions(fns, n, shared)
     f = -ca.sum2(value_map(*args)) / scale
     c_g, grad = grad_map(*args)
     # Derivatives in the full layout, then the rows and columns of x (r_0 and r_N dropped).
@@ -342,19 +405,49 @@ def _build(sc: Scenario, n: int, objective: str, kinematic: bool) -> Transcripti
         obj_scale=scale,
         f_fun=ca.Function("f", [x, p], [f]),
         codegen=native,
+        n_data=n_data,
     )
 
 
 def transcription(
     scenario: Scenario, n_steps: int, objective: str, kinematic: bool = False
 ) -> Transcription:
-    """The cached :class:`Transcription` of one structure (scenario, N, objective, kinematic)."""
+    """The cached :class:`Transcription` of one structure (scenario, N, objective, kinematic):
+    the programme of the scenario's shape (built once per shape) bound to its network."""
     return _cached_transcription(scenario, int(n_steps), str(objective), bool(kinematic))
 
 
 @lru_cache(maxsize=32)
 def _cached_transcription(sc: Scenario, n: int, objective: str, kinematic: bool) -> Transcription:
-    return _build(sc, n, objective, kinematic)
+    per_shape = share_per_shape()
+    key = (shared_stage_functions(sc, objective, per_shape)[1], n, objective, kinematic)
+
+    def build() -> Transcription:
+        return _build(sc, n, objective, kinematic, per_shape)
+
+    return _shape_cached(_SHAPES, key, build).bind(sc)
+
+
+#: Programmes kept per process, by shape (a sweep has about ten shapes).
+SHAPE_CACHE_SIZE = 32
+_SHAPES: OrderedDict[Any, Transcription] = OrderedDict()
+_SHAPES_GUARD = threading.Lock()
+
+
+def _shape_cached(cache: OrderedDict[Any, Transcription], key: Any, build: Any) -> Transcription:
+    """``cache[key]``, built by ``build()`` on a miss (least recently used first out)."""
+    with _SHAPES_GUARD:
+        hit = cache.get(key)
+        if hit is not None:
+            cache.move_to_end(key)
+            return hit
+    built = build()  # outside the lock: threads building other shapes do not wait
+    with _SHAPES_GUARD:
+        programme = cache.setdefault(key, built)
+        cache.move_to_end(key)
+        while len(cache) > SHAPE_CACHE_SIZE:
+            cache.popitem(last=False)
+    return programme
 
 
 def line_waypoints(scenario: Scenario, n_steps: int) -> NDArray[np.float64]:

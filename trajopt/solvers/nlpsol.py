@@ -3,7 +3,9 @@ programme, and one solve that returns a raw outcome and never raises.
 
 A *programme* is any object with ``nlp_cached`` (CasADi's ``{"x", "p", "f", "g"}``),
 ``derivatives`` (named CasADi functions a backend may take instead of its own), ``lock``
-(held while one of its solvers runs) and, for stage-structured solvers, ``equality``.
+(held while one of its solvers runs) and, for stage-structured solvers, ``equality``; one
+with ``solver_programme`` (a programme of many networks bound to one) has its solvers
+built on and cached by that one.
 Backends (:mod:`trajopt.solvers.ipopt`, :mod:`~trajopt.solvers.sqpmethod`,
 :mod:`~trajopt.solvers.fatrop`) each hold their options and their own status map.
 """
@@ -83,7 +85,6 @@ def _freeze(options: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
     return tuple(sorted((options or {}).items()))
 
 
-@lru_cache(maxsize=64)
 def nlp_solver(
     programme: Any,
     spec: NLPSolver,
@@ -95,9 +96,24 @@ def nlp_solver(
 ) -> Any:
     """The cached ``nlpsol`` of ``programme`` for one backend, mode, limits and options.
 
-    Built once per structure and reused across warm starts, stages and calls; only the
-    parameters ``p``, the start and the bounds change between solves.
+    Built once per structure (``programme.solver_programme`` when it has one: every
+    network of a shape shares it) and reused across warm starts, stages, calls and
+    networks; only the parameters ``p``, the start and the bounds change between solves.
     """
+    shared = getattr(programme, "solver_programme", programme)
+    return _nlp_solver(shared, spec, mode, max_iter, tol, verbose, extra)
+
+
+@lru_cache(maxsize=64)
+def _nlp_solver(
+    programme: Any,
+    spec: NLPSolver,
+    mode: str,
+    max_iter: int,
+    tol: float,
+    verbose: bool,
+    extra: tuple[tuple[str, Any], ...],
+) -> Any:
     import casadi as ca
 
     opts = {**spec.options(mode, max_iter, tol, verbose)}
