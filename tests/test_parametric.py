@@ -12,6 +12,7 @@ from trajopt.channel import channel_for
 from trajopt.formulations import surrogates as sur
 from trajopt.formulations import waypoints
 from trajopt.formulations.waypoints import transcription
+from trajopt.lru import BuildCache
 from trajopt.solvers import get_nlp_solver, nlpsol
 
 #: Physics options of the studies' NLP rows (and the other backhaul forms).
@@ -139,8 +140,8 @@ def test_a_shared_programme_solves_each_network_as_its_own(physics, monkeypatch,
     trajopt.solve(a, "ipopt", "pf", 160.0)  # builds the shape's programme on a
     shared = trajopt.solve(b, "ipopt", "pf", 160.0)
     waypoints._cached_transcription.cache_clear()
-    monkeypatch.setattr(waypoints, "_SHAPES", type(waypoints._SHAPES)())
-    monkeypatch.setattr(sur, "_parametric", type(sur._parametric)())
+    monkeypatch.setattr(waypoints, "_SHAPES", BuildCache(waypoints.SHAPE_CACHE_SIZE))
+    monkeypatch.setattr(sur, "_parametric", BuildCache(sur.PARAMETRIC_CACHE_SIZE))
     fresh = trajopt.solve(b, "ipopt", "pf", 160.0)
     assert transcription(b, 20, "pf").solver_programme.scenario is b  # built on b this time
     np.testing.assert_array_equal(shared.waypoints, fresh.waypoints)

@@ -15,8 +15,6 @@ built once per :func:`shape_key` (sizes and physics options) and given
 from __future__ import annotations
 
 import math
-import threading
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -31,6 +29,7 @@ from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.channel import channel_for
 from trajopt.errors import TrajoptError, lookup
 from trajopt.links import BACKHAUL_LINKS, UAV_LINKS, los_steps
+from trajopt.lru import BuildCache
 from trajopt.objectives import P5_LEVEL
 from trajopt.scenario import Scenario
 
@@ -1075,8 +1074,7 @@ def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
 
 #: Parametric stage functions kept per process, by shape and objective.
 PARAMETRIC_CACHE_SIZE = 64
-_parametric: OrderedDict[tuple[Any, str], StageFunctions] = OrderedDict()
-_parametric_guard = threading.Lock()
+_parametric: BuildCache[StageFunctions] = BuildCache(PARAMETRIC_CACHE_SIZE)
 
 
 def parametric_stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
@@ -1090,18 +1088,7 @@ def parametric_stage_functions(scenario: Scenario, objective: str) -> StageFunct
     sums the one-hot terms in another order). The network of ``scenario`` is not read.
     """
     key = (shape_key(scenario), str(objective))
-    with _parametric_guard:
-        hit = _parametric.get(key)
-        if hit is not None:
-            _parametric.move_to_end(key)
-            return hit
-    built = _build_stage(scenario, objective, parametric=True)
-    with _parametric_guard:
-        fns = _parametric.setdefault(key, built)
-        _parametric.move_to_end(key)
-        while len(_parametric) > PARAMETRIC_CACHE_SIZE:
-            _parametric.popitem(last=False)
-    return fns
+    return _parametric.get(key, lambda: _build_stage(scenario, objective, parametric=True))
 
 
 #: Objectives whose transcriptions are built per shape on :func:`parametric_stage_functions`.

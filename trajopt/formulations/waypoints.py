@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -41,6 +40,7 @@ from trajopt.formulations.surrogates import (
     network_data,
     shared_stage_functions,
 )
+from trajopt.lru import BuildCache
 from trajopt.scenario import Scenario
 
 __all__ = [
@@ -425,29 +425,12 @@ def _cached_transcription(sc: Scenario, n: int, objective: str, kinematic: bool)
     def build() -> Transcription:
         return _build(sc, n, objective, kinematic, per_shape)
 
-    return _shape_cached(_SHAPES, key, build).bind(sc)
+    return _SHAPES.get(key, build).bind(sc)
 
 
 #: Programmes kept per process, by shape (a sweep has about ten shapes).
 SHAPE_CACHE_SIZE = 32
-_SHAPES: OrderedDict[Any, Transcription] = OrderedDict()
-_SHAPES_GUARD = threading.Lock()
-
-
-def _shape_cached(cache: OrderedDict[Any, Transcription], key: Any, build: Any) -> Transcription:
-    """``cache[key]``, built by ``build()`` on a miss (least recently used first out)."""
-    with _SHAPES_GUARD:
-        hit = cache.get(key)
-        if hit is not None:
-            cache.move_to_end(key)
-            return hit
-    built = build()  # outside the lock: threads building other shapes do not wait
-    with _SHAPES_GUARD:
-        programme = cache.setdefault(key, built)
-        cache.move_to_end(key)
-        while len(cache) > SHAPE_CACHE_SIZE:
-            cache.popitem(last=False)
-    return programme
+_SHAPES: BuildCache[Transcription] = BuildCache(SHAPE_CACHE_SIZE)
 
 
 def line_waypoints(scenario: Scenario, n_steps: int) -> NDArray[np.float64]:

@@ -55,7 +55,6 @@ key            the cache key (sha256 hex)
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import json
 import threading
@@ -73,6 +72,7 @@ from trajopt.channel import Channel, channel_for
 from trajopt.errors import TrajoptError
 from trajopt.formulations.grid import GridProblem
 from trajopt.io import jsonable
+from trajopt.lru import BuildCache
 from trajopt.scenario import Scenario
 from trajopt.studies import cache
 from trajopt.studies.definitions import (
@@ -493,8 +493,7 @@ class Physics:
 #: Physics kept per process: a worker may hold many networks' tasks in a row (a network
 #: with every study has about ten variants), and each holds a few small arrays.
 PHYSICS_CACHE_SIZE = 32
-_physics_cache: collections.OrderedDict[str, Physics] = collections.OrderedDict()
-_physics_guard = threading.Lock()
+_physics_cache: BuildCache[Physics] = BuildCache(PHYSICS_CACHE_SIZE)
 
 
 def physics_for(spec: dict[str, Any]) -> Physics:
@@ -505,19 +504,7 @@ def physics_for(spec: dict[str, Any]) -> Physics:
     network builds its scenario and rate map once. Raises what
     :func:`trajopt.make_scenario` raises for a bad variant (nothing is cached then).
     """
-    key = _physics_key(spec)
-    with _physics_guard:
-        hit = _physics_cache.get(key)
-        if hit is not None:
-            _physics_cache.move_to_end(key)
-            return hit
-    built = Physics(spec)  # outside the lock: threads building other networks do not wait
-    with _physics_guard:
-        physics = _physics_cache.setdefault(key, built)
-        _physics_cache.move_to_end(key)
-        while len(_physics_cache) > PHYSICS_CACHE_SIZE:
-            _physics_cache.popitem(last=False)
-    return physics
+    return _physics_cache.get(_physics_key(spec), lambda: Physics(spec))
 
 
 def dp_smoothing(spec: dict[str, Any]) -> tuple[bool, str | None]:
