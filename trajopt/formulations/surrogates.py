@@ -570,6 +570,17 @@ def _sur_p5(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
     return theta * cvar + (1.0 - theta) * ca.dot(a, r)
 
 
+def _cell_psi(n_sum: Any) -> tuple[Any, Any, Any]:
+    """``(Psi(n), Psi'(n), Psi''(n))`` with ``Psi(n) = n log10 n`` of a cell of soft size
+    ``n_sum``, floored at :data:`_N_FLOOR` where it is differentiated."""
+    n = n_sum + _N_FLOOR
+    ln_n = ca.log(n)
+    psi = (n - _N_FLOOR) * ln_n / _LN10
+    dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
+    ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+    return psi, dpsi, ddpsi
+
+
 def _cell_terms(
     sc: Scenario, net: _Net, w: Any, d_w: Any, jx: Any, jy: Any, phi: Any
 ) -> tuple[Any, tuple[Any, Any, Any], Any]:
@@ -590,11 +601,8 @@ def _cell_terms(
     dpsi_of_ue: list[Any] = [None] * k_ue
     hxx = hxy = hyy = 0
     for idx, (members, n_terms, sign) in enumerate(cells):
-        n = ca.sum1(n_terms) + _N_FLOOR
-        ln_n = ca.log(n)
-        value = value - (n - _N_FLOOR) * ln_n / _LN10
-        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
-        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+        psi, dpsi, ddpsi = _cell_psi(ca.sum1(n_terms))
+        value = value - psi
         if idx == 0:
             dpsi_u = dpsi
         else:
@@ -622,11 +630,10 @@ def _cell_terms_symbolic(
     dpsi_cells: list[Any] = []
     hxx = hxy = hyy = 0
     for idx, (onehot, n_terms, sign) in enumerate(cells):
-        n = (ca.sum1(n_terms) if onehot is None else ca.dot(onehot, n_terms)) + _N_FLOOR
-        ln_n = ca.log(n)
-        value = value - (n - _N_FLOOR) * ln_n / _LN10
-        dpsi = (ln_n + (n - _N_FLOOR) / n) / _LN10
-        ddpsi = (1.0 + _N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+        psi, dpsi, ddpsi = _cell_psi(
+            ca.sum1(n_terms) if onehot is None else ca.dot(onehot, n_terms)
+        )
+        value = value - psi
         if idx == 0:
             dpsi_u = dpsi
             gx = ca.dot(d_w[every], jx[every]) * sign
