@@ -247,6 +247,31 @@ def test_unicycle_shooting_converges_on_the_paper_network() -> None:
     assert res.status is trajopt.Status.OPTIMAL, (res.status, res.message)
 
 
+def test_compiled_stage_gives_the_same_solve(monkeypatch, tmp_path) -> None:
+    """With ``TRAJOPT_NLP_CODEGEN=1`` the stage Hessian runs compiled C (when a compiler is
+    there): the same iterates as CasADi's virtual machine, bit for bit."""
+    from trajopt.formulations import codegen
+    from trajopt.formulations.ocp import _cached
+
+    if codegen.find_compiler() is None:
+        pytest.skip("no C compiler")
+    sc = small(4)
+    vm = trajopt.solve(sc, "ocp", "pf", T_SMALL)
+    assert build(sc, T_SMALL, "pf", "double-integrator", "trapezoidal", 2.0).codegen == "off"
+    monkeypatch.setenv(codegen.ENABLE_ENV, "1")
+    monkeypatch.setenv(codegen.CACHE_ENV, str(tmp_path))
+    _cached.cache_clear()
+    try:
+        native = trajopt.solve(sc, "ocp", "pf", T_SMALL)
+        pr = build(sc, T_SMALL, "pf", "double-integrator", "trapezoidal", 2.0)
+        assert pr.codegen in ("compiled", "cached"), pr.codegen
+    finally:
+        _cached.cache_clear()  # later tests build in the virtual machine again
+    assert native.iterations == vm.iterations
+    np.testing.assert_array_equal(native.waypoints, vm.waypoints)
+    assert native.evaluation.objective_continuous == vm.evaluation.objective_continuous
+
+
 def test_infeasible_mission_is_a_status() -> None:
     """At rest at both ends with a tiny acceleration, 1.4 km cannot be flown in 96 s."""
     sc = small().replace(a_max=0.05)

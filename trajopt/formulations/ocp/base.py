@@ -199,6 +199,12 @@ class OCPProgramme:
         gives ``derivatives`` (:mod:`trajopt.formulations.ocp.cached`)."""
         return self.nlp if self.cached_nlp is None else self.cached_nlp
 
+    @property
+    def codegen(self) -> str:
+        """How the stage Hessian runs: ``"off"`` (CasADi's virtual machine), ``"compiled"``
+        or ``"cached"`` (compiled code per shape), or why compiling failed."""
+        return str(getattr(self.callbacks[0], "codegen", "off")) if self.callbacks else "off"
+
     @cached_property
     def plain(self) -> PlainProgramme:
         """The same programme with CasADi's own derivatives (what fatrop's structure

@@ -25,6 +25,9 @@ def _dense(v: Any) -> np.ndarray:
 class SharedStage:
     """``(x, p) -> (f, grad f, Hessian of f)`` from one mapped stage evaluation, cached."""
 
+    #: How the stage function runs (:func:`~trajopt.formulations.ocp.derivatives.stage_evaluator`).
+    codegen: str = "off"
+
     def __init__(self, points: ca.Function, stage: ca.Function, assemble: ca.Function) -> None:
         self.points, self.stage, self.assemble = points, stage, assemble
         self.n_x = assemble.size1_in(0)

@@ -22,6 +22,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from trajopt.formulations import codegen
 from trajopt.formulations.ocp.base import MAP_MODE, weights_offset
 from trajopt.formulations.ocp.cached import (
     GradCallback,
@@ -31,9 +32,32 @@ from trajopt.formulations.ocp.cached import (
     ValueCallback,
 )
 from trajopt.formulations.surrogates import stage_functions
+from trajopt.lru import BuildCache
 from trajopt.scenario import Scenario
 
-__all__ = ["objective_derivatives"]
+__all__ = ["objective_derivatives", "stage_evaluator"]
+
+#: Compiled mapped stage Hessians kept per process, by network, objective and points.
+_COMPILED: BuildCache[codegen.Compiled] = BuildCache(16)
+
+
+def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[ca.Function, str]:
+    """The mapped stage Hessian over ``n_q`` points that the callbacks evaluate, and how it
+    runs: ``"off"`` (CasADi's virtual machine), or with
+    :func:`trajopt.formulations.codegen.enabled` compiled C, ``"compiled"`` or ``"cached"``
+    (on disk), or why compiling failed (the virtual machine then runs it).
+
+    Compiled per network: the per-shape functions with the network as data
+    (:func:`~trajopt.formulations.surrogates.parametric_stage_functions`) ran slower
+    compiled (5.8 ms a call on the paper network) than the network's own function in the
+    virtual machine (4.2 ms); compiled, the latter takes 1.4 ms, after about 2 s of
+    compiling (``docs/ocp.md``).
+    """
+    vm = stage_functions(sc, objective_name).hessian.map(n_q, MAP_MODE)
+    if not codegen.enabled():
+        return vm, "off"
+    comp = _COMPILED.get((sc, objective_name, int(n_q)), lambda: codegen.compiled(vm))
+    return comp.function, comp.status
 
 
 def _blocks(n: int, d: int) -> ca.Sparsity:
@@ -92,7 +116,7 @@ def objective_derivatives(
     assemble = ca.Function(
         "assemble", [x, p, vals, grad, hess], [ca.dot(vals, cneg), grad_f, hess_f]
     )
-    stage = fns.hessian.map(n_q, MAP_MODE)
+    stage, status = stage_evaluator(sc, objective_name, n_q)
     if linear:
         shared: SharedStage = LinearSharedStage(
             jac_dm.sparse(), np.asarray(z0).ravel(), d, n_q, -cw, n_head, fns.n_weights,
@@ -100,6 +124,7 @@ def objective_derivatives(
         )  # fmt: skip
     else:
         shared = SharedStage(points, stage, assemble)
+    shared.codegen = status
     tag = f"{objective_name}_{n_q}_{id(shared)}"
     grad_cb = GradCallback(f"ocp_grad_{tag}", shared)
     value_cb = ValueCallback(f"ocp_f_{tag}", shared)
