@@ -17,8 +17,8 @@ compile it once: the others wait on a lock file beside it, then load it.
 Environment:
 
 * :data:`ENABLE_ENV` (``TRAJOPT_NLP_CODEGEN``): ``1`` compiles the waypoint NLP's
-  stage functions where they are shared per shape (pf; default off: the CasADi virtual
-  machine evaluates them);
+  stage functions where they are shared per shape (pf), and the OCP's mapped stage
+  Hessian per network (default off: the CasADi virtual machine evaluates them);
 * :data:`CACHE_ENV` (``TRAJOPT_CACHE_DIR``): the cache directory (default
   ``~/.cache/trajopt``; the libraries go in its ``codegen`` subdirectory);
 * ``CC``: the C compiler (default ``gcc``, else ``cc``).
