@@ -216,3 +216,21 @@ def test_solve_ocp_flags_and_samples(tmp_path: Path, capsys: pytest.CaptureFixtu
     np.testing.assert_allclose(pos[::16], data["waypoints"], atol=1e-9)  # t_i = i delta
     code, _, err = run(capsys, "solve", str(scen), "--method", "ocp", "--T", "96", "--h", "5")
     assert code == 2 and "multiple of the control step h" in err
+
+
+def test_sca_acceptance_flag_reaches_the_method(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    sc = trajopt.make_scenario(1, n_mbs=2, n_ue=10)
+    scen, res = tmp_path / "scen.json", tmp_path / "res.json"
+    sc.to_json(scen)
+    code, _, _ = run(capsys, "solve", str(scen), "--method", "sca", "--T", "96",
+                     "--acceptance", "smoothed", "--out", str(res))  # fmt: skip
+    assert code == 0
+    direct = trajopt.solve(sc, "sca", "pf", 96.0, acceptance="smoothed")
+    data = json.loads(res.read_text())
+    assert data["objective"] == pytest.approx(direct.objective, rel=TOL["objective_rel"])
+    assert data["stats"]["acceptance"] == "smoothed" and data["stats"]["n_rejected_exact"] == 0
+    code, _, err = run(capsys, "solve", str(scen), "--method", "sca", "--T", "96",
+                       "--acceptance", "strict")  # fmt: skip
+    assert code == 2 and "acceptance" in err and "exact, smoothed" in err

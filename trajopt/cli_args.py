@@ -201,6 +201,8 @@ _METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--n-tangents", "n_tangents", _count("--n-tangents"), "MIP: tangents of the log (24)"),
     ("--model", "model", str, "SCA: objective model, first (linear) or second (second)"),
     ("--formulation", "formulation", str, "SCA: waypoints (waypoints) or ocp"),
+    ("--acceptance", "acceptance", str,
+     "SCA: exact (ratio test and the exact objective never falls) or smoothed (ratio only)"),
 )  # fmt: skip
 
 
