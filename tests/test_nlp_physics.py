@@ -24,14 +24,13 @@ import trajopt
 from trajopt.antenna import ANTENNAS, crossed_dipole_gain
 from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.channel import channel_for, mplm, p1410_los_probability, rma_av, uma_av
-from trajopt.formulations.surrogates import (
-    CVAR_ALPHA,
+from trajopt.formulations.soft_links import (
     backhaul_log_power,
     dipole_gain_sx,
     soft_uav_path_loss_db,
-    stage_functions,
     uav_log_power,
 )
+from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
 from trajopt.links import (
     BACKHAUL_LINKS,
     LOS_DB_PER_NEPER,
@@ -348,6 +347,7 @@ def test_surrogate_error_shrinks_as_beta_grows(paper, variant):
 def test_every_scenario_option_has_a_surrogate():
     """The NLP refuses no physics the scenario accepts (its registries cover every name)."""
     from trajopt import scenario as scn
+    from trajopt.formulations import soft_links
     from trajopt.formulations import surrogates as nlp
 
     assert set(UAV_LINKS) == set(scn.UAV_LINK_NAMES)
@@ -357,7 +357,7 @@ def test_every_scenario_option_has_a_surrogate():
     assert all(m.log_affine is not None for m in BACKHAUL_LINKS.values())
     assert set(AF_FORMS) == set(scn.AF_NAMES)
     assert set(SHARE_RULES) == set(scn.RELAY_SHARE_NAMES)
-    assert set(nlp.LINK_BUILDERS) == {False, True}
+    assert set(soft_links.LINK_BUILDERS) == {False, True}
     assert set(nlp.SURROGATES) == set(OBJECTIVES)  # every objective has its smooth form
 
 
@@ -616,6 +616,7 @@ def test_backhaul_nlp_never_below_the_dp(variant, seed, objective):
 def test_link_level_derivatives_equal_casadi_ad(small, overrides, objective):
     """The derivatives through the links' log powers (and pf's written-out ones on a
     radial law) equal CasADi's Hessian of the value, to rounding."""
+    from trajopt.formulations import soft_links
     from trajopt.formulations import surrogates as sur
 
     sc = small.replace(**overrides)
@@ -623,7 +624,7 @@ def test_link_level_derivatives_equal_casadi_ad(small, overrides, objective):
     r, beta = ca.SX.sym("r", 2), ca.SX.sym("beta")
     t, tau, theta = ca.SX.sym("t", spec.n_aux), ca.SX.sym("tau"), ca.SX.sym("theta")
     a = ca.SX.sym("a", sc.n_ue if spec.weighted else 0)
-    value = spec.build(sur.LINK_BUILDERS[sc.backhaul](sc, r, beta), t, tau, sc, theta, a)
+    value = spec.build(soft_links.LINK_BUILDERS[sc.backhaul](sc, r, beta), t, tau, sc, theta, a)
     z = ca.vertcat(r, t)
     hess_ad, grad_ad = ca.hessian(value, z)
     ins = [r, t, beta, tau, theta, a]

@@ -9,8 +9,8 @@ import pytest
 
 import trajopt
 from trajopt.channel import channel_for
+from trajopt.formulations import soft_network, waypoints
 from trajopt.formulations import surrogates as sur
-from trajopt.formulations import waypoints
 from trajopt.formulations.waypoints import transcription
 from trajopt.lru import BuildCache
 from trajopt.solvers import get_nlp_solver, nlpsol
@@ -53,7 +53,7 @@ def test_parametric_values_equal_the_networks_own(physics, objective):
     rng = np.random.default_rng(3)
     for other in (_network(2, **PHYSICS[physics]), first):
         own = sur.stage_functions(other, objective)
-        data = sur.network_data(other)
+        data = soft_network.network_data(other)
         assert data.size == fns.n_data
         for beta in (0.5, 4.0, 32.0):
             args = _args(other, objective, rng, beta)
@@ -73,26 +73,28 @@ def test_an_empty_cell_adds_nothing(physics):
     template = next(
         t
         for seed in range(8, 40)
-        if sur.shape_key(t := _network(seed, n_mbs=4, n_ue=3, **PHYSICS[physics]))
-        == sur.shape_key(sc)
+        if soft_network.shape_key(t := _network(seed, n_mbs=4, n_ue=3, **PHYSICS[physics]))
+        == soft_network.shape_key(sc)
     )
     fns = sur.parametric_stage_functions(template, "pf")
     own = sur.stage_functions(sc, "pf")
     args = _args(sc, "pf", np.random.default_rng(0), 2.0)
-    data = sur.network_data(sc)
+    data = soft_network.network_data(sc)
     for want, got in zip(own.hessian.call(args), fns.hessian.call([*args, data]), strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
 
 
 def test_shape_key_is_the_shape_not_the_network():
     a, b = _network(1), _network(2)
-    assert sur.shape_key(a) == sur.shape_key(b)
+    assert soft_network.shape_key(a) == soft_network.shape_key(b)
     assert sur.parametric_stage_functions(a, "pf") is sur.parametric_stage_functions(b, "pf")
     for other in (_network(1, n_ue=13), _network(1, n_mbs=2), _network(1, backhaul=True)):
-        assert sur.shape_key(other) != sur.shape_key(a)
-    assert sur.shape_key(a.replace(p_uav_dbm=33.0)) != sur.shape_key(a)
+        assert soft_network.shape_key(other) != soft_network.shape_key(a)
+    assert soft_network.shape_key(a.replace(p_uav_dbm=33.0)) != soft_network.shape_key(a)
     # MPLM's soft LoS has one step per distance the UEs reach: part of the shape
-    keys = {sur.shape_key(_network(seed, n_ue=3, uav_link="mixture")) for seed in range(40)}
+    keys = {
+        soft_network.shape_key(_network(seed, n_ue=3, uav_link="mixture")) for seed in range(40)
+    }
     assert len(keys) > 1
 
 

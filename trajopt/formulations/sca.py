@@ -47,7 +47,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import lookup
-from trajopt.formulations.surrogates import CVAR_ALPHA, LINK_BUILDERS, stage_functions
+from trajopt.formulations.soft_links import LINK_BUILDERS
+from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
 from trajopt.scenario import Scenario
 
 __all__ = [

@@ -13,8 +13,8 @@ the objective divided by ``K``; optional finite-difference acceleration and turn
 Build once, solve many: the programme is built once per scenario, N, objective and
 kinematic flag. With compiled functions (:func:`share_per_shape`), that of ``pf`` is built
 once per *shape* instead (the sizes and physics options of
-:func:`~trajopt.formulations.surrogates.shape_key`), the network as the tail of its
-parameters ``p`` (:func:`~trajopt.formulations.surrogates.network_data`): the transcription
+:func:`~trajopt.formulations.soft_network.shape_key`), the network as the tail of its
+parameters ``p`` (:func:`~trajopt.formulations.soft_network.network_data`): the transcription
 of a scenario is that programme with its network's data, so every network of the shape
 runs the same compiled code and the same solvers (``sum`` and ``p5`` keep their network in
 the programme: :data:`~trajopt.formulations.surrogates.PARAMETRIC_OBJECTIVES` says why).
@@ -35,11 +35,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations import codegen
-from trajopt.formulations.surrogates import (
-    StageFunctions,
-    network_data,
-    shared_stage_functions,
-)
+from trajopt.formulations.soft_network import network_data
+from trajopt.formulations.surrogates import StageFunctions, shared_stage_functions
 from trajopt.lru import BuildCache
 from trajopt.scenario import Scenario
 
