@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.antenna import ANTENNAS
 from trajopt.backhaul import AF_FORMS, SHARE_RULES
-from trajopt.formulations.soft_network import Net, check_supported, constant_net
+from trajopt.formulations.soft_network import LN2, LN10, Net, check_supported, constant_net
 from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
 from trajopt.scenario import Scenario
 
@@ -37,8 +37,6 @@ __all__ = [
     "uav_log_power",
 ]
 
-_LN10 = math.log(10.0)
-_LN2 = math.log(2.0)
 #: Added to every soft cell size so that ``log n_j`` stays finite when a cell empties.
 N_FLOOR = 1e-300
 
@@ -84,7 +82,7 @@ class _Link:
         return (
             self.w * self.rho_uav / (1.0 + self.n_cells[0] - self.w)
             + self.wc * self.rho_mbs / (1.0 + self.n_of_ue - self.wc)
-        ) / _LN2
+        ) / LN2
 
     def expected_log_rate(self) -> Any:
         """``sum_k E[log10 R_k]`` under the soft association (the pf surrogate)."""
@@ -95,7 +93,7 @@ class _Link:
         n_ln_n = 0
         for n in self.n_cells:
             n_ln_n = n_ln_n + n * ca.log(n + N_FLOOR)
-        return (mixed - int(self.w.numel()) * math.log(_LN2) - n_ln_n) / _LN10
+        return (mixed - int(self.w.numel()) * math.log(LN2) - n_ln_n) / LN10
 
 
 def is_log_affine(sc: Scenario) -> bool:
@@ -137,7 +135,7 @@ def _ln_gain(sc: Scenario, geo: _Geometry, beta: Any) -> Any:
     model = UAV_LINKS[sc.uav_link]
     if model.log_affine is not None:
         c0, c1 = model.log_affine(sc)
-        g = _LN10 / 10.0
+        g = LN10 / 10.0
         return -g * c0 - (g * c1) * geo.ln_d2
     assert model.soft_ln_gain is not None
     return model.soft_ln_gain(sc, geo.h2, geo.ln_d2, beta, ca)
@@ -159,7 +157,7 @@ def soft_uav_path_loss_db(
     geo = _Geometry(ca.sqrt(h2), ca.SX(0.0), dz, h2, ca.log(h2 + dz * dz))
     check_supported(sc)
     ln_g = _ln_gain(sc, geo, b)
-    fun = ca.Function("loss", [h2, b], [-(10.0 / _LN10) * ln_g])
+    fun = ca.Function("loss", [h2, b], [-(10.0 / LN10) * ln_g])
     out = fun.map(max(h.size, 1))(np.resize(h.ravel() ** 2, (1, max(h.size, 1))), float(beta))
     return np.asarray(out, dtype=float).ravel()[: h.size].reshape(h.shape)
 
@@ -189,7 +187,7 @@ def uav_log_power(sc: Scenario, r_km: Any, beta: Any, net: Net | None = None) ->
     check_supported(sc)
     geo = geometry(sc, r_km, net)
     ln_g = _ln_gain(sc, geo, beta)
-    return (_LN10 / 10.0) * sc.p_uav_dbm + ln_g + _ln_antenna(sc, geo.dx, geo.dy, geo.dz)
+    return (LN10 / 10.0) * sc.p_uav_dbm + ln_g + _ln_antenna(sc, geo.dx, geo.dy, geo.dz)
 
 
 def direct_link(
@@ -200,7 +198,7 @@ def direct_link(
     check_supported(sc)
     if net is None:
         net = constant_net(sc)
-    g = _LN10 / 10.0
+    g = LN10 / 10.0
     if ln_s is None and is_log_affine(sc):
         _, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
         # d2_k = 1e6 |r - u_k|^2 + dh^2 [m^2], expanded so that |r|^2 is computed once.
@@ -266,14 +264,14 @@ class _RelayLink:
         """``R~_k = v rho_e2e / div_rel + (1 - v) rho_dir / div_dir`` [bps/Hz], ``(K,)``."""
         return (
             self.v * self.rho_e2e / self.div_rel + (1.0 - self.v) * self.rho_dir / self.div_dir
-        ) / _LN2
+        ) / LN2
 
     def expected_log_rate(self) -> Any:
         """``sum_k E[log10 R_k]``: mixed log spectral efficiencies minus the divisors' logs."""
         ln_e, ln_d = ca.log(self.rho_e2e), ca.log(self.rho_dir)
         mixed = ca.sum1(ln_d + self.v * (ln_e - ln_d))
         k = int(self.v.numel())
-        return (mixed - k * math.log(_LN2) - self.ln_div_sum) / _LN10
+        return (mixed - k * math.log(LN2) - self.ln_div_sum) / LN10
 
 
 def backhaul_log_power(sc: Scenario, r_km: Any, net: Net | None = None) -> Any:
@@ -292,7 +290,7 @@ def backhaul_log_power(sc: Scenario, r_km: Any, net: Net | None = None) -> Any:
     dy = 1000.0 * r_km[1] - net["mbs_y"]
     dz = float(sc.h_uav - sc.h_mbs)
     ln_d2 = ca.log(dx * dx + dy * dy + dz * dz)
-    g = _LN10 / 10.0
+    g = LN10 / 10.0
     out = net["bh0"] - (g * c1) * ln_d2
     out = out + 2.0 * _ln_antenna(sc, dx, dy, dz)
     return out
@@ -312,7 +310,7 @@ def relay_link(
     check_supported(sc)
     if net is None:
         net = constant_net(sc)
-    g = _LN10 / 10.0
+    g = LN10 / 10.0
     n_mbs = sc.n_mbs
     # The UAV's MBS: softmax over the backhaul powers in dB, temperature beta.
     if ln_bh is None:

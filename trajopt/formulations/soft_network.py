@@ -22,6 +22,8 @@ from trajopt.links import BACKHAUL_LINKS, UAV_LINKS, los_steps
 from trajopt.scenario import Scenario
 
 __all__ = [
+    "LN2",
+    "LN10",
     "Net",
     "check_supported",
     "constant_net",
@@ -32,7 +34,9 @@ __all__ = [
     "symbolic_net",
 ]
 
-_LN10 = math.log(10.0)
+#: ``ln 10`` and ``ln 2``, the surrogates' conversions between dB, decades and bits.
+LN10 = math.log(10.0)
+LN2 = math.log(2.0)
 
 
 def check_supported(sc: Scenario) -> None:
@@ -108,7 +112,7 @@ def network_values(sc: Scenario) -> tuple[dict[str, Any], NDArray[np.int64]]:
     data, evaluated the same way, so that both forms give the same numbers.
     """
     ch = channel_for(sc)
-    g = _LN10 / 10.0
+    g = LN10 / 10.0
     ue_km = sc.ue / 1000.0
     db_best = 10.0 * np.log10(ch.s_best_mbs)
     ln_all = np.log(ch.s_all_mbs)

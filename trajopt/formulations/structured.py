@@ -22,7 +22,7 @@ from trajopt.formulations.soft_links import (
     is_log_affine,
     relay_link,
 )
-from trajopt.formulations.soft_network import Net, constant_net, symbolic_net
+from trajopt.formulations.soft_network import LN2, LN10, Net, constant_net, symbolic_net
 from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
 from trajopt.scenario import Scenario
 
@@ -36,8 +36,6 @@ __all__ = [
     "two_level_pays",
 ]
 
-_LN10 = math.log(10.0)
-_LN2 = math.log(2.0)
 #: Differentiate through the links' log powers (:func:`two_level`) where that pays
 #: (:func:`two_level_pays`) and pf has no written-out derivatives; else CasADi's
 #: Hessian of the value.
@@ -49,9 +47,9 @@ def _cell_psi(n_sum: Any) -> tuple[Any, Any, Any]:
     ``n_sum``, floored at :data:`N_FLOOR` where it is differentiated."""
     n = n_sum + N_FLOOR
     ln_n = ca.log(n)
-    psi = (n - N_FLOOR) * ln_n / _LN10
-    dpsi = (ln_n + (n - N_FLOOR) / n) / _LN10
-    ddpsi = (1.0 + N_FLOOR / n) / (n * _LN10)  # never inf, even at n = floor
+    psi = (n - N_FLOOR) * ln_n / LN10
+    dpsi = (ln_n + (n - N_FLOOR) / n) / LN10
+    ddpsi = (1.0 + N_FLOOR / n) / (n * LN10)  # never inf, even at n = floor
     return psi, dpsi, ddpsi
 
 
@@ -71,7 +69,7 @@ def _cell_terms(
         members = net.members(m)
         if members:
             cells.append((members, 1.0 - w[members], -1.0))
-    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
+    value = ca.sum1(phi) - k_ue * math.log(LN2) / LN10
     dpsi_of_ue: list[Any] = [None] * k_ue
     hxx = hxy = hyy = 0
     for idx, (members, n_terms, sign) in enumerate(cells):
@@ -100,7 +98,7 @@ def _cell_terms_symbolic(
     every = list(range(k_ue))
     cells = [(None, w, 1.0)] + [(net.cell(m), 1.0 - w, -1.0) for m in range(sc.n_mbs)]
     gx_terms, gy_terms = d_w * jx, d_w * jy
-    value = ca.sum1(phi) - k_ue * math.log(_LN2) / _LN10
+    value = ca.sum1(phi) - k_ue * math.log(LN2) / LN10
     dpsi_cells: list[Any] = []
     hxx = hxy = hyy = 0
     for idx, (onehot, n_terms, sign) in enumerate(cells):
@@ -158,7 +156,7 @@ def pf_structured(
     # -gam^2 h (1 - (2D + 1) h). L = ln rho: L' = rho'/rho, L'' = rho''/rho - L'^2.
     # w = (1 + t) / 2, t = tanh(beta (a - c1 l) / 2): w' = -beta c1 (1 - t^2) / 4,
     # w'' = -(beta c1)^2 t (1 - t^2) / 4.
-    g = _LN10 / 10.0
+    g = LN10 / 10.0
     gam = g * c1
     a_k = net["a_aff"]
     s_u = ca.exp(net["b_aff"] - gam * ell)
@@ -181,9 +179,9 @@ def pf_structured(
     d_w = -bc * sech2
     dd_w = -(bc * bc) * t * sech2
     diff, diff1 = lu - lm, lu1 - lm1
-    phi = (lm + w * diff) / _LN10
-    d_phi = (lm1 + d_w * diff + w * diff1) / _LN10
-    dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / _LN10
+    phi = (lm + w * diff) / LN10
+    d_phi = (lm1 + d_w * diff + w * diff1) / LN10
+    dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / LN10
     inv_d2 = 2e6 / d2
     jx = inv_d2 * (r_km[0] - net["ue_km_x"])
     jy = inv_d2 * (r_km[1] - net["ue_km_y"])
@@ -260,7 +258,7 @@ def pf_radial(sc: Scenario, r_km: Any, beta: Any, net: Net | None = None) -> tup
     k_ue = sc.n_ue
     geo = geometry(sc, r_km, net)
     lam, lam1, lam2 = _radial_law(sc, k_ue)(geo.h2, beta)
-    g = _LN10 / 10.0
+    g = LN10 / 10.0
     s = g * sc.p_uav_dbm + lam  # ln S_uav [ln mW]
     # Univariate pieces and their first two derivatives in s (' = d/ds), by hand:
     # SIR_uav = e^(s - ln S_all): rho_u = ln(1 + SIR), rho_u' = p, rho_u'' = p (1 - p) with
@@ -289,9 +287,9 @@ def pf_radial(sc: Scenario, r_km: Any, beta: Any, net: Net | None = None) -> tup
     d_w = b * sech2
     dd_w = -(b * b) * t * sech2
     diff, diff1 = lu - lm, lu1 - lm1
-    phi = (lm + w * diff) / _LN10
-    d_phi = (lm1 + d_w * diff + w * diff1) / _LN10
-    dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / _LN10
+    phi = (lm + w * diff) / LN10
+    d_phi = (lm1 + d_w * diff + w * diff1) / LN10
+    dd_phi = (lm2 + dd_w * diff + 2.0 * d_w * diff1 + w * (lu2 - lm2)) / LN10
     ax = r_km[0] - net["ue_km_x"]
     ay = r_km[1] - net["ue_km_y"]
     mu = 2e6 * lam1
@@ -339,7 +337,7 @@ def two_level_pays(sc: Scenario) -> bool:
 def _uav_law(sc: Scenario, v: Any, beta: Any) -> tuple[Any, Any, Any]:
     """``ln S_uav,k`` of squared horizontal distances ``v`` [m^2] and its first two
     derivatives in ``v`` (an omni antenna)."""
-    g = _LN10 / 10.0
+    g = LN10 / 10.0
     model = UAV_LINKS[sc.uav_link]
     if model.log_affine is not None:
         c0, c1 = model.log_affine(sc)
@@ -360,7 +358,7 @@ def _backhaul_law(sc: Scenario, r_km: Any, net: Net) -> tuple[Any, Any, Any, Any
     dy = 1000.0 * r_km[1] - net["mbs_y"]
     dz = float(sc.h_uav - sc.h_mbs)
     d2 = dx * dx + dy * dy + dz * dz
-    g = _LN10 / 10.0
+    g = LN10 / 10.0
     gc1 = g * c1
     value = net["bh0"] - gc1 * ca.log(d2)
     inv = 1.0 / d2
