@@ -20,7 +20,6 @@ from scipy.special import expit
 from tolerances import TOL
 
 import trajopt
-import trajopt.methods.nlp as ip
 import trajopt.methods.starts as warm
 import trajopt.solvers.nlpsol as nlpsol
 from trajopt.channel import channel_for, fspl, hata_suburban
@@ -29,6 +28,7 @@ from trajopt.formulations.shooting import shooting_transcription
 from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
 from trajopt.formulations.waypoints import line_waypoints, transcription
 from trajopt.links import UAV_LINKS
+from trajopt.methods.continuation import TRUST_RADII_M
 from trajopt.status import Status
 
 
@@ -408,9 +408,9 @@ def test_below_reference_is_reported_never_the_dp_silently(small, monkeypatch):
     res = trajopt.solve(small, "ipopt", "pf", 160.0)
     assert res.status is Status.BELOW_REFERENCE and "below the DP" in res.message
     starts = [s["start"] for s in res.stats["stages"]]
-    n_trust = len(ip.TRUST_RADII_M)
+    n_trust = len(TRUST_RADII_M)
     assert starts[-2 - n_trust :] == ["sharpen", "dp-restart"] + [
-        f"trust-{r:g}m" for r in ip.TRUST_RADII_M
+        f"trust-{r:g}m" for r in TRUST_RADII_M
     ]
     dp = trajopt.solve(small, "dp", "pf", 160.0)
     assert not np.allclose(res.waypoints, dp.waypoints)

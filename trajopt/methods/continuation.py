@@ -1,29 +1,123 @@
 r"""Beta continuation with "never below the start" safeguards, for any programme.
 
-The schedule and safeguards of :func:`trajopt.methods.nlp.run_ipopt`, written once over a
-``stage`` callable so that another transcription (the OCP of :mod:`trajopt.methods.ocp`)
-can use them: soft to sharp ``beta`` with primal-dual warm starts, a loose tolerance
-before the last stage, the ``p5`` frozen-rank stage, then, if the best stage ends below
-the reference, a sharper ``beta`` from the best point, a restart from the start at that
-``beta`` and trust regions around the start. The constants are those of
-:mod:`trajopt.methods.nlp`.
+The schedule and safeguards, written once over a ``stage`` callable: soft to sharp
+``beta`` with primal-dual warm starts, a loose tolerance before the last stage, the ``p5``
+frozen-rank stage, then, if the best stage ends below the reference, a sharper ``beta``
+from the best point, a restart from the start at that ``beta`` and trust regions around
+the start. Both :func:`trajopt.methods.nlp.run_ipopt` and
+the OCP run it; each passes a ``stage`` that solves its own programme.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from trajopt.methods.nlp import (
-    INTERMEDIATE_TOL,
-    REFERENCE_RTOL,
-    SHARPEN,
-    TRUST_RADII_M,
-    StageResult,
-)
+import numpy as np
+from numpy.typing import NDArray
 
-__all__ = ["Continuation", "run_continuation"]
+from trajopt.status import SOLUTION_PRESENT, Status
+
+__all__ = [
+    "FEASIBILITY_TOL",
+    "INTERMEDIATE_TOL",
+    "REFERENCE_RTOL",
+    "SHARPEN",
+    "TRUST_RADII_M",
+    "Continuation",
+    "StageResult",
+    "failed_status",
+    "is_below",
+    "run_continuation",
+]
+
+#: How much sharper the extra stage is when the best stage ends below the DP.
+SHARPEN = 4.0
+#: A stage whose speed / square / endpoint violation exceeds this (relative) is not kept.
+FEASIBILITY_TOL = 1e-6
+#: Convergence tolerance of the continuation stages before the last.
+INTERMEDIATE_TOL = 1e-2
+#: Trust-region radii [m] of the last local restarts from the DP.
+TRUST_RADII_M: tuple[float, ...] = (40.0, 10.0, 2.5)
+#: Relative slack below the DP value still reported as "not below" (rounding of J).
+REFERENCE_RTOL = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class StageResult:
+    """One solve of the NLP.
+
+    Attributes
+    ----------
+    beta : float [1/dB]
+    status : Status
+    raw_status : str
+    iterations : int
+    time : float [s]
+    x, lam_x, lam_g : ndarray or None
+        Primal and dual solution (None if the solver produced nothing usable).
+    waypoints : (N+1, 2) [m] or None
+    surrogate : float
+        ``sum_i C~(r_i)`` at the solution.
+    exact : float
+        Exact discrete objective ``J`` of the waypoints (``-inf`` if none).
+    violation : float
+        Largest relative violation of the speed, square, endpoint (and kinematic) limits.
+    """
+
+    beta: float
+    status: Status
+    raw_status: str
+    iterations: int
+    time: float
+    x: NDArray[np.float64] | None
+    lam_x: NDArray[np.float64] | None
+    lam_g: NDArray[np.float64] | None
+    waypoints: NDArray[np.float64] | None
+    surrogate: float
+    exact: float
+    violation: float
+    start: str = ""
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def empty(
+        cls, beta: float, status: Status, raw: str, iterations: int, time_s: float, start: str
+    ) -> StageResult:
+        """A stage that produced no usable point (no solution, objective ``-inf``)."""
+        return cls(
+            beta, status, raw, iterations, time_s, None, None, None, None,
+            math.nan, -math.inf, math.inf, start,
+        )  # fmt: skip
+
+    @property
+    def usable(self) -> bool:
+        """A solution is present, finite and feasible (within :data:`FEASIBILITY_TOL`)."""
+        return (
+            self.waypoints is not None
+            and self.status in SOLUTION_PRESENT
+            and math.isfinite(self.exact)
+            and self.violation <= FEASIBILITY_TOL
+        )
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready record of the stage."""
+        return {
+            "start": self.start,
+            "beta": self.beta,
+            "status": str(self.status),
+            "raw_status": self.raw_status,
+            "iterations": self.iterations,
+            "time_s": self.time,
+            "surrogate": self.surrogate,
+            "exact": self.exact,
+            "violation": self.violation,
+            # the smoothed objective at each of the backend's iterations (IPOPT's log)
+            "surrogate_per_iteration": self.stats.get("surrogate_per_iteration"),
+        }
+
 
 #: ``stage(x0, lam_x0, lam_g0, *, mode, beta, tol, start, ranked, center, radius)``.
 Stage = Callable[..., StageResult]
@@ -61,6 +155,15 @@ def is_below(best: StageResult | None, reference: float | None) -> bool:
     )
 
 
+def failed_status(last: StageResult) -> Status:
+    """The status of a run none of whose stages is usable, from its ``last`` one: a stage
+    stopped at its iteration cap stays :attr:`Status.USER_LIMIT`; one that "converged" to a
+    point that is not feasible is a :attr:`Status.NUMERICAL_ERROR`."""
+    if last.status in SOLUTION_PRESENT and last.status is not Status.USER_LIMIT:
+        return Status.NUMERICAL_ERROR
+    return last.status
+
+
 def run_continuation(
     stage: Stage,
     x_start: Any,
@@ -78,7 +181,7 @@ def run_continuation(
     Parameters
     ----------
     stage
-        Solves one stage and returns its :class:`~trajopt.methods.nlp.StageResult` (whose
+        Solves one stage and returns its :class:`StageResult` (whose
         ``exact`` is the metric the reference is on); ``ranked=True`` asks for the
         frozen-rank model at ``center`` (the point's own ranks), ``center`` / ``radius``
         [m] for a trust region (``center=None`` with ``ranked``: ranks at the best point).

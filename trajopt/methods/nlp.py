@@ -40,7 +40,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -48,6 +47,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.nlp import TRANSCRIPTIONS
+from trajopt.methods.continuation import (
+    StageResult,
+    failed_status,
+    is_below,
+    run_continuation,
+)
 from trajopt.methods.dp import run_dp
 from trajopt.methods.starts import exact_objective, resolve_start
 from trajopt.objectives import P5_LEVEL
@@ -59,7 +64,6 @@ from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = [
     "DEFAULT_BETAS",
-    "StageResult",
     "rank_weights",
     "run_ipopt",
     "solve_stage",
@@ -73,90 +77,6 @@ DEFAULT_BETAS: dict[str, tuple[float, ...]] = {
 }
 #: Softplus temperature of the p5 hinge [bps/Hz] is ``TAU_SCALE / beta``.
 TAU_SCALE = 0.01
-#: How much sharper the extra stage is when the best stage ends below the DP.
-SHARPEN = 4.0
-#: A stage whose speed / square / endpoint violation exceeds this (relative) is not kept.
-FEASIBILITY_TOL = 1e-6
-#: Convergence tolerance of the continuation stages before the last.
-INTERMEDIATE_TOL = 1e-2
-#: Trust-region radii [m] of the last local restarts from the DP.
-TRUST_RADII_M: tuple[float, ...] = (40.0, 10.0, 2.5)
-#: Relative slack below the DP value still reported as "not below" (rounding of J).
-REFERENCE_RTOL = 1e-12
-
-
-@dataclass(frozen=True, eq=False)
-class StageResult:
-    """One solve of the NLP.
-
-    Attributes
-    ----------
-    beta : float [1/dB]
-    status : Status
-    raw_status : str
-    iterations : int
-    time : float [s]
-    x, lam_x, lam_g : ndarray or None
-        Primal and dual solution (None if the solver produced nothing usable).
-    waypoints : (N+1, 2) [m] or None
-    surrogate : float
-        ``sum_i C~(r_i)`` at the solution.
-    exact : float
-        Exact discrete objective ``J`` of the waypoints (``-inf`` if none).
-    violation : float
-        Largest relative violation of the speed, square, endpoint (and kinematic) limits.
-    """
-
-    beta: float
-    status: Status
-    raw_status: str
-    iterations: int
-    time: float
-    x: NDArray[np.float64] | None
-    lam_x: NDArray[np.float64] | None
-    lam_g: NDArray[np.float64] | None
-    waypoints: NDArray[np.float64] | None
-    surrogate: float
-    exact: float
-    violation: float
-    start: str = ""
-    stats: dict[str, Any] = field(default_factory=dict)
-
-    @classmethod
-    def empty(
-        cls, beta: float, status: Status, raw: str, iterations: int, time_s: float, start: str
-    ) -> StageResult:
-        """A stage that produced no usable point (no solution, objective ``-inf``)."""
-        return cls(
-            beta, status, raw, iterations, time_s, None, None, None, None,
-            math.nan, -math.inf, math.inf, start,
-        )  # fmt: skip
-
-    @property
-    def usable(self) -> bool:
-        """A solution is present, finite and feasible (within :data:`FEASIBILITY_TOL`)."""
-        return (
-            self.waypoints is not None
-            and self.status in SOLUTION_PRESENT
-            and math.isfinite(self.exact)
-            and self.violation <= FEASIBILITY_TOL
-        )
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-ready record of the stage."""
-        return {
-            "start": self.start,
-            "beta": self.beta,
-            "status": str(self.status),
-            "raw_status": self.raw_status,
-            "iterations": self.iterations,
-            "time_s": self.time,
-            "surrogate": self.surrogate,
-            "exact": self.exact,
-            "violation": self.violation,
-            # the smoothed objective at each of the backend's iterations (IPOPT's log)
-            "surrogate_per_iteration": self.stats.get("surrogate_per_iteration"),
-        }
 
 
 def _violation(tr: Any, x: NDArray[np.float64], g: NDArray[np.float64]) -> float:
@@ -420,70 +340,31 @@ def run_ipopt(
     if start_name in ("line", "none"):
         first_mode = "cold"  # the cold start: the solver's own initialisation
 
-    stages: list[StageResult] = []
     ranked = tr.n_weights > 0  # p5: CVaR stages, then frozen-rank stages
+    wp_start = tr.unpack(x_start)[0]
 
-    def stage(x0: Any, lx: Any, lg: Any, stage_tol: float = tol, **kw: Any) -> StageResult:
-        st = solve_stage(
+    def stage(
+        x0: Any, lx: Any, lg: Any, *, mode: str, beta: float, tol: float, start: str,
+        ranked: bool = False, center: Any = None, radius: float | None = None,
+    ) -> StageResult:  # fmt: skip
+        # center: a stage (its waypoints), the start's waypoints, or none (the start)
+        origin = center.waypoints if isinstance(center, StageResult) else wp_start
+        kw: dict[str, Any] = {}
+        if ranked:  # p5's local model: ranks frozen at the origin
+            kw["weights"] = rank_weights(problem, origin)
+        if radius is not None:
+            kw["center"], kw["radius"] = origin, radius
+        return solve_stage(
             problem, tr, solver=solver, x0=x0, lam_x0=lx, lam_g0=lg, max_iter=max_iter,
-            tol=stage_tol, verbose=verbose, solver_options=solver_options, **kw,
+            tol=tol, verbose=verbose, solver_options=solver_options, mode=mode, beta=beta,
+            start=start, **kw,
         )  # fmt: skip
-        stages.append(st)
-        return st
 
-    x, lam_x, lam_g = x_start, None, None
-    for j, beta in enumerate(schedule):
-        mode = first_mode if j == 0 else "warm"
-        # Intermediate stages only bring the next one into its basin: a loose tolerance.
-        last = j == len(schedule) - 1
-        st_tol = tol if last else max(tol, INTERMEDIATE_TOL)
-        st = stage(x, lam_x, lam_g, st_tol, mode=mode, beta=beta, start=start_name)
-        if st.x is not None:
-            x, lam_x, lam_g = st.x, st.lam_x, st.lam_g
-
-    def best_of() -> StageResult | None:
-        usable = [s for s in stages if s.usable]
-        return max(usable, key=lambda s: s.exact) if usable else None
-
-    def below(s: StageResult | None) -> bool:
-        return (
-            reference is not None
-            and s is not None
-            and s.exact < reference - REFERENCE_RTOL * abs(reference)
-        )
-
-    best = best_of()
-    if ranked and best is not None:
-        # p5: the exact percentile's own local model, ranks frozen at the best point.
-        stage(
-            best.x, best.lam_x, best.lam_g, mode="warm", beta=schedule[-1], start="rank",
-            weights=rank_weights(problem, best.waypoints), center=best.waypoints,
-            radius=TRUST_RADII_M[0],
-        )  # fmt: skip
-        best = best_of()
-    if reference is not None and (best is None or below(best)):
-        # Try more: a sharper beta from the best point, the start again at that beta,
-        # then ever smaller trust regions around the start (where the sharp surrogate
-        # is the exact objective's local model, so the step cannot lose much).
-        sharp = schedule[-1] * SHARPEN
-        wp_start = tr.unpack(x_start)[0]
-        tries: list[tuple[Any, Any, Any, dict[str, Any]]] = []
-        if best is not None:
-            tries.append((best.x, best.lam_x, best.lam_g, {"start": "sharpen"}))
-        tries.append((x_start, None, None, {"start": f"{start_name}-restart"}))
-        for radius in TRUST_RADII_M:
-            tries.append(
-                (x_start, None, None, {"start": f"trust-{radius:g}m", "center": wp_start,
-                                       "radius": radius})
-            )  # fmt: skip
-        for x0, lx, lg, kw in tries:
-            origin = best.waypoints if kw["start"] == "sharpen" and best else wp_start
-            if ranked:
-                kw["weights"] = rank_weights(problem, origin)
-            stage(x0, lx, lg, mode="warm", beta=sharp, **kw)
-            best = best_of()
-            if not below(best):
-                break
+    cont = run_continuation(
+        stage, x_start, schedule, tol=tol, first_mode=first_mode, start_name=start_name,
+        reference=reference, ranked=ranked, start_center=wp_start,
+    )  # fmt: skip
+    stages, best = cont.stages, cont.best
 
     total_iter = sum(s.iterations for s in stages)
     stats: dict[str, Any] = {
@@ -503,9 +384,7 @@ def run_ipopt(
     message = ""
     if best is None:
         last = stages[-1]
-        status, raw = last.status, last.raw_status
-        if status in SOLUTION_PRESENT and status is not Status.USER_LIMIT:
-            status = Status.NUMERICAL_ERROR  # "converged" to a point that is not feasible
+        status, raw = failed_status(last), last.raw_status
         message = f"no stage produced a feasible point (last: {last.raw_status})"
         waypoints = None
         stats["constraint_violation"] = last.violation
@@ -521,7 +400,7 @@ def run_ipopt(
         stats["gain_over_dp"] = _gain(best.exact, reference if start_name == "dp" else _dp(problem))
         if reference is not None:
             stats["gain_over_reference"] = (best.exact - reference) / abs(reference)
-            if below(best):
+            if is_below(best, reference):
                 status = Status.BELOW_REFERENCE
                 message = (
                     f"the best NLP stage (exact J = {best.exact:.10g}) ends below the DP "

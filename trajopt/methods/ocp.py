@@ -23,10 +23,9 @@ from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.ocp import OCP_TRANSCRIPTIONS, OCPProgramme, build
-from trajopt.methods.continuation import run_continuation
+from trajopt.methods.continuation import StageResult, failed_status, run_continuation
 from trajopt.methods.nlp import (
     TAU_SCALE,
-    StageResult,
     _check_betas,
     _check_int,
     _check_solver_options,
@@ -292,9 +291,7 @@ def run_ocp(
     message = ""
     if best is None:
         last = stages[-1]
-        status, raw = last.status, last.raw_status
-        if status in SOLUTION_PRESENT and status is not Status.USER_LIMIT:
-            status = Status.NUMERICAL_ERROR  # "converged" to a point that is not feasible
+        status, raw = failed_status(last), last.raw_status
         if status is Status.USER_LIMIT:
             message = f"stopped at the iteration cap (max_iter = {max_iter}) with no feasible point"
         else:

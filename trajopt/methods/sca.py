@@ -31,7 +31,7 @@ The pipeline of :func:`run_sca`, as the NLP's (:mod:`trajopt.methods.nlp`):
 4. the answer is the best of the start and the accepted iterates on the *exact*
    objective (under the filter, the last accepted point), so never below the start; a
    start itself below the DP value it came from (rounding beyond
-   :data:`~trajopt.methods.nlp.REFERENCE_RTOL`) would be :attr:`Status.BELOW_REFERENCE`.
+   :data:`~trajopt.methods.continuation.REFERENCE_RTOL`) would be :attr:`Status.BELOW_REFERENCE`.
 
 Status: ``optimal`` when the last stage converged, ``user_limit`` when ``max_iter``
 subproblems were solved first. ``stats["history"]`` has one record per subproblem.
@@ -60,13 +60,8 @@ from trajopt.formulations.sca import (
     smoothed_objective,
     subproblem,
 )
-from trajopt.methods.nlp import (
-    DEFAULT_BETAS,
-    REFERENCE_RTOL,
-    TAU_SCALE,
-    TRUST_RADII_M,
-    rank_weights,
-)
+from trajopt.methods.continuation import REFERENCE_RTOL, TRUST_RADII_M
+from trajopt.methods.nlp import DEFAULT_BETAS, TAU_SCALE, rank_weights
 from trajopt.methods.starts import exact_objective, resolve_start
 from trajopt.methods.trust_region import (
     CONIC_TOL,

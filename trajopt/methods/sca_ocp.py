@@ -37,7 +37,8 @@ from numpy.typing import NDArray
 from trajopt.formulations.ocp import OCPProgramme, build
 from trajopt.formulations.sca import SmoothedObjective, nsd_factor, smoothed_objective
 from trajopt.formulations.sca_ocp import OCPSubproblem, linear_offset, ocp_subproblem, turn_rows
-from trajopt.methods.nlp import REFERENCE_RTOL, TAU_SCALE
+from trajopt.methods.continuation import REFERENCE_RTOL
+from trajopt.methods.nlp import TAU_SCALE
 from trajopt.methods.ocp import LIMIT_MARGIN
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
