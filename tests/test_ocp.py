@@ -249,12 +249,15 @@ def test_unicycle_shooting_converges_on_the_paper_network() -> None:
 
 def test_compiled_stage_gives_the_same_solve(monkeypatch, tmp_path) -> None:
     """With ``TRAJOPT_NLP_CODEGEN=1`` the stage Hessian runs compiled C (when a compiler is
-    there): the same iterates as CasADi's virtual machine, bit for bit."""
+    there): the same iterates as CasADi's virtual machine, bit for bit (the NumPy stage,
+    the default where it exists, is off for both)."""
     from trajopt.formulations import codegen
-    from trajopt.formulations.ocp import _cached
+    from trajopt.formulations.ocp import _cached, derivatives
 
     if codegen.find_compiler() is None:
         pytest.skip("no C compiler")
+    monkeypatch.setattr(derivatives, "NUMPY_STAGE", False)  # compare with the VM itself
+    _cached.cache_clear()
     sc = small(4)
     vm = trajopt.solve(sc, "ocp", "pf", T_SMALL)
     assert build(sc, T_SMALL, "pf", "double-integrator", "trapezoidal", 2.0).codegen == "off"

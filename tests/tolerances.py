@@ -66,4 +66,9 @@ TOL: dict[str, float] = {
     # 1 - c^2 carries a relative rounding of ~eps / (1 - c^2) <= ~1e-13 for directions at
     # least ~0.5 degrees off an axis; 1e-12 is 10x above that.
     "dipole_sx_rel": 1e-12,
+    # pf's stage Hessian in NumPy against the same formula in CasADi SX: the same
+    # operations in the same order, but NumPy's vectorised log/exp/tanh against the C
+    # library's, a few ulps each, then sums of ~100 terms with cancellation (measured
+    # <= 1.2e-14 of the largest entry on the paper network); 1e-12 is ~100x above that.
+    "numpy_stage_rel": 1e-12,
 }

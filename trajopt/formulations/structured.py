@@ -10,10 +10,12 @@ them.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from functools import lru_cache
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from trajopt.formulations.soft_links import (
     N_FLOOR,
@@ -22,14 +24,26 @@ from trajopt.formulations.soft_links import (
     is_log_affine,
     relay_link,
 )
-from trajopt.formulations.soft_network import LN2, LN10, Net, constant_net, symbolic_net
+from trajopt.formulations.soft_network import (
+    LN2,
+    LN10,
+    Net,
+    constant_net,
+    network_values,
+    symbolic_net,
+)
 from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
 from trajopt.scenario import Scenario
 
 __all__ = [
+    "CASADI_OPS",
+    "NUMPY_OPS",
     "TWO_LEVEL",
+    "Ops",
     "has_structured",
+    "numpy_net",
     "pf_any_structured",
+    "pf_numpy_stage",
     "pf_radial",
     "pf_structured",
     "two_level",
@@ -42,11 +56,39 @@ __all__ = [
 TWO_LEVEL = True
 
 
-def _cell_psi(n_sum: Any) -> tuple[Any, Any, Any]:
+class Ops:
+    """The few operations of :func:`pf_structured` that differ between CasADi SX (one
+    position, ``(K, 1)`` columns) and NumPy (``n`` positions at once, ``(K, n)`` arrays:
+    a sum over UEs is a sum over axis 0), so that one formula serves both."""
+
+    def __init__(self, lib: Any, axis_sum: Any, dot: Any, stack: Any, block2: Any) -> None:
+        self.log, self.exp, self.log1p, self.tanh = lib.log, lib.exp, lib.log1p, lib.tanh
+        self.sum1, self.dot, self.stack, self.block2 = axis_sum, dot, stack, block2
+
+
+#: CasADi SX: the symbolic stage functions.
+CASADI_OPS = Ops(
+    ca,
+    ca.sum1,
+    ca.dot,
+    lambda parts: ca.vertcat(*parts),
+    lambda a, b, c: ca.blockcat([[a, b], [b, c]]),
+)
+#: NumPy over ``n`` positions: values ``(n,)``, gradients ``(2, n)``, Hessians ``(2, 2, n)``.
+NUMPY_OPS = Ops(
+    np,
+    lambda a: np.sum(a, axis=0),
+    lambda a, b: np.einsum("kn,kn->n", a, b),
+    np.stack,
+    lambda a, b, c: np.array([[a, b], [b, c]]),
+)
+
+
+def _cell_psi(n_sum: Any, ops: Ops = CASADI_OPS) -> tuple[Any, Any, Any]:
     """``(Psi(n), Psi'(n), Psi''(n))`` with ``Psi(n) = n log10 n`` of a cell of soft size
     ``n_sum``, floored at :data:`N_FLOOR` where it is differentiated."""
     n = n_sum + N_FLOOR
-    ln_n = ca.log(n)
+    ln_n = ops.log(n)
     psi = (n - N_FLOOR) * ln_n / LN10
     dpsi = (ln_n + (n - N_FLOOR) / n) / LN10
     ddpsi = (1.0 + N_FLOOR / n) / (n * LN10)  # never inf, even at n = floor
@@ -54,7 +96,7 @@ def _cell_psi(n_sum: Any) -> tuple[Any, Any, Any]:
 
 
 def _cell_terms(
-    sc: Scenario, net: Net, w: Any, d_w: Any, jx: Any, jy: Any, phi: Any
+    sc: Scenario, net: Net, w: Any, d_w: Any, jx: Any, jy: Any, phi: Any, ops: Ops = CASADI_OPS
 ) -> tuple[Any, tuple[Any, Any, Any], Any]:
     """The pf surrogate's cell terms, shared by both structured Hessians: its value
     ``sum_k phi_k - K log10 ln2 - sum_j n_j log10 n_j``, the rank-one Hessian terms of the
@@ -69,23 +111,23 @@ def _cell_terms(
         members = net.members(m)
         if members:
             cells.append((members, 1.0 - w[members], -1.0))
-    value = ca.sum1(phi) - k_ue * math.log(LN2) / LN10
+    value = ops.sum1(phi) - k_ue * math.log(LN2) / LN10
     dpsi_of_ue: list[Any] = [None] * k_ue
     hxx = hxy = hyy = 0
     for idx, (members, n_terms, sign) in enumerate(cells):
-        psi, dpsi, ddpsi = _cell_psi(ca.sum1(n_terms))
+        psi, dpsi, ddpsi = _cell_psi(ops.sum1(n_terms), ops)
         value = value - psi
         if idx == 0:
             dpsi_u = dpsi
         else:
             for k in members:
                 dpsi_of_ue[k] = dpsi
-        gx = ca.dot(d_w[members], jx[members]) * sign
-        gy = ca.dot(d_w[members], jy[members]) * sign
+        gx = ops.dot(d_w[members], jx[members]) * sign
+        gy = ops.dot(d_w[members], jy[members]) * sign
         hxx = hxx - ddpsi * gx * gx
         hxy = hxy - ddpsi * gx * gy
         hyy = hyy - ddpsi * gy * gy
-    dpsi_diff = dpsi_u - ca.vertcat(*dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
+    dpsi_diff = dpsi_u - ops.stack(dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
     return value, (hxx, hxy, hyy), dpsi_diff
 
 
@@ -122,7 +164,7 @@ def _cell_terms_symbolic(
 
 
 def pf_structured(
-    sc: Scenario, r_km: Any, beta: Any, net: Net | None = None
+    sc: Scenario, r_km: Any, beta: Any, net: Net | None = None, ops: Ops = CASADI_OPS
 ) -> tuple[Any, Any, Any]:
     r"""``(pf~, gradient, Hessian)`` at one position, from the structure of pf~.
 
@@ -140,7 +182,9 @@ def pf_structured(
     (dn_j/dl_k) J_k``: a diagonal plus one rank-one term per cell, with the univariate
     derivatives written out, instead of CasADi's forward-over-reverse sweep (less than
     half the instructions). ``tests/test_nlp.py`` checks it against CasADi's AD of the
-    value and against finite differences. ``net``: the network (default ``sc``'s own).
+    value and against finite differences. ``net``: the network (default ``sc``'s own);
+    ``ops``: :data:`CASADI_OPS` (SX, one position) or :data:`NUMPY_OPS` (``r_km`` ``(2, n)``
+    and a :func:`numpy_net`: ``n`` positions at once, :func:`pf_numpy_stage`).
     """
     if net is None:
         net = constant_net(sc)
@@ -148,7 +192,7 @@ def pf_structured(
     # The position: l_k = ln d_k^2.
     r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
     d2 = r2 + (net["const"] - net["cx"] * r_km[0] - net["cy"] * r_km[1])
-    ell = ca.log(d2)
+    ell = ops.log(d2)
     # Univariate pieces and their first two derivatives in l, by hand (' = d/dl):
     # SIR_uav = s = exp(b - gam l), s' = -gam s; rho_u = ln(1 + s), rho_u' = -gam p,
     # rho_u'' = gam^2 p (1 - p) with p = s / (1 + s). SIR_mbs = 1 / D, D = o + e, e = q s;
@@ -159,20 +203,20 @@ def pf_structured(
     g = LN10 / 10.0
     gam = g * c1
     a_k = net["a_aff"]
-    s_u = ca.exp(net["b_aff"] - gam * ell)
+    s_u = ops.exp(net["b_aff"] - gam * ell)
     p_u = s_u / (1.0 + s_u)
-    rho_u = ca.log1p(s_u)
-    lu = ca.log(rho_u)
+    rho_u = ops.log1p(s_u)
+    lu = ops.log(rho_u)
     lu1 = -gam * p_u / rho_u
     lu2 = (gam * gam) * p_u * (1.0 - p_u) / rho_u - lu1 * lu1
     e = s_u * net["q"]
     dd = net["o"] + e
-    rho_m = ca.log1p(1.0 / dd)
-    lm = ca.log(rho_m)
+    rho_m = ops.log1p(1.0 / dd)
+    lm = ops.log(rho_m)
     h = e / (dd * (dd + 1.0))
     lm1 = gam * h / rho_m
     lm2 = -(gam * gam) * h * (1.0 - (2.0 * dd + 1.0) * h) / rho_m - lm1 * lm1
-    t = ca.tanh((0.5 * beta) * (a_k - c1 * ell))
+    t = ops.tanh((0.5 * beta) * (a_k - c1 * ell))
     w = 0.5 + 0.5 * t
     bc = beta * c1
     sech2 = 0.25 * (1.0 - t * t)
@@ -185,17 +229,39 @@ def pf_structured(
     inv_d2 = 2e6 / d2
     jx = inv_d2 * (r_km[0] - net["ue_km_x"])
     jy = inv_d2 * (r_km[1] - net["ue_km_y"])
-    value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, net, w, d_w, jx, jy, phi)
+    value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, net, w, d_w, jx, jy, phi, ops)
     big_phi = d_phi - dpsi_diff * d_w
     big_d = dd_phi - dpsi_diff * dd_w
     coef = big_d - big_phi
-    iso = ca.dot(big_phi, inv_d2)
-    hxx = hxx + iso + ca.dot(coef, jx * jx)
-    hxy = hxy + ca.dot(coef, jx * jy)
-    hyy = hyy + iso + ca.dot(coef, jy * jy)
-    grad = ca.vertcat(ca.dot(big_phi, jx), ca.dot(big_phi, jy))
-    hess = ca.blockcat([[hxx, hxy], [hxy, hyy]])
+    iso = ops.dot(big_phi, inv_d2)
+    hxx = hxx + iso + ops.dot(coef, jx * jx)
+    hxy = hxy + ops.dot(coef, jx * jy)
+    hyy = hyy + iso + ops.dot(coef, jy * jy)
+    grad = ops.stack([ops.dot(big_phi, jx), ops.dot(big_phi, jy)])
+    hess = ops.block2(hxx, hxy, hyy)
     return value, grad, hess
+
+
+def numpy_net(sc: Scenario) -> Net:
+    """``sc``'s network as NumPy columns ``(K, 1)``, broadcast against ``n`` positions."""
+    vals, best = network_values(sc)
+    cols = {name: np.asarray(v, dtype=float).reshape(-1, 1) for name, v in vals.items()}
+    return Net(cols, members=[np.flatnonzero(best == m).tolist() for m in range(sc.n_mbs)])
+
+
+def pf_numpy_stage(sc: Scenario) -> Callable[..., tuple[Any, Any, Any]] | None:
+    """pf's stage Hessian on ``sc`` in NumPy, ``n`` positions at once, if its link is
+    log-affine (else None): ``(r (2, n) [km], t, beta, tau, theta, a) -> (C~ (n,),
+    gradient (2, n), Hessian (2, 2, n))``, :func:`pf_structured` itself on NumPy arrays
+    (about 3x faster than CasADi's virtual machine on the paper network, no compiler)."""
+    if not is_log_affine(sc):
+        return None
+    net = numpy_net(sc)
+
+    def stage(r: Any, t: Any, beta: Any, tau: Any, theta: Any, a: Any) -> tuple[Any, Any, Any]:
+        return pf_structured(sc, np.asarray(r, dtype=float), float(beta), net, NUMPY_OPS)
+
+    return stage
 
 
 def _is_radial(sc: Scenario) -> bool:

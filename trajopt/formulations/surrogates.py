@@ -29,6 +29,7 @@ from trajopt.formulations.structured import (
     TWO_LEVEL,
     has_structured,
     pf_any_structured,
+    pf_numpy_stage,
     two_level,
     two_level_pays,
 )
@@ -42,6 +43,7 @@ __all__ = [
     "SURROGATES",
     "StageFunctions",
     "Surrogate",
+    "numpy_stage_hessian",
     "parametric_stage_functions",
     "shared_stage_functions",
     "stage_functions",
@@ -79,6 +81,8 @@ class Surrogate:
     weighted: bool = False
     #: ``(scenario, r, beta, net=None) -> (value, gradient, Hessian)`` written out, if any.
     structured: Callable[..., tuple[Any, Any, Any]] | None = None
+    #: ``scenario -> stage Hessian of n positions in NumPy, or None`` (where written).
+    numpy_stage: Callable[[Scenario], Callable[..., tuple[Any, Any, Any]] | None] | None = None
 
 
 #: Registry of per-step surrogates, keyed like :data:`trajopt.objectives.OBJECTIVES`.
@@ -89,6 +93,7 @@ SURROGATES: dict[str, Surrogate] = {
         _sur_pf,
         "expected log-rate under the soft association",
         structured=pf_any_structured,
+        numpy_stage=pf_numpy_stage,
     ),
     "sum": Surrogate("sum", 0, _sur_sum, "sum of soft round-robin rates"),
     "p5": Surrogate(
@@ -205,6 +210,22 @@ def shared_stage_functions(
     if per_shape and objective in PARAMETRIC_OBJECTIVES:
         return parametric_stage_functions(scenario, objective), ("shape", shape_key(scenario))
     return stage_functions(scenario, objective), ("scenario", scenario)
+
+
+@lru_cache(maxsize=64)
+def numpy_stage_hessian(
+    scenario: Scenario, objective: str
+) -> Callable[..., tuple[Any, Any, Any]] | None:
+    """The stage Hessian of ``objective`` on ``scenario`` in NumPy, ``n`` positions at a
+    time, where the surrogate has one (pf on a log-affine link), else None (cached).
+
+    ``(r (2, n) [km], t, beta, tau, theta, a) -> (C~ (n,), dC~/dr (2, n), d2C~/dr2
+    (2, 2, n))``: the numbers of ``stage_functions(scenario, objective).hessian`` mapped
+    over the positions, to rounding (``tests/test_numpy_stage.py``).
+    """
+    sur = lookup(SURROGATES, objective, "objective")
+    check_supported(scenario)
+    return sur.numpy_stage(scenario) if sur.numpy_stage is not None else None
 
 
 def surrogate_function(scenario: Scenario, objective: str) -> ca.Function:

@@ -2,7 +2,9 @@
 Hessian (IPOPT asks for all three at the same ``(x, p)``), through CasADi callbacks.
 
 The surrogate values, gradients and Hessians ``(V, G, H)`` at the quadrature points are
-computed once per ``(x, p)`` by the mapped SX ``hessian`` function and cached; ``assemble``
+computed once per ``(x, p)`` by the stage evaluator (NumPy where written, else the mapped SX
+``hessian`` function: :func:`~trajopt.formulations.ocp.derivatives.stage_evaluator`) and
+cached; ``assemble``
 (an MX function of ``(x, p, V, G, H)``, built by
 :func:`trajopt.formulations.ocp.derivatives.objective_derivatives`) turns them into ``f``,
 its gradient and its Hessian without differentiating the surrogate again.
@@ -28,7 +30,7 @@ class SharedStage:
     #: How the stage function runs (:func:`~trajopt.formulations.ocp.derivatives.stage_evaluator`).
     codegen: str = "off"
 
-    def __init__(self, points: ca.Function, stage: ca.Function, assemble: ca.Function) -> None:
+    def __init__(self, points: ca.Function, stage: Any, assemble: ca.Function) -> None:
         self.points, self.stage, self.assemble = points, stage, assemble
         self.n_x = assemble.size1_in(0)
         self.n_p = assemble.size1_in(1)
@@ -41,8 +43,9 @@ class SharedStage:
         return self.assemble.sparsity_out(i)
 
     def compute(self, xv: np.ndarray, pv: np.ndarray) -> list[ca.DM]:
-        v, g, h = self.stage(*self.points(xv, pv))
-        return list(self.assemble(xv, pv, v, g, h))
+        r, t, beta, tau, theta, a = (v.full() for v in self.points(xv, pv))
+        v, g, h = self.stage(r, t, beta.item(), tau.item(), theta.item(), a)
+        return list(self.assemble(xv, pv, v.reshape(1, -1), g, h))
 
     def __call__(self, x: Any, p: Any) -> list[ca.DM]:
         xv, pv = _dense(x), _dense(p)
@@ -69,7 +72,7 @@ class LinearSharedStage(SharedStage):
         c: np.ndarray,
         head: int,
         n_w: int,
-        stage: ca.Function,
+        stage: Any,
         n_x: int,
         n_p: int,
     ) -> None:
@@ -121,7 +124,6 @@ class LinearSharedStage(SharedStage):
         z = (self.jac @ xv + self.z0).reshape(n_q, d).T
         a = pv[self.head :].reshape(n_q, self.n_w).T
         v, g, h = self.stage(z[:2], z[2:], pv[0], pv[1], pv[2], a)
-        v, g, h = v.full().ravel(), g.full(), h.full()
         f = -float(v @ self.c)
         grad = -(self.jac.T @ (g * self.c).T.ravel())
         hnz = -(self.hmap @ (h * self.crep).T.ravel())

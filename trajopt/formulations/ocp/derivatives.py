@@ -17,6 +17,7 @@ surrogate itself, and the stage functions are evaluated once per point for all t
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import casadi as ca
@@ -31,21 +32,49 @@ from trajopt.formulations.ocp.cached import (
     SharedStage,
     ValueCallback,
 )
-from trajopt.formulations.surrogates import stage_functions
+from trajopt.formulations.surrogates import numpy_stage_hessian, stage_functions
 from trajopt.lru import BuildCache
 from trajopt.scenario import Scenario
 
-__all__ = ["objective_derivatives", "stage_evaluator"]
+__all__ = ["NUMPY_STAGE", "StageEvaluator", "objective_derivatives", "stage_evaluator"]
 
 #: Compiled mapped stage Hessians kept per process, by network, objective and points.
 _COMPILED: BuildCache[codegen.Compiled] = BuildCache(16)
 
+#: Evaluate the stage Hessian in NumPy where the surrogate has that form
+#: (:func:`~trajopt.formulations.surrogates.numpy_stage_hessian`: pf on a log-affine link)
+#: unless compiled C was asked for: 1.5 ms a call on the paper network's 121 points
+#: against 4.2 ms in CasADi's virtual machine and 1.4 ms compiled, with no compiler.
+NUMPY_STAGE = True
 
-def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[ca.Function, str]:
-    """The mapped stage Hessian over ``n_q`` points that the callbacks evaluate, and how it
-    runs: ``"off"`` (CasADi's virtual machine), or with
-    :func:`trajopt.formulations.codegen.enabled` compiled C, ``"compiled"`` or ``"cached"``
-    (on disk), or why compiling failed (the virtual machine then runs it).
+#: ``(r (2, n), t (n_aux, n), beta, tau, theta, a (n_w, n)) -> (V (n,), G (d, n),
+#: H (d, d n))`` in NumPy, the ``d x d`` blocks side by side (CasADi's mapped layout).
+StageEvaluator = Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _from_casadi(fn: ca.Function) -> StageEvaluator:
+    def run(*args: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        v, g, h = fn(*args)
+        return v.full().ravel(), g.full(), h.full()
+
+    return run
+
+
+def _from_numpy(stage: Callable[..., tuple[Any, Any, Any]], n_q: int) -> StageEvaluator:
+    def run(*args: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        v, g, h = stage(*args)
+        d = h.shape[0]
+        return v, g, h.transpose(0, 2, 1).reshape(d, d * n_q)
+
+    return run
+
+
+def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[StageEvaluator, str]:
+    """The stage Hessian over ``n_q`` points that the callbacks evaluate, and how it runs:
+    ``"numpy"`` (:data:`NUMPY_STAGE`, where written), ``"off"`` (CasADi's virtual
+    machine), or with :func:`trajopt.formulations.codegen.enabled` compiled C,
+    ``"compiled"`` or ``"cached"`` (on disk), or why compiling failed (the virtual
+    machine then runs it).
 
     Compiled per network: the per-shape functions with the network as data
     (:func:`~trajopt.formulations.surrogates.parametric_stage_functions`) ran slower
@@ -53,11 +82,15 @@ def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[ca.Fun
     virtual machine (4.2 ms); compiled, the latter takes 1.4 ms, after about 2 s of
     compiling (``docs/ocp.md``).
     """
+    if not codegen.enabled():
+        numpy_stage = numpy_stage_hessian(sc, objective_name) if NUMPY_STAGE else None
+        if numpy_stage is not None:
+            return _from_numpy(numpy_stage, n_q), "numpy"
     vm = stage_functions(sc, objective_name).hessian.map(n_q, MAP_MODE)
     if not codegen.enabled():
-        return vm, "off"
+        return _from_casadi(vm), "off"
     comp = _COMPILED.get((sc, objective_name, int(n_q)), lambda: codegen.compiled(vm))
-    return comp.function, comp.status
+    return _from_casadi(comp.function), comp.status
 
 
 def _blocks(n: int, d: int) -> ca.Sparsity:
