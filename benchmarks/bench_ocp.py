@@ -19,6 +19,10 @@ For each network (the paper's, seed 0, then seeds 1..N of ``trajopt.make_scenari
 Targets (the brief): optimal on at least 29 of 30 networks, never below ``dp+bezier``, a
 median gain at least the naive baseline's, at most 0.05x its time (paper scenario < 1 s).
 Times are wall clock on whatever else the machine is running: the load average is printed.
+Every configuration (and the naive baseline) first solves a network that is not measured,
+so that loading IPOPT and the one-time set-up shared by every network of the mission (its
+constraint derivatives) are not charged to the paper's; what one call costs in a fresh
+interpreter is measured apart and printed first.
 
 Run: ``python benchmarks/bench_ocp.py [--networks 30] [--vehicles ...] [--transcriptions ...]``
 """
@@ -158,6 +162,39 @@ def run_network(sc: trajopt.Scenario, configs: list[tuple[str, str]], naive: boo
     return out
 
 
+#: A network that is none of the measured ones (the warm-up's).
+WARMUP = {"seed": 10_000, "n_ue": 10, "n_mbs": 2}
+
+_COLD = """
+import time, trajopt
+sc = trajopt.make_scenario(0)
+t0 = time.perf_counter()
+res = trajopt.solve(sc, "ocp", {objective!r}, {T!r}, vehicle={vehicle!r}, transcription={kind!r},
+                    h={h!r})
+probe.extra["time_s"] = time.perf_counter() - t0
+probe.extra["status"] = str(res.status)
+"""
+
+
+def cold_paper(vehicle: str, kind: str) -> dict[str, Any]:
+    """The paper scenario solved once in a fresh interpreter (``import trajopt`` not
+    counted): what one call costs, IPOPT's loading and every first build included."""
+    child = harness.run_snippet(_COLD.format(objective=OBJECTIVE, T=T, vehicle=vehicle,
+                                             kind=kind, h=H))  # fmt: skip
+    return child.extra
+
+
+def warm_up(configs: list[tuple[str, str]], naive: bool) -> None:
+    """Solve :data:`WARMUP` once per configuration (and naively), untimed: the libraries'
+    loading and one-time set-up (IPOPT, MUMPS, the mission's constraint derivatives,
+    shared by every network) are not charged to the first measured network."""
+    sc = trajopt.make_scenario(WARMUP["seed"], n_ue=WARMUP["n_ue"], n_mbs=WARMUP["n_mbs"])
+    for vehicle, kind in configs:
+        trajopt.solve(sc, "ocp", OBJECTIVE, T, vehicle=vehicle, transcription=kind, h=H)
+    if naive:
+        naive_ocp(sc, trajopt.solve(sc, "dp", OBJECTIVE, T, smooth="bezier").trajectory)
+
+
 def summarise(name: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     gains = [r["gain"] for r in rows if r["gain"] is not None]
     return {
@@ -189,6 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average at start: {os.getloadavg()}")
     nets = {"paper": trajopt.make_scenario(0)}
     nets.update({f"seed {s}": trajopt.make_scenario(s) for s in range(1, n_net + 1)})
+    cold = {f"{v}/{k}": cold_paper(v, k) for v, k in configs}
+    cells = (f"{n} {c['time_s']:.2f} s ({c['status']})" for n, c in cold.items())
+    print("paper scenario, one call in a fresh interpreter: " + ", ".join(cells), flush=True)
+    warm_up(configs, naive=not args.no_naive)
     results = {}
     for label, sc in nets.items():
         r = run_network(sc, configs, naive=not args.no_naive)
@@ -229,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{n} {paper[n]['time_s']:.2f} s" for n in names))  # fmt: skip
     print(f"load average at end: {os.getloadavg()}")
     harness.write_json(args.json, {"environment": harness.environment(), "networks": results,
-                                   "summary": summary})  # fmt: skip
+                                   "summary": summary, "cold_paper": cold})  # fmt: skip
     return 0
 
 

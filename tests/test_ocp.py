@@ -13,6 +13,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from tolerances import TOL
 
 import trajopt
 from trajopt.formulations.ocp import OCP_TRANSCRIPTIONS, build
@@ -360,7 +361,8 @@ def test_fatrop_runs_multiple_shooting() -> None:
 
 
 def test_cached_derivatives_are_casadi_s() -> None:
-    """The shared evaluation's gradient and Hessian equal CasADi's AD of the plain NLP."""
+    """The shared evaluation's gradient and Hessian, and the constraints' expanded
+    Jacobian, equal CasADi's AD of the plain NLP."""
     import casadi as ca
 
     for vehicle, kind in (
@@ -382,6 +384,12 @@ def test_cached_derivatives_are_casadi_s() -> None:
         h = pr.derivatives["hess_lag"](x, p, 0.7, lam)
         np.testing.assert_allclose(np.array(g).ravel(), g_ad.ravel(), atol=1e-10)
         np.testing.assert_allclose(np.array(h), h_ad, atol=1e-9 * np.abs(h_ad).max())
+        # the constraints' Jacobian, from their SX expansion, against MX AD of the graph
+        jac_ad = ca.Function("jac_ad", [X, P], [pr.nlp["g"], ca.jacobian(pr.nlp["g"], X)])
+        (g_ad, j_ad), (g_sx, j_sx) = jac_ad(x, p), pr.derivatives["jac_g"](x, p)
+        for ours, ref in ((np.array(g_sx), np.array(g_ad)), (np.array(j_sx), np.array(j_ad))):
+            atol = TOL["nlp_derivative_rel"] * np.abs(ref).max()
+            np.testing.assert_allclose(ours, ref, rtol=0, atol=atol)
 
 
 @pytest.mark.parametrize(

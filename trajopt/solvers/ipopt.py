@@ -84,5 +84,5 @@ IPOPT = NLPSolver(
     _status,
     True,
     "interior point (IPOPT, MUMPS)",
-    {"grad_f": "grad_f", "hess_lag": "hess_lag"},
+    {"grad_f": "grad_f", "hess_lag": "hess_lag", "jac_g": "jac_g"},
 )
