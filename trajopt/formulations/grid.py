@@ -27,7 +27,6 @@ from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.ndimage import maximum_filter1d
 
 from trajopt.errors import MissionError, ScenarioError
 from trajopt.scenario import Scenario
@@ -229,6 +228,8 @@ class Grid:
         ``O(G A)`` = ``O(G R^2)`` of a gather over every move. A max only ever picks one of
         its inputs, so ``M`` is bit-identical to the gather's.
         """
+        from scipy.ndimage import maximum_filter1d  # 80 ms to import: on first use
+
         n = self.n
         v = np.asarray(values, dtype=float).reshape(n, n)
         out = np.full((n, n), -np.inf)
