@@ -9,6 +9,7 @@ from tolerances import TOL
 
 import trajopt
 from trajopt.formulations.ocp import _cached, build, derivatives
+from trajopt.formulations.structured import NUMPY_CHUNK_ELEMENTS
 from trajopt.formulations.surrogates import numpy_stage_hessian, stage_functions
 
 T_SMALL = 96.0
@@ -20,11 +21,12 @@ def _small(seed: int) -> trajopt.Scenario:
 
 @pytest.mark.parametrize("uav_link", ["hata", "fspl"])
 @pytest.mark.parametrize("beta", [0.5, 2.0, 8.0, 32.0])
-def test_numpy_stage_equals_the_sx_stage(uav_link: str, beta: float) -> None:
+@pytest.mark.parametrize("n", [57, 400])  # one piece, and in chunks
+def test_numpy_stage_equals_the_sx_stage(uav_link: str, beta: float, n: int) -> None:
     sc = trajopt.make_scenario(0).replace(uav_link=uav_link)
     stage = numpy_stage_hessian(sc, "pf")
     assert stage is not None
-    n = 57
+    assert (n * sc.n_ue > NUMPY_CHUNK_ELEMENTS) == (n == 400)
     rng = np.random.default_rng(7)
     r = rng.uniform(-0.3, 1.3, (2, n))  # km, some points outside the square
     r[:, 0] = sc.ue[0] / 1000.0  # right above a UE

@@ -37,6 +37,7 @@ from trajopt.scenario import Scenario
 
 __all__ = [
     "CASADI_OPS",
+    "NUMPY_CHUNK_ELEMENTS",
     "NUMPY_OPS",
     "TWO_LEVEL",
     "Ops",
@@ -242,6 +243,12 @@ def pf_structured(
     return value, grad, hess
 
 
+#: Positions x UEs per NumPy evaluation of pf: larger arrays fall out of the cache (on
+#: the paper network, 8.4 us a point at 121 points, 13.3 us at 241 in one piece, 8.6 us
+#: in two), so the points are taken in chunks of about this many entries.
+NUMPY_CHUNK_ELEMENTS = 16_384
+
+
 def numpy_net(sc: Scenario) -> Net:
     """``sc``'s network as NumPy columns ``(K, 1)``, broadcast against ``n`` positions."""
     vals, best = network_values(sc)
@@ -257,9 +264,20 @@ def pf_numpy_stage(sc: Scenario) -> Callable[..., tuple[Any, Any, Any]] | None:
     if not is_log_affine(sc):
         return None
     net = numpy_net(sc)
+    per_chunk = max(1, NUMPY_CHUNK_ELEMENTS // sc.n_ue)
 
     def stage(r: Any, t: Any, beta: Any, tau: Any, theta: Any, a: Any) -> tuple[Any, Any, Any]:
-        return pf_structured(sc, np.asarray(r, dtype=float), float(beta), net, NUMPY_OPS)
+        r = np.asarray(r, dtype=float)
+        n = r.shape[1]
+        chunks = -(-n // per_chunk)
+        if chunks <= 1:
+            return pf_structured(sc, r, float(beta), net, NUMPY_OPS)
+        size = -(-n // chunks)
+        parts = [
+            pf_structured(sc, r[:, i : i + size], float(beta), net, NUMPY_OPS)
+            for i in range(0, n, size)
+        ]
+        return tuple(np.concatenate([p[j] for p in parts], axis=-1) for j in range(3))
 
     return stage
 

@@ -20,12 +20,17 @@ import numpy as np
 __all__ = ["GradCallback", "HessCallback", "LinearSharedStage", "SharedStage", "ValueCallback"]
 
 
-def _dense(v: Any) -> np.ndarray:
-    return v.full().ravel() if isinstance(v, ca.DM) else np.asarray(v, dtype=float).ravel()
+def _nonzeros(arrays: list[np.ndarray]) -> list[np.ndarray]:
+    """Contiguous float64 copies (the cache must outlive CasADi's buffers)."""
+    return [np.ascontiguousarray(a, dtype=float).ravel(order="F") for a in arrays]
 
 
 class SharedStage:
-    """``(x, p) -> (f, grad f, Hessian of f)`` from one mapped stage evaluation, cached."""
+    """``(x, p) -> (f, grad f, Hessian of f)`` from one mapped stage evaluation, cached.
+
+    Outputs are NumPy vectors of nonzeros (the Hessian's in the CCS order of
+    :meth:`sparsity_out`), written straight into CasADi's buffers by the callbacks:
+    building a ``DM`` from NumPy costs about 70 ns an entry, a third of a stage call."""
 
     #: How the stage function runs (:func:`~trajopt.formulations.ocp.derivatives.stage_evaluator`).
     codegen: str = "off"
@@ -35,20 +40,29 @@ class SharedStage:
         self.n_x = assemble.size1_in(0)
         self.n_p = assemble.size1_in(1)
         self._key: bytes | None = None
-        self._out: list[ca.DM] | None = None
+        self._out: list[np.ndarray] | None = None
         self.n_evals = 0
 
     def sparsity_out(self, i: int) -> ca.Sparsity:
         """Sparsity of output ``i`` of ``(f, grad f, Hessian of f)``."""
         return self.assemble.sparsity_out(i)
 
-    def compute(self, xv: np.ndarray, pv: np.ndarray) -> list[ca.DM]:
+    def compute(self, xv: np.ndarray, pv: np.ndarray) -> list[np.ndarray]:
         r, t, beta, tau, theta, a = (v.full() for v in self.points(xv, pv))
         v, g, h = self.stage(r, t, beta.item(), tau.item(), theta.item(), a)
-        return list(self.assemble(xv, pv, v.reshape(1, -1), g, h))
+        args = _nonzeros([xv, pv, v, g, h])
+        out = [np.empty(self.assemble.nnz_out(i)) for i in range(3)]
+        buf, run = self.assemble.buffer()
+        for i, arg in enumerate(args):
+            buf.set_arg(i, memoryview(arg))
+        for i, res in enumerate(out):
+            buf.set_res(i, memoryview(res))
+        run()
+        return out
 
-    def __call__(self, x: Any, p: Any) -> list[ca.DM]:
-        xv, pv = _dense(x), _dense(p)
+    def __call__(self, x: Any, p: Any) -> list[np.ndarray]:
+        xv = np.array(x, dtype=float).ravel()
+        pv = np.array(p, dtype=float).ravel()
         key = xv.tobytes() + pv.tobytes()
         if key != self._key or self._out is None:
             self._out = self.compute(xv, pv)
@@ -81,35 +95,31 @@ class LinearSharedStage(SharedStage):
         self.stage = stage
         self.n_x, self.n_p, self.d, self.n_q, self.head, self.n_w = n_x, n_p, d, n_q, head, n_w
         self.jac = sp.csr_matrix(jac)
+        self.jac_t = self.jac.T.tocsr()
         self.z0 = np.asarray(z0, float).ravel()
         self.c = np.asarray(c, float)
         self.crep = np.repeat(self.c, d)  # one weight per column of the blocks
         self._key, self._out, self.n_evals = None, None, 0
-        # Structure of J^T blkdiag(H) J and the map from vec(blocks) to its nonzeros.
-        rows, cols, vals, cidx = [], [], [], []
-        jr = self.jac
-        for q in range(n_q):
-            for cc in range(d):
-                b = q * d + cc
-                jb = jr.indices[jr.indptr[b] : jr.indptr[b + 1]]
-                vb = jr.data[jr.indptr[b] : jr.indptr[b + 1]]
-                for r in range(d):
-                    a = q * d + r
-                    ja = jr.indices[jr.indptr[a] : jr.indptr[a + 1]]
-                    va = jr.data[jr.indptr[a] : jr.indptr[a + 1]]
-                    col = (q * d + cc) * d + r
-                    ii, jj = np.meshgrid(ja, jb, indexing="ij")
-                    rows.append(ii.ravel())
-                    cols.append(jj.ravel())
-                    vals.append(np.outer(va, vb).ravel())
-                    cidx.append(np.full(ii.size, col))
-        rr, cc_, vv, kk = (np.concatenate(v) for v in (rows, cols, vals, cidx))
+        # J^T blkdiag(H) J: block entry k = (q, col, row) of H_q (k = (q d + col) d + row)
+        # adds H_q[row, col] J[q d + row, i] J[q d + col, j] at (i, j), for every pair of
+        # nonzeros of the two rows of J.
+        k = np.arange(n_q * d * d)
+        ra = (k // (d * d)) * d + k % d  # J's row of the block entry's row
+        rb = k // d  # and of its column (q d + col)
+        ptr, idx, val = self.jac.indptr, self.jac.indices, self.jac.data
+        na, nb = np.diff(ptr)[ra], np.diff(ptr)[rb]
+        pairs = na * nb
+        kk = np.repeat(k, pairs)
+        m = np.arange(int(pairs.sum())) - np.repeat(np.cumsum(pairs) - pairs, pairs)
+        nb_k = np.repeat(nb, pairs)
+        sa = np.repeat(ptr[ra], pairs) + m // nb_k  # (s, t): s-major, as an outer product
+        sb = np.repeat(ptr[rb], pairs) + m % nb_k
+        rr, cc_, vv = idx[sa], idx[sb], val[sa] * val[sb]
         self._sp = ca.Sparsity.triplet(n_x, n_x, rr.tolist(), cc_.tolist())
         # Position of each (row, col) among the CCS nonzeros of the sparsity.
         colind, row = np.array(self._sp.colind()), np.array(self._sp.row())
-        key = cc_ * n_x + rr
-        order = np.concatenate([j * n_x + row[colind[j] : colind[j + 1]] for j in range(n_x)])
-        pos = np.searchsorted(order, key)
+        order = np.repeat(np.arange(n_x), np.diff(colind)) * n_x + row
+        pos = np.searchsorted(order, cc_ * n_x + rr)
         self.hmap = sp.csr_matrix((vv, (pos, kk)), shape=(order.size, d * d * n_q))
 
     def sparsity_out(self, i: int) -> ca.Sparsity:
@@ -119,19 +129,19 @@ class LinearSharedStage(SharedStage):
             return ca.Sparsity.dense(self.n_x, 1)
         return self._sp
 
-    def compute(self, xv: np.ndarray, pv: np.ndarray) -> list[ca.DM]:
+    def compute(self, xv: np.ndarray, pv: np.ndarray) -> list[np.ndarray]:
         d, n_q = self.d, self.n_q
         z = (self.jac @ xv + self.z0).reshape(n_q, d).T
         a = pv[self.head :].reshape(n_q, self.n_w).T
         v, g, h = self.stage(z[:2], z[2:], pv[0], pv[1], pv[2], a)
         f = -float(v @ self.c)
-        grad = -(self.jac.T @ (g * self.c).T.ravel())
+        grad = -(self.jac_t @ (g * self.c).T.ravel())
         hnz = -(self.hmap @ (h * self.crep).T.ravel())
-        return [ca.DM(f), ca.DM(grad), ca.DM(self._sp, hnz)]
+        return [np.array([f]), grad, hnz]
 
 
 class _Shared(ca.Callback):
-    """A callback of ``(x, p)`` answered from the shared evaluation."""
+    """A callback of ``(x, p)`` answered from the shared evaluation, into CasADi's buffers."""
 
     outputs: tuple[int, ...] = ()
 
@@ -152,9 +162,15 @@ class _Shared(ca.Callback):
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
         return self.shared.sparsity_out(self.outputs[i])
 
-    def eval(self, arg: list[Any]) -> list[Any]:
-        out = self.shared(arg[0], arg[1])
-        return [out[i] for i in self.outputs]
+    def has_eval_buffer(self) -> bool:
+        return True
+
+    def eval_buffer(self, arg: list[Any], res: list[Any]) -> int:
+        out = self.shared(np.frombuffer(arg[0], dtype=float), np.frombuffer(arg[1], dtype=float))
+        for i, buf in zip(self.outputs, res, strict=True):
+            if buf is not None:  # an output nobody asked for
+                np.frombuffer(buf, dtype=float)[:] = out[i]
+        return 0
 
 
 class GradCallback(_Shared):
