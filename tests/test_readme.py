@@ -66,10 +66,10 @@ def _excluded(argv: list[str]) -> str | None:
     """Why a variant is not run (None: it is)."""
     if argv[:1] == ["reproduce"] and "--quick" not in argv:
         return "the full sweep of the paper's studies takes hours on 2 cores"
-    if argv[:3] == ["solve", "--method", "ocp"] and "multiple-shooting" in argv:
+    if argv[:3] == ["solve", "--method", "ocp"] and "fatrop" in argv:
         return (
-            "the OCP by RK4 multiple shooting takes 40 s (IPOPT) to 100 s (fatrop) on 2 cores; "
-            "the OCP's own tests run it, and the collocation variants of the line run here"
+            "the OCP under fatrop takes about 30 s on 2 cores (IPOPT: 2 s); the OCP's own "
+            "tests run fatrop, and the IPOPT variants of the line run here"
         )
     return None
 

@@ -186,7 +186,7 @@ _METHOD_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
     ("--betas", "betas", _floats, "NLP: continuation schedule, e.g. 0.5,2,8"),
     ("--vehicle", "vehicle", str, "OCP: double-integrator (default) or unicycle"),
     ("--transcription", "transcription", str,
-     "NLP: direct|shooting; OCP: trapezoidal (default)|hermite-simpson|multiple-shooting"),
+     "NLP: direct|shooting; OCP: multiple-shooting (default)|trapezoidal|hermite-simpson"),
     ("--h", "h", _number("--h", positive=True), "OCP: control step [s] (2), dividing T"),
     ("--end-at-rest", "end_at_rest", None, "OCP: at rest at both ends (free by default)"),
     ("--time-limit", "time_limit", _time_limit,

@@ -68,7 +68,7 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
         CompareMethod(
             "ocp",
             "ocp",
-            {},
+            {"transcription": "trapezoidal"},
             "OCP with UAV dynamics (double integrator, trapezoidal, h = 2 s) from the DP's "
             "Bezier curve: the limits kept as flown",
         ),

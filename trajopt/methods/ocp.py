@@ -22,7 +22,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError, lookup
-from trajopt.formulations.ocp import OCP_TRANSCRIPTIONS, OCPProgramme, build
+from trajopt.formulations.ocp import (
+    DEFAULT_TRANSCRIPTION,
+    OCP_TRANSCRIPTIONS,
+    OCPProgramme,
+    build,
+)
 from trajopt.methods.continuation import StageResult, failed_status, run_continuation
 from trajopt.methods.nlp import (
     TAU_SCALE,
@@ -167,7 +172,7 @@ def run_ocp(
     problem: Problem,
     *,
     vehicle: str = "double-integrator",
-    transcription: str = "trapezoidal",
+    transcription: str = DEFAULT_TRANSCRIPTION,
     h: float = 2.0,
     warm_start: Any = "dp",
     end_at_rest: bool = False,
@@ -187,10 +192,11 @@ def run_ocp(
         The vehicle model (:data:`trajopt.vehicles.VEHICLES`).
     transcription : {"trapezoidal", "hermite-simpson", "multiple-shooting"}
         The transcription (:data:`trajopt.formulations.ocp.OCP_TRANSCRIPTIONS`);
-        trapezoidal by default: for the double integrator its flight is exact (a constant
-        acceleration per interval) and keeps every limit between the nodes by
-        construction, and it was the fastest with the largest gains in
-        ``benchmarks/bench_ocp.py``.
+        multiple shooting by default
+        (:data:`~trajopt.formulations.ocp.DEFAULT_TRANSCRIPTION`): the flight of its
+        controls for both vehicles, and the largest median gain in
+        ``benchmarks/bench_ocp.py``; ``"trapezoidal"`` is about 1.3x faster for 0.03
+        points less gain.
     h : float [s]
         Control step; ``T`` must be a whole multiple of it.
     warm_start : "dp", "ipopt", "line", Trajectory, Result or (M, 2) array_like

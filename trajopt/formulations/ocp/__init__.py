@@ -21,6 +21,7 @@ from trajopt.scenario import Scenario
 from trajopt.vehicles import get_vehicle
 
 __all__ = [
+    "DEFAULT_TRANSCRIPTION",
     "KM",
     "OCP_TRANSCRIPTIONS",
     "PARAM_NAMES",
@@ -37,6 +38,11 @@ OCP_TRANSCRIPTIONS: dict[str, Callable[..., OCPProgramme]] = {
     "hermite-simpson": build_collocation,
     "multiple-shooting": build_shooting,
 }
+#: The default: an exact flight of its controls for both vehicles (the integrated state),
+#: every limit kept between the nodes, Simpson's rule on the flown midpoints; in
+#: ``benchmarks/bench_ocp.py`` (paper + 30 networks) the largest median gain of the three
+#: for about 1.3x trapezoidal collocation's time (``docs/ocp.md``).
+DEFAULT_TRANSCRIPTION = "multiple-shooting"
 
 
 def build(
@@ -44,7 +50,7 @@ def build(
     T: float,
     objective: str = "pf",
     vehicle: str = "double-integrator",
-    transcription: str = "trapezoidal",
+    transcription: str = DEFAULT_TRANSCRIPTION,
     h: float = 2.0,
     end_at_rest: bool = False,
     substeps: int | None = None,
