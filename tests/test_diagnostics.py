@@ -34,6 +34,31 @@ def test_solver_options_reach_the_backend(small) -> None:
         trajopt.solve(small, "ipopt", "pf", T, solver_options=[("ipopt.max_iter", 1)])
 
 
+@pytest.mark.parametrize(
+    ("options", "words"),
+    [
+        ({"no_such_option": 1}, "Unknown option: no_such_option"),
+        ({"ipopt.no_such_option": 1}, "No such IPOPT option: no_such_option"),
+        ({"ipopt.tol": -1.0}, "Invalid options"),
+        ({"print_time": "maybe"}, "Illegal type for print_time"),
+    ],
+)
+@pytest.mark.parametrize("method", ["ipopt", "ocp"])
+def test_options_the_backend_refuses_are_bad_input(small, method, options, words) -> None:
+    with pytest.raises(trajopt.TrajoptError, match="refused by ipopt") as err:
+        trajopt.solve(small, method, "pf", T, solver_options=options)
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_cli_refuses_a_bad_solver_option_in_one_line(capfd) -> None:
+    from trajopt.cli import main
+
+    assert main(["solve", "--method", "ocp", "--solver-option", "ipopt.tol=-1"]) == 2
+    captured = capfd.readouterr()
+    assert captured.err.strip().count("\n") == 0 and "ipopt.tol" in captured.err
+    assert captured.out == ""  # IPOPT prints its own complaint from C: held back
+
+
 def test_a_stage_at_its_cap_is_in_the_message(small) -> None:
     res = trajopt.solve(small, "ipopt", "pf", T, betas=[0.5, 4.0], max_iter=2)
     assert res.stats["stages_at_cap"], res.stats["stages"]

@@ -59,7 +59,7 @@ from trajopt.objectives import P5_LEVEL
 from trajopt.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
-from trajopt.solvers.nlpsol import solve_nlp
+from trajopt.solvers.nlpsol import check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = [
@@ -315,6 +315,7 @@ def run_ipopt(
     if not isinstance(verbose, bool | np.bool_):
         raise TrajoptError(f"verbose must be true or false; got {verbose!r}")
     solver_options = _check_solver_options(solver_options)
+    check_solver_options(spec, solver_options)
     schedule = _check_betas(betas, problem.objective)
     max_iter = _check_int("max_iter", max_iter, 1)
     if not (isinstance(tol, int | float) and math.isfinite(tol) and tol > 0):

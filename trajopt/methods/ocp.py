@@ -50,7 +50,7 @@ from trajopt.methods.ocp_flight import (
 from trajopt.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
-from trajopt.solvers.nlpsol import NLPSolver, solve_nlp
+from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 from trajopt.trajectory import Trajectory
 from trajopt.vehicles import VEHICLES
@@ -235,6 +235,7 @@ def run_ocp(
     if substeps is not None:
         substeps = _check_int("substeps", substeps, 1)
     options = _check_solver_options(solver_options)
+    check_solver_options(spec, options)
     t0 = time.perf_counter()
     pr = build(problem.scenario, problem.T, problem.objective, vehicle, transcription, h,
                bool(end_at_rest), substeps)  # fmt: skip

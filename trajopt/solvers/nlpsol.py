@@ -13,6 +13,8 @@ Backends (:mod:`trajopt.solvers.ipopt`, :mod:`~trajopt.solvers.sqpmethod`,
 from __future__ import annotations
 
 import contextlib
+import io
+import re
 import signal
 import sys
 import threading
@@ -25,9 +27,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.errors import TrajoptError
 from trajopt.status import Status
 
-__all__ = ["QUIET", "NLPOutcome", "NLPSolver", "nlp_solver", "solve_nlp"]
+__all__ = ["QUIET", "NLPOutcome", "NLPSolver", "check_solver_options", "nlp_solver", "solve_nlp"]
 
 #: CasADi options of every backend: no timing printout, no parametric sensitivities.
 QUIET: dict[str, Any] = {"print_time": False, "calc_lam_p": False}
@@ -79,6 +82,43 @@ class NLPSolver:
         import casadi as ca
 
         return bool(ca.has_nlpsol(self.plugin))
+
+
+def _probe(plugin: str, options: Mapping[str, Any]) -> str | None:
+    """Why ``nlpsol`` refuses ``options`` on a one-variable NLP (None: it takes them)."""
+    import casadi as ca
+
+    x = ca.MX.sym("x")
+    try:
+        # IPOPT prints its option errors, through CasADi, to sys.stdout
+        with contextlib.redirect_stdout(io.StringIO()):
+            ca.nlpsol("probe", plugin, {"x": x, "f": x * x}, dict(options))
+    except RuntimeError as exc:
+        # CasADi's lines read ".../file.cpp:LINE: message"; keep the messages
+        lines = [_SOURCE_PREFIX.sub("", ln).strip() for ln in str(exc).splitlines()]
+        lines = [ln for ln in lines if ln]
+        words = ("option", "illegal", "invalid", "mismatch")
+        about = [ln for ln in lines if any(w in ln.lower() for w in words)] or lines[-1:]
+        return about[0] if about else "refused"
+    return None
+
+
+_SOURCE_PREFIX = re.compile(r"^.*?\.[ch]pp:\d+:\s*")
+
+
+def check_solver_options(spec: NLPSolver, options: Mapping[str, Any]) -> None:
+    """Refuse, in one line, ``solver_options`` that ``spec``'s ``nlpsol`` does not take (an
+    unknown name, a wrong type, a value out of range), before anything is built: CasADi
+    raises them when a solver is constructed, which a solve would report as a failed stage.
+
+    Probed on a one-variable NLP; a backend that cannot build that one (it needs a stage
+    structure) is not probed.
+    """
+    if not options or _probe(spec.plugin, {}) is not None:
+        return
+    reason = _probe(spec.plugin, options)
+    if reason is not None:
+        raise TrajoptError(f"solver_options {dict(options)!r} refused by {spec.name}: {reason}")
 
 
 def _freeze(options: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
