@@ -131,6 +131,27 @@ def _blocks(n: int, d: int) -> ca.Sparsity:
     return ca.Sparsity.triplet(n * d, n * d, rows, cols)
 
 
+def _assemble(
+    x: ca.MX, p: ca.MX, zv: ca.MX, jac: ca.MX, cw: np.ndarray, d: int, n_q: int
+) -> ca.Function:
+    """``(x, p, V, G, H) -> (f, grad f, Hessian of f)`` for points nonlinear in ``x`` (the
+    unicycle's midpoints): ``J^T blkdiag(c H) J`` plus the points' own curvature weighted
+    by ``c G``."""
+    cneg = ca.DM(cw).T
+    cmat = ca.repmat(cneg, d, 1)  # (d, n_q): MX does not broadcast
+    vals, grad, hess = (ca.MX.sym(k, *sp) for k, sp in (
+        ("V", (1, n_q)), ("G", (d, n_q)), ("H", (d, d * n_q))))  # fmt: skip
+    hb = ca.MX(_blocks(n_q, d), ca.vec(hess * ca.repmat(ca.DM(np.repeat(cw, d)).T, d, 1)))
+    hess_f = ca.mtimes(jac.T, ca.mtimes(hb, jac))
+    w = ca.MX.sym("w", zv.numel())
+    curv, _ = ca.hessian(ca.dot(w, zv), x)
+    if curv.nnz():
+        curv_fun = ca.Function("z_curvature", [x, p, w], [curv])
+        hess_f = hess_f + curv_fun(x, p, ca.vec(grad * cmat))
+    grad_f = ca.densify(ca.mtimes(jac.T, ca.vec(grad * cmat)))
+    return ca.Function("assemble", [x, p, vals, grad, hess], [ca.dot(vals, cneg), grad_f, hess_f])
+
+
 def objective_derivatives(
     sc: Scenario,
     objective_name: str,
@@ -157,29 +178,12 @@ def objective_derivatives(
     args = (z[:2, :], z[2:, :], p[0], p[1], p[2], a)
     points = ca.Function("quad_points", [x, p], list(args))
     cw = -np.asarray(c, float)  # f = -sum_j c_j C~_j
-    cneg = ca.DM(cw).T
-    cmat = ca.repmat(cneg, d, 1)  # (d, n_q): MX does not broadcast
     zv = ca.vec(z)
     jac = ca.jacobian(zv, x)
     linear = not ca.depends_on(jac, ca.vertcat(x, p))
     if linear:  # points linear in x: J is a constant
         jfun = ca.Function("J", [x, p], [jac, zv])
         jac_dm, z0 = jfun(np.zeros(x.numel()), np.zeros(p.numel()))
-        jac = ca.MX(jac_dm)
-    vals, grad, hess = (ca.MX.sym(k, *sp) for k, sp in (
-        ("V", (1, n_q)), ("G", (d, n_q)), ("H", (d, d * n_q))))  # fmt: skip
-    hb = ca.MX(_blocks(n_q, d), ca.vec(hess * ca.repmat(ca.DM(np.repeat(cw, d)).T, d, 1)))
-    hess_f = ca.mtimes(jac.T, ca.mtimes(hb, jac))
-    # Curvature of the points themselves (the unicycle's midpoints), weighted by c G.
-    w = ca.MX.sym("w", zv.numel())
-    curv, _ = ca.hessian(ca.dot(w, zv), x)
-    if curv.nnz():
-        curv_fun = ca.Function("z_curvature", [x, p, w], [curv])
-        hess_f = hess_f + curv_fun(x, p, ca.vec(grad * cmat))
-    grad_f = ca.densify(ca.mtimes(jac.T, ca.vec(grad * cmat)))
-    assemble = ca.Function(
-        "assemble", [x, p, vals, grad, hess], [ca.dot(vals, cneg), grad_f, hess_f]
-    )
     stage, status = stage_evaluator(sc, objective_name, n_q)
     if linear:
         shared: SharedStage = LinearSharedStage(
@@ -187,7 +191,7 @@ def objective_derivatives(
             stage, int(x.numel()), int(p.numel()),
         )  # fmt: skip
     else:
-        shared = SharedStage(points, stage, assemble)
+        shared = SharedStage(points, stage, _assemble(x, p, zv, jac, cw, d, n_q))
     shared.codegen = status
     tag = f"{objective_name}_{n_q}_{id(shared)}"
     grad_cb = GradCallback(f"ocp_grad_{tag}", shared)
