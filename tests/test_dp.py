@@ -718,3 +718,17 @@ def test_bellman_horizons_refuses_bad_horizons() -> None:
             bellman_horizons(gp, [3, bad])
     with pytest.raises(MissionError, match="N = 2 steps"):
         bellman_horizons(gp, [3, 2])
+
+
+@pytest.mark.parametrize("w", [0, 1, 2, 3, 5])  # shifts, then scipy past SHIFT_MAX_WIDTH
+@pytest.mark.parametrize("n", [1, 2, 4, 11])
+def test_sliding_max_is_scipys(n: int, w: int) -> None:
+    from scipy.ndimage import maximum_filter1d
+
+    from trajopt.formulations.grid import _sliding_max
+
+    rng = np.random.default_rng(n * 10 + w)
+    v = rng.normal(size=(n, n))
+    v[rng.random((n, n)) < 0.3] = -np.inf
+    ref = maximum_filter1d(v, size=2 * w + 1, axis=1, mode="constant", cval=-np.inf)
+    np.testing.assert_array_equal(_sliding_max(v, w), ref)

@@ -222,14 +222,11 @@ class Grid:
             M[ix, iy] = \max_{|d_x| \le R} H_{w(|d_x|)}[ix + d_x, iy], \qquad
             H_w[jx, iy] = \max_{|d_y| \le w} V[jx, iy + d_y],
 
-        one 1-D sliding max ``H_w`` along ``y`` per distinct width (van Herk /
-        Gil-Werman via :func:`scipy.ndimage.maximum_filter1d`, ``O(G)`` whatever ``w``)
+        one 1-D sliding max ``H_w`` along ``y`` per distinct width (:func:`_sliding_max`)
         and one shifted elementwise max per ``dx``: ``O(G R)`` per call instead of the
         ``O(G A)`` = ``O(G R^2)`` of a gather over every move. A max only ever picks one of
         its inputs, so ``M`` is bit-identical to the gather's.
         """
-        from scipy.ndimage import maximum_filter1d  # 80 ms to import: on first use
-
         n = self.n
         v = np.asarray(values, dtype=float).reshape(n, n)
         out = np.full((n, n), -np.inf)
@@ -238,7 +235,7 @@ class Grid:
         for d in range(min(self.half_widths.shape[0], n)):
             w = int(self.half_widths[d])
             if w != last_w:  # widths only shrink with |dx|: compute each once
-                h = maximum_filter1d(v, size=2 * w + 1, axis=1, mode="constant", cval=-np.inf)
+                h = _sliding_max(v, w)
                 last_w = w
             np.maximum(out[: n - d], h[d:], out=out[: n - d])  # move dx = +d
             if d:
@@ -344,3 +341,22 @@ class GridProblem:
         rewards = np.asarray(rewards_of(grid.nodes), dtype=float)
         rewards.setflags(write=False)
         return cls(grid, int(n_steps), start, dest, rewards)
+
+
+#: Widths up to which :func:`_sliding_max` shifts in NumPy (``2 w`` maxima over the array)
+#: rather than calling :func:`scipy.ndimage.maximum_filter1d` (``O(G)`` whatever ``w``,
+#: but about 33 ms to import: the paper's grid, ``w <= 1``, never needs it).
+SHIFT_MAX_WIDTH = 2
+
+
+def _sliding_max(v: NDArray[np.float64], w: int) -> NDArray[np.float64]:
+    """``H[i, j] = max_{|d| <= w} v[i, j + d]``, ``-inf`` beyond the edges (``(n, n)``)."""
+    if w > SHIFT_MAX_WIDTH:
+        from scipy.ndimage import maximum_filter1d
+
+        return maximum_filter1d(v, size=2 * w + 1, axis=1, mode="constant", cval=-np.inf)
+    h = v.copy()
+    for d in range(1, min(w, v.shape[1] - 1) + 1):
+        np.maximum(h[:, :-d], v[:, d:], out=h[:, :-d])
+        np.maximum(h[:, d:], v[:, :-d], out=h[:, d:])
+    return h
