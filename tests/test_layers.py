@@ -149,10 +149,11 @@ def test_layers_import_downwards(
 
 
 def test_import_trajopt_is_light() -> None:
-    """``import trajopt`` and a DP solve load none of the heavy backends."""
+    """``import trajopt`` and a DP solve load none of the heavy backends (nor
+    ``scipy.ndimage``, which the paper's grid does not need)."""
     code = (
         "import sys, trajopt\n"
-        "heavy = ('cvxpy', 'casadi', 'dask', 'distributed', 'matplotlib')\n"
+        "heavy = ('cvxpy', 'casadi', 'dask', 'distributed', 'matplotlib', 'scipy.ndimage')\n"
         "print([m for m in heavy if m in sys.modules])\n"
         "trajopt.solve(trajopt.make_scenario(seed=0), 'dp')\n"
         "print([m for m in heavy if m in sys.modules])\n"
@@ -162,3 +163,20 @@ def test_import_trajopt_is_light() -> None:
     ).stdout.split("\n")
     assert out[0] == "[]", out[0]
     assert out[1] == "[]", out[1]
+
+
+def test_cli_dp_solve_is_light(tmp_path) -> None:
+    """The CLI's parser and a DP solve from it load none of the heavy backends either."""
+    code = (
+        "import sys\n"
+        "from trajopt.cli import main\n"
+        f"assert main(['solve', '--seed', '3', '--out', {str(tmp_path / 'r.json')!r}]) == 0\n"
+        "heavy = ('cvxpy', 'casadi', 'dask', 'distributed', 'matplotlib', 'scipy.ndimage')\n"
+        "print([m for m in heavy if m in sys.modules])\n"
+    )
+    out = (
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        .stdout.strip()
+        .split("\n")
+    )
+    assert out[-1] == "[]", out[-1]

@@ -188,8 +188,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_cmp.add_argument(
         "--methods",
         default=None,
-        help="comma-separated rows (default: every available one: "
-        + ",".join(available_methods())
+        # the rows' names, not available_methods(): that imports every method's module
+        # (cvxpy, casadi) to read its signature, on every command's parser
+        help="comma-separated rows (default: every available one of "
+        + ",".join(COMPARE_METHODS)
         + ")",
     )
     p_cmp.add_argument(
