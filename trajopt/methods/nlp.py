@@ -220,14 +220,6 @@ def _dp(problem: Problem) -> float | None:
         return None
 
 
-def _check_solver_options(options: Any) -> dict[str, Any]:
-    if options is None:
-        return {}
-    if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
-        raise TrajoptError(f"solver_options must be a mapping of option names; got {options!r}")
-    return dict(options)
-
-
 def _check_int(name: str, value: Any, lo: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
         raise TrajoptError(f"{name} must be a whole number >= {lo}; got {value!r}")
@@ -314,8 +306,7 @@ def run_ipopt(
         )
     if not isinstance(verbose, bool | np.bool_):
         raise TrajoptError(f"verbose must be true or false; got {verbose!r}")
-    solver_options = _check_solver_options(solver_options)
-    check_solver_options(spec, solver_options)
+    solver_options = check_solver_options(spec, solver_options)
     schedule = _check_betas(betas, problem.objective)
     max_iter = _check_int("max_iter", max_iter, 1)
     if not (isinstance(tol, int | float) and math.isfinite(tol) and tol > 0):

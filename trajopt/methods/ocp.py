@@ -33,7 +33,6 @@ from trajopt.methods.nlp import (
     TAU_SCALE,
     _check_betas,
     _check_int,
-    _check_solver_options,
     rank_weights,
 )
 from trajopt.methods.ocp_flight import (
@@ -234,8 +233,7 @@ def run_ocp(
         raise TrajoptError(f"tol must be a positive number; got {tol!r}")
     if substeps is not None:
         substeps = _check_int("substeps", substeps, 1)
-    options = _check_solver_options(solver_options)
-    check_solver_options(spec, options)
+    options = check_solver_options(spec, solver_options)
     t0 = time.perf_counter()
     pr = build(problem.scenario, problem.T, problem.objective, vehicle, transcription, h,
                bool(end_at_rest), substeps)  # fmt: skip

@@ -84,6 +84,10 @@ class NLPSolver:
         return bool(ca.has_nlpsol(self.plugin))
 
 
+#: CasADi's error lines read ".../file.cpp:LINE: message".
+_SOURCE_PREFIX = re.compile(r"^.*?\.[ch]pp:\d+:\s*")
+
+
 def _probe(plugin: str, options: Mapping[str, Any]) -> str | None:
     """Why ``nlpsol`` refuses ``options`` on a one-variable NLP (None: it takes them)."""
     import casadi as ca
@@ -94,7 +98,6 @@ def _probe(plugin: str, options: Mapping[str, Any]) -> str | None:
         with contextlib.redirect_stdout(io.StringIO()):
             ca.nlpsol("probe", plugin, {"x": x, "f": x * x}, dict(options))
     except RuntimeError as exc:
-        # CasADi's lines read ".../file.cpp:LINE: message"; keep the messages
         lines = [_SOURCE_PREFIX.sub("", ln).strip() for ln in str(exc).splitlines()]
         lines = [ln for ln in lines if ln]
         words = ("option", "illegal", "invalid", "mismatch")
@@ -103,22 +106,29 @@ def _probe(plugin: str, options: Mapping[str, Any]) -> str | None:
     return None
 
 
-_SOURCE_PREFIX = re.compile(r"^.*?\.[ch]pp:\d+:\s*")
+@lru_cache(maxsize=8)
+def _probes(plugin: str) -> bool:
+    """Whether ``plugin`` builds the probe's one-variable NLP at all (fatrop-like backends
+    that need a stage structure may not)."""
+    return _probe(plugin, {}) is None
 
 
-def check_solver_options(spec: NLPSolver, options: Mapping[str, Any]) -> None:
-    """Refuse, in one line, ``solver_options`` that ``spec``'s ``nlpsol`` does not take (an
-    unknown name, a wrong type, a value out of range), before anything is built: CasADi
-    raises them when a solver is constructed, which a solve would report as a failed stage.
+def check_solver_options(spec: NLPSolver, options: Any) -> dict[str, Any]:
+    """``solver_options`` as a dict, or a one-line :class:`TrajoptError`: not a mapping of
+    option names, or options ``spec``'s ``nlpsol`` does not take (an unknown name, a wrong
+    type, a value out of range), found before anything is built. CasADi raises those when
+    a solver is constructed, which a solve would report as a failed stage.
 
-    Probed on a one-variable NLP; a backend that cannot build that one (it needs a stage
-    structure) is not probed.
+    Probed on a one-variable NLP; a backend that cannot build that one is not probed.
     """
-    if not options or _probe(spec.plugin, {}) is not None:
-        return
-    reason = _probe(spec.plugin, options)
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
+        raise TrajoptError(f"solver_options must be a mapping of option names; got {options!r}")
+    reason = _probe(spec.plugin, options) if options and _probes(spec.plugin) else None
     if reason is not None:
         raise TrajoptError(f"solver_options {dict(options)!r} refused by {spec.name}: {reason}")
+    return dict(options)
 
 
 def _freeze(options: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
