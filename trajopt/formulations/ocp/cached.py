@@ -4,10 +4,10 @@ Hessian (IPOPT asks for all three at the same ``(x, p)``), through CasADi callba
 The surrogate values, gradients and Hessians ``(V, G, H)`` at the quadrature points are
 computed once per ``(x, p)`` by the stage evaluator (NumPy where written, else the mapped SX
 ``hessian`` function: :func:`~trajopt.formulations.ocp.derivatives.stage_evaluator`) and
-cached; ``assemble``
-(an MX function of ``(x, p, V, G, H)``, built by
-:func:`trajopt.formulations.ocp.derivatives.objective_derivatives`) turns them into ``f``,
-its gradient and its Hessian without differentiating the surrogate again.
+cached. They become ``f``, its gradient and its Hessian without differentiating the
+surrogate again: by two sparse products where the points are linear in ``x``
+(:class:`LinearSharedStage`), else by ``assemble``, an MX function of ``(x, p, V, G, H)``
+(:func:`trajopt.formulations.ocp.derivatives.objective_derivatives`).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ class SharedStage:
 
     def __init__(self, points: ca.Function, stage: Any, assemble: ca.Function) -> None:
         self.points, self.stage, self.assemble = points, stage, assemble
+        self._buffer, self._run = assemble.buffer()  # set to each call's arrays, then run
         self.n_x = assemble.size1_in(0)
         self.n_p = assemble.size1_in(1)
         self._key: bytes | None = None
@@ -52,12 +53,11 @@ class SharedStage:
         v, g, h = self.stage(r, t, beta.item(), tau.item(), theta.item(), a)
         args = _nonzeros([xv, pv, v, g, h])
         out = [np.empty(self.assemble.nnz_out(i)) for i in range(3)]
-        buf, run = self.assemble.buffer()
         for i, arg in enumerate(args):
-            buf.set_arg(i, memoryview(arg))
+            self._buffer.set_arg(i, memoryview(arg))
         for i, res in enumerate(out):
-            buf.set_res(i, memoryview(res))
-        run()
+            self._buffer.set_res(i, memoryview(res))
+        self._run()
         return out
 
     def __call__(self, x: Any, p: Any) -> list[np.ndarray]:

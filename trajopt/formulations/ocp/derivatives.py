@@ -88,12 +88,12 @@ def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[StageE
     virtual machine (4.2 ms); compiled, the latter takes 1.4 ms, after about 2 s of
     compiling (``docs/ocp.md``).
     """
-    if not codegen.enabled():
-        numpy_stage = numpy_stage_hessian(sc, objective_name) if NUMPY_STAGE else None
-        if numpy_stage is not None:
-            return _from_numpy(numpy_stage, n_q), "numpy"
+    compiled = codegen.enabled()
+    numpy_stage = numpy_stage_hessian(sc, objective_name) if NUMPY_STAGE and not compiled else None
+    if numpy_stage is not None:
+        return _from_numpy(numpy_stage, n_q), "numpy"
     vm = stage_functions(sc, objective_name).hessian.map(n_q, MAP_MODE)
-    if not codegen.enabled():
+    if not compiled:
         return _from_casadi(vm), "off"
     comp = _COMPILED.get((sc, objective_name, int(n_q)), lambda: codegen.compiled(vm))
     return _from_casadi(comp.function), comp.status
