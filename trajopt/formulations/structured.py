@@ -96,6 +96,12 @@ def _cell_psi(n_sum: Any, ops: Ops = CASADI_OPS) -> tuple[Any, Any, Any]:
     return psi, dpsi, ddpsi
 
 
+def _minus_rank_one(h: tuple[Any, Any, Any], c: Any, gx: Any, gy: Any) -> tuple[Any, Any, Any]:
+    """``(hxx, hxy, hyy)`` of ``H - c g g^T``: a cell's rank-one Hessian term."""
+    hxx, hxy, hyy = h
+    return hxx - c * gx * gx, hxy - c * gx * gy, hyy - c * gy * gy
+
+
 def _cell_terms(
     sc: Scenario, net: Net, w: Any, d_w: Any, jx: Any, jy: Any, phi: Any, ops: Ops = CASADI_OPS
 ) -> tuple[Any, tuple[Any, Any, Any], Any]:
@@ -125,9 +131,7 @@ def _cell_terms(
                 dpsi_of_ue[k] = dpsi
         gx = ops.dot(d_w[members], jx[members]) * sign
         gy = ops.dot(d_w[members], jy[members]) * sign
-        hxx = hxx - ddpsi * gx * gx
-        hxy = hxy - ddpsi * gx * gy
-        hyy = hyy - ddpsi * gy * gy
+        hxx, hxy, hyy = _minus_rank_one((hxx, hxy, hyy), ddpsi, gx, gy)
     dpsi_diff = dpsi_u - ops.stack(dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
     return value, (hxx, hxy, hyy), dpsi_diff
 
@@ -157,9 +161,7 @@ def _cell_terms_symbolic(
             dpsi_cells.append(dpsi)
             gx = ca.dot(onehot, gx_terms) * sign
             gy = ca.dot(onehot, gy_terms) * sign
-        hxx = hxx - ddpsi * gx * gx
-        hxy = hxy - ddpsi * gx * gy
-        hyy = hyy - ddpsi * gy * gy
+        hxx, hxy, hyy = _minus_rank_one((hxx, hxy, hyy), ddpsi, gx, gy)
     dpsi_diff = dpsi_u - net.of_ue(dpsi_cells)  # Psi'_uav - Psi'_{m(k)}
     return value, (hxx, hxy, hyy), dpsi_diff
 
