@@ -185,24 +185,27 @@ def test_physics_are_shared_by_the_runs_of_a_network_variant() -> None:
     np.testing.assert_array_equal(p.grid_problem("sum", 30).rewards, ref.rewards)
 
 
-def test_tasks_are_one_per_network_and_method_family_longest_first() -> None:
-    config = eng.SweepConfig(**{**TINY, "extra_methods": ("dp", "mip")})
+def test_tasks_are_one_per_network_and_family_longest_first() -> None:
+    config = eng.SweepConfig(**{**TINY, "extra_methods": ("dp", "ipopt-warm", "mip")})
     specs = {}
     for t in eng.build_tasks(config):
         spec = t.spec()
         specs[eng.task_key(spec, "v")] = spec
     chunks = eng._chunks(list(specs.items()), 0)
-    families = [
-        {
-            (tasks.network_key(s), "dp" if s["method"].startswith("dp") else s["method"])
-            for _, s in ch
-        }
-        for ch in chunks
-    ]
+
+    def family(s: dict) -> tuple:
+        # the DP rows of a network together; the others by scenario fields and objective
+        if s["method"].startswith("dp"):
+            return (tasks.network_key(s), "dp")
+        return (tasks.network_key(s), json.dumps(s["scenario"], sort_keys=True), s["objective"])
+
+    families = [{family(s) for _, s in ch} for ch in chunks]
     assert all(len(f) == 1 for f in families)  # one network and family per task
     assert len({next(iter(f)) for f in families}) == len(chunks)  # and one task for each
     assert sum(len(ch) for ch in chunks) == len(specs)
-    assert chunks[0][0][1]["method"] == "mip"  # the long solves go first
+    # the smooth solve and the MIP of one variant share a task
+    assert any({s["method"] for _, s in ch} == {"ipopt-warm", "mip"} for ch in chunks)
+    assert chunks[0][0][1]["method"] in ("ipopt-warm", "mip")  # the long solves go first
     # a size cuts tasks, never mixing networks
     cut = eng._chunks(list(specs.items()), 4)
     assert max(len(ch) for ch in cut) == 4 and sum(len(ch) for ch in cut) == len(specs)

@@ -16,15 +16,16 @@ not re-checked: do not edit the package under a running sweep.
 Execution: ``distributed.LocalCluster(n_workers, threads_per_worker=1, processes=True)``
 by default (``n_workers`` = ``os.cpu_count()`` unless given), or a ``Client`` connected to
 a running scheduler (``scheduler="tcp://HOST:PORT"``), or a client passed in. A Dask task
-runs the pending specs of one network and method family (:func:`_chunks`): every ``dp`` /
+runs the pending specs of one network and family (:func:`_chunks`): every ``dp`` /
 ``dp+bezier`` spec of the network in one task, so that the worker builds each variant's
 scenario and rate map once and runs one backward recursion per variant and objective for
-every T (:func:`~trajopt.studies.tasks.run_chunk`); the specs of each other method of the
-network in another (their solves are long: the progress, and what a kill loses, stay at a
-few seconds). Tasks are submitted longest first (``client.map(run_chunk, ...,
-pure=False)``) and collected with ``as_completed``; each row is cached as soon as its
-task's result arrives, so a killed sweep loses only the tasks that were running. A
-progress bar goes to stderr.
+every T (:func:`~trajopt.studies.tasks.run_chunk`); the other specs of the network in one
+task per physics variant and objective, so that its smooth solves (``ipopt-warm``,
+``sca``) share the stage functions the worker built for the first (these tasks are short:
+the progress, and what a kill loses, stay at about a second). Tasks are submitted longest
+first (``client.map(run_chunk, ..., pure=False)``) and collected with ``as_completed``;
+each row is cached as soon as its task's result arrives, so a killed sweep loses only the
+tasks that were running. A progress bar goes to stderr.
 
 Tasks, specs and the worker are in :mod:`trajopt.studies.tasks`, the table
 (``runs.csv``, ``runs.json``) in :mod:`trajopt.studies.table`; their public names are
@@ -59,6 +60,7 @@ from trajopt.studies.tasks import (
     dp_smoothing,
     error_text,
     network_key,
+    physics_key,
     run_chunk,
     run_task,
 )
@@ -195,13 +197,14 @@ _DEFAULT_ROW_COST = 200.0  # an NLP
 
 
 def _family(spec: dict[str, Any]) -> str:
-    """``"dp"`` for the specs :func:`~trajopt.studies.tasks.run_dp_group` shares work between,
-    else the spec's method."""
+    """``"dp"`` for the specs :func:`~trajopt.studies.tasks.run_dp_group` shares work between;
+    else the spec's physics variant and objective: the solves of one scenario and objective
+    (``ipopt-warm``, ``sca``...) share its stage functions, built once per worker process."""
     try:
         plain_dp = dp_smoothing(spec)[0]
+        return "dp" if plain_dp else f"{physics_key(spec)} {spec['objective']}"
     except Exception:  # malformed: its own task, where run_task reports it
-        plain_dp = False
-    return "dp" if plain_dp else str(spec["method"])
+        return f"malformed {spec.get('method')!r}"
 
 
 def _row_cost(spec: dict[str, Any]) -> float:
@@ -214,7 +217,7 @@ def _row_cost(spec: dict[str, Any]) -> float:
 def _chunks(
     specs: list[tuple[str, dict[str, Any]]], size: int
 ) -> list[list[tuple[str, dict[str, Any]]]]:
-    """The Dask tasks: the specs of one network and method family, longest task first.
+    """The Dask tasks: the specs of one network and family (:func:`_family`), longest first.
 
     ``size > 0`` cuts each into tasks of at most ``size`` specs (a DP group cut in two
     runs two recursions: the same rows). Within a task, specs are ordered by variant,

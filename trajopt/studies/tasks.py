@@ -97,6 +97,7 @@ __all__ = [
     "error_text",
     "network_key",
     "physics_for",
+    "physics_key",
     "run_chunk",
     "run_dp_group",
     "run_task",
@@ -155,10 +156,11 @@ class SweepConfig:
     quick : bool
         A quick run (the saturation study keeps ``t_grid``).
     chunk_size : int
-        Specs per Dask task at most; 0 (default): one task per network and method family
-        (every ``dp`` / ``dp+bezier`` row of a network in one task, which shares its
-        scenarios, rate maps and backward recursions; the rows of each other method of a
-        network in one task; see :mod:`trajopt.studies.engine`).
+        Specs per Dask task at most; 0 (default): one task per network and family (every
+        ``dp`` / ``dp+bezier`` row of a network in one task, which shares its scenarios,
+        rate maps and backward recursions; the other rows of a network in one task per
+        physics variant and objective, which share its stage functions; see
+        :mod:`trajopt.studies.engine`).
     """
 
     studies: tuple[str, ...] = tuple(STUDIES)
@@ -435,7 +437,7 @@ def network_key(spec: dict[str, Any]) -> tuple[str, int, int, int]:
     return (spec.get("layout", "fixed"), spec["seed"], spec["n_mbs"], spec["n_ue"])
 
 
-def _physics_key(spec: dict[str, Any]) -> str:
+def physics_key(spec: dict[str, Any]) -> str:
     """The network and its Scenario fields (not T, method or objective), as canonical JSON."""
     return cache.canonical_json([*network_key(spec), spec["scenario"]])
 
@@ -504,7 +506,7 @@ def physics_for(spec: dict[str, Any]) -> Physics:
     network builds its scenario and rate map once. Raises what
     :func:`trajopt.make_scenario` raises for a bad variant (nothing is cached then).
     """
-    return _physics_cache.get(_physics_key(spec), lambda: Physics(spec))
+    return _physics_cache.get(physics_key(spec), lambda: Physics(spec))
 
 
 def dp_smoothing(spec: dict[str, Any]) -> tuple[bool, str | None]:
@@ -557,7 +559,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     t0 = time.perf_counter()
     first = specs[0]
     objective = first["objective"]
-    if any(_physics_key(s) != _physics_key(first) or s["objective"] != objective for s in specs):
+    if any(physics_key(s) != physics_key(first) or s["objective"] != objective for s in specs):
         raise TrajoptError("run_dp_group takes specs of one network, variant and objective")
     physics = physics_for(first)
     sc = physics.scenario
@@ -622,7 +624,7 @@ def run_chunk(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         except Exception:  # a malformed spec: run_task says what is wrong with it
             plain_dp = False
         if plain_dp:
-            groups.setdefault((_physics_key(spec), spec["objective"]), []).append(i)
+            groups.setdefault((physics_key(spec), spec["objective"]), []).append(i)
     for idx in groups.values():
         group = [specs[i] for i in idx]
         try:
