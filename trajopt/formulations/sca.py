@@ -21,7 +21,10 @@ square and the trust region (radius :math:`\Delta`) bounds.
 Built once, solved many: :func:`subproblem` builds one CVXPY problem per structure
 (``N``, model) in which every datum -- gradient, factor, centre, radius, end points, step
 length, square -- is a :class:`cvxpy.Parameter`. The problem is DPP, so CVXPY
-canonicalises it once, on its first solve, and afterwards only refills the data.
+canonicalises it once, on its first solve, and afterwards only refills the data; with
+CLARABEL, the object :meth:`Subproblem.direct` keeps goes from the parameter values through
+that compiled map to Clarabel and back without CVXPY's per-solve path
+(:mod:`trajopt.solvers.clarabel_direct`, the same data and the same step).
 
 :class:`SmoothedObjective` gives :math:`\phi`, :math:`\nabla\phi` and
 :math:`\nabla^2\phi` at all waypoints in one call of the per-step CasADi functions of
@@ -37,9 +40,10 @@ in positions alone (2 x 2 blocks) and no trust region in mixed units is needed.
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any
+from typing import Any, TypeVar, cast
 
 import casadi as ca
 import cvxpy as cp
@@ -50,6 +54,8 @@ from trajopt.errors import lookup
 from trajopt.formulations.soft_links import LINK_BUILDERS
 from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
 from trajopt.scenario import Scenario
+
+_T = TypeVar("_T")
 
 __all__ = [
     "MODELS",
@@ -245,7 +251,9 @@ class Subproblem:
         ``destination`` (2,) [km], ``max_step`` [km], ``lo``, ``hi`` [km].
     lock : threading.Lock
         Held by a caller between setting the parameters and reading the solution, since
-        the problem is shared by every solve of its structure.
+        the problem is shared by every solve of its structure; and around :meth:`compile`
+        and :meth:`direct`. A solve through :meth:`direct`'s object touches neither the
+        parameters nor the solution, and needs no lock.
     """
 
     n_steps: int
@@ -255,6 +263,8 @@ class Subproblem:
     params: dict[str, cp.Parameter]
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     compiled: set[str] = field(default_factory=set, repr=False)
+    #: :meth:`direct`'s objects (None: that solver has none), by solver name.
+    fast: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def n_free(self) -> int:
@@ -270,6 +280,50 @@ class Subproblem:
         self.compiled.add(solver)
         return True
 
+    def direct(
+        self, solver: str, build: Callable[[cp.Problem, tuple[cp.Variable, ...]], _T | None]
+    ) -> _T | None:
+        """A fast re-solve object for ``solver``: ``build(problem, (step,))``, built once
+        (lazily) and kept per solver name; None where ``build`` gives none.
+
+        For CLARABEL the method layer builds
+        :class:`~trajopt.solvers.clarabel_direct.ClarabelDirect`: from CVXPY's compiled
+        programme straight to Clarabel, the same data and step as
+        :func:`~trajopt.solvers.conic.solve_conic`. Compiles first; the parameters must
+        hold values. Call with :attr:`lock` held.
+        """
+        if solver not in self.fast:
+            self.compile(solver)
+            self.fast[solver] = build(self.problem, (self.step,))
+        return cast("_T | None", self.fast[solver])
+
+    def values(
+        self,
+        *,
+        center_km: NDArray[np.float64],
+        grad: NDArray[np.float64],
+        factor: NDArray[np.float64] | None,
+        radius_km: float,
+        start_km: ArrayLike,
+        destination_km: ArrayLike,
+        max_step_km: float,
+        square_km: tuple[float, float],
+    ) -> dict[cp.Parameter, Any]:
+        """Every parameter's value, ``{Parameter: value}`` in its shape (``center`` and
+        ``grad`` ``(n_free, 2)``, ``factor`` ``(n_free, 2, 2)`` given, stored ``(4,
+        n_free)``); what :meth:`set` assigns and :meth:`direct`'s object takes as is."""
+        p = self.params
+        out: dict[cp.Parameter, Any] = {p["center"]: center_km, p["grad"]: grad}
+        if "factor" in p:
+            f = np.zeros((self.n_free, 2, 2)) if factor is None else factor
+            out[p["factor"]] = f.reshape(self.n_free, 4).T
+        out[p["radius"]] = float(radius_km)
+        out[p["start"]] = np.asarray(start_km, dtype=float)
+        out[p["destination"]] = np.asarray(destination_km, dtype=float)
+        out[p["max_step"]] = float(max_step_km)
+        out[p["lo"]], out[p["hi"]] = (float(v) for v in square_km)
+        return out
+
     def set(
         self,
         *,
@@ -282,19 +336,16 @@ class Subproblem:
         max_step_km: float,
         square_km: tuple[float, float],
     ) -> None:
-        """Set every parameter (``center`` and ``grad`` ``(n_free, 2)``, ``factor``
-        ``(n_free, 2, 2)``); values only, the canonicalised problem is reused."""
-        p = self.params
-        p["center"].value = center_km
-        p["grad"].value = grad
-        if "factor" in p:
-            f = np.zeros((self.n_free, 2, 2)) if factor is None else factor
-            p["factor"].value = f.reshape(self.n_free, 4).T
-        p["radius"].value = float(radius_km)
-        p["start"].value = np.asarray(start_km, dtype=float)
-        p["destination"].value = np.asarray(destination_km, dtype=float)
-        p["max_step"].value = float(max_step_km)
-        p["lo"].value, p["hi"].value = (float(v) for v in square_km)
+        """Set every parameter (as :meth:`values` gives them) through ``Parameter.value``,
+        which validates them; values only, the canonicalised problem is reused. Hold
+        :attr:`lock`."""
+        values = self.values(
+            center_km=center_km, grad=grad, factor=factor, radius_km=radius_km,
+            start_km=start_km, destination_km=destination_km, max_step_km=max_step_km,
+            square_km=square_km,
+        )  # fmt: skip
+        for param, value in values.items():
+            param.value = value
 
 
 def subproblem(n_steps: int, model: str) -> Subproblem:

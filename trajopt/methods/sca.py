@@ -46,7 +46,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -84,6 +84,9 @@ from trajopt.solvers.conic import (
     solve_conic,
 )
 from trajopt.status import Status
+
+if TYPE_CHECKING:
+    from trajopt.solvers.clarabel_direct import ClarabelDirect
 
 __all__ = ["ACCEPTANCE", "ETA", "FORMULATIONS", "RADIUS_TOL_M", "run_sca"]
 
@@ -163,6 +166,21 @@ def _repair(center: NDArray, step: NDArray, max_step: float) -> float:
     return float(np.clip(np.min(s) * (1.0 - 1e-12), 0.0, 1.0))
 
 
+def _direct_solver(
+    sub: Subproblem, solver: str, options: Mapping[str, Any]
+) -> ClarabelDirect | None:
+    """The subproblem's direct CLARABEL path (built once per structure), or None: another
+    solver, the path switched off (:data:`trajopt.solvers.clarabel_direct.ENABLED`), a
+    programme it does not reproduce, or options Clarabel does not take as they are (those
+    go through CVXPY, which reports them as it always has). Hold ``sub.lock``."""
+    from trajopt.solvers import clarabel_direct  # loads clarabel; first use only
+
+    if solver != clarabel_direct.SOLVER_NAME or not clarabel_direct.ENABLED:
+        return None
+    direct = sub.direct(solver, clarabel_direct.direct_solver)
+    return direct if direct is not None and direct.accepts_options(options) else None
+
+
 class _Runner:
     """One run of SCvx on one problem: the iterates, the candidates and the history.
 
@@ -191,6 +209,8 @@ class _Runner:
         self.conic_time = 0.0
         self.failure: tuple[Status, str] | None = None
         self.final: dict[str, Any] = {}  # the last iterate of the last stage run
+        # CLARABEL from CVXPY's compiled data (Subproblem.direct), set by compile()
+        self.direct: ClarabelDirect | None = None
 
     def state_at(self, wp: NDArray, beta: float, weights: NDArray | None) -> _State:
         """``phi``, its gradient and (second model) NSD factors at waypoints ``wp`` [km]."""
@@ -200,18 +220,23 @@ class _Runner:
         factor = nsd_factor(h[1:]) if order == 2 and h is not None else None
         return _State(wp, v, g, factor)
 
-    def set_data(self, st: _State, radius_m: float) -> None:
-        assert self.sub is not None
-        self.sub.set(
+    def data(self, st: _State, radius_m: float) -> dict[str, Any]:
+        """The subproblem's data around ``st`` (keywords of :meth:`Subproblem.values`)."""
+        return dict(
             center_km=st.wp[1:-1], grad=st.grad[1:], factor=st.factor,
             radius_km=radius_m / 1000.0, start_km=st.wp[0], destination_km=st.wp[-1],
             max_step_km=self.max_step * (1.0 - STEP_MARGIN), square_km=self.square,
         )  # fmt: skip
 
+    def set_data(self, st: _State, radius_m: float) -> None:
+        assert self.sub is not None
+        self.sub.set(**self.data(st, radius_m))
+
     def compile(self, beta: float, radius_m: float) -> float:
         """Canonicalise the subproblem for the solver (once per structure); its time [s].
 
-        CVXPY would do it on the first solve; done here it is counted as build time.
+        CVXPY would do it on the first solve; done here it is counted as build time, as
+        is the fast path's (:meth:`Subproblem.direct`), used when it takes the options.
         """
         assert self.sub is not None
         t0 = time.perf_counter()
@@ -224,16 +249,24 @@ class _Runner:
                     Status.SOLVER_ERROR,
                     f"{self.spec.name} {type(exc).__name__}: {exc}",
                 )
+            else:
+                self.direct = _direct_solver(self.sub, self.spec.name, self.solver_options)
         return time.perf_counter() - t0
 
     def _step(self, st: _State, radius_m: float) -> NDArray[np.float64] | None:
         """Solve one subproblem; the step ``d`` ``(N+1, 2)`` [km] (zero at the ends), or None."""
         assert self.sub is not None
-        with self.sub.lock:
-            self.set_data(st, radius_m)
-            out = solve_conic(self.sub.problem, self.spec, tol=CONIC_TOL,
-                              options=self.solver_options)  # fmt: skip
-            value = self.sub.step.value
+        if self.direct is not None:
+            # the same data and step as solve_conic's; the shared problem is not touched
+            res = self.direct.solve(self.sub.values(**self.data(st, radius_m)), tol=CONIC_TOL,
+                                    options=self.solver_options)  # fmt: skip
+            out, value = res.conic(), res.values[0]
+        else:
+            with self.sub.lock:
+                self.set_data(st, radius_m)
+                out = solve_conic(self.sub.problem, self.spec, tol=CONIC_TOL,
+                                  options=self.solver_options)  # fmt: skip
+                value = self.sub.step.value
         self.iterations += 1
         self.conic_time += out.time
         if value is None or out.status not in (Status.OPTIMAL, Status.OPTIMAL_INACCURATE):
