@@ -17,7 +17,10 @@ interleaved so that load on the machine hits them alike:
 * ``sca-second``, ``sca-first``: ``trajopt.solve(sc, "sca", model=...)`` from the DP;
 * with ``--ocp``: ``ocp-trap`` (the ``ocp`` method, double integrator, trapezoidal, h = 2 s)
   and ``sca-ocp`` (``formulation="ocp"``, the same programme and start); their gain is
-  over their start (the DP's Bezier curve drawn into the limits), on the continuous metric.
+  over their start (the DP's Bezier curve drawn into the limits), on the continuous metric;
+* with ``--cvxpy-path``: ``sca-cvxpy``, ``sca-second`` with its subproblems through CVXPY's
+  ``problem.solve`` (:data:`trajopt.solvers.clarabel_direct.ENABLED` off; the same steps),
+  against the direct Clarabel path the other SCA rows use.
 
 Reported per method: the gain of the exact objective over the DP, ``(J - J_DP) / |J_DP|``
 (median, min), iterations (IPOPT's summed over its stages; SCA's subproblems), wall time
@@ -64,6 +67,11 @@ OCP_CASES: dict[str, tuple[str, dict[str, Any]]] = {
     "sca-ocp": ("sca", {"formulation": "ocp", "model": "second"}),
 }
 
+#: The CVXPY-path case (``--cvxpy-path``): sca-second without the direct Clarabel path.
+CVXPY_PATH_CASES: dict[str, tuple[str, dict[str, Any]]] = {
+    "sca-cvxpy": ("sca", {"model": "second"}),
+}
+
 
 def _monotone(stats: dict[str, Any]) -> bool | None:
     """Whether the exact J of the start and the accepted iterates never falls (None: not
@@ -80,10 +88,17 @@ def run_one(
     sc: trajopt.Scenario, name: str, objective: str, acceptance: str = "exact"
 ) -> dict[str, Any]:
     """One timed solve: the record of ``name`` on ``sc``."""
-    method, options = {**CASES, **OCP_CASES}[name]
+    method, options = {**CASES, **OCP_CASES, **CVXPY_PATH_CASES}[name]
     if method == "sca":
         options = {**options, "acceptance": acceptance}
-    wall, res = harness.sample(lambda: trajopt.solve(sc, method, objective, T, **options))
+    from trajopt.solvers import clarabel_direct
+
+    direct = clarabel_direct.ENABLED
+    clarabel_direct.ENABLED = direct and name not in CVXPY_PATH_CASES
+    try:
+        wall, res = harness.sample(lambda: trajopt.solve(sc, method, objective, T, **options))
+    finally:
+        clarabel_direct.ENABLED = direct
     st = res.stats
     iters = res.iterations or 0
     return {
@@ -115,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--ocp", action="store_true", help="also sca-ocp against the ocp method (slower)"
     )
+    parser.add_argument("--cvxpy-path", action="store_true",
+                        help="also sca-second through CVXPY's per-solve path")  # fmt: skip
     parser.add_argument("--acceptance", default="exact", choices=("exact", "smoothed"),
                         help="SCA's step acceptance rule (exact)")  # fmt: skip
     args = parser.parse_args(argv)
@@ -123,7 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     scenarios = {"paper": trajopt.make_scenario(seed=0)}
     scenarios.update({f"seed{s}": trajopt.make_scenario(seed=s) for s in range(1, n_net + 1)})
 
-    cases = {**CASES, **(OCP_CASES if args.ocp else {})}
+    cases = {**CASES, **(OCP_CASES if args.ocp else {}),
+             **(CVXPY_PATH_CASES if args.cvxpy_path else {})}  # fmt: skip
     for method, options in cases.values():  # warm-up: build the caches
         extra = {"acceptance": args.acceptance} if method == "sca" else {}
         trajopt.solve(scenarios["paper"], method, args.objective, T, **options, **extra)
