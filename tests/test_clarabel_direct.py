@@ -299,6 +299,30 @@ def test_whole_sca_run_is_the_same(monkeypatch: pytest.MonkeyPatch, options: dic
     assert _without_times(fast.stats["history"]) == _without_times(plain.stats["history"])
 
 
+@pytest.mark.parametrize("model", ["first", "second"])
+def test_whole_sca_ocp_run_is_the_same(monkeypatch: pytest.MonkeyPatch, model: str) -> None:
+    """The OCP formulation's subproblems take the path too (its slack ``s >= 0`` is a
+    constraint, not an attribute CVXPY would swap for a new variable), the start's
+    projection (always the second model's subproblem) and the stages' each their own: a
+    short run on the paper scenario, with and without it, gives the same trajectory and
+    history."""
+    sc = trajopt.make_scenario(0, "fixed", n_mbs=4, n_ue=100)
+    opts = {"formulation": "ocp", "h": 4.0, "max_iter": 12, "model": model}
+    counter = _Counter(monkeypatch)
+    fast = trajopt.solve(sc, "sca", "pf", 240.0, **opts)
+    assert counter.calls >= fast.iterations > 0, "the direct path was used"
+    monkeypatch.setattr(cd, "ENABLED", False)
+    calls = counter.calls
+    plain = trajopt.solve(sc, "sca", "pf", 240.0, **opts)
+    assert counter.calls == calls, "switched off, it is not used"
+    assert (fast.status, fast.message, fast.iterations) == (
+        plain.status, plain.message, plain.iterations,
+    )  # fmt: skip
+    assert _same_bits(fast.waypoints, plain.waypoints)
+    assert fast.objective == plain.objective
+    assert _without_times(fast.stats["history"]) == _without_times(plain.stats["history"])
+
+
 def test_options_it_does_not_take_go_through_cvxpy(monkeypatch: pytest.MonkeyPatch) -> None:
     sc = trajopt.make_scenario(0, "fixed", n_mbs=4, n_ue=100)
     counter = _Counter(monkeypatch)

@@ -59,6 +59,7 @@ _T = TypeVar("_T")
 
 __all__ = [
     "MODELS",
+    "CompiledProgramme",
     "SmoothedObjective",
     "Subproblem",
     "nsd_factor",
@@ -231,8 +232,53 @@ def _cached_objective(sc: Scenario, objective: str, n: int) -> SmoothedObjective
     )
 
 
+class CompiledProgramme:
+    """What a DPP subproblem built once per structure keeps per conic solver: CVXPY's
+    canonicalisation (:meth:`compile`) and a fast re-solve object (:meth:`direct`).
+
+    Mixed into the subproblem dataclasses, which hold ``problem``, ``compiled`` (solver
+    names) and ``fast`` (objects by solver name), and say which variables a solve returns
+    (:attr:`solution_variables`).
+    """
+
+    problem: cp.Problem
+    compiled: set[str]
+    fast: dict[str, Any]
+
+    @property
+    def solution_variables(self) -> tuple[cp.Variable, ...]:
+        raise NotImplementedError
+
+    def compile(self, solver: str) -> bool:
+        """Canonicalise the problem for ``solver`` now (CVXPY caches the parametrised
+        programme), once per solver; later solves only refill the data. The parameters
+        must hold values. Returns whether it compiled (False: it already had)."""
+        if solver in self.compiled:
+            return False
+        self.problem.get_problem_data(solver)
+        self.compiled.add(solver)
+        return True
+
+    def direct(
+        self, solver: str, build: Callable[[cp.Problem, tuple[cp.Variable, ...]], _T | None]
+    ) -> _T | None:
+        """A fast re-solve object for ``solver``: ``build(problem, solution_variables)``,
+        built once (lazily) and kept per solver name; None where ``build`` gives none.
+
+        For CLARABEL the method layer builds
+        :class:`~trajopt.solvers.clarabel_direct.ClarabelDirect`: from CVXPY's compiled
+        programme straight to Clarabel, the same data and solution as
+        :func:`~trajopt.solvers.conic.solve_conic`. Compiles first; the parameters must
+        hold values. Call with the subproblem's lock held.
+        """
+        if solver not in self.fast:
+            self.compile(solver)
+            self.fast[solver] = build(self.problem, self.solution_variables)
+        return cast("_T | None", self.fast[solver])
+
+
 @dataclass(frozen=True, eq=False)
-class Subproblem:
+class Subproblem(CompiledProgramme):
     """The parametrised convex subproblem of one structure (``N``, model), built once.
 
     Attributes
@@ -270,32 +316,10 @@ class Subproblem:
     def n_free(self) -> int:
         return self.n_steps - 1
 
-    def compile(self, solver: str) -> bool:
-        """Canonicalise the problem for ``solver`` now (CVXPY caches the parametrised
-        programme), once per solver; later solves only refill the data. The parameters
-        must hold values. Returns whether it compiled (False: it already had)."""
-        if solver in self.compiled:
-            return False
-        self.problem.get_problem_data(solver)
-        self.compiled.add(solver)
-        return True
-
-    def direct(
-        self, solver: str, build: Callable[[cp.Problem, tuple[cp.Variable, ...]], _T | None]
-    ) -> _T | None:
-        """A fast re-solve object for ``solver``: ``build(problem, (step,))``, built once
-        (lazily) and kept per solver name; None where ``build`` gives none.
-
-        For CLARABEL the method layer builds
-        :class:`~trajopt.solvers.clarabel_direct.ClarabelDirect`: from CVXPY's compiled
-        programme straight to Clarabel, the same data and step as
-        :func:`~trajopt.solvers.conic.solve_conic`. Compiles first; the parameters must
-        hold values. Call with :attr:`lock` held.
-        """
-        if solver not in self.fast:
-            self.compile(solver)
-            self.fast[solver] = build(self.problem, (self.step,))
-        return cast("_T | None", self.fast[solver])
+    @property
+    def solution_variables(self) -> tuple[cp.Variable, ...]:
+        """``(step,)``: what a solve returns."""
+        return (self.step,)
 
     def values(
         self,

@@ -38,7 +38,7 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any
+from typing import Any, ClassVar
 
 import casadi as ca
 import cvxpy as cp
@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import lookup
 from trajopt.formulations.ocp.rows import interval_rows
-from trajopt.formulations.sca import MODELS
+from trajopt.formulations.sca import MODELS, CompiledProgramme
 from trajopt.vehicles import Limits, get_vehicle
 
 __all__ = ["BUILD_COUNT", "OCPSubproblem", "ocp_subproblem", "turn_rows"]
@@ -93,7 +93,7 @@ def turn_rows(
 
 
 @dataclass(frozen=True, eq=False)
-class OCPSubproblem:
+class OCPSubproblem(CompiledProgramme):
     """The parametrised subproblem of one structure (``n`` intervals, model), built once.
 
     Attributes
@@ -112,29 +112,40 @@ class OCPSubproblem:
     params: dict[str, cp.Parameter]
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     compiled: set[str] = field(default_factory=set, repr=False)
+    #: :meth:`direct`'s objects (None: that solver has none), by solver name.
+    fast: dict[str, Any] = field(default_factory=dict, repr=False)
 
-    def compile(self, solver: str) -> bool:
-        """Canonicalise for ``solver`` once (the parameters must hold values)."""
-        if solver in self.compiled:
-            return False
-        self.problem.get_problem_data(solver)
-        self.compiled.add(solver)
-        return True
+    #: The variables a solve returns, in this order.
+    SOLUTION: ClassVar[tuple[str, ...]] = ("d", "v", "u", "s")
 
-    def set(self, **values: Any) -> None:
-        """Set parameters by name (``factor`` as ``(n+1, 2, 2)``, ``turn_jac`` as ``(n, 2, 6)``,
-        ``turn_offset`` as ``(n, 2)``)."""
+    @property
+    def solution_variables(self) -> tuple[cp.Variable, ...]:
+        """``d, v, u, s``: what a solve returns."""
+        return tuple(self.variables[k] for k in self.SOLUTION)
+
+    def values(self, **values: Any) -> dict[cp.Parameter, Any]:
+        """``{Parameter: value}`` from values by name (``factor`` as ``(n+1, 2, 2)``,
+        ``turn_jac`` as ``(n, 2, 6)``, ``turn_offset`` as ``(n, 2)``): what :meth:`set`
+        assigns and :meth:`direct`'s object takes as is."""
         p = self.params
+        out: dict[cp.Parameter, Any] = {}
         for key, value in values.items():
             if key == "factor":
                 if "factor" in p:
-                    p["factor"].value = np.asarray(value).reshape(self.n + 1, 4).T
+                    out[p["factor"]] = np.asarray(value).reshape(self.n + 1, 4).T
             elif key == "turn_jac":
-                p["turn_jac"].value = np.asarray(value).transpose(1, 2, 0).reshape(12, self.n)
+                out[p["turn_jac"]] = np.asarray(value).transpose(1, 2, 0).reshape(12, self.n)
             elif key == "turn_offset":
-                p["turn_offset"].value = np.asarray(value).T
+                out[p["turn_offset"]] = np.asarray(value).T
             else:
-                p[key].value = value
+                out[p[key]] = value
+        return out
+
+    def set(self, **values: Any) -> None:
+        """Set parameters by name (as :meth:`values` takes them) through
+        ``Parameter.value``, which validates them. Hold :attr:`lock`."""
+        for param, value in self.values(**values).items():
+            param.value = value
 
 
 def ocp_subproblem(n: int, model: str) -> OCPSubproblem:
@@ -150,7 +161,8 @@ def _cached(n: int, model: str) -> OCPSubproblem:
     d = cp.Variable((m, 2), name="d")
     v = cp.Variable((m, 2), name="v")
     u = cp.Variable((m, 2), name="u")
-    s = cp.Variable((2, n), nonneg=True, name="s")
+    # s >= 0 as a constraint, not an attribute: CVXPY would swap s for a new variable
+    s = cp.Variable((2, n), name="s")
     par = {
         "grad": cp.Parameter((m, 2), name="grad"),
         "center": cp.Parameter((m, 2), name="center"),
@@ -198,6 +210,7 @@ def _cached(n: int, model: str) -> OCPSubproblem:
     for r in range(2):
         lin = par["turn_offset"][r] + sum(cp.multiply(jac[6 * r + c], z[c]) for c in range(6))
         cons.append(lin <= s[r])
+    cons.append(s >= 0)
     gain = cp.sum(cp.multiply(par["grad"], d)) - par["penalty"] * cp.sum(s)
     if model == "second":
         f = par["factor"] = cp.Parameter((4, m), name="factor")

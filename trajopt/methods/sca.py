@@ -166,21 +166,6 @@ def _repair(center: NDArray, step: NDArray, max_step: float) -> float:
     return float(np.clip(np.min(s) * (1.0 - 1e-12), 0.0, 1.0))
 
 
-def _direct_solver(
-    sub: Subproblem, solver: str, options: Mapping[str, Any]
-) -> ClarabelDirect | None:
-    """The subproblem's direct CLARABEL path (built once per structure), or None: another
-    solver, the path switched off (:data:`trajopt.solvers.clarabel_direct.ENABLED`), a
-    programme it does not reproduce, or options Clarabel does not take as they are (those
-    go through CVXPY, which reports them as it always has). Hold ``sub.lock``."""
-    from trajopt.solvers import clarabel_direct  # loads clarabel; first use only
-
-    if solver != clarabel_direct.SOLVER_NAME or not clarabel_direct.ENABLED:
-        return None
-    direct = sub.direct(solver, clarabel_direct.direct_solver)
-    return direct if direct is not None and direct.accepts_options(options) else None
-
-
 class _Runner:
     """One run of SCvx on one problem: the iterates, the candidates and the history.
 
@@ -250,7 +235,9 @@ class _Runner:
                     f"{self.spec.name} {type(exc).__name__}: {exc}",
                 )
             else:
-                self.direct = _direct_solver(self.sub, self.spec.name, self.solver_options)
+                from trajopt.solvers.clarabel_direct import direct_path  # loads clarabel
+
+                self.direct = direct_path(self.sub, self.spec.name, self.solver_options)
         return time.perf_counter() - t0
 
     def _step(self, st: _State, radius_m: float) -> NDArray[np.float64] | None:

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -65,6 +65,9 @@ from trajopt.result import Solution
 from trajopt.solvers.conic import ConicSolver, solve_conic
 from trajopt.status import Status
 from trajopt.vehicles import Limits
+
+if TYPE_CHECKING:
+    from trajopt.solvers.clarabel_direct import ClarabelDirect
 
 __all__ = ["PENALTY", "run_sca_ocp"]
 
@@ -134,6 +137,9 @@ class _OCPRunner:
         self.conic_time = 0.0
         self.failure: tuple[Status, str] | None = None
         self.final: dict[str, Any] = {}
+        # per subproblem (restore's and the stages'): CLARABEL from CVXPY's compiled data
+        # (OCPSubproblem.direct), or None (solve_conic), set on its first solve
+        self.direct: dict[OCPSubproblem, ClarabelDirect | None] = {}
 
     # ------------------------------------------------------------------ evaluation
     def point(self, p: NDArray, v: NDArray, u: NDArray, beta: float) -> _Point:
@@ -170,7 +176,8 @@ class _OCPRunner:
             self.best = judged  # ties: the later point, where the run went on
 
     # ------------------------------------------------------------------ subproblems
-    def _set(self, pt: _Point, radius_m: float, *, restore: float = 0.0) -> None:
+    def _values(self, pt: _Point, radius_m: float, *, restore: float = 0.0) -> dict[str, Any]:
+        """The subproblem's data around ``pt``, by parameter name."""
         h, lim = self.pr.h, self.limits
         n = self.pr.n
         if restore:  # the projection of the start: -|d|^2, no turn rows, v and u nearby
@@ -183,7 +190,7 @@ class _OCPRunner:
             offset, jac = linear_offset(pt.rows, pt.jac, pt.v, pt.u), pt.jac
             rv = radius_m / (h * lim.v_max)  # the velocity change that moves a node radius
             ru = radius_m / (0.5 * h * h * lim.a_max)
-        self.sub.set(
+        return dict(
             **self.static, grad=grad,
             factor=np.zeros((n + 1, 2, 2)) if factor is None else factor,
             center=pt.p, v_center=pt.v, u_center=pt.u, radius=radius_m / 1000.0,
@@ -192,19 +199,31 @@ class _OCPRunner:
 
     def solve(self, pt: _Point, radius_m: float, *, restore: float = 0.0) -> Any:
         """``(p, v, u, slack sum)`` of one subproblem, or None (failure recorded)."""
-        with self.sub.lock:
-            self._set(pt, radius_m, restore=restore)
-            try:
-                self.sub.compile(self.spec.name)  # once per structure and solver
-            except Exception as exc:  # the solver's refusal of the data: a status
-                self.failure = (
-                    Status.SOLVER_ERROR,
-                    f"{self.spec.name} {type(exc).__name__}: {exc}",
-                )
-                return None
-            out = solve_conic(self.sub.problem, self.spec, tol=CONIC_TOL, options=self.options)
-            var = self.sub.variables
-            vals = [var[k].value for k in ("d", "v", "u", "s")]
+        values = self._values(pt, radius_m, restore=restore)
+        if self.sub not in self.direct:  # the first solve of this subproblem (restore's, stages')
+            with self.sub.lock:
+                self.sub.set(**values)
+                try:
+                    self.sub.compile(self.spec.name)  # once per structure and solver
+                except Exception as exc:  # the solver's refusal of the data: a status
+                    self.failure = (
+                        Status.SOLVER_ERROR,
+                        f"{self.spec.name} {type(exc).__name__}: {exc}",
+                    )
+                    return None
+                from trajopt.solvers.clarabel_direct import direct_path  # loads clarabel
+
+                self.direct[self.sub] = direct_path(self.sub, self.spec.name, self.options)
+        direct = self.direct[self.sub]
+        if direct is not None:
+            # the same data and solution as solve_conic's; the shared problem is not touched
+            res = direct.solve(self.sub.values(**values), tol=CONIC_TOL, options=self.options)
+            out, vals = res.conic(), list(res.values)
+        else:
+            with self.sub.lock:
+                self.sub.set(**values)
+                out = solve_conic(self.sub.problem, self.spec, tol=CONIC_TOL, options=self.options)
+                vals = [x.value for x in self.sub.solution_variables]
         self.iterations += 0 if restore else 1
         self.conic_time += out.time
         if any(x is None for x in vals) or out.status not in (

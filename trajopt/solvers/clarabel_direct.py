@@ -40,7 +40,7 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import clarabel
 import cvxpy as cp
@@ -65,6 +65,7 @@ __all__ = [
     "ClarabelDirect",
     "DirectOutcome",
     "UnsupportedProblem",
+    "direct_path",
     "direct_solver",
 ]
 
@@ -491,3 +492,23 @@ def direct_solver(
         return ClarabelDirect.from_problem(problem, variables)
     except Exception:  # UnsupportedProblem, or CVXPY internals not as expected
         return None
+
+
+class _Reusable(Protocol):
+    """A subproblem built once per structure that keeps a fast object per solver (as
+    :class:`trajopt.formulations.sca.CompiledProgramme` does)."""
+
+    def direct(self, solver: str, build: Any) -> Any: ...
+
+
+def direct_path(
+    sub: _Reusable, solver: str, options: Mapping[str, Any] | None
+) -> ClarabelDirect | None:
+    """``sub``'s direct CLARABEL object (built once per structure), or None: another solver,
+    the path switched off (:data:`ENABLED`), a programme it does not reproduce, or options
+    Clarabel does not take as they are (those go through CVXPY, which reports them as it
+    always has). Hold the subproblem's lock."""
+    if solver != SOLVER_NAME or not ENABLED:
+        return None
+    direct = sub.direct(solver, direct_solver)
+    return direct if direct is not None and direct.accepts_options(options) else None
