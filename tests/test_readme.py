@@ -65,7 +65,10 @@ LEFT_OUT: dict[str, str] = {
 def _excluded(argv: list[str]) -> str | None:
     """Why a variant is not run (None: it is)."""
     if argv[:1] == ["reproduce"] and "--quick" not in argv:
-        return "the full sweep of the paper's studies takes hours on 2 cores"
+        return (
+            "the full sweep of the paper's studies takes about 100 s on 2 cores "
+            "(benchmarks/bench_studies.py); its --quick variants run here"
+        )
     if argv[:3] == ["solve", "--method", "ocp"] and "fatrop" in argv:
         return (
             "the OCP under fatrop takes about 30 s on 2 cores (IPOPT: 2 s); the OCP's own "
