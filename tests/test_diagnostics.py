@@ -59,6 +59,38 @@ def test_cli_refuses_a_bad_solver_option_in_one_line(capfd) -> None:
     assert captured.out == ""  # IPOPT prints its own complaint from C: held back
 
 
+@pytest.mark.parametrize(
+    ("options", "words"),
+    [
+        ({"no_such_option": 1}, "unrecognized solver setting 'no_such_option'"),
+        ({"tol_gap_abs": "x"}, "Incorrect type for setting 'tol_gap_abs'"),
+        ({"direct_solve_method": "nonsense"}, "direct_solve_method"),
+        ({"max_iter": -3}, "out of range"),
+    ],
+)
+@pytest.mark.parametrize("formulation", ["waypoints", "ocp"])
+def test_options_the_conic_solver_refuses_are_bad_input(small, formulation, options, words) -> None:
+    with pytest.raises(trajopt.TrajoptError, match="refused by CLARABEL") as err:
+        trajopt.solve(small, "sca", "pf", T, formulation=formulation, solver_options=options)
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_conic_options_it_takes_still_reach_the_solver(small) -> None:
+    # a valid option that stops the solver is a status of the run, not bad input
+    res = trajopt.solve(small, "sca", "pf", T, solver_options={"max_iter": 1})
+    assert res.status is Status.SOLVER_ERROR and "user_limit" in res.message
+    with pytest.raises(trajopt.TrajoptError, match="solver_options"):
+        trajopt.solve(small, "sca", "pf", T, solver_options=[("max_iter", 1)])
+
+
+def test_cli_refuses_a_bad_conic_option_in_one_line(capfd) -> None:
+    from trajopt.cli import main
+
+    assert main(["solve", "--method", "sca", "--solver-option", "no_such_option=1"]) == 2
+    captured = capfd.readouterr()
+    assert captured.err.strip().count("\n") == 0 and "no_such_option" in captured.err
+
+
 def test_a_stage_at_its_cap_is_in_the_message(small) -> None:
     res = trajopt.solve(small, "ipopt", "pf", T, betas=[0.5, 4.0], max_iter=2)
     assert res.stats["stages_at_cap"], res.stats["stages"]

@@ -80,6 +80,7 @@ from trajopt.result import Solution
 from trajopt.solvers.conic import (
     DEFAULT_CONIC_SOLVER,
     ConicSolver,
+    check_conic_options,
     get_conic_solver,
     solve_conic,
 )
@@ -136,15 +137,11 @@ def _check_positive(name: str, value: Any) -> float:
     return float(value)
 
 
-def _check_misc(max_iter: Any, verbose: Any, solver_options: Any) -> dict[str, Any]:
+def _check_misc(max_iter: Any, verbose: Any) -> None:
     if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
         raise TrajoptError(f"max_iter must be a whole number >= 1; got {max_iter!r}")
     if not isinstance(verbose, bool | np.bool_):
         raise TrajoptError(f"verbose must be true or false; got {verbose!r}")
-    opts = {} if solver_options is None else solver_options
-    if not isinstance(opts, Mapping) or not all(isinstance(k, str) for k in opts):
-        raise TrajoptError(f"solver_options must be a mapping of option names; got {opts!r}")
-    return dict(opts)
 
 
 def _repair(center: NDArray, step: NDArray, max_step: float) -> float:
@@ -389,7 +386,9 @@ def run_sca(
     verbose : bool
         Print one line per subproblem (the conic solver's own log is not printed).
     solver_options : mapping, optional
-        The conic solver's own options, passed through.
+        The conic solver's own options, passed through; ones it refuses (unknown name,
+        wrong type, value out of range) are a :class:`~trajopt.errors.TrajoptError`
+        before anything is built (:func:`~trajopt.solvers.conic.check_conic_options`).
 
     Returns
     -------
@@ -414,10 +413,11 @@ def run_sca(
     schedule = _check_betas(betas, problem.objective)
     tol = _check_positive("tol", tol)
     trust_radius = _check_positive("trust_radius", trust_radius)
-    options = _check_misc(max_iter, verbose, solver_options)
+    _check_misc(max_iter, verbose)
     lookup(MODELS, model, "model")
     lookup(ACCEPTANCE, acceptance, "acceptance")
     spec = get_conic_solver(solver)
+    options = check_conic_options(spec, solver_options)
     if formulation not in FORMULATIONS:
         raise TrajoptError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
     if formulation == "ocp":

@@ -23,7 +23,7 @@ from typing import Any
 
 import cvxpy as cp
 
-from trajopt.errors import UnknownNameError
+from trajopt.errors import TrajoptError, UnknownNameError
 from trajopt.solvers.cvxpy_backend import STATUS_MAP
 from trajopt.status import Status, from_raw
 
@@ -33,6 +33,7 @@ __all__ = [
     "KNOWN_CONIC_SOLVERS",
     "ConicOutcome",
     "ConicSolver",
+    "check_conic_options",
     "get_conic_solver",
     "solve_conic",
 ]
@@ -141,6 +142,47 @@ def get_conic_solver(name: str) -> ConicSolver:
             f"installed: {installed}"
         )
     raise UnknownNameError(f"unknown conic solver {name!r}; valid (installed): {installed}")
+
+
+def check_conic_options(solver: ConicSolver, options: Any) -> dict[str, Any]:
+    """``options`` as a dict, or a one-line :class:`~trajopt.errors.TrajoptError`: not a
+    mapping of option names, or options ``solver`` refuses (an unknown name, a wrong type,
+    a value out of range), found before anything is built. CVXPY passes them on at the
+    first solve, which a run would report as a failed subproblem.
+
+    Probed on a one-variable programme (once per solver and options in a process); a
+    probe that fails for another reason (``SolverError``: a status) refuses nothing.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
+        raise TrajoptError(f"solver_options must be a mapping of option names; got {options!r}")
+    opts = dict(options)
+    if opts:
+        try:
+            reason = _probe(solver.name, tuple(sorted(opts.items())))
+        except TypeError:  # an unhashable value: probed without the cache
+            reason = _probe.__wrapped__(solver.name, tuple(sorted(opts.items())))
+        if reason is not None:
+            raise TrajoptError(f"solver_options {opts!r} refused by {solver.name}: {reason}")
+    return opts
+
+
+@cache
+def _probe(name: str, options: tuple[tuple[str, Any], ...]) -> str | None:
+    """Why ``name`` refuses ``options`` on ``min x s.t. x >= 1`` (None: it takes them)."""
+    x = cp.Variable()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cp.Problem(cp.Minimize(x), [x >= 1]).solve(
+                solver=name, warm_start=False, **dict(options)
+            )
+    except cp.error.SolverError:
+        return None
+    except Exception as exc:  # the backend's own refusal: any type, one line of it
+        return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    return None
 
 
 @dataclass(frozen=True)
