@@ -237,8 +237,9 @@ class CompiledProgramme:
     canonicalisation (:meth:`compile`) and a fast re-solve object (:meth:`direct`).
 
     Mixed into the subproblem dataclasses, which hold ``problem``, ``compiled`` (solver
-    names) and ``fast`` (objects by solver name), and say which variables a solve returns
-    (:attr:`solution_variables`).
+    names) and ``fast`` (objects by solver name), say which variables a solve returns
+    (:attr:`solution_variables`) and how their data become parameter values
+    (:meth:`values`).
     """
 
     problem: cp.Problem
@@ -248,6 +249,17 @@ class CompiledProgramme:
     @property
     def solution_variables(self) -> tuple[cp.Variable, ...]:
         raise NotImplementedError
+
+    def values(self, **data: Any) -> dict[cp.Parameter, Any]:
+        """``{Parameter: value}`` of the subproblem's data, each in its parameter's shape."""
+        raise NotImplementedError
+
+    def set(self, **data: Any) -> None:
+        """Set every parameter (as :meth:`values` gives them) through ``Parameter.value``,
+        which validates them; values only, the canonicalised problem is reused. Hold the
+        subproblem's lock."""
+        for param, value in self.values(**data).items():
+            param.value = value
 
     def compile(self, solver: str) -> bool:
         """Canonicalise the problem for ``solver`` now (CVXPY caches the parametrised
@@ -347,29 +359,6 @@ class Subproblem(CompiledProgramme):
         out[p["max_step"]] = float(max_step_km)
         out[p["lo"]], out[p["hi"]] = (float(v) for v in square_km)
         return out
-
-    def set(
-        self,
-        *,
-        center_km: NDArray[np.float64],
-        grad: NDArray[np.float64],
-        factor: NDArray[np.float64] | None,
-        radius_km: float,
-        start_km: ArrayLike,
-        destination_km: ArrayLike,
-        max_step_km: float,
-        square_km: tuple[float, float],
-    ) -> None:
-        """Set every parameter (as :meth:`values` gives them) through ``Parameter.value``,
-        which validates them; values only, the canonicalised problem is reused. Hold
-        :attr:`lock`."""
-        values = self.values(
-            center_km=center_km, grad=grad, factor=factor, radius_km=radius_km,
-            start_km=start_km, destination_km=destination_km, max_step_km=max_step_km,
-            square_km=square_km,
-        )  # fmt: skip
-        for param, value in values.items():
-            param.value = value
 
 
 def subproblem(n_steps: int, model: str) -> Subproblem:

@@ -141,12 +141,6 @@ class OCPSubproblem(CompiledProgramme):
                 out[p[key]] = value
         return out
 
-    def set(self, **values: Any) -> None:
-        """Set parameters by name (as :meth:`values` takes them) through
-        ``Parameter.value``, which validates them. Hold :attr:`lock`."""
-        for param, value in self.values(**values).items():
-            param.value = value
-
 
 def ocp_subproblem(n: int, model: str) -> OCPSubproblem:
     """The cached :class:`OCPSubproblem` of ``n >= 1`` intervals and ``model``."""
