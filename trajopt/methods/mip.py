@@ -221,9 +221,17 @@ def run_mip(
     deadline = t_start + limit
 
     def solve(prog: Any, stop: float = deadline, **kw: Any) -> BackendResult:
+        # HiGHS straight from CVXPY's compiled programme where it gives CVXPY's result
+        # (built once per problem; called under the formulation's lock, as is this)
+        direct = None
+        if backend.name == "HIGHS":
+            from trajopt.solvers.highs_direct import direct_path  # loads highspy
+
+            direct = direct_path(prog, backend)
         return solve_cvxpy(
-            prog, backend, deadline=stop, verbose=verbose, solver_options=options, **kw
-        )
+            prog, backend, deadline=stop, verbose=verbose, solver_options=options,
+            direct=direct, **kw,
+        )  # fmt: skip
 
     sc, n = problem.scenario, problem.n_steps
     channel, objective = problem.channel, problem.objective_fn

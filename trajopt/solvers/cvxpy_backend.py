@@ -32,6 +32,12 @@ does not push the solve past the deadline. ``verbose=True`` turns the solver's o
 log on (HiGHS: ``log_to_console``, without CVXPY's compilation log; the copyright
 banner is then not silenced either) and ``solver_options`` are passed on to the
 solver, over trajopt's own settings.
+
+Direct path
+-----------
+``solve_cvxpy(direct=...)`` takes a hook that gives the same result without CVXPY's
+per-solve work (:func:`trajopt.solvers.highs_direct.direct_path`, which the MIP method
+passes for HiGHS); the hook declines (None) options it cannot pass as CVXPY would.
 """
 
 from __future__ import annotations
@@ -158,19 +164,25 @@ def _silence_highs_banner() -> None:
 
 
 def _highs_stats(problem: cp.Problem) -> dict[str, float | int | None]:
-    info = problem.solver_stats.extra_stats
-    if info is None or problem.value is None or not np.isfinite(problem.value):
+    maximize = isinstance(problem.objective, cp.Maximize)
+    return highs_stats(problem.solver_stats.extra_stats, problem.value, maximize)
+
+
+def highs_stats(info: Any, value: Any, maximize: bool) -> dict[str, float | int | None]:
+    """MIP gap, dual bound and node count from HiGHS's ``info`` (``getInfo()``) and the
+    problem's ``value`` (``problem.value``), for :class:`BackendResult`."""
+    if info is None or value is None or not np.isfinite(value):
         return {"mip_gap": None, "mip_dual_bound": None, "mip_node_count": None}
     if int(info.primal_solution_status) != 2:  # kSolutionStatusFeasible: no incumbent
         return {"mip_gap": None, "mip_dual_bound": None, "mip_node_count": None, "feasible": False}
     # HiGHS minimises CVXPY's canonical objective: for Maximize(f) that is -f - offset.
-    sense = -1.0 if isinstance(problem.objective, cp.Maximize) else 1.0
-    offset = sense * problem.value - info.objective_function_value
+    sense = -1.0 if maximize else 1.0
+    offset = sense * value - info.objective_function_value
     bound = sense * (info.mip_dual_bound + offset)
     raw = float(info.mip_gap)
     # HiGHS's gap is relative to the objective it sees, which a constant offset (here the
     # potentials' J_0) changes; report it relative to the problem's own objective too.
-    value = float(problem.value)
+    value = float(value)
     gap = abs(value - bound) / abs(value) if value != bound else 0.0
     return {
         "mip_gap": float(gap) if math.isfinite(gap) else None,
@@ -449,6 +461,7 @@ def solve_cvxpy(
     feasibility: bool = False,
     verbose: bool = False,
     solver_options: Mapping[str, Any] | None = None,
+    direct: Callable[[dict[str, Any], float], BackendResult | None] | None = None,
 ) -> BackendResult:
     """Solve ``problem`` with ``solver``; never raise on a solver failure.
 
@@ -479,6 +492,10 @@ def solve_cvxpy(
     solver_options
         Passed to the solver over trajopt's settings (checked by
         :func:`check_solver_options`).
+    direct
+        A faster path to the same result (:func:`trajopt.solvers.highs_direct.direct_path`):
+        called with the keywords ``problem.solve`` would get and the call's start
+        (``perf_counter``); its None means "not these options", and CVXPY solves.
     """
     t0 = time.perf_counter()
     limit = math.inf if time_limit is None else float(time_limit)
@@ -503,11 +520,15 @@ def solve_cvxpy(
         opts["mip_start"] = mip_start
     if finite is not None and solver.takes_deadline:
         opts["deadline"] = t0 + finite
+    cvxpy_log = bool(verbose) and solver.log_options is None
+    if direct is not None and not cvxpy_log:
+        fast = direct(opts, t0)
+        if fast is not None:
+            return fast
     try:
         with warnings.catch_warnings():
             # CVXPY warns "Solution may be inaccurate" at a time limit: the status says so.
             warnings.simplefilter("ignore", UserWarning)
-            cvxpy_log = bool(verbose) and solver.log_options is None
             problem.solve(solver=solver.solver, verbose=cvxpy_log, **opts)
     except (cp.error.SolverError, ValueError, TypeError, ArithmeticError) as exc:
         return BackendResult(

@@ -1,0 +1,748 @@
+"""HiGHS re-solved straight from CVXPY's compiled parametric programme.
+
+A DPP ``cvxpy.Problem`` is canonicalised by CVXPY once into a ``ParamConeProg``: sparse
+tensors that map the parameter vector (every parameter's values, column-major, and a
+trailing 1) affinely onto the data ``(c, d, A, b)`` of ``min c'x + d, A x + s = b``,
+``s`` in the zero and nonnegative cones, plus constant variable bounds and the columns
+that are integer. After that first compilation each ``problem.solve`` still runs CVXPY's
+per-solve path: validation of every ``Parameter.value``, ``apply_parameters`` (a sparse
+product per tensor, CSC matrices rebuilt and sliced), HiGHS's interface (the integrality
+list built column by column on every call) and the inversion of the solution through the
+reduction chain; on the MIP method's paper-size problem that is about as long as HiGHS.
+
+:class:`HighsDirect` keeps what it needs of that compiled programme -- the tensors of
+``c`` and ``A`` stacked into one CSR matrix, the fixed sparsity patterns of ``A`` and
+``b``, the row bounds' split into equalities and inequalities, the column bounds and the
+integrality (both constant), the columns of the variables -- and goes from parameter
+values to a ``highspy.HighsModel`` and back with one sparse product and a few NumPy
+copies. It repeats CVXPY 1.9's own operations (``ConicSolver.apply``,
+``ParamConeProg.apply_parameters``, ``canonInterface.get_matrix_from_tensor``,
+``HIGHS.solve_via_data`` with trajopt's ``HighsMipStart`` in front of it, and the
+inversion), so HiGHS receives the same model, the same options in the same order and the
+same MIP start as through ``problem.solve(solver=HighsMipStart(), ...)``, and returns the
+same solution; :meth:`HighsDirect.from_problem` checks the assembled data against
+CVXPY's ``get_problem_data`` on the problem's current parameter values before it hands
+the object out. CVXPY stays the only statement of the model.
+
+It reads CVXPY internals, so it refuses what it was not written for (another CVXPY
+version, parameters or variables replaced by a reduction, parametric variable bounds,
+cones other than the zero and nonnegative ones): :func:`direct_solver` then returns None
+and the caller solves through :func:`trajopt.solvers.cvxpy_backend.solve_cvxpy`'s CVXPY
+path. Neither does it take options it cannot pass as CVXPY would (``highs_options``,
+``write_model_file``, nested mappings, CVXPY's own keywords): :meth:`HighsDirect.backend_solve`
+returns None for those. :meth:`HighsDirect.solve` never raises on a solver failure.
+
+What it does not reproduce, since trajopt reads none of it: the constraints' dual values
+of an LP (CVXPY stores them on the constraints), ``problem.status`` / ``problem.value`` /
+``problem.solver_stats`` (the result carries them), and CVXPY's solver cache.
+
+Switch: :data:`ENABLED` (``False``: :func:`direct_solver` gives None everywhere), from the
+environment variable ``TRAJOPT_HIGHS_DIRECT`` at import (``0``, ``false``, ``no`` or
+``off`` turn it off); tests and callers may set it at run time.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import threading
+import time
+import weakref
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import cvxpy as cp
+import highspy
+import numpy as np
+import scipy.sparse as sp
+from cvxpy import settings as cps
+from cvxpy.lin_ops.lin_op import CONSTANT_ID
+from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ParamConeProg
+from cvxpy.reductions.flip_objective import FlipObjective
+from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
+from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as CvxpyHighs
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.solvers.cvxpy_backend import (
+    MIN_SOLVER_TIME_S,
+    BackendResult,
+    HighsMipStart,
+    _silence_highs_banner,
+    highs_stats,
+)
+from trajopt.status import Status, from_raw
+
+__all__ = [
+    "ENABLED",
+    "ENV_SWITCH",
+    "STATUS_MAP",
+    "SUPPORTED_CVXPY",
+    "DirectOutcome",
+    "HighsDirect",
+    "UnsupportedProblem",
+    "direct_for",
+    "direct_path",
+    "direct_solver",
+]
+
+#: Environment variable read at import: ``0``/``false``/``no``/``off`` disable the path.
+ENV_SWITCH = "TRAJOPT_HIGHS_DIRECT"
+#: Whether :func:`direct_solver` builds fast objects at all (False: callers use CVXPY).
+ENABLED: bool = os.environ.get(ENV_SWITCH, "1").strip().lower() not in {"0", "false", "no", "off"}
+#: CVXPY versions whose compiled programme this module was written against.
+SUPPORTED_CVXPY: tuple[str, ...] = ("1.9.",)
+
+#: HiGHS's ``HighsModelStatus`` names to trajopt's statuses: CVXPY's ``HIGHS.STATUS_MAP``
+#: read through :data:`trajopt.solvers.cvxpy_backend.STATUS_MAP`; a name CVXPY does not map
+#: (``kInterrupt``, ``kMemoryLimit``, ``kUnknown``, ...) makes CVXPY raise, a solver error.
+STATUS_MAP: dict[str, Status] = {
+    "kNotset": Status.SOLVER_ERROR,
+    "kModelError": Status.SOLVER_ERROR,
+    "kSolveError": Status.SOLVER_ERROR,
+    "kOptimal": Status.OPTIMAL,
+    "kInfeasible": Status.INFEASIBLE,
+    "kUnboundedOrInfeasible": Status.INFEASIBLE,
+    "kUnbounded": Status.UNBOUNDED,
+    "kObjectiveBound": Status.USER_LIMIT,
+    "kObjectiveTarget": Status.USER_LIMIT,
+    "kTimeLimit": Status.USER_LIMIT,
+    "kIterationLimit": Status.USER_LIMIT,
+    "kSolutionLimit": Status.USER_LIMIT,
+}
+#: Keys ``problem.solve`` consumes itself, or that CVXPY's HiGHS interface treats other
+#: than by ``setOptionValue``: options with them go through CVXPY.
+_NOT_DIRECT = frozenset({
+    "highs_options", "write_model_file", "warm_start", "verbose", "bibtex", "gp", "qcp",
+    "requires_grad", "enforce_dpp", "ignore_dpp", "canon_backend", "nlp",
+})  # fmt: skip
+
+
+class UnsupportedProblem(Exception):
+    """The compiled programme is not one this module reproduces (the reason says why)."""
+
+
+@dataclass(frozen=True)
+class DirectOutcome:
+    """One direct HiGHS solve.
+
+    Attributes
+    ----------
+    status : Status
+        Through :data:`STATUS_MAP` (SOLVER_ERROR where CVXPY's solve would raise).
+    raw_status : str
+        ``problem.status`` as CVXPY would set it (``HIGHS.STATUS_MAP``), or the name of
+        the exception ``problem.solve`` would raise (``SolverError``, ``ValueError``).
+    model_status : str
+        HiGHS's ``HighsModelStatus`` name ("" when HiGHS did not run).
+    opt_val : float
+        CVXPY's ``problem.solution.opt_val``: HiGHS's objective plus the constant offset,
+        in the problem's own sense (``Maximize`` included); ``nan`` without a solution
+        (``problem.value`` is the objective re-evaluated at the solution:
+        :meth:`HighsDirect.backend_solve`).
+    values : tuple of ndarray or None
+        The value of each of :attr:`HighsDirect.variables`, in its shape, as CVXPY's
+        inversion gives it; None without a solution.
+    info : highspy.HighsInfo or None
+        HiGHS's ``getInfo()`` (``problem.solver_stats.extra_stats``).
+    iterations : int or None
+        CVXPY's ``num_iters`` (the sum of HiGHS's iteration counts), with a solution.
+    time : float [s]
+        Wall time of :meth:`HighsDirect.solve`.
+    solver_time : float [s] or None
+        HiGHS's ``getRunTime()``.
+    message : str
+        One line, as ``solve_cvxpy`` words CVXPY's exception (without the solver's name);
+        empty unless the solve failed.
+    """
+
+    status: Status
+    raw_status: str
+    model_status: str
+    opt_val: float
+    values: tuple[NDArray[np.float64], ...] | None
+    info: Any
+    iterations: int | None
+    time: float
+    solver_time: float | None
+    message: str = ""
+
+
+def _bits_equal(a: NDArray[Any], b: NDArray[Any]) -> bool:
+    """Same shape, dtype and bits (``-0.0`` is not ``0.0``, NaN equals itself)."""
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+    if a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if a.dtype.kind == "f":
+        return bool(np.array_equal(a.view(np.uint64), b.view(np.uint64)))
+    return bool(np.array_equal(a, b))
+
+
+def _same_csc(mine: sp.csc_array, theirs: Any) -> bool:
+    """Whether two CSC matrices hold the same pattern, in the same order, and the same bits."""
+    return (
+        mine.shape == theirs.shape
+        and np.array_equal(mine.indptr, theirs.indptr)
+        and np.array_equal(mine.indices, theirs.indices)
+        and _bits_equal(mine.data, theirs.data)
+    )
+
+
+def _lp_fields(lp: Any) -> dict[str, NDArray[Any]]:
+    """Every field of a ``highspy.HighsLp`` that a model passed to HiGHS sets, as arrays."""
+    m = lp.a_matrix_
+    out = {
+        "dims": np.array([lp.num_col_, lp.num_row_, m.num_col_, m.num_row_]),
+        "kinds": np.array([int(lp.sense_), int(m.format_)]),
+        "offset": np.array(float(lp.offset_)),
+        "integrality": np.array([int(v) for v in lp.integrality_], dtype=np.int64),
+    }
+    for name in ("col_cost_", "col_lower_", "col_upper_", "row_lower_", "row_upper_"):
+        out[name] = np.array(getattr(lp, name), dtype=float)
+    out["start"] = np.array(m.start_, dtype=np.int64)
+    out["index"] = np.array(m.index_, dtype=np.int64)
+    out["value"] = np.array(m.value_, dtype=float)
+    return out
+
+
+class HighsDirect:
+    """HiGHS on a DPP problem's compiled programme, without CVXPY's per-solve path.
+
+    Build with :meth:`from_problem` (or :func:`direct_solver`, which gives None where this
+    path does not apply). Immutable once built (but for a reference to the last solve's
+    ``Highs``) and every solve allocates its own model and solver, so :meth:`solve` may
+    run from several threads at once; it never touches the
+    ``cvxpy.Problem`` (:meth:`backend_solve` does, as CVXPY's solve would).
+
+    Attributes
+    ----------
+    parameters : tuple of cvxpy.Parameter
+        Those the compiled programme reads, in the order of its parameter vector.
+    variables : tuple of cvxpy.Variable
+        Every variable of the problem (``problem.variables()``), whose values
+        :meth:`solve` returns.
+    n_var, n_con : int
+        Columns and rows of HiGHS's model.
+    is_mip : bool
+        Whether some column is integer.
+    """
+
+    def __init__(self, problem: cp.Problem, solver: Any = None) -> None:
+        version = str(cp.__version__)
+        if not version.startswith(SUPPORTED_CVXPY):
+            raise UnsupportedProblem(f"CVXPY {version}; written for {SUPPORTED_CVXPY}")
+        if not problem.is_dpp():
+            raise UnsupportedProblem("the problem is not DPP")
+        solver = HighsMipStart() if solver is None else solver
+        if not isinstance(solver, HighsMipStart):
+            raise UnsupportedProblem("only trajopt's HighsMipStart interface is reproduced")
+        self._solver_name = solver.name()
+        data, chain, inverse = problem.get_problem_data(solver)
+        prog = data.get(cps.PARAM_PROB)
+        if not isinstance(prog, ParamConeProg) or not prog.formatted:
+            raise UnsupportedProblem("no formatted ParamConeProg in CVXPY's problem data")
+        if prog.P is not None or prog.lb_tensor is not None or prog.ub_tensor is not None:
+            raise UnsupportedProblem("a quadratic objective or parametric variable bounds")
+        if getattr(prog, "dir_cones", None):
+            raise UnsupportedProblem("direct cones in the programme")
+        maximize = isinstance(problem.objective, cp.Maximize)
+        flips = sum(isinstance(r, FlipObjective) for r in chain.reductions)
+        if flips != int(maximize):
+            raise UnsupportedProblem("unexpected objective flips in the reduction chain")
+        # ``problem.solution.opt_val`` is ``-(obj + d)`` for Maximize (FlipObjective's inverse)
+        self._sign = -1.0 if maximize else 1.0
+        n = int(prog.x.size)
+        self.n_var = n
+
+        # The parameter vector: each original parameter's columns (a reduction that
+        # replaced parameters would need its update_parameters, which this path skips).
+        by_id = {p.id: p for p in problem.parameters()}
+        size = int(prog.total_param_size)
+        if size == 0:
+            raise UnsupportedProblem("the problem has no parameters")
+        self._vec0 = np.zeros(size + 1)
+        slots: list[tuple[cp.Parameter, int, int, tuple[int, ...]]] = []
+        for pid, col in prog.param_id_to_col.items():
+            if pid == CONSTANT_ID:
+                self._vec0[col] = 1.0
+                continue
+            if pid not in by_id:
+                raise UnsupportedProblem("a reduction replaced a parameter")
+            p = by_id[pid]
+            slots.append((p, int(col), int(p.size), tuple(p.shape)))
+        self._slots = tuple(slots)
+        self.parameters = tuple(s[0] for s in slots)
+
+        # CVXPY's unpack sets every variable of the problem from the solver's x.
+        self.variables = tuple(problem.variables())
+        cols = []
+        for v in self.variables:
+            if v.id not in prog.var_id_to_col:
+                raise UnsupportedProblem(f"variable {v.name()} is not a column of the programme")
+            cols.append((int(prog.var_id_to_col[v.id]), int(v.size), tuple(v.shape)))
+        self._cols = tuple(cols)
+        self._var_cols = {int(k): int(c) for k, c in prog.var_id_to_col.items()}
+
+        # A (and b): ReducedMat's CSR tensor gives the values of a CSC matrix with columns
+        # [A | b] and a fixed pattern (problem_data_index); CVXPY hands HiGHS -A.
+        red_a = prog.reduced_A
+        red_a.cache(False)
+        if red_a.problem_data_index is None or red_a.mapping_nonzero is not None:
+            raise UnsupportedProblem("A's tensor is not in its reduced form")
+        a_ind, a_ptr, a_shape = red_a.problem_data_index
+        m = int(a_shape[0])
+        if tuple(a_shape) != (m, n + 1):
+            raise UnsupportedProblem("A's tensor has an unexpected shape")
+        self.n_con = m
+        n_a = int(a_ptr[n])  # entries of A; b's follow, in the last column
+        tmpl_a = sp.csc_array(
+            (np.zeros(n_a), np.asarray(a_ind[:n_a]), np.asarray(a_ptr[: n + 1])), shape=(m, n)
+        )
+        # index arrays in the dtype scipy picked, so that each solve's matrix reuses them
+        self._a_idx = (tmpl_a.indices, tmpl_a.indptr)
+        self._b_rows = np.asarray(a_ind[n_a:], dtype=np.intp)
+        if prog.q.shape[0] != n + 1:
+            raise UnsupportedProblem("q's tensor has an unexpected shape")
+        # One product gives [c | d | A and b values]: csr_matvec sums each row in its
+        # storage order, as CVXPY's own products of these same tensors do.
+        self._tensor = sp.vstack([sp.csr_array(prog.q), sp.csr_array(red_a.reduced_mat)], "csr")
+        if self._tensor.shape[1] != size + 1:
+            raise UnsupportedProblem("the tensors' widths differ from the parameter vector")
+        self._ranges = (n + 1, n + 1 + n_a)
+
+        # Rows: the zero cone's (equalities), then the nonnegative cone's (A x <= b).
+        dims = dims_to_solver_dict(data[cps.DIMS])
+        n_eq, n_leq = int(dims[cps.EQ_DIM]), int(dims[cps.LEQ_DIM])
+        others = (dims.get(k) for k in (cps.SOC_DIM, cps.PSD_DIM, cps.EXP_DIM, "p3"))
+        if n_eq + n_leq != m or any(others):
+            raise UnsupportedProblem("cones other than the zero and nonnegative ones")
+        self._n_eq, self._n_leq = n_eq, n_leq
+
+        # Column bounds and integrality are constants of the programme: what
+        # HIGHS.solve_via_data derives from them on every call is done once here.
+        inf = highspy.kHighsInf
+        c0 = np.asarray(data[cps.C])
+        lb, ub = data[cps.LOWER_BOUNDS], data[cps.UPPER_BOUNDS]
+        col_lower = np.full(n, -inf, dtype=c0.dtype) if lb is None else np.array(lb)
+        col_upper = np.full(n, inf, dtype=c0.dtype) if ub is None else np.array(ub)
+        bool_idx = list(data[cps.BOOL_IDX])
+        int_idx = list(data[cps.INT_IDX])
+        self.is_mip = bool(bool_idx or int_idx)
+        self._integrality: NDArray[np.int32] | None = None
+        if self.is_mip:
+            kinds = np.zeros(n, dtype=np.int32)  # HighsVarType: 0 continuous, 1 integer
+            kinds[np.asarray(bool_idx + int_idx, dtype=np.intp)] = int(
+                highspy.HighsVarType.kInteger
+            )
+            self._integrality = kinds
+            if bool_idx:
+                mask = np.array(bool_idx, dtype=int)
+                col_lower[mask] = np.maximum(col_lower[mask], 0)
+                col_upper[mask] = np.minimum(col_upper[mask], 1)
+        if n_a > np.iinfo(np.int32).max:
+            raise UnsupportedProblem("more nonzeros than HiGHS's 32-bit indices hold")
+        # HiGHS's own index type, converted once (its array overload of passModel takes
+        # the column starts without the last, which is the number of nonzeros)
+        self._start32 = np.ascontiguousarray(tmpl_a.indptr[:-1], dtype=np.int32)
+        self._index32 = np.ascontiguousarray(tmpl_a.indices, dtype=np.int32)
+        self._col_lower, self._col_upper = col_lower, col_upper
+        self._last: Any = None  # the last solve's Highs instance (see solve)
+        self._check_against(data, inverse)
+        self._check_model()
+
+    @classmethod
+    def from_problem(cls, problem: cp.Problem, solver: Any = None) -> HighsDirect:
+        """Build from a DPP ``problem`` whose parameters hold values.
+
+        Calls ``problem.get_problem_data(solver)`` (CVXPY's cached canonicalisation after
+        the first; ``solver`` a :class:`~trajopt.solvers.cvxpy_backend.HighsMipStart`,
+        a new one by default), then checks that the data this object assembles from the
+        current parameter values are CVXPY's, bit for bit.
+
+        Raises
+        ------
+        UnsupportedProblem
+            Where this path does not reproduce CVXPY's (the message says why).
+        """
+        return cls(problem, solver)
+
+    # -- data -------------------------------------------------------------------------
+
+    def _param_vector(self, values: Mapping[cp.Parameter, Any] | None) -> NDArray[np.float64]:
+        """CVXPY's parameter vector ``(n_param + 1,)``: each value written column-major
+        (``flatten(order="F")``, as ``canonInterface.get_parameter_vector``) into its slice."""
+        vec = self._vec0.copy()
+        values = values or {}
+        for p, col, size, shape in self._slots:
+            v = values[p] if p in values else p.value
+            if v is None:
+                raise ValueError(f"parameter {p.name()} has no value")
+            if np.shape(v) != shape:
+                raise ValueError(f"parameter {p.name()}: shape {np.shape(v)}, expected {shape}")
+            vec[col : col + size].reshape(shape, order="F")[...] = v
+        return vec
+
+    def data(
+        self, values: Mapping[cp.Parameter, Any] | None = None
+    ) -> tuple[NDArray[np.float64], sp.csc_array, NDArray[np.float64], float]:
+        """CVXPY's ``(c, A, b)`` (``data["c"]``, ``data["A"]``, ``data["b"]``) and offset ``d``.
+
+        ``values``: ``{Parameter: value}`` in each parameter's shape (one missing: its
+        ``.value``). Shapes: ``c (n_var,)``, ``A (n_con, n_var)``, ``b (n_con,)``.
+        """
+        n, m = self.n_var, self.n_con
+        y = self._tensor @ self._param_vector(values)
+        i_a, i_b = self._ranges
+        c = y[:n]
+        offset = float(y[n])
+        # CVXPY: A = M[:, :-1] of the CSC [A | b], negated in ConicSolver.apply
+        a = sp.csc_array((np.negative(y[i_a:i_b]), *self._a_idx), shape=(m, n))
+        # b: M[:, [-1]].toarray(), which adds each entry onto a zero
+        b = np.zeros(m)
+        b[self._b_rows] += y[i_b:]
+        return c, a, b, offset
+
+    def _check_against(self, data: Mapping[str, Any], inverse: Sequence[Any]) -> None:
+        """Refuse (:class:`UnsupportedProblem`) unless this object's data are CVXPY's."""
+        c, a, b, offset = self.data()
+        theirs_a = data[cps.A]
+        if not isinstance(theirs_a, sp.csc_array | sp.csc_matrix):
+            raise UnsupportedProblem("CVXPY's A is not CSC")
+        theirs_offset = np.asarray(inverse[-1][cps.OFFSET], dtype=float).reshape(())
+        same = (
+            _same_csc(a, theirs_a)
+            and _bits_equal(c, np.asarray(data[cps.C]))
+            and _bits_equal(b, np.asarray(data[cps.B]))
+            and _bits_equal(np.asarray(offset), theirs_offset)
+        )
+        if not same:
+            raise UnsupportedProblem("the assembled data differ from CVXPY's")
+
+    def _model(self, values: Mapping[cp.Parameter, Any] | None) -> tuple[Any, float]:
+        """What ``passModel`` receives for these values, and CVXPY's objective offset ``d``.
+
+        For a MIP the arrays of ``Highs.passModel``'s array overload (one call, no
+        element-wise conversion: the model HiGHS then holds is the ``HighsLp`` that
+        HIGHS.solve_via_data fills, field by field, which :meth:`_check_model` verifies
+        when the object is built); for an LP that ``highspy.HighsModel`` itself (the array
+        overload would store an all-continuous integrality where CVXPY leaves none).
+        """
+        c, a, b, offset = self.data(values)
+        leq_start, leq_end = self._n_eq, self._n_eq + self._n_leq
+        lower = np.concatenate([b[:leq_start], -highspy.kHighsInf * np.ones(leq_end - leq_start)])
+        if self._integrality is not None:
+            arrays = (
+                self.n_var, self.n_con, int(a.nnz), int(highspy.MatrixFormat.kColwise),
+                int(highspy.ObjSense.kMinimize), 0.0, c, self._col_lower, self._col_upper,
+                lower, b, self._start32, self._index32, a.data, self._integrality,
+            )  # fmt: skip
+            return arrays, offset
+        model = highspy.HighsModel()
+        lp = model.lp_
+        lp.num_col_ = self.n_var
+        lp.num_row_ = self.n_con
+        lp.offset_ = 0  # the offset is CVXPY's (added back on the way out)
+        lp.col_cost_ = c
+        lp.row_lower_ = lower
+        lp.row_upper_ = b
+        matrix = lp.a_matrix_
+        matrix.format_ = highspy.MatrixFormat.kColwise
+        # lists: highspy converts them to its vectors several times faster than arrays
+        matrix.start_ = a.indptr.tolist()
+        matrix.index_ = a.indices.tolist()
+        matrix.value_ = a.data.tolist()
+        lp.col_lower_ = self._col_lower  # copied into HiGHS's own vectors
+        lp.col_upper_ = self._col_upper
+        return model, offset
+
+    @staticmethod
+    def _pass(h: Any, model: Any) -> Any:
+        """``h.passModel`` with what :meth:`_model` gave."""
+        return h.passModel(*model) if isinstance(model, tuple) else h.passModel(model)
+
+    def _check_model(self) -> None:
+        """Refuse unless the model HiGHS holds after :meth:`_pass` is, field by field, the
+        one it holds after CVXPY's ``HighsModel`` (a MIP's; an LP's goes that way)."""
+        if self._integrality is None:
+            return
+        c, a, b, _ = self.data()
+        lower = np.concatenate(
+            [b[: self._n_eq], -highspy.kHighsInf * np.ones(self._n_leq)]
+        )  # fmt: skip
+        model = highspy.HighsModel()  # as HIGHS.solve_via_data builds it
+        lp = model.lp_
+        lp.num_col_, lp.num_row_, lp.offset_ = self.n_var, self.n_con, 0
+        lp.col_cost_, lp.row_lower_, lp.row_upper_ = c, lower, b
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_, lp.a_matrix_.index_ = a.indptr, a.indices
+        lp.a_matrix_.value_ = a.data
+        kinds = (highspy.HighsVarType.kContinuous, highspy.HighsVarType.kInteger)
+        lp.integrality_ = [kinds[k] for k in self._integrality.tolist()]
+        lp.col_lower_, lp.col_upper_ = self._col_lower, self._col_upper
+        _silence_highs_banner()
+        held = []
+        for route in (model, self._model(None)[0]):
+            h = highspy.Highs()
+            h.setOptionValue("output_flag", False)
+            if self._pass(h, route) != highspy.HighsStatus.kOk:
+                raise UnsupportedProblem("HiGHS refused the model")
+            held.append(_lp_fields(h.getLp()))
+        if held[0].keys() != held[1].keys() or not all(
+            _bits_equal(held[0][k], held[1][k]) for k in held[0]
+        ):
+            raise UnsupportedProblem("HiGHS holds another model through the array route")
+
+    def _start_vector(self, start: Mapping[cp.Variable, ArrayLike]) -> NDArray[np.float64]:
+        """``HighsMipStart``'s start: each variable's value column-major at its columns."""
+        vec = np.zeros(self.n_var)
+        for var, value in start.items():
+            col = self._var_cols.get(var.id)
+            if col is None:  # not a column of the programme: nothing to set
+                continue
+            vec[col : col + var.size] = np.asarray(value, dtype=float).ravel(order="F")
+        return vec
+
+    # -- solve ------------------------------------------------------------------------
+
+    def solve(
+        self,
+        param_values: Mapping[cp.Parameter, Any] | None = None,
+        *,
+        deadline: float | None = None,
+        time_limit: float | None = None,
+        mip_rel_gap: float | None = None,
+        mip_start: Mapping[cp.Variable, ArrayLike] | None = None,
+        verbose: bool = False,
+        options: Mapping[str, Any] | None = None,
+    ) -> DirectOutcome:
+        """Solve for ``param_values``; never raises on a solver failure.
+
+        The same as ``problem.solve(solver=HighsMipStart(), verbose=verbose, **opts)``
+        with ``opts = {"mip_rel_gap": mip_rel_gap, "time_limit": time_limit, **options,
+        "mip_start": mip_start, "deadline": deadline}`` (None entries left out), which is
+        the order in which ``solve_cvxpy`` builds them.
+
+        Parameters
+        ----------
+        param_values : mapping of cvxpy.Parameter to array_like, optional
+            Each parameter's value in its shape (not validated as ``Parameter.value``'s
+            setter does); one missing: its ``.value``.
+        deadline : float, optional
+            ``time.perf_counter()`` by which HiGHS must stop: its ``time_limit`` becomes
+            the smaller of ``time_limit`` and what is left when the model is handed over
+            (at least :data:`~trajopt.solvers.cvxpy_backend.MIN_SOLVER_TIME_S`).
+        time_limit : float [s], optional
+        mip_rel_gap : float, optional
+        mip_start : mapping of cvxpy.Variable to array_like, optional
+            Passed to ``Highs.setSolution`` (variables not named get 0).
+        verbose : bool
+            CVXPY's ``verbose`` (HiGHS's ``log_to_console``, set before ``options``).
+        options : mapping, optional
+            HiGHS options by name, in the order they are set (see :meth:`accepts_options`).
+
+        Raises
+        ------
+        ValueError
+            For a parameter without a value or of the wrong shape (bad input, before any
+            solve).
+        """
+        t0 = time.perf_counter()
+        opts: dict[str, Any] = {} if mip_rel_gap is None else {"mip_rel_gap": mip_rel_gap}
+        if time_limit is not None:
+            opts["time_limit"] = time_limit
+        opts.update(options or {})
+        model, offset = self._model(param_values)
+        # HighsMipStart.solve_via_data: the banner, the deadline, the start
+        if not (verbose or opts.get("log_to_console")):
+            _silence_highs_banner()
+        if deadline is not None:
+            left = deadline - time.perf_counter()
+            opts["time_limit"] = min(
+                float(opts.get("time_limit", math.inf)), max(left, MIN_SOLVER_TIME_S)
+            )
+        h = highspy.Highs()
+        h.setOptionValue("log_to_console", verbose)
+        for name, value in opts.items():
+            if h.setOptionValue(name, value) == highspy.HighsStatus.kError:
+                msg = f"HIGHS returned status kError for option (name, value): ({name}, {value})"
+                return self._failed("ValueError", "", msg, t0)
+        self._pass(h, model)
+        if mip_start:
+            sol = highspy.HighsSolution()
+            sol.col_value = self._start_vector(mip_start)
+            sol.value_valid = True
+            h.setSolution(sol)
+        try:
+            h.run()
+            # Kept until the next solve, as CVXPY's solver cache keeps its last solver:
+            # freeing HiGHS's buffers at once and allocating them afresh for the next
+            # model made run() measurably slower (about 15-30% at paper size).
+            self._last = h
+            solution, info = h.getSolution(), h.getInfo()
+            model_status, run_time = h.getModelStatus().name, float(h.getRunTime())
+        except ValueError as exc:  # CVXPY: SolverError(exc)
+            return self._failed("SolverError", "", str(exc), t0)
+        raw = CvxpyHighs.STATUS_MAP.get(model_status, cps.UNKNOWN)
+        if raw in cps.ERROR:
+            msg = (
+                f"Solver '{self._solver_name}' failed. Try another solver, or solve with "
+                "verbose=True for more information."
+            )
+            return self._failed("SolverError", model_status, msg, t0, info, run_time)
+        if raw not in cps.SOLUTION_PRESENT and raw not in cps.INF_OR_UNB:
+            # CVXPY's unpack raises ValueError("Cannot unpack invalid solution: ...")
+            msg = f"Cannot unpack invalid solution: HiGHS model status {model_status}"
+            return self._failed("ValueError", model_status, msg, t0, info, run_time)
+        values, opt_val, iters = None, math.nan, None
+        if raw in cps.SOLUTION_PRESENT:
+            x = np.array(solution.col_value)
+            try:  # CVXPY's inversion: an empty col_value fails the reshape
+                values = tuple(
+                    np.reshape(x[c : c + s], shape, order="F") for c, s, shape in self._cols
+                )
+            except ValueError as exc:
+                return self._failed("ValueError", model_status, str(exc), t0, info, run_time)
+            opt_val = self._sign * (info.objective_function_value + offset)
+            iters = int(
+                info.ipm_iteration_count + info.crossover_iteration_count
+                + info.pdlp_iteration_count + info.qp_iteration_count
+                + info.simplex_iteration_count
+            )  # fmt: skip
+        return DirectOutcome(
+            from_raw(STATUS_MAP, model_status), raw, model_status, float(opt_val), values,
+            info, iters, time.perf_counter() - t0, run_time,
+        )  # fmt: skip
+
+    def _failed(
+        self, raw: str, model_status: str, message: str, t0: float,
+        info: Any = None, run_time: float | None = None,
+    ) -> DirectOutcome:  # fmt: skip
+        line = (message.strip().splitlines() or [""])[0]
+        return DirectOutcome(
+            Status.SOLVER_ERROR, raw, model_status, math.nan, None, info, None,
+            time.perf_counter() - t0, run_time, line,
+        )  # fmt: skip
+
+    # -- solve_cvxpy's fast path --------------------------------------------------------
+
+    @staticmethod
+    def accepts_options(opts: Mapping[str, Any]) -> bool:
+        """Whether ``opts`` (``problem.solve``'s keywords) are passed exactly as CVXPY would:
+        plain ``setOptionValue`` names and values, ``mip_start`` and ``deadline``."""
+        return not any(
+            k in _NOT_DIRECT or isinstance(v, Mapping)
+            for k, v in opts.items()
+            if k not in ("mip_start", "deadline")
+        )
+
+    def backend_solve(
+        self, problem: cp.Problem, opts: Mapping[str, Any], t0: float, solver_name: str
+    ) -> BackendResult | None:
+        """``solve_cvxpy``'s result for ``problem.solve(solver=HighsMipStart(), **opts)``.
+
+        ``opts`` as ``solve_cvxpy`` builds them (HiGHS options in order, then
+        ``mip_start`` and ``deadline``); ``t0`` the call's start (``perf_counter``), from
+        which ``solve_time`` counts; ``solver_name`` the backend's name for messages.
+        Reads the parameter values CVXPY would read (their ``.value``) and, as CVXPY's
+        unpack, stores each variable's value (None when infeasible or unbounded) and
+        re-evaluates the objective there (``problem.value``). None, with nothing done,
+        for options this path does not pass (:meth:`accepts_options`).
+        """
+        if not self.accepts_options(opts):
+            return None
+        options = dict(opts)
+        start = options.pop("mip_start", None)
+        deadline = options.pop("deadline", None)
+        out = self.solve(deadline=deadline, mip_start=start, options=options)
+        passed = bool(start)
+        if out.status is Status.SOLVER_ERROR and out.values is None and out.message:
+            return BackendResult(
+                Status.SOLVER_ERROR, out.raw_status, None, time.perf_counter() - t0,
+                mip_start_passed=passed, message=f"{solver_name}: {out.message}",
+            )  # fmt: skip
+        value: float | None = None
+        if out.values is not None:
+            for var, val in zip(self.variables, out.values, strict=True):
+                var.save_value(val)
+            value = problem.objective.value  # CVXPY's unpack: problem.value
+        else:  # infeasible or unbounded: CVXPY clears the variables
+            for var in self.variables:
+                var.save_value(None)
+        elapsed = time.perf_counter() - t0
+        maximize = self._sign < 0
+        stats = highs_stats(out.info if out.values is not None else None, value, maximize)
+        value = float(value) if value is not None and np.isfinite(value) else None
+        iters = out.iterations
+        return BackendResult(
+            out.status, out.raw_status, value, elapsed,
+            iterations=None if iters is None or iters < 0 else int(iters),
+            mip_start_passed=passed, **stats,
+        )  # fmt: skip
+
+
+def direct_solver(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
+    """A :class:`HighsDirect` for ``problem``, or None where it does not apply.
+
+    None when :data:`ENABLED` is off or the compiled programme is not one this module
+    reproduces (:class:`UnsupportedProblem`, or CVXPY failing to compile it).
+    ``problem``'s parameters must hold values (CVXPY's data for them are the check).
+    """
+    if not ENABLED:
+        return None
+    try:
+        return HighsDirect.from_problem(problem, solver)
+    except Exception:  # UnsupportedProblem, or CVXPY internals not as expected
+        return None
+
+
+#: One entry per problem, by ``id``: a weak reference (it tells a live problem from a dead
+#: one whose id was reused) and the direct object, None while the problem has had only
+#: its first solve (CVXPY's) or when it is not supported, with whether it was built.
+_CACHE: dict[int, tuple[weakref.ref[cp.Problem], HighsDirect | None, bool]] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def direct_for(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
+    """``problem``'s :class:`HighsDirect`, built at its second solve and kept; None at the
+    first (CVXPY's solve compiles the problem, and a problem solved once pays no build
+    check), when :data:`ENABLED` is off, or when the problem is not supported
+    (remembered: CVXPY's path at once next time). The caller holds whatever lock guards
+    the problem's parameters (they are read to build it)."""
+    if not ENABLED:
+        return None
+    key = id(problem)
+    with _CACHE_LOCK:
+        hit = _CACHE.get(key)
+        if hit is None or hit[0]() is not problem:
+            ref = weakref.ref(problem, functools.partial(_forget, key))
+            _CACHE[key] = (ref, None, False)
+            return None
+    if hit[2]:
+        return hit[1]
+    direct = direct_solver(problem, solver)
+    with _CACHE_LOCK:
+        _CACHE[key] = (hit[0], direct, True)
+    return direct
+
+
+def _forget(key: int, ref: weakref.ref[cp.Problem]) -> None:
+    """Drop a dead problem's entry (not a newer problem's that reused its id)."""
+    with _CACHE_LOCK:
+        if key in _CACHE and _CACHE[key][0] is ref:
+            del _CACHE[key]
+
+
+def direct_path(
+    problem: cp.Problem, backend: Any
+) -> Callable[[dict[str, Any], float], BackendResult | None] | None:
+    """The ``direct=`` hook of :func:`~trajopt.solvers.cvxpy_backend.solve_cvxpy` for
+    ``problem`` solved by ``backend`` (a :class:`~trajopt.solvers.cvxpy_backend.MIPSolver`),
+    or None: another solver than HiGHS through ``HighsMipStart``, the path switched off
+    (:data:`ENABLED`), or a problem it does not reproduce. Hold the problem's lock."""
+    if not ENABLED or not isinstance(backend.solver, HighsMipStart):
+        return None
+    direct = direct_for(problem, backend.solver)
+    if direct is None:
+        return None
+    return functools.partial(direct.backend_solve, problem, solver_name=backend.name)
