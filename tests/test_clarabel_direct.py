@@ -23,6 +23,7 @@ import scipy.sparse as sp
 import trajopt
 from trajopt.formulations.sca import nsd_factor, subproblem
 from trajopt.solvers import clarabel_direct as cd
+from trajopt.solvers import cvxpy_compiled
 from trajopt.solvers.conic import get_conic_solver, solve_conic
 from trajopt.status import Status
 
@@ -243,9 +244,9 @@ def test_fallbacks(monkeypatch: pytest.MonkeyPatch) -> None:
     # a parameter without a value
     unset = cp.Problem(cp.Minimize(cp.sum(b * x)), [x >= cp.Parameter(2)])
     assert cd.direct_solver(unset, (x,)) is None
-    monkeypatch.setattr(cd, "SUPPORTED_CVXPY", ("0.0.",))
+    monkeypatch.setattr(cvxpy_compiled, "SUPPORTED_CVXPY", ("0.0.",))
     assert cd.direct_solver(ok, (x,)) is None
-    monkeypatch.setattr(cd, "SUPPORTED_CVXPY", (cp.__version__,))
+    monkeypatch.setattr(cvxpy_compiled, "SUPPORTED_CVXPY", (cp.__version__,))
     monkeypatch.setattr(cd, "ENABLED", False)
     assert cd.direct_solver(ok, (x,)) is None
 

@@ -279,13 +279,12 @@ def test_assembled_data_are_cvxpys_and_the_check_can_fail(monkeypatch: pytest.Mo
         c2, *_ = fast.data({reward: bumped})
         assert not _same_bits(c2, data["c"])
 
-        broken = hd.HighsDirect.from_problem(prob, HIGHS.solver)
+        broken = hd.HighsDirect.from_problem(prob, HIGHS.solver)._prog
         tensor = broken._tensor.copy()
         tensor.data[-1] = np.nextafter(tensor.data[-1], np.inf)
         broken._tensor = tensor
-        inverse = prob.get_problem_data(HIGHS.solver)[2]
         with pytest.raises(hd.UnsupportedProblem):
-            broken._check_against(data, inverse)
+            broken.check()
 
 
 def test_the_run_comparison_can_fail(monkeypatch: pytest.MonkeyPatch, served: list[bool]) -> None:

@@ -36,7 +36,6 @@ environment variable ``TRAJOPT_CLARABEL_DIRECT`` at import (``0``, ``false``, ``
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -47,21 +46,22 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sp
 from cvxpy import settings as cps
-from cvxpy.lin_ops.lin_op import CONSTANT_ID
-from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ParamConeProg
-from cvxpy.reductions.flip_objective import FlipObjective
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
 from numpy.typing import NDArray
 
 from trajopt.solvers.conic import KNOWN_CONIC_SOLVERS, ConicOutcome
 from trajopt.solvers.cvxpy_backend import STATUS_MAP as CVXPY_STATUS_MAP
+from trajopt.solvers.cvxpy_compiled import (
+    CompiledData,
+    UnsupportedProblem,
+    enabled_by,
+)
 from trajopt.status import Status, from_raw
 
 __all__ = [
     "ENABLED",
     "ENV_SWITCH",
     "STATUS_MAP",
-    "SUPPORTED_CVXPY",
     "ClarabelDirect",
     "DirectOutcome",
     "UnsupportedProblem",
@@ -72,9 +72,7 @@ __all__ = [
 #: Environment variable read at import: ``0``/``false``/``no``/``off`` disable the path.
 ENV_SWITCH = "TRAJOPT_CLARABEL_DIRECT"
 #: Whether :func:`direct_solver` builds fast objects at all (False: callers use CVXPY).
-ENABLED: bool = os.environ.get(ENV_SWITCH, "1").strip().lower() not in {"0", "false", "no", "off"}
-#: CVXPY versions whose compiled programme this module was written against.
-SUPPORTED_CVXPY: tuple[str, ...] = ("1.9.",)
+ENABLED: bool = enabled_by(ENV_SWITCH)
 SOLVER_NAME = "CLARABEL"
 
 #: Clarabel's ``SolverStatus`` names to trajopt's statuses; the same as CVXPY's status
@@ -98,10 +96,6 @@ STATUS_MAP: dict[str, Status] = {
 _CVXPY_FAILED = (
     "Solver 'CLARABEL' failed. Try another solver, or solve with verbose=True for more information."
 )
-
-
-class UnsupportedProblem(Exception):
-    """The compiled programme is not one this module reproduces (the reason says why)."""
 
 
 @dataclass(frozen=True)
@@ -166,27 +160,6 @@ def _solver_failure(exc: BaseException) -> bool:
     return isinstance(exc, Exception) or type(exc).__name__ == "PanicException"
 
 
-def _bits_equal(a: NDArray[Any], b: NDArray[Any]) -> bool:
-    """Same shape and the same bits (``-0.0`` is not ``0.0``, NaN equals itself)."""
-    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
-    if a.shape != b.shape or a.dtype != b.dtype:
-        return False
-    if a.dtype.kind == "f":
-        return bool(np.array_equal(a.view(np.uint64), b.view(np.uint64)))
-    return bool(np.array_equal(a, b))
-
-
-def _same_csc(mine: sp.csc_array, theirs: Any) -> bool:
-    """Whether two CSC matrices hold the same pattern, in the same order, and the same bits."""
-    theirs = sp.csc_array(theirs) if not isinstance(theirs, sp.csc_array) else theirs
-    return (
-        mine.shape == theirs.shape
-        and np.array_equal(mine.indptr, theirs.indptr)
-        and np.array_equal(mine.indices, theirs.indices)
-        and _bits_equal(mine.data, theirs.data)
-    )
-
-
 class ClarabelDirect:
     """Clarabel on a DPP problem's compiled programme, without CVXPY's per-solve path.
 
@@ -206,106 +179,14 @@ class ClarabelDirect:
     """
 
     def __init__(self, problem: cp.Problem, variables: Sequence[cp.Variable]) -> None:
-        version = str(cp.__version__)
-        if not version.startswith(SUPPORTED_CVXPY):
-            raise UnsupportedProblem(f"CVXPY {version}; written for {SUPPORTED_CVXPY}")
-        if not problem.is_dpp():
-            raise UnsupportedProblem("the problem is not DPP")
-        data, chain, inverse = problem.get_problem_data(SOLVER_NAME)
-        prog = data.get(cps.PARAM_PROB)
-        if not isinstance(prog, ParamConeProg) or not prog.formatted:
-            raise UnsupportedProblem("no formatted ParamConeProg in CVXPY's problem data")
-        if (prog.lb_tensor is not None or prog.ub_tensor is not None
-                or prog.lower_bounds is not None or prog.upper_bounds is not None
-                or getattr(prog, "dir_cones", None)):  # fmt: skip
-            raise UnsupportedProblem("variable bounds or direct cones in the programme")
-        maximize = isinstance(problem.objective, cp.Maximize)
-        flips = sum(isinstance(r, FlipObjective) for r in chain.reductions)
-        if flips != int(maximize):
-            raise UnsupportedProblem("unexpected objective flips in the reduction chain")
-        # ``problem.solution.opt_val`` is ``-(obj + d)`` for Maximize (FlipObjective's inverse)
-        self._sign = -1.0 if maximize else 1.0
-        n = int(prog.x.size)
-        self.n_var = n
-
-        # The parameter vector: each original parameter's columns (a reduction that
-        # replaced parameters -- DGP's log, complex splits, attribute lowering -- would
-        # need its update_parameters, which this path does not run).
-        by_id = {p.id: p for p in problem.parameters()}
-        size = int(prog.total_param_size)
-        if size == 0:
-            raise UnsupportedProblem("the problem has no parameters")
-        self._vec0 = np.zeros(size + 1)
-        slots: list[tuple[cp.Parameter, int, int, tuple[int, ...]]] = []
-        for pid, col in prog.param_id_to_col.items():
-            if pid == CONSTANT_ID:
-                self._vec0[col] = 1.0
-                continue
-            if pid not in by_id:
-                raise UnsupportedProblem("a reduction replaced a parameter")
-            p = by_id[pid]
-            slots.append((p, int(col), int(p.size), tuple(p.shape)))
-        self._slots = tuple(slots)
-        self.parameters = tuple(s[0] for s in slots)
-
-        self.variables = tuple(variables)
-        cols = []
-        for v in self.variables:
-            if v.id not in prog.var_id_to_col:
-                raise UnsupportedProblem(f"variable {v.name()} is not a column of the programme")
-            cols.append((int(prog.var_id_to_col[v.id]), int(v.size), tuple(v.shape)))
-        self._cols = tuple(cols)
-
-        # A (and b): ReducedMat's CSR tensor gives the values of a CSC matrix with columns
-        # [A | b] and a fixed pattern (problem_data_index); CVXPY hands Clarabel -A.
-        red_a = prog.reduced_A
-        red_a.cache(False)
-        if red_a.problem_data_index is None or red_a.mapping_nonzero is not None:
-            raise UnsupportedProblem("A's tensor is not in its reduced form")
-        a_ind, a_ptr, a_shape = red_a.problem_data_index
-        m = int(a_shape[0])
-        if tuple(a_shape) != (m, n + 1):
-            raise UnsupportedProblem("A's tensor has an unexpected shape")
-        self.n_con = m
-        n_a = int(a_ptr[n])  # entries of A; b's follow, in the last column
-        tmpl_a = sp.csc_array(
-            (np.zeros(n_a), np.asarray(a_ind[:n_a]), np.asarray(a_ptr[: n + 1])), shape=(m, n)
+        self._prog = CompiledData(
+            problem, SOLVER_NAME, variables, quadratic=True, constant_bounds=False
         )
-        # index arrays in the dtype scipy picked, so that each solve's matrix reuses them
-        self._a_idx = (tmpl_a.indices, tmpl_a.indptr)
-        self._b_rows = np.asarray(a_ind[n_a:], dtype=np.intp)
-
-        # P: a CSC pattern from its reduced tensor; Clarabel gets sp.triu(P).tocsc(),
-        # whose entries are a fixed selection and order of P's: found once by tagging.
-        blocks = [sp.csr_array(prog.q), sp.csr_array(red_a.reduced_mat)]
-        if prog.P is not None:
-            red_p = prog.reduced_P
-            red_p.cache(False)
-            if red_p.problem_data_index is None or red_p.mapping_nonzero is not None:
-                raise UnsupportedProblem("P's tensor is not in its reduced form")
-            p_ind, p_ptr, p_shape = red_p.problem_data_index
-            if tuple(p_shape) != (n, n):
-                raise UnsupportedProblem("P's tensor has an unexpected shape")
-            n_p = int(p_ptr[-1])
-            tags = sp.csc_array((np.arange(1.0, n_p + 1.0), p_ind, p_ptr), shape=(n, n))
-            upper = sp.triu(tags).tocsc()
-            self._p_perm = upper.data.astype(np.intp) - 1
-            self._p_idx = (upper.indices, upper.indptr)
-            blocks.append(sp.csr_array(red_p.reduced_mat))
-        else:  # CVXPY's empty P
-            empty = sp.triu(sp.csc_array((n, n))).tocsc()
-            self._p_perm = np.zeros(0, dtype=np.intp)
-            self._p_idx = (empty.indices, empty.indptr)
-        if prog.q.shape[0] != n + 1:
-            raise UnsupportedProblem("q's tensor has an unexpected shape")
-        # One product gives [q | d | A and b values | P values]: csr_matvec sums each row in
-        # its storage order, as CVXPY's own products of these same tensors do.
-        self._tensor = sp.vstack(blocks, format="csr")
-        if self._tensor.shape[1] != size + 1:
-            raise UnsupportedProblem("the tensors' widths differ from the parameter vector")
-        self._ranges = (n + 1, n + 1 + n_a, n + 1 + int(red_a.reduced_mat.shape[0]))
-        self._cones = dims_to_solver_cones(data[CLARABEL.DIMS])
-        self._check_against(data, inverse)
+        prog = self._prog
+        self.parameters, self.variables = prog.parameters, prog.variables
+        self.n_var, self.n_con = prog.n_var, prog.n_con
+        self._cones = dims_to_solver_cones(prog.data[CLARABEL.DIMS])
+        prog.check()
 
     @classmethod
     def from_problem(cls, problem: cp.Problem, variables: Sequence[cp.Variable]) -> ClarabelDirect:
@@ -324,58 +205,12 @@ class ClarabelDirect:
 
     # -- data -------------------------------------------------------------------------
 
-    def _param_vector(
-        self, values: Mapping[cp.Parameter, Any] | None
-    ) -> NDArray[np.float64]:  # fmt: skip
-        """CVXPY's parameter vector ``(n_param + 1,)``: each value written column-major
-        (``flatten(order="F")``, as ``canonInterface.get_parameter_vector``) into its slice."""
-        vec = self._vec0.copy()
-        values = values or {}
-        for p, col, size, shape in self._slots:
-            v = values[p] if p in values else p.value
-            if v is None:
-                raise ValueError(f"parameter {p.name()} has no value")
-            if np.shape(v) != shape:
-                raise ValueError(f"parameter {p.name()}: shape {np.shape(v)}, expected {shape}")
-            vec[col : col + size].reshape(shape, order="F")[...] = v
-        return vec
-
     def data(
         self, values: Mapping[cp.Parameter, Any] | None = None
     ) -> tuple[sp.csc_array, NDArray, sp.csc_array, NDArray, float]:
-        """Clarabel's ``(P upper triangle, q, A, b)`` and the offset ``d`` for ``values``.
-
-        ``values``: ``{Parameter: value}`` in each parameter's shape (one missing: its
-        ``.value``). Shapes: ``P (n_var, n_var)``, ``q (n_var,)``, ``A (n_con, n_var)``,
-        ``b (n_con,)``.
-        """
-        n, m = self.n_var, self.n_con
-        y = self._tensor @ self._param_vector(values)
-        i_a, i_b, i_p = self._ranges
-        q = y[:n]
-        offset = y[n]
-        # CVXPY: A = M[:, :-1] of the CSC [A | b], negated in ConicSolver.apply
-        a = sp.csc_array((np.negative(y[i_a:i_b]), *self._a_idx), shape=(m, n))
-        # b: M[:, [-1]].toarray(), which adds each entry onto a zero
-        b = np.zeros(m)
-        b[self._b_rows] += y[i_b:i_p]
-        p = sp.csc_array((y[i_p:][self._p_perm], *self._p_idx), shape=(n, n))
-        return p, q, a, b, offset
-
-    def _check_against(self, data: Mapping[str, Any], inverse: Sequence[Any]) -> None:
-        """Refuse (:class:`UnsupportedProblem`) unless this object's data are CVXPY's."""
-        p, q, a, b, offset = self.data()
-        theirs_p = data.get(cps.P, sp.csc_array((self.n_var, self.n_var)))
-        theirs_offset = np.asarray(inverse[-1][cps.OFFSET], dtype=float)
-        same = (
-            _same_csc(p, sp.triu(theirs_p).tocsc())
-            and _same_csc(a, data[cps.A])
-            and _bits_equal(q, np.asarray(data[cps.C], dtype=float))
-            and _bits_equal(b, np.asarray(data[cps.B], dtype=float))
-            and _bits_equal(np.asarray(offset), theirs_offset.reshape(()))
-        )
-        if not same:
-            raise UnsupportedProblem("the assembled data differ from CVXPY's")
+        """Clarabel's ``(P upper triangle, q, A, b)`` and the offset ``d`` for ``values``
+        (:meth:`~trajopt.solvers.cvxpy_compiled.CompiledData.assemble`)."""
+        return self._prog.assemble(values)
 
     # -- options ----------------------------------------------------------------------
 
@@ -456,17 +291,17 @@ class ClarabelDirect:
             line = (str(exc).strip().splitlines() or [""])[0]
             return DirectOutcome(
                 Status.SOLVER_ERROR, type(exc).__name__, type(exc).__name__, math.nan,
-                (None,) * len(self._cols), time.perf_counter() - t0, None, None,
+                (None,) * len(self.variables), time.perf_counter() - t0, None, None,
                 f"{SOLVER_NAME}: {line}".rstrip(),
             )  # fmt: skip
         raw = str(sol.status)
         cvx = CLARABEL.STATUS_MAP.get(raw, cps.SOLVER_ERROR)
         solver_time, iters = float(sol.solve_time), int(sol.iterations)
-        value, values, message = math.nan, (None,) * len(self._cols), ""
+        value, values, message = math.nan, (None,) * len(self.variables), ""
         if cvx in cps.SOLUTION_PRESENT:
             x = np.asarray(sol.x, dtype=float)
-            values = tuple(x[c : c + s].reshape(shape, order="F") for c, s, shape in self._cols)
-            value = self._sign * (float(sol.obj_val) + offset)
+            values = self._prog.unpack(x)
+            value = self._prog.sign * (float(sol.obj_val) + offset)
             value = float(value) if math.isfinite(value) else math.nan
         elif cvx in cps.ERROR:
             cvx, message = "SolverError", f"{SOLVER_NAME}: {_CVXPY_FAILED}"

@@ -45,11 +45,10 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 import threading
 import time
 import weakref
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,9 +57,6 @@ import highspy
 import numpy as np
 import scipy.sparse as sp
 from cvxpy import settings as cps
-from cvxpy.lin_ops.lin_op import CONSTANT_ID
-from cvxpy.reductions.dcp2cone.cone_matrix_stuffing import ParamConeProg
-from cvxpy.reductions.flip_objective import FlipObjective
 from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_dict
 from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as CvxpyHighs
 from numpy.typing import ArrayLike, NDArray
@@ -72,13 +68,18 @@ from trajopt.solvers.cvxpy_backend import (
     _silence_highs_banner,
     highs_stats,
 )
+from trajopt.solvers.cvxpy_compiled import (
+    CompiledData,
+    UnsupportedProblem,
+    bits_equal,
+    enabled_by,
+)
 from trajopt.status import Status, from_raw
 
 __all__ = [
     "ENABLED",
     "ENV_SWITCH",
     "STATUS_MAP",
-    "SUPPORTED_CVXPY",
     "DirectOutcome",
     "HighsDirect",
     "UnsupportedProblem",
@@ -90,9 +91,7 @@ __all__ = [
 #: Environment variable read at import: ``0``/``false``/``no``/``off`` disable the path.
 ENV_SWITCH = "TRAJOPT_HIGHS_DIRECT"
 #: Whether :func:`direct_solver` builds fast objects at all (False: callers use CVXPY).
-ENABLED: bool = os.environ.get(ENV_SWITCH, "1").strip().lower() not in {"0", "false", "no", "off"}
-#: CVXPY versions whose compiled programme this module was written against.
-SUPPORTED_CVXPY: tuple[str, ...] = ("1.9.",)
+ENABLED: bool = enabled_by(ENV_SWITCH)
 
 #: HiGHS's ``HighsModelStatus`` names to trajopt's statuses: CVXPY's ``HIGHS.STATUS_MAP``
 #: read through :data:`trajopt.solvers.cvxpy_backend.STATUS_MAP`; a name CVXPY does not map
@@ -117,10 +116,6 @@ _NOT_DIRECT = frozenset({
     "highs_options", "write_model_file", "warm_start", "verbose", "bibtex", "gp", "qcp",
     "requires_grad", "enforce_dpp", "ignore_dpp", "canon_backend", "nlp",
 })  # fmt: skip
-
-
-class UnsupportedProblem(Exception):
-    """The compiled programme is not one this module reproduces (the reason says why)."""
 
 
 @dataclass(frozen=True)
@@ -169,26 +164,6 @@ class DirectOutcome:
     message: str = ""
 
 
-def _bits_equal(a: NDArray[Any], b: NDArray[Any]) -> bool:
-    """Same shape, dtype and bits (``-0.0`` is not ``0.0``, NaN equals itself)."""
-    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
-    if a.shape != b.shape or a.dtype != b.dtype:
-        return False
-    if a.dtype.kind == "f":
-        return bool(np.array_equal(a.view(np.uint64), b.view(np.uint64)))
-    return bool(np.array_equal(a, b))
-
-
-def _same_csc(mine: sp.csc_array, theirs: Any) -> bool:
-    """Whether two CSC matrices hold the same pattern, in the same order, and the same bits."""
-    return (
-        mine.shape == theirs.shape
-        and np.array_equal(mine.indptr, theirs.indptr)
-        and np.array_equal(mine.indices, theirs.indices)
-        and _bits_equal(mine.data, theirs.data)
-    )
-
-
 def _lp_fields(lp: Any) -> dict[str, NDArray[Any]]:
     """Every field of a ``highspy.HighsLp`` that a model passed to HiGHS sets, as arrays."""
     m = lp.a_matrix_
@@ -229,87 +204,20 @@ class HighsDirect:
     """
 
     def __init__(self, problem: cp.Problem, solver: Any = None) -> None:
-        version = str(cp.__version__)
-        if not version.startswith(SUPPORTED_CVXPY):
-            raise UnsupportedProblem(f"CVXPY {version}; written for {SUPPORTED_CVXPY}")
-        if not problem.is_dpp():
-            raise UnsupportedProblem("the problem is not DPP")
         solver = HighsMipStart() if solver is None else solver
         if not isinstance(solver, HighsMipStart):
             raise UnsupportedProblem("only trajopt's HighsMipStart interface is reproduced")
         self._solver_name = solver.name()
-        data, chain, inverse = problem.get_problem_data(solver)
-        prog = data.get(cps.PARAM_PROB)
-        if not isinstance(prog, ParamConeProg) or not prog.formatted:
-            raise UnsupportedProblem("no formatted ParamConeProg in CVXPY's problem data")
-        if prog.P is not None or prog.lb_tensor is not None or prog.ub_tensor is not None:
-            raise UnsupportedProblem("a quadratic objective or parametric variable bounds")
-        if getattr(prog, "dir_cones", None):
-            raise UnsupportedProblem("direct cones in the programme")
-        maximize = isinstance(problem.objective, cp.Maximize)
-        flips = sum(isinstance(r, FlipObjective) for r in chain.reductions)
-        if flips != int(maximize):
-            raise UnsupportedProblem("unexpected objective flips in the reduction chain")
-        # ``problem.solution.opt_val`` is ``-(obj + d)`` for Maximize (FlipObjective's inverse)
-        self._sign = -1.0 if maximize else 1.0
-        n = int(prog.x.size)
-        self.n_var = n
-
-        # The parameter vector: each original parameter's columns (a reduction that
-        # replaced parameters would need its update_parameters, which this path skips).
-        by_id = {p.id: p for p in problem.parameters()}
-        size = int(prog.total_param_size)
-        if size == 0:
-            raise UnsupportedProblem("the problem has no parameters")
-        self._vec0 = np.zeros(size + 1)
-        slots: list[tuple[cp.Parameter, int, int, tuple[int, ...]]] = []
-        for pid, col in prog.param_id_to_col.items():
-            if pid == CONSTANT_ID:
-                self._vec0[col] = 1.0
-                continue
-            if pid not in by_id:
-                raise UnsupportedProblem("a reduction replaced a parameter")
-            p = by_id[pid]
-            slots.append((p, int(col), int(p.size), tuple(p.shape)))
-        self._slots = tuple(slots)
-        self.parameters = tuple(s[0] for s in slots)
-
         # CVXPY's unpack sets every variable of the problem from the solver's x.
-        self.variables = tuple(problem.variables())
-        cols = []
-        for v in self.variables:
-            if v.id not in prog.var_id_to_col:
-                raise UnsupportedProblem(f"variable {v.name()} is not a column of the programme")
-            cols.append((int(prog.var_id_to_col[v.id]), int(v.size), tuple(v.shape)))
-        self._cols = tuple(cols)
-        self._var_cols = {int(k): int(c) for k, c in prog.var_id_to_col.items()}
-
-        # A (and b): ReducedMat's CSR tensor gives the values of a CSC matrix with columns
-        # [A | b] and a fixed pattern (problem_data_index); CVXPY hands HiGHS -A.
-        red_a = prog.reduced_A
-        red_a.cache(False)
-        if red_a.problem_data_index is None or red_a.mapping_nonzero is not None:
-            raise UnsupportedProblem("A's tensor is not in its reduced form")
-        a_ind, a_ptr, a_shape = red_a.problem_data_index
-        m = int(a_shape[0])
-        if tuple(a_shape) != (m, n + 1):
-            raise UnsupportedProblem("A's tensor has an unexpected shape")
-        self.n_con = m
-        n_a = int(a_ptr[n])  # entries of A; b's follow, in the last column
-        tmpl_a = sp.csc_array(
-            (np.zeros(n_a), np.asarray(a_ind[:n_a]), np.asarray(a_ptr[: n + 1])), shape=(m, n)
+        self._prog = CompiledData(
+            problem, solver, problem.variables(), quadratic=False, constant_bounds=True
         )
-        # index arrays in the dtype scipy picked, so that each solve's matrix reuses them
-        self._a_idx = (tmpl_a.indices, tmpl_a.indptr)
-        self._b_rows = np.asarray(a_ind[n_a:], dtype=np.intp)
-        if prog.q.shape[0] != n + 1:
-            raise UnsupportedProblem("q's tensor has an unexpected shape")
-        # One product gives [c | d | A and b values]: csr_matvec sums each row in its
-        # storage order, as CVXPY's own products of these same tensors do.
-        self._tensor = sp.vstack([sp.csr_array(prog.q), sp.csr_array(red_a.reduced_mat)], "csr")
-        if self._tensor.shape[1] != size + 1:
-            raise UnsupportedProblem("the tensors' widths differ from the parameter vector")
-        self._ranges = (n + 1, n + 1 + n_a)
+        prog = self._prog
+        self.parameters, self.variables = prog.parameters, prog.variables
+        self.n_var, self.n_con = n, m = prog.n_var, prog.n_con
+        data = prog.data
+        tmpl_a = prog.a_template
+        n_a = int(tmpl_a.nnz)
 
         # Rows: the zero cone's (equalities), then the nonnegative cone's (A x <= b).
         dims = dims_to_solver_dict(data[cps.DIMS])
@@ -348,7 +256,7 @@ class HighsDirect:
         self._index32 = np.ascontiguousarray(tmpl_a.indices, dtype=np.int32)
         self._col_lower, self._col_upper = col_lower, col_upper
         self._last: Any = None  # the last solve's Highs instance (see solve)
-        self._check_against(data, inverse)
+        prog.check()
         self._check_model()
 
     @classmethod
@@ -369,55 +277,17 @@ class HighsDirect:
 
     # -- data -------------------------------------------------------------------------
 
-    def _param_vector(self, values: Mapping[cp.Parameter, Any] | None) -> NDArray[np.float64]:
-        """CVXPY's parameter vector ``(n_param + 1,)``: each value written column-major
-        (``flatten(order="F")``, as ``canonInterface.get_parameter_vector``) into its slice."""
-        vec = self._vec0.copy()
-        values = values or {}
-        for p, col, size, shape in self._slots:
-            v = values[p] if p in values else p.value
-            if v is None:
-                raise ValueError(f"parameter {p.name()} has no value")
-            if np.shape(v) != shape:
-                raise ValueError(f"parameter {p.name()}: shape {np.shape(v)}, expected {shape}")
-            vec[col : col + size].reshape(shape, order="F")[...] = v
-        return vec
-
     def data(
         self, values: Mapping[cp.Parameter, Any] | None = None
     ) -> tuple[NDArray[np.float64], sp.csc_array, NDArray[np.float64], float]:
-        """CVXPY's ``(c, A, b)`` (``data["c"]``, ``data["A"]``, ``data["b"]``) and offset ``d``.
+        """CVXPY's ``(c, A, b)`` (``data["c"]``, ``data["A"]``, ``data["b"]``) and offset ``d``
+        (:meth:`~trajopt.solvers.cvxpy_compiled.CompiledData.assemble`).
 
         ``values``: ``{Parameter: value}`` in each parameter's shape (one missing: its
         ``.value``). Shapes: ``c (n_var,)``, ``A (n_con, n_var)``, ``b (n_con,)``.
         """
-        n, m = self.n_var, self.n_con
-        y = self._tensor @ self._param_vector(values)
-        i_a, i_b = self._ranges
-        c = y[:n]
-        offset = float(y[n])
-        # CVXPY: A = M[:, :-1] of the CSC [A | b], negated in ConicSolver.apply
-        a = sp.csc_array((np.negative(y[i_a:i_b]), *self._a_idx), shape=(m, n))
-        # b: M[:, [-1]].toarray(), which adds each entry onto a zero
-        b = np.zeros(m)
-        b[self._b_rows] += y[i_b:]
+        _, c, a, b, offset = self._prog.assemble(values)
         return c, a, b, offset
-
-    def _check_against(self, data: Mapping[str, Any], inverse: Sequence[Any]) -> None:
-        """Refuse (:class:`UnsupportedProblem`) unless this object's data are CVXPY's."""
-        c, a, b, offset = self.data()
-        theirs_a = data[cps.A]
-        if not isinstance(theirs_a, sp.csc_array | sp.csc_matrix):
-            raise UnsupportedProblem("CVXPY's A is not CSC")
-        theirs_offset = np.asarray(inverse[-1][cps.OFFSET], dtype=float).reshape(())
-        same = (
-            _same_csc(a, theirs_a)
-            and _bits_equal(c, np.asarray(data[cps.C]))
-            and _bits_equal(b, np.asarray(data[cps.B]))
-            and _bits_equal(np.asarray(offset), theirs_offset)
-        )
-        if not same:
-            raise UnsupportedProblem("the assembled data differ from CVXPY's")
 
     def _model(self, values: Mapping[cp.Parameter, Any] | None) -> tuple[Any, float]:
         """What ``passModel`` receives for these values, and CVXPY's objective offset ``d``.
@@ -489,7 +359,7 @@ class HighsDirect:
                 raise UnsupportedProblem("HiGHS refused the model")
             held.append(_lp_fields(h.getLp()))
         if held[0].keys() != held[1].keys() or not all(
-            _bits_equal(held[0][k], held[1][k]) for k in held[0]
+            bits_equal(held[0][k], held[1][k]) for k in held[0]
         ):
             raise UnsupportedProblem("HiGHS holds another model through the array route")
 
@@ -497,7 +367,7 @@ class HighsDirect:
         """``HighsMipStart``'s start: each variable's value column-major at its columns."""
         vec = np.zeros(self.n_var)
         for var, value in start.items():
-            col = self._var_cols.get(var.id)
+            col = self._prog.var_cols.get(var.id)
             if col is None:  # not a column of the programme: nothing to set
                 continue
             vec[col : col + var.size] = np.asarray(value, dtype=float).ravel(order="F")
@@ -598,12 +468,10 @@ class HighsDirect:
         if raw in cps.SOLUTION_PRESENT:
             x = np.array(solution.col_value)
             try:  # CVXPY's inversion: an empty col_value fails the reshape
-                values = tuple(
-                    np.reshape(x[c : c + s], shape, order="F") for c, s, shape in self._cols
-                )
+                values = self._prog.unpack(x)
             except ValueError as exc:
                 return self._failed("ValueError", model_status, str(exc), t0, info, run_time)
-            opt_val = self._sign * (info.objective_function_value + offset)
+            opt_val = self._prog.sign * (info.objective_function_value + offset)
             iters = int(
                 info.ipm_iteration_count + info.crossover_iteration_count
                 + info.pdlp_iteration_count + info.qp_iteration_count
@@ -670,7 +538,7 @@ class HighsDirect:
             for var in self.variables:
                 var.save_value(None)
         elapsed = time.perf_counter() - t0
-        maximize = self._sign < 0
+        maximize = self._prog.sign < 0
         stats = highs_stats(out.info if out.values is not None else None, value, maximize)
         value = float(value) if value is not None and np.isfinite(value) else None
         iters = out.iterations
