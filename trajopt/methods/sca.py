@@ -46,7 +46,7 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -77,17 +77,14 @@ from trajopt.methods.trust_region import (
 )
 from trajopt.problem import Problem
 from trajopt.result import Solution
+from trajopt.solvers.clarabel_direct import ClarabelDirect, direct_path, solve_subproblem
 from trajopt.solvers.conic import (
     DEFAULT_CONIC_SOLVER,
     ConicSolver,
     check_conic_options,
     get_conic_solver,
-    solve_conic,
 )
 from trajopt.status import Status
-
-if TYPE_CHECKING:
-    from trajopt.solvers.clarabel_direct import ClarabelDirect
 
 __all__ = ["ACCEPTANCE", "ETA", "FORMULATIONS", "RADIUS_TOL_M", "run_sca"]
 
@@ -210,10 +207,6 @@ class _Runner:
             max_step_km=self.max_step * (1.0 - STEP_MARGIN), square_km=self.square,
         )  # fmt: skip
 
-    def set_data(self, st: _State, radius_m: float) -> None:
-        assert self.sub is not None
-        self.sub.set(**self.data(st, radius_m))
-
     def compile(self, beta: float, radius_m: float) -> float:
         """Canonicalise the subproblem for the solver (once per structure); its time [s].
 
@@ -223,7 +216,7 @@ class _Runner:
         assert self.sub is not None
         t0 = time.perf_counter()
         with self.sub.lock:
-            self.set_data(self.state_at(self.current[1] / 1000.0, beta, None), radius_m)
+            self.sub.set(**self.data(self.state_at(self.current[1] / 1000.0, beta, None), radius_m))
             try:
                 self.sub.compile(self.spec.name)
             except Exception as exc:  # the solver's refusal of the data: a status
@@ -232,25 +225,15 @@ class _Runner:
                     f"{self.spec.name} {type(exc).__name__}: {exc}",
                 )
             else:
-                from trajopt.solvers.clarabel_direct import direct_path  # loads clarabel
-
                 self.direct = direct_path(self.sub, self.spec.name, self.solver_options)
         return time.perf_counter() - t0
 
     def _step(self, st: _State, radius_m: float) -> NDArray[np.float64] | None:
         """Solve one subproblem; the step ``d`` ``(N+1, 2)`` [km] (zero at the ends), or None."""
         assert self.sub is not None
-        if self.direct is not None:
-            # the same data and step as solve_conic's; the shared problem is not touched
-            res = self.direct.solve(self.sub.values(**self.data(st, radius_m)), tol=CONIC_TOL,
-                                    options=self.solver_options)  # fmt: skip
-            out, value = res.conic(), res.values[0]
-        else:
-            with self.sub.lock:
-                self.set_data(st, radius_m)
-                out = solve_conic(self.sub.problem, self.spec, tol=CONIC_TOL,
-                                  options=self.solver_options)  # fmt: skip
-                value = self.sub.step.value
+        out, (value,) = solve_subproblem(self.sub, self.spec, self.data(st, radius_m),
+                                         self.direct, tol=CONIC_TOL,
+                                         options=self.solver_options)  # fmt: skip
         self.iterations += 1
         self.conic_time += out.time
         if value is None or out.status not in (Status.OPTIMAL, Status.OPTIMAL_INACCURATE):

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -62,12 +62,10 @@ from trajopt.methods.trust_region import (
 )
 from trajopt.problem import Problem
 from trajopt.result import Solution
-from trajopt.solvers.conic import ConicSolver, solve_conic
+from trajopt.solvers.clarabel_direct import ClarabelDirect, direct_path, solve_subproblem
+from trajopt.solvers.conic import ConicSolver
 from trajopt.status import Status
 from trajopt.vehicles import Limits
-
-if TYPE_CHECKING:
-    from trajopt.solvers.clarabel_direct import ClarabelDirect
 
 __all__ = ["PENALTY", "run_sca_ocp"]
 
@@ -211,19 +209,9 @@ class _OCPRunner:
                         f"{self.spec.name} {type(exc).__name__}: {exc}",
                     )
                     return None
-                from trajopt.solvers.clarabel_direct import direct_path  # loads clarabel
-
                 self.direct[self.sub] = direct_path(self.sub, self.spec.name, self.options)
-        direct = self.direct[self.sub]
-        if direct is not None:
-            # the same data and solution as solve_conic's; the shared problem is not touched
-            res = direct.solve(self.sub.values(**values), tol=CONIC_TOL, options=self.options)
-            out, vals = res.conic(), list(res.values)
-        else:
-            with self.sub.lock:
-                self.sub.set(**values)
-                out = solve_conic(self.sub.problem, self.spec, tol=CONIC_TOL, options=self.options)
-                vals = [x.value for x in self.sub.solution_variables]
+        out, vals = solve_subproblem(self.sub, self.spec, values, self.direct[self.sub],
+                                     tol=CONIC_TOL, options=self.options)  # fmt: skip
         self.iterations += 0 if restore else 1
         self.conic_time += out.time
         if any(x is None for x in vals) or out.status not in (

@@ -49,7 +49,7 @@ from cvxpy import settings as cps
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
 from numpy.typing import NDArray
 
-from trajopt.solvers.conic import KNOWN_CONIC_SOLVERS, ConicOutcome
+from trajopt.solvers.conic import KNOWN_CONIC_SOLVERS, ConicOutcome, ConicSolver, solve_conic
 from trajopt.solvers.cvxpy_backend import STATUS_MAP as CVXPY_STATUS_MAP
 from trajopt.solvers.cvxpy_compiled import (
     CompiledData,
@@ -64,9 +64,11 @@ __all__ = [
     "STATUS_MAP",
     "ClarabelDirect",
     "DirectOutcome",
+    "Reusable",
     "UnsupportedProblem",
     "direct_path",
     "direct_solver",
+    "solve_subproblem",
 ]
 
 #: Environment variable read at import: ``0``/``false``/``no``/``off`` disable the path.
@@ -329,15 +331,25 @@ def direct_solver(
         return None
 
 
-class _Reusable(Protocol):
-    """A subproblem built once per structure that keeps a fast object per solver (as
-    :class:`trajopt.formulations.sca.CompiledProgramme` does)."""
+class Reusable(Protocol):
+    """A DPP subproblem built once per structure whose data are set per solve, and that
+    keeps a fast object per solver (:class:`trajopt.formulations.sca.CompiledProgramme`)."""
+
+    lock: Any
+    problem: cp.Problem
+
+    @property
+    def solution_variables(self) -> tuple[cp.Variable, ...]: ...
+
+    def values(self, **data: Any) -> dict[cp.Parameter, Any]: ...
+
+    def set(self, **data: Any) -> None: ...
 
     def direct(self, solver: str, build: Any) -> Any: ...
 
 
 def direct_path(
-    sub: _Reusable, solver: str, options: Mapping[str, Any] | None
+    sub: Reusable, solver: str, options: Mapping[str, Any] | None
 ) -> ClarabelDirect | None:
     """``sub``'s direct CLARABEL object (built once per structure), or None: another solver,
     the path switched off (:data:`ENABLED`), a programme it does not reproduce, or options
@@ -347,3 +359,27 @@ def direct_path(
         return None
     direct = sub.direct(solver, direct_solver)
     return direct if direct is not None and direct.accepts_options(options) else None
+
+
+def solve_subproblem(
+    sub: Reusable,
+    spec: ConicSolver,
+    data: Mapping[str, Any],
+    direct: ClarabelDirect | None,
+    *,
+    tol: float | None,
+    options: Mapping[str, Any] | None,
+) -> tuple[ConicOutcome, tuple[NDArray[np.float64] | None, ...]]:
+    """One solve of ``sub`` with ``data`` (its keywords of ``values``): through ``direct``
+    (:func:`direct_path`'s object, which touches neither the shared problem nor its lock)
+    when there is one, else CVXPY's :func:`~trajopt.solvers.conic.solve_conic` with the
+    parameters set under ``sub.lock``. The outcome as ``solve_conic`` reports it and the
+    value of each of ``sub.solution_variables`` (None without a solution); never raises on
+    a solver failure."""
+    if direct is not None:
+        res = direct.solve(sub.values(**data), tol=tol, options=options)
+        return res.conic(), res.values
+    with sub.lock:
+        sub.set(**data)
+        out = solve_conic(sub.problem, spec, tol=tol, options=options)
+        return out, tuple(v.value for v in sub.solution_variables)
