@@ -7,7 +7,8 @@ and exit non-zero without a traceback.
 
 from __future__ import annotations
 
-from typing import TypeVar
+from collections.abc import Mapping
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
@@ -48,3 +49,13 @@ def lookup(registry: dict[str, T], name: str, what: str) -> T:
     except (KeyError, TypeError):
         valid = ", ".join(sorted(registry))
         raise UnknownNameError(f"unknown {what} {name!r}; valid: {valid}") from None
+
+
+def option_mapping(options: Any) -> dict[str, Any]:
+    """``solver_options`` as a plain dict (empty for None), or a :class:`TrajoptError`
+    unless it is a mapping whose keys are option names (strings)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
+        raise TrajoptError(f"solver_options must be a mapping of option names; got {options!r}")
+    return dict(options)

@@ -23,7 +23,7 @@ from typing import Any
 
 import cvxpy as cp
 
-from trajopt.errors import TrajoptError, UnknownNameError
+from trajopt.errors import TrajoptError, UnknownNameError, option_mapping
 from trajopt.solvers.cvxpy_backend import STATUS_MAP
 from trajopt.status import Status, from_raw
 
@@ -153,11 +153,7 @@ def check_conic_options(solver: ConicSolver, options: Any) -> dict[str, Any]:
     Probed on a one-variable programme (once per solver and options in a process); a
     probe that fails for another reason (``SolverError``: a status) refuses nothing.
     """
-    if options is None:
-        return {}
-    if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
-        raise TrajoptError(f"solver_options must be a mapping of option names; got {options!r}")
-    opts = dict(options)
+    opts = option_mapping(options)
     if opts:
         try:
             reason = _probe(solver.name, tuple(sorted(opts.items())))

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.errors import TrajoptError
+from trajopt.errors import TrajoptError, option_mapping
 from trajopt.status import Status
 
 __all__ = ["QUIET", "NLPOutcome", "NLPSolver", "check_solver_options", "nlp_solver", "solve_nlp"]
@@ -121,14 +121,11 @@ def check_solver_options(spec: NLPSolver, options: Any) -> dict[str, Any]:
 
     Probed on a one-variable NLP; a backend that cannot build that one is not probed.
     """
-    if options is None:
-        return {}
-    if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
-        raise TrajoptError(f"solver_options must be a mapping of option names; got {options!r}")
-    reason = _probe(spec.plugin, options) if options and _probes(spec.plugin) else None
+    opts = option_mapping(options)
+    reason = _probe(spec.plugin, opts) if opts and _probes(spec.plugin) else None
     if reason is not None:
-        raise TrajoptError(f"solver_options {dict(options)!r} refused by {spec.name}: {reason}")
-    return dict(options)
+        raise TrajoptError(f"solver_options {opts!r} refused by {spec.name}: {reason}")
+    return opts
 
 
 def _freeze(options: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
