@@ -299,22 +299,31 @@ class HighsDirect:
         overload would store an all-continuous integrality where CVXPY leaves none).
         """
         c, a, b, offset = self.data(values)
-        leq_start, leq_end = self._n_eq, self._n_eq + self._n_leq
-        lower = np.concatenate([b[:leq_start], -highspy.kHighsInf * np.ones(leq_end - leq_start)])
         if self._integrality is not None:
             arrays = (
                 self.n_var, self.n_con, int(a.nnz), int(highspy.MatrixFormat.kColwise),
                 int(highspy.ObjSense.kMinimize), 0.0, c, self._col_lower, self._col_upper,
-                lower, b, self._start32, self._index32, a.data, self._integrality,
+                self._row_lower(b), b, self._start32, self._index32, a.data, self._integrality,
             )  # fmt: skip
             return arrays, offset
+        return self._cvxpy_model(c, a, b), offset
+
+    def _row_lower(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The rows' lower bounds: ``b`` on the equalities, ``-inf`` on ``A x <= b``."""
+        return np.concatenate([b[: self._n_eq], -highspy.kHighsInf * np.ones(self._n_leq)])
+
+    def _cvxpy_model(
+        self, c: NDArray[np.float64], a: sp.csc_array, b: NDArray[np.float64],
+        integrality: list[Any] | None = None,
+    ) -> Any:  # fmt: skip
+        """The ``highspy.HighsModel`` HIGHS.solve_via_data fills, field by field."""
         model = highspy.HighsModel()
         lp = model.lp_
         lp.num_col_ = self.n_var
         lp.num_row_ = self.n_con
         lp.offset_ = 0  # the offset is CVXPY's (added back on the way out)
         lp.col_cost_ = c
-        lp.row_lower_ = lower
+        lp.row_lower_ = self._row_lower(b)
         lp.row_upper_ = b
         matrix = lp.a_matrix_
         matrix.format_ = highspy.MatrixFormat.kColwise
@@ -322,9 +331,11 @@ class HighsDirect:
         matrix.start_ = a.indptr.tolist()
         matrix.index_ = a.indices.tolist()
         matrix.value_ = a.data.tolist()
+        if integrality is not None:
+            lp.integrality_ = integrality
         lp.col_lower_ = self._col_lower  # copied into HiGHS's own vectors
         lp.col_upper_ = self._col_upper
-        return model, offset
+        return model
 
     @staticmethod
     def _pass(h: Any, model: Any) -> Any:
@@ -337,19 +348,8 @@ class HighsDirect:
         if self._integrality is None:
             return
         c, a, b, _ = self.data()
-        lower = np.concatenate(
-            [b[: self._n_eq], -highspy.kHighsInf * np.ones(self._n_leq)]
-        )  # fmt: skip
-        model = highspy.HighsModel()  # as HIGHS.solve_via_data builds it
-        lp = model.lp_
-        lp.num_col_, lp.num_row_, lp.offset_ = self.n_var, self.n_con, 0
-        lp.col_cost_, lp.row_lower_, lp.row_upper_ = c, lower, b
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_, lp.a_matrix_.index_ = a.indptr, a.indices
-        lp.a_matrix_.value_ = a.data
         kinds = (highspy.HighsVarType.kContinuous, highspy.HighsVarType.kInteger)
-        lp.integrality_ = [kinds[k] for k in self._integrality.tolist()]
-        lp.col_lower_, lp.col_upper_ = self._col_lower, self._col_upper
+        model = self._cvxpy_model(c, a, b, [kinds[k] for k in self._integrality.tolist()])
         _silence_highs_banner()
         held = []
         for route in (model, self._model(None)[0]):
