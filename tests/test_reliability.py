@@ -28,7 +28,9 @@ from hypothesis import strategies as st
 import trajopt
 from trajopt import cli, cli_args, limits
 from trajopt import compare as cmp
+from trajopt.channel import channel_for
 from trajopt.io import save_figure_atomic, write_json_atomic, write_progress, write_text_atomic
+from trajopt.objectives import get_objective
 
 evaluate_module = importlib.import_module("trajopt.evaluate")
 
@@ -299,6 +301,39 @@ def test_chunked_evaluation_is_bit_identical(n_ue: int, monkeypatch: pytest.Monk
         assert getattr(chunked, name) == getattr(whole, name), name
     assert np.array_equal(chunked.per_step, whole.per_step)
     assert np.array_equal(chunked.per_ue_capacity, whole.per_ue_capacity)
+
+
+@pytest.mark.parametrize("uav_link", ["hata", "mixture"])
+def test_repeated_positions_are_evaluated_once_with_the_same_bits(
+    uav_link: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A trajectory hovering for most of T: the channel sees each distinct position once,
+    and every metric is the bits of the rates of all positions computed in one call."""
+    sc = trajopt.make_scenario(3, n_ue=37, uav_link=uav_link, backhaul=uav_link == "mixture")
+    wp = np.array(trajopt.solve(sc, T=160.0).waypoints)
+    wp = np.vstack([wp[:-1], np.repeat(wp[-2:-1], 40, axis=0), wp[-1:]])  # 40 hovering steps
+    n = wp.shape[0] - 1
+    T = n * sc.delta
+    ch = channel_for(sc)
+    samples = trajopt.PiecewiseLinear(wp, T).sample(np.arange(int(T)) * 1.0)
+    rates_c, rates = ch.rates(samples), ch.rates(wp[:n])  # the oracle: one call each
+    seen: list[int] = []
+    original = type(ch).rates
+
+    def counting(self: Any, positions: Any) -> Any:
+        seen.append(len(positions))
+        return original(self, positions)
+
+    monkeypatch.setattr(type(ch), "rates", counting)
+    ev = trajopt.evaluate(sc, wp, "pf", channel=ch)
+    obj = get_objective("pf")
+    assert sum(seen) == len(np.unique(wp[:n], axis=0)) + len(np.unique(samples, axis=0))
+    assert sum(seen) < n + len(samples) // 2
+    assert ev.objective == float(obj(rates).sum())
+    assert ev.objective_continuous == float(obj(rates_c).sum() * n / len(samples))
+    assert ev.capacity_continuous == float(rates_c.mean())
+    assert ev.outage_continuous == float(np.mean(rates_c < sc.outage_threshold))
+    assert np.array_equal(ev.per_ue_capacity, rates.mean(axis=0))
 
 
 # ---------------------------------------------------------------------------- exit codes

@@ -50,6 +50,19 @@ def _rates_in_chunks(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> 
     return out
 
 
+def _rates_at(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> NDArray[np.float64]:
+    """``ch.rates(positions)``, computed once per distinct position.
+
+    A hovering UAV repeats its position: on the DP's trajectories about four samples in
+    five are repeats. Each row depends on its own position only, so the rows of the
+    distinct positions, scattered back, are the same bits as one call.
+    """
+    uniq, inverse = np.unique(positions, axis=0, return_inverse=True)
+    if uniq.shape[0] == positions.shape[0]:
+        return _rates_in_chunks(ch, positions, n_ue)
+    return _rates_in_chunks(ch, uniq, n_ue)[inverse.reshape(-1)]
+
+
 @dataclass(frozen=True, eq=False)
 class Evaluation:
     """The exact metrics of one trajectory.
@@ -141,14 +154,14 @@ def evaluate(
     wp = traj.waypoints
     n = wp.shape[0] - 1
     k = scenario.n_ue
-    rates = _rates_in_chunks(ch, wp[:n], k)  # (N, K)
+    rates = _rates_at(ch, wp[:n], k)  # (N, K)
     per_step = obj(rates)
     c = rates.mean(axis=0)
     thr = scenario.outage_threshold
 
     m = max(n, math.ceil(traj.T / sample_dt - 1e-9))
     samples = traj.sample(np.arange(m) * (traj.T / m))
-    rates_c = _rates_in_chunks(ch, samples, k)
+    rates_c = _rates_at(ch, samples, k)
     for a in (per_step, c):
         a.setflags(write=False)
     return Evaluation(
