@@ -12,9 +12,11 @@ from hypothesis import strategies as st
 from problems import random_scenario, reference_scenario
 from tolerances import TOL
 
+import trajopt
+from trajopt.bezier import get_smoother
 from trajopt.channel import Channel
 from trajopt.errors import TrajoptError, UnknownNameError
-from trajopt.evaluate import evaluate
+from trajopt.evaluate import RateMemo, evaluate
 from trajopt.objectives import OBJECTIVES
 from trajopt.trajectory import PiecewiseLinear
 
@@ -218,3 +220,55 @@ def test_bad_input_names_the_field(
 ) -> None:
     with pytest.raises(ValueError, match=match):
         evaluate(reference_scenario(), waypoints, "pf", **kwargs)
+
+
+class _Counting:
+    """A channel that counts the positions it is asked for."""
+
+    def __init__(self, channel: Channel) -> None:
+        self.inner, self.scenario, self.asked = channel, channel.scenario, 0
+
+    def rates(self, positions: np.ndarray) -> np.ndarray:
+        self.asked += len(positions)
+        return self.inner.rates(positions)
+
+
+@pytest.mark.parametrize("max_rows", [10_000, 7, 1])
+def test_rate_memo_gives_the_bits_of_one_call_and_computes_each_position_once(
+    max_rows: int,
+) -> None:
+    """Repeated and overlapping batches (grid points, their midpoints, -0.0): every answer
+    is the bits of ``Channel.rates`` on the batch; unseen positions only are computed while
+    the memo has room, and past ``max_elements`` it stays within it."""
+    sc = random_scenario(5, 3, 23)
+    ch = Channel(sc)
+    rng = np.random.default_rng(11)
+    lattice = 125.0 * rng.integers(0, 9, size=(60, 2)).astype(float)
+    lattice[:3] = [[0.0, 0.0], [-0.0, 0.0], [0.0, -0.0]]
+    counting = _Counting(ch)
+    memo = RateMemo(counting, max_elements=max_rows * sc.n_ue)  # type: ignore[arg-type]
+    distinct_seen: set[tuple[float, float]] = set()
+    for _ in range(6):
+        batch = lattice[rng.integers(0, len(lattice), size=40)]
+        before = counting.asked
+        got = memo.rates(batch)
+        assert np.array_equal(got, ch.rates(batch))
+        assert got.shape == (40, sc.n_ue)
+        distinct = {(float(x) + 0.0, float(y) + 0.0) for x, y in batch}
+        if max_rows >= len(lattice):
+            assert counting.asked - before == len(distinct - distinct_seen)
+        distinct_seen |= distinct
+        assert len(memo) <= max_rows
+    assert memo.rates(np.empty((0, 2))).shape == (0, sc.n_ue)
+
+
+def test_evaluation_on_a_rate_memo_is_the_same_bits() -> None:
+    sc = reference_scenario()
+    memo = RateMemo(Channel(sc))
+    for T in (80.0, 240.0, 400.0):
+        wp = np.array(trajopt.solve(sc, "dp", "pf", T).waypoints)
+        for target in (wp, get_smoother("bezier")(wp, T)):
+            plain = evaluate(sc, target, "pf", T=T)
+            shared = evaluate(sc, target, "pf", T=T, channel=memo)
+            assert plain.to_dict() == shared.to_dict()
+            assert np.array_equal(plain.per_step, shared.per_step)

@@ -25,12 +25,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.channel import Channel, channel_for
-from trajopt.limits import EVAL_CHUNK_ELEMENTS
+from trajopt.limits import EVAL_CHUNK_ELEMENTS, MEMO_ELEMENTS
 from trajopt.objectives import LONGTERM_OBJECTIVES, get_objective
 from trajopt.scenario import Scenario
 from trajopt.trajectory import PiecewiseLinear, Trajectory, check_sample_dt, check_waypoints
 
-__all__ = ["Evaluation", "evaluate"]
+__all__ = ["Evaluation", "RateMemo", "evaluate"]
 
 
 def _rates_in_chunks(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> NDArray[np.float64]:
@@ -50,17 +50,87 @@ def _rates_in_chunks(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> 
     return out
 
 
-def _rates_at(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> NDArray[np.float64]:
+def _rates_at(
+    ch: Channel | RateMemo, positions: NDArray[np.float64], n_ue: int
+) -> NDArray[np.float64]:
     """``ch.rates(positions)``, computed once per distinct position.
 
     A hovering UAV repeats its position: on the DP's trajectories about four samples in
     five are repeats. Each row depends on its own position only, so the rows of the
     distinct positions, scattered back, are the same bits as one call.
     """
+    if isinstance(ch, RateMemo):
+        return ch.rates(positions)
     uniq, inverse = np.unique(positions, axis=0, return_inverse=True)
     if uniq.shape[0] == positions.shape[0]:
         return _rates_in_chunks(ch, positions, n_ue)
     return _rates_in_chunks(ch, uniq, n_ue)[inverse.reshape(-1)]
+
+
+def _keys(positions: NDArray[np.float64]) -> NDArray[np.complex128]:
+    """One sortable key per position ``(P, 2)``: ``x + iy``, exactly (no arithmetic)."""
+    keys = np.empty(positions.shape[0], dtype=np.complex128)
+    keys.real, keys.imag = positions[:, 0], positions[:, 1]
+    return keys
+
+
+class RateMemo:
+    """The rates of one channel at every position seen so far, for evaluations to share.
+
+    The runs of one network (a DP over many mission durations) fly the same grid paths:
+    over one objective's T grid the distinct sampled positions are five to eight times
+    fewer than the rows' own. Pass it as :func:`evaluate`'s ``channel``; each row depends
+    on its own position only, so the rows are the bits of one :meth:`Channel.rates` call.
+    Past ``max_elements`` stored rates it starts afresh, so its memory stays bounded.
+    Not thread-safe: one memo per thread.
+    """
+
+    def __init__(self, channel: Channel, max_elements: int = MEMO_ELEMENTS) -> None:
+        self.channel = channel
+        self.n_ue = channel.scenario.n_ue
+        self.max_rows = max(1, max_elements // max(1, self.n_ue))
+        self._clear()
+
+    def _clear(self) -> None:
+        self._keys = np.empty(0, dtype=np.complex128)  # sorted
+        self._slot = np.empty(0, dtype=np.intp)  # row of self._buf of each key
+        self._buf = np.empty((0, self.n_ue))  # append-only, grown by doubling
+
+    def __len__(self) -> int:
+        return int(self._keys.size)
+
+    def rates(self, positions: ArrayLike) -> NDArray[np.float64]:
+        """``channel.rates(positions)``, ``(P, K)`` [bps/Hz], computing unseen positions only."""
+        pos = np.asarray(positions, dtype=float).reshape(-1, 2)
+        wanted, inverse = np.unique(_keys(pos), return_inverse=True)
+        inverse = inverse.reshape(-1)
+        at = np.searchsorted(self._keys, wanted)
+        seen = at < self._keys.size
+        seen[seen] = self._keys[at[seen]] == wanted[seen]
+        slot = np.empty(wanted.size, dtype=np.intp)
+        slot[seen] = self._slot[at[seen]]
+        if seen.all():
+            return self._buf[slot[inverse]]
+        new = wanted[~seen]
+        rows = _rates_in_chunks(self.channel, np.column_stack([new.real, new.imag]), self.n_ue)
+        used = self._keys.size
+        if used + new.size > self.max_rows:  # full: this call's rates only, kept if they fit
+            table = np.empty((wanted.size, self.n_ue))
+            table[seen], table[~seen] = self._buf[slot[seen]], rows
+            if wanted.size <= self.max_rows:
+                self._keys, self._slot, self._buf = wanted, np.arange(wanted.size), table
+            return table[inverse]
+        if used + new.size > self._buf.shape[0]:
+            size = max(2 * self._buf.shape[0], used + new.size, 1024)
+            grown = np.empty((min(self.max_rows, size), self.n_ue))
+            grown[:used] = self._buf[:used]
+            self._buf = grown
+        self._buf[used : used + new.size] = rows
+        slot[~seen] = np.arange(used, used + new.size)
+        where = np.searchsorted(self._keys, new)
+        self._keys = np.insert(self._keys, where, new)
+        self._slot = np.insert(self._slot, where, slot[~seen])
+        return self._buf[slot[inverse]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,7 +193,7 @@ def evaluate(
     *,
     T: float | None = None,
     sample_dt: float = 1.0,
-    channel: Channel | None = None,
+    channel: Channel | RateMemo | None = None,
 ) -> Evaluation:
     """Evaluate a trajectory exactly, on the discrete and the continuous metric.
 
@@ -141,7 +211,8 @@ def evaluate(
     sample_dt : float [s]
         Sampling period of the continuous metric.
     channel
-        A prebuilt channel of ``scenario`` (default: the cached one).
+        A prebuilt channel of ``scenario`` (default: the cached one), or a
+        :class:`RateMemo` of one, shared by the evaluations of one network.
     """
     obj = get_objective(objective)
     if isinstance(waypoints, Trajectory):

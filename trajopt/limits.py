@@ -40,6 +40,7 @@ __all__ = [
     "ENV_MAX_MEMORY_GB",
     "EVAL_CHUNK_ELEMENTS",
     "MAX_NETWORK_POINTS",
+    "MEMO_ELEMENTS",
     "Estimate",
     "MemoryLimitError",
     "check_network_counts",
@@ -58,6 +59,9 @@ MAX_NETWORK_POINTS = 1_000_000
 #: Rate-matrix elements (positions x UEs) the evaluation computes at once: it fills its
 #: rate matrices in chunks of this size, so that the channel's temporaries stay small.
 EVAL_CHUNK_ELEMENTS = 1 << 18
+#: Rates (positions x UEs) a :class:`trajopt.evaluate.RateMemo` keeps, 32 MiB: one
+#: network's DP rows over the T grid need about a tenth of it.
+MEMO_ELEMENTS = 1 << 22
 
 _GIB = float(1 << 30)
 _MIB = float(1 << 20)

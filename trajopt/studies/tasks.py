@@ -537,9 +537,10 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
     One scenario and rate map (:func:`physics_for`), one grid problem and one backward
     recursion to the longest horizon (:func:`trajopt.solvers.dp.bellman_horizons`), then
-    per spec its rollout, smoothing and exact evaluation: the row :func:`run_task` gives
-    (statuses, numbers, waypoints), with the shared build and solve times divided
-    equally among the rows (see :data:`COLUMNS`).
+    per spec its rollout, smoothing and exact evaluation (on one
+    :class:`~trajopt.evaluate.RateMemo`): the row :func:`run_task` gives (statuses,
+    numbers, waypoints), with the shared build and solve times divided equally among the
+    rows (see :data:`COLUMNS`).
 
     Raises
     ------
@@ -549,7 +550,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         spec through :func:`run_task`, which does.
     """
     from trajopt.bezier import get_smoother
-    from trajopt.evaluate import evaluate
+    from trajopt.evaluate import RateMemo, evaluate
     from trajopt.problem import Problem
     from trajopt.solvers.dp import bellman_horizons
     from trajopt.status import Status
@@ -577,6 +578,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     n = len(specs)
     build_share, solve_share = (t1 - t0) / n, (t2 - t1) / n
     rows = []
+    memo = RateMemo(physics.channel)  # the rows fly the same grid paths
     for problem, smoother in zip(problems, smoothers, strict=True):
         t_row = time.perf_counter()
         # What trajopt.solve does with the DP's Solution: smooth, then evaluate exactly.
@@ -585,7 +587,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         if smoother is not None:
             target = smoother(waypoints, problem.T)
             waypoints = target.waypoints
-        ev = evaluate(sc, target, objective, T=problem.T, channel=physics.channel)
+        ev = evaluate(sc, target, objective, T=problem.T, channel=memo)
         row = _empty_row()
         row.update(
             status=str(Status.OPTIMAL),
