@@ -327,7 +327,8 @@ def test_repeated_positions_are_evaluated_once_with_the_same_bits(
     monkeypatch.setattr(type(ch), "rates", counting)
     ev = trajopt.evaluate(sc, wp, "pf", channel=ch)
     obj = get_objective("pf")
-    assert sum(seen) == len(np.unique(wp[:n], axis=0)) + len(np.unique(samples, axis=0))
+    # one call for the waypoints and the samples: each distinct position of either, once
+    assert sum(seen) == len(np.unique(np.vstack([wp[:n], samples]), axis=0))
     assert sum(seen) < n + len(samples) // 2
     assert ev.objective == float(obj(rates).sum())
     assert ev.objective_continuous == float(obj(rates_c).sum() * n / len(samples))

@@ -61,17 +61,24 @@ def _rates_at(
     """
     if isinstance(ch, RateMemo):
         return ch.rates(positions)
-    uniq, inverse = np.unique(positions, axis=0, return_inverse=True)
-    if uniq.shape[0] == positions.shape[0]:
+    wanted, inverse = _distinct(positions)
+    if wanted.size == positions.shape[0]:
         return _rates_in_chunks(ch, positions, n_ue)
-    return _rates_in_chunks(ch, uniq, n_ue)[inverse.reshape(-1)]
+    return _rates_in_chunks(ch, _positions(wanted), n_ue)[inverse]
 
 
-def _keys(positions: NDArray[np.float64]) -> NDArray[np.complex128]:
-    """One sortable key per position ``(P, 2)``: ``x + iy``, exactly (no arithmetic)."""
+def _distinct(positions: NDArray[np.float64]) -> tuple[NDArray[np.complex128], NDArray[np.intp]]:
+    """The sorted distinct positions ``(P, 2)`` as keys ``x + iy`` (set exactly, no
+    arithmetic) and, for each position, the index of its key."""
     keys = np.empty(positions.shape[0], dtype=np.complex128)
     keys.real, keys.imag = positions[:, 0], positions[:, 1]
-    return keys
+    wanted, inverse = np.unique(keys, return_inverse=True)
+    return wanted, inverse.reshape(-1)
+
+
+def _positions(keys: NDArray[np.complex128]) -> NDArray[np.float64]:
+    """The positions ``(P, 2)`` of keys made by :func:`_distinct`."""
+    return np.column_stack([keys.real, keys.imag])
 
 
 class RateMemo:
@@ -89,9 +96,6 @@ class RateMemo:
         self.channel = channel
         self.n_ue = channel.scenario.n_ue
         self.max_rows = max(1, max_elements // max(1, self.n_ue))
-        self._clear()
-
-    def _clear(self) -> None:
         self._keys = np.empty(0, dtype=np.complex128)  # sorted
         self._slot = np.empty(0, dtype=np.intp)  # row of self._buf of each key
         self._buf = np.empty((0, self.n_ue))  # append-only, grown by doubling
@@ -101,9 +105,7 @@ class RateMemo:
 
     def rates(self, positions: ArrayLike) -> NDArray[np.float64]:
         """``channel.rates(positions)``, ``(P, K)`` [bps/Hz], computing unseen positions only."""
-        pos = np.asarray(positions, dtype=float).reshape(-1, 2)
-        wanted, inverse = np.unique(_keys(pos), return_inverse=True)
-        inverse = inverse.reshape(-1)
+        wanted, inverse = _distinct(np.asarray(positions, dtype=float).reshape(-1, 2))
         at = np.searchsorted(self._keys, wanted)
         seen = at < self._keys.size
         seen[seen] = self._keys[at[seen]] == wanted[seen]
@@ -112,7 +114,7 @@ class RateMemo:
         if seen.all():
             return self._buf[slot[inverse]]
         new = wanted[~seen]
-        rows = _rates_in_chunks(self.channel, np.column_stack([new.real, new.imag]), self.n_ue)
+        rows = _rates_in_chunks(self.channel, _positions(new), self.n_ue)
         used = self._keys.size
         if used + new.size > self.max_rows:  # full: this call's rates only, kept if they fit
             table = np.empty((wanted.size, self.n_ue))
@@ -225,14 +227,14 @@ def evaluate(
     wp = traj.waypoints
     n = wp.shape[0] - 1
     k = scenario.n_ue
-    rates = _rates_at(ch, wp[:n], k)  # (N, K)
+    m = max(n, math.ceil(traj.T / sample_dt - 1e-9))
+    samples = traj.sample(np.arange(m) * (traj.T / m))
+    # One call for both: the waypoints are among the samples when m is a multiple of N.
+    both = _rates_at(ch, np.concatenate([wp[:n], samples]), k)
+    rates, rates_c = both[:n], both[n:]  # (N, K), (M, K)
     per_step = obj(rates)
     c = rates.mean(axis=0)
     thr = scenario.outage_threshold
-
-    m = max(n, math.ceil(traj.T / sample_dt - 1e-9))
-    samples = traj.sample(np.arange(m) * (traj.T / m))
-    rates_c = _rates_at(ch, samples, k)
     for a in (per_step, c):
         a.setflags(write=False)
     return Evaluation(
