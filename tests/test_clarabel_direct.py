@@ -330,3 +330,22 @@ def test_options_it_does_not_take_go_through_cvxpy(monkeypatch: pytest.MonkeyPat
     res = trajopt.solve(sc, "sca", "pf", 240.0, max_iter=3,
                         solver_options={"accept_unknown": True})  # fmt: skip
     assert res.iterations == 3 and counter.calls == 0
+
+
+@pytest.mark.parametrize("opts", [{}, {"formulation": "ocp", "h": 4.0, "max_iter": 3}])
+def test_a_refused_compilation_is_a_status(monkeypatch: pytest.MonkeyPatch, opts: dict) -> None:
+    """When CVXPY refuses to canonicalise a subproblem's data, both formulations report a
+    solver error naming the solver and the exception, and build no fast path."""
+    from trajopt.formulations.sca import CompiledProgramme
+
+    def refuse(self: Any, solver: str) -> bool:
+        raise cp.error.SolverError("no canonical form today")
+
+    monkeypatch.setattr(CompiledProgramme, "compile", refuse)
+    built: list[Any] = []
+    monkeypatch.setattr(cd, "direct_path", lambda *a: built.append(a))
+    sc = trajopt.make_scenario(0, "fixed", n_mbs=4, n_ue=100)
+    res = trajopt.solve(sc, "sca", "pf", 240.0, **opts)
+    assert res.status is Status.SOLVER_ERROR
+    assert "CLARABEL SolverError: no canonical form today" in res.message
+    assert built == [], "no direct path after a refusal"

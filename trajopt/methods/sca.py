@@ -77,7 +77,11 @@ from trajopt.methods.trust_region import (
 )
 from trajopt.problem import Problem
 from trajopt.result import Solution
-from trajopt.solvers.clarabel_direct import ClarabelDirect, direct_path, solve_subproblem
+from trajopt.solvers.clarabel_direct import (
+    ClarabelDirect,
+    prepare_subproblem,
+    solve_subproblem,
+)
 from trajopt.solvers.conic import (
     DEFAULT_CONIC_SOLVER,
     ConicSolver,
@@ -215,17 +219,12 @@ class _Runner:
         """
         assert self.sub is not None
         t0 = time.perf_counter()
-        with self.sub.lock:
-            self.sub.set(**self.data(self.state_at(self.current[1] / 1000.0, beta, None), radius_m))
-            try:
-                self.sub.compile(self.spec.name)
-            except Exception as exc:  # the solver's refusal of the data: a status
-                self.failure = (
-                    Status.SOLVER_ERROR,
-                    f"{self.spec.name} {type(exc).__name__}: {exc}",
-                )
-            else:
-                self.direct = direct_path(self.sub, self.spec.name, self.solver_options)
+        data = self.data(self.state_at(self.current[1] / 1000.0, beta, None), radius_m)
+        self.direct, refused = prepare_subproblem(
+            self.sub, self.spec.name, data, self.solver_options
+        )
+        if refused is not None:  # the solver's refusal of the data: a status
+            self.failure = (Status.SOLVER_ERROR, refused)
         return time.perf_counter() - t0
 
     def _step(self, st: _State, radius_m: float) -> NDArray[np.float64] | None:

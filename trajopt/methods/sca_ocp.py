@@ -62,7 +62,11 @@ from trajopt.methods.trust_region import (
 )
 from trajopt.problem import Problem
 from trajopt.result import Solution
-from trajopt.solvers.clarabel_direct import ClarabelDirect, direct_path, solve_subproblem
+from trajopt.solvers.clarabel_direct import (
+    ClarabelDirect,
+    prepare_subproblem,
+    solve_subproblem,
+)
 from trajopt.solvers.conic import ConicSolver
 from trajopt.status import Status
 from trajopt.vehicles import Limits
@@ -199,17 +203,11 @@ class _OCPRunner:
         """``(p, v, u, slack sum)`` of one subproblem, or None (failure recorded)."""
         values = self._values(pt, radius_m, restore=restore)
         if self.sub not in self.direct:  # the first solve of this subproblem (restore's, stages')
-            with self.sub.lock:
-                self.sub.set(**values)
-                try:
-                    self.sub.compile(self.spec.name)  # once per structure and solver
-                except Exception as exc:  # the solver's refusal of the data: a status
-                    self.failure = (
-                        Status.SOLVER_ERROR,
-                        f"{self.spec.name} {type(exc).__name__}: {exc}",
-                    )
-                    return None
-                self.direct[self.sub] = direct_path(self.sub, self.spec.name, self.options)
+            direct, refused = prepare_subproblem(self.sub, self.spec.name, values, self.options)
+            if refused is not None:  # the solver's refusal of the data: a status
+                self.failure = (Status.SOLVER_ERROR, refused)
+                return None
+            self.direct[self.sub] = direct
         out, vals = solve_subproblem(self.sub, self.spec, values, self.direct[self.sub],
                                      tol=CONIC_TOL, options=self.options)  # fmt: skip
         self.iterations += 0 if restore else 1

@@ -68,6 +68,7 @@ __all__ = [
     "UnsupportedProblem",
     "direct_path",
     "direct_solver",
+    "prepare_subproblem",
     "solve_subproblem",
 ]
 
@@ -345,6 +346,8 @@ class Reusable(Protocol):
 
     def set(self, **data: Any) -> None: ...
 
+    def compile(self, solver: str) -> bool: ...
+
     def direct(self, solver: str, build: Any) -> Any: ...
 
 
@@ -359,6 +362,22 @@ def direct_path(
         return None
     direct = sub.direct(solver, direct_solver)
     return direct if direct is not None and direct.accepts_options(options) else None
+
+
+def prepare_subproblem(
+    sub: Reusable, solver: str, data: Mapping[str, Any], options: Mapping[str, Any] | None
+) -> tuple[ClarabelDirect | None, str | None]:
+    """Set ``sub``'s parameters to ``data`` (its keywords of ``values``), canonicalise it
+    for ``solver`` (once per structure) and build its :func:`direct_path` object, under
+    ``sub.lock``: ``(direct or None, None)``, or ``(None, why)`` where the solver refuses
+    the data (one line naming the solver and the exception, for a failure status)."""
+    with sub.lock:
+        sub.set(**data)
+        try:
+            sub.compile(solver)
+        except Exception as exc:  # the solver's refusal of the data
+            return None, f"{solver} {type(exc).__name__}: {exc}"
+        return direct_path(sub, solver, options), None
 
 
 def solve_subproblem(
