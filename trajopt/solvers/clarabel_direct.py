@@ -1,32 +1,23 @@
 """Clarabel re-solved straight from CVXPY's compiled parametric programme.
 
-A DPP ``cvxpy.Problem`` is canonicalised by CVXPY once into a ``ParamConeProg``: sparse
-tensors that map the parameter vector (every parameter's values, column-major, and a
-trailing 1) affinely onto the conic data ``(P, q, d, A, b)`` handed to Clarabel. After
-that first compilation, each ``problem.solve`` still runs CVXPY's per-solve path:
-validation of every ``Parameter.value``, ``apply_parameters`` (a sparse product per
-tensor, CSC matrices rebuilt and sliced), Clarabel's interface, and the inversion of the
-solution through the reduction chain; on the SCA subproblem that costs more than the
-interior-point solve itself.
+After CVXPY's first compilation of a DPP problem, each ``problem.solve`` still runs its
+per-solve path (validation of every ``Parameter.value``, ``apply_parameters``, Clarabel's
+interface, the inversion of the solution through the reduction chain); on the SCA
+subproblem that costs more than the interior-point solve itself.
 
-:class:`ClarabelDirect` keeps what it needs of that compiled programme -- the reduced
-tensors of ``q``, ``A`` and ``P`` stacked into one CSR matrix, the fixed sparsity
-patterns of ``A``, ``b`` and the upper triangle of ``P``, the cone dimensions, the
-columns of the requested variables, the objective's offset and its sign for ``Maximize``
--- and goes from parameter values to Clarabel and back with one sparse product and a few
-NumPy copies. It repeats CVXPY 1.9's own operations (``ConicSolver.apply``,
-``ParamConeProg.apply_parameters``, ``canonInterface.get_matrix_from_tensor``,
-``CLARABEL.solve_via_data`` and ``invert``), so Clarabel receives the same numbers, with
-the same patterns, as through ``problem.solve(solver="CLARABEL", warm_start=False)``, and
-the step comes back bit-identical; :meth:`ClarabelDirect.from_problem` checks this on the
-problem's current parameter values before it hands the object out. CVXPY stays the only
-statement of the model: nothing of the conic form is written here.
+:class:`ClarabelDirect` assembles Clarabel's data from the parameter values with
+:class:`~trajopt.solvers.cvxpy_compiled.CompiledData` (one sparse product, CVXPY's
+numbers and patterns bit for bit), hands them over with the cone dimensions as
+``CLARABEL.solve_via_data`` does, and reads the step back as ``invert`` does, so the step
+is the one ``problem.solve(solver="CLARABEL", warm_start=False)`` gives;
+:meth:`ClarabelDirect.from_problem` checks the data on the problem's current parameter
+values before it hands the object out. CVXPY stays the only statement of the model.
 
-It reads CVXPY internals, so it refuses what it was not written for (another CVXPY
-version, parameters or variables replaced by a reduction, parametric variable bounds):
-:func:`direct_solver` then returns None and the caller solves through
-:func:`trajopt.solvers.conic.solve_conic`. :meth:`ClarabelDirect.solve` never raises on a
-solver failure: Clarabel's exceptions are a ``SOLVER_ERROR`` with a one-line message.
+Where the compiled programme is not one it reproduces
+(:class:`~trajopt.solvers.cvxpy_compiled.UnsupportedProblem`), :func:`direct_solver`
+returns None and the caller solves through :func:`trajopt.solvers.conic.solve_conic`.
+:meth:`ClarabelDirect.solve` never raises on a solver failure: Clarabel's exceptions are a
+``SOLVER_ERROR`` with a one-line message.
 
 Switch: :data:`ENABLED` (``False``: :func:`direct_solver` gives None everywhere), from the
 environment variable ``TRAJOPT_CLARABEL_DIRECT`` at import (``0``, ``false``, ``no`` or

@@ -1,36 +1,28 @@
 """HiGHS re-solved straight from CVXPY's compiled parametric programme.
 
-A DPP ``cvxpy.Problem`` is canonicalised by CVXPY once into a ``ParamConeProg``: sparse
-tensors that map the parameter vector (every parameter's values, column-major, and a
-trailing 1) affinely onto the data ``(c, d, A, b)`` of ``min c'x + d, A x + s = b``,
-``s`` in the zero and nonnegative cones, plus constant variable bounds and the columns
-that are integer. After that first compilation each ``problem.solve`` still runs CVXPY's
-per-solve path: validation of every ``Parameter.value``, ``apply_parameters`` (a sparse
-product per tensor, CSC matrices rebuilt and sliced), HiGHS's interface (the integrality
-list built column by column on every call) and the inversion of the solution through the
-reduction chain; on the MIP method's paper-size problem that is about as long as HiGHS.
+After CVXPY's first compilation of a DPP problem, each ``problem.solve`` still runs its
+per-solve path (validation of every ``Parameter.value``, ``apply_parameters``, HiGHS's
+interface, which builds the integrality list column by column on every call, and the
+inversion of the solution through the reduction chain); on the MIP method's paper-size
+problem that is about as long as HiGHS.
 
-:class:`HighsDirect` keeps what it needs of that compiled programme -- the tensors of
-``c`` and ``A`` stacked into one CSR matrix, the fixed sparsity patterns of ``A`` and
-``b``, the row bounds' split into equalities and inequalities, the column bounds and the
-integrality (both constant), the columns of the variables -- and goes from parameter
-values to a ``highspy.HighsModel`` and back with one sparse product and a few NumPy
-copies. It repeats CVXPY 1.9's own operations (``ConicSolver.apply``,
-``ParamConeProg.apply_parameters``, ``canonInterface.get_matrix_from_tensor``,
-``HIGHS.solve_via_data`` with trajopt's ``HighsMipStart`` in front of it, and the
-inversion), so HiGHS receives the same model, the same options in the same order and the
-same MIP start as through ``problem.solve(solver=HighsMipStart(), ...)``, and returns the
-same solution; :meth:`HighsDirect.from_problem` checks the assembled data against
-CVXPY's ``get_problem_data`` on the problem's current parameter values before it hands
-the object out. CVXPY stays the only statement of the model.
+:class:`HighsDirect` assembles ``(c, d, A, b)`` of ``min c'x + d, A x + s = b`` (``s`` in
+the zero and nonnegative cones) from the parameter values with
+:class:`~trajopt.solvers.cvxpy_compiled.CompiledData` (CVXPY's numbers bit for bit), and
+does once what ``HIGHS.solve_via_data`` redoes per call: the rows' split into equalities
+and inequalities, the constant column bounds and the integrality. HiGHS then receives
+the same model, the same options in the same order and the same MIP start (trajopt's
+``HighsMipStart``) as through ``problem.solve(solver=HighsMipStart(), ...)``, and returns
+the same solution; :meth:`HighsDirect.from_problem` checks the data and the model HiGHS
+holds before it hands the object out. CVXPY stays the only statement of the model.
 
-It reads CVXPY internals, so it refuses what it was not written for (another CVXPY
-version, parameters or variables replaced by a reduction, parametric variable bounds,
-cones other than the zero and nonnegative ones): :func:`direct_solver` then returns None
-and the caller solves through :func:`trajopt.solvers.cvxpy_backend.solve_cvxpy`'s CVXPY
-path. Neither does it take options it cannot pass as CVXPY would (``highs_options``,
-``write_model_file``, nested mappings, CVXPY's own keywords): :meth:`HighsDirect.backend_solve`
-returns None for those. :meth:`HighsDirect.solve` never raises on a solver failure.
+Where the compiled programme is not one it reproduces
+(:class:`~trajopt.solvers.cvxpy_compiled.UnsupportedProblem`; here also cones other than
+the zero and nonnegative ones), :func:`direct_solver` returns None and the caller solves
+through :func:`trajopt.solvers.cvxpy_backend.solve_cvxpy`'s CVXPY path. Neither does it
+take options it cannot pass as CVXPY would (``highs_options``, ``write_model_file``,
+nested mappings, CVXPY's own keywords): :meth:`HighsDirect.backend_solve` returns None
+for those. :meth:`HighsDirect.solve` never raises on a solver failure.
 
 What it does not reproduce, since trajopt reads none of it: the constraints' dual values
 of an LP (CVXPY stores them on the constraints), ``problem.status`` / ``problem.value`` /
