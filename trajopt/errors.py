@@ -7,7 +7,7 @@ and exit non-zero without a traceback.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -51,11 +51,19 @@ def lookup(registry: dict[str, T], name: str, what: str) -> T:
         raise UnknownNameError(f"unknown {what} {name!r}; valid: {valid}") from None
 
 
-def option_mapping(options: Any) -> dict[str, Any]:
-    """``solver_options`` as a plain dict (empty for None), or a :class:`TrajoptError`
-    unless it is a mapping whose keys are option names (strings)."""
+def checked_options(
+    options: Any, solver: str, refusal: Callable[[dict[str, Any]], str | None]
+) -> dict[str, Any]:
+    """``solver_options`` as a plain dict (empty for None), or a one-line
+    :class:`TrajoptError`: not a mapping whose keys are option names (strings), or options
+    ``solver`` refuses, ``refusal(options)`` saying why (None: it takes them; not asked
+    about no options)."""
     if options is None:
         return {}
     if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
         raise TrajoptError(f"solver_options must be a mapping of option names; got {options!r}")
-    return dict(options)
+    opts = dict(options)
+    reason = refusal(opts) if opts else None
+    if reason is not None:
+        raise TrajoptError(f"solver_options {opts!r} refused by {solver}: {reason}")
+    return opts

@@ -23,7 +23,7 @@ from typing import Any
 
 import cvxpy as cp
 
-from trajopt.errors import TrajoptError, UnknownNameError, option_mapping
+from trajopt.errors import UnknownNameError, checked_options
 from trajopt.solvers.cvxpy_backend import STATUS_MAP
 from trajopt.status import Status, from_raw
 
@@ -153,15 +153,14 @@ def check_conic_options(solver: ConicSolver, options: Any) -> dict[str, Any]:
     Probed on a one-variable programme (once per solver and options in a process); a
     probe that fails for another reason (``SolverError``: a status) refuses nothing.
     """
-    opts = option_mapping(options)
-    if opts:
+
+    def refusal(opts: dict[str, Any]) -> str | None:
         try:
-            reason = _probe(solver.name, tuple(sorted(opts.items())))
+            return _probe(solver.name, tuple(sorted(opts.items())))
         except TypeError:  # an unhashable value: probed without the cache
-            reason = _probe.__wrapped__(solver.name, tuple(sorted(opts.items())))
-        if reason is not None:
-            raise TrajoptError(f"solver_options {opts!r} refused by {solver.name}: {reason}")
-    return opts
+            return _probe.__wrapped__(solver.name, tuple(sorted(opts.items())))
+
+    return checked_options(options, solver.name, refusal)
 
 
 @cache

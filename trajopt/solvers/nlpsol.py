@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.errors import TrajoptError, option_mapping
+from trajopt.errors import checked_options
 from trajopt.status import Status
 
 __all__ = ["QUIET", "NLPOutcome", "NLPSolver", "check_solver_options", "nlp_solver", "solve_nlp"]
@@ -114,18 +114,17 @@ def _probes(plugin: str) -> bool:
 
 
 def check_solver_options(spec: NLPSolver, options: Any) -> dict[str, Any]:
-    """``solver_options`` as a dict, or a one-line :class:`TrajoptError`: not a mapping of
-    option names, or options ``spec``'s ``nlpsol`` does not take (an unknown name, a wrong
-    type, a value out of range), found before anything is built. CasADi raises those when
-    a solver is constructed, which a solve would report as a failed stage.
+    """``solver_options`` as a dict, or a one-line :class:`~trajopt.errors.TrajoptError`:
+    not a mapping of option names, or options ``spec``'s ``nlpsol`` does not take (an
+    unknown name, a wrong type, a value out of range), found before anything is built.
+    CasADi raises those when a solver is constructed, which a solve would report as a
+    failed stage.
 
     Probed on a one-variable NLP; a backend that cannot build that one is not probed.
     """
-    opts = option_mapping(options)
-    reason = _probe(spec.plugin, opts) if opts and _probes(spec.plugin) else None
-    if reason is not None:
-        raise TrajoptError(f"solver_options {opts!r} refused by {spec.name}: {reason}")
-    return opts
+    return checked_options(
+        options, spec.name, lambda opts: _probe(spec.plugin, opts) if _probes(spec.plugin) else None
+    )
 
 
 def _freeze(options: Mapping[str, Any] | None) -> tuple[tuple[str, Any], ...]:
