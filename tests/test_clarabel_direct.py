@@ -19,6 +19,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from tolerances import same_bits
 
 import trajopt
 from trajopt.formulations.sca import nsd_factor, subproblem
@@ -33,14 +34,6 @@ TOL = 1e-9
 #: ``problem.value`` is CVXPY's re-evaluation of the objective at the solution, a different
 #: sum of the same terms than the solver's: equal to a few ulps of the terms' magnitude.
 VALUE_RTOL = 1e-12
-
-
-def _same_bits(a: Any, b: Any) -> bool:
-    """Both None, or arrays of the same shape with the same bits."""
-    if a is None or b is None:
-        return a is None and b is None
-    a, b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
-    return a.shape == b.shape and np.array_equal(a.view(np.uint64), b.view(np.uint64))
 
 
 def _sca_data(rng: np.random.Generator, n: int, model: str) -> dict[str, Any]:
@@ -75,8 +68,8 @@ def _compare(problem: cp.Problem, fast: cd.ClarabelDirect, values: dict, variabl
     for mine, theirs in ((p, theirs_p), (a, sp.csc_array(data["A"]))):
         assert np.array_equal(mine.indptr, theirs.indptr)
         assert np.array_equal(mine.indices, theirs.indices)
-        assert _same_bits(mine.data, theirs.data)
-    assert _same_bits(q, data["c"]) and _same_bits(b, data["b"])
+        assert same_bits(mine.data, theirs.data)
+    assert same_bits(q, data["c"]) and same_bits(b, data["b"])
 
     out = fast.solve(values, tol=TOL)
     ref = solve_conic(problem, CLARABEL, tol=TOL)
@@ -85,7 +78,7 @@ def _compare(problem: cp.Problem, fast: cd.ClarabelDirect, values: dict, variabl
     assert out.cvxpy_status == problem.status
     assert out.iterations == ref.iterations == problem.solver_stats.num_iters
     for var, mine in zip(variables, out.values, strict=True):
-        assert _same_bits(mine, var.value), var.name()
+        assert same_bits(mine, var.value), var.name()
     if ref.status in (Status.OPTIMAL, Status.OPTIMAL_INACCURATE):
         assert out.value == problem.solution.opt_val  # bitwise: the same sum
         assert out.value == pytest.approx(problem.value, rel=VALUE_RTOL, abs=VALUE_RTOL)
@@ -295,7 +288,7 @@ def test_whole_sca_run_is_the_same(monkeypatch: pytest.MonkeyPatch, options: dic
         assert fast.status is Status.SOLVER_ERROR and "CLARABEL user_limit" in fast.message
     else:
         assert fast.status is Status.OPTIMAL
-    assert _same_bits(fast.waypoints, plain.waypoints)
+    assert same_bits(fast.waypoints, plain.waypoints)
     assert fast.objective == plain.objective
     assert _without_times(fast.stats["history"]) == _without_times(plain.stats["history"])
 
@@ -319,7 +312,7 @@ def test_whole_sca_ocp_run_is_the_same(monkeypatch: pytest.MonkeyPatch, model: s
     assert (fast.status, fast.message, fast.iterations) == (
         plain.status, plain.message, plain.iterations,
     )  # fmt: skip
-    assert _same_bits(fast.waypoints, plain.waypoints)
+    assert same_bits(fast.waypoints, plain.waypoints)
     assert fast.objective == plain.objective
     assert _without_times(fast.stats["history"]) == _without_times(plain.stats["history"])
 

@@ -21,6 +21,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as CvxpyHighs
+from tolerances import same_bits
 
 import trajopt
 import trajopt.methods.mip as mip_method
@@ -33,21 +34,13 @@ HIGHS = cb.get_mip_solver("HIGHS")
 _VOLATILE = ("formulation_cached",)
 
 
-def _same_bits(a: Any, b: Any) -> bool:
-    """Both None, or arrays of the same shape with the same bits."""
-    if a is None or b is None:
-        return a is None and b is None
-    a, b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
-    return a.shape == b.shape and np.array_equal(a.view(np.uint64), b.view(np.uint64))
-
-
 def _compare(on: trajopt.Solution, off: trajopt.Solution) -> None:
     """Two runs of the same request: the same status, waypoints (bitwise), objective and
     every statistic that is not a wall time (LP relaxation value, MIP value, gap, dual
     bound, node count, diagnosis)."""
     assert (on.status, on.raw_status, on.message) == (off.status, off.raw_status, off.message)
     assert on.iterations == off.iterations
-    assert _same_bits(on.waypoints, off.waypoints)
+    assert same_bits(on.waypoints, off.waypoints)
     assert repr(on.objective) == repr(off.objective)
     keys = {k for k in on.stats.keys() | off.stats.keys() if not k.endswith("time_s")}
     for key in sorted(keys - set(_VOLATILE)):
@@ -218,7 +211,7 @@ def test_past_deadline_and_iteration_limit_match_cvxpy(monkeypatch: pytest.Monke
         assert out.status is from_raw(cb.STATUS_MAP, prob.status)
         if out.values is not None:
             for var, mine in zip(fast.variables, out.values, strict=True):
-                assert _same_bits(mine, var.value), var.name()
+                assert same_bits(mine, var.value), var.name()
             assert out.opt_val == prob.solution.opt_val
 
 
@@ -257,7 +250,7 @@ def test_backend_results_are_the_same(monkeypatch: pytest.MonkeyPatch) -> None:
                      "mip_start_passed", "feasible", "message"):  # fmt: skip
             assert repr(getattr(fast, name)) == repr(getattr(slow, name)), name
         for mine, var in zip(fast_x, prob.variables(), strict=True):
-            assert _same_bits(mine, var.value)
+            assert same_bits(mine, var.value)
 
 
 def test_assembled_data_are_cvxpys_and_the_check_can_fail(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -268,16 +261,16 @@ def test_assembled_data_are_cvxpys_and_the_check_can_fail(monkeypatch: pytest.Mo
         fast = hd.HighsDirect.from_problem(prob, HIGHS.solver)
         data = prob.get_problem_data(HIGHS.solver)[0]
         c, a, b, _ = fast.data()
-        assert _same_bits(c, data["c"]) and _same_bits(b, data["b"])
+        assert same_bits(c, data["c"]) and same_bits(b, data["b"])
         assert np.array_equal(a.indptr, data["A"].indptr)
         assert np.array_equal(a.indices, data["A"].indices)
-        assert _same_bits(a.data, data["A"].data)
+        assert same_bits(a.data, data["A"].data)
 
         reward = next(p for p in prob.parameters() if p.name() == "reward")
         bumped = reward.value.copy()
         bumped[0] = np.nextafter(bumped[0], -np.inf)
         c2, *_ = fast.data({reward: bumped})
-        assert not _same_bits(c2, data["c"])
+        assert not same_bits(c2, data["c"])
 
         broken = hd.HighsDirect.from_problem(prob, HIGHS.solver)._prog
         tensor = broken._tensor.copy()

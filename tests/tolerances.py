@@ -1,10 +1,15 @@
 """Numerical tolerances of the test suite, one place, each with its reason.
 
-Tests import ``TOL`` and never write a literal tolerance of their own. Add keys,
-don't duplicate or loosen existing ones to make a test pass.
+Tests import ``TOL`` (and :func:`same_bits`, the zero tolerance) and never write a literal
+tolerance of their own. Add keys, don't duplicate or loosen existing ones to make a test
+pass.
 """
 
 from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
 
 TOL: dict[str, float] = {
     # tests/data/values.json was computed from the formulas of docs/model.md by an
@@ -72,3 +77,12 @@ TOL: dict[str, float] = {
     # <= 1.2e-14 of the largest entry on the paper network); 1e-12 is ~100x above that.
     "numpy_stage_rel": 1e-12,
 }
+
+
+def same_bits(a: Any, b: Any) -> bool:
+    """The zero tolerance: both None, or float arrays of the same shape with the same bits
+    (``-0.0`` is not ``0.0``; NaN equals itself)."""
+    if a is None or b is None:
+        return a is None and b is None
+    a, b = np.ascontiguousarray(a, dtype=float), np.ascontiguousarray(b, dtype=float)
+    return a.shape == b.shape and np.array_equal(a.view(np.uint64), b.view(np.uint64))
