@@ -19,7 +19,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from tolerances import same_bits
+from tolerances import TOL, same_bits
 
 import trajopt
 from trajopt.formulations.sca import nsd_factor, subproblem
@@ -30,10 +30,8 @@ from trajopt.status import Status
 
 CLARABEL = get_conic_solver("CLARABEL")
 #: Subproblem tolerance of the tests (the SCA method's own is CONIC_TOL).
-TOL = 1e-9
-#: ``problem.value`` is CVXPY's re-evaluation of the objective at the solution, a different
-#: sum of the same terms than the solver's: equal to a few ulps of the terms' magnitude.
-VALUE_RTOL = 1e-12
+SOLVER_TOL = 1e-9
+VALUE_RTOL = TOL["cvxpy_value_rel"]
 
 
 def _sca_data(rng: np.random.Generator, n: int, model: str) -> dict[str, Any]:
@@ -71,8 +69,8 @@ def _compare(problem: cp.Problem, fast: cd.ClarabelDirect, values: dict, variabl
         assert same_bits(mine.data, theirs.data)
     assert same_bits(q, data["c"]) and same_bits(b, data["b"])
 
-    out = fast.solve(values, tol=TOL)
-    ref = solve_conic(problem, CLARABEL, tol=TOL)
+    out = fast.solve(values, tol=SOLVER_TOL)
+    ref = solve_conic(problem, CLARABEL, tol=SOLVER_TOL)
     conic = out.conic()
     assert (conic.status, conic.raw_status) == (ref.status, ref.raw_status)
     assert out.cvxpy_status == problem.status
@@ -131,7 +129,7 @@ def test_infeasible_is_a_status() -> None:
         fast = cd.ClarabelDirect.from_problem(sub.problem, (sub.step,))
         data["destination_km"] = data["start_km"] + np.array([(n + 1) * data["max_step_km"], 0])
         sub.set(**data)
-        out = fast.solve(sub.values(**data), tol=TOL)
+        out = fast.solve(sub.values(**data), tol=SOLVER_TOL)
         assert out.status is Status.INFEASIBLE and out.raw_status == "PrimalInfeasible"
         assert out.values == (None,) and math.isnan(out.value)
         _compare(sub.problem, fast, sub.values(**data), (sub.step,))
@@ -218,7 +216,7 @@ def test_toy_problems_min_and_max_with_offsets() -> None:
             _compare(problem, fast, values, variables)
             assert problem.status == "optimal"
             # the offset is in: the value is the objective at the step, not the solver's
-            assert fast.solve(values, tol=TOL).value == pytest.approx(
+            assert fast.solve(values, tol=SOLVER_TOL).value == pytest.approx(
                 problem.objective.value, rel=VALUE_RTOL, abs=VALUE_RTOL
             )
 

@@ -76,6 +76,10 @@ TOL: dict[str, float] = {
     # library's, a few ulps each, then sums of ~100 terms with cancellation (measured
     # <= 1.2e-14 of the largest entry on the paper network); 1e-12 is ~100x above that.
     "numpy_stage_rel": 1e-12,
+    # ``problem.value`` is CVXPY's re-evaluation of the objective at the solution, a
+    # different sum of the same terms than the solver's objective plus offset: equal to a
+    # few ulps of the terms' magnitude (used as both relative and absolute bound).
+    "cvxpy_value_rel": 1e-12,
 }
 
 
