@@ -148,35 +148,35 @@ def test_layers_import_downwards(
     assert not bad, "\n".join(bad)
 
 
-def test_import_trajopt_is_light() -> None:
-    """``import trajopt`` and a DP solve load none of the heavy backends (nor
-    ``scipy.ndimage``, which the paper's grid does not need)."""
-    code = (
-        "import sys, trajopt\n"
-        "heavy = ('cvxpy', 'casadi', 'dask', 'distributed', 'matplotlib', 'scipy.ndimage')\n"
-        "print([m for m in heavy if m in sys.modules])\n"
-        "trajopt.solve(trajopt.make_scenario(seed=0), 'dp')\n"
-        "print([m for m in heavy if m in sys.modules])\n"
+#: What ``import trajopt`` and a DP solve must not load: the heavy backends, and
+#: ``scipy.ndimage``, which the paper's grid does not need.
+HEAVY = ("cvxpy", "casadi", "dask", "distributed", "matplotlib", "scipy.ndimage")
+
+
+def _loaded_heavy(code: str) -> list[str]:
+    """The lines ``code`` prints, run in a fresh interpreter where ``loaded()`` prints
+    which of :data:`HEAVY` are imported at that point."""
+    prelude = f"import sys\ndef loaded(): print([m for m in {HEAVY!r} if m in sys.modules])\n"
+    run = subprocess.run(
+        [sys.executable, "-c", prelude + code], capture_output=True, text=True, check=True
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, check=True
-    ).stdout.split("\n")
+    return run.stdout.strip().split("\n")
+
+
+def test_import_trajopt_is_light() -> None:
+    """``import trajopt`` and a DP solve load none of :data:`HEAVY`."""
+    out = _loaded_heavy(
+        "import trajopt\nloaded()\ntrajopt.solve(trajopt.make_scenario(seed=0), 'dp')\nloaded()\n"
+    )
     assert out[0] == "[]", out[0]
     assert out[1] == "[]", out[1]
 
 
 def test_cli_dp_solve_is_light(tmp_path) -> None:
-    """The CLI's parser and a DP solve from it load none of the heavy backends either."""
-    code = (
-        "import sys\n"
+    """The CLI's parser and a DP solve from it load none of :data:`HEAVY` either."""
+    out = _loaded_heavy(
         "from trajopt.cli import main\n"
         f"assert main(['solve', '--seed', '3', '--out', {str(tmp_path / 'r.json')!r}]) == 0\n"
-        "heavy = ('cvxpy', 'casadi', 'dask', 'distributed', 'matplotlib', 'scipy.ndimage')\n"
-        "print([m for m in heavy if m in sys.modules])\n"
-    )
-    out = (
-        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-        .stdout.strip()
-        .split("\n")
+        "loaded()\n"
     )
     assert out[-1] == "[]", out[-1]
