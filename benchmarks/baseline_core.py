@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from trajopt.formulations.grid import ACTIONS
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
 #: Relative tolerance of every check.
 RTOL = 1e-9

@@ -78,10 +78,10 @@ from baseline_core import (
 from harness import GIB, MIB, Comparison, Measurement
 
 import trajopt
-from trajopt.channel import Channel, channel_for
 from trajopt.formulations.grid import GridProblem
-from trajopt.objectives import get_objective
-from trajopt.scenario import Scenario
+from trajopt.model.channel import Channel, channel_for
+from trajopt.model.scenario import Scenario
+from trajopt.problem.objectives import get_objective
 from trajopt.solvers.dp import DPSolution, bellman
 
 T_MISSION = 240.0

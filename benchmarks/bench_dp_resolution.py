@@ -59,10 +59,10 @@ from harness import MIB, Comparison, Measurement
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import trajopt
-from trajopt.channel import channel_for
 from trajopt.formulations.grid import GridProblem
-from trajopt.objectives import OBJECTIVES
-from trajopt.scenario import Scenario
+from trajopt.model.channel import channel_for
+from trajopt.model.scenario import Scenario
+from trajopt.problem.objectives import OBJECTIVES
 from trajopt.solvers.dp import bellman
 
 T_MISSION = 240.0

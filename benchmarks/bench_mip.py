@@ -49,10 +49,10 @@ from harness import GIB, Comparison
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import trajopt
-from trajopt.channel import channel_for
 from trajopt.formulations.grid import Grid
 from trajopt.formulations.mip import formulation_for
-from trajopt.objectives import OBJECTIVES
+from trajopt.model.channel import channel_for
+from trajopt.problem.objectives import OBJECTIVES
 
 T = 240.0
 OBJECTIVES_BENCH = ("pf", "sum", "p5")

@@ -60,7 +60,7 @@ from harness import Comparison, Measurement
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import trajopt
-from trajopt.channel import channel_for
+from trajopt.model.channel import channel_for
 from trajopt.solvers import NLP_SOLVERS
 
 T = 240.0

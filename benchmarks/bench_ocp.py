@@ -40,7 +40,7 @@ import harness
 import numpy as np
 
 import trajopt
-from trajopt.kinematics import kinematics
+from trajopt.motion.kinematics import kinematics
 
 T = 240.0
 OBJECTIVE = "pf"

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
 #: The repository root (this file is ``<repo>/tests/problems.py``).
 REPO_ROOT: Path = Path(__file__).resolve().parents[1]

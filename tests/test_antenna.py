@@ -12,16 +12,16 @@ from hypothesis import strategies as st
 from problems import reference_scenario, reference_values
 from tolerances import TOL
 
-from trajopt.antenna import (
+from trajopt.errors import UnknownNameError
+from trajopt.model.antenna import (
     ANTENNAS,
     crossed_dipole_gain,
     get_antenna,
     half_wave_dipole_pattern,
     link_gain_dbi,
 )
-from trajopt.channel import Channel, RelayChannel
-from trajopt.errors import UnknownNameError
-from trajopt.scenario import ANTENNA_NAMES, Scenario
+from trajopt.model.channel import Channel, RelayChannel
+from trajopt.model.scenario import ANTENNA_NAMES, Scenario
 
 HAND = TOL["closed_form_rel"]
 REL = TOL["reference_rel"]
@@ -175,7 +175,7 @@ def test_omni_default_is_the_plain_link_budget() -> None:
     pos = np.array([[0.0, 0.0], [500.0, 500.0]])
     s_uav = Channel(sc).uav_power(pos)
     d = np.hypot(*(sc.ue[None, :, :] - pos[:, None, :]).transpose(2, 0, 1))
-    from trajopt.channel import hata_suburban
+    from trajopt.model.channel import hata_suburban
 
     want = 10.0 ** ((sc.p_uav_dbm - hata_suburban(d, 120.0, 2.0, sc)) / 10.0)
     np.testing.assert_allclose(s_uav, want, rtol=HAND, atol=0)

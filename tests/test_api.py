@@ -12,17 +12,17 @@ from tolerances import TOL
 
 import trajopt
 from trajopt.errors import MissionError, TrajoptError, UnknownNameError
-from trajopt.evaluate import evaluate
 from trajopt.formulations.grid import GridProblem
 from trajopt.methods import METHODS, Method
-from trajopt.objectives import OBJECTIVES
-from trajopt.problem import Problem
+from trajopt.motion.trajectory import PiecewiseLinear
+from trajopt.problem.evaluate import evaluate
+from trajopt.problem.objectives import OBJECTIVES
+from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.cvxpy_backend import STATUS_MAP as CVXPY_STATUS
 from trajopt.solvers.dp import bellman
 from trajopt.solvers.ipopt import STATUS_MAP as IPOPT_STATUS
 from trajopt.status import SOLUTION_PRESENT, Status, from_raw
-from trajopt.trajectory import PiecewiseLinear
 
 REL = TOL["objective_rel"]
 

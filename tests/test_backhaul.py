@@ -12,15 +12,15 @@ from hypothesis import strategies as st
 from problems import hata_oracle_db, random_scenario, reference_scenario
 from tolerances import TOL
 
-from trajopt.backhaul import (
+from trajopt.model.backhaul import (
     AF_FORMS,
     SHARE_RULES,
     af_exact,
     af_paper,
     backhaul_sir,
 )
-from trajopt.channel import CHANNELS, Channel, RelayChannel, channel_for, shadowing_sigma_db
-from trajopt.scenario import AF_NAMES, RELAY_SHARE_NAMES, Scenario
+from trajopt.model.channel import CHANNELS, Channel, RelayChannel, channel_for, shadowing_sigma_db
+from trajopt.model.scenario import AF_NAMES, RELAY_SHARE_NAMES, Scenario
 
 SLACK = TOL["sir_rel"]
 HAND = TOL["closed_form_rel"]

@@ -15,7 +15,9 @@ from scipy.spatial import ConvexHull
 from tolerances import TOL
 
 import trajopt
-from trajopt.bezier import (
+from trajopt.errors import UnknownNameError
+from trajopt.formulations.grid import Grid
+from trajopt.motion.bezier import (
     SMOOTHERS,
     BezierTrajectory,
     bernstein_weights,
@@ -24,9 +26,7 @@ from trajopt.bezier import (
     de_casteljau,
     get_smoother,
 )
-from trajopt.errors import UnknownNameError
-from trajopt.formulations.grid import Grid
-from trajopt.trajectory import Trajectory
+from trajopt.motion.trajectory import Trajectory
 
 ABS = TOL["bezier_abs_m"]
 SPEED = TOL["speed_rel"]

@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from problems import hata_oracle_db, random_scenario, reference_scenario, reference_values
 from tolerances import TOL
 
-from trajopt.channel import UAV_LINKS, Channel, channel_for, fspl, hata_suburban, rate_matrix
-from trajopt.scenario import UAV_LINK_NAMES, Scenario
+from trajopt.model.channel import UAV_LINKS, Channel, channel_for, fspl, hata_suburban, rate_matrix
+from trajopt.model.scenario import UAV_LINK_NAMES, Scenario
 
 HYP = settings(max_examples=25, deadline=None)
 REL = TOL["reference_rel"]

@@ -13,9 +13,9 @@ from problems import random_scenario
 from tolerances import TOL
 
 import trajopt
-from trajopt import compare as cmp
 from trajopt.cli import main
-from trajopt.io import write_text_atomic
+from trajopt.compare import comparison as cmp
+from trajopt.util.io import write_text_atomic
 
 RECORD_KEYS = {
     "method", "status", "objective", "objective_continuous", "gap_abs", "gap_rel", "capacity",

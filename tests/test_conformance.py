@@ -16,10 +16,10 @@ import pytest
 from problems import tiny_grid_scenario
 
 import trajopt
-from trajopt.channel import Channel
+from trajopt.compare.presets import COMPARE_METHODS
 from trajopt.methods import METHODS
-from trajopt.objectives import OBJECTIVES
-from trajopt.presets import COMPARE_METHODS
+from trajopt.model.channel import Channel
+from trajopt.problem.objectives import OBJECTIVES
 from trajopt.solvers import NLP_SOLVERS
 from trajopt.status import SOLUTION_PRESENT, Status
 

@@ -99,7 +99,7 @@ def test_the_readme_command_and_the_extras_build_it() -> None:
 
 
 def test_the_comparison_page_describes_every_column() -> None:
-    from trajopt.compare import CSV_COLUMNS
+    from trajopt.compare.comparison import CSV_COLUMNS
 
     page = (DOCS / "comparison.md").read_text(encoding="utf-8")
     missing = [c for c in CSV_COLUMNS if f"`{c}`" not in page]

@@ -16,11 +16,11 @@ from scipy.sparse.csgraph import dijkstra
 from tolerances import TOL
 
 import trajopt
-from trajopt.channel import Channel
 from trajopt.errors import MissionError, TrajoptError
 from trajopt.formulations.grid import Grid, GridProblem
-from trajopt.objectives import OBJECTIVES
-from trajopt.scenario import Scenario
+from trajopt.model.channel import Channel
+from trajopt.model.scenario import Scenario
+from trajopt.problem.objectives import OBJECTIVES
 from trajopt.solvers.dp import bellman, bellman_horizons
 
 HYP = settings(max_examples=25, deadline=None)

@@ -13,12 +13,12 @@ from problems import random_scenario, reference_scenario
 from tolerances import TOL
 
 import trajopt
-from trajopt.bezier import get_smoother
-from trajopt.channel import Channel
 from trajopt.errors import TrajoptError, UnknownNameError
-from trajopt.evaluate import RateMemo, evaluate
-from trajopt.objectives import OBJECTIVES
-from trajopt.trajectory import PiecewiseLinear
+from trajopt.model.channel import Channel
+from trajopt.motion.bezier import get_smoother
+from trajopt.motion.trajectory import PiecewiseLinear
+from trajopt.problem.evaluate import RateMemo, evaluate
+from trajopt.problem.objectives import OBJECTIVES
 
 HYP = settings(max_examples=25, deadline=None)
 OBJ_NAMES = ("pf", "sum", "p5")

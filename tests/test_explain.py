@@ -41,7 +41,7 @@ def tiny() -> trajopt.Scenario:
 def test_import_is_light_and_public() -> None:
     code = (
         "import sys, trajopt\n"
-        "assert trajopt.explain is sys.modules['trajopt.explain']\n"
+        "assert trajopt.explain is sys.modules['trajopt.compare.explain']\n"
         "print([m for m in ('casadi', 'cvxpy') if m in sys.modules])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

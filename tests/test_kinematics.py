@@ -9,8 +9,8 @@ import pytest
 from problems import reference_scenario
 from tolerances import TOL
 
-from trajopt.kinematics import kinematics, speed_profile
-from trajopt.trajectory import PiecewiseLinear
+from trajopt.motion.kinematics import kinematics, speed_profile
+from trajopt.motion.trajectory import PiecewiseLinear
 
 
 def test_straight_line_at_constant_speed() -> None:

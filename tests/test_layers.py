@@ -1,9 +1,12 @@
-"""The package's layers, read from its source: what may import what, no cycle (imports inside
-functions included), and an ``import trajopt`` that loads no heavy backend.
+"""The package's layers, read from its source: every module in one layer, imports only
+downwards (imports inside functions included; ``if TYPE_CHECKING:`` aside), no cycle, at most
+six flat modules, and an ``import trajopt`` that loads no heavy backend.
 
-Layers, bottom up: the problem (scenario, network, channel and link models, objectives);
-``trajopt/formulations`` (build a programme); ``trajopt/solvers`` (run one); the methods
-layer (``trajopt/methods``, presets) and what uses it (compare, studies, CLI, API).
+Layers, bottom up (:data:`LAYERS`; ``docs/extending.md`` draws them): the base (errors,
+statuses, small helpers); the world (``model``); trajectories and vehicles (``motion``); what
+is optimised (``problem``) and what comes back (``result``); ``formulations`` (build a
+programme, import no solver); ``solvers`` (run one); ``methods`` (pipelines of steps); the
+front door (``api``); ``compare``; ``studies``; ``cli``; the package's face on top.
 """
 
 from __future__ import annotations
@@ -17,15 +20,24 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "trajopt"
 
-#: Modules (prefixes) of the layers above the solvers.
-METHOD_LAYER = ("trajopt.methods", "trajopt.presets")
-APPLICATIONS = (
-    "trajopt.compare",
-    "trajopt.studies",
-    "trajopt.cli",
-    "trajopt.api",
-    "trajopt.refinement",
+#: The layers, lowest first: a module may import its own layer and those below it.
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("trajopt.errors", "trajopt.status", "trajopt.util"),
+    ("trajopt.model",),
+    ("trajopt.motion",),
+    ("trajopt.problem",),
+    ("trajopt.result",),
+    ("trajopt.formulations",),
+    ("trajopt.solvers",),
+    ("trajopt.methods",),
+    ("trajopt.api",),
+    ("trajopt.compare",),
+    ("trajopt.studies",),
+    ("trajopt.cli",),
+    ("trajopt",),  # the package's face: it hands the public names on
 )
+#: Most modules that may stand flat at the top of the package (``__init__`` aside).
+MAX_FLAT_MODULES = 6
 
 
 def _module_name(path: Path) -> str:
@@ -94,15 +106,32 @@ def graph() -> dict[str, set[str]]:
     return {name: _imports(path, name, known) for name, path in mods.items()}
 
 
-def _under(module: str, prefixes: tuple[str, ...]) -> bool:
-    return any(module == p or module.startswith(p + ".") for p in prefixes)
+def _under(module: str, prefix: str) -> bool:
+    return module == prefix or module.startswith(prefix + ".")
+
+
+def _layer(module: str) -> int | None:
+    """The index in :data:`LAYERS` of ``module`` (the longest prefix that holds it)."""
+    best: tuple[int, int] | None = None
+    for i, prefixes in enumerate(LAYERS):
+        for p in prefixes:
+            if _under(module, p) and (best is None or len(p) > best[0]):
+                best = (len(p), i)
+    return None if best is None else best[1]
 
 
 def test_the_graph_is_read(graph: dict[str, set[str]]) -> None:
     # The reader itself must see imports at module level and inside functions.
     assert "trajopt.formulations.grid" in graph["trajopt.methods.dp"]
     assert "trajopt.solvers.dp" in graph["trajopt.methods.dp"]
+    assert "trajopt.solvers.dp" in graph["trajopt.compare.explain"]  # inside a function
     assert len(graph) > 30
+
+
+def test_every_module_is_in_a_layer(graph: dict[str, set[str]]) -> None:
+    face = len(LAYERS) - 1  # only the package itself stands there
+    loose = sorted(m for m in graph if m != "trajopt" and _layer(m) == face)
+    assert not loose, "modules in no layer: " + ", ".join(loose)
 
 
 def test_no_import_cycle(graph: dict[str, set[str]]) -> None:
@@ -128,24 +157,30 @@ def test_no_import_cycle(graph: dict[str, set[str]]) -> None:
             assert cycle is None, "import cycle: " + " -> ".join(cycle)
 
 
-@pytest.mark.parametrize(
-    ("layer", "forbidden"),
-    [
-        (("trajopt.formulations",), ("trajopt.solvers", *METHOD_LAYER, *APPLICATIONS)),
-        (("trajopt.solvers",), (*METHOD_LAYER, *APPLICATIONS)),
-    ],
-)
-def test_layers_import_downwards(
-    graph: dict[str, set[str]], layer: tuple[str, ...], forbidden: tuple[str, ...]
-) -> None:
+def test_layers_import_downwards(graph: dict[str, set[str]]) -> None:
     bad = sorted(
-        f"{mod} imports {dep}"
+        f"{mod} (layer {_layer(mod)}) imports {dep} (layer {_layer(dep)})"
         for mod, deps in graph.items()
-        if _under(mod, layer)
         for dep in deps
-        if _under(dep, forbidden) or dep == "trajopt"
+        if _layer(dep) > _layer(mod)
     )
     assert not bad, "\n".join(bad)
+
+
+def test_the_layer_rule_can_fail() -> None:
+    assert _layer("trajopt.formulations.grid") < _layer("trajopt.solvers.dp")
+    assert _layer("trajopt.model.scenario") < _layer("trajopt.motion.vehicles")
+    assert _layer("trajopt.compare.explain") > _layer("trajopt.methods.nlp")
+    assert _layer("trajopt.util.io") == _layer("trajopt.errors") == 0
+    assert _layer("trajopt.cli.commands") == len(LAYERS) - 2
+    assert _layer("trajopt") == len(LAYERS) - 1
+    assert _layer("trajopt.presets") == len(LAYERS) - 1  # a flat newcomer: caught below
+
+
+def test_few_flat_modules() -> None:
+    flat = sorted(p.stem for p in PACKAGE.glob("*.py") if p.name not in ("__init__.py",))
+    assert len(flat) <= MAX_FLAT_MODULES, flat
+    assert set(flat) <= {m.removeprefix("trajopt.") for layer in LAYERS for m in layer}, flat
 
 
 #: What ``import trajopt`` and a DP solve must not load: the heavy backends, and

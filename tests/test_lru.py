@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from trajopt.lru import BuildCache
+from trajopt.util.lru import BuildCache
 
 
 def test_builds_once_per_key_and_evicts_the_least_recently_used() -> None:

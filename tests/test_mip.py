@@ -19,15 +19,15 @@ from problems import random_scenario, reference_scenario, reference_values, tiny
 from tolerances import TOL
 
 import trajopt
-from trajopt.channel import Channel
 from trajopt.errors import MissionError, TrajoptError, UnknownNameError
 from trajopt.formulations.grid import Grid
 from trajopt.formulations.mip import ArcSet, formulation_for
 from trajopt.formulations.mip_feasibility import WalkLengths
 from trajopt.methods.mip import run_mip
-from trajopt.objectives import OBJECTIVES
-from trajopt.problem import Problem
-from trajopt.scenario import Scenario
+from trajopt.model.channel import Channel
+from trajopt.model.scenario import Scenario
+from trajopt.problem.objectives import OBJECTIVES
+from trajopt.problem.problem import Problem
 from trajopt.solvers.cvxpy_backend import MIP_SOLVERS, get_mip_solver
 from trajopt.status import Status
 

@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from problems import reference_scenario, reference_values
 from tolerances import TOL
 
-from trajopt.channel import (
+from trajopt.errors import ScenarioError, UnknownNameError
+from trajopt.model.channel import (
     BACKHAUL_LINKS,
     SPEED_OF_LIGHT,
     UAV_LINKS,
@@ -22,8 +23,7 @@ from trajopt.channel import (
     shadowing_sigma_db,
     uma_av,
 )
-from trajopt.errors import ScenarioError, UnknownNameError
-from trajopt.scenario import BACKHAUL_MODEL_NAMES, Scenario
+from trajopt.model.scenario import BACKHAUL_MODEL_NAMES, Scenario
 
 REL = TOL["reference_rel"]
 HAND = TOL["closed_form_rel"]

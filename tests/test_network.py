@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from trajopt.errors import ScenarioError, UnknownNameError
-from trajopt.network import LAYOUTS, make_scenario
+from trajopt.model.network import LAYOUTS, make_scenario
 
 
 def test_layout_registry() -> None:

@@ -22,13 +22,13 @@ from tolerances import TOL
 import trajopt
 import trajopt.methods.starts as warm
 import trajopt.solvers.nlpsol as nlpsol
-from trajopt.channel import channel_for, fspl, hata_suburban
 from trajopt.errors import MissionError, TrajoptError
 from trajopt.formulations.shooting import shooting_transcription
 from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
 from trajopt.formulations.waypoints import line_waypoints, transcription
-from trajopt.links import UAV_LINKS
 from trajopt.methods.continuation import TRUST_RADII_M
+from trajopt.model.channel import channel_for, fspl, hata_suburban
+from trajopt.model.links import UAV_LINKS
 from trajopt.status import Status
 
 

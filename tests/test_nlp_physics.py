@@ -21,9 +21,6 @@ from scipy.special import expit
 from tolerances import TOL
 
 import trajopt
-from trajopt.antenna import ANTENNAS, crossed_dipole_gain
-from trajopt.backhaul import AF_FORMS, SHARE_RULES
-from trajopt.channel import channel_for, mplm, p1410_los_probability, rma_av, uma_av
 from trajopt.formulations.soft_links import (
     backhaul_log_power,
     dipole_gain_sx,
@@ -31,14 +28,17 @@ from trajopt.formulations.soft_links import (
     uav_log_power,
 )
 from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
-from trajopt.links import (
+from trajopt.model.antenna import ANTENNAS, crossed_dipole_gain
+from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
+from trajopt.model.channel import channel_for, mplm, p1410_los_probability, rma_av, uma_av
+from trajopt.model.links import (
     BACKHAUL_LINKS,
     LOS_DB_PER_NEPER,
     UAV_LINKS,
     los_steps,
     soft_los_probability,
 )
-from trajopt.objectives import OBJECTIVES
+from trajopt.problem.objectives import OBJECTIVES
 from trajopt.status import Status
 
 C_LIGHT = 299_792_458.0
@@ -95,7 +95,7 @@ def _soft_uav_power(sc: trajopt.Scenario, pos_m: np.ndarray, beta: float) -> np.
         g = tau * d ** (-sc.alpha_los) + (1 - tau) * d ** (-sc.alpha_nlos)
         loss = 20 * np.log10(4 * np.pi * sc.carrier_mhz * 1e6 / C_LIGHT) - 10 * np.log10(g)
     else:
-        loss = trajopt.channel.UAV_LINKS[sc.uav_link](r, sc.h_uav, sc.h_ue, sc)
+        loss = trajopt.model.channel.UAV_LINKS[sc.uav_link](r, sc.h_uav, sc.h_ue, sc)
     gain = 0.0
     if sc.antenna == "dipole":
         u = np.concatenate([diff, np.full((*r.shape, 1), sc.h_ue - sc.h_uav)], axis=2)
@@ -346,9 +346,9 @@ def test_surrogate_error_shrinks_as_beta_grows(paper, variant):
 
 def test_every_scenario_option_has_a_surrogate():
     """The NLP refuses no physics the scenario accepts (its registries cover every name)."""
-    from trajopt import scenario as scn
     from trajopt.formulations import soft_links
     from trajopt.formulations import surrogates as nlp
+    from trajopt.model import scenario as scn
 
     assert set(UAV_LINKS) == set(scn.UAV_LINK_NAMES)
     assert all(m.smooth for m in UAV_LINKS.values())

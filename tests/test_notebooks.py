@@ -41,9 +41,9 @@ EXPECTED = (
 CELL_TIMEOUT_S = 120
 KERNEL = "python3"
 #: The ``trajopt`` modules a notebook may import: the package and its public modules.
-PUBLIC_MODULES = frozenset({"trajopt", "trajopt.compare", "trajopt.explain", "trajopt.studies"})
+PUBLIC_MODULES = frozenset({"trajopt", "trajopt.compare", "trajopt.studies"})
 #: Layers a notebook's code must not name, even without importing them.
-INTERNAL = re.compile(r"\btrajopt\.(formulations|solvers|methods)\b")
+INTERNAL = re.compile(r"\btrajopt\.(model|motion|problem|formulations|solvers|methods|util)\b")
 #: Words of the project's own records, which a reader of the course has no use for.
 FORBIDDEN_WORDS = re.compile(r"\b(issues?|contracts?)\b", re.IGNORECASE)
 PACKAGE_DIR = NOTEBOOK_DIR.parent / "trajopt"
@@ -132,7 +132,12 @@ def test_the_public_api_check_can_fail() -> None:
     ]
     assert _private_imports("import trajopt.solvers.dp as dp") == ["trajopt.solvers.dp"]
     assert _private_imports("from trajopt import methods") == ["trajopt.methods"]
-    assert _private_imports("from trajopt.channel import UAV_LINKS") == ["trajopt.channel"]
+    assert _private_imports("from trajopt.model.channel import UAV_LINKS") == [
+        "trajopt.model.channel"
+    ]
+    assert _private_imports("from trajopt.compare.comparison import compare") == [
+        "trajopt.compare.comparison"
+    ]
     assert _private_imports("import trajopt\nx = trajopt.methods.METHODS") == ["trajopt.methods"]
     assert FORBIDDEN_WORDS.findall("as the Contract says (issue 4)") == ["Contract", "issue"]
     assert not FORBIDDEN_WORDS.findall("the tissue of the contractor")

@@ -12,7 +12,7 @@ from hypothesis.extra.numpy import arrays
 from tolerances import TOL
 
 from trajopt.errors import UnknownNameError
-from trajopt.objectives import LONGTERM_OBJECTIVES, OBJECTIVES, get_objective
+from trajopt.problem.objectives import LONGTERM_OBJECTIVES, OBJECTIVES, get_objective
 
 HYP = settings(max_examples=25, deadline=None)
 REL = TOL["closed_form_rel"]

@@ -17,7 +17,7 @@ from tolerances import TOL
 
 import trajopt
 from trajopt.formulations.ocp import OCP_TRANSCRIPTIONS, build
-from trajopt.vehicles import VEHICLES, get_vehicle
+from trajopt.motion.vehicles import VEHICLES, get_vehicle
 
 #: Tolerances of this file (tests/tolerances.py belongs to the rest of the suite).
 OCP_TOL = {
@@ -329,7 +329,7 @@ def test_continuous_objective_converges_as_h_shrinks() -> None:
 
     from trajopt.formulations.surrogates import stage_functions
     from trajopt.methods.ocp_flight import start_point, start_trajectory
-    from trajopt.problem import Problem
+    from trajopt.problem.problem import Problem
 
     value = stage_functions(sc, "pf").value
     bez, _, _ = start_trajectory(Problem(sc, T_SMALL, "pf"), "dp")

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.channel import channel_for
 from trajopt.formulations import soft_network, waypoints
 from trajopt.formulations import surrogates as sur
 from trajopt.formulations.waypoints import transcription
-from trajopt.lru import BuildCache
+from trajopt.model.channel import channel_for
 from trajopt.solvers import get_nlp_solver, nlpsol
+from trajopt.util.lru import BuildCache
 
 #: Physics options of the studies' NLP rows (and the other backhaul forms).
 PHYSICS = {

@@ -9,7 +9,7 @@ from problems import REFERENCE_CASES, reference_case_scenario, reference_values
 from tolerances import TOL
 
 import trajopt
-from trajopt.channel import Channel, RelayChannel, channel_for
+from trajopt.model.channel import Channel, RelayChannel, channel_for
 
 REL = TOL["reference_rel"]
 CASES = sorted(reference_values()["network_results"])

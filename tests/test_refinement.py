@@ -12,8 +12,8 @@ from problems import REPO_ROOT, reference_scenario, reference_values
 from tolerances import TOL
 
 import trajopt.api
+from trajopt.compare.refinement import Refinement, allowed_spacings, check_spacing, refine
 from trajopt.errors import TrajoptError
-from trajopt.refinement import Refinement, allowed_spacings, check_spacing, refine
 
 REACH = 17.7 * 8.0  # the paper's V_max delta [m]
 

@@ -26,13 +26,15 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import trajopt
-from trajopt import cli, cli_args, limits
-from trajopt import compare as cmp
-from trajopt.channel import channel_for
-from trajopt.io import save_figure_atomic, write_json_atomic, write_progress, write_text_atomic
-from trajopt.objectives import get_objective
+from trajopt.cli import args as cli_args
+from trajopt.cli import commands as cli
+from trajopt.compare import comparison as cmp
+from trajopt.model.channel import channel_for
+from trajopt.problem.objectives import get_objective
+from trajopt.util import limits
+from trajopt.util.io import save_figure_atomic, write_json_atomic, write_progress, write_text_atomic
 
-evaluate_module = importlib.import_module("trajopt.evaluate")
+evaluate_module = importlib.import_module("trajopt.problem.evaluate")
 
 # A small memory limit keeps every generated request that is accepted fast to solve.
 _SMALL_LIMIT = ["--max-memory-gb", "0.05"]

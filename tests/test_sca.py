@@ -333,7 +333,7 @@ def _ocp(seed: int, **options: object) -> trajopt.Result:
 
 def test_ocp_formulation_keeps_the_limits_and_the_start() -> None:
     from trajopt.methods.ocp_flight import LIMIT_RTOL, flown_report
-    from trajopt.vehicles import Limits
+    from trajopt.motion.vehicles import Limits
 
     sc = _net(1)
     res = _ocp(1)
@@ -377,7 +377,7 @@ def test_ocp_accepted_iterates_are_monotone_on_the_paper_scenario() -> None:
 
 def test_ocp_turn_rows_jacobian() -> None:
     from trajopt.formulations.sca_ocp import turn_rows
-    from trajopt.vehicles import Limits
+    from trajopt.motion.vehicles import Limits
 
     lim = Limits(v_max=17.7, a_max=2.0, omega_max=math.radians(30.0))
     rng = np.random.default_rng(3)
@@ -420,7 +420,7 @@ def test_ocp_formulation_matches_the_ocp_method(model: str) -> None:
 
 
 def test_convergence_series_and_figure(tmp_path) -> None:
-    import trajopt.compare as cmp
+    import trajopt.compare.comparison as cmp
 
     comp = cmp.compare(_net(0), T=T, objective="pf", methods=["ipopt-warm", "sca"])
     sca = cmp.convergence(comp.results["sca"])

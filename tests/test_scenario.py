@@ -13,7 +13,7 @@ from problems import reference_network, reference_scenario
 from tolerances import TOL
 
 from trajopt.errors import MissionError, ScenarioError, TrajoptError
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
 MBS = [[100.0, 200.0], [800.0, 900.0]]
 UE = [[500.0, 500.0], [10.0, 990.0], [0.0, 0.0]]
@@ -332,11 +332,11 @@ def test_brackets_inside_strings_do_not_count_as_nesting(tmp_path: Path) -> None
 def test_a_file_above_the_size_limit_is_refused_unread(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import trajopt.io
+    import trajopt.util.io
 
     path = tmp_path / "s.json"
     path.write_text(json.dumps(minimal()))
-    monkeypatch.setattr(trajopt.io, "MAX_JSON_BYTES", 10)
+    monkeypatch.setattr(trajopt.util.io, "MAX_JSON_BYTES", 10)
     with pytest.raises(ScenarioError, match="larger than the limit"):
         Scenario.from_json(path)
 

@@ -14,7 +14,7 @@ import trajopt
 from trajopt.cli import main
 from trajopt.errors import TrajoptError
 from trajopt.methods.starts import resample_path, resolve_start
-from trajopt.problem import Problem
+from trajopt.problem.problem import Problem
 
 T = 160.0
 

@@ -23,8 +23,9 @@ import pytest
 from tolerances import TOL
 
 import trajopt
-from trajopt import compare as cmp
 from trajopt.cli import main
+from trajopt.compare import comparison as cmp
+from trajopt.formulations.grid import grid_problem
 from trajopt.studies import cache, tasks
 from trajopt.studies import definitions as defs
 from trajopt.studies import engine as eng
@@ -181,7 +182,7 @@ def test_physics_are_shared_by_the_runs_of_a_network_variant() -> None:
     b = p.grid_problem("pf", 30)
     assert a.rewards is b.rewards and a.n_steps == 12 and b.n_steps == 30
     sc = trajopt.make_scenario(3, "fixed", n_mbs=2, n_ue=10, antenna="dipole")
-    ref = trajopt.methods.dp.grid_problem(trajopt.problem.Problem(sc, 240.0, "sum"))
+    ref = grid_problem(trajopt.Problem(sc, 240.0, "sum"))
     np.testing.assert_array_equal(p.grid_problem("sum", 30).rewards, ref.rewards)
 
 
@@ -334,7 +335,7 @@ def test_a_failing_task_is_recorded_and_the_others_finish(
             raise RuntimeError("injected failure")
         return real_solve(scenario, method, objective, T, **kw)
 
-    monkeypatch.setattr(trajopt, "solve", solve)
+    monkeypatch.setattr(tasks, "solve", solve)
     real_group = tasks.run_dp_group
 
     def run_dp_group(specs: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from trajopt.trajectory import PiecewiseLinear, Trajectory
+from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
 
 WP = np.array([[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [100.0, 100.0]])
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.vehicles import TURN_MIN_SPEED, VEHICLES, Limits, get_vehicle, turn_floor
+from trajopt.motion.vehicles import TURN_MIN_SPEED, VEHICLES, Limits, get_vehicle, turn_floor
 
 
 def test_registry_states_and_controls() -> None:

@@ -10,20 +10,20 @@ The physics is that of *UAV trajectory optimisation in a cellular downlink* (IEE
 (True, (31, 2))
 """
 
-from trajopt import explain
 from trajopt.api import solve
-from trajopt.bezier import BezierTrajectory
-from trajopt.channel import Channel, RelayChannel, channel_for, rate_matrix
+from trajopt.compare import explain
 from trajopt.errors import MissionError, ScenarioError, TrajoptError
-from trajopt.evaluate import Evaluation, evaluate
 from trajopt.methods import METHODS
-from trajopt.network import make_scenario
-from trajopt.objectives import OBJECTIVES
-from trajopt.problem import Problem
+from trajopt.model.channel import Channel, RelayChannel, channel_for, rate_matrix
+from trajopt.model.network import make_scenario
+from trajopt.model.scenario import Scenario
+from trajopt.motion.bezier import BezierTrajectory
+from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.problem.evaluate import Evaluation, evaluate
+from trajopt.problem.objectives import OBJECTIVES
+from trajopt.problem.problem import Problem
 from trajopt.result import Result
-from trajopt.scenario import Scenario
 from trajopt.status import SOLUTION_PRESENT, Status
-from trajopt.trajectory import PiecewiseLinear, Trajectory
 
 __version__ = "0.1.0"
 

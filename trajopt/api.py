@@ -7,15 +7,15 @@ import time
 import traceback
 from typing import Any
 
-from trajopt.bezier import get_smoother
 from trajopt.errors import TrajoptError
-from trajopt.evaluate import evaluate
-from trajopt.limits import check_request
 from trajopt.methods import get_method
-from trajopt.problem import Problem
+from trajopt.model.scenario import Scenario
+from trajopt.motion.bezier import get_smoother
+from trajopt.problem.evaluate import evaluate
+from trajopt.problem.problem import Problem
 from trajopt.result import Result, Solution
-from trajopt.scenario import Scenario
 from trajopt.status import Status
+from trajopt.util.limits import check_request
 
 __all__ = ["solve"]
 
@@ -38,18 +38,18 @@ def solve(
     method
         A key of :data:`trajopt.methods.METHODS` (``"dp"``).
     objective
-        A key of :data:`trajopt.objectives.OBJECTIVES` (``"pf"``, ``"sum"``, ``"p5"``).
+        A key of :data:`trajopt.problem.objectives.OBJECTIVES` (``"pf"``, ``"sum"``, ``"p5"``).
     T : float [s]
         Mission duration: at least ``scenario.t_min`` and a multiple of ``scenario.delta``.
     smooth
-        None (default), or a key of :data:`trajopt.bezier.SMOOTHERS` (``"bezier"``):
+        None (default), or a key of :data:`trajopt.motion.bezier.SMOOTHERS` (``"bezier"``):
         the method's waypoints become the control points of a smooth curve, and the
         result's ``waypoints`` are the curve at ``t_i`` and its ``trajectory`` the
         curve itself (both evaluated exactly; ``stats["control_points"]`` keeps the
         method's waypoints).
     max_memory_gb : float [GiB], optional
         The memory limit of the request (default: ``TRAJOPT_MAX_MEMORY_GB``, else 8 GiB or
-        half the physical memory; :func:`trajopt.limits.memory_limit_bytes`).
+        half the physical memory; :func:`trajopt.util.limits.memory_limit_bytes`).
     **options
         Options of the method (see ``METHODS[method].options``).
 
@@ -63,7 +63,7 @@ def solve(
     TrajoptError
         For bad input: an unknown method, objective or option, an infeasible ``T``,
         a start or destination off the grid, a request whose memory estimate exceeds the
-        limit (:func:`trajopt.limits.check_request`). A backend that fails does not raise:
+        limit (:func:`trajopt.util.limits.check_request`). A backend that fails does not raise:
         the result carries ``Status.SOLVER_ERROR`` and the message.
     """
     m = get_method(method)

@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.evaluate import Evaluation
-from trajopt.io import jsonable
+from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.problem.evaluate import Evaluation
 from trajopt.status import SOLUTION_PRESENT, Status
-from trajopt.trajectory import PiecewiseLinear, Trajectory
+from trajopt.util.io import jsonable
 
 __all__ = ["Result", "Solution"]
 

@@ -24,14 +24,18 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import MissionError, ScenarioError
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
-__all__ = ["ACTIONS", "Grid", "GridProblem", "disk_moves"]
+if TYPE_CHECKING:
+    from trajopt.problem.problem import Problem
+
+__all__ = ["ACTIONS", "Grid", "GridProblem", "disk_moves", "grid_problem"]
 
 #: The paper's nine moves in grid steps ``(dx, dy)``: hover, four axial, four diagonal.
 #: :func:`disk_moves` gives exactly these, in this order, on the paper's grid.
@@ -341,6 +345,17 @@ class GridProblem:
         rewards = np.asarray(rewards_of(grid.nodes), dtype=float)
         rewards.setflags(write=False)
         return cls(grid, int(n_steps), start, dest, rewards)
+
+
+def grid_problem(problem: Problem, *, spacing: float | None = None) -> GridProblem:
+    """The time-expanded grid of ``problem`` with the exact per-node rewards."""
+    channel, objective = problem.channel, problem.objective_fn
+    return GridProblem.build(
+        problem.scenario,
+        problem.n_steps,
+        lambda nodes: objective(channel.rates(nodes)),
+        spacing=spacing,
+    )
 
 
 #: Widths up to which :func:`_sliding_max` shifts in NumPy (``2 w`` maxima over the array)

@@ -87,7 +87,7 @@ class LongtermMILP:
     Attributes
     ----------
     name : str
-        Key of :data:`trajopt.objectives.LONGTERM_OBJECTIVES`.
+        Key of :data:`trajopt.problem.objectives.LONGTERM_OBJECTIVES`.
     per_step : str
         The per-step objective whose DP trajectory it is compared with.
     """

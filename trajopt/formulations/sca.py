@@ -53,7 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.errors import lookup
 from trajopt.formulations.soft_links import LINK_BUILDERS
 from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
 _T = TypeVar("_T")
 

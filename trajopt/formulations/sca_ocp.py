@@ -48,7 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.errors import lookup
 from trajopt.formulations.ocp.rows import interval_rows
 from trajopt.formulations.sca import MODELS, CompiledProgramme
-from trajopt.vehicles import Limits, get_vehicle
+from trajopt.motion.vehicles import Limits, get_vehicle
 
 __all__ = ["BUILD_COUNT", "OCPSubproblem", "ocp_subproblem", "turn_rows"]
 

@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.errors import TrajoptError
 from trajopt.formulations.surrogates import stage_functions
 from trajopt.formulations.waypoints import G_MARGIN, MAP_MODE, PARAM_NAMES, Transcription
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
 __all__ = ["ShootingTranscription", "shooting_transcription"]
 

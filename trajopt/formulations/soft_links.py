@@ -17,11 +17,11 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.antenna import ANTENNAS
-from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.formulations.soft_network import LN2, LN10, Net, check_supported, constant_net
-from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
-from trajopt.scenario import Scenario
+from trajopt.model.antenna import ANTENNAS
+from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
+from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
+from trajopt.model.scenario import Scenario
 
 __all__ = [
     "LINK_BUILDERS",

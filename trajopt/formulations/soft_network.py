@@ -15,11 +15,11 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.antenna import ANTENNAS
-from trajopt.channel import channel_for
 from trajopt.errors import TrajoptError, lookup
-from trajopt.links import BACKHAUL_LINKS, UAV_LINKS, los_steps
-from trajopt.scenario import Scenario
+from trajopt.model.antenna import ANTENNAS
+from trajopt.model.channel import channel_for
+from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS, los_steps
+from trajopt.model.scenario import Scenario
 
 __all__ = [
     "LN2",
@@ -180,7 +180,7 @@ def symbolic_net(sc: Scenario) -> tuple[Net, Any]:
 def shape_key(scenario: Scenario) -> tuple[Any, ...]:
     """What :func:`parametric_stage_functions` are built for: every Scenario field but the
     MBS and UE positions, the numbers of each, and, for a soft UAV link, the steps of its
-    LoS probability (how many UEs' distances reach, :func:`trajopt.links.los_steps`)."""
+    LoS probability (how many UEs' distances reach, :func:`trajopt.model.links.los_steps`)."""
     fields = {k: v for k, v in scenario.to_dict().items() if k not in ("mbs", "ue")}
     key: tuple[Any, ...] = (tuple(sorted(fields.items(), key=lambda kv: kv[0])),)
     key += (scenario.n_ue, scenario.n_mbs)

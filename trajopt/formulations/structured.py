@@ -32,8 +32,8 @@ from trajopt.formulations.soft_network import (
     network_values,
     symbolic_net,
 )
-from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
-from trajopt.scenario import Scenario
+from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
+from trajopt.model.scenario import Scenario
 
 __all__ = [
     "CASADI_OPS",

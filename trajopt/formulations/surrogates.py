@@ -33,9 +33,9 @@ from trajopt.formulations.structured import (
     two_level,
     two_level_pays,
 )
-from trajopt.lru import BuildCache
-from trajopt.objectives import P5_LEVEL
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
+from trajopt.problem.objectives import P5_LEVEL
+from trajopt.util.lru import BuildCache
 
 __all__ = [
     "CVAR_ALPHA",
@@ -85,7 +85,7 @@ class Surrogate:
     numpy_stage: Callable[[Scenario], Callable[..., tuple[Any, Any, Any]] | None] | None = None
 
 
-#: Registry of per-step surrogates, keyed like :data:`trajopt.objectives.OBJECTIVES`.
+#: Registry of per-step surrogates, keyed like :data:`trajopt.problem.objectives.OBJECTIVES`.
 SURROGATES: dict[str, Surrogate] = {
     "pf": Surrogate(
         "pf",

@@ -37,8 +37,8 @@ from trajopt.errors import TrajoptError
 from trajopt.formulations import codegen
 from trajopt.formulations.soft_network import network_data
 from trajopt.formulations.surrogates import StageFunctions, shared_stage_functions
-from trajopt.lru import BuildCache
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
+from trajopt.util.lru import BuildCache
 
 __all__ = [
     "G_MARGIN",

@@ -24,7 +24,7 @@ __all__ = ["METHODS", "Method", "get_method"]
 
 @dataclass(frozen=True)
 class Method:
-    """A named way to solve a :class:`~trajopt.problem.Problem`.
+    """A named way to solve a :class:`~trajopt.problem.problem.Problem`.
 
     Parameters
     ----------
@@ -39,9 +39,9 @@ class Method:
         ``"not-below-start"``, a result with a solution is never below the preset ``start``
         it began from on ``metric``, or says so (:attr:`Status.BELOW_REFERENCE`).
     start : str or None
-        The preset (:data:`trajopt.presets.COMPARE_METHODS`) of its default start.
+        The preset (:data:`trajopt.compare.presets.COMPARE_METHODS`) of its default start.
     metric : str
-        The :class:`~trajopt.evaluate.Evaluation` attribute the claim is on.
+        The :class:`~trajopt.problem.evaluate.Evaluation` attribute the claim is on.
     """
 
     name: str

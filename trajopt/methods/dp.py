@@ -4,24 +4,13 @@ from __future__ import annotations
 
 import time
 
-from trajopt.formulations.grid import GridProblem
-from trajopt.problem import Problem
+from trajopt.formulations.grid import grid_problem
+from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp import bellman
 from trajopt.status import Status
 
-__all__ = ["grid_problem", "run_dp"]
-
-
-def grid_problem(problem: Problem, *, spacing: float | None = None) -> GridProblem:
-    """The time-expanded grid of ``problem`` with the exact per-node rewards."""
-    channel, objective = problem.channel, problem.objective_fn
-    return GridProblem.build(
-        problem.scenario,
-        problem.n_steps,
-        lambda nodes: objective(channel.rates(nodes)),
-        spacing=spacing,
-    )
+__all__ = ["run_dp"]
 
 
 def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:

@@ -34,8 +34,8 @@ from trajopt.formulations.mip import (
     formulation_for,
 )
 from trajopt.formulations.mip_feasibility import WalkLengths, budget_conflicts, no_path_reason
-from trajopt.objectives import LONGTERM_OBJECTIVES, OBJECTIVES
-from trajopt.problem import Problem
+from trajopt.problem.objectives import LONGTERM_OBJECTIVES, OBJECTIVES
+from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.cvxpy_backend import (
     MIN_SOLVER_TIME_S,

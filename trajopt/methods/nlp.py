@@ -14,7 +14,7 @@ The pipeline of :func:`run_ipopt`:
    with IPOPT's warm-start options (``warm_start_init_point``, small ``mu_init``, small
    bound pushes);
 3. after every stage, the *exact* discrete objective of its waypoints
-   (:meth:`trajopt.channel.Channel.rates` + the objective) is computed and the best
+   (:meth:`trajopt.model.channel.Channel.rates` + the objective) is computed and the best
    feasible stage kept;
 4. ``p5`` only: a last stage on the percentile's own local model (ranks of the exact
    rates frozen at the best point, in a 40 m trust region), since its CVaR surrogate
@@ -47,6 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.nlp import TRANSCRIPTIONS
+from trajopt.formulations.smoothing import DEFAULT_BETAS, TAU_SCALE, rank_weights
 from trajopt.methods.continuation import (
     StageResult,
     failed_status,
@@ -55,28 +56,13 @@ from trajopt.methods.continuation import (
 )
 from trajopt.methods.dp import run_dp
 from trajopt.methods.starts import exact_objective, resolve_start
-from trajopt.objectives import P5_LEVEL
-from trajopt.problem import Problem
+from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
 from trajopt.solvers.nlpsol import check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
-__all__ = [
-    "DEFAULT_BETAS",
-    "rank_weights",
-    "run_ipopt",
-    "solve_stage",
-]
-
-#: Default continuation schedules of ``beta`` [1/dB], per objective (soft to sharp).
-DEFAULT_BETAS: dict[str, tuple[float, ...]] = {
-    "pf": (0.5, 2.0, 8.0),
-    "sum": (0.5, 2.0, 8.0),
-    "p5": (0.5, 2.0, 8.0),
-}
-#: Softplus temperature of the p5 hinge [bps/Hz] is ``TAU_SCALE / beta``.
-TAU_SCALE = 0.01
+__all__ = ["run_ipopt", "solve_stage"]
 
 
 def _violation(tr: Any, x: NDArray[np.float64], g: NDArray[np.float64]) -> float:
@@ -167,28 +153,6 @@ def _aux_start(problem: Problem, tr: Any, wp: NDArray[np.float64]) -> NDArray[np
         return None
     rates = problem.channel.rates(wp[:-1])
     return problem.objective_fn(rates)[:, None]  # the p5 objective: the percentile
-
-
-def rank_weights(problem: Problem, wp: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Frozen-rank weights ``(N, K)`` of the 5th percentile at waypoints ``wp``.
-
-    ``numpy.percentile(R, 5)`` with linear interpolation is ``(1 - f) R_(j) + f R_(j+1)``
-    over the sorted rates, ``q = P5_LEVEL (K - 1)``, ``j = floor(q)``, ``f = q - j``. Holding
-    the ranks of the exact rates at ``wp`` fixed, ``sum_k a_ik R_k`` is the percentile
-    at ``r_i`` and a smooth function of the rates nearby.
-    """
-    rates = problem.channel.rates(wp[:-1])  # (N, K)
-    n, k = rates.shape
-    order = np.argsort(rates, axis=1, kind="stable")
-    q = P5_LEVEL * (k - 1)
-    j = math.floor(q)
-    f = q - j
-    a = np.zeros((n, k))
-    rows = np.arange(n)
-    a[rows, order[:, j]] = 1.0 - f
-    if j + 1 < k:
-        a[rows, order[:, j + 1]] += f
-    return a
 
 
 def _check_betas(betas: Sequence[float] | None, objective: str) -> tuple[float, ...]:

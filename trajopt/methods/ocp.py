@@ -1,6 +1,6 @@
 r"""The ``"ocp"`` method: problem (3) as a continuous-time optimal control problem.
 
-A vehicle model (:data:`trajopt.vehicles.VEHICLES`) transcribed by collocation or multiple
+A vehicle model (:data:`trajopt.motion.vehicles.VEHICLES`) transcribed by collocation or multiple
 shooting (:data:`trajopt.formulations.ocp.OCP_TRANSCRIPTIONS`) on a control grid of step
 ``h``, the objective ``(1 / delta) int_0^T C~(r(t)) dt`` by the transcription's quadrature,
 solved by an NLP backend through the continuation of :mod:`trajopt.methods.continuation`
@@ -8,7 +8,7 @@ solved by an NLP backend through the continuation of :mod:`trajopt.methods.conti
 the start on the exact continuous metric). After every solve the flight is checked every
 0.05 s against the limits and, where it exceeds one between the rows, that limit is
 tightened and the stage solved again. The result's ``trajectory`` is the transcription's
-own interpolant (:class:`trajopt.ocp_trajectory.OCPTrajectory`). See ``docs/ocp.md``.
+own interpolant (:class:`trajopt.motion.ocp_trajectory.OCPTrajectory`). See ``docs/ocp.md``.
 """
 
 from __future__ import annotations
@@ -28,13 +28,9 @@ from trajopt.formulations.ocp import (
     OCPProgramme,
     build,
 )
+from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.methods.continuation import StageResult, failed_status, run_continuation
-from trajopt.methods.nlp import (
-    TAU_SCALE,
-    _check_betas,
-    _check_int,
-    rank_weights,
-)
+from trajopt.methods.nlp import _check_betas, _check_int
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
     clip_controls,
@@ -46,13 +42,13 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
-from trajopt.problem import Problem
+from trajopt.motion.trajectory import Trajectory
+from trajopt.motion.vehicles import VEHICLES
+from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
 from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
-from trajopt.trajectory import Trajectory
-from trajopt.vehicles import VEHICLES
 
 __all__ = ["LIMIT_MARGIN", "MAX_TIGHTEN", "run_ocp"]
 
@@ -188,7 +184,7 @@ def run_ocp(
     Parameters
     ----------
     vehicle : {"double-integrator", "unicycle"}
-        The vehicle model (:data:`trajopt.vehicles.VEHICLES`).
+        The vehicle model (:data:`trajopt.motion.vehicles.VEHICLES`).
     transcription : {"trapezoidal", "hermite-simpson", "multiple-shooting"}
         The transcription (:data:`trajopt.formulations.ocp.OCP_TRANSCRIPTIONS`);
         multiple shooting by default

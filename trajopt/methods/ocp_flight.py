@@ -19,17 +19,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.bezier import BezierTrajectory
 from trajopt.errors import TrajoptError, lookup
-from trajopt.evaluate import evaluate
 from trajopt.formulations.ocp import OCPProgramme
 from trajopt.formulations.waypoints import line_waypoints
 from trajopt.methods.dp import run_dp
-from trajopt.ocp_trajectory import OCPTrajectory
-from trajopt.problem import Problem
+from trajopt.motion.bezier import BezierTrajectory
+from trajopt.motion.ocp_trajectory import OCPTrajectory
+from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.motion.vehicles import Limits
+from trajopt.problem.evaluate import evaluate
+from trajopt.problem.problem import Problem
 from trajopt.result import Result
-from trajopt.trajectory import PiecewiseLinear, Trajectory
-from trajopt.vehicles import Limits
 
 __all__ = [
     "CHECK_DT",
@@ -81,7 +81,7 @@ def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str
 
     ``"dp"``: the DP's waypoints as Bezier control points (within ``V_max``);
     ``"ipopt"``: the same of the waypoint NLP's solution; ``"line"``: the straight line at
-    constant speed; a :class:`~trajopt.trajectory.Trajectory` or a
+    constant speed; a :class:`~trajopt.motion.trajectory.Trajectory` or a
     :class:`~trajopt.result.Result` (its trajectory); an ``(M, 2)`` array: positions at
     ``M`` equally spaced times over ``[0, T]``, flown straight between them.
     """

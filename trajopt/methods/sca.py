@@ -60,8 +60,8 @@ from trajopt.formulations.sca import (
     smoothed_objective,
     subproblem,
 )
+from trajopt.formulations.smoothing import DEFAULT_BETAS, TAU_SCALE, rank_weights
 from trajopt.methods.continuation import REFERENCE_RTOL, TRUST_RADII_M
-from trajopt.methods.nlp import DEFAULT_BETAS, TAU_SCALE, rank_weights
 from trajopt.methods.starts import exact_objective, resolve_start
 from trajopt.methods.trust_region import (
     CONIC_TOL,
@@ -75,7 +75,7 @@ from trajopt.methods.trust_region import (
     run_status,
     step_verdict,
 )
-from trajopt.problem import Problem
+from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.clarabel_direct import (
     ClarabelDirect,
@@ -346,7 +346,7 @@ def run_sca(
         ``"smoothed"``: the ratio test alone (SCvx's rule: a first-order stationary point of
         the smoothed objective; the exact one of the iterates may fall, the best is kept).
     betas : sequence of float [1/dB], optional
-        Continuation schedule (default :data:`trajopt.methods.nlp.DEFAULT_BETAS`).
+        Continuation schedule (default :data:`trajopt.formulations.smoothing.DEFAULT_BETAS`).
     max_iter : int
         Subproblems at most, over every stage.
     tol : float

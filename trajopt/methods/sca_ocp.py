@@ -16,7 +16,7 @@ as the OCP method does); one that does not has none and ranks below every point 
 so under the exact filter (``acceptance="exact"``) a step from a point within the limits
 to one outside them is rejected, and the accepted iterates, once within the limits, stay
 within them with a continuous metric that never falls. The best point within the limits
-is returned with its :class:`~trajopt.ocp_trajectory.OCPTrajectory`, never below the
+is returned with its :class:`~trajopt.motion.ocp_trajectory.OCPTrajectory`, never below the
 start (the OCP method's start, drawn into the limits) without
 :attr:`Status.BELOW_REFERENCE`.
 
@@ -37,8 +37,8 @@ from numpy.typing import NDArray
 from trajopt.formulations.ocp import OCPProgramme, build
 from trajopt.formulations.sca import SmoothedObjective, nsd_factor, smoothed_objective
 from trajopt.formulations.sca_ocp import OCPSubproblem, linear_offset, ocp_subproblem, turn_rows
+from trajopt.formulations.smoothing import TAU_SCALE
 from trajopt.methods.continuation import REFERENCE_RTOL
-from trajopt.methods.nlp import TAU_SCALE
 from trajopt.methods.ocp import LIMIT_MARGIN
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
@@ -60,7 +60,8 @@ from trajopt.methods.trust_region import (
     run_status,
     step_verdict,
 )
-from trajopt.problem import Problem
+from trajopt.motion.vehicles import Limits
+from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.clarabel_direct import (
     ClarabelDirect,
@@ -69,7 +70,6 @@ from trajopt.solvers.clarabel_direct import (
 )
 from trajopt.solvers.conic import ConicSolver
 from trajopt.status import Status
-from trajopt.vehicles import Limits
 
 __all__ = ["PENALTY", "run_sca_ocp"]
 

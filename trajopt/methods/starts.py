@@ -22,10 +22,10 @@ from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.waypoints import line_waypoints
-from trajopt.io import read_json
 from trajopt.methods.dp import run_dp
-from trajopt.problem import Problem
+from trajopt.problem.problem import Problem
 from trajopt.result import Result
+from trajopt.util.io import read_json
 
 __all__ = ["WARM_STARTS", "Start", "exact_objective", "resample_path", "resolve_start"]
 

@@ -38,7 +38,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import trajopt
 from trajopt.errors import TrajoptError
 
 __all__ = [
@@ -65,7 +64,7 @@ def code_version() -> str:
 
     Computed once per process: a sweep keys every result with the code that produced it.
     """
-    root = Path(trajopt.__file__).resolve().parent
+    root = Path(__file__).resolve().parents[1]  # the trajopt package
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         if "__pycache__" in path.parts:

@@ -4,7 +4,7 @@ A :class:`Study` compares a few :class:`Variant` s (schedulers, UAV -> UE path-l
 models, backhaul settings, antennas, or the DP against its Bezier smoothing) over
 seeded random networks and a grid of mission durations ``T``. Each variant fixes the
 per-step objective, the comparison row that solves it (a key of
-:data:`trajopt.presets.COMPARE_METHODS`) and the :class:`~trajopt.scenario.Scenario`
+:data:`trajopt.compare.presets.COMPARE_METHODS`) and the :class:`~trajopt.model.scenario.Scenario`
 fields it overrides. Adding a study is adding one entry to :data:`STUDIES`.
 
 Settings follow the paper's text: sections 3 and 4 use the DP on the Okumura-Hata
@@ -87,11 +87,11 @@ class Variant:
     label : str
         Legend text.
     objective : str
-        Per-step objective (key of :data:`trajopt.objectives.OBJECTIVES`).
+        Per-step objective (key of :data:`trajopt.problem.objectives.OBJECTIVES`).
     method : str
-        Comparison row swept over T (key of :data:`trajopt.presets.COMPARE_METHODS`).
+        Comparison row swept over T (key of :data:`trajopt.compare.presets.COMPARE_METHODS`).
     scenario : mapping
-        :class:`~trajopt.scenario.Scenario` fields this variant sets (on top of the
+        :class:`~trajopt.model.scenario.Scenario` fields this variant sets (on top of the
         study's ``base``).
     extra : bool
         Whether :data:`EXTRA_METHODS` also run on this variant at ``T_MAIN``.

@@ -47,7 +47,6 @@ from pathlib import Path
 from typing import Any
 
 from trajopt.errors import TrajoptError
-from trajopt.io import is_terminal, write_progress
 from trajopt.studies import cache
 from trajopt.studies.cache import CACHE_FORMAT, SweepLockedError, code_version, task_key
 from trajopt.studies.table import assemble, sort_key, to_csv, write_table
@@ -64,6 +63,7 @@ from trajopt.studies.tasks import (
     run_chunk,
     run_task,
 )
+from trajopt.util.io import is_terminal, write_progress
 
 __all__ = [
     "CACHE_FORMAT",
@@ -208,7 +208,7 @@ def _family(spec: dict[str, Any]) -> str:
 
 
 def _row_cost(spec: dict[str, Any]) -> float:
-    from trajopt.presets import COMPARE_METHODS
+    from trajopt.compare.presets import COMPARE_METHODS
 
     row = COMPARE_METHODS.get(spec["method"])
     return _ROW_COST.get(row.method, _DEFAULT_ROW_COST) if row is not None else 1.0
@@ -295,7 +295,7 @@ class _Plan:
 
 
 def _plan(tasks: Sequence[Task], cache_dir: Path, version: str) -> _Plan:
-    from trajopt.presets import COMPARE_METHODS
+    from trajopt.compare.presets import COMPARE_METHODS
 
     plan = _Plan([], {}, {}, {}, [])
     for t in tasks:

@@ -26,13 +26,13 @@ from typing import Any
 import numpy as np
 from scipy import stats as sstats
 
-from trajopt.io import save_figure_atomic, write_text_atomic
 from trajopt.studies.definitions import Study, get_study
 from trajopt.studies.engine import (
     SweepConfig,
     SweepResult,
     run_studies,
 )
+from trajopt.util.io import save_figure_atomic, write_text_atomic
 
 __all__ = ["COLUMN_DOCS", "Interval", "mean_ci", "paired_ci", "reproduce", "write_report"]
 
@@ -219,8 +219,8 @@ def plot_trajectories(
     idx: _Index, study: Study, config: SweepConfig, path: Path
 ) -> tuple[Path | None, list[str]]:
     """The variants' trajectories of the first network at ``t_main`` over the SIR map."""
-    from trajopt.compare_figures import draw_network
-    from trajopt.network import make_scenario
+    from trajopt.compare.figures import draw_network
+    from trajopt.model.network import make_scenario
 
     seed, n = config.first_seed, study.main_n_mbs
     paths = []
@@ -529,7 +529,7 @@ def write_report(result: SweepResult, out: str | Path, *, started: str | None = 
     config = result.config
     idx = _Index(result.rows)
     paths: list[Path] = []
-    from trajopt.network import make_scenario
+    from trajopt.model.network import make_scenario
 
     ref = make_scenario(config.first_seed, "fixed", n_ue=config.n_ue)
     stamp = started or time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())

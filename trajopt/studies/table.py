@@ -8,8 +8,8 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from trajopt.io import jsonable, write_json_atomic, write_text_atomic
 from trajopt.studies.tasks import COLUMNS, Task
+from trajopt.util.io import jsonable, write_json_atomic, write_text_atomic
 
 __all__ = ["assemble", "sort_key", "to_csv", "write_table"]
 

@@ -25,7 +25,7 @@ Columns of ``runs.csv`` (:data:`COLUMNS`), one row per task, sorted by
 study          :data:`~trajopt.studies.definitions.STUDIES` key (``schedulers``...)
 variant        what the study compares: scheduler, UAV link, backhaul or antenna setting,
                or ``dp`` / ``bezier``
-method         comparison row (:data:`trajopt.presets.COMPARE_METHODS`): ``dp``,
+method         comparison row (:data:`trajopt.compare.presets.COMPARE_METHODS`): ``dp``,
                ``dp+bezier``, ``ipopt-warm``, ``mip``
 objective_name per-step objective ``pf`` / ``sum`` / ``p5``
 n_mbs, n_ue    MBSs and UEs of the fixed-layout network
@@ -67,13 +67,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-import trajopt
-from trajopt.channel import Channel, channel_for
+from trajopt.api import solve
 from trajopt.errors import TrajoptError
 from trajopt.formulations.grid import GridProblem
-from trajopt.io import jsonable
-from trajopt.lru import BuildCache
-from trajopt.scenario import Scenario
+from trajopt.model.channel import Channel, channel_for
+from trajopt.model.network import make_scenario
+from trajopt.model.scenario import Scenario
 from trajopt.studies import cache
 from trajopt.studies.definitions import (
     EXTRA_METHODS,
@@ -84,6 +83,8 @@ from trajopt.studies.definitions import (
     check_t_grid,
     get_study,
 )
+from trajopt.util.io import jsonable
+from trajopt.util.lru import BuildCache
 
 __all__ = [
     "COLUMNS",
@@ -194,7 +195,7 @@ class SweepConfig:
             raise TrajoptError(f"chunk_size must be a whole number >= 0; got {self.chunk_size!r}")
         if self.chunk_size < 0:
             raise TrajoptError(f"chunk_size must be a whole number >= 0; got {self.chunk_size!r}")
-        ref = trajopt.make_scenario(0, "fixed", n_mbs=1, n_ue=1)
+        ref = make_scenario(0, "fixed", n_mbs=1, n_ue=1)
         object.__setattr__(self, "t_grid", check_t_grid(tuple(self.t_grid), ref.t_min, ref.delta))
         if float(self.t_main) not in self.t_grid:
             raise TrajoptError(
@@ -368,7 +369,7 @@ def _empty_row() -> dict[str, Any]:
 
 def _make_scenario(spec: dict[str, Any]) -> Scenario:
     """The seeded network and physics variant of ``spec``."""
-    return trajopt.make_scenario(
+    return make_scenario(
         spec["seed"],
         spec.get("layout", "fixed"),
         n_mbs=spec["n_mbs"],
@@ -396,17 +397,15 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
 
 def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any]:
     """:func:`run_task` on ``scenario`` (the spec's, prebuilt) or on a fresh one (None)."""
+    from trajopt.compare.presets import COMPARE_METHODS
     from trajopt.errors import lookup
-    from trajopt.presets import COMPARE_METHODS
 
     t0 = time.perf_counter()
     row = _empty_row()
     try:
         row_method = lookup(COMPARE_METHODS, spec["method"], "comparison method")
         sc = _make_scenario(spec) if scenario is None else scenario
-        res = trajopt.solve(
-            sc, row_method.method, spec["objective"], spec["T"], **dict(row_method.options)
-        )
+        res = solve(sc, row_method.method, spec["objective"], spec["T"], **dict(row_method.options))
         ev = res.evaluation
         row.update(
             status=str(res.status),
@@ -466,11 +465,11 @@ class Physics:
     def grid_problem(self, objective: str, n_steps: int) -> GridProblem:
         """The grid problem of ``objective`` and ``N = n_steps`` on the default grid.
 
-        The same rewards, bit for bit, as :func:`trajopt.methods.dp.grid_problem`
+        The same rewards, bit for bit, as :func:`trajopt.formulations.grid.grid_problem`
         (``objective(channel.rates(nodes))``), but the rates at the nodes are computed
         once per grid and the rewards once per objective.
         """
-        from trajopt.objectives import get_objective
+        from trajopt.problem.objectives import get_objective
 
         fn = get_objective(objective)
         sc = self.scenario
@@ -517,9 +516,9 @@ def dp_smoothing(spec: dict[str, Any]) -> tuple[bool, str | None]:
     ``dp+bezier``. Anything else (another method, a DP option such as ``spacing``, a
     re-registered ``"dp"``) is left to :func:`trajopt.solve`.
     """
+    from trajopt.compare.presets import COMPARE_METHODS
     from trajopt.methods import METHODS
     from trajopt.methods.dp import run_dp
-    from trajopt.presets import COMPARE_METHODS
 
     row_method = COMPARE_METHODS.get(spec["method"])
     if row_method is None or row_method.method != "dp":
@@ -538,7 +537,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     One scenario and rate map (:func:`physics_for`), one grid problem and one backward
     recursion to the longest horizon (:func:`trajopt.solvers.dp.bellman_horizons`), then
     per spec its rollout, smoothing and exact evaluation (on one
-    :class:`~trajopt.evaluate.RateMemo`): the row :func:`run_task` gives (statuses,
+    :class:`~trajopt.problem.evaluate.RateMemo`): the row :func:`run_task` gives (statuses,
     numbers, waypoints), with the shared build and solve times divided equally among the
     rows (see :data:`COLUMNS`).
 
@@ -549,9 +548,9 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         :func:`run_task` this does not make error rows; :func:`run_chunk` then runs each
         spec through :func:`run_task`, which does.
     """
-    from trajopt.bezier import get_smoother
-    from trajopt.evaluate import RateMemo, evaluate
-    from trajopt.problem import Problem
+    from trajopt.motion.bezier import get_smoother
+    from trajopt.problem.evaluate import RateMemo, evaluate
+    from trajopt.problem.problem import Problem
     from trajopt.solvers.dp import bellman_horizons
     from trajopt.status import Status
 

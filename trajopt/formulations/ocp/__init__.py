@@ -17,8 +17,8 @@ from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.ocp.base import KM, PARAM_NAMES, OCPProgramme, check_grid
 from trajopt.formulations.ocp.collocation import build_collocation
 from trajopt.formulations.ocp.multiple_shooting import build_shooting, default_substeps
-from trajopt.scenario import Scenario
-from trajopt.vehicles import get_vehicle
+from trajopt.model.scenario import Scenario
+from trajopt.motion.vehicles import get_vehicle
 
 __all__ = [
     "DEFAULT_TRANSCRIPTION",

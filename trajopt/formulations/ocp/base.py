@@ -21,9 +21,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
-from trajopt.ocp_trajectory import OCPTrajectory
-from trajopt.scenario import Scenario
-from trajopt.vehicles import Limits, Vehicle
+from trajopt.model.scenario import Scenario
+from trajopt.motion.ocp_trajectory import OCPTrajectory
+from trajopt.motion.vehicles import Limits, Vehicle
 
 __all__ = [
     "KM",
@@ -251,7 +251,7 @@ class OCPProgramme:
         return x
 
     def trajectory(self, x: ArrayLike) -> OCPTrajectory:
-        """The :class:`~trajopt.ocp_trajectory.OCPTrajectory` of a solution ``x``."""
+        """The :class:`~trajopt.motion.ocp_trajectory.OCPTrajectory` of a solution ``x``."""
         xv = np.asarray(x, float).ravel()
         sx, su = self.scaling.sx, self.scaling.su
         mid = None if self.ix_mid is None else xv[self.ix_mid] * su

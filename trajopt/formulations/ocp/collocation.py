@@ -23,9 +23,9 @@ from trajopt.formulations.ocp.base import (
 )
 from trajopt.formulations.ocp.derivatives import objective_derivatives
 from trajopt.formulations.ocp.rows import end_rows, interval_rows
-from trajopt.ocp_trajectory import interval_flown
-from trajopt.scenario import Scenario
-from trajopt.vehicles import Vehicle
+from trajopt.model.scenario import Scenario
+from trajopt.motion.ocp_trajectory import interval_flown
+from trajopt.motion.vehicles import Vehicle
 
 __all__ = ["KINDS", "build_collocation"]
 

@@ -33,8 +33,8 @@ from trajopt.formulations.ocp.cached import (
     ValueCallback,
 )
 from trajopt.formulations.surrogates import numpy_stage_hessian, stage_functions
-from trajopt.lru import BuildCache
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
+from trajopt.util.lru import BuildCache
 
 __all__ = [
     "NUMPY_STAGE",

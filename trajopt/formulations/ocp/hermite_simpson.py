@@ -7,7 +7,7 @@ r"""Hermite-Simpson collocation (compressed form): the defect and the quadrature
     \int_0^T C\,dt \approx \sum_k \tfrac h6 \big(C(r_k) + 4 C(r_m) + C(r_{k+1})\big),
 
 controls at the nodes and midpoints (quadratic in between), ``r_m`` the flown position at
-the midpoint (:func:`trajopt.ocp_trajectory.interval_flown`); assembled by
+the midpoint (:func:`trajopt.motion.ocp_trajectory.interval_flown`); assembled by
 :mod:`trajopt.formulations.ocp.collocation`.
 """
 
@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.vehicles import Vehicle
+from trajopt.motion.vehicles import Vehicle
 
 __all__ = ["MIDPOINTS", "quadrature", "step"]
 

@@ -34,9 +34,9 @@ from trajopt.formulations.ocp.base import (
 )
 from trajopt.formulations.ocp.derivatives import objective_derivatives
 from trajopt.formulations.ocp.rows import interval_rows
-from trajopt.ocp_trajectory import rk4_step
-from trajopt.scenario import Scenario
-from trajopt.vehicles import Vehicle
+from trajopt.model.scenario import Scenario
+from trajopt.motion.ocp_trajectory import rk4_step
+from trajopt.motion.vehicles import Vehicle
 
 __all__ = ["build_shooting", "default_substeps"]
 

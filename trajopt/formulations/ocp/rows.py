@@ -24,7 +24,7 @@ from typing import Any
 
 import casadi as ca
 
-from trajopt.vehicles import TURN_MIN_SPEED, Limits, Vehicle, turn_floor
+from trajopt.motion.vehicles import TURN_MIN_SPEED, Limits, Vehicle, turn_floor
 
 __all__ = ["TURN_FRACTIONS", "end_rows", "interval_rows", "turn_rows"]
 
@@ -38,7 +38,7 @@ def _speed2(v: Sequence[Any], lim: Limits) -> Any:
 
 def turn_rows(q: Any, cross: Any, lim: Limits, cw: Any) -> list[Any]:
     """``+-cross / (omega V^2) - c_w g(q) <= 0`` with ``q = |v / V|^2`` (see
-    :func:`trajopt.vehicles.turn_floor`): exact above 1 m/s, looser only below."""
+    :func:`trajopt.motion.vehicles.turn_floor`): exact above 1 m/s, looser only below."""
     c = cross / (lim.omega_max * lim.v_max**2)
     floor = turn_floor(q, (TURN_MIN_SPEED / lim.v_max) ** 2, ca.fmax)
     return [c - cw * floor, -c - cw * floor]
@@ -86,7 +86,7 @@ def interval_rows(
             abar = [0.5 * (uk[0] + uk1[0]), 0.5 * (uk[1] + uk1[1])]
             rows = _linear_velocity_rows(vk, abar, h, lim, caps)
             return [*rows, (uk[0] ** 2 + uk[1] ** 2) / lim.a_max**2 - caps[1] ** 2]
-        from trajopt.ocp_trajectory import hermite, lagrange3
+        from trajopt.motion.ocp_trajectory import hermite, lagrange3
 
         vk1 = [xk1[2], xk1[3]]
         b1 = [vk[i] + h * uk[i] / 3 for i in range(2)]  # cubic Bernstein of v

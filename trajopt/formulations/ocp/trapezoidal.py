@@ -4,7 +4,7 @@ r"""Trapezoidal collocation: the defect and the quadrature of one interval.
     x_{k+1} - x_k - \tfrac h2 (f_k + f_{k+1}) = 0, \qquad
     \int_0^T C\,dt \approx \sum_k \tfrac h2 (C(r_k) + C(r_{k+1})).
 
-The flight between nodes is :func:`trajopt.ocp_trajectory.interval_flown` (double
+The flight between nodes is :func:`trajopt.motion.ocp_trajectory.interval_flown` (double
 integrator: the exact flight under the acceleration ``(a_k + a_{k+1}) / 2``); the
 programme is assembled by :mod:`trajopt.formulations.ocp.collocation`.
 """
@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.vehicles import Vehicle
+from trajopt.motion.vehicles import Vehicle
 
 __all__ = ["MIDPOINTS", "quadrature", "step"]
 

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import lookup
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
 __all__ = [
     "TURN_MIN_SPEED",

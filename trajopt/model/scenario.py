@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.antenna import ANTENNAS
-from trajopt.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.errors import MissionError, ScenarioError
-from trajopt.links import BACKHAUL_LINKS, UAV_LINKS
+from trajopt.model.antenna import ANTENNAS
+from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
+from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
 
 __all__ = [
     "AF_NAMES",
@@ -433,13 +433,13 @@ class Scenario:
     def from_json(cls, path: str | os.PathLike[str]) -> Scenario:
         """Read a scenario from a JSON file (see :meth:`from_dict`).
 
-        The file is read with :func:`trajopt.io.read_json`: at most
-        :data:`~trajopt.io.MAX_JSON_BYTES`, numbers of at most
-        :data:`~trajopt.io.MAX_JSON_DIGITS` characters, nesting at most
-        :data:`~trajopt.io.MAX_JSON_DEPTH` deep; every coordinate and numeric field must
+        The file is read with :func:`trajopt.util.io.read_json`: at most
+        :data:`~trajopt.util.io.MAX_JSON_BYTES`, numbers of at most
+        :data:`~trajopt.util.io.MAX_JSON_DIGITS` characters, nesting at most
+        :data:`~trajopt.util.io.MAX_JSON_DEPTH` deep; every coordinate and numeric field must
         be a JSON number (a string or ``true`` is refused, naming the field).
         """
-        from trajopt.io import JSONInputError, read_json
+        from trajopt.util.io import JSONInputError, read_json
 
         if isinstance(path, bool) or not isinstance(path, str | os.PathLike):
             raise ScenarioError(
@@ -453,7 +453,7 @@ class Scenario:
 
     def to_json(self, path: str | os.PathLike[str]) -> None:
         """Write the scenario to ``path`` as JSON, atomically."""
-        from trajopt.io import write_json_atomic
+        from trajopt.util.io import write_json_atomic
 
         write_json_atomic(path, self.to_dict())
 

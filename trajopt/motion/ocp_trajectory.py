@@ -1,6 +1,6 @@
 r"""The trajectory an OCP transcription flies between its nodes, and the formulas it is made of.
 
-One class, :class:`OCPTrajectory` (the :class:`~trajopt.trajectory.Trajectory` protocol plus
+One class, :class:`OCPTrajectory` (the :class:`~trajopt.motion.trajectory.Trajectory` protocol plus
 ``velocity``, ``acceleration``, ``sample_state``, ``sample_control``), and the per-interval
 formulas it shares with the CasADi transcriptions (:mod:`trajopt.formulations.ocp`): the
 same expressions, on NumPy arrays here and on CasADi SX there, so that what the NLP
@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
-from trajopt.vehicles import Limits, Vehicle, get_vehicle
+from trajopt.motion.vehicles import Limits, Vehicle, get_vehicle
 
 __all__ = [
     "OCP_KINDS",
@@ -181,7 +181,7 @@ class OCPTrajectory:
     Parameters
     ----------
     vehicle : str
-        A key of :data:`trajopt.vehicles.VEHICLES`.
+        A key of :data:`trajopt.motion.vehicles.VEHICLES`.
     kind : str
         The transcription (:data:`OCP_KINDS`).
     T, h : float [s]
@@ -327,7 +327,7 @@ class OCPTrajectory:
         """Times and the limited quantities as flown, every ``sample_dt`` seconds and just
         before every node (``r''`` is one-sided there).
 
-        The double integrator's are :meth:`trajopt.vehicles.Vehicle.flown` of ``r'``,
+        The double integrator's are :meth:`trajopt.motion.vehicles.Vehicle.flown` of ``r'``,
         ``r''``; the unicycle's its state's speed ``v``, ``|v'|`` and ``|phi'|`` (its
         controls as flown).
         """

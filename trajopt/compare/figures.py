@@ -10,15 +10,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from trajopt.channel import hata_suburban, received_power_mw
 from trajopt.formulations.grid import Grid
-from trajopt.io import save_figure_atomic
-from trajopt.kinematics import LIMITS_SAMPLE_DT, kinematic_profile, speed_profile
+from trajopt.model.channel import hata_suburban, received_power_mw
+from trajopt.model.scenario import Scenario
+from trajopt.motion.kinematics import LIMITS_SAMPLE_DT, kinematic_profile, speed_profile
 from trajopt.result import Result
-from trajopt.scenario import Scenario
+from trajopt.util.io import save_figure_atomic
 
 if TYPE_CHECKING:
-    from trajopt.compare import Comparison
+    from trajopt.compare.comparison import Comparison
 
 __all__ = [
     "convergence",

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from trajopt.scenario import Scenario
-from trajopt.trajectory import Trajectory, check_sample_dt
-from trajopt.vehicles import TURN_MIN_SPEED
+from trajopt.model.scenario import Scenario
+from trajopt.motion.trajectory import Trajectory, check_sample_dt
+from trajopt.motion.vehicles import TURN_MIN_SPEED
 
 __all__ = [
     "LIMITS_RTOL",
@@ -166,9 +166,9 @@ def limits_of(sc: Scenario) -> dict[str, float]:
 
 
 def within_limits(sc: Scenario, traj: Any) -> dict[str, bool]:
-    """Whether the flight keeps each limit, by :func:`trajopt.kinematics.kinematics` every
+    """Whether the flight keeps each limit, by :func:`trajopt.motion.kinematics.kinematics` every
     :data:`LIMITS_SAMPLE_DT` seconds (the turn rate where the speed is at least
-    :data:`trajopt.vehicles.TURN_MIN_SPEED`, 1 m/s: below it the heading is undefined)."""
+    :data:`trajopt.motion.vehicles.TURN_MIN_SPEED`, 1 m/s: below it the heading is undefined)."""
     kin = kinematics(sc, traj, sample_dt=LIMITS_SAMPLE_DT, min_speed=TURN_MIN_SPEED)
     tol = 1.0 + LIMITS_RTOL
     return {
@@ -182,7 +182,7 @@ def kinematic_profile(
     traj: Any, sample_dt: float = LIMITS_SAMPLE_DT, min_speed: float = TURN_MIN_SPEED
 ) -> dict[str, np.ndarray]:
     """Acceleration [m/s^2] and turn rate [deg/s] as flown against time, by the finite
-    differences of :func:`trajopt.kinematics.kinematics` (turn rate NaN below
+    differences of :func:`trajopt.motion.kinematics.kinematics` (turn rate NaN below
     ``min_speed``)."""
     m = max(2, math.ceil(traj.T / sample_dt - 1e-9))
     t = np.linspace(0.0, traj.T, m + 1)

@@ -1,6 +1,6 @@
 """One scenario, every formulation, one exact metric.
 
-:func:`compare` runs each available row of :data:`trajopt.presets.COMPARE_METHODS` on one
+:func:`compare` runs each available row of :data:`trajopt.compare.presets.COMPARE_METHODS` on one
 scenario, T and objective, evaluates every trajectory on the exact discrete metric and on the
 continuous metric (the trajectory as flown, sampled every second), measures its kinematics
 from the trajectory alone (:mod:`trajopt.kinematics`), and reports the gap to the DP.
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.api import solve
-from trajopt.compare_figures import (
+from trajopt.compare.figures import (
     convergence,
     convergence_figure,
     draw_network,
@@ -40,14 +40,11 @@ from trajopt.compare_figures import (
     sir_map_db,
     trajectory_figure,
 )
+from trajopt.compare.presets import COMPARE_METHODS, CompareMethod, available_methods
 from trajopt.errors import TrajoptError, lookup
-from trajopt.io import (
-    jsonable,
-    write_json_atomic,
-    write_progress,
-    write_text_atomic,
-)
-from trajopt.kinematics import (
+from trajopt.model.network import make_scenario
+from trajopt.model.scenario import Scenario
+from trajopt.motion.kinematics import (
     LIMIT_KEYS,
     LIMITS_SAMPLE_DT,
     kinematic_profile,
@@ -55,10 +52,13 @@ from trajopt.kinematics import (
     limits_of,
     within_limits,
 )
-from trajopt.network import make_scenario
-from trajopt.presets import COMPARE_METHODS, CompareMethod, available_methods
 from trajopt.result import Result
-from trajopt.scenario import Scenario
+from trajopt.util.io import (
+    jsonable,
+    write_json_atomic,
+    write_progress,
+    write_text_atomic,
+)
 
 __all__ = [
     "COMPARE_METHODS",

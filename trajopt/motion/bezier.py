@@ -121,7 +121,7 @@ def de_casteljau(control: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:
 class BezierTrajectory:
     """The Bezier curve of a waypoint sequence, flown over ``[0, T]``.
 
-    Implements :class:`trajopt.trajectory.Trajectory`: :attr:`waypoints` is the
+    Implements :class:`trajopt.motion.trajectory.Trajectory`: :attr:`waypoints` is the
     *curve* at ``t_i = i T / N`` (what the discrete metric reads), while
     :attr:`control_points` are the waypoints it smooths.
 

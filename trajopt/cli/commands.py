@@ -11,7 +11,7 @@ memory limit, an output path that cannot be written, a locked output folder); 13
 interrupted (Ctrl-C). Every error is one line on stderr; ``--debug`` adds the traceback.
 Everything the user gave is checked before the first solve: the files, the option
 values (in this layer, against the method's signature), the output paths and the
-memory estimate of :func:`trajopt.limits.check_request`.
+memory estimate of :func:`trajopt.util.limits.check_request`.
 """
 
 from __future__ import annotations
@@ -28,8 +28,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 from trajopt.api import solve
-from trajopt.bezier import SMOOTHERS
-from trajopt.cli_args import (
+from trajopt.cli.args import (
     _METHOD_FLAGS,
     _NONE,
     _SCENARIO_FLAGS,
@@ -44,7 +43,7 @@ from trajopt.cli_args import (
     _seed,
     _solver_option,
 )
-from trajopt.compare import (
+from trajopt.compare.comparison import (
     COMPARE_METHODS,
     aggregate,
     available_methods,
@@ -53,14 +52,15 @@ from trajopt.compare import (
     write_outputs,
 )
 from trajopt.errors import TrajoptError
-from trajopt.io import write_json_atomic
-from trajopt.limits import check_request
 from trajopt.methods import METHODS
-from trajopt.network import LAYOUTS, make_scenario
-from trajopt.objectives import OBJECTIVES
-from trajopt.scenario import (
+from trajopt.model.network import LAYOUTS, make_scenario
+from trajopt.model.scenario import (
     Scenario,
 )
+from trajopt.motion.bezier import SMOOTHERS
+from trajopt.problem.objectives import OBJECTIVES
+from trajopt.util.io import write_json_atomic
+from trajopt.util.limits import check_request
 
 __all__ = ["build_parser", "main"]
 
@@ -404,7 +404,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def _refine(args: argparse.Namespace, methods: list[str] | None) -> int:
     """``trajopt compare --refine``: the DP against the spacing, beside continuous optima."""
-    from trajopt.refinement import refine
+    from trajopt.compare.refinement import refine
 
     if args.networks > 1:
         raise CLIError("--refine studies one network: drop --networks")

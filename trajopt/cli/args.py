@@ -17,9 +17,8 @@ from typing import Any
 import numpy as np
 
 from trajopt.errors import TrajoptError
-from trajopt.io import JSONInputError, loads_json, read_json
 from trajopt.methods import METHODS
-from trajopt.scenario import (
+from trajopt.model.scenario import (
     AF_NAMES,
     ANTENNA_NAMES,
     BACKHAUL_MODEL_NAMES,
@@ -27,6 +26,7 @@ from trajopt.scenario import (
     UAV_LINK_NAMES,
     _check_pairs,
 )
+from trajopt.util.io import JSONInputError, loads_json, read_json
 
 
 class CLIError(Exception):

@@ -24,11 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.channel import Channel, channel_for
-from trajopt.limits import EVAL_CHUNK_ELEMENTS, MEMO_ELEMENTS
-from trajopt.objectives import LONGTERM_OBJECTIVES, get_objective
-from trajopt.scenario import Scenario
-from trajopt.trajectory import PiecewiseLinear, Trajectory, check_sample_dt, check_waypoints
+from trajopt.model.channel import Channel, channel_for
+from trajopt.model.scenario import Scenario
+from trajopt.motion.trajectory import PiecewiseLinear, Trajectory, check_sample_dt, check_waypoints
+from trajopt.problem.objectives import LONGTERM_OBJECTIVES, get_objective
+from trajopt.util.limits import EVAL_CHUNK_ELEMENTS, MEMO_ELEMENTS
 
 __all__ = ["Evaluation", "RateMemo", "evaluate"]
 
@@ -38,7 +38,7 @@ def _rates_in_chunks(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> 
 
     Each row of the rate matrix depends on its own position only, so the chunks give the
     same bits as one call, while the channel's temporaries (a dozen arrays the size of a
-    chunk's rates) stay within :data:`trajopt.limits.EVAL_CHUNK_ELEMENTS` elements.
+    chunk's rates) stay within :data:`trajopt.util.limits.EVAL_CHUNK_ELEMENTS` elements.
     """
     n = positions.shape[0]
     step = max(1, EVAL_CHUNK_ELEMENTS // max(1, n_ue))

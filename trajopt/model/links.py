@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from trajopt.errors import lookup
 
 if TYPE_CHECKING:
-    from trajopt.scenario import Scenario
+    from trajopt.model.scenario import Scenario
 
 __all__ = [
     "BACKHAUL_LINKS",
@@ -202,7 +202,7 @@ def shadowing_sigma_db(model: str, h_ut: float) -> float:
 
 
 def _hata_coeffs(sc: Scenario) -> tuple[float, float]:
-    """Okumura-Hata suburban (:func:`trajopt.channel.hata_suburban`) with ``h_b = h_uav``."""
+    """Okumura-Hata suburban (:func:`trajopt.model.channel.hata_suburban`) with ``h_b = h_uav``."""
     log_f = math.log10(sc.carrier_mhz)
     log_hb = math.log10(sc.h_uav)
     a_hm = (1.1 * log_f - 0.7) * sc.h_ue - (1.56 * log_f - 0.8)
@@ -220,17 +220,17 @@ def _hata_coeffs(sc: Scenario) -> tuple[float, float]:
 
 
 def _fspl_coeffs(sc: Scenario) -> tuple[float, float]:
-    """Free space (:func:`trajopt.channel.fspl`): ``20 log d_m + 20 log f_MHz - 27.55``."""
+    """Free space (:func:`trajopt.model.channel.fspl`): ``20 log d_m + 20 log f_MHz - 27.55``."""
     return 20.0 * math.log10(sc.carrier_mhz) - 27.55, 10.0 / _LN10
 
 
 def _uma_coeffs(sc: Scenario) -> tuple[float, float]:
-    """TR 36.777 UMa-AV (:func:`trajopt.channel.uma_av`): ``28 + 22 log d + 20 log f_GHz``."""
+    """TR 36.777 UMa-AV (:func:`trajopt.model.channel.uma_av`): ``28 + 22 log d + 20 log f_GHz``."""
     return 28.0 + 20.0 * math.log10(sc.carrier_mhz / 1000.0), 11.0 / _LN10
 
 
 def _rma_coeffs(sc: Scenario) -> tuple[float, float]:
-    """TR 36.777 RMa-AV (:func:`trajopt.channel.rma_av`), ``h_UT = h_uav``."""
+    """TR 36.777 RMa-AV (:func:`trajopt.model.channel.rma_av`), ``h_UT = h_uav``."""
     slope = max(23.9 - 1.8 * math.log10(sc.h_uav), 20.0)
     c0 = 20.0 * math.log10(40.0 * math.pi * (sc.carrier_mhz / 1000.0) / 3.0)
     return c0, slope / (2.0 * _LN10)
@@ -301,7 +301,7 @@ def _soft_ln_gain_mixture(sc: Scenario, h2: Any, ln_d2: Any, beta: Any, xp: Any)
     """``ln g`` of MPLM with the soft LoS probability, ``g`` in the linear domain.
 
     ``g = 10^(-L0/10) (tau d^-aL + (1 - tau) d^-aN)``, ``L0 = 20 log10(4 pi f / c)``
-    (:func:`trajopt.channel.mplm`), as ``-aL/2 ln d^2 + ln(tau + (1 - tau) d^-(aN - aL))``.
+    (:func:`trajopt.model.channel.mplm`), as ``-aL/2 ln d^2 + ln(tau + (1 - tau) d^-(aN - aL))``.
     """
     l0 = 20.0 * math.log10(4.0 * math.pi * sc.carrier_mhz * 1e6 / SPEED_OF_LIGHT)
     tau = soft_los_probability(sc, h2, beta, xp)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from trajopt.channel import Channel, channel_for
-from trajopt.objectives import Objective, get_objective
-from trajopt.scenario import Scenario
+from trajopt.model.channel import Channel, channel_for
+from trajopt.model.scenario import Scenario
+from trajopt.problem.objectives import Objective, get_objective
 
 __all__ = ["Problem"]
 
@@ -23,7 +23,7 @@ class Problem:
         Mission duration; must be at least ``scenario.t_min`` and a whole multiple
         of ``scenario.delta`` (validated here).
     objective
-        Name of the per-step objective (see :data:`trajopt.objectives.OBJECTIVES`).
+        Name of the per-step objective (see :data:`trajopt.problem.objectives.OBJECTIVES`).
 
     Attributes
     ----------

@@ -18,8 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.errors import ScenarioError, lookup
-from trajopt.limits import check_network_counts
-from trajopt.scenario import SCENARIO_FIELDS, Scenario, _interval
+from trajopt.model.scenario import SCENARIO_FIELDS, Scenario, _interval
+from trajopt.util.limits import check_network_counts
 
 __all__ = ["LAYOUTS", "fixed_layout", "make_scenario", "ppp_layout"]
 
@@ -42,7 +42,7 @@ def fixed_layout(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Exactly ``n_mbs`` MBSs and ``n_ue`` UEs uniform in ``square^2``.
 
-    Each count is at most :data:`trajopt.limits.MAX_NETWORK_POINTS`.
+    Each count is at most :data:`trajopt.util.limits.MAX_NETWORK_POINTS`.
 
     Returns
     -------
@@ -68,7 +68,7 @@ def ppp_layout(
 
     The counts are Poisson(lambda * area) conditioned on being at least one (a
     draw of zero is redrawn), since a network needs one MBS and one UE. An expected
-    count ``lambda * area`` above :data:`trajopt.limits.MAX_NETWORK_POINTS` is refused
+    count ``lambda * area`` above :data:`trajopt.util.limits.MAX_NETWORK_POINTS` is refused
     before anything is drawn.
     """
     lo, hi = square

@@ -9,11 +9,11 @@ precompute the MBS -> UE part, which does not depend on the UAV, and then give
 the ``(P, K)`` rate matrix for any ``(P, 2)`` array of UAV positions with
 :meth:`Channel.rates`.
 
-Link models are registries of model objects: :data:`trajopt.links.UAV_LINKS` (UAV -> UE:
-``hata``, ``fspl``, ``mixture``), :data:`trajopt.links.BACKHAUL_LINKS` (MBS -> UAV: ``uma``,
+Link models are registries of model objects: :data:`trajopt.model.links.UAV_LINKS` (UAV -> UE:
+``hata``, ``fspl``, ``mixture``), :data:`trajopt.model.links.BACKHAUL_LINKS` (MBS -> UAV: ``uma``,
 ``rma``),
-:data:`trajopt.antenna.ANTENNAS`, :data:`trajopt.backhaul.AF_FORMS` and
-:data:`trajopt.backhaul.SHARE_RULES`.
+:data:`trajopt.model.antenna.ANTENNAS`, :data:`trajopt.model.backhaul.AF_FORMS` and
+:data:`trajopt.model.backhaul.SHARE_RULES`.
 
 Conventions (docs/model.md): ``log`` is base 10; Hata and FSPL take the carrier in
 MHz, 3GPP in GHz, MPLM in Hz; distances are 3D unless called horizontal; no
@@ -28,10 +28,10 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.antenna import ANTENNAS, link_gain_dbi
-from trajopt.backhaul import AF_FORMS, SHARE_RULES, RelayState, relay_state
 from trajopt.errors import TrajoptError, lookup
-from trajopt.links import (
+from trajopt.model.antenna import ANTENNAS, link_gain_dbi
+from trajopt.model.backhaul import AF_FORMS, SHARE_RULES, RelayState, relay_state
+from trajopt.model.links import (
     BACKHAUL_LINKS,
     SPEED_OF_LIGHT,
     UAV_LINKS,
@@ -44,7 +44,7 @@ from trajopt.links import (
     shadowing_sigma_db,
     uma_av,
 )
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
 __all__ = [
     "BACKHAUL_LINKS",
@@ -96,7 +96,7 @@ class Channel:
     scenario
         The scenario; its ``uav_link`` picks the UAV -> UE model from :data:`UAV_LINKS`
         and its ``antenna`` the transmitters' antennas from
-        :data:`trajopt.antenna.ANTENNAS` (transmitter-side gain on MBS -> UE and
+        :data:`trajopt.model.antenna.ANTENNAS` (transmitter-side gain on MBS -> UE and
         UAV -> UE; UEs are isotropic).
 
     Attributes
@@ -188,7 +188,7 @@ class RelayChannel(Channel):
     ``scenario.backhaul_model`` (:data:`BACKHAUL_LINKS`), with the antennas of both
     ends and, if ``scenario.shadowing_seed`` is set, a frozen log-normal shadowing
     per MBS (Table B-3 sigma). The association and shares are
-    :func:`trajopt.backhaul.relay_state`'s.
+    :func:`trajopt.model.backhaul.relay_state`'s.
 
     :meth:`link_state` keeps the meaning of :class:`Channel`'s for direct UEs;
     ``serving == M`` marks a relayed UE, ``sir`` is its end-to-end SIR and

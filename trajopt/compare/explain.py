@@ -33,11 +33,11 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.channel import channel_for
 from trajopt.errors import TrajoptError, lookup
-from trajopt.links import BACKHAUL_LINKS, UAV_LINKS, hata_suburban, p1410_los_probability
-from trajopt.objectives import get_objective
-from trajopt.scenario import Scenario
+from trajopt.model.channel import channel_for
+from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS, hata_suburban, p1410_los_probability
+from trajopt.model.scenario import Scenario
+from trajopt.problem.objectives import get_objective
 
 __all__ = [
     "ArcGraph",
@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 #: The links of the model, with the heights of their two ends (attribute names of
-#: :class:`~trajopt.scenario.Scenario`, transmitter first).
+#: :class:`~trajopt.model.scenario.Scenario`, transmitter first).
 _LINK_HEIGHTS: dict[str, tuple[str, str]] = {
     "mbs-ue": ("h_mbs", "h_ue"),
     "uav-ue": ("h_uav", "h_ue"),
@@ -218,8 +218,8 @@ class GridView:
 def _grid_problem(
     scenario: Scenario, T: float, objective: str, spacing: float | None
 ) -> Any:  # trajopt.formulations.grid.GridProblem
-    from trajopt.methods.dp import grid_problem
-    from trajopt.problem import Problem
+    from trajopt.formulations.grid import grid_problem
+    from trajopt.problem.problem import Problem
 
     return grid_problem(Problem(scenario, T, objective), spacing=spacing)
 
@@ -451,8 +451,8 @@ def surrogate(
         For an unknown objective, ``beta <= 0``, or a scenario whose models have no smooth
         form.
     """
+    from trajopt.formulations.smoothing import TAU_SCALE
     from trajopt.formulations.surrogates import stage_functions
-    from trajopt.methods.nlp import TAU_SCALE
 
     if not (np.isfinite(beta) and beta > 0):
         raise TrajoptError(f"beta must be a positive number [1/dB]; got {beta!r}")
@@ -547,7 +547,7 @@ class Programme:
     def parameters(self, beta: float) -> NDArray[np.float64]:
         """``p`` of one continuation stage at sharpness ``beta`` [1/dB], as the NLP sets it
         (``tau = 0.01 / beta``, ``theta = 1``)."""
-        from trajopt.methods.nlp import TAU_SCALE
+        from trajopt.formulations.smoothing import TAU_SCALE
 
         return self._tr.params(float(beta), TAU_SCALE / float(beta))
 
@@ -580,7 +580,7 @@ def transcription(
     """
     from trajopt.formulations.nlp import TRANSCRIPTIONS
     from trajopt.formulations.waypoints import PARAM_NAMES
-    from trajopt.problem import Problem
+    from trajopt.problem.problem import Problem
 
     build = lookup(TRANSCRIPTIONS, name, "transcription")
     problem = Problem(scenario, T, objective)

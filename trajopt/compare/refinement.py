@@ -31,7 +31,7 @@ from typing import Any
 
 from trajopt.errors import MissionError, TrajoptError
 from trajopt.formulations.grid import Grid
-from trajopt.scenario import Scenario
+from trajopt.model.scenario import Scenario
 
 __all__ = [
     "DEFAULT_SPACINGS",
@@ -215,7 +215,7 @@ def refine(
     T : float [s]
         Mission duration.
     objective
-        A key of :data:`trajopt.objectives.OBJECTIVES`.
+        A key of :data:`trajopt.problem.objectives.OBJECTIVES`.
     spacings : sequence of float [m]
         Grid spacings, solved in this order. Each must put start and destination on
         nodes (all are checked before anything is solved).

@@ -1,6 +1,6 @@
 """The UAV as a two-hop amplify-and-forward relay (docs/model.md, *Backhaul*).
 
-Pure, vectorised functions of received powers; :class:`trajopt.channel.RelayChannel`
+Pure, vectorised functions of received powers; :class:`trajopt.model.channel.RelayChannel`
 feeds them from the path-loss models. Shapes: ``P`` UAV positions, ``K`` UEs,
 ``M`` MBSs; powers in mW.
 

@@ -59,7 +59,7 @@ MAX_NETWORK_POINTS = 1_000_000
 #: Rate-matrix elements (positions x UEs) the evaluation computes at once: it fills its
 #: rate matrices in chunks of this size, so that the channel's temporaries stay small.
 EVAL_CHUNK_ELEMENTS = 1 << 18
-#: Rates (positions x UEs) a :class:`trajopt.evaluate.RateMemo` keeps, 32 MiB: one
+#: Rates (positions x UEs) a :class:`trajopt.problem.evaluate.RateMemo` keeps, 32 MiB: one
 #: network's DP rows over the T grid need about a tenth of it.
 MEMO_ELEMENTS = 1 << 22
 
@@ -311,5 +311,6 @@ def check_network_counts(**counts: float) -> None:
         if not v <= MAX_NETWORK_POINTS:
             raise MemoryLimitError(
                 f"{name} asks for {_count(v)} points, above the cap of "
-                f"{MAX_NETWORK_POINTS:,} points per network (trajopt.limits.MAX_NETWORK_POINTS)"
+                f"{MAX_NETWORK_POINTS:,} points per network "
+                "(trajopt.util.limits.MAX_NETWORK_POINTS)"
             )
