@@ -2,7 +2,7 @@
 
 A straightforward, unvectorised implementation of the core pipeline in plain Python
 (``math`` and lists, no NumPy in the hot loops), written from docs/model.md
-independently of ``trajopt.channel`` and ``trajopt.solvers.dp``:
+independently of ``trajopt.model.channel`` and ``trajopt.solvers.dp``:
 
 * MBS -> UE powers by a loop over UE-MBS pairs (:func:`naive_mbs_powers`);
 * the per-step ``pf`` objective at each UAV position by loops over positions, UEs and
@@ -44,7 +44,7 @@ def _loss_coefficients(model: str, sc: Scenario, h_tx: float) -> tuple[float, fl
     """Path loss as ``L = a + b log10(d * scale)`` [dB], ``d`` the 3D distance in metres.
 
     Hata suburban (d in km) or FSPL (d in m), written out from docs/model.md
-    independently of ``trajopt.channel``.
+    independently of ``trajopt.model.channel``.
     """
     f = sc.carrier_mhz
     if model == "hata":

@@ -35,6 +35,13 @@ def reference_network() -> dict[str, Any]:
     return json.loads((REFERENCE_DIR / "network.json").read_text(encoding="utf-8"))
 
 
+@lru_cache(maxsize=1)
+def reference_beyond() -> dict[str, Any]:
+    """The parsed ``tests/data/beyond.json`` (test vectors of docs/model.md's *Beyond the
+    paper*: the power law, constrained DP optima, several UAVs, altitude)."""
+    return json.loads((REFERENCE_DIR / "beyond.json").read_text(encoding="utf-8"))
+
+
 def reference_scenario(**overrides: Any) -> Scenario:
     """The reference network with Table I defaults, plus ``overrides`` (e.g. ``uav_link``)."""
     net = reference_network()
@@ -42,7 +49,7 @@ def reference_scenario(**overrides: Any) -> Scenario:
 
 
 def random_scenario(seed: int, n_mbs: int = 4, n_ue: int = 100, **overrides: Any) -> Scenario:
-    """A network drawn independently of ``trajopt.network`` (its own seeded generator).
+    """A network drawn independently of ``trajopt.model.network`` (its own seeded generator).
 
     MBSs and UEs are uniform in the default UE square ``[0, 1000]^2`` m.
     """
@@ -108,7 +115,7 @@ def reference_case_scenario(case: str) -> Scenario:
 
 
 def hata_oracle_db(d_m: Any, hb: float, hm: float, f_mhz: float) -> Any:
-    """Okumura-Hata suburban loss [dB] typed from docs/model.md, independent of trajopt.channel.
+    """Okumura-Hata suburban loss [dB] typed from docs/model.md, independent of the channel.
 
     ``d_m``: 3D distance in metres (scalar or array); heights in metres; carrier in MHz.
     """

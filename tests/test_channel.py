@@ -116,7 +116,7 @@ def test_channel_for_is_cached_per_scenario() -> None:
 
 # ---------------------------------------------------------------- independent oracle
 def brute_rates(sc: Scenario, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rates and serving transmitters from docs/model.md, written without trajopt.channel.
+    """Rates and serving transmitters from docs/model.md, written without trajopt.model.channel.
 
     Transmitters 0..M-1 are MBSs, M is the UAV. For each position and UE, the
     strongest transmitter serves (first index on ties); SIR = S_i / sum_{j != i} S_j;

@@ -2,7 +2,7 @@
 
 Oracles: the docs/model.md formulas typed here in NumPy (P.1410 product, MPLM linear-domain
 mixture, dipole pattern) on top of the library's NumPy channel, never the CasADi code;
-the exact channel (``trajopt.channel``, with the floor of P.1410) and the reference
+the exact channel (``trajopt.model.channel``, with the floor of P.1410) and the reference
 vectors of ``tests/data/values.json``; central finite differences with a
 self-calibrated error estimate; a-priori bounds on the soft LoS probability's error.
 """

@@ -1,4 +1,4 @@
-"""The DP grid-refinement study (trajopt.refinement): nested grids never lose, spacings
+"""The DP grid-refinement study (trajopt.compare.refinement): nested grids never lose, spacings
 off the mission's nodes are refused up front, and the module loads no back end."""
 
 from __future__ import annotations
@@ -117,7 +117,7 @@ def test_allowed_spacings_are_exactly_those_on_the_nodes(
 
 def test_module_loads_no_back_end() -> None:
     code = (
-        "import sys, trajopt.refinement; "
+        "import sys, trajopt.compare.refinement; "
         "print(sorted(m for m in ('cvxpy', 'casadi', 'matplotlib') if m in sys.modules))"
     )
     proc = subprocess.run(
