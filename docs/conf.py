@@ -197,9 +197,36 @@ def _unlink_ignored(app, doctree, docname):
             ref.replace_self(ref.children)
 
 
+class SupportMatrix(Directive):
+    """``.. trajopt-support::``: which method honours which constraint and objective, read
+    from the methods' registry (:func:`trajopt.methods.support_matrix`) at build time."""
+
+    has_content = False
+
+    def run(self) -> list[nodes.Node]:
+        from trajopt.methods import SUPPORT_COLUMNS, support_matrix
+
+        matrix = support_matrix()
+        cols = ("method", *SUPPORT_COLUMNS)
+        group = nodes.tgroup(cols=len(cols))
+        group += [nodes.colspec(colwidth=1) for _ in cols]
+        head, body = nodes.thead(), nodes.tbody()
+        row = nodes.row()
+        row += [nodes.entry("", nodes.paragraph(c, c)) for c in cols]
+        head += row
+        for name, cells in matrix.items():
+            row = nodes.row()
+            row += nodes.entry("", nodes.paragraph("", "", nodes.literal(name, name)))
+            row += [nodes.entry("", nodes.paragraph(cells[c], cells[c])) for c in SUPPORT_COLUMNS]
+            body += row
+        group += [head, body]
+        return [nodes.table("", group)]
+
+
 def setup(app):  # Sphinx's hook
     app.connect("doctree-resolved", _unlink_ignored)
     app.connect("autodoc-process-signature", _alias_names)
     app.add_directive("trajopt-methods", RegisteredMethods)
     app.add_directive("trajopt-registry", RegistryTable)
+    app.add_directive("trajopt-support", SupportMatrix)
     return {"parallel_read_safe": True}

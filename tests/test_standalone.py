@@ -19,7 +19,10 @@ FORBIDDEN: tuple[str, ...] = ("shared" + "/", "MODEL" + ".md")
 
 # Verbatim copies of received files: the one line allowed to name their source document
 # (the provenance note of the test vectors, kept byte for byte; see tests/data/README.md).
-VERBATIM_NOTE: dict[str, str] = {"tests/data/values.json": '"about":'}
+VERBATIM_NOTE: dict[str, str] = {
+    "tests/data/values.json": '"about":',
+    "tests/data/beyond.json": '"about":',
+}
 
 # What the tree walk skips when git is unavailable: version control, the environment, and
 # the generated files that .gitignore keeps out of a clone.
@@ -31,6 +34,7 @@ _SKIP_DIRS = frozenset(
 REFERENCE_FILES: dict[str, tuple[str, ...]] = {
     "values.json": ("path_loss", "los_probability", "dipole_gain_dBi", "network_results"),
     "network.json": ("mbs", "ue"),
+    "beyond.json": ("rotary_wing_power_W", "constrained_dp_T240_pf", "two_uavs", "altitude"),
 }
 
 

@@ -12,6 +12,13 @@ from typing import Any
 import numpy as np
 
 TOL: dict[str, float] = {
+    # docs/model.md states the rotary-wing powers to two decimals, cut rather than rounded
+    # (168.49 W hovering, 128.93 W at 12.5 m/s, 156.29 W for 156.2959 W at the diagonal
+    # speed): one unit of the last digit.
+    "power_stated_abs_w": 0.01,
+    # Quadrature of a time integral (energy, arc length) against the closed form of the same
+    # straight segments: Gauss-Legendre is exact on a constant, only rounding remains.
+    "quadrature_rel": 1e-12,
     # tests/data/values.json was computed from the formulas of docs/model.md by an
     # independent implementation in float64; docs/model.md asks for a 1e-9 relative match.
     "reference_rel": 1e-9,

@@ -18,9 +18,19 @@ from trajopt.model.channel import Channel, RelayChannel, channel_for, rate_matri
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
 from trajopt.motion.bezier import BezierTrajectory
+from trajopt.motion.energy import RotaryWing, energy
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.problem.constraints import (
+    CONSTRAINTS,
+    Constraint,
+    EnergyBudget,
+    MaxPathLength,
+    MinRate,
+    NoFly,
+    Verdict,
+)
 from trajopt.problem.evaluate import Evaluation, evaluate
-from trajopt.problem.objectives import OBJECTIVES
+from trajopt.problem.objectives import OBJECTIVES, Objective, energy_penalised, weighted_pf
 from trajopt.problem.problem import Problem
 from trajopt.result import Result
 from trajopt.status import SOLUTION_PRESENT, Status
@@ -28,27 +38,39 @@ from trajopt.status import SOLUTION_PRESENT, Status
 __version__ = "0.1.0"
 
 __all__ = [
+    "CONSTRAINTS",
     "METHODS",
     "OBJECTIVES",
     "SOLUTION_PRESENT",
     "BezierTrajectory",
     "Channel",
+    "Constraint",
+    "EnergyBudget",
     "Evaluation",
+    "MaxPathLength",
+    "MinRate",
     "MissionError",
+    "NoFly",
+    "Objective",
     "PiecewiseLinear",
     "Problem",
     "RelayChannel",
     "Result",
+    "RotaryWing",
     "Scenario",
     "ScenarioError",
     "Status",
     "Trajectory",
     "TrajoptError",
+    "Verdict",
     "__version__",
     "channel_for",
+    "energy",
+    "energy_penalised",
     "evaluate",
     "explain",
     "make_scenario",
     "rate_matrix",
     "solve",
+    "weighted_pf",
 ]

@@ -8,10 +8,11 @@ import traceback
 from typing import Any
 
 from trajopt.errors import TrajoptError
-from trajopt.methods import get_method
+from trajopt.methods import Method, get_method
 from trajopt.model.scenario import Scenario
 from trajopt.motion.bezier import get_smoother
 from trajopt.problem.evaluate import evaluate
+from trajopt.problem.objectives import Objective
 from trajopt.problem.problem import Problem
 from trajopt.result import Result, Solution
 from trajopt.status import Status
@@ -21,24 +22,33 @@ __all__ = ["solve"]
 
 
 def solve(
-    scenario: Scenario,
-    method: str = "dp",
-    objective: str = "pf",
-    T: float = 240.0,
+    problem: Problem | Scenario,
+    method: str | Method = "dp",
+    objective: str | Objective | None = None,
+    T: float | None = None,
     smooth: str | None = None,
     max_memory_gb: float | None = None,
+    *,
+    constraints: Any = None,
     **options: Any,
 ) -> Result:
-    """Solve problem (3) for ``scenario`` with ``method`` and evaluate the answer exactly.
+    """Solve problem (3) with ``method`` and evaluate the answer exactly.
+
+    ``solve(problem, method=...)`` takes a :class:`~trajopt.problem.problem.Problem`;
+    ``solve(scenario, method=..., objective=..., T=..., constraints=[...])`` is the short form.
 
     Parameters
     ----------
-    scenario
-        The network and mission.
+    problem
+        A :class:`~trajopt.problem.problem.Problem`, or a
+        :class:`~trajopt.model.scenario.Scenario` (then ``objective``, ``T`` and
+        ``constraints`` pose the problem; defaults ``"pf"``, 240 s, none).
     method
-        A key of :data:`trajopt.methods.METHODS` (``"dp"``).
+        A key of :data:`trajopt.methods.METHODS` (``"dp"``) or a
+        :class:`~trajopt.methods.Method`.
     objective
-        A key of :data:`trajopt.problem.objectives.OBJECTIVES` (``"pf"``, ``"sum"``, ``"p5"``).
+        A name in :data:`trajopt.problem.objectives.OBJECTIVES` (``"pf"``, ``"sum"``,
+        ``"p5"``) or an :class:`~trajopt.problem.objectives.Objective`.
     T : float [s]
         Mission duration: at least ``scenario.t_min`` and a multiple of ``scenario.delta``.
     smooth
@@ -50,57 +60,113 @@ def solve(
     max_memory_gb : float [GiB], optional
         The memory limit of the request (default: ``TRAJOPT_MAX_MEMORY_GB``, else 8 GiB or
         half the physical memory; :func:`trajopt.util.limits.memory_limit_bytes`).
+    constraints : sequence of Constraint or mapping, optional
+        Side constraints (:mod:`trajopt.problem.constraints`), with a scenario.
     **options
         Options of the method (see ``METHODS[method].options``).
 
     Returns
     -------
     Result
-        ``result.objective`` is the discrete ``J`` recomputed from the waypoints.
+        ``result.objective`` is the discrete ``J`` recomputed from the waypoints;
+        ``result.verdicts`` judges every constraint on the trajectory as flown. A problem a
+        closed form proves infeasible (a no-fly zone over an endpoint, a budget no trajectory
+        keeps) comes back :attr:`Status.INFEASIBLE`, its causes in the message.
 
     Raises
     ------
     TrajoptError
         For bad input: an unknown method, objective or option, an infeasible ``T``,
-        a start or destination off the grid, a request whose memory estimate exceeds the
-        limit (:func:`trajopt.util.limits.check_request`). A backend that fails does not raise:
-        the result carries ``Status.SOLVER_ERROR`` and the message.
+        a start or destination off the grid, a constraint or objective the method cannot
+        honour (naming the methods that can), a request whose memory estimate exceeds the
+        limit (:func:`trajopt.util.limits.check_request`). A backend that fails does not
+        raise: the result carries ``Status.SOLVER_ERROR`` and the message.
     """
     m = get_method(method)
+    prob = _problem(problem, objective, T, constraints)
     # before anything large is allocated
-    check_request(scenario, T, method, options, limit_gb=max_memory_gb)
-    problem = Problem(scenario, T, objective)
+    check_request(prob.scenario, prob.T, m.name, options, limit_gb=max_memory_gb)
+    m.check_problem(prob)
     m.check_options(options)
     smoother = None if smooth is None else get_smoother(smooth)
-    t0 = time.perf_counter()
-    try:
-        sol = m.run(problem, **options)
-    except TrajoptError:
-        raise
-    except Exception as exc:  # a failing backend reports, it never crashes the run
+    reasons = prob.infeasible_reasons()
+    if reasons:
         sol = Solution(
-            status=Status.SOLVER_ERROR,
-            raw_status=type(exc).__name__,
-            solve_time=time.perf_counter() - t0,
-            message=f"{type(exc).__name__}: {exc}",
-            stats={"traceback": traceback.format_exc()},
+            status=Status.INFEASIBLE,
+            raw_status="presolve",
+            message="infeasible: " + "; ".join(reasons),
+            stats={"infeasible_because": reasons},
         )
+    else:
+        sol = _run(m, prob, options)
     if smoother is not None and sol.waypoints is not None:
-        traj = smoother(sol.waypoints, problem.T)
+        traj = smoother(sol.waypoints, prob.T)
         sol = dataclasses.replace(
             sol,
             waypoints=traj.waypoints,
             trajectory=traj,
             stats={**sol.stats, "smooth": smooth, "control_points": sol.waypoints},
         )
-    ev = None
+    return _result(m, prob, sol)
+
+
+def _problem(problem: Any, objective: Any, T: Any, constraints: Any) -> Problem:
+    """The :class:`Problem` asked for, from a problem or a scenario and its arguments."""
+    if isinstance(problem, Problem):
+        given = [k for k, v in (("objective", objective), ("T", T), ("constraints", constraints))
+                 if v is not None]  # fmt: skip
+        if given:
+            raise TrajoptError(
+                f"solve(problem, ...) takes {', '.join(given)} from the Problem; pass a "
+                "scenario to give them here"
+            )
+        return problem
+    if not isinstance(problem, Scenario):
+        raise TrajoptError(
+            "solve needs a Problem or a Scenario (trajopt.make_scenario, Scenario.from_json); "
+            f"got {type(problem).__name__}"
+        )
+    return Problem(
+        problem,
+        240.0 if T is None else T,
+        "pf" if objective is None else objective,
+        () if constraints is None else constraints,
+    )
+
+
+def _run(m: Method, problem: Problem, options: dict[str, Any]) -> Solution:
+    """The method's run; a failing backend reports, it never crashes the run."""
+    t0 = time.perf_counter()
+    try:
+        return m.run(problem, **options)
+    except TrajoptError:
+        raise
+    except Exception as exc:
+        return Solution(
+            status=Status.SOLVER_ERROR,
+            raw_status=type(exc).__name__,
+            solve_time=time.perf_counter() - t0,
+            message=f"{type(exc).__name__}: {exc}",
+            stats={"traceback": traceback.format_exc()},
+        )
+
+
+def _result(m: Method, problem: Problem, sol: Solution) -> Result:
+    """Evaluate the solution exactly and judge every constraint on the trajectory as flown."""
+    ev, verdicts = None, ()
     if sol.waypoints is not None:
+        from trajopt.motion.trajectory import PiecewiseLinear
+
         target = sol.trajectory if sol.trajectory is not None else sol.waypoints
-        ev = evaluate(scenario, target, objective, T=problem.T, channel=problem.channel)
+        ev = evaluate(
+            problem.scenario, target, problem.objective_fn, T=problem.T, channel=problem.channel
+        )
+        flown = sol.trajectory or PiecewiseLinear(sol.waypoints, problem.T)
+        verdicts = tuple(c.check(problem, flown, ev) for c in problem.constraints)
     return Result(
         method=m.name,
         status=sol.status,
-        objective_name=objective,
+        objective_name=problem.objective,
         T=problem.T,
         dt=problem.dt,
         waypoints=sol.waypoints,
@@ -113,4 +179,5 @@ def solve(
         message=sol.message,
         stats=sol.stats,
         trajectory_=sol.trajectory,
+        verdicts=verdicts,
     )

@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.problem.constraints.base import Verdict
 from trajopt.problem.evaluate import Evaluation
 from trajopt.status import SOLUTION_PRESENT, Status
 from trajopt.util.io import jsonable
@@ -79,6 +80,9 @@ class Result:
     raw_status : str
     message : str
     stats : mapping
+    verdicts : tuple of Verdict
+        One per side constraint of the problem, judged on the trajectory as flown
+        (:class:`~trajopt.problem.constraints.base.Verdict`).
     """
 
     method: str
@@ -96,6 +100,7 @@ class Result:
     message: str = ""
     stats: Mapping[str, Any] = field(default_factory=dict)
     trajectory_: Trajectory | None = field(default=None, repr=False)
+    verdicts: tuple[Verdict, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "stats", MappingProxyType(dict(self.stats)))
@@ -108,6 +113,11 @@ class Result:
     def ok(self) -> bool:
         """Whether the status carries a solution and waypoints came back."""
         return self.status in SOLUTION_PRESENT and self.waypoints is not None
+
+    @property
+    def constraints_ok(self) -> bool:
+        """Whether the trajectory keeps every side constraint as flown (True without any)."""
+        return all(v.satisfied for v in self.verdicts)
 
     @property
     def n_steps(self) -> int | None:
@@ -143,6 +153,7 @@ class Result:
             "raw_status": self.raw_status,
             "message": self.message,
             "stats": jsonable(dict(self.stats)),
+            "constraints": [v.to_dict() for v in self.verdicts],
         }
         return jsonable(out)
 
@@ -210,6 +221,12 @@ class Result:
             f"solve {self.solve_time * 1e3:.2f} ms"
             + ("" if self.iterations is None else f", {self.iterations} iterations")
         )
+        for v in self.verdicts:
+            state = "kept" if v.satisfied else "VIOLATED"
+            lines.append(
+                f"constraint    {v.constraint}: {state} ({v.value:.6g} {v.unit} against "
+                f"{v.limit:.6g}, margin {v.margin:.3g})"
+            )
         if self.waypoints is not None:
             wp = self.waypoints
             lines.append(

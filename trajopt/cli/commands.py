@@ -58,8 +58,10 @@ from trajopt.model.scenario import (
     Scenario,
 )
 from trajopt.motion.bezier import SMOOTHERS
-from trajopt.problem.objectives import OBJECTIVES
-from trajopt.util.io import write_json_atomic
+from trajopt.problem.constraints import constraints_of
+from trajopt.problem.objectives import OBJECTIVES, objective_from
+from trajopt.problem.problem import PROBLEM_KEYS
+from trajopt.util.io import read_json, write_json_atomic
 from trajopt.util.limits import check_request
 
 __all__ = ["build_parser", "main"]
@@ -121,13 +123,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_sc.add_argument("--out", required=True, help="scenario JSON to write")
 
+    add("methods", "list the methods and the constraints and objectives each honours")
+
     p_so = add("solve", "solve one scenario with one method")
     p_so.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
     p_so.add_argument("--seed", type=_seed, default=None, help="solve a seeded fixed network")
     p_so.add_argument("--method", choices=sorted(METHODS), default="dp")
-    p_so.add_argument("--objective", choices=sorted(OBJECTIVES), default="pf")
     p_so.add_argument(
-        "--T", type=_number("--T", positive=True), default=240.0, help="mission duration [s] (240)"
+        "--objective",
+        choices=sorted(OBJECTIVES),
+        default=None,
+        help="objective (default: the scenario file's, else pf)",
+    )
+    p_so.add_argument(
+        "--T",
+        type=_number("--T", positive=True),
+        default=None,
+        help="mission duration [s] (default: the scenario file's, else 240)",
     )
     _add_scenario_flags(p_so)
     p_so.add_argument(
@@ -252,12 +264,32 @@ def _scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _load_scenario(args: argparse.Namespace) -> Scenario:
+def _load_problem(args: argparse.Namespace) -> tuple[Scenario, dict[str, Any]]:
+    """The scenario, and what its file poses of the problem (``T``, ``objective``,
+    ``constraints``; :data:`~trajopt.problem.problem.PROBLEM_KEYS`)."""
     if args.scenario is not None and args.seed is not None:
         raise CLIError("give a scenario file or --seed, not both")
-    sc = Scenario.from_json(args.scenario) if args.scenario else make_scenario(args.seed or 0)
+    posed: dict[str, Any] = {}
+    if args.scenario:
+        data = read_json(args.scenario, "scenario file")
+        if isinstance(data, dict):
+            posed = {k: data.pop(k) for k in PROBLEM_KEYS if k in data}
+        sc = Scenario.from_dict(data)
+    else:
+        sc = make_scenario(args.seed or 0)
     overrides = _scenario_overrides(args)
-    return sc.replace(**overrides) if overrides else sc
+    return (sc.replace(**overrides) if overrides else sc), posed
+
+
+def _load_scenario(args: argparse.Namespace) -> Scenario:
+    """The scenario of a command that poses no problem of its own (compare, refine)."""
+    sc, posed = _load_problem(args)
+    if posed.get("constraints") or "objective" in posed:
+        raise CLIError(
+            f"trajopt {args.command} takes no constraints or objective from the scenario file "
+            "yet; give --objective, or use trajopt solve"
+        )
+    return sc
 
 
 # ---------------------------------------------------------------------------- checks
@@ -306,7 +338,10 @@ def _result_json(res: Any, sample_dt: float | None) -> dict[str, Any]:
 def _cmd_solve(args: argparse.Namespace) -> int:
     if args.out:
         _check_out_file(args.out)
-    sc = _load_scenario(args)
+    sc, posed = _load_problem(args)
+    objective = args.objective or objective_from(posed.get("objective", "pf"))
+    T = args.T if args.T is not None else float(posed.get("T", 240.0))
+    constraints = constraints_of(posed.get("constraints"))
     options = dict(args.set or [])
     given = {k: f"--set {k.replace('_', '-')}" for k in options}
     for flag, dest, _, _ in _METHOD_FLAGS:
@@ -318,10 +353,10 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         options["solver_options"] = dict(args.solver_option)
         given["solver_options"] = "--solver-option"
     _check_option_values(args.method, options, given)
-    check_request(sc, args.T, args.method, options, limit_gb=_memory_limit(args))
+    check_request(sc, T, args.method, options, limit_gb=_memory_limit(args))
     res = solve(
-        sc, method=args.method, objective=args.objective, T=args.T, smooth=args.smooth,
-        max_memory_gb=_memory_limit(args), **options,
+        sc, method=args.method, objective=objective, T=T, smooth=args.smooth,
+        max_memory_gb=_memory_limit(args), constraints=constraints, **options,
     )  # fmt: skip
     if args.out:  # written before printing: a closed pipe must not lose it
         write_json_atomic(args.out, _result_json(res, args.sample_dt))
@@ -501,9 +536,24 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_methods(args: argparse.Namespace) -> int:
+    """The methods and what each honours (constraints, objectives)."""
+    from trajopt.methods import SUPPORT_COLUMNS, support_matrix
+
+    matrix = support_matrix()
+    cols = ("method", *SUPPORT_COLUMNS)
+    rows = [[name, *(cells[c] for c in SUPPORT_COLUMNS)] for name, cells in matrix.items()]
+    width = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
+    _say("  ".join(c.ljust(w) for c, w in zip(cols, width, strict=True)).rstrip())
+    for r in rows:
+        _say("  ".join(v.ljust(w) for v, w in zip(r, width, strict=True)).rstrip())
+    return 0
+
+
 _COMMANDS = {
     "scenario": _cmd_scenario,
     "solve": _cmd_solve,
+    "methods": _cmd_methods,
     "compare": _cmd_compare,
     "reproduce": _cmd_reproduce,
 }

@@ -20,6 +20,7 @@ The time-expanded graph has ``N + 1`` layers of the grid's nodes; an arc from
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ from trajopt.errors import MissionError, ScenarioError
 from trajopt.model.scenario import Scenario
 
 if TYPE_CHECKING:
+    from trajopt.formulations.grid_side import GridSide
     from trajopt.problem.problem import Problem
 
 __all__ = ["ACTIONS", "Grid", "GridProblem", "disk_moves", "grid_problem"]
@@ -308,6 +310,9 @@ class GridProblem:
         Node indices.
     rewards : (G,)
         Per-step objective ``C`` at every node.
+    side : GridSide or None
+        Side constraints and move rewards (:mod:`trajopt.formulations.grid_side`); None for
+        problem (3) as the paper states it.
     """
 
     grid: Grid
@@ -315,6 +320,7 @@ class GridProblem:
     start: int
     destination: int
     rewards: NDArray[np.float64]
+    side: GridSide | None = None
 
     @classmethod
     def build(
@@ -348,14 +354,19 @@ class GridProblem:
 
 
 def grid_problem(problem: Problem, *, spacing: float | None = None) -> GridProblem:
-    """The time-expanded grid of ``problem`` with the exact per-node rewards."""
+    """The time-expanded grid of ``problem`` with the exact per-node rewards and the grid
+    forms of its side constraints and energy penalty (:func:`~.grid_side.side_of`)."""
+    from trajopt.formulations.grid_side import side_of
+
     channel, objective = problem.channel, problem.objective_fn
-    return GridProblem.build(
+    gp = GridProblem.build(
         problem.scenario,
         problem.n_steps,
         lambda nodes: objective(channel.rates(nodes)),
         spacing=spacing,
     )
+    side = side_of(problem, gp.grid)
+    return gp if side is None else dataclasses.replace(gp, side=side)
 
 
 #: Widths up to which :func:`_sliding_max` shifts in NumPy (``2 w`` maxima over the array)

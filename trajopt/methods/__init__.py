@@ -14,12 +14,15 @@ import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.result import Solution
 
-__all__ = ["METHODS", "Method", "get_method"]
+if TYPE_CHECKING:
+    from trajopt.problem.problem import Problem
+
+__all__ = ["METHODS", "SUPPORT_COLUMNS", "Method", "get_method", "support_matrix"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,13 @@ class Method:
         The preset (:data:`trajopt.compare.presets.COMPARE_METHODS`) of its default start.
     metric : str
         The :class:`~trajopt.problem.evaluate.Evaluation` attribute the claim is on.
+    constraints : frozenset of str
+        The constraint types (:data:`trajopt.problem.constraints.CONSTRAINTS`) it honours.
+    objectives : frozenset of str or None
+        The objectives it takes, by name; None: every additive objective (a per-step law,
+        whatever its name: the grid methods need nothing else).
+    energy_penalty : bool
+        Whether it takes an energy-penalised objective.
     """
 
     name: str
@@ -50,6 +60,9 @@ class Method:
     claim: str = "none"
     start: str | None = None
     metric: str = "objective"
+    constraints: frozenset[str] = frozenset()
+    objectives: frozenset[str] | None = frozenset({"pf", "sum", "p5"})
+    energy_penalty: bool = False
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -74,14 +87,52 @@ class Method:
                 f"method {self.name!r} takes no option(s) {', '.join(unknown)}; valid: {valid}"
             )
 
+    def refusal(self, problem: Problem) -> str | None:
+        """What of ``problem`` the method cannot honour, in a few words (None: it takes it)."""
+        obj = problem.objective_fn
+        if obj.energy_weight and not self.energy_penalty:
+            return f"the energy-penalised objective {obj.name!r}"
+        if self.objectives is None:
+            if not obj.additive:
+                return f"the objective {obj.name!r}, which is not a sum over the steps"
+        elif obj.name not in self.objectives or (
+            obj.energy_weight == 0 and obj is not _registered(obj.name)
+        ):
+            return f"the objective {obj.name!r}"
+        for c in problem.constraints:
+            if c.type not in self.constraints:
+                return f"the constraint {c.label()}"
+        return None
+
+    def check_problem(self, problem: Problem) -> None:
+        """Raise :class:`TrajoptError` naming what the method cannot honour and the methods
+        that would take the problem, before anything is solved."""
+        what = self.refusal(problem)
+        if what is not None:
+            takers = [m.name for m in METHODS.values() if m.refusal(problem) is None]
+            raise TrajoptError(
+                f"method {self.name!r} cannot honour {what}; methods that can: "
+                + (", ".join(takers) if takers else "none")
+            )
+
+
+def _registered(name: str) -> Any:
+    from trajopt.problem.objectives import OBJECTIVES
+
+    return OBJECTIVES.get(name)
+
 
 #: Registry of methods, keyed by the name given to ``trajopt.solve(method=...)``.
 METHODS: dict[str, Method] = {
     "dp": Method(
         "dp",
         "trajopt.methods.dp:run_dp",
-        "exact dynamic programme on the grid (the reference)",
+        "exact dynamic programme on the grid (the reference); no-fly zones, path-length and "
+        "energy budgets and energy penalties exactly",
         claim="grid-optimum",
+        constraints=frozenset({"no_fly", "max_path_length", "energy_budget"}),
+        objectives=None,
+        energy_penalty=True,
     ),
     "ipopt": Method(
         "ipopt",
@@ -115,6 +166,34 @@ METHODS: dict[str, Method] = {
 }
 
 
-def get_method(name: str) -> Method:
-    """Look a method up; an unknown name lists the valid ones."""
+#: The columns of :func:`support_matrix`: the constraint types and the kinds of objective.
+SUPPORT_COLUMNS: tuple[str, ...] = (
+    "no_fly",
+    "min_rate",
+    "max_path_length",
+    "energy_budget",
+    "objectives",
+    "energy_penalty",
+)
+
+
+def support_matrix() -> dict[str, dict[str, str]]:
+    """What each registered method honours: ``{method: {column: "yes" | "no" | names}}``,
+    the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show)."""
+    out: dict[str, dict[str, str]] = {}
+    for name, m in METHODS.items():
+        row = {c: "yes" if c in m.constraints else "no" for c in SUPPORT_COLUMNS[:4]}
+        row["objectives"] = (
+            "any additive" if m.objectives is None else ", ".join(sorted(m.objectives))
+        )
+        row["energy_penalty"] = "yes" if m.energy_penalty else "no"
+        out[name] = row
+    return out
+
+
+def get_method(name: str | Method) -> Method:
+    """Look a method up (a :class:`Method` is taken as it is); an unknown name lists the
+    valid ones."""
+    if isinstance(name, Method):
+        return name
     return lookup(METHODS, name, "method")

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
-from trajopt.formulations.grid import grid_problem
+from trajopt.formulations.grid import GridProblem, grid_problem
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp import bellman
@@ -14,7 +15,8 @@ __all__ = ["run_dp"]
 
 
 def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
-    """Exact dynamic programme on the grid (docs/model.md, *The DP grid*).
+    """Exact dynamic programme on the grid (docs/model.md, *The DP grid*), with the side
+    constraints and the energy penalty when the problem has them (``docs/posing.md``).
 
     Parameters
     ----------
@@ -24,6 +26,8 @@ def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
     t0 = time.perf_counter()
     gp = grid_problem(problem, spacing=spacing)
     t1 = time.perf_counter()
+    if gp.side is not None:
+        return _run_constrained(gp, t0, t1)
     sol = bellman(gp)
     t2 = time.perf_counter()
     return Solution(
@@ -39,4 +43,43 @@ def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
             "n_actions": int(gp.grid.actions.shape[0]),
             "grid_spacing_m": gp.grid.spacing,
         },
+    )
+
+
+def _run_constrained(gp: GridProblem, t0: float, t1: float) -> Solution:
+    """The labelled recursion; a problem without a path is :attr:`Status.INFEASIBLE`."""
+    from trajopt.solvers.dp_constrained import Infeasible, bellman_side
+
+    assert gp.side is not None
+    stats: dict[str, Any] = {
+        "n_nodes": gp.grid.n_nodes,
+        "n_actions": int(gp.grid.actions.shape[0]),
+        "grid_spacing_m": gp.grid.spacing,
+    }
+    if gp.side.labels is not None:
+        stats.update(gp.side.labels.describe())
+    try:
+        sol = bellman_side(gp)
+    except Infeasible as exc:
+        stats["infeasible_because"] = [str(exc)]
+        return Solution(
+            status=Status.INFEASIBLE,
+            raw_status="infeasible",
+            build_time=t1 - t0,
+            solve_time=time.perf_counter() - t1,
+            message=f"infeasible: {exc}",
+            stats=stats,
+        )
+    t2 = time.perf_counter()
+    if gp.side.labels is not None:
+        stats["resources_spent"] = {
+            r.name: float(v) for r, v in zip(gp.side.labels.resources, sol.spent, strict=True)
+        }
+    return Solution(
+        status=Status.OPTIMAL,
+        waypoints=sol.waypoints,
+        raw_status="optimal",
+        build_time=t1 - t0,
+        solve_time=t2 - t1,
+        stats={"dp_value": sol.value, **stats},
     )

@@ -13,21 +13,28 @@ or a smooth curve itself) sampled at ``M = max(N, ceil(T / sample_dt))`` times
 ``t_j = j T / M``, ``j = 0 .. M-1`` (every ``sample_dt = 1`` s when ``T`` is a whole
 number of seconds; the left rule, like the discrete metric), and
 ``J_cont = (N / M) sum_j C(r(t_j))`` so that ``J`` and ``J_cont`` share one scale.
+
+A capacity objective (max-min, long-term PF) is ``J = f(c)`` and ``J_cont = f(c_cont)``; an
+energy penalty subtracts ``lambda E`` from both, ``E`` the propulsion energy as flown
+(:func:`trajopt.motion.energy.energy`), which every evaluation reports with the path length.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.model.channel import Channel, channel_for
 from trajopt.model.scenario import Scenario
+from trajopt.motion.energy import ROTARY_WING, RotaryWing
+from trajopt.motion.integrals import time_integrals
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory, check_sample_dt, check_waypoints
-from trajopt.problem.objectives import LONGTERM_OBJECTIVES, get_objective
+from trajopt.problem.objectives import LONGTERM_OBJECTIVES, Objective, objective_from
 from trajopt.util.limits import EVAL_CHUNK_ELEMENTS, MEMO_ELEMENTS
 
 __all__ = ["Evaluation", "RateMemo", "evaluate"]
@@ -145,9 +152,11 @@ class Evaluation:
     objective : float
         Discrete ``J``.
     per_step : (N,)
-        ``C(r_i)``.
+        ``C(r_i)`` (NaN for a capacity objective, which is not a sum over the steps).
     per_ue_capacity : (K,) [bps/Hz]
         ``c_k``.
+    per_ue_capacity_continuous : (K,) [bps/Hz]
+        ``c_k`` of the continuous metric (the mean over the samples as flown).
     capacity : float [bps/Hz]
         Mean of ``c_k``.
     outage : float
@@ -158,12 +167,18 @@ class Evaluation:
         The same on the trajectory as flown, sampled ``n_samples`` times.
     n_samples : int
         ``M``.
+    energy_J : float [J]
+        Propulsion energy as flown (the objective's power model; default rotary wing),
+        computed on first use with the path length (one pass over the speed).
+    path_length_m : float [m]
+        Arc length as flown.
     """
 
     objective_name: str
     objective: float
     per_step: NDArray[np.float64]
     per_ue_capacity: NDArray[np.float64]
+    per_ue_capacity_continuous: NDArray[np.float64]
     capacity: float
     outage: float
     longterm: Mapping[str, float]
@@ -171,6 +186,22 @@ class Evaluation:
     capacity_continuous: float
     outage_continuous: float
     n_samples: int
+    trajectory: Trajectory = field(repr=False)
+    energy_model: RotaryWing = field(default=ROTARY_WING, repr=False)
+
+    @cached_property
+    def _flight(self) -> tuple[float, float]:
+        return time_integrals(self.trajectory, (self.energy_model.power_of_sq, np.sqrt))
+
+    @property
+    def energy_J(self) -> float:
+        """Propulsion energy as flown [J]."""
+        return self._flight[0]
+
+    @property
+    def path_length_m(self) -> float:
+        """Arc length as flown [m]."""
+        return self._flight[1]
 
     def to_dict(self) -> dict[str, object]:
         """JSON-ready dict (arrays as lists)."""
@@ -185,13 +216,15 @@ class Evaluation:
             "capacity_continuous": self.capacity_continuous,
             "outage_continuous": self.outage_continuous,
             "n_samples_continuous": self.n_samples,
+            "energy_J": self.energy_J,
+            "path_length_m": self.path_length_m,
         }
 
 
 def evaluate(
     scenario: Scenario,
     waypoints: ArrayLike | Trajectory,
-    objective: str = "pf",
+    objective: str | Objective = "pf",
     *,
     T: float | None = None,
     sample_dt: float = 1.0,
@@ -207,7 +240,7 @@ def evaluate(
         Waypoints at ``t_i = i T / N``, or a trajectory object (whose ``waypoints``
         give the discrete metric and whose ``sample`` gives the continuous one).
     objective
-        Per-step objective name.
+        An objective's name or object (:mod:`trajopt.problem.objectives`).
     T : float [s], optional
         Duration, when ``waypoints`` is an array; default ``N * scenario.delta``.
     sample_dt : float [s]
@@ -216,7 +249,7 @@ def evaluate(
         A prebuilt channel of ``scenario`` (default: the cached one), or a
         :class:`RateMemo` of one, shared by the evaluations of one network.
     """
-    obj = get_objective(objective)
+    obj = objective_from(objective)
     if isinstance(waypoints, Trajectory):
         traj: Trajectory = waypoints
     else:
@@ -232,21 +265,39 @@ def evaluate(
     # One call for both: the waypoints are among the samples when m is a multiple of N.
     both = _rates_at(ch, np.concatenate([wp[:n], samples]), k)
     rates, rates_c = both[:n], both[n:]  # (N, K), (M, K)
-    per_step = obj(rates)
-    c = rates.mean(axis=0)
+    c, c_cont = rates.mean(axis=0), rates_c.mean(axis=0)
+    flight = None
+    e = 0.0
+    if obj.energy_weight:
+        flight = time_integrals(traj, (obj.energy_model.power_of_sq, np.sqrt))
+        e = flight[0]
+    penalty = obj.energy_weight * e
+    if obj.additive:
+        per_step = obj(rates)
+        j = float(per_step.sum()) - penalty
+        j_cont = float(obj(rates_c).sum() * n / m) - penalty
+    else:
+        per_step = np.full(n, np.nan)
+        j, j_cont = obj.value(rates, e), obj.value(rates_c, e)
     thr = scenario.outage_threshold
-    for a in (per_step, c):
+    for a in (per_step, c, c_cont):
         a.setflags(write=False)
-    return Evaluation(
+    ev = Evaluation(
         objective_name=obj.name,
-        objective=float(per_step.sum()),
+        objective=j,
         per_step=per_step,
         per_ue_capacity=c,
+        per_ue_capacity_continuous=c_cont,
         capacity=float(c.mean()),
         outage=float(np.mean(rates < thr)),
         longterm={name: fn(c) for name, fn in LONGTERM_OBJECTIVES.items()},
-        objective_continuous=float(obj(rates_c).sum() * n / m),
+        objective_continuous=j_cont,
         capacity_continuous=float(rates_c.mean()),
         outage_continuous=float(np.mean(rates_c < thr)),
         n_samples=m,
+        trajectory=traj,
+        energy_model=obj.energy_model,
     )
+    if flight is not None:
+        ev.__dict__["_flight"] = flight  # already computed for the penalty
+    return ev
