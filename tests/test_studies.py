@@ -121,6 +121,34 @@ def test_cache_key_changes_with_every_parameter() -> None:
     assert eng.task_key(spelled.spec()) == k0
 
 
+def test_the_checksum_binds_the_row_to_its_key_spec_and_code(tmp_path: Path) -> None:
+    """An entry's checksum changes with its key, spec, row and code version; a row moved
+    with its checksum under another key and spec does not verify (read_entry alone, which
+    knows no row layout)."""
+    version = eng.code_version()
+    specs = [eng.Task("s", "v", "dp", "pf", 2, 10, T, 0).spec() for T in (80.0, 240.0)]
+    keys = [eng.task_key(spec, version) for spec in specs]
+    rows = [{"objective": -1.0}, {"objective": -2.0}]
+    checksum = cache.entry_checksum(keys[0], specs[0], rows[0], version)
+    for other in (
+        (keys[1], specs[0], rows[0], version),
+        (keys[0], specs[1], rows[0], version),
+        (keys[0], specs[0], rows[1], version),
+        (keys[0], specs[0], rows[0], "another code version"),
+    ):
+        assert cache.entry_checksum(*other) != checksum
+    paths = [
+        cache.write_entry(tmp_path, k, spec, row, version)
+        for k, spec, row in zip(keys, specs, rows, strict=True)
+    ]
+    assert cache.read_entry(tmp_path, keys[1], specs[1], version) == (rows[1], False)
+    a, b = (json.loads(path.read_text()) for path in paths)
+    b["row"], b["checksum"] = a["row"], a["checksum"]
+    paths[1].write_text(json.dumps(b))
+    assert cache.read_entry(tmp_path, keys[1], specs[1], version) == (None, True)
+    assert cache.read_entry(tmp_path, keys[0], specs[0], version) == (rows[0], False)
+
+
 def test_worker_row_matches_a_direct_solve() -> None:
     """run_task builds the seeded network and solves it as the public API does."""
     for method, smooth in (("dp", None), ("dp+bezier", "bezier")):
@@ -428,28 +456,145 @@ def test_unavailable_method_is_recorded_and_never_submitted(tmp_path: Path) -> N
     assert all("not available" in r["error"] for r in fake)
 
 
+# ---------------------------------------------------------------------------- a tampered cache
+Entries = dict[tuple[str, float, int], Path]  # (method, T, seed) -> cache file
+
+
+def _entries(out: Path) -> Entries:
+    found = {}
+    for path in (out / "cache").glob("*.json"):
+        spec = json.loads(path.read_text())["spec"]
+        found[spec["method"], spec["T"], spec["seed"]] = path
+    return found
+
+
+def _load(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
+def _dump(path: Path, entry: dict[str, Any]) -> None:
+    path.write_text(json.dumps(entry))
+
+
+def _swap(e: Entries) -> tuple[set[Path], int]:
+    """Two entries' rows and checksums swapped, keys and specs kept: the T = 80 s
+    dp+bezier entry then holds the T = 240 s DP's row (31 waypoints for 11)."""
+    a, b = e["dp+bezier", 80.0, 0], e["dp", 240.0, 0]
+    da, db = _load(a), _load(b)
+    for f in ("row", "checksum"):
+        da[f], db[f] = db[f], da[f]
+    _dump(a, da)
+    _dump(b, db)
+    return {a, b}, 2
+
+
+def _edit_objective(e: Entries) -> tuple[set[Path], int]:
+    a = e["dp", 80.0, 1]
+    entry = _load(a)
+    entry["row"]["objective"] += 1.0
+    _dump(a, entry)
+    return {a}, 1
+
+
+def _rename(e: Entries) -> tuple[set[Path], int]:
+    """One entry's file renamed to another key's: the first is missing, the second wrong."""
+    a, b = e["dp+bezier", 240.0, 1], e["dp", 80.0, 0]
+    a.replace(b)
+    return {a, b}, 1
+
+
+def _copy(e: Entries) -> tuple[set[Path], int]:
+    a, b = e["dp", 80.0, 0], e["dp", 80.0, 1]
+    shutil.copyfile(a, b)
+    return {b}, 1
+
+
+def _move(e: Entries) -> tuple[set[Path], int]:
+    """Another entry's row and checksum under a key and spec of their own."""
+    a, b = e["dp", 240.0, 1], e["dp+bezier", 240.0, 0]
+    da, db = _load(a), _load(b)
+    db["row"], db["checksum"] = da["row"], da["checksum"]
+    _dump(b, db)
+    return {b}, 1
+
+
+def _truncate(e: Entries) -> tuple[set[Path], int]:
+    a = e["dp+bezier", 80.0, 1]
+    a.write_text(a.read_text()[:50])
+    return {a}, 1
+
+
+def _old_format(e: Entries) -> tuple[set[Path], int]:
+    a = e["dp", 240.0, 0]
+    _dump(a, {**_load(a), "format": cache.CACHE_FORMAT - 1})
+    return {a}, 1
+
+
+_ATTACKS = {
+    f.__name__.lstrip("_"): f
+    for f in (
+        _swap, _edit_objective, _rename, _copy, _move, _truncate, _old_format,
+    )
+}  # fmt: skip
+
+
+def _table(out: Path) -> list[dict[str, str]]:
+    """``runs.csv`` without the columns that depend on the machine's speed."""
+    with (out / "runs.csv").open() as fh:
+        return [
+            {c: v for c, v in r.items() if c not in eng.TIMING_COLUMNS} for r in csv.DictReader(fh)
+        ]
+
+
+@pytest.fixture(scope="module")
+def quick_bezier(client, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A clean ``--quick`` sweep of the bezier study: 11 runs, every one cached."""
+    out = tmp_path_factory.mktemp("clean")
+    config = eng.SweepConfig.quick_config(studies=("bezier",))
+    res = eng.run_studies(config, out, client=client, progress=False)
+    assert res.n_unique == res.n_submitted == len(_cache_keys(out)) == 11
+    return out
+
+
 @pytest.mark.slow
-def test_a_swapped_or_damaged_cache_entry_is_recomputed(client, tmp_path: Path) -> None:
-    """Entries that do not verify (another key's file, truncated, edited, an old format)
-    are computed again and counted; the table keeps the right numbers."""
-    config = eng.SweepConfig(**{**TINY, "studies": ("bezier",), "extra_methods": ()})
-    first = eng.run_studies(config, tmp_path, client=client, progress=False)
-    assert first.n_recomputed == 0
-    a, b, c, d, e = sorted((tmp_path / "cache").glob("*.json"))[:5]
-    shutil.copyfile(a, b)  # another run's numbers under b's key
-    c.write_text(c.read_text()[:50])  # truncated by a crash
-    edited = json.loads(d.read_text())
-    edited["row"]["objective"] = 0.0  # the checksum no longer matches
-    d.write_text(json.dumps(edited))
-    old = json.loads(e.read_text())
-    old["format"] = 1
-    e.write_text(json.dumps(old))
-    again = eng.run_studies(config, tmp_path, client=client, progress=False)
-    assert again.n_recomputed == 4
-    assert sorted(again.submitted) == sorted(p.stem for p in (b, c, d, e))
-    assert _numbers(again.rows) == _numbers(first.rows)
-    third = eng.run_studies(config, tmp_path, client=client, progress=False)
+@pytest.mark.parametrize("attack", list(_ATTACKS))
+def test_a_tampered_cache_entry_is_recomputed(
+    client, quick_bezier: Path, tmp_path: Path, attack: str
+) -> None:
+    """An entry that is not its key's and spec's (swapped, moved, renamed, copied, edited,
+    truncated, of an old format) is recomputed and counted: exactly the tampered entries,
+    and the table is the clean run's."""
+    out = tmp_path / "out"
+    shutil.copytree(quick_bezier, out)
+    tampered, n_invalid = _ATTACKS[attack](_entries(out))
+    config = eng.SweepConfig.quick_config(studies=("bezier",))
+    again = eng.run_studies(config, out, client=client, progress=False)
+    assert sorted(again.submitted) == sorted(p.stem for p in tampered)
+    assert again.n_recomputed == n_invalid
+    assert again.n_cached == again.n_unique - len(tampered)
+    assert _table(out) == _table(quick_bezier)
+    third = eng.run_studies(config, out, client=client, progress=False)
     assert third.n_recomputed == 0 and third.n_submitted == 0
+
+
+@pytest.mark.slow
+def test_reproduce_recomputes_swapped_cache_entries(
+    client, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The command line on two entries whose rows and checksums were swapped: it says
+    which it recomputed, and ``runs.csv`` is the one before the swap."""
+    out = tmp_path / "rep1"
+    argv = ["reproduce", "--studies", "bezier", "--quick", "--out", str(out)]
+    argv += ["--cluster", client.scheduler.address]
+    assert main(argv) == 0
+    clean = _table(out)
+    _swap(_entries(out))
+    capsys.readouterr()
+    assert main(argv) == 0
+    said = capsys.readouterr().out
+    assert "11 runs (11 distinct): 9 cached, 2 computed" in said
+    assert "; 2 cache entries failed verification and were recomputed" in said
+    assert _table(out) == clean
 
 
 def test_a_second_sweep_on_the_same_folder_is_refused(

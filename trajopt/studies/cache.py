@@ -4,17 +4,22 @@
 version)``, the code version being a hash of the contents of every ``.py`` file of the
 installed ``trajopt`` package, computed once per process. A cache file is written
 atomically (:func:`write_entry`: a temporary file and a rename) as ``{"format", "key",
-"code_version", "spec", "row", "checksum"}``, the checksum being the sha256 of the row's
-canonical JSON. It is not fsynced: a killed sweep loses nothing the kernel has accepted,
-and an entry damaged by a power loss fails verification and is recomputed (below), so a
+"code_version", "spec", "row", "checksum"}``, the checksum being the sha256 of the
+canonical JSON of the other five together (:func:`entry_checksum`): it binds the row to
+its key, spec and code version, so that a row and its checksum moved to another entry
+(two entries' rows swapped, an entry copied under another key and spec) no longer
+verify. It is not fsynced: a killed sweep loses nothing the kernel has accepted, and an
+entry damaged by a power loss fails verification and is recomputed (below), so a
 per-entry fsync (two of them, longer than a DP run) would buy nothing.
 
 :func:`read_entry` trusts an entry only if everything agrees: the format, the key in the
 file with the file's name and with the key asked for, the spec in the file with the spec
-asked for (and the key recomputed from it), the code version, and the checksum of the
-row. Anything else (a file copied over another, truncated, edited, or left by other
-code) is *invalid*: the computation runs again and the sweep counts it
-(:attr:`~trajopt.studies.engine.SweepResult.n_recomputed`).
+asked for (and the key recomputed from it), the code version, and the checksum.
+Anything else (a file copied over another, two entries' rows swapped, truncated,
+edited, or left by other code) is *invalid*: the computation runs again and the sweep
+counts it (:attr:`~trajopt.studies.engine.SweepResult.n_recomputed`). The checksum
+holds no secret: it catches accidents and misplaced entries, not a forger who
+recomputes it.
 
 :func:`sweep_lock` keeps one sweep per output folder: ``OUT/.lock``, held with a
 non-blocking ``fcntl.flock`` for the whole run. A second sweep on the same folder is
@@ -45,15 +50,15 @@ __all__ = [
     "SweepLockedError",
     "canonical_json",
     "code_version",
+    "entry_checksum",
     "read_entry",
-    "row_checksum",
     "sweep_lock",
     "task_key",
     "write_entry",
 ]
 
 #: Format version of a cache file (bump when the entry or row layout changes).
-CACHE_FORMAT = 2
+CACHE_FORMAT = 3
 #: Name of the lock file in the output folder.
 LOCK_NAME = ".lock"
 
@@ -91,9 +96,19 @@ def canonical_json(value: Any) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
 
 
-def row_checksum(row: dict[str, Any]) -> str:
-    """sha256 of the canonical JSON of a row."""
-    return hashlib.sha256(canonical_json(row).encode()).hexdigest()
+def entry_checksum(key: str, spec: Any, row: Any, version: str) -> str:
+    """sha256 of the canonical JSON of an entry's format, key, code version, spec and row.
+
+    Raises ``TypeError`` or ``ValueError`` for a spec or row that is not plain JSON.
+    """
+    payload = {
+        "format": CACHE_FORMAT,
+        "key": key,
+        "code_version": version,
+        "spec": spec,
+        "row": row,
+    }
+    return hashlib.sha256(canonical_json(payload).encode()).hexdigest()
 
 
 def write_entry(
@@ -112,7 +127,7 @@ def write_entry(
             "code_version": version,
             "spec": spec,
             "row": row,
-            "checksum": row_checksum(row),
+            "checksum": entry_checksum(key, spec, row, version),
         }
     )
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -163,7 +178,8 @@ def read_entry(
             and isinstance(row, dict)
             and canonical_json(data.get("spec")) == canonical_json(spec)
             and task_key(data["spec"], version) == key
-            and data.get("checksum") == row_checksum(row)
+            and data.get("checksum")
+            == entry_checksum(data["key"], data["spec"], row, data["code_version"])
         )
     except (TypeError, ValueError):  # a spec or row that is not plain JSON
         ok = False

@@ -5,8 +5,8 @@ lock (:func:`~trajopt.studies.cache.sweep_lock`) and owns the cache ``OUT/cache`
 (:mod:`trajopt.studies.cache`). A cache file is written atomically as soon as its result
 reaches the driver; before submitting, every task with a valid cache entry is skipped,
 so a sweep that is killed and restarted with the same arguments recomputes nothing that
-finished, and an invalid entry (copied, truncated, other code) is computed again and
-counted. Before submitting, the driver asks every worker for its code version
+finished, and an invalid entry (copied, swapped, truncated, other code) is computed
+again and counted. Before submitting, the driver asks every worker for its code version
 (``client.run``): if they differ, it hashes its own tree once more (it may have changed
 while the cluster started) and refuses with a :class:`~trajopt.errors.TrajoptError`
 unless they now agree; a row that still comes back from other code (a worker restarted
