@@ -162,6 +162,70 @@ def test_worker_row_matches_a_direct_solve() -> None:
         assert np.allclose(row["waypoints"], ref.waypoints, atol=TOL["position_abs"], rtol=0)
 
 
+def test_a_row_fits_its_own_spec_only() -> None:
+    """row_misfit: a worker's row fits its spec (an error row too); a row stating another
+    spec, from other code, with an ``ok`` its status and waypoints do not give, or with
+    another count of waypoints than the spec's mission (N + 1 = T / delta + 1) does not."""
+    version = eng.code_version()
+    spec = eng.Task("s", "v", "dp", "pf", 2, 10, 80.0, 0).spec()
+    row = eng.run_task(spec)
+    assert row["ok"] and len(row["waypoints"]) == 11
+    assert tasks.row_misfit(row, spec, version) is None
+    others = {
+        "method": "dp+bezier",
+        "objective": "sum",
+        "T": 240.0,
+        "seed": 1,
+        "n_mbs": 3,
+        "n_ue": 11,
+        "layout": "ppp",
+        "scenario": {"uav_link": "fspl"},
+    }
+    for name, value in others.items():
+        assert tasks.row_misfit(row, {**spec, name: value}, version) == (
+            "it states another spec"
+        ), name
+    # the waypoint count is checked against the spec's own mission, whatever the row states
+    for name, value in (("T", 240.0), ("scenario", {"delta": 4.0})):
+        other = {**spec, name: value}
+        assert "11 waypoints for a mission of N + 1 = " in tasks.row_misfit(
+            {**row, "spec": other}, other, version
+        ), name
+    broken = {
+        "code_version": {"code_version": "f" * 64},
+        "status": {"status": "done"},
+        "ok": {"ok": False},
+        "no waypoints": {"waypoints": None},
+        "one waypoint less": {"waypoints": row["waypoints"][:-1]},
+        "not pairs": {"waypoints": [[*p, 0.0] for p in row["waypoints"]]},
+    }
+    for name, change in broken.items():
+        assert tasks.row_misfit({**row, **change}, spec, version) is not None, name
+    below = {**spec, "T": 8.0}  # below T_min: an error row, which fits, without waypoints
+    error_row = eng.run_task(below)
+    assert error_row["status"] == "error" and tasks.row_misfit(error_row, below, version) is None
+    assert "no mission" in tasks.row_misfit(
+        {**error_row, "waypoints": row["waypoints"]}, below, version
+    )
+
+
+def test_a_worker_row_of_another_spec_is_not_cached(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A worker that sends a network's rows back in the wrong order: the rows do not fit
+    the specs they come back for, so they are error rows, and nothing is cached."""
+    real = tasks.run_chunk
+    monkeypatch.setattr(eng, "run_chunk", lambda specs: real(specs)[::-1])
+    config = eng.SweepConfig(**{**TINY, "studies": ("bezier",), "extra_methods": ()})
+    with distributed.Client(
+        processes=False, n_workers=1, threads_per_worker=1, dashboard_address=":0"
+    ) as threads:
+        res = eng.run_studies(config, tmp_path, client=threads, progress=False)
+    assert res.rows and all(r["status"] == "error" for r in res.rows)
+    assert all("is not its spec's (it states another spec)" in r["error"] for r in res.rows)
+    assert not _cache_keys(tmp_path)
+
+
 def _without_timing(row: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in row.items() if k not in eng.TIMING_COLUMNS}
 
@@ -476,6 +540,14 @@ def _dump(path: Path, entry: dict[str, Any]) -> None:
     path.write_text(json.dumps(entry))
 
 
+def _resign(entry: dict[str, Any]) -> dict[str, Any]:
+    """The entry with its checksum made again over what it now holds (a forger's edit)."""
+    checksum = cache.entry_checksum(
+        entry["key"], entry["spec"], entry["row"], entry["code_version"]
+    )
+    return {**entry, "checksum": checksum}
+
+
 def _swap(e: Entries) -> tuple[set[Path], int]:
     """Two entries' rows and checksums swapped, keys and specs kept: the T = 80 s
     dp+bezier entry then holds the T = 240 s DP's row (31 waypoints for 11)."""
@@ -530,10 +602,32 @@ def _old_format(e: Entries) -> tuple[set[Path], int]:
     return {a}, 1
 
 
+def _forge_network(e: Entries) -> tuple[set[Path], int]:
+    """Two networks' rows (same method and T: same waypoint count) swapped and their
+    checksums made again: only the spec each row states tells them apart."""
+    a, b = e["dp+bezier", 80.0, 0], e["dp+bezier", 80.0, 1]
+    da, db = _load(a), _load(b)
+    da["row"], db["row"] = db["row"], da["row"]
+    _dump(a, _resign(da))
+    _dump(b, _resign(db))
+    return {a, b}, 2
+
+
+def _forge_horizon(e: Entries) -> tuple[set[Path], int]:
+    """The T = 240 s row claiming the T = 80 s spec, its checksum made again: only its
+    waypoint count (31, for N + 1 = 11) gives it away."""
+    a, b = e["dp", 80.0, 0], e["dp", 240.0, 0]
+    da = _load(a)
+    da["row"] = {**_load(b)["row"], "spec": da["spec"]}
+    _dump(a, _resign(da))
+    return {a}, 1
+
+
 _ATTACKS = {
     f.__name__.lstrip("_"): f
     for f in (
         _swap, _edit_objective, _rename, _copy, _move, _truncate, _old_format,
+        _forge_network, _forge_horizon,
     )
 }  # fmt: skip
 
@@ -562,8 +656,8 @@ def test_a_tampered_cache_entry_is_recomputed(
     client, quick_bezier: Path, tmp_path: Path, attack: str
 ) -> None:
     """An entry that is not its key's and spec's (swapped, moved, renamed, copied, edited,
-    truncated, of an old format) is recomputed and counted: exactly the tampered entries,
-    and the table is the clean run's."""
+    truncated, of an old format, or forged with a checksum made again) is recomputed and
+    counted: exactly the tampered entries, and the table is the clean run's."""
     out = tmp_path / "out"
     shutil.copytree(quick_bezier, out)
     tampered, n_invalid = _ATTACKS[attack](_entries(out))

@@ -14,12 +14,15 @@ per-entry fsync (two of them, longer than a DP run) would buy nothing.
 
 :func:`read_entry` trusts an entry only if everything agrees: the format, the key in the
 file with the file's name and with the key asked for, the spec in the file with the spec
-asked for (and the key recomputed from it), the code version, and the checksum.
-Anything else (a file copied over another, two entries' rows swapped, truncated,
-edited, or left by other code) is *invalid*: the computation runs again and the sweep
-counts it (:attr:`~trajopt.studies.engine.SweepResult.n_recomputed`). The checksum
-holds no secret: it catches accidents and misplaced entries, not a forger who
-recomputes it.
+asked for (and the key recomputed from it), the code version, and the checksum; the
+engine then uses the row only if it also fits its spec
+(:func:`trajopt.studies.tasks.row_misfit`: the spec the row states, its code version,
+its waypoint count). Anything else (a file copied over another, two entries' rows
+swapped, truncated, edited, or left by other code) is *invalid*: the computation runs
+again and the sweep counts it (:attr:`~trajopt.studies.engine.SweepResult.n_recomputed`).
+The checksum holds no secret: it catches accidents and misplaced entries, not a forger
+who recomputes it; the fit of the row to its spec still catches a forged row of another
+computation, though not forged numbers.
 
 :func:`sweep_lock` keeps one sweep per output folder: ``OUT/.lock``, held with a
 non-blocking ``fcntl.flock`` for the whole run. A second sweep on the same folder is

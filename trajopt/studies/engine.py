@@ -5,8 +5,9 @@ lock (:func:`~trajopt.studies.cache.sweep_lock`) and owns the cache ``OUT/cache`
 (:mod:`trajopt.studies.cache`). A cache file is written atomically as soon as its result
 reaches the driver; before submitting, every task with a valid cache entry is skipped,
 so a sweep that is killed and restarted with the same arguments recomputes nothing that
-finished, and an invalid entry (copied, swapped, truncated, other code) is computed
-again and counted. Before submitting, the driver asks every worker for its code version
+finished, and an invalid entry (copied, swapped, truncated, other code, or a row that
+does not fit its spec: :func:`~trajopt.studies.tasks.row_misfit`) is computed again and
+counted. Before submitting, the driver asks every worker for its code version
 (``client.run``): if they differ, it hashes its own tree once more (it may have changed
 while the cluster started) and refuses with a :class:`~trajopt.errors.TrajoptError`
 unless they now agree; a row that still comes back from other code (a worker restarted
@@ -60,6 +61,7 @@ from trajopt.studies.tasks import (
     error_text,
     network_key,
     physics_key,
+    row_misfit,
     run_chunk,
     run_task,
 )
@@ -132,8 +134,8 @@ class SweepResult:
         Workers of the cluster used (0 when nothing was submitted).
     code_version : str
     n_recomputed : int
-        Cache entries found but invalid (see :func:`trajopt.studies.cache.read_entry`),
-        computed again.
+        Cache entries found but invalid (see :func:`trajopt.studies.cache.read_entry` and
+        :func:`trajopt.studies.tasks.row_misfit`), computed again.
     """
 
     rows: list[dict[str, Any]]
@@ -305,6 +307,8 @@ def _plan(tasks: Sequence[Task], cache_dir: Path, version: str) -> _Plan:
         plan.specs.setdefault(k, spec)
     for k, spec in plan.specs.items():
         cached, invalid = cache.read_entry(cache_dir, k, spec, version)
+        if cached is not None and row_misfit(cached, spec, version) is not None:
+            cached, invalid = None, True  # a verified entry, but not its spec's row
         plan.invalid += invalid
         if cached is not None:
             plan.results[k] = cached
@@ -386,7 +390,8 @@ def _collect(
             except Exception as exc:  # the worker died: rows are errors, not cached
                 rows = [{"status": "error", "ok": False, "error": error_text(exc)} for _ in chunk]
                 cacheable = False
-            for (k, _), row in zip(chunk, rows, strict=True):
+            for (k, spec), row in zip(chunk, rows, strict=True):
+                misfit = row_misfit(row, spec, version) if cacheable else None
                 if cacheable and row.get("code_version") != version:
                     row = {
                         "status": "error",
@@ -394,6 +399,12 @@ def _collect(
                         "error": f"worker runs trajopt code version "
                         f"{str(row.get('code_version'))[:12]}, the driver {version[:12]}: "
                         "install the same code on the cluster",
+                    }
+                elif misfit is not None:  # a worker's bug, not a result: never cached
+                    row = {
+                        "status": "error",
+                        "ok": False,
+                        "error": f"the worker's row is not its spec's ({misfit}): not cached",
                     }
                 elif cacheable:
                     cache.write_entry(cache_dir, k, plan.specs[k], row, version)

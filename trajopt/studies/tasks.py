@@ -8,7 +8,9 @@ scenario with :func:`trajopt.make_scenario` (fixed layout), solves it with
 :func:`trajopt.solve`, evaluates it exactly, and never raises (an exception becomes a
 row with status ``"error"`` and the error text). Labels (study, variant) are not in the
 spec, so that two studies sharing a computation (the PF/DP/Hata run of ``schedulers``
-and ``bezier``...) compute it once.
+and ``bezier``...) compute it once. A row states the spec it ran, and
+:func:`row_misfit` checks that a row is one of its spec (before the driver caches it,
+and before it trusts a cached one).
 
 A Dask task runs many specs of one network with :func:`run_chunk`, which gives each the
 row :func:`run_task` would, but shares what the runs have in common: one scenario and
@@ -56,6 +58,7 @@ key            the cache key (sha256 hex)
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import threading
 import time
@@ -73,6 +76,7 @@ from trajopt.formulations.grid import GridProblem
 from trajopt.model.channel import Channel, channel_for
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
+from trajopt.status import SOLUTION_PRESENT, Status
 from trajopt.studies import cache
 from trajopt.studies.definitions import (
     EXTRA_METHODS,
@@ -99,6 +103,7 @@ __all__ = [
     "network_key",
     "physics_for",
     "physics_key",
+    "row_misfit",
     "run_chunk",
     "run_dp_group",
     "run_task",
@@ -348,9 +353,10 @@ def error_text(exc: BaseException) -> str:
     return text[:_ERROR_CHARS]
 
 
-def _empty_row() -> dict[str, Any]:
-    """A row before anything ran: an error until a result fills it."""
+def _empty_row(spec: dict[str, Any]) -> dict[str, Any]:
+    """A row of ``spec`` before anything ran: an error until a result fills it."""
     return {
+        "spec": spec,
         "status": "error",
         "ok": False,
         "objective": None,
@@ -365,6 +371,61 @@ def _empty_row() -> dict[str, Any]:
         "traceback": "",
         "code_version": cache.code_version(),
     }
+
+
+#: The statuses a row may carry: a solve's, or ``error`` (the task raised).
+_ROW_STATUSES: frozenset[str] = frozenset({*map(str, Status), "error"})
+
+
+def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str | None:
+    """Why ``row`` is not a row of ``spec`` computed by code ``version``; None if it fits.
+
+    A row fits its spec when it states that spec (method, objective, T, network and
+    Scenario fields: the same canonical JSON), was computed by ``version``, carries a
+    known ``status`` with the ``ok`` that status and its waypoints give (as
+    :attr:`trajopt.result.Result.ok` does), and its waypoints, if any, are
+    ``N + 1 = T / delta + 1`` pairs for the mission of the spec's scenario. A cached row
+    that does not fit is an invalid entry (:func:`trajopt.studies.engine.run_studies`
+    recomputes it); a row a worker sends back that does not fit is not cached.
+    """
+    try:
+        states_spec = cache.canonical_json(row.get("spec")) == cache.canonical_json(spec)
+    except (TypeError, ValueError):  # not plain JSON
+        states_spec = False
+    if not states_spec:
+        return "it states another spec"
+    if row.get("code_version") != version:
+        return f"it was computed by code version {str(row.get('code_version'))[:12]}"
+    status, waypoints = row.get("status"), row.get("waypoints")
+    if not isinstance(status, str) or status not in _ROW_STATUSES:
+        return f"its status {status!r} is not one of {sorted(_ROW_STATUSES)}"
+    if row.get("ok") is not (status in SOLUTION_PRESENT and waypoints is not None):
+        return f"ok = {row.get('ok')!r} with status {status!r}"
+    if waypoints is None:
+        return None
+    if not isinstance(waypoints, list) or not all(
+        isinstance(p, list) and len(p) == 2 for p in waypoints
+    ):
+        return "its waypoints are not a list of [x, y] pairs"
+    try:
+        mission = _mission(spec.get("layout", "fixed"), cache.canonical_json(spec["scenario"]))
+        n_steps = mission.steps(spec["T"])
+    except (TrajoptError, KeyError, TypeError, ValueError) as exc:
+        return f"it has waypoints, but its spec has no mission ({error_text(exc)})"
+    if len(waypoints) != n_steps + 1:
+        return f"{len(waypoints)} waypoints for a mission of N + 1 = {n_steps + 1}"
+    return None
+
+
+@functools.lru_cache(maxsize=64)
+def _mission(layout: str, scenario_json: str) -> Scenario:
+    """A scenario of the Scenario fields ``scenario_json`` on a one-MBS, one-UE network.
+
+    Its mission (start, destination, v_max, delta: what :meth:`Scenario.steps` reads) is
+    that of every network with those fields, and a sweep has a few dozen variants: the
+    driver checks thousands of cached rows without building their networks.
+    """
+    return make_scenario(0, layout, n_mbs=1, n_ue=1, **json.loads(scenario_json))
 
 
 def _make_scenario(spec: dict[str, Any]) -> Scenario:
@@ -389,8 +450,9 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
     dict
         The computation columns of :data:`COLUMNS` (``status``, ``ok``, ``objective``,
         ``objective_continuous``, ``capacity``, ``outage``, the three times, ``error``)
-        plus ``waypoints`` (``(N+1, 2)`` list [m] or None), ``traceback`` and
-        ``code_version`` (of this worker).
+        plus ``waypoints`` (``(N+1, 2)`` list [m] or None), ``traceback``,
+        ``code_version`` (of this worker) and ``spec`` (the one it ran: see
+        :func:`row_misfit`).
     """
     return _solve_row(spec, None)
 
@@ -401,7 +463,7 @@ def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any
     from trajopt.errors import lookup
 
     t0 = time.perf_counter()
-    row = _empty_row()
+    row = _empty_row(spec)
     try:
         row_method = lookup(COMPARE_METHODS, spec["method"], "comparison method")
         sc = _make_scenario(spec) if scenario is None else scenario
@@ -552,7 +614,6 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     from trajopt.problem.evaluate import RateMemo, evaluate
     from trajopt.problem.problem import Problem
     from trajopt.solvers.dp import bellman_horizons
-    from trajopt.status import Status
 
     if not specs:
         return []
@@ -578,7 +639,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     build_share, solve_share = (t1 - t0) / n, (t2 - t1) / n
     rows = []
     memo = RateMemo(physics.channel)  # the rows fly the same grid paths
-    for problem, smoother in zip(problems, smoothers, strict=True):
+    for spec, problem, smoother in zip(specs, problems, smoothers, strict=True):
         t_row = time.perf_counter()
         # What trajopt.solve does with the DP's Solution: smooth, then evaluate exactly.
         waypoints = sols[problem.n_steps].waypoints
@@ -587,7 +648,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             target = smoother(waypoints, problem.T)
             waypoints = target.waypoints
         ev = evaluate(sc, target, objective, T=problem.T, channel=memo)
-        row = _empty_row()
+        row = _empty_row(spec)
         row.update(
             status=str(Status.OPTIMAL),
             ok=True,
