@@ -13,10 +13,11 @@ spent ``l`` is
 
 ``w_a`` the move's reward and ``kappa_a`` what it adds to the label (a label beyond the
 state's bounds is infeasible). Each step is one shifted maximum per move over the
-``(n, n, *labels)`` array: ``O(N G A L)`` time, ``O(N G L)`` memory. Without move rewards and
-labels, forbidden moves are a correction of :meth:`~trajopt.formulations.grid.Grid.best_neighbour`
-at the few tails that have one. The path is rolled out forward, the first maximiser in move
-order (hover first), as in :func:`trajopt.solvers.dp.bellman`.
+``(n, n, *labels)`` array, over the labels reachable in ``i`` steps only (a box that grows
+with ``i``: a third of the whole for move counts): ``O(N G A L)`` time and ``O(N G L)``
+memory; forbidden moves are masked per move, at their tails. The path is rolled out
+forward, the first maximiser in move order (hover first), as in
+:func:`trajopt.solvers.dp.bellman`.
 """
 
 from __future__ import annotations
@@ -74,8 +75,7 @@ def bellman_side(problem: GridProblem) -> SideSolution:
     step = labels.step if labels is not None else np.zeros((a_n, 0), dtype=np.intp)
     w = side.move_reward if side.move_reward is not None else np.zeros(a_n)
     blocked = _blocked_masks(side, n, a_n)
-    values = np.empty((n_steps + 1, n, n, *lshape))
-    values[n_steps] = -np.inf
+    values = np.full((n_steps + 1, n, n, *lshape), -np.inf)
     dx, dy = divmod(problem.destination, n)
     values[n_steps, dx, dy] = np.where(labels.feasible, 0.0, -np.inf) if labels else 0.0
     r = int(np.abs(grid.actions).max())
@@ -85,14 +85,16 @@ def bellman_side(problem: GridProblem) -> SideSolution:
     rew = rewards.reshape(n, n, *([1] * len(lshape)))
     for i in range(n_steps - 1, -1, -1):
         inner[...] = values[i + 1]
-        best = np.full((n, n, *lshape), -np.inf)
+        # labels reachable in i steps from the start: at most i times the largest increment
+        box = tuple(min(s, i * int(m) + 1) for s, m in zip(lshape, smax, strict=True))
+        best = np.full((n, n, *box), -np.inf)
         for a in range(a_n):
-            cand = buf[_window(grid.actions[a], step[a], r, n, lshape)]
+            cand = buf[_window(grid.actions[a], step[a], r, n, box)]
             cand = cand + w[a] if w[a] else cand
             if blocked[a] is not None:
-                cand = np.where(blocked[a].reshape(n, n, *([1] * len(lshape))), -np.inf, cand)
+                cand = np.where(blocked[a].reshape(n, n, *([1] * len(box))), -np.inf, cand)
             np.maximum(best, cand, out=best)
-        values[i] = rew + best
+        values[(i, slice(None), slice(None), *(slice(0, b) for b in box))] = rew + best
     sx, sy = divmod(problem.start, n)
     origin = (sx, sy, *([0] * len(lshape)))
     value = float(values[0][origin])

@@ -1,0 +1,105 @@
+"""What a side constraint costs each method: the constrained solve against the free one, in
+the same run, on the paper's network (``docs/posing.md``).
+
+Targets (medians of whole ``trajopt.solve`` calls, channel built beforehand):
+
+* the DP with a no-fly zone (a disc, a convex polygon) within 2x the free DP;
+* the DP with a budget (energy, path length; and a budget with a zone) under 0.3 s;
+* every other method that honours a constraint within 2x its own free time (printed for each
+  method of the registry that takes it; a method that refuses it is listed as refusing).
+
+The constrained and free solves are interleaved sample by sample, so that load on a shared
+machine hits both alike.
+
+    python benchmarks/bench_constraints.py [--quick] [--repeat N] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import harness
+
+import trajopt
+from trajopt.methods import METHODS
+
+#: The zones and budgets timed, each binding on the paper's network (seed 0): its DP path
+#: hovers at (100, 700) and flies 2014 m on 37.6 kJ.
+CASES: dict[str, list[Any]] = {
+    "no-fly disc": [trajopt.NoFly(center=(150.0, 650.0), radius=120.0)],
+    "no-fly polygon": [trajopt.NoFly(polygon=[(0, 600), (200, 560), (260, 760), (60, 800)])],
+    "path length": [trajopt.MaxPathLength(1700.0)],
+    "energy budget": [trajopt.EnergyBudget(36_000.0)],
+    "zone + energy": [
+        trajopt.NoFly(center=(150.0, 650.0), radius=120.0),
+        trajopt.EnergyBudget(36_000.0),
+    ],
+}
+#: Constrained / free time the targets allow, and the DP's absolute budget target [s].
+RATIO_TARGET = 2.0
+DP_BUDGET_TARGET_S = 0.3
+
+
+def interleaved(
+    a: Callable[[], Any], b: Callable[[], Any], repeat: int
+) -> tuple[harness.Measurement, harness.Measurement]:
+    """``repeat`` samples of ``a`` and ``b``, alternating (after one untimed run of each)."""
+    a(), b()
+    sa, sb = [], []
+    for _ in range(repeat):
+        sa.append(harness.sample(a)[0])
+        sb.append(harness.sample(b)[0])
+    return harness.Measurement.of(sa), harness.Measurement.of(sb)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        parents=[harness.common_parser("timed runs of each solve (default 11; --quick 3)")],
+    )
+    args = p.parse_args(argv)
+    repeat = args.repeat or (3 if args.quick else 11)
+    sc = trajopt.make_scenario(0)
+    trajopt.solve(sc, "dp")  # the channel, built once and shared
+    print(harness.environment_line())
+    records: list[dict[str, Any]] = []
+    for name, method in METHODS.items():
+        if name != "dp" and args.quick:
+            continue
+        free_fn = lambda name=name: trajopt.solve(sc, name, "pf", 240.0)  # noqa: E731
+        for case, cons in CASES.items():
+            prob = trajopt.Problem(sc, 240.0, "pf", cons)
+            why = method.refusal(prob)
+            if why is not None:
+                print(f"{name:6s} {case:15s} refuses ({why})")
+                continue
+            fn = lambda prob=prob, name=name: trajopt.solve(prob, name)  # noqa: E731
+            con, free = interleaved(fn, free_fn, repeat)
+            ratio = con.ratio(free)
+            res = con.result if con.result is not None else fn()
+            budget = name == "dp" and any(not isinstance(c, trajopt.NoFly) for c in cons)
+            ok = con.median <= DP_BUDGET_TARGET_S if budget else ratio <= RATIO_TARGET
+            print(
+                f"{name:6s} {case:15s} {harness.fmt_stats(con)}  free "
+                f"{harness.fmt_stats(free)}  {ratio:5.2f}x  "
+                f"{'ok' if ok else 'MISSED'}  J = {res.objective:.6g}, kept: {res.constraints_ok}"
+            )
+            records.append(
+                {
+                    "method": name,
+                    "case": case,
+                    "constrained": con,
+                    "free": free,
+                    "ratio": ratio,
+                    "target_met": ok,
+                }
+            )
+    harness.write_json(args.json, {"environment": harness.environment(), "cases": records})
+    return 0 if all(r["target_met"] for r in records) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
