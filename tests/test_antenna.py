@@ -21,7 +21,7 @@ from trajopt.model.antenna import (
     link_gain_dbi,
 )
 from trajopt.model.channel import Channel, RelayChannel
-from trajopt.model.scenario import ANTENNA_NAMES, Scenario
+from trajopt.model.scenario import Scenario
 
 HAND = TOL["closed_form_rel"]
 REL = TOL["reference_rel"]
@@ -105,7 +105,7 @@ def test_pattern_limits() -> None:
 
 
 def test_registry_and_lookup() -> None:
-    assert set(ANTENNAS) == set(ANTENNA_NAMES) == {"omni", "dipole"}
+    assert set(ANTENNAS) == {"omni", "dipole"}
     assert ANTENNAS["omni"].isotropic and not DIPOLE.isotropic
     np.testing.assert_array_equal(ANTENNAS["omni"].gain_dbi(np.ones((4, 3))), np.zeros(4))
     with pytest.raises(UnknownNameError, match="dipole, omni"):

@@ -12,8 +12,10 @@ from hypothesis import strategies as st
 from problems import hata_oracle_db, random_scenario, reference_scenario, reference_values
 from tolerances import TOL
 
+import trajopt
+from trajopt.errors import ScenarioError
 from trajopt.model.channel import UAV_LINKS, Channel, channel_for, fspl, hata_suburban, rate_matrix
-from trajopt.model.scenario import UAV_LINK_NAMES, Scenario
+from trajopt.model.scenario import Scenario
 
 HYP = settings(max_examples=25, deadline=None)
 REL = TOL["reference_rel"]
@@ -82,8 +84,14 @@ def test_path_loss_broadcasts_over_shapes() -> None:
         np.testing.assert_allclose(out.ravel(), model(h.ravel(), 120.0, 2.0, sc), rtol=0, atol=0)
 
 
-def test_link_registry_matches_scenario() -> None:
-    assert set(UAV_LINKS) == set(UAV_LINK_NAMES) >= {"hata", "fspl"}
+def test_a_link_a_user_registers_is_a_scenario_choice(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The scenario reads the registry when it is made, not when trajopt was imported."""
+    assert set(UAV_LINKS) >= {"hata", "fspl"}
+    with pytest.raises(ScenarioError, match="uav_link must be one of"):
+        trajopt.make_scenario(0, uav_link="hata-copy")
+    monkeypatch.setitem(UAV_LINKS, "hata-copy", UAV_LINKS["hata"])
+    mine = trajopt.solve(trajopt.make_scenario(0, uav_link="hata-copy"), "dp")
+    assert mine.objective == trajopt.solve(trajopt.make_scenario(0), "dp").objective
 
 
 # ---------------------------------------------------------------- reference rates

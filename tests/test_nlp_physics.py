@@ -348,15 +348,11 @@ def test_every_scenario_option_has_a_surrogate():
     """The NLP refuses no physics the scenario accepts (its registries cover every name)."""
     from trajopt.formulations import soft_links
     from trajopt.formulations import surrogates as nlp
-    from trajopt.model import scenario as scn
 
-    assert set(UAV_LINKS) == set(scn.UAV_LINK_NAMES)
     assert all(m.smooth for m in UAV_LINKS.values())
     assert all(a.isotropic or a.smooth_gain is not None for a in ANTENNAS.values())
-    assert set(BACKHAUL_LINKS) == set(scn.BACKHAUL_MODEL_NAMES)
     assert all(m.log_affine is not None for m in BACKHAUL_LINKS.values())
-    assert set(AF_FORMS) == set(scn.AF_NAMES)
-    assert set(SHARE_RULES) == set(scn.RELAY_SHARE_NAMES)
+    assert AF_FORMS and SHARE_RULES  # the scenario takes exactly the registered names
     assert set(soft_links.LINK_BUILDERS) == {False, True}
     assert set(nlp.SURROGATES) == set(OBJECTIVES)  # every objective has its smooth form
 

@@ -18,14 +18,10 @@ import numpy as np
 
 from trajopt.errors import TrajoptError
 from trajopt.methods import METHODS
-from trajopt.model.scenario import (
-    AF_NAMES,
-    ANTENNA_NAMES,
-    BACKHAUL_MODEL_NAMES,
-    RELAY_SHARE_NAMES,
-    UAV_LINK_NAMES,
-    _check_pairs,
-)
+from trajopt.model.antenna import ANTENNAS
+from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
+from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
+from trajopt.model.scenario import _check_pairs
 from trajopt.util.io import JSONInputError, loads_json, read_json
 
 
@@ -96,12 +92,12 @@ def _solver_option(text: str) -> tuple[str, Any]:
 
 
 _SCENARIO_FLAGS: tuple[tuple[str, str, Any, str], ...] = (
-    ("--uav-link", "uav_link", UAV_LINK_NAMES, "UAV -> UE path-loss model (hata)"),
-    ("--antenna", "antenna", ANTENNA_NAMES, "antennas of the UAV and the MBSs (omni)"),
+    ("--uav-link", "uav_link", UAV_LINKS, "UAV -> UE path-loss model (hata)"),
+    ("--antenna", "antenna", ANTENNAS, "antennas of the UAV and the MBSs (omni)"),
     ("--backhaul", "backhaul", None, "the UAV is a two-hop AF relay of its MBS"),
-    ("--backhaul-model", "backhaul_model", BACKHAUL_MODEL_NAMES, "MBS -> UAV model (uma)"),
-    ("--af", "af", AF_NAMES, "end-to-end SIR of the AF relay (paper)"),
-    ("--relay-share", "relay_share", RELAY_SHARE_NAMES, "share of relayed UEs (default)"),
+    ("--backhaul-model", "backhaul_model", BACKHAUL_LINKS, "MBS -> UAV model (uma)"),
+    ("--af", "af", AF_FORMS, "end-to-end SIR of the AF relay (paper)"),
+    ("--relay-share", "relay_share", SHARE_RULES, "share of relayed UEs (default)"),
     ("--shadowing-seed", "shadowing_seed", _seed, "seeded log-normal shadowing on MBS -> UAV"),
 )
 

@@ -21,7 +21,7 @@ import math
 import os
 import sys
 import traceback
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -246,7 +246,7 @@ def _add_scenario_flags(parser: argparse.ArgumentParser) -> None:
     for flag, dest, kind, text in _SCENARIO_FLAGS:
         if kind is None:
             parser.add_argument(flag, dest=dest, action="store_true", default=None, help=text)
-        elif isinstance(kind, tuple):
+        elif isinstance(kind, Mapping):
             parser.add_argument(
                 flag, dest=dest, choices=[c.replace("_", "-") for c in kind], default=None,
                 help=text,
@@ -260,7 +260,7 @@ def _scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
     for _, dest, kind, _ in _SCENARIO_FLAGS:
         value = getattr(args, dest)
         if value is not None:
-            out[dest] = value.replace("-", "_") if isinstance(kind, tuple) else value
+            out[dest] = value.replace("-", "_") if isinstance(kind, Mapping) else value
     return out
 
 

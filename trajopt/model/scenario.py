@@ -28,22 +28,12 @@ from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
 
 __all__ = [
-    "AF_NAMES",
-    "ANTENNA_NAMES",
-    "BACKHAUL_MODEL_NAMES",
-    "RELAY_SHARE_NAMES",
     "SCENARIO_FIELDS",
-    "UAV_LINK_NAMES",
     "Scenario",
 ]
 
 #: The names the scenario accepts are the keys of the model registries, one object per model
 #: (adding a model there is all it takes for the scenario to accept its name).
-UAV_LINK_NAMES: tuple[str, ...] = tuple(UAV_LINKS)
-ANTENNA_NAMES: tuple[str, ...] = tuple(ANTENNAS)
-BACKHAUL_MODEL_NAMES: tuple[str, ...] = tuple(BACKHAUL_LINKS)
-AF_NAMES: tuple[str, ...] = tuple(AF_FORMS)
-RELAY_SHARE_NAMES: tuple[str, ...] = tuple(SHARE_RULES)
 
 # Relative tolerance used to decide that T is a whole number of steps.
 _STEP_RTOL = 1e-9
@@ -266,10 +256,10 @@ class Scenario:
             raise ScenarioError(f"h_uav must exceed h_ue ({self.h_ue:g} m); got {self.h_uav:g} m")
         if not self.h_mbs > self.h_ue:
             raise ScenarioError(f"h_mbs must exceed h_ue ({self.h_ue:g} m); got {self.h_mbs:g} m")
-        for name, names in _CHOICES:
-            if not isinstance(getattr(self, name), str) or getattr(self, name) not in names:
+        for name, registry in _CHOICES:
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in registry:
                 raise ScenarioError(
-                    f"{name} must be one of {', '.join(names)}; got {getattr(self, name)!r}"
+                    f"{name} must be one of {', '.join(registry)}; got {getattr(self, name)!r}"
                 )
         if not isinstance(self.backhaul, bool | np.bool_):
             raise ScenarioError(f"backhaul must be true or false; got {self.backhaul!r}")
@@ -479,13 +469,15 @@ _SCALARS: tuple[tuple[str, float, float, str], ...] = (
     ("turn_rate_max_deg_s", 0.0, 3600.0, "deg/s"),
 )
 
-# (field, allowed names) of every field chosen from a registry.
-_CHOICES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("uav_link", UAV_LINK_NAMES),
-    ("antenna", ANTENNA_NAMES),
-    ("backhaul_model", BACKHAUL_MODEL_NAMES),
-    ("af", AF_NAMES),
-    ("relay_share", RELAY_SHARE_NAMES),
+# (field, registry) of every field chosen from a registry.
+#: The registries themselves, read when a scenario is made: a model a user registers
+#: (``UAV_LINKS["mine"] = ...``) is a valid choice from then on.
+_CHOICES: tuple[tuple[str, Mapping[str, Any]], ...] = (
+    ("uav_link", UAV_LINKS),
+    ("antenna", ANTENNAS),
+    ("backhaul_model", BACKHAUL_LINKS),
+    ("af", AF_FORMS),
+    ("relay_share", SHARE_RULES),
 )
 
 #: Names of every field a scenario file or :meth:`Scenario.from_dict` may set.
