@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.methods.steps import below
 from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = [
     "FEASIBILITY_TOL",
     "INTERMEDIATE_TOL",
-    "REFERENCE_RTOL",
     "SHARPEN",
     "TRUST_RADII_M",
     "Continuation",
@@ -31,6 +31,7 @@ __all__ = [
     "failed_status",
     "is_below",
     "run_continuation",
+    "stage_tolerances",
 ]
 
 #: How much sharper the extra stage is when the best stage ends below the DP.
@@ -41,8 +42,6 @@ FEASIBILITY_TOL = 1e-6
 INTERMEDIATE_TOL = 1e-2
 #: Trust-region radii [m] of the last local restarts from the DP.
 TRUST_RADII_M: tuple[float, ...] = (40.0, 10.0, 2.5)
-#: Relative slack below the DP value still reported as "not below" (rounding of J).
-REFERENCE_RTOL = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,11 +147,16 @@ def _best(stages: Sequence[StageResult]) -> StageResult | None:
 
 def is_below(best: StageResult | None, reference: float | None) -> bool:
     """Whether ``best`` (exact) is below ``reference`` beyond rounding."""
-    return (
-        reference is not None
-        and best is not None
-        and best.exact < reference - REFERENCE_RTOL * abs(reference)
-    )
+    return best is not None and below(best.exact, reference)
+
+
+def stage_tolerances(
+    schedule: Sequence[float], tol: float, loose: float
+) -> list[tuple[int, float, float]]:
+    """``(j, beta, tolerance)`` of every stage of ``schedule``: ``tol`` at the last, and
+    ``max(tol, loose)`` before it (those stages only lead into a basin)."""
+    last = len(schedule) - 1
+    return [(j, beta, tol if j == last else max(tol, loose)) for j, beta in enumerate(schedule)]
 
 
 def failed_status(last: StageResult) -> Status:
@@ -204,11 +208,10 @@ def run_continuation(
         return st
 
     x, lam_x, lam_g = x_start, None, None
-    for j, beta in enumerate(schedule):
-        last = j == len(schedule) - 1
+    for j, beta, stage_tol in stage_tolerances(schedule, tol, INTERMEDIATE_TOL):
         st = run(
-            x, lam_x, lam_g, mode=first_mode if j == 0 else "warm", beta=beta,
-            tol=tol if last else max(tol, INTERMEDIATE_TOL), start=start_name,
+            x, lam_x, lam_g, mode=first_mode if j == 0 else "warm", beta=beta, tol=stage_tol,
+            start=start_name,
         )  # fmt: skip
         if st.x is not None:
             x, lam_x, lam_g = st.x, st.lam_x, st.lam_g

@@ -34,6 +34,7 @@ from trajopt.formulations.mip import (
     formulation_for,
 )
 from trajopt.formulations.mip_feasibility import WalkLengths, budget_conflicts, no_path_reason
+from trajopt.methods.steps import check_bool, check_int
 from trajopt.problem.objectives import LONGTERM_OBJECTIVES, OBJECTIVES
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
@@ -194,9 +195,9 @@ def run_mip(
     if warm_start not in ("dp", None):
         raise TrajoptError(f"warm_start must be 'dp' or None; got {warm_start!r}")
     use_dp = warm_start == "dp"
-    for name, flag in (("relaxation", relaxation), ("diagnose", diagnose), ("verbose", verbose)):
-        if not isinstance(flag, bool):
-            raise TrajoptError(f"{name} must be True or False; got {flag!r}")
+    relaxation = check_bool("relaxation", relaxation)
+    diagnose = check_bool("diagnose", diagnose)
+    verbose = check_bool("verbose", verbose)
     if time_limit is not None and not (
         isinstance(time_limit, int | float)
         and not isinstance(time_limit, bool)
@@ -209,10 +210,8 @@ def run_mip(
     if not (isinstance(mip_rel_gap, int | float) and 0 <= mip_rel_gap < 1):
         raise TrajoptError(f"mip_rel_gap must be a number in [0, 1); got {mip_rel_gap!r}")
     lt = None if longterm is None else lookup(LONGTERM_MILP, longterm, "longterm objective")
-    if lt is not None and (
-        isinstance(n_tangents, bool) or not isinstance(n_tangents, int) or n_tangents < 2
-    ):
-        raise TrajoptError(f"n_tangents must be a whole number >= 2; got {n_tangents!r}")
+    if lt is not None:
+        n_tangents = check_int("n_tangents", n_tangents, 2)
     options = check_solver_options(backend, solver_options)
     if time_limit is None:
         limit = DEFAULT_TIME_LIMIT_S if lt is None else LONGTERM_TIME_LIMIT_S

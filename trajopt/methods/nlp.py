@@ -37,7 +37,6 @@ per structure and reused across warm starts, stages and calls; only ``p`` change
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -47,7 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.nlp import TRANSCRIPTIONS
-from trajopt.formulations.smoothing import DEFAULT_BETAS, TAU_SCALE, rank_weights
+from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.methods.continuation import (
     StageResult,
     failed_status,
@@ -55,7 +54,16 @@ from trajopt.methods.continuation import (
     run_continuation,
 )
 from trajopt.methods.dp import run_dp
-from trajopt.methods.starts import exact_objective, resolve_start
+from trajopt.methods.starts import resolve_start
+from trajopt.methods.steps import (
+    below_message,
+    check_betas,
+    check_bool,
+    check_int,
+    check_positive,
+    exact_objective,
+    gain,
+)
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -155,39 +163,12 @@ def _aux_start(problem: Problem, tr: Any, wp: NDArray[np.float64]) -> NDArray[np
     return problem.objective_fn(rates)[:, None]  # the p5 objective: the percentile
 
 
-def _check_betas(betas: Sequence[float] | None, objective: str) -> tuple[float, ...]:
-    if betas is None:
-        return DEFAULT_BETAS[objective]
-    try:
-        out = tuple(float(b) for b in betas)
-    except (TypeError, ValueError):
-        raise TrajoptError(
-            f"betas must be a sequence of positive numbers [1/dB]; got {betas!r}"
-        ) from None
-    if not out or not all(math.isfinite(b) and b > 0 for b in out):
-        raise TrajoptError(f"betas must be a non-empty sequence of positive numbers; got {betas!r}")
-    return out
-
-
-def _gain(value: float, base: float | None) -> float | None:
-    """Relative gain ``(value - base) / |base|`` (None without a base)."""
-    if base is None or not math.isfinite(base) or base == 0:
-        return None
-    return (value - base) / abs(base)
-
-
 def _dp(problem: Problem) -> float | None:
     """The grid optimum, for the gain over the DP of any start (None off the grid)."""
     try:
         return float(run_dp(problem).stats["dp_value"])
     except TrajoptError:
         return None
-
-
-def _check_int(name: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
-        raise TrajoptError(f"{name} must be a whole number >= {lo}; got {value!r}")
-    return int(value)
 
 
 #: ``first_init`` option -> IPOPT start mode of the first stage.
@@ -268,15 +249,12 @@ def run_ipopt(
             f"solver {solver!r} runs on the transcription(s) {', '.join(spec.transcriptions)}, "
             f"not {transcription!r}; pass transcription={spec.transcriptions[0]!r}"
         )
-    if not isinstance(verbose, bool | np.bool_):
-        raise TrajoptError(f"verbose must be true or false; got {verbose!r}")
+    verbose = check_bool("verbose", verbose)
     solver_options = check_solver_options(spec, solver_options)
-    schedule = _check_betas(betas, problem.objective)
-    max_iter = _check_int("max_iter", max_iter, 1)
-    if not (isinstance(tol, int | float) and math.isfinite(tol) and tol > 0):
-        raise TrajoptError(f"tol must be a positive number; got {tol!r}")
-    if not isinstance(kinematic, bool | np.bool_):
-        raise TrajoptError(f"kinematic must be true or false; got {kinematic!r}")
+    schedule = check_betas(betas, problem.objective)
+    max_iter = check_int("max_iter", max_iter, 1)
+    tol = check_positive("tol", tol)
+    kinematic = check_bool("kinematic", kinematic)
     t0 = time.perf_counter()
     tr = build(problem.scenario, problem.n_steps, problem.objective, bool(kinematic))
     build_time = time.perf_counter() - t0
@@ -352,17 +330,16 @@ def run_ipopt(
         stats["objective_exact"] = best.exact
         start_value = None if wp0 is None else exact_objective(problem, wp0)
         stats["start_objective"] = start_value
-        stats["gain_over_start"] = _gain(best.exact, start_value)
-        stats["gain_over_dp"] = _gain(best.exact, reference if start_name == "dp" else _dp(problem))
+        stats["gain_over_start"] = gain(best.exact, start_value)
+        stats["gain_over_dp"] = gain(best.exact, reference if start_name == "dp" else _dp(problem))
         if reference is not None:
-            stats["gain_over_reference"] = (best.exact - reference) / abs(reference)
+            stats["gain_over_reference"] = gain(best.exact, reference)
             if is_below(best, reference):
                 status = Status.BELOW_REFERENCE
-                message = (
-                    f"the best NLP stage (exact J = {best.exact:.10g}) ends below the DP "
-                    f"optimum it started from ({reference:.10g}), even after a sharper beta, "
-                    f"a restart and trust regions around the DP"
-                )
+                message = below_message(
+                    "the best NLP stage", best.exact, reference,
+                    after=", even after a sharper beta, a restart and trust regions around the DP",
+                )  # fmt: skip
     capped = [i for i, st in enumerate(stages) if st.status is Status.USER_LIMIT]
     if capped:
         stats["stages_at_cap"] = capped

@@ -30,7 +30,6 @@ from trajopt.formulations.ocp import (
 )
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.methods.continuation import StageResult, failed_status, run_continuation
-from trajopt.methods.nlp import _check_betas, _check_int
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
     clip_controls,
@@ -42,6 +41,8 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
+from trajopt.methods.steps import check_betas as _check_betas
+from trajopt.methods.steps import check_int as _check_int
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import VEHICLES
 from trajopt.problem.problem import Problem

@@ -31,7 +31,7 @@ The pipeline of :func:`run_sca`, as the NLP's (:mod:`trajopt.methods.nlp`):
 4. the answer is the best of the start and the accepted iterates on the *exact*
    objective (under the filter, the last accepted point), so never below the start; a
    start itself below the DP value it came from (rounding beyond
-   :data:`~trajopt.methods.continuation.REFERENCE_RTOL`) would be :attr:`Status.BELOW_REFERENCE`.
+   :data:`~trajopt.methods.steps.REFERENCE_RTOL`) would be :attr:`Status.BELOW_REFERENCE`.
 
 Status: ``optimal`` when the last stage converged, ``user_limit`` when ``max_iter``
 subproblems were solved first. ``stats["history"]`` has one record per subproblem.
@@ -42,7 +42,6 @@ continuous metric (:mod:`trajopt.methods.sca_ocp`). See ``docs/sca.md``.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -60,9 +59,19 @@ from trajopt.formulations.sca import (
     smoothed_objective,
     subproblem,
 )
-from trajopt.formulations.smoothing import DEFAULT_BETAS, TAU_SCALE, rank_weights
-from trajopt.methods.continuation import REFERENCE_RTOL, TRUST_RADII_M
-from trajopt.methods.starts import exact_objective, resolve_start
+from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
+from trajopt.methods.continuation import TRUST_RADII_M, stage_tolerances
+from trajopt.methods.starts import resolve_start
+from trajopt.methods.steps import (
+    below,
+    below_message,
+    check_betas,
+    check_bool,
+    check_int,
+    check_positive,
+    exact_objective,
+    gain,
+)
 from trajopt.methods.trust_region import (
     CONIC_TOL,
     ETA,
@@ -115,34 +124,6 @@ class _State:
     value: float
     grad: NDArray[np.float64]
     factor: NDArray[np.float64] | None
-
-
-def _check_betas(betas: Any, objective: str) -> tuple[float, ...]:
-    if betas is None:
-        return DEFAULT_BETAS[objective]
-    bad = f"betas must be a non-empty sequence of positive numbers [1/dB]; got {betas!r}"
-    try:
-        schedule = tuple(float(b) for b in betas)
-    except (TypeError, ValueError):
-        raise TrajoptError(bad) from None
-    if not schedule or not all(math.isfinite(b) and b > 0 for b in schedule):
-        raise TrajoptError(bad)
-    return schedule
-
-
-def _check_positive(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
-        raise TrajoptError(f"{name} must be a positive number; got {value!r}")
-    if not (math.isfinite(value) and value > 0):
-        raise TrajoptError(f"{name} must be a positive number; got {value!r}")
-    return float(value)
-
-
-def _check_misc(max_iter: Any, verbose: Any) -> None:
-    if isinstance(max_iter, bool) or not isinstance(max_iter, int | np.integer) or max_iter < 1:
-        raise TrajoptError(f"max_iter must be a whole number >= 1; got {max_iter!r}")
-    if not isinstance(verbose, bool | np.bool_):
-        raise TrajoptError(f"verbose must be true or false; got {verbose!r}")
 
 
 def _repair(center: NDArray, step: NDArray, max_step: float) -> float:
@@ -306,13 +287,6 @@ class _Runner:
                   f"pred={pred:.3e} rho={rho:+.3f} radius={radius_m:.3g} m {verdict}")  # fmt: skip
 
 
-def _below(value: float | None, reference: float | None) -> bool:
-    """Whether ``value`` (None: nothing) ends below ``reference`` beyond rounding."""
-    if reference is None:
-        return False
-    return value is None or value < reference - REFERENCE_RTOL * abs(reference)
-
-
 def run_sca(
     problem: Problem,
     *,
@@ -392,10 +366,11 @@ def run_sca(
         For a bad option value or an unknown or not-installed solver.
     """
     t_start = time.perf_counter()
-    schedule = _check_betas(betas, problem.objective)
-    tol = _check_positive("tol", tol)
-    trust_radius = _check_positive("trust_radius", trust_radius)
-    _check_misc(max_iter, verbose)
+    schedule = check_betas(betas, problem.objective)
+    tol = check_positive("tol", tol)
+    trust_radius = check_positive("trust_radius", trust_radius)
+    max_iter = check_int("max_iter", max_iter, 1)
+    verbose = check_bool("verbose", verbose)
     lookup(MODELS, model, "model")
     lookup(ACCEPTANCE, acceptance, "acceptance")
     spec = get_conic_solver(solver)
@@ -409,7 +384,7 @@ def run_sca(
             problem, spec, warm_start=warm_start, model=model, acceptance=acceptance,
             schedule=schedule,
             max_iter=int(max_iter), tol=tol, trust_radius=trust_radius,
-            h=2.0 if h is None else _check_positive("h", h), verbose=bool(verbose),
+            h=2.0 if h is None else check_positive("h", h), verbose=bool(verbose),
             options=options, t_start=t_start,
         )  # fmt: skip
     if h is not None:
@@ -444,11 +419,9 @@ def run_sca(
     done = True  # whether the last stage run converged
     if sub is not None:  # N = 1: the only path, nothing to optimise
         build_time += run.compile(schedule[0], trust_radius)
-        for j, beta in enumerate(schedule):
+        for j, beta, stage_tol in stage_tolerances(schedule, tol, INTERMEDIATE_TOL):
             if run.failure:
                 break
-            # stages before the last only lead into a basin: a looser tolerance
-            stage_tol = tol if j == len(schedule) - 1 else max(tol, INTERMEDIATE_TOL)
             stages.append(f"beta{j}")
             done = run.stage(run.current, beta, stage_tol, stages[-1], radius_m=trust_radius,
                              max_radius_m=width)  # fmt: skip
@@ -499,13 +472,12 @@ def _solution(
         if not kept:
             notes.append("no step was accepted: the start is returned")
     if reference is not None and waypoints is not None:
-        stats["gain_over_reference"] = (j_best - reference) / abs(reference)
-        if _below(j_best, reference):
+        stats["gain_over_reference"] = gain(j_best, reference)
+        if below(j_best, reference):
             # the filter keeps every accepted point at or above the start: only a start
             # below its own reference (rounding beyond REFERENCE_RTOL) gets here
             status = Status.BELOW_REFERENCE
-            notes.insert(0, f"the SCA answer (exact J = {j_best:.10g}) ends below the DP "
-                            f"optimum it started from ({reference:.10g})")  # fmt: skip
+            notes.insert(0, below_message("the SCA answer", j_best, reference))
     return Solution(
         status=status,
         waypoints=waypoints,

@@ -38,7 +38,7 @@ from trajopt.formulations.ocp import OCPProgramme, build
 from trajopt.formulations.sca import SmoothedObjective, nsd_factor, smoothed_objective
 from trajopt.formulations.sca_ocp import OCPSubproblem, linear_offset, ocp_subproblem, turn_rows
 from trajopt.formulations.smoothing import TAU_SCALE
-from trajopt.methods.continuation import REFERENCE_RTOL
+from trajopt.methods.continuation import stage_tolerances
 from trajopt.methods.ocp import LIMIT_MARGIN
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
@@ -49,6 +49,7 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
+from trajopt.methods.steps import below, below_message, gain
 from trajopt.methods.trust_region import (
     CONIC_TOL,
     ETA,
@@ -328,8 +329,7 @@ def run_sca_ocp(
     if pt is not None:
         run.keep(run.judge(pt))  # the start of the iterates: the first to be kept
         run.start_j = run.current_j
-        for j, beta in enumerate(schedule):
-            stage_tol = tol if j == len(schedule) - 1 else max(tol, INTERMEDIATE_TOL)
+        for j, beta, stage_tol in stage_tolerances(schedule, tol, INTERMEDIATE_TOL):
             stages.append(f"beta{j}")
             pt, done = run.stage(pt, beta, stage_tol, stages[-1], trust_radius, width)
             if run.failure:
@@ -374,13 +374,14 @@ def run_sca_ocp(
     else:
         traj = top[1]
         stats["objective_continuous_exact"] = top[0]
-        stats["gain_over_start"] = (top[0] - reference) / abs(reference) if reference else None
+        stats["gain_over_start"] = gain(top[0], reference)
         if "dp_value" in start_stats:
             stats["gain_over_reference"] = stats["gain_over_start"]
-        if top[0] < reference - REFERENCE_RTOL * abs(reference):
+        if below(top[0], reference):
             status = Status.BELOW_REFERENCE
-            notes.insert(0, f"the best SCA iterate (continuous J = {top[0]:.10g}) ends below "
-                            f"the start it came from ({reference:.10g})")  # fmt: skip
+            notes.insert(0, below_message("the best SCA iterate", top[0], reference,
+                                          metric="continuous",
+                                          origin="the start it came from"))  # fmt: skip
     return Solution(
         status=status,
         waypoints=None if traj is None else traj.waypoints,

@@ -27,7 +27,7 @@ from trajopt.problem.problem import Problem
 from trajopt.result import Result
 from trajopt.util.io import read_json
 
-__all__ = ["WARM_STARTS", "Start", "exact_objective", "resample_path", "resolve_start"]
+__all__ = ["WARM_STARTS", "Start", "resample_path", "resolve_start"]
 
 #: Relative slack with which a start is said to keep the speed limit.
 _SPEED_RTOL = 1e-9
@@ -53,11 +53,6 @@ class Start:
     waypoints: NDArray[np.float64] | None
     reference: float | None = None
     stats: dict[str, Any] = field(default_factory=dict)
-
-
-def exact_objective(problem: Problem, waypoints: NDArray[np.float64]) -> float:
-    """The discrete ``J = sum_{i<N} C(r_i)`` of waypoints ``(N+1, 2)`` [m]."""
-    return float(problem.objective_fn(problem.channel.rates(waypoints[:-1])).sum())
 
 
 def resample_path(points: Any, n_steps: int) -> NDArray[np.float64]:

@@ -1,0 +1,113 @@
+r"""The steps the methods' pipelines share, written once.
+
+A method's ``run_*`` reads as a few named steps (check, build, start, solve, report). The
+ones several methods take are here: the option checks, the exact re-evaluation of
+waypoints, the relative gains, the verdict against the value a run must not end below
+(:attr:`~trajopt.status.Status.BELOW_REFERENCE` and its sentence). Starts are resolved in
+:mod:`trajopt.methods.starts`, the beta continuation is :mod:`trajopt.methods.continuation`,
+the SCvx rules :mod:`trajopt.methods.trust_region`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.errors import TrajoptError
+from trajopt.formulations.smoothing import DEFAULT_BETAS
+from trajopt.problem.problem import Problem
+
+__all__ = [
+    "REFERENCE_RTOL",
+    "below",
+    "below_message",
+    "check_betas",
+    "check_bool",
+    "check_int",
+    "check_positive",
+    "exact_objective",
+    "gain",
+]
+
+#: Relative slack below the reference (the DP value) still reported as "not below"
+#: (rounding of ``J``).
+REFERENCE_RTOL = 1e-12
+
+
+# ---------------------------------------------------------------------------- checks
+def check_int(name: str, value: Any, lo: int) -> int:
+    """``value`` as an ``int`` if it is a whole number ``>= lo`` (not a bool), else a
+    :class:`TrajoptError` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
+        raise TrajoptError(f"{name} must be a whole number >= {lo}; got {value!r}")
+    return int(value)
+
+
+def check_bool(name: str, value: Any) -> bool:
+    """``value`` as a ``bool`` if it is one (numpy's included), else a :class:`TrajoptError`."""
+    if not isinstance(value, bool | np.bool_):
+        raise TrajoptError(f"{name} must be true or false; got {value!r}")
+    return bool(value)
+
+
+def check_positive(name: str, value: Any) -> float:
+    """``value`` as a ``float`` if it is a finite number ``> 0`` (not a bool), else a
+    :class:`TrajoptError`."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+        raise TrajoptError(f"{name} must be a positive number; got {value!r}")
+    if not (math.isfinite(value) and value > 0):
+        raise TrajoptError(f"{name} must be a positive number; got {value!r}")
+    return float(value)
+
+
+def check_betas(betas: Any, objective: str) -> tuple[float, ...]:
+    """The continuation schedule ``beta`` [1/dB]: ``betas`` as floats, or the objective's
+    :data:`~trajopt.formulations.smoothing.DEFAULT_BETAS` for None."""
+    if betas is None:
+        return DEFAULT_BETAS[objective]
+    bad = f"betas must be a non-empty sequence of positive numbers [1/dB]; got {betas!r}"
+    try:
+        schedule = tuple(float(b) for b in betas)
+    except (TypeError, ValueError):
+        raise TrajoptError(bad) from None
+    if not schedule or not all(math.isfinite(b) and b > 0 for b in schedule):
+        raise TrajoptError(bad)
+    return schedule
+
+
+# ---------------------------------------------------------------------------- evaluation
+def exact_objective(problem: Problem, waypoints: NDArray[np.float64]) -> float:
+    """The discrete ``J = sum_{i<N} C(r_i)`` of waypoints ``(N+1, 2)`` [m]."""
+    return float(problem.objective_fn(problem.channel.rates(waypoints[:-1])).sum())
+
+
+def gain(value: float, base: float | None) -> float | None:
+    """Relative gain ``(value - base) / |base|`` (None without a finite, nonzero base)."""
+    if base is None or not math.isfinite(base) or base == 0:
+        return None
+    return (value - base) / abs(base)
+
+
+# ---------------------------------------------------------------------------- verdict
+def below(value: float, reference: float | None) -> bool:
+    """Whether ``value`` ends below ``reference`` (None: none) beyond rounding
+    (:data:`REFERENCE_RTOL`)."""
+    return reference is not None and value < reference - REFERENCE_RTOL * abs(reference)
+
+
+def below_message(
+    what: str,
+    value: float,
+    reference: float,
+    *,
+    metric: str = "exact",
+    origin: str = "the DP optimum it started from",
+    after: str = "",
+) -> str:
+    """The sentence of a :attr:`~trajopt.status.Status.BELOW_REFERENCE` result: ``what``
+    (``"the SCA answer"``) with its ``metric`` ``J = value`` ends below ``origin``'s
+    ``reference``, ``after`` what was tried."""
+    return f"{what} ({metric} J = {value:.10g}) ends below {origin} ({reference:.10g}){after}"
