@@ -37,8 +37,8 @@ per structure and reused across warm starts, stages and calls; only ``p`` change
 
 from __future__ import annotations
 
-import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -48,14 +48,16 @@ from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.nlp import TRANSCRIPTIONS
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.methods.continuation import (
+    Continuation,
     StageResult,
     failed_status,
     is_below,
     run_continuation,
 )
 from trajopt.methods.dp import run_dp
-from trajopt.methods.starts import resolve_start
+from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
+    Clock,
     below_message,
     check_betas,
     check_bool,
@@ -63,11 +65,12 @@ from trajopt.methods.steps import (
     check_positive,
     exact_objective,
     gain,
+    start_record,
 )
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
-from trajopt.solvers.nlpsol import check_solver_options, solve_nlp
+from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = ["run_ipopt", "solve_stage"]
@@ -241,7 +244,58 @@ def run_ipopt(
         where there is no start point or no grid); ``stats["dp_value"]`` and
         ``stats["gain_over_reference"]`` when started from the DP.
     """
-    t_start = time.perf_counter()
+    clock = Clock()
+    opts = _check(
+        problem, betas=betas, max_iter=max_iter, tol=tol, kinematic=kinematic, solver=solver,
+        transcription=transcription, first_init=first_init, verbose=verbose,
+        solver_options=solver_options,
+    )  # fmt: skip
+    with clock.build():
+        tr = opts.build(problem.scenario, problem.n_steps, problem.objective, opts.kinematic)
+    start = resolve_start(problem, warm_start)
+    x_start = _start_point(problem, tr, start)
+    wp_start = tr.unpack(x_start)[0]
+    cont = run_continuation(
+        _Stages(problem, tr, opts, wp_start), x_start, opts.schedule, tol=opts.tol,
+        first_mode=_first_mode(opts, start), start_name=start.name,
+        reference=start.reference, ranked=tr.n_weights > 0, start_center=wp_start,
+    )  # fmt: skip
+    stats = _stats(tr, opts, start, cont.stages)
+    status, raw, waypoints, message = _verdict(problem, start, cont, stats)
+    message = _cap_note(cont.stages, opts.max_iter, stats, message)
+    return clock.solution(
+        status=status,
+        waypoints=waypoints,
+        raw_status=raw,
+        iterations=sum(s.iterations for s in cont.stages),
+        message=message,
+        stats=stats,
+    )
+
+
+@dataclass(frozen=True)
+class _Options:
+    """The options of one :func:`run_ipopt` call, checked."""
+
+    solver: str
+    spec: NLPSolver
+    transcription: str
+    build: Callable[..., Any]
+    schedule: tuple[float, ...]
+    max_iter: int
+    tol: float
+    kinematic: bool
+    first_init: str
+    verbose: bool
+    solver_options: dict[str, Any]
+
+
+def _check(
+    problem: Problem, *, betas: Any, max_iter: Any, tol: Any, kinematic: Any, solver: str,
+    transcription: str, first_init: str, verbose: Any, solver_options: Any,
+) -> _Options:  # fmt: skip
+    """Check :func:`run_ipopt`'s options (bad input: :class:`TrajoptError`) before anything
+    is built."""
     spec = get_nlp_solver(solver)
     build = lookup(TRANSCRIPTIONS, transcription, "transcription")
     if transcription not in spec.transcriptions:
@@ -250,112 +304,120 @@ def run_ipopt(
             f"not {transcription!r}; pass transcription={spec.transcriptions[0]!r}"
         )
     verbose = check_bool("verbose", verbose)
-    solver_options = check_solver_options(spec, solver_options)
+    options = check_solver_options(spec, solver_options)
     schedule = check_betas(betas, problem.objective)
     max_iter = check_int("max_iter", max_iter, 1)
     tol = check_positive("tol", tol)
     kinematic = check_bool("kinematic", kinematic)
-    t0 = time.perf_counter()
-    tr = build(problem.scenario, problem.n_steps, problem.objective, bool(kinematic))
-    build_time = time.perf_counter() - t0
+    lookup(FIRST_INITS, first_init, "first_init")
+    return _Options(
+        solver, spec, transcription, build, schedule, max_iter, tol, kinematic, first_init,
+        verbose, options,
+    )  # fmt: skip
 
-    start = resolve_start(problem, warm_start)
-    wp0, reference, start_stats, start_name = (
-        start.waypoints,
-        start.reference,
-        start.stats,
-        start.name,
-    )
-    if wp0 is None:  # "none": the solver's own initial point (CasADi's zeros, clipped)
-        x_start = np.zeros(tr.n_x)
-    else:
-        x_start = tr.pack(wp0, _aux_start(problem, tr, wp0))
-    first_mode = lookup(FIRST_INITS, first_init, "first_init")
-    if start_name in ("line", "none"):
-        first_mode = "cold"  # the cold start: the solver's own initialisation
 
-    ranked = tr.n_weights > 0  # p5: CVaR stages, then frozen-rank stages
-    wp_start = tr.unpack(x_start)[0]
+def _start_point(problem: Problem, tr: Any, start: Start) -> NDArray[np.float64]:
+    """The NLP's primal start ``x`` at the start's waypoints (with their auxiliaries), or
+    zeros for ``"none"`` (the solver's own initial point: CasADi's zeros, clipped)."""
+    if start.waypoints is None:
+        return np.zeros(tr.n_x)
+    return tr.pack(start.waypoints, _aux_start(problem, tr, start.waypoints))
 
-    def stage(
-        x0: Any, lx: Any, lg: Any, *, mode: str, beta: float, tol: float, start: str,
+
+def _first_mode(opts: _Options, start: Start) -> str:
+    """How the first stage starts the solver (:data:`FIRST_INITS`); a cold start (the
+    solver's own initialisation) from the line or no point."""
+    if start.name in ("line", "none"):
+        return "cold"
+    return FIRST_INITS[opts.first_init]
+
+
+@dataclass(frozen=True)
+class _Stages:
+    """The continuation's ``stage``: :func:`solve_stage` with the run's options, the frozen
+    ranks (``p5``) and the trust region taken at a stage's waypoints or the start's."""
+
+    problem: Problem
+    tr: Any
+    opts: _Options
+    wp_start: NDArray[np.float64]
+
+    def __call__(
+        self, x0: Any, lx: Any, lg: Any, *, mode: str, beta: float, tol: float, start: str,
         ranked: bool = False, center: Any = None, radius: float | None = None,
     ) -> StageResult:  # fmt: skip
-        # center: a stage (its waypoints), the start's waypoints, or none (the start)
-        origin = center.waypoints if isinstance(center, StageResult) else wp_start
+        """Solve one stage; ``center`` a stage (its waypoints), or anything else for the
+        start's waypoints."""
+        origin = center.waypoints if isinstance(center, StageResult) else self.wp_start
         kw: dict[str, Any] = {}
         if ranked:  # p5's local model: ranks frozen at the origin
-            kw["weights"] = rank_weights(problem, origin)
+            kw["weights"] = rank_weights(self.problem, origin)
         if radius is not None:
             kw["center"], kw["radius"] = origin, radius
+        o = self.opts
         return solve_stage(
-            problem, tr, solver=solver, x0=x0, lam_x0=lx, lam_g0=lg, max_iter=max_iter,
-            tol=tol, verbose=verbose, solver_options=solver_options, mode=mode, beta=beta,
-            start=start, **kw,
+            self.problem, self.tr, solver=o.solver, x0=x0, lam_x0=lx, lam_g0=lg,
+            max_iter=o.max_iter, tol=tol, verbose=o.verbose, solver_options=o.solver_options,
+            mode=mode, beta=beta, start=start, **kw,
         )  # fmt: skip
 
-    cont = run_continuation(
-        stage, x_start, schedule, tol=tol, first_mode=first_mode, start_name=start_name,
-        reference=reference, ranked=ranked, start_center=wp_start,
-    )  # fmt: skip
-    stages, best = cont.stages, cont.best
 
-    total_iter = sum(s.iterations for s in stages)
-    stats: dict[str, Any] = {
-        **start_stats,
-        "warm_start": start_name,
-        "solver": solver,
-        "transcription": transcription,
-        "kinematic": bool(kinematic),
-        "first_init": first_init,
-        "betas": list(schedule),
+def _stats(tr: Any, opts: _Options, start: Start, stages: list[StageResult]) -> dict[str, Any]:
+    """The run's ``stats``: the start, the options, the programme's size, every stage."""
+    return {
+        **start_record(start.name, start.stats),
+        "solver": opts.solver,
+        "transcription": opts.transcription,
+        "kinematic": opts.kinematic,
+        "first_init": opts.first_init,
+        "betas": list(opts.schedule),
         "stages": [s.summary() for s in stages],
         "n_stages": len(stages),
         "nlp_time_s": sum(s.time for s in stages),
         "n_x": tr.n_x,
         "n_g": tr.n_g,
     }
-    message = ""
+
+
+def _verdict(
+    problem: Problem, start: Start, cont: Continuation, stats: dict[str, Any]
+) -> tuple[Status, str, NDArray[np.float64] | None, str]:
+    """``(status, raw status, waypoints, message)`` of the best stage, its gains in
+    ``stats``; :attr:`Status.BELOW_REFERENCE` if it ends below the DP it started from."""
+    stages, best, reference = cont.stages, cont.best, start.reference
     if best is None:
         last = stages[-1]
-        status, raw = failed_status(last), last.raw_status
-        message = f"no stage produced a feasible point (last: {last.raw_status})"
-        waypoints = None
         stats["constraint_violation"] = last.violation
-    else:
-        status, raw = best.status, best.raw_status
-        waypoints = best.waypoints
-        stats["constraint_violation"] = best.violation
-        stats["best_stage"] = stages.index(best)
-        stats["objective_exact"] = best.exact
-        start_value = None if wp0 is None else exact_objective(problem, wp0)
-        stats["start_objective"] = start_value
-        stats["gain_over_start"] = gain(best.exact, start_value)
-        stats["gain_over_dp"] = gain(best.exact, reference if start_name == "dp" else _dp(problem))
-        if reference is not None:
-            stats["gain_over_reference"] = gain(best.exact, reference)
-            if is_below(best, reference):
-                status = Status.BELOW_REFERENCE
-                message = below_message(
-                    "the best NLP stage", best.exact, reference,
-                    after=", even after a sharper beta, a restart and trust regions around the DP",
-                )  # fmt: skip
+        message = f"no stage produced a feasible point (last: {last.raw_status})"
+        return failed_status(last), last.raw_status, None, message
+    stats["constraint_violation"] = best.violation
+    stats["best_stage"] = stages.index(best)
+    stats["objective_exact"] = best.exact
+    start_value = None if start.waypoints is None else exact_objective(problem, start.waypoints)
+    stats["start_objective"] = start_value
+    stats["gain_over_start"] = gain(best.exact, start_value)
+    stats["gain_over_dp"] = gain(best.exact, reference if start.name == "dp" else _dp(problem))
+    status, message = best.status, ""
+    if reference is not None:
+        stats["gain_over_reference"] = gain(best.exact, reference)
+        if is_below(best, reference):
+            status = Status.BELOW_REFERENCE
+            message = below_message(
+                "the best NLP stage", best.exact, reference,
+                after=", even after a sharper beta, a restart and trust regions around the DP",
+            )  # fmt: skip
+    return status, best.raw_status, best.waypoints, message
+
+
+def _cap_note(stages: list[StageResult], max_iter: int, stats: dict[str, Any], message: str) -> str:
+    """``message`` with a note of the stages stopped at the iteration cap (listed in
+    ``stats["stages_at_cap"]``), if any."""
     capped = [i for i, st in enumerate(stages) if st.status is Status.USER_LIMIT]
-    if capped:
-        stats["stages_at_cap"] = capped
-        note = (
-            f"stage(s) {', '.join(map(str, capped))} of {len(stages)} stopped at the "
-            f"iteration cap (max_iter = {max_iter} per stage)"
-        )
-        message = f"{message}; {note}" if message else note
-    return Solution(
-        status=status,
-        waypoints=waypoints,
-        raw_status=raw,
-        iterations=total_iter,
-        build_time=build_time,
-        # everything but the build: the warm start (the DP), the stages, the checks
-        solve_time=time.perf_counter() - t_start - build_time,
-        message=message,
-        stats=stats,
+    if not capped:
+        return message
+    stats["stages_at_cap"] = capped
+    note = (
+        f"stage(s) {', '.join(map(str, capped))} of {len(stages)} stopped at the "
+        f"iteration cap (max_iter = {max_iter} per stage)"
     )
+    return f"{message}; {note}" if message else note

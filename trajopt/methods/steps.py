@@ -3,14 +3,18 @@ r"""The steps the methods' pipelines share, written once.
 A method's ``run_*`` reads as a few named steps (check, build, start, solve, report). The
 ones several methods take are here: the option checks, the exact re-evaluation of
 waypoints, the relative gains, the verdict against the value a run must not end below
-(:attr:`~trajopt.status.Status.BELOW_REFERENCE` and its sentence). Starts are resolved in
-:mod:`trajopt.methods.starts`, the beta continuation is :mod:`trajopt.methods.continuation`,
-the SCvx rules :mod:`trajopt.methods.trust_region`.
+(:attr:`~trajopt.status.Status.BELOW_REFERENCE` and its sentence), the run's clock and the
+head of its statistics record. Starts are resolved in :mod:`trajopt.methods.starts`, the
+beta continuation is :mod:`trajopt.methods.continuation`, the SCvx rules
+:mod:`trajopt.methods.trust_region`.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -19,9 +23,11 @@ from numpy.typing import NDArray
 from trajopt.errors import TrajoptError
 from trajopt.formulations.smoothing import DEFAULT_BETAS
 from trajopt.problem.problem import Problem
+from trajopt.result import Solution
 
 __all__ = [
     "REFERENCE_RTOL",
+    "Clock",
     "below",
     "below_message",
     "check_betas",
@@ -30,6 +36,7 @@ __all__ = [
     "check_positive",
     "exact_objective",
     "gain",
+    "start_record",
 ]
 
 #: Relative slack below the reference (the DP value) still reported as "not below"
@@ -111,3 +118,42 @@ def below_message(
     (``"the SCA answer"``) with its ``metric`` ``J = value`` ends below ``origin``'s
     ``reference``, ``after`` what was tried."""
     return f"{what} ({metric} J = {value:.10g}) ends below {origin} ({reference:.10g}){after}"
+
+
+# ---------------------------------------------------------------------------- record
+def start_record(name: str, stats: Mapping[str, Any]) -> dict[str, Any]:
+    """The head of a continuous method's ``stats``: what its start did, and its name."""
+    return {**stats, "warm_start": name}
+
+
+class Clock:
+    """The wall clock of one run: started at ``t_start``, with its build time.
+
+    ``build_time`` is what :meth:`build` timed (or, set by :meth:`built`, everything up to
+    then); the :class:`Solution`'s ``solve_time`` is the rest of the run.
+    """
+
+    def __init__(self, t_start: float | None = None) -> None:
+        self.t_start = time.perf_counter() if t_start is None else t_start
+        self.build_time = 0.0
+
+    @contextmanager
+    def build(self) -> Iterator[None]:
+        """Count the time of the ``with`` block as build time."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.build_time += time.perf_counter() - t0
+
+    def built(self) -> None:
+        """Count everything since the start as build time (the rest is the solve)."""
+        self.build_time = time.perf_counter() - self.t_start
+
+    def solution(self, **fields: Any) -> Solution:
+        """The run's :class:`Solution` of ``fields``, with its build and solve times."""
+        return Solution(
+            build_time=self.build_time,
+            solve_time=time.perf_counter() - self.t_start - self.build_time,
+            **fields,
+        )
