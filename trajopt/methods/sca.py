@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -61,8 +61,9 @@ from trajopt.formulations.sca import (
 )
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.methods.continuation import TRUST_RADII_M, stage_tolerances
-from trajopt.methods.starts import resolve_start
+from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
+    Clock,
     below,
     below_message,
     check_betas,
@@ -71,6 +72,7 @@ from trajopt.methods.steps import (
     check_positive,
     exact_objective,
     gain,
+    start_record,
 )
 from trajopt.methods.trust_region import (
     CONIC_TOL,
@@ -99,7 +101,7 @@ from trajopt.solvers.conic import (
 )
 from trajopt.status import Status
 
-__all__ = ["ACCEPTANCE", "ETA", "FORMULATIONS", "RADIUS_TOL_M", "run_sca"]
+__all__ = ["ACCEPTANCE", "ETA", "FORMULATIONS", "RADIUS_TOL_M", "SCAOptions", "run_sca"]
 
 #: Relative margin of the subproblem's speed cones, above the conic tolerance, so that a
 #: step rarely needs :func:`_repair` to meet the limit itself (which holds exactly).
@@ -153,15 +155,14 @@ class _Runner:
     """
 
     def __init__(
-        self, problem: Problem, sub: Subproblem | None, obj: SmoothedObjective, spec: ConicSolver,
-        *, start_m: NDArray[np.float64], model: str, acceptance: str, max_iter: int,
-        solver_options: dict[str, Any], verbose: bool, t_start: float,
+        self, problem: Problem, sub: Subproblem | None, obj: SmoothedObjective,
+        opts: SCAOptions, *, start_m: NDArray[np.float64], t_start: float,
     ) -> None:  # fmt: skip
         sc = problem.scenario
-        self.problem, self.sub, self.obj, self.spec = problem, sub, obj, spec
-        self.model, self.max_iter, self.verbose = model, max_iter, verbose
-        self.exact_filter = acceptance == "exact"
-        self.solver_options, self.t_start = solver_options, t_start
+        self.problem, self.sub, self.obj, self.spec = problem, sub, obj, opts.spec
+        self.model, self.max_iter, self.verbose = opts.model, opts.max_iter, opts.verbose
+        self.exact_filter = opts.acceptance == "exact"
+        self.solver_options, self.t_start = opts.solver_options, t_start
         self.max_step = sc.v_max * sc.delta / 1000.0
         self.square = (sc.flight_square[0] / 1000.0, sc.flight_square[1] / 1000.0)
         self.history: list[dict[str, Any]] = []
@@ -192,21 +193,20 @@ class _Runner:
             max_step_km=self.max_step * (1.0 - STEP_MARGIN), square_km=self.square,
         )  # fmt: skip
 
-    def compile(self, beta: float, radius_m: float) -> float:
-        """Canonicalise the subproblem for the solver (once per structure); its time [s].
+    def compile(self, beta: float, radius_m: float) -> None:
+        """Canonicalise the subproblem for the solver (once per structure).
 
-        CVXPY would do it on the first solve; done here it is counted as build time, as
-        is the fast path's (:meth:`Subproblem.direct`), used when it takes the options.
+        CVXPY would do it on the first solve; done before the first stage it is counted as
+        build time, as is the fast path's (:meth:`Subproblem.direct`), used when it takes
+        the options.
         """
         assert self.sub is not None
-        t0 = time.perf_counter()
         data = self.data(self.state_at(self.current[1] / 1000.0, beta, None), radius_m)
         self.direct, refused = prepare_subproblem(
             self.sub, self.spec.name, data, self.solver_options
         )
         if refused is not None:  # the solver's refusal of the data: a status
             self.failure = (Status.SOLVER_ERROR, refused)
-        return time.perf_counter() - t0
 
     def _step(self, st: _State, radius_m: float) -> NDArray[np.float64] | None:
         """Solve one subproblem; the step ``d`` ``(N+1, 2)`` [km] (zero at the ends), or None."""
@@ -365,7 +365,56 @@ def run_sca(
     TrajoptError
         For a bad option value or an unknown or not-installed solver.
     """
-    t_start = time.perf_counter()
+    clock = Clock()
+    opts = _check(
+        problem, model=model, acceptance=acceptance, betas=betas, max_iter=max_iter, tol=tol,
+        trust_radius=trust_radius, solver=solver, formulation=formulation, h=h,
+        verbose=verbose, solver_options=solver_options,
+    )  # fmt: skip
+    if formulation == "ocp":
+        from trajopt.methods.sca_ocp import run_sca_ocp
+
+        return run_sca_ocp(problem, opts, warm_start, clock)
+    sc, n = problem.scenario, problem.n_steps
+    with clock.build():
+        obj = smoothed_objective(sc, problem.objective, n)
+        sub = subproblem(n, model) if n >= 2 else None
+    start = _start(problem, warm_start)
+    run = _Runner(problem, sub, obj, opts, start_m=start.waypoints, t_start=clock.t_start)
+    stages: list[str] = []
+    done = True  # whether the last stage run converged
+    if sub is not None:  # N = 1: the only path, nothing to optimise
+        with clock.build():
+            run.compile(opts.schedule[0], opts.trust_radius)
+        stages, done = _stages(run, opts)
+    return clock.solution(**_report(run, start, stages, done, opts))
+
+
+@dataclass(frozen=True)
+class SCAOptions:
+    """The options of one ``sca`` run, checked (:func:`run_sca`'s, ``h`` and ``verbose``
+    as used, the solver's options as it takes them)."""
+
+    model: str
+    acceptance: str
+    schedule: tuple[float, ...]
+    max_iter: int
+    tol: float
+    trust_radius: float
+    spec: ConicSolver
+    formulation: str
+    h: float | None
+    verbose: bool
+    solver_options: dict[str, Any]
+
+
+def _check(
+    problem: Problem, *, model: str, acceptance: str, betas: Any, max_iter: Any, tol: Any,
+    trust_radius: Any, solver: str, formulation: str, h: Any, verbose: Any,
+    solver_options: Any,
+) -> SCAOptions:  # fmt: skip
+    """Check :func:`run_sca`'s options (bad input: :class:`TrajoptError`) before anything
+    is built; ``h`` defaults to 2 s with ``formulation="ocp"``, and is refused without."""
     schedule = check_betas(betas, problem.objective)
     tol = check_positive("tol", tol)
     trust_radius = check_positive("trust_radius", trust_radius)
@@ -378,24 +427,18 @@ def run_sca(
     if formulation not in FORMULATIONS:
         raise TrajoptError(f"unknown formulation {formulation!r}; valid: {', '.join(FORMULATIONS)}")
     if formulation == "ocp":
-        from trajopt.methods.sca_ocp import run_sca_ocp
-
-        return run_sca_ocp(
-            problem, spec, warm_start=warm_start, model=model, acceptance=acceptance,
-            schedule=schedule,
-            max_iter=int(max_iter), tol=tol, trust_radius=trust_radius,
-            h=2.0 if h is None else check_positive("h", h), verbose=bool(verbose),
-            options=options, t_start=t_start,
-        )  # fmt: skip
-    if h is not None:
+        h = 2.0 if h is None else check_positive("h", h)
+    elif h is not None:
         raise TrajoptError("h (the control step) is an option of formulation='ocp' only")
+    return SCAOptions(
+        model, acceptance, schedule, max_iter, tol, trust_radius, spec, formulation, h,
+        verbose, options,
+    )  # fmt: skip
 
-    sc, n = problem.scenario, problem.n_steps
-    t0 = time.perf_counter()
-    obj = smoothed_objective(sc, problem.objective, n)
-    sub = subproblem(n, model) if n >= 2 else None
-    build_time = time.perf_counter() - t0
 
+def _start(problem: Problem, warm_start: Any) -> Start:
+    """The resolved start, its end points snapped to the mission's; bad input if it gives no
+    point or one outside the limits (the first subproblem is built around it)."""
     start = resolve_start(problem, warm_start)
     if start.waypoints is None:
         raise TrajoptError(
@@ -407,70 +450,55 @@ def run_sca(
             "warm_start must keep the speed limit, the flight square and the end points "
             "(SCA's first subproblem is built around it); this one does not"
         )
+    sc = problem.scenario
     wp0 = np.array(start.waypoints, dtype=float)
     wp0[0], wp0[-1] = sc.start, sc.destination
-    reference = start.reference
+    return replace(start, waypoints=wp0)
 
-    run = _Runner(problem, sub, obj, spec, start_m=wp0, model=model, acceptance=acceptance,
-                  max_iter=int(max_iter), solver_options=options, verbose=bool(verbose),
-                  t_start=t_start)  # fmt: skip
+
+def _stages(run: _Runner, opts: SCAOptions) -> tuple[list[str], bool]:
+    """The continuation on ``beta``, each stage from the last accepted point, then (``p5``)
+    the frozen-rank stage at the best point: the stages' names, and whether the last
+    converged."""
+    sc = run.problem.scenario
     width = sc.flight_square[1] - sc.flight_square[0]
     stages: list[str] = []
-    done = True  # whether the last stage run converged
-    if sub is not None:  # N = 1: the only path, nothing to optimise
-        build_time += run.compile(schedule[0], trust_radius)
-        for j, beta, stage_tol in stage_tolerances(schedule, tol, INTERMEDIATE_TOL):
-            if run.failure:
-                break
-            stages.append(f"beta{j}")
-            done = run.stage(run.current, beta, stage_tol, stages[-1], radius_m=trust_radius,
-                             max_radius_m=width)  # fmt: skip
-        if obj.n_weights and not run.failure:
-            # p5: the percentile's own local model, ranks frozen at the best point.
-            stages.append("rank")
-            done = run.stage(run.best, schedule[-1], tol, "rank",
-                             radius_m=min(trust_radius, TRUST_RADII_M[0]),
-                             max_radius_m=TRUST_RADII_M[0],
-                             weights=rank_weights(problem, run.best[1]))  # fmt: skip
-    return _solution(run, problem, start, reference, stages, done, schedule,
-                     formulation, build_time, t_start)  # fmt: skip
+    done = True
+    for j, beta, stage_tol in stage_tolerances(opts.schedule, opts.tol, INTERMEDIATE_TOL):
+        if run.failure:
+            break
+        stages.append(f"beta{j}")
+        done = run.stage(run.current, beta, stage_tol, stages[-1], radius_m=opts.trust_radius,
+                         max_radius_m=width)  # fmt: skip
+    if run.obj.n_weights and not run.failure:
+        # p5: the percentile's own local model, ranks frozen at the best point.
+        stages.append("rank")
+        done = run.stage(run.best, opts.schedule[-1], opts.tol, "rank",
+                         radius_m=min(opts.trust_radius, TRUST_RADII_M[0]),
+                         max_radius_m=TRUST_RADII_M[0],
+                         weights=rank_weights(run.problem, run.best[1]))  # fmt: skip
+    return stages, done
 
 
-def _solution(
-    run: _Runner, problem: Problem, start: Any, reference: float | None, stages: list[str],
-    done: bool, schedule: tuple[float, ...], formulation: str, build_time: float,
-    t_start: float,
-) -> Solution:  # fmt: skip
-    """The :class:`Solution` of a run: the best exact iterate, its status and stats."""
-    iters = run.iterations
-    stats: dict[str, Any] = {
-        **start.stats,
-        "warm_start": start.name,
-        "model": run.model,
-        "acceptance": "exact" if run.exact_filter else "smoothed",
-        "solver": run.spec.name,
-        "formulation": formulation,
-        "betas": list(schedule),
-        "stages": stages,
-        "history": run.history,
-        "final_iterate": run.final.get("waypoints"),
-        "final_surrogate": run.final.get("surrogate"),
-        "final_beta": run.final.get("beta"),
-        "final_stop": run.final.get("stop"),
-        **run_counts(run.history, iters, run.conic_time),
-        "start_objective": run.start_j,
-    }
+def _report(
+    run: _Runner, start: Start, stages: list[str], done: bool, opts: SCAOptions
+) -> dict[str, Any]:
+    """The :class:`Solution`'s fields of a run: the best exact iterate, its status and
+    stats; :attr:`Status.BELOW_REFERENCE` if it ends below the DP it started from."""
+    stats = _stats(run, start, stages, opts)
     # N = 1 has no step to accept: its only path counts as kept
     kept = stats["n_accepted"] > 0 or run.sub is None
-    status, raw, notes = run_status(run.failure, kept, iters, run.max_iter, done)
+    status, raw, notes = run_status(run.failure, kept, run.iterations, run.max_iter, done)
     waypoints: NDArray[np.float64] | None = None
     j_best, wp_best = run.best
     if kept or not run.failure:
+        sc = run.problem.scenario
         waypoints = wp_best.copy()
-        waypoints[0], waypoints[-1] = problem.scenario.start, problem.scenario.destination
+        waypoints[0], waypoints[-1] = sc.start, sc.destination
         stats["objective_exact"] = j_best
         if not kept:
             notes.append("no step was accepted: the start is returned")
+    reference = start.reference
     if reference is not None and waypoints is not None:
         stats["gain_over_reference"] = gain(j_best, reference)
         if below(j_best, reference):
@@ -478,13 +506,25 @@ def _solution(
             # below its own reference (rounding beyond REFERENCE_RTOL) gets here
             status = Status.BELOW_REFERENCE
             notes.insert(0, below_message("the SCA answer", j_best, reference))
-    return Solution(
-        status=status,
-        waypoints=waypoints,
-        raw_status=raw,
-        iterations=iters,
-        build_time=build_time,
-        solve_time=time.perf_counter() - t_start - build_time,
-        message="; ".join(notes),
-        stats=stats,
-    )
+    return dict(status=status, waypoints=waypoints, raw_status=raw, iterations=run.iterations,
+                message="; ".join(notes), stats=stats)  # fmt: skip
+
+
+def _stats(run: _Runner, start: Start, stages: list[str], opts: SCAOptions) -> dict[str, Any]:
+    """The run's ``stats``: the start, the options, the stages, every subproblem."""
+    return {
+        **start_record(start.name, start.stats),
+        "model": opts.model,
+        "acceptance": opts.acceptance,
+        "solver": opts.spec.name,
+        "formulation": opts.formulation,
+        "betas": list(opts.schedule),
+        "stages": stages,
+        "history": run.history,
+        "final_iterate": run.final.get("waypoints"),
+        "final_surrogate": run.final.get("surrogate"),
+        "final_beta": run.final.get("beta"),
+        "final_stop": run.final.get("stop"),
+        **run_counts(run.history, run.iterations, run.conic_time),
+        "start_objective": run.start_j,
+    }

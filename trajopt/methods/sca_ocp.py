@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +49,7 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
-from trajopt.methods.steps import below, below_message, gain
+from trajopt.methods.steps import Clock, below, below_message, gain, start_record
 from trajopt.methods.trust_region import (
     CONIC_TOL,
     ETA,
@@ -69,8 +69,10 @@ from trajopt.solvers.clarabel_direct import (
     prepare_subproblem,
     solve_subproblem,
 )
-from trajopt.solvers.conic import ConicSolver
 from trajopt.status import Status
+
+if TYPE_CHECKING:
+    from trajopt.methods.sca import SCAOptions
 
 __all__ = ["PENALTY", "run_sca_ocp"]
 
@@ -108,14 +110,14 @@ class _OCPRunner:
 
     def __init__(
         self, problem: Problem, pr: OCPProgramme, obj: SmoothedObjective, sub: OCPSubproblem,
-        spec: ConicSolver, *, model: str, acceptance: str, max_iter: int,
-        options: dict[str, Any], verbose: bool, t_start: float,
+        opts: SCAOptions, *, t_start: float,
     ) -> None:  # fmt: skip
         sc = problem.scenario
-        self.problem, self.pr, self.obj, self.sub, self.spec = problem, pr, obj, sub, spec
-        self.model, self.max_iter, self.options, self.verbose = model, max_iter, options, verbose
+        self.problem, self.pr, self.obj, self.sub, self.spec = problem, pr, obj, sub, opts.spec
+        self.model, self.max_iter = opts.model, opts.max_iter
+        self.options, self.verbose = opts.solver_options, opts.verbose
         self.t_start = t_start
-        self.exact_filter = acceptance == "exact"
+        self.exact_filter = opts.acceptance == "exact"
         self.limits = Limits.of(sc)
         self.cap = 1.0 - LIMIT_MARGIN
         h, lim = pr.h, self.limits
@@ -297,74 +299,88 @@ class _OCPRunner:
         return pt, False
 
 
-def run_sca_ocp(
-    problem: Problem, spec: ConicSolver, *, warm_start: Any, model: str, acceptance: str,
-    schedule: tuple[float, ...], max_iter: int, tol: float, trust_radius: float, h: float,
-    verbose: bool, options: dict[str, Any], t_start: float,
-) -> Solution:  # fmt: skip
-    """``sca`` with ``formulation="ocp"`` (its options checked by ``run_sca``)."""
-    sc = problem.scenario
-    t0 = time.perf_counter()
-    pr = build(sc, problem.T, problem.objective, "double-integrator", "trapezoidal", h)
-    obj = smoothed_objective(sc, problem.objective, pr.n + 1)
-    sub = ocp_subproblem(pr.n, "second" if model == "second" else "first")
-    restore_sub = ocp_subproblem(pr.n, "second")
-    build_time = time.perf_counter() - t0
+def run_sca_ocp(problem: Problem, opts: SCAOptions, warm_start: Any, clock: Clock) -> Solution:
+    """``sca`` with ``formulation="ocp"`` (its options checked by ``run_sca``, its clock
+    started there)."""
+    with clock.build():
+        pr, obj, sub, restore_sub = _build(problem, opts)
+    start = _start(problem, pr, warm_start)
+    run = _OCPRunner(problem, pr, obj, restore_sub, opts, t_start=clock.t_start)
+    pt = run.restore(start.p, start.v, start.u, opts.schedule[0])
+    run.sub = sub
+    stages, done = _stages(run, pt, opts)
+    return clock.solution(**_report(run, start, stages, done, opts))
 
-    traj0, start_name, start_stats = start_trajectory(problem, warm_start)
-    traj0, lam = into_limits(traj0, pr, Limits.of(sc))
-    reference = continuous_metric(problem, traj0)
+
+def _build(
+    problem: Problem, opts: SCAOptions
+) -> tuple[OCPProgramme, SmoothedObjective, OCPSubproblem, OCPSubproblem]:
+    """The trapezoidal double-integrator programme at the control step ``opts.h``, the
+    smoothed objective at its nodes, the subproblem of the stages and that of the start's
+    projection."""
+    sc = problem.scenario
+    assert opts.h is not None  # run_sca's default for formulation="ocp"
+    pr = build(sc, problem.T, problem.objective, "double-integrator", "trapezoidal", opts.h)
+    obj = smoothed_objective(sc, problem.objective, pr.n + 1)
+    sub = ocp_subproblem(pr.n, "second" if opts.model == "second" else "first")
+    return pr, obj, sub, ocp_subproblem(pr.n, "second")
+
+
+@dataclass(frozen=True)
+class _Start:
+    """The run's start: the OCP method's, drawn into the limits (``blend``), its continuous
+    metric ``value`` (the reference), and its nodes' positions [km], velocities and
+    accelerations (in ``V_max`` and ``a_max``) before the projection."""
+
+    name: str
+    stats: dict[str, Any]
+    blend: float
+    value: float
+    p: NDArray[np.float64]
+    v: NDArray[np.float64]
+    u: NDArray[np.float64]
+
+
+def _start(problem: Problem, pr: OCPProgramme, warm_start: Any) -> _Start:
+    """The :class:`_Start` of ``warm_start`` (:func:`start_trajectory`)."""
+    lim = Limits.of(problem.scenario)
+    traj0, name, stats = start_trajectory(problem, warm_start)
+    traj0, blend = into_limits(traj0, pr, lim)
+    value = continuous_metric(problem, traj0)
     states, controls, _ = start_point(pr, traj0)
     controls = clip_controls(pr, controls)
-    lim = Limits.of(sc)
+    return _Start(name, stats, blend, value, states[:, :2] / 1000.0, states[:, 2:] / lim.v_max,
+                  controls / lim.a_max)  # fmt: skip
 
-    run = _OCPRunner(problem, pr, obj, restore_sub, spec, model=model, acceptance=acceptance,
-                     max_iter=max_iter, options=options, verbose=verbose,
-                     t_start=t_start)  # fmt: skip
-    pt = run.restore(states[:, :2] / 1000.0, states[:, 2:] / lim.v_max, controls / lim.a_max,
-                     schedule[0])  # fmt: skip
-    run.sub = sub
+
+def _stages(run: _OCPRunner, pt: _Point | None, opts: SCAOptions) -> tuple[list[str], bool]:
+    """The continuation on ``beta`` from the projected start ``pt`` (None: the projection
+    failed, no stage): the stages' names, and whether the last converged."""
     done, stages = True, []
+    if pt is None:
+        return stages, done
+    run.keep(run.judge(pt))  # the start of the iterates: the first to be kept
+    run.start_j = run.current_j
+    sc = run.problem.scenario
     width = sc.flight_square[1] - sc.flight_square[0]
-    if pt is not None:
-        run.keep(run.judge(pt))  # the start of the iterates: the first to be kept
-        run.start_j = run.current_j
-        for j, beta, stage_tol in stage_tolerances(schedule, tol, INTERMEDIATE_TOL):
-            stages.append(f"beta{j}")
-            pt, done = run.stage(pt, beta, stage_tol, stages[-1], trust_radius, width)
-            if run.failure:
-                break
+    for j, beta, stage_tol in stage_tolerances(opts.schedule, opts.tol, INTERMEDIATE_TOL):
+        stages.append(f"beta{j}")
+        pt, done = run.stage(pt, beta, stage_tol, stages[-1], opts.trust_radius, width)
+        if run.failure:
+            break
+    return stages, done
 
-    top = run.best
-    iters = run.iterations
-    final = run.final.get("point")
-    stats: dict[str, Any] = {
-        **start_stats,
-        "warm_start": start_name,
-        "start_blend": lam,
-        "start_value": reference,
-        "model": model,
-        "acceptance": acceptance,
-        "solver": spec.name,
-        "formulation": "ocp",
-        "vehicle": "double-integrator",
-        "transcription": "trapezoidal",
-        "h": pr.h,
-        "n_intervals": pr.n,
-        "metric": "objective_continuous",
-        "betas": list(schedule),
-        "stages": stages,
-        "history": run.history,
-        "penalty": PENALTY,
-        "final_beta": run.final.get("beta"),
-        "final_stop": run.final.get("stop"),
-        "final_surrogate": None if final is None else final.phi * obj.scale,
-        "final_turn_violation": None if final is None else final.violation,
-        **run_counts(run.history, iters, run.conic_time),
-        "start_objective": run.start_j,
-    }
+
+def _report(
+    run: _OCPRunner, start: _Start, stages: list[str], done: bool, opts: SCAOptions
+) -> dict[str, Any]:
+    """The :class:`Solution`'s fields of a run: the best iterate within the limits (its
+    trajectory), its status and stats; :attr:`Status.BELOW_REFERENCE` if it ends below the
+    start."""
+    stats = _stats(run, start, stages, opts)
+    top, reference = run.best, start.value
     status, raw, notes = run_status(
-        run.failure, top is not None, iters, max_iter, done, what="feasible iterate"
+        run.failure, top is not None, run.iterations, opts.max_iter, done, what="feasible iterate"
     )
     traj = None
     if top is None:
@@ -375,21 +391,42 @@ def run_sca_ocp(
         traj = top[1]
         stats["objective_continuous_exact"] = top[0]
         stats["gain_over_start"] = gain(top[0], reference)
-        if "dp_value" in start_stats:
+        if "dp_value" in start.stats:
             stats["gain_over_reference"] = stats["gain_over_start"]
         if below(top[0], reference):
             status = Status.BELOW_REFERENCE
             notes.insert(0, below_message("the best SCA iterate", top[0], reference,
                                           metric="continuous",
                                           origin="the start it came from"))  # fmt: skip
-    return Solution(
-        status=status,
-        waypoints=None if traj is None else traj.waypoints,
-        raw_status=raw,
-        iterations=iters,
-        build_time=build_time,
-        solve_time=time.perf_counter() - t_start - build_time,
-        message="; ".join(notes),
-        stats=stats,
-        trajectory=traj,
-    )
+    return dict(status=status, waypoints=None if traj is None else traj.waypoints,
+                raw_status=raw, iterations=run.iterations, message="; ".join(notes),
+                stats=stats, trajectory=traj)  # fmt: skip
+
+
+def _stats(run: _OCPRunner, start: _Start, stages: list[str], opts: SCAOptions) -> dict[str, Any]:
+    """The run's ``stats``: the start, the options, the programme, every subproblem."""
+    final = run.final.get("point")
+    return {
+        **start_record(start.name, start.stats),
+        "start_blend": start.blend,
+        "start_value": start.value,
+        "model": opts.model,
+        "acceptance": opts.acceptance,
+        "solver": opts.spec.name,
+        "formulation": "ocp",
+        "vehicle": "double-integrator",
+        "transcription": "trapezoidal",
+        "h": run.pr.h,
+        "n_intervals": run.pr.n,
+        "metric": "objective_continuous",
+        "betas": list(opts.schedule),
+        "stages": stages,
+        "history": run.history,
+        "penalty": PENALTY,
+        "final_beta": run.final.get("beta"),
+        "final_stop": run.final.get("stop"),
+        "final_surrogate": None if final is None else final.phi * run.obj.scale,
+        "final_turn_violation": None if final is None else final.violation,
+        **run_counts(run.history, run.iterations, run.conic_time),
+        "start_objective": run.start_j,
+    }
