@@ -124,6 +124,12 @@ class Grid:
     half_widths: NDArray[np.int64] = field(init=False, repr=False)
     _steps_to: dict[int, NDArray[np.int64]] = field(init=False, repr=False)
 
+    @property
+    def key(self) -> tuple[float, float, float, float]:
+        """``(lo, hi, spacing, max_step)``: what rebuilds the grid (``Grid(*key)``), the key
+        of the cached MIP arc sets and formulations."""
+        return (self.lo, self.hi, self.spacing, self.max_step)
+
     def __post_init__(self) -> None:
         if not (self.spacing > 0 and math.isfinite(self.spacing)):
             raise ScenarioError(

@@ -306,6 +306,21 @@ class MIPSpec:
     n_tangents: int = 0
     n_ue: int = 0
 
+    @classmethod
+    def of(
+        cls, side: SideConstraints, n_ue: int, longterm: str | None = None, n_tangents: int = 0
+    ) -> MIPSpec:
+        """The shape of the programme of ``side`` for ``n_ue`` UEs, with the long-term
+        objective ``longterm`` through ``n_tangents`` tangents (None: the per-step one)."""
+        return cls(
+            min_rate_ues=tuple(k for k, _ in side.min_rate),
+            path_length=side.max_path_length is not None,
+            hover=side.max_hover_steps is not None,
+            longterm=longterm,
+            n_tangents=n_tangents if longterm is not None else 0,
+            n_ue=n_ue if (longterm is not None or side.min_rate) else 0,
+        )
+
     @property
     def network(self) -> bool:
         """True for the pure flow problem (totally unimodular, integral LP relaxation)."""
