@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from trajopt.errors import TrajoptError
 from trajopt.formulations.grid import GridProblem, grid_problem
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
@@ -27,6 +28,8 @@ def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
     gp = grid_problem(problem, spacing=spacing)
     t1 = time.perf_counter()
     if gp.side is not None:
+        if gp.side.capacity_floors:
+            raise TrajoptError("the grid DP cannot hold a floor on the capacities (MinRate)")
         return _run_constrained(gp, t0, t1)
     sol = bellman(gp)
     t2 = time.perf_counter()
