@@ -126,8 +126,8 @@ def test_unknown_method_lists_valid_names() -> None:
 
 
 def test_unknown_objective_lists_valid_names() -> None:
-    with pytest.raises(UnknownNameError, match="maxmin") as info:
-        trajopt.solve(reference_scenario(), objective="maxmin")
+    with pytest.raises(UnknownNameError, match="maxmean") as info:
+        trajopt.solve(reference_scenario(), objective="maxmean")
     for name in ("pf", "sum", "p5"):
         assert name in str(info.value)
 

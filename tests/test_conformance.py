@@ -3,7 +3,9 @@
 objective answers with a status of the shared vocabulary and keeps what it claims.
 
 A new backend or method is checked by adding it to its registry: nothing here names one.
-The oracle enumerates every admissible path of a 4 x 4 grid, independently of the DP.
+The oracle enumerates every admissible path of a 4 x 4 grid, independently of the DP. An
+objective a method does not declare (``Method.objectives``, ``capacity_objectives``) must be
+refused before solving, naming it; a declared one must keep the method's claim.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ from problems import tiny_grid_scenario
 
 import trajopt
 from trajopt.compare.presets import COMPARE_METHODS
-from trajopt.methods import METHODS
+from trajopt.errors import TrajoptError
+from trajopt.methods import METHODS, Method
 from trajopt.model.channel import Channel
 from trajopt.problem.objectives import OBJECTIVES
 from trajopt.solvers import NLP_SOLVERS
@@ -34,7 +37,8 @@ def _scenario(seed: int) -> trajopt.Scenario:
 
 
 def brute_force(sc: trajopt.Scenario, objective: str) -> float:
-    """The best discrete J over every path of ``N_STEPS`` grid moves within V_max * delta."""
+    """The best discrete J over every path of ``N_STEPS`` grid moves within V_max * delta
+    (a per-step objective summed over the steps, one of the capacities on their means)."""
     lo, hi = sc.flight_square
     n = round((hi - lo) / sc.grid_spacing) + 1
     reach = sc.v_max * sc.delta / sc.grid_spacing
@@ -49,7 +53,8 @@ def brute_force(sc: trajopt.Scenario, objective: str) -> float:
     )
     ix, iy = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     nodes = lo + sc.grid_spacing * np.stack([ix.ravel(), iy.ravel()], axis=1)
-    reward = OBJECTIVES[objective](Channel(sc).rates(nodes)).reshape(n, n)
+    obj = OBJECTIVES[objective]
+    rates = Channel(sc).rates(nodes).reshape(n, n, -1)
     start = np.rint((np.asarray(sc.start) - lo) / sc.grid_spacing).astype(int)
     dest = np.rint((np.asarray(sc.destination) - lo) / sc.grid_spacing).astype(int)
     seqs = np.array(list(itertools.product(range(len(moves)), repeat=N_STEPS)))
@@ -59,7 +64,19 @@ def brute_force(sc: trajopt.Scenario, objective: str) -> float:
     ok = np.all((pos >= 0) & (pos < n), axis=(1, 2)) & np.all(pos[:, -1] == dest, axis=1)
     assert ok.sum() > 10, "the oracle's problem must have many feasible paths"
     pos = pos[ok]
-    return float(reward[pos[:, :-1, 0], pos[:, :-1, 1]].sum(axis=1).max())
+    along = rates[pos[:, :-1, 0], pos[:, :-1, 1]]  # (P, N, K)
+    if obj.additive:
+        return float(obj(along.reshape(-1, along.shape[2])).reshape(along.shape[:2]).sum(1).max())
+    return max(float(obj.of_capacity(c)) for c in along.mean(axis=1))
+
+
+def declares(m: Method, objective: str) -> bool:
+    """Whether the method's registry entry declares the objective (read from its fields,
+    not from :meth:`Method.refusal`, which the test holds to them)."""
+    obj = OBJECTIVES[objective]
+    if not obj.additive:
+        return objective in m.capacity_objectives
+    return m.objectives is None or objective in m.objectives
 
 
 def _check(res: trajopt.Result, best: float, claim: str, reference: float | None, metric: str):
@@ -90,6 +107,10 @@ def test_every_method_on_every_objective(case, method: str, objective: str) -> N
     sc, best = case
     m = METHODS[method]
     T = N_STEPS * sc.delta
+    if not declares(m, objective):
+        with pytest.raises(TrajoptError, match=f"cannot honour the objective '{objective}'"):
+            trajopt.solve(sc, method, objective, T)
+        return
     res = trajopt.solve(sc, method, objective, T)
     assert res.method == method
     reference = None
@@ -110,6 +131,8 @@ def test_every_nlp_backend(case, solver: str, objective: str) -> None:
     spec = NLP_SOLVERS[solver]
     if not spec.available():
         pytest.skip(f"CasADi here has no {spec.plugin} plugin")
+    if not declares(METHODS["ipopt"], objective):
+        pytest.skip(f"the NLP does not declare {objective!r} (the method test holds it to that)")
     for transcription in spec.transcriptions:
         res = trajopt.solve(
             sc, "ipopt", objective, N_STEPS * sc.delta, solver=solver, transcription=transcription
@@ -123,6 +146,8 @@ def test_every_mip_backend(case, objective: str) -> None:
     from trajopt.solvers.cvxpy_backend import MIP_SOLVERS
 
     sc, best = case
+    if not declares(METHODS["mip"], objective):
+        pytest.skip(f"the MIP does not declare {objective!r} (the method test holds it to that)")
     for solver in MIP_SOLVERS:
         res = trajopt.solve(sc, "mip", objective, N_STEPS * sc.delta, solver=solver)
         _check(res, best[objective], "grid-optimum", None, "objective")
@@ -138,3 +163,6 @@ def test_the_oracle_is_not_the_dp() -> None:
     assert line.objective <= best + RTOL * abs(best)
     dp = trajopt.solve(sc, "dp", "pf", N_STEPS * sc.delta)
     assert dp.objective == pytest.approx(best, rel=RTOL)
+    # max-min: the straight line's least capacity is no better than the best path's
+    fair = brute_force(sc, "maxmin")
+    assert trajopt.evaluate(sc, line.trajectory.waypoints, "maxmin").objective <= fair

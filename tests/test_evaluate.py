@@ -189,7 +189,7 @@ def test_to_dict_is_json_ready() -> None:
 
 def test_unknown_objective() -> None:
     with pytest.raises(UnknownNameError, match="pf"):
-        evaluate(reference_scenario(), straight_line(3), "maxmin")
+        evaluate(reference_scenario(), straight_line(3), "maxmean")
 
 
 @pytest.mark.parametrize(

@@ -354,7 +354,8 @@ def test_every_scenario_option_has_a_surrogate():
     assert all(m.log_affine is not None for m in BACKHAUL_LINKS.values())
     assert AF_FORMS and SHARE_RULES  # the scenario takes exactly the registered names
     assert set(soft_links.LINK_BUILDERS) == {False, True}
-    assert set(nlp.SURROGATES) == set(OBJECTIVES)  # every objective has its smooth form
+    # every per-step objective has its smooth form (maxmin, of the capacities, is the MIP's)
+    assert set(nlp.SURROGATES) == {n for n, o in OBJECTIVES.items() if o.additive}
 
 
 # --------------------------------------------------------------------------- derivatives

@@ -19,7 +19,7 @@ REL = TOL["closed_form_rel"]
 
 
 def test_registry_names() -> None:
-    assert set(OBJECTIVES) == {"pf", "sum", "p5"}
+    assert set(OBJECTIVES) == {"pf", "sum", "p5", "maxmin"}
     assert set(LONGTERM_OBJECTIVES) >= {"pf_longterm", "p5_longterm"}
     for name, obj in OBJECTIVES.items():
         assert obj.name == name and obj.description
@@ -27,9 +27,9 @@ def test_registry_names() -> None:
 
 def test_unknown_objective_lists_valid_names() -> None:
     with pytest.raises(UnknownNameError) as info:
-        get_objective("maxmin")
+        get_objective("maxmean")
     msg = str(info.value)
-    assert "maxmin" in msg
+    assert "maxmean" in msg
     for name in ("pf", "sum", "p5"):
         assert name in msg
 
@@ -50,7 +50,7 @@ def test_p5_linear_interpolation_on_100_values() -> None:
 
 def test_rows_are_positions() -> None:
     rates = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
-    for obj in OBJECTIVES.values():
+    for obj in (o for o in OBJECTIVES.values() if o.additive):
         out = obj(rates)
         assert out.shape == (2,)
         np.testing.assert_allclose(out, [obj(rates[0])[0], obj(rates[1])[0]], rtol=0, atol=0)

@@ -83,7 +83,8 @@ def solve(
         raise: the result carries ``Status.SOLVER_ERROR`` and the message.
     """
     m = get_method(method)
-    prob = _problem(problem, objective, T, constraints)
+    # options that alias constraint objects (the MIP's min_rate=...) join the problem
+    prob, options = m.posed(_problem(problem, objective, T, constraints), options)
     # before anything large is allocated
     check_request(prob.scenario, prob.T, m.name, options, limit_gb=max_memory_gb)
     m.check_problem(prob)

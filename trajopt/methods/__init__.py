@@ -52,6 +52,14 @@ class Method:
         whatever its name: the grid methods need nothing else).
     energy_penalty : bool
         Whether it takes an energy-penalised objective.
+    capacity_objectives : frozenset of str
+        The objectives of the capacities (not additive over the steps, e.g. ``"maxmin"``)
+        it takes, by their registered name.
+    pose : str or None
+        ``"package.module:function"``, ``(problem, options) -> (problem, options)``: the
+        options that are thin aliases of constraint objects (the MIP's ``min_rate=``...)
+        moved into the problem, so that :func:`trajopt.solve` checks and judges them as
+        constraints (None: the method has none).
     """
 
     name: str
@@ -63,6 +71,8 @@ class Method:
     constraints: frozenset[str] = frozenset()
     objectives: frozenset[str] | None = frozenset({"pf", "sum", "p5"})
     energy_penalty: bool = False
+    capacity_objectives: frozenset[str] = frozenset()
+    pose: str | None = None
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -87,12 +97,22 @@ class Method:
                 f"method {self.name!r} takes no option(s) {', '.join(unknown)}; valid: {valid}"
             )
 
+    def posed(self, problem: Problem, options: dict[str, Any]) -> tuple[Problem, dict[str, Any]]:
+        """``problem`` with the options that alias constraints moved into it (:attr:`pose`)."""
+        if self.pose is None:
+            return problem, options
+        module, _, attr = self.pose.partition(":")
+        return getattr(importlib.import_module(module), attr)(problem, options)
+
     def refusal(self, problem: Problem) -> str | None:
         """What of ``problem`` the method cannot honour, in a few words (None: it takes it)."""
         obj = problem.objective_fn
         if obj.energy_weight and not self.energy_penalty:
             return f"the energy-penalised objective {obj.name!r}"
-        if self.objectives is None:
+        if not obj.additive and obj.name in self.capacity_objectives:
+            if obj is not _registered(obj.name):
+                return f"the objective {obj.name!r}"
+        elif self.objectives is None:
             if not obj.additive:
                 return f"the objective {obj.name!r}, which is not a sum over the steps"
         elif obj.name not in self.objectives or (
@@ -183,9 +203,8 @@ def support_matrix() -> dict[str, dict[str, str]]:
     out: dict[str, dict[str, str]] = {}
     for name, m in METHODS.items():
         row = {c: "yes" if c in m.constraints else "no" for c in SUPPORT_COLUMNS[:4]}
-        row["objectives"] = (
-            "any additive" if m.objectives is None else ", ".join(sorted(m.objectives))
-        )
+        names = ["any additive"] if m.objectives is None else sorted(m.objectives)
+        row["objectives"] = ", ".join([*names, *sorted(m.capacity_objectives)])
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
         out[name] = row
     return out

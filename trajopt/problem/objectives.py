@@ -127,6 +127,10 @@ def _p5(rates: Array) -> Array:
     return np.percentile(rates, 100.0 * P5_LEVEL, axis=-1)
 
 
+def _maxmin(c: Array) -> float:
+    return float(np.min(c))
+
+
 def _pf_longterm(c: Array) -> float:
     return float(np.log10(c).sum())
 
@@ -135,12 +139,16 @@ def _p5_longterm(c: Array) -> float:
     return float(np.percentile(c, 100.0 * P5_LEVEL))
 
 
-#: Registry of the objectives by name: the paper's schedulers (per step). Users add their
-#: own :class:`Objective`.
+#: Registry of the objectives by name: the paper's schedulers (per step) and max-min
+#: fairness of the capacities (``maxmin``, which the MIP holds exactly and the DP and the
+#: continuous methods refuse). Users add their own :class:`Objective`.
 OBJECTIVES: dict[str, Objective] = {
     "pf": Objective("pf", _pf, "proportional fair: sum_k log10 R_k"),
     "sum": Objective("sum", _sum, "sum rate: sum_k R_k"),
     "p5": Objective("p5", _p5, "5th percentile of R_k (linear interpolation)"),
+    "maxmin": Objective(
+        "maxmin", None, "max-min fairness: min_k c_k, the least capacity", of_capacity=_maxmin
+    ),
 }
 
 #: Long-term objectives of the per-UE capacities ``c (K,)`` (beyond the paper), reported in
