@@ -220,13 +220,13 @@ def test_infeasible_parameters_match_cvxpy(monkeypatch: pytest.MonkeyPatch) -> N
     infeasible on both paths, and the variables are cleared as CVXPY clears them."""
     seen = _captured(monkeypatch, max_path_length=3000.0)
     _, (mip, _) = seen
-    budget = next(p for p in mip.parameters() if p.name() == "L")
+    budget = next(p for p in mip.parameters() if p.name() == "budget")
     fast = hd.HighsDirect.from_problem(mip, HIGHS.solver)
     res = fast.backend_solve(mip, {"presolve": "off"}, time.perf_counter(), "HIGHS")
     assert res is not None and res.status is Status.OPTIMAL
     old = budget.value
     try:
-        budget.value = 1.0
+        budget.value = np.array([1.0])
         res = fast.backend_solve(mip, {"presolve": "off"}, time.perf_counter(), "HIGHS")
         assert res is not None and res.status is Status.INFEASIBLE
         assert all(v.value is None for v in mip.variables())

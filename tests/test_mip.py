@@ -19,11 +19,11 @@ from problems import random_scenario, reference_scenario, reference_values, tiny
 from tolerances import TOL
 
 import trajopt
-from trajopt.errors import MissionError, TrajoptError, UnknownNameError
+from trajopt.errors import TrajoptError, UnknownNameError
 from trajopt.formulations.grid import Grid
-from trajopt.formulations.mip import ArcSet, formulation_for
-from trajopt.formulations.mip_feasibility import WalkLengths
-from trajopt.methods.mip import run_mip
+from trajopt.formulations.mip import ArcSet, GridCut, formulation_for
+from trajopt.formulations.mip_feasibility import WalkCosts
+from trajopt.methods.mip import pose_aliases, run_mip
 from trajopt.model.channel import Channel
 from trajopt.model.scenario import Scenario
 from trajopt.problem.objectives import OBJECTIVES
@@ -94,6 +94,19 @@ def tiny(seed: int, n_ue: int = 12) -> tuple[Scenario, Paths]:
 
 def assert_equal_opt(value: float, best: float) -> None:
     assert value == pytest.approx(best, rel=TOL["mip_dp_rel"], abs=TOL["dp_value_abs"])
+
+
+def labels(sc: Scenario, options: dict) -> dict[str, str]:
+    """The label of the constraint each alias option of ``options`` stands for (and of the
+    hover budget), as the diagnosis names them."""
+    out = {}
+    for key in ("min_rate", "no_fly", "max_path_length"):
+        if key in options:
+            (c,) = pose_aliases(Problem(sc, T_TINY), {key: options[key]})[0].constraints
+            out[key] = c.label()
+    if "max_hover_steps" in options:
+        out["max_hover_steps"] = f"max_hover_steps = {options['max_hover_steps']}"
+    return out
 
 
 def path_index(paths: Paths, waypoints: np.ndarray) -> int:
@@ -241,15 +254,22 @@ def _all_four(paths: Paths, best: int):
 @pytest.mark.parametrize(
     "pick", [_min_rate, _no_fly, _max_length, _max_hover, _all_four], ids=lambda f: f.__name__
 )
-def test_side_constraint_equals_brute_force(pick) -> None:
+@pytest.mark.parametrize("warm_start", ["dp", None], ids=["dp-start", "cold"])
+def test_side_constraint_equals_brute_force(pick, warm_start: str | None) -> None:
     sc, paths, options, keep = _binding_case(pick)
     value = paths.value("pf")
-    res = trajopt.solve(sc, "mip", "pf", T_TINY, **options)
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, warm_start=warm_start, **options)
     assert res.status is Status.OPTIMAL
     assert_equal_opt(res.objective, float(value[keep].max()))
     assert keep[path_index(paths, res.waypoints)], "the MIP's path breaks the constraint"
-    # The DP's path breaks the constraint, so it is not offered as a start.
-    assert res.stats["warm_start"].startswith("not passed")
+    if warm_start is None:
+        assert res.stats["warm_start"] == "off"
+    elif pick is _min_rate:
+        # The free DP's path breaks the floor, which the DP cannot hold: no start.
+        assert res.stats["warm_start"].startswith("not passed")
+    elif pick is not _all_four:
+        # The DP holds zones and budgets: its path is the start.
+        assert res.stats["warm_start"] == "DP path passed as MIP start"
 
 
 def test_no_fly_off_the_optimum_keeps_the_dp_start() -> None:
@@ -381,8 +401,9 @@ def test_warm_start_reported_and_optional() -> None:
         ({"min_rate": {"x": 0.1}}, TrajoptError),
         ({"min_rate": {0: -1.0}}, TrajoptError),
         ({"min_rate": [0.1]}, TrajoptError),
-        ({"no_fly": [[150.0, 0.0]]}, MissionError),
+        ({"no_fly": "500, 500"}, TrajoptError),
         ({"no_fly": [[0.0]]}, TrajoptError),
+        ({"max_path_length": 0.0}, TrajoptError),
         ({"max_path_length": -1.0}, TrajoptError),
         ({"max_path_length": float("nan")}, TrajoptError),
         ({"max_hover_steps": 1.5}, TrajoptError),
@@ -519,7 +540,7 @@ def test_best_mean_is_each_ues_best_path_by_brute_force() -> None:
     np.testing.assert_allclose(arcs.best_mean(rates), paths.capacity.max(axis=0), rtol=1e-12)
     cell = (100.0, 200.0)
     keep = ~paths.visits(cell)
-    fenced = ArcSet.build(grid, N_TINY, start, dest, [grid.index_of(cell)])
+    fenced = ArcSet.build(grid, N_TINY, start, dest, GridCut.of([grid.index_of(cell)]))
     np.testing.assert_allclose(
         fenced.best_mean(rates), paths.capacity[keep].max(axis=0), rtol=1e-12
     )
@@ -552,7 +573,7 @@ def test_unreachable_qos_names_the_no_fly_nodes_when_they_are_the_cause() -> Non
     assert fenced < q < paths.capacity[best, k]
     res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={k: q}, no_fly=[list(cell)])
     assert res.status is Status.INFEASIBLE and res.raw_status == "presolve"
-    assert "without the no-fly nodes" in res.message and "avoiding the no-fly nodes" in res.message
+    assert "without the no-fly zones" in res.message and "avoiding the no-fly zones" in res.message
 
 
 def test_walk_lengths_by_brute_force() -> None:
@@ -564,21 +585,25 @@ def test_walk_lengths_by_brute_force() -> None:
         keep = np.ones(len(paths.pos), dtype=bool)
         for c in cells:
             keep &= ~paths.visits(c)
-        walks = WalkLengths.build(grid, N_TINY, start, dest, forbidden)
+        walks = WalkCosts.build(grid, N_TINY, start, dest, GridCut.of(forbidden))
         moves = N_TINY - paths.hovers
         for m in range(N_TINY + 1):
             sel = keep & (moves == m)
             want = paths.length[sel].min() if sel.any() else math.inf
-            assert walks.lengths[m] == pytest.approx(want, rel=1e-12)
+            assert walks.least[m] == pytest.approx(want, rel=1e-12)
 
 
 @pytest.mark.parametrize(
     ("options", "words"),
     [
-        ({"max_path_length": 400.0}, ["max_path_length = 400 m", "424.3 m"]),
+        ({"max_path_length": 400.0}, ["max_path_length(metres=400) is shorter", "424.264 m"]),
         (
             {"max_path_length": 430.0, "no_fly": [[100.0, 100.0]]},
-            ["avoiding the no-fly nodes", "without the no-fly nodes 424.3 m would do"],
+            [
+                "max_path_length(metres=430) is below the least path length of any path of 5",
+                "avoiding the no-fly zones",
+                "without the no-fly zones 424.3 m would do",
+            ],
         ),
         (
             {"max_path_length": 450.0, "max_hover_steps": 0},
@@ -606,12 +631,10 @@ def test_budgets_no_path_keeps_are_refused_with_the_closed_form(
 @pytest.mark.parametrize(
     ("n_steps", "cells", "words"),
     [
-        (N_TINY, [[300.0, 300.0]], "the destination (300, 300) is a no-fly node"),
-        (N_TINY, [[0.0, 0.0]], "the start (0, 0) is a no-fly node"),
         (N_TINY, [[200.0, y] for y in (0.0, 100.0, 200.0, 300.0)], "cut the start off"),
         (3, [[100.0, 100.0]], "takes 4 moves, more than the N = 3 steps"),
     ],
-    ids=["destination", "start", "wall", "detour"],
+    ids=["wall", "detour"],
 )
 def test_no_path_says_why(n_steps: int, cells: list, words: str) -> None:
     sc, _ = tiny(0)
@@ -619,6 +642,21 @@ def test_no_path_says_why(n_steps: int, cells: list, words: str) -> None:
     assert res.status is Status.INFEASIBLE and res.raw_status == "no_path"
     assert res.stats["infeasible_because"] == [res.message.removeprefix("infeasible: ")]
     assert words in res.message
+    # called directly, without the front door's closed forms: the MIP's own say
+    sol = run_mip(Problem(sc, n_steps * 8.0), no_fly=cells)
+    assert sol.status is Status.INFEASIBLE and words in sol.message
+
+
+@pytest.mark.parametrize(("cell", "what"), [((300.0, 300.0), "destination"), ((0.0, 0.0), "start")])
+def test_a_no_fly_point_on_an_endpoint_says_so(cell: tuple, what: str) -> None:
+    sc, _ = tiny(0)
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, no_fly=[cell])
+    assert res.status is Status.INFEASIBLE and res.raw_status == "presolve"
+    assert f"covers the {what}" in res.message
+    sol = run_mip(Problem(sc, T_TINY), no_fly=[cell])  # the MIP's own check
+    assert sol.raw_status == "no_path" and f"the {what} ({cell[0]:g}, {cell[1]:g}) lies in" in (
+        sol.message
+    )
 
 
 # ---------------------------------------------------------------- diagnosis
@@ -638,10 +676,12 @@ def test_infeasible_relaxation_ends_the_solve_and_is_diagnosed(monkeypatch) -> N
     # The MIP itself is not solved: the only mixed-integer calls are the diagnosis'.
     assert all(c.get("feasibility") for c in calls if c["mixed_integer"])
     d = res.stats["diagnosis"]
-    assert d == {"without min_rate": "feasible", "without max_path_length": "feasible"}
+    lab = labels(sc, {"min_rate": {k: q}, "max_path_length": budget})
+    assert d == {f"without {lab['min_rate']}": "feasible",
+                 f"without {lab['max_path_length']}": "feasible"}  # fmt: skip
     because = res.stats["infeasible_because"]
-    assert "dropping min_rate or max_path_length makes it feasible" in because
-    assert any(f"UE {k}" in b and "with max_path_length" in b for b in because)
+    assert f"dropping {lab['min_rate']} or {lab['max_path_length']} makes it feasible" in because
+    assert any(f"UE {k}" in b and f"with {lab['max_path_length']}" in b for b in because)
     assert all(b in res.message for b in because)
 
 
@@ -661,7 +701,8 @@ def test_diagnosis_names_targets_reachable_alone_but_not_together() -> None:
     res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={a: qa, b: qb})
     assert res.status is Status.INFEASIBLE
     # Each target alone is met by the UE's best path: no re-solve needed to say so.
-    assert res.stats["diagnosis"] == {"without min_rate": "feasible"}
+    label = labels(sc, {"min_rate": {a: qa, b: qb}})["min_rate"]
+    assert res.stats["diagnosis"] == {f"without {label}": "feasible"}
     assert any(
         "reachable alone" in r and "not all of them" in r for r in res.stats["infeasible_because"]
     )
@@ -680,10 +721,11 @@ def test_diagnosis_of_the_qos_and_the_budgets_by_brute_force() -> None:
     assert not np.all(list(keep.values()), axis=0).any()
     res = trajopt.solve(sc, "mip", "pf", T_TINY, **options)
     assert res.status is Status.INFEASIBLE
+    lab = labels(sc, options)
     for family in keep:
         others = np.all([v for f, v in keep.items() if f != family], axis=0)
         want = "feasible" if others.any() else "infeasible"
-        assert res.stats["diagnosis"][f"without {family}"] == want, family
+        assert res.stats["diagnosis"][f"without {lab[family]}"] == want, family
     budgets = keep["max_hover_steps"] & keep["no_fly"]
     for k, q in ((a, qa), (b, qb)):
         want = "feasible" if (budgets & (paths.capacity[:, k] >= q)).any() else "infeasible"
@@ -742,7 +784,7 @@ def test_cli_prints_the_diagnosis_and_n(capsys) -> None:
     out = capsys.readouterr().out
     assert code == 1
     assert "N = 30" in out and "N = None" not in out
-    assert "because     max_path_length = 1600 m and max_hover_steps = 2 conflict" in out
+    assert "because     max_path_length(metres=1600) and max_hover_steps = 2 conflict" in out
 
 
 def test_cli_time_limit_inf_verbose_and_solver_option(tmp_path, capfd) -> None:
@@ -769,7 +811,9 @@ def test_no_time_left_for_the_mip_returns_the_dp_path() -> None:
     assert_equal_opt(res.objective, float(paths.value("pf").max()))  # the DP's optimum
     # When the DP path breaks a side constraint there is no incumbent to return.
     best = int(np.argmax(paths.value("pf")))
-    cell = [list(paths.xy[best, 2])]
-    res = trajopt.solve(sc, "mip", "pf", T_TINY, time_limit=1e-9, no_fly=cell)
+    k = int(np.argmax(paths.capacity.max(axis=0) - paths.capacity[best]))
+    q = 0.5 * (paths.capacity[best, k] + paths.capacity[:, k].max())
+    assert q > paths.capacity[best, k]
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, time_limit=1e-9, min_rate={k: q})
     assert res.status is Status.USER_LIMIT and not res.ok
     assert "before finding a feasible path" in res.message

@@ -61,8 +61,10 @@ def test_an_objective_a_method_lacks_is_refused() -> None:
     assert dp.status is Status.OPTIMAL and dp.objective_name == "mine"
     with pytest.raises(trajopt.TrajoptError, match="cannot honour the objective 'mine'"):
         trajopt.solve(sc, "ipopt", mine, 240.0)
-    with pytest.raises(trajopt.TrajoptError, match="energy-penalised"):
-        trajopt.solve(sc, "mip", trajopt.energy_penalised("pf", 1e-3), 240.0)
+    lacking = [m for m in METHODS.values() if not m.energy_penalty]
+    if lacking:
+        with pytest.raises(trajopt.TrajoptError, match="energy-penalised"):
+            trajopt.solve(sc, lacking[0].name, trajopt.energy_penalised("pf", 1e-3), 240.0)
 
 
 def test_the_support_matrix_is_the_registry() -> None:

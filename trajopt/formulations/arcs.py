@@ -1,10 +1,18 @@
-"""The time-expanded arc graph of the grid problem, pruned to the arcs that can lie on a
-start -> destination path of ``N`` steps: what the MIP's variables index."""
+r"""The time-expanded arc graph of the grid problem, pruned to the arcs that can lie on a
+start -> destination path of ``N`` steps: what the MIP's variables index.
+
+The grid may lose nodes and moves to no-fly zones (:class:`GridCut`, the union of their
+grid forms :class:`~trajopt.problem.constraints.base.GridMask`). Longest paths on the arc
+graph (:meth:`ArcSet.longest`, forward from the start and backward to the destination)
+give each UE's best rate (:meth:`ArcSet.best_mean`) and the node potentials of the MIP's
+objective.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -12,7 +20,65 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.formulations.grid import Grid
 
-__all__ = ["ArcSet"]
+__all__ = ["ArcSet", "GridCut"]
+
+
+@dataclass(frozen=True)
+class GridCut:
+    """Nodes and moves removed from the grid: hashable, the key of the cached arc sets.
+
+    Attributes
+    ----------
+    forbidden : tuple of int
+        Nodes no waypoint may occupy, sorted.
+    blocked : tuple of (int, int)
+        Moves ``(tail node, action)`` no step may make although both ends are allowed
+        (their straight segment enters a no-fly zone), sorted.
+    """
+
+    forbidden: tuple[int, ...] = ()
+    blocked: tuple[tuple[int, int], ...] = ()
+
+    @classmethod
+    def of(
+        cls,
+        forbidden: Iterable[int] = (),
+        blocked_from: Iterable[int] = (),
+        blocked_action: Iterable[int] = (),
+    ) -> GridCut:
+        """The cut of these nodes and moves (duplicates merged)."""
+        moves = zip((int(g) for g in blocked_from), (int(a) for a in blocked_action), strict=True)
+        return cls(tuple(sorted({int(g) for g in forbidden})), tuple(sorted(set(moves))))
+
+    def union(self, other: GridCut) -> GridCut:
+        """Both cuts at once."""
+        return GridCut(
+            tuple(sorted(set(self.forbidden) | set(other.forbidden))),
+            tuple(sorted(set(self.blocked) | set(other.blocked))),
+        )
+
+    def __bool__(self) -> bool:
+        return bool(self.forbidden or self.blocked)
+
+    def allowed(self, grid: Grid) -> NDArray[np.bool_]:
+        """``(G + 1,)``: whether each node may be occupied (index ``G``, off the grid: no)."""
+        ok = np.ones(grid.n_nodes + 1, dtype=bool)
+        ok[grid.n_nodes] = False
+        ok[np.asarray(self.forbidden, dtype=np.intp)] = False
+        return ok
+
+    def neighbours(self, grid: Grid) -> NDArray[np.intp]:
+        """``(G, A)``: the node each move reaches, ``G`` where it leaves the grid, is
+        blocked, or starts or ends at a forbidden node."""
+        g_n = grid.n_nodes
+        nb = np.array(grid.neighbours)
+        if self.blocked:
+            tail, action = np.asarray(self.blocked, dtype=np.intp).T
+            nb[tail, action] = g_n
+        ok = self.allowed(grid)
+        nb[~ok[nb]] = g_n
+        nb[~ok[:g_n]] = g_n
+        return nb
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,9 +135,9 @@ class ArcSet:
         n_steps: int,
         start: int,
         destination: int,
-        forbidden: Sequence[int] | None = None,
+        cut: GridCut | None = None,
     ) -> ArcSet:
-        """Prune the time-expanded graph to the arcs on some feasible path.
+        r"""Prune the time-expanded graph to the arcs on some feasible path.
 
         Parameters
         ----------
@@ -81,23 +147,21 @@ class ArcSet:
             N.
         start, destination
             Node indices.
-        forbidden
-            Nodes no waypoint may occupy (no-fly cells).
+        cut
+            Nodes and moves removed (no-fly zones).
 
         Notes
         -----
         Forward reachability ``F_{i+1} = nb(F_i)`` from ``F_0 = {start}`` and backward
-        ``B_i = {g : nb(g) \\cap B_{i+1} \\ne \\emptyset}`` from ``B_N = {destination}``,
-        both restricted to allowed nodes, vectorised over nodes (one gather per step);
-        an arc survives iff its tail is in ``F_i \\cap B_i`` and its head in
-        ``F_{i+1} \\cap B_{i+1}``. The result may have no arc (no feasible path).
+        ``B_i = {g : nb(g) \cap B_{i+1} \ne \emptyset}`` from ``B_N = {destination}``,
+        both restricted to allowed nodes and moves, vectorised over nodes (one gather per
+        step); an arc survives iff its tail is in ``F_i \cap B_i`` and its head in
+        ``F_{i+1} \cap B_{i+1}``. The result may have no arc (no feasible path).
         """
+        cut = GridCut() if cut is None else cut
         g_n, n = grid.n_nodes, int(n_steps)
-        nb = grid.neighbours  # (G, A), G = off the grid
-        allowed = np.ones(g_n + 1, dtype=bool)
-        allowed[g_n] = False
-        if forbidden is not None and len(forbidden):
-            allowed[np.asarray(forbidden, dtype=np.intp)] = False
+        nb = cut.neighbours(grid)  # (G, A), G = off the grid or removed
+        allowed = cut.allowed(grid)
         fwd = np.zeros((n + 1, g_n + 1), dtype=bool)
         fwd[0, start] = allowed[start]
         for i in range(n):
@@ -111,16 +175,31 @@ class ArcSet:
         mask = alive[:n, :g_n, None] & alive[1:, :][:, nb]  # (N, G, A)
         step, tail, action = np.nonzero(mask)
         head = nb[tail, action]
-        e = step.shape[0]
+        n_full = int(n * np.count_nonzero(grid.neighbours < g_n))
+        return cls._of(grid, n, n_full, step, tail, head, action)
+
+    @classmethod
+    def _of(
+        cls,
+        grid: Grid,
+        n: int,
+        n_full: int,
+        step: NDArray[np.intp],
+        tail: NDArray[np.intp],
+        head: NDArray[np.intp],
+        action: NDArray[np.intp],
+    ) -> ArcSet:
+        """The arc set of these arcs (sorted by step; each on a start -> destination path)."""
+        g_n, e = grid.n_nodes, step.shape[0]
         moves = grid.actions[action]
         length = grid.spacing * np.hypot(moves[:, 0], moves[:, 1])
         hover = np.all(moves == 0, axis=1)
-        # Compact numbering of the alive waypoints (i, g).
+        # Compact numbering of the waypoints (i, g) the arcs touch.
         vid = np.full((n + 1) * (g_n + 1), -1, dtype=np.intp)
-        flat_alive = np.flatnonzero(alive.ravel())
+        ends = np.concatenate([step * (g_n + 1) + tail, (step + 1) * (g_n + 1) + head])
+        flat_alive = np.unique(ends)
         vid[flat_alive] = np.arange(flat_alive.size)
-        t_id = vid[step * (g_n + 1) + tail]
-        h_id = vid[(step + 1) * (g_n + 1) + head]
+        t_id, h_id = vid[ends[:e]], vid[ends[e:]]
         cols = np.arange(e)
         incidence = sp.csr_matrix(
             (
@@ -131,10 +210,9 @@ class ArcSet:
         )
         rhs = np.zeros(flat_alive.size)
         if e:
-            rhs[vid[start]] = 1.0
-            rhs[vid[n * (g_n + 1) + destination]] = -1.0
+            rhs[vid[tail[0]]] = 1.0
+            rhs[vid[n * (g_n + 1) + head[-1]]] = -1.0
         visits = sp.csr_matrix((np.ones(e), (tail, cols)), shape=(g_n, e))
-        n_full = int(n * np.count_nonzero(nb < g_n))
         keys = cls._key(step, tail, head, g_n)
         order = np.argsort(keys, kind="stable")
         arrays = (step, tail, head, action, length, hover, rhs, keys, order)
@@ -171,6 +249,70 @@ class ArcSet:
             return None
         return np.concatenate([tails, heads[-1:]])
 
+    # ------------------------------------------------------------------ longest paths
+    @cached_property
+    def _groups(
+        self,
+    ) -> tuple[tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]], ...]:
+        """Per step and per end (head, tail): the arcs sorted by that end, the first arc of
+        each run of one node, the node of each run, and the other end of each arc."""
+        bounds = np.searchsorted(self.step, np.arange(self.n_steps + 1))
+        out = []
+        for i in range(self.n_steps):
+            for end, other in ((self.head, self.tail), (self.tail, self.head)):
+                idx = np.arange(bounds[i], bounds[i + 1])
+                idx = idx[np.argsort(end[idx], kind="stable")]
+                nodes = end[idx]
+                first = np.flatnonzero(np.r_[True, nodes[1:] != nodes[:-1]])
+                out.append((idx, first, nodes[first], other[idx]))
+        return tuple(out)
+
+    def longest(
+        self, reward: ArrayLike, *, forward: bool = True, backward: bool = True
+    ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:
+        r"""Longest paths under arc rewards: ``(to, from_)``, each ``(N+1, G, *U)``.
+
+        Parameters
+        ----------
+        reward : (E,) or (E, U)
+            A reward per arc (per column).
+
+        Returns
+        -------
+        to : (N+1, G[, U]) or None
+            ``to[i, g]``: the best reward of a path from the start to waypoint ``(i, g)``,
+            ``-inf`` off the arc graph (None when not ``forward``).
+        from_ : (N+1, G[, U]) or None
+            ``from_[i, g]``: the best reward from ``(i, g)`` to the destination (the exact
+            Bellman values of the arc graph; None when not ``backward``).
+
+        Notes
+        -----
+        ``to_{i+1}(h) = max_{e: (i, g) -> (i+1, h)} to_i(g) + w_e`` and
+        ``from_i(g) = max_{e: (i, g) -> (i+1, h)} w_e + from_{i+1}(h)``, one
+        ``np.maximum.reduceat`` per step over the arcs sorted by head (tail).
+        """
+        w = np.asarray(reward, dtype=float)
+        n, g_n = self.n_steps, self.n_nodes
+        shape = (n + 1, g_n, *w.shape[1:])
+        to = frm = None
+        if not self.n_arcs:
+            empty = np.full(shape, -np.inf)
+            return (empty if forward else None), (empty.copy() if backward else None)
+        if forward:
+            to = np.full(shape, -np.inf)
+            to[0, self.tail[0]] = 0.0  # every step-0 arc leaves the start
+            for i in range(n):
+                idx, first, nodes, tails = self._groups[2 * i]
+                to[i + 1, nodes] = np.maximum.reduceat(to[i, tails] + w[idx], first, axis=0)
+        if backward:
+            frm = np.full(shape, -np.inf)
+            frm[n, self.head[-1]] = 0.0
+            for i in range(n - 1, -1, -1):
+                idx, first, nodes, heads = self._groups[2 * i + 1]
+                frm[i, nodes] = np.maximum.reduceat(w[idx] + frm[i + 1, heads], first, axis=0)
+        return to, frm
+
     def best_mean(self, values: ArrayLike) -> NDArray[np.float64]:
         """Best time average ``max_path (1/N) sum_{i<N} values[r_i]``, one per column.
 
@@ -182,29 +324,14 @@ class ArcSet:
         Returns
         -------
         (U,)
-            Over the paths of this arc set (so avoiding its forbidden nodes), each column
-            maximised on its own: the most a QoS target ``c_k >= q_k`` can ask for.
-
-        Notes
-        -----
-        Longest path on the time-expanded graph, one step at a time, all columns at once:
-        ``B_{i+1}(h) = max_{e: i, g -> h} B_i(g) + values[g]``, the max over the arcs
-        into each head taken by ``np.maximum.reduceat`` on the arcs sorted by head.
+            Over the paths of this arc set (so avoiding its removed nodes and moves),
+            each column maximised on its own: the most a QoS target ``c_k >= q_k`` can
+            ask for (:meth:`longest` forward, the reward of an arc its tail's value).
         """
         v = np.asarray(values, dtype=float)
         v = v[:, None] if v.ndim == 1 else v
         if not self.n_arcs:
             return np.full(v.shape[1], -np.inf)
-        n = self.n_steps
-        best = np.full((self.n_nodes, v.shape[1]), -np.inf)
-        best[self.tail[0]] = 0.0  # every step-0 arc leaves the start
-        bounds = np.searchsorted(self.step, np.arange(n + 1))
-        for i in range(n):
-            tail, head = self.tail[bounds[i] : bounds[i + 1]], self.head[bounds[i] : bounds[i + 1]]
-            order = np.argsort(head, kind="stable")
-            heads = head[order]
-            first = np.flatnonzero(np.r_[True, heads[1:] != heads[:-1]])
-            cand = (best[tail] + v[tail])[order]
-            best = np.full_like(best, -np.inf)
-            best[heads[first]] = np.maximum.reduceat(cand, first, axis=0)
-        return best[self.head[-1]] / n
+        to, _ = self.longest(v[self.tail], backward=False)
+        assert to is not None
+        return to[self.n_steps, self.head[-1]] / self.n_steps

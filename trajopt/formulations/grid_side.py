@@ -40,6 +40,7 @@ __all__ = [
     "GridSide",
     "infeasible_on_grid",
     "labels_for",
+    "move_rewards",
     "side_of",
 ]
 
@@ -154,11 +155,7 @@ def side_of(problem: Problem, grid: Grid) -> GridSide | None:
             resources.append(f)
         elif isinstance(f, GridCapacityFloor):
             floors.append(f)
-    move_reward = None
-    if obj.energy_weight:
-        d2 = (grid.actions[:, 0] ** 2 + grid.actions[:, 1] ** 2).astype(float)
-        e = np.asarray(obj.energy_model.power_of_sq(d2 * (grid.spacing / problem.dt) ** 2))
-        move_reward = -obj.energy_weight * e * problem.dt
+    move_reward = move_rewards(problem, grid)
     cat = np.concatenate
     return GridSide(
         node_allowed=allowed,
@@ -168,6 +165,17 @@ def side_of(problem: Problem, grid: Grid) -> GridSide | None:
         labels=labels_for(tuple(resources), problem.n_steps) if resources else None,
         capacity_floors=tuple(floors),
     )
+
+
+def move_rewards(problem: Problem, grid: Grid) -> NDArray[np.float64] | None:
+    """The energy penalty's reward of each move ``(A,)``, ``-lambda P(|d_a| / delta) delta``
+    (None: the objective has no penalty)."""
+    obj = problem.objective_fn
+    if not obj.energy_weight:
+        return None
+    d2 = (grid.actions[:, 0] ** 2 + grid.actions[:, 1] ** 2).astype(float)
+    e = np.asarray(obj.energy_model.power_of_sq(d2 * (grid.spacing / problem.dt) ** 2))
+    return -obj.energy_weight * e * problem.dt
 
 
 def labels_for(resources: tuple[GridResource, ...], n_steps: int) -> GridLabels:

@@ -6,7 +6,8 @@ the time-expanded graph: ``x_e \in \{0, 1\}`` for the arc ``e`` from waypoint
 ``(i, g)`` to ``(i + 1, h)``, ``h`` reached from grid node ``g`` by one of the
 admissible moves. Arcs that cannot lie on a start -> destination path of ``N``
 steps (not reachable forward from the start in ``i`` steps, or not able to reach
-the destination in the remaining ``N - i - 1``) are pruned before anything is built.
+the destination in the remaining ``N - i - 1``) are pruned before anything is built
+(:class:`~trajopt.formulations.arcs.ArcSet`).
 
 With ``D`` the sparse node-arc incidence of the surviving waypoints
 (``+1`` where an arc leaves, ``-1`` where it enters) and ``V`` the sparse
@@ -16,16 +17,24 @@ so ``V x`` counts the intervals spent at each node):
 .. math::
     \max_x \; w^\top x \quad \text{s.t.} \quad D x = b, \; x \in \{0, 1\}^E,
 
-``w_e = C(\text{tail}(e))`` (interval ``i`` is spent at ``r_i``) and ``b`` is
-``+1`` at ``(0, \text{start})``, ``-1`` at ``(N, \text{destination})``, 0
+``w_e = C(\text{tail}(e)) + \rho_{a(e)}`` (interval ``i`` is spent at ``r_i``;
+``\rho_a`` the energy penalty's reward of the move, ``-\lambda P(|d_a| / \delta) \delta``)
+and ``b`` is ``+1`` at ``(0, \text{start})``, ``-1`` at ``(N, \text{destination})``, 0
 elsewhere. That is a longest-path flow: ``D`` is totally unimodular and the LP
-relaxation is integral. Side constraints, each one vectorised expression:
+relaxation is integral. The side constraints of the problem enter through their grid forms
+(:mod:`trajopt.problem.constraints.base`), each exact on the grid:
 
-* QoS: ``c_k = (1/N) (R^\top V x)_k \ge q_k`` for chosen UEs ``k`` (``R (G, K)``
-  the exact rates at the nodes);
-* no-fly nodes: their waypoints (and the arcs touching them) are removed from the graph;
-* energy: ``\ell^\top x \le L`` (``\ell_e`` the length of the move, m);
-* hover budget: ``h^\top x \le H`` (``h_e = 1`` for a hover arc);
+* a no-fly zone (``GridMask``): its nodes, and every move whose straight segment enters it,
+  are removed from the graph before it is built;
+* a resource with a budget (``GridResource``: path length, energy; the hover budget
+  ``max_hover_steps`` is one too, a hover costing 1): one row ``\kappa^\top x \le B``,
+  ``\kappa_e`` what the move of arc ``e`` spends;
+* a floor on the capacities (``GridCapacityFloor``, QoS): ``c_k = (1/N) (R^\top V x)_k
+  \ge q_k`` for its UEs (``R (G, K)`` the exact rates at the nodes).
+
+Objectives of the capacities replace ``w^\top x`` (:data:`CAPACITY_MILP`):
+
+* max-min fairness, ``\max \min_k c_k``: ``\max t`` with ``t \le c_k`` for every UE (exact);
 * long-term PF, ``\max \sum_k \log_{10} c_k``: ``\max \sum_k t_k`` with
   ``t_k \le a_{jk} + b_{jk} c_k`` for ``J`` tangents of ``log10`` at points
   ``c^{(j)}_k`` spread geometrically over the range ``[min_g R_{gk}, max_g R_{gk}]``
@@ -34,66 +43,279 @@ relaxation is integral. Side constraints, each one vectorised expression:
   returns bounds it from below, and the difference is the approximation gap.
 
 The rewards reach the solver as reduced costs ``w_e + J_{i+1}(head) - J_i(tail) <= 0``
-with the DP's value function ``J`` as potentials (or shifted by ``max w`` without the
-DP): every path scores the same up to a constant, and HiGHS's dual simplex starts
-dual feasible (see :meth:`ArcMIP.set_data`).
+with the Bellman values ``J`` of the arc graph as potentials (the DP's value function on
+the graph the MIP sees; or shifted by ``max w`` without them): every path scores the same
+up to a constant, and HiGHS's dual simplex starts dual feasible (see
+:meth:`ArcMIP.set_data`).
 
-Rewards, rates, tangents and budgets are :class:`cvxpy.Parameter` objects, so one
-built :class:`ArcMIP` is re-solved for other objectives, networks (with the same
-number of UEs) or budget values of the same shape; :func:`formulation_for` caches
-the built ones.
+Rewards, rates, costs, budgets, floors and tangents are :class:`cvxpy.Parameter` objects,
+so one built :class:`ArcMIP` is re-solved for other objectives, networks (with the same
+number of UEs) or budget values of the same shape; :func:`formulation_for` caches the built
+ones.
 """
 
 from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Collection, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Collection
+from dataclasses import dataclass, replace
 from functools import lru_cache
+from typing import TYPE_CHECKING, Any
 
 import cvxpy as cp
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError
-from trajopt.formulations.arcs import ArcSet
+from trajopt.formulations.arcs import ArcSet, GridCut
 from trajopt.formulations.grid import Grid
+from trajopt.formulations.grid_side import move_rewards
+from trajopt.problem.constraints.base import GridCapacityFloor, GridMask, GridResource
+
+if TYPE_CHECKING:
+    from trajopt.problem.problem import Problem
 
 __all__ = [
-    "FAMILIES",
+    "CAPACITY_MILP",
     "FEAS_RTOL",
     "LONGTERM_MILP",
     "ArcMIP",
     "ArcSet",
+    "Floor",
+    "GridCut",
+    "MIPSide",
     "MIPSpec",
-    "SideConstraints",
+    "Resource",
+    "Zone",
     "arcs_for",
     "formulation_for",
+    "hover_budget",
 ]
 
-#: The side-constraint families, by the name of their option.
-FAMILIES: tuple[str, ...] = ("min_rate", "no_fly", "max_path_length", "max_hover_steps")
-
-#: Relative slack with which a path is taken to satisfy a side constraint.
+#: Relative slack with which a path is taken to satisfy a budget or a floor.
 FEAS_RTOL = 1e-9
 
 
-# ---------------------------------------------------------------------------- long-term
+# ---------------------------------------------------------------------------- side
+@dataclass(frozen=True, eq=False)
+class Zone:
+    """A no-fly zone on the grid: its ``label`` and the nodes and moves it removes."""
+
+    label: str
+    cut: GridCut
+
+
+@dataclass(frozen=True, eq=False)
+class Floor:
+    """A QoS floor: ``c_k >= r_min[j]`` for the UEs ``ues[j]`` [bps/Hz]."""
+
+    label: str
+    ues: NDArray[np.intp]
+    r_min: NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Resource:
+    """A budget on what the moves spend: ``sum_i cost[a_i] <= budget``.
+
+    Attributes
+    ----------
+    label : str
+        The constraint, as its :meth:`~trajopt.problem.constraints.base.Constraint.label`.
+    name, unit : str
+        What is spent (``"path length"``, ``"energy"``, ``"hover steps"``) and its unit.
+    cost : (A,)
+        What each move of ``grid.actions`` spends.
+    budget : float
+    """
+
+    label: str
+    name: str
+    cost: NDArray[np.float64]
+    budget: float
+    unit: str
+
+    def hover_cap(self, hover: NDArray[np.bool_]) -> int | None:
+        """The most hover steps the budget allows when only hovering spends (a hover
+        budget), else None (``hover``: which moves are the hover)."""
+        if np.any(self.cost[~hover] != 0) or not np.all(self.cost[hover] > 0):
+            return None
+        return math.floor(self.budget * (1 + FEAS_RTOL) / float(self.cost[hover][0]))
+
+    def loose(self, n_steps: int) -> Resource:
+        """The same resource with a budget no path of ``n_steps`` exceeds (a void one)."""
+        big = n_steps * float(np.abs(self.cost).max()) * 2.0 + 1.0
+        return replace(self, budget=big)
+
+
+def hover_budget(grid: Grid, max_hover_steps: int) -> Resource:
+    """``max_hover_steps`` as a resource: a hover costs one step, a move nothing."""
+    cost = np.all(grid.actions == 0, axis=1).astype(float)
+    label = f"max_hover_steps = {max_hover_steps}"
+    return Resource(label, "hover steps", cost, float(max_hover_steps), "steps")
+
+
+@dataclass(frozen=True, eq=False)
+class MIPSide:
+    """The side constraints of one solve on the grid, each by its label.
+
+    Attributes
+    ----------
+    zones : tuple of Zone
+    floors : tuple of Floor
+    resources : tuple of Resource
+    move_reward : (A,) or None
+        The energy penalty's reward of each move.
+    """
+
+    zones: tuple[Zone, ...] = ()
+    floors: tuple[Floor, ...] = ()
+    resources: tuple[Resource, ...] = ()
+    move_reward: NDArray[np.float64] | None = None
+
+    @classmethod
+    def of(cls, problem: Problem, grid: Grid, max_hover_steps: int | None = None) -> MIPSide:
+        """The grid forms of ``problem``'s constraints (and the hover budget, and the energy
+        penalty's move rewards) on ``grid``."""
+        zones, floors, resources = [], [], []
+        for c in problem.constraints:
+            form, label = c.grid_form(problem, grid), c.label()
+            if isinstance(form, GridMask):
+                removed = np.flatnonzero(~np.asarray(form.node_allowed, dtype=bool))
+                zones.append(
+                    Zone(label, GridCut.of(removed, form.blocked_from, form.blocked_action))
+                )
+            elif isinstance(form, GridResource):
+                cost = np.asarray(form.cost, dtype=float)
+                resources.append(Resource(label, form.name, cost, float(form.budget), form.unit))
+            elif isinstance(form, GridCapacityFloor):
+                ues = np.asarray(form.ues, dtype=np.intp)
+                floors.append(Floor(label, ues, np.asarray(form.r_min, dtype=float)))
+            else:
+                raise TrajoptError(f"the MIP takes no grid form of {label}")
+        if max_hover_steps is not None:
+            resources.append(hover_budget(grid, max_hover_steps))
+        return cls(tuple(zones), tuple(floors), tuple(resources), move_rewards(problem, grid))
+
+    @property
+    def cut(self) -> GridCut:
+        """Every zone's nodes and moves."""
+        out = GridCut()
+        for z in self.zones:
+            out = out.union(z.cut)
+        return out
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """Every side constraint, by its label (zones, floors, budgets)."""
+        return tuple(x.label for x in (*self.zones, *self.floors, *self.resources))
+
+    @property
+    def any(self) -> bool:
+        """Whether any constraint beyond the flow is present."""
+        return bool(self.labels)
+
+    @property
+    def floor_ues(self) -> NDArray[np.intp]:
+        """The UE of every floor row, ``(U,)``."""
+        return np.concatenate([f.ues for f in self.floors] or [np.zeros(0, np.intp)])
+
+    @property
+    def floor_values(self) -> NDArray[np.float64]:
+        """The floor of every row, ``(U,)`` [bps/Hz]."""
+        return np.concatenate([f.r_min for f in self.floors] or [np.zeros(0)])
+
+    def relaxed(
+        self, drop: Collection[str], n_steps: int, keep_ues: Collection[int] | None = None
+    ) -> MIPSide:
+        """The same shape with the constraints labelled in ``drop`` made void.
+
+        A dropped floor becomes 0 and a dropped budget one no path exceeds, so an
+        :class:`ArcMIP` built for ``self`` takes the result as new parameter values; a
+        dropped zone goes (that one changes the arc set). ``keep_ues``: only these UEs
+        keep their floors. The energy penalty goes (a re-solve asks for feasibility).
+        """
+        drop = set(drop)
+
+        def floor(f: Floor) -> Floor:
+            on = np.full(f.ues.shape, f.label not in drop)
+            if keep_ues is not None:
+                on &= np.isin(f.ues, list(keep_ues))
+            return replace(f, r_min=np.where(on, f.r_min, 0.0))
+
+        return MIPSide(
+            tuple(z for z in self.zones if z.label not in drop),
+            tuple(floor(f) for f in self.floors),
+            tuple(r.loose(n_steps) if r.label in drop else r for r in self.resources),
+        )
+
+    def violations(
+        self, path: NDArray[np.intp], grid: Grid, rates: NDArray[np.float64]
+    ) -> list[str]:
+        """The labels of the constraints a node path ``(N+1,)`` breaks (checked exactly on
+        the grid, for the MIP start and the incumbent of the pruning)."""
+        n = path.shape[0] - 1
+        moves = np.diff(grid.nodes[path], axis=0) / grid.spacing
+        index = {tuple(a): j for j, a in enumerate(grid.actions.tolist())}
+        acts = np.array([index[(round(dx), round(dy))] for dx, dy in moves], dtype=np.intp)
+        taken = set(zip(path[:-1].tolist(), acts.tolist(), strict=True))
+        out = []
+        for z in self.zones:
+            if np.isin(path, z.cut.forbidden).any() or taken & set(z.cut.blocked):
+                out.append(z.label)
+        c = rates[path[:n]].mean(axis=0)
+        for f in self.floors:
+            if np.any(c[f.ues] < f.r_min * (1 - FEAS_RTOL)):
+                out.append(f.label)
+        for r in self.resources:
+            if float(r.cost[acts].sum()) > r.budget * (1 + FEAS_RTOL):
+                out.append(r.label)
+        return out
+
+
+# ---------------------------------------------------------------------------- capacity
 @dataclass(frozen=True)
 class LongtermMILP:
-    """A concave long-term objective ``sum_k f(c_k)`` and its tangent outer approximation.
+    """A concave long-term objective ``sum_k log10 c_k`` and its tangent outer approximation.
 
     Attributes
     ----------
     name : str
         Key of :data:`trajopt.problem.objectives.LONGTERM_OBJECTIVES`.
     per_step : str
-        The per-step objective whose DP trajectory it is compared with.
+        The per-step objective whose DP trajectory starts it and is compared with it.
+    exact : bool
+        False: the MILP's optimum is an upper bound of the objective's, within the gap.
     """
 
     name: str
     per_step: str
+    exact: bool = False
+
+    def epigraph(self, n_ue: int) -> int:
+        """The size of ``t``: one per UE."""
+        return n_ue
+
+    def parameters(self, n_ue: int, n_tangents: int) -> dict[str, cp.Parameter]:
+        """The tangents' intercepts and slopes ``(J, K)``."""
+        return {
+            "tan_a": cp.Parameter((n_tangents, n_ue), name="tan_a"),
+            "tan_b": cp.Parameter((n_tangents, n_ue), nonneg=True, name="tan_b"),
+        }
+
+    def rows(self, c: cp.Variable, t: cp.Variable, p: dict[str, cp.Parameter]) -> list[Any]:
+        """``t_k <= a_jk + b_jk c_k`` for every tangent."""
+        return [t[None, :] <= p["tan_a"] + cp.multiply(p["tan_b"], c[None, :])]
+
+    def fill(self, p: dict[str, cp.Parameter], lo: NDArray[np.float64],
+             hi: NDArray[np.float64], n_tangents: int) -> None:  # fmt: skip
+        """The tangents at points spread over ``[lo, hi]`` (the range of each ``c_k``)."""
+        p["tan_a"].value, p["tan_b"].value = self.tangents(lo, hi, n_tangents)
+
+    def start(self, c0: NDArray[np.float64], p: dict[str, cp.Parameter]) -> NDArray[np.float64]:
+        """``t`` of a start whose capacities are ``c0``."""
+        return np.min(p["tan_a"].value + p["tan_b"].value * c0[None, :], axis=0)
 
     def tangents(
         self, lo: NDArray[np.float64], hi: NDArray[np.float64], n_tangents: int
@@ -109,222 +331,103 @@ class LongtermMILP:
         return np.log10(p) - 1.0 / math.log(10.0), 1.0 / (p * math.log(10.0))
 
 
-#: Long-term objectives the MIP handles, keyed by the name given to ``longterm=``.
-LONGTERM_MILP: dict[str, LongtermMILP] = {"pf_longterm": LongtermMILP("pf_longterm", "pf")}
-
-
-# ---------------------------------------------------------------------------- options
 @dataclass(frozen=True)
-class SideConstraints:
-    """Validated side constraints of one solve.
+class MaxMinMILP:
+    """Max-min fairness ``max min_k c_k``: ``max t`` subject to ``t <= c_k`` (exact).
 
     Attributes
     ----------
-    min_rate : tuple of (int, float)
-        ``(ue, q)`` pairs: ``c_ue >= q`` [bps/Hz], sorted by UE.
-    no_fly : tuple of int
-        Grid nodes no waypoint may occupy, sorted.
-    max_path_length : float [m] or None
-    max_hover_steps : int or None
+    name : str
+        Key of :data:`trajopt.problem.objectives.OBJECTIVES`.
+    per_step : str
+        The per-step objective whose DP trajectory starts it.
+    exact : bool
+        True: the MILP's optimum is the objective's.
     """
 
-    min_rate: tuple[tuple[int, float], ...] = ()
-    no_fly: tuple[int, ...] = ()
-    max_path_length: float | None = None
-    max_hover_steps: int | None = None
+    name: str
+    per_step: str
+    exact: bool = True
 
-    @classmethod
-    def parse(
-        cls,
-        grid: Grid,
-        n_ue: int,
-        *,
-        min_rate: Mapping[int, float] | None = None,
-        no_fly: Sequence[ArrayLike] | None = None,
-        max_path_length: float | None = None,
-        max_hover_steps: int | None = None,
-    ) -> SideConstraints:
-        """Check the user's options; bad input raises :class:`TrajoptError` naming the field."""
-        rates: list[tuple[int, float]] = []
-        if min_rate is not None:
-            if not isinstance(min_rate, Mapping):
-                raise TrajoptError(
-                    "min_rate must be a mapping {ue_index: bps_per_hz}; "
-                    f"got {type(min_rate).__name__}"
-                )
-            for key, q in min_rate.items():
-                # JSON objects (a scenario file, ``--set``) can only have string keys.
-                k = int(key) if isinstance(key, str) and key.strip().isdigit() else key
-                if (
-                    isinstance(k, bool)
-                    or not isinstance(k, int | np.integer)
-                    or not (0 <= k < n_ue)
-                ):
-                    raise TrajoptError(
-                        f"min_rate keys must be UE indices in [0, {n_ue - 1}]; got {key!r}"
-                    )
-                if isinstance(q, bool) or not isinstance(q, int | float | np.number):
-                    raise TrajoptError(f"min_rate[{k}] must be a number of bps/Hz; got {q!r}")
-                if not (math.isfinite(q) and q >= 0):
-                    raise TrajoptError(
-                        f"min_rate[{k}] must be a finite rate >= 0 bps/Hz; got {q!r}"
-                    )
-                rates.append((int(k), float(q)))
-        cells: list[int] = []
-        if no_fly is not None:
-            if isinstance(no_fly, str | bytes) or not isinstance(no_fly, Sequence | np.ndarray):
-                raise TrajoptError("no_fly must be a list of [x, y] grid nodes (metres)")
-            for i, pt in enumerate(no_fly):
-                if np.shape(pt) != (2,):
-                    raise TrajoptError(f"no_fly[{i}] must be one [x, y] pair (metres); got {pt!r}")
-                try:
-                    xy = np.asarray(pt, dtype=float)
-                except (TypeError, ValueError):
-                    raise TrajoptError(
-                        f"no_fly[{i}] must be numbers (metres); got {pt!r}"
-                    ) from None
-                if not np.all(np.isfinite(xy)):
-                    raise TrajoptError(f"no_fly[{i}] must be finite (metres); got {pt!r}")
-                cells.append(grid.index_of(xy, f"no_fly[{i}]"))
-        length = None
-        if max_path_length is not None:
-            ok = not isinstance(max_path_length, bool) and isinstance(
-                max_path_length, int | float | np.number
-            )
-            if not (ok and math.isfinite(max_path_length) and max_path_length >= 0):
-                raise TrajoptError(
-                    f"max_path_length must be a finite length >= 0 m; got {max_path_length!r}"
-                )
-            length = float(max_path_length)
-        hover = None
-        if max_hover_steps is not None:
-            if (
-                isinstance(max_hover_steps, bool)
-                or not isinstance(max_hover_steps, int | np.integer)
-                or max_hover_steps < 0
-            ):
-                raise TrajoptError(
-                    f"max_hover_steps must be a whole number >= 0; got {max_hover_steps!r}"
-                )
-            hover = int(max_hover_steps)
-        return cls(tuple(sorted(rates)), tuple(sorted(set(cells))), length, hover)
+    def epigraph(self, n_ue: int) -> int:
+        """The size of ``t``: one."""
+        return 1
 
-    @property
-    def families(self) -> tuple[str, ...]:
-        """The families present (names of :data:`FAMILIES`, in that order)."""
-        present = (
-            bool(self.min_rate),
-            bool(self.no_fly),
-            self.max_path_length is not None,
-            self.max_hover_steps is not None,
-        )
-        return tuple(f for f, on in zip(FAMILIES, present, strict=True) if on)
+    def parameters(self, n_ue: int, n_tangents: int) -> dict[str, cp.Parameter]:
+        """None besides the rates."""
+        return {}
 
-    def relaxed(
-        self,
-        drop: Collection[str],
-        *,
-        loose_length: float,
-        loose_hover: int,
-        keep_ues: Collection[int] | None = None,
-    ) -> SideConstraints:
-        """The same shape (same QoS UEs, same budgets present) with families made void.
+    def rows(self, c: cp.Variable, t: cp.Variable, p: dict[str, cp.Parameter]) -> list[Any]:
+        """``t <= c_k`` for every UE."""
+        return [t[0] <= c]
 
-        A dropped QoS target becomes 0 and a dropped budget ``loose_length`` /
-        ``loose_hover`` (at least what any path uses), so an :class:`ArcMIP` built for
-        ``self`` takes the result as new parameter values; a dropped ``no_fly`` is
-        emptied (that one changes the arc set). ``keep_ues``: only these UEs keep
-        their targets.
-        """
-        drop = set(drop)
-        rates = tuple(
-            (k, q if "min_rate" not in drop and (keep_ues is None or k in keep_ues) else 0.0)
-            for k, q in self.min_rate
-        )
-        length = self.max_path_length
-        if length is not None and "max_path_length" in drop:
-            length = float(loose_length)
-        hover = self.max_hover_steps
-        if hover is not None and "max_hover_steps" in drop:
-            hover = int(loose_hover)
-        no_fly = () if "no_fly" in drop else self.no_fly
-        return SideConstraints(rates, no_fly, length, hover)
+    def fill(self, p: dict[str, cp.Parameter], lo: NDArray[np.float64],
+             hi: NDArray[np.float64], n_tangents: int) -> None:  # fmt: skip
+        """Nothing to fill."""
 
-    @property
-    def any(self) -> bool:
-        """Whether any constraint beyond the flow is present."""
-        return bool(
-            self.min_rate
-            or self.no_fly
-            or self.max_path_length is not None
-            or self.max_hover_steps is not None
-        )
-
-    def violations(
-        self, path: NDArray[np.intp], arcs: ArcSet, rates: NDArray[np.float64], grid: Grid
-    ) -> list[str]:
-        """Names of the constraints a node path breaks (checked exactly, for the MIP start)."""
-        out = []
-        n = arcs.n_steps
-        if self.no_fly and np.isin(path, self.no_fly).any():
-            out.append("no_fly")
-        if self.min_rate:
-            c = rates[path[:n]].mean(axis=0)
-            if any(c[k] < q * (1 - FEAS_RTOL) for k, q in self.min_rate):
-                out.append("min_rate")
-        moves = np.diff(grid.nodes[path], axis=0)
-        if self.max_path_length is not None:
-            if np.hypot(moves[:, 0], moves[:, 1]).sum() > self.max_path_length * (1 + FEAS_RTOL):
-                out.append("max_path_length")
-        if self.max_hover_steps is not None:
-            if np.count_nonzero(np.all(moves == 0, axis=1)) > self.max_hover_steps:
-                out.append("max_hover_steps")
-        return out
+    def start(self, c0: NDArray[np.float64], p: dict[str, cp.Parameter]) -> NDArray[np.float64]:
+        """``t = min_k c0_k``."""
+        return np.array([float(c0.min())])
 
 
+CapacityMILP = LongtermMILP | MaxMinMILP
+
+#: The objectives of the capacities the MIP holds, by name: what it maximises instead of
+#: ``w^T x``. ``maxmin`` is the registered objective; ``pf_longterm`` is asked for with the
+#: method's ``longterm=`` option (:data:`LONGTERM_MILP`).
+CAPACITY_MILP: dict[str, CapacityMILP] = {
+    "maxmin": MaxMinMILP("maxmin", "pf"),
+    "pf_longterm": LongtermMILP("pf_longterm", "pf"),
+}
+#: Long-term objectives the MIP's ``longterm=`` option takes.
+LONGTERM_MILP: dict[str, LongtermMILP] = {
+    k: v for k, v in CAPACITY_MILP.items() if isinstance(v, LongtermMILP)
+}
+
+
+# ---------------------------------------------------------------------------- the shape
 @dataclass(frozen=True)
 class MIPSpec:
-    """Which constraint families and objective an :class:`ArcMIP` carries (its shape).
+    """Which rows and objective an :class:`ArcMIP` carries (its shape, the cache key).
 
     Attributes
     ----------
-    min_rate_ues : tuple of int
-        UEs with a QoS constraint.
-    path_length, hover : bool
-        Whether the energy and hover budgets are present.
-    longterm : str or None
-        Key of :data:`LONGTERM_MILP`, or None for the per-step objective.
+    floor_ues : tuple of int
+        The UE of each QoS row.
+    n_resources : int
+        Budget rows.
+    capacity : str or None
+        Key of :data:`CAPACITY_MILP`, or None for the per-step objective.
     n_tangents : int
     n_ue : int
-        K (shapes the rate parameters when ``min_rate_ues`` or ``longterm``).
+        K (shapes the rate parameters when ``floor_ues`` or ``capacity``).
     """
 
-    min_rate_ues: tuple[int, ...] = ()
-    path_length: bool = False
-    hover: bool = False
-    longterm: str | None = None
+    floor_ues: tuple[int, ...] = ()
+    n_resources: int = 0
+    capacity: str | None = None
     n_tangents: int = 0
     n_ue: int = 0
 
     @classmethod
     def of(
-        cls, side: SideConstraints, n_ue: int, longterm: str | None = None, n_tangents: int = 0
+        cls, side: MIPSide, n_ue: int, capacity: str | None = None, n_tangents: int = 0
     ) -> MIPSpec:
-        """The shape of the programme of ``side`` for ``n_ue`` UEs, with the long-term
-        objective ``longterm`` through ``n_tangents`` tangents (None: the per-step one)."""
+        """The shape of the programme of ``side`` for ``n_ue`` UEs, maximising the capacity
+        objective ``capacity`` (None: the per-step one), tangents where it takes them."""
+        lt = capacity is not None and isinstance(CAPACITY_MILP[capacity], LongtermMILP)
         return cls(
-            min_rate_ues=tuple(k for k, _ in side.min_rate),
-            path_length=side.max_path_length is not None,
-            hover=side.max_hover_steps is not None,
-            longterm=longterm,
-            n_tangents=n_tangents if longterm is not None else 0,
-            n_ue=n_ue if (longterm is not None or side.min_rate) else 0,
+            floor_ues=tuple(int(k) for k in side.floor_ues),
+            n_resources=len(side.resources),
+            capacity=capacity,
+            n_tangents=n_tangents if lt else 0,
+            n_ue=n_ue if (capacity is not None or side.floors) else 0,
         )
 
     @property
     def network(self) -> bool:
         """True for the pure flow problem (totally unimodular, integral LP relaxation)."""
-        return not (self.min_rate_ues or self.path_length or self.hover or self.longterm)
+        return not (self.floor_ues or self.n_resources or self.capacity)
 
 
 # ---------------------------------------------------------------------------- model
@@ -336,7 +439,7 @@ class ArcMIP:
     arcs
         The pruned time-expanded graph (at least one arc).
     spec
-        Which constraint families and objective to build.
+        Which rows and objective to build.
 
     Attributes
     ----------
@@ -346,17 +449,18 @@ class ArcMIP:
         The MIP (``x`` boolean) and its relaxation (``0 <= x <= 1``), sharing parameters.
     x, x_lp : cvxpy.Variable (E,)
     v : cvxpy.Variable (G,) or None
-        Visit counts ``V x`` (when QoS or long-term rows need them), MIP side.
-    c, t : cvxpy.Variable (K,) or None
-        Per-UE capacities and their log10 epigraph variables (long-term only), MIP side.
+        Visit counts ``V x`` (when QoS or capacity rows need them), MIP side.
+    c, t : cvxpy.Variable or None
+        Per-UE capacities and the epigraph variables of a capacity objective, MIP side.
     reward : Parameter (E,)
-        ``w - max(w) <= 0`` (per-step objective, shifted); ``reward_offset`` : Parameter ()
-        ``N max(w)``, so that ``reward @ x + reward_offset = w @ x`` on every path.
+        ``w - max(w) <= 0`` or the reduced costs (per-step objective); ``reward_offset`` :
+        Parameter () such that ``reward @ x + reward_offset = w @ x`` on every path.
     qos_rates : Parameter (U, G) or None
-        ``R^T / N`` rows of the QoS UEs; ``qos`` : Parameter (U,) their ``q``.
-    length_budget, hover_budget : Parameter () or None
+        ``R^T / N`` rows of the QoS UEs; ``qos`` : Parameter (U,) their floors.
+    cost : Parameter (R, E) or None
+        What each arc spends of each resource; ``budget`` : Parameter (R,) the budgets.
     rates : Parameter (K, G) or None
-        ``R^T / N`` (long-term); ``tan_a``, ``tan_b`` : Parameter (J, K) the tangents.
+        ``R^T / N`` (capacity objective); ``params``: the objective's own (tangents).
     """
 
     def __init__(self, arcs: ArcSet, spec: MIPSpec) -> None:
@@ -365,25 +469,36 @@ class ArcMIP:
         e, g_n = arcs.n_arcs, arcs.n_nodes
         self.reward = cp.Parameter(e, nonpos=True, name="reward")
         self.reward_offset = cp.Parameter(name="reward_offset")
-        u = len(spec.min_rate_ues)
+        u, r = len(spec.floor_ues), spec.n_resources
         self.qos_rates = cp.Parameter((u, g_n), name="qos_rates") if u else None
         self.qos = cp.Parameter(u, nonneg=True, name="qos") if u else None
-        self.length_budget = cp.Parameter(nonneg=True, name="L") if spec.path_length else None
-        self.hover_budget = cp.Parameter(nonneg=True, name="H") if spec.hover else None
-        k, j = spec.n_ue, spec.n_tangents
-        lt = spec.longterm is not None
-        self.rates = cp.Parameter((k, g_n), nonneg=True, name="rates") if lt else None
-        self.tan_a = cp.Parameter((j, k), name="tan_a") if lt else None
-        self.tan_b = cp.Parameter((j, k), nonneg=True, name="tan_b") if lt else None
+        self.cost = cp.Parameter((r, e), name="cost") if r else None
+        self.budget = cp.Parameter(r, name="budget") if r else None
+        k = spec.n_ue
+        self.objective = None if spec.capacity is None else CAPACITY_MILP[spec.capacity]
+        obj = self.objective
+        self.rates = cp.Parameter((k, g_n), nonneg=True, name="rates") if obj else None
+        self.params = obj.parameters(k, spec.n_tangents) if obj else {}
+        m = obj.epigraph(k) if obj else 0
 
         self.x = cp.Variable(e, boolean=True, name="x")
         self.x_lp = cp.Variable(e, bounds=[0, 1], name="x_lp")
-        self.c = cp.Variable(k, name="c") if lt else None
-        self.t = cp.Variable(k, name="t") if lt else None
-        c_lp = cp.Variable(k, name="c_lp") if lt else None
-        t_lp = cp.Variable(k, name="t_lp") if lt else None
+        self.c = cp.Variable(k, name="c") if obj else None
+        self.t = cp.Variable(m, name="t") if obj else None
+        c_lp = cp.Variable(k, name="c_lp") if obj else None
+        t_lp = cp.Variable(m, name="t_lp") if obj else None
         self.mip, self.v = self._problem(self.x, self.c, self.t)
         self.lp, _ = self._problem(self.x_lp, c_lp, t_lp)
+
+    @property
+    def tan_a(self) -> cp.Parameter | None:
+        """The tangents' intercepts (long-term objective), else None."""
+        return self.params.get("tan_a")
+
+    @property
+    def tan_b(self) -> cp.Parameter | None:
+        """The tangents' slopes (long-term objective), else None."""
+        return self.params.get("tan_b")
 
     def _problem(
         self, x: cp.Variable, c: cp.Variable | None, t: cp.Variable | None
@@ -404,13 +519,11 @@ class ArcMIP:
             visits = v
         if self.qos_rates is not None:
             cons.append(self.qos_rates @ visits >= self.qos)
-        if self.length_budget is not None:
-            cons.append(a.length @ x <= self.length_budget)
-        if self.hover_budget is not None:
-            cons.append(a.hover.astype(float) @ x <= self.hover_budget)
-        if c is not None and t is not None:
+        if self.cost is not None:
+            cons.append(self.cost @ x <= self.budget)
+        if self.objective is not None and c is not None and t is not None:
             cons.append(c == self.rates @ visits)
-            cons.append(t[None, :] <= self.tan_a + cp.multiply(self.tan_b, c[None, :]))
+            cons += self.objective.rows(c, t, self.params)
             return cp.Problem(cp.Maximize(cp.sum(t)), cons), v
         return cp.Problem(cp.Maximize(self.reward @ x + self.reward_offset), cons), v
 
@@ -418,8 +531,9 @@ class ArcMIP:
         self,
         rewards: NDArray[np.float64],
         rates: NDArray[np.float64],
-        side: SideConstraints,
-        potentials: NDArray[np.float64] | None = None,
+        side: MIPSide,
+        *,
+        potentials: bool = False,
     ) -> None:
         """Fill the parameters.
 
@@ -430,50 +544,51 @@ class ArcMIP:
         rates : (G, K) [bps/Hz]
             Exact rates at each node.
         side
-            Budgets and QoS levels (their UEs must match the spec).
-        potentials : (N+1, G), optional
-            Node potentials ``J_i(g)``, finite on every waypoint of the pruned graph
-            (the DP's value function: a dual warm start).
+            Floors, budgets and move rewards (of the spec's shape).
+        potentials
+            Pass the rewards as reduced costs against the Bellman values of the arc graph
+            (:meth:`ArcSet.longest`: a dual warm start), else shifted by their maximum.
 
         Notes
         -----
         The objective is passed in an equivalent form that every start -> destination
         path scores identically. Along a path the potentials telescope:
         ``sum_e w_e = sum_e (w_e + J_{i+1}(head) - J_i(tail)) + J_0(start) - J_N(dest)``,
-        so with the DP's values the arc rewards become reduced costs, ``<= 0`` by
-        Bellman optimality and 0 on the DP's optimal arcs, plus the constant ``J_0``.
+        so with the Bellman values the arc rewards become reduced costs, ``<= 0`` by
+        Bellman optimality and 0 on the optimal arcs, plus the constant ``J_0``.
         Without potentials, every path having exactly N arcs, all rewards are shifted
         by ``max(w)``. Either way ``w <= 0``, so the slack basis is dual feasible and
         HiGHS's dual simplex starts there (on the paper grid: ~20x fewer iterations
         than the raw rewards; the potentials cut the MIP's root solve a further
-        ~5-30x, most at N = 60).
+        ~5-30x, most at N = 60). On the free grid the Bellman values are the DP's
+        value function, bit for bit (a maximum picks one of its inputs).
         """
         a, n = self.arcs, self.arcs.n_steps
         w = np.asarray(rewards, dtype=float)[a.tail]
-        if potentials is not None:
-            pot = np.asarray(potentials, dtype=float)
+        if side.move_reward is not None:
+            w = w + side.move_reward[a.action]
+        if potentials:
+            _, pot = a.longest(w, forward=False)
+            assert pot is not None
             red = w + pot[a.step + 1, a.head] - pot[a.step, a.tail]
             offset = float(pot[0, a.tail[0]] - pot[n, a.head[-1]]) if a.n_arcs else 0.0
         else:
             top = float(w.max())
             red, offset = w - top, n * top
-        # Clamp the rounding (~1e-13) of the Bellman identity to the sign the parameter has.
+        # Clamp the rounding of the Bellman identity to the sign the parameter has.
         self.reward.value = np.minimum(red, 0.0)
         self.reward_offset.value = offset
         if self.qos_rates is not None and self.qos is not None:
-            ues = [k for k, _ in side.min_rate]
-            self.qos_rates.value = rates[:, ues].T / n
-            self.qos.value = np.array([q for _, q in side.min_rate])
-        if self.length_budget is not None and side.max_path_length is not None:
-            self.length_budget.value = side.max_path_length * (1 + FEAS_RTOL)
-        if self.hover_budget is not None and side.max_hover_steps is not None:
-            self.hover_budget.value = float(side.max_hover_steps)
-        if self.rates is not None and self.tan_a is not None and self.tan_b is not None:
-            spec = LONGTERM_MILP[str(self.spec.longterm)]
+            self.qos_rates.value = rates[:, side.floor_ues].T / n
+            self.qos.value = side.floor_values
+        if self.cost is not None and self.budget is not None:
+            self.cost.value = np.stack([r.cost[a.action] for r in side.resources])
+            self.budget.value = np.array([r.budget for r in side.resources]) * (1 + FEAS_RTOL)
+        if self.rates is not None and self.objective is not None:
             used = np.unique(a.tail)
             lo, hi = rates[used].min(axis=0), rates[used].max(axis=0)
             self.rates.value = rates.T / n
-            self.tan_a.value, self.tan_b.value = spec.tangents(lo, hi, self.spec.n_tangents)
+            self.objective.fill(self.params, lo, hi, self.spec.n_tangents)
 
     def start_values(
         self, path: NDArray[np.intp], rates: NDArray[np.float64]
@@ -485,10 +600,9 @@ class ArcMIP:
         start: dict[cp.Variable, NDArray[np.float64]] = {self.x: x0}
         if self.v is not None:
             start[self.v] = np.bincount(path[: self.arcs.n_steps], minlength=self.arcs.n_nodes)
-        if self.c is not None and self.t is not None and self.tan_a is not None:
+        if self.c is not None and self.t is not None and self.objective is not None:
             c0 = rates[path[: self.arcs.n_steps]].mean(axis=0)
-            t0 = np.min(self.tan_a.value + self.tan_b.value * c0[None, :], axis=0)
-            start[self.c], start[self.t] = c0, t0
+            start[self.c], start[self.t] = c0, self.objective.start(c0, self.params)
         return start
 
 
@@ -498,7 +612,7 @@ def formulation_for(
     n_steps: int,
     start: int,
     destination: int,
-    no_fly: tuple[int, ...],
+    cut: GridCut,
     spec: MIPSpec,
 ) -> ArcMIP | None:
     """Build (once; cached on the shape) the :class:`ArcMIP`, or None without a feasible path.
@@ -507,12 +621,12 @@ def formulation_for(
     ----------
     grid_key
         ``(lo, hi, spacing, max_step)`` of the :class:`Grid`.
-    n_steps, start, destination, no_fly
+    n_steps, start, destination, cut
         As in :meth:`ArcSet.build`.
     spec
-        The constraint families and the objective.
+        The rows and the objective.
     """
-    arcs = arcs_for(grid_key, n_steps, start, destination, no_fly)
+    arcs = arcs_for(grid_key, n_steps, start, destination, cut)
     return ArcMIP(arcs, spec) if arcs.n_arcs else None
 
 
@@ -522,11 +636,11 @@ def arcs_for(
     n_steps: int,
     start: int,
     destination: int,
-    no_fly: tuple[int, ...],
+    cut: GridCut,
 ) -> ArcSet:
     """The pruned :class:`ArcSet` (cached; read-only arrays), as :func:`formulation_for` keys it.
 
     Cheap next to the :class:`ArcMIP` (milliseconds at paper scale): the checks made
     before any solve read it without building the CVXPY problem.
     """
-    return ArcSet.build(Grid(*grid_key), n_steps, start, destination, no_fly)
+    return ArcSet.build(Grid(*grid_key), n_steps, start, destination, cut)

@@ -1,6 +1,6 @@
-"""Closed forms that decide the MIP's side constraints without a solver: the shortest
-start -> destination walks by their number of moves (hovers aside) on the grid with its
-no-fly nodes, and from them which path-length and hover budgets no path keeps."""
+"""Closed forms that decide the MIP's budgets without a solver: the cheapest start ->
+destination walks by their number of moves (hovers aside) on the grid less its no-fly
+zones, and from them which budgets no path keeps, alone or with the hover budget."""
 
 from __future__ import annotations
 
@@ -11,155 +11,208 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.formulations.arcs import GridCut
 from trajopt.formulations.grid import Grid
-from trajopt.formulations.mip import FEAS_RTOL, SideConstraints
+from trajopt.formulations.mip import FEAS_RTOL, Resource
 
-__all__ = ["WalkLengths", "budget_conflicts", "no_path_reason"]
+__all__ = ["WalkCosts", "budget_conflicts", "hover_caps", "no_path_reason"]
 
 
 @dataclass(frozen=True)
-class WalkLengths:
-    """Shortest start -> destination walks by their number of moves (hovers aside).
+class WalkCosts:
+    """The cheapest start -> destination walks by their number of moves, for one resource.
 
     A path of ``N`` steps is a walk of ``m <= N`` moves padded with ``N - m`` hovers
-    (anywhere on it, e.g. at the start), so the path-length and hover budgets are
-    feasible together iff some ``m >= N - H`` has ``lengths[m] <= L``: these closed
-    forms decide the budgets and the no-fly nodes exactly, with no solver.
+    (anywhere on it, e.g. at the start, where hovering is allowed), so it spends at least
+    ``least[m] + (N - m) hover`` of the resource; a budget and a hover cap ``H`` are
+    feasible together iff some ``m >= N - H`` keeps the budget: these closed forms decide
+    one budget, the hover caps and the no-fly zones exactly, with no solver.
 
     Attributes
     ----------
-    lengths : (N+1,) [m]
-        ``lengths[m]``: the shortest walk of exactly ``m`` moves (``inf``: none).
+    least : (N+1,)
+        ``least[m]``: the least the moves of a walk of exactly ``m`` moves spend (``inf``:
+        no such walk).
+    hover : float
+        What one hover spends.
     n_steps : int
         N.
     """
 
-    lengths: NDArray[np.float64]
+    least: NDArray[np.float64]
+    hover: float
     n_steps: int
 
     @classmethod
     def build(
-        cls, grid: Grid, n_steps: int, start: int, destination: int, forbidden: Sequence[int] = ()
-    ) -> WalkLengths:
-        """Min-plus recursion over the moves: ``L_{m+1}(h) = min_a L_m(h - a) + |a|``.
+        cls,
+        grid: Grid,
+        n_steps: int,
+        start: int,
+        destination: int,
+        cut: GridCut | None = None,
+        cost: NDArray[np.float64] | None = None,
+    ) -> WalkCosts:
+        """Min-plus recursion over the moves: ``L_{m+1}(h) = min_{(g, a) -> h} L_m(g) + cost_a``.
 
-        The move set is symmetric, so ``h - a`` is ``nb(h, -a)``, one gather per move
-        count over ``(G, A)``; forbidden nodes and off-grid heads are ``inf``.
+        ``cost (A,)``: what each move spends (default: its length [m]). Removed nodes and
+        moves, and heads off the grid, are ``inf``: one gather per move count over the
+        ``(G, A)`` tails of each node.
         """
+        cut = GridCut() if cut is None else cut
         g_n = grid.n_nodes
-        moving = np.any(grid.actions != 0, axis=1)
-        nb = grid.neighbours[:, moving]
-        step = grid.spacing * np.hypot(grid.actions[moving, 0], grid.actions[moving, 1])
-        allowed = np.ones(g_n, dtype=bool)
-        if len(forbidden):
-            allowed[np.asarray(forbidden, dtype=np.intp)] = False
-        dist = np.full(g_n + 1, np.inf)  # index G: off the grid
-        if allowed[start]:
+        moving = np.flatnonzero(np.any(grid.actions != 0, axis=1))
+        if cost is None:
+            cost = grid.spacing * np.hypot(grid.actions[:, 0], grid.actions[:, 1])
+        price = np.asarray(cost, dtype=float)[moving]
+        # The tail of each move into each node (the move set is symmetric: the head of the
+        # opposite move), kept where the cut allows that move from that tail to that node.
+        index = {tuple(a): j for j, a in enumerate(grid.actions.tolist())}
+        opposite = [index[(-dx, -dy)] for dx, dy in grid.actions[moving].tolist()]
+        tails = grid.neighbours[:, opposite]  # (G, A'), G off the grid
+        forward = np.vstack([cut.neighbours(grid), np.full((1, grid.n_actions), g_n)])
+        ok = forward[tails, moving[None, :]] == np.arange(g_n)[:, None]
+        dist = np.full(g_n + 1, np.inf)  # index G: off the grid or removed
+        if cut.allowed(grid)[start]:
             dist[start] = 0.0
         out = np.full(n_steps + 1, np.inf)
         out[0] = dist[destination]
         for m in range(1, n_steps + 1):
-            dist[:g_n] = np.where(allowed, np.min(dist[nb] + step[None, :], axis=1), np.inf)
+            dist[:g_n] = np.min(np.where(ok, dist[tails] + price[None, :], np.inf), axis=1)
             out[m] = dist[destination]
         out.setflags(write=False)
-        return cls(out, int(n_steps))
+        hover = float(np.asarray(cost, dtype=float)[np.all(grid.actions == 0, axis=1)][0])
+        return cls(out, hover, int(n_steps))
+
+    def spend(self) -> NDArray[np.float64]:
+        """``(N+1,)``: the least a path of ``N`` steps making ``m`` moves spends."""
+        m = np.arange(self.n_steps + 1)
+        with np.errstate(invalid="ignore"):
+            return self.least + (self.n_steps - m) * self.hover
 
     @property
-    def shortest(self) -> float:
-        """The shortest path of at most N moves [m] (``inf``: none)."""
-        return float(self.lengths.min())
+    def cheapest(self) -> float:
+        """The least any path of N steps spends (``inf``: no path)."""
+        return float(self.spend().min())
 
-    def most_moves(self, max_length: float | None = None) -> int | None:
-        """The most moves a path within ``max_length`` makes (None: no such path)."""
-        ok = np.flatnonzero([np.isfinite(ln) and _within(ln, max_length) for ln in self.lengths])
+    def most_moves(self, budget: float | None = None) -> int | None:
+        """The most moves a path within ``budget`` makes (None: no such path)."""
+        s = self.spend()
+        ok = np.flatnonzero([math.isfinite(v) and _within(v, budget) for v in s])
         return int(ok[-1]) if ok.size else None
 
-    def shortest_with(self, max_hover: int | None) -> float:
-        """The shortest path [m] with at most ``max_hover`` hover steps (``inf``: none)."""
+    def cheapest_with(self, max_hover: int | None) -> float:
+        """The least a path with at most ``max_hover`` hover steps spends (``inf``: none)."""
         lo = 0 if max_hover is None else max(self.n_steps - int(max_hover), 0)
-        return float(self.lengths[lo:].min()) if lo <= self.n_steps else math.inf
+        return float(self.spend()[lo:].min()) if lo <= self.n_steps else math.inf
 
-    def feasible(self, max_length: float | None, max_hover: int | None) -> bool:
-        """Whether some path of N steps keeps both budgets (None: no budget)."""
-        need = self.shortest_with(max_hover)
-        return math.isfinite(need) and _within(need, max_length)
+    def feasible(self, budget: float | None, max_hover: int | None) -> bool:
+        """Whether some path of N steps keeps ``budget`` and the hover cap (None: none)."""
+        need = self.cheapest_with(max_hover)
+        return math.isfinite(need) and _within(need, budget)
 
 
-def _within(length: float, budget: float | None) -> bool:
-    """Whether ``length`` keeps ``budget`` (None: no budget) with the MIP's slack."""
-    return budget is None or length <= budget * (1 + FEAS_RTOL)
+def _within(spent: float, budget: float | None) -> bool:
+    """Whether ``spent`` keeps ``budget`` (None: no budget) with the MIP's slack."""
+    return budget is None or spent <= budget * (1 + FEAS_RTOL)
+
+
+def hover_caps(grid: Grid, resources: Sequence[Resource]) -> tuple[int | None, list[Resource]]:
+    """The tightest hover cap among ``resources`` (those only hovering spends) and the
+    others (None: no cap)."""
+    hover = np.all(grid.actions == 0, axis=1)
+    caps = [(r, r.hover_cap(hover)) for r in resources]
+    found = [h for _, h in caps if h is not None]
+    return (min(found) if found else None), [r for r, h in caps if h is None]
 
 
 def budget_conflicts(
-    walks: WalkLengths, side: SideConstraints, free: WalkLengths | None = None
+    grid: Grid,
+    walks: dict[str, WalkCosts],
+    resources: Sequence[Resource],
+    avoid: str = "",
+    free: dict[str, WalkCosts] | None = None,
 ) -> list[str]:
-    """Why the path-length and hover budgets admit no path, in words (empty: they do).
+    """Why the budgets admit no path, in words (empty: none found).
 
     Parameters
     ----------
+    grid
+        The grid (which move is the hover).
     walks
-        Of the grid less the no-fly nodes.
-    side
-        The budgets (``max_path_length``, ``max_hover_steps``; None: absent).
+        :class:`WalkCosts` of every budget that is not a hover cap, by its label, on the
+        grid less the no-fly zones.
+    resources
+        The budgets (a hover cap among them is one that only hovering spends).
+    avoid
+        `` avoiding the no-fly zones`` when there are zones (for the sentences).
     free
-        Of the whole grid, to say when the no-fly nodes are what makes a budget too
-        short (only read when ``side.no_fly``).
+        The same walks on the whole grid, to say when the zones make a budget too short.
+
+    Each budget alone against the cheapest path, the hover cap against the most moves a
+    path makes, and each budget with the hover cap; two budgets that are not hover caps are
+    left to the solver.
     """
-    n, length, hover = walks.n_steps, side.max_path_length, side.max_hover_steps
+    cap, budgets = hover_caps(grid, resources)
+    cap_label = next((r.label for r in resources if r not in budgets), "")
     out: list[str] = []
-    avoid = " avoiding the no-fly nodes" if side.no_fly else ""
-    if length is not None and not _within(walks.shortest, length):
-        text = (
-            f"max_path_length = {length:g} m is below the shortest start -> destination "
-            f"path{avoid} ({walks.shortest:.1f} m)"
-        )
-        if side.no_fly and free is not None and _within(free.shortest, length):
-            text += f"; without the no-fly nodes {free.shortest:.1f} m would do"
-        out.append(text)
-    most = walks.most_moves()
-    if hover is not None and most is not None and n - most > hover:
+    for r in budgets:
+        w = walks[r.label]
+        if not _within(w.cheapest, r.budget):
+            text = (
+                f"{r.label} is below the least {r.name} of any path of {w.n_steps} steps"
+                f"{avoid} ({w.cheapest:.1f} {r.unit})"
+            )
+            if free is not None and _within(free[r.label].cheapest, r.budget):
+                text += f"; without the no-fly zones {free[r.label].cheapest:.1f} {r.unit} would do"
+            out.append(text)
+    some = next(iter(walks.values()), None)
+    most = some.most_moves() if some is not None else None
+    n = some.n_steps if some is not None else 0
+    if cap is not None and most is not None and n - most > cap:
         out.append(
-            f"max_hover_steps = {hover} is below the {n - most} hover steps every path of "
-            f"{n} steps needs (it makes at most {most} moves{avoid})"
+            f"{cap_label} is below the {n - most} hover steps every path of {n} steps needs "
+            f"(it makes at most {most} moves{avoid})"
         )
-    if out or length is None or hover is None or walks.feasible(length, hover):
+    if out or cap is None:
         return out
-    need = walks.shortest_with(hover)
-    fit = walks.most_moves(length)
-    shortest = f"{need:.1f} m at the shortest" if math.isfinite(need) else "no such path exists"
-    text = (
-        f"max_path_length = {length:g} m and max_hover_steps = {hover} conflict: with at "
-        f"most {hover} hover steps the {n} steps make at least {n - hover} moves "
-        f"({shortest}{avoid})"
-    )
-    if fit is not None:
-        text += (
-            f", while a path within {length:g} m makes at most {fit} moves and so hovers "
-            f"at least {n - fit} steps"
-        )
-    out.append(text)
+    for r in budgets:
+        w = walks[r.label]
+        if not w.feasible(r.budget, cap):
+            out.append(_conflict(w, r, cap, cap_label, avoid))
     return out
 
 
-def no_path_reason(
-    grid: Grid, n_steps: int, start: int, destination: int, forbidden: Sequence[int]
-) -> str:
-    """Why no start -> destination path of ``n_steps`` avoids the ``forbidden`` nodes."""
-    bad = set(int(g) for g in forbidden)
+def _conflict(w: WalkCosts, r: Resource, cap: int, cap_label: str, avoid: str) -> str:
+    """The sentence of a budget and the hover cap that admit no path together."""
+    n, need, fit = w.n_steps, w.cheapest_with(cap), w.most_moves(r.budget)
+    least = f"{need:.1f} {r.unit} at the least" if math.isfinite(need) else "no such path exists"
+    text = (
+        f"{r.label} and {cap_label} conflict: with at most {cap} hover steps the {n} steps "
+        f"make at least {n - cap} moves ({least}{avoid})"
+    )
+    if fit is not None:
+        text += (
+            f", while a path within {r.budget:g} {r.unit} makes at most {fit} moves and so "
+            f"hovers at least {n - fit} steps"
+        )
+    return text
+
+
+def no_path_reason(grid: Grid, n_steps: int, start: int, destination: int, cut: GridCut) -> str:
+    """Why no start -> destination path of ``n_steps`` avoids the removed nodes and moves."""
 
     def at(g: int) -> str:
         x, y = grid.nodes[g]
         return f"({x:g}, {y:g})"
 
-    if start in bad:
-        return f"no_fly: the start {at(start)} is a no-fly node"
-    if destination in bad:
-        return f"no_fly: the destination {at(destination)} is a no-fly node"
-    # Breadth-first search on the allowed nodes, for the fewest moves of a detour.
-    allowed = np.ones(grid.n_nodes + 1, dtype=bool)
-    allowed[list(bad)] = False
-    allowed[grid.n_nodes] = False
-    nb = grid.neighbours
+    allowed = cut.allowed(grid)
+    if not allowed[start]:
+        return f"no_fly: the start {at(start)} lies in a no-fly zone"
+    if not allowed[destination]:
+        return f"no_fly: the destination {at(destination)} lies in a no-fly zone"
+    # Breadth-first search on the allowed nodes and moves, for the fewest moves of a detour.
+    nb = cut.neighbours(grid)
     reached = np.zeros(grid.n_nodes + 1, dtype=bool)
     reached[start] = True
     frontier = np.array([start])
@@ -171,8 +224,8 @@ def no_path_reason(
         reached[nxt] = True
         frontier = nxt
     if not reached[destination]:
-        return "no_fly: the no-fly nodes cut the start off from the destination"
+        return "no_fly: the no-fly zones cut the start off from the destination"
     return (
-        f"no_fly: the shortest path avoiding the no-fly nodes takes {k} moves, "
+        f"no_fly: the shortest path avoiding the no-fly zones takes {k} moves, "
         f"more than the N = {n_steps} steps of the mission"
     )

@@ -170,9 +170,16 @@ METHODS: dict[str, Method] = {
     "mip": Method(
         "mip",
         "trajopt.methods.mip:run_mip",
-        "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, plus "
-        "QoS, no-fly, path-length and hover budgets and the long-term PF objective",
+        "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, and "
+        "exactly on the grid every side constraint (QoS floors, no-fly zones, path-length, "
+        "energy and hover budgets), energy penalties, max-min fairness; the long-term PF "
+        "through tangents",
         claim="grid-optimum",
+        constraints=frozenset({"no_fly", "min_rate", "max_path_length", "energy_budget"}),
+        objectives=None,
+        energy_penalty=True,
+        capacity_objectives=frozenset({"maxmin"}),
+        pose="trajopt.methods.mip:pose_aliases",
     ),
     "sca": Method(
         "sca",
