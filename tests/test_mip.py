@@ -263,13 +263,15 @@ def test_side_constraint_equals_brute_force(pick, warm_start: str | None) -> Non
     assert_equal_opt(res.objective, float(value[keep].max()))
     assert keep[path_index(paths, res.waypoints)], "the MIP's path breaks the constraint"
     if warm_start is None:
-        assert res.stats["warm_start"] == "off"
+        assert res.stats["warm_start"] == "off" and res.stats["arcs_eliminated"] == 0
     elif pick is _min_rate:
         # The free DP's path breaks the floor, which the DP cannot hold: no start.
         assert res.stats["warm_start"].startswith("not passed")
     elif pick is not _all_four:
-        # The DP holds zones and budgets: its path is the start.
+        # The DP holds zones and budgets: its path is the start, and prunes the arcs of a
+        # programme with budget rows (a zone alone leaves a pure flow, left whole).
         assert res.stats["warm_start"] == "DP path passed as MIP start"
+        assert (res.stats["arcs_eliminated"] > 0) is (pick is not _no_fly)
 
 
 def test_no_fly_off_the_optimum_keeps_the_dp_start() -> None:
@@ -420,11 +422,15 @@ def test_bad_options_raise_naming_the_field(options: dict, error: type) -> None:
 
 
 def test_formulation_cache_is_keyed_on_shape() -> None:
+    """Cold (no elimination of arcs, which keys a formulation on the arcs it keeps)."""
     sc, _ = tiny(0)
     formulation_for.cache_clear()
-    a = trajopt.solve(sc, "mip", "pf", T_TINY, max_hover_steps=2)
-    b = trajopt.solve(sc.replace(ue=sc.ue[::-1].copy()), "mip", "pf", T_TINY, max_hover_steps=0)
-    c = trajopt.solve(sc, "mip", "pf", T_TINY + 8.0)
+    kw = {"warm_start": None}
+    a = trajopt.solve(sc, "mip", "pf", T_TINY, max_hover_steps=2, **kw)
+    b = trajopt.solve(
+        sc.replace(ue=sc.ue[::-1].copy()), "mip", "pf", T_TINY, max_hover_steps=0, **kw
+    )
+    c = trajopt.solve(sc, "mip", "pf", T_TINY + 8.0, **kw)
     assert a.stats["formulation_cached"] is False
     assert b.stats["formulation_cached"] is True  # same shape, other network and budget
     assert c.stats["formulation_cached"] is False  # other N

@@ -4,8 +4,8 @@ the brute force of tests/test_dp_constrained.py), and against that brute force, 
 with the capacities, where the DP cannot go (QoS floors, max-min fairness). Infeasible
 requests name their cause by the constraints' labels; the old options are thin aliases.
 
-Every MIP case runs from the DP (its path as start) and cold (the formulation alone), and
-both must equal the oracle.
+Every MIP case runs from the DP (its path as start and as the incumbent of the Lagrangian
+elimination of arcs) and cold (the formulation alone), and both must equal the oracle.
 """
 
 from __future__ import annotations
@@ -20,12 +20,14 @@ from tolerances import TOL
 
 import trajopt
 from trajopt.errors import TrajoptError
+from trajopt.formulations.arcs import ArcSet
 from trajopt.formulations.grid import Grid
+from trajopt.formulations.mip_prune import prune
 from trajopt.methods import METHODS, support_matrix
 from trajopt.methods.mip import NO_FLY_POINT_RADIUS_M
 from trajopt.model.channel import Channel
 from trajopt.problem.constraints import EnergyBudget, MaxPathLength, MinRate, NoFly
-from trajopt.problem.objectives import energy_penalised
+from trajopt.problem.objectives import OBJECTIVES, energy_penalised
 from trajopt.status import Status
 
 T = N_STEPS * 8.0
@@ -65,12 +67,12 @@ def test_reference_optima_equal_the_dp(name: str) -> None:
 
 
 def test_reference_energy_budget_cold() -> None:
-    """The formulation alone (no DP start) on the paper's energy budget."""
+    """The formulation alone (no DP start, no elimination) on the paper's energy budget."""
     case = reference_beyond()["constrained_dp_T240_pf"]["energy_budget"]
     res = trajopt.solve(
         reference_scenario(), "mip", "pf", 240.0, constraints=_constraints(case), warm_start=None
     )
-    assert res.status is Status.OPTIMAL
+    assert res.status is Status.OPTIMAL and res.stats["arcs_eliminated"] == 0
     assert res.objective == pytest.approx(case["objective"], rel=TOL["mip_dp_rel"])
 
 
@@ -179,6 +181,32 @@ def test_a_zone_between_nodes_blocks_the_moves_through_it() -> None:
         res = _mip(sc, "sum", [zone], warm_start)
         assert_opt(res.objective, float(paths.j[keep].max()))
         assert res.objective < paths.j.max() - 1e-9 and res.constraints_ok
+
+
+def test_the_elimination_keeps_every_path_better_than_the_incumbent() -> None:
+    """Every path that keeps the budget and is worth at least the incumbent has all its
+    arcs kept (brute force over the paths), and some arcs go."""
+    sc = _scenario(3)
+    paths = Capacities(sc, "pf")
+    grid = Grid.from_scenario(sc)
+    start, dest = grid.index_of(sc.start), grid.index_of(sc.destination)
+    arcs = ArcSet.build(grid, N_STEPS, start, dest)
+    rewards = OBJECTIVES["pf"](Channel(sc).rates(grid.nodes))
+    length = float(np.median(paths.length))
+    keep_paths = paths.length <= length
+    cost = grid.spacing * np.hypot(grid.actions[:, 0], grid.actions[:, 1])
+    idx = np.rint(paths.xy / grid.spacing).astype(int)
+    nodes = idx[..., 0] * grid.n + idx[..., 1]  # (P, N+1)
+    # the incumbent: the sixth best path within the budget
+    worse = np.flatnonzero(keep_paths)[np.argsort(-paths.j[keep_paths])[5]]
+    incumbent = arcs.indicator(nodes[worse])
+    cut = prune(arcs, rewards[arcs.tail], cost[arcs.action][None, :], np.array([length]),
+                incumbent)  # fmt: skip
+    assert 0 < cut.keep.sum() < arcs.n_arcs
+    assert cut.bound >= paths.j[keep_paths].max() - 1e-9
+    for p in np.flatnonzero(keep_paths & (paths.j >= paths.j[worse])):
+        x = arcs.indicator(nodes[p])
+        assert cut.keep[x > 0.5].all(), "an arc of a path better than the incumbent went"
 
 
 # ---------------------------------------------------------------- infeasible, with the cause

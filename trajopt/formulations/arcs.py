@@ -4,8 +4,8 @@ start -> destination path of ``N`` steps: what the MIP's variables index.
 The grid may lose nodes and moves to no-fly zones (:class:`GridCut`, the union of their
 grid forms :class:`~trajopt.problem.constraints.base.GridMask`). Longest paths on the arc
 graph (:meth:`ArcSet.longest`, forward from the start and backward to the destination)
-give each UE's best rate (:meth:`ArcSet.best_mean`) and the node potentials of the MIP's
-objective.
+give each UE's best rate (:meth:`ArcSet.best_mean`), the node potentials of the MIP's
+objective and the Lagrangian bound of :mod:`trajopt.formulations.mip_prune`.
 """
 
 from __future__ import annotations
@@ -219,6 +219,15 @@ class ArcSet:
         for arr in arrays:
             arr.setflags(write=False)
         return cls(n, g_n, n_full, *arrays[:6], incidence, rhs, visits, keys[order], order)
+
+    def subset(self, grid: Grid, keep: ArrayLike) -> ArcSet:
+        """The arcs where ``keep (E,)`` is true (each must still lie on a kept path: the
+        Lagrangian elimination of :mod:`~trajopt.formulations.mip_prune` keeps whole paths)."""
+        k = np.asarray(keep, dtype=bool)
+        return ArcSet._of(
+            grid, self.n_steps, self.n_full,
+            *(np.array(a[k]) for a in (self.step, self.tail, self.head, self.action)),
+        )  # fmt: skip
 
     @staticmethod
     def _key(

@@ -614,6 +614,7 @@ def formulation_for(
     destination: int,
     cut: GridCut,
     spec: MIPSpec,
+    keep: bytes | None = None,
 ) -> ArcMIP | None:
     """Build (once; cached on the shape) the :class:`ArcMIP`, or None without a feasible path.
 
@@ -625,8 +626,14 @@ def formulation_for(
         As in :meth:`ArcSet.build`.
     spec
         The rows and the objective.
+    keep
+        ``np.packbits`` of the arcs of :func:`arcs_for` to keep (the Lagrangian
+        elimination of :mod:`~trajopt.formulations.mip_prune`); None: all.
     """
     arcs = arcs_for(grid_key, n_steps, start, destination, cut)
+    if keep is not None:
+        mask = np.unpackbits(np.frombuffer(keep, dtype=np.uint8), count=arcs.n_arcs)
+        arcs = arcs.subset(Grid(*grid_key), mask.astype(bool))
     return ArcMIP(arcs, spec) if arcs.n_arcs else None
 
 

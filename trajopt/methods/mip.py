@@ -1,7 +1,7 @@
 """The ``"mip"`` method: the arc formulation of the grid (:mod:`trajopt.formulations.mip`)
 solved by a CVXPY MIP backend, started from the DP (its path under the side constraints as a
-MIP start, the Bellman values of the arc graph as node potentials) after the LP relaxation,
-when asked.
+MIP start and as the incumbent of a Lagrangian elimination of arcs, the Bellman values of
+the arc graph as node potentials) after the LP relaxation, when asked.
 
 The MIP honours every side constraint of the problem exactly on its grid, through their
 grid forms (``docs/posing.md``): no-fly zones, QoS floors, path-length and energy budgets;
@@ -45,7 +45,7 @@ from trajopt.formulations.mip import (
 )
 from trajopt.formulations.mip_feasibility import no_path_reason
 from trajopt.methods.mip_diagnosis import Request, diagnose, face_checks
-from trajopt.methods.mip_start import DPStart, dp_start
+from trajopt.methods.mip_start import DPStart, dp_start, eliminate
 from trajopt.methods.steps import Clock, check_bool, check_int
 from trajopt.problem.constraints import Constraint, MaxPathLength, MinRate, NoFly
 from trajopt.problem.objectives import LONGTERM_OBJECTIVES, get_objective
@@ -131,7 +131,8 @@ def run_mip(
     warm_start : {"dp", None}
         ``"dp"`` (default): pass the DP's path (under the zones, budgets and energy
         penalty) as a MIP start when it keeps every side constraint and the solver takes
-        one (HiGHS does; see ``stats["warm_start"]``), and, for a per-step objective,
+        one (HiGHS does; see ``stats["warm_start"]``), eliminate the arcs no path better
+        than it can use (``stats["arcs_eliminated"]``), and, for a per-step objective,
         pass the rewards as reduced costs against the Bellman values of the arc graph
         (an exact reformulation, see :meth:`ArcMIP.set_data`; ``stats["dp_potentials"]``).
     time_limit : float [s], optional
@@ -163,10 +164,11 @@ def run_mip(
     n_tangents : int
         Tangents of ``log10`` per UE (``longterm`` only), >= 2.
     relaxation
-        Also solve the LP relaxation and report its value and integrality. It gets at
-        most :data:`RELAXATION_SHARE` of the time left (:data:`RELAXATION_CAP_S` without a
-        limit); stopped or stalled, the solve goes on to the MIP; infeasible, it proves the
-        MIP infeasible and the MIP is not solved.
+        Also solve the LP relaxation (of the arcs left after the elimination) and report
+        its value and integrality. It gets at most :data:`RELAXATION_SHARE` of the time
+        left (:data:`RELAXATION_CAP_S` without a limit); stopped or stalled, the solve
+        goes on to the MIP; infeasible, it proves the MIP infeasible and the MIP is not
+        solved.
     mip_rel_gap
         Relative gap at which branch and bound stops (tight by default, so that
         the MIP matches the DP to 1e-7).
@@ -197,7 +199,8 @@ def run_mip(
         re-solve (``"without max_path_length(metres=1600)"``, ``"UE 3 alone"``) to
         ``"feasible"``, ``"infeasible"`` or ``"undecided"``. ``stats`` also holds:
         ``time_limit_s`` (None: no limit); ``n_arcs`` / ``n_arcs_unpruned`` / ``n_rows``
-        (size), ``formulation_cached``, ``warm_start`` (what was done with the DP's path, in
+        (size), ``arcs_eliminated`` and ``lagrangian_bound`` (the elimination),
+        ``formulation_cached``, ``warm_start`` (what was done with the DP's path, in
         words) and ``mip_start_passed``; ``mip_value``, ``mip_gap``, ``mip_dual_bound``,
         ``mip_node_count``, ``mip_time_s``; ``lp_relaxation_value`` / ``_status`` /
         ``_time_s`` / ``_integral`` / ``_max_fractionality``; ``path_length_m``,
@@ -228,7 +231,7 @@ def run_mip(
         clock.built()
         return clock.solution(**refused)
     dp = dp_start(req, opts.use_dp, opts.backend.takes_mip_start, opts.backend.name, stats)
-    form = _formulation(req, stats)
+    form = _formulation(req, eliminate(req, dp, stats), stats)
     res, x_value, lp_infeasible = _solve(form, req, opts, dp, solve, clock, stats)
     status, message, path = _verdict(res, x_value, lp_infeasible, form, req, opts, dp, solve,
                                      stats)  # fmt: skip
@@ -473,12 +476,12 @@ def _refusal(req: Request, stats: dict[str, Any]) -> dict[str, Any] | None:
                 message="infeasible: " + "; ".join(reasons), stats=stats)  # fmt: skip
 
 
-def _formulation(req: Request, stats: dict[str, Any]) -> ArcMIP:
-    """The request's formulation (``stats["formulation_cached"]``: built by an earlier
-    call)."""
+def _formulation(req: Request, keep: bytes | None, stats: dict[str, Any]) -> ArcMIP:
+    """The request's formulation on the arcs ``keep`` (``stats["formulation_cached"]``:
+    built by an earlier call)."""
     hits = formulation_for.cache_info().hits
-    form = req.formulation()
-    assert form is not None  # the arc set has arcs
+    form = req.formulation(keep=keep)
+    assert form is not None  # the arc set has arcs, and the elimination keeps a path
     stats["formulation_cached"] = formulation_for.cache_info().hits > hits
     return form
 

@@ -71,12 +71,17 @@ class Request:
     def capacity(self) -> CapacityMILP | None:
         return None if self.spec.capacity is None else CAPACITY_MILP[self.spec.capacity]
 
-    def formulation(self, cut: GridCut | None = None, spec: MIPSpec | None = None) -> ArcMIP | None:
+    def formulation(
+        self, cut: GridCut | None = None, spec: MIPSpec | None = None, keep: bytes | None = None
+    ) -> ArcMIP | None:
         """The cached formulation of this request's paths (less ``cut``, default the
-        request's) of shape ``spec`` (default the request's); None if no path is left."""
+        request's) of shape ``spec`` (default the request's), on the arcs ``keep`` (default
+        all); None if no path is left."""
         cut = self.side.cut if cut is None else cut
         spec = self.spec if spec is None else spec
-        return formulation_for(self.grid.key, self.n, self.gp.start, self.gp.destination, cut, spec)
+        return formulation_for(
+            self.grid.key, self.n, self.gp.start, self.gp.destination, cut, spec, keep
+        )
 
     def walks(self, cost: NDArray[np.float64] | None, cut: GridCut) -> WalkCosts:
         """:class:`WalkCosts` of ``cost`` (None: the length) on the grid less ``cut``."""

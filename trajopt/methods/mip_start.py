@@ -1,6 +1,7 @@
 """The start of the ``"mip"`` method (:mod:`trajopt.methods.mip`): the DP's path on the grid
 under the side constraints the DP holds (no-fly zones, budgets, the energy penalty), offered
-as a MIP start when it keeps every constraint."""
+as a MIP start when it keeps every constraint, and the Lagrangian elimination of the arcs
+no path better than it can use (:mod:`trajopt.formulations.mip_prune`)."""
 
 from __future__ import annotations
 
@@ -16,13 +17,15 @@ from numpy.typing import NDArray
 from trajopt.errors import TrajoptError
 from trajopt.formulations.grid import GridProblem
 from trajopt.formulations.grid_side import GridSide, labels_for
+from trajopt.formulations.mip import FEAS_RTOL
+from trajopt.formulations.mip_prune import prune
 from trajopt.methods.mip_diagnosis import Request
 from trajopt.problem.constraints.base import GridResource
 from trajopt.problem.objectives import get_objective
 from trajopt.solvers.dp import bellman
 from trajopt.solvers.dp_constrained import Infeasible, bellman_side
 
-__all__ = ["DP_START_CELLS", "DPStart", "dp_start"]
+__all__ = ["DP_START_CELLS", "DPStart", "dp_start", "eliminate"]
 
 #: Largest value array (cells, ``(N + 1) G L``, ``L`` the labels of the budgets) of the
 #: DP run for the MIP start: 20 million cells (160 MB; the paper's grid with two budgets
@@ -34,7 +37,7 @@ DP_START_CELLS = 20_000_000
 class DPStart:
     """The DP's path (None: not run, or no path within the constraints it holds): the MIP
     start (``offer``) when it keeps every side constraint, the fallback of a solve stopped
-    without a path (``fallback``), and the per-step
+    without a path and the incumbent of the elimination (``fallback``), and the per-step
     trajectory a long-term one is compared with; ``potentials``: pass the rewards as reduced
     costs (per-step objective)."""
 
@@ -111,3 +114,27 @@ def _note(use_dp: bool, takes_start: bool, backend: str, none: bool, broken: lis
     if broken:
         return f"not passed: the DP path violates {', '.join(broken)}"
     return "DP path passed as MIP start"
+
+
+def eliminate(req: Request, dp: DPStart, stats: dict[str, Any]) -> bytes | None:
+    """The arcs the MIP keeps (``np.packbits`` of a mask over ``req.arcs``), after the
+    Lagrangian elimination against the DP's path, or None (all: a pure flow, a capacity
+    objective, or no path that keeps every constraint to prune against). Reports
+    ``stats["arcs_eliminated"]`` and ``stats["lagrangian_bound"]``."""
+    arcs, side = req.arcs, req.side
+    if req.spec.network or req.capacity is not None or dp.fallback is None:
+        stats["arcs_eliminated"] = 0
+        return None
+    incumbent = arcs.indicator(dp.fallback)
+    if incumbent is None:  # pragma: no cover - the DP's moves are the arcs'
+        stats["arcs_eliminated"] = 0
+        return None
+    w = req.gp.rewards[arcs.tail]
+    if side.move_reward is not None:
+        w = w + side.move_reward[arcs.action]
+    cost = np.array([r.cost[arcs.action] for r in side.resources]).reshape(-1, arcs.n_arcs)
+    budget = np.array([r.budget for r in side.resources]) * (1 + FEAS_RTOL)
+    cut = prune(arcs, w, cost, budget, incumbent)
+    stats["arcs_eliminated"] = int(arcs.n_arcs - cut.keep.sum())
+    stats["lagrangian_bound"] = cut.bound
+    return np.packbits(cut.keep).tobytes()
