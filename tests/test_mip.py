@@ -265,8 +265,11 @@ def test_side_constraint_equals_brute_force(pick, warm_start: str | None) -> Non
     if warm_start is None:
         assert res.stats["warm_start"] == "off" and res.stats["arcs_eliminated"] == 0
     elif pick is _min_rate:
-        # The free DP's path breaks the floor, which the DP cannot hold: no start.
-        assert res.stats["warm_start"].startswith("not passed")
+        # The free DP's path breaks the floor, which the DP cannot hold: the labelled DP's
+        # path is the start, optimal, and the MIP keeps its arcs alone.
+        assert res.stats["warm_start"] == "labelled DP path passed as MIP start"
+        assert res.stats["labels_status"] == "optimal"
+        assert res.stats["n_arcs"] - res.stats["arcs_eliminated"] == N_TINY
     elif pick is not _all_four:
         # The DP holds zones and budgets: its path is the start, and prunes the arcs of a
         # programme with budget rows (a zone alone leaves a pure flow, left whole).
@@ -339,7 +342,8 @@ def test_infeasible_side_constraints_give_infeasible(options: dict) -> None:
 
 
 def test_lp_relaxation_report() -> None:
-    """Integral for the pure flow; for QoS rows, it bounds the MIP and says when it is not."""
+    """Integral for the pure flow; for QoS rows, it bounds the MIP and says when it is not
+    (cold: from the DP, the labelled DP leaves the MIP one path, whose relaxation is it)."""
     sc, paths = tiny(7)
     pure = trajopt.solve(sc, "mip", "pf", T_TINY)
     assert pure.stats["lp_relaxation_integral"] is True
@@ -350,7 +354,7 @@ def test_lp_relaxation_report() -> None:
     value = paths.value("pf")
     for k in range(sc.n_ue):
         q = float(np.quantile(paths.capacity[:, k], 0.9))
-        res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={k: q})
+        res = trajopt.solve(sc, "mip", "pf", T_TINY, min_rate={k: q}, warm_start=None)
         st = res.stats
         assert_equal_opt(res.objective, float(value[paths.capacity[:, k] >= q].max()))
         assert st["lp_relaxation_value"] >= st["mip_value"] - TOL["mip_dp_rel"] * abs(
@@ -815,11 +819,16 @@ def test_no_time_left_for_the_mip_returns_the_dp_path() -> None:
     assert res.status is Status.USER_LIMIT and res.ok
     assert res.stats["incumbent"] == "dp" and "DP path" in res.message
     assert_equal_opt(res.objective, float(paths.value("pf").max()))  # the DP's optimum
-    # When the DP path breaks a side constraint there is no incumbent to return.
+    # The DP path breaks a QoS floor: the labelled DP's path (optimal) is the incumbent;
+    # without the DP there is none to return.
     best = int(np.argmax(paths.value("pf")))
     k = int(np.argmax(paths.capacity.max(axis=0) - paths.capacity[best]))
     q = 0.5 * (paths.capacity[best, k] + paths.capacity[:, k].max())
     assert q > paths.capacity[best, k]
     res = trajopt.solve(sc, "mip", "pf", T_TINY, time_limit=1e-9, min_rate={k: q})
+    assert res.status is Status.USER_LIMIT and res.ok and res.stats["incumbent"] == "dp"
+    assert_equal_opt(res.objective, float(paths.value("pf")[paths.capacity[:, k] >= q].max()))
+    res = trajopt.solve(sc, "mip", "pf", T_TINY, time_limit=1e-9, min_rate={k: q},
+                        warm_start=None)  # fmt: skip
     assert res.status is Status.USER_LIMIT and not res.ok
     assert "before finding a feasible path" in res.message

@@ -276,6 +276,13 @@ class ArcSet:
                 out.append((idx, first, nodes[first], other[idx]))
         return tuple(out)
 
+    def by_tail(
+        self, i: int
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """The arcs of step ``i`` sorted by tail: their indices, the first of each run of one
+        tail, the tail of each run, and each arc's head."""
+        return self._groups[2 * i + 1]
+
     def longest(
         self, reward: ArrayLike, *, forward: bool = True, backward: bool = True
     ) -> tuple[NDArray[np.float64] | None, NDArray[np.float64] | None]:

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from trajopt.formulations.arcs import ArcSet
 
-__all__ = ["GOLDEN_STEPS", "PRUNE_RTOL", "Pruning", "prune"]
+__all__ = ["GOLDEN_STEPS", "PRUNE_RTOL", "Pruning", "multipliers", "prune"]
 
 #: An arc is removed when its bound is below the incumbent by more than this (relative to
 #: the magnitude of a path's reward): the rounding of sums of N rewards.
@@ -95,7 +95,7 @@ def prune(
     w = np.asarray(reward, dtype=float)
     k = np.asarray(cost, dtype=float).reshape(-1, w.shape[0])
     b = np.asarray(budget, dtype=float).reshape(-1)
-    lam = _multipliers(arcs, w, k, b)
+    lam = multipliers(arcs, w, k, b)
     wl = w - lam @ k
     to, frm = arcs.longest(wl)
     assert to is not None and frm is not None
@@ -108,10 +108,12 @@ def prune(
     return Pruning(keep, lam, bound, z)
 
 
-def _multipliers(
+def multipliers(
     arcs: ArcSet, w: NDArray[np.float64], k: NDArray[np.float64], b: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """``lambda >= 0`` near the minimiser of the Lagrangian dual (coordinate descent)."""
+    """``lambda >= 0`` near the minimiser of the Lagrangian dual ``phi`` of the rows
+    ``k x <= b`` (``k (R, E)``), by coordinate descent (any ``lambda >= 0`` gives a valid
+    bound; these a tight one)."""
     lam = np.zeros(b.shape[0])
     if not arcs.n_arcs:
         return lam

@@ -1,7 +1,8 @@
 """The ``"mip"`` method: the arc formulation of the grid (:mod:`trajopt.formulations.mip`)
 solved by a CVXPY MIP backend, started from the DP (its path under the side constraints as a
 MIP start and as the incumbent of a Lagrangian elimination of arcs, the Bellman values of
-the arc graph as node potentials) after the LP relaxation, when asked.
+the arc graph as node potentials; under QoS floors, the labelled DP's path) after the LP
+relaxation, when asked.
 
 The MIP honours every side constraint of the problem exactly on its grid, through their
 grid forms (``docs/posing.md``): no-fly zones, QoS floors, path-length and energy budgets;
@@ -130,9 +131,12 @@ def run_mip(
         A key of :data:`trajopt.solvers.cvxpy_backend.MIP_SOLVERS` (``"HIGHS"``).
     warm_start : {"dp", None}
         ``"dp"`` (default): pass the DP's path (under the zones, budgets and energy
-        penalty) as a MIP start when it keeps every side constraint and the solver takes
-        one (HiGHS does; see ``stats["warm_start"]``), eliminate the arcs no path better
-        than it can use (``stats["arcs_eliminated"]``), and, for a per-step objective,
+        penalty; when it breaks a QoS floor, the labelled DP's under every constraint,
+        :mod:`trajopt.solvers.dp_labels`) as a MIP start when it keeps every side
+        constraint and the solver takes one (HiGHS does; see ``stats["warm_start"]``),
+        eliminate the arcs no path better than it can use (``stats["arcs_eliminated"]``;
+        when the labelled DP proved its path optimal, every arc off its optimal paths),
+        and, for a per-step objective,
         pass the rewards as reduced costs against the Bellman values of the arc graph
         (an exact reformulation, see :meth:`ArcMIP.set_data`; ``stats["dp_potentials"]``).
     time_limit : float [s], optional
@@ -200,6 +204,7 @@ def run_mip(
         ``"feasible"``, ``"infeasible"`` or ``"undecided"``. ``stats`` also holds:
         ``time_limit_s`` (None: no limit); ``n_arcs`` / ``n_arcs_unpruned`` / ``n_rows``
         (size), ``arcs_eliminated`` and ``lagrangian_bound`` (the elimination),
+        ``labels_status`` / ``_made`` / ``_rows`` (the labelled DP, when it ran),
         ``formulation_cached``, ``warm_start`` (what was done with the DP's path, in
         words) and ``mip_start_passed``; ``mip_value``, ``mip_gap``, ``mip_dual_bound``,
         ``mip_node_count``, ``mip_time_s``; ``lp_relaxation_value`` / ``_status`` /
