@@ -6,12 +6,14 @@ Targets (medians of whole ``trajopt.solve`` calls, channel built beforehand):
 * the DP with a no-fly zone (a disc, a convex polygon) within 2x the free DP;
 * the DP with a budget (energy, path length; and a budget with a zone) under 0.3 s;
 * every other method that honours a constraint within 2x its own free time (printed for each
-  method of the registry that takes it; a method that refuses it is listed as refusing).
+  method of the registry that takes it; a method that refuses it is listed as refusing); for
+  the MIP that includes the QoS floors, which only it holds.
 
 The constrained and free solves are interleaved sample by sample, so that load on a shared
 machine hits both alike.
 
-    python benchmarks/bench_constraints.py [--quick] [--repeat N] [--json PATH]
+    python benchmarks/bench_constraints.py [--quick] [--methods NAME ...] [--repeat N]
+                                           [--json PATH]
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ import harness
 import trajopt
 from trajopt.methods import METHODS
 
-#: The zones and budgets timed, each binding on the paper's network (seed 0): its DP path
-#: hovers at (100, 700) and flies 2014 m on 37.6 kJ.
+#: The zones, budgets and floors timed, each binding on the paper's network (seed 0): its DP
+#: path hovers at (100, 700), flies 2014 m on 37.6 kJ and gives UE 80, the UE it serves
+#: worst, 0.0195 bps/Hz (the floors ask 1.3x that of UE 80, and 0.02 of every UE).
 CASES: dict[str, list[Any]] = {
     "no-fly disc": [trajopt.NoFly(center=(150.0, 650.0), radius=120.0)],
     "no-fly polygon": [trajopt.NoFly(polygon=[(0, 600), (200, 560), (260, 760), (60, 800)])],
@@ -37,6 +40,9 @@ CASES: dict[str, list[Any]] = {
         trajopt.NoFly(center=(150.0, 650.0), radius=120.0),
         trajopt.EnergyBudget(36_000.0),
     ],
+    "QoS floor": [trajopt.MinRate(0.0253, users=[80])],
+    "QoS, every UE": [trajopt.MinRate(0.02)],
+    "floor + length": [trajopt.MinRate(0.0253, users=[80]), trajopt.MaxPathLength(1700.0)],
 }
 #: Constrained / free time the targets allow, and the DP's absolute budget target [s].
 RATIO_TARGET = 2.0
@@ -60,14 +66,19 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__.splitlines()[0],
         parents=[harness.common_parser("timed runs of each solve (default 11; --quick 3)")],
     )
+    p.add_argument(
+        "--methods", nargs="+", choices=list(METHODS), default=None, metavar="NAME",
+        help="the methods timed (default every one; --quick: dp)",
+    )  # fmt: skip
     args = p.parse_args(argv)
     repeat = args.repeat or (3 if args.quick else 11)
+    names = args.methods or (["dp"] if args.quick else list(METHODS))
     sc = trajopt.make_scenario(0)
     trajopt.solve(sc, "dp")  # the channel, built once and shared
     print(harness.environment_line())
     records: list[dict[str, Any]] = []
     for name, method in METHODS.items():
-        if name != "dp" and args.quick:
+        if name not in names:
             continue
         free_fn = lambda name=name: trajopt.solve(sc, name, "pf", 240.0)  # noqa: E731
         for case, cons in CASES.items():
