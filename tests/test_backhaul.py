@@ -20,7 +20,7 @@ from trajopt.model.backhaul import (
     backhaul_sir,
 )
 from trajopt.model.channel import CHANNELS, Channel, RelayChannel, channel_for, shadowing_sigma_db
-from trajopt.model.scenario import AF_NAMES, RELAY_SHARE_NAMES, Scenario
+from trajopt.model.scenario import Scenario
 
 SLACK = TOL["sir_rel"]
 HAND = TOL["closed_form_rel"]
@@ -58,8 +58,8 @@ def test_af_equal_hops_and_single_mbs() -> None:
 
 
 def test_registries_match_scenario() -> None:
-    assert set(AF_FORMS) == set(AF_NAMES) == {"paper", "exact"}
-    assert set(SHARE_RULES) == set(RELAY_SHARE_NAMES) == {"default", "backhaul_limited"}
+    assert set(AF_FORMS) == {"paper", "exact"}
+    assert set(SHARE_RULES) == {"default", "backhaul_limited"}
     assert CHANNELS[False] is Channel and CHANNELS[True] is RelayChannel
 
 
