@@ -199,12 +199,12 @@ def _loaded_heavy(code: str) -> list[str]:
 
 
 def test_import_trajopt_is_light() -> None:
-    """``import trajopt`` and a DP solve load none of :data:`HEAVY`."""
+    """``import trajopt``, a DP solve and clearing the caches load none of :data:`HEAVY`."""
     out = _loaded_heavy(
         "import trajopt\nloaded()\ntrajopt.solve(trajopt.make_scenario(seed=0), 'dp')\nloaded()\n"
+        "trajopt.clear_caches()\nloaded()\n"
     )
-    assert out[0] == "[]", out[0]
-    assert out[1] == "[]", out[1]
+    assert out == ["[]", "[]", "[]"], out
 
 
 def test_cli_dp_solve_is_light(tmp_path) -> None:

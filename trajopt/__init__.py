@@ -34,6 +34,7 @@ from trajopt.problem.objectives import OBJECTIVES, Objective, energy_penalised, 
 from trajopt.problem.problem import Problem
 from trajopt.result import Result
 from trajopt.status import SOLUTION_PRESENT, Status
+from trajopt.util.caches import clear_caches
 
 __version__ = "0.1.0"
 
@@ -65,6 +66,7 @@ __all__ = [
     "Verdict",
     "__version__",
     "channel_for",
+    "clear_caches",
     "energy",
     "energy_penalised",
     "evaluate",

@@ -50,7 +50,6 @@ import math
 import threading
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 
 import cvxpy as cp
 import numpy as np
@@ -59,6 +58,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.errors import TrajoptError
 from trajopt.formulations.arcs import ArcSet
 from trajopt.formulations.grid import Grid
+from trajopt.util.caches import cached
 
 __all__ = [
     "FAMILIES",
@@ -477,7 +477,7 @@ class ArcMIP:
         return start
 
 
-@lru_cache(maxsize=8)
+@cached(8, "an arc MIP is large; a request and its diagnosis's re-solves reuse a few")
 def formulation_for(
     grid_key: tuple[float, float, float, float],
     n_steps: int,
@@ -501,7 +501,7 @@ def formulation_for(
     return ArcMIP(arcs, spec) if arcs.n_arcs else None
 
 
-@lru_cache(maxsize=8)
+@cached(8, "keyed as formulation_for, which builds on it")
 def arcs_for(
     grid_key: tuple[float, float, float, float],
     n_steps: int,

@@ -42,7 +42,6 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any, TypeVar, cast
 
 import casadi as ca
@@ -54,6 +53,7 @@ from trajopt.errors import lookup
 from trajopt.formulations.soft_links import LINK_BUILDERS
 from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
 from trajopt.model.scenario import Scenario
+from trajopt.util.caches import cached
 
 _T = TypeVar("_T")
 
@@ -212,7 +212,7 @@ def smoothed_objective(scenario: Scenario, objective: str, n_steps: int) -> Smoo
     return _cached_objective(scenario, str(objective), int(n_steps))
 
 
-@lru_cache(maxsize=32)
+@cached(32, "(scenario, objective, N) of the SCA rows in use, as the NLP transcriptions")
 def _cached_objective(sc: Scenario, objective: str, n: int) -> SmoothedObjective:
     fns = stage_functions(sc, objective)
     rates_fn = None
@@ -377,7 +377,7 @@ def subproblem(n_steps: int, model: str) -> Subproblem:
 BUILD_COUNT: dict[tuple[int, str], int] = {}
 
 
-@lru_cache(maxsize=32)
+@cached(32, "(N, model) with no network: one N per mission length, two models")
 def _cached_subproblem(n: int, model: str) -> Subproblem:
     BUILD_COUNT[(n, model)] = BUILD_COUNT.get((n, model), 0) + 1
     m = n - 1

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any, ClassVar
 
 import casadi as ca
@@ -49,6 +48,7 @@ from trajopt.errors import lookup
 from trajopt.formulations.ocp.rows import interval_rows
 from trajopt.formulations.sca import MODELS, CompiledProgramme
 from trajopt.motion.vehicles import Limits, get_vehicle
+from trajopt.util.caches import cached
 
 __all__ = ["BUILD_COUNT", "OCPSubproblem", "ocp_subproblem", "turn_rows"]
 
@@ -59,7 +59,7 @@ BUILD_COUNT: dict[tuple[int, str], int] = {}
 SQUARE_MARGIN_KM = 1e-6
 
 
-@lru_cache(maxsize=16)
+@cached(16, "(n, h, limits): one per mission and vehicle limits, a few in a process")
 def _turn_function(n: int, h: float, v_max: float, a_max: float, omega: float, cap: float) -> Any:
     """``(v_k (2, n), u_k (2, n), u_{k+1} (2, n)) -> (rows (2, n), jac (2, 6 n))``, scaled."""
     veh = get_vehicle("double-integrator")
@@ -148,7 +148,7 @@ def ocp_subproblem(n: int, model: str) -> OCPSubproblem:
     return _cached(int(n), str(model))
 
 
-@lru_cache(maxsize=16)
+@cached(16, "(n, model) with no network: a few mission lengths, two models")
 def _cached(n: int, model: str) -> OCPSubproblem:
     BUILD_COUNT[(n, model)] = BUILD_COUNT.get((n, model), 0) + 1
     m = n + 1

@@ -4,7 +4,6 @@ states ``r_k``, controls ``u_k = (r_{k+1} - r_k, t_k)``, dynamics ``r_{k+1} = r_
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -14,6 +13,7 @@ from trajopt.errors import TrajoptError
 from trajopt.formulations.surrogates import stage_functions
 from trajopt.formulations.waypoints import G_MARGIN, MAP_MODE, PARAM_NAMES, Transcription
 from trajopt.model.scenario import Scenario
+from trajopt.util.caches import cached
 
 __all__ = ["ShootingTranscription", "shooting_transcription"]
 
@@ -126,6 +126,6 @@ def shooting_transcription(
     return _cached_shooting(scenario, int(n_steps), str(objective))
 
 
-@lru_cache(maxsize=32)
+@cached(32, "as the waypoint transcriptions (scenario, N, objective)")
 def _cached_shooting(sc: Scenario, n: int, objective: str) -> ShootingTranscription:
     return _build_shooting(sc, n, objective)

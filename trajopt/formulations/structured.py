@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from functools import lru_cache
 from typing import Any
 
 import casadi as ca
@@ -34,6 +33,7 @@ from trajopt.formulations.soft_network import (
 )
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
 from trajopt.model.scenario import Scenario
+from trajopt.util.caches import cached
 
 __all__ = [
     "CASADI_OPS",
@@ -296,7 +296,7 @@ def _is_radial(sc: Scenario) -> bool:
     )
 
 
-@lru_cache(maxsize=64)
+@cached(64, "per (scenario, K), as stage_functions, whose builds call it")
 def _radial_law(sc: Scenario, k_ue: int) -> ca.Function:
     """``(v (K,) [m^2], beta) -> (lam, lam', lam'')``: the link's soft ``ln g`` of squared
     horizontal distances ``v`` and its first two derivatives in ``v``, elementwise.

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Any
 
 import casadi as ca
@@ -35,6 +34,7 @@ from trajopt.formulations.structured import (
 )
 from trajopt.model.scenario import Scenario
 from trajopt.problem.objectives import P5_LEVEL
+from trajopt.util.caches import build_cache, cached
 from trajopt.util.lru import BuildCache
 
 __all__ = [
@@ -165,7 +165,7 @@ def _build_stage(scenario: Scenario, objective: str, parametric: bool) -> StageF
     )
 
 
-@lru_cache(maxsize=64)
+@cached(64, "per (scenario, objective): above the 32 transcriptions built on them")
 def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
     """The cached :class:`StageFunctions` of ``scenario`` and ``objective``."""
     return _build_stage(scenario, objective, parametric=False)
@@ -173,7 +173,9 @@ def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
 
 #: Parametric stage functions kept per process, by shape and objective.
 PARAMETRIC_CACHE_SIZE = 64
-_parametric: BuildCache[StageFunctions] = BuildCache(PARAMETRIC_CACHE_SIZE)
+_parametric: BuildCache[StageFunctions] = build_cache(
+    f"{__name__}._parametric", PARAMETRIC_CACHE_SIZE, "a sweep's ten shapes x its objectives"
+)
 
 
 def parametric_stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
@@ -212,7 +214,7 @@ def shared_stage_functions(
     return stage_functions(scenario, objective), ("scenario", scenario)
 
 
-@lru_cache(maxsize=64)
+@cached(64, "per (scenario, objective), as stage_functions")
 def numpy_stage_hessian(
     scenario: Scenario, objective: str
 ) -> Callable[..., tuple[Any, Any, Any]] | None:

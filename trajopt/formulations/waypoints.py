@@ -26,7 +26,6 @@ import dataclasses
 import math
 import threading
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any
 
 import casadi as ca
@@ -38,6 +37,7 @@ from trajopt.formulations import codegen
 from trajopt.formulations.soft_network import network_data
 from trajopt.formulations.surrogates import StageFunctions, shared_stage_functions
 from trajopt.model.scenario import Scenario
+from trajopt.util.caches import build_cache, cached
 from trajopt.util.lru import BuildCache
 
 __all__ = [
@@ -414,7 +414,7 @@ def transcription(
     return _cached_transcription(scenario, int(n_steps), str(objective), bool(kinematic))
 
 
-@lru_cache(maxsize=32)
+@cached(32, "bound programmes in use: the NLP rows of a sweep worker's networks, one T each")
 def _cached_transcription(sc: Scenario, n: int, objective: str, kinematic: bool) -> Transcription:
     per_shape = share_per_shape()
     key = (shared_stage_functions(sc, objective, per_shape)[1], n, objective, kinematic)
@@ -427,7 +427,9 @@ def _cached_transcription(sc: Scenario, n: int, objective: str, kinematic: bool)
 
 #: Programmes kept per process, by shape (a sweep has about ten shapes).
 SHAPE_CACHE_SIZE = 32
-_SHAPES: BuildCache[Transcription] = BuildCache(SHAPE_CACHE_SIZE)
+_SHAPES: BuildCache[Transcription] = build_cache(
+    f"{__name__}._SHAPES", SHAPE_CACHE_SIZE, "a sweep has about ten shapes; a programme is large"
+)
 
 
 def line_waypoints(scenario: Scenario, n_steps: int) -> NDArray[np.float64]:

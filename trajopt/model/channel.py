@@ -23,8 +23,6 @@ association go to the lowest index, MBSs before the UAV.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -45,6 +43,7 @@ from trajopt.model.links import (
     uma_av,
 )
 from trajopt.model.scenario import Scenario
+from trajopt.util.caches import cached
 
 __all__ = [
     "BACKHAUL_LINKS",
@@ -262,7 +261,7 @@ def _as_positions(positions: ArrayLike) -> NDArray[np.float64]:
     return pos
 
 
-@lru_cache(maxsize=64)
+@cached(64, "scenarios in use at once: above a sweep worker's 32 physics, each with its channel")
 def channel_for(scenario: Scenario) -> Channel:
     """The channel of ``scenario``, built once and cached (scenarios are hashable).
 

@@ -10,13 +10,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.errors import lookup
+from trajopt.util.caches import cached
 
 if TYPE_CHECKING:
     from trajopt.model.scenario import Scenario
@@ -260,7 +260,7 @@ class LosSteps:
         return np.diff(np.concatenate([[1.0], self.levels]))
 
 
-@lru_cache(maxsize=64)
+@cached(64, "one per scenario, as channel_for (a few arrays of the steps)")
 def los_steps(sc: Scenario) -> LosSteps:
     """The :class:`LosSteps` of ``sc``'s UAV -> UE link (UAV anywhere in the flight square)."""
     lo, hi = sc.flight_square

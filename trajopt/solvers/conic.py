@@ -18,7 +18,6 @@ import time
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from functools import cache
 from typing import Any
 
 import cvxpy as cp
@@ -26,6 +25,7 @@ import cvxpy as cp
 from trajopt.errors import UnknownNameError, checked_options
 from trajopt.solvers.cvxpy_backend import STATUS_MAP
 from trajopt.status import Status, from_raw
+from trajopt.util.caches import cached
 
 __all__ = [
     "CONIC_SOLVERS",
@@ -103,7 +103,7 @@ class ConicSolver:
         return self.name in _installed()
 
 
-@cache
+@cached(1, "no argument: once per process")
 def _installed() -> frozenset[str]:
     return frozenset(cp.installed_solvers())
 
@@ -163,7 +163,7 @@ def check_conic_options(solver: ConicSolver, options: Any) -> dict[str, Any]:
     return checked_options(options, solver.name, refusal)
 
 
-@cache
+@cached(32, "4 known solvers x the few option sets of a process's requests")
 def _probe(name: str, options: tuple[tuple[str, Any], ...]) -> str | None:
     """Why ``name`` refuses ``options`` on ``min x s.t. x >= 1`` (None: it takes them)."""
     x = cp.Variable()

@@ -42,7 +42,6 @@ passes for HiGHS); the hook declines (None) options it cannot pass as CVXPY woul
 
 from __future__ import annotations
 
-import functools
 import math
 import os
 import sys
@@ -60,6 +59,7 @@ from numpy.typing import ArrayLike
 
 from trajopt.errors import TrajoptError, UnknownNameError
 from trajopt.status import Status, from_raw
+from trajopt.util.caches import cached
 
 #: CVXPY's ``problem.status`` strings (every CVXPY solver reports through these).
 STATUS_MAP: dict[str, Status] = {
@@ -143,7 +143,7 @@ class HighsMipStart(_CvxpyHighs):
         return super().solve_via_data(data, bool(start), verbose, solver_opts, cache)
 
 
-@functools.cache
+@cached(1, "no argument: once per process")
 def _silence_highs_banner() -> None:
     """Create the process's first ``highspy.Highs`` with file descriptor 1 sent to /dev/null.
 

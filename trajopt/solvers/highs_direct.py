@@ -40,6 +40,7 @@ import math
 import threading
 import time
 import weakref
+from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -67,6 +68,7 @@ from trajopt.solvers.cvxpy_compiled import (
     enabled_by,
 )
 from trajopt.status import Status, from_raw
+from trajopt.util.caches import register
 
 __all__ = [
     "ENABLED",
@@ -558,9 +560,25 @@ def direct_solver(problem: cp.Problem, solver: Any = None) -> HighsDirect | None
 
 #: One entry per problem, by ``id``: a weak reference (it tells a live problem from a dead
 #: one whose id was reused) and the direct object, None while the problem has had only
-#: its first solve (CVXPY's) or when it is not supported, with whether it was built.
-_CACHE: dict[int, tuple[weakref.ref[cp.Problem], HighsDirect | None, bool]] = {}
+#: its first solve (CVXPY's) or when it is not supported, with whether it was built. A dead
+#: problem's entry leaves with it; past :data:`CACHE_SIZE` live ones, the least recently
+#: solved leaves (its next solve is CVXPY's again, the same result).
+_CACHE: OrderedDict[int, tuple[weakref.ref[cp.Problem], HighsDirect | None, bool]] = OrderedDict()
 _CACHE_LOCK = threading.Lock()
+#: Live problems kept (why: in the registry entry below).
+CACHE_SIZE = 64
+
+
+def _clear_cache() -> None:
+    with _CACHE_LOCK:
+        _CACHE.clear()
+
+
+register(
+    f"{__name__}._CACHE", CACHE_SIZE,
+    "4 x the 16 programmes (a MIP and its LP relaxation) of formulation_for's 8 formulations",
+    _CACHE, _clear_cache, _CACHE.__len__,
+)  # fmt: skip
 
 
 def direct_for(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
@@ -577,20 +595,33 @@ def direct_for(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
         if hit is None or hit[0]() is not problem:
             ref = weakref.ref(problem, functools.partial(_forget, key))
             _CACHE[key] = (ref, None, False)
+            _CACHE.move_to_end(key)
+            while len(_CACHE) > CACHE_SIZE:
+                _CACHE.popitem(last=False)
             return None
+        _CACHE.move_to_end(key)
     if hit[2]:
         return hit[1]
     direct = direct_solver(problem, solver)
     with _CACHE_LOCK:
-        _CACHE[key] = (hit[0], direct, True)
+        if key in _CACHE and _CACHE[key][0] is hit[0]:  # not cleared or evicted meanwhile
+            _CACHE[key] = (hit[0], direct, True)
     return direct
 
 
-def _forget(key: int, ref: weakref.ref[cp.Problem]) -> None:
-    """Drop a dead problem's entry (not a newer problem's that reused its id)."""
-    with _CACHE_LOCK:
-        if key in _CACHE and _CACHE[key][0] is ref:
-            del _CACHE[key]
+def _forget(
+    key: int,
+    ref: weakref.ref[cp.Problem],
+    table: OrderedDict[int, Any] = _CACHE,
+    lock: threading.Lock = _CACHE_LOCK,
+) -> None:
+    """Drop a dead problem's entry (not a newer problem's that reused its id). The table
+    and its lock are bound here: a problem that outlives this module's globals (the
+    registry of caches holds the formulations until the interpreter's very end) still
+    finds them."""
+    with lock:
+        if key in table and table[key][0] is ref:
+            del table[key]
 
 
 def direct_path(

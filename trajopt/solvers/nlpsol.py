@@ -21,7 +21,6 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -29,6 +28,7 @@ from numpy.typing import NDArray
 
 from trajopt.errors import checked_options
 from trajopt.status import Status
+from trajopt.util.caches import cached
 
 __all__ = ["QUIET", "NLPOutcome", "NLPSolver", "check_solver_options", "nlp_solver", "solve_nlp"]
 
@@ -106,7 +106,7 @@ def _probe(plugin: str, options: Mapping[str, Any]) -> str | None:
     return None
 
 
-@lru_cache(maxsize=8)
+@cached(8, "one per plugin: three NLP backends")
 def _probes(plugin: str) -> bool:
     """Whether ``plugin`` builds the probe's one-variable NLP at all (fatrop-like backends
     that need a stage structure may not)."""
@@ -150,7 +150,7 @@ def nlp_solver(
     return _nlp_solver(shared, spec, mode, max_iter, tol, verbose, extra)
 
 
-@lru_cache(maxsize=64)
+@cached(64, "3 start modes x the programmes in use, shared per shape (about ten a sweep)")
 def _nlp_solver(
     programme: Any,
     spec: NLPSolver,

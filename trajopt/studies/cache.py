@@ -36,7 +36,6 @@ the folder is not locked.
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import json
 import os
@@ -47,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from trajopt.errors import TrajoptError
+from trajopt.util.caches import cached
 
 __all__ = [
     "CACHE_FORMAT",
@@ -66,7 +66,7 @@ CACHE_FORMAT = 3
 LOCK_NAME = ".lock"
 
 
-@functools.cache
+@cached(1, "no argument: hashed once per process")
 def code_version() -> str:
     """sha256 of the installed ``trajopt`` package's ``.py`` files (paths and contents).
 

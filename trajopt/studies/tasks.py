@@ -58,7 +58,6 @@ key            the cache key (sha256 hex)
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import threading
 import time
@@ -87,6 +86,7 @@ from trajopt.studies.definitions import (
     check_t_grid,
     get_study,
 )
+from trajopt.util.caches import build_cache, cached
 from trajopt.util.io import jsonable
 from trajopt.util.lru import BuildCache
 
@@ -417,7 +417,7 @@ def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str |
     return None
 
 
-@functools.lru_cache(maxsize=64)
+@cached(64, "a sweep's few dozen variants (layout x Scenario fields), one tiny scenario each")
 def _mission(layout: str, scenario_json: str) -> Scenario:
     """A scenario of the Scenario fields ``scenario_json`` on a one-MBS, one-UE network.
 
@@ -556,7 +556,9 @@ class Physics:
 #: Physics kept per process: a worker may hold many networks' tasks in a row (a network
 #: with every study has about ten variants), and each holds a few small arrays.
 PHYSICS_CACHE_SIZE = 32
-_physics_cache: BuildCache[Physics] = BuildCache(PHYSICS_CACHE_SIZE)
+_physics_cache: BuildCache[Physics] = build_cache(
+    f"{__name__}._physics_cache", PHYSICS_CACHE_SIZE, "a network's ten variants x a few networks"
+)
 
 
 def physics_for(spec: dict[str, Any]) -> Physics:

@@ -24,6 +24,11 @@ class BuildCache(Generic[V]):
     ----------
     maxsize : int
         How many values are kept (at least 1).
+
+    Attributes
+    ----------
+    hits, misses : int
+        Lookups that found their key, and those that built it, since the last :meth:`clear`.
     """
 
     def __init__(self, maxsize: int) -> None:
@@ -32,6 +37,8 @@ class BuildCache(Generic[V]):
         self.maxsize = int(maxsize)
         self._items: OrderedDict[Hashable, V] = OrderedDict()
         self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
 
     def get(self, key: Hashable, build: Callable[[], V]) -> V:
         """The value of ``key``, built by ``build()`` on a miss (nothing is stored if it
@@ -39,7 +46,9 @@ class BuildCache(Generic[V]):
         with self._lock:
             if key in self._items:
                 self._items.move_to_end(key)
+                self.hits += 1
                 return self._items[key]
+            self.misses += 1
         built = build()  # outside the lock: threads building other keys do not wait
         with self._lock:
             value = self._items.setdefault(key, built)
@@ -49,9 +58,10 @@ class BuildCache(Generic[V]):
         return value
 
     def clear(self) -> None:
-        """Forget every value."""
+        """Forget every value (and the counts of hits and misses)."""
         with self._lock:
             self._items.clear()
+            self.hits = self.misses = 0
 
     def __len__(self) -> int:
         return len(self._items)

@@ -11,7 +11,6 @@ the symbolic CasADi expressions (``print(build(...).nlp["g"])``). See ``docs/ocp
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import lru_cache
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.ocp.base import KM, PARAM_NAMES, OCPProgramme, check_grid
@@ -19,6 +18,7 @@ from trajopt.formulations.ocp.collocation import build_collocation
 from trajopt.formulations.ocp.multiple_shooting import build_shooting, default_substeps
 from trajopt.model.scenario import Scenario
 from trajopt.motion.vehicles import get_vehicle
+from trajopt.util.caches import cached
 
 __all__ = [
     "DEFAULT_TRANSCRIPTION",
@@ -72,7 +72,7 @@ def build(
                    bool(end_at_rest), substeps)  # fmt: skip
 
 
-@lru_cache(maxsize=32)
+@cached(32, "OCP programmes in use: a few networks x transcriptions x vehicles")
 def _cached(
     sc: Scenario,
     T: float,

@@ -34,6 +34,7 @@ from trajopt.formulations.ocp.cached import (
 )
 from trajopt.formulations.surrogates import numpy_stage_hessian, stage_functions
 from trajopt.model.scenario import Scenario
+from trajopt.util.caches import build_cache
 from trajopt.util.lru import BuildCache
 
 __all__ = [
@@ -45,7 +46,9 @@ __all__ = [
 ]
 
 #: Compiled mapped stage Hessians kept per process, by network, objective and points.
-_COMPILED: BuildCache[codegen.Compiled] = BuildCache(16)
+_COMPILED: BuildCache[codegen.Compiled] = build_cache(
+    f"{__name__}._COMPILED", 16, "per network, and only when compiling is asked for: a few"
+)
 
 #: Evaluate the stage Hessian in NumPy where the surrogate has that form
 #: (:func:`~trajopt.formulations.surrogates.numpy_stage_hessian`: pf on a log-affine link)
@@ -101,7 +104,11 @@ def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[StageE
 
 #: Constraint derivatives in SX, by the serialised constraint function: the constraints
 #: (dynamics, limits, boundary conditions) are the same for every network of a mission.
-_CONSTRAINTS: BuildCache[tuple[ca.Function, ca.Function]] = BuildCache(16)
+_CONSTRAINTS: BuildCache[tuple[ca.Function, ca.Function]] = build_cache(
+    f"{__name__}._CONSTRAINTS",
+    16,
+    "per constraint structure (mission, vehicle), whatever the network",
+)
 
 
 def constraint_derivatives(x: ca.MX, p: ca.MX, g: ca.MX) -> tuple[ca.Function, ca.Function]:
