@@ -8,7 +8,11 @@ runs from any clone, wherever it is checked out and wherever pytest is started.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import subprocess
+import sys
+from collections.abc import Iterator
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -137,3 +141,17 @@ RESULT_KEYS: frozenset[str] = frozenset(
     {"method", "status", "objective", "waypoints", "dt", "capacity", "outage",
      "per_ue_capacity", "solve_time_s"}
 )  # fmt: skip
+
+
+@contextlib.contextmanager
+def held_elsewhere(code: str, *args: str) -> Iterator[subprocess.Popen[str]]:
+    """Run ``code`` (``sys.argv[1:]`` = ``args``) in a fresh interpreter until it prints
+    ``held`` (it then holds a lock, and sleeps); yield the process, killed with SIGKILL
+    on exit (the operating system drops its locks)."""
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "held"
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait()

@@ -1,6 +1,6 @@
 """The package's layers, read from its source: every module in one layer, imports only
 downwards (imports inside functions included; ``if TYPE_CHECKING:`` aside), no cycle, at most
-six flat modules, and an ``import trajopt`` that loads no heavy backend.
+six flat modules, an ``import trajopt`` that loads no heavy backend, and no POSIX-only module.
 
 Layers, bottom up (:data:`LAYERS`; ``docs/extending.md`` draws them): the base (errors,
 statuses, small helpers); the world (``model``); trajectories and vehicles (``motion``); what
@@ -215,3 +215,14 @@ def test_cli_dp_solve_is_light(tmp_path) -> None:
         "loaded()\n"
     )
     assert out[-1] == "[]", out[-1]
+
+
+def test_no_posix_only_module() -> None:
+    """File locks go through ``filelock`` (POSIX and Windows): no ``fcntl`` in the package."""
+    hits = [
+        f"{path.relative_to(PACKAGE.parent)}:{i}"
+        for path in sorted(PACKAGE.rglob("*.py"))
+        for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1)
+        if "fcntl" in line
+    ]
+    assert not hits, "fcntl is POSIX-only; use filelock.FileLock: " + ", ".join(hits)

@@ -10,12 +10,15 @@ the surrogate's error derived from the association margins; the exact DP value.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import casadi as ca
 import numpy as np
 import pytest
 from finite_differences import assert_matches_fd
-from problems import random_scenario
+from problems import held_elsewhere, random_scenario
 from scipy.special import expit
 from tolerances import TOL
 
@@ -520,6 +523,55 @@ def test_codegen_compiles_once_then_loads_from_the_cache(tmp_path, monkeypatch):
     assert again.status == "cached" and again.path == first.path
     for a, b in zip(again.function.call([[0.3, -2.0]]), fun.call([[0.3, -2.0]]), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-15)
+
+
+_RACE = """import casadi as ca
+from trajopt.formulations import codegen
+z = ca.SX.sym("z")
+print(codegen.compiled(ca.Function("cg_race", [z], [ca.cos(z) * z])).status)
+"""
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="the slow compiler is a shell script")
+def test_codegen_compiles_one_source_once_across_processes(tmp_path):
+    """Two processes ask for one library at once: one compiles it while the other waits on
+    the lock beside it, then loads it (a compiler that takes 3 s, which each run logs)."""
+    from trajopt.formulations import codegen
+
+    real = codegen.find_compiler()
+    if real is None:
+        pytest.skip("no C compiler here")
+    log, cc = tmp_path / "compiles.log", tmp_path / "slow-cc"
+    cc.write_text(f'#!/bin/sh\necho run >> "{log}"\nsleep 3\nexec "{real}" "$@"\n')
+    cc.chmod(0o755)
+    env = {**os.environ, codegen.CACHE_ENV: str(tmp_path), "CC": str(cc)}
+    runs = [
+        subprocess.Popen([sys.executable, "-c", _RACE], env=env, stdout=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    statuses = sorted(run.communicate(timeout=300)[0].strip() for run in runs)
+    assert statuses == ["cached", "compiled"]
+    assert log.read_text().split() == ["run"]
+
+
+def test_a_killed_compiler_leaves_no_lock(tmp_path):
+    """The lock is the operating system's: a holder killed mid-compilation holds nothing."""
+    from filelock import Timeout
+
+    from trajopt.formulations import codegen
+
+    path = tmp_path / "lib.lock"
+    hold = (
+        "import sys, time\nfrom trajopt.formulations.codegen import _file_lock\n"
+        "lock = _file_lock(sys.argv[1])\nlock.acquire()\nprint('held', flush=True)\n"
+        "time.sleep(120)"
+    )
+    with held_elsewhere(hold, str(path)), pytest.raises(Timeout):
+        codegen._file_lock(path).acquire(timeout=0)
+    lock = codegen._file_lock(path)
+    lock.acquire(timeout=10)
+    assert lock.is_locked
+    lock.release()
 
 
 def test_codegen_failures_fall_back_to_casadi(tmp_path, monkeypatch):

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from problems import held_elsewhere
 from tolerances import TOL
 
 import trajopt
@@ -694,24 +695,16 @@ def test_reproduce_recomputes_swapped_cache_entries(
 def test_a_second_sweep_on_the_same_folder_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    holder = subprocess.Popen(
-        [sys.executable, "-c",
-         "import sys, time\nfrom trajopt.studies.cache import sweep_lock\n"
-         "with sweep_lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(120)",
-         str(tmp_path)],
-        stdout=subprocess.PIPE,
-        text=True,
-    )  # fmt: skip
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    hold = (
+        "import sys, time\nfrom trajopt.studies.cache import sweep_lock\n"
+        "with sweep_lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(120)"
+    )
+    with held_elsewhere(hold, str(tmp_path)) as holder:
         assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and ".lock is locked" in err[0] and f"pid {holder.pid}" in err[0]
         with pytest.raises(cache.SweepLockedError):
             eng.run_studies(eng.SweepConfig(**TINY), tmp_path, progress=False)
-    finally:
-        holder.kill()
-        holder.wait()
     assert not (tmp_path / "runs.csv").exists()
     with cache.sweep_lock(tmp_path), cache.sweep_lock(tmp_path):  # free again, re-entrant
         pass

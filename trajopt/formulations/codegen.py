@@ -26,18 +26,17 @@ Environment:
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
 import shutil
 import subprocess
 import tempfile
 import threading
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+from filelock import FileLock
 
 __all__ = [
     "CACHE_ENV",
@@ -92,22 +91,16 @@ def enabled() -> bool:
     return os.environ.get(ENABLE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
 
 
-@contextlib.contextmanager
-def _file_lock(path: Path) -> Iterator[None]:
-    """An exclusive lock on ``path`` shared with other processes (POSIX ``flock``), so that
-    two processes asking for the same library compile it once; none where there is no
-    ``fcntl``."""
-    try:
-        import fcntl
-    except ImportError:  # not POSIX: concurrent compilations only cost time
-        yield
-        return
-    with open(path, "a+b") as fh:
-        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+def _file_lock(path: Path) -> FileLock:
+    """An exclusive lock on ``path`` shared with other processes, so that two processes
+    asking for the same library compile it once: the others wait, then load it.
+
+    The operating system's lock (``flock``, Windows' ``msvcrt.locking``), which it drops
+    when its process dies: a killed compiler blocks no one. Never a lock file whose
+    existence is the lock (a killed holder would leave it behind): where the file system
+    has no such lock, taking it raises and the function is left uncompiled.
+    """
+    return FileLock(path, thread_local=False, fallback_to_soft=False)
 
 
 def cache_dir() -> Path:
@@ -183,7 +176,7 @@ def _compile_locked(
             return Compiled(
                 fun, f"failed: {Path(compiler).name} exit {run.returncode}: {tail[0][:200]}"
             )
-        # Atomic: a process without the lock (no fcntl) that compiled the same source
-        # wrote the same library; either copy is fine, and no reader sees half a file.
+        # Atomic: no reader sees half a file (and a process that compiled the same source
+        # wrote the same library: either copy is fine).
         os.replace(out, lib)
     return Compiled(ca.external(fun.name(), str(lib)), "compiled", lib)

@@ -24,13 +24,15 @@ The checksum holds no secret: it catches accidents and misplaced entries, not a 
 who recomputes it; the fit of the row to its spec still catches a forged row of another
 computation, though not forged numbers.
 
-:func:`sweep_lock` keeps one sweep per output folder: ``OUT/.lock``, held with a
-non-blocking ``fcntl.flock`` for the whole run. A second sweep on the same folder is
-refused at once (:class:`SweepLockedError`) rather than made to wait: waiting would look
+:func:`sweep_lock` keeps one sweep per output folder: ``OUT/.lock``, the operating
+system's lock on that file (``filelock.FileLock``: ``flock``, or ``msvcrt.locking`` on
+Windows), taken without waiting and held for the whole run; the holder writes its pid to
+``OUT/.lock.pid``. A second sweep on the same folder is refused at once
+(:class:`SweepLockedError`, naming that pid) rather than made to wait: waiting would look
 like a hang, and the refused run loses nothing, since rerunning it after the first one
-finishes finds every result in the cache. The kernel drops the lock when its process
-dies, so a killed sweep leaves no stale lock. Where ``fcntl`` does not exist (Windows)
-the folder is not locked.
+finishes finds every result in the cache. The operating system drops the lock when its
+process dies, so a killed sweep leaves no stale lock (a lock file whose existence is the
+lock would stay behind: where the file system has no such lock, taking it raises instead).
 """
 
 from __future__ import annotations
@@ -44,6 +46,8 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from filelock import FileLock, Timeout
 
 from trajopt.errors import TrajoptError
 from trajopt.util.caches import cached
@@ -64,6 +68,8 @@ __all__ = [
 CACHE_FORMAT = 3
 #: Name of the lock file in the output folder.
 LOCK_NAME = ".lock"
+#: Name of the file beside it where the lock's holder writes its pid.
+HOLDER_NAME = LOCK_NAME + ".pid"
 
 
 @cached(1, "no argument: hashed once per process")
@@ -193,7 +199,7 @@ class SweepLockedError(TrajoptError):
     """Another sweep holds the output folder's lock."""
 
 
-_held: dict[Path, list[Any]] = {}  # lock path -> [open file, depth] held by this process
+_held: dict[Path, FileLock] = {}  # lock path -> its lock, held by this process
 _held_guard = threading.Lock()
 
 
@@ -209,47 +215,42 @@ def sweep_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
     SweepLockedError
         If another process holds the lock: naming the lock file and its holder's pid.
     """
-    try:
-        import fcntl
-    except ImportError:  # no flock on this platform: the folder is not locked
-        yield Path(out_dir) / LOCK_NAME
-        return
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = (out / LOCK_NAME).resolve()
+    holder = path.with_name(HOLDER_NAME)
     with _held_guard:
-        entry = _held.get(path)
-        if entry is not None:
-            entry[1] += 1
+        lock = _held.get(path)
+        if lock is not None:
+            lock.acquire()  # held here already: counts one more level
         else:
-            fh = open(
-                path, "a+", encoding="utf-8"
-            )  # held past this block: closing it releases the lock
+            lock = FileLock(path, thread_local=False, blocking=False, fallback_to_soft=False)
             try:
-                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                fh.seek(0)
-                holder = fh.read().strip() or "unknown"
-                fh.close()
+                lock.acquire()
+            except Timeout:
                 raise SweepLockedError(
-                    f"another trajopt sweep (pid {holder}) is writing to {out}: {path} is "
-                    "locked; wait for it to finish (this run would then find its results "
+                    f"another trajopt sweep (pid {_holder(holder)}) is writing to {out}: {path} "
+                    "is locked; wait for it to finish (this run would then find its results "
                     "cached) or give another --out"
                 ) from None
+            try:
+                holder.write_text(f"{os.getpid()}\n", encoding="utf-8")
             except BaseException:
-                fh.close()
+                lock.release()
                 raise
-            fh.seek(0)
-            fh.truncate()
-            fh.write(f"{os.getpid()}\n")
-            fh.flush()
-            _held[path] = [fh, 1]
+            _held[path] = lock
     try:
         yield path
     finally:
         with _held_guard:
-            entry = _held[path]
-            entry[1] -= 1
-            if entry[1] == 0:
+            lock.release()  # the last level releases the operating system's lock
+            if not lock.is_locked:
                 del _held[path]
-                entry[0].close()  # closing the file releases the flock
+
+
+def _holder(pid_file: Path) -> str:
+    """The pid a lock's holder wrote, or ``unknown`` (not written yet, or unreadable)."""
+    try:
+        return pid_file.read_text(encoding="utf-8").strip() or "unknown"
+    except (OSError, ValueError):
+        return "unknown"
