@@ -7,7 +7,8 @@ never sees a half-written file; the file gets the permissions of the process's u
 :func:`loads_json` is the one JSON reader of user input: it refuses, with one line, a
 text above :data:`MAX_JSON_BYTES`, a number of more than :data:`MAX_JSON_DIGITS`
 characters and nesting deeper than :data:`MAX_JSON_DEPTH`, before the parser could
-run out of memory or recursion on them.
+run out of memory or recursion on them, and an object that gives one key twice (which
+JSON parsers otherwise resolve silently to the last value).
 """
 
 from __future__ import annotations
@@ -169,6 +170,20 @@ class _Refused(Exception):
     """A number literal over the limit (raised from inside the parser)."""
 
 
+class _Duplicate(Exception):
+    """An object holding one key twice (raised from inside the parser)."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """An object's ``dict``, or :class:`_Duplicate` naming a key given twice."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _Duplicate(key)
+        out[key] = value
+    return out
+
+
 def _number(kind: type) -> Any:
     def parse(text: str) -> Any:
         if len(text) > MAX_JSON_DIGITS:
@@ -193,8 +208,9 @@ def loads_json(text: str, source: str = "JSON input") -> Any:
     JSONInputError
         If the text is above :data:`MAX_JSON_BYTES`, holds a number longer than
         :data:`MAX_JSON_DIGITS` characters, nests deeper than :data:`MAX_JSON_DEPTH`,
-        or is not valid JSON. ``NaN`` and ``Infinity`` are read (as floats); whoever
-        reads the values refuses them where a finite number is needed.
+        gives a key twice in one object (naming it), or is not valid JSON. ``NaN`` and
+        ``Infinity`` are read (as floats); whoever reads the values refuses them where a
+        finite number is needed.
     """
     if len(text) > MAX_JSON_BYTES:
         raise JSONInputError(f"{source} is larger than the limit of {MAX_JSON_BYTES >> 20} MiB")
@@ -204,7 +220,13 @@ def loads_json(text: str, source: str = "JSON input") -> Any:
             f"{source} nests arrays or objects {deepest} deep; the limit is {MAX_JSON_DEPTH}"
         )
     try:
-        return json.loads(text, parse_int=_number(int), parse_float=_number(float))
+        return json.loads(
+            text, parse_int=_number(int), parse_float=_number(float), object_pairs_hook=_unique_keys
+        )
+    except _Duplicate as exc:
+        raise JSONInputError(
+            f"{source} gives the key {exc.args[0]!r} more than once in one object; give it once"
+        ) from None
     except _Refused as exc:
         raise JSONInputError(
             f"{source} holds a number of {len(str(exc))} characters; the limit is {MAX_JSON_DIGITS}"
