@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import re
+import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 import trajopt
@@ -64,6 +67,62 @@ def _bound(line: str, pattern: str) -> float:
     m = re.search(pattern, line)
     assert m is not None, line
     return float(m.group(1))
+
+
+def test_the_drawn_count_of_a_poisson_layout_holds_the_cap() -> None:
+    # an expected million points (at the cap) draws 1,001,639 UEs with seed 0
+    with pytest.raises(limits.MemoryLimitError, match="1001639 points, above the cap"):
+        trajopt.make_scenario(0, "ppp", lambda_ue=1e6)
+    with pytest.raises(limits.MemoryLimitError, match="ue asks for 1000001 points"):
+        trajopt.Scenario(mbs=[[0.0, 0.0]], ue=np.zeros((limits.MAX_NETWORK_POINTS + 1, 2)))
+    assert trajopt.make_scenario(0, "ppp", lambda_ue=50.0).n_ue >= 1  # below the cap: drawn
+
+
+def test_a_carrier_the_path_loss_cannot_compute_names_the_field(
+    no_solving: Path, sc: trajopt.Scenario, capfd: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    bad = sc.replace(carrier_mhz=1e-100)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warning on the way
+        with pytest.raises(trajopt.ScenarioError, match=r"carrier_mhz = 1e-100 leaves the rates"):
+            trajopt.rate_matrix(bad, [[0.0, 0.0]])
+        with pytest.raises(trajopt.ScenarioError, match="carrier_mhz"):
+            trajopt.solve(bad)
+    path = no_solving / "s.json"
+    path.write_text(json.dumps({**sc.to_dict(), "carrier_mhz": 1e-100}))
+    monkeypatch.setattr(cli, "solve", trajopt.solve)
+    line = _refused("solve", str(path))
+    assert "carrier_mhz" in line and "not reachable" not in line
+    assert "Warning" not in capfd.readouterr().err
+    # a carrier far from the models' range, but one the laws compute, is still taken
+    assert np.all(np.isfinite(trajopt.rate_matrix(sc.replace(carrier_mhz=1e-10), [[0, 0]])))
+
+
+def test_the_culprit_is_the_field_that_breaks_the_budget_not_every_changed_one(
+    sc: trajopt.Scenario,
+) -> None:
+    bad = sc.replace(carrier_mhz=1e-100, p_uav_dbm=20.0, h_uav=150.0)
+    with pytest.raises(trajopt.ScenarioError) as err:
+        trajopt.channel_for(bad)
+    assert "carrier_mhz" in str(err.value) and "p_uav_dbm" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("positions", "needle"),
+    [
+        ([[np.nan, 0.0]], "positions[0] must be finite numbers"),
+        ([[0.0, 0.0], [np.inf, 1.0]], "positions[1] must be finite numbers"),
+        ("ab", "UAV positions must be a (P, 2) array of numbers"),
+        ([[1.0, "a"]], "UAV positions must be a (P, 2) array of numbers"),
+        ([[0.0, 0.0, 0.0]], "UAV positions must have shape (P, 2)"),
+    ],
+)
+def test_rate_matrix_refuses_what_is_not_finite_positions(
+    positions: Any, needle: str, sc: trajopt.Scenario
+) -> None:
+    with pytest.raises(trajopt.TrajoptError) as err:
+        trajopt.rate_matrix(sc, positions)
+    assert needle in str(err.value)
 
 
 def test_duplicate_keys_are_refused_naming_the_key(no_solving: Path) -> None:

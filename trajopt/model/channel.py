@@ -23,10 +23,13 @@ association go to the lowest index, MBSs before the UAV.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.errors import TrajoptError, lookup
+from trajopt.errors import ScenarioError, TrajoptError, lookup
 from trajopt.model.antenna import ANTENNAS, link_gain_dbi
 from trajopt.model.backhaul import AF_FORMS, SHARE_RULES, RelayState, relay_state
 from trajopt.model.links import (
@@ -48,12 +51,14 @@ from trajopt.util.caches import cached
 __all__ = [
     "BACKHAUL_LINKS",
     "CHANNELS",
+    "POWER_RANGE_DBM",
     "SPEED_OF_LIGHT",
     "UAV_LINKS",
     "Channel",
     "PathLoss",
     "RelayChannel",
     "channel_for",
+    "check_link_budget",
     "fspl",
     "hata_suburban",
     "mplm",
@@ -71,6 +76,91 @@ def received_power_mw(
 ) -> NDArray[np.float64]:
     """Received power ``S = 10^((P - L + G) / 10)`` [mW]."""
     return np.power(10.0, (p_dbm - np.asarray(loss_db) + np.asarray(gain_dbi)) / 10.0)
+
+
+#: Received powers [dBm] the rates are computed from: within +-1000 dBm (1e+-100 mW) every
+#: power, every sum of a million of them and every ratio of two is a finite double, and so
+#: are the SIR and ``log2(1 + SIR)``, with 300 dB to spare for antenna gains and shadowing.
+#: Any physical link lies within -250 and +100 dBm.
+POWER_RANGE_DBM = 1000.0
+
+
+def _link_budgets(sc: Scenario) -> list[tuple[str, float, float]]:
+    """``(link, lowest, highest)`` of ``P_tx - L`` [dBm] of every link of ``sc`` over every
+    horizontal distance its geometry allows (0 to the diagonal of its squares); NaN where
+    the path-loss law cannot be evaluated."""
+    ue_lo, ue_hi = sc.ue_square
+    fl_lo, fl_hi = sc.flight_square
+    links = [
+        ("MBS -> UE (Okumura-Hata)", hata_suburban, sc.p_mbs_dbm, sc.h_mbs, sc.h_ue,
+         ue_hi - ue_lo),
+        (f"UAV -> UE ({sc.uav_link})", UAV_LINKS[sc.uav_link], sc.p_uav_dbm, sc.h_uav, sc.h_ue,
+         fl_hi - fl_lo),
+    ]  # fmt: skip
+    if sc.backhaul:
+        links.append(
+            (f"MBS -> UAV ({sc.backhaul_model})", BACKHAUL_LINKS[sc.backhaul_model],
+             sc.p_mbs_dbm, sc.h_mbs, sc.h_uav, fl_hi - fl_lo)
+        )  # fmt: skip
+    out = []
+    with np.errstate(all="ignore"):  # the check is what reports an overflow, not NumPy
+        for name, law, p_dbm, h_tx, h_rx, width in links:
+            d = np.concatenate([[0.0], np.geomspace(1e-3, max(width, 1e-3) * math.sqrt(2), 64)])
+            budget = p_dbm - np.asarray(law(d, h_tx, h_rx, sc), dtype=float)
+            bad = not np.all(np.isfinite(budget))
+            out.append((name, math.nan if bad else float(budget.min()), float(budget.max())))
+    return out
+
+
+def _budget_fault(sc: Scenario) -> tuple[str, float, float] | None:
+    """The first link whose budget is NaN or outside :data:`POWER_RANGE_DBM`, or None."""
+    for name, lo, hi in _link_budgets(sc):
+        if not (-POWER_RANGE_DBM <= lo and hi <= POWER_RANGE_DBM):
+            return name, lo, hi
+    return None
+
+
+def check_link_budget(sc: Scenario) -> None:
+    """Refuse a scenario whose rates cannot be computed: a received power that is not a
+    finite number within :data:`POWER_RANGE_DBM` on some link, at some distance.
+
+    Checked once, where the channel is built (:class:`Channel`), so that a scenario valid
+    field by field but beyond what the path-loss laws can compute (``carrier_mhz = 1e-100``)
+    is bad input naming its field, not NaN rates further on.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the link, the power it reaches and the field(s) that make it so: each field
+        set away from its default that, put back alone, makes every budget computable
+        (else every such field of the link).
+    """
+    fault = _budget_fault(sc)
+    if fault is None:
+        return
+    link, lo, hi = fault
+    defaults = {f.name: f.default for f in dataclasses.fields(sc) if f.init}
+    changed = [k for k, v in defaults.items() if _is_scalar(v) and getattr(sc, k) != v]
+    culprits = [k for k in changed if _fixed_by(sc, k, defaults[k])] or changed
+    fields = ", ".join(f"{k} = {getattr(sc, k)!r}" for k in culprits)
+    reach = "is not a number" if math.isnan(lo) else f"spans {lo:.4g} to {hi:.4g} dBm"
+    raise ScenarioError(
+        f"{fields or 'this scenario'} leaves the rates incomputable: the received power on "
+        f"{link} {reach}, and the rates need every received power within "
+        f"[-{POWER_RANGE_DBM:g}, {POWER_RANGE_DBM:g}] dBm"
+    )
+
+
+def _is_scalar(value: object) -> bool:
+    return isinstance(value, int | float | tuple) and not isinstance(value, bool)
+
+
+def _fixed_by(sc: Scenario, name: str, default: object) -> bool:
+    """Whether putting ``name`` back to its default makes every link budget computable."""
+    try:
+        return _budget_fault(sc.replace(**{name: default})) is None
+    except TrajoptError:  # the default does not fit the other fields
+        return False
 
 
 def _offsets(points: NDArray[np.float64], sites: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -109,6 +199,8 @@ class Channel:
     """
 
     def __init__(self, scenario: Scenario) -> None:
+        _check_scenario(scenario)
+        check_link_budget(scenario)
         self.scenario = scenario
         self._uav_loss = lookup(UAV_LINKS, scenario.uav_link, "uav_link")
         self._antenna = lookup(ANTENNAS, scenario.antenna, "antenna")
@@ -253,7 +345,12 @@ CHANNELS: dict[bool, type[Channel]] = {False: Channel, True: RelayChannel}
 
 
 def _as_positions(positions: ArrayLike) -> NDArray[np.float64]:
-    pos = np.asarray(positions, dtype=float)
+    try:
+        pos = np.asarray(positions, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        raise TrajoptError(
+            f"UAV positions must be a (P, 2) array of numbers [m]; got {type(positions).__name__}"
+        ) from None
     if pos.ndim == 1:
         pos = pos[None, :]
     if pos.ndim != 2 or pos.shape[1] != 2:
@@ -267,10 +364,38 @@ def channel_for(scenario: Scenario) -> Channel:
 
     A :class:`Channel`, or a :class:`RelayChannel` when ``scenario.backhaul`` (see
     :data:`CHANNELS`).
+
+    Raises
+    ------
+    TrajoptError
+        If ``scenario`` is not a :class:`Scenario`, or its rates cannot be computed
+        (:func:`check_link_budget`).
     """
+    _check_scenario(scenario)
     return CHANNELS[scenario.backhaul](scenario)
 
 
+def _check_scenario(scenario: object) -> None:
+    if not isinstance(scenario, Scenario):
+        raise TrajoptError(
+            f"scenario must be a Scenario (trajopt.make_scenario, Scenario.from_json); got "
+            f"{type(scenario).__name__}"
+        )
+
+
 def rate_matrix(scenario: Scenario, positions: ArrayLike) -> NDArray[np.float64]:
-    """Rates ``(P, K)`` [bps/Hz] of every UE for each of ``P`` UAV positions ``(P, 2)`` [m]."""
-    return channel_for(scenario).rates(positions)
+    """Rates ``(P, K)`` [bps/Hz] of every UE for each of ``P`` UAV positions ``(P, 2)`` [m].
+
+    Raises
+    ------
+    TrajoptError
+        If ``positions`` is not a ``(P, 2)`` array of finite numbers, or as
+        :func:`channel_for`.
+    """
+    _check_scenario(scenario)  # before the cache, which would refuse an unhashable one raw
+    channel = channel_for(scenario)
+    pos = _as_positions(positions)
+    if not np.all(np.isfinite(pos)):
+        bad = int(np.argwhere(~np.isfinite(pos))[0, 0])
+        raise TrajoptError(f"positions[{bad}] must be finite numbers [m]; got {pos[bad].tolist()}")
+    return channel.rates(pos)

@@ -69,7 +69,7 @@ def ppp_layout(
     The counts are Poisson(lambda * area) conditioned on being at least one (a
     draw of zero is redrawn), since a network needs one MBS and one UE. An expected
     count ``lambda * area`` above :data:`trajopt.util.limits.MAX_NETWORK_POINTS` is refused
-    before anything is drawn.
+    before anything is drawn, and so is a drawn count above it, before any position is drawn.
     """
     lo, hi = square
     area_km2 = ((hi - lo) / 1000.0) ** 2
@@ -83,10 +83,12 @@ def ppp_layout(
         expected = {f"{name} ({lam:g} per km^2 x {area_km2:g} km^2)": lam * area_km2}
         check_network_counts(**expected)
     counts = []
-    for lam in (lambda_mbs, lambda_ue):
+    for name, lam in (("lambda_mbs", lambda_mbs), ("lambda_ue", lambda_ue)):
         n = 0
         while n < 1:
             n = int(rng.poisson(lam * area_km2))
+        # an expected count at the cap draws above it half the time: the cap holds for the draw
+        check_network_counts(**{f"{name} = {lam:g} per km^2: the draw of this seed": n})
         counts.append(n)
     mbs = rng.uniform(lo, hi, size=(counts[0], 2))
     ue = rng.uniform(lo, hi, size=(counts[1], 2))

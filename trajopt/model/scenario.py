@@ -26,6 +26,7 @@ from trajopt.errors import MissionError, ScenarioError
 from trajopt.model.antenna import ANTENNAS
 from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
+from trajopt.util.limits import check_network_counts
 
 __all__ = [
     "SCENARIO_FIELDS",
@@ -292,6 +293,7 @@ class Scenario:
         lo, hi = self.ue_square
         for name in ("mbs", "ue"):
             arr = _points(name, getattr(self, name))
+            check_network_counts(**{name: arr.shape[0]})
             outside = np.flatnonzero(np.any((arr < lo) | (arr > hi), axis=1))
             if outside.size:
                 i = int(outside[0])
