@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 import re
 import warnings
 from pathlib import Path
@@ -18,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from tolerances import same_bits
 
 import trajopt
 from trajopt.cli import commands as cli
@@ -45,10 +47,14 @@ def _never(*args: Any, **kwargs: Any) -> Any:
     raise AssertionError("a refused request reached the solver")
 
 
+_LIMIT_ERRORS = (limits.MemoryLimitError, limits.TimeLimitError)
+
+
 @pytest.fixture
 def no_solving(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
     """Run in a scratch folder, and fail if anything is solved, compared or swept."""
     monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv(limits.ENV_MAX_SECONDS, raising=False)
     monkeypatch.delenv(limits.ENV_MAX_MEMORY_GB, raising=False)
     for name in ("solve", "compare", "compare_networks"):
         monkeypatch.setattr(cli, name, _never)
@@ -69,6 +75,94 @@ def _bound(line: str, pattern: str) -> float:
     return float(m.group(1))
 
 
+# ---------------------------------------------------------------------------- estimates
+@pytest.mark.parametrize(
+    ("flags", "shown", "pattern", "option", "beyond"),
+    [
+        (["--h", "0.001"], "240000 intervals", r"h >= ([\d.e+-]+) s", "h", lambda h: h * 0.99),
+        (["--set", "substeps=100000"], "100000 RK4 substeps", r"substeps <= (\d+)", "substeps",
+         lambda n: int(n) + 1),
+    ],
+)  # fmt: skip
+def test_an_ocp_beyond_the_memory_limit_is_refused_naming_the_size_that_fits(
+    flags: list[str], shown: str, pattern: str, option: str, beyond: Any,
+    no_solving: Path, sc: trajopt.Scenario,
+) -> None:  # fmt: skip
+    line = _refused("solve", "--method", "ocp", *flags)
+    assert shown in line and "TRAJOPT_MAX_MEMORY_GB" in line
+    value = _bound(line, pattern)
+    value = int(value) if option == "substeps" else value
+    # the bound is the estimate's own: it fits, and just beyond it does not
+    limits.check_request(sc, 240.0, "ocp", {option: value})
+    with pytest.raises(_LIMIT_ERRORS):
+        limits.check_request(sc, 240.0, "ocp", {option: beyond(value)})
+
+
+def test_the_time_estimate_grows_with_every_size_of_the_request(sc: trajopt.Scenario) -> None:
+    def seconds(method: str, **options: Any) -> float:
+        return limits.estimate_request(sc, 240.0, method, options).seconds
+
+    assert seconds("ocp", h=1.0) > seconds("ocp") > seconds("ocp", h=4.0)
+    assert seconds("ocp", substeps=10) > seconds("ocp", substeps=1)
+    assert seconds("ocp", betas=[1.0] * 8) > seconds("ocp", betas=[1.0])
+    assert seconds("dp", spacing=25.0) > seconds("dp") > seconds("dp", spacing=200.0)
+    assert seconds("ipopt") > seconds("dp") and seconds("ipopt", max_iter=1) < seconds("ipopt")
+    assert seconds("mip", time_limit=1e-3) < seconds("mip")
+    assert seconds("sca", formulation="ocp") > seconds("sca")
+    longer = limits.estimate_request(sc, 2400.0, "ipopt").seconds
+    assert longer > seconds("ipopt")
+
+
+# ---------------------------------------------------------------------------- typed options
+@pytest.mark.parametrize(
+    ("value", "refusal"),
+    [
+        (True, trajopt.TrajoptError),
+        ("1", trajopt.TrajoptError),
+        ("50", trajopt.TrajoptError),
+        (np.int64(1), limits.MemoryLimitError),  # a 1 m grid: 1.44 M nodes
+        (np.float32(1.0), limits.MemoryLimitError),
+        (1.0, limits.MemoryLimitError),
+    ],
+)
+def test_a_spacing_is_a_number_and_numpy_scalars_are_the_numbers_they_are(
+    value: Any, refusal: type[Exception], sc: trajopt.Scenario
+) -> None:
+    with pytest.raises(refusal, match="spacing"):
+        limits.check_request(sc, 240.0, "dp", {"spacing": value})
+    with pytest.raises(refusal, match="spacing"):
+        trajopt.solve(sc, "dp", spacing=value)
+
+
+def test_numpy_scalar_options_give_the_same_bits_as_plain_numbers(sc: trajopt.Scenario) -> None:
+    plain = trajopt.solve(sc, "dp", spacing=50.0)
+    numpy = trajopt.solve(sc, "dp", spacing=np.float32(50.0))
+    assert numpy.stats["grid_spacing_m"] == 50.0 and type(numpy.stats["grid_spacing_m"]) is float
+    assert same_bits(plain.objective, numpy.objective)
+    assert same_bits(plain.waypoints, numpy.waypoints)
+
+
+@pytest.mark.parametrize(
+    ("options", "needle"),
+    [
+        ({"h": True}, "h must be a number in (0, inf) s"),
+        ({"h": "2"}, "h must be a number"),
+        ({"substeps": 2.5}, "substeps must be a whole number in [1, 2147483647]"),
+        ({"max_iter": 10**12}, "max_iter must be a whole number in [1, 2147483647]"),
+        ({"betas": [1e300]}, "betas[0] must be a number in (0, 1000000] 1/dB"),
+        ({"betas": [True, 1.0]}, "betas[0]"),
+        ({"betas": "0.5"}, "betas must be a non-empty sequence"),
+        ({"betas": []}, "betas must be a non-empty sequence"),
+    ],
+)
+def test_size_like_options_are_checked_against_their_range(
+    options: dict[str, Any], needle: str, sc: trajopt.Scenario
+) -> None:
+    with pytest.raises(trajopt.TrajoptError) as err:
+        trajopt.solve(sc, "ocp", **options)
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
 def test_the_drawn_count_of_a_poisson_layout_holds_the_cap() -> None:
     # an expected million points (at the cap) draws 1,001,639 UEs with seed 0
     with pytest.raises(limits.MemoryLimitError, match="1001639 points, above the cap"):
@@ -76,6 +170,17 @@ def test_the_drawn_count_of_a_poisson_layout_holds_the_cap() -> None:
     with pytest.raises(limits.MemoryLimitError, match="ue asks for 1000001 points"):
         trajopt.Scenario(mbs=[[0.0, 0.0]], ue=np.zeros((limits.MAX_NETWORK_POINTS + 1, 2)))
     assert trajopt.make_scenario(0, "ppp", lambda_ue=50.0).n_ue >= 1  # below the cap: drawn
+
+
+# ---------------------------------------------------------------------------- bad numbers
+def test_an_absurd_grid_spacing_is_a_memory_refusal_not_an_overflow(
+    no_solving: Path, sc: trajopt.Scenario
+) -> None:
+    assert limits.grid_moves(1e302, 1.2e303) == math.inf  # counted in floats: no OverflowError
+    path = no_solving / "s.json"
+    path.write_text(json.dumps({**sc.to_dict(), "grid_spacing": 1e-300}))
+    line = _refused("solve", str(path))
+    assert "grid_spacing >=" in line and "OverflowError" not in line
 
 
 def test_a_carrier_the_path_loss_cannot_compute_names_the_field(
@@ -123,6 +228,28 @@ def test_rate_matrix_refuses_what_is_not_finite_positions(
     with pytest.raises(trajopt.TrajoptError) as err:
         trajopt.rate_matrix(sc, positions)
     assert needle in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("call", "needle"),
+    [
+        (lambda sc: trajopt.solve(None), "as its problem"),
+        (lambda sc: trajopt.solve("scen.json"), "got str"),
+        (lambda sc: trajopt.solve(sc, constraints=3), "constraints must be"),
+        (lambda sc: trajopt.rate_matrix(None, [[0.0, 0.0]]), "scenario must be a Scenario"),
+        (lambda sc: trajopt.channel_for(None), "scenario must be a Scenario"),
+        (lambda sc: trajopt.rate_matrix([1], [[0.0, 0.0]]), "scenario must be a Scenario"),
+        (lambda sc: trajopt.Channel(None), "scenario must be a Scenario"),
+        (lambda sc: limits.check_request(None, 240.0), "scenario must be a Scenario"),
+        (lambda sc: limits.check_request(sc, 240.0, "dp", 3), "options must be a mapping"),
+    ],
+)
+def test_public_functions_turn_a_wrong_type_into_one_line_naming_the_argument(
+    call: Any, needle: str, sc: trajopt.Scenario
+) -> None:
+    with pytest.raises(trajopt.TrajoptError) as err:
+        call(sc)
+    assert needle in str(err.value) and "\n" not in str(err.value)
 
 
 def test_duplicate_keys_are_refused_naming_the_key(no_solving: Path) -> None:

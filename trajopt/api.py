@@ -5,18 +5,20 @@ from __future__ import annotations
 import dataclasses
 import time
 import traceback
+from collections.abc import Iterable
 from typing import Any
 
 from trajopt.errors import TrajoptError
 from trajopt.methods import Method, get_method
 from trajopt.model.scenario import Scenario
 from trajopt.motion.bezier import get_smoother
+from trajopt.problem.constraints import Constraint
 from trajopt.problem.evaluate import evaluate
 from trajopt.problem.objectives import Objective
 from trajopt.problem.problem import Problem
 from trajopt.result import Result, Solution
 from trajopt.status import Status
-from trajopt.util.limits import check_request
+from trajopt.util.limits import check_options, check_request
 
 __all__ = ["solve"]
 
@@ -30,6 +32,7 @@ def solve(
     max_memory_gb: float | None = None,
     *,
     constraints: Any = None,
+    max_seconds: float | None = None,
     **options: Any,
 ) -> Result:
     """Solve problem (3) with ``method`` and evaluate the answer exactly.
@@ -62,8 +65,14 @@ def solve(
         half the physical memory; :func:`trajopt.util.limits.memory_limit_bytes`).
     constraints : sequence of Constraint or mapping, optional
         Side constraints (:mod:`trajopt.problem.constraints`), with a scenario.
+    max_seconds : float [s], optional
+        The time limit of the request's estimate (default: ``TRAJOPT_MAX_SECONDS``, else one
+        hour; ``inf`` for none; :func:`trajopt.util.limits.time_limit_seconds`).
     **options
-        Options of the method (see ``METHODS[method].options``).
+        Options of the method (see ``METHODS[method].options``); the size-like ones
+        (``spacing``, ``h``, ``substeps``, ``max_iter``, ``betas``...) are checked against
+        their ranges first (:func:`trajopt.util.limits.check_options`) and passed on as
+        plain Python numbers.
 
     Returns
     -------
@@ -76,18 +85,22 @@ def solve(
     Raises
     ------
     TrajoptError
-        For bad input: an unknown method, objective or option, an infeasible ``T``,
-        a start or destination off the grid, a constraint or objective the method cannot
-        honour (naming the methods that can), a request whose memory estimate exceeds the
-        limit (:func:`trajopt.util.limits.check_request`). A backend that fails does not
-        raise: the result carries ``Status.SOLVER_ERROR`` and the message.
+        For bad input: an argument of the wrong type (naming it), an unknown method,
+        objective or option, an option out of its range, an infeasible ``T``, a start or
+        destination off the grid, a constraint or objective the method cannot honour
+        (naming the methods that can), a request whose memory or time estimate exceeds
+        its limit (:func:`trajopt.util.limits.check_request`). A backend that fails does
+        not raise: the result carries ``Status.SOLVER_ERROR`` and the message.
     """
     m = get_method(method)
     prob = _problem(problem, objective, T, constraints)
-    # before anything large is allocated
-    check_request(prob.scenario, prob.T, m.name, options, limit_gb=max_memory_gb)
-    m.check_problem(prob)
     m.check_options(options)
+    options = check_options(options)
+    # before anything large is allocated
+    check_request(
+        prob.scenario, prob.T, m.name, options, limit_gb=max_memory_gb, limit_s=max_seconds
+    )
+    m.check_problem(prob)
     smoother = None if smooth is None else get_smoother(smooth)
     reasons = prob.infeasible_reasons()
     if reasons:
@@ -123,8 +136,13 @@ def _problem(problem: Any, objective: Any, T: Any, constraints: Any) -> Problem:
         return problem
     if not isinstance(problem, Scenario):
         raise TrajoptError(
-            "solve needs a Problem or a Scenario (trajopt.make_scenario, Scenario.from_json); "
-            f"got {type(problem).__name__}"
+            "solve needs a Problem or a Scenario as its problem (trajopt.make_scenario, "
+            f"Scenario.from_json); got {type(problem).__name__}"
+        )
+    if constraints is not None and not isinstance(constraints, Iterable | Constraint):
+        raise TrajoptError(
+            "solve: constraints must be a sequence of Constraint objects or {'type': ...} "
+            f"entries; got {type(constraints).__name__}"
         )
     return Problem(
         problem,

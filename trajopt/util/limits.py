@@ -1,33 +1,42 @@
-"""Size limits of a request, checked before anything large is allocated.
+"""Limits of a request, checked before anything large is allocated or anything long runs.
 
-A request (a network, a mission of ``T`` seconds, a method and its options) is sized
-from its counts alone: ``K`` UEs and ``M`` MBSs, the DP grid's ``G`` nodes over the
-flight square for the grid spacing, its ``A`` moves (every integer offset within
-``V_max delta / spacing`` grid steps: the DP and the MIP may use all of them), the
-``N = T / delta`` steps, and the ``max(N, ceil(T / 1 s))`` samples of the continuous
-evaluation. :func:`estimate_request` turns those counts into bytes (a deliberately
-generous estimate: the arrays every phase keeps plus the temporaries of its largest
-step), and :func:`check_request` refuses a request whose estimate exceeds the limit
-with a :class:`MemoryLimitError` naming both.
+A request (a network, a mission of ``T`` seconds, a method and its options) is sized from
+its counts alone: ``K`` UEs and ``M`` MBSs, the DP grid's ``G`` nodes over the flight square
+for the grid spacing, its ``A`` moves (every integer offset within ``V_max delta / spacing``
+grid steps: the DP and the MIP may use all of them), the ``N = T / delta`` steps, the
+``max(N, ceil(T / 1 s))`` samples of the continuous evaluation, and for the smooth methods
+their programme: the waypoint NLP's ``N K (M + 1)`` terms, the OCP's ``n = T / h`` intervals,
+its ``2n + 1`` quadrature points and its RK4 substeps. :func:`estimate_request` turns those
+counts into bytes (a deliberately generous estimate: the arrays every phase keeps plus the
+temporaries of its largest step) and seconds (what the reference machine, 2 cores, takes
+for that much work at a typical iteration count: an order of magnitude, not a bound), and
+:func:`check_request` refuses a request whose estimate exceeds a limit with one line naming
+both and the values of the request's own sizes that would fit (``h >= 0.5 s fits``).
+:func:`check_repeated` does the same for work repeated over networks (``trajopt compare
+--networks``, a sweep).
 
-The limit is, in order: the ``limit_gb`` argument (``--max-memory-gb`` on the command
-line), the environment variable ``TRAJOPT_MAX_MEMORY_GB``, or
+The memory limit is, in order: the ``limit_gb`` argument (``--max-memory-gb`` on the
+command line), the environment variable ``TRAJOPT_MAX_MEMORY_GB``, or
 :data:`DEFAULT_MAX_MEMORY_GB` (8 GiB), lowered to half of the machine's physical memory
-when that is less.
+when that is less. The time limit: ``limit_s`` (``--max-seconds``), ``TRAJOPT_MAX_SECONDS``,
+or :data:`DEFAULT_MAX_SECONDS` (one hour); ``inf`` removes it.
 
-Networks are also capped in their number of points: a layout refuses to draw more than
-:data:`MAX_NETWORK_POINTS` MBSs or UEs (for a Poisson layout: an expected count above
-it), before drawing anything.
+Every size-like option is checked once, by :func:`check_options` (the ranges of
+:data:`SIZE_OPTIONS`): a bool or a string is refused, a NumPy scalar is taken as the number
+it is. Worker counts are bounded by the machine's cores (:func:`check_workers`), and
+networks in their number of points: a layout refuses to draw more than
+:data:`MAX_NETWORK_POINTS` MBSs or UEs.
 
-This module imports only NumPy, so that every layer (the network layouts, the
-evaluation, the command line, :func:`trajopt.solve`) can call it.
+This module imports only NumPy, so that every layer (the network layouts, the evaluation,
+the solver backends' option checks, the command line, :func:`trajopt.solve`) can call it.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,25 +45,48 @@ import numpy as np
 from trajopt.errors import TrajoptError
 
 __all__ = [
+    "C_INT_MAX",
     "DEFAULT_MAX_MEMORY_GB",
+    "DEFAULT_MAX_SECONDS",
     "ENV_MAX_MEMORY_GB",
+    "ENV_MAX_SECONDS",
     "EVAL_CHUNK_ELEMENTS",
+    "MAX_BETA",
     "MAX_NETWORK_POINTS",
     "MEMO_ELEMENTS",
+    "SIZE_OPTIONS",
+    "SWEEP_SHARE",
     "Estimate",
     "MemoryLimitError",
+    "Range",
+    "TimeLimitError",
+    "check_betas",
     "check_network_counts",
+    "check_option_ranges",
+    "check_options",
+    "check_repeated",
     "check_request",
+    "check_workers",
     "estimate_request",
     "grid_moves",
+    "max_workers",
     "memory_limit_bytes",
+    "time_limit_seconds",
 ]
 
 #: Default memory limit of one request [GiB] (lowered to half the physical memory).
 DEFAULT_MAX_MEMORY_GB = 8.0
-#: Environment variable overriding the default limit [GiB].
+#: Environment variable overriding the default memory limit [GiB].
 ENV_MAX_MEMORY_GB = "TRAJOPT_MAX_MEMORY_GB"
-#: Most MBSs, or UEs, one network may hold (a Poisson layout: expected count).
+#: Default time limit of one request [s], on its estimate (one hour).
+DEFAULT_MAX_SECONDS = 3600.0
+#: Environment variable overriding the default time limit [s] (``inf``: none).
+ENV_MAX_SECONDS = "TRAJOPT_MAX_SECONDS"
+#: The share of its runs' estimates (each run alone) a sweep takes: its runs share scenarios,
+#: rate maps, backward recursions and stage functions (docs/studies.md: 5.8 core-s a network
+#: measured, 32 estimated for its runs alone).
+SWEEP_SHARE = 0.2
+#: Most MBSs, or UEs, one network may hold (a Poisson layout: expected and drawn count).
 MAX_NETWORK_POINTS = 1_000_000
 #: Rate-matrix elements (positions x UEs) the evaluation computes at once: it fills its
 #: rate matrices in chunks of this size, so that the channel's temporaries stay small.
@@ -62,6 +94,12 @@ EVAL_CHUNK_ELEMENTS = 1 << 18
 #: Rates (positions x UEs) a :class:`trajopt.problem.evaluate.RateMemo` keeps, 32 MiB: one
 #: network's DP rows over the T grid need about a tenth of it.
 MEMO_ELEMENTS = 1 << 22
+#: Sharpest smoothing ``beta`` [1/dB]: the soft maximum is then within ``ln(M + 1) / beta``
+#: (2e-6 dB) of the hard one, below any solver tolerance; beyond about 1e154 its Hessian
+#: (``beta^2``) overflows and the backend reports NaN.
+MAX_BETA = 1e6
+#: The solvers' C ``int``: the top of IPOPT's iteration counts and HiGHS's integer options.
+C_INT_MAX = 2**31 - 1
 
 _GIB = float(1 << 30)
 _MIB = float(1 << 20)
@@ -75,16 +113,185 @@ _CHANNEL_TEMPS = 8
 # Grid set-up per (node, move): the neighbour table and the three index arrays it is made of.
 _GRID_TEMPS = 4
 # Rough bytes per arc of the MIP (a binary variable in about three sparse rows, as CVXPY
-# canonicalises it and HiGHS copies it) and per (step, UE, transmitter) of the NLP's
-# expression graph (CasADi nodes and IPOPT's work arrays).
+# canonicalises it and HiGHS copies it), per (point, UE, transmitter) term of an NLP's
+# expression graph (CasADi nodes and IPOPT's work arrays), and per RK4 substep of the
+# OCP's stage function (unrolled in SX with its derivatives: 1.1 MiB measured, doubled).
 _MIP_BYTES_PER_ARC = 512
 _NLP_BYTES_PER_TERM = 1024
+_OCP_BYTES_PER_SUBSTEP = 2 * _MIB
+
+# Seconds per unit of work on the reference machine (2 cores; the ratios of estimate to
+# measurement are printed by benchmarks/bench_estimates.py). One rate (position, UE,
+# transmitter): the DP's rewards and the evaluation; one (node, move, step) of the
+# Bellman recursion; one arc of the MIP; one NLP term (point, UE, transmitter) per solver
+# iteration for the waypoint NLP, the OCP and one SCA subproblem; one RK4 substep of one
+# interval per iteration; building one RK4 substep of the OCP's stage function and one
+# interval of its programme.
+_S_RATE = 1e-7
+_S_BELLMAN = 1e-9
+_S_MIP_ARC = 1e-5
+_S_NLP_TERM = 8e-7
+_S_OCP_TERM = 2.5e-7
+_S_SCA_TERM = 1e-6
+_S_RK4 = 2e-6
+_S_BUILD_SUBSTEP = 0.15
+_S_BUILD_INTERVAL = 5e-3
+# Typical iterations: per continuation stage (IPOPT on the waypoints, on the OCP), and SCA
+# subproblems in all (on the waypoints, on the OCP); the default rows of trajopt compare
+# took 12-85 per stage, 30-45 per stage, 26 and 207 in all. Then the stages of a schedule
+# not given (the default three and p5's frozen-rank stage).
+_ITERATIONS = {"ipopt": 20, "ocp": 50, "sca": 30, "sca-ocp": 200}
+_STAGES = 4
+# RK4 substeps assumed when not given: the larger default (the unicycle's).
+_SUBSTEPS = 4
 
 
 class MemoryLimitError(TrajoptError):
     """A request would need more memory than the limit, or a network has too many points."""
 
 
+class TimeLimitError(TrajoptError):
+    """A request's time estimate exceeds the limit."""
+
+
+# ---------------------------------------------------------------------------- numbers
+def _num(x: float) -> str:
+    """``x`` in full if it is a whole number below 1e16, else to six digits."""
+    if math.isfinite(x) and x == int(x) and abs(x) < 1e16:
+        return str(int(x))
+    return f"{x:.6g}"
+
+
+@dataclass(frozen=True)
+class Range:
+    """The allowed values of one number: ``[lo, hi]``, either end open, whole or real.
+
+    ``note`` says where the range comes from (``HiGHS documents [0, 2147483647]``), for
+    the message.
+    """
+
+    lo: float
+    hi: float = math.inf
+    whole: bool = False
+    lo_open: bool = False
+    hi_open: bool = False
+    unit: str = ""
+    note: str = ""
+
+    def __str__(self) -> str:
+        left, right = "(" if self.lo_open else "[", ")" if self.hi_open else "]"
+        text = f"{left}{_num(self.lo)}, {_num(self.hi)}{right}"
+        return f"{text} {self.unit}" if self.unit else text
+
+    def describe(self) -> str:
+        """``a whole number in [1, 2147483647]``, ``a number in (0, inf) s``."""
+        kind = "a whole number" if self.whole else "a number"
+        return f"{kind} in {self}" + (f" ({self.note})" if self.note else "")
+
+    def contains(self, x: float) -> bool:
+        above = x > self.lo if self.lo_open else x >= self.lo
+        below = x < self.hi if self.hi_open else x <= self.hi
+        return bool(above and below)  # False for NaN
+
+    def check(self, name: str, value: Any) -> Any:
+        """``value`` as a plain ``int`` or ``float``, or a one-line :class:`TrajoptError`
+        naming ``name`` and the range. A bool or a string is refused; a NumPy scalar is
+        taken as the number it is."""
+        kind = numbers.Integral if self.whole else numbers.Real
+        if isinstance(value, bool | np.bool_) or not isinstance(value, kind):
+            raise TrajoptError(f"{name} must be {self.describe()}; got {value!r}")
+        if self.whole:
+            x: float = int(value)
+        else:
+            try:
+                x = float(value)
+            except OverflowError:  # an integer beyond any float
+                x = math.inf
+        if not self.contains(x):
+            raise TrajoptError(f"{name} must be {self.describe()}; got {value!r}")
+        return x
+
+
+_POSITIVE = {"lo": 0.0, "lo_open": True, "hi_open": True}
+#: The range of every size-like option of the methods (the DP grid's spacing, the OCP's
+#: control step and RK4 substeps, iteration caps, the MIP's tangents and time limit),
+#: checked by :func:`check_options`. The estimate then bounds them further.
+SIZE_OPTIONS: dict[str, Range] = {
+    "spacing": Range(**_POSITIVE, unit="m"),
+    "h": Range(**_POSITIVE, unit="s"),
+    "substeps": Range(1, C_INT_MAX, whole=True),
+    "max_iter": Range(1, C_INT_MAX, whole=True),
+    "n_tangents": Range(1, C_INT_MAX, whole=True),
+    "time_limit": Range(0.0, math.inf, lo_open=True, unit="s", note="inf for none"),
+}
+_BETA = Range(0.0, MAX_BETA, lo_open=True, unit="1/dB")
+
+
+def check_betas(betas: Any) -> tuple[float, ...]:
+    """A continuation schedule as a tuple of floats, each in ``(0, MAX_BETA]`` [1/dB]."""
+    if isinstance(betas, str | bytes | Mapping) or not isinstance(betas, Iterable):
+        raise TrajoptError(
+            f"betas must be a non-empty sequence of numbers in {_BETA}; got {betas!r}"
+        )
+    items = betas.ravel().tolist() if isinstance(betas, np.ndarray) else list(betas)
+    out = tuple(_BETA.check(f"betas[{i}]", b) for i, b in enumerate(items))
+    if not out:
+        raise TrajoptError(f"betas must be a non-empty sequence of numbers in {_BETA}; got none")
+    return out
+
+
+def check_options(options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The options, every size-like one (:data:`SIZE_OPTIONS`, ``betas``) checked against
+    its range and made a plain Python number; the others as given (the method checks them).
+
+    Raises
+    ------
+    TrajoptError
+        Naming the option and its range (``spacing must be a number in (0, inf) m; got
+        True``), or if ``options`` is not a mapping of option names.
+    """
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping) or not all(isinstance(k, str) for k in options):
+        raise TrajoptError(f"options must be a mapping of option names; got {options!r}")
+    out = dict(options)
+    for name, allowed in SIZE_OPTIONS.items():
+        if out.get(name) is not None:
+            out[name] = allowed.check(name, out[name])
+    if out.get("betas") is not None:
+        out["betas"] = check_betas(out["betas"])
+    return out
+
+
+def check_option_ranges(
+    options: Mapping[str, Any], ranges: Mapping[str, Range], solver: str
+) -> dict[str, Any]:
+    """A backend's ``solver_options`` with every one in ``ranges`` (the ranges the backend
+    documents) checked and made a plain number; a one-line :class:`TrajoptError` names the
+    option, the solver and the range."""
+    out = dict(options)
+    for key, allowed in ranges.items():
+        if key in out:
+            out[key] = allowed.check(f"solver_options {key} of {solver}", out[key])
+    return out
+
+
+def max_workers() -> int:
+    """The machine's cores (``os.cpu_count()``; 1 when unknown): the most workers or solver
+    threads a request may ask for."""
+    return os.cpu_count() or 1
+
+
+def check_workers(value: Any, name: str = "workers", *, zero: bool = False) -> int:
+    """A worker (or thread) count in ``[1, cores]`` (``[0, cores]`` with ``zero``: 0 for
+    the backend's own choice), as an int; else a one-line :class:`TrajoptError` saying
+    what is allowed."""
+    cores = max_workers()
+    note = f"at most the {cores} core(s) of this machine, os.cpu_count()"
+    return Range(0 if zero else 1, cores, whole=True, note=note).check(name, value)
+
+
+# ---------------------------------------------------------------------------- limits
 def _physical_bytes() -> float | None:
     try:
         return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
@@ -92,14 +299,15 @@ def _physical_bytes() -> float | None:
         return None
 
 
-def _positive_gb(value: Any, source: str) -> float:
+def _positive(value: Any, source: str, unit: str, infinite: bool = False) -> float:
+    what = f"{source} must be a positive number of {unit}" + (" (or inf)" if infinite else "")
     try:
-        gb = float(value)
+        x = float(value)
     except (TypeError, ValueError):
-        raise TrajoptError(f"{source} must be a positive number of GiB; got {value!r}") from None
-    if isinstance(value, bool) or not (math.isfinite(gb) and gb > 0):
-        raise TrajoptError(f"{source} must be a positive number of GiB; got {value!r}")
-    return gb
+        raise TrajoptError(f"{what}; got {value!r}") from None
+    if isinstance(value, bool) or not (x > 0 and (math.isfinite(x) or infinite)):
+        raise TrajoptError(f"{what}; got {value!r}")
+    return x
 
 
 def memory_limit_bytes(limit_gb: float | None = None) -> float:
@@ -117,13 +325,32 @@ def memory_limit_bytes(limit_gb: float | None = None) -> float:
         If the limit given or the environment variable is not a positive number.
     """
     if limit_gb is not None:
-        return _positive_gb(limit_gb, "the memory limit (--max-memory-gb)") * _GIB
+        return _positive(limit_gb, "the memory limit (--max-memory-gb)", "GiB") * _GIB
     env = os.environ.get(ENV_MAX_MEMORY_GB)
     if env is not None and env.strip():
-        return _positive_gb(env.strip(), ENV_MAX_MEMORY_GB) * _GIB
+        return _positive(env.strip(), ENV_MAX_MEMORY_GB, "GiB") * _GIB
     default = DEFAULT_MAX_MEMORY_GB * _GIB
     phys = _physical_bytes()
     return min(default, phys / 2) if phys else default
+
+
+def time_limit_seconds(limit_s: float | None = None) -> float:
+    """The time limit of one request's estimate [s] (``inf``: none).
+
+    ``limit_s`` (``--max-seconds``), else ``TRAJOPT_MAX_SECONDS`` if set, else
+    :data:`DEFAULT_MAX_SECONDS`.
+
+    Raises
+    ------
+    TrajoptError
+        If the limit given or the environment variable is not a positive number or inf.
+    """
+    if limit_s is not None:
+        return _positive(limit_s, "the time limit (--max-seconds)", "seconds", True)
+    env = os.environ.get(ENV_MAX_SECONDS)
+    if env is not None and env.strip():
+        return _positive(env.strip(), ENV_MAX_SECONDS, "seconds", True)
+    return DEFAULT_MAX_SECONDS
 
 
 def _size(n_bytes: float) -> str:
@@ -132,22 +359,35 @@ def _size(n_bytes: float) -> str:
     return f"{n_bytes / _MIB:.1f} MiB"
 
 
+def _duration(s: float) -> str:
+    if not math.isfinite(s):
+        return "inf s"
+    if s < 120:
+        return f"{s:.2g} s" if s < 10 else f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.0f} min"
+    return f"{s / 3600:.3g} h"
+
+
 def _count(x: float) -> str:
     return f"{x:.0f}" if x < 1e7 else f"{x:.3g}"
 
 
+# ---------------------------------------------------------------------------- estimate
 def grid_moves(reach: float, n: float) -> float:
     """Integer offsets ``(dx, dy)`` with ``dx^2 + dy^2 <= reach^2`` and ``|dx|, |dy| < n``.
 
     ``reach`` is ``V_max delta / spacing`` (grid steps a move may span), ``n`` the nodes
-    per side. Counted exactly up to a reach of a million steps, approximated beyond.
+    per side. Counted exactly up to a reach of a million steps, approximated beyond (in
+    floats: an absurd grid counts as ``inf``, never overflows).
     """
     if not (reach >= 0 and math.isfinite(reach)):
         return math.inf
     r = reach * (1 + 1e-12)  # the grid's own tolerance on a move's length
-    span = min(math.floor(r), max(0.0, n - 1))
+    span = min(float(math.floor(r)), max(0.0, float(n) - 1))
     if span > 1_000_000:
-        return min(math.pi * r * r, (2 * n - 1) ** 2)
+        side = 2.0 * float(n) - 1.0
+        return min(math.pi * r * r, side * side)
     dx = np.arange(-span, span + 1, dtype=float)
     half = np.floor(np.sqrt(np.maximum(r * r - dx * dx, 0.0)))
     return float(np.sum(2 * np.minimum(half, span) + 1))
@@ -155,7 +395,7 @@ def grid_moves(reach: float, n: float) -> float:
 
 @dataclass(frozen=True)
 class Estimate:
-    """The memory a request needs, by part.
+    """The memory and time a request needs, by part.
 
     Attributes
     ----------
@@ -163,12 +403,16 @@ class Estimate:
     parts : tuple of (str, float)
         ``(what, bytes)`` of each part.
     detail : str
-        The counts behind the figure (``DP grid: 169 nodes x 31 steps, 9 moves; ...``).
+        The counts behind the figures (``DP grid: 169 nodes x 31 steps, 9 moves; ...``).
+    seconds : float [s]
+        The time on the reference machine at a typical iteration count (an order of
+        magnitude: iterations vary with the network).
     """
 
     total_bytes: float
     parts: tuple[tuple[str, float], ...]
     detail: str
+    seconds: float = 0.0
 
     def __str__(self) -> str:
         return f"about {_size(self.total_bytes)} ({self.detail})"
@@ -176,15 +420,62 @@ class Estimate:
 
 def _spacing(scenario: Any, options: Mapping[str, Any]) -> float:
     s = options.get("spacing")
-    if isinstance(s, int | float) and not isinstance(s, bool) and math.isfinite(s) and s > 0:
-        return float(s)
-    return float(scenario.grid_spacing)  # absent or malformed: the method refuses it itself
+    return float(scenario.grid_spacing) if s is None else float(s)
+
+
+def _scenario_counts(scenario: Any) -> tuple[float, float]:
+    try:
+        return float(scenario.n_ue), float(scenario.n_mbs)
+    except AttributeError:
+        raise TrajoptError(
+            f"scenario must be a Scenario (trajopt.make_scenario, Scenario.from_json); got "
+            f"{type(scenario).__name__}"
+        ) from None
+
+
+def _stages(opts: Mapping[str, Any]) -> float:
+    betas = opts.get("betas")
+    return float(len(betas) + 1) if betas is not None else float(_STAGES)
+
+
+def _iterations(method: str, opts: Mapping[str, Any]) -> float:
+    typical = float(_ITERATIONS[method])
+    cap = opts.get("max_iter")
+    return min(typical, float(cap)) if cap is not None else typical
+
+
+def _ocp_part(
+    method: str, opts: Mapping[str, Any], T: float, k: float, m: float
+) -> tuple[float, float, str]:
+    """Bytes, seconds and detail of the OCP (``method="ocp"``, or SCA's ``"ocp"``
+    formulation): ``n = T / h`` intervals, ``2n + 1`` quadrature points, RK4 substeps."""
+    h = opts.get("h")
+    n = float(T) / (2.0 if h is None else float(h))
+    shooting = method == "ocp" and opts.get("transcription", "multiple-shooting") == (
+        "multiple-shooting"
+    )
+    substeps = float(opts.get("substeps") or _SUBSTEPS) if shooting else 0.0
+    terms = (2 * n + 1) * k * (m + 1)
+    memory = _NLP_BYTES_PER_TERM * terms + _OCP_BYTES_PER_SUBSTEP * substeps
+    build = _S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n
+    if method == "ocp":
+        per_iter = _S_OCP_TERM * terms + _S_RK4 * n * substeps
+        iters = _stages(opts) * _iterations("ocp", opts)
+    else:
+        per_iter, iters = _S_SCA_TERM * terms, _iterations("sca-ocp", opts)
+    detail = (
+        f"OCP: {_count(n)} intervals"
+        + (f" x {_count(substeps)} RK4 substeps" if substeps else "")
+        + f", {_count(terms)} point x UE x transmitter terms, ~{_count(iters)} iterations"
+    )
+    return memory, build + iters * per_iter, detail
 
 
 def estimate_request(
     scenario: Any, T: float, method: str = "dp", options: Mapping[str, Any] | None = None
 ) -> Estimate:
-    """Estimate the memory of solving ``scenario`` over ``T`` with ``method`` and evaluating it.
+    """Estimate the memory and time of solving ``scenario`` over ``T`` with ``method`` and
+    evaluating the answer.
 
     Parameters
     ----------
@@ -193,18 +484,23 @@ def estimate_request(
     T : float [s]
         Mission duration.
     method
-        ``"dp"``, ``"ipopt"``, ``"mip"`` (any other name: the DP and the evaluation
-        only, which every method of the package runs).
+        ``"dp"``, ``"ipopt"``, ``"mip"``, ``"ocp"``, ``"sca"`` (any other name: the DP and
+        the evaluation only, which every method of the package runs: the smooth ones start
+        from the DP).
     options
-        The method's options; ``spacing`` changes the grid.
+        The method's options (:func:`check_options`); ``spacing`` changes the grid, ``h``,
+        ``substeps``, ``transcription``, ``formulation``, ``betas`` and ``max_iter`` the
+        smooth programmes, ``time_limit`` caps the MIP's time.
 
     Raises
     ------
     MissionError
         If ``T`` is not a valid duration for ``scenario`` (as :func:`trajopt.solve`).
+    TrajoptError
+        If an option is out of its range (:func:`check_options`).
     """
-    opts = dict(options or {})
-    k, m = float(scenario.n_ue), float(scenario.n_mbs)
+    opts = check_options(options)
+    k, m = _scenario_counts(scenario)
     n_steps = float(scenario.steps(T))
     samples = max(n_steps, float(math.ceil(float(T) - 1e-9)))
     spacing = _spacing(scenario, opts)
@@ -213,6 +509,7 @@ def estimate_request(
     side = math.floor(ratio + 1e-9) + 1.0 if math.isfinite(ratio) else math.inf
     nodes = side * side
     moves = grid_moves(scenario.v_max * scenario.delta / spacing, side)
+    rates = (nodes + samples) * k * (m + 1)
     parts: list[tuple[str, float]] = [
         ("network", _F * _CHANNEL_TEMPS * k * m),
         (
@@ -224,6 +521,7 @@ def estimate_request(
             + _F * 2 * nodes * moves,  # one Bellman step
         ),
     ]
+    seconds = _S_RATE * rates + _S_BELLMAN * nodes * moves * (n_steps + 1)
     chunk = max(1.0, float(EVAL_CHUNK_ELEMENTS // max(1, int(min(k, 2**62)))))
     parts.append(
         (
@@ -243,13 +541,97 @@ def estimate_request(
     if method == "mip":
         arcs = nodes * moves * n_steps
         parts.append(("MIP", _MIP_BYTES_PER_ARC * arcs))
+        cap = opts.get("time_limit")
+        seconds += min(_S_MIP_ARC * arcs, math.inf if cap is None else float(cap))
         detail.append(f"MIP: {_count(arcs)} arcs")
-    elif method == "ipopt":
+    elif method == "ocp" or (method == "sca" and opts.get("formulation") == "ocp"):
+        memory, secs, text = _ocp_part(method, opts, T, k, m)
+        parts.append(("OCP", memory))
+        seconds += secs
+        detail.append(text)
+    elif method in ("ipopt", "sca"):
         terms = n_steps * k * (m + 1)
         parts.append(("NLP", _NLP_BYTES_PER_TERM * terms))
-        detail.append(f"NLP: {_count(terms)} step x UE x transmitter terms")
+        if method == "ipopt":
+            iters = _stages(opts) * _iterations("ipopt", opts)
+            seconds += iters * _S_NLP_TERM * terms
+        else:
+            iters = _iterations("sca", opts)
+            seconds += iters * _S_SCA_TERM * terms
+        detail.append(
+            f"NLP: {_count(terms)} step x UE x transmitter terms, ~{_count(iters)} iterations"
+        )
     total = float(sum(b for _, b in parts))
-    return Estimate(total, tuple(parts), "; ".join(detail))
+    return Estimate(total, tuple(parts), "; ".join(detail), float(seconds))
+
+
+# ---------------------------------------------------------------------------- refusals
+def _largest(fits: Callable[[int], bool], lo: int, hi: int) -> int | None:
+    """The largest whole ``n`` in ``[lo, hi]`` that fits (fitting falls with ``n``)."""
+    if hi < lo or not fits(lo):
+        return None
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        lo, hi = (mid, hi) if fits(mid) else (lo, mid - 1)
+    return lo
+
+
+def _smallest(fits: Callable[[float], bool], lo: float, hi: float) -> float | None:
+    """About the smallest ``x`` in ``(lo, hi]`` that fits (fitting grows with ``x``),
+    rounded up to three significant digits."""
+    if not fits(hi):
+        return None
+    lo = max(lo, hi * 1e-300)
+    for _ in range(200):  # bisection in the logarithm
+        mid = math.sqrt(lo * hi)
+        if not lo < mid < hi or hi / lo < 1 + 1e-6:
+            break
+        lo, hi = (lo, mid) if fits(mid) else (mid, hi)
+    unit = 10.0 ** (math.floor(math.log10(hi)) - 2)
+    shown = float(f"{math.ceil(hi / unit) * unit:.3g}")
+    return shown if shown >= hi and fits(shown) else hi
+
+
+def _fits_limits(
+    scenario: Any, T: float, method: str, opts: dict[str, Any], limit_b: float, limit_s: float
+) -> Callable[..., bool]:
+    def fits(name: str, value: Any, t: float = T) -> bool:
+        try:
+            est = estimate_request(scenario, t, method, {**opts, name: value} if name else opts)
+        except TrajoptError:
+            return False
+        return est.total_bytes <= limit_b and est.seconds <= limit_s
+
+    return fits
+
+
+def _what_fits(
+    scenario: Any, T: float, method: str, opts: dict[str, Any], limit_b: float, limit_s: float
+) -> list[str]:
+    """The values of the request's sizes, each changed alone, that fit the limits."""
+    fits = _fits_limits(scenario, T, method, opts, limit_b, limit_s)
+    out: list[str] = []
+    lo, hi = scenario.flight_square
+    name = "spacing" if opts.get("spacing") is not None else "grid_spacing"
+    spacing = _smallest(lambda s: fits("spacing", s), _spacing(scenario, opts), float(hi - lo))
+    if spacing is not None and spacing > _spacing(scenario, opts):
+        out.append(f"{name} >= {_num(spacing)} m")
+    smooth_ocp = method == "ocp" or (method == "sca" and opts.get("formulation") == "ocp")
+    if smooth_ocp:
+        h = float(opts.get("h") or 2.0)
+        best = _smallest(lambda x: fits("h", x), h, float(T))
+        if best is not None and best > h:
+            out.append(f"h >= {_num(best)} s (dividing T)")
+        if opts.get("substeps") is not None:
+            n = _largest(lambda s: fits("substeps", s), 1, int(opts["substeps"]))
+            if n is not None and n < opts["substeps"]:
+                out.append(f"substeps <= {n}")
+    n_now, delta = scenario.steps(T), float(scenario.delta)
+    n_min = max(1, math.ceil(scenario.t_min / delta - 1e-9))
+    n = _largest(lambda s: fits("", None, s * delta), n_min, n_now - 1)
+    if n is not None:
+        out.append(f"T <= {_num(n * delta)} s")
+    return out
 
 
 def check_request(
@@ -259,8 +641,9 @@ def check_request(
     options: Mapping[str, Any] | None = None,
     *,
     limit_gb: float | None = None,
+    limit_s: float | None = None,
 ) -> Estimate:
-    """Refuse a request whose memory estimate exceeds the limit; return the estimate.
+    """Refuse a request whose memory or time estimate exceeds its limit; return the estimate.
 
     The check :func:`trajopt.solve` (and the command line, before solving) makes before
     building anything: it costs microseconds and allocates nothing.
@@ -270,23 +653,78 @@ def check_request(
     scenario, T, method, options
         As :func:`estimate_request`.
     limit_gb : float [GiB], optional
-        The limit (see :func:`memory_limit_bytes`).
+        The memory limit (see :func:`memory_limit_bytes`).
+    limit_s : float [s], optional
+        The time limit (see :func:`time_limit_seconds`).
 
     Raises
     ------
     MemoryLimitError
-        ``request needs about 37.2 GiB (DP grid: ...) > limit 8 GiB (set ...)``.
+        ``request needs about 37.2 GiB (DP grid: ...) > limit 8 GiB (set ...); fits: spacing
+        >= 3.5 m, T <= 80 s``.
+    TimeLimitError
+        ``request needs about 2.3 h (OCP: ...) > limit 1 h (set ...); fits: h >= 0.5 s``.
     MissionError
         If ``T`` is not a valid duration for ``scenario``.
+    TrajoptError
+        If an option is out of its range (:func:`check_options`).
     """
-    est = estimate_request(scenario, T, method, options)
-    limit = memory_limit_bytes(limit_gb)
-    if not est.total_bytes <= limit:  # also refuses a NaN or infinite estimate
+    opts = check_options(options)
+    est = estimate_request(scenario, T, method, opts)
+    limit_b, limit = memory_limit_bytes(limit_gb), time_limit_seconds(limit_s)
+    memory_ok = est.total_bytes <= limit_b  # False for a NaN or infinite estimate too
+    if memory_ok and est.seconds <= limit:
+        return est
+    fits = _what_fits(scenario, T, method, opts, limit_b, limit)
+    tail = "; fits: " + ", ".join(fits) if fits else "; no size of this request alone fits"
+    if not memory_ok:
         raise MemoryLimitError(
-            f"request needs {est} > limit {limit / _GIB:.3g} GiB "
+            f"request needs {est} > limit {limit_b / _GIB:.3g} GiB "
+            f"(set {ENV_MAX_MEMORY_GB} or --max-memory-gb){tail}"
+        )
+    raise TimeLimitError(
+        f"request needs about {_duration(est.seconds)} ({est.detail}) > limit "
+        f"{_duration(limit)} (set {ENV_MAX_SECONDS} or --max-seconds){tail}"
+    )
+
+
+def check_repeated(
+    what: str,
+    option: str,
+    count: int,
+    seconds_of: Callable[[int], float],
+    *,
+    peak_bytes: float = 0.0,
+    limit_gb: float | None = None,
+    limit_s: float | None = None,
+) -> float:
+    """Refuse work repeated ``count`` times (networks of a comparison or a sweep) whose time
+    estimate ``seconds_of(count)`` (rising with the count) exceeds the limit, or whose
+    ``peak_bytes`` (what runs at once) exceeds the memory limit; return the seconds.
+
+    Raises
+    ------
+    TimeLimitError
+        ``--networks 1000000: trajopt compare needs about 1.4e+04 h > limit 60 min (set
+        ...); --networks <= 69 fits``.
+    MemoryLimitError
+        If ``peak_bytes`` is above the memory limit.
+    """
+    limit_b, limit = memory_limit_bytes(limit_gb), time_limit_seconds(limit_s)
+    if not peak_bytes <= limit_b:
+        raise MemoryLimitError(
+            f"{what} needs about {_size(peak_bytes)} at once > limit {limit_b / _GIB:.3g} GiB "
             f"(set {ENV_MAX_MEMORY_GB} or --max-memory-gb)"
         )
-    return est
+    seconds = seconds_of(count)
+    if seconds <= limit:
+        return seconds
+    best = _largest(lambda n: seconds_of(n) <= limit, 1, count - 1)
+    tail = f"{option} <= {best} fits" if best else f"not even {option} 1 fits"
+    raise TimeLimitError(
+        f"{option} {count}: {what} needs about {_duration(seconds)} > limit {_duration(limit)} "
+        f"(set {ENV_MAX_SECONDS} or --max-seconds); {tail}"
+    )
 
 
 def check_network_counts(**counts: float) -> None:
