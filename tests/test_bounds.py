@@ -172,6 +172,54 @@ def test_the_drawn_count_of_a_poisson_layout_holds_the_cap() -> None:
     assert trajopt.make_scenario(0, "ppp", lambda_ue=50.0).n_ue >= 1  # below the cap: drawn
 
 
+@pytest.mark.parametrize(
+    ("options", "needle"),
+    [
+        ({"threads": 1_000_000}, "threads of HIGHS must be a whole number in [0, "),
+        ({"threads": True}, "threads of HIGHS"),
+        ({"mip_rel_gap": float("nan")}, "mip_rel_gap of HIGHS must be a number in [0, inf]"),
+        ({"mip_rel_gap": "0.1"}, "mip_rel_gap of HIGHS"),
+    ],
+)
+def test_highs_options_are_checked_against_its_documented_ranges(
+    options: dict[str, Any], needle: str, sc: trajopt.Scenario
+) -> None:
+    with pytest.raises(trajopt.TrajoptError) as err:
+        trajopt.solve(sc, "mip", solver_options=options)
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_highs_thread_count_within_the_cores_is_taken(sc: trajopt.Scenario) -> None:
+    res = trajopt.solve(sc, "mip", solver_options={"threads": np.int64(1)})
+    assert res.ok and same_bits(res.objective, trajopt.solve(sc, "dp").objective)
+
+
+def test_the_cli_refuses_a_million_highs_threads_in_one_line(
+    no_solving: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(cli, "solve", trajopt.solve)  # the backend's option check refuses
+    line = _refused("solve", "--method", "mip", "--solver-option", "threads=1000000")
+    assert "threads of HIGHS" in line and "os.cpu_count()" in line
+
+
+@pytest.mark.parametrize(
+    ("options", "needle"),
+    [
+        ({"ipopt.max_iter": -1}, "ipopt.max_iter of ipopt must be a whole number in [0, "),
+        ({"ipopt.tol": float("nan")}, "ipopt.tol of ipopt must be a number in (0, inf)"),
+        ({"ipopt.tol": 0.0}, "(IPOPT: 0 < tol)"),
+        ({"ipopt.print_level": 13}, "print_level of ipopt must be a whole number in [0, 12]"),
+        ({"ipopt.max_iter": True}, "ipopt.max_iter"),
+    ],
+)
+def test_ipopt_options_are_checked_against_its_documented_ranges(
+    options: dict[str, Any], needle: str, sc: trajopt.Scenario
+) -> None:
+    with pytest.raises(trajopt.TrajoptError) as err:
+        trajopt.solve(sc, "ipopt", solver_options=options)
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
 # ---------------------------------------------------------------------------- bad numbers
 def test_an_absurd_grid_spacing_is_a_memory_refusal_not_an_overflow(
     no_solving: Path, sc: trajopt.Scenario

@@ -39,7 +39,7 @@ def test_solver_options_reach_the_backend(small) -> None:
     [
         ({"no_such_option": 1}, "Unknown option: no_such_option"),
         ({"ipopt.no_such_option": 1}, "No such IPOPT option: no_such_option"),
-        ({"ipopt.tol": -1.0}, "Invalid options"),
+        ({"ipopt.acceptable_tol": -1.0}, "Invalid options"),
         ({"print_time": "maybe"}, "Illegal type for print_time"),
     ],
 )

@@ -60,6 +60,7 @@ from numpy.typing import ArrayLike
 from trajopt.errors import TrajoptError, UnknownNameError
 from trajopt.status import Status, from_raw
 from trajopt.util.caches import cached
+from trajopt.util.limits import C_INT_MAX, Range, max_workers
 
 #: CVXPY's ``problem.status`` strings (every CVXPY solver reports through these).
 STATUS_MAP: dict[str, Status] = {
@@ -246,6 +247,9 @@ class MIPSolver:
     validate : callable or None
         ``(name, value) -> bool``: whether the solver accepts an option (checked before
         solving, so that a misspelt option is bad input rather than a solver failure).
+    option_ranges : mapping
+        Option name -> the :class:`~trajopt.util.limits.Range` the solver documents for
+        it (narrowed where the machine bounds it), checked before ``validate``.
     """
 
     name: str
@@ -261,6 +265,7 @@ class MIPSolver:
     feasibility_options: Mapping[str, Any] = field(default_factory=dict)
     takes_deadline: bool = False
     validate: Callable[[str, Any], bool] | None = None
+    option_ranges: Mapping[str, Range] = field(default_factory=dict)
 
 
 def _highs_accepts(name: str, value: Any) -> bool:
@@ -274,6 +279,20 @@ def _highs_accepts(name: str, value: Any) -> bool:
         return bool(h.setOptionValue(name, value) != highspy.HighsStatus.kError)
     except (TypeError, ValueError):  # a value highspy cannot convert
         return False
+
+
+#: The ranges HiGHS's options reference documents: ``threads`` in {0, 2147483647} (0:
+#: automatic), narrowed to this machine's cores (more threads only cost memory: a million
+#: ended in ``std::bad_alloc``); ``time_limit`` and ``mip_rel_gap`` in [0, inf].
+HIGHS_OPTION_RANGES: dict[str, Range] = {
+    "threads": Range(
+        0, min(C_INT_MAX, max_workers()), whole=True,
+        note=f"0: automatic; HiGHS takes up to {C_INT_MAX}, this machine has "
+        f"{max_workers()} core(s), os.cpu_count()",
+    ),
+    "time_limit": Range(0.0, math.inf, note="HiGHS: [0, inf]"),
+    "mip_rel_gap": Range(0.0, math.inf, note="HiGHS: [0, inf]"),
+}  # fmt: skip
 
 
 def _highs_options(time_limit: float | None, gap: float | None) -> dict[str, Any]:
@@ -327,6 +346,7 @@ KNOWN_MIP_SOLVERS: dict[str, MIPSolver] = {
         feasibility_options={"mip_max_improving_sols": 1},
         takes_deadline=True,
         validate=_highs_accepts,
+        option_ranges=HIGHS_OPTION_RANGES,
     ),
     "SCIPY": MIPSolver(
         "SCIPY",
@@ -370,7 +390,8 @@ def check_solver_options(solver: MIPSolver, options: Mapping[str, Any] | None) -
 
     Returns a plain dict (empty for None). Refused: a non-mapping, a key that is not a
     string, a key in :attr:`MIPSolver.reserved` (the time limit is ``time_limit=`` of
-    the method, which bounds the whole solve), and for a solver with
+    the method, which bounds the whole solve), a value outside the range in
+    :attr:`MIPSolver.option_ranges` (naming it), and for a solver with
     :attr:`MIPSolver.validate` an option name or value it does not take.
     """
     if options is None:
@@ -386,6 +407,8 @@ def check_solver_options(solver: MIPSolver, options: Mapping[str, Any] | None) -
         if key in solver.reserved:
             hint = " (use time_limit=, which bounds the whole solve)" if "time" in key else ""
             raise TrajoptError(f"solver_options: {key!r} is set by trajopt itself{hint}")
+        if key in solver.option_ranges:
+            value = solver.option_ranges[key].check(f"solver_options {key} of {solver.name}", value)
         if solver.validate is not None and not isinstance(value, Mapping):
             if not solver.validate(key, value):
                 raise TrajoptError(f"solver_options: {solver.name} does not take {key} = {value!r}")

@@ -3,13 +3,15 @@ and its return statuses mapped into the shared :class:`~trajopt.status.Status` v
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from trajopt.errors import lookup
 from trajopt.solvers.nlpsol import QUIET, NLPSolver
 from trajopt.status import Status, from_raw
+from trajopt.util.limits import C_INT_MAX, Range
 
-__all__ = ["IPOPT", "STATUS_MAP"]
+__all__ = ["IPOPT", "OPTION_RANGES", "STATUS_MAP"]
 
 #: IPOPT's ``return_status`` strings (as CasADi's ``stats()`` reports them).
 STATUS_MAP: dict[str, Status] = {
@@ -59,6 +61,15 @@ _MODES: dict[str, dict[str, Any]] = {
 _COMMON = {"ipopt.mu_strategy": "adaptive", "ipopt.constr_viol_tol": 1e-8}
 
 
+#: The ranges IPOPT's options reference documents (``0 <= max_iter``, a C int;
+#: ``0 < tol``; ``0 <= print_level <= 12``), under the names CasADi passes them by.
+OPTION_RANGES: dict[str, Range] = {
+    "ipopt.max_iter": Range(0, C_INT_MAX, whole=True, note="IPOPT: 0 <= max_iter"),
+    "ipopt.tol": Range(0.0, math.inf, lo_open=True, hi_open=True, note="IPOPT: 0 < tol"),
+    "ipopt.print_level": Range(0, 12, whole=True, note="IPOPT: 0 <= print_level <= 12"),
+}
+
+
 def _options(mode: str, max_iter: int, tol: float, verbose: bool) -> dict[str, Any]:
     # print_level 5 is IPOPT's iteration table; 0 with sb=yes silences even its banner.
     log = {"ipopt.print_level": 5} if verbose else {"ipopt.print_level": 0, "ipopt.sb": "yes"}
@@ -85,4 +96,5 @@ IPOPT = NLPSolver(
     True,
     "interior point (IPOPT, MUMPS)",
     {"grad_f": "grad_f", "hess_lag": "hess_lag", "jac_g": "jac_g"},
+    option_ranges=OPTION_RANGES,
 )

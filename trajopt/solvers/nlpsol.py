@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 from trajopt.errors import checked_options
 from trajopt.status import Status
 from trajopt.util.caches import cached
+from trajopt.util.limits import Range, check_option_ranges
 
 __all__ = ["QUIET", "NLPOutcome", "NLPSolver", "check_solver_options", "nlp_solver", "solve_nlp"]
 
@@ -62,6 +63,9 @@ class NLPSolver:
         The transcriptions it can run (fatrop needs a stage-wise structure).
     structure_options : callable or None
         ``programme -> dict`` of options that depend on it (fatrop's ``equality``).
+    option_ranges : mapping
+        ``solver_options`` name -> the :class:`~trajopt.util.limits.Range` the backend
+        documents for it, checked (with a message naming the range) before the probe.
 
     Compared and hashed by identity: the backends are module-level singletons, and the
     cache of built solvers is keyed on them.
@@ -76,6 +80,7 @@ class NLPSolver:
     derivatives: Mapping[str, str] = field(default_factory=dict)
     transcriptions: tuple[str, ...] = ("direct", "shooting")
     structure_options: Callable[[Any], dict[str, Any]] | None = None
+    option_ranges: Mapping[str, Range] = field(default_factory=dict)
 
     def available(self) -> bool:
         """Whether CasADi here has the plugin."""
@@ -120,10 +125,15 @@ def check_solver_options(spec: NLPSolver, options: Any) -> dict[str, Any]:
     CasADi raises those when a solver is constructed, which a solve would report as a
     failed stage.
 
-    Probed on a one-variable NLP; a backend that cannot build that one is not probed.
+    The options in ``spec.option_ranges`` are first checked against the range the backend
+    documents (a bool, a string or NaN refused; the message names the range), then every
+    option is probed on a one-variable NLP; a backend that cannot build that one is not
+    probed.
     """
+    opts = checked_options(options, spec.name, lambda opts: None)
+    opts = check_option_ranges(opts, spec.option_ranges, spec.name)
     return checked_options(
-        options, spec.name, lambda opts: _probe(spec.plugin, opts) if _probes(spec.plugin) else None
+        opts, spec.name, lambda opts: _probe(spec.plugin, opts) if _probes(spec.plugin) else None
     )
 
 
