@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import math
+import os
 import re
 import warnings
 from pathlib import Path
@@ -45,6 +46,12 @@ def _refused(*argv: str) -> str:
 
 def _never(*args: Any, **kwargs: Any) -> Any:
     raise AssertionError("a refused request reached the solver")
+
+
+def _reaches_the_solver(*argv: str) -> bool:
+    """Whether the request passes every check (and so reaches :func:`_never`: exit 1)."""
+    code, _, err = _main(*argv)
+    return code == 1 and "reached the solver" in err
 
 
 _LIMIT_ERRORS = (limits.MemoryLimitError, limits.TimeLimitError)
@@ -98,6 +105,19 @@ def test_an_ocp_beyond_the_memory_limit_is_refused_naming_the_size_that_fits(
         limits.check_request(sc, 240.0, "ocp", {option: beyond(value)})
 
 
+def test_the_time_estimate_refuses_above_its_limit_and_names_what_fits(
+    no_solving: Path, sc: trajopt.Scenario
+) -> None:
+    line = _refused("solve", "--method", "ocp", "--max-seconds", "1")
+    assert "> limit 1 s" in line and "TRAJOPT_MAX_SECONDS" in line
+    h = _bound(line, r"h >= ([\d.e+-]+) s")
+    assert limits.estimate_request(sc, 240.0, "ocp", {"h": h}).seconds <= 1.0
+    assert limits.estimate_request(sc, 240.0, "ocp", {"h": h * 0.99}).seconds > 1.0
+    with pytest.raises(limits.TimeLimitError, match="> limit 1 s"):
+        trajopt.solve(sc, "ocp", max_seconds=1.0)
+    assert issubclass(limits.TimeLimitError, trajopt.TrajoptError)
+
+
 def test_the_time_estimate_grows_with_every_size_of_the_request(sc: trajopt.Scenario) -> None:
     def seconds(method: str, **options: Any) -> float:
         return limits.estimate_request(sc, 240.0, method, options).seconds
@@ -111,6 +131,43 @@ def test_the_time_estimate_grows_with_every_size_of_the_request(sc: trajopt.Scen
     assert seconds("sca", formulation="ocp") > seconds("sca")
     longer = limits.estimate_request(sc, 2400.0, "ipopt").seconds
     assert longer > seconds("ipopt")
+
+
+def test_a_comparison_over_too_many_networks_is_refused_naming_the_networks_that_fit(
+    no_solving: Path,
+) -> None:
+    line = _refused("compare", "--networks", "1000000", "--out", "o")
+    n = int(_bound(line, r"--networks <= (\d+) fits"))
+    assert line.startswith("trajopt: error: --networks 1000000:") and 1 <= n < 1_000_000
+    # the count it names is the largest whose estimate fits the limit
+    assert _main("compare", "--networks", str(n + 1), "--out", "o")[0] == 2
+    assert _reaches_the_solver("compare", "--networks", str(n), "--out", "o")
+
+
+def test_a_sweep_over_too_many_networks_is_refused_before_a_cluster_starts(
+    no_solving: Path,
+) -> None:
+    line = _refused("reproduce", "--networks", "1000000", "--out", "r")
+    n = int(_bound(line, r"--networks <= (\d+) fits"))
+    assert f"on {os.cpu_count() or 1} worker(s)" in line
+    assert _main("reproduce", "--networks", str(n + 1), "--out", "r")[0] == 2
+    assert _reaches_the_solver("reproduce", "--networks", str(n), "--out", "r")
+
+
+def test_workers_are_bounded_by_the_cores(no_solving: Path) -> None:
+    cores = os.cpu_count() or 1
+    line = _refused("reproduce", "--workers", "1000", "--out", "r")
+    assert "--workers" in line and f"[1, {cores}]" in line and "os.cpu_count()" in line
+    assert limits.check_workers(np.int64(cores)) == cores
+    with pytest.raises(trajopt.TrajoptError, match=re.escape(f"[1, {cores}]")):
+        limits.check_workers(cores + 1)
+    assert _reaches_the_solver("reproduce", "--workers", str(cores), "--out", "r", "--quick")
+
+
+def test_an_absurd_sample_interval_is_refused_before_solving(no_solving: Path) -> None:
+    line = _refused("solve", "--sample-dt", "1e-9", "--out", "r.json")
+    dt = _bound(line, r"--sample-dt >= ([\d.e+-]+) s fits")
+    assert 1e-9 < dt < 1.0
 
 
 # ---------------------------------------------------------------------------- typed options
@@ -161,6 +218,12 @@ def test_size_like_options_are_checked_against_their_range(
     with pytest.raises(trajopt.TrajoptError) as err:
         trajopt.solve(sc, "ocp", **options)
     assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_sharp_betas_leave_no_casadi_warnings(no_solving: Path, capfd: Any) -> None:
+    line = _refused("solve", "--method", "ipopt", "--betas", "1e300")
+    assert "--betas" in line and "(0, 1000000]" in line
+    assert "CasADi" not in capfd.readouterr().err
 
 
 def test_the_drawn_count_of_a_poisson_layout_holds_the_cap() -> None:
@@ -309,3 +372,37 @@ def test_duplicate_keys_are_refused_naming_the_key(no_solving: Path) -> None:
     path = no_solving / "s.json"
     path.write_text('{"mbs": [[1, 1]], "ue": [[2, 2]], "h_uav": 100, "h_uav": 120}')
     assert "'h_uav'" in _refused("solve", str(path))
+
+
+def test_no_folder_is_created_outside_the_current_tree_without_mkdir(
+    no_solving: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cwd = no_solving / "here"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    outside = no_solving / "elsewhere" / "deeper" / "x.json"
+    line = _refused("scenario", "--out", str(outside))
+    assert "--mkdir" in line and not (no_solving / "elsewhere").exists()
+    assert "--mkdir" in _refused("scenario", "--out", "/nonexistent/dir/x.json")
+    assert not Path("/nonexistent").exists()
+    assert _main("scenario", "--out", str(outside), "--mkdir")[0] == 0 and outside.exists()
+    # inside the current tree, missing folders are created as before
+    assert _main("scenario", "--out", "a/b/x.json")[0] == 0 and (cwd / "a/b/x.json").exists()
+    # the output folder of compare is the one the user named: created if its parent exists
+    assert "--mkdir" in _refused("compare", "--out", str(no_solving / "new" / "sub"))
+    assert _reaches_the_solver("compare", "--out", str(no_solving / "new"))
+    assert (no_solving / "new").is_dir()
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["compare", "--methods", "dp,dp", "--out", "o"], "--methods names dp more than once"),
+        (["compare", "--methods", "mip,dp,mip", "--out", "o"], "mip more than once"),
+        (["reproduce", "--studies", "bezier,bezier"], "--studies names bezier more than once"),
+    ],
+)
+def test_a_list_naming_a_row_twice_is_refused(
+    argv: list[str], needle: str, no_solving: Path
+) -> None:
+    assert needle in _refused(*argv)

@@ -23,6 +23,7 @@ from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
 from trajopt.model.scenario import _check_pairs
 from trajopt.util.io import JSONInputError, loads_json, read_json
+from trajopt.util.limits import check_options
 
 
 class CLIError(Exception):
@@ -148,14 +149,24 @@ def _json_value(name: str) -> Any:
     return parse
 
 
-def _time_limit(text: str) -> float:
-    """Seconds > 0, or ``inf`` for no limit."""
-    if text.strip().lower() == "inf":
-        return math.inf
-    return float(_number("--time-limit", positive=True)(text))
+def _seconds(name: str) -> Any:
+    """An argparse type: seconds > 0, or ``inf`` for no limit."""
+
+    def parse(text: str) -> float:
+        if text.strip().lower() == "inf":
+            return math.inf
+        try:
+            return float(_number(name, positive=True)(text))
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(
+                f"must be a positive number of seconds or inf; got {text!r}"
+            ) from None
+
+    parse.__name__ = name
+    return parse
 
 
-_time_limit.__name__ = "--time-limit"
+_time_limit = _seconds("--time-limit")
 
 
 def _floats(text: str) -> list[float]:
@@ -209,15 +220,36 @@ def _nearest_existing(path: Path) -> Path:
     return p
 
 
-def _check_folder_writable(folder: Path, flag: str, given: str) -> None:
+def _inside_cwd(path: Path) -> bool:
+    """Whether ``path`` lies in the current directory's tree (symbolic links resolved)."""
+    try:
+        return path.resolve().is_relative_to(Path.cwd().resolve())
+    except OSError:  # the current directory is gone, or a link loops
+        return False
+
+
+def _check_folder_writable(
+    folder: Path, flag: str, given: str, *, mkdir: bool = False, named: bool = False
+) -> None:
     """Refuse ``folder`` unless a file can be created in it (the folder is created if missing).
 
-    Probed by creating (and removing) a file, since permissions alone do not tell (root
-    ignores them; a read-only or virtual file system refuses anyway).
+    Missing folders are created inside the current directory's tree; outside it only with
+    ``mkdir`` (``--mkdir``), except ``folder`` itself when it is the output folder the user
+    ``named`` and its parent exists: a mistyped absolute path must not leave new folders
+    behind. Probed by creating (and removing) a file, since permissions alone do not tell
+    (root ignores them; a read-only or virtual file system refuses anyway).
     """
     base = _nearest_existing(folder)
     if not base.is_dir():
         raise CLIError(f"{flag} {given}: {base} is a file, not a folder")
+    target = folder.absolute()
+    missing = [p for p in (target, *target.parents) if p != base and base in p.parents]
+    if missing and not mkdir and not _inside_cwd(target):
+        if not (named and missing == [target]):
+            raise CLIError(
+                f"{flag} {given}: the folder {missing[-1]} does not exist; pass --mkdir to "
+                "create the missing folders outside the current directory"
+            )
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=folder, prefix=".trajopt-probe."):
@@ -228,20 +260,33 @@ def _check_folder_writable(folder: Path, flag: str, given: str) -> None:
         ) from None
 
 
-def _check_out_file(given: str, flag: str = "--out") -> None:
-    """Refuse an output file path that is a folder or sits where nothing can be written."""
+def _check_out_file(given: str, flag: str = "--out", *, mkdir: bool = False) -> None:
+    """Refuse an output file path that is a folder or sits where nothing can be written
+    (or in missing folders outside the current directory, without ``mkdir``)."""
     path = Path(given)
     if path.is_dir() or given.endswith(("/", os.sep)):
         raise CLIError(f"{flag} {given} is a folder: give the path of a file to write")
-    _check_folder_writable(path.parent, flag, given)
+    _check_folder_writable(path.parent, flag, given, mkdir=mkdir)
 
 
-def _check_out_dir(given: str, flag: str = "--out") -> None:
+def _check_out_dir(given: str, flag: str = "--out", *, mkdir: bool = False) -> None:
     """Refuse an output folder path that is a file or cannot be created or written."""
     path = Path(given)
     if path.exists() and not path.is_dir():
         raise CLIError(f"{flag} {given} is a file: give a folder (it is created if missing)")
-    _check_folder_writable(path, flag, given)
+    _check_folder_writable(path, flag, given, mkdir=mkdir, named=True)
+
+
+def _names(text: str, flag: str, what: str) -> list[str]:
+    """A comma-separated list of names of ``what`` (``--methods``, ``--studies``): at least
+    one, each once."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise CLIError(f"{flag} names no {what}; got {text!r}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise CLIError(f"{flag} names {', '.join(twice)} more than once; give each once")
+    return names
 
 
 def _fits(value: Any, hint: Any) -> bool | None:
@@ -301,6 +346,10 @@ def _check_option_values(method: str, options: dict[str, Any], given: dict[str, 
             raise CLIError(f"{given.get(key, key)} must be {_describe(hint)}; got {value!r}")
         if isinstance(value, float) and not math.isfinite(value) and key != "time_limit":
             raise CLIError(f"{given.get(key, key)} must be a finite number; got {value!r}")
+        try:  # the range of a size-like option, named as the user gave it
+            check_options({key: value})
+        except TrajoptError as exc:
+            raise CLIError(f"{given.get(key, key)}: {exc}") from None
 
 
 def _check_min_rate(value: Any, source: str) -> None:

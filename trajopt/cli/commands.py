@@ -17,11 +17,13 @@ memory estimate of :func:`trajopt.util.limits.check_request`.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import math
 import os
 import sys
 import traceback
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -38,8 +40,10 @@ from trajopt.cli.args import (
     _check_out_file,
     _count,
     _floats,
+    _names,
     _number,
     _option,
+    _seconds,
     _seed,
     _solver_option,
 )
@@ -62,7 +66,17 @@ from trajopt.problem.constraints import constraints_of
 from trajopt.problem.objectives import OBJECTIVES, objective_from
 from trajopt.problem.problem import PROBLEM_KEYS
 from trajopt.util.io import read_json, write_json_atomic
-from trajopt.util.limits import check_request
+from trajopt.util.limits import (
+    ENV_MAX_SECONDS,
+    SWEEP_SHARE,
+    Estimate,
+    check_repeated,
+    check_request,
+    check_workers,
+    estimate_request,
+    max_workers,
+    memory_limit_bytes,
+)
 
 __all__ = ["build_parser", "main"]
 
@@ -94,6 +108,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="memory limit of one request [GiB] (TRAJOPT_MAX_MEMORY_GB; default 8, or half "
         "the physical memory if less)",
     )
+    common.add_argument(
+        "--max-seconds",
+        type=_seconds("--max-seconds"),
+        default=argparse.SUPPRESS,
+        metavar="S",
+        help="time limit of one request's estimate [s], inf for none (TRAJOPT_MAX_SECONDS; "
+        "default 3600)",
+    )
     parser = _Parser(
         prog="trajopt",
         description="UAV trajectory optimisation for a cellular downlink (see README).",
@@ -101,8 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    def add(name: str, text: str) -> argparse.ArgumentParser:
-        return sub.add_parser(name, help=text, parents=[common])
+    def add(name: str, text: str, out: bool = True) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=text, parents=[common])
+        if out:
+            p.add_argument(
+                "--mkdir",
+                action="store_true",
+                help="create the missing folders of --out outside the current directory",
+            )
+        return p
 
     p_sc = add("scenario", "write a seeded random network as a scenario file")
     p_sc.add_argument("--seed", type=_seed, default=0, help="RNG seed (default 0)")
@@ -123,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_sc.add_argument("--out", required=True, help="scenario JSON to write")
 
-    add("methods", "list the methods and the constraints and objectives each honours")
+    add("methods", "list the methods and the constraints and objectives each honours", out=False)
 
     p_so = add("solve", "solve one scenario with one method")
     p_so.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
@@ -318,7 +347,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
         )
         if v is not None
     }
-    _check_out_file(args.out)
+    _check_out_file(args.out, mkdir=args.mkdir)
     sc = make_scenario(args.seed, args.layout, **params)
     sc.to_json(args.out)
     _say(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {args.seed})")
@@ -335,9 +364,29 @@ def _result_json(res: Any, sample_dt: float | None) -> dict[str, Any]:
     return data
 
 
+#: Bytes of one sample of ``--sample-dt`` (t, x, y) on its way to the result file: the
+#: arrays, the Python floats and lists, and the JSON text (measured: about 150).
+_SAMPLE_BYTES = 256
+
+
+def _check_samples(T: float, sample_dt: float | None, limit_gb: float | None) -> None:
+    """Refuse a ``--sample-dt`` whose samples would not fit in the memory limit."""
+    if sample_dt is None:
+        return
+    n = math.ceil(T / sample_dt - 1e-9) + 1
+    limit = memory_limit_bytes(limit_gb)
+    if n * _SAMPLE_BYTES > limit:
+        fits = T / (limit / _SAMPLE_BYTES - 1)
+        raise CLIError(
+            f"--sample-dt {sample_dt:g} makes {n:.3g} samples of the flight, about "
+            f"{n * _SAMPLE_BYTES / 2**30:.3g} GiB > limit {limit / 2**30:.3g} GiB; "
+            f"--sample-dt >= {float(f'{fits:.3g}') * 1.001:.3g} s fits"
+        )
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     if args.out:
-        _check_out_file(args.out)
+        _check_out_file(args.out, mkdir=args.mkdir)
     sc, posed = _load_problem(args)
     objective = args.objective or objective_from(posed.get("objective", "pf"))
     T = args.T if args.T is not None else float(posed.get("T", 240.0))
@@ -354,6 +403,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         given["solver_options"] = "--solver-option"
     _check_option_values(args.method, options, given)
     check_request(sc, T, args.method, options, limit_gb=_memory_limit(args))
+    _check_samples(T, args.sample_dt, _memory_limit(args))
     res = solve(
         sc, method=args.method, objective=objective, T=T, smooth=args.smooth,
         max_memory_gb=_memory_limit(args), constraints=constraints, **options,
@@ -383,22 +433,33 @@ def _summary(res: Any) -> str:
     return "\n".join(out)
 
 
-def _check_compare_memory(
-    sc: Scenario, T: float, methods: Sequence[str] | None, limit_gb: float | None
+def _row_estimate(sc: Scenario, T: float, name: str, limit_gb: float | None) -> Estimate:
+    """The estimate of one comparison row, refused (naming the row) above a limit."""
+    row = COMPARE_METHODS[name]
+    try:
+        return check_request(sc, T, row.method, dict(row.options), limit_gb=limit_gb)
+    except TrajoptError as exc:
+        raise type(exc)(f"row {name}: {exc}") from None
+
+
+def _check_compare(
+    sc: Scenario, T: float, methods: Sequence[str] | None, networks: int, limit_gb: float | None
 ) -> None:
-    """The memory check of every row of a comparison (unknown rows: compare names them)."""
+    """The memory and time checks of every row of a comparison, over its networks (unknown
+    rows: compare names them). Every network of a sweep has the first one's sizes."""
     names = available_methods() if methods is None else list(methods)
-    for name in dict.fromkeys(["dp", *names]):
-        row = COMPARE_METHODS.get(name)
-        if row is not None:
-            check_request(sc, T, row.method, dict(row.options), limit_gb=limit_gb)
+    rows = [n for n in dict.fromkeys(["dp", *names]) if n in COMPARE_METHODS]
+    ests = [_row_estimate(sc, T, name, limit_gb) for name in rows]
+    per_network = sum(e.seconds for e in ests)
+    check_repeated(
+        f"trajopt compare ({len(rows)} rows a network)", "--networks", networks,
+        lambda n: n * per_network, limit_gb=limit_gb,
+    )  # fmt: skip
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    methods = None if args.methods is None else [m for m in args.methods.split(",") if m]
-    if methods is not None and not methods:
-        raise CLIError(f"--methods names no method; got {args.methods!r}")
-    _check_out_dir(args.out)
+    methods = None if args.methods is None else _names(args.methods, "--methods", "method")
+    _check_out_dir(args.out, mkdir=args.mkdir)
     if args.refine is not None:
         return _refine(args, methods)
     if args.networks > 1:
@@ -409,8 +470,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         def make(seed: int) -> Scenario:
             return make_scenario(seed, **overrides)
 
-        # every network of a sweep has the first one's sizes: one check covers them
-        _check_compare_memory(make(args.seed or 0), args.T, methods, _memory_limit(args))
+        _check_compare(make(args.seed or 0), args.T, methods, args.networks, _memory_limit(args))
         comps = compare_networks(
             args.networks, args.seed or 0, args.T, args.objective, methods, make=make,
             max_memory_gb=_memory_limit(args),
@@ -424,7 +484,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         lines = [_aggregate_table(agg)]
     else:
         sc = _load_scenario(args)
-        _check_compare_memory(sc, args.T, methods, _memory_limit(args))
+        _check_compare(sc, args.T, methods, 1, _memory_limit(args))
         comps = [compare(sc, args.T, args.objective, methods, max_memory_gb=_memory_limit(args))]
         lines = [comps[0].table()]
     # the files first: a closed pipe on stdout must not lose them
@@ -447,6 +507,8 @@ def _refine(args: argparse.Namespace, methods: list[str] | None) -> int:
     # the continuous methods' optima the refined DP tends to (every one registered here)
     continuous = [m for m in ("ipopt", "ocp", "sca") if m in METHODS]
     reference = continuous if methods is None else [m for m in methods if m in METHODS]
+    for spacing in args.refine:  # each solve within the limits, before the first runs
+        check_request(sc, args.T, "dp", {"spacing": spacing}, limit_gb=_memory_limit(args))
     study = refine(sc, args.T, args.objective, args.refine, reference=reference)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -492,18 +554,17 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             check_scheduler(args.cluster)
         except TrajoptError as exc:
             raise CLIError(f"--cluster: {exc}") from None
-    studies = (
-        tuple(STUDIES)
-        if args.studies is None
-        else tuple(s.strip() for s in args.studies.split(",") if s.strip())
-    )
-    if not studies:
-        raise CLIError(f"--studies names no study; got {args.studies!r}")
-    _check_out_dir(args.out)
+    if args.workers is not None:
+        check_workers(args.workers, "--workers")
+    given = None if args.studies is None else _names(args.studies, "--studies", "study")
+    studies = tuple(STUDIES) if given is None else tuple(given)
+    _check_out_dir(args.out, mkdir=args.mkdir)
     changes: dict[str, Any] = {"studies": studies}
     if args.networks is not None:
         changes["networks"] = args.networks
     config = SweepConfig.quick_config(**changes) if args.quick else SweepConfig(**changes)
+    if args.cluster is None:  # a cluster's size is unknown before it is reached
+        _check_sweep(config, args.workers or max_workers(), _memory_limit(args))
     try:
         with sweep_lock(args.out):  # held over the sweep and the report
             res, paths = reproduce(config, args.out, scheduler=args.cluster, workers=args.workers)
@@ -534,6 +595,49 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     )
     _say(f"wrote {len(paths)} files in {args.out}: report.md, runs.csv, runs.json and figures")
     return 0
+
+
+def _sweep_rows(config: Any) -> tuple[float, float]:
+    """Seconds (in all) and peak bytes (of one run) of the runs of ``config``, estimated per
+    distinct run shape on a seed-0 network of its sizes."""
+    from trajopt.studies.engine import build_tasks
+
+    shapes: dict[tuple[Any, ...], int] = {}
+    for task in build_tasks(config):
+        key = (task.method, task.n_mbs, task.n_ue, task.T, task.scenario)
+        shapes[key] = shapes.get(key, 0) + 1
+    networks: dict[tuple[Any, ...], Scenario] = {}
+    seconds, peak = 0.0, 0.0
+    for (method, n_mbs, n_ue, T, fields), count in shapes.items():
+        row = COMPARE_METHODS.get(method)
+        if row is None:  # not registered here: the sweep skips it
+            continue
+        sc = networks.get((n_mbs, n_ue, fields))
+        if sc is None:
+            sc = networks[(n_mbs, n_ue, fields)] = make_scenario(
+                0, n_mbs=n_mbs, n_ue=n_ue, **dict(fields)
+            )
+        est = estimate_request(sc, T, row.method, dict(row.options))
+        seconds += count * est.seconds * SWEEP_SHARE
+        peak = max(peak, est.total_bytes)
+    return seconds, peak
+
+
+def _check_sweep(config: Any, workers: int, limit_gb: float | None) -> None:
+    """Refuse a sweep whose time estimate (its runs' over the workers) or memory (one run per
+    worker at once) exceeds the limits, naming the ``--networks`` that would fit."""
+    base, peak = _sweep_rows(dataclasses.replace(config, networks=1, extra_networks=0))
+    extra, _ = _sweep_rows(dataclasses.replace(config, networks=1, extra_networks=1))
+    cap = config.extra_networks
+
+    def seconds_of(n: int) -> float:
+        with_extra = n if cap is None else min(n, cap)
+        return (n * base + with_extra * (extra - base)) / workers
+
+    check_repeated(
+        f"trajopt reproduce (on {workers} worker(s))", "--networks", config.networks,
+        seconds_of, peak_bytes=peak * workers, limit_gb=limit_gb,
+    )  # fmt: skip
 
 
 def _cmd_methods(args: argparse.Namespace) -> int:
@@ -578,7 +682,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = "--debug" in argv
     try:
         args = build_parser().parse_args(argv)
-        return _COMMANDS[args.command](args)
+        with _time_limit_env(getattr(args, "max_seconds", None)):
+            return _COMMANDS[args.command](args)
     except (CLIError, TrajoptError) as exc:
         _error(f"error: {exc}", debug)
         return EXIT_USAGE
@@ -610,6 +715,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             debug,
         )
         return EXIT_FAILED
+
+
+@contextlib.contextmanager
+def _time_limit_env(seconds: float | None) -> Iterator[None]:
+    """``--max-seconds`` as ``TRAJOPT_MAX_SECONDS`` while the command runs: every check reads
+    it, the solves inside a comparison and a sweep's workers (which inherit it) included."""
+    if seconds is None:
+        yield
+        return
+    before = os.environ.get(ENV_MAX_SECONDS)
+    os.environ[ENV_MAX_SECONDS] = repr(seconds)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(ENV_MAX_SECONDS, None)
+        else:
+            os.environ[ENV_MAX_SECONDS] = before
 
 
 def _silence_stdout() -> None:
