@@ -32,7 +32,7 @@ from trajopt.problem.constraints import (
 from trajopt.problem.evaluate import Evaluation, evaluate
 from trajopt.problem.objectives import OBJECTIVES, Objective, energy_penalised, weighted_pf
 from trajopt.problem.problem import Problem
-from trajopt.result import Result
+from trajopt.result import Result, load_result
 from trajopt.status import SOLUTION_PRESENT, Status
 from trajopt.util.caches import clear_caches
 
@@ -71,6 +71,7 @@ __all__ = [
     "energy_penalised",
     "evaluate",
     "explain",
+    "load_result",
     "make_scenario",
     "rate_matrix",
     "solve",

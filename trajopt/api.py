@@ -107,7 +107,7 @@ def solve(
             trajectory=traj,
             stats={**sol.stats, "smooth": smooth, "control_points": sol.waypoints},
         )
-    return _result(m, prob, sol)
+    return _result(m, prob, sol, options, smooth)
 
 
 def _problem(problem: Any, objective: Any, T: Any, constraints: Any) -> Problem:
@@ -151,7 +151,9 @@ def _run(m: Method, problem: Problem, options: dict[str, Any]) -> Solution:
         )
 
 
-def _result(m: Method, problem: Problem, sol: Solution) -> Result:
+def _result(
+    m: Method, problem: Problem, sol: Solution, options: dict[str, Any], smooth: str | None
+) -> Result:
     """Evaluate the solution exactly and judge every constraint on the trajectory as flown."""
     ev, verdicts = None, ()
     if sol.waypoints is not None:
@@ -180,4 +182,7 @@ def _result(m: Method, problem: Problem, sol: Solution) -> Result:
         stats=sol.stats,
         trajectory_=sol.trajectory,
         verdicts=verdicts,
+        problem=problem,
+        options=options,
+        smooth=smooth,
     )

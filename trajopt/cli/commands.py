@@ -17,15 +17,12 @@ memory estimate of :func:`trajopt.util.limits.check_request`.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import traceback
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
-
-import numpy as np
 
 from trajopt.api import solve
 from trajopt.cli.args import (
@@ -178,7 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_number("--sample-dt", positive=True),
         default=None,
         metavar="S",
-        help='also write "samples": the flight every S seconds (t, position) into --out',
+        help='also write "samples": the flight every S seconds (t, position, velocity; an '
+        "OCP's state and control) into --out",
     )
 
     p_cmp = add("compare", "every formulation on one scenario, one exact metric")
@@ -325,16 +323,6 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
-def _result_json(res: Any, sample_dt: float | None) -> dict[str, Any]:
-    """``res.to_dict()``, with ``"samples"``: the flight every ``sample_dt`` seconds."""
-    data = res.to_dict()
-    if sample_dt is not None and res.trajectory is not None:
-        n = max(1, math.ceil(res.T / sample_dt - 1e-9))
-        t = np.linspace(0.0, res.T, n + 1)
-        data["samples"] = {"t": t.tolist(), "position": res.trajectory.sample(t).tolist()}
-    return data
-
-
 def _cmd_solve(args: argparse.Namespace) -> int:
     if args.out:
         _check_out_file(args.out)
@@ -359,7 +347,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         max_memory_gb=_memory_limit(args), constraints=constraints, **options,
     )  # fmt: skip
     if args.out:  # written before printing: a closed pipe must not lose it
-        write_json_atomic(args.out, _result_json(res, args.sample_dt))
+        # the saved result (trajopt.load_result and --warm-start read it back exactly)
+        write_json_atomic(args.out, res.to_dict(exact=True, sample_dt=args.sample_dt))
     _say(_summary(res))
     if args.out:
         _say(f"wrote {args.out}")

@@ -18,6 +18,7 @@ _PUBLIC: dict[str, str] = {
     "aggregate": "comparison",
     "compare": "comparison",
     "compare_networks": "comparison",
+    "load_comparison": "comparison",
     "sir_map_db": "comparison",
     "COMPARE_METHODS": "presets",
 }

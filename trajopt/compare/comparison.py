@@ -55,10 +55,12 @@ from trajopt.motion.kinematics import (
 from trajopt.result import Result
 from trajopt.util.io import (
     jsonable,
+    read_json,
     write_json_atomic,
     write_progress,
     write_text_atomic,
 )
+from trajopt.util.lossless import decode, encode
 
 __all__ = [
     "COMPARE_METHODS",
@@ -76,10 +78,15 @@ __all__ = [
     "kinematic_profile",
     "kinematics_figure",
     "limits_of",
+    "load_comparison",
     "sir_map_db",
     "within_limits",
 ]
 
+
+#: The ``"format"`` of a saved comparison (:meth:`Comparison.save`), and its version.
+COMPARISON_FORMAT = "trajopt-comparison"
+COMPARISON_FORMAT_VERSION = 1
 
 #: Columns of ``compare.csv`` (the records without the waypoints), in order.
 CSV_COLUMNS: tuple[str, ...] = (
@@ -148,6 +155,20 @@ class Comparison:
             "records": self.records,
         }
 
+    def save(self, path: str | Path) -> None:
+        """Write the comparison to ``path`` as lossless JSON, atomically: :meth:`to_dict`'s
+        layout with ``"exact"`` (the records in lossless JSON) and ``"results"`` (each a saved
+        result, :meth:`trajopt.result.Result.save`); :func:`load_comparison` reads it back."""
+        exact = {"T": self.T, "objective": self.objective, "records": self.records}
+        data = {
+            **jsonable(self.to_dict()),
+            "format": COMPARISON_FORMAT,
+            "format_version": COMPARISON_FORMAT_VERSION,
+            "exact": encode(exact, where="records"),
+            "results": {name: res.to_dict(exact=True) for name, res in self.results.items()},
+        }
+        write_json_atomic(path, data)
+
     def best_within_limits(self, metric: str = "objective_continuous") -> dict[str, Any] | None:
         """The record of highest ``metric`` among those whose flight keeps every kinematic
         limit (``within_limits``, sampled every :data:`LIMITS_SAMPLE_DT`); None if none."""
@@ -204,6 +225,33 @@ class Comparison:
                else f"{best['method']} (J_cont = {best['objective_continuous']:.6g})")
         )  # fmt: skip
         return "\n".join(lines)
+
+
+def load_comparison(path: str | Path) -> Comparison:
+    """The comparison :meth:`Comparison.save` wrote to ``path``, equal field by field.
+
+    Raises
+    ------
+    TrajoptError
+        If the file is missing, not JSON within the reader's limits, or not a saved
+        comparison of this version.
+    """
+    data = read_json(path, "comparison file")
+    if not (isinstance(data, dict) and data.get("format") == COMPARISON_FORMAT):
+        raise TrajoptError(f'{str(path)!r} is not a saved comparison (no "format": '
+                           f'"{COMPARISON_FORMAT}"; write one with Comparison.save)')  # fmt: skip
+    if data.get("format_version") != COMPARISON_FORMAT_VERSION:
+        raise TrajoptError(
+            f"{str(path)!r}: saved comparison of format version {data.get('format_version')!r}; "
+            f"this version of trajopt reads version {COMPARISON_FORMAT_VERSION}"
+        )
+    try:
+        exact = decode(data["exact"])
+        results = {name: Result.from_dict(r) for name, r in data["results"].items()}
+        return Comparison(Scenario.from_dict(data["scenario"]), exact["T"], exact["objective"],
+                          exact["records"], results)  # fmt: skip
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise TrajoptError(f"{str(path)!r}: malformed saved comparison: {exc}") from None
 
 
 def _limits_cell(r: dict[str, Any], width: int) -> str:

@@ -311,9 +311,18 @@ class Scenario:
             raise ScenarioError(
                 f"flight_square [{flo:g}, {fhi:g}] must contain ue_square [{lo:g}, {hi:g}]"
             )
-        setv(self, "_hash", hash(json.dumps(self.to_dict(), sort_keys=True)))
+        setv(self, "_hash", self._content_hash())
 
     # ------------------------------------------------------------------ identity
+    def _content_hash(self) -> int:
+        return hash(json.dumps(self.to_dict(), sort_keys=True))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # A str's hash differs between processes: a copy unpickled elsewhere (Dask,
+        # multiprocessing) hashes its content again, so equal scenarios hash alike there.
+        self.__dict__.update(state)
+        object.__setattr__(self, "_hash", self._content_hash())
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
             return NotImplemented

@@ -29,8 +29,9 @@ independent reference.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -137,6 +138,9 @@ class BezierTrajectory:
     T: float
     _waypoints: NDArray[np.float64] = field(init=False, repr=False)
 
+    #: Its ``"type"`` in :meth:`to_dict`.
+    type: ClassVar[str] = "bezier"
+
     def __post_init__(self) -> None:
         pts = np.array(self.control_points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
@@ -152,6 +156,20 @@ class BezierTrajectory:
         wp = bezier_curve(pts, np.arange(n + 1) / n)
         wp.setflags(write=False)
         object.__setattr__(self, "_waypoints", wp)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # through the constructor: the copy's arrays are read-only too
+        return type(self), (self.control_points, self.T)
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"type": "bezier", "T", "control_points"}``: what :meth:`from_dict` rebuilds it
+        from exactly (the curve is a function of its control points)."""
+        return {"type": self.type, "T": self.T, "control_points": self.control_points.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> BezierTrajectory:
+        """The curve :meth:`to_dict` wrote."""
+        return cls(data["control_points"], data["T"])
 
     @property
     def n_steps(self) -> int:

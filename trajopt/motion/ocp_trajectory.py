@@ -23,9 +23,9 @@ Details and tolerances in ``docs/ocp.md``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -209,6 +209,9 @@ class OCPTrajectory:
     substeps: int = 1
     _sub: NDArray[np.float64] | None = field(default=None, init=False, repr=False)
 
+    #: Its ``"type"`` in :meth:`to_dict`.
+    type: ClassVar[str] = "ocp"
+
     def __post_init__(self) -> None:
         veh = get_vehicle(self.vehicle)
         if self.kind not in OCP_KINDS:
@@ -233,6 +236,37 @@ class OCPTrajectory:
             raise TrajoptError("hermite-simpson needs mid_controls (n, n_u)")
         if self.kind == "multiple-shooting" and veh.name != "double-integrator":
             object.__setattr__(self, "_sub", self._substates())
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # through the constructor: the copy's arrays are read-only too
+        return type(self), self._fields()
+
+    def _fields(self) -> tuple[Any, ...]:
+        return (self.vehicle, self.kind, self.T, self.h, self.delta, self.states, self.controls,
+                self.mid_controls, self.substeps)  # fmt: skip
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"type": "ocp", "vehicle", "kind", "T", "h", "delta", "states", "controls",
+        "mid_controls", "substeps"}``: the node data :meth:`from_dict` rebuilds the flight
+        from exactly (the interpolant between the nodes is a function of them)."""
+        mid = None if self.mid_controls is None else self.mid_controls.tolist()
+        return {
+            "type": self.type,
+            "vehicle": self.vehicle,
+            "kind": self.kind,
+            "T": self.T,
+            "h": self.h,
+            "delta": self.delta,
+            "states": self.states.tolist(),
+            "controls": self.controls.tolist(),
+            "mid_controls": mid,
+            "substeps": self.substeps,
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> OCPTrajectory:
+        """The flight :meth:`to_dict` wrote."""
+        return cls(**{k: v for k, v in data.items() if k != "type"})
 
     # ------------------------------------------------------------------ structure
     @property

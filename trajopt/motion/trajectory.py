@@ -7,8 +7,9 @@ Arrays are time-major: ``waypoints: (N+1, 2) [m]`` at ``t_i = i T / N``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -96,10 +97,27 @@ class PiecewiseLinear:
     points: NDArray[np.float64]
     T: float
 
+    #: Its ``"type"`` in :meth:`to_dict`.
+    type: ClassVar[str] = "piecewise_linear"
+
     def __post_init__(self) -> None:
         pts, T = check_waypoints(self.points, self.T)
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "T", T)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # through the constructor: the copy's points are read-only too
+        return type(self), (self.points, self.T)
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"type": "piecewise_linear", "T", "points"}``: what :meth:`from_dict` rebuilds
+        it from exactly (the floats' ``repr`` in JSON reads back bit for bit)."""
+        return {"type": self.type, "T": self.T, "points": self.points.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PiecewiseLinear:
+        """The trajectory :meth:`to_dict` wrote."""
+        return cls(data["points"], data["T"])
 
     @property
     def waypoints(self) -> NDArray[np.float64]:

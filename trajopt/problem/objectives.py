@@ -88,6 +88,13 @@ class Objective:
         if not (math.isfinite(self.energy_weight) and self.energy_weight >= 0):
             raise TrajoptError(f"energy weight must be >= 0 [1/J]; got {self.energy_weight!r}")
 
+    def __reduce_ex__(self, protocol: Any) -> Any:
+        # A registered objective travels by name, so that the copy is the registry's own
+        # object, which the methods recognise (``Method.refusal`` compares identities).
+        if OBJECTIVES.get(self.name) is self:
+            return get_objective, (self.name,)
+        return super().__reduce_ex__(protocol)
+
     @property
     def additive(self) -> bool:
         """Whether ``J`` is a sum over the steps (and the moves): the grid DP is exact."""

@@ -124,6 +124,13 @@ class Problem:
             data.get("constraints", ()),
         )
 
+    def to_json(self, path: str | os.PathLike[str]) -> None:
+        """Write :meth:`to_dict` to ``path`` as JSON, atomically: a problem file that
+        :meth:`from_json` reads back equal (floats bit for bit)."""
+        from trajopt.util.io import write_json_atomic
+
+        write_json_atomic(path, self.to_dict())
+
     @classmethod
     def from_json(cls, path: str | os.PathLike[str], **kw: Any) -> Problem:
         """Read a problem (a scenario file, perhaps with ``constraints`` and ``objective``)."""
