@@ -1,5 +1,6 @@
 """Results that travel: every public result type of every method round-trips through pickle
-and through lossless JSON, field by field with the zero tolerance."""
+and through lossless JSON, field by field with the zero tolerance; warm starts resample timed
+input in time, so a hover keeps its duration; the OCP takes files, Results and its states."""
 
 from __future__ import annotations
 
@@ -17,12 +18,14 @@ from typing import Any
 import numpy as np
 import pytest
 from problems import REPO_ROOT, random_scenario
-from tolerances import same_bits
+from tolerances import TOL, same_bits
 
 import trajopt
 from trajopt.cli import main
 from trajopt.compare.comparison import compare, load_comparison
 from trajopt.errors import TrajoptError
+from trajopt.methods.starts import resolve_start
+from trajopt.methods.steps import exact_objective
 from trajopt.problem.problem import Problem
 from trajopt.util.lossless import decode, encode
 
@@ -300,3 +303,101 @@ def test_a_comparison_pickles_and_saves(small: trajopt.Scenario, tmp_path: Path)
         for name, res in comp.results.items():
             assert_same_result(res, back.results[name])
         assert back.table() == comp.table()
+
+
+# ---------------------------------------------------------------------------- warm starts
+def test_a_start_from_1s_samples_keeps_the_hover_timing(
+    small: trajopt.Scenario, tmp_path: Path
+) -> None:
+    """The samples hold every waypoint at its time: resampled in time, the start is the
+    waypoints again, bit for bit, and so is its objective; along the arc length (what a bare
+    list of positions still gets) it would not be."""
+    dp = trajopt.solve(small, "dp", "pf", T)
+    problem = Problem(small, T, "pf")
+    s = dp.samples(1.0)
+    path = tmp_path / "dp.json"
+    dp.save(path, sample_dt=1.0)
+    old = tmp_path / "old.json"  # a result file as the CLI wrote them before: samples, no "format"
+    samples = {"t": s["t"].tolist(), "position": s["position"].tolist()}
+    old.write_text(json.dumps({**dp.to_dict(), "samples": samples}))
+    timed = {
+        "pair": (s["t"], s["position"]),
+        "mapping": {"t": s["t"], "position": s["position"], "velocity": s["velocity"]},
+        "saved file": path,
+        "old file": str(old),
+        "result": dp,
+    }
+    for label, ws in timed.items():
+        start = resolve_start(problem, ws)
+        assert same_bits(start.waypoints, dp.waypoints), label
+        assert same_bits(exact_objective(problem, start.waypoints), dp.objective), label
+    by_arc = resolve_start(problem, s["position"])
+    assert by_arc.stats["warm_start_resampled"]["rule"].startswith("evenly spaced in arc length")
+    assert exact_objective(problem, by_arc.waypoints) != dp.objective  # the hovers are lost
+    res = trajopt.solve(small, "ipopt", "pf", T, warm_start=(s["t"], s["position"]))
+    assert res.stats["warm_start"] == "samples"
+    assert same_bits(res.stats["start_objective"], dp.objective)
+
+
+def test_a_start_of_another_duration_is_mapped_in_time(small: trajopt.Scenario) -> None:
+    """A start of T' seconds is flown at the same fractions of T: its waypoint at t' = i
+    delta lands at t = i delta T / T' (here T' = 2 T: every other waypoint)."""
+    long = trajopt.solve(small, "dp", "pf", 2 * T)
+    start = resolve_start(Problem(small, T, "pf"), long)
+    assert same_bits(start.waypoints, long.waypoints[::2])
+    info = start.stats["warm_start_resampled"]
+    assert info["time_scale"] == 0.5 and info["rule"] == "in time, linear between the samples"
+    s = long.samples(1.0)
+    shifted = resolve_start(Problem(small, T, "pf"), (s["t"] + 5.0, s["position"]))
+    assert same_bits(shifted.waypoints, s["position"][::16])  # the samples at t' = 16 i
+
+
+def test_bad_samples_are_refused(small: trajopt.Scenario) -> None:
+    problem = Problem(small, T, "pf")
+    xy = [[0.0, 0.0], [500.0, 500.0], [1000.0, 1000.0]]
+    for t, match in (([0.0, 100.0, 50.0], "strictly increasing"),
+                     ([0.0, math.nan, 160.0], "finite")):  # fmt: skip
+        with pytest.raises(TrajoptError, match=match):
+            resolve_start(problem, (t, xy))
+    with pytest.raises(TrajoptError, match="position"):
+        resolve_start(problem, {"t": [0.0, 160.0]})
+
+
+def test_the_ocp_takes_a_file_a_result_and_its_states(
+    small: trajopt.Scenario, results: dict[str, trajopt.Result], tmp_path: Path
+) -> None:
+    ocp = results["ocp"]
+    flown = ocp.evaluation.objective_continuous
+    path = tmp_path / "ocp.json"
+    ocp.save(path)
+    s = ocp.samples(1.0)
+    starts = {
+        "file": (path, "file"),
+        "result": (ocp, "trajectory"),
+        "node states": (ocp.trajectory.states, "states"),
+        "timed states": ((s["t"], s["state"]), "samples"),
+        "samples": ({"t": s["t"], "position": s["position"], "velocity": s["velocity"]}, "samples"),
+    }
+    for label, (ws, name) in starts.items():
+        res = trajopt.solve(small, "ocp", "pf", T, warm_start=ws)
+        assert res.ok and res.stats["warm_start"] == name, (label, res.stats["warm_start"])
+        if label in ("file", "result"):  # the flight itself
+            assert same_bits(res.stats["start_value"], flown), label
+        else:  # through its nodes' (or samples') states: the same quadratic flight
+            assert res.stats["start_value"] == pytest.approx(flown, rel=TOL["hermite_flight_rel"])
+    dp_file = tmp_path / "dp.json"
+    results["dp"].save(dp_file)
+    assert trajopt.solve(small, "ocp", "pf", T, warm_start=str(dp_file)).ok
+    with pytest.raises(TrajoptError, match="no file"):
+        trajopt.solve(small, "ocp", "pf", T, warm_start="nope.json")
+
+
+def test_cli_warm_start_file_is_read_in_time(
+    small: trajopt.Scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    scen, dp_out, ocp_out = tmp_path / "scen.json", tmp_path / "dp.json", tmp_path / "ocp.json"
+    small.to_json(scen)
+    assert main(["solve", str(scen), "--T", "320", "--out", str(dp_out)]) == 0
+    argv = ["solve", str(scen), "--T", "160", "--method", "ocp", "--warm-start", str(dp_out)]
+    assert main([*argv, "--out", str(ocp_out)]) == 0, capsys.readouterr().err
+    assert json.loads(ocp_out.read_text())["stats"]["warm_start"] == "file"

@@ -87,6 +87,11 @@ TOL: dict[str, float] = {
     # different sum of the same terms than the solver's objective plus offset: equal to a
     # few ulps of the terms' magnitude (used as both relative and absolute bound).
     "cvxpy_value_rel": 1e-12,
+    # A flight rebuilt from its exact states (positions and velocities) by cubic Hermite
+    # interpolation: exact in exact arithmetic for the double integrator's quadratic flight
+    # between nodes, so only the rounding of a different evaluation remains (~1e-13 m),
+    # carried into the continuous metric (sums of ~100 rates); 1e-9 relative is far above.
+    "hermite_flight_rel": 1e-9,
 }
 
 

@@ -115,7 +115,8 @@ def _waypoint_list(value: Any, source: str) -> list[list[float]]:
 
 
 def _warm_start(text: str) -> Any:
-    """``dp``, ``line``, ``none``, or a JSON file of waypoints (a list, or a result's)."""
+    """``dp``, ``line``, ``none``, or a JSON file of waypoints (a list, or a result's: then
+    its path, which the method reads as a timed start)."""
     if text in ("dp", "line", "ipopt"):
         return text
     if text == "none":
@@ -129,7 +130,11 @@ def _warm_start(text: str) -> Any:
         waypoints = data.get("waypoints") if isinstance(data, dict) else data
         if not isinstance(waypoints, list):
             raise TrajoptError(f"{text!r} holds no list of [x, y] waypoints")
-        return _waypoint_list(waypoints, f"{text}: waypoints")
+        listed = _waypoint_list(waypoints, f"{text}: waypoints")
+        # a result's file is timed (saved, with samples, or waypoints at their T): the
+        # method reads it in time; bare waypoints come as floats
+        timed = isinstance(data, dict) and any(k in data for k in ("format", "samples", "T"))
+        return text if timed else listed
     except TrajoptError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 

@@ -41,6 +41,7 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
+from trajopt.methods.starts import flight_start
 from trajopt.methods.steps import check_betas as _check_betas
 from trajopt.methods.steps import check_int as _check_int
 from trajopt.motion.trajectory import Trajectory
@@ -195,8 +196,9 @@ def run_ocp(
         points less gain.
     h : float [s]
         Control step; ``T`` must be a whole multiple of it.
-    warm_start : "dp", "ipopt", "line", Trajectory, Result or (M, 2) array_like
-        The start (see :func:`start_trajectory`). The result never ends below the start's
+    warm_start : "dp", "ipopt", "line", Trajectory, Result, (M, 2) array_like or more
+        The start (:func:`start_trajectory`; files, timed samples and OCP states by
+        :func:`trajopt.methods.starts.flight_start`). The result never ends below the start's
         exact continuous metric when the start is within the limits (else
         :attr:`Status.BELOW_REFERENCE`).
     end_at_rest : bool
@@ -237,7 +239,9 @@ def run_ocp(
     build_time = time.perf_counter() - t0
 
     limits = pr.scaling.limits
+    warm_start, given = flight_start(problem, warm_start, vehicle)  # a file, samples, states
     traj0, start_name, start_stats = start_trajectory(problem, warm_start)
+    start_name = given or start_name
     if start_name in ("dp", "ipopt"):
         # A Bezier curve keeps V_max but not always a_max: make the start flyable.
         traj0, lam = into_limits(traj0, pr, limits)
