@@ -14,6 +14,8 @@ import json
 import math
 import os
 import re
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
@@ -252,9 +254,19 @@ def test_highs_options_are_checked_against_its_documented_ranges(
     assert needle in str(err.value) and "\n" not in str(err.value)
 
 
-def test_a_highs_thread_count_within_the_cores_is_taken(sc: trajopt.Scenario) -> None:
-    res = trajopt.solve(sc, "mip", solver_options={"threads": np.int64(1)})
-    assert res.ok and same_bits(res.objective, trajopt.solve(sc, "dp").objective)
+def test_a_highs_thread_count_within_the_cores_is_taken() -> None:
+    """In a fresh interpreter: HiGHS fixes its thread pool at its first solve in a process,
+    so a later solve asking for another count fails there (a solver error, not a crash)."""
+    code = (
+        "import numpy as np, trajopt\n"
+        "sc = trajopt.make_scenario(0)\n"
+        "res = trajopt.solve(sc, 'mip', solver_options={'threads': np.int64(1)})\n"
+        "print(res.ok, res.objective.hex(), trajopt.solve(sc, 'dp').objective.hex())\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.split()
+    assert out[0] == "True" and out[1] == out[2]
 
 
 def test_the_cli_refuses_a_million_highs_threads_in_one_line(
