@@ -7,6 +7,7 @@ Run::
     python benchmarks/bench_mip.py --repeat 5 --naive-repeat 2
     python benchmarks/bench_mip.py --json out.json
     python benchmarks/bench_mip.py --extras   # also side constraints and long-term PF
+    python benchmarks/bench_mip.py --direct-ab --networks 10   # the direct HiGHS path, on/off
 
 Cases (paper scenario: ``make_scenario(0)``, 4 MBSs, 100 UEs, 169 nodes, T = 240 s, N = 30):
 
@@ -23,6 +24,13 @@ Cases (paper scenario: ``make_scenario(0)``, 4 MBSs, 100 UEs, 169 nodes, T = 240
 * **memory**: peak resident set size (``VmHWM``) of a child process
   (``harness.run_snippet``) solving N = 60 (T = 480 s), and its mark after the imports
   and the scenario.
+
+With ``--direct-ab`` only (no other case): **direct on/off**, the cached re-solve of the
+paper scenario and ``--networks`` seeded networks (``make_scenario(seed=s)``, one
+formulation for all: new parameter values only) with HiGHS straight from CVXPY's compiled
+programme and through CVXPY's ``problem.solve``, interleaved (``harness.interleaved``,
+``--repeat`` rounds a network); reported as the per-round ratio on/off (median, quartiles,
+range) and whether both gave the same statuses and objectives.
 
 Each is timed with ``harness.timed`` (no warm-up run, Python's GC off during each run;
 one untimed solve first loads the solvers): medians of ``--repeat`` runs.
@@ -179,6 +187,53 @@ def extras(sc: trajopt.Scenario) -> dict[str, Any]:
     return out
 
 
+def direct_ab(objectives: tuple[str, ...], n_networks: int, rounds: int) -> dict[str, Any]:
+    """The cached MIP re-solve with the direct HiGHS path on and off, interleaved.
+
+    Per objective, on the paper scenario and ``n_networks`` seeded ones: one untimed solve
+    (the formulation's build and CVXPY's first solve), then ``rounds`` rounds of both
+    variants (:func:`harness.interleaved`). Returns the samples, the per-round ratios
+    and whether statuses and objectives agreed.
+    """
+    from trajopt.solvers import highs_direct
+
+    def variant(sc: trajopt.Scenario, obj: str, on: bool) -> Any:
+        def run() -> trajopt.Result:
+            saved = highs_direct.ENABLED
+            highs_direct.ENABLED = on
+            try:
+                return trajopt.solve(sc, "mip", obj, T)
+            finally:
+                highs_direct.ENABLED = saved
+
+        return run
+
+    out: dict[str, Any] = {}
+    for obj in objectives:
+        on_s: list[float] = []
+        off_s: list[float] = []
+        agree = True
+        for seed in range(n_networks + 1):
+            sc = trajopt.make_scenario(seed=seed)
+            trajopt.solve(sc, "mip", obj, T)  # build, CVXPY's first solve, the direct object
+            m = harness.interleaved(
+                {"on": variant(sc, obj, True), "off": variant(sc, obj, False)}, rounds, warmup=1
+            )
+            on_s += m["on"].samples
+            off_s += m["off"].samples
+            a, b = m["on"].result, m["off"].result
+            agree &= (a.status, a.objective) == (b.status, b.objective)
+        on, off = harness.Measurement.of(on_s), harness.Measurement.of(off_s)
+        ratio = harness.paired_ratios(on, off)
+        out[obj] = {"on": on, "off": off, "ratio_on_over_off": ratio, "same_results": agree}
+        print(
+            f"  {obj:4s} on {harness.fmt_time(on.median)}, off {harness.fmt_time(off.median)};"
+            f" on/off {harness.fmt_spread(ratio)}; same statuses and objectives: {agree}",
+            flush=True,
+        )
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(
         description=__doc__.splitlines()[0],
@@ -189,7 +244,21 @@ def main(argv: list[str] | None = None) -> None:
         help="timed runs of the naive baseline (3; --quick 1)",
     )  # fmt: skip
     ap.add_argument("--extras", action="store_true", help="side constraints, long-term PF")
+    ap.add_argument(
+        "--direct-ab", action="store_true",
+        help="only the cached re-solve, the direct HiGHS path on against off (interleaved)",
+    )  # fmt: skip
+    ap.add_argument("--networks", type=harness.positive_int, default=10,
+                    help="with --direct-ab: seeded networks besides the paper's (10)")  # fmt: skip
     args = ap.parse_args(argv)
+    if args.direct_ab:
+        rounds = args.repeat or (2 if args.quick else 5)
+        print(harness.environment_line())
+        print(f"direct HiGHS path on/off, cached re-solve, paper + {args.networks} networks, "
+              f"{rounds} interleaved rounds each:")  # fmt: skip
+        ab = direct_ab(OBJECTIVES_BENCH, args.networks, rounds)
+        harness.write_json(args.json, {"environment": harness.environment(), "direct_ab": ab})
+        return
     reps = args.repeat or (3 if args.quick else 7)
     naive_reps = args.naive_repeat or (1 if args.quick else 3)
     sc = trajopt.make_scenario(0)

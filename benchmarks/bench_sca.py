@@ -11,7 +11,8 @@ Run::
 Cases (T = 240 s, objective ``pf`` unless ``--objective``): the paper scenario
 (``make_scenario(seed=0)``: 4 MBSs, 100 UEs) and ``--networks`` seeded networks
 (``make_scenario(seed=s)``, s = 1..n, the paper's sizes). On each, in the same run and
-interleaved so that load on the machine hits them alike:
+interleaved so that load on the machine hits them alike (the cases' order reversed on
+every other network):
 
 * ``ipopt-warm``: ``trajopt.solve(sc, "ipopt", warm_start="dp")``;
 * ``sca-second``, ``sca-first``: ``trajopt.solve(sc, "sca", model=...)`` from the DP;
@@ -20,7 +21,9 @@ interleaved so that load on the machine hits them alike:
   over their start (the DP's Bezier curve drawn into the limits), on the continuous metric;
 * with ``--cvxpy-path``: ``sca-cvxpy``, ``sca-second`` with its subproblems through CVXPY's
   ``problem.solve`` (:data:`trajopt.solvers.clarabel_direct.ENABLED` off; the same steps),
-  against the direct Clarabel path the other SCA rows use.
+  against the direct Clarabel path the other SCA rows use (with ``--ocp`` also
+  ``sca-ocp-cvxpy`` against ``sca-ocp``); printed as the per-network ratio of the whole
+  solves, direct over CVXPY's path (median, quartiles, range).
 
 Reported per method: the gain of the exact objective over the DP, ``(J - J_DP) / |J_DP|``
 (median, min), iterations (IPOPT's summed over its stages; SCA's subproblems), wall time
@@ -71,6 +74,12 @@ OCP_CASES: dict[str, tuple[str, dict[str, Any]]] = {
 CVXPY_PATH_CASES: dict[str, tuple[str, dict[str, Any]]] = {
     "sca-cvxpy": ("sca", {"model": "second"}),
 }
+#: With ``--ocp`` as well: sca-ocp without it.
+OCP_CVXPY_PATH_CASES: dict[str, tuple[str, dict[str, Any]]] = {
+    "sca-ocp-cvxpy": OCP_CASES["sca-ocp"],
+}
+#: Each CVXPY-path case and the direct-path case it is the baseline of.
+DIRECT_OF = {"sca-cvxpy": "sca-second", "sca-ocp-cvxpy": "sca-ocp"}
 
 
 def _monotone(stats: dict[str, Any]) -> bool | None:
@@ -88,13 +97,13 @@ def run_one(
     sc: trajopt.Scenario, name: str, objective: str, acceptance: str = "exact"
 ) -> dict[str, Any]:
     """One timed solve: the record of ``name`` on ``sc``."""
-    method, options = {**CASES, **OCP_CASES, **CVXPY_PATH_CASES}[name]
+    method, options = {**CASES, **OCP_CASES, **CVXPY_PATH_CASES, **OCP_CVXPY_PATH_CASES}[name]
     if method == "sca":
         options = {**options, "acceptance": acceptance}
     from trajopt.solvers import clarabel_direct
 
     direct = clarabel_direct.ENABLED
-    clarabel_direct.ENABLED = direct and name not in CVXPY_PATH_CASES
+    clarabel_direct.ENABLED = direct and name not in DIRECT_OF
     try:
         wall, res = harness.sample(lambda: trajopt.solve(sc, method, objective, T, **options))
     finally:
@@ -141,15 +150,17 @@ def main(argv: list[str] | None = None) -> int:
     scenarios.update({f"seed{s}": trajopt.make_scenario(seed=s) for s in range(1, n_net + 1)})
 
     cases = {**CASES, **(OCP_CASES if args.ocp else {}),
-             **(CVXPY_PATH_CASES if args.cvxpy_path else {})}  # fmt: skip
+             **(CVXPY_PATH_CASES if args.cvxpy_path else {}),
+             **(OCP_CVXPY_PATH_CASES if args.cvxpy_path and args.ocp else {})}  # fmt: skip
     for method, options in cases.values():  # warm-up: build the caches
         extra = {"acceptance": args.acceptance} if method == "sca" else {}
         trajopt.solve(scenarios["paper"], method, args.objective, T, **options, **extra)
 
     records: dict[str, dict[str, dict[str, Any]]] = {}
-    for key, sc in scenarios.items():
-        records[key] = {name: run_one(sc, name, args.objective, args.acceptance)
-                        for name in cases}  # fmt: skip
+    for i, (key, sc) in enumerate(scenarios.items()):
+        order = list(cases) if i % 2 == 0 else list(cases)[::-1]  # load hits every case alike
+        done = {name: run_one(sc, name, args.objective, args.acceptance) for name in order}
+        records[key] = {name: done[name] for name in cases}
         row = "  ".join(
             f"{name} {r['gain']:+.4%} {r['iterations']:4d} it {harness.fmt_time(r['time_s'])}"
             for name, r in records[key].items()
@@ -191,6 +202,16 @@ def main(argv: list[str] | None = None) -> int:
             f"{harness.fmt_ms(s['per_iteration_median_s']):>12}{mono:>7}"
             f"{(f'{rej:.0f}' if rej == rej else '-'):>10}  {','.join(s['statuses'])}"
         )
+
+    for base, subject in DIRECT_OF.items():
+        if base in cases:
+            keys = list(scenarios)
+            ratio = harness.paired_ratios(
+                harness.Measurement.of(records[k][subject]["time_s"] for k in keys),
+                harness.Measurement.of(records[k][base]["time_s"] for k in keys),
+            )
+            summary[subject]["time_over_cvxpy_path"] = ratio
+            print(f"{subject} / {base}, whole solves: {harness.fmt_spread(ratio)}")
 
     ip, sca = summary["ipopt-warm"], summary["sca-second"]
     ratio = sca["time_median_s"] / ip["time_median_s"]

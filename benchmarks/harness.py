@@ -8,10 +8,13 @@ baselines:
   :mod:`timeit` does; a collection runs before each sample, outside the timing), and
   returns a :class:`Measurement` (samples, median, min, max, the per-stage samples if
   the function reports stages, and the first result). :func:`sample` times one call,
-  for benchmarks that interleave the code under test with its baseline.
+  for benchmarks that interleave the code under test with its baseline;
+  :func:`interleaved` times several variants of one call in rounds (every variant once
+  a round, the order alternating), so that load on the machine hits them alike.
 * **comparison**: :meth:`Measurement.ratio` and :class:`Comparison` (a measurement
   against a baseline measured in the same run), printed as ``0.036 x baseline (27.8x
-  faster)``.
+  faster)``; :func:`paired_ratios`, the per-round ratios of two interleaved
+  measurements (their median and spread).
 * **peak memory**: :func:`run_function` and :func:`run_snippet` run a module function
   or a Python snippet in a fresh interpreter, so that the benchmark's own allocations
   do not count, and read the child's ``VmHWM`` (peak resident set, from
@@ -257,6 +260,56 @@ def timed(
     )
 
 
+def interleaved(
+    cases: Mapping[str, Callable[[], Any]], repeat: int, warmup: int = 1
+) -> dict[str, Measurement]:
+    """Time several variants of one call in ``repeat`` rounds, each variant once a round.
+
+    The order alternates between rounds (forward, then reversed: A B, B A, ...), so that
+    load on the machine and what one call leaves behind (caches, allocator state) hit
+    every variant alike; each call is one :func:`sample` (GC off).
+
+    Parameters
+    ----------
+    cases
+        The variants by name, each called as ``fn()``.
+    repeat : int
+        Rounds (>= 1).
+    warmup : int
+        Untimed rounds first.
+
+    Returns
+    -------
+    dict of str to Measurement
+        By name; sample ``i`` of each is from round ``i`` (see :func:`paired_ratios`),
+        ``result`` the first result.
+    """
+    if repeat < 1:
+        raise ValueError(f"repeat must be >= 1, got {repeat}")
+    names = list(cases)
+    results: dict[str, Any] = {}
+    samples: dict[str, list[float]] = {name: [] for name in names}
+    for r in range(warmup + repeat):
+        for name in names if r % 2 == 0 else names[::-1]:
+            if r < warmup:
+                out = cases[name]()
+            else:
+                elapsed, out = sample(cases[name])
+                samples[name].append(elapsed)
+            results.setdefault(name, out)
+            del out
+    return {name: Measurement.of(samples[name], result=results[name]) for name in names}
+
+
+def paired_ratios(subject: Measurement, baseline: Measurement) -> Measurement:
+    """The per-round ratios ``subject / baseline`` of two measurements taken in the same
+    rounds (:func:`interleaved`, or any two lists of samples paired by index), as a
+    :class:`Measurement` of dimensionless samples: median, min, max."""
+    if len(subject.samples) != len(baseline.samples) or not subject.samples:
+        raise ValueError("paired ratios need two non-empty sample lists of the same length")
+    return Measurement.of(a / b for a, b in zip(subject.samples, baseline.samples, strict=True))
+
+
 # --------------------------------------------------------------------------- memory
 
 #: Run first in the child: the probe a snippet or a function records its marks with.
@@ -484,6 +537,17 @@ def fmt_ratio(ratio: float) -> str:
 def fmt_stats(m: Measurement, fmt: Callable[[float], str] = fmt_time) -> str:
     """``median X  min Y  max Z  (n = k)``, each number through ``fmt``."""
     return f"median {fmt(m.median)}  min {fmt(m.min)}  max {fmt(m.max)}  (n = {m.repeat})"
+
+
+def fmt_spread(ratios: Measurement) -> str:
+    """Paired ratios: ``median 0.640 (IQR 0.610-0.668, range 0.55-0.74, n = 31)``."""
+    q1, _, q3 = (
+        statistics.quantiles(ratios.samples, n=4) if ratios.repeat > 1 else [ratios.median] * 3
+    )
+    return (
+        f"median {ratios.median:.3f} (IQR {q1:.3f}-{q3:.3f}, range {ratios.min:.3f}-"
+        f"{ratios.max:.3f}, n = {ratios.repeat})"
+    )
 
 
 # --------------------------------------------------------------------------- options, output
