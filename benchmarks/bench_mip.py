@@ -195,16 +195,16 @@ def direct_ab(objectives: tuple[str, ...], n_networks: int, rounds: int) -> dict
     variants (:func:`harness.interleaved`). Returns the samples, the per-round ratios
     and whether statuses and objectives agreed.
     """
-    from trajopt.solvers import highs_direct
+    from trajopt.solvers import cvxpy_compiled
 
     def variant(sc: trajopt.Scenario, obj: str, on: bool) -> Any:
         def run() -> trajopt.Result:
-            saved = highs_direct.ENABLED
-            highs_direct.ENABLED = on
+            saved = cvxpy_compiled.ENABLED
+            cvxpy_compiled.ENABLED = on
             try:
                 return trajopt.solve(sc, "mip", obj, T)
             finally:
-                highs_direct.ENABLED = saved
+                cvxpy_compiled.ENABLED = saved
 
         return run
 

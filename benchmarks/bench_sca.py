@@ -20,7 +20,7 @@ every other network):
   and ``sca-ocp`` (``formulation="ocp"``, the same programme and start); their gain is
   over their start (the DP's Bezier curve drawn into the limits), on the continuous metric;
 * with ``--cvxpy-path``: ``sca-cvxpy``, ``sca-second`` with its subproblems through CVXPY's
-  ``problem.solve`` (:data:`trajopt.solvers.clarabel_direct.ENABLED` off; the same steps),
+  ``problem.solve`` (:data:`trajopt.solvers.cvxpy_compiled.ENABLED` off; the same steps),
   against the direct Clarabel path the other SCA rows use (with ``--ocp`` also
   ``sca-ocp-cvxpy`` against ``sca-ocp``); printed as the per-network ratio of the whole
   solves, direct over CVXPY's path (median, quartiles, range).
@@ -100,14 +100,14 @@ def run_one(
     method, options = {**CASES, **OCP_CASES, **CVXPY_PATH_CASES, **OCP_CVXPY_PATH_CASES}[name]
     if method == "sca":
         options = {**options, "acceptance": acceptance}
-    from trajopt.solvers import clarabel_direct
+    from trajopt.solvers import cvxpy_compiled
 
-    direct = clarabel_direct.ENABLED
-    clarabel_direct.ENABLED = direct and name not in DIRECT_OF
+    direct = cvxpy_compiled.ENABLED
+    cvxpy_compiled.ENABLED = direct and name not in DIRECT_OF
     try:
         wall, res = harness.sample(lambda: trajopt.solve(sc, method, objective, T, **options))
     finally:
-        clarabel_direct.ENABLED = direct
+        cvxpy_compiled.ENABLED = direct
     st = res.stats
     iters = res.iterations or 0
     return {

@@ -155,3 +155,18 @@ def held_elsewhere(code: str, *args: str) -> Iterator[subprocess.Popen[str]]:
     finally:
         proc.kill()
         proc.wait()
+
+
+def only_where_direct_backends_apply() -> Any:
+    """A ``pytestmark`` that skips a module's tests where the installed CVXPY is not one the
+    direct backends read (``trajopt.solvers.cvxpy_compiled.SUPPORTED_CVXPY``): there they
+    build nothing, and ``tests/test_direct_switch.py`` checks that the methods run as
+    they do with the backends switched off."""
+    import pytest
+
+    from trajopt.solvers import cvxpy_compiled
+
+    return pytest.mark.skipif(
+        not cvxpy_compiled.version_supported(),
+        reason=f"the direct backends are written for CVXPY {cvxpy_compiled.SUPPORTED_CVXPY}",
+    )

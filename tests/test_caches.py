@@ -271,9 +271,10 @@ def test_every_registered_bound_holds(package_caches: list[Found]) -> None:
 def test_the_highs_table_keeps_its_bound(monkeypatch) -> None:
     import cvxpy as cp
 
+    from trajopt.solvers import cvxpy_compiled
     from trajopt.solvers import highs_direct as hd
 
-    monkeypatch.setattr(hd, "ENABLED", True)
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", True)
     hd._clear_cache()
     x = cp.Variable()
     problems = [cp.Problem(cp.Minimize(x), [x >= i]) for i in range(hd.CACHE_SIZE + 1)]

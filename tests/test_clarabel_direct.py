@@ -19,6 +19,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from problems import only_where_direct_backends_apply
 from tolerances import TOL, same_bits
 
 import trajopt
@@ -28,6 +29,7 @@ from trajopt.solvers import cvxpy_compiled
 from trajopt.solvers.conic import get_conic_solver, solve_conic
 from trajopt.status import Status
 
+pytestmark = only_where_direct_backends_apply()
 CLARABEL = get_conic_solver("CLARABEL")
 #: Subproblem tolerance of the tests (the SCA method's own is CONIC_TOL).
 SOLVER_TOL = 1e-9
@@ -223,6 +225,7 @@ def test_toy_problems_min_and_max_with_offsets() -> None:
 
 def test_fallbacks(monkeypatch: pytest.MonkeyPatch) -> None:
     """What the path does not reproduce gives None (the caller uses solve_conic)."""
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", True)
     x = cp.Variable(2)
     a = cp.Parameter(2, value=np.ones(2))
     ok = cp.Problem(cp.Minimize(cp.sum_squares(x - a)), [x >= 0])
@@ -238,7 +241,8 @@ def test_fallbacks(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(cvxpy_compiled, "SUPPORTED_CVXPY", ("0.0.",))
     assert cd.direct_solver(ok, (x,)) is None
     monkeypatch.setattr(cvxpy_compiled, "SUPPORTED_CVXPY", (cp.__version__,))
-    monkeypatch.setattr(cd, "ENABLED", False)
+    assert cd.direct_solver(ok, (x,)) is not None
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", False)
     assert cd.direct_solver(ok, (x,)) is None
 
 
@@ -251,9 +255,11 @@ def test_options_it_takes() -> None:
 
 
 class _Counter:
-    """Wraps ClarabelDirect.solve to count its calls."""
+    """Wraps ClarabelDirect.solve to count its calls; switches the direct backends on (the
+    suite also runs with them off)."""
 
     def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        monkeypatch.setattr(cvxpy_compiled, "ENABLED", True)
         self.calls = 0
         inner = cd.ClarabelDirect.solve
 
@@ -271,12 +277,12 @@ def _without_times(history: list[dict]) -> list[dict]:
 @pytest.mark.parametrize("options", [{}, {"solver_options": {"max_iter": 1}}])
 def test_whole_sca_run_is_the_same(monkeypatch: pytest.MonkeyPatch, options: dict) -> None:
     """The paper scenario's SCA run, with and without the path: same waypoints, objective,
-    iterations, statuses, messages and history (the path off by ``ENABLED``)."""
+    iterations, statuses, messages and history (the path off by the direct backends' switch)."""
     sc = trajopt.make_scenario(0, "fixed", n_mbs=4, n_ue=100)
     counter = _Counter(monkeypatch)
     fast = trajopt.solve(sc, "sca", "pf", 240.0, **options)
     assert counter.calls == fast.iterations > 0, "the direct path was used"
-    monkeypatch.setattr(cd, "ENABLED", False)
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", False)
     plain = trajopt.solve(sc, "sca", "pf", 240.0, **options)
     assert counter.calls == fast.iterations, "switched off, it is not used"
     assert (fast.status, fast.raw_status, fast.message, fast.iterations) == (
@@ -303,7 +309,7 @@ def test_whole_sca_ocp_run_is_the_same(monkeypatch: pytest.MonkeyPatch, model: s
     counter = _Counter(monkeypatch)
     fast = trajopt.solve(sc, "sca", "pf", 240.0, **opts)
     assert counter.calls >= fast.iterations > 0, "the direct path was used"
-    monkeypatch.setattr(cd, "ENABLED", False)
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", False)
     calls = counter.calls
     plain = trajopt.solve(sc, "sca", "pf", 240.0, **opts)
     assert counter.calls == calls, "switched off, it is not used"
@@ -333,6 +339,7 @@ def test_a_refused_compilation_is_a_status(monkeypatch: pytest.MonkeyPatch, opts
         raise cp.error.SolverError("no canonical form today")
 
     monkeypatch.setattr(CompiledProgramme, "compile", refuse)
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", True)
     built: list[Any] = []
     monkeypatch.setattr(cd, "direct_path", lambda *a: built.append(a))
     sc = trajopt.make_scenario(0, "fixed", n_mbs=4, n_ue=100)

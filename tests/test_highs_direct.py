@@ -21,14 +21,17 @@ import cvxpy as cp
 import numpy as np
 import pytest
 from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as CvxpyHighs
+from problems import only_where_direct_backends_apply
 from tolerances import same_bits
 
 import trajopt
 import trajopt.methods.mip as mip_method
 from trajopt.solvers import cvxpy_backend as cb
+from trajopt.solvers import cvxpy_compiled
 from trajopt.solvers import highs_direct as hd
 from trajopt.status import Status, from_raw
 
+pytestmark = only_where_direct_backends_apply()
 HIGHS = cb.get_mip_solver("HIGHS")
 #: stats that are wall times, or say whether the formulation was already built
 _VOLATILE = ("formulation_cached",)
@@ -76,13 +79,13 @@ def _both(
 
     Run once first: a problem's first solve is CVXPY's (the direct object is built at its
     second)."""
-    monkeypatch.setattr(hd, "ENABLED", True)
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", True)
     trajopt.solve(scenario, "mip", "pf", horizon, **kw)
     served.clear()
     on = trajopt.solve(scenario, "mip", "pf", horizon, **kw)
     on_calls = list(served)
     served.clear()
-    monkeypatch.setattr(hd, "ENABLED", False)
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", False)
     off = trajopt.solve(scenario, "mip", "pf", horizon, **kw)
     assert all(on_calls) and not any(served)
     assert len(on_calls) == len(served)
@@ -171,7 +174,7 @@ def test_tiny_time_limit_is_a_status(
 ) -> None:
     """A limit that is gone before (or just at) the solve: a status, no exception."""
     for on in (True, False):
-        monkeypatch.setattr(hd, "ENABLED", on)
+        monkeypatch.setattr(cvxpy_compiled, "ENABLED", on)
         sol = trajopt.solve(_paper(), "mip", "pf", 240.0, time_limit=limit)
         assert sol.status in (Status.USER_LIMIT, Status.OPTIMAL), sol.message
 
@@ -238,6 +241,7 @@ def test_infeasible_parameters_match_cvxpy(monkeypatch: pytest.MonkeyPatch) -> N
 
 def test_backend_results_are_the_same(monkeypatch: pytest.MonkeyPatch) -> None:
     """``solve_cvxpy`` with and without the hook, on the same problems and keywords."""
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", True)
     for prob, kw in _captured(monkeypatch, max_path_length=3000.0):
         kw = {k: v for k, v in kw.items() if k not in ("deadline", "direct")}
         hook = hd.direct_path(prob, HIGHS)
@@ -309,9 +313,9 @@ def test_fallbacks(monkeypatch: pytest.MonkeyPatch) -> None:
     """Switched off, another solver, a problem that is not DPP or has no parameters, or
     options it does not pass as CVXPY would: no direct object, or None from the hook."""
     (lp, _), _ = _captured(monkeypatch)
-    monkeypatch.setattr(hd, "ENABLED", False)
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", False)
     assert hd.direct_path(lp, HIGHS) is None and hd.direct_solver(lp) is None
-    monkeypatch.setattr(hd, "ENABLED", True)
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", True)
     assert hd.direct_path(lp, HIGHS) is not None
     if "SCIPY" in cb.MIP_SOLVERS:
         assert hd.direct_path(lp, cb.MIP_SOLVERS["SCIPY"]) is None
@@ -342,6 +346,7 @@ def test_unsupported_options_go_through_cvxpy(
     monkeypatch: pytest.MonkeyPatch, served: list[bool]
 ) -> None:
     """``highs_options`` (a nested mapping CVXPY unpacks): every solve is CVXPY's, as before."""
+    monkeypatch.setattr(cvxpy_compiled, "ENABLED", True)
     nested = {"highs_options": {"mip_feasibility_tolerance": 1e-6}}
     sol = trajopt.solve(_paper(), "mip", "pf", 240.0, solver_options=nested)
     assert sol.status is Status.OPTIMAL
@@ -356,16 +361,6 @@ def test_user_solver_options_are_the_same(
         served.clear()
         on, off = _both(monkeypatch, served, _paper(9), 240.0, solver_options=opts)
         _compare(on, off)
-
-
-def test_env_switch() -> None:
-    code = "import trajopt.solvers.highs_direct as h; print(h.ENABLED)"
-    for value, expected in (("off", "False"), ("0", "False"), ("1", "True"), ("yes", "True")):
-        env = {"TRAJOPT_HIGHS_DIRECT": value, "PATH": ""}
-        out = subprocess.run(
-            [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
-        )
-        assert out.stdout.strip() == expected
 
 
 def test_import_trajopt_does_not_load_it() -> None:

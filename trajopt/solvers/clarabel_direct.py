@@ -19,9 +19,10 @@ returns None and the caller solves through :func:`trajopt.solvers.conic.solve_co
 :meth:`ClarabelDirect.solve` never raises on a solver failure: Clarabel's exceptions are a
 ``SOLVER_ERROR`` with a one-line message.
 
-Switch: :data:`ENABLED` (``False``: :func:`direct_solver` gives None everywhere), from the
-environment variable ``TRAJOPT_CLARABEL_DIRECT`` at import (``0``, ``false``, ``no`` or
-``off`` turn it off); tests and callers may set it at run time.
+Switch: the direct backends' one, :data:`trajopt.solvers.cvxpy_compiled.ENABLED`, from
+the environment variable ``TRAJOPT_DIRECT_BACKENDS`` at import (``0``, ``false``, ``no`` or
+``off`` turn it off) and looked up at each use: off, :func:`direct_solver` gives None
+everywhere and CVXPY solves.
 """
 
 from __future__ import annotations
@@ -40,18 +41,13 @@ from cvxpy import settings as cps
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL, dims_to_solver_cones
 from numpy.typing import NDArray
 
+from trajopt.solvers import cvxpy_compiled
 from trajopt.solvers.conic import KNOWN_CONIC_SOLVERS, ConicOutcome, ConicSolver, solve_conic
 from trajopt.solvers.cvxpy_backend import STATUS_MAP as CVXPY_STATUS_MAP
-from trajopt.solvers.cvxpy_compiled import (
-    CompiledData,
-    UnsupportedProblem,
-    enabled_by,
-)
+from trajopt.solvers.cvxpy_compiled import CompiledData, UnsupportedProblem
 from trajopt.status import Status, from_raw
 
 __all__ = [
-    "ENABLED",
-    "ENV_SWITCH",
     "STATUS_MAP",
     "ClarabelDirect",
     "DirectOutcome",
@@ -63,10 +59,6 @@ __all__ = [
     "solve_subproblem",
 ]
 
-#: Environment variable read at import: ``0``/``false``/``no``/``off`` disable the path.
-ENV_SWITCH = "TRAJOPT_CLARABEL_DIRECT"
-#: Whether :func:`direct_solver` builds fast objects at all (False: callers use CVXPY).
-ENABLED: bool = enabled_by(ENV_SWITCH)
 SOLVER_NAME = "CLARABEL"
 
 #: Clarabel's ``SolverStatus`` names to trajopt's statuses; the same as CVXPY's status
@@ -310,12 +302,13 @@ def direct_solver(
 ) -> ClarabelDirect | None:  # fmt: skip
     """A :class:`ClarabelDirect` for ``problem``, or None where it does not apply.
 
-    None when :data:`ENABLED` is off or the compiled programme is not one this module
-    reproduces (:class:`UnsupportedProblem`, or CVXPY failing to compile it): the caller
+    None when the direct backends are switched off
+    (:data:`~trajopt.solvers.cvxpy_compiled.ENABLED`) or the compiled programme is not one
+    this module reproduces (:class:`UnsupportedProblem`, or CVXPY failing to compile it): the caller
     then solves through :func:`~trajopt.solvers.conic.solve_conic`. ``problem``'s
     parameters must hold values (CVXPY's data for them are the check).
     """
-    if not ENABLED:
+    if not cvxpy_compiled.ENABLED:
         return None
     try:
         return ClarabelDirect.from_problem(problem, variables)
@@ -346,10 +339,10 @@ def direct_path(
     sub: Reusable, solver: str, options: Mapping[str, Any] | None
 ) -> ClarabelDirect | None:
     """``sub``'s direct CLARABEL object (built once per structure), or None: another solver,
-    the path switched off (:data:`ENABLED`), a programme it does not reproduce, or options
-    Clarabel does not take as they are (those go through CVXPY, which reports them as it
-    always has). Hold the subproblem's lock."""
-    if solver != SOLVER_NAME or not ENABLED:
+    the path switched off (:data:`~trajopt.solvers.cvxpy_compiled.ENABLED`), a programme it
+    does not reproduce, or options Clarabel does not take as they are (those go through
+    CVXPY, which reports them as it always has). Hold the subproblem's lock."""
+    if solver != SOLVER_NAME or not cvxpy_compiled.ENABLED:
         return None
     direct = sub.direct(solver, direct_solver)
     return direct if direct is not None and direct.accepts_options(options) else None

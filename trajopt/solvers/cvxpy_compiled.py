@@ -13,8 +13,17 @@ direct backends (:mod:`trajopt.solvers.clarabel_direct`, :mod:`trajopt.solvers.h
 share is here; each adds its solver's own hand-over.
 
 It reads CVXPY internals, so it refuses (:class:`UnsupportedProblem`) what it was not
-written for: another CVXPY version, a problem that is not DPP, parameters or variables
-replaced by a reduction, parametric variable bounds, direct cones.
+written for: another CVXPY version than :data:`SUPPORTED_CVXPY`, a problem that is not DPP,
+parameters or variables replaced by a reduction, parametric variable bounds, direct cones.
+A refusal is never an error: the backend's caller solves through CVXPY's own parametrised
+path (``problem.solve`` on the same DPP problem, built once), which gives the same result.
+
+Switch: :data:`ENABLED`, from the environment variable :data:`ENV_SWITCH`
+(``TRAJOPT_DIRECT_BACKENDS``) at import; ``0``, ``false``, ``no`` or ``off`` turn every
+direct backend off (both then build nothing and CVXPY solves); tests and benchmarks may
+set it at run time. What they buy is measured by ``benchmarks/bench_sca.py --cvxpy-path``
+and ``benchmarks/bench_mip.py --direct-ab`` (the numbers: ``docs/sca.md``,
+``docs/methods.md``).
 """
 
 from __future__ import annotations
@@ -33,26 +42,34 @@ from cvxpy.reductions.flip_objective import FlipObjective
 from numpy.typing import NDArray
 
 __all__ = [
+    "ENABLED",
+    "ENV_SWITCH",
     "SUPPORTED_CVXPY",
     "CompiledData",
     "UnsupportedProblem",
     "bits_equal",
-    "enabled_by",
     "same_csc",
+    "version_supported",
 ]
 
-#: CVXPY versions whose compiled programme this module was written against.
+#: CVXPY versions whose compiled programme this module was written against (and tested
+#: with); on any other, every direct backend steps aside for CVXPY's own path.
 SUPPORTED_CVXPY: tuple[str, ...] = ("1.9.",)
+#: The environment variable of the direct backends' one switch, read at import.
+ENV_SWITCH = "TRAJOPT_DIRECT_BACKENDS"
+#: Whether the direct backends build their objects at all (False: CVXPY solves every
+#: problem); off when :data:`ENV_SWITCH` says ``0``, ``false``, ``no`` or ``off``.
+ENABLED: bool = os.environ.get(ENV_SWITCH, "1").strip().lower() not in {"0", "false", "no", "off"}
+
+
+def version_supported(version: str | None = None) -> bool:
+    """Whether CVXPY ``version`` (default: the one installed) is one of
+    :data:`SUPPORTED_CVXPY`; on any other every direct backend refuses."""
+    return str(cp.__version__ if version is None else version).startswith(SUPPORTED_CVXPY)
 
 
 class UnsupportedProblem(Exception):
     """The compiled programme is not one a direct backend reproduces (the reason says why)."""
-
-
-def enabled_by(variable: str) -> bool:
-    """A direct backend's switch: on unless the environment variable says ``0``, ``false``,
-    ``no`` or ``off``."""
-    return os.environ.get(variable, "1").strip().lower() not in {"0", "false", "no", "off"}
 
 
 def bits_equal(a: NDArray[Any], b: NDArray[Any]) -> bool:
@@ -119,9 +136,8 @@ class CompiledData:
         quadratic: bool,
         constant_bounds: bool,
     ) -> None:
-        version = str(cp.__version__)
-        if not version.startswith(SUPPORTED_CVXPY):
-            raise UnsupportedProblem(f"CVXPY {version}; written for {SUPPORTED_CVXPY}")
+        if not version_supported():
+            raise UnsupportedProblem(f"CVXPY {cp.__version__}; written for {SUPPORTED_CVXPY}")
         if not problem.is_dpp():
             raise UnsupportedProblem("the problem is not DPP")
         data, chain, inverse = problem.get_problem_data(solver)

@@ -28,9 +28,10 @@ What it does not reproduce, since trajopt reads none of it: the constraints' dua
 of an LP (CVXPY stores them on the constraints), ``problem.status`` / ``problem.value`` /
 ``problem.solver_stats`` (the result carries them), and CVXPY's solver cache.
 
-Switch: :data:`ENABLED` (``False``: :func:`direct_solver` gives None everywhere), from the
-environment variable ``TRAJOPT_HIGHS_DIRECT`` at import (``0``, ``false``, ``no`` or
-``off`` turn it off); tests and callers may set it at run time.
+Switch: the direct backends' one, :data:`trajopt.solvers.cvxpy_compiled.ENABLED`, from
+the environment variable ``TRAJOPT_DIRECT_BACKENDS`` at import (``0``, ``false``, ``no`` or
+``off`` turn it off) and looked up at each use: off, :func:`direct_solver` gives None
+everywhere and CVXPY solves.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_d
 from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as CvxpyHighs
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.solvers import cvxpy_compiled
 from trajopt.solvers.cvxpy_backend import (
     MIN_SOLVER_TIME_S,
     BackendResult,
@@ -61,18 +63,11 @@ from trajopt.solvers.cvxpy_backend import (
     _silence_highs_banner,
     highs_stats,
 )
-from trajopt.solvers.cvxpy_compiled import (
-    CompiledData,
-    UnsupportedProblem,
-    bits_equal,
-    enabled_by,
-)
+from trajopt.solvers.cvxpy_compiled import CompiledData, UnsupportedProblem, bits_equal
 from trajopt.status import Status, from_raw
 from trajopt.util.caches import register
 
 __all__ = [
-    "ENABLED",
-    "ENV_SWITCH",
     "STATUS_MAP",
     "DirectOutcome",
     "HighsDirect",
@@ -82,10 +77,6 @@ __all__ = [
     "direct_solver",
 ]
 
-#: Environment variable read at import: ``0``/``false``/``no``/``off`` disable the path.
-ENV_SWITCH = "TRAJOPT_HIGHS_DIRECT"
-#: Whether :func:`direct_solver` builds fast objects at all (False: callers use CVXPY).
-ENABLED: bool = enabled_by(ENV_SWITCH)
 
 #: HiGHS's ``HighsModelStatus`` names to trajopt's statuses: CVXPY's ``HIGHS.STATUS_MAP``
 #: read through :data:`trajopt.solvers.cvxpy_backend.STATUS_MAP`; a name CVXPY does not map
@@ -546,11 +537,12 @@ class HighsDirect:
 def direct_solver(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
     """A :class:`HighsDirect` for ``problem``, or None where it does not apply.
 
-    None when :data:`ENABLED` is off or the compiled programme is not one this module
-    reproduces (:class:`UnsupportedProblem`, or CVXPY failing to compile it).
+    None when the direct backends are switched off
+    (:data:`~trajopt.solvers.cvxpy_compiled.ENABLED`) or the compiled programme is not one
+    this module reproduces (:class:`UnsupportedProblem`, or CVXPY failing to compile it).
     ``problem``'s parameters must hold values (CVXPY's data for them are the check).
     """
-    if not ENABLED:
+    if not cvxpy_compiled.ENABLED:
         return None
     try:
         return HighsDirect.from_problem(problem, solver)
@@ -584,10 +576,11 @@ register(
 def direct_for(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
     """``problem``'s :class:`HighsDirect`, built at its second solve and kept; None at the
     first (CVXPY's solve compiles the problem, and a problem solved once pays no build
-    check), when :data:`ENABLED` is off, or when the problem is not supported
+    check), when the direct backends are switched off
+    (:data:`~trajopt.solvers.cvxpy_compiled.ENABLED`), or when the problem is not supported
     (remembered: CVXPY's path at once next time). The caller holds whatever lock guards
     the problem's parameters (they are read to build it)."""
-    if not ENABLED:
+    if not cvxpy_compiled.ENABLED:
         return None
     key = id(problem)
     with _CACHE_LOCK:
@@ -630,8 +623,9 @@ def direct_path(
     """The ``direct=`` hook of :func:`~trajopt.solvers.cvxpy_backend.solve_cvxpy` for
     ``problem`` solved by ``backend`` (a :class:`~trajopt.solvers.cvxpy_backend.MIPSolver`),
     or None: another solver than HiGHS through ``HighsMipStart``, the path switched off
-    (:data:`ENABLED`), or a problem it does not reproduce. Hold the problem's lock."""
-    if not ENABLED or not isinstance(backend.solver, HighsMipStart):
+    (:data:`~trajopt.solvers.cvxpy_compiled.ENABLED`), or a problem it does not reproduce.
+    Hold the problem's lock."""
+    if not cvxpy_compiled.ENABLED or not isinstance(backend.solver, HighsMipStart):
         return None
     direct = direct_for(problem, backend.solver)
     if direct is None:
