@@ -25,8 +25,8 @@ OCP_TOL = {
     # the normalised defects, ~1e-9 of these units; 1e-6 is the brief's bound.
     "defect": 1e-6,
     # Positions of the interpolant against solve_ivp (rtol = atol = 1e-11) of the returned
-    # controls: exact transcriptions (double integrator; RK4 with 4 substeps for the
-    # unicycle, local error ~1e-6 m per substep) must agree to 1 mm.
+    # controls: exact flights (the double integrator's polynomials, the unicycle's closed
+    # form under multiple shooting) must agree to 1 mm.
     "ivp_m": 1e-3,
     # Finite differences of positions sampled every 0.05 s: speed and acceleration are
     # averages of the flown ones (never above their maxima); the heading change between two
@@ -135,6 +135,25 @@ def _integrate(vehicle: str, traj) -> float:
 )
 def test_interpolant_is_the_flight_of_its_controls(vehicle: str, kind: str) -> None:
     assert _integrate(vehicle, solved(vehicle, kind).trajectory) <= OCP_TOL["ivp_m"]
+
+
+@pytest.mark.parametrize("theta", [0.0, 1e-9, 0.3, 1.0 - 1e-6, 1.0 + 1e-6, 2.0, -3.0])
+def test_unicycle_displacement_is_the_integral(theta: float) -> None:
+    """The closed form of the unicycle's flight under constant controls (its power series
+    below ``|theta| = 1``, where the closed form cancels) against quadrature."""
+    from scipy.integrate import quad
+
+    from trajopt.motion.ocp_trajectory import unicycle_displacement
+
+    v0, phi0, dv, tau = 7.0, 0.4, -1.5, 2.0
+    w = theta / tau
+
+    def speed_along(t: float, i: int) -> float:
+        return (v0 + dv * t) * (math.cos, math.sin)[i](phi0 + w * t)
+
+    ref = [quad(speed_along, 0.0, tau, args=(i,), epsabs=0.0, epsrel=1e-13)[0] for i in (0, 1)]
+    got = unicycle_displacement([v0], [phi0], [dv], [w], tau)[0]
+    np.testing.assert_allclose(got, ref, rtol=0, atol=TOL["quadrature_rel"] * np.abs(ref).max())
 
 
 @pytest.mark.slow

@@ -17,7 +17,9 @@ TOL: dict[str, float] = {
     # speed): one unit of the last digit.
     "power_stated_abs_w": 0.01,
     # Quadrature of a time integral (energy, arc length) against the closed form of the same
-    # straight segments: Gauss-Legendre is exact on a constant, only rounding remains.
+    # straight segments: Gauss-Legendre is exact on a constant, only rounding remains; and
+    # scipy.integrate.quad (epsrel = 1e-13) of the unicycle's flight under constant controls
+    # against its closed form (measured 2e-16).
     "quadrature_rel": 1e-12,
     # tests/data/values.json was computed from the formulas of docs/model.md by an
     # independent implementation in float64; docs/model.md asks for a 1e-9 relative match.

@@ -13,9 +13,12 @@ integrates and constrains is what the trajectory samples. With ``s = (t - t_k) /
 * ``hermite-simpson``: double integrator: the exact flight under the quadratic control
   through ``a_k, a_m, a_{k+1}`` (cubic Hermite velocity, its integral the position);
   unicycle: the cubic Hermite polynomial of every state through ``x_k, f_k, x_{k+1},
-  f_{k+1}``, controls quadratic.
-* ``multiple-shooting``: RK4 with ``substeps`` steps per interval under the constant
-  control ``u_k`` (exact for the double integrator).
+  f_{k+1}``, controls quadratic (the position's velocity is not ``v (cos phi, sin phi)``:
+  the transcription bounds the position's own kinematics).
+* ``multiple-shooting``: the exact flight under the constant control ``u_k`` from ``x(0)``
+  (double integrator: the quadratic, as RK4 integrates it; unicycle: ``v`` and ``phi``
+  linear, the position their closed-form integral :func:`unicycle_displacement`, which
+  the NLP's RK4 substeps approximate to about 1e-4 m over a mission).
 
 Details and tolerances in ``docs/ocp.md``.
 """
@@ -40,6 +43,7 @@ __all__ = [
     "interval_flown",
     "lagrange3",
     "rk4_step",
+    "unicycle_displacement",
 ]
 
 #: Transcription kinds the interpolant knows.
@@ -85,6 +89,40 @@ def rk4_step(
         xi + dt / 6.0 * (a + 2 * b + 2 * c + d)
         for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)
     ]
+
+
+#: Terms of the power series of :func:`_phase_integrals`, summed where ``|theta| < 1`` (the
+#: closed forms cancel there); the first term left out is below ``1 / 22! ~ 1e-21``.
+_SERIES_TERMS = 20
+
+
+def _phase_integrals(theta: NDArray[np.float64]) -> tuple[NDArray[np.complex128], ...]:
+    """``G1 = int_0^1 e^{i theta s} ds`` and ``G2 = int_0^1 s e^{i theta s} ds``."""
+    th = np.asarray(theta, float)
+    small = np.abs(th) < 1.0
+    z = 1j * np.where(small, th, 0.0)
+    g1 = np.zeros(th.shape, complex)
+    g2 = np.zeros(th.shape, complex)
+    for n in range(_SERIES_TERMS, -1, -1):  # Horner: sum_n z^n / (n+1)!, z^n / (n! (n+2))
+        g1 = g1 * z + 1.0 / math.factorial(n + 1)
+        g2 = g2 * z + 1.0 / (math.factorial(n) * (n + 2))
+    big = np.where(small, 1.0, th)
+    e = np.exp(1j * big)
+    return np.where(small, g1, (e - 1) / (1j * big)), np.where(
+        small, g2, e / (1j * big) + (e - 1) / big**2
+    )
+
+
+def unicycle_displacement(
+    v0: ArrayLike, phi0: ArrayLike, dv: ArrayLike, dphi: ArrayLike, tau: ArrayLike
+) -> NDArray[np.float64]:
+    r"""Exact displacement ``(M, 2)`` [m] of the unicycle in ``tau`` [s] under constant
+    controls: ``int_0^tau (v_0 + dv t) (cos, sin)(phi_0 + dphi t) dt
+    = e^{i phi_0} (v_0 tau G_1(dphi tau) + dv tau^2 G_2(dphi tau))``."""
+    tau, v0, dv = np.asarray(tau, float), np.asarray(v0, float), np.asarray(dv, float)
+    g1, g2 = _phase_integrals(np.asarray(dphi, float) * tau)
+    z = np.exp(1j * np.asarray(phi0, float)) * (v0 * tau * g1 + dv * tau**2 * g2)
+    return np.column_stack([z.real, z.imag])
 
 
 def _lin(a: Sequence[Any], b: Sequence[Any], ca_: Any, cb: Any) -> list[Any]:
@@ -195,7 +233,7 @@ class OCPTrajectory:
     mid_controls : (n, n_u), optional
         Hermite-Simpson's midpoint controls.
     substeps : int
-        RK4 steps per interval (multiple shooting).
+        RK4 steps per interval of the NLP (multiple shooting; the flight is exact).
     """
 
     vehicle: str
@@ -207,7 +245,7 @@ class OCPTrajectory:
     controls: NDArray[np.float64]
     mid_controls: NDArray[np.float64] | None = None
     substeps: int = 1
-    _sub: NDArray[np.float64] | None = field(default=None, init=False, repr=False)
+    _nodes: NDArray[np.float64] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         veh = get_vehicle(self.vehicle)
@@ -232,7 +270,7 @@ class OCPTrajectory:
         elif self.kind == "hermite-simpson":
             raise TrajoptError("hermite-simpson needs mid_controls (n, n_u)")
         if self.kind == "multiple-shooting" and veh.name != "double-integrator":
-            object.__setattr__(self, "_sub", self._substates())
+            object.__setattr__(self, "_nodes", self._flown_nodes())
 
     # ------------------------------------------------------------------ structure
     @property
@@ -251,17 +289,12 @@ class OCPTrajectory:
         n_steps = round(self.T / self.delta)
         return self.sample(np.linspace(0.0, self.T, n_steps + 1))
 
-    def _substates(self) -> NDArray[np.float64]:
-        """RK4 states at every substep start, ``(n, substeps + 1, n_x)``, from each node."""
-        veh = get_vehicle(self.vehicle)
-        dt = self.h / self.substeps
-        x = [self.states[:-1, i] for i in range(veh.n_x)]
-        u = [self.controls[:, i] for i in range(veh.n_u)]
-        out = [np.column_stack(x)]
-        for _ in range(self.substeps):
-            x = rk4_step(veh, x, u, dt, np.cos, np.sin)
-            out.append(np.column_stack(x))
-        return np.stack(out, axis=1)
+    def _flown_nodes(self) -> NDArray[np.float64]:
+        """Positions ``(n+1, 2)`` [m] of the exact flight at the nodes, from ``x(0)``: one
+        continuous flight, not restarted at the NLP's RK4 node positions."""
+        X, U = self.states, self.controls
+        d = unicycle_displacement(X[:-1, 2], X[:-1, 3], U[:, 0], U[:, 1], self.h)
+        return X[0, :2] + np.vstack([np.zeros((1, 2)), np.cumsum(d, axis=0)])
 
     def _locate(self, t: ArrayLike) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
         tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.T)
@@ -276,16 +309,14 @@ class OCPTrajectory:
         k, s = self._locate(t)
         X, U = self.states, self.controls
         if self.kind == "multiple-shooting" and veh.name != "double-integrator":
-            dt = self.h / self.substeps
-            j = np.minimum(np.floor(s * self.substeps + 1e-12).astype(int), self.substeps - 1)
-            tau = s * self.h - j * dt
-            x0 = self._sub[k, j]
-            u = [U[k, i] for i in range(veh.n_u)]
-            x = np.column_stack(rk4_step(veh, list(x0.T), u, tau, np.cos, np.sin))
+            tau = s * self.h
             uu = U[k]
-            dp = np.column_stack(veh.velocity(list(x.T)))
+            v, phi = X[k, 2] + uu[:, 0] * tau, X[k, 3] + uu[:, 1] * tau
+            p = self._nodes[k] + unicycle_displacement(X[k, 2], X[k, 3], uu[:, 0], uu[:, 1], tau)
+            x = np.column_stack([p, v, phi])
+            dp = np.column_stack(veh.velocity([p[:, 0], p[:, 1], v, phi]))
             ddp = np.column_stack(unicycle_accel(list(x.T), list(uu.T), np.cos, np.sin))
-            return x, uu, x[:, :2], dp, ddp
+            return x, uu, p, dp, ddp
         uk = U[k]
         uk1 = None if self.kind == "multiple-shooting" else U[k + 1]
         um = None if self.mid_controls is None else self.mid_controls[k]
