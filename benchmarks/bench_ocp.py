@@ -7,9 +7,8 @@ For each network (the paper's, seed 0, then seeds 1..N of ``trajopt.make_scenari
   piecewise-smooth trajectory of the other methods that keeps the limits as flown;
 * ``ocp`` for every vehicle and transcription (``h = 2 s``, defaults otherwise): solve time
   (build included), IPOPT iterations, status, continuous objective and its gain over
-  ``dp+bezier``, and the limits as flown (``trajopt.kinematics`` every 0.05 s, turn rate
-  where the speed is at least 1 m/s, for the double integrator; the unicycle's own speed,
-  tangential acceleration and turn rate from ``stats["within_limits"]``);
+  ``dp+bezier``, and the limits as flown (``stats["within_limits"]``: the verdict of
+  ``trajopt.motion.kinematics`` on the returned trajectory, for both vehicles);
 * the naive baseline, written here with CasADi's ``Opti``: double integrator, trapezoidal
   collocation at ``h = 2 s`` in SI units, speed, acceleration and turn rate at the nodes
   only, the smoothed objective at one ``beta`` (8, the continuation's last), IPOPT's
@@ -40,13 +39,12 @@ import harness
 import numpy as np
 
 import trajopt
-from trajopt.motion.kinematics import kinematics
+from trajopt.motion.kinematics import LIMIT_KEYS, within_limits
 
 T = 240.0
 OBJECTIVE = "pf"
 H = 2.0
 NAIVE_BETA = 8.0
-CHECK_DT = 0.05
 VEHICLES = ("double-integrator", "unicycle")
 KINDS = ("hermite-simpson", "trapezoidal", "multiple-shooting")
 
@@ -120,19 +118,16 @@ def naive_ocp(sc: trajopt.Scenario, start: Any) -> dict[str, Any]:
         "status": status,
         "iterations": int(opti.stats().get("iter_count", 0)),
         "objective_continuous": ev.objective_continuous,
-        "within": _within_di(sc, flight),
+        "within": _within(sc, flight),
     }
 
 
 # --------------------------------------------------------------------------- checks
-def _within_di(sc: trajopt.Scenario, traj: Any) -> dict[str, bool]:
-    kin = kinematics(sc, traj, sample_dt=CHECK_DT, min_speed=1.0)
-    tol = 1 + 1e-9
-    return {
-        "speed": kin.max_speed <= sc.v_max * tol,
-        "accel": kin.max_accel <= sc.a_max * tol,
-        "turn": kin.max_turn_rate_deg_s <= sc.turn_rate_max_deg_s * tol,
-    }
+def _within(sc: trajopt.Scenario, traj: Any) -> dict[str, bool]:
+    """The verdict's kinematic flags (every 0.05 s; finite differences of positions for a
+    flight without derivatives, such as the naive baseline's)."""
+    verdict = within_limits(sc, traj)
+    return {k: verdict[k] for k in LIMIT_KEYS}
 
 
 def run_network(sc: trajopt.Scenario, configs: list[tuple[str, str]], naive: bool) -> dict:
@@ -143,9 +138,7 @@ def run_network(sc: trajopt.Scenario, configs: list[tuple[str, str]], naive: boo
         res = trajopt.solve(sc, "ocp", OBJECTIVE, T, vehicle=vehicle, transcription=kind, h=H)
         elapsed = time.perf_counter() - t0
         jc = None if res.evaluation is None else res.evaluation.objective_continuous
-        within = res.stats.get("within_limits", {})
-        if vehicle == "double-integrator" and res.trajectory is not None:
-            within = _within_di(sc, res.trajectory)  # re-measured from positions
+        within = {k: res.stats.get("within_limits", {}).get(k, False) for k in LIMIT_KEYS}
         out["rows"][f"{vehicle}/{kind}"] = {
             "time_s": elapsed,
             "status": str(res.status),

@@ -15,6 +15,7 @@ from tolerances import TOL
 import trajopt
 from trajopt.cli import main
 from trajopt.compare import comparison as cmp
+from trajopt.motion.kinematics import LIMIT_KEYS, LIMITS_RTOL, LIMITS_SAMPLE_DT, VERDICT_KEYS
 from trajopt.util.io import write_text_atomic
 
 RECORD_KEYS = {
@@ -93,14 +94,20 @@ def test_bezier_row_never_exceeds_v_max(comparison: cmp.Comparison) -> None:
 @pytest.mark.skipif("ocp" not in cmp.available_methods(), reason="OCP not registered")
 def test_limits_as_flown_and_the_best_within_them(comparison: cmp.Comparison) -> None:
     sc = comparison.scenario
+    limit = {"speed": sc.v_max, "accel": sc.a_max, "turn": sc.turn_rate_max_deg_s}
+    column = {"speed": "max_speed", "accel": "max_accel", "turn": "max_turn_rate_deg_s"}
     for r in comparison.records:
-        assert set(r["within_limits"]) == {"speed", "accel", "turn"}
-        # an independent check of the acceleration flag: finite differences every 0.1 s
+        assert set(r["within_limits"]) == set(VERDICT_KEYS)
+        # the columns and the flags by one rule: a flag is its column against the limit
+        for k in LIMIT_KEYS:
+            assert r[f"within_{k}"] == (r[column[k]] <= limit[k] * (1 + LIMITS_RTOL)), r
+        assert r["within_square"] == r["in_square"]
+        # an independent check of the acceleration flag: finite differences every 0.01 s
         traj = comparison.results[r["method"]].trajectory
-        t = np.linspace(0.0, traj.T, round(traj.T / 0.1) + 1)
-        v = np.diff(traj.sample(t), axis=0) / 0.1
-        acc = np.linalg.norm(np.diff(v, axis=0), axis=1).max() / 0.1
-        assert r["within_limits"]["accel"] == (acc <= sc.a_max * (1 + 1e-9))
+        t = np.linspace(0.0, traj.T, round(traj.T / 0.01) + 1)
+        v = np.diff(traj.sample(t), axis=0) / 0.01
+        acc = np.linalg.norm(np.diff(v, axis=0), axis=1).max() / 0.01
+        assert r["within_limits"]["accel"] == (acc <= sc.a_max * (1 + TOL["flown_fd_rel"]))
     for name in ("ocp", "ocp-ms", "dp+bezier"):
         assert all(_rec(comparison, name)["within_limits"].values()), name
     assert not all(_rec(comparison, "dp")["within_limits"].values())  # corners
@@ -110,7 +117,7 @@ def test_limits_as_flown_and_the_best_within_them(comparison: cmp.Comparison) ->
     assert best["method"] in comparison.table().splitlines()[-1]
     assert comparison.to_dict()["limits"] == {
         "v_max": sc.v_max, "a_max": sc.a_max, "turn_rate_max_deg_s": sc.turn_rate_max_deg_s,
-        "sample_dt": 0.1,
+        "sample_dt": LIMITS_SAMPLE_DT,
     }  # fmt: skip
 
 

@@ -1,8 +1,9 @@
 """The ``ocp`` method: dynamics, limits as flown, the interpolant, safeguards, failures.
 
 Oracles are independent of the transcriptions: ``scipy.integrate.solve_ivp`` integrates the
-returned controls; the limits are re-measured from positions (and, for the unicycle, its
-sampled state) by finite differences; the objective by :func:`trajopt.evaluate`.
+returned controls; the limits are re-measured from the returned trajectory's positions by
+finite differences (every vehicle: its flight, not its states); the objective by
+:func:`trajopt.evaluate`.
 """
 
 from __future__ import annotations
@@ -28,11 +29,6 @@ OCP_TOL = {
     # controls: exact flights (the double integrator's polynomials, the unicycle's closed
     # form under multiple shooting) must agree to 1 mm.
     "ivp_m": 1e-3,
-    # Finite differences of positions sampled every 0.05 s: speed and acceleration are
-    # averages of the flown ones (never above their maxima); the heading change between two
-    # mean velocities can exceed the pointwise rate by second-order terms: 1e-3 relative.
-    "limits_rel": 1e-9,
-    "turn_fd_rel": 1e-3,
     # Collocation and shooting are different discretisations with different local optima:
     # the brief's 0.2 % on the paper network.
     "transcriptions_rel": 2e-3,
@@ -75,38 +71,71 @@ def test_solves_with_tiny_defects_and_never_below_the_start(vehicle: str, kind: 
                                atol=1e-9)  # fmt: skip
 
 
-def _fd_limits(vehicle: str, traj, dt: float = 0.05) -> dict[str, float]:
-    """Maxima of speed, acceleration and turn rate by finite differences of the samples."""
+def _flown_fd(vehicle: str, traj, dt: float = 0.01) -> dict[str, float]:
+    """Maxima of the speed, the vehicle's acceleration (the unicycle's a_max bounds its
+    tangential one) and the turn rate (where both speeds are at least 1 m/s) by finite
+    differences of the positions every ``dt``."""
     t = np.linspace(0.0, traj.T, round(traj.T / dt) + 1)
-    if vehicle == "double-integrator":
-        r = traj.sample(t)
-        v = np.diff(r, axis=0) / dt
-        speed = np.linalg.norm(v, axis=1)
-        acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / dt
-        head = np.arctan2(v[:, 1], v[:, 0])
-        moving = (speed[:-1] >= 1.0) & (speed[1:] >= 1.0)
-        turn = np.abs(np.angle(np.exp(1j * np.diff(head))))[moving] / dt
-        return {"speed": speed.max(), "accel": acc.max(), "turn": turn.max(initial=0.0)}
-    x = traj.sample_state(t)
+    c = np.diff(traj.sample(t), axis=0) / dt
+    speed = np.linalg.norm(c, axis=1)
+    if vehicle == "unicycle":
+        acc = np.abs(np.diff(speed)) / dt
+    else:
+        acc = np.linalg.norm(np.diff(c, axis=0), axis=1) / dt
+    head = np.arctan2(c[:, 1], c[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(head)))) / dt
+    moving = (speed[:-1] >= 1.0) & (speed[1:] >= 1.0)
     return {
-        "speed": np.abs(x[:, 2]).max(),
-        "accel": np.abs(np.diff(x[:, 2])).max() / dt,
-        "turn": np.abs(np.diff(x[:, 3])).max() / dt,
+        "speed": float(speed.max()),
+        "accel": float(acc.max()),
+        "turn": float(np.degrees(turn[moving].max(initial=0.0))),
     }
 
 
-@pytest.mark.parametrize("seed", [5, 11])
+#: A network whose flights reach the limits (speed, acceleration and, for the unicycle, the
+#: turn rate at their caps).
+VERDICT_SEED = 2
+
+
 @pytest.mark.parametrize(("vehicle", "kind"), PAIRS)
-def test_limits_hold_as_flown(vehicle: str, kind: str, seed: int) -> None:
-    res = solved(vehicle, kind, seed)
+def test_the_verdict_is_the_flight_s_and_the_flight_keeps_the_limits(
+    vehicle: str, kind: str
+) -> None:
+    """``stats["within_limits"]`` and compare's flags and columns on the row are true
+    exactly when finite differences of the returned trajectory every 0.01 s keep the
+    limits (the scenario's, and 5 % tighter ones, which the flights at their caps break,
+    clear of the differences' errors); and every transcription of every vehicle keeps
+    them."""
+    from trajopt.compare.comparison import _record
+    from trajopt.motion.kinematics import LIMIT_KEYS, LIMITS_RTOL, kinematics
+
+    res = solved(vehicle, kind, VERDICT_SEED)
     assert res.ok, res.message
-    sc = small(seed)
-    fd = _fd_limits(vehicle, res.trajectory)
-    tol = OCP_TOL["limits_rel"]
-    assert fd["speed"] <= sc.v_max * (1 + tol)
-    assert fd["accel"] <= sc.a_max * (1 + tol)
-    assert fd["turn"] <= math.radians(sc.turn_rate_max_deg_s) * (1 + OCP_TOL["turn_fd_rel"])
-    assert all(res.stats["within_limits"].values())
+    sc = small(VERDICT_SEED)
+    fd = _flown_fd(vehicle, res.trajectory)
+    tol = 1.0 + TOL["flown_fd_rel"]
+    columns = {"speed": "max_speed", "accel": "max_accel", "turn": "max_turn_rate_deg_s"}
+    broken = set()
+    for scale in (1.0, 0.95):
+        lim = sc.replace(v_max=sc.v_max * scale, a_max=sc.a_max * scale,
+                         turn_rate_max_deg_s=sc.turn_rate_max_deg_s * scale)  # fmt: skip
+        limit = {"speed": lim.v_max, "accel": lim.a_max, "turn": lim.turn_rate_max_deg_s}
+        independent = {k: fd[k] <= limit[k] * tol for k in LIMIT_KEYS}
+        verdict = kinematics(lim, res.trajectory).within
+        assert {k: verdict[k] for k in LIMIT_KEYS} == independent, (scale, fd, verdict)
+        broken |= {k for k, ok in independent.items() if not ok}
+        if scale == 1.0:
+            assert all(independent.values()), fd
+            assert res.stats["within_limits"] == verdict
+    assert broken  # the tighter limits are broken somewhere: the check can fail
+    # compare's record of the row: the same verdict, its columns by the same rule
+    rec = _record(f"ocp/{vehicle}/{kind}", sc, res, None)
+    assert rec["within_limits"] == res.stats["within_limits"]
+    for k, col in columns.items():
+        assert rec[col] == res.stats["flown"][col]
+        limit = {"speed": sc.v_max, "accel": sc.a_max, "turn": sc.turn_rate_max_deg_s}[k]
+        assert rec[f"within_{k}"] == (rec[col] <= limit * (1 + LIMITS_RTOL))
+        assert fd[k] <= rec[col] * tol  # the verdict sees what the differences see
     assert res.stats["flown"]["sample_dt"] == 0.05
 
 

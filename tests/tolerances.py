@@ -85,6 +85,16 @@ TOL: dict[str, float] = {
     # library's, a few ulps each, then sums of ~100 terms with cancellation (measured
     # <= 1.2e-14 of the largest entry on the paper network); 1e-12 is ~100x above that.
     "numpy_stage_rel": 1e-12,
+    # Finite differences of positions every 0.01 s against the limits as flown: speeds and
+    # |r''| are averages of the flown ones (never above their maxima), and on a smooth piece
+    # the chords' length and heading differences miss the tangential acceleration and turn
+    # rate by second-order terms (< 3.3e-5 relative at dt = 0.01 s). Where the controls
+    # jump (the OCP's nodes) a second difference straddles the kink: the chords' headings
+    # shift by up to |da| dt / (12 v) = 4 * 0.01 / 12 = 3.3e-3 relative at the turn rate's
+    # 1 m/s floor (measured: 1.1e-3, the unicycle's multiple shooting); 5e-3 covers it.
+    # (Near that floor the differences also see the turn rate only a dt above it: up to
+    # 2 a_max dt / v = 4 % below the flown maximum; tests judging from below leave 5 %.)
+    "flown_fd_rel": 5e-3,
     # ``problem.value`` is CVXPY's re-evaluation of the objective at the solution, a
     # different sum of the same terms than the solver's objective plus offset: equal to a
     # few ulps of the terms' magnitude (used as both relative and absolute bound).

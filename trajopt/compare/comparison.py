@@ -5,11 +5,12 @@ scenario, T and objective, evaluates every trajectory on the exact discrete metr
 continuous metric (the trajectory as flown, sampled every second), measures its kinematics
 from the trajectory alone (:mod:`trajopt.kinematics`), and reports the gap to the DP.
 
-Kinematics are reported twice: sampled every second (``max_accel``,
-``max_turn_rate_deg_s``: the trajectory as flown, where a corner between straight
-segments shows as ``|dv| / 1 s``) and at the mission's time step ``delta``
-(``max_accel_per_step``, ``max_turn_rate_per_step_deg_s``: the finite differences of
-the waypoints, the quantities the NLP's kinematic limits bound).
+Kinematics are reported twice: by the verdict's rule (:mod:`trajopt.motion.kinematics`:
+``max_speed``, ``max_accel``, ``max_turn_rate_deg_s`` and the ``within_limits`` flags, one
+rule for both, every 0.05 s; a corner between straight segments shows as ``|dv| / 0.05 s``)
+and at the mission's time step ``delta`` (``max_accel_per_step``,
+``max_turn_rate_per_step_deg_s``: the finite differences of the waypoints, the quantities
+the NLP's kinematic limits bound).
 
 Sign convention: every objective is maximised, and ``gap_abs = J_method - J_dp``,
 ``gap_rel = gap_abs / |J_dp|``. A negative gap means worse than the DP; the DP's gap is 0.
@@ -45,8 +46,8 @@ from trajopt.errors import TrajoptError, lookup
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
 from trajopt.motion.kinematics import (
-    LIMIT_KEYS,
     LIMITS_SAMPLE_DT,
+    VERDICT_KEYS,
     kinematic_profile,
     kinematics,
     limits_of,
@@ -112,6 +113,8 @@ CSV_COLUMNS: tuple[str, ...] = (
     "within_speed",
     "within_accel",
     "within_turn",
+    "within_square",
+    "within_endpoints",
 )
 
 
@@ -199,7 +202,7 @@ class Comparison:
         lines.append(
             f"limits (as flown, every {lim['sample_dt']:g} s): v <= {lim['v_max']:g} m/s, "
             f"a <= {lim['a_max']:g} m/s^2, turn <= {lim['turn_rate_max_deg_s']:g} deg/s "
-            "(column: v a w kept, - broken); best within all: "
+            "(column: v a w, square, endpoints kept, - broken); best within all: "
             + ("none" if best is None
                else f"{best['method']} (J_cont = {best['objective_continuous']:.6g})")
         )  # fmt: skip
@@ -210,7 +213,8 @@ def _limits_cell(r: dict[str, Any], width: int) -> str:
     w = r.get("within_limits")
     if not w:
         return f"{'-':>{width}}"
-    return f"{''.join(c if w[k] else '-' for c, k in zip('vaw', LIMIT_KEYS, strict=True)):>{width}}"
+    cell = "".join(c if w[k] else "-" for c, k in zip("vawse", VERDICT_KEYS, strict=True))
+    return f"{cell:>{width}}"
 
 
 def _f(x: Any, width: int, spec: str) -> str:
@@ -241,8 +245,8 @@ def _record(
     ev, traj = res.evaluation, res.trajectory
     if ev is None or traj is None:
         return rec
-    kin = kinematics(sc, traj)
-    per_step = kinematics(sc, traj, sample_dt=sc.delta)
+    kin = kinematics(sc, traj)  # the verdict: the columns and the flags by one rule
+    per_step = kinematics(sc, traj, sample_dt=sc.delta, analytic=False)
     rec.update(
         objective=ev.objective,
         objective_continuous=ev.objective_continuous,
@@ -253,7 +257,7 @@ def _record(
         max_accel_per_step=per_step.max_accel,
         max_turn_rate_per_step_deg_s=per_step.max_turn_rate_deg_s,
     )
-    rec["within_limits"] = within_limits(sc, traj)
+    rec["within_limits"] = kin.within
     rec.update({f"within_{k}": v for k, v in rec["within_limits"].items()})
     ref = None if reference is None else reference.evaluation
     if ref is not None:

@@ -131,9 +131,10 @@ def plot(comp: Comparison, out_dir: Path) -> list[Path]:
         if traj is None:
             continue
         t, v = speed_profile(traj)
-        ax.step(t, v, where="mid", lw=1.2, label=name)
+        ax.plot(t, v, lw=1.2, label=name)
     ax.axhline(sc.v_max, color="k", ls="--", lw=1, label="V_max")
-    ax.set(xlabel="t [s]", ylabel="speed [m/s]", title="Speed as flown (sampled every 1 s)")
+    ax.set(xlabel="t [s]", ylabel="speed [m/s]",
+           title=f"Speed as flown (sampled every {LIMITS_SAMPLE_DT:g} s)")  # fmt: skip
     ax.legend(fontsize=7)
     paths.append(save_figure_atomic(fig, out_dir / "speed.png"))
     plt.close(fig)

@@ -5,10 +5,12 @@ shooting (:data:`trajopt.formulations.ocp.OCP_TRANSCRIPTIONS`) on a control grid
 ``h``, the objective ``(1 / delta) int_0^T C~(r(t)) dt`` by the transcription's quadrature,
 solved by an NLP backend through the continuation of :mod:`trajopt.methods.continuation`
 (soft to sharp ``beta``, primal-dual warm starts, the ``p5`` frozen-rank stage, never below
-the start on the exact continuous metric). After every solve the flight is checked every
-0.05 s against the limits and, where it exceeds one between the rows, that limit is
-tightened and the stage solved again. The result's ``trajectory`` is the transcription's
-own interpolant (:class:`trajopt.motion.ocp_trajectory.OCPTrajectory`). See ``docs/ocp.md``.
+the start on the exact continuous metric). After every solve the flight is judged by the
+verdict of :mod:`trajopt.motion.kinematics` (every 0.05 s) and, where it exceeds a limit
+between the rows, that limit is tightened and the stage solved again. The result's
+``trajectory`` is the transcription's own flight
+(:class:`trajopt.motion.ocp_trajectory.OCPTrajectory`), and ``stats["within_limits"]`` the
+verdict on it, as ``trajopt compare`` gives it. See ``docs/ocp.md``.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from trajopt.methods.ocp_flight import (
 )
 from trajopt.methods.steps import check_betas as _check_betas
 from trajopt.methods.steps import check_int as _check_int
+from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import VEHICLES
 from trajopt.problem.problem import Problem
@@ -214,7 +217,9 @@ def run_ocp(
     Solution
         ``trajectory`` the transcription's interpolant, ``waypoints`` its positions at
         ``t_i = i delta``; ``stats``: ``stages``, ``iterations_per_stage``, ``flown``
-        (maxima at 0.05 s), ``within_limits``, ``max_defect``, ``h``, ``n_intervals``,
+        (its maxima) and ``within_limits`` (the verdict of
+        :func:`trajopt.motion.kinematics.kinematics` on ``trajectory``, as ``trajopt
+        compare`` gives it), ``max_defect``, ``h``, ``n_intervals``,
         ``start_value``, ``gain_over_start``.
     """
     t_start = time.perf_counter()
@@ -303,14 +308,14 @@ def run_ocp(
         status, raw = best.status, best.raw_status
         traj = pr.trajectory(best.x)
         waypoints = traj.waypoints
-        rep = best.stats["flown"]
+        kin = kinematics(problem.scenario, traj)  # the verdict, as compare gives it
         stats.update(
             best_stage=stages.index(best),
             objective_continuous_exact=best.exact,
             max_defect=best.stats["max_defect"],
-            flown={k: rep[k] for k in ("sample_dt", "max_speed", "max_accel",
-                                        "max_turn_rate_deg_s")},
-            within_limits={k: rep["excess"][k] <= LIMIT_RTOL for k in ("speed", "accel", "turn")},
+            flown={k: getattr(kin, k) for k in ("sample_dt", "max_speed", "max_accel",
+                                                 "max_turn_rate_deg_s")},
+            within_limits=kin.within,
             constraint_violation=best.violation,
             gain_over_start=(best.exact - start_value) / abs(start_value) if start_value else None,
         )  # fmt: skip

@@ -24,6 +24,7 @@ from trajopt.formulations.ocp import OCPProgramme
 from trajopt.formulations.waypoints import line_waypoints
 from trajopt.methods.dp import run_dp
 from trajopt.motion.bezier import BezierTrajectory
+from trajopt.motion.kinematics import LIMIT_KEYS, LIMITS_RTOL, LIMITS_SAMPLE_DT, flight_samples
 from trajopt.motion.ocp_trajectory import OCPTrajectory
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
 from trajopt.motion.vehicles import Limits
@@ -47,10 +48,10 @@ __all__ = [
     "start_trajectory",
 ]
 
-#: Sampling period [s] of the check of the limits as flown after every solve.
-CHECK_DT = 0.05
-#: Relative excess over a limit as flown still counted as within (float rounding).
-LIMIT_RTOL = 1e-9
+#: Sampling period [s] of the check of the limits as flown after every solve: the verdict's.
+CHECK_DT = LIMITS_SAMPLE_DT
+#: Relative excess over a limit as flown still counted as within: the verdict's.
+LIMIT_RTOL = LIMITS_RTOL
 #: Names of the warm starts (besides a Trajectory, a Result or an (M, 2) array).
 WARM_STARTS: tuple[str, ...] = ("dp", "ipopt", "line")
 
@@ -247,30 +248,27 @@ def clip_controls(pr: OCPProgramme, u: NDArray[np.float64] | None) -> Any:
 
 
 # ---------------------------------------------------------------------------- checks
-_KEYS = ("speed", "accel", "turn")
-
-
 def flown_report(
     traj: OCPTrajectory, limits: Limits, sample_dt: float = CHECK_DT
 ) -> dict[str, Any]:
-    """Maxima of speed, acceleration and turn rate as flown every ``sample_dt``, their
-    relative excess over the limits overall (``excess``) and per interval
-    (``interval_excess``, ``(3, n)``), and the positions sampled."""
-    t, fl = traj.flown(sample_dt)
+    """The verdict's samples of the flight (:func:`trajopt.motion.kinematics.flight_samples`):
+    the maxima of speed, acceleration and turn rate, their relative excess over the limits
+    overall (``excess``) and per interval (``interval_excess``, ``(3, n)``: what the method
+    tightens), and the positions sampled."""
+    fs = flight_samples(traj, sample_dt=sample_dt)
     caps = np.array([limits.v_max, limits.a_max, limits.omega_max])
-    k = traj.interval_of(t)
+    k = traj.interval_of(fs.t)
     per = np.full((3, traj.n_intervals), -1.0)
-    for i, key in enumerate(_KEYS):
-        np.maximum.at(per[i], k, fl[key] / caps[i] - 1.0)
-    m = max(1, math.ceil(traj.T / sample_dt - 1e-9))
+    for i, q in enumerate((fs.speed, fs.accel, fs.turn)):
+        np.maximum.at(per[i], k, q / caps[i] - 1.0)
     return {
         "sample_dt": sample_dt,
-        "max_speed": float(fl["speed"].max()),
-        "max_accel": float(fl["accel"].max()),
-        "max_turn_rate_deg_s": float(np.degrees(fl["turn"].max())),
-        "excess": {key: float(per[i].max()) for i, key in enumerate(_KEYS)},
+        "max_speed": float(fs.speed.max()),
+        "max_accel": float(fs.accel.max()),
+        "max_turn_rate_deg_s": float(np.degrees(fs.turn.max())),
+        "excess": {key: float(per[i].max()) for i, key in enumerate(LIMIT_KEYS)},
         "interval_excess": per,
-        "positions": traj.sample(np.linspace(0.0, traj.T, m + 1)),
+        "positions": fs.positions,
     }
 
 

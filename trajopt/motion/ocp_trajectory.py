@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
-from trajopt.motion.vehicles import Limits, Vehicle, get_vehicle
+from trajopt.motion.vehicles import Vehicle, get_vehicle
 
 __all__ = [
     "OCP_KINDS",
@@ -284,6 +284,12 @@ class OCPTrajectory:
         return np.linspace(0.0, self.T, self.n_intervals + 1)
 
     @property
+    def breakpoints(self) -> NDArray[np.float64]:
+        """Times ``t_1 .. t_n`` [s] where ``r''`` may jump (the verdict of
+        :mod:`trajopt.motion.kinematics` also samples just before each)."""
+        return self.times[1:]
+
+    @property
     def waypoints(self) -> NDArray[np.float64]:
         """Positions at ``t_i = i delta``, ``(N+1, 2)`` [m] (what the discrete metric reads)."""
         n_steps = round(self.T / self.delta)
@@ -352,28 +358,6 @@ class OCPTrajectory:
         integrator the interval's mean ``(a_k + a_{k+1}) / 2``, the acceleration flown)."""
         return self._eval(t)[1]
 
-    def flown(
-        self, sample_dt: float = 0.05
-    ) -> tuple[NDArray[np.float64], dict[str, NDArray[np.float64]]]:
-        """Times and the limited quantities as flown, every ``sample_dt`` seconds and just
-        before every node (``r''`` is one-sided there).
-
-        The double integrator's are :meth:`trajopt.motion.vehicles.Vehicle.flown` of ``r'``,
-        ``r''``; the unicycle's its state's speed ``v``, ``|v'|`` and ``|phi'|`` (its
-        controls as flown).
-        """
-        veh = get_vehicle(self.vehicle)
-        m = max(1, math.ceil(self.T / sample_dt - 1e-9))
-        t = np.concatenate([np.linspace(0.0, self.T, m + 1), self.times[1:] - 1e-9 * self.h])
-        x, u, _, dp, ddp = self._eval(t)
-        if veh.name == "double-integrator":
-            return t, veh.flown(dp, ddp)
-        return t, {"speed": np.abs(x[:, 2]), "accel": np.abs(u[:, 0]), "turn": np.abs(u[:, 1])}
-
     def interval_of(self, t: ArrayLike) -> NDArray[np.intp]:
         """The interval ``k`` holding each time (a node belongs to the interval after it)."""
         return self._locate(t)[0]
-
-    def limit_excess(self, limits: Limits, sample_dt: float = 0.05) -> dict[str, float]:
-        """Relative excess over each limit as flown (<= 0 within), see :meth:`flown`."""
-        return get_vehicle(self.vehicle).limit_excess(limits, self.flown(sample_dt)[1])

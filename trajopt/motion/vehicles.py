@@ -91,6 +91,9 @@ class Vehicle:
         Names of the state and control components (SI units in ``state_units``...).
     state_units, control_units : tuple of str
     description : str
+    tangential_accel : bool
+        ``a_max`` bounds the tangential acceleration ``|r'.r''| / |r'|`` only (else
+        ``|r''|``).
     """
 
     name: str
@@ -99,6 +102,7 @@ class Vehicle:
     state_units: tuple[str, ...]
     control_units: tuple[str, ...]
     description: str
+    tangential_accel: bool = False
 
     @property
     def n_x(self) -> int:
@@ -200,7 +204,7 @@ class Vehicle:
         cross = np.abs(v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0])
         moving = speed >= min_speed
         turn = np.where(moving, cross / np.where(moving, s2, 1.0), 0.0)
-        if self.name == "double-integrator":
+        if not self.tangential_accel:
             accel = np.hypot(a[:, 0], a[:, 1])
         else:
             pos = speed > 1e-9
@@ -239,6 +243,7 @@ VEHICLES: dict[str, Vehicle] = {
             ("m/s^2", "rad/s"),
             "speed and heading (the paper's model): p' = v (cos phi, sin phi), v' = dv, "
             "phi' = dphi; 0 <= v <= V_max, |dv| <= a_max, |dphi| <= omega_max",
+            tangential_accel=True,
         ),
     )
 }
