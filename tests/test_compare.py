@@ -156,6 +156,8 @@ def test_infeasible_T_is_refused_before_solving() -> None:
         cmp.compare(random_scenario(0, n_ue=10), T=40.0)
 
 
+# Every method on three networks; test_cli_compare aggregates two networks of the DP fast.
+@pytest.mark.slow
 def test_aggregate_over_networks(tmp_path: Path) -> None:
     comps = cmp.compare_networks(
         3, seed=4, T=160.0, make=lambda s: trajopt.make_scenario(s, n_mbs=2, n_ue=20),

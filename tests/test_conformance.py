@@ -78,7 +78,8 @@ def _check(res: trajopt.Result, best: float, claim: str, reference: float | None
         assert value >= reference - RTOL * abs(reference)
 
 
-@pytest.fixture(scope="module", params=[0, 1])
+# The second network in the slow tier: every entry still meets brute force in the fast one.
+@pytest.fixture(scope="module", params=[0, pytest.param(1, marks=pytest.mark.slow)])
 def case(request: pytest.FixtureRequest) -> tuple[trajopt.Scenario, dict[str, float]]:
     sc = _scenario(request.param)
     return sc, {obj: brute_force(sc, obj) for obj in OBJECTIVES}

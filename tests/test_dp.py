@@ -553,7 +553,10 @@ def test_solve_equals_path_enumeration_fine_tiny_grid(objective: str) -> None:
     assert close(res.objective, float(values.max()))
 
 
-@pytest.mark.parametrize(("n", "spacing"), [(4, 40.0), (6, 30.0), (13, 100.0), (49, 25.0)])
+@pytest.mark.parametrize(
+    ("n", "spacing"),
+    [(4, 40.0), (6, 30.0), (13, 100.0), pytest.param(49, 25.0, marks=pytest.mark.slow)],
+)
 def test_min_steps_equals_breadth_first_search(n: int, spacing: float) -> None:
     grid = Grid(0.0, (n - 1) * spacing, spacing, REACH)
     moves = disk(spacing, REACH)

@@ -132,7 +132,8 @@ def _best_rates(ues: tuple[int, ...]) -> dict[int, float]:
     return sol.stats["min_rate_best_achievable"]
 
 
-@pytest.mark.parametrize("share", [0.5, 0.8])
+# 0.8 branches for seconds; 0.5 already branches, with the same checks.
+@pytest.mark.parametrize("share", [0.5, pytest.param(0.8, marks=pytest.mark.slow)])
 def test_small_with_qos_is_the_same(
     monkeypatch: pytest.MonkeyPatch, served: list[bool], share: float
 ) -> None:
@@ -151,6 +152,7 @@ def test_small_plain_is_the_same(monkeypatch: pytest.MonkeyPatch, served: list[b
     _compare(on, off)
 
 
+@pytest.mark.slow  # the diagnosis's re-solves; test_infeasible_parameters_match_cvxpy is fast
 def test_infeasible_is_infeasible_as_before(
     monkeypatch: pytest.MonkeyPatch, served: list[bool]
 ) -> None:
@@ -348,6 +350,7 @@ def test_unsupported_options_go_through_cvxpy(
     assert served and not any(served)
 
 
+@pytest.mark.slow  # the paper-size MIP with presolve on, twice
 def test_user_solver_options_are_the_same(
     monkeypatch: pytest.MonkeyPatch, served: list[bool]
 ) -> None:
@@ -358,6 +361,7 @@ def test_user_solver_options_are_the_same(
         _compare(on, off)
 
 
+@pytest.mark.slow  # four interpreters importing CVXPY
 def test_env_switch() -> None:
     code = "import trajopt.solvers.highs_direct as h; print(h.ENABLED)"
     for value, expected in (("off", "False"), ("0", "False"), ("1", "True"), ("yes", "True")):

@@ -104,7 +104,8 @@ def path_index(paths: Paths, waypoints: np.ndarray) -> int:
 
 # ---------------------------------------------------------------- equal to the DP
 @pytest.mark.parametrize("warm_start", ["dp", None], ids=["dp-start", "cold"])
-@pytest.mark.parametrize("seed", [11, 12, 13])
+# Seed 11 in the fast tier; the further networks in the slow one.
+@pytest.mark.parametrize("seed", [11, *(pytest.param(s, marks=pytest.mark.slow) for s in (12, 13))])
 @pytest.mark.parametrize("objective", OBJ_NAMES)
 def test_mip_equals_dp_random_networks(seed: int, objective: str, warm_start: str | None) -> None:
     sc = random_scenario(seed, n_mbs=3, n_ue=20)

@@ -51,6 +51,10 @@ VARIANTS = {
 }
 
 
+#: The second network of each variant (more MBSs and UEs) in the slow tier only.
+SEEDS = [0, pytest.param(1, marks=pytest.mark.slow)]
+
+
 # --------------------------------------------------------------------------- NumPy oracle
 def _tau_exact(r_m: np.ndarray, sc: trajopt.Scenario) -> np.ndarray:
     """P.1410 ``tau_L`` typed from docs/model.md, one distance at a time (no vectorised tricks)."""
@@ -395,7 +399,7 @@ def test_gradient_and_hessian_match_finite_differences(small, variant, objective
 
 # --------------------------------------------------------------------------- pipeline
 @pytest.mark.parametrize("variant", list(VARIANTS))
-@pytest.mark.parametrize("seed", range(2))
+@pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
 def test_warm_started_nlp_never_below_the_dp(variant, seed, objective):
     sc = random_scenario(200 + seed, n_mbs=2 + seed, n_ue=12 + 4 * seed, **VARIANTS[variant])
@@ -581,7 +585,7 @@ def test_relay_gradient_and_hessian_match_finite_differences(small, variant, obj
 
 
 @pytest.mark.parametrize("variant", ["paper", "limited", "rma+shadow+dipole+mixture"])
-@pytest.mark.parametrize("seed", range(2))
+@pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
 def test_backhaul_nlp_never_below_the_dp(variant, seed, objective):
     sc = random_scenario(300 + seed, n_mbs=2 + seed, n_ue=12 + 4 * seed, **RELAY_VARIANTS[variant])

@@ -95,7 +95,7 @@ def _fd_limits(vehicle: str, traj, dt: float = 0.05) -> dict[str, float]:
     }
 
 
-@pytest.mark.parametrize("seed", [5, 11])
+@pytest.mark.parametrize("seed", [5, pytest.param(11, marks=pytest.mark.slow)])
 @pytest.mark.parametrize(("vehicle", "kind"), PAIRS)
 def test_limits_hold_as_flown(vehicle: str, kind: str, seed: int) -> None:
     res = solved(vehicle, kind, seed)

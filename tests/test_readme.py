@@ -31,8 +31,6 @@ from pathlib import Path
 import pytest
 from problems import REPO_ROOT
 
-pytestmark = pytest.mark.slow
-
 README = REPO_ROOT / "README.md"
 
 #: What the capitalised words of the synopsis stand for.
@@ -296,6 +294,7 @@ def test_every_bash_line_is_run_or_excluded_with_a_reason() -> None:
             )
 
 
+@pytest.mark.slow  # every command of the README, run: minutes in all
 @pytest.mark.parametrize("argv", _cases())
 def test_readme_command(
     argv: list[str], workdir: Path, monkeypatch: pytest.MonkeyPatch, capsys
@@ -312,6 +311,7 @@ def test_readme_command(
     assert text in captured.out + captured.err, f"{text!r} not in the output: {said}"
 
 
+@pytest.mark.slow  # the API tour solves with every method
 @pytest.mark.parametrize("index", range(len(_blocks("python"))))
 def test_readme_python_block(index: int, workdir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import matplotlib

@@ -352,8 +352,16 @@ def test_ocp_formulation_keeps_the_limits_and_the_start() -> None:
     assert best == sorted(best) and best[-1] == res.stats["objective_continuous_exact"]
 
 
-@pytest.mark.parametrize("model", ["second", "first"])
-@pytest.mark.parametrize(("seed", "objective"), [(1, "pf"), (0, "sum")])
+# One case in the fast tier: each is a whole SCA run on the OCP (seconds).
+@pytest.mark.parametrize(
+    ("seed", "objective", "model"),
+    [
+        pytest.param(1, "pf", "second", marks=pytest.mark.slow),
+        pytest.param(1, "pf", "first", marks=pytest.mark.slow),
+        pytest.param(0, "sum", "second", marks=pytest.mark.slow),
+        (0, "sum", "first"),
+    ],
+)
 def test_ocp_accepted_iterates_are_monotone(seed: int, objective: str, model: str) -> None:
     """The OCP formulation on the continuous metric: a point outside the limits has no
     exact J, so once an accepted point keeps them every later one does, and its J never

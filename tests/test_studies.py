@@ -751,7 +751,10 @@ def _synthetic(cap: dict[str, float], spread: float) -> eng.SweepResult:
     return eng.SweepResult(rows, config, len(rows), len(rows), 0, 0)
 
 
-@pytest.mark.parametrize(("better", "worse"), [("dp", "bezier"), ("bezier", "dp")])
+@pytest.mark.parametrize(
+    ("better", "worse"),
+    [("dp", "bezier"), pytest.param("bezier", "dp", marks=pytest.mark.slow)],  # the mirror
+)
 def test_report_reading_follows_the_numbers(tmp_path: Path, better: str, worse: str) -> None:
     res = _synthetic({better: 0.2, worse: 0.1}, spread=0.001)
     rep.write_report(res, tmp_path)
