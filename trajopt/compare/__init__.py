@@ -1,8 +1,8 @@
 """The comparison of methods on one exact metric, its figures, the grid refinement, the
 explanations of each formulation's pieces and the named rows (presets) it runs.
 
-``from trajopt.compare import compare, aggregate, Comparison, sir_map_db`` is the public
-face; the names load on first use (:pep:`562`), so that ``import trajopt`` (which hands on
+``from trajopt.compare import compare, aggregate, Comparison, limits_of, sir_map_db`` is the
+public face; the names load on first use (:pep:`562`), so that ``import trajopt`` (which hands on
 :mod:`trajopt.compare.explain`) does not load the comparison and its figures.
 """
 
@@ -18,6 +18,7 @@ _PUBLIC: dict[str, str] = {
     "aggregate": "comparison",
     "compare": "comparison",
     "compare_networks": "comparison",
+    "limits_of": "comparison",
     "load_comparison": "comparison",
     "sir_map_db": "comparison",
     "COMPARE_METHODS": "presets",
