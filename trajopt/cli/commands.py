@@ -60,7 +60,6 @@ from trajopt.model.scenario import (
     Scenario,
 )
 from trajopt.motion.bezier import SMOOTHERS
-from trajopt.problem.constraints import constraints_of
 from trajopt.problem.objectives import OBJECTIVES, objective_from
 from trajopt.problem.problem import PROBLEM_KEYS
 from trajopt.util.io import read_json, write_json_atomic
@@ -378,8 +377,10 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         _check_out_file(args.out, mkdir=args.mkdir)
     sc, posed = _load_problem(args)
     objective = args.objective or objective_from(posed.get("objective", "pf"))
-    T = args.T if args.T is not None else float(posed.get("T", 240.0))
-    constraints = constraints_of(posed.get("constraints"))
+    # the file's T and constraints as written: the checks of check_request and solve refuse
+    # a T that is not a number ("240", true) and constraints that are not a list of entries
+    T = args.T if args.T is not None else posed.get("T", 240.0)
+    constraints = posed.get("constraints")
     options = dict(args.set or [])
     given = {k: f"--set {k.replace('_', '-')}" for k in options}
     for flag, dest, _, _ in _METHOD_FLAGS:

@@ -15,6 +15,7 @@ import itertools
 import json
 import math
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -371,6 +372,11 @@ class Scenario:
                 f"(|destination - start| / v_max): the mission is infeasible"
             )
         n = T / self.delta
+        if not math.isfinite(n):  # a delta of a few denormals: more steps than a float holds
+            raise MissionError(
+                f"T = {T:g} s is more than {sys.float_info.max:.3g} steps of delta = "
+                f"{self.delta:g} s; delta must be larger"
+            )
         n_int = round(n)
         if n_int < 1 or abs(n - n_int) > _STEP_RTOL * max(1.0, n):
             raise MissionError(f"T = {T:g} s must be a whole multiple of delta = {self.delta:g} s")
@@ -423,9 +429,9 @@ class Scenario:
         if missing:
             raise ScenarioError(f"scenario is missing the required key(s): {', '.join(missing)}")
         unknown = sorted((str(k) for k in set(data) - SCENARIO_FIELDS), key=str)
-        if unknown:
+        if unknown:  # quoted: a key may be empty or end in a space
             raise ScenarioError(
-                f"unknown scenario key(s) {', '.join(unknown)}; valid: "
+                f"unknown scenario key(s) {', '.join(map(repr, unknown))}; valid: "
                 f"{', '.join(sorted(SCENARIO_FIELDS))}"
             )
         return cls(**dict(data))

@@ -229,7 +229,8 @@ def loads_json(text: str, source: str = "JSON input") -> Any:
         ) from None
     except _Refused as exc:
         raise JSONInputError(
-            f"{source} holds a number of {len(str(exc))} characters; the limit is {MAX_JSON_DIGITS}"
+            f"{source} holds a number of {len(str(exc))} characters{_where(text, str(exc))}; "
+            f"the limit is {MAX_JSON_DIGITS}"
         ) from None
     except json.JSONDecodeError as exc:
         raise JSONInputError(
@@ -237,6 +238,17 @@ def loads_json(text: str, source: str = "JSON input") -> Any:
         ) from None
     except RecursionError:  # nesting under the limit but beyond this interpreter's stack
         raise JSONInputError(f"{source} nests too deeply to be read") from None
+
+
+def _where(text: str, literal: str) -> str:
+    """Where ``literal`` first occurs in ``text``, as the parser's own errors say it
+    (``at line L, column C`` after a space): its hooks see a number's text, not its place."""
+    pos = text.find(literal)
+    if pos < 0:
+        return ""
+    line = text.count("\n", 0, pos) + 1
+    column = pos - (text.rfind("\n", 0, pos) + 1) + 1
+    return f" at line {line}, column {column}"
 
 
 def read_json(path: str | os.PathLike[str], source: str = "file") -> Any:

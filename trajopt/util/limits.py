@@ -354,6 +354,8 @@ def time_limit_seconds(limit_s: float | None = None) -> float:
 
 
 def _size(n_bytes: float) -> str:
+    if n_bytes >= 1e6 * _GIB:  # an absurd request (T = 1e300 s): three digits, not three hundred
+        return f"{n_bytes / _GIB:.3g} GiB"
     if n_bytes >= 0.1 * _GIB:
         return f"{n_bytes / _GIB:.1f} GiB"
     return f"{n_bytes / _MIB:.1f} MiB"
