@@ -92,6 +92,13 @@ TOL: dict[str, float] = {
     # between nodes, so only the rounding of a different evaluation remains (~1e-13 m),
     # carried into the continuous metric (sums of ~100 rates); 1e-9 relative is far above.
     "hermite_flight_rel": 1e-9,
+    # A verdict against the same flight sampled every 0.01 s (tests/hostile): path lengths
+    # and energies summed over ~24000 chords instead of ~30 segments, each sum rounded to a
+    # few ulps per term (~1e-12 relative); 1e-9 is the budgets' own tolerance.
+    "sampled_sum_rel": 1e-9,
+    # The independent grid search's band around a budget: a path within 1e-6 relative of it
+    # is neither surely kept nor surely broken (the DP's resource sums round differently).
+    "budget_band_rel": 1e-6,
 }
 
 
