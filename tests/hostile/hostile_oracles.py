@@ -244,3 +244,24 @@ def grid_feasible(
         e0, e1, e2 = power_w(np.array([0.0, 100.0, 100.0 * math.sqrt(2.0)]) / dt, {}) * dt
         keep &= a * e1 + d * e2 + (n_steps - a - d) * e0 <= joules * grow
     return bool(keep.any())
+
+
+def entries_feasible(
+    entries: Sequence[Mapping[str, Any]], n_steps: int, dt: float, *, strict: bool, rel: float
+) -> bool:
+    """:func:`grid_feasible` of a scenario file's ``"constraints"`` entries (zones, path and
+    energy budgets of the default power model; the tightest budget of each kind)."""
+    kinds = {e["type"] for e in entries}
+    if not kinds <= {"no_fly", "max_path_length", "energy_budget"} or any(
+        e.get("model") for e in entries if e["type"] == "energy_budget"
+    ):
+        raise ValueError(f"no independent grid search for {sorted(kinds)} of other models")
+    return grid_feasible(
+        [e for e in entries if e["type"] == "no_fly"],
+        n_steps,
+        dt,
+        min([e["metres"] for e in entries if e["type"] == "max_path_length"], default=None),
+        min([e["joules"] for e in entries if e["type"] == "energy_budget"], default=None),
+        strict=strict,
+        rel=rel,
+    )

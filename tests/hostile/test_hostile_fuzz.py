@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hostile_oracles import contradicts, flight, grid_feasible, judge
+from hostile_oracles import contradicts, entries_feasible, flight, judge
 from hostile_runner import Outcome, Worker, broken, not_infeasible, not_refused
 from tolerances import TOL
 
@@ -440,16 +440,13 @@ def _check_infeasible(case: Case, o: Outcome) -> str | None:
     doc = case.doc
     entries = doc.get("constraints") or []
     entries = [entries] if isinstance(entries, dict) else entries
-    kinds = {e["type"] for e in entries}
-    if not _on_default_grid(doc) or not kinds <= {"no_fly", "max_path_length", "energy_budget"}:
-        return None
-    if [e for e in entries if e["type"] == "energy_budget" and e.get("model")]:
-        return None
-    zones = [e for e in entries if e["type"] == "no_fly"]
-    metres = min([e["metres"] for e in entries if e["type"] == "max_path_length"], default=None)
-    joules = min([e["joules"] for e in entries if e["type"] == "energy_budget"], default=None)
+    if not _on_default_grid(doc) or any(
+        e["type"] == "min_rate" or (e["type"] == "energy_budget" and e.get("model"))
+        for e in entries
+    ):
+        return None  # the grid search knows the paper's grid and the default power model
     n_steps = round(float(doc.get("T", 240.0)) / 8.0)
-    if grid_feasible(zones, n_steps, 8.0, metres, joules, strict=True, rel=TOL["budget_band_rel"]):
+    if entries_feasible(entries, n_steps, 8.0, strict=True, rel=TOL["budget_band_rel"]):
         return "the DP says infeasible, but the grid search finds a path keeping everything"
     return None
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hostile_oracles import contradicts, flight, grid_feasible, judge
+from hostile_oracles import contradicts, entries_feasible, flight, judge
 from hostile_runner import Worker
 from tolerances import TOL
 
@@ -71,15 +71,9 @@ def _problem(rng: np.random.Generator) -> dict[str, Any]:
 
 
 def _grid(spec: dict[str, Any], strict: bool) -> bool:
-    cs = spec["constraints"]
-    return grid_feasible(
-        [c for c in cs if c["type"] == "no_fly"],
-        round(spec["T"] / 8.0),
-        8.0,
-        next((c["metres"] for c in cs if c["type"] == "max_path_length"), None),
-        next((c["joules"] for c in cs if c["type"] == "energy_budget"), None),
-        strict=strict,
-        rel=TOL["budget_band_rel"],
+    n_steps = round(spec["T"] / 8.0)
+    return entries_feasible(
+        spec["constraints"], n_steps, 8.0, strict=strict, rel=TOL["budget_band_rel"]
     )
 
 
