@@ -98,3 +98,21 @@ def test_a_bad_parameter_is_refused() -> None:
         RotaryWing(v0=0.0)
     with pytest.raises(trajopt.TrajoptError, match="rho"):
         RotaryWing(rho=float("nan"))
+
+
+def test_a_file_model_is_read_by_parameter_name_and_refused_otherwise() -> None:
+    assert RotaryWing.from_dict({"p0": 70.0}) == RotaryWing(p0=70.0)
+    for bad, named in (({"nope": 1}, "nope"), ([1, 2], "model"), ("x", "model")):
+        with pytest.raises(trajopt.TrajoptError, match=named):
+            RotaryWing.from_dict(bad)
+    for spec in (
+        {"type": "energy_penalised", "model": {"nope": 1}},
+        {"type": "energy_penalised", "model": [1, 2]},
+        {"type": "energy_penalised", "weight": 1e308},
+        {"type": "energy_penalised", "weight": -1.0},
+        {"type": "weighted_pf", "weights": [1e308, 1.0]},
+    ):
+        with pytest.raises(trajopt.TrajoptError, match="model|weight"):
+            trajopt.Problem.from_dict({"mbs": [[1, 1]], "ue": [[2, 2]], "objective": spec})
+    with pytest.raises(trajopt.TrajoptError, match="constraints"):
+        trajopt.Problem.from_dict({"mbs": [[1, 1]], "ue": [[2, 2]], "constraints": 3})

@@ -468,27 +468,11 @@ def classify(case: Case, o: Outcome, result: Path) -> tuple[str, str | None]:
     return f"exit {o.code}", o.describe()
 
 
-def _overflowing_objective(case: Case, o: Outcome) -> bool:
-    objective = case.doc.get("objective") if isinstance(case.doc, dict) else None
-    if not isinstance(objective, dict):
-        return False
-    numbers = [objective.get("weight"), *(objective.get("weights") or [])]
-    return any(isinstance(x, float) and abs(x) > 1e300 for x in numbers)
-
-
 #: Findings of this loop outside the command line's and the checks' code, each reported with
 #: its row in test_hostile_probes (a strict xfail): what, and whether an outcome is it. A
 #: file showing one is counted apart; the test then xfails naming them, and passes once they
 #: are fixed (remove the entry with its row's mark).
-KNOWN: dict[str, Callable[[Case, Outcome], bool]] = {
-    "an energy model of an unknown parameter, or not an object: an internal error": (
-        lambda case, o: (
-            "internal error: TypeError: RotaryWing.__init__()" in o.err
-            or ("internal error: AttributeError" in o.err and "to_dict" in o.err)
-        )
-    ),
-    "an objective weight near the float limit overflows the DP": _overflowing_objective,
-}
+KNOWN: dict[str, Callable[[Case, Outcome], bool]] = {}  # none open
 
 
 def test_fuzzed_scenario_files_are_solved_refused_or_infeasible(

@@ -5,9 +5,9 @@ or a Python call, in the probe process under a hang cap (:mod:`hostile_runner`),
 outcome it must have: exit status 2 and one line on stderr naming the field (bad input),
 1 with the mission's cause (infeasible), 0 (done), or the exception a Python call must
 raise, with a one-line message naming the argument; never a traceback, a hang or a crash.
-Rows marked ``xfail`` are findings outside the command line's and the checks' code, left to
-the owners of that code with the row as their reproduction (strict: fixing one fails its
-row until the mark goes).
+A finding outside the command line's and the checks' code gets its row as a strict
+``xfail``, the reproduction for the owners of that code (fixing it fails the row until the
+mark goes).
 """
 
 from __future__ import annotations
@@ -214,48 +214,28 @@ finally:
     cached._Shared.eval_buffer = evaluate
 result = code == 130 and err.getvalue() == "trajopt: interrupted\\n" and len(calls) == 5
 """, raises=None),
-    # findings left to their owners (reproductions)
-    "an energy model of an unknown parameter": pytest.param(_cli(
+    # findings of this tier, fixed where they were
+    "an energy model of an unknown parameter": _cli(
         "solve", "s.json", names=("nope",), files={"s.json": _file(constraints=[
             {"type": "energy_budget", "joules": 40000, "model": {"nope": 1}}])}),
-        marks=pytest.mark.xfail(strict=True, reason="problem/constraints: constraint_from_dict "
-                                "builds RotaryWing(**model) outside its TypeError handler: "
-                                "exit 1, internal error")),
-    "an objective's energy model of an unknown parameter": pytest.param(_cli(
+    "an objective's energy model of an unknown parameter": _cli(
         "solve", "s.json", names=("nope",), files={"s.json": _file(
             objective={"type": "energy_penalised", "model": {"nope": 1}})}),
-        marks=pytest.mark.xfail(strict=True, reason="problem/objectives: objective_from builds "
-                                "RotaryWing(**model) outside its TypeError handler: exit 1, "
-                                "internal error")),
-    "an objective's energy model that is a list": pytest.param(_cli(
+    "an objective's energy model that is a list": _cli(
         "solve", "s.json", names=("model",), files={"s.json": _file(
             objective={"type": "energy_penalised", "model": [1, 2]})}),
-        marks=pytest.mark.xfail(strict=True, reason="problem/objectives: energy_penalised takes "
-                                "any model and calls its to_dict: exit 1, internal error "
-                                "AttributeError")),
-    "an energy weight of 1e308": pytest.param(_cli(
+    "an energy weight of 1e308": _cli(
         "solve", "s.json", names=("weight",), nowhere=("RuntimeWarning",), files={"s.json": _file(
             objective={"type": "energy_penalised", "weight": 1e308})}),
-        marks=pytest.mark.xfail(strict=True, reason="problem/objectives: no bound keeps the "
-                                "penalty finite; the DP's rewards overflow (RuntimeWarnings) and "
-                                "it answers infeasible 'within the side constraints' with none")),
-    "pf weights of 1e308": pytest.param(_cli(
+    "pf weights of 1e308": _cli(
         "solve", "s.json", names=("weights",), nowhere=("RuntimeWarning",), files={"s.json": _file(
             objective={"type": "weighted_pf", "weights": [1e308] * 3})}),
-        marks=pytest.mark.xfail(strict=True, reason="problem/objectives: weights that overflow the "
-                                "DP's values are taken (RuntimeWarnings), and the refusal blames "
-                                "the grid: 'the destination is not reachable'")),
-    "mip --no-fly [[1e308, 1]]": pytest.param(_cli(
+    "mip --no-fly [[1e308, 1]]": _cli(
         "solve", "--method", "mip", "--no-fly", "[[1e308, 1]]", names=("no_fly[0]",),
         nowhere=("RuntimeWarning",)),
-        marks=pytest.mark.xfail(strict=True, reason="formulations/grid: Grid.index_of casts "
-                                "1e306 grid steps to int: a RuntimeWarning on stderr before the "
-                                "refusal's line")),
-    "Problem.from_dict constraints 3": pytest.param(_py(
+    "Problem.from_dict constraints 3": _py(
         "trajopt.Problem.from_dict({'mbs': [[1, 1]], 'ue': [[2, 2]], 'constraints': 3})",
         names=("constraints",)),
-        marks=pytest.mark.xfail(strict=True, reason="problem/constraints: constraints_of "
-                                "iterates a number: TypeError, not a TrajoptError")),
 }  # fmt: skip
 
 

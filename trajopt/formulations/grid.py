@@ -288,8 +288,10 @@ class Grid:
     def index_of(self, point: ArrayLike, name: str = "point") -> int:
         """Index of the node at ``point`` [m]; :class:`MissionError` if it is not a node."""
         x, y = (float(v) for v in np.asarray(point, dtype=float).ravel()[:2])
-        i = np.rint((np.array([x, y]) - self.lo) / self.spacing).astype(int)
-        if np.all((i >= 0) & (i < self.n)):
+        f = (np.array([x, y]) - self.lo) / self.spacing
+        # Bounds first: a far point's step count would overflow the cast to int.
+        if np.all(np.isfinite(f) & (f > -0.5) & (f < self.n - 0.5)):
+            i = np.rint(f).astype(int)
             node = self.coords[i]
             if np.all(np.abs(node - [x, y]) <= _ON_GRID_TOL_M):
                 return int(i[0] * self.n + i[1])

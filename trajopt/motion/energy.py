@@ -23,6 +23,7 @@ so one written law serves the exact check and the NLP.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,6 +102,29 @@ class RotaryWing:
     def to_dict(self) -> dict[str, float]:
         """The parameters, by field name."""
         return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
+
+    @classmethod
+    def from_dict(cls, entry: Any, field: str = "model") -> RotaryWing:
+        """The model of a file's ``{parameter: value}`` entry (``field`` names it in errors).
+
+        Raises
+        ------
+        TrajoptError
+            If ``entry`` is not an object, or names a parameter the model does not have.
+        """
+        if isinstance(entry, cls):
+            return entry
+        if not isinstance(entry, Mapping):
+            raise TrajoptError(
+                f"{field} must be an object of rotary-wing parameters; got {entry!r}"
+            )
+        unknown = sorted(set(map(str, entry)) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise TrajoptError(
+                f"{field} has unknown parameter(s) {', '.join(unknown)}; valid: "
+                f"{', '.join(cls.__dataclass_fields__)}"
+            )
+        return cls(**entry)
 
 
 #: The default UAV: the parameters of Zeng, Xu and Zhang (2019).

@@ -39,6 +39,11 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
+#: The largest weight an objective takes (weighted PF's ``w_k``, the energy penalty's
+#: ``lambda`` [1/J]): times any rate sum or energy the request limits allow, the DP's values
+#: stay finite, far from float64's overflow (beyond it, rescale the objective).
+MAX_WEIGHT = 1e12
+
 #: The tail level of the ``p5`` scheduler: the 5th percentile of the rates (and the level of
 #: the CVaR that stands in for it in the smooth surrogate).
 P5_LEVEL = 0.05
@@ -190,6 +195,8 @@ def weighted_pf(weights: ArrayLike) -> Objective:
         raise TrajoptError(f"weighted_pf weights must be numbers; got {weights!r}") from None
     if w.ndim != 1 or w.size == 0 or not np.all(np.isfinite(w)) or np.any(w < 0):
         raise TrajoptError("weighted_pf weights must be a list of non-negative finite numbers")
+    if np.any(w > MAX_WEIGHT):
+        raise TrajoptError(f"weighted_pf weights must be in [0, {MAX_WEIGHT:g}]; got {w.max():g}")
     ws = tuple(float(x) for x in w)
     return Objective(
         "weighted_pf",
@@ -218,6 +225,12 @@ def energy_penalised(
         raise TrajoptError(f"energy_penalised needs an additive objective; {b.name!r} is not")
     if isinstance(weight, bool) or not isinstance(weight, int | float) or not math.isfinite(weight):
         raise TrajoptError(f"energy_penalised weight must be a finite number [1/J]; got {weight!r}")
+    if not 0.0 <= weight <= MAX_WEIGHT:
+        raise TrajoptError(
+            f"energy_penalised weight must be in [0, {MAX_WEIGHT:g}] [1/J]; got {weight!r}"
+        )
+    if not isinstance(model, RotaryWing):
+        raise TrajoptError(f"energy_penalised model must be a RotaryWing; got {model!r}")
     params = None if b.params is None else {"base": b.to_dict(), "weight": float(weight)}
     if params is not None and model != ROTARY_WING:
         params["model"] = model.to_dict()
@@ -249,8 +262,8 @@ def objective_from(spec: str | Objective | Mapping[str, Any]) -> Objective:
     if isinstance(spec, Mapping) and "type" in spec:
         make = lookup(_FACTORIES, spec["type"], "objective type")
         kw = {k: v for k, v in spec.items() if k != "type"}
-        if "model" in kw and isinstance(kw["model"], Mapping):
-            kw["model"] = RotaryWing(**kw["model"])
+        if "model" in kw:
+            kw["model"] = RotaryWing.from_dict(kw["model"], "objective model")
         try:
             return make(**kw)
         except TypeError as exc:

@@ -8,7 +8,7 @@ a user's own constraint class is one more entry.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from trajopt.errors import TrajoptError, lookup
@@ -45,10 +45,10 @@ def constraint_from_dict(entry: Mapping[str, Any]) -> Constraint:
         )
     cls = lookup(CONSTRAINTS, entry["type"], "constraint type")
     fields = {k: v for k, v in entry.items() if k != "type"}
-    if cls is EnergyBudget and isinstance(fields.get("model"), Mapping):
+    if cls is EnergyBudget and "model" in fields:
         from trajopt.motion.energy import RotaryWing
 
-        fields["model"] = RotaryWing(**fields["model"])
+        fields["model"] = RotaryWing.from_dict(fields["model"], "energy_budget model")
     try:
         return cls(**fields)
     except TypeError as exc:
@@ -61,6 +61,11 @@ def constraints_of(items: Any) -> tuple[Constraint, ...]:
         return ()
     if isinstance(items, Constraint | Mapping) or isinstance(items, str):
         items = [items]
+    if not isinstance(items, Iterable):
+        raise TrajoptError(
+            f"constraints must be a list of Constraint objects or {{'type': ...}} entries; "
+            f"got {items!r}"
+        )
     out = []
     for c in items:
         if isinstance(c, Constraint):
