@@ -15,15 +15,22 @@ bit (``tests/test_parametric.py``).
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
 
-from trajopt.errors import lookup
+from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.soft_links import soft_link
-from trajopt.formulations.soft_network import check_supported, constant_net, shape_key, symbolic_net
+from trajopt.formulations.soft_network import (
+    LN10,
+    check_supported,
+    constant_net,
+    shape_key,
+    symbolic_net,
+)
 from trajopt.formulations.structured import (
     TWO_LEVEL,
     has_structured,
@@ -33,7 +40,8 @@ from trajopt.formulations.structured import (
     two_level_pays,
 )
 from trajopt.model.scenario import Scenario
-from trajopt.problem.objectives import P5_LEVEL
+from trajopt.motion.energy import RotaryWing
+from trajopt.problem.objectives import P5_LEVEL, Objective, objective_from
 from trajopt.util.caches import build_cache, cached
 from trajopt.util.lru import BuildCache
 
@@ -41,11 +49,15 @@ __all__ = [
     "CVAR_ALPHA",
     "PARAMETRIC_OBJECTIVES",
     "SURROGATES",
+    "WEIGHTED_PF",
+    "SmoothObjective",
     "StageFunctions",
     "Surrogate",
     "numpy_stage_hessian",
     "parametric_stage_functions",
     "shared_stage_functions",
+    "smooth_objective",
+    "soft_rate_functions",
     "stage_functions",
     "surrogate_function",
 ]
@@ -70,9 +82,18 @@ def _sur_p5(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
     return theta * cvar + (1.0 - theta) * ca.dot(a, r)
 
 
+def _sur_weighted_pf(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
+    return ca.dot(a, ca.log(lk.soft_rates())) / LN10
+
+
 @dataclass(frozen=True)
 class Surrogate:
-    """A smooth per-step surrogate: ``n_aux`` auxiliary variables per step and its builder."""
+    """A smooth per-step surrogate: ``n_aux`` auxiliary variables per step and its builder.
+
+    ``weighted``: it reads one weight per UE, ``a (K,)``, a parameter of every step;
+    ``ranked``: those weights are the frozen ranks of a percentile (``p5``), which the
+    pipeline sets at a point and solves a last stage on.
+    """
 
     name: str
     n_aux: int
@@ -83,6 +104,7 @@ class Surrogate:
     structured: Callable[..., tuple[Any, Any, Any]] | None = None
     #: ``scenario -> stage Hessian of n positions in NumPy, or None`` (where written).
     numpy_stage: Callable[[Scenario], Callable[..., tuple[Any, Any, Any]] | None] | None = None
+    ranked: bool = False
 
 
 #: Registry of per-step surrogates, keyed like :data:`trajopt.problem.objectives.OBJECTIVES`.
@@ -102,8 +124,15 @@ SURROGATES: dict[str, Surrogate] = {
         _sur_p5,
         "CVaR at P5_LEVEL of the soft rates (theta = 1) or frozen-rank percentile (theta = 0)",
         weighted=True,
+        ranked=True,
     ),
 }
+
+#: The smooth form of :func:`~trajopt.problem.objectives.weighted_pf`: ``sum_k a_k log10 R~_k``
+#: of the soft rates, its weights ``a`` parameters of the programme.
+WEIGHTED_PF = Surrogate(
+    "weighted_pf", 0, _sur_weighted_pf, "weighted sum of the log10 soft rates", weighted=True
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,8 +159,18 @@ class StageFunctions:
     n_data: int = 0
 
 
-def _build_stage(scenario: Scenario, objective: str, parametric: bool) -> StageFunctions:
-    sur = lookup(SURROGATES, objective, "objective")
+def _surrogate(objective: str | Surrogate) -> Surrogate:
+    """A surrogate given as itself or by its name in :data:`SURROGATES`."""
+    if isinstance(objective, Surrogate):
+        return objective
+    return lookup(SURROGATES, objective, "objective")
+
+
+def _build_stage(
+    scenario: Scenario, objective: str | Surrogate, parametric: bool
+) -> StageFunctions:
+    sur = _surrogate(objective)
+    objective = _function_name(sur.name)
     check_supported(scenario)
     r = ca.SX.sym("r", 2)
     t = ca.SX.sym("t", sur.n_aux)
@@ -165,9 +204,15 @@ def _build_stage(scenario: Scenario, objective: str, parametric: bool) -> StageF
     )
 
 
+def _function_name(name: str) -> str:
+    """``name`` as the tail of a CasADi function's name (letters, digits, single ``_``)."""
+    return re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9]", "_", name)).strip("_") or "user"
+
+
 @cached(64, "per (scenario, objective): above the 32 transcriptions built on them")
-def stage_functions(scenario: Scenario, objective: str) -> StageFunctions:
-    """The cached :class:`StageFunctions` of ``scenario`` and ``objective``."""
+def stage_functions(scenario: Scenario, objective: str | Surrogate) -> StageFunctions:
+    """The cached :class:`StageFunctions` of ``scenario`` and ``objective`` (a name in
+    :data:`SURROGATES` or a :class:`Surrogate`)."""
     return _build_stage(scenario, objective, parametric=False)
 
 
@@ -238,3 +283,125 @@ def surrogate_function(scenario: Scenario, objective: str) -> ca.Function:
     Output: the scalar surrogate, in the units of the objective.
     """
     return stage_functions(scenario, objective).value
+
+
+# ---------------------------------------------------------------------------- soft rates
+def _build_soft_rates(scenario: Scenario, parametric: bool) -> ca.Function:
+    """``(r (2,) [km], beta [1/dB], [net]) -> R~ (K,)`` [bps/Hz]: the soft rates of one
+    position (:meth:`~trajopt.formulations.soft_links._Link.soft_rates`)."""
+    check_supported(scenario)
+    r = ca.SX.sym("r", 2)
+    beta = ca.SX.sym("beta")
+    if parametric:
+        net, data = symbolic_net(scenario)
+        ins, names = [r, beta, data], ["r", "beta", "net"]
+    else:
+        net = constant_net(scenario)
+        ins, names = [r, beta], ["r", "beta"]
+    rates = soft_link(scenario, r, beta, net).soft_rates()
+    return ca.Function("soft_rates", ins, [rates], names, ["R"])
+
+
+@cached(64, "per scenario, as stage_functions")
+def _soft_rates(scenario: Scenario) -> ca.Function:
+    return _build_soft_rates(scenario, parametric=False)
+
+
+_parametric_rates: BuildCache[ca.Function] = build_cache(
+    f"{__name__}._parametric_rates", PARAMETRIC_CACHE_SIZE, "per shape, as _parametric"
+)
+
+
+def soft_rate_functions(scenario: Scenario, parametric: bool = False) -> ca.Function:
+    """The cached soft rates of one position, ``(r, beta) -> R~ (K,)`` of ``scenario``'s
+    network, or (``parametric``) ``(r, beta, net) -> R~`` of its shape, the network as
+    :func:`~trajopt.formulations.soft_network.network_data`, like
+    :func:`parametric_stage_functions`."""
+    if parametric:
+        key = shape_key(scenario)
+        return _parametric_rates.get(key, lambda: _build_soft_rates(scenario, parametric=True))
+    return _soft_rates(scenario)
+
+
+# ---------------------------------------------------------------------------- objectives
+@dataclass(frozen=True)
+class SmoothObjective:
+    """How the NLP optimises an objective: its per-step surrogate and its energy penalty.
+
+    Compared and hashed by what shapes a programme (``surrogate``, ``schedule``,
+    ``energy_model``): the weights and the penalty's weight are its parameters, so one build
+    serves every weight vector and every ``lambda``.
+
+    Attributes
+    ----------
+    surrogate : str or Surrogate
+        What :func:`stage_functions` takes: a name of :data:`SURROGATES` or a
+        :class:`Surrogate`.
+    schedule : str
+        The key of :data:`~trajopt.formulations.smoothing.DEFAULT_BETAS` its continuation
+        follows by default.
+    energy_model : RotaryWing or None
+        The power model of an energy penalty ``- lambda E`` (None: no penalty).
+    weights : tuple of float (K,) or None
+        The per-UE weights ``a`` of a weighted surrogate that is not ranked
+        (:data:`WEIGHTED_PF`).
+    energy_weight : float [1/J]
+        ``lambda``.
+    """
+
+    surrogate: str | Surrogate
+    schedule: str
+    energy_model: RotaryWing | None = None
+    weights: tuple[float, ...] | None = field(default=None, compare=False, repr=False)
+    energy_weight: float = field(default=0.0, compare=False)
+
+    @property
+    def spec(self) -> Surrogate:
+        """The :class:`Surrogate` itself."""
+        return _surrogate(self.surrogate)
+
+
+def smooth_objective(objective: str | Objective | SmoothObjective) -> SmoothObjective:
+    """The :class:`SmoothObjective` of an objective (a name or an
+    :class:`~trajopt.problem.objectives.Objective`).
+
+    The paper's schedulers by name (:data:`SURROGATES`), ``weighted_pf`` as
+    :data:`WEIGHTED_PF` with its weights, a user's own additive objective with a ``smooth``
+    form by that form of the soft rates (its continuation that of ``sum``), and an
+    energy-penalised one as its base with the penalty. Whether an objective is the one its
+    name says is the method's declaration to check (:meth:`trajopt.methods.Method.refusal`).
+
+    Raises
+    ------
+    TrajoptError
+        For an objective with no smooth form.
+    """
+    if isinstance(objective, SmoothObjective):
+        return objective
+    obj = objective_from(objective)
+    core = obj.base if obj.base is not None else obj
+    penalty: dict[str, Any] = {}
+    if obj.energy_weight:
+        penalty = {"energy_model": obj.energy_model, "energy_weight": obj.energy_weight}
+    if core.smooth is not None and core.additive:
+        return SmoothObjective(_user_surrogate(core.name, core.smooth), "sum", **penalty)
+    if core.smooth is None and core.name in SURROGATES:
+        return SmoothObjective(core.name, core.name, **penalty)
+    if core.name == WEIGHTED_PF.name and core.params:
+        weights = tuple(float(w) for w in core.params["weights"])
+        return SmoothObjective(WEIGHTED_PF, "pf", weights=weights, **penalty)
+    raise TrajoptError(
+        f"objective {obj.name!r} has no smooth form for the NLP (an additive objective takes "
+        "one as Objective(..., smooth=lambda rates, xp: ...))"
+    )
+
+
+@cached(32, "a user's smooth objectives in use: each builds its stage functions once")
+def _user_surrogate(name: str, smooth: Callable[[Any, Any], Any]) -> Surrogate:
+    """A user's ``smooth(soft rates (K,), xp) -> C~`` as a :class:`Surrogate` (cached, so
+    that its stage functions are built once)."""
+
+    def build(lk: Any, t: Any, tau: Any, sc: Scenario, theta: Any, a: Any) -> Any:
+        return smooth(lk.soft_rates(), ca)
+
+    return Surrogate(name, 0, build, "the objective's own smooth form of the soft rates")

@@ -18,6 +18,13 @@ parameters ``p`` (:func:`~trajopt.formulations.soft_network.network_data`): the 
 of a scenario is that programme with its network's data, so every network of the shape
 runs the same compiled code and the same solvers (``sum`` and ``p5`` keep their network in
 the programme: :data:`~trajopt.formulations.surrogates.PARAMETRIC_OBJECTIVES` says why).
+
+Side constraints (``docs/posing.md``) are rows of the programme, part of its structure:
+each constraint's smooth form written with the primitives of
+:class:`~trajopt.formulations.smooth_side.WaypointContext` (sub-node points along every
+segment, the soft capacities, the length and the energy of the segments), after the
+limits. An energy penalty ``- lambda E`` joins the objective with ``lambda`` the last
+parameter, and weighted PF's weights are parameters too: one build per structure.
 """
 
 from __future__ import annotations
@@ -34,9 +41,18 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations import codegen
+from trajopt.formulations.smooth_side import SideRows, WaypointContext, side_rows
 from trajopt.formulations.soft_network import network_data
-from trajopt.formulations.surrogates import StageFunctions, shared_stage_functions
+from trajopt.formulations.surrogates import (
+    SmoothObjective,
+    StageFunctions,
+    shared_stage_functions,
+    smooth_objective,
+    soft_rate_functions,
+)
 from trajopt.model.scenario import Scenario
+from trajopt.problem.constraints.base import Constraint
+from trajopt.problem.objectives import Objective
 from trajopt.util.caches import build_cache, cached
 from trajopt.util.lru import BuildCache
 
@@ -167,6 +183,20 @@ class Transcription:
     lock : threading.Lock
         Held while one of its solvers runs: the solvers (and their work memory) are
         shared, so concurrent solves of one structure (threads) take turns.
+    ranked : bool
+        Whether the weights are a percentile's frozen ranks (``p5``), set per stage.
+    side : SideRows or None
+        The side constraints' rows, the last ``side.n`` of ``g``
+        (:func:`~trajopt.formulations.smooth_side.side_rows`).
+    constraints : tuple of Constraint
+        The side constraints those rows hold.
+    penalised : bool
+        Whether ``p`` ends with an energy penalty's ``lambda`` [1/J].
+    objective_weights : (K,) or None
+        The weights of a weighted surrogate that is not ranked (weighted PF), which
+        :meth:`params` sets when no stage weights are given.
+    energy_weight : float [1/J]
+        The penalty's ``lambda``, which :meth:`params` appends.
     """
 
     scenario: Scenario
@@ -187,6 +217,30 @@ class Transcription:
     n_data: int = 0
     data: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0), repr=False)
     shared: Transcription | None = field(default=None, repr=False)
+    ranked: bool = False
+    side: SideRows | None = field(default=None, repr=False)
+    constraints: tuple[Constraint, ...] = ()
+    penalised: bool = False
+    objective_weights: NDArray[np.float64] | None = field(default=None, repr=False)
+    energy_weight: float = 0.0
+
+    @property
+    def n_side(self) -> int:
+        """Rows of the side constraints (the last of ``g``)."""
+        return 0 if self.side is None else self.side.n
+
+    def with_objective(self, smooth: SmoothObjective) -> Transcription:
+        """This programme with ``smooth``'s values: the weights and ``lambda`` its
+        :meth:`params` set (the solvers stay the programme's own)."""
+        w = None if smooth.weights is None else np.asarray(smooth.weights, dtype=float)
+        if w is not None and w.shape != (self.n_weights,):
+            raise TrajoptError(f"the objective has {w.size} weights for {self.n_weights} UEs")
+        return dataclasses.replace(
+            self,
+            objective_weights=w,
+            energy_weight=float(smooth.energy_weight),
+            shared=self.solver_programme,
+        )
 
     @property
     def solver_programme(self) -> Transcription:
@@ -220,11 +274,7 @@ class Transcription:
             raise TrajoptError(f"warm start waypoints must have shape ({n + 1}, 2); got {wp.shape}")
         if not np.all(np.isfinite(wp)):
             raise TrajoptError("warm start waypoints must be finite numbers (metres)")
-        z = np.zeros((n, 2 + self.n_aux))
-        z[:, :2] = wp[:n] / 1000.0
-        if self.n_aux and aux is not None:
-            z[:, 2:] = np.asarray(aux, dtype=float).reshape(n, self.n_aux)
-        return np.concatenate([z.ravel(), wp[n] / 1000.0])
+        return _packed(wp, self.n_aux, aux)
 
     def _unpack_full(self, full: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
         n, d = self.n_steps, 2 + self.n_aux
@@ -268,11 +318,13 @@ class Transcription:
             lbx[:, 2:] = ubx[:, 2:] = 0.0
         start, end = self._endpoints_km()
         lbx[0, :2] = ubx[0, :2] = start
+        n_limits = self.n_g - self.n_side
+        side_lb, side_ub = (self.side.lb, self.side.ub) if self.side else (np.zeros(0),) * 2
         return {
             "lbx": np.concatenate([lbx.ravel(), end]),
             "ubx": np.concatenate([ubx.ravel(), end]),
-            "lbg": np.full(self.n_g, -np.inf),
-            "ubg": np.full(self.n_g, -G_MARGIN),
+            "lbg": np.concatenate([np.full(n_limits, -np.inf), side_lb]),
+            "ubg": np.concatenate([np.full(n_limits, -G_MARGIN), side_ub]),
         }
 
     def bounds(
@@ -281,7 +333,8 @@ class Transcription:
         radius_m: float | None = None,
         fix_aux: bool = False,
     ) -> dict[str, NDArray[np.float64]]:
-        """``lbx, ubx, lbg, ubg``: the flight square, ``g <= -G_MARGIN``.
+        """``lbx, ubx, lbg, ubg``: the flight square, the limits ``g <= -G_MARGIN``, the
+        side constraints' rows within their tightened bounds.
 
         Parameters
         ----------
@@ -301,11 +354,13 @@ class Transcription:
         theta: float = 1.0,
         weights: ArrayLike | None = None,
     ) -> NDArray[np.float64]:
-        """The parameter vector ``p`` of one stage (layout :data:`PARAM_NAMES`, then ``a``).
+        """The parameter vector ``p`` of one stage (layout :data:`PARAM_NAMES`, then ``a``,
+        the network's data, and an energy penalty's ``lambda``).
 
         ``theta`` and ``weights`` (``(N, K)``, the frozen-rank weights of ``p5``) only
         matter for ``p5``: ``theta = 1`` is the CVaR surrogate, ``theta = 0`` the
-        weighted soft rates ``sum_k a_ik R~_k(r_i)``.
+        weighted soft rates ``sum_k a_ik R~_k(r_i)``. Without ``weights``, a weighted
+        surrogate that is not ranked reads :attr:`objective_weights` at every step.
         """
         sc = self.scenario
         step = sc.v_max * sc.delta / 1000.0  # km per step
@@ -313,9 +368,12 @@ class Transcription:
         turn = min(math.radians(sc.turn_rate_max_deg_s) * sc.delta, math.pi)
         head = [beta, tau, 1.0 / step**2, 1.0 / acc**2, math.cos(turn), theta]
         a = np.zeros((self.n_steps, self.n_weights))
+        if weights is None and self.objective_weights is not None:
+            weights = np.broadcast_to(self.objective_weights, a.shape)
         if weights is not None and self.n_weights:
             a[:] = np.asarray(weights, dtype=float).reshape(self.n_steps, self.n_weights)
-        return np.concatenate([np.asarray(head, dtype=float), a.ravel(), self.data])
+        tail = [self.energy_weight] if self.penalised else []
+        return np.concatenate([np.asarray(head, dtype=float), a.ravel(), self.data, tail])
 
     def surrogate_value(self, x: ArrayLike, p: ArrayLike) -> float:
         """``sum_{i<N} C~(r_i, t_i)`` at ``x`` for parameters ``p`` (units of the objective)."""
@@ -334,11 +392,17 @@ def share_per_shape() -> bool:
 
 
 def _build(
-    sc: Scenario, n: int, objective: str, kinematic: bool, per_shape: bool = False
+    sc: Scenario,
+    n: int,
+    objective: str | Objective | SmoothObjective,
+    kinematic: bool,
+    per_shape: bool = False,
+    constraints: tuple[Constraint, ...] = (),
 ) -> Transcription:
     """The programme of ``sc`` (``per_shape``: of its shape, not bound to a network; its
     stage functions: :func:`~trajopt.formulations.surrogates.shared_stage_functions`)."""
-    fns, _ = shared_stage_functions(sc, objective, per_shape)
+    smooth = smooth_objective(objective)
+    fns, _ = shared_stage_functions(sc, smooth.surrogate, per_shape)
     d = 2 + fns.n_aux
     n_z = d * n
     # x leaves the fixed endpoints out (see Transcription.pack); ``full`` puts them back.
@@ -348,10 +412,12 @@ def _build(
     full = ca.vertcat(start, x, end)
     n_w, n_data = fns.n_weights, fns.n_data
     n_head = len(PARAM_NAMES)
-    p = ca.MX.sym("p", n_head + n * n_w + n_data)
+    penalised = smooth.energy_model is not None
+    p = ca.MX.sym("p", n_head + n * n_w + n_data + int(penalised))
     beta, tau, inv_step2, inv_acc2, cos_turn, theta = ca.vertsplit(p[:n_head])
     weights = ca.reshape(p[n_head : n_head + n * n_w], n_w, n) if n_w else ca.MX(0, n)
-    net = p[n_head + n * n_w :]  # the same for every step: the maps repeat it
+    # the same for every step: the maps repeat it
+    net = p[n_head + n * n_w : n_head + n * n_w + n_data]
     z = ca.reshape(full[:n_z], d, n)  # column i = (r_i, t_i)
     pos = ca.horzcat(z[:2, :], end)  # (2, N+1), column i = r_i
     aux = z[2:, :]
@@ -363,17 +429,29 @@ def _build(
     (value_map, grad_map, hess_map), native = objective_functions(fns, n, shared)
     f = -ca.sum2(value_map(*args)) / scale
     c_g, grad = grad_map(*args)
+    f_value = -ca.sum2(c_g) / scale
     # Derivatives in the full layout, then the rows and columns of x (r_0 and r_N dropped).
     grad_f = ca.vec(grad)[2:] * (-1.0 / scale)
     _, _, hess = hess_map(*args)
     hess_f = ca.MX(block_sparsity(n, d), ca.vec(hess))[2:-2, 2:-2] * (-1.0 / scale)
 
     step = pos[:, 1:] - pos[:, :-1]
+    ctx = _context(sc, pos, step, beta, net if n_data else None)
+    if penalised:  # + lambda E / K: the objective is minus the surrogate, per UE
+        penalty = p[-1] * ctx.at(1).energy(smooth.energy_model.power_of_sq) / scale
+        f, f_value = f + penalty, f_value + penalty
+        grad_f = grad_f + ca.gradient(penalty, x)
+        hess_f = hess_f + ca.hessian(penalty, x)[0]
     g_parts = [(ca.sum1(step**2) * inv_step2 - 1.0).T]
     if kinematic and n >= 2:
         kin = _kinematic_function().map(n - 1, MAP_MODE)
         g_acc, g_turn = kin(pos[:, :-2], pos[:, 1:-1], pos[:, 2:], inv_acc2, cos_turn, inv_step2)
         g_parts += [g_acc.T, g_turn.T]
+    side = None
+    if constraints:
+        x_line = _packed(line_waypoints(sc, n), fns.n_aux)[2:-2]
+        side = side_rows(ctx, constraints, x, p, x_line, G_MARGIN)
+        g_parts.append(side.g)
     g = ca.vertcat(*g_parts)
     n_g = int(g.numel())
     lam_f = ca.MX.sym("lam_f")
@@ -382,7 +460,7 @@ def _build(
     ins = [x, p, lam_f, lam_g]
     hess_full = lam_f * hess_f + hess_g
     derivatives = {
-        "grad_f": ca.Function("nlp_grad_f", [x, p], [-ca.sum2(c_g) / scale, grad_f]),
+        "grad_f": ca.Function("nlp_grad_f", [x, p], [f_value, grad_f]),
         "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(hess_full)]),
         "hess_lag_full": ca.Function("nlp_hess_l", ins, [hess_full]),
     }
@@ -390,7 +468,7 @@ def _build(
     return Transcription(
         scenario=sc,
         n_steps=n,
-        objective=objective,
+        objective=smooth.spec.name,
         kinematic=kinematic,
         nlp=nlp,
         nlp_cached=nlp,
@@ -403,24 +481,77 @@ def _build(
         f_fun=ca.Function("f", [x, p], [f]),
         codegen=native,
         n_data=n_data,
+        ranked=smooth.spec.ranked,
+        side=side,
+        constraints=tuple(constraints),
+        penalised=penalised,
     )
 
 
+def _context(sc: Scenario, pos: Any, steps: Any, beta: Any, net: Any) -> WaypointContext:
+    """The side constraints' primitives on positions ``pos`` (2, N+1) and steps ``steps``
+    (2, N) [km], the soft rates at ``beta`` (of the network ``net``, or the scenario's own
+    for None)."""
+    n = int(steps.shape[1])
+
+    def rates() -> Any:
+        fn = soft_rate_functions(sc, parametric=net is not None)
+        return fn.map(n, MAP_MODE)(pos[:, :n], beta, *([] if net is None else [net]))
+
+    return WaypointContext(
+        pos_km=pos, steps_km=steps, step_m=sc.v_max * sc.delta, dt=sc.delta, n_ue=sc.n_ue,
+        rates=rates,
+    )  # fmt: skip
+
+
+def _packed(
+    waypoints_m: NDArray[np.float64], n_aux: int, aux: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """``(r_0, t_0, ..., r_{N-1}, t_{N-1}, r_N)`` [km] of waypoints ``(N+1, 2)`` [m]."""
+    n = waypoints_m.shape[0] - 1
+    z = np.zeros((n, 2 + n_aux))
+    z[:, :2] = waypoints_m[:n] / 1000.0
+    if n_aux and aux is not None:
+        z[:, 2:] = np.asarray(aux, dtype=float).reshape(n, n_aux)
+    return np.concatenate([z.ravel(), waypoints_m[n] / 1000.0])
+
+
 def transcription(
-    scenario: Scenario, n_steps: int, objective: str, kinematic: bool = False
+    scenario: Scenario,
+    n_steps: int,
+    objective: str | Objective | SmoothObjective,
+    kinematic: bool = False,
+    *,
+    constraints: tuple[Constraint, ...] = (),
 ) -> Transcription:
-    """The cached :class:`Transcription` of one structure (scenario, N, objective, kinematic):
-    the programme of the scenario's shape (built once per shape) bound to its network."""
-    return _cached_transcription(scenario, int(n_steps), str(objective), bool(kinematic))
+    """The cached :class:`Transcription` of one structure (scenario, N, objective, kinematic,
+    side constraints): the programme of the scenario's shape (built once per shape) bound to
+    its network, and to the objective's weights and penalty.
+
+    ``objective``: a name, an :class:`~trajopt.problem.objectives.Objective` or its
+    :class:`~trajopt.formulations.surrogates.SmoothObjective`.
+    """
+    smooth = smooth_objective(objective)
+    tr = _cached_transcription(scenario, int(n_steps), smooth, bool(kinematic), tuple(constraints))
+    if smooth.weights is None and not smooth.energy_weight:
+        return tr
+    return tr.with_objective(smooth)
 
 
 @cached(32, "bound programmes in use: the NLP rows of a sweep worker's networks, one T each")
-def _cached_transcription(sc: Scenario, n: int, objective: str, kinematic: bool) -> Transcription:
+def _cached_transcription(
+    sc: Scenario,
+    n: int,
+    smooth: SmoothObjective,
+    kinematic: bool,
+    constraints: tuple[Constraint, ...],
+) -> Transcription:
     per_shape = share_per_shape()
-    key = (shared_stage_functions(sc, objective, per_shape)[1], n, objective, kinematic)
+    shape = shared_stage_functions(sc, smooth.surrogate, per_shape)[1]
+    key = (shape, n, smooth, kinematic, constraints)
 
     def build() -> Transcription:
-        return _build(sc, n, objective, kinematic, per_shape)
+        return _build(sc, n, smooth, kinematic, per_shape, constraints)
 
     return _SHAPES.get(key, build).bind(sc)
 

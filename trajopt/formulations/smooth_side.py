@@ -1,0 +1,291 @@
+r"""The side constraints in a waypoint transcription: the primitives a constraint's smooth
+form is written with (:class:`~trajopt.problem.constraints.base.SmoothContext`), and its
+rows, scaled, with bounds that hold exactly.
+
+The transcriptions hold positions ``r_0 .. r_N`` [km] and steps ``d_i`` (``r_{i+1} - r_i``,
+or the shooting transcription's controls). :class:`WaypointContext` offers
+
+- ``points``: sub-node points ``r_i + (j / S) d_i``, ``j = 0 .. S-1``, along each straight
+  segment, and ``r_N`` [m], ``(N S + 1, 2)``. With the speed limit ``|d_i| <= V_max delta``,
+  two consecutive points are at most ``V_max delta / S`` apart (``point_spacing``), which a
+  keep-out's margin covers (:meth:`trajopt.problem.constraints.NoFly.margin_for`). ``S`` is
+  chosen per constraint (:func:`subnodes_for`): the fewest points whose margin is at most
+  :data:`SUBNODE_MARGIN_M`, at most :data:`MAX_SUBNODES`;
+- ``capacity(ues)``: ``(1/N) sum_{i<N} R~_k(r_i)`` of the soft rates
+  (:func:`~trajopt.formulations.surrogates.soft_rate_functions`) at the stage's ``beta``;
+- ``path_length()``: ``sum_i sqrt(|d_i|^2 + eps^2)``, an upper bound of the length as flown,
+  smooth at a hover (:data:`PATH_EPS_M`);
+- ``energy(power_of_sq)``: ``sum_i P(|d_i|^2 / delta^2) delta``, the energy of straight
+  segments flown at constant speed, with every square root of the power law read as
+  ``sqrt(a + eps)`` (:data:`ENERGY_SQRT_EPS`): differentiable at a hover, where ``V^3 =
+  V^2 sqrt(V^2)`` has an infinite second factor's derivative, and an upper bound of the
+  energy for a law that grows with each of its square roots (the rotary wing's).
+
+:func:`side_rows` collects every constraint's rows, each block divided by its magnitude
+(its finite bounds, or its largest value on the straight line), so that the solver's
+absolute feasibility tolerance means the same in every block, and its bounds tightened by
+:data:`~trajopt.formulations.waypoints.G_MARGIN` so that a point the solver calls feasible
+keeps them exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.errors import TrajoptError
+from trajopt.problem.constraints.base import Constraint
+
+__all__ = [
+    "ENERGY_SQRT_EPS",
+    "MAX_SUBNODES",
+    "PATH_EPS_M",
+    "SUBNODE_MARGIN_M",
+    "SideRows",
+    "WaypointContext",
+    "side_rows",
+    "subnodes_for",
+]
+
+#: A keep-out's margin [m] the sub-node points aim at: the fewest points per segment whose
+#: margin is at most this (a 120 m disc: 7 points, 0.42 m at 17.7 m/s for 8 s).
+SUBNODE_MARGIN_M = 0.5
+#: Most sub-node points per segment (a polygon's margin is half their spacing: 2.2 m at 32).
+MAX_SUBNODES = 32
+#: ``eps`` [m] of the path length ``sqrt(|d|^2 + eps^2)``: a hover step counts 1 m. On the
+#: binding budgets of the paper's and the reference network (1500-1700 m) 0.1 m took up to
+#: three times the iterations (289 against 107 at 1700 m) and ended lower.
+PATH_EPS_M = 1.0
+#: ``eps`` of the energy's square roots ``sqrt(a + eps)`` (their arguments are O(1) and
+#: ``V^2`` [m^2/s^2]): under 0.02 J over a 240 s mission with the default rotary wing.
+ENERGY_SQRT_EPS = 1e-6
+
+
+class _GuardedSqrt:
+    """CasADi with ``sqrt(a)`` read as ``sqrt(a + ENERGY_SQRT_EPS)``."""
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(ca, name)
+
+    @staticmethod
+    def sqrt(a: Any) -> Any:
+        return ca.sqrt(a + ENERGY_SQRT_EPS)
+
+
+def _subnode_maps(n: int, s: int) -> tuple[ca.DM, ca.DM]:
+    """Constant ``(N, N S)`` matrices ``E``, ``F`` with ``r E + d F`` the sub-node points
+    ``r_i + (j / S) d_i`` (column ``i S + j``)."""
+    cols = np.arange(n * s)
+    rows = cols // s
+    frac = (cols % s) / s
+    e = ca.DM(ca.Sparsity.triplet(n, n * s, rows.tolist(), cols.tolist()), 1.0)
+    keep = frac > 0
+    f_sp = ca.Sparsity.triplet(n, n * s, rows[keep].tolist(), cols[keep].tolist())
+    return e, ca.DM(f_sp, frac[keep].tolist())
+
+
+class WaypointContext:
+    """The :class:`~trajopt.problem.constraints.base.SmoothContext` of a waypoint
+    transcription (module docstring).
+
+    Parameters
+    ----------
+    pos_km : MX (2, N+1)
+        The positions [km], the fixed endpoints included.
+    steps_km : MX (2, N)
+        The steps [km].
+    step_m : float [m]
+        The longest step, ``V_max delta``.
+    dt : float [s]
+        ``delta``.
+    n_ue : int
+    rates : callable
+        ``() -> MX (K, N)``: the soft rates at ``r_0 .. r_{N-1}`` (called once, on first use).
+    subnodes : int
+        ``S``, points per segment.
+    """
+
+    xp = ca
+
+    def __init__(
+        self,
+        *,
+        pos_km: Any,
+        steps_km: Any,
+        step_m: float,
+        dt: float,
+        n_ue: int,
+        rates: Callable[[], Any],
+        subnodes: int = 1,
+    ) -> None:
+        self.pos_km, self.steps_km = pos_km, steps_km
+        self.step_m, self.dt, self.n_ue = float(step_m), float(dt), int(n_ue)
+        self.subnodes = int(subnodes)
+        self._rates = rates
+        self._memo: dict[str, Any] = {}  # shared by the copies of :meth:`at`
+        self.coupling = False  # whether a primitive that couples the steps was used
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.steps_km.shape[1])
+
+    def at(self, subnodes: int) -> WaypointContext:
+        """This context with ``subnodes`` points per segment (the memo shared)."""
+        other = WaypointContext(
+            pos_km=self.pos_km, steps_km=self.steps_km, step_m=self.step_m, dt=self.dt,
+            n_ue=self.n_ue, rates=self._rates, subnodes=subnodes,
+        )  # fmt: skip
+        other._memo = self._memo
+        return other
+
+    @property
+    def points(self) -> Any:
+        """``(N S + 1, 2)`` [m]: the sub-node points and ``r_N``."""
+        n, s = self.n_steps, self.subnodes
+        e, f = _subnode_maps(n, s)
+        inner = ca.mtimes(self.pos_km[:, :n], e) + ca.mtimes(self.steps_km, f)
+        return 1000.0 * ca.horzcat(inner, self.pos_km[:, n]).T
+
+    @property
+    def point_spacing(self) -> float:
+        """The longest distance [m] between consecutive points: ``V_max delta / S``."""
+        return self.step_m / self.subnodes
+
+    def _soft_rates(self) -> Any:
+        if "rates" not in self._memo:
+            self._memo["rates"] = self._rates()
+        return self._memo["rates"]
+
+    def capacity(self, ues: NDArray[np.intp]) -> Any:
+        """``(1/N) sum_{i<N} R~_k(r_i)`` of the UEs ``ues`` [bps/Hz], ``(L, 1)``."""
+        self.coupling = True
+        mean = ca.sum2(self._soft_rates()) / self.n_steps
+        return mean[[int(k) for k in np.asarray(ues).ravel()]]
+
+    def _sq_steps_m2(self) -> Any:
+        """``|d_i|^2`` [m^2], ``(1, N)``."""
+        return 1e6 * ca.sum1(self.steps_km**2)
+
+    def path_length(self) -> Any:
+        """``sum_i sqrt(|d_i|^2 + eps^2)`` [m]: at least the length as flown."""
+        self.coupling = True
+        return ca.sum2(ca.sqrt(self._sq_steps_m2() + PATH_EPS_M**2))
+
+    def energy(self, power_of_sq: Callable[[Any, Any], Any]) -> Any:
+        """``sum_i P(|d_i|^2 / delta^2) delta`` [J] (the square roots guarded)."""
+        self.coupling = True
+        v2 = self._sq_steps_m2() / self.dt**2
+        return ca.sum2(power_of_sq(v2, _GuardedSqrt())) * self.dt
+
+
+def subnodes_for(constraint: Constraint, step_m: float) -> int:
+    """Points per segment for ``constraint``: 1 unless it keeps points out with a margin
+    (``margin_for(spacing)``), then the fewest with a margin of at most
+    :data:`SUBNODE_MARGIN_M`, at most :data:`MAX_SUBNODES`."""
+    margin_for = getattr(constraint, "margin_for", None)
+    if margin_for is None:
+        return 1
+    for s in range(1, MAX_SUBNODES + 1):
+        if margin_for(step_m / s) <= SUBNODE_MARGIN_M:
+            return s
+    return MAX_SUBNODES
+
+
+@dataclass(frozen=True, eq=False)
+class SideRows:
+    """The side constraints' rows of one transcription, scaled.
+
+    Attributes
+    ----------
+    g : MX (n, 1)
+    lb, ub : (n,)
+        Their bounds, tightened (module docstring).
+    blocks : tuple of (str, int)
+        Each block's description and its number of rows, in order.
+    stagewise : bool
+        Whether every row reads one segment's points only (no capacity, length or energy):
+        what a stage-structured solver can take.
+    """
+
+    g: Any
+    lb: NDArray[np.float64]
+    ub: NDArray[np.float64]
+    blocks: tuple[tuple[str, int], ...]
+    stagewise: bool
+
+    @property
+    def n(self) -> int:
+        return int(self.lb.shape[0])
+
+
+def side_rows(
+    ctx: WaypointContext,
+    constraints: Sequence[Constraint],
+    x: Any,
+    p: Any,
+    x_line: NDArray[np.float64],
+    margin: float,
+) -> SideRows:
+    """Every constraint's smooth rows, each block scaled, bounds tightened by ``margin``.
+
+    Parameters
+    ----------
+    ctx
+        The transcription's context.
+    constraints
+        The problem's side constraints.
+    x, p, x_line
+        The programme's variables and parameters, and the variables' value on the straight
+        line, where the blocks that read no parameter are measured.
+    margin
+        How far inside its bounds a scaled row is held.
+    """
+    gs, lbs, ubs, blocks = [], [], [], []
+    for c in constraints:
+        sub = ctx.at(subnodes_for(c, ctx.step_m))
+        rows = c.smooth_form(sub)
+        if rows is None:
+            raise TrajoptError(f"the constraint {c.label()} has no smooth form for the NLP")
+        ctx.coupling = ctx.coupling or sub.coupling
+        for row in rows:
+            g = ca.vec(ca.MX(row.g))
+            k = int(g.numel())
+            lb = np.broadcast_to(np.asarray(row.lb, dtype=float), (k,)).copy()
+            ub = np.broadcast_to(np.asarray(row.ub, dtype=float), (k,)).copy()
+            inv = 1.0 / _magnitude(g, lb, ub, x, p, x_line)
+            gs.append(g * inv)
+            lbs.append(np.where(np.isfinite(lb), lb * inv + margin, -np.inf))
+            ubs.append(np.where(np.isfinite(ub), ub * inv - margin, np.inf))
+            blocks.append((row.what, k))
+    return SideRows(
+        g=ca.vertcat(*gs) if gs else ca.MX(0, 1),
+        lb=np.concatenate(lbs) if lbs else np.zeros(0),
+        ub=np.concatenate(ubs) if ubs else np.zeros(0),
+        blocks=tuple(blocks),
+        stagewise=not ctx.coupling,
+    )
+
+
+def _magnitude(
+    g: Any,
+    lb: NDArray[np.float64],
+    ub: NDArray[np.float64],
+    x: Any,
+    p: Any,
+    x_line: NDArray[np.float64],
+) -> float:
+    """A block's scale: the largest of 1, its finite bounds and, when it reads no
+    parameter, its largest value on the straight line."""
+    bounds = np.concatenate([lb[np.isfinite(lb)], ub[np.isfinite(ub)]])
+    scale = max(1.0, float(np.max(np.abs(bounds), initial=0.0)))
+    if not ca.depends_on(g, p):
+        value = np.asarray(ca.Function("row", [x], [g])(x_line), dtype=float)
+        if np.all(np.isfinite(value)):
+            scale = max(scale, float(np.max(np.abs(value), initial=0.0)))
+    return scale if math.isfinite(scale) else 1.0
