@@ -98,9 +98,12 @@ def test_cli_solves_a_problem_file(tmp_path: Path, capsys: pytest.CaptureFixture
     want = trajopt.solve(sc, "dp", "sum", 240.0, constraints=data["constraints"])
     assert res["objective"] == want.objective
     # a method that cannot honour them: exit 2, one line naming who can
-    assert main(["solve", str(path), "--method", "ipopt"]) == 2
+    problem = trajopt.Problem.from_dict(data)
+    takers = [m for m in METHODS if METHODS[m].refusal(problem) is None]
+    refusing = next(m for m in METHODS if m not in takers)
+    assert main(["solve", str(path), "--method", refusing]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "methods that can: dp" in err[0]
+    assert len(err) == 1 and err[0].endswith("methods that can: " + ", ".join(takers))
     # a bad constraint entry: exit 2, one line naming the field
     bad = {**sc.to_dict(), "constraints": [{"type": "no_fly", "center": [0, 0], "radius": -1}]}
     path.write_text(json.dumps(bad))

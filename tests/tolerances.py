@@ -104,6 +104,13 @@ TOL: dict[str, float] = {
     # between nodes, so only the rounding of a different evaluation remains (~1e-13 m),
     # carried into the continuous metric (sums of ~100 rates); 1e-9 relative is far above.
     "hermite_flight_rel": 1e-9,
+    # A no-fly zone's tolerance on the deepest point of a flight (the constraint's own,
+    # NOFLY_TOL_M): the float dust of a point on the boundary.
+    "nofly_abs_m": 1e-6,
+    # A budget (path length, energy) or a QoS floor checked as flown by a sum typed in a
+    # test, against the library's sum of the same terms in another order: the constraints'
+    # own relative tolerance (LENGTH_RTOL, ENERGY_RTOL, QOS_RTOL).
+    "budget_rel": 1e-9,
 }
 
 

@@ -48,10 +48,14 @@ class Method:
     constraints : frozenset of str
         The constraint types (:data:`trajopt.problem.constraints.CONSTRAINTS`) it honours.
     objectives : frozenset of str or None
-        The objectives it takes, by name; None: every additive objective (a per-step law,
-        whatever its name: the grid methods need nothing else).
+        The objectives it takes, by name (each the one its name makes: a registered
+        objective, or a factory's such as ``weighted_pf``); None: every additive objective
+        (a per-step law, whatever its name: the grid methods need nothing else).
     energy_penalty : bool
-        Whether it takes an energy-penalised objective.
+        Whether it takes an energy-penalised objective (of an objective it takes).
+    smooth_objectives : bool
+        Whether it takes any additive objective that carries its own smooth form
+        (:attr:`~trajopt.problem.objectives.Objective.smooth`).
     """
 
     name: str
@@ -63,6 +67,7 @@ class Method:
     constraints: frozenset[str] = frozenset()
     objectives: frozenset[str] | None = frozenset({"pf", "sum", "p5"})
     energy_penalty: bool = False
+    smooth_objectives: bool = False
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -95,14 +100,20 @@ class Method:
         if self.objectives is None:
             if not obj.additive:
                 return f"the objective {obj.name!r}, which is not a sum over the steps"
-        elif obj.name not in self.objectives or (
-            obj.energy_weight == 0 and obj is not _registered(obj.name)
-        ):
+        elif not self._takes(obj.base if obj.base is not None else obj):
             return f"the objective {obj.name!r}"
         for c in problem.constraints:
             if c.type not in self.constraints:
                 return f"the constraint {c.label()}"
         return None
+
+    def _takes(self, obj: Any) -> bool:
+        """Whether it takes the objective ``obj`` (not a derived one): by its name when it
+        is the objective its name makes, or by its own smooth form."""
+        assert self.objectives is not None
+        if obj.name in self.objectives and _named(obj):
+            return True
+        return self.smooth_objectives and obj.smooth is not None and obj.additive
 
     def check_problem(self, problem: Problem) -> None:
         """Raise :class:`TrajoptError` naming what the method cannot honour and the methods
@@ -116,10 +127,18 @@ class Method:
             )
 
 
-def _registered(name: str) -> Any:
-    from trajopt.problem.objectives import OBJECTIVES
+def _named(obj: Any) -> bool:
+    """Whether ``obj`` is the objective its name (and parameters) make: a registered one,
+    or what its factory builds from what it writes (``weighted_pf``), not a user's law
+    under a taken name."""
+    from trajopt.problem.objectives import objective_from
 
-    return OBJECTIVES.get(name)
+    if obj.params is None:
+        return False
+    try:
+        return bool(objective_from(obj.to_dict()) == obj)
+    except TrajoptError:  # a name no registry or factory makes
+        return False
 
 
 #: Registry of methods, keyed by the name given to ``trajopt.solve(method=...)``.
@@ -137,9 +156,15 @@ METHODS: dict[str, Method] = {
     "ipopt": Method(
         "ipopt",
         "trajopt.methods.nlp:run_ipopt",
-        "continuous NLP under a smoothed rate (CasADi + IPOPT), beta continuation, DP warm start",
+        "continuous NLP under a smoothed rate (CasADi + IPOPT), beta continuation, DP warm "
+        "start; no-fly zones, QoS floors, path-length and energy budgets as rows, every stage "
+        "kept only if they hold as flown",
         claim="not-below-start",
         start="dp",
+        constraints=frozenset({"no_fly", "min_rate", "max_path_length", "energy_budget"}),
+        objectives=frozenset({"pf", "sum", "p5", "weighted_pf"}),
+        energy_penalty=True,
+        smooth_objectives=True,
     ),
     "ocp": Method(
         "ocp",
@@ -186,6 +211,8 @@ def support_matrix() -> dict[str, dict[str, str]]:
         row["objectives"] = (
             "any additive" if m.objectives is None else ", ".join(sorted(m.objectives))
         )
+        if m.smooth_objectives:
+            row["objectives"] += ", any smooth"
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
         out[name] = row
     return out

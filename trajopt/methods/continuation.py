@@ -64,6 +64,9 @@ class StageResult:
         Exact discrete objective ``J`` of the waypoints (``-inf`` if none).
     violation : float
         Largest relative violation of the speed, square, endpoint (and kinematic) limits.
+    constraints_ok : bool or None
+        Whether the waypoints keep every side constraint as flown (their exact verdicts;
+        None: the problem has none). A stage that breaks one is not usable.
     """
 
     beta: float
@@ -80,6 +83,7 @@ class StageResult:
     violation: float
     start: str = ""
     stats: dict[str, Any] = field(default_factory=dict)
+    constraints_ok: bool | None = None
 
     @classmethod
     def empty(
@@ -99,11 +103,12 @@ class StageResult:
             and self.status in SOLUTION_PRESENT
             and math.isfinite(self.exact)
             and self.violation <= FEASIBILITY_TOL
+            and self.constraints_ok is not False
         )
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready record of the stage."""
-        return {
+        """JSON-ready record of the stage (with its side constraints' verdict, if any)."""
+        out = {
             "start": self.start,
             "beta": self.beta,
             "status": str(self.status),
@@ -116,6 +121,10 @@ class StageResult:
             # the smoothed objective at each of the backend's iterations (IPOPT's log)
             "surrogate_per_iteration": self.stats.get("surrogate_per_iteration"),
         }
+        if self.constraints_ok is not None:
+            out["constraints_ok"] = self.constraints_ok
+            out["constraints_broken"] = self.stats.get("constraints_broken", [])
+        return out
 
 
 #: ``stage(x0, lam_x0, lam_g0, *, mode, beta, tol, start, ranked, center, radius)``.
@@ -213,7 +222,9 @@ def run_continuation(
             x, lam_x, lam_g, mode=first_mode if j == 0 else "warm", beta=beta, tol=stage_tol,
             start=start_name,
         )  # fmt: skip
-        if st.x is not None:
+        # a stage that breaks a side constraint as flown leads nowhere: the next one starts
+        # where the last that kept them ended
+        if st.x is not None and st.constraints_ok is not False:
             x, lam_x, lam_g = st.x, st.lam_x, st.lam_g
     best = _best(out.stages)
     if ranked and best is not None:
@@ -236,7 +247,7 @@ def run_continuation(
         for x0, lx, lg, kw in tries:
             run(x0, lx, lg, mode="warm", beta=sharp, tol=tol, ranked=ranked, **kw)
             best = _best(out.stages)
-            if not is_below(best, reference):
+            if best is not None and not is_below(best, reference):
                 break
     out.best = best
     out.below = reference is not None and (best is None or is_below(best, reference))

@@ -4,9 +4,12 @@ TRANSCRIPTIONS`) run by an NLP backend (:data:`trajopt.solvers.NLP_SOLVERS`), by
 The pipeline of :func:`run_ipopt`:
 
 
-1. start from the DP waypoints (``warm_start="dp"``, the default), the straight line
-   flown at constant speed (``"line"``: a cold start with the solver's defaults), or
-   given waypoints;
+1. start from the DP waypoints (``warm_start="dp"``, the default: the DP of the problem as
+   posed, its no-fly zones and budgets kept), the straight line flown at constant speed
+   (``"line"``: a cold start with the solver's defaults), or given waypoints. A problem
+   with capacity floors, which the DP cannot hold, starts from the DP without them and
+   claims nothing; one whose grid has no path, from the line (``stats["start"]`` says
+   which);
 2. continuation on the surrogate's sharpness ``beta`` (soft to sharp): the first stage
    starts from the primal point only (IPOPT estimates the multipliers, or, with
    ``first_init="warm"``, its warm-start options are used with zero duals); every later
@@ -14,8 +17,10 @@ The pipeline of :func:`run_ipopt`:
    with IPOPT's warm-start options (``warm_start_init_point``, small ``mu_init``, small
    bound pushes);
 3. after every stage, the *exact* discrete objective of its waypoints
-   (:meth:`trajopt.model.channel.Channel.rates` + the objective) is computed and the best
-   feasible stage kept;
+   (:meth:`trajopt.model.channel.Channel.rates` + the objective, less an energy penalty)
+   is computed, every side constraint is judged on them as flown
+   (:meth:`~trajopt.problem.constraints.base.Constraint.check`), and the best stage within
+   the limits and the side constraints kept;
 4. ``p5`` only: a last stage on the percentile's own local model (ranks of the exact
    rates frozen at the best point, in a 40 m trust region), since its CVaR surrogate
    is only a lower bound of the percentile;
@@ -31,12 +36,19 @@ method="ipopt", **options)``): ``warm_start``, ``betas``, ``max_iter``, ``tol``,
 ``kinematic``, ``solver``, ``transcription``, ``first_init``, ``verbose``,
 ``solver_options``.
 
+The side constraints are rows of the transcription (their smooth forms,
+:mod:`trajopt.formulations.smooth_side`), and the objective any with a smooth form
+(:func:`trajopt.formulations.surrogates.smooth_objective`): the paper's schedulers,
+weighted PF, a user's own ``smooth`` form, less an energy penalty.
+
 Build once, solve many: the transcription and every ``nlpsol`` instance are cached
 per structure and reused across warm starts, stages and calls; only ``p`` changes.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -47,6 +59,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.nlp import TRANSCRIPTIONS
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
+from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
 from trajopt.methods.continuation import (
     Continuation,
     StageResult,
@@ -67,6 +80,8 @@ from trajopt.methods.steps import (
     gain,
     start_record,
 )
+from trajopt.motion.trajectory import PiecewiseLinear
+from trajopt.problem.constraints import MinRate
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -111,7 +126,7 @@ def solve_stage(
     [m] add a trust region around ``center``'s waypoints.
     """
     tau = TAU_SCALE / beta
-    ranked = weights is not None and tr.n_weights > 0
+    ranked = weights is not None and tr.ranked
     p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None)
     out = solve_nlp(
         tr, get_nlp_solver(solver), x0=x0, p=p, bounds=tr.bounds(center, radius, fix_aux=ranked),
@@ -129,6 +144,7 @@ def solve_stage(
     wp[0], wp[-1] = sc.start, sc.destination
     np.clip(wp, *sc.flight_square, out=wp)
     exact = exact_objective(problem, wp)
+    broken = broken_constraints(problem, wp)
     return StageResult(
         beta=beta,
         status=out.status,
@@ -146,8 +162,17 @@ def solve_stage(
         stats={
             "t_wall_total": out.stats.get("t_wall_total"),
             "surrogate_per_iteration": _per_iteration(out.stats.get("iterations"), tr),
+            "constraints_broken": broken,
         },
+        constraints_ok=not broken if problem.constraints else None,
     )
+
+
+def broken_constraints(problem: Problem, waypoints: NDArray[np.float64]) -> list[str]:
+    """The side constraints ``waypoints`` ``(N+1, 2)`` [m] break as flown (straight
+    segments), by their exact verdicts."""
+    flown = PiecewiseLinear(waypoints, problem.T)
+    return [c.label() for c in problem.constraints if not c.check(problem, flown).satisfied]
 
 
 def _per_iteration(record: Any, tr: Any) -> list[float] | None:
@@ -167,11 +192,48 @@ def _aux_start(problem: Problem, tr: Any, wp: NDArray[np.float64]) -> NDArray[np
 
 
 def _dp(problem: Problem) -> float | None:
-    """The grid optimum, for the gain over the DP of any start (None off the grid)."""
+    """The grid optimum, for the gain over the DP of any start (None off the grid, or when
+    the DP cannot take the problem or finds it infeasible)."""
     try:
-        return float(run_dp(problem).stats["dp_value"])
+        value = run_dp(problem).stats.get("dp_value")
     except TrajoptError:
         return None
+    return None if value is None else float(value)
+
+
+#: The start's name when the problem's capacity floors were dropped for the DP.
+DP_WITHOUT_FLOORS = "dp-without-floors"
+
+
+def _start(problem: Problem, warm_start: Any) -> Start:
+    """Where the run starts (:func:`~trajopt.methods.starts.resolve_start`), what it was in
+    ``stats["start"]``. ``"dp"`` on a problem with side constraints is the DP of the problem
+    as posed, its reference the constrained optimum; with capacity floors (which the DP
+    cannot hold) the DP of the problem without them, claiming nothing; with no grid path,
+    the straight line."""
+    if not (isinstance(warm_start, str) and warm_start == "dp") or not problem.constraints:
+        start = resolve_start(problem, warm_start)
+        return dataclasses.replace(start, stats={**start.stats, "start": start.name})
+    floors = any(isinstance(c, MinRate) for c in problem.constraints)
+    grid = _without_floors(problem) if floors else problem
+    t0 = time.perf_counter()
+    dp = run_dp(grid)
+    took = time.perf_counter() - t0
+    if dp.waypoints is None:
+        line = resolve_start(problem, "line")
+        why = {"start": "line", "dp_status": str(dp.status), "dp_message": dp.message}
+        return dataclasses.replace(line, stats={**line.stats, **why, "dp_time_s": took})
+    value = float(dp.stats["dp_value"])
+    if floors:
+        stats = {"dp_value_without_floors": value, "dp_time_s": took}
+        return Start(DP_WITHOUT_FLOORS, dp.waypoints, None, {**stats, "start": DP_WITHOUT_FLOORS})
+    return Start("dp", dp.waypoints, value, {"dp_value": value, "dp_time_s": took, "start": "dp"})
+
+
+def _without_floors(problem: Problem) -> Problem:
+    """``problem`` without its capacity floors (:class:`MinRate`)."""
+    kept = tuple(c for c in problem.constraints if not isinstance(c, MinRate))
+    return Problem(problem.scenario, problem.T, problem.objective_fn, kept)
 
 
 #: ``first_init`` option -> IPOPT start mode of the first stage.
@@ -251,14 +313,14 @@ def run_ipopt(
         solver_options=solver_options,
     )  # fmt: skip
     with clock.build():
-        tr = opts.build(problem.scenario, problem.n_steps, problem.objective, opts.kinematic)
-    start = resolve_start(problem, warm_start)
+        tr = _transcription(problem, opts)
+    start = _start(problem, warm_start)
     x_start = _start_point(problem, tr, start)
     wp_start = tr.unpack(x_start)[0]
     cont = run_continuation(
         _Stages(problem, tr, opts, wp_start), x_start, opts.schedule, tol=opts.tol,
         first_mode=_first_mode(opts, start), start_name=start.name,
-        reference=start.reference, ranked=tr.n_weights > 0, start_center=wp_start,
+        reference=start.reference, ranked=tr.ranked, start_center=wp_start,
     )  # fmt: skip
     stats = _stats(tr, opts, start, cont.stages)
     status, raw, waypoints, message = _verdict(problem, start, cont, stats)
@@ -288,6 +350,7 @@ class _Options:
     first_init: str
     verbose: bool
     solver_options: dict[str, Any]
+    smooth: SmoothObjective
 
 
 def _check(
@@ -305,15 +368,32 @@ def _check(
         )
     verbose = check_bool("verbose", verbose)
     options = check_solver_options(spec, solver_options)
-    schedule = check_betas(betas, problem.objective)
+    smooth = smooth_objective(problem.objective_fn)
+    schedule = check_betas(betas, smooth.schedule)
     max_iter = check_int("max_iter", max_iter, 1)
     tol = check_positive("tol", tol)
     kinematic = check_bool("kinematic", kinematic)
     lookup(FIRST_INITS, first_init, "first_init")
     return _Options(
         solver, spec, transcription, build, schedule, max_iter, tol, kinematic, first_init,
-        verbose, options,
+        verbose, options, smooth,
     )  # fmt: skip
+
+
+def _transcription(problem: Problem, opts: _Options) -> Any:
+    """The cached programme of the problem's structure: its objective's surrogate and its
+    side constraints' rows. A stage-structured solver (fatrop) takes rows that read one
+    segment only (no-fly zones): capacities, lengths and energies couple the stages."""
+    tr = opts.build(
+        problem.scenario, problem.n_steps, opts.smooth, opts.kinematic,
+        constraints=problem.constraints,
+    )  # fmt: skip
+    if opts.spec.structure_options is not None and tr.side is not None and not tr.side.stagewise:
+        raise TrajoptError(
+            f"solver {opts.solver!r} runs stage-wise programmes only, and the capacity, path "
+            "or energy constraints couple the stages; use solver ipopt or sqpmethod"
+        )
+    return tr
 
 
 def _start_point(problem: Problem, tr: Any, start: Start) -> NDArray[np.float64]:
@@ -389,6 +469,9 @@ def _verdict(
         last = stages[-1]
         stats["constraint_violation"] = last.violation
         message = f"no stage produced a feasible point (last: {last.raw_status})"
+        broken = sorted({c for st in stages for c in st.stats.get("constraints_broken", [])})
+        if broken:
+            message += "; the stages broke, as flown: " + ", ".join(broken)
         return failed_status(last), last.raw_status, None, message
     stats["constraint_violation"] = best.violation
     stats["best_stage"] = stages.index(best)

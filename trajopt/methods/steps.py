@@ -87,8 +87,17 @@ def check_betas(betas: Any, objective: str) -> tuple[float, ...]:
 
 # ---------------------------------------------------------------------------- evaluation
 def exact_objective(problem: Problem, waypoints: NDArray[np.float64]) -> float:
-    """The discrete ``J = sum_{i<N} C(r_i)`` of waypoints ``(N+1, 2)`` [m]."""
-    return float(problem.objective_fn(problem.channel.rates(waypoints[:-1])).sum())
+    """The discrete ``J = sum_{i<N} C(r_i)`` of waypoints ``(N+1, 2)`` [m], less an energy
+    penalty's ``lambda E`` (the energy of the straight segments as flown), as
+    :func:`~trajopt.problem.evaluate.evaluate` counts it."""
+    obj = problem.objective_fn
+    value = float(obj(problem.channel.rates(waypoints[:-1])).sum())
+    if obj.energy_weight:
+        from trajopt.motion.energy import energy
+        from trajopt.motion.trajectory import PiecewiseLinear
+
+        value -= obj.energy_weight * energy(PiecewiseLinear(waypoints, problem.T), obj.energy_model)
+    return value
 
 
 def gain(value: float, base: float | None) -> float | None:
