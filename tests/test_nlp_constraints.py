@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from problems import reference_scenario
@@ -277,22 +278,43 @@ def test_the_rows_are_part_of_the_cached_structure(networks):
     assert a.solver_programme is b.solver_programme and a.params(1.0)[-1] == 1e-3
 
 
+@pytest.mark.parametrize("objective", ["pf", "p5"])
+def test_the_rows_derivatives_are_the_chain_rule_through_the_capacities(networks, objective):
+    """The Jacobian and the Lagrangian's Hessian the transcription hands the solver (the side
+    rows differentiated through the capacities with the rates' per-step derivatives)
+    against CasADi's AD of the rows as written."""
+    sc = networks["paper"]
+    cons = (trajopt.MinRate(0.03, users=[80, 23, 4]), PAPER_DISC,
+            trajopt.EnergyBudget(36_000.0), trajopt.MaxPathLength(1800.0))  # fmt: skip
+    tr = transcription(sc, 30, objective, constraints=cons)
+    rng = np.random.default_rng(1)
+    wp = trajopt.solve(sc, "dp").waypoints + rng.uniform(-20, 20, (31, 2))
+    x0 = tr.pack(wp, np.full((30, tr.n_aux), 0.1) if tr.n_aux else None)
+    p0, lam = tr.params(2.0, 0.005), rng.normal(size=tr.n_g)
+    x, p, g = tr.nlp["x"], tr.nlp["p"], tr.nlp["g"]
+    _, jac = tr.derivatives["jac_g"](x0, p0)
+    hess = tr.derivatives["hess_lag_full"](x0, p0, 0.0, lam)
+    want_jac = ca.Function("j", [x, p], [ca.jacobian(g, x)])(x0, p0)
+    want_hess = ca.Function("h", [x, p], [ca.hessian(ca.dot(lam, g), x)[0]])(x0, p0)
+    for got, want in ((jac, want_jac), (hess, want_hess)):
+        got, want = np.asarray(ca.DM(got).full()), np.asarray(ca.DM(want).full())
+        scale = np.abs(want).max()
+        np.testing.assert_allclose(got, want, rtol=0, atol=TOL["nlp_derivative_rel"] * scale)
+
+
 def _numeric(sc: trajopt.Scenario, wp: np.ndarray, subnodes: int = 1) -> WaypointContext:
     """The primitives on numbers: the positions and steps of ``wp`` as constants."""
-    import casadi as ca
-
     pos = ca.MX(ca.DM(wp.T / 1000.0))
     n = wp.shape[0] - 1
-    rates = soft_rate_functions(sc).map(n)
+    rates = soft_rate_functions(sc).value.map(n)
     return WaypointContext(
         pos_km=pos, steps_km=pos[:, 1:] - pos[:, :-1], step_m=sc.v_max * sc.delta,
-        dt=sc.delta, n_ue=sc.n_ue, rates=lambda: rates(pos[:, :n], 2.0), subnodes=subnodes,
+        dt=sc.delta, n_ue=sc.n_ue, capacities=lambda: ca.sum2(rates(pos[:, :n], 2.0)) / n,
+        subnodes=subnodes,
     )  # fmt: skip
 
 
 def _value(expr) -> np.ndarray:
-    import casadi as ca
-
     return np.asarray(ca.evalf(expr), dtype=float)
 
 

@@ -22,6 +22,7 @@ from trajopt.formulations.waypoints import (
     MAP_MODE,
     PARAM_NAMES,
     Transcription,
+    _Capacities,
     _context,
     _packed,
     line_waypoints,
@@ -129,13 +130,13 @@ def _build_shooting(
     step, aux = z[2:4, :], z[4:, :]
     scale = float(sc.n_ue)
     f = -ca.sum2(fns.value.map(n, MAP_MODE)(pos[:, :n], aux, beta, tau, theta, weights)) / scale
-    ctx = _context(sc, pos, step, beta, None)
+    ctx = _context(sc, pos, step, lambda: _Capacities(sc, pos, beta, None, n, d).value)
     if penalised:
         f = f + p[-1] * ctx.at(1).energy(smooth.energy_model.power_of_sq) / scale
     side, by_stage = None, [[] for _ in range(n + 1)]
     if constraints:
         probe = ShootingTranscription.pack_for(n, n_aux, line_waypoints(sc, n))
-        side = side_rows(ctx, constraints, x, p, probe, G_MARGIN)
+        side = side_rows(ctx, constraints, x, (p,), probe, G_MARGIN)
         by_stage = _rows_by_stage(side.g, x, d, n)
     g_parts, equality, at = [], [], [0] * (0 if side is None else side.n)
     for k in range(n + 1):

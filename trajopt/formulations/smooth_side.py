@@ -12,7 +12,9 @@ or the shooting transcription's controls). :class:`WaypointContext` offers
   chosen per constraint (:func:`subnodes_for`): the fewest points whose margin is at most
   :data:`SUBNODE_MARGIN_M`, at most :data:`MAX_SUBNODES`;
 - ``capacity(ues)``: ``(1/N) sum_{i<N} R~_k(r_i)`` of the soft rates
-  (:func:`~trajopt.formulations.surrogates.soft_rate_functions`) at the stage's ``beta``;
+  (:func:`~trajopt.formulations.surrogates.soft_rate_functions`) at the stage's ``beta``
+  (the direct transcription hands the rows a symbol for them, and differentiates the rows
+  through it by the chain rule with the rates' own per-step derivatives);
 - ``path_length()``: ``sum_i sqrt(|d_i|^2 + eps^2)``, an upper bound of the length as flown,
   smooth at a hover (:data:`PATH_EPS_M`);
 - ``energy(power_of_sq)``: ``sum_i P(|d_i|^2 / delta^2) delta``, the energy of straight
@@ -105,8 +107,9 @@ class WaypointContext:
     dt : float [s]
         ``delta``.
     n_ue : int
-    rates : callable
-        ``() -> MX (K, N)``: the soft rates at ``r_0 .. r_{N-1}`` (called once, on first use).
+    capacities : callable
+        ``() -> MX (K, 1)``: the soft capacities ``(1/N) sum_{i<N} R~(r_i)``, or a symbol
+        standing for them (called once, on first use).
     subnodes : int
         ``S``, points per segment.
     """
@@ -121,13 +124,13 @@ class WaypointContext:
         step_m: float,
         dt: float,
         n_ue: int,
-        rates: Callable[[], Any],
+        capacities: Callable[[], Any],
         subnodes: int = 1,
     ) -> None:
         self.pos_km, self.steps_km = pos_km, steps_km
         self.step_m, self.dt, self.n_ue = float(step_m), float(dt), int(n_ue)
         self.subnodes = int(subnodes)
-        self._rates = rates
+        self._capacities = capacities
         self._memo: dict[str, Any] = {}  # shared by the copies of :meth:`at`
         self.coupling = False  # whether a primitive that couples the steps was used
 
@@ -139,7 +142,7 @@ class WaypointContext:
         """This context with ``subnodes`` points per segment (the memo shared)."""
         other = WaypointContext(
             pos_km=self.pos_km, steps_km=self.steps_km, step_m=self.step_m, dt=self.dt,
-            n_ue=self.n_ue, rates=self._rates, subnodes=subnodes,
+            n_ue=self.n_ue, capacities=self._capacities, subnodes=subnodes,
         )  # fmt: skip
         other._memo = self._memo
         return other
@@ -157,16 +160,12 @@ class WaypointContext:
         """The longest distance [m] between consecutive points: ``V_max delta / S``."""
         return self.step_m / self.subnodes
 
-    def _soft_rates(self) -> Any:
-        if "rates" not in self._memo:
-            self._memo["rates"] = self._rates()
-        return self._memo["rates"]
-
     def capacity(self, ues: NDArray[np.intp]) -> Any:
         """``(1/N) sum_{i<N} R~_k(r_i)`` of the UEs ``ues`` [bps/Hz], ``(L, 1)``."""
         self.coupling = True
-        mean = ca.sum2(self._soft_rates()) / self.n_steps
-        return mean[[int(k) for k in np.asarray(ues).ravel()]]
+        if "capacities" not in self._memo:
+            self._memo["capacities"] = self._capacities()
+        return self._memo["capacities"][[int(k) for k in np.asarray(ues).ravel()]]
 
     def _sq_steps_m2(self) -> Any:
         """``|d_i|^2`` [m^2], ``(1, N)``."""
@@ -228,7 +227,7 @@ def side_rows(
     ctx: WaypointContext,
     constraints: Sequence[Constraint],
     x: Any,
-    p: Any,
+    p: Sequence[Any],
     x_line: NDArray[np.float64],
     margin: float,
 ) -> SideRows:
@@ -241,8 +240,9 @@ def side_rows(
     constraints
         The problem's side constraints.
     x, p, x_line
-        The programme's variables and parameters, and the variables' value on the straight
-        line, where the blocks that read no parameter are measured.
+        The programme's variables, its other symbols (parameters, a capacities' stand-in),
+        and the variables' value on the straight line, where the blocks that read no other
+        symbol are measured.
     margin
         How far inside its bounds a scaled row is held.
     """
@@ -277,14 +277,14 @@ def _magnitude(
     lb: NDArray[np.float64],
     ub: NDArray[np.float64],
     x: Any,
-    p: Any,
+    p: Sequence[Any],
     x_line: NDArray[np.float64],
 ) -> float:
-    """A block's scale: the largest of 1, its finite bounds and, when it reads no
-    parameter, its largest value on the straight line."""
+    """A block's scale: the largest of 1, its finite bounds and, when it reads no symbol
+    of ``p``, its largest value on the straight line."""
     bounds = np.concatenate([lb[np.isfinite(lb)], ub[np.isfinite(ub)]])
     scale = max(1.0, float(np.max(np.abs(bounds), initial=0.0)))
-    if not ca.depends_on(g, p):
+    if not any(ca.depends_on(g, v) for v in p):
         value = np.asarray(ca.Function("row", [x], [g])(x_line), dtype=float)
         if np.all(np.isfinite(value)):
             scale = max(scale, float(np.max(np.abs(value), initial=0.0)))

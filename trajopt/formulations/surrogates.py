@@ -51,6 +51,7 @@ __all__ = [
     "SURROGATES",
     "WEIGHTED_PF",
     "SmoothObjective",
+    "SoftRateFunctions",
     "StageFunctions",
     "Surrogate",
     "numpy_stage_hessian",
@@ -286,36 +287,62 @@ def surrogate_function(scenario: Scenario, objective: str) -> ca.Function:
 
 
 # ---------------------------------------------------------------------------- soft rates
-def _build_soft_rates(scenario: Scenario, parametric: bool) -> ca.Function:
-    """``(r (2,) [km], beta [1/dB], [net]) -> R~ (K,)`` [bps/Hz]: the soft rates of one
-    position (:meth:`~trajopt.formulations.soft_links._Link.soft_rates`)."""
+@dataclass(frozen=True, eq=False)
+class SoftRateFunctions:
+    """The soft rates of one position and their derivatives, SX functions.
+
+    Each takes ``(r (2,) [km], beta [1/dB], ...)`` and, when parametric, the network
+    ``net`` last:
+
+    * ``value``: ``R~ (K,)`` [bps/Hz];
+    * ``jacobian``: ``dR~/dr (K, 2)``;
+    * ``hessian``: ``(r, beta, mu (K,)) -> d2(mu . R~)/dr2 (2, 2)``, the Hessian of a
+      weighted sum (what a Lagrangian needs of rows that read the capacities).
+    """
+
+    value: ca.Function
+    jacobian: ca.Function
+    hessian: ca.Function
+
+
+def _build_soft_rates(scenario: Scenario, parametric: bool) -> SoftRateFunctions:
+    """The soft rates of one position
+    (:meth:`~trajopt.formulations.soft_links._Link.soft_rates`) and their derivatives."""
     check_supported(scenario)
     r = ca.SX.sym("r", 2)
     beta = ca.SX.sym("beta")
+    mu = ca.SX.sym("mu", scenario.n_ue)
     if parametric:
         net, data = symbolic_net(scenario)
-        ins, names = [r, beta, data], ["r", "beta", "net"]
+        tail, names = [data], ["net"]
     else:
-        net = constant_net(scenario)
-        ins, names = [r, beta], ["r", "beta"]
+        net, tail, names = constant_net(scenario), [], []
     rates = soft_link(scenario, r, beta, net).soft_rates()
-    return ca.Function("soft_rates", ins, [rates], names, ["R"])
+    hess, _ = ca.hessian(ca.dot(mu, rates), r)
+    ins, head = [r, beta, *tail], ["r", "beta", *names]
+    return SoftRateFunctions(
+        ca.Function("soft_rates", ins, [rates], head, ["R"]),
+        ca.Function("soft_rates_jac", ins, [ca.jacobian(rates, r)], head, ["dR"]),
+        ca.Function(
+            "soft_rates_hess", [r, beta, mu, *tail], [hess], ["r", "beta", "mu", *names], ["H"]
+        ),
+    )
 
 
 @cached(64, "per scenario, as stage_functions")
-def _soft_rates(scenario: Scenario) -> ca.Function:
+def _soft_rates(scenario: Scenario) -> SoftRateFunctions:
     return _build_soft_rates(scenario, parametric=False)
 
 
-_parametric_rates: BuildCache[ca.Function] = build_cache(
+_parametric_rates: BuildCache[SoftRateFunctions] = build_cache(
     f"{__name__}._parametric_rates", PARAMETRIC_CACHE_SIZE, "per shape, as _parametric"
 )
 
 
-def soft_rate_functions(scenario: Scenario, parametric: bool = False) -> ca.Function:
-    """The cached soft rates of one position, ``(r, beta) -> R~ (K,)`` of ``scenario``'s
-    network, or (``parametric``) ``(r, beta, net) -> R~`` of its shape, the network as
-    :func:`~trajopt.formulations.soft_network.network_data`, like
+def soft_rate_functions(scenario: Scenario, parametric: bool = False) -> SoftRateFunctions:
+    """The cached soft rates of one position and their derivatives
+    (:class:`SoftRateFunctions`) of ``scenario``'s network, or (``parametric``) of its
+    shape, the network as :func:`~trajopt.formulations.soft_network.network_data`, like
     :func:`parametric_stage_functions`."""
     if parametric:
         key = shape_key(scenario)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -436,7 +437,9 @@ def _build(
     hess_f = ca.MX(block_sparsity(n, d), ca.vec(hess))[2:-2, 2:-2] * (-1.0 / scale)
 
     step = pos[:, 1:] - pos[:, :-1]
-    ctx = _context(sc, pos, step, beta, net if n_data else None)
+    # the rows read the capacities through a stand-in, differentiated by the chain rule
+    c_sym = ca.MX.sym("c", sc.n_ue)
+    ctx = _context(sc, pos, step, lambda: c_sym)
     if penalised:  # + lambda E / K: the objective is minus the surrogate, per UE
         penalty = p[-1] * ctx.at(1).energy(smooth.energy_model.power_of_sq) / scale
         f, f_value = f + penalty, f_value + penalty
@@ -447,22 +450,26 @@ def _build(
         kin = _kinematic_function().map(n - 1, MAP_MODE)
         g_acc, g_turn = kin(pos[:, :-2], pos[:, 1:-1], pos[:, 2:], inv_acc2, cos_turn, inv_step2)
         g_parts += [g_acc.T, g_turn.T]
-    side = None
+    g = ca.vertcat(*g_parts)
+    lam_f = ca.MX.sym("lam_f")
+    side, extra = None, {}
     if constraints:
         x_line = _packed(line_waypoints(sc, n), fns.n_aux)[2:-2]
-        side = side_rows(ctx, constraints, x, p, x_line, G_MARGIN)
-        g_parts.append(side.g)
-    g = ca.vertcat(*g_parts)
+        side = side_rows(ctx, constraints, x, (p, c_sym), x_line, G_MARGIN)
+        caps = _Capacities(sc, pos, beta, net if n_data else None, n, d)
+        g, lam_g, hess_g, jac_g = _with_side(g, side.g, x, c_sym, caps)
+        extra["jac_g"] = ca.Function("nlp_jac_g", [x, p], [g, jac_g])
+    else:
+        lam_g = ca.MX.sym("lam_g", int(g.numel()))
+        hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
     n_g = int(g.numel())
-    lam_f = ca.MX.sym("lam_f")
-    lam_g = ca.MX.sym("lam_g", n_g)
-    hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
     ins = [x, p, lam_f, lam_g]
     hess_full = lam_f * hess_f + hess_g
     derivatives = {
         "grad_f": ca.Function("nlp_grad_f", [x, p], [f_value, grad_f]),
         "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(hess_full)]),
         "hess_lag_full": ca.Function("nlp_hess_l", ins, [hess_full]),
+        **extra,
     }
     nlp = {"x": x, "p": p, "f": f, "g": g}
     return Transcription(
@@ -488,20 +495,73 @@ def _build(
     )
 
 
-def _context(sc: Scenario, pos: Any, steps: Any, beta: Any, net: Any) -> WaypointContext:
+def _context(sc: Scenario, pos: Any, steps: Any, capacities: Callable[[], Any]) -> WaypointContext:
     """The side constraints' primitives on positions ``pos`` (2, N+1) and steps ``steps``
-    (2, N) [km], the soft rates at ``beta`` (of the network ``net``, or the scenario's own
-    for None)."""
-    n = int(steps.shape[1])
-
-    def rates() -> Any:
-        fn = soft_rate_functions(sc, parametric=net is not None)
-        return fn.map(n, MAP_MODE)(pos[:, :n], beta, *([] if net is None else [net]))
-
+    (2, N) [km], the capacities given by ``capacities() -> (K, 1)``."""
     return WaypointContext(
         pos_km=pos, steps_km=steps, step_m=sc.v_max * sc.delta, dt=sc.delta, n_ue=sc.n_ue,
-        rates=rates,
+        capacities=capacities,
     )  # fmt: skip
+
+
+class _Capacities:
+    """The soft capacities ``C(x) = (1/N) sum_{i<N} R~(r_i)`` (K, 1) of positions ``pos``
+    (2, N+1) [km] at ``beta``, their Jacobian ``C_x`` (K, n_x) and, for weights ``mu`` (K,),
+    ``sum_k mu_k d2C_k/dx2`` (n_x, n_x): the per-step soft rates and their own
+    derivatives mapped over the steps, placed at each step's position in ``x`` (block
+    ``d`` per step, ``r_0`` and ``r_N`` left out), so that no derivative of a capacity
+    costs more than one sweep per position coordinate.
+    """
+
+    def __init__(self, sc: Scenario, pos: Any, beta: Any, net: Any, n: int, d: int) -> None:
+        fns = soft_rate_functions(sc, parametric=net is not None)
+        self._fns, self._r, self._beta, self._n, self._d = fns, pos[:, :n], beta, n, d
+        self._net = [] if net is None else [net]
+        self._k = sc.n_ue
+        self.value = ca.sum2(fns.value.map(n, MAP_MODE)(self._r, beta, *self._net)) / n
+
+    def jacobian(self) -> Any:
+        """``C_x``, ``(K, n_x)``."""
+        n, d, k = self._n, self._d, self._k
+        jac = self._fns.jacobian.map(n, MAP_MODE)(self._r, self._beta, *self._net)  # (K, 2N)
+        cols = [i * d + a for i in range(n) for a in range(2) for _ in range(k)]
+        rows = [row for _ in range(2 * n) for row in range(k)]
+        sp = ca.Sparsity.triplet(k, n * d + 2, rows, cols)
+        return ca.MX(sp, ca.vec(jac))[:, 2:-2] / n
+
+    def weighted_hessian(self, mu: Any) -> Any:
+        """``sum_k mu_k d2C_k/dx2``, ``(n_x, n_x)``."""
+        n, d = self._n, self._d
+        h = self._fns.hessian.map(n, MAP_MODE)(self._r, self._beta, mu, *self._net)  # (2, 2N)
+        rows = [i * d + r for i in range(n) for c in range(2) for r in range(2)]
+        cols = [i * d + c for i in range(n) for c in range(2) for r in range(2)]
+        sp = ca.Sparsity.triplet(n * d + 2, n * d + 2, rows, cols)
+        return ca.MX(sp, ca.vec(h))[2:-2, 2:-2] / n
+
+
+def _with_side(
+    g_limits: Any, g_side: Any, x: Any, c_sym: Any, caps: _Capacities
+) -> tuple[Any, Any, Any, Any]:
+    """``g`` (the limits, then the side rows at ``c = C(x)``), the multipliers ``lam_g``,
+    the Hessian of ``lam_g . g`` and the Jacobian of ``g``, the side rows ``G(x, c)``
+    differentiated through the capacities by the chain rule:
+    ``J = G_x + G_c C_x`` and ``H = L_xx + L_xc C_x + C_x^T L_cx + C_x^T L_cc C_x +
+    sum_k (dL/dc_k) d2C_k/dx2``, ``L = lam . G``."""
+    n_lim, n_x = int(g_limits.numel()), int(x.numel())
+    lam_g = ca.MX.sym("lam_g", n_lim + int(g_side.numel()))
+    hess_lim, _ = ca.hessian(ca.dot(lam_g[:n_lim], g_limits), x)
+    jac = ca.jacobian(g_side, x)
+    hess, grad = ca.hessian(ca.dot(lam_g[n_lim:], g_side), ca.vertcat(x, c_sym))
+    hess_side = hess[:n_x, :n_x]
+    if ca.depends_on(g_side, c_sym):
+        cx = caps.jacobian()
+        jac = jac + ca.mtimes(ca.jacobian(g_side, c_sym), cx)
+        cross = ca.mtimes(hess[:n_x, n_x:], cx)
+        hess_side = hess_side + cross + cross.T + ca.mtimes(cx.T, ca.mtimes(hess[n_x:, n_x:], cx))
+        hess_side = hess_side + caps.weighted_hessian(grad[n_x:])
+    value, jac, hess_side = ca.substitute([g_side, jac, hess_side], [c_sym], [caps.value])
+    jac_g = ca.vertcat(ca.jacobian(g_limits, x), jac)
+    return ca.vertcat(g_limits, value), lam_g, hess_lim + hess_side, jac_g
 
 
 def _packed(
