@@ -166,7 +166,8 @@ class Transcription:
         constraints' Hessian is CasADi's exact one of the MX constraints.
     n_steps, n_aux, n_x, n_g : int
     n_weights : int
-        ``K`` for ``p5`` (its frozen-rank weights are parameters), else 0.
+        ``K`` for a weighted surrogate (``p5``'s frozen-rank weights, weighted PF's own: both
+        parameters), else 0.
     n_data : int
         Length of the network's data at the end of ``p`` (0: the network is in the
         programme).

@@ -300,11 +300,14 @@ def run_ipopt(
     Returns
     -------
     Solution
-        The best feasible stage by the exact objective; ``iterations`` summed over the
-        stages; ``stats["stages"]`` one record per stage; ``stats["start_objective"]``,
-        ``stats["gain_over_start"]`` and ``stats["gain_over_dp"]`` for every start (None
-        where there is no start point or no grid); ``stats["dp_value"]`` and
-        ``stats["gain_over_reference"]`` when started from the DP.
+        The best feasible stage by the exact objective (within the side constraints as
+        flown); ``iterations`` summed over the stages; ``stats["stages"]`` one record per
+        stage (with ``constraints_ok`` and ``constraints_broken`` when the problem has side
+        constraints); ``stats["start"]`` the start taken (``"dp"``, ``"dp-without-floors"``,
+        ``"line"``...); ``stats["start_objective"]``, ``stats["gain_over_start"]`` and
+        ``stats["gain_over_dp"]`` for every start (None where there is no start point or no
+        grid); ``stats["dp_value"]`` and ``stats["gain_over_reference"]`` when started from
+        the DP.
     """
     clock = Clock()
     opts = _check(
