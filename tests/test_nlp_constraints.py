@@ -114,9 +114,15 @@ def networks() -> dict[str, trajopt.Scenario]:
     return {name: _network(name) for name in CASES}
 
 
-@pytest.mark.parametrize(
-    ("net", "case"), [(net, case) for net, cases in CASES.items() for case in cases]
-)
+#: The reference network's cases repeat the paper network's kinds: the slow tier's.
+NET_CASES = [
+    pytest.param(net, case, marks=[pytest.mark.slow] if net == "reference" else [])
+    for net, cases in CASES.items()
+    for case in cases
+]
+
+
+@pytest.mark.parametrize(("net", "case"), NET_CASES)
 def test_every_constraint_holds_as_flown_and_the_dp_is_never_beaten_down(networks, net, case):
     sc = networks[net]
     cons = CASES[net][case]
