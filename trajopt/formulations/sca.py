@@ -40,7 +40,7 @@ in positions alone (2 x 2 blocks) and no trust region in mixed units is needed.
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, TypeVar, cast
 
@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import lookup
+from trajopt.formulations.sca_side import SideStructure, add_side
 from trajopt.formulations.soft_links import LINK_BUILDERS
 from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
 from trajopt.model.scenario import Scenario
@@ -319,6 +320,9 @@ class Subproblem(CompiledProgramme):
     problem: cp.Problem
     step: cp.Variable
     params: dict[str, cp.Parameter]
+    side: SideStructure = field(default_factory=SideStructure)
+    #: The side rows' variables a solve returns besides the step (``"e"``: the energy model).
+    aux: dict[str, cp.Variable] = field(default_factory=dict, repr=False)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     compiled: set[str] = field(default_factory=set, repr=False)
     #: :meth:`direct`'s objects (None: that solver has none), by solver name.
@@ -330,8 +334,8 @@ class Subproblem(CompiledProgramme):
 
     @property
     def solution_variables(self) -> tuple[cp.Variable, ...]:
-        """``(step,)``: what a solve returns."""
-        return (self.step,)
+        """``(step,)``, then ``e`` when the energy model is in: what a solve returns."""
+        return (self.step,) + ((self.aux["e"],) if "e" in self.aux else ())
 
     def values(
         self,
@@ -344,10 +348,13 @@ class Subproblem(CompiledProgramme):
         destination_km: ArrayLike,
         max_step_km: float,
         square_km: tuple[float, float],
+        side: Mapping[str, Any] | None = None,
     ) -> dict[cp.Parameter, Any]:
         """Every parameter's value, ``{Parameter: value}`` in its shape (``center`` and
         ``grad`` ``(n_free, 2)``, ``factor`` ``(n_free, 2, 2)`` given, stored ``(4,
-        n_free)``); what :meth:`set` assigns and :meth:`direct`'s object takes as is."""
+        n_free)``; ``side`` the side rows' by name,
+        :attr:`trajopt.formulations.sca_side.SidePoint.values`); what :meth:`set` assigns
+        and :meth:`direct`'s object takes as is."""
         p = self.params
         out: dict[cp.Parameter, Any] = {p["center"]: center_km, p["grad"]: grad}
         if "factor" in p:
@@ -358,11 +365,15 @@ class Subproblem(CompiledProgramme):
         out[p["destination"]] = np.asarray(destination_km, dtype=float)
         out[p["max_step"]] = float(max_step_km)
         out[p["lo"]], out[p["hi"]] = (float(v) for v in square_km)
+        for name, value in (side or {}).items():
+            if name in p:  # the restoration's penalties, in its form only
+                out[p[name]] = value
         return out
 
 
-def subproblem(n_steps: int, model: str) -> Subproblem:
-    """The cached :class:`Subproblem` of ``N = n_steps >= 2`` waypoint steps and ``model``.
+def subproblem(n_steps: int, model: str, side: SideStructure | None = None) -> Subproblem:
+    """The cached :class:`Subproblem` of ``N = n_steps >= 2`` waypoint steps, ``model``
+    and the side rows ``side`` (:mod:`trajopt.formulations.sca_side`; None: none).
 
     Raises
     ------
@@ -370,16 +381,18 @@ def subproblem(n_steps: int, model: str) -> Subproblem:
         For a model not in :data:`MODELS`.
     """
     lookup(MODELS, model, "model")
-    return _cached_subproblem(int(n_steps), str(model))
+    return _cached_subproblem(int(n_steps), str(model), side or SideStructure())
 
 
-#: Subproblems built so far (the cache's misses), for the tests of "built once".
-BUILD_COUNT: dict[tuple[int, str], int] = {}
+#: Subproblems built so far (the cache's misses), for the tests of "built once": by
+#: ``(N, model)``, and ``(N, model, side)`` for one with side rows.
+BUILD_COUNT: dict[tuple[Any, ...], int] = {}
 
 
-@cached(32, "(N, model) with no network: one N per mission length, two models")
-def _cached_subproblem(n: int, model: str) -> Subproblem:
-    BUILD_COUNT[(n, model)] = BUILD_COUNT.get((n, model), 0) + 1
+@cached(32, "(N, model, side rows) with no network: one N per mission length, two models")
+def _cached_subproblem(n: int, model: str, side: SideStructure) -> Subproblem:
+    key = (n, model, side) if side else (n, model)
+    BUILD_COUNT[key] = BUILD_COUNT.get(key, 0) + 1
     m = n - 1
     d = cp.Variable((m, 2), name="d")
     p = {
@@ -403,13 +416,17 @@ def _cached_subproblem(n: int, model: str) -> Subproblem:
         u0 = cp.multiply(f[0], d[:, 0]) + cp.multiply(f[2], d[:, 1])
         u1 = cp.multiply(f[1], d[:, 0]) + cp.multiply(f[3], d[:, 1])
         gain = gain - cp.sum_squares(u0) - cp.sum_squares(u1)
+    side_rows, penalty, aux = add_side(side, n, d, path, p) if side else ([], 0, {})
+    # with side rows that need it, the speed cones are the epigraph t of the segments
+    speed = aux["t"] if "t" in aux else cp.norm(path[1:] - path[:-1], 2, axis=1)
     constraints = [
-        cp.norm(path[1:] - path[:-1], 2, axis=1) <= p["max_step"],
+        speed <= p["max_step"],
         r >= p["lo"],
         r <= p["hi"],
         # the trust region as two-sided bounds: abs() would add epigraph variables
         d <= p["radius"],
         d >= -p["radius"],
+        *side_rows,
     ]
-    problem = cp.Problem(cp.Maximize(gain), constraints)
-    return Subproblem(n, model, problem, d, p)
+    problem = cp.Problem(cp.Maximize(gain - penalty if side else gain), constraints)
+    return Subproblem(n, model, problem, d, p, side, {k: v for k, v in aux.items() if k == "e"})
