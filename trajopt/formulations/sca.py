@@ -366,8 +366,10 @@ class Subproblem(CompiledProgramme):
         out[p["max_step"]] = float(max_step_km)
         out[p["lo"]], out[p["hi"]] = (float(v) for v in square_km)
         for name, value in (side or {}).items():
-            if name in p:  # the restoration's penalties, in its form only
+            if name in p:
                 out[p[name]] = value
+            elif not name.endswith("_pen"):  # the restoration's penalties: its form only
+                raise KeyError(f"the subproblem has no side parameter {name!r}")
         return out
 
 

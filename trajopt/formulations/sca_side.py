@@ -29,44 +29,46 @@ centre is feasible; the chords at it are then judged by the exact check.
 r_i|` (second-order cones, exact for straight segments).
 
 **Energy** (``"energy"``, budget or penalty). Flown straight at constant speed, segment
-``i`` spends :math:`\delta P(V_i)`, :math:`V_i = |\Delta_i| / \delta`,
+``i`` spends :math:`F(\Delta_i) = \delta P(|\Delta_i| / \delta)`, the rotary-wing power
 
 .. math::
-    P(V) = P_0 \left(1 + \frac{3V^2}{U_{tip}^2}\right) + P_i \sqrt{w(V)}
-         + \tfrac12 d_0 \rho s A V^3, \qquad
-    w(V) = \sqrt{1 + \tfrac{V^4}{4 v_0^4}} - \tfrac{V^2}{2 v_0^2}.
+    P(V) = P_0 \left(1 + \frac{3V^2}{U_{tip}^2}\right) + P_i\, y\!\left(\frac{V}{v_0}\right)
+         + c_3 V^3, \qquad
+    y(x) = \Bigl(\sqrt{1 + x^4/4} - x^2/2\Bigr)^{1/2}, \quad c_3 = \tfrac12 d_0 \rho s A.
 
-The blade-profile and parasite terms are convex and increasing in :math:`|\Delta_i|`; the
-induced term is not (concave near hover). Zeng, Xu and Zhang's slack reformulation:
-:math:`w(V)` is the root in :math:`w > 0` of :math:`w^2 + u w = 1`, :math:`u = V^2/v_0^2`,
-i.e. of :math:`1/w - w = u`. With :math:`t_i \ge |\Delta_i|` (the speed cone's epigraph,
-:math:`t_i \le s = V_{max}\delta`), a slack :math:`w_i` and, at the current iterate,
-:math:`\bar w_i = w(\bar V_i)`, :math:`\bar t_i = |\bar\Delta_i|`, the subproblem holds
+The induced term is concave near hover, so :math:`F` is not convex. It is written as a
+convex part plus a linearised concave part: if :math:`\lambda_{max}(\nabla^2 F) \le L` on the
+disc :math:`|\Delta| \le s = V_{max}\delta`, then :math:`G = \tfrac L2 |\Delta|^2 - F` is
+convex there, :math:`F = \tfrac L2 |\Delta|^2 - G`, and :math:`G` above its tangent at
+:math:`\bar\Delta_i` gives
 
 .. math::
-    \frac{1}{w_i} - w_i \le \frac{2\bar\Delta_i \cdot \Delta_i - |\bar\Delta_i|^2}
-        {v_0^2 \delta^2}, \qquad
-    e \ge \sum_i \Bigl[\delta P_0 + \beta_q t_i^2
-        + \beta_c \bigl(\bar t_i^3 + 3\bar t_i^2 (t_i - \bar t_i)
-        + (s + 2\bar t_i)(t_i - \bar t_i)^2\bigr)
-        + \delta P_i \Bigl(\sqrt{\bar w_i} + \frac{w_i - \bar w_i}{2\sqrt{\bar w_i}}\Bigr)\Bigr],
+    F(\Delta) \le F(\bar\Delta) + \nabla F(\bar\Delta) \cdot (\Delta - \bar\Delta)
+        + \tfrac L2 |\Delta - \bar\Delta|^2
+    \quad (|\Delta|, |\bar\Delta| \le s),
 
-:math:`\beta_q t^2 = 3 \delta P_0 V^2 / U_{tip}^2`, :math:`\beta_c t^3 = \tfrac12 \delta d_0
-\rho s A V^3`, and bounds :math:`e` by the budget (or charges it to the objective): one
-hyperbolic cone per segment and one second-order cone for the quadratics.
+exact at :math:`\bar\Delta`, with :math:`\nabla F(\bar\Delta) = P'(\bar V)\, \bar\Delta /
+|\bar\Delta|` (0 at hover). The bound :math:`L` is the sum of the terms' (the largest
+eigenvalue of a sum is at most the sum of the largest). For a radial function
+:math:`\phi(|\Delta|)` the Hessian's eigenvalues are :math:`\phi''` (radially) and
+:math:`\phi'/\rho` (across). *Blade:* :math:`6 P_0 / (\delta U_{tip}^2)`, both, exact.
+*Parasite:* :math:`c_3 \rho^3 / \delta^2` has :math:`6 c_3 \rho / \delta^2` and
+:math:`3 c_3 \rho/\delta^2`, at most :math:`6 c_3 V_{max} / \delta` on the disc.
+*Induced:* :math:`\delta P_i y(\rho / (\delta v_0))` decreases (:math:`y' < 0`: the across
+eigenvalue is negative), and radially it is :math:`P_i y''(x) / (\delta v_0^2)`. From
+:math:`y^4 + x^2 y^2 = 1`, :math:`y' = -x y / (2y^2 + x^2)` and, eliminating
+:math:`x^2 = (1 - y^4) / y^2`,
 
-*Claim: every point the rows admit spends at most* :math:`e` *as flown.* (i) The right-hand
-side of the first row is the tangent of the convex :math:`|\Delta|^2 / (v_0^2\delta^2)` at
-:math:`\bar\Delta_i`, below it, so :math:`1/w_i - w_i \le u_i`; :math:`1/w - w` decreases on
-:math:`w > 0` and equals :math:`u_i` at :math:`w(V_i)`, so :math:`w_i \ge w(V_i)`. (ii)
-:math:`\sqrt{\cdot}` is concave and increasing, so its tangent at :math:`\bar w_i` is above
-it: the induced term is at least :math:`\delta P_i \sqrt{w_i} \ge \delta P_i \sqrt{w(V_i)}`.
-(iii) :math:`t^3 - \bar t^3 - 3\bar t^2 (t - \bar t) = (t - \bar t)^2 (t + 2\bar t) \le (t -
-\bar t)^2 (s + 2\bar t)` for :math:`0 \le t \le s`, so the cubic's bracket is at least
-:math:`t_i^3`; and every term increases in :math:`t_i \ge |\Delta_i|`. Summed, :math:`e \ge
-E` as flown, so a subproblem whose :math:`e` is within the budget admits only trajectories
-within it. At :math:`d = 0` every bound is attained (:math:`w_i = \bar w_i`,
-:math:`t_i = \bar t_i`): the model is exact at the current iterate.
+.. math::
+    y''(x) = \frac{2 y^3 (1 - 3 y^4)}{(1 + y^4)^3},
+
+whose largest value over :math:`y \in (0, 1]` is at :math:`z = y^4` solving
+:math:`z^2 - 2z + 1/5 = 0`, :math:`z^* = 1 - \sqrt{4/5}`:
+:math:`y''_{max} = 2 z^{*3/4} (1 - 3z^*) / (1 + z^*)^3 = 0.18730` (:func:`induced_curvature`),
+so :math:`L_{ind} = P_i y''_{max} / (\delta v_0^2)`. Summed over the segments, with the
+speed cones keeping every segment within the disc, :math:`e \ge E` as flown: a subproblem
+whose :math:`e` is within the budget admits only trajectories within it. The model is one
+second-order cone (the squares completed), tight to second order in the step.
 
 **Capacity floors** (``"capacity_floor"``): :math:`c_k(\bar r) + \sum_i \nabla \tilde c_k
 \cdot d_i \ge r_{min,k}`, the exact discrete capacity at the current iterate and the
@@ -84,6 +86,7 @@ penalty of the objective (:data:`PENALTIES`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -113,6 +116,7 @@ __all__ = [
     "SidePoint",
     "SideStructure",
     "add_side",
+    "induced_curvature",
     "induced_slack",
     "penalty",
     "points_matrix",
@@ -180,8 +184,8 @@ def points_matrix(n: int, m: int) -> NDArray[np.float64]:
 
 
 def induced_slack(v2: NDArray[np.float64], v0: float) -> NDArray[np.float64]:
-    """``w(V)`` of the module docstring at squared speeds ``v2`` [m^2/s^2], in the form
-    ``w = 1 / (sqrt(1 + a^2) + a)``, ``a = V^2 / (2 v0^2)``, free of cancellation."""
+    """``y(V / v0)^2`` of the module docstring at squared speeds ``v2`` [m^2/s^2], as
+    ``1 / (sqrt(1 + a^2) + a)``, ``a = V^2 / (2 v0^2)``, free of cancellation."""
     a = np.asarray(v2, dtype=float) / (2.0 * v0**2)
     return 1.0 / (np.sqrt(1.0 + a * a) + a)
 
@@ -196,12 +200,12 @@ def add_side(
     parameters the rows read are added to ``params`` (every datum one, DPP: a parameter
     multiplies the step only, the centre's values enter as offsets). ``penalty`` is what
     the objective loses (the energy penalty, and the exact penalties of the restoration);
-    ``aux`` holds the speed epigraph ``"t"`` when the path length or the energy needs it
-    (the caller's speed cones are then ``t <= max_step``) and the energy model ``"e"``.
+    ``aux`` holds the speed epigraph ``"t"`` when the path length needs it (the caller's
+    speed cones are then ``t <= max_step``) and the energy model ``"e"``.
     """
     rows = _Rows(side.restore, params)
     aux: dict[str, cp.Variable] = {}
-    if side.path_length or side.energy:
+    if side.path_length:
         t = aux["t"] = cp.Variable(n, name="t")
         rows.cons.append(cp.norm(path[1:] - path[:-1], 2, axis=1) <= t)
     for z, m in enumerate(side.zones):
@@ -211,7 +215,7 @@ def add_side(
         rows.capped("len", budget - cp.sum(aux["t"]), ())
     if side.energy:
         e = aux["e"] = cp.Variable(name="e")
-        rows.cons.extend(_energy_rows(n, d, aux["t"], e, params))
+        rows.cons.extend(_energy_rows(n, d, e, params))
         if side.energy_budget:
             budget = params["e_budget"] = cp.Parameter(name="e_budget")
             rows.capped("e", budget - e, ())
@@ -260,20 +264,20 @@ def _steps_of(d: cp.Variable, n: int) -> Any:
     return cp.vstack([d[:1], d[1:] - d[:-1], -d[-1:]])
 
 
-def _energy_rows(n: int, d: cp.Variable, t: cp.Variable, e: cp.Variable,
+def _energy_rows(n: int, d: cp.Variable, e: cp.Variable,
                  params: dict[str, cp.Parameter]) -> list[Any]:  # fmt: skip
-    """The induced slack rows and the energy epigraph ``e`` (module docstring), normalised:
-    ``1/w - w <= g . (Delta - bar Delta) + u``, ``e >= c0 + |sqrt(a) t - nu|^2 + k . w``
-    (the quadratics in ``t`` as one square, completed)."""
-    w = cp.Variable(n, name="w")
-    for key, shape in (("e_g", (n, 2)), ("e_u", n), ("e_ra", n), ("e_nu", n)):
-        params[key] = cp.Parameter(shape, name=key)
-    params["e_k"] = cp.Parameter(n, nonneg=True, name="e_k")
-    params["e_c0"] = cp.Parameter(name="e_c0")
-    p = params
-    induced = cp.inv_pos(w) - w <= cp.sum(cp.multiply(p["e_g"], _steps_of(d, n)), axis=1) + p["e_u"]
-    quad = cp.sum_squares(cp.multiply(p["e_ra"], t) - p["e_nu"])
-    return [induced, e >= p["e_c0"] + quad + p["e_k"] @ w]
+    """The energy epigraph ``e >= c0 + |ra (Delta - bar Delta) + nu|^2`` (the module
+    docstring's bound summed over the segments, its squares completed), normalised."""
+    ra = params["e_ra"] = cp.Parameter(nonneg=True, name="e_ra")
+    nu = params["e_nu"] = cp.Parameter((n, 2), name="e_nu")
+    c0 = params["e_c0"] = cp.Parameter(name="e_c0")
+    return [e >= c0 + cp.sum_squares(ra * _steps_of(d, n) + nu)]
+
+
+def induced_curvature() -> float:
+    """``max y''`` over ``y in (0, 1]`` (module docstring): 0.18730 at ``y^4 = 1 - sqrt(4/5)``."""
+    z = 1.0 - math.sqrt(0.8)
+    return 2.0 * z**0.75 * (1.0 - 3.0 * z) / (1.0 + z) ** 3
 
 
 def _floor_lin(k: int, n: int, d: cp.Variable, params: dict[str, cp.Parameter]) -> Any:
@@ -402,26 +406,25 @@ class SideModel:
         """The energy rows' data at ``wp`` (module docstring), divided by the scale."""
         en = self.energy
         assert en is not None
-        m, dt, s = en.model, en.dt, en.max_step_km
-        delta = np.diff(wp, axis=0)  # km
-        tbar = np.hypot(delta[:, 0], delta[:, 1])
-        v2 = (tbar * 1e3 / dt) ** 2
-        wbar = induced_slack(v2, m.v0)
-        ybar = np.sqrt(wbar)
-        k_u = 1e6 / (m.v0**2 * dt**2)  # |Delta|^2 k_u = V^2 / v0^2 [1/km^2]
-        beta_q = 3.0 * m.p0 * 1e6 / (m.u_tip**2 * dt)
-        beta_c = 0.5 * m.d0 * m.rho * m.solidity * m.disc_area * 1e9 / dt**2
-        a = beta_q + beta_c * (s + 2.0 * tbar)  # a t^2 + b t + c: blade and cubic majorant
-        b = 3.0 * beta_c * tbar**2 - 2.0 * beta_c * (s + 2.0 * tbar) * tbar
-        c = beta_c * (s + 2.0 * tbar) * tbar**2 - 2.0 * beta_c * tbar**3
-        mu = -b / (2.0 * a)  # a t^2 + b t = a (t - mu)^2 - a mu^2
-        k_w = dt * m.p_induced / (2.0 * ybar)
-        c0 = np.sum(dt * m.p0 + c - a * mu**2 + dt * m.p_induced * ybar / 2.0)
+        m, dt = en.model, en.dt
+        delta = np.diff(wp, axis=0) * 1000.0  # m
+        rho = np.hypot(delta[:, 0], delta[:, 1])
+        v = rho / dt
+        x = v / m.v0
+        y = np.sqrt(induced_slack(v * v, m.v0))
+        dpdv = (6.0 * m.p0 * v / m.u_tip**2 - m.p_induced * x * y / ((2 * y * y + x * x) * m.v0)
+                + 1.5 * m.d0 * m.rho * m.solidity * m.disc_area * v * v)  # fmt: skip
+        grad = np.where(rho[:, None] > 0, dpdv[:, None] * delta / np.maximum(rho, 1e-300)[:, None],
+                        0.0)  # fmt: skip  # J/m
+        curvature = (6.0 * m.p0 / (dt * m.u_tip**2) + m.p_induced * induced_curvature()
+                     / (dt * m.v0**2) + 3.0 * m.d0 * m.rho * m.solidity * m.disc_area
+                     * en.max_step_km * 1000.0 / dt**2)  # fmt: skip  # L [J/m^2]
+        ra = math.sqrt(curvature / 2.0 * 1e6 / en.scale)  # per km, normalised
+        g = grad * 1000.0 / en.scale  # per km, normalised
+        nu = g / (2.0 * ra)
         out: dict[str, Any] = dict(
-            e_g=2.0 * k_u * delta, e_u=v2 / m.v0**2, e_ra=np.sqrt(a / en.scale),
-            e_nu=np.sqrt(a / en.scale) * mu, e_k=k_w / en.scale,
-            e_c0=float(c0) / en.scale,
-        )  # fmt: skip
+            e_ra=ra, e_nu=nu, e_c0=self.energy_of(wp) - float(np.sum(nu * nu))
+        )
         if en.budget is not None:
             out.update(e_budget=en.budget, e_cap=excess["energy"], e_pen=PENALTIES["energy"])
         if self.structure.energy_penalty:
