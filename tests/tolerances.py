@@ -87,6 +87,15 @@ TOL: dict[str, float] = {
     # different sum of the same terms than the solver's objective plus offset: equal to a
     # few ulps of the terms' magnitude (used as both relative and absolute bound).
     "cvxpy_value_rel": 1e-12,
+    # A no-fly zone kept as flown: the constraint's own tolerance (NOFLY_TOL_M), the float
+    # dust of a point on the boundary.
+    "flown_nofly_abs_m": 1e-6,
+    # A path or energy budget, or a capacity floor, kept as flown: the constraints' own
+    # relative tolerance (the rounding of a sum of ~30 segment terms in another order).
+    "flown_budget_rel": 1e-9,
+    # The SCA energy model at its centre against the energy flown: the same terms summed in
+    # another order (~30 of them, around 1).
+    "energy_model_rel": 1e-12,
 }
 
 

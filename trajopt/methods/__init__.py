@@ -158,10 +158,15 @@ METHODS: dict[str, Method] = {
         "sca",
         "trajopt.methods.sca:run_sca",
         "successive convexification (SCvx trust regions) of the waypoint problem in CVXPY: "
-        "exact cone constraints, linear or NSD-quadratic model of the smoothed objective",
+        "exact cone constraints, linear or NSD-quadratic model of the smoothed objective; "
+        "no-fly zones, path-length and energy budgets as inner approximations, capacity "
+        "floors linearised, every accepted iterate checked as flown (waypoints formulation)",
         claim="not-below-start",
         start="dp",
         metric="objective",
+        constraints=frozenset({"no_fly", "min_rate", "max_path_length", "energy_budget"}),
+        objectives=frozenset({"pf", "sum", "p5", "energy_penalised"}),
+        energy_penalty=True,
     ),
 }
 

@@ -19,10 +19,21 @@ whole run. A stage converges when the predicted improvement falls below ``tol``
 the model's steps lower the exact objective rather than a stationary point of
 :math:`\phi` (``stats["final_stop"]``).
 
+Side constraints and an energy penalty (:mod:`trajopt.formulations.sca_side`) are rows of
+the same subproblem: no-fly half-planes at points along every segment, the path length as
+cones, the energy by a convex upper model, all inner approximations, and the capacity
+floors linearised. On top of the ratio test and the filter, a step is accepted only if its
+waypoints, flown straight, keep every constraint by its exact check
+(``rejected_by="constraint"`` otherwise, the radius shrunk as for the filter), so every
+accepted iterate keeps them all; the merit and the exact objective of an energy-penalised
+problem are less ``lambda E``, ``E`` the energy as flown.
+
 The pipeline of :func:`run_sca`, as the NLP's (:mod:`trajopt.methods.nlp`):
 
-1. start from the DP waypoints (``warm_start="dp"``), the straight line (``"line"``) or
-   given waypoints;
+1. start from the DP waypoints (``warm_start="dp"``: the constrained DP, without the
+   capacity floors it cannot hold), the straight line (``"line"``) or given waypoints; a
+   start that breaks a side constraint is restored first
+   (:func:`trajopt.methods.sca_side.restore`);
 2. continuation on the surrogate's sharpness ``beta`` (soft to sharp, the radius reset
    at each stage, each stage from the last accepted point), loose tolerance on the
    stages before the last;
@@ -34,7 +45,9 @@ The pipeline of :func:`run_sca`, as the NLP's (:mod:`trajopt.methods.nlp`):
    :data:`~trajopt.methods.steps.REFERENCE_RTOL`) would be :attr:`Status.BELOW_REFERENCE`.
 
 Status: ``optimal`` when the last stage converged, ``user_limit`` when ``max_iter``
-subproblems were solved first. ``stats["history"]`` has one record per subproblem.
+subproblems were solved first, ``numerical_error`` (no waypoints) when no point kept every
+side constraint (the restoration stopped first). ``stats["history"]`` has one record per
+subproblem of the stages, ``stats["restoration"]`` one per subproblem of the restoration.
 
 ``formulation="ocp"`` runs the same rules on the double-integrator OCP, judged on the
 continuous metric (:mod:`trajopt.methods.sca_ocp`). See ``docs/sca.md``.
@@ -59,8 +72,19 @@ from trajopt.formulations.sca import (
     smoothed_objective,
     subproblem,
 )
+from trajopt.formulations.sca_side import SideModel, SidePoint, penalty, side_model
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.methods.continuation import TRUST_RADII_M, stage_tolerances
+from trajopt.methods.sca_side import (
+    RESTORE_WEIGHT,
+    broken_constraints,
+    check_side,
+    exact_value,
+    restore,
+    start_problem,
+    surrogate_name,
+    unrestored,
+)
 from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
     Clock,
@@ -120,12 +144,16 @@ ACCEPTANCE: dict[str, str] = {
 
 @dataclass
 class _State:
-    """The current iterate of one stage: waypoints [km], ``phi`` and its model."""
+    """The current iterate of one stage: waypoints [km], ``phi`` and its model; with side
+    rows, their linearisation and the merit the ratio test reads (``phi`` without)."""
 
     wp: NDArray[np.float64]
     value: float
     grad: NDArray[np.float64]
     factor: NDArray[np.float64] | None
+    side: SidePoint | None = None
+    merit: float = 0.0
+    restore: bool = False
 
 
 def _repair(center: NDArray, step: NDArray, max_step: float) -> float:
@@ -151,12 +179,16 @@ class _Runner:
     """One run of SCvx on one problem: the iterates, the candidates and the history.
 
     Positions are in km inside (the subproblem's and the surrogate's unit), in metres
-    in the history, the iterates kept and the result.
+    in the history, the iterates kept and the result. With side constraints (``side``),
+    every accepted iterate keeps each of them exactly (their checks as flown), and a start
+    that does not is restored first (:func:`~trajopt.methods.sca_side.restore`); ``best``
+    is None until a point keeps them all.
     """
 
     def __init__(
         self, problem: Problem, sub: Subproblem | None, obj: SmoothedObjective,
-        opts: SCAOptions, *, start_m: NDArray[np.float64], t_start: float,
+        opts: SCAOptions, *, side: SideModel | None, start_m: NDArray[np.float64],
+        t_start: float,
     ) -> None:  # fmt: skip
         sc = problem.scenario
         self.problem, self.sub, self.obj, self.spec = problem, sub, obj, opts.spec
@@ -165,93 +197,176 @@ class _Runner:
         self.solver_options, self.t_start = opts.solver_options, t_start
         self.max_step = sc.v_max * sc.delta / 1000.0
         self.square = (sc.flight_square[0] / 1000.0, sc.flight_square[1] / 1000.0)
+        self.side = side
+        self._rates: tuple[bytes, NDArray[np.float64]] | None = None
         self.history: list[dict[str, Any]] = []
+        self.restoration: list[dict[str, Any]] = []
         # (exact J, wp [m]) of the last accepted point (or the start), and of the best of
         # them: the same point under the exact filter, which keeps their J monotone
-        self.current = self.best = (exact_objective(problem, start_m), start_m)
-        self.start_j = self.best[0]
+        self.current = (self.exact(start_m), start_m)
+        self.start_broken = self.broken(start_m)
+        self.best: tuple[float, NDArray[np.float64]] | None = (
+            None if self.start_broken else self.current
+        )
+        self.start_j = self.current[0]
         self.iterations = 0
         self.conic_time = 0.0
         self.failure: tuple[Status, str] | None = None
         self.final: dict[str, Any] = {}  # the last iterate of the last stage run
-        # CLARABEL from CVXPY's compiled data (Subproblem.direct), set by compile()
-        self.direct: ClarabelDirect | None = None
+        # per subproblem: CLARABEL from CVXPY's compiled data (Subproblem.direct) or None,
+        # set by compile()
+        self.direct: dict[Subproblem, ClarabelDirect | None] = {}
 
-    def state_at(self, wp: NDArray, beta: float, weights: NDArray | None) -> _State:
-        """``phi``, its gradient and (second model) NSD factors at waypoints ``wp`` [km]."""
+    # ------------------------------------------------------------------ exact judgement
+    def rates(self, wp_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The exact rates ``(N, K)`` at ``wp_m[:-1]`` [m] (the last point's kept)."""
+        key = wp_m.tobytes()
+        if self._rates is None or self._rates[0] != key:
+            self._rates = (key, self.problem.channel.rates(wp_m[:-1]))
+        return self._rates[1]
+
+    def exact(self, wp_m: NDArray[np.float64]) -> float:
+        """The exact objective of waypoints [m] (less ``lambda E`` if energy-penalised)."""
+        if self.side is None:
+            return exact_objective(self.problem, wp_m)
+        return exact_value(self.problem, wp_m, self.rates(wp_m))
+
+    def broken(self, wp_m: NDArray[np.float64]) -> list[str]:
+        """The side constraints waypoints [m] break as flown (empty: all kept)."""
+        return broken_constraints(self.problem, wp_m) if self.problem.constraints else []
+
+    # ------------------------------------------------------------------ models
+    def state_at(
+        self, wp: NDArray, beta: float, weights: NDArray | None, *, restore: bool = False
+    ) -> _State:
+        """``phi``, its gradient and (second model) NSD factors at waypoints ``wp`` [km];
+        with side rows, their linearisation and the merit."""
         order = 2 if self.model == "second" else 1
         v, g, h, _ = self.obj.evaluate(wp[:-1], beta, TAU_SCALE / beta, order=order,
                                        weights=weights)  # fmt: skip
         factor = nsd_factor(h[1:]) if order == 2 and h is not None else None
-        return _State(wp, v, g, factor)
+        if self.side is None:
+            return _State(wp, v, g, factor, merit=v)
+        rates = self.rates(wp * 1000.0) if self.side.floor_ues.size else None
+        pt = self.side.linearise(wp, beta, rates)
+        merit = self._merit(v, pt.energy, pt.excess, restore)
+        return _State(wp, v, g, factor, pt, merit, restore)
 
+    def _energy_weight(self) -> float:
+        en = self.side.energy if self.side is not None else None
+        return en.weight if en is not None and self.side.structure.energy_penalty else 0.0
+
+    def _merit(self, value: float, energy: float, excess: dict[str, float], restore: bool
+               ) -> float:  # fmt: skip
+        """``phi - lambda E`` (per UE), and in the restoration ``w (phi - lambda E) - sum_c
+        p_c excess_c`` (:data:`~trajopt.methods.sca_side.RESTORE_WEIGHT`)."""
+        merit = value - self._energy_weight() * energy
+        return RESTORE_WEIGHT * merit - penalty(excess) if restore else merit
+
+    def merit(self, wp: NDArray, beta: float, weights: NDArray | None, restore: bool) -> float:
+        """The merit of a candidate ``wp`` [km] (``phi`` itself without side rows)."""
+        v = self.obj.evaluate(wp[:-1], beta, TAU_SCALE / beta, order=0, weights=weights)[0]
+        if self.side is None:
+            return v
+        excess: dict[str, float] = {}
+        if restore:
+            rates = self.rates(wp * 1000.0) if self.side.floor_ues.size else None
+            excess = self.side.excess(wp, rates)
+        return self._merit(v, self.side.energy_of(wp), excess, restore)
+
+    def predicted(self, st: _State, d: NDArray, e: float | None) -> float:
+        """The model's improvement ``m(d) - m(0)`` of the merit at the step ``d`` [km]."""
+        pred = float(np.sum(st.grad[1:] * d[1:-1]))
+        if st.factor is not None:
+            u = np.einsum("nab,na->nb", st.factor, d[1:-1])
+            pred -= float(np.sum(u * u))
+        if st.side is None or self.side is None:
+            return pred
+        if e is not None and self._energy_weight():
+            pred -= self._energy_weight() * (e - st.side.energy)
+        if not st.restore:
+            return pred
+        after = penalty(self.side.model_excess(st.side, st.wp, d, e))
+        return RESTORE_WEIGHT * pred - (after - penalty(st.side.excess))
+
+    # ------------------------------------------------------------------ subproblems
     def data(self, st: _State, radius_m: float) -> dict[str, Any]:
-        """The subproblem's data around ``st`` (keywords of :meth:`Subproblem.values`)."""
-        return dict(
-            center_km=st.wp[1:-1], grad=st.grad[1:], factor=st.factor,
+        """The subproblem's data around ``st`` (keywords of :meth:`Subproblem.values`);
+        in the restoration the objective's model at :data:`RESTORE_WEIGHT`."""
+        grad, factor = st.grad[1:], st.factor
+        out: dict[str, Any] = dict(
+            center_km=st.wp[1:-1], grad=grad, factor=factor,
             radius_km=radius_m / 1000.0, start_km=st.wp[0], destination_km=st.wp[-1],
             max_step_km=self.max_step * (1.0 - STEP_MARGIN), square_km=self.square,
         )  # fmt: skip
+        if st.side is not None:
+            out["side"] = st.side.values
+            if st.restore:
+                w = RESTORE_WEIGHT
+                out.update(grad=grad * w, factor=None if factor is None else factor * w**0.5)
+                if "e_weight" in st.side.values:
+                    out["side"] = {**st.side.values, "e_weight": st.side.values["e_weight"] * w}
+        return out
 
-    def compile(self, beta: float, radius_m: float) -> None:
-        """Canonicalise the subproblem for the solver (once per structure).
+    def compile(self, sub: Subproblem, st: _State, radius_m: float) -> None:
+        """Canonicalise ``sub`` for the solver (once per structure), with the data at
+        ``st``.
 
         CVXPY would do it on the first solve; done before the first stage it is counted as
         build time, as is the fast path's (:meth:`Subproblem.direct`), used when it takes
         the options.
         """
-        assert self.sub is not None
-        data = self.data(self.state_at(self.current[1] / 1000.0, beta, None), radius_m)
-        self.direct, refused = prepare_subproblem(
-            self.sub, self.spec.name, data, self.solver_options
-        )
+        direct, refused = prepare_subproblem(sub, self.spec.name, self.data(st, radius_m),
+                                             self.solver_options)  # fmt: skip
+        self.direct[sub] = direct
         if refused is not None:  # the solver's refusal of the data: a status
             self.failure = (Status.SOLVER_ERROR, refused)
 
-    def _step(self, st: _State, radius_m: float) -> NDArray[np.float64] | None:
-        """Solve one subproblem; the step ``d`` ``(N+1, 2)`` [km] (zero at the ends), or None."""
-        assert self.sub is not None
-        out, (value,) = solve_subproblem(self.sub, self.spec, self.data(st, radius_m),
-                                         self.direct, tol=CONIC_TOL,
-                                         options=self.solver_options)  # fmt: skip
+    def step(self, sub: Subproblem, st: _State, radius_m: float
+              ) -> tuple[NDArray[np.float64], float | None] | None:  # fmt: skip
+        """Solve one subproblem: the step ``d`` ``(N+1, 2)`` [km] (zero at the ends) and the
+        energy model there (normalised; None without it), or None."""
+        if sub not in self.direct:
+            self.compile(sub, st, radius_m)
+            if self.failure:
+                return None
+        out, vals = solve_subproblem(sub, self.spec, self.data(st, radius_m),
+                                     self.direct[sub], tol=CONIC_TOL,
+                                     options=self.solver_options)  # fmt: skip
         self.iterations += 1
         self.conic_time += out.time
-        if value is None or out.status not in (Status.OPTIMAL, Status.OPTIMAL_INACCURATE):
+        if vals[0] is None or out.status not in (Status.OPTIMAL, Status.OPTIMAL_INACCURATE):
             # Unsolved (a status, or no point): the run cannot go on; the best so far stays.
             self.failure = (Status.SOLVER_ERROR,
                             f"{self.spec.name} {out.raw_status} {out.message}".strip())  # fmt: skip
             return None
         d = np.zeros_like(st.wp)
-        d[1:-1] = value
-        return d * _repair(st.wp, d, self.max_step)
+        d[1:-1] = vals[0]
+        s = _repair(st.wp, d, self.max_step)
+        e = None
+        if len(vals) > 1 and st.side is not None:  # the energy model along the pulled-back step
+            e = st.side.energy + s * (float(vals[1]) - st.side.energy)
+        return d * s, e
 
+    # ------------------------------------------------------------------ stages
     def stage(
         self, start: tuple[float, NDArray], beta: float, tol: float, name: str, *,
         radius_m: float, max_radius_m: float, weights: NDArray | None = None,
     ) -> bool:  # fmt: skip
         """SCvx at one ``beta`` from ``start`` ``(exact J, wp [m])``; whether it converged."""
+        assert self.sub is not None and self.best is not None
         j_now, wp_m = start
         st = self.state_at(wp_m / 1000.0, beta, weights)
         radius = radius_m
         self.final = {"waypoints": wp_m, "surrogate": st.value * self.obj.scale, "beta": beta}
         while self.iterations < self.max_iter:
-            d = self._step(st, radius)
-            if d is None:
+            step = self.step(self.sub, st, radius)
+            if step is None:
                 return False
-            cand = np.clip(st.wp + d, *self.square)
-            pred = float(np.sum(st.grad[1:] * d[1:-1]))  # m(d) - m(0)
-            if st.factor is not None:
-                u = np.einsum("nab,na->nb", st.factor, d[1:-1])
-                pred -= float(np.sum(u * u))
-            actual, rho, j_cand = 0.0, 0.0, None
-            if pred > PRED_FLOOR:
-                v_new = self.obj.evaluate(cand[:-1], beta, TAU_SCALE / beta, order=0,
-                                          weights=weights)[0]  # fmt: skip
-                actual = v_new - st.value
-                rho = actual / pred
-                if rho > ETA[0]:  # the exact filter is asked only of a good-ratio step
-                    j_cand = exact_objective(self.problem, cand * 1000.0)
-            rejected_by = step_verdict(pred, rho, j_cand, j_now if self.exact_filter else None)
+            cand = np.clip(st.wp + step[0], *self.square)
+            pred = self.predicted(st, step[0], step[1])
+            actual, rho, j_cand, rejected_by, broken = self._judge(st, cand, pred, beta,
+                                                                   weights, j_now)  # fmt: skip
             used = radius
             if rejected_by is None:
                 assert j_cand is not None
@@ -261,26 +376,54 @@ class _Runner:
                 if j_now >= self.best[0]:  # ties: the later point, where the run went on
                     self.best = self.current
                 self.final.update(waypoints=cand * 1000.0, surrogate=st.value * self.obj.scale)
-            radius = next_radius(rho, radius, max_radius_m, rejected_by,
-                                 step=float(np.max(np.abs(d))) * 1000.0)  # fmt: skip
-            self._record(name, beta, j_now, j_cand, pred, actual, rho, used, rejected_by, st)
-            if converged(pred, st.value, tol, radius):
+            # a step the exact checks turned down shrinks the radius as the filter's does
+            rule = "exact" if rejected_by == "constraint" else rejected_by
+            radius = next_radius(rho, radius, max_radius_m, rule,
+                                 step=float(np.max(np.abs(step[0]))) * 1000.0)  # fmt: skip
+            self._record(name, beta, j_now, j_cand, pred, actual, rho, used, rejected_by, st,
+                         broken)  # fmt: skip
+            if converged(pred, st.merit, tol, radius):
                 # "exact": the filter, not the model, stopped it (not a stationary point of phi)
                 self.final["stop"] = "exact" if rejected_by == "exact" else "model"
                 return True
         return False
 
+    def _judge(
+        self, st: _State, cand: NDArray, pred: float, beta: float, weights: NDArray | None,
+        j_now: float,
+    ) -> tuple[float, float, float | None, str | None, list[str]]:  # fmt: skip
+        """``(actual, rho, exact J, rejected_by, broken)`` of a candidate [km]: the ratio
+        test, the exact filter, then the exact checks of the side constraints as flown."""
+        actual, rho, j_cand = 0.0, 0.0, None
+        if pred > PRED_FLOOR:
+            actual = self.merit(cand, beta, weights, False) - st.merit
+            rho = actual / pred
+            if rho > ETA[0]:  # the exact filter is asked only of a good-ratio step
+                j_cand = self.exact(cand * 1000.0)
+        rejected_by = step_verdict(pred, rho, j_cand, j_now if self.exact_filter else None)
+        broken: list[str] = []
+        if rejected_by is None:
+            broken = self.broken(cand * 1000.0)
+            rejected_by = "constraint" if broken else None
+        return actual, rho, j_cand, rejected_by, broken
+
     def _record(
         self, name: str, beta: float, j: float, j_cand: float | None, pred: float,
         actual: float, rho: float, radius_m: float, rejected_by: str | None, st: _State,
+        broken: list[str],
     ) -> None:  # fmt: skip
+        assert self.best is not None
+        accepted = rejected_by is None
         self.history.append({
             "stage": name, "beta": beta, "objective": j, "best_objective": self.best[0],
             "candidate_objective": j_cand, "model_objective": pred, "actual": actual,
-            "rho": rho, "trust_radius": radius_m, "accepted": rejected_by is None,
+            "rho": rho, "trust_radius": radius_m, "accepted": accepted,
             "rejected_by": rejected_by, "surrogate": st.value * self.obj.scale,
             "time_s": time.perf_counter() - self.t_start,
         })  # fmt: skip
+        if self.side is not None:  # what the test as flown saw: the iterate, or what broke
+            self.history[-1].update(waypoints=st.wp * 1000.0 if accepted else None,
+                                    broken=broken or None)  # fmt: skip
         if self.verbose:
             verdict = "accepted" if rejected_by is None else f"rejected ({rejected_by})"
             print(f"sca {self.iterations:4d} {name:>8} beta={beta:<5g} J={j:.10g} "
@@ -309,8 +452,10 @@ def run_sca(
     ----------
     warm_start : {"dp", "line"} or (N+1, 2) array_like [m]
         ``"dp"``: the DP waypoints and the DP value as the reference the result must not
-        end below; ``"line"``: the straight line at constant speed; an array: those
-        waypoints (feasible: within the square and the speed limit; no reference).
+        end below (the constrained DP; without the capacity floors, and then no
+        reference); ``"line"``: the straight line at constant speed; an array: those
+        waypoints (feasible: within the square and the speed limit; no reference). A
+        start that breaks a side constraint is restored first.
     model : {"first", "second"}
         The objective model (:data:`trajopt.formulations.sca.MODELS`): linear, or
         quadratic with each waypoint's 2 x 2 Hessian projected onto the NSD cone.
@@ -349,7 +494,8 @@ def run_sca(
     Returns
     -------
     Solution
-        The best of the start and the accepted iterates by the exact objective;
+        The best of the start and the accepted iterates by the exact objective (with side
+        constraints, of those that keep them all);
         ``iterations`` the subproblems solved; ``stats["history"]`` one record per
         subproblem (``objective``: exact objective of the current iterate after it,
         ``candidate_objective``: the step's, when its ratio passed, ``best_objective``,
@@ -358,12 +504,23 @@ def run_sca(
         ``"ratio"`` or ``"exact"``, ``beta``, ``stage``, ``time_s`` since the start);
         ``stats["start_objective"]``, ``stats["n_rejected_exact"]``, and
         ``stats["final_stop"]``: ``"model"`` if the last stage converged on the SCvx test,
-        ``"exact"`` if on a step the filter rejected, None if it did not converge.
+        ``"exact"`` if on a step the filter rejected, None if it did not converge. With
+        side constraints or an energy penalty, each history record also has
+        ``waypoints`` (the accepted iterate [m], None on a rejected step) and ``broken``
+        (the constraints a candidate broke as flown, ``rejected_by="constraint"``), and
+        ``stats`` has ``side_rows`` (the rows: points per segment and margin of each zone,
+        the budgets held), ``start_broken``, ``restoration`` (per subproblem: ``merit``,
+        ``model_objective``, ``actual``, ``rho``, ``trust_radius``, ``accepted``,
+        ``broken``, ``excess``) and ``n_rejected_constraint``; with ``MinRate``,
+        ``start_without`` (the floors the start was resolved without) and
+        ``dp_value_without_floors`` for ``dp_value``.
 
     Raises
     ------
     TrajoptError
-        For a bad option value or an unknown or not-installed solver.
+        For a bad option value or an unknown or not-installed solver; for side constraints
+        or an energy penalty with ``formulation="ocp"``, or an energy penalty on another
+        objective than pf, sum or p5.
     """
     clock = Clock()
     opts = _check(
@@ -377,16 +534,23 @@ def run_sca(
         return run_sca_ocp(problem, opts, warm_start, clock)
     sc, n = problem.scenario, problem.n_steps
     with clock.build():
-        obj = smoothed_objective(sc, problem.objective, n)
-        sub = subproblem(n, model) if n >= 2 else None
+        obj = smoothed_objective(sc, surrogate_name(problem), n)
+        side = side_model(problem)
+        sub = subproblem(n, model, None if side is None else side.structure) if n >= 2 else None
     start = _start(problem, warm_start)
-    run = _Runner(problem, sub, obj, opts, start_m=start.waypoints, t_start=clock.t_start)
+    run = _Runner(problem, sub, obj, opts, side=side, start_m=start.waypoints,
+                  t_start=clock.t_start)  # fmt: skip
     stages: list[str] = []
     done = True  # whether the last stage run converged
     if sub is not None:  # N = 1: the only path, nothing to optimise
         with clock.build():
-            run.compile(opts.schedule[0], opts.trust_radius)
-        stages, done = _stages(run, opts)
+            st = run.state_at(run.current[1] / 1000.0, opts.schedule[0], None)
+            run.compile(sub, st, opts.trust_radius)
+        if run.best is None and not run.failure:  # the start breaks a side constraint
+            width = sc.flight_square[1] - sc.flight_square[0]
+            restore(run, opts.schedule[-1], opts.tol, opts.trust_radius, width)
+        if run.best is not None:
+            stages, done = _stages(run, opts)
     return clock.solution(**_report(run, start, stages, done, opts))
 
 
@@ -414,8 +578,11 @@ def _check(
     solver_options: Any,
 ) -> SCAOptions:  # fmt: skip
     """Check :func:`run_sca`'s options (bad input: :class:`TrajoptError`) before anything
-    is built; ``h`` defaults to 2 s with ``formulation="ocp"``, and is refused without."""
-    schedule = check_betas(betas, problem.objective)
+    is built; ``h`` defaults to 2 s with ``formulation="ocp"``, and is refused without;
+    side constraints and energy penalties are the waypoints' (:func:`check_side`)."""
+    if formulation in FORMULATIONS:
+        check_side(problem, formulation)
+    schedule = check_betas(betas, surrogate_name(problem))
     tol = check_positive("tol", tol)
     trust_radius = check_positive("trust_radius", trust_radius)
     max_iter = check_int("max_iter", max_iter, 1)
@@ -438,8 +605,16 @@ def _check(
 
 def _start(problem: Problem, warm_start: Any) -> Start:
     """The resolved start, its end points snapped to the mission's; bad input if it gives no
-    point or one outside the limits (the first subproblem is built around it)."""
-    start = resolve_start(problem, warm_start)
+    point or one outside the limits (the first subproblem is built around it). Resolved
+    without the capacity floors (:func:`~trajopt.methods.sca_side.start_problem`): then the
+    DP's value is no reference."""
+    base, floors = start_problem(problem)
+    start = resolve_start(base, warm_start)
+    if floors:
+        stats = {**start.stats, "start_without": floors}
+        if "dp_value" in stats:
+            stats["dp_value_without_floors"] = stats.pop("dp_value")
+        start = replace(start, reference=None, stats=stats)
     if start.waypoints is None:
         raise TrajoptError(
             "warm_start 'none' gives no point and SCA linearises around one: "
@@ -486,8 +661,10 @@ def _report(
     """The :class:`Solution`'s fields of a run: the best exact iterate, its status and
     stats; :attr:`Status.BELOW_REFERENCE` if it ends below the DP it started from."""
     stats = _stats(run, start, stages, opts)
-    # N = 1 has no step to accept: its only path counts as kept
-    kept = stats["n_accepted"] > 0 or run.sub is None
+    if run.best is None:
+        return unrestored(run, stats)
+    # N = 1 has no step to accept: its only path counts as kept; so does a restored start
+    kept = stats["n_accepted"] > 0 or run.sub is None or bool(run.start_broken)
     status, raw, notes = run_status(run.failure, kept, run.iterations, run.max_iter, done)
     waypoints: NDArray[np.float64] | None = None
     j_best, wp_best = run.best
@@ -511,8 +688,18 @@ def _report(
 
 
 def _stats(run: _Runner, start: Start, stages: list[str], opts: SCAOptions) -> dict[str, Any]:
-    """The run's ``stats``: the start, the options, the stages, every subproblem."""
+    """The run's ``stats``: the start, the options, the stages, every subproblem (and with
+    side constraints, the restoration's and the rows')."""
+    side: dict[str, Any] = {}
+    if run.side is not None:
+        side = {
+            "side_rows": run.side.describe(),
+            "start_broken": run.start_broken,
+            "restoration": run.restoration,
+            "n_rejected_constraint": sum(h["rejected_by"] == "constraint" for h in run.history),
+        }
     return {
+        **side,
         **start_record(start.name, start.stats),
         "model": opts.model,
         "acceptance": opts.acceptance,
