@@ -118,6 +118,9 @@ TOL: dict[str, float] = {
     # test, against the library's sum of the same terms in another order: the constraints'
     # own relative tolerance (LENGTH_RTOL, ENERGY_RTOL, QOS_RTOL).
     "budget_rel": 1e-9,
+    # The SCA energy model at its centre against the energy flown: the same terms summed in
+    # another order (~30 of them, around 1).
+    "energy_model_rel": 1e-12,
 }
 
 
