@@ -47,13 +47,15 @@ from trajopt.cli.args import (
 )
 from trajopt.compare.comparison import (
     COMPARE_METHODS,
+    REFUSED,
     aggregate,
-    available_methods,
     compare,
     compare_networks,
+    default_methods,
+    refusal,
     write_outputs,
 )
-from trajopt.errors import TrajoptError
+from trajopt.errors import TrajoptError, lookup
 from trajopt.methods import METHODS
 from trajopt.model.network import LAYOUTS, make_scenario
 from trajopt.model.scenario import (
@@ -62,7 +64,7 @@ from trajopt.model.scenario import (
 from trajopt.motion.bezier import SMOOTHERS
 from trajopt.problem.constraints import constraints_of
 from trajopt.problem.objectives import OBJECTIVES, objective_from
-from trajopt.problem.problem import PROBLEM_KEYS
+from trajopt.problem.problem import PROBLEM_KEYS, Problem
 from trajopt.util.io import read_json, write_json_atomic
 from trajopt.util.limits import (
     ENV_MAX_SECONDS,
@@ -220,19 +222,29 @@ def build_parser() -> argparse.ArgumentParser:
         default=1,
         help="aggregate over this many seeded networks (1)",
     )
-    p_cmp.add_argument("--objective", choices=sorted(OBJECTIVES), default="pf")
     p_cmp.add_argument(
-        "--T", type=_number("--T", positive=True), default=240.0, help="mission duration [s] (240)"
+        "--objective",
+        choices=sorted(OBJECTIVES),
+        default=None,
+        help="objective (default: the scenario file's, else pf)",
+    )
+    p_cmp.add_argument(
+        "--T",
+        type=_number("--T", positive=True),
+        default=None,
+        help="mission duration [s] (default: the scenario file's, else 240)",
     )
     _add_scenario_flags(p_cmp)
     p_cmp.add_argument(
         "--methods",
         default=None,
-        # the rows' names, not available_methods(): that imports every method's module
+        # the rows' names, not default_methods(): that imports every method's module
         # (cvxpy, casadi) to read its signature, on every command's parser
         help="comma-separated rows (default: every available one of "
-        + ",".join(COMPARE_METHODS)
-        + ")",
+        + ",".join(n for n, row in COMPARE_METHODS.items() if row.default)
+        + "; also "
+        + ",".join(n for n, row in COMPARE_METHODS.items() if not row.default)
+        + " by name)",
     )
     p_cmp.add_argument(
         "--refine",
@@ -309,15 +321,12 @@ def _load_problem(args: argparse.Namespace) -> tuple[Scenario, dict[str, Any]]:
     return (sc.replace(**overrides) if overrides else sc), posed
 
 
-def _load_scenario(args: argparse.Namespace) -> Scenario:
-    """The scenario of a command that poses no problem of its own (compare, refine)."""
-    sc, posed = _load_problem(args)
-    if posed.get("constraints") or "objective" in posed:
-        raise CLIError(
-            f"trajopt {args.command} takes no constraints or objective from the scenario file "
-            "yet; give --objective, or use trajopt solve"
-        )
-    return sc
+def _posed(args: argparse.Namespace, posed: Mapping[str, Any]) -> tuple[Any, float, Any]:
+    """The objective, T and constraints asked for: the flags, else the scenario file's,
+    else ``pf`` and 240 s (no constraints)."""
+    objective = args.objective or objective_from(posed.get("objective", "pf"))
+    T = args.T if args.T is not None else float(posed.get("T", 240.0))
+    return objective, T, constraints_of(posed.get("constraints"))
 
 
 # ---------------------------------------------------------------------------- checks
@@ -377,9 +386,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     if args.out:
         _check_out_file(args.out, mkdir=args.mkdir)
     sc, posed = _load_problem(args)
-    objective = args.objective or objective_from(posed.get("objective", "pf"))
-    T = args.T if args.T is not None else float(posed.get("T", 240.0))
-    constraints = constraints_of(posed.get("constraints"))
+    objective, T, constraints = _posed(args, posed)
     options = dict(args.set or [])
     given = {k: f"--set {k.replace('_', '-')}" for k in options}
     for flag, dest, _, _ in _METHOD_FLAGS:
@@ -433,13 +440,15 @@ def _row_estimate(sc: Scenario, T: float, name: str, limit_gb: float | None) -> 
 
 
 def _check_compare(
-    sc: Scenario, T: float, methods: Sequence[str] | None, networks: int, limit_gb: float | None
+    problem: Problem, methods: Sequence[str] | None, networks: int, limit_gb: float | None
 ) -> None:
-    """The memory and time checks of every row of a comparison, over its networks (unknown
-    rows: compare names them). Every network of a sweep has the first one's sizes."""
-    names = available_methods() if methods is None else list(methods)
+    """The memory and time checks of every row of a comparison that takes ``problem`` (a
+    refused row is not solved), over its networks (unknown rows: compare names them). Every
+    network of a sweep has the first one's sizes."""
+    names = default_methods() if methods is None else list(methods)
     rows = [n for n in dict.fromkeys(["dp", *names]) if n in COMPARE_METHODS]
-    ests = [_row_estimate(sc, T, name, limit_gb) for name in rows]
+    rows = [n for n in rows if refusal(n, problem) is None]
+    ests = [_row_estimate(problem.scenario, problem.T, name, limit_gb) for name in rows]
     per_network = sum(e.seconds for e in ests)
     check_repeated(
         f"trajopt compare ({len(rows)} rows a network)", "--networks", networks,
@@ -456,26 +465,30 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if args.scenario is not None:
             raise CLIError("--networks draws seeded networks: give --seed, not a scenario file")
         overrides = _scenario_overrides(args)
+        objective, T, _ = _posed(args, {})
 
         def make(seed: int) -> Scenario:
             return make_scenario(seed, **overrides)
 
-        _check_compare(make(args.seed or 0), args.T, methods, args.networks, _memory_limit(args))
+        first_problem = Problem(make(args.seed or 0), T, objective)
+        _check_compare(first_problem, methods, args.networks, _memory_limit(args))
         comps = compare_networks(
-            args.networks, args.seed or 0, args.T, args.objective, methods, make=make,
+            args.networks, args.seed or 0, T, objective, methods, make=make,
             max_memory_gb=_memory_limit(args),
         )  # fmt: skip
         agg = aggregate(comps)
         first = args.seed or 0
         head = (
             f"{args.networks} networks (seeds {first}..{first + args.networks - 1}), "
-            f"{args.objective}, T = {args.T:g} s; gap_rel = (J - J_dp) / |J_dp|"
+            f"{first_problem.objective}, T = {T:g} s; gap_rel = (J - J_dp) / |J_dp|"
         )
         lines = [_aggregate_table(agg)]
     else:
-        sc = _load_scenario(args)
-        _check_compare(sc, args.T, methods, 1, _memory_limit(args))
-        comps = [compare(sc, args.T, args.objective, methods, max_memory_gb=_memory_limit(args))]
+        sc, posed = _load_problem(args)
+        objective, T, constraints = _posed(args, posed)
+        problem = Problem(sc, T, objective, constraints)
+        _check_compare(problem, methods, 1, _memory_limit(args))
+        comps = [compare(problem, methods=methods, max_memory_gb=_memory_limit(args))]
         lines = [comps[0].table()]
     # the files first: a closed pipe on stdout must not lose them
     paths = write_outputs(comps, args.out, figures=not args.no_figures)
@@ -484,7 +497,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for text in lines:
         _say(text)
     _say("wrote " + ", ".join(str(p) for p in paths))
-    return 0 if all(r["ok"] for c in comps for r in c.records) else EXIT_FAILED
+    # a refused row is an answer (its method cannot honour the problem), not a failure
+    ran = [r for c in comps for r in c.records if r["status"] != REFUSED]
+    return 0 if all(r["ok"] for r in ran) else EXIT_FAILED
 
 
 def _refine(args: argparse.Namespace, methods: list[str] | None) -> int:
@@ -493,13 +508,22 @@ def _refine(args: argparse.Namespace, methods: list[str] | None) -> int:
 
     if args.networks > 1:
         raise CLIError("--refine studies one network: drop --networks")
-    sc = _load_scenario(args)
+    sc, posed = _load_problem(args)
+    objective, T, constraints = _posed(args, posed)
+    if constraints:
+        raise CLIError(
+            "trajopt compare --refine refines the grid of the unconstrained problem: drop the "
+            "scenario file's constraints, or compare without --refine"
+        )
     # the continuous methods' optima the refined DP tends to (every one registered here)
     continuous = [m for m in ("ipopt", "ocp", "sca") if m in METHODS]
     reference = continuous if methods is None else [m for m in methods if m in METHODS]
     for spacing in args.refine:  # each solve within the limits, before the first runs
-        check_request(sc, args.T, "dp", {"spacing": spacing}, limit_gb=_memory_limit(args))
-    study = refine(sc, args.T, args.objective, args.refine, reference=reference)
+        check_request(sc, T, "dp", {"spacing": spacing}, limit_gb=_memory_limit(args))
+    # the refinement's table names its objective: one of the registered ones
+    name = objective if isinstance(objective, str) else objective.name
+    study = refine(sc, T, lookup(OBJECTIVES, name, "objective").name, args.refine,
+                   reference=reference)  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "refinement.json", study.to_dict())

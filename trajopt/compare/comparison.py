@@ -41,8 +41,14 @@ from trajopt.compare.figures import (
     sir_map_db,
     trajectory_figure,
 )
-from trajopt.compare.presets import COMPARE_METHODS, CompareMethod, available_methods
+from trajopt.compare.presets import (
+    COMPARE_METHODS,
+    CompareMethod,
+    available_methods,
+    default_methods,
+)
 from trajopt.errors import TrajoptError, lookup
+from trajopt.methods import get_method
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
 from trajopt.motion.kinematics import (
@@ -53,6 +59,9 @@ from trajopt.motion.kinematics import (
     limits_of,
     within_limits,
 )
+from trajopt.problem.constraints import Constraint, Verdict, constraints_of
+from trajopt.problem.objectives import Objective
+from trajopt.problem.problem import Problem
 from trajopt.result import Result
 from trajopt.util.io import (
     jsonable,
@@ -73,13 +82,17 @@ __all__ = [
     "available_methods",
     "compare",
     "compare_networks",
+    "constraint_keys",
     "convergence",
     "convergence_figure",
+    "csv_columns",
+    "default_methods",
     "draw_network",
     "kinematic_profile",
     "kinematics_figure",
     "limits_of",
     "load_comparison",
+    "refusal",
     "sir_map_db",
     "within_limits",
 ]
@@ -122,7 +135,22 @@ CSV_COLUMNS: tuple[str, ...] = (
     "within_turn",
     "within_square",
     "within_endpoints",
+    "constraints_ok",
 )
+
+#: What ``compare.csv`` holds of each constraint's verdict, one column each, named
+#: ``<key>_<field>`` (:func:`constraint_keys`), after :data:`CSV_COLUMNS`.
+VERDICT_FIELDS: tuple[str, ...] = ("satisfied", "value", "margin")
+
+#: The status of a row whose method cannot honour the problem (refused before solving).
+REFUSED = "refused"
+#: The words every refusal of a problem says, :meth:`trajopt.methods.Method.check_problem`'s
+#: and a formulation's own (an option the problem rules out): a row that raises them is
+#: refused, not in error.
+_REFUSAL_WORDS = "cannot honour"
+#: The rows whose optimum is the grid's own, in the order they stand in as the gaps'
+#: reference: the DP, or the MIP where the DP refuses the problem.
+_REFERENCES = ("dp", "mip")
 
 
 @dataclass(frozen=True, repr=False)
@@ -134,10 +162,18 @@ class Comparison:
     scenario : Scenario
     T : float [s]
     objective : str
+        The objective's name.
     records : list of dict
-        One per method, with the keys of :data:`CSV_COLUMNS` and ``waypoints``.
+        One per row, with the keys of :data:`CSV_COLUMNS`, ``waypoints``, ``within_limits``
+        and ``verdicts`` (one :meth:`~trajopt.problem.constraints.Verdict.to_dict` per
+        constraint; None for a row without a trajectory).
     results : dict of str to Result
-        The raw results, by method name (those that produced one).
+        The raw results, by row name (those that produced one).
+    constraints : tuple of Constraint
+        The problem's side constraints (every record judged against each).
+    reference : str or None
+        The row the gaps are taken to: ``"dp"``, ``"mip"`` where the DP refuses the
+        problem, None where neither ran it.
     """
 
     scenario: Scenario
@@ -145,16 +181,24 @@ class Comparison:
     objective: str
     records: list[dict[str, Any]]
     results: dict[str, Result]
+    constraints: tuple[Constraint, ...] = ()
+    reference: str | None = "dp"
 
     def to_dict(self) -> dict[str, Any]:
         """The documented ``compare.json`` layout."""
+        keys = constraint_keys(self.constraints)
         return {
             "scenario": self.scenario.to_dict(),
             "T": self.T,
             "objective": self.objective,
-            "gap_convention": "gap_abs = J_method - J_dp (maximisation: negative is worse); "
-            "gap_rel = gap_abs / |J_dp|",
+            "gap_convention": "gap_abs = J_method - J_reference (maximisation: negative is "
+            "worse); gap_rel = gap_abs / |J_reference|",
+            "gap_reference": self.reference,
             "limits": limits_of(self.scenario),
+            "constraints": [
+                {"key": k, "label": c.label(), **c.to_dict()}
+                for k, c in zip(keys, self.constraints, strict=True)
+            ],
             "records": self.records,
         }
 
@@ -174,11 +218,12 @@ class Comparison:
 
     def best_within_limits(self, metric: str = "objective_continuous") -> dict[str, Any] | None:
         """The record of highest ``metric`` among those whose flight keeps every kinematic
-        limit (``within_limits``, sampled every :data:`LIMITS_SAMPLE_DT`); None if none."""
+        limit (``within_limits``, sampled every :data:`LIMITS_SAMPLE_DT`) and every side
+        constraint (``constraints_ok``); None if none."""
         ok = [
             r for r in self.records
             if r.get("within_limits") and all(r["within_limits"].values())
-            and r.get(metric) is not None
+            and r.get("constraints_ok") and r.get(metric) is not None
         ]  # fmt: skip
         return max(ok, key=lambda r: r[metric]) if ok else None
 
@@ -189,12 +234,15 @@ class Comparison:
             + ("" if r["gap_rel"] is None else f" {r['gap_rel']:+.2%}")
             for r in self.records
         )
+        posed = f", {len(self.constraints)} constraints" if self.constraints else ""
         return (
-            f"<Comparison {self.objective}, T = {self.T:g} s, {len(self.records)} rows>\n  {rows}"
+            f"<Comparison {self.objective}, T = {self.T:g} s{posed}, {len(self.records)} rows>"
+            f"\n  {rows}"
         )
 
     def plot(self) -> Any:
-        """The trajectories over the network's SIR map; returns the matplotlib Figure.
+        """The trajectories over the network's SIR map, one panel per family of rows
+        (:data:`trajopt.compare.presets.GROUPS`); returns the matplotlib Figure.
 
         Trajectories that would hide one another (within 10 m everywhere) are drawn dashed
         over the first one and said so in the legend, so that every row stays visible.
@@ -202,11 +250,16 @@ class Comparison:
         return trajectory_figure(self)
 
     def table(self) -> str:
-        """A terminal table of the records."""
+        """A terminal table of the records: one line per row, a column per side constraint
+        (its margin as flown, ``ok`` or ``NO``), then the limits, the constraints and the
+        refusals explained, and the best row within all of them."""
+        keys = constraint_keys(self.constraints)
+        widths = [max(len(k) + 2, 13) for k in keys]
         head = (
             f"{'method':<16}{'status':<18}{'objective':>14}{'gap_rel':>11}{'J_cont':>14}"
             f"{'capacity':>10}{'outage':>8}{'speed':>7}{'accel':>8}{'turn':>8}{'limits':>8}"
-            f"{'time_s':>9}"
+            + "".join(f"{k:>{w}}" for k, w in zip(keys, widths, strict=True))
+            + f"{'time_s':>9}"
         )
         lines = [head, "-" * len(head)]
         for r in self.records:
@@ -215,19 +268,49 @@ class Comparison:
                 f"{_f(r['gap_rel'], 11, '+.3%')}{_f(r['objective_continuous'], 14, '.6g')}"
                 f"{_f(r['capacity'], 10, '.4f')}{_f(r['outage'], 8, '.3f')}"
                 f"{_f(r['max_speed'], 7, '.2f')}{_f(r['max_accel'], 8, '.2f')}"
-                f"{_f(r['max_turn_rate_deg_s'], 8, '.1f')}{_limits_cell(r, 8)}"
-                f"{_f(r['solve_time_s'], 9, '.4f')}"
+                f"{_turn_cell(r, 8)}{_limits_cell(r, 8)}"
+                + "".join(_verdict_cell(r, i, w) for i, w in enumerate(widths))
+                + f"{_f(r['solve_time_s'], 9, '.4f')}"
             )
         lim = limits_of(self.scenario)
         best = self.best_within_limits()
         lines.append(
             f"limits (as flown, every {lim['sample_dt']:g} s): v <= {lim['v_max']:g} m/s, "
             f"a <= {lim['a_max']:g} m/s^2, turn <= {lim['turn_rate_max_deg_s']:g} deg/s "
-            "(column: v a w, square, endpoints kept, - broken); best within all: "
+            "(column: v a w, square, endpoints kept, - broken; a turn rate marked ! breaks "
+            "its limit)"
+        )
+        for k, c in zip(keys, self.constraints, strict=True):
+            lines.append(f"{k}: {c.label()} (column: its margin as flown, ok kept, NO broken)")
+        refused = [r for r in self.records if r["status"] == REFUSED]
+        for r in refused:
+            lines.append(f"refused: {r['method']}: {r['message']}")
+        within = "all limits and constraints" if self.constraints else "all limits"
+        lines.append(
+            f"best within {within}: "
             + ("none" if best is None
                else f"{best['method']} (J_cont = {best['objective_continuous']:.6g})")
         )  # fmt: skip
         return "\n".join(lines)
+
+
+def constraint_keys(constraints: Sequence[Constraint]) -> list[str]:
+    """The name of each constraint's columns: its type (``no_fly``), numbered from 1 when
+    the problem has several of that type (``no_fly_1``, ``no_fly_2``)."""
+    types = [c.type for c in constraints]
+    seen: dict[str, int] = {}
+    out = []
+    for t in types:
+        seen[t] = seen.get(t, 0) + 1
+        out.append(t if types.count(t) == 1 else f"{t}_{seen[t]}")
+    return out
+
+
+def csv_columns(constraints: Sequence[Constraint] = ()) -> list[str]:
+    """The columns of ``compare.csv``: :data:`CSV_COLUMNS`, then ``<key>_<field>`` for each
+    constraint's key (:func:`constraint_keys`) and each of :data:`VERDICT_FIELDS`."""
+    extra = [f"{k}_{f}" for k in constraint_keys(constraints) for f in VERDICT_FIELDS]
+    return [*CSV_COLUMNS, *extra]
 
 
 def load_comparison(path: str | Path) -> Comparison:
@@ -251,10 +334,37 @@ def load_comparison(path: str | Path) -> Comparison:
     try:
         exact = decode(data["exact"])
         results = {name: Result.from_dict(r) for name, r in data["results"].items()}
-        return Comparison(Scenario.from_dict(data["scenario"]), exact["T"], exact["objective"],
-                          exact["records"], results)  # fmt: skip
+        entries = [
+            {k: v for k, v in c.items() if k not in ("key", "label")}
+            for c in data.get("constraints", ())
+        ]
+        return Comparison(
+            Scenario.from_dict(data["scenario"]), exact["T"], exact["objective"],
+            exact["records"], results, constraints_of(entries),
+            data.get("gap_reference", "dp"),
+        )  # fmt: skip
     except (KeyError, TypeError, AttributeError) as exc:
         raise TrajoptError(f"{str(path)!r}: malformed saved comparison: {exc}") from None
+
+
+def _turn_cell(r: dict[str, Any], width: int) -> str:
+    """The turn rate as flown, marked ``!`` where the verdict says it breaks its limit: the
+    column and the ``w`` of the limits cell by one rule (:func:`kinematics`), so that a value
+    rounded to the limit still shows which side of it it lies."""
+    x = r.get("max_turn_rate_deg_s")
+    if x is None or not math.isfinite(x):
+        return f"{'-':>{width}}"
+    broken = r.get("within_turn") is False
+    return f"{format(x, '.1f') + ('!' if broken else ' '):>{width}}"
+
+
+def _verdict_cell(r: dict[str, Any], i: int, width: int) -> str:
+    """Constraint ``i``'s margin as flown, with ``ok`` or ``NO``; ``-`` without a verdict."""
+    verdicts = r.get("verdicts")
+    if not verdicts:
+        return f"{'-':>{width}}"
+    v = verdicts[i]
+    return f"{('ok ' if v['satisfied'] else 'NO ') + format(v['margin'], '+.4g'):>{width}}"
 
 
 def _limits_cell(r: dict[str, Any], width: int) -> str:
@@ -277,11 +387,16 @@ def _record(
     res: Result | None,
     reference: Result | None,
     error: str = "",
+    status: str = "error",
 ) -> dict[str, Any]:
+    """The record of one row: ``res`` judged exactly (kinematics as flown, every constraint
+    of its problem), its gaps to ``reference``; without a result, ``status`` (``"error"`` or
+    ``"refused"``) and ``error`` as the message."""
     rec: dict[str, Any] = {c: None for c in CSV_COLUMNS if c != "network"}
-    rec.update(method=name, status="error" if res is None else str(res.status), ok=False)
+    rec.update(method=name, status=status if res is None else str(res.status), ok=False)
     rec["message"] = error if res is None else res.message
     rec["waypoints"] = None
+    rec["verdicts"] = None
     if res is None:
         return rec
     rec.update(
@@ -307,6 +422,11 @@ def _record(
     )
     rec["within_limits"] = kin.within
     rec.update({f"within_{k}": v for k, v in rec["within_limits"].items()})
+    rec["verdicts"] = [_verdict(v) for v in res.verdicts]
+    rec["constraints_ok"] = all(v.satisfied for v in res.verdicts)
+    keys = constraint_keys(res.problem.constraints) if res.problem is not None else []
+    for key, v in zip(keys, res.verdicts, strict=True):
+        rec.update({f"{key}_{f}": getattr(v, f) for f in VERDICT_FIELDS})
     ref = None if reference is None else reference.evaluation
     if ref is not None:
         for suffix, mine, theirs in (
@@ -318,37 +438,111 @@ def _record(
     return rec
 
 
+def _verdict(v: Verdict) -> dict[str, Any]:
+    """A record's view of a verdict: what the constraint is, whether it holds, its worst
+    value as flown, the limit, the margin and the unit."""
+    d = v.to_dict()
+    return {k: d[k] for k in ("constraint", "satisfied", "value", "limit", "margin", "unit")}
+
+
+def _as_problem(problem: Problem | Scenario, T: Any, objective: Any, constraints: Any) -> Problem:
+    """The problem compared: ``problem`` itself, or a scenario posed by the arguments (as
+    :func:`trajopt.solve` takes them; defaults 240 s, ``"pf"``, no constraints)."""
+    if isinstance(problem, Problem):
+        given = [k for k, v in (("T", T), ("objective", objective), ("constraints", constraints))
+                 if v is not None]  # fmt: skip
+        if given:
+            raise TrajoptError(
+                f"compare(problem, ...) takes {', '.join(given)} from the Problem; pass a "
+                "scenario to give them here"
+            )
+        return problem
+    if not isinstance(problem, Scenario):
+        raise TrajoptError(
+            "compare needs a Problem or a Scenario (trajopt.make_scenario, Scenario.from_json); "
+            f"got {type(problem).__name__}"
+        )
+    return Problem(
+        problem,
+        240.0 if T is None else T,
+        "pf" if objective is None else objective,
+        () if constraints is None else constraints,
+    )
+
+
+def refusal(name: str, problem: Problem) -> str | None:
+    """Why row ``name`` cannot run ``problem`` (the method's own words, naming the methods
+    that can), or None if its method takes it."""
+    try:
+        get_method(COMPARE_METHODS[name].method).check_problem(problem)
+    except TrajoptError as exc:
+        return str(exc)
+    return None
+
+
+def _run_row(
+    name: str, problem: Problem, max_memory_gb: float | None
+) -> tuple[Result | None, str, str]:
+    """Row ``name`` solved: its result, or None with why and the status (``"refused"``:
+    its method cannot honour the problem; ``"error"``: the row could not run)."""
+    why = refusal(name, problem)
+    if why is not None:
+        return None, why, REFUSED
+    spec = COMPARE_METHODS[name]
+    try:
+        return solve(problem, spec.method, max_memory_gb=max_memory_gb, **spec.options), "", ""
+    except TrajoptError as exc:  # a row that cannot run is reported, not fatal
+        return None, str(exc), REFUSED if _REFUSAL_WORDS in str(exc) else "error"
+
+
 def compare(
-    scenario: Scenario,
-    T: float = 240.0,
-    objective: str = "pf",
+    problem: Problem | Scenario,
+    T: float | None = None,
+    objective: str | Objective | None = None,
     methods: Sequence[str] | None = None,
     *,
+    constraints: Sequence[Constraint | dict[str, Any]] | None = None,
     max_memory_gb: float | None = None,
 ) -> Comparison:
-    """Run every method on one problem and evaluate each on the exact metrics.
+    """Run every row on one problem and judge each on the exact metrics.
+
+    ``compare(problem)`` takes a :class:`~trajopt.problem.problem.Problem`;
+    ``compare(scenario, T, objective, constraints=[...])`` is the short form, as for
+    :func:`trajopt.solve`.
 
     Parameters
     ----------
-    scenario
-        The scenario.
+    problem
+        The problem, or a scenario (then ``T``, ``objective`` and ``constraints`` pose it;
+        defaults 240 s, ``"pf"``, none).
     T : float [s]
         Mission duration.
     objective
-        Per-step objective.
+        Per-step objective, by name or as an object.
     methods
-        Row names of :data:`COMPARE_METHODS` (default: every available one). The DP, the
-        reference of the gaps, always runs.
+        Row names of :data:`COMPARE_METHODS` (default: :func:`default_methods`, every
+        available row marked default). The DP always runs: it is the reference of the gaps
+        (the MIP where the DP refuses the problem and the MIP is a row).
+    constraints
+        Side constraints, with a scenario (:mod:`trajopt.problem.constraints`).
     max_memory_gb : float [GiB], optional
         The memory limit of each solve (:func:`trajopt.solve`).
+
+    Returns
+    -------
+    Comparison
+        One record per row. A row whose method cannot honour the problem is not solved:
+        its record has status ``"refused"`` and the method's reason as ``message``.
 
     Raises
     ------
     TrajoptError
-        For an unknown row name or an infeasible mission (checked before any solve). A
-        method that fails gives a record with its status; the others still run.
+        For an unknown row name or a bad problem (an infeasible ``T``, a constraint that
+        does not fit the network), checked before any solve. A method that fails gives a
+        record with its status; the others still run.
     """
-    names = available_methods() if methods is None else list(methods)
+    prob = _as_problem(problem, T, objective, constraints)
+    names = default_methods() if methods is None else list(methods)
     for name in names:
         spec = lookup(COMPARE_METHODS, name, "comparison method")
         if not spec.available():
@@ -358,28 +552,21 @@ def compare(
             )
     if "dp" not in names:
         names = ["dp", *names]
-    scenario.steps(T)  # refuse an infeasible T before running anything
     results: dict[str, Result] = {}
-    records: list[dict[str, Any]] = []
-    reference = solve(scenario, "dp", objective, T, max_memory_gb=max_memory_gb)
+    runs: dict[str, tuple[Result | None, str, str]] = {}
     for name in names:
-        spec = COMPARE_METHODS[name]
-        if name == "dp":
-            res: Result | None = reference
-            err = ""
-        else:
-            try:
-                res = solve(
-                    scenario, spec.method, objective, T, max_memory_gb=max_memory_gb,
-                    **spec.options,
-                )  # fmt: skip
-                err = ""
-            except TrajoptError as exc:  # a row that cannot run is reported, not fatal
-                res, err = None, str(exc)
-        if res is not None:
-            results[name] = res
-        records.append(_record(name, scenario, res, reference, err))
-    return Comparison(scenario, float(T), objective, records, results)
+        runs[name] = _run_row(name, prob, max_memory_gb)
+        if runs[name][0] is not None:
+            results[name] = runs[name][0]
+    ref_name = next((n for n in _REFERENCES if runs.get(n, (None,))[0] is not None), None)
+    reference = None if ref_name is None else results[ref_name]
+    records = [
+        _record(name, prob.scenario, res, reference, err, status or "error")
+        for name, (res, err, status) in runs.items()
+    ]
+    return Comparison(
+        prob.scenario, prob.T, prob.objective, records, results, prob.constraints, ref_name
+    )
 
 
 # ---------------------------------------------------------------------------- many networks
@@ -399,15 +586,17 @@ def compare_networks(
     n_networks: int,
     seed: int = 0,
     T: float = 240.0,
-    objective: str = "pf",
+    objective: str | Objective = "pf",
     methods: Sequence[str] | None = None,
     *,
+    constraints: Sequence[Constraint | dict[str, Any]] | None = None,
     make: Callable[[int], Scenario] = make_scenario,
     progress: bool = True,
     stream: Any = None,
     max_memory_gb: float | None = None,
 ) -> list[Comparison]:
-    """:func:`compare` on the networks of seeds ``seed .. seed + n_networks - 1``."""
+    """:func:`compare` on the networks of seeds ``seed .. seed + n_networks - 1``, each posed
+    with ``T``, ``objective`` and ``constraints``."""
     if isinstance(n_networks, bool) or not isinstance(n_networks, int) or n_networks < 1:
         raise TrajoptError(f"networks must be a whole number >= 1; got {n_networks!r}")
     out = []
@@ -416,7 +605,16 @@ def compare_networks(
     if progress:
         _progress(0, n_networks, started, stream)
     for i in range(n_networks):
-        out.append(compare(make(seed + i), T, objective, methods, max_memory_gb=max_memory_gb))
+        out.append(
+            compare(
+                make(seed + i),
+                T,
+                objective,
+                methods,
+                constraints=constraints,
+                max_memory_gb=max_memory_gb,
+            )
+        )
         if progress:
             _progress(i + 1, n_networks, started, stream)
     return out
@@ -443,8 +641,9 @@ _AGGREGATED: dict[str, str] = {
 def aggregate(comparisons: Iterable[Comparison]) -> dict[str, dict[str, Any]]:
     """Mean, median and worst of gaps and kinematics per method over networks.
 
-    Returns ``{method: {"n": runs, "n_ok": ..., field: {"mean", "median", "worst"}}}``;
-    "worst" is the minimum of gaps and capacity and the maximum of the others.
+    Returns ``{method: {"n": runs, "n_ok", "n_within_limits", "n_constraints_ok",
+    "n_refused", field: {"mean", "median", "worst"}}}``; "worst" is the minimum of gaps and
+    capacity and the maximum of the others.
     """
     by_method: dict[str, list[dict[str, Any]]] = {}
     for comp in comparisons:
@@ -456,6 +655,8 @@ def aggregate(comparisons: Iterable[Comparison]) -> dict[str, dict[str, Any]]:
         entry["n_within_limits"] = sum(
             bool(r.get("within_limits")) and all(r["within_limits"].values()) for r in recs
         )
+        entry["n_constraints_ok"] = sum(bool(r.get("constraints_ok")) for r in recs)
+        entry["n_refused"] = sum(r["status"] == REFUSED for r in recs)
         for key, worst in _AGGREGATED.items():
             vals = np.array([r[key] for r in recs if r[key] is not None], dtype=float)
             if vals.size == 0:
@@ -472,9 +673,12 @@ def aggregate(comparisons: Iterable[Comparison]) -> dict[str, dict[str, Any]]:
 
 # ---------------------------------------------------------------------------- output
 def to_csv(comparisons: Sequence[Comparison]) -> str:
-    """The records of every comparison as CSV (no waypoints), one row per method and network."""
+    """The records of every comparison as CSV (no waypoints), one row per method and network;
+    the columns :func:`csv_columns` of the first comparison's constraints (a sweep poses every
+    network alike)."""
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(CSV_COLUMNS), extrasaction="ignore")
+    constraints = comparisons[0].constraints if comparisons else ()
+    writer = csv.DictWriter(buf, fieldnames=csv_columns(constraints), extrasaction="ignore")
     writer.writeheader()
     for i, comp in enumerate(comparisons):
         for rec in comp.records:

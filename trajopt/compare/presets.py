@@ -11,7 +11,23 @@ from typing import Any
 from trajopt.api import solve
 from trajopt.methods import METHODS
 
-__all__ = ["COMPARE_METHODS", "CompareMethod", "available_methods"]
+__all__ = [
+    "COMPARE_METHODS",
+    "GROUPS",
+    "CompareMethod",
+    "available_methods",
+    "default_methods",
+    "group_of",
+]
+
+#: The families of rows, in figure order: the figures draw one panel per family, so that no
+#: panel holds more than a few paths (a row of another family falls in ``"other"``).
+GROUPS: dict[str, str] = {
+    "grid": "grid methods (DP, MIP)",
+    "waypoints": "waypoint NLP and SCA",
+    "dynamics": "OCP with UAV dynamics",
+    "other": "other rows",
+}
 
 
 @dataclass(frozen=True)
@@ -27,12 +43,19 @@ class CompareMethod:
     options : mapping
         Options passed to :func:`trajopt.solve`.
     description : str
+    group : str
+        Its family, a key of :data:`GROUPS` (the figures' panels).
+    default : bool
+        Whether a comparison runs it when no rows are named (:func:`default_methods`); a
+        row that is not still runs when named.
     """
 
     name: str
     method: str
     options: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
+    group: str = "other"
+    default: bool = True
 
     def available(self) -> bool:
         """Whether the method is registered and takes every option of this row."""
@@ -53,43 +76,64 @@ def _solve_params() -> frozenset[str]:
 COMPARE_METHODS: dict[str, CompareMethod] = {
     c.name: c
     for c in (
-        CompareMethod("dp", "dp", {}, "exact DP on the grid (the reference)"),
-        CompareMethod("dp+bezier", "dp", {"smooth": "bezier"}, "DP smoothed by a Bezier curve"),
-        CompareMethod("ipopt-cold", "ipopt", {"warm_start": "line"}, "NLP from the straight line"),
-        CompareMethod("ipopt-warm", "ipopt", {"warm_start": "dp"}, "NLP warm-started from the DP"),
+        CompareMethod("dp", "dp", {}, "exact DP on the grid (the reference)", "grid"),
+        CompareMethod(
+            "dp+bezier", "dp", {"smooth": "bezier"}, "DP smoothed by a Bezier curve", "grid"
+        ),
+        CompareMethod(
+            "ipopt-cold",
+            "ipopt",
+            {"warm_start": "line"},
+            "NLP from the straight line",
+            "waypoints",
+        ),
+        CompareMethod(
+            "ipopt-warm",
+            "ipopt",
+            {"warm_start": "dp"},
+            "NLP warm-started from the DP",
+            "waypoints",
+        ),
         CompareMethod(
             "ipopt-kinematic",
             "ipopt",
             # 50 iterations per stage stopped it at its cap on 2 of 3 networks; 500 converge
             {"warm_start": "dp", "kinematic": True, "max_iter": 500},
             "NLP warm-started from the DP with acceleration and turn-rate limits",
+            "waypoints",
         ),
-        CompareMethod("mip", "mip", {}, "MIP on the grid (HiGHS)"),
+        CompareMethod("mip", "mip", {}, "MIP on the grid (HiGHS)", "grid"),
         CompareMethod(
             "ocp",
             "ocp",
             {"transcription": "trapezoidal"},
             "OCP with UAV dynamics (double integrator, trapezoidal, h = 2 s) from the DP's "
             "Bezier curve: the limits kept as flown",
+            "dynamics",
         ),
         CompareMethod(
             "ocp-ms",
             "ocp",
             {"transcription": "multiple-shooting"},
             "OCP by RK4 multiple shooting (double integrator, h = 2 s)",
+            "dynamics",
         ),
         CompareMethod(
             "sca",
             "sca",
             {"warm_start": "dp", "model": "second"},
             "successive convexification (SCvx trust regions, CVXPY + CLARABEL) from the DP",
+            "waypoints",
         ),
         CompareMethod(
             "sca-ocp",
             "sca",
             {"formulation": "ocp", "model": "second"},
             "successive convexification of the double-integrator OCP (trapezoidal, h = 2 s) "
-            "from the DP's Bezier curve: the limits kept as flown",
+            "from the DP's Bezier curve: the limits kept as flown (not a default row: it takes "
+            "more than the other rows together; name it to run it)",
+            "dynamics",
+            default=False,
         ),
     )
 }
@@ -98,3 +142,16 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
 def available_methods() -> list[str]:
     """Names of the comparison rows that can run in this installation."""
     return [name for name, c in COMPARE_METHODS.items() if c.available()]
+
+
+def default_methods() -> list[str]:
+    """The rows a comparison runs when none are named: the available ones marked
+    ``default``."""
+    return [name for name in available_methods() if COMPARE_METHODS[name].default]
+
+
+def group_of(name: str) -> str:
+    """The family (a key of :data:`GROUPS`) of row ``name``; ``"other"`` for a name that is
+    not a row."""
+    row = COMPARE_METHODS.get(name)
+    return "other" if row is None or row.group not in GROUPS else row.group
