@@ -104,6 +104,11 @@ TOL: dict[str, float] = {
     # between nodes, so only the rounding of a different evaluation remains (~1e-13 m),
     # carried into the continuous metric (sums of ~100 rates); 1e-9 relative is far above.
     "hermite_flight_rel": 1e-9,
+    # Two lines of one figure panel must differ in colour by at least this CIE76 distance
+    # (Delta E in L*a*b*): the two blues of the old speed figure (tab:blue, tab:cyan) that a
+    # reader could not tell apart were 41.9 apart; the palette's colours within a family's
+    # panel are at least 53.6 apart.
+    "colour_delta_e_min": 50.0,
 }
 
 

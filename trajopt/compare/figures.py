@@ -4,12 +4,14 @@ limits, and the convergence of the iterative methods. Matplotlib loads on first 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from trajopt.compare.presets import GROUPS, group_of
 from trajopt.formulations.grid import Grid
 from trajopt.model.channel import hata_suburban, received_power_mw
 from trajopt.model.scenario import Scenario
@@ -21,13 +23,19 @@ if TYPE_CHECKING:
     from trajopt.compare.comparison import Comparison
 
 __all__ = [
+    "PALETTE",
     "convergence",
     "convergence_figure",
+    "draw_endpoints",
     "draw_network",
+    "draw_zones",
     "kinematics_figure",
     "plot",
     "plot_convergence",
+    "row_colours",
+    "row_groups",
     "sir_map_db",
+    "speed_figure",
     "trajectory_figure",
 ]
 
@@ -58,23 +66,84 @@ def sir_map_db(scenario: Scenario, grid: Grid | None = None) -> tuple[np.ndarray
     return g.coords, sir.reshape(g.n, g.n)
 
 
+#: Colours of the paths, by their place in their family's panel: the Okabe-Ito palette (told
+#: apart in every common colour-vision deficiency) without its yellow, which the map's light
+#: end would hide.
+PALETTE = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#000000")
+#: The reference path drawn faintly in every other panel.
+_REFERENCE_STYLE = {"color": "0.45", "lw": 1.0, "ls": (0, (1, 1.5)), "zorder": 1.5}
+#: Where the acceleration and turn-rate axes end, in multiples of their limit: the limit and
+#: the smooth flights stay legible; a corner's spike (hundreds of m/s^2 over one sample) runs
+#: off the axis and is marked there.
+_KIN_AXIS_LIMITS = 2.5
+
+
 def draw_network(
-    ax: Any, scenario: Scenario, label: str = "SIR of a UE at the node, MBSs only [dB]"
-) -> None:
-    """Draw the :func:`sir_map_db` heat map of the grid nodes, the UEs and the MBSs on ``ax``."""
+    ax: Any,
+    scenario: Scenario,
+    label: str = "SIR of a UE at the node, MBSs only [dB]",
+    *,
+    colorbar: bool = True,
+) -> Any:
+    """Draw the :func:`sir_map_db` heat map of the grid nodes (light greys, so that coloured
+    paths stand out), the UEs and the MBSs on ``ax``; return the map's image."""
     coords, sir = sir_map_db(scenario)
     finite = sir[np.isfinite(sir)]
     vmax = float(finite.max()) if finite.size else 1.0
+    vmin = float(finite.min()) if finite.size else 0.0
     half = (coords[1] - coords[0]) / 2
     im = ax.imshow(
         np.where(np.isfinite(sir), sir, vmax).T,
         origin="lower",
         extent=(coords[0] - half, coords[-1] + half, coords[0] - half, coords[-1] + half),
-        cmap="viridis",
+        cmap=_map_colours(),
+        vmin=vmin,
+        vmax=vmax,
     )
-    ax.figure.colorbar(im, ax=ax, label=label)
-    ax.scatter(scenario.ue[:, 0], scenario.ue[:, 1], s=6, c="white", alpha=0.6, label="UE")
-    ax.scatter(scenario.mbs[:, 0], scenario.mbs[:, 1], s=80, marker="^", c="red", label="MBS")
+    if colorbar:
+        ax.figure.colorbar(im, ax=ax, label=label)
+    ax.scatter(scenario.ue[:, 0], scenario.ue[:, 1], s=5, c="0.25", alpha=0.6, lw=0, label="UE")
+    ax.scatter(scenario.mbs[:, 0], scenario.mbs[:, 1], s=70, marker="^", facecolor="white",
+               edgecolor="black", lw=1.2, label="MBS", zorder=4)  # fmt: skip
+    return im
+
+
+def _map_colours() -> Any:
+    """White to a mid grey (``Greys`` up to 55 %): black is for the paths and the marks."""
+    from matplotlib import colormaps
+    from matplotlib.colors import ListedColormap
+
+    return ListedColormap(colormaps["Greys"](np.linspace(0.0, 0.55, 256)), name="map-greys")
+
+
+def draw_zones(ax: Any, constraints: Sequence[Any]) -> list[Any]:
+    """Draw every no-fly zone among ``constraints`` (discs and convex polygons) as a hatched
+    patch on ``ax``; return the patches."""
+    from matplotlib.patches import Circle, Polygon
+
+    patches = []
+    for c in constraints:
+        if getattr(c, "type", None) != "no_fly":
+            continue
+        style = {"facecolor": (0.8, 0.1, 0.1, 0.18), "edgecolor": "#A00000", "lw": 1.2,
+                 "hatch": "///", "zorder": 1.8}  # fmt: skip
+        label = "no-fly zone" if not patches else None
+        if c.is_disc:
+            patch = Circle(c.center, c.radius, label=label, **style)
+        else:
+            patch = Polygon(np.asarray(c.polygon), closed=True, label=label, **style)
+        ax.add_patch(patch)
+        patches.append(patch)
+    return patches
+
+
+def draw_endpoints(ax: Any, scenario: Scenario) -> None:
+    """Mark the mission's start (circle) and destination (star) on ``ax``."""
+    (x0, y0), (x1, y1) = scenario.start, scenario.destination
+    ax.plot([x0], [y0], ls="none", marker="o", ms=9, mfc="white", mec="black", mew=1.6,
+            label="start", zorder=6)  # fmt: skip
+    ax.plot([x1], [y1], ls="none", marker="*", ms=14, mfc="white", mec="black", mew=1.3,
+            label="destination", zorder=6)  # fmt: skip
 
 
 #: Two trajectories closer than this everywhere [m] would hide one another in the figure
@@ -84,31 +153,95 @@ _COINCIDE_M = 10.0
 _OVERLAY_STYLES = ("--", ":", "-.", (0, (5, 1, 1, 1)))
 
 
+def row_groups(comp: Comparison) -> dict[str, list[str]]:
+    """The rows with a trajectory by family (:data:`~trajopt.compare.presets.GROUPS`, in its
+    order): the panels of the trajectory and kinematics figures."""
+    groups: dict[str, list[str]] = {g: [] for g in GROUPS}
+    for name, res in comp.results.items():
+        if res.trajectory is not None:
+            groups[group_of(name)].append(name)
+    return {g: names for g, names in groups.items() if names}
+
+
+def row_colours(comp: Comparison) -> dict[str, str]:
+    """Each row's colour: its place in its family's panel in :data:`PALETTE`, the same in
+    every figure."""
+    return {
+        name: PALETTE[i % len(PALETTE)]
+        for names in row_groups(comp).values()
+        for i, name in enumerate(names)
+    }
+
+
+def _flown(res: Result) -> np.ndarray:
+    traj = res.trajectory
+    return np.asarray(traj.sample(np.linspace(0.0, traj.T, 400)))
+
+
 def trajectory_figure(comp: Comparison) -> Any:
-    """Every row's trajectory over the SIR map, coinciding ones dashed on top and labelled."""
+    """The trajectories over the SIR map, one panel per family of rows, with the no-fly
+    zones, the start and the destination; coinciding paths dashed on top and labelled; the
+    legends outside the maps. The matplotlib Figure."""
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 6))
-    draw_network(ax, comp.scenario)
-    drawn: list[tuple[str, np.ndarray]] = []
-    for name, res in comp.results.items():
-        traj = res.trajectory
-        if traj is None:
-            continue
-        pts = np.asarray(traj.sample(np.linspace(0.0, traj.T, 400)))
-        same = [n for n, p in drawn if np.max(np.hypot(*(p - pts).T)) <= _COINCIDE_M]
-        if same:
-            style = _OVERLAY_STYLES[(len(same) - 1) % len(_OVERLAY_STYLES)]
-            label = f"{name} (on {', '.join(same)})"
-            ax.plot(pts[:, 0], pts[:, 1], ls=style, lw=1.3, label=label, zorder=3)
-        else:
-            ax.plot(pts[:, 0], pts[:, 1], lw=2.4, alpha=0.85, label=name, zorder=2)
-        drawn.append((name, pts))
-    ax.set(
-        xlabel="x [m]", ylabel="y [m]", title=f"Trajectories, {comp.objective}, T = {comp.T:g} s"
-    )
-    ax.legend(loc="lower right", fontsize=7)
+    groups = row_groups(comp)
+    colours = row_colours(comp)
+    n = max(len(groups), 1)
+    fig, axes = plt.subplots(
+        1, n, figsize=(3.7 * n + 1.6, 5.0), sharex=True, sharey=True, squeeze=False,
+        layout="constrained",
+    )  # fmt: skip
+    ref = comp.reference if comp.reference in comp.results else None
+    im = None
+    for ax, (group, names) in zip(axes[0], groups.items(), strict=False):
+        im = draw_network(ax, comp.scenario, colorbar=False)
+        draw_zones(ax, comp.constraints)
+        draw_endpoints(ax, comp.scenario)
+        if ref is not None and ref not in names and comp.results[ref].trajectory is not None:
+            pts = _flown(comp.results[ref])
+            ax.plot(pts[:, 0], pts[:, 1], label=f"{ref} (reference)", **_REFERENCE_STYLE)
+        drawn: list[tuple[str, np.ndarray]] = []
+        for i, name in enumerate(names):
+            pts = _flown(comp.results[name])
+            same = [m for m, p in drawn if np.max(np.hypot(*(p - pts).T)) <= _COINCIDE_M]
+            if same:
+                style = _OVERLAY_STYLES[(len(same) - 1) % len(_OVERLAY_STYLES)]
+                ax.plot(pts[:, 0], pts[:, 1], ls=style, lw=1.4, color=colours[name],
+                        label=f"{name} (on {', '.join(same)})", zorder=3)  # fmt: skip
+            else:
+                # each path thinner than the one before and on top of it: a path close to
+                # an earlier one leaves that one showing as its border
+                lw = max(3.6 - 0.9 * i, 1.2)
+                ax.plot(pts[:, 0], pts[:, 1], lw=lw, color=colours[name], label=name,
+                        zorder=2 + 0.01 * i, solid_capstyle="butt")  # fmt: skip
+            drawn.append((name, pts))
+        ax.set_title(GROUPS[group], fontsize=10)
+        ax.set_xlabel("x [m]")
+        ax.set_aspect("equal")
+        paths = [(h, lab) for h, lab in zip(*ax.get_legend_handles_labels(), strict=True)
+                 if lab not in _MAP_LABELS]  # fmt: skip
+        ax.legend(*zip(*paths, strict=True), loc="upper center", bbox_to_anchor=(0.5, -0.11),
+                  ncol=2, fontsize=8, frameon=False)  # fmt: skip
+    axes[0][0].set_ylabel("y [m]")
+    if im is not None:
+        fig.colorbar(im, ax=axes[0].tolist(), shrink=0.7, label="SIR of a UE at the node, "
+                     "MBSs only [dB]")  # fmt: skip
+    handles = {lab: h for h, lab in zip(*axes[0][0].get_legend_handles_labels(), strict=True)}
+    handles |= {lab: h for ax in axes[0] for h, lab in zip(*_patch_handles(ax), strict=True)}
+    shown = [lab for lab in _MAP_LABELS if lab in handles]
+    fig.legend([handles[lab] for lab in shown], shown, loc="outside lower center",
+               ncol=len(shown), fontsize=8, frameon=False)  # fmt: skip
+    fig.suptitle(f"Trajectories, {comp.objective}, T = {comp.T:g} s", fontsize=11)
     return fig
+
+
+#: What the trajectory figure's shared legend names (the map's and the mission's marks).
+_MAP_LABELS = ("UE", "MBS", "start", "destination", "no-fly zone")
+
+
+def _patch_handles(ax: Any) -> tuple[list[Any], list[str]]:
+    patches = [p for p in ax.patches if p.get_label() in _MAP_LABELS]
+    return patches, [p.get_label() for p in patches]
 
 
 def plot(comp: Comparison, out_dir: Path) -> list[Path]:
@@ -119,54 +252,132 @@ def plot(comp: Comparison, out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sc = comp.scenario
     paths = []
-    fig = trajectory_figure(comp)
-    paths.append(save_figure_atomic(fig, out_dir / "trajectories.png"))
-    plt.close(fig)
-
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    for name, res in comp.results.items():
-        traj = res.trajectory
-        if traj is None:
-            continue
-        t, v = speed_profile(traj)
-        ax.plot(t, v, lw=1.2, label=name)
-    ax.axhline(sc.v_max, color="k", ls="--", lw=1, label="V_max")
-    ax.set(xlabel="t [s]", ylabel="speed [m/s]",
-           title=f"Speed as flown (sampled every {LIMITS_SAMPLE_DT:g} s)")  # fmt: skip
-    ax.legend(fontsize=7)
-    paths.append(save_figure_atomic(fig, out_dir / "speed.png"))
-    plt.close(fig)
-
-    fig = kinematics_figure(comp)
-    paths.append(save_figure_atomic(fig, out_dir / "kinematics.png"))
-    plt.close(fig)
+    for make, name in (
+        (trajectory_figure, "trajectories.png"),
+        (speed_figure, "speed.png"),
+        (kinematics_figure, "kinematics.png"),
+    ):
+        fig = make(comp)
+        paths.append(save_figure_atomic(fig, out_dir / name))
+        plt.close(fig)
     return paths
 
 
+def speed_figure(comp: Comparison) -> Any:
+    """Speed as flown against time, one panel per row (the reference faintly in each), with
+    ``V_max``; the matplotlib Figure."""
+    import matplotlib.pyplot as plt
+
+    colours = row_colours(comp)
+    names = [n for names in row_groups(comp).values() for n in names]
+    ncols = 2 if len(names) > 1 else 1
+    nrows = max(1, math.ceil(len(names) / ncols))
+    fig, axes = plt.subplots(
+        nrows, ncols, figsize=(7.2, 1.25 * nrows + 1.0), sharex=True, sharey=True,
+        squeeze=False, layout="constrained",
+    )  # fmt: skip
+    ref = comp.reference if comp.reference in comp.results else None
+    ref_speed = None if ref is None else speed_profile(comp.results[ref].trajectory)
+    v_max = comp.scenario.v_max
+    for ax, name in zip(axes.flat, names, strict=False):
+        if ref_speed is not None and name != ref:
+            ax.plot(*ref_speed, label=f"{ref} (reference)", **_REFERENCE_STYLE)
+        t, v = speed_profile(comp.results[name].trajectory)
+        ax.plot(t, v, lw=1.3, color=colours[name], zorder=2)
+        ax.axhline(v_max, color="k", ls="--", lw=0.9, label=r"$V_{\max}$")
+        ax.set_title(name, fontsize=9, loc="left", color=colours[name])
+        ax.set_ylim(0.0, 1.12 * v_max)
+        ax.set_yticks(np.arange(0.0, v_max + 1e-9, 5.0))
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[len(names) :]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("speed [m/s]")
+    for ax in axes[-1, :]:
+        ax.set_xlabel("t [s]")
+    from matplotlib.lines import Line2D
+
+    handles, labels = _legend_entries(axes.flat)
+    own = Line2D([], [], color="0.15", lw=1.3)  # each panel's row, in its family's colour
+    fig.legend([own, *handles], ["the panel's row (its colour in every figure)", *labels],
+               loc="outside lower center", ncol=len(labels) + 1, fontsize=8,
+               frameon=False)  # fmt: skip
+    fig.suptitle(f"Speed as flown (sampled every {LIMITS_SAMPLE_DT:g} s)", fontsize=11)
+    return fig
+
+
+def _legend_entries(axes: Any) -> tuple[list[Any], list[str]]:
+    """The distinct legend entries of ``axes``, first seen first (the row's own line once)."""
+    seen: dict[str, Any] = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(lab, h)
+    return list(seen.values()), list(seen)
+
+
+def _same_profile(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    """Whether two kinematic profiles are the same samples (NaN where undefined alike)."""
+    return all(
+        a[k].shape == b[k].shape and np.allclose(a[k], b[k], equal_nan=True)
+        for k in ("t", "accel", "turn")
+    )
+
+
 def kinematics_figure(comp: Comparison) -> Any:
-    """Acceleration and turn rate as flown against time, every :data:`LIMITS_SAMPLE_DT`,
-    with the limits as lines; the matplotlib Figure."""
+    """Acceleration and turn rate as flown against time, every :data:`LIMITS_SAMPLE_DT`, one
+    row of panels per family of rows, on linear axes from 0 to 2.5 times the limit (a sample
+    beyond is marked by a triangle at the top), with the limits as lines; the turn rate
+    where it is defined (the speed at least 1 m/s). The matplotlib Figure."""
     import matplotlib.pyplot as plt
 
     sc = comp.scenario
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True)
-    for name, res in comp.results.items():
-        if res.trajectory is None:
-            continue
-        prof = kinematic_profile(res.trajectory)
-        axes[0].plot(prof["t"], prof["accel"], lw=1.0, label=name)
-        axes[1].plot(prof["t"], prof["turn"], lw=1.0, label=name)
-    axes[0].axhline(sc.a_max, color="k", ls="--", lw=1, label="a_max")
-    axes[1].axhline(sc.turn_rate_max_deg_s, color="k", ls="--", lw=1, label="turn rate max")
-    for ax, label in zip(axes, ("acceleration [m/s^2]", "turn rate [deg/s]"), strict=True):
-        ax.set(ylabel=label, yscale="symlog")
-        ax.grid(alpha=0.3)
-    axes[1].set(xlabel="t [s]")
-    axes[0].set_title(f"Kinematics as flown (sampled every {LIMITS_SAMPLE_DT:g} s)")
-    axes[0].legend(fontsize=6, ncol=2)
-    fig.tight_layout()
+    groups = row_groups(comp)
+    colours = row_colours(comp)
+    nrows = max(len(groups), 1)
+    fig, axes = plt.subplots(
+        nrows, 2, figsize=(7.6, 1.9 * nrows + 1.0), sharex=True, squeeze=False,
+        layout="constrained",
+    )  # fmt: skip
+    tops = (_KIN_AXIS_LIMITS * sc.a_max, _KIN_AXIS_LIMITS * sc.turn_rate_max_deg_s)
+    for row, (group, names) in zip(axes, groups.items(), strict=False):
+        drawn: list[tuple[str, dict[str, np.ndarray]]] = []
+        for name in names:
+            prof = kinematic_profile(comp.results[name].trajectory)
+            # a flight of the same kinematics as an earlier one (the MIP's and the DP's
+            # path) dashed on top of it, and said so
+            same = [m for m, p in drawn if _same_profile(p, prof)]
+            style = {"ls": "--", "lw": 1.2} if same else {"lw": 1.0}
+            label = f"{name} (= {', '.join(same)})" if same else name
+            drawn.append((name, prof))
+            for ax, key, top in zip(row, ("accel", "turn"), tops, strict=True):
+                t, y = prof["t"], prof[key]
+                ax.plot(t, y, color=colours[name], label=label, **style)
+                off = y > top
+                if off.any():
+                    ax.plot(t[off], np.full(off.sum(), top), ls="none", marker="^", ms=4,
+                            color=colours[name], clip_on=False, zorder=5)  # fmt: skip
+        row[0].axhline(sc.a_max, color="k", ls="--", lw=0.9, label=r"limit ($a_{\max}$, "
+                       r"$\omega_{\max}$)")  # fmt: skip
+        row[1].axhline(sc.turn_rate_max_deg_s, color="k", ls="--", lw=0.9)
+        for ax, top in zip(row, tops, strict=True):
+            ax.set_ylim(0.0, top)
+            ax.grid(alpha=0.3)
+        row[0].set_ylabel("acceleration [m/s$^2$]")
+        row[1].set_ylabel("turn rate [deg/s]")
+        row[1].legend(*row[0].get_legend_handles_labels(), title=GROUPS[group],
+                      title_fontsize=8, fontsize=8, loc="center left",
+                      bbox_to_anchor=(1.02, 0.5), frameon=False)  # fmt: skip
+    axes[0][0].set_title("acceleration as flown", fontsize=9)
+    axes[0][1].set_title("turn rate as flown (undefined, so not drawn,\nwhere the speed is "
+                         "below 1 m/s)", fontsize=9)  # fmt: skip
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(
+        f"Kinematics as flown (sampled every {LIMITS_SAMPLE_DT:g} s; ▲ beyond the axis: a "
+        "corner turned within one sample)",
+        fontsize=10,
+    )
     return fig
 
 
