@@ -170,3 +170,34 @@ def only_where_direct_backends_apply() -> Any:
         not cvxpy_compiled.version_supported(),
         reason=f"the direct backends are written for CVXPY {cvxpy_compiled.SUPPORTED_CVXPY}",
     )
+
+
+def synthetic_sweep(cap: dict[str, float], spread: float, networks: int = 3) -> Any:
+    """A :class:`trajopt.studies.engine.SweepResult` of the bezier study without solving: on
+    ``networks`` networks, capacity ``cap[variant] + spread * seed``, outage ``1 -`` that,
+    at T = 80 and 240 s (the report's inputs, with known statistics)."""
+    from trajopt.studies import engine as eng
+
+    config = eng.SweepConfig(
+        studies=("bezier",), networks=networks, n_ue=10, t_grid=(80.0, 240.0),
+        extra_methods=(),
+    )  # fmt: skip
+    rows = []
+    for t in eng.build_tasks(config):
+        c = cap[t.variant] + spread * t.seed
+        rows.append(
+            {
+                **{col: None for col in eng.COLUMNS},
+                **t.labels,
+                "status": "optimal",
+                "ok": True,
+                "capacity": c,
+                "outage": 1.0 - c,
+                "objective": c,
+                "error": "",
+                "key": "k",
+                "waypoints": None,
+            }
+        )
+    rows.sort(key=eng.sort_key)
+    return eng.SweepResult(rows, config, len(rows), len(rows), 0, 0)

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import pytest
 from problems import held_elsewhere
+from problems import synthetic_sweep as _synthetic
 from tolerances import TOL
 
 import trajopt
@@ -725,32 +726,6 @@ def test_t_interval_against_the_table_quantile() -> None:
     assert d.n == 3 and d.mean == pytest.approx((1 + 1 + 1.5) / 3, rel=TOL["closed_form_rel"])
 
 
-def _synthetic(cap: dict[str, float], spread: float) -> eng.SweepResult:
-    """Rows of the bezier study with capacities ``cap[variant] + spread * seed``."""
-    config = eng.SweepConfig(
-        studies=("bezier",), networks=3, n_ue=10, t_grid=(80.0, 240.0), extra_methods=()
-    )
-    rows = []
-    for t in eng.build_tasks(config):
-        c = cap[t.variant] + spread * t.seed
-        rows.append(
-            {
-                **{col: None for col in eng.COLUMNS},
-                **t.labels,
-                "status": "optimal",
-                "ok": True,
-                "capacity": c,
-                "outage": 1.0 - c,
-                "objective": c,
-                "error": "",
-                "key": "k",
-                "waypoints": None,
-            }
-        )
-    rows.sort(key=eng.sort_key)
-    return eng.SweepResult(rows, config, len(rows), len(rows), 0, 0)
-
-
 @pytest.mark.parametrize(
     ("better", "worse"),
     [("dp", "bezier"), pytest.param("bezier", "dp", marks=pytest.mark.slow)],  # the mirror
@@ -802,7 +777,7 @@ def test_reproduce_quick_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         for r in rows
         if r["study"] == "bezier" and r["variant"] == "bezier" and float(r["T"]) == 240.0
     ]
-    ci = rep.mean_ci(caps)
+    ci = rep.mean_ci(caps).clip(0.0, math.inf)  # a capacity is never negative
     section = text.split("## UAV mobility constraint")[1].split("## ")[0]
     row240 = next(line for line in section.splitlines() if re.match(r"\| 240 \|", line))
     assert f"{ci.mean:.4f} [{ci.lo:.4f}, {ci.hi:.4f}]" in row240

@@ -10,7 +10,11 @@ Statistics: for a point (study, variant, method, n_mbs, T) the runs with a traje
 and the two-sided 95% Student-t interval ``mean +- t_{0.975, n-1} s / sqrt(n)`` with
 ``s`` the sample standard deviation (undefined for ``n < 2``). Two variants are also
 compared *paired* on the same networks: the mean of the per-network differences and its
-t-interval; the difference is called significant when that interval excludes 0.
+t-interval; the difference is called significant when that interval excludes 0. An
+interval of a bounded quantity is clipped to its range (capacity at least 0, outage in
+``[0, 1]``): with few networks ``t_{0.975, n-1}`` is large (12.7 at ``n = 2``) and the
+interval would run past what the quantity can be. Below :data:`MIN_RELIABLE_N` networks a
+point's interval is flagged, in its figure and in the report.
 """
 
 from __future__ import annotations
@@ -34,7 +38,18 @@ from trajopt.studies.engine import (
 )
 from trajopt.util.io import save_figure_atomic, write_text_atomic
 
-__all__ = ["COLUMN_DOCS", "Interval", "mean_ci", "paired_ci", "reproduce", "write_report"]
+__all__ = [
+    "COLUMN_DOCS",
+    "MIN_RELIABLE_N",
+    "Interval",
+    "few_networks_note",
+    "mean_ci",
+    "metric_figure",
+    "paired_ci",
+    "reproduce",
+    "trajectory_figure",
+    "write_report",
+]
 
 #: What each column of ``runs.csv`` holds (the report's table of columns).
 COLUMN_DOCS: dict[str, str] = {
@@ -65,10 +80,16 @@ COLUMN_DOCS: dict[str, str] = {
     "key": "cache key: sha256 of the computation and the code version",
 }
 
-_METRICS = {
-    "capacity": ("per-UE capacity [bps/Hz]", "max"),
-    "outage": ("outage probability", "min"),
+#: The metrics of the T figures: axis label, the better direction, and the range the
+#: quantity can take (its intervals are clipped to it).
+_METRICS: dict[str, tuple[str, str, tuple[float, float]]] = {
+    "capacity": ("per-UE capacity [bps/Hz]", "max", (0.0, math.inf)),
+    "outage": ("outage probability", "min", (0.0, 1.0)),
 }
+#: Fewer networks per point than this and the t-interval is flagged as unreliable: at
+#: n = 4 its half-width is 3.18 s / sqrt(n), and n - 1 = 3 degrees of freedom give the sample
+#: standard deviation s itself a relative spread of about 40 %.
+MIN_RELIABLE_N = 5
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:brown")
 _MARKERS = ("o", "s", "^", "D", "v", "x")
 
@@ -88,6 +109,13 @@ class Interval:
         if not all(math.isfinite(x) for x in (self.lo, self.hi, other.lo, other.hi)):
             return True
         return self.lo <= other.hi and other.lo <= self.hi
+
+    def clip(self, lo: float, hi: float) -> Interval:
+        """The interval within ``[lo, hi]``, the range of its quantity (the mean, inside it,
+        is unchanged; an undefined interval stays so)."""
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi)):
+            return self
+        return Interval(self.n, self.mean, max(self.lo, lo), min(self.hi, hi))
 
     def excludes_zero(self) -> bool:
         return math.isfinite(self.lo) and (self.lo > 0 or self.hi < 0)
@@ -137,7 +165,10 @@ class _Index:
         }
 
     def ci(self, key: tuple[Any, ...], metric: str) -> Interval:
-        return mean_ci(self.values(key, metric).values())
+        """The mean and t-interval of ``metric`` at ``key``, clipped to the metric's range
+        (:data:`_METRICS`)."""
+        ci = mean_ci(self.values(key, metric).values())
+        return ci.clip(*_METRICS[metric][2]) if metric in _METRICS else ci
 
     def count(self, key: tuple[Any, ...]) -> tuple[int, int]:
         runs = self.by.get(key, {})
@@ -167,19 +198,39 @@ def _lines(study: Study) -> list[tuple[str, Any, int]]:
     return out
 
 
-def plot_metric(
-    idx: _Index, study: Study, grid: Sequence[float], metric: str, path: Path
-) -> Path | None:
-    """Mean of ``metric`` against T, one line per variant, its 95% t-interval shaded.
+def _range_text(metric: str) -> str:
+    lo, hi = _METRICS[metric][2]
+    return f"[{lo:g}, {hi:g}]" if math.isfinite(hi) else f"[{lo:g}, inf)"
 
-    One panel per network size when the study sweeps several (``schedulers``).
-    """
+
+def few_networks_note(n: int) -> str:
+    """The warning a figure and the report give when a point has fewer than
+    :data:`MIN_RELIABLE_N` networks."""
+    return (
+        f"Warning: only n = {n} network(s) per point (fewer than {MIN_RELIABLE_N}): the 95% "
+        "t-intervals are wide and unreliable; run more networks (--networks) before "
+        "reading them."
+    )
+
+
+def _methods_text(study: Study) -> str:
+    """The method(s) behind a study's lines, named once (the legend gives the labels)."""
+    methods = list(dict.fromkeys(v.method for v in study.variants))
+    return f"method {methods[0]}" if len(methods) == 1 else f"methods {', '.join(methods)}"
+
+
+def metric_figure(idx: _Index, study: Study, grid: Sequence[float], metric: str) -> Any:
+    """Mean of ``metric`` against T, one line per variant, its 95% t-interval (clipped to the
+    quantity's range) shaded; one panel per network size when the study sweeps several
+    (``schedulers``); a warning in the figure below :data:`MIN_RELIABLE_N` networks a point.
+    The matplotlib Figure, or None when no point has a run."""
     plt = _plt()
     sizes = study.n_mbs
     fig, axes = plt.subplots(
-        1, len(sizes), figsize=(4.6 * len(sizes) + 1.8, 4.2), sharey=True, squeeze=False
-    )
-    drew = False
+        1, len(sizes), figsize=(3.6 * len(sizes) + 2.6, 3.9), sharey=True, squeeze=False,
+        layout="constrained",
+    )  # fmt: skip
+    drew, fewest = False, math.inf
     for ax, n in zip(axes[0], sizes, strict=True):
         for i, v in enumerate(study.variants):
             pts = [(T, idx.ci((study.name, v.name, v.method, n, T), metric)) for T in grid]
@@ -187,11 +238,12 @@ def plot_metric(
             if not pts:
                 continue
             drew = True
+            fewest = min(fewest, *(c.n for _, c in pts))
             t = np.array([p[0] for p in pts])
             m = np.array([p[1].mean for p in pts])
             colour = _COLORS[i % len(_COLORS)]
             ax.plot(t, m, color=colour, marker=_MARKERS[i % len(_MARKERS)], ms=4, lw=1.5,
-                    label=f"{v.label} ({v.method})")  # fmt: skip
+                    label=v.label)  # fmt: skip
             lo = np.array([p[1].lo for p in pts])
             hi = np.array([p[1].hi for p in pts])
             ok = np.isfinite(lo) & np.isfinite(hi)
@@ -204,22 +256,45 @@ def plot_metric(
     if not drew:
         plt.close(fig)
         return None
+    lo, hi = _METRICS[metric][2]
+    top = axes[0][0].get_ylim()[1]
+    axes[0][0].set_ylim(lo, min(top, hi) if math.isfinite(hi) else top)
     axes[0][0].set_ylabel(_METRICS[metric][0])
-    axes[0][-1].legend(fontsize=7)
-    fig.suptitle(
-        f"{study.title}\n{_METRICS[metric][0]}: mean over networks, 95% t-interval shaded",
-        fontsize=9,
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    for ax in axes[0][1:]:  # a variant missing from the first panel still gets its entry
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="outside right upper", fontsize=8, frameon=False)
+    fig.suptitle(study.title, fontsize=10)
+    note = (
+        f"Lines: mean over networks ({_methods_text(study)}); bands: 95% t-interval, clipped "
+        f"to the quantity's range {_range_text(metric)}."
     )
+    if fewest < MIN_RELIABLE_N:
+        note += "\n" + few_networks_note(int(fewest))
+    fig.supxlabel(note, fontsize=8, color="#A00000" if fewest < MIN_RELIABLE_N else "black")
+    return fig
+
+
+def plot_metric(
+    idx: _Index, study: Study, grid: Sequence[float], metric: str, path: Path
+) -> Path | None:
+    """Write :func:`metric_figure` to ``path``; the path, or None when nothing was drawn."""
+    fig = metric_figure(idx, study, grid, metric)
+    if fig is None:
+        return None
     save_figure_atomic(fig, path)
-    plt.close(fig)
+    _plt().close(fig)
     return path
 
 
-def plot_trajectories(
-    idx: _Index, study: Study, config: SweepConfig, path: Path
-) -> tuple[Path | None, list[str]]:
-    """The variants' trajectories of the first network at ``t_main`` over the SIR map."""
-    from trajopt.compare.figures import draw_network
+def trajectory_figure(idx: _Index, study: Study, config: SweepConfig) -> tuple[Any, list[str]]:
+    """The variants' trajectories of the first network at ``t_main`` over the SIR map, the
+    start and the destination marked, the legend below the map; the Figure (None when no
+    variant has a path) and one note per variant."""
+    from trajopt.compare.figures import draw_endpoints, draw_network
     from trajopt.model.network import make_scenario
 
     seed, n = config.first_seed, study.main_n_mbs
@@ -232,24 +307,38 @@ def plot_trajectories(
         return None, []
     sc = make_scenario(seed, "fixed", n_mbs=n, n_ue=config.n_ue)
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 5.6))
+    fig, ax = plt.subplots(figsize=(5.6, 6.2), layout="constrained")
     draw_network(ax, sc, label="SIR at the node, MBSs only, Okumura-Hata [dB]")
+    draw_endpoints(ax, sc)
     notes = []
     for i, (v, wp) in enumerate(paths):
         ax.plot(wp[:, 0], wp[:, 1], color=_COLORS[i % 6], lw=3.2 - 0.8 * (i % 3), alpha=0.85,
-                marker=_MARKERS[i % 6], ms=3, label=f"{v.label} ({v.method})")  # fmt: skip
+                marker=_MARKERS[i % 6], ms=3, label=v.label)  # fmt: skip
         steps = np.linalg.norm(np.diff(wp, axis=0), axis=1)
         notes.append(
             f"{v.label}: {steps.sum():.0f} m flown, {int(np.sum(steps < 1e-6))} of "
             f"{len(steps)} steps hovering{_longest_hover(wp, steps, config.t_main)}"
         )
-    ax.set(xlabel="x [m]", ylabel="y [m]")
+    ax.set(xlabel="x [m]", ylabel="y [m]", aspect="equal")
+    fig.suptitle(study.title, fontsize=10)
     ax.set_title(
-        f"{study.title}\ntrajectories, seed {seed}, {n} MBSs, T = {config.t_main:g} s", fontsize=9
+        f"waypoints, seed {seed}, {n} MBSs, T = {config.t_main:g} s ({_methods_text(study)})",
+        fontsize=8,
     )
-    ax.legend(loc="lower right", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=3, fontsize=8, frameon=False)
+    return fig, notes
+
+
+def plot_trajectories(
+    idx: _Index, study: Study, config: SweepConfig, path: Path
+) -> tuple[Path | None, list[str]]:
+    """Write :func:`trajectory_figure` to ``path``; the path (None without a path) and the
+    notes."""
+    fig, notes = trajectory_figure(idx, study, config)
+    if fig is None:
+        return None, []
     save_figure_atomic(fig, path)
-    plt.close(fig)
+    _plt().close(fig)
     return path, notes
 
 
@@ -558,11 +647,14 @@ def write_report(result: SweepResult, out: str | Path, *, started: str | None = 
         "",
         "Statistics: each point is the mean over networks with the two-sided 95% Student-t "
         "interval, mean +- t(0.975, n-1) s / sqrt(n) (s: sample standard deviation; no "
-        "interval for n < 2). 'Paired' differences are per-network differences between two "
+        "interval for n < 2), clipped to the quantity's range (capacity at least 0, outage in "
+        "[0, 1]). 'Paired' differences are per-network differences between two "
         "variants on the same seeds, with the same t-interval. Runs without a trajectory are "
         "left out of the means and listed under *Failures*.",
         "",
     ]
+    if config.networks < MIN_RELIABLE_N:
+        md += [f"**{few_networks_note(config.networks)}**", ""]
     for sname in config.studies:
         study = get_study(sname)
         grid = _grid(config, study)
@@ -614,6 +706,13 @@ def write_report(result: SweepResult, out: str | Path, *, started: str | None = 
                 ]
                 md.append(f"| {T:g} | " + " | ".join(cells) + " |")
             md.append("")
+            fewest = min(
+                (c.n for T in grid for _, v, n, *_ in lines
+                 if (c := idx.ci((sname, v.name, v.method, n, T), metric)).n),
+                default=0,
+            )  # fmt: skip
+            if 0 < fewest < MIN_RELIABLE_N:
+                md += [f"*{few_networks_note(fewest)}*", ""]
             reading = []
             for n in study.n_mbs:
                 table, sentences = _rank_reading(idx, study, grid, metric, n)
