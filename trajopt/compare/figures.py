@@ -229,8 +229,9 @@ def trajectory_figure(comp: Comparison) -> Any:
     handles = {lab: h for h, lab in zip(*axes[0][0].get_legend_handles_labels(), strict=True)}
     handles |= {lab: h for ax in axes[0] for h, lab in zip(*_patch_handles(ax), strict=True)}
     shown = [lab for lab in _MAP_LABELS if lab in handles]
-    fig.legend([handles[lab] for lab in shown], shown, loc="outside lower center",
-               ncol=len(shown), fontsize=8, frameon=False)  # fmt: skip
+    # beside the colour bar, apart from the panels' own legends below them
+    fig.legend([handles[lab] for lab in shown], shown, loc="outside right lower",
+               fontsize=8, frameon=False)  # fmt: skip
     fig.suptitle(f"Trajectories, {comp.objective}, T = {comp.T:g} s", fontsize=11)
     return fig
 
