@@ -112,7 +112,7 @@ def test_a_file_model_is_read_by_parameter_name_and_refused_otherwise() -> None:
         {"type": "energy_penalised", "weight": -1.0},
         {"type": "weighted_pf", "weights": [1e308, 1.0]},
     ):
-        with pytest.raises(trajopt.TrajoptError, match="model|weight"):
+        with pytest.raises(trajopt.TrajoptError, match=r"model|weight"):
             trajopt.Problem.from_dict({"mbs": [[1, 1]], "ue": [[2, 2]], "objective": spec})
     with pytest.raises(trajopt.TrajoptError, match="constraints"):
         trajopt.Problem.from_dict({"mbs": [[1, 1]], "ue": [[2, 2]], "constraints": 3})

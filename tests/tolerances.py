@@ -121,6 +121,11 @@ TOL: dict[str, float] = {
     # The SCA energy model at its centre against the energy flown: the same terms summed in
     # another order (~30 of them, around 1).
     "energy_model_rel": 1e-12,
+    # Two lines of one figure panel must differ in colour by at least this CIE76 distance
+    # (Delta E in L*a*b*): the two blues of the old speed figure (tab:blue, tab:cyan) that a
+    # reader could not tell apart were 41.9 apart; the palette's colours within a family's
+    # panel are at least 53.6 apart.
+    "colour_delta_e_min": 50.0,
 }
 
 
