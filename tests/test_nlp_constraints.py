@@ -26,7 +26,8 @@ from trajopt.formulations.smooth_side import (
 from trajopt.formulations.surrogates import smooth_objective, soft_rate_functions, stage_functions
 from trajopt.formulations.waypoints import line_waypoints, transcription
 from trajopt.methods import METHODS
-from trajopt.methods.nlp import DP_WITHOUT_FLOORS, broken_constraints
+from trajopt.methods.floor_start import DP_FLOORS
+from trajopt.methods.nlp import broken_constraints
 from trajopt.motion.energy import ROTARY_WING, least_energy
 from trajopt.solvers import NLP_SOLVERS
 from trajopt.status import SOLUTION_PRESENT, Status
@@ -135,9 +136,10 @@ def test_every_constraint_holds_as_flown_and_the_dp_is_never_beaten_down(network
         assert _kept_as_flown(sc, res, c), c.label()
     assert res.constraints_ok and all(v.satisfied for v in res.verdicts)
     floors = any(isinstance(c, trajopt.MinRate) for c in cons)
-    if floors:  # the DP cannot hold floors: the run starts from its answer without them
-        assert res.stats["start"] == DP_WITHOUT_FLOORS
+    if floors:  # the DP cannot hold floors: the run starts from the DP of them priced
+        assert res.stats["start"] == DP_FLOORS and res.stats["floor_shortfall"] <= 0
         assert "dp_value" not in res.stats and "gain_over_reference" not in res.stats
+        assert res.stats["gain_over_start"] >= -TOL["objective_rel"] * abs(res.objective)
         return
     dp = trajopt.solve(problem, "dp")
     assert dp.status is Status.OPTIMAL and dp.constraints_ok

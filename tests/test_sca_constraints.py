@@ -26,6 +26,7 @@ import trajopt
 from trajopt.errors import TrajoptError
 from trajopt.formulations.sca import BUILD_COUNT, subproblem
 from trajopt.formulations.sca_side import side_model
+from trajopt.methods.floor_start import DP_FLOORS
 from trajopt.methods.starts import resample_path
 from trajopt.solvers import cvxpy_compiled
 from trajopt.status import Status
@@ -199,21 +200,24 @@ def test_a_start_through_the_zone_is_restored_first(sc: trajopt.Scenario) -> Non
 
 def test_capacity_floors(sc: trajopt.Scenario, free: trajopt.Result) -> None:
     """A floor the DP keeps and the free SCA breaks: kept by every iterate, never below
-    the DP (the start); a floor 2% above the DP's capacities of three UEs: restored first."""
+    the DP (the start); a floor 2% above the DP's capacities of three UEs, started from the
+    DP that breaks it: restored first."""
     dp = trajopt.solve(sc, "dp")
     floor = trajopt.MinRate(0.0194)
     problem = trajopt.Problem(sc, T, "pf", [floor])
     assert broken(problem, free.waypoints) and not broken(problem, dp.waypoints)
     res = trajopt.solve(problem, "sca")
     _check_run(problem, res)
-    assert res.stats["start_without"] == [floor.label()] and "dp_value" not in res.stats
+    # the DP meets this floor unpriced: the priced search's first path is the DP's
+    assert res.stats["start"] == DP_FLOORS and res.stats["floor_rounds"] == 1
+    assert "dp_value" not in res.stats
     assert res.stats["start_broken"] == [] and res.objective >= dp.objective
 
     raised = np.argsort(free.evaluation.per_ue_capacity / dp.evaluation.per_ue_capacity)[-3:]
     users = tuple(int(u) for u in raised)
     r_min = tuple(float(1.02 * dp.evaluation.per_ue_capacity[u]) for u in users)
     problem = trajopt.Problem(sc, T, "pf", [trajopt.MinRate(r_min, users=users)])
-    res = trajopt.solve(problem, "sca")
+    res = trajopt.solve(problem, "sca", warm_start=dp.waypoints)  # a start that breaks them
     assert res.stats["start_broken"] and res.stats["restoration"][-1]["broken"] == []
     _check_run(problem, res)
 

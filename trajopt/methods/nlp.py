@@ -68,6 +68,7 @@ from trajopt.methods.continuation import (
     run_continuation,
 )
 from trajopt.methods.dp import run_dp
+from trajopt.methods.floor_start import DP_FLOORS, FloorStart, floor_start, without_floors
 from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
     Clock,
@@ -81,7 +82,6 @@ from trajopt.methods.steps import (
     start_record,
 )
 from trajopt.motion.trajectory import PiecewiseLinear
-from trajopt.problem.constraints import MinRate
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -209,13 +209,15 @@ def _start(problem: Problem, warm_start: Any) -> Start:
     """Where the run starts (:func:`~trajopt.methods.starts.resolve_start`), what it was in
     ``stats["start"]``. ``"dp"`` on a problem with side constraints is the DP of the problem
     as posed, its reference the constrained optimum; with capacity floors (which the DP
-    cannot hold) the DP of the problem without them, claiming nothing; with no grid path,
-    the straight line."""
+    cannot hold) the DP of the floors priced, if it meets them, else the DP of the problem
+    without them, claiming nothing; with no grid path, the straight line."""
     if not (isinstance(warm_start, str) and warm_start == "dp") or not problem.constraints:
         start = resolve_start(problem, warm_start)
         return dataclasses.replace(start, stats={**start.stats, "start": start.name})
-    floors = any(isinstance(c, MinRate) for c in problem.constraints)
-    grid = _without_floors(problem) if floors else problem
+    priced = floor_start(problem)
+    if priced is not None and priced.met:
+        return Start(DP_FLOORS, priced.waypoints, None, {**priced.stats, "start": DP_FLOORS})
+    grid = without_floors(problem)
     t0 = time.perf_counter()
     dp = run_dp(grid)
     took = time.perf_counter() - t0
@@ -224,16 +226,16 @@ def _start(problem: Problem, warm_start: Any) -> Start:
         why = {"start": "line", "dp_status": str(dp.status), "dp_message": dp.message}
         return dataclasses.replace(line, stats={**line.stats, **why, "dp_time_s": took})
     value = float(dp.stats["dp_value"])
-    if floors:
-        stats = {"dp_value_without_floors": value, "dp_time_s": took}
+    if priced is not None:
+        stats = {"dp_value_without_floors": value, "dp_time_s": took, **_missed(priced)}
         return Start(DP_WITHOUT_FLOORS, dp.waypoints, None, {**stats, "start": DP_WITHOUT_FLOORS})
     return Start("dp", dp.waypoints, value, {"dp_value": value, "dp_time_s": took, "start": "dp"})
 
 
-def _without_floors(problem: Problem) -> Problem:
-    """``problem`` without its capacity floors (:class:`MinRate`)."""
-    kept = tuple(c for c in problem.constraints if not isinstance(c, MinRate))
-    return Problem(problem.scenario, problem.T, problem.objective_fn, kept)
+def _missed(priced: FloorStart) -> dict[str, Any]:
+    """What the priced DP's search left: its rounds and the floors' worst shortfall."""
+    return {"floor_rounds": priced.stats["floor_rounds"],
+            "floor_shortfall": priced.stats["floor_shortfall"]}  # fmt: skip
 
 
 #: ``first_init`` option -> IPOPT start mode of the first stage.
@@ -303,11 +305,11 @@ def run_ipopt(
         The best feasible stage by the exact objective (within the side constraints as
         flown); ``iterations`` summed over the stages; ``stats["stages"]`` one record per
         stage (with ``constraints_ok`` and ``constraints_broken`` when the problem has side
-        constraints); ``stats["start"]`` the start taken (``"dp"``, ``"dp-without-floors"``,
-        ``"line"``...); ``stats["start_objective"]``, ``stats["gain_over_start"]`` and
-        ``stats["gain_over_dp"]`` for every start (None where there is no start point or no
-        grid); ``stats["dp_value"]`` and ``stats["gain_over_reference"]`` when started from
-        the DP.
+        constraints); ``stats["start"]`` the start taken (``"dp"``, ``"dp-floors"``,
+        ``"dp-without-floors"``, ``"line"``...); ``stats["start_objective"]``,
+        ``stats["gain_over_start"]`` and ``stats["gain_over_dp"]`` for every start (None
+        where there is no start point or no grid); ``stats["dp_value"]`` and
+        ``stats["gain_over_reference"]`` when started from the DP.
     """
     clock = Clock()
     opts = _check(

@@ -75,6 +75,7 @@ from trajopt.formulations.sca import (
 from trajopt.formulations.sca_side import SideModel, SidePoint, penalty, side_model
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.methods.continuation import TRUST_RADII_M, stage_tolerances
+from trajopt.methods.floor_start import DP_FLOORS, floor_start
 from trajopt.methods.sca_side import (
     RESTORE_WEIGHT,
     broken_constraints,
@@ -605,12 +606,21 @@ def _check(
 
 def _start(problem: Problem, warm_start: Any) -> Start:
     """The resolved start, its end points snapped to the mission's; bad input if it gives no
-    point or one outside the limits (the first subproblem is built around it). Resolved
-    without the capacity floors (:func:`~trajopt.methods.sca_side.start_problem`): then the
-    DP's value is no reference."""
+    point or one outside the limits (the first subproblem is built around it). With capacity
+    floors, ``"dp"`` is the DP of the floors priced if it meets them
+    (:func:`~trajopt.methods.floor_start.floor_start`), else the start resolved without them
+    (:func:`~trajopt.methods.sca_side.start_problem`); then the DP's value is no reference."""
     base, floors = start_problem(problem)
-    start = resolve_start(base, warm_start)
-    if floors:
+    priced = (
+        floor_start(problem)
+        if floors and isinstance(warm_start, str) and warm_start == "dp"
+        else None
+    )
+    if priced is not None and priced.met:
+        start = Start(DP_FLOORS, priced.waypoints, None, {**priced.stats, "start": DP_FLOORS})
+    else:
+        start = resolve_start(base, warm_start)
+    if floors and start.name != DP_FLOORS:
         stats = {**start.stats, "start_without": floors}
         if "dp_value" in stats:
             stats["dp_value_without_floors"] = stats.pop("dp_value")
