@@ -35,6 +35,7 @@ EXPECTED = (
     "05_comparison_kinematics.ipynb",
     "06_studies_quick.ipynb",
     "07_optimal_control.ipynb",
+    "08_posing_constraints.ipynb",
 )
 #: Per-cell execution limit [s]: each notebook runs in well under a minute; this only
 #: catches a hang.

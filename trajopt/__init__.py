@@ -13,7 +13,7 @@ The physics is that of *UAV trajectory optimisation in a cellular downlink* (IEE
 from trajopt.api import solve
 from trajopt.compare import explain
 from trajopt.errors import MissionError, ScenarioError, TrajoptError
-from trajopt.methods import METHODS
+from trajopt.methods import METHODS, support_matrix
 from trajopt.model.channel import Channel, RelayChannel, channel_for, rate_matrix
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
@@ -75,5 +75,6 @@ __all__ = [
     "make_scenario",
     "rate_matrix",
     "solve",
+    "support_matrix",
     "weighted_pf",
 ]

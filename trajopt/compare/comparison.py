@@ -364,7 +364,8 @@ def _verdict_cell(r: dict[str, Any], i: int, width: int) -> str:
     if not verdicts:
         return f"{'-':>{width}}"
     v = verdicts[i]
-    return f"{('ok ' if v['satisfied'] else 'NO ') + format(v['margin'], '+.4g'):>{width}}"
+    text = ("ok " if v["satisfied"] else "NO ") + format(v["margin"], "+.3g")
+    return f" {text:>{width - 1}}"  # a space apart from the cell before, however long
 
 
 def _limits_cell(r: dict[str, Any], width: int) -> str:
