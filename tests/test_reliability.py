@@ -530,3 +530,30 @@ def test_the_memory_limit_given_is_the_one_every_solve_uses(monkeypatch, tmp_pat
     assert trajopt.solve(sc, "dp", max_memory_gb=8).ok
     with pytest.raises(limits.MemoryLimitError):
         trajopt.solve(sc, "dp")
+
+
+def test_the_public_api_names_a_wrong_argument_and_creates_no_folder_unasked(tmp_path) -> None:
+    sc = trajopt.make_scenario(seed=0, n_ue=10)
+    wp = [[0.0, 0.0], [100.0, 100.0]]
+    with pytest.raises(trajopt.TrajoptError, match="needs a Scenario"):
+        trajopt.evaluate(None, wp)
+    for bad in (None, wp):
+        with pytest.raises(trajopt.TrajoptError, match="needs a Trajectory"):
+            trajopt.energy(bad)
+    from trajopt.compare import compare
+
+    with pytest.raises(trajopt.TrajoptError, match="given twice: \\['dp'\\]"):
+        compare(sc, 240.0, methods=["dp", "mip", "dp"])
+    res = trajopt.solve(sc, "dp")
+    savers = {
+        "scenario": lambda p, **kw: sc.to_json(p, **kw),
+        "problem": lambda p, **kw: trajopt.Problem(sc, 240.0).to_json(p, **kw),
+        "result": lambda p, **kw: res.save(p, **kw),
+    }
+    for name, save in savers.items():
+        missing = tmp_path / name / "b"
+        with pytest.raises(trajopt.TrajoptError, match="does not exist"):
+            save(missing / f"{name}.json")
+        assert not missing.exists()
+        save(missing / f"{name}.json", mkdir=True)
+        assert (missing / f"{name}.json").is_file()

@@ -118,7 +118,7 @@ def test_from_dict_overrides() -> None:
 def test_json_round_trip(tmp_path: Path) -> None:
     sc = reference_scenario(uav_link="fspl", p_uav_dbm=33.5, start=(-100.0, 0.0))
     path = tmp_path / "sub" / "scen.json"
-    sc.to_json(path)
+    sc.to_json(path, mkdir=True)  # a missing folder only when asked
     data = json.loads(path.read_text())
     assert data["uav_link"] == "fspl" and data["p_uav_dbm"] == 33.5
     assert len(data["ue"]) == 100

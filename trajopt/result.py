@@ -41,7 +41,7 @@ from trajopt.problem.constraints.base import Verdict
 from trajopt.problem.evaluate import Evaluation
 from trajopt.problem.problem import Problem
 from trajopt.status import SOLUTION_PRESENT, Status
-from trajopt.util.io import jsonable, read_json, write_json_atomic
+from trajopt.util.io import jsonable, read_json, save_json
 from trajopt.util.lossless import decode, encode
 
 __all__ = [
@@ -248,7 +248,9 @@ class Result:
             out.update(self._exact_sections())
         return out
 
-    def save(self, path: str | os.PathLike[str], *, sample_dt: float | None = 1.0) -> None:
+    def save(
+        self, path: str | os.PathLike[str], *, sample_dt: float | None = 1.0, mkdir: bool = False
+    ) -> None:
         """Write the result to ``path`` as lossless JSON, atomically (:func:`load_result`
         reads it back equal field by field, floats bit for bit).
 
@@ -258,8 +260,10 @@ class Result:
             The file to write.
         sample_dt : float [s] or None
             Also write the flight every ``sample_dt`` seconds (``"samples"``; None: not).
+        mkdir : bool
+            Create the file's folder if it is missing (default: refuse, naming it).
         """
-        write_json_atomic(path, self.to_dict(exact=True, sample_dt=sample_dt))
+        save_json(path, self.to_dict(exact=True, sample_dt=sample_dt), mkdir=mkdir)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Result:

@@ -358,7 +358,7 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
     }
     _check_out_file(args.out, mkdir=args.mkdir)
     sc = make_scenario(args.seed, args.layout, **params)
-    sc.to_json(args.out)
+    sc.to_json(args.out, mkdir=True)  # the folder policy is _check_out_file's, done above
     _say(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {args.seed})")
     return 0
 

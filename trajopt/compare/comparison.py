@@ -66,6 +66,7 @@ from trajopt.result import Result
 from trajopt.util.io import (
     jsonable,
     read_json,
+    save_json,
     write_json_atomic,
     write_progress,
     write_text_atomic,
@@ -202,10 +203,11 @@ class Comparison:
             "records": self.records,
         }
 
-    def save(self, path: str | Path) -> None:
+    def save(self, path: str | Path, *, mkdir: bool = False) -> None:
         """Write the comparison to ``path`` as lossless JSON, atomically: :meth:`to_dict`'s
         layout with ``"exact"`` (the records in lossless JSON) and ``"results"`` (each a saved
-        result, :meth:`trajopt.result.Result.save`); :func:`load_comparison` reads it back."""
+        result, :meth:`trajopt.result.Result.save`); :func:`load_comparison` reads it back.
+        A missing folder is refused, naming it, unless ``mkdir``."""
         exact = {"T": self.T, "objective": self.objective, "records": self.records}
         data = {
             **jsonable(self.to_dict()),
@@ -214,7 +216,7 @@ class Comparison:
             "exact": encode(exact, where="records"),
             "results": {name: res.to_dict(exact=True) for name, res in self.results.items()},
         }
-        write_json_atomic(path, data)
+        save_json(path, data, mkdir=mkdir)
 
     def best_within_limits(self, metric: str = "objective_continuous") -> dict[str, Any] | None:
         """The record of highest ``metric`` among those whose flight keeps every kinematic
@@ -364,7 +366,7 @@ def _verdict_cell(r: dict[str, Any], i: int, width: int) -> str:
     if not verdicts:
         return f"{'-':>{width}}"
     v = verdicts[i]
-    text = ("ok " if v["satisfied"] else "NO ") + format(v["margin"], "+.3g")
+    text = ("ok " if v["satisfied"] else "NO ") + format(v["margin"], "+.4g")
     return f" {text:>{width - 1}}"  # a space apart from the cell before, however long
 
 
@@ -543,7 +545,7 @@ def compare(
         record with its status; the others still run.
     """
     prob = _as_problem(problem, T, objective, constraints)
-    names = default_methods() if methods is None else list(methods)
+    names = default_methods() if methods is None else _row_names(methods)
     for name in names:
         spec = lookup(COMPARE_METHODS, name, "comparison method")
         if not spec.available():
@@ -568,6 +570,15 @@ def compare(
     return Comparison(
         prob.scenario, prob.T, prob.objective, records, results, prob.constraints, ref_name
     )
+
+
+def _row_names(methods: Any) -> list[str]:
+    """The rows asked for: one name, or a sequence of distinct names."""
+    names = [methods] if isinstance(methods, str) else list(methods)
+    twice = sorted({n for n in names if names.count(n) > 1}, key=str)
+    if twice:
+        raise TrajoptError(f"comparison methods must be distinct; given twice: {twice}")
+    return names
 
 
 # ---------------------------------------------------------------------------- many networks

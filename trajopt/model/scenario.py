@@ -458,11 +458,12 @@ class Scenario:
             raise ScenarioError(str(exc)) from None
         return cls.from_dict(data)
 
-    def to_json(self, path: str | os.PathLike[str]) -> None:
-        """Write the scenario to ``path`` as JSON, atomically."""
-        from trajopt.util.io import write_json_atomic
+    def to_json(self, path: str | os.PathLike[str], *, mkdir: bool = False) -> None:
+        """Write the scenario to ``path`` as JSON, atomically; a missing folder is refused,
+        naming it, unless ``mkdir``."""
+        from trajopt.util.io import save_json
 
-        write_json_atomic(path, self.to_dict())
+        save_json(path, self.to_dict(), mkdir=mkdir)
 
 
 # (field, exclusive lower bound, inclusive upper bound, unit) of every scalar field.

@@ -155,6 +155,11 @@ def energy(trajectory: Trajectory, model: RotaryWing = ROTARY_WING) -> float:
     model
         The power model (default :data:`ROTARY_WING`).
     """
+    if not isinstance(trajectory, Trajectory):
+        raise TrajoptError(
+            f"energy needs a Trajectory (a result's is res.trajectory); got "
+            f"{type(trajectory).__name__}"
+        )
     return time_integral(trajectory, model.power_of_sq)
 
 

@@ -29,6 +29,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.errors import TrajoptError
 from trajopt.model.channel import Channel, channel_for
 from trajopt.model.scenario import Scenario
 from trajopt.motion.energy import ROTARY_WING, RotaryWing
@@ -249,6 +250,8 @@ def evaluate(
         A prebuilt channel of ``scenario`` (default: the cached one), or a
         :class:`RateMemo` of one, shared by the evaluations of one network.
     """
+    if not isinstance(scenario, Scenario):
+        raise TrajoptError(f"evaluate needs a Scenario; got {type(scenario).__name__}")
     obj = objective_from(objective)
     if isinstance(waypoints, Trajectory):
         traj: Trajectory = waypoints

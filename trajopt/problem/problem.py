@@ -124,12 +124,13 @@ class Problem:
             data.get("constraints", ()),
         )
 
-    def to_json(self, path: str | os.PathLike[str]) -> None:
+    def to_json(self, path: str | os.PathLike[str], *, mkdir: bool = False) -> None:
         """Write :meth:`to_dict` to ``path`` as JSON, atomically: a problem file that
-        :meth:`from_json` reads back equal (floats bit for bit)."""
-        from trajopt.util.io import write_json_atomic
+        :meth:`from_json` reads back equal (floats bit for bit). A missing folder is refused,
+        naming it, unless ``mkdir``."""
+        from trajopt.util.io import save_json
 
-        write_json_atomic(path, self.to_dict())
+        save_json(path, self.to_dict(), mkdir=mkdir)
 
     @classmethod
     def from_json(cls, path: str | os.PathLike[str], **kw: Any) -> Problem:

@@ -108,6 +108,25 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
         raise
 
 
+def save_json(path: str | os.PathLike[str], data: Any, *, mkdir: bool = False) -> None:
+    """What the public ``save``/``to_json`` methods write with: :func:`write_json_atomic`,
+    into an existing folder unless ``mkdir`` (as :func:`open` would refuse, but with the
+    fix named).
+
+    Raises
+    ------
+    TrajoptError
+        If the folder of ``path`` is missing and ``mkdir`` is false.
+    """
+    parent = Path(path).parent
+    if not mkdir and not parent.is_dir():
+        raise TrajoptError(
+            f"cannot write {str(path)!r}: the folder {str(parent)!r} does not exist "
+            "(create it, or pass mkdir=True)"
+        )
+    write_json_atomic(path, data)
+
+
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
     """Write ``data`` as indented JSON to ``path`` atomically (NaN is refused)."""
     write_text_atomic(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
