@@ -8,7 +8,11 @@ runs from any clone, wherever it is checked out and wherever pytest is started.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import subprocess
+import sys
+from collections.abc import Iterator
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -137,3 +141,63 @@ RESULT_KEYS: frozenset[str] = frozenset(
     {"method", "status", "objective", "waypoints", "dt", "capacity", "outage",
      "per_ue_capacity", "solve_time_s"}
 )  # fmt: skip
+
+
+@contextlib.contextmanager
+def held_elsewhere(code: str, *args: str) -> Iterator[subprocess.Popen[str]]:
+    """Run ``code`` (``sys.argv[1:]`` = ``args``) in a fresh interpreter until it prints
+    ``held`` (it then holds a lock, and sleeps); yield the process, killed with SIGKILL
+    on exit (the operating system drops its locks)."""
+    proc = subprocess.Popen([sys.executable, "-c", code, *args], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "held"
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def only_where_direct_backends_apply() -> Any:
+    """A ``pytestmark`` that skips a module's tests where the installed CVXPY is not one the
+    direct backends read (``trajopt.solvers.cvxpy_compiled.SUPPORTED_CVXPY``): there they
+    build nothing, and ``tests/test_direct_switch.py`` checks that the methods run as
+    they do with the backends switched off."""
+    import pytest
+
+    from trajopt.solvers import cvxpy_compiled
+
+    return pytest.mark.skipif(
+        not cvxpy_compiled.version_supported(),
+        reason=f"the direct backends are written for CVXPY {cvxpy_compiled.SUPPORTED_CVXPY}",
+    )
+
+
+def synthetic_sweep(cap: dict[str, float], spread: float, networks: int = 3) -> Any:
+    """A :class:`trajopt.studies.engine.SweepResult` of the bezier study without solving: on
+    ``networks`` networks, capacity ``cap[variant] + spread * seed``, outage ``1 -`` that,
+    at T = 80 and 240 s (the report's inputs, with known statistics)."""
+    from trajopt.studies import engine as eng
+
+    config = eng.SweepConfig(
+        studies=("bezier",), networks=networks, n_ue=10, t_grid=(80.0, 240.0),
+        extra_methods=(),
+    )  # fmt: skip
+    rows = []
+    for t in eng.build_tasks(config):
+        c = cap[t.variant] + spread * t.seed
+        rows.append(
+            {
+                **{col: None for col in eng.COLUMNS},
+                **t.labels,
+                "status": "optimal",
+                "ok": True,
+                "capacity": c,
+                "outage": 1.0 - c,
+                "objective": c,
+                "error": "",
+                "key": "k",
+                "waypoints": None,
+            }
+        )
+    rows.sort(key=eng.sort_key)
+    return eng.SweepResult(rows, config, len(rows), len(rows), 0, 0)

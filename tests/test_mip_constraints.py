@@ -324,7 +324,7 @@ def test_the_declarations_and_the_refusals() -> None:
     assert takers == ["mip"]
     with pytest.raises(TrajoptError, match=r"cannot honour the objective 'maxmin'.*can: mip"):
         trajopt.solve(sc, "dp", "maxmin", T)
-    with pytest.raises(TrajoptError, match=r"cannot honour the constraint min_rate.*can: mip"):
+    with pytest.raises(TrajoptError, match=r"cannot honour the constraint min_rate.*can: .*mip"):
         trajopt.solve(sc, "dp", "pf", T, constraints=[MinRate(0.01)])
     with pytest.raises(TrajoptError, match="longterm replaces a per-step objective"):
         trajopt.solve(sc, "mip", "maxmin", T, longterm="pf_longterm")

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from problems import held_elsewhere
+from problems import synthetic_sweep as _synthetic
 from tolerances import TOL
 
 import trajopt
@@ -694,24 +696,16 @@ def test_reproduce_recomputes_swapped_cache_entries(
 def test_a_second_sweep_on_the_same_folder_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    holder = subprocess.Popen(
-        [sys.executable, "-c",
-         "import sys, time\nfrom trajopt.studies.cache import sweep_lock\n"
-         "with sweep_lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(120)",
-         str(tmp_path)],
-        stdout=subprocess.PIPE,
-        text=True,
-    )  # fmt: skip
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+    hold = (
+        "import sys, time\nfrom trajopt.studies.cache import sweep_lock\n"
+        "with sweep_lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(120)"
+    )
+    with held_elsewhere(hold, str(tmp_path)) as holder:
         assert main(["reproduce", "--quick", "--out", str(tmp_path)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and ".lock is locked" in err[0] and f"pid {holder.pid}" in err[0]
         with pytest.raises(cache.SweepLockedError):
             eng.run_studies(eng.SweepConfig(**TINY), tmp_path, progress=False)
-    finally:
-        holder.kill()
-        holder.wait()
     assert not (tmp_path / "runs.csv").exists()
     with cache.sweep_lock(tmp_path), cache.sweep_lock(tmp_path):  # free again, re-entrant
         pass
@@ -732,33 +726,10 @@ def test_t_interval_against_the_table_quantile() -> None:
     assert d.n == 3 and d.mean == pytest.approx((1 + 1 + 1.5) / 3, rel=TOL["closed_form_rel"])
 
 
-def _synthetic(cap: dict[str, float], spread: float) -> eng.SweepResult:
-    """Rows of the bezier study with capacities ``cap[variant] + spread * seed``."""
-    config = eng.SweepConfig(
-        studies=("bezier",), networks=3, n_ue=10, t_grid=(80.0, 240.0), extra_methods=()
-    )
-    rows = []
-    for t in eng.build_tasks(config):
-        c = cap[t.variant] + spread * t.seed
-        rows.append(
-            {
-                **{col: None for col in eng.COLUMNS},
-                **t.labels,
-                "status": "optimal",
-                "ok": True,
-                "capacity": c,
-                "outage": 1.0 - c,
-                "objective": c,
-                "error": "",
-                "key": "k",
-                "waypoints": None,
-            }
-        )
-    rows.sort(key=eng.sort_key)
-    return eng.SweepResult(rows, config, len(rows), len(rows), 0, 0)
-
-
-@pytest.mark.parametrize(("better", "worse"), [("dp", "bezier"), ("bezier", "dp")])
+@pytest.mark.parametrize(
+    ("better", "worse"),
+    [("dp", "bezier"), pytest.param("bezier", "dp", marks=pytest.mark.slow)],  # the mirror
+)
 def test_report_reading_follows_the_numbers(tmp_path: Path, better: str, worse: str) -> None:
     res = _synthetic({better: 0.2, worse: 0.1}, spread=0.001)
     rep.write_report(res, tmp_path)
@@ -806,7 +777,7 @@ def test_reproduce_quick_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         for r in rows
         if r["study"] == "bezier" and r["variant"] == "bezier" and float(r["T"]) == 240.0
     ]
-    ci = rep.mean_ci(caps)
+    ci = rep.mean_ci(caps).clip(0.0, math.inf)  # a capacity is never negative
     section = text.split("## UAV mobility constraint")[1].split("## ")[0]
     row240 = next(line for line in section.splitlines() if re.match(r"\| 240 \|", line))
     assert f"{ci.mean:.4f} [{ci.lo:.4f}, {ci.hi:.4f}]" in row240

@@ -17,7 +17,9 @@ TOL: dict[str, float] = {
     # speed): one unit of the last digit.
     "power_stated_abs_w": 0.01,
     # Quadrature of a time integral (energy, arc length) against the closed form of the same
-    # straight segments: Gauss-Legendre is exact on a constant, only rounding remains.
+    # straight segments: Gauss-Legendre is exact on a constant, only rounding remains; and
+    # scipy.integrate.quad (epsrel = 1e-13) of the unicycle's flight under constant controls
+    # against its closed form (measured 2e-16).
     "quadrature_rel": 1e-12,
     # tests/data/values.json was computed from the formulas of docs/model.md by an
     # independent implementation in float64; docs/model.md asks for a 1e-9 relative match.
@@ -83,10 +85,47 @@ TOL: dict[str, float] = {
     # library's, a few ulps each, then sums of ~100 terms with cancellation (measured
     # <= 1.2e-14 of the largest entry on the paper network); 1e-12 is ~100x above that.
     "numpy_stage_rel": 1e-12,
+    # Finite differences of positions every 0.01 s against the limits as flown: speeds and
+    # |r''| are averages of the flown ones (never above their maxima), and on a smooth piece
+    # the chords' length and heading differences miss the tangential acceleration and turn
+    # rate by second-order terms (< 3.3e-5 relative at dt = 0.01 s). Where the controls
+    # jump (the OCP's nodes) a second difference straddles the kink: the chords' headings
+    # shift by up to |da| dt / (12 v) = 4 * 0.01 / 12 = 3.3e-3 relative at the turn rate's
+    # 1 m/s floor (measured: 1.1e-3, the unicycle's multiple shooting); 5e-3 covers it.
+    # (Near that floor the differences also see the turn rate only a dt above it: up to
+    # 2 a_max dt / v = 4 % below the flown maximum; tests judging from below leave 5 %.)
+    "flown_fd_rel": 5e-3,
     # ``problem.value`` is CVXPY's re-evaluation of the objective at the solution, a
     # different sum of the same terms than the solver's objective plus offset: equal to a
     # few ulps of the terms' magnitude (used as both relative and absolute bound).
     "cvxpy_value_rel": 1e-12,
+    # A flight rebuilt from its exact states (positions and velocities) by cubic Hermite
+    # interpolation: exact in exact arithmetic for the double integrator's quadratic flight
+    # between nodes, so only the rounding of a different evaluation remains (~1e-13 m),
+    # carried into the continuous metric (sums of ~100 rates); 1e-9 relative is far above.
+    "hermite_flight_rel": 1e-9,
+    # A verdict against the same flight sampled every 0.01 s (tests/hostile): path lengths
+    # and energies summed over ~24000 chords instead of ~30 segments, each sum rounded to a
+    # few ulps per term (~1e-12 relative); 1e-9 is the budgets' own tolerance.
+    "sampled_sum_rel": 1e-9,
+    # The independent grid search's band around a budget: a path within 1e-6 relative of it
+    # is neither surely kept nor surely broken (the DP's resource sums round differently).
+    "budget_band_rel": 1e-6,
+    # A no-fly zone's tolerance on the deepest point of a flight (the constraint's own,
+    # NOFLY_TOL_M): the float dust of a point on the boundary.
+    "nofly_abs_m": 1e-6,
+    # A budget (path length, energy) or a QoS floor checked as flown by a sum typed in a
+    # test, against the library's sum of the same terms in another order: the constraints'
+    # own relative tolerance (LENGTH_RTOL, ENERGY_RTOL, QOS_RTOL).
+    "budget_rel": 1e-9,
+    # The SCA energy model at its centre against the energy flown: the same terms summed in
+    # another order (~30 of them, around 1).
+    "energy_model_rel": 1e-12,
+    # Two lines of one figure panel must differ in colour by at least this CIE76 distance
+    # (Delta E in L*a*b*): the two blues of the old speed figure (tab:blue, tab:cyan) that a
+    # reader could not tell apart were 41.9 apart; the palette's colours within a family's
+    # panel are at least 53.6 apart.
+    "colour_delta_e_min": 50.0,
 }
 
 

@@ -13,7 +13,7 @@ The physics is that of *UAV trajectory optimisation in a cellular downlink* (IEE
 from trajopt.api import solve
 from trajopt.compare import explain
 from trajopt.errors import MissionError, ScenarioError, TrajoptError
-from trajopt.methods import METHODS
+from trajopt.methods import METHODS, support_matrix
 from trajopt.model.channel import Channel, RelayChannel, channel_for, rate_matrix
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
@@ -32,8 +32,9 @@ from trajopt.problem.constraints import (
 from trajopt.problem.evaluate import Evaluation, evaluate
 from trajopt.problem.objectives import OBJECTIVES, Objective, energy_penalised, weighted_pf
 from trajopt.problem.problem import Problem
-from trajopt.result import Result
+from trajopt.result import Result, load_result
 from trajopt.status import SOLUTION_PRESENT, Status
+from trajopt.util.caches import clear_caches
 
 __version__ = "0.1.0"
 
@@ -65,12 +66,15 @@ __all__ = [
     "Verdict",
     "__version__",
     "channel_for",
+    "clear_caches",
     "energy",
     "energy_penalised",
     "evaluate",
     "explain",
+    "load_result",
     "make_scenario",
     "rate_matrix",
     "solve",
+    "support_matrix",
     "weighted_pf",
 ]

@@ -60,7 +60,6 @@ import math
 import threading
 from collections.abc import Collection
 from dataclasses import dataclass, replace
-from functools import lru_cache
 from typing import TYPE_CHECKING, Any
 
 import cvxpy as cp
@@ -72,6 +71,7 @@ from trajopt.formulations.arcs import ArcSet, GridCut
 from trajopt.formulations.grid import Grid
 from trajopt.formulations.grid_side import move_rewards
 from trajopt.problem.constraints.base import GridCapacityFloor, GridMask, GridResource
+from trajopt.util.caches import cached
 
 if TYPE_CHECKING:
     from trajopt.problem.problem import Problem
@@ -606,7 +606,7 @@ class ArcMIP:
         return start
 
 
-@lru_cache(maxsize=8)
+@cached(8, "an arc MIP is large; a request and its diagnosis's re-solves reuse a few")
 def formulation_for(
     grid_key: tuple[float, float, float, float],
     n_steps: int,
@@ -637,7 +637,7 @@ def formulation_for(
     return ArcMIP(arcs, spec) if arcs.n_arcs else None
 
 
-@lru_cache(maxsize=8)
+@cached(8, "keyed as formulation_for, which builds on it")
 def arcs_for(
     grid_key: tuple[float, float, float, float],
     n_steps: int,

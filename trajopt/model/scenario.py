@@ -15,6 +15,7 @@ import itertools
 import json
 import math
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,6 +27,7 @@ from trajopt.errors import MissionError, ScenarioError
 from trajopt.model.antenna import ANTENNAS
 from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
+from trajopt.util.limits import check_network_counts
 
 __all__ = [
     "SCENARIO_FIELDS",
@@ -292,6 +294,7 @@ class Scenario:
         lo, hi = self.ue_square
         for name in ("mbs", "ue"):
             arr = _points(name, getattr(self, name))
+            check_network_counts(**{name: arr.shape[0]})
             outside = np.flatnonzero(np.any((arr < lo) | (arr > hi), axis=1))
             if outside.size:
                 i = int(outside[0])
@@ -311,9 +314,18 @@ class Scenario:
             raise ScenarioError(
                 f"flight_square [{flo:g}, {fhi:g}] must contain ue_square [{lo:g}, {hi:g}]"
             )
-        setv(self, "_hash", hash(json.dumps(self.to_dict(), sort_keys=True)))
+        setv(self, "_hash", self._content_hash())
 
     # ------------------------------------------------------------------ identity
+    def _content_hash(self) -> int:
+        return hash(json.dumps(self.to_dict(), sort_keys=True))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # A str's hash differs between processes: a copy unpickled elsewhere (Dask,
+        # multiprocessing) hashes its content again, so equal scenarios hash alike there.
+        self.__dict__.update(state)
+        object.__setattr__(self, "_hash", self._content_hash())
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Scenario):
             return NotImplemented
@@ -360,6 +372,11 @@ class Scenario:
                 f"(|destination - start| / v_max): the mission is infeasible"
             )
         n = T / self.delta
+        if not math.isfinite(n):  # a delta of a few denormals: more steps than a float holds
+            raise MissionError(
+                f"T = {T:g} s is more than {sys.float_info.max:.3g} steps of delta = "
+                f"{self.delta:g} s; delta must be larger"
+            )
         n_int = round(n)
         if n_int < 1 or abs(n - n_int) > _STEP_RTOL * max(1.0, n):
             raise MissionError(f"T = {T:g} s must be a whole multiple of delta = {self.delta:g} s")
@@ -412,9 +429,9 @@ class Scenario:
         if missing:
             raise ScenarioError(f"scenario is missing the required key(s): {', '.join(missing)}")
         unknown = sorted((str(k) for k in set(data) - SCENARIO_FIELDS), key=str)
-        if unknown:
+        if unknown:  # quoted: a key may be empty or end in a space
             raise ScenarioError(
-                f"unknown scenario key(s) {', '.join(unknown)}; valid: "
+                f"unknown scenario key(s) {', '.join(map(repr, unknown))}; valid: "
                 f"{', '.join(sorted(SCENARIO_FIELDS))}"
             )
         return cls(**dict(data))
@@ -441,11 +458,12 @@ class Scenario:
             raise ScenarioError(str(exc)) from None
         return cls.from_dict(data)
 
-    def to_json(self, path: str | os.PathLike[str]) -> None:
-        """Write the scenario to ``path`` as JSON, atomically."""
-        from trajopt.util.io import write_json_atomic
+    def to_json(self, path: str | os.PathLike[str], *, mkdir: bool = False) -> None:
+        """Write the scenario to ``path`` as JSON, atomically; a missing folder is refused,
+        naming it, unless ``mkdir``."""
+        from trajopt.util.io import save_json
 
-        write_json_atomic(path, self.to_dict())
+        save_json(path, self.to_dict(), mkdir=mkdir)
 
 
 # (field, exclusive lower bound, inclusive upper bound, unit) of every scalar field.

@@ -124,6 +124,14 @@ class Problem:
             data.get("constraints", ()),
         )
 
+    def to_json(self, path: str | os.PathLike[str], *, mkdir: bool = False) -> None:
+        """Write :meth:`to_dict` to ``path`` as JSON, atomically: a problem file that
+        :meth:`from_json` reads back equal (floats bit for bit). A missing folder is refused,
+        naming it, unless ``mkdir``."""
+        from trajopt.util.io import save_json
+
+        save_json(path, self.to_dict(), mkdir=mkdir)
+
     @classmethod
     def from_json(cls, path: str | os.PathLike[str], **kw: Any) -> Problem:
         """Read a problem (a scenario file, perhaps with ``constraints`` and ``objective``)."""

@@ -28,9 +28,10 @@ What it does not reproduce, since trajopt reads none of it: the constraints' dua
 of an LP (CVXPY stores them on the constraints), ``problem.status`` / ``problem.value`` /
 ``problem.solver_stats`` (the result carries them), and CVXPY's solver cache.
 
-Switch: :data:`ENABLED` (``False``: :func:`direct_solver` gives None everywhere), from the
-environment variable ``TRAJOPT_HIGHS_DIRECT`` at import (``0``, ``false``, ``no`` or
-``off`` turn it off); tests and callers may set it at run time.
+Switch: the direct backends' one, :data:`trajopt.solvers.cvxpy_compiled.ENABLED`, from
+the environment variable ``TRAJOPT_DIRECT_BACKENDS`` at import (``0``, ``false``, ``no`` or
+``off`` turn it off) and looked up at each use: off, :func:`direct_solver` gives None
+everywhere and CVXPY solves.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import math
 import threading
 import time
 import weakref
+from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -53,6 +55,7 @@ from cvxpy.reductions.solvers.conic_solvers.conic_solver import dims_to_solver_d
 from cvxpy.reductions.solvers.conic_solvers.highs_conif import HIGHS as CvxpyHighs
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.solvers import cvxpy_compiled
 from trajopt.solvers.cvxpy_backend import (
     MIN_SOLVER_TIME_S,
     BackendResult,
@@ -60,17 +63,11 @@ from trajopt.solvers.cvxpy_backend import (
     _silence_highs_banner,
     highs_stats,
 )
-from trajopt.solvers.cvxpy_compiled import (
-    CompiledData,
-    UnsupportedProblem,
-    bits_equal,
-    enabled_by,
-)
+from trajopt.solvers.cvxpy_compiled import CompiledData, UnsupportedProblem, bits_equal
 from trajopt.status import Status, from_raw
+from trajopt.util.caches import register
 
 __all__ = [
-    "ENABLED",
-    "ENV_SWITCH",
     "STATUS_MAP",
     "DirectOutcome",
     "HighsDirect",
@@ -80,10 +77,6 @@ __all__ = [
     "direct_solver",
 ]
 
-#: Environment variable read at import: ``0``/``false``/``no``/``off`` disable the path.
-ENV_SWITCH = "TRAJOPT_HIGHS_DIRECT"
-#: Whether :func:`direct_solver` builds fast objects at all (False: callers use CVXPY).
-ENABLED: bool = enabled_by(ENV_SWITCH)
 
 #: HiGHS's ``HighsModelStatus`` names to trajopt's statuses: CVXPY's ``HIGHS.STATUS_MAP``
 #: read through :data:`trajopt.solvers.cvxpy_backend.STATUS_MAP`; a name CVXPY does not map
@@ -544,11 +537,12 @@ class HighsDirect:
 def direct_solver(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
     """A :class:`HighsDirect` for ``problem``, or None where it does not apply.
 
-    None when :data:`ENABLED` is off or the compiled programme is not one this module
-    reproduces (:class:`UnsupportedProblem`, or CVXPY failing to compile it).
+    None when the direct backends are switched off
+    (:data:`~trajopt.solvers.cvxpy_compiled.ENABLED`) or the compiled programme is not one
+    this module reproduces (:class:`UnsupportedProblem`, or CVXPY failing to compile it).
     ``problem``'s parameters must hold values (CVXPY's data for them are the check).
     """
-    if not ENABLED:
+    if not cvxpy_compiled.ENABLED:
         return None
     try:
         return HighsDirect.from_problem(problem, solver)
@@ -558,18 +552,35 @@ def direct_solver(problem: cp.Problem, solver: Any = None) -> HighsDirect | None
 
 #: One entry per problem, by ``id``: a weak reference (it tells a live problem from a dead
 #: one whose id was reused) and the direct object, None while the problem has had only
-#: its first solve (CVXPY's) or when it is not supported, with whether it was built.
-_CACHE: dict[int, tuple[weakref.ref[cp.Problem], HighsDirect | None, bool]] = {}
+#: its first solve (CVXPY's) or when it is not supported, with whether it was built. A dead
+#: problem's entry leaves with it; past :data:`CACHE_SIZE` live ones, the least recently
+#: solved leaves (its next solve is CVXPY's again, the same result).
+_CACHE: OrderedDict[int, tuple[weakref.ref[cp.Problem], HighsDirect | None, bool]] = OrderedDict()
 _CACHE_LOCK = threading.Lock()
+#: Live problems kept (why: in the registry entry below).
+CACHE_SIZE = 64
+
+
+def _clear_cache() -> None:
+    with _CACHE_LOCK:
+        _CACHE.clear()
+
+
+register(
+    f"{__name__}._CACHE", CACHE_SIZE,
+    "4 x the 16 programmes (a MIP and its LP relaxation) of formulation_for's 8 formulations",
+    _CACHE, _clear_cache, _CACHE.__len__,
+)  # fmt: skip
 
 
 def direct_for(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
     """``problem``'s :class:`HighsDirect`, built at its second solve and kept; None at the
     first (CVXPY's solve compiles the problem, and a problem solved once pays no build
-    check), when :data:`ENABLED` is off, or when the problem is not supported
+    check), when the direct backends are switched off
+    (:data:`~trajopt.solvers.cvxpy_compiled.ENABLED`), or when the problem is not supported
     (remembered: CVXPY's path at once next time). The caller holds whatever lock guards
     the problem's parameters (they are read to build it)."""
-    if not ENABLED:
+    if not cvxpy_compiled.ENABLED:
         return None
     key = id(problem)
     with _CACHE_LOCK:
@@ -577,20 +588,33 @@ def direct_for(problem: cp.Problem, solver: Any = None) -> HighsDirect | None:
         if hit is None or hit[0]() is not problem:
             ref = weakref.ref(problem, functools.partial(_forget, key))
             _CACHE[key] = (ref, None, False)
+            _CACHE.move_to_end(key)
+            while len(_CACHE) > CACHE_SIZE:
+                _CACHE.popitem(last=False)
             return None
+        _CACHE.move_to_end(key)
     if hit[2]:
         return hit[1]
     direct = direct_solver(problem, solver)
     with _CACHE_LOCK:
-        _CACHE[key] = (hit[0], direct, True)
+        if key in _CACHE and _CACHE[key][0] is hit[0]:  # not cleared or evicted meanwhile
+            _CACHE[key] = (hit[0], direct, True)
     return direct
 
 
-def _forget(key: int, ref: weakref.ref[cp.Problem]) -> None:
-    """Drop a dead problem's entry (not a newer problem's that reused its id)."""
-    with _CACHE_LOCK:
-        if key in _CACHE and _CACHE[key][0] is ref:
-            del _CACHE[key]
+def _forget(
+    key: int,
+    ref: weakref.ref[cp.Problem],
+    table: OrderedDict[int, Any] = _CACHE,
+    lock: threading.Lock = _CACHE_LOCK,
+) -> None:
+    """Drop a dead problem's entry (not a newer problem's that reused its id). The table
+    and its lock are bound here: a problem that outlives this module's globals (the
+    registry of caches holds the formulations until the interpreter's very end) still
+    finds them."""
+    with lock:
+        if key in table and table[key][0] is ref:
+            del table[key]
 
 
 def direct_path(
@@ -599,8 +623,9 @@ def direct_path(
     """The ``direct=`` hook of :func:`~trajopt.solvers.cvxpy_backend.solve_cvxpy` for
     ``problem`` solved by ``backend`` (a :class:`~trajopt.solvers.cvxpy_backend.MIPSolver`),
     or None: another solver than HiGHS through ``HighsMipStart``, the path switched off
-    (:data:`ENABLED`), or a problem it does not reproduce. Hold the problem's lock."""
-    if not ENABLED or not isinstance(backend.solver, HighsMipStart):
+    (:data:`~trajopt.solvers.cvxpy_compiled.ENABLED`), or a problem it does not reproduce.
+    Hold the problem's lock."""
+    if not cvxpy_compiled.ENABLED or not isinstance(backend.solver, HighsMipStart):
         return None
     direct = direct_for(problem, backend.solver)
     if direct is None:

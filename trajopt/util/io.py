@@ -7,7 +7,8 @@ never sees a half-written file; the file gets the permissions of the process's u
 :func:`loads_json` is the one JSON reader of user input: it refuses, with one line, a
 text above :data:`MAX_JSON_BYTES`, a number of more than :data:`MAX_JSON_DIGITS`
 characters and nesting deeper than :data:`MAX_JSON_DEPTH`, before the parser could
-run out of memory or recursion on them.
+run out of memory or recursion on them, and an object that gives one key twice (which
+JSON parsers otherwise resolve silently to the last value).
 """
 
 from __future__ import annotations
@@ -107,6 +108,25 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
         raise
 
 
+def save_json(path: str | os.PathLike[str], data: Any, *, mkdir: bool = False) -> None:
+    """What the public ``save``/``to_json`` methods write with: :func:`write_json_atomic`,
+    into an existing folder unless ``mkdir`` (as :func:`open` would refuse, but with the
+    fix named).
+
+    Raises
+    ------
+    TrajoptError
+        If the folder of ``path`` is missing and ``mkdir`` is false.
+    """
+    parent = Path(path).parent
+    if not mkdir and not parent.is_dir():
+        raise TrajoptError(
+            f"cannot write {str(path)!r}: the folder {str(parent)!r} does not exist "
+            "(create it, or pass mkdir=True)"
+        )
+    write_json_atomic(path, data)
+
+
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
     """Write ``data`` as indented JSON to ``path`` atomically (NaN is refused)."""
     write_text_atomic(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
@@ -169,6 +189,20 @@ class _Refused(Exception):
     """A number literal over the limit (raised from inside the parser)."""
 
 
+class _Duplicate(Exception):
+    """An object holding one key twice (raised from inside the parser)."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """An object's ``dict``, or :class:`_Duplicate` naming a key given twice."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _Duplicate(key)
+        out[key] = value
+    return out
+
+
 def _number(kind: type) -> Any:
     def parse(text: str) -> Any:
         if len(text) > MAX_JSON_DIGITS:
@@ -193,8 +227,9 @@ def loads_json(text: str, source: str = "JSON input") -> Any:
     JSONInputError
         If the text is above :data:`MAX_JSON_BYTES`, holds a number longer than
         :data:`MAX_JSON_DIGITS` characters, nests deeper than :data:`MAX_JSON_DEPTH`,
-        or is not valid JSON. ``NaN`` and ``Infinity`` are read (as floats); whoever
-        reads the values refuses them where a finite number is needed.
+        gives a key twice in one object (naming it), or is not valid JSON. ``NaN`` and
+        ``Infinity`` are read (as floats); whoever reads the values refuses them where a
+        finite number is needed.
     """
     if len(text) > MAX_JSON_BYTES:
         raise JSONInputError(f"{source} is larger than the limit of {MAX_JSON_BYTES >> 20} MiB")
@@ -204,10 +239,17 @@ def loads_json(text: str, source: str = "JSON input") -> Any:
             f"{source} nests arrays or objects {deepest} deep; the limit is {MAX_JSON_DEPTH}"
         )
     try:
-        return json.loads(text, parse_int=_number(int), parse_float=_number(float))
+        return json.loads(
+            text, parse_int=_number(int), parse_float=_number(float), object_pairs_hook=_unique_keys
+        )
+    except _Duplicate as exc:
+        raise JSONInputError(
+            f"{source} gives the key {exc.args[0]!r} more than once in one object; give it once"
+        ) from None
     except _Refused as exc:
         raise JSONInputError(
-            f"{source} holds a number of {len(str(exc))} characters; the limit is {MAX_JSON_DIGITS}"
+            f"{source} holds a number of {len(str(exc))} characters{_where(text, str(exc))}; "
+            f"the limit is {MAX_JSON_DIGITS}"
         ) from None
     except json.JSONDecodeError as exc:
         raise JSONInputError(
@@ -215,6 +257,17 @@ def loads_json(text: str, source: str = "JSON input") -> Any:
         ) from None
     except RecursionError:  # nesting under the limit but beyond this interpreter's stack
         raise JSONInputError(f"{source} nests too deeply to be read") from None
+
+
+def _where(text: str, literal: str) -> str:
+    """Where ``literal`` first occurs in ``text``, as the parser's own errors say it
+    (``at line L, column C`` after a space): its hooks see a number's text, not its place."""
+    pos = text.find(literal)
+    if pos < 0:
+        return ""
+    line = text.count("\n", 0, pos) + 1
+    column = pos - (text.rfind("\n", 0, pos) + 1) + 1
+    return f" at line {line}, column {column}"
 
 
 def read_json(path: str | os.PathLike[str], source: str = "file") -> Any:
