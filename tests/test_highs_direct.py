@@ -140,11 +140,13 @@ def _best_rates(ues: tuple[int, ...]) -> dict[int, float]:
 def test_small_with_qos_is_the_same(
     monkeypatch: pytest.MonkeyPatch, served: list[bool], share: float
 ) -> None:
-    """QoS rows (a MIP that branches): the same nodes, gap, bound and path."""
+    """QoS rows (a MIP that branches): the same nodes, gap, bound and path. Cold: from the
+    DP, the labelled DP proves the optimum and leaves the MIP nothing to branch on."""
     best = _best_rates((0, 4, 7))
     served.clear()
     targets = {k: share * b for k, b in best.items()}
-    on, off = _both(monkeypatch, served, _small(), 160.0, min_rate=targets, max_hover_steps=3)
+    on, off = _both(monkeypatch, served, _small(), 160.0, min_rate=targets, max_hover_steps=3,
+                    warm_start=None)  # fmt: skip
     assert on.status is Status.OPTIMAL
     _compare(on, off)
 
