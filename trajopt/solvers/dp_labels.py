@@ -312,7 +312,7 @@ def _best(
     or the ones no other dominates (by the tests of the module docstring)."""
     # by waypoint, then best first (ties: least spent first, so that one label of equals
     # dominates the rest)
-    spent = [s[:, j] for j in range(s.shape[1] - 1, -1, -1)]
+    spent = [] if beam is not None else [s[:, j] for j in range(s.shape[1] - 1, -1, -1)]
     order = np.lexsort((*spent, -(ub if beam is not None else v), head))
     h = head[order]
     first = np.r_[True, h[1:] != h[:-1]] if h.size else np.zeros(0, dtype=bool)
