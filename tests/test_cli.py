@@ -214,8 +214,8 @@ def test_solve_ocp_flags_and_samples(tmp_path: Path, capsys: pytest.CaptureFixtu
     pos = np.asarray(data["samples"]["position"])
     assert pos.shape == (193, 2)
     np.testing.assert_allclose(pos[::16], data["waypoints"], atol=1e-9)  # t_i = i delta
-    code, _, err = run(capsys, "solve", str(scen), "--method", "ocp", "--T", "96", "--h", "5")
-    assert code == 2 and "multiple of the control step h" in err
+    code, _, err = run(capsys, "solve", str(scen), "--method", "ocp", "--T", "96", "--h", "0")
+    assert code == 2 and "--h" in err
 
 
 def test_sca_acceptance_flag_reaches_the_method(

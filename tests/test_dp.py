@@ -18,9 +18,11 @@ from tolerances import TOL
 import trajopt
 from trajopt.errors import MissionError, TrajoptError
 from trajopt.formulations.grid import Grid, GridProblem
+from trajopt.methods.dp import run_dp
 from trajopt.model.channel import Channel
 from trajopt.model.scenario import Scenario
 from trajopt.problem.objectives import OBJECTIVES
+from trajopt.problem.problem import Problem
 from trajopt.solvers.dp import bellman, bellman_horizons
 
 HYP = settings(max_examples=25, deadline=None)
@@ -316,8 +318,14 @@ def test_refuses_T_below_T_min() -> None:
 
 
 def test_refuses_T_not_multiple_of_delta() -> None:
-    with pytest.raises(MissionError, match="multiple of delta"):
-        trajopt.solve(reference_scenario(), "dp", "pf", T=244.0)
+    """The grid's moves are its moves in one delta: a T of no whole number of deltas is
+    refused, naming the nearest multiples and the methods that take it."""
+    for method in ("dp", "mip"):
+        with pytest.raises(TrajoptError, match="multiple of delta") as info:
+            trajopt.solve(reference_scenario(), method, "pf", T=244.0)
+        assert "240 s and 248 s" in str(info.value) and "ipopt, ocp, sca" in str(info.value)
+    with pytest.raises(MissionError, match="multiple of delta"):  # the DP itself, directly
+        run_dp(Problem(reference_scenario(), 244.0))
 
 
 @pytest.mark.parametrize(

@@ -17,7 +17,7 @@ from scipy.integrate import solve_ivp
 from tolerances import TOL
 
 import trajopt
-from trajopt.formulations.ocp import OCP_TRANSCRIPTIONS, build
+from trajopt.formulations.ocp import OCP_TRANSCRIPTIONS, build, control_step
 from trajopt.motion.vehicles import VEHICLES, get_vehicle
 
 #: Tolerances of this file (tests/tolerances.py belongs to the rest of the suite).
@@ -332,10 +332,20 @@ def test_infeasible_mission_is_a_status() -> None:
     assert res.status is not trajopt.Status.OPTIMAL
 
 
+def test_a_control_step_not_dividing_T_is_the_longest_that_does() -> None:
+    """h = 5 s over T = 96 s: ceil(96 / 5) = 20 intervals of 4.8 s (by hand); h = 4 s, which
+    divides 96 s, is itself."""
+    sc = small()
+    pr = build(sc, T_SMALL, "pf", "double-integrator", "trapezoidal", 5.0)
+    assert (pr.n, pr.h) == (20, 4.8)
+    assert build(sc, T_SMALL, "pf", "double-integrator", "trapezoidal", 4.0).h == 4.0
+    assert control_step(T_SMALL, 5.0) == 4.8 and control_step(T_SMALL, 4.0) == 4.0
+
+
 def test_bad_options_raise_naming_them() -> None:
     sc = small()
-    with pytest.raises(trajopt.TrajoptError, match="multiple of the control step h"):
-        trajopt.solve(sc, "ocp", "pf", T_SMALL, h=5.0)
+    with pytest.raises(trajopt.TrajoptError, match=r"h must be a number in \(0, inf\) s"):
+        trajopt.solve(sc, "ocp", "pf", T_SMALL, h=-5.0)
     with pytest.raises(trajopt.TrajoptError, match="double-integrator, unicycle"):
         trajopt.solve(sc, "ocp", "pf", T_SMALL, vehicle="plane")
     with pytest.raises(trajopt.TrajoptError, match="hermite-simpson"):

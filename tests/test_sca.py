@@ -215,7 +215,7 @@ def test_conic_failure_is_a_status() -> None:
     [
         ({"solver": "NO_SUCH_SOLVER"}, "unknown conic solver 'NO_SUCH_SOLVER'; valid"),
         ({"model": "third"}, "unknown model 'third'; valid: first, second"),
-        ({"formulation": "ocp", "h": 3.0}, "multiple of the control step"),
+        ({"formulation": "ocp", "h": -3.0}, r"h must be a number in \(0, inf\) s"),
         ({"h": 4.0}, "formulation='ocp' only"),
         ({"formulation": "grid"}, "valid: waypoints, ocp"),
         ({"trust_radius": 0.0}, "trust_radius"),

@@ -65,13 +65,22 @@ def test_steps_counts_whole_steps() -> None:
     assert sc.steps(240.0) == 30
     assert sc.steps(80) == 10
     assert sc.replace(delta=4.0).steps(240.0) == 60
+    assert sc.whole_steps(240.0) and sc.whole_steps(80)
+
+
+@pytest.mark.parametrize(("T", "n"), [(237.0, 30), (244.0, 31), (241.0, 31), (80.5, 11)])
+def test_steps_off_delta_are_the_fewest_no_longer_than_delta(T: float, n: int) -> None:
+    """A T that is no multiple of delta takes ceil(T / delta) steps of T / N (by hand:
+    237 / 8 = 29.6 -> 30 steps of 7.9 s; 244 / 8 = 30.5 -> 31)."""
+    sc = reference_scenario()
+    assert sc.steps(T) == n and not sc.whole_steps(T)
+    assert T / n <= sc.delta < T / (n - 1)
 
 
 @pytest.mark.parametrize(
     ("T", "match"),
     [
         (40.0, "T_min"),
-        (244.0, "delta"),
         (float("nan"), "T must be a positive"),
         (-8.0, "T must be a positive"),
         ("240", "T must be a positive"),

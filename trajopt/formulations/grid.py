@@ -366,6 +366,9 @@ def grid_problem(problem: Problem, *, spacing: float | None = None) -> GridProbl
     forms of its side constraints and energy penalty (:func:`~.grid_side.side_of`)."""
     from trajopt.formulations.grid_side import side_of
 
+    note = problem.steps_note()
+    if note is not None:
+        raise MissionError(f"the grid cannot take {note}")
     channel, objective = problem.channel, problem.objective_fn
     gp = GridProblem.build(
         problem.scenario,

@@ -388,7 +388,7 @@ def _transcription(problem: Problem, opts: _Options) -> Any:
     side constraints' rows. A stage-structured solver (fatrop) takes rows that read one
     segment only (no-fly zones): capacities, lengths and energies couple the stages."""
     tr = opts.build(
-        problem.scenario, problem.n_steps, opts.smooth, opts.kinematic,
+        problem.step_scenario, problem.n_steps, opts.smooth, opts.kinematic,
         constraints=problem.constraints,
     )  # fmt: skip
     if opts.spec.structure_options is not None and tr.side is not None and not tr.side.stagewise:

@@ -198,7 +198,8 @@ def run_ocp(
         ``benchmarks/bench_ocp.py``; ``"trapezoidal"`` is about 1.3x faster for 0.03
         points less gain.
     h : float [s]
-        Control step; ``T`` must be a whole multiple of it.
+        Control step: ``h`` when it divides ``T``, else ``T / ceil(T / h)``, the longest
+        that does (:func:`~trajopt.formulations.ocp.base.control_step`; ``stats["h"]``).
     warm_start : "dp", "ipopt", "line", Trajectory, Result, (M, 2) array_like or more
         The start (:func:`start_trajectory`; files, timed samples and OCP states by
         :func:`trajopt.methods.starts.flight_start`). The result never ends below the start's
@@ -239,7 +240,7 @@ def run_ocp(
         substeps = _check_int("substeps", substeps, 1)
     options = check_solver_options(spec, solver_options)
     t0 = time.perf_counter()
-    pr = build(problem.scenario, problem.T, problem.objective, vehicle, transcription, h,
+    pr = build(problem.step_scenario, problem.T, problem.objective, vehicle, transcription, h,
                bool(end_at_rest), substeps)  # fmt: skip
     build_time = time.perf_counter() - t0
 
@@ -276,7 +277,7 @@ def run_ocp(
         "vehicle": vehicle,
         "transcription": transcription,
         "solver": solver,
-        "h": float(h),
+        "h": pr.h,
         "n_intervals": pr.n,
         "substeps": pr.substeps,
         "end_at_rest": bool(end_at_rest),

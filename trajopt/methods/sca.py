@@ -195,7 +195,7 @@ class _Runner:
         self.model, self.max_iter, self.verbose = opts.model, opts.max_iter, opts.verbose
         self.exact_filter = opts.acceptance == "exact"
         self.solver_options, self.t_start = opts.solver_options, t_start
-        self.max_step = sc.v_max * sc.delta / 1000.0
+        self.max_step = sc.v_max * problem.step_scenario.delta / 1000.0  # km per step
         self.square = (sc.flight_square[0] / 1000.0, sc.flight_square[1] / 1000.0)
         self.side = side
         self._rates: tuple[bytes, NDArray[np.float64]] | None = None
@@ -483,7 +483,8 @@ def run_sca(
         metric; ``warm_start`` as for the ``ocp`` method (``"dp"``, ``"ipopt"``,
         ``"line"``, a trajectory, a result or positions).
     h : float [s], optional
-        ``formulation="ocp"`` only: the control step (default 2 s; ``T`` a multiple of it).
+        ``formulation="ocp"`` only: the control step (default 2 s; ``T / ceil(T / h)``
+        when it does not divide ``T``, as for the ``ocp`` method).
     verbose : bool
         Print one line per subproblem (the conic solver's own log is not printed).
     solver_options : mapping, optional

@@ -131,7 +131,7 @@ class _OCPRunner:
             "destination": np.asarray(sc.destination, float) / 1000.0,
         }
         # trapezoidal quadrature of (1 / delta) int C~ dt, per node
-        self.row_weights = np.asarray(pr.quad_weights, float) / sc.delta
+        self.row_weights = np.asarray(pr.quad_weights, float) / pr.scenario.delta
         self.history: list[dict[str, Any]] = []
         # the continuous J of the current point (None: outside the limits), and the best
         # (J, OCPTrajectory) of the points accepted so far within every limit
@@ -320,7 +320,8 @@ def _build(
     projection."""
     sc = problem.scenario
     assert opts.h is not None  # run_sca's default for formulation="ocp"
-    pr = build(sc, problem.T, problem.objective, "double-integrator", "trapezoidal", opts.h)
+    pr = build(problem.step_scenario, problem.T, problem.objective, "double-integrator",
+               "trapezoidal", opts.h)  # fmt: skip
     obj = smoothed_objective(sc, problem.objective, pr.n + 1)
     sub = ocp_subproblem(pr.n, "second" if opts.model == "second" else "first")
     return pr, obj, sub, ocp_subproblem(pr.n, "second")

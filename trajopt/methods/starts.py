@@ -432,7 +432,7 @@ def resolve_start(problem: Problem, warm_start: Any) -> Start:
     step = np.hypot(*np.diff(wp, axis=0).T)
     lo, hi = sc.flight_square
     stats["warm_start_feasible"] = bool(
-        np.all(step <= sc.v_max * sc.delta * (1 + _SPEED_RTOL))
+        np.all(step <= sc.v_max * problem.step_scenario.delta * (1 + _SPEED_RTOL))
         and np.all((wp >= lo) & (wp <= hi))
         and np.allclose(wp[[0, -1]], [sc.start, sc.destination], rtol=0, atol=1e-6)
     )

@@ -152,7 +152,8 @@ class Scenario:
     v_max : float [m/s]
         Maximum horizontal speed of the UAV (17.7).
     delta : float [s]
-        Time step of the discretisation (8): waypoints are ``delta`` apart in time.
+        Time step of the discretisation (8): waypoints are ``delta`` apart in time when
+        ``T`` is a whole multiple of it, else ``T / ceil(T / delta)`` (:meth:`steps`).
     start, destination : (2,) [m]
         Where the mission starts, (0, 0), and where it must end, (1000, 1000).
     ue_square : (lo, hi) [m]
@@ -353,14 +354,26 @@ class Scenario:
         return math.hypot(dx, dy) / self.v_max
 
     def steps(self, T: float) -> int:
-        """Number of steps ``N = T / delta`` of a mission of duration ``T``.
+        """Number of steps ``N`` of a mission of duration ``T``, each ``T / N`` long.
+
+        ``N = T / delta`` when ``T`` is a whole multiple of ``delta`` (to a relative 1e-9);
+        otherwise ``N = ceil(T / delta)``, the fewest equal steps no longer than ``delta``
+        (docs/model.md, *Time, metrics and results*).
 
         Raises
         ------
         MissionError
-            If ``T`` is not a positive finite number, is below :attr:`t_min`, or
-            is not a whole multiple of ``delta``.
+            If ``T`` is not a positive finite number or is below :attr:`t_min`.
         """
+        return self._steps(T)[0]
+
+    def whole_steps(self, T: float) -> bool:
+        """Whether ``T`` is a whole multiple of ``delta`` (the step of the grid methods),
+        checked as :meth:`steps` checks ``T``."""
+        return self._steps(T)[1]
+
+    def _steps(self, T: float) -> tuple[int, bool]:
+        """``(N, whole)`` of :meth:`steps` and :meth:`whole_steps`."""
         if isinstance(T, bool) or not isinstance(T, int | float | np.number):
             raise MissionError(f"T must be a positive number of seconds; got {T!r}")
         T = float(T)
@@ -378,9 +391,9 @@ class Scenario:
                 f"{self.delta:g} s; delta must be larger"
             )
         n_int = round(n)
-        if n_int < 1 or abs(n - n_int) > _STEP_RTOL * max(1.0, n):
-            raise MissionError(f"T = {T:g} s must be a whole multiple of delta = {self.delta:g} s")
-        return int(n_int)
+        if n_int >= 1 and abs(n - n_int) <= _STEP_RTOL * max(1.0, n):
+            return int(n_int), True
+        return max(1, math.ceil(n)), False
 
     def replace(self, **changes: Any) -> Scenario:
         """Return a copy with some fields changed (validated again).

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 from trajopt.errors import TrajoptError
@@ -29,8 +31,10 @@ class Problem:
     scenario
         The network and the mission.
     T : float [s]
-        Mission duration; must be at least ``scenario.t_min`` and a whole multiple
-        of ``scenario.delta`` (validated here).
+        Mission duration; must be at least ``scenario.t_min`` (validated here). A whole
+        multiple of ``scenario.delta`` is ``N = T / delta`` steps of ``delta``; any other
+        ``T`` is ``N = ceil(T / delta)`` steps of ``T / N`` (:meth:`Scenario.steps`), which
+        the continuous methods take and the grid methods refuse (:meth:`steps_note`).
     objective : str or Objective
         A key of :data:`trajopt.problem.objectives.OBJECTIVES` or an
         :class:`~trajopt.problem.objectives.Objective` object.
@@ -41,9 +45,15 @@ class Problem:
     Attributes
     ----------
     n_steps : int
-        ``N = T / delta``.
+        ``N``: ``T / delta``, or ``ceil(T / delta)`` when ``T`` is not a multiple of it.
     dt : float [s]
-        ``delta``.
+        The step ``T / N`` (``delta`` when ``T`` is a whole multiple of it).
+    whole_steps : bool
+        Whether ``T`` is a whole multiple of ``delta``.
+    step_scenario : Scenario
+        The scenario at the problem's step: ``scenario`` itself when ``whole_steps``, else
+        a copy with ``delta = dt`` (what the continuous formulations are built on, so that
+        their speed, acceleration and quadrature per step are those of ``dt``).
     objective : str
         The objective's name (the key the formulations look their surrogates up by).
     objective_fn : Objective
@@ -82,6 +92,31 @@ class Problem:
     def dt(self) -> float:
         """Time step [s]."""
         return self.T / self.n_steps
+
+    @property
+    def whole_steps(self) -> bool:
+        """Whether ``T`` is a whole multiple of ``scenario.delta``."""
+        return self.scenario.whole_steps(self.T)
+
+    @cached_property
+    def step_scenario(self) -> Scenario:
+        """The scenario with ``delta = dt`` (itself when ``T`` is a whole multiple of it)."""
+        if self.whole_steps:
+            return self.scenario
+        return self.scenario.replace(delta=self.dt)
+
+    def steps_note(self) -> str | None:
+        """None when ``T`` is a whole multiple of ``delta``; else the words that say it is
+        not, with the nearest multiples that are missions (at least ``T_min``)."""
+        if self.whole_steps:
+            return None
+        sc = self.scenario
+        below = math.floor(self.T / sc.delta) * sc.delta
+        near = [t for t in (below, below + sc.delta) if t >= sc.t_min and t > 0]
+        return (
+            f"T = {self.T:g} s, not a whole multiple of delta = {sc.delta:g} s (the grid's "
+            f"step; {' and '.join(f'{t:g} s' for t in near)} {'are' if len(near) > 1 else 'is'})"
+        )
 
     @property
     def channel(self) -> Channel:

@@ -2,8 +2,9 @@
 
 A request (a network, a mission of ``T`` seconds, a method and its options) is sized from
 its counts alone: ``K`` UEs and ``M`` MBSs, the DP grid's ``G`` nodes over the flight square
-for the grid spacing, its ``A`` moves (every integer offset within ``V_max delta / spacing``
-grid steps: the DP and the MIP may use all of them), the ``N = T / delta`` steps, the
+for the grid spacing, its ``A`` moves (every integer offset within ``V_max dt / spacing``
+grid steps: the DP and the MIP may use all of them), the ``N`` steps of ``dt = T / N``
+(:meth:`~trajopt.model.scenario.Scenario.steps`), the
 ``max(N, ceil(T / 1 s))`` samples of the continuous evaluation, and for the smooth methods
 their programme: the waypoint NLP's ``N K (M + 1)`` terms, the OCP's ``n = T / h`` intervals,
 its ``2n + 1`` quadrature points and its RK4 substeps. :func:`estimate_request` turns those
@@ -510,7 +511,7 @@ def estimate_request(
     ratio = (hi - lo) / spacing
     side = math.floor(ratio + 1e-9) + 1.0 if math.isfinite(ratio) else math.inf
     nodes = side * side
-    moves = grid_moves(scenario.v_max * scenario.delta / spacing, side)
+    moves = grid_moves(scenario.v_max * (float(T) / n_steps) / spacing, side)  # a step: T / N
     rates = (nodes + samples) * k * (m + 1)
     parts: list[tuple[str, float]] = [
         ("network", _F * _CHANNEL_TEMPS * k * m),
@@ -623,7 +624,7 @@ def _what_fits(
         h = float(opts.get("h") or 2.0)
         best = _smallest(lambda x: fits("h", x), h, float(T))
         if best is not None and best > h:
-            out.append(f"h >= {_num(best)} s (dividing T)")
+            out.append(f"h >= {_num(best)} s")
         if opts.get("substeps") is not None:
             n = _largest(lambda s: fits("substeps", s), 1, int(opts["substeps"]))
             if n is not None and n < opts["substeps"]:

@@ -13,7 +13,13 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from trajopt.errors import TrajoptError, lookup
-from trajopt.formulations.ocp.base import KM, PARAM_NAMES, OCPProgramme, check_grid
+from trajopt.formulations.ocp.base import (
+    KM,
+    PARAM_NAMES,
+    OCPProgramme,
+    check_grid,
+    control_step,
+)
 from trajopt.formulations.ocp.collocation import build_collocation
 from trajopt.formulations.ocp.multiple_shooting import build_shooting, default_substeps
 from trajopt.model.scenario import Scenario
@@ -28,6 +34,7 @@ __all__ = [
     "OCPProgramme",
     "build",
     "check_grid",
+    "control_step",
     "default_substeps",
 ]
 
@@ -55,16 +62,18 @@ def build(
     end_at_rest: bool = False,
     substeps: int | None = None,
 ) -> OCPProgramme:
-    """The cached programme of one structure (built once, solved many times).
+    """The cached programme of one structure (built once, solved many times), on the
+    control step :func:`~trajopt.formulations.ocp.base.control_step` of ``h``: ``h`` when
+    it divides ``T``, else ``T / ceil(T / h)``.
 
     Raises
     ------
     TrajoptError
-        For an unknown vehicle or transcription, or ``T`` not a multiple of ``h``.
+        For an unknown vehicle or transcription, or an ``h`` that is not a positive number.
     """
     builder = lookup(OCP_TRANSCRIPTIONS, transcription, "OCP transcription")
     veh = get_vehicle(vehicle)
-    check_grid(float(T), h)
+    h = control_step(float(T), h)  # h itself when it divides T
     if substeps is not None and transcription != "multiple-shooting":
         raise TrajoptError("substeps is an option of the multiple-shooting transcription only")
     del builder

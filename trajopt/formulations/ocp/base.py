@@ -31,6 +31,7 @@ __all__ = [
     "OCPProgramme",
     "Scaling",
     "check_grid",
+    "control_step",
     "effort",
     "objective",
     "weights_offset",
@@ -55,8 +56,9 @@ EFFORT_WEIGHTS: dict[str, tuple[float, ...]] = {
 }
 
 
-def check_grid(T: float, h: float) -> int:
-    """``n = T / h`` intervals, or :class:`TrajoptError` unless ``T`` is a multiple of ``h``."""
+def _divides(T: float, h: float) -> int | None:
+    """``T / h`` if ``h`` is a positive number dividing ``T`` (to a relative 1e-9), else None;
+    :class:`TrajoptError` if ``h`` is not a positive number."""
     if (
         isinstance(h, bool)
         or not isinstance(h, int | float | np.number)
@@ -64,7 +66,22 @@ def check_grid(T: float, h: float) -> int:
     ):
         raise TrajoptError(f"h must be a positive number of seconds; got {h!r}")
     n = round(T / h)
-    if n < 1 or abs(n * h - T) > 1e-9 * max(1.0, T):
+    return n if n >= 1 and abs(n * h - T) <= 1e-9 * max(1.0, T) else None
+
+
+def control_step(T: float, h: float) -> float:
+    """The control step of a flight of ``T`` seconds asked to be ``h``: ``h`` itself when it
+    divides ``T``, else ``T / ceil(T / h)``, the longest step no longer than ``h`` that does
+    (the rule of the time step, :meth:`~trajopt.model.scenario.Scenario.steps`)."""
+    if _divides(T, h) is not None:
+        return float(h)
+    return T / math.ceil(T / h)
+
+
+def check_grid(T: float, h: float) -> int:
+    """``n = T / h`` intervals, or :class:`TrajoptError` unless ``T`` is a multiple of ``h``."""
+    n = _divides(T, h)
+    if n is None:
         raise TrajoptError(
             f"T = {T:g} s must be a whole multiple of the control step h = {h:g} s "
             f"(T / h = {T / h:.6g}); choose h dividing T, e.g. 1, 2 or 4 s"
