@@ -48,7 +48,6 @@ per structure and reused across warm starts, stages and calls; only ``p`` change
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -68,6 +67,7 @@ from trajopt.methods.continuation import (
     run_continuation,
 )
 from trajopt.methods.dp import run_dp
+from trajopt.methods.dp_start import dp_start
 from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
     Clock,
@@ -201,33 +201,27 @@ def _dp(problem: Problem) -> float | None:
     return None if value is None else float(value)
 
 
-#: The start's name when the problem's capacity floors were dropped for the DP.
+#: The start's name when the problem's capacity floors were dropped for the DP (on the
+#: paper's grid; ``"dp-fitted-without-floors"`` on the fitted one).
 DP_WITHOUT_FLOORS = "dp-without-floors"
 
 
 def _start(problem: Problem, warm_start: Any) -> Start:
     """Where the run starts (:func:`~trajopt.methods.starts.resolve_start`), what it was in
-    ``stats["start"]``. ``"dp"`` on a problem with side constraints is the DP of the problem
-    as posed, its reference the constrained optimum; with capacity floors (which the DP
-    cannot hold) the DP of the problem without them, claiming nothing; with no grid path,
-    the straight line."""
-    if not (isinstance(warm_start, str) and warm_start == "dp") or not problem.constraints:
+    ``stats["start"]``. ``"dp"`` (:func:`~trajopt.methods.dp_start.dp_start`) on a problem
+    with side constraints is the DP of the problem as posed, its reference the constrained
+    optimum; with capacity floors (which the DP cannot hold) the DP of the problem without
+    them, claiming nothing; with no grid path, the straight line."""
+    floors = any(isinstance(c, MinRate) for c in problem.constraints)
+    if not (isinstance(warm_start, str) and warm_start == "dp") or not floors:
         start = resolve_start(problem, warm_start)
         return dataclasses.replace(start, stats={**start.stats, "start": start.name})
-    floors = any(isinstance(c, MinRate) for c in problem.constraints)
-    grid = _without_floors(problem) if floors else problem
-    t0 = time.perf_counter()
-    dp = run_dp(grid)
-    took = time.perf_counter() - t0
-    if dp.waypoints is None:
-        line = resolve_start(problem, "line")
-        why = {"start": "line", "dp_status": str(dp.status), "dp_message": dp.message}
-        return dataclasses.replace(line, stats={**line.stats, **why, "dp_time_s": took})
-    value = float(dp.stats["dp_value"])
-    if floors:
-        stats = {"dp_value_without_floors": value, "dp_time_s": took}
-        return Start(DP_WITHOUT_FLOORS, dp.waypoints, None, {**stats, "start": DP_WITHOUT_FLOORS})
-    return Start("dp", dp.waypoints, value, {"dp_value": value, "dp_time_s": took, "start": "dp"})
+    wp, _, stats = dp_start(_without_floors(problem))
+    if stats["start"] == "line":
+        return Start("line", wp, None, stats)
+    name = f"{stats['start']}-without-floors"
+    stats["dp_value_without_floors"] = stats.pop("dp_value")
+    return Start(name, wp, None, {**stats, "start": name})
 
 
 def _without_floors(problem: Problem) -> Problem:

@@ -274,6 +274,7 @@ def run_ocp(
     stats: dict[str, Any] = {
         **start_stats,
         "warm_start": start_name,
+        "start": start_stats.get("start", start_name),
         "vehicle": vehicle,
         "transcription": transcription,
         "solver": solver,

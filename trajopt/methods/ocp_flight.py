@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.ocp import OCPProgramme
 from trajopt.formulations.waypoints import line_waypoints
-from trajopt.methods.dp import run_dp
+from trajopt.methods.dp_start import dp_start
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.kinematics import LIMIT_KEYS, LIMITS_RTOL, LIMITS_SAMPLE_DT, flight_samples
 from trajopt.motion.ocp_trajectory import OCPTrajectory
@@ -78,9 +78,12 @@ def flight_derivatives(traj: Trajectory, t: NDArray[np.float64]) -> tuple[NDArra
 
 
 def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str, dict[str, Any]]:
-    """The flight a run starts from, its name, and statistics (``dp_value``...).
+    """The flight a run starts from, its name, and statistics (``dp_value``...; ``start``,
+    the start taken, when ``"dp"`` fell back to the fitted grid or the line).
 
-    ``"dp"``: the DP's waypoints as Bezier control points (within ``V_max``);
+    ``"dp"``: the DP's waypoints as Bezier control points (within ``V_max``; off the
+    paper's grid the fitted grid's, or the line: :func:`~trajopt.methods.dp_start.dp_start`,
+    ``stats["start"]`` says which);
     ``"ipopt"``: the same of the waypoint NLP's solution; ``"line"``: the straight line at
     constant speed; a :class:`~trajopt.motion.trajectory.Trajectory` or a
     :class:`~trajopt.result.Result` (its trajectory); an ``(M, 2)`` array: positions at
@@ -90,11 +93,10 @@ def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str
     if isinstance(warm_start, str):
         name = lookup({k: k for k in WARM_STARTS}, warm_start, "warm_start")
         if name == "dp":
-            t0 = time.perf_counter()
-            dp = run_dp(problem)
-            stats = {"dp_value": float(dp.stats["dp_value"]),
-                     "dp_time_s": time.perf_counter() - t0}  # fmt: skip
-            return BezierTrajectory(dp.waypoints, T), name, stats
+            wp, _, stats = dp_start(problem)
+            if stats["start"] == "line":
+                return PiecewiseLinear(wp, T), name, stats
+            return BezierTrajectory(wp, T), name, stats
         if name == "ipopt":
             from trajopt.methods.nlp import run_ipopt
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.waypoints import line_waypoints
-from trajopt.methods.dp import run_dp
+from trajopt.methods.dp_start import dp_start
 from trajopt.motion.ocp_trajectory import hermite
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import get_vehicle
@@ -64,8 +63,8 @@ class Start:
     Attributes
     ----------
     name : str
-        ``"dp"``, ``"line"``, ``"none"``, ``"waypoints"``, ``"samples"``, ``"trajectory"``,
-        ``"result"`` or ``"file"``.
+        ``"dp"``, ``"dp-fitted"``, ``"line"``, ``"none"``, ``"waypoints"``, ``"samples"``,
+        ``"trajectory"``, ``"result"`` or ``"file"``.
     waypoints : (N+1, 2) [m] or None
         The start (None for ``"none"``: the solver's own initial point).
     reference : float or None
@@ -325,28 +324,20 @@ def _read_start_file(path: str | os.PathLike[str]) -> Any:
     return waypoints
 
 
-def _start_dp(problem: Problem) -> tuple[NDArray[np.float64], float | None, dict[str, Any]]:
-    t0 = time.perf_counter()
-    dp = run_dp(problem)
-    value = float(dp.stats["dp_value"])
-    return (
-        np.asarray(dp.waypoints, float),
-        value,
-        {"dp_value": value, "dp_time_s": time.perf_counter() - t0},
-    )
-
-
 def _start_line(problem: Problem) -> tuple[NDArray[np.float64], float | None, dict[str, Any]]:
     return line_waypoints(problem.scenario, problem.n_steps), None, {}
 
 
-#: A named start: ``problem -> (waypoints (N+1, 2) or None, reference or None, stats)``.
+#: A named start: ``problem -> (waypoints (N+1, 2) or None, reference or None, stats)``;
+#: ``stats["start"]``, if there, names the start it took (the :class:`Start`'s name).
 WarmStart = Callable[[Problem], tuple[NDArray[np.float64] | None, float | None, dict[str, Any]]]
 
-#: Named warm starts. ``"none"`` hands the solver no point: it starts from its own (CasADi's
-#: zero vector, clipped into the bounds).
+#: Named warm starts. ``"dp"`` is the DP on the paper's grid, or off it the DP on the grid
+#: fitted to the mission, or the line (:func:`~trajopt.methods.dp_start.dp_start`);
+#: ``"none"`` hands the solver no point: it starts from its own (CasADi's zero vector,
+#: clipped into the bounds).
 WARM_STARTS: dict[str, WarmStart] = {
-    "dp": _start_dp,
+    "dp": dp_start,
     "line": _start_line,
     "none": lambda problem: (None, None, {}),
 }
@@ -408,7 +399,7 @@ def resolve_start(problem: Problem, warm_start: Any) -> Start:
         warm_start = "none"
     if isinstance(warm_start, str) and warm_start in WARM_STARTS:
         wp, reference, stats = lookup(WARM_STARTS, warm_start, "warm_start")(problem)
-        return Start(warm_start, wp, reference, dict(stats))
+        return Start(stats.get("start", warm_start), wp, reference, dict(stats))
     name, given = "waypoints", warm_start
     if isinstance(given, str | os.PathLike):
         name, given = "file", _read_start_file(given)

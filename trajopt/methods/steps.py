@@ -131,8 +131,10 @@ def below_message(
 
 # ---------------------------------------------------------------------------- record
 def start_record(name: str, stats: Mapping[str, Any]) -> dict[str, Any]:
-    """The head of a continuous method's ``stats``: what its start did, and its name."""
-    return {**stats, "warm_start": name}
+    """The head of a continuous method's ``stats``: what its start did, its name, and the
+    start taken (``start``: the start's own word when it fell back, e.g. from ``"dp"`` to
+    ``"dp-fitted"`` or ``"line"``, else its name)."""
+    return {**stats, "start": stats.get("start", name), "warm_start": name}
 
 
 class Clock:

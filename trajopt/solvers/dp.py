@@ -18,6 +18,9 @@ which is the tie-break of an ``argmax`` over the gather.
 :func:`bellman_horizons` solves many mission lengths at once: the rewards and moves do
 not depend on the step, so the value ``k`` steps before the end is the same for every
 ``N >= k`` and one recursion to the longest horizon serves them all (proof in its notes).
+
+:func:`bellman_joined` solves the grid fitted to a mission off the paper's grid, joined to
+its endpoints by one move each (:class:`~trajopt.formulations.fitted_grid.FittedGrid`).
 """
 
 from __future__ import annotations
@@ -30,9 +33,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.errors import MissionError, TrajoptError
+from trajopt.formulations.fitted_grid import FittedGrid
 from trajopt.formulations.grid import Grid, GridProblem
 
-__all__ = ["DPSolution", "bellman", "bellman_horizons"]
+__all__ = ["DPSolution", "JoinedSolution", "bellman", "bellman_horizons", "bellman_joined"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,6 +207,60 @@ def bellman_horizons(problem: GridProblem, horizons: Iterable[int]) -> dict[int,
         path.setflags(write=False)
         out[n] = DPSolution(value, path, grid.nodes[path], values, grid)
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class JoinedSolution:
+    """What :func:`bellman_joined` returns.
+
+    Attributes
+    ----------
+    value : float
+        The optimal ``J = C(start) + sum_{i=1}^{N-1} C(r_i)``.
+    waypoints : (N+1, 2) [m]
+        The start, the path's nodes, the destination.
+    """
+
+    value: float
+    waypoints: NDArray[np.float64]
+
+
+def bellman_joined(problem: FittedGrid) -> JoinedSolution:
+    r"""Solve the fitted grid joined to its endpoints exactly.
+
+    .. math::
+        J_{N-1}(g) = C(g) \text{ if } |g - \text{destination}| \le V_{max} dt
+        \text{ else } -\infty, \qquad
+        J_i(g) = C(g) + \max_{a} J_{i+1}(\text{nb}(g, a)), \quad i = N-2, \dots, 1,
+
+    and ``J = C(start) + max_{g joined to the start} J_1(g)``: the backward recursion of
+    :func:`bellman` on layers ``1 .. N-1``, the joining moves at its two ends. The path's
+    first node is the first maximiser among the nodes nearest the start, the rest the
+    rollout of :func:`bellman` (hover first).
+
+    Raises
+    ------
+    MissionError
+        If no path of the grid joins start and destination in ``N`` steps.
+    """
+    start, dest, n = problem.start, problem.destination, problem.n_steps
+    grid = problem.grid
+    if grid is None:  # one step: the straight flight
+        return JoinedSolution(problem.start_reward, np.stack([start, dest]))
+    values = np.empty((n - 1, grid.n_nodes))  # layers 1 .. N-1
+    values[-1] = np.where(problem.last, problem.rewards, -np.inf)
+    for i in range(n - 3, -1, -1):
+        values[i] = problem.rewards + grid.best_neighbour(values[i + 1])
+    heads = values[0][problem.first]
+    if not heads.size or not np.isfinite(heads.max()):
+        raise MissionError(
+            f"no path of the {grid.spacing:.4g} m grid joins start and destination in N = {n} steps"
+        )
+    g1 = int(problem.first[int(np.argmax(heads))])
+    path = _rollout(grid, values, g1)
+    waypoints = np.vstack([start, grid.nodes[path], dest])
+    waypoints.setflags(write=False)
+    return JoinedSolution(problem.start_reward + float(values[0, g1]), waypoints)
 
 
 def _horizon(h: object) -> int:

@@ -1,0 +1,177 @@
+"""Off the paper's grid (docs/offgrid.md): the continuous methods take any start and
+destination in the flight square and any T >= T_min, starting from the DP on the grid fitted
+to the mission (or the line); the fitted grid's DP is exact (brute force); on the paper's
+grid nothing changes."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from problems import reference_scenario, tiny_grid_scenario
+from tolerances import TOL
+
+import trajopt
+from trajopt.formulations.fitted_grid import FittedGrid, fitted_spacing
+from trajopt.methods.dp_start import FITTED, dp_start
+from trajopt.methods.steps import REFERENCE_RTOL
+from trajopt.model.channel import Channel
+from trajopt.motion.kinematics import kinematics
+from trajopt.problem.objectives import OBJECTIVES
+from trajopt.problem.problem import Problem
+from trajopt.solvers.dp import bellman_joined
+
+#: The endpoints of the task's example, off every grid of a whole number of metres but 1 m.
+OFF = {"start": (37.0, 12.0), "destination": (950.0, 1010.0)}
+#: (scenario overrides, T): endpoints off the grid, T no multiple of delta, and both.
+CASES = {
+    "off-grid ends": (OFF, 240.0),
+    "T = 237 s": ({}, 237.0),
+    "both": (OFF, 237.0),
+}
+#: Each continuous method, its options, and what it claims as flown (the verdict's keys)
+#: with the metric it does not end below its start on.
+CONTINUOUS = {
+    "ipopt": ({}, ("speed", "square", "endpoints"), "objective"),
+    "sca": ({}, ("speed", "square", "endpoints"), "objective"),
+    "ocp": ({"transcription": "trapezoidal"}, ("speed", "accel", "turn", "square", "endpoints"),
+            "objective_continuous"),
+}  # fmt: skip
+
+
+def _net(**overrides: object) -> trajopt.Scenario:
+    return trajopt.make_scenario(3, n_mbs=2, n_ue=10).replace(**overrides)
+
+
+def _start_value(res: trajopt.Result, metric: str) -> float:
+    """The value of the start the run claims not to end below, on ``metric``."""
+    return float(res.stats["start_value"] if metric == "objective_continuous"
+                 else res.stats["dp_value"])  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("method", sorted(CONTINUOUS))
+def test_continuous_methods_fly_any_mission(method: str, case: str) -> None:
+    overrides, T = CASES[case]
+    options, claimed, metric = CONTINUOUS[method]
+    sc = _net(**overrides)
+    res = trajopt.solve(sc, method, "pf", T, **options)
+    assert res.status is trajopt.Status.OPTIMAL, res.message
+    n = math.ceil(T / sc.delta - 1e-9)
+    assert res.waypoints.shape == (n + 1, 2) and res.dt == T / n
+    # starts and ends at the given points, as flown
+    np.testing.assert_allclose(
+        res.trajectory.sample([0.0, T]), [sc.start, sc.destination], rtol=0,
+        atol=TOL["position_abs"],
+    )  # fmt: skip
+    kin = kinematics(sc, res.trajectory)
+    assert all(kin.within[k] for k in claimed), kin.within
+    # every waypoint step within V_max T / N: the programme's step is the problem's
+    steps = np.hypot(*np.diff(res.waypoints, axis=0).T)
+    assert steps.max() <= sc.v_max * T / n * (1 + TOL["speed_rel"])
+    # the exact evaluation judges the waypoints at t_i = i T / N
+    rates = Channel(sc).rates(res.waypoints[:-1])
+    assert res.objective == pytest.approx(float(OBJECTIVES["pf"](rates).sum()),
+                                          rel=TOL["objective_rel"])  # fmt: skip
+    assert res.stats["start"] == FITTED
+    start = _start_value(res, metric)
+    assert getattr(res.evaluation, metric) >= start - REFERENCE_RTOL * abs(start)
+
+
+@pytest.mark.parametrize(
+    ("T", "why"), [(240.0, "not a node of the DP grid"), (237.0, "not a whole multiple of delta")]
+)
+def test_the_fitted_start_is_the_dp_of_its_own_grid(T: float, why: str) -> None:
+    """The fitted DP's value is the exact J of its waypoints at the problem's step, its
+    path starts and ends at the mission's points and keeps V_max T / N per step; its stats
+    say why the paper's grid did not serve."""
+    sc = _net(**OFF)
+    problem = Problem(sc, T)
+    wp, reference, stats = dp_start(problem)
+    assert stats["start"] == FITTED and why in stats["dp_refused"]
+    assert stats["dp_grid"]["spacing_m"] == fitted_spacing(sc, problem.dt) <= sc.grid_spacing
+    assert stats["dp_grid"]["step_s"] == problem.dt == T / 30
+    np.testing.assert_array_equal(wp[[0, -1]], [sc.start, sc.destination])
+    step = np.hypot(*np.diff(wp, axis=0).T)
+    assert step.max() <= sc.v_max * problem.dt * (1 + TOL["speed_rel"])
+    assert trajopt.evaluate(sc, wp, "pf", T=T).objective == pytest.approx(
+        reference, rel=TOL["dp_value_rel"]
+    )
+
+
+def test_on_the_papers_grid_the_fitted_grid_is_the_papers() -> None:
+    """At delta = 8 s, V_max delta / sqrt 2 = 100.1 m: the fitted grid is the paper's 100 m
+    grid, and with the endpoints on its nodes its DP is the paper's DP, value and path."""
+    sc = reference_scenario()
+    problem = Problem(sc, 240.0)
+    assert fitted_spacing(sc, problem.dt) == sc.grid_spacing
+    joined = bellman_joined(FittedGrid.build(problem))
+    dp = trajopt.solve(sc, "dp", "pf", 240.0)
+    np.testing.assert_array_equal(joined.waypoints, dp.waypoints)
+    assert joined.value == pytest.approx(dp.stats["dp_value"], rel=TOL["dp_value_rel"])
+
+
+def _brute_force(sc: trajopt.Scenario, T: float, objective: str) -> float:
+    """The best ``C(start) + sum C(r_i)`` over every sequence of lattice nodes ``r_1 ..
+    r_{N-1}`` with every step (the two joining ones included) at most ``V_max T / N``; the
+    lattice ``lo + k h``, ``h = min(grid_spacing, V_max dt / sqrt 2)`` (the docs' rule)."""
+    n = math.ceil(T / sc.delta - 1e-9)
+    dt = T / n
+    reach = sc.v_max * dt * (1 + 1e-12)
+    h = min(sc.grid_spacing, sc.v_max * dt / math.sqrt(2.0))
+    lo, hi = sc.flight_square
+    coords = lo + h * np.arange(math.floor((hi - lo) / h + 1e-9) + 1)
+    nodes = np.array(list(itertools.product(coords, coords)))
+    ch, fn = Channel(sc), OBJECTIVES[objective]
+    reward = fn(ch.rates(nodes))
+    c_start = float(fn(ch.rates(np.asarray([sc.start])))[0])
+    seqs = np.array(list(itertools.product(range(len(nodes)), repeat=n - 1)))
+    pts = np.concatenate([np.broadcast_to(sc.start, (len(seqs), 1, 2)), nodes[seqs],
+                          np.broadcast_to(sc.destination, (len(seqs), 1, 2))], axis=1)  # fmt: skip
+    ok = np.all(np.hypot(*np.moveaxis(np.diff(pts, axis=1), -1, 0)) <= reach, axis=1)
+    assert ok.sum() > 10, "the oracle's problem must have many feasible paths"
+    return c_start + float(reward[seqs[ok]].sum(axis=1).max())
+
+
+@pytest.mark.parametrize("objective", sorted(OBJECTIVES))
+@pytest.mark.parametrize(
+    ("ends", "T"),
+    [(((37.0, 12.0), (260.0, 290.0)), 32.0), (((0.0, 0.0), (300.0, 300.0)), 38.0),
+     (((150.0, 10.0), (10.0, 150.0)), 30.0)],
+)  # fmt: skip
+def test_fitted_dp_against_brute_force(ends: tuple, T: float, objective: str) -> None:
+    """On a 4 x 4 lattice, every node sequence enumerated: the fitted DP is its optimum."""
+    sc = tiny_grid_scenario(0, n_nodes=4, n_mbs=2, n_ue=10, start=ends[0], destination=ends[1])
+    sol = bellman_joined(FittedGrid.build(Problem(sc, T, objective)))
+    best = _brute_force(sc, T, objective)
+    assert sol.value == pytest.approx(best, rel=TOL["dp_value_rel"], abs=TOL["dp_value_abs"])
+    ev = trajopt.evaluate(sc, sol.waypoints, objective, T=T)
+    assert ev.objective == pytest.approx(best, rel=TOL["dp_value_rel"], abs=TOL["dp_value_abs"])
+
+
+def test_without_a_fitted_path_the_start_is_the_line() -> None:
+    """Side constraints off the paper's grid, or a T so close to T_min that no path of the
+    fitted grid arrives in time: the straight line, and why."""
+    sc = _net(**OFF)
+    zone = [{"type": "no_fly", "center": [500.0, 300.0], "radius": 80.0}]
+    res = trajopt.solve(sc, "ipopt", "pf", 240.0, constraints=zone)
+    assert (
+        res.ok
+        and res.stats["start"] == "line"
+        and "side constraint" in (res.stats["dp_fitted_refused"])
+    )
+    assert res.verdicts[0].satisfied
+    T = sc.t_min * 1.001
+    res = trajopt.solve(sc, "sca", "pf", T)
+    assert res.ok and res.stats["start"] == "line"
+    assert "joins start and destination" in res.stats["dp_fitted_refused"]
+    kin = kinematics(sc, res.trajectory)
+    assert kin.within["speed"] and kin.within["endpoints"]
+
+
+def test_below_T_min_is_refused_naming_it() -> None:
+    sc = _net(**OFF)
+    with pytest.raises(trajopt.MissionError, match=r"below T_min.*infeasible"):
+        trajopt.solve(sc, "ipopt", "pf", sc.t_min * 0.99)
