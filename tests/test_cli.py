@@ -121,6 +121,7 @@ BAD_INPUTS = {
     "T negative": (["solve", "--T", "-8"], "--T"),
     "T NaN": (["solve", "--T", "nan"], "--T"),
     "T not a multiple of delta": (["solve", "--T", "244"], "multiple of delta"),
+    "T off delta, for the grid": (["solve", "--T", "237"], "232 s and 240 s are); methods that"),
     "missing file": (["solve", "does-not-exist.json"], "not found"),
     "unknown objective": (["solve", "--objective", "max"], "--objective"),
     "unknown method": (["solve", "--method", "magic"], "--method"),

@@ -6,7 +6,10 @@ grid nothing changes."""
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +17,7 @@ from problems import reference_scenario, tiny_grid_scenario
 from tolerances import TOL
 
 import trajopt
+from trajopt.cli import main
 from trajopt.formulations.fitted_grid import FittedGrid, fitted_spacing
 from trajopt.methods.dp_start import FITTED, dp_start
 from trajopt.methods.steps import REFERENCE_RTOL
@@ -175,3 +179,64 @@ def test_below_T_min_is_refused_naming_it() -> None:
     sc = _net(**OFF)
     with pytest.raises(trajopt.MissionError, match=r"below T_min.*infeasible"):
         trajopt.solve(sc, "ipopt", "pf", sc.t_min * 0.99)
+
+
+def _suggested(message: str) -> list[float]:
+    """The spacings a refusal names (``spacing = 50 m or 25 m puts ...``)."""
+    found = re.search(r"spacing = ([0-9.]+) m(?: or ([0-9.]+) m)? puts", message)
+    return [] if found is None else [float(g) for g in found.groups() if g is not None]
+
+
+@pytest.mark.parametrize(
+    ("ends", "T", "options"),
+    [
+        (((50.0, 0.0), (1000.0, 950.0)), 240.0, {}),
+        (((37.5, 12.5), (950.0, 1012.5)), 240.0, {}),
+        (((50.0, 0.0), (1000.0, 950.0)), 80.0, {}),  # 10 steps: only finer grids reach
+        (((0.0, 0.0), (1000.0, 1000.0)), 240.0, {"spacing": 30.0}),  # a spacing that misses
+    ],
+)
+def test_the_dps_spacing_suggestions_solve(ends: tuple, T: float, options: dict) -> None:
+    """The DP refuses endpoints off its nodes naming the nearest spacings that put them on
+    nodes, and each one it names solves, from and to the given points; the refusal names
+    the methods that need no grid."""
+    sc = _net(start=ends[0], destination=ends[1])
+    with pytest.raises(trajopt.MissionError, match="not a node of the DP grid") as info:
+        trajopt.solve(sc, "dp", "pf", T, **options)
+    message = str(info.value)
+    assert "ipopt, ocp, sca" in message and "warm_start='line'" in message
+    spacings = _suggested(message)
+    assert spacings, message
+    for spacing in spacings:
+        res = trajopt.solve(sc, "dp", "pf", T, spacing=spacing)
+        assert res.status is trajopt.Status.OPTIMAL and res.stats["grid_spacing_m"] == spacing
+        np.testing.assert_allclose(res.waypoints[[0, -1]], ends, rtol=0, atol=TOL["on_node_abs"])
+
+
+def test_the_dp_says_when_no_spacing_fits() -> None:
+    """(37, 12) to (950, 1010): offsets 137, 112, 1050, 1110 m from the corner share no
+    divisor above 1 m, whose grid is far beyond the limits; the refusal says so."""
+    sc = _net(**OFF)
+    with pytest.raises(trajopt.MissionError, match="no spacing within the request limits"):
+        trajopt.solve(sc, "dp", "pf", 240.0)
+
+
+def test_the_command_line_off_the_grid(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """An off-grid scenario file and --T 237: the DP exits 2 with one line naming the field
+    and what would work; a continuous method exits 0 with the result."""
+    scen, out = tmp_path / "off.json", tmp_path / "res.json"
+    _net(**OFF).to_json(scen)
+    for argv, needles in (
+        ([str(scen)], ("start = [37, 12]", "ipopt, ocp, sca", "warm_start='line'")),
+        (["--T", "237"], ("T = 237 s", "232 s and 240 s", "ipopt, ocp, sca")),
+    ):
+        code = main(["solve", *argv])
+        _, err = capsys.readouterr()
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert err.startswith("trajopt: error: ") and all(n in err for n in needles), err
+    code = main(["solve", str(scen), "--method", "ipopt", "--T", "237", "--out", str(out)])
+    capsys.readouterr()
+    data = json.loads(out.read_text())
+    assert code == 0 and data["ok"] and data["stats"]["start"] == FITTED
+    assert data["dt"] == 237.0 / 30 and len(data["waypoints"]) == 31
+    assert data["waypoints"][0] == [37.0, 12.0] and data["waypoints"][-1] == [950.0, 1010.0]

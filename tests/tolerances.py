@@ -44,6 +44,9 @@ TOL: dict[str, float] = {
     # are built from integer node indices times the spacing: 1e-9 m is ~1e-12
     # relative on a 1 km square, tight enough to catch any off-grid point.
     "position_abs": 1e-9,
+    # A grid node is the mission's endpoint when within 1e-6 m of it (Grid.index_of): the
+    # nodes of a spacing such as 100/3 m, printed to 12 digits, are ~1e-9 m off.
+    "on_node_abs": 1e-6,
     # Kinematic quantities that are zero in exact arithmetic (acceleration and turn
     # rate of a straight line sampled at 1 s): finite differences of positions of
     # ~1e3 m carry rounding of ~1e-13 m/s; 1e-9 is far above that and far below any

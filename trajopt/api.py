@@ -8,8 +8,8 @@ import traceback
 from collections.abc import Iterable
 from typing import Any
 
-from trajopt.errors import TrajoptError
-from trajopt.methods import Method, get_method
+from trajopt.errors import OffGridError, TrajoptError
+from trajopt.methods import METHODS, Method, get_method
 from trajopt.model.scenario import Scenario
 from trajopt.motion.bezier import get_smoother
 from trajopt.problem.constraints import Constraint
@@ -157,6 +157,12 @@ def _run(m: Method, problem: Problem, options: dict[str, Any]) -> Solution:
     t0 = time.perf_counter()
     try:
         return m.run(problem, **options)
+    except OffGridError as exc:
+        takers = ", ".join(name for name, other in METHODS.items() if not other.on_grid)
+        raise OffGridError(
+            f"{exc}; the methods off the grid ({takers}) take any start and destination, "
+            "from a DP fitted to them or, with warm_start='line', from no grid"
+        ) from None
     except TrajoptError:
         raise
     except Exception as exc:

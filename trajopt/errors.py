@@ -25,6 +25,11 @@ class MissionError(TrajoptError):
     """The mission (T, start, destination) cannot be flown as asked."""
 
 
+class OffGridError(MissionError):
+    """A mission endpoint is not a node of the DP grid (the grid methods' refusal, which
+    the front door completes with the methods that take any endpoint)."""
+
+
 class UnknownNameError(TrajoptError, KeyError):
     """A name was looked up in a registry that does not hold it."""
 

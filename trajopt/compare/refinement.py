@@ -22,7 +22,6 @@ This module imports no solver back end at import time; :func:`refine` imports
 
 from __future__ import annotations
 
-import math
 import numbers
 import time
 from collections.abc import Sequence
@@ -30,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from trajopt.errors import MissionError, TrajoptError
-from trajopt.formulations.grid import Grid
+from trajopt.formulations.grid import Grid, fitting_spacings
 from trajopt.model.scenario import Scenario
 
 __all__ = [
@@ -153,21 +152,17 @@ def allowed_spacings(sc: Scenario) -> list[int] | None:
     """Whole-metre spacings that put ``sc.start`` and ``sc.destination`` on grid nodes.
 
     Nodes sit at ``lo + k h`` on both axes (``lo`` the flight square's lower corner), so
-    ``h`` works iff it divides the four offsets ``start - lo`` and ``destination - lo``:
-    the whole-metre ones are the divisors of their gcd ``D`` (100 m on the paper's
-    mission: 1, 2, 4, 5, 10, 20, 25, 50, 100), kept only if at most ``V_max delta`` (a
-    coarser grid has no move). None if an offset is not a whole number of metres (or
-    all are 0, when every spacing works).
+    ``h`` works iff it divides the four offsets ``start - lo`` and ``destination - lo``
+    (:func:`~trajopt.formulations.grid.fitting_spacings`): the whole-metre ones are the
+    divisors of their gcd ``D`` (100 m on the paper's mission: 1, 2, 4, 5, 10, 20, 25, 50,
+    100), kept only if at most ``V_max delta`` (a coarser grid has no move). None if an
+    offset is not a whole number of metres (or all are 0, when every spacing works).
     """
-    lo = sc.flight_square[0]
-    offsets = [p - lo for p in (*sc.start, *sc.destination)]
-    if any(abs(o - round(o)) > _WHOLE_M_TOL for o in offsets):
-        return None
-    d = math.gcd(*(round(o) for o in offsets))
-    if d == 0:
+    whole = [round(h) for h in fitting_spacings(sc) if abs(h - round(h)) <= _WHOLE_M_TOL]
+    if not whole:
         return None
     reach = sc.v_max * sc.delta
-    return [h for h in range(1, d + 1) if d % h == 0 and h <= reach]
+    return sorted(h for h in whole if h <= reach)
 
 
 def check_spacing(sc: Scenario, spacing: float) -> Grid:

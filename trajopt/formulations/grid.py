@@ -30,14 +30,22 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from trajopt.errors import MissionError, ScenarioError
+from trajopt.errors import MissionError, OffGridError, ScenarioError, TrajoptError
 from trajopt.model.scenario import Scenario
 
 if TYPE_CHECKING:
     from trajopt.formulations.grid_side import GridSide
     from trajopt.problem.problem import Problem
 
-__all__ = ["ACTIONS", "Grid", "GridProblem", "disk_moves", "grid_problem"]
+__all__ = [
+    "ACTIONS",
+    "Grid",
+    "GridProblem",
+    "disk_moves",
+    "fitting_spacings",
+    "grid_problem",
+    "spacing_hint",
+]
 
 #: The paper's nine moves in grid steps ``(dx, dy)``: hover, four axial, four diagonal.
 #: :func:`disk_moves` gives exactly these, in this order, on the paper's grid.
@@ -295,7 +303,7 @@ class Grid:
             node = self.coords[i]
             if np.all(np.abs(node - [x, y]) <= _ON_GRID_TOL_M):
                 return int(i[0] * self.n + i[1])
-        raise MissionError(
+        raise OffGridError(
             f"{name} = [{x:g}, {y:g}] is not a node of the DP grid (nodes at {self.lo:g} + "
             f"k * {self.spacing:g} m, k = 0..{self.n - 1}, on both axes)"
         )
@@ -348,8 +356,11 @@ class GridProblem:
             Grid spacing override [m].
         """
         grid = Grid.from_scenario(sc, spacing=spacing)
-        start = grid.index_of(sc.start, "start")
-        dest = grid.index_of(sc.destination, "destination")
+        try:
+            start = grid.index_of(sc.start, "start")
+            dest = grid.index_of(sc.destination, "destination")
+        except OffGridError as exc:
+            raise OffGridError(f"{exc}; {spacing_hint(sc, n_steps, grid.spacing)}") from None
         need = grid.min_steps(start, dest)
         if need > n_steps:
             raise MissionError(
@@ -378,6 +389,73 @@ def grid_problem(problem: Problem, *, spacing: float | None = None) -> GridProbl
     )
     side = side_of(problem, gp.grid)
     return gp if side is None else dataclasses.replace(gp, side=side)
+
+
+# ---------------------------------------------------------------------------- spacings
+#: The finest spacing [m] :func:`fitting_spacings` considers (a grid of the flight square at
+#: it is far beyond any request limit: ~10^7 nodes of ~10^5 moves).
+MIN_SUGGESTED_SPACING_M = 0.5
+#: How many spacings :func:`spacing_hint` names, and how many candidates it checks at most.
+N_SUGGESTED, N_CHECKED = 2, 40
+#: Nodes times move radius up to which a candidate's reachability is decided by
+#: breadth-first search when the closed-form bound cannot tell (a fraction of a second).
+_BFS_MAX_WORK = 10_000_000
+
+
+def fitting_spacings(sc: Scenario) -> NDArray[np.float64]:
+    """Every spacing ``h >= MIN_SUGGESTED_SPACING_M`` whose grid puts ``sc.start`` and
+    ``sc.destination`` on nodes, coarsest first.
+
+    Nodes sit at ``lo + k h`` on both axes, so ``h`` fits iff it divides (to the grid's
+    1e-6 m) the four offsets ``o = start - lo, destination - lo``: ``h = max(o) / k`` for a
+    whole ``k`` (empty when every offset is 0: every spacing fits).
+    """
+    lo = sc.flight_square[0]
+    o = np.array([*sc.start, *sc.destination], dtype=float) - lo
+    top = float(o.max())
+    if top <= _ON_GRID_TOL_M:
+        return np.zeros(0)
+    h = top / np.arange(1, math.floor(top / MIN_SUGGESTED_SPACING_M) + 1)
+    k = np.rint(o[None, :] / h[:, None])
+    fits = np.all(np.abs(lo + k * h[:, None] - (o + lo)) <= _ON_GRID_TOL_M, axis=1)
+    return h[fits]
+
+
+def _solvable(sc: Scenario, n_steps: int, h: float) -> bool:
+    """Whether the DP at spacing ``h`` solves the mission: a move fits in one step, the
+    request fits its default limits, and the destination is reached in ``n_steps``."""
+    from trajopt.util.limits import check_request
+
+    lo, hi = sc.flight_square
+    if not h <= min(sc.v_max * sc.delta, hi - lo):
+        return False
+    try:
+        check_request(sc, n_steps * sc.delta, "dp", {"spacing": float(h)})
+        grid = Grid(lo, hi, float(h), sc.v_max * sc.delta)
+    except TrajoptError:
+        return False
+    # Through the nodes nearest the straight line: every move at most |d| / k + sqrt 2 h.
+    dist = math.dist(sc.start, sc.destination)
+    slack = grid.max_step - math.sqrt(2.0) * h
+    if dist == 0.0 or (slack > 0 and math.ceil(dist / slack) <= n_steps):
+        return True
+    if grid.n_nodes * grid.half_widths.shape[0] > _BFS_MAX_WORK:
+        return False  # not shown to reach: not suggested
+    return grid.min_steps(grid.index_of(sc.start), grid.index_of(sc.destination)) <= n_steps
+
+
+def spacing_hint(sc: Scenario, n_steps: int, near: float) -> str:
+    """The words naming the spacings nearest ``near`` [m] (by ratio) that put start and
+    destination on nodes and that the DP solves (:func:`_solvable`), or saying there is
+    none."""
+    h = fitting_spacings(sc)
+    order = np.argsort(np.abs(np.log(h / near)), kind="stable")[:N_CHECKED]
+    ok = [float(x) for x in h[order] if _solvable(sc, n_steps, float(x))][:N_SUGGESTED]
+    if not ok:
+        finest = "" if not h.size else f" (the coarsest that does: {h[0]:.6g} m)"
+        return "no spacing within the request limits puts start and destination on nodes" + finest
+    named = " or ".join(f"{x:.12g} m" for x in ok)  # enough digits to fit to 1e-6 m
+    return f"spacing = {named} puts start and destination on nodes"
 
 
 #: Widths up to which :func:`_sliding_max` shifts in NumPy (``2 w`` maxima over the array)

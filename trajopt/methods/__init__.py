@@ -56,10 +56,12 @@ class Method:
     smooth_objectives : bool
         Whether it takes any additive objective that carries its own smooth form
         (:attr:`~trajopt.problem.objectives.Objective.smooth`).
-    whole_steps : bool
-        Whether it needs ``T`` a whole multiple of ``delta`` (the grid methods, whose moves
-        are the grid's in one ``delta``); the others take any ``T >= T_min`` in
-        ``ceil(T / delta)`` steps of ``T / N`` (:meth:`~trajopt.model.scenario.Scenario.steps`).
+    on_grid : bool
+        Whether it solves on the DP grid, and so needs ``T`` a whole multiple of ``delta``
+        (its moves are the grid's in one ``delta``) and the start and destination on its
+        nodes; the others take any endpoints in the flight square and any ``T >= T_min``,
+        in ``ceil(T / delta)`` steps of ``T / N``
+        (:meth:`~trajopt.model.scenario.Scenario.steps`, ``docs/offgrid.md``).
     """
 
     name: str
@@ -72,7 +74,7 @@ class Method:
     objectives: frozenset[str] | None = frozenset({"pf", "sum", "p5"})
     energy_penalty: bool = False
     smooth_objectives: bool = False
-    whole_steps: bool = False
+    on_grid: bool = False
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -99,7 +101,7 @@ class Method:
 
     def refusal(self, problem: Problem) -> str | None:
         """What of ``problem`` the method cannot honour, in a few words (None: it takes it)."""
-        if self.whole_steps and (note := problem.steps_note()) is not None:
+        if self.on_grid and (note := problem.steps_note()) is not None:
             return note
         obj = problem.objective_fn
         if obj.energy_weight and not self.energy_penalty:
@@ -159,7 +161,7 @@ METHODS: dict[str, Method] = {
         constraints=frozenset({"no_fly", "max_path_length", "energy_budget"}),
         objectives=None,
         energy_penalty=True,
-        whole_steps=True,
+        on_grid=True,
     ),
     "ipopt": Method(
         "ipopt",
@@ -186,7 +188,7 @@ METHODS: dict[str, Method] = {
         "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, plus "
         "QoS, no-fly, path-length and hover budgets and the long-term PF objective",
         claim="grid-optimum",
-        whole_steps=True,
+        on_grid=True,
     ),
     "sca": Method(
         "sca",
