@@ -1,5 +1,5 @@
 r"""The grid fitted to a mission off the paper's grid: what the continuous methods' DP start
-solves when the paper's grid cannot take the problem (``docs/methods.md``, *Off the grid*).
+solves when the paper's grid cannot take the problem (``docs/offgrid.md``).
 
 The paper's grid needs the start and the destination on its nodes and ``T`` a whole number
 of steps of ``delta``. The fitted grid needs neither. Its step is the problem's,
@@ -20,11 +20,11 @@ endpoints to its nearest nodes:
     r_N = \text{destination}, \qquad |r_{i+1} - r_i| \le V_{max}\, dt,
 
 the moves between nodes those of the grid (:func:`~trajopt.formulations.grid.disk_moves`),
-the first and the last any node within one step of the endpoint. Every node is within
-``h / sqrt 2 <= V_max dt / 2`` of a point of the square, so each endpoint has a node to
-join. ``J = C(\text{start}) + \sum_{i=1}^{N-1} C(r_i)`` is the paper's objective on this
-graph, which :func:`trajopt.solvers.dp.bellman_joined` maximises exactly. With one step
-(``N = 1``) the only path is the straight flight, and no grid is laid.
+the first and the last any node within one step of the endpoint. Every point of the square
+is within ``sqrt 2 h <= V_max dt`` of a node, so each endpoint has a node to join.
+``J = C(start) + sum_{i=1}^{N-1} C(r_i)`` is the paper's objective on this graph, which
+:func:`trajopt.solvers.dp.bellman_joined` maximises exactly. With one step (``N = 1``) the
+only path is the straight flight, and no grid is laid.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
-"""The DP start of the continuous methods, on any mission (``docs/methods.md``, *Off the
-grid*): the DP on the paper's grid when it takes the problem, else the DP on the grid fitted
-to the mission (:class:`~trajopt.formulations.fitted_grid.FittedGrid`), else the straight
-line. Its ``stats["start"]`` says which: ``"dp"``, ``"dp-fitted"`` or ``"line"``.
+"""The DP start of the continuous methods, on any mission (``docs/offgrid.md``): the DP on
+the paper's grid when it takes the problem, else the DP on the grid fitted to the mission
+(:class:`~trajopt.formulations.fitted_grid.FittedGrid`), else the straight line. Its
+``stats["start"]`` says which: ``"dp"``, ``"dp-fitted"`` or ``"line"``.
 
 The paper's grid takes a problem whose ``T`` is a whole multiple of ``delta`` and whose
 start and destination are nodes (the DP method refuses any other, naming what would fit).
