@@ -117,6 +117,23 @@ def test_on_the_papers_grid_the_fitted_grid_is_the_papers() -> None:
     assert joined.value == pytest.approx(dp.stats["dp_value"], rel=TOL["dp_value_rel"])
 
 
+def test_on_the_papers_grid_the_start_is_the_papers_dp() -> None:
+    """A mission on the grid, T a multiple of delta: the problem is built on its own
+    scenario, the "dp" start is the DP's own path and value, and ipopt from it is ipopt from
+    those waypoints, bit for bit."""
+    sc = _net()
+    problem = Problem(sc, 240.0)
+    assert problem.whole_steps and problem.step_scenario is sc and problem.dt == sc.delta
+    wp, reference, stats = dp_start(problem)
+    dp = trajopt.solve(sc, "dp", "pf", 240.0)
+    np.testing.assert_array_equal(wp, dp.waypoints)
+    assert reference == dp.stats["dp_value"] and stats["start"] == "dp"
+    a = trajopt.solve(sc, "ipopt", "pf", 240.0)
+    b = trajopt.solve(sc, "ipopt", "pf", 240.0, warm_start=dp.waypoints)
+    np.testing.assert_array_equal(a.waypoints, b.waypoints)
+    assert a.objective == b.objective and a.stats["start"] == "dp"
+
+
 def _brute_force(sc: trajopt.Scenario, T: float, objective: str) -> float:
     """The best ``C(start) + sum C(r_i)`` over every sequence of lattice nodes ``r_1 ..
     r_{N-1}`` with every step (the two joining ones included) at most ``V_max T / N``; the
