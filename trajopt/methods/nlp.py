@@ -68,6 +68,7 @@ from trajopt.methods.continuation import (
 )
 from trajopt.methods.dp import run_dp
 from trajopt.methods.dp_start import dp_start
+from trajopt.methods.floor_start import DP_FLOORS, FloorStart, floor_start, without_floors
 from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
     Clock,
@@ -81,7 +82,6 @@ from trajopt.methods.steps import (
     start_record,
 )
 from trajopt.motion.trajectory import PiecewiseLinear
-from trajopt.problem.constraints import MinRate
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -208,26 +208,34 @@ DP_WITHOUT_FLOORS = "dp-without-floors"
 
 def _start(problem: Problem, warm_start: Any) -> Start:
     """Where the run starts (:func:`~trajopt.methods.starts.resolve_start`), what it was in
-    ``stats["start"]``. ``"dp"`` (:func:`~trajopt.methods.dp_start.dp_start`) on a problem
-    with side constraints is the DP of the problem as posed, its reference the constrained
-    optimum; with capacity floors (which the DP cannot hold) the DP of the problem without
-    them, claiming nothing; with no grid path, the straight line."""
-    floors = any(isinstance(c, MinRate) for c in problem.constraints)
+    ``stats["start"]``. ``"dp"`` (:func:`~trajopt.methods.dp_start.dp_start`: the paper's
+    grid, else off it the grid fitted to the mission, else the line) on a problem with side
+    constraints is the DP of the problem as posed, its reference the constrained optimum;
+    with capacity floors (which the DP cannot hold) the DP of the floors priced, if it meets
+    them, else the DP of the problem without them, claiming nothing; with no grid path, the
+    straight line."""
+    rest = without_floors(problem)
+    floors = len(rest.constraints) < len(problem.constraints)
     if not (isinstance(warm_start, str) and warm_start == "dp") or not floors:
         start = resolve_start(problem, warm_start)
         return dataclasses.replace(start, stats={**start.stats, "start": start.name})
-    wp, _, stats = dp_start(_without_floors(problem))
+    priced = floor_start(problem)
+    if priced is not None and priced.met:
+        return Start(DP_FLOORS, priced.waypoints, None, {**priced.stats, "start": DP_FLOORS})
+    wp, _, stats = dp_start(rest)
     if stats["start"] == "line":
         return Start("line", wp, None, stats)
     name = f"{stats['start']}-without-floors"
     stats["dp_value_without_floors"] = stats.pop("dp_value")
+    if priced is not None:
+        stats.update(_missed(priced))
     return Start(name, wp, None, {**stats, "start": name})
 
 
-def _without_floors(problem: Problem) -> Problem:
-    """``problem`` without its capacity floors (:class:`MinRate`)."""
-    kept = tuple(c for c in problem.constraints if not isinstance(c, MinRate))
-    return Problem(problem.scenario, problem.T, problem.objective_fn, kept)
+def _missed(priced: FloorStart) -> dict[str, Any]:
+    """What the priced DP's search left: its rounds and the floors' worst shortfall."""
+    return {"floor_rounds": priced.stats["floor_rounds"],
+            "floor_shortfall": priced.stats["floor_shortfall"]}  # fmt: skip
 
 
 #: ``first_init`` option -> IPOPT start mode of the first stage.
@@ -297,11 +305,11 @@ def run_ipopt(
         The best feasible stage by the exact objective (within the side constraints as
         flown); ``iterations`` summed over the stages; ``stats["stages"]`` one record per
         stage (with ``constraints_ok`` and ``constraints_broken`` when the problem has side
-        constraints); ``stats["start"]`` the start taken (``"dp"``, ``"dp-without-floors"``,
-        ``"line"``...); ``stats["start_objective"]``, ``stats["gain_over_start"]`` and
-        ``stats["gain_over_dp"]`` for every start (None where there is no start point or no
-        grid); ``stats["dp_value"]`` and ``stats["gain_over_reference"]`` when started from
-        the DP.
+        constraints); ``stats["start"]`` the start taken (``"dp"``, ``"dp-floors"``,
+        ``"dp-without-floors"``, ``"line"``...); ``stats["start_objective"]``,
+        ``stats["gain_over_start"]`` and ``stats["gain_over_dp"]`` for every start (None
+        where there is no start point or no grid); ``stats["dp_value"]`` and
+        ``stats["gain_over_reference"]`` when started from the DP.
     """
     clock = Clock()
     opts = _check(
