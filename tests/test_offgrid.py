@@ -257,3 +257,15 @@ def test_the_command_line_off_the_grid(tmp_path: Path, capsys: pytest.CaptureFix
     assert code == 0 and data["ok"] and data["stats"]["start"] == FITTED
     assert data["dt"] == 237.0 / 30 and len(data["waypoints"]) == 31
     assert data["waypoints"][0] == [37.0, 12.0] and data["waypoints"][-1] == [950.0, 1010.0]
+
+
+def test_capacity_floors_off_the_grid_start_from_the_fitted_dp_without_them() -> None:
+    """The priced-floors start reads the paper's grid: off it, ipopt starts from the fitted
+    grid's DP of the problem without the floors, claiming nothing, and keeps the floor as
+    flown."""
+    sc = _net(**OFF)
+    floor = [{"type": "min_rate", "users": [3], "r_min": 0.02}]
+    res = trajopt.solve(sc, "ipopt", "pf", 240.0, constraints=floor)
+    assert res.ok and res.stats["start"] == f"{FITTED}-without-floors"
+    assert "dp_value_without_floors" in res.stats and "gain_over_reference" not in res.stats
+    assert res.verdicts[0].satisfied
