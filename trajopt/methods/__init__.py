@@ -56,6 +56,12 @@ class Method:
     smooth_objectives : bool
         Whether it takes any additive objective that carries its own smooth form
         (:attr:`~trajopt.problem.objectives.Objective.smooth`).
+    on_grid : bool
+        Whether it solves on the DP grid, and so needs ``T`` a whole multiple of ``delta``
+        (its moves are the grid's in one ``delta``) and the start and destination on its
+        nodes; the others take any endpoints in the flight square and any ``T >= T_min``,
+        in ``ceil(T / delta)`` steps of ``T / N``
+        (:meth:`~trajopt.model.scenario.Scenario.steps`, ``docs/offgrid.md``).
     """
 
     name: str
@@ -68,6 +74,7 @@ class Method:
     objectives: frozenset[str] | None = frozenset({"pf", "sum", "p5"})
     energy_penalty: bool = False
     smooth_objectives: bool = False
+    on_grid: bool = False
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -94,6 +101,8 @@ class Method:
 
     def refusal(self, problem: Problem) -> str | None:
         """What of ``problem`` the method cannot honour, in a few words (None: it takes it)."""
+        if self.on_grid and (note := problem.steps_note()) is not None:
+            return note
         obj = problem.objective_fn
         if obj.energy_weight and not self.energy_penalty:
             return f"the energy-penalised objective {obj.name!r}"
@@ -152,6 +161,7 @@ METHODS: dict[str, Method] = {
         constraints=frozenset({"no_fly", "max_path_length", "energy_budget"}),
         objectives=None,
         energy_penalty=True,
+        on_grid=True,
     ),
     "ipopt": Method(
         "ipopt",
@@ -178,6 +188,7 @@ METHODS: dict[str, Method] = {
         "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, plus "
         "QoS, no-fly, path-length and hover budgets and the long-term PF objective",
         claim="grid-optimum",
+        on_grid=True,
     ),
     "sca": Method(
         "sca",

@@ -48,7 +48,6 @@ per structure and reused across warm starts, stages and calls; only ``p`` change
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -68,6 +67,7 @@ from trajopt.methods.continuation import (
     run_continuation,
 )
 from trajopt.methods.dp import run_dp
+from trajopt.methods.dp_start import dp_start
 from trajopt.methods.floor_start import DP_FLOORS, FloorStart, floor_start, without_floors
 from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
@@ -201,35 +201,35 @@ def _dp(problem: Problem) -> float | None:
     return None if value is None else float(value)
 
 
-#: The start's name when the problem's capacity floors were dropped for the DP.
+#: The start's name when the problem's capacity floors were dropped for the DP (on the
+#: paper's grid; ``"dp-fitted-without-floors"`` on the fitted one).
 DP_WITHOUT_FLOORS = "dp-without-floors"
 
 
 def _start(problem: Problem, warm_start: Any) -> Start:
     """Where the run starts (:func:`~trajopt.methods.starts.resolve_start`), what it was in
-    ``stats["start"]``. ``"dp"`` on a problem with side constraints is the DP of the problem
-    as posed, its reference the constrained optimum; with capacity floors (which the DP
-    cannot hold) the DP of the floors priced, if it meets them, else the DP of the problem
-    without them, claiming nothing; with no grid path, the straight line."""
-    if not (isinstance(warm_start, str) and warm_start == "dp") or not problem.constraints:
+    ``stats["start"]``. ``"dp"`` (:func:`~trajopt.methods.dp_start.dp_start`: the paper's
+    grid, else off it the grid fitted to the mission, else the line) on a problem with side
+    constraints is the DP of the problem as posed, its reference the constrained optimum;
+    with capacity floors (which the DP cannot hold) the DP of the floors priced, if it meets
+    them, else the DP of the problem without them, claiming nothing; with no grid path, the
+    straight line."""
+    rest = without_floors(problem)
+    floors = len(rest.constraints) < len(problem.constraints)
+    if not (isinstance(warm_start, str) and warm_start == "dp") or not floors:
         start = resolve_start(problem, warm_start)
         return dataclasses.replace(start, stats={**start.stats, "start": start.name})
     priced = floor_start(problem)
     if priced is not None and priced.met:
         return Start(DP_FLOORS, priced.waypoints, None, {**priced.stats, "start": DP_FLOORS})
-    grid = without_floors(problem)
-    t0 = time.perf_counter()
-    dp = run_dp(grid)
-    took = time.perf_counter() - t0
-    if dp.waypoints is None:
-        line = resolve_start(problem, "line")
-        why = {"start": "line", "dp_status": str(dp.status), "dp_message": dp.message}
-        return dataclasses.replace(line, stats={**line.stats, **why, "dp_time_s": took})
-    value = float(dp.stats["dp_value"])
+    wp, _, stats = dp_start(rest)
+    if stats["start"] == "line":
+        return Start("line", wp, None, stats)
+    name = f"{stats['start']}-without-floors"
+    stats["dp_value_without_floors"] = stats.pop("dp_value")
     if priced is not None:
-        stats = {"dp_value_without_floors": value, "dp_time_s": took, **_missed(priced)}
-        return Start(DP_WITHOUT_FLOORS, dp.waypoints, None, {**stats, "start": DP_WITHOUT_FLOORS})
-    return Start("dp", dp.waypoints, value, {"dp_value": value, "dp_time_s": took, "start": "dp"})
+        stats.update(_missed(priced))
+    return Start(name, wp, None, {**stats, "start": name})
 
 
 def _missed(priced: FloorStart) -> dict[str, Any]:
@@ -390,7 +390,7 @@ def _transcription(problem: Problem, opts: _Options) -> Any:
     side constraints' rows. A stage-structured solver (fatrop) takes rows that read one
     segment only (no-fly zones): capacities, lengths and energies couple the stages."""
     tr = opts.build(
-        problem.scenario, problem.n_steps, opts.smooth, opts.kinematic,
+        problem.step_scenario, problem.n_steps, opts.smooth, opts.kinematic,
         constraints=problem.constraints,
     )  # fmt: skip
     if opts.spec.structure_options is not None and tr.side is not None and not tr.side.stagewise:
