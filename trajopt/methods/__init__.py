@@ -56,6 +56,12 @@ class Method:
     smooth_objectives : bool
         Whether it takes any additive objective that carries its own smooth form
         (:attr:`~trajopt.problem.objectives.Objective.smooth`).
+    on_grid : bool
+        Whether it solves on the DP grid, and so needs ``T`` a whole multiple of ``delta``
+        (its moves are the grid's in one ``delta``) and the start and destination on its
+        nodes; the others take any endpoints in the flight square and any ``T >= T_min``,
+        in ``ceil(T / delta)`` steps of ``T / N``
+        (:meth:`~trajopt.model.scenario.Scenario.steps`, ``docs/offgrid.md``).
     capacity_objectives : frozenset of str
         The objectives of the capacities (not additive over the steps, e.g. ``"maxmin"``)
         it takes, by their registered name.
@@ -76,6 +82,7 @@ class Method:
     objectives: frozenset[str] | None = frozenset({"pf", "sum", "p5"})
     energy_penalty: bool = False
     smooth_objectives: bool = False
+    on_grid: bool = False
     capacity_objectives: frozenset[str] = frozenset()
     pose: str | None = None
 
@@ -111,6 +118,8 @@ class Method:
 
     def refusal(self, problem: Problem) -> str | None:
         """What of ``problem`` the method cannot honour, in a few words (None: it takes it)."""
+        if self.on_grid and (note := problem.steps_note()) is not None:
+            return note
         obj = problem.objective_fn
         if obj.energy_weight and not self.energy_penalty:
             return f"the energy-penalised objective {obj.name!r}"
@@ -172,6 +181,7 @@ METHODS: dict[str, Method] = {
         constraints=frozenset({"no_fly", "max_path_length", "energy_budget"}),
         objectives=None,
         energy_penalty=True,
+        on_grid=True,
     ),
     "ipopt": Method(
         "ipopt",
@@ -205,6 +215,7 @@ METHODS: dict[str, Method] = {
         energy_penalty=True,
         capacity_objectives=frozenset({"maxmin"}),
         pose="trajopt.methods.mip:pose_aliases",
+        on_grid=True,
     ),
     "sca": Method(
         "sca",
