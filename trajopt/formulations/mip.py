@@ -198,6 +198,14 @@ class MIPSide:
             resources.append(hover_budget(grid, max_hover_steps))
         return cls(tuple(zones), tuple(floors), tuple(resources), move_rewards(problem, grid))
 
+    def arc_rewards(self, arcs: ArcSet, rewards: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``w (E,)``: what each arc earns, ``C(tail) + rho_a`` (``rewards (G,)`` the per-step
+        objective at the nodes, ``rho_a`` the energy penalty's reward of the move)."""
+        w = np.asarray(rewards, dtype=float)[arcs.tail]
+        if self.move_reward is not None:
+            w = w + self.move_reward[arcs.action]
+        return w
+
     @property
     def cut(self) -> GridCut:
         """Every zone's nodes and moves."""
@@ -564,9 +572,7 @@ class ArcMIP:
         value function, bit for bit (a maximum picks one of its inputs).
         """
         a, n = self.arcs, self.arcs.n_steps
-        w = np.asarray(rewards, dtype=float)[a.tail]
-        if side.move_reward is not None:
-            w = w + side.move_reward[a.action]
+        w = side.arc_rewards(a, rewards)
         if potentials:
             _, pot = a.longest(w, forward=False)
             assert pot is not None

@@ -120,11 +120,8 @@ def _labelled_path(
     """The labelled DP's path under every row (optimal, or the best it saw when it gave
     up; None when no path keeps the rows) and, when optimal, the arcs of its optimal paths
     (which the MIP then keeps alone)."""
-    arcs, side = req.arcs, req.side
-    w = req.gp.rewards[arcs.tail]
-    if side.move_reward is not None:
-        w = w + side.move_reward[arcs.action]
-    found = best_path(arcs, w, *_rows(req))
+    arcs = req.arcs
+    found = best_path(arcs, req.side.arc_rewards(arcs, req.gp.rewards), *_rows(req))
     stats.update(labels_status=found.status, labels_made=found.n_labels,
                  labels_rows=found.rows)  # fmt: skip
     if found.arcs is None:
@@ -193,7 +190,7 @@ def eliminate(req: Request, dp: DPStart, stats: dict[str, Any]) -> bytes | None:
     Lagrangian elimination against the DP's path, or None (all: a pure flow, a capacity
     objective, or no path that keeps every constraint to prune against). Reports
     ``stats["arcs_eliminated"]`` and ``stats["lagrangian_bound"]``."""
-    arcs, side = req.arcs, req.side
+    arcs = req.arcs
     stats["arcs_eliminated"] = 0
     if req.spec.network or req.capacity is not None or dp.fallback is None:
         return None
@@ -203,9 +200,7 @@ def eliminate(req: Request, dp: DPStart, stats: dict[str, Any]) -> bytes | None:
     if dp.keep is not None:  # the labelled DP proved these arcs hold an optimal path
         keep = dp.keep | (incumbent > 0.5)
     else:
-        w = req.gp.rewards[arcs.tail]
-        if side.move_reward is not None:
-            w = w + side.move_reward[arcs.action]
+        w = req.side.arc_rewards(arcs, req.gp.rewards)
         # the floors the DP's path breaks are dualised too; the others relaxed
         cut = prune(arcs, w, *_rows(req, dp.floors)[:2], incumbent)
         keep = cut.keep
