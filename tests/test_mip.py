@@ -410,6 +410,7 @@ def test_warm_start_reported_and_optional() -> None:
         ({"min_rate": [0.1]}, TrajoptError),
         ({"no_fly": "500, 500"}, TrajoptError),
         ({"no_fly": [[0.0]]}, TrajoptError),
+        ({"no_fly": [[1e308, 1.0]]}, TrajoptError),  # off the flight square
         ({"max_path_length": 0.0}, TrajoptError),
         ({"max_path_length": -1.0}, TrajoptError),
         ({"max_path_length": float("nan")}, TrajoptError),

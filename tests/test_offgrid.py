@@ -156,7 +156,8 @@ def _brute_force(sc: trajopt.Scenario, T: float, objective: str) -> float:
     return c_start + float(reward[seqs[ok]].sum(axis=1).max())
 
 
-@pytest.mark.parametrize("objective", sorted(OBJECTIVES))
+# the per-step ones: the DP's (an objective of the capacities, maxmin, is no sum over steps)
+@pytest.mark.parametrize("objective", sorted(k for k, o in OBJECTIVES.items() if o.additive))
 @pytest.mark.parametrize(
     ("ends", "T"),
     [(((37.0, 12.0), (260.0, 290.0)), 32.0), (((0.0, 0.0), (300.0, 300.0)), 38.0),

@@ -48,6 +48,7 @@ from trajopt.formulations.mip_feasibility import no_path_reason
 from trajopt.methods.mip_diagnosis import Request, diagnose, face_checks
 from trajopt.methods.mip_start import DPStart, dp_start, eliminate
 from trajopt.methods.steps import Clock, check_bool, check_int
+from trajopt.model.scenario import Scenario
 from trajopt.problem.constraints import Constraint, MaxPathLength, MinRate, NoFly
 from trajopt.problem.objectives import LONGTERM_OBJECTIVES, get_objective
 from trajopt.problem.problem import Problem
@@ -150,8 +151,9 @@ def run_mip(
         Alias of ``MinRate([q, ...], users=[ue, ...])``: a minimum time-averaged rate
         ``c_k = (1/N) sum_{i<N} R_k(r_i)`` of chosen UEs.
     no_fly : list of [x, y] [m], optional
-        Alias of one ``NoFly(center=(x, y), radius=NO_FLY_POINT_RADIUS_M)`` per point (a
-        1 mm disc): no waypoint at the grid node there, and no move through the point.
+        Alias of one ``NoFly(center=(x, y), radius=NO_FLY_POINT_RADIUS_M)`` per point of
+        the flight square (a 1 mm disc): no waypoint at the grid node there, and no move
+        through the point.
     max_path_length : float [m], optional
         Alias of ``MaxPathLength(max_path_length)``: a budget on the length flown.
     max_hover_steps : int, optional
@@ -266,7 +268,7 @@ def pose_aliases(problem: Problem, options: Mapping[str, Any]) -> tuple[Problem,
     checks the problem, so that the result judges them as constraints.
     """
     rest = {k: v for k, v in options.items() if k not in ALIASES}
-    extra = _alias_constraints(problem.scenario.n_ue, **{k: options.get(k) for k in ALIASES})
+    extra = _alias_constraints(problem.scenario, **{k: options.get(k) for k in ALIASES})
     if not extra:
         return problem, rest
     posed = Problem(problem.scenario, problem.T, problem.objective_fn,
@@ -275,27 +277,16 @@ def pose_aliases(problem: Problem, options: Mapping[str, Any]) -> tuple[Problem,
 
 
 def _alias_constraints(
-    n_ue: int, *, min_rate: Any, no_fly: Any, max_path_length: Any
+    sc: Scenario, *, min_rate: Any, no_fly: Any, max_path_length: Any
 ) -> list[Constraint]:
     """The constraint objects of the alias options (bad input: :class:`TrajoptError`)."""
     out: list[Constraint] = []
     if min_rate is not None:
-        floors = _min_rate_pairs(n_ue, min_rate)
+        floors = _min_rate_pairs(sc.n_ue, min_rate)
         if floors:
             out.append(MinRate([q for _, q in floors], users=[k for k, _ in floors]))
     if no_fly is not None:
-        if isinstance(no_fly, str | bytes) or not isinstance(no_fly, Sequence | np.ndarray):
-            raise TrajoptError("no_fly must be a list of [x, y] points (metres)")
-        for i, pt in enumerate(no_fly):
-            if np.shape(pt) != (2,):
-                raise TrajoptError(f"no_fly[{i}] must be one [x, y] pair (metres); got {pt!r}")
-            try:
-                xy = np.asarray(pt, dtype=float)
-            except (TypeError, ValueError):
-                raise TrajoptError(f"no_fly[{i}] must be numbers (metres); got {pt!r}") from None
-            if not np.all(np.isfinite(xy)):
-                raise TrajoptError(f"no_fly[{i}] must be finite (metres); got {pt!r}")
-            out.append(NoFly(center=(float(xy[0]), float(xy[1])), radius=NO_FLY_POINT_RADIUS_M))
+        out += [NoFly(center=xy, radius=NO_FLY_POINT_RADIUS_M) for xy in _no_fly_points(sc, no_fly)]
     if max_path_length is not None:
         ok = not isinstance(max_path_length, bool) and isinstance(
             max_path_length, int | float | np.number
@@ -305,6 +296,28 @@ def _alias_constraints(
                 f"max_path_length must be a finite length > 0 m; got {max_path_length!r}"
             )
         out.append(MaxPathLength(float(max_path_length)))
+    return out
+
+
+def _no_fly_points(sc: Scenario, no_fly: Any) -> list[tuple[float, float]]:
+    """``no_fly``'s points, each a pair of numbers in the flight square (bad input:
+    :class:`TrajoptError` naming the point)."""
+    if isinstance(no_fly, str | bytes) or not isinstance(no_fly, Sequence | np.ndarray):
+        raise TrajoptError("no_fly must be a list of [x, y] points (metres)")
+    lo, hi = sc.flight_square
+    out = []
+    for i, pt in enumerate(no_fly):
+        if np.shape(pt) != (2,):
+            raise TrajoptError(f"no_fly[{i}] must be one [x, y] pair (metres); got {pt!r}")
+        try:
+            xy = np.asarray(pt, dtype=float)
+        except (TypeError, ValueError):
+            raise TrajoptError(f"no_fly[{i}] must be numbers (metres); got {pt!r}") from None
+        if not np.all(np.isfinite(xy) & (xy >= lo) & (xy <= hi)):
+            raise TrajoptError(
+                f"no_fly[{i}] must be a point of the flight square [{lo:g}, {hi:g}]^2 m; got {pt!r}"
+            )
+        out.append((float(xy[0]), float(xy[1])))
     return out
 
 
