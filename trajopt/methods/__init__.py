@@ -56,6 +56,9 @@ class Method:
     smooth_objectives : bool
         Whether it takes any additive objective that carries its own smooth form
         (:attr:`~trajopt.problem.objectives.Objective.smooth`).
+    max_uavs : int
+        The most UAVs it flies at once (1: the one-UAV form only; docs/model.md, *Several
+        UAVs*).
     """
 
     name: str
@@ -68,6 +71,7 @@ class Method:
     objectives: frozenset[str] | None = frozenset({"pf", "sum", "p5"})
     energy_penalty: bool = False
     smooth_objectives: bool = False
+    max_uavs: int = 1
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -94,6 +98,9 @@ class Method:
 
     def refusal(self, problem: Problem) -> str | None:
         """What of ``problem`` the method cannot honour, in a few words (None: it takes it)."""
+        n_uavs = max(1, len(problem.scenario.uavs))
+        if n_uavs > self.max_uavs:
+            return f"{n_uavs} UAVs (it flies at most {self.max_uavs})"
         obj = problem.objective_fn
         if obj.energy_weight and not self.energy_penalty:
             return f"the energy-penalised objective {obj.name!r}"

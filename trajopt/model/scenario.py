@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from trajopt.errors import MissionError, ScenarioError
 from trajopt.model.antenna import ANTENNAS
 from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
+from trajopt.model.fleet import DEFAULT_SEPARATION, UAV, check_fleet, fleet_dict, fleet_of
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
 from trajopt.util.limits import check_network_counts
 
@@ -197,6 +198,13 @@ class Scenario:
         kinematic limits (``method="ipopt", kinematic=True``).
     turn_rate_max_deg_s : float [deg/s]
         Maximum turn rate of the UAV (30), used only by the same kinematic limits.
+    uavs : sequence of UAV or mapping
+        Several UAVs (docs/model.md, *Several UAVs*; :mod:`trajopt.model.fleet`): entries
+        ``{"start", "destination"[, "v_max"]}``, in place of ``start`` and ``destination``.
+        Empty (default): the one UAV of ``start``, ``destination`` and ``v_max``; one entry
+        is that form (the scenario holds it there).
+    separation : float [m]
+        Least horizontal distance between any two UAVs at every instant as flown (50).
 
     Notes
     -----
@@ -234,6 +242,8 @@ class Scenario:
     shadowing_seed: int | None = None
     a_max: float = 2.0
     turn_rate_max_deg_s: float = 30.0
+    uavs: tuple[UAV, ...] = ()
+    separation: float = DEFAULT_SEPARATION
     _hash: int = field(init=False, repr=False, compare=False, default=0)
 
     # ------------------------------------------------------------------ validation
@@ -304,17 +314,41 @@ class Scenario:
             setv(self, name, arr)
         flo, fhi = self.flight_square
         for name in ("start", "destination"):
-            x, y = _point(name, getattr(self, name))
-            if not (flo <= x <= fhi and flo <= y <= fhi):
-                raise ScenarioError(
-                    f"{name} = [{x:g}, {y:g}] lies outside flight_square [{flo:g}, {fhi:g}]^2 m"
-                )
-            setv(self, name, (x, y))
+            setv(self, name, self._in_flight_square(name, _point(name, getattr(self, name))))
+        self._settle_fleet()
         if not (flo <= lo and hi <= fhi):
             raise ScenarioError(
                 f"flight_square [{flo:g}, {fhi:g}] must contain ue_square [{lo:g}, {hi:g}]"
             )
         setv(self, "_hash", self._content_hash())
+
+    def _settle_fleet(self) -> None:
+        """Check ``uavs`` and ``separation``; one UAV given in ``uavs`` moves to ``start``,
+        ``destination`` (and ``v_max``), the one-UAV form (:func:`~.fleet.check_fleet`)."""
+        cls = type(self)
+        uavs, sep, alone = check_fleet(
+            self.uavs,
+            self.separation,
+            (self.start, self.destination),
+            (cls.start, cls.destination),
+            point=lambda name, value: self._in_flight_square(name, _point(name, value)),
+            v_bounds=next((lo, hi) for name, lo, hi, _ in _SCALARS if name == "v_max"),
+        )
+        if alone is not None:
+            object.__setattr__(self, "start", alone.start)
+            object.__setattr__(self, "destination", alone.destination)
+            if alone.v_max is not None:
+                object.__setattr__(self, "v_max", alone.v_max)
+        object.__setattr__(self, "uavs", uavs)
+        object.__setattr__(self, "separation", sep)
+
+    def _in_flight_square(self, name: str, xy: tuple[float, float]) -> tuple[float, float]:
+        flo, fhi = self.flight_square
+        if not (flo <= xy[0] <= fhi and flo <= xy[1] <= fhi):
+            raise ScenarioError(
+                f"{name} = [{xy[0]:g}, {xy[1]:g}] lies outside flight_square [{flo:g}, {fhi:g}]^2 m"
+            )
+        return xy
 
     # ------------------------------------------------------------------ identity
     def _content_hash(self) -> int:
@@ -347,7 +381,10 @@ class Scenario:
 
     @property
     def t_min(self) -> float:
-        """Shortest mission duration, ``|destination - start| / v_max`` [s]."""
+        """Shortest mission duration, ``|destination - start| / v_max`` [s] (of the slowest
+        to arrive of several UAVs)."""
+        if self.uavs:
+            return fleet_of(self).t_min
         dx = self.destination[0] - self.start[0]
         dy = self.destination[1] - self.start[1]
         return math.hypot(dx, dy) / self.v_max
@@ -383,7 +420,8 @@ class Scenario:
         return int(n_int)
 
     def replace(self, **changes: Any) -> Scenario:
-        """Return a copy with some fields changed (validated again).
+        """Return a copy with some fields changed (validated again). New ``uavs`` replace
+        every UAV: ``start`` and ``destination`` go back to their defaults unless given.
 
         Raises
         ------
@@ -396,6 +434,8 @@ class Scenario:
                 f"unknown scenario field(s) {', '.join(unknown)}; valid: "
                 f"{', '.join(sorted(SCENARIO_FIELDS))}"
             )
+        if "uavs" in changes:
+            changes = {"start": type(self).start, "destination": type(self).destination} | changes
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ I/O
@@ -411,7 +451,7 @@ class Scenario:
             elif isinstance(value, tuple):
                 value = list(value)
             out[f.name] = value
-        return out
+        return fleet_dict(self, out)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Scenario:
