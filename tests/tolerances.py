@@ -60,6 +60,11 @@ TOL: dict[str, float] = {
     # A speed that is a convex combination of steps each at most V_max: only a few
     # ulps of rounding may push it above V_max.
     "speed_rel": 1e-12,
+    # Rates of a per-UE loop typed in a test in plain Python floats (math.log10, a loop of
+    # sums) against the library's vectorised NumPy: the same formulas in another order;
+    # 10^(x / 10) turns an ulp of a ~100 dB loss into ~5e-14 relative, the sums and ratios
+    # add a few more ulps; 1e-11 is ~100x above that, far below any modelling difference.
+    "loop_oracle_rel": 1e-11,
     # An inequality between SIRs that holds in exact arithmetic (AF bounds, the relay
     # rule): a few ulps of slack for the different orders of operations.
     "sir_rel": 1e-12,

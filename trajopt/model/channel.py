@@ -363,7 +363,9 @@ def channel_for(scenario: Scenario) -> Channel:
     """The channel of ``scenario``, built once and cached (scenarios are hashable).
 
     A :class:`Channel`, or a :class:`RelayChannel` when ``scenario.backhaul`` (see
-    :data:`CHANNELS`).
+    :data:`CHANNELS`); with several UAVs (``scenario.uavs``), the
+    :class:`~trajopt.model.fleet_channel.FleetChannel` built on it, whose ``rates`` take fleet
+    positions ``(P, U, 2)``.
 
     Raises
     ------
@@ -372,7 +374,12 @@ def channel_for(scenario: Scenario) -> Channel:
         (:func:`check_link_budget`).
     """
     _check_scenario(scenario)
-    return CHANNELS[scenario.backhaul](scenario)
+    channel = CHANNELS[scenario.backhaul](scenario)
+    if scenario.uavs:
+        from trajopt.model.fleet_channel import FleetChannel
+
+        return FleetChannel(channel)  # type: ignore[return-value]
+    return channel
 
 
 def _check_scenario(scenario: object) -> None:
@@ -384,16 +391,19 @@ def _check_scenario(scenario: object) -> None:
 
 
 def rate_matrix(scenario: Scenario, positions: ArrayLike) -> NDArray[np.float64]:
-    """Rates ``(P, K)`` [bps/Hz] of every UE for each of ``P`` UAV positions ``(P, 2)`` [m].
+    """Rates ``(P, K)`` [bps/Hz] of every UE for each of ``P`` UAV positions ``(P, 2)`` [m]
+    (with several UAVs, fleet positions ``(P, U, 2)``).
 
     Raises
     ------
     TrajoptError
-        If ``positions`` is not a ``(P, 2)`` array of finite numbers, or as
+        If ``positions`` is not a ``(P, 2)`` (``(P, U, 2)``) array of finite numbers, or as
         :func:`channel_for`.
     """
     _check_scenario(scenario)  # before the cache, which would refuse an unhashable one raw
     channel = channel_for(scenario)
+    if scenario.uavs:
+        return channel.rates(positions)  # the fleet channel checks its own positions
     pos = _as_positions(positions)
     if not np.all(np.isfinite(pos)):
         bad = int(np.argwhere(~np.isfinite(pos))[0, 0])

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.motion.fleet_path import FleetPath
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
 
 __all__ = ["QUADRATURE", "arc_length", "time_integral", "time_integrals"]
@@ -47,7 +48,12 @@ def time_integrals(trajectory: Trajectory, fs: tuple[F, ...]) -> tuple[float, ..
         ``velocity(t)``, or central differences of ``sample(t)`` if it has none.
     fs
         Elementwise functions of the squared speed [m^2/s^2].
+
+    A fleet's (:class:`~trajopt.motion.fleet_path.FleetPath`) are the sums over its UAVs.
     """
+    if isinstance(trajectory, FleetPath):
+        each = [time_integrals(m, fs) for m in trajectory.members]
+        return tuple(float(sum(col)) for col in zip(*each, strict=True))
     if isinstance(trajectory, PiecewiseLinear):
         d = np.diff(trajectory.points, axis=0)
         dt = trajectory.T / trajectory.n_steps

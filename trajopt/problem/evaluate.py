@@ -33,8 +33,9 @@ from trajopt.errors import TrajoptError
 from trajopt.model.channel import Channel, channel_for
 from trajopt.model.scenario import Scenario
 from trajopt.motion.energy import ROTARY_WING, RotaryWing
+from trajopt.motion.fleet_path import FleetPath, check_flown, flown
 from trajopt.motion.integrals import time_integrals
-from trajopt.motion.trajectory import PiecewiseLinear, Trajectory, check_sample_dt, check_waypoints
+from trajopt.motion.trajectory import Trajectory, check_sample_dt
 from trajopt.problem.objectives import LONGTERM_OBJECTIVES, Objective, objective_from
 from trajopt.util.limits import EVAL_CHUNK_ELEMENTS, MEMO_ELEMENTS
 
@@ -46,10 +47,12 @@ def _rates_in_chunks(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> 
 
     Each row of the rate matrix depends on its own position only, so the chunks give the
     same bits as one call, while the channel's temporaries (a dozen arrays the size of a
-    chunk's rates) stay within :data:`trajopt.util.limits.EVAL_CHUNK_ELEMENTS` elements.
+    chunk's rates, times U for a fleet's ``(P, U, 2)``) stay within
+    :data:`trajopt.util.limits.EVAL_CHUNK_ELEMENTS` elements.
     """
     n = positions.shape[0]
-    step = max(1, EVAL_CHUNK_ELEMENTS // max(1, n_ue))
+    per_row = n_ue * (positions.shape[1] if positions.ndim == 3 else 1)
+    step = max(1, EVAL_CHUNK_ELEMENTS // max(1, per_row))
     if n <= step:
         return ch.rates(positions)
     out = np.empty((n, n_ue))
@@ -65,8 +68,11 @@ def _rates_at(
 
     A hovering UAV repeats its position: on the DP's trajectories about four samples in
     five are repeats. Each row depends on its own position only, so the rows of the
-    distinct positions, scattered back, are the same bits as one call.
+    distinct positions, scattered back, are the same bits as one call. A fleet's positions
+    ``(P, U, 2)`` are computed as they come.
     """
+    if positions.ndim == 3:
+        return _rates_in_chunks(ch.channel if isinstance(ch, RateMemo) else ch, positions, n_ue)
     if isinstance(ch, RateMemo):
         return ch.rates(positions)
     wanted, inverse = _distinct(positions)
@@ -170,9 +176,10 @@ class Evaluation:
         ``M``.
     energy_J : float [J]
         Propulsion energy as flown (the objective's power model; default rotary wing),
-        computed on first use with the path length (one pass over the speed).
+        computed on first use with the path length (one pass over the speed); a fleet's is
+        the sum over its UAVs.
     path_length_m : float [m]
-        Arc length as flown.
+        Arc length as flown (a fleet's: the sum over its UAVs).
     """
 
     objective_name: str
@@ -222,6 +229,19 @@ class Evaluation:
         }
 
 
+def _check_uavs(scenario: Scenario, traj: Trajectory) -> None:
+    """Refuse a trajectory of another number of UAVs than the scenario's."""
+    want = len(scenario.uavs)
+    got = traj.n_uavs if isinstance(traj, FleetPath) else 0
+    if want != got:
+        shape = f"(N+1, {want}, 2)" if want else "(N+1, 2)"
+        flies = f"{want} UAVs" if want else "one UAV"
+        raise TrajoptError(
+            f"the scenario flies {flies}: its waypoints have shape {shape}; got "
+            f"{tuple(traj.waypoints.shape)}"
+        )
+
+
 def evaluate(
     scenario: Scenario,
     waypoints: ArrayLike | Trajectory,
@@ -239,7 +259,11 @@ def evaluate(
         The scenario.
     waypoints : (N+1, 2) [m] or Trajectory
         Waypoints at ``t_i = i T / N``, or a trajectory object (whose ``waypoints``
-        give the discrete metric and whose ``sample`` gives the continuous one).
+        give the discrete metric and whose ``sample`` gives the continuous one). With
+        several UAVs (``scenario.uavs``), ``(N+1, U, 2)`` or a
+        :class:`~trajopt.motion.fleet_path.FleetPath`: the rates are those of every UAV at
+        its position (docs/model.md, *Several UAVs*), the energy and path length the
+        fleet's sums.
     objective
         An objective's name or object (:mod:`trajopt.problem.objectives`).
     T : float [s], optional
@@ -256,8 +280,9 @@ def evaluate(
     if isinstance(waypoints, Trajectory):
         traj: Trajectory = waypoints
     else:
-        pts, _ = check_waypoints(waypoints, 1.0)
-        traj = PiecewiseLinear(pts, (pts.shape[0] - 1) * scenario.delta if T is None else T)
+        pts, _ = check_flown(waypoints, 1.0)
+        traj = flown(pts, (pts.shape[0] - 1) * scenario.delta if T is None else T)
+    _check_uavs(scenario, traj)
     check_sample_dt(sample_dt)
     ch = channel_for(scenario) if channel is None else channel
     wp = traj.waypoints

@@ -1,0 +1,207 @@
+r"""The downlink served by several UAVs at once (docs/model.md, *Several UAVs*).
+
+Every MBS (indices ``0 .. M-1``) and every UAV (``M .. M+U-1``) is a transmitter, and every
+UAV always transmits in band, so each interferes with every UE it does not serve. With the
+powers ``S_km`` of the MBSs (fixed) and ``S_ku`` of the UAVs at their positions:
+
+- *Ideal backhaul* (``backhaul = false``): UE ``k`` is served by the transmitter of largest
+  received power (ties to the lowest index: MBSs first, then the UAVs in order), with
+  ``SIR_k = S_ki / sum_{j != i} S_kj`` over all ``M + U`` transmitters, and
+  ``R_k = log2(1 + SIR_k) / N_cell``, ``N_cell`` the UEs of its transmitter.
+- *Two-hop relays* (``backhaul = true``): UAV ``u`` is fed by its own strongest MBS
+  ``m*_u`` (TR 36.777 link, ``gamma_bh,u`` over the MBSs only, as for one UAV); its access
+  link to UE ``k`` is ``gamma_acc,ku = S_ku / (sum_m S_km + sum_{v != u} S_kv)`` (the other
+  UAVs interfere), the end-to-end SIR ``gamma_ku = af(gamma_bh,u, gamma_acc,ku)``; the direct
+  SIR from the strongest MBS ``m`` is ``S_km / (sum_{j != m} S_kj + sum_u S_ku)``. **trajopt**:
+  UE ``k`` takes the UAV of best end-to-end SIR (ties to the lowest index) and is relayed by
+  it iff that SIR strictly exceeds its direct SIR. Each UAV takes one round-robin slot of its
+  ``m*_u``; a UE relayed by ``u`` gets ``log2(1 + gamma_ku) / N_relayed,u`` (or divided by
+  ``N_cell(m*_u) N_relayed,u`` under ``backhaul_limited``).
+
+With one UAV both reduce, operation for operation, to :class:`~trajopt.model.channel.Channel`
+and :class:`~trajopt.model.channel.RelayChannel` (the other UAVs' sums are ``0.0``): the tests
+check the bits. Sums of interference are formed without cancellation (the others' powers
+added, never the total less one's own). Shapes: ``P`` fleet positions, ``U`` UAVs, ``K`` UEs,
+``M`` MBSs; powers in mW.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from trajopt.errors import TrajoptError, lookup
+from trajopt.model.backhaul import AF_FORMS, SHARE_RULES, backhaul_sir
+
+if TYPE_CHECKING:
+    from trajopt.model.channel import Channel
+
+__all__ = ["FleetChannel", "FleetPowers"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class FleetPowers:
+    """The UAV-dependent received powers of ``P`` fleet positions.
+
+    Attributes
+    ----------
+    s_uav : (P, K, U) [mW]
+        Power at each UE from each UAV.
+    s_bh : (P, U, M) [mW] or None
+        Power at each UAV from each MBS (None without backhaul).
+    """
+
+    s_uav: Array
+    s_bh: Array | None
+
+
+def _others(s: Array, own: NDArray[np.intp]) -> Array:
+    """``sum_{v != own} s[..., v]`` over the last axis (``own`` one index per row), formed
+    without cancellation: ``0.0`` for one UAV."""
+    rest = s.copy()
+    np.put_along_axis(rest, own[..., None], 0.0, axis=-1)
+    return rest.sum(axis=-1)
+
+
+def _all_others(s: Array) -> Array:
+    """``[..., u] = sum_{v != u} s[..., v]`` for every ``u``, without cancellation."""
+    n = s.shape[-1]
+    return np.stack([s[..., [v for v in range(n) if v != u]].sum(axis=-1) for u in range(n)], -1)
+
+
+def _cell_counts(serving: NDArray[np.intp], n_tx: int) -> NDArray[np.int64]:
+    """``(P, n_tx)``: how many UEs each transmitter serves, per position."""
+    n_pos = serving.shape[0]
+    flat = serving + n_tx * np.arange(n_pos)[:, None]
+    return np.bincount(flat.ravel(), minlength=n_pos * n_tx).reshape(n_pos, n_tx)
+
+
+class FleetChannel:
+    """The downlink of a scenario with several UAVs, built on its one-UAV channel.
+
+    Parameters
+    ----------
+    base : Channel or RelayChannel
+        The scenario's channel (:data:`trajopt.model.channel.CHANNELS`): the MBS -> UE part,
+        the UAV -> UE and MBS -> UAV links of one UAV, which every UAV shares (one height,
+        one antenna).
+    """
+
+    def __init__(self, base: Channel) -> None:
+        sc = base.scenario
+        self.base = base
+        self.scenario = sc
+        self.n_uavs = max(1, len(sc.uavs))  # a one-UAV channel: a fleet of one
+        self._relay = bool(sc.backhaul)
+        #: MBS -> UAV powers of one UAV, ``(G, 2) -> (G, M)`` (a RelayChannel's), or None.
+        self._backhaul_power = getattr(base, "backhaul_power", None) if sc.backhaul else None
+        self._af = lookup(AF_FORMS, sc.af, "af")
+        self._share = lookup(SHARE_RULES, sc.relay_share, "relay_share")
+
+    # ------------------------------------------------------------------ positions
+    def positions(self, positions: ArrayLike) -> Array:
+        """``positions`` as a ``(P, U, 2)`` float array (one ``(U, 2)`` fleet position is
+        ``P = 1``), or a :class:`TrajoptError` naming the shape wanted."""
+        try:
+            pos = np.asarray(positions, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            raise TrajoptError(
+                f"UAV positions of a fleet must be a (P, {self.n_uavs}, 2) array of numbers [m]"
+            ) from None
+        if pos.ndim == 2:
+            pos = pos[None]
+        if pos.ndim != 3 or pos.shape[1:] != (self.n_uavs, 2):
+            raise TrajoptError(
+                f"UAV positions of a fleet of {self.n_uavs} must have shape "
+                f"(P, {self.n_uavs}, 2) [m]; got {pos.shape}"
+            )
+        if not np.all(np.isfinite(pos)):
+            bad = int(np.argwhere(~np.isfinite(pos))[0, 0])
+            raise TrajoptError(f"positions[{bad}] must be finite numbers [m]")
+        return pos
+
+    def node_powers(self, points: ArrayLike) -> tuple[Array, Array | None]:
+        """One UAV's powers at each of ``points (G, 2)``: ``(G, K)`` to the UEs and ``(G, M)``
+        from the MBSs (None without backhaul). Each is a function of its own position only,
+        so gathering them per UAV (:meth:`gather`) gives the bits of :meth:`powers`."""
+        bh = self._backhaul_power
+        return self.base.uav_power(points), None if bh is None else bh(points)
+
+    @staticmethod
+    def gather(node: tuple[Array, Array | None], index: NDArray[np.intp]) -> FleetPowers:
+        """:class:`FleetPowers` of the fleet positions whose UAV ``u`` is at point
+        ``index[p, u]`` of :meth:`node_powers`' points (``index`` ``(P, U)``)."""
+        s_uav, s_bh = node
+        return FleetPowers(np.moveaxis(s_uav[index], 1, 2), None if s_bh is None else s_bh[index])
+
+    def powers(self, positions: ArrayLike) -> FleetPowers:
+        """The powers of every UAV at fleet positions ``(P, U, 2)``."""
+        pos = self.positions(positions)
+        index = np.arange(pos.shape[0] * self.n_uavs).reshape(pos.shape[:2])
+        return self.gather(self.node_powers(pos.reshape(-1, 2)), index)
+
+    # ------------------------------------------------------------------ association
+    def state(self, pw: FleetPowers) -> tuple[NDArray[np.intp], Array, NDArray[np.int64]]:
+        """Serving transmitter (``0 .. M+U-1``), SIR and round-robin divisor, ``(P, K)`` each."""
+        if self._relay:
+            return self._relay_state(pw)
+        b = self.base
+        m = self.scenario.n_mbs
+        best_u = np.argmax(pw.s_uav, axis=2)  # ties: the lowest index
+        s_best_u = np.take_along_axis(pw.s_uav, best_u[..., None], axis=2)[..., 0]
+        by_uav = s_best_u > b.s_best_mbs  # ties go to the MBS
+        sir = np.where(
+            by_uav,
+            s_best_u / (b.s_all_mbs + _others(pw.s_uav, best_u)),
+            b.s_best_mbs / (b.s_other_mbs + pw.s_uav.sum(axis=2)),
+        )
+        serving = np.where(by_uav, m + best_u, b.best_mbs)
+        counts = _cell_counts(serving, m + self.n_uavs)
+        return serving, sir, np.take_along_axis(counts, serving, axis=1)
+
+    def _relay_state(self, pw: FleetPowers) -> tuple[NDArray[np.intp], Array, NDArray[np.int64]]:
+        """The relay association of the module docstring."""
+        assert pw.s_bh is not None
+        b, sc = self.base, self.scenario
+        n_pos, _, n_u = pw.s_uav.shape
+        m = sc.n_mbs
+        m_star, gamma_bh = backhaul_sir(pw.s_bh.reshape(-1, m))
+        m_star, gamma_bh = m_star.reshape(n_pos, n_u), gamma_bh.reshape(n_pos, n_u)
+        gamma_acc = pw.s_uav / (b.s_all_mbs[None, :, None] + _all_others(pw.s_uav))
+        e2e = self._af(gamma_bh[:, None, :], gamma_acc)  # (P, K, U)
+        via = np.argmax(e2e, axis=2)  # the UAV of best end-to-end SIR, ties the lowest
+        best_e2e = np.take_along_axis(e2e, via[..., None], axis=2)[..., 0]
+        direct = b.s_best_mbs / (b.s_other_mbs + pw.s_uav.sum(axis=2))
+        relayed = best_e2e > direct
+        serving = np.where(relayed, m + via, b.best_mbs)
+        counts = _cell_counts(serving, m + n_u)
+        rows = np.repeat(np.arange(n_pos), n_u)
+        np.add.at(counts, (rows, m_star.ravel()), 1)  # each UAV's slot at its MBS
+        n_relayed = counts[:, m:]  # (P, U)
+        n_cell_mstar = np.take_along_axis(counts, m_star, axis=1)  # (P, U)
+        relay_div = self._share(n_cell_mstar, n_relayed)
+        div = np.where(
+            relayed,
+            np.take_along_axis(relay_div, via, axis=1),
+            np.take_along_axis(counts, serving, axis=1),
+        )
+        return serving, np.where(relayed, best_e2e, direct), div
+
+    def link_state(self, positions: ArrayLike) -> tuple[NDArray[np.intp], Array, NDArray[np.int64]]:
+        """Association, SIR and round-robin divisor ``(P, K)`` each at fleet positions
+        ``(P, U, 2)`` [m]."""
+        return self.state(self.powers(positions))
+
+    def rates_of(self, pw: FleetPowers) -> Array:
+        """``log2(1 + SIR_k) / divisor`` [bps/Hz], ``(P, K)``, from the powers."""
+        _, sir, div = self.state(pw)
+        return np.log2(1.0 + sir) / div
+
+    def rates(self, positions: ArrayLike) -> Array:
+        """Round-robin rates ``(P, K)`` [bps/Hz] at fleet positions ``(P, U, 2)`` [m]."""
+        return self.rates_of(self.powers(positions))
