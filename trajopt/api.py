@@ -102,6 +102,10 @@ def solve(
     )
     m.check_problem(prob)
     smoother = None if smooth is None else get_smoother(smooth)
+    if smoother is not None and prob.scenario.uavs:
+        raise TrajoptError(
+            f"smooth = {smooth!r} smooths one UAV's waypoints; a fleet's are flown as they are"
+        )
     reasons = prob.infeasible_reasons()
     if reasons:
         sol = Solution(
@@ -174,15 +178,18 @@ def _result(
 ) -> Result:
     """Evaluate the solution exactly and judge every constraint on the trajectory as flown."""
     ev, verdicts = None, ()
+    stats = sol.stats
     if sol.waypoints is not None:
-        from trajopt.motion.trajectory import PiecewiseLinear
+        from trajopt.motion.fleet_path import FleetPath, flown
 
         target = sol.trajectory if sol.trajectory is not None else sol.waypoints
         ev = evaluate(
             problem.scenario, target, problem.objective_fn, T=problem.T, channel=problem.channel
         )
-        flown = sol.trajectory or PiecewiseLinear(sol.waypoints, problem.T)
-        verdicts = tuple(c.check(problem, flown, ev) for c in problem.constraints)
+        path = sol.trajectory or flown(sol.waypoints, problem.T)
+        verdicts = tuple(c.check(problem, path, ev) for c in problem.constraints)
+        if isinstance(path, FleetPath):
+            stats = {**stats, **_fleet_stats(problem, path)}
     return Result(
         method=m.name,
         status=sol.status,
@@ -197,10 +204,21 @@ def _result(
         iterations=sol.iterations,
         raw_status=sol.raw_status,
         message=sol.message,
-        stats=sol.stats,
+        stats=stats,
         trajectory_=sol.trajectory,
         verdicts=verdicts,
         problem=problem,
         options=options,
         smooth=smooth,
     )
+
+
+def _fleet_stats(problem: Problem, path: Any) -> dict[str, Any]:
+    """A fleet's verdicts as flown: the separation and each UAV's kinematics."""
+    from trajopt.motion.fleet_verdict import fleet_kinematics, separation
+
+    sc = problem.scenario
+    return {
+        "separation": separation(path, sc.separation).to_dict(),
+        "kinematics": [k.to_dict() for k in fleet_kinematics(sc, path)],
+    }

@@ -35,6 +35,7 @@ from trajopt.errors import TrajoptError, lookup
 from trajopt.model.scenario import Scenario
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.energy import RotaryWing
+from trajopt.motion.fleet_path import FleetPath, flown
 from trajopt.motion.ocp_trajectory import OCPTrajectory
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory, check_sample_dt
 from trajopt.problem.constraints.base import Verdict
@@ -62,7 +63,7 @@ RESULT_FORMAT_VERSION = 1
 #: Trajectory classes a saved result may hold, by the ``"type"`` of their ``to_dict()``
 #: (each has ``to_dict`` and the classmethod ``from_dict``); add your own.
 TRAJECTORY_TYPES: dict[str, Any] = {
-    cls.type: cls for cls in (PiecewiseLinear, BezierTrajectory, OCPTrajectory)
+    cls.type: cls for cls in (PiecewiseLinear, BezierTrajectory, OCPTrajectory, FleetPath)
 }
 
 
@@ -113,7 +114,11 @@ class Result:
     dt : float [s]
         Time between waypoints.
     waypoints : (N+1, 2) [m] or None
-        ``r_0 .. r_N``; None when the solver produced nothing.
+        ``r_0 .. r_N``; None when the solver produced nothing. A fleet's (``U >= 2``
+        UAVs): ``(N+1, U, 2)``, and its ``stats`` hold ``"separation"`` (the least distance
+        between two UAVs as flown, when and which two:
+        :class:`~trajopt.motion.fleet_verdict.Separation`) and ``"kinematics"`` (each UAV's
+        verdict, :class:`~trajopt.motion.kinematics.Kinematics`).
     objective : float or None
         The discrete ``J`` recomputed from ``waypoints`` with the exact rate
         (not the solver's own value).
@@ -192,10 +197,11 @@ class Result:
 
     @property
     def trajectory(self) -> Trajectory | None:
-        """The trajectory as flown (straight segments unless the method made a smooth one)."""
+        """The trajectory as flown (straight segments unless the method made a smooth one;
+        a fleet's :class:`~trajopt.motion.fleet_path.FleetPath`, sampled ``(len(t), U, 2)``)."""
         if self.trajectory_ is not None:
             return self.trajectory_
-        return None if self.waypoints is None else PiecewiseLinear(self.waypoints, self.T)
+        return None if self.waypoints is None else flown(self.waypoints, self.T)
 
     def samples(self, sample_dt: float = 1.0) -> dict[str, NDArray[np.float64]] | None:
         """The flight every ``sample_dt`` seconds (None without a trajectory).
@@ -358,7 +364,7 @@ class Result:
         # the evaluation's trajectory is the result's unless said otherwise
         own = ev.trajectory is self.trajectory_ or (
             self.trajectory_ is None
-            and isinstance(ev.trajectory, PiecewiseLinear)
+            and isinstance(ev.trajectory, PiecewiseLinear | FleetPath)
             and self.waypoints is not None
             and ev.trajectory.T == self.T
             and np.array_equal(ev.trajectory.points, self.waypoints)
@@ -399,8 +405,14 @@ class Result:
         if traj is not None and self.waypoints is not None:
             t = np.linspace(0.0, self.T, max(200, 8 * (self.n_steps or 1) + 1))
             xy = np.asarray(traj.sample(t))
-            (line,) = ax.plot(xy[:, 0], xy[:, 1], label=label or self.method, **style)
-            ax.plot(*self.waypoints.T, ".", color=line.get_color(), ms=4)
+            if xy.ndim == 2:  # one UAV; a fleet's is (len(t), U, 2)
+                xy, wps, names = xy[:, None], self.waypoints[:, None], [label or self.method]
+            else:
+                wps = self.waypoints
+                names = [f"{label or self.method}, UAV {u}" for u in range(xy.shape[1])]
+            for u, name in enumerate(names):
+                (line,) = ax.plot(xy[:, u, 0], xy[:, u, 1], label=name, **style)
+                ax.plot(*wps[:, u].T, ".", color=line.get_color(), ms=4)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_aspect("equal")
@@ -437,16 +449,32 @@ class Result:
                 f"{v.limit:.6g}, margin {v.margin:.3g})"
             )
         if self.waypoints is not None:
-            wp = self.waypoints
-            lines.append(
-                f"path          ({wp[0, 0]:g}, {wp[0, 1]:g}) -> ({wp[-1, 0]:g}, {wp[-1, 1]:g}) m, "
-                f"{np.linalg.norm(np.diff(wp, axis=0), axis=1).sum():.1f} m flown"
-            )
+            lines += _path_lines(self.waypoints, self.stats.get("separation"))
         return "\n".join(lines)
 
 
 def _fmt(x: float | None) -> str:
     return "n/a" if x is None else f"{x:.10g}"
+
+
+def _path_lines(wp: NDArray[np.float64], sep: Mapping[str, Any] | None) -> list[str]:
+    """The summary's path line (one per UAV of a fleet) and a fleet's separation line."""
+    fleet = wp.ndim == 3
+    each = np.moveaxis(wp, 1, 0) if fleet else wp[None]
+    heads = [f"path UAV {u}" for u in range(each.shape[0])] if fleet else ["path"]
+    lines = [
+        f"{head:<14}({w[0, 0]:g}, {w[0, 1]:g}) -> ({w[-1, 0]:g}, {w[-1, 1]:g}) m, "
+        f"{np.linalg.norm(np.diff(w, axis=0), axis=1).sum():.1f} m flown"
+        for head, w in zip(heads, each, strict=True)
+    ]
+    if sep is not None:
+        state = "kept" if sep["satisfied"] else "VIOLATED"
+        a, b = sep["pair"]
+        lines.append(
+            f"separation    {state}: least {sep['min_distance_m']:.6g} m, UAVs {a} and {b} at "
+            f"t = {sep['at_s']:.6g} s (limit {sep['limit_m']:g} m)"
+        )
+    return lines
 
 
 # ---------------------------------------------------------------------------- reading back
@@ -543,8 +571,8 @@ def _read_result(data: Mapping[str, Any]) -> Result:
     problem = settings.get("problem")
     ev_data = data.get("evaluation")
     if ev_data is not None:
-        flown = traj if traj is not None else PiecewiseLinear(ex["waypoints"], ex["T"])
-        evaluation = _read_evaluation(decode(ev_data, _READ_OBJECT), flown)
+        path = traj if traj is not None else flown(ex["waypoints"], ex["T"])
+        evaluation = _read_evaluation(decode(ev_data, _READ_OBJECT), path)
     else:
         evaluation = None
     return Result(
