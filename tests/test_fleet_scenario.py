@@ -147,11 +147,28 @@ def test_separation_zero_lets_two_uavs_share_a_start() -> None:
         reference_scenario(uavs=same)
 
 
-@pytest.mark.parametrize("name", sorted(trajopt.METHODS))
+ONE_UAV = sorted(name for name, m in trajopt.METHODS.items() if m.max_uavs == 1)
+
+
+def test_the_one_uav_methods_are_the_continuous_ones_and_the_mip() -> None:
+    assert ONE_UAV == ["ipopt", "mip", "ocp", "sca"]
+
+
+@pytest.mark.parametrize("name", ONE_UAV)
 def test_methods_for_one_uav_refuse_a_fleet_before_solving(name: str) -> None:
-    method = trajopt.METHODS[name]
-    if method.max_uavs >= 2:
-        pytest.skip(f"{name} flies a fleet")
     sc = reference_scenario(uavs=TWO)
     with pytest.raises(trajopt.TrajoptError, match=rf"method '{name}' cannot honour 2 UAVs"):
         trajopt.solve(sc, name, "pf", 240.0)
+
+
+def test_a_fleet_in_a_small_square_leaves_the_unused_one_uav_fields_alone() -> None:
+    """The default destination (1000, 1000) lies outside a 200 m square: with ``uavs`` it is
+    not used, so it is not judged; without them it is."""
+    small = {"mbs": [[100.0, 100.0]], "ue": [[50.0, 50.0]], "flight_square": (0.0, 200.0),
+             "ue_square": (0.0, 200.0)}  # fmt: skip
+    uavs = [{"start": [0, 0], "destination": [200, 200]},
+            {"start": [200, 0], "destination": [0, 200]}]  # fmt: skip
+    fleet = Scenario(uavs=uavs, **small)
+    assert fleet.destination == (1000.0, 1000.0) and len(fleet.uavs) == 2
+    with pytest.raises(ScenarioError, match=r"destination = \[1000, 1000\] lies outside"):
+        Scenario(**small)

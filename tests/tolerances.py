@@ -116,6 +116,9 @@ TOL: dict[str, float] = {
     # The independent grid search's band around a budget: a path within 1e-6 relative of it
     # is neither surely kept nor surely broken (the DP's resource sums round differently).
     "budget_band_rel": 1e-6,
+    # The separation of two UAVs as flown (the verdict's own, SEPARATION_TOL_M): the float
+    # dust of two UAVs exactly d_sep apart on grid nodes and moves.
+    "separation_abs_m": 1e-6,
     # A no-fly zone's tolerance on the deepest point of a flight (the constraint's own,
     # NOFLY_TOL_M): the float dust of a point on the boundary.
     "nofly_abs_m": 1e-6,

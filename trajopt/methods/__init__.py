@@ -102,6 +102,10 @@ class Method:
         if n_uavs > self.max_uavs:
             return f"{n_uavs} UAVs (it flies at most {self.max_uavs})"
         obj = problem.objective_fn
+        if n_uavs > 1 and problem.constraints:  # no method holds them for a fleet yet
+            return f"the constraint {problem.constraints[0].label()} with several UAVs"
+        if n_uavs > 1 and obj.energy_weight:
+            return f"the energy-penalised objective {obj.name!r} with several UAVs"
         if obj.energy_weight and not self.energy_penalty:
             return f"the energy-penalised objective {obj.name!r}"
         if self.objectives is None:
@@ -154,11 +158,12 @@ METHODS: dict[str, Method] = {
         "dp",
         "trajopt.methods.dp:run_dp",
         "exact dynamic programme on the grid (the reference); no-fly zones, path-length and "
-        "energy budgets and energy penalties exactly",
+        "energy budgets and energy penalties exactly; two UAVs jointly, kept apart as flown",
         claim="grid-optimum",
         constraints=frozenset({"no_fly", "max_path_length", "energy_budget"}),
         objectives=None,
         energy_penalty=True,
+        max_uavs=2,
     ),
     "ipopt": Method(
         "ipopt",

@@ -23,7 +23,13 @@ def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
     ----------
     spacing : float [m], optional
         Grid spacing; default ``scenario.grid_spacing`` (100 m: the paper's 169 nodes).
+
+    Two UAVs (``scenario.uavs``) are solved jointly (:func:`~.dp_joint.run_dp_joint`).
     """
+    if problem.scenario.uavs:
+        from trajopt.methods.dp_joint import run_dp_joint
+
+        return run_dp_joint(problem, spacing=spacing)
     t0 = time.perf_counter()
     gp = grid_problem(problem, spacing=spacing)
     t1 = time.perf_counter()

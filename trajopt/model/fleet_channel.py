@@ -46,13 +46,14 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True, eq=False)
 class FleetPowers:
-    """The UAV-dependent received powers of ``P`` fleet positions.
+    """The UAV-dependent received powers of ``P`` fleet positions, UAV first (each UAV's
+    slice contiguous: the association runs over the few UAVs, elementwise over the rest).
 
     Attributes
     ----------
-    s_uav : (P, K, U) [mW]
+    s_uav : (U, P, K) [mW]
         Power at each UE from each UAV.
-    s_bh : (P, U, M) [mW] or None
+    s_bh : (U, P, M) [mW] or None
         Power at each UAV from each MBS (None without backhaul).
     """
 
@@ -60,18 +61,33 @@ class FleetPowers:
     s_bh: Array | None
 
 
-def _others(s: Array, own: NDArray[np.intp]) -> Array:
-    """``sum_{v != own} s[..., v]`` over the last axis (``own`` one index per row), formed
-    without cancellation: ``0.0`` for one UAV."""
-    rest = s.copy()
-    np.put_along_axis(rest, own[..., None], 0.0, axis=-1)
-    return rest.sum(axis=-1)
+def _first_max(arrays: Array) -> tuple[NDArray[np.intp], Array]:
+    """The index (ties: the lowest) and the value of the largest of ``arrays[0], arrays[1],
+    ...``, elementwise: ``argmax`` and ``max`` over the first axis."""
+    index = np.zeros(arrays.shape[1:], dtype=np.intp)
+    best = arrays[0]
+    for u in range(1, arrays.shape[0]):
+        better = arrays[u] > best
+        best = np.where(better, arrays[u], best)
+        index[better] = u
+    return index, best
 
 
-def _all_others(s: Array) -> Array:
-    """``[..., u] = sum_{v != u} s[..., v]`` for every ``u``, without cancellation."""
-    n = s.shape[-1]
-    return np.stack([s[..., [v for v in range(n) if v != u]].sum(axis=-1) for u in range(n)], -1)
+def _sum(arrays: Array) -> Array:
+    """``arrays[0] + arrays[1] + ...`` in that order (one UAV: its own array)."""
+    total = arrays[0]
+    for u in range(1, arrays.shape[0]):
+        total = total + arrays[u]
+    return total
+
+
+def _others(arrays: Array, own: NDArray[np.intp]) -> Array:
+    """``sum_{v != own} arrays[v]`` elementwise, formed without cancellation (the others
+    added, never the total less one's own): ``0.0`` for one UAV."""
+    total = np.where(own == 0, 0.0, arrays[0])
+    for v in range(1, arrays.shape[0]):
+        total = total + np.where(own == v, 0.0, arrays[v])
+    return total
 
 
 def _cell_counts(serving: NDArray[np.intp], n_tx: int) -> NDArray[np.int64]:
@@ -137,7 +153,8 @@ class FleetChannel:
         """:class:`FleetPowers` of the fleet positions whose UAV ``u`` is at point
         ``index[p, u]`` of :meth:`node_powers`' points (``index`` ``(P, U)``)."""
         s_uav, s_bh = node
-        return FleetPowers(np.moveaxis(s_uav[index], 1, 2), None if s_bh is None else s_bh[index])
+        at = np.asarray(index).T
+        return FleetPowers(s_uav[at], None if s_bh is None else s_bh[at])
 
     def powers(self, positions: ArrayLike) -> FleetPowers:
         """The powers of every UAV at fleet positions ``(P, U, 2)``."""
@@ -152,13 +169,12 @@ class FleetChannel:
             return self._relay_state(pw)
         b = self.base
         m = self.scenario.n_mbs
-        best_u = np.argmax(pw.s_uav, axis=2)  # ties: the lowest index
-        s_best_u = np.take_along_axis(pw.s_uav, best_u[..., None], axis=2)[..., 0]
+        best_u, s_best_u = _first_max(pw.s_uav)
         by_uav = s_best_u > b.s_best_mbs  # ties go to the MBS
         sir = np.where(
             by_uav,
             s_best_u / (b.s_all_mbs + _others(pw.s_uav, best_u)),
-            b.s_best_mbs / (b.s_other_mbs + pw.s_uav.sum(axis=2)),
+            b.s_best_mbs / (b.s_other_mbs + _sum(pw.s_uav)),
         )
         serving = np.where(by_uav, m + best_u, b.best_mbs)
         counts = _cell_counts(serving, m + self.n_uavs)
@@ -167,16 +183,23 @@ class FleetChannel:
     def _relay_state(self, pw: FleetPowers) -> tuple[NDArray[np.intp], Array, NDArray[np.int64]]:
         """The relay association of the module docstring."""
         assert pw.s_bh is not None
-        b, sc = self.base, self.scenario
-        n_pos, _, n_u = pw.s_uav.shape
-        m = sc.n_mbs
-        m_star, gamma_bh = backhaul_sir(pw.s_bh.reshape(-1, m))
-        m_star, gamma_bh = m_star.reshape(n_pos, n_u), gamma_bh.reshape(n_pos, n_u)
-        gamma_acc = pw.s_uav / (b.s_all_mbs[None, :, None] + _all_others(pw.s_uav))
-        e2e = self._af(gamma_bh[:, None, :], gamma_acc)  # (P, K, U)
-        via = np.argmax(e2e, axis=2)  # the UAV of best end-to-end SIR, ties the lowest
-        best_e2e = np.take_along_axis(e2e, via[..., None], axis=2)[..., 0]
-        direct = b.s_best_mbs / (b.s_other_mbs + pw.s_uav.sum(axis=2))
+        b = self.base
+        n_u, n_pos, _ = pw.s_uav.shape
+        m = self.scenario.n_mbs
+        backhaul = [backhaul_sir(pw.s_bh[u]) for u in range(n_u)]
+        m_star = np.stack([ms for ms, _ in backhaul], axis=1)  # (P, U)
+        own = np.arange(n_u)[:, None, None]
+        e2e = np.stack(
+            [
+                self._af(
+                    backhaul[u][1][:, None],
+                    pw.s_uav[u] / (b.s_all_mbs + _others(pw.s_uav, own[u])),
+                )
+                for u in range(n_u)
+            ]
+        )  # (U, P, K)
+        via, best_e2e = _first_max(e2e)  # the UAV of best end-to-end SIR, ties the lowest
+        direct = b.s_best_mbs / (b.s_other_mbs + _sum(pw.s_uav))
         relayed = best_e2e > direct
         serving = np.where(relayed, m + via, b.best_mbs)
         counts = _cell_counts(serving, m + n_u)

@@ -314,8 +314,11 @@ class Scenario:
             setv(self, name, arr)
         flo, fhi = self.flight_square
         for name in ("start", "destination"):
-            setv(self, name, self._in_flight_square(name, _point(name, getattr(self, name))))
+            setv(self, name, _point(name, getattr(self, name)))
         self._settle_fleet()
+        if not self.uavs:  # a fleet's entries are checked in it; these then go unused
+            for name in ("start", "destination"):
+                self._in_flight_square(name, getattr(self, name))
         if not (flo <= lo and hi <= fhi):
             raise ScenarioError(
                 f"flight_square [{flo:g}, {fhi:g}] must contain ue_square [{lo:g}, {hi:g}]"

@@ -473,6 +473,29 @@ def _ocp_part(
     return memory, build + iters * per_iter, detail
 
 
+def _joint_part(
+    scenario: Any, opts: Mapping[str, Any], n_steps: float, side: float, k: float, m: float
+) -> tuple[float, float, str]:
+    """Bytes, seconds and detail of the joint DP of two UAVs: ``G^2`` states, ``A_0 A_1``
+    joint moves (each UAV's own ``v_max``), the value function over ``N + 1`` layers, the
+    padded layer and two buffers, the rewards of half the states (the UAVs swap alike)."""
+    spacing = _spacing(scenario, opts)
+    moves = [
+        grid_moves((scenario.v_max if u.v_max is None else u.v_max) * scenario.delta / spacing,
+                   side)
+        for u in scenario.uavs
+    ]  # fmt: skip
+    states, joint = (side * side) ** 2, moves[0] * moves[1]
+    reach = max(1.0, min(side - 1, math.floor(scenario.v_max * scenario.delta / spacing)))
+    memory = (
+        _F * (n_steps + 2) * states  # value function and rewards
+        + _F * 3 * (side + 2 * reach) ** 4  # the padded layer, best and buffer
+        + _F * _RATE_TEMPS * 2 * EVAL_CHUNK_ELEMENTS  # one block of rewards, both UAVs
+    )
+    seconds = _S_BELLMAN * states * joint * n_steps + _S_RATE * states / 2 * k * (m + 2)
+    return memory, seconds, f"joint DP: {_count(states)} states x {_count(joint)} joint moves"
+
+
 def estimate_request(
     scenario: Any, T: float, method: str = "dp", options: Mapping[str, Any] | None = None
 ) -> Estimate:
@@ -540,6 +563,11 @@ def estimate_request(
         f"evaluation: {_count(samples)} samples x {_count(k)} UEs",
         f"network: {_count(k)} UEs x {_count(m)} MBSs",
     ]
+    if method == "dp" and len(getattr(scenario, "uavs", ())) == 2:
+        memory, secs, text = _joint_part(scenario, opts, n_steps, side, k, m)
+        parts.append(("joint DP", memory))
+        seconds += secs
+        detail.append(text)
     if method == "mip":
         arcs = nodes * moves * n_steps
         parts.append(("MIP", _MIP_BYTES_PER_ARC * arcs))
