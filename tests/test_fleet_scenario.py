@@ -157,8 +157,11 @@ def test_the_one_uav_methods_are_the_continuous_ones_and_the_mip() -> None:
 @pytest.mark.parametrize("name", ONE_UAV)
 def test_methods_for_one_uav_refuse_a_fleet_before_solving(name: str) -> None:
     sc = reference_scenario(uavs=TWO)
-    with pytest.raises(trajopt.TrajoptError, match=rf"method '{name}' cannot honour 2 UAVs"):
+    with pytest.raises(trajopt.TrajoptError) as err:
         trajopt.solve(sc, name, "pf", 240.0)
+    assert str(err.value) == (
+        f"method '{name}' cannot honour 2 UAVs (it flies at most 1); methods that can: dp"
+    )
 
 
 def test_a_fleet_in_a_small_square_leaves_the_unused_one_uav_fields_alone() -> None:

@@ -48,7 +48,7 @@ from trajopt.compare.presets import (
     default_methods,
 )
 from trajopt.errors import TrajoptError, lookup
-from trajopt.methods import get_method
+from trajopt.methods import METHODS, get_method
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
 from trajopt.motion.kinematics import (
@@ -545,6 +545,7 @@ def compare(
         record with its status; the others still run.
     """
     prob = _as_problem(problem, T, objective, constraints)
+    _refuse_fleet(prob)
     names = default_methods() if methods is None else _row_names(methods)
     for name in names:
         spec = lookup(COMPARE_METHODS, name, "comparison method")
@@ -570,6 +571,17 @@ def compare(
     return Comparison(
         prob.scenario, prob.T, prob.objective, records, results, prob.constraints, ref_name
     )
+
+
+def _refuse_fleet(prob: Problem) -> None:
+    """Refuse several UAVs: the rows, their columns and figures are one UAV's."""
+    n = len(prob.scenario.uavs)
+    if n:
+        takers = [m.name for m in METHODS.values() if m.max_uavs >= n]
+        raise TrajoptError(
+            f"compare judges one UAV per row; a fleet of {n} UAVs is solved on its own "
+            f"(solve; methods that fly it: {', '.join(takers) or 'none'})"
+        )
 
 
 def _row_names(methods: Any) -> list[str]:

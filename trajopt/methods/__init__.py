@@ -208,7 +208,8 @@ METHODS: dict[str, Method] = {
 }
 
 
-#: The columns of :func:`support_matrix`: the constraint types and the kinds of objective.
+#: The columns of :func:`support_matrix`: the constraint types, the kinds of objective and the
+#: most UAVs flown at once.
 SUPPORT_COLUMNS: tuple[str, ...] = (
     "no_fly",
     "min_rate",
@@ -216,12 +217,14 @@ SUPPORT_COLUMNS: tuple[str, ...] = (
     "energy_budget",
     "objectives",
     "energy_penalty",
+    "uavs",
 )
 
 
 def support_matrix() -> dict[str, dict[str, str]]:
     """What each registered method honours: ``{method: {column: "yes" | "no" | names}}``,
-    the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show)."""
+    the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show);
+    ``uavs`` is how many UAVs it flies (``"1"``, ``"1 to 2"``)."""
     out: dict[str, dict[str, str]] = {}
     for name, m in METHODS.items():
         row = {c: "yes" if c in m.constraints else "no" for c in SUPPORT_COLUMNS[:4]}
@@ -231,6 +234,7 @@ def support_matrix() -> dict[str, dict[str, str]]:
         if m.smooth_objectives:
             row["objectives"] += ", any smooth"
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
+        row["uavs"] = "1" if m.max_uavs == 1 else f"1 to {m.max_uavs}"
         out[name] = row
     return out
 
