@@ -17,14 +17,13 @@ __all__ = ["run_dp"]
 
 def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
     """Exact dynamic programme on the grid (docs/model.md, *The DP grid*), with the side
-    constraints and the energy penalty when the problem has them (``docs/posing.md``).
+    constraints and the energy penalty when the problem has them (``docs/posing.md``); two
+    UAVs (``scenario.uavs``) jointly (:func:`~trajopt.methods.dp_joint.run_dp_joint`).
 
     Parameters
     ----------
     spacing : float [m], optional
         Grid spacing; default ``scenario.grid_spacing`` (100 m: the paper's 169 nodes).
-
-    Two UAVs (``scenario.uavs``) are solved jointly (:func:`~.dp_joint.run_dp_joint`).
     """
     if problem.scenario.uavs:
         from trajopt.methods.dp_joint import run_dp_joint
