@@ -7,6 +7,7 @@ from typing import Any
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations.grid import GridProblem, grid_problem
+from trajopt.methods.steps import infeasible
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp import bellman
@@ -69,15 +70,7 @@ def _run_constrained(gp: GridProblem, t0: float, t1: float) -> Solution:
     try:
         sol = bellman_side(gp)
     except Infeasible as exc:
-        stats["infeasible_because"] = [str(exc)]
-        return Solution(
-            status=Status.INFEASIBLE,
-            raw_status="infeasible",
-            build_time=t1 - t0,
-            solve_time=time.perf_counter() - t1,
-            message=f"infeasible: {exc}",
-            stats=stats,
-        )
+        return infeasible(str(exc), t1 - t0, t1, stats)
     t2 = time.perf_counter()
     if gp.side.labels is not None:
         stats["resources_spent"] = {

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 from trajopt.formulations.joint_grid import joint_grid_problem
+from trajopt.methods.steps import infeasible
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp_joint import NoJointPath, bellman_joint
@@ -36,14 +37,7 @@ def run_dp_joint(problem: Problem, *, spacing: float | None = None) -> Solution:
     try:
         sol = bellman_joint(jp)
     except NoJointPath as exc:
-        return Solution(
-            status=Status.INFEASIBLE,
-            raw_status="infeasible",
-            build_time=t1 - t0,
-            solve_time=time.perf_counter() - t1,
-            message=f"infeasible: {exc}",
-            stats={**stats, "infeasible_because": [str(exc)]},
-        )
+        return infeasible(str(exc), t1 - t0, t1, stats)
     return Solution(
         status=Status.OPTIMAL,
         waypoints=sol.waypoints,

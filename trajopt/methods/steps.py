@@ -24,6 +24,7 @@ from trajopt.errors import TrajoptError
 from trajopt.formulations.smoothing import DEFAULT_BETAS
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
+from trajopt.status import Status
 
 __all__ = [
     "REFERENCE_RTOL",
@@ -36,6 +37,7 @@ __all__ = [
     "check_positive",
     "exact_objective",
     "gain",
+    "infeasible",
     "start_record",
 ]
 
@@ -130,6 +132,22 @@ def below_message(
 
 
 # ---------------------------------------------------------------------------- record
+def infeasible(
+    reason: str, build_time: float, t_solve: float, stats: Mapping[str, Any]
+) -> Solution:
+    """The :attr:`~trajopt.status.Status.INFEASIBLE` solution of a recursion that found no
+    path: ``reason`` in its message and in ``stats["infeasible_because"]``, its solve timed
+    from ``t_solve`` (a ``time.perf_counter()``) to now."""
+    return Solution(
+        status=Status.INFEASIBLE,
+        raw_status="infeasible",
+        build_time=build_time,
+        solve_time=time.perf_counter() - t_solve,
+        message=f"infeasible: {reason}",
+        stats={**stats, "infeasible_because": [reason]},
+    )
+
+
 def start_record(name: str, stats: Mapping[str, Any]) -> dict[str, Any]:
     """The head of a continuous method's ``stats``: what its start did, and its name."""
     return {**stats, "warm_start": name}

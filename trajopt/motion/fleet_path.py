@@ -7,16 +7,15 @@ Arrays are time-major with the UAV second: ``waypoints (N+1, U, 2)`` [m] at ``t_
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
-from trajopt.motion.trajectory import PiecewiseLinear, Trajectory, check_waypoints
+from trajopt.motion.trajectory import PiecewiseLinear, TimedPoints, Trajectory, check_waypoints
 
 __all__ = ["FleetPath", "check_fleet_waypoints", "check_flown", "flown"]
 
@@ -44,7 +43,7 @@ def check_fleet_waypoints(points: ArrayLike, T: float) -> tuple[NDArray[np.float
 
 
 @dataclass(frozen=True, eq=False)
-class FleetPath:
+class FleetPath(TimedPoints):
     """Several UAVs, each flying straight segments at constant speed between its waypoints.
 
     Parameters
@@ -58,7 +57,6 @@ class FleetPath:
     points: NDArray[np.float64]
     T: float
 
-    #: Its ``"type"`` in :meth:`to_dict`.
     type: ClassVar[str] = "fleet_piecewise_linear"
 
     def __post_init__(self) -> None:
@@ -66,38 +64,10 @@ class FleetPath:
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "T", T)
 
-    def __reduce__(self) -> tuple[Any, ...]:
-        return type(self), (self.points, self.T)
-
-    def to_dict(self) -> dict[str, Any]:
-        """``{"type": "fleet_piecewise_linear", "T", "points"}`` (:meth:`from_dict` reads it
-        back exactly)."""
-        return {"type": self.type, "T": self.T, "points": self.points.tolist()}
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> FleetPath:
-        """The fleet :meth:`to_dict` wrote."""
-        return cls(data["points"], data["T"])
-
-    @property
-    def waypoints(self) -> NDArray[np.float64]:
-        """``(N+1, U, 2)`` [m]."""
-        return self.points
-
-    @property
-    def n_steps(self) -> int:
-        """N."""
-        return self.points.shape[0] - 1
-
     @property
     def n_uavs(self) -> int:
         """U."""
         return self.points.shape[1]
-
-    @property
-    def times(self) -> NDArray[np.float64]:
-        """``t_i = i T / N``, ``(N+1,)`` [s]."""
-        return np.linspace(0.0, self.T, self.n_steps + 1)
 
     @cached_property
     def members(self) -> tuple[PiecewiseLinear, ...]:

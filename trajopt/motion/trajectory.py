@@ -9,14 +9,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
 
-__all__ = ["PiecewiseLinear", "Trajectory", "check_sample_dt", "check_waypoints"]
+__all__ = ["PiecewiseLinear", "TimedPoints", "Trajectory", "check_sample_dt", "check_waypoints"]
 
 
 def check_sample_dt(sample_dt: float) -> float:
@@ -82,8 +82,48 @@ class Trajectory(Protocol):
         ...
 
 
+class TimedPoints:
+    """What flights of straight segments between timed waypoints share (one UAV's
+    :class:`PiecewiseLinear`, a fleet's :class:`~trajopt.motion.fleet_path.FleetPath`):
+    ``points`` at ``t_i = i T / N``, their file form and their clock."""
+
+    points: NDArray[np.float64]
+    T: float
+    #: Its ``"type"`` in :meth:`to_dict`.
+    type: ClassVar[str]
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # through the constructor: the copy's points are read-only too
+        return type(self), (self.points, self.T)
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"type", "T", "points"}``: what :meth:`from_dict` rebuilds it from exactly (the
+        floats' ``repr`` in JSON reads back bit for bit)."""
+        return {"type": self.type, "T": self.T, "points": self.points.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Self:
+        """The trajectory :meth:`to_dict` wrote."""
+        return cls(data["points"], data["T"])  # type: ignore[call-arg]
+
+    @property
+    def waypoints(self) -> NDArray[np.float64]:
+        """The points, ``(N+1, ...)`` [m]."""
+        return self.points
+
+    @property
+    def n_steps(self) -> int:
+        """N."""
+        return self.points.shape[0] - 1
+
+    @property
+    def times(self) -> NDArray[np.float64]:
+        """``t_i = i T / N``, ``(N+1,)`` [s]."""
+        return np.linspace(0.0, self.T, self.n_steps + 1)
+
+
 @dataclass(frozen=True, eq=False)
-class PiecewiseLinear:
+class PiecewiseLinear(TimedPoints):
     """The trajectory as flown between waypoints: straight segments at constant speed.
 
     Parameters
@@ -97,42 +137,12 @@ class PiecewiseLinear:
     points: NDArray[np.float64]
     T: float
 
-    #: Its ``"type"`` in :meth:`to_dict`.
     type: ClassVar[str] = "piecewise_linear"
 
     def __post_init__(self) -> None:
         pts, T = check_waypoints(self.points, self.T)
         object.__setattr__(self, "points", pts)
         object.__setattr__(self, "T", T)
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        # through the constructor: the copy's points are read-only too
-        return type(self), (self.points, self.T)
-
-    def to_dict(self) -> dict[str, Any]:
-        """``{"type": "piecewise_linear", "T", "points"}``: what :meth:`from_dict` rebuilds
-        it from exactly (the floats' ``repr`` in JSON reads back bit for bit)."""
-        return {"type": self.type, "T": self.T, "points": self.points.tolist()}
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> PiecewiseLinear:
-        """The trajectory :meth:`to_dict` wrote."""
-        return cls(data["points"], data["T"])
-
-    @property
-    def waypoints(self) -> NDArray[np.float64]:
-        """``(N+1, 2)`` [m]."""
-        return self.points
-
-    @property
-    def n_steps(self) -> int:
-        """N."""
-        return self.points.shape[0] - 1
-
-    @property
-    def times(self) -> NDArray[np.float64]:
-        """``t_i = i T / N``, ``(N+1,)`` [s]."""
-        return np.linspace(0.0, self.T, self.n_steps + 1)
 
     def sample(self, t: ArrayLike) -> NDArray[np.float64]:
         """Linear interpolation between waypoints at times ``t`` [s] (clipped to ``[0, T]``)."""
