@@ -270,6 +270,9 @@ def test_a_uav_off_the_grid_or_out_of_reach_is_named() -> None:
     slow = [THREE[0], {"start": [1000, 0], "destination": [0, 1000], "v_max": 13.0}]
     with pytest.raises(MissionError, match=r"UAV 1 cannot reach its destination .* 20 steps"):
         trajopt.solve(reference_scenario(uavs=slow), "dp", "pf", 152.0)
+    crawl = [THREE[0], {"start": [1000, 0], "destination": [0, 1000], "v_max": 5.0}]
+    with pytest.raises(MissionError, match=r"UAV 1: no move fits in one step"):
+        trajopt.solve(reference_scenario(uavs=crawl), "dp", "pf", 320.0)
 
 
 def test_the_recursion_raises_without_a_joint_path() -> None:

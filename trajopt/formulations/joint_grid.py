@@ -41,6 +41,7 @@ from trajopt.motion.fleet_verdict import SEPARATION_TOL_M, closest_approach
 from trajopt.util.limits import EVAL_CHUNK_ELEMENTS
 
 if TYPE_CHECKING:
+    from trajopt.model.scenario import Scenario
     from trajopt.problem.problem import Problem
 
 __all__ = ["JointGrid", "JointGridProblem", "joint_grid_problem"]
@@ -200,13 +201,13 @@ def joint_grid_problem(problem: Problem, *, spacing: float | None = None) -> Joi
     Raises
     ------
     MissionError
-        If a UAV's start or destination is not a node, or a UAV cannot reach its
-        destination in ``N`` steps on its own (naming the UAV).
+        If a UAV's start or destination is not a node, no move of a UAV fits in one step,
+        or a UAV cannot reach its destination in ``N`` steps on its own (naming the UAV).
     """
     sc = problem.scenario
     fleet = fleet_of(sc)
     members = [fleet.member(sc, u) for u in range(fleet.n)]
-    grids = tuple(Grid.from_scenario(m, spacing=spacing) for m in members)
+    grids = tuple(_grid_of(u, m, spacing) for u, m in enumerate(members))
     ends = []
     for u, (m, g) in enumerate(zip(members, grids, strict=True)):
         a = g.index_of(m.start, f"uavs[{u}].start")
@@ -224,6 +225,14 @@ def joint_grid_problem(problem: Problem, *, spacing: float | None = None) -> Joi
     start = (ends[0][0], ends[1][0])
     destination = (ends[0][1], ends[1][1])
     return JointGridProblem(jg, problem.n_steps, start, destination, rewards)
+
+
+def _grid_of(u: int, member: Scenario, spacing: float | None) -> Grid:
+    """UAV ``u``'s grid (its own moves), a refusal naming the UAV."""
+    try:
+        return Grid.from_scenario(member, spacing=spacing)
+    except MissionError as exc:
+        raise MissionError(f"UAV {u}: {exc}") from None
 
 
 def _joint_rewards(problem: Problem, nodes: NDArray[np.float64]) -> NDArray[np.float64]:
