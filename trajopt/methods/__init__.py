@@ -59,6 +59,12 @@ class Method:
     max_uavs : int
         The most UAVs it flies at once (1: the one-UAV form only; docs/model.md, *Several
         UAVs*).
+    on_grid : bool
+        Whether it solves on the DP grid, and so needs ``T`` a whole multiple of ``delta``
+        (its moves are the grid's in one ``delta``) and the start and destination on its
+        nodes; the others take any endpoints in the flight square and any ``T >= T_min``,
+        in ``ceil(T / delta)`` steps of ``T / N``
+        (:meth:`~trajopt.model.scenario.Scenario.steps`, ``docs/offgrid.md``).
     """
 
     name: str
@@ -72,6 +78,7 @@ class Method:
     energy_penalty: bool = False
     smooth_objectives: bool = False
     max_uavs: int = 1
+    on_grid: bool = False
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -101,6 +108,8 @@ class Method:
         n_uavs = max(1, len(problem.scenario.uavs))
         if n_uavs > self.max_uavs:
             return f"{n_uavs} UAVs (it flies at most {self.max_uavs})"
+        if self.on_grid and (note := problem.steps_note()) is not None:
+            return note
         obj = problem.objective_fn
         if n_uavs > 1 and problem.constraints:  # no method holds them for a fleet yet
             return f"the constraint {problem.constraints[0].label()} with several UAVs"
@@ -164,6 +173,7 @@ METHODS: dict[str, Method] = {
         objectives=None,
         energy_penalty=True,
         max_uavs=2,
+        on_grid=True,
     ),
     "ipopt": Method(
         "ipopt",
@@ -190,6 +200,7 @@ METHODS: dict[str, Method] = {
         "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, plus "
         "QoS, no-fly, path-length and hover budgets and the long-term PF objective",
         claim="grid-optimum",
+        on_grid=True,
     ),
     "sca": Method(
         "sca",
