@@ -17,6 +17,7 @@ from trajopt.compare import compare
 from trajopt.methods import METHODS, SUPPORT_COLUMNS, Method, support_matrix
 from trajopt.result import Solution
 from trajopt.status import Status
+from trajopt.util.limits import estimate_request
 
 TWO = [
     {"start": [0.0, 0.0], "destination": [1000.0, 1000.0]},
@@ -81,3 +82,15 @@ def test_cli_solves_a_fleet_file(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert main(["solve", str(scen), "--method", "ocp"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and err.endswith("methods that can: dp")
+
+
+def test_a_joint_grid_too_large_is_refused_before_it_is_built() -> None:
+    """On a 20 m grid two UAVs make 3721^2 joint states: refused by its estimate, naming the
+    joint DP's size and a spacing that fits, before anything is allocated."""
+    fleet = reference_scenario(uavs=TWO)
+    est = estimate_request(fleet, 240.0, "dp", {"spacing": 20.0})
+    assert "joint DP: 1.38e+07 states" in est.detail
+    with pytest.raises(trajopt.TrajoptError, match=r"joint DP: .* fits: spacing >= "):
+        trajopt.solve(fleet, "dp", "pf", 240.0, spacing=20.0, max_seconds=600.0)
+    one = estimate_request(reference_scenario(), 240.0, "dp", {"spacing": 20.0})
+    assert "joint DP" not in one.detail and one.seconds < est.seconds / 1000

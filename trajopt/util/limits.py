@@ -481,13 +481,11 @@ def _joint_part(
     joint moves (each UAV's own ``v_max``), the value function over ``N + 1`` layers, the
     padded layer and two buffers, the rewards of half the states (the UAVs swap alike)."""
     spacing = _spacing(scenario, opts)
-    moves = [
-        grid_moves((scenario.v_max if u.v_max is None else u.v_max) * scenario.delta / spacing,
-                   side)
-        for u in scenario.uavs
-    ]  # fmt: skip
+    steps = [(scenario.v_max if u.v_max is None else u.v_max) * scenario.delta / spacing
+             for u in scenario.uavs]  # fmt: skip
+    moves = [grid_moves(r, side) for r in steps]
     states, joint = (side * side) ** 2, moves[0] * moves[1]
-    reach = max(1.0, min(side - 1, math.floor(scenario.v_max * scenario.delta / spacing)))
+    reach = max(1.0, min(side - 1, math.floor(max(steps))))  # the padding of the layer
     memory = (
         _F * (n_steps + 2) * states  # value function and rewards
         + _F * 3 * (side + 2 * reach) ** 4  # the padded layer, best and buffer
