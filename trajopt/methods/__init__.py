@@ -56,6 +56,9 @@ class Method:
     smooth_objectives : bool
         Whether it takes any additive objective that carries its own smooth form
         (:attr:`~trajopt.problem.objectives.Objective.smooth`).
+    max_uavs : int
+        The most UAVs it flies at once (1: the one-UAV form only; docs/model.md, *Several
+        UAVs*).
     on_grid : bool
         Whether it solves on the DP grid, and so needs ``T`` a whole multiple of ``delta``
         (its moves are the grid's in one ``delta``) and the start and destination on its
@@ -74,6 +77,7 @@ class Method:
     objectives: frozenset[str] | None = frozenset({"pf", "sum", "p5"})
     energy_penalty: bool = False
     smooth_objectives: bool = False
+    max_uavs: int = 1
     on_grid: bool = False
 
     @cached_property
@@ -101,9 +105,16 @@ class Method:
 
     def refusal(self, problem: Problem) -> str | None:
         """What of ``problem`` the method cannot honour, in a few words (None: it takes it)."""
+        n_uavs = max(1, len(problem.scenario.uavs))
+        if n_uavs > self.max_uavs:
+            return f"{n_uavs} UAVs (it flies at most {self.max_uavs})"
         if self.on_grid and (note := problem.steps_note()) is not None:
             return note
         obj = problem.objective_fn
+        if n_uavs > 1 and problem.constraints:  # no method holds them for a fleet yet
+            return f"the constraint {problem.constraints[0].label()} with several UAVs"
+        if n_uavs > 1 and obj.energy_weight:
+            return f"the energy-penalised objective {obj.name!r} with several UAVs"
         if obj.energy_weight and not self.energy_penalty:
             return f"the energy-penalised objective {obj.name!r}"
         if self.objectives is None:
@@ -156,11 +167,12 @@ METHODS: dict[str, Method] = {
         "dp",
         "trajopt.methods.dp:run_dp",
         "exact dynamic programme on the grid (the reference); no-fly zones, path-length and "
-        "energy budgets and energy penalties exactly",
+        "energy budgets and energy penalties exactly; two UAVs jointly, kept apart as flown",
         claim="grid-optimum",
         constraints=frozenset({"no_fly", "max_path_length", "energy_budget"}),
         objectives=None,
         energy_penalty=True,
+        max_uavs=2,
         on_grid=True,
     ),
     "ipopt": Method(
@@ -207,7 +219,8 @@ METHODS: dict[str, Method] = {
 }
 
 
-#: The columns of :func:`support_matrix`: the constraint types and the kinds of objective.
+#: The columns of :func:`support_matrix`: the constraint types, the kinds of objective and the
+#: most UAVs flown at once.
 SUPPORT_COLUMNS: tuple[str, ...] = (
     "no_fly",
     "min_rate",
@@ -215,12 +228,14 @@ SUPPORT_COLUMNS: tuple[str, ...] = (
     "energy_budget",
     "objectives",
     "energy_penalty",
+    "uavs",
 )
 
 
 def support_matrix() -> dict[str, dict[str, str]]:
     """What each registered method honours: ``{method: {column: "yes" | "no" | names}}``,
-    the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show)."""
+    the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show);
+    ``uavs`` is how many UAVs it flies (``"1"``, ``"1 to 2"``)."""
     out: dict[str, dict[str, str]] = {}
     for name, m in METHODS.items():
         row = {c: "yes" if c in m.constraints else "no" for c in SUPPORT_COLUMNS[:4]}
@@ -230,6 +245,7 @@ def support_matrix() -> dict[str, dict[str, str]]:
         if m.smooth_objectives:
             row["objectives"] += ", any smooth"
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
+        row["uavs"] = "1" if m.max_uavs == 1 else f"1 to {m.max_uavs}"
         out[name] = row
     return out
 
