@@ -138,12 +138,12 @@ def test_the_mip_takes_the_labelled_path_and_equals_brute_force() -> None:
 
 
 @pytest.mark.parametrize("n_rows", [0, 1, 2, 3])
-def test_dominance_removes_only_dominated_labels(n_rows: int) -> None:
+@pytest.mark.parametrize("n", [2, 3, 400, 1000])
+def test_dominance_removes_only_dominated_labels(n_rows: int, n: int) -> None:
     """Random labels at a few waypoints, against the pairwise definition: a label goes only
     if another at its waypoint has ``v' >= v`` and ``s' <= s``; every Pareto point keeps one
-    of its labels; with one row or none, exactly one label of each Pareto point stays."""
-    rng = np.random.default_rng(n_rows)
-    n = 400
+    of its labels; with two rows or fewer, exactly one label of each Pareto point stays."""
+    rng = np.random.default_rng(n_rows + n)
     head = rng.integers(0, 5, n)
     v = rng.integers(0, 12, n).astype(float)  # ties on purpose
     s = rng.integers(0, 12, (n, n_rows)).astype(float)
@@ -154,8 +154,8 @@ def test_dominance_removes_only_dominated_labels(n_rows: int) -> None:
     equal = same & (v[:, None] == v[None, :]) & np.all(s[:, None] == s[None, :], axis=2)
     dominated = (weakly & ~equal).any(axis=0)  # some label is at least as good, and better
     assert (equal & kept[:, None]).any(axis=0)[~dominated].all(), "a Pareto point went"
-    assert dominated.any() and 0 < kept.sum() < n
-    if n_rows <= 1:
+    assert 0 < kept.sum() and (dominated.any() or n < 10)
+    if n_rows <= 2:
         assert not kept[dominated].any(), "a dominated label stayed"
         assert (equal & kept[:, None] & kept[None, :]).sum() == kept.sum(), "twins stayed"
 

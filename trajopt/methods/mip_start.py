@@ -179,7 +179,7 @@ def _note(use_dp: bool, takes_start: bool, backend: str, none: bool, broken: lis
         return f"not passed: {backend} takes no MIP start through CVXPY"
     if none:
         held = "constraints" if labelled else "zones and budgets"
-        return f"not passed: {dp} finds no path within the {held}"
+        return f"not passed: {dp} found no path within the {held}"
     if broken:
         return f"not passed: {dp} path violates {', '.join(broken)}"
     return ("labelled DP" if labelled else "DP") + " path passed as MIP start"

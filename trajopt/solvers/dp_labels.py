@@ -15,7 +15,9 @@ goes when
   that keeps the rows has ``w(p) \le w(p) - \lambda^\top (K x_p - B + s)``), for a few
   ``\lambda \ge 0`` around the minimiser of the Lagrangian dual
   (:func:`~trajopt.formulations.mip_prune.multipliers`);
-* another label at its waypoint dominates it: ``v' \ge v`` and ``s' \le s``.
+* another label at its waypoint dominates it: ``v' \ge v`` and ``s' \le s`` (exactly with
+  one or two rows, by a running minimum and by divide and conquer; with more, against a
+  few better labels only).
 
 A row every completion keeps (``s_j + \overline{K}_j(i, g) \le B_j``, the most to go) no
 longer tells labels apart: its ``s_j`` is set to the level ``B_j - \overline{K}_j(i, g)``
@@ -32,9 +34,11 @@ for all of them, being optimal with fewer); most floors of a
 every row, and the MIP solves the request from it.
 
 On the paper's network (seed 0, T = 240 s) one binding floor, alone or in a MinRate on
-every UE, takes 0.15-0.4 s and 14,000 to 53,000 labels, where the MIP alone needs 30 s to
-minutes (branch and bound over the Lagrangian gap of the floor); two floors binding at once
-can exceed the cap (the dominance test of several rows is partial).
+every UE, takes 0.1-0.4 s and 14,000 to 53,000 labels, where the MIP alone needs 30 s to
+minutes (branch and bound over the Lagrangian gap of the floor); two binding floors of the
+three worst-served UEs at 0.03 bps/Hz take 10 s and 700,000 labels (the MIP alone: over a
+minute, unproved); two floors and an energy budget exceed the cap (three rows, partial
+dominance), and the MIP branches.
 """
 
 from __future__ import annotations
@@ -50,13 +54,13 @@ from trajopt.formulations.mip_prune import multipliers
 
 __all__ = ["BEAM_WIDTH", "LABEL_CAP", "LabelPath", "best_path"]
 
-#: Most labels made over all passes (about 2 s of work at paper scale; one binding floor
-#: there needs at most 60,000).
-LABEL_CAP = 250_000
+#: Most labels made over all passes (about 10 s of work at paper scale; one binding floor
+#: there needs at most 60,000, two 700,000).
+LABEL_CAP = 1_000_000
 #: Labels kept per waypoint by the beam pass that finds the incumbent.
 BEAM_WIDTH = 4
-#: With several rows, a label is compared with this many better ones at its waypoint (a
-#: partial dominance test: it removes only dominated labels, not all of them).
+#: With three rows or more, a label is compared with this many better ones at its waypoint
+#: (a partial dominance test: it removes only dominated labels, not all of them).
 DOMINANCE_WINDOW = 4
 #: Most rounds of floors added to the rows.
 MAX_ROUNDS = 8
@@ -330,11 +334,51 @@ def _best(
         key = gid.astype(np.int64) * (h.size + 1) + rank
         prev = np.r_[-1, np.maximum.accumulate(key)[:-1]]
         return order[first | (key > prev)]
+    if s.shape[1] == 2:
+        return order[~_dominated_2(gid, s)]
     keep = np.ones(h.size, dtype=bool)
     for o in range(1, DOMINANCE_WINDOW + 1):
         dom = (h[o:] == h[:-o]) & (v[:-o] >= v[o:]) & np.all(s[:-o] <= s[o:], axis=1)
         keep[o:] &= ~dom
     return order[keep]
+
+
+def _dominated_2(gid: NDArray[np.intp], s: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Two rows: whether each label has an earlier one of its group (``gid``, sorted; within
+    it best first) that spends no more on both, by divide and conquer over the order.
+
+    At the level of half-size ``b`` the labels split into blocks of ``2 b``; a label in a
+    block's right half is dominated by one of the left half with ``s_1' <= s_1`` and
+    ``s_2' <= s_2``, found as a running minimum of ``s_2`` over the left half sorted by
+    (group, ``s_1``). Every earlier label meets each later one at exactly one level;
+    ``O(L log^2 L)``, on exact integer ranks of ``s``."""
+    n = gid.size
+    out = np.zeros(n, dtype=bool)
+    if n < 2:
+        return out
+    _, r1 = np.unique(s[:, 0], return_inverse=True)
+    _, r2 = np.unique(s[:, 1], return_inverse=True)
+    span1, span2 = np.int64(r1.max() + 1), np.int64(r2.max() + 1)
+    idx = np.arange(n, dtype=np.int64)
+    n_groups = np.int64(gid[-1] + 1)
+    b = 1
+    while b < n:
+        side = (idx // b) & 1
+        seg = (idx // (2 * b)) * n_groups + gid  # (block, group)
+        key = seg * span1 + r1
+        left, right = np.flatnonzero(side == 0), np.flatnonzero(side == 1)
+        order = left[np.argsort(key[left], kind="stable")]
+        lk, lseg = key[order], seg[order]
+        first = np.r_[True, lseg[1:] != lseg[:-1]]
+        run = np.cumsum(first) - 1  # segment index, ascending: lower offsets later
+        low = np.minimum.accumulate(r2[order] - run * span2) + run * span2
+        pos = np.searchsorted(lk, key[right], side="right") - 1
+        hit = pos >= 0
+        pos = np.maximum(pos, 0)
+        hit &= lseg[pos] == seg[right]
+        out[right] |= hit & (low[pos] <= r2[right])
+        b *= 2
+    return out
 
 
 def _backtrack(
