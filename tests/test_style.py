@@ -11,9 +11,8 @@ from problems import REPO_ROOT
 METHODS = REPO_ROOT / "trajopt" / "methods"
 #: Longest function body [lines], docstring aside: a step reads on one screen.
 MAX_BODY_LINES = 60
-#: ``path:function`` allowed over the limit. run_ocp is being restructured (with the OCP's
-#: limit verdicts); its entry goes when that lands.
-EXEMPT = {"trajopt/methods/ocp.py:run_ocp"}
+#: ``path:function`` allowed over the limit: none.
+EXEMPT: set[str] = set()
 
 
 def long_functions(source: str, max_lines: int = MAX_BODY_LINES) -> list[tuple[str, int]]:

@@ -66,6 +66,7 @@ from trajopt.methods.steps import (
     exact_objective,
     gain,
     start_record,
+    violation,
 )
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
@@ -74,15 +75,6 @@ from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = ["run_ipopt", "solve_stage"]
-
-
-def _violation(tr: Any, x: NDArray[np.float64], g: NDArray[np.float64]) -> float:
-    """Largest violation of the bounds (relative to the square's width) and of ``g <= 0``."""
-    b = tr.bounds()
-    width = (tr.scenario.flight_square[1] - tr.scenario.flight_square[0]) / 1000.0
-    vb = np.max(np.maximum(b["lbx"] - x, x - b["ubx"]), initial=0.0) / width
-    vg = np.max(np.maximum(g - b["ubg"], b["lbg"] - g), initial=0.0)
-    return float(max(vb, vg, 0.0))
 
 
 def solve_stage(
@@ -141,7 +133,7 @@ def solve_stage(
         waypoints=wp,
         surrogate=tr.surrogate_value(out.x, p),
         exact=exact,
-        violation=_violation(tr, out.x, out.g),
+        violation=violation(tr.scenario, out.x, out.g, tr.bounds()),
         start=start,
         stats={
             "t_wall_total": out.stats.get("t_wall_total"),

@@ -7,17 +7,21 @@ solved by an NLP backend through the continuation of :mod:`trajopt.methods.conti
 (soft to sharp ``beta``, primal-dual warm starts, the ``p5`` frozen-rank stage, never below
 the start on the exact continuous metric). After every solve the flight is judged by the
 verdict of :mod:`trajopt.motion.kinematics` (every 0.05 s) and, where it exceeds a limit
-between the rows, that limit is tightened and the stage solved again. The result's
-``trajectory`` is the transcription's own flight
+between the rows, that limit is tightened and the stage solved again (the polish). The
+result's ``trajectory`` is the transcription's own flight
 (:class:`trajopt.motion.ocp_trajectory.OCPTrajectory`), and ``stats["within_limits"]`` the
 verdict on it, as ``trajopt compare`` gives it. See ``docs/ocp.md``.
+
+The pipeline of :func:`run_ocp`: check the options, build the programme, start (the flight a
+run starts from, read off as the programme's point), solve by continuation (each stage
+polished), evaluate the best stage's flight, report.
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,7 +35,12 @@ from trajopt.formulations.ocp import (
     build,
 )
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
-from trajopt.methods.continuation import StageResult, failed_status, run_continuation
+from trajopt.methods.continuation import (
+    Continuation,
+    StageResult,
+    failed_status,
+    run_continuation,
+)
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
     clip_controls,
@@ -44,15 +53,24 @@ from trajopt.methods.ocp_flight import (
     start_trajectory,
 )
 from trajopt.methods.starts import flight_start
-from trajopt.methods.steps import check_betas as _check_betas
-from trajopt.methods.steps import check_int as _check_int
+from trajopt.methods.steps import (
+    Clock,
+    below_message,
+    check_betas,
+    check_bool,
+    check_int,
+    check_positive,
+    gain,
+    start_record,
+    violation,
+)
 from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import VEHICLES
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
-from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
+from trajopt.solvers.nlpsol import NLPOutcome, NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = ["LIMIT_MARGIN", "MAX_TIGHTEN", "run_ocp"]
@@ -61,111 +79,9 @@ __all__ = ["LIMIT_MARGIN", "MAX_TIGHTEN", "run_ocp"]
 LIMIT_MARGIN = 1e-4
 #: How many times a stage is tightened and solved again when its flight exceeds a limit.
 MAX_TIGHTEN = 4
-
-
-def _violation(
-    pr: OCPProgramme, x: NDArray[np.float64], g: NDArray[np.float64], b: Mapping[str, Any]
-) -> float:
-    """Largest violation of the bounds (relative to the square's width, in scaled units)
-    and of the rows of ``g`` (scaled)."""
-    width = (pr.scenario.flight_square[1] - pr.scenario.flight_square[0]) / 1000.0
-    vb = np.max(np.maximum(b["lbx"] - x, x - b["ubx"]), initial=0.0) / width
-    vg = np.max(np.maximum(g - b["ubg"], b["lbg"] - g), initial=0.0)
-    return float(max(vb, vg, 0.0))
-
-
-class _Runner:
-    """One run's state: the programme, the solver, the limits' caps (tightened as needed)."""
-
-    def __init__(
-        self, problem: Problem, pr: OCPProgramme, spec: NLPSolver, start: Any,
-        max_iter: int, verbose: bool, solver_options: dict[str, Any],
-    ) -> None:  # fmt: skip
-        self.problem, self.pr, self.spec, self.start = problem, pr, spec, start
-        self.max_iter, self.verbose, self.solver_options = max_iter, verbose, solver_options
-        self.caps = np.full((3, pr.n), 1.0 - LIMIT_MARGIN)  # per interval, tightened as needed
-        self.square_margin = 0.0
-        self.limits = pr.scaling.limits
-        self.n_tightened = 0
-        # A structure-exploiting backend reads the plain symbolic NLP.
-        self.programme = pr.plain if spec.structure_options is not None else pr
-
-    def exact(self, traj: Trajectory) -> float:
-        return continuous_metric(self.problem, traj)
-
-    def weights(self, center: Any, x0: Any) -> NDArray[np.float64]:
-        """Frozen-rank weights ``(n_q, K)`` at the quadrature points of a point."""
-        x = center.x if isinstance(center, StageResult) else x0
-        pos = self.pr.positions(x)
-        return rank_weights(self.problem, np.vstack([pos, pos[-1:]]))
-
-    def __call__(
-        self, x0: Any, lx: Any, lg: Any, *, mode: str, beta: float, tol: float, start: str,
-        ranked: bool = False, center: Any = None, radius: float | None = None,
-    ) -> StageResult:  # fmt: skip
-        pr = self.pr
-        ranked = ranked and pr.n_weights > 0
-        weights = self.weights(center, x0) if ranked else None
-        center_m = None
-        if radius is not None:
-            ref = center.x if isinstance(center, StageResult) else self.start
-            center_m = np.asarray(ref, float)[pr.ix_state[:, :2]] * 1000.0
-        total_iter, total_time = 0, 0.0
-        for attempt in range(MAX_TIGHTEN + 1):
-            p = pr.params(beta, TAU_SCALE / beta, 0.0 if ranked else 1.0, self.caps, weights)
-            b = pr.bounds(self.caps, self.square_margin, center_m, radius, fix_aux=ranked)
-            out = solve_nlp(
-                self.programme, self.spec, x0=x0, p=p, bounds=b, mode=mode, max_iter=self.max_iter,
-                tol=tol, lam_x0=lx, lam_g0=lg, verbose=self.verbose, options=self.solver_options,
-            )  # fmt: skip
-            total_iter += out.iterations
-            total_time += out.time
-            if out.x is None or not np.all(np.isfinite(out.x)):
-                bad = out.status if out.status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR
-                return StageResult.empty(beta, bad, out.raw_status, total_iter, total_time, start)
-            traj = pr.trajectory(out.x)
-            rep = flown_report(traj, self.limits)
-            excess, per = rep["excess"], rep["interval_excess"]
-            over = square_overshoot(pr, rep["positions"])
-            bad = per > LIMIT_RTOL
-            if (not bad.any() and over <= 1e-9) or attempt == MAX_TIGHTEN:
-                break
-            # Between the rows the flight exceeds a limit: tighten that limit on the
-            # intervals where it does, by the excess seen, and solve again from here.
-            self.caps[bad] *= (1.0 - LIMIT_MARGIN) / (1.0 + per[bad])
-            if over > 1e-9:
-                self.square_margin += over + 1e-3
-            self.n_tightened += 1
-            x0, lx, lg, mode = out.x, out.lam_x, out.lam_g, "warm"
-        flown_excess = max(max(excess.values()), over / 1000.0, 0.0)
-        violation = max(_violation(pr, out.x, out.g, b), flown_excess)
-        return StageResult(
-            beta=beta, status=out.status, raw_status=out.raw_status, iterations=total_iter,
-            time=total_time, x=out.x, lam_x=out.lam_x, lam_g=out.lam_g,
-            waypoints=traj.waypoints, surrogate=pr.surrogate_value(out.x, p),
-            exact=self.exact(traj), violation=violation, start=start,
-            stats={"attempts": attempt + 1, "max_defect": pr.max_defect(out.x),
-                   "flown": {k: v for k, v in rep.items()
-                             if k not in ("positions", "interval_excess")}},
-        )  # fmt: skip
-
-
-# ---------------------------------------------------------------------------- the method
 #: The OCP transcriptions that are stage-wise (states and controls per stage, gaps ordered
 #: stage by stage): what a structure-exploiting backend (fatrop) can run.
 STAGEWISE: tuple[str, ...] = ("multiple-shooting",)
-
-
-def _solver_for(name: str, transcription: str) -> NLPSolver:
-    spec = get_nlp_solver(name)
-    # General NLP solvers run any programme; a structure-exploiting one only stage-wise ones.
-    if spec.structure_options is not None and transcription not in STAGEWISE:
-        raise TrajoptError(
-            f"solver {name!r} needs a stage-wise programme: of the OCP transcriptions only "
-            f"{', '.join(STAGEWISE)}, not {transcription!r}; pass "
-            f"transcription={STAGEWISE[0]!r} or solver='ipopt'"
-        )
-    return spec
 
 
 def run_ocp(
@@ -224,71 +140,233 @@ def run_ocp(
         compare`` gives it), ``max_defect``, ``h``, ``n_intervals``,
         ``start_value``, ``gain_over_start``.
     """
-    t_start = time.perf_counter()
+    clock = Clock()
+    opts = _check(
+        problem, vehicle=vehicle, transcription=transcription, h=h, end_at_rest=end_at_rest,
+        substeps=substeps, solver=solver, betas=betas, max_iter=max_iter, tol=tol,
+        verbose=verbose, solver_options=solver_options,
+    )  # fmt: skip
+    with clock.build():
+        pr = build(problem.scenario, problem.T, problem.objective, opts.vehicle,
+                   opts.transcription, opts.h, opts.end_at_rest, opts.substeps)  # fmt: skip
+    start = _start(problem, pr, warm_start, opts.end_at_rest)
+    runner = _Runner(problem, pr, opts, start.x)
+    cont = run_continuation(
+        runner, start.x, opts.schedule, tol=opts.tol, first_mode="cold", start_name=start.name,
+        reference=start.reference, ranked=pr.n_weights > 0, start_center="start",
+    )  # fmt: skip
+    stats = _stats(pr, opts, start, runner, cont.stages)
+    return clock.solution(**_report(problem, pr, opts, start, cont, stats))
+
+
+# ---------------------------------------------------------------------------- check
+@dataclass(frozen=True)
+class _Options:
+    """The options of one :func:`run_ocp` call, checked."""
+
+    vehicle: str
+    transcription: str
+    h: Any
+    end_at_rest: bool
+    substeps: int | None
+    solver: str
+    spec: NLPSolver
+    schedule: tuple[float, ...]
+    max_iter: int
+    tol: float
+    verbose: bool
+    solver_options: dict[str, Any]
+
+
+def _check(
+    problem: Problem, *, vehicle: str, transcription: str, h: Any, end_at_rest: Any,
+    substeps: Any, solver: str, betas: Any, max_iter: Any, tol: Any, verbose: Any,
+    solver_options: Any,
+) -> _Options:  # fmt: skip
+    """Check :func:`run_ocp`'s options (bad input: :class:`TrajoptError`) before anything is
+    built (``h`` by the build)."""
     lookup(VEHICLES, vehicle, "vehicle")
     lookup(OCP_TRANSCRIPTIONS, transcription, "OCP transcription")
     spec = _solver_for(solver, transcription)
-    for name, flag in (("verbose", verbose), ("end_at_rest", end_at_rest)):
-        if not isinstance(flag, bool | np.bool_):
-            raise TrajoptError(f"{name} must be true or false; got {flag!r}")
-    schedule = _check_betas(betas, problem.objective)
-    max_iter = _check_int("max_iter", max_iter, 1)
-    if not (isinstance(tol, int | float) and math.isfinite(tol) and tol > 0):
-        raise TrajoptError(f"tol must be a positive number; got {tol!r}")
+    verbose = check_bool("verbose", verbose)
+    end_at_rest = check_bool("end_at_rest", end_at_rest)
+    schedule = check_betas(betas, problem.objective)
+    max_iter = check_int("max_iter", max_iter, 1)
+    tol = check_positive("tol", tol)
     if substeps is not None:
-        substeps = _check_int("substeps", substeps, 1)
+        substeps = check_int("substeps", substeps, 1)
     options = check_solver_options(spec, solver_options)
-    t0 = time.perf_counter()
-    pr = build(problem.scenario, problem.T, problem.objective, vehicle, transcription, h,
-               bool(end_at_rest), substeps)  # fmt: skip
-    build_time = time.perf_counter() - t0
+    return _Options(
+        vehicle, transcription, h, end_at_rest, substeps, solver, spec, schedule, max_iter,
+        tol, verbose, options,
+    )  # fmt: skip
 
-    limits = pr.scaling.limits
-    warm_start, given = flight_start(problem, warm_start, vehicle)  # a file, samples, states
-    traj0, start_name, start_stats = start_trajectory(problem, warm_start)
-    start_name = given or start_name
-    if start_name in ("dp", "ipopt"):
+
+def _solver_for(name: str, transcription: str) -> NLPSolver:
+    """The backend ``name``; a structure-exploiting one only for a stage-wise programme."""
+    spec = get_nlp_solver(name)
+    if spec.structure_options is not None and transcription not in STAGEWISE:
+        raise TrajoptError(
+            f"solver {name!r} needs a stage-wise programme: of the OCP transcriptions only "
+            f"{', '.join(STAGEWISE)}, not {transcription!r}; pass "
+            f"transcription={STAGEWISE[0]!r} or solver='ipopt'"
+        )
+    return spec
+
+
+# ---------------------------------------------------------------------------- start
+@dataclass(frozen=True)
+class _Start:
+    """Where a run starts: the flight ``traj``, its name, what it did (``stats``), the
+    programme's point ``x`` read off it, its exact continuous metric ``value``, whether it
+    keeps the limits as flown (``flyable``), and the value the result must not end below
+    (``reference``: ``value`` when it does, else None)."""
+
+    traj: Trajectory
+    name: str
+    stats: dict[str, Any]
+    x: NDArray[np.float64]
+    value: float
+    flyable: bool
+    reference: float | None
+
+
+def _start(problem: Problem, pr: OCPProgramme, warm_start: Any, end_at_rest: bool) -> _Start:
+    """The :class:`_Start` of ``warm_start`` (a DP or NLP start drawn into the limits)."""
+    warm_start, given = flight_start(problem, warm_start, pr.vehicle.name)
+    traj0, name, stats = start_trajectory(problem, warm_start)
+    name = given or name
+    if name in ("dp", "ipopt"):
         # A Bezier curve keeps V_max but not always a_max: make the start flyable.
-        traj0, lam = into_limits(traj0, pr, limits)
-        start_stats["start_blend"] = lam
-    states, controls, mid = start_point(pr, traj0)
+        traj0, stats["start_blend"] = into_limits(traj0, pr, pr.scaling.limits)
+    value = continuous_metric(problem, traj0)
+    keeps = flyable(traj0, pr, pr.scaling.limits) and not end_at_rest
+    x = _start_point(problem, pr, traj0, end_at_rest)
+    return _Start(traj0, name, stats, x, value, keeps, value if keeps else None)
+
+
+def _start_point(
+    problem: Problem, pr: OCPProgramme, traj: Trajectory, end_at_rest: bool
+) -> NDArray[np.float64]:
+    """The programme's primal point on ``traj``: its states and controls (clipped into the
+    limits; at rest at both ends if asked), the ``p5`` auxiliaries at its exact rates."""
+    states, controls, mid = start_point(pr, traj)
     if end_at_rest:
         rest = np.flatnonzero(pr.vehicle.rest_state_mask())
         states[np.ix_([0, -1], rest)] = 0.0
-    x_start = pr.pack(states, clip_controls(pr, controls), clip_controls(pr, mid))
+    x = pr.pack(states, clip_controls(pr, controls), clip_controls(pr, mid))
     if pr.n_aux:
-        rates = problem.channel.rates(pr.positions(x_start))
-        x_start[pr.ix_aux] = problem.objective_fn(rates).reshape(pr.ix_aux.shape)
-    # The start is a reference only when it is itself flyable within the limits.
-    start_value = continuous_metric(problem, traj0)
-    start_flyable = flyable(traj0, pr, limits) and not end_at_rest
-    reference = start_value if start_flyable else None
+        rates = problem.channel.rates(pr.positions(x))
+        x[pr.ix_aux] = problem.objective_fn(rates).reshape(pr.ix_aux.shape)
+    return x
 
-    runner = _Runner(problem, pr, spec, x_start, max_iter, verbose, options)
-    cont = run_continuation(
-        runner, x_start, schedule, tol=tol, first_mode="cold", start_name=start_name,
-        reference=reference, ranked=pr.n_weights > 0, start_center="start",
-    )  # fmt: skip
-    stages, best = cont.stages, cont.best
-    stats: dict[str, Any] = {
-        **start_stats,
-        "warm_start": start_name,
-        "vehicle": vehicle,
-        "transcription": transcription,
-        "solver": solver,
-        "h": float(h),
+
+# ---------------------------------------------------------------------------- solve
+class _Runner:
+    """The continuation's ``stage``: one solve of the programme, polished (the limits'
+    caps tightened where the flight exceeds them, and solved again)."""
+
+    def __init__(self, problem: Problem, pr: OCPProgramme, opts: _Options, start: Any) -> None:
+        self.problem, self.pr, self.opts, self.start = problem, pr, opts, start
+        self.caps = np.full((3, pr.n), 1.0 - LIMIT_MARGIN)  # per interval, tightened as needed
+        self.square_margin = 0.0
+        self.n_tightened = 0
+        # A structure-exploiting backend reads the plain symbolic NLP.
+        self.programme = pr.plain if opts.spec.structure_options is not None else pr
+
+    def __call__(
+        self, x0: Any, lx: Any, lg: Any, *, mode: str, beta: float, tol: float, start: str,
+        ranked: bool = False, center: Any = None, radius: float | None = None,
+    ) -> StageResult:  # fmt: skip
+        pr = self.pr
+        ranked = ranked and pr.n_weights > 0
+        weights = self._weights(center, x0) if ranked else None
+        center_m = None
+        if radius is not None:
+            ref = center.x if isinstance(center, StageResult) else self.start
+            center_m = np.asarray(ref, float)[pr.ix_state[:, :2]] * 1000.0
+        total_iter, total_time = 0, 0.0
+        for attempt in range(MAX_TIGHTEN + 1):
+            p = pr.params(beta, TAU_SCALE / beta, 0.0 if ranked else 1.0, self.caps, weights)
+            b = pr.bounds(self.caps, self.square_margin, center_m, radius, fix_aux=ranked)
+            out = self._solve(x0, lx, lg, p, b, mode, tol)
+            total_iter += out.iterations
+            total_time += out.time
+            if out.x is None or not np.all(np.isfinite(out.x)):
+                bad = out.status if out.status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR
+                return StageResult.empty(beta, bad, out.raw_status, total_iter, total_time, start)
+            traj = pr.trajectory(out.x)
+            rep = flown_report(traj, pr.scaling.limits)
+            over = square_overshoot(pr, rep["positions"])
+            if attempt == MAX_TIGHTEN or not self._polish(rep["interval_excess"], over):
+                break
+            x0, lx, lg, mode = out.x, out.lam_x, out.lam_g, "warm"  # solve again from here
+        flown_excess = max(max(rep["excess"].values()), over / 1000.0, 0.0)
+        return StageResult(
+            beta=beta, status=out.status, raw_status=out.raw_status, iterations=total_iter,
+            time=total_time, x=out.x, lam_x=out.lam_x, lam_g=out.lam_g,
+            waypoints=traj.waypoints, surrogate=pr.surrogate_value(out.x, p),
+            exact=continuous_metric(self.problem, traj),
+            violation=max(violation(pr.scenario, out.x, out.g, b), flown_excess), start=start,
+            stats={"attempts": attempt + 1, "max_defect": pr.max_defect(out.x),
+                   "flown": {k: v for k, v in rep.items()
+                             if k not in ("positions", "interval_excess")}},
+        )  # fmt: skip
+
+    def _weights(self, center: Any, x0: Any) -> NDArray[np.float64]:
+        """Frozen-rank weights ``(n_q, K)`` at the quadrature points of a point."""
+        x = center.x if isinstance(center, StageResult) else x0
+        pos = self.pr.positions(x)
+        return rank_weights(self.problem, np.vstack([pos, pos[-1:]]))
+
+    def _solve(
+        self, x0: Any, lx: Any, lg: Any, p: Any, b: Any, mode: str, tol: float
+    ) -> NLPOutcome:
+        """One solve of the programme at parameters ``p`` and bounds ``b``."""
+        o = self.opts
+        return solve_nlp(
+            self.programme, o.spec, x0=x0, p=p, bounds=b, mode=mode, max_iter=o.max_iter,
+            tol=tol, lam_x0=lx, lam_g0=lg, verbose=o.verbose, options=o.solver_options,
+        )  # fmt: skip
+
+    def _polish(self, per: NDArray[np.float64], over: float) -> bool:
+        """Tighten what the flight exceeds between the rows: each limit on the intervals
+        where it does, by the excess seen (``per``, ``(3, n)``), and the square by its
+        overshoot ``over`` [m]. Whether anything was (then the stage is solved again)."""
+        bad = per > LIMIT_RTOL
+        if not bad.any() and over <= 1e-9:
+            return False
+        self.caps[bad] *= (1.0 - LIMIT_MARGIN) / (1.0 + per[bad])
+        if over > 1e-9:
+            self.square_margin += over + 1e-3
+        self.n_tightened += 1
+        return True
+
+
+# ---------------------------------------------------------------------------- report
+def _stats(
+    pr: OCPProgramme, opts: _Options, start: _Start, runner: _Runner, stages: list[StageResult]
+) -> dict[str, Any]:
+    """The run's ``stats``: the start, the options, the programme, every stage, the caps."""
+    limits = pr.scaling.limits
+    return {
+        **start_record(start.name, start.stats),
+        "vehicle": opts.vehicle,
+        "transcription": opts.transcription,
+        "solver": opts.solver,
+        "h": float(opts.h),
         "n_intervals": pr.n,
         "substeps": pr.substeps,
-        "end_at_rest": bool(end_at_rest),
-        "betas": list(schedule),
+        "end_at_rest": opts.end_at_rest,
+        "betas": list(opts.schedule),
         "stages": [{**s.summary(), **s.stats} for s in stages],
         "iterations_per_stage": [s.iterations for s in stages],
         "n_stages": len(stages),
         "nlp_time_s": sum(s.time for s in stages),
         "n_x": pr.n_x,
         "n_g": pr.n_g,
-        "start_value": start_value,
-        "start_within_limits": start_flyable,
+        "start_value": start.value,
+        "start_within_limits": start.flyable,
         "limits": {
             "v_max": limits.v_max,
             "a_max": limits.a_max,
@@ -298,59 +376,81 @@ def run_ocp(
         "n_tightened_intervals": int(np.sum(runner.caps.min(axis=0) < 1.0 - LIMIT_MARGIN)),
         "n_tightened": runner.n_tightened,
     }
-    traj = None
-    message = ""
+
+
+def _report(
+    problem: Problem, pr: OCPProgramme, opts: _Options, start: _Start, cont: Continuation,
+    stats: dict[str, Any],
+) -> dict[str, Any]:  # fmt: skip
+    """The :class:`Solution`'s fields: the best stage's flight, evaluated by the verdict
+    (its facts in ``stats``), its status and message; :attr:`Status.BELOW_REFERENCE` if it
+    ends below the start."""
+    stages, best = cont.stages, cont.best
     if best is None:
         last = stages[-1]
-        status, raw = failed_status(last), last.raw_status
+        status = failed_status(last)
         if status is Status.USER_LIMIT:
-            message = f"stopped at the iteration cap (max_iter = {max_iter}) with no feasible point"
+            message = (
+                f"stopped at the iteration cap (max_iter = {opts.max_iter}) with no feasible point"
+            )
         else:
             message = f"no stage produced a feasible flight within the limits ({last.raw_status})"
-        waypoints = None
-    else:
-        status, raw = best.status, best.raw_status
-        traj = pr.trajectory(best.x)
-        waypoints = traj.waypoints
-        kin = kinematics(problem.scenario, traj)  # the verdict, as compare gives it
-        stats.update(
-            best_stage=stages.index(best),
-            objective_continuous_exact=best.exact,
-            max_defect=best.stats["max_defect"],
-            flown={k: getattr(kin, k) for k in ("sample_dt", "max_speed", "max_accel",
-                                                 "max_turn_rate_deg_s")},
-            within_limits=kin.within,
-            constraint_violation=best.violation,
-            gain_over_start=(best.exact - start_value) / abs(start_value) if start_value else None,
+        return dict(status=status, waypoints=None, raw_status=last.raw_status,
+                    iterations=_iterations(stages), message=message, stats=stats,
+                    trajectory=None)  # fmt: skip
+    traj = pr.trajectory(best.x)
+    _evaluate(problem, start, stages, best, traj, stats)
+    return dict(status=Status.BELOW_REFERENCE if cont.below else best.status,
+                waypoints=traj.waypoints, raw_status=best.raw_status,
+                iterations=_iterations(stages), message=_message(opts, start, cont),
+                stats=stats, trajectory=traj)  # fmt: skip
+
+
+def _iterations(stages: list[StageResult]) -> int:
+    return sum(s.iterations for s in stages)
+
+
+def _evaluate(
+    problem: Problem, start: _Start, stages: list[StageResult], best: StageResult,
+    traj: Trajectory, stats: dict[str, Any],
+) -> None:  # fmt: skip
+    """The best stage's facts in ``stats``: its flight judged by the verdict (as compare
+    gives it), its defect and violation, its gain over the start."""
+    kin = kinematics(problem.scenario, traj)
+    stats.update(
+        best_stage=stages.index(best),
+        objective_continuous_exact=best.exact,
+        max_defect=best.stats["max_defect"],
+        flown={k: getattr(kin, k) for k in ("sample_dt", "max_speed", "max_accel",
+                                             "max_turn_rate_deg_s")},
+        within_limits=kin.within,
+        constraint_violation=best.violation,
+        gain_over_start=gain(best.exact, start.value),
+    )  # fmt: skip
+    if "dp_value" in start.stats:
+        stats["gain_over_reference"] = stats["gain_over_start"]
+
+
+def _message(opts: _Options, start: _Start, cont: Continuation) -> str:
+    """What the status alone does not say: the best stage stopped at its cap or met only
+    the acceptable tolerances, or ended below the start."""
+    best = cont.best
+    assert best is not None
+    which = f"stage {cont.stages.index(best)} (beta = {best.beta:g})"
+    if cont.below:
+        return below_message(
+            "the best OCP stage", best.exact, start.value, metric="continuous",
+            origin="the start it came from",
+            after=", even after a sharper beta, a restart and trust regions around the start",
         )  # fmt: skip
-        if "dp_value" in start_stats:
-            stats["gain_over_reference"] = stats["gain_over_start"]
-        if status is Status.USER_LIMIT:
-            message = (
-                f"stage {stages.index(best)} (beta = {best.beta:g}) stopped at its iteration "
-                f"cap (max_iter = {max_iter}); its flight is feasible and returned"
-            )
-        elif status is Status.OPTIMAL_INACCURATE:
-            message = (
-                f"stage {stages.index(best)} (beta = {best.beta:g}) met only the solver's "
-                f"acceptable tolerances ({raw}), not tol = {tol:g}; its flight is feasible "
-                f"and returned"
-            )
-        if cont.below:
-            status = Status.BELOW_REFERENCE
-            message = (
-                f"the best OCP stage (continuous J = {best.exact:.10g}) ends below the start "
-                f"it came from ({start_value:.10g}), even after a sharper beta, a restart and "
-                f"trust regions around the start"
-            )
-    return Solution(
-        status=status,
-        waypoints=waypoints,
-        raw_status=raw,
-        iterations=sum(s.iterations for s in stages),
-        build_time=build_time,
-        solve_time=time.perf_counter() - t_start - build_time,
-        message=message,
-        stats=stats,
-        trajectory=traj,
-    )
+    if best.status is Status.USER_LIMIT:
+        return (
+            f"{which} stopped at its iteration cap (max_iter = {opts.max_iter}); its flight "
+            "is feasible and returned"
+        )
+    if best.status is Status.OPTIMAL_INACCURATE:
+        return (
+            f"{which} met only the solver's acceptable tolerances ({best.raw_status}), not "
+            f"tol = {opts.tol:g}; its flight is feasible and returned"
+        )
+    return ""

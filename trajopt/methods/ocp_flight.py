@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.ocp import OCPProgramme
 from trajopt.formulations.waypoints import line_waypoints
-from trajopt.methods.dp import run_dp
+from trajopt.methods.starts import WARM_STARTS as WAYPOINT_STARTS
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.kinematics import LIMIT_KEYS, LIMITS_RTOL, LIMITS_SAMPLE_DT, flight_samples
 from trajopt.motion.ocp_trajectory import OCPTrajectory
@@ -54,6 +54,8 @@ CHECK_DT = LIMITS_SAMPLE_DT
 LIMIT_RTOL = LIMITS_RTOL
 #: Names of the warm starts (besides a Trajectory, a Result or an (M, 2) array).
 WARM_STARTS: tuple[str, ...] = ("dp", "ipopt", "line")
+#: The DP start the waypoint methods take: the DP's waypoints, its value and statistics.
+DP_START = WAYPOINT_STARTS["dp"]
 
 
 # ---------------------------------------------------------------------------- starts
@@ -90,11 +92,8 @@ def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str
     if isinstance(warm_start, str):
         name = lookup({k: k for k in WARM_STARTS}, warm_start, "warm_start")
         if name == "dp":
-            t0 = time.perf_counter()
-            dp = run_dp(problem)
-            stats = {"dp_value": float(dp.stats["dp_value"]),
-                     "dp_time_s": time.perf_counter() - t0}  # fmt: skip
-            return BezierTrajectory(dp.waypoints, T), name, stats
+            waypoints, _, stats = DP_START(problem)
+            return BezierTrajectory(waypoints, T), name, stats
         if name == "ipopt":
             from trajopt.methods.nlp import run_ipopt
 

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations.smoothing import DEFAULT_BETAS
+from trajopt.model.scenario import Scenario
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 
@@ -37,6 +38,7 @@ __all__ = [
     "exact_objective",
     "gain",
     "start_record",
+    "violation",
 ]
 
 #: Relative slack below the reference (the DP value) still reported as "not below"
@@ -96,6 +98,18 @@ def gain(value: float, base: float | None) -> float | None:
     if base is None or not math.isfinite(base) or base == 0:
         return None
     return (value - base) / abs(base)
+
+
+def violation(
+    scenario: Scenario, x: NDArray[np.float64], g: NDArray[np.float64], b: Mapping[str, Any]
+) -> float:
+    """Largest violation of an NLP's bounds ``b`` (``lbx, ubx, lbg, ubg``) at ``x``, relative
+    to the flight square's width in km (positions are held in km), and of its rows ``g``
+    (scaled)."""
+    width = (scenario.flight_square[1] - scenario.flight_square[0]) / 1000.0
+    vb = np.max(np.maximum(b["lbx"] - x, x - b["ubx"]), initial=0.0) / width
+    vg = np.max(np.maximum(g - b["ubg"], b["lbg"] - g), initial=0.0)
+    return float(max(vb, vg, 0.0))
 
 
 # ---------------------------------------------------------------------------- verdict
