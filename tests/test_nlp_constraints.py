@@ -26,7 +26,8 @@ from trajopt.formulations.smooth_side import (
 from trajopt.formulations.surrogates import smooth_objective, soft_rate_functions, stage_functions
 from trajopt.formulations.waypoints import line_waypoints, transcription
 from trajopt.methods import METHODS
-from trajopt.methods.nlp import DP_WITHOUT_FLOORS, broken_constraints
+from trajopt.methods.nlp import broken_constraints
+from trajopt.methods.starts import DP_WITHOUT_FLOORS
 from trajopt.motion.energy import ROTARY_WING, least_energy
 from trajopt.solvers import NLP_SOLVERS
 from trajopt.status import SOLUTION_PRESENT, Status

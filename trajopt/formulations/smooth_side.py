@@ -32,6 +32,8 @@ keeps them exactly.
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -46,11 +48,13 @@ from trajopt.problem.constraints.base import Constraint
 
 __all__ = [
     "ENERGY_SQRT_EPS",
+    "GUARDED",
     "MAX_SUBNODES",
     "PATH_EPS_M",
     "SUBNODE_MARGIN_M",
     "SideRows",
     "WaypointContext",
+    "scaled_rows",
     "side_rows",
     "subnodes_for",
 ]
@@ -69,7 +73,7 @@ PATH_EPS_M = 1.0
 ENERGY_SQRT_EPS = 1e-6
 
 
-class _GuardedSqrt:
+class GuardedSqrt:
     """CasADi with ``sqrt(a)`` read as ``sqrt(a + ENERGY_SQRT_EPS)``."""
 
     def __getattr__(self, name: str) -> Any:
@@ -78,6 +82,10 @@ class _GuardedSqrt:
     @staticmethod
     def sqrt(a: Any) -> Any:
         return ca.sqrt(a + ENERGY_SQRT_EPS)
+
+
+#: The namespace a power law is written in for the NLP: CasADi, its square roots guarded.
+GUARDED = GuardedSqrt()
 
 
 def _subnode_maps(n: int, s: int) -> tuple[ca.DM, ca.DM]:
@@ -180,20 +188,31 @@ class WaypointContext:
         """``sum_i P(|d_i|^2 / delta^2) delta`` [J] (the square roots guarded)."""
         self.coupling = True
         v2 = self._sq_steps_m2() / self.dt**2
-        return ca.sum2(power_of_sq(v2, _GuardedSqrt())) * self.dt
+        return ca.sum2(power_of_sq(v2, GUARDED)) * self.dt
 
 
-def subnodes_for(constraint: Constraint, step_m: float) -> int:
+def subnodes_for(
+    constraint: Constraint,
+    step_m: float,
+    bulge: Callable[[float], float] | None = None,
+    most: int = MAX_SUBNODES,
+) -> int:
     """Points per segment for ``constraint``: 1 unless it keeps points out with a margin
     (``margin_for(spacing)``), then the fewest with a margin of at most
-    :data:`SUBNODE_MARGIN_M`, at most :data:`MAX_SUBNODES`."""
+    :data:`SUBNODE_MARGIN_M`, at most ``most``.
+
+    ``bulge(spacing)`` [m], when given, is added to the margin: how far a curved flight
+    between two points ``spacing`` apart may stray from their chord (the OCP's).
+    """
     margin_for = getattr(constraint, "margin_for", None)
     if margin_for is None:
         return 1
-    for s in range(1, MAX_SUBNODES + 1):
-        if margin_for(step_m / s) <= SUBNODE_MARGIN_M:
+    for s in range(1, most + 1):
+        spacing = step_m / s
+        margin = margin_for(spacing) if bulge is None else margin_for(spacing) + bulge(spacing)
+        if margin <= SUBNODE_MARGIN_M:
             return s
-    return MAX_SUBNODES
+    return most
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,6 +229,11 @@ class SideRows:
     stagewise : bool
         Whether every row reads one segment's points only (no capacity, length or energy):
         what a stage-structured solver can take.
+    owners : tuple of int
+        Per block, the index of its constraint in ``constraints``.
+    scales : tuple of float
+        Per block, what its rows were divided by (a value in the constraint's units is
+        ``scale`` times the row's).
     """
 
     g: Any
@@ -217,10 +241,18 @@ class SideRows:
     ub: NDArray[np.float64]
     blocks: tuple[tuple[str, int], ...]
     stagewise: bool
+    owners: tuple[int, ...] = ()
+    scales: tuple[float, ...] = ()
 
     @property
     def n(self) -> int:
         return int(self.lb.shape[0])
+
+    @property
+    def slices(self) -> list[slice]:
+        """Per block, its rows in ``g``."""
+        ends = np.cumsum([0, *(k for _, k in self.blocks)]).tolist()
+        return [slice(a, b) for a, b in itertools.pairwise(ends)]
 
 
 def side_rows(
@@ -246,29 +278,62 @@ def side_rows(
     margin
         How far inside its bounds a scaled row is held.
     """
-    gs, lbs, ubs, blocks = [], [], [], []
-    for c in constraints:
+
+    def context_of(c: Constraint) -> WaypointContext:
         sub = ctx.at(subnodes_for(c, ctx.step_m))
-        rows = c.smooth_form(sub)
+        subs.append(sub)
+        return sub
+
+    subs: list[WaypointContext] = []
+    rows = scaled_rows(constraints, context_of, x, p, x_line, margin)
+    ctx.coupling = ctx.coupling or any(sub.coupling for sub in subs)
+    return dataclasses.replace(rows, stagewise=not ctx.coupling)
+
+
+def scaled_rows(
+    constraints: Sequence[Constraint],
+    context_of: Callable[[Constraint], Any],
+    x: Any,
+    p: Sequence[Any],
+    x_ref: NDArray[np.float64],
+    margin: float,
+) -> SideRows:
+    """The rows of every constraint's smooth form, written with the primitives of
+    ``context_of(constraint)`` (a :class:`~trajopt.problem.constraints.base.SmoothContext`),
+    each block divided by its magnitude (:func:`_magnitude`, measured at ``x_ref``) and its
+    bounds tightened by ``margin``; ``stagewise`` is left False (the caller's to say).
+
+    Raises
+    ------
+    TrajoptError
+        For a constraint with no smooth form.
+    """
+    gs, lbs, ubs, blocks, owners, scales = [], [], [], [], [], []
+    for i, c in enumerate(constraints):
+        rows = c.smooth_form(context_of(c))
         if rows is None:
             raise TrajoptError(f"the constraint {c.label()} has no smooth form for the NLP")
-        ctx.coupling = ctx.coupling or sub.coupling
         for row in rows:
             g = ca.vec(ca.MX(row.g))
             k = int(g.numel())
             lb = np.broadcast_to(np.asarray(row.lb, dtype=float), (k,)).copy()
             ub = np.broadcast_to(np.asarray(row.ub, dtype=float), (k,)).copy()
-            inv = 1.0 / _magnitude(g, lb, ub, x, p, x_line)
+            scale = _magnitude(g, lb, ub, x, p, x_ref)
+            inv = 1.0 / scale
             gs.append(g * inv)
             lbs.append(np.where(np.isfinite(lb), lb * inv + margin, -np.inf))
             ubs.append(np.where(np.isfinite(ub), ub * inv - margin, np.inf))
             blocks.append((row.what, k))
+            owners.append(i)
+            scales.append(scale)
     return SideRows(
         g=ca.vertcat(*gs) if gs else ca.MX(0, 1),
         lb=np.concatenate(lbs) if lbs else np.zeros(0),
         ub=np.concatenate(ubs) if ubs else np.zeros(0),
         blocks=tuple(blocks),
-        stagewise=not ctx.coupling,
+        stagewise=False,
+        owners=tuple(owners),
+        scales=tuple(scales),
     )
 
 

@@ -54,6 +54,7 @@ __all__ = [
     "SoftRateFunctions",
     "StageFunctions",
     "Surrogate",
+    "function_name",
     "numpy_stage_hessian",
     "parametric_stage_functions",
     "shared_stage_functions",
@@ -171,7 +172,7 @@ def _build_stage(
     scenario: Scenario, objective: str | Surrogate, parametric: bool
 ) -> StageFunctions:
     sur = _surrogate(objective)
-    objective = _function_name(sur.name)
+    objective = function_name(sur.name)
     check_supported(scenario)
     r = ca.SX.sym("r", 2)
     t = ca.SX.sym("t", sur.n_aux)
@@ -205,7 +206,7 @@ def _build_stage(
     )
 
 
-def _function_name(name: str) -> str:
+def function_name(name: str) -> str:
     """``name`` as the tail of a CasADi function's name (letters, digits, single ``_``)."""
     return re.sub(r"_+", "_", re.sub(r"[^A-Za-z0-9]", "_", name)).strip("_") or "user"
 
@@ -262,7 +263,7 @@ def shared_stage_functions(
 
 @cached(64, "per (scenario, objective), as stage_functions")
 def numpy_stage_hessian(
-    scenario: Scenario, objective: str
+    scenario: Scenario, objective: str | Surrogate
 ) -> Callable[..., tuple[Any, Any, Any]] | None:
     """The stage Hessian of ``objective`` on ``scenario`` in NumPy, ``n`` positions at a
     time, where the surrogate has one (pf on a log-affine link), else None (cached).
@@ -271,7 +272,7 @@ def numpy_stage_hessian(
     (2, 2, n))``: the numbers of ``stage_functions(scenario, objective).hessian`` mapped
     over the positions, to rounding (``tests/test_numpy_stage.py``).
     """
-    sur = lookup(SURROGATES, objective, "objective")
+    sur = _surrogate(objective)
     check_supported(scenario)
     return sur.numpy_stage(scenario) if sur.numpy_stage is not None else None
 

@@ -48,7 +48,6 @@ per structure and reused across warm starts, stages and calls; only ``p`` change
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -68,21 +67,26 @@ from trajopt.methods.continuation import (
     run_continuation,
 )
 from trajopt.methods.dp import run_dp
-from trajopt.methods.starts import Start, resolve_start
+from trajopt.methods.starts import (
+    Start,
+    constrained_dp_start,
+    resolve_start,
+)
 from trajopt.methods.steps import (
     Clock,
     below_message,
+    broken,
     check_betas,
     check_bool,
     check_int,
     check_positive,
     exact_objective,
     gain,
+    side_verdicts,
     start_record,
     violation,
 )
 from trajopt.motion.trajectory import PiecewiseLinear
-from trajopt.problem.constraints import MinRate
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -163,8 +167,7 @@ def solve_stage(
 def broken_constraints(problem: Problem, waypoints: NDArray[np.float64]) -> list[str]:
     """The side constraints ``waypoints`` ``(N+1, 2)`` [m] break as flown (straight
     segments), by their exact verdicts."""
-    flown = PiecewiseLinear(waypoints, problem.T)
-    return [c.label() for c in problem.constraints if not c.check(problem, flown).satisfied]
+    return broken(side_verdicts(problem, PiecewiseLinear(waypoints, problem.T)))
 
 
 def _per_iteration(record: Any, tr: Any) -> list[float] | None:
@@ -193,39 +196,14 @@ def _dp(problem: Problem) -> float | None:
     return None if value is None else float(value)
 
 
-#: The start's name when the problem's capacity floors were dropped for the DP.
-DP_WITHOUT_FLOORS = "dp-without-floors"
-
-
 def _start(problem: Problem, warm_start: Any) -> Start:
     """Where the run starts (:func:`~trajopt.methods.starts.resolve_start`), what it was in
-    ``stats["start"]``. ``"dp"`` on a problem with side constraints is the DP of the problem
-    as posed, its reference the constrained optimum; with capacity floors (which the DP
-    cannot hold) the DP of the problem without them, claiming nothing; with no grid path,
-    the straight line."""
+    ``stats["start"]``; ``"dp"`` on a problem with side constraints is
+    :func:`~trajopt.methods.starts.constrained_dp_start`."""
     if not (isinstance(warm_start, str) and warm_start == "dp") or not problem.constraints:
         start = resolve_start(problem, warm_start)
         return dataclasses.replace(start, stats={**start.stats, "start": start.name})
-    floors = any(isinstance(c, MinRate) for c in problem.constraints)
-    grid = _without_floors(problem) if floors else problem
-    t0 = time.perf_counter()
-    dp = run_dp(grid)
-    took = time.perf_counter() - t0
-    if dp.waypoints is None:
-        line = resolve_start(problem, "line")
-        why = {"start": "line", "dp_status": str(dp.status), "dp_message": dp.message}
-        return dataclasses.replace(line, stats={**line.stats, **why, "dp_time_s": took})
-    value = float(dp.stats["dp_value"])
-    if floors:
-        stats = {"dp_value_without_floors": value, "dp_time_s": took}
-        return Start(DP_WITHOUT_FLOORS, dp.waypoints, None, {**stats, "start": DP_WITHOUT_FLOORS})
-    return Start("dp", dp.waypoints, value, {"dp_value": value, "dp_time_s": took, "start": "dp"})
-
-
-def _without_floors(problem: Problem) -> Problem:
-    """``problem`` without its capacity floors (:class:`MinRate`)."""
-    kept = tuple(c for c in problem.constraints if not isinstance(c, MinRate))
-    return Problem(problem.scenario, problem.T, problem.objective_fn, kept)
+    return constrained_dp_start(problem)
 
 
 #: ``first_init`` option -> IPOPT start mode of the first stage.

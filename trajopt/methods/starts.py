@@ -17,6 +17,7 @@ square, is stated in the start's ``stats``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -34,15 +35,18 @@ from trajopt.methods.dp import run_dp
 from trajopt.motion.ocp_trajectory import hermite
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import get_vehicle
+from trajopt.problem.constraints import MinRate
 from trajopt.problem.problem import Problem
 from trajopt.result import Result, is_saved_result
 from trajopt.util.io import read_json
 
 __all__ = [
+    "DP_WITHOUT_FLOORS",
     "WARM_STARTS",
     "RetimedFlight",
     "SampledFlight",
     "Start",
+    "constrained_dp_start",
     "flight_start",
     "resample_path",
     "resolve_start",
@@ -350,6 +354,37 @@ WARM_STARTS: dict[str, WarmStart] = {
     "line": _start_line,
     "none": lambda problem: (None, None, {}),
 }
+
+
+#: The start's name when the problem's capacity floors were dropped for the DP.
+DP_WITHOUT_FLOORS = "dp-without-floors"
+
+
+def constrained_dp_start(problem: Problem) -> Start:
+    """The DP start of a problem with side constraints, what it was in ``stats["start"]``:
+    the DP of the problem as posed, its reference the constrained optimum; with capacity
+    floors (which the DP cannot hold) the DP of the problem without them, claiming
+    nothing; with no grid path, the straight line."""
+    floors = any(isinstance(c, MinRate) for c in problem.constraints)
+    grid = _without_floors(problem) if floors else problem
+    t0 = time.perf_counter()
+    dp = run_dp(grid)
+    took = time.perf_counter() - t0
+    if dp.waypoints is None:
+        line = resolve_start(problem, "line")
+        why = {"start": "line", "dp_status": str(dp.status), "dp_message": dp.message}
+        return dataclasses.replace(line, stats={**line.stats, **why, "dp_time_s": took})
+    value = float(dp.stats["dp_value"])
+    if floors:
+        stats = {"dp_value_without_floors": value, "dp_time_s": took}
+        return Start(DP_WITHOUT_FLOORS, dp.waypoints, None, {**stats, "start": DP_WITHOUT_FLOORS})
+    return Start("dp", dp.waypoints, value, {"dp_value": value, "dp_time_s": took, "start": "dp"})
+
+
+def _without_floors(problem: Problem) -> Problem:
+    """``problem`` without its capacity floors (:class:`MinRate`)."""
+    kept = tuple(c for c in problem.constraints if not isinstance(c, MinRate))
+    return Problem(problem.scenario, problem.T, problem.objective_fn, kept)
 
 
 def _flight_of(res: Result) -> Trajectory:

@@ -2,7 +2,8 @@ r"""The steps the methods' pipelines share, written once.
 
 A method's ``run_*`` reads as a few named steps (check, build, start, solve, report). The
 ones several methods take are here: the option checks, the exact re-evaluation of
-waypoints, the relative gains, the verdict against the value a run must not end below
+waypoints, the relative gains, the side constraints' verdicts as flown, the verdict
+against the value a run must not end below
 (:attr:`~trajopt.status.Status.BELOW_REFERENCE` and its sentence), the run's clock and the
 head of its statistics record. Starts are resolved in :mod:`trajopt.methods.starts`, the
 beta continuation is :mod:`trajopt.methods.continuation`, the SCvx rules
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
@@ -23,6 +24,8 @@ from numpy.typing import NDArray
 from trajopt.errors import TrajoptError
 from trajopt.formulations.smoothing import DEFAULT_BETAS
 from trajopt.model.scenario import Scenario
+from trajopt.motion.trajectory import Trajectory
+from trajopt.problem.constraints import Verdict
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 
@@ -31,12 +34,14 @@ __all__ = [
     "Clock",
     "below",
     "below_message",
+    "broken",
     "check_betas",
     "check_bool",
     "check_int",
     "check_positive",
     "exact_objective",
     "gain",
+    "side_verdicts",
     "start_record",
     "violation",
 ]
@@ -122,6 +127,17 @@ def violation(
 
 
 # ---------------------------------------------------------------------------- verdict
+def side_verdicts(problem: Problem, flight: Trajectory) -> tuple[Verdict, ...]:
+    """Every side constraint's exact verdict on ``flight`` as flown
+    (:meth:`~trajopt.problem.constraints.base.Constraint.check`)."""
+    return tuple(c.check(problem, flight) for c in problem.constraints)
+
+
+def broken(verdicts: Sequence[Verdict]) -> list[str]:
+    """The constraints of ``verdicts`` that do not hold, by their labels."""
+    return [v.constraint for v in verdicts if not v.satisfied]
+
+
 def below(value: float, reference: float | None) -> bool:
     """Whether ``value`` ends below ``reference`` (None: none) beyond rounding
     (:data:`REFERENCE_RTOL`)."""

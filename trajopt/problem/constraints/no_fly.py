@@ -226,14 +226,19 @@ class NoFly(Constraint):
             g = (p[:, 0] - cx) ** 2 + (p[:, 1] - cy) ** 2 - (self.radius + m) ** 2
             return [SmoothRow(g, 0.0, math.inf, f"{self.label()}: points outside")]
         k, faces = SMOOTH_KAPPA, self.normals.shape[0]
-        terms = [
-            xp.exp(k * (p[:, 0] * nx + p[:, 1] * ny - b))
+        dist = [
+            k * (p[:, 0] * nx + p[:, 1] * ny - b)
             for (nx, ny), b in zip(self.normals.tolist(), self.offsets.tolist(), strict=True)
         ]
-        total = terms[0]
-        for t in terms[1:]:
-            total = total + t
-        g = xp.log(total) / k - math.log(faces) / k - m
+        # log sum exp(d_j) = d* + log sum exp(d_j - d*), d* the largest: the same function,
+        # without overflow at points hundreds of metres from a face
+        top = dist[0]
+        for d in dist[1:]:
+            top = xp.fmax(top, d)
+        total = xp.exp(dist[0] - top)
+        for d in dist[1:]:
+            total = total + xp.exp(d - top)
+        g = (top + xp.log(total)) / k - math.log(faces) / k - m
         return [SmoothRow(g, 0.0, math.inf, f"{self.label()}: points outside")]
 
     def convex_form(self) -> ConvexForm:
