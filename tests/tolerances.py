@@ -111,6 +111,11 @@ TOL: dict[str, float] = {
     # test, against the library's sum of the same terms in another order: the constraints'
     # own relative tolerance (LENGTH_RTOL, ENERGY_RTOL, QOS_RTOL).
     "budget_rel": 1e-9,
+    # The energy of a smooth flight (the OCP's) from the chords between positions sampled
+    # every 0.01 s, against the flight's own by quadrature of its velocity: the chords' speeds
+    # are O(dt^2) below the flight's; measured 3e-9 to 1.2e-8 relative below on the four
+    # vehicle and transcription pairs of the small scenario.
+    "energy_sampled_rel": 1e-7,
 }
 
 

@@ -12,6 +12,13 @@ result's ``trajectory`` is the transcription's own flight
 (:class:`trajopt.motion.ocp_trajectory.OCPTrajectory`), and ``stats["within_limits"]`` the
 verdict on it, as ``trajopt compare`` gives it. See ``docs/ocp.md``.
 
+The problem's side constraints are rows of the programme on that flight
+(:mod:`trajopt.formulations.ocp.side`), and its objective any with a smooth form
+(:func:`trajopt.formulations.surrogates.smooth_objective`). Every solve's flight is judged by
+each constraint's exact check as flown; a broken budget or floor moves its rows in and the
+stage is solved again (with the limits, in the polish), and a stage is kept only if every
+verdict holds.
+
 The pipeline of :func:`run_ocp`: check the options, build the programme, start (the flight a
 run starts from, read off as the programme's point), solve by continuation (each stage
 polished), evaluate the best stage's flight, report.
@@ -35,6 +42,7 @@ from trajopt.formulations.ocp import (
     build,
 )
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
+from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
 from trajopt.methods.continuation import (
     Continuation,
     StageResult,
@@ -52,21 +60,24 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
-from trajopt.methods.starts import flight_start
+from trajopt.methods.starts import DP_WITHOUT_FLOORS, flight_start
 from trajopt.methods.steps import (
     Clock,
     below_message,
+    broken,
     check_betas,
     check_bool,
     check_int,
     check_positive,
     gain,
+    side_verdicts,
     start_record,
     violation,
 )
 from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import VEHICLES
+from trajopt.problem.constraints import NoFly, Verdict
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -79,6 +90,8 @@ __all__ = ["LIMIT_MARGIN", "MAX_TIGHTEN", "run_ocp"]
 LIMIT_MARGIN = 1e-4
 #: How many times a stage is tightened and solved again when its flight exceeds a limit.
 MAX_TIGHTEN = 4
+#: A broken budget's or floor's rows move in by what its verdict misses and this share more.
+SIDE_SHIFT_EXTRA = 0.1
 #: The OCP transcriptions that are stage-wise (states and controls per stage, gaps ordered
 #: stage by stage): what a structure-exploiting backend (fatrop) can run.
 STAGEWISE: tuple[str, ...] = ("multiple-shooting",)
@@ -116,10 +129,12 @@ def run_ocp(
     h : float [s]
         Control step; ``T`` must be a whole multiple of it.
     warm_start : "dp", "ipopt", "line", Trajectory, Result, (M, 2) array_like or more
-        The start (:func:`start_trajectory`; files, timed samples and OCP states by
-        :func:`trajopt.methods.starts.flight_start`). The result never ends below the start's
-        exact continuous metric when the start is within the limits (else
-        :attr:`Status.BELOW_REFERENCE`).
+        The start (:func:`start_trajectory`: with side constraints, ``"dp"`` is the DP of
+        the problem as posed, or with floors the waypoint NLP's solution; files, timed
+        samples and OCP states by :func:`trajopt.methods.starts.flight_start`). The result
+        never ends below the start's exact continuous metric when the start is within the
+        limits and keeps the side constraints as flown (else
+        :attr:`Status.BELOW_REFERENCE`); a start that breaks one is named in the message.
     end_at_rest : bool
         Pin the speed at 0 at both ends (default: free end velocities).
     substeps : int, optional
@@ -138,7 +153,9 @@ def run_ocp(
         (its maxima) and ``within_limits`` (the verdict of
         :func:`trajopt.motion.kinematics.kinematics` on ``trajectory``, as ``trajopt
         compare`` gives it), ``max_defect``, ``h``, ``n_intervals``,
-        ``start_value``, ``gain_over_start``.
+        ``start_value``, ``gain_over_start``; with side constraints, each stage's
+        ``constraints_ok`` and ``constraints_broken``, ``n_side_rows``, ``side_blocks``,
+        ``start_constraints_broken`` and ``side_shift_max``.
     """
     clock = Clock()
     opts = _check(
@@ -147,13 +164,13 @@ def run_ocp(
         verbose=verbose, solver_options=solver_options,
     )  # fmt: skip
     with clock.build():
-        pr = build(problem.scenario, problem.T, problem.objective, opts.vehicle,
-                   opts.transcription, opts.h, opts.end_at_rest, opts.substeps)  # fmt: skip
+        pr = build(problem.scenario, problem.T, opts.smooth, opts.vehicle, opts.transcription,
+                   opts.h, opts.end_at_rest, opts.substeps, problem.constraints)  # fmt: skip
     start = _start(problem, pr, warm_start, opts.end_at_rest)
     runner = _Runner(problem, pr, opts, start.x)
     cont = run_continuation(
         runner, start.x, opts.schedule, tol=opts.tol, first_mode="cold", start_name=start.name,
-        reference=start.reference, ranked=pr.n_weights > 0, start_center="start",
+        reference=start.reference, ranked=pr.ranked, start_center="start",
     )  # fmt: skip
     stats = _stats(pr, opts, start, runner, cont.stages)
     return clock.solution(**_report(problem, pr, opts, start, cont, stats))
@@ -176,6 +193,7 @@ class _Options:
     tol: float
     verbose: bool
     solver_options: dict[str, Any]
+    smooth: SmoothObjective
 
 
 def _check(
@@ -187,10 +205,11 @@ def _check(
     built (``h`` by the build)."""
     lookup(VEHICLES, vehicle, "vehicle")
     lookup(OCP_TRANSCRIPTIONS, transcription, "OCP transcription")
-    spec = _solver_for(solver, transcription)
+    spec = _solver_for(solver, transcription, problem)
     verbose = check_bool("verbose", verbose)
     end_at_rest = check_bool("end_at_rest", end_at_rest)
-    schedule = check_betas(betas, problem.objective)
+    smooth = smooth_objective(problem.objective_fn)
+    schedule = check_betas(betas, smooth.schedule)
     max_iter = check_int("max_iter", max_iter, 1)
     tol = check_positive("tol", tol)
     if substeps is not None:
@@ -198,18 +217,24 @@ def _check(
     options = check_solver_options(spec, solver_options)
     return _Options(
         vehicle, transcription, h, end_at_rest, substeps, solver, spec, schedule, max_iter,
-        tol, verbose, options,
+        tol, verbose, options, smooth,
     )  # fmt: skip
 
 
-def _solver_for(name: str, transcription: str) -> NLPSolver:
-    """The backend ``name``; a structure-exploiting one only for a stage-wise programme."""
+def _solver_for(name: str, transcription: str, problem: Problem) -> NLPSolver:
+    """The backend ``name``; a structure-exploiting one only for a stage-wise programme
+    (which the side constraints' rows, after every stage, are not)."""
     spec = get_nlp_solver(name)
     if spec.structure_options is not None and transcription not in STAGEWISE:
         raise TrajoptError(
             f"solver {name!r} needs a stage-wise programme: of the OCP transcriptions only "
             f"{', '.join(STAGEWISE)}, not {transcription!r}; pass "
             f"transcription={STAGEWISE[0]!r} or solver='ipopt'"
+        )
+    if spec.structure_options is not None and problem.constraints:
+        raise TrajoptError(
+            f"solver {name!r} runs stage-wise programmes only, and the OCP holds the side "
+            "constraints in rows after every stage; use solver ipopt or sqpmethod"
         )
     return spec
 
@@ -219,8 +244,9 @@ def _solver_for(name: str, transcription: str) -> NLPSolver:
 class _Start:
     """Where a run starts: the flight ``traj``, its name, what it did (``stats``), the
     programme's point ``x`` read off it, its exact continuous metric ``value``, whether it
-    keeps the limits as flown (``flyable``), and the value the result must not end below
-    (``reference``: ``value`` when it does, else None)."""
+    keeps the limits as flown (``flyable``), the side constraints it breaks as flown
+    (``broken``), and the value the result must not end below (``reference``: ``value``
+    when it keeps both, else None)."""
 
     traj: Trajectory
     name: str
@@ -229,6 +255,11 @@ class _Start:
     value: float
     flyable: bool
     reference: float | None
+    broken: tuple[str, ...] = ()
+
+
+#: The starts drawn into the limits (a Bezier curve keeps V_max but not always a_max).
+_BLENDED = ("dp", "ipopt", DP_WITHOUT_FLOORS)
 
 
 def _start(problem: Problem, pr: OCPProgramme, warm_start: Any, end_at_rest: bool) -> _Start:
@@ -236,13 +267,14 @@ def _start(problem: Problem, pr: OCPProgramme, warm_start: Any, end_at_rest: boo
     warm_start, given = flight_start(problem, warm_start, pr.vehicle.name)
     traj0, name, stats = start_trajectory(problem, warm_start)
     name = given or name
-    if name in ("dp", "ipopt"):
-        # A Bezier curve keeps V_max but not always a_max: make the start flyable.
+    if name in _BLENDED:
         traj0, stats["start_blend"] = into_limits(traj0, pr, pr.scaling.limits)
     value = continuous_metric(problem, traj0)
     keeps = flyable(traj0, pr, pr.scaling.limits) and not end_at_rest
+    bad = tuple(broken(side_verdicts(problem, traj0)))
     x = _start_point(problem, pr, traj0, end_at_rest)
-    return _Start(traj0, name, stats, x, value, keeps, value if keeps else None)
+    ref = value if keeps and not bad else None
+    return _Start(traj0, name, stats, x, value, keeps, ref, bad)
 
 
 def _start_point(
@@ -264,12 +296,14 @@ def _start_point(
 # ---------------------------------------------------------------------------- solve
 class _Runner:
     """The continuation's ``stage``: one solve of the programme, polished (the limits'
-    caps tightened where the flight exceeds them, and solved again)."""
+    caps tightened where the flight exceeds them, a budget's or a floor's rows moved in by
+    what its exact verdict misses, and solved again)."""
 
     def __init__(self, problem: Problem, pr: OCPProgramme, opts: _Options, start: Any) -> None:
         self.problem, self.pr, self.opts, self.start = problem, pr, opts, start
         self.caps = np.full((3, pr.n), 1.0 - LIMIT_MARGIN)  # per interval, tightened as needed
         self.square_margin = 0.0
+        self.side_shift = np.zeros(pr.n_side)  # scaled, moved in as needed
         self.n_tightened = 0
         # A structure-exploiting backend reads the plain symbolic NLP.
         self.programme = pr.plain if opts.spec.structure_options is not None else pr
@@ -279,16 +313,18 @@ class _Runner:
         ranked: bool = False, center: Any = None, radius: float | None = None,
     ) -> StageResult:  # fmt: skip
         pr = self.pr
-        ranked = ranked and pr.n_weights > 0
-        weights = self._weights(center, x0) if ranked else None
+        ranked = ranked and pr.ranked
+        weights = self._weights(center, x0) if ranked else self.opts.smooth.weights
         center_m = None
         if radius is not None:
             ref = center.x if isinstance(center, StageResult) else self.start
             center_m = np.asarray(ref, float)[pr.ix_state[:, :2]] * 1000.0
         total_iter, total_time = 0, 0.0
         for attempt in range(MAX_TIGHTEN + 1):
-            p = pr.params(beta, TAU_SCALE / beta, 0.0 if ranked else 1.0, self.caps, weights)
-            b = pr.bounds(self.caps, self.square_margin, center_m, radius, fix_aux=ranked)
+            p = pr.params(beta, TAU_SCALE / beta, 0.0 if ranked else 1.0, self.caps, weights,
+                          self.opts.smooth.energy_weight)  # fmt: skip
+            b = pr.bounds(self.caps, self.square_margin, center_m, radius, fix_aux=ranked,
+                          side_shift=self.side_shift)  # fmt: skip
             out = self._solve(x0, lx, lg, p, b, mode, tol)
             total_iter += out.iterations
             total_time += out.time
@@ -298,7 +334,10 @@ class _Runner:
             traj = pr.trajectory(out.x)
             rep = flown_report(traj, pr.scaling.limits)
             over = square_overshoot(pr, rep["positions"])
-            if attempt == MAX_TIGHTEN or not self._polish(rep["interval_excess"], over):
+            verdicts = side_verdicts(self.problem, traj)
+            # rows are moved in only from a point the solver calls a solution
+            missed = verdicts if out.status in SOLUTION_PRESENT else ()
+            if attempt == MAX_TIGHTEN or not self._polish(rep["interval_excess"], over, missed):
                 break
             x0, lx, lg, mode = out.x, out.lam_x, out.lam_g, "warm"  # solve again from here
         flown_excess = max(max(rep["excess"].values()), over / 1000.0, 0.0)
@@ -308,9 +347,8 @@ class _Runner:
             waypoints=traj.waypoints, surrogate=pr.surrogate_value(out.x, p),
             exact=continuous_metric(self.problem, traj),
             violation=max(violation(pr.scenario, out.x, out.g, b), flown_excess), start=start,
-            stats={"attempts": attempt + 1, "max_defect": pr.max_defect(out.x),
-                   "flown": {k: v for k, v in rep.items()
-                             if k not in ("positions", "interval_excess")}},
+            stats=_stage_stats(pr, out.x, attempt, rep, verdicts),
+            constraints_ok=all(v.satisfied for v in verdicts) if verdicts else None,
         )  # fmt: skip
 
     def _weights(self, center: Any, x0: Any) -> NDArray[np.float64]:
@@ -329,18 +367,51 @@ class _Runner:
             tol=tol, lam_x0=lx, lam_g0=lg, verbose=o.verbose, options=o.solver_options,
         )  # fmt: skip
 
-    def _polish(self, per: NDArray[np.float64], over: float) -> bool:
+    def _polish(self, per: NDArray[np.float64], over: float, verdicts: Sequence[Verdict]) -> bool:
         """Tighten what the flight exceeds between the rows: each limit on the intervals
-        where it does, by the excess seen (``per``, ``(3, n)``), and the square by its
-        overshoot ``over`` [m]. Whether anything was (then the stage is solved again)."""
+        where it does, by the excess seen (``per``, ``(3, n)``), the square by its
+        overshoot ``over`` [m], and the rows of every budget or floor its verdict finds
+        broken. Whether anything was (then the stage is solved again)."""
         bad = per > LIMIT_RTOL
-        if not bad.any() and over <= 1e-9:
+        moved = self._move_side_rows(verdicts)
+        if not bad.any() and over <= 1e-9 and not moved:
             return False
         self.caps[bad] *= (1.0 - LIMIT_MARGIN) / (1.0 + per[bad])
         if over > 1e-9:
             self.square_margin += over + 1e-3
         self.n_tightened += 1
         return True
+
+    def _move_side_rows(self, verdicts: Sequence[Verdict]) -> bool:
+        """Move the rows of every broken budget or floor in by what its verdict misses
+        (in its units, over its rows' scale, and :data:`SIDE_SHIFT_EXTRA` more). A
+        keep-out is not moved: its margin is proven (``docs/ocp.md``), and a zone broken
+        all the same breaks the stage. Whether any row moved."""
+        side, moved = self.pr.side, False
+        for i, v in enumerate(verdicts):
+            if v.satisfied or isinstance(self.problem.constraints[i], NoFly):
+                continue
+            miss = -v.margin * (1.0 + SIDE_SHIFT_EXTRA)
+            for rows, owner, scale in zip(side.slices, side.owners, side.scales, strict=True):
+                if owner == i:
+                    self.side_shift[rows] += miss / scale
+                    moved = True
+        return moved
+
+
+def _stage_stats(
+    pr: OCPProgramme, x: NDArray[np.float64], attempt: int, rep: Mapping[str, Any],
+    verdicts: Sequence[Verdict],
+) -> dict[str, Any]:  # fmt: skip
+    """A stage's record: its solves, defect and flown maxima (and its broken constraints)."""
+    stats: dict[str, Any] = {
+        "attempts": attempt + 1,
+        "max_defect": pr.max_defect(x),
+        "flown": {k: v for k, v in rep.items() if k not in ("positions", "interval_excess")},
+    }
+    if verdicts:
+        stats["constraints_broken"] = broken(verdicts)
+    return stats
 
 
 # ---------------------------------------------------------------------------- report
@@ -375,6 +446,21 @@ def _stats(
         "caps_min": runner.caps.min(axis=1).tolist(),
         "n_tightened_intervals": int(np.sum(runner.caps.min(axis=0) < 1.0 - LIMIT_MARGIN)),
         "n_tightened": runner.n_tightened,
+        **_side_stats(pr, start, runner),
+    }
+
+
+def _side_stats(pr: OCPProgramme, start: _Start, runner: _Runner) -> dict[str, Any]:
+    """The side constraints' facts (none without them): their rows, the start's verdict,
+    how far the rows were moved in."""
+    if not pr.constraints:
+        return {}
+    side = pr.side
+    return {
+        "n_side_rows": pr.n_side,
+        "side_blocks": [{"rows": k, "what": what} for what, k in side.blocks],
+        "start_constraints_broken": list(start.broken),
+        "side_shift_max": float(np.max(runner.side_shift, initial=0.0)),
     }
 
 
@@ -395,6 +481,9 @@ def _report(
             )
         else:
             message = f"no stage produced a feasible flight within the limits ({last.raw_status})"
+        broke = sorted({c for st in stages for c in st.stats.get("constraints_broken", [])})
+        if broke:
+            message += "; the stages broke, as flown: " + ", ".join(broke)
         return dict(status=status, waypoints=None, raw_status=last.raw_status,
                     iterations=_iterations(stages), message=message, stats=stats,
                     trajectory=None)  # fmt: skip
@@ -427,7 +516,7 @@ def _evaluate(
         constraint_violation=best.violation,
         gain_over_start=gain(best.exact, start.value),
     )  # fmt: skip
-    if "dp_value" in start.stats:
+    if "dp_value" in start.stats and not start.broken:
         stats["gain_over_reference"] = stats["gain_over_start"]
 
 
@@ -452,5 +541,10 @@ def _message(opts: _Options, start: _Start, cont: Continuation) -> str:
         return (
             f"{which} met only the solver's acceptable tolerances ({best.raw_status}), not "
             f"tol = {opts.tol:g}; its flight is feasible and returned"
+        )
+    if start.broken:
+        return (
+            f"no claim against the start ({start.name}): its flight breaks, as flown, "
+            + ", ".join(start.broken)
         )
     return ""

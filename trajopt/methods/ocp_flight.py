@@ -23,11 +23,13 @@ from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.ocp import OCPProgramme
 from trajopt.formulations.waypoints import line_waypoints
 from trajopt.methods.starts import WARM_STARTS as WAYPOINT_STARTS
+from trajopt.methods.starts import constrained_dp_start
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.kinematics import LIMIT_KEYS, LIMITS_RTOL, LIMITS_SAMPLE_DT, flight_samples
 from trajopt.motion.ocp_trajectory import OCPTrajectory
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
 from trajopt.motion.vehicles import Limits
+from trajopt.problem.constraints import MinRate
 from trajopt.problem.evaluate import evaluate
 from trajopt.problem.problem import Problem
 from trajopt.result import Result
@@ -56,6 +58,11 @@ LIMIT_RTOL = LIMITS_RTOL
 WARM_STARTS: tuple[str, ...] = ("dp", "ipopt", "line")
 #: The DP start the waypoint methods take: the DP's waypoints, its value and statistics.
 DP_START = WAYPOINT_STARTS["dp"]
+#: Why a problem with capacity floors starts from the waypoint NLP's solution: the DP cannot
+#: hold them, and on the paper network the OCP from its path without them (a long hover far
+#: from the floors' UEs) was locally infeasible at every stage; from the straight line it
+#: was on 1 of 4 vehicle and transcription pairs of a small network, from the NLP on none.
+FLOORS_START = "the DP cannot hold capacity floors: the waypoint NLP of the problem is the start"
 
 
 # ---------------------------------------------------------------------------- starts
@@ -82,7 +89,10 @@ def flight_derivatives(traj: Trajectory, t: NDArray[np.float64]) -> tuple[NDArra
 def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str, dict[str, Any]]:
     """The flight a run starts from, its name, and statistics (``dp_value``...).
 
-    ``"dp"``: the DP's waypoints as Bezier control points (within ``V_max``);
+    ``"dp"``: the DP's waypoints as Bezier control points (within ``V_max``; with side
+    constraints, the DP of the problem as posed, whose name it takes:
+    :func:`~trajopt.methods.starts.constrained_dp_start`; with capacity floors, which the
+    DP cannot hold, the waypoint NLP's solution of the problem, :data:`FLOORS_START`);
     ``"ipopt"``: the same of the waypoint NLP's solution; ``"line"``: the straight line at
     constant speed; a :class:`~trajopt.motion.trajectory.Trajectory` or a
     :class:`~trajopt.result.Result` (its trajectory); an ``(M, 2)`` array: positions at
@@ -91,17 +101,20 @@ def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str
     sc, T = problem.scenario, problem.T
     if isinstance(warm_start, str):
         name = lookup({k: k for k in WARM_STARTS}, warm_start, "warm_start")
+        if name == "dp" and any(isinstance(c, MinRate) for c in problem.constraints):
+            return _floors_start(problem)
+        if name == "dp" and problem.constraints:
+            st = constrained_dp_start(problem)
+            if st.name == "line":  # the grid has no path: nothing to smooth
+                return PiecewiseLinear(st.waypoints, T), st.name, st.stats
+            return BezierTrajectory(st.waypoints, T), st.name, st.stats
         if name == "dp":
             waypoints, _, stats = DP_START(problem)
             return BezierTrajectory(waypoints, T), name, stats
         if name == "ipopt":
-            from trajopt.methods.nlp import run_ipopt
-
-            t0 = time.perf_counter()
-            sol = run_ipopt(problem)
+            sol, stats = _waypoint_nlp(problem)
             if sol.waypoints is None:
                 raise TrajoptError(f"warm_start='ipopt': the waypoint NLP failed ({sol.status})")
-            stats = {"ipopt_status": str(sol.status), "ipopt_time_s": time.perf_counter() - t0}
             return BezierTrajectory(sol.waypoints, T), name, stats
         return PiecewiseLinear(line_waypoints(sc, problem.n_steps), T), name, {}
     if isinstance(warm_start, Result):
@@ -126,6 +139,26 @@ def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str
     return PiecewiseLinear(pts, T), "positions", {}
 
 
+def _waypoint_nlp(problem: Problem) -> tuple[Any, dict[str, Any]]:
+    """The waypoint NLP's solution of ``problem`` and what it took."""
+    from trajopt.methods.nlp import run_ipopt
+
+    t0 = time.perf_counter()
+    sol = run_ipopt(problem)
+    return sol, {"ipopt_status": str(sol.status), "ipopt_time_s": time.perf_counter() - t0}
+
+
+def _floors_start(problem: Problem) -> tuple[Trajectory, str, dict[str, Any]]:
+    """The start of a problem with capacity floors: the waypoint NLP's solution of it as
+    Bezier control points, or the straight line if it has none."""
+    sol, stats = _waypoint_nlp(problem)
+    stats["start_because"] = FLOORS_START
+    if sol.waypoints is None:
+        line = line_waypoints(problem.scenario, problem.n_steps)
+        return PiecewiseLinear(line, problem.T), "line", {**stats, "start": "line"}
+    return BezierTrajectory(sol.waypoints, problem.T), "ipopt", {**stats, "start": "ipopt"}
+
+
 @dataclass(frozen=True, eq=False)
 class _AtSteps:
     """A trajectory whose ``waypoints`` are its positions at ``t_i = i delta`` (the discrete
@@ -148,7 +181,7 @@ class _AtSteps:
 
 def continuous_metric(problem: Problem, traj: Trajectory) -> float:
     """The exact continuous metric of ``traj`` (:func:`trajopt.evaluate`, 1 s samples)."""
-    ev = evaluate(problem.scenario, _AtSteps(traj, problem.n_steps), problem.objective,
+    ev = evaluate(problem.scenario, _AtSteps(traj, problem.n_steps), problem.objective_fn,
                   T=problem.T, channel=problem.channel)  # fmt: skip
     return float(ev.objective_continuous)
 

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
 
-__all__ = ["QUADRATURE", "arc_length", "time_integral", "time_integrals"]
+__all__ = ["QUADRATURE", "arc_length", "quadrature_rule", "time_integral", "time_integrals"]
 
 #: Gauss-Legendre rule of :func:`time_integral` on smooth trajectories: nodes per panel and
 #: the longest panel [s]. On the paper's Bezier curves (speed a polynomial of degree N - 1)
@@ -54,17 +54,26 @@ def time_integrals(trajectory: Trajectory, fs: tuple[F, ...]) -> tuple[float, ..
         v2 = np.einsum("ij,ij->i", d, d) / dt**2
         return tuple(float(np.sum(f(v2)) * dt) for f in fs)
     velocity = getattr(trajectory, "velocity", None) or _differenced(trajectory)
+    t, weights = quadrature_rule(trajectory.T, trajectory.waypoints.shape[0] - 1)
+    v = np.asarray(velocity(t.ravel()), dtype=float)
+    v2 = np.einsum("ij,ij->i", v, v)
+    return tuple(float(np.sum(weights * np.asarray(f(v2)).reshape(t.shape))) for f in fs)
+
+
+def quadrature_rule(T: float, n_steps: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r"""The nodes ``t`` and weights ``w`` [s], both ``(P, n)``, of :func:`time_integrals` on a
+    smooth trajectory of duration ``T`` [s] with ``n_steps`` waypoint steps:
+    ``\int_0^T f dt ~ sum(w * f(t))``, ``n`` = :data:`QUADRATURE`'s nodes on each of the
+    ``P`` panels (at most its longest, edges on the waypoint times). A transcription that
+    writes an integral with these nodes computes what the exact check of it computes.
+    """
     n_nodes, longest = QUADRATURE
-    n = trajectory.waypoints.shape[0] - 1
-    per = max(1, math.ceil(trajectory.T / n / longest - 1e-12))
-    edges = np.linspace(0.0, trajectory.T, n * per + 1)
+    per = max(1, math.ceil(T / n_steps / longest - 1e-12))
+    edges = np.linspace(0.0, T, n_steps * per + 1)
     x, w = np.polynomial.legendre.leggauss(n_nodes)
     half = 0.5 * np.diff(edges)
     t = (0.5 * (edges[:-1] + edges[1:]))[:, None] + half[:, None] * x[None, :]
-    v = np.asarray(velocity(t.ravel()), dtype=float)
-    v2 = np.einsum("ij,ij->i", v, v)
-    weights = half[:, None] * w[None, :]
-    return tuple(float(np.sum(weights * np.asarray(f(v2)).reshape(t.shape))) for f in fs)
+    return t, half[:, None] * w[None, :]
 
 
 def _differenced(trajectory: Trajectory) -> F:

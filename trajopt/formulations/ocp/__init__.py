@@ -10,14 +10,17 @@ the symbolic CasADi expressions (``print(build(...).nlp["g"])``). See ``docs/ocp
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.ocp.base import KM, PARAM_NAMES, OCPProgramme, check_grid
 from trajopt.formulations.ocp.collocation import build_collocation
 from trajopt.formulations.ocp.multiple_shooting import build_shooting, default_substeps
+from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
 from trajopt.model.scenario import Scenario
 from trajopt.motion.vehicles import get_vehicle
+from trajopt.problem.constraints.base import Constraint
+from trajopt.problem.objectives import Objective
 from trajopt.util.caches import cached
 
 __all__ = [
@@ -32,7 +35,8 @@ __all__ = [
 ]
 
 #: OCP transcriptions by the name given to ``transcription=``:
-#: ``(scenario, T, objective, vehicle, kind, h, end_at_rest, substeps) -> OCPProgramme``.
+#: ``(scenario, T, smooth objective, vehicle, kind, h, end_at_rest, substeps, constraints)
+#: -> OCPProgramme``.
 OCP_TRANSCRIPTIONS: dict[str, Callable[..., OCPProgramme]] = {
     "trapezoidal": build_collocation,
     "hermite-simpson": build_collocation,
@@ -48,19 +52,24 @@ DEFAULT_TRANSCRIPTION = "multiple-shooting"
 def build(
     scenario: Scenario,
     T: float,
-    objective: str = "pf",
+    objective: str | Objective | SmoothObjective = "pf",
     vehicle: str = "double-integrator",
     transcription: str = DEFAULT_TRANSCRIPTION,
     h: float = 2.0,
     end_at_rest: bool = False,
     substeps: int | None = None,
+    constraints: Sequence[Constraint] = (),
 ) -> OCPProgramme:
-    """The cached programme of one structure (built once, solved many times).
+    """The cached programme of one structure (built once, solved many times): the
+    objective's smooth form (:func:`~trajopt.formulations.surrogates.smooth_objective`; its
+    weights and an energy penalty's ``lambda`` are parameters) and the side constraints'
+    rows (:mod:`~trajopt.formulations.ocp.side`).
 
     Raises
     ------
     TrajoptError
-        For an unknown vehicle or transcription, or ``T`` not a multiple of ``h``.
+        For an unknown vehicle or transcription, ``T`` not a multiple of ``h``, an
+        objective or a constraint with no smooth form.
     """
     builder = lookup(OCP_TRANSCRIPTIONS, transcription, "OCP transcription")
     veh = get_vehicle(vehicle)
@@ -68,20 +77,23 @@ def build(
     if substeps is not None and transcription != "multiple-shooting":
         raise TrajoptError("substeps is an option of the multiple-shooting transcription only")
     del builder
-    return _cached(scenario, float(T), str(objective), veh.name, transcription, float(h),
-                   bool(end_at_rest), substeps)  # fmt: skip
+    smooth = smooth_objective(objective)
+    return _cached(scenario, float(T), smooth, veh.name, transcription, float(h),
+                   bool(end_at_rest), substeps, tuple(constraints))  # fmt: skip
 
 
 @cached(32, "OCP programmes in use: a few networks x transcriptions x vehicles")
 def _cached(
     sc: Scenario,
     T: float,
-    objective: str,
+    smooth: SmoothObjective,
     vehicle: str,
     transcription: str,
     h: float,
     end_at_rest: bool,
     substeps: int | None,
+    constraints: tuple[Constraint, ...],
 ) -> OCPProgramme:
     builder = OCP_TRANSCRIPTIONS[transcription]
-    return builder(sc, T, objective, get_vehicle(vehicle), transcription, h, end_at_rest, substeps)
+    return builder(sc, T, smooth, get_vehicle(vehicle), transcription, h, end_at_rest, substeps,
+                   constraints)  # fmt: skip

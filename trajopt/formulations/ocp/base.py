@@ -32,7 +32,10 @@ __all__ = [
     "Scaling",
     "check_grid",
     "effort",
+    "line_point",
     "objective",
+    "plus",
+    "stage_weights",
     "weights_offset",
 ]
 
@@ -110,26 +113,55 @@ def effort(veh: Vehicle, controls: Any) -> Any:
     return ca.sum1(ca.vertcat(*terms)) if terms else None
 
 
+def plus(a: Any, b: Any) -> Any:
+    """``a + b`` of two optional MX terms (None: no term)."""
+    if a is None or b is None:
+        return b if a is None else a
+    return a + b
+
+
 def weights_offset(n: int) -> int:
-    """Where the ``p5`` rank weights start in ``p``: after the names and the caps."""
+    """Where the per-point weights start in ``p``: after the names and the caps."""
     return len(PARAM_NAMES) + 3 * n
 
 
+def stage_weights(p: Any, n: int, n_q: int, n_w: int) -> Any:
+    """The per-point weights ``(n_w, n_q)`` MX of ``p`` (``p5``'s frozen ranks, weighted
+    PF's own), column ``j`` the weights of point ``j``."""
+    head = weights_offset(n)
+    return ca.reshape(p[head : head + n_q * n_w], n_w, n_q) if n_w else ca.MX(0, n_q)
+
+
+def line_point(
+    sc: Scenario, veh: Vehicle, scaling: Scaling, T: float, n: int, n_x: int,
+    ix_state: NDArray[np.intp],
+) -> NDArray[np.float64]:  # fmt: skip
+    """The scaled variables ``(n_x,)`` of the straight line from the start to the
+    destination flown at constant speed (controls and auxiliaries 0): where the side rows
+    are measured for their scale."""
+    start, end = np.asarray(sc.start, float), np.asarray(sc.destination, float)
+    t = np.linspace(0.0, 1.0, n + 1)[:, None]
+    states = veh.state_from(start + t * (end - start), np.tile((end - start) / T, (n + 1, 1)))
+    x = np.zeros(n_x)
+    x[ix_state] = states / scaling.sx
+    return x
+
+
 def objective(
-    sc: Scenario, objective_name: str, z: Any, weights_s: NDArray[np.float64], p: Any, n: int
+    sc: Scenario, surrogate: Any, z: Any, weights_s: NDArray[np.float64], p: Any, n: int
 ) -> Any:
     """``-(1 / (delta K)) sum_j w_j C~(r_j, t_j)`` (MX) from the mapped stage value.
 
-    ``z`` is ``(2 + n_aux, n_q)`` MX (km, bps/Hz), ``weights_s`` the quadrature weights [s],
-    ``n`` the number of intervals.
+    ``surrogate`` is a name of :data:`~trajopt.formulations.surrogates.SURROGATES` or a
+    :class:`~trajopt.formulations.surrogates.Surrogate`, ``z`` ``(2 + n_aux, n_q)`` MX (km,
+    bps/Hz), ``weights_s`` the quadrature weights [s], ``n`` the number of intervals.
     """
     from trajopt.formulations.surrogates import stage_functions
 
-    fns = stage_functions(sc, objective_name)
-    n_head = weights_offset(n)
+    fns = stage_functions(sc, surrogate)
     n_q = int(z.size2())
     beta, tau, theta = p[0], p[1], p[2]
-    a = ca.reshape(p[n_head:], fns.n_weights, n_q) if fns.n_weights else ca.MX(0, n_q)
+    a = stage_weights(p, n, n_q, fns.n_weights)
     vals = fns.value.map(n_q, MAP_MODE)(z[:2, :], z[2:, :], beta, tau, theta, a)
     w = ca.DM(np.asarray(weights_s, float)).T / (sc.delta * sc.n_ue)
     return -ca.sum2(vals * w)
@@ -162,6 +194,17 @@ class OCPProgramme:
         auxiliary ``(n_q, n_aux)`` sit in ``x``.
     quad_times, quad_weights : (n_q,) [s]
         Quadrature points and weights of ``int_0^T``.
+    side : SideRows or None
+        The side constraints' rows, the last ``side.n`` of ``g``
+        (:func:`~trajopt.formulations.ocp.side.ocp_side_rows`).
+    constraints : tuple of Constraint
+        The side constraints those rows hold.
+    ranked : bool
+        Whether the per-point weights are a percentile's frozen ranks (``p5``), set per
+        stage; else, for a weighted surrogate (weighted PF), the objective's own.
+    penalised : bool
+        Whether the objective has an energy penalty ``- lambda E`` (``E`` by the exact
+        check's quadrature of the flight), ``lambda`` the last entry of ``p``.
     """
 
     scenario: Scenario
@@ -191,6 +234,10 @@ class OCPProgramme:
     ix_unused: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, np.intp))
     cached_nlp: dict[str, Any] | None = None
     callbacks: tuple[Any, ...] = ()
+    side: Any = None
+    constraints: tuple[Any, ...] = ()
+    ranked: bool = False
+    penalised: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
@@ -226,6 +273,11 @@ class OCPProgramme:
     @property
     def n_q(self) -> int:
         return int(self.quad_times.size)
+
+    @property
+    def n_side(self) -> int:
+        """Rows of the side constraints (the last of ``g``)."""
+        return 0 if self.side is None else self.side.n
 
     # ------------------------------------------------------------------ packing
     def pack(
@@ -275,12 +327,15 @@ class OCPProgramme:
         center_m: ArrayLike | None = None,
         radius_m: float | None = None,
         fix_aux: bool = False,
+        side_shift: ArrayLike | None = None,
     ) -> dict[str, NDArray[np.float64]]:
         """``lbx, ubx, lbg, ubg``: square, endpoints, box limits, ``g`` rows.
 
         ``caps`` scale the speed, acceleration and turn limits (the unicycle's are bounds);
         ``square_margin_m`` shrinks the flight square; ``center_m`` ``(n+1, 2)`` and
-        ``radius_m`` add a trust region around node positions.
+        ``radius_m`` add a trust region around node positions; ``side_shift`` ``(n_side,)``
+        moves the side rows' bounds inwards (scaled units, lower bounds up and upper
+        bounds down).
         """
         sc, veh = self.scenario, self.vehicle
         cap = self.interval_caps(caps)
@@ -319,12 +374,12 @@ class OCPProgramme:
             lbx[self.ix_aux] = ubx[self.ix_aux] = 0.0
         lbx[self.ix_unused] = ubx[self.ix_unused] = 0.0  # variables no term reads
         eq = np.asarray(self.equality, dtype=bool)
-        return {
-            "lbx": lbx,
-            "ubx": ubx,
-            "lbg": np.where(eq, 0.0, -np.inf),
-            "ubg": np.zeros(eq.size),
-        }
+        lbg, ubg = np.where(eq, 0.0, -np.inf), np.zeros(eq.size)
+        if self.n_side:
+            shift = 0.0 if side_shift is None else np.asarray(side_shift, float)
+            lbg[-self.n_side :] = self.side.lb + shift
+            ubg[-self.n_side :] = self.side.ub - shift
+        return {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
 
     def interval_caps(self, caps: ArrayLike) -> NDArray[np.float64]:
         """``caps`` ``(3,)`` or ``(3, n)`` as ``(3, n)``: one column per interval."""
@@ -338,15 +393,19 @@ class OCPProgramme:
         theta: float = 1.0,
         caps: ArrayLike = (1.0, 1.0, 1.0),
         weights: ArrayLike | None = None,
+        energy_weight: float = 0.0,
     ) -> NDArray[np.float64]:
         """``p`` of one stage: :data:`PARAM_NAMES`, the ``(3, n)`` caps (or ``(3,)`` for
-        every interval), then the ``(n_q, K)`` weights."""
+        every interval), the ``(n_q, K)`` weights (or ``(K,)`` for every point), then an
+        energy penalty's ``lambda`` [1/J]."""
         cap = self.interval_caps(caps)
         head = np.concatenate([[beta, tau, theta], cap.ravel(order="F")])
         a = np.zeros((self.n_q, self.n_weights))
         if weights is not None and self.n_weights:
-            a[:] = np.asarray(weights, float).reshape(self.n_q, self.n_weights)
-        return np.concatenate([head, a.ravel()])
+            w = np.asarray(weights, float)
+            a[:] = w if w.ndim == 1 else w.reshape(self.n_q, self.n_weights)
+        tail = [float(energy_weight)] if self.penalised else []
+        return np.concatenate([head, a.ravel(), tail])
 
     def max_defect(self, x: ArrayLike) -> float:
         """Largest dynamics defect, in scaled state units (km, ``V_max``, rad)."""

@@ -132,7 +132,7 @@ class LinearSharedStage(SharedStage):
     def compute(self, xv: np.ndarray, pv: np.ndarray) -> list[np.ndarray]:
         d, n_q = self.d, self.n_q
         z = (self.jac @ xv + self.z0).reshape(n_q, d).T
-        a = pv[self.head :].reshape(n_q, self.n_w).T
+        a = pv[self.head : self.head + n_q * self.n_w].reshape(n_q, self.n_w).T
         v, g, h = self.stage(z[:2], z[2:], pv[0], pv[1], pv[2], a)
         f = -float(v @ self.c)
         grad = -(self.jac_t @ (g * self.c).T.ravel())

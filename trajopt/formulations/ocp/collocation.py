@@ -19,13 +19,18 @@ from trajopt.formulations.ocp.base import (
     Scaling,
     check_grid,
     effort,
+    line_point,
     objective,
+    plus,
 )
 from trajopt.formulations.ocp.derivatives import objective_derivatives
 from trajopt.formulations.ocp.rows import end_rows, interval_rows
+from trajopt.formulations.ocp.side import side_and_penalty
+from trajopt.formulations.surrogates import SmoothObjective
 from trajopt.model.scenario import Scenario
 from trajopt.motion.ocp_trajectory import interval_flown
 from trajopt.motion.vehicles import Vehicle
+from trajopt.problem.constraints.base import Constraint
 
 __all__ = ["KINDS", "build_collocation"]
 
@@ -57,22 +62,40 @@ def _interval_function(
     return ca.Function(name, [bk, bk1, mk, caps], [defect, norm, ca.vertcat(*pm) / 1000.0, out])
 
 
+def _flight_function(
+    veh: Vehicle, sc: Scaling, kind: str, h: float, d: int, dm: int
+) -> ca.Function:
+    """``(b_k, b_{k+1}, m_k, s) -> (position [m], velocity [m/s])`` of the interpolant at
+    the fraction ``s`` of an interval (what the side constraints read)."""
+    nx, nu = veh.n_x, veh.n_u
+    bk, bk1 = ca.SX.sym("bk", d), ca.SX.sym("bk1", d)
+    mk = ca.SX.sym("mk", dm)
+    s = ca.SX.sym("s")
+    xk, xk1 = sc.x(bk[:nx]), sc.x(bk1[:nx])
+    uk, uk1 = sc.u(bk[nx : nx + nu]), sc.u(bk1[nx : nx + nu])
+    um = sc.u(mk[:nu]) if dm else None
+    _, _, pos, vel, _ = interval_flown(veh, kind, s, h, xk, uk, xk1, uk1, um, ca.cos, ca.sin)
+    name = "flight_" + (kind + "_" + veh.name).replace("-", "_")
+    return ca.Function(name, [bk, bk1, mk, s], [ca.vertcat(*pos), ca.vertcat(*vel)])
+
+
 def build_collocation(
     scenario: Scenario,
     T: float,
-    objective_name: str,
+    smooth: SmoothObjective,
     veh: Vehicle,
     kind: str,
     h: float,
     end_at_rest: bool,
     substeps: int = 1,
+    constraints: tuple[Constraint, ...] = (),
 ) -> OCPProgramme:
     """The trapezoidal or Hermite-Simpson programme of one structure (uncached)."""
     from trajopt.formulations.surrogates import stage_functions
 
     n = check_grid(T, h)
     sc = Scaling.of(veh, scenario)
-    fns = stage_functions(scenario, objective_name)
+    fns = stage_functions(scenario, smooth.surrogate)
     nx, nu, na = veh.n_x, veh.n_u, fns.n_aux
     hs = KINDS[kind].MIDPOINTS
     d = nx + nu + na  # node block (x_k, u_k, t_k)
@@ -81,7 +104,8 @@ def build_collocation(
     x = ca.MX.sym("x", n_node + dm * n)
     n_head = len(PARAM_NAMES) + 3 * n
     n_q = (2 * n + 1) if hs else (n + 1)
-    p = ca.MX.sym("p", n_head + n_q * fns.n_weights)
+    penalised = smooth.energy_model is not None
+    p = ca.MX.sym("p", n_head + n_q * fns.n_weights + int(penalised))
     caps = ca.reshape(p[3 : 3 + 3 * n], 3, n)  # one column per interval
     B = ca.reshape(x[:n_node], d, n + 1)
     M = ca.reshape(x[n_node:], dm, n) if hs else ca.MX(0, n)
@@ -90,28 +114,6 @@ def build_collocation(
     xn, un = sc.x(B[:nx, -1]), sc.u(B[nx : nx + nu, -1])
     g_end = ca.vertcat(*end_rows(veh, kind, sc.limits, caps[:, -1], xn, un))
     g = ca.vertcat(ca.vec(norm), ca.vec(rows), g_end)
-    equality = (True,) * (nx * n) + (False,) * (int(g.numel()) - nx * n)
-
-    node_pos = B[:2, :]
-    node_aux = B[nx + nu :, :]
-    # Quadrature points: the nodes, then (Hermite-Simpson) the midpoints.
-    z = ca.vertcat(node_pos, node_aux)
-    if hs:
-        z = ca.horzcat(z, ca.vertcat(pm, M[nu:, :]))
-    times, weights = KINDS[kind].quadrature(n, h)
-    f = objective(scenario, objective_name, z, weights, p, n)
-    extra = effort(veh, ca.horzcat(B[nx : nx + nu, :], M[:nu, :]) if hs else B[nx : nx + nu, :])
-    derivs, f_cached, callbacks = objective_derivatives(
-        scenario,
-        objective_name,
-        x,
-        p,
-        z,
-        weights / (scenario.delta * scenario.n_ue),
-        g,
-        n,
-        extra,
-    )
 
     idx = np.arange(n_node).reshape(n + 1, d)
     ix_mid = ix_mid_aux = None
@@ -121,11 +123,49 @@ def build_collocation(
     ix_aux = idx[:, nx + nu :]
     if hs:
         ix_aux = np.vstack([ix_aux, ix_mid_aux])
+
+    def flight(ks: list[int], ss: list[float]) -> tuple[ca.MX, ca.MX]:
+        fn = _flight_function(veh, sc, kind, h, d, dm).map(len(ks), "serial")
+        nxt = [k + 1 for k in ks]
+        mid = M[:, ks] if hs else ca.MX(0, len(ks))
+        return fn(B[:, ks], B[:, nxt], mid, ca.DM(ss).T)
+
+    x_line = line_point(scenario, veh, sc, T, n, int(x.numel()), idx[:, :nx])
+    side, penalty = side_and_penalty(
+        scenario, veh, kind, T, h, n, flight, smooth, constraints, x, p, x_line
+    )
+    if side is not None:
+        g = ca.vertcat(g, side.g)
+    equality = (True,) * (nx * n) + (False,) * (int(g.numel()) - nx * n)
+
+    node_pos = B[:2, :]
+    node_aux = B[nx + nu :, :]
+    # Quadrature points: the nodes, then (Hermite-Simpson) the midpoints.
+    z = ca.vertcat(node_pos, node_aux)
+    if hs:
+        z = ca.horzcat(z, ca.vertcat(pm, M[nu:, :]))
+    times, weights = KINDS[kind].quadrature(n, h)
+    f = objective(scenario, smooth.surrogate, z, weights, p, n)
+    extra = plus(
+        effort(veh, ca.horzcat(B[nx : nx + nu, :], M[:nu, :]) if hs else B[nx : nx + nu, :]),
+        penalty,
+    )
+    derivs, f_cached, callbacks = objective_derivatives(
+        scenario,
+        smooth.surrogate,
+        x,
+        p,
+        z,
+        weights / (scenario.delta * scenario.n_ue),
+        g,
+        n,
+        extra,
+    )
     return OCPProgramme(
         scenario=scenario,
         vehicle=veh,
         kind=kind,
-        objective_name=objective_name,
+        objective_name=smooth.spec.name,
         T=float(T),
         h=float(h),
         n=n,
@@ -144,8 +184,12 @@ def build_collocation(
         n_weights=fns.n_weights,
         quad_positions=ca.Function("quad_positions", [x, p], [z[:2, :]]),
         defects=ca.Function("defects", [x, p], [defect]),
-        f_fun=ca.Function("f", [x, p], [f]),
+        f_fun=ca.Function("f", [x, p], [plus(f, penalty)]),
         derivatives=derivs,
         cached_nlp={"x": x, "p": p, "f": f_cached, "g": g},
         callbacks=callbacks,
+        side=side,
+        constraints=tuple(constraints),
+        ranked=smooth.spec.ranked,
+        penalised=penalised,
     )

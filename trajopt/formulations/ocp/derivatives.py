@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt.formulations import codegen
-from trajopt.formulations.ocp.base import MAP_MODE, weights_offset
+from trajopt.formulations.ocp.base import MAP_MODE, stage_weights, weights_offset
 from trajopt.formulations.ocp.cached import (
     GradCallback,
     HessCallback,
@@ -32,7 +32,12 @@ from trajopt.formulations.ocp.cached import (
     SharedStage,
     ValueCallback,
 )
-from trajopt.formulations.surrogates import numpy_stage_hessian, stage_functions
+from trajopt.formulations.surrogates import (
+    Surrogate,
+    function_name,
+    numpy_stage_hessian,
+    stage_functions,
+)
 from trajopt.model.scenario import Scenario
 from trajopt.util.caches import build_cache
 from trajopt.util.lru import BuildCache
@@ -78,7 +83,9 @@ def _from_numpy(stage: Callable[..., tuple[Any, Any, Any]], n_q: int) -> StageEv
     return run
 
 
-def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[StageEvaluator, str]:
+def stage_evaluator(
+    sc: Scenario, objective_name: str | Surrogate, n_q: int
+) -> tuple[StageEvaluator, str]:
     """The stage Hessian over ``n_q`` points that the callbacks evaluate, and how it runs:
     ``"numpy"`` (:data:`NUMPY_STAGE`, where written), ``"off"`` (CasADi's virtual
     machine), or with :func:`trajopt.formulations.codegen.enabled` compiled C,
@@ -161,7 +168,7 @@ def _assemble(
 
 def objective_derivatives(
     sc: Scenario,
-    objective_name: str,
+    objective_name: str | Surrogate,
     x: ca.MX,
     p: ca.MX,
     z: ca.MX,
@@ -181,7 +188,7 @@ def objective_derivatives(
     fns = stage_functions(sc, objective_name)
     d, n_q = int(z.size1()), int(z.size2())
     n_head = weights_offset(n)
-    a = ca.reshape(p[n_head:], fns.n_weights, n_q) if fns.n_weights else ca.MX(0, n_q)
+    a = stage_weights(p, n, n_q, fns.n_weights)
     args = (z[:2, :], z[2:, :], p[0], p[1], p[2], a)
     points = ca.Function("quad_points", [x, p], list(args))
     cw = -np.asarray(c, float)  # f = -sum_j c_j C~_j
@@ -200,7 +207,8 @@ def objective_derivatives(
     else:
         shared = SharedStage(points, stage, _assemble(x, p, zv, jac, cw, d, n_q))
     shared.codegen = status
-    tag = f"{objective_name}_{n_q}_{id(shared)}"
+    name = objective_name if isinstance(objective_name, str) else objective_name.name
+    tag = f"{function_name(name)}_{n_q}_{id(shared)}"
     grad_cb = GradCallback(f"ocp_grad_{tag}", shared)
     value_cb = ValueCallback(f"ocp_f_{tag}", shared)
     value_cb.grad_cb = grad_cb

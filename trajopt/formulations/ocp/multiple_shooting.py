@@ -29,14 +29,19 @@ from trajopt.formulations.ocp.base import (
     Scaling,
     check_grid,
     effort,
+    line_point,
     objective,
+    plus,
     weights_offset,
 )
 from trajopt.formulations.ocp.derivatives import objective_derivatives
 from trajopt.formulations.ocp.rows import interval_rows
+from trajopt.formulations.ocp.side import side_and_penalty
+from trajopt.formulations.surrogates import SmoothObjective
 from trajopt.model.scenario import Scenario
-from trajopt.motion.ocp_trajectory import rk4_step
+from trajopt.motion.ocp_trajectory import interval_flown, rk4_step
 from trajopt.motion.vehicles import Vehicle
+from trajopt.problem.constraints.base import Constraint
 
 __all__ = ["build_shooting", "default_substeps"]
 
@@ -70,15 +75,37 @@ def _stage_function(veh: Vehicle, sc: Scaling, h: float, d: int, substeps: int) 
     return ca.Function("shoot_" + veh.name.replace("-", "_"), [bk, xk1, caps], [gap, pos, out])
 
 
+def _flight_function(veh: Vehicle, sc: Scaling, h: float, d: int, substeps: int) -> ca.Function:
+    """``(b_k, s) -> (position [m], velocity [m/s])`` at the fraction ``s`` of an interval:
+    the double integrator's exact quadratic; the unicycle's exact velocity (``v`` and
+    ``phi`` linear) and its position by ``substeps`` RK4 steps from the node."""
+    nx, nu = veh.n_x, veh.n_u
+    bk = ca.SX.sym("bk", d)
+    s = ca.SX.sym("s")
+    xk, uk = sc.x(bk[:nx]), sc.u(bk[nx : nx + nu])
+    if veh.name == "double-integrator":
+        _, _, pos, vel, _ = interval_flown(veh, "multiple-shooting", s, h, xk, uk)
+    else:
+        tau = s * h
+        state, dt = list(xk), tau / substeps
+        for _ in range(substeps):
+            state = rk4_step(veh, state, uk, dt, ca.cos, ca.sin)
+        pos = state[:2]
+        vel = veh.velocity([0.0, 0.0, xk[2] + uk[0] * tau, xk[3] + uk[1] * tau], ca.cos, ca.sin)
+    name = "flight_shoot_" + veh.name.replace("-", "_")
+    return ca.Function(name, [bk, s], [ca.vertcat(*pos), ca.vertcat(*vel)])
+
+
 def build_shooting(
     scenario: Scenario,
     T: float,
-    objective_name: str,
+    smooth: SmoothObjective,
     veh: Vehicle,
     kind: str,
     h: float,
     end_at_rest: bool,
     substeps: int | None = None,
+    constraints: tuple[Constraint, ...] = (),
 ) -> OCPProgramme:
     """The multiple-shooting programme of one structure (uncached)."""
     from trajopt.formulations.surrogates import stage_functions
@@ -88,12 +115,13 @@ def build_shooting(
     if m < 1 or (m > 1 and m % 2):
         raise TrajoptError(f"substeps must be 1 or an even whole number; got {substeps!r}")
     sc = Scaling.of(veh, scenario)
-    fns = stage_functions(scenario, objective_name)
+    fns = stage_functions(scenario, smooth.surrogate)
     nx, nu, na = veh.n_x, veh.n_u, fns.n_aux
     d = nx + nu + 3 * na
     x = ca.MX.sym("x", d * n + nx)
     n_q = 2 * n + 1
-    p = ca.MX.sym("p", weights_offset(n) + n_q * fns.n_weights)
+    penalised = smooth.energy_model is not None
+    p = ca.MX.sym("p", weights_offset(n) + n_q * fns.n_weights + int(penalised))
     caps = ca.reshape(p[len(PARAM_NAMES) : weights_offset(n)], 3, n)  # one column per interval
     B = ca.reshape(x[: d * n], d, n)
     X = ca.horzcat(B[:nx, :], x[d * n :])
@@ -102,6 +130,20 @@ def build_shooting(
     n_rows = int(rows.size1())
     g = ca.vec(ca.vertcat(gap, rows)) if n_rows else ca.vec(gap)
     equality = ((True,) * nx + (False,) * n_rows) * n
+    idx = np.arange(d * n).reshape(n, d)
+    ix_state = np.vstack([idx[:, :nx], d * n + np.arange(nx)[None, :]])
+
+    def flight(ks: list[int], ss: list[float]) -> tuple[ca.MX, ca.MX]:
+        fn = _flight_function(veh, sc, h, d, m).map(len(ks), "serial")
+        return fn(B[:, ks], ca.DM(ss).T)
+
+    x_line = line_point(scenario, veh, sc, T, n, int(x.numel()), ix_state)
+    side, penalty = side_and_penalty(
+        scenario, veh, kind, T, h, n, flight, smooth, constraints, x, p, x_line
+    )
+    if side is not None:
+        g = ca.vertcat(g, side.g)
+        equality += (False,) * side.n
     # Simpson on every interval, its end shared with the next one's start (equal once the
     # gaps close): the points are each stage's start and middle, and the last stage's end;
     # each point is its own stage's (what fatrop's structure needs). Auxiliaries (t_k0,
@@ -114,11 +156,11 @@ def build_shooting(
     weights[0] = h / 6
     weights = np.append(weights, h / 6)
     times = np.append((np.arange(2 * n) / 2) * h, n * h)
-    f = objective(scenario, objective_name, z, weights, p, n)
-    extra = effort(veh, B[nx : nx + nu, :])
+    f = objective(scenario, smooth.surrogate, z, weights, p, n)
+    extra = plus(effort(veh, B[nx : nx + nu, :]), penalty)
     derivs, f_cached, callbacks = objective_derivatives(
         scenario,
-        objective_name,
+        smooth.surrogate,
         x,
         p,
         z,
@@ -127,13 +169,11 @@ def build_shooting(
         n,
         extra,
     )
-    idx = np.arange(d * n).reshape(n, d)
-    ix_state = np.vstack([idx[:, :nx], d * n + np.arange(nx)[None, :]])
     return OCPProgramme(
         scenario=scenario,
         vehicle=veh,
         kind=kind,
-        objective_name=objective_name,
+        objective_name=smooth.spec.name,
         T=float(T),
         h=float(h),
         n=n,
@@ -155,8 +195,12 @@ def build_shooting(
         n_weights=fns.n_weights,
         quad_positions=ca.Function("quad_positions", [x, p], [pts]),
         defects=ca.Function("defects", [x, p], [gap]),
-        f_fun=ca.Function("f", [x, p], [f]),
+        f_fun=ca.Function("f", [x, p], [plus(f, penalty)]),
         derivatives=derivs,
         cached_nlp={"x": x, "p": p, "f": f_cached, "g": g},
         callbacks=callbacks,
+        side=side,
+        constraints=tuple(constraints),
+        ranked=smooth.spec.ranked,
+        penalised=penalised,
     )
