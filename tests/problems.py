@@ -136,6 +136,68 @@ def hata_oracle_db(d_m: Any, hb: float, hm: float, f_mhz: float) -> Any:
     )
 
 
+def rotary_power(v: Any) -> Any:
+    """docs/model.md's rotary-wing ``P(V)`` [W] at speeds ``v`` [m/s], typed from the page
+    (Zeng, Xu and Zhang's parameters), independent of :mod:`trajopt.motion.energy`."""
+    p0, pi, u, v0, d0, rho, s, a = 79.86, 88.63, 120.0, 4.03, 0.6, 1.225, 0.05, 0.503
+    induced = np.sqrt(np.sqrt(1 + v**4 / (4 * v0**4)) - v**2 / (2 * v0**2))
+    return p0 * (1 + 3 * v**2 / u**2) + pi * induced + 0.5 * d0 * rho * s * a * v**3
+
+
+def polygon_depth(pts: Any, verts: Any) -> Any:
+    """How far inside the convex polygon ``verts`` each point ``(P, 2)`` lies [m] (negative
+    outside), from its faces' outward normals, independent of :class:`trajopt.NoFly`."""
+    v = np.asarray(verts, dtype=float)
+    if np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]) < 0:
+        v = v[::-1]  # counter-clockwise
+    e = np.roll(v, -1, axis=0) - v
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
+    return np.min(np.einsum("fj,fj->f", n, v)[None, :] - np.asarray(pts) @ n.T, axis=1)
+
+
+def flown_samples(res: Any, dt: float) -> Any:
+    """A result's trajectory as flown, its positions ``(M+1, 2)`` every ``dt`` [s]."""
+    m = round(res.T / dt)
+    return np.asarray(res.trajectory.sample(np.linspace(0.0, res.T, m + 1)))
+
+
+def kept_as_flown(
+    sc: Scenario, res: Any, c: Any, sample_dts: tuple[float, ...] = (0.1,),
+    energy_rel: float | None = None,
+) -> bool:  # fmt: skip
+    """Whether a result keeps the constraint ``c`` as flown, by the samples of its flight
+    every ``sample_dts`` [s] and formulas typed here: a zone at every sample of each; the
+    length and the energy from the chords between the finest ones (a chord is never longer
+    than its arc; the energy of the chords' speeds is within ``energy_rel``, default
+    ``budget_rel``, of the flight's); a floor on the rates at the waypoints."""
+    from tolerances import TOL
+
+    import trajopt
+
+    if isinstance(c, trajopt.NoFly):
+        for dt in sample_dts:
+            pts = flown_samples(res, dt)
+            if c.is_disc:
+                depth = c.radius - np.hypot(pts[:, 0] - c.center[0], pts[:, 1] - c.center[1])
+            else:
+                depth = polygon_depth(pts, c.polygon)
+            if depth.max() > TOL["nofly_abs_m"]:
+                return False
+        return True
+    dt = min(sample_dts)
+    step = np.hypot(*np.diff(flown_samples(res, dt), axis=0).T)
+    if isinstance(c, trajopt.MaxPathLength):
+        return bool(step.sum() <= c.metres * (1 + TOL["budget_rel"]))
+    if isinstance(c, trajopt.EnergyBudget):
+        used = float(np.sum(rotary_power(step / dt)) * dt)
+        return used <= c.joules * (1 + (TOL["budget_rel"] if energy_rel is None else energy_rel))
+    if isinstance(c, trajopt.MinRate):
+        capacity = trajopt.rate_matrix(sc, res.waypoints[:-1]).mean(axis=0)
+        ues = np.arange(sc.n_ue) if c.users is None else np.asarray(c.users)
+        return bool(np.all(capacity[ues] >= np.asarray(c.r_min) * (1 - TOL["budget_rel"])))
+    raise AssertionError(f"no check typed for {c!r}")
+
+
 #: The keys a result JSON (``Result.to_dict``, ``trajopt solve --out``) must hold (issue 2).
 RESULT_KEYS: frozenset[str] = frozenset(
     {"method", "status", "objective", "waypoints", "dt", "capacity", "outage",

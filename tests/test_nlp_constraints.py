@@ -11,7 +11,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
-from problems import reference_scenario
+from problems import kept_as_flown, reference_scenario, rotary_power
 from tolerances import TOL
 
 import trajopt
@@ -37,48 +37,10 @@ T = 240.0
 SAMPLE_DT = 0.1
 
 
-def _power(v: np.ndarray) -> np.ndarray:
-    """docs/model.md's rotary-wing P(V) [W], typed here."""
-    p0, pi, u, v0, d0, rho, s, a = 79.86, 88.63, 120.0, 4.03, 0.6, 1.225, 0.05, 0.503
-    induced = np.sqrt(np.sqrt(1 + v**4 / (4 * v0**4)) - v**2 / (2 * v0**2))
-    return p0 * (1 + 3 * v**2 / u**2) + pi * induced + 0.5 * d0 * rho * s * a * v**3
-
-
-def _flown(res: trajopt.Result) -> np.ndarray:
-    """The trajectory as flown, sampled every SAMPLE_DT (the waypoint times among them)."""
-    m = round(res.T / SAMPLE_DT)
-    return np.asarray(res.trajectory.sample(np.linspace(0.0, res.T, m + 1)))
-
-
-def _polygon_depth(pts: np.ndarray, verts) -> np.ndarray:
-    """How far inside the convex polygon ``verts`` each point lies [m] (negative outside)."""
-    v = np.asarray(verts, dtype=float)
-    if np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]) < 0:
-        v = v[::-1]  # counter-clockwise
-    e = np.roll(v, -1, axis=0) - v
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
-    return np.min(np.einsum("fj,fj->f", n, v)[None, :] - pts @ n.T, axis=1)
-
-
 def _kept_as_flown(sc: trajopt.Scenario, res: trajopt.Result, c) -> bool:
-    """Whether ``res`` keeps ``c``, by the samples of its flight and formulas typed here."""
-    pts = _flown(res)
-    step = np.hypot(*np.diff(pts, axis=0).T)
-    if isinstance(c, trajopt.NoFly) and c.is_disc:
-        depth = c.radius - np.hypot(pts[:, 0] - c.center[0], pts[:, 1] - c.center[1])
-        return bool(depth.max() <= TOL["nofly_abs_m"])
-    if isinstance(c, trajopt.NoFly):
-        return bool(_polygon_depth(pts, c.polygon).max() <= TOL["nofly_abs_m"])
-    if isinstance(c, trajopt.MaxPathLength):
-        return bool(step.sum() <= c.metres * (1 + TOL["budget_rel"]))
-    if isinstance(c, trajopt.EnergyBudget):
-        used = float(np.sum(_power(step / SAMPLE_DT)) * SAMPLE_DT)
-        return used <= c.joules * (1 + TOL["budget_rel"])
-    if isinstance(c, trajopt.MinRate):
-        capacity = trajopt.rate_matrix(sc, res.waypoints[:-1]).mean(axis=0)
-        ues = np.arange(sc.n_ue) if c.users is None else np.asarray(c.users)
-        return bool(np.all(capacity[ues] >= np.asarray(c.r_min) * (1 - TOL["budget_rel"])))
-    raise AssertionError(f"no check typed for {c!r}")
+    """Whether ``res`` keeps ``c``, sampled every SAMPLE_DT (the waypoint times among
+    them: the chords are the segments) and checked by formulas typed in the tests."""
+    return kept_as_flown(sc, res, c, (SAMPLE_DT,))
 
 
 PAPER_DISC = trajopt.NoFly(center=(150.0, 650.0), radius=120.0)
@@ -202,7 +164,9 @@ def test_the_energy_penalised_objective_is_the_exact_one_and_not_below_its_dp(ne
     assert res.ok and res.status is not Status.BELOW_REFERENCE
     wp = res.waypoints
     step = np.hypot(*np.diff(wp, axis=0).T)
-    j = np.log10(trajopt.rate_matrix(sc, wp[:-1])).sum() - lam * np.sum(_power(step / 8.0) * 8.0)
+    j = np.log10(trajopt.rate_matrix(sc, wp[:-1])).sum() - lam * np.sum(
+        rotary_power(step / 8.0) * 8.0
+    )
     assert res.objective == pytest.approx(j, rel=TOL["objective_rel"])
     assert res.objective >= dp.objective - TOL["objective_rel"] * abs(dp.objective)
     # the penalty moves the answer: the unpenalised NLP spends more energy
@@ -333,7 +297,7 @@ def test_the_primitives_match_their_closed_forms(networks):
     length = _value(ctx.path_length()).item()
     assert step.sum() <= length <= step.sum() + len(step) * PATH_EPS_M
     energy = _value(ctx.energy(ROTARY_WING.power_of_sq)).item()
-    exact = float(np.sum(_power(step / sc.delta)) * sc.delta)
+    exact = float(np.sum(rotary_power(step / sc.delta)) * sc.delta)
     # an upper bound, within the guard's few hundredths of a joule
     assert exact <= energy <= exact + 1e5 * ENERGY_SQRT_EPS
     pts = _value(ctx.points)

@@ -11,6 +11,7 @@ import math
 import casadi as ca
 import numpy as np
 import pytest
+from problems import flown_samples, kept_as_flown, rotary_power
 from tolerances import TOL
 
 import trajopt
@@ -22,7 +23,7 @@ from trajopt.formulations.ocp.side import (
     covering_spacing,
 )
 from trajopt.formulations.smooth_side import ENERGY_SQRT_EPS
-from trajopt.methods import METHODS, support_matrix
+from trajopt.methods import support_matrix
 from trajopt.methods.ocp_flight import clip_controls, start_point
 from trajopt.motion.energy import ROTARY_WING, least_energy
 from trajopt.motion.integrals import arc_length
@@ -39,57 +40,10 @@ def small() -> trajopt.Scenario:
     return trajopt.make_scenario(3, n_mbs=2, n_ue=10)
 
 
-def _power(v: np.ndarray) -> np.ndarray:
-    """docs/model.md's rotary-wing P(V) [W], typed here."""
-    p0, pi, u, v0, d0, rho, s, a = 79.86, 88.63, 120.0, 4.03, 0.6, 1.225, 0.05, 0.503
-    induced = np.sqrt(np.sqrt(1 + v**4 / (4 * v0**4)) - v**2 / (2 * v0**2))
-    return p0 * (1 + 3 * v**2 / u**2) + pi * induced + 0.5 * d0 * rho * s * a * v**3
-
-
-def _samples(res: trajopt.Result, dt: float) -> np.ndarray:
-    m = round(res.T / dt)
-    return np.asarray(res.trajectory.sample(np.linspace(0.0, res.T, m + 1)))
-
-
-def _polygon_depth(pts: np.ndarray, verts) -> np.ndarray:
-    """How far inside the convex polygon ``verts`` each point lies [m] (negative outside)."""
-    v = np.asarray(verts, dtype=float)
-    if np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]) < 0:
-        v = v[::-1]  # counter-clockwise
-    e = np.roll(v, -1, axis=0) - v
-    n = np.stack([e[:, 1], -e[:, 0]], axis=1) / np.linalg.norm(e, axis=1)[:, None]
-    return np.min(np.einsum("fj,fj->f", n, v)[None, :] - pts @ n.T, axis=1)
-
-
 def _kept_as_flown(sc: trajopt.Scenario, res: trajopt.Result, c) -> bool:
-    """Whether ``res`` keeps ``c``, by the samples of its flight and formulas typed here.
-
-    Lengths and energies are the chords' between samples 0.01 s apart: a chord is never
-    longer than its arc (a necessary condition), and the energy of the chords' speeds
-    differs from the flight's by ``energy_sampled_rel`` at most.
-    """
-    if isinstance(c, trajopt.NoFly):
-        for dt in SAMPLE_DTS:
-            pts = _samples(res, dt)
-            if c.is_disc:
-                depth = c.radius - np.hypot(pts[:, 0] - c.center[0], pts[:, 1] - c.center[1])
-            else:
-                depth = _polygon_depth(pts, c.polygon)
-            if depth.max() > TOL["nofly_abs_m"]:
-                return False
-        return True
-    dt = SAMPLE_DTS[-1]
-    step = np.hypot(*np.diff(_samples(res, dt), axis=0).T)
-    if isinstance(c, trajopt.MaxPathLength):
-        return bool(step.sum() <= c.metres * (1 + TOL["budget_rel"]))
-    if isinstance(c, trajopt.EnergyBudget):
-        used = float(np.sum(_power(step / dt)) * dt)
-        return used <= c.joules * (1 + TOL["energy_sampled_rel"])
-    if isinstance(c, trajopt.MinRate):
-        capacity = trajopt.rate_matrix(sc, res.waypoints[:-1]).mean(axis=0)
-        ues = np.arange(sc.n_ue) if c.users is None else np.asarray(c.users)
-        return bool(np.all(capacity[ues] >= np.asarray(c.r_min) * (1 - TOL["budget_rel"])))
-    raise AssertionError(f"no check typed for {c!r}")
+    """Whether ``res`` keeps ``c``, sampled every 0.1 s and 0.01 s and checked by formulas
+    typed in the tests (lengths and energies from the chords 0.01 s apart)."""
+    return kept_as_flown(sc, res, c, SAMPLE_DTS, TOL["energy_sampled_rel"])
 
 
 DISC = trajopt.NoFly(center=(381.9, 581.3), radius=60.0)
@@ -215,8 +169,8 @@ def test_an_energy_penalty_is_the_exact_one_and_spends_less():
     plain = _free("double-integrator", "multiple-shooting")
     assert res.ok and res.status is not Status.BELOW_REFERENCE, res.message
     dt = SAMPLE_DTS[-1]
-    step = np.hypot(*np.diff(_samples(res, dt), axis=0).T)
-    energy = float(np.sum(_power(step / dt)) * dt)
+    step = np.hypot(*np.diff(flown_samples(res, dt), axis=0).T)
+    energy = float(np.sum(rotary_power(step / dt)) * dt)
     j = np.log10(trajopt.rate_matrix(sc, res.waypoints[:-1])).sum() - lam * energy
     assert res.objective == pytest.approx(j, rel=TOL["energy_sampled_rel"])
     assert res.evaluation.energy_J < plain.evaluation.energy_J
@@ -247,21 +201,28 @@ def test_weighted_pf_and_a_users_smooth_objective_are_optimised():
 
 
 def test_objectives_without_a_smooth_form_are_refused():
+    """Refused before anything runs: a per-step law with no smooth form, an objective of
+    the capacities even with one, a user's law under a registered name; and by the method
+    itself when called directly."""
     sc = small()
-    law = trajopt.Objective("least", lambda r: r.min(axis=-1), "the least rate")
-    with pytest.raises(trajopt.TrajoptError, match="cannot honour the objective 'least'"):
-        trajopt.solve(sc, "ocp", law, T)
-    capacity = trajopt.Objective(
-        "cap", None, "mean capacity", of_capacity=lambda c: float(c.mean()),
-        smooth=lambda c, xp: xp.sum1(c),
-    )  # fmt: skip
-    assert METHODS["ocp"].refusal(trajopt.Problem(sc, T, capacity)) is not None
-    fake = trajopt.Objective("pf", lambda r: r.sum(axis=-1), "not pf")
-    assert METHODS["ocp"].refusal(trajopt.Problem(sc, T, fake)) is not None
+    refused = {
+        "least": trajopt.Objective("least", lambda r: r.min(axis=-1), "the least rate"),
+        "cap": trajopt.Objective(
+            "cap",
+            None,
+            "mean capacity",
+            of_capacity=lambda c: float(c.mean()),
+            smooth=lambda c, xp: xp.sum1(c),
+        ),
+        "pf": trajopt.Objective("pf", lambda r: r.sum(axis=-1), "not pf"),
+    }
+    for name, obj in refused.items():
+        with pytest.raises(trajopt.TrajoptError, match=f"cannot honour the objective '{name}'"):
+            trajopt.solve(sc, "ocp", obj, T)
     from trajopt.methods.ocp import run_ocp
 
     with pytest.raises(trajopt.TrajoptError, match="no smooth form"):
-        run_ocp(trajopt.Problem(sc, T, law))
+        run_ocp(trajopt.Problem(sc, T, refused["least"]))
 
 
 # ------------------------------------------------------------------------ the primitives
