@@ -77,7 +77,7 @@ from trajopt.methods.steps import (
 from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import VEHICLES
-from trajopt.problem.constraints import NoFly, Verdict
+from trajopt.problem.constraints import MinRate, NoFly, Verdict
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -336,7 +336,7 @@ class _Runner:
             over = square_overshoot(pr, rep["positions"])
             verdicts = side_verdicts(self.problem, traj)
             # rows are moved in only from a point the solver calls a solution
-            missed = verdicts if out.status in SOLUTION_PRESENT else ()
+            missed = (verdicts, traj, out.g) if out.status in SOLUTION_PRESENT else None
             if attempt == MAX_TIGHTEN or not self._polish(rep["interval_excess"], over, missed):
                 break
             x0, lx, lg, mode = out.x, out.lam_x, out.lam_g, "warm"  # solve again from here
@@ -367,13 +367,16 @@ class _Runner:
             tol=tol, lam_x0=lx, lam_g0=lg, verbose=o.verbose, options=o.solver_options,
         )  # fmt: skip
 
-    def _polish(self, per: NDArray[np.float64], over: float, verdicts: Sequence[Verdict]) -> bool:
+    def _polish(
+        self, per: NDArray[np.float64], over: float, missed: tuple[Any, ...] | None
+    ) -> bool:
         """Tighten what the flight exceeds between the rows: each limit on the intervals
         where it does, by the excess seen (``per``, ``(3, n)``), the square by its
-        overshoot ``over`` [m], and the rows of every budget or floor its verdict finds
-        broken. Whether anything was (then the stage is solved again)."""
+        overshoot ``over`` [m], and the rows of every budget or floor whose verdict
+        ``missed`` (``(verdicts, flight, g)`` of a solution, or None) finds broken.
+        Whether anything was (then the stage is solved again)."""
         bad = per > LIMIT_RTOL
-        moved = self._move_side_rows(verdicts)
+        moved = missed is not None and self._move_side_rows(*missed)
         if not bad.any() and over <= 1e-9 and not moved:
             return False
         self.caps[bad] *= (1.0 - LIMIT_MARGIN) / (1.0 + per[bad])
@@ -382,21 +385,39 @@ class _Runner:
         self.n_tightened += 1
         return True
 
-    def _move_side_rows(self, verdicts: Sequence[Verdict]) -> bool:
-        """Move the rows of every broken budget or floor in by what its verdict misses
-        (in its units, over its rows' scale, and :data:`SIDE_SHIFT_EXTRA` more). A
-        keep-out is not moved: its margin is proven (``docs/ocp.md``), and a zone broken
-        all the same breaks the stage. Whether any row moved."""
+    def _move_side_rows(
+        self, verdicts: Sequence[Verdict], flight: Trajectory, g: NDArray[np.float64]
+    ) -> bool:
+        """Move the rows of every broken budget or floor in, and :data:`SIDE_SHIFT_EXTRA`
+        more: a floor's rows to where the soft capacities exceed the exact ones at this
+        flight (each UE's gap), a budget's by what its verdict misses. A keep-out is not
+        moved: its margin is proven (``docs/ocp.md``), and a zone broken all the same
+        breaks the stage. Whether any row moved."""
         side, moved = self.pr.side, False
+        rows_g = g[-self.pr.n_side :]
         for i, v in enumerate(verdicts):
-            if v.satisfied or isinstance(self.problem.constraints[i], NoFly):
+            c = self.problem.constraints[i]
+            if v.satisfied or isinstance(c, NoFly):
                 continue
-            miss = -v.margin * (1.0 + SIDE_SHIFT_EXTRA)
             for rows, owner, scale in zip(side.slices, side.owners, side.scales, strict=True):
-                if owner == i:
-                    self.side_shift[rows] += miss / scale
-                    moved = True
+                if owner != i:
+                    continue
+                if isinstance(c, MinRate):
+                    gap = rows_g[rows] - _floor_slack(self.problem, c, flight) / scale
+                    want = gap * (1.0 + SIDE_SHIFT_EXTRA)
+                    self.side_shift[rows] = np.maximum(self.side_shift[rows], want)
+                else:
+                    self.side_shift[rows] += -v.margin * (1.0 + SIDE_SHIFT_EXTRA) / scale
+                moved = True
         return moved
+
+
+def _floor_slack(problem: Problem, floor: MinRate, flight: Trajectory) -> NDArray[np.float64]:
+    """The exact ``c_k - r_min`` [bps/Hz] of the floor's UEs at ``flight``'s waypoints (the
+    discrete capacities its verdict reads), in the order of its rows."""
+    ues, r_min = floor.floors(problem.scenario.n_ue)
+    capacity = problem.channel.rates(flight.waypoints[:-1]).mean(axis=0)
+    return capacity[ues] - r_min
 
 
 def _stage_stats(

@@ -161,6 +161,8 @@ def build_collocation(
         n,
         extra,
     )
+    if side is not None:  # the side rows' MX graph is slow to evaluate: its expanded SX
+        g = derivs["g"](x, p)
     return OCPProgramme(
         scenario=scenario,
         vehicle=veh,

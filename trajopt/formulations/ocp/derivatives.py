@@ -111,21 +111,23 @@ def stage_evaluator(
 
 #: Constraint derivatives in SX, by the serialised constraint function: the constraints
 #: (dynamics, limits, boundary conditions) are the same for every network of a mission.
-_CONSTRAINTS: BuildCache[tuple[ca.Function, ca.Function]] = build_cache(
+_CONSTRAINTS: BuildCache[tuple[ca.Function, ca.Function, ca.Function]] = build_cache(
     f"{__name__}._CONSTRAINTS",
     16,
     "per constraint structure (mission, vehicle), whatever the network",
 )
 
 
-def constraint_derivatives(x: ca.MX, p: ca.MX, g: ca.MX) -> tuple[ca.Function, ca.Function]:
-    """``(jac_g, hess_g)``: ``(x, p) -> (g, dg/dx)`` and ``(x, p, lam_g) -> Hessian of
-    lam_g^T g``, SX functions of the constraints expanded (a third of the time of CasADi's
-    MX derivatives of the mapped graph on the paper network: 0.45 ms against 1.4 ms per
-    iteration), built once per constraint structure."""
+def constraint_derivatives(
+    x: ca.MX, p: ca.MX, g: ca.MX
+) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """``(jac_g, hess_g, g_sx)``: ``(x, p) -> (g, dg/dx)``, ``(x, p, lam_g) -> Hessian of
+    lam_g^T g`` and ``(x, p) -> g``, SX functions of the constraints expanded (a third of
+    the time of CasADi's MX derivatives of the mapped graph on the paper network: 0.45 ms
+    against 1.4 ms per iteration), built once per constraint structure."""
     g_fun = ca.Function("g", [x, p], [g])
 
-    def make() -> tuple[ca.Function, ca.Function]:
+    def make() -> tuple[ca.Function, ca.Function, ca.Function]:
         g_sx = g_fun.expand()
         xs = ca.SX.sym("x", int(x.numel()))
         ps = ca.SX.sym("p", int(p.numel()))
@@ -133,7 +135,7 @@ def constraint_derivatives(x: ca.MX, p: ca.MX, g: ca.MX) -> tuple[ca.Function, c
         gs = g_sx(xs, ps)
         jac = ca.Function("nlp_jac_g", [xs, ps], [gs, ca.jacobian(gs, xs)])
         hess = ca.Function("hess_g", [xs, ps, ls], [ca.hessian(ca.dot(ls, gs), xs)[0]])
-        return jac, hess
+        return jac, hess, ca.Function("g_sx", [xs, ps], [gs])
 
     return _CONSTRAINTS.get(g_fun.serialize(), make)
 
@@ -215,7 +217,7 @@ def objective_derivatives(
     hess_cb = HessCallback(f"ocp_hess_{tag}", shared)
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", g.numel())
-    jac_g, hess_g_fun = constraint_derivatives(x, p, g)
+    jac_g, hess_g_fun, g_sx = constraint_derivatives(x, p, g)
     hess_g = hess_g_fun(x, p, lam_g)
     f_val, f_grad = grad_cb(x, p)
     f_hess, f = hess_cb(x, p), value_cb(x, p)
@@ -229,5 +231,6 @@ def objective_derivatives(
         "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(h_full)]),
         "hess_lag_full": ca.Function("nlp_hess_l", ins, [h_full]),
         "jac_g": jac_g,
+        "g": g_sx,
     }
     return derivs, f, (shared, grad_cb, value_cb, hess_cb)
