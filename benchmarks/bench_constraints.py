@@ -12,6 +12,7 @@ The constrained and free solves are interleaved sample by sample, so that load o
 machine hits both alike.
 
     python benchmarks/bench_constraints.py [--quick] [--repeat N] [--json PATH]
+                                           [--methods dp,ocp]
 """
 
 from __future__ import annotations
@@ -24,15 +25,17 @@ from typing import Any
 import harness
 
 import trajopt
-from trajopt.methods import METHODS
+from trajopt.methods import METHODS, get_method
 
-#: The zones and budgets timed, each binding on the paper's network (seed 0): its DP path
-#: hovers at (100, 700) and flies 2014 m on 37.6 kJ.
+#: The zones, budgets and floors timed, each binding on the paper's network (seed 0): its DP
+#: path hovers at (100, 700) and flies 2014 m on 37.6 kJ, leaving UEs 80 and 23 at 0.02 and
+#: 0.024 bps/Hz (which the grid methods cannot raise: they refuse floors).
 CASES: dict[str, list[Any]] = {
     "no-fly disc": [trajopt.NoFly(center=(150.0, 650.0), radius=120.0)],
     "no-fly polygon": [trajopt.NoFly(polygon=[(0, 600), (200, 560), (260, 760), (60, 800)])],
     "path length": [trajopt.MaxPathLength(1700.0)],
     "energy budget": [trajopt.EnergyBudget(36_000.0)],
+    "QoS floor": [trajopt.MinRate(0.04, users=[80, 23])],
     "zone + energy": [
         trajopt.NoFly(center=(150.0, 650.0), radius=120.0),
         trajopt.EnergyBudget(36_000.0),
@@ -60,14 +63,18 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__.splitlines()[0],
         parents=[harness.common_parser("timed runs of each solve (default 11; --quick 3)")],
     )
+    p.add_argument("--methods", default=None, help="comma-separated methods to time (default: all)")
     args = p.parse_args(argv)
     repeat = args.repeat or (3 if args.quick else 11)
+    chosen = list(METHODS) if args.methods is None else args.methods.split(",")
+    for name in chosen:
+        get_method(name)  # an unknown name lists the valid ones
     sc = trajopt.make_scenario(0)
     trajopt.solve(sc, "dp")  # the channel, built once and shared
     print(harness.environment_line())
     records: list[dict[str, Any]] = []
     for name, method in METHODS.items():
-        if name != "dp" and args.quick:
+        if name not in chosen or (name != "dp" and args.quick and args.methods is None):
             continue
         free_fn = lambda name=name: trajopt.solve(sc, name, "pf", 240.0)  # noqa: E731
         for case, cons in CASES.items():
