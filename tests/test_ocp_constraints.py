@@ -116,7 +116,7 @@ def _claim_or_why(res: trajopt.Result) -> None:
         assert res.evaluation.objective_continuous >= start - TOL["objective_rel"] * abs(start)
 
 
-def test_the_dp_start_is_the_constrained_dp_and_floors_start_from_the_waypoint_nlp() -> None:
+def test_the_dp_start_is_the_constrained_dp_and_floors_start_from_the_line() -> None:
     sc = small()
     budget = trajopt.Problem(sc, T, "pf", CASES["energy"])
     res = trajopt.solve(budget, "ocp")
@@ -124,7 +124,7 @@ def test_the_dp_start_is_the_constrained_dp_and_floors_start_from_the_waypoint_n
     assert dp.ok and dp.constraints_ok
     assert res.stats["start"] == "dp" and res.stats["dp_value"] == pytest.approx(dp.objective)
     floors = trajopt.solve(trajopt.Problem(sc, T, "pf", CASES["qos"]), "ocp")
-    assert floors.stats["warm_start"] == "ipopt" and "start_because" in floors.stats
+    assert floors.stats["start"] == "line" and "start_because" in floors.stats
     assert "dp_value" not in floors.stats and floors.ok and floors.constraints_ok
 
 
@@ -137,7 +137,7 @@ def test_a_budget_only_the_grid_cannot_keep_starts_from_the_line() -> None:
     assert trajopt.solve(problem, "dp").status is Status.INFEASIBLE
     res = trajopt.solve(problem, "ocp")
     assert res.ok and _kept_as_flown(sc, res, problem.constraints[0]), res.message
-    assert res.stats["warm_start"] == "line" and res.stats["dp_status"] == "infeasible"
+    assert res.stats["start"] == "line" and res.stats["dp_status"] == "infeasible"
 
 
 def test_a_run_no_stage_of_which_keeps_the_constraints_says_which_broke() -> None:

@@ -44,6 +44,9 @@ TOL: dict[str, float] = {
     # are built from integer node indices times the spacing: 1e-9 m is ~1e-12
     # relative on a 1 km square, tight enough to catch any off-grid point.
     "position_abs": 1e-9,
+    # A grid node is the mission's endpoint when within 1e-6 m of it (Grid.index_of): the
+    # nodes of a spacing such as 100/3 m, printed to 12 digits, are ~1e-9 m off.
+    "on_node_abs": 1e-6,
     # Kinematic quantities that are zero in exact arithmetic (acceleration and turn
     # rate of a straight line sampled at 1 s): finite differences of positions of
     # ~1e3 m carry rounding of ~1e-13 m/s; 1e-9 is far above that and far below any
@@ -104,6 +107,13 @@ TOL: dict[str, float] = {
     # between nodes, so only the rounding of a different evaluation remains (~1e-13 m),
     # carried into the continuous metric (sums of ~100 rates); 1e-9 relative is far above.
     "hermite_flight_rel": 1e-9,
+    # A verdict against the same flight sampled every 0.01 s (tests/hostile): path lengths
+    # and energies summed over ~24000 chords instead of ~30 segments, each sum rounded to a
+    # few ulps per term (~1e-12 relative); 1e-9 is the budgets' own tolerance.
+    "sampled_sum_rel": 1e-9,
+    # The independent grid search's band around a budget: a path within 1e-6 relative of it
+    # is neither surely kept nor surely broken (the DP's resource sums round differently).
+    "budget_band_rel": 1e-6,
     # A no-fly zone's tolerance on the deepest point of a flight (the constraint's own,
     # NOFLY_TOL_M): the float dust of a point on the boundary.
     "nofly_abs_m": 1e-6,
@@ -116,6 +126,14 @@ TOL: dict[str, float] = {
     # are O(dt^2) below the flight's; measured 3e-9 to 1.2e-8 relative below on the four
     # vehicle and transcription pairs of the small scenario.
     "energy_sampled_rel": 1e-7,
+    # The SCA energy model at its centre against the energy flown: the same terms summed in
+    # another order (~30 of them, around 1).
+    "energy_model_rel": 1e-12,
+    # Two lines of one figure panel must differ in colour by at least this CIE76 distance
+    # (Delta E in L*a*b*): the two blues of the old speed figure (tab:blue, tab:cyan) that a
+    # reader could not tell apart were 41.9 apart; the palette's colours within a family's
+    # panel are at least 53.6 apart.
+    "colour_delta_e_min": 50.0,
 }
 
 

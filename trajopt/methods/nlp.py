@@ -67,11 +67,9 @@ from trajopt.methods.continuation import (
     run_continuation,
 )
 from trajopt.methods.dp import run_dp
-from trajopt.methods.starts import (
-    Start,
-    constrained_dp_start,
-    resolve_start,
-)
+from trajopt.methods.dp_start import dp_start
+from trajopt.methods.floor_start import DP_FLOORS, FloorStart, floor_start, without_floors
+from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
     Clock,
     below_message,
@@ -196,14 +194,41 @@ def _dp(problem: Problem) -> float | None:
     return None if value is None else float(value)
 
 
+#: The start's name when the problem's capacity floors were dropped for the DP (on the
+#: paper's grid; ``"dp-fitted-without-floors"`` on the fitted one).
+DP_WITHOUT_FLOORS = "dp-without-floors"
+
+
 def _start(problem: Problem, warm_start: Any) -> Start:
     """Where the run starts (:func:`~trajopt.methods.starts.resolve_start`), what it was in
-    ``stats["start"]``; ``"dp"`` on a problem with side constraints is
-    :func:`~trajopt.methods.starts.constrained_dp_start`."""
-    if not (isinstance(warm_start, str) and warm_start == "dp") or not problem.constraints:
+    ``stats["start"]``. ``"dp"`` (:func:`~trajopt.methods.dp_start.dp_start`: the paper's
+    grid, else off it the grid fitted to the mission, else the line) on a problem with side
+    constraints is the DP of the problem as posed, its reference the constrained optimum;
+    with capacity floors (which the DP cannot hold) the DP of the floors priced, if it meets
+    them, else the DP of the problem without them, claiming nothing; with no grid path, the
+    straight line."""
+    rest = without_floors(problem)
+    floors = len(rest.constraints) < len(problem.constraints)
+    if not (isinstance(warm_start, str) and warm_start == "dp") or not floors:
         start = resolve_start(problem, warm_start)
         return dataclasses.replace(start, stats={**start.stats, "start": start.name})
-    return constrained_dp_start(problem)
+    priced = floor_start(problem)
+    if priced is not None and priced.met:
+        return Start(DP_FLOORS, priced.waypoints, None, {**priced.stats, "start": DP_FLOORS})
+    wp, _, stats = dp_start(rest)
+    if stats["start"] == "line":
+        return Start("line", wp, None, stats)
+    name = f"{stats['start']}-without-floors"
+    stats["dp_value_without_floors"] = stats.pop("dp_value")
+    if priced is not None:
+        stats.update(_missed(priced))
+    return Start(name, wp, None, {**stats, "start": name})
+
+
+def _missed(priced: FloorStart) -> dict[str, Any]:
+    """What the priced DP's search left: its rounds and the floors' worst shortfall."""
+    return {"floor_rounds": priced.stats["floor_rounds"],
+            "floor_shortfall": priced.stats["floor_shortfall"]}  # fmt: skip
 
 
 #: ``first_init`` option -> IPOPT start mode of the first stage.
@@ -273,11 +298,11 @@ def run_ipopt(
         The best feasible stage by the exact objective (within the side constraints as
         flown); ``iterations`` summed over the stages; ``stats["stages"]`` one record per
         stage (with ``constraints_ok`` and ``constraints_broken`` when the problem has side
-        constraints); ``stats["start"]`` the start taken (``"dp"``, ``"dp-without-floors"``,
-        ``"line"``...); ``stats["start_objective"]``, ``stats["gain_over_start"]`` and
-        ``stats["gain_over_dp"]`` for every start (None where there is no start point or no
-        grid); ``stats["dp_value"]`` and ``stats["gain_over_reference"]`` when started from
-        the DP.
+        constraints); ``stats["start"]`` the start taken (``"dp"``, ``"dp-floors"``,
+        ``"dp-without-floors"``, ``"line"``...); ``stats["start_objective"]``,
+        ``stats["gain_over_start"]`` and ``stats["gain_over_dp"]`` for every start (None
+        where there is no start point or no grid); ``stats["dp_value"]`` and
+        ``stats["gain_over_reference"]`` when started from the DP.
     """
     clock = Clock()
     opts = _check(
@@ -358,7 +383,7 @@ def _transcription(problem: Problem, opts: _Options) -> Any:
     side constraints' rows. A stage-structured solver (fatrop) takes rows that read one
     segment only (no-fly zones): capacities, lengths and energies couple the stages."""
     tr = opts.build(
-        problem.scenario, problem.n_steps, opts.smooth, opts.kinematic,
+        problem.step_scenario, problem.n_steps, opts.smooth, opts.kinematic,
         constraints=problem.constraints,
     )  # fmt: skip
     if opts.spec.structure_options is not None and tr.side is not None and not tr.side.stagewise:

@@ -60,7 +60,7 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
-from trajopt.methods.starts import DP_WITHOUT_FLOORS, flight_start
+from trajopt.methods.starts import flight_start
 from trajopt.methods.steps import (
     Clock,
     below_message,
@@ -127,10 +127,11 @@ def run_ocp(
         ``benchmarks/bench_ocp.py``; ``"trapezoidal"`` is about 1.3x faster for 0.03
         points less gain.
     h : float [s]
-        Control step; ``T`` must be a whole multiple of it.
+        Control step: ``h`` when it divides ``T``, else ``T / ceil(T / h)``, the longest
+        that does (:func:`~trajopt.formulations.ocp.base.control_step`; ``stats["h"]``).
     warm_start : "dp", "ipopt", "line", Trajectory, Result, (M, 2) array_like or more
         The start (:func:`start_trajectory`: with side constraints, ``"dp"`` is the DP of
-        the problem as posed, or with floors the waypoint NLP's solution; files, timed
+        the problem as posed, or with floors the straight line; files, timed
         samples and OCP states by :func:`trajopt.methods.starts.flight_start`). The result
         never ends below the start's exact continuous metric when the start is within the
         limits and keeps the side constraints as flown (else
@@ -164,8 +165,9 @@ def run_ocp(
         verbose=verbose, solver_options=solver_options,
     )  # fmt: skip
     with clock.build():
-        pr = build(problem.scenario, problem.T, opts.smooth, opts.vehicle, opts.transcription,
-                   opts.h, opts.end_at_rest, opts.substeps, problem.constraints)  # fmt: skip
+        pr = build(problem.step_scenario, problem.T, opts.smooth, opts.vehicle,
+                   opts.transcription, opts.h, opts.end_at_rest, opts.substeps,
+                   problem.constraints)  # fmt: skip
     start = _start(problem, pr, warm_start, opts.end_at_rest)
     runner = _Runner(problem, pr, opts, start.x)
     cont = run_continuation(
@@ -259,7 +261,7 @@ class _Start:
 
 
 #: The starts drawn into the limits (a Bezier curve keeps V_max but not always a_max).
-_BLENDED = ("dp", "ipopt", DP_WITHOUT_FLOORS)
+_BLENDED = ("dp", "ipopt")
 
 
 def _start(problem: Problem, pr: OCPProgramme, warm_start: Any, end_at_rest: bool) -> _Start:
@@ -446,7 +448,7 @@ def _stats(
         "vehicle": opts.vehicle,
         "transcription": opts.transcription,
         "solver": opts.solver,
-        "h": float(opts.h),
+        "h": pr.h,
         "n_intervals": pr.n,
         "substeps": pr.substeps,
         "end_at_rest": opts.end_at_rest,
@@ -565,7 +567,7 @@ def _message(opts: _Options, start: _Start, cont: Continuation) -> str:
         )
     if start.broken:
         return (
-            f"no claim against the start ({start.name}): its flight breaks, as flown, "
-            + ", ".join(start.broken)
+            f"no claim against the start ({start.stats.get('start', start.name)}): its "
+            "flight breaks, as flown, " + ", ".join(start.broken)
         )
     return ""

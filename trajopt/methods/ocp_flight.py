@@ -22,8 +22,7 @@ from numpy.typing import NDArray
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.ocp import OCPProgramme
 from trajopt.formulations.waypoints import line_waypoints
-from trajopt.methods.starts import WARM_STARTS as WAYPOINT_STARTS
-from trajopt.methods.starts import constrained_dp_start
+from trajopt.methods.dp_start import dp_start
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.kinematics import LIMIT_KEYS, LIMITS_RTOL, LIMITS_SAMPLE_DT, flight_samples
 from trajopt.motion.ocp_trajectory import OCPTrajectory
@@ -56,13 +55,13 @@ CHECK_DT = LIMITS_SAMPLE_DT
 LIMIT_RTOL = LIMITS_RTOL
 #: Names of the warm starts (besides a Trajectory, a Result or an (M, 2) array).
 WARM_STARTS: tuple[str, ...] = ("dp", "ipopt", "line")
-#: The DP start the waypoint methods take: the DP's waypoints, its value and statistics.
-DP_START = WAYPOINT_STARTS["dp"]
-#: Why a problem with capacity floors starts from the waypoint NLP's solution: the DP cannot
-#: hold them, and on the paper network the OCP from its path without them (a long hover far
-#: from the floors' UEs) was locally infeasible at every stage; from the straight line it
-#: was on 1 of 4 vehicle and transcription pairs of a small network, from the NLP on none.
-FLOORS_START = "the DP cannot hold capacity floors: the waypoint NLP of the problem is the start"
+#: Why a problem with capacity floors starts from the straight line (``stats["start_because"]``).
+#: The DP cannot hold floors. On the paper network (UEs 80 and 23 at 0.04 bps/Hz) the OCP
+#: ended at J_cont = -3217 in 7.5 s from the line, -3281 in 18.4 s from the waypoint NLP's
+#: solution, -3322 from the DP of the floors priced, and from the DP's path without the
+#: floors it was locally infeasible at every stage; on four vehicle and transcription
+#: pairs of a small network the line's was the best or equal.
+FLOORS_START = "the DP cannot hold capacity floors; the OCP starts from the straight line"
 
 
 # ---------------------------------------------------------------------------- starts
@@ -87,12 +86,13 @@ def flight_derivatives(traj: Trajectory, t: NDArray[np.float64]) -> tuple[NDArra
 
 
 def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str, dict[str, Any]]:
-    """The flight a run starts from, its name, and statistics (``dp_value``...).
+    """The flight a run starts from, its name, and statistics (``dp_value``...; ``start``,
+    the start taken, when ``"dp"`` fell back to the fitted grid or the line).
 
-    ``"dp"``: the DP's waypoints as Bezier control points (within ``V_max``; with side
-    constraints, the DP of the problem as posed, whose name it takes:
-    :func:`~trajopt.methods.starts.constrained_dp_start`; with capacity floors, which the
-    DP cannot hold, the waypoint NLP's solution of the problem, :data:`FLOORS_START`);
+    ``"dp"``: the DP's waypoints as Bezier control points (within ``V_max``; off the
+    paper's grid the fitted grid's, or the line: :func:`~trajopt.methods.dp_start.dp_start`,
+    ``stats["start"]`` says which; with side constraints, the DP of the problem as posed;
+    with capacity floors, which the DP cannot hold, :func:`floors_start`);
     ``"ipopt"``: the same of the waypoint NLP's solution; ``"line"``: the straight line at
     constant speed; a :class:`~trajopt.motion.trajectory.Trajectory` or a
     :class:`~trajopt.result.Result` (its trajectory); an ``(M, 2)`` array: positions at
@@ -102,15 +102,12 @@ def start_trajectory(problem: Problem, warm_start: Any) -> tuple[Trajectory, str
     if isinstance(warm_start, str):
         name = lookup({k: k for k in WARM_STARTS}, warm_start, "warm_start")
         if name == "dp" and any(isinstance(c, MinRate) for c in problem.constraints):
-            return _floors_start(problem)
-        if name == "dp" and problem.constraints:
-            st = constrained_dp_start(problem)
-            if st.name == "line":  # the grid has no path: nothing to smooth
-                return PiecewiseLinear(st.waypoints, T), st.name, st.stats
-            return BezierTrajectory(st.waypoints, T), st.name, st.stats
+            return floors_start(problem)
         if name == "dp":
-            waypoints, _, stats = DP_START(problem)
-            return BezierTrajectory(waypoints, T), name, stats
+            wp, _, stats = dp_start(problem)
+            if stats["start"] == "line":
+                return PiecewiseLinear(wp, T), name, stats
+            return BezierTrajectory(wp, T), name, stats
         if name == "ipopt":
             sol, stats = _waypoint_nlp(problem)
             if sol.waypoints is None:
@@ -148,15 +145,11 @@ def _waypoint_nlp(problem: Problem) -> tuple[Any, dict[str, Any]]:
     return sol, {"ipopt_status": str(sol.status), "ipopt_time_s": time.perf_counter() - t0}
 
 
-def _floors_start(problem: Problem) -> tuple[Trajectory, str, dict[str, Any]]:
-    """The start of a problem with capacity floors: the waypoint NLP's solution of it as
-    Bezier control points, or the straight line if it has none."""
-    sol, stats = _waypoint_nlp(problem)
-    stats["start_because"] = FLOORS_START
-    if sol.waypoints is None:
-        line = line_waypoints(problem.scenario, problem.n_steps)
-        return PiecewiseLinear(line, problem.T), "line", {**stats, "start": "line"}
-    return BezierTrajectory(sol.waypoints, problem.T), "ipopt", {**stats, "start": "ipopt"}
+def floors_start(problem: Problem) -> tuple[Trajectory, str, dict[str, Any]]:
+    """The ``"dp"`` start of a problem with capacity floors: the straight line at constant
+    speed (:data:`FLOORS_START` says why; ``stats["start"]`` is ``"line"``)."""
+    line = PiecewiseLinear(line_waypoints(problem.scenario, problem.n_steps), problem.T)
+    return line, "dp", {"start": "line", "start_because": FLOORS_START}
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,10 +17,8 @@ square, is stated in the start's ``stats``.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
-import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,22 +29,19 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.formulations.waypoints import line_waypoints
-from trajopt.methods.dp import run_dp
+from trajopt.methods.dp_start import dp_start
 from trajopt.motion.ocp_trajectory import hermite
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import get_vehicle
-from trajopt.problem.constraints import MinRate
 from trajopt.problem.problem import Problem
 from trajopt.result import Result, is_saved_result
 from trajopt.util.io import read_json
 
 __all__ = [
-    "DP_WITHOUT_FLOORS",
     "WARM_STARTS",
     "RetimedFlight",
     "SampledFlight",
     "Start",
-    "constrained_dp_start",
     "flight_start",
     "resample_path",
     "resolve_start",
@@ -68,8 +63,8 @@ class Start:
     Attributes
     ----------
     name : str
-        ``"dp"``, ``"line"``, ``"none"``, ``"waypoints"``, ``"samples"``, ``"trajectory"``,
-        ``"result"`` or ``"file"``.
+        ``"dp"``, ``"dp-fitted"``, ``"line"``, ``"none"``, ``"waypoints"``, ``"samples"``,
+        ``"trajectory"``, ``"result"`` or ``"file"``.
     waypoints : (N+1, 2) [m] or None
         The start (None for ``"none"``: the solver's own initial point).
     reference : float or None
@@ -329,62 +324,23 @@ def _read_start_file(path: str | os.PathLike[str]) -> Any:
     return waypoints
 
 
-def _start_dp(problem: Problem) -> tuple[NDArray[np.float64], float | None, dict[str, Any]]:
-    t0 = time.perf_counter()
-    dp = run_dp(problem)
-    value = float(dp.stats["dp_value"])
-    return (
-        np.asarray(dp.waypoints, float),
-        value,
-        {"dp_value": value, "dp_time_s": time.perf_counter() - t0},
-    )
-
-
 def _start_line(problem: Problem) -> tuple[NDArray[np.float64], float | None, dict[str, Any]]:
     return line_waypoints(problem.scenario, problem.n_steps), None, {}
 
 
-#: A named start: ``problem -> (waypoints (N+1, 2) or None, reference or None, stats)``.
+#: A named start: ``problem -> (waypoints (N+1, 2) or None, reference or None, stats)``;
+#: ``stats["start"]``, if there, names the start it took (the :class:`Start`'s name).
 WarmStart = Callable[[Problem], tuple[NDArray[np.float64] | None, float | None, dict[str, Any]]]
 
-#: Named warm starts. ``"none"`` hands the solver no point: it starts from its own (CasADi's
-#: zero vector, clipped into the bounds).
+#: Named warm starts. ``"dp"`` is the DP on the paper's grid, or off it the DP on the grid
+#: fitted to the mission, or the line (:func:`~trajopt.methods.dp_start.dp_start`);
+#: ``"none"`` hands the solver no point: it starts from its own (CasADi's zero vector,
+#: clipped into the bounds).
 WARM_STARTS: dict[str, WarmStart] = {
-    "dp": _start_dp,
+    "dp": dp_start,
     "line": _start_line,
     "none": lambda problem: (None, None, {}),
 }
-
-
-#: The start's name when the problem's capacity floors were dropped for the DP.
-DP_WITHOUT_FLOORS = "dp-without-floors"
-
-
-def constrained_dp_start(problem: Problem) -> Start:
-    """The DP start of a problem with side constraints, what it was in ``stats["start"]``:
-    the DP of the problem as posed, its reference the constrained optimum; with capacity
-    floors (which the DP cannot hold) the DP of the problem without them, claiming
-    nothing; with no grid path, the straight line."""
-    floors = any(isinstance(c, MinRate) for c in problem.constraints)
-    grid = _without_floors(problem) if floors else problem
-    t0 = time.perf_counter()
-    dp = run_dp(grid)
-    took = time.perf_counter() - t0
-    if dp.waypoints is None:
-        line = resolve_start(problem, "line")
-        why = {"start": "line", "dp_status": str(dp.status), "dp_message": dp.message}
-        return dataclasses.replace(line, stats={**line.stats, **why, "dp_time_s": took})
-    value = float(dp.stats["dp_value"])
-    if floors:
-        stats = {"dp_value_without_floors": value, "dp_time_s": took}
-        return Start(DP_WITHOUT_FLOORS, dp.waypoints, None, {**stats, "start": DP_WITHOUT_FLOORS})
-    return Start("dp", dp.waypoints, value, {"dp_value": value, "dp_time_s": took, "start": "dp"})
-
-
-def _without_floors(problem: Problem) -> Problem:
-    """``problem`` without its capacity floors (:class:`MinRate`)."""
-    kept = tuple(c for c in problem.constraints if not isinstance(c, MinRate))
-    return Problem(problem.scenario, problem.T, problem.objective_fn, kept)
 
 
 def _flight_of(res: Result) -> Trajectory:
@@ -443,7 +399,7 @@ def resolve_start(problem: Problem, warm_start: Any) -> Start:
         warm_start = "none"
     if isinstance(warm_start, str) and warm_start in WARM_STARTS:
         wp, reference, stats = lookup(WARM_STARTS, warm_start, "warm_start")(problem)
-        return Start(warm_start, wp, reference, dict(stats))
+        return Start(stats.get("start", warm_start), wp, reference, dict(stats))
     name, given = "waypoints", warm_start
     if isinstance(given, str | os.PathLike):
         name, given = "file", _read_start_file(given)
@@ -467,7 +423,7 @@ def resolve_start(problem: Problem, warm_start: Any) -> Start:
     step = np.hypot(*np.diff(wp, axis=0).T)
     lo, hi = sc.flight_square
     stats["warm_start_feasible"] = bool(
-        np.all(step <= sc.v_max * sc.delta * (1 + _SPEED_RTOL))
+        np.all(step <= sc.v_max * problem.step_scenario.delta * (1 + _SPEED_RTOL))
         and np.all((wp >= lo) & (wp <= hi))
         and np.allclose(wp[[0, -1]], [sc.start, sc.destination], rtol=0, atol=1e-6)
     )

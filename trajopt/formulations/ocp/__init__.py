@@ -13,7 +13,13 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from trajopt.errors import TrajoptError, lookup
-from trajopt.formulations.ocp.base import KM, PARAM_NAMES, OCPProgramme, check_grid
+from trajopt.formulations.ocp.base import (
+    KM,
+    PARAM_NAMES,
+    OCPProgramme,
+    check_grid,
+    control_step,
+)
 from trajopt.formulations.ocp.collocation import build_collocation
 from trajopt.formulations.ocp.multiple_shooting import build_shooting, default_substeps
 from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
@@ -31,6 +37,7 @@ __all__ = [
     "OCPProgramme",
     "build",
     "check_grid",
+    "control_step",
     "default_substeps",
 ]
 
@@ -60,20 +67,22 @@ def build(
     substeps: int | None = None,
     constraints: Sequence[Constraint] = (),
 ) -> OCPProgramme:
-    """The cached programme of one structure (built once, solved many times): the
-    objective's smooth form (:func:`~trajopt.formulations.surrogates.smooth_objective`; its
-    weights and an energy penalty's ``lambda`` are parameters) and the side constraints'
-    rows (:mod:`~trajopt.formulations.ocp.side`).
+    """The cached programme of one structure (built once, solved many times), on the
+    control step :func:`~trajopt.formulations.ocp.base.control_step` of ``h`` (``h`` when it
+    divides ``T``, else ``T / ceil(T / h)``): the objective's smooth form
+    (:func:`~trajopt.formulations.surrogates.smooth_objective`; its weights and an energy
+    penalty's ``lambda`` are parameters) and the side constraints' rows
+    (:mod:`~trajopt.formulations.ocp.side`).
 
     Raises
     ------
     TrajoptError
-        For an unknown vehicle or transcription, ``T`` not a multiple of ``h``, an
-        objective or a constraint with no smooth form.
+        For an unknown vehicle or transcription, an ``h`` that is not a positive number,
+        an objective or a constraint with no smooth form.
     """
     builder = lookup(OCP_TRANSCRIPTIONS, transcription, "OCP transcription")
     veh = get_vehicle(vehicle)
-    check_grid(float(T), h)
+    h = control_step(float(T), h)  # h itself when it divides T
     if substeps is not None and transcription != "multiple-shooting":
         raise TrajoptError("substeps is an option of the multiple-shooting transcription only")
     del builder
