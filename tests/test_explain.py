@@ -9,6 +9,7 @@ programme against the surrogate.
 
 from __future__ import annotations
 
+import inspect
 import math
 import subprocess
 import sys
@@ -49,9 +50,39 @@ def test_import_is_light_and_public() -> None:
     assert "explain" in trajopt.__all__
 
 
+def test_arguments_after_the_scenario_are_keywords_in_one_order() -> None:
+    """Every function of the teaching API that takes a scenario takes it first and alone by
+    position, then everything by keyword, ``objective`` before ``T`` (the order of
+    ``trajopt.solve``), so that ``grid(sc, 240.0, "pf")`` cannot silently swap them."""
+    solve_order = [
+        p for p in inspect.signature(trajopt.solve).parameters if p in ("objective", "T")
+    ]
+    assert solve_order == ["objective", "T"]
+    checked = []
+    for name in explain.__all__:
+        fn = getattr(explain, name)
+        if not inspect.isfunction(fn):
+            continue
+        params = list(inspect.signature(fn).parameters.values())
+        if not params or params[0].name != "scenario":
+            continue
+        checked.append(name)
+        assert params[0].kind is params[0].POSITIONAL_OR_KEYWORD, name
+        rest = params[1:]
+        assert all(p.kind is p.KEYWORD_ONLY for p in rest), (name, [str(p) for p in rest])
+        names = [p.name for p in rest]
+        shared = [n for n in names if n in ("objective", "T")]
+        assert shared == sorted(shared, key=solve_order.index), (name, names)  # objective, T
+        assert names[: len(shared)] == shared, (name, names)  # and before the rest
+    assert {"grid", "value_function", "arc_graph", "surrogate", "transcription"} <= set(checked)
+    sc = trajopt.make_scenario(seed=0)
+    with pytest.raises(TypeError):
+        explain.grid(sc, 240.0, "pf")  # type: ignore[misc]
+
+
 @pytest.mark.parametrize("spacing", [None, 100.0, 50.0])
 def test_grid_size_positions_and_rewards(sc: trajopt.Scenario, spacing: float | None) -> None:
-    g = explain.grid(sc, 240.0, "pf", spacing=spacing)
+    g = explain.grid(sc, objective="pf", T=240.0, spacing=spacing)
     h = sc.grid_spacing if spacing is None else spacing
     side = 1200.0 / h + 1  # flight square [-100, 1100]^2 m
     assert g.n_nodes == side**2 and g.n == side and g.spacing == h
@@ -74,7 +105,7 @@ def test_grid_size_positions_and_rewards(sc: trajopt.Scenario, spacing: float | 
 
 
 def test_grid_neighbours_are_the_moves(tiny: trajopt.Scenario) -> None:
-    g = explain.grid(tiny, 48.0)
+    g = explain.grid(tiny, T=48.0)
     target = g.nodes[:, None, :] + g.moves[None, :, :]  # (G, A, 2)
     lo, hi = tiny.flight_square
     inside = np.all((target >= lo - 1e-9) & (target <= hi + 1e-9), axis=2)
@@ -83,8 +114,8 @@ def test_grid_neighbours_are_the_moves(tiny: trajopt.Scenario) -> None:
 
 
 def test_value_function_matches_solve_and_bellman(sc: trajopt.Scenario) -> None:
-    values, path = explain.value_function(sc, 240.0, "pf")
-    g = explain.grid(sc, 240.0, "pf")
+    values, path = explain.value_function(sc, objective="pf", T=240.0)
+    g = explain.grid(sc, objective="pf", T=240.0)
     res = trajopt.solve(sc, "dp", "pf", 240.0)
     assert values.shape == (g.n_steps + 1, g.n_nodes) and path.shape == (g.n_steps + 1,)
     assert values[0, g.start] == res.stats["dp_value"]
@@ -105,8 +136,8 @@ def test_value_function_equals_brute_force(tiny: trajopt.Scenario) -> None:
     import itertools
 
     n = 4
-    values, _ = explain.value_function(tiny, n * tiny.delta, "sum")
-    g = explain.grid(tiny, n * tiny.delta, "sum")
+    values, _ = explain.value_function(tiny, objective="sum", T=n * tiny.delta)
+    g = explain.grid(tiny, objective="sum", T=n * tiny.delta)
     nb = np.vstack([g.neighbours, np.full((1, g.n_moves), g.n_nodes)])
     seqs = np.array(list(itertools.product(range(g.n_moves), repeat=n)))
     paths = np.empty((len(seqs), n + 1), dtype=int)
@@ -122,9 +153,9 @@ def test_arc_graph_structure_and_lp(tiny: trajopt.Scenario) -> None:
     from scipy.optimize import linprog
 
     T = 7 * tiny.delta
-    arcs = explain.arc_graph(tiny, T, "pf")
-    g = explain.grid(tiny, T, "pf")
-    values, path = explain.value_function(tiny, T, "pf")
+    arcs = explain.arc_graph(tiny, objective="pf", T=T)
+    g = explain.grid(tiny, objective="pf", T=T)
+    values, path = explain.value_function(tiny, objective="pf", T=T)
     n = g.n_steps
     assert arcs.n_full == n * int(np.count_nonzero(g.neighbours < g.n_nodes))
     assert 0 < arcs.n_arcs < arcs.n_full
@@ -161,10 +192,13 @@ def test_surrogate_tends_to_the_exact_objective(sc: trajopt.Scenario, objective:
     pts = pts[_margin_db(sc, pts) > 1.0][:100]  # away from association ties
     assert len(pts) >= 50
     exact = trajopt.OBJECTIVES[objective](trajopt.rate_matrix(sc, pts))
-    f = explain.surrogate(sc, objective, beta=64.0)
+    f = explain.surrogate(sc, objective=objective, beta=64.0)
     np.testing.assert_allclose(f(pts), exact, rtol=1e-9, atol=1e-9)
     # Softer is further away, on average.
-    err = [np.abs(explain.surrogate(sc, objective, beta=b)(pts) - exact).mean() for b in (1, 4)]
+    err = [
+        np.abs(explain.surrogate(sc, objective=objective, beta=b)(pts) - exact).mean()
+        for b in (1, 4)
+    ]
     assert err[0] > err[1] > 1e-6
 
 
@@ -173,7 +207,7 @@ def test_surrogate_p5_is_the_cvar_below_the_percentile(sc: trajopt.Scenario) -> 
     pts = rng.uniform(0.0, 1000.0, size=(300, 2))
     pts = pts[_margin_db(sc, pts) > 1.0][:60]
     rates = trajopt.rate_matrix(sc, pts)
-    got = explain.surrogate(sc, "p5", beta=64.0)(pts)
+    got = explain.surrogate(sc, objective="p5", beta=64.0)(pts)
     # CVaR at 5 % with t at the percentile, softplus temperature 0.01 / 64 [bps/Hz].
     t = trajopt.OBJECTIVES["p5"](rates)
     cvar = t - np.maximum(t[:, None] - rates, 0.0).sum(axis=1) / (0.05 * sc.n_ue)
@@ -185,15 +219,15 @@ def test_surrogate_p5_is_the_cvar_below_the_percentile(sc: trajopt.Scenario) -> 
 
 
 def test_surrogate_input_checks(sc: trajopt.Scenario) -> None:
-    f = explain.surrogate(sc, "pf")
+    f = explain.surrogate(sc, objective="pf")
     assert f(np.zeros((0, 2))).shape == (0,)
     assert f([500.0, 500.0]).shape == (1,)
     with pytest.raises(trajopt.TrajoptError):
         f(np.zeros((3, 3)))
     with pytest.raises(trajopt.TrajoptError):
-        explain.surrogate(sc, "pf", beta=0.0)
+        explain.surrogate(sc, objective="pf", beta=0.0)
     with pytest.raises(trajopt.TrajoptError):
-        explain.surrogate(sc, "nope")
+        explain.surrogate(sc, objective="nope")
 
 
 @pytest.mark.parametrize(
@@ -213,7 +247,7 @@ def test_transcription_code_is_the_builder(name: str, builder: str) -> None:
 def test_transcription_is_the_surrogate_programme(sc: trajopt.Scenario, name: str) -> None:
     import casadi as ca
 
-    prog = explain.transcription(sc, 240.0, "pf", name)
+    prog = explain.transcription(sc, objective="pf", T=240.0, name=name)
     n = prog.n_steps
     assert n == 30 and prog.n_users == sc.n_ue
     assert set(prog.nlp) == {"x", "p", "f", "g"}
@@ -230,7 +264,7 @@ def test_transcription_is_the_surrogate_programme(sc: trajopt.Scenario, name: st
     x, p = prog.pack(wp), prog.parameters(beta=8.0)
     f = ca.Function("f", [prog.nlp["x"], prog.nlp["p"]], [prog.nlp["f"], prog.nlp["g"]])
     fx, gx = (np.asarray(v, dtype=float).ravel() for v in f(x, p))
-    want = explain.surrogate(sc, "pf", beta=8.0)(wp[:-1]).sum()
+    want = explain.surrogate(sc, objective="pf", beta=8.0)(wp[:-1]).sum()
     assert math.isclose(-fx[0] * prog.n_users, want, rel_tol=1e-9)
     # The DP path is feasible: every constraint within its bounds.
     assert np.all(gx <= prog.bounds["ubg"] + 1e-7) and np.all(gx >= prog.bounds["lbg"] - 1e-12)
@@ -244,7 +278,9 @@ def test_path_loss_and_los_probability(sc: trajopt.Scenario) -> None:
     r = np.array([50.0, 300.0, 1000.0])
     d = np.hypot(r, sc.h_uav - sc.h_ue)
     fspl = 20 * np.log10(d) + 20 * np.log10(sc.carrier_mhz) - 27.55
-    np.testing.assert_allclose(explain.path_loss(sc, r, model="fspl"), fspl, rtol=1e-12)
+    np.testing.assert_allclose(
+        explain.path_loss(sc, horizontal_m=r, model="fspl"), fspl, rtol=1e-12
+    )
     # Hata, MBS -> UE, typed from its formula.
     f, hb, hm = sc.carrier_mhz, sc.h_mbs, sc.h_ue
     lf = math.log10(f)
@@ -254,17 +290,20 @@ def test_path_loss_and_los_probability(sc: trajopt.Scenario) -> None:
         69.55 + 26.16 * lf - 13.82 * math.log10(hb) - a
         + (44.9 - 6.55 * math.log10(hb)) * np.log10(dk) - 2 * math.log10(f / 28) ** 2 - 5.4
     )  # fmt: skip
-    np.testing.assert_allclose(explain.path_loss(sc, r, link="mbs-ue"), hata, rtol=1e-12)
+    np.testing.assert_allclose(
+        explain.path_loss(sc, horizontal_m=r, link="mbs-ue"), hata, rtol=1e-12
+    )
     # The scenario's own model by default, and the backhaul models at the UAV's height.
     np.testing.assert_array_equal(
-        explain.path_loss(sc, r), explain.path_loss(sc, r, model=sc.uav_link)
+        explain.path_loss(sc, horizontal_m=r),
+        explain.path_loss(sc, horizontal_m=r, model=sc.uav_link),
     )
     uma = 28.0 + 22 * np.log10(np.hypot(r, sc.h_uav - sc.h_mbs)) + 20 * math.log10(f / 1000)
     np.testing.assert_allclose(
-        explain.path_loss(sc, r, link="mbs-uav", model="uma"), uma, rtol=1e-12
+        explain.path_loss(sc, horizontal_m=r, link="mbs-uav", model="uma"), uma, rtol=1e-12
     )
-    tau = explain.los_probability(sc, np.linspace(0.0, 2000.0, 200))
+    tau = explain.los_probability(sc, horizontal_m=np.linspace(0.0, 2000.0, 200))
     assert tau[0] == 1.0 and np.all(np.diff(tau) <= 0) and np.all((tau >= 0) & (tau <= 1))
     for bad in ({"link": "nope"}, {"model": "uma"}, {"link": "mbs-ue", "model": "fspl"}):
         with pytest.raises(trajopt.TrajoptError):
-            explain.path_loss(sc, r, **bad)
+            explain.path_loss(sc, horizontal_m=r, **bad)

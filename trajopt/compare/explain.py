@@ -12,8 +12,11 @@ the formulations are made of, with public names and keyword arguments only:
   programme itself (:func:`transcription`).
 
 The model, its symbols and its units are those of ``docs/model.md``; the surrogates are
-derived in ``docs/surrogates.md``. Importing this module is cheap: CasADi is imported by the
-functions that need it, when they are called.
+derived in ``docs/surrogates.md``. Every function takes the scenario first and everything
+else by keyword, in one order: ``objective``, ``T``, then what is particular to it
+(``explain.grid(sc, objective="pf", T=240.0)``, as ``trajopt.solve(sc, method, objective, T)``
+orders them). Importing this module is cheap: CasADi is imported by the functions that need
+it, when they are called.
 
 >>> import trajopt
 >>> sc = trajopt.make_scenario(seed=0)
@@ -90,8 +93,8 @@ def path_loss_models() -> dict[str, dict[str, str]]:
 
 def path_loss(
     scenario: Scenario,
-    horizontal_m: ArrayLike,
     *,
+    horizontal_m: ArrayLike,
     link: str = "uav-ue",
     model: str | None = None,
 ) -> NDArray[np.float64]:
@@ -125,7 +128,7 @@ def path_loss(
     return fn(r, tx, rx, scenario)
 
 
-def los_probability(scenario: Scenario, horizontal_m: ArrayLike) -> NDArray[np.float64]:
+def los_probability(scenario: Scenario, *, horizontal_m: ArrayLike) -> NDArray[np.float64]:
     """ITU-R P.1410 probability of a line of sight from the UAV to a ground user.
 
     Parameters
@@ -226,8 +229,9 @@ def _grid_problem(
 
 def grid(
     scenario: Scenario,
-    T: float = 240.0,
+    *,
     objective: str = "pf",
+    T: float = 240.0,
     spacing: float | None = None,
 ) -> GridView:
     """The grid, moves and per-node rewards of the DP for one problem.
@@ -236,10 +240,10 @@ def grid(
     ----------
     scenario
         The network and the mission.
-    T : float [s]
-        Mission duration (a multiple of ``scenario.delta``, at least ``scenario.t_min``).
     objective
         A key of :data:`trajopt.OBJECTIVES` (``"pf"``, ``"sum"``, ``"p5"``).
+    T : float [s]
+        Mission duration (a multiple of ``scenario.delta``, at least ``scenario.t_min``).
     spacing : float [m], optional
         Grid spacing; default ``scenario.grid_spacing`` (100 m: 13 x 13 nodes over the
         flight square ``[-100, 1100]^2`` m).
@@ -271,8 +275,9 @@ def grid(
 
 def value_function(
     scenario: Scenario,
-    T: float = 240.0,
+    *,
     objective: str = "pf",
+    T: float = 240.0,
     spacing: float | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
     r"""The DP's value function and optimal path on the grid of :func:`grid`.
@@ -288,7 +293,7 @@ def value_function(
 
     Parameters
     ----------
-    scenario, T, objective, spacing
+    scenario, objective, T, spacing
         As in :func:`grid`.
 
     Returns
@@ -366,8 +371,9 @@ class ArcGraph:
 
 def arc_graph(
     scenario: Scenario,
-    T: float = 240.0,
+    *,
     objective: str = "pf",
+    T: float = 240.0,
     spacing: float | None = None,
 ) -> ArcGraph:
     """The MIP's arcs on the time-expanded grid, pruned to those on some ``A -> B`` path.
@@ -377,7 +383,7 @@ def arc_graph(
 
     Parameters
     ----------
-    scenario, T, objective, spacing
+    scenario, objective, T, spacing
         As in :func:`grid`.
 
     Returns
@@ -417,7 +423,7 @@ def _positions(positions_m: ArrayLike) -> NDArray[np.float64]:
 
 
 def surrogate(
-    scenario: Scenario, objective: str = "pf", beta: float = 4.0
+    scenario: Scenario, *, objective: str = "pf", beta: float = 4.0
 ) -> Callable[[ArrayLike], NDArray[np.float64]]:
     """The NLP's smooth per-step surrogate ``C~_beta`` as a NumPy function of UAV positions.
 
@@ -554,17 +560,17 @@ class Programme:
 
 def transcription(
     scenario: Scenario,
-    T: float = 240.0,
-    objective: str = "pf",
-    name: str = "direct",
     *,
+    objective: str = "pf",
+    T: float = 240.0,
+    name: str = "direct",
     kinematic: bool = False,
 ) -> Programme:
     """Build (or fetch from the cache) the CasADi programme of one transcription.
 
     Parameters
     ----------
-    scenario, T, objective
+    scenario, objective, T
         As in :func:`grid`.
     name : {"direct", "shooting"}
         As in :func:`transcription_code`.
