@@ -134,6 +134,18 @@ BAD_INPUTS = {
     "warm start file missing": (["solve", "--warm-start", "nowhere.json"], "--warm-start"),
     "bad JSON option": (["solve", "--no-fly", "[[1,"], "--no-fly"),
     "option of the wrong type": (["solve", "--set", "spacing=abc"], "--set spacing"),
+    "a number given as a JSON string": (
+        ["solve", "--method", "ipopt", "--set", 'max_iter="50"'],
+        "--set max-iter must be a whole number; got the string '50'; give 50",
+    ),
+    "a word given for a number": (
+        ["solve", "--set", "spacing=fifty"],
+        "--set spacing must be a number or null; got the string 'fifty'",
+    ),
+    "misspelt flag": (["solve", "--methd", "ipopt"], "did you mean --method?"),
+    "misspelt flag of compare": (["compare", "--methd", "dp"], "did you mean --methods?"),
+    "misspelt global flag": (["--debgu", "solve"], "did you mean --debug?"),
+    "misspelt option": (["solve", "--set", "spacng=50"], "valid: spacing; did you mean spacing?"),
     "option nested too deeply": (["solve", "--set", "spacing=" + "[" * 100], "--set spacing"),
     "output file is a folder": (["solve", "--out", "."], "is a folder"),
     "empty list of studies": (["reproduce", "--studies", ","], "--studies"),
@@ -182,6 +194,23 @@ def test_bad_scenario_files_give_one_line(
     text, needle = BAD_FILES[case]
     path = _write(tmp_path, "bad.json", text)
     _assert_one_line_error(*run(capsys, "solve", path), needle)
+
+
+def test_a_flag_far_from_every_flag_gets_no_guess(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = run(capsys, "solve", "--zzzz")
+    _assert_one_line_error(code, out, err, "unrecognized arguments: --zzzz")
+    assert "did you mean" not in err
+
+
+def test_solve_names_the_closest_option() -> None:
+    sc = trajopt.make_scenario(seed=0)
+    with pytest.raises(
+        trajopt.TrajoptError, match=r"spacng; valid: spacing; did you mean spacing\?$"
+    ):
+        trajopt.solve(sc, "dp", spacng=50.0)
+    with pytest.raises(trajopt.TrajoptError) as info:
+        trajopt.solve(sc, "dp", qqqq=1)
+    assert "did you mean" not in str(info.value)
 
 
 def test_console_script_exits_2_without_traceback(tmp_path: Path) -> None:

@@ -7,7 +7,8 @@ and exit non-zero without a traceback.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import difflib
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -49,6 +50,28 @@ def lookup(registry: dict[str, T], name: str, what: str) -> T:
     except (KeyError, TypeError):
         valid = ", ".join(sorted(registry))
         raise UnknownNameError(f"unknown {what} {name!r}; valid: {valid}") from None
+
+
+def did_you_mean(unknown: Iterable[str], valid: Iterable[str]) -> str:
+    """``"; did you mean X?"``, the closest valid name of each unknown one that has one
+    (:func:`difflib.get_close_matches`, its default cutoff 0.6), or ``""``.
+
+    >>> did_you_mean(["max_itr"], ["max_iter", "tol"])
+    '; did you mean max_iter?'
+    >>> did_you_mean(["--methd", "--sed"], ["--method", "--seed", "--T"])
+    '; did you mean --method (for --methd), --seed (for --sed)?'
+    """
+    choices = list(valid)
+    pairs = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, choices, n=1)
+        if close:
+            pairs.append((name, close[0]))
+    if not pairs:
+        return ""
+    if len(pairs) == 1:
+        return f"; did you mean {pairs[0][1]}?"
+    return "; did you mean " + ", ".join(f"{m} (for {n})" for n, m in pairs) + "?"
 
 
 def checked_options(

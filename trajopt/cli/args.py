@@ -12,11 +12,11 @@ import tempfile
 import types
 import typing
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
-from trajopt.errors import TrajoptError
+from trajopt.errors import TrajoptError, did_you_mean
 from trajopt.methods import METHODS
 from trajopt.model.antenna import ANTENNAS
 from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
@@ -28,6 +28,40 @@ from trajopt.util.limits import check_options
 
 class CLIError(Exception):
     """A usage error, reported on one line."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line, with no usage dump, and which names
+    the closest valid flag of an unknown one (``--methd``: did you mean ``--method``?)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise CLIError(message)
+
+    def parse_args(self, args: Any = None, namespace: Any = None) -> Any:  # type: ignore[override]
+        parsed, extras = self.parse_known_args(args, namespace)
+        if extras:
+            unknown = [a.partition("=")[0] for a in extras if a.startswith("-")]
+            self.error(
+                f"unrecognized arguments: {' '.join(extras)}"
+                + did_you_mean(unknown, self._flags(parsed))
+            )
+        return parsed
+
+    def _flags(self, parsed: argparse.Namespace) -> list[str]:
+        """The long flags of this parser and of the command ``parsed`` chose."""
+        parsers: list[argparse.ArgumentParser] = [self]
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                chosen = action.choices.get(getattr(parsed, action.dest, None))
+                if chosen is not None:
+                    parsers.append(chosen)
+        return [
+            flag
+            for parser in parsers
+            for action in parser._actions
+            for flag in action.option_strings
+            if flag.startswith("--")
+        ]
 
 
 def _number(name: str, *, positive: bool = False) -> Any:
@@ -324,6 +358,21 @@ def _describe(hint: Any) -> str:
     return names.get(hint, getattr(hint, "__name__", str(hint)))
 
 
+def _shown(value: Any, hint: Any) -> str:
+    """``value`` as the refusal names it: a string as a string (``--set max_iter='"50"'``
+    gives the JSON string ``"50"``, which looks like a number when shown as ``'50'``), with
+    what to give instead when its text, read as JSON, fits ``hint``."""
+    if not isinstance(value, str):
+        return repr(value)
+    try:
+        unquoted = loads_json(value, "the value")
+    except JSONInputError:
+        return f"the string {value!r}"
+    if isinstance(unquoted, str) or _fits(unquoted, hint) is not True:
+        return f"the string {value!r}"
+    return f"the string {value!r}; give {value} (no quotes)"
+
+
 def _check_option_values(method: str, options: dict[str, Any], given: dict[str, str]) -> None:
     """Refuse a method option whose value the method's signature does not admit.
 
@@ -348,7 +397,9 @@ def _check_option_values(method: str, options: dict[str, Any], given: dict[str, 
             continue
         hint = hints.get(key)
         if hint is not None and _fits(value, hint) is False:
-            raise CLIError(f"{given.get(key, key)} must be {_describe(hint)}; got {value!r}")
+            raise CLIError(
+                f"{given.get(key, key)} must be {_describe(hint)}; got {_shown(value, hint)}"
+            )
         if isinstance(value, float) and not math.isfinite(value) and key != "time_limit":
             raise CLIError(f"{given.get(key, key)} must be a finite number; got {value!r}")
         try:  # the range of a size-like option, named as the user gave it

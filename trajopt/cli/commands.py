@@ -25,7 +25,7 @@ import sys
 import traceback
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 from trajopt.api import solve
 from trajopt.cli.args import (
@@ -33,6 +33,7 @@ from trajopt.cli.args import (
     _NONE,
     _SCENARIO_FLAGS,
     CLIError,
+    Parser,
     _check_option_values,
     _check_out_dir,
     _check_out_file,
@@ -83,18 +84,11 @@ EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
 
-class _Parser(argparse.ArgumentParser):
-    """An ``ArgumentParser`` whose errors are one line, with no usage dump."""
-
-    def error(self, message: str) -> NoReturn:
-        raise CLIError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``trajopt``."""
     # Global flags, accepted before or after the command (SUPPRESS: a subcommand's
     # default does not overwrite the value given before it).
-    common = _Parser(add_help=False)
+    common = Parser(add_help=False)
     common.add_argument(
         "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
     )
@@ -114,12 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="time limit of one request's estimate [s], inf for none (TRAJOPT_MAX_SECONDS; "
         "default 3600)",
     )
-    parser = _Parser(
+    parser = Parser(
         prog="trajopt",
         description="UAV trajectory optimisation for a cellular downlink (see README).",
         parents=[common],
     )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     def add(name: str, text: str, out: bool = True) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=text, parents=[common])

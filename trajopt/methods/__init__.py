@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
-from trajopt.errors import TrajoptError, lookup
+from trajopt.errors import TrajoptError, did_you_mean, lookup
 from trajopt.result import Solution
 
 if TYPE_CHECKING:
@@ -79,12 +79,14 @@ class Method:
         return tuple(p.name for p in params if p.kind is p.KEYWORD_ONLY)
 
     def check_options(self, options: dict[str, Any]) -> None:
-        """Raise :class:`TrajoptError` naming any option the method does not take."""
+        """Raise :class:`TrajoptError` naming any option the method does not take, the
+        valid ones and the closest of them (``max_itr``: did you mean ``max_iter``?)."""
         unknown = sorted(set(options) - set(self.options))
         if unknown:
             valid = ", ".join(self.options) or "none"
             raise TrajoptError(
                 f"method {self.name!r} takes no option(s) {', '.join(unknown)}; valid: {valid}"
+                + did_you_mean(unknown, self.options)
             )
 
     def refusal(self, problem: Problem) -> str | None:
