@@ -740,10 +740,17 @@ def test_cli_prints_the_diagnosis_and_n(capsys) -> None:
          "--max-path-length", "1600", "--max-hover-steps", "2", "--longterm", "pf_longterm",
          "--time-limit", "60"]
     )  # fmt: skip
-    out = capsys.readouterr().out
+    captured = capsys.readouterr()
+    out, err = captured.out, captured.err
     assert code == 1
     assert "N = 30" in out and "N = None" not in out
-    assert "because     max_path_length = 1600 m and max_hover_steps = 2 conflict" in out
+    assert "status        infeasible" in out
+    # the diagnosis on stderr, the summary alone on stdout
+    assert "because" not in out and "conflict" not in out
+    assert (
+        "trajopt: infeasible because max_path_length = 1600 m and max_hover_steps = 2 conflict"
+        in err
+    )
 
 
 def test_cli_time_limit_inf_verbose_and_solver_option(tmp_path, capfd) -> None:

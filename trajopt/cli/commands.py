@@ -395,26 +395,32 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         # the saved result (trajopt.load_result and --warm-start read it back exactly)
         write_json_atomic(args.out, res.to_dict(exact=True, sample_dt=args.sample_dt))
     _say(_summary(res))
+    _explain_infeasible(res)
     if args.out:
         _say(f"wrote {args.out}")
     return 0 if res.ok else EXIT_FAILED
 
 
 def _summary(res: Any) -> str:
-    """``res.summary()`` with N from ``T / dt`` when no path came back, and the reasons of
-    an infeasible MIP (``stats["infeasible_because"]``) one a line under its status."""
-    lines = res.summary().splitlines()
-    because = [str(b) for b in res.stats.get("infeasible_because") or ()]
+    """``res.summary()`` with N from ``T / dt`` when no path came back, and without the
+    reasons of an infeasible result in its status line (:func:`_explain_infeasible` prints
+    them on stderr)."""
+    because = res.stats.get("infeasible_because")
     out = []
-    for line in lines:
+    for line in res.summary().splitlines():
         if line.startswith("mission") and res.n_steps is None:
             line = line.replace("N = None", f"N = {round(res.T / res.dt)}")
         if line.startswith("status") and because:
-            out.append(f"status        {res.status}")
-            out += [f"  because     {b}" for b in because]
-            continue
+            line = f"status        {res.status}"
         out.append(line)
     return "\n".join(out)
+
+
+def _explain_infeasible(res: Any) -> None:
+    """The reasons of an infeasible result (``stats["infeasible_because"]``), one a line on
+    stderr: a diagnosis, like an error, while the summary stays on stdout for a pipe."""
+    for reason in res.stats.get("infeasible_because") or ():
+        print(f"trajopt: {res.status} because {reason}", file=sys.stderr)
 
 
 def _row_estimate(sc: Scenario, T: float, name: str, limit_gb: float | None) -> Estimate:
