@@ -322,3 +322,49 @@ def test_readme_python_block(index: int, workdir: Path, monkeypatch: pytest.Monk
     code = _blocks("python")[index]
     with contextlib.redirect_stdout(io.StringIO()):
         exec(compile(code, f"README.md python block {index}", "exec"), {"__name__": "__readme__"})
+
+
+# -- what the README states of the registry and of the outputs ---------------------------------
+def _paragraph(text: str, opening: str) -> str:
+    """The paragraph of ``text`` (blank-line separated) that holds ``opening``."""
+    found = [p for p in re.split(r"\n\s*\n", text) if opening in " ".join(p.split())]
+    assert len(found) == 1, f"{len(found)} paragraphs hold {opening!r}"
+    return " ".join(found[0].split())
+
+
+def test_the_readme_lists_every_registered_method() -> None:
+    import trajopt
+
+    line = _paragraph(README.read_text(encoding="utf-8"), "`trajopt.METHODS` is the registry")
+    listed = re.search(r"registry of methods \(([^;]*);", line)
+    assert listed, line
+    named = re.findall(r"`([^`]+)`", listed.group(1))
+    assert named == list(trajopt.METHODS), (
+        f"the README lists {named}, METHODS holds {list(trajopt.METHODS)}"
+    )
+
+
+_COUNTS = {"two": 2, "three": 3, "four": 4, "five": 5, "six": 6}
+
+
+@pytest.mark.slow  # a comparison with an NLP row, to write every figure
+def test_the_figures_compare_writes_are_those_the_pages_name(tmp_path: Path) -> None:
+    import trajopt
+    from trajopt.compare import compare
+    from trajopt.compare.comparison import write_outputs
+
+    sc = trajopt.make_scenario(seed=0, n_ue=10)
+    comp = compare(sc, T=160.0, methods=["dp", "ipopt-warm"])  # an NLP row: its convergence
+    written = {p.name for p in write_outputs([comp], tmp_path) if p.suffix == ".png"}
+    readme = README.read_text(encoding="utf-8")
+    index = (REPO_ROOT / "docs" / "index.md").read_text(encoding="utf-8")
+    pages = {
+        "README quick start": _paragraph(readme, "best trajectory within all limits"),
+        "README, trajopt compare": _paragraph(readme, "`trajopt compare` runs every available"),
+        "docs/index.md": _paragraph(index, "solves the paper's default scenario"),
+    }
+    for where, text in pages.items():
+        assert set(re.findall(r"`([\w-]+\.png)`", text)) == written, (where, written, text)
+        count = re.search(r"\b(" + "|".join(_COUNTS) + r") figures\b", text)
+        if count:
+            assert _COUNTS[count.group(1)] == len(written), (where, count.group(0))
