@@ -367,6 +367,12 @@ def test_kinematic_limits_hold_when_asked(small):
     # and the DP path itself breaks the acceleration limit, so the limits did bind
     dp = trajopt.solve(sc, "dp", "pf", 160.0).waypoints
     assert np.max(np.linalg.norm(dp[2:] - 2 * dp[1:-1] + dp[:-2], axis=1)) > sc.a_max * sc.delta**2
+    # What it does not keep (its docstring, docs/methods.md): flown as straight segments, the
+    # velocity jumps at the waypoints, so the acceleration as flown breaks a_max at a corner.
+    from trajopt.motion.kinematics import kinematics
+
+    flown = kinematics(sc, res.trajectory)
+    assert flown.max_accel > sc.a_max and not flown.within["accel"]
 
 
 def test_explicit_waypoints_warm_start(small):

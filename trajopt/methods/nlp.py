@@ -211,8 +211,17 @@ def run_ipopt(
     tol : float
         Convergence tolerance of each stage (IPOPT ``tol``; ``sqpmethod`` ``tol_du``).
     kinematic : bool
-        Add the acceleration and turn-rate limits ``scenario.a_max``,
-        ``scenario.turn_rate_max_deg_s`` (off by default, as in the paper).
+        Bound the waypoints' finite differences per step by ``scenario.a_max`` and
+        ``scenario.turn_rate_max_deg_s`` (off by default, as in the paper):
+        ``|r_{i+1} - 2 r_i + r_{i-1}| <= a_max delta^2`` (128 m at ``delta = 8`` s) and a
+        heading change between consecutive steps of at most
+        ``min(omega_max delta, pi)`` (``pi`` at 8 s: only the first binds), for
+        ``i = 1 .. N-1``. It does **not** keep the limits as flown: the trajectory is the
+        straight segments between the waypoints at constant speed, whose velocity jumps
+        at every waypoint, so its acceleration and turn rate as flown are unbounded at the
+        corners (``compare``'s ``max_accel``, ``within_limits["accel"]`` is False; what it
+        bounds is ``max_accel_per_step`` and ``max_turn_rate_per_step_deg_s``). For limits
+        kept as flown, use ``method="ocp"`` (``docs/model.md``, *Kinematics*).
     solver : str
         A key of :data:`trajopt.solvers.NLP_SOLVERS` (``"ipopt"``, ``"sqpmethod"``,
         ``"fatrop"``).
