@@ -216,22 +216,40 @@ def unicycle_accel(x: Sequence[Any], u: Sequence[Any], cos: Callable, sin: Calla
 class OCPTrajectory:
     """The flight of an OCP solution, sampled at any time.
 
-    Parameters
+    ``res.trajectory`` of ``trajopt.solve(..., method="ocp")`` (and of ``sca`` with
+    ``formulation="ocp"``). Its node data are the NLP's solution itself, in SI units, on the
+    control grid ``t_k = k h``, ``k = 0 .. n`` (:attr:`times`, ``n = T / h`` =
+    :attr:`n_intervals`); between the nodes it flies the transcription's own interpolant
+    (the module's docstring), which :meth:`sample`, :meth:`velocity`,
+    :meth:`acceleration`, :meth:`sample_state` and :meth:`sample_control` evaluate.
+
+    Attributes
     ----------
     vehicle : str
-        A key of :data:`trajopt.motion.vehicles.VEHICLES`.
+        A key of :data:`trajopt.motion.vehicles.VEHICLES`: ``"double-integrator"`` or
+        ``"unicycle"``.
     kind : str
         The transcription (:data:`OCP_KINDS`).
     T, h : float [s]
         Duration and interval length (``T = n h``).
     delta : float [s]
         The discrete metric's time step: :attr:`waypoints` are at ``t_i = i delta``.
-    states : (n+1, n_x)
-        Node states (SI units: m, m/s, rad).
-    controls : (n+1, n_u) or (n, n_u)
-        Node controls (collocation) or one control per interval (multiple shooting).
-    mid_controls : (n, n_u), optional
-        Hermite-Simpson's midpoint controls.
+    states : (n+1, n_x) float, read-only
+        ``states[k]`` is the state at node ``t_k``, in the order of the vehicle's
+        ``states``: the double integrator's ``(p_x, p_y, v_x, v_y)`` [m, m, m/s, m/s], the
+        unicycle's ``(p_x, p_y, v, phi)`` [m, m, m/s, rad]. ``states[0, :2]`` is the start
+        and ``states[-1, :2]`` the destination.
+    controls : (n+1, n_u) or (n, n_u) float, read-only
+        The vehicle's ``controls``: the double integrator's acceleration ``(a_x, a_y)``
+        [m/s^2], the unicycle's ``(dv, dphi)`` [m/s^2, rad/s]. Collocation
+        (``trapezoidal``, ``hermite-simpson``): ``n+1`` rows, ``controls[k]`` the control
+        at node ``t_k``. Multiple shooting: ``n`` rows, ``controls[k]`` held constant on
+        ``[t_k, t_{k+1})``. (The trapezoidal double integrator flies the mean
+        ``(a_k + a_{k+1}) / 2`` on each interval; :meth:`sample_control` returns what is
+        flown.)
+    mid_controls : (n, n_u) float or None, read-only
+        Hermite-Simpson's control at each interval's midpoint ``t_k + h / 2`` (units as
+        :attr:`controls`); None for the other transcriptions.
     substeps : int
         RK4 steps per interval of the NLP (multiple shooting; the flight is exact).
     """
