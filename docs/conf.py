@@ -60,9 +60,15 @@ nitpicky = False
 nitpick_ignore = [("myst", "../tests/data")]
 autodoc_member_order = "bysource"
 autodoc_typehints = "signature"
-# numpy.typing.ArrayLike shown by its name, not expanded into its long union.
-autodoc_type_aliases = {"ArrayLike": "ArrayLike"}
-autodoc_default_options = {"members": False}
+# numpy.typing.ArrayLike shown by its name, not expanded into its long union, and NDArray as
+# written (``NDArray[np.float64]``), not as ``ndarray[tuple[Any, ...], dtype[float64]]``.
+autodoc_type_aliases = {
+    "ArrayLike": "ArrayLike",
+    "NDArray": "NDArray",
+    "Array": "NDArray[np.float64]",
+}
+# No default options: a ``:members:`` of api.rst lists the class's methods and properties
+# (a default of ``"members": False`` overrode it, and the reference showed no method).
 autosummary_generate = False  # tables only: the entries are autodoc'ed on the API page itself
 
 # MyST: $...$ and $$...$$ maths (MathJax), ::: fences, definition lists.
@@ -179,14 +185,18 @@ class RegistryTable(Directive):
 _ALIAS_REPR = re.compile(r"TypeAliasForwardRef\('([^']*)'\)")
 
 
-def _alias_names(app, what, name, obj, options, signature, return_annotation):
-    """Show an alias of ``autodoc_type_aliases`` by its name also inside a union: Sphinx 9
-    prints ``ArrayLike | Trajectory`` as ``TypeAliasForwardRef('ArrayLike') | Trajectory``."""
+def _fix_signature(app, what, name, obj, options, signature, return_annotation):
+    """Show an alias of ``autodoc_type_aliases`` by its name also inside a union (Sphinx 9
+    prints ``ArrayLike | Trajectory`` as ``TypeAliasForwardRef('ArrayLike') | Trajectory``),
+    and a dataclass field's ``default_factory`` as ``...`` (its ``<factory>`` is no Python,
+    so the whole signature would be shown as raw text, ``~`` prefixes and all)."""
     if signature is None:
         return None
-    fix = _ALIAS_REPR.sub
-    ret = None if return_annotation is None else fix(r"\1", return_annotation)
-    return fix(r"\1", signature), ret
+
+    def fix(text: str) -> str:
+        return _ALIAS_REPR.sub(r"\1", text).replace("= <factory>", "= ...")
+
+    return fix(signature), None if return_annotation is None else fix(return_annotation)
 
 
 def _unlink_ignored(app, doctree, docname):
@@ -225,7 +235,7 @@ class SupportMatrix(Directive):
 
 def setup(app):  # Sphinx's hook
     app.connect("doctree-resolved", _unlink_ignored)
-    app.connect("autodoc-process-signature", _alias_names)
+    app.connect("autodoc-process-signature", _fix_signature)
     app.add_directive("trajopt-methods", RegisteredMethods)
     app.add_directive("trajopt-registry", RegistryTable)
     app.add_directive("trajopt-support", SupportMatrix)

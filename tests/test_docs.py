@@ -74,6 +74,80 @@ def test_api_page_documents_solve_with_its_signature(site: Path) -> None:
     assert "Parameters" in entry and "Returns" in entry and "Raises" in entry
 
 
+def _entry_ids(page: str) -> set[str]:
+    """The ids of the object descriptions (``<dt class="sig ..." id=...>``) and module
+    targets of a built page."""
+    ids = set(re.findall(r'<dt class="sig sig-object py" id="([^"]+)"', page))
+    return ids | set(re.findall(r'id="(module-[^"]+)"', page))
+
+
+def _places(name: str, obj: object) -> set[str]:
+    """The ids under which ``trajopt.<name>`` may be documented: its exported name, the
+    module that defines it (a registry's doc comment lives there), or, for a module, the
+    module itself."""
+    if inspect.ismodule(obj):
+        return {f"trajopt.{name}", f"module-{obj.__name__}"}
+    homes = {
+        m.__name__
+        for m in list(sys.modules.values())
+        if getattr(m, "__name__", "").startswith("trajopt.") and getattr(m, name, None) is obj
+    }
+    return {f"trajopt.{name}"} | {f"{home}.{name}" for home in homes}
+
+
+def _own_members(cls: type) -> list[str]:
+    """The public methods and properties ``cls`` itself defines, with a docstring."""
+    out = []
+    for key, value in vars(cls).items():
+        if key.startswith("_"):
+            continue
+        fn = value.__func__ if isinstance(value, classmethod | staticmethod) else value
+        if (inspect.isfunction(fn) or isinstance(fn, property)) and (fn.__doc__ or "").strip():
+            out.append(key)
+    return out
+
+
+@pytest.mark.slow
+def test_every_exported_name_has_an_entry_with_its_methods(site: Path) -> None:
+    """Every name of ``trajopt.__all__`` has an entry on the API page, and every class's own
+    documented methods and properties have theirs (``Scenario.from_json``, ``Result.save``,
+    ``Problem.from_json``, the OCP trajectory's ``sample_state``...)."""
+    import trajopt
+    from trajopt.motion.ocp_trajectory import OCPTrajectory
+
+    ids = _entry_ids((site / "api.html").read_text(encoding="utf-8"))
+    missing = [n for n in trajopt.__all__ if not _places(n, getattr(trajopt, n)) & ids]
+    assert not missing, f"api.html has no entry for trajopt.{', trajopt.'.join(missing)}"
+    classes = {f"trajopt.{n}": getattr(trajopt, n) for n in trajopt.__all__}
+    classes = {k: v for k, v in classes.items() if inspect.isclass(v)}
+    classes["trajopt.motion.ocp_trajectory.OCPTrajectory"] = OCPTrajectory  # Result.trajectory
+    absent = [
+        f"{where}.{member}"
+        for where, cls in classes.items()
+        for member in _own_members(cls)
+        if f"{where}.{member}" not in ids
+    ]
+    assert not absent, f"api.html does not render {absent}"
+    for must in (
+        "trajopt.Scenario.from_json",
+        "trajopt.Result.summary",
+        "trajopt.Problem.from_json",
+    ):
+        assert must in ids, must
+
+
+@pytest.mark.slow
+def test_the_signatures_read_as_written(site: Path) -> None:
+    """Annotations as the code writes them: ``NDArray[np.float64]``, not its expansion, and
+    no signature left as raw text by a default that is no Python."""
+    text = _text((site / "api.html").read_text(encoding="utf-8"))
+    scenario = re.search(r"class trajopt\.Scenario\((.*?)\)", text, re.S)
+    assert scenario and "mbs: NDArray[np.float64]" in scenario.group(1), scenario
+    for unreadable in ("ndarray[tuple", "dtype[", "TypeAliasForwardRef", "<factory>", "~typing."):
+        at = text.find(unreadable)
+        assert at < 0, f"api.html shows {unreadable!r}: ...{text[max(0, at - 200) : at + 80]}..."
+
+
 @pytest.mark.slow
 def test_every_page_and_notebook_is_rendered(site: Path) -> None:
     pages = {p.stem for p in DOCS.glob("*.md")} | {p.stem for p in DOCS.glob("*.rst")}

@@ -223,7 +223,7 @@ class Channel:
 
     @property
     def n_transmitters(self) -> int:
-        """M + 1: every MBS and the UAV (index M)."""
+        """``M + 1``, every MBS and the UAV (index ``M``)."""
         return self.scenario.n_mbs + 1
 
     def uav_power(self, positions: ArrayLike) -> NDArray[np.float64]:

@@ -97,7 +97,7 @@ class Objective:
 
     @property
     def additive(self) -> bool:
-        """Whether ``J`` is a sum over the steps (and the moves): the grid DP is exact."""
+        """Whether ``J`` is a sum over the steps (and the moves), so that the grid DP is exact."""
         return self.per_step is not None
 
     def __call__(self, rates: Array) -> Array:

@@ -236,7 +236,7 @@ class ConvexForm:
 class Constraint:
     """A side constraint of problem (3), judged on the trajectory as flown.
 
-    Subclasses set :attr:`type` (their key in :data:`trajopt.problem.constraints.CONSTRAINTS`
+    Subclasses set ``type`` (their key in :data:`trajopt.problem.constraints.CONSTRAINTS`
     and in scenario files) and implement :meth:`check`, :meth:`to_dict` and whichever forms
     they have; the others return ``None``.
     """
