@@ -67,6 +67,9 @@ autodoc_type_aliases = {
     "NDArray": "NDArray",
     "Array": "NDArray[np.float64]",
 }
+# Defaults as the code writes them (``model=ROTARY_WING``, ``xp=np``), not as their reprs (the
+# eight fields of a RotaryWing, a module's path on the machine that built the site).
+autodoc_preserve_defaults = True
 # No default options: a ``:members:`` of api.rst lists the class's methods and properties
 # (a default of ``"members": False`` overrode it, and the reference showed no method).
 autosummary_generate = False  # tables only: the entries are autodoc'ed on the API page itself
@@ -189,9 +192,12 @@ def _fix_signature(app, what, name, obj, options, signature, return_annotation):
     """Show an alias of ``autodoc_type_aliases`` by its name also inside a union (Sphinx 9
     prints ``ArrayLike | Trajectory`` as ``TypeAliasForwardRef('ArrayLike') | Trajectory``),
     and a dataclass field's ``default_factory`` as ``...`` (its ``<factory>`` is no Python,
-    so the whole signature would be shown as raw text, ``~`` prefixes and all)."""
+    so the whole signature would be shown as raw text, ``~`` prefixes and all). A protocol
+    (:class:`trajopt.Trajectory`) is not constructed: no ``(*args, **kwargs)`` for it."""
     if signature is None:
         return None
+    if what == "class" and getattr(obj, "_is_protocol", False):
+        return "", None
 
     def fix(text: str) -> str:
         return _ALIAS_REPR.sub(r"\1", text).replace("= <factory>", "= ...")

@@ -107,6 +107,25 @@ def _own_members(cls: type) -> list[str]:
     return out
 
 
+def _site_ids(site: Path) -> dict[str, set[str]]:
+    """The entry ids of every page of the site, by page (``api.html``, ``comparison.html``...)."""
+    return {
+        p.relative_to(site).as_posix(): _entry_ids(p.read_text(encoding="utf-8"))
+        for p in site.rglob("*.html")
+    }
+
+
+def _absent_members(classes: dict[str, type], ids: set[str]) -> list[str]:
+    """``where.member`` of every documented method and property of ``classes`` (by the id
+    of the class's entry) that has no entry in ``ids``."""
+    return [
+        f"{where}.{member}"
+        for where, cls in classes.items()
+        for member in _own_members(cls)
+        if f"{where}.{member}" not in ids
+    ]
+
+
 @pytest.mark.slow
 def test_every_exported_name_has_an_entry_with_its_methods(site: Path) -> None:
     """Every name of ``trajopt.__all__`` has an entry on the API page, and every class's own
@@ -115,18 +134,13 @@ def test_every_exported_name_has_an_entry_with_its_methods(site: Path) -> None:
     import trajopt
     from trajopt.motion.ocp_trajectory import OCPTrajectory
 
-    ids = _entry_ids((site / "api.html").read_text(encoding="utf-8"))
+    ids = _site_ids(site)["api.html"]
     missing = [n for n in trajopt.__all__ if not _places(n, getattr(trajopt, n)) & ids]
     assert not missing, f"api.html has no entry for trajopt.{', trajopt.'.join(missing)}"
     classes = {f"trajopt.{n}": getattr(trajopt, n) for n in trajopt.__all__}
     classes = {k: v for k, v in classes.items() if inspect.isclass(v)}
     classes["trajopt.motion.ocp_trajectory.OCPTrajectory"] = OCPTrajectory  # Result.trajectory
-    absent = [
-        f"{where}.{member}"
-        for where, cls in classes.items()
-        for member in _own_members(cls)
-        if f"{where}.{member}" not in ids
-    ]
+    absent = _absent_members(classes, ids)
     assert not absent, f"api.html does not render {absent}"
     for must in (
         "trajopt.Scenario.from_json",
@@ -137,13 +151,51 @@ def test_every_exported_name_has_an_entry_with_its_methods(site: Path) -> None:
 
 
 @pytest.mark.slow
+def test_every_name_of_the_comparison_module_has_an_entry_the_api_page_links(
+    site: Path,
+) -> None:
+    """``trajopt.compare.__all__``: each name has an entry on the site (the comparison page
+    documents the functions with the columns they write), with its class's methods, and the
+    API page's *Comparison* table links to it."""
+    import trajopt.compare
+
+    by_page = _site_ids(site)
+    api = (site / "api.html").read_text(encoding="utf-8")
+    unlinked, classes = [], {}
+    for name in trajopt.compare.__all__:
+        obj = getattr(trajopt.compare, name)
+        found = [(page, i) for page, ids in by_page.items() for i in _places(name, obj) & ids]
+        assert found, f"the site has no entry for trajopt.compare.{name}"
+        page, anchor = found[0]
+        href = f"#{anchor}" if page == "api.html" else f"{page}#{anchor}"
+        if f'href="{href}"' not in api:
+            unlinked.append(f"{page}#{anchor}")
+        if inspect.isclass(obj):
+            classes[anchor] = obj
+    assert not unlinked, f"api.html does not link {unlinked}"
+    absent = _absent_members(classes, set().union(*by_page.values()))
+    assert not absent, f"the site does not render {absent}"
+
+
+@pytest.mark.slow
 def test_the_signatures_read_as_written(site: Path) -> None:
-    """Annotations as the code writes them: ``NDArray[np.float64]``, not its expansion, and
-    no signature left as raw text by a default that is no Python."""
+    """Annotations and defaults as the code writes them: ``NDArray[np.float64]``, not its
+    expansion, ``model=ROTARY_WING``, not its repr, and no signature left as raw text by a
+    default that is no Python."""
     text = _text((site / "api.html").read_text(encoding="utf-8"))
     scenario = re.search(r"class trajopt\.Scenario\((.*?)\)", text, re.S)
     assert scenario and "mbs: NDArray[np.float64]" in scenario.group(1), scenario
-    for unreadable in ("ndarray[tuple", "dtype[", "TypeAliasForwardRef", "<factory>", "~typing."):
+    assert "energy(trajectory: Trajectory, model: RotaryWing = ROTARY_WING)" in text
+    unreadable_forms = (
+        "ndarray[tuple",  # NDArray expanded
+        "dtype[",
+        "TypeAliasForwardRef",  # an alias inside a union
+        "<factory>",  # a dataclass's default_factory
+        "~typing.",  # a signature left as raw text
+        "<module ",  # a default's repr, with the path of the machine that built the site
+        "(*args, **kwargs)",  # a protocol's inherited constructor
+    )
+    for unreadable in unreadable_forms:
         at = text.find(unreadable)
         assert at < 0, f"api.html shows {unreadable!r}: ...{text[max(0, at - 200) : at + 80]}..."
 

@@ -407,7 +407,7 @@ def compare_networks(
     stream: Any = None,
     max_memory_gb: float | None = None,
 ) -> list[Comparison]:
-    """:func:`compare` on the networks of seeds ``seed .. seed + n_networks - 1``."""
+    """:func:`compare` on the networks of seeds ``seed`` to ``seed + n_networks - 1``."""
     if isinstance(n_networks, bool) or not isinstance(n_networks, int) or n_networks < 1:
         raise TrajoptError(f"networks must be a whole number >= 1; got {n_networks!r}")
     out = []
