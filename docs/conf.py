@@ -53,11 +53,6 @@ root_doc = "index"
 napoleon_google_docstring = False
 napoleon_numpy_docstring = True
 nitpicky = False
-# docs/model.md links the folder tests/data/ of the repository, which is no document and no file
-# Sphinx can copy (its two files, linked too, are copied as downloads): the link is shown as its
-# text (_unlink_ignored below) instead of a warning. Only this target is ignored; any other
-# broken MyST link still fails the build.
-nitpick_ignore = [("myst", "../tests/data")]
 autodoc_member_order = "bysource"
 autodoc_typehints = "signature"
 # numpy.typing.ArrayLike shown by its name, not expanded into its long union, and NDArray as
@@ -205,14 +200,6 @@ def _fix_signature(app, what, name, obj, options, signature, return_annotation):
     return fix(signature), None if return_annotation is None else fix(return_annotation)
 
 
-def _unlink_ignored(app, doctree, docname):
-    """Replace the dead in-page link MyST leaves for an ignored target by its text."""
-    ignored = {target for kind, target in app.config.nitpick_ignore if kind == "myst"}
-    for ref in list(doctree.findall(nodes.reference)):
-        if ref.get("refid") in ignored:
-            ref.replace_self(ref.children)
-
-
 class SupportMatrix(Directive):
     """``.. trajopt-support::``: which method honours which constraint and objective, read
     from the methods' registry (:func:`trajopt.methods.support_matrix`) at build time."""
@@ -240,7 +227,6 @@ class SupportMatrix(Directive):
 
 
 def setup(app):  # Sphinx's hook
-    app.connect("doctree-resolved", _unlink_ignored)
     app.connect("autodoc-process-signature", _fix_signature)
     app.add_directive("trajopt-methods", RegisteredMethods)
     app.add_directive("trajopt-registry", RegistryTable)

@@ -214,6 +214,44 @@ def test_every_page_and_notebook_is_rendered(site: Path) -> None:
         assert f'method="{name}"' in methods, f"methods.html lacks the registered method {name}"
 
 
+def _dead_links(site: Path) -> list[str]:
+    """``page -> href`` of every link of the site to a file it does not hold, or to an id
+    its target page does not have (external links are not followed)."""
+    pages = {p: p.read_text(encoding="utf-8") for p in site.rglob("*.html")}
+    ids = {p: set(re.findall(r'\bid="([^"]+)"', text)) for p, text in pages.items()}
+    dead = []
+    for page, text in pages.items():
+        for href in set(re.findall(r'\bhref="([^"]*)"', text)):
+            href = html.unescape(href)
+            if re.match(r"[a-z][a-z0-9+.-]*:", href):  # https:, mailto:...
+                continue
+            path, _, fragment = href.partition("#")
+            path = path.split("?")[0]
+            target = (page.parent / path).resolve() if path else page
+            if target.is_dir():
+                target = target / "index.html"
+            ok = target.is_file() and (
+                not fragment or target.suffix != ".html" or fragment in ids.get(target, set())
+            )
+            if not ok:
+                dead.append(f"{page.relative_to(site)} -> {href}")
+    return sorted(dead)
+
+
+@pytest.mark.slow
+def test_every_link_of_the_site_resolves(site: Path, tmp_path: Path) -> None:
+    """No page links a file the site does not hold (``model.html`` linked the repository's
+    folder ``../tests/data``) or an anchor that is not there; the check itself can fail."""
+    dead = _dead_links(site)
+    assert not dead, f"{len(dead)} dead link(s): {dead[:20]}"
+    (tmp_path / "a.html").write_text(
+        '<p id="x"><a href="a.html#x">x</a> <a href="#y">y</a> <a href="../tests/data">d</a>'
+        ' <a href="https://example.org/">e</a></p>',
+        encoding="utf-8",
+    )
+    assert _dead_links(tmp_path) == ["a.html -> #y", "a.html -> ../tests/data"]
+
+
 def test_the_readme_command_and_the_extras_build_it() -> None:
     """The README's command is the build above, and the test extra brings what it needs."""
     readme = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
