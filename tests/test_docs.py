@@ -214,6 +214,18 @@ def test_every_page_and_notebook_is_rendered(site: Path) -> None:
         assert f'method="{name}"' in methods, f"methods.html lacks the registered method {name}"
 
 
+@pytest.mark.slow
+def test_the_model_page_is_typeset(site: Path) -> None:
+    """The built model page carries its formulas as maths for MathJax, and no ``$`` of an
+    unparsed one is left in its text."""
+    page = (site / "model.html").read_text(encoding="utf-8")
+    body = page[page.index('<article role="main"') : page.index("</article>")]
+    maths = r'<(span|div) class="math notranslate nohighlight">.*?</\1>'
+    assert len(re.findall(r'<div class="math notranslate nohighlight">', body)) >= 20
+    prose = _text(re.sub(maths, "", body, flags=re.S))
+    assert "$" not in prose, prose[max(0, prose.find("$") - 200) : prose.find("$") + 80]
+
+
 def _dead_links(site: Path) -> list[str]:
     """``page -> href`` of every link of the site to a file it does not hold, or to an id
     its target page does not have (external links are not followed)."""
@@ -260,6 +272,42 @@ def test_the_readme_command_and_the_extras_build_it() -> None:
     pyproject = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text(encoding="utf-8"))
     extras = pyproject["project"]["optional-dependencies"]
     assert set(extras["docs"]) <= set(extras["test"]), "the test extra must install the docs'"
+
+
+#: What marks a formula written as ASCII: a power, a root, a sum or product, a comparison, a
+#: logarithm, an exponential, pi, or an arithmetic operator between spaces.
+_ASCII_FORMULA = re.compile(
+    r"\^|\bsqrt\b|\bsum_|\bprod_|<=|>=|!=|\bintegral\b|\blog(?:10|2)?\b|\bexp\(|\bpi\b|\s[-+*/]\s"
+)
+
+
+def _ascii_formulas(markdown: str) -> list[str]:
+    """The code blocks and code spans of a MyST page that hold a formula (directives, such as
+    ``{eval-rst}``, are not code)."""
+    found = []
+    blocks = re.findall(r"^[ \t]*```([^\n]*)\n(.*?)^[ \t]*```", markdown, re.M | re.S)
+    found += [body.strip() for info, body in blocks if not info.strip().startswith("{")]
+    prose = re.sub(r"^[ \t]*```.*?^[ \t]*```", "", markdown, flags=re.M | re.S)
+    found += [span for span in re.findall(r"`([^`]+)`", prose) if _ASCII_FORMULA.search(span)]
+    return found
+
+
+def test_the_model_page_writes_its_formulas_as_maths() -> None:
+    """docs/model.md states the model in typeset maths (MyST ``$...$`` and ``$$...$$``), not
+    in code: no code block, and no code span holding a formula; code is for the names of
+    fields, options and functions."""
+    page = (DOCS / "model.md").read_text(encoding="utf-8")
+    ascii_formulas = _ascii_formulas(page)
+    assert not ascii_formulas, f"docs/model.md writes formulas as code: {ascii_formulas[:10]}"
+    displays = re.findall(r"^[ \t]*\$\$\n(.*?)^[ \t]*\$\$", page, re.M | re.S)
+    hata = "69.55 + 26.16 \\log f - 13.82 \\log h_b"
+    assert any(hata in d for d in displays), "the Hata loss is not a displayed formula"
+    # The check can fail: the forms it catches.
+    assert _ascii_formulas("`L = 20 log d` and\n```\nm = floor(r sqrt(a b) - 1)\n```\n") == [
+        "m = floor(r sqrt(a b) - 1)",
+        "L = 20 log d",
+    ]
+    assert _ascii_formulas('`uav_link = "fspl"`, `numpy.percentile(R, 5)`') == []
 
 
 def test_the_comparison_page_describes_every_column() -> None:
