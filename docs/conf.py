@@ -6,8 +6,9 @@ Build it from the repository root (README, *Development*)::
 
 Sphinx rather than MkDocs: the API reference is autodoc of numpy-style docstrings with maths,
 which is what users of SciPy, CVXPY and CasADi read. The Markdown pages are MyST (myst-parser,
-through myst-nb), the notebooks in ``notebooks/`` are rendered by myst-nb without being executed
-(the test suite executes them; running them all takes minutes), and the theme is furo.
+through myst-nb), the notebooks in ``notebooks/`` are executed by myst-nb when the site is built,
+so that their figures and printed numbers appear (committed without outputs, they would show
+code only), and the theme is furo.
 """
 
 from __future__ import annotations
@@ -73,8 +74,19 @@ autosummary_generate = False  # tables only: the entries are autodoc'ed on the A
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
 myst_heading_anchors = 3
 
-# The notebooks are shown as committed (no outputs), not executed at build time.
-nb_execution_mode = "off"
+# The notebooks are executed at build time, their outputs cached by jupyter-cache in
+# docs/_build/.jupyter_cache (beside the html folder): a notebook whose code cells are unchanged
+# is not run again, so only the first build pays for them (about 1.5 minutes on 2 cores, the
+# Dask sweep of notebook 6 the longest). Its cache is not keyed on trajopt's own code: after
+# changing the package, delete the folder (or build into a fresh one, as the tests do) to see
+# the notebooks as they run now. Each runs in a temporary folder; a failing cell, one of the
+# assert cells checking a notebook's claims included, fails the build. A cell may take 120 s
+# (each notebook runs in well under a minute: the limit only catches a hang).
+nb_execution_mode = "cache"
+nb_execution_in_temp = True
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
+nb_execution_timeout = 120
 
 html_theme = "furo"
 html_title = f"trajopt {release}"

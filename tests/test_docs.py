@@ -1,8 +1,9 @@
 """The documentation site builds from the repository with warnings as errors.
 
 ``docs/`` is a Sphinx project (``docs/conf.py``): MyST pages, autodoc of the numpy-style
-docstrings, the notebooks of ``notebooks/`` rendered without running. The ``test`` extra
-installs what the build needs (the ``docs`` extra's packages), so ``.ci/run`` runs this test.
+docstrings, the notebooks of ``notebooks/`` executed by myst-nb (into a fresh cache here, so
+that they run against the code under test). The ``test`` extra installs what the build needs
+(the ``docs`` extra's packages), so ``.ci/run`` runs this test.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     pytest.importorskip("myst_nb", reason="myst-nb is not installed: pip install '.[docs]'")
     pytest.importorskip("furo", reason="furo is not installed: pip install '.[docs]'")
     tmp = tmp_path_factory.mktemp("docs")
-    out = tmp / "html"
+    out = tmp / "html"  # myst-nb's cache goes beside it: a fresh one, every notebook runs
+    (tmp / "tmp").mkdir()  # the notebooks' temporary folders (notebook 6's sweep)
     command = [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html"]
     proc = subprocess.run(
         [*command, "-d", str(tmp / "doctrees"), str(DOCS), str(out)],
@@ -36,7 +38,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
         capture_output=True,
         text=True,
         check=False,
-        env={**os.environ, "MPLBACKEND": "Agg"},
+        env={**os.environ, "MPLBACKEND": "Agg", "TMPDIR": str(tmp / "tmp")},
     )
     assert proc.returncode == 0, f"sphinx-build failed:\n{proc.stderr[-5000:]}{proc.stdout[-2000:]}"
     return out
@@ -214,6 +216,34 @@ def test_every_page_and_notebook_is_rendered(site: Path) -> None:
         assert f'method="{name}"' in methods, f"methods.html lacks the registered method {name}"
 
 
+#: A code cell that draws (a Matplotlib figure shown, an image displayed) or prints.
+_DRAWS = re.compile(r"\bplt\.show\(\)|\bdisplay\(\s*Image\(")
+_PRINTS = re.compile(r"\bprint\(")
+_CELL = '<div class="cell docutils container">'
+
+
+@pytest.mark.slow
+def test_the_notebooks_ran_at_build_time_with_their_figures(site: Path) -> None:
+    """Each notebook's page shows what it computed: every code cell that draws or prints has
+    its output under it (a drawing one an image, a file of the site), its checks included."""
+    import nbformat
+
+    for path in sorted((REPO_ROOT / "notebooks").glob("*.ipynb")):
+        code = [c.source for c in nbformat.read(path, as_version=4).cells if c.cell_type == "code"]
+        page_path = site / "_notebooks" / f"{path.stem}.html"
+        cells = page_path.read_text(encoding="utf-8").split(_CELL)[1:]
+        assert len(cells) == len(code), f"{path.name}: {len(cells)} cells shown of {len(code)}"
+        for i, (source, shown) in enumerate(zip(code, cells, strict=True)):
+            if _DRAWS.search(source) or _PRINTS.search(source):
+                assert "cell_output" in shown, f"{path.name} cell {i}: no output shown"
+            if _DRAWS.search(source):
+                images = re.findall(r'<img [^>]*src="([^"]+\.png)"', shown)
+                assert images, f"{path.name} cell {i}: no figure shown"
+                for src in images:
+                    assert (page_path.parent / src).is_file(), f"{path.name}: {src} missing"
+        assert any(_DRAWS.search(source) for source in code), f"{path.name} draws nothing"
+
+
 @pytest.mark.slow
 def test_the_model_page_is_typeset(site: Path) -> None:
     """The built model page carries its formulas as maths for MathJax, and no ``$`` of an
@@ -227,13 +257,13 @@ def test_the_model_page_is_typeset(site: Path) -> None:
 
 
 def _dead_links(site: Path) -> list[str]:
-    """``page -> href`` of every link of the site to a file it does not hold, or to an id
-    its target page does not have (external links are not followed)."""
+    """``page -> href`` of every link (or image, script) of the site to a file it does not
+    hold, or to an id its target page does not have (external links are not followed)."""
     pages = {p: p.read_text(encoding="utf-8") for p in site.rglob("*.html")}
     ids = {p: set(re.findall(r'\bid="([^"]+)"', text)) for p, text in pages.items()}
     dead = []
     for page, text in pages.items():
-        for href in set(re.findall(r'\bhref="([^"]*)"', text)):
+        for href in set(re.findall(r'\b(?:href|src)="([^"]*)"', text)):
             href = html.unescape(href)
             if re.match(r"[a-z][a-z0-9+.-]*:", href):  # https:, mailto:...
                 continue
