@@ -183,7 +183,7 @@ def test_every_name_of_the_comparison_module_has_an_entry_the_api_page_links(
 def test_the_signatures_read_as_written(site: Path) -> None:
     """Annotations and defaults as the code writes them: ``NDArray[np.float64]``, not its
     expansion, ``model=ROTARY_WING``, not its repr, and no signature left as raw text by a
-    default that is no Python."""
+    default that is no Python, on any page of the site but the notebooks."""
     text = _text((site / "api.html").read_text(encoding="utf-8"))
     scenario = re.search(r"class trajopt\.Scenario\((.*?)\)", text, re.S)
     assert scenario and "mbs: NDArray[np.float64]" in scenario.group(1), scenario
@@ -197,9 +197,13 @@ def test_the_signatures_read_as_written(site: Path) -> None:
         "<module ",  # a default's repr, with the path of the machine that built the site
         "(*args, **kwargs)",  # a protocol's inherited constructor
     )
-    for unreadable in unreadable_forms:
-        at = text.find(unreadable)
-        assert at < 0, f"api.html shows {unreadable!r}: ...{text[max(0, at - 200) : at + 80]}..."
+    for page in sorted(site.glob("*.html")):  # every reference page (the API, methods...)
+        text = _text(page.read_text(encoding="utf-8"))
+        for unreadable in unreadable_forms:
+            at = text.find(unreadable)
+            assert at < 0, (
+                f"{page.name} shows {unreadable!r}: ...{text[max(0, at - 200) : at + 80]}..."
+            )
 
 
 @pytest.mark.slow
