@@ -111,6 +111,21 @@ TOL: dict[str, float] = {
     # The independent grid search's band around a budget: a path within 1e-6 relative of it
     # is neither surely kept nor surely broken (the DP's resource sums round differently).
     "budget_band_rel": 1e-6,
+    # A no-fly zone's tolerance on the deepest point of a flight (the constraint's own,
+    # NOFLY_TOL_M): the float dust of a point on the boundary.
+    "nofly_abs_m": 1e-6,
+    # A budget (path length, energy) or a QoS floor checked as flown by a sum typed in a
+    # test, against the library's sum of the same terms in another order: the constraints'
+    # own relative tolerance (LENGTH_RTOL, ENERGY_RTOL, QOS_RTOL).
+    "budget_rel": 1e-9,
+    # The SCA energy model at its centre against the energy flown: the same terms summed in
+    # another order (~30 of them, around 1).
+    "energy_model_rel": 1e-12,
+    # Two lines of one figure panel must differ in colour by at least this CIE76 distance
+    # (Delta E in L*a*b*): the two blues of the old speed figure (tab:blue, tab:cyan) that a
+    # reader could not tell apart were 41.9 apart; the palette's colours within a family's
+    # panel are at least 53.6 apart.
+    "colour_delta_e_min": 50.0,
 }
 
 
