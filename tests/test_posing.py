@@ -117,8 +117,11 @@ def test_cli_reports_an_infeasible_problem(tmp_path: Path, capsys) -> None:
             "constraints": [{"type": "energy_budget", "joules": 20000}]}  # fmt: skip
     path.write_text(json.dumps(data))
     assert main(["solve", str(path)]) == 1
-    out = capsys.readouterr().out
-    assert "status        infeasible" in out and "least energy" in out
+    captured = capsys.readouterr()
+    # the summary on stdout, the cause on stderr (one line, like an error)
+    assert "status        infeasible" in captured.out and "least energy" not in captured.out
+    assert captured.err.startswith("trajopt: infeasible because energy_budget(joules=20000)")
+    assert "least energy" in captured.err
 
 
 def _python_blocks(path: Path) -> list[str]:

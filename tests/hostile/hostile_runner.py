@@ -163,15 +163,20 @@ def not_refused(o: Outcome) -> str | None:
     return None
 
 
+#: How the CLI states each cause of an infeasible mission, one line each on stderr.
+BECAUSE = "trajopt: infeasible because "
+
+
 def not_infeasible(o: Outcome) -> str | None:
     """Why the outcome is not a mission found infeasible (exit 1, a status line
-    ``infeasible`` with at least one ``because`` line under it, nothing on stderr), or None."""
+    ``infeasible`` on stdout, and on stderr at least one ``because`` line and nothing else),
+    or None."""
     if (why := broken(o)) is not None:
         return why
-    lines = o.out.splitlines()
-    status = any(line.split()[:2] == ["status", "infeasible"] for line in lines)
-    because = any(line.startswith("  because ") for line in lines)
-    if o.code != 1 or o.err.strip() or not (status and because):
+    status = any(line.split()[:2] == ["status", "infeasible"] for line in o.out.splitlines())
+    causes = o.err.strip().splitlines()
+    because = bool(causes) and all(line.startswith(BECAUSE) for line in causes)
+    if o.code != 1 or not (status and because):
         return "not exit 1 with an infeasible status and its cause: " + o.describe()
     return None
 
@@ -187,7 +192,7 @@ def infeasible_cause(o: Outcome) -> list[str]:
     """The causes (``because`` lines) of a mission found infeasible."""
     why = not_infeasible(o)
     assert why is None, why
-    return [line.split(None, 1)[1] for line in o.out.splitlines() if line.startswith("  because ")]
+    return [line.removeprefix(BECAUSE) for line in o.err.strip().splitlines()]
 
 
 def solved(o: Outcome) -> str:
