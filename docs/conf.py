@@ -29,6 +29,9 @@ from sphinx.util.nodes import nested_parse_with_titles
 DOCS = Path(__file__).resolve().parent
 ROOT = DOCS.parent
 sys.path.insert(0, str(ROOT))
+# The notebooks' kernels, which the build starts and which inherit its environment, import the
+# same trajopt, not the one the environment has installed (which may be another checkout's).
+os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
 
 import trajopt  # noqa: E402  (after the path: the checkout's trajopt, installed or not)
 from trajopt.methods import METHODS  # noqa: E402

@@ -170,6 +170,9 @@ def _execute(nb: nbformat.NotebookNode, cwd: Path, monkeypatch: pytest.MonkeyPat
     if reason is not None:
         pytest.skip(reason)
     monkeypatch.setenv("MPLBACKEND", "Agg")  # the kernel inherits the environment
+    # ... and imports the trajopt of this checkout, as the suite does, not an installed one
+    path = os.pathsep.join(filter(None, [str(PACKAGE_DIR.parent), os.environ.get("PYTHONPATH")]))
+    monkeypatch.setenv("PYTHONPATH", path)
     monkeypatch.setenv("TMPDIR", str(cwd))  # temporary folders (notebook 6's sweep) go here
     client = NotebookClient(
         nb,
@@ -193,6 +196,15 @@ def test_a_failing_assert_cell_fails_the_run(
     ]
     with pytest.raises(CellExecutionError, match="the claim does not hold"):
         _execute(nb, tmp_path, monkeypatch)
+
+
+def test_the_kernel_imports_this_checkout(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The notebooks run against the trajopt under test, not one the environment installed."""
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell("import trajopt\nprint(trajopt.__file__)")]
+    _execute(nb, tmp_path, monkeypatch)
+    printed = "".join(o.get("text", "") for o in nb.cells[0].outputs).strip()
+    assert Path(printed).resolve() == (PACKAGE_DIR / "__init__.py").resolve(), printed
 
 
 @pytest.mark.slow
