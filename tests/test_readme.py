@@ -360,7 +360,7 @@ def test_the_figures_compare_writes_are_those_the_pages_name(tmp_path: Path) -> 
     index = (REPO_ROOT / "docs" / "index.md").read_text(encoding="utf-8")
     pages = {
         "README quick start": _paragraph(readme, "best trajectory within all limits"),
-        "README, trajopt compare": _paragraph(readme, "`trajopt compare` runs every available"),
+        "README, trajopt compare": _paragraph(readme, "`trajopt compare` runs the default rows"),
         "docs/index.md": _paragraph(index, "solves the paper's default scenario"),
     }
     for where, text in pages.items():
