@@ -14,6 +14,7 @@ code only), and the theme is furo.
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 import re
 import shutil
@@ -215,6 +216,28 @@ def _fix_signature(app, what, name, obj, options, signature, return_annotation):
     return fix(signature), None if return_annotation is None else fix(return_annotation)
 
 
+def _listed_in_attributes(member: object, name: str) -> bool:
+    """Whether ``member``, a property, is listed in the *Attributes* section of its class's
+    docstring (``dt : float [s]``), which napoleon already renders as the entry of ``name``."""
+    fn = getattr(member, "fget", None) or getattr(member, "func", None)  # property, cached
+    if fn is None or not hasattr(fn, "__qualname__"):
+        return False
+    owner: object = sys.modules.get(fn.__module__)
+    for part in fn.__qualname__.split(".")[:-1]:
+        owner = getattr(owner, part, None)
+    section = (inspect.getdoc(owner) or "").partition("Attributes\n----------\n")[2]
+    section = re.split(r"\n\S[^\n]*\n-{3,}\n", section)[0]  # up to the next section
+    return re.search(rf"^{re.escape(name)}(\s*:|\s*$)", section, re.M) is not None
+
+
+def _skip_listed_attribute(app, what, name, obj, skip, options):
+    """A property its class lists under *Attributes* has one entry, that one, not a second
+    from autodoc (a duplicate object description, which fails the build)."""
+    if what == "class" and _listed_in_attributes(obj, name):
+        return True
+    return None
+
+
 class SupportMatrix(Directive):
     """``.. trajopt-support::``: which method honours which constraint and objective, read
     from the methods' registry (:func:`trajopt.methods.support_matrix`) at build time."""
@@ -243,6 +266,7 @@ class SupportMatrix(Directive):
 
 def setup(app):  # Sphinx's hook
     app.connect("autodoc-process-signature", _fix_signature)
+    app.connect("autodoc-skip-member", _skip_listed_attribute)
     app.add_directive("trajopt-methods", RegisteredMethods)
     app.add_directive("trajopt-registry", RegistryTable)
     app.add_directive("trajopt-support", SupportMatrix)
