@@ -6,13 +6,15 @@ Build it from the repository root (README, *Development*)::
 
 Sphinx rather than MkDocs: the API reference is autodoc of numpy-style docstrings with maths,
 which is what users of SciPy, CVXPY and CasADi read. The Markdown pages are MyST (myst-parser,
-through myst-nb), the notebooks in ``notebooks/`` are rendered by myst-nb without being executed
-(the test suite executes them; running them all takes minutes), and the theme is furo.
+through myst-nb), the notebooks in ``notebooks/`` are executed by myst-nb when the site is built,
+so that their figures and printed numbers appear (committed without outputs, they would show
+code only), and the theme is furo.
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 import re
 import shutil
@@ -28,6 +30,9 @@ from sphinx.util.nodes import nested_parse_with_titles
 DOCS = Path(__file__).resolve().parent
 ROOT = DOCS.parent
 sys.path.insert(0, str(ROOT))
+# The notebooks' kernels, which the build starts and which inherit its environment, import the
+# same trajopt, not the one the environment has installed (which may be another checkout's).
+os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
 
 import trajopt  # noqa: E402  (after the path: the checkout's trajopt, installed or not)
 from trajopt.methods import METHODS  # noqa: E402
@@ -53,24 +58,39 @@ root_doc = "index"
 napoleon_google_docstring = False
 napoleon_numpy_docstring = True
 nitpicky = False
-# docs/model.md links the folder tests/data/ of the repository, which is no document and no file
-# Sphinx can copy (its two files, linked too, are copied as downloads): the link is shown as its
-# text (_unlink_ignored below) instead of a warning. Only this target is ignored; any other
-# broken MyST link still fails the build.
-nitpick_ignore = [("myst", "../tests/data")]
 autodoc_member_order = "bysource"
 autodoc_typehints = "signature"
-# numpy.typing.ArrayLike shown by its name, not expanded into its long union.
-autodoc_type_aliases = {"ArrayLike": "ArrayLike"}
-autodoc_default_options = {"members": False}
+# numpy.typing.ArrayLike shown by its name, not expanded into its long union, and NDArray as
+# written (``NDArray[np.float64]``), not as ``ndarray[tuple[Any, ...], dtype[float64]]``.
+autodoc_type_aliases = {
+    "ArrayLike": "ArrayLike",
+    "NDArray": "NDArray",
+    "Array": "NDArray[np.float64]",
+}
+# Defaults as the code writes them (``model=ROTARY_WING``, ``xp=np``), not as their reprs (the
+# eight fields of a RotaryWing, a module's path on the machine that built the site).
+autodoc_preserve_defaults = True
+# No default options: a ``:members:`` of api.rst lists the class's methods and properties
+# (a default of ``"members": False`` overrode it, and the reference showed no method).
 autosummary_generate = False  # tables only: the entries are autodoc'ed on the API page itself
 
 # MyST: $...$ and $$...$$ maths (MathJax), ::: fences, definition lists.
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist"]
 myst_heading_anchors = 3
 
-# The notebooks are shown as committed (no outputs), not executed at build time.
-nb_execution_mode = "off"
+# The notebooks are executed at build time, their outputs cached by jupyter-cache in
+# docs/_build/.jupyter_cache (beside the html folder): a notebook whose code cells are unchanged
+# is not run again, so only the first build pays for them (about 1.5 minutes on 2 cores, the
+# Dask sweep of notebook 6 the longest). Its cache is not keyed on trajopt's own code: after
+# changing the package, delete the folder (or build into a fresh one, as the tests do) to see
+# the notebooks as they run now. Each runs in a temporary folder; a failing cell, one of the
+# assert cells checking a notebook's claims included, fails the build. A cell may take 120 s
+# (each notebook runs in well under a minute: the limit only catches a hang).
+nb_execution_mode = "cache"
+nb_execution_in_temp = True
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
+nb_execution_timeout = 120
 
 html_theme = "furo"
 html_title = f"trajopt {release}"
@@ -179,22 +199,43 @@ class RegistryTable(Directive):
 _ALIAS_REPR = re.compile(r"TypeAliasForwardRef\('([^']*)'\)")
 
 
-def _alias_names(app, what, name, obj, options, signature, return_annotation):
-    """Show an alias of ``autodoc_type_aliases`` by its name also inside a union: Sphinx 9
-    prints ``ArrayLike | Trajectory`` as ``TypeAliasForwardRef('ArrayLike') | Trajectory``."""
+def _fix_signature(app, what, name, obj, options, signature, return_annotation):
+    """Show an alias of ``autodoc_type_aliases`` by its name also inside a union (Sphinx 9
+    prints ``ArrayLike | Trajectory`` as ``TypeAliasForwardRef('ArrayLike') | Trajectory``),
+    and a dataclass field's ``default_factory`` as ``...`` (its ``<factory>`` is no Python,
+    so the whole signature would be shown as raw text, ``~`` prefixes and all). A protocol
+    (:class:`trajopt.Trajectory`) is not constructed: no ``(*args, **kwargs)`` for it."""
     if signature is None:
         return None
-    fix = _ALIAS_REPR.sub
-    ret = None if return_annotation is None else fix(r"\1", return_annotation)
-    return fix(r"\1", signature), ret
+    if what == "class" and getattr(obj, "_is_protocol", False):
+        return "", None
+
+    def fix(text: str) -> str:
+        return _ALIAS_REPR.sub(r"\1", text).replace("= <factory>", "= ...")
+
+    return fix(signature), None if return_annotation is None else fix(return_annotation)
 
 
-def _unlink_ignored(app, doctree, docname):
-    """Replace the dead in-page link MyST leaves for an ignored target by its text."""
-    ignored = {target for kind, target in app.config.nitpick_ignore if kind == "myst"}
-    for ref in list(doctree.findall(nodes.reference)):
-        if ref.get("refid") in ignored:
-            ref.replace_self(ref.children)
+def _listed_in_attributes(member: object, name: str) -> bool:
+    """Whether ``member``, a property, is listed in the *Attributes* section of its class's
+    docstring (``dt : float [s]``), which napoleon already renders as the entry of ``name``."""
+    fn = getattr(member, "fget", None) or getattr(member, "func", None)  # property, cached
+    if fn is None or not hasattr(fn, "__qualname__"):
+        return False
+    owner: object = sys.modules.get(fn.__module__)
+    for part in fn.__qualname__.split(".")[:-1]:
+        owner = getattr(owner, part, None)
+    section = (inspect.getdoc(owner) or "").partition("Attributes\n----------\n")[2]
+    section = re.split(r"\n\S[^\n]*\n-{3,}\n", section)[0]  # up to the next section
+    return re.search(rf"^{re.escape(name)}(\s*:|\s*$)", section, re.M) is not None
+
+
+def _skip_listed_attribute(app, what, name, obj, skip, options):
+    """A property its class lists under *Attributes* has one entry, that one, not a second
+    from autodoc (a duplicate object description, which fails the build)."""
+    if what == "class" and _listed_in_attributes(obj, name):
+        return True
+    return None
 
 
 class SupportMatrix(Directive):
@@ -224,8 +265,8 @@ class SupportMatrix(Directive):
 
 
 def setup(app):  # Sphinx's hook
-    app.connect("doctree-resolved", _unlink_ignored)
-    app.connect("autodoc-process-signature", _alias_names)
+    app.connect("autodoc-process-signature", _fix_signature)
+    app.connect("autodoc-skip-member", _skip_listed_attribute)
     app.add_directive("trajopt-methods", RegisteredMethods)
     app.add_directive("trajopt-registry", RegistryTable)
     app.add_directive("trajopt-support", SupportMatrix)
