@@ -25,7 +25,7 @@ import sys
 import traceback
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 from trajopt.api import solve
 from trajopt.cli.args import (
@@ -33,6 +33,7 @@ from trajopt.cli.args import (
     _NONE,
     _SCENARIO_FLAGS,
     CLIError,
+    Parser,
     _check_option_values,
     _check_out_dir,
     _check_out_file,
@@ -84,18 +85,11 @@ EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
 
-class _Parser(argparse.ArgumentParser):
-    """An ``ArgumentParser`` whose errors are one line, with no usage dump."""
-
-    def error(self, message: str) -> NoReturn:
-        raise CLIError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``trajopt``."""
     # Global flags, accepted before or after the command (SUPPRESS: a subcommand's
     # default does not overwrite the value given before it).
-    common = _Parser(add_help=False)
+    common = Parser(add_help=False)
     common.add_argument(
         "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
     )
@@ -115,12 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="time limit of one request's estimate [s], inf for none (TRAJOPT_MAX_SECONDS; "
         "default 3600)",
     )
-    parser = _Parser(
+    parser = Parser(
         prog="trajopt",
         description="UAV trajectory optimisation for a cellular downlink (see README).",
         parents=[common],
     )
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     def add(name: str, text: str, out: bool = True) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=text, parents=[common])
@@ -409,26 +403,32 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         # the saved result (trajopt.load_result and --warm-start read it back exactly)
         write_json_atomic(args.out, res.to_dict(exact=True, sample_dt=args.sample_dt))
     _say(_summary(res))
+    _explain_infeasible(res)
     if args.out:
         _say(f"wrote {args.out}")
     return 0 if res.ok else EXIT_FAILED
 
 
 def _summary(res: Any) -> str:
-    """``res.summary()`` with N from ``T / dt`` when no path came back, and the reasons of
-    an infeasible MIP (``stats["infeasible_because"]``) one a line under its status."""
-    lines = res.summary().splitlines()
-    because = [str(b) for b in res.stats.get("infeasible_because") or ()]
+    """``res.summary()`` with N from ``T / dt`` when no path came back, and without the
+    reasons of an infeasible result in its status line (:func:`_explain_infeasible` prints
+    them on stderr)."""
+    because = res.stats.get("infeasible_because")
     out = []
-    for line in lines:
+    for line in res.summary().splitlines():
         if line.startswith("mission") and res.n_steps is None:
             line = line.replace("N = None", f"N = {round(res.T / res.dt)}")
         if line.startswith("status") and because:
-            out.append(f"status        {res.status}")
-            out += [f"  because     {b}" for b in because]
-            continue
+            line = f"status        {res.status}"
         out.append(line)
     return "\n".join(out)
+
+
+def _explain_infeasible(res: Any) -> None:
+    """The reasons of an infeasible result (``stats["infeasible_because"]``), one a line on
+    stderr: a diagnosis, like an error, while the summary stays on stdout for a pipe."""
+    for reason in res.stats.get("infeasible_because") or ():
+        print(f"trajopt: {res.status} because {reason}", file=sys.stderr)
 
 
 def _row_estimate(sc: Scenario, T: float, name: str, limit_gb: float | None) -> Estimate:

@@ -7,6 +7,7 @@ from typing import Any
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations.grid import GridProblem, grid_problem
+from trajopt.methods.steps import infeasible
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp import bellman
@@ -17,13 +18,18 @@ __all__ = ["run_dp"]
 
 def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
     """Exact dynamic programme on the grid (docs/model.md, *The DP grid*), with the side
-    constraints and the energy penalty when the problem has them (``docs/posing.md``).
+    constraints and the energy penalty when the problem has them (``docs/posing.md``); two
+    UAVs (``scenario.uavs``) jointly (:func:`~trajopt.methods.dp_joint.run_dp_joint`).
 
     Parameters
     ----------
     spacing : float [m], optional
         Grid spacing; default ``scenario.grid_spacing`` (100 m: the paper's 169 nodes).
     """
+    if problem.scenario.uavs:
+        from trajopt.methods.dp_joint import run_dp_joint
+
+        return run_dp_joint(problem, spacing=spacing)
     t0 = time.perf_counter()
     gp = grid_problem(problem, spacing=spacing)
     t1 = time.perf_counter()
@@ -64,15 +70,7 @@ def _run_constrained(gp: GridProblem, t0: float, t1: float) -> Solution:
     try:
         sol = bellman_side(gp)
     except Infeasible as exc:
-        stats["infeasible_because"] = [str(exc)]
-        return Solution(
-            status=Status.INFEASIBLE,
-            raw_status="infeasible",
-            build_time=t1 - t0,
-            solve_time=time.perf_counter() - t1,
-            message=f"infeasible: {exc}",
-            stats=stats,
-        )
+        return infeasible(str(exc), t1 - t0, t1, stats)
     t2 = time.perf_counter()
     if gp.side.labels is not None:
         stats["resources_spent"] = {
