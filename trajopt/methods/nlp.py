@@ -73,13 +73,16 @@ from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
     Clock,
     below_message,
+    broken,
     check_betas,
     check_bool,
     check_int,
     check_positive,
     exact_objective,
     gain,
+    side_verdicts,
     start_record,
+    violation,
 )
 from trajopt.motion.trajectory import PiecewiseLinear
 from trajopt.problem.problem import Problem
@@ -89,15 +92,6 @@ from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = ["run_ipopt", "solve_stage"]
-
-
-def _violation(tr: Any, x: NDArray[np.float64], g: NDArray[np.float64]) -> float:
-    """Largest violation of the bounds (relative to the square's width) and of ``g <= 0``."""
-    b = tr.bounds()
-    width = (tr.scenario.flight_square[1] - tr.scenario.flight_square[0]) / 1000.0
-    vb = np.max(np.maximum(b["lbx"] - x, x - b["ubx"]), initial=0.0) / width
-    vg = np.max(np.maximum(g - b["ubg"], b["lbg"] - g), initial=0.0)
-    return float(max(vb, vg, 0.0))
 
 
 def solve_stage(
@@ -157,7 +151,7 @@ def solve_stage(
         waypoints=wp,
         surrogate=tr.surrogate_value(out.x, p),
         exact=exact,
-        violation=_violation(tr, out.x, out.g),
+        violation=violation(tr.scenario, out.x, out.g, tr.bounds()),
         start=start,
         stats={
             "t_wall_total": out.stats.get("t_wall_total"),
@@ -171,8 +165,7 @@ def solve_stage(
 def broken_constraints(problem: Problem, waypoints: NDArray[np.float64]) -> list[str]:
     """The side constraints ``waypoints`` ``(N+1, 2)`` [m] break as flown (straight
     segments), by their exact verdicts."""
-    flown = PiecewiseLinear(waypoints, problem.T)
-    return [c.label() for c in problem.constraints if not c.check(problem, flown).satisfied]
+    return broken(side_verdicts(problem, PiecewiseLinear(waypoints, problem.T)))
 
 
 def _per_iteration(record: Any, tr: Any) -> list[float] | None:
