@@ -12,8 +12,8 @@ Targets (medians of whole ``trajopt.solve`` calls, channel built beforehand):
 The constrained and free solves are interleaved sample by sample, so that load on a shared
 machine hits both alike.
 
-    python benchmarks/bench_constraints.py [--quick] [--methods NAME ...] [--repeat N]
-                                           [--json PATH]
+    python benchmarks/bench_constraints.py [--quick] [--repeat N] [--json PATH]
+                                           [--methods dp,ocp]
 """
 
 from __future__ import annotations
@@ -26,21 +26,23 @@ from typing import Any
 import harness
 
 import trajopt
-from trajopt.methods import METHODS
+from trajopt.methods import METHODS, get_method
 
 #: The zones, budgets and floors timed, each binding on the paper's network (seed 0): its DP
-#: path hovers at (100, 700), flies 2014 m on 37.6 kJ and gives UE 80, the UE it serves
-#: worst, 0.0195 bps/Hz (the floors ask 1.3x that of UE 80, and 0.02 of every UE).
+#: path hovers at (100, 700) and flies 2014 m on 37.6 kJ, leaving UEs 80 and 23 at 0.02 and
+#: 0.024 bps/Hz (which the DP cannot raise: it refuses floors; the MIP's floors ask 1.3x that
+#: of UE 80 alone, and 0.02 of every UE).
 CASES: dict[str, list[Any]] = {
     "no-fly disc": [trajopt.NoFly(center=(150.0, 650.0), radius=120.0)],
     "no-fly polygon": [trajopt.NoFly(polygon=[(0, 600), (200, 560), (260, 760), (60, 800)])],
     "path length": [trajopt.MaxPathLength(1700.0)],
     "energy budget": [trajopt.EnergyBudget(36_000.0)],
+    "QoS floor": [trajopt.MinRate(0.04, users=[80, 23])],
     "zone + energy": [
         trajopt.NoFly(center=(150.0, 650.0), radius=120.0),
         trajopt.EnergyBudget(36_000.0),
     ],
-    "QoS floor": [trajopt.MinRate(0.0253, users=[80])],
+    "QoS floor, UE 80": [trajopt.MinRate(0.0253, users=[80])],
     "QoS, every UE": [trajopt.MinRate(0.02)],
     "floor + length": [trajopt.MinRate(0.0253, users=[80]), trajopt.MaxPathLength(1700.0)],
 }
@@ -66,19 +68,18 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__.splitlines()[0],
         parents=[harness.common_parser("timed runs of each solve (default 11; --quick 3)")],
     )
-    p.add_argument(
-        "--methods", nargs="+", choices=list(METHODS), default=None, metavar="NAME",
-        help="the methods timed (default every one; --quick: dp)",
-    )  # fmt: skip
+    p.add_argument("--methods", default=None, help="comma-separated methods to time (default: all)")
     args = p.parse_args(argv)
     repeat = args.repeat or (3 if args.quick else 11)
-    names = args.methods or (["dp"] if args.quick else list(METHODS))
+    chosen = list(METHODS) if args.methods is None else args.methods.split(",")
+    for name in chosen:
+        get_method(name)  # an unknown name lists the valid ones
     sc = trajopt.make_scenario(0)
     trajopt.solve(sc, "dp")  # the channel, built once and shared
     print(harness.environment_line())
     records: list[dict[str, Any]] = []
     for name, method in METHODS.items():
-        if name not in names:
+        if name not in chosen or (name != "dp" and args.quick and args.methods is None):
             continue
         free_fn = lambda name=name: trajopt.solve(sc, name, "pf", 240.0)  # noqa: E731
         for case, cons in CASES.items():

@@ -99,7 +99,10 @@ def test_cli_solves_a_problem_file(tmp_path: Path, capsys: pytest.CaptureFixture
     assert res["objective_name"] == "sum" and len(res["constraints"]) == 2
     want = trajopt.solve(sc, "dp", "sum", 240.0, constraints=data["constraints"])
     assert res["objective"] == want.objective
-    # a method that cannot honour them: exit 2, one line naming who can
+    # a method that cannot honour them: exit 2, one line naming who can (every method takes
+    # a zone and a budget, the DP no QoS floor)
+    data["constraints"].append({"type": "min_rate", "r_min": 0.01})
+    path.write_text(json.dumps(data))
     problem = trajopt.Problem.from_dict(data)
     takers = [m for m in METHODS if METHODS[m].refusal(problem) is None]
     refusing = next(m for m in METHODS if m not in takers)
@@ -119,8 +122,11 @@ def test_cli_reports_an_infeasible_problem(tmp_path: Path, capsys) -> None:
             "constraints": [{"type": "energy_budget", "joules": 20000}]}  # fmt: skip
     path.write_text(json.dumps(data))
     assert main(["solve", str(path)]) == 1
-    out = capsys.readouterr().out
-    assert "status        infeasible" in out and "least energy" in out
+    captured = capsys.readouterr()
+    # the summary on stdout, the cause on stderr (one line, like an error)
+    assert "status        infeasible" in captured.out and "least energy" not in captured.out
+    assert captured.err.startswith("trajopt: infeasible because energy_budget(joules=20000)")
+    assert "least energy" in captured.err
 
 
 def _python_blocks(path: Path) -> list[str]:

@@ -73,13 +73,16 @@ from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
     Clock,
     below_message,
+    broken,
     check_betas,
     check_bool,
     check_int,
     check_positive,
     exact_objective,
     gain,
+    side_verdicts,
     start_record,
+    violation,
 )
 from trajopt.motion.trajectory import PiecewiseLinear
 from trajopt.problem.problem import Problem
@@ -89,15 +92,6 @@ from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = ["run_ipopt", "solve_stage"]
-
-
-def _violation(tr: Any, x: NDArray[np.float64], g: NDArray[np.float64]) -> float:
-    """Largest violation of the bounds (relative to the square's width) and of ``g <= 0``."""
-    b = tr.bounds()
-    width = (tr.scenario.flight_square[1] - tr.scenario.flight_square[0]) / 1000.0
-    vb = np.max(np.maximum(b["lbx"] - x, x - b["ubx"]), initial=0.0) / width
-    vg = np.max(np.maximum(g - b["ubg"], b["lbg"] - g), initial=0.0)
-    return float(max(vb, vg, 0.0))
 
 
 def solve_stage(
@@ -157,7 +151,7 @@ def solve_stage(
         waypoints=wp,
         surrogate=tr.surrogate_value(out.x, p),
         exact=exact,
-        violation=_violation(tr, out.x, out.g),
+        violation=violation(tr.scenario, out.x, out.g, tr.bounds()),
         start=start,
         stats={
             "t_wall_total": out.stats.get("t_wall_total"),
@@ -171,8 +165,7 @@ def solve_stage(
 def broken_constraints(problem: Problem, waypoints: NDArray[np.float64]) -> list[str]:
     """The side constraints ``waypoints`` ``(N+1, 2)`` [m] break as flown (straight
     segments), by their exact verdicts."""
-    flown = PiecewiseLinear(waypoints, problem.T)
-    return [c.label() for c in problem.constraints if not c.check(problem, flown).satisfied]
+    return broken(side_verdicts(problem, PiecewiseLinear(waypoints, problem.T)))
 
 
 def _per_iteration(record: Any, tr: Any) -> list[float] | None:
@@ -275,8 +268,17 @@ def run_ipopt(
     tol : float
         Convergence tolerance of each stage (IPOPT ``tol``; ``sqpmethod`` ``tol_du``).
     kinematic : bool
-        Add the acceleration and turn-rate limits ``scenario.a_max``,
-        ``scenario.turn_rate_max_deg_s`` (off by default, as in the paper).
+        Bound the waypoints' finite differences per step by ``scenario.a_max`` and
+        ``scenario.turn_rate_max_deg_s`` (off by default, as in the paper):
+        ``|r_{i+1} - 2 r_i + r_{i-1}| <= a_max delta^2`` (128 m at ``delta = 8`` s) and a
+        heading change between consecutive steps of at most
+        ``min(omega_max delta, pi)`` (``pi`` at 8 s: only the first binds), for
+        ``i = 1 .. N-1``. It does **not** keep the limits as flown: the trajectory is the
+        straight segments between the waypoints at constant speed, whose velocity jumps
+        at every waypoint, so its acceleration and turn rate as flown are unbounded at the
+        corners (``compare``'s ``max_accel``, ``within_limits["accel"]`` is False; what it
+        bounds is ``max_accel_per_step`` and ``max_turn_rate_per_step_deg_s``). For limits
+        kept as flown, use ``method="ocp"`` (``docs/model.md``, *Kinematics*).
     solver : str
         A key of :data:`trajopt.solvers.NLP_SOLVERS` (``"ipopt"``, ``"sqpmethod"``,
         ``"fatrop"``).
