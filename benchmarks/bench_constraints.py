@@ -6,7 +6,8 @@ Targets (medians of whole ``trajopt.solve`` calls, channel built beforehand):
 * the DP with a no-fly zone (a disc, a convex polygon) within 2x the free DP;
 * the DP with a budget (energy, path length; and a budget with a zone) under 0.3 s;
 * every other method that honours a constraint within 2x its own free time (printed for each
-  method of the registry that takes it; a method that refuses it is listed as refusing).
+  method of the registry that takes it; a method that refuses it is listed as refusing); for
+  the MIP that includes the QoS floors, which only it holds.
 
 The constrained and free solves are interleaved sample by sample, so that load on a shared
 machine hits both alike.
@@ -29,7 +30,8 @@ from trajopt.methods import METHODS, get_method
 
 #: The zones, budgets and floors timed, each binding on the paper's network (seed 0): its DP
 #: path hovers at (100, 700) and flies 2014 m on 37.6 kJ, leaving UEs 80 and 23 at 0.02 and
-#: 0.024 bps/Hz (which the grid methods cannot raise: they refuse floors).
+#: 0.024 bps/Hz (which the DP cannot raise: it refuses floors; the MIP's floors ask 1.3x that
+#: of UE 80 alone, and 0.02 of every UE).
 CASES: dict[str, list[Any]] = {
     "no-fly disc": [trajopt.NoFly(center=(150.0, 650.0), radius=120.0)],
     "no-fly polygon": [trajopt.NoFly(polygon=[(0, 600), (200, 560), (260, 760), (60, 800)])],
@@ -40,6 +42,9 @@ CASES: dict[str, list[Any]] = {
         trajopt.NoFly(center=(150.0, 650.0), radius=120.0),
         trajopt.EnergyBudget(36_000.0),
     ],
+    "QoS floor, UE 80": [trajopt.MinRate(0.0253, users=[80])],
+    "QoS, every UE": [trajopt.MinRate(0.02)],
+    "floor + length": [trajopt.MinRate(0.0253, users=[80]), trajopt.MaxPathLength(1700.0)],
 }
 #: Constrained / free time the targets allow, and the DP's absolute budget target [s].
 RATIO_TARGET = 2.0

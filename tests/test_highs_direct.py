@@ -140,11 +140,13 @@ def _best_rates(ues: tuple[int, ...]) -> dict[int, float]:
 def test_small_with_qos_is_the_same(
     monkeypatch: pytest.MonkeyPatch, served: list[bool], share: float
 ) -> None:
-    """QoS rows (a MIP that branches): the same nodes, gap, bound and path."""
+    """QoS rows (a MIP that branches): the same nodes, gap, bound and path. Cold: from the
+    DP, the labelled DP proves the optimum and leaves the MIP nothing to branch on."""
     best = _best_rates((0, 4, 7))
     served.clear()
     targets = {k: share * b for k, b in best.items()}
-    on, off = _both(monkeypatch, served, _small(), 160.0, min_rate=targets, max_hover_steps=3)
+    on, off = _both(monkeypatch, served, _small(), 160.0, min_rate=targets, max_hover_steps=3,
+                    warm_start=None)  # fmt: skip
     assert on.status is Status.OPTIMAL
     _compare(on, off)
 
@@ -225,13 +227,13 @@ def test_infeasible_parameters_match_cvxpy(monkeypatch: pytest.MonkeyPatch) -> N
     infeasible on both paths, and the variables are cleared as CVXPY clears them."""
     seen = _captured(monkeypatch, max_path_length=3000.0)
     _, (mip, _) = seen
-    budget = next(p for p in mip.parameters() if p.name() == "L")
+    budget = next(p for p in mip.parameters() if p.name() == "budget")
     fast = hd.HighsDirect.from_problem(mip, HIGHS.solver)
     res = fast.backend_solve(mip, {"presolve": "off"}, time.perf_counter(), "HIGHS")
     assert res is not None and res.status is Status.OPTIMAL
     old = budget.value
     try:
-        budget.value = 1.0
+        budget.value = np.array([1.0])
         res = fast.backend_solve(mip, {"presolve": "off"}, time.perf_counter(), "HIGHS")
         assert res is not None and res.status is Status.INFEASIBLE
         assert all(v.value is None for v in mip.variables())

@@ -61,8 +61,10 @@ def test_an_objective_a_method_lacks_is_refused() -> None:
     assert dp.status is Status.OPTIMAL and dp.objective_name == "mine"
     with pytest.raises(trajopt.TrajoptError, match="cannot honour the objective 'mine'"):
         trajopt.solve(sc, "ipopt", mine, 240.0)
-    with pytest.raises(trajopt.TrajoptError, match="energy-penalised"):
-        trajopt.solve(sc, "mip", trajopt.energy_penalised("pf", 1e-3), 240.0)
+    lacking = [m for m in METHODS.values() if not m.energy_penalty]
+    if lacking:
+        with pytest.raises(trajopt.TrajoptError, match="energy-penalised"):
+            trajopt.solve(sc, lacking[0].name, trajopt.energy_penalised("pf", 1e-3), 240.0)
 
 
 def test_the_support_matrix_is_the_registry() -> None:
@@ -97,7 +99,10 @@ def test_cli_solves_a_problem_file(tmp_path: Path, capsys: pytest.CaptureFixture
     assert res["objective_name"] == "sum" and len(res["constraints"]) == 2
     want = trajopt.solve(sc, "dp", "sum", 240.0, constraints=data["constraints"])
     assert res["objective"] == want.objective
-    # a method that cannot honour them: exit 2, one line naming who can
+    # a method that cannot honour them: exit 2, one line naming who can (every method takes
+    # a zone and a budget, the DP no QoS floor)
+    data["constraints"].append({"type": "min_rate", "r_min": 0.01})
+    path.write_text(json.dumps(data))
     problem = trajopt.Problem.from_dict(data)
     takers = [m for m in METHODS if METHODS[m].refusal(problem) is None]
     refusing = next(m for m in METHODS if m not in takers)

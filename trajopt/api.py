@@ -96,6 +96,8 @@ def solve(
     prob = _problem(problem, objective, T, constraints)
     m.check_options(options)
     options = check_options(options)
+    # options that alias constraint objects (the MIP's min_rate=...) join the problem
+    prob, options = m.posed(prob, options)
     # before anything large is allocated
     check_request(
         prob.scenario, prob.T, m.name, options, limit_gb=max_memory_gb, limit_s=max_seconds

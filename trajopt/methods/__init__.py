@@ -65,6 +65,14 @@ class Method:
         nodes; the others take any endpoints in the flight square and any ``T >= T_min``,
         in ``ceil(T / delta)`` steps of ``T / N``
         (:meth:`~trajopt.model.scenario.Scenario.steps`, ``docs/offgrid.md``).
+    capacity_objectives : frozenset of str
+        The objectives of the capacities (not additive over the steps, e.g. ``"maxmin"``)
+        it takes, by their registered name.
+    pose : str or None
+        ``"package.module:function"``, ``(problem, options) -> (problem, options)``: the
+        options that are thin aliases of constraint objects (the MIP's ``min_rate=``...)
+        moved into the problem, so that :func:`trajopt.solve` checks and judges them as
+        constraints (None: the method has none).
     """
 
     name: str
@@ -79,6 +87,8 @@ class Method:
     smooth_objectives: bool = False
     max_uavs: int = 1
     on_grid: bool = False
+    capacity_objectives: frozenset[str] = frozenset()
+    pose: str | None = None
 
     @cached_property
     def run(self) -> Callable[..., Solution]:
@@ -105,6 +115,13 @@ class Method:
                 + did_you_mean(unknown, self.options)
             )
 
+    def posed(self, problem: Problem, options: dict[str, Any]) -> tuple[Problem, dict[str, Any]]:
+        """``problem`` with the options that alias constraints moved into it (:attr:`pose`)."""
+        if self.pose is None:
+            return problem, options
+        module, _, attr = self.pose.partition(":")
+        return getattr(importlib.import_module(module), attr)(problem, options)
+
     def refusal(self, problem: Problem) -> str | None:
         """What of ``problem`` the method cannot honour, in a few words (None: it takes it)."""
         n_uavs = max(1, len(problem.scenario.uavs))
@@ -119,7 +136,10 @@ class Method:
             return f"the energy-penalised objective {obj.name!r} with several UAVs"
         if obj.energy_weight and not self.energy_penalty:
             return f"the energy-penalised objective {obj.name!r}"
-        if self.objectives is None:
+        if not obj.additive and obj.name in self.capacity_objectives:
+            if not _named(obj):
+                return f"the objective {obj.name!r}"
+        elif self.objectives is None:
             if not obj.additive:
                 return f"the objective {obj.name!r}, which is not a sum over the steps"
         elif not self._takes(obj.base if obj.base is not None else obj):
@@ -205,9 +225,16 @@ METHODS: dict[str, Method] = {
     "mip": Method(
         "mip",
         "trajopt.methods.mip:run_mip",
-        "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, plus "
-        "QoS, no-fly, path-length and hover budgets and the long-term PF objective",
+        "mixed-integer arc formulation of the grid (CVXPY + HiGHS): the DP's optimum, and "
+        "exactly on the grid every side constraint (QoS floors, no-fly zones, path-length, "
+        "energy and hover budgets), energy penalties, max-min fairness; the long-term PF "
+        "through tangents",
         claim="grid-optimum",
+        constraints=frozenset({"no_fly", "min_rate", "max_path_length", "energy_budget"}),
+        objectives=None,
+        energy_penalty=True,
+        capacity_objectives=frozenset({"maxmin"}),
+        pose="trajopt.methods.mip:pose_aliases",
         on_grid=True,
     ),
     "sca": Method(
@@ -247,11 +274,10 @@ def support_matrix() -> dict[str, dict[str, str]]:
     out: dict[str, dict[str, str]] = {}
     for name, m in METHODS.items():
         row = {c: "yes" if c in m.constraints else "no" for c in SUPPORT_COLUMNS[:4]}
-        row["objectives"] = (
-            "any additive" if m.objectives is None else ", ".join(sorted(m.objectives))
-        )
+        names = ["any additive"] if m.objectives is None else sorted(m.objectives)
         if m.smooth_objectives:
-            row["objectives"] += ", any smooth"
+            names.append("any smooth")
+        row["objectives"] = ", ".join([*names, *sorted(m.capacity_objectives)])
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
         row["uavs"] = "1" if m.max_uavs == 1 else f"1 to {m.max_uavs}"
         out[name] = row
