@@ -14,6 +14,7 @@ from trajopt.api import solve
 from trajopt.compare import explain
 from trajopt.errors import MissionError, ScenarioError, TrajoptError
 from trajopt.methods import METHODS, support_matrix
+from trajopt.methods.bound import UpperBound, upper_bound
 from trajopt.model.channel import Channel, RelayChannel, channel_for, rate_matrix
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
@@ -63,6 +64,7 @@ __all__ = [
     "Status",
     "Trajectory",
     "TrajoptError",
+    "UpperBound",
     "Verdict",
     "__version__",
     "channel_for",
@@ -76,5 +78,6 @@ __all__ = [
     "rate_matrix",
     "solve",
     "support_matrix",
+    "upper_bound",
     "weighted_pf",
 ]

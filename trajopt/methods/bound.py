@@ -1,0 +1,430 @@
+r"""A certified upper bound on the optimum of problem (3) over every trajectory that keeps
+the speed limit, by a DP over cells with optimistic rewards and relaxed moves, refined where
+the bounding chains pass (branch and bound); docs/bound.md proves it.
+
+>>> import trajopt
+>>> ub = trajopt.upper_bound(trajopt.make_scenario(0, n_ue=20), T=240.0)   # doctest: +SKIP
+>>> ub.value >= trajopt.solve(ub.scenario, "dp", T=240.0).objective          # doctest: +SKIP
+True
+
+The pipeline: the metric's samples as chains (:func:`~trajopt.formulations.bound_cells.
+chains_of`); coarse boxes bounded (:mod:`~trajopt.formulations.bound_objectives`); then each
+round, every chain's relaxed DP (:func:`~trajopt.solvers.dp_bound.chain_bound`), and the boxes
+of the cells whose potential is within ``keep`` of the way from the bound down to the
+reference trajectory's value cut in four and bounded afresh, until the gap is at most
+``tol``, no box may be cut (``min_box``) or ``rounds`` rounds are done.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.errors import MissionError, TrajoptError
+from trajopt.formulations.bound_cells import METRICS, Cells, Chain, Leaves, chains_of
+from trajopt.formulations.bound_links import link_bounds, links_refusal
+from trajopt.formulations.bound_objectives import bounded_name, objective_upper
+from trajopt.model.channel import Channel
+from trajopt.model.scenario import Scenario
+from trajopt.motion.energy import least_energy
+from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.problem.evaluate import evaluate
+from trajopt.problem.objectives import OBJECTIVES, Objective
+from trajopt.problem.problem import Problem
+from trajopt.solvers.dp_bound import ChainBound, chain_bound
+from trajopt.util.limits import EVAL_CHUNK_ELEMENTS
+
+__all__ = ["UpperBound", "upper_bound"]
+
+Array = NDArray[np.float64]
+
+#: Relative margin added to the bound for the rounding of the sums it is compared with: a
+#: metric sums a few hundred terms in another order than the DP (~1e-14 relative).
+SUM_RTOL = 1e-12
+
+#: The reference trajectory's grid when none is given [m]: the finest of the paper's nested
+#: spacings that is cheap (0.2 s on the paper's network) and within 0.1 % of the finest DP.
+REFERENCE_SPACING = 20.0
+
+
+@dataclass(frozen=True)
+class UpperBound:
+    """A certified upper bound on ``J`` (or ``J_cont``) over every speed-limited trajectory.
+
+    Attributes
+    ----------
+    value : float
+        The bound: no trajectory from the start to the destination in ``T`` seconds at
+        speeds up to ``v_max``, inside the flight square, has a larger value on ``metric``.
+    objective, metric : str
+    T : float [s]
+    cell : float [m]
+        The cells' side (the relaxed moves' resolution).
+    min_box : float [m]
+        The smallest box the rewards were refined to.
+    rounds : int
+        Rounds of refinement done.
+    n_boxes : int
+        Boxes bounded in all.
+    history : tuple of float
+        The bound after each round (non-increasing).
+    reference : float or None
+        The reference trajectory's value on ``metric`` (a feasible value, below ``value``).
+    seconds : float [s]
+        Wall time of the whole computation (the reference trajectory's included).
+    """
+
+    value: float
+    objective: str
+    metric: str
+    T: float
+    cell: float
+    min_box: float
+    rounds: int
+    n_boxes: int
+    history: tuple[float, ...]
+    reference: float | None
+    seconds: float
+
+    def gap_to(self, j: float) -> float:
+        """The certified relative gap ``(value - j) / |j|`` of a trajectory of value ``j``."""
+        return (self.value - float(j)) / abs(float(j))
+
+    @property
+    def gap(self) -> float | None:
+        """:meth:`gap_to` of the reference trajectory (None without one)."""
+        return None if self.reference is None else self.gap_to(self.reference)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict of every field and the gap."""
+        return {**{k: getattr(self, k) for k in self.__dataclass_fields__}, "gap": self.gap,
+                "history": list(self.history)}  # fmt: skip
+
+
+def upper_bound(
+    scenario: Scenario,
+    objective: str | Objective = "pf",
+    T: float = 240.0,
+    metric: str = "discrete",
+    *,
+    cell: float = 10.0,
+    min_box: float = 1.25,
+    coarse: float = 80.0,
+    rounds: int = 30,
+    keep: float = 0.5,
+    tol: float = 0.0,
+    reference: Any = None,
+    stride: int | None = None,
+) -> UpperBound:
+    """A certified upper bound on the optimum of problem (3) (docs/bound.md).
+
+    Parameters
+    ----------
+    scenario
+        The network and the mission.
+    objective
+        ``"pf"``, ``"sum"``, ``"p5"`` (or their objects, or an energy penalty of one).
+    T : float [s]
+        Mission duration (as :class:`~trajopt.problem.problem.Problem` checks it).
+    metric : {"discrete", "continuous"}
+        ``J`` (the waypoints every ``delta``) or ``J_cont`` (the flight sampled every second).
+    cell : float [m]
+        Side of the cells the relaxed moves are on, at most ``v_max`` times the chains' period.
+    min_box : float [m]
+        The smallest box a reward is refined to (at most ``cell``).
+    coarse : float [m]
+        Side of the first boxes, blocks of ``2^k`` cells (at least ``cell``).
+    rounds : int
+        The most rounds of refinement (0: the coarse bound).
+    keep : float in [0, 1]
+        Which cells to refine: those whose potential is within ``keep`` of the way from the
+        bound down to the reference (0: the bounding chains' cells only; 1: every cell that
+        a trajectory better than the reference could use).
+    tol : float
+        Stop once the gap to the reference is at most ``tol`` (relative).
+    reference
+        A feasible trajectory to measure the gap against and guide the refinement: a
+        :class:`~trajopt.result.Result`, a :class:`~trajopt.motion.trajectory.Trajectory` or
+        waypoints ``(N + 1, 2)``; None: the DP on the 20 m grid (else the scenario's);
+        False: none (every cell the chains can reach is refined).
+    stride : int, optional
+        Continuous metric: samples between the members of a chain (default ``M // N``).
+
+    Raises
+    ------
+    TrajoptError
+        For bad input, naming the argument and its range, and for what the bound does not
+        cover, naming it (a link law without a monotonicity certificate, an objective other
+        than the built-in per-step ones, side constraints).
+    """
+    t0 = time.perf_counter()
+    problem = Problem(scenario, T, objective)
+    name = _refusal_check(problem.scenario, problem.objective_fn, metric)
+    _check_settings(problem, cell, min_box, coarse, rounds, keep, tol, stride, metric)
+    run = _Run.build(problem, name, metric, float(cell), stride, _reference(problem, reference))
+    leaves = _coarse_leaves(run, float(coarse))
+    history, done, n_boxes = run.refine(leaves, rounds, keep, tol, float(min_box))
+    penalty = _least_penalty(problem)
+    bound = history[-1] - penalty
+    return UpperBound(
+        value=bound + SUM_RTOL * abs(bound),
+        objective=problem.objective,
+        metric=metric,
+        T=problem.T,
+        cell=float(cell),
+        min_box=float(min(min_box, cell)),
+        rounds=done,
+        n_boxes=n_boxes,
+        history=tuple(h - penalty for h in history),
+        reference=run.reference_value(),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _Run:
+    """What one bound computes with: the problem, its chains, their cells and reach sets,
+    the start's exact reward and the reference trajectory's value on each chain."""
+
+    problem: Problem
+    name: str
+    metric: str
+    chains: tuple[Chain, ...]
+    cells: Cells
+    reach: tuple[NDArray[np.bool_], ...]
+    start_reward: float
+    ref_traj: Trajectory | None
+    ref_chains: Array | None
+
+    @classmethod
+    def build(cls, problem: Problem, name: str, metric: str, cell: float, stride: int | None,
+              ref_traj: Trajectory | None) -> _Run:  # fmt: skip
+        sc, obj, channel = problem.scenario, problem.objective_fn, problem.channel
+        chains = chains_of(sc, problem.T, metric, stride)
+        cells = Cells(*sc.flight_square, cell)
+        reach = tuple(cells.reach(sc, problem.T, c) for c in chains)
+        start = float(obj(channel.rates(np.array([sc.start])))[0])
+        ref = None if ref_traj is None else _chain_values(channel, obj, ref_traj, chains)
+        return cls(problem, name, metric, chains, cells, reach, start, ref_traj, ref)
+
+    def solve(self, leaves: Leaves) -> tuple[float, list[ChainBound]]:
+        """The bound of the rewards of ``leaves`` (weighted sum of the chains' bounds)."""
+        rewards = leaves.rewards()
+        solved = [
+            chain_bound(rewards, r, lambda v, s=c.step: self.cells.relaxed_max(v, s),
+                        self.start_reward if c.times[0] == 0.0 else None)
+            for c, r in zip(self.chains, self.reach, strict=True)
+        ]  # fmt: skip
+        value = math.fsum(c.weight * s.value for c, s in zip(self.chains, solved, strict=True))
+        return value, solved
+
+    def refine(self, leaves: Leaves, rounds: int, keep: float, tol: float,
+               min_box: float) -> tuple[list[float], int, int]:  # fmt: skip
+        """Branch and bound: ``(bound after each round, rounds done, boxes bounded)``."""
+        history: list[float] = []
+        n_boxes, done = int(leaves.ub.shape[0]), 0
+        while True:
+            value, solved = self.solve(leaves)
+            history.append(value)
+            if done >= rounds or (self.ref_chains is not None and self.gap(value) <= tol):
+                break
+            pick = _splittable(leaves, _flagged(solved, self.ref_chains, keep), min_box)
+            if not pick.any():
+                break
+            leaves, fresh = leaves.split(pick, self.cells)
+            leaves = _bound(leaves, fresh, self)
+            n_boxes += int(fresh.size)
+            done += 1
+        return history, done, n_boxes
+
+    def gap(self, value: float) -> float:
+        """The relative gap of ``value`` to the reference's value on the chains."""
+        assert self.ref_chains is not None
+        total = math.fsum(c.weight * r for c, r in zip(self.chains, self.ref_chains, strict=True))
+        return (value - total) / abs(total)
+
+    def reference_value(self) -> float | None:
+        """The reference trajectory's value on the metric, by the exact evaluation."""
+        if self.ref_traj is None:
+            return None
+        p = self.problem
+        ev = evaluate(p.scenario, self.ref_traj, p.objective_fn, T=p.T, channel=p.channel)
+        return ev.objective if self.metric == "discrete" else ev.objective_continuous
+
+
+def _least_penalty(problem: Problem) -> float:
+    """``lambda E_min``: the least energy penalty any trajectory of the mission pays."""
+    obj, sc = problem.objective_fn, problem.scenario
+    if not obj.energy_weight:
+        return 0.0
+    distance = float(np.hypot(*np.subtract(sc.destination, sc.start)))
+    return obj.energy_weight * least_energy(distance, problem.T, sc.v_max, obj.energy_model)
+
+
+# ----------------------------------------------------------------- checks
+
+
+def _refusal_check(sc: Scenario, obj: Objective, metric: str) -> str:
+    """The bounded objective's name; refuse what the bound does not cover, with the reason."""
+    if metric not in METRICS:
+        raise TrajoptError(f"metric must be one of {', '.join(METRICS)}; got {metric!r}")
+    reason = links_refusal(sc)
+    if reason is not None:
+        raise TrajoptError(f"upper_bound does not cover this scenario: {reason}")
+    name = bounded_name(obj)
+    if name is None:
+        raise TrajoptError(
+            f"upper_bound does not cover the objective {obj.name!r}: bounded are the built-in "
+            f"per-step objectives {', '.join(sorted(OBJECTIVES))} (and their energy penalties)"
+        )
+    return name
+
+
+def _number(field: str, value: Any, lo: float, hi: float, *, closed_lo: bool = False) -> None:
+    """Refuse ``value`` unless it is a finite number in ``(lo, hi]`` (``[lo, hi]``)."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not (ok and (lo <= value if closed_lo else lo < value) and value <= hi):
+        bracket = "[" if closed_lo else "("
+        raise TrajoptError(f"{field} must be a number in {bracket}{lo:g}, {hi:g}]; got {value!r}")
+
+
+def _check_settings(
+    problem: Problem, cell: Any, min_box: Any, coarse: Any, rounds: Any, keep: Any, tol: Any,
+    stride: Any, metric: str,
+) -> None:  # fmt: skip
+    sc = problem.scenario
+    if stride is not None and (isinstance(stride, bool) or not isinstance(stride, int)
+                               or stride < 1):  # fmt: skip
+        raise TrajoptError(f"stride must be a whole number >= 1 or None; got {stride!r}")
+    chains = chains_of(sc, problem.T, metric, stride)
+    reach = min(c.step for c in chains)
+    side = sc.flight_square[1] - sc.flight_square[0]
+    _number("cell", cell, 0.0, min(reach, side))
+    _number("min_box", min_box, 1e-3, float(cell))
+    _number("coarse", coarse, float(cell), side * 2, closed_lo=True)
+    if isinstance(rounds, bool) or not isinstance(rounds, int) or not 0 <= rounds <= 1000:
+        raise TrajoptError(f"rounds must be a whole number in [0, 1000]; got {rounds!r}")
+    _number("keep", keep, 0.0, 1.0, closed_lo=True)
+    _number("tol", tol, 0.0, 1.0, closed_lo=True)
+
+
+# ----------------------------------------------------------------- reference trajectory
+
+
+def _reference(problem: Problem, reference: Any) -> Trajectory | None:
+    """The reference trajectory: given, or the DP's on the 20 m grid (else the scenario's)."""
+    if reference is False:
+        return None
+    if reference is None:
+        from trajopt.methods.dp import run_dp
+
+        try:
+            sol = run_dp(problem, spacing=REFERENCE_SPACING)
+        except MissionError:  # the endpoints are not nodes of the 20 m grid
+            sol = run_dp(problem)
+        assert sol.waypoints is not None
+        return PiecewiseLinear(sol.waypoints, problem.T)
+    traj = getattr(reference, "trajectory", reference)
+    if isinstance(traj, Trajectory):
+        return traj
+    try:
+        pts = np.asarray(traj, dtype=float)
+    except (TypeError, ValueError):
+        pts = np.empty(0)
+    if pts.ndim != 2 or pts.shape != (problem.n_steps + 1, 2) or not np.all(np.isfinite(pts)):
+        raise TrajoptError(
+            "reference must be a Result, a Trajectory or waypoints of shape "
+            f"({problem.n_steps + 1}, 2) [m], or None or False; got {type(reference).__name__}"
+        )
+    return PiecewiseLinear(pts, problem.T)
+
+
+def _chain_values(channel: Channel, obj: Objective, traj: Trajectory,
+                  chains: tuple[Chain, ...]) -> Array:  # fmt: skip
+    """``(S,)``: each chain's sum of the per-step objective along the reference trajectory."""
+    return np.array([float(obj(channel.rates(traj.sample(c.times))).sum()) for c in chains])
+
+
+# ----------------------------------------------------------------- boxes
+
+
+def _box_bounds(channel: Channel, name: str, boxes: Array) -> Array:
+    """``(B,)``: the objective's upper bound over each box, a chunk of boxes at a time."""
+    step = max(1, EVAL_CHUNK_ELEMENTS // max(1, channel.scenario.n_ue))
+    out = np.empty(boxes.shape[0])
+    for i in range(0, boxes.shape[0], step):
+        out[i : i + step] = objective_upper(name, link_bounds(channel, boxes[i : i + step]))
+    return out
+
+
+def _centre_values(channel: Channel, obj: Objective, boxes: Array) -> Array:
+    """``(B,)``: the per-step objective at each box's centre (a feasible position)."""
+    centres = 0.5 * (boxes[:, :2] + boxes[:, 2:])
+    step = max(1, EVAL_CHUNK_ELEMENTS // max(1, channel.scenario.n_ue))
+    return np.concatenate([obj(channel.rates(centres[i : i + step]))
+                           for i in range(0, centres.shape[0], step)])  # fmt: skip
+
+
+def _coarse_leaves(run: _Run, coarse: float) -> Leaves:
+    """Blocks of ``2^k`` cells, ``2^k cell <= coarse``, each bounded."""
+    cells = run.cells
+    span = 1 << max(0, math.floor(math.log2(coarse / cells.size + 1e-9)))
+    starts = np.arange(0, cells.n, span)
+    ix, iy = (a.ravel() for a in np.meshgrid(starts, starts, indexing="ij"))
+    boxes = cells.boxes(ix, iy, span)
+    n = cells.n
+    leaves = Leaves(boxes, np.full(ix.shape[0], np.inf), ix, iy,
+                    np.full(ix.shape[0], span), np.full((n, n), -np.inf))  # fmt: skip
+    return _bound(leaves, np.arange(ix.shape[0]), run)
+
+
+def _bound(leaves: Leaves, fresh: NDArray[np.intp], run: _Run) -> Leaves:
+    """Bound the ``fresh`` leaves (never above their parent's bound), record the objective at
+    their centres as their cells' lower bounds, and drop the leaves inside a cell whose bound
+    is below its cell's lower bound (they cannot hold the cell's largest value)."""
+    cells, channel, obj = run.cells, run.problem.channel, run.problem.objective_fn
+    boxes = leaves.boxes[fresh]
+    ub = leaves.ub.copy()
+    ub[fresh] = np.minimum(ub[fresh], _box_bounds(channel, run.name, boxes))
+    centre = _centre_values(channel, obj, boxes)
+    mid = 0.5 * (boxes[:, :2] + boxes[:, 2:])
+    at = np.clip(np.searchsorted(cells.edges, mid, side="right") - 1, 0, cells.n - 1)
+    best = leaves.best.copy()
+    np.maximum.at(best, (at[:, 0], at[:, 1]), centre)
+    live = (leaves.span > 1) | (ub >= best[leaves.ix, leaves.iy])
+    if not np.all(np.isfinite(ub[live])):
+        raise TrajoptError("upper bound: a box's bound is not finite (rates of zero?)")
+    return Leaves(leaves.boxes[live], ub[live], leaves.ix[live], leaves.iy[live],
+                  leaves.span[live], best)  # fmt: skip
+
+
+def _flagged(solved: list[ChainBound], ref: Array | None, keep: float) -> NDArray[np.bool_]:
+    """``(n, n)``: the cells some chain's potential puts within ``keep`` of its bound's way
+    down to the reference's chain value (every reachable cell without a reference)."""
+    out = np.zeros(solved[0].potential.shape, dtype=bool)
+    for t, s in enumerate(solved):
+        if ref is None:
+            out |= np.isfinite(s.potential)
+        else:
+            slack = max(0.0, s.value - float(ref[t]))
+            out |= s.potential >= s.value - keep * slack
+    return out
+
+
+def _splittable(leaves: Leaves, flagged: NDArray[np.bool_], min_box: float) -> NDArray[np.bool_]:
+    """The leaves over a flagged cell that may still be cut (a block, or a part of a cell
+    larger than ``2 min_box``)."""
+    n = flagged.shape[0]
+    table = np.zeros((n + 1, n + 1), dtype=np.int64)  # summed-area table of the flags
+    table[1:, 1:] = np.cumsum(np.cumsum(flagged, axis=0), axis=1)
+    x0, y0 = leaves.ix, leaves.iy
+    x1, y1 = np.minimum(x0 + leaves.span, n), np.minimum(y0 + leaves.span, n)
+    hits = table[x1, y1] - table[x0, y1] - table[x1, y0] + table[x0, y0]
+    b = leaves.boxes
+    side = np.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1])
+    return (hits > 0) & ((leaves.span > 1) | (side >= 2.0 * min_box * (1 - 1e-9)))
