@@ -116,7 +116,7 @@ def upper_bound(
     min_box: float = 1.25,
     coarse: float = 80.0,
     rounds: int = 30,
-    keep: float = 0.5,
+    keep: float = 0.05,
     tol: float = 0.0,
     reference: Any = None,
     stride: int | None = None,
