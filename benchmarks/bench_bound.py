@@ -2,12 +2,12 @@
 
 On the paper's network (``make_scenario(0)``, 100 UEs, ``pf``, T = 240 s), for each case of
 settings: the bound, its certified gap ``(UB - J_best) / |J_best|`` to the best trajectory known
-(the better of the 5 m DP and the NLP from it, on the case's metric), its gap to its own
+(the best of the 5 m DP, the NLP and the OCP, on the case's metric), its gap to its own
 reference (the 20 m DP), and the median wall time of ``upper_bound`` against a single DP on the
 10 m grid timed in the same run (its ratio). Goal: 0.25 % in under 30 s; floor: 1 % at the
 default settings. It prints the numbers and whether each is met; it asserts nothing about time.
 
-    python benchmarks/bench_bound.py [--quick] [--repeat N] [--cases default cell5 continuous]
+    python benchmarks/bench_bound.py [--quick] [--repeat N] [--cases default cell5 ...]
                                      [--json out.json]
 """
 
@@ -24,7 +24,9 @@ import trajopt
 CASES: dict[str, dict[str, Any]] = {
     "default": {},
     "cell5": {"cell": 5.0},
+    "cell2.5": {"cell": 2.5},
     "continuous": {"metric": "continuous"},
+    "continuous5": {"metric": "continuous", "cell": 5.0},
 }
 GOAL_GAP, GOAL_SECONDS, FLOOR_GAP = 0.0025, 30.0, 0.01
 

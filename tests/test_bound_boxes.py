@@ -13,7 +13,7 @@ import pytest
 from tolerances import TOL
 
 import trajopt
-from trajopt.formulations.bound_cells import Cells, chains_of
+from trajopt.formulations.bound_cells import Cells, Leaves, chains_of
 from trajopt.formulations.bound_links import (
     LinkBounds,
     box_distances,
@@ -25,6 +25,7 @@ from trajopt.model.antenna import half_wave_dipole_pattern
 from trajopt.model.backhaul import SHARE_RULES
 from trajopt.model.channel import channel_for
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
+from trajopt.solvers.dp_bound import chain_bound
 
 #: Link configurations the bound covers: every UAV -> UE law, both antennas, the relay with
 #: both backhaul laws, both AF forms, both share rules and shadowing.
@@ -241,3 +242,64 @@ def test_relaxed_moves_are_the_cells_within_reach_box_to_box() -> None:
             near = np.hypot(gx[:, None], gy[None, :]) <= step
             want[ix, iy] = values[near].max()
         np.testing.assert_array_equal(got, want)
+
+
+def test_the_leaves_bound_every_point_of_their_cells_through_cuts_and_finer_cells() -> None:
+    """Cells' rewards from the leaves, through random cuts (with the leaves below their
+    cell's best left out) and two halvings of the cells: never below the objective at a
+    point of the cell."""
+    sc = trajopt.make_scenario(3, n_ue=15)
+    ch = channel_for(sc)
+    lo, hi = sc.flight_square
+    rng = np.random.default_rng(8)
+    pts = rng.uniform(lo, hi, (4000, 2))
+    values = trajopt.OBJECTIVES["pf"](ch.rates(pts))
+
+    def bound(leaves: Leaves, fresh: np.ndarray, cells: Cells) -> Leaves:
+        boxes = leaves.boxes[fresh]
+        ub = OBJECTIVE_BOUNDS["pf"](link_bounds(ch, boxes))
+        centre = trajopt.OBJECTIVES["pf"](ch.rates(0.5 * (boxes[:, :2] + boxes[:, 2:])))
+        return leaves.bounded(fresh, ub, centre, cells)
+
+    cells = Cells(lo, hi, 40.0)
+    leaves = Leaves.blocks(cells, 4)
+    leaves = bound(leaves, np.arange(leaves.ub.size), cells)
+    dropped = 0
+    for stage in range(9):
+        if stage in (4, 7):
+            cells = Cells(lo, hi, cells.size / 2)
+            leaves = leaves.onto(cells)
+        pick = leaves.active & (rng.random(leaves.ub.size) < 0.6)
+        leaves, fresh = leaves.split(pick, cells)
+        leaves = bound(leaves, fresh, cells)
+        dropped += int((~leaves.active).sum())
+        rewards = leaves.rewards()
+        assert np.all(values <= rewards[cells.cell_of(pts)])
+    assert dropped > 0  # the pruning was exercised
+
+
+def test_the_recursion_on_windows_and_pruned_reach_sets_is_the_plain_one() -> None:
+    """chain_bound against a plain backward recursion on whole arrays; pruning the reach
+    sets below a floor under the optimum leaves the bound and the potentials above it."""
+    sc = trajopt.make_scenario(2, n_ue=3)
+    cells = Cells(*sc.flight_square, 40.0)
+    rng = np.random.default_rng(9)
+    (chain,) = chains_of(sc, 240.0, "discrete")
+    reach = cells.reach(sc, 240.0, chain)
+    for _ in range(5):
+        rewards = rng.normal(size=(cells.n, cells.n))
+        moves = lambda v: cells.relaxed_max(v, chain.step)  # noqa: E731
+        back = np.where(reach[-1], rewards, -np.inf)
+        for i in range(reach.shape[0] - 2, 0, -1):
+            back = np.where(reach[i], rewards + moves(back), -np.inf)
+        plain = 1.5 + back.max()
+        got = chain_bound(rewards, reach, moves, 1.5)
+        assert got.value == pytest.approx(plain, rel=1e-12)
+        assert got.potential.max() == pytest.approx(plain, rel=1e-12)
+        floor = plain - 3.0
+        cut = chain_bound(rewards, reach, moves, 1.5, floor)
+        assert cut.reach[1:].sum() < reach[1:].sum()
+        again = chain_bound(rewards, cut.reach, moves, 1.5, floor)
+        assert again.value == pytest.approx(plain, rel=1e-12)
+        above = got.potential >= floor
+        np.testing.assert_allclose(again.potential[above], got.potential[above], rtol=1e-12)

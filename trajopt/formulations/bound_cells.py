@@ -6,7 +6,8 @@ samples and the boxes whose bounds make the cells' rewards (docs/bound.md).
   cells are within that distance of each other (the boxes' own distance). On the cells this
   is the disk of moves of the DP's grid (:class:`~trajopt.formulations.grid.Grid`) on the
   cells' centres, dilated by one cell in both axes: cell offsets ``(dx, dy)`` with
-  ``h hypot(max(|dx| - 1, 0), max(|dy| - 1, 0)) <= V_max dt``, exactly.
+  ``h hypot(max(|dx| - 1, 0), max(|dy| - 1, 0)) <= V_max dt``, exactly (``(dx, dy) = (a + u,
+  b + v)`` with ``(a, b)`` in the disk and ``|u|, |v| <= 1``).
 - *Reach sets*: a sample at time ``tau`` lies within ``V_max tau`` of the start and
   ``V_max (T - tau)`` of the destination; a cell farther than that from either is out.
 - *Chains*: the samples a metric sums, cut into chains of samples a fixed time apart. The
@@ -22,7 +23,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -95,7 +95,7 @@ class Cells:
     hi: float
     size: float
     edges: Array = field(init=False, repr=False)
-    _moves: dict[float, Grid] = field(init=False, repr=False)
+    _moves: dict[float, NDArray[np.int64]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n = max(1, math.ceil((self.hi - self.lo) / self.size - 1e-9))
@@ -126,17 +126,34 @@ class Cells:
         return (d_start <= v * t) & (d_dest <= v * (T - t))
 
     def relaxed_max(self, values: Array, step: float) -> Array:
-        """``(n, n)``: the largest of ``values`` over the cells within ``step`` [m] of each
-        cell (box to box), ``-inf`` where none is finite."""
-        if step < self.size:  # no move but hover between centres: the dilation alone
-            return _dilate(values)
-        grid = self._moves.get(step)
-        if grid is None:
-            half = 0.5 * self.size
-            grid = Grid(self.lo + half, self.lo + half + (self.n - 1) * self.size,
-                        self.size, step)  # fmt: skip
-            self._moves[step] = grid
-        return _dilate(grid.best_neighbour(values.ravel()).reshape(self.n, self.n))
+        """The largest of ``values`` over the cells within ``step`` [m] of each cell (box to
+        box), ``-inf`` where none is finite: ``values`` of the cells or of a window of them
+        (any rectangle; cells beyond it count as ``-inf``)."""
+        return _disk_max(values, self.relaxed_widths(step))
+
+    def relaxed_widths(self, step: float) -> NDArray[np.int64]:
+        """``w[d]``: the relaxed moves with ``|dx| = d`` cells are exactly ``|dy| <= w[d]``.
+
+        The DP grid's disk of moves on the cells' centres (its ``half_widths``), dilated by
+        one cell in both axes: ``w[d] = 1 + disk[max(d - 1, 0)]`` (module docstring).
+        """
+        widths = self._moves.get(step)
+        if widths is None:
+            if step < self.size:  # the centres' disk is hover alone
+                disk = np.zeros(1, dtype=np.int64)
+            else:
+                half = 0.5 * self.size
+                disk = Grid(self.lo + half, self.lo + half + (self.n - 1) * self.size,
+                            self.size, step).half_widths  # fmt: skip
+            widths = 1 + disk[np.maximum(np.arange(disk.shape[0] + 1) - 1, 0)]
+            widths.setflags(write=False)
+            self._moves[step] = widths
+        return widths
+
+    def cell_of(self, points: Array) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """``(ix, iy)`` of the cell holding each point ``(P, 2)`` (edges to the upper cell)."""
+        at = np.clip(np.searchsorted(self.edges, points, side="right") - 1, 0, self.n - 1)
+        return at[:, 0], at[:, 1]
 
     def boxes(self, ix: NDArray[np.intp], iy: NDArray[np.intp], span: NDArray | int = 1) -> Array:
         """``(B, 4)`` boxes of ``span x span`` cells from cells ``(ix, iy)`` (clipped)."""
@@ -146,54 +163,82 @@ class Cells:
         return np.stack([e[ix], e[iy], e[jx], e[jy]], axis=1)
 
 
-def _dilate(v: Array) -> Array:
-    """The max over each cell's 3 x 3 neighbourhood (``-inf`` beyond the edges)."""
-    out = v.copy()
-    np.maximum(out[1:], v[:-1], out=out[1:])
-    np.maximum(out[:-1], v[1:], out=out[:-1])
-    wide = out.copy()
-    np.maximum(wide[:, 1:], out[:, :-1], out=wide[:, 1:])
-    np.maximum(wide[:, :-1], out[:, 1:], out=wide[:, :-1])
-    return wide
+def _disk_max(v: Array, widths: NDArray[np.int64]) -> Array:
+    r"""``M[ix, iy] = max {v[ix + dx, iy + dy] : |dy| <= widths[|dx|]}`` for ``v (n, m)``
+    (``-inf`` off the array).
+
+    As :meth:`~trajopt.formulations.grid.Grid.best_neighbour`, one max along ``y`` per row
+    offset and one shifted max per ``dx``, but with the widths taken from the largest
+    ``|dx|`` down, so that each sliding max along ``y`` grows from the last by one cell at
+    a time (``H_{w+1}[j] = max(H_w[j - 1], H_w[j], H_w[j + 1])``, two array maxima): the
+    widths grow to ``R`` in ``2 R`` maxima in all, three times faster than a sliding max
+    per width on the 5 m cells. A max only ever picks one of its inputs: exact.
+    """
+    n, m = v.shape
+    out = np.full_like(v, -np.inf)
+    h = v.copy()
+    have = 0
+    for d in range(min(widths.shape[0], n) - 1, -1, -1):
+        while have < min(int(widths[d]), m - 1):
+            pair = np.maximum(h[:, :-1], h[:, 1:])
+            np.maximum(pair[:, :-1], pair[:, 1:], out=h[:, 1:-1])
+            h[:, 0], h[:, -1] = pair[:, 0], pair[:, -1]
+            have += 1
+        np.maximum(out[: n - d], h[d:], out=out[: n - d])
+        if d:
+            np.maximum(out[d:], h[: n - d], out=out[d:])
+    return out
 
 
-@dataclass(eq=False)
+@dataclass(frozen=True, eq=False)
 class Leaves:
     """The boxes whose upper bounds make the cells' rewards.
 
     A leaf is a box ``(x0, y0, x1, y1)`` with its upper bound ``ub`` of the per-step
     objective; it covers the ``span x span`` cells from ``(ix, iy)`` (``span >= 1``: a block
     of cells), or lies inside cell ``(ix, iy)`` (``span = 1``, a part of it). Every point of
-    the flight square lies in some leaf of its cell, except in leaves dropped because their
-    bound is below the objective's value at a point of the same cell (``best``).
+    a cell lies in some leaf of it; a leaf inside a cell whose bound is below the objective's
+    value at a point of the same cell (``best``) cannot hold the cell's largest value and is
+    left out of its reward (inactive), until the cells are refined.
 
     Attributes
     ----------
     boxes : (B, 4) [m]
     ub : (B,)
+    lb : (B,)
+        The objective at the box's centre (NaN until bounded).
     ix, iy : (B,) int
     span : (B,) int
+    active : (B,) bool
     best : (n, n)
         The largest value of the objective found at a point of each cell (``-inf``: none).
     """
 
     boxes: Array
     ub: Array
+    lb: Array
     ix: NDArray[np.intp]
     iy: NDArray[np.intp]
     span: NDArray[np.intp]
+    active: NDArray[np.bool_]
     best: Array
 
-    @cached_property
-    def n_cells(self) -> int:
-        return int(self.best.shape[0])
+    @classmethod
+    def blocks(cls, cells: Cells, span: int) -> Leaves:
+        """Blocks of ``span x span`` cells covering the square, not yet bounded."""
+        starts = np.arange(0, cells.n, span)
+        ix, iy = (a.ravel() for a in np.meshgrid(starts, starts, indexing="ij"))
+        k = ix.shape[0]
+        return cls(cells.boxes(ix, iy, span), np.full(k, np.inf), np.full(k, np.nan), ix, iy,
+                   np.full(k, span), np.ones(k, dtype=bool),
+                   np.full((cells.n, cells.n), -np.inf))  # fmt: skip
 
     def rewards(self) -> Array:
-        """``(n, n)``: each cell's reward, the largest bound of the leaves that cover it."""
-        n = self.n_cells
+        """``(n, n)``: each cell's reward, the largest bound of the active leaves over it."""
+        n = self.best.shape[0]
         out = np.full((n, n), -np.inf)
-        for span in np.unique(self.span).tolist():
-            k = np.flatnonzero(self.span == span)
+        for span in np.unique(self.span[self.active]).tolist():
+            k = np.flatnonzero(self.active & (self.span == span))
             off = np.arange(span)
             cx = (self.ix[k, None, None] + off[None, :, None]).clip(max=n - 1)
             cy = (self.iy[k, None, None] + off[None, None, :]).clip(max=n - 1)
@@ -202,12 +247,19 @@ class Leaves:
             np.maximum.at(out, (cx.ravel(), cy.ravel()), val.ravel())
         return out
 
+    def _take(self, keep: NDArray[np.bool_], **extra: Array) -> dict[str, Array]:
+        out = {f: getattr(self, f)[keep] for f in ("boxes", "ub", "lb", "ix", "iy", "span")}
+        out["active"] = self.active[keep]
+        for f, v in extra.items():
+            out[f] = np.concatenate([out[f], v])
+        return out
+
     def split(self, pick: NDArray[np.bool_], cells: Cells) -> tuple[Leaves, NDArray[np.intp]]:
         """The leaves with each picked one cut into its quarters, and the quarters' indices.
 
         A block of cells is cut at cell edges (a quarter past the last cell is dropped), a
-        part of a cell at its midpoints. The quarters keep their parent's bound, which the
-        caller lowers to their own.
+        part of a cell at its midpoints. The quarters keep their parent's bound, which
+        :meth:`bounded` lowers to their own.
         """
         k = np.flatnonzero(pick)
         span, ix, iy = self.span[k], self.ix[k], self.iy[k]
@@ -226,13 +278,40 @@ class Leaves:
         of_block = np.repeat(block, 4)
         boxes = np.where(of_block[:, None], cells.boxes(qx, qy, qspan), part)
         alive = ~of_block | ((qx < cells.n) & (qy < cells.n))
-        keep = ~pick
-        out = Leaves(
-            np.concatenate([self.boxes[keep], boxes[alive]]),
-            np.concatenate([self.ub[keep], np.repeat(self.ub[k], 4)[alive]]),
-            np.concatenate([self.ix[keep], qx[alive]]),
-            np.concatenate([self.iy[keep], qy[alive]]),
-            np.concatenate([self.span[keep], qspan[alive]]),
-            self.best,
-        )
-        return out, np.arange(int(keep.sum()), out.ub.shape[0])
+        kept = int((~pick).sum())
+        fields = self._take(
+            ~pick, boxes=boxes[alive], ub=np.repeat(self.ub[k], 4)[alive],
+            lb=np.full(int(alive.sum()), np.nan), ix=qx[alive], iy=qy[alive], span=qspan[alive],
+            active=np.ones(int(alive.sum()), dtype=bool),
+        )  # fmt: skip
+        return Leaves(**fields, best=self.best), np.arange(kept, fields["ub"].shape[0])
+
+    def bounded(self, fresh: NDArray[np.intp], ub: Array, lb: Array, cells: Cells) -> Leaves:
+        """The leaves with the ``fresh`` ones' bounds (never above their parent's) and centre
+        values set, the centres recorded as their cells' best, and the leaves inside a cell
+        whose bound is below the cell's best made inactive."""
+        new_ub, new_lb = self.ub.copy(), self.lb.copy()
+        new_ub[fresh] = np.minimum(new_ub[fresh], ub)
+        new_lb[fresh] = lb
+        best = self.best.copy()
+        at = cells.cell_of(0.5 * (self.boxes[fresh, :2] + self.boxes[fresh, 2:]))
+        np.maximum.at(best, at, lb)
+        active = self.active & ((self.span > 1) | (new_ub >= best[self.ix, self.iy]))
+        return Leaves(self.boxes, new_ub, new_lb, self.ix, self.iy, self.span, active, best)
+
+    def onto(self, fine: Cells) -> Leaves:
+        """The same leaves over cells of half the side (``fine``, nested in the present
+        ones): a block covers twice the cells, a whole cell becomes a block of four, a part
+        of a cell lies in one of its quarters; every leaf is active again unless it is below
+        its new cell's best (the centres' values of the leaves in it)."""
+        side = np.max(self.boxes[:, 2:] - self.boxes[:, :2], axis=1)
+        inner = (self.span == 1) & (side < 1.5 * fine.size)  # a part is at most half a cell
+        ix, iy = 2 * self.ix, 2 * self.iy
+        ix[inner], iy[inner] = fine.cell_of(0.5 * (self.boxes[inner, :2] + self.boxes[inner, 2:]))
+        span = np.where(inner, 1, 2 * self.span)
+        best = np.full((fine.n, fine.n), -np.inf)
+        known = np.isfinite(self.lb)
+        np.maximum.at(best, fine.cell_of(0.5 * (self.boxes[known, :2] + self.boxes[known, 2:])),
+                      self.lb[known])  # fmt: skip
+        active = (span > 1) | (self.ub >= best[ix, iy])
+        return Leaves(self.boxes, self.ub, self.lb, ix, iy, span, active, best)

@@ -47,6 +47,15 @@ Array = NDArray[np.float64]
 #: metric sums a few hundred terms in another order than the DP (~1e-14 relative).
 SUM_RTOL = 1e-12
 
+#: The first phase's cells are the largest ``cell 2^k`` within this side [m]: the cheapest
+#: recursion that reaches the defaults' bound (10 m cells: 0.15 s a round on the paper's
+#: network), where most of the boxes are cut before the finer cells need them.
+FIRST_CELL = 10.0
+
+#: Relative margin below the reference's value on a chain under which a cell is pruned from a
+#: sample's reach set: the potentials are sums of a few hundred terms (rounding ~1e-13).
+FLOOR_RTOL = 1e-9
+
 #: The reference trajectory's grid when none is given [m]: the finest of the paper's nested
 #: spacings that is cheap (0.2 s on the paper's network) and within 0.1 % of the finest DP.
 REFERENCE_SPACING = 20.0
@@ -113,7 +122,7 @@ def upper_bound(
     metric: str = "discrete",
     *,
     cell: float = 10.0,
-    min_box: float = 1.25,
+    min_box: float | None = None,
     coarse: float = 80.0,
     rounds: int = 30,
     keep: float = 0.05,
@@ -135,8 +144,10 @@ def upper_bound(
         ``J`` (the waypoints every ``delta``) or ``J_cont`` (the flight sampled every second).
     cell : float [m]
         Side of the cells the relaxed moves are on, at most ``v_max`` times the chains' period.
-    min_box : float [m]
-        The smallest box a reward is refined to (at most ``cell``).
+        Below 10 m, the bound is refined on cells of twice and four times the side first
+        (when they nest in the flight square), the recursion there being cheaper.
+    min_box : float [m], optional
+        The smallest box a reward is refined to, at most ``cell`` (default ``cell / 8``).
     coarse : float [m]
         Side of the first boxes, blocks of ``2^k`` cells (at least ``cell``).
     rounds : int
@@ -165,10 +176,12 @@ def upper_bound(
     t0 = time.perf_counter()
     problem = Problem(scenario, T, objective)
     name = _refusal_check(problem.scenario, problem.objective_fn, metric)
+    min_box = cell / 8.0 if min_box is None else min_box
     _check_settings(problem, cell, min_box, coarse, rounds, keep, tol, stride, metric)
-    run = _Run.build(problem, name, metric, float(cell), stride, _reference(problem, reference))
-    leaves = _coarse_leaves(run, float(coarse))
-    history, done, n_boxes = run.refine(leaves, rounds, keep, tol, float(min_box))
+    run = _Run.build(problem, name, metric, stride, _reference(problem, reference))
+    phases = _phases(problem.scenario, float(cell))
+    leaves = _coarse_leaves(run, phases[0], float(coarse))
+    history, done, n_boxes = run.refine(leaves, phases, rounds, keep, tol, float(min_box))
     penalty = _least_penalty(problem)
     bound = history[-1] - penalty
     return UpperBound(
@@ -177,7 +190,7 @@ def upper_bound(
         metric=metric,
         T=problem.T,
         cell=float(cell),
-        min_box=float(min(min_box, cell)),
+        min_box=float(min_box),
         rounds=done,
         n_boxes=n_boxes,
         history=tuple(h - penalty for h in history),
@@ -186,60 +199,85 @@ def upper_bound(
     )
 
 
+def _phases(sc: Scenario, cell: float) -> list[Cells]:
+    """The cells of each phase, coarsest first: halving from the largest ``cell 2^k`` within
+    :data:`FIRST_CELL` down to ``cell``, when those cells nest in the flight square (its side
+    a whole number of the coarsest), else ``cell`` alone."""
+    lo, hi = sc.flight_square
+    k = max(0, math.floor(math.log2(max(FIRST_CELL, cell) / cell + 1e-9)))
+    ratio = (hi - lo) / (cell * 2**k)
+    if abs(ratio - round(ratio)) > 1e-9 * ratio:
+        k = 0
+    return [Cells(lo, hi, cell * 2**j) for j in range(k, -1, -1)]
+
+
 @dataclass(frozen=True, eq=False)
 class _Run:
-    """What one bound computes with: the problem, its chains, their cells and reach sets,
-    the start's exact reward and the reference trajectory's value on each chain."""
+    """What one bound computes with: the problem, its chains, the start's exact reward and
+    the reference trajectory's value on each chain."""
 
     problem: Problem
     name: str
     metric: str
     chains: tuple[Chain, ...]
-    cells: Cells
-    reach: tuple[NDArray[np.bool_], ...]
     start_reward: float
     ref_traj: Trajectory | None
     ref_chains: Array | None
 
     @classmethod
-    def build(cls, problem: Problem, name: str, metric: str, cell: float, stride: int | None,
+    def build(cls, problem: Problem, name: str, metric: str, stride: int | None,
               ref_traj: Trajectory | None) -> _Run:  # fmt: skip
         sc, obj, channel = problem.scenario, problem.objective_fn, problem.channel
         chains = chains_of(sc, problem.T, metric, stride)
-        cells = Cells(*sc.flight_square, cell)
-        reach = tuple(cells.reach(sc, problem.T, c) for c in chains)
         start = float(obj(channel.rates(np.array([sc.start])))[0])
         ref = None if ref_traj is None else _chain_values(channel, obj, ref_traj, chains)
-        return cls(problem, name, metric, chains, cells, reach, start, ref_traj, ref)
+        return cls(problem, name, metric, chains, start, ref_traj, ref)
 
-    def solve(self, leaves: Leaves) -> tuple[float, list[ChainBound]]:
-        """The bound of the rewards of ``leaves`` (weighted sum of the chains' bounds)."""
+    def solve(self, leaves: Leaves, cells: Cells,
+              reach: list[NDArray[np.bool_]]) -> tuple[float, list[ChainBound]]:  # fmt: skip
+        """The bound of the rewards of ``leaves`` (weighted sum of the chains' bounds), each
+        chain's reach sets pruned below the reference's value on it."""
         rewards = leaves.rewards()
+        floors = [None] * len(self.chains) if self.ref_chains is None else [
+            r - FLOOR_RTOL * abs(r) for r in self.ref_chains.tolist()]  # fmt: skip
         solved = [
-            chain_bound(rewards, r, lambda v, s=c.step: self.cells.relaxed_max(v, s),
-                        self.start_reward if c.times[0] == 0.0 else None)
-            for c, r in zip(self.chains, self.reach, strict=True)
+            chain_bound(rewards, r, lambda v, s=c.step: cells.relaxed_max(v, s),
+                        self.start_reward if c.times[0] == 0.0 else None, f)
+            for c, r, f in zip(self.chains, reach, floors, strict=True)
         ]  # fmt: skip
         value = math.fsum(c.weight * s.value for c, s in zip(self.chains, solved, strict=True))
         return value, solved
 
-    def refine(self, leaves: Leaves, rounds: int, keep: float, tol: float,
+    def refine(self, leaves: Leaves, phases: list[Cells], rounds: int, keep: float, tol: float,
                min_box: float) -> tuple[list[float], int, int]:  # fmt: skip
-        """Branch and bound: ``(bound after each round, rounds done, boxes bounded)``."""
+        """Branch and bound over the phases' cells: ``(bound after each round, rounds done,
+        boxes bounded)``. A phase ends when no leaf over a flagged cell may be cut."""
         history: list[float] = []
         n_boxes, done = int(leaves.ub.shape[0]), 0
-        while True:
-            value, solved = self.solve(leaves)
-            history.append(value)
-            if done >= rounds or (self.ref_chains is not None and self.gap(value) <= tol):
-                break
-            pick = _splittable(leaves, _flagged(solved, self.ref_chains, keep), min_box)
-            if not pick.any():
-                break
-            leaves, fresh = leaves.split(pick, self.cells)
-            leaves = _bound(leaves, fresh, self)
-            n_boxes += int(fresh.size)
-            done += 1
+        reach: list[NDArray[np.bool_]] = []
+        for p, cells in enumerate(phases):
+            if p:
+                leaves = leaves.onto(cells)
+            sc, T = self.problem.scenario, self.problem.T
+            fresh_reach = [cells.reach(sc, T, c) for c in self.chains]
+            reach = (
+                fresh_reach
+                if not reach
+                else [_halved(old, new) for old, new in zip(reach, fresh_reach, strict=True)]
+            )
+            while True:
+                value, solved = self.solve(leaves, cells, reach)
+                reach = [s.reach for s in solved]
+                history.append(value)
+                if done >= rounds or (self.ref_chains is not None and self.gap(value) <= tol):
+                    return history, done, n_boxes
+                pick = _splittable(leaves, _flagged(solved, self.ref_chains, keep), min_box)
+                if not pick.any():
+                    break
+                leaves, fresh = leaves.split(pick, cells)
+                leaves = _bound(leaves, fresh, cells, self)
+                n_boxes += int(fresh.size)
+                done += 1
         return history, done, n_boxes
 
     def gap(self, value: float) -> float:
@@ -370,37 +408,28 @@ def _centre_values(channel: Channel, obj: Objective, boxes: Array) -> Array:
                            for i in range(0, centres.shape[0], step)])  # fmt: skip
 
 
-def _coarse_leaves(run: _Run, coarse: float) -> Leaves:
+def _halved(coarse: NDArray[np.bool_], fine: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """The fine cells' reach sets, less the quarters of coarse cells pruned from them."""
+    up = np.repeat(np.repeat(coarse, 2, axis=1), 2, axis=2)[:, : fine.shape[1], : fine.shape[2]]
+    return fine & up
+
+
+def _coarse_leaves(run: _Run, cells: Cells, coarse: float) -> Leaves:
     """Blocks of ``2^k`` cells, ``2^k cell <= coarse``, each bounded."""
-    cells = run.cells
     span = 1 << max(0, math.floor(math.log2(coarse / cells.size + 1e-9)))
-    starts = np.arange(0, cells.n, span)
-    ix, iy = (a.ravel() for a in np.meshgrid(starts, starts, indexing="ij"))
-    boxes = cells.boxes(ix, iy, span)
-    n = cells.n
-    leaves = Leaves(boxes, np.full(ix.shape[0], np.inf), ix, iy,
-                    np.full(ix.shape[0], span), np.full((n, n), -np.inf))  # fmt: skip
-    return _bound(leaves, np.arange(ix.shape[0]), run)
+    leaves = Leaves.blocks(cells, span)
+    return _bound(leaves, np.arange(leaves.ub.shape[0]), cells, run)
 
 
-def _bound(leaves: Leaves, fresh: NDArray[np.intp], run: _Run) -> Leaves:
-    """Bound the ``fresh`` leaves (never above their parent's bound), record the objective at
-    their centres as their cells' lower bounds, and drop the leaves inside a cell whose bound
-    is below its cell's lower bound (they cannot hold the cell's largest value)."""
-    cells, channel, obj = run.cells, run.problem.channel, run.problem.objective_fn
+def _bound(leaves: Leaves, fresh: NDArray[np.intp], cells: Cells, run: _Run) -> Leaves:
+    """Bound the ``fresh`` leaves and evaluate the objective at their centres
+    (:meth:`~trajopt.formulations.bound_cells.Leaves.bounded`)."""
     boxes = leaves.boxes[fresh]
-    ub = leaves.ub.copy()
-    ub[fresh] = np.minimum(ub[fresh], _box_bounds(channel, run.name, boxes))
-    centre = _centre_values(channel, obj, boxes)
-    mid = 0.5 * (boxes[:, :2] + boxes[:, 2:])
-    at = np.clip(np.searchsorted(cells.edges, mid, side="right") - 1, 0, cells.n - 1)
-    best = leaves.best.copy()
-    np.maximum.at(best, (at[:, 0], at[:, 1]), centre)
-    live = (leaves.span > 1) | (ub >= best[leaves.ix, leaves.iy])
-    if not np.all(np.isfinite(ub[live])):
+    channel, obj = run.problem.channel, run.problem.objective_fn
+    ub = _box_bounds(channel, run.name, boxes)
+    if not np.all(np.isfinite(ub)):
         raise TrajoptError("upper bound: a box's bound is not finite (rates of zero?)")
-    return Leaves(leaves.boxes[live], ub[live], leaves.ix[live], leaves.iy[live],
-                  leaves.span[live], best)  # fmt: skip
+    return leaves.bounded(fresh, ub, _centre_values(channel, obj, boxes), cells)
 
 
 def _flagged(solved: list[ChainBound], ref: Array | None, keep: float) -> NDArray[np.bool_]:
@@ -427,4 +456,5 @@ def _splittable(leaves: Leaves, flagged: NDArray[np.bool_], min_box: float) -> N
     hits = table[x1, y1] - table[x0, y1] - table[x1, y0] + table[x0, y0]
     b = leaves.boxes
     side = np.maximum(b[:, 2] - b[:, 0], b[:, 3] - b[:, 1])
-    return (hits > 0) & ((leaves.span > 1) | (side >= 2.0 * min_box * (1 - 1e-9)))
+    cuttable = (leaves.span > 1) | (side >= 2.0 * min_box * (1 - 1e-9))
+    return leaves.active & (hits > 0) & cuttable
