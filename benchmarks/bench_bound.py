@@ -7,7 +7,7 @@ reference (the 20 m DP), and the median wall time of ``upper_bound`` against a s
 10 m grid timed in the same run (its ratio). Goal: 0.25 % in under 30 s; floor: 1 % at the
 default settings. It prints the numbers and whether each is met; it asserts nothing about time.
 
-    python benchmarks/bench_bound.py [--quick] [--repeat N] [--cases default cell5 ...]
+    python benchmarks/bench_bound.py [--quick] [--repeat N] [--cases default cell10 ...]
                                      [--json out.json]
 """
 
@@ -23,19 +23,21 @@ import trajopt
 #: Cases of settings: name -> keyword arguments of ``upper_bound``.
 CASES: dict[str, dict[str, Any]] = {
     "default": {},
-    "cell5": {"cell": 5.0},
+    "cell10": {"cell": 10.0},
     "cell2.5": {"cell": 2.5},
     "continuous": {"metric": "continuous"},
-    "continuous5": {"metric": "continuous", "cell": 5.0},
+    "continuous10": {"metric": "continuous", "cell": 10.0},
 }
 GOAL_GAP, GOAL_SECONDS, FLOOR_GAP = 0.0025, 30.0, 0.01
 
 
 def best_known(sc: trajopt.Scenario) -> dict[str, float]:
-    """The best known value on each metric: the 5 m DP and the NLP started from the DP."""
+    """The best known value on each metric: the 5 m DP, the NLP and the OCP (each from the
+    DP), whichever is best on the metric."""
     runs = [
         trajopt.solve(sc, "dp", "pf", 240.0, spacing=5.0),
         trajopt.solve(sc, "ipopt", "pf", 240.0),
+        trajopt.solve(sc, "ocp", "pf", 240.0),
     ]
     return {
         "discrete": max(r.objective for r in runs),

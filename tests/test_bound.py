@@ -190,7 +190,7 @@ def test_the_result_is_frozen_and_exported() -> None:
         ({"objective": trajopt.weighted_pf(np.ones(6))}, "'weighted_pf'"),
         ({"cell": 0.0}, r"cell must be a number in \(0, "),
         ({"cell": 200.0}, r"cell must be a number in \(0, "),
-        ({"min_box": 50.0}, r"min_box must be a number in \(0.001, 10\]"),
+        ({"min_box": 50.0}, r"min_box must be a number in \(0.001, 5\]"),
         ({"rounds": -1}, r"rounds must be a whole number in \[0, 1000\]"),
         ({"keep": 2.0}, r"keep must be a number in \[0, 1\]"),
         ({"stride": 0, "metric": "continuous"}, "stride must be a whole number"),
