@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.errors import MissionError
 from trajopt.formulations.grid import grid_problem
 from trajopt.methods.dp import run_dp
 from trajopt.problem.constraints.base import GridCapacityFloor
@@ -112,10 +113,15 @@ class _Priced:
 
 def floor_start(problem: Problem) -> FloorStart | None:
     """A grid path meeting ``problem``'s capacity floors, by the multiplier search of the
-    module; None when the problem has no floor or its objective is not additive (no DP)."""
+    module; None when the problem has no floor, its objective is not additive (no DP), or
+    the paper's grid cannot take it (an endpoint off its nodes, a ``T`` of no whole number
+    of steps: ``docs/offgrid.md``)."""
     if not problem.objective_fn.additive:
         return None
-    ues, r = capacity_floors(problem)
+    try:
+        ues, r = capacity_floors(problem)
+    except MissionError:  # off the paper's grid: the start is resolved without the floors
+        return None
     if ues.size == 0:
         return None
     t0 = time.perf_counter()
