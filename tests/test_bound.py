@@ -160,6 +160,25 @@ def test_covers_every_link_and_objective(changes: dict, objective: str) -> None:
     assert ub.value >= best
 
 
+@pytest.mark.parametrize("metric", ["discrete", "continuous"])
+def test_off_the_grid_too(metric: str) -> None:
+    """A start off every grid and T no whole number of steps (13 steps of 7.7 s): the bound
+    holds over the NLP's answer and random flights, its reference the fitted grid's DP."""
+    sc = trajopt.make_scenario(3, n_ue=12, start=(37.0, 12.0))
+    T = 100.0
+    ub = trajopt.upper_bound(sc, "pf", T, metric, **QUICK)
+    res = trajopt.solve(sc, "ipopt", "pf", T)
+    assert res.ok
+    assert ub.value >= (res.objective if metric == "discrete" else
+                        res.evaluation.objective_continuous)  # fmt: skip
+    n = sc.steps(T)
+    rng = np.random.default_rng(12)
+    for hover in (0.0, 0.5, 0.9):
+        wp = random_flight(sc, n, T / n, rng, hover)
+        ev = trajopt.evaluate(sc, wp, "pf", T=T)
+        assert ub.value >= (ev.objective if metric == "discrete" else ev.objective_continuous)
+
+
 def test_an_energy_penalty_subtracts_the_least_energy() -> None:
     sc = trajopt.make_scenario(8, n_ue=10)
     obj = trajopt.energy_penalised("pf", 1e-3)

@@ -208,12 +208,14 @@ def test_a_law_that_is_not_monotone_is_refused(changes: dict, names: str) -> Non
 # ----------------------------------------------------------------- chains and cells
 
 
-@pytest.mark.parametrize(("T", "delta"), [(240.0, 8.0), (120.0, 4.0), (100.0, 2.5), (90.0, 9.0)])
+@pytest.mark.parametrize(
+    ("T", "delta"), [(240.0, 8.0), (120.0, 4.0), (100.0, 2.5), (90.0, 9.0), (100.0, 8.0)]
+)
 def test_the_chains_are_the_metrics_own_samples(T: float, delta: float) -> None:
     sc = trajopt.make_scenario(0, n_ue=3, delta=delta)
     n = sc.steps(T)
     (disc,) = chains_of(sc, T, "discrete")
-    np.testing.assert_allclose(disc.times, np.arange(n) * delta)
+    np.testing.assert_allclose(disc.times, np.arange(n) * (T / n))  # delta, or T / ceil(T / delta)
     ev = trajopt.evaluate(sc, np.linspace(sc.start, sc.destination, n + 1), "pf", T=T)
     cont = chains_of(sc, T, "continuous")
     times = np.sort(np.concatenate([c.times for c in cont]))

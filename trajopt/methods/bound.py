@@ -161,8 +161,9 @@ def upper_bound(
     reference
         A feasible trajectory to measure the gap against and guide the refinement: a
         :class:`~trajopt.result.Result`, a :class:`~trajopt.motion.trajectory.Trajectory` or
-        waypoints ``(N + 1, 2)``; None: the DP on the 20 m grid (else the scenario's);
-        False: none (every cell the chains can reach is refined).
+        waypoints ``(N + 1, 2)``; None: the DP on the 20 m grid (else the continuous methods'
+        DP start, :func:`~trajopt.methods.dp_start.dp_start`); False: none (every cell the
+        chains can reach is refined).
     stride : int, optional
         Continuous metric: samples between the members of a chain (default ``M // N``).
 
@@ -355,18 +356,21 @@ def _check_settings(
 
 
 def _reference(problem: Problem, reference: Any) -> Trajectory | None:
-    """The reference trajectory: given, or the DP's on the 20 m grid (else the scenario's)."""
+    """The reference trajectory: given, or the DP's on the 20 m grid, else the continuous
+    methods' DP start (the paper's grid, the grid fitted to the mission, or the line)."""
     if reference is False:
         return None
     if reference is None:
         from trajopt.methods.dp import run_dp
+        from trajopt.methods.dp_start import dp_start
 
         try:
-            sol = run_dp(problem, spacing=REFERENCE_SPACING)
-        except MissionError:  # the endpoints are not nodes of the 20 m grid
-            sol = run_dp(problem)
-        assert sol.waypoints is not None
-        return PiecewiseLinear(sol.waypoints, problem.T)
+            waypoints = run_dp(problem, spacing=REFERENCE_SPACING).waypoints
+        except MissionError:  # off the 20 m grid: an endpoint, or T not whole steps
+            waypoints = None
+        if waypoints is None:
+            waypoints = dp_start(problem)[0]
+        return PiecewiseLinear(waypoints, problem.T)
     traj = getattr(reference, "trajectory", reference)
     if isinstance(traj, Trajectory):
         return traj
