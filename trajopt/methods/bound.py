@@ -3,16 +3,19 @@ the speed limit, by a DP over cells with optimistic rewards and relaxed moves, r
 the bounding chains pass (branch and bound); docs/bound.md proves it.
 
 >>> import trajopt
->>> ub = trajopt.upper_bound(trajopt.make_scenario(0, n_ue=20), T=240.0)   # doctest: +SKIP
->>> ub.value >= trajopt.solve(ub.scenario, "dp", T=240.0).objective          # doctest: +SKIP
+>>> sc = trajopt.make_scenario(0, n_ue=20)
+>>> ub = trajopt.upper_bound(sc, "pf", T=240.0)                         # doctest: +SKIP
+>>> ub.value >= trajopt.solve(sc, "ipopt", "pf", T=240.0).objective     # doctest: +SKIP
 True
 
 The pipeline: the metric's samples as chains (:func:`~trajopt.formulations.bound_cells.
 chains_of`); coarse boxes bounded (:mod:`~trajopt.formulations.bound_objectives`); then each
 round, every chain's relaxed DP (:func:`~trajopt.solvers.dp_bound.chain_bound`), and the boxes
 of the cells whose potential is within ``keep`` of the way from the bound down to the
-reference trajectory's value cut in four and bounded afresh, until the gap is at most
-``tol``, no box may be cut (``min_box``) or ``rounds`` rounds are done.
+reference trajectory's value cut in four and bounded afresh (the cells whose best relaxed
+chain is below the reference's leave the reach sets for good), until the gap is at most
+``tol``, no box may be cut (``min_box``) or ``rounds`` rounds are done; on cells of twice and
+four times ``cell`` first, when ``cell`` is below 10 m.
 """
 
 from __future__ import annotations
@@ -101,8 +104,12 @@ class UpperBound:
     seconds: float
 
     def gap_to(self, j: float) -> float:
-        """The certified relative gap ``(value - j) / |j|`` of a trajectory of value ``j``."""
-        return (self.value - float(j)) / abs(float(j))
+        """The certified relative gap ``(value - j) / |j|`` of a trajectory of value ``j``
+        (``inf`` for ``j = 0`` below the bound)."""
+        j = float(j)
+        if j == 0.0:
+            return math.inf if self.value > 0.0 else 0.0
+        return (self.value - j) / abs(j)
 
     @property
     def gap(self) -> float | None:
