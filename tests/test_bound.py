@@ -232,3 +232,12 @@ def test_a_tight_bound_is_still_above_the_finest_trajectories() -> None:
     for res in (fine, trajopt.solve(sc, "ipopt", "pf", T=240.0)):
         assert ub.value >= res.objective
     assert ub.gap_to(fine.objective) < 0.01  # 0.53 % measured
+
+
+def test_a_fleet_is_refused() -> None:
+    sc = trajopt.make_scenario(0, n_ue=6).replace(
+        uavs=[{"start": [0, 0], "destination": [1000, 1000]},
+              {"start": [1000, 0], "destination": [0, 1000]}]
+    )  # fmt: skip
+    with pytest.raises(trajopt.TrajoptError, match="bounds one UAV; this scenario flies 2"):
+        trajopt.upper_bound(sc)

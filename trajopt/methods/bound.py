@@ -319,6 +319,11 @@ def _refusal_check(sc: Scenario, obj: Objective, metric: str) -> str:
     """The bounded objective's name; refuse what the bound does not cover, with the reason."""
     if metric not in METRICS:
         raise TrajoptError(f"metric must be one of {', '.join(METRICS)}; got {metric!r}")
+    if sc.uavs:
+        raise TrajoptError(
+            f"upper_bound bounds one UAV; this scenario flies {len(sc.uavs)} (uavs): the "
+            "bound of a fleet is not implemented"
+        )
     reason = links_refusal(sc)
     if reason is not None:
         raise TrajoptError(f"upper_bound does not cover this scenario: {reason}")
