@@ -2,7 +2,8 @@ r"""The steps the methods' pipelines share, written once.
 
 A method's ``run_*`` reads as a few named steps (check, build, start, solve, report). The
 ones several methods take are here: the option checks, the exact re-evaluation of
-waypoints, the relative gains, the verdict against the value a run must not end below
+waypoints, the relative gains, the side constraints' verdicts as flown, the verdict
+against the value a run must not end below
 (:attr:`~trajopt.status.Status.BELOW_REFERENCE` and its sentence), the run's clock and the
 head of its statistics record. Starts are resolved in :mod:`trajopt.methods.starts`, the
 beta continuation is :mod:`trajopt.methods.continuation`, the SCvx rules
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from typing import Any
 
@@ -22,6 +23,9 @@ from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations.smoothing import DEFAULT_BETAS
+from trajopt.model.scenario import Scenario
+from trajopt.motion.trajectory import Trajectory
+from trajopt.problem.constraints import Verdict
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.status import Status
@@ -31,6 +35,7 @@ __all__ = [
     "Clock",
     "below",
     "below_message",
+    "broken",
     "check_betas",
     "check_bool",
     "check_int",
@@ -38,7 +43,9 @@ __all__ = [
     "exact_objective",
     "gain",
     "infeasible",
+    "side_verdicts",
     "start_record",
+    "violation",
 ]
 
 #: Relative slack below the reference (the DP value) still reported as "not below"
@@ -109,7 +116,30 @@ def gain(value: float, base: float | None) -> float | None:
     return (value - base) / abs(base)
 
 
+def violation(
+    scenario: Scenario, x: NDArray[np.float64], g: NDArray[np.float64], b: Mapping[str, Any]
+) -> float:
+    """Largest violation of an NLP's bounds ``b`` (``lbx, ubx, lbg, ubg``) at ``x``, relative
+    to the flight square's width in km (positions are held in km), and of its rows ``g``
+    (scaled)."""
+    width = (scenario.flight_square[1] - scenario.flight_square[0]) / 1000.0
+    vb = np.max(np.maximum(b["lbx"] - x, x - b["ubx"]), initial=0.0) / width
+    vg = np.max(np.maximum(g - b["ubg"], b["lbg"] - g), initial=0.0)
+    return float(max(vb, vg, 0.0))
+
+
 # ---------------------------------------------------------------------------- verdict
+def side_verdicts(problem: Problem, flight: Trajectory) -> tuple[Verdict, ...]:
+    """Every side constraint's exact verdict on ``flight`` as flown
+    (:meth:`~trajopt.problem.constraints.base.Constraint.check`)."""
+    return tuple(c.check(problem, flight) for c in problem.constraints)
+
+
+def broken(verdicts: Sequence[Verdict]) -> list[str]:
+    """The constraints of ``verdicts`` that do not hold, by their labels."""
+    return [v.constraint for v in verdicts if not v.satisfied]
+
+
 def below(value: float, reference: float | None) -> bool:
     """Whether ``value`` ends below ``reference`` (None: none) beyond rounding
     (:data:`REFERENCE_RTOL`)."""

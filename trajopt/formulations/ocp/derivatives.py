@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt.formulations import codegen
-from trajopt.formulations.ocp.base import MAP_MODE, weights_offset
+from trajopt.formulations.ocp.base import MAP_MODE, stage_weights, weights_offset
 from trajopt.formulations.ocp.cached import (
     GradCallback,
     HessCallback,
@@ -32,7 +32,12 @@ from trajopt.formulations.ocp.cached import (
     SharedStage,
     ValueCallback,
 )
-from trajopt.formulations.surrogates import numpy_stage_hessian, stage_functions
+from trajopt.formulations.surrogates import (
+    Surrogate,
+    function_name,
+    numpy_stage_hessian,
+    stage_functions,
+)
 from trajopt.model.scenario import Scenario
 from trajopt.util.caches import build_cache
 from trajopt.util.lru import BuildCache
@@ -78,7 +83,9 @@ def _from_numpy(stage: Callable[..., tuple[Any, Any, Any]], n_q: int) -> StageEv
     return run
 
 
-def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[StageEvaluator, str]:
+def stage_evaluator(
+    sc: Scenario, objective_name: str | Surrogate, n_q: int
+) -> tuple[StageEvaluator, str]:
     """The stage Hessian over ``n_q`` points that the callbacks evaluate, and how it runs:
     ``"numpy"`` (:data:`NUMPY_STAGE`, where written), ``"off"`` (CasADi's virtual
     machine), or with :func:`trajopt.formulations.codegen.enabled` compiled C,
@@ -104,21 +111,23 @@ def stage_evaluator(sc: Scenario, objective_name: str, n_q: int) -> tuple[StageE
 
 #: Constraint derivatives in SX, by the serialised constraint function: the constraints
 #: (dynamics, limits, boundary conditions) are the same for every network of a mission.
-_CONSTRAINTS: BuildCache[tuple[ca.Function, ca.Function]] = build_cache(
+_CONSTRAINTS: BuildCache[tuple[ca.Function, ca.Function, ca.Function]] = build_cache(
     f"{__name__}._CONSTRAINTS",
     16,
     "per constraint structure (mission, vehicle), whatever the network",
 )
 
 
-def constraint_derivatives(x: ca.MX, p: ca.MX, g: ca.MX) -> tuple[ca.Function, ca.Function]:
-    """``(jac_g, hess_g)``: ``(x, p) -> (g, dg/dx)`` and ``(x, p, lam_g) -> Hessian of
-    lam_g^T g``, SX functions of the constraints expanded (a third of the time of CasADi's
-    MX derivatives of the mapped graph on the paper network: 0.45 ms against 1.4 ms per
-    iteration), built once per constraint structure."""
+def constraint_derivatives(
+    x: ca.MX, p: ca.MX, g: ca.MX
+) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """``(jac_g, hess_g, g_sx)``: ``(x, p) -> (g, dg/dx)``, ``(x, p, lam_g) -> Hessian of
+    lam_g^T g`` and ``(x, p) -> g``, SX functions of the constraints expanded (a third of
+    the time of CasADi's MX derivatives of the mapped graph on the paper network: 0.45 ms
+    against 1.4 ms per iteration), built once per constraint structure."""
     g_fun = ca.Function("g", [x, p], [g])
 
-    def make() -> tuple[ca.Function, ca.Function]:
+    def make() -> tuple[ca.Function, ca.Function, ca.Function]:
         g_sx = g_fun.expand()
         xs = ca.SX.sym("x", int(x.numel()))
         ps = ca.SX.sym("p", int(p.numel()))
@@ -126,7 +135,7 @@ def constraint_derivatives(x: ca.MX, p: ca.MX, g: ca.MX) -> tuple[ca.Function, c
         gs = g_sx(xs, ps)
         jac = ca.Function("nlp_jac_g", [xs, ps], [gs, ca.jacobian(gs, xs)])
         hess = ca.Function("hess_g", [xs, ps, ls], [ca.hessian(ca.dot(ls, gs), xs)[0]])
-        return jac, hess
+        return jac, hess, ca.Function("g_sx", [xs, ps], [gs])
 
     return _CONSTRAINTS.get(g_fun.serialize(), make)
 
@@ -161,7 +170,7 @@ def _assemble(
 
 def objective_derivatives(
     sc: Scenario,
-    objective_name: str,
+    objective_name: str | Surrogate,
     x: ca.MX,
     p: ca.MX,
     z: ca.MX,
@@ -181,7 +190,7 @@ def objective_derivatives(
     fns = stage_functions(sc, objective_name)
     d, n_q = int(z.size1()), int(z.size2())
     n_head = weights_offset(n)
-    a = ca.reshape(p[n_head:], fns.n_weights, n_q) if fns.n_weights else ca.MX(0, n_q)
+    a = stage_weights(p, n, n_q, fns.n_weights)
     args = (z[:2, :], z[2:, :], p[0], p[1], p[2], a)
     points = ca.Function("quad_points", [x, p], list(args))
     cw = -np.asarray(c, float)  # f = -sum_j c_j C~_j
@@ -200,14 +209,15 @@ def objective_derivatives(
     else:
         shared = SharedStage(points, stage, _assemble(x, p, zv, jac, cw, d, n_q))
     shared.codegen = status
-    tag = f"{objective_name}_{n_q}_{id(shared)}"
+    name = objective_name if isinstance(objective_name, str) else objective_name.name
+    tag = f"{function_name(name)}_{n_q}_{id(shared)}"
     grad_cb = GradCallback(f"ocp_grad_{tag}", shared)
     value_cb = ValueCallback(f"ocp_f_{tag}", shared)
     value_cb.grad_cb = grad_cb
     hess_cb = HessCallback(f"ocp_hess_{tag}", shared)
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", g.numel())
-    jac_g, hess_g_fun = constraint_derivatives(x, p, g)
+    jac_g, hess_g_fun, g_sx = constraint_derivatives(x, p, g)
     hess_g = hess_g_fun(x, p, lam_g)
     f_val, f_grad = grad_cb(x, p)
     f_hess, f = hess_cb(x, p), value_cb(x, p)
@@ -221,5 +231,6 @@ def objective_derivatives(
         "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(h_full)]),
         "hess_lag_full": ca.Function("nlp_hess_l", ins, [h_full]),
         "jac_g": jac_g,
+        "g": g_sx,
     }
     return derivs, f, (shared, grad_cb, value_cb, hess_cb)
