@@ -167,6 +167,7 @@ def test_speed_never_above_vmax_dp_paths(
 
 
 # ---------------------------------------------------------------- N = 300
+@pytest.mark.slow
 def test_stable_at_n_300() -> None:
     """The 10 m grid with delta = 0.8 s and T = 240 s (the benchmark's N = 300): finite,
     inside the convex hull of the control points, equal to de Casteljau, speed <= V_max."""

@@ -62,6 +62,7 @@ def network(request: pytest.FixtureRequest) -> trajopt.Scenario:
 
 @pytest.mark.parametrize("metric", ["discrete", "continuous"])
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.one_fast
 def test_never_below_a_random_flight(network, objective: str, metric: str) -> None:
     T = 240.0
     ub = trajopt.upper_bound(network, objective, T, metric, **QUICK)
@@ -92,6 +93,7 @@ def answers(network) -> dict[str, trajopt.Result]:
 
 
 @pytest.mark.parametrize("metric", ["discrete", "continuous"])
+@pytest.mark.one_fast
 def test_never_below_any_methods_answer(network, answers, metric: str) -> None:
     ub = trajopt.upper_bound(network, "pf", 240.0, metric, **QUICK)
     for name, res in answers.items():
@@ -103,6 +105,7 @@ def test_never_below_any_methods_answer(network, answers, metric: str) -> None:
     assert ub.value >= max(r.objective for r in answers.values()) or metric == "continuous"
 
 
+@pytest.mark.one_fast
 def test_a_given_reference_is_measured_on_the_metric(network, answers) -> None:
     res = answers["ipopt"]
     for metric, want in (("discrete", res.objective),
@@ -148,6 +151,7 @@ def test_every_round_lowers_the_bound_toward_the_reference() -> None:
     ids=["fspl", "mixture", "dipole", "relay", "relay-exact-limited", "relay-rma-shadowed"],
 )
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.one_fast
 def test_covers_every_link_and_objective(changes: dict, objective: str) -> None:
     sc = trajopt.make_scenario(7, n_ue=10, **changes)
     ub = trajopt.upper_bound(sc, objective, **QUICK)
@@ -223,6 +227,7 @@ def test_bad_input_is_refused_naming_it(kwargs: dict, match: str) -> None:
         trajopt.upper_bound(sc, **kwargs)
 
 
+@pytest.mark.slow
 def test_a_tight_bound_is_still_above_the_finest_trajectories() -> None:
     """Fine cells bring the bound within a fraction of a percent of the best trajectories,
     where an error in the bound would show: still above the 5 m DP and the NLP."""

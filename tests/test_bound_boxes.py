@@ -246,6 +246,7 @@ def test_relaxed_moves_are_the_cells_within_reach_box_to_box() -> None:
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.slow
 def test_the_leaves_bound_every_point_of_their_cells_through_cuts_and_finer_cells() -> None:
     """Cells' rewards from the leaves, through random cuts (with the leaves below their
     cell's best left out) and two halvings of the cells: never below the objective at a

@@ -254,6 +254,7 @@ def test_highs_options_are_checked_against_its_documented_ranges(
     assert needle in str(err.value) and "\n" not in str(err.value)
 
 
+@pytest.mark.slow
 def test_a_highs_thread_count_within_the_cores_is_taken() -> None:
     """In a fresh interpreter: HiGHS fixes its thread pool at its first solve in a process,
     so a later solve asking for another count fails there (a solver error, not a crash)."""

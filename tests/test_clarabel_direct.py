@@ -298,6 +298,7 @@ def test_whole_sca_run_is_the_same(monkeypatch: pytest.MonkeyPatch, options: dic
 
 
 @pytest.mark.parametrize("model", ["first", "second"])
+@pytest.mark.one_fast
 def test_whole_sca_ocp_run_is_the_same(monkeypatch: pytest.MonkeyPatch, model: str) -> None:
     """The OCP formulation's subproblems take the path too (its slack ``s >= 0`` is a
     constraint, not an attribute CVXPY would swap for a new variable), the start's

@@ -35,6 +35,7 @@ def _rec(comp: cmp.Comparison, name: str) -> dict:
     return next(r for r in comp.records if r["method"] == name)
 
 
+@pytest.mark.slow
 def test_dp_row_is_the_reference(comparison: cmp.Comparison) -> None:
     dp = _rec(comparison, "dp")
     assert RECORD_KEYS <= set(dp)
@@ -121,6 +122,7 @@ def test_limits_as_flown_and_the_best_within_them(comparison: cmp.Comparison) ->
     }  # fmt: skip
 
 
+@pytest.mark.slow
 def test_outputs_json_csv_figures(comparison: cmp.Comparison, tmp_path: Path) -> None:
     paths = cmp.write_outputs([comparison], tmp_path)
     figures = {"trajectories.png", "speed.png", "kinematics.png", "convergence.png"}

@@ -310,6 +310,7 @@ def bound_case() -> tuple[trajopt.Scenario, Oracle]:
 
 @pytest.mark.parametrize("ctype", sorted(CONSTRAINTS))
 @pytest.mark.parametrize("method", sorted(METHODS))
+@pytest.mark.one_fast
 def test_every_method_under_every_constraint(bound_case, method: str, ctype: str) -> None:
     """A method refuses a constraint type it does not declare, naming it; one that declares
     it returns a path that keeps it, or says why not, and an exact one the best path that

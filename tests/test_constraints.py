@@ -42,6 +42,7 @@ def _inside_oracle(zone: NoFly, p: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("zone", [DISC, SQUARE, KITE], ids=["disc", "square", "kite"])
+@pytest.mark.one_fast
 def test_segment_depth_against_dense_sampling(zone: NoFly) -> None:
     rng = np.random.default_rng(11)
     a, b = rng.uniform(100, 1000, (300, 2)), rng.uniform(100, 1000, (300, 2))
@@ -110,6 +111,7 @@ def test_check_as_flown_finds_an_intrusion_between_waypoints() -> None:
     assert far.check(prob, BezierTrajectory(np.linspace([0, 0], [1000, 1000], 31), 240.0)).satisfied
 
 
+@pytest.mark.slow
 def test_grid_form_removes_inside_nodes_and_crossing_moves() -> None:
     sc = trajopt.make_scenario(0)
     prob = Problem(sc, 240.0)

@@ -103,6 +103,7 @@ def runs() -> dict[str, dict[str, Any]]:
     return {name: _report(child) for name, child in children.items()}
 
 
+@pytest.mark.slow
 def test_default_is_on_and_zero_is_off(runs: dict[str, dict]) -> None:
     assert runs["on"]["enabled"] is True and runs["off"]["enabled"] is False
 
@@ -113,6 +114,7 @@ def _cvxpy_only(calls: dict[str, int]) -> bool:
 
 
 @pytest.mark.parametrize("method", METHODS)
+@pytest.mark.slow
 def test_switched_off_the_method_takes_cvxpys_path(runs: dict[str, dict], method: str) -> None:
     """Off, or on under another CVXPY: no direct object, no direct solve, every solve
     CVXPY's; on (the default, CVXPY as written for), the same solves all direct (the MIP's
@@ -133,6 +135,7 @@ def test_the_path_check_can_fail() -> None:
 
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("variant", ["on", "other"])
+@pytest.mark.slow
 def test_switched_off_the_results_are_the_same(
     runs: dict[str, dict], method: str, variant: str
 ) -> None:
@@ -148,6 +151,7 @@ def test_switched_off_the_results_are_the_same(
     ("value", "expected"),
     [("0", False), (" Off ", False), ("no", False), ("1", True)],
 )
+@pytest.mark.slow
 def test_env_values(value: str, expected: bool) -> None:
     code = "from trajopt.solvers import cvxpy_compiled as c; print(c.ENABLED)"
     run = subprocess.run(

@@ -201,6 +201,7 @@ def test_dp_equals_brute_force_without_diagonals(objective: str) -> None:
     n_steps=st.integers(3, 6),
     start=st.tuples(st.integers(0, 3), st.integers(0, 3)),
 )
+@pytest.mark.slow
 def test_bellman_equals_brute_force_random_rewards(
     seed: int, n_steps: int, start: tuple[int, int]
 ) -> None:

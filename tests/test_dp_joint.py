@@ -123,6 +123,7 @@ def path_value(res: trajopt.Result, reward: dict, sc: trajopt.Scenario) -> float
     [("pf", 50.0, 3), ("sum", 50.0, 4), ("p5", 50.0, 4), ("pf", 75.0, 4), ("sum", 100.0, 4),
      ("pf", 0.0, 3), ("sum", 140.0, 4)],
 )  # fmt: skip
+@pytest.mark.one_fast
 def test_joint_dp_equals_brute_force(objective: str, separation: float, n_steps: int) -> None:
     sc = tiny_fleet(1, separation=separation)
     reward = rewards_by_rates(sc, objective)
@@ -149,6 +150,7 @@ def test_separation_binds_on_the_tiny_grid() -> None:
     assert close(apart.objective, best)
 
 
+@pytest.mark.slow
 def test_joint_dp_with_a_slower_uav_equals_brute_force() -> None:
     """UAV 1 at 13 m/s: axial moves only (104 m per step), the other corner 4 moves away."""
     uavs = [

@@ -59,6 +59,7 @@ def _maps(fig: plt.Figure) -> list:
     return [ax for ax in fig.axes if ax.images]
 
 
+@pytest.mark.slow
 def test_trajectories_one_panel_per_family(families: cmp.Comparison) -> None:
     fig = families.plot()
     _drawn(fig)
@@ -213,6 +214,7 @@ def test_kinematics_marks_what_runs_off_the_axis(families: cmp.Comparison) -> No
     plt.close(fig)
 
 
+@pytest.mark.slow
 def test_the_files_are_written(families: cmp.Comparison, tmp_path: Path) -> None:
     paths = figures.plot(families, tmp_path)
     assert [p.name for p in paths] == ["trajectories.png", "speed.png", "kinematics.png"]

@@ -102,6 +102,7 @@ def _small(seed: int = 3) -> Any:
 
 @pytest.mark.parametrize("relaxation", [True, False])
 @pytest.mark.parametrize("seed", [7, 11])
+@pytest.mark.one_fast
 def test_paper_size_run_is_the_same(
     monkeypatch: pytest.MonkeyPatch, served: list[bool], seed: int, relaxation: bool
 ) -> None:
@@ -121,6 +122,7 @@ def test_paper_size_run_is_the_same(
         {"max_path_length": 2500.0, "relaxation": False},
     ],
 )
+@pytest.mark.one_fast
 def test_paper_size_with_budgets_is_the_same(
     monkeypatch: pytest.MonkeyPatch, served: list[bool], side: dict
 ) -> None:
@@ -135,8 +137,9 @@ def _best_rates(ues: tuple[int, ...]) -> dict[int, float]:
     return sol.stats["min_rate_best_achievable"]
 
 
-# 0.8 branches for seconds; 0.5 already branches, with the same checks.
-@pytest.mark.parametrize("share", [0.5, pytest.param(0.8, marks=pytest.mark.slow)])
+# Both shares branch for seconds: the full run only.
+@pytest.mark.slow
+@pytest.mark.parametrize("share", [0.5, 0.8])
 def test_small_with_qos_is_the_same(
     monkeypatch: pytest.MonkeyPatch, served: list[bool], share: float
 ) -> None:
@@ -368,6 +371,7 @@ def test_user_solver_options_are_the_same(
         _compare(on, off)
 
 
+@pytest.mark.slow
 def test_import_trajopt_does_not_load_it() -> None:
     code = "import sys, trajopt; print('trajopt.solvers.highs_direct' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -120,6 +120,7 @@ def path_index(paths: Paths, waypoints: np.ndarray) -> int:
 # Seed 11 in the fast tier; the further networks in the slow one.
 @pytest.mark.parametrize("seed", [11, *(pytest.param(s, marks=pytest.mark.slow) for s in (12, 13))])
 @pytest.mark.parametrize("objective", OBJ_NAMES)
+@pytest.mark.one_fast
 def test_mip_equals_dp_random_networks(seed: int, objective: str, warm_start: str | None) -> None:
     sc = random_scenario(seed, n_mbs=3, n_ue=20)
     dp = trajopt.solve(sc, "dp", objective, 240.0)
@@ -256,6 +257,7 @@ def _all_four(paths: Paths, best: int):
     "pick", [_min_rate, _no_fly, _max_length, _max_hover, _all_four], ids=lambda f: f.__name__
 )
 @pytest.mark.parametrize("warm_start", ["dp", None], ids=["dp-start", "cold"])
+@pytest.mark.one_fast
 def test_side_constraint_equals_brute_force(pick, warm_start: str | None) -> None:
     sc, paths, options, keep = _binding_case(pick)
     value = paths.value("pf")
@@ -443,6 +445,7 @@ def test_formulation_cache_is_keyed_on_shape() -> None:
     assert b.stats["hover_steps"] == 0
 
 
+@pytest.mark.slow
 def test_library_prints_nothing_on_stdout() -> None:
     """HiGHS's copyright banner (printed from C++ by a process's first solver) is silenced."""
     import subprocess
@@ -745,6 +748,7 @@ def test_diagnosis_of_the_qos_and_the_budgets_by_brute_force() -> None:
 
 
 # ---------------------------------------------------------------- log and solver options
+@pytest.mark.slow
 def test_verbose_shows_the_highs_log() -> None:
     import subprocess
     import sys

@@ -57,6 +57,7 @@ def _mip(sc, objective, constraints, warm_start, **kw) -> trajopt.Result:
 
 # ---------------------------------------------------------------- equal to the DP
 @pytest.mark.parametrize("name", REFERENCE)
+@pytest.mark.one_fast
 def test_reference_optima_equal_the_dp(name: str) -> None:
     """The six constrained optima of beyond.json on the paper's network, from the DP."""
     case = reference_beyond()["constrained_dp_T240_pf"][name]
@@ -66,6 +67,7 @@ def test_reference_optima_equal_the_dp(name: str) -> None:
     assert res.stats["mip_gap"] <= TOL["mip_dp_rel"]
 
 
+@pytest.mark.slow
 def test_reference_energy_budget_cold() -> None:
     """The formulation alone (no DP start, no elimination) on the paper's energy budget."""
     case = reference_beyond()["constrained_dp_T240_pf"]["energy_budget"]
@@ -118,6 +120,7 @@ def _cases(paths: Capacities, rng: np.random.Generator) -> list[tuple[str, list,
 
 @STARTS
 @pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.one_fast
 def test_every_constraint_equals_brute_force(seed: int, warm_start: str | None) -> None:
     sc = _scenario(seed)
     paths = Capacities(sc, "pf")
@@ -133,6 +136,7 @@ def test_every_constraint_equals_brute_force(seed: int, warm_start: str | None) 
 
 @STARTS
 @pytest.mark.parametrize("seed", [3, 4])
+@pytest.mark.one_fast
 def test_maxmin_equals_brute_force(seed: int, warm_start: str | None) -> None:
     """max min_k c_k, alone and with a zone, an energy budget and a floor."""
     sc = _scenario(seed)

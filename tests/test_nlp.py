@@ -539,6 +539,7 @@ print(codegen.compiled(ca.Function("cg_race", [z], [ca.cos(z) * z])).status)
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="the slow compiler is a shell script")
+@pytest.mark.slow
 def test_codegen_compiles_one_source_once_across_processes(tmp_path):
     """Two processes ask for one library at once: one compiles it while the other waits on
     the lock beside it, then loads it (a compiler that takes 3 s, which each run logs)."""

@@ -86,6 +86,7 @@ NET_CASES = [
 
 
 @pytest.mark.parametrize(("net", "case"), NET_CASES)
+@pytest.mark.one_fast
 def test_every_constraint_holds_as_flown_and_the_dp_is_never_beaten_down(networks, net, case):
     sc = networks[net]
     cons = CASES[net][case]
@@ -111,6 +112,7 @@ def test_every_constraint_holds_as_flown_and_the_dp_is_never_beaten_down(network
     assert res.objective >= dp.objective - TOL["objective_rel"] * abs(dp.objective)
 
 
+@pytest.mark.slow
 def test_warm_started_from_an_avoiding_path_the_nlp_stays_out(networks) -> None:
     """The review's case: from the DP's (and, where it honours zones, the MIP's) path around
     a zone, the free NLP flies into the zone; the NLP of the problem with the zone does not."""
@@ -128,6 +130,7 @@ def test_warm_started_from_an_avoiding_path_the_nlp_stays_out(networks) -> None:
         assert res.verdicts[0].satisfied
 
 
+@pytest.mark.slow
 def test_a_budget_only_the_grid_cannot_keep_starts_from_the_line(networks) -> None:
     """1 % above the least energy of the mission: the DP proves its grid infeasible, the NLP
     starts from the straight line, claims nothing, and keeps the budget as flown."""
@@ -216,6 +219,7 @@ def test_objectives_without_a_smooth_form_are_refused_and_the_declaration_holds(
 
 
 # ------------------------------------------------------------------------ transcriptions
+@pytest.mark.slow
 def test_fatrop_takes_zones_stage_by_stage_and_refuses_coupled_rows(networks):
     spec = NLP_SOLVERS["fatrop"]
     if not spec.available():
@@ -229,6 +233,7 @@ def test_fatrop_takes_zones_stage_by_stage_and_refuses_coupled_rows(networks):
     assert res.status in SOLUTION_PRESENT and _kept_as_flown(sc, res, PAPER_DISC)
 
 
+@pytest.mark.slow
 def test_the_shooting_transcription_honours_a_budget(networks):
     sc = networks["paper"]
     problem = trajopt.Problem(sc, T, "pf", [trajopt.EnergyBudget(36_000.0)])

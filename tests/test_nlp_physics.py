@@ -402,6 +402,7 @@ def test_gradient_and_hessian_match_finite_differences(small, variant, objective
 @pytest.mark.parametrize("variant", list(VARIANTS))
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.one_fast
 def test_warm_started_nlp_never_below_the_dp(variant, seed, objective):
     sc = random_scenario(200 + seed, n_mbs=2 + seed, n_ue=12 + 4 * seed, **VARIANTS[variant])
     T = 160.0
@@ -588,6 +589,7 @@ def test_relay_gradient_and_hessian_match_finite_differences(small, variant, obj
 @pytest.mark.parametrize("variant", ["paper", "limited", "rma+shadow+dipole+mixture"])
 @pytest.mark.parametrize("seed", SEEDS)
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.one_fast
 def test_backhaul_nlp_never_below_the_dp(variant, seed, objective):
     sc = random_scenario(300 + seed, n_mbs=2 + seed, n_ue=12 + 4 * seed, **RELAY_VARIANTS[variant])
     T = 160.0

@@ -184,6 +184,7 @@ def _execute(nb: nbformat.NotebookNode, cwd: Path, monkeypatch: pytest.MonkeyPat
     client.execute()
 
 
+@pytest.mark.slow
 def test_a_failing_assert_cell_fails_the_run(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -199,6 +200,7 @@ def test_a_failing_assert_cell_fails_the_run(
         _execute(nb, tmp_path, monkeypatch)
 
 
+@pytest.mark.slow
 def test_the_kernel_imports_this_checkout(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The notebooks run against the trajopt under test, not one the environment installed."""
     nb = nbformat.v4.new_notebook()

@@ -61,6 +61,7 @@ def test_no_numpy_stage_where_it_is_not_written(case: tuple[str, dict]) -> None:
 
 
 @pytest.mark.parametrize("kind", ["trapezoidal", "multiple-shooting"])
+@pytest.mark.one_fast
 def test_the_ocp_reaches_the_same_optimum_with_either_stage(monkeypatch, kind: str) -> None:
     sc = _small(4)
     _cached.cache_clear()

@@ -55,6 +55,7 @@ def solved(vehicle: str, kind: str, seed: int = 3, **opts) -> trajopt.Result:
 
 
 @pytest.mark.parametrize(("vehicle", "kind"), PAIRS)
+@pytest.mark.one_fast
 def test_solves_with_tiny_defects_and_never_below_the_start(vehicle: str, kind: str) -> None:
     res = solved(vehicle, kind)
     assert res.status is trajopt.Status.OPTIMAL, res.message
@@ -98,6 +99,7 @@ VERDICT_SEED = 2
 
 
 @pytest.mark.parametrize(("vehicle", "kind"), PAIRS)
+@pytest.mark.one_fast
 def test_the_verdict_is_the_flight_s_and_the_flight_keeps_the_limits(
     vehicle: str, kind: str
 ) -> None:
@@ -162,6 +164,7 @@ def _integrate(vehicle: str, traj) -> float:
     ("vehicle", "kind"),
     [("double-integrator", k) for k in KINDS] + [("unicycle", "multiple-shooting")],
 )
+@pytest.mark.one_fast
 def test_interpolant_is_the_flight_of_its_controls(vehicle: str, kind: str) -> None:
     assert _integrate(vehicle, solved(vehicle, kind).trajectory) <= OCP_TOL["ivp_m"]
 
@@ -217,6 +220,7 @@ def test_state_control_sampling_and_velocity() -> None:
     np.testing.assert_allclose(traj.velocity(tm), d, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_warm_starts_line_array_result() -> None:
     sc = small()
     line = trajopt.solve(sc, "ocp", "pf", T_SMALL, transcription="multiple-shooting",
@@ -240,6 +244,7 @@ def test_warm_starts_line_array_result() -> None:
     )
 
 
+@pytest.mark.slow
 def test_p5_runs_with_its_rank_stage() -> None:
     res = trajopt.solve(small(), "ocp", "p5", T_SMALL, transcription="trapezoidal")
     assert res.ok, res.message
@@ -296,6 +301,7 @@ def test_unicycle_shooting_converges_on_the_paper_network() -> None:
     assert res.status is trajopt.Status.OPTIMAL, (res.status, res.message)
 
 
+@pytest.mark.slow
 def test_compiled_stage_gives_the_same_solve(monkeypatch, tmp_path) -> None:
     """With ``TRAJOPT_NLP_CODEGEN=1`` the stage Hessian runs compiled C (when a compiler is
     there): the same iterates as CasADi's virtual machine, bit for bit (the NumPy stage,
@@ -406,6 +412,7 @@ def test_continuous_objective_converges_as_h_shrinks() -> None:
         assert errs[2] < errs[1] < errs[0], (kind, errs)
 
 
+@pytest.mark.slow
 def test_fatrop_runs_multiple_shooting() -> None:
     from trajopt.solvers import NLP_SOLVERS
 
@@ -418,6 +425,7 @@ def test_fatrop_runs_multiple_shooting() -> None:
     assert all(res.stats["within_limits"].values())
 
 
+@pytest.mark.slow
 def test_cached_derivatives_are_casadi_s() -> None:
     """The shared evaluation's gradient and Hessian, and the constraints' expanded
     Jacobian, equal CasADi's AD of the plain NLP."""
@@ -455,6 +463,7 @@ def test_cached_derivatives_are_casadi_s() -> None:
     [{"uav_link": "mixture"}, {"uav_link": "fspl"}, {"antenna": "dipole"}, {"backhaul": True}],
     ids=lambda d: "-".join(f"{k}={v}" for k, v in d.items()),
 )
+@pytest.mark.one_fast
 def test_every_physics_option_of_the_surrogates(physics: dict) -> None:
     sc = small().replace(**physics)
     res = trajopt.solve(sc, "ocp", "sum", T_SMALL)

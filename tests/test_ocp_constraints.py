@@ -86,6 +86,7 @@ def _free(vehicle: str, kind: str) -> trajopt.Result:
 
 
 @pytest.mark.parametrize(("case", "vehicle", "kind"), _params())
+@pytest.mark.one_fast
 def test_every_constraint_holds_as_flown(case: str, vehicle: str, kind: str) -> None:
     sc, cons = small(), CASES[case]
     free = _free(vehicle, kind)
@@ -116,6 +117,7 @@ def _claim_or_why(res: trajopt.Result) -> None:
         assert res.evaluation.objective_continuous >= start - TOL["objective_rel"] * abs(start)
 
 
+@pytest.mark.slow
 def test_the_dp_start_is_the_constrained_dp_and_floors_start_from_the_line() -> None:
     sc = small()
     budget = trajopt.Problem(sc, T, "pf", CASES["energy"])
@@ -128,6 +130,7 @@ def test_the_dp_start_is_the_constrained_dp_and_floors_start_from_the_line() -> 
     assert "dp_value" not in floors.stats and floors.ok and floors.constraints_ok
 
 
+@pytest.mark.slow
 def test_a_budget_only_the_grid_cannot_keep_starts_from_the_line() -> None:
     """1 % above the least energy: the DP proves its grid infeasible, the OCP starts from
     the straight line and keeps the budget as flown."""
@@ -177,6 +180,7 @@ def test_an_energy_penalty_is_the_exact_one_and_spends_less():
     assert res.evaluation.objective_continuous >= res.stats["start_value"]
 
 
+@pytest.mark.slow
 def test_weighted_pf_and_a_users_smooth_objective_are_optimised():
     sc = small()
     w = np.linspace(0.5, 1.5, sc.n_ue)

@@ -57,6 +57,7 @@ def _start_value(res: trajopt.Result, metric: str) -> float:
 
 @pytest.mark.parametrize("case", sorted(CASES))
 @pytest.mark.parametrize("method", sorted(CONTINUOUS))
+@pytest.mark.one_fast
 def test_continuous_methods_fly_any_mission(method: str, case: str) -> None:
     overrides, T = CASES[case]
     options, claimed, metric = CONTINUOUS[method]

@@ -45,6 +45,7 @@ def _args(sc, objective, rng, beta):
 
 @pytest.mark.parametrize("physics", list(PHYSICS))
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.one_fast
 def test_parametric_values_equal_the_networks_own(physics, objective):
     """Built on one network, given another's data: that network's own values, bit for bit
     (and its derivatives for pf, the objective whose programmes are shared)."""
@@ -135,6 +136,7 @@ def test_networks_of_one_shape_share_the_programme_and_its_solvers(per_shape):
 
 
 @pytest.mark.parametrize("physics", ["hata", "dipole-backhaul"])
+@pytest.mark.one_fast
 def test_a_shared_programme_solves_each_network_as_its_own(physics, monkeypatch, per_shape):
     """A network solved on the programme another network built gives the result of a
     programme built on it first: the same iterates, bit for bit."""

@@ -115,6 +115,7 @@ def test_allowed_spacings_are_exactly_those_on_the_nodes(
                 check_spacing(sc, float(h))
 
 
+@pytest.mark.slow
 def test_module_loads_no_back_end() -> None:
     code = (
         "import sys, trajopt.compare.refinement; "

@@ -64,6 +64,7 @@ def test_bands_and_axes_stay_in_the_quantitys_range(metric: str, lo: float, hi: 
     plt.close(fig)
 
 
+@pytest.mark.slow
 def test_few_networks_are_flagged_in_the_figure_and_the_report(tmp_path) -> None:
     fig, res = _figure("capacity", networks=3)
     note = fig._supxlabel.get_text()

@@ -65,6 +65,7 @@ def test_stationarity_check_can_fail() -> None:
 
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.one_fast
 def test_never_below_the_dp(seed: int, objective: str) -> None:
     sc = _net(seed)
     res = trajopt.solve(sc, "sca", objective, T)
@@ -136,6 +137,7 @@ def _non_decreasing(js: list[float | None]) -> bool:
 @pytest.mark.parametrize("model", ["second", "first"])
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
 @pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.one_fast
 def test_accepted_iterates_are_monotone_in_the_exact_objective(
     seed: int, objective: str, model: str
 ) -> None:
@@ -242,6 +244,7 @@ def test_solver_not_installed_is_an_error() -> None:
 
 
 @pytest.mark.parametrize("solver", ["SCS"])
+@pytest.mark.slow
 def test_other_conic_solvers(solver: str) -> None:
     from trajopt.solvers.conic import CONIC_SOLVERS
 
@@ -331,6 +334,7 @@ def _ocp(seed: int, **options: object) -> trajopt.Result:
     return trajopt.solve(_net(seed), "sca", "pf", T, formulation="ocp", h=4.0, **options)
 
 
+@pytest.mark.slow
 def test_ocp_formulation_keeps_the_limits_and_the_start() -> None:
     from trajopt.methods.ocp_flight import LIMIT_RTOL, flown_report
     from trajopt.motion.vehicles import Limits
@@ -362,6 +366,7 @@ def test_ocp_formulation_keeps_the_limits_and_the_start() -> None:
         (0, "sum", "first"),
     ],
 )
+@pytest.mark.slow
 def test_ocp_accepted_iterates_are_monotone(seed: int, objective: str, model: str) -> None:
     """The OCP formulation on the continuous metric: a point outside the limits has no
     exact J, so once an accepted point keeps them every later one does, and its J never
@@ -427,6 +432,7 @@ def test_ocp_formulation_matches_the_ocp_method(model: str) -> None:
     assert res.stats["gain_over_start"] >= 0.8 * ocp.stats["gain_over_start"]
 
 
+@pytest.mark.slow
 def test_convergence_series_and_figure(tmp_path) -> None:
     import trajopt.compare.comparison as cmp
 

@@ -151,6 +151,7 @@ def _check_run(problem: trajopt.Problem, res: trajopt.Result) -> None:
 
 # ---------------------------------------------------------------------------- the method
 @pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.one_fast
 def test_each_constraint_holds_as_flown_and_the_dp_is_a_floor(
     sc: trajopt.Scenario, free: trajopt.Result, case: str
 ) -> None:
@@ -183,6 +184,7 @@ def test_the_review_case_an_avoiding_start_stays_out(sc: trajopt.Scenario) -> No
         assert res.objective >= res.stats["start_objective"]
 
 
+@pytest.mark.slow
 def test_a_start_through_the_zone_is_restored_first(sc: trajopt.Scenario) -> None:
     """The straight line crosses the zone: the restoration moves it out, and from there
     every accepted iterate keeps it."""
@@ -198,6 +200,7 @@ def test_a_start_through_the_zone_is_restored_first(sc: trajopt.Scenario) -> Non
     _check_run(problem, res)
 
 
+@pytest.mark.slow
 def test_capacity_floors(sc: trajopt.Scenario, free: trajopt.Result) -> None:
     """A floor the DP keeps and the free SCA breaks: kept by every iterate, never below
     the DP (the start); a floor 2% above the DP's capacities of three UEs, started from the
@@ -223,6 +226,7 @@ def test_capacity_floors(sc: trajopt.Scenario, free: trajopt.Result) -> None:
 
 
 @pytest.mark.parametrize("base", ["pf", "sum"])
+@pytest.mark.one_fast
 def test_energy_penalised_objective(sc: trajopt.Scenario, base: str) -> None:
     """``J - lambda E``: never below the DP of the same objective, the answer's objective
     the exact one (the energy as flown), with a zone kept."""
@@ -304,6 +308,7 @@ def _around(zone: trajopt.NoFly, offset: float, n_steps: int) -> np.ndarray:
 
 
 @pytest.mark.parametrize("zone", [ZONE, POLYGON], ids=["disc", "polygon"])
+@pytest.mark.one_fast
 def test_the_nofly_rows_are_an_inner_approximation(sc: trajopt.Scenario, zone: Any) -> None:
     """Random steps that keep every half-plane row: none enters the zone, and some come
     within metres of it (the rows are exercised near the boundary)."""
@@ -335,6 +340,7 @@ def test_the_nofly_rows_are_an_inner_approximation(sc: trajopt.Scenario, zone: A
     assert kept > 100 and closest < 5.0
 
 
+@pytest.mark.slow
 def test_built_once_and_solved_as_cvxpy_does(
     sc: trajopt.Scenario, monkeypatch: pytest.MonkeyPatch
 ) -> None:

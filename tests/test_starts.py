@@ -43,6 +43,7 @@ def test_resample_refuses_what_is_not_a_path(bad) -> None:
         resample_path(bad, 10)
 
 
+@pytest.mark.slow
 def test_every_kind_of_start(small: trajopt.Scenario, tmp_path: Path) -> None:
     dp = trajopt.solve(small, "dp", "pf", T)
     path = tmp_path / "dp.json"

@@ -693,6 +693,7 @@ def test_reproduce_recomputes_swapped_cache_entries(
     assert _table(out) == clean
 
 
+@pytest.mark.slow
 def test_a_second_sweep_on_the_same_folder_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -730,6 +731,7 @@ def test_t_interval_against_the_table_quantile() -> None:
     ("better", "worse"),
     [("dp", "bezier"), pytest.param("bezier", "dp", marks=pytest.mark.slow)],  # the mirror
 )
+@pytest.mark.slow
 def test_report_reading_follows_the_numbers(tmp_path: Path, better: str, worse: str) -> None:
     res = _synthetic({better: 0.2, worse: 0.1}, spread=0.001)
     rep.write_report(res, tmp_path)
@@ -784,6 +786,7 @@ def test_reproduce_quick_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert "computed on 2 worker(s)" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_reproduce_cli_refuses_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["reproduce", "--studies", "nope", "--out", "x"]) == 2
     assert "unknown study 'nope'" in capsys.readouterr().err

@@ -14,6 +14,7 @@ import sys
 
 import pytest
 from problems import REPO_ROOT
+from tiers import mark_beyond_the_first
 
 from trajopt.methods import METHODS
 
@@ -36,6 +37,7 @@ def fast() -> list[str]:
     return _collected("not slow")
 
 
+@pytest.mark.slow
 def test_every_test_file_has_a_fast_test(fast: list[str]) -> None:
     files = {p.name for p in TESTS.glob("test_*.py")}
     covered = {nodeid.split("::")[0].rpartition("/")[2] for nodeid in fast}
@@ -56,3 +58,30 @@ def test_ci_runs_every_tier() -> None:
     runs = [line.partition("-m pytest")[2] for line in script.splitlines() if "-m pytest" in line]
     assert runs, ".ci/run runs no pytest"
     assert not [args for args in runs if re.search(r"(^|\s)-[mk](\s|$)", args)], runs
+
+
+class _Item:
+    def __init__(self, nodeid: str, one_fast: bool) -> None:
+        self.nodeid = nodeid
+        self.marks = ["one_fast"] if one_fast else []
+
+    def get_closest_marker(self, name: str) -> str | None:
+        return name if name in self.marks else None
+
+    def add_marker(self, mark: pytest.MarkDecorator) -> None:
+        self.marks.append(mark.name)
+
+
+def test_a_family_keeps_its_first_case_alone() -> None:
+    items = [
+        _Item("tests/test_a.py::test_f[0]", True),
+        _Item("tests/test_a.py::test_f[1]", True),
+        _Item("tests/test_a.py::test_g", False),
+        _Item("tests/test_a.py::test_f[2]", True),
+        _Item("tests/test_b.py::test_f[0]", True),
+        _Item("tests/test_a.py::test_h[0]", False),
+        _Item("tests/test_a.py::test_h[1]", False),
+    ]
+    mark_beyond_the_first(items)
+    slow = [i.nodeid for i in items if "slow" in i.marks]
+    assert slow == ["tests/test_a.py::test_f[1]", "tests/test_a.py::test_f[2]"]

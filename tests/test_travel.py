@@ -112,6 +112,7 @@ def assert_same_result(a: trajopt.Result, b: trajopt.Result) -> None:
 
 
 @pytest.mark.parametrize("label", list(RUNS))
+@pytest.mark.slow
 def test_a_result_pickles(results: dict[str, trajopt.Result], label: str) -> None:
     res = results[label]
     assert res.ok, (label, res.status, res.message)
@@ -184,6 +185,7 @@ def test_samples_export_velocities_and_the_ocp_states(results: dict[str, trajopt
             assert "state" not in s and "control" not in s
 
 
+@pytest.mark.slow
 def test_cli_sample_dt_writes_a_saved_result(
     small: trajopt.Scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -273,6 +275,7 @@ def test_a_problem_file_round_trips(posed: Problem, tmp_path: Path) -> None:
     assert back.objective_fn.energy_model == posed.objective_fn.energy_model
 
 
+@pytest.mark.slow
 def test_a_scenario_unpickled_in_another_process_hashes_as_there(tmp_path: Path) -> None:
     """A str's hash is seeded per process: the copy must hash its content again."""
     code = (
@@ -363,6 +366,7 @@ def test_bad_samples_are_refused(small: trajopt.Scenario) -> None:
         resolve_start(problem, {"t": [0.0, 160.0]})
 
 
+@pytest.mark.slow
 def test_the_ocp_takes_a_file_a_result_and_its_states(
     small: trajopt.Scenario, results: dict[str, trajopt.Result], tmp_path: Path
 ) -> None:
@@ -392,6 +396,7 @@ def test_the_ocp_takes_a_file_a_result_and_its_states(
         trajopt.solve(small, "ocp", "pf", T, warm_start="nope.json")
 
 
+@pytest.mark.slow
 def test_cli_warm_start_file_is_read_in_time(
     small: trajopt.Scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
