@@ -38,7 +38,7 @@ def test_one_uav_in_uavs_is_the_one_uav_form() -> None:
 def test_the_one_uav_dict_has_no_fleet_keys() -> None:
     """A scenario without ``uavs`` writes the dict it wrote before they existed."""
     d = reference_scenario().to_dict()
-    assert set(d) == SCENARIO_FIELDS - {"uavs", "separation"}
+    assert set(d) == SCENARIO_FIELDS - {"uavs", "separation", "altitude"}
     # a separation away from its default is written (it is what was asked), and read back
     sep = reference_scenario(separation=80.0)
     assert sep.to_dict()["separation"] == 80.0

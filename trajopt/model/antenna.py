@@ -181,7 +181,7 @@ def get_antenna(name: str) -> Antenna:
 def link_gain_dbi(
     antenna: Antenna,
     diff_xy: NDArray[np.float64],
-    dz: float,
+    dz: float | NDArray[np.float64],
     *,
     both_ends: bool = False,
 ) -> NDArray[np.float64] | float:
@@ -193,8 +193,9 @@ def link_gain_dbi(
         The model carried by the transmitter (and by the receiver when ``both_ends``).
     diff_xy : (..., 2) [m]
         Horizontal offsets receiver minus transmitter.
-    dz : float [m]
-        Height of the receiver minus that of the transmitter.
+    dz : float or array [m]
+        Height of the receiver minus that of the transmitter: one, or one per link
+        (broadcast against ``diff_xy.shape[:-1]``).
     both_ends
         Add the receiver's gain ``G_rx(-u)`` (co-oriented, polarisation-matched
         antennas at both ends, as on MBS -> UAV).
@@ -206,7 +207,11 @@ def link_gain_dbi(
     """
     if antenna.isotropic:
         return 0.0
-    u = np.concatenate([diff_xy, np.full((*diff_xy.shape[:-1], 1), float(dz))], axis=-1)
+    if np.ndim(dz):  # a height per link (altitude as a decision), broadcast as the offsets
+        col = np.broadcast_to(np.asarray(dz, dtype=float), diff_xy.shape[:-1])[..., None]
+    else:
+        col = np.full((*diff_xy.shape[:-1], 1), float(dz))
+    u = np.concatenate([diff_xy, col], axis=-1)
     g = antenna.gain_dbi(u)
     if both_ends:
         g = g + antenna.gain_dbi(-u)

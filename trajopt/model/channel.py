@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import ScenarioError, TrajoptError, lookup
+from trajopt.model.altitude import position_dims
 from trajopt.model.antenna import ANTENNAS, link_gain_dbi
 from trajopt.model.backhaul import AF_FORMS, SHARE_RULES, RelayState, relay_state
 from trajopt.model.links import (
@@ -37,6 +38,7 @@ from trajopt.model.links import (
     SPEED_OF_LIGHT,
     UAV_LINKS,
     PathLoss,
+    PathLossModel,
     fspl,
     hata_suburban,
     mplm,
@@ -102,6 +104,13 @@ def _link_budgets(sc: Scenario) -> list[tuple[str, float, float]]:
             (f"MBS -> UAV ({sc.backhaul_model})", BACKHAUL_LINKS[sc.backhaul_model],
              sc.p_mbs_dbm, sc.h_mbs, sc.h_uav, fl_hi - fl_lo)
         )  # fmt: skip
+    if sc.altitude is not None:  # the UAV's links at the two ends of its height range
+        for h in (sc.altitude.min, sc.altitude.max):
+            _, law, p_dbm, _, h_rx, width = links[1]
+            links.append((f"{links[1][0]} at {h:g} m", law, p_dbm, h, h_rx, width))
+            if sc.backhaul:
+                _, law, p_dbm, h_tx, _, width = links[2]
+                links.append((f"{links[2][0]} at {h:g} m", law, p_dbm, h_tx, h, width))
     out = []
     with np.errstate(all="ignore"):  # the check is what reports an overflow, not NumPy
         for name, law, p_dbm, h_tx, h_rx, width in links:
@@ -227,12 +236,14 @@ class Channel:
         return self.scenario.n_mbs + 1
 
     def uav_power(self, positions: ArrayLike) -> NDArray[np.float64]:
-        """Power received by every UE from the UAV at each position, ``(P, K)`` [mW]."""
+        """Power received by every UE from the UAV at each position, ``(P, K)`` [mW]
+        (positions ``(P, 3)`` with altitude, each at its own height)."""
         sc = self.scenario
-        pos = _as_positions(positions)
-        diff = sc.ue[None, :, :] - pos[:, None, :]  # (P, K, 2): from the UAV to each UE
-        loss = self._uav_loss(_norm(diff), sc.h_uav, sc.h_ue, sc)
-        gain = link_gain_dbi(self._antenna, diff, sc.h_ue - sc.h_uav)
+        pos = _as_positions(positions, sc)
+        h = uav_heights(pos, sc, self._uav_loss, "uav_link")
+        diff = sc.ue[None, :, :] - pos[:, None, :2]  # (P, K, 2): from the UAV to each UE
+        loss = self._uav_loss(_norm(diff), h, sc.h_ue, sc)
+        gain = link_gain_dbi(self._antenna, diff, sc.h_ue - h)
         return received_power_mw(sc.p_uav_dbm, loss, gain)
 
     def link_state(
@@ -312,15 +323,16 @@ class RelayChannel(Channel):
         loss, ``X`` the shadowing [dB], ``u`` the direction from the MBS to the UAV.
         """
         sc = self.scenario
-        pos = _as_positions(positions)
-        diff = _offsets(pos, sc.mbs)  # (P, M, 2): from each MBS to the UAV
-        loss = self._bh_loss(_norm(diff), sc.h_mbs, sc.h_uav, sc) + self.shadowing_db
-        gain = link_gain_dbi(self._antenna, diff, sc.h_uav - sc.h_mbs, both_ends=True)
+        pos = _as_positions(positions, sc)
+        h = uav_heights(pos, sc, self._bh_loss, "backhaul_model")
+        diff = _offsets(pos[:, :2], sc.mbs)  # (P, M, 2): from each MBS to the UAV
+        loss = self._bh_loss(_norm(diff), sc.h_mbs, h, sc) + self.shadowing_db
+        gain = link_gain_dbi(self._antenna, diff, h - sc.h_mbs, both_ends=True)
         return received_power_mw(sc.p_mbs_dbm, loss, gain)
 
     def relay_state(self, positions: ArrayLike) -> RelayState:
         """Every quantity of the relay association for UAV positions ``(P, 2)``."""
-        pos = _as_positions(positions)
+        pos = _as_positions(positions, self.scenario)
         return relay_state(
             self.backhaul_power(pos),
             self.uav_power(pos),
@@ -344,18 +356,51 @@ class RelayChannel(Channel):
 CHANNELS: dict[bool, type[Channel]] = {False: Channel, True: RelayChannel}
 
 
-def _as_positions(positions: ArrayLike) -> NDArray[np.float64]:
+def _as_positions(positions: ArrayLike, sc: Scenario | None = None) -> NDArray[np.float64]:
+    """UAV positions ``(P, 2)``, or ``(P, 3)`` ``(x, y, h)`` when ``sc`` has altitude."""
+    dims = 2 if sc is None else position_dims(sc)
     try:
         pos = np.asarray(positions, dtype=float)
     except (TypeError, ValueError, OverflowError):
         raise TrajoptError(
-            f"UAV positions must be a (P, 2) array of numbers [m]; got {type(positions).__name__}"
+            f"UAV positions must be a (P, {dims}) array of numbers [m]; got "
+            f"{type(positions).__name__}"
         ) from None
     if pos.ndim == 1:
         pos = pos[None, :]
-    if pos.ndim != 2 or pos.shape[1] != 2:
-        raise TrajoptError(f"UAV positions must have shape (P, 2) [m]; got {pos.shape}")
+    if pos.ndim != 2 or pos.shape[1] != dims:
+        with_alt = " (x, y, h) with altitude" if dims == 3 else ""
+        raise TrajoptError(
+            f"UAV positions must have shape (P, {dims}){with_alt} [m]; got {pos.shape}"
+        )
     return pos
+
+
+def uav_heights(
+    pos: NDArray[np.float64], sc: Scenario, model: PathLossModel, field: str
+) -> float | NDArray[np.float64]:
+    """The UAV's height: ``sc.h_uav``, or with altitude each position's, ``(P, 1)`` [m].
+
+    Raises
+    ------
+    TrajoptError
+        If a height lies outside the heights ``model`` (the link of ``field``) is valid for.
+    """
+    if pos.shape[1] == 2:
+        return sc.h_uav
+    h = pos[:, 2:3]
+    if model.heights is not None and h.size:
+        lo, hi = model.heights
+        bad = (h <= lo) if model.heights_open_below else (h < lo)
+        bad |= ~(h <= hi)
+        if bad.any():
+            i = int(np.argmax(bad.ravel()))
+            span = f"({lo:g}, {hi:g}]" if model.heights_open_below else f"[{lo:g}, {hi:g}]"
+            raise TrajoptError(
+                f"positions[{i}] has height {float(h[i, 0])!r} m, outside {span} m, the "
+                f"heights {field} = {model.name!r} is valid for"
+            )
+    return h
 
 
 @cached(64, "scenarios in use at once: above a sweep worker's 32 physics, each with its channel")
@@ -404,7 +449,7 @@ def rate_matrix(scenario: Scenario, positions: ArrayLike) -> NDArray[np.float64]
     channel = channel_for(scenario)
     if scenario.uavs:
         return channel.rates(positions)  # the fleet channel checks its own positions
-    pos = _as_positions(positions)
+    pos = _as_positions(positions, scenario)
     if not np.all(np.isfinite(pos)):
         bad = int(np.argwhere(~np.isfinite(pos))[0, 0])
         raise TrajoptError(f"positions[{bad}] must be finite numbers [m]; got {pos[bad].tolist()}")

@@ -38,6 +38,9 @@ __all__ = [
     "shadowing_sigma_db",
     "soft_los_probability",
     "uma_av",
+    "uma_av_los_probability",
+    "uma_av_mixed",
+    "uma_av_nlos",
 ]
 
 _LN10 = math.log(10.0)
@@ -141,6 +144,8 @@ def p1410_los_probability(
     shape = (1,) * r_km.ndim + (m_max + 1,)
     n = n.reshape(shape)
     mm = m[..., None]
+    if np.ndim(h_tx):  # a height per position (altitude as a decision): beside the terms' axis
+        h_tx = np.asarray(h_tx, dtype=float)[..., None]
     h = h_tx - (n + 0.5) * (h_tx - h_rx) / np.maximum(mm + 1, 1)
     terms = np.where(n <= mm, -np.expm1(-(h * h) / (2.0 * gamma * gamma)), 1.0)
     return np.prod(terms, axis=-1)
@@ -168,16 +173,78 @@ def mplm(
 
 
 def uma_av(
-    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
+    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: Any, sc: Scenario
 ) -> NDArray[np.float64]:
-    r"""TR 36.777 Annex B UMa-AV, line of sight (``h_UT`` above 100 m) [dB].
+    r"""TR 36.777 Annex B UMa-AV [dB]: line of sight above ``h_UT`` = 100 m, below it the
+    mean gain of its LoS and NLoS laws (:func:`uma_av_mixed`).
 
     :math:`L = 28.0 + 22\log d_{3D} + 20\log f_{GHz}`, ``d_3D`` in metres between
-    the MBS (``h_tx``) and the UAV (``h_rx = h_UT``).
+    the MBS (``h_tx``) and the UAV (``h_rx = h_UT``, a float or one height per row of
+    ``horizontal_m``, as ``(P, 1)``).
     """
     d_m = _distance_3d(horizontal_m, h_tx, h_rx)
     f_ghz = sc.carrier_mhz / 1000.0
-    return 28.0 + 22.0 * np.log10(d_m) + 20.0 * np.log10(f_ghz)
+    los = 28.0 + 22.0 * np.log10(d_m) + 20.0 * np.log10(f_ghz)
+    if np.all(np.asarray(h_rx) > UMA_LOS_HEIGHT):
+        return los
+    return np.where(
+        np.asarray(h_rx) > UMA_LOS_HEIGHT, los, uma_av_mixed(horizontal_m, h_tx, h_rx, sc)
+    )
+
+
+#: Above this UAV height [m] the UMa-AV link is line of sight with probability 1 (Table B-1).
+UMA_LOS_HEIGHT = 100.0
+
+
+def uma_av_los_probability(horizontal_m: NDArray[np.float64], h_ut: Any) -> NDArray[np.float64]:
+    r"""TR 36.777 Table B-1, UMa-AV, :math:`22.5 < h_{UT} \le 100` m:
+
+    .. math::
+        P_{LoS} = \begin{cases} 1 & d_{2D} \le d_1, \\
+            \frac{d_1}{d_{2D}} + \exp\left(-\frac{d_{2D}}{p_1}\right)
+            \left(1 - \frac{d_1}{d_{2D}}\right) & d_{2D} > d_1, \end{cases}
+        \qquad p_1 = 4300 \log h_{UT} - 3800, \quad
+        d_1 = \max(460 \log h_{UT} - 700,\ 18),
+
+    ``d_2D`` the horizontal distance [m], ``p_1`` and ``d_1`` in metres.
+    """
+    log_h = np.log10(h_ut)
+    p1 = 4300.0 * log_h - 3800.0
+    d1 = np.maximum(460.0 * log_h - 700.0, 18.0)
+    r = np.maximum(np.asarray(horizontal_m, dtype=float), 1e-300)  # d1 / 0 never taken
+    far = d1 / r + np.exp(-r / p1) * (1.0 - d1 / r)
+    return np.where(r <= d1, 1.0, far)
+
+
+def uma_av_nlos(
+    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: Any, sc: Scenario
+) -> NDArray[np.float64]:
+    r"""TR 36.777 Table B-2, UMa-AV NLoS (:math:`10 < h_{UT} \le 100` m) [dB]:
+    :math:`L = -17.5 + (46 - 7 \log h_{UT}) \log d_{3D} + 20 \log(40 \pi f_{GHz} / 3)`."""
+    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
+    f_ghz = sc.carrier_mhz / 1000.0
+    return (
+        -17.5
+        + (46.0 - 7.0 * np.log10(h_rx)) * np.log10(d_m)
+        + 20.0 * np.log10(40.0 * np.pi * f_ghz / 3.0)
+    )
+
+
+def uma_av_mixed(
+    horizontal_m: NDArray[np.float64], h_tx: float, h_rx: Any, sc: Scenario
+) -> NDArray[np.float64]:
+    r"""UMa-AV at :math:`22.5 < h_{UT} \le 100` m [dB]: the LoS and NLoS laws mixed in the
+    linear domain by the LoS probability, as MPLM mixes its two,
+
+    .. math::
+        L = -10 \log\left(P_{LoS}\, 10^{-L_{LoS}/10} + (1 - P_{LoS})\, 10^{-L_{NLoS}/10}\right).
+    """
+    d_m = _distance_3d(horizontal_m, h_tx, h_rx)
+    f_ghz = sc.carrier_mhz / 1000.0
+    los = 28.0 + 22.0 * np.log10(d_m) + 20.0 * np.log10(f_ghz)
+    p = uma_av_los_probability(horizontal_m, h_rx)
+    nlos = uma_av_nlos(horizontal_m, h_tx, h_rx, sc)
+    return -10.0 * np.log10(p * 10.0 ** (-los / 10.0) + (1.0 - p) * 10.0 ** (-nlos / 10.0))
 
 
 def rma_av(
@@ -190,7 +257,7 @@ def rma_av(
     """
     d_m = _distance_3d(horizontal_m, h_tx, h_rx)
     f_ghz = sc.carrier_mhz / 1000.0
-    slope = max(23.9 - 1.8 * np.log10(h_rx), 20.0)
+    slope = np.maximum(23.9 - 1.8 * np.log10(h_rx), 20.0)  # one per height with altitude
     return slope * np.log10(d_m) + 20.0 * np.log10(40.0 * np.pi * f_ghz / 3.0)
 
 
@@ -337,6 +404,11 @@ class PathLossModel:
         Backhaul models: the UAV heights ``(lo, hi]`` [m] where the link is line of sight.
     shadowing_sigma_db : callable or None
         Backhaul models: the shadowing standard deviation [dB] at UAV height ``h_ut`` [m].
+    heights : (float, float) or None
+        The UAV heights ``[lo, hi]`` [m] its law is valid for, which a height as a decision
+        (``Scenario.altitude``) must keep (None: any height).
+    heights_open_below : bool
+        Whether ``lo`` itself is outside (``(lo, hi]``, as TR 36.777 states its ranges).
     """
 
     name: str
@@ -346,6 +418,8 @@ class PathLossModel:
     soft_ln_gain: SoftLnGain | None = None
     los_heights: tuple[float, float] | None = None
     shadowing_sigma_db: Callable[[float], float] | None = None
+    heights: tuple[float, float] | None = None
+    heights_open_below: bool = False
 
     def __call__(
         self, horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
@@ -362,7 +436,13 @@ class PathLossModel:
 UAV_LINKS: dict[str, PathLossModel] = {
     m.name: m
     for m in (
-        PathLossModel("hata", hata_suburban, "Okumura-Hata suburban", log_affine=_hata_coeffs),
+        PathLossModel(
+            "hata",
+            hata_suburban,
+            "Okumura-Hata suburban",
+            log_affine=_hata_coeffs,
+            heights=(30.0, 200.0),
+        ),
         PathLossModel("fspl", fspl, "free space", log_affine=_fspl_coeffs),
         PathLossModel(
             "mixture",
@@ -383,10 +463,12 @@ BACKHAUL_LINKS: dict[str, PathLossModel] = {
         PathLossModel(
             "uma",
             uma_av,
-            "TR 36.777 UMa-AV, line of sight",
+            "TR 36.777 UMa-AV (line of sight above 100 m, LoS/NLoS mixed below)",
             log_affine=_uma_coeffs,
             los_heights=(100.0, 300.0),
             shadowing_sigma_db=lambda h_ut: 4.64 * float(np.exp(-0.0066 * h_ut)),
+            heights=(22.5, 300.0),
+            heights_open_below=True,
         ),
         PathLossModel(
             "rma",
@@ -395,6 +477,8 @@ BACKHAUL_LINKS: dict[str, PathLossModel] = {
             log_affine=_rma_coeffs,
             los_heights=(40.0, 300.0),
             shadowing_sigma_db=lambda h_ut: 4.2 * float(np.exp(-0.0046 * h_ut)),
+            heights=(40.0, 300.0),
+            heights_open_below=True,
         ),
     )
 }

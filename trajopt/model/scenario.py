@@ -5,7 +5,8 @@ as ``docs/model.md`` states them. It holds no solver setting and no
 discretisation choice except the ones the paper itself fixes (the time step
 ``delta`` and the DP grid's ``grid_spacing``), which solvers may override.
 
-Units: metres, seconds, dBm, MHz. Positions are horizontal ``(x, y)`` pairs.
+Units: metres, seconds, dBm, MHz. Positions are horizontal ``(x, y)`` pairs, or ``(x, y, h)``
+triples when the height is a decision (``altitude``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.errors import MissionError, ScenarioError
+from trajopt.model.altitude import Altitude, check_altitude
 from trajopt.model.antenna import ANTENNAS
 from trajopt.model.backhaul import AF_FORMS, SHARE_RULES
 from trajopt.model.fleet import DEFAULT_SEPARATION, UAV, check_fleet, fleet_dict, fleet_of
@@ -206,6 +208,12 @@ class Scenario:
         is that form (the scenario holds it there).
     separation : float [m]
         Least horizontal distance between any two UAVs at every instant as flown (50).
+    altitude : Altitude or mapping or None
+        None (default): the UAV flies at ``h_uav``. ``{"min", "max", "vz_max", "spacing"}``
+        (:class:`~trajopt.model.altitude.Altitude`; 60, 200 m, 5 m/s, 20 m): the height is
+        a decision in ``[min, max]``, climbing or sinking at most ``vz_max``, positions are
+        ``(x, y, h)`` and the start and destination are at ``h_uav`` (docs/model.md,
+        *Altitude as a decision*).
 
     Notes
     -----
@@ -245,6 +253,7 @@ class Scenario:
     turn_rate_max_deg_s: float = 30.0
     uavs: tuple[UAV, ...] = ()
     separation: float = DEFAULT_SEPARATION
+    altitude: Altitude | None = None
     _hash: int = field(init=False, repr=False, compare=False, default=0)
 
     # ------------------------------------------------------------------ validation
@@ -277,7 +286,7 @@ class Scenario:
         if not isinstance(self.backhaul, bool | np.bool_):
             raise ScenarioError(f"backhaul must be true or false; got {self.backhaul!r}")
         setv(self, "backhaul", bool(self.backhaul))
-        if self.backhaul:
+        if self.backhaul and self.altitude is None:  # with it, checked by check_altitude
             h_lo, h_hi = BACKHAUL_LINKS[self.backhaul_model].los_heights
             if not h_lo < self.h_uav <= h_hi:
                 raise ScenarioError(
@@ -324,6 +333,7 @@ class Scenario:
             raise ScenarioError(
                 f"flight_square [{flo:g}, {fhi:g}] must contain ue_square [{lo:g}, {hi:g}]"
             )
+        setv(self, "altitude", check_altitude(self))
         setv(self, "_hash", self._content_hash())
 
     def _settle_fleet(self) -> None:
@@ -467,6 +477,10 @@ class Scenario:
             elif isinstance(value, tuple):
                 value = list(value)
             out[f.name] = value
+        if self.altitude is None:  # the dict of a scenario without the field
+            out.pop("altitude")
+        else:
+            out["altitude"] = self.altitude.to_dict()
         return fleet_dict(self, out)
 
     @classmethod
