@@ -105,7 +105,9 @@ def test_uma_av_below_100_m_mixes_its_los_and_nlos_laws() -> None:
     d3 = np.sqrt(d**2 + (h - sc.h_mbs) ** 2)
     los = 28.0 + 22.0 * np.log10(d3) + 20.0 * np.log10(1.5)
     nlos = -17.5 + (46.0 - 7.0 * np.log10(h)) * np.log10(d3) + 20.0 * np.log10(40 * np.pi * 1.5 / 3)
-    np.testing.assert_allclose(uma_av_nlos(d[None, :], sc.h_mbs, h, sc), nlos, rtol=1e-12)
+    np.testing.assert_allclose(
+        uma_av_nlos(d[None, :], sc.h_mbs, h, sc), nlos, rtol=TOL["closed_form_rel"]
+    )
     p = np.array([[uma_los_probability_oracle(x, float(hh[0])) for x in d] for hh in h])
     want = -10 * np.log10(p * 10 ** (-los / 10) + (1 - p) * 10 ** (-nlos / 10))
     np.testing.assert_allclose(mixed, want, rtol=TOL["closed_form_rel"], atol=0)

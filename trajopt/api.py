@@ -198,6 +198,10 @@ def _result(
         verdicts = tuple(c.check(problem, path, ev) for c in problem.constraints)
         if isinstance(path, FleetPath):
             stats = {**stats, **_fleet_stats(problem, path)}
+        elif problem.scenario.altitude is not None:  # the verdict includes the climb rate
+            from trajopt.motion.kinematics import kinematics
+
+            stats = {**stats, "kinematics": kinematics(problem.scenario, path).to_dict()}
     return Result(
         method=m.name,
         status=sol.status,

@@ -65,6 +65,9 @@ class Method:
         nodes; the others take any endpoints in the flight square and any ``T >= T_min``,
         in ``ceil(T / delta)`` steps of ``T / N``
         (:meth:`~trajopt.model.scenario.Scenario.steps`, ``docs/offgrid.md``).
+    altitude : bool
+        Whether it takes the height as a decision (``Scenario.altitude``; docs/model.md,
+        *Altitude as a decision*).
     capacity_objectives : frozenset of str
         The objectives of the capacities (not additive over the steps, e.g. ``"maxmin"``)
         it takes, by their registered name.
@@ -87,6 +90,7 @@ class Method:
     smooth_objectives: bool = False
     max_uavs: int = 1
     on_grid: bool = False
+    altitude: bool = False
     capacity_objectives: frozenset[str] = frozenset()
     pose: str | None = None
 
@@ -130,6 +134,16 @@ class Method:
         if self.on_grid and (note := problem.steps_note()) is not None:
             return note
         obj = problem.objective_fn
+        if problem.scenario.altitude is not None:
+            if not self.altitude:
+                return "the height as a decision (altitude)"
+            if problem.constraints:  # no method holds them over the height yet
+                return f"the constraint {problem.constraints[0].label()} with altitude"
+            if obj.energy_weight:
+                return f"the energy-penalised objective {obj.name!r} with altitude"
+            if not obj.additive:
+                return f"the objective {obj.name!r} with altitude"
+
         if n_uavs > 1 and problem.constraints:  # no method holds them for a fleet yet
             return f"the constraint {problem.constraints[0].label()} with several UAVs"
         if n_uavs > 1 and obj.energy_weight:
@@ -196,6 +210,7 @@ METHODS: dict[str, Method] = {
         energy_penalty=True,
         max_uavs=2,
         on_grid=True,
+        altitude=True,
     ),
     "ipopt": Method(
         "ipopt",
@@ -254,8 +269,8 @@ METHODS: dict[str, Method] = {
 }
 
 
-#: The columns of :func:`support_matrix`: the constraint types, the kinds of objective and the
-#: most UAVs flown at once.
+#: The columns of :func:`support_matrix`: the constraint types, the kinds of objective, the
+#: most UAVs flown at once and the height as a decision.
 SUPPORT_COLUMNS: tuple[str, ...] = (
     "no_fly",
     "min_rate",
@@ -264,13 +279,15 @@ SUPPORT_COLUMNS: tuple[str, ...] = (
     "objectives",
     "energy_penalty",
     "uavs",
+    "altitude",
 )
 
 
 def support_matrix() -> dict[str, dict[str, str]]:
     """What each registered method honours: ``{method: {column: "yes" | "no" | names}}``,
     the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show);
-    ``uavs`` is how many UAVs it flies (``"1"``, ``"1 to 2"``)."""
+    ``uavs`` is how many UAVs it flies (``"1"``, ``"1 to 2"``), ``altitude`` whether it takes
+    the height as a decision."""
     out: dict[str, dict[str, str]] = {}
     for name, m in METHODS.items():
         row = {c: "yes" if c in m.constraints else "no" for c in SUPPORT_COLUMNS[:4]}
@@ -280,6 +297,7 @@ def support_matrix() -> dict[str, dict[str, str]]:
         row["objectives"] = ", ".join([*names, *sorted(m.capacity_objectives)])
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
         row["uavs"] = "1" if m.max_uavs == 1 else f"1 to {m.max_uavs}"
+        row["altitude"] = "yes" if m.altitude else "no"
         out[name] = row
     return out
 

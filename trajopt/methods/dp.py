@@ -19,7 +19,9 @@ __all__ = ["run_dp"]
 def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
     """Exact dynamic programme on the grid (docs/model.md, *The DP grid*), with the side
     constraints and the energy penalty when the problem has them (``docs/posing.md``); two
-    UAVs (``scenario.uavs``) jointly (:func:`~trajopt.methods.dp_joint.run_dp_joint`).
+    UAVs (``scenario.uavs``) jointly (:func:`~trajopt.methods.dp_joint.run_dp_joint`); the
+    height as a decision (``scenario.altitude``) over the altitude levels
+    (:func:`~trajopt.methods.dp_altitude.run_dp_altitude`).
 
     Parameters
     ----------
@@ -30,6 +32,10 @@ def run_dp(problem: Problem, *, spacing: float | None = None) -> Solution:
         from trajopt.methods.dp_joint import run_dp_joint
 
         return run_dp_joint(problem, spacing=spacing)
+    if problem.scenario.altitude is not None:
+        from trajopt.methods.dp_altitude import run_dp_altitude
+
+        return run_dp_altitude(problem, spacing=spacing)
     t0 = time.perf_counter()
     gp = grid_problem(problem, spacing=spacing)
     t1 = time.perf_counter()

@@ -129,7 +129,8 @@ class BezierTrajectory:
     Parameters
     ----------
     control_points : (N+1, 2) [m]
-        The waypoints ``P_0 .. P_N`` at ``t_i = i T / N`` (e.g. the DP's).
+        The waypoints ``P_0 .. P_N`` at ``t_i = i T / N`` (e.g. the DP's); ``(N+1, 3)``
+        with the height, ``(x, y, h)``, smoothed coordinate by coordinate.
     T : float [s]
         Duration.
     """
@@ -143,7 +144,7 @@ class BezierTrajectory:
 
     def __post_init__(self) -> None:
         pts = np.array(self.control_points, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+        if pts.ndim != 2 or pts.shape[1] not in (2, 3) or pts.shape[0] < 2:  # 3: (x, y, h)
             raise ValueError(f"waypoints must have shape (N+1, 2) with N >= 1; got {pts.shape}")
         if not np.all(np.isfinite(pts)):
             raise ValueError("waypoints must be finite")

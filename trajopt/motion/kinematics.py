@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.model.scenario import Scenario
+from trajopt.motion.altitude_path import horizontal, is_3d, vertical_verdict
 from trajopt.motion.trajectory import Trajectory, check_sample_dt
 from trajopt.motion.vehicles import TURN_MIN_SPEED, Vehicle, get_vehicle
 
@@ -213,7 +214,13 @@ class Kinematics:
     derivatives : {"analytic", "finite differences"}
     within : dict of str to bool
         Per :data:`VERDICT_KEYS`: each limit kept (to ``LIMITS_RTOL``), ``square`` (=
-        ``in_square``), ``endpoints`` (both ends within 1e-3 m).
+        ``in_square``), ``endpoints`` (both ends within 1e-3 m); with the height a decision
+        also ``climb``, ``heights`` and ``endpoint_heights``
+        (:func:`~trajopt.motion.altitude_path.vertical_verdict`).
+    vertical : dict or None
+        With the height a decision, the vertical verdict
+        (:func:`~trajopt.motion.altitude_path.vertical_verdict`); the other fields are then
+        of the flight seen from above.
     """
 
     max_speed: float
@@ -230,10 +237,14 @@ class Kinematics:
     vehicle: str
     derivatives: str
     within: dict[str, bool]
+    vertical: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict of the fields."""
-        return asdict(self)
+        """Plain dict of the fields (``vertical`` only for a flight with the height)."""
+        out = asdict(self)
+        if self.vertical is None:
+            out.pop("vertical")
+        return out
 
 
 def kinematics(
@@ -256,6 +267,10 @@ def kinematics(
     vehicle, sample_dt, analytic
         As for :func:`flight_samples` (the defaults are the verdict's rule).
     """
+    vertical = None
+    if is_3d(traj):  # the height a decision: v_max, a_max, the turn rate bound (x, y)
+        vertical = vertical_verdict(scenario, traj, sample_dt, LIMITS_RTOL)
+        traj = horizontal(traj)
     veh = _vehicle(traj, vehicle)
     fs = flight_samples(traj, veh, sample_dt, analytic=analytic)
     r = fs.positions
@@ -274,6 +289,8 @@ def kinematics(
         "square": in_square,
         "endpoints": max(start_err, end_err) <= _ON_TIME_TOL_M,
     }
+    if vertical is not None:
+        within.update(vertical["within"])
     return Kinematics(
         max_speed=max_speed,
         speed_excess=max(0.0, max_speed - scenario.v_max),
@@ -289,6 +306,7 @@ def kinematics(
         vehicle=veh.name,
         derivatives=fs.derivatives,
         within=within,
+        vertical=vertical,
     )
 
 

@@ -1,7 +1,8 @@
 """Trajectories that can be sampled at any time.
 
-A trajectory is the UAV's horizontal position ``r(t)``, ``0 <= t <= T``.
-Arrays are time-major: ``waypoints: (N+1, 2) [m]`` at ``t_i = i T / N``.
+A trajectory is the UAV's horizontal position ``r(t)``, ``0 <= t <= T``, or its position
+``(x, y, h)`` when the height is a decision (``Scenario.altitude``). Arrays are time-major:
+``waypoints: (N+1, 2) [m]`` (``(N+1, 3)``) at ``t_i = i T / N``.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ def check_sample_dt(sample_dt: float) -> float:
 
 
 def check_waypoints(points: ArrayLike, T: float) -> tuple[NDArray[np.float64], float]:
-    """Validate waypoints ``(N+1, 2)`` [m] and a duration ``T`` [s]; return read-only copies.
+    """Validate waypoints ``(N+1, 2)`` [m] (``(N+1, 3)`` with the height, ``(x, y, h)``) and
+    a duration ``T`` [s]; return read-only copies.
 
     Raises
     ------
@@ -45,8 +47,11 @@ def check_waypoints(points: ArrayLike, T: float) -> tuple[NDArray[np.float64], f
         pts = np.array(points, dtype=float)
     except (TypeError, ValueError):
         raise TrajoptError("waypoints must be an (N+1, 2) array of numbers [m]") from None
-    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
-        raise TrajoptError(f"waypoints must have shape (N+1, 2) with N >= 1; got {pts.shape}")
+    if pts.ndim != 2 or pts.shape[1] not in (2, 3) or pts.shape[0] < 2:
+        raise TrajoptError(
+            f"waypoints must have shape (N+1, 2) with N >= 1 (or (N+1, 3), (x, y, h), with "
+            f"altitude); got {pts.shape}"
+        )
     if not np.all(np.isfinite(pts)):
         raise TrajoptError("waypoints must be finite numbers [m]")
     if (

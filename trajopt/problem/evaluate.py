@@ -73,6 +73,10 @@ def _rates_at(
     """
     if positions.ndim == 3:
         return _rates_in_chunks(ch.channel if isinstance(ch, RateMemo) else ch, positions, n_ue)
+    if positions.shape[1] == 3:  # (x, y, h) with altitude: distinct rows, exactly
+        base = ch.channel if isinstance(ch, RateMemo) else ch
+        wanted3, inverse3 = np.unique(positions, axis=0, return_inverse=True)
+        return _rates_in_chunks(base, wanted3, n_ue)[inverse3.reshape(-1)]
     if isinstance(ch, RateMemo):
         return ch.rates(positions)
     wanted, inverse = _distinct(positions)
@@ -233,6 +237,12 @@ def _check_uavs(scenario: Scenario, traj: Trajectory) -> None:
     """Refuse a trajectory of another number of UAVs than the scenario's."""
     want = len(scenario.uavs)
     got = traj.n_uavs if isinstance(traj, FleetPath) else 0
+    dims = 2 if scenario.altitude is None else 3
+    if want == got == 0 and traj.waypoints.shape[-1] != dims:
+        raise TrajoptError(
+            f"the scenario's UAV positions are {'(x, y, h)' if dims == 3 else '(x, y)'}: its "
+            f"waypoints have shape (N+1, {dims}); got {tuple(traj.waypoints.shape)}"
+        )
     if want != got:
         shape = f"(N+1, {want}, 2)" if want else "(N+1, 2)"
         flies = f"{want} UAVs" if want else "one UAV"
@@ -258,7 +268,8 @@ def evaluate(
     scenario
         The scenario.
     waypoints : (N+1, 2) [m] or Trajectory
-        Waypoints at ``t_i = i T / N``, or a trajectory object (whose ``waypoints``
+        Waypoints at ``t_i = i T / N`` (``(N+1, 3)``, ``(x, y, h)``, with altitude), or a
+        trajectory object (whose ``waypoints``
         give the discrete metric and whose ``sample`` gives the continuous one). With
         several UAVs (``scenario.uavs``), ``(N+1, U, 2)`` or a
         :class:`~trajopt.motion.fleet_path.FleetPath`: the rates are those of every UAV at

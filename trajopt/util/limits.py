@@ -533,6 +533,11 @@ def estimate_request(
     side = math.floor(ratio + 1e-9) + 1.0 if math.isfinite(ratio) else math.inf
     nodes = side * side
     moves = grid_moves(scenario.v_max * (float(T) / n_steps) / spacing, side)  # a step: T / N
+    alt = getattr(scenario, "altitude", None)
+    if alt is not None:  # the grid x its levels; the moves x the level changes of a step
+        n_levels = len(alt.levels)
+        reach = min(math.floor(alt.vz_max * float(T) / n_steps / alt.spacing), n_levels - 1)
+        nodes, moves = nodes * n_levels, moves * (2 * reach + 1)
     rates = (nodes + samples) * k * (m + 1)
     parts: list[tuple[str, float]] = [
         ("network", _F * _CHANNEL_TEMPS * k * m),

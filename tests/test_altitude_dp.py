@@ -1,0 +1,185 @@
+"""The DP over the grid x altitude levels: brute force on tiny 3D grids, the 2D DP with one
+level, the reference optimum, and the verdict as flown with the vertical speed."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from problems import reference_beyond, reference_scenario, tiny_grid_scenario
+from tolerances import TOL, same_bits
+
+import trajopt
+from trajopt.errors import TrajoptError
+from trajopt.formulations.altitude_grid import (
+    AltitudeGrid,
+    AltitudeGridProblem,
+    altitude_grid_problem,
+)
+from trajopt.formulations.grid import Grid, GridProblem
+from trajopt.motion.kinematics import LIMITS_RTOL, kinematics
+from trajopt.motion.trajectory import PiecewiseLinear
+from trajopt.problem.problem import Problem
+from trajopt.solvers.dp import bellman
+from trajopt.solvers.dp_altitude import bellman_altitude
+
+ALT = {"min": 60, "max": 200, "vz_max": 5, "spacing": 20}
+REL, ABS = TOL["dp_value_rel"], TOL["dp_value_abs"]
+
+
+def brute_force(ap: AltitudeGridProblem) -> float:
+    """The best sum of rewards over every sequence of joint moves from start to destination."""
+    ag = ap.grid
+    g, n = ag.grid, ag.grid.n
+    best = -math.inf
+    moves = [(int(dl), int(dx), int(dy)) for dx, dy in g.actions for dl in ag.dl]
+    for seq in itertools.product(moves, repeat=ap.n_steps):
+        level, node = ap.start
+        total = 0.0
+        for dl, dx, dy in seq:
+            total += ap.rewards[level, node]
+            ix, iy = divmod(node, n)
+            level, ix, iy = level + dl, ix + dx, iy + dy
+            if not (0 <= level < ag.n_levels and 0 <= ix < n and 0 <= iy < n):
+                break
+            node = ix * n + iy
+        else:
+            if (level, node) == ap.destination:
+                best = max(best, total)
+    return best
+
+
+def path_value(ap: AltitudeGridProblem, path: np.ndarray) -> float:
+    return float(sum(ap.rewards[lv, nd] for lv, nd in path[:-1]))
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize(("reach", "levels"), [(1, 3), (2, 4)])
+def test_dp_equals_brute_force_on_random_rewards(seed: int, reach: int, levels: int) -> None:
+    rng = np.random.default_rng(seed)
+    grid = Grid(0.0, 200.0, 100.0, 150.0)  # 3 x 3 nodes, the paper's nine moves
+    ag = AltitudeGrid(grid, 60.0 + 20.0 * np.arange(levels), reach)
+    start, dest = (int(rng.integers(levels)), 0), (int(rng.integers(levels)), 8)
+    ap = AltitudeGridProblem(ag, 3, start, dest, rng.normal(size=(levels, 9)))
+    sol = bellman_altitude(ap)
+    assert sol.value == pytest.approx(brute_force(ap), rel=REL, abs=ABS)
+    assert path_value(ap, sol.path) == pytest.approx(sol.value, rel=REL, abs=ABS)
+    assert tuple(sol.path[0]) == start and tuple(sol.path[-1]) == dest
+    assert np.all(np.abs(np.diff(sol.path[:, 0])) <= reach)
+
+
+@pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+def test_solve_equals_brute_force_on_a_tiny_network(objective: str) -> None:
+    sc = tiny_grid_scenario(1, n_nodes=3, altitude={"min": 80, "max": 160, "vz_max": 2.5,
+                                                    "spacing": 20}, h_uav=120.0)  # fmt: skip
+    prob = Problem(sc, 3 * sc.delta, objective)
+    ap = altitude_grid_problem(prob)
+    assert ap.grid.reach == 1 and ap.grid.n_levels == 5
+    # the rewards, independently: the objective of the rates at every (x, y, h)
+    pos = np.array([[x, y, h] for h in ap.grid.levels for x, y in ap.grid.grid.nodes])
+    want = prob.objective_fn(trajopt.rate_matrix(sc, pos)).reshape(5, 9)
+    assert same_bits(ap.rewards, want)
+    res = trajopt.solve(prob, "dp")
+    assert res.ok and res.waypoints.shape == (4, 3)
+    assert res.objective == pytest.approx(brute_force(ap), rel=REL, abs=ABS)
+
+
+def test_one_level_is_the_2d_dp_bit_for_bit() -> None:
+    sc = reference_scenario()
+    prob = Problem(sc, 240.0, "pf")
+    grid = Grid.from_scenario(sc)
+    gp = GridProblem.build(sc, 30, lambda nodes: prob.objective_fn(prob.channel.rates(nodes)))
+    flat = bellman(gp)
+    ag = AltitudeGrid(grid, np.array([sc.h_uav]), 0)
+    ap = AltitudeGridProblem(ag, 30, (0, gp.start), (0, gp.destination), gp.rewards[None, :])
+    sol = bellman_altitude(ap)
+    assert sol.value == flat.value
+    assert same_bits(sol.values[:, 0, :], flat.values)
+    assert np.array_equal(sol.path[:, 1], flat.path)
+    assert same_bits(sol.waypoints[:, :2], flat.waypoints)
+
+
+def test_no_climb_in_a_step_flies_the_fixed_height_dp() -> None:
+    """vz_max so small that no step changes the level: the 2D DP at h_uav, bit for bit."""
+    fixed = trajopt.solve(reference_scenario(), "dp", "pf", 240.0)
+    free = trajopt.solve(reference_scenario(altitude={**ALT, "vz_max": 1.0}), "dp", "pf", 240.0)
+    assert free.stats["n_level_moves"] == 1
+    assert free.objective == fixed.objective
+    assert same_bits(free.waypoints[:, :2], fixed.waypoints)
+    assert np.all(free.waypoints[:, 2] == 120.0)
+
+
+def test_the_reference_optimum_over_altitude_levels() -> None:
+    ref = reference_beyond()["altitude"]["dp_T240_pf"]
+    sc = reference_scenario(altitude={"min": min(ref["levels_m"]), "max": max(ref["levels_m"]),
+                                      "vz_max": ref["vz_max"], "spacing": 20})  # fmt: skip
+    assert sc.altitude.levels.tolist() == ref["levels_m"]
+    res = trajopt.solve(sc, "dp", "pf", 240.0)
+    assert res.objective == pytest.approx(ref["objective"], rel=TOL["reference_rel"])
+    assert (
+        res.waypoints[0].tolist() == ref["start"]
+        and res.waypoints[-1].tolist() == ref["destination"]
+    )
+    fixed = trajopt.solve(reference_scenario(), "dp", "pf", 240.0)
+    assert res.objective > fixed.objective  # the fixed height is one of its paths
+
+
+def test_every_limit_holds_as_flown_with_the_vertical_speed() -> None:
+    sc = reference_scenario(altitude=ALT)
+    res = trajopt.solve(sc, "dp", "pf", 240.0)
+    k = res.stats["kinematics"]
+    assert k["vertical"]["max_vertical_speed"] <= 5.0 * (1 + LIMITS_RTOL)
+    assert k["vertical"]["max_vertical_speed"] > 0  # the optimum does change its height
+    kept = ("speed", "square", "endpoints", "climb", "heights", "endpoint_heights")
+    assert all(k["within"][key] for key in kept)
+    steps = np.diff(res.waypoints, axis=0)
+    assert np.all(np.hypot(steps[:, 0], steps[:, 1]) <= sc.v_max * sc.delta)
+    assert np.all(np.abs(steps[:, 2]) <= 5.0 * sc.delta)
+
+
+def test_the_verdict_sees_a_climb_too_fast_and_a_height_out_of_range() -> None:
+    sc = reference_scenario(altitude=ALT)
+    wp = np.array([[0.0, 0.0, 120.0], [100.0, 0.0, 180.0], [100.0, 100.0, 210.0],
+                   [1000.0, 1000.0, 120.0]])  # fmt: skip
+    k = kinematics(sc, PiecewiseLinear(wp, 24.0))
+    assert k.vertical is not None
+    assert k.vertical["max_vertical_speed"] == pytest.approx(
+        90.0 / 8.0, rel=TOL["closed_form_rel"]
+    )  # 210 to 120 m
+    assert not k.within["climb"] and not k.within["heights"] and k.within["endpoint_heights"]
+    assert k.max_speed == pytest.approx(
+        math.hypot(900, 900) / 8.0, rel=TOL["closed_form_rel"]
+    )  # horizontal
+
+
+def test_bezier_in_3d_keeps_both_speed_bounds() -> None:
+    sc = reference_scenario(altitude=ALT)
+    res = trajopt.solve(sc, "dp", "pf", 240.0, smooth="bezier")
+    k = res.stats["kinematics"]
+    assert k["derivatives"] == "analytic" or k["derivatives"] == "finite differences"
+    assert k["max_speed"] <= sc.v_max and k["vertical"]["max_vertical_speed"] <= 5.0
+    assert k["within"]["climb"] and k["within"]["heights"] and k["within"]["speed"]
+    v = res.trajectory.velocity(np.linspace(0.0, 240.0, 4801))
+    assert np.hypot(v[:, 0], v[:, 1]).max() <= sc.v_max and np.abs(v[:, 2]).max() <= 5.0
+
+
+def test_methods_without_altitude_refuse_it_naming_the_dp() -> None:
+    sc = reference_scenario(altitude=ALT)
+    for method in ("ipopt", "sca", "ocp", "mip"):
+        if trajopt.METHODS[method].altitude:
+            continue
+        with pytest.raises(TrajoptError, match=r"cannot honour the height as a decision.*: dp"):
+            trajopt.solve(sc, method, "pf", 240.0)
+    assert trajopt.support_matrix()["dp"]["altitude"] == "yes"
+    with pytest.raises(TrajoptError, match=r"no_fly\(.*\) with altitude"):
+        trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.NoFly((500, 500), 100)])
+
+
+def test_an_endpoint_height_off_the_levels_and_2d_waypoints_are_refused() -> None:
+    sc = reference_scenario(altitude=ALT, h_uav=130.0)
+    with pytest.raises(TrajoptError, match="h_uav = 130 m is not an altitude level"):
+        trajopt.solve(sc, "dp", "pf", 240.0)
+    with pytest.raises(TrajoptError, match=r"waypoints have shape \(N\+1, 3\)"):
+        trajopt.evaluate(reference_scenario(altitude=ALT), [[0.0, 0.0], [1000.0, 1000.0]])
