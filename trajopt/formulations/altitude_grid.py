@@ -26,7 +26,13 @@ if TYPE_CHECKING:
     from trajopt.model.altitude import Altitude
     from trajopt.problem.problem import Problem
 
-__all__ = ["AltitudeGrid", "AltitudeGridProblem", "altitude_grid_problem", "level_moves"]
+__all__ = [
+    "AltitudeGrid",
+    "AltitudeGridProblem",
+    "StateGraph",
+    "altitude_grid_problem",
+    "level_moves",
+]
 
 #: Relative slack on ``V_z delta``, as the horizontal moves' (:data:`~.grid._REACH_RTOL`).
 _REACH_RTOL = 1e-12
@@ -132,6 +138,27 @@ class AltitudeGrid:
                 np.maximum(out[:, d:], h[:, : n - d], out=out[:, d:])  # dx = -d
         return out.reshape(n_l, n * n)
 
+    def state(self, level: int, node: int) -> int:
+        """The index ``l G + g`` of state ``(l, g)`` in :meth:`graph`."""
+        return int(level) * self.grid.n_nodes + int(node)
+
+    @cached_property
+    def graph(self) -> StateGraph:
+        """The states and joint moves as one graph (:class:`StateGraph`), what the MIP's arc
+        set (:class:`~trajopt.formulations.arcs.ArcSet`) is built on."""
+        g = self.grid
+        n_l, g_n, d_n = self.n_levels, g.n_nodes, self.dl.shape[0]
+        level = np.repeat(np.arange(n_l), g_n)  # (S,)
+        node = np.tile(np.arange(g_n), n_l)
+        to_level = level[:, None, None] + self.dl[None, None, :]  # (S, 1, D)
+        to_node = g.neighbours[node][:, :, None]  # (S, A, 1)
+        inside = (to_level >= 0) & (to_level < n_l) & (to_node < g_n)
+        nb = np.where(inside, to_level * g_n + to_node, n_l * g_n).reshape(n_l * g_n, -1)
+        actions = np.repeat(g.actions, d_n, axis=0)  # horizontal move outer, as the DP's
+        for a in (nb, actions):
+            a.setflags(write=False)
+        return StateGraph(n_l * g_n, nb.astype(np.intp), actions, g.spacing)
+
     def min_steps(self, a: tuple[int, int], b: tuple[int, int]) -> int:
         """Fewest steps from state ``a = (l, g)`` to ``b``: the horizontal and the vertical
         moves are independent (each may hold), so the larger of the two counts."""
@@ -139,6 +166,30 @@ class AltitudeGrid:
         dz = abs(a[0] - b[0])
         up = 0 if dz == 0 else (math.inf if self.reach == 0 else math.ceil(dz / self.reach))
         return int(max(flat, up)) if math.isfinite(up) else -1
+
+
+@dataclass(frozen=True, eq=False)
+class StateGraph:
+    """The grid x levels as one graph of ``S = L G`` states, in the form the MIP's arc set
+    reads a :class:`~trajopt.formulations.grid.Grid`.
+
+    Attributes
+    ----------
+    n_nodes : int
+        ``S``; state ``s = l G + g``.
+    neighbours : (S, A D) int
+        The state each joint move reaches, ``S`` off the grid or the levels.
+    actions : (A D, 2) int
+        Each joint move's horizontal part [grid steps] (its length and hover are the
+        horizontal move's).
+    spacing : float [m]
+        The horizontal grid's.
+    """
+
+    n_nodes: int
+    neighbours: NDArray[np.intp]
+    actions: NDArray[np.int64]
+    spacing: float
 
 
 @dataclass(frozen=True, eq=False)

@@ -251,6 +251,7 @@ METHODS: dict[str, Method] = {
         capacity_objectives=frozenset({"maxmin"}),
         pose="trajopt.methods.mip:pose_aliases",
         on_grid=True,
+        altitude=True,
     ),
     "sca": Method(
         "sca",

@@ -227,6 +227,15 @@ def run_mip(
         diagnose=diagnose, verbose=verbose, solver_options=solver_options,
         of_capacity=not problem.objective_fn.additive,
     )  # fmt: skip
+    if problem.scenario.altitude is not None:  # the arc MIP over the grid x levels
+        from trajopt.methods.mip_altitude import refuse_options, run_mip_altitude
+
+        refuse_options(
+            {"min_rate": min_rate, "no_fly": no_fly, "longterm": longterm,
+             "max_path_length": max_path_length, "max_hover_steps": max_hover_steps}
+        )  # fmt: skip
+        solve = _Solve(opts, deadline=clock.t_start + opts.limit)
+        return run_mip_altitude(problem, opts, solve, clock, spacing)
     problem, _ = pose_aliases(
         problem, {"min_rate": min_rate, "no_fly": no_fly, "max_path_length": max_path_length}
     )
