@@ -183,3 +183,12 @@ def test_an_endpoint_height_off_the_levels_and_2d_waypoints_are_refused() -> Non
         trajopt.solve(sc, "dp", "pf", 240.0)
     with pytest.raises(TrajoptError, match=r"waypoints have shape \(N\+1, 3\)"):
         trajopt.evaluate(reference_scenario(altitude=ALT), [[0.0, 0.0], [1000.0, 1000.0]])
+
+
+def test_the_request_estimate_counts_the_levels_and_their_moves() -> None:
+    from trajopt.util.limits import estimate_request
+
+    flat = estimate_request(reference_scenario(), 240.0, "dp")
+    free = estimate_request(reference_scenario(altitude=ALT), 240.0, "dp")
+    assert "1352 nodes" in free.detail and "45 moves" in free.detail  # 169 x 8, 9 x 5
+    assert free.total_bytes > flat.total_bytes and free.seconds > flat.seconds

@@ -246,19 +246,28 @@ def _patch_handles(ax: Any) -> tuple[list[Any], list[str]]:
 
 
 def plot(comp: Comparison, out_dir: Path) -> list[Path]:
-    """Write ``trajectories.png`` (over the SIR map), ``speed.png`` and ``kinematics.png``;
-    return their paths."""
+    """Write ``trajectories.png`` (over the SIR map), ``speed.png`` and ``kinematics.png``
+    (and ``altitude.png``, the height profiles, when the height is a decision); return their
+    paths."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     paths = []
-    for make, name in (
+    figures = [
         (trajectory_figure, "trajectories.png"),
         (speed_figure, "speed.png"),
         (kinematics_figure, "kinematics.png"),
-    ):
+    ]
+    if comp.scenario.altitude is not None:
+        from trajopt.compare.altitude_figure import altitude_figure
+
+        names = [n for group in row_groups(comp).values() for n in group]
+        colours = row_colours(comp)
+        figures.append((lambda c: altitude_figure(c, {n: colours[n] for n in names}),
+                        "altitude.png"))  # fmt: skip
+    for make, name in figures:
         fig = make(comp)
         paths.append(save_figure_atomic(fig, out_dir / name))
         plt.close(fig)

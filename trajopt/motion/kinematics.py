@@ -331,8 +331,9 @@ def speed_profile(
     traj: Trajectory, vehicle: str | Vehicle | None = None
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Times ``(M,)`` [s] and speeds ``(M,)`` [m/s] of the verdict's samples (for finite
-    differences the chords' midpoints)."""
-    fs = flight_samples(traj, vehicle)
+    differences the chords' midpoints); of the flight seen from above when it flies the
+    height."""
+    fs = flight_samples(horizontal(traj) if is_3d(traj) else traj, vehicle)
     order = np.argsort(fs.t_speed, kind="stable")
     return fs.t_speed[order], fs.speed[order]
 
@@ -341,8 +342,9 @@ def kinematic_profile(
     traj: Trajectory, vehicle: str | Vehicle | None = None
 ) -> dict[str, NDArray[np.float64]]:
     """Acceleration [m/s^2] and turn rate [deg/s] of the verdict's samples against time
-    (turn rate NaN where the speed is below ``TURN_MIN_SPEED``)."""
-    fs = flight_samples(traj, vehicle)
+    (turn rate NaN where the speed is below ``TURN_MIN_SPEED``; seen from above when the
+    flight flies the height)."""
+    fs = flight_samples(horizontal(traj) if is_3d(traj) else traj, vehicle)
     order = np.argsort(fs.t, kind="stable")
     turn = np.where(fs.moving, np.degrees(fs.turn), np.nan)
     return {"t": fs.t[order], "accel": fs.accel[order], "turn": turn[order]}

@@ -1,0 +1,29 @@
+"""A comparison with the height a decision: every row judged with its climb rate, the rows of
+methods without altitude refused, and the altitude-profile figure."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from problems import reference_scenario
+
+from trajopt.compare import compare
+from trajopt.compare.figures import plot
+
+ALT = {"min": 60, "max": 200, "vz_max": 5, "spacing": 20}
+
+
+@pytest.mark.slow
+def test_compare_judges_the_climb_and_draws_the_altitude_profile(tmp_path: Path) -> None:
+    comp = compare(reference_scenario(altitude=ALT), T=240.0,
+                   methods=["dp", "dp+bezier", "ipopt-warm"])  # fmt: skip
+    rows = {r["method"]: r for r in comp.records}
+    assert rows["ipopt-warm"]["status"] == "refused"
+    assert "methods that can: dp, mip" in comp.table()
+    for name in ("dp", "dp+bezier"):
+        within = comp.results[name].stats["kinematics"]["within"]
+        assert within["climb"] and within["heights"] and within["endpoint_heights"]
+    assert comp.best_within_limits()["method"] == "dp+bezier"  # the DP's corners break a_max
+    paths = plot(comp, tmp_path)
+    assert tmp_path / "altitude.png" in paths and (tmp_path / "altitude.png").stat().st_size > 0
