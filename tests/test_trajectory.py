@@ -38,7 +38,7 @@ def test_read_only() -> None:
 
 @pytest.mark.parametrize(
     ("points", "T"),
-    [(np.zeros((1, 2)), 8.0), (np.zeros((3, 3)), 8.0), (WP, 0.0), (WP, float("nan"))],
+    [(np.zeros((1, 2)), 8.0), (np.zeros((3, 4)), 8.0), (WP, 0.0), (WP, float("nan"))],
 )
 def test_rejects_bad_input(points: np.ndarray, T: float) -> None:
     with pytest.raises(ValueError):

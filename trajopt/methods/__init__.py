@@ -271,7 +271,7 @@ METHODS: dict[str, Method] = {
 
 
 #: The columns of :func:`support_matrix`: the constraint types, the kinds of objective, the
-#: most UAVs flown at once and the height as a decision.
+#: height as a decision and the most UAVs flown at once.
 SUPPORT_COLUMNS: tuple[str, ...] = (
     "no_fly",
     "min_rate",
@@ -279,8 +279,8 @@ SUPPORT_COLUMNS: tuple[str, ...] = (
     "energy_budget",
     "objectives",
     "energy_penalty",
-    "uavs",
     "altitude",
+    "uavs",
 )
 
 
@@ -297,8 +297,8 @@ def support_matrix() -> dict[str, dict[str, str]]:
             names.append("any smooth")
         row["objectives"] = ", ".join([*names, *sorted(m.capacity_objectives)])
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
-        row["uavs"] = "1" if m.max_uavs == 1 else f"1 to {m.max_uavs}"
         row["altitude"] = "yes" if m.altitude else "no"
+        row["uavs"] = "1" if m.max_uavs == 1 else f"1 to {m.max_uavs}"
         out[name] = row
     return out
 
