@@ -43,11 +43,11 @@ def test_a_users_fleet_method_is_named_among_those_that_can(
 
     monkeypatch.setitem(METHODS, "mine", Method("mine", hover, "a user's", max_uavs=3))
     sc = reference_scenario(uavs=TWO)
-    with pytest.raises(trajopt.TrajoptError, match=r"methods that can: dp, mine$"):
+    with pytest.raises(trajopt.TrajoptError, match=r"methods that can: dp, dp-coordinate, mine$"):
         trajopt.solve(sc, "sca", "pf", 240.0)
     three = reference_scenario(uavs=[*TWO, {"start": [500, 0], "destination": [500, 1000]}])
     with pytest.raises(
-        trajopt.TrajoptError, match=r"cannot honour 3 UAVs .*methods that can: mine$"
+        trajopt.TrajoptError, match=r"cannot honour 3 UAVs .*methods that can: dp-coordinate, mine$"
     ):
         trajopt.solve(three, "dp", "pf", 240.0)
     assert support_matrix()["mine"]["uavs"] == "1 to 3"
@@ -81,7 +81,7 @@ def test_cli_solves_a_fleet_file(tmp_path: Path, capsys: pytest.CaptureFixture[s
     # a method that flies one UAV: exit 2, one line naming the one that flies it
     assert main(["solve", str(scen), "--method", "ocp"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and err.endswith("methods that can: dp")
+    assert err.count("\n") == 0 and err.endswith("methods that can: dp, dp-coordinate")
 
 
 def test_a_joint_grid_too_large_is_refused_before_it_is_built() -> None:

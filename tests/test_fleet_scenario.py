@@ -150,7 +150,7 @@ def test_separation_zero_lets_two_uavs_share_a_start() -> None:
 ONE_UAV = sorted(name for name, m in trajopt.METHODS.items() if m.max_uavs == 1)
 
 
-def test_the_one_uav_methods_are_the_continuous_ones_and_the_mip() -> None:
+def test_the_one_uav_methods_are_these() -> None:
     assert ONE_UAV == ["ipopt", "mip", "ocp", "sca"]
 
 
@@ -160,7 +160,8 @@ def test_methods_for_one_uav_refuse_a_fleet_before_solving(name: str) -> None:
     with pytest.raises(trajopt.TrajoptError) as err:
         trajopt.solve(sc, name, "pf", 240.0)
     assert str(err.value) == (
-        f"method '{name}' cannot honour 2 UAVs (it flies at most 1); methods that can: dp"
+        f"method '{name}' cannot honour 2 UAVs (it flies at most 1); methods that can: "
+        "dp, dp-coordinate"
     )
 
 

@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from trajopt.model.scenario import Scenario
     from trajopt.problem.problem import Problem
 
-__all__ = ["JointGrid", "JointGridProblem", "joint_grid_problem"]
+__all__ = ["JointGrid", "JointGridProblem", "joint_grid_problem", "member_grids"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -201,6 +201,26 @@ def joint_grid_problem(problem: Problem, *, spacing: float | None = None) -> Joi
     Raises
     ------
     MissionError
+        As :func:`member_grids`.
+    """
+    sc = problem.scenario
+    grids, ends = member_grids(problem, spacing=spacing)
+    jg = JointGrid((grids[0], grids[1]), sc.separation)
+    rewards = _joint_rewards(problem, grids[0].nodes)
+    rewards.setflags(write=False)
+    start = (ends[0][0], ends[1][0])
+    destination = (ends[0][1], ends[1][1])
+    return JointGridProblem(jg, problem.n_steps, start, destination, rewards)
+
+
+def member_grids(
+    problem: Problem, *, spacing: float | None = None
+) -> tuple[tuple[Grid, ...], list[tuple[int, int]]]:
+    """Each UAV's grid (its own moves) and its start and destination nodes.
+
+    Raises
+    ------
+    MissionError
         If a UAV's start or destination is not a node, no move of a UAV fits in one step,
         or a UAV cannot reach its destination in ``N`` steps on its own (naming the UAV).
     """
@@ -219,12 +239,7 @@ def joint_grid_problem(problem: Problem, *, spacing: float | None = None) -> Joi
                 f"steps (it needs at least {need} steps, i.e. T >= {need * sc.delta:g} s)"
             )
         ends.append((a, b))
-    jg = JointGrid((grids[0], grids[1]), sc.separation)
-    rewards = _joint_rewards(problem, grids[0].nodes)
-    rewards.setflags(write=False)
-    start = (ends[0][0], ends[1][0])
-    destination = (ends[0][1], ends[1][1])
-    return JointGridProblem(jg, problem.n_steps, start, destination, rewards)
+    return grids, ends
 
 
 def _grid_of(u: int, member: Scenario, spacing: float | None) -> Grid:

@@ -17,6 +17,7 @@ from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 from trajopt.errors import TrajoptError, did_you_mean, lookup
+from trajopt.model.fleet import MAX_UAVS
 from trajopt.result import Solution
 
 if TYPE_CHECKING:
@@ -211,6 +212,15 @@ METHODS: dict[str, Method] = {
         max_uavs=2,
         on_grid=True,
         altitude=True,
+    ),
+    "dp-coordinate": Method(
+        "dp-coordinate",
+        "trajopt.methods.dp_coordinate:run_dp_coordinate",
+        "a heuristic for fleets of any size on the grid: coordinate descent of single-UAV "
+        "DPs, each against the others' fixed paths, kept apart as flown; no optimum",
+        objectives=None,
+        max_uavs=MAX_UAVS,
+        on_grid=True,
     ),
     "ipopt": Method(
         "ipopt",

@@ -1,0 +1,147 @@
+r"""The ``"dp-coordinate"`` method: a heuristic for fleets of any size, coordinate descent of
+single-UAV DPs, each against the others' fixed paths (docs/model.md, *Several UAVs*,
+*Coordinate descent*). It is no optimum: its status is :attr:`Status.FEASIBLE`.
+
+1. **Greedy start.** UAV 0 alone is the single-UAV DP; UAV ``k`` is then the DP of the fleet
+   ``0 .. k`` with UAVs ``0 .. k-1`` fixed (the others not flying yet), its moves that
+   come too close to them blocked (:mod:`trajopt.formulations.fleet_grid`).
+2. **Sweeps.** For ``u = 0 .. U-1`` in turn, UAV ``u``'s DP against every other UAV's fixed
+   path, the reward of each step that of the whole fleet with ``u`` at the node. The current
+   path of ``u`` is a path of that DP (the fleet kept the separation), so the DP's optimum
+   is at least the fleet's ``J``, and ``J`` never falls; a path is replaced only when the
+   DP gains beyond rounding (:data:`~trajopt.methods.steps.REFERENCE_RTOL`), so the sweeps
+   end, at the latest after ``max_sweeps``, at a point no single UAV can improve alone.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.formulations.fleet_grid import FixedOthersProblem, blocked_moves, fixed_others_rewards
+from trajopt.formulations.grid import Grid
+from trajopt.formulations.joint_grid import member_grids
+from trajopt.methods.dp import run_dp
+from trajopt.methods.steps import REFERENCE_RTOL, check_int, infeasible
+from trajopt.model.channel import channel_for
+from trajopt.model.fleet import fleet_of
+from trajopt.model.fleet_channel import FleetChannel
+from trajopt.problem.problem import Problem
+from trajopt.result import Solution
+from trajopt.solvers.dp_masked import NoMaskedPath, bellman_masked
+from trajopt.status import Status
+
+__all__ = ["HEURISTIC_NAME", "run_dp_coordinate"]
+
+#: The method's registry name (what the exact DP names when it refuses a fleet).
+HEURISTIC_NAME = "dp-coordinate"
+
+
+def _channel(problem: Problem, active: int) -> FleetChannel:
+    """The channel of the fleet's first ``active`` UAVs (a fleet of one for ``active = 1``)."""
+    sc = problem.scenario
+    if active == len(sc.uavs):
+        sub = sc
+    elif active >= 2:
+        sub = sc.replace(uavs=sc.uavs[:active])
+    else:
+        sub = fleet_of(sc).member(sc, 0)
+    ch = channel_for(sub)
+    return ch if isinstance(ch, FleetChannel) else FleetChannel(ch)
+
+
+def _best_path(
+    problem: Problem,
+    grid: Grid,
+    ends: tuple[int, int],
+    u: int,
+    paths: NDArray[np.float64],
+    active: int,
+) -> tuple[float, NDArray[np.float64]]:
+    """UAV ``u``'s DP against the fixed ``paths`` ``(N+1, active, 2)`` of the first
+    ``active`` UAVs (its own column not read): its value and waypoints."""
+    others = np.delete(paths[:, :active], u, axis=1)
+    sub = FixedOthersProblem(
+        grid=grid,
+        n_steps=problem.n_steps,
+        start=ends[0],
+        destination=ends[1],
+        rewards=fixed_others_rewards(
+            _channel(problem, active), problem.objective_fn, grid, u, others
+        ),
+        blocked=blocked_moves(grid, others, problem.scenario.separation),
+    )
+    sol = bellman_masked(sub)
+    return sol.value, sol.waypoints
+
+
+def run_dp_coordinate(
+    problem: Problem, *, spacing: float | None = None, max_sweeps: int = 10
+) -> Solution:
+    """Coordinate descent of single-UAV DPs for a fleet (the module's steps): waypoints
+    ``(N+1, U, 2)`` that keep the separation on every segment as flown, no optimum
+    (:attr:`Status.FEASIBLE`).
+
+    Parameters
+    ----------
+    spacing : float [m], optional
+        Grid spacing; default ``scenario.grid_spacing``.
+    max_sweeps : int
+        Most sweeps over the UAVs after the greedy start (each re-solves every UAV once).
+
+    Returns
+    -------
+    Solution
+        ``stats["heuristic_value"]`` (its ``J``), ``stats["history"]`` (``J`` after the
+        greedy start and after every sweep), ``stats["n_sweeps"]`` and
+        ``stats["converged"]`` (a sweep left every path as it was). :attr:`Status.INFEASIBLE`
+        when the greedy start finds no path for some UAV (which proves nothing of the
+        joint problem: the message says so). One UAV: the DP's own solution (exact).
+    """
+    max_sweeps = check_int("max_sweeps", max_sweeps, 0)
+    if not problem.scenario.uavs:  # one UAV: the descent is its DP, exactly
+        return run_dp(problem, spacing=spacing)
+    t0 = time.perf_counter()
+    grids, ends = member_grids(problem, spacing=spacing)
+    n_uav, n = len(grids), problem.n_steps
+    paths = np.zeros((n + 1, n_uav, 2))
+    t1 = time.perf_counter()
+    stats: dict[str, Any] = {
+        "n_nodes": grids[0].n_nodes,
+        "grid_spacing_m": grids[0].spacing,
+        "heuristic": "coordinate descent of single-UAV DPs",
+    }
+    value = -np.inf
+    for k in range(n_uav):
+        try:
+            value, paths[:, k] = _best_path(problem, grids[k], ends[k], k, paths, k + 1)
+        except NoMaskedPath:
+            reason = (
+                f"the greedy start found no path for UAV {k} clear of UAVs 0 to {k - 1} "
+                "(a heuristic: this does not prove the fleet's problem infeasible)"
+            )
+            return infeasible(reason, t1 - t0, t1, stats)
+    history = [value]
+    converged = False
+    sweeps = 0
+    while sweeps < max_sweeps and not converged:
+        sweeps += 1
+        converged = True
+        for u in range(n_uav):
+            gained, wp = _best_path(problem, grids[u], ends[u], u, paths, n_uav)
+            if gained > value + REFERENCE_RTOL * abs(value):
+                value, paths[:, u], converged = gained, wp, False
+        history.append(value)
+    stats.update(heuristic_value=value, history=history, n_sweeps=sweeps, converged=converged)
+    return Solution(
+        status=Status.FEASIBLE,
+        waypoints=paths,
+        raw_status="coordinate-descent",
+        build_time=t1 - t0,
+        solve_time=time.perf_counter() - t1,
+        message=f"{HEURISTIC_NAME}: a heuristic (coordinate descent), no optimum",
+        stats=stats,
+    )
