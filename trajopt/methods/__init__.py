@@ -234,6 +234,7 @@ METHODS: dict[str, Method] = {
         objectives=frozenset({"pf", "sum", "p5", "weighted_pf"}),
         energy_penalty=True,
         smooth_objectives=True,
+        max_uavs=MAX_UAVS,
     ),
     "ocp": Method(
         "ocp",

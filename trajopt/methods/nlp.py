@@ -313,6 +313,9 @@ def run_ipopt(
         where there is no start point or no grid); ``stats["dp_value"]`` and
         ``stats["gain_over_reference"]`` when started from the DP.
     """
+    if problem.scenario.uavs:
+        return _fleet(problem, warm_start, betas, max_iter, tol, kinematic, solver,
+                      transcription, first_init, verbose, solver_options)  # fmt: skip
     clock = Clock()
     opts = _check(
         problem, betas=betas, max_iter=max_iter, tol=tol, kinematic=kinematic, solver=solver,
@@ -340,6 +343,28 @@ def run_ipopt(
         message=message,
         stats=stats,
     )
+
+
+def _fleet(
+    problem: Problem, warm_start: Any, betas: Any, max_iter: Any, tol: Any, kinematic: Any,
+    solver: str, transcription: str, first_init: str, verbose: Any, solver_options: Any,
+) -> Solution:  # fmt: skip
+    """A fleet's run (:func:`~trajopt.methods.fleet_nlp.run_ipopt_fleet`), refusing the
+    options it does not take."""
+    from trajopt.methods.fleet_nlp import run_ipopt_fleet
+
+    for name, value, default in (("kinematic", kinematic, False),
+                                 ("transcription", transcription, "direct"),
+                                 ("first_init", first_init, "ipopt")):  # fmt: skip
+        if value != default:
+            raise TrajoptError(
+                f"{name} = {value!r} is an option of one UAV's NLP; a fleet's takes "
+                f"{name} = {default!r}"
+            )
+    return run_ipopt_fleet(
+        problem, warm_start=warm_start, betas=betas, max_iter=max_iter, tol=tol, solver=solver,
+        verbose=verbose, solver_options=solver_options,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
