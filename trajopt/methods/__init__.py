@@ -277,6 +277,7 @@ METHODS: dict[str, Method] = {
         constraints=frozenset({"no_fly", "min_rate", "max_path_length", "energy_budget"}),
         objectives=frozenset({"pf", "sum", "p5"}),
         energy_penalty=True,
+        max_uavs=MAX_UAVS,
     ),
 }
 

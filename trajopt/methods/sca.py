@@ -107,6 +107,7 @@ from trajopt.methods.trust_region import (
     RADIUS_TOL_M,
     converged,
     next_radius,
+    repair_step,
     run_counts,
     run_status,
     step_verdict,
@@ -129,7 +130,7 @@ from trajopt.status import Status
 __all__ = ["ACCEPTANCE", "ETA", "FORMULATIONS", "RADIUS_TOL_M", "SCAOptions", "run_sca"]
 
 #: Relative margin of the subproblem's speed cones, above the conic tolerance, so that a
-#: step rarely needs :func:`_repair` to meet the limit itself (which holds exactly).
+#: step rarely needs :func:`repair_step` to meet the limit itself (which holds exactly).
 STEP_MARGIN = 1e-8
 #: Formulations of ``formulation=``: the waypoints at the DP's step, or the
 #: double-integrator OCP (:mod:`trajopt.methods.sca_ocp`).
@@ -155,25 +156,6 @@ class _State:
     side: SidePoint | None = None
     merit: float = 0.0
     restore: bool = False
-
-
-def _repair(center: NDArray, step: NDArray, max_step: float) -> float:
-    r"""Largest ``s <= 1`` with ``|(c + s d)_{i+1} - (c + s d)_i| <= max_step`` for all ``i``.
-
-    The solver meets the cones to its tolerance only; ``c`` is feasible and the set is
-    convex, so the point ``c + s d`` on the step is, for the root ``s`` of
-    ``|a + s b|^2 = max_step^2`` (``a`` the centre's, ``b`` the step's increments).
-    """
-    a, b = np.diff(center, axis=0), np.diff(step, axis=0)
-    aa, ab, bb = (a * a).sum(1), (a * b).sum(1), (b * b).sum(1)
-    lim = max_step**2
-    over = (aa + 2 * ab + bb > lim) & (bb > 0)
-    if not np.any(over):
-        return 1.0
-    aa, ab, bb = aa[over], ab[over], bb[over]
-    disc = np.maximum(ab * ab - bb * (aa - lim), 0.0)
-    s = (-ab + np.sqrt(disc)) / bb
-    return float(np.clip(np.min(s) * (1.0 - 1e-12), 0.0, 1.0))
 
 
 class _Runner:
@@ -343,7 +325,7 @@ class _Runner:
             return None
         d = np.zeros_like(st.wp)
         d[1:-1] = vals[0]
-        s = _repair(st.wp, d, self.max_step)
+        s = repair_step(st.wp, d, self.max_step)
         e = None
         if len(vals) > 1 and st.side is not None:  # the energy model along the pulled-back step
             e = st.side.energy + s * (float(vals[1]) - st.side.energy)
@@ -524,6 +506,9 @@ def run_sca(
         or an energy penalty with ``formulation="ocp"``, or an energy penalty on another
         objective than pf, sum or p5.
     """
+    if problem.scenario.uavs:
+        return _fleet(problem, warm_start, model, acceptance, betas, max_iter, tol,
+                      trust_radius, solver, formulation, h, solver_options)  # fmt: skip
     clock = Clock()
     opts = _check(
         problem, model=model, acceptance=acceptance, betas=betas, max_iter=max_iter, tol=tol,
@@ -554,6 +539,30 @@ def run_sca(
         if run.best is not None:
             stages, done = _stages(run, opts)
     return clock.solution(**_report(run, start, stages, done, opts))
+
+
+def _fleet(
+    problem: Problem, warm_start: Any, model: str, acceptance: str, betas: Any, max_iter: Any,
+    tol: Any, trust_radius: Any, solver: str, formulation: str, h: Any, solver_options: Any,
+) -> Solution:  # fmt: skip
+    """A fleet's run (:func:`~trajopt.methods.fleet_sca.run_sca_fleet`), refusing the
+    options it does not take."""
+    from trajopt.methods.fleet_sca import FLEET_MODELS, run_sca_fleet
+
+    for name, value, allowed in (("model", model, FLEET_MODELS),
+                                 ("acceptance", acceptance, ("exact",)),
+                                 ("formulation", formulation, ("waypoints",)),
+                                 ("h", h, (None,)),
+                                 ("solver_options", solver_options, (None,))):  # fmt: skip
+        if value not in allowed:
+            raise TrajoptError(
+                f"{name} = {value!r} is not an option of a fleet's SCA; it takes {name} in "
+                f"{', '.join(map(repr, allowed))}"
+            )
+    return run_sca_fleet(
+        problem, warm_start=warm_start, model=model, betas=betas, max_iter=max_iter, tol=tol,
+        trust_radius=trust_radius, solver=solver,
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from trajopt.status import Status
 
 __all__ = [
@@ -32,6 +35,7 @@ __all__ = [
     "converged",
     "next_radius",
     "not_below",
+    "repair_step",
     "run_counts",
     "run_status",
     "step_verdict",
@@ -141,3 +145,22 @@ def run_status(
         note = f"stopped at the iteration cap max_iter={max_iter} before converging"
         return Status.USER_LIMIT, "max_iter", [note]
     return Status.OPTIMAL, "converged", []
+
+
+def repair_step(center: NDArray, step: NDArray, max_step: float) -> float:
+    r"""Largest ``s <= 1`` with ``|(c + s d)_{i+1} - (c + s d)_i| <= max_step`` for all ``i``.
+
+    The solver meets the cones to its tolerance only; ``c`` is feasible and the set is
+    convex, so the point ``c + s d`` on the step is, for the root ``s`` of
+    ``|a + s b|^2 = max_step^2`` (``a`` the centre's, ``b`` the step's increments).
+    """
+    a, b = np.diff(center, axis=0), np.diff(step, axis=0)
+    aa, ab, bb = (a * a).sum(1), (a * b).sum(1), (b * b).sum(1)
+    lim = max_step**2
+    over = (aa + 2 * ab + bb > lim) & (bb > 0)
+    if not np.any(over):
+        return 1.0
+    aa, ab, bb = aa[over], ab[over], bb[over]
+    disc = np.maximum(ab * ab - bb * (aa - lim), 0.0)
+    s = (-ab + np.sqrt(disc)) / bb
+    return float(np.clip(np.min(s) * (1.0 - 1e-12), 0.0, 1.0))

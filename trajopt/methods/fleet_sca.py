@@ -1,0 +1,192 @@
+r"""The ``"sca"`` method for a fleet: successive convexification of the fleet's waypoint
+problem (:mod:`trajopt.formulations.fleet_sca`), by the one-UAV SCA's trust-region rules
+(:mod:`trajopt.methods.trust_region`).
+
+From the grid start (:func:`~trajopt.methods.fleet_start.resolve_fleet_start`, which must
+keep the separation: the restriction is built about a point that keeps it), for each
+``beta`` of the continuation: the gradient of the fleet's smoothed objective (the fleet
+NLP's stage functions, :func:`~trajopt.formulations.fleet_nlp.fleet_stage_function`) at the
+incumbent, one convex subproblem, the ratio of actual to predicted smoothed gain, and the
+exact filter: a step is accepted only if its exact ``J`` is not below the incumbent's and the
+separation holds as flown. The accepted iterates rise in the exact ``J``: the answer is never
+below its start.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from trajopt.formulations.fleet_nlp import fleet_stage_function
+from trajopt.formulations.fleet_sca import SUB_INTERVALS, fleet_subproblem, separation_planes
+from trajopt.formulations.sca import nsd_factor
+from trajopt.formulations.smoothing import DEFAULT_BETAS
+from trajopt.formulations.surrogates import smooth_objective
+from trajopt.formulations.waypoints import MAP_MODE
+from trajopt.methods.fleet_nlp import fleet_stage_verdict
+from trajopt.methods.fleet_start import resolve_fleet_start
+from trajopt.methods.steps import Clock, check_betas, check_int, check_positive, gain
+from trajopt.methods.trust_region import (
+    CONIC_TOL,
+    converged,
+    next_radius,
+    repair_step,
+    run_counts,
+    run_status,
+    step_verdict,
+)
+from trajopt.model.fleet import fleet_of
+from trajopt.problem.problem import Problem
+from trajopt.result import Solution
+from trajopt.solvers.conic import get_conic_solver, solve_conic
+from trajopt.status import SOLUTION_PRESENT, Status
+
+__all__ = ["FLEET_MODELS", "run_sca_fleet"]
+
+#: The objective models of a fleet's subproblem (:func:`fleet_subproblem`).
+FLEET_MODELS = ("first", "second")
+
+
+class _Fleet:
+    """The smoothed objective's value and gradient at fleet waypoints, and one subproblem."""
+
+    def __init__(self, problem: Problem, solver: str, model: str) -> None:
+        sc = problem.step_scenario
+        self.problem, self.n, self.fleet = problem, problem.n_steps, fleet_of(sc)
+        fns = fleet_stage_function(sc, smooth_objective(problem.objective_fn))
+        self.second = model == "second"
+        self._fn = (fns.hessian if self.second else fns.gradient).map(self.n, MAP_MODE)
+        self.sub = fleet_subproblem(self.n, self.fleet.n, model)
+        self.solver = get_conic_solver(solver)
+        self.sep_km = sc.separation / 1000.0
+        self.max_step_km = self.fleet.v_max * sc.delta / 1000.0
+        self.square_km = tuple(v / 1000.0 for v in sc.flight_square)
+
+    def model(self, wp_m: NDArray[np.float64], beta: float) -> tuple[float, Any]:
+        """``(sum_i C~, (g, L))`` at the waypoints: ``g`` ``(N-1, U, 2)`` the gradient per km,
+        ``L`` ``(N-1, 2U, 2U)`` the factors of each step's NSD Hessian (None: first model)."""
+        cols = (wp_m[:-1] / 1000.0).reshape(self.n, -1).T
+        out = self._fn(cols, beta)
+        value, grad = np.asarray(out[0]), np.asarray(out[1])
+        g = grad.T.reshape(self.n, self.fleet.n, 2)[1:]
+        factor = None
+        if self.second:
+            w = 2 * self.fleet.n
+            hess = np.asarray(out[2]).reshape(w, self.n, w).transpose(1, 0, 2)[1:]
+            factor = nsd_factor(hess)
+        return float(np.sum(value)), (g, factor)
+
+    def predicted(self, local: Any, d_m: NDArray[np.float64]) -> float:
+        """The model's gain of the step ``d_m`` ``(N-1, U, 2)`` [m]."""
+        g, factor = local
+        x = d_m.reshape(d_m.shape[0], -1) / 1000.0
+        pred = float(np.sum(g.reshape(x.shape) * x))
+        if factor is not None:
+            pred -= float(np.sum(np.einsum("ikl,ik->il", factor, x) ** 2))
+        return pred
+
+    def step(self, wp_m: NDArray[np.float64], local: Any, radius_m: float) -> Any:
+        """The subproblem's solve about ``wp_m``: its outcome and the step ``(N-1, U, 2)``
+        [m] (None without a solution)."""
+        sub, km = self.sub, wp_m / 1000.0
+        grad, factor = local
+        values: dict[str, Any] = {"radius": radius_m / 1000.0, "lo": self.square_km[0],
+                                  "hi": self.square_km[1]}  # fmt: skip
+        for u in range(self.fleet.n):
+            values.update({f"center_{u}": km[1:-1, u], f"grad_{u}": grad[:, u],
+                           f"start_{u}": km[0, u], f"destination_{u}": km[-1, u],
+                           f"max_step_{u}": float(self.max_step_km[u])})  # fmt: skip
+        if factor is not None:
+            values.update({f"factor_{i}": factor[i].T for i in range(factor.shape[0])})
+        floor = self.sep_km
+        for a in range(self.fleet.n):
+            for b in range(a + 1, self.fleet.n):
+                nrm, off0, off1 = separation_planes(km[:, a] - km[:, b], SUB_INTERVALS)
+                values.update({f"n_{a}_{b}": nrm, f"off0_{a}_{b}": off0, f"off1_{a}_{b}": off1})
+                floor = min(floor, float(off0.min()), float(off1.min()))
+        values["sep"] = max(0.0, floor)  # the start's float dust: never above where it is
+        with sub.lock:
+            sub.set(values)
+            out = solve_conic(sub.problem, self.solver, tol=CONIC_TOL)
+            if out.status not in SOLUTION_PRESENT or sub.steps[0].value is None:
+                return out, None
+            d = np.stack([np.asarray(s.value) for s in sub.steps], axis=1) * 1000.0
+        # the cones hold to the solver's tolerance: pull the step back onto every UAV's
+        full = np.zeros_like(wp_m)
+        full[1:-1] = d
+        shrink = min(repair_step(wp_m[:, u], full[:, u], 1000.0 * float(self.max_step_km[u]))
+                     for u in range(self.fleet.n))  # fmt: skip
+        return out, d * shrink
+
+
+def run_sca_fleet(
+    problem: Problem,
+    *,
+    warm_start: Any = "dp",
+    model: str = "second",
+    betas: Sequence[float] | None = None,
+    max_iter: int = 300,
+    tol: float = 1e-7,
+    trust_radius: float = 50.0,
+    solver: str = "CLARABEL",
+) -> Solution:
+    """SCA of a fleet (the module's steps); see :func:`~trajopt.methods.sca.run_sca`."""
+    clock = Clock()
+    smooth = smooth_objective(problem.objective_fn)
+    schedule = check_betas(betas, smooth.schedule if smooth.schedule in DEFAULT_BETAS else "pf")
+    max_iter, tol = check_int("max_iter", max_iter, 1), check_positive("tol", tol)
+    radius0 = check_positive("trust_radius", trust_radius)
+    with clock.build():
+        run = _Fleet(problem, solver, model)
+    start = resolve_fleet_start(problem, warm_start)
+    if start.reference is None:
+        return clock.solution(
+            status=Status.SOLVER_ERROR, raw_status="start", stats=dict(start.stats),
+            message=f"the fleet's SCA linearises the separation about its start, and the "
+            f"start {start.name!r} does not keep it (or the speed limits) as flown",
+        )  # fmt: skip
+    wp, best = np.array(start.waypoints), float(start.reference)
+    history: list[dict[str, Any]] = []
+    failure, iterations, conic_time, done = None, 0, 0.0, False
+    for beta in schedule:
+        radius, done = radius0, False
+        value, local = run.model(wp, beta)
+        while iterations < max_iter and not done:
+            iterations += 1
+            out, d = run.step(wp, local, radius)
+            conic_time += out.time
+            if d is None:
+                failure = (out.status, out.raw_status)
+                break
+            cand = wp.copy()
+            cand[1:-1] += d
+            pred = run.predicted(local, d)
+            cand_value, cand_local = run.model(cand, beta)
+            rho = (cand_value - value) / pred if pred > 0 else -math.inf
+            exact, kept = fleet_stage_verdict(problem, cand)
+            why = step_verdict(pred, rho, exact if kept else None, best)
+            history.append({"beta": beta, "exact": exact, "best": max(best, exact) if why is None
+                            else best, "predicted": pred, "rho": rho, "radius_m": radius,
+                            "accepted": why is None, "rejected_by": why})  # fmt: skip
+            if why is None:
+                wp, best, value, local = cand, exact, cand_value, cand_local
+            step = float(np.max(np.abs(d))) if d.size else 0.0
+            radius = next_radius(rho, radius, 8 * radius0, why, step)
+            done = converged(pred, value, tol, radius)
+        if failure:
+            break
+    status, raw, notes = run_status(failure, True, iterations, max_iter, done)
+    stats = {
+        "start": start.name, **start.stats, "model": model, "betas": list(schedule),
+        "history": history,
+        "objective_exact": best, "gain_over_start": gain(best, start.reference),
+        "sub_intervals": SUB_INTERVALS, **run_counts(history, iterations, conic_time),
+    }  # fmt: skip
+    return clock.solution(
+        status=status, waypoints=wp, raw_status=raw, iterations=iterations,
+        message="; ".join(notes), stats=stats,
+    )  # fmt: skip
