@@ -260,9 +260,10 @@ def test_three_uavs_are_refused_with_the_reason() -> None:
 def test_a_fleet_with_side_constraints_is_refused() -> None:
     sc = reference_scenario(uavs=THREE[:2])
     with pytest.raises(
-        trajopt.TrajoptError, match=r"no_fly\(.*\) with several UAVs; methods that can: none"
+        trajopt.TrajoptError,
+        match=r"max_path_length\(.*\) with several UAVs; methods that can: none",
     ):
-        trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.NoFly((500, 500), 100)])
+        trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
 
 
 def test_a_uav_off_the_grid_or_out_of_reach_is_named() -> None:

@@ -28,8 +28,9 @@ from trajopt.util.limits import EVAL_CHUNK_ELEMENTS
 if TYPE_CHECKING:
     from trajopt.model.fleet_channel import FleetChannel
     from trajopt.problem.objectives import Objective
+    from trajopt.problem.problem import Problem
 
-__all__ = ["FixedOthersProblem", "blocked_moves", "fixed_others_rewards"]
+__all__ = ["FixedOthersProblem", "blocked_moves", "fixed_others_rewards", "zone_mask"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,3 +133,19 @@ def blocked_moves(
         a_all = np.concatenate(bad_a) if bad_a else np.empty(0, dtype=np.intp)
         out.append((g_all.astype(np.intp), a_all.astype(np.intp)))
     return tuple(out)
+
+
+def zone_mask(
+    problem: Problem, grid: Grid
+) -> tuple[NDArray[np.bool_], NDArray[np.intp], NDArray[np.intp]]:
+    """What the problem's no-fly zones take from one UAV's grid (every UAV keeps out of
+    every zone): the nodes allowed ``(G,)`` and the moves ``(g, a)`` whose segments enter a
+    zone between two allowed nodes (the zones' own grid forms)."""
+    ok = np.ones(grid.n_nodes, dtype=bool)
+    gs, acts = [np.empty(0, dtype=np.intp)], [np.empty(0, dtype=np.intp)]
+    for c in problem.constraints:
+        mask = c.grid_form(problem, grid)
+        ok &= mask.node_allowed
+        gs.append(mask.blocked_from)
+        acts.append(mask.blocked_action)
+    return ok, np.concatenate(gs).astype(np.intp), np.concatenate(acts).astype(np.intp)

@@ -36,10 +36,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations.fleet_soft import fleet_link
+from trajopt.formulations.smooth_side import SideRows, WaypointContext, side_rows
 from trajopt.formulations.surrogates import SmoothObjective, StageFunctions, function_name
 from trajopt.formulations.waypoints import G_MARGIN, MAP_MODE
 from trajopt.model.fleet import fleet_of
 from trajopt.model.scenario import Scenario
+from trajopt.problem.constraints.base import Constraint
 from trajopt.util.caches import cached
 
 __all__ = ["SEPARATION_SAMPLES", "FleetProgramme", "fleet_programme", "fleet_stage_function"]
@@ -103,6 +105,8 @@ class FleetProgramme:
     n_x: int
     n_g: int
     n_speed: int
+    side_lb: NDArray[np.float64]
+    side_ub: NDArray[np.float64]
     obj_scale: float
     f_fun: ca.Function
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
@@ -140,8 +144,7 @@ class FleetProgramme:
                 np.maximum(lbx, c - radius_m / 1000.0),
                 np.minimum(ubx, c + radius_m / 1000.0),
             )
-        return {"lbx": lbx, "ubx": ubx, "lbg": np.full(self.n_g, -np.inf),
-                "ubg": np.full(self.n_g, -G_MARGIN)}  # fmt: skip
+        return {"lbx": lbx, "ubx": ubx, "lbg": self.side_lb, "ubg": self.side_ub}
 
     def params(self, beta: float) -> NDArray[np.float64]:
         """``p`` of one stage."""
@@ -152,11 +155,16 @@ class FleetProgramme:
         return -float(self.f_fun(np.asarray(x, float), np.asarray(p, float))) * self.obj_scale
 
 
-@cached(16, "per (scenario, N, objective): the fleet programmes in use")
-def fleet_programme(sc: Scenario, n: int, smooth: SmoothObjective) -> FleetProgramme:
+@cached(16, "per (scenario, N, objective, zones): the fleet programmes in use")
+def fleet_programme(
+    sc: Scenario, n: int, smooth: SmoothObjective, constraints: tuple[Constraint, ...] = ()
+) -> FleetProgramme:
     """The cached :class:`FleetProgramme` of one structure (the module's NLP), with its
     derivatives written for the solver: the per-step gradient and Hessian mapped over the
-    steps and placed block-diagonally, the rows' Jacobian and Hessian in SX (polynomials)."""
+    steps and placed block-diagonally, the rows' Jacobian and Hessian in SX (polynomials).
+    ``constraints`` (no-fly zones) hold for every UAV: each UAV's rows are the one-UAV
+    transcription's (:func:`~trajopt.formulations.smooth_side.side_rows`, sub-node points
+    with their margin) on its own positions."""
     fleet = fleet_of(sc)
     width = 2 * fleet.n
     x = ca.MX.sym("x", width * (n - 1))
@@ -172,8 +180,14 @@ def fleet_programme(sc: Scenario, n: int, smooth: SmoothObjective) -> FleetProgr
     hess_f = ca.MX(_blocks(n, width), ca.vec(hess))[width:-width, width:-width] * (-1.0 / scale)
     rows, rows_hess = _rows(sc, fleet.v_max, n, width)
     g, jac_g = rows(x)
+    n_rows = int(g.numel())
+    side = _side(sc, fleet.v_max, n, pos, x, p, constraints)
+    side_g = ca.vertcat(*(s.g for s in side)) if side else ca.MX(0, 1)
+    g, jac_g = ca.vertcat(g, side_g), ca.vertcat(jac_g, ca.jacobian(side_g, x))
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
-    hess_l = lam_f * hess_f + rows_hess(x, lam_g)
+    hess_l = lam_f * hess_f + rows_hess(x, lam_g[:n_rows])
+    if side:
+        hess_l = hess_l + ca.hessian(ca.dot(lam_g[n_rows:], side_g), x)[0]
     derivatives = {
         "grad_f": ca.Function("fleet_grad_f", [x, p], [-ca.sum2(c) / scale, grad_f]),
         "hess_lag": ca.Function("fleet_hess_l", [x, p, lam_f, lam_g], [ca.triu(hess_l)]),
@@ -188,9 +202,35 @@ def fleet_programme(sc: Scenario, n: int, smooth: SmoothObjective) -> FleetProgr
         n_x=int(x.numel()),
         n_g=int(g.numel()),
         n_speed=fleet.n * n,
+        side_lb=np.concatenate([np.full(n_rows, -np.inf), *(s.lb for s in side)]),
+        side_ub=np.concatenate([np.full(n_rows, -G_MARGIN), *(s.ub for s in side)]),
         obj_scale=scale,
         f_fun=ca.Function("f_fleet", [x, p], [f]),
     )
+
+
+def _side(
+    sc: Scenario, v_max: NDArray[np.float64], n: int, pos: Any, x: Any, p: Any,
+    constraints: tuple[Constraint, ...],
+) -> list[SideRows]:  # fmt: skip
+    """Each UAV's rows of ``constraints`` on its own positions (none without any)."""
+    if not constraints:
+        return []
+    x_line = np.concatenate([np.linspace(s, d, n + 1)[1:-1] for s, d in
+                             zip(fleet_of(sc).starts, fleet_of(sc).destinations, strict=True)],
+                            axis=1).ravel() / 1000.0  # fmt: skip
+
+    def no_capacities() -> Any:
+        raise TrajoptError("the fleet's NLP holds no capacity floors")
+
+    out = []
+    for u, v in enumerate(v_max):
+        own = pos[2 * u : 2 * u + 2, :]
+        ctx = WaypointContext(pos_km=own, steps_km=own[:, 1:] - own[:, :-1],
+                              step_m=float(v) * sc.delta, dt=sc.delta, n_ue=sc.n_ue,
+                              capacities=no_capacities)  # fmt: skip
+        out.append(side_rows(ctx, constraints, x, [p], x_line, G_MARGIN))
+    return out
 
 
 def _blocks(n: int, d: int) -> ca.Sparsity:

@@ -26,6 +26,7 @@ first): the DP's ties follow it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -182,6 +183,10 @@ class JointGridProblem:
         Each UAV's node.
     rewards : (G^2,)
         ``C`` at every joint state ``s = g_0 G + g_1``.
+    off_states : (L,) int
+        The joint states a UAV's node of which lies in a no-fly zone (no path visits them).
+    off_moves : tuple of (B_j,) int, one per joint move
+        The states from which joint move ``j`` flies a UAV's segment into a zone.
     """
 
     grid: JointGrid
@@ -189,6 +194,8 @@ class JointGridProblem:
     start: tuple[int, int]
     destination: tuple[int, int]
     rewards: NDArray[np.float64]
+    off_states: NDArray[np.intp] = field(default_factory=lambda: np.empty(0, dtype=np.intp))
+    off_moves: tuple[NDArray[np.intp], ...] = ()
 
     def state(self, g0: int, g1: int) -> int:
         """The joint state of UAV 0 at node ``g0`` and UAV 1 at ``g1``."""
@@ -210,7 +217,31 @@ def joint_grid_problem(problem: Problem, *, spacing: float | None = None) -> Joi
     rewards.setflags(write=False)
     start = (ends[0][0], ends[1][0])
     destination = (ends[0][1], ends[1][1])
-    return JointGridProblem(jg, problem.n_steps, start, destination, rewards)
+    jp = JointGridProblem(jg, problem.n_steps, start, destination, rewards)
+    return _with_zones(problem, jp) if problem.constraints else jp
+
+
+def _with_zones(problem: Problem, jp: JointGridProblem) -> JointGridProblem:
+    """``jp`` with the no-fly zones of ``problem`` for both UAVs: the joint states with a
+    node inside one, and per joint move the states from which a UAV's segment enters one
+    (each UAV's grid form, :func:`~trajopt.formulations.fleet_grid.zone_mask`)."""
+    from trajopt.formulations.fleet_grid import zone_mask
+
+    g0, g1 = jp.grid.grids
+    n_g = g0.n_nodes
+    every = np.arange(n_g)
+    (ok0, b0, a0), (ok1, b1, a1) = zone_mask(problem, g0), zone_mask(problem, g1)
+    off = np.union1d(np.flatnonzero(~ok0)[:, None] * n_g + every, every[:, None] * n_g
+                     + np.flatnonzero(~ok1)).astype(np.intp)  # fmt: skip
+    n_a1 = g1.n_actions
+    moves = []
+    for j in range(jp.grid.n_moves):
+        i0, i1 = divmod(j, n_a1)
+        tails0 = b0[a0 == i0]
+        tails1 = b1[a1 == i1]
+        states = np.union1d(tails0[:, None] * n_g + every, every[:, None] * n_g + tails1)
+        moves.append(states.astype(np.intp))
+    return dataclasses.replace(jp, off_states=off, off_moves=tuple(moves))
 
 
 def member_grids(

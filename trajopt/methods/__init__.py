@@ -60,6 +60,9 @@ class Method:
     max_uavs : int
         The most UAVs it flies at once (1: the one-UAV form only; docs/model.md, *Several
         UAVs*).
+    fleet_constraints : frozenset of str
+        The constraint types it honours for every UAV of a fleet (a fleet's no-fly zones
+        hold for all its UAVs).
     on_grid : bool
         Whether it solves on the DP grid, and so needs ``T`` a whole multiple of ``delta``
         (its moves are the grid's in one ``delta``) and the start and destination on its
@@ -90,6 +93,7 @@ class Method:
     energy_penalty: bool = False
     smooth_objectives: bool = False
     max_uavs: int = 1
+    fleet_constraints: frozenset[str] = frozenset()
     on_grid: bool = False
     altitude: bool = False
     capacity_objectives: frozenset[str] = frozenset()
@@ -145,8 +149,9 @@ class Method:
             if not obj.additive:
                 return f"the objective {obj.name!r} with altitude"
 
-        if n_uavs > 1 and problem.constraints:  # no method holds them for a fleet yet
-            return f"the constraint {problem.constraints[0].label()} with several UAVs"
+        for c in problem.constraints if n_uavs > 1 else ():
+            if c.type not in self.fleet_constraints:
+                return f"the constraint {c.label()} with several UAVs"
         if n_uavs > 1 and obj.energy_weight:
             return f"the energy-penalised objective {obj.name!r} with several UAVs"
         if obj.energy_weight and not self.energy_penalty:
@@ -210,6 +215,7 @@ METHODS: dict[str, Method] = {
         objectives=None,
         energy_penalty=True,
         max_uavs=2,
+        fleet_constraints=frozenset({"no_fly"}),
         on_grid=True,
         altitude=True,
     ),
@@ -217,9 +223,12 @@ METHODS: dict[str, Method] = {
         "dp-coordinate",
         "trajopt.methods.dp_coordinate:run_dp_coordinate",
         "a heuristic for fleets of any size on the grid: coordinate descent of single-UAV "
-        "DPs, each against the others' fixed paths, kept apart as flown; no optimum",
+        "DPs, each against the others' fixed paths, kept apart and out of no-fly zones as "
+        "flown; no optimum",
+        constraints=frozenset({"no_fly"}),
         objectives=None,
         max_uavs=MAX_UAVS,
+        fleet_constraints=frozenset({"no_fly"}),
         on_grid=True,
     ),
     "ipopt": Method(
@@ -235,6 +244,7 @@ METHODS: dict[str, Method] = {
         energy_penalty=True,
         smooth_objectives=True,
         max_uavs=MAX_UAVS,
+        fleet_constraints=frozenset({"no_fly"}),
     ),
     "ocp": Method(
         "ocp",

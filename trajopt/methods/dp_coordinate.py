@@ -21,7 +21,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.formulations.fleet_grid import FixedOthersProblem, blocked_moves, fixed_others_rewards
+from trajopt.formulations.fleet_grid import (
+    FixedOthersProblem,
+    blocked_moves,
+    fixed_others_rewards,
+    zone_mask,
+)
 from trajopt.formulations.grid import Grid
 from trajopt.formulations.joint_grid import member_grids
 from trajopt.methods.dp import run_dp
@@ -64,15 +69,20 @@ def _best_path(
     """UAV ``u``'s DP against the fixed ``paths`` ``(N+1, active, 2)`` of the first
     ``active`` UAVs (its own column not read): its value and waypoints."""
     others = np.delete(paths[:, :active], u, axis=1)
+    rewards = fixed_others_rewards(_channel(problem, active), problem.objective_fn, grid, u, others)
+    blocked = blocked_moves(grid, others, problem.scenario.separation)
+    if problem.constraints:  # the no-fly zones: nodes lost, moves blocked at every step
+        ok, zone_g, zone_a = zone_mask(problem, grid)
+        rewards[:, ~ok] = -np.inf
+        blocked = tuple((np.concatenate([g, zone_g]), np.concatenate([a, zone_a]))
+                        for g, a in blocked)  # fmt: skip
     sub = FixedOthersProblem(
         grid=grid,
         n_steps=problem.n_steps,
         start=ends[0],
         destination=ends[1],
-        rewards=fixed_others_rewards(
-            _channel(problem, active), problem.objective_fn, grid, u, others
-        ),
-        blocked=blocked_moves(grid, others, problem.scenario.separation),
+        rewards=rewards,
+        blocked=blocked,
     )
     sol = bellman_masked(sub)
     return sol.value, sol.waypoints
@@ -119,9 +129,11 @@ def run_dp_coordinate(
         try:
             value, paths[:, k] = _best_path(problem, grids[k], ends[k], k, paths, k + 1)
         except NoMaskedPath:
+            clear = {0: "", 1: " clear of UAV 0"}.get(k, f" clear of UAVs 0 to {k - 1}")
+            zones = " and of the no-fly zones" if problem.constraints else ""
             reason = (
-                f"the greedy start found no path for UAV {k} clear of UAVs 0 to {k - 1} "
-                "(a heuristic: this does not prove the fleet's problem infeasible)"
+                f"the greedy start found no path for UAV {k}{clear}{zones} (a heuristic: "
+                "this does not prove the fleet's problem infeasible)"
             )
             return infeasible(reason, t1 - t0, t1, stats)
     history = [value]

@@ -35,12 +35,14 @@ from trajopt.methods.fleet_start import resolve_fleet_start
 from trajopt.methods.starts import Start
 from trajopt.methods.steps import (
     Clock,
+    broken,
     check_betas,
     check_bool,
     check_int,
     check_positive,
     exact_objective,
     gain,
+    side_verdicts,
     start_record,
     violation,
 )
@@ -55,10 +57,13 @@ from trajopt.status import SOLUTION_PRESENT, Status
 __all__ = ["fleet_stage_verdict", "keep_start", "run_ipopt_fleet"]
 
 
-def fleet_stage_verdict(problem: Problem, wp: NDArray[np.float64]) -> tuple[float, bool]:
-    """The exact ``J`` of fleet waypoints and whether they keep the separation as flown."""
-    sep = separation(FleetPath(wp, problem.T), problem.scenario.separation)
-    return exact_objective(problem, wp), sep.satisfied
+def fleet_stage_verdict(problem: Problem, wp: NDArray[np.float64]) -> tuple[float, list[str]]:
+    """The exact ``J`` of fleet waypoints and what they break as flown: ``"separation"``
+    and the labels of the side constraints broken (by any UAV)."""
+    path = FleetPath(wp, problem.T)
+    sep = separation(path, problem.scenario.separation)
+    bad = broken(side_verdicts(problem, path))
+    return exact_objective(problem, wp), ([] if sep.satisfied else ["separation"]) + bad
 
 
 @dataclass(frozen=True)
@@ -90,13 +95,13 @@ class _Stages:
             return StageResult.empty(beta, bad, out.raw_status, out.iterations, out.time, start)
         wp = tr.unpack(out.x)
         np.clip(wp, *self.problem.scenario.flight_square, out=wp)
-        exact, kept = fleet_stage_verdict(self.problem, wp)
+        exact, bad = fleet_stage_verdict(self.problem, wp)
         return StageResult(
             beta=beta, status=out.status, raw_status=out.raw_status, iterations=out.iterations,
             time=out.time, x=out.x, lam_x=out.lam_x, lam_g=out.lam_g, waypoints=wp,
             surrogate=tr.surrogate_value(out.x, p), exact=exact,
             violation=violation(self.problem.scenario, out.x, out.g, tr.bounds()), start=start,
-            stats={"constraints_broken": [] if kept else ["separation"]}, constraints_ok=kept,
+            stats={"constraints_broken": bad}, constraints_ok=not bad,
         )  # fmt: skip
 
 
@@ -158,7 +163,7 @@ def run_ipopt_fleet(
     tol = check_positive("tol", tol)
     verbose = check_bool("verbose", verbose)
     with clock.build():
-        tr = fleet_programme(problem.step_scenario, problem.n_steps, smooth)
+        tr = fleet_programme(problem.step_scenario, problem.n_steps, smooth, problem.constraints)
     start = resolve_fleet_start(problem, warm_start)
     assert start.waypoints is not None
     stage = _Stages(problem, tr, solver, max_iter, verbose, options, start.waypoints)

@@ -167,8 +167,8 @@ def run_sca_fleet(
             pred = run.predicted(local, d)
             cand_value, cand_local = run.model(cand, beta)
             rho = (cand_value - value) / pred if pred > 0 else -math.inf
-            exact, kept = fleet_stage_verdict(problem, cand)
-            why = step_verdict(pred, rho, exact if kept else None, best)
+            exact, bad = fleet_stage_verdict(problem, cand)
+            why = step_verdict(pred, rho, None if bad else exact, best)
             history.append({"beta": beta, "exact": exact, "best": max(best, exact) if why is None
                             else best, "predicted": pred, "rho": rho, "radius_m": radius,
                             "accepted": why is None, "rejected_by": why})  # fmt: skip

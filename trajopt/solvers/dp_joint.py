@@ -82,6 +82,10 @@ def bellman_joint(problem: JointGridProblem) -> JointDPSolution:
               for dx0, dy0, dx1, dy1 in jg.moves.tolist()]  # fmt: skip
     blocked = [at[b] - lo for b in jg.blocked]
     close = jg.close
+    if problem.off_moves:  # no-fly zones: their states off every layer, their moves blocked
+        close = np.union1d(close, problem.off_states)
+        blocked = [at[np.union1d(b, z)] - lo for b, z in
+                   zip(jg.blocked, problem.off_moves, strict=True)]  # fmt: skip
     best = np.empty(span)
     buf = np.empty(span)
     for i in range(n_steps - 1, -1, -1):
@@ -125,7 +129,17 @@ def _rollout(problem: JointGridProblem, values: NDArray[np.float64]) -> NDArray[
             np.maximum.reduce([hx0, hy0, hx1, hy1]) < n
         )
         head = np.where(on, (hx0 * n + hy0) * g_count + hx1 * n + hy1, 0)
-        cand = np.where(on & jg.allowed_from((x0 - x1, y0 - y1)), values[i + 1][head], -np.inf)
+        ok = on & jg.allowed_from((x0 - x1, y0 - y1))
+        if problem.off_moves:
+            tail = problem.state(*path[i])
+            ok &= np.array([not _holds(z, tail) for z in problem.off_moves])
+        cand = np.where(ok, values[i + 1][head], -np.inf)
         j = int(np.argmax(cand))  # ties: the earlier joint move
         path[i + 1] = divmod(int(head[j]), g_count)
     return path
+
+
+def _holds(sorted_states: NDArray[np.intp], state: int) -> bool:
+    """Whether ``state`` is one of ``sorted_states`` (sorted: binary search)."""
+    k = int(np.searchsorted(sorted_states, state))
+    return k < sorted_states.size and int(sorted_states[k]) == state

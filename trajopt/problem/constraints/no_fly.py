@@ -156,9 +156,20 @@ class NoFly(Constraint):
         self, problem: Problem, trajectory: Trajectory, evaluation: Evaluation | None = None
     ) -> Verdict:
         """The deepest intrusion as flown: exact on straight segments, chords of samples
-        every :data:`~trajopt.problem.constraints.base.CONSTRAINT_SAMPLE_DT` on a curve."""
+        every :data:`~trajopt.problem.constraints.base.CONSTRAINT_SAMPLE_DT` on a curve; of a
+        fleet, the deepest of its UAVs (``details["uav"]``)."""
+        from trajopt.motion.fleet_path import FleetPath
         from trajopt.motion.trajectory import PiecewiseLinear
 
+        if isinstance(trajectory, FleetPath):
+            each = [self.check(problem, m) for m in trajectory.members]
+            u = max(range(len(each)), key=lambda k: (each[k].value, -each[k].margin))
+            worst = each[u]
+            return Verdict(
+                constraint=worst.constraint, satisfied=all(v.satisfied for v in each),
+                value=worst.value, limit=0.0, margin=min(v.margin for v in each), unit="m",
+                details={**worst.details, "uav": u},
+            )  # fmt: skip
         if isinstance(trajectory, PiecewiseLinear):
             pts = trajectory.points
             times = trajectory.times
@@ -180,11 +191,16 @@ class NoFly(Constraint):
         )
 
     def infeasible_reason(self, problem: Problem) -> str | None:
-        """The zone covers the start or the destination."""
+        """The zone covers the start or the destination (of some UAV of a fleet)."""
+        from trajopt.model.fleet import fleet_of
+
         sc = problem.scenario
-        for what, p in (("start", sc.start), ("destination", sc.destination)):
-            if float(self.depth([p])[0]) > NOFLY_TOL_M:
-                return f"{self.label()} covers the {what} [{p[0]:g}, {p[1]:g}]"
+        fleet = fleet_of(sc)
+        for u in range(fleet.n):
+            for what, p in (("start", fleet.starts[u]), ("destination", fleet.destinations[u])):
+                if float(self.depth([p])[0]) > NOFLY_TOL_M:
+                    whose = f"UAV {u}'s {what}" if sc.uavs else f"the {what}"
+                    return f"{self.label()} covers {whose} [{p[0]:g}, {p[1]:g}]"
         return None
 
     # ------------------------------------------------------------------ forms
