@@ -13,7 +13,6 @@ from problems import reference_scenario
 
 import trajopt
 from trajopt.cli import main
-from trajopt.compare import compare
 from trajopt.methods import METHODS, SUPPORT_COLUMNS, Method, support_matrix
 from trajopt.result import Solution
 from trajopt.status import Status
@@ -55,11 +54,6 @@ def test_a_users_fleet_method_is_named_among_those_that_can(
     ):
         trajopt.solve(three, "dp", "pf", 240.0)
     assert support_matrix()["mine"]["uavs"] == "1 to 3"
-
-
-def test_compare_refuses_a_fleet_before_solving() -> None:
-    with pytest.raises(trajopt.TrajoptError, match=r"compare judges one UAV per row; a fleet of 2"):
-        compare(reference_scenario(uavs=TWO), T=240.0, methods=["dp"])
 
 
 def test_cli_methods_prints_the_uavs_column(capsys: pytest.CaptureFixture[str]) -> None:

@@ -41,16 +41,19 @@ from trajopt.compare.figures import (
     sir_map_db,
     trajectory_figure,
 )
+from trajopt.compare.fleet import FLEET_CSV_COLUMNS, fleet_columns, plot_fleet
 from trajopt.compare.presets import (
     COMPARE_METHODS,
     CompareMethod,
     available_methods,
     default_methods,
+    fleet_methods,
 )
 from trajopt.errors import TrajoptError, lookup
-from trajopt.methods import METHODS, get_method
+from trajopt.methods import get_method
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
+from trajopt.motion.fleet_path import FleetPath
 from trajopt.motion.kinematics import (
     LIMITS_SAMPLE_DT,
     VERDICT_KEYS,
@@ -150,8 +153,9 @@ REFUSED = "refused"
 #: refused, not in error.
 _REFUSAL_WORDS = "cannot honour"
 #: The rows whose optimum is the grid's own, in the order they stand in as the gaps'
-#: reference: the DP, or the MIP where the DP refuses the problem.
-_REFERENCES = ("dp", "mip")
+#: reference: the DP, or the MIP where the DP refuses the problem; for a fleet of three or
+#: more, which the DP refuses, the heuristic on the grid.
+_REFERENCES = ("dp", "mip", "dp-coordinate")
 
 
 @dataclass(frozen=True, repr=False)
@@ -281,7 +285,9 @@ class Comparison:
             f"a <= {lim['a_max']:g} m/s^2, turn <= {lim['turn_rate_max_deg_s']:g} deg/s "
             "(column: v a w, square, endpoints kept, - broken; a turn rate marked ! breaks "
             "its limit)"
-        )
+            + (f"; a fleet: the worst UAV's, p kept {self.scenario.separation:g} m apart"
+               if self.scenario.uavs else "")
+        )  # fmt: skip
         for k, c in zip(keys, self.constraints, strict=True):
             lines.append(f"{k}: {c.label()} (column: its margin as flown, ok kept, NO broken)")
         refused = [r for r in self.records if r["status"] == REFUSED]
@@ -375,6 +381,8 @@ def _limits_cell(r: dict[str, Any], width: int) -> str:
     if not w:
         return f"{'-':>{width}}"
     cell = "".join(c if w[k] else "-" for c, k in zip("vawse", VERDICT_KEYS, strict=True))
+    if "separation" in w:  # a fleet's: p kept apart
+        cell += "p" if w["separation"] else "-"
     return f"{cell:>{width}}"
 
 
@@ -411,19 +419,24 @@ def _record(
     ev, traj = res.evaluation, res.trajectory
     if ev is None or traj is None:
         return rec
-    kin = kinematics(sc, traj)  # the verdict: the columns and the flags by one rule
-    per_step = kinematics(sc, traj, sample_dt=sc.delta, analytic=False)
     rec.update(
         objective=ev.objective,
         objective_continuous=ev.objective_continuous,
         capacity=ev.capacity,
         outage=ev.outage,
         waypoints=np.asarray(traj.waypoints).tolist(),
-        **{k: v for k, v in kin.to_dict().items() if k in rec},
-        max_accel_per_step=per_step.max_accel,
-        max_turn_rate_per_step_deg_s=per_step.max_turn_rate_deg_s,
     )
-    rec["within_limits"] = kin.within
+    if isinstance(traj, FleetPath):  # the worst UAV's columns, each UAV's verdict
+        rec.update(fleet_columns(sc, traj))
+    else:
+        kin = kinematics(sc, traj)  # the verdict: the columns and the flags by one rule
+        per_step = kinematics(sc, traj, sample_dt=sc.delta, analytic=False)
+        rec.update(
+            **{k: v for k, v in kin.to_dict().items() if k in rec},
+            max_accel_per_step=per_step.max_accel,
+            max_turn_rate_per_step_deg_s=per_step.max_turn_rate_deg_s,
+        )
+        rec["within_limits"] = kin.within
     rec.update({f"within_{k}": v for k, v in rec["within_limits"].items()})
     rec["verdicts"] = [_verdict(v) for v in res.verdicts]
     rec["constraints_ok"] = all(v.satisfied for v in res.verdicts)
@@ -489,9 +502,11 @@ def _run_row(
     """Row ``name`` solved: its result, or None with why and the status (``"refused"``:
     its method cannot honour the problem; ``"error"``: the row could not run)."""
     why = refusal(name, problem)
+    spec = COMPARE_METHODS[name]
+    if why is None and problem.scenario.uavs and not spec.fleet:
+        why = f"row {name!r} flies one UAV; the rows that fly a fleet: {', '.join(fleet_methods())}"
     if why is not None:
         return None, why, REFUSED
-    spec = COMPARE_METHODS[name]
     try:
         return solve(problem, spec.method, max_memory_gb=max_memory_gb, **spec.options), "", ""
     except TrajoptError as exc:  # a row that cannot run is reported, not fatal
@@ -545,8 +560,11 @@ def compare(
         record with its status; the others still run.
     """
     prob = _as_problem(problem, T, objective, constraints)
-    _refuse_fleet(prob)
-    names = default_methods() if methods is None else _row_names(methods)
+    fleet = bool(prob.scenario.uavs)
+    if methods is None:
+        names = fleet_methods() if fleet else default_methods()
+    else:
+        names = _row_names(methods)
     for name in names:
         spec = lookup(COMPARE_METHODS, name, "comparison method")
         if not spec.available():
@@ -571,17 +589,6 @@ def compare(
     return Comparison(
         prob.scenario, prob.T, prob.objective, records, results, prob.constraints, ref_name
     )
-
-
-def _refuse_fleet(prob: Problem) -> None:
-    """Refuse several UAVs: the rows, their columns and figures are one UAV's."""
-    n = len(prob.scenario.uavs)
-    if n:
-        takers = [m.name for m in METHODS.values() if m.max_uavs >= n]
-        raise TrajoptError(
-            f"compare judges one UAV per row; a fleet of {n} UAVs is solved on its own "
-            f"(solve; methods that fly it: {', '.join(takers) or 'none'})"
-        )
 
 
 def _row_names(methods: Any) -> list[str]:
@@ -702,7 +709,10 @@ def to_csv(comparisons: Sequence[Comparison]) -> str:
     network alike)."""
     buf = io.StringIO()
     constraints = comparisons[0].constraints if comparisons else ()
-    writer = csv.DictWriter(buf, fieldnames=csv_columns(constraints), extrasaction="ignore")
+    columns = csv_columns(constraints)
+    if comparisons and comparisons[0].scenario.uavs:
+        columns += FLEET_CSV_COLUMNS
+    writer = csv.DictWriter(buf, fieldnames=columns, extrasaction="ignore")
     writer.writeheader()
     for i, comp in enumerate(comparisons):
         for rec in comp.records:
@@ -733,7 +743,9 @@ def write_outputs(
         }
     write_json_atomic(paths[0], jsonable(data))
     write_text_atomic(paths[1], to_csv(comparisons))
-    if figures:
+    if figures and comparisons[0].scenario.uavs:
+        paths += plot_fleet(comparisons[0], out)
+    elif figures:
         paths += plot(comparisons[0], out)
         conv = plot_convergence(comparisons[0], out)
         if conv is not None:

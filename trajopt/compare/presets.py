@@ -48,6 +48,9 @@ class CompareMethod:
     default : bool
         Whether a comparison runs it when no rows are named (:func:`default_methods`); a
         row that is not still runs when named.
+    fleet : bool
+        Whether it flies a fleet (several UAVs): a fleet's comparison runs these rows when
+        none are named, and refuses the others.
     """
 
     name: str
@@ -56,6 +59,7 @@ class CompareMethod:
     description: str = ""
     group: str = "other"
     default: bool = True
+    fleet: bool = False
 
     def available(self) -> bool:
         """Whether the method is registered and takes every option of this row."""
@@ -76,7 +80,17 @@ def _solve_params() -> frozenset[str]:
 COMPARE_METHODS: dict[str, CompareMethod] = {
     c.name: c
     for c in (
-        CompareMethod("dp", "dp", {}, "exact DP on the grid (the reference)", "grid"),
+        CompareMethod("dp", "dp", {}, "exact DP on the grid (the reference)", "grid", fleet=True),
+        CompareMethod(
+            "dp-coordinate",
+            "dp-coordinate",
+            {},
+            "coordinate descent of single-UAV DPs for a fleet (a heuristic; the reference of "
+            "three UAVs or more)",
+            "grid",
+            default=False,
+            fleet=True,
+        ),
         CompareMethod(
             "dp+bezier", "dp", {"smooth": "bezier"}, "DP smoothed by a Bezier curve", "grid"
         ),
@@ -86,6 +100,7 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
             {"warm_start": "line"},
             "NLP from the straight line",
             "waypoints",
+            fleet=True,
         ),
         CompareMethod(
             "ipopt-warm",
@@ -93,6 +108,7 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
             {"warm_start": "dp"},
             "NLP warm-started from the DP",
             "waypoints",
+            fleet=True,
         ),
         CompareMethod(
             "ipopt-kinematic",
@@ -124,6 +140,7 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
             {"warm_start": "dp", "model": "second"},
             "successive convexification (SCvx trust regions, CVXPY + CLARABEL) from the DP",
             "waypoints",
+            fleet=True,
         ),
         CompareMethod(
             "sca-ocp",
@@ -148,6 +165,12 @@ def default_methods() -> list[str]:
     """The rows a comparison runs when none are named: the available ones marked
     ``default``."""
     return [name for name in available_methods() if COMPARE_METHODS[name].default]
+
+
+def fleet_methods() -> list[str]:
+    """The rows a fleet's comparison runs when none are named: the available ones that fly
+    a fleet."""
+    return [name for name in available_methods() if COMPARE_METHODS[name].fleet]
 
 
 def group_of(name: str) -> str:

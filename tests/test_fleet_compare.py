@@ -1,0 +1,82 @@
+"""``trajopt compare`` with a fleet: one record per row that flies a fleet, each judged per
+UAV (its kinematics, the worst UAV's in the columns) and on its separation as flown, the
+gaps to the joint DP (or the heuristic for three UAVs), the one-UAV rows refused naming the
+fleet's, and the outputs (a separation column, one colour per UAV in the figures)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from problems import random_scenario
+from test_dp_coordinate import FIVE
+from tolerances import TOL
+
+from trajopt.cli import main
+from trajopt.compare import compare
+from trajopt.compare.comparison import write_outputs
+from trajopt.compare.fleet import UAV_COLOURS, fleet_trajectory_figure
+from trajopt.compare.presets import fleet_methods
+
+
+@pytest.mark.slow  # the figures
+def test_a_fleet_of_two_is_compared_per_uav(tmp_path: Path) -> None:
+    sc = random_scenario(2, n_ue=20, uavs=FIVE[:2], separation=120.0)
+    comp = compare(sc, T=120.0, methods=["dp", "dp-coordinate", "ocp"])
+    rec = {r["method"]: r for r in comp.records}
+    assert comp.reference == "dp" and rec["dp"]["gap_rel"] == 0.0
+    assert rec["dp-coordinate"]["gap_abs"] <= TOL["dp_value_abs"]  # never above the joint DP
+    for name in ("dp", "dp-coordinate"):
+        r = rec[name]
+        assert len(r["kinematics"]) == 2 and r["separation"]["satisfied"]
+        assert r["min_separation_m"] >= 120.0 - TOL["separation_abs_m"]
+        assert r["within_limits"]["separation"] and r["within_limits"]["speed"]
+        assert r["max_speed"] == max(k["max_speed"] for k in r["kinematics"])
+    assert rec["ocp"]["status"] == "refused" and "methods that can" in rec["ocp"]["message"]
+    paths = write_outputs([comp], tmp_path)
+    assert {p.name for p in paths} == {"compare.json", "compare.csv", "trajectories.png",
+                                       "speed.png"}  # fmt: skip
+    rows = list(csv.DictReader((tmp_path / "compare.csv").open()))
+    assert float(rows[0]["min_separation_m"]) == rec["dp"]["min_separation_m"]
+    fig = fleet_trajectory_figure(comp)
+    colours = {line.get_color() for ax in fig.axes for line in ax.get_lines()
+               if line.get_label().startswith("UAV")}  # fmt: skip
+    assert colours == set(UAV_COLOURS[:2])  # one colour per UAV, the same in every panel
+    assert "p" in comp.table().splitlines()[2]  # the limits cell: kept apart
+
+
+@pytest.mark.slow
+def test_the_fleet_nlp_row_never_ends_below_the_joint_dp() -> None:
+    sc = random_scenario(2, n_ue=20, uavs=FIVE[:2], separation=120.0)
+    comp = compare(sc, T=120.0, methods=["dp", "ipopt-warm"])
+    rec = {r["method"]: r for r in comp.records}
+    assert rec["ipopt-warm"]["gap_abs"] >= -TOL["dp_value_abs"]
+    assert rec["ipopt-warm"]["separation"]["satisfied"]
+
+
+def test_a_one_uav_row_named_for_a_fleet_is_refused(tmp_path: Path) -> None:
+    sc = random_scenario(2, n_ue=20, uavs=FIVE[:2], separation=120.0)
+    comp = compare(sc, T=120.0, methods=["dp+bezier"])
+    rec = {r["method"]: r for r in comp.records}
+    assert rec["dp+bezier"]["status"] == "refused"
+    assert rec["dp+bezier"]["message"].endswith(", ".join(fleet_methods()))
+    assert rec["dp"]["within_separation"] and len(rec["dp"]["kinematics"]) == 2
+    write_outputs([comp], tmp_path, figures=False)
+    rows = list(csv.DictReader((tmp_path / "compare.csv").open()))
+    assert float(rows[0]["min_separation_m"]) == rec["dp"]["min_separation_m"]
+
+
+@pytest.mark.slow
+def test_cli_compares_three_uavs_against_the_heuristic(tmp_path: Path) -> None:
+    scen, out = tmp_path / "fleet.json", tmp_path / "out"
+    random_scenario(3, n_ue=30, uavs=FIVE[:3], separation=120.0).to_json(scen)
+    assert main(["compare", str(scen), "--T", "160", "--out", str(out)]) == 0
+    data = json.loads((out / "compare.json").read_text())
+    rec = {r["method"]: r for r in data["records"]}
+    assert data["gap_reference"] == "dp-coordinate" and rec["dp"]["status"] == "refused"
+    assert set(rec) == {"dp", *fleet_methods()}
+    for name in ("ipopt-warm", "sca"):
+        assert rec[name]["gap_abs"] >= -TOL["dp_value_abs"]
+        assert rec[name]["separation"]["satisfied"] and len(rec[name]["kinematics"]) == 3
