@@ -144,6 +144,8 @@ def zone_mask(
     ok = np.ones(grid.n_nodes, dtype=bool)
     gs, acts = [np.empty(0, dtype=np.intp)], [np.empty(0, dtype=np.intp)]
     for c in problem.constraints:
+        if c.type != "no_fly":  # the budgets are not the grid's with a fleet
+            continue
         mask = c.grid_form(problem, grid)
         ok &= mask.node_allowed
         gs.append(mask.blocked_from)

@@ -244,7 +244,7 @@ METHODS: dict[str, Method] = {
         energy_penalty=True,
         smooth_objectives=True,
         max_uavs=MAX_UAVS,
-        fleet_constraints=frozenset({"no_fly"}),
+        fleet_constraints=frozenset({"no_fly", "energy_budget"}),
     ),
     "ocp": Method(
         "ocp",

@@ -71,7 +71,7 @@ def _best_path(
     others = np.delete(paths[:, :active], u, axis=1)
     rewards = fixed_others_rewards(_channel(problem, active), problem.objective_fn, grid, u, others)
     blocked = blocked_moves(grid, others, problem.scenario.separation)
-    if problem.constraints:  # the no-fly zones: nodes lost, moves blocked at every step
+    if problem.constraints:  # no-fly zones: nodes lost, moves blocked at every step
         ok, zone_g, zone_a = zone_mask(problem, grid)
         rewards[:, ~ok] = -np.inf
         blocked = tuple((np.concatenate([g, zone_g]), np.concatenate([a, zone_a]))

@@ -44,6 +44,7 @@ __all__ = [
     "SmoothContext",
     "SmoothRow",
     "Verdict",
+    "worst_member",
 ]
 
 #: Sampling period [s] of the checks as flown that sample the trajectory (a curve's no-fly
@@ -92,6 +93,23 @@ class Verdict:
             "unit": self.unit,
             **{k: v for k, v in self.details.items()},
         }
+
+
+def worst_member(verdicts: list[Verdict]) -> Verdict:
+    """A fleet's verdict of one constraint held by every UAV: its UAVs' ``verdicts`` (UAV
+    order) reduced to the worst (least margin, ties the first), satisfied only if every
+    UAV's is, with ``details["uav"]`` the worst UAV."""
+    u = min(range(len(verdicts)), key=lambda k: verdicts[k].margin)
+    worst = verdicts[u]
+    return Verdict(
+        constraint=worst.constraint,
+        satisfied=all(v.satisfied for v in verdicts),
+        value=worst.value,
+        limit=worst.limit,
+        margin=worst.margin,
+        unit=worst.unit,
+        details={**worst.details, "uav": u},
+    )
 
 
 class GridLike(Protocol):

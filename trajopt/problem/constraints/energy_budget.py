@@ -24,6 +24,7 @@ from trajopt.problem.constraints.base import (
     SmoothRow,
     Verdict,
     finite_number,
+    worst_member,
 )
 
 if TYPE_CHECKING:
@@ -68,7 +69,10 @@ class EnergyBudget(Constraint):
         self, problem: Problem, trajectory: Trajectory, evaluation: Evaluation | None = None
     ) -> Verdict:
         from trajopt.motion.energy import energy
+        from trajopt.motion.fleet_path import FleetPath
 
+        if isinstance(trajectory, FleetPath):  # a budget for each UAV
+            return worst_member([self.check(problem, m) for m in trajectory.members])
         used = energy(trajectory, self.model)
         return Verdict(
             constraint=self.label(),
@@ -80,16 +84,22 @@ class EnergyBudget(Constraint):
         )
 
     def infeasible_reason(self, problem: Problem) -> str | None:
-        """Why no trajectory of duration T keeps the budget, or None."""
+        """Why no trajectory of duration T keeps the budget (of some UAV of a fleet, each
+        UAV's budget), or None."""
+        from trajopt.model.fleet import fleet_of
         from trajopt.motion.energy import least_energy
 
         sc = problem.scenario
-        least = least_energy(math.dist(sc.start, sc.destination), problem.T, sc.v_max, self.model)
-        if self.joules < least * (1.0 - ENERGY_RTOL):
-            return (
-                f"{self.label()} is below the least energy any trajectory of T = "
-                f"{problem.T:g} s from the start to the destination spends ({least:.6g} J)"
-            )
+        fleet = fleet_of(sc)
+        for u in range(fleet.n):
+            d = math.dist(fleet.starts[u], fleet.destinations[u])
+            least = least_energy(d, problem.T, float(fleet.v_max[u]), self.model)
+            if self.joules < least * (1.0 - ENERGY_RTOL):
+                whose = f"UAV {u}'s trajectory" if sc.uavs else "trajectory"
+                return (
+                    f"{self.label()} is below the least energy any {whose} of T = "
+                    f"{problem.T:g} s from the start to the destination spends ({least:.6g} J)"
+                )
         return None
 
     def grid_form(self, problem: Problem, grid: GridLike) -> GridResource:

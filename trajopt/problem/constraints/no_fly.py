@@ -42,6 +42,7 @@ from trajopt.problem.constraints.base import (
     SmoothRow,
     Verdict,
     finite_number,
+    worst_member,
 )
 
 if TYPE_CHECKING:
@@ -162,14 +163,7 @@ class NoFly(Constraint):
         from trajopt.motion.trajectory import PiecewiseLinear
 
         if isinstance(trajectory, FleetPath):
-            each = [self.check(problem, m) for m in trajectory.members]
-            u = max(range(len(each)), key=lambda k: (each[k].value, -each[k].margin))
-            worst = each[u]
-            return Verdict(
-                constraint=worst.constraint, satisfied=all(v.satisfied for v in each),
-                value=worst.value, limit=0.0, margin=min(v.margin for v in each), unit="m",
-                details={**worst.details, "uav": u},
-            )  # fmt: skip
+            return worst_member([self.check(problem, m) for m in trajectory.members])
         if isinstance(trajectory, PiecewiseLinear):
             pts = trajectory.points
             times = trajectory.times

@@ -1,7 +1,8 @@
-"""No-fly zones for every UAV of a fleet: the joint DP with a zone equal to brute force over
-every joint path that keeps the separation and the zone (both judged here, apart from the
-package), the heuristic and the fleet's NLP keeping the zone as flown (sampled every 0.05 s
-here), the verdict naming the UAV, and what is still refused."""
+"""Side constraints for every UAV of a fleet: the joint DP with a no-fly zone equal to brute
+force over every joint path that keeps the separation and the zone (both judged here, apart
+from the package), the heuristic and the fleet's NLP keeping the zone as flown (sampled every
+0.05 s here), the fleet's NLP keeping an energy budget for each UAV, the verdicts naming the
+UAV, and what is still refused."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from test_fleet_nlp import check_flown
 from tolerances import TOL
 
 import trajopt
+from trajopt.motion.energy import energy
 
 
 def segment_clearance(p0: np.ndarray, p1: np.ndarray, c: np.ndarray) -> float:
@@ -76,7 +78,7 @@ def test_the_joint_dp_with_a_zone_equals_brute_force(uav: int, radius: float, sh
 ZONE = trajopt.NoFly(center=(500.0, 500.0), radius=150.0)
 
 
-@pytest.mark.parametrize("method", ["dp-coordinate", "ipopt"])
+@pytest.mark.parametrize("method", ["dp-coordinate", pytest.param("ipopt", marks=pytest.mark.slow)])
 def test_three_uavs_keep_out_of_the_zone_as_flown(method: str) -> None:
     sc = random_scenario(3, n_ue=40, uavs=FIVE[:3], separation=120.0)
     res = trajopt.solve(sc, method, "pf", 160.0, constraints=[ZONE])
@@ -95,9 +97,29 @@ def test_a_zone_over_a_uavs_start_is_infeasible_naming_it() -> None:
     assert res.status is trajopt.Status.INFEASIBLE and "UAV 1's start" in res.message
 
 
+@pytest.mark.slow
+def test_the_fleet_nlp_keeps_an_energy_budget_for_each_uav() -> None:
+    sc = random_scenario(2, n_ue=40, uavs=FIVE[:2], separation=120.0)
+    free = trajopt.solve(sc, "ipopt", "pf", 160.0)
+    model = trajopt.EnergyBudget(1.0).model
+    spent = [energy(free.trajectory.member(u), model) for u in range(2)]
+    budget = trajopt.EnergyBudget(0.995 * min(spent))  # binds on both UAVs
+    res = trajopt.solve(sc, "ipopt", "pf", 160.0, constraints=[budget])
+    assert res.ok and res.verdicts[0].satisfied
+    for u in range(2):
+        assert energy(res.trajectory.member(u), model) <= budget.joules * (1 + 1e-9)
+    assert res.objective < free.objective
+    check_flown(res, sc, 160.0)
+    too_small = trajopt.EnergyBudget(1000.0)
+    out = trajopt.solve(sc, "ipopt", "pf", 160.0, constraints=[too_small])
+    assert out.status is trajopt.Status.INFEASIBLE and "UAV 0's trajectory" in out.message
+
+
 def test_what_a_fleet_still_refuses() -> None:
     sc = reference_scenario(uavs=FIVE[:2])
     with pytest.raises(trajopt.TrajoptError, match=r"max_path_length.* with several UAVs"):
         trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.MaxPathLength(2000.0)])
+    with pytest.raises(trajopt.TrajoptError, match=r"energy_budget.* with several UAVs"):
+        trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.EnergyBudget(30000.0)])
     with pytest.raises(trajopt.TrajoptError, match=r"cannot honour the constraint no_fly"):
         trajopt.solve(sc, "sca", "pf", 240.0, constraints=[ZONE])
