@@ -19,6 +19,8 @@ Python's GC off during each; one untimed warm-up round first):
 * **single**: ``trajopt.solve(one, "dp", "pf", 240)`` for UAV 0 alone, the baseline of
   the ratio (the same network and grid, the same channel cache state: warm after the
   warm-up round).
+* **coordinate**: ``trajopt.solve(fleet, "dp-coordinate", "pf", 240)``, the heuristic on
+  the same two UAVs (its time, its gap to the joint DP, asserted never above it).
 
 Honesty checks (asserted): the joint optimum on the reference network of the tests
 (``tests/data/network.json``) equals ``beyond.json``'s two-UAV optimum to 1e-9 relative;
@@ -83,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         {
             "joint": lambda: trajopt.solve(fleet, "dp", OBJECTIVE, T_MISSION),
             "single": lambda: trajopt.solve(one, "dp", OBJECTIVE, T_MISSION),
+            "coordinate": lambda: trajopt.solve(fleet, "dp-coordinate", OBJECTIVE, T_MISSION),
         },
         repeat,
     )
@@ -100,6 +103,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{harness.fmt_time(res.solve_time)} (first run)")  # fmt: skip
     print(f"  single solve(): {harness.fmt_stats(runs['single'])}")
     print(f"  {ratio.line()}")
+    heur = runs["coordinate"].result
+    assert heur.objective <= res.objective + 1e-9 * abs(res.objective)  # never above the DP
+    print(f"  dp-coordinate solve(): {harness.fmt_stats(runs['coordinate'])}, "
+          f"J {heur.objective:.10g} ({(heur.objective - res.objective) / abs(res.objective):+.3%}"
+          f" vs the joint DP, {heur.stats['n_sweeps']} sweeps)")  # fmt: skip
     print(f"  per-round ratio: {harness.fmt_spread(spread)}")
     met = runs["joint"].median <= TARGET_S
     print(f"  target joint <= {TARGET_S:g} s median: {'met' if met else 'NOT met'}")
@@ -110,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
             "reference_objective": ref,
             "joint": runs["joint"],
             "single": runs["single"],
+            "coordinate": runs["coordinate"],
+            "coordinate_gap_rel": (heur.objective - res.objective) / abs(res.objective),
             "ratio": ratio,
             "paired_ratios": spread,
             "joint_build_s": res.build_time,

@@ -126,3 +126,12 @@ def test_what_the_fleet_nlp_refuses() -> None:
         trajopt.solve(sc.replace(backhaul=True), "ipopt", "pf", 240.0)
     with pytest.raises(trajopt.TrajoptError, match=r"warm_start of a fleet must be one of"):
         trajopt.solve(sc, "ipopt", "pf", 240.0, warm_start="none")
+
+
+def test_the_request_estimate_of_a_fleet_nlp_grows_as_u_squared() -> None:
+    """The fleet's per-step Hessian grows as U^2: so does the estimate that guards a request."""
+    from trajopt.util.limits import estimate_request
+
+    one = estimate_request(reference_scenario(), 240.0, "ipopt")
+    five = estimate_request(reference_scenario(uavs=FIVE), 240.0, "ipopt")
+    assert five.seconds > 20 * one.seconds and five.total_bytes > one.total_bytes

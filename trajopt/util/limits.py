@@ -584,7 +584,9 @@ def estimate_request(
         seconds += secs
         detail.append(text)
     elif method in ("ipopt", "sca"):
-        terms = n_steps * k * (m + 1)
+        # a fleet's per-step Hessian grows as U^2 (80,000 SX instructions at U = 2 and
+        # 354,000 at U = 5, against about 15,000 for one UAV)
+        terms = n_steps * k * (m + 1) * max(1, len(getattr(scenario, "uavs", ()))) ** 2
         parts.append(("NLP", _NLP_BYTES_PER_TERM * terms))
         if method == "ipopt":
             iters = _stages(opts) * _iterations("ipopt", opts)
