@@ -59,7 +59,9 @@ def test_the_planes_keep_every_point_of_their_sub_interval(seed: int) -> None:
 
 def test_what_the_fleet_sca_refuses() -> None:
     sc = random_scenario(1, n_ue=30, uavs=FIVE[:2], separation=100.0)
-    with pytest.raises(trajopt.TrajoptError, match=r"formulation = 'ocp' is not an option"):
+    with pytest.raises(
+        trajopt.TrajoptError, match=r"formulation = 'ocp' is an option of one UAV's SCA"
+    ):
         trajopt.solve(sc, "sca", "pf", 160.0, formulation="ocp")
     line = trajopt.solve(sc, "sca", "pf", 160.0, warm_start="line")  # the lines cross
     assert line.status is trajopt.Status.SOLVER_ERROR and "does not keep it" in line.message

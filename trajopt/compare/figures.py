@@ -35,6 +35,7 @@ __all__ = [
     "row_colours",
     "row_groups",
     "sir_map_db",
+    "speed_axes",
     "speed_figure",
     "trajectory_figure",
 ]
@@ -300,12 +301,7 @@ def speed_figure(comp: Comparison) -> Any:
         ax.set_ylim(0.0, 1.12 * v_max)
         ax.set_yticks(np.arange(0.0, v_max + 1e-9, 5.0))
         ax.grid(alpha=0.3)
-    for ax in axes.flat[len(names) :]:
-        ax.set_visible(False)
-    for ax in axes[:, 0]:
-        ax.set_ylabel("speed [m/s]")
-    for ax in axes[-1, :]:
-        ax.set_xlabel("t [s]")
+    speed_axes(axes, len(names))
     from matplotlib.lines import Line2D
 
     handles, labels = _legend_entries(axes.flat)
@@ -315,6 +311,16 @@ def speed_figure(comp: Comparison) -> Any:
                frameon=False)  # fmt: skip
     fig.suptitle(f"Speed as flown (sampled every {LIMITS_SAMPLE_DT:g} s)", fontsize=11)
     return fig
+
+
+def speed_axes(axes: Any, n_used: int) -> None:
+    """Hide a speed figure's panels beyond the first ``n_used`` and label its axes."""
+    for ax in axes.flat[n_used:]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("speed [m/s]")
+    for ax in axes[-1, :]:
+        ax.set_xlabel("t [s]")
 
 
 def _legend_entries(axes: Any) -> tuple[list[Any], list[str]]:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from trajopt.compare.figures import PALETTE, draw_network, draw_zones
+from trajopt.compare.figures import PALETTE, draw_network, draw_zones, speed_axes
 from trajopt.model.fleet import fleet_of
 from trajopt.model.scenario import Scenario
 from trajopt.motion.fleet_path import FleetPath
@@ -137,12 +137,7 @@ def fleet_speed_figure(comp: Comparison) -> Any:
         ax.set_title(name, fontsize=9, loc="left")
         ax.set_ylim(0.0, 1.12 * top)
         ax.grid(alpha=0.3)
-    for ax in axes.flat[len(names) :]:
-        ax.set_visible(False)
-    for ax in axes[:, 0]:
-        ax.set_ylabel("speed [m/s]")
-    for ax in axes[-1, :]:
-        ax.set_xlabel("t [s]")
+    speed_axes(axes, len(names))
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=min(fleet.n, 8), fontsize=8,
                frameon=False)  # fmt: skip

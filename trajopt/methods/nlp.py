@@ -76,6 +76,7 @@ from trajopt.methods.steps import (
     broken,
     check_betas,
     check_bool,
+    check_fleet_options,
     check_int,
     check_positive,
     exact_objective,
@@ -353,14 +354,9 @@ def _fleet(
     options it does not take."""
     from trajopt.methods.fleet_nlp import run_ipopt_fleet
 
-    for name, value, default in (("kinematic", kinematic, False),
-                                 ("transcription", transcription, "direct"),
-                                 ("first_init", first_init, "ipopt")):  # fmt: skip
-        if value != default:
-            raise TrajoptError(
-                f"{name} = {value!r} is an option of one UAV's NLP; a fleet's takes "
-                f"{name} = {default!r}"
-            )
+    check_fleet_options("NLP", [("kinematic", kinematic, (False,)),
+                                ("transcription", transcription, ("direct",)),
+                                ("first_init", first_init, ("ipopt",))])  # fmt: skip
     return run_ipopt_fleet(
         problem, warm_start=warm_start, betas=betas, max_iter=max_iter, tol=tol, solver=solver,
         verbose=verbose, solver_options=solver_options,

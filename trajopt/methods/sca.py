@@ -93,6 +93,7 @@ from trajopt.methods.steps import (
     below_message,
     check_betas,
     check_bool,
+    check_fleet_options,
     check_int,
     check_positive,
     exact_objective,
@@ -549,16 +550,11 @@ def _fleet(
     options it does not take."""
     from trajopt.methods.fleet_sca import FLEET_MODELS, run_sca_fleet
 
-    for name, value, allowed in (("model", model, FLEET_MODELS),
-                                 ("acceptance", acceptance, ("exact",)),
-                                 ("formulation", formulation, ("waypoints",)),
-                                 ("h", h, (None,)),
-                                 ("solver_options", solver_options, (None,))):  # fmt: skip
-        if value not in allowed:
-            raise TrajoptError(
-                f"{name} = {value!r} is not an option of a fleet's SCA; it takes {name} in "
-                f"{', '.join(map(repr, allowed))}"
-            )
+    check_fleet_options("SCA", [("model", model, FLEET_MODELS),
+                                ("acceptance", acceptance, ("exact",)),
+                                ("formulation", formulation, ("waypoints",)),
+                                ("h", h, (None,)),
+                                ("solver_options", solver_options, (None,))])  # fmt: skip
     return run_sca_fleet(
         problem, warm_start=warm_start, model=model, betas=betas, max_iter=max_iter, tol=tol,
         trust_radius=trust_radius, solver=solver,

@@ -38,6 +38,7 @@ __all__ = [
     "broken",
     "check_betas",
     "check_bool",
+    "check_fleet_options",
     "check_int",
     "check_positive",
     "exact_objective",
@@ -92,6 +93,17 @@ def check_betas(betas: Any, objective: str) -> tuple[float, ...]:
     if not schedule or not all(math.isfinite(b) and b > 0 for b in schedule):
         raise TrajoptError(bad)
     return schedule
+
+
+def check_fleet_options(what: str, options: Sequence[tuple[str, Any, Sequence[Any]]]) -> None:
+    """Refuse, naming it, an option a fleet's run of method ``what`` does not take: each of
+    ``options`` is ``(name, value, allowed values)``."""
+    for name, value, allowed in options:
+        if value not in allowed:
+            raise TrajoptError(
+                f"{name} = {value!r} is an option of one UAV's {what}; a fleet's takes {name} "
+                f"in {', '.join(map(repr, allowed))}"
+            )
 
 
 # ---------------------------------------------------------------------------- evaluation
