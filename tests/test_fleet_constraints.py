@@ -17,6 +17,7 @@ from test_fleet_nlp import check_flown
 from tolerances import TOL
 
 import trajopt
+from trajopt.formulations.fleet_sca import zone_rows
 from trajopt.motion.energy import energy
 
 
@@ -78,16 +79,39 @@ def test_the_joint_dp_with_a_zone_equals_brute_force(uav: int, radius: float, sh
 ZONE = trajopt.NoFly(center=(500.0, 500.0), radius=150.0)
 
 
-@pytest.mark.parametrize("method", ["dp-coordinate", pytest.param("ipopt", marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "method",
+    ["dp-coordinate", pytest.param("ipopt", marks=pytest.mark.slow),
+     pytest.param("sca", marks=pytest.mark.slow)],
+)  # fmt: skip
 def test_three_uavs_keep_out_of_the_zone_as_flown(method: str) -> None:
     sc = random_scenario(3, n_ue=40, uavs=FIVE[:3], separation=120.0)
     res = trajopt.solve(sc, method, "pf", 160.0, constraints=[ZONE])
     assert res.ok and res.verdicts[0].satisfied
     assert sampled_intrusion(res.waypoints, 160.0, (500.0, 500.0), 150.0) <= 1e-6
     check_flown(res, sc, 160.0)
-    if method == "ipopt":  # never below its start, which kept the zone
+    if method != "dp-coordinate":  # never below its start, which kept the zone
         start = trajopt.solve(sc, "dp-coordinate", "pf", 160.0, constraints=[ZONE])
         assert res.objective >= start.objective - TOL["dp_value_abs"]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_sca_zone_rows_are_an_inner_approximation(seed: int) -> None:
+    """The incumbent keeps its own rows, and every point on the side of a row's half-plane
+    that the row asks for is outside the disc (rows relaxed at points inside their margin
+    ask for no more than where those points are)."""
+    rng = np.random.default_rng(seed)
+    path_km = rng.uniform(0.2, 0.8, (6, 2))
+    path_km[0], path_km[-1] = (0.0, 0.0), (1.0, 1.0)
+    a, off, rhs = zone_rows(ZONE.halfplanes, path_km, 4, 0.002)
+    assert np.all(off >= rhs)
+    q = rng.uniform(0.0, 1000.0, (4000, 2))
+    c = np.array(ZONE.center)
+    full = np.flatnonzero(rhs < off)  # rows at b + margin, not relaxed
+    assert full.size >= 4
+    for j in full:
+        kept = q[q @ a[j] >= 1000.0 * rhs[j]]
+        assert np.all(np.hypot(*(kept - c).T) >= ZONE.radius - 1e-9)
 
 
 def test_a_zone_over_a_uavs_start_is_infeasible_naming_it() -> None:
@@ -121,5 +145,5 @@ def test_what_a_fleet_still_refuses() -> None:
         trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.MaxPathLength(2000.0)])
     with pytest.raises(trajopt.TrajoptError, match=r"energy_budget.* with several UAVs"):
         trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.EnergyBudget(30000.0)])
-    with pytest.raises(trajopt.TrajoptError, match=r"cannot honour the constraint no_fly"):
-        trajopt.solve(sc, "sca", "pf", 240.0, constraints=[ZONE])
+    with pytest.raises(trajopt.TrajoptError, match=r"cannot honour the constraint energy_budget"):
+        trajopt.solve(sc, "sca", "pf", 240.0, constraints=[trajopt.EnergyBudget(30000.0)])

@@ -16,8 +16,14 @@ there as flown. The closest point ``c`` is the origin's projection onto the sub-
 segment, so every point ``p`` of the current segment has ``n \cdot p \ge |c| \ge d_{sep}``:
 the current point is feasible, and each accepted step keeps the separation as flown.
 
-The programme is DPP, built once per ``(N, U, M)``: the directions, the offsets
-``n \cdot \bar d(\tau)`` and every centre and gradient are parameters.
+**No-fly zones**, for every UAV: the one-UAV SCA's inner approximation
+(:mod:`trajopt.formulations.sca_side`), each point of a UAV's segments on the zone's
+half-plane through the incumbent's point, with the margin that keeps the chords between
+the points outside.
+
+The programme is DPP, built once per ``(N, U, M)`` and zone structure: the directions, the
+offsets ``n \cdot \bar d(\tau)``, the half-planes and every centre and gradient are
+parameters.
 """
 
 from __future__ import annotations
@@ -30,25 +36,19 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.formulations.sca_side import points_matrix
 from trajopt.util.caches import cached
 
-__all__ = ["SUB_INTERVALS", "FleetSubproblem", "fleet_subproblem", "separation_planes"]
+__all__ = [
+    "SUB_INTERVALS",
+    "FleetSubproblem",
+    "fleet_subproblem",
+    "separation_planes",
+    "zone_rows",
+]
 
 #: Sub-intervals per step of a pair's relative path, each with its own separating plane.
 SUB_INTERVALS = 4
-
-
-def _interpolation(n: int, m: int) -> NDArray[np.float64]:
-    """``(N M + 1, N + 1)``: the points ``tau = j / M`` of every step as weights of the
-    ``N + 1`` waypoints."""
-    out = np.zeros((n * m + 1, n + 1))
-    for k in range(n * m + 1):
-        i, j = divmod(k, m)
-        if i == n:
-            out[k, n] = 1.0
-        else:
-            out[k, i], out[k, i + 1] = 1.0 - j / m, j / m
-    return out
 
 
 def separation_planes(
@@ -57,7 +57,7 @@ def separation_planes(
     """The planes of the module's restriction about a relative path ``rel`` ``(N+1, 2)``:
     per sub-interval ``(N M,)`` the unit direction ``n`` ``(N M, 2)`` of its point closest to
     the origin, and the offsets ``n . rel(tau)`` at its two ends ``(N M,)`` each."""
-    pts = _interpolation(rel.shape[0] - 1, m) @ rel  # (N M + 1, 2)
+    pts = points_matrix(rel.shape[0] - 1, m) @ rel  # (N M + 1, 2)
     a, b = pts[:-1], pts[1:]
     e = b - a
     ee = np.einsum("kc,kc->k", e, e)
@@ -97,14 +97,20 @@ class FleetSubproblem:
             self.params[name].value = value
 
 
-@cached(16, "per (N, U, model): the fleet SCA's structures in use")
+@cached(16, "per (N, U, model, zones): the fleet SCA's structures in use")
 def fleet_subproblem(
-    n: int, n_uav: int, model: str = "second", m: int = SUB_INTERVALS
+    n: int,
+    n_uav: int,
+    model: str = "second",
+    m: int = SUB_INTERVALS,
+    zones: tuple[tuple[int, ...], ...] = (),
 ) -> FleetSubproblem:
     """The cached :class:`FleetSubproblem` of ``N`` steps and ``U`` UAVs; ``model``
     ``"first"`` (linear) or ``"second"`` (less ``|L_i^T x_i|^2`` per step, ``x_i`` every
     UAV's step at ``i``, ``L_i`` the parameter ``factor_i`` ``(2U, 2U)``, the factor of the
-    NSD part of the Hessian: :func:`~trajopt.formulations.sca.nsd_factor`)."""
+    NSD part of the Hessian: :func:`~trajopt.formulations.sca.nsd_factor`). ``zones[z][u]``
+    is the points per segment of no-fly zone ``z`` for UAV ``u``: its rows
+    ``a . q >= rhs`` at the points ``q = B r_u`` (:func:`zone_rows`)."""
     k = n - 1
     p: dict[str, cp.Parameter] = {
         "radius": cp.Parameter(nonneg=True, name="radius"),
@@ -134,7 +140,7 @@ def fleet_subproblem(
         for i in range(k):
             lt = p[f"factor_{i}"] = cp.Parameter((2 * n_uav, 2 * n_uav), name=f"factor_{i}")
             gain = gain - cp.sum_squares(lt @ x[i])
-    inner = _interpolation(n, m)[:, 1:-1]  # the fixed endpoints move with no step
+    inner = points_matrix(n, m)[:, 1:-1]  # the fixed endpoints move with no step
     for a in range(n_uav):
         for b in range(a + 1, n_uav):
             tag = f"{a}_{b}"
@@ -146,4 +152,30 @@ def fleet_subproblem(
                 off0 + cp.sum(cp.multiply(nrm, moved[:-1]), axis=1) >= p["sep"],
                 off1 + cp.sum(cp.multiply(nrm, moved[1:]), axis=1) >= p["sep"],
             ]
+    for z, per_uav in enumerate(zones):
+        for u, points in enumerate(per_uav):
+            rows.append(_zone_row(p, f"{z}_{u}", points_matrix(n, points)[:, 1:-1] @ steps[u]))
     return FleetSubproblem(n, n_uav, cp.Problem(cp.Maximize(gain), rows), steps, p)
+
+
+def _zone_row(p: dict[str, cp.Parameter], tag: str, moved: Any) -> Any:
+    """``off + a . (B d) >= rhs`` at a zone's points (``off = a . q`` at the centre)."""
+    k = moved.shape[0]
+    a = p[f"za_{tag}"] = cp.Parameter((k, 2), name=f"za_{tag}")
+    off = p[f"zoff_{tag}"] = cp.Parameter(k, name=f"zoff_{tag}")
+    rhs = p[f"zrhs_{tag}"] = cp.Parameter(k, name=f"zrhs_{tag}")
+    return off + cp.sum(cp.multiply(a, moved), axis=1) >= rhs
+
+
+def zone_rows(
+    halfplanes: Any, path_km: NDArray[np.float64], points: int, margin_km: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """A zone's rows for one UAV about its path ``(N+1, 2)`` [km]: the half-planes ``a``
+    through each point's nearest boundary direction (the zone's ``halfplanes``, metres),
+    ``off = a . q`` and ``rhs = b + margin``, never above ``off`` (a point of the incumbent
+    inside its margin may not go deeper, so that the incumbent is feasible: its chords are
+    then judged by the exact verdict)."""
+    q = points_matrix(path_km.shape[0] - 1, points) @ path_km
+    a, b = halfplanes(q * 1000.0)
+    off = np.einsum("kc,kc->k", a, q)
+    return a, off, np.minimum(np.asarray(b, dtype=float) / 1000.0 + margin_km, off)

@@ -6,10 +6,10 @@ From the grid start (:func:`~trajopt.methods.fleet_start.resolve_fleet_start`, w
 keep the separation: the restriction is built about a point that keeps it), for each
 ``beta`` of the continuation: the gradient of the fleet's smoothed objective (the fleet
 NLP's stage functions, :func:`~trajopt.formulations.fleet_nlp.fleet_stage_function`) at the
-incumbent, one convex subproblem, the ratio of actual to predicted smoothed gain, and the
-exact filter: a step is accepted only if its exact ``J`` is not below the incumbent's and the
-separation holds as flown. The accepted iterates rise in the exact ``J``: the answer is never
-below its start.
+incumbent, one convex subproblem (every UAV's no-fly rows too), the ratio of actual to
+predicted smoothed gain, and the exact filter: a step is accepted only if its exact ``J`` is
+not below the incumbent's and the separation and the zones hold as flown. The accepted
+iterates rise in the exact ``J``: the answer is never below its start.
 """
 
 from __future__ import annotations
@@ -22,8 +22,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.formulations.fleet_nlp import fleet_stage_function
-from trajopt.formulations.fleet_sca import SUB_INTERVALS, fleet_subproblem, separation_planes
+from trajopt.formulations.fleet_sca import (
+    SUB_INTERVALS,
+    fleet_subproblem,
+    separation_planes,
+    zone_rows,
+)
 from trajopt.formulations.sca import nsd_factor
+from trajopt.formulations.sca_side import ROW_MARGIN_KM, points_per_segment
 from trajopt.formulations.smoothing import DEFAULT_BETAS
 from trajopt.formulations.surrogates import smooth_objective
 from trajopt.formulations.waypoints import MAP_MODE
@@ -60,7 +66,14 @@ class _Fleet:
         fns = fleet_stage_function(sc, smooth_objective(problem.objective_fn))
         self.second = model == "second"
         self._fn = (fns.hessian if self.second else fns.gradient).map(self.n, MAP_MODE)
-        self.sub = fleet_subproblem(self.n, self.fleet.n, model)
+        steps_m = self.fleet.v_max * sc.delta
+        #: per zone, per UAV: its points per segment and their margin [km]
+        self.zones = [
+            (c, [points_per_segment(c.margin_for, float(s)) for s in steps_m])
+            for c in problem.constraints
+        ]
+        structure = tuple(tuple(pts) for _, pts in self.zones)
+        self.sub = fleet_subproblem(self.n, self.fleet.n, model, SUB_INTERVALS, structure)
         self.solver = get_conic_solver(solver)
         self.sep_km = sc.separation / 1000.0
         self.max_step_km = self.fleet.v_max * sc.delta / 1000.0
@@ -109,6 +122,12 @@ class _Fleet:
                 values.update({f"n_{a}_{b}": nrm, f"off0_{a}_{b}": off0, f"off1_{a}_{b}": off1})
                 floor = min(floor, float(off0.min()), float(off1.min()))
         values["sep"] = max(0.0, floor)  # the start's float dust: never above where it is
+        for z, (c, points) in enumerate(self.zones):
+            for u, m in enumerate(points):
+                step_m = float(self.max_step_km[u]) * 1000.0
+                margin = c.margin_for(step_m / m) / 1000.0 + ROW_MARGIN_KM
+                a, off, rhs = zone_rows(c.halfplanes, km[:, u], m, margin)
+                values.update({f"za_{z}_{u}": a, f"zoff_{z}_{u}": off, f"zrhs_{z}_{u}": rhs})
         with sub.lock:
             sub.set(values)
             out = solve_conic(sub.problem, self.solver, tol=CONIC_TOL)
