@@ -63,6 +63,14 @@ def interleaved(
     return harness.Measurement.of(sa), harness.Measurement.of(sb)
 
 
+def _outcome(res: trajopt.Result) -> str:
+    """What the run ended with: its objective and whether it kept the constraints, or its
+    status when it has no objective (a failure is a status, not the end of the benchmark)."""
+    if res.objective is None:
+        return f"no J ({res.status})"
+    return f"J = {res.objective:.6g}, kept: {res.constraints_ok}"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__.splitlines()[0],
@@ -97,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{name:6s} {case:15s} {harness.fmt_stats(con)}  free "
                 f"{harness.fmt_stats(free)}  {ratio:5.2f}x  "
-                f"{'ok' if ok else 'MISSED'}  J = {res.objective:.6g}, kept: {res.constraints_ok}"
+                f"{'ok' if ok else 'MISSED'}  {_outcome(res)}"
             )
             records.append(
                 {
