@@ -28,14 +28,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.errors import MissionError, TrajoptError
+from trajopt.errors import TrajoptError
 from trajopt.formulations.bound_cells import METRICS, Cells, Chain, Leaves, chains_of
+from trajopt.formulations.bound_constraints import constraint_use, removed_cells
 from trajopt.formulations.bound_links import link_bounds, links_refusal
 from trajopt.formulations.bound_objectives import bounded_name, objective_upper
 from trajopt.model.channel import Channel
 from trajopt.model.scenario import Scenario
 from trajopt.motion.energy import least_energy
+from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.problem.constraints import NoFly
 from trajopt.problem.evaluate import evaluate
 from trajopt.problem.objectives import OBJECTIVES, Objective
 from trajopt.problem.problem import Problem
@@ -89,6 +92,9 @@ class UpperBound:
         The reference trajectory's value on ``metric`` (a feasible value, below ``value``).
     seconds : float [s]
         Wall time of the whole computation (the reference trajectory's included).
+    constraints : tuple of (str, str)
+        Each side constraint's label and how the bound takes it: ``"cells removed"`` (the
+        relaxation sharpened) or ``"relaxed"`` (the bound of the problem without it).
     """
 
     value: float
@@ -102,6 +108,7 @@ class UpperBound:
     history: tuple[float, ...]
     reference: float | None
     seconds: float
+    constraints: tuple[tuple[str, str], ...] = ()
 
     def gap_to(self, j: float) -> float:
         """The certified relative gap ``(value - j) / |j|`` of a trajectory of value ``j``
@@ -119,15 +126,17 @@ class UpperBound:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict of every field and the gap."""
         return {**{k: getattr(self, k) for k in self.__dataclass_fields__}, "gap": self.gap,
-                "history": list(self.history)}  # fmt: skip
+                "history": list(self.history),
+                "constraints": [list(c) for c in self.constraints]}  # fmt: skip
 
 
 def upper_bound(
-    scenario: Scenario,
-    objective: str | Objective = "pf",
-    T: float = 240.0,
+    scenario: Scenario | Problem,
+    objective: str | Objective | None = None,
+    T: float | None = None,
     metric: str = "discrete",
     *,
+    constraints: Any = (),
     cell: float = 5.0,
     min_box: float | None = None,
     coarse: float = 80.0,
@@ -142,11 +151,15 @@ def upper_bound(
     Parameters
     ----------
     scenario
-        The network and the mission.
+        The network and the mission, or a :class:`~trajopt.problem.problem.Problem` (its
+        ``T``, objective and constraints; then leave ``objective``, ``T`` and
+        ``constraints`` out).
     objective
-        ``"pf"``, ``"sum"``, ``"p5"`` (or their objects, or an energy penalty of one).
+        ``"pf"`` (default), ``"sum"``, ``"p5"`` (or their objects, or an energy penalty of
+        one).
     T : float [s]
-        Mission duration (as :class:`~trajopt.problem.problem.Problem` checks it).
+        Mission duration (default 240 s; as :class:`~trajopt.problem.problem.Problem`
+        checks it).
     metric : {"discrete", "continuous"}
         ``J`` (the waypoints every ``delta``) or ``J_cont`` (the flight sampled every second).
     cell : float [m]
@@ -173,16 +186,21 @@ def upper_bound(
         chains can reach is refined).
     stride : int, optional
         Continuous metric: samples between the members of a chain (default ``M // N``).
+    constraints
+        Side constraints (as :class:`~trajopt.problem.problem.Problem` takes them). A no-fly
+        zone removes the cells wholly inside it, a path-length budget the cells beyond its
+        ellipse; every other constraint is relaxed (the bound of the problem without it,
+        still valid). A given ``reference`` must keep them all.
 
     Raises
     ------
     TrajoptError
         For bad input, naming the argument and its range, and for what the bound does not
         cover, naming it (a link law without a monotonicity certificate, an objective other
-        than the built-in per-step ones, side constraints).
+        than the built-in per-step ones), and for a ``reference`` that is not feasible.
     """
     t0 = time.perf_counter()
-    problem = Problem(scenario, T, objective)
+    problem = _problem(scenario, objective, T, constraints)
     name = _refusal_check(problem.scenario, problem.objective_fn, metric)
     min_box = cell / 8.0 if min_box is None else min_box
     _check_settings(problem, cell, min_box, coarse, rounds, keep, tol, stride, metric)
@@ -204,7 +222,22 @@ def upper_bound(
         history=tuple(h - penalty for h in history),
         reference=run.reference_value(),
         seconds=time.perf_counter() - t0,
+        constraints=constraint_use(problem.constraints),
     )
+
+
+def _problem(scenario: Scenario | Problem, objective: Any, T: Any, constraints: Any) -> Problem:
+    """The problem bounded: ``scenario`` itself when it is a Problem (then ``objective``,
+    ``T`` and ``constraints`` must be left out), else the scenario with them."""
+    if not isinstance(scenario, Problem):
+        return Problem(scenario, 240.0 if T is None else T,
+                       "pf" if objective is None else objective, constraints)  # fmt: skip
+    if objective is not None or T is not None or len(constraints):
+        raise TrajoptError(
+            "upper_bound of a Problem takes its T, objective and constraints; pass them in the "
+            "Problem, not beside it"
+        )
+    return scenario
 
 
 def _phases(sc: Scenario, cell: float) -> list[Cells]:
@@ -267,7 +300,8 @@ class _Run:
             if p:
                 leaves = leaves.onto(cells)
             sc, T = self.problem.scenario, self.problem.T
-            fresh_reach = [cells.reach(sc, T, c) for c in self.chains]
+            allowed = ~removed_cells(self.problem, cells)
+            fresh_reach = [cells.reach(sc, T, c) & allowed for c in self.chains]
             reach = (
                 fresh_reach
                 if not reach
@@ -368,34 +402,65 @@ def _check_settings(
 
 
 def _reference(problem: Problem, reference: Any) -> Trajectory | None:
-    """The reference trajectory: given, or the DP's on the 20 m grid, else the continuous
-    methods' DP start (the paper's grid, the grid fitted to the mission, or the line)."""
+    """The reference trajectory: given (and refused unless feasible), or the DP's on the
+    20 m grid, else the continuous methods' DP start (the paper's grid, the grid fitted to
+    the mission, or the line); None when that one is not feasible (side constraints the
+    DP cannot hold). The refinement prunes cells below its value: it must be feasible."""
     if reference is False:
         return None
     if reference is None:
-        from trajopt.methods.dp import run_dp
-        from trajopt.methods.dp_start import dp_start
-
-        try:
-            waypoints = run_dp(problem, spacing=REFERENCE_SPACING).waypoints
-        except MissionError:  # off the 20 m grid: an endpoint, or T not whole steps
-            waypoints = None
-        if waypoints is None:
-            waypoints = dp_start(problem)[0]
-        return PiecewiseLinear(waypoints, problem.T)
+        return _default_reference(problem)
     traj = getattr(reference, "trajectory", reference)
-    if isinstance(traj, Trajectory):
-        return traj
-    try:
-        pts = np.asarray(traj, dtype=float)
-    except (TypeError, ValueError):
-        pts = np.empty(0)
-    if pts.ndim != 2 or pts.shape != (problem.n_steps + 1, 2) or not np.all(np.isfinite(pts)):
-        raise TrajoptError(
-            "reference must be a Result, a Trajectory or waypoints of shape "
-            f"({problem.n_steps + 1}, 2) [m], or None or False; got {type(reference).__name__}"
-        )
-    return PiecewiseLinear(pts, problem.T)
+    if not isinstance(traj, Trajectory):
+        try:
+            pts = np.asarray(traj, dtype=float)
+        except (TypeError, ValueError):
+            pts = np.empty(0)
+        if pts.ndim != 2 or pts.shape != (problem.n_steps + 1, 2) or not np.all(np.isfinite(pts)):
+            raise TrajoptError(
+                "reference must be a Result, a Trajectory or waypoints of shape "
+                f"({problem.n_steps + 1}, 2) [m], or None or False; got {type(reference).__name__}"
+            )
+        traj = PiecewiseLinear(pts, problem.T)
+    why = _infeasibility(problem, traj)
+    if why is not None:
+        raise TrajoptError(f"reference must be a feasible trajectory of the problem; it {why}")
+    return traj
+
+
+def _default_reference(problem: Problem) -> Trajectory | None:
+    """The first feasible of: the DP on the 20 m grid (under the no-fly zones, which cost it
+    nothing, but no other side constraint: a budget's labelled DP takes a minute there), the
+    continuous methods' DP start (the paper's grid under every constraint the DP holds, the
+    grid fitted to the mission, or the line); None if neither is."""
+    from trajopt.methods.dp import run_dp
+    from trajopt.methods.dp_start import dp_start
+
+    zones = tuple(c for c in problem.constraints if isinstance(c, NoFly))
+    cheap = Problem(problem.scenario, problem.T, problem.objective_fn, zones)
+    for make in (lambda: run_dp(cheap, spacing=REFERENCE_SPACING).waypoints,
+                 lambda: dp_start(problem)[0]):  # fmt: skip
+        try:
+            waypoints = make()
+        except TrajoptError:  # off the 20 m grid (an endpoint, T not whole steps), QoS floors
+            continue
+        if waypoints is not None:
+            traj = PiecewiseLinear(waypoints, problem.T)
+            if _infeasibility(problem, traj) is None:
+                return traj
+    return None
+
+
+def _infeasibility(problem: Problem, traj: Trajectory) -> str | None:
+    """What ``traj`` breaks of what the bound assumes of a trajectory (the speed limit, the
+    flight square, the endpoints, the side constraints), or None."""
+    if abs(traj.T - problem.T) > 1e-9 * problem.T:
+        return f"lasts {traj.T:g} s, not T = {problem.T:g} s"
+    within = kinematics(problem.scenario, traj).within
+    broken = [k for k in ("speed", "square", "endpoints") if not within[k]]
+    broken += [v.constraint for c in problem.constraints
+               if not (v := c.check(problem, traj)).satisfied]  # fmt: skip
+    return None if not broken else f"breaks {', '.join(broken)}"
 
 
 def _chain_values(channel: Channel, obj: Objective, traj: Trajectory,
