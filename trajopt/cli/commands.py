@@ -247,6 +247,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="instead of the rows, the DP's optimum at each grid spacing [m] (e.g. "
         "100,50,25,20) beside the continuous methods' (writes refinement.json)",
     )
+    p_cmp.add_argument(
+        "--bound",
+        nargs="?",
+        const="discrete",
+        default=None,
+        metavar="METRICS",
+        help="also the certified upper bound on the optimum and each row's certified gap "
+        "(UB - J) / |J|: on the discrete metric (about 3 s on the paper's network), or on "
+        "METRICS, discrete and/or continuous (about 17 s), comma-separated; with --refine, "
+        "the bound at each spacing as the cells",
+    )
     p_cmp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p_cmp.add_argument("--out", default="trajopt-out", help="output folder (trajopt-out)")
 
@@ -475,7 +486,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         _check_compare(first_problem, methods, args.networks, _memory_limit(args))
         comps = compare_networks(
             args.networks, args.seed or 0, T, objective, methods, make=make,
-            max_memory_gb=_memory_limit(args),
+            max_memory_gb=_memory_limit(args), bound=_bound_arg(args),
         )  # fmt: skip
         agg = aggregate(comps)
         first = args.seed or 0
@@ -489,7 +500,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         objective, T, constraints = _posed(args, posed)
         problem = Problem(sc, T, objective, constraints)
         _check_compare(problem, methods, 1, _memory_limit(args))
-        comps = [compare(problem, methods=methods, max_memory_gb=_memory_limit(args))]
+        comps = [compare(problem, methods=methods, max_memory_gb=_memory_limit(args),
+                         bound=_bound_arg(args))]  # fmt: skip
         lines = [comps[0].table()]
     # the files first: a closed pipe on stdout must not lose them
     paths = write_outputs(comps, args.out, figures=not args.no_figures)
@@ -501,6 +513,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     # a refused row is an answer (its method cannot honour the problem), not a failure
     ran = [r for c in comps for r in c.records if r["status"] != REFUSED]
     return 0 if all(r["ok"] for r in ran) else EXIT_FAILED
+
+
+def _bound_arg(args: argparse.Namespace) -> tuple[str, ...]:
+    """The metrics ``--bound`` names (none without it), checked before any solve."""
+    from trajopt.compare.certify import bound_metrics
+
+    return () if args.bound is None else bound_metrics(args.bound)
 
 
 def _refine(args: argparse.Namespace, methods: list[str] | None) -> int:
@@ -523,13 +542,21 @@ def _refine(args: argparse.Namespace, methods: list[str] | None) -> int:
         check_request(sc, T, "dp", {"spacing": spacing}, limit_gb=_memory_limit(args))
     # the refinement's table names its objective: one of the registered ones
     name = objective if isinstance(objective, str) else objective.name
+    bound = _bound_arg(args)
+    if bound and bound != ("discrete",):
+        raise CLIError("--refine bounds the discrete metric, the DP's: give --bound alone")
     study = refine(sc, T, lookup(OBJECTIVES, name, "objective").name, args.refine,
-                   reference=reference)  # fmt: skip
+                   reference=reference, bound=bool(bound))  # fmt: skip
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "refinement.json", study.to_dict())
+    paths = [out / "refinement.json"]
+    write_json_atomic(paths[0], study.to_dict())
+    if not args.no_figures:
+        from trajopt.compare.figures import plot_refinement
+
+        paths.append(plot_refinement(study, out))
     _say(study.table())
-    _say(f"wrote {out / 'refinement.json'}")
+    _say("wrote " + ", ".join(str(p) for p in paths))
     return 0
 
 
@@ -539,9 +566,13 @@ def _agg_cell(entry: dict[str, Any], key: str, stat: str, spec: str, width: int)
 
 
 def _aggregate_table(agg: dict[str, dict[str, Any]]) -> str:
+    certified = [c for c in ("certified_gap", "certified_gap_continuous")
+                 if any(e.get(c) is not None for e in agg.values())]  # fmt: skip
+    names = {"certified_gap": "cert worst", "certified_gap_continuous": "cert_cont worst"}
     head = (
         f"{'method':<16}{'ok':>7}{'gap_rel mean':>14}{'median':>10}{'worst':>10}"
-        f"{'v excess':>10}{'accel max':>11}{'turn max':>10}{'time med':>10}"
+        + "".join(f"{names[c]:>16}" for c in certified)
+        + f"{'v excess':>10}{'accel max':>11}{'turn max':>10}{'time med':>10}"
     )
     lines = [head, "-" * len(head)]
     for name, e in agg.items():
@@ -549,7 +580,8 @@ def _aggregate_table(agg: dict[str, dict[str, Any]]) -> str:
             f"{name:<16}{e['n_ok']:>4}/{e['n']:<2}{_agg_cell(e, 'gap_rel', 'mean', '+.3%', 14)}"
             f"{_agg_cell(e, 'gap_rel', 'median', '+.3%', 10)}"
             f"{_agg_cell(e, 'gap_rel', 'worst', '+.3%', 10)}"
-            f"{_agg_cell(e, 'speed_excess', 'worst', '.3f', 10)}"
+            + "".join(_agg_cell(e, c, "worst", ".3%", 16) for c in certified)
+            + f"{_agg_cell(e, 'speed_excess', 'worst', '.3f', 10)}"
             f"{_agg_cell(e, 'max_accel', 'worst', '.2f', 11)}"
             f"{_agg_cell(e, 'max_turn_rate_deg_s', 'worst', '.1f', 10)}"
             f"{_agg_cell(e, 'solve_time_s', 'median', '.4f', 10)}"

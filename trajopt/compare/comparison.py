@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.api import solve
+from trajopt.compare.certify import bound_metrics, certify, describe
 from trajopt.compare.figures import (
     convergence,
     convergence_figure,
@@ -115,6 +116,8 @@ CSV_COLUMNS: tuple[str, ...] = (
     "gap_rel",
     "gap_abs_continuous",
     "gap_rel_continuous",
+    "certified_gap",
+    "certified_gap_continuous",
     "capacity",
     "outage",
     "max_speed",
@@ -175,6 +178,9 @@ class Comparison:
     reference : str or None
         The row the gaps are taken to: ``"dp"``, ``"mip"`` where the DP refuses the
         problem, None where neither ran it.
+    bound : dict or None
+        The upper bounds on the optimum the rows were certified against, per metric
+        (:func:`trajopt.compare.certify.certify`); None when not asked for.
     """
 
     scenario: Scenario
@@ -184,6 +190,7 @@ class Comparison:
     results: dict[str, Result]
     constraints: tuple[Constraint, ...] = ()
     reference: str | None = "dp"
+    bound: dict[str, dict[str, Any]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The documented ``compare.json`` layout."""
@@ -200,6 +207,7 @@ class Comparison:
                 {"key": k, "label": c.label(), **c.to_dict()}
                 for k, c in zip(keys, self.constraints, strict=True)
             ],
+            "bound": self.bound,
             "records": self.records,
         }
 
@@ -208,7 +216,8 @@ class Comparison:
         layout with ``"exact"`` (the records in lossless JSON) and ``"results"`` (each a saved
         result, :meth:`trajopt.result.Result.save`); :func:`load_comparison` reads it back.
         A missing folder is refused, naming it, unless ``mkdir``."""
-        exact = {"T": self.T, "objective": self.objective, "records": self.records}
+        exact = {"T": self.T, "objective": self.objective, "records": self.records,
+                 "bound": self.bound}  # fmt: skip
         data = {
             **jsonable(self.to_dict()),
             "format": COMPARISON_FORMAT,
@@ -257,8 +266,13 @@ class Comparison:
         refusals explained, and the best row within all of them."""
         keys = constraint_keys(self.constraints)
         widths = [max(len(k) + 2, 13) for k in keys]
+        certified = [c for c in ("certified_gap", "certified_gap_continuous")
+                     if any(r.get(c) is not None for r in self.records)]  # fmt: skip
+        cert_head = {"certified_gap": "cert_gap", "certified_gap_continuous": "cert_cont"}
         head = (
-            f"{'method':<16}{'status':<18}{'objective':>14}{'gap_rel':>11}{'J_cont':>14}"
+            f"{'method':<16}{'status':<18}{'objective':>14}{'gap_rel':>11}"
+            + "".join(f"{cert_head[c]:>11}" for c in certified)
+            + f"{'J_cont':>14}"
             f"{'capacity':>10}{'outage':>8}{'speed':>7}{'accel':>8}{'turn':>8}{'limits':>8}"
             + "".join(f"{k:>{w}}" for k, w in zip(keys, widths, strict=True))
             + f"{'time_s':>9}"
@@ -267,7 +281,9 @@ class Comparison:
         for r in self.records:
             lines.append(
                 f"{r['method']:<16}{r['status']:<18}{_f(r['objective'], 14, '.6g')}"
-                f"{_f(r['gap_rel'], 11, '+.3%')}{_f(r['objective_continuous'], 14, '.6g')}"
+                f"{_f(r['gap_rel'], 11, '+.3%')}"
+                + "".join(_f(r.get(c), 11, ".3%") for c in certified)
+                + f"{_f(r['objective_continuous'], 14, '.6g')}"
                 f"{_f(r['capacity'], 10, '.4f')}{_f(r['outage'], 8, '.3f')}"
                 f"{_f(r['max_speed'], 7, '.2f')}{_f(r['max_accel'], 8, '.2f')}"
                 f"{_turn_cell(r, 8)}{_limits_cell(r, 8)}"
@@ -284,6 +300,7 @@ class Comparison:
         )
         for k, c in zip(keys, self.constraints, strict=True):
             lines.append(f"{k}: {c.label()} (column: its margin as flown, ok kept, NO broken)")
+        lines += describe(self.bound)
         refused = [r for r in self.records if r["status"] == REFUSED]
         for r in refused:
             lines.append(f"refused: {r['method']}: {r['message']}")
@@ -343,7 +360,7 @@ def load_comparison(path: str | Path) -> Comparison:
         return Comparison(
             Scenario.from_dict(data["scenario"]), exact["T"], exact["objective"],
             exact["records"], results, constraints_of(entries),
-            data.get("gap_reference", "dp"),
+            data.get("gap_reference", "dp"), exact.get("bound"),
         )  # fmt: skip
     except (KeyError, TypeError, AttributeError) as exc:
         raise TrajoptError(f"{str(path)!r}: malformed saved comparison: {exc}") from None
@@ -506,6 +523,8 @@ def compare(
     *,
     constraints: Sequence[Constraint | dict[str, Any]] | None = None,
     max_memory_gb: float | None = None,
+    bound: bool | str | Sequence[str] = False,
+    bound_settings: dict[str, Any] | None = None,
 ) -> Comparison:
     """Run every row on one problem and judge each on the exact metrics.
 
@@ -530,6 +549,15 @@ def compare(
         Side constraints, with a scenario (:mod:`trajopt.problem.constraints`).
     max_memory_gb : float [GiB], optional
         The memory limit of each solve (:func:`trajopt.solve`).
+    bound : bool, str or sequence of str
+        Certify the rows against an upper bound on the optimum (:func:`trajopt.upper_bound`):
+        True for the discrete metric (about 3 s on the paper's network), or the metrics
+        named, ``"discrete"`` and/or ``"continuous"`` (about 17 s); each row within the
+        bound's assumptions gets its ``certified_gap`` (``_continuous``), ``(UB - J) / |J|``
+        (:mod:`trajopt.compare.certify`). A problem the bound does not cover is said so in
+        :attr:`Comparison.bound`, not raised.
+    bound_settings : dict, optional
+        Keyword arguments of :func:`trajopt.upper_bound` (``cell``, ``rounds``, ...).
 
     Returns
     -------
@@ -546,6 +574,7 @@ def compare(
     """
     prob = _as_problem(problem, T, objective, constraints)
     _refuse_fleet(prob)
+    metrics = bound_metrics(bound)
     names = default_methods() if methods is None else _row_names(methods)
     for name in names:
         spec = lookup(COMPARE_METHODS, name, "comparison method")
@@ -568,8 +597,16 @@ def compare(
         _record(name, prob.scenario, res, reference, err, status or "error")
         for name, (res, err, status) in runs.items()
     ]
+    bounds = certify(prob, records, metrics, bound_settings) if metrics else None
     return Comparison(
-        prob.scenario, prob.T, prob.objective, records, results, prob.constraints, ref_name
+        prob.scenario,
+        prob.T,
+        prob.objective,
+        records,
+        results,
+        prob.constraints,
+        ref_name,
+        bounds,
     )
 
 
@@ -618,9 +655,10 @@ def compare_networks(
     progress: bool = True,
     stream: Any = None,
     max_memory_gb: float | None = None,
+    bound: bool | str | Sequence[str] = False,
 ) -> list[Comparison]:
     """:func:`compare` on the networks of seeds ``seed`` to ``seed + n_networks - 1``, each
-    posed with ``T``, ``objective`` and ``constraints``."""
+    posed with ``T``, ``objective`` and ``constraints`` (and certified with ``bound``)."""
     if isinstance(n_networks, bool) or not isinstance(n_networks, int) or n_networks < 1:
         raise TrajoptError(f"networks must be a whole number >= 1; got {n_networks!r}")
     out = []
@@ -637,6 +675,7 @@ def compare_networks(
                 methods,
                 constraints=constraints,
                 max_memory_gb=max_memory_gb,
+                bound=bound,
             )
         )
         if progress:
@@ -649,6 +688,8 @@ _AGGREGATED: dict[str, str] = {
     "gap_abs": "min",
     "gap_rel": "min",
     "gap_rel_continuous": "min",
+    "certified_gap": "max",
+    "certified_gap_continuous": "max",
     "capacity": "min",
     "outage": "max",
     "speed_excess": "max",
@@ -666,8 +707,8 @@ def aggregate(comparisons: Iterable[Comparison]) -> dict[str, dict[str, Any]]:
     """Mean, median and worst of gaps and kinematics per method over networks.
 
     Returns ``{method: {"n": runs, "n_ok", "n_within_limits", "n_constraints_ok",
-    "n_refused", field: {"mean", "median", "worst"}}}``; "worst" is the minimum of gaps and
-    capacity and the maximum of the others.
+    "n_refused", field: {"mean", "median", "worst"}}}``; "worst" is the minimum of gaps to the
+    DP and capacity and the maximum of the others (certified gaps among them).
     """
     by_method: dict[str, list[dict[str, Any]]] = {}
     for comp in comparisons:

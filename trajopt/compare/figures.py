@@ -21,6 +21,7 @@ from trajopt.util.io import save_figure_atomic
 
 if TYPE_CHECKING:
     from trajopt.compare.comparison import Comparison
+    from trajopt.compare.refinement import Refinement
 
 __all__ = [
     "PALETTE",
@@ -32,6 +33,8 @@ __all__ = [
     "kinematics_figure",
     "plot",
     "plot_convergence",
+    "plot_refinement",
+    "refinement_figure",
     "row_colours",
     "row_groups",
     "sir_map_db",
@@ -485,5 +488,72 @@ def plot_convergence(comp: Comparison, out_dir: str | Path) -> Path | None:
     if fig is None:
         return None
     path = save_figure_atomic(fig, Path(out_dir) / "convergence.png")
+    plt.close(fig)
+    return path
+
+
+def refinement_figure(study: Refinement) -> Any:
+    """The refinement study: the DP's optimum ``J*(h)`` rising and, with the bound, the
+    certified upper bound ``UB(h)`` falling as the spacing ``h`` shrinks (left; the reference
+    methods as lines), and the certified gap ``(UB(h) - J*(h)) / |J*(h)|`` (right, log scale);
+    the matplotlib Figure."""
+    import matplotlib.pyplot as plt
+
+    rows = sorted(study.rows, key=lambda r: -r.spacing)  # coarse to fine, left to right
+    h = np.array([r.spacing for r in rows])
+    dp = np.array([r.objective for r in rows])
+    panels = 2 if study.bounded else 1
+    fig, axes = plt.subplots(1, panels, figsize=(5.2 * panels, 4.0), squeeze=False)
+    ax = axes[0, 0]
+    ax.plot(h, dp, "o-", color=PALETTE[0], label="DP optimum $J^*(h)$ (grid $h$)")
+    if study.bounded:
+        ub = np.array([r.bound for r in rows])
+        ax.plot(h, ub, "s-", color=PALETTE[1], label="certified upper bound $UB(h)$ (cells $h$)")
+        band = study.certified()
+        if band is not None:  # the optimum: above the best J found, below the least UB
+            ax.axhspan(band[0], band[1], color=PALETTE[1], alpha=0.18, lw=0,
+                       label=f"optimum certified in [{band[0]:.6g}, {band[1]:.6g}]")  # fmt: skip
+    for i, ref in enumerate(r for r in study.reference if r.objective is not None):
+        ax.axhline(ref.objective, ls="--", lw=1, color=PALETTE[2 + i % (len(PALETTE) - 2)],
+                   label=f"{ref.method} ({ref.objective:.6g})")  # fmt: skip
+    ax.set_xscale("log")
+    ax.invert_xaxis()
+    ax.set_xticks(h, [f"{x:g}" for x in h])
+    ax.minorticks_off()
+    ax.set(xlabel="spacing h [m] (finer to the right)",
+           ylabel=f"{study.objective_name} objective J")  # fmt: skip
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    if study.bounded:
+        gap = np.array([r.certified_gap for r in rows])
+        right = axes[0, 1]
+        right.plot(h, 100.0 * gap, "o-", color=PALETTE[1], label="(UB(h) - J*(h)) / |J*(h)|")
+        band = study.certified()
+        if band is not None:
+            best, least = band
+            right.axhline(100.0 * (least - best) / abs(best), ls=":", color="k", lw=1,
+                          label="least UB over best J found")  # fmt: skip
+        right.set_xscale("log")
+        right.set_yscale("log")
+        right.invert_xaxis()
+        right.set_xticks(h, [f"{x:g}" for x in h])
+        right.minorticks_off()
+        right.set(xlabel="spacing h [m] (finer to the right)", ylabel="certified gap [%]")
+        right.grid(alpha=0.3, which="both")
+        right.legend(fontsize=7)
+    fig.suptitle(f"Grid refinement, {study.objective_name}, T = {study.T:g} s")
+    fig.tight_layout()
+    return fig
+
+
+def plot_refinement(study: Refinement, out_dir: str | Path) -> Path:
+    """Write ``refinement.png`` (:func:`refinement_figure`) to ``out_dir``; its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = refinement_figure(study)
+    path = save_figure_atomic(fig, Path(out_dir) / "refinement.png")
     plt.close(fig)
     return path

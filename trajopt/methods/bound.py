@@ -62,6 +62,10 @@ FIRST_CELL = 10.0
 #: sample's reach set: the potentials are sums of a few hundred terms (rounding ~1e-13).
 FLOOR_RTOL = 1e-9
 
+#: The first boxes' side when none is given [m] (or the cell's, when larger): bounding them
+#: all is cheap, and most are cut once or twice before the cells need them.
+COARSE = 80.0
+
 #: The reference trajectory's grid when none is given [m]: the finest of the paper's nested
 #: spacings that is cheap (0.2 s on the paper's network) and within 0.1 % of the finest DP.
 REFERENCE_SPACING = 20.0
@@ -139,7 +143,7 @@ def upper_bound(
     constraints: Any = (),
     cell: float = 5.0,
     min_box: float | None = None,
-    coarse: float = 80.0,
+    coarse: float | None = None,
     rounds: int = 40,
     keep: float = 0.02,
     tol: float = 0.0,
@@ -168,8 +172,9 @@ def upper_bound(
         (when they nest in the flight square), the recursion there being cheaper.
     min_box : float [m], optional
         The smallest box a reward is refined to, at most ``cell`` (default ``cell / 8``).
-    coarse : float [m]
-        Side of the first boxes, blocks of ``2^k`` cells (at least ``cell``).
+    coarse : float [m], optional
+        Side of the first boxes, blocks of ``2^k`` cells (at least ``cell``; default 80 m,
+        or ``cell`` when larger).
     rounds : int
         The most rounds of refinement (0: the coarse bound).
     keep : float in [0, 1]
@@ -203,6 +208,7 @@ def upper_bound(
     problem = _problem(scenario, objective, T, constraints)
     name = _refusal_check(problem.scenario, problem.objective_fn, metric)
     min_box = cell / 8.0 if min_box is None else min_box
+    coarse = max(COARSE, cell) if coarse is None and _is_number(cell) else coarse
     _check_settings(problem, cell, min_box, coarse, rounds, keep, tol, stride, metric)
     run = _Run.build(problem, name, metric, stride, _reference(problem, reference))
     phases = _phases(problem.scenario, float(cell))
@@ -370,10 +376,13 @@ def _refusal_check(sc: Scenario, obj: Objective, metric: str) -> str:
     return name
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _number(field: str, value: Any, lo: float, hi: float, *, closed_lo: bool = False) -> None:
     """Refuse ``value`` unless it is a finite number in ``(lo, hi]`` (``[lo, hi]``)."""
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not (ok and (lo <= value if closed_lo else lo < value) and value <= hi):
+    if not (_is_number(value) and (lo <= value if closed_lo else lo < value) and value <= hi):
         bracket = "[" if closed_lo else "("
         raise TrajoptError(f"{field} must be a number in {bracket}{lo:g}, {hi:g}]; got {value!r}")
 
