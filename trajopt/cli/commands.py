@@ -657,7 +657,7 @@ def _sweep_rows(config: Any) -> tuple[float, float]:
     seconds, peak = 0.0, 0.0
     for (method, n_mbs, n_ue, T, fields), count in shapes.items():
         row = COMPARE_METHODS.get(method)
-        if row is None:  # not registered here: the sweep skips it
+        if row is None:  # the bound (a second or two), or a row not registered here
             continue
         sc = networks.get((n_mbs, n_ue, fields))
         if sc is None:

@@ -26,11 +26,13 @@ from typing import Any
 from trajopt.errors import TrajoptError, lookup
 
 __all__ = [
+    "BOUND_ROW",
     "EXTRA_METHODS",
     "FULL_T_GRID",
     "QUICK_T_GRID",
     "SATURATION_T_EXTRA",
     "STUDIES",
+    "STUDY_BOUND_SETTINGS",
     "T_MAIN",
     "Study",
     "Variant",
@@ -67,9 +69,18 @@ SATURATION_T_EXTRA: tuple[float, ...] = (960.0, 1200.0, 1600.0)
 #: registered), so the report can say whether the continuous optimum (NLP warm-started
 #: from the DP, or successive convexification, the method most of the field uses) or the
 #: MIP changes a study's conclusion. ``dp`` is there so that studies swept with
-#: ``dp+bezier`` have the unsmoothed reference as well. The OCP rows (seconds each) are
+#: ``dp+bezier`` have the unsmoothed reference as well; :data:`BOUND_ROW`, so that the report
+#: says how far from the optimum each method is, certified. The OCP rows (seconds each) are
 #: left to ``SweepConfig(extra_methods=...)``.
-EXTRA_METHODS: tuple[str, ...] = ("dp", "ipopt-warm", "sca", "mip")
+EXTRA_METHODS: tuple[str, ...] = ("dp", "ipopt-warm", "sca", "mip", "bound")
+
+#: The extra "method" that is no trajectory but the certified upper bound on the optimum
+#: (:func:`trajopt.upper_bound`): its row's ``objective`` is the bound, and the report gives
+#: every other method's certified gap ``(UB - J) / |J|`` on the same networks.
+BOUND_ROW = "bound"
+#: The bound's settings in the studies: 10 m cells, 1.2 s and within 0.16 % of the best
+#: trajectory known on the paper's network (docs/bound.md), a third of the 5 m default's time.
+STUDY_BOUND_SETTINGS: dict[str, Any] = {"cell": 10.0}
 
 
 def _frozen(mapping: Mapping[str, Any] | None) -> Mapping[str, Any]:

@@ -50,6 +50,7 @@ from typing import Any
 from trajopt.errors import TrajoptError
 from trajopt.studies import cache
 from trajopt.studies.cache import CACHE_FORMAT, SweepLockedError, code_version, task_key
+from trajopt.studies.definitions import BOUND_ROW
 from trajopt.studies.table import assemble, sort_key, to_csv, write_table
 from trajopt.studies.tasks import (
     COLUMNS,
@@ -314,7 +315,8 @@ def _plan(tasks: Sequence[Task], cache_dir: Path, version: str) -> _Plan:
             plan.results[k] = cached
             continue
         row_method = COMPARE_METHODS.get(spec["method"])
-        if row_method is None or not row_method.available():
+        bound = spec["method"] == BOUND_ROW  # no comparison row: always available
+        if not bound and (row_method is None or not row_method.available()):
             plan.unavailable[k] = {
                 "status": "unavailable",
                 "ok": False,

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from scipy import stats as sstats
 
-from trajopt.studies.definitions import Study, get_study
+from trajopt.studies.definitions import BOUND_ROW, Study, get_study
 from trajopt.studies.engine import (
     SweepConfig,
     SweepResult,
@@ -498,7 +498,7 @@ def _extras_section(
         return []
     cols = []
     for m in methods:
-        if any(idx.by.get((study.name, v.name, m, n, T)) for v in variants):
+        if m != BOUND_ROW and any(idx.by.get((study.name, v.name, m, n, T)) for v in variants):
             cols.append(m)
     if not cols:
         return []
@@ -577,6 +577,7 @@ def _extras_section(
                     + ("" if not d.excludes_zero() else " (interval excludes 0)")
                     + "."
                 )
+    lines += _certified_lines(idx, study, variants, [v.method for v in variants] + cols, T)
     unavailable = sorted(
         {
             m
@@ -591,6 +592,38 @@ def _extras_section(
             f"- Not run (method not registered in this installation): {', '.join(unavailable)}."
         )
     return [*lines, ""]
+
+
+def _certified_lines(idx: _Index, study: Study, variants: Sequence[Any], methods: Sequence[str],
+                     T: float) -> list[str]:  # fmt: skip
+    """How far from the optimum each method is, certified: per variant and method, the mean
+    [95% t-interval] and the worst over networks of ``(UB - J) / |J|``, ``UB`` the
+    :data:`~trajopt.studies.definitions.BOUND_ROW` row of the same network."""
+    n = study.main_n_mbs
+    out: list[str] = []
+    for v in variants:
+        ub = idx.values((study.name, v.name, BOUND_ROW, n, T), "objective")
+        if not ub:
+            continue
+        cells = []
+        for m in dict.fromkeys(methods):
+            j = idx.values((study.name, v.name, m, n, T), "objective")
+            gap = [(ub[s] - j[s]) / abs(j[s]) for s in sorted(set(ub) & set(j)) if j[s]]
+            if gap:
+                ci = mean_ci(gap)
+                cells.append(f"`{m}` {ci.fmt('.3%')}, worst {max(gap):.3%} ({len(gap)})")
+        if cells:
+            out.append(
+                f"- Certified gap (UB - J) / |J| to the upper bound on the optimum, {v.label} "
+                f"(mean [95% t-interval], worst, networks): " + "; ".join(cells) + "."
+            )
+    if out:
+        out.append(
+            f"- The bound (`{BOUND_ROW}`, docs/bound.md) holds for every trajectory within the "
+            "speed limit, so these gaps are certified for the methods whose flights keep it "
+            "(`trajopt compare` says which: `within_speed`)."
+        )
+    return out
 
 
 def _failures(rows: Sequence[dict[str, Any]]) -> list[str]:

@@ -28,7 +28,8 @@ study          :data:`~trajopt.studies.definitions.STUDIES` key (``schedulers``.
 variant        what the study compares: scheduler, UAV link, backhaul or antenna setting,
                or ``dp`` / ``bezier``
 method         comparison row (:data:`trajopt.compare.presets.COMPARE_METHODS`): ``dp``,
-               ``dp+bezier``, ``ipopt-warm``, ``mip``
+               ``dp+bezier``, ``ipopt-warm``, ``mip``; or ``bound``, the certified upper
+               bound on the optimum (its ``objective``; no trajectory)
 objective_name per-step objective ``pf`` / ``sum`` / ``p5``
 n_mbs, n_ue    MBSs and UEs of the fixed-layout network
 T              mission duration [s]
@@ -37,7 +38,8 @@ settings       the Scenario fields set by the variant, ``key=value;...`` (empty:
 status         a :class:`trajopt.status.Status` value; ``error`` (the task raised);
                ``unavailable`` (the method is not registered here: not run, not cached)
 ok             whether the run produced a trajectory (status carries a solution)
-objective      discrete J of docs/model.md, recomputed from the waypoints
+objective      discrete J of docs/model.md, recomputed from the waypoints (``bound``: the
+               upper bound on every trajectory's J)
 objective_continuous  J of the trajectory as flown, sampled every 1 s, on J's scale
 capacity       per-UE capacity: mean over UEs of the time-averaged rate [bps/Hz]
 outage         fraction of (UE, step) pairs with rate below 0.05 bps/Hz
@@ -78,10 +80,12 @@ from trajopt.model.scenario import Scenario
 from trajopt.status import SOLUTION_PRESENT, Status
 from trajopt.studies import cache
 from trajopt.studies.definitions import (
+    BOUND_ROW,
     EXTRA_METHODS,
     FULL_T_GRID,
     QUICK_T_GRID,
     STUDIES,
+    STUDY_BOUND_SETTINGS,
     T_MAIN,
     check_t_grid,
     get_study,
@@ -399,7 +403,8 @@ def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str |
     status, waypoints = row.get("status"), row.get("waypoints")
     if not isinstance(status, str) or status not in _ROW_STATUSES:
         return f"its status {status!r} is not one of {sorted(_ROW_STATUSES)}"
-    if row.get("ok") is not (status in SOLUTION_PRESENT and waypoints is not None):
+    present = waypoints is not None or spec.get("method") == BOUND_ROW  # a bound: a number
+    if row.get("ok") is not (status in SOLUTION_PRESENT and present):
         return f"ok = {row.get('ok')!r} with status {status!r}"
     if waypoints is None:
         return None
@@ -465,8 +470,12 @@ def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any
     t0 = time.perf_counter()
     row = _empty_row(spec)
     try:
-        row_method = lookup(COMPARE_METHODS, spec["method"], "comparison method")
         sc = _make_scenario(spec) if scenario is None else scenario
+        if spec["method"] == BOUND_ROW:
+            _bound_row(row, sc, spec)
+            row["wall_time_s"] = time.perf_counter() - t0
+            return jsonable(row)
+        row_method = lookup(COMPARE_METHODS, spec["method"], "comparison method")
         res = solve(sc, row_method.method, spec["objective"], spec["T"], **dict(row_method.options))
         ev = res.evaluation
         row.update(
@@ -490,6 +499,16 @@ def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any
         row["traceback"] = traceback.format_exc()[-4000:]
     row["wall_time_s"] = time.perf_counter() - t0
     return jsonable(row)
+
+
+def _bound_row(row: dict[str, Any], sc: Scenario, spec: dict[str, Any]) -> None:
+    """Fill ``row`` with the certified upper bound of ``spec``'s problem: ``objective`` is
+    the bound (on the discrete metric), status optimal, no trajectory."""
+    from trajopt.methods.bound import upper_bound
+
+    ub = upper_bound(sc, spec["objective"], spec["T"], **STUDY_BOUND_SETTINGS)
+    row.update(status=str(Status.OPTIMAL), ok=True, objective=float(ub.value),
+               solve_time_s=float(ub.seconds), build_time_s=0.0)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- shared work
