@@ -186,3 +186,21 @@ def test_a_problem_is_taken_whole_and_not_beside_its_arguments() -> None:
     assert ub.value == trajopt.upper_bound(sc, "sum", 160.0, **QUICK).value
     with pytest.raises(trajopt.TrajoptError, match="takes its T, objective and constraints"):
         trajopt.upper_bound(problem, "pf")
+
+
+@pytest.mark.slow
+def test_without_a_feasible_reference_the_free_dp_guides_the_refinement() -> None:
+    """A QoS floor the 20 m DP breaks: no reference keeps it, so nothing is pruned, but the
+    free DP still says which cells to refine: the same boxes and the same bound as the free
+    problem's (pruning never changes the value), not every cell refined."""
+    sc = trajopt.make_scenario(SEEDS[3], n_ue=12)
+    free = trajopt.upper_bound(sc, "pf", **QUICK)
+    dp = trajopt.solve(sc, "dp", "pf", T=240.0, spacing=20.0)
+    k = int(np.argmin(dp.evaluation.per_ue_capacity))
+    floor = trajopt.MinRate(1.5 * float(dp.evaluation.per_ue_capacity[k]), users=[k])
+    ub = trajopt.upper_bound(trajopt.Problem(sc, 240.0, "pf", [floor]), **QUICK)
+    assert ub.reference is None and free.reference is not None
+    assert ub.value == free.value and ub.n_boxes == free.n_boxes
+    blind = trajopt.upper_bound(trajopt.Problem(sc, 240.0, "pf", [floor]), reference=False,
+                                **QUICK)  # fmt: skip
+    assert blind.n_boxes > 2 * ub.n_boxes  # unguided, every reachable cell is refined

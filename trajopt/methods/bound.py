@@ -210,7 +210,9 @@ def upper_bound(
     min_box = cell / 8.0 if min_box is None else min_box
     coarse = max(COARSE, cell) if coarse is None and _is_number(cell) else coarse
     _check_settings(problem, cell, min_box, coarse, rounds, keep, tol, stride, metric)
-    run = _Run.build(problem, name, metric, stride, _reference(problem, reference))
+    ref = _reference(problem, reference)
+    guide = ref if ref is not None or reference is False else _guide(problem)
+    run = _Run.build(problem, name, metric, stride, ref, guide)
     phases = _phases(problem.scenario, float(cell))
     leaves = _coarse_leaves(run, phases[0], float(coarse))
     history, done, n_boxes = run.refine(leaves, phases, rounds, keep, tol, float(min_box))
@@ -270,15 +272,18 @@ class _Run:
     start_reward: float
     ref_traj: Trajectory | None
     ref_chains: Array | None
+    guide_chains: Array | None
 
     @classmethod
     def build(cls, problem: Problem, name: str, metric: str, stride: int | None,
-              ref_traj: Trajectory | None) -> _Run:  # fmt: skip
+              ref_traj: Trajectory | None, guide: Trajectory | None) -> _Run:  # fmt: skip
         sc, obj, channel = problem.scenario, problem.objective_fn, problem.channel
         chains = chains_of(sc, problem.T, metric, stride)
         start = float(obj(channel.rates(np.array([sc.start])))[0])
         ref = None if ref_traj is None else _chain_values(channel, obj, ref_traj, chains)
-        return cls(problem, name, metric, chains, start, ref_traj, ref)
+        steer = ref if guide is ref_traj else None if guide is None else _chain_values(
+            channel, obj, guide, chains)  # fmt: skip
+        return cls(problem, name, metric, chains, start, ref_traj, ref, steer)
 
     def solve(self, leaves: Leaves, cells: Cells,
               reach: list[NDArray[np.bool_]]) -> tuple[float, list[ChainBound]]:  # fmt: skip
@@ -319,7 +324,7 @@ class _Run:
                 history.append(value)
                 if done >= rounds or (self.ref_chains is not None and self.gap(value) <= tol):
                     return history, done, n_boxes
-                pick = _splittable(leaves, _flagged(solved, self.ref_chains, keep), min_box)
+                pick = _splittable(leaves, _flagged(solved, self.guide_chains, keep), min_box)
                 if not pick.any():
                     break
                 leaves, fresh = leaves.split(pick, cells)
@@ -435,6 +440,23 @@ def _reference(problem: Problem, reference: Any) -> Trajectory | None:
     if why is not None:
         raise TrajoptError(f"reference must be a feasible trajectory of the problem; it {why}")
     return traj
+
+
+def _guide(problem: Problem) -> Trajectory | None:
+    """Where to refine when no feasible reference is known (side constraints the DP cannot
+    hold): the DP of the problem without them on the 20 m grid, else the straight line. It
+    only says which cells to refine (any trajectory may), never which to prune."""
+    from trajopt.methods.dp import run_dp
+
+    free = Problem(problem.scenario, problem.T, problem.objective_fn)
+    try:
+        waypoints = run_dp(free, spacing=REFERENCE_SPACING).waypoints
+    except TrajoptError:  # off the 20 m grid
+        waypoints = None
+    if waypoints is None:
+        sc = problem.scenario
+        waypoints = np.linspace(sc.start, sc.destination, problem.n_steps + 1)
+    return PiecewiseLinear(waypoints, problem.T)
 
 
 def _default_reference(problem: Problem) -> Trajectory | None:
