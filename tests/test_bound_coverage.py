@@ -204,3 +204,17 @@ def test_without_a_feasible_reference_the_free_dp_guides_the_refinement() -> Non
     blind = trajopt.upper_bound(trajopt.Problem(sc, 240.0, "pf", [floor]), reference=False,
                                 **QUICK)  # fmt: skip
     assert blind.n_boxes > 2 * ub.n_boxes  # unguided, every reachable cell is refined
+
+
+@pytest.mark.slow
+def test_never_below_the_ocp_the_mip_and_the_smoothed_dp() -> None:
+    """The methods the other tests leave out, on a fresh network: the OCP's flight with UAV
+    dynamics (a curve, sampled as flown), the MIP's and the Bezier-smoothed DP's."""
+    sc = trajopt.make_scenario(SEEDS[1], n_ue=12)
+    answers = (
+        trajopt.solve(sc, "ocp", "pf", T=240.0),
+        trajopt.solve(sc, "mip", "pf", T=240.0, time_limit=60.0),
+        trajopt.solve(sc, "dp", "pf", T=240.0, smooth="bezier"),
+    )
+    for metric in ("discrete", "continuous"):
+        assert_above_every_flight(trajopt.Problem(sc, 240.0, "pf"), metric, SEEDS[1], answers)
