@@ -133,3 +133,25 @@ def test_the_cli_prints_and_writes_the_certified_gaps(
     assert data["bound"]["discrete"]["value"] >= data["records"][0]["objective"]
     code = main(["compare", str(scen), "--bound", "mean", "--out", str(out)])
     assert code == 2 and "metrics among discrete, continuous" in capsys.readouterr().err
+
+
+def test_the_aggregate_over_networks_has_the_worst_certified_gap(
+    network: trajopt.Scenario, certified: cmp.Comparison
+) -> None:
+    from trajopt.cli.commands import _aggregate_table
+
+    other = cmp.compare(random_scenario(24, n_mbs=3, n_ue=20), 160.0, "pf", ROWS, bound=True,
+                        bound_settings=QUICK)  # fmt: skip
+    agg = cmp.aggregate([certified, other])
+    for name in ROWS:
+        gaps = [next(r for r in c.records if r["method"] == name)["certified_gap"]
+                for c in (certified, other)]  # fmt: skip
+        assert agg[name]["certified_gap"]["worst"] == max(gaps)
+        assert (
+            agg[name]["certified_gap_continuous"]["worst"]
+            == certified.records[ROWS.index(name)]["certified_gap_continuous"]
+        )  # the one network certified on it
+    head = _aggregate_table(agg).splitlines()[0]
+    assert "cert worst" in head and "cert_cont worst" in head
+    plain = _aggregate_table(cmp.aggregate([cmp.compare(network, 160.0, "pf", ["dp"])]))
+    assert "cert" not in plain.splitlines()[0]
