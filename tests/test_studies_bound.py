@@ -33,7 +33,7 @@ def test_a_bound_task_is_the_upper_bound_of_its_problem() -> None:
 
 
 def test_the_bound_is_an_extra_method_planned_to_run(tmp_path: Path) -> None:
-    assert defs.BOUND_ROW in defs.EXTRA_METHODS
+    assert defs.BOUND_ROW not in defs.EXTRA_METHODS  # asked for: trajopt reproduce --bound
     config = eng.SweepConfig(studies=("schedulers",), networks=1, n_ue=10, t_grid=(80.0, 240.0),
                              extra_methods=(defs.BOUND_ROW,))  # fmt: skip
     planned = eng._plan(eng.build_tasks(config), tmp_path, cache.code_version())
@@ -81,3 +81,28 @@ def test_a_bound_row_holds_over_the_dp_rows_of_its_network(objective: str) -> No
     ub = tasks.run_task(spec)["objective"]
     dp = tasks.run_task({**spec, "method": "dp"})
     assert dp["ok"] and ub >= dp["objective"]
+
+
+def test_reproduce_bound_adds_the_bound_to_the_extra_methods(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import types
+
+    import trajopt.studies
+    from trajopt.cli import main
+
+    seen = []
+
+    def fake(config, out, **kw):  # the sweep itself is tested elsewhere
+        seen.append(config)
+        res = types.SimpleNamespace(rows=[], n_tasks=0, n_unique=0, n_cached=0, n_submitted=0,
+                                    n_workers=1, elapsed_s=0.0, n_recomputed=0)  # fmt: skip
+        return res, []
+
+    monkeypatch.setattr(trajopt.studies, "reproduce", fake)
+    for flags, want in (([], defs.EXTRA_METHODS), (["--bound"], (*defs.EXTRA_METHODS,
+                                                                 defs.BOUND_ROW))):  # fmt: skip
+        out = tmp_path / f"r{len(seen)}"
+        assert main(["reproduce", "--quick", "--studies", "bezier", *flags, "--out", str(out)]) == 0
+        assert seen[-1].extra_methods == want
+    capsys.readouterr()

@@ -272,6 +272,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--quick", action="store_true", help="2 networks, T in {80, 240} s, extras on 1 network"
     )
     p_rep.add_argument(
+        "--bound",
+        action="store_true",
+        help="also the certified upper bound on each extra network's optimum, and every "
+        "method's certified gap to it in the report (about 1.2 s a run)",
+    )
+    p_rep.add_argument(
         "--cluster", default=None, metavar="tcp://HOST:PORT", help="a running Dask scheduler"
     )
     p_rep.add_argument(
@@ -609,6 +615,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     changes: dict[str, Any] = {"studies": studies}
     if args.networks is not None:
         changes["networks"] = args.networks
+    if args.bound:
+        from trajopt.studies.definitions import BOUND_ROW, EXTRA_METHODS
+
+        changes["extra_methods"] = (*EXTRA_METHODS, BOUND_ROW)
     config = SweepConfig.quick_config(**changes) if args.quick else SweepConfig(**changes)
     if args.cluster is None:  # a cluster's size is unknown before it is reached
         _check_sweep(config, args.workers or max_workers(), _memory_limit(args))

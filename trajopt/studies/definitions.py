@@ -69,10 +69,10 @@ SATURATION_T_EXTRA: tuple[float, ...] = (960.0, 1200.0, 1600.0)
 #: registered), so the report can say whether the continuous optimum (NLP warm-started
 #: from the DP, or successive convexification, the method most of the field uses) or the
 #: MIP changes a study's conclusion. ``dp`` is there so that studies swept with
-#: ``dp+bezier`` have the unsmoothed reference as well; :data:`BOUND_ROW`, so that the report
-#: says how far from the optimum each method is, certified. The OCP rows (seconds each) are
-#: left to ``SweepConfig(extra_methods=...)``.
-EXTRA_METHODS: tuple[str, ...] = ("dp", "ipopt-warm", "sca", "mip", "bound")
+#: ``dp+bezier`` have the unsmoothed reference as well. The OCP rows (seconds each) and
+#: :data:`BOUND_ROW` (``trajopt reproduce --bound``) are left to
+#: ``SweepConfig(extra_methods=...)``.
+EXTRA_METHODS: tuple[str, ...] = ("dp", "ipopt-warm", "sca", "mip")
 
 #: The extra "method" that is no trajectory but the certified upper bound on the optimum
 #: (:func:`trajopt.upper_bound`): its row's ``objective`` is the bound, and the report gives
