@@ -28,14 +28,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.errors import MissionError, TrajoptError
+from trajopt.errors import TrajoptError
 from trajopt.formulations.bound_cells import METRICS, Cells, Chain, Leaves, chains_of
+from trajopt.formulations.bound_constraints import constraint_use, removed_cells
 from trajopt.formulations.bound_links import link_bounds, links_refusal
 from trajopt.formulations.bound_objectives import bounded_name, objective_upper
 from trajopt.model.channel import Channel
 from trajopt.model.scenario import Scenario
 from trajopt.motion.energy import least_energy
+from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.problem.constraints import NoFly
 from trajopt.problem.evaluate import evaluate
 from trajopt.problem.objectives import OBJECTIVES, Objective
 from trajopt.problem.problem import Problem
@@ -58,6 +61,10 @@ FIRST_CELL = 10.0
 #: Relative margin below the reference's value on a chain under which a cell is pruned from a
 #: sample's reach set: the potentials are sums of a few hundred terms (rounding ~1e-13).
 FLOOR_RTOL = 1e-9
+
+#: The first boxes' side when none is given [m] (or the cell's, when larger): bounding them
+#: all is cheap, and most are cut once or twice before the cells need them.
+COARSE = 80.0
 
 #: The reference trajectory's grid when none is given [m]: the finest of the paper's nested
 #: spacings that is cheap (0.2 s on the paper's network) and within 0.1 % of the finest DP.
@@ -89,6 +96,9 @@ class UpperBound:
         The reference trajectory's value on ``metric`` (a feasible value, below ``value``).
     seconds : float [s]
         Wall time of the whole computation (the reference trajectory's included).
+    constraints : tuple of (str, str)
+        Each side constraint's label and how the bound takes it: ``"cells removed"`` (the
+        relaxation sharpened) or ``"relaxed"`` (the bound of the problem without it).
     """
 
     value: float
@@ -102,6 +112,7 @@ class UpperBound:
     history: tuple[float, ...]
     reference: float | None
     seconds: float
+    constraints: tuple[tuple[str, str], ...] = ()
 
     def gap_to(self, j: float) -> float:
         """The certified relative gap ``(value - j) / |j|`` of a trajectory of value ``j``
@@ -119,18 +130,20 @@ class UpperBound:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict of every field and the gap."""
         return {**{k: getattr(self, k) for k in self.__dataclass_fields__}, "gap": self.gap,
-                "history": list(self.history)}  # fmt: skip
+                "history": list(self.history),
+                "constraints": [list(c) for c in self.constraints]}  # fmt: skip
 
 
 def upper_bound(
-    scenario: Scenario,
-    objective: str | Objective = "pf",
-    T: float = 240.0,
+    scenario: Scenario | Problem,
+    objective: str | Objective | None = None,
+    T: float | None = None,
     metric: str = "discrete",
     *,
+    constraints: Any = (),
     cell: float = 5.0,
     min_box: float | None = None,
-    coarse: float = 80.0,
+    coarse: float | None = None,
     rounds: int = 40,
     keep: float = 0.02,
     tol: float = 0.0,
@@ -142,11 +155,15 @@ def upper_bound(
     Parameters
     ----------
     scenario
-        The network and the mission.
+        The network and the mission, or a :class:`~trajopt.problem.problem.Problem` (its
+        ``T``, objective and constraints; then leave ``objective``, ``T`` and
+        ``constraints`` out).
     objective
-        ``"pf"``, ``"sum"``, ``"p5"`` (or their objects, or an energy penalty of one).
+        ``"pf"`` (default), ``"sum"``, ``"p5"`` (or their objects, or an energy penalty of
+        one).
     T : float [s]
-        Mission duration (as :class:`~trajopt.problem.problem.Problem` checks it).
+        Mission duration (default 240 s; as :class:`~trajopt.problem.problem.Problem`
+        checks it).
     metric : {"discrete", "continuous"}
         ``J`` (the waypoints every ``delta``) or ``J_cont`` (the flight sampled every second).
     cell : float [m]
@@ -155,8 +172,9 @@ def upper_bound(
         (when they nest in the flight square), the recursion there being cheaper.
     min_box : float [m], optional
         The smallest box a reward is refined to, at most ``cell`` (default ``cell / 8``).
-    coarse : float [m]
-        Side of the first boxes, blocks of ``2^k`` cells (at least ``cell``).
+    coarse : float [m], optional
+        Side of the first boxes, blocks of ``2^k`` cells (at least ``cell``; default 80 m,
+        or ``cell`` when larger).
     rounds : int
         The most rounds of refinement (0: the coarse bound).
     keep : float in [0, 1]
@@ -173,20 +191,28 @@ def upper_bound(
         chains can reach is refined).
     stride : int, optional
         Continuous metric: samples between the members of a chain (default ``M // N``).
+    constraints
+        Side constraints (as :class:`~trajopt.problem.problem.Problem` takes them). A no-fly
+        zone removes the cells wholly inside it, a path-length budget the cells beyond its
+        ellipse; every other constraint is relaxed (the bound of the problem without it,
+        still valid). A given ``reference`` must keep them all.
 
     Raises
     ------
     TrajoptError
         For bad input, naming the argument and its range, and for what the bound does not
         cover, naming it (a link law without a monotonicity certificate, an objective other
-        than the built-in per-step ones, side constraints).
+        than the built-in per-step ones), and for a ``reference`` that is not feasible.
     """
     t0 = time.perf_counter()
-    problem = Problem(scenario, T, objective)
+    problem = _problem(scenario, objective, T, constraints)
     name = _refusal_check(problem.scenario, problem.objective_fn, metric)
     min_box = cell / 8.0 if min_box is None else min_box
+    coarse = max(COARSE, cell) if coarse is None and _is_number(cell) else coarse
     _check_settings(problem, cell, min_box, coarse, rounds, keep, tol, stride, metric)
-    run = _Run.build(problem, name, metric, stride, _reference(problem, reference))
+    ref = _reference(problem, reference)
+    guide = ref if ref is not None or reference is False else _guide(problem)
+    run = _Run.build(problem, name, metric, stride, ref, guide)
     phases = _phases(problem.scenario, float(cell))
     leaves = _coarse_leaves(run, phases[0], float(coarse))
     history, done, n_boxes = run.refine(leaves, phases, rounds, keep, tol, float(min_box))
@@ -204,7 +230,22 @@ def upper_bound(
         history=tuple(h - penalty for h in history),
         reference=run.reference_value(),
         seconds=time.perf_counter() - t0,
+        constraints=constraint_use(problem.constraints),
     )
+
+
+def _problem(scenario: Scenario | Problem, objective: Any, T: Any, constraints: Any) -> Problem:
+    """The problem bounded: ``scenario`` itself when it is a Problem (then ``objective``,
+    ``T`` and ``constraints`` must be left out), else the scenario with them."""
+    if not isinstance(scenario, Problem):
+        return Problem(scenario, 240.0 if T is None else T,
+                       "pf" if objective is None else objective, constraints)  # fmt: skip
+    if objective is not None or T is not None or len(constraints):
+        raise TrajoptError(
+            "upper_bound of a Problem takes its T, objective and constraints; pass them in the "
+            "Problem, not beside it"
+        )
+    return scenario
 
 
 def _phases(sc: Scenario, cell: float) -> list[Cells]:
@@ -231,15 +272,18 @@ class _Run:
     start_reward: float
     ref_traj: Trajectory | None
     ref_chains: Array | None
+    guide_chains: Array | None
 
     @classmethod
     def build(cls, problem: Problem, name: str, metric: str, stride: int | None,
-              ref_traj: Trajectory | None) -> _Run:  # fmt: skip
+              ref_traj: Trajectory | None, guide: Trajectory | None) -> _Run:  # fmt: skip
         sc, obj, channel = problem.scenario, problem.objective_fn, problem.channel
         chains = chains_of(sc, problem.T, metric, stride)
         start = float(obj(channel.rates(np.array([sc.start])))[0])
         ref = None if ref_traj is None else _chain_values(channel, obj, ref_traj, chains)
-        return cls(problem, name, metric, chains, start, ref_traj, ref)
+        steer = ref if guide is ref_traj else None if guide is None else _chain_values(
+            channel, obj, guide, chains)  # fmt: skip
+        return cls(problem, name, metric, chains, start, ref_traj, ref, steer)
 
     def solve(self, leaves: Leaves, cells: Cells,
               reach: list[NDArray[np.bool_]]) -> tuple[float, list[ChainBound]]:  # fmt: skip
@@ -267,7 +311,8 @@ class _Run:
             if p:
                 leaves = leaves.onto(cells)
             sc, T = self.problem.scenario, self.problem.T
-            fresh_reach = [cells.reach(sc, T, c) for c in self.chains]
+            allowed = ~removed_cells(self.problem, cells)
+            fresh_reach = [cells.reach(sc, T, c) & allowed for c in self.chains]
             reach = (
                 fresh_reach
                 if not reach
@@ -279,7 +324,7 @@ class _Run:
                 history.append(value)
                 if done >= rounds or (self.ref_chains is not None and self.gap(value) <= tol):
                     return history, done, n_boxes
-                pick = _splittable(leaves, _flagged(solved, self.ref_chains, keep), min_box)
+                pick = _splittable(leaves, _flagged(solved, self.guide_chains, keep), min_box)
                 if not pick.any():
                     break
                 leaves, fresh = leaves.split(pick, cells)
@@ -336,10 +381,13 @@ def _refusal_check(sc: Scenario, obj: Objective, metric: str) -> str:
     return name
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _number(field: str, value: Any, lo: float, hi: float, *, closed_lo: bool = False) -> None:
     """Refuse ``value`` unless it is a finite number in ``(lo, hi]`` (``[lo, hi]``)."""
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not (ok and (lo <= value if closed_lo else lo < value) and value <= hi):
+    if not (_is_number(value) and (lo <= value if closed_lo else lo < value) and value <= hi):
         bracket = "[" if closed_lo else "("
         raise TrajoptError(f"{field} must be a number in {bracket}{lo:g}, {hi:g}]; got {value!r}")
 
@@ -368,34 +416,82 @@ def _check_settings(
 
 
 def _reference(problem: Problem, reference: Any) -> Trajectory | None:
-    """The reference trajectory: given, or the DP's on the 20 m grid, else the continuous
-    methods' DP start (the paper's grid, the grid fitted to the mission, or the line)."""
+    """The reference trajectory: given (and refused unless feasible), or the DP's on the
+    20 m grid, else the continuous methods' DP start (the paper's grid, the grid fitted to
+    the mission, or the line); None when that one is not feasible (side constraints the
+    DP cannot hold). The refinement prunes cells below its value: it must be feasible."""
     if reference is False:
         return None
     if reference is None:
-        from trajopt.methods.dp import run_dp
-        from trajopt.methods.dp_start import dp_start
-
-        try:
-            waypoints = run_dp(problem, spacing=REFERENCE_SPACING).waypoints
-        except MissionError:  # off the 20 m grid: an endpoint, or T not whole steps
-            waypoints = None
-        if waypoints is None:
-            waypoints = dp_start(problem)[0]
-        return PiecewiseLinear(waypoints, problem.T)
+        return _default_reference(problem)
     traj = getattr(reference, "trajectory", reference)
-    if isinstance(traj, Trajectory):
-        return traj
+    if not isinstance(traj, Trajectory):
+        try:
+            pts = np.asarray(traj, dtype=float)
+        except (TypeError, ValueError):
+            pts = np.empty(0)
+        if pts.ndim != 2 or pts.shape != (problem.n_steps + 1, 2) or not np.all(np.isfinite(pts)):
+            raise TrajoptError(
+                "reference must be a Result, a Trajectory or waypoints of shape "
+                f"({problem.n_steps + 1}, 2) [m], or None or False; got {type(reference).__name__}"
+            )
+        traj = PiecewiseLinear(pts, problem.T)
+    why = _infeasibility(problem, traj)
+    if why is not None:
+        raise TrajoptError(f"reference must be a feasible trajectory of the problem; it {why}")
+    return traj
+
+
+def _guide(problem: Problem) -> Trajectory | None:
+    """Where to refine when no feasible reference is known (side constraints the DP cannot
+    hold): the DP of the problem without them on the 20 m grid, else the straight line. It
+    only says which cells to refine (any trajectory may), never which to prune."""
+    from trajopt.methods.dp import run_dp
+
+    free = Problem(problem.scenario, problem.T, problem.objective_fn)
     try:
-        pts = np.asarray(traj, dtype=float)
-    except (TypeError, ValueError):
-        pts = np.empty(0)
-    if pts.ndim != 2 or pts.shape != (problem.n_steps + 1, 2) or not np.all(np.isfinite(pts)):
-        raise TrajoptError(
-            "reference must be a Result, a Trajectory or waypoints of shape "
-            f"({problem.n_steps + 1}, 2) [m], or None or False; got {type(reference).__name__}"
-        )
-    return PiecewiseLinear(pts, problem.T)
+        waypoints = run_dp(free, spacing=REFERENCE_SPACING).waypoints
+    except TrajoptError:  # off the 20 m grid
+        waypoints = None
+    if waypoints is None:
+        sc = problem.scenario
+        waypoints = np.linspace(sc.start, sc.destination, problem.n_steps + 1)
+    return PiecewiseLinear(waypoints, problem.T)
+
+
+def _default_reference(problem: Problem) -> Trajectory | None:
+    """The first feasible of: the DP on the 20 m grid (under the no-fly zones, which cost it
+    nothing, but no other side constraint: a budget's labelled DP takes a minute there), the
+    continuous methods' DP start (the paper's grid under every constraint the DP holds, the
+    grid fitted to the mission, or the line); None if neither is."""
+    from trajopt.methods.dp import run_dp
+    from trajopt.methods.dp_start import dp_start
+
+    zones = tuple(c for c in problem.constraints if isinstance(c, NoFly))
+    cheap = Problem(problem.scenario, problem.T, problem.objective_fn, zones)
+    for make in (lambda: run_dp(cheap, spacing=REFERENCE_SPACING).waypoints,
+                 lambda: dp_start(problem)[0]):  # fmt: skip
+        try:
+            waypoints = make()
+        except TrajoptError:  # off the 20 m grid (an endpoint, T not whole steps), QoS floors
+            continue
+        if waypoints is not None:
+            traj = PiecewiseLinear(waypoints, problem.T)
+            if _infeasibility(problem, traj) is None:
+                return traj
+    return None
+
+
+def _infeasibility(problem: Problem, traj: Trajectory) -> str | None:
+    """What ``traj`` breaks of what the bound assumes of a trajectory (the speed limit, the
+    flight square, the endpoints, the side constraints), or None."""
+    if abs(traj.T - problem.T) > 1e-9 * problem.T:
+        return f"lasts {traj.T:g} s, not T = {problem.T:g} s"
+    within = kinematics(problem.scenario, traj).within
+    broken = [k for k in ("speed", "square", "endpoints") if not within[k]]
+    broken += [v.constraint for c in problem.constraints
+               if not (v := c.check(problem, traj)).satisfied]  # fmt: skip
+    return None if not broken else f"breaks {', '.join(broken)}"
 
 
 def _chain_values(channel: Channel, obj: Objective, traj: Trajectory,
