@@ -34,7 +34,7 @@ from trajopt.problem.objectives import get_objective
 from trajopt.util import limits
 from trajopt.util.io import save_figure_atomic, write_json_atomic, write_progress, write_text_atomic
 
-evaluate_module = importlib.import_module("trajopt.problem.evaluate")
+rate_map_module = importlib.import_module("trajopt.problem.rate_map")
 
 # A small memory limit keeps every generated request that is accepted fast to solve.
 _SMALL_LIMIT = ["--max-memory-gb", "0.05"]
@@ -296,7 +296,7 @@ def test_chunked_evaluation_is_bit_identical(n_ue: int, monkeypatch: pytest.Monk
     sc = trajopt.make_scenario(3, n_ue=n_ue, uav_link="mixture")
     wp = trajopt.solve(sc, T=240.0).waypoints
     whole = trajopt.evaluate(sc, wp, "pf")
-    monkeypatch.setattr(evaluate_module, "EVAL_CHUNK_ELEMENTS", 7 * n_ue + 3)
+    monkeypatch.setattr(rate_map_module, "EVAL_CHUNK_ELEMENTS", 7 * n_ue + 3)
     chunked = trajopt.evaluate(sc, wp, "pf")
     for name in ("objective", "objective_continuous", "capacity", "capacity_continuous",
                  "outage", "outage_continuous"):  # fmt: skip

@@ -68,6 +68,12 @@ TOL: dict[str, float] = {
     # 10^(x / 10) turns an ulp of a ~100 dB loss into ~5e-14 relative, the sums and ratios
     # add a few more ulps; 1e-11 is ~100x above that, far below any modelling difference.
     "loop_oracle_rel": 1e-11,
+    # The rates read off every transmitter's power at every UE, (P, K, M + 1), against the
+    # channel's, whose MBS sums are computed once per network: the same powers (np.hypot
+    # against the channel's sqrt of a dot product: an ulp of a distance), sums of M + 1
+    # terms in another order and a subtraction S_all - S_serving where the channel sums the
+    # others; ~1e-15 relative measured, 1e-11 as loop_oracle_rel.
+    "brute_rate_rel": 1e-11,
     # An inequality between SIRs that holds in exact arithmetic (AF bounds, the relay
     # rule): a few ulps of slack for the different orders of operations.
     "sir_rel": 1e-12,

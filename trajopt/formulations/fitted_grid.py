@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from trajopt.formulations.grid import Grid
 from trajopt.model.scenario import Scenario
 from trajopt.problem.problem import Problem
+from trajopt.problem.rate_map import node_rewards
 
 __all__ = ["FittedGrid", "fitted_spacing"]
 
@@ -104,7 +105,7 @@ class FittedGrid:
         near = np.flatnonzero(d_start <= reach)
         first = near[np.argsort(d_start[near], kind="stable")]
         last = np.hypot(*(grid.nodes - dest).T) <= reach
-        rewards = np.asarray(objective(channel.rates(grid.nodes)), dtype=float)
+        rewards = node_rewards(channel.rates, objective, grid.nodes, sc.n_ue)
         for a in (first, last, rewards):
             a.setflags(write=False)
         return cls(grid, int(n), dt, start, dest, rewards, start_reward, first, last)

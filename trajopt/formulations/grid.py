@@ -376,6 +376,7 @@ def grid_problem(problem: Problem, *, spacing: float | None = None) -> GridProbl
     """The time-expanded grid of ``problem`` with the exact per-node rewards and the grid
     forms of its side constraints and energy penalty (:func:`~.grid_side.side_of`)."""
     from trajopt.formulations.grid_side import side_of
+    from trajopt.problem.rate_map import node_rewards
 
     note = problem.steps_note()
     if note is not None:
@@ -384,7 +385,7 @@ def grid_problem(problem: Problem, *, spacing: float | None = None) -> GridProbl
     gp = GridProblem.build(
         problem.scenario,
         problem.n_steps,
-        lambda nodes: objective(channel.rates(nodes)),
+        lambda nodes: node_rewards(channel.rates, objective, nodes, problem.scenario.n_ue),
         spacing=spacing,
     )
     side = side_of(problem, gp.grid)

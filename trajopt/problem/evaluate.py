@@ -37,28 +37,17 @@ from trajopt.motion.fleet_path import FleetPath, check_flown, flown
 from trajopt.motion.integrals import time_integrals
 from trajopt.motion.trajectory import Trajectory, check_sample_dt
 from trajopt.problem.objectives import LONGTERM_OBJECTIVES, Objective, objective_from
-from trajopt.util.limits import EVAL_CHUNK_ELEMENTS, MEMO_ELEMENTS
+from trajopt.problem.rate_map import rate_rows
+from trajopt.util.limits import MEMO_ELEMENTS
 
 __all__ = ["Evaluation", "RateMemo", "evaluate"]
 
 
 def _rates_in_chunks(ch: Channel, positions: NDArray[np.float64], n_ue: int) -> NDArray[np.float64]:
-    """``ch.rates(positions)``, filled a chunk of positions at a time.
-
-    Each row of the rate matrix depends on its own position only, so the chunks give the
-    same bits as one call, while the channel's temporaries (a dozen arrays the size of a
-    chunk's rates, times U for a fleet's ``(P, U, 2)``) stay within
-    :data:`trajopt.util.limits.EVAL_CHUNK_ELEMENTS` elements.
-    """
-    n = positions.shape[0]
-    per_row = n_ue * (positions.shape[1] if positions.ndim == 3 else 1)
-    step = max(1, EVAL_CHUNK_ELEMENTS // max(1, per_row))
-    if n <= step:
-        return ch.rates(positions)
-    out = np.empty((n, n_ue))
-    for i in range(0, n, step):
-        out[i : i + step] = ch.rates(positions[i : i + step])
-    return out
+    """``ch.rates(positions)``, filled a chunk of positions at a time
+    (:func:`~trajopt.problem.rate_map.rate_rows`: the bits of one call, the channel's
+    temporaries within :data:`trajopt.util.limits.EVAL_CHUNK_ELEMENTS` elements)."""
+    return rate_rows(ch.rates, positions, n_ue)
 
 
 def _rates_at(

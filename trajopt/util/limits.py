@@ -55,6 +55,7 @@ __all__ = [
     "MAX_BETA",
     "MAX_NETWORK_POINTS",
     "MEMO_ELEMENTS",
+    "RATE_MAP_THREADS",
     "SIZE_OPTIONS",
     "SWEEP_SHARE",
     "Estimate",
@@ -92,6 +93,9 @@ MAX_NETWORK_POINTS = 1_000_000
 #: Rate-matrix elements (positions x UEs) the evaluation computes at once: it fills its
 #: rate matrices in chunks of this size, so that the channel's temporaries stay small.
 EVAL_CHUNK_ELEMENTS = 1 << 18
+#: Threads that fill a large rate map (:mod:`trajopt.problem.rate_map`; at most the
+#: machine's cores), each a chunk of positions at a time.
+RATE_MAP_THREADS = 2
 #: Rates (positions x UEs) a :class:`trajopt.problem.evaluate.RateMemo` keeps, 32 MiB: one
 #: network's DP rows over the T grid need about a tenth of it.
 MEMO_ELEMENTS = 1 << 22
@@ -122,8 +126,8 @@ _NLP_BYTES_PER_TERM = 1024
 _OCP_BYTES_PER_SUBSTEP = 2 * _MIB
 
 # Seconds per unit of work on the reference machine (2 cores; the ratios of estimate to
-# measurement are printed by benchmarks/bench_estimates.py). One rate (position, UE,
-# transmitter): the DP's rewards and the evaluation; one (node, move, step) of the
+# measurement are printed by benchmarks/bench_estimates.py). One rate (position, UE; or
+# UE, MBS once per network): the DP's rewards and the evaluation; one (node, move, step) of the
 # Bellman recursion; one arc of the MIP; one NLP term (point, UE, transmitter) per solver
 # iteration for the waypoint NLP, the OCP and one SCA subproblem; one RK4 substep of one
 # interval per iteration; building one RK4 substep of the OCP's stage function and one
@@ -533,20 +537,23 @@ def estimate_request(
     side = math.floor(ratio + 1e-9) + 1.0 if math.isfinite(ratio) else math.inf
     nodes = side * side
     moves = grid_moves(scenario.v_max * (float(T) / n_steps) / spacing, side)  # a step: T / N
-    rates = (nodes + samples) * k * (m + 1)
+    # A rate at one position costs O(K), the MBS part O(K M) once per network
+    # (trajopt.problem.rate_map); the rewards are reduced a chunk of positions at a time.
+    rates = (nodes + samples) * k + k * m
+    chunk = max(1.0, float(EVAL_CHUNK_ELEMENTS // max(1, int(min(k, 2**62)))))
     parts: list[tuple[str, float]] = [
         ("network", _F * _CHANNEL_TEMPS * k * m),
         (
             "DP grid",
             _F * _GRID_TEMPS * nodes * moves  # neighbour table
-            + _F * _RATE_TEMPS * nodes * k  # the rewards: rates at every node
+            + _F * _RATE_TEMPS * min(RATE_MAP_THREADS * chunk, nodes) * k  # chunks in flight
+            + _F * nodes  # the rewards
             + _F * (n_steps + 1) * (nodes + 1)  # value function
             + 2 * n_steps * nodes  # policy
             + _F * 2 * nodes * moves,  # one Bellman step
         ),
     ]
     seconds = _S_RATE * rates + _S_BELLMAN * nodes * moves * (n_steps + 1)
-    chunk = max(1.0, float(EVAL_CHUNK_ELEMENTS // max(1, int(min(k, 2**62)))))
     parts.append(
         (
             "evaluation",
@@ -569,7 +576,8 @@ def estimate_request(
         detail.append(text)
     if method == "mip":
         arcs = nodes * moves * n_steps
-        parts.append(("MIP", _MIP_BYTES_PER_ARC * arcs))
+        # the arcs, and the rates at every node it keeps for the rows on the capacities
+        parts.append(("MIP", _MIP_BYTES_PER_ARC * arcs + _F * nodes * k))
         cap = opts.get("time_limit")
         seconds += min(_S_MIP_ARC * arcs, math.inf if cap is None else float(cap))
         detail.append(f"MIP: {_count(arcs)} arcs")
