@@ -64,8 +64,9 @@ from trajopt.model.scenario import (
 )
 from trajopt.motion.bezier import SMOOTHERS
 from trajopt.problem.objectives import OBJECTIVES, objective_from
+from trajopt.problem.presets import PRESETS, Preset, get_preset
 from trajopt.problem.problem import PROBLEM_KEYS, Problem
-from trajopt.util.io import read_json, write_json_atomic
+from trajopt.util.io import read_json, save_json, write_json_atomic
 from trajopt.util.limits import (
     ENV_MAX_SECONDS,
     SWEEP_SHARE,
@@ -127,7 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
         return p
 
     p_sc = add("scenario", "write a seeded random network as a scenario file")
-    p_sc.add_argument("--seed", type=_seed, default=0, help="RNG seed (default 0)")
+    p_sc.add_argument("--seed", type=_seed, default=None, help="RNG seed (default 0)")
+    _add_preset_flag(p_sc)
     p_sc.add_argument("--layout", choices=sorted(LAYOUTS), default="fixed")
     p_sc.add_argument("--n-mbs", type=_count("--n-mbs"), default=None, help="fixed: MBSs (4)")
     p_sc.add_argument("--n-ue", type=_count("--n-ue"), default=None, help="fixed: UEs (100)")
@@ -150,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_so = add("solve", "solve one scenario with one method")
     p_so.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
     p_so.add_argument("--seed", type=_seed, default=None, help="solve a seeded fixed network")
+    _add_preset_flag(p_so)
     p_so.add_argument("--method", choices=sorted(METHODS), default="dp")
     p_so.add_argument(
         "--objective",
@@ -209,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_cmp.add_argument(
         "--seed", type=_seed, default=None, help="seeded fixed network (first seed with --networks)"
     )
+    _add_preset_flag(p_cmp)
     p_cmp.add_argument(
         "--networks",
         type=_count("--networks"),
@@ -288,6 +292,27 @@ def _add_scenario_flags(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag, dest=dest, type=kind, default=None, help=text)
 
 
+def _add_preset_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=None,
+        help="a named problem (its network drawn with --seed, default the preset's; its T "
+        "and objective unless given): " + "; ".join(f"{p.name}: {p.description}"
+                                                    for p in PRESETS.values()),
+    )  # fmt: skip
+
+
+def _preset(args: argparse.Namespace) -> Preset | None:
+    """The preset asked for (``--preset``), refused beside a scenario file."""
+    name = getattr(args, "preset", None)
+    if name is None:
+        return None
+    if getattr(args, "scenario", None) is not None:
+        raise CLIError("give a scenario file or --preset, not both")
+    return get_preset(name)
+
+
 def _scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
     out = {}
     for _, dest, kind, _ in _SCENARIO_FLAGS:
@@ -303,7 +328,11 @@ def _load_problem(args: argparse.Namespace) -> tuple[Scenario, dict[str, Any]]:
     if args.scenario is not None and args.seed is not None:
         raise CLIError("give a scenario file or --seed, not both")
     posed: dict[str, Any] = {}
-    if args.scenario:
+    preset = _preset(args)
+    if preset is not None:
+        sc = preset.scenario(args.seed)
+        posed = {"T": preset.T, "objective": preset.objective}
+    elif args.scenario:
         data = read_json(args.scenario, "scenario file")
         if isinstance(data, dict):
             posed = {k: data.pop(k) for k in PROBLEM_KEYS if k in data}
@@ -351,9 +380,20 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
         if v is not None
     }
     _check_out_file(args.out, mkdir=args.mkdir)
-    sc = make_scenario(args.seed, args.layout, **params)
+    preset = _preset(args)
+    if preset is not None:
+        if params or args.layout != "fixed":
+            raise CLIError("--preset sets the network: give no --layout, --n-mbs, --n-ue, ...")
+        data = preset.to_dict(args.seed)
+        save_json(args.out, data, mkdir=True)  # the folder policy is _check_out_file's
+        seed = preset.seed if args.seed is None else args.seed
+        _say(f"wrote {args.out}: preset {preset.name}, {len(data['mbs'])} MBSs, "
+             f"{len(data['ue'])} UEs (seed {seed}), T = {preset.T:g} s")  # fmt: skip
+        return 0
+    seed = args.seed or 0
+    sc = make_scenario(seed, args.layout, **params)
     sc.to_json(args.out, mkdir=True)  # the folder policy is _check_out_file's, done above
-    _say(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {args.seed})")
+    _say(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {seed})")
     return 0
 
 
@@ -466,9 +506,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if args.scenario is not None:
             raise CLIError("--networks draws seeded networks: give --seed, not a scenario file")
         overrides = _scenario_overrides(args)
-        objective, T, _ = _posed(args, {})
+        preset = _preset(args)
+        posed = {} if preset is None else {"T": preset.T, "objective": preset.objective}
+        objective, T, _ = _posed(args, posed)
 
         def make(seed: int) -> Scenario:
+            if preset is not None:
+                return preset.scenario(seed, **overrides)
             return make_scenario(seed, **overrides)
 
         first_problem = Problem(make(args.seed or 0), T, objective)
