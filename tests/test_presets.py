@@ -83,3 +83,20 @@ def test_preset_beside_a_scenario_file_is_refused(
 ) -> None:
     code = main(["solve", str(tmp_path / "x.json"), "--preset", "city"])
     assert code == 2 and "--preset" in capsys.readouterr().err
+
+
+def test_compare_records_a_row_above_the_memory_limit_as_refused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the DP fits 10 MiB (about 5), the MIP does not (about 27): the table still comes out
+    code = main(["compare", "--seed", "3", "--methods", "dp,mip", "--max-memory-gb", "0.01",
+                 "--no-figures", "--out", str(tmp_path)])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    records = {
+        r["method"]: r for r in json.loads((tmp_path / "compare.json").read_text())["records"]
+    }
+    assert records["dp"]["ok"] and records["mip"]["status"] == "refused"
+    assert "limit 0.01 GiB" in records["mip"]["message"]
+    code = main(["compare", "--seed", "3", "--methods", "dp", "--max-memory-gb", "0.001",
+                 "--no-figures", "--out", str(tmp_path)])  # fmt: skip
+    assert code == 2 and "row dp" in capsys.readouterr().err

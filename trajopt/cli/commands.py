@@ -71,6 +71,8 @@ from trajopt.util.limits import (
     ENV_MAX_SECONDS,
     SWEEP_SHARE,
     Estimate,
+    MemoryLimitError,
+    TimeLimitError,
     check_repeated,
     check_request,
     check_workers,
@@ -485,11 +487,20 @@ def _check_compare(
 ) -> None:
     """The memory and time checks of every row of a comparison that takes ``problem`` (a
     refused row is not solved), over its networks (unknown rows: compare names them). Every
-    network of a sweep has the first one's sizes."""
+    network of a sweep has the first one's sizes. Only the DP above a limit is fatal; another
+    row's record says it was refused, and why (its solve makes the same check)."""
     names = default_methods() if methods is None else list(methods)
     rows = [n for n in dict.fromkeys(["dp", *names]) if n in COMPARE_METHODS]
     rows = [n for n in rows if refusal(n, problem) is None]
-    ests = [_row_estimate(problem.scenario, problem.T, name, limit_gb) for name in rows]
+    ests = []
+    for name in rows:
+        try:
+            ests.append(_row_estimate(problem.scenario, problem.T, name, limit_gb))
+        except (MemoryLimitError, TimeLimitError):
+            if name == "dp":  # the reference of every gap: without it, no comparison
+                raise
+            # another row above a limit is refused in its record (its solve checks the same
+            # estimate before allocating), and the rows that fit still run
     per_network = sum(e.seconds for e in ests)
     check_repeated(
         f"trajopt compare ({len(rows)} rows a network)", "--networks", networks,

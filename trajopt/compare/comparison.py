@@ -71,6 +71,7 @@ from trajopt.util.io import (
     write_progress,
     write_text_atomic,
 )
+from trajopt.util.limits import MemoryLimitError, TimeLimitError
 from trajopt.util.lossless import decode, encode
 
 __all__ = [
@@ -494,6 +495,8 @@ def _run_row(
     spec = COMPARE_METHODS[name]
     try:
         return solve(problem, spec.method, max_memory_gb=max_memory_gb, **spec.options), "", ""
+    except (MemoryLimitError, TimeLimitError) as exc:  # refused by its estimate, unallocated
+        return None, str(exc), REFUSED
     except TrajoptError as exc:  # a row that cannot run is reported, not fatal
         return None, str(exc), REFUSED if _REFUSAL_WORDS in str(exc) else "error"
 
