@@ -6,7 +6,7 @@ for the grid spacing, its ``A`` moves (every integer offset within ``V_max dt / 
 grid steps: the DP and the MIP may use all of them), the ``N`` steps of ``dt = T / N``
 (:meth:`~trajopt.model.scenario.Scenario.steps`), the
 ``max(N, ceil(T / 1 s))`` samples of the continuous evaluation, and for the smooth methods
-their programme: the waypoint NLP's ``N K (M + 1)`` terms, the OCP's ``n = T / h`` intervals,
+their programme: the waypoint NLP's ``N K`` terms, the OCP's ``n = T / h`` intervals,
 its ``2n + 1`` quadrature points and its RK4 substeps. :func:`estimate_request` turns those
 counts into bytes (a deliberately generous estimate: the arrays every phase keeps plus the
 temporaries of its largest step) and seconds (what the reference machine, 2 cores, takes
@@ -118,26 +118,33 @@ _CHANNEL_TEMPS = 8
 # Grid set-up per (node, move): the neighbour table and the three index arrays it is made of.
 _GRID_TEMPS = 4
 # Rough bytes per arc of the MIP (a binary variable in about three sparse rows, as CVXPY
-# canonicalises it and HiGHS copies it), per (point, UE, transmitter) term of an NLP's
-# expression graph (CasADi nodes and IPOPT's work arrays), and per RK4 substep of the
-# OCP's stage function (unrolled in SX with its derivatives: 1.1 MiB measured, doubled).
+# canonicalises it and HiGHS copies it), per (point, UE) term of the waypoint NLP and SCA
+# (the stage functions' SX graph and work, IPOPT's arrays: 770 B measured at 10,000 UEs
+# and 30 steps, 420 MB in all for the city problem's 10^6 terms), of the OCP (its NumPy
+# stage, (K, points) arrays: 210 B measured at 1,000 UEs, 18 MB at the paper's 100), and
+# per RK4 substep of the OCP's stage function (unrolled in SX with its derivatives: 1.1 MiB
+# measured, doubled). A term is a (point, UE) pair whatever M: the soft cells are index
+# lists, one pass over the UEs (benchmarks/bench_scaling.py).
 _MIP_BYTES_PER_ARC = 512
-_NLP_BYTES_PER_TERM = 1024
+_NLP_BYTES_PER_TERM = 2048
+_OCP_BYTES_PER_TERM = 768
 _OCP_BYTES_PER_SUBSTEP = 2 * _MIB
 
 # Seconds per unit of work on the reference machine (2 cores; the ratios of estimate to
 # measurement are printed by benchmarks/bench_estimates.py). One rate (position, UE; or
 # UE, MBS once per network): the DP's rewards and the evaluation; one (node, move, step) of the
-# Bellman recursion; one arc of the MIP; one NLP term (point, UE, transmitter) per solver
-# iteration for the waypoint NLP, the OCP and one SCA subproblem; one RK4 substep of one
+# Bellman recursion; one arc of the MIP; one term (point, UE) per solver iteration for the
+# waypoint NLP, the OCP and one SCA subproblem (the waypoint NLP: 8-13 us measured at 1,000 to
+# 10,000 UEs under a load of 7 on 2 cores, the SX virtual machine's 119 instructions of the
+# stage Hessian per UE); one RK4 substep of one
 # interval per iteration; building one RK4 substep of the OCP's stage function and one
 # interval of its programme.
 _S_RATE = 1e-7
 _S_BELLMAN = 1e-9
 _S_MIP_ARC = 1e-5
-_S_NLP_TERM = 8e-7
-_S_OCP_TERM = 2.5e-7
-_S_SCA_TERM = 1e-6
+_S_NLP_TERM = 4e-6
+_S_OCP_TERM = 1.25e-6
+_S_SCA_TERM = 5e-6
 _S_RK4 = 2e-6
 _S_BUILD_SUBSTEP = 0.15
 _S_BUILD_INTERVAL = 5e-3
@@ -462,8 +469,8 @@ def _ocp_part(
         "multiple-shooting"
     )
     substeps = float(opts.get("substeps") or _SUBSTEPS) if shooting else 0.0
-    terms = (2 * n + 1) * k * (m + 1)
-    memory = _NLP_BYTES_PER_TERM * terms + _OCP_BYTES_PER_SUBSTEP * substeps
+    terms = (2 * n + 1) * k
+    memory = _OCP_BYTES_PER_TERM * terms + _OCP_BYTES_PER_SUBSTEP * substeps
     build = _S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n
     if method == "ocp":
         per_iter = _S_OCP_TERM * terms + _S_RK4 * n * substeps
@@ -473,7 +480,7 @@ def _ocp_part(
     detail = (
         f"OCP: {_count(n)} intervals"
         + (f" x {_count(substeps)} RK4 substeps" if substeps else "")
-        + f", {_count(terms)} point x UE x transmitter terms, ~{_count(iters)} iterations"
+        + f", {_count(terms)} point x UE terms, ~{_count(iters)} iterations"
     )
     return memory, build + iters * per_iter, detail
 
@@ -587,7 +594,7 @@ def estimate_request(
         seconds += secs
         detail.append(text)
     elif method in ("ipopt", "sca"):
-        terms = n_steps * k * (m + 1)
+        terms = n_steps * k
         parts.append(("NLP", _NLP_BYTES_PER_TERM * terms))
         if method == "ipopt":
             iters = _stages(opts) * _iterations("ipopt", opts)
@@ -596,7 +603,7 @@ def estimate_request(
             iters = _iterations("sca", opts)
             seconds += iters * _S_SCA_TERM * terms
         detail.append(
-            f"NLP: {_count(terms)} step x UE x transmitter terms, ~{_count(iters)} iterations"
+            f"NLP: {_count(terms)} step x UE terms, ~{_count(iters)} iterations"
         )
     total = float(sum(b for _, b in parts))
     return Estimate(total, tuple(parts), "; ".join(detail), float(seconds))
