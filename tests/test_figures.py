@@ -222,3 +222,15 @@ def test_the_files_are_written(families: cmp.Comparison, tmp_path: Path) -> None
 
 def test_a_row_outside_the_presets_is_drawn_as_other(families: cmp.Comparison) -> None:
     assert group_of("my-own-row") == "other" and group_of("ocp") == "dynamics"
+
+
+def test_a_dense_network_draws_smaller_fainter_ue_dots() -> None:
+    """10,000 UEs at the paper's dot would hide the SIR map and the paths beneath them."""
+    drawn = {}
+    for n_ue in (100, 10_000):
+        fig, ax = plt.subplots()
+        figures.draw_network(ax, random_scenario(3, n_ue=n_ue, grid_spacing=100.0))
+        dots = next(c for c in ax.collections if c.get_label() == "UE")
+        drawn[n_ue] = (float(dots.get_sizes()[0]), float(dots.get_alpha()))
+        plt.close(fig)
+    assert drawn[10_000][0] < drawn[100][0] / 5 and drawn[10_000][1] < drawn[100][1]

@@ -67,6 +67,11 @@ def _excluded(argv: list[str]) -> str | None:
             "the full sweep of the paper's studies takes about 100 s on 2 cores "
             "(benchmarks/bench_studies.py); its --quick variants run here"
         )
+    if argv[:1] == ["compare"] and "--preset" in argv:
+        return (
+            "the city problem's rows take from half a minute (the DP) to several minutes each "
+            "on 2 cores (docs/scaling.md); tests/test_presets.py builds it and checks it"
+        )
     if argv[:3] == ["solve", "--method", "ocp"] and "fatrop" in argv:
         return (
             "the OCP under fatrop takes about 30 s on 2 cores (IPOPT: 2 s); the OCP's own "

@@ -102,10 +102,24 @@ def draw_network(
     )
     if colorbar:
         ax.figure.colorbar(im, ax=ax, label=label)
-    ax.scatter(scenario.ue[:, 0], scenario.ue[:, 1], s=5, c="0.25", alpha=0.6, lw=0, label="UE")
+    size, alpha = _ue_marker(scenario.n_ue)
+    ax.scatter(scenario.ue[:, 0], scenario.ue[:, 1], s=size, c="0.25", alpha=alpha, lw=0,
+               label="UE")  # fmt: skip
     ax.scatter(scenario.mbs[:, 0], scenario.mbs[:, 1], s=70, marker="^", facecolor="white",
                edgecolor="black", lw=1.2, label="MBS", zorder=4)  # fmt: skip
     return im
+
+
+#: Up to this many UEs a map draws each as a dot of 5 pt^2 at alpha 0.6; beyond, the dots
+#: shrink as 1 / sqrt(K) and fade, so that 10,000 UEs leave the SIR map and the paths legible.
+UE_DOTS_FULL = 300
+
+
+def _ue_marker(n_ue: int) -> tuple[float, float]:
+    """``(size [pt^2], alpha)`` of the UE dots of a map of ``n_ue`` UEs."""
+    if n_ue <= UE_DOTS_FULL:
+        return 5.0, 0.6
+    return max(0.4, 5.0 * math.sqrt(UE_DOTS_FULL / n_ue)), 0.35
 
 
 def _map_colours() -> Any:
@@ -228,6 +242,10 @@ def trajectory_figure(comp: Comparison) -> Any:
                      "MBSs only [dB]")  # fmt: skip
     handles = {lab: h for h, lab in zip(*axes[0][0].get_legend_handles_labels(), strict=True)}
     handles |= {lab: h for ax in axes[0] for h, lab in zip(*_patch_handles(ax), strict=True)}
+    if "UE" in handles:  # a dot of the legend's size, however small the map's dots are
+        from matplotlib.lines import Line2D
+
+        handles["UE"] = Line2D([], [], ls="", marker="o", ms=2.5, mew=0, color="0.25")
     shown = [lab for lab in _MAP_LABELS if lab in handles]
     # beside the colour bar, apart from the panels' own legends below them
     fig.legend([handles[lab] for lab in shown], shown, loc="outside right lower",
