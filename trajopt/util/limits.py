@@ -602,9 +602,7 @@ def estimate_request(
         else:
             iters = _iterations("sca", opts)
             seconds += iters * _S_SCA_TERM * terms
-        detail.append(
-            f"NLP: {_count(terms)} step x UE terms, ~{_count(iters)} iterations"
-        )
+        detail.append(f"NLP: {_count(terms)} step x UE terms, ~{_count(iters)} iterations")
     total = float(sum(b for _, b in parts))
     return Estimate(total, tuple(parts), "; ".join(detail), float(seconds))
 
