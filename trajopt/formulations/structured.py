@@ -120,19 +120,27 @@ def _cell_terms(
             cells.append((members, 1.0 - w[members], -1.0))
     value = ops.sum1(phi) - k_ue * math.log(LN2) / LN10
     dpsi_of_ue: list[Any] = [None] * k_ue
+    # NumPy: each UE's cell by index, one gather of the cells' rows (the same numbers as
+    # stacking K rows, without K Python objects: 0.7 million of them an IPOPT iteration at
+    # 3,000 UEs)
+    owner, dpsi_cells = np.zeros(k_ue, dtype=np.intp), []
     hxx = hxy = hyy = 0
     for idx, (members, n_terms, sign) in enumerate(cells):
         psi, dpsi, ddpsi = _cell_psi(ops.sum1(n_terms), ops)
         value = value - psi
         if idx == 0:
             dpsi_u = dpsi
-        else:
+        elif ops is CASADI_OPS:
             for k in members:
                 dpsi_of_ue[k] = dpsi
+        else:
+            owner[members] = len(dpsi_cells)
+            dpsi_cells.append(dpsi)
         gx = ops.dot(d_w[members], jx[members]) * sign
         gy = ops.dot(d_w[members], jy[members]) * sign
         hxx, hxy, hyy = _minus_rank_one((hxx, hxy, hyy), ddpsi, gx, gy)
-    dpsi_diff = dpsi_u - ops.stack(dpsi_of_ue)  # Psi'_uav - Psi'_{m(k)}
+    of_ue = ops.stack(dpsi_of_ue) if ops is CASADI_OPS else np.stack(dpsi_cells)[owner]
+    dpsi_diff = dpsi_u - of_ue  # Psi'_uav - Psi'_{m(k)}
     return value, (hxx, hxy, hyy), dpsi_diff
 
 

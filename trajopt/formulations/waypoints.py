@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations import codegen
+from trajopt.formulations.numpy_stage_map import numpy_stage_maps
 from trajopt.formulations.smooth_side import SideRows, WaypointContext, side_rows
 from trajopt.formulations.soft_network import network_data
 from trajopt.formulations.surrogates import (
@@ -199,6 +200,10 @@ class Transcription:
         :meth:`params` sets when no stage weights are given.
     energy_weight : float [1/J]
         The penalty's ``lambda``, which :meth:`params` appends.
+    callbacks : StageMaps or None
+        The NumPy stage maps of a large network's ``pf``
+        (:func:`~trajopt.formulations.numpy_stage_map.numpy_stage_maps`), held as long as
+        the programme's solvers call them; ``codegen`` is then ``"numpy"``.
     """
 
     scenario: Scenario
@@ -225,6 +230,7 @@ class Transcription:
     penalised: bool = False
     objective_weights: NDArray[np.float64] | None = field(default=None, repr=False)
     energy_weight: float = 0.0
+    callbacks: Any = field(default=None, repr=False)
 
     @property
     def n_side(self) -> int:
@@ -428,7 +434,11 @@ def _build(
     # Compiled code pays only when shared by a shape's networks: a per-network programme
     # would compile a library per network, seconds to a minute each.
     shared = codegen.enabled() and fns.n_data > 0
-    (value_map, grad_map, hess_map), native = objective_functions(fns, n, shared)
+    numpy_maps = numpy_stage_maps(sc, smooth.surrogate, fns, n)  # a large network's pf
+    if numpy_maps is not None:
+        (value_map, grad_map, hess_map), native = numpy_maps.maps, "numpy"
+    else:
+        (value_map, grad_map, hess_map), native = objective_functions(fns, n, shared)
     f = -ca.sum2(value_map(*args)) / scale
     c_g, grad = grad_map(*args)
     f_value = -ca.sum2(c_g) / scale
@@ -493,6 +503,7 @@ def _build(
         side=side,
         constraints=tuple(constraints),
         penalised=penalised,
+        callbacks=numpy_maps,
     )
 
 

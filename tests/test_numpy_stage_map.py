@@ -1,0 +1,81 @@
+"""The waypoint NLP's NumPy stage maps (large networks' pf): the mapped SX functions' numbers
+to rounding, the value's reverse derivative its gradient, and the same optimum; small
+programmes keep their SX functions."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from tolerances import TOL
+
+import trajopt
+from trajopt.formulations import numpy_stage_map, waypoints
+from trajopt.formulations.surrogates import stage_functions
+
+
+def _small() -> trajopt.Scenario:
+    # every continuation stage converges (a stage stopped at its cap ends wherever rounding
+    # has taken it): 49 iterations either way, objectives 3e-16 apart
+    return trajopt.make_scenario(2, n_ue=40, n_mbs=3)
+
+
+@pytest.fixture
+def always(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The NumPy maps from one (step, UE) pair on, and programmes built afresh."""
+    monkeypatch.setattr(numpy_stage_map, "NUMPY_STAGE_MIN_TERMS", 1)
+    trajopt.clear_caches()
+    yield
+    trajopt.clear_caches()
+
+
+def test_small_programmes_keep_their_sx_functions() -> None:
+    sc = trajopt.make_scenario(0)  # the paper's 100 UEs x 30 steps
+    assert sc.n_ue * 30 < numpy_stage_map.NUMPY_STAGE_MIN_TERMS
+    tr = waypoints.transcription(sc, 30, "pf")
+    assert tr.codegen != "numpy" and tr.callbacks is None
+    fns = stage_functions(sc, "pf")
+    assert numpy_stage_map.numpy_stage_maps(sc, "pf", fns, 30) is None
+    for objective in ("sum", "p5"):  # no NumPy stage written
+        fns = stage_functions(sc, objective)
+        assert numpy_stage_map.numpy_stage_maps(sc, objective, fns, 30, min_terms=1) is None
+
+
+@pytest.mark.parametrize("beta", [0.5, 8.0])
+def test_the_maps_give_the_sx_maps_numbers(beta: float) -> None:
+    sc, n = _small(), 25
+    fns = stage_functions(sc, "pf")
+    maps = numpy_stage_map.numpy_stage_maps(sc, "pf", fns, n, min_terms=1)
+    assert maps is not None
+    r = np.random.default_rng(3).uniform(-0.1, 1.1, (2, n))
+    empty = np.zeros((0, n))
+    args = (r, empty, beta, 1.0, 1.0, empty)
+    sx = [m.full() for m in fns.hessian.map(n)(*args)]
+    ours = [m.full() for m in maps.hessian(*args)]
+    for a, b in zip(ours, sx, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=TOL["numpy_stage_rel"] * np.abs(b).max())
+    c, g = (m.full() for m in maps.gradient(*args))
+    assert np.array_equal(c, ours[0]) and np.array_equal(g, ours[1])
+    assert np.array_equal(maps.value(*args).full(), ours[0])
+    assert maps.shared.n_evals == 1  # one evaluation served the three at one point
+    # the value's reverse derivative (what CasADi asks when it builds a solver) is the gradient
+    rs = ca.MX.sym("r", 2, n)
+    total = ca.sum2(maps.value(rs, ca.MX(0, n), beta, 1.0, 1.0, ca.MX(0, n)))
+    jac = ca.Function("j", [rs], [ca.jacobian(total, ca.vec(rs))])(r).full()
+    np.testing.assert_allclose(jac.reshape(n, 2).T, g, rtol=0, atol=0)
+
+
+def test_the_nlp_reaches_the_same_optimum_with_either_stage(
+    always: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sc = _small()
+    with_numpy = trajopt.solve(sc, "ipopt", "pf", 240.0)
+    assert waypoints.transcription(sc, 30, "pf").codegen == "numpy"
+    monkeypatch.setattr(numpy_stage_map, "NUMPY_STAGE_MIN_TERMS", 10**12)
+    trajopt.clear_caches()
+    vm = trajopt.solve(sc, "ipopt", "pf", 240.0)
+    assert waypoints.transcription(sc, 30, "pf").codegen != "numpy"
+    assert with_numpy.status is vm.status is trajopt.Status.OPTIMAL and not vm.message
+    # rounding apart (TOL["numpy_stage_rel"]), IPOPT takes the same steps to the same point
+    assert with_numpy.iterations == vm.iterations
+    assert with_numpy.objective == pytest.approx(vm.objective, rel=TOL["objective_rel"])

@@ -1,0 +1,125 @@
+r"""The waypoint NLP's mapped stage functions evaluated in NumPy, for large networks.
+
+CasADi's virtual machine runs the ``pf`` stage Hessian at 119 instructions per (step, UE),
+40-70 ns an instruction: 48 ms a step at 10,000 UEs, 8 s an IPOPT iteration over the city
+problem's 100 steps (``docs/scaling.md``), the value and the gradient again on top.
+:func:`~trajopt.formulations.surrogates.numpy_stage_hessian` gives the same value, gradient
+and ``2 x 2`` Hessian of all ``n`` steps at once in NumPy (the OCP's stage), and here one
+evaluation per point ``(r, beta)`` serves the three mapped functions IPOPT calls (value,
+``(C, grad)``, ``(C, grad, H)``) as CasADi callbacks of the mapped functions' own inputs and
+outputs.
+
+Its numbers are those of the SX functions to rounding (``tests/tolerances.py``,
+``numpy_stage_rel``), not bit for bit, so the waypoint NLP takes it only from
+:data:`NUMPY_STAGE_MIN_TERMS` (step, UE) pairs on, far above the paper's 3,000: every
+programme below keeps its SX functions and its numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from trajopt.formulations.surrogates import StageFunctions, numpy_stage_hessian
+from trajopt.model.scenario import Scenario
+
+__all__ = ["NUMPY_STAGE_MIN_TERMS", "StageMaps", "numpy_stage_maps"]
+
+#: (step, UE) pairs from which the waypoint NLP evaluates pf's stage in NumPy: 200,000 (the
+#: paper's network has 3,000; 10,000 UEs over 30 steps, 300,000).
+NUMPY_STAGE_MIN_TERMS = 200_000
+
+
+class _Shared:
+    """``(r (2, n), beta) -> (C (n,), G (2, n), H (2, 2n))``, the last point's kept."""
+
+    def __init__(self, stage: Callable[..., tuple[Any, Any, Any]], n: int) -> None:
+        self.stage, self.n = stage, n
+        self._key: bytes | None = None
+        self._out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.n_evals = 0
+
+    def __call__(self, r: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        key = r.tobytes() + np.float64(beta).tobytes()
+        if key != self._key or self._out is None:
+            v, g, h = self.stage(r, np.zeros((0, self.n)), beta, 0.0, 1.0, np.zeros((0, self.n)))
+            # CasADi's mapped layout: the 2 x 2 blocks side by side, (2, 2n)
+            hess = np.asarray(h).transpose(0, 2, 1).reshape(2, 2 * self.n)
+            self._out = (np.asarray(v, dtype=float).reshape(1, -1), np.asarray(g, float), hess)
+            self._key = key
+            self.n_evals += 1
+        return self._out
+
+
+class _StageMap(ca.Callback):
+    """One of the mapped functions: inputs ``(r (2, n), t (0, n), beta, tau, theta,
+    a (0, n))``, outputs the first ``n_out`` of ``(C (1, n), G (2, n), H (2, 2n))``."""
+
+    def __init__(self, name: str, shared: _Shared, n_out: int, grad: Any = None) -> None:
+        ca.Callback.__init__(self)
+        self.shared, self.n_out, self.grad = shared, n_out, grad
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 6
+
+    def get_n_out(self) -> int:
+        return self.n_out
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        n = self.shared.n
+        return ca.Sparsity.dense(*((2, n), (0, n), (1, 1), (1, 1), (1, 1), (0, n))[i])
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        n = self.shared.n
+        return ca.Sparsity.dense(*((1, n), (2, n), (2, 2 * n))[i])
+
+    def eval(self, arg: list[Any]) -> list[Any]:
+        out = self.shared(np.asarray(arg[0].full(), dtype=float), float(arg[2]))
+        return [ca.DM(a) for a in out[: self.n_out]]
+
+    def has_reverse(self, nadj: int) -> bool:
+        return self.grad is not None and nadj == 1
+
+    def get_reverse(
+        self, nadj: int, name: str, inames: list[str], onames: list[str], opts: dict[str, Any]
+    ) -> ca.Function:
+        """The value's reverse derivative: ``adj_r = seed * G`` (the gradient callback)."""
+        n = self.shared.n
+        ins = [ca.MX.sym(f"i{i}", self.get_sparsity_in(i)) for i in range(6)]
+        out, seed = ca.MX.sym("out", 1, n), ca.MX.sym("seed", 1, n)
+        _, g = self.grad(*ins)
+        zeros = [ca.MX(ins[i].size1(), ins[i].size2()) for i in range(1, 6)]
+        adj = [ca.repmat(seed, 2, 1) * g, *zeros]
+        return ca.Function(name, [*ins, out, seed], adj, inames, onames)
+
+
+class StageMaps:
+    """The three mapped functions (``value``, ``gradient``, ``hessian``) on one NumPy
+    evaluation per point; hold this object as long as a solver uses them."""
+
+    def __init__(self, stage: Callable[..., tuple[Any, Any, Any]], n: int) -> None:
+        self.shared = _Shared(stage, n)
+        self.gradient = _StageMap("dC_pf_numpy", self.shared, 2)
+        self.hessian = _StageMap("d2C_pf_numpy", self.shared, 3)
+        self.value = _StageMap("C_pf_numpy", self.shared, 1, grad=self.gradient)
+
+    @property
+    def maps(self) -> tuple[Any, Any, Any]:
+        return self.value, self.gradient, self.hessian
+
+
+def numpy_stage_maps(
+    sc: Scenario, surrogate: Any, fns: StageFunctions, n: int, *, min_terms: int | None = None
+) -> StageMaps | None:
+    """The NumPy stage maps of ``sc``'s ``pf`` programme of ``n`` steps when it is large
+    (``K n >= min_terms``, default :data:`NUMPY_STAGE_MIN_TERMS`) and has one (pf on a
+    log-affine link, no auxiliaries, the network in the functions), else None."""
+    limit = NUMPY_STAGE_MIN_TERMS if min_terms is None else min_terms
+    if surrogate != "pf" or fns.n_aux or fns.n_weights or fns.n_data or sc.n_ue * n < limit:
+        return None
+    stage = numpy_stage_hessian(sc, "pf")
+    return None if stage is None else StageMaps(stage, n)
