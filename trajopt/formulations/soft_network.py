@@ -65,7 +65,7 @@ class Net:
     def __init__(
         self,
         values: dict[str, Any],
-        members: list[list[int]] | None = None,
+        members: list[Any] | None = None,
         onehot: Any = None,
         data: Any = None,
     ) -> None:
@@ -78,8 +78,9 @@ class Net:
     def __getitem__(self, name: str) -> Any:
         return self._values[name]
 
-    def members(self, m: int) -> list[int]:
-        """The UEs whose strongest MBS is ``m`` (constant networks only)."""
+    def members(self, m: int) -> Any:
+        """The UEs whose strongest MBS is ``m`` (constant networks only): a list of indices
+        (SX), or an index array (NumPy, :func:`~trajopt.formulations.structured.numpy_net`)."""
         assert self._members is not None
         return self._members[m]
 

@@ -116,7 +116,7 @@ def _cell_terms(
     cells = [(list(range(k_ue)), w, 1.0)]
     for m in range(sc.n_mbs):
         members = net.members(m)
-        if members:
+        if len(members):
             cells.append((members, 1.0 - w[members], -1.0))
     value = ops.sum1(phi) - k_ue * math.log(LN2) / LN10
     dpsi_of_ue: list[Any] = [None] * k_ue
@@ -263,7 +263,8 @@ def numpy_net(sc: Scenario) -> Net:
     """``sc``'s network as NumPy columns ``(K, 1)``, broadcast against ``n`` positions."""
     vals, best = network_values(sc)
     cols = {name: np.asarray(v, dtype=float).reshape(-1, 1) for name, v in vals.items()}
-    return Net(cols, members=[np.flatnonzero(best == m).tolist() for m in range(sc.n_mbs)])
+    # index arrays, not lists: each cell's gathers read them without converting K integers
+    return Net(cols, members=[np.flatnonzero(best == m) for m in range(sc.n_mbs)])
 
 
 def pf_numpy_stage(sc: Scenario) -> Callable[..., tuple[Any, Any, Any]] | None:
