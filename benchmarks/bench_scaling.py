@@ -6,7 +6,7 @@ Three axes, each on the paper's square kilometre with its other sizes at the pap
 
 * ``ues``: K = 100 -> 10,000 UEs (seeded fixed layouts);
 * ``cells``: the DP grid from 100 m to 10 m (169 -> 14,641 nodes; the smooth methods start
-  from the DP on it, ``spacing``);
+  from the DP on it, ``grid_spacing``);
 * ``steps``: N = 30 -> 300 (T = 8 N s).
 
 Every point runs in a fresh interpreter (:func:`harness.run_function`): the scenario and its
@@ -28,6 +28,7 @@ exponent of at most 1.1 in the UEs for every method. It prints the table, writes
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
 from pathlib import Path
@@ -67,15 +68,15 @@ TARGET_UE_EXPONENT = 1.1
 MAX_SECONDS = 1800.0
 
 
-def _problem(axis: str, size: float) -> tuple[Any, float, dict[str, Any]]:
-    """The scenario, T and the extra options of one point."""
+def _problem(axis: str, size: float) -> tuple[Any, float]:
+    """The scenario and T of one point."""
     import trajopt
 
     if axis == "ues":
-        return trajopt.make_scenario(0, n_ue=int(size)), 240.0, {}
-    if axis == "cells":
-        return trajopt.make_scenario(0), 240.0, {"spacing": float(size)}
-    return trajopt.make_scenario(0), 8.0 * float(size), {}
+        return trajopt.make_scenario(0, n_ue=int(size)), 240.0
+    if axis == "cells":  # the scenario's grid: the DP's, and the smooth methods' start
+        return trajopt.make_scenario(0, grid_spacing=float(size)), 240.0
+    return trajopt.make_scenario(0), 8.0 * float(size)
 
 
 def _nodes(axis: str, size: float) -> float:
@@ -97,8 +98,7 @@ def measure_point(probe: Any, method: str, axis: str, size: float) -> dict[str, 
     from trajopt.util.limits import TrajoptError, check_request
 
     name, options = METHODS[method]
-    sc, T, extra = _problem(axis, size)
-    options = {**options, **extra}
+    sc, T = _problem(axis, size)
     try:  # the evaluation's request is the DP's (it is part of every request)
         est = check_request(sc, T, "dp" if name == "evaluate" else name, options)
     except TrajoptError as exc:
@@ -202,6 +202,8 @@ def figure(rows: list[dict[str, Any]], axes: list[str], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     methods = [m for m in METHODS if any(r["method"] == m for r in rows)]
     colours = dict(zip(methods, plt.get_cmap("tab10").colors, strict=False))
@@ -219,22 +221,30 @@ def figure(rows: list[dict[str, Any]], axes: list[str], path: Path) -> None:
                 xs, ys = zip(*pts, strict=True)
                 if key == "memory_bytes":
                     ys = tuple(y / harness.MIB for y in ys)
-                ax.plot(xs, ys, "o-", color=colours[m], label=m, lw=1.6, ms=4)
+                ax.plot(xs, ys, "o-", color=colours[m], lw=1.6, ms=4)
             xs_all = sorted({r["x"] for r in rows if r["axis"] == axis})
             if len(xs_all) > 1:
                 ref = floor / (harness.MIB if key == "memory_bytes" else 1.0)
                 ax.plot([xs_all[0], xs_all[-1]], [ref, ref * xs_all[-1] / xs_all[0]], "k:",
-                        lw=1, label="slope 1")  # fmt: skip
+                        lw=1)  # fmt: skip
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.set_xticks(xs_all)  # the sizes measured, written out
+            ax.xaxis.set_major_formatter(ScalarFormatter())
+            ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.tick_params(axis="x", labelsize=8, labelrotation=30)
             ax.grid(True, which="both", alpha=0.3)
             ax.set_xlabel(AXES[axis][0])
             ax.set_ylabel(label)
             if i == 0:
                 ax.set_title(f"against {AXES[axis][0].split(' (')[0]}")
-        grid[0][0].legend(fontsize=8, loc="upper left")
-    fig.suptitle("Cost of each method on the paper's square (log-log)")
-    fig.tight_layout()
+    handles = [Line2D([], [], color=colours[m], marker="o", ms=4, lw=1.6) for m in methods]
+    handles.append(Line2D([], [], color="k", ls=":", lw=1))
+    fig.legend(handles, [*methods, "slope 1"], loc="lower center", ncol=len(handles),
+               fontsize=9, frameon=False)  # fmt: skip
+    fig.suptitle("Cost of each method on the paper's square (log-log; a point refused by its "
+                 "estimate is not drawn)", fontsize=11)  # fmt: skip
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -247,6 +257,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
     parser.add_argument("--axes", default=",".join(AXES), help="comma-separated axes")
     parser.add_argument("--figure", type=Path, default=None, help="write the log-log figure")
+    parser.add_argument(
+        "--sizes", default=None, help="comma-separated sizes of the axis (default: its own)"
+    )
+    parser.add_argument(
+        "--load",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="JSON",
+        help="instead of measuring, the rows of earlier --json outputs (e.g. one per axis, "
+        "run at once on several cores), for one table and one figure",
+    )
     args = parser.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
     axes = [a for a in args.axes.split(",") if a]
@@ -256,8 +278,15 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"unknown {bad}; valid: {', '.join(known)}")
     print(harness.environment_line())
     rows: list[dict[str, Any]] = []
-    for axis in axes:
+    if args.load:
+        for path in args.load:
+            rows += json.loads(path.read_text())["rows"]
+        rows = [r for r in rows if r["method"] in methods and r["axis"] in axes]
+        axes = [a for a in axes if any(r["axis"] == a for r in rows)]
+    for axis in [] if args.load else axes:
         sizes = QUICK[axis] if args.quick else AXES[axis][1]
+        if args.sizes:
+            sizes = tuple(float(x) for x in args.sizes.split(","))
         for method in methods:
             if axis in SKIP.get(method, ()):
                 continue

@@ -503,7 +503,7 @@ def _check_compare(
             # estimate before allocating), and the rows that fit still run
     per_network = sum(e.seconds for e in ests)
     check_repeated(
-        f"trajopt compare ({len(rows)} rows a network)", "--networks", networks,
+        f"trajopt compare ({len(ests)} rows a network)", "--networks", networks,
         lambda n: n * per_network, limit_gb=limit_gb,
     )  # fmt: skip
 
