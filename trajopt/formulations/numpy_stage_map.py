@@ -9,6 +9,10 @@ evaluation per point ``(r, beta)`` serves the three mapped functions IPOPT calls
 ``(C, grad)``, ``(C, grad, H)``) as CasADi callbacks of the mapped functions' own inputs and
 outputs.
 
+One NumPy evaluation costs about what the SX Hessian alone does (777 against 815 ms for 30
+steps of 10,000 UEs); the gain is the sharing: 68.5 s against 111 s for the whole solve at
+that size, side by side, 41 iterations each to the same objective.
+
 Its numbers are those of the SX functions to rounding (``tests/tolerances.py``,
 ``numpy_stage_rel``), not bit for bit, so the waypoint NLP takes it only from
 :data:`NUMPY_STAGE_MIN_TERMS` (step, UE) pairs on, far above the paper's 3,000: every
