@@ -64,12 +64,15 @@ from trajopt.model.scenario import (
 )
 from trajopt.motion.bezier import SMOOTHERS
 from trajopt.problem.objectives import OBJECTIVES, objective_from
+from trajopt.problem.presets import PRESETS, Preset, get_preset
 from trajopt.problem.problem import PROBLEM_KEYS, Problem
-from trajopt.util.io import read_json, write_json_atomic
+from trajopt.util.io import read_json, save_json, write_json_atomic
 from trajopt.util.limits import (
     ENV_MAX_SECONDS,
     SWEEP_SHARE,
     Estimate,
+    MemoryLimitError,
+    TimeLimitError,
     check_repeated,
     check_request,
     check_workers,
@@ -127,7 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
         return p
 
     p_sc = add("scenario", "write a seeded random network as a scenario file")
-    p_sc.add_argument("--seed", type=_seed, default=0, help="RNG seed (default 0)")
+    p_sc.add_argument("--seed", type=_seed, default=None, help="RNG seed (default 0)")
+    _add_preset_flag(p_sc)
     p_sc.add_argument("--layout", choices=sorted(LAYOUTS), default="fixed")
     p_sc.add_argument("--n-mbs", type=_count("--n-mbs"), default=None, help="fixed: MBSs (4)")
     p_sc.add_argument("--n-ue", type=_count("--n-ue"), default=None, help="fixed: UEs (100)")
@@ -150,6 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_so = add("solve", "solve one scenario with one method")
     p_so.add_argument("scenario", nargs="?", help="scenario JSON (default: the paper's, seed 0)")
     p_so.add_argument("--seed", type=_seed, default=None, help="solve a seeded fixed network")
+    _add_preset_flag(p_so)
     p_so.add_argument("--method", choices=sorted(METHODS), default="dp")
     p_so.add_argument(
         "--objective",
@@ -209,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_cmp.add_argument(
         "--seed", type=_seed, default=None, help="seeded fixed network (first seed with --networks)"
     )
+    _add_preset_flag(p_cmp)
     p_cmp.add_argument(
         "--networks",
         type=_count("--networks"),
@@ -305,6 +311,27 @@ def _add_scenario_flags(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag, dest=dest, type=kind, default=None, help=text)
 
 
+def _add_preset_flag(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS),
+        default=None,
+        help="a named problem (its network drawn with --seed, default the preset's; its T "
+        "and objective unless given): " + "; ".join(f"{p.name}: {p.description}"
+                                                    for p in PRESETS.values()),
+    )  # fmt: skip
+
+
+def _preset(args: argparse.Namespace) -> Preset | None:
+    """The preset asked for (``--preset``), refused beside a scenario file."""
+    name = getattr(args, "preset", None)
+    if name is None:
+        return None
+    if getattr(args, "scenario", None) is not None:
+        raise CLIError("give a scenario file or --preset, not both")
+    return get_preset(name)
+
+
 def _scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
     out = {}
     for _, dest, kind, _ in _SCENARIO_FLAGS:
@@ -320,7 +347,11 @@ def _load_problem(args: argparse.Namespace) -> tuple[Scenario, dict[str, Any]]:
     if args.scenario is not None and args.seed is not None:
         raise CLIError("give a scenario file or --seed, not both")
     posed: dict[str, Any] = {}
-    if args.scenario:
+    preset = _preset(args)
+    if preset is not None:
+        sc = preset.scenario(args.seed)
+        posed = {"T": preset.T, "objective": preset.objective}
+    elif args.scenario:
         data = read_json(args.scenario, "scenario file")
         if isinstance(data, dict):
             posed = {k: data.pop(k) for k in PROBLEM_KEYS if k in data}
@@ -368,9 +399,20 @@ def _cmd_scenario(args: argparse.Namespace) -> int:
         if v is not None
     }
     _check_out_file(args.out, mkdir=args.mkdir)
-    sc = make_scenario(args.seed, args.layout, **params)
+    preset = _preset(args)
+    if preset is not None:
+        if params or args.layout != "fixed":
+            raise CLIError("--preset sets the network: give no --layout, --n-mbs, --n-ue, ...")
+        data = preset.to_dict(args.seed)
+        save_json(args.out, data, mkdir=True)  # the folder policy is _check_out_file's
+        seed = preset.seed if args.seed is None else args.seed
+        _say(f"wrote {args.out}: preset {preset.name}, {len(data['mbs'])} MBSs, "
+             f"{len(data['ue'])} UEs (seed {seed}), T = {preset.T:g} s")  # fmt: skip
+        return 0
+    seed = args.seed or 0
+    sc = make_scenario(seed, args.layout, **params)
     sc.to_json(args.out, mkdir=True)  # the folder policy is _check_out_file's, done above
-    _say(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {args.seed})")
+    _say(f"wrote {args.out}: {sc.n_mbs} MBSs, {sc.n_ue} UEs ({args.layout}, seed {seed})")
     return 0
 
 
@@ -462,14 +504,23 @@ def _check_compare(
 ) -> None:
     """The memory and time checks of every row of a comparison that takes ``problem`` (a
     refused row is not solved), over its networks (unknown rows: compare names them). Every
-    network of a sweep has the first one's sizes."""
+    network of a sweep has the first one's sizes. Only the DP above a limit is fatal; another
+    row's record says it was refused, and why (its solve makes the same check)."""
     names = default_methods() if methods is None else list(methods)
     rows = [n for n in dict.fromkeys(["dp", *names]) if n in COMPARE_METHODS]
     rows = [n for n in rows if refusal(n, problem) is None]
-    ests = [_row_estimate(problem.scenario, problem.T, name, limit_gb) for name in rows]
+    ests = []
+    for name in rows:
+        try:
+            ests.append(_row_estimate(problem.scenario, problem.T, name, limit_gb))
+        except (MemoryLimitError, TimeLimitError):
+            if name == "dp":  # the reference of every gap: without it, no comparison
+                raise
+            # another row above a limit is refused in its record (its solve checks the same
+            # estimate before allocating), and the rows that fit still run
     per_network = sum(e.seconds for e in ests)
     check_repeated(
-        f"trajopt compare ({len(rows)} rows a network)", "--networks", networks,
+        f"trajopt compare ({len(ests)} rows a network)", "--networks", networks,
         lambda n: n * per_network, limit_gb=limit_gb,
     )  # fmt: skip
 
@@ -483,9 +534,13 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if args.scenario is not None:
             raise CLIError("--networks draws seeded networks: give --seed, not a scenario file")
         overrides = _scenario_overrides(args)
-        objective, T, _ = _posed(args, {})
+        preset = _preset(args)
+        posed = {} if preset is None else {"T": preset.T, "objective": preset.objective}
+        objective, T, _ = _posed(args, posed)
 
         def make(seed: int) -> Scenario:
+            if preset is not None:
+                return preset.scenario(seed, **overrides)
             return make_scenario(seed, **overrides)
 
         first_problem = Problem(make(args.seed or 0), T, objective)

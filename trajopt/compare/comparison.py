@@ -75,6 +75,7 @@ from trajopt.util.io import (
     write_progress,
     write_text_atomic,
 )
+from trajopt.util.limits import MemoryLimitError, TimeLimitError
 from trajopt.util.lossless import decode, encode
 
 __all__ = [
@@ -526,6 +527,8 @@ def _run_row(
         return None, why, REFUSED
     try:
         return solve(problem, spec.method, max_memory_gb=max_memory_gb, **spec.options), "", ""
+    except (MemoryLimitError, TimeLimitError) as exc:  # refused by its estimate, unallocated
+        return None, str(exc), REFUSED
     except TrajoptError as exc:  # a row that cannot run is reported, not fatal
         return None, str(exc), REFUSED if _REFUSAL_WORDS in str(exc) else "error"
 
