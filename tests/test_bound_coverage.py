@@ -71,6 +71,7 @@ def assert_above_every_flight(problem: trajopt.Problem, metric: str, seed: int,
 
 @pytest.mark.parametrize("metric", ["discrete", "continuous"])
 @pytest.mark.parametrize("objective", ["pf", "sum", "p5"])
+@pytest.mark.one_fast
 def test_every_objective_on_both_metrics_on_a_fresh_network(objective: str, metric: str) -> None:
     sc = trajopt.make_scenario(SEEDS[0], n_ue=12)
     dps = tuple(trajopt.solve(sc, "dp", objective, T=240.0, spacing=h) for h in (100.0, 50.0))

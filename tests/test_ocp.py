@@ -208,6 +208,7 @@ def test_quadrature_points_are_the_trajectory(kind: str) -> None:
     np.testing.assert_allclose(pr.positions(x), res.trajectory.sample(pr.quad_times), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_state_control_sampling_and_velocity() -> None:
     traj = solved("unicycle", "hermite-simpson").trajectory
     t = np.linspace(0, T_SMALL, 97)

@@ -236,6 +236,7 @@ def _numbers(expr, pr, x) -> np.ndarray:
 
 
 @pytest.mark.parametrize(("vehicle", "kind"), FLIGHTS)
+@pytest.mark.one_fast
 def test_the_primitives_are_the_flight_the_result_returns(vehicle: str, kind: str) -> None:
     """On the free flight's own point: the points are the flight's positions, the length
     and the energy at least the exact checks' (and within their smoothing), and the keep-out

@@ -44,6 +44,7 @@ def test_every_test_file_has_a_fast_test(fast: list[str]) -> None:
     assert files <= covered, f"test files with no test outside slow: {sorted(files - covered)}"
 
 
+@pytest.mark.slow
 def test_every_method_keeps_fast_conformance_cases(fast: list[str]) -> None:
     """Each registered method is checked against brute force in the fast tier."""
     case = re.compile(r"test_conformance\.py::test_every_method_on_every_objective\[(.*)\]$")

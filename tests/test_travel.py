@@ -127,6 +127,7 @@ def test_a_result_pickles(results: dict[str, trajopt.Result], label: str) -> Non
 
 
 @pytest.mark.parametrize("label", list(RUNS))
+@pytest.mark.slow
 def test_a_result_saves_and_loads(
     results: dict[str, trajopt.Result], label: str, tmp_path: Path
 ) -> None:
