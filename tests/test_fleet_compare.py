@@ -24,7 +24,7 @@ from trajopt.compare.presets import fleet_methods
 @pytest.mark.slow  # the figures
 def test_a_fleet_of_two_is_compared_per_uav(tmp_path: Path) -> None:
     sc = random_scenario(2, n_ue=20, uavs=FIVE[:2], separation=120.0)
-    comp = compare(sc, T=120.0, methods=["dp", "dp-coordinate", "ocp"])
+    comp = compare(sc, T=120.0, methods=["dp", "dp-coordinate", "mip"])
     rec = {r["method"]: r for r in comp.records}
     assert comp.reference == "dp" and rec["dp"]["gap_rel"] == 0.0
     assert rec["dp-coordinate"]["gap_abs"] <= TOL["dp_value_abs"]  # never above the joint DP
@@ -34,7 +34,7 @@ def test_a_fleet_of_two_is_compared_per_uav(tmp_path: Path) -> None:
         assert r["min_separation_m"] >= 120.0 - TOL["separation_abs_m"]
         assert r["within_limits"]["separation"] and r["within_limits"]["speed"]
         assert r["max_speed"] == max(k["max_speed"] for k in r["kinematics"])
-    assert rec["ocp"]["status"] == "refused" and "methods that can" in rec["ocp"]["message"]
+    assert rec["mip"]["status"] == "refused" and "methods that can" in rec["mip"]["message"]
     paths = write_outputs([comp], tmp_path)
     assert {p.name for p in paths} == {"compare.json", "compare.csv", "trajectories.png",
                                        "speed.png"}  # fmt: skip

@@ -31,8 +31,8 @@ def test_the_support_matrix_says_how_many_uavs_each_flies() -> None:
         m = METHODS[name].max_uavs
         assert row["uavs"] == ("1" if m == 1 else f"1 to {m}")
     assert matrix["dp"]["uavs"] == "1 to 2"
-    assert matrix["ipopt"]["uavs"] == matrix["sca"]["uavs"] == "1 to 16"
-    assert {matrix[n]["uavs"] for n in ("ocp", "mip")} == {"1"}
+    assert matrix["ipopt"]["uavs"] == matrix["sca"]["uavs"] == matrix["ocp"]["uavs"] == "1 to 16"
+    assert matrix["mip"]["uavs"] == "1"
 
 
 def test_a_users_fleet_method_is_named_among_those_that_can(
@@ -44,13 +44,13 @@ def test_a_users_fleet_method_is_named_among_those_that_can(
     monkeypatch.setitem(METHODS, "mine", Method("mine", hover, "a user's", max_uavs=3))
     sc = reference_scenario(uavs=TWO)
     with pytest.raises(
-        trajopt.TrajoptError, match=r"methods that can: dp, dp-coordinate, ipopt, sca, mine$"
+        trajopt.TrajoptError, match=r"methods that can: dp, dp-coordinate, ipopt, ocp, sca, mine$"
     ):
-        trajopt.solve(sc, "ocp", "pf", 240.0)
+        trajopt.solve(sc, "mip", "pf", 240.0)
     three = reference_scenario(uavs=[*TWO, {"start": [500, 0], "destination": [500, 1000]}])
     with pytest.raises(
         trajopt.TrajoptError,
-        match=r"cannot honour 3 UAVs .*methods that can: dp-coordinate, ipopt, sca, mine$",
+        match=r"cannot honour 3 UAVs .*methods that can: dp-coordinate, ipopt, ocp, sca, mine$",
     ):
         trajopt.solve(three, "dp", "pf", 240.0)
     assert support_matrix()["mine"]["uavs"] == "1 to 3"
@@ -62,7 +62,7 @@ def test_cli_methods_prints_the_uavs_column(capsys: pytest.CaptureFixture[str]) 
     assert lines[0].split()[-1] == "uavs"
     rows = {line.split()[0]: line for line in lines[1:]}
     assert rows["dp"].endswith("1 to 2") and rows["ipopt"].endswith("1 to 16")
-    assert rows["ocp"].endswith(" 1")
+    assert rows["ocp"].endswith("1 to 16") and rows["mip"].endswith(" 1")
 
 
 def test_cli_solves_a_fleet_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -78,9 +78,11 @@ def test_cli_solves_a_fleet_file(tmp_path: Path, capsys: pytest.CaptureFixture[s
     back = trajopt.load_result(out)
     assert back.waypoints.shape == (21, 2, 2) and back.objective == data["objective"]
     # a method that flies one UAV: exit 2, one line naming the one that flies it
-    assert main(["solve", str(scen), "--method", "ocp"]) == 2
+    assert main(["solve", str(scen), "--method", "mip"]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and err.endswith("methods that can: dp, dp-coordinate, ipopt, sca")
+    assert err.count("\n") == 0 and err.endswith(
+        "methods that can: dp, dp-coordinate, ipopt, ocp, sca"
+    )
 
 
 def test_a_joint_grid_too_large_is_refused_before_it_is_built() -> None:

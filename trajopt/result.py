@@ -35,6 +35,7 @@ from trajopt.errors import TrajoptError, lookup
 from trajopt.model.scenario import Scenario
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.energy import RotaryWing
+from trajopt.motion.fleet_flight import FleetFlight
 from trajopt.motion.fleet_path import FleetPath, flown
 from trajopt.motion.ocp_trajectory import OCPTrajectory
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory, check_sample_dt
@@ -63,7 +64,8 @@ RESULT_FORMAT_VERSION = 1
 #: Trajectory classes a saved result may hold, by the ``"type"`` of their ``to_dict()``
 #: (each has ``to_dict`` and the classmethod ``from_dict``); add your own.
 TRAJECTORY_TYPES: dict[str, Any] = {
-    cls.type: cls for cls in (PiecewiseLinear, BezierTrajectory, OCPTrajectory, FleetPath)
+    cls.type: cls
+    for cls in (PiecewiseLinear, BezierTrajectory, OCPTrajectory, FleetPath, FleetFlight)
 }
 
 

@@ -252,11 +252,13 @@ METHODS: dict[str, Method] = {
         "continuous-time optimal control with UAV dynamics (double integrator or unicycle), "
         "collocation or multiple shooting in CasADi, limits kept as flown; no-fly zones, QoS "
         "floors, path-length and energy budgets as rows on the flight, every stage kept only "
-        "if they hold as flown",
+        "if they hold as flown; a fleet jointly, kept apart as flown",
         constraints=frozenset({"no_fly", "min_rate", "max_path_length", "energy_budget"}),
         objectives=frozenset({"pf", "sum", "p5", "weighted_pf"}),
         energy_penalty=True,
         smooth_objectives=True,
+        max_uavs=MAX_UAVS,
+        fleet_constraints=frozenset({"no_fly", "energy_budget"}),
     ),
     "mip": Method(
         "mip",

@@ -164,6 +164,11 @@ def run_ocp(
         substeps=substeps, solver=solver, betas=betas, max_iter=max_iter, tol=tol,
         verbose=verbose, solver_options=solver_options,
     )  # fmt: skip
+    if problem.scenario.uavs:  # a fleet: the joint OCP
+        from trajopt.methods.fleet_ocp import run_ocp_fleet
+
+        return run_ocp_fleet(problem, opts, warm_start, clock,
+                             lambda mp, m: _Runner(mp, m, opts, None), MAX_TIGHTEN)  # fmt: skip
     with clock.build():
         pr = build(problem.step_scenario, problem.T, opts.smooth, opts.vehicle,
                    opts.transcription, opts.h, opts.end_at_rest, opts.substeps,

@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.model.fleet import fleet_of
 from trajopt.model.scenario import Scenario
+from trajopt.motion.fleet_flight import FleetFlight, sampled_separation
 from trajopt.motion.fleet_path import FleetPath
 from trajopt.motion.kinematics import Kinematics, kinematics
 
@@ -97,20 +98,29 @@ class Separation:
 
 
 def separation(path: FleetPath, limit_m: float) -> Separation:
-    """The separation of ``path`` as flown (straight segments: exact, in closed form), judged
-    against ``limit_m`` [m]."""
+    """The separation of ``path`` as flown (straight segments: exact, in closed form; a
+    :class:`~trajopt.motion.fleet_flight.FleetFlight`'s smooth flights: sampled every
+    :data:`~trajopt.motion.fleet_flight.SEPARATION_SAMPLE_DT`), judged against ``limit_m`` [m]."""
+    if isinstance(path, FleetFlight):
+        least, at, pair = sampled_separation(path)
+        return _judged(least, at, pair, limit_m)
     pts = path.points  # (N+1, U, 2)
     a, b = np.triu_indices(path.n_uavs, k=1)
     rel = pts[:, a] - pts[:, b]  # (N+1, pairs, 2)
     dist, tau = closest_approach(rel[:-1], rel[1:])  # (N, pairs)
     i, p = np.unravel_index(int(np.argmin(dist)), dist.shape)  # first: the earliest interval
     step = path.T / path.n_steps
-    least = float(dist[i, p])
+    return _judged(float(dist[i, p]), float((i + tau[i, p]) * step), (int(a[p]), int(b[p])),
+                   limit_m)  # fmt: skip
+
+
+def _judged(least: float, at: float, pair: tuple[int, int], limit_m: float) -> Separation:
+    """The :class:`Separation` of the least distance ``least`` [m] at ``at`` [s]."""
     margin = least - float(limit_m)
     return Separation(
         min_distance_m=least,
-        at_s=float((i + tau[i, p]) * step),
-        pair=(int(a[p]), int(b[p])),
+        at_s=at,
+        pair=pair,
         limit_m=float(limit_m),
         margin_m=margin,
         satisfied=bool(margin >= -SEPARATION_TOL_M),

@@ -459,27 +459,30 @@ def _iterations(method: str, opts: Mapping[str, Any]) -> float:
 
 
 def _ocp_part(
-    method: str, opts: Mapping[str, Any], T: float, k: float, m: float
+    method: str, opts: Mapping[str, Any], T: float, k: float, m: float, n_uav: int = 1
 ) -> tuple[float, float, str]:
     """Bytes, seconds and detail of the OCP (``method="ocp"``, or SCA's ``"ocp"``
-    formulation): ``n = T / h`` intervals, ``2n + 1`` quadrature points, RK4 substeps."""
+    formulation): ``n = T / h`` intervals, ``2n + 1`` quadrature points, RK4 substeps; a
+    fleet's joint OCP has every UAV's intervals, and its per-point Hessian grows as ``U^2``
+    (as the fleet's NLP's)."""
     h = opts.get("h")
     n = float(T) / (2.0 if h is None else float(h))
     shooting = method == "ocp" and opts.get("transcription", "multiple-shooting") == (
         "multiple-shooting"
     )
     substeps = float(opts.get("substeps") or _SUBSTEPS) if shooting else 0.0
-    terms = (2 * n + 1) * k
-    memory = _OCP_BYTES_PER_TERM * terms + _OCP_BYTES_PER_SUBSTEP * substeps
-    build = _S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n
+    terms = (2 * n + 1) * k * n_uav**2
+    memory = _OCP_BYTES_PER_TERM * terms + _OCP_BYTES_PER_SUBSTEP * substeps * n_uav
+    build = (_S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n) * n_uav
     if method == "ocp":
-        per_iter = _S_OCP_TERM * terms + _S_RK4 * n * substeps
+        per_iter = _S_OCP_TERM * terms + _S_RK4 * n * substeps * n_uav
         iters = _stages(opts) * _iterations("ocp", opts)
     else:
         per_iter, iters = _S_SCA_TERM * terms, _iterations("sca-ocp", opts)
     detail = (
         f"OCP: {_count(n)} intervals"
         + (f" x {_count(substeps)} RK4 substeps" if substeps else "")
+        + (f" x {n_uav} UAVs" if n_uav > 1 else "")
         + f", {_count(terms)} point x UE terms, ~{_count(iters)} iterations"
     )
     return memory, build + iters * per_iter, detail
@@ -594,7 +597,8 @@ def estimate_request(
         seconds += min(_S_MIP_ARC * arcs, math.inf if cap is None else float(cap))
         detail.append(f"MIP: {_count(arcs)} arcs")
     elif method == "ocp" or (method == "sca" and opts.get("formulation") == "ocp"):
-        memory, secs, text = _ocp_part(method, opts, T, k, m)
+        n_uav = max(1, len(getattr(scenario, "uavs", ()))) if method == "ocp" else 1
+        memory, secs, text = _ocp_part(method, opts, T, k, m, n_uav)
         parts.append(("OCP", memory))
         seconds += secs
         detail.append(text)

@@ -222,6 +222,10 @@ class OCPProgramme:
     penalised : bool
         Whether the objective has an energy penalty ``- lambda E`` (``E`` by the exact
         check's quadrature of the flight), ``lambda`` the last entry of ``p``.
+    flight : Flight or None
+        ``flight(k, s) -> (positions (2, M) [m], velocities (2, M) [m/s])``, MX of ``x``:
+        the flight the result returns at the fractions ``s`` of the intervals ``k``
+        (:data:`~trajopt.formulations.ocp.side.Flight`; what a fleet's separation rows read).
     """
 
     scenario: Scenario
@@ -255,6 +259,7 @@ class OCPProgramme:
     constraints: tuple[Any, ...] = ()
     ranked: bool = False
     penalised: bool = False
+    flight: Any = None
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property

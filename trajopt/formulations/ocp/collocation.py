@@ -194,4 +194,5 @@ def build_collocation(
         constraints=tuple(constraints),
         ranked=smooth.spec.ranked,
         penalised=penalised,
+        flight=flight,
     )

@@ -178,6 +178,7 @@ def objective_derivatives(
     g: ca.MX,
     n: int,
     extra: ca.MX | None = None,
+    stage: tuple[StageEvaluator, str] | None = None,
 ) -> tuple[dict[str, ca.Function], ca.MX, tuple[Any, ...]]:
     """``({"grad_f", "hess_lag", "hess_lag_full"}, f, callbacks)`` for ``nlpsol``.
 
@@ -185,12 +186,14 @@ def objective_derivatives(
     (``f = -sum_j c_j C~_j``, the sign included here); ``f`` the objective read from the
     shared evaluation (:mod:`trajopt.formulations.ocp.cached`) plus ``extra`` (an MX
     scalar of ``x``, differentiated by CasADi: the effort term), ``callbacks`` what must
-    live as long as the solvers.
+    live as long as the solvers. ``stage`` is the stage Hessian and how it runs, of points
+    with no per-point weights (a fleet's, whose ``d`` coordinates are every UAV's
+    position: called with ``z[:2]`` and ``z[2:]``); by default :func:`stage_evaluator`.
     """
-    fns = stage_functions(sc, objective_name)
+    n_weights = stage_functions(sc, objective_name).n_weights if stage is None else 0
     d, n_q = int(z.size1()), int(z.size2())
     n_head = weights_offset(n)
-    a = stage_weights(p, n, n_q, fns.n_weights)
+    a = stage_weights(p, n, n_q, n_weights)
     args = (z[:2, :], z[2:, :], p[0], p[1], p[2], a)
     points = ca.Function("quad_points", [x, p], list(args))
     cw = -np.asarray(c, float)  # f = -sum_j c_j C~_j
@@ -200,14 +203,14 @@ def objective_derivatives(
     if linear:  # points linear in x: J is a constant
         jfun = ca.Function("J", [x, p], [jac, zv])
         jac_dm, z0 = jfun(np.zeros(x.numel()), np.zeros(p.numel()))
-    stage, status = stage_evaluator(sc, objective_name, n_q)
+    evaluator, status = stage_evaluator(sc, objective_name, n_q) if stage is None else stage
     if linear:
         shared: SharedStage = LinearSharedStage(
-            jac_dm.sparse(), np.asarray(z0).ravel(), d, n_q, -cw, n_head, fns.n_weights,
-            stage, int(x.numel()), int(p.numel()),
+            jac_dm.sparse(), np.asarray(z0).ravel(), d, n_q, -cw, n_head, n_weights,
+            evaluator, int(x.numel()), int(p.numel()),
         )  # fmt: skip
     else:
-        shared = SharedStage(points, stage, _assemble(x, p, zv, jac, cw, d, n_q))
+        shared = SharedStage(points, evaluator, _assemble(x, p, zv, jac, cw, d, n_q))
     shared.codegen = status
     name = objective_name if isinstance(objective_name, str) else objective_name.name
     tag = f"{function_name(name)}_{n_q}_{id(shared)}"

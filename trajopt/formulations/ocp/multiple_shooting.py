@@ -205,4 +205,5 @@ def build_shooting(
         constraints=tuple(constraints),
         ranked=smooth.spec.ranked,
         penalised=penalised,
+        flight=flight,
     )
