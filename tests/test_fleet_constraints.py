@@ -146,4 +146,5 @@ def test_what_a_fleet_still_refuses() -> None:
     with pytest.raises(trajopt.TrajoptError, match=r"energy_budget.* with several UAVs"):
         trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.EnergyBudget(30000.0)])
     with pytest.raises(trajopt.TrajoptError, match=r"cannot honour the constraint energy_budget"):
-        trajopt.solve(sc, "sca", "pf", 240.0, constraints=[trajopt.EnergyBudget(30000.0)])
+        trajopt.solve(sc, "dp-coordinate", "pf", 240.0,
+                      constraints=[trajopt.EnergyBudget(30000.0)])  # fmt: skip

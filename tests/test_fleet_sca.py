@@ -16,6 +16,7 @@ from tolerances import TOL
 
 import trajopt
 from trajopt.formulations.fleet_sca import separation_planes
+from trajopt.motion.energy import energy
 
 
 @pytest.mark.parametrize(
@@ -65,3 +66,23 @@ def test_what_the_fleet_sca_refuses() -> None:
         trajopt.solve(sc, "sca", "pf", 160.0, formulation="ocp")
     line = trajopt.solve(sc, "sca", "pf", 160.0, warm_start="line")  # the lines cross
     assert line.status is trajopt.Status.SOLVER_ERROR and "does not keep it" in line.message
+
+
+def test_the_fleet_sca_keeps_an_energy_budget_for_each_uav() -> None:
+    """A budget the grid start keeps and the free SCA breaks (UAV 1): kept by every UAV as
+    flown, never below the start; a budget the start breaks is refused, naming the UAVs."""
+    sc = random_scenario(2, n_ue=40, uavs=FIVE[:2], separation=120.0)
+    model = trajopt.EnergyBudget(1.0).model
+    start = trajopt.solve(sc, "dp", "pf", 160.0)
+    free = trajopt.solve(sc, "sca", "pf", 160.0)
+    budget = trajopt.EnergyBudget(1.0001 * max(energy(m, model) for m in start.trajectory.members))
+    assert max(energy(m, model) for m in free.trajectory.members) > budget.joules  # it binds
+    res = trajopt.solve(sc, "sca", "pf", 160.0, constraints=[budget])
+    assert res.ok and res.verdicts[0].satisfied and res.verdicts[0].details["uav"] in (0, 1)
+    for m in res.trajectory.members:
+        assert energy(m, model) <= budget.joules * (1 + 1e-9)
+    assert res.objective >= start.objective - TOL["dp_value_abs"]
+    check_flown(res, sc, 160.0)
+    tight = trajopt.EnergyBudget(0.999 * min(energy(m, model) for m in start.trajectory.members))
+    out = trajopt.solve(sc, "sca", "pf", 160.0, constraints=[tight])
+    assert out.status is trajopt.Status.SOLVER_ERROR and "budget of UAV(s) 0, 1" in out.message

@@ -21,6 +21,12 @@ the current point is feasible, and each accepted step keeps the separation as fl
 half-plane through the incumbent's point, with the margin that keeps the chords between
 the points outside.
 
+**An energy budget for each UAV**: the one-UAV SCA's convex upper model of the energy as
+flown on each UAV's own segments (:mod:`trajopt.formulations.sca_side`, *Energy*: exact at
+the incumbent, above the energy everywhere on the speed discs), ``e_u <= budget_u + cap_u``
+with ``cap_u`` the UAV's excess at the incumbent (0 at a feasible one): an inner
+approximation, so every step the programme allows keeps each UAV's budget as flown.
+
 The programme is DPP, built once per ``(N, U, M)`` and zone structure: the directions, the
 offsets ``n \cdot \bar d(\tau)``, the half-planes and every centre and gradient are
 parameters.
@@ -36,7 +42,7 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
-from trajopt.formulations.sca_side import points_matrix
+from trajopt.formulations.sca_side import energy_epigraph, points_matrix
 from trajopt.util.caches import cached
 
 __all__ = [
@@ -104,13 +110,16 @@ def fleet_subproblem(
     model: str = "second",
     m: int = SUB_INTERVALS,
     zones: tuple[tuple[int, ...], ...] = (),
+    budgets: bool = False,
 ) -> FleetSubproblem:
     """The cached :class:`FleetSubproblem` of ``N`` steps and ``U`` UAVs; ``model``
     ``"first"`` (linear) or ``"second"`` (less ``|L_i^T x_i|^2`` per step, ``x_i`` every
     UAV's step at ``i``, ``L_i`` the parameter ``factor_i`` ``(2U, 2U)``, the factor of the
     NSD part of the Hessian: :func:`~trajopt.formulations.sca.nsd_factor`). ``zones[z][u]``
     is the points per segment of no-fly zone ``z`` for UAV ``u``: its rows
-    ``a . q >= rhs`` at the points ``q = B r_u`` (:func:`zone_rows`)."""
+    ``a . q >= rhs`` at the points ``q = B r_u`` (:func:`zone_rows`). ``budgets``: every
+    UAV's energy rows (parameters ``e_ra_u``, ``e_nu_u``, ``e_c0_u``, ``e_budget_u``,
+    ``e_cap_u``: the one-UAV SCA's ``e_*`` of that UAV)."""
     k = n - 1
     p: dict[str, cp.Parameter] = {
         "radius": cp.Parameter(nonneg=True, name="radius"),
@@ -155,7 +164,21 @@ def fleet_subproblem(
     for z, per_uav in enumerate(zones):
         for u, points in enumerate(per_uav):
             rows.append(_zone_row(p, f"{z}_{u}", points_matrix(n, points)[:, 1:-1] @ steps[u]))
+    for u in range(n_uav) if budgets else ():
+        rows += _budget_rows(p, u, n, steps[u])
     return FleetSubproblem(n, n_uav, cp.Problem(cp.Maximize(gain), rows), steps, p)
+
+
+def _budget_rows(p: dict[str, cp.Parameter], u: int, n: int, d: cp.Variable) -> list[Any]:
+    """UAV ``u``'s energy model ``e >= c0 + |ra (Delta - bar Delta) + nu|^2`` (the one-UAV
+    SCA's, normalised) within its budget, ``budget - e >= -cap``."""
+    e = cp.Variable(name=f"e_{u}")
+    own: dict[str, cp.Parameter] = {}
+    energy_rows = energy_epigraph(n, d, e, own)
+    p.update({f"{name}_{u}": par for name, par in own.items()})  # named for this UAV
+    budget = p[f"e_budget_{u}"] = cp.Parameter(name=f"e_budget_{u}")
+    cap = p[f"e_cap_{u}"] = cp.Parameter(nonneg=True, name=f"e_cap_{u}")
+    return [*energy_rows, budget - e >= -cap]
 
 
 def _zone_row(p: dict[str, cp.Parameter], tag: str, moved: Any) -> Any:

@@ -116,6 +116,7 @@ __all__ = [
     "SidePoint",
     "SideStructure",
     "add_side",
+    "energy_epigraph",
     "induced_curvature",
     "induced_slack",
     "penalty",
@@ -215,7 +216,7 @@ def add_side(
         rows.capped("len", budget - cp.sum(aux["t"]), ())
     if side.energy:
         e = aux["e"] = cp.Variable(name="e")
-        rows.cons.extend(_energy_rows(n, d, e, params))
+        rows.cons.extend(energy_epigraph(n, d, e, params))
         if side.energy_budget:
             budget = params["e_budget"] = cp.Parameter(name="e_budget")
             rows.capped("e", budget - e, ())
@@ -264,7 +265,7 @@ def _steps_of(d: cp.Variable, n: int) -> Any:
     return cp.vstack([d[:1], d[1:] - d[:-1], -d[-1:]])
 
 
-def _energy_rows(n: int, d: cp.Variable, e: cp.Variable,
+def energy_epigraph(n: int, d: cp.Variable, e: cp.Variable,
                  params: dict[str, cp.Parameter]) -> list[Any]:  # fmt: skip
     """The energy epigraph ``e >= c0 + |ra (Delta - bar Delta) + nu|^2`` (the module
     docstring's bound summed over the segments, its squares completed), normalised."""

@@ -290,7 +290,7 @@ METHODS: dict[str, Method] = {
         objectives=frozenset({"pf", "sum", "p5"}),
         energy_penalty=True,
         max_uavs=MAX_UAVS,
-        fleet_constraints=frozenset({"no_fly"}),
+        fleet_constraints=frozenset({"no_fly", "energy_budget"}),
     ),
 }
 

@@ -29,7 +29,12 @@ from trajopt.formulations.fleet_sca import (
     zone_rows,
 )
 from trajopt.formulations.sca import nsd_factor
-from trajopt.formulations.sca_side import ROW_MARGIN_KM, points_per_segment
+from trajopt.formulations.sca_side import (
+    ROW_MARGIN_KM,
+    SideModel,
+    points_per_segment,
+    side_model,
+)
 from trajopt.formulations.smoothing import DEFAULT_BETAS
 from trajopt.formulations.surrogates import smooth_objective
 from trajopt.formulations.waypoints import MAP_MODE
@@ -57,6 +62,32 @@ __all__ = ["FLEET_MODELS", "run_sca_fleet"]
 FLEET_MODELS = ("first", "second")
 
 
+#: The one-UAV SCA's energy parameters each UAV's budget rows take.
+ENERGY_PARAMS = ("e_ra", "e_nu", "e_c0", "e_budget", "e_cap")
+
+
+def _budget_models(problem: Problem) -> list[SideModel]:
+    """Each UAV's :class:`~trajopt.formulations.sca_side.SideModel` of the problem's energy
+    budgets on its own mission (empty without a budget)."""
+    budgets = [c for c in problem.constraints if c.type == "energy_budget"]
+    if not budgets:
+        return []
+    fleet = fleet_of(problem.scenario)
+    out = []
+    for u in range(fleet.n):
+        own = Problem(fleet.member(problem.scenario, u), problem.T, problem.objective_fn, budgets)
+        side = side_model(own)
+        assert side is not None
+        out.append(side)
+    return out
+
+
+def broken_budgets(run: _Fleet, wp_m: NDArray[np.float64]) -> list[int]:
+    """The UAVs whose energy as flown on ``wp_m`` is above their budget's model bound."""
+    return [u for u, side in enumerate(run.budgets)
+            if side.excess(wp_m[:, u] / 1000.0, None).get("energy", 0.0) > 0.0]  # fmt: skip
+
+
 class _Fleet:
     """The smoothed objective's value and gradient at fleet waypoints, and one subproblem."""
 
@@ -71,9 +102,13 @@ class _Fleet:
         self.zones = [
             (c, [points_per_segment(c.margin_for, float(s)) for s in steps_m])
             for c in problem.constraints
+            if c.type == "no_fly"
         ]
+        #: per UAV: the one-UAV SCA's model of its energy budgets (none without any)
+        self.budgets = _budget_models(problem)
         structure = tuple(tuple(pts) for _, pts in self.zones)
-        self.sub = fleet_subproblem(self.n, self.fleet.n, model, SUB_INTERVALS, structure)
+        self.sub = fleet_subproblem(self.n, self.fleet.n, model, SUB_INTERVALS, structure,
+                                    bool(self.budgets))  # fmt: skip
         self.solver = get_conic_solver(solver)
         self.sep_km = sc.separation / 1000.0
         self.max_step_km = self.fleet.v_max * sc.delta / 1000.0
@@ -128,6 +163,9 @@ class _Fleet:
                 margin = c.margin_for(step_m / m) / 1000.0 + ROW_MARGIN_KM
                 a, off, rhs = zone_rows(c.halfplanes, km[:, u], m, margin)
                 values.update({f"za_{z}_{u}": a, f"zoff_{z}_{u}": off, f"zrhs_{z}_{u}": rhs})
+        for u, side in enumerate(self.budgets):
+            point = side.linearise(km[:, u], 0.0, None).values
+            values.update({f"{k}_{u}": point[k] for k in ENERGY_PARAMS})
         with sub.lock:
             sub.set(values)
             out = solve_conic(sub.problem, self.solver, tol=CONIC_TOL)
@@ -167,6 +205,15 @@ def run_sca_fleet(
             status=Status.SOLVER_ERROR, raw_status="start", stats=dict(start.stats),
             message=f"the fleet's SCA linearises the separation about its start, and the "
             f"start {start.name!r} does not keep it (or the speed limits) as flown",
+        )  # fmt: skip
+    over = broken_budgets(run, np.asarray(start.waypoints))
+    if over:
+        return clock.solution(
+            status=Status.SOLVER_ERROR, raw_status="start", stats=dict(start.stats),
+            message=f"the fleet's SCA keeps each UAV's energy budget by an inner model about "
+            f"its start, and the start {start.name!r} breaks the budget of UAV(s) "
+            f"{', '.join(map(str, over))} (the grid starts ignore budgets); the fleet's ipopt "
+            "and ocp start from it and restore them",
         )  # fmt: skip
     wp, best = np.array(start.waypoints), float(start.reference)
     history: list[dict[str, Any]] = []
