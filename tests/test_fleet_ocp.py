@@ -5,6 +5,9 @@ it refuses, and one UAV unchanged."""
 
 from __future__ import annotations
 
+import pickle
+from pathlib import Path
+
 import numpy as np
 import pytest
 from problems import random_scenario, reference_scenario
@@ -20,6 +23,7 @@ from trajopt.motion.energy import energy
 from trajopt.motion.fleet_flight import FleetFlight
 from trajopt.motion.vehicles import get_vehicle
 from trajopt.problem.constraints import EnergyBudget, MinRate, NoFly
+from trajopt.util.limits import estimate_request
 
 T, H = 96.0, 4.0  # 12 steps of 8 s, 24 intervals: cheap
 
@@ -40,8 +44,10 @@ def check_flown(res: trajopt.Result, sc: trajopt.Scenario) -> None:
     assert res.ok, res.message
     traj = res.trajectory
     assert isinstance(traj, FleetFlight)
-    assert sampled_separation(traj) >= sc.separation - TOL["separation_abs_m"]
-    assert res.stats["separation"]["satisfied"]
+    least = sampled_separation(traj)
+    assert least >= sc.separation - TOL["separation_abs_m"]
+    assert res.stats["separation"]["satisfied"]  # its verdict samples every 0.01 s
+    assert res.stats["separation"]["min_distance_m"] <= least + TOL["separation_abs_m"]
     tol = 1.0 + TOL["flown_fd_rel"]
     for u, flight in enumerate(traj.members):
         fd = _flown_fd("double-integrator", flight)
@@ -52,10 +58,16 @@ def check_flown(res: trajopt.Result, sc: trajopt.Scenario) -> None:
         }
 
 
+@pytest.fixture(scope="module")
+def two() -> trajopt.Result:
+    """The joint OCP of two crossing UAVs, free."""
+    return trajopt.solve(fleet(2), "ocp", "pf", T, h=H)
+
+
 @pytest.mark.parametrize("n_uav", [2, 3])
-def test_the_joint_ocp_never_ends_below_its_grid_start(n_uav: int) -> None:
+def test_the_joint_ocp_never_ends_below_its_grid_start(n_uav: int, two: trajopt.Result) -> None:
     sc = fleet(n_uav)
-    res = trajopt.solve(sc, "ocp", "pf", T, h=H)
+    res = two if n_uav == 2 else trajopt.solve(sc, "ocp", "pf", T, h=H)
     grid = trajopt.solve(sc, "dp" if n_uav == 2 else "dp-coordinate", "pf", T)
     assert res.stats["start"] == ("dp" if n_uav == 2 else "dp-coordinate")
     assert res.stats["start_objective"] == pytest.approx(grid.objective, rel=TOL["objective_rel"])
@@ -68,6 +80,17 @@ def test_the_joint_ocp_never_ends_below_its_grid_start(n_uav: int) -> None:
                                atol=1e-9)  # fmt: skip
     assert res.trajectory.sample([0.5, 1.5, 2.5]).shape == (3, n_uav, 2)
     np.testing.assert_allclose(res.waypoints[0], [u.start for u in sc.uavs], atol=1e-9)
+
+
+def test_a_fleet_flight_is_saved_and_read_back_exactly(two: trajopt.Result, tmp_path: Path) -> None:
+    path = tmp_path / "fleet.json"
+    two.save(path)
+    back = trajopt.load_result(path)
+    t = np.linspace(0.0, T, 97)
+    assert isinstance(back.trajectory, FleetFlight) and back.objective == two.objective
+    assert np.array_equal(back.trajectory.sample(t), two.trajectory.sample(t))
+    again = pickle.loads(pickle.dumps(two.trajectory))
+    assert np.array_equal(again.sample(t), two.trajectory.sample(t))
 
 
 def test_a_binding_separation_is_kept_between_the_nodes() -> None:
@@ -93,12 +116,12 @@ def test_the_rows_radius_covers_the_flight_between_them() -> None:
     assert 50.8 < rho < 51.0 and separation_radius(ctx, ctx, 50.0, 1.0) > rho
 
 
-def test_zones_and_energy_budgets_hold_for_every_uav() -> None:
+def test_zones_and_energy_budgets_hold_for_every_uav(two: trajopt.Result) -> None:
     """A disc both crossing UAVs fly through when free, and a budget below what each spends
     free: both kept by every UAV as flown, each UAV judged alone too."""
     sc = fleet(2)
     zone = NoFly(center=(500.0, 500.0), radius=100.0)
-    free = trajopt.solve(sc, "ocp", "pf", T, h=H)
+    free = two
     model = EnergyBudget(1.0).model
     spent = [energy(f, model) for f in free.trajectory.members]
     one = sc.replace(uavs=())
@@ -123,6 +146,10 @@ def test_the_support_matrix_is_what_the_method_does() -> None:
         trajopt.solve(fleet(2), "ocp", "pf", T, constraints=[MinRate(0.01, (0,))])
     with pytest.raises(trajopt.TrajoptError, match="couples its UAVs"):
         trajopt.solve(fleet(2), "ocp", "pf", T, h=H, solver="fatrop")
+    # its request estimate grows with the fleet (U^2 per point, as the fleet's NLP's)
+    one = estimate_request(reference_scenario(), 240.0, "ocp")
+    five = estimate_request(reference_scenario(uavs=FIVE), 240.0, "ocp")
+    assert five.seconds > 20 * one.seconds and "x 5 UAVs" in five.detail
 
 
 def test_one_uav_is_the_one_uav_ocp_bit_for_bit() -> None:

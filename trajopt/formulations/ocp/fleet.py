@@ -49,7 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.formulations.fleet_nlp import fleet_stage_function
-from trajopt.formulations.ocp import build
+from trajopt.formulations.ocp import DEFAULT_TRANSCRIPTION, build
 from trajopt.formulations.ocp.base import KM, MAP_MODE, OCPProgramme, effort, plus
 from trajopt.formulations.ocp.derivatives import objective_derivatives
 from trajopt.formulations.ocp.side import OCPContext
@@ -185,7 +185,7 @@ def build_fleet(
     T: float,
     objective: str | Objective | SmoothObjective = "pf",
     vehicle: str = "double-integrator",
-    transcription: str = "multiple-shooting",
+    transcription: str = DEFAULT_TRANSCRIPTION,
     h: float = 2.0,
     end_at_rest: bool = False,
     substeps: int | None = None,
@@ -193,29 +193,16 @@ def build_fleet(
 ) -> FleetOCPProgramme:
     """The cached joint programme of a fleet's structure (built once, solved many times);
     the options are :func:`~trajopt.formulations.ocp.build`'s, for every UAV."""
-    smooth = smooth_objective(objective)
-    return _cached(scenario, float(T), smooth, vehicle, transcription, float(h),
-                   bool(end_at_rest), substeps, tuple(constraints))  # fmt: skip
+    options = (float(T), smooth_objective(objective), vehicle, transcription, float(h),
+               bool(end_at_rest), substeps, tuple(constraints))  # fmt: skip
+    return _cached(scenario, options)
 
 
 @cached(8, "joint OCP programmes in use: a fleet or two x transcriptions")
-def _cached(
-    sc: Scenario,
-    T: float,
-    smooth: SmoothObjective,
-    vehicle: str,
-    transcription: str,
-    h: float,
-    end_at_rest: bool,
-    substeps: int | None,
-    constraints: tuple[Constraint, ...],
-) -> FleetOCPProgramme:
+def _cached(sc: Scenario, options: tuple[Any, ...]) -> FleetOCPProgramme:
     fleet = fleet_of(sc)
-    members = tuple(
-        build(fleet.member(sc, u), T, smooth, vehicle, transcription, h, end_at_rest, substeps,
-              constraints)
-        for u in range(fleet.n)
-    )  # fmt: skip
+    smooth = options[1]
+    members = tuple(build(fleet.member(sc, u), *options) for u in range(fleet.n))
     x_sl, p_sl, g_sl = (_slices([f(m) for m in members]) for f in (
         lambda m: m.n_x, lambda m: int(m.nlp["p"].numel()), lambda m: m.n_g))  # fmt: skip
     x = ca.MX.sym("x", x_sl[-1].stop)
