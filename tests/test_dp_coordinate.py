@@ -80,7 +80,7 @@ def test_the_sweeps_gain_over_the_greedy_start() -> None:
 def test_the_exact_dp_refuses_three_uavs_naming_the_heuristic() -> None:
     with pytest.raises(
         trajopt.TrajoptError,
-        match=r"cannot honour 3 UAVs .*methods that can: dp-coordinate, ipopt, sca",
+        match=r"cannot honour 3 UAVs .*methods that can: dp-coordinate, ipopt, ocp, sca",
     ):
         trajopt.solve(reference_scenario(uavs=FIVE[:3]), "dp", "pf", 240.0)
 

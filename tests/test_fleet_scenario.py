@@ -151,7 +151,7 @@ ONE_UAV = sorted(name for name, m in trajopt.METHODS.items() if m.max_uavs == 1)
 
 
 def test_the_one_uav_methods_are_these() -> None:
-    assert ONE_UAV == ["mip", "ocp"]
+    assert ONE_UAV == ["mip"]
 
 
 @pytest.mark.parametrize("name", ONE_UAV)
@@ -161,7 +161,7 @@ def test_methods_for_one_uav_refuse_a_fleet_before_solving(name: str) -> None:
         trajopt.solve(sc, name, "pf", 240.0)
     assert str(err.value) == (
         f"method '{name}' cannot honour 2 UAVs (it flies at most 1); methods that can: "
-        "dp, dp-coordinate, ipopt, sca"
+        "dp, dp-coordinate, ipopt, ocp, sca"
     )
 
 
