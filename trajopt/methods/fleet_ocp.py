@@ -18,6 +18,7 @@ by the one-UAV OCP's steps (``docs/ocp.md``, *Several UAVs*).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -51,6 +52,7 @@ from trajopt.methods.steps import (
 from trajopt.model.fleet import fleet_of
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.fleet_flight import FleetFlight
+from trajopt.motion.fleet_path import FleetPath
 from trajopt.motion.fleet_verdict import fleet_kinematics, separation
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
@@ -82,7 +84,7 @@ def run_ocp_fleet(
         pr = build_fleet(problem.step_scenario, problem.T, opts.smooth, opts.vehicle,
                          opts.transcription, opts.h, opts.end_at_rest, opts.substeps,
                          problem.constraints)  # fmt: skip
-    start = resolve_fleet_start(problem, warm_start)
+    start = _start(problem, warm_start)
     assert start.waypoints is not None
     runner = _FleetRunner(problem, pr, opts, polisher, max_tighten)
     x0, blends = runner.start_point(start.waypoints)
@@ -93,6 +95,17 @@ def run_ocp_fleet(
     )  # fmt: skip
     stats = _stats(pr, opts, start, runner, cont, blends)
     return clock.solution(**_report(problem, pr, start, cont, stats))
+
+
+def _start(problem: Problem, warm_start: Any) -> Start:
+    """The fleet's start (:func:`~trajopt.methods.fleet_start.resolve_fleet_start`), no
+    reference when it breaks a side constraint as flown (the grid starts ignore budgets):
+    then there is no claim, and ``stats["start_constraints_broken"]`` names them."""
+    start = resolve_fleet_start(problem, warm_start)
+    assert start.waypoints is not None
+    bad = broken(side_verdicts(problem, FleetPath(start.waypoints, problem.T)))
+    start.stats["start_constraints_broken"] = bad
+    return dataclasses.replace(start, reference=None) if bad else start
 
 
 class _FleetRunner:
