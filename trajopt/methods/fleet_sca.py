@@ -40,6 +40,7 @@ from trajopt.formulations.surrogates import smooth_objective
 from trajopt.formulations.waypoints import MAP_MODE
 from trajopt.methods.fleet_nlp import fleet_stage_verdict
 from trajopt.methods.fleet_start import resolve_fleet_start
+from trajopt.methods.starts import Start
 from trajopt.methods.steps import Clock, check_betas, check_int, check_positive, gain
 from trajopt.methods.trust_region import (
     CONIC_TOL,
@@ -180,6 +181,25 @@ class _Fleet:
         return out, d * shrink
 
 
+def _unusable(run: _Fleet, start: Start) -> str | None:
+    """Why the subproblem cannot be built about ``start`` (None: it can): it must keep the
+    separation and the speed limits, and each UAV's budget, as flown."""
+    if start.reference is None:
+        return (
+            f"the fleet's SCA linearises the separation about its start, and the start "
+            f"{start.name!r} does not keep it (or the speed limits) as flown"
+        )
+    over = broken_budgets(run, np.asarray(start.waypoints))
+    if over:
+        return (
+            f"the fleet's SCA keeps each UAV's energy budget by an inner model about its "
+            f"start, and the start {start.name!r} breaks the budget of UAV(s) "
+            f"{', '.join(map(str, over))} (the grid starts ignore budgets); the fleet's ipopt "
+            "and ocp start from it and restore them"
+        )
+    return None
+
+
 def run_sca_fleet(
     problem: Problem,
     *,
@@ -200,21 +220,10 @@ def run_sca_fleet(
     with clock.build():
         run = _Fleet(problem, solver, model)
     start = resolve_fleet_start(problem, warm_start)
-    if start.reference is None:
-        return clock.solution(
-            status=Status.SOLVER_ERROR, raw_status="start", stats=dict(start.stats),
-            message=f"the fleet's SCA linearises the separation about its start, and the "
-            f"start {start.name!r} does not keep it (or the speed limits) as flown",
-        )  # fmt: skip
-    over = broken_budgets(run, np.asarray(start.waypoints))
-    if over:
-        return clock.solution(
-            status=Status.SOLVER_ERROR, raw_status="start", stats=dict(start.stats),
-            message=f"the fleet's SCA keeps each UAV's energy budget by an inner model about "
-            f"its start, and the start {start.name!r} breaks the budget of UAV(s) "
-            f"{', '.join(map(str, over))} (the grid starts ignore budgets); the fleet's ipopt "
-            "and ocp start from it and restore them",
-        )  # fmt: skip
+    why = _unusable(run, start)
+    if why is not None:
+        return clock.solution(status=Status.SOLVER_ERROR, raw_status="start",
+                              stats=dict(start.stats), message=why)  # fmt: skip
     wp, best = np.array(start.waypoints), float(start.reference)
     history: list[dict[str, Any]] = []
     failure, iterations, conic_time, done = None, 0, 0.0, False
