@@ -19,11 +19,12 @@ ALT = {"min": 60, "max": 200, "vz_max": 5, "spacing": 20}
 @pytest.mark.slow
 def test_compare_judges_the_climb_and_draws_the_altitude_profile(tmp_path: Path) -> None:
     comp = compare(reference_scenario(altitude=ALT), T=240.0,
-                   methods=["dp", "dp+bezier", "ipopt-warm"])  # fmt: skip
+                   methods=["dp", "dp+bezier", "ipopt-warm", "ipopt-kinematic", "ocp"])  # fmt: skip
     rows = {r["method"]: r for r in comp.records}
-    assert rows["ipopt-warm"]["status"] == "refused"
-    assert "methods that can: dp, mip" in comp.table()
-    for name in ("dp", "dp+bezier"):
+    assert rows["ocp"]["status"] == rows["ipopt-kinematic"]["status"] == "refused"
+    assert "methods that can: dp, ipopt, mip" in comp.table()
+    assert rows["ipopt-warm"]["ok"] and rows["ipopt-warm"]["objective"] >= rows["dp"]["objective"]
+    for name in ("dp", "dp+bezier", "ipopt-warm"):
         within = comp.results[name].stats["kinematics"]["within"]
         assert within["climb"] and within["heights"] and within["endpoint_heights"]
     assert comp.best_within_limits()["method"] == "dp+bezier"  # the DP's corners break a_max

@@ -82,6 +82,10 @@ TOL: dict[str, float] = {
     # of ~100 terms): ~1e-14 relative per term, with cancellation in pf sums of ~100;
     # 1e-10 relative is ~100x above that and far below any modelling difference.
     "nlp_surrogate_rel": 1e-10,
+    # A law's CasADi form at a height (altitude as a decision) against its NumPy law: the same
+    # closed form in another order (ln d^2 for log10 d, the mixture's sigmoids at their
+    # limit), a few ulps of a loss of ~100 dB or of a log power (measured <= 5e-16).
+    "height_form_rel": 1e-12,
     # Central differences: rounding error <= kappa eps |f| / h with kappa the relative
     # rounding of one evaluation of f (a sum of K <= 100 terms: kappa ~ K); 1e3 leaves a
     # 10x margin. The truncation part is estimated from FD(2h) - FD(h), not assumed.

@@ -72,6 +72,9 @@ class Method:
     altitude : bool
         Whether it takes the height as a decision (``Scenario.altitude``; docs/model.md,
         *Altitude as a decision*).
+    altitude_smooth : bool
+        Whether, with altitude, it needs every link's smooth form at a height
+        (:attr:`~trajopt.model.links.PathLossModel.height_ln_gain`): the NLP and the SCA.
     capacity_objectives : frozenset of str
         The objectives of the capacities (not additive over the steps, e.g. ``"maxmin"``)
         it takes, by their registered name.
@@ -96,6 +99,7 @@ class Method:
     fleet_constraints: frozenset[str] = frozenset()
     on_grid: bool = False
     altitude: bool = False
+    altitude_smooth: bool = False
     capacity_objectives: frozenset[str] = frozenset()
     pose: str | None = None
 
@@ -142,6 +146,8 @@ class Method:
         if problem.scenario.altitude is not None:
             if not self.altitude:
                 return "the height as a decision (altitude)"
+            if self.altitude_smooth and (why := _altitude_smooth(problem)) is not None:
+                return why
             if problem.constraints:  # no method holds them over the height yet
                 return f"the constraint {problem.constraints[0].label()} with altitude"
             if obj.energy_weight:
@@ -187,6 +193,13 @@ class Method:
                 f"method {self.name!r} cannot honour {what}; methods that can: "
                 + (", ".join(takers) if takers else "none")
             )
+
+
+def _altitude_smooth(problem: Problem) -> str | None:
+    """What of the problem's links has no smooth form at a height (None: all have one)."""
+    from trajopt.model.links import height_form_refusal
+
+    return height_form_refusal(problem.scenario)
 
 
 def _named(obj: Any) -> bool:
@@ -245,6 +258,8 @@ METHODS: dict[str, Method] = {
         smooth_objectives=True,
         max_uavs=MAX_UAVS,
         fleet_constraints=frozenset({"no_fly", "energy_budget"}),
+        altitude=True,
+        altitude_smooth=True,
     ),
     "ocp": Method(
         "ocp",

@@ -56,9 +56,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError, lookup
+from trajopt.formulations.altitude_nlp import altitude_transcription
 from trajopt.formulations.nlp import TRANSCRIPTIONS
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
+from trajopt.methods.altitude_nlp import check_altitude_options, lift_start
 from trajopt.methods.continuation import (
     Continuation,
     StageResult,
@@ -68,6 +70,7 @@ from trajopt.methods.continuation import (
 )
 from trajopt.methods.dp import run_dp
 from trajopt.methods.dp_start import dp_start
+from trajopt.methods.fleet_nlp import keep_start
 from trajopt.methods.floor_start import DP_FLOORS, FloorStart, floor_start, without_floors
 from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
@@ -134,10 +137,11 @@ def solve_stage(
         bad = out.status if out.status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR
         return StageResult.empty(beta, bad, out.raw_status, out.iterations, out.time, start)
     wp, _ = tr.unpack(out.x)
-    # The endpoints are fixed bounds; snap them (and the square) to remove float dust.
+    # The endpoints are fixed bounds; snap them (and the square) to remove float dust (with
+    # altitude, (N+1, 3): the plane's columns, the heights snapped by the programme).
     sc = tr.scenario
-    wp[0], wp[-1] = sc.start, sc.destination
-    np.clip(wp, *sc.flight_square, out=wp)
+    wp[0, :2], wp[-1, :2] = sc.start, sc.destination
+    np.clip(wp[:, :2], *sc.flight_square, out=wp[:, :2])
     exact = exact_objective(problem, wp)
     broken = broken_constraints(problem, wp)
     return StageResult(
@@ -326,6 +330,8 @@ def run_ipopt(
     with clock.build():
         tr = _transcription(problem, opts)
     start = _start(problem, warm_start)
+    if problem.scenario.altitude is not None:
+        start = lift_start(problem, start)
     x_start = _start_point(problem, tr, start)
     wp_start = tr.unpack(x_start)[0]
     cont = run_continuation(
@@ -335,6 +341,12 @@ def run_ipopt(
     )  # fmt: skip
     stats = _stats(tr, opts, start, cont.stages)
     status, raw, waypoints, message = _verdict(problem, start, cont, stats)
+    if problem.scenario.altitude is not None:  # never below the 3D start: else the start
+        kept = keep_start(start, cont.best, "the altitude NLP")
+        stats["kept_start"] = kept is not None
+        if kept is not None:
+            stats["objective_exact"], stats["gain_over_reference"] = start.reference, 0.0
+            status, raw, waypoints, message = kept
     message = _cap_note(cont.stages, opts.max_iter, stats, message)
     return clock.solution(
         status=status,
@@ -411,7 +423,17 @@ def _check(
 def _transcription(problem: Problem, opts: _Options) -> Any:
     """The cached programme of the problem's structure: its objective's surrogate and its
     side constraints' rows. A stage-structured solver (fatrop) takes rows that read one
-    segment only (no-fly zones): capacities, lengths and energies couple the stages."""
+    segment only (no-fly zones): capacities, lengths and energies couple the stages. With
+    altitude, the programme of :mod:`trajopt.formulations.altitude_nlp`."""
+    if problem.scenario.altitude is not None:
+        check_altitude_options(
+            "ipopt",
+            [
+                ("kinematic", opts.kinematic, (False,)),
+                ("transcription", opts.transcription, ("direct",)),
+            ],
+        )
+        return altitude_transcription(problem.step_scenario, problem.n_steps, opts.smooth)
     tr = opts.build(
         problem.step_scenario, problem.n_steps, opts.smooth, opts.kinematic,
         constraints=problem.constraints,

@@ -31,6 +31,7 @@ __all__ = [
     "PathLossModel",
     "fspl",
     "hata_suburban",
+    "height_form_refusal",
     "los_steps",
     "mplm",
     "p1410_los_probability",
@@ -355,13 +356,38 @@ def soft_los_probability(sc: Scenario, h2: Any, beta: Any, xp: Any = np) -> Any:
     and on NumPy arrays alike, through the math namespace ``xp`` (``numpy``, or ``casadi``
     for SX/MX; ``h2`` [m^2], ``beta`` [1/dB]).
     """
-    steps = los_steps(sc)
+    return _soft_steps(sc, h2, los_steps(sc).jumps, beta, xp)
+
+
+def _soft_steps(sc: Scenario, h2: Any, jumps: Any, beta: Any, xp: Any) -> Any:
+    """``1 + sum_j jumps[j] sigma(z_j)`` at the radii of :func:`los_steps` (the sum of
+    :func:`soft_los_probability`), the jumps numbers or symbols."""
     kappa = LOS_DB_PER_NEPER * sc.alpha_los
     tau = 1.0
-    for r_j, jump in zip(steps.radii, steps.jumps, strict=True):
+    for r_j, jump in zip(los_steps(sc).radii, jumps, strict=True):
         z = (beta * kappa) * (h2 - r_j * r_j) / (2.0 * r_j * r_j)
         tau = tau + jump * (0.5 + 0.5 * xp.tanh(0.5 * z))
     return tau
+
+
+def _p1410_level(sc: Scenario, m: int, h_uav: Any, xp: Any) -> Any:
+    """P.1410's ``tau_L`` where its floor is ``m`` (:func:`p1410_los_probability`), the UAV
+    at height ``h_uav`` [m] (a number or a symbol), written with the namespace ``xp``."""
+    out = 1.0
+    for n in range(m + 1):
+        h = h_uav - (n + 0.5) * (h_uav - sc.h_ue) / (m + 1)
+        out = out * -xp.expm1(-(h * h) / (2.0 * sc.los_gamma * sc.los_gamma))
+    return out
+
+
+def soft_los_probability_at(sc: Scenario, h2: Any, h_uav: Any, beta: Any, xp: Any = np) -> Any:
+    r""":func:`soft_los_probability` with the UAV at height ``h_uav`` [m] (a decision): the
+    same sigmoids at the radii of :func:`los_steps`, which do not depend on the height, and
+    the jumps :math:`\Delta_j(h) = \tau_L^{(j)}(h) - \tau_L^{(j-1)}(h)` of the levels at
+    that height (:math:`\tau_L^{(-1)} = 1`)."""
+    levels = [_p1410_level(sc, j, h_uav, xp) for j in range(los_steps(sc).radii.size)]
+    jumps = [lv - prev for lv, prev in zip(levels, [1.0, *levels[:-1]], strict=True)]
+    return _soft_steps(sc, h2, jumps, beta, xp)
 
 
 def _soft_ln_gain_mixture(sc: Scenario, h2: Any, ln_d2: Any, beta: Any, xp: Any) -> Any:
@@ -370,11 +396,89 @@ def _soft_ln_gain_mixture(sc: Scenario, h2: Any, ln_d2: Any, beta: Any, xp: Any)
     ``g = 10^(-L0/10) (tau d^-aL + (1 - tau) d^-aN)``, ``L0 = 20 log10(4 pi f / c)``
     (:func:`trajopt.model.channel.mplm`), as ``-aL/2 ln d^2 + ln(tau + (1 - tau) d^-(aN - aL))``.
     """
+    return _mixture_ln_gain(sc, soft_los_probability(sc, h2, beta, xp), ln_d2, xp)
+
+
+def _mixture_ln_gain(sc: Scenario, tau: Any, ln_d2: Any, xp: Any) -> Any:
+    """``ln g`` of MPLM for the LoS probability ``tau`` (:func:`_soft_ln_gain_mixture`)."""
     l0 = 20.0 * math.log10(4.0 * math.pi * sc.carrier_mhz * 1e6 / SPEED_OF_LIGHT)
-    tau = soft_los_probability(sc, h2, beta, xp)
     half_gap = 0.5 * (sc.alpha_nlos - sc.alpha_los)
     mix = tau + (1.0 - tau) * xp.exp(-half_gap * ln_d2)
     return -(_LN10 / 10.0) * l0 - (0.5 * sc.alpha_los) * ln_d2 + xp.log(mix)
+
+
+# ------------------------------------------------------- the laws at a height as a decision
+# Each is ``(scenario, h2 [m^2], ln_d2 [ln m^2], h [m], beta [1/dB], xp) -> ln g``: the smooth
+# ``ln 10^(-L/10)`` of its law with the UAV at height ``h`` (a symbol of the NLP), ``h2`` the
+# squared horizontal and ``ln_d2`` the log of the squared 3D distance between the two ends,
+# written with the namespace ``xp`` (``numpy``, or ``casadi`` for SX/MX).
+
+_DB_TO_LN = _LN10 / 10.0  # ln g per dB of loss
+
+
+def _hata_ln_gain_at(sc: Scenario, h2: Any, ln_d2: Any, h: Any, beta: Any, xp: Any) -> Any:
+    """:func:`hata_suburban` with ``h_b = h``: exact at every ``beta``."""
+    log_f = math.log10(sc.carrier_mhz)
+    log_hb = xp.log(h) / _LN10
+    a_hm = (1.1 * log_f - 0.7) * sc.h_ue - (1.56 * log_f - 0.8)
+    log_d_km = ln_d2 / (2.0 * _LN10) - 3.0
+    loss = (
+        69.55 + 26.16 * log_f - 13.82 * log_hb - a_hm + (44.9 - 6.55 * log_hb) * log_d_km
+        - 2.0 * math.log10(sc.carrier_mhz / 28.0) ** 2 - 5.4
+    )  # fmt: skip
+    return -_DB_TO_LN * loss
+
+
+def _fspl_ln_gain_at(sc: Scenario, h2: Any, ln_d2: Any, h: Any, beta: Any, xp: Any) -> Any:
+    """:func:`fspl` (the height enters through the 3D distance only): exact."""
+    c0, c1 = _fspl_coeffs(sc)
+    return -_DB_TO_LN * (c0 + c1 * ln_d2)
+
+
+def _mixture_ln_gain_at(sc: Scenario, h2: Any, ln_d2: Any, h: Any, beta: Any, xp: Any) -> Any:
+    """:func:`mplm` with the soft LoS probability at height ``h``
+    (:func:`soft_los_probability_at`); the law as ``beta -> inf`` away from its jumps."""
+    return _mixture_ln_gain(sc, soft_los_probability_at(sc, h2, h, beta, xp), ln_d2, xp)
+
+
+#: The soft switch of UMa-AV at ``UMA_LOS_HEIGHT`` is ``beta`` times this sharp per neper of
+#: height: the LoS law's 22 dB per decade of distance, per neper.
+UMA_SWITCH_DB_PER_NEPER = 22.0 / _LN10
+#: Horizontal distances below this [m] are taken at it in the smooth UMa-AV law (the LoS
+#: probability is 1 there: ``d_1 >= 18`` m), so that ``d_1 / d_2D`` stays finite.
+_UMA_MIN_RANGE_M = 1.0
+
+
+def _uma_ln_gain_at(sc: Scenario, h2: Any, ln_d2: Any, h: Any, beta: Any, xp: Any) -> Any:
+    r""":func:`uma_av` with ``h_UT = h``: the LoS and NLoS laws mixed in the linear domain
+    by :math:`P = s + (1 - s) P_{LoS}` (:func:`uma_av_los_probability`, exact), the LoS
+    switch above 100 m made soft, :math:`s = \sigma(\beta \kappa \ln(h / 100))`,
+    :math:`\kappa` = :data:`UMA_SWITCH_DB_PER_NEPER`; the law as ``beta -> inf``."""
+    f_ghz = sc.carrier_mhz / 1000.0
+    log_d = ln_d2 / (2.0 * _LN10)
+    log_h = xp.log(h) / _LN10
+    los = 28.0 + 22.0 * log_d + 20.0 * math.log10(f_ghz)
+    nlos = -17.5 + (46.0 - 7.0 * log_h) * log_d + 20.0 * math.log10(40.0 * math.pi * f_ghz / 3.0)
+    p1 = 4300.0 * log_h - 3800.0
+    d1 = xp.fmax(460.0 * log_h - 700.0, 18.0)
+    r = xp.sqrt(xp.fmax(h2, _UMA_MIN_RANGE_M**2))
+    p_los = xp.fmin(d1 / r + xp.exp(-r / p1) * (1.0 - d1 / r), 1.0)
+    switch = 0.5 + 0.5 * xp.tanh(
+        (0.5 * UMA_SWITCH_DB_PER_NEPER) * beta * xp.log(h / UMA_LOS_HEIGHT)
+    )
+    p = switch + (1.0 - switch) * p_los
+    return -_DB_TO_LN * los + xp.log(p + (1.0 - p) * xp.exp(-_DB_TO_LN * (nlos - los)))
+
+
+def _rma_ln_gain_at(sc: Scenario, h2: Any, ln_d2: Any, h: Any, beta: Any, xp: Any) -> Any:
+    """:func:`rma_av` with ``h_UT = h``: exact."""
+    slope = xp.fmax(23.9 - 1.8 * (xp.log(h) / _LN10), 20.0)
+    c0 = 20.0 * math.log10(40.0 * math.pi * (sc.carrier_mhz / 1000.0) / 3.0)
+    return -_DB_TO_LN * (slope * (ln_d2 / (2.0 * _LN10)) + c0)
+
+
+#: ``(scenario, h2, ln_d2, h, beta, xp) -> ln g``: a law's smooth form at the UAV height ``h``.
+HeightLnGain = Callable[["Scenario", Any, Any, Any, Any, Any], Any]
 
 
 #: ``scenario -> (c0, c1)`` with ``L = c0 + c1 ln(d^2 / m^2)`` [dB]: a loss affine in ``ln d``.
@@ -409,6 +513,10 @@ class PathLossModel:
         (``Scenario.altitude``) must keep (None: any height).
     heights_open_below : bool
         Whether ``lo`` itself is outside (``(lo, hi]``, as TR 36.777 states its ranges).
+    height_ln_gain : callable or None
+        What the NLP and the SCA need when the height is a decision: the smooth ``ln g`` of
+        the law with the UAV at a symbolic height, ``(scenario, h2 [m^2], ln_d2 [ln m^2],
+        h [m], beta [1/dB], xp) -> ln g`` (None: they cannot take ``altitude`` on it).
     """
 
     name: str
@@ -420,11 +528,17 @@ class PathLossModel:
     shadowing_sigma_db: Callable[[float], float] | None = None
     heights: tuple[float, float] | None = None
     heights_open_below: bool = False
+    height_ln_gain: HeightLnGain | None = None
 
     def __call__(
         self, horizontal_m: NDArray[np.float64], h_tx: float, h_rx: float, sc: Scenario
     ) -> NDArray[np.float64]:
         return self.loss(horizontal_m, h_tx, h_rx, sc)
+
+    @property
+    def altitude_smooth(self) -> bool:
+        """Whether the NLP has a form of it at a height that is a decision."""
+        return self.height_ln_gain is not None
 
     @property
     def smooth(self) -> bool:
@@ -442,13 +556,21 @@ UAV_LINKS: dict[str, PathLossModel] = {
             "Okumura-Hata suburban",
             log_affine=_hata_coeffs,
             heights=(30.0, 200.0),
+            height_ln_gain=_hata_ln_gain_at,
         ),
-        PathLossModel("fspl", fspl, "free space", log_affine=_fspl_coeffs),
+        PathLossModel(
+            "fspl",
+            fspl,
+            "free space",
+            log_affine=_fspl_coeffs,
+            height_ln_gain=_fspl_ln_gain_at,
+        ),
         PathLossModel(
             "mixture",
             mplm,
             "LoS/NLoS mixture with the ITU-R P.1410 LoS probability (MPLM)",
             soft_ln_gain=_soft_ln_gain_mixture,
+            height_ln_gain=_mixture_ln_gain_at,
         ),
     )
 }
@@ -469,6 +591,7 @@ BACKHAUL_LINKS: dict[str, PathLossModel] = {
             shadowing_sigma_db=lambda h_ut: 4.64 * float(np.exp(-0.0066 * h_ut)),
             heights=(22.5, 300.0),
             heights_open_below=True,
+            height_ln_gain=_uma_ln_gain_at,
         ),
         PathLossModel(
             "rma",
@@ -479,6 +602,17 @@ BACKHAUL_LINKS: dict[str, PathLossModel] = {
             shadowing_sigma_db=lambda h_ut: 4.2 * float(np.exp(-0.0046 * h_ut)),
             heights=(40.0, 300.0),
             heights_open_below=True,
+            height_ln_gain=_rma_ln_gain_at,
         ),
     )
 }
+
+
+def height_form_refusal(sc: Scenario) -> str | None:
+    """What of ``sc``'s links has no smooth form at a height that is a decision
+    (:attr:`PathLossModel.height_ln_gain`), in a few words; None when every one has one."""
+    if not UAV_LINKS[sc.uav_link].altitude_smooth:
+        return f"uav_link {sc.uav_link!r} with altitude (no smooth form at a height)"
+    if sc.backhaul and not BACKHAUL_LINKS[sc.backhaul_model].altitude_smooth:
+        return f"backhaul_model {sc.backhaul_model!r} with altitude (no smooth form at a height)"
+    return None
