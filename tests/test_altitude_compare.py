@@ -22,7 +22,7 @@ def test_compare_judges_the_climb_and_draws_the_altitude_profile(tmp_path: Path)
                    methods=["dp", "dp+bezier", "ipopt-warm", "ipopt-kinematic", "ocp"])  # fmt: skip
     rows = {r["method"]: r for r in comp.records}
     assert rows["ocp"]["status"] == rows["ipopt-kinematic"]["status"] == "refused"
-    assert "methods that can: dp, ipopt, mip" in comp.table()
+    assert "methods that can: dp, ipopt, mip, sca" in comp.table()
     assert rows["ipopt-warm"]["ok"] and rows["ipopt-warm"]["objective"] >= rows["dp"]["objective"]
     for name in ("dp", "dp+bezier", "ipopt-warm"):
         within = comp.results[name].stats["kinematics"]["within"]

@@ -128,10 +128,9 @@ def test_the_stage_gradient_and_hessian_match_finite_differences(over: dict) -> 
     z = np.array([0.12, 0.2, 0.105])
     value = lambda v: float(fns.value(v, [], 2.0, 0.005, 1.0, []))  # noqa: E731
     grad = lambda v: np.asarray(fns.gradient(v, [], 2.0, 0.005, 1.0, [])[1]).ravel()  # noqa: E731
-    c, g, h = fns.hessian(z, [], 2.0, 0.005, 1.0, [])
-    scale = abs(float(c))
-    assert_matches_fd(np.asarray(g).ravel(), value, z, 1e-4, scale)
-    assert_matches_fd(np.asarray(h), grad, z, 1e-4, float(np.abs(g).max()))
+    c, g, h = (np.asarray(v) for v in fns.hessian(z, [], 2.0, 0.005, 1.0, []))
+    assert_matches_fd(g.ravel(), value, z, 1e-4, abs(float(c.item())))
+    assert_matches_fd(h, grad, z, 1e-4, float(np.abs(g).max()))
 
 
 def _within_as_flown(sc: trajopt.Scenario, res: trajopt.Result) -> None:
@@ -148,7 +147,7 @@ def _within_as_flown(sc: trajopt.Scenario, res: trajopt.Result) -> None:
 
 
 @pytest.mark.one_fast
-@pytest.mark.parametrize("method", ["ipopt"])
+@pytest.mark.parametrize("method", ["ipopt", "sca"])
 @pytest.mark.parametrize(("objective", "over"), [("pf", {}), ("p5", {}),
                                                  ("sum", {"uav_link": "mixture"})])  # fmt: skip
 def test_never_below_the_3d_dp_start_and_within_every_limit(
@@ -189,7 +188,7 @@ def test_a_law_without_a_height_form_is_refused_naming_the_takers(
                          log_affine=hata.log_affine, heights=(30.0, 200.0))  # fmt: skip
     monkeypatch.setitem(UAV_LINKS, flat.name, flat)
     sc = _tiny(uav_link=flat.name)
-    for method in ("ipopt",):
+    for method in ("ipopt", "sca"):
         with pytest.raises(TrajoptError, match=r"no smooth form at a height.*can: dp, mip$"):
             trajopt.solve(sc, method, "pf", 6 * sc.delta)
 
@@ -198,11 +197,13 @@ def test_options_without_a_form_at_a_height_are_refused() -> None:
     sc = _tiny()
     with pytest.raises(TrajoptError, match="kinematic"):
         trajopt.solve(sc, "ipopt", "pf", 6 * sc.delta, kinematic=True)
+    with pytest.raises(TrajoptError, match="formulation"):
+        trajopt.solve(sc, "sca", "pf", 6 * sc.delta, formulation="ocp")
 
 
-def test_the_support_matrix_says_ipopt_takes_altitude() -> None:
+def test_the_support_matrix_says_ipopt_and_sca_take_altitude() -> None:
     m = trajopt.support_matrix()
-    assert m["ipopt"]["altitude"] == "yes"
+    assert m["ipopt"]["altitude"] == m["sca"]["altitude"] == "yes"
     assert m["ocp"]["altitude"] == "no"
 
 

@@ -119,6 +119,8 @@ class SmoothedObjective:
     value_fn: ca.Function
     rates_fn: ca.Function | None = None
     cvar_alpha: float = CVAR_ALPHA
+    #: Coordinates of one position: 2, or 3 ``(x, y, h)`` with altitude.
+    dims: int = 2
 
     def _args(
         self, r_km: NDArray[np.float64], t: NDArray[np.float64], beta: float, tau: float,
@@ -130,7 +132,7 @@ class SmoothedObjective:
 
     def _hess(self, *args: Any) -> tuple[NDArray, NDArray, NDArray]:
         c, g, h = self.hess_fn(*args)
-        d, n = 2 + self.n_aux, self.n_steps
+        d, n = self.dims + self.n_aux, self.n_steps
         hh = np.asarray(h).reshape(d, n, d).transpose(1, 0, 2)
         return np.asarray(c).ravel(), np.asarray(g).T, hh
 
@@ -173,7 +175,8 @@ class SmoothedObjective:
         weights: NDArray[np.float64] | None = None,
         row_weights: NDArray[np.float64] | None = None,
     ) -> tuple[float, NDArray | None, NDArray | None, NDArray | None]:
-        """``(phi, grad (N, 2), hess (N, 2, 2) or None, t* (N,) or None)`` at ``r (N, 2)`` [km].
+        """``(phi, grad (N, D), hess (N, D, D) or None, t* (N,) or None)`` at ``r (N, D)``
+        [km], ``D`` = :attr:`dims`.
 
         ``order``: 0 the value only, 1 the gradient too, 2 the Hessian too. ``weights``
         ``(N, K)``: ``p5``'s frozen-rank model ``sum_k a_ik R~_k`` instead of its CVaR
@@ -187,10 +190,11 @@ class SmoothedObjective:
             t = self.solve_aux(r_km, beta, tau)
             c, g, h = self._hess(*self._args(r_km, t, beta, tau, None))
             # The Schur complement: the Hessian of t -> max eliminated (H_tt < 0).
-            htt = np.minimum(h[:, 2, 2], -1e-300)
-            hrt = h[:, :2, 2]
-            hess = h[:, :2, :2] - hrt[:, :, None] * hrt[:, None, :] / htt[:, None, None]
-            return float(w @ c) / self.scale, g[:, :2] * wg, hess * wh, t
+            k = self.dims
+            htt = np.minimum(h[:, k, k], -1e-300)
+            hrt = h[:, :k, k]
+            hess = h[:, :k, :k] - hrt[:, :, None] * hrt[:, None, :] / htt[:, None, None]
+            return float(w @ c) / self.scale, g[:, :k] * wg, hess * wh, t
         t = np.zeros((self.n_steps, self.n_aux))
         args = self._args(r_km, t, beta, tau, weights)
         if order == 0:
@@ -202,10 +206,11 @@ class SmoothedObjective:
             )
         if order == 1:
             c, g = self.grad_fn(*args)
-            grad = np.asarray(g).T[:, :2] * wg
+            grad = np.asarray(g).T[:, : self.dims] * wg
             return float(w @ np.asarray(c).ravel()) / self.scale, grad, None, None
         c, g, h = self._hess(*args)
-        return float(w @ c) / self.scale, g[:, :2] * wg, h[:, :2, :2] * wh, None
+        k = self.dims
+        return float(w @ c) / self.scale, g[:, :k] * wg, h[:, :k, :k] * wh, None
 
 
 def smoothed_objective(scenario: Scenario, objective: str, n_steps: int) -> SmoothedObjective:

@@ -304,6 +304,8 @@ METHODS: dict[str, Method] = {
         energy_penalty=True,
         max_uavs=MAX_UAVS,
         fleet_constraints=frozenset({"no_fly"}),
+        altitude=True,
+        altitude_smooth=True,
     ),
 }
 

@@ -516,6 +516,10 @@ def run_sca(
         trust_radius=trust_radius, solver=solver, formulation=formulation, h=h,
         verbose=verbose, solver_options=solver_options,
     )  # fmt: skip
+    if problem.scenario.altitude is not None:  # the height per node
+        from trajopt.methods.sca_altitude import run_sca_altitude
+
+        return run_sca_altitude(problem, opts, warm_start, clock)
     if formulation == "ocp":
         from trajopt.methods.sca_ocp import run_sca_ocp
 
