@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.formulations.altitude_nlp import DIMS, altitude_link, altitude_stage_functions
-from trajopt.formulations.sca import MAP_MODE, SmoothedObjective
+from trajopt.formulations.sca import SmoothedObjective, mapped_objective
 from trajopt.formulations.surrogates import SmoothObjective
 from trajopt.model.scenario import Scenario
 from trajopt.util.caches import cached
@@ -48,18 +48,8 @@ def altitude_smoothed_objective(sc: Scenario, smooth: SmoothObjective, n: int) -
     if fns.n_aux:  # the soft rates, for p5's auxiliary root
         r, beta = ca.SX.sym("r", DIMS), ca.SX.sym("beta")
         rates = altitude_link(sc, r, beta).soft_rates()
-        rates_fn = ca.Function("soft_rates_alt", [r, beta], [rates]).map(n, MAP_MODE)
-    return SmoothedObjective(
-        n_steps=n,
-        n_aux=fns.n_aux,
-        n_weights=fns.n_weights,
-        scale=float(sc.n_ue),
-        grad_fn=fns.gradient.map(n, MAP_MODE),
-        hess_fn=fns.hessian.map(n, MAP_MODE),
-        value_fn=fns.value.map(n, MAP_MODE),
-        rates_fn=rates_fn,
-        dims=DIMS,
-    )
+        rates_fn = ca.Function("soft_rates_alt", [r, beta], [rates])
+    return mapped_objective(fns, n, float(sc.n_ue), rates_fn, DIMS)
 
 
 @dataclass(frozen=True, eq=False)

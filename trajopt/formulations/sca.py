@@ -52,7 +52,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.errors import lookup
 from trajopt.formulations.sca_side import SideStructure, add_side
 from trajopt.formulations.soft_links import LINK_BUILDERS
-from trajopt.formulations.surrogates import CVAR_ALPHA, stage_functions
+from trajopt.formulations.surrogates import CVAR_ALPHA, StageFunctions, stage_functions
 from trajopt.model.scenario import Scenario
 from trajopt.util.caches import cached
 
@@ -63,6 +63,7 @@ __all__ = [
     "CompiledProgramme",
     "SmoothedObjective",
     "Subproblem",
+    "mapped_objective",
     "nsd_factor",
     "smoothed_objective",
     "subproblem",
@@ -225,16 +226,26 @@ def _cached_objective(sc: Scenario, objective: str, n: int) -> SmoothedObjective
     if fns.n_aux:  # the soft rates R~(r) (K,), for the auxiliary's root
         r, beta = ca.SX.sym("r", 2), ca.SX.sym("beta")
         rates = LINK_BUILDERS[sc.backhaul](sc, r, beta).soft_rates()
-        rates_fn = ca.Function("soft_rates", [r, beta], [rates]).map(n, MAP_MODE)
+        rates_fn = ca.Function("soft_rates", [r, beta], [rates])
+    return mapped_objective(fns, n, float(sc.n_ue), rates_fn)
+
+
+def mapped_objective(
+    fns: StageFunctions, n: int, scale: float, rates_fn: ca.Function | None, dims: int = 2
+) -> SmoothedObjective:
+    """The :class:`SmoothedObjective` of the per-step functions ``fns`` (positions of ``dims``
+    coordinates [km]) and soft rates ``rates_fn`` (``(r, beta) -> R~ (K,)``, None without an
+    auxiliary), mapped over ``n`` steps; ``scale`` is ``K``."""
     return SmoothedObjective(
         n_steps=n,
         n_aux=fns.n_aux,
         n_weights=fns.n_weights,
-        scale=float(sc.n_ue),
+        scale=scale,
         grad_fn=fns.gradient.map(n, MAP_MODE),
         hess_fn=fns.hessian.map(n, MAP_MODE),
         value_fn=fns.value.map(n, MAP_MODE),
-        rates_fn=rates_fn,
+        rates_fn=None if rates_fn is None else rates_fn.map(n, MAP_MODE),
+        dims=dims,
     )
 
 
