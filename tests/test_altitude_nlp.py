@@ -215,3 +215,18 @@ def test_fixed_height_answers_are_unchanged_bit_for_bit(case: int) -> None:
     res = trajopt.solve(sc, ref["method"], ref["objective"], 6 * sc.delta)
     assert same_bits(res.objective, ref["value"]) and res.iterations == ref["iterations"]
     assert same_bits(res.waypoints, np.array(ref["waypoints"]))
+
+
+def test_a_3d_start_is_taken_as_given_and_checked() -> None:
+    sc = _tiny()
+    T = 6 * sc.delta
+    dp = trajopt.solve(sc, "dp", "pf", T)
+    res = trajopt.solve(sc, "sca", "pf", T, warm_start=dp)
+    assert res.stats["start"] == "result" and res.stats["start_objective"] == dp.objective
+    assert res.objective >= dp.objective
+    steep = dp.waypoints.copy()
+    steep[3, 2] = TINY_ALT["max"]  # a climb of 40 m in one 8 s step: beyond 2.5 m/s
+    with pytest.raises(TrajoptError, match="keep the limits"):
+        trajopt.solve(sc, "sca", "pf", T, warm_start=steep)
+    with pytest.raises(TrajoptError, match=r"shape \(7, 3\)"):
+        trajopt.solve(sc, "ipopt", "pf", T, warm_start=dp.waypoints[:-1])

@@ -60,7 +60,7 @@ from trajopt.formulations.altitude_nlp import altitude_transcription
 from trajopt.formulations.nlp import TRANSCRIPTIONS
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
-from trajopt.methods.altitude_nlp import check_altitude_options, lift_start
+from trajopt.methods.altitude_nlp import altitude_start, check_altitude_options
 from trajopt.methods.continuation import (
     Continuation,
     StageResult,
@@ -329,9 +329,10 @@ def run_ipopt(
     )  # fmt: skip
     with clock.build():
         tr = _transcription(problem, opts)
-    start = _start(problem, warm_start)
-    if problem.scenario.altitude is not None:
-        start = lift_start(problem, start)
+    if problem.scenario.altitude is None:
+        start = _start(problem, warm_start)
+    else:
+        start = altitude_start(problem, warm_start, _start)
     x_start = _start_point(problem, tr, start)
     wp_start = tr.unpack(x_start)[0]
     cont = run_continuation(

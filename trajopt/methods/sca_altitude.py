@@ -28,7 +28,7 @@ from trajopt.formulations.altitude_sca import (
 from trajopt.formulations.sca import SmoothedObjective, nsd_factor
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.formulations.surrogates import smooth_objective
-from trajopt.methods.altitude_nlp import check_altitude_options, lift_start
+from trajopt.methods.altitude_nlp import altitude_start, check_altitude_options
 from trajopt.methods.continuation import TRUST_RADII_M, stage_tolerances
 from trajopt.methods.starts import resolve_start
 from trajopt.methods.steps import Clock, exact_objective, gain, start_record
@@ -158,7 +158,7 @@ def run_sca_altitude(problem: Problem, opts: Any, warm_start: Any, clock: Clock)
     with clock.build():
         obj = altitude_smoothed_objective(sc, smooth_objective(problem.objective_fn), n)
         sub = altitude_subproblem(n, opts.model) if n >= 2 else None
-    start = lift_start(problem, resolve_start(problem, warm_start))
+    start = altitude_start(problem, warm_start, resolve_start)
     if start.waypoints is None or not start.stats.get("warm_start_feasible", True):
         raise TrajoptError(
             "warm_start must give waypoints that keep the limits (SCA linearises about them)"
