@@ -114,23 +114,24 @@ def _naive_stage_function(sc: trajopt.Scenario, beta: float) -> ca.Function:
     return ca.Function("C", [r], [total])
 
 
-def naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
+def naive_solve(sc: trajopt.Scenario, unit: float = 1.0) -> dict[str, Any]:
     """DP, then the naive NLP built from scratch and solved once with IPOPT defaults.
 
-    Timed as one ``harness.sample`` (GC off): ``time_s``; ``build_s`` (DP + build) and
-    ``solve_s`` are its parts.
+    ``unit`` [m] is the length unit of the NLP's variables (1000: km scaling). Timed as one
+    ``harness.sample`` (GC off): ``time_s``; ``build_s`` (DP + build) and ``solve_s`` are
+    its parts.
     """
-    elapsed, out = harness.sample(lambda: _naive_solve(sc))
+    elapsed, out = harness.sample(lambda: _naive_solve(sc, unit))
     return {"time_s": elapsed} | out
 
 
-def _naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
+def _naive_solve(sc: trajopt.Scenario, unit: float = 1.0) -> dict[str, Any]:
     t0 = time.perf_counter()
     dp = trajopt.solve(sc, "dp", OBJECTIVE, T)
     n = dp.n_steps
     c_fun = _naive_stage_function(sc, NAIVE_BETA)
     x = ca.MX.sym("x", 2, n + 1)
-    f = -ca.sum2(c_fun.map(n, "serial")(x[:, :n]))
+    f = -ca.sum2(c_fun.map(n, "serial")(unit * x[:, :n]))
     step = x[:, 1:] - x[:, :-1]
     g = ca.vec(ca.sum1(step**2))
     nlp = {"x": ca.vec(x), "f": f, "g": g}
@@ -145,14 +146,14 @@ def _naive_solve(sc: trajopt.Scenario) -> dict[str, Any]:
     t_build = time.perf_counter() - t0
     t1 = time.perf_counter()
     sol = solver(
-        x0=dp.waypoints.ravel(),
-        lbx=lbx.ravel(),
-        ubx=ubx.ravel(),
+        x0=dp.waypoints.ravel() / unit,
+        lbx=lbx.ravel() / unit,
+        ubx=ubx.ravel() / unit,
         lbg=-np.inf,
-        ubg=(sc.v_max * sc.delta) ** 2,
+        ubg=(sc.v_max * sc.delta / unit) ** 2,
     )
     t_solve = time.perf_counter() - t1
-    wp = np.asarray(sol["x"]).reshape(n + 1, 2)
+    wp = unit * np.asarray(sol["x"]).reshape(n + 1, 2)
     exact = trajopt.evaluate(sc, wp, OBJECTIVE, T=T).objective
     st = solver.stats()
     return {

@@ -67,8 +67,9 @@ class TrapezoidalFlight:
         return self.p[k] + self.v[k] * tau + 0.5 * a * tau**2
 
 
-def naive_ocp(sc: trajopt.Scenario, start: Any) -> dict[str, Any]:
-    """The naive OCP from ``start`` (a trajectory with ``sample`` and ``velocity``)."""
+def naive_ocp(sc: trajopt.Scenario, start: Any, beta: float = NAIVE_BETA) -> dict[str, Any]:
+    """The naive OCP from ``start`` (a trajectory with ``sample`` and ``velocity``), its
+    smoothed objective at the one temperature ``beta`` [1/dB]."""
     import casadi as ca
 
     from trajopt.formulations.surrogates import stage_functions
@@ -93,7 +94,7 @@ def naive_ocp(sc: trajopt.Scenario, start: Any) -> dict[str, Any]:
     opti.subject_to(opti.bounded(lo, ca.vec(p), hi))
     opti.subject_to(p[:, 0] == np.asarray(sc.start))
     opti.subject_to(p[:, -1] == np.asarray(sc.destination))
-    c = value.map(n + 1)(p / 1000.0, ca.DM(0, n + 1), NAIVE_BETA, 0.01 / NAIVE_BETA, 1.0,
+    c = value.map(n + 1)(p / 1000.0, ca.DM(0, n + 1), beta, 0.01 / beta, 1.0,
                          ca.DM(0, n + 1))  # fmt: skip
     w = np.full(n + 1, H)
     w[[0, -1]] = H / 2
