@@ -56,9 +56,15 @@ WARMUP_SEED = SEED_RANGE[0] - 1
 
 
 def fresh_seeds(draw: int, n: int) -> list[int]:
-    """``n`` distinct seeds from :data:`SEED_RANGE`, drawn by ``default_rng(draw)``."""
+    """``n`` distinct seeds from :data:`SEED_RANGE`, drawn one by one by
+    ``default_rng(draw)``, so that a shorter run measures the first networks of a longer one."""
     rng = np.random.default_rng(draw)
-    return [int(s) for s in rng.choice(np.arange(*SEED_RANGE), size=n, replace=False)]
+    seeds: list[int] = []
+    while len(seeds) < n:
+        seed = int(rng.integers(*SEED_RANGE))
+        if seed not in seeds:
+            seeds.append(seed)
+    return seeds
 
 
 # --------------------------------------------------------------------------- the pipelines
