@@ -152,6 +152,11 @@ def summarise(kind: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
         "median_ratio": statistics.median(ratios),
         "worst_ratio": max(ratios),
         "gain_never_below": all(r["pipeline"]["gain"] >= r["baseline"]["gain"] for r in rows),
+        # a baseline that gains more by leaving the limits between nodes is no fair target
+        "below_with_baseline_within": sum(
+            r["pipeline"]["gain"] < r["baseline"]["gain"] and r["baseline"].get("within", True)
+            for r in rows
+        ),
     }
     out["meets_ratio"] = out["median_ratio"] <= median_target and out["worst_ratio"] <= worst_target
     if kind == "nlp":
@@ -190,8 +195,12 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{kind}: median {summary['median_ratio']:.3f}x (target {median_target}x), worst "
             f"{summary['worst_ratio']:.3f}x (target {worst_target}x), gains never below the "
-            f"baseline's: {summary['gain_never_below']}"
+            f"baseline's: {summary['gain_never_below']} (below one that keeps its limits as "
+            f"flown: {summary['below_with_baseline_within']})"
         )
+        if kind == "ocp":
+            kept = sum(r["baseline"]["within"] for r in rows)
+            print(f"ocp: the baseline keeps its limits as flown on {kept} of {len(rows)} networks")
         if kind == "nlp":
             print(
                 f"nlp: median {summary['median_ms_per_iteration']:.2f} ms per iteration "
