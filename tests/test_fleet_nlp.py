@@ -120,7 +120,7 @@ def test_what_the_fleet_nlp_refuses() -> None:
     sc = reference_scenario(uavs=FIVE[:2])
     with pytest.raises(trajopt.TrajoptError, match=r"kinematic = True is an option of one UAV"):
         trajopt.solve(sc, "ipopt", "pf", 240.0, kinematic=True)
-    with pytest.raises(trajopt.TrajoptError, match=r"without auxiliaries or weights.*'p5'"):
+    with pytest.raises(trajopt.TrajoptError, match=r"cannot honour the objective 'p5' with sev"):
         trajopt.solve(sc, "ipopt", "p5", 240.0)
     with pytest.raises(trajopt.TrajoptError, match=r"no smooth form of the two-hop relays"):
         trajopt.solve(sc.replace(backhaul=True), "ipopt", "pf", 240.0)

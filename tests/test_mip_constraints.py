@@ -323,7 +323,7 @@ def test_the_declarations_and_the_refusals() -> None:
     assert support_matrix()["mip"] == {
         "no_fly": "yes", "min_rate": "yes", "max_path_length": "yes", "energy_budget": "yes",
         "objectives": "any additive, maxmin", "energy_penalty": "yes", "altitude": "yes",
-        "uavs": "1",
+        "fleets": "-", "uavs": "1",
     }  # fmt: skip
     takers = [m for m in METHODS if METHODS[m].refusal(trajopt.Problem(sc, T, "maxmin")) is None]
     assert takers == ["mip"]

@@ -63,6 +63,10 @@ class Method:
     fleet_constraints : frozenset of str
         The constraint types it honours for every UAV of a fleet (a fleet's no-fly zones
         hold for all its UAVs).
+    fleet_objectives : frozenset of str or None
+        The objectives it takes for a fleet, by name, as ``objectives`` does for one UAV
+        (its own smooth forms still by ``smooth_objectives``); None: those of one UAV. No
+        method takes an energy-penalised objective for a fleet.
     on_grid : bool
         Whether it solves on the DP grid, and so needs ``T`` a whole multiple of ``delta``
         (its moves are the grid's in one ``delta``) and the start and destination on its
@@ -94,6 +98,7 @@ class Method:
     smooth_objectives: bool = False
     max_uavs: int = 1
     fleet_constraints: frozenset[str] = frozenset()
+    fleet_objectives: frozenset[str] | None = None
     on_grid: bool = False
     altitude: bool = False
     capacity_objectives: frozenset[str] = frozenset()
@@ -154,6 +159,9 @@ class Method:
                 return f"the constraint {c.label()} with several UAVs"
         if n_uavs > 1 and obj.energy_weight:
             return f"the energy-penalised objective {obj.name!r} with several UAVs"
+        if n_uavs > 1 and self.fleet_objectives is not None:
+            if not (obj.additive and self._takes(obj, self.fleet_objectives)):
+                return f"the objective {obj.name!r} with several UAVs"
         if obj.energy_weight and not self.energy_penalty:
             return f"the energy-penalised objective {obj.name!r}"
         if not obj.additive and obj.name in self.capacity_objectives:
@@ -169,11 +177,13 @@ class Method:
                 return f"the constraint {c.label()}"
         return None
 
-    def _takes(self, obj: Any) -> bool:
-        """Whether it takes the objective ``obj`` (not a derived one): by its name when it
-        is the objective its name makes, or by its own smooth form."""
-        assert self.objectives is not None
-        if obj.name in self.objectives and _named(obj):
+    def _takes(self, obj: Any, names: frozenset[str] | None = None) -> bool:
+        """Whether it takes the objective ``obj`` (not a derived one): by its name (one of
+        ``names``, default :attr:`objectives`) when it is the objective its name makes, or
+        by its own smooth form."""
+        names = self.objectives if names is None else names
+        assert names is not None
+        if obj.name in names and _named(obj):
             return True
         return self.smooth_objectives and obj.smooth is not None and obj.additive
 
@@ -202,6 +212,10 @@ def _named(obj: Any) -> bool:
     except TrajoptError:  # a name no registry or factory makes
         return False
 
+
+#: The objectives a fleet's NLP and SCA optimise: smooth surrogates without auxiliaries or
+#: weights (``p5`` has auxiliaries, ``weighted_pf`` weights; docs/model.md, *Several UAVs*).
+_FLEET_NLP_OBJECTIVES = frozenset({"pf", "sum"})
 
 #: Registry of methods, keyed by the name given to ``trajopt.solve(method=...)``.
 METHODS: dict[str, Method] = {
@@ -245,6 +259,7 @@ METHODS: dict[str, Method] = {
         smooth_objectives=True,
         max_uavs=MAX_UAVS,
         fleet_constraints=frozenset({"no_fly", "energy_budget"}),
+        fleet_objectives=_FLEET_NLP_OBJECTIVES,
     ),
     "ocp": Method(
         "ocp",
@@ -289,6 +304,7 @@ METHODS: dict[str, Method] = {
         energy_penalty=True,
         max_uavs=MAX_UAVS,
         fleet_constraints=frozenset({"no_fly"}),
+        fleet_objectives=_FLEET_NLP_OBJECTIVES,
     ),
 }
 
@@ -303,24 +319,41 @@ SUPPORT_COLUMNS: tuple[str, ...] = (
     "objectives",
     "energy_penalty",
     "altitude",
+    "fleets",
     "uavs",
 )
+
+
+def _objective_names(m: Method, names: frozenset[str] | None) -> list[str]:
+    """The objectives column's names: ``names``, or any additive, and the smooth forms."""
+    out = ["any additive"] if names is None else sorted(names)
+    return [*out, "any smooth"] if m.smooth_objectives else out
+
+
+def _fleet_cell(m: Method) -> str:
+    """What ``m`` takes for a fleet: ``"objectives; constraints"``, or ``"-"``."""
+    if m.max_uavs == 1:
+        return "-"
+    names = m.objectives if m.fleet_objectives is None else m.fleet_objectives
+    constraints = ", ".join(sorted(m.fleet_constraints)) or "no constraints"
+    return f"{', '.join(_objective_names(m, names))}; {constraints}"
 
 
 def support_matrix() -> dict[str, dict[str, str]]:
     """What each registered method honours: ``{method: {column: "yes" | "no" | names}}``,
     the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show);
     ``uavs`` is how many UAVs it flies (``"1"``, ``"1 to 2"``), ``altitude`` whether it takes
-    the height as a decision."""
+    the height as a decision, ``fleets`` what it takes for two UAVs or more: its objectives,
+    then its constraints, ``"objectives; constraints"`` (``"-"`` for a one-UAV method; no
+    energy penalty for any fleet)."""
     out: dict[str, dict[str, str]] = {}
     for name, m in METHODS.items():
         row = {c: "yes" if c in m.constraints else "no" for c in SUPPORT_COLUMNS[:4]}
-        names = ["any additive"] if m.objectives is None else sorted(m.objectives)
-        if m.smooth_objectives:
-            names.append("any smooth")
+        names = _objective_names(m, m.objectives)
         row["objectives"] = ", ".join([*names, *sorted(m.capacity_objectives)])
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
         row["altitude"] = "yes" if m.altitude else "no"
+        row["fleets"] = _fleet_cell(m)
         row["uavs"] = "1" if m.max_uavs == 1 else f"1 to {m.max_uavs}"
         out[name] = row
     return out
