@@ -764,14 +764,14 @@ def test_reproduce_quick_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert code == 0
     rows = list(csv.DictReader((out / "runs.csv").open()))
     assert len(rows) == len(eng.build_tasks(eng.SweepConfig.quick_config()))
-    assert {r["study"] for r in rows} == set(defs.STUDIES)
+    assert {r["study"] for r in rows} == set(defs.DEFAULT_STUDIES)
     dp_rows = [r for r in rows if r["method"] in ("dp", "dp+bezier")]
     assert dp_rows and all(r["status"] == "optimal" for r in dp_rows)
     text = (out / "report.md").read_text()
-    for s in defs.STUDIES.values():
+    for s in map(defs.get_study, defs.DEFAULT_STUDIES):
         assert f"## {s.title}" in text
     pngs = sorted(out.glob("*.png"))
-    assert len(pngs) >= 2 * len(defs.STUDIES)
+    assert len(pngs) >= 2 * len(defs.DEFAULT_STUDIES)
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     # the capacity table of the bezier study holds the mean of runs.csv's rows
     caps = [

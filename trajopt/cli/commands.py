@@ -269,7 +269,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_rep = add("reproduce", "the paper's studies over many seeded networks, on Dask (resumable)")
     p_rep.add_argument(
-        "--studies", default=None, help="comma-separated study names (default: every study)"
+        "--studies",
+        default=None,
+        help="comma-separated study names (default: the paper's; fleet-size runs when named)",
     )
     p_rep.add_argument(
         "--networks", type=_count("--networks"), default=None, help="networks per point (30)"
@@ -651,8 +653,9 @@ def _aggregate_table(agg: dict[str, dict[str, Any]]) -> str:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from trajopt.studies import STUDIES, SweepConfig, reproduce
+    from trajopt.studies import SweepConfig, reproduce
     from trajopt.studies.cache import sweep_lock
+    from trajopt.studies.definitions import DEFAULT_STUDIES
     from trajopt.studies.engine import check_scheduler
 
     if args.cluster is not None and args.workers is not None:
@@ -665,7 +668,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     if args.workers is not None:
         check_workers(args.workers, "--workers")
     given = None if args.studies is None else _names(args.studies, "--studies", "study")
-    studies = tuple(STUDIES) if given is None else tuple(given)
+    studies = DEFAULT_STUDIES if given is None else tuple(given)
     _check_out_dir(args.out, mkdir=args.mkdir)
     changes: dict[str, Any] = {"studies": studies}
     if args.networks is not None:

@@ -3,10 +3,13 @@
 :mod:`~trajopt.studies.definitions` is the registry of studies (the paper's figures of
 sections 3 to 7), :mod:`~trajopt.studies.engine` turns them into tasks, caches their
 results and runs them on a ``distributed`` cluster, :mod:`~trajopt.studies.report`
-draws the figures and writes ``report.md``. :func:`reproduce` does all three; it is
-``trajopt reproduce`` on the command line.
+draws the figures and writes ``report.md`` (:mod:`~trajopt.studies.fleet_report` the
+section of a study over the fleet size, :mod:`~trajopt.studies.fleet` where its UAVs fly).
+:func:`reproduce` does all three; it is ``trajopt reproduce`` on the command line.
 """
 
+# The fleet size's report section registers itself in report.AXIS_SECTIONS.
+from trajopt.studies import fleet_report  # noqa: F401
 from trajopt.studies.definitions import STUDIES, Study, Variant, get_study
 from trajopt.studies.engine import (
     COLUMNS,

@@ -24,10 +24,14 @@ from types import MappingProxyType
 from typing import Any
 
 from trajopt.errors import TrajoptError, lookup
+from trajopt.studies.fleet import FLEET_SQUARE, perimeter_fleet
 
 __all__ = [
+    "AXES",
     "BOUND_ROW",
+    "DEFAULT_STUDIES",
     "EXTRA_METHODS",
+    "FLEET_SIZES",
     "FULL_T_GRID",
     "QUICK_T_GRID",
     "SATURATION_T_EXTRA",
@@ -81,6 +85,11 @@ BOUND_ROW = "bound"
 #: The bound's settings in the studies: 10 m cells, 1.2 s and within 0.16 % of the best
 #: trajectory known on the paper's network (docs/bound.md), a third of the 5 m default's time.
 STUDY_BOUND_SETTINGS: dict[str, Any] = {"cell": 10.0}
+
+
+#: What a study sweeps: the mission duration T over the sweep's T grid (the paper's
+#: figures), or the fleet size U (one variant per U, every run at ``t_main``).
+AXES: tuple[str, ...] = ("T", "uavs")
 
 
 def _frozen(mapping: Mapping[str, Any] | None) -> Mapping[str, Any]:
@@ -146,6 +155,17 @@ class Study:
         Network size of the main case (trajectory panel, extra methods): 4, the paper's.
     question : str
         What the figure compares, for the report.
+    axis : str
+        What the study sweeps (:data:`AXES`): ``"T"``, its variants over the sweep's T grid;
+        ``"uavs"``, one variant per fleet size, every run at ``t_main``.
+    extra_methods : tuple of str or None
+        The comparison rows run at ``t_main`` on its variants besides their own, in place of
+        the sweep's ``extra_methods`` (None: the sweep's).
+    quick_variants : tuple of Variant or None
+        The variants of a ``--quick`` run (None: ``variants``).
+    default : bool
+        Whether a sweep that names no study runs it (:data:`DEFAULT_STUDIES`); the others
+        run when named (``trajopt reproduce --studies NAME``).
     """
 
     name: str
@@ -159,12 +179,18 @@ class Study:
     extras: bool = True
     main_n_mbs: int = 4
     question: str = ""
+    axis: str = "T"
+    extra_methods: tuple[str, ...] | None = None
+    quick_variants: tuple[Variant, ...] | None = None
+    default: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "base", _frozen(self.base))
-        names = [v.name for v in self.variants]
-        if not names or len(set(names)) != len(names):
-            raise TrajoptError(f"study {self.name!r} needs distinct variant names; got {names}")
+        lookup({a: a for a in AXES}, self.axis, f"axis of study {self.name!r}")
+        for variants in (self.variants, self.quick_variants or self.variants):
+            names = [v.name for v in variants]
+            if not names or len(set(names)) != len(names):
+                raise TrajoptError(f"study {self.name!r} needs distinct variant names; got {names}")
         if self.main_n_mbs not in self.n_mbs:
             raise TrajoptError(
                 f"study {self.name!r}: main_n_mbs = {self.main_n_mbs} must be one of {self.n_mbs}"
@@ -183,6 +209,20 @@ class Study:
         if self.saturation and not quick:
             return tuple(sorted({*grid, *SATURATION_T_EXTRA}))
         return tuple(grid)
+
+    def run_grid(self, grid: tuple[float, ...], t_main: float, quick: bool) -> tuple[float, ...]:
+        """The mission durations this study runs: :meth:`t_grid`, or ``(t_main,)`` for a
+        study over the fleet size."""
+        return (float(t_main),) if self.axis == "uavs" else self.t_grid(grid, quick)
+
+    def run_variants(self, quick: bool) -> tuple[Variant, ...]:
+        """The variants of a run: :attr:`quick_variants` in a quick one (when given)."""
+        return self.quick_variants if quick and self.quick_variants else self.variants
+
+    def extras_of(self, sweep_extras: tuple[str, ...]) -> tuple[str, ...]:
+        """The rows run at ``t_main`` besides the variants' own: the study's, else the
+        sweep's."""
+        return sweep_extras if self.extra_methods is None else self.extra_methods
 
 
 _SCHED = Study(
@@ -277,10 +317,62 @@ _SATURATION = Study(
     question="mean PF capacity of the DP against T up to 1600 s, to show where it saturates",
 )
 
+#: Fleet sizes of the fleet-size study, and of its quick run.
+FLEET_SIZES: tuple[int, ...] = (1, 2, 3, 4, 5)
+_QUICK_FLEET_SIZES: tuple[int, ...] = (1, 2, 3)
+#: The quick run's coarse grid: 200 m nodes (8 x 8 over [-200, 1200]^2, the UE square's
+#: corners among them) and 16 s steps (so that a step still reaches the diagonal neighbour,
+#: 283 m <= 17.7 m/s x 16 s), N = 15 at T = 240 s.
+_QUICK_FLEET_GRID: dict[str, Any] = {
+    "grid_spacing": 200.0,
+    "flight_square": (-200.0, 1200.0),
+    "delta": 16.0,
+}
+
+
+def _fleet_variant(n_uav: int, grid: Mapping[str, Any]) -> Variant:
+    """The fleet-size study's variant of ``U = n_uav`` on the grid fields ``grid``: the UAVs of
+    :func:`~trajopt.studies.fleet.perimeter_fleet`; the exact DP for one and two UAVs (the
+    joint DP), the coordinate-descent heuristic beyond."""
+    spacing = float(grid.get("grid_spacing", 100.0))
+    uavs = perimeter_fleet(n_uav, FLEET_SQUARE, spacing)
+    mission: dict[str, Any] = (
+        {"start": tuple(uavs[0]["start"]), "destination": tuple(uavs[0]["destination"])}
+        if n_uav == 1  # the one-UAV form: the paper's mission, its runs shared
+        else {"uavs": uavs}
+    )
+    return Variant(
+        f"U{n_uav}",
+        f"{n_uav} UAV" + ("s" if n_uav > 1 else ""),
+        method="dp" if n_uav <= 2 else "dp-coordinate",
+        scenario={**grid, **mission},
+    )
+
+
+_FLEET = Study(
+    name="fleet-size",
+    title="How many UAVs pay: J and capacity against the fleet size",
+    paper_figure="(none: beyond the paper, several UAVs)",
+    variants=tuple(_fleet_variant(u, {}) for u in FLEET_SIZES),
+    quick_variants=tuple(_fleet_variant(u, _QUICK_FLEET_GRID) for u in _QUICK_FLEET_SIZES),
+    axis="uavs",
+    extra_methods=("ipopt-warm",),
+    default=False,
+    question="J (PF), the sum and the least per-UE capacity against the number of UAVs "
+    "U = 1..5, each crossing the square through its centre from a point of its edge "
+    "(trajopt/studies/fleet.py), 50 m apart as flown: the exact DP for U = 1 and 2 (the "
+    "joint DP), the coordinate-descent heuristic beyond, and the joint NLP warm-started "
+    "from them",
+)
+
 #: The studies, by name, in report order.
 STUDIES: dict[str, Study] = {
-    s.name: s for s in (_SCHED, _BEZIER, _PATHLOSS, _BACKHAUL, _BACKHAUL_PL, _ANTENNA, _SATURATION)
+    s.name: s
+    for s in (_SCHED, _BEZIER, _PATHLOSS, _BACKHAUL, _BACKHAUL_PL, _ANTENNA, _SATURATION, _FLEET)
 }
+#: The studies a sweep runs when it names none: the paper's (``fleet-size`` takes minutes per
+#: network and runs when named).
+DEFAULT_STUDIES: tuple[str, ...] = tuple(n for n, s in STUDIES.items() if s.default)
 
 
 def get_study(name: str) -> Study:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from scipy import stats as sstats
 
+from trajopt.errors import lookup
 from trajopt.studies.definitions import BOUND_ROW, Study, get_study
 from trajopt.studies.engine import (
     SweepConfig,
@@ -39,6 +40,7 @@ from trajopt.studies.engine import (
 from trajopt.util.io import save_figure_atomic, write_text_atomic
 
 __all__ = [
+    "AXIS_SECTIONS",
     "COLUMN_DOCS",
     "MIN_RELIABLE_N",
     "Interval",
@@ -69,6 +71,7 @@ COLUMN_DOCS: dict[str, str] = {
     "objective": "discrete J (docs/model.md), recomputed from the waypoints",
     "objective_continuous": "J of the trajectory as flown, sampled every 1 s, on J's scale",
     "capacity": "per-UE capacity: mean over UEs of the time-averaged rate [bps/Hz]",
+    "capacity_min": "the least per-UE capacity over the UEs [bps/Hz]",
     "outage": "fraction of (UE, step) pairs below 0.05 bps/Hz",
     "solve_time_s": "solver time [s]; the `dp` / `dp+bezier` rows of one network, variant and "
     "objective share one backward recursion over every T, each row gets an equal share",
@@ -86,6 +89,11 @@ _METRICS: dict[str, tuple[str, str, tuple[float, float]]] = {
     "capacity": ("per-UE capacity [bps/Hz]", "max", (0.0, math.inf)),
     "outage": ("outage probability", "min", (0.0, 1.0)),
 }
+#: The report sections of the studies over another axis than T
+#: (:data:`~trajopt.studies.definitions.AXES`), by axis: ``(index, study, config, out_dir)
+#: -> (markdown lines, figure paths)``. :mod:`trajopt.studies.fleet_report` registers
+#: ``"uavs"`` (imported with :mod:`trajopt.studies`).
+AXIS_SECTIONS: dict[str, Callable[..., tuple[list[str], list[Path]]]] = {}
 #: Fewer networks per point than this and the t-interval is flagged as unreliable: at
 #: n = 4 its half-width is 3.18 s / sqrt(n), and n - 1 = 3 degrees of freedom give the sample
 #: standard deviation s itself a relative spread of about 40 %.
@@ -697,6 +705,13 @@ def write_report(result: SweepResult, out: str | Path, *, started: str | None = 
             f"Study `{study.name}`, paper figure `{study.paper_figure}`: {study.question}.",
             "",
         ]
+        if study.axis != "T":  # its own figures and table (the fleet size's: fleet_report)
+            section, figures = lookup(AXIS_SECTIONS, study.axis, "report section of an axis")(
+                idx, study, config, out_dir
+            )
+            md += section
+            paths += figures
+            continue
         settings = ", ".join(f"`{k}={v}`" for k, v in study.base.items()) or "Table I defaults"
         md += [
             f"Common settings: {settings}. Variants: "

@@ -42,6 +42,7 @@ objective      discrete J of docs/model.md, recomputed from the waypoints (``bou
                upper bound on every trajectory's J)
 objective_continuous  J of the trajectory as flown, sampled every 1 s, on J's scale
 capacity       per-UE capacity: mean over UEs of the time-averaged rate [bps/Hz]
+capacity_min   the least per-UE capacity over the UEs [bps/Hz]
 outage         fraction of (UE, step) pairs with rate below 0.05 bps/Hz
 solve_time_s   the solver's time [s] (build time apart); the DP rows of one network,
                variant and objective (``dp`` and ``dp+bezier`` at every T) share one
@@ -81,10 +82,10 @@ from trajopt.status import SOLUTION_PRESENT, Status
 from trajopt.studies import cache
 from trajopt.studies.definitions import (
     BOUND_ROW,
+    DEFAULT_STUDIES,
     EXTRA_METHODS,
     FULL_T_GRID,
     QUICK_T_GRID,
-    STUDIES,
     STUDY_BOUND_SETTINGS,
     T_MAIN,
     check_t_grid,
@@ -129,6 +130,7 @@ COLUMNS: tuple[str, ...] = (
     "objective",
     "objective_continuous",
     "capacity",
+    "capacity_min",
     "outage",
     "solve_time_s",
     "build_time_s",
@@ -149,7 +151,8 @@ class SweepConfig:
     Attributes
     ----------
     studies : tuple of str
-        Keys of :data:`STUDIES`, in report order.
+        Keys of :data:`~trajopt.studies.definitions.STUDIES`, in report order (default:
+        :data:`~trajopt.studies.definitions.DEFAULT_STUDIES`).
     networks : int
         Networks per point; seeds ``first_seed .. first_seed + networks - 1``.
     first_seed : int
@@ -173,7 +176,7 @@ class SweepConfig:
         :mod:`trajopt.studies.engine`).
     """
 
-    studies: tuple[str, ...] = tuple(STUDIES)
+    studies: tuple[str, ...] = DEFAULT_STUDIES
     networks: int = 30
     first_seed: int = 0
     n_ue: int = 100
@@ -308,15 +311,16 @@ class Task:
 
 
 def build_tasks(config: SweepConfig) -> list[Task]:
-    """Every task of ``config``: each variant over the T grid, network sizes and seeds, plus
-    :attr:`SweepConfig.extra_methods` at ``t_main`` on the variants that take them."""
+    """Every task of ``config``: each variant over the T grid (``t_main`` alone for a study over
+    the fleet size), network sizes and seeds, plus the extra methods at ``t_main`` on the
+    variants that take them (the study's own, else :attr:`SweepConfig.extra_methods`)."""
     tasks: list[Task] = []
     n_extra = config.networks if config.extra_networks is None else config.extra_networks
     extra_seeds = config.seeds[: min(n_extra, config.networks)]
     for sname in config.studies:
         study = get_study(sname)
-        grid = study.t_grid(config.t_grid, config.quick)
-        for v in study.variants:
+        grid = study.run_grid(config.t_grid, config.t_main, config.quick)
+        for v in study.run_variants(config.quick):
             fields = tuple(sorted(study.scenario_fields(v).items()))
             for n_mbs in study.n_mbs:
                 for T in grid:
@@ -337,7 +341,7 @@ def build_tasks(config: SweepConfig) -> list[Task]:
                 main = study.extras and v.extra and n_mbs == study.main_n_mbs
                 if not main or config.t_main not in grid:
                     continue
-                for m in config.extra_methods:
+                for m in study.extras_of(config.extra_methods):
                     if m == v.method:
                         continue
                     for seed in extra_seeds:
@@ -366,6 +370,7 @@ def _empty_row(spec: dict[str, Any]) -> dict[str, Any]:
         "objective": None,
         "objective_continuous": None,
         "capacity": None,
+        "capacity_min": None,
         "outage": None,
         "solve_time_s": None,
         "build_time_s": None,
@@ -388,7 +393,8 @@ def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str |
     Scenario fields: the same canonical JSON), was computed by ``version``, carries a
     known ``status`` with the ``ok`` that status and its waypoints give (as
     :attr:`trajopt.result.Result.ok` does), and its waypoints, if any, are
-    ``N + 1 = T / delta + 1`` pairs for the mission of the spec's scenario. A cached row
+    ``N + 1 = T / delta + 1`` pairs ``[x, y]`` for the mission of the spec's scenario (for a
+    fleet of ``U`` UAVs, ``N + 1`` lists of ``U`` pairs). A cached row
     that does not fit is an invalid entry (:func:`trajopt.studies.engine.run_studies`
     recomputes it); a row a worker sends back that does not fit is not cached.
     """
@@ -408,18 +414,26 @@ def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str |
         return f"ok = {row.get('ok')!r} with status {status!r}"
     if waypoints is None:
         return None
-    if not isinstance(waypoints, list) or not all(
-        isinstance(p, list) and len(p) == 2 for p in waypoints
-    ):
-        return "its waypoints are not a list of [x, y] pairs"
     try:
         mission = _mission(spec.get("layout", "fixed"), cache.canonical_json(spec["scenario"]))
         n_steps = mission.steps(spec["T"])
     except (TrajoptError, KeyError, TypeError, ValueError) as exc:
         return f"it has waypoints, but its spec has no mission ({error_text(exc)})"
+    n_uav = len(mission.uavs)
+    if not isinstance(waypoints, list) or not all(_is_pose(p, n_uav) for p in waypoints):
+        return "its waypoints are not a list of [x, y] pairs" + (
+            f" for each of {n_uav} UAVs" if n_uav else ""
+        )
     if len(waypoints) != n_steps + 1:
         return f"{len(waypoints)} waypoints for a mission of N + 1 = {n_steps + 1}"
     return None
+
+
+def _is_pose(p: Any, n_uav: int) -> bool:
+    """Whether ``p`` is one waypoint: ``[x, y]``, or ``U = n_uav >= 2`` of them."""
+    if n_uav < 2:
+        return isinstance(p, list) and len(p) == 2
+    return isinstance(p, list) and len(p) == n_uav and all(_is_pose(q, 1) for q in p)
 
 
 @cached(64, "a sweep's few dozen variants (layout x Scenario fields), one tiny scenario each")
@@ -486,19 +500,25 @@ def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any
             error="" if res.ok else (res.message or "")[:_ERROR_CHARS],
         )
         if ev is not None:
-            row.update(
-                objective=float(ev.objective),
-                objective_continuous=float(ev.objective_continuous),
-                capacity=float(ev.capacity),
-                outage=float(ev.outage),
-            )
-        if res.waypoints is not None:
-            row["waypoints"] = [[float(x), float(y)] for x, y in res.waypoints]
+            row.update(_metrics(ev))
+        if res.waypoints is not None:  # (N+1, 2), or (N+1, U, 2) for a fleet
+            row["waypoints"] = np.asarray(res.waypoints, dtype=float).tolist()
     except Exception as exc:  # a failing task is a row, never the end of the sweep
         row.update(status="error", ok=False, error=error_text(exc))
         row["traceback"] = traceback.format_exc()[-4000:]
     row["wall_time_s"] = time.perf_counter() - t0
     return jsonable(row)
+
+
+def _metrics(ev: Any) -> dict[str, float]:
+    """The metric columns of a row from an :class:`~trajopt.problem.evaluate.Evaluation`."""
+    return {
+        "objective": float(ev.objective),
+        "objective_continuous": float(ev.objective_continuous),
+        "capacity": float(ev.capacity),
+        "capacity_min": float(np.min(ev.per_ue_capacity)),
+        "outage": float(ev.outage),
+    }
 
 
 def _bound_row(row: dict[str, Any], sc: Scenario, spec: dict[str, Any]) -> None:
@@ -597,15 +617,15 @@ def dp_smoothing(spec: dict[str, Any]) -> tuple[bool, str | None]:
     True for a comparison row whose method is the registered DP
     (:func:`trajopt.methods.dp.run_dp`) with no option but ``smooth``: ``dp`` and
     ``dp+bezier``. Anything else (another method, a DP option such as ``spacing``, a
-    re-registered ``"dp"``) is left to :func:`trajopt.solve`.
+    re-registered ``"dp"``, a fleet's joint DP) is left to :func:`trajopt.solve`.
     """
     from trajopt.compare.presets import COMPARE_METHODS
     from trajopt.methods import METHODS
     from trajopt.methods.dp import run_dp
 
     row_method = COMPARE_METHODS.get(spec["method"])
-    if row_method is None or row_method.method != "dp":
-        return False, None
+    if row_method is None or row_method.method != "dp" or spec["scenario"].get("uavs"):
+        return False, None  # a fleet's DP (the joint DP) runs through trajopt.solve
     options = dict(row_method.options)
     smooth = options.pop("smooth", None)
     m = METHODS.get("dp")
@@ -673,10 +693,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         row.update(
             status=str(Status.OPTIMAL),
             ok=True,
-            objective=float(ev.objective),
-            objective_continuous=float(ev.objective_continuous),
-            capacity=float(ev.capacity),
-            outage=float(ev.outage),
+            **_metrics(ev),
             solve_time_s=solve_share,
             build_time_s=build_share,
         )
