@@ -36,6 +36,7 @@ EXPECTED = (
     "06_studies_quick.ipynb",
     "07_optimal_control.ipynb",
     "08_posing_constraints.ipynb",
+    "09_several_uavs.ipynb",
 )
 #: Per-cell execution limit [s]: each notebook runs in well under a minute; this only
 #: catches a hang.
