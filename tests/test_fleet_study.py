@@ -184,3 +184,13 @@ def test_the_spread_of_values() -> None:
     s = frep.spread([3.0, 1.0, 2.0, math.nan, 4.0])
     assert (s.n, s.median, s.q1, s.q3, s.lo, s.hi) == (4, 2.5, 1.75, 3.25, 1.0, 4.0)
     assert frep.spread([]).fmt() == "-"
+
+
+def test_the_command_line_estimates_a_fleet_sweep_before_running_it() -> None:
+    """``trajopt reproduce`` sizes a sweep from its tasks' shapes: a fleet's are lists."""
+    from trajopt.cli.commands import _sweep_rows
+
+    quick = eng.SweepConfig.quick_config(studies=("fleet-size",))
+    seconds, peak = _sweep_rows(quick)
+    more, _ = _sweep_rows(eng.SweepConfig.quick_config(studies=("fleet-size",), networks=4))
+    assert 0 < seconds < more and peak > 0

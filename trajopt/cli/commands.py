@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import json
 import math
 import os
 import sys
@@ -718,19 +719,22 @@ def _sweep_rows(config: Any) -> tuple[float, float]:
     from trajopt.studies.engine import build_tasks
 
     shapes: dict[tuple[Any, ...], int] = {}
+    fields_of: dict[str, tuple[tuple[str, Any], ...]] = {}
     for task in build_tasks(config):
-        key = (task.method, task.n_mbs, task.n_ue, task.T, task.scenario)
+        text = json.dumps(task.scenario)  # a fleet's entries are lists: keyed by their JSON
+        fields_of[text] = task.scenario
+        key = (task.method, task.n_mbs, task.n_ue, task.T, text)
         shapes[key] = shapes.get(key, 0) + 1
     networks: dict[tuple[Any, ...], Scenario] = {}
     seconds, peak = 0.0, 0.0
-    for (method, n_mbs, n_ue, T, fields), count in shapes.items():
+    for (method, n_mbs, n_ue, T, text), count in shapes.items():
         row = COMPARE_METHODS.get(method)
         if row is None:  # the bound (a second or two), or a row not registered here
             continue
-        sc = networks.get((n_mbs, n_ue, fields))
+        sc = networks.get((n_mbs, n_ue, text))
         if sc is None:
-            sc = networks[(n_mbs, n_ue, fields)] = make_scenario(
-                0, n_mbs=n_mbs, n_ue=n_ue, **dict(fields)
+            sc = networks[(n_mbs, n_ue, text)] = make_scenario(
+                0, n_mbs=n_mbs, n_ue=n_ue, **dict(fields_of[text])
             )
         est = estimate_request(sc, T, row.method, dict(row.options))
         seconds += count * est.seconds * SWEEP_SHARE
