@@ -31,7 +31,6 @@ they began from. It asserts nothing about time.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -101,16 +100,6 @@ def measure(method: str, n_uav: int, repeat: int) -> dict[str, Any]:
     return {"method": method, "uavs": n_uav, "cold_s": cold_s, "warm": warm, **numbers}
 
 
-def fit_exponent(xs: list[float], ys: list[float]) -> float | None:
-    """The least-squares slope of ``log y`` on ``log x`` (None below two points)."""
-    if len(xs) < 2:
-        return None
-    lx, ly = [math.log(x) for x in xs], [math.log(y) for y in ys]
-    mx, my = sum(lx) / len(lx), sum(ly) / len(ly)
-    sxx = sum((a - mx) ** 2 for a in lx)
-    return sum((a - mx) * (b - my) for a, b in zip(lx, ly, strict=True)) / sxx if sxx else None
-
-
 def exponents(rows: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
     """The fitted warm and cold exponents of every method."""
     out = {}
@@ -118,8 +107,8 @@ def exponents(rows: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
         pts = [r for r in rows if r["method"] == m]
         us = [float(r["uavs"]) for r in pts]
         out[m] = {
-            "warm": fit_exponent(us, [r["warm"].median for r in pts]),
-            "cold": fit_exponent(us, [r["cold_s"] for r in pts]),
+            "warm": harness.fit_exponent(us, [r["warm"].median for r in pts]),
+            "cold": harness.fit_exponent(us, [r["cold_s"] for r in pts]),
         }
     return out
 

@@ -130,16 +130,6 @@ def measure_point(probe: Any, method: str, axis: str, size: float) -> dict[str, 
     }
 
 
-def fit_exponent(xs: list[float], ys: list[float]) -> float | None:
-    """The least-squares slope of ``log y`` on ``log x`` (None below two points)."""
-    if len(xs) < 2:
-        return None
-    lx, ly = [math.log(x) for x in xs], [math.log(y) for y in ys]
-    mx, my = sum(lx) / len(lx), sum(ly) / len(ly)
-    sxx = sum((a - mx) ** 2 for a in lx)
-    return sum((a - mx) * (b - my) for a, b in zip(lx, ly, strict=True)) / sxx if sxx else None
-
-
 def run_axis(method: str, axis: str, sizes: tuple[float, ...]) -> list[dict[str, Any]]:
     """Every point of one axis for one method, in fresh interpreters, until one is refused."""
     rows = []
@@ -170,8 +160,8 @@ def exponents(rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, flo
         t = [(r["x"], r["seconds"]) for r in ran if r["seconds"] >= MIN_FIT_S]
         m = [(r["x"], r["memory_bytes"]) for r in ran if r["memory_bytes"] >= MIN_FIT_BYTES]
         out[key] = {
-            "time": fit_exponent([a for a, _ in t], [b for _, b in t]),
-            "memory": fit_exponent([a for a, _ in m], [b for _, b in m]),
+            "time": harness.fit_exponent([a for a, _ in t], [b for _, b in t]),
+            "memory": harness.fit_exponent([a for a, _ in m], [b for _, b in m]),
         }
     return out
 

@@ -502,6 +502,16 @@ def _run_child(body: str) -> ChildMemory:
 # --------------------------------------------------------------------------- formatting
 
 
+def fit_exponent(xs: list[float], ys: list[float]) -> float | None:
+    """The least-squares slope of ``log y`` on ``log x`` (None below two points)."""
+    if len(xs) < 2:
+        return None
+    lx, ly = [math.log(x) for x in xs], [math.log(y) for y in ys]
+    mx, my = sum(lx) / len(lx), sum(ly) / len(ly)
+    sxx = sum((a - mx) ** 2 for a in lx)
+    return sum((a - mx) * (b - my) for a, b in zip(lx, ly, strict=True)) / sxx if sxx else None
+
+
 def fmt_ms(seconds: float, width: int = 0, digits: int = 3) -> str:
     """``seconds`` in milliseconds: ``fmt_ms(0.0123, 8, 1)`` is ``'    12.3 ms'``."""
     return f"{seconds * 1e3:{width}.{digits}f} ms"
