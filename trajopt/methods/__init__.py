@@ -76,6 +76,9 @@ class Method:
     altitude : bool
         Whether it takes the height as a decision (``Scenario.altitude``; docs/model.md,
         *Altitude as a decision*).
+    altitude_smooth : bool
+        Whether, with altitude, it needs every link's smooth form at a height
+        (:attr:`~trajopt.model.links.PathLossModel.height_ln_gain`): the NLP and the SCA.
     capacity_objectives : frozenset of str
         The objectives of the capacities (not additive over the steps, e.g. ``"maxmin"``)
         it takes, by their registered name.
@@ -101,6 +104,7 @@ class Method:
     fleet_objectives: frozenset[str] | None = None
     on_grid: bool = False
     altitude: bool = False
+    altitude_smooth: bool = False
     capacity_objectives: frozenset[str] = frozenset()
     pose: str | None = None
 
@@ -147,6 +151,8 @@ class Method:
         if problem.scenario.altitude is not None:
             if not self.altitude:
                 return "the height as a decision (altitude)"
+            if self.altitude_smooth and (why := _altitude_smooth(problem)) is not None:
+                return why
             if problem.constraints:  # no method holds them over the height yet
                 return f"the constraint {problem.constraints[0].label()} with altitude"
             if obj.energy_weight:
@@ -197,6 +203,13 @@ class Method:
                 f"method {self.name!r} cannot honour {what}; methods that can: "
                 + (", ".join(takers) if takers else "none")
             )
+
+
+def _altitude_smooth(problem: Problem) -> str | None:
+    """What of the problem's links has no smooth form at a height (None: all have one)."""
+    from trajopt.model.links import height_form_refusal
+
+    return height_form_refusal(problem.scenario)
 
 
 def _named(obj: Any) -> bool:
@@ -260,6 +273,8 @@ METHODS: dict[str, Method] = {
         max_uavs=MAX_UAVS,
         fleet_constraints=frozenset({"no_fly", "energy_budget"}),
         fleet_objectives=_FLEET_NLP_OBJECTIVES,
+        altitude=True,
+        altitude_smooth=True,
     ),
     "ocp": Method(
         "ocp",
@@ -305,6 +320,8 @@ METHODS: dict[str, Method] = {
         max_uavs=MAX_UAVS,
         fleet_constraints=frozenset({"no_fly"}),
         fleet_objectives=_FLEET_NLP_OBJECTIVES,
+        altitude=True,
+        altitude_smooth=True,
     ),
 }
 
