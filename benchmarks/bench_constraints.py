@@ -21,9 +21,13 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import harness
+
+# the checkout this file is in, not an installed trajopt, is what is timed
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import trajopt
 from trajopt.methods import METHODS, get_method

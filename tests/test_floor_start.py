@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from problems import kept_as_flown
 from tolerances import TOL
 
 import trajopt
@@ -77,4 +78,44 @@ def test_continuous_methods_start_from_it_and_keep_the_floors(sc, weakest, metho
     assert res.ok and res.constraints_ok, res.message
     assert res.stats["start"] == DP_FLOORS
     start = trajopt.evaluate(sc, floor_start(problem).waypoints, "pf").objective
+    assert res.objective >= start - TOL["objective_rel"] * abs(start)
+
+
+def test_floors_the_priced_dp_cannot_meet_are_met_by_the_labelled_dp(sc) -> None:
+    """A floor on every UE at 0.02 bps/Hz: the free DP leaves one UE below it, and every
+    priced path either leaves it there or drops two others below (the dual's gap); the
+    labelled DP holds the floors exactly, and SCA, which from the DP without the floors
+    could not restore them, starts from its path and keeps them as flown."""
+    floor = trajopt.MinRate(0.02)
+    problem = trajopt.Problem(sc, T, "pf", [floor])
+    free = trajopt.solve(sc, "dp", "pf", T)
+    assert np.any(free.evaluation.per_ue_capacity < 0.02), "the floor must bind"
+    fs = floor_start(problem)
+    assert fs is not None and fs.met and fs.stats["floor_labels"]["labels_status"] == "optimal"
+    cap = trajopt.evaluate(sc, fs.waypoints, "pf").per_ue_capacity
+    assert cap.min() >= 0.02 and fs.stats["floor_shortfall"] == pytest.approx(
+        np.max(0.02 - cap), abs=2 * 0.02 * TOL["budget_rel"]
+    )
+    step = np.hypot(*np.diff(fs.waypoints, axis=0).T)
+    assert step.max() <= sc.v_max * sc.delta * (1 + 1e-12)
+    res = trajopt.solve(problem, "sca")
+    assert res.ok and res.constraints_ok, res.message
+    assert res.stats["start"] == DP_FLOORS and kept_as_flown(sc, res, floor)
+    start = trajopt.evaluate(sc, fs.waypoints, "pf").objective
+    assert res.objective >= start - TOL["objective_rel"] * abs(start)
+
+
+def test_a_run_from_the_floor_start_never_ends_without_a_trajectory(sc) -> None:
+    """A floor beside a path budget: from the grid path that keeps both, every stage of the
+    NLP's continuation stopped at its cap outside the budget or the speed limit, and the run
+    ended with no trajectory. The start keeps every constraint, so it is the run's
+    reference: the safeguards go on until a stage keeps both, at or above the start."""
+    cons = [trajopt.MinRate(0.0253, users=[80]), trajopt.MaxPathLength(1700.0)]
+    problem = trajopt.Problem(sc, T, "pf", cons)
+    res = trajopt.solve(problem, "ipopt")
+    assert res.ok and res.waypoints is not None, res.message
+    assert res.status is not trajopt.Status.BELOW_REFERENCE
+    assert all(kept_as_flown(sc, res, c) for c in cons)
+    start = trajopt.evaluate(sc, floor_start(problem).waypoints, "pf").objective
+    assert res.stats["start"] == DP_FLOORS
     assert res.objective >= start - TOL["objective_rel"] * abs(start)

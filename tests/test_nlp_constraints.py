@@ -101,7 +101,9 @@ def test_every_constraint_holds_as_flown_and_the_dp_is_never_beaten_down(network
     floors = any(isinstance(c, trajopt.MinRate) for c in cons)
     if floors:  # the DP cannot hold floors: the run starts from the DP of them priced
         assert res.stats["start"] == DP_FLOORS and res.stats["floor_shortfall"] <= 0
-        assert "dp_value" not in res.stats and "gain_over_reference" not in res.stats
+        # that start keeps every constraint: the run's reference, never the DP's optimum
+        assert "dp_value" not in res.stats and res.status is not Status.BELOW_REFERENCE
+        assert res.stats["gain_over_reference"] == res.stats["gain_over_start"]
         assert res.stats["gain_over_start"] >= -TOL["objective_rel"] * abs(res.objective)
         return
     dp = trajopt.solve(problem, "dp")

@@ -11,9 +11,13 @@ exact for any additive objective. Priced at multipliers ``mu_k >= 0``, the floor
 a sum over the steps. A multiplier search on the DP of ``J_mu`` (doubling the multipliers of
 the floors a path misses, then bisecting between the last miss and the first path that meets
 them all) finds a grid path that meets the floors whenever the priced DP can reach one; it is
-a start, not an optimum (the dual of a non-convex grid problem has a gap). The continuous
-methods start from it instead of from the DP without the floors, which can sit far from every
-point that keeps them (``docs/posing.md``, *Starts*).
+a start, not an optimum (the dual of a non-convex grid problem has a gap). Where the gap
+hides every path that meets the floors from the priced DP (a floor on every UE of the paper's
+network, seed 0, at 0.02 bps/Hz: the priced paths flip between missing UE 80 and missing
+UEs 27 and 91, at any multipliers), the labelled DP that starts the MIP
+(:mod:`trajopt.solvers.dp_labels`) finds one: the grid's optimum under the floors, exactly.
+The continuous methods start from it instead of from the DP without the floors, which can
+sit far from every point that keeps them (``docs/posing.md``, *Starts*).
 """
 
 from __future__ import annotations
@@ -70,8 +74,10 @@ class FloorStart:
     met : bool
         It meets every floor.
     stats : dict
-        ``floor_rounds`` (DP solves), ``floor_multipliers`` (the ``mu_k`` of the path),
-        ``floor_shortfall`` (``max_k (r_k - c_k)``, <= 0 when met), ``dp_time_s``.
+        ``floor_rounds`` (DP solves), ``floor_multipliers`` (the ``mu_k`` of the path; zeros
+        for the labelled DP's), ``floor_shortfall`` (``max_k (r_k - c_k)``, <= 0 when met),
+        ``dp_time_s``, and ``floor_labels`` when the labelled DP ran (its ``labels_status``,
+        ``labels_made``, ``labels_rows``).
     """
 
     waypoints: NDArray[np.float64] | None
@@ -148,7 +154,40 @@ def floor_start(problem: Problem) -> FloorStart | None:
             else:
                 mu_lo = mid
     path, short, mu = best
+    if short.max() > 0:  # the priced DPs' gap: the labelled DP holds the floors exactly
+        labelled = _labelled(problem, search)
+        if labelled is not None:
+            short = search.shortfall(labelled)
+            return FloorStart(labelled, True, search.stats(np.zeros(r.size), short.max(), t0))
     return FloorStart(path, bool(short.max() <= 0), search.stats(mu, short.max(), t0))
+
+
+def _labelled(problem: Problem, search: _Search) -> NDArray[np.float64] | None:
+    """The grid path of the labelled DP under every floor and budget
+    (:func:`~trajopt.methods.mip_start.labelled_path`, the MIP's start: optimal on the grid,
+    or the best path it saw that keeps every row), None when it finds none; what it did in
+    ``search.labels``."""
+    from trajopt.formulations.grid import GridProblem
+    from trajopt.formulations.mip import MIPSide, MIPSpec, arcs_for
+    from trajopt.methods.mip_diagnosis import Request
+    from trajopt.methods.mip_start import labelled_path
+
+    sc, n = problem.scenario, problem.n_steps
+    rates: dict[str, NDArray[np.float64]] = {}
+
+    def rewards_of(nodes: NDArray[np.float64]) -> NDArray[np.float64]:
+        rates["at_nodes"] = problem.channel.rates(nodes)
+        return problem.objective_fn(rates["at_nodes"])
+
+    gp = GridProblem.build(sc, n, rewards_of)
+    side = MIPSide.of(problem, gp.grid)
+    arcs = arcs_for(gp.grid.key, n, gp.start, gp.destination, side.cut)
+    req = Request(gp, rates["at_nodes"], sc.n_ue, side, arcs, MIPSpec.of(side, sc.n_ue))
+    path, _ = labelled_path(req, search.labels)
+    if path is None:
+        return None
+    wp = np.asarray(gp.grid.nodes[path], dtype=float)
+    return wp if search.shortfall(wp).max() <= 0 else None
 
 
 class _Search:
@@ -157,6 +196,7 @@ class _Search:
     def __init__(self, problem: Problem, rest: Problem, ues: NDArray[np.intp], r: NDArray):
         self.problem, self.rest, self.ues, self.r = problem, rest, ues, r
         self.rounds = 0
+        self.labels: dict[str, Any] = {}  # the labelled DP's stats, when it ran
 
     def solve(self, mu: NDArray) -> tuple[NDArray[np.float64] | None, NDArray[np.float64]]:
         """The DP path of ``J_mu`` and each floor's shortfall ``r_k - c_k`` on it."""
@@ -171,12 +211,16 @@ class _Search:
         res = run_dp(Problem(rest.scenario, rest.T, priced, rest.constraints))
         if res.waypoints is None:
             return None, np.full(self.r.size, np.inf)
-        c = self._evaluate(res.waypoints).per_ue_capacity[self.ues]
-        return np.asarray(res.waypoints, float), self.r * (1 - _MET_RTOL) - c
+        path = np.asarray(res.waypoints, float)
+        return path, self.shortfall(path)
 
     def _evaluate(self, path: NDArray[np.float64]) -> Evaluation:
         p = self.problem
         return evaluate(p.scenario, path, p.objective_fn, T=p.T, channel=p.channel)
+
+    def shortfall(self, path: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Each floor's shortfall ``r_k - c_k`` on ``path`` (<= 0: met, to its tolerance)."""
+        return self.r * (1 - _MET_RTOL) - self._evaluate(path).per_ue_capacity[self.ues]
 
     def value(self, path: NDArray[np.float64]) -> float:
         return float(self._evaluate(path).objective)
@@ -187,4 +231,5 @@ class _Search:
             "floor_multipliers": [float(m) for m in mu],
             "floor_shortfall": float(shortfall),
             "dp_time_s": time.perf_counter() - t0,
+            **({"floor_labels": self.labels} if self.labels else {}),
         }

@@ -29,7 +29,7 @@ from trajopt.solvers.dp import bellman
 from trajopt.solvers.dp_constrained import Infeasible, bellman_side
 from trajopt.solvers.dp_labels import best_path
 
-__all__ = ["DP_START_CELLS", "DPStart", "dp_start", "eliminate"]
+__all__ = ["DP_START_CELLS", "DPStart", "dp_start", "eliminate", "labelled_path"]
 
 #: Largest value array (cells, ``(N + 1) G L``, ``L`` the labels of the budgets) of the
 #: DP run for the MIP start: 20 million cells (160 MB; the paper's grid with two budgets
@@ -71,7 +71,7 @@ def dp_start(req: Request, use_dp: bool, takes_start: bool, backend: str,
     if labelled:
         assert path is not None
         floors = _broken_floors(req, path)
-        path, keep = _labelled_path(req, stats)
+        path, keep = labelled_path(req, stats)
         broken = [] if path is None else req.side.violations(path, req.grid, req.rates)
     stats["dp_time_s"] = time.perf_counter() - t_dp
     stats["warm_start"] = _note(use_dp, takes_start, backend, path is None and run, broken,
@@ -114,7 +114,7 @@ def _rows(
     return k, b, lazy
 
 
-def _labelled_path(
+def labelled_path(
     req: Request, stats: dict[str, Any]
 ) -> tuple[NDArray[np.intp] | None, NDArray[np.bool_] | None]:
     """The labelled DP's path under every row (optimal, or the best it saw when it gave

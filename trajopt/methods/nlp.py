@@ -205,9 +205,10 @@ def _start(problem: Problem, warm_start: Any) -> Start:
     ``stats["start"]``. ``"dp"`` (:func:`~trajopt.methods.dp_start.dp_start`: the paper's
     grid, else off it the grid fitted to the mission, else the line) on a problem with side
     constraints is the DP of the problem as posed, its reference the constrained optimum;
-    with capacity floors (which the DP cannot hold) the DP of the floors priced, if it meets
-    them, else the DP of the problem without them, claiming nothing; with no grid path, the
-    straight line."""
+    with capacity floors (which the DP cannot hold) the grid path that meets them
+    (:func:`~trajopt.methods.floor_start.floor_start`), its reference its own value (it keeps
+    every constraint: the run must not end below it, nor end with nothing), else the DP of
+    the problem without them, claiming nothing; with no grid path, the straight line."""
     rest = without_floors(problem)
     floors = len(rest.constraints) < len(problem.constraints)
     if not (isinstance(warm_start, str) and warm_start == "dp") or not floors:
@@ -215,7 +216,8 @@ def _start(problem: Problem, warm_start: Any) -> Start:
         return dataclasses.replace(start, stats={**start.stats, "start": start.name})
     priced = floor_start(problem)
     if priced is not None and priced.met:
-        return Start(DP_FLOORS, priced.waypoints, None, {**priced.stats, "start": DP_FLOORS})
+        own = exact_objective(problem, priced.waypoints)
+        return Start(DP_FLOORS, priced.waypoints, own, {**priced.stats, "start": DP_FLOORS})
     wp, _, stats = dp_start(rest)
     if stats["start"] == "line":
         return Start("line", wp, None, stats)
