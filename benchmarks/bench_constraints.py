@@ -58,13 +58,34 @@ DP_BUDGET_TARGET_S = 0.3
 def interleaved(
     a: Callable[[], Any], b: Callable[[], Any], repeat: int
 ) -> tuple[harness.Measurement, harness.Measurement]:
-    """``repeat`` samples of ``a`` and ``b``, alternating (after one untimed run of each)."""
-    a(), b()
+    """``repeat`` samples of ``a`` and ``b``, alternating (after one untimed run of each),
+    each with its untimed run's result."""
+    ra, rb = a(), b()
     sa, sb = [], []
     for _ in range(repeat):
         sa.append(harness.sample(a)[0])
         sb.append(harness.sample(b)[0])
-    return harness.Measurement.of(sa), harness.Measurement.of(sb)
+    return harness.Measurement.of(sa, result=ra), harness.Measurement.of(sb, result=rb)
+
+
+def cost_parts(res: trajopt.Result) -> dict[str, Any]:
+    """What a run's time went to: its solver iterations (IPOPT's, or SCA's subproblems), its
+    stages, and the time of its grid start (the DP, or the search for a path that meets the
+    floors) [s]."""
+    stats = res.stats
+    return {
+        "iterations": res.iterations,
+        "stages": stats.get("n_stages", len(stats.get("stages", ()) or ())),
+        "start_s": stats.get("dp_time_s"),
+    }
+
+
+def _parts(con: dict[str, Any], free: dict[str, Any]) -> str:
+    """The constrained and free runs' iterations, and the constrained run's start time."""
+    if con["iterations"] is None:
+        return ""
+    start = "" if con["start_s"] is None else f", start {con['start_s']:.2f} s"
+    return f"  (it {con['iterations']}/{free['iterations']}{start})"
 
 
 def _outcome(res: trajopt.Result) -> str:
@@ -103,13 +124,14 @@ def main(argv: list[str] | None = None) -> int:
             fn = lambda prob=prob, name=name: trajopt.solve(prob, name)  # noqa: E731
             con, free = interleaved(fn, free_fn, repeat)
             ratio = con.ratio(free)
-            res = con.result if con.result is not None else fn()
+            res = con.result
+            parts = cost_parts(res), cost_parts(free.result)
             budget = name == "dp" and any(not isinstance(c, trajopt.NoFly) for c in cons)
             ok = con.median <= DP_BUDGET_TARGET_S if budget else ratio <= RATIO_TARGET
             print(
                 f"{name:6s} {case:15s} {harness.fmt_stats(con)}  free "
                 f"{harness.fmt_stats(free)}  {ratio:5.2f}x  "
-                f"{'ok' if ok else 'MISSED'}  {_outcome(res)}"
+                f"{'ok' if ok else 'MISSED'}  {_outcome(res)}{_parts(*parts)}"
             )
             records.append(
                 {
@@ -119,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                     "free": free,
                     "ratio": ratio,
                     "target_met": ok,
+                    "parts": {"constrained": parts[0], "free": parts[1]},
                 }
             )
     harness.write_json(args.json, {"environment": harness.environment(), "cases": records})
