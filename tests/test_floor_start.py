@@ -116,6 +116,6 @@ def test_a_run_from_the_floor_start_never_ends_without_a_trajectory(sc) -> None:
     assert res.ok and res.waypoints is not None, res.message
     assert res.status is not trajopt.Status.BELOW_REFERENCE
     assert all(kept_as_flown(sc, res, c) for c in cons)
+    assert res.stats["start"] == DP_FLOORS and res.stats["floor_shortfall"] <= 0
     start = trajopt.evaluate(sc, floor_start(problem).waypoints, "pf").objective
-    assert res.stats["start"] == DP_FLOORS
     assert res.objective >= start - TOL["objective_rel"] * abs(start)
