@@ -300,25 +300,25 @@ def fleet_section(idx: _Index, study: Study, config: SweepConfig, out_dir: Path
         md += ["Grid fields of this run: " + ", ".join(f"`{k}={val}`" for k, val in grid.items())
                + ".", ""]  # fmt: skip
     paths: list[Path] = []
-    fig = fleet_figure(vals, lines)
-    if fig is not None:
-        p = out_dir / f"{study.name}_uavs.png"
-        save_figure_atomic(fig, p)
-        _plt().close(fig)
-        paths.append(p)
-        md += [f"![J and capacity against U]({p.name})", ""]
+
+    def save(fig: Any, suffix: str, caption: str) -> None:
+        if fig is not None:
+            p = out_dir / f"{study.name}_{suffix}.png"
+            save_figure_atomic(fig, p)
+            _plt().close(fig)
+            paths.append(p)
+            md.extend([f"![{caption}]({p.name})", ""])
 
     def scenario_of(v: Variant) -> Any:
         return make_scenario(config.first_seed, "fixed", n_mbs=study.main_n_mbs,
                              n_ue=config.n_ue, **study.scenario_fields(v))  # fmt: skip
 
-    fig = fleet_trajectory_figure(vals, lines, config.first_seed, scenario_of)
-    if fig is not None:
-        p = out_dir / f"{study.name}_trajectories.png"
-        save_figure_atomic(fig, p)
-        _plt().close(fig)
-        paths.append(p)
-        md += [f"![trajectories]({p.name})", ""]
+    save(fleet_figure(vals, lines), "uavs", "J and capacity against U")
+    save(
+        fleet_trajectory_figure(vals, lines, config.first_seed, scenario_of),
+        "trajectories",
+        "trajectories",
+    )
     md += ["Median [q1, q3] over networks (runs with a trajectory / runs):", "",
            *_table(vals, lines), ""]  # fmt: skip
     reading = _reading(vals, lines)
