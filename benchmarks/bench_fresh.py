@@ -68,7 +68,7 @@ def fresh_seeds(draw: int, n: int) -> list[int]:
 
 
 # --------------------------------------------------------------------------- the pipelines
-def nlp_pipeline(sc: trajopt.Scenario) -> dict[str, Any]:
+def nlp_pipeline(sc: trajopt.Scenario, _reference: None) -> dict[str, Any]:
     elapsed, res = harness.sample(lambda: trajopt.solve(sc, "ipopt", OBJECTIVE, T))
     st = res.stats
     ref = st["dp_value"]
@@ -81,13 +81,18 @@ def nlp_pipeline(sc: trajopt.Scenario) -> dict[str, Any]:
     }
 
 
-def nlp_baseline(sc: trajopt.Scenario) -> dict[str, Any]:
+def nlp_baseline(sc: trajopt.Scenario, _reference: None) -> dict[str, Any]:
     out = bench_nlp.naive_solve(sc, unit=BASELINE_UNIT)
     return out | {"ms_per_iteration": 1e3 * out["solve_s"] / max(out["iterations"], 1)}
 
 
-def ocp_pipeline(sc: trajopt.Scenario) -> dict[str, Any]:
-    ref = trajopt.solve(sc, "dp", OBJECTIVE, T, smooth="bezier").evaluation.objective_continuous
+def dp_bezier(sc: trajopt.Scenario) -> trajopt.Result:
+    """The DP's Bezier curve: the OCP baseline's start and both OCP gains' reference."""
+    return trajopt.solve(sc, "dp", OBJECTIVE, T, smooth="bezier")
+
+
+def ocp_pipeline(sc: trajopt.Scenario, bezier: trajopt.Result) -> dict[str, Any]:
+    ref = bezier.evaluation.objective_continuous
     elapsed, res = harness.sample(lambda: trajopt.solve(sc, "ocp", OBJECTIVE, T))
     jc = res.evaluation.objective_continuous
     return {
@@ -101,31 +106,37 @@ def ocp_pipeline(sc: trajopt.Scenario) -> dict[str, Any]:
     }
 
 
-def ocp_baseline(sc: trajopt.Scenario) -> dict[str, Any]:
-    dp = trajopt.solve(sc, "dp", OBJECTIVE, T, smooth="bezier")
-    ref = dp.evaluation.objective_continuous
-    out = bench_ocp.naive_ocp(sc, dp.trajectory, beta=BASELINE_BETA)
+def ocp_baseline(sc: trajopt.Scenario, bezier: trajopt.Result) -> dict[str, Any]:
+    ref = bezier.evaluation.objective_continuous
+    out = bench_ocp.naive_ocp(sc, bezier.trajectory, beta=BASELINE_BETA)
     gain = (out["objective_continuous"] - ref) / abs(ref)
     return out | {"gain": gain, "within": all(out["within"].values())}
 
 
-PAIRS = {"nlp": (nlp_pipeline, nlp_baseline), "ocp": (ocp_pipeline, ocp_baseline)}
+#: Per kind: what both sides share on a network (computed once, untimed), the pipeline, the
+#: baseline.
+PAIRS = {
+    "nlp": (lambda sc: None, nlp_pipeline, nlp_baseline),
+    "ocp": (dp_bezier, ocp_pipeline, ocp_baseline),
+}
 
 
 # --------------------------------------------------------------------------- the report
 def run(kind: str, seeds: list[int]) -> list[dict[str, Any]]:
     """Every network once through the pipeline and its baseline, the order alternating."""
-    pipeline, baseline = PAIRS[kind]
+    shared, pipeline, baseline = PAIRS[kind]
     warm = trajopt.make_scenario(WARMUP_SEED)
-    pipeline(warm)
-    baseline(warm)
+    reference = shared(warm)
+    pipeline(warm, reference)
+    baseline(warm, reference)
     rows = []
     for i, seed in enumerate(seeds):
         sc = trajopt.make_scenario(seed)
+        reference = shared(sc)
         calls = [("pipeline", pipeline), ("baseline", baseline)]
         row: dict[str, Any] = {"seed": seed}
         for name, fn in calls if i % 2 == 0 else calls[::-1]:
-            row[name] = fn(sc)
+            row[name] = fn(sc, reference)
         row["ratio"] = row["pipeline"]["time_s"] / row["baseline"]["time_s"]
         rows.append(row)
         _print_row(kind, row)
