@@ -18,8 +18,7 @@ from tolerances import TOL
 import trajopt
 from trajopt.formulations.fleet_soft import fleet_link
 from trajopt.formulations.soft_links import direct_link
-from trajopt.methods.continuation import StageResult
-from trajopt.methods.fleet_nlp import keep_start
+from trajopt.methods.continuation import StageResult, keep_start
 from trajopt.methods.starts import Start
 from trajopt.status import Status
 

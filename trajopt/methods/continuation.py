@@ -13,13 +13,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.methods.steps import below
 from trajopt.status import SOLUTION_PRESENT, Status
+
+if TYPE_CHECKING:
+    from trajopt.methods.starts import Start
 
 __all__ = [
     "FEASIBILITY_TOL",
@@ -30,6 +33,7 @@ __all__ = [
     "StageResult",
     "failed_status",
     "is_below",
+    "keep_start",
     "run_continuation",
     "stage_tolerances",
 ]
@@ -157,6 +161,22 @@ def _best(stages: Sequence[StageResult]) -> StageResult | None:
 def is_below(best: StageResult | None, reference: float | None) -> bool:
     """Whether ``best`` (exact) is below ``reference`` beyond rounding."""
     return best is not None and below(best.exact, reference)
+
+
+def keep_start(
+    start: Start, best: StageResult | None, what: str
+) -> tuple[Status, str, NDArray[np.float64] | None, str] | None:
+    """``(status, raw, waypoints, message)`` of the start itself when ``best`` ends below it
+    (or nothing usable came out) and it keeps the limits: never below the start. None when
+    ``best`` stands."""
+    if start.reference is None or not (best is None or is_below(best, start.reference)):
+        return None
+    got = "no usable stage" if best is None else f"the best stage (J = {best.exact:.10g})"
+    message = (
+        f"{what}: {got} ended below the start {start.name!r} (J = {start.reference:.10g}); "
+        "the start is returned"
+    )
+    return Status.FEASIBLE, "kept-start", start.waypoints, message
 
 
 def stage_tolerances(

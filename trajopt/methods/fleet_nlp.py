@@ -28,7 +28,7 @@ from trajopt.methods.continuation import (
     Continuation,
     StageResult,
     failed_status,
-    is_below,
+    keep_start,
     run_continuation,
 )
 from trajopt.methods.fleet_start import resolve_fleet_start
@@ -54,7 +54,7 @@ from trajopt.solvers import get_nlp_solver
 from trajopt.solvers.nlpsol import check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
-__all__ = ["fleet_stage_verdict", "keep_start", "run_ipopt_fleet"]
+__all__ = ["fleet_stage_verdict", "run_ipopt_fleet"]
 
 
 def fleet_stage_verdict(problem: Problem, wp: NDArray[np.float64]) -> tuple[float, list[str]]:
@@ -103,22 +103,6 @@ class _Stages:
             violation=violation(self.problem.scenario, out.x, out.g, tr.bounds()), start=start,
             stats={"constraints_broken": bad}, constraints_ok=not bad,
         )  # fmt: skip
-
-
-def keep_start(
-    start: Start, best: StageResult | None, what: str
-) -> tuple[Status, str, NDArray[np.float64] | None, str] | None:
-    """``(status, raw, waypoints, message)`` of the start itself when ``best`` ends below it
-    (or nothing usable came out) and it keeps the limits: never below the start. None when
-    ``best`` stands."""
-    if start.reference is None or not (best is None or is_below(best, start.reference)):
-        return None
-    got = "no usable stage" if best is None else f"the best stage (J = {best.exact:.10g})"
-    message = (
-        f"{what}: {got} ended below the start {start.name!r} (J = {start.reference:.10g}); "
-        "the start is returned"
-    )
-    return Status.FEASIBLE, "kept-start", start.waypoints, message
 
 
 def _verdict(

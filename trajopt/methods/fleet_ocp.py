@@ -13,7 +13,7 @@ by the one-UAV OCP's steps (``docs/ocp.md``, *Several UAVs*).
    every side constraint hold as flown;
 3. never below the start on the exact ``J``: when no stage ends at or above a start that
    keeps the separation and the limits, the start itself is returned
-   (:func:`~trajopt.methods.fleet_nlp.keep_start`, :attr:`Status.FEASIBLE`).
+   (:func:`~trajopt.methods.continuation.keep_start`, :attr:`Status.FEASIBLE`).
 """
 
 from __future__ import annotations
@@ -29,8 +29,13 @@ from trajopt.errors import TrajoptError
 from trajopt.formulations.ocp import OCPProgramme
 from trajopt.formulations.ocp.fleet import FleetOCPProgramme, build_fleet
 from trajopt.formulations.smoothing import TAU_SCALE
-from trajopt.methods.continuation import Continuation, StageResult, failed_status, run_continuation
-from trajopt.methods.fleet_nlp import keep_start
+from trajopt.methods.continuation import (
+    Continuation,
+    StageResult,
+    failed_status,
+    keep_start,
+    run_continuation,
+)
 from trajopt.methods.fleet_start import resolve_fleet_start
 from trajopt.methods.ocp_flight import (
     clip_controls,

@@ -66,11 +66,11 @@ from trajopt.methods.continuation import (
     StageResult,
     failed_status,
     is_below,
+    keep_start,
     run_continuation,
 )
 from trajopt.methods.dp import run_dp
 from trajopt.methods.dp_start import dp_start
-from trajopt.methods.fleet_nlp import keep_start
 from trajopt.methods.floor_start import DP_FLOORS, FloorStart, floor_start, without_floors
 from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
