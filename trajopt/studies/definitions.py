@@ -24,6 +24,7 @@ from types import MappingProxyType
 from typing import Any
 
 from trajopt.errors import TrajoptError, lookup
+from trajopt.studies import city
 from trajopt.studies.fleet import FLEET_SQUARE, perimeter_fleet
 
 __all__ = [
@@ -88,8 +89,9 @@ STUDY_BOUND_SETTINGS: dict[str, Any] = {"cell": 10.0}
 
 
 #: What a study sweeps: the mission duration T over the sweep's T grid (the paper's
-#: figures), or the fleet size U (one variant per U, every run at ``t_main``).
-AXES: tuple[str, ...] = ("T", "uavs")
+#: figures), the fleet size U (one variant per U, every run at ``t_main``), or nothing but
+#: the networks (its variants side by side on each, every run at ``t_main``).
+AXES: tuple[str, ...] = ("T", "uavs", "networks")
 
 
 def _frozen(mapping: Mapping[str, Any] | None) -> Mapping[str, Any]:
@@ -166,6 +168,11 @@ class Study:
     default : bool
         Whether a sweep that names no study runs it (:data:`DEFAULT_STUDIES`); the others
         run when named (``trajopt reproduce --studies NAME``).
+    n_ue, quick_n_ue : int or None
+        UEs per network of a full and of a quick run (None: the sweep's ``n_ue``).
+    t_main : float or None [s]
+        The one mission duration of a study over another axis than T (None: the sweep's
+        ``t_main``).
     """
 
     name: str
@@ -183,6 +190,9 @@ class Study:
     extra_methods: tuple[str, ...] | None = None
     quick_variants: tuple[Variant, ...] | None = None
     default: bool = True
+    n_ue: int | None = None
+    quick_n_ue: int | None = None
+    t_main: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "base", _frozen(self.base))
@@ -211,9 +221,21 @@ class Study:
         return tuple(grid)
 
     def run_grid(self, grid: tuple[float, ...], t_main: float, quick: bool) -> tuple[float, ...]:
-        """The mission durations this study runs: :meth:`t_grid`, or ``(t_main,)`` for a
-        study over the fleet size."""
-        return (float(t_main),) if self.axis == "uavs" else self.t_grid(grid, quick)
+        """The mission durations this study runs: :meth:`t_grid`, or ``(t_main,)`` (its own,
+        :meth:`main_t`) for a study over another axis."""
+        if self.axis == "T":
+            return self.t_grid(grid, quick)
+        return (self.main_t(t_main),)
+
+    def main_t(self, t_main: float) -> float:
+        """The duration [s] of the trajectory panel and of the extra methods: the study's own
+        (over another axis than T), else the sweep's ``t_main``."""
+        return float(t_main if self.t_main is None or self.axis == "T" else self.t_main)
+
+    def run_n_ue(self, n_ue: int, quick: bool) -> int:
+        """The UEs per network of a run: the study's own, else the sweep's ``n_ue``."""
+        own = self.quick_n_ue if quick else self.n_ue
+        return int(n_ue if own is None else own)
 
     def run_variants(self, quick: bool) -> tuple[Variant, ...]:
         """The variants of a run: :attr:`quick_variants` in a quick one (when given)."""
@@ -365,10 +387,45 @@ _FLEET = Study(
     "from them",
 )
 
+_CITY = Study(
+    name="city",
+    title="A city district: the DP against its Bezier smoothing on 5 km x 5 km networks",
+    paper_figure="(none: beyond the paper, the city preset)",
+    variants=(
+        Variant("dp", "PF rate (DP)", method="dp", scenario=city.CITY_FIELDS),
+        Variant("bezier", "Smooth PF (Bezier)", method="dp+bezier", scenario=city.CITY_FIELDS),
+    ),
+    quick_variants=(
+        Variant("dp", "PF rate (DP)", method="dp", scenario=city.QUICK_CITY_FIELDS),
+        Variant(
+            "bezier", "Smooth PF (Bezier)", method="dp+bezier", scenario=city.QUICK_CITY_FIELDS
+        ),
+    ),
+    n_mbs=(city.CITY_N_MBS,),
+    main_n_mbs=city.CITY_N_MBS,
+    n_ue=city.CITY_N_UE,
+    quick_n_ue=city.QUICK_CITY_N_UE,
+    t_main=city.CITY_T,
+    axis="networks",
+    extra_methods=(),
+    default=False,
+    question=city.CITY_QUESTION,
+)
+
 #: The studies, by name, in report order.
 STUDIES: dict[str, Study] = {
     s.name: s
-    for s in (_SCHED, _BEZIER, _PATHLOSS, _BACKHAUL, _BACKHAUL_PL, _ANTENNA, _SATURATION, _FLEET)
+    for s in (
+        _SCHED,
+        _BEZIER,
+        _PATHLOSS,
+        _BACKHAUL,
+        _BACKHAUL_PL,
+        _ANTENNA,
+        _SATURATION,
+        _FLEET,
+        _CITY,
+    )
 }
 #: The studies a sweep runs when it names none: the paper's (``fleet-size`` takes minutes per
 #: network and runs when named).

@@ -26,7 +26,9 @@ task per physics variant and objective, so that its smooth solves (``ipopt-warm`
 the progress, and what a kill loses, stay at about a second). Tasks are submitted longest
 first (``client.map(run_chunk, ..., pure=False)``) and collected with ``as_completed``;
 each row is cached as soon as its task's result arrives, so a killed sweep loses only the
-tasks that were running. A progress bar goes to stderr.
+tasks that were running. A row that its worker refused (its request's estimate exceeds the
+worker's memory or the time limit: :func:`~trajopt.studies.tasks.refusal`) is recorded,
+not cached. A progress bar goes to stderr.
 
 Tasks, specs and the worker are in :mod:`trajopt.studies.tasks`, the table
 (``runs.csv``, ``runs.json``) in :mod:`trajopt.studies.table`; their public names are
@@ -47,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from trajopt.compare.comparison import REFUSED
 from trajopt.errors import TrajoptError
 from trajopt.studies import cache
 from trajopt.studies.cache import CACHE_FORMAT, SweepLockedError, code_version, task_key
@@ -408,7 +411,8 @@ def _collect(
                         "ok": False,
                         "error": f"the worker's row is not its spec's ({misfit}): not cached",
                     }
-                elif cacheable:
+                elif cacheable and row.get("status") != REFUSED:
+                    # a refusal is of the worker that judged it: a larger one runs the spec
                     cache.write_entry(cache_dir, k, plan.specs[k], row, version)
                 plan.results[k] = row
                 n_done += 1

@@ -66,7 +66,8 @@ COLUMN_DOCS: dict[str, str] = {
     "seed": "network seed, `make_scenario(seed, 'fixed', n_mbs=.., n_ue=..)`",
     "settings": "Scenario fields set by the variant, `key=value;...` (JSON values)",
     "status": "solver status (`optimal`...), `error` (the task raised; see `error`), "
-    "`unavailable` (method not registered: not run)",
+    "`unavailable` (method not registered: not run), `refused` (its estimate does not fit "
+    "its worker: not run, not cached)",
     "ok": "whether a trajectory came back",
     "objective": "discrete J (docs/model.md), recomputed from the waypoints",
     "objective_continuous": "J of the trajectory as flown, sampled every 1 s, on J's scale",
@@ -79,6 +80,10 @@ COLUMN_DOCS: dict[str, str] = {
     "problem, rewards and (for the first group on a worker) scenario and rate map they share",
     "wall_time_s": "the run on its worker [s]; for those DP rows, its own smoothing and "
     "evaluation plus its shares of the two above (the column sums to the worker time)",
+    "cpu_time_s": "CPU time of the worker process over the run [s] (all its threads), shared "
+    "among those DP rows as `wall_time_s` is",
+    "peak_memory_mb": "peak resident memory of the worker process when the run ended [MiB]",
+    "worker": "address of the Dask worker that ran it (empty outside a worker)",
     "error": "error text (exception or solver message)",
     "key": "cache key: sha256 of the computation and the code version",
 }

@@ -53,6 +53,11 @@ build_time_s   time to build the formulation [s]; for the DP rows, an equal shar
 wall_time_s    the task on its worker: scenario, solve, evaluation [s]; for the DP rows,
                the row's own smoothing and evaluation plus its shares of the two above, so
                that the column still sums to the worker time spent
+cpu_time_s     the CPU time of the worker process over the run [s] (every thread: the
+               rate map's two), shared among the DP rows as ``wall_time_s`` is
+peak_memory_mb the worker process's peak resident memory when the run ended [MiB]
+               (``getrusage``'s ``ru_maxrss``: the most any run on that process needed)
+worker         the Dask worker that ran it (its address; empty outside a worker)
 error          the error text (exception type and message, or the solver's message)
 key            the cache key (sha256 hex)
 ============== ==========================================================================
@@ -73,6 +78,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.api import solve
+from trajopt.compare.comparison import REFUSED
 from trajopt.errors import TrajoptError
 from trajopt.formulations.grid import GridProblem
 from trajopt.model.channel import Channel, channel_for
@@ -93,6 +99,12 @@ from trajopt.studies.definitions import (
 )
 from trajopt.util.caches import build_cache, cached
 from trajopt.util.io import jsonable
+from trajopt.util.limits import (
+    MemoryLimitError,
+    TimeLimitError,
+    check_request,
+    memory_limit_bytes,
+)
 from trajopt.util.lru import BuildCache
 
 __all__ = [
@@ -135,11 +147,21 @@ COLUMNS: tuple[str, ...] = (
     "solve_time_s",
     "build_time_s",
     "wall_time_s",
+    "cpu_time_s",
+    "peak_memory_mb",
+    "worker",
     "error",
     "key",
 )
-#: Columns that depend on the machine's speed, not on the numbers.
-TIMING_COLUMNS: tuple[str, ...] = ("solve_time_s", "build_time_s", "wall_time_s")
+#: Columns that depend on the machine (its speed, its workers), not on the numbers.
+TIMING_COLUMNS: tuple[str, ...] = (
+    "solve_time_s",
+    "build_time_s",
+    "wall_time_s",
+    "cpu_time_s",
+    "peak_memory_mb",
+    "worker",
+)
 _ERROR_CHARS = 400
 
 
@@ -311,15 +333,18 @@ class Task:
 
 
 def build_tasks(config: SweepConfig) -> list[Task]:
-    """Every task of ``config``: each variant over the T grid (``t_main`` alone for a study over
-    the fleet size), network sizes and seeds, plus the extra methods at ``t_main`` on the
-    variants that take them (the study's own, else :attr:`SweepConfig.extra_methods`)."""
+    """Every task of ``config``: each variant over the T grid (``t_main`` alone, the study's
+    own if it has one, for a study over another axis), network sizes and seeds (the study's
+    UEs per network if it has them), plus the extra methods at ``t_main`` on the variants
+    that take them (the study's own, else :attr:`SweepConfig.extra_methods`)."""
     tasks: list[Task] = []
     n_extra = config.networks if config.extra_networks is None else config.extra_networks
     extra_seeds = config.seeds[: min(n_extra, config.networks)]
     for sname in config.studies:
         study = get_study(sname)
         grid = study.run_grid(config.t_grid, config.t_main, config.quick)
+        t_main = study.main_t(config.t_main)
+        n_ue = study.run_n_ue(config.n_ue, config.quick)
         for v in study.run_variants(config.quick):
             fields = tuple(sorted(study.scenario_fields(v).items()))
             for n_mbs in study.n_mbs:
@@ -332,14 +357,14 @@ def build_tasks(config: SweepConfig) -> list[Task]:
                                 v.method,
                                 v.objective,
                                 n_mbs,
-                                config.n_ue,
+                                n_ue,
                                 T,
                                 seed,
                                 fields,
                             )
                         )
                 main = study.extras and v.extra and n_mbs == study.main_n_mbs
-                if not main or config.t_main not in grid:
+                if not main or t_main not in grid:
                     continue
                 for m in study.extras_of(config.extra_methods):
                     if m == v.method:
@@ -347,8 +372,8 @@ def build_tasks(config: SweepConfig) -> list[Task]:
                     for seed in extra_seeds:
                         tasks.append(
                             Task(
-                                sname, v.name, m, v.objective, n_mbs, config.n_ue,
-                                config.t_main, seed, fields,
+                                sname, v.name, m, v.objective, n_mbs, n_ue,
+                                t_main, seed, fields,
                             )
                         )  # fmt: skip
     return tasks
@@ -375,6 +400,9 @@ def _empty_row(spec: dict[str, Any]) -> dict[str, Any]:
         "solve_time_s": None,
         "build_time_s": None,
         "wall_time_s": None,
+        "cpu_time_s": None,
+        "peak_memory_mb": None,
+        "worker": _worker_address(),
         "error": "",
         "waypoints": None,
         "traceback": "",
@@ -382,8 +410,9 @@ def _empty_row(spec: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-#: The statuses a row may carry: a solve's, or ``error`` (the task raised).
-_ROW_STATUSES: frozenset[str] = frozenset({*map(str, Status), "error"})
+#: The statuses a row may carry: a solve's, ``error`` (the task raised), or ``refused``
+#: (its request's estimate does not fit its worker: :func:`refusal`).
+_ROW_STATUSES: frozenset[str] = frozenset({*map(str, Status), "error", REFUSED})
 
 
 def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str | None:
@@ -481,14 +510,13 @@ def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any
     from trajopt.compare.presets import COMPARE_METHODS
     from trajopt.errors import lookup
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     row = _empty_row(spec)
     try:
         sc = _make_scenario(spec) if scenario is None else scenario
         if spec["method"] == BOUND_ROW:
             _bound_row(row, sc, spec)
-            row["wall_time_s"] = time.perf_counter() - t0
-            return jsonable(row)
+            return jsonable(_timed(row, t0, c0))
         row_method = lookup(COMPARE_METHODS, spec["method"], "comparison method")
         res = solve(sc, row_method.method, spec["objective"], spec["T"], **dict(row_method.options))
         ev = res.evaluation
@@ -506,8 +534,72 @@ def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any
     except Exception as exc:  # a failing task is a row, never the end of the sweep
         row.update(status="error", ok=False, error=error_text(exc))
         row["traceback"] = traceback.format_exc()[-4000:]
+    return jsonable(_timed(row, t0, c0))
+
+
+def _timed(row: dict[str, Any], t0: float, c0: float) -> dict[str, Any]:
+    """``row`` with its wall and CPU time since ``t0`` and ``c0`` (``perf_counter``,
+    ``process_time``) and the process's peak memory."""
     row["wall_time_s"] = time.perf_counter() - t0
-    return jsonable(row)
+    row["cpu_time_s"] = time.process_time() - c0
+    row["peak_memory_mb"] = _peak_memory_mb()
+    return row
+
+
+def _peak_memory_mb() -> float | None:
+    """The peak resident memory of this process [MiB] (None where ``resource`` is missing)."""
+    try:
+        import resource
+    except ImportError:  # not POSIX
+        return None
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    return float(peak) / 1024.0
+
+
+def _worker() -> Any:
+    """The Dask worker running this task, or None (outside a worker, or without Dask)."""
+    try:
+        from distributed import get_worker
+
+        return get_worker()
+    except (ImportError, ValueError):
+        return None
+
+
+def _worker_address() -> str:
+    w = _worker()
+    return "" if w is None else str(w.address)
+
+
+def refusal(spec: dict[str, Any], scenario: Scenario) -> str | None:
+    """Why this worker does not run ``spec`` on ``scenario``; None when it fits.
+
+    The request's estimate (:func:`trajopt.util.limits.check_request`) against the request
+    limits, the memory one lowered to this Dask worker's own memory limit (a
+    ``LocalCluster`` gives each worker its share of the machine): a run that would not fit
+    is refused before anything is allocated, a row with status ``refused`` and this text,
+    never a worker killed by its nanny. Specs that are no comparison row (the bound) or
+    whose request is bad input are left to :func:`run_task`, which reports them.
+    """
+    from trajopt.compare.presets import COMPARE_METHODS
+
+    row_method = COMPARE_METHODS.get(spec.get("method"))
+    if row_method is None:
+        return None
+    limit = memory_limit_bytes()
+    w = _worker()
+    own = getattr(getattr(w, "memory_manager", None), "memory_limit", None)
+    if own:
+        limit = min(limit, float(own))
+    try:
+        check_request(scenario, spec["T"], row_method.method, dict(row_method.options),
+                      limit_gb=limit / float(1 << 30))  # fmt: skip
+    except (MemoryLimitError, TimeLimitError) as exc:
+        where = f" by worker {w.address} ({float(own) / (1 << 30):.3g} GiB)" if own else ""
+        return f"refused{where}: {exc}"
+    except (TrajoptError, KeyError, TypeError, ValueError):
+        return None
+    return None
 
 
 def _metrics(ev: Any) -> dict[str, float]:
@@ -658,7 +750,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
     if not specs:
         return []
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     first = specs[0]
     objective = first["objective"]
     if any(physics_key(s) != physics_key(first) or s["objective"] != objective for s in specs):
@@ -675,13 +767,14 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     gp = physics.grid_problem(objective, max(p.n_steps for p in problems))
     t1 = time.perf_counter()
     sols = bellman_horizons(gp, [p.n_steps for p in problems])
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     n = len(specs)
     build_share, solve_share = (t1 - t0) / n, (t2 - t1) / n
+    cpu_share = (c2 - c0) / n
     rows = []
     memo = RateMemo(physics.channel)  # the rows fly the same grid paths
     for spec, problem, smoother in zip(specs, problems, smoothers, strict=True):
-        t_row = time.perf_counter()
+        t_row, c_row = time.perf_counter(), time.process_time()
         # What trajopt.solve does with the DP's Solution: smooth, then evaluate exactly.
         waypoints = sols[problem.n_steps].waypoints
         target: Any = waypoints
@@ -702,7 +795,7 @@ def run_dp_group(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         # time): tolist gives the same floats as run_task's float(x).
         wp = np.asarray(waypoints, dtype=float)
         row["waypoints"] = wp.tolist() if np.isfinite(wp).all() else jsonable(wp.tolist())
-        row["wall_time_s"] = time.perf_counter() - t_row + build_share + solve_share
+        _timed(row, t_row - build_share - solve_share, c_row - cpu_share)
         rows.append(row)
     return rows
 
@@ -714,11 +807,16 @@ def run_chunk(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     by physics variant and objective, each group run by :func:`run_dp_group` (one
     recursion for every T); a group that raises is run spec by spec through
     :func:`run_task` instead, which turns the failure into its rows. The other specs run
-    :func:`trajopt.solve` on the shared scenario of :func:`physics_for`.
+    :func:`trajopt.solve` on the shared scenario of :func:`physics_for`. First, every spec
+    whose request would not fit this worker (:func:`refusal`) gets its ``refused`` row.
     """
     rows: list[dict[str, Any] | None] = [None] * len(specs)
+    for i, spec in enumerate(specs):
+        rows[i] = _refused_row(spec)
     groups: dict[tuple[str, str], list[int]] = {}
     for i, spec in enumerate(specs):
+        if rows[i] is not None:
+            continue
         try:
             plain_dp = dp_smoothing(spec)[0]
         except Exception:  # a malformed spec: run_task says what is wrong with it
@@ -743,3 +841,16 @@ def run_chunk(specs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 physics = None
             rows[i] = run_task(spec) if physics is None else _solve_row(spec, physics.scenario)
     return [r for r in rows if r is not None]
+
+
+def _refused_row(spec: dict[str, Any]) -> dict[str, Any] | None:
+    """The ``refused`` row of ``spec`` if its request does not fit this worker, else None."""
+    try:
+        why = refusal(spec, physics_for(spec).scenario)
+    except Exception:  # a bad variant: run_task makes its error row
+        return None
+    if why is None:
+        return None
+    row = _empty_row(spec)
+    row.update(status=REFUSED, ok=False, error=why[:_ERROR_CHARS])
+    return jsonable(row)

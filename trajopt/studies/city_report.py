@@ -1,0 +1,178 @@
+r"""The report of the city study (``axis = "networks"``): its results and what it cost.
+
+Every number comes from the sweep's rows (``runs.csv``). The study runs its variants (the DP
+and its Bezier smoothing) on each of its networks at one ``T``; the section gives
+
+* per variant, over the networks: the runs with a trajectory, the mean and 95% t-interval
+  of ``J`` (the ``objective`` column, the discrete metric), of ``J`` as flown
+  (``objective_continuous``), of the per-UE capacity and of the least per-UE capacity;
+* the paired difference of the smoothing against the DP on the same networks,
+  ``J_bezier - J_dp`` and ``c_bezier - c_dp``, with its t-interval and how many networks
+  it is positive on;
+* **the cost**: per variant, the median and the maximum over its runs of the wall time and
+  the CPU time on the worker (``wall_time_s``, ``cpu_time_s``; the two DP rows of a network
+  share one rate map and one backward recursion, each carrying half of it); per network the
+  same of the sum over its runs; the peak resident memory of the worker processes
+  (``peak_memory_mb``); the number of Dask workers whose rows the table holds (distinct
+  ``worker`` addresses: a resumed sweep on a new ``LocalCluster`` counts its workers anew);
+  and the sweep's work in all, the sum of the runs' wall times, over those workers;
+* the runs without a trajectory (``refused`` by their worker's memory, or failed).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from trajopt.studies.definitions import Study, Variant
+from trajopt.studies.engine import SweepConfig
+from trajopt.studies.fleet_report import spread
+from trajopt.studies.report import AXIS_SECTIONS, _Index, mean_ci, paired_ci
+
+__all__ = ["city_section", "cost_lines"]
+
+#: The result columns of the table: (column, heading, format).
+_RESULTS: tuple[tuple[str, str, str], ...] = (
+    ("objective", "J", ".2f"),
+    ("objective_continuous", "J as flown", ".2f"),
+    ("capacity", "capacity [bps/Hz]", ".5f"),
+    ("capacity_min", "least per-UE capacity [bps/Hz]", ".5f"),
+)
+
+
+def _runs(idx: _Index, study: Study, v: Variant, T: float) -> dict[int, dict[str, Any]]:
+    return idx.by.get((study.name, v.name, v.method, study.main_n_mbs, T), {})
+
+
+def _seconds(values: Sequence[float]) -> str:
+    s = spread(values)
+    return "-" if s.n == 0 else f"{s.median:.2f} / {s.hi:.2f}"
+
+
+def cost_lines(rows: Sequence[dict[str, Any]], labels: dict[str, str]) -> list[str]:
+    """The cost table and sentences of ``rows`` (runs of one study), ``labels`` naming each
+    method: per method and per network, median / max wall and CPU time [s]; peak memory;
+    workers."""
+    timed = [r for r in rows if r.get("wall_time_s") is not None]
+    if not timed:
+        return ["No run has its time recorded yet."]
+    out = [
+        "| runs of | runs | wall [s] median / max | CPU [s] median / max | peak memory [MiB] |",
+        "|---|---|---|---|---|",
+    ]
+
+    def line(what: str, group: Sequence[dict[str, Any]], wall: list[float], cpu: list[float]
+             ) -> str:  # fmt: skip
+        peaks = [float(r["peak_memory_mb"]) for r in group if r.get("peak_memory_mb") is not None]
+        peak = f"{max(peaks):.0f}" if peaks else "-"
+        return f"| {what} | {len(wall)} | {_seconds(wall)} | {_seconds(cpu)} | {peak} |"
+
+    for method, label in labels.items():
+        group = [r for r in timed if r["method"] == method]
+        if group:
+            wall = [float(r["wall_time_s"]) for r in group]
+            cpu = [float(r["cpu_time_s"]) for r in group if r.get("cpu_time_s") is not None]
+            out.append(line(f"{label} (`{method}`)", group, wall, cpu))
+    by_net: dict[int, list[dict[str, Any]]] = {}
+    for r in timed:
+        by_net.setdefault(int(r["seed"]), []).append(r)
+    wall = [sum(float(r["wall_time_s"]) for r in g) for g in by_net.values()]
+    cpu = [sum(float(r["cpu_time_s"] or 0.0) for r in g) for g in by_net.values()]
+    out.append(line("a network (its runs summed)", timed, wall, cpu))
+    workers = sorted({str(r["worker"]) for r in timed if r.get("worker")})
+    total = sum(float(r["wall_time_s"]) for r in timed)
+    n_w = max(1, len(workers))
+    out += [
+        "",
+        f"- Workers: the rows were computed by {len(workers)} Dask worker(s)"
+        + (f" ({', '.join(f'`{w}`' for w in workers)})" if workers else " (none: in-process)")
+        + f"; {len(by_net)} network(s) timed, {total:.1f} s of worker time in all "
+        f"({total / len(by_net):.1f} s a network), {total / n_w:.1f} s a worker.",
+    ]
+    return out
+
+
+def _results(idx: _Index, study: Study, variants: Sequence[Variant], T: float) -> list[str]:
+    head = " | ".join(h for _, h, _ in _RESULTS)
+    out = [f"| variant | ok / runs | {head} |", "|---|---|" + "---|" * len(_RESULTS)]
+    for v in variants:
+        runs = _runs(idx, study, v, T)
+        ok = sum(bool(r["ok"]) for r in runs.values())
+        key = (study.name, v.name, v.method, study.main_n_mbs, T)
+        cells = [mean_ci(idx.values(key, c).values()).fmt(f) for c, _, f in _RESULTS]
+        out.append(f"| {v.label} (`{v.method}`) | {ok} / {len(runs)} | " + " | ".join(cells) + " |")
+    return out
+
+
+def _paired(idx: _Index, study: Study, variants: Sequence[Variant], T: float) -> list[str]:
+    """Sentences: each variant after the first against the first, paired on networks."""
+    if len(variants) < 2:
+        return []
+    base, out = variants[0], []
+    for v in variants[1:]:
+        for column, what, f in _RESULTS[:3]:
+            mine = idx.values((study.name, v.name, v.method, study.main_n_mbs, T), column)
+            ref = idx.values((study.name, base.name, base.method, study.main_n_mbs, T), column)
+            common = sorted(set(mine) & set(ref))
+            if not common:
+                continue
+            d = paired_ci(mine, ref)
+            above = sum(mine[s] > ref[s] for s in common)
+            sure = (
+                "no interval (one network)"
+                if not math.isfinite(d.lo)
+                else ("excludes 0" if d.excludes_zero() else "includes 0")
+            )
+            out.append(
+                f"{v.label} - {base.label}, {what}: {d.fmt('+' + f)} ({sure}); higher on "
+                f"{above} of {len(common)} network(s)"
+            )
+    return out
+
+
+def _failures(idx: _Index, study: Study, variants: Sequence[Variant], T: float) -> list[str]:
+    out = []
+    for v in variants:
+        bad: dict[str, list[dict[str, Any]]] = {}
+        for r in _runs(idx, study, v, T).values():
+            if not r["ok"]:
+                bad.setdefault(str(r["status"]), []).append(r)
+        for status, rs in sorted(bad.items()):
+            why = (rs[0].get("error") or "").replace("|", "/")[:300]
+            out.append(f"{v.label}: {len(rs)} run(s) {status}" + (f": {why}" if why else ""))
+    return out
+
+
+def city_section(idx: _Index, study: Study, config: SweepConfig, out_dir: Path
+                 ) -> tuple[list[str], list[Path]]:  # fmt: skip
+    """The report's section of the city study: its markdown lines (no figures)."""
+    variants = study.run_variants(config.quick)
+    T = study.main_t(config.t_main)
+    n_ue = study.run_n_ue(config.n_ue, config.quick)
+    fields = study.scenario_fields(variants[0])
+    md = [
+        f"Every network: `make_scenario(seed, 'fixed', n_mbs={study.main_n_mbs}, "
+        f"n_ue={n_ue}, ...)` with "
+        + ", ".join(f"`{k}={val}`" for k, val in sorted(fields.items()))
+        + f"; T = {T:g} s, objective `{variants[0].objective}`; {config.networks} network(s) "
+        f"(seeds {config.seeds[0]}..{config.seeds[-1]})"
+        + (", the quick form" if config.quick else "")
+        + ".",
+        "",
+        "Results, mean [95% t-interval] over the networks with a trajectory:",
+        "",
+        *_results(idx, study, variants, T),
+        "",
+    ]
+    reading = _paired(idx, study, variants, T) + _failures(idx, study, variants, T)
+    if reading:
+        md += ["Paired on the same networks (and runs without a trajectory):", ""]
+        md += [f"- {s}" for s in reading] + [""]
+    rows = [r for v in variants for r in _runs(idx, study, v, T).values()]
+    md += ["Cost on the workers:", "", *cost_lines(rows, {v.method: v.label for v in variants})]
+    return [*md, ""], []
+
+
+AXIS_SECTIONS["networks"] = city_section
