@@ -42,8 +42,21 @@ _RESULTS: tuple[tuple[str, str, str], ...] = (
 )
 
 
-def _runs(idx: _Index, study: Study, v: Variant, T: float) -> dict[int, dict[str, Any]]:
-    return idx.by.get((study.name, v.name, v.method, study.main_n_mbs, T), {})
+#: One line of the tables: its label, the variant and the method of its runs.
+_Line = tuple[str, Variant, str]
+
+
+def _lines(idx: _Index, study: Study, variants: Sequence[Variant], T: float) -> list[_Line]:
+    """Each variant's own runs, then each extra row that ran (on the first variant)."""
+    out = [(f"{v.label} (`{v.method}`)", v, v.method) for v in variants]
+    for m in dict.fromkeys(study.extra_methods or ()):
+        if idx.by.get((study.name, variants[0].name, m, study.main_n_mbs, T)):
+            out.append((f"`{m}` (extra row)", variants[0], m))
+    return out
+
+
+def _runs(idx: _Index, study: Study, line: _Line, T: float) -> dict[int, dict[str, Any]]:
+    return idx.by.get((study.name, line[1].name, line[2], study.main_n_mbs, T), {})
 
 
 def _seconds(values: Sequence[float]) -> str:
@@ -52,9 +65,9 @@ def _seconds(values: Sequence[float]) -> str:
 
 
 def cost_lines(rows: Sequence[dict[str, Any]], labels: dict[str, str]) -> list[str]:
-    """The cost table and sentences of ``rows`` (runs of one study), ``labels`` naming each
-    method: per method and per network, median / max wall and CPU time [s]; peak memory;
-    workers."""
+    """The cost table and sentences of ``rows`` (runs of one study, one per computation),
+    ``labels`` naming each method: per method and per network, the median / max wall and CPU
+    time [s]; the peak memory; the workers."""
     timed = [r for r in rows if r.get("wall_time_s") is not None]
     if not timed:
         return ["No run has its time recorded yet."]
@@ -74,7 +87,7 @@ def cost_lines(rows: Sequence[dict[str, Any]], labels: dict[str, str]) -> list[s
         if group:
             wall = [float(r["wall_time_s"]) for r in group]
             cpu = [float(r["cpu_time_s"]) for r in group if r.get("cpu_time_s") is not None]
-            out.append(line(f"{label} (`{method}`)", group, wall, cpu))
+            out.append(line(label, group, wall, cpu))
     by_net: dict[int, list[dict[str, Any]]] = {}
     for r in timed:
         by_net.setdefault(int(r["seed"]), []).append(r)
@@ -94,15 +107,15 @@ def cost_lines(rows: Sequence[dict[str, Any]], labels: dict[str, str]) -> list[s
     return out
 
 
-def _results(idx: _Index, study: Study, variants: Sequence[Variant], T: float) -> list[str]:
+def _results(idx: _Index, study: Study, lines: Sequence[_Line], T: float) -> list[str]:
     head = " | ".join(h for _, h, _ in _RESULTS)
-    out = [f"| variant | ok / runs | {head} |", "|---|---|" + "---|" * len(_RESULTS)]
-    for v in variants:
-        runs = _runs(idx, study, v, T)
+    out = [f"| runs of | ok / runs | {head} |", "|---|---|" + "---|" * len(_RESULTS)]
+    for line in lines:
+        runs = _runs(idx, study, line, T)
         ok = sum(bool(r["ok"]) for r in runs.values())
-        key = (study.name, v.name, v.method, study.main_n_mbs, T)
+        key = (study.name, line[1].name, line[2], study.main_n_mbs, T)
         cells = [mean_ci(idx.values(key, c).values()).fmt(f) for c, _, f in _RESULTS]
-        out.append(f"| {v.label} (`{v.method}`) | {ok} / {len(runs)} | " + " | ".join(cells) + " |")
+        out.append(f"| {line[0]} | {ok} / {len(runs)} | " + " | ".join(cells) + " |")
     return out
 
 
@@ -132,16 +145,16 @@ def _paired(idx: _Index, study: Study, variants: Sequence[Variant], T: float) ->
     return out
 
 
-def _failures(idx: _Index, study: Study, variants: Sequence[Variant], T: float) -> list[str]:
+def _failures(idx: _Index, study: Study, lines: Sequence[_Line], T: float) -> list[str]:
     out = []
-    for v in variants:
+    for line in lines:
         bad: dict[str, list[dict[str, Any]]] = {}
-        for r in _runs(idx, study, v, T).values():
+        for r in _runs(idx, study, line, T).values():
             if not r["ok"]:
                 bad.setdefault(str(r["status"]), []).append(r)
         for status, rs in sorted(bad.items()):
             why = (rs[0].get("error") or "").replace("|", "/")[:300]
-            out.append(f"{v.label}: {len(rs)} run(s) {status}" + (f": {why}" if why else ""))
+            out.append(f"{line[0]}: {len(rs)} run(s) {status}" + (f": {why}" if why else ""))
     return out
 
 
@@ -152,6 +165,7 @@ def city_section(idx: _Index, study: Study, config: SweepConfig, out_dir: Path
     T = study.main_t(config.t_main)
     n_ue = study.run_n_ue(config.n_ue, config.quick)
     fields = study.scenario_fields(variants[0])
+    lines = _lines(idx, study, variants, T)
     md = [
         f"Every network: `make_scenario(seed, 'fixed', n_mbs={study.main_n_mbs}, "
         f"n_ue={n_ue}, ...)` with "
@@ -163,15 +177,16 @@ def city_section(idx: _Index, study: Study, config: SweepConfig, out_dir: Path
         "",
         "Results, mean [95% t-interval] over the networks with a trajectory:",
         "",
-        *_results(idx, study, variants, T),
+        *_results(idx, study, lines, T),
         "",
     ]
-    reading = _paired(idx, study, variants, T) + _failures(idx, study, variants, T)
+    reading = _paired(idx, study, variants, T) + _failures(idx, study, lines, T)
     if reading:
         md += ["Paired on the same networks (and runs without a trajectory):", ""]
         md += [f"- {s}" for s in reading] + [""]
-    rows = [r for v in variants for r in _runs(idx, study, v, T).values()]
-    md += ["Cost on the workers:", "", *cost_lines(rows, {v.method: v.label for v in variants})]
+    rows = list({r["key"]: r for ln in lines for r in _runs(idx, study, ln, T).values()}.values())
+    labels = {m: label for label, _, m in lines}
+    md += ["Cost on the workers:", "", *cost_lines(rows, labels)]
     return [*md, ""], []
 
 
