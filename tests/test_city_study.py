@@ -167,3 +167,26 @@ def test_the_quick_form_is_the_city_at_a_coarser_grid() -> None:
     )
     reach = sc.v_max * sc.delta
     assert reach >= 250.0 * 2**0.5  # a step reaches the diagonal neighbour
+
+
+def test_a_large_rate_map_is_not_kept_and_gives_the_same_rows(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Above PHYSICS_RATE_ELEMENTS the rewards are reduced a chunk at a time and the (nodes,
+    UEs) rates are not held by the worker's cache of physics: the rows are the same bits."""
+    specs = [t.spec() for t in eng.build_tasks(eng.SweepConfig.quick_config(studies=("city",)))]
+    net = [s for s in specs if s["seed"] == 0]
+    tasks._physics_cache.clear()
+    kept = tasks.run_chunk(net)
+    assert tasks.physics_for(net[0])._rates  # 529 x 1000 rates: kept
+    monkeypatch.setattr(tasks, "PHYSICS_RATE_ELEMENTS", 1000)
+    tasks._physics_cache.clear()
+    chunked = tasks.run_chunk(net)
+    assert not tasks.physics_for(net[0])._rates  # only the rewards
+    for a, b in zip(kept, chunked, strict=True):
+        assert (a["objective"], a["capacity"], a["waypoints"]) == (
+            b["objective"],
+            b["capacity"],
+            b["waypoints"],
+        )
+    tasks._physics_cache.clear()

@@ -110,6 +110,7 @@ from trajopt.util.lru import BuildCache
 __all__ = [
     "COLUMNS",
     "PHYSICS_CACHE_SIZE",
+    "PHYSICS_RATE_ELEMENTS",
     "TIMING_COLUMNS",
     "Physics",
     "SweepConfig",
@@ -120,12 +121,22 @@ __all__ = [
     "network_key",
     "physics_for",
     "physics_key",
+    "refusal",
     "row_misfit",
     "run_chunk",
     "run_dp_group",
     "run_task",
 ]
 
+#: Columns that depend on the machine (its speed, its workers), not on the numbers.
+TIMING_COLUMNS: tuple[str, ...] = (
+    "solve_time_s",
+    "build_time_s",
+    "wall_time_s",
+    "cpu_time_s",
+    "peak_memory_mb",
+    "worker",
+)
 #: Columns of ``runs.csv`` in order (documented in the module docstring).
 COLUMNS: tuple[str, ...] = (
     "study",
@@ -144,23 +155,9 @@ COLUMNS: tuple[str, ...] = (
     "capacity",
     "capacity_min",
     "outage",
-    "solve_time_s",
-    "build_time_s",
-    "wall_time_s",
-    "cpu_time_s",
-    "peak_memory_mb",
-    "worker",
+    *TIMING_COLUMNS,
     "error",
     "key",
-)
-#: Columns that depend on the machine (its speed, its workers), not on the numbers.
-TIMING_COLUMNS: tuple[str, ...] = (
-    "solve_time_s",
-    "build_time_s",
-    "wall_time_s",
-    "cpu_time_s",
-    "peak_memory_mb",
-    "worker",
 )
 _ERROR_CHARS = 400
 
@@ -634,12 +631,21 @@ def physics_key(spec: dict[str, Any]) -> str:
     return cache.canonical_json([*network_key(spec), spec["scenario"]])
 
 
+#: Rates (nodes x UEs) a :class:`Physics` keeps to share among its objectives' rewards, 32
+#: MiB. A larger map (the city's 11,025 nodes x 10,000 UEs: 0.9 GB of rates, some 5 GB of
+#: temporaries in one call) is reduced to each objective's rewards a chunk at a time
+#: (:func:`trajopt.problem.rate_map.node_rewards`, the same bits) and not kept: a worker
+#: then holds O(nodes) per network in its cache of physics, not O(nodes x UEs).
+PHYSICS_RATE_ELEMENTS = 1 << 22
+
+
 class Physics:
     """One network under one physics variant: what every run on it shares.
 
     Built by :func:`physics_for` (cached per process), from the spec's network and
-    Scenario fields. The rate map and rewards are filled on first use, once per grid
-    (and objective); they are read-only, so threads of one worker may share them.
+    Scenario fields. The rate map (up to :data:`PHYSICS_RATE_ELEMENTS` rates) and rewards
+    are filled on first use, once per grid (and objective); they are read-only, so
+    threads of one worker may share them.
 
     Attributes
     ----------
@@ -660,7 +666,8 @@ class Physics:
 
         The same rewards, bit for bit, as :func:`trajopt.formulations.grid.grid_problem`
         (``objective(channel.rates(nodes))``), but the rates at the nodes are computed
-        once per grid and the rewards once per objective.
+        once per grid (when they fit :data:`PHYSICS_RATE_ELEMENTS`; else once per
+        objective, a chunk at a time) and the rewards once per objective.
         """
         from trajopt.problem.objectives import get_objective
 
@@ -673,15 +680,27 @@ class Physics:
             with self._guard:
                 rewards = self._rewards.get((grid, objective))
                 if rewards is None:
-                    rates = self._rates.get(grid)
-                    if rates is None:
-                        rates = self._rates[grid] = self.channel.rates(nodes)
-                        rates.setflags(write=False)
-                    rewards = self._rewards[grid, objective] = np.asarray(fn(rates), dtype=float)
+                    rewards = self._rewards[grid, objective] = self._node_rewards(grid, fn, nodes)
                     rewards.setflags(write=False)
             return rewards
 
         return GridProblem.build(sc, n_steps, rewards_of)
+
+    def _node_rewards(
+        self, grid: tuple[float, float, float], fn: Any, nodes: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``fn(rates)`` at the grid's nodes: from the kept rate map when it fits
+        :data:`PHYSICS_RATE_ELEMENTS` (filled on first use), else a chunk at a time."""
+        from trajopt.problem.rate_map import node_rewards
+
+        n_ue = self.scenario.n_ue
+        if nodes.shape[0] * n_ue > PHYSICS_RATE_ELEMENTS:
+            return node_rewards(self.channel.rates, fn, nodes, n_ue)
+        rates = self._rates.get(grid)
+        if rates is None:
+            rates = self._rates[grid] = self.channel.rates(nodes)
+            rates.setflags(write=False)
+        return np.asarray(fn(rates), dtype=float)
 
 
 #: Physics kept per process: a worker may hold many networks' tasks in a row (a network
