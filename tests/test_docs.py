@@ -23,14 +23,10 @@ from problems import REPO_ROOT
 DOCS = REPO_ROOT / "docs"
 
 
-@pytest.fixture(scope="module")
-def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    pytest.importorskip("sphinx", reason="Sphinx is not installed: pip install '.[docs]'")
-    pytest.importorskip("myst_nb", reason="myst-nb is not installed: pip install '.[docs]'")
-    pytest.importorskip("furo", reason="furo is not installed: pip install '.[docs]'")
-    tmp = tmp_path_factory.mktemp("docs")
+def _build_site(tmp: Path) -> str | None:
+    """Build the site into ``tmp/html``; ``None`` on success, else the build's output."""
     out = tmp / "html"  # myst-nb's cache goes beside it: a fresh one, every notebook runs
-    (tmp / "tmp").mkdir()  # the notebooks' temporary folders (notebook 6's sweep)
+    (tmp / "tmp").mkdir(exist_ok=True)  # the notebooks' temporary folders (notebook 6's sweep)
     command = [sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html"]
     proc = subprocess.run(
         [*command, "-d", str(tmp / "doctrees"), str(DOCS), str(out)],
@@ -40,8 +36,33 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
         check=False,
         env={**os.environ, "MPLBACKEND": "Agg", "TMPDIR": str(tmp / "tmp")},
     )
-    assert proc.returncode == 0, f"sphinx-build failed:\n{proc.stderr[-5000:]}{proc.stdout[-2000:]}"
-    return out
+    return None if proc.returncode == 0 else f"{proc.stderr[-5000:]}{proc.stdout[-2000:]}"
+
+
+@pytest.fixture(scope="session")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The built site, once per test run: the build executes every notebook (a minute or two),
+    so under pytest-xdist the first worker to need it builds it and the others wait for it
+    and read it (a file lock in the run's shared temporary folder)."""
+    pytest.importorskip("sphinx", reason="Sphinx is not installed: pip install '.[docs]'")
+    pytest.importorskip("myst_nb", reason="myst-nb is not installed: pip install '.[docs]'")
+    pytest.importorskip("furo", reason="furo is not installed: pip install '.[docs]'")
+    from filelock import FileLock
+
+    if "PYTEST_XDIST_WORKER" not in os.environ:  # one process: nothing to share
+        tmp = tmp_path_factory.mktemp("docs")
+        failure = _build_site(tmp)
+        assert failure is None, f"sphinx-build failed:\n{failure}"
+        return tmp / "html"
+    shared = tmp_path_factory.getbasetemp().parent / "docs-site"  # one per run, every worker's
+    verdict = shared / "verdict.txt"
+    with FileLock(str(shared) + ".lock"):
+        if not verdict.is_file():
+            shared.mkdir(exist_ok=True)
+            verdict.write_text(_build_site(shared) or "", encoding="utf-8")
+    failure = verdict.read_text(encoding="utf-8")
+    assert not failure, f"sphinx-build failed:\n{failure}"
+    return shared / "html"
 
 
 def _text(fragment: str) -> str:
