@@ -153,7 +153,7 @@ def _check_report(res: eng.SweepResult, out: Path) -> None:
     assert f"| {statistics.median(cpu):.2f} / {max(cpu):.2f} |" in line
     workers = {r["worker"] for r in res.rows}
     assert len(workers) == 2 and all(w.startswith("inproc://") for w in workers)  # killed, resumed
-    assert f"computed by {len(workers)} Dask worker(s)" in section
+    assert f"computed by {len(workers)} Dask worker process(es)" in section
 
 
 def test_the_quick_form_is_the_city_at_a_coarser_grid() -> None:

@@ -33,12 +33,12 @@ from trajopt.studies.report import AXIS_SECTIONS, _Index, mean_ci, paired_ci
 
 __all__ = ["city_section", "cost_lines"]
 
-#: The result columns of the table: (column, heading, format).
-_RESULTS: tuple[tuple[str, str, str], ...] = (
-    ("objective", "J", ".2f"),
-    ("objective_continuous", "J as flown", ".2f"),
-    ("capacity", "capacity [bps/Hz]", ".5f"),
-    ("capacity_min", "least per-UE capacity [bps/Hz]", ".5f"),
+#: The result columns of the table: (column, heading, format, format of a paired difference).
+_RESULTS: tuple[tuple[str, str, str, str], ...] = (
+    ("objective", "J", ".2f", "+.2f"),
+    ("objective_continuous", "J as flown", ".2f", "+.2f"),
+    ("capacity", "capacity [bps/Hz]", ".5f", "+.3e"),
+    ("capacity_min", "least per-UE capacity [bps/Hz]", ".5f", "+.3e"),
 )
 
 
@@ -94,27 +94,36 @@ def cost_lines(rows: Sequence[dict[str, Any]], labels: dict[str, str]) -> list[s
     wall = [sum(float(r["wall_time_s"]) for r in g) for g in by_net.values()]
     cpu = [sum(float(r["cpu_time_s"] or 0.0) for r in g) for g in by_net.values()]
     out.append(line("a network (its runs summed)", timed, wall, cpu))
-    workers = sorted({str(r["worker"]) for r in timed if r.get("worker")})
+    per_worker: dict[str, list[dict[str, Any]]] = {}
+    for r in timed:
+        per_worker.setdefault(str(r.get("worker") or ""), []).append(r)
+    workers = sorted(w for w in per_worker if w)
     total = sum(float(r["wall_time_s"]) for r in timed)
-    n_w = max(1, len(workers))
+    cpu_total = sum(float(r["cpu_time_s"] or 0.0) for r in timed)
     out += [
         "",
-        f"- Workers: the rows were computed by {len(workers)} Dask worker(s)"
-        + (f" ({', '.join(f'`{w}`' for w in workers)})" if workers else " (none: in-process)")
-        + f"; {len(by_net)} network(s) timed, {total:.1f} s of worker time in all "
-        f"({total / len(by_net):.1f} s a network), {total / n_w:.1f} s a worker.",
+        f"- Workers: the rows were computed by {len(workers)} Dask worker process(es) "
+        "(distinct addresses; a resumed sweep's new cluster counts anew)"
+        + (
+            ": " + ", ".join(f"`{w}` {len(per_worker[w])} runs" for w in workers)
+            if workers
+            else " (none: in-process)"
+        )
+        + f". {len(by_net)} network(s) timed: {total:.1f} s of worker wall time and "
+        f"{cpu_total:.1f} s of CPU in all ({total / len(by_net):.1f} s and "
+        f"{cpu_total / len(by_net):.1f} s a network).",
     ]
     return out
 
 
 def _results(idx: _Index, study: Study, lines: Sequence[_Line], T: float) -> list[str]:
-    head = " | ".join(h for _, h, _ in _RESULTS)
+    head = " | ".join(h for _, h, *_ in _RESULTS)
     out = [f"| runs of | ok / runs | {head} |", "|---|---|" + "---|" * len(_RESULTS)]
     for line in lines:
         runs = _runs(idx, study, line, T)
         ok = sum(bool(r["ok"]) for r in runs.values())
         key = (study.name, line[1].name, line[2], study.main_n_mbs, T)
-        cells = [mean_ci(idx.values(key, c).values()).fmt(f) for c, _, f in _RESULTS]
+        cells = [mean_ci(idx.values(key, c).values()).fmt(f) for c, _, f, _ in _RESULTS]
         out.append(f"| {line[0]} | {ok} / {len(runs)} | " + " | ".join(cells) + " |")
     return out
 
@@ -125,13 +134,14 @@ def _paired(idx: _Index, study: Study, variants: Sequence[Variant], T: float) ->
         return []
     base, out = variants[0], []
     for v in variants[1:]:
-        for column, what, f in _RESULTS[:3]:
+        for column, what, _, f in _RESULTS[:3]:
             mine = idx.values((study.name, v.name, v.method, study.main_n_mbs, T), column)
             ref = idx.values((study.name, base.name, base.method, study.main_n_mbs, T), column)
             common = sorted(set(mine) & set(ref))
             if not common:
                 continue
             d = paired_ci(mine, ref)
+            rel = mean_ci((mine[s] - ref[s]) / abs(ref[s]) for s in common if ref[s])
             above = sum(mine[s] > ref[s] for s in common)
             sure = (
                 "no interval (one network)"
@@ -139,8 +149,8 @@ def _paired(idx: _Index, study: Study, variants: Sequence[Variant], T: float) ->
                 else ("excludes 0" if d.excludes_zero() else "includes 0")
             )
             out.append(
-                f"{v.label} - {base.label}, {what}: {d.fmt('+' + f)} ({sure}); higher on "
-                f"{above} of {len(common)} network(s)"
+                f"{v.label} - {base.label}, {what}: {d.fmt(f)} ({sure}), relative "
+                f"{rel.fmt('+.4%')}; higher on {above} of {len(common)} network(s)"
             )
     return out
 
