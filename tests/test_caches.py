@@ -37,6 +37,7 @@ NOT_CACHES: dict[str, str] = {
     "trajopt.formulations.sca_ocp.BUILD_COUNT": "counts the OCP subproblem cache's builds",
     "trajopt.studies.cache._held": "the sweep locks this process holds, not values",
     "trajopt.studies.report.AXIS_SECTIONS": "a registry of report sections, filled at import",
+    "trajopt.studies.report.STUDY_SECTIONS": "a registry of report sections, filled at import",
 }
 #: Registered caches whose store is not a BuildCache, each with its own bound test below.
 OWN_TABLES = frozenset({"trajopt.solvers.highs_direct._CACHE"})

@@ -272,7 +272,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_rep.add_argument(
         "--studies",
         default=None,
-        help="comma-separated study names (default: the paper's; fleet-size runs when named)",
+        help="comma-separated study names (default: the paper's; --list names them all)",
+    )
+    p_rep.add_argument(
+        "--list", action="store_true", help="list the studies, which run by default, and exit"
     )
     p_rep.add_argument(
         "--networks", type=_count("--networks"), default=None, help="networks per point (30)"
@@ -656,8 +659,15 @@ def _aggregate_table(agg: dict[str, dict[str, Any]]) -> str:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from trajopt.studies import SweepConfig, reproduce
     from trajopt.studies.cache import sweep_lock
-    from trajopt.studies.definitions import DEFAULT_STUDIES
+    from trajopt.studies.definitions import DEFAULT_STUDIES, STUDIES
     from trajopt.studies.engine import check_scheduler
+
+    if args.list:
+        width = max(map(len, STUDIES))
+        for name, study in STUDIES.items():
+            when = "default" if name in DEFAULT_STUDIES else "when named"
+            _say(f"{name:<{width}}  {when:<10}  {study.title}")
+        return 0
 
     if args.cluster is not None and args.workers is not None:
         raise CLIError("--workers sizes the local cluster: give --cluster or --workers, not both")

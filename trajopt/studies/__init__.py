@@ -4,12 +4,15 @@
 sections 3 to 7), :mod:`~trajopt.studies.engine` turns them into tasks, caches their
 results and runs them on a ``distributed`` cluster, :mod:`~trajopt.studies.report`
 draws the figures and writes ``report.md`` (:mod:`~trajopt.studies.fleet_report` the
-section of a study over the fleet size, :mod:`~trajopt.studies.fleet` where its UAVs fly).
+section of a study over the fleet size, :mod:`~trajopt.studies.fleet` where its UAVs fly;
+:mod:`~trajopt.studies.altitude` and :mod:`~trajopt.studies.altitude_report` the study "does
+altitude pay" and its section).
 :func:`reproduce` does all three; it is ``trajopt reproduce`` on the command line.
 """
 
-# The fleet size's report section registers itself in report.AXIS_SECTIONS.
-from trajopt.studies import fleet_report  # noqa: F401
+# The fleet size's report section registers itself in report.AXIS_SECTIONS, the altitude
+# study's in report.STUDY_SECTIONS.
+from trajopt.studies import altitude_report, fleet_report  # noqa: F401
 from trajopt.studies.definitions import STUDIES, Study, Variant, get_study
 from trajopt.studies.engine import (
     COLUMNS,

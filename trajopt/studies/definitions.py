@@ -24,6 +24,7 @@ from types import MappingProxyType
 from typing import Any
 
 from trajopt.errors import TrajoptError, lookup
+from trajopt.studies.altitude import ALTITUDE_STUDY, altitude_variants
 from trajopt.studies.fleet import FLEET_SQUARE, perimeter_fleet
 
 __all__ = [
@@ -368,7 +369,17 @@ _FLEET = Study(
 #: The studies, by name, in report order.
 STUDIES: dict[str, Study] = {
     s.name: s
-    for s in (_SCHED, _BEZIER, _PATHLOSS, _BACKHAUL, _BACKHAUL_PL, _ANTENNA, _SATURATION, _FLEET)
+    for s in (
+        _SCHED,
+        _BEZIER,
+        _PATHLOSS,
+        _BACKHAUL,
+        _BACKHAUL_PL,
+        _ANTENNA,
+        _SATURATION,
+        _FLEET,
+        Study(**ALTITUDE_STUDY, variants=tuple(Variant(**v) for v in altitude_variants())),
+    )
 }
 #: The studies a sweep runs when it names none: the paper's (``fleet-size`` takes minutes per
 #: network and runs when named).

@@ -43,6 +43,7 @@ __all__ = [
     "AXIS_SECTIONS",
     "COLUMN_DOCS",
     "MIN_RELIABLE_N",
+    "STUDY_SECTIONS",
     "Interval",
     "few_networks_note",
     "mean_ci",
@@ -94,6 +95,10 @@ _METRICS: dict[str, tuple[str, str, tuple[float, float]]] = {
 #: -> (markdown lines, figure paths)``. :mod:`trajopt.studies.fleet_report` registers
 #: ``"uavs"`` (imported with :mod:`trajopt.studies`).
 AXIS_SECTIONS: dict[str, Callable[..., tuple[list[str], list[Path]]]] = {}
+#: The report sections of the studies with their own (same signature), by study name; one
+#: here is used in place of its axis's. :mod:`trajopt.studies.altitude_report` registers
+#: ``"altitude"``.
+STUDY_SECTIONS: dict[str, Callable[..., tuple[list[str], list[Path]]]] = {}
 #: Fewer networks per point than this and the t-interval is flagged as unreliable: at
 #: n = 4 its half-width is 3.18 s / sqrt(n), and n - 1 = 3 degrees of freedom give the sample
 #: standard deviation s itself a relative spread of about 40 %.
@@ -705,10 +710,11 @@ def write_report(result: SweepResult, out: str | Path, *, started: str | None = 
             f"Study `{study.name}`, paper figure `{study.paper_figure}`: {study.question}.",
             "",
         ]
-        if study.axis != "T":  # its own figures and table (the fleet size's: fleet_report)
-            section, figures = lookup(AXIS_SECTIONS, study.axis, "report section of an axis")(
-                idx, study, config, out_dir
-            )
+        own = STUDY_SECTIONS.get(study.name)
+        if own is not None or study.axis != "T":  # its own figures and table (fleet_report...)
+            if own is None:
+                own = lookup(AXIS_SECTIONS, study.axis, "report section of an axis")
+            section, figures = own(idx, study, config, out_dir)
             md += section
             paths += figures
             continue

@@ -75,6 +75,7 @@ from numpy.typing import NDArray
 from trajopt.api import solve
 from trajopt.errors import TrajoptError
 from trajopt.formulations.grid import GridProblem
+from trajopt.model.altitude import position_dims
 from trajopt.model.channel import Channel, channel_for
 from trajopt.model.network import make_scenario
 from trajopt.model.scenario import Scenario
@@ -393,8 +394,9 @@ def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str |
     Scenario fields: the same canonical JSON), was computed by ``version``, carries a
     known ``status`` with the ``ok`` that status and its waypoints give (as
     :attr:`trajopt.result.Result.ok` does), and its waypoints, if any, are
-    ``N + 1 = T / delta + 1`` pairs ``[x, y]`` for the mission of the spec's scenario (for a
-    fleet of ``U`` UAVs, ``N + 1`` lists of ``U`` pairs). A cached row
+    ``N + 1 = T / delta + 1`` pairs ``[x, y]`` for the mission of the spec's scenario (triples
+    ``[x, y, h]`` with altitude; for a fleet of ``U`` UAVs, ``N + 1`` lists of ``U`` pairs).
+    A cached row
     that does not fit is an invalid entry (:func:`trajopt.studies.engine.run_studies`
     recomputes it); a row a worker sends back that does not fit is not cached.
     """
@@ -419,9 +421,10 @@ def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str |
         n_steps = mission.steps(spec["T"])
     except (TrajoptError, KeyError, TypeError, ValueError) as exc:
         return f"it has waypoints, but its spec has no mission ({error_text(exc)})"
-    n_uav = len(mission.uavs)
-    if not isinstance(waypoints, list) or not all(_is_pose(p, n_uav) for p in waypoints):
-        return "its waypoints are not a list of [x, y] pairs" + (
+    n_uav, dims = len(mission.uavs), position_dims(mission)
+    if not isinstance(waypoints, list) or not all(_is_pose(p, n_uav, dims) for p in waypoints):
+        pair = "[x, y] pairs" if dims == 2 else "[x, y, h] triples"
+        return f"its waypoints are not a list of {pair}" + (
             f" for each of {n_uav} UAVs" if n_uav else ""
         )
     if len(waypoints) != n_steps + 1:
@@ -429,11 +432,12 @@ def row_misfit(row: dict[str, Any], spec: dict[str, Any], version: str) -> str |
     return None
 
 
-def _is_pose(p: Any, n_uav: int) -> bool:
-    """Whether ``p`` is one waypoint: ``[x, y]``, or ``U = n_uav >= 2`` of them."""
+def _is_pose(p: Any, n_uav: int, dims: int) -> bool:
+    """Whether ``p`` is one waypoint: ``dims`` coordinates (``[x, y]``, or ``[x, y, h]`` with
+    altitude), or ``U = n_uav >= 2`` of them."""
     if n_uav < 2:
-        return isinstance(p, list) and len(p) == 2
-    return isinstance(p, list) and len(p) == n_uav and all(_is_pose(q, 1) for q in p)
+        return isinstance(p, list) and len(p) == dims
+    return isinstance(p, list) and len(p) == n_uav and all(_is_pose(q, 1, dims) for q in p)
 
 
 @cached(64, "a sweep's few dozen variants (layout x Scenario fields), one tiny scenario each")
@@ -469,8 +473,8 @@ def run_task(spec: dict[str, Any]) -> dict[str, Any]:
     dict
         The computation columns of :data:`COLUMNS` (``status``, ``ok``, ``objective``,
         ``objective_continuous``, ``capacity``, ``outage``, the three times, ``error``)
-        plus ``waypoints`` (``(N+1, 2)`` list [m] or None), ``traceback``,
-        ``code_version`` (of this worker) and ``spec`` (the one it ran: see
+        plus ``waypoints`` (``(N+1, 2)`` list [m], ``(N+1, 3)`` with altitude, or None),
+        ``traceback``, ``code_version`` (of this worker) and ``spec`` (the one it ran: see
         :func:`row_misfit`).
     """
     return _solve_row(spec, None)
@@ -501,7 +505,7 @@ def _solve_row(spec: dict[str, Any], scenario: Scenario | None) -> dict[str, Any
         )
         if ev is not None:
             row.update(_metrics(ev))
-        if res.waypoints is not None:  # (N+1, 2), or (N+1, U, 2) for a fleet
+        if res.waypoints is not None:  # (N+1, 2) or (N+1, 3) with altitude; (N+1, U, 2)
             row["waypoints"] = np.asarray(res.waypoints, dtype=float).tolist()
     except Exception as exc:  # a failing task is a row, never the end of the sweep
         row.update(status="error", ok=False, error=error_text(exc))
@@ -617,15 +621,18 @@ def dp_smoothing(spec: dict[str, Any]) -> tuple[bool, str | None]:
     True for a comparison row whose method is the registered DP
     (:func:`trajopt.methods.dp.run_dp`) with no option but ``smooth``: ``dp`` and
     ``dp+bezier``. Anything else (another method, a DP option such as ``spacing``, a
-    re-registered ``"dp"``, a fleet's joint DP) is left to :func:`trajopt.solve`.
+    re-registered ``"dp"``, a fleet's joint DP, the DP over the altitude levels) is left to
+    :func:`trajopt.solve`.
     """
     from trajopt.compare.presets import COMPARE_METHODS
     from trajopt.methods import METHODS
     from trajopt.methods.dp import run_dp
 
     row_method = COMPARE_METHODS.get(spec["method"])
-    if row_method is None or row_method.method != "dp" or spec["scenario"].get("uavs"):
-        return False, None  # a fleet's DP (the joint DP) runs through trajopt.solve
+    if row_method is None or row_method.method != "dp":
+        return False, None
+    if spec["scenario"].get("uavs") or spec["scenario"].get("altitude") is not None:
+        return False, None  # the joint DP, or the one over the levels: through trajopt.solve
     options = dict(row_method.options)
     smooth = options.pop("smooth", None)
     m = METHODS.get("dp")
