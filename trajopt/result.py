@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.model.scenario import Scenario
+from trajopt.motion.altitude_ocp import AltitudeOCPTrajectory
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.energy import RotaryWing
 from trajopt.motion.fleet_flight import FleetFlight
@@ -65,7 +66,14 @@ RESULT_FORMAT_VERSION = 1
 #: (each has ``to_dict`` and the classmethod ``from_dict``); add your own.
 TRAJECTORY_TYPES: dict[str, Any] = {
     cls.type: cls
-    for cls in (PiecewiseLinear, BezierTrajectory, OCPTrajectory, FleetPath, FleetFlight)
+    for cls in (
+        PiecewiseLinear,
+        BezierTrajectory,
+        OCPTrajectory,
+        AltitudeOCPTrajectory,
+        FleetPath,
+        FleetFlight,
+    )
 }
 
 

@@ -290,6 +290,8 @@ METHODS: dict[str, Method] = {
         max_uavs=MAX_UAVS,
         fleet_constraints=frozenset({"no_fly", "energy_budget"}),
         fleet_objectives=_FLEET_NLP_OBJECTIVES,
+        altitude=True,
+        altitude_smooth=True,
     ),
     "mip": Method(
         "mip",

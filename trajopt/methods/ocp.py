@@ -40,14 +40,23 @@ from trajopt.formulations.ocp import (
     OCP_TRANSCRIPTIONS,
     OCPProgramme,
     build,
+    control_step,
 )
+from trajopt.formulations.ocp.altitude import build_altitude
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
 from trajopt.methods.continuation import (
     Continuation,
     StageResult,
     failed_status,
+    keep_start,
     run_continuation,
+)
+from trajopt.methods.ocp_altitude import (
+    altitude_flown_report,
+    altitude_keeps,
+    altitude_start_trajectory,
+    check_altitude_ocp,
 )
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
@@ -60,7 +69,7 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
-from trajopt.methods.starts import flight_start
+from trajopt.methods.starts import Start, flight_start
 from trajopt.methods.steps import (
     Clock,
     below_message,
@@ -170,9 +179,7 @@ def run_ocp(
         return run_ocp_fleet(problem, opts, warm_start, clock,
                              lambda mp, m: _Runner(mp, m, opts, None), MAX_TIGHTEN)  # fmt: skip
     with clock.build():
-        pr = build(problem.step_scenario, problem.T, opts.smooth, opts.vehicle,
-                   opts.transcription, opts.h, opts.end_at_rest, opts.substeps,
-                   problem.constraints)  # fmt: skip
+        pr = _build(problem, opts)
     start = _start(problem, pr, warm_start, opts.end_at_rest)
     runner = _Runner(problem, pr, opts, start.x)
     cont = run_continuation(
@@ -181,6 +188,16 @@ def run_ocp(
     )  # fmt: skip
     stats = _stats(pr, opts, start, runner, cont.stages)
     return clock.solution(**_report(problem, pr, opts, start, cont, stats))
+
+
+def _build(problem: Problem, opts: _Options) -> OCPProgramme:
+    """The programme: the planar one, or with altitude the height a state."""
+    if problem.scenario.altitude is not None:
+        h = control_step(problem.T, opts.h)
+        return build_altitude(problem.step_scenario, problem.T, opts.smooth, h, opts.end_at_rest)
+    return build(problem.step_scenario, problem.T, opts.smooth, opts.vehicle,
+                 opts.transcription, opts.h, opts.end_at_rest, opts.substeps,
+                 problem.constraints)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- check
@@ -213,6 +230,8 @@ def _check(
     lookup(VEHICLES, vehicle, "vehicle")
     lookup(OCP_TRANSCRIPTIONS, transcription, "OCP transcription")
     spec = _solver_for(solver, transcription, problem)
+    if problem.scenario.altitude is not None:
+        check_altitude_ocp(vehicle, transcription, spec.structure_options is not None)
     verbose = check_bool("verbose", verbose)
     end_at_rest = check_bool("end_at_rest", end_at_rest)
     smooth = smooth_objective(problem.objective_fn)
@@ -270,14 +289,23 @@ _BLENDED = ("dp", "ipopt")
 
 
 def _start(problem: Problem, pr: OCPProgramme, warm_start: Any, end_at_rest: bool) -> _Start:
-    """The :class:`_Start` of ``warm_start`` (a DP or NLP start drawn into the limits)."""
-    warm_start, given = flight_start(problem, warm_start, pr.vehicle.name)
-    traj0, name, stats = start_trajectory(problem, warm_start)
-    name = given or name
+    """The :class:`_Start` of ``warm_start`` (a DP or NLP start drawn into the limits;
+    with altitude a flight ``(x, y, h)``: :mod:`trajopt.methods.ocp_altitude`)."""
+    if problem.scenario.altitude is not None:
+        traj0, name, stats = altitude_start_trajectory(problem, warm_start)
+        within = altitude_keeps(problem.scenario, pr)
+    else:
+        warm_start, given = flight_start(problem, warm_start, pr.vehicle.name)
+        traj0, name, stats = start_trajectory(problem, warm_start)
+        name = given or name
+        within = None
     if name in _BLENDED:
-        traj0, stats["start_blend"] = into_limits(traj0, pr, pr.scaling.limits)
+        traj0, stats["start_blend"] = into_limits(traj0, pr, pr.scaling.limits, within)
     value = continuous_metric(problem, traj0)
-    keeps = flyable(traj0, pr, pr.scaling.limits) and not end_at_rest
+    if within is None:
+        keeps = flyable(traj0, pr, pr.scaling.limits) and not end_at_rest
+    else:
+        keeps = within(traj0) and not end_at_rest
     bad = tuple(broken(side_verdicts(problem, traj0)))
     x = _start_point(problem, pr, traj0, end_at_rest)
     ref = value if keeps and not bad else None
@@ -291,7 +319,9 @@ def _start_point(
     limits; at rest at both ends if asked), the ``p5`` auxiliaries at its exact rates."""
     states, controls, mid = start_point(pr, traj)
     if end_at_rest:
-        rest = np.flatnonzero(pr.vehicle.rest_state_mask())
+        rest = getattr(pr, "rest_columns", None)
+        if rest is None:
+            rest = np.flatnonzero(pr.vehicle.rest_state_mask())
         states[np.ix_([0, -1], rest)] = 0.0
     x = pr.pack(states, clip_controls(pr, controls), clip_controls(pr, mid))
     if pr.n_aux:
@@ -314,6 +344,11 @@ class _Runner:
         self.n_tightened = 0
         # A structure-exploiting backend reads the plain symbolic NLP.
         self.programme = pr.plain if opts.spec.structure_options is not None else pr
+        sc, limits = problem.scenario, pr.scaling.limits
+        if sc.altitude is None:
+            self.report: Any = lambda traj: flown_report(traj, limits)
+        else:  # the climb rate and the heights judged too
+            self.report = lambda traj: altitude_flown_report(sc, traj, limits)
 
     def __call__(
         self, x0: Any, lx: Any, lg: Any, *, mode: str, beta: float, tol: float, start: str,
@@ -339,7 +374,7 @@ class _Runner:
                 bad = out.status if out.status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR
                 return StageResult.empty(beta, bad, out.raw_status, total_iter, total_time, start)
             traj = pr.trajectory(out.x)
-            rep = flown_report(traj, pr.scaling.limits)
+            rep = self.report(traj)
             over = square_overshoot(pr, rep["positions"])
             verdicts = side_verdicts(self.problem, traj)
             # rows are moved in only from a point the solver calls a solution
@@ -500,6 +535,18 @@ def _report(
     (its facts in ``stats``), its status and message; :attr:`Status.BELOW_REFERENCE` if it
     ends below the start."""
     stages, best = cont.stages, cont.best
+    if problem.scenario.altitude is not None:  # never below the 3D start: else the start
+        at_steps = start.traj.sample(np.linspace(0.0, problem.T, problem.n_steps + 1))
+        kept = keep_start(Start(start.name, at_steps, start.reference, start.stats), best,
+                          "the altitude OCP")  # fmt: skip
+        stats["kept_start"] = kept is not None
+        if kept is not None:
+            status, raw, waypoints, message = kept
+            stats.update(objective_continuous_exact=start.value, gain_over_start=0.0,
+                         within_limits=kinematics(problem.scenario, start.traj).within)  # fmt: skip
+            return dict(status=status, waypoints=waypoints, raw_status=raw,
+                        iterations=_iterations(stages), message=message, stats=stats,
+                        trajectory=start.traj)  # fmt: skip
     if best is None:
         last = stages[-1]
         status = failed_status(last)

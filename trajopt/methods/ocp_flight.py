@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -216,17 +217,25 @@ class BlendedTrajectory:
         return self.lam * flight_derivatives(self.base, np.atleast_1d(np.asarray(t, float)))[2]
 
 
-def into_limits(traj: Trajectory, pr: OCPProgramme, limits: Limits) -> tuple[Trajectory, float]:
+def into_limits(
+    traj: Trajectory, pr: OCPProgramme, limits: Limits,
+    keeps: Callable[[Trajectory], bool] | None = None,
+) -> tuple[Trajectory, float]:  # fmt: skip
     """``traj`` drawn towards the straight line just enough to keep every limit as flown
-    (bisection on ``lam``; ``lam = 1`` when it keeps them already)."""
-    if flyable(traj, pr, limits):
+    (bisection on ``lam``; ``lam = 1`` when it keeps them already): by :func:`flyable`, or
+    ``keeps`` (a flight ``(x, y, h)``'s, drawn towards the line at ``h_uav``)."""
+    if keeps is None:
+        keeps = lambda tr: flyable(tr, pr, limits)  # noqa: E731
+    if keeps(traj):
         return traj, 1.0
     sc = pr.scenario
     s, e = np.asarray(sc.start, float), np.asarray(sc.destination, float)
+    if np.asarray(traj.sample(np.zeros(1))).shape[1] == 3:
+        s, e = np.append(s, sc.h_uav), np.append(e, sc.h_uav)
     lo, hi = 0.0, 1.0
     for _ in range(14):
         mid = 0.5 * (lo + hi)
-        if flyable(BlendedTrajectory(traj, mid, s, e), pr, limits):
+        if keeps(BlendedTrajectory(traj, mid, s, e)):
             lo = mid
         else:
             hi = mid

@@ -179,6 +179,7 @@ def objective_derivatives(
     n: int,
     extra: ca.MX | None = None,
     stage: tuple[StageEvaluator, str] | None = None,
+    n_weights: int | None = None,
 ) -> tuple[dict[str, ca.Function], ca.MX, tuple[Any, ...]]:
     """``({"grad_f", "hess_lag", "hess_lag_full"}, f, callbacks)`` for ``nlpsol``.
 
@@ -189,8 +190,10 @@ def objective_derivatives(
     live as long as the solvers. ``stage`` is the stage Hessian and how it runs, of points
     with no per-point weights (a fleet's, whose ``d`` coordinates are every UAV's
     position: called with ``z[:2]`` and ``z[2:]``); by default :func:`stage_evaluator`.
+    ``n_weights``: the per-point weights of a given ``stage`` (default none).
     """
-    n_weights = stage_functions(sc, objective_name).n_weights if stage is None else 0
+    if n_weights is None:
+        n_weights = stage_functions(sc, objective_name).n_weights if stage is None else 0
     d, n_q = int(z.size1()), int(z.size2())
     n_head = weights_offset(n)
     a = stage_weights(p, n, n_q, n_weights)

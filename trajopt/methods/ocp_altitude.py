@@ -1,0 +1,145 @@
+"""What the ``"ocp"`` pipeline does differently when the height is a decision
+(``Scenario.altitude``; docs/altitude.md, *The OCP with the height a state*): which options
+it takes, where it starts, and how a flight is judged as flown.
+
+The start ``"dp"`` is the DP over the grid x altitude levels flown as a 3D Bezier curve
+(within both speed limits and the height range, ``docs/model.md``), drawn towards the
+straight line at ``h_uav`` where its acceleration or turn rate exceeds a limit; a planar
+start (the line, the fitted grid's DP) is flown at ``h_uav``. A stage is kept only if the
+horizontal limits, the climb rate and the height range all hold as flown.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from trajopt.errors import TrajoptError
+from trajopt.formulations.ocp import OCPProgramme
+from trajopt.methods.ocp_flight import (
+    CHECK_DT,
+    LIMIT_RTOL,
+    flight_derivatives,
+    flown_report,
+    start_trajectory,
+)
+from trajopt.model.scenario import Scenario
+from trajopt.motion.altitude_ocp import AltitudeOCPTrajectory
+from trajopt.motion.altitude_path import is_3d, vertical_verdict
+from trajopt.motion.bezier import BezierTrajectory
+from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
+from trajopt.motion.vehicles import Limits
+from trajopt.problem.problem import Problem
+
+__all__ = [
+    "ALTITUDE_OCP",
+    "altitude_flown_report",
+    "altitude_keeps",
+    "altitude_start_trajectory",
+    "check_altitude_ocp",
+]
+
+#: The vehicle and transcription the OCP takes the height as a state with.
+ALTITUDE_OCP: dict[str, str] = {
+    "vehicle": "double-integrator",
+    "transcription": "multiple-shooting",
+}
+#: Slack of a start's limits as sampled (as :func:`~trajopt.methods.ocp_flight.flyable`'s).
+_START_SLACK = 1e-6
+
+
+def check_altitude_ocp(vehicle: str, transcription: str, structured: bool) -> None:
+    """Refuse, in one line naming what works, a combination the altitude OCP has no form
+    of (bad input: :class:`TrajoptError`, before anything is built)."""
+    works = "vehicle='double-integrator' with transcription='multiple-shooting'"
+    if vehicle != ALTITUDE_OCP["vehicle"]:
+        why = f"vehicle={vehicle!r} (a planar model)"
+    elif transcription != ALTITUDE_OCP["transcription"]:
+        why = f"transcription={transcription!r}"
+    elif structured:
+        why = "a stage-wise backend (its structure is not wired for the height)"
+    else:
+        return
+    raise TrajoptError(
+        f"method 'ocp' cannot honour {why} with altitude; with the height a decision it takes "
+        f"{works} (solver ipopt or sqpmethod)"
+    )
+
+
+def altitude_start_trajectory(
+    problem: Problem, warm_start: Any
+) -> tuple[Trajectory, str, dict[str, Any]]:
+    """The flight ``(x, y, h)`` a run with altitude starts from, its name and statistics:
+    ``"dp"`` (the 3D DP's Bezier curve), ``"ipopt"`` (the altitude NLP's), ``"line"``, a
+    :class:`~trajopt.result.Result` or trajectory of this ``T``, or positions ``(M, 2)``
+    or ``(M, 3)`` at equally spaced times; a planar one flown at ``h_uav``."""
+    pts = _positions(warm_start)
+    if pts is not None and pts.shape[1] == 3:
+        return PiecewiseLinear(pts, problem.T), "positions", {}
+    traj, name, stats = start_trajectory(problem, warm_start)
+    if is_3d(traj):
+        return traj, name, stats
+    h_uav = problem.scenario.h_uav
+    if isinstance(traj, PiecewiseLinear | BezierTrajectory):
+        wp = np.asarray(traj.waypoints, float)
+        lifted = np.column_stack([wp, np.full(wp.shape[0], h_uav)])
+        stats["start_height"] = f"flown at h_uav = {h_uav:g} m"
+        return type(traj)(lifted, problem.T), name, stats
+    raise TrajoptError(
+        "warm_start: with altitude the OCP starts from 'dp', 'ipopt', 'line', a flight "
+        "(x, y, h) or positions (M, 2) or (M, 3); got a planar flight"
+    )
+
+
+def _positions(warm_start: Any) -> np.ndarray | None:
+    if isinstance(warm_start, str | Trajectory) or warm_start is None:
+        return None
+    try:
+        pts = np.asarray(warm_start, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    ok = pts.ndim == 2 and pts.shape[0] >= 2 and np.all(np.isfinite(pts))
+    return pts if ok else None
+
+
+def altitude_keeps(sc: Scenario, pr: OCPProgramme) -> Callable[[Trajectory], bool]:
+    """Whether a start ``(x, y, h)`` keeps every limit as flown (sampled every
+    :data:`CHECK_DT`): the horizontal ones on ``(x, y)``, ``|dh/dt| <= V_z``,
+    ``|d2h/dt2| <= a_max`` and the heights in ``[min, max]``."""
+    alt, limits, veh = sc.altitude, pr.scaling.limits, pr.vehicle
+    slack = 1.0 + _START_SLACK
+
+    def keeps(traj: Trajectory) -> bool:
+        t = np.linspace(0.0, traj.T, max(2, math.ceil(traj.T / CHECK_DT) + 1))
+        p, v, a = flight_derivatives(traj, t)
+        fl = veh.flown(v[:, :2], a[:, :2])
+        plane = all(e <= _START_SLACK for e in veh.limit_excess(limits, fl).values())
+        return bool(
+            plane
+            and np.all(np.abs(v[:, 2]) <= alt.vz_max * slack)
+            and np.all(np.abs(a[:, 2]) <= limits.a_max * slack)
+            and np.all((p[:, 2] >= alt.min - 1e-6) & (p[:, 2] <= alt.max + 1e-6))
+        )
+
+    return keeps
+
+
+def altitude_flown_report(
+    sc: Scenario, traj: AltitudeOCPTrajectory, limits: Limits
+) -> dict[str, Any]:
+    """:func:`~trajopt.methods.ocp_flight.flown_report` of the horizontal flight, with the
+    vertical verdict's (:func:`~trajopt.motion.altitude_path.vertical_verdict`) excess
+    added: ``climb`` relative to ``V_z`` and ``heights`` the overshoot of the range in km
+    (as the square's), both counted in the stage's violation."""
+    rep = flown_report(traj.plane, limits)
+    vert = vertical_verdict(sc, traj, CHECK_DT, LIMIT_RTOL)
+    alt = sc.altitude
+    rep["excess"]["climb"] = vert["max_vertical_speed"] / alt.vz_max - 1.0
+    over = max(alt.min - vert["min_height"], vert["max_height"] - alt.max)
+    rep["excess"]["heights"] = over / 1000.0
+    rep["max_vertical_speed"] = vert["max_vertical_speed"]
+    rep["min_height"], rep["max_height"] = vert["min_height"], vert["max_height"]
+    return rep
