@@ -203,8 +203,7 @@ def test_options_without_a_form_at_a_height_are_refused() -> None:
 
 def test_the_support_matrix_says_ipopt_and_sca_take_altitude() -> None:
     m = trajopt.support_matrix()
-    assert m["ipopt"]["altitude"] == m["sca"]["altitude"] == "yes"
-    assert m["ocp"]["altitude"] == "no"
+    assert m["ipopt"]["altitude"] == m["sca"]["altitude"] == m["ocp"]["altitude"] == "yes"
 
 
 @pytest.mark.one_fast

@@ -113,6 +113,13 @@ TOL: dict[str, float] = {
     # (Near that floor the differences also see the turn rate only a dt above it: up to
     # 2 a_max dt / v = 4 % below the flown maximum; tests judging from below leave 5 %.)
     "flown_fd_rel": 5e-3,
+    # The OCP with the height a state where V_z is so small that the height moves by 24
+    # micrometres at most, started from the fixed-height OCP's answer, against that answer:
+    # IPOPT's cold first stage leaves a local optimum of this rugged surrogate for a
+    # neighbouring one (the planar OCP re-solved from its own answer moves by 1.0e-5
+    # relative; the 3D one by 4.8e-5 on the tiny network). The programmes themselves agree
+    # at h_uav to rounding (closed_form_rel).
+    "altitude_ocp_fixed_rel": 1e-4,
     # ``problem.value`` is CVXPY's re-evaluation of the objective at the solution, a
     # different sum of the same terms than the solver's objective plus offset: equal to a
     # few ulps of the terms' magnitude (used as both relative and absolute bound).

@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations.ocp import OCPProgramme
@@ -29,13 +31,13 @@ from trajopt.methods.ocp_flight import (
 from trajopt.model.scenario import Scenario
 from trajopt.motion.altitude_ocp import AltitudeOCPTrajectory
 from trajopt.motion.altitude_path import is_3d, vertical_verdict
-from trajopt.motion.bezier import BezierTrajectory
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
 from trajopt.motion.vehicles import Limits
 from trajopt.problem.problem import Problem
 
 __all__ = [
     "ALTITUDE_OCP",
+    "AtHeight",
     "altitude_flown_report",
     "altitude_keeps",
     "altitude_start_trajectory",
@@ -82,16 +84,40 @@ def altitude_start_trajectory(
     traj, name, stats = start_trajectory(problem, warm_start)
     if is_3d(traj):
         return traj, name, stats
-    h_uav = problem.scenario.h_uav
-    if isinstance(traj, PiecewiseLinear | BezierTrajectory):
-        wp = np.asarray(traj.waypoints, float)
-        lifted = np.column_stack([wp, np.full(wp.shape[0], h_uav)])
-        stats["start_height"] = f"flown at h_uav = {h_uav:g} m"
-        return type(traj)(lifted, problem.T), name, stats
-    raise TrajoptError(
-        "warm_start: with altitude the OCP starts from 'dp', 'ipopt', 'line', a flight "
-        "(x, y, h) or positions (M, 2) or (M, 3); got a planar flight"
-    )
+    stats["start_height"] = f"flown at h_uav = {problem.scenario.h_uav:g} m"
+    return AtHeight(traj, problem.scenario.h_uav), name, stats
+
+
+@dataclass(frozen=True, eq=False)
+class AtHeight:
+    """A planar flight ``base`` flown at the constant height ``h`` [m]: positions
+    ``(x, y, h)``, velocities and accelerations ``(., ., 0)``."""
+
+    base: Trajectory
+    h: float
+
+    @property
+    def T(self) -> float:
+        return float(self.base.T)
+
+    @property
+    def waypoints(self) -> NDArray[np.float64]:
+        wp = np.asarray(self.base.waypoints, float)
+        return np.column_stack([wp, np.full(wp.shape[0], self.h)])
+
+    def sample(self, t: ArrayLike) -> NDArray[np.float64]:
+        p = np.asarray(self.base.sample(t), float)
+        return np.column_stack([p, np.full(p.shape[0], self.h)])
+
+    def velocity(self, t: ArrayLike) -> NDArray[np.float64]:
+        return self._flat(flight_derivatives(self.base, np.atleast_1d(np.asarray(t, float)))[1])
+
+    def acceleration(self, t: ArrayLike) -> NDArray[np.float64]:
+        return self._flat(flight_derivatives(self.base, np.atleast_1d(np.asarray(t, float)))[2])
+
+    @staticmethod
+    def _flat(d: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.column_stack([d, np.zeros(d.shape[0])])
 
 
 def _positions(warm_start: Any) -> np.ndarray | None:

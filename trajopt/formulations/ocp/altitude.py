@@ -127,16 +127,16 @@ class AltitudeOCPProgramme(OCPProgramme):
     ) -> dict[str, NDArray[np.float64]]:
         """``lbx, ubx, lbg, ubg`` as the planar programme's (``side_shift`` unused: no side
         rows), with the heights of the inner nodes in ``[min, max]`` (less
-        :data:`HEIGHT_MARGIN_M`), ``|v_h| <= V_z`` and ``|a_h| <= a_max`` (less the speed's
-        and the acceleration's caps)."""
+        :data:`HEIGHT_MARGIN_M`), ``|v_h| <= V_z`` and ``|a_h| <= min(a_max, 2 V_z / h)``
+        (less the speed's and the acceleration's caps)."""
         sc, alt = self.scenario, self.scenario.altitude
         cap = self.interval_caps(caps)
         node = np.minimum(np.hstack([cap[:, :1], cap]), np.hstack([cap, cap[:, -1:]]))
         lbx, ubx = np.full(self.n_x, -np.inf), np.full(self.n_x, np.inf)
         ix, iu = self.ix_state, self.ix_control
         ip = ix[:, :2]
-        lbx[ip], ubx[ip] = ((v + s) / KM for v, s in
-                            zip(sc.flight_square, (square_margin_m, -square_margin_m), strict=True))  # fmt: skip
+        lo, hi = sc.flight_square
+        lbx[ip], ubx[ip] = (lo + square_margin_m) / KM, (hi - square_margin_m) / KM
         if center_m is not None and radius_m is not None:
             c = np.asarray(center_m, float)[:, :2] / KM
             lbx[ip], ubx[ip] = (
@@ -148,9 +148,9 @@ class AltitudeOCPProgramme(OCPProgramme):
         for row, point in ((0, sc.start), (-1, sc.destination)):
             lbx[ix[row, :3]] = ubx[ix[row, :3]] = np.array([*point, sc.h_uav]) / KM
         lbx[ix[:, 3:]], ubx[ix[:, 3:]] = -node[0][:, None], node[0][:, None]
-        a_box = cap[1] * self.scaling.limits.a_max / self.scaling.su[2]
-        lbx[iu[:, :2]], ubx[iu[:, :2]] = -cap[1][:, None], cap[1][:, None]  # the norm is a row
-        lbx[iu[:, 2]], ubx[iu[:, 2]] = -a_box, a_box
+        # the norm of (a_x, a_y) is a row; a_h's scale is min(a_max, 2 V_z / h), a limit
+        # it keeps anyway (|a_h| h = |v_h(t_k+1) - v_h(t_k)| <= 2 V_z)
+        lbx[iu], ubx[iu] = -cap[1][:, None], cap[1][:, None]
         if self.end_at_rest:
             for row in (0, -1):
                 lbx[ix[row, 3:]] = ubx[ix[row, 3:]] = 0.0

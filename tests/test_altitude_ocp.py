@@ -1,0 +1,138 @@
+"""The OCP with the height a state: every limit kept as flown (horizontal speed and
+acceleration, climb rate, height range) by finite differences of its flight sampled finely,
+never below its 3D-DP Bezier start, the fixed-height OCP's objective where the height cannot
+change, and one-line refusals of what it does not take."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from problems import tiny_grid_scenario
+from tolerances import TOL
+
+import trajopt
+from trajopt.compare import compare
+from trajopt.compare.altitude_figure import altitude_figure
+from trajopt.errors import TrajoptError
+from trajopt.formulations.ocp import build
+from trajopt.formulations.ocp.altitude import build_altitude
+from trajopt.formulations.smoothing import TAU_SCALE
+from trajopt.formulations.surrogates import smooth_objective
+from trajopt.motion.bezier import BezierTrajectory
+from trajopt.result import trajectory_from_dict
+
+TINY_ALT = {"min": 80, "max": 160, "vz_max": 2.5, "spacing": 20}
+#: A short mission on a coarse control grid: 12 intervals.
+T, H = 48.0, 4.0
+
+
+def _tiny(**alt: float) -> trajopt.Scenario:
+    return tiny_grid_scenario(0, n_nodes=4, altitude={**TINY_ALT, **alt}, h_uav=120.0)
+
+
+@pytest.fixture(scope="module")
+def flight() -> tuple[trajopt.Scenario, trajopt.Result]:
+    sc = _tiny()
+    return sc, trajopt.solve(sc, "ocp", "pf", T, h=H)
+
+
+def test_the_altitude_ocp_keeps_every_limit_as_flown(flight: tuple) -> None:
+    sc, res = flight
+    assert res.ok and res.waypoints.shape == (round(T / sc.delta) + 1, 3)
+    dt = 0.01
+    t = np.linspace(0.0, T, round(T / dt) + 1)
+    r = res.trajectory.sample(t)
+    assert r.shape == (t.size, 3)
+    v = np.diff(r, axis=0) / dt  # chords: the mean velocity over each sample step
+    a = np.diff(v, axis=0) / dt
+    slack = 1.0 + TOL["flown_fd_rel"]
+    assert np.hypot(v[:, 0], v[:, 1]).max() <= sc.v_max * (1.0 + 1e-9)
+    assert np.abs(v[:, 2]).max() <= TINY_ALT["vz_max"] * (1.0 + 1e-9)
+    assert np.hypot(a[:, 0], a[:, 1]).max() <= sc.a_max * slack
+    assert TINY_ALT["min"] - 1e-6 <= r[:, 2].min() and r[:, 2].max() <= TINY_ALT["max"] + 1e-6
+    assert np.allclose(r[[0, -1]], [[0.0, 0.0, 120.0], [300.0, 300.0, 120.0]], atol=1e-3)
+    # the height is a decision here: the flight leaves h_uav for the lowest heights
+    assert r[:, 2].min() < 100.0
+    kin = res.stats["kinematics"]
+    assert all(kin["within"].values()) and all(res.stats["within_limits"].values())
+    again = trajectory_from_dict(res.trajectory.to_dict())
+    assert np.array_equal(again.sample(t), r)
+
+
+def test_the_altitude_ocp_never_ends_below_its_3d_dp_bezier_start(flight: tuple) -> None:
+    sc, res = flight
+    dp = trajopt.solve(sc, "dp", "pf", T)
+    assert dp.waypoints.shape[1] == 3
+    bezier = BezierTrajectory(dp.waypoints, T)
+    start = trajopt.evaluate(sc, bezier, "pf", T=T).objective_continuous
+    assert res.stats["start_blend"] == 1.0 and res.stats["start_within_limits"]
+    assert res.stats["start_value"] == pytest.approx(start, rel=TOL["objective_rel"])
+    assert res.evaluation.objective_continuous >= start * (1.0 - TOL["objective_rel"])
+
+
+def test_at_h_uav_the_programme_is_the_fixed_height_one(flight: tuple) -> None:
+    """The planar OCP's answer flown at h_uav: the same surrogate and the same horizontal
+    gaps and limit rows in the programme with the height a state (its own rows besides)."""
+    sc, _ = flight
+    fixed = trajopt.solve(sc.replace(altitude=None), "ocp", "pf", T, h=H)
+    smooth = smooth_objective(fixed.problem.objective_fn)
+    flat = build(sc.replace(altitude=None), T, smooth, h=H)
+    tall = build_altitude(sc, T, smooth, H, False)
+    st, u = fixed.trajectory.states, fixed.trajectory.controls
+    x2 = flat.pack(st, u)
+    x3 = tall.pack(np.column_stack([st[:, :2], np.full(st.shape[0], 120.0), st[:, 2:],
+                                    np.zeros(st.shape[0])]),
+                   np.column_stack([u, np.zeros(u.shape[0])]))  # fmt: skip
+    for beta in (0.5, 8.0):
+        v2 = flat.surrogate_value(x2, flat.params(beta, TAU_SCALE / beta))
+        v3 = tall.surrogate_value(x3, tall.params(beta, TAU_SCALE / beta))
+        assert v3 == pytest.approx(v2, rel=TOL["closed_form_rel"])
+    rows2, rows3 = (np.asarray(ca.Function("g", [p.nlp["x"], p.nlp["p"]], [p.nlp["g"]])(
+        x, p.params(8.0, 0.0125))).reshape(flat.n, -1) for p, x in ((flat, x2), (tall, x3)))  # fmt: skip
+    k = rows2.shape[1] - 4  # per interval: 4 gaps, then the horizontal rows
+    assert np.allclose(rows3[:, [0, 1, 3, 4]], rows2[:, :4], rtol=0.0, atol=1e-15)
+    assert np.allclose(rows3[:, 6 : 6 + k], rows2[:, 4:], rtol=0.0, atol=1e-15)
+    assert np.all(rows3[:, [2, 5]] == 0.0) and np.all(rows3[:, 6 + k :] < 0.0)
+
+
+def test_where_the_height_cannot_change_it_is_the_fixed_height_ocp() -> None:
+    sc = _tiny(vz_max=1e-6)  # 24 micrometres at most over the mission: the height is fixed
+    fixed = trajopt.solve(sc.replace(altitude=None), "ocp", "pf", T, h=H, betas=[8.0])
+    res = trajopt.solve(sc, "ocp", "pf", T, h=H, warm_start=fixed, betas=[8.0])
+    assert res.ok and fixed.ok and res.stats["start"] == "trajectory"
+    assert np.abs(res.waypoints[:, 2] - 120.0).max() <= 1e-3
+    rel = abs(res.objective - fixed.objective) / abs(fixed.objective)
+    assert rel <= TOL["altitude_ocp_fixed_rel"]
+
+
+@pytest.mark.parametrize(
+    ("options", "what"),
+    [
+        ({"vehicle": "unicycle"}, "vehicle='unicycle' \\(a planar model\\)"),
+        ({"transcription": "trapezoidal"}, "transcription='trapezoidal'"),
+        ({"transcription": "hermite-simpson"}, "transcription='hermite-simpson'"),
+        ({"solver": "fatrop"}, "a stage-wise backend \\(.*\\)"),
+    ],
+)
+def test_what_the_altitude_ocp_does_not_take_is_refused_naming_what_works(
+    options: dict, what: str
+) -> None:
+    with pytest.raises(TrajoptError, match=rf"cannot honour {what} with altitude.*"
+                       r"vehicle='double-integrator' with transcription='multiple-shooting'"):  # fmt: skip
+        trajopt.solve(_tiny(), "ocp", "pf", T, h=H, **options)
+
+
+def test_the_support_matrix_and_compare_take_the_altitude_ocp(flight: tuple) -> None:
+    import matplotlib.pyplot as plt
+
+    assert trajopt.support_matrix()["ocp"]["altitude"] == "yes"
+    sc, _ = flight
+    comp = compare(sc, T=T, methods=["ocp", "ocp-ms"])
+    rows = {r["method"]: r for r in comp.records}
+    assert rows["ocp"]["status"] == "refused" and "multiple-shooting" in rows["ocp"]["message"]
+    assert rows["ocp-ms"]["ok"] and comp.results["ocp-ms"].stats["kinematics"]["within"]["climb"]
+    fig = altitude_figure(comp, {"ocp": "C0", "ocp-ms": "C1"})
+    drawn = [ln.get_label() for ln in fig.axes[0].lines]
+    assert "ocp-ms" in drawn and "ocp" not in drawn
+    plt.close(fig)
