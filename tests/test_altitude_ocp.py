@@ -88,8 +88,12 @@ def test_at_h_uav_the_programme_is_the_fixed_height_one(flight: tuple) -> None:
         v2 = flat.surrogate_value(x2, flat.params(beta, TAU_SCALE / beta))
         v3 = tall.surrogate_value(x3, tall.params(beta, TAU_SCALE / beta))
         assert v3 == pytest.approx(v2, rel=TOL["closed_form_rel"])
-    rows2, rows3 = (np.asarray(ca.Function("g", [p.nlp["x"], p.nlp["p"]], [p.nlp["g"]])(
-        x, p.params(8.0, 0.0125))).reshape(flat.n, -1) for p, x in ((flat, x2), (tall, x3)))  # fmt: skip
+
+    def rows(pr: object, x: np.ndarray) -> np.ndarray:
+        g = ca.Function("g", [pr.nlp["x"], pr.nlp["p"]], [pr.nlp["g"]])
+        return np.asarray(g(x, pr.params(8.0, TAU_SCALE / 8.0))).reshape(pr.n, -1)
+
+    rows2, rows3 = rows(flat, x2), rows(tall, x3)
     k = rows2.shape[1] - 4  # per interval: 4 gaps, then the horizontal rows
     assert np.allclose(rows3[:, [0, 1, 3, 4]], rows2[:, :4], rtol=0.0, atol=1e-15)
     assert np.allclose(rows3[:, 6 : 6 + k], rows2[:, 4:], rtol=0.0, atol=1e-15)
@@ -118,8 +122,8 @@ def test_where_the_height_cannot_change_it_is_the_fixed_height_ocp() -> None:
 def test_what_the_altitude_ocp_does_not_take_is_refused_naming_what_works(
     options: dict, what: str
 ) -> None:
-    with pytest.raises(TrajoptError, match=rf"cannot honour {what} with altitude.*"
-                       r"vehicle='double-integrator' with transcription='multiple-shooting'"):  # fmt: skip
+    works = "vehicle='double-integrator' with transcription='multiple-shooting'"
+    with pytest.raises(TrajoptError, match=rf"cannot honour {what} with altitude.*{works}"):
         trajopt.solve(_tiny(), "ocp", "pf", T, h=H, **options)
 
 
