@@ -21,13 +21,15 @@ def test_compare_judges_the_climb_and_draws_the_altitude_profile(tmp_path: Path)
     comp = compare(reference_scenario(altitude=ALT), T=240.0,
                    methods=["dp", "dp+bezier", "ipopt-warm", "ipopt-kinematic", "ocp"])  # fmt: skip
     rows = {r["method"]: r for r in comp.records}
-    assert rows["ocp"]["status"] == rows["ipopt-kinematic"]["status"] == "refused"
-    assert "methods that can: dp, ipopt, mip, sca" in comp.table()
+    assert rows["ipopt-kinematic"]["status"] == "refused"
+    assert "cannot honour kinematic = True with altitude" in comp.table()
     assert rows["ipopt-warm"]["ok"] and rows["ipopt-warm"]["objective"] >= rows["dp"]["objective"]
-    for name in ("dp", "dp+bezier", "ipopt-warm"):
+    assert rows["ocp"]["ok"]
+    for name in ("dp", "dp+bezier", "ipopt-warm", "ocp"):
         within = comp.results[name].stats["kinematics"]["within"]
         assert within["climb"] and within["heights"] and within["endpoint_heights"]
-    assert comp.best_within_limits()["method"] == "dp+bezier"  # the DP's corners break a_max
+    # the DP's corners break a_max; the OCP keeps it and gains over the DP's Bezier curve
+    assert comp.best_within_limits()["method"] == "ocp"
     paths = plot(comp, tmp_path)
     assert tmp_path / "altitude.png" in paths and (tmp_path / "altitude.png").stat().st_size > 0
 

@@ -14,6 +14,7 @@ from tolerances import TOL
 import trajopt
 from trajopt.compare import compare
 from trajopt.compare.altitude_figure import altitude_figure
+from trajopt.compare.presets import COMPARE_METHODS
 from trajopt.errors import TrajoptError
 from trajopt.formulations.ocp import build
 from trajopt.formulations.ocp.altitude import build_altitude
@@ -31,10 +32,10 @@ def _tiny(**alt: float) -> trajopt.Scenario:
     return tiny_grid_scenario(0, n_nodes=4, altitude={**TINY_ALT, **alt}, h_uav=120.0)
 
 
-@pytest.fixture(scope="module")
-def flight() -> tuple[trajopt.Scenario, trajopt.Result]:
+@pytest.fixture(scope="module", params=["multiple-shooting", "trapezoidal"])
+def flight(request: pytest.FixtureRequest) -> tuple[trajopt.Scenario, trajopt.Result]:
     sc = _tiny()
-    return sc, trajopt.solve(sc, "ocp", "pf", T, h=H)
+    return sc, trajopt.solve(sc, "ocp", "pf", T, h=H, transcription=request.param)
 
 
 def test_the_altitude_ocp_keeps_every_limit_as_flown(flight: tuple) -> None:
@@ -73,12 +74,13 @@ def test_the_altitude_ocp_never_ends_below_its_3d_dp_bezier_start(flight: tuple)
 
 def test_at_h_uav_the_programme_is_the_fixed_height_one(flight: tuple) -> None:
     """The planar OCP's answer flown at h_uav: the same surrogate and the same horizontal
-    gaps and limit rows in the programme with the height a state (its own rows besides)."""
-    sc, _ = flight
-    fixed = trajopt.solve(sc.replace(altitude=None), "ocp", "pf", T, h=H)
+    defects and limit rows in the programme with the height a state (its own rows besides)."""
+    sc, res = flight
+    kind = res.stats["transcription"]
+    fixed = trajopt.solve(sc.replace(altitude=None), "ocp", "pf", T, h=H, transcription=kind)
     smooth = smooth_objective(fixed.problem.objective_fn)
-    flat = build(sc.replace(altitude=None), T, smooth, h=H)
-    tall = build_altitude(sc, T, smooth, H, False)
+    flat = build(sc.replace(altitude=None), T, smooth, transcription=kind, h=H)
+    tall = build_altitude(sc, T, smooth, H, False, kind)
     st, u = fixed.trajectory.states, fixed.trajectory.controls
     x2 = flat.pack(st, u)
     x3 = tall.pack(np.column_stack([st[:, :2], np.full(st.shape[0], 120.0), st[:, 2:],
@@ -91,13 +93,23 @@ def test_at_h_uav_the_programme_is_the_fixed_height_one(flight: tuple) -> None:
 
     def rows(pr: object, x: np.ndarray) -> np.ndarray:
         g = ca.Function("g", [pr.nlp["x"], pr.nlp["p"]], [pr.nlp["g"]])
-        return np.asarray(g(x, pr.params(8.0, TAU_SCALE / 8.0))).reshape(pr.n, -1)
+        return np.asarray(g(x, pr.params(8.0, TAU_SCALE / 8.0))).ravel()
 
-    rows2, rows3 = rows(flat, x2), rows(tall, x3)
-    k = rows2.shape[1] - 4  # per interval: 4 gaps, then the horizontal rows
-    assert np.allclose(rows3[:, [0, 1, 3, 4]], rows2[:, :4], rtol=0.0, atol=1e-15)
-    assert np.allclose(rows3[:, 6 : 6 + k], rows2[:, 4:], rtol=0.0, atol=1e-15)
-    assert np.all(rows3[:, [2, 5]] == 0.0) and np.all(rows3[:, 6 + k :] < 0.0)
+    g2, g3, n = rows(flat, x2), rows(tall, x3), flat.n
+    if kind == "multiple-shooting":  # stage by stage: the gaps, then the rows
+        g2, g3 = g2.reshape(n, -1), g3.reshape(n, -1)
+        k = g2.shape[1] - 4
+        pairs = [(g3[:, [0, 1, 3, 4]], g2[:, :4]), (g3[:, 6 : 6 + k], g2[:, 4:])]
+        own = [g3[:, [2, 5]], g3[:, 6 + k :]]
+    else:  # the defects, the interval rows, the last node's
+        d2, d3 = g2[: 4 * n].reshape(n, 4), g3[: 6 * n].reshape(n, 6)
+        r2, r3 = g2[4 * n : -2].reshape(n, -1), g3[6 * n : -2].reshape(n, -1)
+        k = r2.shape[1]
+        pairs = [(d3[:, [0, 1, 3, 4]], d2), (r3[:, :k], r2), (g3[-2:], g2[-2:])]
+        own = [d3[:, [2, 5]], r3[:, k:]]
+    for a, b in pairs:
+        assert np.allclose(a, b, rtol=0.0, atol=1e-15)
+    assert np.all(own[0] == 0.0) and np.all(own[1] < 0.0)
 
 
 def test_where_the_height_cannot_change_it_is_the_fixed_height_ocp() -> None:
@@ -114,7 +126,6 @@ def test_where_the_height_cannot_change_it_is_the_fixed_height_ocp() -> None:
     ("options", "what"),
     [
         ({"vehicle": "unicycle"}, "vehicle='unicycle' \\(a planar model\\)"),
-        ({"transcription": "trapezoidal"}, "transcription='trapezoidal'"),
         ({"transcription": "hermite-simpson"}, "transcription='hermite-simpson'"),
         ({"solver": "fatrop"}, "a stage-wise backend \\(.*\\)"),
     ],
@@ -122,21 +133,21 @@ def test_where_the_height_cannot_change_it_is_the_fixed_height_ocp() -> None:
 def test_what_the_altitude_ocp_does_not_take_is_refused_naming_what_works(
     options: dict, what: str
 ) -> None:
-    works = "vehicle='double-integrator' with transcription='multiple-shooting'"
+    works = "vehicle='double-integrator' with transcription='multiple-shooting' or 'trapezoidal'"
     with pytest.raises(TrajoptError, match=rf"cannot honour {what} with altitude.*{works}"):
         trajopt.solve(_tiny(), "ocp", "pf", T, h=H, **options)
 
 
-def test_the_support_matrix_and_compare_take_the_altitude_ocp(flight: tuple) -> None:
+def test_the_support_matrix_and_compare_take_the_altitude_ocp() -> None:
     import matplotlib.pyplot as plt
 
     assert trajopt.support_matrix()["ocp"]["altitude"] == "yes"
-    sc, _ = flight
-    comp = compare(sc, T=T, methods=["ocp", "ocp-ms"])
-    rows = {r["method"]: r for r in comp.records}
-    assert rows["ocp"]["status"] == "refused" and "multiple-shooting" in rows["ocp"]["message"]
-    assert rows["ocp-ms"]["ok"] and comp.results["ocp-ms"].stats["kinematics"]["within"]["climb"]
+    comp = compare(_tiny(), T=T, methods=["ocp", "ocp-ms"])
+    for name in ("ocp", "ocp-ms"):
+        res = comp.results[name]
+        assert res.ok and res.trajectory.kind == COMPARE_METHODS[name].options["transcription"]
+        assert all(res.stats["kinematics"]["within"].values())
     fig = altitude_figure(comp, {"ocp": "C0", "ocp-ms": "C1"})
     drawn = [ln.get_label() for ln in fig.axes[0].lines]
-    assert "ocp-ms" in drawn and "ocp" not in drawn
+    assert "ocp" in drawn and "ocp-ms" in drawn
     plt.close(fig)

@@ -194,7 +194,8 @@ def _build(problem: Problem, opts: _Options) -> OCPProgramme:
     """The programme: the planar one, or with altitude the height a state."""
     if problem.scenario.altitude is not None:
         h = control_step(problem.T, opts.h)
-        return build_altitude(problem.step_scenario, problem.T, opts.smooth, h, opts.end_at_rest)
+        return build_altitude(problem.step_scenario, problem.T, opts.smooth, h, opts.end_at_rest,
+                              opts.transcription)  # fmt: skip
     return build(problem.step_scenario, problem.T, opts.smooth, opts.vehicle,
                  opts.transcription, opts.h, opts.end_at_rest, opts.substeps,
                  problem.constraints)  # fmt: skip

@@ -44,10 +44,10 @@ __all__ = [
     "check_altitude_ocp",
 ]
 
-#: The vehicle and transcription the OCP takes the height as a state with.
-ALTITUDE_OCP: dict[str, str] = {
+#: The vehicle and the transcriptions the OCP takes the height as a state with.
+ALTITUDE_OCP: dict[str, Any] = {
     "vehicle": "double-integrator",
-    "transcription": "multiple-shooting",
+    "transcriptions": ("multiple-shooting", "trapezoidal"),
 }
 #: Slack of a start's limits as sampled (as :func:`~trajopt.methods.ocp_flight.flyable`'s).
 _START_SLACK = 1e-6
@@ -56,10 +56,11 @@ _START_SLACK = 1e-6
 def check_altitude_ocp(vehicle: str, transcription: str, structured: bool) -> None:
     """Refuse, in one line naming what works, a combination the altitude OCP has no form
     of (bad input: :class:`TrajoptError`, before anything is built)."""
-    works = "vehicle='double-integrator' with transcription='multiple-shooting'"
+    kinds = " or ".join(repr(k) for k in ALTITUDE_OCP["transcriptions"])
+    works = f"vehicle={ALTITUDE_OCP['vehicle']!r} with transcription={kinds}"
     if vehicle != ALTITUDE_OCP["vehicle"]:
         why = f"vehicle={vehicle!r} (a planar model)"
-    elif transcription != ALTITUDE_OCP["transcription"]:
+    elif transcription not in ALTITUDE_OCP["transcriptions"]:
         why = f"transcription={transcription!r}"
     elif structured:
         why = "a stage-wise backend (its structure is not wired for the height)"

@@ -1,8 +1,9 @@
 r"""The flight of the OCP with the height a decision: the double integrator in 3D.
 
 States ``(p_x, p_y, h, v_x, v_y, v_h)`` [m, m, m, m/s, m/s, m/s] at the nodes
-``t_k = k h``, controls ``(a_x, a_y, a_h)`` [m/s^2] held constant on ``[t_k, t_{k+1})``
-(multiple shooting); between the nodes the exact flight under that control,
+``t_k = k h``, controls ``(a_x, a_y, a_h)`` [m/s^2]: held constant on ``[t_k, t_{k+1})``
+(multiple shooting), or at the nodes with their mean ``a_k = (u_k + u_{k+1}) / 2`` flown on
+the interval (trapezoidal); between the nodes the exact flight under that acceleration,
 
 .. math::
     r(t_k + \tau) = r_k + v_k \tau + \tfrac12 a_k \tau^2, \qquad
@@ -31,13 +32,15 @@ __all__ = ["ALTITUDE_STATES", "AltitudeOCPTrajectory"]
 
 #: The state components of the double integrator with the height a state.
 ALTITUDE_STATES: tuple[str, ...] = ("p_x", "p_y", "h", "v_x", "v_y", "v_h")
-#: Where the horizontal state ``(p_x, p_y, v_x, v_y)`` and the height's ``(h, v_h)`` sit.
-_PLANE, _HEIGHT = [0, 1, 3, 4], [2, 5]
+#: Where the horizontal state ``(p_x, p_y, v_x, v_y)`` sits.
+_PLANE = [0, 1, 3, 4]
+#: The transcriptions whose flight this is.
+KINDS: tuple[str, ...] = ("multiple-shooting", "trapezoidal")
 
 
 @dataclass(frozen=True, eq=False)
 class AltitudeOCPTrajectory:
-    """The OCP's flight ``(x, y, h)`` with the height a state (multiple shooting).
+    """The OCP's flight ``(x, y, h)`` with the height a state.
 
     Attributes
     ----------
@@ -45,8 +48,11 @@ class AltitudeOCPTrajectory:
         Duration, control step (``T = n h``) and the discrete metric's step.
     states : (n+1, 6) float, read-only
         :data:`ALTITUDE_STATES` at the nodes.
-    controls : (n, 3) float, read-only
-        ``(a_x, a_y, a_h)`` [m/s^2], constant on each interval.
+    controls : (n, 3) or (n+1, 3) float, read-only
+        ``(a_x, a_y, a_h)`` [m/s^2]: constant on each interval (multiple shooting), or
+        at the nodes (trapezoidal).
+    kind : str
+        ``"multiple-shooting"`` or ``"trapezoidal"``.
     """
 
     T: float
@@ -54,19 +60,22 @@ class AltitudeOCPTrajectory:
     delta: float
     states: NDArray[np.float64]
     controls: NDArray[np.float64]
+    kind: str = "multiple-shooting"
 
     type: ClassVar[str] = "ocp-altitude"
     #: The planar model of its horizontal flight (what the verdict's ``a_max`` reads).
     vehicle: ClassVar[str] = "double-integrator"
-    kind: ClassVar[str] = "multiple-shooting"
 
     def __post_init__(self) -> None:
         x = np.array(self.states, float)
         u = np.array(self.controls, float)
         n = round(self.T / self.h)
-        if x.shape != (n + 1, 6) or u.shape != (n, 3):
+        if self.kind not in KINDS:
+            raise TrajoptError(f"unknown kind {self.kind!r}; valid: {', '.join(KINDS)}")
+        n_u = n if self.kind == "multiple-shooting" else n + 1
+        if x.shape != (n + 1, 6) or u.shape != (n_u, 3):
             raise TrajoptError(
-                f"states must have shape ({n + 1}, 6) and controls ({n}, 3); got {x.shape}, "
+                f"states must have shape ({n + 1}, 6) and controls ({n_u}, 3); got {x.shape}, "
                 f"{u.shape}"
             )
         for a in (x, u):
@@ -75,12 +84,13 @@ class AltitudeOCPTrajectory:
         object.__setattr__(self, "controls", u)
 
     def __reduce__(self) -> tuple[Any, ...]:
-        return type(self), (self.T, self.h, self.delta, self.states, self.controls)
+        return type(self), (self.T, self.h, self.delta, self.states, self.controls, self.kind)
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"type": "ocp-altitude", "T", "h", "delta", "states", "controls"}``."""
+        """``{"type": "ocp-altitude", "T", "h", "delta", "states", "controls", "kind"}``."""
         return {"type": self.type, "T": self.T, "h": self.h, "delta": self.delta,
-                "states": self.states.tolist(), "controls": self.controls.tolist()}  # fmt: skip
+                "states": self.states.tolist(), "controls": self.controls.tolist(),
+                "kind": self.kind}  # fmt: skip
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> AltitudeOCPTrajectory:
@@ -122,7 +132,8 @@ class AltitudeOCPTrajectory:
         k = self.interval_of(tt)
         tau = tt - k * self.h
         z, vz = self.states[k, 2], self.states[k, 5]
-        az = self.controls[k, 2]
+        u = self.controls[:, 2]
+        az = u[k] if self.kind == "multiple-shooting" else 0.5 * (u[k] + u[k + 1])
         return z + vz * tau + 0.5 * az * tau**2, vz + az * tau, az
 
     # ------------------------------------------------------------------ sampling

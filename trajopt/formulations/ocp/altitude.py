@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.formulations.altitude_nlp import altitude_stage_functions
+from trajopt.formulations.ocp import trapezoidal
 from trajopt.formulations.ocp.base import (
     KM,
     MAP_MODE,
@@ -42,14 +43,14 @@ from trajopt.formulations.ocp.base import (
     weights_offset,
 )
 from trajopt.formulations.ocp.derivatives import objective_derivatives
-from trajopt.formulations.ocp.rows import interval_rows
+from trajopt.formulations.ocp.rows import end_rows, interval_rows
 from trajopt.formulations.surrogates import SmoothObjective
 from trajopt.model.scenario import Scenario
 from trajopt.motion.altitude_ocp import AltitudeOCPTrajectory
 from trajopt.motion.vehicles import Limits, get_vehicle
 from trajopt.util.caches import cached
 
-__all__ = ["HEIGHT_MARGIN_M", "AltitudeOCPProgramme", "build_altitude"]
+__all__ = ["ALTITUDE_KINDS", "HEIGHT_MARGIN_M", "AltitudeOCPProgramme", "build_altitude"]
 
 #: The heights the programme keeps inside ``[min, max]`` [m]: IPOPT may end ~1e-8 km beyond
 #: a bound or a row (``bound_relax_factor``, ``constr_viol_tol``), 1e-5 m, and the verdict
@@ -89,12 +90,9 @@ def _stage_function(sc: Scenario, scale: Scaling, h: float, d: int) -> ca.Functi
     gap = ca.vertcat(*[xk1[i] - end[i] / float(scale.sx[i]) for i in range(NX)])
     pos = ca.horzcat(ca.vertcat(*xk[:3]), ca.vertcat(*mid[:3]), ca.vertcat(*end[:3])) / KM
     plane = get_vehicle("double-integrator")
-    rows = interval_rows(plane, "multiple-shooting", h, lim, caps, [xk[0], xk[1], xk[3], xk[4]],
-                         uk[:2])  # fmt: skip
+    rows = interval_rows(plane, "multiple-shooting", h, lim, caps, _flat(xk), uk[:2])
     rows.append((end[3] ** 2 + end[4] ** 2) / lim.v_max**2 - caps[0] ** 2)  # v is linear
-    b1 = (xk[2] + 0.5 * h * xk[5]) / KM  # the middle Bernstein coefficient of the height
-    lo, hi = (alt.min + HEIGHT_MARGIN_M) / KM, (alt.max - HEIGHT_MARGIN_M) / KM
-    rows += [b1 - hi, lo - b1]
+    rows += _height_rows(alt, xk, h)
     return ca.Function("shoot_altitude", [bk, xk1, caps], [gap, pos, ca.vertcat(*rows)])
 
 
@@ -114,7 +112,7 @@ class AltitudeOCPProgramme(OCPProgramme):
         states[0, :3] = [*sc.start, sc.h_uav]
         states[-1, :3] = [*sc.destination, sc.h_uav]
         controls = xv[self.ix_control] * self.scaling.su
-        return AltitudeOCPTrajectory(self.T, self.h, sc.delta, states, controls)
+        return AltitudeOCPTrajectory(self.T, self.h, sc.delta, states, controls, self.kind)
 
     def bounds(
         self,
@@ -150,7 +148,8 @@ class AltitudeOCPProgramme(OCPProgramme):
         lbx[ix[:, 3:]], ubx[ix[:, 3:]] = -node[0][:, None], node[0][:, None]
         # the norm of (a_x, a_y) is a row; a_h's scale is min(a_max, 2 V_z / h), a limit
         # it keeps anyway (|a_h| h = |v_h(t_k+1) - v_h(t_k)| <= 2 V_z)
-        lbx[iu], ubx[iu] = -cap[1][:, None], cap[1][:, None]
+        per_u = node if iu.shape[0] == self.n + 1 else cap  # node or interval controls
+        lbx[iu], ubx[iu] = -per_u[1][:, None], per_u[1][:, None]
         if self.end_at_rest:
             for row in (0, -1):
                 lbx[ix[row, 3:]] = ubx[ix[row, 3:]] = 0.0
@@ -175,55 +174,40 @@ def _evaluator(fn: ca.Function) -> Any:
 
 
 def build_altitude(
-    sc: Scenario, T: float, smooth: SmoothObjective, h: float, end_at_rest: bool
-) -> AltitudeOCPProgramme:
+    sc: Scenario, T: float, smooth: SmoothObjective, h: float, end_at_rest: bool,
+    kind: str = "multiple-shooting",
+) -> AltitudeOCPProgramme:  # fmt: skip
     """The cached programme of one structure (scenario with ``altitude``, ``T``, the
-    objective's smooth form, the control step ``h`` dividing ``T``, ``end_at_rest``)."""
-    return _build(sc, float(T), smooth, float(h), bool(end_at_rest))
+    objective's smooth form, the control step ``h`` dividing ``T``, ``end_at_rest``, the
+    transcription ``kind``: :data:`ALTITUDE_KINDS`)."""
+    return _build(sc, float(T), smooth, float(h), bool(end_at_rest), kind)
 
 
 @cached(8, "altitude OCP programmes in use: a few networks")
 def _build(
-    sc: Scenario, T: float, smooth: SmoothObjective, h: float, end_at_rest: bool
+    sc: Scenario, T: float, smooth: SmoothObjective, h: float, end_at_rest: bool, kind: str
 ) -> AltitudeOCPProgramme:
     n = check_grid(T, h)
     scale = _scaling(sc, h)
     fns = altitude_stage_functions(sc, smooth)
-    na, n_w = fns.n_aux, fns.n_weights
-    d = NX + NU + 3 * na
-    x = ca.MX.sym("x", d * n + NX)
-    n_q = 2 * n + 1
-    p = ca.MX.sym("p", weights_offset(n) + n_q * n_w)
+    n_q = 2 * n + 1 if kind == "multiple-shooting" else n + 1
+    p = ca.MX.sym("p", weights_offset(n) + n_q * fns.n_weights)
     caps = ca.reshape(p[len(PARAM_NAMES) : weights_offset(n)], 3, n)
-    B = ca.reshape(x[: d * n], d, n)
-    X = ca.horzcat(B[:NX, :], x[d * n :])
-    gap, pos, rows = _stage_function(sc, scale, h, d).map(n, "serial")(B, X[:, 1:], caps)
-    n_rows = int(rows.size1())
-    g = ca.vec(ca.vertcat(gap, rows))
-    equality = ((True,) * NX + (False,) * n_rows) * n
-    idx = np.arange(d * n).reshape(n, d)
-    ix_state = np.vstack([idx[:, :NX], d * n + np.arange(NX)[None, :]])
-    # Simpson on every interval, each end shared with the next start (the planar layout)
-    sel = [3 * k + j for k in range(n) for j in (0, 1)] + [3 * n - 1]
-    pts = ca.reshape(pos, 3, 3 * n)[:, sel]
-    aux = ca.reshape(B[NX + NU :, :], na, 3 * n)[:, sel] if na else ca.MX(0, n_q)
-    z = ca.vertcat(pts, aux)
-    weights = np.append(np.tile([h / 3, 2 * h / 3], n), h / 6)
-    weights[0] = h / 6
-    times = np.append((np.arange(2 * n) / 2) * h, n * h)
+    parts = ALTITUDE_KINDS[kind](sc, scale, h, n, fns.n_aux, caps)
+    x, z, g = parts["x"], parts["z"], parts["g"]
+    weights = parts["weights"]
     c = weights / (sc.delta * sc.n_ue)
-    a = stage_weights(p, n, n_q, n_w)
+    a = stage_weights(p, n, n_q, fns.n_weights)
     vals = fns.value.map(n_q, MAP_MODE)(z[:3, :], z[3:, :], p[0], p[1], p[2], a)
     f = -ca.sum2(vals * ca.DM(c).T)
     stage = (_evaluator(fns.hessian.map(n_q, MAP_MODE)), "off")
     derivs, f_cached, callbacks = objective_derivatives(
-        sc, smooth.surrogate, x, p, z, c, g, n, None, stage=stage, n_weights=n_w
+        sc, smooth.surrogate, x, p, z, c, g, n, None, stage=stage, n_weights=fns.n_weights
     )
-    unused = idx[:, NX + NU :].reshape(n * 3, na)
     return AltitudeOCPProgramme(
         scenario=sc,
         vehicle=get_vehicle("double-integrator"),
-        kind="multiple-shooting",
+        kind=kind,
         objective_name=smooth.spec.name,
         T=float(T),
         h=float(h),
@@ -232,21 +216,123 @@ def _build(
         end_at_rest=end_at_rest,
         scaling=scale,
         nlp={"x": x, "p": p, "f": f, "g": g},
-        equality=equality,
-        ix_state=ix_state,
-        ix_control=idx[:, NX : NX + NU],
+        equality=parts["equality"],
+        ix_state=parts["ix_state"],
+        ix_control=parts["ix_control"],
         ix_mid=None,
-        ix_aux=unused[sel] if na else np.zeros((n_q, 0), np.intp),
-        ix_unused=np.delete(unused, sel, axis=0).ravel() if na else np.zeros(0, np.intp),
-        quad_times=times,
+        ix_aux=parts["ix_aux"],
+        ix_unused=parts["ix_unused"],
+        quad_times=parts["times"],
         quad_weights=weights,
-        n_aux=na,
-        n_weights=n_w,
-        quad_positions=ca.Function("quad_positions", [x, p], [pts]),
-        defects=ca.Function("defects", [x, p], [gap]),
+        n_aux=fns.n_aux,
+        n_weights=fns.n_weights,
+        quad_positions=ca.Function("quad_positions", [x, p], [z[:3, :]]),
+        defects=ca.Function("defects", [x, p], [parts["defects"]]),
         f_fun=ca.Function("f", [x, p], [f]),
         derivatives=derivs,
         cached_nlp={"x": x, "p": p, "f": f_cached, "g": g},
         callbacks=callbacks,
         ranked=smooth.spec.ranked,
     )
+
+
+def _shooting(sc: Scenario, scale: Scaling, h: float, n: int, na: int, caps: Any) -> dict[str, Any]:
+    """Multiple shooting: blocks ``(x_k, u_k, t_k0, t_k1, t_k2)`` then ``x_n``; ``g`` stage
+    by stage (gap, rows); Simpson on each interval's start, flown middle and end, each end
+    shared with the next start (the planar layout: every point its own stage's)."""
+    d = NX + NU + 3 * na
+    x = ca.MX.sym("x", d * n + NX)
+    B = ca.reshape(x[: d * n], d, n)
+    X = ca.horzcat(B[:NX, :], x[d * n :])
+    gap, pos, rows = _stage_function(sc, scale, h, d).map(n, "serial")(B, X[:, 1:], caps)
+    idx = np.arange(d * n).reshape(n, d)
+    sel = [3 * k + j for k in range(n) for j in (0, 1)] + [3 * n - 1]
+    aux = ca.reshape(B[NX + NU :, :], na, 3 * n)[:, sel] if na else ca.MX(0, 2 * n + 1)
+    weights = np.append(np.tile([h / 3, 2 * h / 3], n), h / 6)
+    weights[0] = h / 6
+    unused = idx[:, NX + NU :].reshape(n * 3, na)
+    return {
+        "x": x,
+        "g": ca.vec(ca.vertcat(gap, rows)),
+        "equality": ((True,) * NX + (False,) * int(rows.size1())) * n,
+        "defects": gap,
+        "z": ca.vertcat(ca.reshape(pos, 3, 3 * n)[:, sel], aux),
+        "weights": weights,
+        "times": np.append((np.arange(2 * n) / 2) * h, n * h),
+        "ix_state": np.vstack([idx[:, :NX], d * n + np.arange(NX)[None, :]]),
+        "ix_control": idx[:, NX : NX + NU],
+        "ix_aux": unused[sel] if na else np.zeros((2 * n + 1, 0), np.intp),
+        "ix_unused": np.delete(unused, sel, axis=0).ravel() if na else np.zeros(0, np.intp),
+    }
+
+
+def _trapezoidal_function(sc: Scenario, scale: Scaling, h: float, d: int) -> ca.Function:
+    """``(b_k, b_{k+1}, caps) -> (defect^, normalised defect, rows)`` of one interval: the
+    trapezoidal defect (exact for the flight under ``(u_k + u_{k+1}) / 2``), the planar
+    trapezoidal rows on ``(x, y)`` and the two rows of the height's middle Bernstein
+    coefficient."""
+    alt = sc.altitude
+    bk, bk1 = ca.SX.sym("bk", d), ca.SX.sym("bk1", d)
+    caps = ca.SX.sym("caps", 3)
+    xk, xk1 = scale.x(bk[:NX]), scale.x(bk1[:NX])
+    uk, uk1 = scale.u(bk[NX : NX + NU]), scale.u(bk1[NX : NX + NU])
+    fk, fk1 = [*xk[3:], *uk], [*xk1[3:], *uk1]
+    defect = ca.vertcat(*[(xk1[i] - xk[i] - 0.5 * h * (fk[i] + fk1[i])) / float(scale.sx[i])
+                          for i in range(NX)])  # fmt: skip
+    plane = get_vehicle("double-integrator")
+    rows = interval_rows(plane, "trapezoidal", h, scale.limits, caps, _flat(xk), uk[:2],
+                         _flat(xk1), uk1[:2])  # fmt: skip
+    rows += _height_rows(alt, xk, h)
+    return ca.Function("colloc_trapezoidal_altitude", [bk, bk1, caps],
+                       [defect, defect / ca.DM(h * scale.rates), ca.vertcat(*rows)])  # fmt: skip
+
+
+def _trapezoidal(
+    sc: Scenario, scale: Scaling, h: float, n: int, na: int, caps: Any
+) -> dict[str, Any]:
+    """Trapezoidal collocation: node blocks ``(x_k, u_k, t_k)``; ``g`` the defects, the
+    interval rows and the last node's; the trapezoid on the nodes."""
+    d = NX + NU + na
+    x = ca.MX.sym("x", d * (n + 1))
+    B = ca.reshape(x, d, n + 1)
+    fun = _trapezoidal_function(sc, scale, h, d).map(n, "serial")
+    defect, norm, rows = fun(B[:, :-1], B[:, 1:], caps)
+    xn, un = scale.x(B[:NX, -1]), scale.u(B[NX : NX + NU, -1])
+    plane = get_vehicle("double-integrator")
+    g_end = ca.vertcat(*end_rows(plane, "trapezoidal", scale.limits, caps[:, -1], _flat(xn),
+                                 un[:2]))  # fmt: skip
+    g = ca.vertcat(ca.vec(norm), ca.vec(rows), g_end)
+    idx = np.arange(d * (n + 1)).reshape(n + 1, d)
+    times, weights = trapezoidal.quadrature(n, h)
+    return {
+        "x": x,
+        "g": g,
+        "equality": (True,) * (NX * n) + (False,) * (int(g.numel()) - NX * n),
+        "defects": defect,
+        "z": ca.vertcat(B[:3, :], B[NX + NU :, :]),
+        "weights": weights,
+        "times": times,
+        "ix_state": idx[:, :NX],
+        "ix_control": idx[:, NX : NX + NU],
+        "ix_aux": idx[:, NX + NU :],
+        "ix_unused": np.zeros(0, np.intp),
+    }
+
+
+def _flat(state: list[Any]) -> list[Any]:
+    """The planar double integrator's state ``(x, y, v_x, v_y)`` of a 3D one."""
+    return [state[0], state[1], state[3], state[4]]
+
+
+def _height_rows(alt: Any, xk: list[Any], h: float) -> list[Any]:
+    """``<= 0`` rows of the middle Bernstein coefficient ``h_k + h v_{h,k} / 2`` of the
+    interval's height (a quadratic whose ends are nodes, held by bounds): within
+    ``[min, max]`` less :data:`HEIGHT_MARGIN_M` [km]."""
+    b1 = (xk[2] + 0.5 * h * xk[5]) / KM
+    lo, hi = (alt.min + HEIGHT_MARGIN_M) / KM, (alt.max - HEIGHT_MARGIN_M) / KM
+    return [b1 - hi, lo - b1]
+
+
+#: The transcriptions of the OCP with the height a state: ``(scenario, scaling, h, n,
+#: n_aux, caps) -> parts`` (variables, rows, quadrature, layout).
+ALTITUDE_KINDS: dict[str, Any] = {"multiple-shooting": _shooting, "trapezoidal": _trapezoidal}
