@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from trajopt.formulations import codegen
 from trajopt.formulations.altitude_nlp import altitude_stage_functions
 from trajopt.formulations.ocp import trapezoidal
 from trajopt.formulations.ocp.base import (
@@ -173,6 +174,17 @@ def _evaluator(fn: ca.Function) -> Any:
     return run
 
 
+def _stage(vm: ca.Function) -> tuple[Any, str]:
+    """The mapped stage Hessian and how it runs: CasADi's virtual machine (``"off"``; 88 ms
+    a call at the reference network's 241 points), or with
+    :func:`trajopt.formulations.codegen.enabled` compiled C (``"compiled"``, ``"cached"``,
+    or why compiling failed)."""
+    if not codegen.enabled():
+        return _evaluator(vm), "off"
+    comp = codegen.compiled(vm)
+    return _evaluator(comp.function), comp.status
+
+
 def build_altitude(
     sc: Scenario, T: float, smooth: SmoothObjective, h: float, end_at_rest: bool,
     kind: str = "multiple-shooting",
@@ -200,7 +212,7 @@ def _build(
     a = stage_weights(p, n, n_q, fns.n_weights)
     vals = fns.value.map(n_q, MAP_MODE)(z[:3, :], z[3:, :], p[0], p[1], p[2], a)
     f = -ca.sum2(vals * ca.DM(c).T)
-    stage = (_evaluator(fns.hessian.map(n_q, MAP_MODE)), "off")
+    stage = _stage(fns.hessian.map(n_q, MAP_MODE))
     derivs, f_cached, callbacks = objective_derivatives(
         sc, smooth.surrogate, x, p, z, c, g, n, None, stage=stage, n_weights=fns.n_weights
     )
