@@ -282,7 +282,8 @@ METHODS: dict[str, Method] = {
         "continuous-time optimal control with UAV dynamics (double integrator or unicycle), "
         "collocation or multiple shooting in CasADi, limits kept as flown; no-fly zones, QoS "
         "floors, path-length and energy budgets as rows on the flight, every stage kept only "
-        "if they hold as flown; a fleet jointly, kept apart as flown",
+        "if they hold as flown; a fleet jointly, kept apart as flown; the height as a state "
+        "of the double integrator, its climb rate kept as flown",
         constraints=frozenset({"no_fly", "min_rate", "max_path_length", "energy_budget"}),
         objectives=frozenset({"pf", "sum", "p5", "weighted_pf"}),
         energy_penalty=True,

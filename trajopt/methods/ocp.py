@@ -292,14 +292,15 @@ _BLENDED = ("dp", "ipopt")
 def _start(problem: Problem, pr: OCPProgramme, warm_start: Any, end_at_rest: bool) -> _Start:
     """The :class:`_Start` of ``warm_start`` (a DP or NLP start drawn into the limits;
     with altitude a flight ``(x, y, h)``: :mod:`trajopt.methods.ocp_altitude`)."""
-    if problem.scenario.altitude is not None:
+    altitude = problem.scenario.altitude is not None
+    warm_start, given = flight_start(problem, warm_start, None if altitude else pr.vehicle.name)
+    if altitude:  # files, results, flights; positions (M, 2) or (M, 3)
         traj0, name, stats = altitude_start_trajectory(problem, warm_start)
         within = altitude_keeps(problem.scenario, pr)
     else:
-        warm_start, given = flight_start(problem, warm_start, pr.vehicle.name)
         traj0, name, stats = start_trajectory(problem, warm_start)
-        name = given or name
         within = None
+    name = given or name
     if name in _BLENDED:
         traj0, stats["start_blend"] = into_limits(traj0, pr, pr.scaling.limits, within)
     value = continuous_metric(problem, traj0)
