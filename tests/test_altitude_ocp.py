@@ -20,6 +20,7 @@ from trajopt.formulations.ocp import build
 from trajopt.formulations.ocp.altitude import build_altitude
 from trajopt.formulations.smoothing import TAU_SCALE
 from trajopt.formulations.surrogates import smooth_objective
+from trajopt.motion.altitude_ocp import AltitudeOCPTrajectory
 from trajopt.motion.bezier import BezierTrajectory
 from trajopt.result import trajectory_from_dict
 
@@ -112,6 +113,36 @@ def test_at_h_uav_the_programme_is_the_fixed_height_one(flight: tuple) -> None:
     assert np.all(own[0] == 0.0) and np.all(own[1] < 0.0)
 
 
+def test_a_dip_below_the_range_between_two_nodes_within_it_breaks_a_row(flight: tuple) -> None:
+    """The height is a quadratic between the nodes: the rows must refuse one that dips below
+    ``min`` while both its nodes lie inside, and pass the same flight held level."""
+    sc, res = flight
+    kind = res.stats["transcription"]
+    tall = build_altitude(sc, T, smooth_objective(res.problem.objective_fn), H, False, kind)
+    n, low = tall.n, TINY_ALT["min"] + 0.5
+    t = np.arange(n + 1) * H
+    line = np.outer(t / T, [300.0, 300.0])
+    states = np.column_stack([line, np.full(n + 1, low), np.full((n + 1, 2), 300.0 / T),
+                              np.zeros(n + 1)])  # fmt: skip
+    controls = np.zeros((tall.ix_control.shape[0], 3))
+    ineq = ~np.asarray(tall.equality)
+
+    def rows(st: np.ndarray, u: np.ndarray) -> np.ndarray:
+        g = ca.Function("g", [tall.nlp["x"], tall.nlp["p"]], [tall.nlp["g"]])
+        return np.asarray(g(tall.pack(st, u), tall.params(8.0, TAU_SCALE / 8.0))).ravel()[ineq]
+
+    assert rows(states, controls).max() < 0.0
+    k = 5  # h = low - 2 tau + tau^2 / 2 on interval k: back at low at its end, min - 1.5 m between
+    states[k, 5] = -2.0
+    controls[k : k + 2 if kind == "trapezoidal" else k + 1, 2] = 1.0
+    flown = AltitudeOCPTrajectory(T, H, sc.delta, states, controls, kind)
+    tau = np.linspace(0.0, H, 81)
+    h = flown.sample(k * H + tau[:-1])[:, 2]
+    assert h.min() == pytest.approx(TINY_ALT["min"] - 1.5) and h[0] == low
+    assert flown.sample([(k + 1) * H - 1e-9])[0, 2] == pytest.approx(low)
+    assert rows(states, controls).max() > 0.0
+
+
 def test_where_the_height_cannot_change_it_is_the_fixed_height_ocp() -> None:
     sc = _tiny(vz_max=1e-6)  # 24 micrometres at most over the mission: the height is fixed
     fixed = trajopt.solve(sc.replace(altitude=None), "ocp", "pf", T, h=H, betas=[8.0])
@@ -120,6 +151,21 @@ def test_where_the_height_cannot_change_it_is_the_fixed_height_ocp() -> None:
     assert np.abs(res.waypoints[:, 2] - 120.0).max() <= 1e-3
     rel = abs(res.objective - fixed.objective) / abs(fixed.objective)
     assert rel <= TOL["altitude_ocp_fixed_rel"]
+
+
+def test_a_run_whose_stages_all_end_below_its_start_returns_the_start() -> None:
+    """From the planar OCP's answer (its best stage at beta = 2) the sharper stages end a hair
+    below it on the exact continuous metric, as do the safeguards: the start is returned."""
+    sc = _tiny(vz_max=1e-6)
+    fixed = trajopt.solve(sc.replace(altitude=None), "ocp", "pf", T, h=H)
+    res = trajopt.solve(sc, "ocp", "pf", T, h=H, warm_start=fixed)
+    start = res.stats["start_value"]
+    assert start == pytest.approx(fixed.evaluation.objective_continuous, rel=TOL["objective_rel"])
+    stages = [st["exact"] for st in res.stats["stages"]]
+    assert len(stages) > 3 and max(stages) < start  # the continuation and its safeguards ran
+    assert res.stats["kept_start"] and res.status is trajopt.Status.FEASIBLE
+    assert res.evaluation.objective_continuous == pytest.approx(start, rel=TOL["objective_rel"])
+    assert np.allclose(res.waypoints[:, :2], fixed.waypoints, rtol=0.0, atol=1e-9)
 
 
 @pytest.mark.parametrize(
