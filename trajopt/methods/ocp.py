@@ -21,7 +21,9 @@ verdict holds.
 
 The pipeline of :func:`run_ocp`: check the options, build the programme, start (the flight a
 run starts from, read off as the programme's point), solve by continuation (each stage
-polished), evaluate the best stage's flight, report.
+polished), evaluate the best stage's flight, report. With ``Scenario.altitude`` the programme
+has the height as a state and the start, the verdict and the never-below rule are those of
+:mod:`trajopt.methods.ocp_altitude` (``docs/altitude.md``).
 """
 
 from __future__ import annotations
@@ -49,7 +51,6 @@ from trajopt.methods.continuation import (
     Continuation,
     StageResult,
     failed_status,
-    keep_start,
     run_continuation,
 )
 from trajopt.methods.ocp_altitude import (
@@ -57,6 +58,7 @@ from trajopt.methods.ocp_altitude import (
     altitude_keeps,
     altitude_start_trajectory,
     check_altitude_ocp,
+    kept_start,
 )
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
@@ -69,7 +71,7 @@ from trajopt.methods.ocp_flight import (
     start_point,
     start_trajectory,
 )
-from trajopt.methods.starts import Start, flight_start
+from trajopt.methods.starts import flight_start
 from trajopt.methods.steps import (
     Clock,
     below_message,
@@ -538,17 +540,9 @@ def _report(
     ends below the start."""
     stages, best = cont.stages, cont.best
     if problem.scenario.altitude is not None:  # never below the 3D start: else the start
-        at_steps = start.traj.sample(np.linspace(0.0, problem.T, problem.n_steps + 1))
-        kept = keep_start(Start(start.name, at_steps, start.reference, start.stats), best,
-                          "the altitude OCP")  # fmt: skip
-        stats["kept_start"] = kept is not None
+        kept = kept_start(problem, start.traj, start.name, start.reference, best, stats)
         if kept is not None:
-            status, raw, waypoints, message = kept
-            stats.update(objective_continuous_exact=start.value, gain_over_start=0.0,
-                         within_limits=kinematics(problem.scenario, start.traj).within)  # fmt: skip
-            return dict(status=status, waypoints=waypoints, raw_status=raw,
-                        iterations=_iterations(stages), message=message, stats=stats,
-                        trajectory=start.traj)  # fmt: skip
+            return {**kept, "iterations": _iterations(stages)}
     if best is None:
         last = stages[-1]
         status = failed_status(last)

@@ -21,6 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
 from trajopt.formulations.ocp import OCPProgramme
+from trajopt.methods.continuation import StageResult, keep_start
 from trajopt.methods.ocp_flight import (
     CHECK_DT,
     LIMIT_RTOL,
@@ -28,9 +29,11 @@ from trajopt.methods.ocp_flight import (
     flown_report,
     start_trajectory,
 )
+from trajopt.methods.starts import Start
 from trajopt.model.scenario import Scenario
 from trajopt.motion.altitude_ocp import AltitudeOCPTrajectory
 from trajopt.motion.altitude_path import is_3d, vertical_verdict
+from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
 from trajopt.motion.vehicles import Limits
 from trajopt.problem.problem import Problem
@@ -42,6 +45,7 @@ __all__ = [
     "altitude_keeps",
     "altitude_start_trajectory",
     "check_altitude_ocp",
+    "kept_start",
 ]
 
 #: The vehicle and the transcriptions the OCP takes the height as a state with.
@@ -170,3 +174,24 @@ def altitude_flown_report(
     rep["max_vertical_speed"] = vert["max_vertical_speed"]
     rep["min_height"], rep["max_height"] = vert["min_height"], vert["max_height"]
     return rep
+
+
+def kept_start(
+    problem: Problem, flight: Trajectory, name: str, reference: float | None,
+    best: StageResult | None, stats: dict[str, Any],
+) -> dict[str, Any] | None:  # fmt: skip
+    """The run's answer when its best stage ends below the start ``flight`` (or nothing
+    usable came out) and the start keeps every limit (``reference``, its exact continuous
+    metric, is then set): the start itself, status ``feasible``
+    (:func:`~trajopt.methods.continuation.keep_start`); else None. ``stats["kept_start"]``
+    says which."""
+    at_steps = flight.sample(np.linspace(0.0, problem.T, problem.n_steps + 1))
+    kept = keep_start(Start(name, at_steps, reference), best, "the altitude OCP")
+    stats["kept_start"] = kept is not None
+    if kept is None:
+        return None
+    status, raw, waypoints, message = kept
+    stats.update(objective_continuous_exact=reference, gain_over_start=0.0,
+                 within_limits=kinematics(problem.scenario, flight).within)  # fmt: skip
+    return dict(status=status, waypoints=waypoints, raw_status=raw, message=message,
+                stats=stats, trajectory=flight)  # fmt: skip
