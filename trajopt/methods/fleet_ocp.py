@@ -140,7 +140,7 @@ class _FleetRunner:
                                     m.scaling.limits)  # fmt: skip
             states, controls, mid = start_point(m, traj)
             if m.end_at_rest:
-                rest = np.flatnonzero(m.vehicle.rest_state_mask())
+                rest = m.rest_columns
                 states[np.ix_([0, -1], rest)] = 0.0
             parts.append(m.pack(states, clip_controls(m, controls), clip_controls(m, mid)))
             blends.append(lam)

@@ -323,10 +323,7 @@ def _start_point(
     limits; at rest at both ends if asked), the ``p5`` auxiliaries at its exact rates."""
     states, controls, mid = start_point(pr, traj)
     if end_at_rest:
-        rest = getattr(pr, "rest_columns", None)
-        if rest is None:
-            rest = np.flatnonzero(pr.vehicle.rest_state_mask())
-        states[np.ix_([0, -1], rest)] = 0.0
+        states[np.ix_([0, -1], pr.rest_columns)] = 0.0
     x = pr.pack(states, clip_controls(pr, controls), clip_controls(pr, mid))
     if pr.n_aux:
         rates = problem.channel.rates(pr.positions(x))

@@ -102,8 +102,10 @@ class AltitudeOCPProgramme(OCPProgramme):
     interface (``pack``, ``params``, ``positions`` ``(n_q, 3)``...), with its own bounds
     and flight (:class:`~trajopt.motion.altitude_ocp.AltitudeOCPTrajectory`)."""
 
-    #: The state columns that are zero at rest (``end_at_rest``): the velocity.
-    rest_columns: tuple[int, ...] = (3, 4, 5)
+    @property
+    def rest_columns(self) -> NDArray[np.intp]:
+        """The state columns that are zero at rest (``end_at_rest``): the velocity."""
+        return np.arange(3, NX)
 
     def trajectory(self, x: ArrayLike) -> AltitudeOCPTrajectory:
         """The flight of a solution ``x`` (its ends snapped to the mission's points)."""

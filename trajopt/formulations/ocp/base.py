@@ -297,6 +297,11 @@ class OCPProgramme:
         return int(self.quad_times.size)
 
     @property
+    def rest_columns(self) -> NDArray[np.intp]:
+        """The state columns that are zero at rest (``end_at_rest``)."""
+        return np.flatnonzero(self.vehicle.rest_state_mask())
+
+    @property
     def n_side(self) -> int:
         """Rows of the side constraints (the last of ``g``)."""
         return 0 if self.side is None else self.side.n
@@ -389,7 +394,7 @@ class OCPProgramme:
             if self.ix_mid is not None:
                 lbx[self.ix_mid[:, j]], ubx[self.ix_mid[:, j]] = -cap[c], cap[c]
         if self.end_at_rest:
-            rest = np.flatnonzero(veh.rest_state_mask())
+            rest = self.rest_columns
             for row in (0, -1):
                 lbx[self.ix_state[row, rest]] = ubx[self.ix_state[row, rest]] = 0.0
         if fix_aux and self.n_aux:
