@@ -113,6 +113,13 @@ TOL: dict[str, float] = {
     # (Near that floor the differences also see the turn rate only a dt above it: up to
     # 2 a_max dt / v = 4 % below the flown maximum; tests judging from below leave 5 %.)
     "flown_fd_rel": 5e-3,
+    # Heights as flown against the altitude range: the verdict's slack (1e-6 m); the OCP
+    # keeps 1 mm inside it, beyond IPOPT's bound relaxation (~1e-5 m).
+    "altitude_height_abs_m": 1e-6,
+    # The OCP's flight at T against the destination: the flight restarts at every node, so
+    # it ends within the closed gaps (IPOPT's 1e-8 km, 1e-5 m); the verdict's endpoint
+    # slack is 1e-3 m.
+    "ocp_endpoint_abs_m": 1e-3,
     # The OCP with the height a state where V_z is so small that the height moves by 24
     # micrometres at most, started from the fixed-height OCP's answer, against that answer:
     # IPOPT's cold first stage leaves a local optimum of this rugged surrogate for a
