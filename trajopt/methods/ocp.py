@@ -483,7 +483,7 @@ def _stats(
     pr: OCPProgramme, opts: _Options, start: _Start, runner: _Runner, stages: list[StageResult]
 ) -> dict[str, Any]:
     """The run's ``stats``: the start, the options, the programme, every stage, the caps."""
-    limits = pr.scaling.limits
+    limits, alt = pr.scaling.limits, pr.scenario.altitude
     return {
         **start_record(start.name, start.stats),
         "vehicle": opts.vehicle,
@@ -506,6 +506,7 @@ def _stats(
             "v_max": limits.v_max,
             "a_max": limits.a_max,
             "turn_rate_max_deg_s": math.degrees(limits.omega_max),
+            **({} if alt is None else {"vz_max": alt.vz_max, "heights": [alt.min, alt.max]}),
         },
         "caps_min": runner.caps.min(axis=1).tolist(),
         "n_tightened_intervals": int(np.sum(runner.caps.min(axis=0) < 1.0 - LIMIT_MARGIN)),
