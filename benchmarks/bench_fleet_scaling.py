@@ -3,7 +3,7 @@ r"""How a fleet's solve time grows with the number of UAVs: each method against 
 Run from the repository root::
 
     python benchmarks/bench_fleet_scaling.py [--repeat N] [--quick] [--json PATH]
-        [--figure docs/fleet_scaling.png] [--methods dp,dp-coordinate,ipopt,sca]
+        [--figure docs/fleet_scaling.png] [--methods dp,dp-coordinate,ipopt,sca,ocp]
 
 The paper's network (``make_scenario(seed=0)``: 4 MBSs, 100 UEs), T = 240 s, objective
 ``pf``, the 13 x 13 grid, the separation 50 m, and the UAVs of the fleet-size study
@@ -15,23 +15,28 @@ comparison rows:
 * ``dp-coordinate``: coordinate descent of single-UAV DPs (the heuristic of U >= 3);
 * ``ipopt``: the fleet's joint NLP warm-started from the grid (``warm_start="dp"``: the
   joint DP for two UAVs, the heuristic beyond; the one-UAV NLP for one);
-* ``sca``: the fleet's successive convexification from the same start.
+* ``sca``: the fleet's successive convexification from the same start;
+* ``ocp``: the fleet's joint OCP (every UAV its double integrator, trapezoidal, h = 2 s)
+  from the same start, for U = 1..3 (about 0.1 s of CPU per IPOPT iteration at U = 2, its
+  fleet Hessian evaluated in CasADi's virtual machine: five UAVs take tens of minutes).
 
 What is timed: one ``trajopt.solve`` call, whole (the grid start inside the NLP and the SCA
-included, and the exact evaluation and the fleet's verdicts). The first call of each
-(method, U) in this process is **cold**: it builds the method's stage functions for that
-structure (the fleet's surrogate, its derivatives and the solver, cached per scenario and
-horizon); then ``--repeat`` **warm** calls (harness.timed, GC off) find them built. The
-fitted exponent of each method is the least-squares slope of ``log t`` on ``log U`` over the
-points it ran (warm medians; the cold ones beside them). Honesty checks (asserted): every
-result keeps the separation as flown, and the NLP and the SCA never end below the grid start
-they began from. It asserts nothing about time.
+included, and the exact evaluation and the fleet's verdicts), and the cold call's CPU time
+beside it (the machine is shared: the CPU time is the number load stretches least). The
+first call of each (method, U) in this process is **cold**: it builds the method's stage
+functions for that structure (the fleet's surrogate, its derivatives and the solver, cached
+per scenario and horizon); then ``--repeat`` **warm** calls (harness.timed, GC off) find them
+built. The fitted exponent of each method is the least-squares slope of ``log t`` on ``log U``
+over the points it ran (warm medians; the cold ones beside them). Honesty checks (asserted):
+every result keeps the separation as flown, and the NLP, the SCA and the OCP never end below
+the grid start they began from. It asserts nothing about time.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +54,7 @@ METHODS: dict[str, tuple[str, dict[str, Any], int]] = {
     "dp-coordinate": ("dp-coordinate", {}, max(SIZES)),
     "ipopt": ("ipopt", {"warm_start": "dp"}, max(SIZES)),
     "sca": ("sca", {"warm_start": "dp", "model": "second"}, max(SIZES)),
+    "ocp": ("ocp", {"transcription": "trapezoidal"}, 3),
 }
 #: Relative rounding below which a continuous result equals its start.
 SAME_REL = 1e-9
@@ -72,13 +78,14 @@ def check(res: Any, method: str, n_uav: int) -> dict[str, Any]:
     if n_uav > 1:
         assert sep is not None and sep["satisfied"], (method, n_uav, sep)
     start = res.stats.get("start_objective")
-    if METHODS[method][0] in ("ipopt", "sca") and start is not None:
+    if METHODS[method][0] in ("ipopt", "sca", "ocp") and start is not None:
         assert res.objective >= start - SAME_REL * abs(start), (method, n_uav, res.objective)
     return {
         "status": str(res.status),
         "objective": float(res.objective),
         "start_objective": None if start is None else float(start),
         "least_separation_m": None if sep is None else float(sep["min_distance_m"]),
+        "iterations": res.iterations,
         "solve_time_s": float(res.solve_time),
         "build_time_s": float(res.build_time),
     }
@@ -94,10 +101,13 @@ def measure(method: str, n_uav: int, repeat: int) -> dict[str, Any]:
     def call() -> Any:
         return trajopt.solve(sc, name, OBJECTIVE, T_MISSION, **options)
 
+    cpu = time.process_time()
     cold_s, res = harness.sample(call)
+    cold_cpu_s = time.process_time() - cpu
     numbers = check(res, method, n_uav)
     warm = harness.timed(call, repeat, warmup=0)
-    return {"method": method, "uavs": n_uav, "cold_s": cold_s, "warm": warm, **numbers}
+    return {"method": method, "uavs": n_uav, "cold_s": cold_s, "cold_cpu_s": cold_cpu_s,
+            "warm": warm, **numbers}  # fmt: skip
 
 
 def exponents(rows: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
@@ -177,8 +187,10 @@ def main(argv: list[str] | None = None) -> int:
             row = measure(m, n_uav, repeat)
             rows.append(row)
             print(
-                f"  U = {n_uav}  {m:<14} cold {harness.fmt_time(row['cold_s']):>10}  warm "
-                f"{harness.fmt_stats(row['warm'])}  J = {row['objective']:.4f}  {row['status']}",
+                f"  U = {n_uav}  {m:<14} cold {harness.fmt_time(row['cold_s']):>10} "
+                f"(CPU {harness.fmt_time(row['cold_cpu_s'])})  warm "
+                f"{harness.fmt_stats(row['warm'])}  J = {row['objective']:.4f}  {row['status']}, "
+                f"{row['iterations']} iterations",
                 flush=True,
             )
     fits = exponents(rows)
