@@ -1,7 +1,8 @@
 """``trajopt compare`` with a fleet: one record per row that flies a fleet, each judged per
 UAV (its kinematics, the worst UAV's in the columns) and on its separation as flown, the
 gaps to the joint DP (or the heuristic for three UAVs), the one-UAV rows refused naming the
-fleet's, and the outputs (a separation column, one colour per UAV in the figures)."""
+fleet's, and the outputs (the separation's columns and table lines, one colour per UAV in the
+figures, each UAV's own kinematics drawn)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,12 @@ from tolerances import TOL
 from trajopt.cli import main
 from trajopt.compare import compare
 from trajopt.compare.comparison import write_outputs
-from trajopt.compare.fleet import UAV_COLOURS, fleet_trajectory_figure
+from trajopt.compare.fleet import (
+    UAV_COLOURS,
+    fleet_kinematics_figure,
+    fleet_trajectory_figure,
+    limit_flags,
+)
 from trajopt.compare.presets import fleet_methods
 
 
@@ -37,7 +43,7 @@ def test_a_fleet_of_two_is_compared_per_uav(tmp_path: Path) -> None:
     assert rec["mip"]["status"] == "refused" and "methods that can" in rec["mip"]["message"]
     paths = write_outputs([comp], tmp_path)
     assert {p.name for p in paths} == {"compare.json", "compare.csv", "trajectories.png",
-                                       "speed.png"}  # fmt: skip
+                                       "speed.png", "kinematics.png"}  # fmt: skip
     rows = list(csv.DictReader((tmp_path / "compare.csv").open()))
     assert float(rows[0]["min_separation_m"]) == rec["dp"]["min_separation_m"]
     fig = fleet_trajectory_figure(comp)
@@ -80,3 +86,27 @@ def test_cli_compares_three_uavs_against_the_heuristic(tmp_path: Path) -> None:
     for name in ("ipopt-warm", "sca"):
         assert rec[name]["gap_abs"] >= -TOL["dp_value_abs"]
         assert rec[name]["separation"]["satisfied"] and len(rec[name]["kinematics"]) == 3
+
+
+def test_the_kinematics_figure_and_the_table_show_each_uav() -> None:
+    """Each row's panels draw every UAV's own speed, acceleration and turn rate in its
+    colour (the speed line peaks at that UAV's verdict), its title and the table's line
+    give the separation as flown, and the table gives each UAV's limits cell."""
+    sc = random_scenario(2, n_ue=20, uavs=FIVE[:3], separation=120.0)
+    comp = compare(sc, T=120.0, methods=["dp-coordinate"])
+    rec = {r["method"]: r for r in comp.records}["dp-coordinate"]
+    fig = fleet_kinematics_figure(comp)
+    speed, accel, turn = fig.axes[:3]  # the one row with a trajectory (the DP refuses three)
+    for ax in (speed, accel, turn):
+        drawn = {line.get_color() for line in ax.get_lines() if line.get_linestyle() == "-"}
+        assert drawn == set(UAV_COLOURS[:3])
+    for u, k in enumerate(rec["kinematics"]):
+        (line,) = [ln for ln in speed.get_lines() if ln.get_label() == f"UAV {u}"]
+        assert max(line.get_ydata()) == k["max_speed"]
+    sep = rec["separation"]
+    title = fig.subfigs[0].get_suptitle()
+    assert f"least separation {sep['min_distance_m']:.1f} m at t = {sep['at_s']:.1f} s" in title
+    assert rec["min_separation_at_s"] == sep["at_s"]
+    (line,) = [ln for ln in comp.table().splitlines() if ln.startswith("per UAV: dp-coordinate")]
+    cells = [f"UAV {u} {limit_flags(k['within'])}" for u, k in enumerate(rec["kinematics"])]
+    assert ", ".join(cells) in line and f"{sep['min_distance_m']:.1f} m" in line

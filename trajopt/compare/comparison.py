@@ -42,7 +42,13 @@ from trajopt.compare.figures import (
     sir_map_db,
     trajectory_figure,
 )
-from trajopt.compare.fleet import FLEET_CSV_COLUMNS, fleet_columns, plot_fleet
+from trajopt.compare.fleet import (
+    FLEET_CSV_COLUMNS,
+    fleet_columns,
+    fleet_lines,
+    limit_flags,
+    plot_fleet,
+)
 from trajopt.compare.presets import (
     COMPARE_METHODS,
     CompareMethod,
@@ -57,7 +63,6 @@ from trajopt.model.scenario import Scenario
 from trajopt.motion.fleet_path import FleetPath
 from trajopt.motion.kinematics import (
     LIMITS_SAMPLE_DT,
-    VERDICT_KEYS,
     kinematic_profile,
     kinematics,
     limits_of,
@@ -305,6 +310,7 @@ class Comparison:
             + (f"; a fleet: the worst UAV's, p kept {self.scenario.separation:g} m apart"
                if self.scenario.uavs else "")
         )  # fmt: skip
+        lines += fleet_lines(self.records)
         for k, c in zip(keys, self.constraints, strict=True):
             lines.append(f"{k}: {c.label()} (column: its margin as flown, ok kept, NO broken)")
         lines += describe(self.bound)
@@ -398,10 +404,7 @@ def _limits_cell(r: dict[str, Any], width: int) -> str:
     w = r.get("within_limits")
     if not w:
         return f"{'-':>{width}}"
-    cell = "".join(c if w[k] else "-" for c, k in zip("vawse", VERDICT_KEYS, strict=True))
-    if "separation" in w:  # a fleet's: p kept apart
-        cell += "p" if w["separation"] else "-"
-    return f"{cell:>{width}}"
+    return f"{limit_flags(w):>{width}}"
 
 
 def _f(x: Any, width: int, spec: str) -> str:

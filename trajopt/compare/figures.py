@@ -29,7 +29,9 @@ __all__ = [
     "convergence_figure",
     "draw_endpoints",
     "draw_network",
+    "draw_profile",
     "draw_zones",
+    "kinematic_tops",
     "kinematics_figure",
     "plot",
     "plot_convergence",
@@ -361,6 +363,23 @@ def _same_profile(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
     )
 
 
+def kinematic_tops(scenario: Scenario) -> tuple[float, float]:
+    """Where the acceleration [m/s^2] and turn-rate [deg/s] axes end: 2.5 times the limits."""
+    return (_KIN_AXIS_LIMITS * scenario.a_max, _KIN_AXIS_LIMITS * scenario.turn_rate_max_deg_s)
+
+
+def draw_profile(
+    ax: Any, t: np.ndarray, y: np.ndarray, top: float, colour: str, **style: Any
+) -> None:
+    """Plot the profile ``y`` against ``t`` in ``colour`` on ``ax``, a sample beyond the
+    axis's ``top`` marked by a triangle there (``style``: the line's, its label too)."""
+    ax.plot(t, y, color=colour, **style)
+    off = y > top
+    if off.any():
+        ax.plot(t[off], np.full(off.sum(), top), ls="none", marker="^", ms=4, color=colour,
+                clip_on=False, zorder=5)  # fmt: skip
+
+
 def kinematics_figure(comp: Comparison) -> Any:
     """Acceleration and turn rate as flown against time, every :data:`LIMITS_SAMPLE_DT`, one
     row of panels per family of rows, on linear axes from 0 to 2.5 times the limit (a sample
@@ -376,7 +395,7 @@ def kinematics_figure(comp: Comparison) -> Any:
         nrows, 2, figsize=(7.6, 1.9 * nrows + 1.0), sharex=True, squeeze=False,
         layout="constrained",
     )  # fmt: skip
-    tops = (_KIN_AXIS_LIMITS * sc.a_max, _KIN_AXIS_LIMITS * sc.turn_rate_max_deg_s)
+    tops = kinematic_tops(sc)
     for row, (group, names) in zip(axes, groups.items(), strict=False):
         drawn: list[tuple[str, dict[str, np.ndarray]]] = []
         for name in names:
@@ -388,12 +407,7 @@ def kinematics_figure(comp: Comparison) -> Any:
             label = f"{name} (= {', '.join(same)})" if same else name
             drawn.append((name, prof))
             for ax, key, top in zip(row, ("accel", "turn"), tops, strict=True):
-                t, y = prof["t"], prof[key]
-                ax.plot(t, y, color=colours[name], label=label, **style)
-                off = y > top
-                if off.any():
-                    ax.plot(t[off], np.full(off.sum(), top), ls="none", marker="^", ms=4,
-                            color=colours[name], clip_on=False, zorder=5)  # fmt: skip
+                draw_profile(ax, prof["t"], prof[key], top, colours[name], label=label, **style)
         row[0].axhline(sc.a_max, color="k", ls="--", lw=0.9, label=r"limit ($a_{\max}$, "
                        r"$\omega_{\max}$)")  # fmt: skip
         row[1].axhline(sc.turn_rate_max_deg_s, color="k", ls="--", lw=0.9)
