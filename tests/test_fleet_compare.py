@@ -15,6 +15,7 @@ from problems import random_scenario
 from test_dp_coordinate import FIVE
 from tolerances import TOL
 
+import trajopt
 from trajopt.cli import main
 from trajopt.compare import compare
 from trajopt.compare.comparison import write_outputs
@@ -78,11 +79,13 @@ def test_a_one_uav_row_named_for_a_fleet_is_refused(tmp_path: Path) -> None:
 def test_cli_compares_three_uavs_against_the_heuristic(tmp_path: Path) -> None:
     scen, out = tmp_path / "fleet.json", tmp_path / "out"
     random_scenario(3, n_ue=30, uavs=FIVE[:3], separation=120.0).to_json(scen)
-    assert main(["compare", str(scen), "--T", "160", "--out", str(out)]) == 0
+    # the rows named: a fleet's default rows include the joint OCP, minutes at three UAVs
+    rows = "dp-coordinate,ipopt-cold,ipopt-warm,sca"
+    assert main(["compare", str(scen), "--T", "160", "--methods", rows, "--out", str(out)]) == 0
     data = json.loads((out / "compare.json").read_text())
     rec = {r["method"]: r for r in data["records"]}
     assert data["gap_reference"] == "dp-coordinate" and rec["dp"]["status"] == "refused"
-    assert set(rec) == {"dp", *fleet_methods()}
+    assert set(rec) == {"dp", *rows.split(",")}
     for name in ("ipopt-warm", "sca"):
         assert rec[name]["gap_abs"] >= -TOL["dp_value_abs"]
         assert rec[name]["separation"]["satisfied"] and len(rec[name]["kinematics"]) == 3
@@ -110,3 +113,22 @@ def test_the_kinematics_figure_and_the_table_show_each_uav() -> None:
     (line,) = [ln for ln in comp.table().splitlines() if ln.startswith("per UAV: dp-coordinate")]
     cells = [f"UAV {u} {limit_flags(k['within'])}" for u, k in enumerate(rec["kinematics"])]
     assert ", ".join(cells) in line and f"{sep['min_distance_m']:.1f} m" in line
+
+
+def test_the_ocp_rows_fly_a_fleet_from_the_joint_dp() -> None:
+    """Both OCP rows (trapezoidal, multiple shooting) on two crossing UAVs on a coarse grid
+    (200 m nodes, 16 s steps): warm from the joint DP, never below it on the exact J, the
+    separation and every UAV's limits kept as flown."""
+    sc = trajopt.make_scenario(0, n_mbs=2, n_ue=10, uavs=FIVE[:2], separation=120.0,
+                               grid_spacing=200.0, flight_square=(-200.0, 1200.0),
+                               delta=16.0)  # fmt: skip
+    comp = compare(sc, T=96.0, methods=["ocp", "ocp-ms"])
+    rec = {r["method"]: r for r in comp.records}
+    assert comp.reference == "dp"
+    for name in ("ocp", "ocp-ms"):
+        r, res = rec[name], comp.results[name]
+        assert r["ok"] and res.stats["start"] == "dp", (name, r["message"])
+        assert res.stats["start_objective"] == rec["dp"]["objective"]  # the joint DP
+        assert r["gap_abs"] >= -TOL["dp_value_abs"]
+        assert r["within_separation"] and len(r["kinematics"]) == 2
+        assert all(all(k["within"].values()) for k in r["kinematics"]), name

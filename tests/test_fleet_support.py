@@ -1,6 +1,6 @@
 """The support matrix says what a fleet takes (its ``fleets`` column), and the methods do
 what it says: every objective and constraint it lists for fleets is solved, every other is
-refused before solving, naming it."""
+refused before solving, naming it; the comparison's fleet rows are those methods'."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import trajopt
+from trajopt.compare.presets import COMPARE_METHODS, fleet_default_methods, fleet_methods
 from trajopt.methods import METHODS, support_matrix
 
 #: Two UAVs flying parallel, 1 km apart, on a coarse grid (200 m nodes, 16 s steps, N = 6):
@@ -69,6 +70,15 @@ def test_the_fleets_column_is_the_registry() -> None:
     assert FLEET_METHODS == ["dp", "dp-coordinate", "ipopt", "ocp", "sca"]
     assert matrix["ipopt"]["fleets"] == "pf, sum, any smooth; energy_budget, no_fly"
     assert "p5" in matrix["ipopt"]["objectives"]  # one UAV's NLP takes it, a fleet's does not
+
+
+def test_a_fleets_comparison_rows_run_methods_that_fly_fleets() -> None:
+    """Every comparison row marked to fly a fleet runs a method whose ``fleets`` cell says
+    it does, and every such method has a default row (the joint OCP's included)."""
+    rows = fleet_methods()
+    assert {COMPARE_METHODS[r].method for r in rows} == set(FLEET_METHODS)
+    assert {COMPARE_METHODS[r].method for r in fleet_default_methods()} == set(FLEET_METHODS)
+    assert {"ocp", "ocp-ms"} <= set(rows) and "ocp-ms" not in fleet_default_methods()
 
 
 @pytest.mark.parametrize("method", FLEET_METHODS)

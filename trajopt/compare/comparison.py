@@ -54,6 +54,7 @@ from trajopt.compare.presets import (
     CompareMethod,
     available_methods,
     default_methods,
+    fleet_default_methods,
     fleet_methods,
 )
 from trajopt.errors import TrajoptError, lookup
@@ -564,8 +565,9 @@ def compare(
         Per-step objective, by name or as an object.
     methods
         Row names of :data:`COMPARE_METHODS` (default: :func:`default_methods`, every
-        available row marked default). The DP always runs: it is the reference of the gaps
-        (the MIP where the DP refuses the problem and the MIP is a row).
+        available row marked default; for a fleet :func:`fleet_default_methods`). The DP
+        always runs: it is the reference of the gaps (the MIP where the DP refuses the
+        problem and the MIP is a row).
     constraints
         Side constraints, with a scenario (:mod:`trajopt.problem.constraints`).
     max_memory_gb : float [GiB], optional
@@ -597,7 +599,7 @@ def compare(
     fleet = bool(prob.scenario.uavs)
     metrics = bound_metrics(bound)
     if methods is None:
-        names = fleet_methods() if fleet else default_methods()
+        names = fleet_default_methods() if fleet else default_methods()
     else:
         names = _row_names(methods)
     for name in names:

@@ -17,6 +17,8 @@ __all__ = [
     "CompareMethod",
     "available_methods",
     "default_methods",
+    "fleet_default_methods",
+    "fleet_methods",
     "group_of",
 ]
 
@@ -49,8 +51,10 @@ class CompareMethod:
         Whether a comparison runs it when no rows are named (:func:`default_methods`); a
         row that is not still runs when named.
     fleet : bool
-        Whether it flies a fleet (several UAVs): a fleet's comparison runs these rows when
-        none are named, and refuses the others.
+        Whether it flies a fleet (several UAVs): a fleet's comparison refuses the others.
+    fleet_default : bool
+        Whether a fleet's comparison runs it when no rows are named
+        (:func:`fleet_default_methods`; only a row that flies a fleet).
     """
 
     name: str
@@ -60,6 +64,7 @@ class CompareMethod:
     group: str = "other"
     default: bool = True
     fleet: bool = False
+    fleet_default: bool = True
 
     def available(self) -> bool:
         """Whether the method is registered and takes every option of this row."""
@@ -126,13 +131,18 @@ COMPARE_METHODS: dict[str, CompareMethod] = {
             "OCP with UAV dynamics (double integrator, trapezoidal, h = 2 s) from the DP's "
             "Bezier curve: the limits kept as flown",
             "dynamics",
+            fleet=True,
         ),
         CompareMethod(
             "ocp-ms",
             "ocp",
             {"transcription": "multiple-shooting"},
-            "OCP by RK4 multiple shooting (double integrator, h = 2 s)",
+            "OCP by RK4 multiple shooting (double integrator, h = 2 s); not a default row of a "
+            "fleet's comparison (the joint OCP takes about half a minute of CPU at two UAVs: the "
+            "trapezoidal row flies the fleet's dynamics; name it to run it)",
             "dynamics",
+            fleet=True,
+            fleet_default=False,
         ),
         CompareMethod(
             "sca",
@@ -168,9 +178,14 @@ def default_methods() -> list[str]:
 
 
 def fleet_methods() -> list[str]:
-    """The rows a fleet's comparison runs when none are named: the available ones that fly
-    a fleet."""
+    """The available rows that fly a fleet (a fleet's comparison refuses the others)."""
     return [name for name in available_methods() if COMPARE_METHODS[name].fleet]
+
+
+def fleet_default_methods() -> list[str]:
+    """The rows a fleet's comparison runs when none are named: those that fly a fleet and
+    are marked ``fleet_default``."""
+    return [name for name in fleet_methods() if COMPARE_METHODS[name].fleet_default]
 
 
 def group_of(name: str) -> str:
