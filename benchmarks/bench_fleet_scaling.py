@@ -17,8 +17,9 @@ comparison rows:
   joint DP for two UAVs, the heuristic beyond; the one-UAV NLP for one);
 * ``sca``: the fleet's successive convexification from the same start;
 * ``ocp``: the fleet's joint OCP (every UAV its double integrator, trapezoidal, h = 2 s)
-  from the same start, for U = 1..3 (about 0.1 s of CPU per IPOPT iteration at U = 2, its
-  fleet Hessian evaluated in CasADi's virtual machine: five UAVs take tens of minutes).
+  from the same start, for U = 1..3 (about 0.06 s of CPU per IPOPT iteration at U = 2,
+  its fleet Hessian evaluated in CasADi's virtual machine; five UAVs took 529 s of CPU even
+  at h = 4 s, docs/ocp.md).
 
 What is timed: one ``trajopt.solve`` call, whole (the grid start inside the NLP and the SCA
 included, and the exact evaluation and the fleet's verdicts), and the cold call's CPU time
@@ -27,9 +28,9 @@ first call of each (method, U) in this process is **cold**: it builds the method
 functions for that structure (the fleet's surrogate, its derivatives and the solver, cached
 per scenario and horizon); then ``--repeat`` **warm** calls (harness.timed, GC off) find them
 built. The fitted exponent of each method is the least-squares slope of ``log t`` on ``log U``
-over the points it ran (warm medians; the cold ones beside them). Honesty checks (asserted):
-every result keeps the separation as flown, and the NLP, the SCA and the OCP never end below
-the grid start they began from. It asserts nothing about time.
+over the points it ran (warm medians; the cold ones, and the cold CPU times, beside them).
+Honesty checks (asserted): every result keeps the separation as flown, and the NLP, the SCA
+and the OCP never end below the grid start they began from. It asserts nothing about time.
 """
 
 from __future__ import annotations
@@ -119,6 +120,7 @@ def exponents(rows: list[dict[str, Any]]) -> dict[str, dict[str, float | None]]:
         out[m] = {
             "warm": harness.fit_exponent(us, [r["warm"].median for r in pts]),
             "cold": harness.fit_exponent(us, [r["cold_s"] for r in pts]),
+            "cold_cpu": harness.fit_exponent(us, [r["cold_cpu_s"] for r in pts]),
         }
     return out
 
@@ -195,10 +197,10 @@ def main(argv: list[str] | None = None) -> int:
             )
     fits = exponents(rows)
     print()
-    print(f"{'method':<15}{'warm exponent':>15}{'cold exponent':>15}")
+    print(f"{'method':<15}{'warm exponent':>15}{'cold exponent':>15}{'cold CPU exponent':>19}")
     for m, f in fits.items():
-        cells = ["-" if v is None else f"{v:.2f}" for v in (f["warm"], f["cold"])]
-        print(f"{m:<15}{cells[0]:>15}{cells[1]:>15}")
+        cells = ["-" if v is None else f"{v:.2f}" for v in (f["warm"], f["cold"], f["cold_cpu"])]
+        print(f"{m:<15}{cells[0]:>15}{cells[1]:>15}{cells[2]:>19}")
     if args.figure is not None:
         figure(rows, fits, args.figure)
         print(f"wrote {args.figure}")
