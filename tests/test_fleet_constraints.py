@@ -17,6 +17,7 @@ from test_fleet_nlp import check_flown
 from tolerances import TOL
 
 import trajopt
+from trajopt.compare import compare
 from trajopt.formulations.fleet_sca import zone_rows
 from trajopt.motion.energy import energy
 
@@ -148,3 +149,24 @@ def test_what_a_fleet_still_refuses() -> None:
     with pytest.raises(trajopt.TrajoptError, match=r"cannot honour the constraint energy_budget"):
         trajopt.solve(sc, "dp-coordinate", "pf", 240.0,
                       constraints=[trajopt.EnergyBudget(30000.0)])  # fmt: skip
+
+
+def test_the_grid_methods_refuse_a_fleets_energy_budget_naming_those_that_keep_it() -> None:
+    """Neither the joint DP nor the heuristic keeps a budget per UAV on the grid: each
+    refuses before solving, in one line naming exactly the methods whose ``fleets`` cell
+    takes the budget; a comparison reports the rows refused, with no result."""
+    sc = reference_scenario(uavs=FIVE[:2])
+    budget = trajopt.EnergyBudget(30000.0)
+    keep = [m for m, row in trajopt.support_matrix().items()
+            if "energy_budget" in row["fleets"].partition(";")[2]]  # fmt: skip
+    assert keep == ["ipopt", "ocp", "sca"]
+    for method in ("dp", "dp-coordinate"):
+        with pytest.raises(trajopt.TrajoptError) as exc:
+            trajopt.solve(sc, method, "pf", 240.0, constraints=[budget])
+        message = str(exc.value)
+        assert "\n" not in message and f"method {method!r} cannot honour" in message
+        assert message.endswith("methods that can: " + ", ".join(keep))
+    comp = compare(sc, T=240.0, methods=["dp-coordinate"], constraints=[budget])
+    assert comp.results == {} and comp.reference is None
+    assert [r["status"] for r in comp.records] == ["refused", "refused"]
+    assert all(r["message"].endswith(", ".join(keep)) for r in comp.records)
