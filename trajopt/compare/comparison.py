@@ -42,12 +42,19 @@ from trajopt.compare.figures import (
     sir_map_db,
     trajectory_figure,
 )
-from trajopt.compare.fleet import FLEET_CSV_COLUMNS, fleet_columns, plot_fleet
+from trajopt.compare.fleet import (
+    FLEET_CSV_COLUMNS,
+    fleet_columns,
+    fleet_lines,
+    limit_flags,
+    plot_fleet,
+)
 from trajopt.compare.presets import (
     COMPARE_METHODS,
     CompareMethod,
     available_methods,
     default_methods,
+    fleet_default_methods,
     fleet_methods,
 )
 from trajopt.errors import TrajoptError, lookup
@@ -57,7 +64,6 @@ from trajopt.model.scenario import Scenario
 from trajopt.motion.fleet_path import FleetPath
 from trajopt.motion.kinematics import (
     LIMITS_SAMPLE_DT,
-    VERDICT_KEYS,
     kinematic_profile,
     kinematics,
     limits_of,
@@ -305,6 +311,7 @@ class Comparison:
             + (f"; a fleet: the worst UAV's, p kept {self.scenario.separation:g} m apart"
                if self.scenario.uavs else "")
         )  # fmt: skip
+        lines += fleet_lines(self.records)
         for k, c in zip(keys, self.constraints, strict=True):
             lines.append(f"{k}: {c.label()} (column: its margin as flown, ok kept, NO broken)")
         lines += describe(self.bound)
@@ -398,10 +405,7 @@ def _limits_cell(r: dict[str, Any], width: int) -> str:
     w = r.get("within_limits")
     if not w:
         return f"{'-':>{width}}"
-    cell = "".join(c if w[k] else "-" for c, k in zip("vawse", VERDICT_KEYS, strict=True))
-    if "separation" in w:  # a fleet's: p kept apart
-        cell += "p" if w["separation"] else "-"
-    return f"{cell:>{width}}"
+    return f"{limit_flags(w):>{width}}"
 
 
 def _f(x: Any, width: int, spec: str) -> str:
@@ -561,8 +565,9 @@ def compare(
         Per-step objective, by name or as an object.
     methods
         Row names of :data:`COMPARE_METHODS` (default: :func:`default_methods`, every
-        available row marked default). The DP always runs: it is the reference of the gaps
-        (the MIP where the DP refuses the problem and the MIP is a row).
+        available row marked default; for a fleet :func:`fleet_default_methods`). The DP
+        always runs: it is the reference of the gaps (the MIP where the DP refuses the
+        problem and the MIP is a row).
     constraints
         Side constraints, with a scenario (:mod:`trajopt.problem.constraints`).
     max_memory_gb : float [GiB], optional
@@ -594,7 +599,7 @@ def compare(
     fleet = bool(prob.scenario.uavs)
     metrics = bound_metrics(bound)
     if methods is None:
-        names = fleet_methods() if fleet else default_methods()
+        names = fleet_default_methods() if fleet else default_methods()
     else:
         names = _row_names(methods)
     for name in names:
