@@ -15,6 +15,11 @@ or the shooting transcription's controls). :class:`WaypointContext` offers
   (:func:`~trajopt.formulations.surrogates.soft_rate_functions`) at the stage's ``beta``
   (the direct transcription hands the rows a symbol for them, and differentiates the rows
   through it by the chain rule with the rates' own per-step derivatives);
+- ``segment_halfplanes(choose)`` (when built with ``cuts``): ``a_i . r - b_i`` [m] at
+  both free ends of every segment, ``(a_i, b_i)`` one line per segment that
+  ``choose(tails, heads)`` picks at each solve's start point (:attr:`stage_data`: the
+  programme's last parameters, :meth:`~trajopt.formulations.waypoints.Transcription.params`
+  fills them). The rows are linear: the line adds no curvature to the Lagrangian;
 - ``path_length()``: ``sum_i sqrt(|d_i|^2 + eps^2)``, an upper bound of the length as flown,
   smooth at a hover (:data:`PATH_EPS_M`);
 - ``energy(power_of_sq)``: ``sum_i P(|d_i|^2 / delta^2) delta``, the energy of straight
@@ -120,6 +125,9 @@ class WaypointContext:
         standing for them (called once, on first use).
     subnodes : int
         ``S``, points per segment.
+    cuts : bool
+        Whether :meth:`segment_halfplanes` is offered (a programme that fills
+        :attr:`stage_data` at every solve).
     """
 
     xp = ca
@@ -134,8 +142,10 @@ class WaypointContext:
         n_ue: int,
         capacities: Callable[[], Any],
         subnodes: int = 1,
+        cuts: bool = False,
     ) -> None:
         self.pos_km, self.steps_km = pos_km, steps_km
+        self.cuts = bool(cuts)
         self.step_m, self.dt, self.n_ue = float(step_m), float(dt), int(n_ue)
         self.subnodes = int(subnodes)
         self._capacities = capacities
@@ -150,7 +160,7 @@ class WaypointContext:
         """This context with ``subnodes`` points per segment (the memo shared)."""
         other = WaypointContext(
             pos_km=self.pos_km, steps_km=self.steps_km, step_m=self.step_m, dt=self.dt,
-            n_ue=self.n_ue, capacities=self._capacities, subnodes=subnodes,
+            n_ue=self.n_ue, capacities=self._capacities, subnodes=subnodes, cuts=self.cuts,
         )  # fmt: skip
         other._memo = self._memo
         return other
@@ -174,6 +184,35 @@ class WaypointContext:
         if "capacities" not in self._memo:
             self._memo["capacities"] = self._capacities()
         return self._memo["capacities"][[int(k) for k in np.asarray(ues).ravel()]]
+
+    @property
+    def stage_data(self) -> list[tuple[Any, Callable[..., Any]]]:
+        """``(symbol (3, N), fill)`` of every :meth:`segment_halfplanes` asked for: the
+        lines' normals and offsets [m], ``fill(waypoints (N+1, 2)) -> (a, b)`` per solve."""
+        return self._memo.setdefault("stage_data", [])
+
+    def segment_halfplanes(
+        self,
+        choose: Callable[[NDArray[np.float64], NDArray[np.float64]], tuple[Any, Any]],
+    ) -> Any:
+        """``a_i . r_i - b_i`` and ``a_i . r_{i+1} - b_i`` [m] of every segment (its fixed
+        ends, ``r_0`` and ``r_N``, left out: ``choose`` must put them beyond their lines),
+        ``(2 (N - 1), 1)``, or None when not offered (``cuts``). A segment both of whose
+        ends are beyond one line lies beyond it whole (a half-plane is convex).
+
+        ``choose(tails (N, 2), heads (N, 2)) -> (a (N, 2), b (N,))`` [m] picks the lines
+        from the start point of every solve.
+        """
+        if not self.cuts:
+            return None
+        n = self.n_steps
+        lines = ca.MX.sym("lines", 3, n)
+        self.stage_data.append((lines, lambda wp: choose(wp[:-1], wp[1:])))
+        pos = 1000.0 * self.pos_km
+        a, b = lines[:2, :], lines[2, :]
+        tails = ca.sum1(a[:, 1:] * pos[:, 1:n]) - b[:, 1:]
+        heads = ca.sum1(a[:, : n - 1] * pos[:, 1:n]) - b[:, : n - 1]
+        return ca.vertcat(ca.vec(tails), ca.vec(heads))
 
     def _sq_steps_m2(self) -> Any:
         """``|d_i|^2`` [m^2], ``(1, N)``."""
@@ -310,7 +349,9 @@ def scaled_rows(
     """
     gs, lbs, ubs, blocks, owners, scales = [], [], [], [], [], []
     for i, c in enumerate(constraints):
-        rows = c.smooth_form(context_of(c))
+        ctx = context_of(c)
+        rows = c.smooth_form(ctx)
+        symbols = (*p, *(sym for sym, _ in getattr(ctx, "stage_data", ())))
         if rows is None:
             raise TrajoptError(f"the constraint {c.label()} has no smooth form for the NLP")
         for row in rows:
@@ -318,7 +359,7 @@ def scaled_rows(
             k = int(g.numel())
             lb = np.broadcast_to(np.asarray(row.lb, dtype=float), (k,)).copy()
             ub = np.broadcast_to(np.asarray(row.ub, dtype=float), (k,)).copy()
-            scale = _magnitude(g, lb, ub, x, p, x_ref)
+            scale = _magnitude(g, lb, ub, x, symbols, x_ref)
             inv = 1.0 / scale
             gs.append(g * inv)
             lbs.append(np.where(np.isfinite(lb), lb * inv + margin, -np.inf))

@@ -24,12 +24,16 @@ each constraint's smooth form written with the primitives of
 :class:`~trajopt.formulations.smooth_side.WaypointContext` (sub-node points along every
 segment, the soft capacities, the length and the energy of the segments), after the
 limits. An energy penalty ``- lambda E`` joins the objective with ``lambda`` the last
-parameter, and weighted PF's weights are parameters too: one build per structure.
+parameter but the lines, and weighted PF's weights are parameters too: one build per
+structure. Built with ``cuts``, the context offers lines fixed per solve (a no-fly polygon's
+form), the last parameters of ``p``, which :meth:`Transcription.params` picks at the
+solve's start point.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import threading
 from collections.abc import Callable
@@ -204,6 +208,9 @@ class Transcription:
         The NumPy stage maps of a large network's ``pf``
         (:func:`~trajopt.formulations.numpy_stage_map.numpy_stage_maps`), held as long as
         the programme's solvers call them; ``codegen`` is then ``"numpy"``.
+    lines : tuple of callable
+        Per block of lines fixed per solve (``segment_halfplanes``), its ``choose(tails,
+        heads) -> (a (N, 2), b (N,))``: the last ``3 N`` parameters each, in order.
     """
 
     scenario: Scenario
@@ -231,6 +238,7 @@ class Transcription:
     objective_weights: NDArray[np.float64] | None = field(default=None, repr=False)
     energy_weight: float = 0.0
     callbacks: Any = field(default=None, repr=False)
+    lines: tuple[Callable[..., Any], ...] = ()
 
     @property
     def n_side(self) -> int:
@@ -361,9 +369,12 @@ class Transcription:
         tau: float = 0.01,
         theta: float = 1.0,
         weights: ArrayLike | None = None,
+        at: ArrayLike | None = None,
     ) -> NDArray[np.float64]:
         """The parameter vector ``p`` of one stage (layout :data:`PARAM_NAMES`, then ``a``,
-        the network's data, and an energy penalty's ``lambda``).
+        the network's data, an energy penalty's ``lambda``, and the lines fixed per solve,
+        picked on the segments of the waypoints ``at`` ``(N+1, 2)`` [m], the solve's start:
+        required when the programme has :attr:`lines`).
 
         ``theta`` and ``weights`` (``(N, K)``, the frozen-rank weights of ``p5``) only
         matter for ``p5``: ``theta = 1`` is the CVaR surrogate, ``theta = 0`` the
@@ -381,7 +392,22 @@ class Transcription:
         if weights is not None and self.n_weights:
             a[:] = np.asarray(weights, dtype=float).reshape(self.n_steps, self.n_weights)
         tail = [self.energy_weight] if self.penalised else []
-        return np.concatenate([np.asarray(head, dtype=float), a.ravel(), self.data, tail])
+        return np.concatenate(
+            [np.asarray(head, dtype=float), a.ravel(), self.data, tail, self._lines_at(at)]
+        )
+
+    def _lines_at(self, at: ArrayLike | None) -> NDArray[np.float64]:
+        """The lines' parameters, ``vec([a^T; b^T])`` per block, on ``at``'s segments."""
+        if not self.lines:
+            return np.zeros(0)
+        if at is None:
+            raise TrajoptError("this programme's lines are picked at a start: pass at=waypoints")
+        wp = np.asarray(at, dtype=float)[:, :2]
+        out = []
+        for fill in self.lines:
+            a, b = fill(wp)
+            out.append(np.column_stack([a, b]).ravel())
+        return np.concatenate(out)
 
     def surrogate_value(self, x: ArrayLike, p: ArrayLike) -> float:
         """``sum_{i<N} C~(r_i, t_i)`` at ``x`` for parameters ``p`` (units of the objective)."""
@@ -406,9 +432,11 @@ def _build(
     kinematic: bool,
     per_shape: bool = False,
     constraints: tuple[Constraint, ...] = (),
+    cuts: bool = False,
 ) -> Transcription:
     """The programme of ``sc`` (``per_shape``: of its shape, not bound to a network; its
-    stage functions: :func:`~trajopt.formulations.surrogates.shared_stage_functions`)."""
+    stage functions: :func:`~trajopt.formulations.surrogates.shared_stage_functions`;
+    ``cuts``: lines fixed per solve offered to the constraints)."""
     smooth = smooth_objective(objective)
     fns, _ = shared_stage_functions(sc, smooth.surrogate, per_shape)
     d = 2 + fns.n_aux
@@ -450,7 +478,7 @@ def _build(
     step = pos[:, 1:] - pos[:, :-1]
     # the rows read the capacities through a stand-in, differentiated by the chain rule
     c_sym = ca.MX.sym("c", sc.n_ue)
-    ctx = _context(sc, pos, step, lambda: c_sym)
+    ctx = _context(sc, pos, step, lambda: c_sym, cuts)
     if penalised:  # + lambda E / K: the objective is minus the surrogate, per UE
         penalty = p[-1] * ctx.at(1).energy(smooth.energy_model.power_of_sq) / scale
         f, f_value = f + penalty, f_value + penalty
@@ -463,19 +491,23 @@ def _build(
         g_parts += [g_acc.T, g_turn.T]
     g = ca.vertcat(*g_parts)
     lam_f = ca.MX.sym("lam_f")
-    side, extra = None, {}
+    side, jac_g = None, None
     if constraints:
         x_line = _packed(line_waypoints(sc, n), fns.n_aux)[2:-2]
         side = side_rows(ctx, constraints, x, (p, c_sym), x_line, G_MARGIN)
         caps = _Capacities(sc, pos, beta, net if n_data else None, n, d)
         g, lam_g, hess_g, jac_g = _with_side(g, side.g, x, c_sym, caps)
-        extra["jac_g"] = ca.Function("nlp_jac_g", [x, p], [g, jac_g])
     else:
         lam_g = ca.MX.sym("lam_g", int(g.numel()))
         hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
     n_g = int(g.numel())
-    ins = [x, p, lam_f, lam_g]
     hess_full = lam_f * hess_f + hess_g
+    if ctx.stage_data:  # the lines join the parameters, after every other
+        p, (f, f_value, grad_f, hess_full, g, jac_g) = _with_lines(
+            p, [sym for sym, _ in ctx.stage_data], [f, f_value, grad_f, hess_full, g, jac_g]
+        )
+    extra = {} if jac_g is None else {"jac_g": ca.Function("nlp_jac_g", [x, p], [g, jac_g])}
+    ins = [x, p, lam_f, lam_g]
     derivatives = {
         "grad_f": ca.Function("nlp_grad_f", [x, p], [f_value, grad_f]),
         "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(hess_full)]),
@@ -504,15 +536,32 @@ def _build(
         constraints=tuple(constraints),
         penalised=penalised,
         callbacks=numpy_maps,
+        lines=tuple(choose for _, choose in ctx.stage_data),
     )
 
 
-def _context(sc: Scenario, pos: Any, steps: Any, capacities: Callable[[], Any]) -> WaypointContext:
+def _with_lines(p: Any, lines: list[Any], exprs: list[Any]) -> tuple[Any, list[Any]]:
+    """A parameter vector ``(p, vec(lines_0), vec(lines_1), ...)`` and ``exprs`` read on it."""
+    sizes = [int(p.numel()), *(int(q.numel()) for q in lines)]
+    full = ca.MX.sym("p", sum(sizes))
+    ends = np.cumsum([0, *sizes]).tolist()
+    parts = [full[a:b] for a, b in itertools.pairwise(ends)]
+    new = [
+        parts[0],
+        *(ca.reshape(v, q.shape[0], q.shape[1]) for v, q in zip(parts[1:], lines, strict=True)),
+    ]
+    return full, ca.substitute(exprs, [p, *lines], new)
+
+
+def _context(
+    sc: Scenario, pos: Any, steps: Any, capacities: Callable[[], Any], cuts: bool = False
+) -> WaypointContext:
     """The side constraints' primitives on positions ``pos`` (2, N+1) and steps ``steps``
-    (2, N) [km], the capacities given by ``capacities() -> (K, 1)``."""
+    (2, N) [km], the capacities given by ``capacities() -> (K, 1)`` (``cuts``: lines fixed
+    per solve offered)."""
     return WaypointContext(
         pos_km=pos, steps_km=steps, step_m=sc.v_max * sc.delta, dt=sc.delta, n_ue=sc.n_ue,
-        capacities=capacities,
+        capacities=capacities, cuts=cuts,
     )  # fmt: skip
 
 
@@ -595,16 +644,20 @@ def transcription(
     kinematic: bool = False,
     *,
     constraints: tuple[Constraint, ...] = (),
+    cuts: bool = False,
 ) -> Transcription:
     """The cached :class:`Transcription` of one structure (scenario, N, objective, kinematic,
-    side constraints): the programme of the scenario's shape (built once per shape) bound to
-    its network, and to the objective's weights and penalty.
+    side constraints, ``cuts``: lines fixed per solve offered to them): the programme of the
+    scenario's shape (built once per shape) bound to its network, and to the objective's
+    weights and penalty.
 
     ``objective``: a name, an :class:`~trajopt.problem.objectives.Objective` or its
     :class:`~trajopt.formulations.surrogates.SmoothObjective`.
     """
     smooth = smooth_objective(objective)
-    tr = _cached_transcription(scenario, int(n_steps), smooth, bool(kinematic), tuple(constraints))
+    tr = _cached_transcription(
+        scenario, int(n_steps), smooth, bool(kinematic), tuple(constraints), bool(cuts)
+    )
     if smooth.weights is None and not smooth.energy_weight:
         return tr
     return tr.with_objective(smooth)
@@ -617,13 +670,14 @@ def _cached_transcription(
     smooth: SmoothObjective,
     kinematic: bool,
     constraints: tuple[Constraint, ...],
+    cuts: bool = False,
 ) -> Transcription:
     per_shape = share_per_shape()
     shape = shared_stage_functions(sc, smooth.surrogate, per_shape)[1]
-    key = (shape, n, smooth, kinematic, constraints)
+    key = (shape, n, smooth, kinematic, constraints, cuts)
 
     def build() -> Transcription:
-        return _build(sc, n, smooth, kinematic, per_shape, constraints)
+        return _build(sc, n, smooth, kinematic, per_shape, constraints, cuts)
 
     return _SHAPES.get(key, build).bind(sc)
 

@@ -89,6 +89,7 @@ from trajopt.methods.steps import (
     violation,
 )
 from trajopt.motion.trajectory import PiecewiseLinear
+from trajopt.problem.constraints.no_fly import NoFly
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -125,7 +126,8 @@ def solve_stage(
     """
     tau = TAU_SCALE / beta
     ranked = weights is not None and tr.ranked
-    p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None)
+    at = tr.unpack(x0)[0] if getattr(tr, "lines", ()) else None  # lines picked at the start
+    p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None, at=at)
     out = solve_nlp(
         tr, get_nlp_solver(solver), x0=x0, p=p, bounds=tr.bounds(center, radius, fix_aux=ranked),
         mode=mode, max_iter=max_iter, tol=tol, lam_x0=lam_x0, lam_g0=lam_g0, verbose=verbose,
@@ -329,12 +331,12 @@ def run_ipopt(
         transcription=transcription, first_init=first_init, verbose=verbose,
         solver_options=solver_options,
     )  # fmt: skip
-    with clock.build():
-        tr = _transcription(problem, opts)
     if problem.scenario.altitude is None:
         start = _start(problem, warm_start)
     else:
         start = altitude_start(problem, warm_start, _start)
+    with clock.build():
+        tr = _transcription(problem, opts, _cuts(problem, opts, start))
     x_start = _start_point(problem, tr, start)
     wp_start = tr.unpack(x_start)[0]
     cont = run_continuation(
@@ -423,11 +425,25 @@ def _check(
     )  # fmt: skip
 
 
-def _transcription(problem: Problem, opts: _Options) -> Any:
+def _cuts(problem: Problem, opts: _Options, start: Start) -> bool:
+    """Whether the direct transcription offers lines fixed per solve (a no-fly polygon's
+    form: every segment beyond a supporting line picked at each stage's start): when the
+    start keeps every zone as flown, so that each stage starts, as the continuation keeps
+    it, from a point whose own lines it keeps. A start that enters a zone takes the smooth
+    form, which lets the solver find its way out."""
+    if opts.transcription != "direct" or start.waypoints is None:
+        return False
+    zones = [c for c in problem.constraints if isinstance(c, NoFly) and not c.is_disc]
+    path = PiecewiseLinear(np.asarray(start.waypoints, dtype=float)[:, :2], problem.T)
+    return bool(zones) and all(z.check(problem, path).satisfied for z in zones)
+
+
+def _transcription(problem: Problem, opts: _Options, cuts: bool = False) -> Any:
     """The cached programme of the problem's structure: its objective's surrogate and its
-    side constraints' rows. A stage-structured solver (fatrop) takes rows that read one
-    segment only (no-fly zones): capacities, lengths and energies couple the stages. With
-    altitude, the programme of :mod:`trajopt.formulations.altitude_nlp`."""
+    side constraints' rows (``cuts``: :func:`_cuts`). A stage-structured solver (fatrop)
+    takes rows that read one segment only (no-fly zones): capacities, lengths and energies
+    couple the stages. With altitude, the programme of
+    :mod:`trajopt.formulations.altitude_nlp`."""
     if problem.scenario.altitude is not None:
         check_altitude_options(
             "ipopt",
@@ -439,7 +455,7 @@ def _transcription(problem: Problem, opts: _Options) -> Any:
         return altitude_transcription(problem.step_scenario, problem.n_steps, opts.smooth)
     tr = opts.build(
         problem.step_scenario, problem.n_steps, opts.smooth, opts.kinematic,
-        constraints=problem.constraints,
+        constraints=problem.constraints, **({"cuts": True} if cuts else {}),
     )  # fmt: skip
     if opts.spec.structure_options is not None and tr.side is not None and not tr.side.stagewise:
         raise TrajoptError(
@@ -488,6 +504,7 @@ class _Stages:
         if radius is not None:
             kw["center"], kw["radius"] = origin, radius
         o = self.opts
+
         return solve_stage(
             self.problem, self.tr, solver=o.solver, x0=x0, lam_x0=lx, lam_g0=lg,
             max_iter=o.max_iter, tol=tol, verbose=o.verbose, solver_options=o.solver_options,

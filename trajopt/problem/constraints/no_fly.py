@@ -18,7 +18,11 @@ at most ``l`` apart and both at distance at least ``m`` outside, then for a disc
 of the chord between them is outside when ``m >= sqrt(R^2 + l^2 / 4) - R`` (the chord's
 midpoint is the worst), and for a polygon when ``m >= l / 2`` (the face distance
 ``max_j (n_j . p - b_j)`` is 1-Lipschitz). The polygon's smooth form is the log-sum-exp of
-the face distances less ``log(F) / kappa``, a lower bound of their maximum.
+the face distances less ``log(F) / kappa``, a lower bound of their maximum. Where the
+transcription offers lines fixed per solve (``segment_halfplanes``), a polygon's form is
+instead both ends of every segment beyond one supporting line of the zone, picked at the
+solve's start point (:meth:`NoFly.separating_lines`): exact on the segments, with no
+sub-node points, no margin and linear rows.
 """
 
 from __future__ import annotations
@@ -55,6 +59,12 @@ __all__ = ["NOFLY_TOL_M", "NoFly"]
 #: A trajectory whose deepest point lies at most this far inside a zone keeps it [m]: the
 #: float dust of positions that touch the boundary (a grid node on a disc's rim).
 NOFLY_TOL_M = 1e-6
+#: Directions [rad] a separating line is picked among, besides the faces' normals and each
+#: segment's own (every 5 degrees).
+LINE_FAN = np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False)
+#: Lines whose clearance of a segment is within this of the best tie [m]: at a segment
+#: that touches the zone, the middle of the lines that keep it is taken.
+LINE_TIE_M = 1e-7
 #: Sharpness [1/m] of the polygon's smooth form: the log-sum-exp of the face distances
 #: stands ``log(F) / kappa`` (at most 1.4 m for a quadrilateral) inside their maximum.
 SMOOTH_KAPPA = 1.0
@@ -228,7 +238,13 @@ class NoFly(Constraint):
         return np.maximum(np.max(points @ self.normals.T - self.offsets[None, :], axis=1), 0.0)
 
     def smooth_form(self, ctx: SmoothContext) -> list[SmoothRow]:
-        """Every point the transcription holds keeps the zone plus :meth:`margin_for`."""
+        """A polygon, where the transcription offers per-solve lines: every segment beyond
+        its :meth:`separating_lines`; else every point the transcription holds keeps the
+        zone plus :meth:`margin_for`."""
+        cuts = getattr(ctx, "segment_halfplanes", None)
+        rows = None if self.is_disc or cuts is None else cuts(self.separating_lines)
+        if rows is not None:
+            return [SmoothRow(rows, 0.0, math.inf, f"{self.label()}: segments beyond a line")]
         xp, p = ctx.xp, ctx.points
         m = self.margin_for(ctx.point_spacing)
         if self.is_disc:
@@ -250,6 +266,48 @@ class NoFly(Constraint):
             total = total + xp.exp(d - top)
         g = (top + xp.log(total)) / k - math.log(faces) / k - m
         return [SmoothRow(g, 0.0, math.inf, f"{self.label()}: points outside")]
+
+    def separating_lines(
+        self, tails: ArrayLike, heads: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per segment ``tails (S, 2) -> heads (S, 2)`` [m], a supporting line of the zone
+        ``a . p = b`` (``a`` a unit normal, the zone in ``a . p <= b``) with the segment's
+        clearance ``min(a . tail, a . head) - b`` as large as it can be: among the faces'
+        normals, the segment's two normals and :data:`LINE_FAN`. Its ends beyond the line
+        put the whole segment outside. At a segment that touches the zone (the best
+        clearance 0, a whole arc of normals), the middle of that arc: the line leaves the
+        segment room to turn both ways. A segment that enters the zone gets the line it
+        crosses least.
+
+        Returns
+        -------
+        a : (S, 2)
+        b : (S,) [m]
+        """
+        t = np.asarray(tails, dtype=float).reshape(-1, 2)
+        h = np.asarray(heads, dtype=float).reshape(-1, 2)
+        verts = np.asarray(self.polygon, dtype=float)
+        fan = np.stack([np.cos(LINE_FAN), np.sin(LINE_FAN)], axis=1)
+        d = h - t
+        norm = np.hypot(d[:, 0], d[:, 1])[:, None]
+        perp = np.where(norm > 0, np.stack([d[:, 1], -d[:, 0]], 1) / np.where(norm > 0, norm, 1), 0)
+        fixed = np.concatenate([self.normals, fan])  # (D, 2)
+        cand = np.concatenate(
+            [np.broadcast_to(fixed, (t.shape[0], *fixed.shape)), perp[:, None], -perp[:, None]],
+            axis=1,
+        )  # (S, D + 2, 2)
+        cand = np.where(np.hypot(cand[..., 0], cand[..., 1])[..., None] > 0, cand, fixed[0])
+        support = np.einsum("sdk,vk->sdv", cand, verts).max(axis=2)
+        clear = np.minimum(np.einsum("sdk,sk->sd", cand, t), np.einsum("sdk,sk->sd", cand, h))
+        clear = clear - support
+        best = clear.max(axis=1)
+        tie = (clear >= best[:, None] - LINE_TIE_M) & (best[:, None] >= -LINE_TIE_M)
+        mid = np.einsum("sd,sdk->sk", tie.astype(float), cand)
+        mid_norm = np.hypot(mid[:, 0], mid[:, 1])
+        a = cand[np.arange(t.shape[0]), clear.argmax(axis=1)]
+        a = np.where((mid_norm > 1e-9)[:, None], mid / np.maximum(mid_norm, 1e-300)[:, None], a)
+        b = (a @ verts.T).max(axis=1)
+        return a, b
 
     def convex_form(self) -> ConvexForm:
         """Half-planes through each point's nearest boundary direction (an inner
