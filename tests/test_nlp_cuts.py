@@ -1,0 +1,106 @@
+"""A no-fly polygon in the waypoint NLP as lines fixed per solve: both ends of every segment
+beyond one supporting line of the zone, picked at the solve's start. The rows admit only
+segments outside the zone (sampled and checked by a formula typed in the tests), the lines
+keep the segments they are picked on, the pipeline uses them from a start that keeps the zone
+and never ends below that start, and a start inside the zone takes the smooth form."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from problems import kept_as_flown, polygon_depth
+from tolerances import TOL
+
+import trajopt
+from trajopt.formulations.waypoints import transcription
+from trajopt.status import Status
+
+T = 240.0
+PAPER_POLYGON = trajopt.NoFly(polygon=[(0, 600), (200, 560), (260, 760), (60, 800)])
+#: Block label of the cut form's rows.
+CUT_ROWS = "segments beyond a line"
+
+
+def _outside_segments(rng: np.random.Generator, zone: trajopt.NoFly, m: int) -> np.ndarray:
+    """``m`` random segments ``(m, 2, 2)`` [m] near the zone whose 400 samples each keep it
+    (some of them touching it: an end on a face)."""
+    verts = np.asarray(zone.polygon)
+    out = []
+    while len(out) < m:
+        seg = verts.mean(axis=0) + rng.uniform(-300, 300, (2, 2))
+        if len(out) % 4 == 0:  # an end on a face: the clearance 0 a DP path has
+            j = rng.integers(len(verts))
+            seg[0] = verts[j] + rng.uniform(0, 1) * (verts[(j + 1) % len(verts)] - verts[j])
+        pts = seg[0] + np.linspace(0, 1, 400)[:, None] * (seg[1] - seg[0])
+        if polygon_depth(pts, zone.polygon).max() <= TOL["nofly_abs_m"]:
+            out.append(seg)
+    return np.asarray(out)
+
+
+def test_the_lines_support_the_zone_and_keep_the_segments_they_are_picked_on():
+    rng = np.random.default_rng(0)
+    zone = PAPER_POLYGON
+    seg = _outside_segments(rng, zone, 60)
+    a, b = zone.separating_lines(seg[:, 0], seg[:, 1])
+    np.testing.assert_allclose(np.hypot(a[:, 0], a[:, 1]), 1.0, rtol=1e-12)
+    # the zone's vertices on the near side, one on the line: a supporting line
+    vals = a @ np.asarray(zone.polygon).T - b[:, None]
+    assert vals.max() <= 1e-9 and np.abs(vals.max(axis=1)).max() <= 1e-9
+    # both ends beyond it (up to the tie tolerance on a touching segment)
+    ends = np.einsum("sk,sek->se", a, seg) - b[:, None]
+    assert ends.min() >= -1e-6
+
+
+def test_segments_the_rows_admit_keep_the_zone_as_sampled():
+    """Waypoints near the zone, the lines picked on a path that keeps it: wherever the
+    rows hold, 200 samples of every segment are outside the polygon."""
+    sc = trajopt.make_scenario(0)
+    tr = transcription(sc, 30, "pf", constraints=(PAPER_POLYGON,), cuts=True)
+    (what, k), sl = tr.side.blocks[0], tr.side.slices[0]
+    assert CUT_ROWS in what and k == 2 * 29 and len(tr.lines) == 1
+    rows = ca.Function("rows", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"][tr.n_g - tr.n_side :]])
+    keep = np.asarray(trajopt.solve(trajopt.Problem(sc, T, "pf", [PAPER_POLYGON]), "dp").waypoints)
+    p = tr.params(2.0, 0.005, at=keep)
+    rng = np.random.default_rng(1)
+    admitted = 0
+    for _ in range(200):
+        wp = keep + rng.normal(0.0, 15.0, keep.shape) * (rng.uniform(size=(31, 1)) < 0.3)
+        wp[0], wp[-1] = keep[0], keep[-1]
+        g = np.asarray(rows(tr.pack(wp), p)).ravel()[sl]
+        if g.min() < 0:
+            continue
+        admitted += 1
+        s = np.linspace(0, 1, 200)[None, :, None]
+        pts = (wp[:-1, None] + s * (wp[1:] - wp[:-1])[:, None]).reshape(-1, 2)
+        assert polygon_depth(pts, PAPER_POLYGON.polygon).max() <= TOL["nofly_abs_m"]
+    assert admitted >= 20  # the check saw paths the rows admit, not only refusals
+
+
+def test_from_the_dp_the_cut_form_keeps_the_zone_and_never_ends_below_the_start():
+    sc = trajopt.make_scenario(0)
+    problem = trajopt.Problem(sc, T, "pf", [PAPER_POLYGON])
+    res = trajopt.solve(problem, "ipopt")
+    assert res.ok and res.stats["start"] == "dp", res.message
+    assert kept_as_flown(sc, res, PAPER_POLYGON, (0.1,)) and res.constraints_ok
+    assert res.status is not Status.BELOW_REFERENCE
+    assert res.objective >= res.stats["dp_value"] - TOL["objective_rel"] * abs(res.objective)
+    cut = transcription(sc, problem.n_steps, "pf", constraints=(PAPER_POLYGON,), cuts=True)
+    assert res.stats["n_g"] == cut.n_g  # the run's programme is the cut form's
+
+
+@pytest.mark.slow
+def test_a_start_inside_the_zone_takes_the_smooth_form():
+    """The straight line through a square zone on the paper network: no lines can be
+    picked on it, so the run takes the smooth form (sub-node points) and finds its way out."""
+    sc = trajopt.make_scenario(0)
+    s, d = np.asarray(sc.start, float), np.asarray(sc.destination, float)
+    c = s + 0.5 * (d - s)
+    zone = trajopt.NoFly(
+        polygon=[tuple(c + v) for v in ((-60, -60), (60, -60), (60, 60), (-60, 60))]
+    )
+    problem = trajopt.Problem(sc, T, "pf", [zone])
+    res = trajopt.solve(problem, "ipopt", warm_start="line")
+    smooth = transcription(sc, problem.n_steps, "pf", constraints=(zone,))
+    assert res.stats["n_g"] == smooth.n_g
+    assert res.ok and kept_as_flown(sc, res, zone, (0.1,)), res.message
