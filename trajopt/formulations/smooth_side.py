@@ -15,13 +15,18 @@ or the shooting transcription's controls). :class:`WaypointContext` offers
   (:func:`~trajopt.formulations.surrogates.soft_rate_functions`) at the stage's ``beta``
   (the direct transcription hands the rows a symbol for them, and differentiates the rows
   through it by the chain rule with the rates' own per-step derivatives);
-- ``segment_halfplanes(choose)`` (when built with ``cuts``): ``a_i . r - b_i`` [m] at
+- ``segment_halfplanes(choose)`` (built with ``per_solve``): ``a_i . r - b_i`` [m] at
   both free ends of every segment, ``(a_i, b_i)`` one line per segment that
   ``choose(tails, heads)`` picks at each solve's start point (:attr:`stage_data`: the
   programme's last parameters, :meth:`~trajopt.formulations.waypoints.Transcription.params`
   fills them). The rows are linear: the line adds no curvature to the Lagrangian;
-- ``path_length()``: ``sum_i sqrt(|d_i|^2 + eps^2)``, an upper bound of the length as flown,
-  smooth at a hover (:data:`PATH_EPS_M`);
+- ``path_length()``: an upper bound of the length as flown, smooth at a hover. Built with
+  ``per_solve``, the majoriser ``sum_i (|d_i|^2 / s_i + s_i) / 2`` (``|d| <= (|d|^2 / s +
+  s) / 2`` for any ``s > 0``, equal at ``s = |d|``) with ``s_i = max(|d_i^0|, s_min)`` the
+  lengths at the solve's start (:data:`PATH_HOVER_M`): a quadratic, tight at the start
+  but at a hover (``s_min / 2``), looser by ``(|d_i| - s_i)^2 / (2 s_i)`` as a segment's
+  length moves off its start's; each stage re-picks ``s``. Else
+  ``sum_i sqrt(|d_i|^2 + eps^2)`` (:data:`PATH_EPS_M`);
 - ``energy(power_of_sq)``: ``sum_i P(|d_i|^2 / delta^2) delta``, the energy of straight
   segments flown at constant speed, with every square root of the power law read as
   ``sqrt(a + eps)`` (:data:`ENERGY_SQRT_EPS`): differentiable at a hover, where ``V^3 =
@@ -56,6 +61,7 @@ __all__ = [
     "GUARDED",
     "MAX_SUBNODES",
     "PATH_EPS_M",
+    "PATH_HOVER_M",
     "SUBNODE_MARGIN_M",
     "SideRows",
     "WaypointContext",
@@ -73,6 +79,10 @@ MAX_SUBNODES = 32
 #: binding budgets of the paper's and the reference network (1500-1700 m) 0.1 m took up to
 #: three times the iterations (289 against 107 at 1700 m) and ended lower.
 PATH_EPS_M = 1.0
+#: ``s_min`` [m] of the majorised path length: a hover step counts 5 cm. On the paper's
+#: network under 1700 m it took 81 iterations against the square root's 107 (and 67
+#: against 243 beside a QoS floor), each ending higher; 1 m took 116, 1 cm 84.
+PATH_HOVER_M = 0.1
 #: ``eps`` of the energy's square roots ``sqrt(a + eps)`` (their arguments are O(1) and
 #: ``V^2`` [m^2/s^2]): under 0.02 J over a 240 s mission with the default rotary wing.
 ENERGY_SQRT_EPS = 1e-6
@@ -125,9 +135,10 @@ class WaypointContext:
         standing for them (called once, on first use).
     subnodes : int
         ``S``, points per segment.
-    cuts : bool
-        Whether :meth:`segment_halfplanes` is offered (a programme that fills
-        :attr:`stage_data` at every solve).
+    per_solve : bool
+        Whether the primitives with data fixed per solve are offered
+        (:meth:`segment_halfplanes`, the majorised :meth:`path_length`): a programme that
+        fills :attr:`stage_data` at every solve.
     """
 
     xp = ca
@@ -142,10 +153,10 @@ class WaypointContext:
         n_ue: int,
         capacities: Callable[[], Any],
         subnodes: int = 1,
-        cuts: bool = False,
+        per_solve: bool = False,
     ) -> None:
         self.pos_km, self.steps_km = pos_km, steps_km
-        self.cuts = bool(cuts)
+        self.per_solve = bool(per_solve)
         self.step_m, self.dt, self.n_ue = float(step_m), float(dt), int(n_ue)
         self.subnodes = int(subnodes)
         self._capacities = capacities
@@ -160,7 +171,8 @@ class WaypointContext:
         """This context with ``subnodes`` points per segment (the memo shared)."""
         other = WaypointContext(
             pos_km=self.pos_km, steps_km=self.steps_km, step_m=self.step_m, dt=self.dt,
-            n_ue=self.n_ue, capacities=self._capacities, subnodes=subnodes, cuts=self.cuts,
+            n_ue=self.n_ue, capacities=self._capacities, subnodes=subnodes,
+            per_solve=self.per_solve,
         )  # fmt: skip
         other._memo = self._memo
         return other
@@ -197,13 +209,13 @@ class WaypointContext:
     ) -> Any:
         """``a_i . r_i - b_i`` and ``a_i . r_{i+1} - b_i`` [m] of every segment (its fixed
         ends, ``r_0`` and ``r_N``, left out: ``choose`` must put them beyond their lines),
-        ``(2 (N - 1), 1)``, or None when not offered (``cuts``). A segment both of whose
+        ``(2 (N - 1), 1)``, or None when not offered (``per_solve``). A segment both of whose
         ends are beyond one line lies beyond it whole (a half-plane is convex).
 
         ``choose(tails (N, 2), heads (N, 2)) -> (a (N, 2), b (N,))`` [m] picks the lines
         from the start point of every solve.
         """
-        if not self.cuts:
+        if not self.per_solve:
             return None
         n = self.n_steps
         lines = ca.MX.sym("lines", 3, n)
@@ -219,15 +231,29 @@ class WaypointContext:
         return 1e6 * ca.sum1(self.steps_km**2)
 
     def path_length(self) -> Any:
-        """``sum_i sqrt(|d_i|^2 + eps^2)`` [m]: at least the length as flown."""
+        """At least the length as flown [m]: with ``per_solve`` the majoriser
+        ``sum_i (|d_i|^2 / s_i + s_i) / 2``, ``s_i`` the start's lengths (module
+        docstring), else ``sum_i sqrt(|d_i|^2 + eps^2)``."""
         self.coupling = True
-        return ca.sum2(ca.sqrt(self._sq_steps_m2() + PATH_EPS_M**2))
+        if not self.per_solve:
+            return ca.sum2(ca.sqrt(self._sq_steps_m2() + PATH_EPS_M**2))
+        data = ca.MX.sym("lengths", 3, self.n_steps)
+        self.stage_data.append((data, _start_lengths))
+        s = data[2, :]
+        return ca.sum2((self._sq_steps_m2() / s + s) / 2.0)
 
     def energy(self, power_of_sq: Callable[[Any, Any], Any]) -> Any:
         """``sum_i P(|d_i|^2 / delta^2) delta`` [J] (the square roots guarded)."""
         self.coupling = True
         v2 = self._sq_steps_m2() / self.dt**2
         return ca.sum2(power_of_sq(v2, GUARDED)) * self.dt
+
+
+def _start_lengths(wp: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``s_i = max(|d_i|, s_min)`` [m] of waypoints ``(N+1, 2)``, in the stage data's layout
+    (the first two rows unused)."""
+    s = np.maximum(np.hypot(*np.diff(wp, axis=0).T), PATH_HOVER_M)
+    return np.zeros((s.size, 2)), s
 
 
 def subnodes_for(

@@ -25,9 +25,9 @@ each constraint's smooth form written with the primitives of
 segment, the soft capacities, the length and the energy of the segments), after the
 limits. An energy penalty ``- lambda E`` joins the objective with ``lambda`` the last
 parameter but the lines, and weighted PF's weights are parameters too: one build per
-structure. Built with ``cuts``, the context offers lines fixed per solve (a no-fly polygon's
-form), the last parameters of ``p``, which :meth:`Transcription.params` picks at the
-solve's start point.
+structure. Built with ``per_solve``, the context offers data fixed per solve (a no-fly
+polygon's lines, a path budget's segment lengths), the last parameters of ``p``, which
+:meth:`Transcription.params` picks at the solve's start point.
 """
 
 from __future__ import annotations
@@ -208,9 +208,11 @@ class Transcription:
         The NumPy stage maps of a large network's ``pf``
         (:func:`~trajopt.formulations.numpy_stage_map.numpy_stage_maps`), held as long as
         the programme's solvers call them; ``codegen`` is then ``"numpy"``.
-    lines : tuple of callable
-        Per block of lines fixed per solve (``segment_halfplanes``), its ``choose(tails,
-        heads) -> (a (N, 2), b (N,))``: the last ``3 N`` parameters each, in order.
+    per_solve_fills : tuple of callable
+        Per block of data fixed per solve (a polygon's lines, the segments' lengths of a
+        path budget: :class:`~trajopt.formulations.smooth_side.WaypointContext`), its
+        ``fill(waypoints (N+1, 2)) -> (a (N, 2), b (N,))``: the last ``3 N`` parameters
+        each, in order.
     """
 
     scenario: Scenario
@@ -238,7 +240,7 @@ class Transcription:
     objective_weights: NDArray[np.float64] | None = field(default=None, repr=False)
     energy_weight: float = 0.0
     callbacks: Any = field(default=None, repr=False)
-    lines: tuple[Callable[..., Any], ...] = ()
+    per_solve_fills: tuple[Callable[..., Any], ...] = ()
 
     @property
     def n_side(self) -> int:
@@ -372,9 +374,9 @@ class Transcription:
         at: ArrayLike | None = None,
     ) -> NDArray[np.float64]:
         """The parameter vector ``p`` of one stage (layout :data:`PARAM_NAMES`, then ``a``,
-        the network's data, an energy penalty's ``lambda``, and the lines fixed per solve,
-        picked on the segments of the waypoints ``at`` ``(N+1, 2)`` [m], the solve's start:
-        required when the programme has :attr:`lines`).
+        the network's data, an energy penalty's ``lambda``, and the data fixed per solve,
+        picked on the waypoints ``at`` ``(N+1, 2)`` [m], the solve's start: required when
+        the programme has :attr:`per_solve_fills`).
 
         ``theta`` and ``weights`` (``(N, K)``, the frozen-rank weights of ``p5``) only
         matter for ``p5``: ``theta = 1`` is the CVaR surrogate, ``theta = 0`` the
@@ -393,18 +395,18 @@ class Transcription:
             a[:] = np.asarray(weights, dtype=float).reshape(self.n_steps, self.n_weights)
         tail = [self.energy_weight] if self.penalised else []
         return np.concatenate(
-            [np.asarray(head, dtype=float), a.ravel(), self.data, tail, self._lines_at(at)]
+            [np.asarray(head, dtype=float), a.ravel(), self.data, tail, self._per_solve_at(at)]
         )
 
-    def _lines_at(self, at: ArrayLike | None) -> NDArray[np.float64]:
-        """The lines' parameters, ``vec([a^T; b^T])`` per block, on ``at``'s segments."""
-        if not self.lines:
+    def _per_solve_at(self, at: ArrayLike | None) -> NDArray[np.float64]:
+        """The data fixed per solve, ``vec([a^T; b^T])`` per block, on the waypoints ``at``."""
+        if not self.per_solve_fills:
             return np.zeros(0)
         if at is None:
-            raise TrajoptError("this programme's lines are picked at a start: pass at=waypoints")
+            raise TrajoptError("this programme's data is picked at a start: pass at=waypoints")
         wp = np.asarray(at, dtype=float)[:, :2]
         out = []
-        for fill in self.lines:
+        for fill in self.per_solve_fills:
             a, b = fill(wp)
             out.append(np.column_stack([a, b]).ravel())
         return np.concatenate(out)
@@ -432,11 +434,11 @@ def _build(
     kinematic: bool,
     per_shape: bool = False,
     constraints: tuple[Constraint, ...] = (),
-    cuts: bool = False,
+    per_solve: bool = False,
 ) -> Transcription:
     """The programme of ``sc`` (``per_shape``: of its shape, not bound to a network; its
     stage functions: :func:`~trajopt.formulations.surrogates.shared_stage_functions`;
-    ``cuts``: lines fixed per solve offered to the constraints)."""
+    ``per_solve``: data fixed per solve offered to the constraints)."""
     smooth = smooth_objective(objective)
     fns, _ = shared_stage_functions(sc, smooth.surrogate, per_shape)
     d = 2 + fns.n_aux
@@ -478,7 +480,7 @@ def _build(
     step = pos[:, 1:] - pos[:, :-1]
     # the rows read the capacities through a stand-in, differentiated by the chain rule
     c_sym = ca.MX.sym("c", sc.n_ue)
-    ctx = _context(sc, pos, step, lambda: c_sym, cuts)
+    ctx = _context(sc, pos, step, lambda: c_sym, per_solve)
     if penalised:  # + lambda E / K: the objective is minus the surrogate, per UE
         penalty = p[-1] * ctx.at(1).energy(smooth.energy_model.power_of_sq) / scale
         f, f_value = f + penalty, f_value + penalty
@@ -502,8 +504,8 @@ def _build(
         hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
     n_g = int(g.numel())
     hess_full = lam_f * hess_f + hess_g
-    if ctx.stage_data:  # the lines join the parameters, after every other
-        p, (f, f_value, grad_f, hess_full, g, jac_g) = _with_lines(
+    if ctx.stage_data:  # the data fixed per solve joins the parameters, after every other
+        p, (f, f_value, grad_f, hess_full, g, jac_g) = _with_per_solve(
             p, [sym for sym, _ in ctx.stage_data], [f, f_value, grad_f, hess_full, g, jac_g]
         )
     extra = {} if jac_g is None else {"jac_g": ca.Function("nlp_jac_g", [x, p], [g, jac_g])}
@@ -536,12 +538,12 @@ def _build(
         constraints=tuple(constraints),
         penalised=penalised,
         callbacks=numpy_maps,
-        lines=tuple(choose for _, choose in ctx.stage_data),
+        per_solve_fills=tuple(fill for _, fill in ctx.stage_data),
     )
 
 
-def _with_lines(p: Any, lines: list[Any], exprs: list[Any]) -> tuple[Any, list[Any]]:
-    """A parameter vector ``(p, vec(lines_0), vec(lines_1), ...)`` and ``exprs`` read on it."""
+def _with_per_solve(p: Any, lines: list[Any], exprs: list[Any]) -> tuple[Any, list[Any]]:
+    """A parameter vector ``(p, vec(data_0), vec(data_1), ...)`` and ``exprs`` read on it."""
     sizes = [int(p.numel()), *(int(q.numel()) for q in lines)]
     full = ca.MX.sym("p", sum(sizes))
     ends = np.cumsum([0, *sizes]).tolist()
@@ -554,14 +556,14 @@ def _with_lines(p: Any, lines: list[Any], exprs: list[Any]) -> tuple[Any, list[A
 
 
 def _context(
-    sc: Scenario, pos: Any, steps: Any, capacities: Callable[[], Any], cuts: bool = False
+    sc: Scenario, pos: Any, steps: Any, capacities: Callable[[], Any], per_solve: bool = False
 ) -> WaypointContext:
     """The side constraints' primitives on positions ``pos`` (2, N+1) and steps ``steps``
-    (2, N) [km], the capacities given by ``capacities() -> (K, 1)`` (``cuts``: lines fixed
+    (2, N) [km], the capacities given by ``capacities() -> (K, 1)`` (``per_solve``: data fixed
     per solve offered)."""
     return WaypointContext(
         pos_km=pos, steps_km=steps, step_m=sc.v_max * sc.delta, dt=sc.delta, n_ue=sc.n_ue,
-        capacities=capacities, cuts=cuts,
+        capacities=capacities, per_solve=per_solve,
     )  # fmt: skip
 
 
@@ -644,10 +646,10 @@ def transcription(
     kinematic: bool = False,
     *,
     constraints: tuple[Constraint, ...] = (),
-    cuts: bool = False,
+    per_solve: bool = False,
 ) -> Transcription:
     """The cached :class:`Transcription` of one structure (scenario, N, objective, kinematic,
-    side constraints, ``cuts``: lines fixed per solve offered to them): the programme of the
+    side constraints, ``per_solve``: data fixed per solve offered to them): the programme of the
     scenario's shape (built once per shape) bound to its network, and to the objective's
     weights and penalty.
 
@@ -656,7 +658,7 @@ def transcription(
     """
     smooth = smooth_objective(objective)
     tr = _cached_transcription(
-        scenario, int(n_steps), smooth, bool(kinematic), tuple(constraints), bool(cuts)
+        scenario, int(n_steps), smooth, bool(kinematic), tuple(constraints), bool(per_solve)
     )
     if smooth.weights is None and not smooth.energy_weight:
         return tr
@@ -670,14 +672,14 @@ def _cached_transcription(
     smooth: SmoothObjective,
     kinematic: bool,
     constraints: tuple[Constraint, ...],
-    cuts: bool = False,
+    per_solve: bool = False,
 ) -> Transcription:
     per_shape = share_per_shape()
     shape = shared_stage_functions(sc, smooth.surrogate, per_shape)[1]
-    key = (shape, n, smooth, kinematic, constraints, cuts)
+    key = (shape, n, smooth, kinematic, constraints, per_solve)
 
     def build() -> Transcription:
-        return _build(sc, n, smooth, kinematic, per_shape, constraints, cuts)
+        return _build(sc, n, smooth, kinematic, per_shape, constraints, per_solve)
 
     return _SHAPES.get(key, build).bind(sc)
 

@@ -90,6 +90,7 @@ from trajopt.methods.steps import (
 )
 from trajopt.motion.trajectory import PiecewiseLinear
 from trajopt.problem.constraints.no_fly import NoFly
+from trajopt.problem.constraints.path_length import MaxPathLength
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
@@ -126,7 +127,7 @@ def solve_stage(
     """
     tau = TAU_SCALE / beta
     ranked = weights is not None and tr.ranked
-    at = tr.unpack(x0)[0] if getattr(tr, "lines", ()) else None  # lines picked at the start
+    at = tr.unpack(x0)[0] if getattr(tr, "per_solve_fills", ()) else None  # picked at the start
     p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None, at=at)
     out = solve_nlp(
         tr, get_nlp_solver(solver), x0=x0, p=p, bounds=tr.bounds(center, radius, fix_aux=ranked),
@@ -336,7 +337,7 @@ def run_ipopt(
     else:
         start = altitude_start(problem, warm_start, _start)
     with clock.build():
-        tr = _transcription(problem, opts, _cuts(problem, opts, start))
+        tr = _transcription(problem, opts, _per_solve(problem, opts, start))
     x_start = _start_point(problem, tr, start)
     wp_start = tr.unpack(x_start)[0]
     cont = run_continuation(
@@ -425,22 +426,25 @@ def _check(
     )  # fmt: skip
 
 
-def _cuts(problem: Problem, opts: _Options, start: Start) -> bool:
-    """Whether the direct transcription offers lines fixed per solve (a no-fly polygon's
-    form: every segment beyond a supporting line picked at each stage's start): when the
-    start keeps every zone as flown, so that each stage starts, as the continuation keeps
-    it, from a point whose own lines it keeps. A start that enters a zone takes the smooth
-    form, which lets the solver find its way out."""
+def _per_solve(problem: Problem, opts: _Options, start: Start) -> bool:
+    """Whether the direct transcription offers data fixed per solve, picked at each stage's
+    start: a no-fly polygon's lines (every segment beyond a supporting line) and a path
+    budget's majoriser (:mod:`~trajopt.formulations.smooth_side`). When the problem has
+    either and the start keeps every polygon as flown, so that each stage starts, as the
+    continuation keeps it, from a point whose own lines it keeps; a start that enters a
+    polygon takes the smooth forms, which let the solver find its way out."""
     if opts.transcription != "direct" or start.waypoints is None:
         return False
     zones = [c for c in problem.constraints if isinstance(c, NoFly) and not c.is_disc]
+    if not zones and not any(isinstance(c, MaxPathLength) for c in problem.constraints):
+        return False
     path = PiecewiseLinear(np.asarray(start.waypoints, dtype=float)[:, :2], problem.T)
-    return bool(zones) and all(z.check(problem, path).satisfied for z in zones)
+    return all(z.check(problem, path).satisfied for z in zones)
 
 
-def _transcription(problem: Problem, opts: _Options, cuts: bool = False) -> Any:
+def _transcription(problem: Problem, opts: _Options, per_solve: bool = False) -> Any:
     """The cached programme of the problem's structure: its objective's surrogate and its
-    side constraints' rows (``cuts``: :func:`_cuts`). A stage-structured solver (fatrop)
+    side constraints' rows (``per_solve``: :func:`_per_solve`). A stage-structured solver (fatrop)
     takes rows that read one segment only (no-fly zones): capacities, lengths and energies
     couple the stages. With altitude, the programme of
     :mod:`trajopt.formulations.altitude_nlp`."""
@@ -455,7 +459,7 @@ def _transcription(problem: Problem, opts: _Options, cuts: bool = False) -> Any:
         return altitude_transcription(problem.step_scenario, problem.n_steps, opts.smooth)
     tr = opts.build(
         problem.step_scenario, problem.n_steps, opts.smooth, opts.kinematic,
-        constraints=problem.constraints, **({"cuts": True} if cuts else {}),
+        constraints=problem.constraints, **({"per_solve": True} if per_solve else {}),
     )  # fmt: skip
     if opts.spec.structure_options is not None and tr.side is not None and not tr.side.stagewise:
         raise TrajoptError(

@@ -1,8 +1,11 @@
-"""A no-fly polygon in the waypoint NLP as lines fixed per solve: both ends of every segment
-beyond one supporting line of the zone, picked at the solve's start. The rows admit only
-segments outside the zone (sampled and checked by a formula typed in the tests), the lines
-keep the segments they are picked on, the pipeline uses them from a start that keeps the zone
-and never ends below that start, and a start inside the zone takes the smooth form."""
+"""The waypoint NLP's data fixed per solve, picked at each solve's start.
+
+A no-fly polygon as lines: both ends of every segment beyond one supporting line of the zone.
+The rows admit only segments outside the zone (sampled and checked by a formula typed in the
+tests), the lines keep the segments they are picked on, the pipeline uses them from a start
+that keeps the zone and never ends below that start, and a start inside the zone takes the
+smooth form. A path budget as the majoriser ``sum (|d|^2 / s + s) / 2`` of the start's
+lengths: never below the length, equal to it at the start but for a hover's ``s_min / 2``."""
 
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ from problems import kept_as_flown, polygon_depth
 from tolerances import TOL
 
 import trajopt
+from trajopt.formulations.smooth_side import PATH_HOVER_M
 from trajopt.formulations.waypoints import transcription
 from trajopt.status import Status
 
@@ -56,9 +60,9 @@ def test_segments_the_rows_admit_keep_the_zone_as_sampled():
     """Waypoints near the zone, the lines picked on a path that keeps it: wherever the
     rows hold, 200 samples of every segment are outside the polygon."""
     sc = trajopt.make_scenario(0)
-    tr = transcription(sc, 30, "pf", constraints=(PAPER_POLYGON,), cuts=True)
+    tr = transcription(sc, 30, "pf", constraints=(PAPER_POLYGON,), per_solve=True)
     (what, k), sl = tr.side.blocks[0], tr.side.slices[0]
-    assert CUT_ROWS in what and k == 2 * 29 and len(tr.lines) == 1
+    assert CUT_ROWS in what and k == 2 * 29 and len(tr.per_solve_fills) == 1
     rows = ca.Function("rows", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"][tr.n_g - tr.n_side :]])
     keep = np.asarray(trajopt.solve(trajopt.Problem(sc, T, "pf", [PAPER_POLYGON]), "dp").waypoints)
     p = tr.params(2.0, 0.005, at=keep)
@@ -85,7 +89,7 @@ def test_from_the_dp_the_cut_form_keeps_the_zone_and_never_ends_below_the_start(
     assert kept_as_flown(sc, res, PAPER_POLYGON, (0.1,)) and res.constraints_ok
     assert res.status is not Status.BELOW_REFERENCE
     assert res.objective >= res.stats["dp_value"] - TOL["objective_rel"] * abs(res.objective)
-    cut = transcription(sc, problem.n_steps, "pf", constraints=(PAPER_POLYGON,), cuts=True)
+    cut = transcription(sc, problem.n_steps, "pf", constraints=(PAPER_POLYGON,), per_solve=True)
     assert res.stats["n_g"] == cut.n_g  # the run's programme is the cut form's
 
 
@@ -104,3 +108,25 @@ def test_a_start_inside_the_zone_takes_the_smooth_form():
     smooth = transcription(sc, problem.n_steps, "pf", constraints=(zone,))
     assert res.stats["n_g"] == smooth.n_g
     assert res.ok and kept_as_flown(sc, res, zone, (0.1,)), res.message
+
+
+def test_the_path_majoriser_bounds_the_length_and_is_tight_at_its_start():
+    sc = trajopt.make_scenario(0)
+    budget = trajopt.MaxPathLength(1800.0)
+    tr = transcription(sc, 30, "pf", constraints=(budget,), per_solve=True)
+    assert len(tr.per_solve_fills) == 1
+    scale, sl = tr.side.scales[0], tr.side.slices[0]
+    length = ca.Function("length", [tr.nlp["x"], tr.nlp["p"]], [tr.nlp["g"][tr.n_g - 1]])
+    start = np.asarray(trajopt.solve(sc, "dp").waypoints, dtype=float)  # with hovers
+    step = np.hypot(*np.diff(start, axis=0).T)
+    assert (step == 0).sum() >= 3 and sl.stop - sl.start == 1
+    p = tr.params(2.0, 0.005, at=start)
+    at_start = float(length(tr.pack(start), p)) * scale
+    hover = np.where(step < PATH_HOVER_M, (step**2 / PATH_HOVER_M + PATH_HOVER_M) / 2 - step, 0)
+    assert at_start == pytest.approx(step.sum() + hover.sum(), rel=1e-12)
+    rng = np.random.default_rng(2)
+    for _ in range(50):  # anywhere else, at least the length of the straight segments
+        wp = start + rng.normal(0.0, 30.0, start.shape)
+        wp[0], wp[-1] = start[0], start[-1]
+        flown = np.hypot(*np.diff(wp, axis=0).T).sum()
+        assert float(length(tr.pack(wp), p)) * scale >= flown * (1 - 1e-12)
