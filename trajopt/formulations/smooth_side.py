@@ -15,8 +15,8 @@ or the shooting transcription's controls). :class:`WaypointContext` offers
   (:func:`~trajopt.formulations.surrogates.soft_rate_functions`) at the stage's ``beta``
   (the direct transcription hands the rows a symbol for them, and differentiates the rows
   through it by the chain rule with the rates' own per-step derivatives);
-- ``segment_halfplanes(choose)`` (built with ``per_solve``): ``a_i . r - b_i`` [m] at
-  both free ends of every segment, ``(a_i, b_i)`` one line per segment that
+- ``segment_halfplanes(choose)`` (built with ``per_solve``): ``(a_i . r - b_i) / (V_max
+  delta)`` (in steps) at both free ends of every segment, ``(a_i, b_i)`` one line per segment that
   ``choose(tails, heads)`` picks at each solve's start point (:attr:`stage_data`: the
   programme's last parameters, :meth:`~trajopt.formulations.waypoints.Transcription.params`
   fills them). The rows are linear: the line adds no curvature to the Lagrangian;
@@ -79,10 +79,10 @@ MAX_SUBNODES = 32
 #: binding budgets of the paper's and the reference network (1500-1700 m) 0.1 m took up to
 #: three times the iterations (289 against 107 at 1700 m) and ended lower.
 PATH_EPS_M = 1.0
-#: ``s_min`` [m] of the majorised path length: a hover step counts 5 cm. On the paper's
-#: network under 1700 m it took 81 iterations against the square root's 107 (and 67
-#: against 243 beside a QoS floor), each ending higher; 1 m took 116, 1 cm 84.
-PATH_HOVER_M = 0.1
+#: ``s_min`` [m] of the majorised path length: a hover step counts 15 cm. On five binding
+#: budgets of the paper's and the reference network (with a QoS floor, a disc), IPOPT took
+#: 343 iterations in all, against the square root's 646 (0.1 m: 385, 0.03 m: 373).
+PATH_HOVER_M = 0.3
 #: ``eps`` of the energy's square roots ``sqrt(a + eps)`` (their arguments are O(1) and
 #: ``V^2`` [m^2/s^2]): under 0.02 J over a 240 s mission with the default rotary wing.
 ENERGY_SQRT_EPS = 1e-6
@@ -207,7 +207,8 @@ class WaypointContext:
         self,
         choose: Callable[[NDArray[np.float64], NDArray[np.float64]], tuple[Any, Any]],
     ) -> Any:
-        """``a_i . r_i - b_i`` and ``a_i . r_{i+1} - b_i`` [m] of every segment (its fixed
+        """``a_i . r_i - b_i`` and ``a_i . r_{i+1} - b_i`` of every segment, in steps
+        (divided by ``V_max delta``: O(1) rows, as the speed limit's) (its fixed
         ends, ``r_0`` and ``r_N``, left out: ``choose`` must put them beyond their lines),
         ``(2 (N - 1), 1)``, or None when not offered (``per_solve``). A segment both of whose
         ends are beyond one line lies beyond it whole (a half-plane is convex).
@@ -224,7 +225,9 @@ class WaypointContext:
         a, b = lines[:2, :], lines[2, :]
         tails = ca.sum1(a[:, 1:] * pos[:, 1:n]) - b[:, 1:]
         heads = ca.sum1(a[:, : n - 1] * pos[:, 1:n]) - b[:, : n - 1]
-        return ca.vertcat(ca.vec(tails), ca.vec(heads))
+        # in steps (V_max delta), O(1) like the speed rows: in metres, IPOPT took 65
+        # iterations on the paper network's polygon, in steps 23 (in km 33)
+        return ca.vertcat(ca.vec(tails), ca.vec(heads)) / self.step_m
 
     def _sq_steps_m2(self) -> Any:
         """``|d_i|^2`` [m^2], ``(1, N)``."""
