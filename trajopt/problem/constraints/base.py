@@ -196,6 +196,11 @@ class SmoothContext(Protocol):
         ``points``: what a keep-out's margin must cover between them.
     n_ue : int
         The network's UEs.
+
+    A context may offer more (a form looks it up with ``getattr`` and falls back without
+    it): the waypoint NLP's ``segment_halfplanes(choose)``, rows that keep both ends of every
+    segment beyond a line ``choose(tails, heads)`` picks at each solve's start
+    (:class:`~trajopt.formulations.smooth_side.WaypointContext`).
     """
 
     xp: Any
