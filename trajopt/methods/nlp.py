@@ -127,8 +127,9 @@ def solve_stage(
     """
     tau = TAU_SCALE / beta
     ranked = weights is not None and tr.ranked
-    at = tr.unpack(x0)[0] if getattr(tr, "per_solve_fills", ()) else None  # picked at the start
-    p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None, at=at)
+    # the data fixed per solve (a polygon's lines, a path's lengths) picked at its start
+    at = {"at": tr.unpack(x0)[0]} if getattr(tr, "per_solve_fills", ()) else {}
+    p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None, **at)
     out = solve_nlp(
         tr, get_nlp_solver(solver), x0=x0, p=p, bounds=tr.bounds(center, radius, fix_aux=ranked),
         mode=mode, max_iter=max_iter, tol=tol, lam_x0=lam_x0, lam_g0=lam_g0, verbose=verbose,
