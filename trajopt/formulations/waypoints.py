@@ -24,12 +24,16 @@ each constraint's smooth form written with the primitives of
 :class:`~trajopt.formulations.smooth_side.WaypointContext` (sub-node points along every
 segment, the soft capacities, the length and the energy of the segments), after the
 limits. An energy penalty ``- lambda E`` joins the objective with ``lambda`` the last
-parameter, and weighted PF's weights are parameters too: one build per structure.
+parameter but the lines, and weighted PF's weights are parameters too: one build per
+structure. Built with ``per_solve``, the context offers data fixed per solve (a no-fly
+polygon's lines, a path budget's segment lengths), the last parameters of ``p``, which
+:meth:`Transcription.params` picks at the solve's start point.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import threading
 from collections.abc import Callable
@@ -204,6 +208,11 @@ class Transcription:
         The NumPy stage maps of a large network's ``pf``
         (:func:`~trajopt.formulations.numpy_stage_map.numpy_stage_maps`), held as long as
         the programme's solvers call them; ``codegen`` is then ``"numpy"``.
+    per_solve_fills : tuple of callable
+        Per block of data fixed per solve (a polygon's lines, the segments' lengths of a
+        path budget: :class:`~trajopt.formulations.smooth_side.WaypointContext`), its
+        ``fill(waypoints (N+1, 2)) -> (a (N, 2), b (N,))``: the last ``3 N`` parameters
+        each, in order.
     """
 
     scenario: Scenario
@@ -231,6 +240,7 @@ class Transcription:
     objective_weights: NDArray[np.float64] | None = field(default=None, repr=False)
     energy_weight: float = 0.0
     callbacks: Any = field(default=None, repr=False)
+    per_solve_fills: tuple[Callable[..., Any], ...] = ()
 
     @property
     def n_side(self) -> int:
@@ -361,9 +371,12 @@ class Transcription:
         tau: float = 0.01,
         theta: float = 1.0,
         weights: ArrayLike | None = None,
+        at: ArrayLike | None = None,
     ) -> NDArray[np.float64]:
         """The parameter vector ``p`` of one stage (layout :data:`PARAM_NAMES`, then ``a``,
-        the network's data, and an energy penalty's ``lambda``).
+        the network's data, an energy penalty's ``lambda``, and the data fixed per solve,
+        picked on the waypoints ``at`` ``(N+1, 2)`` [m], the solve's start: required when
+        the programme has :attr:`per_solve_fills`).
 
         ``theta`` and ``weights`` (``(N, K)``, the frozen-rank weights of ``p5``) only
         matter for ``p5``: ``theta = 1`` is the CVaR surrogate, ``theta = 0`` the
@@ -381,7 +394,22 @@ class Transcription:
         if weights is not None and self.n_weights:
             a[:] = np.asarray(weights, dtype=float).reshape(self.n_steps, self.n_weights)
         tail = [self.energy_weight] if self.penalised else []
-        return np.concatenate([np.asarray(head, dtype=float), a.ravel(), self.data, tail])
+        return np.concatenate(
+            [np.asarray(head, dtype=float), a.ravel(), self.data, tail, self._per_solve_at(at)]
+        )
+
+    def _per_solve_at(self, at: ArrayLike | None) -> NDArray[np.float64]:
+        """The data fixed per solve, ``vec([a^T; b^T])`` per block, on the waypoints ``at``."""
+        if not self.per_solve_fills:
+            return np.zeros(0)
+        if at is None:
+            raise TrajoptError("this programme's data is picked at a start: pass at=waypoints")
+        wp = np.asarray(at, dtype=float)[:, :2]
+        out = []
+        for fill in self.per_solve_fills:
+            a, b = fill(wp)
+            out.append(np.column_stack([a, b]).ravel())
+        return np.concatenate(out)
 
     def surrogate_value(self, x: ArrayLike, p: ArrayLike) -> float:
         """``sum_{i<N} C~(r_i, t_i)`` at ``x`` for parameters ``p`` (units of the objective)."""
@@ -406,9 +434,11 @@ def _build(
     kinematic: bool,
     per_shape: bool = False,
     constraints: tuple[Constraint, ...] = (),
+    per_solve: bool = False,
 ) -> Transcription:
     """The programme of ``sc`` (``per_shape``: of its shape, not bound to a network; its
-    stage functions: :func:`~trajopt.formulations.surrogates.shared_stage_functions`)."""
+    stage functions: :func:`~trajopt.formulations.surrogates.shared_stage_functions`;
+    ``per_solve``: data fixed per solve offered to the constraints)."""
     smooth = smooth_objective(objective)
     fns, _ = shared_stage_functions(sc, smooth.surrogate, per_shape)
     d = 2 + fns.n_aux
@@ -450,7 +480,7 @@ def _build(
     step = pos[:, 1:] - pos[:, :-1]
     # the rows read the capacities through a stand-in, differentiated by the chain rule
     c_sym = ca.MX.sym("c", sc.n_ue)
-    ctx = _context(sc, pos, step, lambda: c_sym)
+    ctx = _context(sc, pos, step, lambda: c_sym, per_solve)
     if penalised:  # + lambda E / K: the objective is minus the surrogate, per UE
         penalty = p[-1] * ctx.at(1).energy(smooth.energy_model.power_of_sq) / scale
         f, f_value = f + penalty, f_value + penalty
@@ -463,19 +493,23 @@ def _build(
         g_parts += [g_acc.T, g_turn.T]
     g = ca.vertcat(*g_parts)
     lam_f = ca.MX.sym("lam_f")
-    side, extra = None, {}
+    side, jac_g = None, None
     if constraints:
         x_line = _packed(line_waypoints(sc, n), fns.n_aux)[2:-2]
         side = side_rows(ctx, constraints, x, (p, c_sym), x_line, G_MARGIN)
         caps = _Capacities(sc, pos, beta, net if n_data else None, n, d)
         g, lam_g, hess_g, jac_g = _with_side(g, side.g, x, c_sym, caps)
-        extra["jac_g"] = ca.Function("nlp_jac_g", [x, p], [g, jac_g])
     else:
         lam_g = ca.MX.sym("lam_g", int(g.numel()))
         hess_g, _ = ca.hessian(ca.dot(lam_g, g), x)
     n_g = int(g.numel())
-    ins = [x, p, lam_f, lam_g]
     hess_full = lam_f * hess_f + hess_g
+    if ctx.stage_data:  # the data fixed per solve joins the parameters, after every other
+        p, (f, f_value, grad_f, hess_full, g, jac_g) = _with_per_solve(
+            p, [sym for sym, _ in ctx.stage_data], [f, f_value, grad_f, hess_full, g, jac_g]
+        )
+    extra = {} if jac_g is None else {"jac_g": ca.Function("nlp_jac_g", [x, p], [g, jac_g])}
+    ins = [x, p, lam_f, lam_g]
     derivatives = {
         "grad_f": ca.Function("nlp_grad_f", [x, p], [f_value, grad_f]),
         "hess_lag": ca.Function("nlp_hess_l", ins, [ca.triu(hess_full)]),
@@ -504,15 +538,32 @@ def _build(
         constraints=tuple(constraints),
         penalised=penalised,
         callbacks=numpy_maps,
+        per_solve_fills=tuple(fill for _, fill in ctx.stage_data),
     )
 
 
-def _context(sc: Scenario, pos: Any, steps: Any, capacities: Callable[[], Any]) -> WaypointContext:
+def _with_per_solve(p: Any, lines: list[Any], exprs: list[Any]) -> tuple[Any, list[Any]]:
+    """A parameter vector ``(p, vec(data_0), vec(data_1), ...)`` and ``exprs`` read on it."""
+    sizes = [int(p.numel()), *(int(q.numel()) for q in lines)]
+    full = ca.MX.sym("p", sum(sizes))
+    ends = np.cumsum([0, *sizes]).tolist()
+    parts = [full[a:b] for a, b in itertools.pairwise(ends)]
+    new = [
+        parts[0],
+        *(ca.reshape(v, q.shape[0], q.shape[1]) for v, q in zip(parts[1:], lines, strict=True)),
+    ]
+    return full, ca.substitute(exprs, [p, *lines], new)
+
+
+def _context(
+    sc: Scenario, pos: Any, steps: Any, capacities: Callable[[], Any], per_solve: bool = False
+) -> WaypointContext:
     """The side constraints' primitives on positions ``pos`` (2, N+1) and steps ``steps``
-    (2, N) [km], the capacities given by ``capacities() -> (K, 1)``."""
+    (2, N) [km], the capacities given by ``capacities() -> (K, 1)`` (``per_solve``: data fixed
+    per solve offered)."""
     return WaypointContext(
         pos_km=pos, steps_km=steps, step_m=sc.v_max * sc.delta, dt=sc.delta, n_ue=sc.n_ue,
-        capacities=capacities,
+        capacities=capacities, per_solve=per_solve,
     )  # fmt: skip
 
 
@@ -595,16 +646,20 @@ def transcription(
     kinematic: bool = False,
     *,
     constraints: tuple[Constraint, ...] = (),
+    per_solve: bool = False,
 ) -> Transcription:
     """The cached :class:`Transcription` of one structure (scenario, N, objective, kinematic,
-    side constraints): the programme of the scenario's shape (built once per shape) bound to
-    its network, and to the objective's weights and penalty.
+    side constraints, ``per_solve``: data fixed per solve offered to them): the programme of the
+    scenario's shape (built once per shape) bound to its network, and to the objective's
+    weights and penalty.
 
     ``objective``: a name, an :class:`~trajopt.problem.objectives.Objective` or its
     :class:`~trajopt.formulations.surrogates.SmoothObjective`.
     """
     smooth = smooth_objective(objective)
-    tr = _cached_transcription(scenario, int(n_steps), smooth, bool(kinematic), tuple(constraints))
+    tr = _cached_transcription(
+        scenario, int(n_steps), smooth, bool(kinematic), tuple(constraints), bool(per_solve)
+    )
     if smooth.weights is None and not smooth.energy_weight:
         return tr
     return tr.with_objective(smooth)
@@ -617,13 +672,14 @@ def _cached_transcription(
     smooth: SmoothObjective,
     kinematic: bool,
     constraints: tuple[Constraint, ...],
+    per_solve: bool = False,
 ) -> Transcription:
     per_shape = share_per_shape()
     shape = shared_stage_functions(sc, smooth.surrogate, per_shape)[1]
-    key = (shape, n, smooth, kinematic, constraints)
+    key = (shape, n, smooth, kinematic, constraints, per_solve)
 
     def build() -> Transcription:
-        return _build(sc, n, smooth, kinematic, per_shape, constraints)
+        return _build(sc, n, smooth, kinematic, per_shape, constraints, per_solve)
 
     return _SHAPES.get(key, build).bind(sc)
 
