@@ -21,7 +21,9 @@ verdict holds.
 
 The pipeline of :func:`run_ocp`: check the options, build the programme, start (the flight a
 run starts from, read off as the programme's point), solve by continuation (each stage
-polished), evaluate the best stage's flight, report.
+polished), evaluate the best stage's flight, report. With ``Scenario.altitude`` the programme
+has the height as a state and the start, the verdict and the never-below rule are those of
+:mod:`trajopt.methods.ocp_altitude` (``docs/altitude.md``).
 """
 
 from __future__ import annotations
@@ -40,7 +42,9 @@ from trajopt.formulations.ocp import (
     OCP_TRANSCRIPTIONS,
     OCPProgramme,
     build,
+    control_step,
 )
+from trajopt.formulations.ocp.altitude import build_altitude
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
 from trajopt.methods.continuation import (
@@ -48,6 +52,13 @@ from trajopt.methods.continuation import (
     StageResult,
     failed_status,
     run_continuation,
+)
+from trajopt.methods.ocp_altitude import (
+    altitude_flown_report,
+    altitude_keeps,
+    altitude_start_trajectory,
+    check_altitude_ocp,
+    kept_start,
 )
 from trajopt.methods.ocp_flight import (
     LIMIT_RTOL,
@@ -170,9 +181,7 @@ def run_ocp(
         return run_ocp_fleet(problem, opts, warm_start, clock,
                              lambda mp, m: _Runner(mp, m, opts, None), MAX_TIGHTEN)  # fmt: skip
     with clock.build():
-        pr = build(problem.step_scenario, problem.T, opts.smooth, opts.vehicle,
-                   opts.transcription, opts.h, opts.end_at_rest, opts.substeps,
-                   problem.constraints)  # fmt: skip
+        pr = _build(problem, opts)
     start = _start(problem, pr, warm_start, opts.end_at_rest)
     runner = _Runner(problem, pr, opts, start.x)
     cont = run_continuation(
@@ -181,6 +190,17 @@ def run_ocp(
     )  # fmt: skip
     stats = _stats(pr, opts, start, runner, cont.stages)
     return clock.solution(**_report(problem, pr, opts, start, cont, stats))
+
+
+def _build(problem: Problem, opts: _Options) -> OCPProgramme:
+    """The programme: the planar one, or with altitude the height a state."""
+    if problem.scenario.altitude is not None:
+        h = control_step(problem.T, opts.h)
+        return build_altitude(problem.step_scenario, problem.T, opts.smooth, h, opts.end_at_rest,
+                              opts.transcription)  # fmt: skip
+    return build(problem.step_scenario, problem.T, opts.smooth, opts.vehicle,
+                 opts.transcription, opts.h, opts.end_at_rest, opts.substeps,
+                 problem.constraints)  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- check
@@ -213,6 +233,8 @@ def _check(
     lookup(VEHICLES, vehicle, "vehicle")
     lookup(OCP_TRANSCRIPTIONS, transcription, "OCP transcription")
     spec = _solver_for(solver, transcription, problem)
+    if problem.scenario.altitude is not None:
+        check_altitude_ocp(vehicle, transcription, spec.structure_options is not None)
     verbose = check_bool("verbose", verbose)
     end_at_rest = check_bool("end_at_rest", end_at_rest)
     smooth = smooth_objective(problem.objective_fn)
@@ -270,14 +292,24 @@ _BLENDED = ("dp", "ipopt")
 
 
 def _start(problem: Problem, pr: OCPProgramme, warm_start: Any, end_at_rest: bool) -> _Start:
-    """The :class:`_Start` of ``warm_start`` (a DP or NLP start drawn into the limits)."""
-    warm_start, given = flight_start(problem, warm_start, pr.vehicle.name)
-    traj0, name, stats = start_trajectory(problem, warm_start)
+    """The :class:`_Start` of ``warm_start`` (a DP or NLP start drawn into the limits;
+    with altitude a flight ``(x, y, h)``: :mod:`trajopt.methods.ocp_altitude`)."""
+    altitude = problem.scenario.altitude is not None
+    warm_start, given = flight_start(problem, warm_start, None if altitude else pr.vehicle.name)
+    if altitude:  # files, results, flights; positions (M, 2) or (M, 3)
+        traj0, name, stats = altitude_start_trajectory(problem, warm_start)
+        within = altitude_keeps(problem.scenario, pr)
+    else:
+        traj0, name, stats = start_trajectory(problem, warm_start)
+        within = None
     name = given or name
     if name in _BLENDED:
-        traj0, stats["start_blend"] = into_limits(traj0, pr, pr.scaling.limits)
+        traj0, stats["start_blend"] = into_limits(traj0, pr, pr.scaling.limits, within)
     value = continuous_metric(problem, traj0)
-    keeps = flyable(traj0, pr, pr.scaling.limits) and not end_at_rest
+    if within is None:
+        keeps = flyable(traj0, pr, pr.scaling.limits) and not end_at_rest
+    else:
+        keeps = within(traj0) and not end_at_rest
     bad = tuple(broken(side_verdicts(problem, traj0)))
     x = _start_point(problem, pr, traj0, end_at_rest)
     ref = value if keeps and not bad else None
@@ -291,8 +323,7 @@ def _start_point(
     limits; at rest at both ends if asked), the ``p5`` auxiliaries at its exact rates."""
     states, controls, mid = start_point(pr, traj)
     if end_at_rest:
-        rest = np.flatnonzero(pr.vehicle.rest_state_mask())
-        states[np.ix_([0, -1], rest)] = 0.0
+        states[np.ix_([0, -1], pr.rest_columns)] = 0.0
     x = pr.pack(states, clip_controls(pr, controls), clip_controls(pr, mid))
     if pr.n_aux:
         rates = problem.channel.rates(pr.positions(x))
@@ -314,6 +345,11 @@ class _Runner:
         self.n_tightened = 0
         # A structure-exploiting backend reads the plain symbolic NLP.
         self.programme = pr.plain if opts.spec.structure_options is not None else pr
+        sc, limits = problem.scenario, pr.scaling.limits
+        if sc.altitude is None:
+            self.report: Any = lambda traj: flown_report(traj, limits)
+        else:  # the climb rate and the heights judged too
+            self.report = lambda traj: altitude_flown_report(sc, traj, limits)
 
     def __call__(
         self, x0: Any, lx: Any, lg: Any, *, mode: str, beta: float, tol: float, start: str,
@@ -339,7 +375,7 @@ class _Runner:
                 bad = out.status if out.status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR
                 return StageResult.empty(beta, bad, out.raw_status, total_iter, total_time, start)
             traj = pr.trajectory(out.x)
-            rep = flown_report(traj, pr.scaling.limits)
+            rep = self.report(traj)
             over = square_overshoot(pr, rep["positions"])
             verdicts = side_verdicts(self.problem, traj)
             # rows are moved in only from a point the solver calls a solution
@@ -447,7 +483,7 @@ def _stats(
     pr: OCPProgramme, opts: _Options, start: _Start, runner: _Runner, stages: list[StageResult]
 ) -> dict[str, Any]:
     """The run's ``stats``: the start, the options, the programme, every stage, the caps."""
-    limits = pr.scaling.limits
+    limits, alt = pr.scaling.limits, pr.scenario.altitude
     return {
         **start_record(start.name, start.stats),
         "vehicle": opts.vehicle,
@@ -470,6 +506,7 @@ def _stats(
             "v_max": limits.v_max,
             "a_max": limits.a_max,
             "turn_rate_max_deg_s": math.degrees(limits.omega_max),
+            **({} if alt is None else {"vz_max": alt.vz_max, "heights": [alt.min, alt.max]}),
         },
         "caps_min": runner.caps.min(axis=1).tolist(),
         "n_tightened_intervals": int(np.sum(runner.caps.min(axis=0) < 1.0 - LIMIT_MARGIN)),
@@ -500,6 +537,10 @@ def _report(
     (its facts in ``stats``), its status and message; :attr:`Status.BELOW_REFERENCE` if it
     ends below the start."""
     stages, best = cont.stages, cont.best
+    if problem.scenario.altitude is not None:  # never below the 3D start: else the start
+        kept = kept_start(problem, start.traj, start.name, start.reference, best, stats)
+        if kept is not None:
+            return {**kept, "iterations": _iterations(stages)}
     if best is None:
         last = stages[-1]
         status = failed_status(last)

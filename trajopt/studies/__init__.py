@@ -5,14 +5,15 @@ sections 3 to 7), :mod:`~trajopt.studies.engine` turns them into tasks, caches t
 results and runs them on a ``distributed`` cluster, :mod:`~trajopt.studies.report`
 draws the figures and writes ``report.md`` (:mod:`~trajopt.studies.fleet_report` the
 section of a study over the fleet size, :mod:`~trajopt.studies.fleet` where its UAVs fly;
-:mod:`~trajopt.studies.city_report` that of the city study, :mod:`~trajopt.studies.city` its
-networks).
+:mod:`~trajopt.studies.altitude` and :mod:`~trajopt.studies.altitude_report` the study "does
+altitude pay" and its section; :mod:`~trajopt.studies.city_report` that of the city study,
+:mod:`~trajopt.studies.city` its networks).
 :func:`reproduce` does all three; it is ``trajopt reproduce`` on the command line.
 """
 
 # The fleet size's and the city's report sections register themselves in
-# report.AXIS_SECTIONS.
-from trajopt.studies import city_report, fleet_report  # noqa: F401
+# report.AXIS_SECTIONS, the altitude study's in report.STUDY_SECTIONS.
+from trajopt.studies import altitude_report, city_report, fleet_report  # noqa: F401
 from trajopt.studies.definitions import STUDIES, Study, Variant, get_study
 from trajopt.studies.engine import (
     COLUMNS,

@@ -25,6 +25,7 @@ from typing import Any
 
 from trajopt.errors import TrajoptError, lookup
 from trajopt.studies import city
+from trajopt.studies.altitude import ALTITUDE_STUDY, altitude_variants
 from trajopt.studies.fleet import FLEET_SQUARE, perimeter_fleet
 
 __all__ = [
@@ -424,6 +425,7 @@ STUDIES: dict[str, Study] = {
         _ANTENNA,
         _SATURATION,
         _FLEET,
+        Study(**ALTITUDE_STUDY, variants=tuple(Variant(**v) for v in altitude_variants())),
         _CITY,
     )
 }
