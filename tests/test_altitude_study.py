@@ -46,11 +46,12 @@ def test_every_link_with_and_without_backhaul_flies_fixed_and_free_by_the_dp() -
 def test_the_command_line_lists_the_study(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["reproduce", "--list"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert [ln.split()[:2] for ln in lines[-2:]] == [
-        ["fleet-size", "when"],
-        ["altitude", "when"],
+    by = {ln.split()[0]: ln for ln in lines}  # other studies may follow it in the registry
+    assert by["fleet-size"].split()[1] == by["altitude"].split()[1] == "when"
+    assert by["altitude"].endswith(STUDY.title) and lines[0].split()[:2] == [
+        "schedulers",
+        "default",
     ]
-    assert lines[-1].endswith(STUDY.title) and lines[0].split()[:2] == ["schedulers", "default"]
 
 
 # ---------------------------------------------------------------------------- its rows
