@@ -158,6 +158,9 @@ TOL: dict[str, float] = {
     # are O(dt^2) below the flight's; measured 3e-9 to 1.2e-8 relative below on the four
     # vehicle and transcription pairs of the small scenario.
     "energy_sampled_rel": 1e-7,
+    # The energy budget's majoriser at its own start against the energy as flown: the guard
+    # of its square roots, sqrt(a + 1e-6) (ENERGY_SQRT_EPS; under 0.02 J over a mission).
+    "energy_guard_abs_j": 0.05,
     # The SCA energy model at its centre against the energy flown: the same terms summed in
     # another order (~30 of them, around 1).
     "energy_model_rel": 1e-12,

@@ -31,7 +31,17 @@ or the shooting transcription's controls). :class:`WaypointContext` offers
   segments flown at constant speed, with every square root of the power law read as
   ``sqrt(a + eps)`` (:data:`ENERGY_SQRT_EPS`): differentiable at a hover, where ``V^3 =
   V^2 sqrt(V^2)`` has an infinite second factor's derivative, and an upper bound of the
-  energy for a law that grows with each of its square roots (the rotary wing's).
+  energy for a law that grows with each of its square roots (the rotary wing's);
+- ``energy_majoriser(power_of_sq, lift)`` (built with ``per_solve``): the same energy
+  with ``k_i |v_i|^2`` added and taken off, the ``-k_i |v_i|^2`` taken off replaced by its
+  tangent at the solve's start velocities
+  ``v_i^0 = d_i^0 / delta`` (``-|v|^2 <= |v^0|^2 - 2 v^0 . v``), ``sum_i (P(|v_i|) + k_i
+  |v_i|^2 - k_i (2 v_i^0 . v_i - |v_i^0|^2)) delta``: at least the energy for any ``k_i >=
+  0``, equal to it at the start, looser by ``k_i |v_i - v_i^0|^2 delta`` off it. ``k_i =
+  lift(|v_i^0|)`` makes each segment's term convex around its start
+  (:meth:`~trajopt.motion.energy.RotaryWing.lift`: the rotary wing's power falls from the
+  hover to about 10 m/s, so a hover's segment is lifted most and a cruising one not at
+  all); each stage re-picks ``v^0`` and ``k``.
 
 :func:`side_rows` collects every constraint's rows, each block divided by its magnitude
 (its finite bounds, or its largest value on the straight line), so that the solver's
@@ -251,12 +261,53 @@ class WaypointContext:
         v2 = self._sq_steps_m2() / self.dt**2
         return ca.sum2(power_of_sq(v2, GUARDED)) * self.dt
 
+    def energy_majoriser(
+        self,
+        power_of_sq: Callable[[Any, Any], Any],
+        lift: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    ) -> Any:
+        """At least the energy as flown [J], ``sum_i (P(|v_i|) + k_i |v_i|^2 - k_i (2 v_i^0
+        . v_i - |v_i^0|^2)) delta`` (module docstring), ``v_i^0`` the velocities at the
+        solve's start and ``k_i = lift(|v_i^0|)``, or None when not offered (``per_solve``)."""
+        if not self.per_solve:
+            return None
+        self.coupling = True
+        tangent = ca.MX.sym("velocities", 3, self.n_steps)  # k_i v_i^0, k_i |v_i^0|^2
+        lifts = ca.MX.sym("lifts", 3, self.n_steps)  # k_i in the last row
+        dt = self.dt
+
+        def fill_tangent(wp: NDArray[np.float64]) -> tuple[Any, Any]:
+            v, sq = _start_velocities(wp, dt)
+            k = lift(np.sqrt(sq))
+            return k[:, None] * v, k * sq
+
+        def fill_lifts(wp: NDArray[np.float64]) -> tuple[Any, Any]:
+            v, sq = _start_velocities(wp, dt)
+            return np.zeros_like(v), lift(np.sqrt(sq))
+
+        self.stage_data.append((tangent, fill_tangent))
+        self.stage_data.append((lifts, fill_lifts))
+        v = 1000.0 * self.steps_km / dt  # [m/s]
+        v2 = ca.sum1(v**2)
+        convex = power_of_sq(v2, GUARDED) + lifts[2, :] * v2
+        below = 2.0 * ca.sum1(tangent[:2, :] * v) - tangent[2, :]  # at most k |v|^2
+        return ca.sum2(convex - below) * dt
+
 
 def _start_lengths(wp: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``s_i = max(|d_i|, s_min)`` [m] of waypoints ``(N+1, 2)``, in the stage data's layout
     (the first two rows unused)."""
     s = np.maximum(np.hypot(*np.diff(wp, axis=0).T), PATH_HOVER_M)
     return np.zeros((s.size, 2)), s
+
+
+def _start_velocities(
+    wp: NDArray[np.float64], dt: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The velocities ``v_i^0 = d_i / delta`` [m/s] ``(N, 2)`` of waypoints ``(N+1, 2)`` and
+    their squared speeds ``(N,)``, in the stage data's layout."""
+    v = np.diff(wp, axis=0) / dt
+    return v, np.einsum("ij,ij->i", v, v)
 
 
 def subnodes_for(

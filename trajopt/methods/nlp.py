@@ -89,6 +89,7 @@ from trajopt.methods.steps import (
     violation,
 )
 from trajopt.motion.trajectory import PiecewiseLinear
+from trajopt.problem.constraints.energy_budget import EnergyBudget
 from trajopt.problem.constraints.no_fly import NoFly
 from trajopt.problem.constraints.path_length import MaxPathLength
 from trajopt.problem.problem import Problem
@@ -97,7 +98,13 @@ from trajopt.solvers import get_nlp_solver
 from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
-__all__ = ["run_ipopt", "solve_stage"]
+__all__ = ["ENERGY_REPICKS", "run_ipopt", "solve_stage"]
+
+#: Stages at the last ``beta`` added with an energy budget's majoriser, each re-picked at the
+#: last one's answer: the majoriser is looser than the energy off its start, so the last
+#: stage ends with some of the budget unspent (50-150 J of 34-36 kJ on four budgets of the
+#: paper's and the reference network); one more stage (2-4 iterations) halves it.
+ENERGY_REPICKS = 1
 
 
 def solve_stage(
@@ -342,7 +349,8 @@ def run_ipopt(
     x_start = _start_point(problem, tr, start)
     wp_start = tr.unpack(x_start)[0]
     cont = run_continuation(
-        _Stages(problem, tr, opts, wp_start), x_start, opts.schedule, tol=opts.tol,
+        _Stages(problem, tr, opts, wp_start), x_start, _schedule(problem, opts, tr),
+        tol=opts.tol,
         first_mode=_first_mode(opts, start), start_name=start.name,
         reference=start.reference, ranked=tr.ranked, start_center=wp_start,
     )  # fmt: skip
@@ -429,18 +437,32 @@ def _check(
 
 def _per_solve(problem: Problem, opts: _Options, start: Start) -> bool:
     """Whether the direct transcription offers data fixed per solve, picked at each stage's
-    start: a no-fly polygon's lines (every segment beyond a supporting line) and a path
-    budget's majoriser (:mod:`~trajopt.formulations.smooth_side`). When the problem has
-    either and the start keeps every polygon as flown, so that each stage starts, as the
-    continuation keeps it, from a point whose own lines it keeps; a start that enters a
-    polygon takes the smooth forms, which let the solver find its way out."""
+    start: a no-fly polygon's lines (every segment beyond a supporting line), a path
+    budget's and an energy budget's majorisers (:mod:`~trajopt.formulations.smooth_side`).
+    When the problem has any and the start keeps every polygon as flown, so that each
+    stage starts, as the continuation keeps it, from a point whose own lines it keeps; a
+    start that enters a polygon takes the smooth forms, which let the solver find its way
+    out."""
     if opts.transcription != "direct" or start.waypoints is None:
         return False
     zones = [c for c in problem.constraints if isinstance(c, NoFly) and not c.is_disc]
-    if not zones and not any(isinstance(c, MaxPathLength) for c in problem.constraints):
+    if not zones and not any(
+        isinstance(c, MaxPathLength | EnergyBudget) for c in problem.constraints
+    ):
         return False
     path = PiecewiseLinear(np.asarray(start.waypoints, dtype=float)[:, :2], problem.T)
     return all(z.check(problem, path).satisfied for z in zones)
+
+
+def _schedule(problem: Problem, opts: _Options, tr: Any) -> tuple[float, ...]:
+    """The stages' ``beta``: the options' schedule, its last ``beta`` once more with an
+    energy budget's majoriser (:data:`ENERGY_REPICKS`)."""
+    schedule = tuple(opts.schedule)
+    if getattr(tr, "per_solve_fills", ()) and any(
+        isinstance(c, EnergyBudget) for c in problem.constraints
+    ):
+        schedule += (schedule[-1],) * ENERGY_REPICKS
+    return schedule
 
 
 def _transcription(problem: Problem, opts: _Options, per_solve: bool = False) -> Any:

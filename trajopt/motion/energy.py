@@ -37,6 +37,10 @@ from trajopt.motion.trajectory import Trajectory
 __all__ = ["ROTARY_WING", "RotaryWing", "energy", "least_energy", "segment_energy"]
 
 
+#: Step [m/s] of the central differences of :meth:`RotaryWing.lift`.
+LIFT_STEP = 1e-3
+
+
 @dataclass(frozen=True)
 class RotaryWing:
     """The rotary-wing power model and its parameters (defaults: Zeng, Xu and Zhang, Table I).
@@ -93,6 +97,22 @@ class RotaryWing:
         induced = xp.sqrt(xp.sqrt(1.0 + (v2 / c) ** 2) - v2 / c)
         parasite = 0.5 * self.d0 * self.rho * self.solidity * self.disc_area * v2 * xp.sqrt(v2)
         return self.p0 * (1.0 + 3.0 * v2 / self.u_tip**2) + self.p_induced * induced + parasite
+
+    def lift(self, speed: ArrayLike) -> NDArray[np.float64]:
+        r"""The least ``k >= 0`` [W s^2/m^2] with ``P(|v|) + k |v|^2`` convex in the
+        velocity ``v`` near a velocity of speed ``V`` [m/s] (any shape): half the most
+        negative of its curvatures along the velocity, ``P''(V)``, and across it,
+        ``P'(V) / V`` (``P''(0)`` at a hover), by central differences of ``P``.
+
+        ``P`` falls from the hover (``P''(0) = -2.70`` with the defaults: ``k = 1.35``) to
+        about 10 m/s, where both curvatures turn positive and ``k = 0``.
+        """
+        v = np.asarray(speed, dtype=float)
+        h = LIFT_STEP
+        hi, mid, lo = self.power(v + h), self.power(v), self.power(np.abs(v - h))
+        along = (hi - 2.0 * mid + lo) / h**2
+        across = np.where(v > h, (hi - lo) / (2.0 * h) / np.maximum(v, h), along)
+        return np.maximum(0.0, -np.minimum(along, across) / 2.0)
 
     def power(self, speed: ArrayLike) -> NDArray[np.float64]:
         """``P(V)`` [W] at speeds ``V`` [m/s] (any shape)."""

@@ -110,7 +110,11 @@ class EnergyBudget(Constraint):
         return GridResource("energy", cost, self.joules, "J")
 
     def smooth_form(self, ctx: SmoothContext) -> list[SmoothRow]:
-        return [SmoothRow(ctx.energy(self.model.power_of_sq), -math.inf, self.joules, self.label())]
+        major = getattr(ctx, "energy_majoriser", None)
+        g = None if major is None else major(self.model.power_of_sq, self.model.lift)
+        if g is None:
+            g = ctx.energy(self.model.power_of_sq)
+        return [SmoothRow(g, -math.inf, self.joules, self.label())]
 
     def convex_form(self) -> ConvexForm:
         return ConvexForm("energy", {"joules": self.joules, "model": self.model})
