@@ -439,19 +439,22 @@ def _per_solve(problem: Problem, opts: _Options, start: Start) -> bool:
     """Whether the direct transcription offers data fixed per solve, picked at each stage's
     start: a no-fly polygon's lines (every segment beyond a supporting line), a path
     budget's and an energy budget's majorisers (:mod:`~trajopt.formulations.smooth_side`).
-    When the problem has any and the start keeps every polygon as flown, so that each
-    stage starts, as the continuation keeps it, from a point whose own lines it keeps; a
-    start that enters a polygon takes the smooth forms, which let the solver find its way
-    out."""
+    When the problem has any and the start keeps every polygon and every energy budget as
+    flown, so that each stage starts, as the continuation keeps it, from a point whose own
+    lines it keeps and whose majoriser admits it; a start that enters a polygon or spends
+    more than a budget takes the smooth forms, which let the solver find its way out (from
+    the straight line, a budget 1 % above the least energy: the majoriser, tight at a start
+    beyond the budget, admitted no point)."""
     if opts.transcription != "direct" or start.waypoints is None:
         return False
     zones = [c for c in problem.constraints if isinstance(c, NoFly) and not c.is_disc]
+    kept = zones + [c for c in problem.constraints if isinstance(c, EnergyBudget)]
     if not zones and not any(
         isinstance(c, MaxPathLength | EnergyBudget) for c in problem.constraints
     ):
         return False
     path = PiecewiseLinear(np.asarray(start.waypoints, dtype=float)[:, :2], problem.T)
-    return all(z.check(problem, path).satisfied for z in zones)
+    return all(c.check(problem, path).satisfied for c in kept)
 
 
 def _schedule(problem: Problem, opts: _Options, tr: Any) -> tuple[float, ...]:
