@@ -142,8 +142,6 @@ def test_the_scenario_key_round_trips_and_defaults() -> None:
         ({"min": 40, "max": 120, "spacing": 20}, {"backhaul": True, "backhaul_model": "rma"},
          "within (40, 300] m with backhaul_model = 'rma'"),
         ({}, {"backhaul": True, "shadowing_seed": 1}, "shadowing_seed must be null with altitude"),
-        ({}, {"uavs": [{"start": [0, 0], "destination": [1000, 1000]},
-                       {"start": [1000, 0], "destination": [0, 1000]}]}, "must be null with uavs"),
     ],
 )  # fmt: skip
 def test_bad_altitude_is_refused_naming_the_field(

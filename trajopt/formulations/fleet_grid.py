@@ -84,7 +84,7 @@ def fixed_others_rewards(
     n_g = nodes.shape[0]
     n_steps, n_other = others.shape[0] - 1, others.shape[1]
     # each point's powers once: the nodes, then the others' waypoints (step-major)
-    points = np.concatenate([nodes, others[:n_steps].reshape(-1, 2)])
+    points = np.concatenate([nodes, others[:n_steps].reshape(-1, nodes.shape[1])])
     node_powers = channel.node_powers(points)
     cols = [c for c in range(n_other + 1) if c != own]
     k = max(1, int(node_powers[0].shape[1]))

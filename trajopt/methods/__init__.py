@@ -76,6 +76,9 @@ class Method:
     altitude : bool
         Whether it takes the height as a decision (``Scenario.altitude``; docs/model.md,
         *Altitude as a decision*).
+    fleet_altitude : bool
+        Whether it takes the height as a decision for a fleet too (each UAV its own height;
+        ``altitude`` is the one UAV's).
     altitude_smooth : bool
         Whether, with altitude, it needs every link's smooth form at a height
         (:attr:`~trajopt.model.links.PathLossModel.height_ln_gain`): the NLP and the SCA.
@@ -104,6 +107,7 @@ class Method:
     fleet_objectives: frozenset[str] | None = None
     on_grid: bool = False
     altitude: bool = False
+    fleet_altitude: bool = False
     altitude_smooth: bool = False
     capacity_objectives: frozenset[str] = frozenset()
     pose: str | None = None
@@ -151,6 +155,8 @@ class Method:
         if problem.scenario.altitude is not None:
             if not self.altitude:
                 return "the height as a decision (altitude)"
+            if n_uavs > 1 and not self.fleet_altitude:
+                return "the height as a decision (altitude) with several UAVs"
             if self.altitude_smooth and (why := _altitude_smooth(problem)) is not None:
                 return why
             if problem.constraints:  # no method holds them over the height yet
@@ -354,21 +360,24 @@ def _objective_names(m: Method, names: frozenset[str] | None) -> list[str]:
 
 
 def _fleet_cell(m: Method) -> str:
-    """What ``m`` takes for a fleet: ``"objectives; constraints"``, or ``"-"``."""
+    """What ``m`` takes for a fleet: ``"objectives; constraints"``, then ``"; altitude"`` if
+    it takes the height as a decision for a fleet, or ``"-"``."""
     if m.max_uavs == 1:
         return "-"
     names = m.objectives if m.fleet_objectives is None else m.fleet_objectives
     constraints = ", ".join(sorted(m.fleet_constraints)) or "no constraints"
-    return f"{', '.join(_objective_names(m, names))}; {constraints}"
+    altitude = "; altitude" if m.fleet_altitude else ""
+    return f"{', '.join(_objective_names(m, names))}; {constraints}{altitude}"
 
 
 def support_matrix() -> dict[str, dict[str, str]]:
     """What each registered method honours: ``{method: {column: "yes" | "no" | names}}``,
     the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show);
     ``uavs`` is how many UAVs it flies (``"1"``, ``"1 to 2"``), ``altitude`` whether it takes
-    the height as a decision, ``fleets`` what it takes for two UAVs or more: its objectives,
-    then its constraints, ``"objectives; constraints"`` (``"-"`` for a one-UAV method; no
-    energy penalty for any fleet)."""
+    the height as a decision (for one UAV), ``fleets`` what it takes for two UAVs or more: its
+    objectives, then its constraints, then ``altitude`` if it takes the height as a decision
+    for a fleet too, ``"objectives; constraints[; altitude]"`` (``"-"`` for a one-UAV method;
+    no energy penalty for any fleet)."""
     out: dict[str, dict[str, str]] = {}
     for name, m in METHODS.items():
         row = {c: "yes" if c in m.constraints else "no" for c in SUPPORT_COLUMNS[:4]}

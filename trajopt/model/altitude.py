@@ -134,8 +134,9 @@ def check_altitude(sc: Scenario) -> Altitude | None:
         ``max <= min``, a ``spacing`` that does not divide ``max - min``, ``h_uav`` (the
         start and destination height) outside ``[min, max]``, ``min`` not above ``h_ue``,
         a range beyond the UAV -> UE link's (Hata: 30 to 200 m) or, with the backhaul,
-        the MBS -> UAV link's valid heights or not above ``h_mbs``; shadowing or several
-        UAVs with it.
+        the MBS -> UAV link's valid heights or not above ``h_mbs``; shadowing with it. A fleet
+        (``uavs``) shares the one key: every UAV flies its own height in the range, starting
+        and ending at ``h_uav``.
     """
     from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS
 
@@ -172,8 +173,6 @@ def check_altitude(sc: Scenario) -> Altitude | None:
             "shadowing_seed must be null with altitude: the frozen draw per MBS is of one "
             "height (Table B-3's sigma depends on it)"
         )
-    if sc.uavs:
-        raise ScenarioError("altitude is a decision of one UAV: it must be null with uavs")
     return alt
 
 

@@ -21,8 +21,10 @@ powers ``S_km`` of the MBSs (fixed) and ``S_ku`` of the UAVs at their positions:
 With one UAV both reduce, operation for operation, to :class:`~trajopt.model.channel.Channel`
 and :class:`~trajopt.model.channel.RelayChannel` (the other UAVs' sums are ``0.0``): the tests
 check the bits. Sums of interference are formed without cancellation (the others' powers
-added, never the total less one's own). Shapes: ``P`` fleet positions, ``U`` UAVs, ``K`` UEs,
-``M`` MBSs; powers in mW.
+added, never the total less one's own). With the height a decision (``scenario.altitude``)
+a fleet position is ``(U, 3)``, each UAV ``(x, y, h)`` at its own height, and every UAV's
+powers are the one-UAV channel's at that height. Shapes: ``P`` fleet positions, ``U`` UAVs,
+``K`` UEs, ``M`` MBSs, ``D`` = 2 or 3 coordinates per UAV; powers in mW.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError, lookup
+from trajopt.model.altitude import position_dims
 from trajopt.model.backhaul import AF_FORMS, SHARE_RULES, backhaul_sir
 
 if TYPE_CHECKING:
@@ -104,8 +107,8 @@ class FleetChannel:
     ----------
     base : Channel or RelayChannel
         The scenario's channel (:data:`trajopt.model.channel.CHANNELS`): the MBS -> UE part,
-        the UAV -> UE and MBS -> UAV links of one UAV, which every UAV shares (one height,
-        one antenna).
+        the UAV -> UE and MBS -> UAV links of one UAV, which every UAV shares (one antenna;
+        one height ``h_uav``, or with altitude each UAV's own).
     """
 
     def __init__(self, base: Channel) -> None:
@@ -118,23 +121,27 @@ class FleetChannel:
         self._backhaul_power = getattr(base, "backhaul_power", None) if sc.backhaul else None
         self._af = lookup(AF_FORMS, sc.af, "af")
         self._share = lookup(SHARE_RULES, sc.relay_share, "relay_share")
+        #: Coordinates of one UAV position: 2, or 3 ``(x, y, h)`` with altitude.
+        self.dims = position_dims(sc)
 
     # ------------------------------------------------------------------ positions
     def positions(self, positions: ArrayLike) -> Array:
-        """``positions`` as a ``(P, U, 2)`` float array (one ``(U, 2)`` fleet position is
+        """``positions`` as a ``(P, U, D)`` float array (one ``(U, D)`` fleet position is
         ``P = 1``), or a :class:`TrajoptError` naming the shape wanted."""
+        d = self.dims
         try:
             pos = np.asarray(positions, dtype=float)
         except (TypeError, ValueError, OverflowError):
             raise TrajoptError(
-                f"UAV positions of a fleet must be a (P, {self.n_uavs}, 2) array of numbers [m]"
+                f"UAV positions of a fleet must be a (P, {self.n_uavs}, {d}) array of numbers [m]"
             ) from None
         if pos.ndim == 2:
             pos = pos[None]
-        if pos.ndim != 3 or pos.shape[1:] != (self.n_uavs, 2):
+        if pos.ndim != 3 or pos.shape[1:] != (self.n_uavs, d):
+            with_alt = " (x, y, h) with altitude" if d == 3 else ""
             raise TrajoptError(
                 f"UAV positions of a fleet of {self.n_uavs} must have shape "
-                f"(P, {self.n_uavs}, 2) [m]; got {pos.shape}"
+                f"(P, {self.n_uavs}, {d}){with_alt} [m]; got {pos.shape}"
             )
         if not np.all(np.isfinite(pos)):
             bad = int(np.argwhere(~np.isfinite(pos))[0, 0])
@@ -142,7 +149,7 @@ class FleetChannel:
         return pos
 
     def node_powers(self, points: ArrayLike) -> tuple[Array, Array | None]:
-        """One UAV's powers at each of ``points (G, 2)``: ``(G, K)`` to the UEs and ``(G, M)``
+        """One UAV's powers at each of ``points (G, D)``: ``(G, K)`` to the UEs and ``(G, M)``
         from the MBSs (None without backhaul). Each is a function of its own position only,
         so gathering them per UAV (:meth:`gather`) gives the bits of :meth:`powers`."""
         bh = self._backhaul_power
@@ -157,10 +164,10 @@ class FleetChannel:
         return FleetPowers(s_uav[at], None if s_bh is None else s_bh[at])
 
     def powers(self, positions: ArrayLike) -> FleetPowers:
-        """The powers of every UAV at fleet positions ``(P, U, 2)``."""
+        """The powers of every UAV at fleet positions ``(P, U, D)``."""
         pos = self.positions(positions)
         index = np.arange(pos.shape[0] * self.n_uavs).reshape(pos.shape[:2])
-        return self.gather(self.node_powers(pos.reshape(-1, 2)), index)
+        return self.gather(self.node_powers(pos.reshape(-1, self.dims)), index)
 
     # ------------------------------------------------------------------ association
     def state(self, pw: FleetPowers) -> tuple[NDArray[np.intp], Array, NDArray[np.int64]]:
@@ -217,7 +224,7 @@ class FleetChannel:
 
     def link_state(self, positions: ArrayLike) -> tuple[NDArray[np.intp], Array, NDArray[np.int64]]:
         """Association, SIR and round-robin divisor ``(P, K)`` each at fleet positions
-        ``(P, U, 2)`` [m]."""
+        ``(P, U, D)`` [m]."""
         return self.state(self.powers(positions))
 
     def rates_of(self, pw: FleetPowers) -> Array:
@@ -226,5 +233,5 @@ class FleetChannel:
         return np.log2(1.0 + sir) / div
 
     def rates(self, positions: ArrayLike) -> Array:
-        """Round-robin rates ``(P, K)`` [bps/Hz] at fleet positions ``(P, U, 2)`` [m]."""
+        """Round-robin rates ``(P, K)`` [bps/Hz] at fleet positions ``(P, U, D)`` [m]."""
         return self.rates_of(self.powers(positions))

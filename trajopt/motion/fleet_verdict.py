@@ -100,11 +100,12 @@ class Separation:
 def separation(path: FleetPath, limit_m: float) -> Separation:
     """The separation of ``path`` as flown (straight segments: exact, in closed form; a
     :class:`~trajopt.motion.fleet_flight.FleetFlight`'s smooth flights: sampled every
-    :data:`~trajopt.motion.fleet_flight.SEPARATION_SAMPLE_DT`), judged against ``limit_m`` [m]."""
+    :data:`~trajopt.motion.fleet_flight.SEPARATION_SAMPLE_DT`), judged against ``limit_m`` [m];
+    horizontal, with the height a decision too (each pair's ``(x, y)`` only)."""
     if isinstance(path, FleetFlight):
         least, at, pair = sampled_separation(path)
         return _judged(least, at, pair, limit_m)
-    pts = path.points  # (N+1, U, 2)
+    pts = path.points[:, :, :2]  # (N+1, U, 2): the separation is horizontal
     a, b = np.triu_indices(path.n_uavs, k=1)
     rel = pts[:, a] - pts[:, b]  # (N+1, pairs, 2)
     dist, tau = closest_approach(rel[:-1], rel[1:])  # (N, pairs)
@@ -129,6 +130,7 @@ def _judged(least: float, at: float, pair: tuple[int, int], limit_m: float) -> S
 
 def fleet_kinematics(scenario: Scenario, path: FleetPath) -> list[Kinematics]:
     """Each UAV's verdict (:func:`~trajopt.motion.kinematics.kinematics`) against its own
-    mission: its start, destination and ``v_max`` (:meth:`~trajopt.model.fleet.Fleet.member`)."""
+    mission: its start, destination and ``v_max`` (:meth:`~trajopt.model.fleet.Fleet.member`);
+    with altitude, its climb rate and heights too (the member keeps the scenario's key)."""
     fleet = fleet_of(scenario)
     return [kinematics(fleet.member(scenario, u), path.member(u)) for u in range(path.n_uavs)]

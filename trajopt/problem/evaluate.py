@@ -227,13 +227,14 @@ def _check_uavs(scenario: Scenario, traj: Trajectory) -> None:
     want = len(scenario.uavs)
     got = traj.n_uavs if isinstance(traj, FleetPath) else 0
     dims = 2 if scenario.altitude is None else 3
-    if want == got == 0 and traj.waypoints.shape[-1] != dims:
+    fleet = f"{want}, " if want else ""
+    if want == got and traj.waypoints.shape[-1] != dims:
         raise TrajoptError(
             f"the scenario's UAV positions are {'(x, y, h)' if dims == 3 else '(x, y)'}: its "
-            f"waypoints have shape (N+1, {dims}); got {tuple(traj.waypoints.shape)}"
+            f"waypoints have shape (N+1, {fleet}{dims}); got {tuple(traj.waypoints.shape)}"
         )
     if want != got:
-        shape = f"(N+1, {want}, 2)" if want else "(N+1, 2)"
+        shape = f"(N+1, {fleet}{dims})"
         flies = f"{want} UAVs" if want else "one UAV"
         raise TrajoptError(
             f"the scenario flies {flies}: its waypoints have shape {shape}; got "
