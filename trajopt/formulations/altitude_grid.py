@@ -24,6 +24,7 @@ from trajopt.formulations.grid import Grid, _sliding_max, spacing_hint
 
 if TYPE_CHECKING:
     from trajopt.model.altitude import Altitude
+    from trajopt.model.scenario import Scenario
     from trajopt.problem.problem import Problem
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "StateGraph",
     "altitude_grid_problem",
     "level_moves",
+    "start_level",
 ]
 
 #: Relative slack on ``V_z delta``, as the horizontal moves' (:data:`~.grid._REACH_RTOL`).
@@ -224,6 +226,18 @@ def _level(alt: Altitude, h: float, name: str) -> int:
     return level
 
 
+def start_level(sc: Scenario) -> int:
+    """The altitude level of ``h_uav``, where every UAV starts and ends.
+
+    Raises
+    ------
+    OffGridError
+        If ``h_uav`` is not a level of ``sc.altitude``.
+    """
+    assert sc.altitude is not None
+    return _level(sc.altitude, sc.h_uav, "start and destination")
+
+
 def altitude_grid_problem(problem: Problem, *, spacing: float | None = None) -> AltitudeGridProblem:
     """The time-expanded grid x levels of ``problem``, with the exact rewards at every state.
 
@@ -247,7 +261,7 @@ def altitude_grid_problem(problem: Problem, *, spacing: float | None = None) -> 
     except OffGridError as exc:
         raise OffGridError(f"{exc}; {spacing_hint(sc, problem.n_steps, grid.spacing)}") from None
     ag = AltitudeGrid.of(grid, alt, problem.dt)
-    level = _level(alt, sc.h_uav, "start and destination")
+    level = start_level(sc)
     start, dest = (level, g0), (level, g1)
     need = ag.min_steps(start, dest)
     if need > problem.n_steps:

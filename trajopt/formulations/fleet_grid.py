@@ -11,6 +11,10 @@ is allowed when both straight segments keep ``d_sep`` from each other UAV's segm
 nodes within ``d_sep + |a|_{max} + |q_{i+1,v} - q_{i,v}|`` of ``q_{i,v}`` can break it (beyond,
 ``|d_0 + \tau e| \ge |d_0| - |e| \ge d_{sep}``), so the blocked moves are listed per step, a
 few nodes each, not held as an ``(N, G, A)`` table.
+
+With the height a decision (:class:`FixedOthersAltitudeProblem`) the UAV's states are the
+grid x altitude levels, ``R_i(l, g)`` ``(N, L, G)``, and the separation being horizontal, a
+move is blocked by its horizontal part at every level: the same per-step lists.
 """
 
 from __future__ import annotations
@@ -26,11 +30,18 @@ from trajopt.motion.fleet_verdict import SEPARATION_TOL_M, closest_approach
 from trajopt.util.limits import EVAL_CHUNK_ELEMENTS
 
 if TYPE_CHECKING:
+    from trajopt.formulations.altitude_grid import AltitudeGrid
     from trajopt.model.fleet_channel import FleetChannel
     from trajopt.problem.objectives import Objective
     from trajopt.problem.problem import Problem
 
-__all__ = ["FixedOthersProblem", "blocked_moves", "fixed_others_rewards", "zone_mask"]
+__all__ = [
+    "FixedOthersAltitudeProblem",
+    "FixedOthersProblem",
+    "blocked_moves",
+    "fixed_others_rewards",
+    "zone_mask",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,10 +70,38 @@ class FixedOthersProblem:
     blocked: tuple[tuple[NDArray[np.intp], NDArray[np.intp]], ...]
 
 
+@dataclass(frozen=True, eq=False)
+class FixedOthersAltitudeProblem:
+    """One UAV's grid x levels problem with the other UAVs fixed.
+
+    Attributes
+    ----------
+    grid : AltitudeGrid
+        The UAV's horizontal grid (its own moves) and the levels.
+    n_steps : int
+        N.
+    start, destination : (int, int)
+        ``(level, node)``.
+    rewards : (N, L, G)
+        ``R_i(l, g)``: the per-step objective with the UAV at state ``(l, g)`` and the others
+        at their step-``i`` positions.
+    blocked : tuple of (nodes (B,), actions (B,)) int arrays, one per step
+        The horizontal moves ``(g, a)`` from step ``i`` that break the separation to some
+        other UAV (:func:`~trajopt.formulations.fleet_grid.blocked_moves`), at every level.
+    """
+
+    grid: AltitudeGrid
+    n_steps: int
+    start: tuple[int, int]
+    destination: tuple[int, int]
+    rewards: NDArray[np.float64]
+    blocked: tuple[tuple[NDArray[np.intp], NDArray[np.intp]], ...]
+
+
 def fixed_others_rewards(
     channel: FleetChannel,
     objective: Objective,
-    grid: Grid,
+    nodes: NDArray[np.float64],
     own: int,
     others: NDArray[np.float64],
 ) -> NDArray[np.float64]:
@@ -75,12 +114,14 @@ def fixed_others_rewards(
         The channel of the active fleet (``U'`` UAVs).
     objective : Objective
         ``rates (P, K) -> C (P,)``.
+    nodes : (G, D) [m]
+        Where the UAV may be: a grid's nodes ``(x, y)``, or with altitude every state's
+        ``(x, y, h)``.
     own : int
         The UAV's index among the ``U'``.
-    others : (N+1, U' - 1, 2) [m]
+    others : (N+1, U' - 1, D) [m]
         The other UAVs' fixed waypoints, in the channel's order without ``own``.
     """
-    nodes = grid.nodes
     n_g = nodes.shape[0]
     n_steps, n_other = others.shape[0] - 1, others.shape[1]
     # each point's powers once: the nodes, then the others' waypoints (step-major)

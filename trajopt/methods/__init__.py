@@ -257,12 +257,14 @@ METHODS: dict[str, Method] = {
         "trajopt.methods.dp_coordinate:run_dp_coordinate",
         "a heuristic for fleets of any size on the grid: coordinate descent of single-UAV "
         "DPs, each against the others' fixed paths, kept apart and out of no-fly zones as "
-        "flown; no optimum",
+        "flown; the height as a decision over the altitude levels; no optimum",
         constraints=frozenset({"no_fly"}),
         objectives=None,
         max_uavs=MAX_UAVS,
         fleet_constraints=frozenset({"no_fly"}),
         on_grid=True,
+        altitude=True,
+        fleet_altitude=True,
     ),
     "ipopt": Method(
         "ipopt",

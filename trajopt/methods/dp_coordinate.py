@@ -11,6 +11,12 @@ single-UAV DPs, each against the others' fixed paths (docs/model.md, *Several UA
    is at least the fleet's ``J``, and ``J`` never falls; a path is replaced only when the
    DP gains beyond rounding (:data:`~trajopt.methods.steps.REFERENCE_RTOL`), so the sweeps
    end, at the latest after ``max_sweeps``, at a point no single UAV can improve alone.
+
+With the height a decision (``scenario.altitude``) each UAV's DP is over its grid x the
+altitude levels (:class:`~trajopt.formulations.altitude_grid.AltitudeGrid`, the one-UAV 3D
+DP's moves), against the others' fixed ``(x, y, h)`` paths, kept apart horizontally
+(:func:`~trajopt.solvers.dp_altitude_masked.bellman_altitude_masked`); every UAV starts and
+ends at the level of ``h_uav``.
 """
 
 from __future__ import annotations
@@ -21,7 +27,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from trajopt.formulations.altitude_grid import AltitudeGrid, start_level
 from trajopt.formulations.fleet_grid import (
+    FixedOthersAltitudeProblem,
     FixedOthersProblem,
     blocked_moves,
     fixed_others_rewards,
@@ -36,6 +44,7 @@ from trajopt.model.fleet import fleet_of
 from trajopt.model.fleet_channel import FleetChannel
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
+from trajopt.solvers.dp_altitude_masked import bellman_altitude_masked
 from trajopt.solvers.dp_masked import NoMaskedPath, bellman_masked
 from trajopt.status import Status
 
@@ -60,17 +69,36 @@ def _channel(problem: Problem, active: int) -> FleetChannel:
 
 def _best_path(
     problem: Problem,
-    grid: Grid,
+    grid: Grid | AltitudeGrid,
     ends: tuple[int, int],
     u: int,
     paths: NDArray[np.float64],
     active: int,
 ) -> tuple[float, NDArray[np.float64]]:
-    """UAV ``u``'s DP against the fixed ``paths`` ``(N+1, active, 2)`` of the first
-    ``active`` UAVs (its own column not read): its value and waypoints."""
+    """UAV ``u``'s DP against the fixed ``paths`` ``(N+1, active, D)`` of the first
+    ``active`` UAVs (its own column not read): its value and waypoints. On an
+    :class:`AltitudeGrid`, over its levels too (``ends`` its start and destination nodes,
+    both at the level of ``h_uav``)."""
     others = np.delete(paths[:, :active], u, axis=1)
-    rewards = fixed_others_rewards(_channel(problem, active), problem.objective_fn, grid, u, others)
-    blocked = blocked_moves(grid, others, problem.scenario.separation)
+    channel = _channel(problem, active)
+    flat = grid.grid if isinstance(grid, AltitudeGrid) else grid
+    blocked = blocked_moves(flat, others[:, :, :2], problem.scenario.separation)
+    if isinstance(grid, AltitudeGrid):
+        nodes = grid.nodes.reshape(-1, 3)
+        rewards = fixed_others_rewards(channel, problem.objective_fn, nodes, u, others)
+        level = start_level(problem.scenario)
+        alt = bellman_altitude_masked(
+            FixedOthersAltitudeProblem(
+                grid=grid,
+                n_steps=problem.n_steps,
+                start=(level, ends[0]),
+                destination=(level, ends[1]),
+                rewards=rewards.reshape(problem.n_steps, grid.n_levels, -1),
+                blocked=blocked,
+            )
+        )
+        return alt.value, alt.waypoints
+    rewards = fixed_others_rewards(channel, problem.objective_fn, grid.nodes, u, others)
     if problem.constraints:  # no-fly zones: nodes lost, moves blocked at every step
         ok, zone_g, zone_a = zone_mask(problem, grid)
         rewards[:, ~ok] = -np.inf
@@ -92,8 +120,8 @@ def run_dp_coordinate(
     problem: Problem, *, spacing: float | None = None, max_sweeps: int = 10
 ) -> Solution:
     """Coordinate descent of single-UAV DPs for a fleet (the module's steps): waypoints
-    ``(N+1, U, 2)`` that keep the separation on every segment as flown, no optimum
-    (:attr:`Status.FEASIBLE`).
+    ``(N+1, U, 2)`` (``(N+1, U, 3)`` with altitude) that keep the separation on every
+    segment as flown, no optimum (:attr:`Status.FEASIBLE`).
 
     Parameters
     ----------
@@ -115,15 +143,21 @@ def run_dp_coordinate(
     if not problem.scenario.uavs:  # one UAV: the descent is its DP, exactly
         return run_dp(problem, spacing=spacing)
     t0 = time.perf_counter()
-    grids, ends = member_grids(problem, spacing=spacing)
-    n_uav, n = len(grids), problem.n_steps
-    paths = np.zeros((n + 1, n_uav, 2))
+    flat, ends = member_grids(problem, spacing=spacing)
+    n_uav, n = len(flat), problem.n_steps
+    alt = problem.scenario.altitude
+    grids: tuple[Grid | AltitudeGrid, ...] = (
+        flat if alt is None else tuple(AltitudeGrid.of(g, alt, problem.dt) for g in flat)
+    )
+    paths = np.zeros((n + 1, n_uav, 2 if alt is None else 3))
     t1 = time.perf_counter()
     stats: dict[str, Any] = {
-        "n_nodes": grids[0].n_nodes,
-        "grid_spacing_m": grids[0].spacing,
+        "n_nodes": flat[0].n_nodes,
+        "grid_spacing_m": flat[0].spacing,
         "heuristic": "coordinate descent of single-UAV DPs",
     }
+    if alt is not None:
+        stats["n_levels"] = grids[0].n_levels  # type: ignore[union-attr]
     value = -np.inf
     for k in range(n_uav):
         try:

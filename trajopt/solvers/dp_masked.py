@@ -20,8 +20,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from trajopt.formulations.fleet_grid import FixedOthersProblem
+from trajopt.formulations.grid import Grid
 
-__all__ = ["MaskedSolution", "NoMaskedPath", "bellman_masked"]
+__all__ = ["MaskedSolution", "NoMaskedPath", "allowed_moves", "bellman_masked"]
 
 
 class NoMaskedPath(Exception):
@@ -38,13 +39,14 @@ class MaskedSolution:
     waypoints: NDArray[np.float64]
 
 
-def _allowed(problem: FixedOthersProblem, i: int, nodes: NDArray[np.intp]) -> NDArray[np.bool_]:
-    """``(len(nodes), A)``: which moves from ``nodes`` at step ``i`` stay on the grid and are
-    not blocked."""
-    grid = problem.grid
+def allowed_moves(
+    grid: Grid, blocked: tuple[NDArray[np.intp], NDArray[np.intp]], nodes: NDArray[np.intp]
+) -> NDArray[np.bool_]:
+    """``(len(nodes), A)``: which moves from ``nodes`` stay on ``grid`` and are not among
+    ``blocked`` (one step's ``(g, a)`` pairs)."""
     nb = grid.neighbours[nodes]
     ok = nb < grid.n_nodes
-    g_b, a_b = problem.blocked[i]
+    g_b, a_b = blocked
     if g_b.size:
         pos = {int(g): r for r, g in enumerate(nodes.tolist())}
         rows = np.array([pos.get(int(g), -1) for g in g_b.tolist()], dtype=np.intp)
@@ -72,7 +74,9 @@ def bellman_masked(problem: FixedOthersProblem) -> MaskedSolution:
         tails = np.unique(problem.blocked[i][0])
         if tails.size:
             pad[:-1] = values[i + 1]
-            cand = np.where(_allowed(problem, i, tails), pad[grid.neighbours[tails]], -np.inf)
+            cand = np.where(
+                allowed_moves(grid, problem.blocked[i], tails), pad[grid.neighbours[tails]], -np.inf
+            )
             best[tails] = np.max(cand, axis=1)
         values[i] = problem.rewards[i] + best
     value = float(values[0, problem.start])
@@ -85,7 +89,9 @@ def bellman_masked(problem: FixedOthersProblem) -> MaskedSolution:
     for i in range(n):
         g = np.array([path[i]], dtype=np.intp)
         pad[:-1] = values[i + 1]
-        cand = np.where(_allowed(problem, i, g)[0], pad[grid.neighbours[g[0]]], -np.inf)
+        cand = np.where(
+            allowed_moves(grid, problem.blocked[i], g)[0], pad[grid.neighbours[g[0]]], -np.inf
+        )
         path[i + 1] = grid.neighbours[g[0], int(np.argmax(cand))]  # ties: the earlier move
     path.setflags(write=False)
     return MaskedSolution(value, path, grid.nodes[path])
