@@ -189,7 +189,9 @@ def test_a_law_without_a_height_form_is_refused_naming_the_takers(
     monkeypatch.setitem(UAV_LINKS, flat.name, flat)
     sc = _tiny(uav_link=flat.name)
     for method in ("ipopt", "sca"):
-        with pytest.raises(TrajoptError, match=r"no smooth form at a height.*can: dp, mip$"):
+        with pytest.raises(
+            TrajoptError, match=r"no smooth form at a height.*can: dp, dp-coordinate, mip$"
+        ):
             trajopt.solve(sc, method, "pf", 6 * sc.delta)
 
 

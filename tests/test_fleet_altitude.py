@@ -25,6 +25,7 @@ from trajopt.motion.kinematics import LIMITS_RTOL
 from trajopt.solvers.dp_altitude import bellman_altitude
 from trajopt.solvers.dp_altitude_masked import bellman_altitude_masked
 from trajopt.solvers.dp_masked import NoMaskedPath
+from trajopt.status import SOLUTION_PRESENT
 
 ALT = {"min": 60, "max": 200, "vz_max": 5, "spacing": 20}
 #: Two UAVs on a coarse grid (200 m nodes, 16 s steps, N = 6), kept 300 m apart.
@@ -36,7 +37,7 @@ UAVS = [
 GRID = {"grid_spacing": 200.0, "flight_square": (-200.0, 1200.0), "delta": 16.0}
 REL, ABS = TOL["dp_value_rel"], TOL["dp_value_abs"]
 #: The methods that fly a fleet with the height a decision, in the registry's order.
-FLEET_3D = ["dp-coordinate"]
+FLEET_3D = ["dp-coordinate", "ipopt"]
 
 
 def fleet(seed: int = 0, **over: Any) -> trajopt.Scenario:
@@ -185,6 +186,33 @@ def test_a_climb_too_slow_for_a_level_flies_the_fixed_height_fleet() -> None:
     assert same_bits(slow.waypoints[..., :2], fixed.waypoints)
     assert np.all(slow.waypoints[..., 2] == fleet().h_uav)
     assert slow.objective == pytest.approx(fixed.objective, rel=TOL["closed_form_rel"])
+
+
+def test_ipopt_flies_two_uavs_in_3d_never_below_its_start() -> None:
+    sc = fleet()
+    res = trajopt.solve(sc, "ipopt", "pf", T)
+    assert res.status in SOLUTION_PRESENT and res.waypoints.shape == (7, 2, 3)
+    assert res.stats["start"] == "dp-coordinate" and res.stats["start_keeps_limits"]
+    check_limits(sc, res.waypoints)
+    start = trajopt.solve(sc, "dp-coordinate", "pf", T)
+    assert res.stats["start_objective"] == start.objective
+    assert res.objective >= start.objective - TOL["objective_rel"] * abs(start.objective)
+    assert np.ptp(res.waypoints[1:-1, :, 2]) > 1.0  # the heights are decided per node
+    for kin in res.stats["kinematics"]:
+        assert all(kin["vertical"]["within"].values())
+
+
+def test_ipopt_at_a_climb_of_micrometres_is_the_fixed_height_fleet() -> None:
+    fixed_sc = fleet(altitude=None)
+    start = trajopt.solve(fixed_sc, "dp", "pf", T)  # the same start for both (lifted to h_uav)
+    fixed = trajopt.solve(fixed_sc, "ipopt", "pf", T, warm_start=start)
+    slow = trajopt.solve(fleet(altitude={**ALT, "vz_max": 1e-5}), "ipopt", "pf", T,
+                         warm_start=start.waypoints)  # fmt: skip
+    assert fixed.status in SOLUTION_PRESENT and slow.status in SOLUTION_PRESENT
+    assert slow.stats["start"] == "waypoints" and fixed.stats["start"] == "result"
+    assert slow.objective == pytest.approx(fixed.objective, rel=TOL["altitude_fleet_fixed_rel"])
+    np.testing.assert_allclose(slow.waypoints[..., :2], fixed.waypoints, rtol=0.0,
+                               atol=TOL["altitude_fleet_fixed_m"])  # fmt: skip
 
 
 @pytest.mark.parametrize("method", ["dp", "sca", "ocp"])

@@ -67,7 +67,7 @@ def test_the_fleets_column_is_the_registry() -> None:
     for name, m in METHODS.items():
         assert (matrix[name]["fleets"] == "-") == (m.max_uavs == 1)
     assert FLEET_METHODS == ["dp", "dp-coordinate", "ipopt", "ocp", "sca"]
-    assert matrix["ipopt"]["fleets"] == "pf, sum, any smooth; energy_budget, no_fly"
+    assert matrix["ipopt"]["fleets"] == "pf, sum, any smooth; energy_budget, no_fly; altitude"
     assert "p5" in matrix["ipopt"]["objectives"]  # one UAV's NLP takes it, a fleet's does not
 
 

@@ -127,6 +127,12 @@ TOL: dict[str, float] = {
     # relative; the 3D one by 4.8e-5 on the tiny network). The programmes themselves agree
     # at h_uav to rounding (closed_form_rel).
     "altitude_ocp_fixed_rel": 1e-4,
+    # A fleet's NLP with V_z = 1e-5 m/s (the heights within 0.5 mm of h_uav over N = 6 steps
+    # of 16 s), from the fixed-height fleet's start, against the fixed-height fleet's NLP:
+    # J and the waypoints move linearly with the height (measured 1.4e-6 relative in J and
+    # 6e-5 m at V_z = 1e-5, ten times both at 1e-4).
+    "altitude_fleet_fixed_rel": 1e-5,
+    "altitude_fleet_fixed_m": 1e-3,
     # ``problem.value`` is CVXPY's re-evaluation of the objective at the solution, a
     # different sum of the same terms than the solver's objective plus offset: equal to a
     # few ulps of the terms' magnitude (used as both relative and absolute bound).

@@ -22,6 +22,13 @@ the separation as flown, conservative by at most ``|e_i|^2 / (4 M^2)`` in the sq
 17.7 m/s head-on, 283 m). Positions in km, the objective per UE; the per-step surrogate is
 that of :mod:`trajopt.formulations.fleet_soft`, built once per structure (scenario, N,
 objective) as an SX function mapped over the steps.
+
+With the height a decision (``scenario.altitude``) every UAV's position is ``(x, y, h)``, its
+height within ``[h_min, h_max]`` (bounds) and at ``h_uav`` at both ends; each UAV adds the
+climb rows ``(h_{i+1,u} - h_{i,u}) / (V_z \delta) \in [-1, 1]``, exact as flown (the height
+is linear on a straight segment), and its powers are the one-UAV altitude NLP's at its own
+height (:func:`~trajopt.formulations.altitude_nlp.altitude_log_powers`). The speed and the
+separation rows are the horizontal ones above, unchanged.
 """
 
 from __future__ import annotations
@@ -39,12 +46,18 @@ from trajopt.formulations.fleet_soft import fleet_link
 from trajopt.formulations.smooth_side import SideRows, WaypointContext, side_rows
 from trajopt.formulations.surrogates import SmoothObjective, StageFunctions, function_name
 from trajopt.formulations.waypoints import G_MARGIN, MAP_MODE
-from trajopt.model.fleet import fleet_of
+from trajopt.model.altitude import position_dims
+from trajopt.model.fleet import fleet_ends, fleet_of
 from trajopt.model.scenario import Scenario
 from trajopt.problem.constraints.base import Constraint
 from trajopt.util.caches import cached
 
-__all__ = ["SEPARATION_SAMPLES", "FleetProgramme", "fleet_programme", "fleet_stage_function"]
+__all__ = [
+    "SEPARATION_SAMPLES",
+    "FleetProgramme",
+    "fleet_programme",
+    "fleet_stage_function",
+]
 
 #: Points per step at which the separation rows hold (``M``; the margin above follows).
 SEPARATION_SAMPLES = 8
@@ -52,9 +65,10 @@ SEPARATION_SAMPLES = 8
 
 @cached(16, "per (scenario, objective): the fleet programmes in use")
 def fleet_stage_function(sc: Scenario, smooth: SmoothObjective) -> StageFunctions:
-    """The per-step surrogate of the fleet at ``R (2U,)`` [km] (UAV ``u`` at
-    ``R[2u : 2u + 2]``) and ``beta``, with its gradient and dense Hessian, SX (the
-    :class:`~trajopt.formulations.surrogates.StageFunctions` of the one-UAV NLP, ``d = 2U``).
+    """The per-step surrogate of the fleet at ``R (DU,)`` [km] (UAV ``u`` at
+    ``R[Du : Du + D]``, ``D`` of :func:`~trajopt.model.altitude.position_dims`) and ``beta``,
+    with its gradient and dense Hessian, SX (the
+    :class:`~trajopt.formulations.surrogates.StageFunctions` of the one-UAV NLP, ``d = DU``).
     Surrogates without auxiliaries or weights only."""
     spec = smooth.spec
     if spec.n_aux or spec.weighted:
@@ -62,10 +76,10 @@ def fleet_stage_function(sc: Scenario, smooth: SmoothObjective) -> StageFunction
             f"the fleet's NLP optimises objectives without auxiliaries or weights (pf, sum, a "
             f"smooth form of the rates); not {spec.name!r}"
         )
-    n_uav = fleet_of(sc).n
-    r = ca.SX.sym("R", 2 * n_uav)
+    n_uav, d = fleet_of(sc).n, position_dims(sc)
+    r = ca.SX.sym("R", d * n_uav)
     beta = ca.SX.sym("beta")
-    link = fleet_link(sc, [r[2 * u : 2 * u + 2] for u in range(n_uav)], beta)
+    link = fleet_link(sc, [r[d * u : d * u + d] for u in range(n_uav)], beta)
     value = spec.build(link, ca.SX(0, 1), ca.SX(0.0), sc, ca.SX(1.0), ca.SX(0, 1))
     hess, grad = ca.hessian(value, r)
     name = function_name(spec.name)
@@ -83,9 +97,10 @@ class FleetProgramme:
     """The fleet's NLP of one structure, built once.
 
     ``x`` holds every UAV's interior waypoints step-major, ``(r_{1,0}, .., r_{1,U-1}, r_{2,0},
-    ..)`` [km], ``2 U (N - 1)`` numbers; ``p = (beta,)``. ``g`` is the speed rows (``U N``),
-    then the separation rows (``U (U - 1) / 2`` pairs x ``N`` steps x ``M + 1`` points),
-    all ``<= -G_MARGIN``.
+    ..)`` [km], ``D U (N - 1)`` numbers (``D = 3``, ``(x, y, h)``, with altitude); ``p =
+    (beta,)``. ``g`` is the speed rows (``U N``), with altitude the climb rows (``U N``,
+    within ``[-1 + G_MARGIN, 1 - G_MARGIN]``), then the separation rows (``U (U - 1) / 2``
+    pairs x ``N`` steps x ``M + 1`` points); the others ``<= -G_MARGIN``.
 
     Attributes
     ----------
@@ -111,14 +126,19 @@ class FleetProgramme:
     f_fun: ca.Function
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
+    @property
+    def dims(self) -> int:
+        """D, coordinates per UAV position."""
+        return position_dims(self.scenario)
+
     def _ends_km(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        fleet = fleet_of(self.scenario)
-        return fleet.starts / 1000.0, fleet.destinations / 1000.0
+        start, end = fleet_ends(self.scenario)
+        return start / 1000.0, end / 1000.0
 
     def pack(self, waypoints_m: ArrayLike) -> NDArray[np.float64]:
-        """``x`` of fleet waypoints ``(N+1, U, 2)`` [m] (their endpoints are not variables)."""
+        """``x`` of fleet waypoints ``(N+1, U, D)`` [m] (their endpoints are not variables)."""
         wp = np.asarray(waypoints_m, dtype=float)
-        want = (self.n_steps + 1, self.n_uav, 2)
+        want = (self.n_steps + 1, self.n_uav, self.dims)
         if wp.shape != want:
             raise TrajoptError(f"fleet warm start waypoints must have shape {want}; got {wp.shape}")
         if not np.all(np.isfinite(wp)):
@@ -126,18 +146,29 @@ class FleetProgramme:
         return wp[1:-1].ravel() / 1000.0
 
     def unpack(self, x: ArrayLike) -> NDArray[np.float64]:
-        """Fleet waypoints ``(N+1, U, 2)`` [m], the fixed endpoints included."""
+        """Fleet waypoints ``(N+1, U, D)`` [m], the fixed endpoints included (with altitude,
+        the heights clipped into the range)."""
         start, end = self._ends_km()
-        inner = np.asarray(x, dtype=float).reshape(self.n_steps - 1, self.n_uav, 2)
-        return np.concatenate([start[None], inner, end[None]]) * 1000.0
+        inner = np.asarray(x, dtype=float).reshape(self.n_steps - 1, self.n_uav, self.dims)
+        wp = np.concatenate([start[None], inner, end[None]]) * 1000.0
+        alt = self.scenario.altitude
+        if alt is not None:
+            np.clip(wp[..., 2], alt.min, alt.max, out=wp[..., 2])
+        return wp
 
     def bounds(
         self, center_m: ArrayLike | None = None, radius_m: float | None = None
     ) -> dict[str, NDArray[np.float64]]:
-        """``lbx, ubx, lbg, ubg``: the flight square (and a box of ``radius_m`` [m] about
-        ``center_m``'s waypoints, a trust region), every row ``<= -G_MARGIN``."""
+        """``lbx, ubx, lbg, ubg``: the flight square and with altitude the height range (and
+        a box of ``radius_m`` [m] about ``center_m``'s waypoints, a trust region), the rows'
+        bounds (the class docstring)."""
         lo, hi = (v / 1000.0 for v in self.scenario.flight_square)
-        lbx, ubx = np.full(self.n_x, lo), np.full(self.n_x, hi)
+        lbx = np.full((self.n_x // self.dims, self.dims), lo)
+        ubx = np.full((self.n_x // self.dims, self.dims), hi)
+        alt = self.scenario.altitude
+        if alt is not None:
+            lbx[:, 2], ubx[:, 2] = alt.min / 1000.0, alt.max / 1000.0
+        lbx, ubx = lbx.ravel(), ubx.ravel()
         if center_m is not None and radius_m is not None:
             c = np.asarray(center_m, dtype=float)[1:-1].ravel() / 1000.0
             lbx, ubx = (
@@ -166,12 +197,12 @@ def fleet_programme(
     transcription's (:func:`~trajopt.formulations.smooth_side.side_rows`, sub-node points
     with their margin) on its own positions."""
     fleet = fleet_of(sc)
-    width = 2 * fleet.n
+    width = position_dims(sc) * fleet.n
     x = ca.MX.sym("x", width * (n - 1))
     p = ca.MX.sym("p", 1)
     scale = float(sc.n_ue)
     fns = fleet_stage_function(sc, smooth)
-    start, end = (ca.DM(a.ravel() / 1000.0) for a in (fleet.starts, fleet.destinations))
+    start, end = (ca.DM(a.ravel() / 1000.0) for a in fleet_ends(sc))
     pos = ca.reshape(ca.vertcat(start, x, end), width, n + 1)  # column i: every UAV at t_i
     f = -ca.sum2(fns.value.map(n, MAP_MODE)(pos[:, :n], p[0])) / scale
     c, grad = fns.gradient.map(n, MAP_MODE)(pos[:, :n], p[0])
@@ -181,6 +212,10 @@ def fleet_programme(
     rows, rows_hess = _rows(sc, fleet.v_max, n, width)
     g, jac_g = rows(x)
     n_rows = int(g.numel())
+    rows_lb, rows_ub = np.full(n_rows, -np.inf), np.full(n_rows, -G_MARGIN)
+    if sc.altitude is not None:  # the climb rows, after the speed rows
+        climb = slice(fleet.n * n, 2 * fleet.n * n)
+        rows_lb[climb], rows_ub[climb] = -1.0 + G_MARGIN, 1.0 - G_MARGIN
     side = _side(sc, fleet.v_max, n, pos, x, p, constraints)
     side_g = ca.vertcat(*(s.g for s in side)) if side else ca.MX(0, 1)
     g, jac_g = ca.vertcat(g, side_g), ca.vertcat(jac_g, ca.jacobian(side_g, x))
@@ -202,8 +237,8 @@ def fleet_programme(
         n_x=int(x.numel()),
         n_g=int(g.numel()),
         n_speed=fleet.n * n,
-        side_lb=np.concatenate([np.full(n_rows, -np.inf), *(s.lb for s in side)]),
-        side_ub=np.concatenate([np.full(n_rows, -G_MARGIN), *(s.ub for s in side)]),
+        side_lb=np.concatenate([rows_lb, *(s.lb for s in side)]),
+        side_ub=np.concatenate([rows_ub, *(s.ub for s in side)]),
         obj_scale=scale,
         f_fun=ca.Function("f_fleet", [x, p], [f]),
     )
@@ -224,8 +259,9 @@ def _side(
         raise TrajoptError("the fleet's NLP holds no capacity floors")
 
     out = []
+    d = position_dims(sc)
     for u, v in enumerate(v_max):
-        own = pos[2 * u : 2 * u + 2, :]
+        own = pos[d * u : d * u + 2, :]
         ctx = WaypointContext(pos_km=own, steps_km=own[:, 1:] - own[:, :-1],
                               step_m=float(v) * sc.delta, dt=sc.delta, n_ue=sc.n_ue,
                               capacities=no_capacities)  # fmt: skip
@@ -244,15 +280,18 @@ def _blocks(n: int, d: int) -> ca.Sparsity:
 def _rows(
     sc: Scenario, v_max: NDArray[np.float64], n: int, width: int
 ) -> tuple[ca.Function, ca.Function]:
-    """The rows (speed, then separation) and their Jacobian, ``x -> (g, J)``, and the
-    Hessian of ``lam . g``, ``(x, lam) -> H``: SX functions (the rows are polynomials)."""
+    """The rows (speed, with altitude climb, then separation) and their Jacobian, ``x -> (g,
+    J)``, and the Hessian of ``lam . g``, ``(x, lam) -> H``: SX functions (the rows are
+    polynomials)."""
     xs = ca.SX.sym("x", width * (n - 1))
-    fleet = fleet_of(sc)
-    start, end = (ca.DM(a.ravel() / 1000.0) for a in (fleet.starts, fleet.destinations))
+    fleet, d = fleet_of(sc), position_dims(sc)
+    start, end = (ca.DM(a.ravel() / 1000.0) for a in fleet_ends(sc))
     pos = ca.reshape(ca.vertcat(start, xs, end), width, n + 1)
-    parts = [_speed_rows(pos, v_max * sc.delta / 1000.0)]
+    parts = [_speed_rows(pos, v_max * sc.delta / 1000.0, d)]
+    if sc.altitude is not None:
+        parts.append(_climb_rows(pos, fleet.n, sc.altitude.vz_max * sc.delta / 1000.0))
     if sc.separation > 0:
-        parts.append(_separation_rows(pos, fleet.n, sc.separation / 1000.0))
+        parts.append(_separation_rows(pos, fleet.n, sc.separation / 1000.0, d))
     g = ca.vertcat(*parts)
     lam = ca.SX.sym("lam", g.numel())
     hess, _ = ca.hessian(ca.dot(lam, g), xs)
@@ -260,24 +299,30 @@ def _rows(
     return rows, ca.Function("fleet_rows_hess", [xs, lam], [hess])
 
 
-def _speed_rows(pos: Any, step_km: NDArray[np.float64]) -> Any:
-    """``|r_{i+1,u} - r_{i,u}|^2 / (v_u delta)^2 - 1`` (``U N``, UAV-major)."""
+def _speed_rows(pos: Any, step_km: NDArray[np.float64], dims: int) -> Any:
+    """``|r_{i+1,u} - r_{i,u}|^2 / (v_u delta)^2 - 1`` (``U N``, UAV-major), horizontal."""
     d = pos[:, 1:] - pos[:, :-1]
     out = []
     for u, s in enumerate(step_km):
-        du = d[2 * u : 2 * u + 2, :]
+        du = d[dims * u : dims * u + 2, :]
         out.append((ca.sum1(du * du) / float(s) ** 2 - 1.0).T)
     return ca.vertcat(*out)
 
 
-def _separation_rows(pos: Any, n_uav: int, sep_km: float) -> Any:
+def _climb_rows(pos: Any, n_uav: int, climb_km: float) -> Any:
+    """``(h_{i+1,u} - h_{i,u}) / (V_z delta)`` (``U N``, UAV-major; positions ``(x, y, h)``)."""
+    dh = pos[:, 1:] - pos[:, :-1]
+    return ca.vertcat(*((dh[3 * u + 2, :] / climb_km).T for u in range(n_uav)))
+
+
+def _separation_rows(pos: Any, n_uav: int, sep_km: float, dims: int) -> Any:
     """``1 + (|e_i|^2 / (4 M^2) - |d(tau_j)|^2) / d_sep^2`` per pair, step and point (the
-    module's rows, scaled by ``d_sep^2``)."""
+    module's rows, scaled by ``d_sep^2``), horizontal."""
     m = SEPARATION_SAMPLES
     out = []
     for a in range(n_uav):
         for b in range(a + 1, n_uav):
-            d = pos[2 * a : 2 * a + 2, :] - pos[2 * b : 2 * b + 2, :]
+            d = pos[dims * a : dims * a + 2, :] - pos[dims * b : dims * b + 2, :]
             d0, e = d[:, :-1], d[:, 1:] - d[:, :-1]
             slack = ca.sum1(e * e) / (4.0 * m * m)
             for j in range(m + 1):

@@ -81,7 +81,8 @@ class FleetLink:
 
 
 def fleet_link(sc: Scenario, r_km: list[Any], beta: Any, net: Net | None = None) -> FleetLink:
-    """The soft fleet state with UAV ``u`` at ``r_km[u]`` (each ``(2,)`` SX [km]).
+    """The soft fleet state with UAV ``u`` at ``r_km[u]`` (each ``(2,)`` SX [km], or
+    ``(3,)`` ``(x, y, h)`` with altitude).
 
     Raises
     ------
@@ -97,7 +98,12 @@ def fleet_link(sc: Scenario, r_km: list[Any], beta: Any, net: Net | None = None)
     if net is None:  # the MBSs' part, which every UAV shares: that of UAV 0 alone
         net = constant_net(fleet_of(sc).member(sc, 0) if sc.uavs else sc)
     g = LN10 / 10.0
-    ln_s = [uav_log_power(sc, r, beta, net) for r in r_km]
+    if sc.altitude is None:
+        ln_s = [uav_log_power(sc, r, beta, net) for r in r_km]
+    else:  # each UAV at its own height: the one-UAV altitude NLP's powers
+        from trajopt.formulations.altitude_nlp import altitude_log_powers
+
+        ln_s = [altitude_log_powers(sc, r, beta, net)[0] for r in r_km]
     # the softmax over {strongest MBS, UAVs} in dB, its largest logit taken out
     logits = [beta * net["db_best"], *(beta * (ls / g) for ls in ln_s)]
     top = logits[0]

@@ -10,6 +10,11 @@ r"""The ``"ipopt"`` method for a fleet: the fleet's waypoint NLP
    bounds hold;
 3. never below the start: when no stage ends at or above a start that keeps the limits,
    the start itself is returned (:attr:`Status.FEASIBLE`, the message says so).
+
+With the height a decision, the programme holds every UAV's height per node (bounds, climb
+rows exact as flown) and the start ``"dp"`` is the coordinate descent over the grid x
+altitude levels (:mod:`trajopt.methods.fleet_start`); the stages are judged as above, the
+separation horizontal.
 """
 
 from __future__ import annotations
@@ -94,7 +99,7 @@ class _Stages:
             bad = out.status if out.status not in SOLUTION_PRESENT else Status.NUMERICAL_ERROR
             return StageResult.empty(beta, bad, out.raw_status, out.iterations, out.time, start)
         wp = tr.unpack(out.x)
-        np.clip(wp, *self.problem.scenario.flight_square, out=wp)
+        np.clip(wp[..., :2], *self.problem.scenario.flight_square, out=wp[..., :2])
         exact, bad = fleet_stage_verdict(self.problem, wp)
         return StageResult(
             beta=beta, status=out.status, raw_status=out.raw_status, iterations=out.iterations,

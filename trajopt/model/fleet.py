@@ -41,6 +41,7 @@ __all__ = [
     "Fleet",
     "check_fleet",
     "fleet_dict",
+    "fleet_ends",
     "fleet_of",
 ]
 
@@ -277,3 +278,13 @@ def fleet_of(sc: Scenario) -> Fleet:
     for a in arrays:
         a.setflags(write=False)
     return Fleet(*arrays, sc.separation)
+
+
+def fleet_ends(sc: Scenario) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Every UAV's start and destination, ``(U, 2)`` [m], or ``(U, 3)`` at ``h_uav`` when the
+    height is a decision (``sc.altitude``)."""
+    fleet = fleet_of(sc)
+    if sc.altitude is None:
+        return fleet.starts, fleet.destinations
+    h = np.full((fleet.n, 1), sc.h_uav)
+    return np.hstack([fleet.starts, h]), np.hstack([fleet.destinations, h])
