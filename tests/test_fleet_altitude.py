@@ -28,12 +28,17 @@ from trajopt.solvers.dp_masked import NoMaskedPath
 from trajopt.status import SOLUTION_PRESENT
 
 ALT = {"min": 60, "max": 200, "vz_max": 5, "spacing": 20}
-#: Two UAVs on a coarse grid (200 m nodes, 16 s steps, N = 6), kept 300 m apart.
+#: Two UAVs on a coarse grid (200 m nodes, 16 s steps, N = 6), kept 300 m apart (ipopt ends
+#: 307 m apart at the closest, its separation rows near their bound).
 T = 96.0
 UAVS = [
     {"start": [0.0, 0.0], "destination": [0.0, 1000.0]},
-    {"start": [600.0, 0.0], "destination": [1000.0, 1000.0]},
+    {"start": [400.0, 0.0], "destination": [1000.0, 1000.0]},
 ]
+#: UAV 1 further off, the separation never near its bound: where the NLP of a climb of
+#: micrometres follows the fixed-height one's path (near the bound the two may part for
+#: different local optima).
+APART = [UAVS[0], {"start": [600.0, 0.0], "destination": [1000.0, 1000.0]}]
 GRID = {"grid_spacing": 200.0, "flight_square": (-200.0, 1200.0), "delta": 16.0}
 REL, ABS = TOL["dp_value_rel"], TOL["dp_value_abs"]
 #: The methods that fly a fleet with the height a decision, in the registry's order.
@@ -203,10 +208,10 @@ def test_ipopt_flies_two_uavs_in_3d_never_below_its_start() -> None:
 
 
 def test_ipopt_at_a_climb_of_micrometres_is_the_fixed_height_fleet() -> None:
-    fixed_sc = fleet(altitude=None)
+    fixed_sc = fleet(altitude=None, uavs=APART)
     start = trajopt.solve(fixed_sc, "dp", "pf", T)  # the same start for both (lifted to h_uav)
     fixed = trajopt.solve(fixed_sc, "ipopt", "pf", T, warm_start=start)
-    slow = trajopt.solve(fleet(altitude={**ALT, "vz_max": 1e-5}), "ipopt", "pf", T,
+    slow = trajopt.solve(fleet(altitude={**ALT, "vz_max": 1e-5}, uavs=APART), "ipopt", "pf", T,
                          warm_start=start.waypoints)  # fmt: skip
     assert fixed.status in SOLUTION_PRESENT and slow.status in SOLUTION_PRESENT
     assert slow.stats["start"] == "waypoints" and fixed.stats["start"] == "result"
