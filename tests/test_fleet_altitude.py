@@ -1,6 +1,6 @@
 """Several UAVs with the height a decision: the fleet channel at each UAV's own height, the
-coordinate descent's 3D DP against brute force, dp-coordinate and ipopt on two UAVs with every
-limit checked as flown on samples taken here (horizontal speed, climb rate, heights, the
+coordinate descent's 3D DP against brute force, dp-coordinate, ipopt and sca on two UAVs with
+every limit checked as flown on samples taken here (horizontal speed, climb rate, heights, the
 horizontal separation), a climb too slow to change level giving the fixed-height fleet, and
 the refusals naming the methods that take a fleet with altitude."""
 
@@ -42,7 +42,7 @@ APART = [UAVS[0], {"start": [600.0, 0.0], "destination": [1000.0, 1000.0]}]
 GRID = {"grid_spacing": 200.0, "flight_square": (-200.0, 1200.0), "delta": 16.0}
 REL, ABS = TOL["dp_value_rel"], TOL["dp_value_abs"]
 #: The methods that fly a fleet with the height a decision, in the registry's order.
-FLEET_3D = ["dp-coordinate", "ipopt"]
+FLEET_3D = ["dp-coordinate", "ipopt", "sca"]
 
 
 def fleet(seed: int = 0, **over: Any) -> trajopt.Scenario:
@@ -193,9 +193,10 @@ def test_a_climb_too_slow_for_a_level_flies_the_fixed_height_fleet() -> None:
     assert slow.objective == pytest.approx(fixed.objective, rel=TOL["closed_form_rel"])
 
 
-def test_ipopt_flies_two_uavs_in_3d_never_below_its_start() -> None:
+@pytest.mark.parametrize("method", ["ipopt", "sca"])
+def test_the_continuous_methods_fly_two_uavs_in_3d_never_below_their_start(method: str) -> None:
     sc = fleet()
-    res = trajopt.solve(sc, "ipopt", "pf", T)
+    res = trajopt.solve(sc, method, "pf", T)
     assert res.status in SOLUTION_PRESENT and res.waypoints.shape == (7, 2, 3)
     assert res.stats["start"] == "dp-coordinate" and res.stats["start_keeps_limits"]
     check_limits(sc, res.waypoints)
@@ -220,7 +221,7 @@ def test_ipopt_at_a_climb_of_micrometres_is_the_fixed_height_fleet() -> None:
                                atol=TOL["altitude_fleet_fixed_m"])  # fmt: skip
 
 
-@pytest.mark.parametrize("method", ["dp", "sca", "ocp"])
+@pytest.mark.parametrize("method", ["dp", "ocp"])
 def test_the_methods_without_a_fleet_in_3d_refuse_naming_those_with(method: str) -> None:
     with pytest.raises(trajopt.TrajoptError) as err:
         trajopt.solve(fleet(), method, "pf", T)

@@ -27,6 +27,11 @@ the incumbent, above the energy everywhere on the speed discs), ``e_u <= budget_
 with ``cap_u`` the UAV's excess at the incumbent (0 at a feasible one): an inner
 approximation, so every step the programme allows keeps each UAV's budget as flown.
 
+**With the height a decision** (``dims = 3``) every UAV's step is ``(dx, dy, dh)``: the speed
+cones and the separation planes are on ``(x, y)`` as above, the heights keep their range and
+the climb rows ``|h_{i+1,u} - h_{i,u}| \le V_z \delta``, linear, exact as flown on straight
+segments.
+
 The programme is DPP, built once per ``(N, U, M)`` and zone structure: the directions, the
 offsets ``n \cdot \bar d(\tau)``, the half-planes and every centre and gradient are
 parameters.
@@ -111,6 +116,7 @@ def fleet_subproblem(
     m: int = SUB_INTERVALS,
     zones: tuple[tuple[int, ...], ...] = (),
     budgets: bool = False,
+    dims: int = 2,
 ) -> FleetSubproblem:
     """The cached :class:`FleetSubproblem` of ``N`` steps and ``U`` UAVs; ``model``
     ``"first"`` (linear) or ``"second"`` (less ``|L_i^T x_i|^2`` per step, ``x_i`` every
@@ -119,7 +125,8 @@ def fleet_subproblem(
     is the points per segment of no-fly zone ``z`` for UAV ``u``: its rows
     ``a . q >= rhs`` at the points ``q = B r_u`` (:func:`zone_rows`). ``budgets``: every
     UAV's energy rows (parameters ``e_ra_u``, ``e_nu_u``, ``e_c0_u``, ``e_budget_u``,
-    ``e_cap_u``: the one-UAV SCA's ``e_*`` of that UAV)."""
+    ``e_cap_u``: the one-UAV SCA's ``e_*`` of that UAV). ``dims = 3``: positions ``(x, y, h)``
+    (parameters ``h_lo``, ``h_hi`` [km] and ``climb`` [km per step]; the module's rows)."""
     k = n - 1
     p: dict[str, cp.Parameter] = {
         "radius": cp.Parameter(nonneg=True, name="radius"),
@@ -128,26 +135,36 @@ def fleet_subproblem(
         "sep": cp.Parameter(nonneg=True, name="sep"),
     }
     steps, paths, gain, rows = [], [], 0, []
+    if dims == 3:
+        for name in ("h_lo", "h_hi", "climb"):
+            p[name] = cp.Parameter(nonneg=True, name=name)
     for u in range(n_uav):
-        for name, shape in (("center", (k, 2)), ("grad", (k, 2)), ("start", (2,)),
-                            ("destination", (2,))):  # fmt: skip
+        for name, shape in (("center", (k, dims)), ("grad", (k, dims)), ("start", (dims,)),
+                            ("destination", (dims,))):  # fmt: skip
             p[f"{name}_{u}"] = cp.Parameter(shape, name=f"{name}_{u}")
         p[f"max_step_{u}"] = cp.Parameter(nonneg=True, name=f"max_step_{u}")
-        d = cp.Variable((k, 2), name=f"d_{u}")
+        d = cp.Variable((k, dims), name=f"d_{u}")
         r = p[f"center_{u}"] + d
-        path = cp.vstack([cp.reshape(p[f"start_{u}"], (1, 2), order="C"), r,
-                          cp.reshape(p[f"destination_{u}"], (1, 2), order="C")])  # fmt: skip
+        path = cp.vstack([cp.reshape(p[f"start_{u}"], (1, dims), order="C"), r,
+                          cp.reshape(p[f"destination_{u}"], (1, dims), order="C")])  # fmt: skip
+        flat, r_xy = (path, r) if dims == 2 else (path[:, :2], r[:, :2])
         steps.append(d)
         paths.append(path)
         gain = gain + cp.sum(cp.multiply(p[f"grad_{u}"], d))
         rows += [
-            cp.norm(path[1:] - path[:-1], 2, axis=1) <= p[f"max_step_{u}"],
-            r >= p["lo"], r <= p["hi"], d <= p["radius"], d >= -p["radius"],
+            cp.norm(flat[1:] - flat[:-1], 2, axis=1) <= p[f"max_step_{u}"],
+            r_xy >= p["lo"], r_xy <= p["hi"], d <= p["radius"], d >= -p["radius"],
         ]  # fmt: skip
+        if dims == 3:
+            rows += [
+                r[:, 2] >= p["h_lo"], r[:, 2] <= p["h_hi"],
+                cp.abs(path[1:, 2] - path[:-1, 2]) <= p["climb"],
+            ]  # fmt: skip
     if model == "second":
-        x = cp.hstack(steps)  # (N - 1, 2U): row i every UAV's step, UAV u at 2u : 2u + 2
+        x = cp.hstack(steps)  # (N - 1, DU): row i every UAV's step, UAV u at Du : Du + D
+        w = dims * n_uav
         for i in range(k):
-            lt = p[f"factor_{i}"] = cp.Parameter((2 * n_uav, 2 * n_uav), name=f"factor_{i}")
+            lt = p[f"factor_{i}"] = cp.Parameter((w, w), name=f"factor_{i}")
             gain = gain - cp.sum_squares(lt @ x[i])
     inner = points_matrix(n, m)[:, 1:-1]  # the fixed endpoints move with no step
     for a in range(n_uav):
@@ -156,7 +173,8 @@ def fleet_subproblem(
             nrm = p[f"n_{tag}"] = cp.Parameter((n * m, 2), name=f"n_{tag}")
             off0 = p[f"off0_{tag}"] = cp.Parameter(n * m, name=f"off0_{tag}")
             off1 = p[f"off1_{tag}"] = cp.Parameter(n * m, name=f"off1_{tag}")
-            moved = inner @ (steps[a] - steps[b])  # (N M + 1, 2): the step of rel(tau)
+            rel = steps[a] - steps[b] if dims == 2 else steps[a][:, :2] - steps[b][:, :2]
+            moved = inner @ rel  # (N M + 1, 2): the step of rel(tau)
             rows += [
                 off0 + cp.sum(cp.multiply(nrm, moved[:-1]), axis=1) >= p["sep"],
                 off1 + cp.sum(cp.multiply(nrm, moved[1:]), axis=1) >= p["sep"],

@@ -336,6 +336,7 @@ METHODS: dict[str, Method] = {
         fleet_constraints=frozenset({"no_fly", "energy_budget"}),
         fleet_objectives=_FLEET_NLP_OBJECTIVES,
         altitude=True,
+        fleet_altitude=True,
         altitude_smooth=True,
     ),
 }

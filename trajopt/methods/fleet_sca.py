@@ -6,7 +6,8 @@ From the grid start (:func:`~trajopt.methods.fleet_start.resolve_fleet_start`, w
 keep the separation: the restriction is built about a point that keeps it), for each
 ``beta`` of the continuation: the gradient of the fleet's smoothed objective (the fleet
 NLP's stage functions, :func:`~trajopt.formulations.fleet_nlp.fleet_stage_function`) at the
-incumbent, one convex subproblem (every UAV's no-fly rows too), the ratio of actual to
+incumbent, one convex subproblem (every UAV's no-fly rows too; with the height a decision,
+its range and climb rows, :mod:`trajopt.formulations.fleet_sca`), the ratio of actual to
 predicted smoothed gain, and the exact filter: a step is accepted only if its exact ``J`` is
 not below the incumbent's and the separation and the zones hold as flown. The accepted
 iterates rise in the exact ``J``: the answer is never below its start.
@@ -51,6 +52,7 @@ from trajopt.methods.trust_region import (
     run_status,
     step_verdict,
 )
+from trajopt.model.altitude import position_dims
 from trajopt.model.fleet import fleet_of
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
@@ -108,29 +110,36 @@ class _Fleet:
         #: per UAV: the one-UAV SCA's model of its energy budgets (none without any)
         self.budgets = _budget_models(problem)
         structure = tuple(tuple(pts) for _, pts in self.zones)
+        #: coordinates per UAV position (3: the height a decision)
+        self.dims = position_dims(sc)
+        extra = {} if self.dims == 2 else {"dims": self.dims}
         self.sub = fleet_subproblem(self.n, self.fleet.n, model, SUB_INTERVALS, structure,
-                                    bool(self.budgets))  # fmt: skip
+                                    bool(self.budgets), **extra)  # fmt: skip
         self.solver = get_conic_solver(solver)
         self.sep_km = sc.separation / 1000.0
         self.max_step_km = self.fleet.v_max * sc.delta / 1000.0
         self.square_km = tuple(v / 1000.0 for v in sc.flight_square)
+        alt = sc.altitude
+        #: with altitude: the height range [km] and the most climb of one step [km]
+        self.heights_km = None if alt is None else (alt.min / 1000.0, alt.max / 1000.0)
+        self.climb_km = None if alt is None else alt.vz_max * sc.delta / 1000.0
 
     def model(self, wp_m: NDArray[np.float64], beta: float) -> tuple[float, Any]:
-        """``(sum_i C~, (g, L))`` at the waypoints: ``g`` ``(N-1, U, 2)`` the gradient per km,
-        ``L`` ``(N-1, 2U, 2U)`` the factors of each step's NSD Hessian (None: first model)."""
+        """``(sum_i C~, (g, L))`` at the waypoints: ``g`` ``(N-1, U, D)`` the gradient per km,
+        ``L`` ``(N-1, DU, DU)`` the factors of each step's NSD Hessian (None: first model)."""
         cols = (wp_m[:-1] / 1000.0).reshape(self.n, -1).T
         out = self._fn(cols, beta)
         value, grad = np.asarray(out[0]), np.asarray(out[1])
-        g = grad.T.reshape(self.n, self.fleet.n, 2)[1:]
+        g = grad.T.reshape(self.n, self.fleet.n, self.dims)[1:]
         factor = None
         if self.second:
-            w = 2 * self.fleet.n
+            w = self.dims * self.fleet.n
             hess = np.asarray(out[2]).reshape(w, self.n, w).transpose(1, 0, 2)[1:]
             factor = nsd_factor(hess)
         return float(np.sum(value)), (g, factor)
 
     def predicted(self, local: Any, d_m: NDArray[np.float64]) -> float:
-        """The model's gain of the step ``d_m`` ``(N-1, U, 2)`` [m]."""
+        """The model's gain of the step ``d_m`` ``(N-1, U, D)`` [m]."""
         g, factor = local
         x = d_m.reshape(d_m.shape[0], -1) / 1000.0
         pred = float(np.sum(g.reshape(x.shape) * x))
@@ -139,7 +148,7 @@ class _Fleet:
         return pred
 
     def step(self, wp_m: NDArray[np.float64], local: Any, radius_m: float) -> Any:
-        """The subproblem's solve about ``wp_m``: its outcome and the step ``(N-1, U, 2)``
+        """The subproblem's solve about ``wp_m``: its outcome and the step ``(N-1, U, D)``
         [m] (None without a solution)."""
         sub, km = self.sub, wp_m / 1000.0
         grad, factor = local
@@ -151,10 +160,13 @@ class _Fleet:
                            f"max_step_{u}": float(self.max_step_km[u])})  # fmt: skip
         if factor is not None:
             values.update({f"factor_{i}": factor[i].T for i in range(factor.shape[0])})
+        if self.heights_km is not None:
+            values.update(h_lo=self.heights_km[0], h_hi=self.heights_km[1], climb=self.climb_km)
         floor = self.sep_km
         for a in range(self.fleet.n):
             for b in range(a + 1, self.fleet.n):
-                nrm, off0, off1 = separation_planes(km[:, a] - km[:, b], SUB_INTERVALS)
+                rel = km[:, a, :2] - km[:, b, :2]  # horizontal
+                nrm, off0, off1 = separation_planes(rel, SUB_INTERVALS)
                 values.update({f"n_{a}_{b}": nrm, f"off0_{a}_{b}": off0, f"off1_{a}_{b}": off1})
                 floor = min(floor, float(off0.min()), float(off1.min()))
         values["sep"] = max(0.0, floor)  # the start's float dust: never above where it is
@@ -176,8 +188,19 @@ class _Fleet:
         # the cones hold to the solver's tolerance: pull the step back onto every UAV's
         full = np.zeros_like(wp_m)
         full[1:-1] = d
-        shrink = min(repair_step(wp_m[:, u], full[:, u], 1000.0 * float(self.max_step_km[u]))
+        shrink = min(repair_step(wp_m[:, u, :2], full[:, u, :2],
+                                 1000.0 * float(self.max_step_km[u]))
                      for u in range(self.fleet.n))  # fmt: skip
+        if self.climb_km is not None:  # and onto every UAV's climb limit and height range
+            shrink = min(shrink, *(repair_step(wp_m[:, u, 2:], full[:, u, 2:],
+                                               1000.0 * self.climb_km)
+                                   for u in range(self.fleet.n)))  # fmt: skip
+            d = d * shrink
+            # the range to the solver's tolerance too: clipping is 1-Lipschitz, so no climb
+            # grows
+            lo, hi = (1000.0 * h for h in self.heights_km)
+            d[..., 2] = np.clip(wp_m[1:-1, :, 2] + d[..., 2], lo, hi) - wp_m[1:-1, :, 2]
+            return out, d
         return out, d * shrink
 
 
