@@ -233,3 +233,10 @@ def test_the_methods_without_a_fleet_in_3d_refuse_naming_those_with(method: str)
 def test_the_support_matrix_says_which_methods_fly_a_fleet_in_3d() -> None:
     cells = {name: row["fleets"] for name, row in support_matrix().items()}
     assert [n for n, c in cells.items() if c.endswith("; altitude")] == FLEET_3D
+
+
+def test_a_planar_fleet_path_is_refused_with_altitude_naming_the_shape() -> None:
+    with pytest.raises(trajopt.TrajoptError, match=r"are \(x, y, h\): .* \(N\+1, 2, 3\)"):
+        trajopt.evaluate(fleet(), np.zeros((7, 2, 2)), "pf", T=T)
+    with pytest.raises(trajopt.TrajoptError, match=r"shape \(P, 2, 3\) \(x, y, h\)"):
+        trajopt.rate_matrix(fleet(), np.zeros((4, 2, 2)))

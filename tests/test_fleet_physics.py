@@ -222,7 +222,9 @@ def test_evaluation_takes_a_fleet_path_and_checks_the_count() -> None:
     with pytest.raises(trajopt.TrajoptError, match=r"flies one UAV"):
         trajopt.evaluate(reference_scenario(), wp, "pf")
     with pytest.raises(trajopt.TrajoptError, match=r"\(N\+1, U, 2\)"):
-        trajopt.evaluate(sc, np.zeros((31, 2, 3)), "pf")
+        trajopt.evaluate(sc, np.zeros((31, 2, 4)), "pf")
+    with pytest.raises(trajopt.TrajoptError, match=r"are \(x, y\): .* shape \(N\+1, 2, 2\)"):
+        trajopt.evaluate(sc, np.zeros((31, 2, 3)), "pf")  # (x, y, h) without altitude
 
 
 def test_fleet_path_samples_each_uav_as_alone() -> None:
