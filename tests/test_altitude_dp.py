@@ -24,15 +24,22 @@ from trajopt.motion.trajectory import PiecewiseLinear
 from trajopt.problem.problem import Problem
 from trajopt.solvers.dp import bellman
 from trajopt.solvers.dp_altitude import bellman_altitude
+from trajopt.status import Status
 
 ALT = {"min": 60, "max": 200, "vz_max": 5, "spacing": 20}
 REL, ABS = TOL["dp_value_rel"], TOL["dp_value_abs"]
 
 
-def brute_force(ap: AltitudeGridProblem) -> float:
-    """The best sum of rewards over every sequence of joint moves from start to destination."""
+def brute_force(ap: AltitudeGridProblem, zone: trajopt.NoFly | None = None) -> float:
+    """The best sum of rewards over every sequence of joint moves from start to destination
+    (with ``zone``, only those whose straight horizontal segments never enter it)."""
     ag = ap.grid
     g, n = ag.grid, ag.grid.n
+    clear = np.ones((g.n_nodes, g.n_nodes), dtype=bool)  # [tail, head]: the segment keeps out
+    if zone is not None:
+        tails, heads = np.divmod(np.arange(g.n_nodes**2), g.n_nodes)
+        depth = zone.segment_depth(g.nodes[tails], g.nodes[heads])
+        clear = (depth <= TOL["nofly_abs_m"]).reshape(g.n_nodes, g.n_nodes)
     best = -math.inf
     moves = [(int(dl), int(dx), int(dy)) for dx, dy in g.actions for dl in ag.dl]
     for seq in itertools.product(moves, repeat=ap.n_steps):
@@ -43,6 +50,8 @@ def brute_force(ap: AltitudeGridProblem) -> float:
             ix, iy = divmod(node, n)
             level, ix, iy = level + dl, ix + dx, iy + dy
             if not (0 <= level < ag.n_levels and 0 <= ix < n and 0 <= iy < n):
+                break
+            if not clear[node, ix * n + iy]:
                 break
             node = ix * n + iy
         else:
@@ -172,9 +181,54 @@ def test_methods_without_altitude_refuse_it_naming_the_dp() -> None:
             continue
         with pytest.raises(TrajoptError, match=r"cannot honour the height as a decision.*: dp"):
             trajopt.solve(sc, method, "pf", 240.0)
-    assert trajopt.support_matrix()["dp"]["altitude"] == "yes"
-    with pytest.raises(TrajoptError, match=r"no_fly\(.*\) with altitude"):
-        trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.NoFly((500, 500), 100)])
+    assert trajopt.support_matrix()["dp"]["altitude"] == "yes; no_fly"
+    with pytest.raises(TrajoptError, match=r"max_path_length\(.*\) with altitude"):
+        trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
+
+
+TINY_ZONES = {
+    "the centre node": trajopt.NoFly((100.0, 100.0), 60.0),
+    "two diagonals, no node": trajopt.NoFly((150.0, 150.0), 40.0),
+    "a triangle": trajopt.NoFly(polygon=[(20.0, 60.0), (90.0, 30.0), (90.0, 130.0)]),
+}
+
+
+@pytest.mark.parametrize("zone", TINY_ZONES.values(), ids=TINY_ZONES.keys())
+def test_a_no_fly_zone_equals_brute_force_on_a_tiny_network(zone: trajopt.NoFly) -> None:
+    sc = tiny_grid_scenario(0, n_nodes=3, altitude={"min": 80, "max": 160, "vz_max": 2.5,
+                                                    "spacing": 20}, h_uav=120.0)  # fmt: skip
+    prob = Problem(sc, 3 * sc.delta, "pf", constraints=(zone,))
+    ap = altitude_grid_problem(prob)
+    want, free = brute_force(ap, zone), brute_force(ap)
+    assert math.isfinite(want) and want < free  # the zone binds (the free optimum crosses
+    # the centre node on the diagonal)
+    res = trajopt.solve(prob, "dp")
+    assert res.ok and res.waypoints.shape == (4, 3) and res.verdicts[0].satisfied
+    assert res.stats["dp_value"] == pytest.approx(want, rel=REL, abs=ABS)
+    assert res.objective == pytest.approx(want, rel=REL, abs=ABS)
+
+
+def test_a_no_fly_zone_with_altitude_holds_as_flown_on_the_reference_network() -> None:
+    sc = reference_scenario(altitude=ALT)
+    free = trajopt.solve(sc, "dp", "pf", 240.0)
+    zone = trajopt.NoFly((800.0, 300.0), 150.0)  # over where the free optimum hovers
+    res = trajopt.solve(sc, "dp", "pf", 240.0, constraints=[zone])
+    assert res.ok and res.verdicts[0].satisfied and res.waypoints.shape == (31, 3)
+    pts = res.trajectory.sample(np.arange(0.0, 240.0 + 1e-9, 0.1))
+    assert float(zone.depth(pts[:, :2]).max()) <= TOL["nofly_abs_m"]
+    assert res.objective < free.objective  # it binds
+    assert trajopt.evaluate(sc, free.waypoints).objective == free.objective
+    kept = trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.NoFly((500, 500), 150)])
+    assert kept.objective == free.objective  # a zone the free optimum keeps costs nothing
+    assert same_bits(kept.waypoints, free.waypoints)
+
+
+def test_a_no_fly_zone_that_cuts_every_path_is_infeasible_with_altitude() -> None:
+    sc = reference_scenario(altitude=ALT)
+    wall = trajopt.NoFly(polygon=[(-150.0, 450.0), (1150.0, 450.0), (1150.0, 550.0),
+                                  (-150.0, 550.0)])  # fmt: skip
+    res = trajopt.solve(sc, "dp", "pf", 240.0, constraints=[wall])
+    assert res.status is Status.INFEASIBLE and "clear of the no-fly zones" in res.message
 
 
 def test_an_endpoint_height_off_the_levels_and_2d_waypoints_are_refused() -> None:

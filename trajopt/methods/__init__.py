@@ -79,6 +79,8 @@ class Method:
     fleet_altitude : bool
         Whether it takes the height as a decision for a fleet too (each UAV its own height;
         ``altitude`` is the one UAV's).
+    altitude_constraints : frozenset of str
+        The constraint types it honours with the height a decision, for one UAV.
     altitude_smooth : bool
         Whether, with altitude, it needs every link's smooth form at a height
         (:attr:`~trajopt.model.links.PathLossModel.height_ln_gain`): the NLP and the SCA.
@@ -108,6 +110,7 @@ class Method:
     on_grid: bool = False
     altitude: bool = False
     fleet_altitude: bool = False
+    altitude_constraints: frozenset[str] = frozenset()
     altitude_smooth: bool = False
     capacity_objectives: frozenset[str] = frozenset()
     pose: str | None = None
@@ -159,8 +162,9 @@ class Method:
                 return "the height as a decision (altitude) with several UAVs"
             if self.altitude_smooth and (why := _altitude_smooth(problem)) is not None:
                 return why
-            if problem.constraints:  # no method holds them over the height yet
-                return f"the constraint {problem.constraints[0].label()} with altitude"
+            for c in problem.constraints:  # a fleet's: none over the height yet
+                if n_uavs > 1 or c.type not in self.altitude_constraints:
+                    return f"the constraint {c.label()} with altitude"
             if obj.energy_weight:
                 return f"the energy-penalised objective {obj.name!r} with altitude"
             if not obj.additive:
@@ -251,6 +255,7 @@ METHODS: dict[str, Method] = {
         fleet_constraints=frozenset({"no_fly"}),
         on_grid=True,
         altitude=True,
+        altitude_constraints=frozenset({"no_fly"}),
     ),
     "dp-coordinate": Method(
         "dp-coordinate",
@@ -264,6 +269,7 @@ METHODS: dict[str, Method] = {
         fleet_constraints=frozenset({"no_fly"}),
         on_grid=True,
         altitude=True,
+        altitude_constraints=frozenset({"no_fly"}),
         fleet_altitude=True,
     ),
     "ipopt": Method(
@@ -374,11 +380,22 @@ def _fleet_cell(m: Method) -> str:
     return f"{', '.join(_objective_names(m, names))}; {constraints}{altitude}"
 
 
+def _altitude_cell(m: Method) -> str:
+    """Whether ``m`` takes the height as a decision for one UAV, ``"yes"``, then
+    ``"; constraints"`` it honours with it, or ``"no"``."""
+    if not m.altitude:
+        return "no"
+    if not m.altitude_constraints:
+        return "yes"
+    return "yes; " + ", ".join(sorted(m.altitude_constraints))
+
+
 def support_matrix() -> dict[str, dict[str, str]]:
     """What each registered method honours: ``{method: {column: "yes" | "no" | names}}``,
     the columns :data:`SUPPORT_COLUMNS` (what ``trajopt methods`` prints and the docs show);
     ``uavs`` is how many UAVs it flies (``"1"``, ``"1 to 2"``), ``altitude`` whether it takes
-    the height as a decision (for one UAV), ``fleets`` what it takes for two UAVs or more: its
+    the height as a decision (for one UAV) and the constraints it honours with it
+    (``"yes; no_fly"``), ``fleets`` what it takes for two UAVs or more: its
     objectives, then its constraints, then ``altitude`` if it takes the height as a decision
     for a fleet too, ``"objectives; constraints[; altitude]"`` (``"-"`` for a one-UAV method;
     no energy penalty for any fleet)."""
@@ -388,7 +405,7 @@ def support_matrix() -> dict[str, dict[str, str]]:
         names = _objective_names(m, m.objectives)
         row["objectives"] = ", ".join([*names, *sorted(m.capacity_objectives)])
         row["energy_penalty"] = "yes" if m.energy_penalty else "no"
-        row["altitude"] = "yes" if m.altitude else "no"
+        row["altitude"] = _altitude_cell(m)
         row["fleets"] = _fleet_cell(m)
         row["uavs"] = "1" if m.max_uavs == 1 else f"1 to {m.max_uavs}"
         out[name] = row

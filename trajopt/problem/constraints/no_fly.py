@@ -181,6 +181,7 @@ class NoFly(Constraint):
             m = max(1, math.ceil(trajectory.T / CONSTRAINT_SAMPLE_DT - 1e-9))
             times = np.linspace(0.0, trajectory.T, m + 1)
             pts = np.asarray(trajectory.sample(times), dtype=float)
+        pts = pts[:, :2]  # with altitude the zone is the prism over it: the plane's path
         seg = self.segment_depth(pts[:-1], pts[1:])
         worst = int(np.argmax(seg))
         deepest = max(0.0, float(seg[worst]))
