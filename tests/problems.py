@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from trajopt.model.scenario import Scenario
+from trajopt.problem.constraints import NoFly
 
 #: The repository root (this file is ``<repo>/tests/problems.py``).
 REPO_ROOT: Path = Path(__file__).resolve().parents[1]
@@ -96,6 +97,16 @@ def tiny_grid_scenario(
     mbs = rng.uniform(lo, hi, size=(n_mbs, 2))
     ue = rng.uniform(lo, hi, size=(n_ue, 2))
     return Scenario(mbs=mbs, ue=ue, **params)
+
+
+#: No-fly zones on the 3 x 3 grid of :func:`tiny_grid_scenario` (nodes 0, 100, 200 m) that
+#: bind on seed 0, whose free optimum flies the diagonal through the centre: one removes the
+#: centre node, one only the two diagonals about (150, 150), one (a triangle) only moves.
+TINY_ZONES = {
+    "the centre node": NoFly((100.0, 100.0), 60.0),
+    "two diagonals, no node": NoFly((150.0, 150.0), 40.0),
+    "a triangle": NoFly(polygon=[(20.0, 60.0), (90.0, 30.0), (90.0, 130.0)]),
+}
 
 
 #: Scenario overrides of every case of ``values.json["network_results"]`` (how the

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from problems import reference_beyond, reference_scenario, tiny_grid_scenario
+from problems import TINY_ZONES, reference_beyond, reference_scenario, tiny_grid_scenario
 from tolerances import TOL, same_bits
 
 import trajopt
@@ -184,13 +184,6 @@ def test_methods_without_altitude_refuse_it_naming_the_dp() -> None:
     assert trajopt.support_matrix()["dp"]["altitude"] == "yes; no_fly"
     with pytest.raises(TrajoptError, match=r"max_path_length\(.*\) with altitude"):
         trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
-
-
-TINY_ZONES = {
-    "the centre node": trajopt.NoFly((100.0, 100.0), 60.0),
-    "two diagonals, no node": trajopt.NoFly((150.0, 150.0), 40.0),
-    "a triangle": trajopt.NoFly(polygon=[(20.0, 60.0), (90.0, 30.0), (90.0, 130.0)]),
-}
 
 
 @pytest.mark.parametrize("zone", TINY_ZONES.values(), ids=TINY_ZONES.keys())

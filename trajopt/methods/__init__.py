@@ -324,6 +324,7 @@ METHODS: dict[str, Method] = {
         pose="trajopt.methods.mip:pose_aliases",
         on_grid=True,
         altitude=True,
+        altitude_constraints=frozenset({"no_fly"}),
     ),
     "sca": Method(
         "sca",

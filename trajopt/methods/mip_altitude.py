@@ -4,9 +4,11 @@
 The arc set and the programme are the MIP's own (:class:`~trajopt.formulations.arcs.ArcSet`,
 :class:`~trajopt.formulations.mip.ArcMIP`), built on the states and joint moves of
 :class:`~trajopt.formulations.altitude_grid.StateGraph` instead of the grid's nodes and moves;
-the 3D DP's path is its start, its Bellman values the potentials of the rewards. Side
-constraints, hover budgets and capacity objectives are not taken with altitude (refused
-before solving).
+the 3D DP's path is its start, its Bellman values the potentials of the rewards. No-fly
+zones are the grid's cut lifted to the states (:func:`state_cut`: every level of a removed
+node, every level change of a blocked horizontal move), started from the zoned 3D DP; the
+other side constraints, hover budgets and capacity objectives are not taken with altitude
+(refused before solving).
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ from typing import Any
 import numpy as np
 
 from trajopt.errors import TrajoptError
-from trajopt.formulations.altitude_grid import altitude_grid_problem
-from trajopt.formulations.arcs import ArcSet
+from trajopt.formulations.altitude_grid import AltitudeGrid, altitude_grid_problem
+from trajopt.formulations.arcs import ArcSet, GridCut
+from trajopt.formulations.fleet_grid import zone_mask
 from trajopt.formulations.mip import ArcMIP, MIPSide, MIPSpec
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
@@ -38,7 +41,7 @@ def refuse_options(options: dict[str, Any]) -> None:
     if given:
         raise TrajoptError(
             f"mip: {', '.join(given)} cannot be held with the height as a decision "
-            "(altitude); the MIP over the levels takes the free problem only"
+            "(altitude); the MIP over the levels takes no side constraint but NoFly"
         )
 
 
@@ -55,14 +58,31 @@ def run_mip_altitude(
     spacing : float [m] or None
         The horizontal grid spacing.
     """
+    from trajopt.methods.dp_altitude import zoned_altitude_problem
+
     ap = altitude_grid_problem(problem, spacing=spacing)
     ag = ap.grid
     graph = ag.graph
     start, dest = ag.state(*ap.start), ag.state(*ap.destination)
-    arcs = ArcSet.build(graph, ap.n_steps, start, dest)  # type: ignore[arg-type]
+    cut = state_cut(problem, ag) if problem.constraints else None
+    arcs = ArcSet.build(graph, ap.n_steps, start, dest, cut=cut)  # type: ignore[arg-type]
+    if not arcs.n_arcs:
+        reason = (
+            f"no path of N = {ap.n_steps} steps on the grid reaches the destination clear "
+            "of the no-fly zones"
+        )
+        clock.built()
+        return clock.solution(status=Status.INFEASIBLE, raw_status="no_path",
+                              message=f"infeasible: {reason}",
+                              stats={"infeasible_because": [reason]})  # fmt: skip
     side = MIPSide()
     form = ArcMIP(arcs, MIPSpec.of(side, problem.scenario.n_ue))
-    dp = bellman_altitude(ap)
+    if cut is None:
+        dp = bellman_altitude(ap)
+    else:
+        from trajopt.solvers.dp_altitude_masked import bellman_altitude_masked
+
+        dp = bellman_altitude_masked(zoned_altitude_problem(problem, ap))
     dp_path = dp.path[:, 0] * ag.grid.n_nodes + dp.path[:, 1]
     rewards = np.asarray(ap.rewards, dtype=float).ravel()
     no_rates = np.zeros((graph.n_nodes, 0))  # the free problem reads no rate row
@@ -97,3 +117,18 @@ def run_mip_altitude(
         message=message,
         stats=stats,
     )
+
+
+def state_cut(problem: Problem, ag: AltitudeGrid) -> GridCut:
+    """The problem's no-fly zones on the states ``l G + g`` and joint moves ``a D + d`` of
+    :attr:`~trajopt.formulations.altitude_grid.AltitudeGrid.graph`: a zone is the prism over
+    its region, so a node it removes goes at every level, and a horizontal move it blocks
+    with every level change, from every level."""
+    ok, zone_g, zone_a = zone_mask(problem, ag.grid)
+    g_n, d_n = ag.grid.n_nodes, int(ag.dl.shape[0])
+    levels = np.arange(ag.n_levels)
+    forbidden = levels[:, None] * g_n + np.flatnonzero(~ok)[None, :]
+    tails = levels[:, None, None] * g_n + zone_g[None, :, None]  # (L, B, 1)
+    moves = zone_a[None, :, None] * d_n + np.arange(d_n)[None, None, :]  # (1, B, D)
+    tails, moves = np.broadcast_arrays(tails, moves)
+    return GridCut.of(forbidden.ravel(), tails.ravel(), moves.ravel())
