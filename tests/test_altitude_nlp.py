@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 import pytest
 from finite_differences import assert_matches_fd
-from problems import tiny_grid_scenario
+from problems import reference_scenario, tiny_grid_scenario
 from tolerances import TOL, same_bits
 
 import trajopt
@@ -164,6 +164,25 @@ def test_never_below_the_3d_dp_start_and_within_every_limit(
     _within_as_flown(sc, res)
 
 
+ZONES_3D = {
+    "disc": trajopt.NoFly((800.0, 300.0), 150.0),  # over the free 3D optimum's hover
+    "polygon": trajopt.NoFly(polygon=[(700, 200), (900, 200), (900, 400), (700, 400)]),
+}
+
+
+@pytest.mark.parametrize("zone", ZONES_3D.values(), ids=ZONES_3D.keys())
+def test_a_no_fly_zone_holds_as_flown_never_below_the_zoned_3d_dp(zone: trajopt.NoFly) -> None:
+    sc = reference_scenario(altitude={"min": 60, "max": 200, "vz_max": 5, "spacing": 20})
+    dp = trajopt.solve(sc, "dp", "pf", 240.0, constraints=[zone])
+    res = trajopt.solve(sc, "ipopt", "pf", 240.0, constraints=[zone])
+    assert res.ok and res.stats["start"] == "dp" and res.waypoints.shape == (31, 3)
+    assert res.verdicts[0].satisfied and not res.stats["kept_start"]
+    pts = res.trajectory.sample(np.arange(0.0, 240.0 + 1e-9, 0.1))
+    assert float(zone.depth(pts[:, :2]).max()) <= TOL["nofly_abs_m"]
+    assert res.objective > dp.objective  # above its start, the zoned DP
+    _within_as_flown(sc, res)
+
+
 def test_the_nlp_leaves_the_levels_where_the_height_pays() -> None:
     sc = _tiny(uav_link="mixture")
     T = 6 * sc.delta
@@ -205,7 +224,8 @@ def test_options_without_a_form_at_a_height_are_refused() -> None:
 
 def test_the_support_matrix_says_ipopt_and_sca_take_altitude() -> None:
     m = trajopt.support_matrix()
-    assert m["ipopt"]["altitude"] == m["sca"]["altitude"] == m["ocp"]["altitude"] == "yes"
+    assert m["sca"]["altitude"] == m["ocp"]["altitude"] == "yes"
+    assert m["ipopt"]["altitude"] == "yes; no_fly"
 
 
 @pytest.mark.one_fast

@@ -19,11 +19,17 @@ The per-step surrogate is the one-UAV surrogate of :mod:`trajopt.formulations.su
 own height-dependent smooth form (:attr:`~trajopt.model.links.PathLossModel.height_ln_gain`),
 the antennas' smooth gain at the 3D offsets. Positions and heights in km, the objective per
 UE, as the fixed-height programme.
+
+A no-fly zone over a free-altitude flight is the vertical prism over its region: its rows are
+the fixed-height programme's (:mod:`trajopt.formulations.smooth_side`) on the horizontal
+coordinates ``(x_i, y_i)`` alone, a disc's sub-node points kept outside with their margin, a
+polygon's segments beyond supporting lines picked at each solve's start.
 """
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from trajopt.errors import TrajoptError
+from trajopt.formulations.smooth_side import SideRows, WaypointContext, side_rows
 from trajopt.formulations.soft_links import _ln_antenna, direct_link, relay_link
 from trajopt.formulations.soft_network import LN10, Net, constant_net
 from trajopt.formulations.surrogates import (
@@ -40,9 +47,16 @@ from trajopt.formulations.surrogates import (
     function_name,
     smooth_objective,
 )
-from trajopt.formulations.waypoints import G_MARGIN, MAP_MODE
+from trajopt.formulations.waypoints import (
+    G_MARGIN,
+    MAP_MODE,
+    line_waypoints,
+    per_solve_data,
+    with_per_solve,
+)
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS, height_form_refusal
 from trajopt.model.scenario import Scenario
+from trajopt.problem.constraints.base import Constraint
 from trajopt.util.caches import cached
 
 __all__ = [
@@ -140,7 +154,10 @@ class AltitudeTranscription:
     fixed endpoints, ``(t_0, r_1, t_1, ..., r_{N-1}, t_{N-1})``; ``p = (beta, tau, theta, a)``
     (``a`` the ``(K, N)`` weights, column-major); ``g`` the horizontal speed rows (``N``,
     ``<= -G_MARGIN``), then the vertical ones (``N``, ``(h_{i+1} - h_i) / (V_z delta)``
-    within ``[-1 + G_MARGIN, 1 - G_MARGIN]``).
+    within ``[-1 + G_MARGIN, 1 - G_MARGIN]``), then the no-fly zones' rows (``side``) on
+    the horizontal coordinates, as the fixed-height programme holds them (a zone is the
+    prism over its region); ``per_solve_fills`` the data those rows pick at each solve's
+    start (``p`` ends with it, :func:`~trajopt.formulations.waypoints.per_solve_data`).
     """
 
     scenario: Scenario
@@ -158,8 +175,14 @@ class AltitudeTranscription:
     objective_weights: NDArray[np.float64] | None = field(default=None, repr=False)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     codegen: str = "off"
-    side: None = None
-    n_side: int = 0
+    side: SideRows | None = field(default=None, repr=False)
+    constraints: tuple[Constraint, ...] = ()
+    per_solve_fills: tuple[Callable[..., Any], ...] = ()
+
+    @property
+    def n_side(self) -> int:
+        """Rows of the side constraints (the last of ``g``)."""
+        return 0 if self.side is None else self.side.n
 
     @property
     def block(self) -> int:
@@ -217,35 +240,67 @@ class AltitudeTranscription:
             hi[:, :DIMS] = np.minimum(hi[:, :DIMS], c + radius_m / 1000.0)
         if fix_aux:
             lo[:, DIMS:] = hi[:, DIMS:] = 0.0
+        side_lb, side_ub = (self.side.lb, self.side.ub) if self.side else (np.zeros(0),) * 2
         return {
             "lbx": lo.ravel()[DIMS:],
             "ubx": hi.ravel()[DIMS:],
-            "lbg": np.concatenate([np.full(n, -np.inf), np.full(n, -1.0 + G_MARGIN)]),
-            "ubg": np.concatenate([np.full(n, -G_MARGIN), np.full(n, 1.0 - G_MARGIN)]),
+            "lbg": np.concatenate([np.full(n, -np.inf), np.full(n, -1.0 + G_MARGIN), side_lb]),
+            "ubg": np.concatenate([np.full(n, -G_MARGIN), np.full(n, 1.0 - G_MARGIN), side_ub]),
         }
 
     def params(
-        self, beta: float, tau: float = 0.01, theta: float = 1.0, weights: ArrayLike | None = None
+        self,
+        beta: float,
+        tau: float = 0.01,
+        theta: float = 1.0,
+        weights: ArrayLike | None = None,
+        at: ArrayLike | None = None,
     ) -> NDArray[np.float64]:
-        """``p`` of one stage: ``beta``, ``tau``, ``theta`` and the weights ``(N, K)``
-        (``p5``'s frozen ranks; else the objective's own, when weighted)."""
+        """``p`` of one stage: ``beta``, ``tau``, ``theta``, the weights ``(N, K)``
+        (``p5``'s frozen ranks; else the objective's own, when weighted) and the data fixed
+        per solve, picked on the waypoints ``at`` ``(N+1, 3)`` [m] (required when the
+        programme has :attr:`per_solve_fills`)."""
         a = np.zeros((self.n_steps, self.n_weights))
         if weights is None and self.objective_weights is not None:
             weights = np.broadcast_to(self.objective_weights, a.shape)
         if weights is not None and self.n_weights:
             a[:] = np.asarray(weights, dtype=float).reshape(self.n_steps, self.n_weights)
-        return np.concatenate([[beta, tau, theta], a.ravel()])
+        head = np.concatenate([[beta, tau, theta], a.ravel()])
+        if not self.per_solve_fills:
+            return head
+        return np.concatenate([head, per_solve_data(self.per_solve_fills, at)])
 
     def surrogate_value(self, x: ArrayLike, p: ArrayLike) -> float:
         """``sum_{i<N} C~`` at ``x`` for parameters ``p`` (units of the objective)."""
         return -float(self.f_fun(np.asarray(x, float), np.asarray(p, float))) * self.obj_scale
 
 
-def altitude_transcription(sc: Scenario, n_steps: int, objective: Any) -> AltitudeTranscription:
-    """The cached :class:`AltitudeTranscription` of ``sc`` (with ``altitude``), ``N`` and
-    ``objective`` (a name, an objective or its smooth form), bound to its weights."""
+def altitude_transcription(
+    sc: Scenario,
+    n_steps: int,
+    objective: Any,
+    *,
+    constraints: tuple[Constraint, ...] = (),
+    per_solve: bool = False,
+) -> AltitudeTranscription:
+    """The cached :class:`AltitudeTranscription` of ``sc`` (with ``altitude``), ``N``,
+    ``objective`` (a name, an objective or its smooth form) and the no-fly zones
+    ``constraints`` (``per_solve``: data fixed per solve offered to them, a polygon's
+    lines), bound to its weights.
+
+    Raises
+    ------
+    TrajoptError
+        For a side constraint other than a no-fly zone.
+    """
+    for c in constraints:
+        if c.type != "no_fly":
+            raise TrajoptError(f"the altitude NLP cannot take the constraint {c.label()}")
     smooth = smooth_objective(objective)
-    tr = _build(sc, int(n_steps), smooth)
+    if constraints:
+        tr = _build(sc, int(n_steps), smooth, tuple(constraints), bool(per_solve))
+    else:  # the free programme's cache key as it always was
+        tr = _build(sc, int(n_steps), smooth)
     if smooth.weights is None:
         return tr
     w = np.asarray(smooth.weights, dtype=float)
@@ -262,7 +317,13 @@ def _blocks(n: int, d: int) -> ca.Sparsity:
 
 
 @cached(16, "per (scenario, N, objective): the altitude programmes in use")
-def _build(sc: Scenario, n: int, smooth: SmoothObjective) -> AltitudeTranscription:
+def _build(
+    sc: Scenario,
+    n: int,
+    smooth: SmoothObjective,
+    constraints: tuple[Constraint, ...] = (),
+    per_solve: bool = False,
+) -> AltitudeTranscription:
     fns = altitude_stage_functions(sc, smooth)
     d = DIMS + fns.n_aux
     n_w = fns.n_weights
@@ -289,8 +350,16 @@ def _build(sc: Scenario, n: int, smooth: SmoothObjective) -> AltitudeTranscripti
         (ca.sum1(step[:2, :] ** 2) * inv_step2 - 1.0).T,
         (step[2, :] / climb).T,
     )
+    side, data = None, []
+    if constraints:
+        side, data = _zone_rows(sc, n, fns.n_aux, constraints, per_solve, x, p, pos)
+        g = ca.vertcat(g, side.g)
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", int(g.numel()))
     hess_l = lam_f * hess_f + ca.hessian(ca.dot(lam_g, g), x)[0]
+    if data:  # the data fixed per solve joins the parameters, after every other
+        p, (f, c_g, grad_f, hess_l, g) = with_per_solve(
+            p, [sym for sym, _ in data], [f, c_g, grad_f, hess_l, g]
+        )
     ins = [x, p, lam_f, lam_g]
     derivatives = {
         "grad_f": ca.Function("alt_grad_f", [x, p], [-ca.sum2(c_g) / scale, grad_f]),
@@ -310,4 +379,37 @@ def _build(sc: Scenario, n: int, smooth: SmoothObjective) -> AltitudeTranscripti
         obj_scale=scale,
         f_fun=ca.Function("f_alt", [x, p], [f]),
         ranked=smooth.spec.ranked,
+        side=side,
+        constraints=constraints,
+        per_solve_fills=tuple(fill for _, fill in data),
     )
+
+
+def _zone_rows(
+    sc: Scenario,
+    n: int,
+    n_aux: int,
+    constraints: tuple[Constraint, ...],
+    per_solve: bool,
+    x: Any,
+    p: Any,
+    pos: Any,
+) -> tuple[SideRows, list[tuple[Any, Callable[..., Any]]]]:
+    """The no-fly zones' rows on the horizontal coordinates of the positions ``pos``
+    ``(3, N+1)`` [km] (:func:`~trajopt.formulations.smooth_side.side_rows`, the fixed-height
+    programme's forms: a zone is the prism over its region, so the horizontal path keeps
+    it or not at any height), and the data they pick per solve, ``(symbol, fill)``."""
+
+    def no_capacities() -> Any:
+        raise TrajoptError("the altitude NLP holds no capacity floor")
+
+    plane = pos[:2, :]
+    ctx = WaypointContext(
+        pos_km=plane, steps_km=plane[:, 1:] - plane[:, :-1], step_m=sc.v_max * sc.delta,
+        dt=sc.delta, n_ue=sc.n_ue, capacities=no_capacities, per_solve=per_solve,
+    )  # fmt: skip
+    line = np.column_stack([line_waypoints(sc, n), np.full(n + 1, sc.h_uav)])
+    z = np.zeros((n, DIMS + n_aux))
+    z[:, :DIMS] = line[:n] / 1000.0
+    side = side_rows(ctx, constraints, x, (p,), z.ravel()[DIMS:], G_MARGIN)
+    return side, list(ctx.stage_data)

@@ -69,8 +69,10 @@ __all__ = [
     "block_sparsity",
     "line_waypoints",
     "objective_functions",
+    "per_solve_data",
     "share_per_shape",
     "transcription",
+    "with_per_solve",
 ]
 
 #: Every constraint is ``g <= -G_MARGIN`` (relative, on squared lengths): IPOPT may end up
@@ -400,20 +402,28 @@ class Transcription:
 
     def _per_solve_at(self, at: ArrayLike | None) -> NDArray[np.float64]:
         """The data fixed per solve, ``vec([a^T; b^T])`` per block, on the waypoints ``at``."""
-        if not self.per_solve_fills:
-            return np.zeros(0)
-        if at is None:
-            raise TrajoptError("this programme's data is picked at a start: pass at=waypoints")
-        wp = np.asarray(at, dtype=float)[:, :2]
-        out = []
-        for fill in self.per_solve_fills:
-            a, b = fill(wp)
-            out.append(np.column_stack([a, b]).ravel())
-        return np.concatenate(out)
+        return per_solve_data(self.per_solve_fills, at)
 
     def surrogate_value(self, x: ArrayLike, p: ArrayLike) -> float:
         """``sum_{i<N} C~(r_i, t_i)`` at ``x`` for parameters ``p`` (units of the objective)."""
         return -float(self.f_fun(np.asarray(x, float), np.asarray(p, float))) * self.obj_scale
+
+
+def per_solve_data(
+    fills: tuple[Callable[..., Any], ...], at: ArrayLike | None
+) -> NDArray[np.float64]:
+    """The data fixed per solve of a programme's ``fills``, ``vec([a^T; b^T])`` per block,
+    picked on the waypoints ``at`` ``(N+1, 2)`` [m] (their plane's columns, with altitude)."""
+    if not fills:
+        return np.zeros(0)
+    if at is None:
+        raise TrajoptError("this programme's data is picked at a start: pass at=waypoints")
+    wp = np.asarray(at, dtype=float)[:, :2]
+    out = []
+    for fill in fills:
+        a, b = fill(wp)
+        out.append(np.column_stack([a, b]).ravel())
+    return np.concatenate(out)
 
 
 def share_per_shape() -> bool:
@@ -505,7 +515,7 @@ def _build(
     n_g = int(g.numel())
     hess_full = lam_f * hess_f + hess_g
     if ctx.stage_data:  # the data fixed per solve joins the parameters, after every other
-        p, (f, f_value, grad_f, hess_full, g, jac_g) = _with_per_solve(
+        p, (f, f_value, grad_f, hess_full, g, jac_g) = with_per_solve(
             p, [sym for sym, _ in ctx.stage_data], [f, f_value, grad_f, hess_full, g, jac_g]
         )
     extra = {} if jac_g is None else {"jac_g": ca.Function("nlp_jac_g", [x, p], [g, jac_g])}
@@ -542,7 +552,7 @@ def _build(
     )
 
 
-def _with_per_solve(p: Any, lines: list[Any], exprs: list[Any]) -> tuple[Any, list[Any]]:
+def with_per_solve(p: Any, lines: list[Any], exprs: list[Any]) -> tuple[Any, list[Any]]:
     """A parameter vector ``(p, vec(data_0), vec(data_1), ...)`` and ``exprs`` read on it."""
     sizes = [int(p.numel()), *(int(q.numel()) for q in lines)]
     full = ca.MX.sym("p", sum(sizes))

@@ -482,7 +482,10 @@ def _transcription(problem: Problem, opts: _Options, per_solve: bool = False) ->
                 ("transcription", opts.transcription, ("direct",)),
             ],
         )
-        return altitude_transcription(problem.step_scenario, problem.n_steps, opts.smooth)
+        return altitude_transcription(
+            problem.step_scenario, problem.n_steps, opts.smooth,
+            constraints=problem.constraints, per_solve=per_solve,
+        )  # fmt: skip
     tr = opts.build(
         problem.step_scenario, problem.n_steps, opts.smooth, opts.kinematic,
         constraints=problem.constraints, **({"per_solve": True} if per_solve else {}),
