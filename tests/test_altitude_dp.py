@@ -184,6 +184,10 @@ def test_methods_without_altitude_refuse_it_naming_the_dp() -> None:
     assert trajopt.support_matrix()["dp"]["altitude"] == "yes; no_fly"
     with pytest.raises(TrajoptError, match=r"max_path_length\(.*\) with altitude"):
         trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
+    takers = "methods that can: dp, dp-coordinate, ipopt, mip$"
+    for method in ("sca", "ocp"):
+        with pytest.raises(TrajoptError, match=rf"no_fly\(.*\) with altitude; {takers}"):
+            trajopt.solve(sc, method, "pf", 240.0, constraints=[trajopt.NoFly((500, 500), 100)])
 
 
 @pytest.mark.parametrize("zone", TINY_ZONES.values(), ids=TINY_ZONES.keys())
