@@ -30,9 +30,12 @@ ALT = {"min": 60, "max": 200, "vz_max": 5, "spacing": 20}
 REL, ABS = TOL["dp_value_rel"], TOL["dp_value_abs"]
 
 
-def brute_force(ap: AltitudeGridProblem, zone: trajopt.NoFly | None = None) -> float:
+def brute_force(
+    ap: AltitudeGridProblem, zone: trajopt.NoFly | None = None, budget: float = math.inf
+) -> float:
     """The best sum of rewards over every sequence of joint moves from start to destination
-    (with ``zone``, only those whose straight horizontal segments never enter it)."""
+    (with ``zone``, only those whose straight horizontal segments never enter it; with
+    ``budget`` [m], only those whose 3D length is at most it)."""
     ag = ap.grid
     g, n = ag.grid, ag.grid.n
     clear = np.ones((g.n_nodes, g.n_nodes), dtype=bool)  # [tail, head]: the segment keeps out
@@ -42,7 +45,11 @@ def brute_force(ap: AltitudeGridProblem, zone: trajopt.NoFly | None = None) -> f
         clear = (depth <= TOL["nofly_abs_m"]).reshape(g.n_nodes, g.n_nodes)
     best = -math.inf
     moves = [(int(dl), int(dx), int(dy)) for dx, dy in g.actions for dl in ag.dl]
+    s_z = float(ag.levels[1] - ag.levels[0])
     for seq in itertools.product(moves, repeat=ap.n_steps):
+        length = sum(math.hypot(dx * g.spacing, dy * g.spacing, dl * s_z) for dl, dx, dy in seq)
+        if length > budget:
+            continue
         level, node = ap.start
         total = 0.0
         for dl, dx, dy in seq:
@@ -181,9 +188,11 @@ def test_methods_without_altitude_refuse_it_naming_the_dp() -> None:
             continue
         with pytest.raises(TrajoptError, match=r"cannot honour the height as a decision.*: dp"):
             trajopt.solve(sc, method, "pf", 240.0)
-    assert trajopt.support_matrix()["dp"]["altitude"] == "yes; no_fly"
-    with pytest.raises(TrajoptError, match=r"max_path_length\(.*\) with altitude"):
-        trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
+    assert trajopt.support_matrix()["dp"]["altitude"] == "yes; max_path_length, no_fly"
+    with pytest.raises(TrajoptError, match=r"energy_budget\(.*\) with altitude"):
+        trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.EnergyBudget(40000.0)])
+    with pytest.raises(TrajoptError, match=r"max_path_length\(.*\) with altitude.*: dp$"):
+        trajopt.solve(sc, "ipopt", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
     takers = "methods that can: dp, dp-coordinate, ipopt, mip$"
     for method in ("sca", "ocp"):
         with pytest.raises(TrajoptError, match=rf"no_fly\(.*\) with altitude; {takers}"):
@@ -203,6 +212,38 @@ def test_a_no_fly_zone_equals_brute_force_on_a_tiny_network(zone: trajopt.NoFly)
     assert res.ok and res.waypoints.shape == (4, 3) and res.verdicts[0].satisfied
     assert res.stats["dp_value"] == pytest.approx(want, rel=REL, abs=ABS)
     assert res.objective == pytest.approx(want, rel=REL, abs=ABS)
+
+
+@pytest.mark.parametrize(
+    ("zone", "budget"),
+    [(None, 290.0), (None, 300.0), (TINY_ZONES["two diagonals, no node"], 345.0)],
+)
+def test_a_3d_path_budget_equals_brute_force_on_a_tiny_network(
+    zone: trajopt.NoFly | None, budget: float
+) -> None:
+    """The free optimum flies 304.3 m in 3D (282.8 m in the plane); about the zone, the
+    shortest path is 341.4 m and the best 350 m or more: every budget binds."""
+    sc = tiny_grid_scenario(0, n_nodes=3, altitude={"min": 80, "max": 160, "vz_max": 2.5,
+                                                    "spacing": 20}, h_uav=120.0)  # fmt: skip
+    cons = (trajopt.MaxPathLength(budget), *([zone] if zone else []))
+    prob = Problem(sc, 3 * sc.delta, "pf", constraints=cons)
+    ap = altitude_grid_problem(prob)
+    want = brute_force(ap, zone, budget)
+    assert math.isfinite(want) and want < brute_force(ap, zone)  # the budget binds
+    res = trajopt.solve(prob, "dp")
+    assert res.ok and res.status is Status.OPTIMAL and all(v.satisfied for v in res.verdicts)
+    assert res.stats["dp_value"] == pytest.approx(want, rel=REL, abs=ABS)
+    flown = float(np.sum(np.linalg.norm(np.diff(res.waypoints, axis=0), axis=1)))
+    assert flown <= budget and res.verdicts[0].value == pytest.approx(flown, rel=REL)
+
+
+def test_a_3d_path_budget_below_every_path_is_infeasible() -> None:
+    sc = tiny_grid_scenario(0, n_nodes=3, altitude={"min": 80, "max": 160, "vz_max": 2.5,
+                                                    "spacing": 20}, h_uav=120.0)  # fmt: skip
+    zone = TINY_ZONES["two diagonals, no node"]  # the shortest path is now 100 + 141.4 + 100
+    res = trajopt.solve(sc, "dp", "pf", 3 * sc.delta,
+                        constraints=[trajopt.MaxPathLength(300.0), zone])  # fmt: skip
+    assert res.status is Status.INFEASIBLE and "keeps max_path_length" in res.message
 
 
 def test_a_no_fly_zone_with_altitude_holds_as_flown_on_the_reference_network() -> None:

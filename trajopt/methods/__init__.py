@@ -255,7 +255,7 @@ METHODS: dict[str, Method] = {
         fleet_constraints=frozenset({"no_fly"}),
         on_grid=True,
         altitude=True,
-        altitude_constraints=frozenset({"no_fly"}),
+        altitude_constraints=frozenset({"no_fly", "max_path_length"}),
     ),
     "dp-coordinate": Method(
         "dp-coordinate",

@@ -1,6 +1,8 @@
 """The ``"dp"`` method with the height a decision: the grid x altitude levels solved by the
-exact recursion of :mod:`trajopt.solvers.dp_altitude`, or, with no-fly zones, by the masked
-recursion of :mod:`trajopt.solvers.dp_altitude_masked`."""
+exact recursion of :mod:`trajopt.solvers.dp_altitude`; with no-fly zones, by the masked
+recursion of :mod:`trajopt.solvers.dp_altitude_masked`; with path-length budgets, by the
+label setting of :mod:`trajopt.solvers.dp_labels` on the arcs of the grid x levels, each
+arc spending its 3D length (the arc length as flown of a straight 3D segment)."""
 
 from __future__ import annotations
 
@@ -8,8 +10,14 @@ import time
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from trajopt.formulations.altitude_grid import AltitudeGridProblem, altitude_grid_problem
+from trajopt.formulations.altitude_grid import (
+    AltitudeGrid,
+    AltitudeGridProblem,
+    altitude_grid_problem,
+)
+from trajopt.formulations.arcs import ArcSet, GridCut
 from trajopt.formulations.fleet_grid import FixedOthersAltitudeProblem, zone_mask
 from trajopt.methods.steps import infeasible
 from trajopt.problem.problem import Problem
@@ -17,14 +25,15 @@ from trajopt.result import Solution
 from trajopt.solvers.dp_altitude import AltitudeSolution, bellman_altitude
 from trajopt.status import Status
 
-__all__ = ["run_dp_altitude", "zoned_altitude_problem"]
+__all__ = ["run_dp_altitude", "state_cut", "zoned_altitude_problem"]
 
 
 def run_dp_altitude(problem: Problem, *, spacing: float | None = None) -> Solution:
     """Exact DP over the grid x altitude levels (docs/model.md, *Altitude as a decision*):
     waypoints ``(N+1, 3)``, each step within ``V_max delta`` horizontally and ``V_z delta``
     vertically; no-fly zones (the vertical prisms over them) exactly, by their grid form at
-    every level (:func:`zoned_altitude_problem`).
+    every level (:func:`zoned_altitude_problem`); path-length budgets on the 3D arc length,
+    exactly by labels (:func:`_run_budgets`).
 
     Parameters
     ----------
@@ -42,6 +51,8 @@ def run_dp_altitude(problem: Problem, *, spacing: float | None = None) -> Soluti
         "n_level_moves": int(ag.dl.shape[0]),
         "grid_spacing_m": ag.grid.spacing,
     }
+    if any(c.type == "max_path_length" for c in problem.constraints):
+        return _run_budgets(problem, ap, t0, stats)
     zoned = zoned_altitude_problem(problem, ap) if problem.constraints else None
     t1 = time.perf_counter()
     sol: AltitudeSolution
@@ -92,4 +103,88 @@ def zoned_altitude_problem(problem: Problem, ap: AltitudeGridProblem) -> FixedOt
         destination=ap.destination,
         rewards=rewards,
         blocked=((zone_g, zone_a),) * ap.n_steps,
+    )
+
+
+def state_cut(problem: Problem, ag: AltitudeGrid) -> GridCut:
+    """The problem's no-fly zones on the states ``l G + g`` and joint moves ``a D + d`` of
+    :attr:`~trajopt.formulations.altitude_grid.AltitudeGrid.graph`: a zone is the prism over
+    its region, so a node it removes goes at every level, and a horizontal move it blocks
+    with every level change, from every level."""
+    ok, zone_g, zone_a = zone_mask(problem, ag.grid)
+    g_n, d_n = ag.grid.n_nodes, int(ag.dl.shape[0])
+    levels = np.arange(ag.n_levels)
+    forbidden = levels[:, None] * g_n + np.flatnonzero(~ok)[None, :]
+    tails = levels[:, None, None] * g_n + zone_g[None, :, None]  # (L, B, 1)
+    moves = zone_a[None, :, None] * d_n + np.arange(d_n)[None, None, :]  # (1, B, D)
+    tails, moves = np.broadcast_arrays(tails, moves)
+    return GridCut.of(forbidden.ravel(), tails.ravel(), moves.ravel())
+
+
+def arc_lengths_3d(ag: AltitudeGrid, arcs: ArcSet) -> NDArray[np.float64]:
+    """``(E,)`` [m]: the 3D length of every arc, ``sqrt(|horizontal move|^2 + (dl s_z)^2)``."""
+    d_n = int(ag.dl.shape[0])
+    moves = ag.graph.actions[arcs.action]
+    s_z = float(ag.levels[1] - ag.levels[0]) if ag.n_levels > 1 else 0.0
+    dz = ag.dl[arcs.action % d_n] * s_z
+    return np.hypot(np.hypot(moves[:, 0], moves[:, 1]) * ag.grid.spacing, dz)
+
+
+def _run_budgets(
+    problem: Problem, ap: AltitudeGridProblem, t0: float, stats: dict[str, Any]
+) -> Solution:
+    """The best path of the arcs of the grid x levels (no-fly zones cut, :func:`state_cut`)
+    under every path-length budget, each arc spending its 3D length: exact label setting
+    (:func:`~trajopt.solvers.dp_labels.best_path`); :attr:`Status.INFEASIBLE` with its cause
+    when no path keeps them, :attr:`Status.FEASIBLE` (no optimum) when the labels give up."""
+    from trajopt.problem.constraints.path_length import LENGTH_RTOL
+    from trajopt.solvers.dp_labels import best_path
+
+    ag = ap.grid
+    zones = any(c.type == "no_fly" for c in problem.constraints)
+    budgets = [c for c in problem.constraints if c.type == "max_path_length"]
+    arcs = ArcSet.build(
+        ag.graph,  # type: ignore[arg-type]
+        ap.n_steps,
+        ag.state(*ap.start),
+        ag.state(*ap.destination),
+        cut=state_cut(problem, ag) if zones else None,
+    )
+    t1 = time.perf_counter()
+    if not arcs.n_arcs:
+        reason = (
+            f"no path of N = {problem.n_steps} steps on the grid reaches the destination "
+            "clear of the no-fly zones"
+        )
+        return infeasible(reason, t1 - t0, t1, stats)
+    length = arc_lengths_3d(ag, arcs)
+    reward = np.asarray(ap.rewards, dtype=float).ravel()[arcs.tail]
+    limit = np.array([c.metres * (1.0 + LENGTH_RTOL) for c in budgets])
+    found = best_path(
+        arcs, reward, np.tile(length, (len(budgets), 1)), limit, np.zeros(len(budgets), bool)
+    )
+    stats = {**stats, "n_arcs": arcs.n_arcs, "n_labels": found.n_labels}
+    if found.arcs is None:
+        labels = ", ".join(c.label() for c in budgets)
+        reason = (
+            f"no path of N = {problem.n_steps} steps on the grid x levels keeps {labels} "
+            "(3D length)" + (" clear of the no-fly zones" if zones else "")
+        )
+        if found.status != "infeasible":
+            reason = f"the labels gave up before a path keeping {labels} was found"
+        return infeasible(reason, t1 - t0, t1, stats)
+    x = np.zeros(arcs.n_arcs)
+    x[found.arcs] = 1.0
+    path = arcs.path_of(x)
+    assert path is not None
+    spent = float(length[found.arcs].sum())
+    optimal = found.status == "optimal"
+    return Solution(
+        status=Status.OPTIMAL if optimal else Status.FEASIBLE,
+        waypoints=ag.nodes.reshape(-1, 3)[path],
+        raw_status="optimal" if optimal else "labels gave up",
+        build_time=t1 - t0,
+        solve_time=time.perf_counter() - t1,
+        message="" if optimal else "the labels gave up: the best path seen, no optimum",
+        stats={"dp_value": found.value, **stats, "path_length_3d_m": spent},
     )

@@ -5,7 +5,8 @@ The arc set and the programme are the MIP's own (:class:`~trajopt.formulations.a
 :class:`~trajopt.formulations.mip.ArcMIP`), built on the states and joint moves of
 :class:`~trajopt.formulations.altitude_grid.StateGraph` instead of the grid's nodes and moves;
 the 3D DP's path is its start, its Bellman values the potentials of the rewards. No-fly
-zones are the grid's cut lifted to the states (:func:`state_cut`: every level of a removed
+zones are the grid's cut lifted to the states
+(:func:`~trajopt.methods.dp_altitude.state_cut`: every level of a removed
 node, every level change of a blocked horizontal move), started from the zoned 3D DP; the
 other side constraints, hover budgets and capacity objectives are not taken with altitude
 (refused before solving).
@@ -18,9 +19,8 @@ from typing import Any
 import numpy as np
 
 from trajopt.errors import TrajoptError
-from trajopt.formulations.altitude_grid import AltitudeGrid, altitude_grid_problem
-from trajopt.formulations.arcs import ArcSet, GridCut
-from trajopt.formulations.fleet_grid import zone_mask
+from trajopt.formulations.altitude_grid import altitude_grid_problem
+from trajopt.formulations.arcs import ArcSet
 from trajopt.formulations.mip import ArcMIP, MIPSide, MIPSpec
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
@@ -58,7 +58,7 @@ def run_mip_altitude(
     spacing : float [m] or None
         The horizontal grid spacing.
     """
-    from trajopt.methods.dp_altitude import zoned_altitude_problem
+    from trajopt.methods.dp_altitude import state_cut, zoned_altitude_problem
 
     ap = altitude_grid_problem(problem, spacing=spacing)
     ag = ap.grid
@@ -117,18 +117,3 @@ def run_mip_altitude(
         message=message,
         stats=stats,
     )
-
-
-def state_cut(problem: Problem, ag: AltitudeGrid) -> GridCut:
-    """The problem's no-fly zones on the states ``l G + g`` and joint moves ``a D + d`` of
-    :attr:`~trajopt.formulations.altitude_grid.AltitudeGrid.graph`: a zone is the prism over
-    its region, so a node it removes goes at every level, and a horizontal move it blocks
-    with every level change, from every level."""
-    ok, zone_g, zone_a = zone_mask(problem, ag.grid)
-    g_n, d_n = ag.grid.n_nodes, int(ag.dl.shape[0])
-    levels = np.arange(ag.n_levels)
-    forbidden = levels[:, None] * g_n + np.flatnonzero(~ok)[None, :]
-    tails = levels[:, None, None] * g_n + zone_g[None, :, None]  # (L, B, 1)
-    moves = zone_a[None, :, None] * d_n + np.arange(d_n)[None, None, :]  # (1, B, D)
-    tails, moves = np.broadcast_arrays(tails, moves)
-    return GridCut.of(forbidden.ravel(), tails.ravel(), moves.ravel())
