@@ -191,8 +191,8 @@ def test_methods_without_altitude_refuse_it_naming_the_dp() -> None:
     assert trajopt.support_matrix()["dp"]["altitude"] == "yes; max_path_length, no_fly"
     with pytest.raises(TrajoptError, match=r"energy_budget\(.*\) with altitude"):
         trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.EnergyBudget(40000.0)])
-    with pytest.raises(TrajoptError, match=r"max_path_length\(.*\) with altitude.*: dp$"):
-        trajopt.solve(sc, "ipopt", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
+    with pytest.raises(TrajoptError, match=r"max_path_length\(.*\) with altitude.*: dp, ipopt$"):
+        trajopt.solve(sc, "mip", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
     takers = "methods that can: dp, dp-coordinate, ipopt, mip$"
     for method in ("sca", "ocp"):
         with pytest.raises(TrajoptError, match=rf"no_fly\(.*\) with altitude; {takers}"):

@@ -183,6 +183,23 @@ def test_a_no_fly_zone_holds_as_flown_never_below_the_zoned_3d_dp(zone: trajopt.
     _within_as_flown(sc, res)
 
 
+def test_a_3d_path_budget_holds_as_flown_never_below_the_budgeted_3d_dp() -> None:
+    """450 m binds only in 3D: the free 3D DP flies 424.3 m in the plane, 488.5 m in 3D."""
+    sc = _tiny()
+    T, budget = 6 * sc.delta, trajopt.MaxPathLength(450.0)
+    free = trajopt.solve(sc, "dp", "pf", T)
+    dp = trajopt.solve(sc, "dp", "pf", T, constraints=[budget])
+    res = trajopt.solve(sc, "ipopt", "pf", T, constraints=[budget])
+    assert dp.objective < free.objective  # it binds
+    assert res.ok and res.stats["start"] == "dp" and res.verdicts[0].satisfied
+    flown = float(np.sum(np.linalg.norm(np.diff(res.waypoints, axis=0), axis=1)))
+    assert flown <= 450.0 and res.verdicts[0].value == pytest.approx(
+        flown, rel=TOL["closed_form_rel"]
+    )
+    assert res.objective >= dp.objective
+    _within_as_flown(sc, res)
+
+
 def test_the_nlp_leaves_the_levels_where_the_height_pays() -> None:
     sc = _tiny(uav_link="mixture")
     T = 6 * sc.delta
@@ -225,7 +242,7 @@ def test_options_without_a_form_at_a_height_are_refused() -> None:
 def test_the_support_matrix_says_ipopt_and_sca_take_altitude() -> None:
     m = trajopt.support_matrix()
     assert m["sca"]["altitude"] == m["ocp"]["altitude"] == "yes"
-    assert m["ipopt"]["altitude"] == "yes; no_fly"
+    assert m["ipopt"]["altitude"] == "yes; max_path_length, no_fly"
 
 
 @pytest.mark.one_fast

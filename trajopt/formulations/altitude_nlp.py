@@ -284,18 +284,20 @@ def altitude_transcription(
     per_solve: bool = False,
 ) -> AltitudeTranscription:
     """The cached :class:`AltitudeTranscription` of ``sc`` (with ``altitude``), ``N``,
-    ``objective`` (a name, an objective or its smooth form) and the no-fly zones
-    ``constraints`` (``per_solve``: data fixed per solve offered to them, a polygon's
-    lines), bound to its weights.
+    ``objective`` (a name, an objective or its smooth form) and the no-fly zones and
+    path-length budgets ``constraints`` (``per_solve``: data fixed per solve offered to
+    them, a polygon's lines; not with a path budget), bound to its weights.
 
     Raises
     ------
     TrajoptError
-        For a side constraint other than a no-fly zone.
+        For another side constraint, or a path budget with ``per_solve``.
     """
     for c in constraints:
-        if c.type != "no_fly":
+        if c.type not in ("no_fly", "max_path_length"):
             raise TrajoptError(f"the altitude NLP cannot take the constraint {c.label()}")
+        if c.type == "max_path_length" and per_solve:
+            raise TrajoptError("the altitude NLP holds a path budget by its smooth form only")
     smooth = smooth_objective(objective)
     if constraints:
         tr = _build(sc, int(n_steps), smooth, tuple(constraints), bool(per_solve))
@@ -395,21 +397,44 @@ def _zone_rows(
     p: Any,
     pos: Any,
 ) -> tuple[SideRows, list[tuple[Any, Callable[..., Any]]]]:
-    """The no-fly zones' rows on the horizontal coordinates of the positions ``pos``
-    ``(3, N+1)`` [km] (:func:`~trajopt.formulations.smooth_side.side_rows`, the fixed-height
-    programme's forms: a zone is the prism over its region, so the horizontal path keeps
-    it or not at any height), and the data they pick per solve, ``(symbol, fill)``."""
+    """The side constraints' rows on the positions ``pos`` ``(3, N+1)`` [km]
+    (:func:`~trajopt.formulations.smooth_side.side_rows`, the fixed-height programme's
+    forms): a no-fly zone's on the horizontal coordinates (the prism over its region: the
+    horizontal path keeps it or not at any height), a path budget's on the 3D steps
+    (:class:`_HeightContext`); and the data they pick per solve, ``(symbol, fill)``."""
 
     def no_capacities() -> Any:
         raise TrajoptError("the altitude NLP holds no capacity floor")
 
     plane = pos[:2, :]
-    ctx = WaypointContext(
+    ctx = _HeightContext(
         pos_km=plane, steps_km=plane[:, 1:] - plane[:, :-1], step_m=sc.v_max * sc.delta,
         dt=sc.delta, n_ue=sc.n_ue, capacities=no_capacities, per_solve=per_solve,
     )  # fmt: skip
+    ctx.climbs_km = pos[2, 1:] - pos[2, :-1]
     line = np.column_stack([line_waypoints(sc, n), np.full(n + 1, sc.h_uav)])
     z = np.zeros((n, DIMS + n_aux))
     z[:, :DIMS] = line[:n] / 1000.0
     side = side_rows(ctx, constraints, x, (p,), z.ravel()[DIMS:], G_MARGIN)
     return side, list(ctx.stage_data)
+
+
+class _HeightContext(WaypointContext):
+    """A :class:`~trajopt.formulations.smooth_side.WaypointContext` on the horizontal
+    positions whose squared steps add the climbs ``climbs_km`` ``(1, N)`` [km]: the path
+    length it offers (:meth:`~trajopt.formulations.smooth_side.WaypointContext.path_length`,
+    ``sum_i sqrt(|d_i|^2 + dh_i^2 + eps^2)``) is the 3D length as flown, at least."""
+
+    climbs_km: Any = None
+
+    def at(self, subnodes: int) -> _HeightContext:
+        other = _HeightContext(
+            pos_km=self.pos_km, steps_km=self.steps_km, step_m=self.step_m, dt=self.dt,
+            n_ue=self.n_ue, capacities=self._capacities, subnodes=subnodes,
+            per_solve=self.per_solve,
+        )  # fmt: skip
+        other._memo, other.climbs_km = self._memo, self.climbs_km
+        return other
+
+    def _sq_steps_m2(self) -> Any:
+        return 1e6 * (ca.sum1(self.steps_km**2) + self.climbs_km**2)

@@ -289,7 +289,7 @@ METHODS: dict[str, Method] = {
         fleet_objectives=_FLEET_NLP_OBJECTIVES,
         altitude=True,
         fleet_altitude=True,
-        altitude_constraints=frozenset({"no_fly"}),
+        altitude_constraints=frozenset({"no_fly", "max_path_length"}),
         altitude_smooth=True,
     ),
     "ocp": Method(

@@ -447,6 +447,10 @@ def _per_solve(problem: Problem, opts: _Options, start: Start) -> bool:
     beyond the budget, admitted no point)."""
     if opts.transcription != "direct" or start.waypoints is None:
         return False
+    if problem.scenario.altitude is not None and any(
+        isinstance(c, MaxPathLength) for c in problem.constraints
+    ):  # the majoriser's lengths are the plane's: the 3D budget keeps its smooth form
+        return False
     zones = [c for c in problem.constraints if isinstance(c, NoFly) and not c.is_disc]
     kept = zones + [c for c in problem.constraints if isinstance(c, EnergyBudget)]
     if not zones and not any(
