@@ -411,7 +411,7 @@ def _zone_rows(
         pos_km=plane, steps_km=plane[:, 1:] - plane[:, :-1], step_m=sc.v_max * sc.delta,
         dt=sc.delta, n_ue=sc.n_ue, capacities=no_capacities, per_solve=per_solve,
     )  # fmt: skip
-    ctx.climbs_km = pos[2, 1:] - pos[2, :-1]
+    ctx.memo_climbs(pos[2, 1:] - pos[2, :-1])
     line = np.column_stack([line_waypoints(sc, n), np.full(n + 1, sc.h_uav)])
     z = np.zeros((n, DIMS + n_aux))
     z[:, :DIMS] = line[:n] / 1000.0
@@ -421,20 +421,13 @@ def _zone_rows(
 
 class _HeightContext(WaypointContext):
     """A :class:`~trajopt.formulations.smooth_side.WaypointContext` on the horizontal
-    positions whose squared steps add the climbs ``climbs_km`` ``(1, N)`` [km]: the path
-    length it offers (:meth:`~trajopt.formulations.smooth_side.WaypointContext.path_length`,
+    positions whose squared steps add the climbs (:meth:`memo_climbs`, ``(1, N)`` [km],
+    shared by its copies): the path length it offers
+    (:meth:`~trajopt.formulations.smooth_side.WaypointContext.path_length`,
     ``sum_i sqrt(|d_i|^2 + dh_i^2 + eps^2)``) is the 3D length as flown, at least."""
 
-    climbs_km: Any = None
-
-    def at(self, subnodes: int) -> _HeightContext:
-        other = _HeightContext(
-            pos_km=self.pos_km, steps_km=self.steps_km, step_m=self.step_m, dt=self.dt,
-            n_ue=self.n_ue, capacities=self._capacities, subnodes=subnodes,
-            per_solve=self.per_solve,
-        )  # fmt: skip
-        other._memo, other.climbs_km = self._memo, self.climbs_km
-        return other
+    def memo_climbs(self, climbs_km: Any) -> None:
+        self._memo["climbs_km"] = climbs_km
 
     def _sq_steps_m2(self) -> Any:
-        return 1e6 * (ca.sum1(self.steps_km**2) + self.climbs_km**2)
+        return 1e6 * (ca.sum1(self.steps_km**2) + self._memo["climbs_km"] ** 2)

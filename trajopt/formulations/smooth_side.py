@@ -178,8 +178,9 @@ class WaypointContext:
         return int(self.steps_km.shape[1])
 
     def at(self, subnodes: int) -> WaypointContext:
-        """This context with ``subnodes`` points per segment (the memo shared)."""
-        other = WaypointContext(
+        """This context (of its own class) with ``subnodes`` points per segment (the memo
+        shared)."""
+        other = type(self)(
             pos_km=self.pos_km, steps_km=self.steps_km, step_m=self.step_m, dt=self.dt,
             n_ue=self.n_ue, capacities=self._capacities, subnodes=subnodes,
             per_solve=self.per_solve,
