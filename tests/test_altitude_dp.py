@@ -188,11 +188,14 @@ def test_methods_without_altitude_refuse_it_naming_the_dp() -> None:
             continue
         with pytest.raises(TrajoptError, match=r"cannot honour the height as a decision.*: dp"):
             trajopt.solve(sc, method, "pf", 240.0)
-    assert trajopt.support_matrix()["dp"]["altitude"] == "yes; max_path_length, no_fly"
+    for method in ("dp", "ipopt", "mip"):
+        assert trajopt.support_matrix()[method]["altitude"] == "yes; max_path_length, no_fly"
     with pytest.raises(TrajoptError, match=r"energy_budget\(.*\) with altitude"):
         trajopt.solve(sc, "dp", "pf", 240.0, constraints=[trajopt.EnergyBudget(40000.0)])
-    with pytest.raises(TrajoptError, match=r"max_path_length\(.*\) with altitude.*: dp, ipopt$"):
-        trajopt.solve(sc, "mip", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
+    with pytest.raises(
+        TrajoptError, match=r"max_path_length\(.*\) with altitude.*: dp, ipopt, mip$"
+    ):
+        trajopt.solve(sc, "sca", "pf", 240.0, constraints=[trajopt.MaxPathLength(3000.0)])
     takers = "methods that can: dp, dp-coordinate, ipopt, mip$"
     for method in ("sca", "ocp"):
         with pytest.raises(TrajoptError, match=rf"no_fly\(.*\) with altitude; {takers}"):
@@ -241,9 +244,10 @@ def test_a_3d_path_budget_below_every_path_is_infeasible() -> None:
     sc = tiny_grid_scenario(0, n_nodes=3, altitude={"min": 80, "max": 160, "vz_max": 2.5,
                                                     "spacing": 20}, h_uav=120.0)  # fmt: skip
     zone = TINY_ZONES["two diagonals, no node"]  # the shortest path is now 100 + 141.4 + 100
-    res = trajopt.solve(sc, "dp", "pf", 3 * sc.delta,
-                        constraints=[trajopt.MaxPathLength(300.0), zone])  # fmt: skip
-    assert res.status is Status.INFEASIBLE and "keeps max_path_length" in res.message
+    for method, why in (("dp", "keeps max_path_length"), ("mip", "keeps the path budgets")):
+        res = trajopt.solve(sc, method, "pf", 3 * sc.delta,
+                            constraints=[trajopt.MaxPathLength(300.0), zone])  # fmt: skip
+        assert res.status is Status.INFEASIBLE and why in res.message
 
 
 def test_a_no_fly_zone_with_altitude_holds_as_flown_on_the_reference_network() -> None:

@@ -45,6 +45,21 @@ def test_mip_with_a_no_fly_zone_equals_the_dp_on_a_tiny_3d_grid(zone: trajopt.No
     assert mip.objective < free.objective  # the zone binds
 
 
+@pytest.mark.parametrize(
+    ("zone", "budget"), [(None, 290.0), (TINY_ZONES["two diagonals, no node"], 345.0)]
+)
+def test_mip_with_a_3d_path_budget_equals_the_dp(zone: trajopt.NoFly | None, budget: float) -> None:
+    sc = tiny_grid_scenario(0, n_nodes=3, altitude=TINY_ALT, h_uav=120.0)
+    cons = (trajopt.MaxPathLength(budget), *([zone] if zone else []))
+    prob = Problem(sc, 3 * sc.delta, "pf", constraints=cons)
+    dp = trajopt.solve(prob, "dp")  # equal to brute force (test_altitude_dp)
+    mip = trajopt.solve(prob, "mip")
+    free = trajopt.solve(Problem(sc, 3 * sc.delta, "pf", constraints=cons[1:]), "mip")
+    assert mip.ok and all(v.satisfied for v in mip.verdicts)
+    assert mip.objective == pytest.approx(dp.objective, rel=TOL["mip_dp_rel"])
+    assert mip.objective < free.objective  # the budget binds
+
+
 def test_mip_with_a_no_fly_zone_across_every_path_is_infeasible_with_altitude() -> None:
     sc = tiny_grid_scenario(0, n_nodes=3, altitude=TINY_ALT, h_uav=120.0)
     wall = trajopt.NoFly(polygon=[(-50.0, 40.0), (250.0, 40.0), (250.0, 60.0), (-50.0, 60.0)])

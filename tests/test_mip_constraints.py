@@ -322,7 +322,8 @@ def test_the_declarations_and_the_refusals() -> None:
     sc = _scenario(0)
     assert support_matrix()["mip"] == {
         "no_fly": "yes", "min_rate": "yes", "max_path_length": "yes", "energy_budget": "yes",
-        "objectives": "any additive, maxmin", "energy_penalty": "yes", "altitude": "yes; no_fly",
+        "objectives": "any additive, maxmin", "energy_penalty": "yes",
+        "altitude": "yes; max_path_length, no_fly",
         "fleets": "-", "uavs": "1",
     }  # fmt: skip
     takers = [m for m in METHODS if METHODS[m].refusal(trajopt.Problem(sc, T, "maxmin")) is None]

@@ -325,7 +325,7 @@ METHODS: dict[str, Method] = {
         pose="trajopt.methods.mip:pose_aliases",
         on_grid=True,
         altitude=True,
-        altitude_constraints=frozenset({"no_fly"}),
+        altitude_constraints=frozenset({"no_fly", "max_path_length"}),
     ),
     "sca": Method(
         "sca",

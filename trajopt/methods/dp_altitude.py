@@ -7,7 +7,7 @@ arc spending its 3D length (the arc length as flown of a straight 3D segment).""
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,7 +25,17 @@ from trajopt.result import Solution
 from trajopt.solvers.dp_altitude import AltitudeSolution, bellman_altitude
 from trajopt.status import Status
 
-__all__ = ["run_dp_altitude", "state_cut", "zoned_altitude_problem"]
+if TYPE_CHECKING:
+    from trajopt.solvers.dp_labels import LabelPath
+
+__all__ = [
+    "budgeted_path",
+    "joint_lengths",
+    "label_states",
+    "run_dp_altitude",
+    "state_cut",
+    "zoned_altitude_problem",
+]
 
 
 def run_dp_altitude(problem: Problem, *, spacing: float | None = None) -> Solution:
@@ -121,22 +131,22 @@ def state_cut(problem: Problem, ag: AltitudeGrid) -> GridCut:
     return GridCut.of(forbidden.ravel(), tails.ravel(), moves.ravel())
 
 
-def arc_lengths_3d(ag: AltitudeGrid, arcs: ArcSet) -> NDArray[np.float64]:
-    """``(E,)`` [m]: the 3D length of every arc, ``sqrt(|horizontal move|^2 + (dl s_z)^2)``."""
+def joint_lengths(ag: AltitudeGrid) -> NDArray[np.float64]:
+    """``(A D,)`` [m]: the 3D length of every joint move of
+    :attr:`~trajopt.formulations.altitude_grid.AltitudeGrid.graph`,
+    ``sqrt(|horizontal move|^2 + (dl s_z)^2)``."""
     d_n = int(ag.dl.shape[0])
-    moves = ag.graph.actions[arcs.action]
+    moves = ag.graph.actions
     s_z = float(ag.levels[1] - ag.levels[0]) if ag.n_levels > 1 else 0.0
-    dz = ag.dl[arcs.action % d_n] * s_z
+    dz = np.tile(ag.dl, moves.shape[0] // d_n) * s_z  # horizontal move outer
     return np.hypot(np.hypot(moves[:, 0], moves[:, 1]) * ag.grid.spacing, dz)
 
 
-def _run_budgets(
-    problem: Problem, ap: AltitudeGridProblem, t0: float, stats: dict[str, Any]
-) -> Solution:
-    """The best path of the arcs of the grid x levels (no-fly zones cut, :func:`state_cut`)
-    under every path-length budget, each arc spending its 3D length: exact label setting
-    (:func:`~trajopt.solvers.dp_labels.best_path`); :attr:`Status.INFEASIBLE` with its cause
-    when no path keeps them, :attr:`Status.FEASIBLE` (no optimum) when the labels give up."""
+def budgeted_path(problem: Problem, ap: AltitudeGridProblem) -> tuple[ArcSet, LabelPath | None]:
+    """The arcs of the grid x levels (no-fly zones cut, :func:`state_cut`) and the best path
+    among them under every path-length budget of ``problem``, each arc spending its 3D
+    length (:func:`joint_lengths`): exact label setting
+    (:func:`~trajopt.solvers.dp_labels.best_path`); None when the zones leave no arc."""
     from trajopt.problem.constraints.path_length import LENGTH_RTOL
     from trajopt.solvers.dp_labels import best_path
 
@@ -150,19 +160,32 @@ def _run_budgets(
         ag.state(*ap.destination),
         cut=state_cut(problem, ag) if zones else None,
     )
-    t1 = time.perf_counter()
     if not arcs.n_arcs:
+        return arcs, None
+    length = joint_lengths(ag)[arcs.action]
+    reward = np.asarray(ap.rewards, dtype=float).ravel()[arcs.tail]
+    limit = np.array([c.metres * (1.0 + LENGTH_RTOL) for c in budgets])
+    cost = np.tile(length, (len(budgets), 1))
+    return arcs, best_path(arcs, reward, cost, limit, np.zeros(len(budgets), dtype=bool))
+
+
+def _run_budgets(
+    problem: Problem, ap: AltitudeGridProblem, t0: float, stats: dict[str, Any]
+) -> Solution:
+    """:func:`budgeted_path` as a solution: :attr:`Status.INFEASIBLE` with its cause when no
+    path keeps the zones and budgets, :attr:`Status.FEASIBLE` (no optimum) when the labels
+    give up with a path."""
+    ag = ap.grid
+    zones = any(c.type == "no_fly" for c in problem.constraints)
+    budgets = [c for c in problem.constraints if c.type == "max_path_length"]
+    arcs, found = budgeted_path(problem, ap)
+    t1 = time.perf_counter()
+    if found is None:
         reason = (
             f"no path of N = {problem.n_steps} steps on the grid reaches the destination "
             "clear of the no-fly zones"
         )
         return infeasible(reason, t1 - t0, t1, stats)
-    length = arc_lengths_3d(ag, arcs)
-    reward = np.asarray(ap.rewards, dtype=float).ravel()[arcs.tail]
-    limit = np.array([c.metres * (1.0 + LENGTH_RTOL) for c in budgets])
-    found = best_path(
-        arcs, reward, np.tile(length, (len(budgets), 1)), limit, np.zeros(len(budgets), bool)
-    )
     stats = {**stats, "n_arcs": arcs.n_arcs, "n_labels": found.n_labels}
     if found.arcs is None:
         labels = ", ".join(c.label() for c in budgets)
@@ -173,11 +196,8 @@ def _run_budgets(
         if found.status != "infeasible":
             reason = f"the labels gave up before a path keeping {labels} was found"
         return infeasible(reason, t1 - t0, t1, stats)
-    x = np.zeros(arcs.n_arcs)
-    x[found.arcs] = 1.0
-    path = arcs.path_of(x)
-    assert path is not None
-    spent = float(length[found.arcs].sum())
+    path = label_states(arcs, found)
+    spent = float(joint_lengths(ag)[arcs.action[found.arcs]].sum())
     optimal = found.status == "optimal"
     return Solution(
         status=Status.OPTIMAL if optimal else Status.FEASIBLE,
@@ -188,3 +208,12 @@ def _run_budgets(
         message="" if optimal else "the labels gave up: the best path seen, no optimum",
         stats={"dp_value": found.value, **stats, "path_length_3d_m": spent},
     )
+
+
+def label_states(arcs: ArcSet, found: LabelPath) -> NDArray[np.intp]:
+    """The states ``(N+1,)`` of a label path's arcs."""
+    x = np.zeros(arcs.n_arcs)
+    x[found.arcs] = 1.0
+    path = arcs.path_of(x)
+    assert path is not None
+    return path

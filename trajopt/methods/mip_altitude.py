@@ -21,7 +21,7 @@ import numpy as np
 from trajopt.errors import TrajoptError
 from trajopt.formulations.altitude_grid import altitude_grid_problem
 from trajopt.formulations.arcs import ArcSet
-from trajopt.formulations.mip import ArcMIP, MIPSide, MIPSpec
+from trajopt.formulations.mip import ArcMIP, MIPSide, MIPSpec, Resource
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp_altitude import bellman_altitude
@@ -58,32 +58,50 @@ def run_mip_altitude(
     spacing : float [m] or None
         The horizontal grid spacing.
     """
-    from trajopt.methods.dp_altitude import state_cut, zoned_altitude_problem
+    from trajopt.methods.dp_altitude import (
+        budgeted_path,
+        joint_lengths,
+        label_states,
+        state_cut,
+        zoned_altitude_problem,
+    )
 
     ap = altitude_grid_problem(problem, spacing=spacing)
     ag = ap.grid
     graph = ag.graph
     start, dest = ag.state(*ap.start), ag.state(*ap.destination)
+    budgets = [c for c in problem.constraints if c.type == "max_path_length"]
     cut = state_cut(problem, ag) if problem.constraints else None
-    arcs = ArcSet.build(graph, ap.n_steps, start, dest, cut=cut)  # type: ignore[arg-type]
-    if not arcs.n_arcs:
+    found = None
+    if budgets:  # the budgeted DP's path is the start; its arcs the MIP's
+        arcs, found = budgeted_path(problem, ap)
+    else:
+        arcs = ArcSet.build(graph, ap.n_steps, start, dest, cut=cut)  # type: ignore[arg-type]
+    if not arcs.n_arcs or (found is not None and found.arcs is None):
+        what = "keeps the path budgets (3D length) and " if budgets else ""
         reason = (
-            f"no path of N = {ap.n_steps} steps on the grid reaches the destination clear "
-            "of the no-fly zones"
+            f"no path of N = {ap.n_steps} steps on the grid reaches the destination that "
+            f"{what}keeps clear of the no-fly zones"
         )
         clock.built()
         return clock.solution(status=Status.INFEASIBLE, raw_status="no_path",
                               message=f"infeasible: {reason}",
                               stats={"infeasible_because": [reason]})  # fmt: skip
-    side = MIPSide()
+    lengths = joint_lengths(ag)
+    side = MIPSide(
+        resources=tuple(Resource(c.label(), "path length", lengths, c.metres, "m") for c in budgets)
+    )
     form = ArcMIP(arcs, MIPSpec.of(side, problem.scenario.n_ue))
-    if cut is None:
-        dp = bellman_altitude(ap)
+    if found is not None:
+        dp_path, dp_value = label_states(arcs, found), found.value
     else:
-        from trajopt.solvers.dp_altitude_masked import bellman_altitude_masked
+        if cut is None:
+            dp = bellman_altitude(ap)
+        else:
+            from trajopt.solvers.dp_altitude_masked import bellman_altitude_masked
 
-        dp = bellman_altitude_masked(zoned_altitude_problem(problem, ap))
-    dp_path = dp.path[:, 0] * ag.grid.n_nodes + dp.path[:, 1]
+            dp = bellman_altitude_masked(zoned_altitude_problem(problem, ap))
+        dp_path, dp_value = dp.path[:, 0] * ag.grid.n_nodes + dp.path[:, 1], dp.value
     rewards = np.asarray(ap.rewards, dtype=float).ravel()
     no_rates = np.zeros((graph.n_nodes, 0))  # the free problem reads no rate row
     stats: dict[str, Any] = {
@@ -94,7 +112,7 @@ def run_mip_altitude(
         "grid_spacing_m": ag.grid.spacing,
         "n_arcs": arcs.n_arcs,
         "n_arcs_unpruned": arcs.n_full,
-        "dp_value": dp.value,
+        "dp_value": dp_value,
     }
     form.set_data(rewards, no_rates, side, potentials=opts.use_dp)
     mip_start = form.start_values(dp_path, no_rates) if opts.use_dp else None
