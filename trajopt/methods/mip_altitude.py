@@ -17,9 +17,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError
-from trajopt.formulations.altitude_grid import altitude_grid_problem
+from trajopt.formulations.altitude_grid import AltitudeGridProblem, altitude_grid_problem
 from trajopt.formulations.arcs import ArcSet
 from trajopt.formulations.mip import ArcMIP, MIPSide, MIPSpec, Resource
 from trajopt.problem.problem import Problem
@@ -58,50 +59,24 @@ def run_mip_altitude(
     spacing : float [m] or None
         The horizontal grid spacing.
     """
-    from trajopt.methods.dp_altitude import (
-        budgeted_path,
-        joint_lengths,
-        label_states,
-        state_cut,
-        zoned_altitude_problem,
-    )
+    from trajopt.methods.dp_altitude import joint_lengths
 
     ap = altitude_grid_problem(problem, spacing=spacing)
     ag = ap.grid
     graph = ag.graph
-    start, dest = ag.state(*ap.start), ag.state(*ap.destination)
     budgets = [c for c in problem.constraints if c.type == "max_path_length"]
-    cut = state_cut(problem, ag) if problem.constraints else None
-    found = None
-    if budgets:  # the budgeted DP's path is the start; its arcs the MIP's
-        arcs, found = budgeted_path(problem, ap)
-    else:
-        arcs = ArcSet.build(graph, ap.n_steps, start, dest, cut=cut)  # type: ignore[arg-type]
-    if not arcs.n_arcs or (found is not None and found.arcs is None):
-        what = "keeps the path budgets (3D length) and " if budgets else ""
-        reason = (
-            f"no path of N = {ap.n_steps} steps on the grid reaches the destination that "
-            f"{what}keeps clear of the no-fly zones"
-        )
+    started = _arcs_and_start(problem, ap)
+    if isinstance(started, str):
         clock.built()
         return clock.solution(status=Status.INFEASIBLE, raw_status="no_path",
-                              message=f"infeasible: {reason}",
-                              stats={"infeasible_because": [reason]})  # fmt: skip
+                              message=f"infeasible: {started}",
+                              stats={"infeasible_because": [started]})  # fmt: skip
+    arcs, dp_path, dp_value = started
     lengths = joint_lengths(ag)
     side = MIPSide(
         resources=tuple(Resource(c.label(), "path length", lengths, c.metres, "m") for c in budgets)
     )
     form = ArcMIP(arcs, MIPSpec.of(side, problem.scenario.n_ue))
-    if found is not None:
-        dp_path, dp_value = label_states(arcs, found), found.value
-    else:
-        if cut is None:
-            dp = bellman_altitude(ap)
-        else:
-            from trajopt.solvers.dp_altitude_masked import bellman_altitude_masked
-
-            dp = bellman_altitude_masked(zoned_altitude_problem(problem, ap))
-        dp_path, dp_value = dp.path[:, 0] * ag.grid.n_nodes + dp.path[:, 1], dp.value
     rewards = np.asarray(ap.rewards, dtype=float).ravel()
     no_rates = np.zeros((graph.n_nodes, 0))  # the free problem reads no rate row
     stats: dict[str, Any] = {
@@ -135,3 +110,43 @@ def run_mip_altitude(
         message=message,
         stats=stats,
     )
+
+
+def _arcs_and_start(
+    problem: Problem, ap: AltitudeGridProblem
+) -> tuple[ArcSet, NDArray[np.intp], float] | str:
+    """The arcs of the grid x levels (the zones cut) and the 3D DP's path (its states) and
+    value, the MIP's start: the budgeted DP's with path budgets, the zoned DP's with zones,
+    else the free DP's; or why no path exists."""
+    from trajopt.methods.dp_altitude import (
+        budgeted_path,
+        label_states,
+        state_cut,
+        zoned_altitude_problem,
+    )
+
+    ag = ap.grid
+    budgets = any(c.type == "max_path_length" for c in problem.constraints)
+    if budgets:  # the budgeted DP's path is the start; its arcs the MIP's
+        arcs, found = budgeted_path(problem, ap)
+        if found is None or found.arcs is None:
+            return (
+                f"no path of N = {ap.n_steps} steps on the grid reaches the destination that "
+                "keeps the path budgets (3D length) and keeps clear of the no-fly zones"
+            )
+        return arcs, label_states(arcs, found), found.value
+    cut = state_cut(problem, ag) if problem.constraints else None
+    start, dest = ag.state(*ap.start), ag.state(*ap.destination)
+    arcs = ArcSet.build(ag.graph, ap.n_steps, start, dest, cut=cut)  # type: ignore[arg-type]
+    if not arcs.n_arcs:
+        return (
+            f"no path of N = {ap.n_steps} steps on the grid reaches the destination that keeps "
+            "clear of the no-fly zones"
+        )
+    if cut is None:
+        dp = bellman_altitude(ap)
+    else:
+        from trajopt.solvers.dp_altitude_masked import bellman_altitude_masked
+
+        dp = bellman_altitude_masked(zoned_altitude_problem(problem, ap))
+    return arcs, dp.path[:, 0] * ag.grid.n_nodes + dp.path[:, 1], dp.value
