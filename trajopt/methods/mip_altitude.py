@@ -4,9 +4,12 @@
 The arc set and the programme are the MIP's own (:class:`~trajopt.formulations.arcs.ArcSet`,
 :class:`~trajopt.formulations.mip.ArcMIP`), built on the states and joint moves of
 :class:`~trajopt.formulations.altitude_grid.StateGraph` instead of the grid's nodes and moves;
-the 3D DP's path is its start, its Bellman values the potentials of the rewards. Side
-constraints, hover budgets and capacity objectives are not taken with altitude (refused
-before solving).
+the 3D DP's path is its start, its Bellman values the potentials of the rewards. No-fly
+zones are the grid's cut lifted to the states
+(:func:`~trajopt.methods.dp_altitude.state_cut`: every level of a removed
+node, every level change of a blocked horizontal move), started from the zoned 3D DP; the
+other side constraints, hover budgets and capacity objectives are not taken with altitude
+(refused before solving).
 """
 
 from __future__ import annotations
@@ -14,11 +17,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from trajopt.errors import TrajoptError
-from trajopt.formulations.altitude_grid import altitude_grid_problem
+from trajopt.formulations.altitude_grid import AltitudeGridProblem, altitude_grid_problem
 from trajopt.formulations.arcs import ArcSet
-from trajopt.formulations.mip import ArcMIP, MIPSide, MIPSpec
+from trajopt.formulations.mip import ArcMIP, MIPSide, MIPSpec, Resource
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.dp_altitude import bellman_altitude
@@ -38,7 +42,7 @@ def refuse_options(options: dict[str, Any]) -> None:
     if given:
         raise TrajoptError(
             f"mip: {', '.join(given)} cannot be held with the height as a decision "
-            "(altitude); the MIP over the levels takes the free problem only"
+            "(altitude); the MIP over the levels takes no side constraint but NoFly"
         )
 
 
@@ -55,15 +59,24 @@ def run_mip_altitude(
     spacing : float [m] or None
         The horizontal grid spacing.
     """
+    from trajopt.methods.dp_altitude import joint_lengths
+
     ap = altitude_grid_problem(problem, spacing=spacing)
     ag = ap.grid
     graph = ag.graph
-    start, dest = ag.state(*ap.start), ag.state(*ap.destination)
-    arcs = ArcSet.build(graph, ap.n_steps, start, dest)  # type: ignore[arg-type]
-    side = MIPSide()
+    budgets = [c for c in problem.constraints if c.type == "max_path_length"]
+    started = _arcs_and_start(problem, ap)
+    if isinstance(started, str):
+        clock.built()
+        return clock.solution(status=Status.INFEASIBLE, raw_status="no_path",
+                              message=f"infeasible: {started}",
+                              stats={"infeasible_because": [started]})  # fmt: skip
+    arcs, dp_path, dp_value = started
+    lengths = joint_lengths(ag)
+    side = MIPSide(
+        resources=tuple(Resource(c.label(), "path length", lengths, c.metres, "m") for c in budgets)
+    )
     form = ArcMIP(arcs, MIPSpec.of(side, problem.scenario.n_ue))
-    dp = bellman_altitude(ap)
-    dp_path = dp.path[:, 0] * ag.grid.n_nodes + dp.path[:, 1]
     rewards = np.asarray(ap.rewards, dtype=float).ravel()
     no_rates = np.zeros((graph.n_nodes, 0))  # the free problem reads no rate row
     stats: dict[str, Any] = {
@@ -74,7 +87,7 @@ def run_mip_altitude(
         "grid_spacing_m": ag.grid.spacing,
         "n_arcs": arcs.n_arcs,
         "n_arcs_unpruned": arcs.n_full,
-        "dp_value": dp.value,
+        "dp_value": dp_value,
     }
     form.set_data(rewards, no_rates, side, potentials=opts.use_dp)
     mip_start = form.start_values(dp_path, no_rates) if opts.use_dp else None
@@ -97,3 +110,43 @@ def run_mip_altitude(
         message=message,
         stats=stats,
     )
+
+
+def _arcs_and_start(
+    problem: Problem, ap: AltitudeGridProblem
+) -> tuple[ArcSet, NDArray[np.intp], float] | str:
+    """The arcs of the grid x levels (the zones cut) and the 3D DP's path (its states) and
+    value, the MIP's start: the budgeted DP's with path budgets, the zoned DP's with zones,
+    else the free DP's; or why no path exists."""
+    from trajopt.methods.dp_altitude import (
+        budgeted_path,
+        label_states,
+        state_cut,
+        zoned_altitude_problem,
+    )
+
+    ag = ap.grid
+    budgets = any(c.type == "max_path_length" for c in problem.constraints)
+    if budgets:  # the budgeted DP's path is the start; its arcs the MIP's
+        arcs, found = budgeted_path(problem, ap)
+        if found is None or found.arcs is None:
+            return (
+                f"no path of N = {ap.n_steps} steps on the grid reaches the destination that "
+                "keeps the path budgets (3D length) and keeps clear of the no-fly zones"
+            )
+        return arcs, label_states(arcs, found), found.value
+    cut = state_cut(problem, ag) if problem.constraints else None
+    start, dest = ag.state(*ap.start), ag.state(*ap.destination)
+    arcs = ArcSet.build(ag.graph, ap.n_steps, start, dest, cut=cut)  # type: ignore[arg-type]
+    if not arcs.n_arcs:
+        return (
+            f"no path of N = {ap.n_steps} steps on the grid reaches the destination that keeps "
+            "clear of the no-fly zones"
+        )
+    if cut is None:
+        dp = bellman_altitude(ap)
+    else:
+        from trajopt.solvers.dp_altitude_masked import bellman_altitude_masked
+
+        dp = bellman_altitude_masked(zoned_altitude_problem(problem, ap))
+    return arcs, dp.path[:, 0] * ag.grid.n_nodes + dp.path[:, 1], dp.value

@@ -447,6 +447,10 @@ def _per_solve(problem: Problem, opts: _Options, start: Start) -> bool:
     beyond the budget, admitted no point)."""
     if opts.transcription != "direct" or start.waypoints is None:
         return False
+    if problem.scenario.altitude is not None and any(
+        isinstance(c, MaxPathLength) for c in problem.constraints
+    ):  # the majoriser's lengths are the plane's: the 3D budget keeps its smooth form
+        return False
     zones = [c for c in problem.constraints if isinstance(c, NoFly) and not c.is_disc]
     kept = zones + [c for c in problem.constraints if isinstance(c, EnergyBudget)]
     if not zones and not any(
@@ -482,7 +486,10 @@ def _transcription(problem: Problem, opts: _Options, per_solve: bool = False) ->
                 ("transcription", opts.transcription, ("direct",)),
             ],
         )
-        return altitude_transcription(problem.step_scenario, problem.n_steps, opts.smooth)
+        return altitude_transcription(
+            problem.step_scenario, problem.n_steps, opts.smooth,
+            constraints=problem.constraints, per_solve=per_solve,
+        )  # fmt: skip
     tr = opts.build(
         problem.step_scenario, problem.n_steps, opts.smooth, opts.kinematic,
         constraints=problem.constraints, **({"per_solve": True} if per_solve else {}),
