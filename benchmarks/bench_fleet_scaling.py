@@ -17,7 +17,7 @@ comparison rows:
   joint DP for two UAVs, the heuristic beyond; the one-UAV NLP for one);
 * ``sca``: the fleet's successive convexification from the same start;
 * ``ocp``: the fleet's joint OCP (every UAV its double integrator, trapezoidal, h = 2 s)
-  from the same start, for U = 1..3 (about 0.06 s of CPU per IPOPT iteration at U = 2,
+  from the same start, for U = 1..3 (about 0.08 s of CPU per IPOPT iteration at U = 2,
   its fleet Hessian evaluated in CasADi's virtual machine; five UAVs took 529 s of CPU even
   at h = 4 s, docs/ocp.md).
 
