@@ -103,6 +103,10 @@ TOL: dict[str, float] = {
     # library's, a few ulps each, then sums of ~100 terms with cancellation (measured
     # <= 1.2e-14 of the largest entry on the paper network); 1e-12 is ~100x above that.
     "numpy_stage_rel": 1e-12,
+    # The near-UE window's stage against the full NumPy stage, beyond the derived bound:
+    # the rounding of either side's sums over ~3,000 UEs (both within ~1e-14 of their
+    # largest entry, as numpy_stage_rel measures); 1e-12 of the largest entry is ~100x above.
+    "window_rounding_rel": 1e-12,
     # Finite differences of positions every 0.01 s against the limits as flown: speeds and
     # |r''| are averages of the flown ones (never above their maxima), and on a smooth piece
     # the chords' length and heading differences miss the tangential acceleration and turn

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -174,32 +174,27 @@ def _cell_terms_symbolic(
     return value, (hxx, hxy, hyy), dpsi_diff
 
 
-def pf_structured(
-    sc: Scenario, r_km: Any, beta: Any, net: Net | None = None, ops: Ops = CASADI_OPS
-) -> tuple[Any, Any, Any]:
-    r"""``(pf~, gradient, Hessian)`` at one position, from the structure of pf~.
+class UETerms(NamedTuple):
+    """The per-(position, UE) pieces of pf~ that depend on ``r`` through ``l = ln d^2``
+    (:func:`ue_terms`): the soft association ``w`` and its first two derivatives in
+    ``l``, the UE's term ``phi`` and its derivatives, ``J = grad l`` [1/km] and
+    ``2e6 / d^2``."""
 
-    pf~ depends on ``r`` only through ``l_k = ln d_k^2`` and is
-    ``sum_k phi_k(l_k) - sum_j Psi(n_j)`` with ``Psi(n) = n log10 n`` and the cell sizes
-    ``n_j`` sums of univariate ``w_k(l_k)``. Hence, with ``J_k = grad l_k = 2e6 (r - u_k) / d_k^2``
-    (km units) and ``grad^2 l_k = (2e6 / d_k^2) I - J_k J_k^T``,
+    w: Any
+    d_w: Any
+    dd_w: Any
+    phi: Any
+    d_phi: Any
+    dd_phi: Any
+    jx: Any
+    jy: Any
+    inv_d2: Any
 
-    .. math::
-        \nabla C = \sum_k \Phi_k J_k, \qquad
-        \nabla^2 C = \sum_k \Big[\frac{2\cdot 10^6\,\Phi_k}{d_k^2} I
-            + (D_k - \Phi_k) J_k J_k^T\Big] - \sum_j \Psi''(n_j) G_j G_j^T,
 
-    ``Phi_k = dC/dl_k``, ``D_k`` the diagonal of ``d^2 C / dl^2`` and ``G_j = sum_k
-    (dn_j/dl_k) J_k``: a diagonal plus one rank-one term per cell, with the univariate
-    derivatives written out, instead of CasADi's forward-over-reverse sweep (less than
-    half the instructions). ``tests/test_nlp.py`` checks it against CasADi's AD of the
-    value and against finite differences. ``net``: the network (default ``sc``'s own);
-    ``ops``: :data:`CASADI_OPS` (SX, one position) or :data:`NUMPY_OPS` (``r_km`` ``(2, n)``
-    and a :func:`numpy_net`: ``n`` positions at once, :func:`pf_numpy_stage`).
-    """
-    if net is None:
-        net = constant_net(sc)
-    _, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
+def ue_terms(net: Any, r_km: Any, beta: Any, c1: float, ops: Ops = CASADI_OPS) -> UETerms:
+    """The univariate pieces of pf~ of every (position, UE) pair, elementwise: ``net``'s
+    columns broadcast against ``r_km`` (:func:`pf_structured`'s ``(K, 1)`` against
+    ``(2, n)``, or flat pairs against ``(2, P)``); ``c1`` the link's slope [dB per ln d^2]."""
     # The position: l_k = ln d_k^2.
     r2 = 1e6 * (r_km[0] ** 2 + r_km[1] ** 2)
     d2 = r2 + (net["const"] - net["cx"] * r_km[0] - net["cy"] * r_km[1])
@@ -240,6 +235,38 @@ def pf_structured(
     inv_d2 = 2e6 / d2
     jx = inv_d2 * (r_km[0] - net["ue_km_x"])
     jy = inv_d2 * (r_km[1] - net["ue_km_y"])
+    return UETerms(w, d_w, dd_w, phi, d_phi, dd_phi, jx, jy, inv_d2)
+
+
+def pf_structured(
+    sc: Scenario, r_km: Any, beta: Any, net: Net | None = None, ops: Ops = CASADI_OPS
+) -> tuple[Any, Any, Any]:
+    r"""``(pf~, gradient, Hessian)`` at one position, from the structure of pf~.
+
+    pf~ depends on ``r`` only through ``l_k = ln d_k^2`` and is
+    ``sum_k phi_k(l_k) - sum_j Psi(n_j)`` with ``Psi(n) = n log10 n`` and the cell sizes
+    ``n_j`` sums of univariate ``w_k(l_k)``. Hence, with ``J_k = grad l_k = 2e6 (r - u_k) / d_k^2``
+    (km units) and ``grad^2 l_k = (2e6 / d_k^2) I - J_k J_k^T``,
+
+    .. math::
+        \nabla C = \sum_k \Phi_k J_k, \qquad
+        \nabla^2 C = \sum_k \Big[\frac{2\cdot 10^6\,\Phi_k}{d_k^2} I
+            + (D_k - \Phi_k) J_k J_k^T\Big] - \sum_j \Psi''(n_j) G_j G_j^T,
+
+    ``Phi_k = dC/dl_k``, ``D_k`` the diagonal of ``d^2 C / dl^2`` and ``G_j = sum_k
+    (dn_j/dl_k) J_k``: a diagonal plus one rank-one term per cell, with the univariate
+    derivatives written out, instead of CasADi's forward-over-reverse sweep (less than
+    half the instructions). ``tests/test_nlp.py`` checks it against CasADi's AD of the
+    value and against finite differences. ``net``: the network (default ``sc``'s own);
+    ``ops``: :data:`CASADI_OPS` (SX, one position) or :data:`NUMPY_OPS` (``r_km`` ``(2, n)``
+    and a :func:`numpy_net`: ``n`` positions at once, :func:`pf_numpy_stage`).
+    """
+    if net is None:
+        net = constant_net(sc)
+    _, c1 = UAV_LINKS[sc.uav_link].log_affine(sc)
+    u = ue_terms(net, r_km, beta, c1, ops)
+    w, d_w, dd_w, phi, d_phi, dd_phi = u.w, u.d_w, u.dd_w, u.phi, u.d_phi, u.dd_phi
+    jx, jy, inv_d2 = u.jx, u.jy, u.inv_d2
     value, (hxx, hxy, hyy), dpsi_diff = _cell_terms(sc, net, w, d_w, jx, jy, phi, ops)
     big_phi = d_phi - dpsi_diff * d_w
     big_d = dd_phi - dpsi_diff * dd_w

@@ -45,6 +45,7 @@ from trajopt.formulations.ocp import (
     control_step,
 )
 from trajopt.formulations.ocp.altitude import build_altitude
+from trajopt.formulations.ocp.derivatives import stage_window
 from trajopt.formulations.smoothing import TAU_SCALE, rank_weights
 from trajopt.formulations.surrogates import SmoothObjective, smooth_objective
 from trajopt.methods.continuation import (
@@ -85,6 +86,7 @@ from trajopt.methods.steps import (
     start_record,
     violation,
 )
+from trajopt.methods.window_solve import windowed_solve
 from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import VEHICLES
@@ -345,6 +347,9 @@ class _Runner:
         self.n_tightened = 0
         # A structure-exploiting backend reads the plain symbolic NLP.
         self.programme = pr.plain if opts.spec.structure_options is not None else pr
+        # the near-UE window of the shared stage (city scale), picked per solve
+        plain = self.programme is not pr
+        self.window = None if plain else stage_window(pr.callbacks)
         sc, limits = problem.scenario, pr.scaling.limits
         if sc.altitude is None:
             self.report: Any = lambda traj: flown_report(traj, limits)
@@ -390,7 +395,8 @@ class _Runner:
             waypoints=traj.waypoints, surrogate=pr.surrogate_value(out.x, p),
             exact=continuous_metric(self.problem, traj),
             violation=max(violation(pr.scenario, out.x, out.g, b), flown_excess), start=start,
-            stats=_stage_stats(pr, out.x, attempt, rep, verdicts),
+            stats={**_stage_stats(pr, out.x, attempt, rep, verdicts),
+                   **({"window": out.stats["window"]} if "window" in out.stats else {})},
             constraints_ok=all(v.satisfied for v in verdicts) if verdicts else None,
         )  # fmt: skip
 
@@ -403,12 +409,25 @@ class _Runner:
     def _solve(
         self, x0: Any, lx: Any, lg: Any, p: Any, b: Any, mode: str, tol: float
     ) -> NLPOutcome:
-        """One solve of the programme at parameters ``p`` and bounds ``b``."""
+        """One solve of the programme at parameters ``p`` and bounds ``b`` (on a stage with
+        a near-UE window, picked at ``x0`` and checked at the answer:
+        :func:`~trajopt.methods.window_solve.windowed_solve`)."""
         o = self.opts
-        return solve_nlp(
-            self.programme, o.spec, x0=x0, p=p, bounds=b, mode=mode, max_iter=o.max_iter,
-            tol=tol, lam_x0=lx, lam_g0=lg, verbose=o.verbose, options=o.solver_options,
-        )  # fmt: skip
+
+        def once(x0: Any, lx: Any, lg: Any, mode: str) -> NLPOutcome:
+            return solve_nlp(
+                self.programme, o.spec, x0=x0, p=p, bounds=b, mode=mode, max_iter=o.max_iter,
+                tol=tol, lam_x0=lx, lam_g0=lg, verbose=o.verbose, options=o.solver_options,
+            )  # fmt: skip
+
+        if self.window is None:
+            return once(x0, lx, lg, mode)
+        return windowed_solve(self.window, self._positions_km, once, x0, lx, lg, mode,
+                              float(p[0]))  # fmt: skip
+
+    def _positions_km(self, x: Any) -> NDArray[np.float64]:
+        """The quadrature points of ``x``, ``(2, n_q)`` [km]: what the stage evaluates."""
+        return self.pr.positions(x).T / 1000.0
 
     def _polish(
         self, per: NDArray[np.float64], over: float, missed: tuple[Any, ...] | None

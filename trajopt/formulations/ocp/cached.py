@@ -60,10 +60,16 @@ class SharedStage:
         self._run()
         return out
 
+    def _stage_key(self) -> bytes:
+        """The stage's own part of the cache key: its near-UE window, where it has one
+        (:class:`~trajopt.formulations.near_window.WindowedStage`), else nothing."""
+        window = getattr(self.stage, "window", None)
+        return b"" if window is None else bytes(window.key)
+
     def __call__(self, x: Any, p: Any) -> list[np.ndarray]:
         xv = np.array(x, dtype=float).ravel()
         pv = np.array(p, dtype=float).ravel()
-        key = xv.tobytes() + pv.tobytes()
+        key = xv.tobytes() + pv.tobytes() + self._stage_key()
         if key != self._key or self._out is None:
             self._out = self.compute(xv, pv)
             self._key = key

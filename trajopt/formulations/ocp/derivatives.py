@@ -24,6 +24,8 @@ import casadi as ca
 import numpy as np
 
 from trajopt.formulations import codegen
+from trajopt.formulations.near_window import WindowedStage
+from trajopt.formulations.numpy_stage_map import NUMPY_STAGE_MIN_TERMS
 from trajopt.formulations.ocp.base import MAP_MODE, stage_weights, weights_offset
 from trajopt.formulations.ocp.cached import (
     GradCallback,
@@ -44,10 +46,12 @@ from trajopt.util.lru import BuildCache
 
 __all__ = [
     "NUMPY_STAGE",
+    "WINDOW",
     "StageEvaluator",
     "constraint_derivatives",
     "objective_derivatives",
     "stage_evaluator",
+    "stage_window",
 ]
 
 #: Compiled mapped stage Hessians kept per process, by network, objective and points.
@@ -60,6 +64,12 @@ _COMPILED: BuildCache[codegen.Compiled] = build_cache(
 #: unless compiled C was asked for: 1.5 ms a call on the paper network's 121 points
 #: against 4.2 ms in CasADi's virtual machine and 1.4 ms compiled, with no compiler.
 NUMPY_STAGE = True
+
+#: From :data:`~trajopt.formulations.numpy_stage_map.NUMPY_STAGE_MIN_TERMS` (point, UE)
+#: pairs on, the NumPy stage carries a near-UE window
+#: (:class:`~trajopt.formulations.near_window.WindowedStage`) that the ``ocp`` method picks
+#: per solve: full until picked, so every smaller programme keeps its numbers.
+WINDOW = True
 
 #: ``(r (2, n), t (n_aux, n), beta, tau, theta, a (n_w, n)) -> (V (n,), G (d, n),
 #: H (d, d n))`` in NumPy, the ``d x d`` blocks side by side (CasADi's mapped layout).
@@ -101,12 +111,23 @@ def stage_evaluator(
     compiled = codegen.enabled()
     numpy_stage = numpy_stage_hessian(sc, objective_name) if NUMPY_STAGE and not compiled else None
     if numpy_stage is not None:
-        return _from_numpy(numpy_stage, n_q), "numpy"
+        if not WINDOW or n_q * sc.n_ue < NUMPY_STAGE_MIN_TERMS:
+            return _from_numpy(numpy_stage, n_q), "numpy"
+        window = WindowedStage(sc, numpy_stage)
+        run = _from_numpy(window, n_q)
+        run.window = window  # type: ignore[attr-defined]
+        return run, "numpy"
     vm = stage_functions(sc, objective_name).hessian.map(n_q, MAP_MODE)
     if not compiled:
         return _from_casadi(vm), "off"
     comp = _COMPILED.get((sc, objective_name, int(n_q)), lambda: codegen.compiled(vm))
     return _from_casadi(comp.function), comp.status
+
+
+def stage_window(callbacks: tuple[Any, ...]) -> WindowedStage | None:
+    """The near-UE window of a programme's shared stage (its ``callbacks``), if it has one."""
+    shared = callbacks[0] if callbacks else None
+    return getattr(getattr(shared, "stage", None), "window", None)
 
 
 #: Constraint derivatives in SX, by the serialised constraint function: the constraints
