@@ -27,6 +27,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from trajopt.formulations.near_window import WindowedStage
 from trajopt.formulations.surrogates import StageFunctions, numpy_stage_hessian
 from trajopt.model.scenario import Scenario
 
@@ -47,7 +48,7 @@ class _Shared:
         self.n_evals = 0
 
     def __call__(self, r: np.ndarray, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        key = r.tobytes() + np.float64(beta).tobytes()
+        key = r.tobytes() + np.float64(beta).tobytes() + bytes(getattr(self.stage, "key", b""))
         if key != self._key or self._out is None:
             v, g, h = self.stage(r, np.zeros((0, self.n)), beta, 0.0, 1.0, np.zeros((0, self.n)))
             # CasADi's mapped layout: the 2 x 2 blocks side by side, (2, 2n)
@@ -107,6 +108,8 @@ class StageMaps:
 
     def __init__(self, stage: Callable[..., tuple[Any, Any, Any]], n: int) -> None:
         self.shared = _Shared(stage, n)
+        #: The stage's near-UE window, picked per solve by the method (or None).
+        self.window = stage if isinstance(stage, WindowedStage) else None
         self.gradient = _StageMap("dC_pf_numpy", self.shared, 2)
         self.hessian = _StageMap("d2C_pf_numpy", self.shared, 3)
         self.value = _StageMap("C_pf_numpy", self.shared, 1, grad=self.gradient)
@@ -121,9 +124,11 @@ def numpy_stage_maps(
 ) -> StageMaps | None:
     """The NumPy stage maps of ``sc``'s ``pf`` programme of ``n`` steps when it is large
     (``K n >= min_terms``, default :data:`NUMPY_STAGE_MIN_TERMS`) and has one (pf on a
-    log-affine link, no auxiliaries, the network in the functions), else None."""
+    log-affine link, no auxiliaries, the network in the functions), else None. Their stage
+    carries a near-UE window (:class:`~trajopt.formulations.near_window.WindowedStage`,
+    full until the method picks it for a solve)."""
     limit = NUMPY_STAGE_MIN_TERMS if min_terms is None else min_terms
     if surrogate != "pf" or fns.n_aux or fns.n_weights or fns.n_data or sc.n_ue * n < limit:
         return None
     stage = numpy_stage_hessian(sc, "pf")
-    return None if stage is None else StageMaps(stage, n)
+    return None if stage is None else StageMaps(WindowedStage(sc, stage), n)

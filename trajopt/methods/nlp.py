@@ -88,6 +88,7 @@ from trajopt.methods.steps import (
     start_record,
     violation,
 )
+from trajopt.methods.window_solve import windowed_solve
 from trajopt.motion.trajectory import PiecewiseLinear
 from trajopt.problem.constraints.energy_budget import EnergyBudget
 from trajopt.problem.constraints.no_fly import NoFly
@@ -95,7 +96,7 @@ from trajopt.problem.constraints.path_length import MaxPathLength
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers import get_nlp_solver
-from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
+from trajopt.solvers.nlpsol import NLPOutcome, NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
 __all__ = ["ENERGY_REPICKS", "run_ipopt", "solve_stage"]
@@ -137,11 +138,18 @@ def solve_stage(
     # the data fixed per solve (a polygon's lines, a path's lengths) picked at its start
     at = {"at": tr.unpack(x0)[0]} if getattr(tr, "per_solve_fills", ()) else {}
     p = tr.params(beta, tau, 0.0 if ranked else 1.0, weights if ranked else None, **at)
-    out = solve_nlp(
-        tr, get_nlp_solver(solver), x0=x0, p=p, bounds=tr.bounds(center, radius, fix_aux=ranked),
-        mode=mode, max_iter=max_iter, tol=tol, lam_x0=lam_x0, lam_g0=lam_g0, verbose=verbose,
-        options=solver_options,
-    )  # fmt: skip
+
+    def once(x0: Any, lam_x0: Any, lam_g0: Any, mode: str) -> NLPOutcome:
+        return solve_nlp(
+            tr, get_nlp_solver(solver), x0=x0, p=p,
+            bounds=tr.bounds(center, radius, fix_aux=ranked), mode=mode, max_iter=max_iter,
+            tol=tol, lam_x0=lam_x0, lam_g0=lam_g0, verbose=verbose, options=solver_options,
+        )  # fmt: skip
+
+    # a city's stage: its near-UE window picked at r_0..r_{N-1} [km], checked at the answer
+    window = getattr(getattr(tr, "callbacks", None), "window", None)
+    nodes = lambda x: tr.unpack(x)[0][:-1, :2].T / 1000.0  # noqa: E731
+    out = windowed_solve(window, nodes, once, x0, lam_x0, lam_g0, mode, beta)
     if out.x is None:
         return StageResult.empty(beta, out.status, out.raw_status, 0, out.time, start)
     if not np.all(np.isfinite(out.x)):
@@ -173,6 +181,7 @@ def solve_stage(
             "t_wall_total": out.stats.get("t_wall_total"),
             "surrogate_per_iteration": _per_iteration(out.stats.get("iterations"), tr),
             "constraints_broken": broken,
+            **({"window": out.stats["window"]} if "window" in out.stats else {}),
         },
         constraints_ok=not broken if problem.constraints else None,
     )

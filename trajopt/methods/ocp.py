@@ -420,8 +420,6 @@ class _Runner:
                 tol=tol, lam_x0=lx, lam_g0=lg, verbose=o.verbose, options=o.solver_options,
             )  # fmt: skip
 
-        if self.window is None:
-            return once(x0, lx, lg, mode)
         return windowed_solve(self.window, self._positions_km, once, x0, lx, lg, mode,
                               float(p[0]))  # fmt: skip
 

@@ -29,7 +29,7 @@ Solve = Callable[[Any, Any, Any, str], NLPOutcome]
 
 
 def windowed_solve(
-    stage: WindowedStage,
+    stage: WindowedStage | None,
     positions_km: Callable[[Any], NDArray[np.float64]],
     solve: Solve,
     x0: Any,
@@ -39,12 +39,15 @@ def windowed_solve(
     beta: float,
 ) -> NLPOutcome:
     """``solve`` with ``stage``'s window picked at ``positions_km(x0)`` ((2, n) km) for
-    ``beta``, re-picked at an answer that left its margin; the stage is full again after.
+    ``beta``, re-picked at an answer that left its margin; the stage is full again after
+    (no stage: ``solve`` itself).
 
     The outcome's iterations and time are those of every solve; its ``stats["window"]``
     says how many picks, their least cut of the pairs, and whether the last solve was
     windowed (False: the window did not pay, or the answer kept leaving its margin).
     """
+    if stage is None:
+        return solve(x0, lx, lg, mode)
     iterations, seconds, picks, cuts = 0, 0.0, 0, []
     out: NLPOutcome | None = None
     windowed = False
