@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from trajopt.formulations.soft_links import N_FLOOR
 from trajopt.formulations.soft_network import LN2, LN10, network_values
-from trajopt.formulations.structured import NUMPY_CHUNK_ELEMENTS, NUMPY_OPS, ue_terms
+from trajopt.formulations.structured import NUMPY_OPS, ue_terms
 from trajopt.model.links import UAV_LINKS
 from trajopt.model.scenario import Scenario
 
@@ -124,15 +124,14 @@ def _diff_cap(vals: dict[str, Any], gam: float) -> NDArray[np.float64]:
     return np.maximum(ln_s + math.log(2.0) + lm_cap, C_DIFF)
 
 
-def _quadratic(u: Any, f: Any, df: Any, ddf: Any, keep: Any) -> NDArray[np.float64]:
+def _quadratic(u: Any, f: Any, df: Any, ddf: Any) -> tuple[Any, ...]:
     """``(f, f_x, f_y, f_xx, f_xy, f_yy)`` of ``f(l)`` at the pairs of ``u``
-    (:func:`~trajopt.formulations.structured.ue_terms`), zero where not ``keep``: with
-    ``grad l = J``, ``grad^2 l = (2e6 / d^2) I - J J^T``."""
+    (:func:`~trajopt.formulations.structured.ue_terms`): with ``grad l = J``,
+    ``grad^2 l = (2e6 / d^2) I - J J^T``."""
     coef = ddf - df
     iso = df * u.inv_d2
-    parts = (f, df * u.jx, df * u.jy, iso + coef * u.jx * u.jx, coef * u.jx * u.jy,
-             iso + coef * u.jy * u.jy)  # fmt: skip
-    return np.stack([np.where(keep, x, 0.0) for x in parts])
+    return (f, df * u.jx, df * u.jy, iso + coef * u.jx * u.jx, coef * u.jx * u.jy,
+            iso + coef * u.jy * u.jy)  # fmt: skip
 
 
 def _model_at(q: NDArray[np.float64], dr: NDArray[np.float64]) -> tuple[Any, Any, Any]:
@@ -176,12 +175,22 @@ class _Window:
     ue: NDArray[np.intp]  # (P,) its UE
     cell: NDArray[np.intp]  # (P,) pt * (M + 1) + 1 + the UE's strongest MBS
     net: dict[str, NDArray[np.float64]]  # the UEs' columns, gathered (P,)
+    members: NDArray[np.float64]  # (n, M + 1): near members per (point, MBS), 0 for the UAV
+    chunks: list[tuple[int, int, int, int]]  # (first pair, end, first point, end point)
     far_phi: NDArray[np.float64]  # (6, n): value, gradient, Hessian (xx, xy, yy) at r0
     far_n: NDArray[np.float64]  # (6, n, M + 1): the same of the cells' far soft sizes
     cut: float
 
 
 _NET_FIELDS = ("const", "cx", "cy", "a_aff", "b_aff", "q", "o", "ue_km_x", "ue_km_y")
+#: The near pairs' sums per (point, cell) one evaluation takes (:meth:`WindowedStage.
+#: _windowed`): pf's terms and the association's, each times its geometry.
+_SUMS = (
+    "phi", "dphi_jx", "dphi_jy", "dphi_iso", "cdphi_xx", "cdphi_xy", "cdphi_yy",
+    "w", "dw_jx", "dw_jy", "dw_iso", "cdw_xx", "cdw_xy", "cdw_yy",
+)  # fmt: skip
+#: Near pairs per chunk of an evaluation: its ~80 temporaries stay in the cache.
+PAIR_CHUNK = 32_768
 
 
 class WindowedStage:
@@ -200,9 +209,10 @@ class WindowedStage:
         self.best = np.asarray(best, dtype=np.intp)
         self.c1, self.gam = _link(sc)
         k_ue = sc.n_ue
-        self.onehot = sp.csr_matrix(
-            (np.ones(k_ue), (self.best, np.arange(k_ue))), shape=(sc.n_mbs, k_ue)
-        )
+        # (M + 1, K): a row of ones (the UAV's cell, every UE), then each MBS's members
+        rows = np.concatenate([np.zeros(k_ue, np.intp), 1 + self.best])
+        cols = np.concatenate([np.arange(k_ue), np.arange(k_ue)])
+        self.cells = sp.csr_matrix((np.ones(2 * k_ue), (rows, cols)), shape=(sc.n_mbs + 1, k_ue))
         self.eps, self.min_cut = WINDOW_EPS, WINDOW_MIN_CUT
         self.window: _Window | None = None
         self.n_picks = 0
@@ -236,7 +246,16 @@ class WindowedStage:
         m1 = self.sc.n_mbs + 1
         cell = pt * m1 + 1 + self.best[ue]
         far = self._far_model(r0, beta, pt, ue)
-        self.window = _Window(r0, margin_m / 1000.0, float(beta), pt, ue, cell, net, *far, cut)
+        members = np.bincount(cell, minlength=n * m1).reshape(n, m1).astype(float)
+        starts = np.arange(0, pt.size, PAIR_CHUNK)
+        ends = np.minimum(starts + PAIR_CHUNK, pt.size)
+        chunks = [
+            (int(a), int(b), int(pt[a]), int(pt[b - 1]) + 1)
+            for a, b in zip(starts, ends, strict=True)
+        ]
+        self.window = _Window(
+            r0, margin_m / 1000.0, float(beta), pt, ue, cell, net, members, chunks, *far, cut
+        )
         self.n_picks += 1
         return True
 
@@ -269,19 +288,19 @@ class WindowedStage:
         near[ue, pt] = True
         cols = {k: v.reshape(-1, 1) for k, v in self.cols.items()}
         far_phi, far_n = np.zeros((6, n)), np.zeros((6, n, m1))
-        per = max(1, NUMPY_CHUNK_ELEMENTS // k_ue)
+        per = max(1, PAIR_CHUNK // k_ue)
         for i in range(0, n, per):
             sl = slice(i, min(n, i + per))
             u = ue_terms(cols, r0[:, sl], beta, self.c1, NUMPY_OPS)
-            far = ~near[:, sl]
-            far_phi[:, sl] = _quadratic(u, u.phi, u.d_phi, u.dd_phi, far).sum(axis=1)
-            q_w = _quadratic(u, u.w, u.d_w, u.dd_w, far)  # (6, K, chunk)
-            far_n[:, sl, 0] = q_w.sum(axis=1)
-            # the MBSs' sizes: sum over members of 1 - w (its derivatives: of -w)
-            q_w[0] = np.where(far, 1.0, 0.0) - q_w[0]
-            q_w[1:] = -q_w[1:]
-            for j in range(6):
-                far_n[j, sl, 1:] = (self.onehot @ q_w[j]).T
+            far = (~near[:, sl]).astype(float)
+            for j, x in enumerate(_quadratic(u, u.phi, u.d_phi, u.dd_phi)):
+                far_phi[j, sl] = np.einsum("kn,kn->n", x, far)
+            # the UAV's size sums every far UE's w, an MBS's its members' 1 - w
+            for j, x in enumerate(_quadratic(u, u.w, u.d_w, u.dd_w)):
+                by_cell = self.cells @ (x * far)  # (M + 1, points): every UE, then per MBS
+                far_n[j, sl, 0] = by_cell[0]
+                far_n[j, sl, 1:] = -by_cell[1:].T
+            far_n[0, sl, 1:] += (self.cells[1:] @ far).T
         return far_phi, far_n
 
     # ------------------------------------------------------------------ evaluate
@@ -296,45 +315,65 @@ class WindowedStage:
     def _windowed(self, r: NDArray[np.float64], w: _Window) -> tuple[Any, Any, Any]:
         """pf~, its gradient and Hessian: the near pairs' terms and the far pairs' models,
         through the cells (:func:`~trajopt.formulations.structured.pf_structured`'s
-        formulas, the cells' sums by point and cell)."""
+        formulas).
+
+        The pairs are taken in chunks that stay in the cache; each chunk adds its sums per
+        (point, cell) of the terms that do not involve ``Psi'`` and of those that do
+        without it (``sum_k (Psi'_uav - Psi'_m(k)) X_k = sum_c (Psi'_uav - Psi'_c) S_c(X)``),
+        so that one pass gives everything.
+        """
         n, m1 = r.shape[1], self.sc.n_mbs + 1
-        pt = w.pt
-        u = ue_terms(w.net, r[:, pt], w.beta, self.c1, NUMPY_OPS)
-        dr = r - w.r0
+        sums = np.zeros((len(_SUMS), n, m1))
+        for lo, hi, p0, p1 in w.chunks:
+            u = ue_terms(
+                {k: v[lo:hi] for k, v in w.net.items()}, r[:, w.pt[lo:hi]], w.beta, self.c1,
+                NUMPY_OPS,
+            )  # fmt: skip
+            cdp, cdw = u.dd_phi - u.d_phi, u.dd_w - u.d_w
+            jxx, jxy, jyy = u.jx * u.jx, u.jx * u.jy, u.jy * u.jy
+            terms = (
+                u.phi, u.d_phi * u.jx, u.d_phi * u.jy, u.d_phi * u.inv_d2, cdp * jxx,
+                cdp * jxy, cdp * jyy, u.w, u.d_w * u.jx, u.d_w * u.jy, u.d_w * u.inv_d2,
+                cdw * jxx, cdw * jxy, cdw * jyy,
+            )  # fmt: skip
+            idx, size = w.cell[lo:hi] - p0 * m1, (p1 - p0) * m1
+            for i, x in enumerate(terms):
+                sums[i, p0:p1] += np.bincount(idx, weights=x, minlength=size).reshape(-1, m1)
+        return self._assemble(sums, r - w.r0, w)
 
-        def seg(x: NDArray[np.float64]) -> NDArray[np.float64]:
-            return np.bincount(pt, weights=x, minlength=n)
-
-        def cells(x: NDArray[np.float64], sign: float) -> NDArray[np.float64]:
-            """Per (point, cell): the UAV's ``sum x``, each MBS's ``sign sum x``."""
-            out = sign * np.bincount(w.cell, weights=x, minlength=n * m1).reshape(n, m1)
-            out[:, 0] = seg(x)
-            return out
-
+    def _assemble(
+        self, sums: NDArray[np.float64], dr: NDArray[np.float64], w: _Window
+    ) -> tuple[Any, Any, Any]:
+        """The stage from the near pairs' sums per (point, cell) and the far models."""
+        s = dict(zip(_SUMS, sums, strict=True))
+        per_point = {k: v.sum(axis=1) for k, v in s.items()}
         f_v, (f_gx, f_gy), f_h = _model_at(w.far_phi, dr)
         n_v, (n_gx, n_gy), n_h = _model_at(w.far_n, dr[:, :, None])
-        members = np.bincount(w.cell, minlength=n * m1).reshape(n, m1)
-        members[:, 0] = 0
-        n_sum = cells(u.w, -1.0) + members + n_v
+        # the cells: the UAV's sizes sum every pair's, an MBS's its members' 1 - w
+        n_sum = w.members - s["w"] + n_v
+        n_sum[:, 0] = per_point["w"] + n_v[:, 0]
+        gx, gy = n_gx - s["dw_jx"], n_gy - s["dw_jy"]
+        gx[:, 0], gy[:, 0] = per_point["dw_jx"] + n_gx[:, 0], per_point["dw_jy"] + n_gy[:, 0]
         nn = n_sum + N_FLOOR
         ln_n = np.log(nn)
         psi = (nn - N_FLOOR) * ln_n / LN10
         dpsi = (ln_n + (nn - N_FLOOR) / nn) / LN10
         ddpsi = (1.0 + N_FLOOR / nn) / (nn * LN10)
-        # G_j = grad n_j (the near pairs' dn_j/dl J, the far ones' model)
-        gx = cells(u.d_w * u.jx, -1.0) + n_gx
-        gy = cells(u.d_w * u.jy, -1.0) + n_gy
-        value = seg(u.phi) + f_v - self.sc.n_ue * math.log(LN2) / LN10 - psi.sum(axis=1)
-        dpsi_diff = dpsi[pt, 0] - dpsi.ravel()[w.cell]
-        big_phi = u.d_phi - dpsi_diff * u.d_w
-        coef = u.dd_phi - dpsi_diff * u.dd_w - big_phi
-        iso = seg(big_phi * u.inv_d2)
-        # the far sizes' gradient and curvature through Psi'(n_j)
-        grad_x = seg(big_phi * u.jx) + f_gx - np.sum(dpsi * n_gx, axis=1)
-        grad_y = seg(big_phi * u.jy) + f_gy - np.sum(dpsi * n_gy, axis=1)
-        hxx = f_h[0] + iso + seg(coef * u.jx * u.jx) - np.sum(ddpsi * gx * gx + dpsi * n_h[0], 1)
-        hxy = f_h[1] + seg(coef * u.jx * u.jy) - np.sum(ddpsi * gx * gy + dpsi * n_h[1], 1)
-        hyy = f_h[2] + iso + seg(coef * u.jy * u.jy) - np.sum(ddpsi * gy * gy + dpsi * n_h[2], 1)
+        diff = dpsi[:, :1] - dpsi  # Psi'_uav - Psi'_c per cell (0 in the UAV's column)
+
+        def through(key: str) -> NDArray[np.float64]:  # sum_k (Psi'_uav - Psi'_m(k)) X_k
+            return np.sum(diff * s[key], axis=1)
+
+        value = per_point["phi"] + f_v - self.sc.n_ue * math.log(LN2) / LN10 - psi.sum(axis=1)
+        grad_x = per_point["dphi_jx"] - through("dw_jx") + f_gx - np.sum(dpsi * n_gx, axis=1)
+        grad_y = per_point["dphi_jy"] - through("dw_jy") + f_gy - np.sum(dpsi * n_gy, axis=1)
+        iso = per_point["dphi_iso"] - through("dw_iso")
+        h = []
+        for i, (key, ga, gb) in enumerate((("xx", gx, gx), ("xy", gx, gy), ("yy", gy, gy))):
+            near = per_point["cdphi_" + key] - through("cdw_" + key)
+            cells = np.sum(ddpsi * ga * gb + dpsi * n_h[i], axis=1)
+            h.append(near + f_h[i] - cells + (iso if key != "xy" else 0.0))
+        hxx, hxy, hyy = h
         return value, np.stack([grad_x, grad_y]), np.array([[hxx, hxy], [hxy, hyy]])
 
 
@@ -369,20 +408,15 @@ def error_bound(stage: WindowedStage, r_km: NDArray[np.float64]) -> NDArray[np.f
     powers = np.stack([delta**3 / 6.0, delta**2 / 2.0, delta])  # (3, n)
     phi_err = powers * m3.sum(axis=0)
     # the cells: each one's size error Delta_i (i = 0, 1, 2), its Psi derivatives
-    cell_of = np.concatenate([[0], 1 + stage.best])  # UE k -> its MBS's cell
-    per_cell = np.zeros((m1, n))
-    per_cell[0] = m3_w.sum(axis=0)
-    np.add.at(per_cell, cell_of[1:], m3_w)
+    per_cell = stage.cells @ m3_w  # (M + 1, n): every far UE, then each MBS's
     dlt = powers[:, None, :] * per_cell[None]  # (3, M + 1, n)
     cols = {k: v.reshape(-1, 1) for k, v in stage.cols.items()}
     u = ue_terms(cols, r, beta, stage.c1, NUMPY_OPS)
-    q = _quadratic(u, u.w, u.d_w, u.dd_w, np.ones_like(far))
     size = np.zeros((6, m1, n))
-    size[:, 0] = q.sum(axis=1)
-    q[0] = 1.0 - q[0]
-    q[1:] = -q[1:]
-    for j in range(6):
-        size[j, 1:] = stage.onehot @ q[j]
+    for j, x in enumerate(_quadratic(u, u.w, u.d_w, u.dd_w)):
+        by_cell = stage.cells @ x
+        size[j, 0], size[j, 1:] = by_cell[0], -by_cell[1:]
+    size[0, 1:] += np.asarray(stage.cells[1:].sum(axis=1))  # an MBS's 1 - w
     g_norm = np.hypot(size[1], size[2])
     h_norm = np.abs(size[3:]).sum(axis=0)  # >= the spectral norm of the 2 x 2 block
     lo = np.maximum(size[0] - dlt[0], 0.0) + N_FLOOR
