@@ -43,16 +43,19 @@ __all__ = [
     "near_radii",
 ]
 
-#: The bound of each far UE's model error: its term's Hessian error at most this
-#: [per km^2] (the gradient's ``m / 2`` and the value's ``m^2 / 6`` times it, ``m`` the
-#: margin in km). A pf term is of order 1 (a log10 rate) and a near UE's Hessian of order
-#: 10-1000 per km^2: 1e-6 keeps the whole far field's error (10,000 UEs) at 1e-2 per km^2
-#: a point at most, a few 1e-5 of the stage's, and cuts the city's pairs 5-20x.
+#: The bound of each far UE's model error at the margin: its term's Hessian error at most
+#: this [per km^2] (the gradient's ``m / 2`` and the value's ``m^2 / 6`` times it, ``m``
+#: the margin [km]). The stage's Hessian at a city point is 300-3,000 per km^2 and its
+#: gradient about 100 per km; the bound is a sum of absolute values over the far UEs, and
+#: the errors measured at the margin are 1e-4 of the stage's gradient and Hessian (median)
+#: at 0.2. The radius grows as eps^(-1/6): on the city's DP path the window cuts the pairs
+#: 1.9x at 0.002, 3.2x at 0.02, 5.4x at 0.2 and 8.6x at 2 (at every beta of the schedule).
 WINDOW_EPS = 0.2
 #: How far [m] a point may move in one solve: the window holds within it.
 WINDOW_MARGIN_M = 200.0
-#: The window is taken only where it cuts the pairs at least this many times (its pick
-#: costs about one full evaluation, and its pairs cost more each than the full stage's).
+#: The window is taken only where it cuts the pairs at least this many times: its pick
+#: evaluates every pair once (the far models), so that a solve of a few iterations at a
+#: small cut would not gain.
 WINDOW_MIN_CUT = 4.0
 #: The envelope constants of the derivation: ``|d^j lm / d nu^j| <= C_LM a(e)`` for
 #: ``j <= 3`` (``1 + 3 c2 + c3`` with ``c2 = 1``, ``c3 = 2`` the suprema of

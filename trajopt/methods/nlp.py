@@ -181,7 +181,6 @@ def solve_stage(
             "t_wall_total": out.stats.get("t_wall_total"),
             "surrogate_per_iteration": _per_iteration(out.stats.get("iterations"), tr),
             "constraints_broken": broken,
-            **({"window": out.stats["window"]} if "window" in out.stats else {}),
         },
         constraints_ok=not broken if problem.constraints else None,
     )
