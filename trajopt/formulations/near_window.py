@@ -22,6 +22,7 @@ margin (else the caller picks again at the answer and solves again).
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -218,6 +219,8 @@ class WindowedStage:
         self.cells = sp.csr_matrix((np.ones(2 * k_ue), (rows, cols)), shape=(sc.n_mbs + 1, k_ue))
         self.eps, self.min_cut = WINDOW_EPS, WINDOW_MIN_CUT
         self.window: _Window | None = None
+        #: Held by a solve from its pick to its release (the stage is a cached programme's).
+        self.lock = threading.Lock()
         self.n_picks = 0
 
     # ------------------------------------------------------------------ pick

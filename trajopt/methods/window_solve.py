@@ -9,6 +9,7 @@ once more on the full stage), so that the bound holds at the answer returned.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -42,18 +43,37 @@ def windowed_solve(
     ``beta``, re-picked at an answer that left its margin; the stage is full again after
     (no stage: ``solve`` itself).
 
-    The outcome's iterations and time are those of every solve; its ``stats["window"]``
+    The outcome's iterations and time are those of every solve (the picks' time
+    included); its ``stats["window"]``
     says how many picks, their least cut of the pairs, and whether the last solve was
     windowed (False: the window did not pay, or the answer kept leaving its margin).
     """
     if stage is None:
         return solve(x0, lx, lg, mode)
+    with stage.lock:  # the window is the cached programme's: one solve at a time picks it
+        return _solve_windowed(stage, positions_km, solve, x0, lx, lg, mode, beta)
+
+
+def _solve_windowed(
+    stage: WindowedStage,
+    positions_km: Callable[[Any], NDArray[np.float64]],
+    solve: Solve,
+    x0: Any,
+    lx: Any,
+    lg: Any,
+    mode: str,
+    beta: float,
+) -> NLPOutcome:
+    """:func:`windowed_solve`'s loop, ``stage``'s lock held."""
     iterations, seconds, picks, cuts = 0, 0.0, 0, []
     out: NLPOutcome | None = None
     windowed = False
     try:
         for _ in range(WINDOW_REPICKS + 1):
-            if not stage.pick(positions_km(x0), beta):
+            t0 = time.perf_counter()
+            taken = stage.pick(positions_km(x0), beta)
+            seconds += time.perf_counter() - t0  # the pick is part of the solve's cost
+            if not taken:
                 break
             picks += 1
             cuts.append(stage.window.cut if stage.window is not None else 1.0)
@@ -69,6 +89,7 @@ def windowed_solve(
             iterations, seconds = iterations + out.iterations, seconds + out.time
     finally:
         stage.release()
+    assert out is not None
     record = {"picks": picks, "cut": min(cuts) if cuts else 1.0, "windowed": windowed}
     return replace(out, iterations=iterations, time=seconds,
                    stats={**out.stats, "window": record})  # fmt: skip
