@@ -48,9 +48,10 @@ __all__ = [
 #: this [per km^2] (the gradient's ``m / 2`` and the value's ``m^2 / 6`` times it, ``m``
 #: the margin [km]). The stage's Hessian at a city point is 300-3,000 per km^2 and its
 #: gradient about 100 per km; the bound is a sum of absolute values over the far UEs, and
-#: the errors measured at the margin are 1e-4 of the stage's gradient and Hessian (median)
-#: at 0.2. The radius grows as eps^(-1/6): on the city's DP path the window cuts the pairs
-#: 1.9x at 0.002, 3.2x at 0.02, 5.4x at 0.2 and 8.6x at 2 (at every beta of the schedule).
+#: the errors measured on the city's points at the margin are 2.7e-4 of the stage's
+#: gradient and 1-6e-4 of its Hessian (median) at 0.2. The radius grows as eps^(-1/6):
+#: on the city's DP path the window cuts the pairs 1.9x at 0.002, 3.2x at 0.02, 5.4x at
+#: 0.2 and 8.6x at 2 (at every beta of the schedule).
 WINDOW_EPS = 0.2
 #: How far [m] a point may move in one solve: the window holds within it.
 WINDOW_MARGIN_M = 200.0
