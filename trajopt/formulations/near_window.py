@@ -234,6 +234,7 @@ class WindowedStage:
         ``min_cut``, :data:`WINDOW_MIN_CUT`; else the stage stays full)."""
         from scipy.spatial import cKDTree
 
+        self.window = None  # the last window's arrays go before the new one's are built
         r0 = np.array(r0_km, dtype=float)
         n, k_ue = r0.shape[1], self.sc.n_ue
         radii = near_radii(self.sc, beta, margin_m, self.eps)
@@ -243,9 +244,9 @@ class WindowedStage:
         n_pairs = int(counts.sum())
         cut = n * k_ue / max(n_pairs, 1)
         if cut < (self.min_cut if min_cut is None else min_cut):
-            self.window = None
             return False
         pts = np.concatenate([np.asarray(h, dtype=np.intp) for h in hits if len(h)])
+        del hits
         ues = np.repeat(np.arange(k_ue), counts)
         order = np.lexsort((ues, pts))
         pt, ue = pts[order], ues[order]
