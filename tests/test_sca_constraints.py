@@ -28,7 +28,9 @@ from trajopt.formulations.sca import BUILD_COUNT, subproblem
 from trajopt.formulations.sca_side import side_model
 from trajopt.methods.floor_start import DP_FLOORS
 from trajopt.methods.starts import resample_path
+from trajopt.methods.trust_region import CONIC_TOL
 from trajopt.solvers import cvxpy_compiled
+from trajopt.solvers.clarabel_direct import ClarabelDirect, dropped_row_offset
 from trajopt.status import Status
 
 T = 240.0
@@ -338,6 +340,56 @@ def test_the_nofly_rows_are_an_inner_approximation(sc: trajopt.Scenario, zone: A
         assert broken(problem, wp) == []
         closest = min(closest, -depth.max())
     assert kept > 100 and closest < 5.0
+
+
+def test_rows_the_trust_box_leaves_slack_are_dropped_and_the_optimum_stays(
+    sc: trajopt.Scenario,
+) -> None:
+    """A zone and a floor on every UE, at the zone's DP: for radii of 10 m to 500 m, the
+    subproblem without the rows :meth:`SidePoint.within` drops (fewer the wider the box:
+    all of the zone's at 10 m, some at 500 m) has the optimum of the one with every row,
+    and its step keeps each dropped row (so it is the full subproblem's optimum too). Only
+    CLARABEL with its presolve drops."""
+    problem = trajopt.Problem(sc, T, "pf", [ZONE, trajopt.MinRate(0.02)])
+    side = side_model(problem)
+    assert side is not None and side.zones and side.floor_ues.size == sc.n_ue
+    n = problem.n_steps
+    centre = trajopt.solve(trajopt.Problem(sc, T, "pf", [ZONE]), "dp").waypoints / 1000.0
+    pt = side.linearise(centre, 8.0, problem.channel.rates(centre[:-1] * 1000.0))
+    sub = subproblem(n, "first", side.structure)
+    offset = dropped_row_offset("CLARABEL", None)
+    assert offset is not None
+    assert dropped_row_offset("CLARABEL", {"presolve_enable": False}) is None
+    assert dropped_row_offset("ECOS", None) is None
+    rng = np.random.default_rng(3)
+    direct, n_dropped = None, []
+    for radius in (0.01, 0.1, 0.5):  # km
+        data = dict(
+            center_km=centre[1:-1], grad=rng.normal(size=(n - 1, 2)), factor=None,
+            radius_km=radius, start_km=centre[0], destination_km=centre[-1],
+            max_step_km=sc.v_max * problem.dt / 1000.0 * (1 - 1e-8),
+            square_km=(sc.flight_square[0] / 1000.0, sc.flight_square[1] / 1000.0),
+        )  # fmt: skip
+        if direct is None:
+            with sub.lock:
+                sub.set(**data, side=pt.values)
+                direct = ClarabelDirect.from_problem(sub.problem, sub.solution_variables)
+        kept = pt.within(radius, offset)
+        full = direct.solve(sub.values(**data, side=pt.values), tol=CONIC_TOL)
+        cut = direct.solve(sub.values(**data, side=kept), tol=CONIC_TOL)
+        assert full.status is Status.OPTIMAL and cut.status is Status.OPTIMAL
+        assert cut.value == pytest.approx(full.value, rel=TOL["conic_optimum_rel"])
+        step = np.zeros_like(centre)
+        step[1:-1] = cut.values[0]
+        (zone,), (a, l0) = side.zones, pt.zones[0]
+        dropped = kept["nf0_l0"] == offset
+        n_dropped.append(int(dropped.sum()))
+        rows = np.einsum("pc,pc->p", a, zone.points @ step) + l0 + pt.values["nf0_cap"]
+        assert np.all(rows[dropped] >= 0)
+        f0, g0, g1 = pt.floors
+        floors = f0 + g0 @ step[1:-1, 0] + g1 @ step[1:-1, 1] + pt.values["f_cap"]
+        assert np.all(floors[kept["f_l0"] == offset] >= 0)
+    assert n_dropped == sorted(n_dropped, reverse=True) and 0 < n_dropped[-1] < len(a)
 
 
 @pytest.mark.slow

@@ -170,6 +170,10 @@ TOL: dict[str, float] = {
     # The SCA energy model at its centre against the energy flown: the same terms summed in
     # another order (~30 of them, around 1).
     "energy_model_rel": 1e-12,
+    # One SCA subproblem solved with every side row and without those its trust box leaves
+    # slack (Clarabel at CONIC_TOL = 1e-9, another interior path to the same optimum):
+    # their optimal values, measured under 1e-9 relative apart on the paper network.
+    "conic_optimum_rel": 1e-8,
     # Two lines of one figure panel must differ in colour by at least this CIE76 distance
     # (Delta E in L*a*b*): the two blues of the old speed figure (tab:blue, tab:cyan) that a
     # reader could not tell apart were 41.9 apart; the palette's colours within a family's

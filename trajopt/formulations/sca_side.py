@@ -76,6 +76,13 @@ gradient of its smoothed form :math:`\tilde c_k = \frac1N \sum_{i<N} \tilde R_k(
 soft rates of the objective's surrogate). Not an inner approximation: the exact capacities
 of a step are checked by the acceptance test.
 
+*Rows out of reach.* A linear row (a no-fly point's, a floor's) whose slack at the centre
+exceeds the most any step within the trust box can take of it cannot bind in that
+subproblem; :meth:`SidePoint.within` writes such rows so that a solver whose presolve drops
+rows of an infinite offset (Clarabel) solves without them: far from a zone most points,
+and above a floor most UEs, are out of reach once the radius is tens of metres, and a floor
+on every UE is 100 dense rows over every step.
+
 Budgets and floors are held :data:`BUDGET_RTOL` inside, above the conic solver's tolerance.
 Every block is relaxed by its excess at the current iterate (zero at a feasible one; a
 no-fly point closer than its margin), so the centre is always feasible. A start that breaks
@@ -136,6 +143,9 @@ MAX_POINTS = 8
 BUDGET_RTOL = 1e-7
 #: Extra no-fly margin [km] of every point, for the solver's tolerance on the rows (1e-5 m).
 ROW_MARGIN_KM = 1e-8
+#: Relative excess of a row's slack over the most a step can take of it before
+#: :meth:`SidePoint.within` drops the row (the solver keeps the trust box to its tolerance).
+SLACK_RTOL = 1e-6
 #: Exact-penalty weights of each block's excess in the restoration (merit per UE per unit):
 #: a no-fly shortfall and a path-length excess per km, an energy excess per hover-mission
 #: energy (``P(0) T``), a capacity shortfall per bps/Hz.
@@ -344,6 +354,34 @@ class SidePoint:
     energy: float
     zones: tuple[tuple[NDArray[np.float64], NDArray[np.float64]], ...] = ()
     floors: tuple[NDArray[np.float64], ...] = ()
+
+    def within(self, radius_km: float, offset: float) -> dict[str, Any]:
+        r""":attr:`values` with every linear row the trust region leaves slack written as
+        ``offset >= 0`` (its coefficients 0): rows that no step of the subproblem can
+        reach, for a solver that drops a row of so large an offset before it starts.
+
+        A step keeps :math:`|d_i|_\infty \le \Delta` (``radius_km``) at every free waypoint,
+        so a no-fly point :math:`q_j = (B r)_j` (a convex combination of waypoints) moves
+        by at most :math:`\Delta` per coordinate and its row ``l0 + a . (B d) >= -cap`` by at
+        least :math:`-|a_j|_1 \Delta`; a capacity floor's ``f0 + G_x d_x + G_y d_y >= -cap``
+        by at least :math:`-\Delta \sum_i (|G_{x,i}| + |G_{y,i}|)`. Where the row's value
+        at the centre exceeds that (by :data:`SLACK_RTOL` of it, for the solver's tolerance
+        on the box), no step breaks it: dropping it leaves the subproblem's optimum as it is.
+        """
+        out = dict(self.values)
+        for z, (a, l0) in enumerate(self.zones):
+            reach = np.abs(a).sum(axis=1) * radius_km
+            slack = l0 + out[f"nf{z}_cap"] > reach * (1.0 + SLACK_RTOL) + ROW_MARGIN_KM
+            out[f"nf{z}_a"] = np.where(slack[:, None], 0.0, a)
+            out[f"nf{z}_l0"] = np.where(slack, offset, l0)
+        if self.floors:
+            f0, g0, g1 = self.floors
+            reach = (np.abs(g0).sum(axis=1) + np.abs(g1).sum(axis=1)) * radius_km
+            slack = f0 + out["f_cap"] > reach * (1.0 + SLACK_RTOL)
+            out["f_g0"] = np.where(slack[:, None], 0.0, g0)
+            out["f_g1"] = np.where(slack[:, None], 0.0, g1)
+            out["f_l0"] = np.where(slack, offset, f0)
+        return out
 
 
 @dataclass(frozen=True, eq=False)

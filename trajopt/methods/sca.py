@@ -26,7 +26,10 @@ floors linearised. On top of the ratio test and the filter, a step is accepted o
 waypoints, flown straight, keep every constraint by its exact check
 (``rejected_by="constraint"`` otherwise, the radius shrunk as for the filter), so every
 accepted iterate keeps them all; the merit and the exact objective of an energy-penalised
-problem are less ``lambda E``, ``E`` the energy as flown.
+problem are less ``lambda E``, ``E`` the energy as flown. With CLARABEL, each solve leaves
+out the linear rows its trust box cannot reach
+(:meth:`~trajopt.formulations.sca_side.SidePoint.within`): the same optimum, a smaller
+programme.
 
 The pipeline of :func:`run_sca`, as the NLP's (:mod:`trajopt.methods.nlp`):
 
@@ -117,6 +120,7 @@ from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.solvers.clarabel_direct import (
     ClarabelDirect,
+    dropped_row_offset,
     prepare_subproblem,
     solve_subproblem,
 )
@@ -182,6 +186,8 @@ class _Runner:
         self.max_step = sc.v_max * problem.step_scenario.delta / 1000.0  # km per step
         self.square = (sc.flight_square[0] / 1000.0, sc.flight_square[1] / 1000.0)
         self.side = side
+        # rows the trust region leaves slack are dropped from each solve, where the solver can
+        self.drop_offset = dropped_row_offset(opts.spec.name, opts.solver_options)
         self._rates: tuple[bytes, NDArray[np.float64]] | None = None
         self.history: list[dict[str, Any]] = []
         self.restoration: list[dict[str, Any]] = []
@@ -284,12 +290,16 @@ class _Runner:
             max_step_km=self.max_step * (1.0 - STEP_MARGIN), square_km=self.square,
         )  # fmt: skip
         if st.side is not None:
-            out["side"] = st.side.values
+            side = out["side"] = (
+                st.side.values
+                if self.drop_offset is None
+                else st.side.within(radius_m / 1000.0, self.drop_offset)
+            )
             if st.restore:
                 w = RESTORE_WEIGHT
                 out.update(grad=grad * w, factor=None if factor is None else factor * w**0.5)
-                if "e_weight" in st.side.values:
-                    out["side"] = {**st.side.values, "e_weight": st.side.values["e_weight"] * w}
+                if "e_weight" in side:
+                    out["side"] = {**side, "e_weight": side["e_weight"] * w}
         return out
 
     def compile(self, sub: Subproblem, st: _State, radius_m: float) -> None:

@@ -55,6 +55,7 @@ __all__ = [
     "UnsupportedProblem",
     "direct_path",
     "direct_solver",
+    "dropped_row_offset",
     "prepare_subproblem",
     "solve_subproblem",
 ]
@@ -295,6 +296,16 @@ class ClarabelDirect:
             from_raw(STATUS_MAP, raw), raw, cvx, value, values,
             time.perf_counter() - t0, solver_time, iters, message,
         )  # fmt: skip
+
+
+def dropped_row_offset(solver: str, options: Mapping[str, Any] | None) -> float | None:
+    """An offset ``b_j`` that makes a row ``(A x + s = b)_j, s_j >= 0`` of a nonnegative cone
+    one CLARABEL's presolve removes before it starts (``b_j`` above its infinity,
+    ``clarabel.get_infinity()``): the row is then no part of the interior-point solve.
+    None for another solver, or with the presolve turned off in ``options``."""
+    if solver != SOLVER_NAME or not dict(options or {}).get("presolve_enable", True):
+        return None
+    return 10.0 * clarabel.get_infinity()
 
 
 def direct_solver(
