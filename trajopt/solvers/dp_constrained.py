@@ -15,8 +15,9 @@ spent ``l`` is
 state's bounds is infeasible). Each step is one shifted maximum per move over the
 ``(n, n, *labels)`` array, over the labels reachable in ``i`` steps only (a box that grows
 with ``i``: a third of the whole for move counts): ``O(N G A L)`` time and ``O(N G L)``
-memory; forbidden moves are masked per move, at their tails. The path is rolled out
-forward, the first maximiser in move order (hover first), as in
+memory; forbidden moves are masked per move, at their tails (the few buffer cells those
+tails read are -inf while the move is taken, rather than a mask over the whole array). The
+path is rolled out forward, the first maximiser in move order (hover first), as in
 :func:`trajopt.solvers.dp.bellman`.
 """
 
@@ -79,6 +80,8 @@ def bellman_side(problem: GridProblem) -> SideSolution:
     dx, dy = divmod(problem.destination, n)
     values[n_steps, dx, dy] = np.where(labels.feasible, 0.0, -np.inf) if labels else 0.0
     r = int(np.abs(grid.actions).max())
+    # per move, the buffer cells its blocked tails read: -inf there while the move is taken
+    heads = [None if b is None else _heads(grid.actions[a], r, b) for a, b in enumerate(blocked)]
     smax = step.max(axis=0) if step.size else np.zeros(0, dtype=np.intp)
     buf = np.full((n + 2 * r, n + 2 * r, *(np.array(lshape) + smax)), -np.inf)
     inner = buf[(slice(r, r + n), slice(r, r + n), *(slice(0, s) for s in lshape))]
@@ -89,11 +92,16 @@ def bellman_side(problem: GridProblem) -> SideSolution:
         box = tuple(min(s, i * int(m) + 1) for s, m in zip(lshape, smax, strict=True))
         best = np.full((n, n, *box), -np.inf)
         for a in range(a_n):
-            cand = buf[_window(grid.actions[a], step[a], r, n, box)]
-            cand = cand + w[a] if w[a] else cand
-            if blocked[a] is not None:
-                cand = np.where(blocked[a].reshape(n, n, *([1] * len(box))), -np.inf, cand)
-            np.maximum(best, cand, out=best)
+            window = _window(grid.actions[a], step[a], r, n, box)
+            kept = None
+            if heads[a] is not None:  # a blocked tail reads -inf: as masking it, bit for bit
+                cells = (*heads[a], *window[2:])
+                kept = buf[cells].copy()
+                buf[cells] = -np.inf
+            cand = buf[window]
+            np.maximum(best, cand + w[a] if w[a] else cand, out=best)
+            if kept is not None:
+                buf[cells] = kept
         values[(i, slice(None), slice(None), *(slice(0, b) for b in box))] = rew + best
     sx, sy = divmod(problem.start, n)
     origin = (sx, sy, *([0] * len(lshape)))
@@ -114,6 +122,13 @@ def _window(move: NDArray[np.int64], kappa: NDArray[np.intp], r: int, n: int,
         slice(r + ddy, r + ddy + n),
         *(slice(int(k), int(k) + s) for k, s in zip(kappa, lshape, strict=True)),
     )
+
+
+def _heads(move: NDArray[np.int64], r: int, blocked: NDArray[np.bool_]) -> tuple[NDArray, NDArray]:
+    """The padded buffer's ``(x, y)`` indices of the heads of ``move`` from its blocked
+    tails (distinct: one move from distinct tails)."""
+    ix, iy = np.nonzero(blocked)
+    return ix + r + int(move[0]), iy + r + int(move[1])
 
 
 def _blocked_masks(side: GridSide, n: int, a_n: int) -> list[NDArray[np.bool_] | None]:
