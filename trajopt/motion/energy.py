@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from trajopt.errors import TrajoptError
 from trajopt.motion.integrals import time_integral
 from trajopt.motion.trajectory import Trajectory
+from trajopt.util.caches import cached
 
 __all__ = ["ROTARY_WING", "RotaryWing", "energy", "least_energy", "segment_energy"]
 
@@ -197,14 +198,23 @@ def least_energy(
     ``distance / T``) attains it. The envelope is the lower hull of ``samples`` speeds, less
     the bound ``h^2 \max|P''| / 8`` of its interpolation error, so the result stays a bound.
     """
-    u = np.linspace(0.0, float(v_max), int(samples))
+    u, env = _envelope(model, float(v_max), int(samples))
+    lo = min(float(distance) / float(T), float(v_max))
+    return float(T) * float(np.min(env[u >= lo - 1e-12]))
+
+
+@cached(8, "(power model, top speed, samples) of the energy budgets in use: a few vehicles")
+def _envelope(model: RotaryWing, v_max: float, samples: int) -> tuple[NDArray, NDArray]:
+    """The speeds ``u`` and the lower bound ``env`` of the power's convex envelope there
+    (:func:`least_energy`), read-only; checked before every solve with an energy budget."""
+    u = np.linspace(0.0, v_max, samples)
     p = model.power(u)
     hull = _lower_hull(u, p)
     h = u[1] - u[0]
     curvature = float(np.max(np.abs(np.diff(p, 2)))) / h**2 if u.size > 2 else 0.0
     env = np.interp(u, u[hull], p[hull]) - h**2 * curvature / 8.0
-    lo = min(float(distance) / float(T), float(v_max))
-    return float(T) * float(np.min(env[u >= lo - 1e-12]))
+    u.flags.writeable = env.flags.writeable = False
+    return u, env
 
 
 def _lower_hull(x: NDArray[np.float64], y: NDArray[np.float64]) -> list[int]:
