@@ -76,9 +76,12 @@ def bellman_side(problem: GridProblem) -> SideSolution:
     step = labels.step if labels is not None else np.zeros((a_n, 0), dtype=np.intp)
     w = side.move_reward if side.move_reward is not None else np.zeros(a_n)
     blocked = _blocked_masks(side, n, a_n)
-    values = np.full((n_steps + 1, n, n, *lshape), -np.inf)
+    # per step, the values of the labels reachable by then (the box below): a third of the
+    # whole array for move counts, and no fill of the rest
+    values: list[NDArray[np.float64]] = [np.empty(0)] * n_steps
+    values.append(np.full((n, n, *lshape), -np.inf))
     dx, dy = divmod(problem.destination, n)
-    values[n_steps, dx, dy] = np.where(labels.feasible, 0.0, -np.inf) if labels else 0.0
+    values[n_steps][dx, dy] = np.where(labels.feasible, 0.0, -np.inf) if labels else 0.0
     r = int(np.abs(grid.actions).max())
     # per move, the buffer cells its blocked tails read: -inf there while the move is taken
     heads = [None if b is None else _heads(grid.actions[a], r, b) for a, b in enumerate(blocked)]
@@ -87,7 +90,10 @@ def bellman_side(problem: GridProblem) -> SideSolution:
     inner = buf[(slice(r, r + n), slice(r, r + n), *(slice(0, s) for s in lshape))]
     rew = rewards.reshape(n, n, *([1] * len(lshape)))
     for i in range(n_steps - 1, -1, -1):
-        inner[...] = values[i + 1]
+        # step i reads labels below box(i) + smax <= box(i + 1) only: what lies beyond in the
+        # buffer (a later step's values, or the padding) is never read
+        later = values[i + 1]
+        inner[(slice(None), slice(None), *(slice(0, b) for b in later.shape[2:]))] = later
         # labels reachable in i steps from the start: at most i times the largest increment
         box = tuple(min(s, i * int(m) + 1) for s, m in zip(lshape, smax, strict=True))
         best = np.full((n, n, *box), -np.inf)
@@ -102,7 +108,7 @@ def bellman_side(problem: GridProblem) -> SideSolution:
             np.maximum(best, cand + w[a] if w[a] else cand, out=best)
             if kept is not None:
                 buf[cells] = kept
-        values[(i, slice(None), slice(None), *(slice(0, b) for b in box))] = rew + best
+        values[i] = rew + best
     sx, sy = divmod(problem.start, n)
     origin = (sx, sy, *([0] * len(lshape)))
     value = float(values[0][origin])
@@ -143,7 +149,7 @@ def _blocked_masks(side: GridSide, n: int, a_n: int) -> list[NDArray[np.bool_] |
 
 def _rollout(
     problem: GridProblem,
-    values: NDArray[np.float64],
+    values: list[NDArray[np.float64]],
     step: NDArray[np.intp],
     w: NDArray[np.float64],
     blocked: list[NDArray[np.bool_] | None],
@@ -152,19 +158,19 @@ def _rollout(
     """The optimal path: at each step the first maximiser over the moves (hover first)."""
     grid, n = problem.grid, problem.grid.n
     acts = grid.actions
-    lshape = values.shape[3:]
     x, y, lab = origin[0], origin[1], np.array(origin[2:], dtype=np.intp)
     path = np.empty(problem.n_steps + 1, dtype=np.intp)
     path[0] = problem.start
     for i in range(problem.n_steps):
         jx, jy = x + acts[:, 0], y + acts[:, 1]
         nl = lab[None, :] + step
+        lshape = values[i + 1].shape[2:]  # the labels reachable after step i + 1
         ok = (jx >= 0) & (jx < n) & (jy >= 0) & (jy < n)
         ok &= np.all(nl < np.array(lshape, dtype=np.intp), axis=1) if lshape else True
         ok &= np.array([b is None or not b[x, y] for b in blocked])
         cand = np.full(acts.shape[0], -np.inf)
         idx = np.flatnonzero(ok)
-        cand[idx] = values[(i + 1, jx[idx], jy[idx], *nl[idx].T)] + w[idx]
+        cand[idx] = values[i + 1][(jx[idx], jy[idx], *nl[idx].T)] + w[idx]
         a = int(np.argmax(cand))  # ties: the earlier move
         x, y, lab = int(jx[a]), int(jy[a]), nl[a]
         path[i + 1] = x * n + y
