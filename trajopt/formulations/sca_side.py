@@ -423,26 +423,27 @@ class SideModel:
     ) -> SidePoint:
         """The blocks at waypoints ``wp (N+1, 2)`` [km] (``beta``: the floors' gradient)."""
         values: dict[str, Any] = {}
-        excess = self.excess(wp, rates)
-        zones = []
-        for z, zone in enumerate(self.zones):
-            _, a, l0 = zone.rows(wp)
+        zones = tuple(zone.rows(wp)[1:] for zone in self.zones)
+        energy = self.energy_of(wp)
+        excess = self._excess(wp, rates, [l0 for _, l0 in zones], energy)
+        for z, (a, l0) in enumerate(zones):
             values.update({f"nf{z}_a": a, f"nf{z}_l0": l0, f"nf{z}_cap": np.maximum(-l0, 0.0),
                            f"nf{z}_pen": PENALTIES["nofly"]})  # fmt: skip
-            zones.append((a, l0))
         if self.length_km is not None:
             values.update(len_budget=self.length_km, len_cap=excess["length"],
                           len_pen=PENALTIES["length"])  # fmt: skip
         if self.energy is not None:
-            values.update(self._energy_values(wp, excess))
+            values.update(self._energy_values(wp, excess, energy))
         floors: tuple[NDArray[np.float64], ...] = ()
         if self.floor_ues.size:
             assert rates is not None
             floors = self._floor_values(wp, beta, rates, values)
-        return SidePoint(values, excess, self.energy_of(wp), tuple(zones), floors)
+        return SidePoint(values, excess, energy, zones, floors)
 
-    def _energy_values(self, wp: NDArray, excess: dict[str, float]) -> dict[str, Any]:
-        """The energy rows' data at ``wp`` (module docstring), divided by the scale."""
+    def _energy_values(self, wp: NDArray, excess: dict[str, float], energy: float
+                       ) -> dict[str, Any]:  # fmt: skip
+        """The energy rows' data at ``wp`` (module docstring), divided by the scale
+        (``energy``: the normalised energy there)."""
         en = self.energy
         assert en is not None
         m, dt = en.model, en.dt
@@ -461,9 +462,7 @@ class SideModel:
         ra = math.sqrt(curvature / 2.0 * 1e6 / en.scale)  # per km, normalised
         g = grad * 1000.0 / en.scale  # per km, normalised
         nu = g / (2.0 * ra)
-        out: dict[str, Any] = dict(
-            e_ra=ra, e_nu=nu, e_c0=self.energy_of(wp) - float(np.sum(nu * nu))
-        )
+        out: dict[str, Any] = dict(e_ra=ra, e_nu=nu, e_c0=energy - float(np.sum(nu * nu)))
         if en.budget is not None:
             out.update(e_budget=en.budget, e_cap=excess["energy"], e_pen=PENALTIES["energy"])
         if self.structure.energy_penalty:
@@ -493,14 +492,21 @@ class SideModel:
         point against its own half-plane and margin there), the length's [km], the
         energy's (normalised) and the floors' [bps/Hz]; 0 where the block keeps its
         margin."""
+        l0s = [zone.rows(wp)[2] for zone in self.zones]
+        budget = self.energy is not None and self.energy.budget is not None
+        return self._excess(wp, rates, l0s, self.energy_of(wp) if budget else 0.0)
+
+    def _excess(self, wp: NDArray[np.float64], rates: NDArray[np.float64] | None,
+                l0s: list[NDArray[np.float64]], energy: float) -> dict[str, float]:  # fmt: skip
+        """:meth:`excess` from the zones' row values ``l0s`` and the normalised ``energy``
+        at ``wp``."""
         out: dict[str, float] = {}
         if self.zones:
-            out["nofly"] = sum(float(np.maximum(-zone.rows(wp)[2], 0.0).sum())
-                               for zone in self.zones)  # fmt: skip
+            out["nofly"] = sum(float(np.maximum(-l0, 0.0).sum()) for l0 in l0s)
         if self.length_km is not None:
             out["length"] = max(0.0, _length(wp) - self.length_km)
         if self.energy is not None and self.energy.budget is not None:
-            out["energy"] = max(0.0, self.energy_of(wp) - self.energy.budget)
+            out["energy"] = max(0.0, energy - self.energy.budget)
         if self.floor_ues.size:
             assert rates is not None
             c = rates.mean(axis=0)[self.floor_ues]

@@ -262,7 +262,8 @@ class _Runner:
         if restore:
             rates = self.rates(wp * 1000.0) if self.side.floor_ues.size else None
             excess = self.side.excess(wp, rates)
-        return self._merit(v, self.side.energy_of(wp), excess, restore)
+        energy = self.side.energy_of(wp) if self._energy_weight() else 0.0  # read if penalised
+        return self._merit(v, energy, excess, restore)
 
     def predicted(self, st: _State, d: NDArray, e: float | None) -> float:
         """The model's improvement ``m(d) - m(0)`` of the merit at the step ``d`` [km]."""
