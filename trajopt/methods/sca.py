@@ -223,7 +223,10 @@ class _Runner:
 
     def broken(self, wp_m: NDArray[np.float64]) -> list[str]:
         """The side constraints waypoints [m] break as flown (empty: all kept)."""
-        return broken_constraints(self.problem, wp_m) if self.problem.constraints else []
+        if not self.problem.constraints:
+            return []
+        floors = self.side is not None and self.side.floor_ues.size
+        return broken_constraints(self.problem, wp_m, self.rates(wp_m) if floors else None)
 
     # ------------------------------------------------------------------ models
     def state_at(

@@ -112,19 +112,26 @@ class MinRate(Constraint):
         slack = c - r
         worst = int(np.argmin(slack))
         cc = evaluation.per_ue_capacity_continuous[ues]
+        kept = self.kept(evaluation.per_ue_capacity)
         return Verdict(
             constraint=self.label(),
-            satisfied=bool(np.all(slack >= -QOS_RTOL * np.maximum(r, 1e-300))),
+            satisfied=bool(np.all(kept)),
             value=float(c[worst]),
             limit=float(r[worst]),
             margin=float(slack[worst]),
             unit="bps/Hz",
             details={
                 "worst_ue": int(ues[worst]),
-                "ues_below": [int(u) for u in ues[slack < -QOS_RTOL * np.maximum(r, 1e-300)]],
+                "ues_below": [int(u) for u in ues[~kept]],
                 "worst_continuous_margin": float(np.min(cc - r)),
             },
         )
+
+    def kept(self, capacities: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """Per listed UE, whether its discrete capacity (of ``capacities (K,)`` [bps/Hz])
+        keeps its floor, to the relative tolerance ``QOS_RTOL``: what :meth:`check` judges."""
+        ues, r = self.floors(capacities.shape[0])
+        return capacities[ues] - r >= -QOS_RTOL * np.maximum(r, 1e-300)
 
     def grid_form(self, problem: Problem, grid: GridLike) -> GridCapacityFloor:
         ues, r = self.floors(problem.scenario.n_ue)
