@@ -96,7 +96,7 @@ def bellman_side(problem: GridProblem) -> SideSolution:
         inner[(slice(None), slice(None), *(slice(0, b) for b in later.shape[2:]))] = later
         # labels reachable in i steps from the start: at most i times the largest increment
         box = tuple(min(s, i * int(m) + 1) for s, m in zip(lshape, smax, strict=True))
-        best = np.full((n, n, *box), -np.inf)
+        best = np.empty(0)
         for a in range(a_n):
             window = _window(grid.actions[a], step[a], r, n, box)
             kept = None
@@ -105,10 +105,13 @@ def bellman_side(problem: GridProblem) -> SideSolution:
                 kept = buf[cells].copy()
                 buf[cells] = -np.inf
             cand = buf[window]
-            np.maximum(best, cand + w[a] if w[a] else cand, out=best)
+            if a == 0:  # the first move's values start the maximum (-inf elsewhere)
+                best = cand + w[a] if w[a] else cand.copy()
+            else:
+                np.maximum(best, cand + w[a] if w[a] else cand, out=best)
             if kept is not None:
                 buf[cells] = kept
-        values[i] = rew + best
+        values[i] = np.add(best, rew, out=best)
     sx, sy = divmod(problem.start, n)
     origin = (sx, sy, *([0] * len(lshape)))
     value = float(values[0][origin])
