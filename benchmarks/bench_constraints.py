@@ -14,6 +14,7 @@ machine hits both alike.
 
     python benchmarks/bench_constraints.py [--quick] [--repeat N] [--json PATH]
                                            [--methods dp,ocp]
+                                           [--cases "path length,no-fly disc"]
 """
 
 from __future__ import annotations
@@ -96,13 +97,27 @@ def _outcome(res: trajopt.Result) -> str:
     return f"J = {res.objective:.6g}, kept: {res.constraints_ok}"
 
 
+def _chosen_cases(names: str) -> dict[str, list[Any]]:
+    """The cases of a comma-separated list of names, in its order; an unknown name lists the
+    valid ones."""
+    chosen = [n.strip() for n in names.split(",") if n.strip()]
+    unknown = [n for n in chosen if n not in CASES]
+    if unknown:
+        raise SystemExit(f"unknown case(s) {unknown}; valid: {', '.join(CASES)}")
+    return {n: CASES[n] for n in chosen}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__.splitlines()[0],
         parents=[harness.common_parser("timed runs of each solve (default 11; --quick 3)")],
     )
     p.add_argument("--methods", default=None, help="comma-separated methods to time (default: all)")
+    p.add_argument(
+        "--cases", default=None, help="comma-separated case names to time (default: all)"
+    )
     args = p.parse_args(argv)
+    cases = CASES if args.cases is None else _chosen_cases(args.cases)
     repeat = args.repeat or (3 if args.quick else 11)
     chosen = list(METHODS) if args.methods is None else args.methods.split(",")
     for name in chosen:
@@ -115,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         if name not in chosen or (name != "dp" and args.quick and args.methods is None):
             continue
         free_fn = lambda name=name: trajopt.solve(sc, name, "pf", 240.0)  # noqa: E731
-        for case, cons in CASES.items():
+        for case, cons in cases.items():
             prob = trajopt.Problem(sc, 240.0, "pf", cons)
             why = method.refusal(prob)
             if why is not None:
