@@ -130,3 +130,47 @@ def test_the_path_majoriser_bounds_the_length_and_is_tight_at_its_start():
         wp[0], wp[-1] = start[0], start[-1]
         flown = np.hypot(*np.diff(wp, axis=0).T).sum()
         assert float(length(tr.pack(wp), p)) * scale >= flown * (1 - 1e-12)
+
+
+@pytest.mark.parametrize(
+    ("beside", "metres", "given"),
+    [
+        ((), 1700.0, True),
+        ((PAPER_POLYGON,), 1700.0, True),
+        ((trajopt.EnergyBudget(37_000.0),), 1800.0, False),
+    ],
+)
+def test_a_path_budgets_first_stage_starts_from_its_multiplier(monkeypatch, beside, metres, given):
+    """From the DP, the first stage starts IPOPT's warm start with ``PATH_FIRST_DUAL`` on the
+    majorised budget's row and every other dual zero; beside an energy budget, from IPOPT's
+    own estimate (a cold start), as without a budget."""
+    from trajopt.methods import nlp
+
+    calls: list[tuple[object, dict]] = []
+    real = nlp.solve_nlp
+
+    def spy(tr, spec, **kw):
+        calls.append((tr, kw))
+        return real(tr, spec, **kw)
+
+    monkeypatch.setattr(nlp, "solve_nlp", spy)
+    sc = trajopt.make_scenario(0)
+    budget = trajopt.MaxPathLength(metres)  # binding on the DP's path (2014 m)
+    res = trajopt.solve(trajopt.Problem(sc, T, "pf", (*beside, budget)), "ipopt")
+    assert res.ok and res.constraints_ok and res.stats["start"] == "dp", res.message
+    assert res.stats["gain_over_reference"] >= 0.0
+    tr, first = calls[0]
+    assert tr.per_solve_fills  # the majoriser, fixed per solve
+    if not given:
+        assert first["mode"] == "cold" and first["lam_g0"] is None
+        return
+    assert first["mode"] == "first"
+    expected = np.zeros(tr.n_g)
+    offset = tr.n_g - tr.side.n
+    for (what, _), rows in zip(tr.side.blocks, tr.side.slices, strict=True):
+        if what == budget.label():
+            expected[offset + rows.start : offset + rows.stop] = nlp.PATH_FIRST_DUAL
+    assert expected.any()
+    np.testing.assert_array_equal(first["lam_g0"], expected)
+    assert first["lam_x0"].shape == (tr.n_x,) and not first["lam_x0"].any()
+    assert all(kw["mode"] == "warm" for _, kw in calls[1:])

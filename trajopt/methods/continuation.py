@@ -208,6 +208,7 @@ def run_continuation(
     reference: float | None,
     ranked: bool,
     start_center: Any = None,
+    start_duals: tuple[Any, Any] = (None, None),
 ) -> Continuation:
     """Run the schedule, the ``p5`` rank stage and the safeguards; see the module docstring.
 
@@ -228,6 +229,9 @@ def run_continuation(
         Whether the objective has a frozen-rank stage (``p5``).
     start_center
         What ``stage`` takes as ``center`` for a trust region around the start.
+    start_duals
+        ``(lam_x, lam_g)`` the first stage starts from (default none: the primal start
+        only); the restarts from the start take none.
     """
     out = Continuation()
 
@@ -236,7 +240,7 @@ def run_continuation(
         out.stages.append(st)
         return st
 
-    x, lam_x, lam_g = x_start, None, None
+    x, (lam_x, lam_g) = x_start, start_duals
     for j, beta, stage_tol in stage_tolerances(schedule, tol, INTERMEDIATE_TOL):
         st = run(
             x, lam_x, lam_g, mode=first_mode if j == 0 else "warm", beta=beta, tol=stage_tol,

@@ -12,7 +12,8 @@ The pipeline of :func:`run_ipopt`:
    which);
 2. continuation on the surrogate's sharpness ``beta`` (soft to sharp): the first stage
    starts from the primal point only (IPOPT estimates the multipliers, or, with
-   ``first_init="warm"``, its warm-start options are used with zero duals); every later
+   ``first_init="warm"``, its warm-start options are used with zero duals; with a path
+   budget's majoriser, its row's multiplier :data:`PATH_FIRST_DUAL`); every later
    stage is started from the previous one, primal *and* dual (``lam_x``, ``lam_g``),
    with IPOPT's warm-start options (``warm_start_init_point``, small ``mu_init``, small
    bound pushes);
@@ -98,13 +99,24 @@ from trajopt.solvers import get_nlp_solver
 from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
-__all__ = ["ENERGY_REPICKS", "run_ipopt", "solve_stage"]
+__all__ = ["ENERGY_REPICKS", "PATH_FIRST_DUAL", "run_ipopt", "solve_stage"]
 
 #: Stages at the last ``beta`` added with an energy budget's majoriser, each re-picked at the
 #: last one's answer: the majoriser is looser than the energy off its start, so the last
 #: stage ends with some of the budget unspent (50-150 J of 34-36 kJ on four budgets of the
 #: paper's and the reference network); one more stage (2-4 iterations) halves it.
 ENERGY_REPICKS = 1
+#: The multiplier of a path budget's majorised row (scaled: the length over the budget,
+#: against the objective per UE) the first stage starts from, IPOPT's warm start with every
+#: other dual zero. The majoriser is flat and stiff at the DP's hovers (gradient 0,
+#: curvature ``1 / s_min``); from IPOPT's own estimate, about 0 for a row with slack, the
+#: first step saw none of that curvature and left the majoriser at five times the budget
+#: (the paper network's 1700 m), and the stage stopped at its 50-iteration cap, where from
+#: this it takes 8. The grid's price of the budget (the free DP's gain over the budgeted one
+#: per metre it flies beyond) is 0.3-12 in these units on the budgets measured; on 12 of them
+#: (``docs/posing.md``) 5, 10 and 20 took 530, 518 and 565 iterations against 648 from
+#: IPOPT's estimate, 10 no more on any and J no lower.
+PATH_FIRST_DUAL = 10.0
 
 
 def solve_stage(
@@ -348,11 +360,13 @@ def run_ipopt(
         tr = _transcription(problem, opts, _per_solve(problem, opts, start))
     x_start = _start_point(problem, tr, start)
     wp_start = tr.unpack(x_start)[0]
+    duals = _first_duals(opts, tr, start)
     cont = run_continuation(
         _Stages(problem, tr, opts, wp_start), x_start, _schedule(problem, opts, tr),
         tol=opts.tol,
-        first_mode=_first_mode(opts, start), start_name=start.name,
+        first_mode=_first_mode(opts, start, duals is not None), start_name=start.name,
         reference=start.reference, ranked=tr.ranked, start_center=wp_start,
+        start_duals=duals or (None, None),
     )  # fmt: skip
     stats = _stats(tr, opts, start, cont.stages)
     status, raw, waypoints, message = _verdict(problem, start, cont, stats)
@@ -510,12 +524,44 @@ def _start_point(problem: Problem, tr: Any, start: Start) -> NDArray[np.float64]
     return tr.pack(start.waypoints, _aux_start(problem, tr, start.waypoints))
 
 
-def _first_mode(opts: _Options, start: Start) -> str:
+def _first_mode(opts: _Options, start: Start, duals: bool = False) -> str:
     """How the first stage starts the solver (:data:`FIRST_INITS`); a cold start (the
-    solver's own initialisation) from the line or no point."""
+    solver's own initialisation) from the line or no point; ``"first"`` (IPOPT's warm
+    start) when it is given duals (:func:`_first_duals`)."""
     if start.name in ("line", "none"):
         return "cold"
-    return FIRST_INITS[opts.first_init]
+    return "first" if duals else FIRST_INITS[opts.first_init]
+
+
+def _first_duals(
+    opts: _Options, tr: Any, start: Start
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """``(lam_x, lam_g)`` the first stage starts from: :data:`PATH_FIRST_DUAL` on the rows
+    of every path budget held by its majoriser, zero elsewhere; None (IPOPT's own estimate)
+    without one, from the line or no point, with another solver, or beside an energy
+    budget (on six path and energy budgets from the DP it took fewer iterations, 299
+    against 368, but ended lower on two of the reference network's, by 0.09 and 0.15)."""
+    side, constraints = getattr(tr, "side", None), getattr(tr, "constraints", ())
+    if (
+        opts.solver != "ipopt"
+        or start.name in ("line", "none")
+        or side is None
+        or not getattr(tr, "per_solve_fills", ())
+        or any(isinstance(c, EnergyBudget) for c in constraints)
+    ):
+        return None
+    lam_g = np.zeros(tr.n_g)
+    offset = tr.n_g - side.n
+    rows = [
+        rows
+        for owner, rows in zip(side.owners, side.slices, strict=True)
+        if isinstance(constraints[owner], MaxPathLength)
+    ]
+    if not rows:
+        return None
+    for r in rows:
+        lam_g[offset + r.start : offset + r.stop] = PATH_FIRST_DUAL
+    return np.zeros(tr.n_x), lam_g
 
 
 @dataclass(frozen=True)
