@@ -143,7 +143,8 @@ def test_the_path_majoriser_bounds_the_length_and_is_tight_at_its_start():
 def test_a_path_budgets_first_stage_starts_from_its_multiplier(monkeypatch, beside, metres, given):
     """From the DP, the first stage starts IPOPT's warm start with ``PATH_FIRST_DUAL`` on the
     majorised budget's row and every other dual zero; beside an energy budget, from IPOPT's
-    own estimate (a cold start), as without a budget."""
+    own estimate (a cold start), as without a budget. Either way one more stage re-picks the
+    majoriser at the last one's answer."""
     from trajopt.methods import nlp
 
     calls: list[tuple[object, dict]] = []
@@ -161,6 +162,8 @@ def test_a_path_budgets_first_stage_starts_from_its_multiplier(monkeypatch, besi
     assert res.stats["gain_over_reference"] >= 0.0
     tr, first = calls[0]
     assert tr.per_solve_fills  # the majoriser, fixed per solve
+    # one stage more at the last beta, re-picked at the last one's answer
+    assert res.stats["n_stages"] == len(res.stats["betas"]) + 1 == len(calls)
     if not given:
         assert first["mode"] == "cold" and first["lam_g0"] is None
         return

@@ -99,7 +99,7 @@ from trajopt.solvers import get_nlp_solver
 from trajopt.solvers.nlpsol import NLPSolver, check_solver_options, solve_nlp
 from trajopt.status import SOLUTION_PRESENT, Status
 
-__all__ = ["ENERGY_REPICKS", "PATH_FIRST_DUAL", "run_ipopt", "solve_stage"]
+__all__ = ["ENERGY_REPICKS", "PATH_FIRST_DUAL", "PATH_REPICKS", "run_ipopt", "solve_stage"]
 
 #: Stages at the last ``beta`` added with an energy budget's majoriser, each re-picked at the
 #: last one's answer: the majoriser is looser than the energy off its start, so the last
@@ -117,6 +117,13 @@ ENERGY_REPICKS = 1
 #: (``docs/posing.md``) 5, 10 and 20 took 530, 518 and 565 iterations against 648 from
 #: IPOPT's estimate, 10 no more on any and J no lower.
 PATH_FIRST_DUAL = 10.0
+#: Stages at the last ``beta`` added with a path budget's majoriser, as
+#: :data:`ENERGY_REPICKS`: the majoriser is looser than the length off its start's lengths
+#: (a hover's segment, ``s_min`` at the start, most), so the last stage holds a tighter
+#: budget than the one posed (the reference network's 1600 m: 10.6 m left unspent). One
+#: more stage, re-picked at its answer (0-17 iterations on 12 budgets, 64 in all), raised J
+#: on 7 of them, by 0.14-4.0 (2.26 on that 1600 m), and lowered it on none.
+PATH_REPICKS = 1
 
 
 def solve_stage(
@@ -477,13 +484,17 @@ def _per_solve(problem: Problem, opts: _Options, start: Start) -> bool:
 
 def _schedule(problem: Problem, opts: _Options, tr: Any) -> tuple[float, ...]:
     """The stages' ``beta``: the options' schedule, its last ``beta`` once more with an
-    energy budget's majoriser (:data:`ENERGY_REPICKS`)."""
+    energy budget's or a path budget's majoriser (:data:`ENERGY_REPICKS`,
+    :data:`PATH_REPICKS`)."""
     schedule = tuple(opts.schedule)
-    if getattr(tr, "per_solve_fills", ()) and any(
-        isinstance(c, EnergyBudget) for c in problem.constraints
-    ):
-        schedule += (schedule[-1],) * ENERGY_REPICKS
-    return schedule
+    if not getattr(tr, "per_solve_fills", ()):
+        return schedule
+    repicks = max(
+        (n for kind, n in ((EnergyBudget, ENERGY_REPICKS), (MaxPathLength, PATH_REPICKS))
+         if any(isinstance(c, kind) for c in problem.constraints)),
+        default=0,
+    )  # fmt: skip
+    return schedule + (schedule[-1],) * repicks
 
 
 def _transcription(problem: Problem, opts: _Options, per_solve: bool = False) -> Any:
