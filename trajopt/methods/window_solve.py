@@ -50,45 +50,32 @@ def windowed_solve(
     """
     if stage is None:
         return solve(x0, lx, lg, mode)
-    with stage.lock:  # the window is the cached programme's: one solve at a time picks it
-        return _solve_windowed(stage, positions_km, solve, x0, lx, lg, mode, beta)
-
-
-def _solve_windowed(
-    stage: WindowedStage,
-    positions_km: Callable[[Any], NDArray[np.float64]],
-    solve: Solve,
-    x0: Any,
-    lx: Any,
-    lg: Any,
-    mode: str,
-    beta: float,
-) -> NLPOutcome:
-    """:func:`windowed_solve`'s loop, ``stage``'s lock held."""
     iterations, seconds, picks, cuts = 0, 0.0, 0, []
     out: NLPOutcome | None = None
     windowed = False
-    try:
-        for _ in range(WINDOW_REPICKS + 1):
-            t0 = time.perf_counter()
-            taken = stage.pick(positions_km(x0), beta)
-            seconds += time.perf_counter() - t0  # the pick is part of the solve's cost
-            if not taken:
-                break
-            picks += 1
-            cuts.append(stage.window.cut if stage.window is not None else 1.0)
-            out = solve(x0, lx, lg, mode)
-            iterations, seconds = iterations + out.iterations, seconds + out.time
-            if out.x is None or stage.within(positions_km(out.x)):
-                windowed = True
-                break
-            x0, lx, lg, mode = out.x, out.lam_x, out.lam_g, "warm"  # again, from its answer
-        stage.release()
-        if not windowed:  # never picked, or every answer left its margin: the full stage
-            out = solve(x0, lx, lg, mode)
-            iterations, seconds = iterations + out.iterations, seconds + out.time
-    finally:
-        stage.release()
+    # the window is the cached programme's: one solve at a time, from its pick to release
+    with stage.lock:
+        try:
+            for _ in range(WINDOW_REPICKS + 1):
+                t0 = time.perf_counter()
+                taken = stage.pick(positions_km(x0), beta)
+                seconds += time.perf_counter() - t0  # the pick is part of the solve's cost
+                if not taken:
+                    break
+                picks += 1
+                cuts.append(stage.window.cut if stage.window is not None else 1.0)
+                out = solve(x0, lx, lg, mode)
+                iterations, seconds = iterations + out.iterations, seconds + out.time
+                if out.x is None or stage.within(positions_km(out.x)):
+                    windowed = True
+                    break
+                x0, lx, lg, mode = out.x, out.lam_x, out.lam_g, "warm"  # again, from its answer
+            stage.release()
+            if not windowed:  # never picked, or every answer left its margin: the full stage
+                out = solve(x0, lx, lg, mode)
+                iterations, seconds = iterations + out.iterations, seconds + out.time
+        finally:
+            stage.release()
     assert out is not None
     record = {"picks": picks, "cut": min(cuts) if cuts else 1.0, "windowed": windowed}
     return replace(out, iterations=iterations, time=seconds,
