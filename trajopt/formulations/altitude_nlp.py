@@ -52,6 +52,7 @@ from trajopt.formulations.waypoints import (
     MAP_MODE,
     line_waypoints,
     per_solve_data,
+    stage_weights,
     with_per_solve,
 )
 from trajopt.model.links import BACKHAUL_LINKS, UAV_LINKS, height_form_refusal
@@ -260,11 +261,7 @@ class AltitudeTranscription:
         (``p5``'s frozen ranks; else the objective's own, when weighted) and the data fixed
         per solve, picked on the waypoints ``at`` ``(N+1, 3)`` [m] (required when the
         programme has :attr:`per_solve_fills`)."""
-        a = np.zeros((self.n_steps, self.n_weights))
-        if weights is None and self.objective_weights is not None:
-            weights = np.broadcast_to(self.objective_weights, a.shape)
-        if weights is not None and self.n_weights:
-            a[:] = np.asarray(weights, dtype=float).reshape(self.n_steps, self.n_weights)
+        a = stage_weights(self.n_steps, self.n_weights, weights, self.objective_weights)
         head = np.concatenate([[beta, tau, theta], a.ravel()])
         if not self.per_solve_fills:
             return head

@@ -71,6 +71,7 @@ __all__ = [
     "objective_functions",
     "per_solve_data",
     "share_per_shape",
+    "stage_weights",
     "transcription",
     "with_per_solve",
 ]
@@ -390,11 +391,7 @@ class Transcription:
         acc = sc.a_max * sc.delta**2 / 1000.0  # km per step^2
         turn = min(math.radians(sc.turn_rate_max_deg_s) * sc.delta, math.pi)
         head = [beta, tau, 1.0 / step**2, 1.0 / acc**2, math.cos(turn), theta]
-        a = np.zeros((self.n_steps, self.n_weights))
-        if weights is None and self.objective_weights is not None:
-            weights = np.broadcast_to(self.objective_weights, a.shape)
-        if weights is not None and self.n_weights:
-            a[:] = np.asarray(weights, dtype=float).reshape(self.n_steps, self.n_weights)
+        a = stage_weights(self.n_steps, self.n_weights, weights, self.objective_weights)
         tail = [self.energy_weight] if self.penalised else []
         return np.concatenate(
             [np.asarray(head, dtype=float), a.ravel(), self.data, tail, self._per_solve_at(at)]
@@ -407,6 +404,20 @@ class Transcription:
     def surrogate_value(self, x: ArrayLike, p: ArrayLike) -> float:
         """``sum_{i<N} C~(r_i, t_i)`` at ``x`` for parameters ``p`` (units of the objective)."""
         return -float(self.f_fun(np.asarray(x, float), np.asarray(p, float))) * self.obj_scale
+
+
+def stage_weights(
+    n_steps: int, n_weights: int, weights: ArrayLike | None, objective_weights: Any
+) -> NDArray[np.float64]:
+    """The weights ``a`` ``(N, n_weights)`` of one stage's parameters: ``weights`` (``p5``'s
+    frozen ranks) when given, else the objective's own ``objective_weights`` at every step
+    (a weighted surrogate), else zeros."""
+    a = np.zeros((n_steps, n_weights))
+    if weights is None and objective_weights is not None:
+        weights = np.broadcast_to(objective_weights, a.shape)
+    if weights is not None and n_weights:
+        a[:] = np.asarray(weights, dtype=float).reshape(n_steps, n_weights)
+    return a
 
 
 def per_solve_data(
