@@ -571,15 +571,15 @@ def _first_duals(
         return None
     lam_g = np.zeros(tr.n_g)
     offset = tr.n_g - side.n
-    rows = [
+    budgets = [
         rows
         for owner, rows in zip(side.owners, side.slices, strict=True)
         if isinstance(constraints[owner], MaxPathLength)
     ]
-    if not rows:
+    if not budgets:
         return None
-    for r in rows:
-        lam_g[offset + r.start : offset + r.stop] = PATH_FIRST_DUAL
+    for rows in budgets:
+        lam_g[offset + rows.start : offset + rows.stop] = PATH_FIRST_DUAL
     return np.zeros(tr.n_x), lam_g
 
 
