@@ -1,6 +1,6 @@
-"""The waypoint NLP's NumPy stage maps (large networks' pf): the mapped SX functions' numbers
-to rounding, the value's reverse derivative its gradient, and the same optimum; small
-programmes keep their SX functions."""
+"""The waypoint NLP's NumPy stage maps (pf): the mapped SX functions' numbers to rounding, the
+value's reverse derivative its gradient, and the same optimum; only large programmes carry a
+near-UE window, and the objectives with no NumPy stage keep their SX functions."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from tolerances import TOL
 
 import trajopt
-from trajopt.formulations import numpy_stage_map, waypoints
+from trajopt.formulations import near_window, numpy_stage_map, waypoints
 from trajopt.formulations.surrogates import stage_functions
 
 
@@ -21,31 +21,31 @@ def _small() -> trajopt.Scenario:
 
 
 @pytest.fixture
-def always(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The NumPy maps from one (step, UE) pair on, and programmes built afresh."""
-    monkeypatch.setattr(numpy_stage_map, "NUMPY_STAGE_MIN_TERMS", 1)
+def fresh() -> None:
+    """Programmes built afresh before and after."""
     trajopt.clear_caches()
     yield
     trajopt.clear_caches()
 
 
-def test_small_programmes_keep_their_sx_functions() -> None:
+def test_small_programmes_take_the_maps_without_a_window() -> None:
     sc = trajopt.make_scenario(0)  # the paper's 100 UEs x 30 steps
-    assert sc.n_ue * 30 < numpy_stage_map.NUMPY_STAGE_MIN_TERMS
+    assert sc.n_ue * 30 < near_window.WINDOW_MIN_TERMS
     tr = waypoints.transcription(sc, 30, "pf")
-    assert tr.codegen != "numpy" and tr.callbacks is None
+    assert tr.codegen == "numpy" and tr.callbacks is not None and tr.callbacks.window is None
     fns = stage_functions(sc, "pf")
-    assert numpy_stage_map.numpy_stage_maps(sc, "pf", fns, 30) is None
+    maps = numpy_stage_map.numpy_stage_maps(sc, "pf", fns, 30, window_terms=1)
+    assert maps is not None and isinstance(maps.window, near_window.WindowedStage)
     for objective in ("sum", "p5"):  # no NumPy stage written
         fns = stage_functions(sc, objective)
-        assert numpy_stage_map.numpy_stage_maps(sc, objective, fns, 30, min_terms=1) is None
+        assert numpy_stage_map.numpy_stage_maps(sc, objective, fns, 30) is None
 
 
 @pytest.mark.parametrize("beta", [0.5, 8.0])
 def test_the_maps_give_the_sx_maps_numbers(beta: float) -> None:
     sc, n = _small(), 25
     fns = stage_functions(sc, "pf")
-    maps = numpy_stage_map.numpy_stage_maps(sc, "pf", fns, n, min_terms=1)
+    maps = numpy_stage_map.numpy_stage_maps(sc, "pf", fns, n)
     assert maps is not None
     r = np.random.default_rng(3).uniform(-0.1, 1.1, (2, n))
     empty = np.zeros((0, n))
@@ -66,12 +66,12 @@ def test_the_maps_give_the_sx_maps_numbers(beta: float) -> None:
 
 
 def test_the_nlp_reaches_the_same_optimum_with_either_stage(
-    always: None, monkeypatch: pytest.MonkeyPatch
+    fresh: None, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     sc = _small()
     with_numpy = trajopt.solve(sc, "ipopt", "pf", 240.0)
     assert waypoints.transcription(sc, 30, "pf").codegen == "numpy"
-    monkeypatch.setattr(numpy_stage_map, "NUMPY_STAGE_MIN_TERMS", 10**12)
+    monkeypatch.setattr(numpy_stage_map, "NUMPY_STAGE", False)
     trajopt.clear_caches()
     vm = trajopt.solve(sc, "ipopt", "pf", 240.0)
     assert waypoints.transcription(sc, 30, "pf").codegen != "numpy"

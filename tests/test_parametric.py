@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import trajopt
-from trajopt.formulations import soft_network, waypoints
+from trajopt.formulations import numpy_stage_map, soft_network, waypoints
 from trajopt.formulations import surrogates as sur
 from trajopt.formulations.waypoints import transcription
 from trajopt.model.channel import channel_for
@@ -151,8 +151,10 @@ def test_a_shared_programme_solves_each_network_as_its_own(physics, monkeypatch,
     np.testing.assert_array_equal(shared.waypoints, fresh.waypoints)
     assert shared.objective == fresh.objective and shared.iterations == fresh.iterations
     assert transcription(b, 20, "pf").n_data > 0
-    # and as the programme with b's network in it (the virtual machine's default)
+    # and as the programme with b's network in its SX functions (its NumPy stage, the
+    # default, gives these numbers to rounding only: test_numpy_stage_map.py)
     monkeypatch.setattr(waypoints, "share_per_shape", lambda: False)
+    monkeypatch.setattr(numpy_stage_map, "NUMPY_STAGE", False)
     waypoints._cached_transcription.cache_clear()
     own = trajopt.solve(b, "ipopt", "pf", 160.0)
     assert transcription(b, 20, "pf").n_data == 0

@@ -1,22 +1,18 @@
-r"""The waypoint NLP's mapped stage functions evaluated in NumPy, for large networks.
+r"""The waypoint NLP's mapped stage functions evaluated in NumPy, where the stage has that form.
 
-CasADi's virtual machine runs the ``pf`` stage Hessian at 119 instructions per (step, UE),
-40-70 ns an instruction: 48 ms a step at 10,000 UEs, 8 s an IPOPT iteration over the city
-problem's 100 steps (``docs/scaling.md``), the value and the gradient again on top.
+CasADi's virtual machine runs the ``pf`` stage Hessian at 119 instructions per (step, UE):
+the value, the gradient and the Hessian IPOPT asks at each point are three passes of it.
 :func:`~trajopt.formulations.surrogates.numpy_stage_hessian` gives the same value, gradient
 and ``2 x 2`` Hessian of all ``n`` steps at once in NumPy (the OCP's stage), and here one
 evaluation per point ``(r, beta)`` serves the three mapped functions IPOPT calls (value,
 ``(C, grad)``, ``(C, grad, H)``) as CasADi callbacks of the mapped functions' own inputs and
 outputs.
 
-One NumPy evaluation costs about what the SX Hessian alone does (777 against 815 ms for 30
-steps of 10,000 UEs); the gain is the sharing: 68.5 s against 111 s for the whole solve at
-that size, side by side, 41 iterations each to the same objective.
-
-Its numbers are those of the SX functions to rounding (``tests/tolerances.py``,
-``numpy_stage_rel``), not bit for bit, so the waypoint NLP takes it only from
-:data:`NUMPY_STAGE_MIN_TERMS` (step, UE) pairs on, far above the paper's 3,000: every
-programme below keeps its SX functions and its numbers.
+On the paper's network (100 UEs, 30 steps) one NumPy evaluation takes 0.23 ms and an IPOPT
+iteration 1.0 ms, against 2.0 ms with the SX functions, in as many iterations to the same
+objective; on 10,000 UEs over 30 steps a whole solve takes 68.5 s against 111 s
+(``docs/scaling.md``). Its numbers are those of the SX functions to rounding
+(``tests/tolerances.py``, ``numpy_stage_rel``), not bit for bit.
 """
 
 from __future__ import annotations
@@ -27,15 +23,16 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from trajopt.formulations.near_window import WindowedStage
+from trajopt.formulations.near_window import WINDOW_MIN_TERMS, WindowedStage
 from trajopt.formulations.surrogates import StageFunctions, numpy_stage_hessian
 from trajopt.model.scenario import Scenario
 
-__all__ = ["NUMPY_STAGE_MIN_TERMS", "StageMaps", "numpy_stage_maps"]
+__all__ = ["NUMPY_STAGE", "StageMaps", "numpy_stage_maps"]
 
-#: (step, UE) pairs from which the waypoint NLP evaluates pf's stage in NumPy: 200,000 (the
-#: paper's network has 3,000; 10,000 UEs over 30 steps, 300,000).
-NUMPY_STAGE_MIN_TERMS = 200_000
+#: Evaluate pf's stage in NumPy wherever it is written (False: CasADi's SX functions, the
+#: virtual machine or compiled code, as :func:`~trajopt.formulations.waypoints.
+#: objective_functions` builds them).
+NUMPY_STAGE = True
 
 
 class _Shared:
@@ -120,15 +117,19 @@ class StageMaps:
 
 
 def numpy_stage_maps(
-    sc: Scenario, surrogate: Any, fns: StageFunctions, n: int, *, min_terms: int | None = None
+    sc: Scenario, surrogate: Any, fns: StageFunctions, n: int, *, window_terms: int | None = None
 ) -> StageMaps | None:
-    """The NumPy stage maps of ``sc``'s ``pf`` programme of ``n`` steps when it is large
-    (``K n >= min_terms``, default :data:`NUMPY_STAGE_MIN_TERMS`) and has one (pf on a
-    log-affine link, no auxiliaries, the network in the functions), else None. Their stage
-    carries a near-UE window (:class:`~trajopt.formulations.near_window.WindowedStage`,
-    full until the method picks it for a solve)."""
-    limit = NUMPY_STAGE_MIN_TERMS if min_terms is None else min_terms
-    if surrogate != "pf" or fns.n_aux or fns.n_weights or fns.n_data or sc.n_ue * n < limit:
+    """The NumPy stage maps of ``sc``'s ``pf`` programme of ``n`` steps when it has one (pf
+    on a log-affine link, no auxiliaries or weights, the network in the functions rather
+    than in the parameters, :data:`NUMPY_STAGE`), else None. From ``window_terms`` (step,
+    UE) pairs on (default :data:`~trajopt.formulations.near_window.WINDOW_MIN_TERMS`) their
+    stage carries a near-UE window
+    (:class:`~trajopt.formulations.near_window.WindowedStage`, full until the method picks
+    it for a solve)."""
+    if not NUMPY_STAGE or surrogate != "pf" or fns.n_aux or fns.n_weights or fns.n_data:
         return None
     stage = numpy_stage_hessian(sc, "pf")
-    return None if stage is None else StageMaps(WindowedStage(sc, stage), n)
+    if stage is None:
+        return None
+    limit = WINDOW_MIN_TERMS if window_terms is None else window_terms
+    return StageMaps(WindowedStage(sc, stage) if sc.n_ue * n >= limit else stage, n)

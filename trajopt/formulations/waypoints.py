@@ -208,7 +208,7 @@ class Transcription:
     energy_weight : float [1/J]
         The penalty's ``lambda``, which :meth:`params` appends.
     callbacks : StageMaps or None
-        The NumPy stage maps of a large network's ``pf``
+        The NumPy stage maps of ``pf``
         (:func:`~trajopt.formulations.numpy_stage_map.numpy_stage_maps`), held as long as
         the programme's solvers call them; ``codegen`` is then ``"numpy"``.
     per_solve_fills : tuple of callable
@@ -485,7 +485,7 @@ def _build(
     # Compiled code pays only when shared by a shape's networks: a per-network programme
     # would compile a library per network, seconds to a minute each.
     shared = codegen.enabled() and fns.n_data > 0
-    numpy_maps = numpy_stage_maps(sc, smooth.surrogate, fns, n)  # a large network's pf
+    numpy_maps = numpy_stage_maps(sc, smooth.surrogate, fns, n)  # pf: one pass per point
     if numpy_maps is not None:
         (value_map, grad_map, hess_map), native = numpy_maps.maps, "numpy"
     else:

@@ -24,8 +24,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt.formulations import codegen
-from trajopt.formulations.near_window import WindowedStage
-from trajopt.formulations.numpy_stage_map import NUMPY_STAGE_MIN_TERMS
+from trajopt.formulations.near_window import WINDOW_MIN_TERMS, WindowedStage
 from trajopt.formulations.ocp.base import MAP_MODE, stage_weights, weights_offset
 from trajopt.formulations.ocp.cached import (
     GradCallback,
@@ -65,7 +64,7 @@ _COMPILED: BuildCache[codegen.Compiled] = build_cache(
 #: against 4.2 ms in CasADi's virtual machine and 1.4 ms compiled, with no compiler.
 NUMPY_STAGE = True
 
-#: From :data:`~trajopt.formulations.numpy_stage_map.NUMPY_STAGE_MIN_TERMS` (point, UE)
+#: From :data:`~trajopt.formulations.near_window.WINDOW_MIN_TERMS` (point, UE)
 #: pairs on, the NumPy stage carries a near-UE window
 #: (:class:`~trajopt.formulations.near_window.WindowedStage`) that the ``ocp`` method picks
 #: per solve: full until picked, so every smaller programme keeps its numbers.
@@ -111,7 +110,7 @@ def stage_evaluator(
     compiled = codegen.enabled()
     numpy_stage = numpy_stage_hessian(sc, objective_name) if NUMPY_STAGE and not compiled else None
     if numpy_stage is not None:
-        if not WINDOW or n_q * sc.n_ue < NUMPY_STAGE_MIN_TERMS:
+        if not WINDOW or n_q * sc.n_ue < WINDOW_MIN_TERMS:
             return _from_numpy(numpy_stage, n_q), "numpy"
         window = WindowedStage(sc, numpy_stage)
         run = _from_numpy(window, n_q)
