@@ -33,19 +33,18 @@ def test_small_programmes_take_the_maps_without_a_window() -> None:
     assert sc.n_ue * 30 < near_window.WINDOW_MIN_TERMS
     tr = waypoints.transcription(sc, 30, "pf")
     assert tr.codegen == "numpy" and tr.callbacks is not None and tr.callbacks.window is None
-    fns = stage_functions(sc, "pf")
-    maps = numpy_stage_map.numpy_stage_maps(sc, "pf", fns, 30, window_terms=1)
+    maps = numpy_stage_map.numpy_stage_maps(sc, "pf", 30, window_terms=1)
     assert maps is not None and isinstance(maps.window, near_window.WindowedStage)
     for objective in ("sum", "p5"):  # no NumPy stage written
-        fns = stage_functions(sc, objective)
-        assert numpy_stage_map.numpy_stage_maps(sc, objective, fns, 30) is None
+        assert numpy_stage_map.numpy_stage_maps(sc, objective, 30) is None
+        assert waypoints.transcription(sc, 30, objective).codegen != "numpy"
 
 
 @pytest.mark.parametrize("beta", [0.5, 8.0])
 def test_the_maps_give_the_sx_maps_numbers(beta: float) -> None:
     sc, n = _small(), 25
     fns = stage_functions(sc, "pf")
-    maps = numpy_stage_map.numpy_stage_maps(sc, "pf", fns, n)
+    maps = numpy_stage_map.numpy_stage_maps(sc, "pf", n)
     assert maps is not None
     r = np.random.default_rng(3).uniform(-0.1, 1.1, (2, n))
     empty = np.zeros((0, n))

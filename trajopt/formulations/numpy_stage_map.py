@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt.formulations.near_window import WINDOW_MIN_TERMS, WindowedStage
-from trajopt.formulations.surrogates import StageFunctions, numpy_stage_hessian
+from trajopt.formulations.surrogates import numpy_stage_hessian
 from trajopt.model.scenario import Scenario
 
 __all__ = ["NUMPY_STAGE", "StageMaps", "numpy_stage_maps"]
@@ -117,16 +117,16 @@ class StageMaps:
 
 
 def numpy_stage_maps(
-    sc: Scenario, surrogate: Any, fns: StageFunctions, n: int, *, window_terms: int | None = None
+    sc: Scenario, surrogate: Any, n: int, *, window_terms: int | None = None
 ) -> StageMaps | None:
-    """The NumPy stage maps of ``sc``'s ``pf`` programme of ``n`` steps when it has one (pf
-    on a log-affine link, no auxiliaries or weights, the network in the functions rather
-    than in the parameters, :data:`NUMPY_STAGE`), else None. From ``window_terms`` (step,
-    UE) pairs on (default :data:`~trajopt.formulations.near_window.WINDOW_MIN_TERMS`) their
-    stage carries a near-UE window
-    (:class:`~trajopt.formulations.near_window.WindowedStage`, full until the method picks
-    it for a solve)."""
-    if not NUMPY_STAGE or surrogate != "pf" or fns.n_aux or fns.n_weights or fns.n_data:
+    """The NumPy stage maps of ``sc``'s programme of ``n`` steps for ``surrogate`` when it
+    has them (the registered ``pf``, on a log-affine link: no auxiliaries or weights;
+    :data:`NUMPY_STAGE`), else None; a programme built per shape (the network in its
+    parameters) has none. From ``window_terms`` (step, UE) pairs on (default
+    :data:`~trajopt.formulations.near_window.WINDOW_MIN_TERMS`) their stage carries a
+    near-UE window (:class:`~trajopt.formulations.near_window.WindowedStage`, full until
+    the method picks it for a solve)."""
+    if not NUMPY_STAGE or surrogate != "pf":
         return None
     stage = numpy_stage_hessian(sc, "pf")
     if stage is None:

@@ -58,6 +58,7 @@ __all__ = [
     "numpy_stage_hessian",
     "parametric_stage_functions",
     "shared_stage_functions",
+    "shared_stage_key",
     "smooth_objective",
     "soft_rate_functions",
     "stage_functions",
@@ -248,17 +249,26 @@ def parametric_stage_functions(scenario: Scenario, objective: str) -> StageFunct
 PARAMETRIC_OBJECTIVES: frozenset[str] = frozenset({"pf"})
 
 
+def shared_stage_key(scenario: Scenario, objective: str, per_shape: bool = True) -> Any:
+    """The key of the programmes that share :func:`shared_stage_functions`, without
+    building them."""
+    if per_shape and objective in PARAMETRIC_OBJECTIVES:
+        return ("shape", shape_key(scenario))
+    return ("scenario", scenario)
+
+
 def shared_stage_functions(
     scenario: Scenario, objective: str, per_shape: bool = True
 ) -> tuple[StageFunctions, Any]:
     """The stage functions a transcription of ``scenario`` is built on, and the key of the
-    programmes that share them: the shape
+    programmes that share them (:func:`shared_stage_key`): the shape
     (:func:`~trajopt.formulations.soft_network.shape_key`, parametric functions) for
     :data:`PARAMETRIC_OBJECTIVES` when ``per_shape``, else the scenario itself (its network
     in the functions)."""
-    if per_shape and objective in PARAMETRIC_OBJECTIVES:
-        return parametric_stage_functions(scenario, objective), ("shape", shape_key(scenario))
-    return stage_functions(scenario, objective), ("scenario", scenario)
+    key = shared_stage_key(scenario, objective, per_shape)
+    if key[0] == "shape":
+        return parametric_stage_functions(scenario, objective), key
+    return stage_functions(scenario, objective), key
 
 
 @cached(64, "per (scenario, objective), as stage_functions")

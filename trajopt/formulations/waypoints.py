@@ -53,6 +53,7 @@ from trajopt.formulations.surrogates import (
     SmoothObjective,
     StageFunctions,
     shared_stage_functions,
+    shared_stage_key,
     smooth_objective,
     soft_rate_functions,
 )
@@ -461,15 +462,17 @@ def _build(
     stage functions: :func:`~trajopt.formulations.surrogates.shared_stage_functions`;
     ``per_solve``: data fixed per solve offered to the constraints)."""
     smooth = smooth_objective(objective)
-    fns, _ = shared_stage_functions(sc, smooth.surrogate, per_shape)
-    d = 2 + fns.n_aux
+    # pf's NumPy stage (one pass per point) needs no SX stage functions: built only without it
+    numpy_maps = None if per_shape else numpy_stage_maps(sc, smooth.surrogate, n)
+    fns = None if numpy_maps else shared_stage_functions(sc, smooth.surrogate, per_shape)[0]
+    n_aux, n_w, n_data = (0, 0, 0) if fns is None else (fns.n_aux, fns.n_weights, fns.n_data)
+    d = 2 + n_aux
     n_z = d * n
     # x leaves the fixed endpoints out (see Transcription.pack); ``full`` puts them back.
     x = ca.MX.sym("x", n_z - 2)
     start = ca.DM(np.asarray(sc.start, float) / 1000.0)
     end = ca.DM(np.asarray(sc.destination, float) / 1000.0)
     full = ca.vertcat(start, x, end)
-    n_w, n_data = fns.n_weights, fns.n_data
     n_head = len(PARAM_NAMES)
     penalised = smooth.energy_model is not None
     p = ca.MX.sym("p", n_head + n * n_w + n_data + int(penalised))
@@ -484,9 +487,8 @@ def _build(
     args = (z[:2, :], aux, beta, tau, theta, weights, *([net] if n_data else []))
     # Compiled code pays only when shared by a shape's networks: a per-network programme
     # would compile a library per network, seconds to a minute each.
-    shared = codegen.enabled() and fns.n_data > 0
-    numpy_maps = numpy_stage_maps(sc, smooth.surrogate, fns, n)  # pf: one pass per point
-    if numpy_maps is not None:
+    shared = codegen.enabled() and n_data > 0
+    if fns is None:
         (value_map, grad_map, hess_map), native = numpy_maps.maps, "numpy"
     else:
         (value_map, grad_map, hess_map), native = objective_functions(fns, n, shared)
@@ -516,7 +518,7 @@ def _build(
     lam_f = ca.MX.sym("lam_f")
     side, jac_g = None, None
     if constraints:
-        x_line = _packed(line_waypoints(sc, n), fns.n_aux)[2:-2]
+        x_line = _packed(line_waypoints(sc, n), n_aux)[2:-2]
         side = side_rows(ctx, constraints, x, (p, c_sym), x_line, G_MARGIN)
         caps = _Capacities(sc, pos, beta, net if n_data else None, n, d)
         g, lam_g, hess_g, jac_g = _with_side(g, side.g, x, c_sym, caps)
@@ -546,7 +548,7 @@ def _build(
         nlp=nlp,
         nlp_cached=nlp,
         derivatives=derivatives,
-        n_aux=fns.n_aux,
+        n_aux=n_aux,
         n_weights=n_w,
         n_x=int(x.numel()),
         n_g=n_g,
@@ -696,7 +698,7 @@ def _cached_transcription(
     per_solve: bool = False,
 ) -> Transcription:
     per_shape = share_per_shape()
-    shape = shared_stage_functions(sc, smooth.surrogate, per_shape)[1]
+    shape = shared_stage_key(sc, smooth.surrogate, per_shape)
     key = (shape, n, smooth, kinematic, constraints, per_solve)
 
     def build() -> Transcription:
