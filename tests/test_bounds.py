@@ -113,8 +113,9 @@ def test_the_time_estimate_refuses_above_its_limit_and_names_what_fits(
     line = _refused("solve", "--method", "ocp", "--max-seconds", "1")
     assert "> limit 1 s" in line and "TRAJOPT_MAX_SECONDS" in line
     h = _bound(line, r"h >= ([\d.e+-]+) s")
-    assert limits.estimate_request(sc, 240.0, "ocp", {"h": h}).seconds <= 1.0
-    assert limits.estimate_request(sc, 240.0, "ocp", {"h": h * 0.99}).seconds > 1.0
+    # the command's objective, pf (its stage in NumPy: the estimate knows it)
+    assert limits.estimate_request(sc, 240.0, "ocp", {"h": h}, "pf").seconds <= 1.0
+    assert limits.estimate_request(sc, 240.0, "ocp", {"h": h * 0.99}, "pf").seconds > 1.0
     with pytest.raises(limits.TimeLimitError, match="> limit 1 s"):
         trajopt.solve(sc, "ocp", max_seconds=1.0)
     assert issubclass(limits.TimeLimitError, trajopt.TrajoptError)

@@ -3,6 +3,8 @@ inside and at the margin, exact at the start, and re-picked when a solve leaves 
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from tolerances import TOL
@@ -22,6 +24,7 @@ from trajopt.methods.window_solve import windowed_solve
 from trajopt.model.network import make_scenario
 from trajopt.solvers.nlpsol import NLPOutcome
 from trajopt.status import Status
+from trajopt.util import limits
 
 MARGIN_M = 200.0
 N_POINTS = 40
@@ -133,3 +136,25 @@ def test_no_window_below_city_scale() -> None:
     sc = trajopt.make_scenario(0)
     pr = build(sc, 240.0, "pf", "double-integrator", "trapezoidal", 2.0)
     assert stage_window(pr.callbacks) is None
+
+
+def test_the_estimates_share_of_the_pairs_is_the_windows_on_the_city() -> None:
+    """The request estimates (trajopt.util.limits) count the pairs a window keeps as a share
+    of the flight square within a fixed reach: on the city, what the window itself keeps
+    along the diagonal, at most 1.5 times over; on the paper's network, no window."""
+    from trajopt.problem.presets import get_preset
+
+    city = get_preset("city").scenario()
+    s = np.linspace(0.0, 1.0, 101)
+    r0 = np.vstack([5.0 * s, 5.0 * s])  # km, the start-destination diagonal
+    stage = WindowedStage(city, numpy_stage_hessian(city, "pf"))
+    estimate = limits.estimate_request(city, 800.0, "ipopt", {}, "pf")
+    share = float(re.search(r"\((\d+)% near\)", estimate.detail).group(1)) / 100.0
+    for beta in (0.5, 2.0, 8.0):
+        assert stage.pick(r0, beta)  # taken: it cuts the pairs at least WINDOW_MIN_CUT times
+        kept = 1.0 / stage.window.cut
+        stage.release()
+        assert kept <= share + 0.005 <= 1.5 * kept + 0.005, (beta, kept, share)
+    assert "near" not in limits.estimate_request(city, 800.0, "ipopt", {}, "sum").detail
+    paper = trajopt.make_scenario(0)
+    assert "near" not in limits.estimate_request(paper, 240.0, "ocp", {}, "pf").detail

@@ -100,8 +100,9 @@ def solve(
     prob, options = m.posed(prob, options)
     # before anything large is allocated
     check_request(
-        prob.scenario, prob.T, m.name, options, limit_gb=max_memory_gb, limit_s=max_seconds
-    )
+        prob.scenario, prob.T, m.name, options, objective=prob.objective,
+        limit_gb=max_memory_gb, limit_s=max_seconds,
+    )  # fmt: skip
     m.check_problem(prob)
     smoother = None if smooth is None else get_smoother(smooth)
     if smoother is not None and prob.scenario.uavs:

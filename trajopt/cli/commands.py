@@ -458,7 +458,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         options["solver_options"] = dict(args.solver_option)
         given["solver_options"] = "--solver-option"
     _check_option_values(args.method, options, given)
-    check_request(sc, T, args.method, options, limit_gb=_memory_limit(args))
+    check_request(sc, T, args.method, options, objective=objective, limit_gb=_memory_limit(args))
     _check_samples(T, args.sample_dt, _memory_limit(args))
     res = solve(
         sc, method=args.method, objective=objective, T=T, smooth=args.smooth,
@@ -496,11 +496,15 @@ def _explain_infeasible(res: Any) -> None:
         print(f"trajopt: {res.status} because {reason}", file=sys.stderr)
 
 
-def _row_estimate(sc: Scenario, T: float, name: str, limit_gb: float | None) -> Estimate:
+def _row_estimate(
+    sc: Scenario, T: float, name: str, limit_gb: float | None, objective: Any = None
+) -> Estimate:
     """The estimate of one comparison row, refused (naming the row) above a limit."""
     row = COMPARE_METHODS[name]
     try:
-        return check_request(sc, T, row.method, dict(row.options), limit_gb=limit_gb)
+        return check_request(
+            sc, T, row.method, dict(row.options), objective=objective, limit_gb=limit_gb
+        )
     except TrajoptError as exc:
         raise type(exc)(f"row {name}: {exc}") from None
 
@@ -518,7 +522,9 @@ def _check_compare(
     ests = []
     for name in rows:
         try:
-            ests.append(_row_estimate(problem.scenario, problem.T, name, limit_gb))
+            ests.append(
+                _row_estimate(problem.scenario, problem.T, name, limit_gb, problem.objective)
+            )
         except (MemoryLimitError, TimeLimitError):
             if name == "dp":  # the reference of every gap: without it, no comparison
                 raise
@@ -733,11 +739,11 @@ def _sweep_rows(config: Any) -> tuple[float, float]:
     for task in build_tasks(config):
         text = json.dumps(task.scenario)  # a fleet's entries are lists: keyed by their JSON
         fields_of[text] = task.scenario
-        key = (task.method, task.n_mbs, task.n_ue, task.T, text)
+        key = (task.method, task.objective_name, task.n_mbs, task.n_ue, task.T, text)
         shapes[key] = shapes.get(key, 0) + 1
     networks: dict[tuple[Any, ...], Scenario] = {}
     seconds, peak = 0.0, 0.0
-    for (method, n_mbs, n_ue, T, text), count in shapes.items():
+    for (method, objective, n_mbs, n_ue, T, text), count in shapes.items():
         row = COMPARE_METHODS.get(method)
         if row is None:  # the bound (a second or two), or a row not registered here
             continue
@@ -746,7 +752,7 @@ def _sweep_rows(config: Any) -> tuple[float, float]:
             sc = networks[(n_mbs, n_ue, text)] = make_scenario(
                 0, n_mbs=n_mbs, n_ue=n_ue, **dict(fields_of[text])
             )
-        est = estimate_request(sc, T, row.method, dict(row.options))
+        est = estimate_request(sc, T, row.method, dict(row.options), objective)
         seconds += count * est.seconds * SWEEP_SHARE
         peak = max(peak, est.total_bytes)
     return seconds, peak

@@ -36,6 +36,9 @@ from trajopt.formulations.structured import NUMPY_OPS, ue_terms
 from trajopt.model.links import UAV_LINKS
 from trajopt.model.scenario import Scenario
 
+# Defined with the other sizes the estimates read (trajopt.util.limits); exported from here.
+from trajopt.util.limits import WINDOW_MIN_CUT, WINDOW_MIN_TERMS
+
 __all__ = [
     "WINDOW_EPS",
     "WINDOW_MARGIN_M",
@@ -56,14 +59,6 @@ __all__ = [
 WINDOW_EPS = 0.2
 #: How far [m] a point may move in one solve: the window holds within it.
 WINDOW_MARGIN_M = 200.0
-#: The window is taken only where it cuts the pairs at least this many times: its pick
-#: evaluates every pair once (the far models), so that a solve of a few iterations at a
-#: small cut would not gain.
-WINDOW_MIN_CUT = 4.0
-#: (point, UE) pairs from which a NumPy stage carries a window at all: 200,000 (the paper's
-#: network has 3,000 over 30 steps; the city 10,000 UEs over 100 steps), so that every
-#: smaller programme evaluates the full stage, bit for bit.
-WINDOW_MIN_TERMS = 200_000
 #: The envelope constants of the derivation: ``|d^j lm / d nu^j| <= C_LM a(e)`` for
 #: ``j <= 3`` (``1 + 3 c2 + c3`` with ``c2 = 1``, ``c3 = 2`` the suprema of
 #: ``|D^j chi^(j) / (D chi')|``, ``chi = ln ln(1 + 1/D)``), and ``|diff^(i)| <= C_DIFF

@@ -594,7 +594,7 @@ def refusal(spec: dict[str, Any], scenario: Scenario) -> str | None:
         limit = min(limit, float(own))
     try:
         check_request(scenario, spec["T"], row_method.method, dict(row_method.options),
-                      limit_gb=limit / float(1 << 30))  # fmt: skip
+                      objective=spec.get("objective"), limit_gb=limit / float(1 << 30))  # fmt: skip
     except (MemoryLimitError, TimeLimitError) as exc:
         where = f" by worker {w.address} ({float(own) / (1 << 30):.3g} GiB)" if own else ""
         return f"refused{where}: {exc}"

@@ -58,6 +58,8 @@ __all__ = [
     "RATE_MAP_THREADS",
     "SIZE_OPTIONS",
     "SWEEP_SHARE",
+    "WINDOW_MIN_CUT",
+    "WINDOW_MIN_TERMS",
     "Estimate",
     "MemoryLimitError",
     "Range",
@@ -105,6 +107,15 @@ MEMO_ELEMENTS = 1 << 22
 MAX_BETA = 1e6
 #: The solvers' C ``int``: the top of IPOPT's iteration counts and HiGHS's integer options.
 C_INT_MAX = 2**31 - 1
+#: (point, UE) pairs from which pf's NumPy stage carries a near-UE window
+#: (:mod:`trajopt.formulations.near_window`): 200,000 (the paper's network has 3,000 over 30
+#: steps; the city 10,000 UEs over 100 steps), so that every smaller programme evaluates the
+#: full stage, bit for bit.
+WINDOW_MIN_TERMS = 200_000
+#: The window is taken only where it cuts the pairs at least this many times: its pick
+#: evaluates every pair once (the far models), so that a solve of a few iterations at a
+#: small cut would not gain.
+WINDOW_MIN_CUT = 4.0
 
 _GIB = float(1 << 30)
 _MIB = float(1 << 20)
@@ -134,20 +145,30 @@ _OCP_BYTES_PER_SUBSTEP = 2 * _MIB
 # measurement are printed by benchmarks/bench_estimates.py). One rate (position, UE; or
 # UE, MBS once per network): the DP's rewards and the evaluation; one (node, move, step) of the
 # Bellman recursion; one arc of the MIP; one term (point, UE) per solver iteration for the
-# waypoint NLP, the OCP and one SCA subproblem (the waypoint NLP: 8-13 us measured at 1,000 to
-# 10,000 UEs under a load of 7 on 2 cores, the SX virtual machine's 119 instructions of the
-# stage Hessian per UE); one RK4 substep of one
-# interval per iteration; building one RK4 substep of the OCP's stage function and one
-# interval of its programme.
-_S_RATE = 1e-7
-_S_BELLMAN = 1e-9
-_S_MIP_ARC = 1e-5
-_S_NLP_TERM = 4e-6
-_S_OCP_TERM = 1.25e-6
-_S_SCA_TERM = 5e-6
-_S_RK4 = 2e-6
-_S_BUILD_SUBSTEP = 0.15
-_S_BUILD_INTERVAL = 5e-3
+# waypoint NLP (pf's NumPy stage: 1.0 ms an IPOPT iteration over the paper's 3,000 terms; the
+# other objectives' SX functions in CasADi's virtual machine, 2.0 ms), the OCP (pf's NumPy
+# stage; the others' and a fleet's in the virtual machine, 2.8 times its cost) and one SCA
+# subproblem; a near-UE window's pair per evaluation is a term, and its pick one pass over
+# every term; one RK4 substep of one interval per iteration; building one RK4 substep of the
+# OCP's stage function and one interval of its programme. Set on an idle 2-core machine
+# where the paper's requests measured 0.6-2.5 times below these estimates and the city's
+# (the DP, ipopt, sca, ocp, trajopt compare) 1-4 times (docs/scaling.md).
+_S_RATE = 5e-8
+_S_BELLMAN = 5e-10
+_S_MIP_ARC = 2.5e-6
+_S_NLP_TERM = 8e-7
+_S_NLP_NUMPY_TERM = 4e-7
+_S_OCP_TERM = 1.5e-7
+_S_OCP_VM_TERM = 4e-7
+_S_SCA_TERM = 7e-7
+_S_PICK_TERM = 1e-7
+_S_RK4 = 1e-6
+_S_BUILD_SUBSTEP = 0.05
+_S_BUILD_INTERVAL = 1e-3
+# For the window's share of the pairs: how far from its point [m] a window keeps UEs (the
+# near radius, about 1.2 km at the city's points at every beta of the schedule, and the
+# 200 m margin); the city's window kept 1 pair in 5.3, this reach 1 in 4.4.
+_WINDOW_REACH_M = 1400.0
 # Typical iterations: per continuation stage (IPOPT on the waypoints, on the OCP), and SCA
 # subproblems in all (on the waypoints, on the OCP); the default rows of trajopt compare
 # took 12-85 per stage, 30-45 per stage, 26 and 207 in all. Then the stages of a schedule
@@ -458,13 +479,45 @@ def _iterations(method: str, opts: Mapping[str, Any]) -> float:
     return min(typical, float(cap)) if cap is not None else typical
 
 
+def _numpy_pf(objective: Any) -> bool:
+    """Whether ``objective`` (a name, an objective object, or None: not known) is pf, whose
+    stage the waypoint NLP and the OCP evaluate in NumPy, windowed on large networks."""
+    name = (
+        objective
+        if isinstance(objective, str) or objective is None
+        else getattr(objective, "name", None)
+    )
+    return name == "pf"
+
+
+def _window_share(scenario: Any, terms: float) -> float:
+    """The share of ``terms`` (point, UE) pairs a near-UE window keeps, for estimates: the
+    UEs within :data:`_WINDOW_REACH_M` of a point, spread evenly over the flight square (1
+    where the window is not taken: below :data:`WINDOW_MIN_TERMS`, or cutting the pairs
+    fewer than :data:`WINDOW_MIN_CUT` times)."""
+    if terms < WINDOW_MIN_TERMS:
+        return 1.0
+    lo, hi = scenario.flight_square
+    share = min(1.0, math.pi * _WINDOW_REACH_M**2 / float(hi - lo) ** 2)
+    return share if share * WINDOW_MIN_CUT <= 1.0 else 1.0
+
+
 def _ocp_part(
-    method: str, opts: Mapping[str, Any], T: float, k: float, m: float, n_uav: int = 1
+    method: str,
+    opts: Mapping[str, Any],
+    T: float,
+    k: float,
+    m: float,
+    n_uav: int = 1,
+    share: float = 1.0,
+    numpy_stage: bool = True,
 ) -> tuple[float, float, str]:
     """Bytes, seconds and detail of the OCP (``method="ocp"``, or SCA's ``"ocp"``
     formulation): ``n = T / h`` intervals, ``2n + 1`` quadrature points, RK4 substeps; a
     fleet's joint OCP has every UAV's intervals, and its per-point Hessian grows as ``U^2``
-    (as the fleet's NLP's)."""
+    (as the fleet's NLP's); ``share`` of the terms are evaluated (a near-UE window), each
+    stage picking its window over all of them; ``numpy_stage``: pf's stage in NumPy, else
+    in CasADi's virtual machine."""
     h = opts.get("h")
     n = float(T) / (2.0 if h is None else float(h))
     shooting = method == "ocp" and opts.get("transcription", "multiple-shooting") == (
@@ -475,15 +528,20 @@ def _ocp_part(
     memory = _OCP_BYTES_PER_TERM * terms + _OCP_BYTES_PER_SUBSTEP * substeps * n_uav
     build = (_S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n) * n_uav
     if method == "ocp":
-        per_iter = _S_OCP_TERM * terms + _S_RK4 * n * substeps * n_uav
+        per_term = _S_OCP_TERM if numpy_stage else _S_OCP_VM_TERM
+        per_iter = per_term * terms * share + _S_RK4 * n * substeps * n_uav
         iters = _stages(opts) * _iterations("ocp", opts)
+        if share < 1.0:
+            build += _S_PICK_TERM * terms * (_stages(opts) + 1)
     else:
         per_iter, iters = _S_SCA_TERM * terms, _iterations("sca-ocp", opts)
     detail = (
         f"OCP: {_count(n)} intervals"
         + (f" x {_count(substeps)} RK4 substeps" if substeps else "")
         + (f" x {n_uav} UAVs" if n_uav > 1 else "")
-        + f", {_count(terms)} point x UE terms, ~{_count(iters)} iterations"
+        + f", {_count(terms)} point x UE terms"
+        + (f" ({share:.0%} near)" if share < 1.0 and method == "ocp" else "")
+        + f", ~{_count(iters)} iterations"
     )
     return memory, build + iters * per_iter, detail
 
@@ -510,7 +568,11 @@ def _joint_part(
 
 
 def estimate_request(
-    scenario: Any, T: float, method: str = "dp", options: Mapping[str, Any] | None = None
+    scenario: Any,
+    T: float,
+    method: str = "dp",
+    options: Mapping[str, Any] | None = None,
+    objective: Any = None,
 ) -> Estimate:
     """Estimate the memory and time of solving ``scenario`` over ``T`` with ``method`` and
     evaluating the answer.
@@ -529,6 +591,10 @@ def estimate_request(
         The method's options (:func:`check_options`); ``spacing`` changes the grid, ``h``,
         ``substeps``, ``transcription``, ``formulation``, ``betas`` and ``max_iter`` the
         smooth programmes, ``time_limit`` caps the MIP's time.
+    objective
+        The objective's name or object (None: not known). The waypoint NLP and the OCP
+        evaluate pf's stage in NumPy, and on large networks on a near-UE window
+        (:data:`WINDOW_MIN_TERMS`): their estimates are lower for pf.
 
     Raises
     ------
@@ -598,22 +664,36 @@ def estimate_request(
         detail.append(f"MIP: {_count(arcs)} arcs")
     elif method == "ocp" or (method == "sca" and opts.get("formulation") == "ocp"):
         n_uav = max(1, len(getattr(scenario, "uavs", ()))) if method == "ocp" else 1
-        memory, secs, text = _ocp_part(method, opts, T, k, m, n_uav)
+        h = opts.get("h")
+        points = 2 * float(T) / (2.0 if h is None else float(h)) + 1
+        numpy_stage = n_uav == 1 and alt is None and _numpy_pf(objective)
+        windowed = method == "ocp" and numpy_stage
+        share = _window_share(scenario, points * k) if windowed else 1.0
+        memory, secs, text = _ocp_part(method, opts, T, k, m, n_uav, share, numpy_stage)
         parts.append(("OCP", memory))
         seconds += secs
         detail.append(text)
     elif method in ("ipopt", "sca"):
         # per (point, UE) term; a fleet's per-step Hessian grows as U^2 (80,000 SX
         # instructions at U = 2 and 354,000 at U = 5, against about 15,000 for one UAV)
-        terms = n_steps * k * max(1, len(getattr(scenario, "uavs", ()))) ** 2
+        n_uav = max(1, len(getattr(scenario, "uavs", ())))
+        terms = n_steps * k * n_uav**2
         parts.append(("NLP", _NLP_BYTES_PER_TERM * terms))
+        share = 1.0
         if method == "ipopt":
             iters = _stages(opts) * _iterations("ipopt", opts)
-            seconds += iters * _S_NLP_TERM * terms
+            numpy_pf = n_uav == 1 and alt is None and _numpy_pf(objective)
+            if numpy_pf:
+                share = _window_share(scenario, terms)
+                seconds += iters * _S_NLP_NUMPY_TERM * terms * share
+                seconds += _S_PICK_TERM * terms * (_stages(opts) + 1) if share < 1.0 else 0.0
+            else:
+                seconds += iters * _S_NLP_TERM * terms
         else:
             iters = _iterations("sca", opts)
             seconds += iters * _S_SCA_TERM * terms
-        detail.append(f"NLP: {_count(terms)} step x UE terms, ~{_count(iters)} iterations")
+        near = f" ({share:.0%} near)" if share < 1.0 else ""
+        detail.append(f"NLP: {_count(terms)} step x UE terms{near}, ~{_count(iters)} iterations")
     total = float(sum(b for _, b in parts))
     return Estimate(total, tuple(parts), "; ".join(detail), float(seconds))
 
@@ -646,11 +726,19 @@ def _smallest(fits: Callable[[float], bool], lo: float, hi: float) -> float | No
 
 
 def _fits_limits(
-    scenario: Any, T: float, method: str, opts: dict[str, Any], limit_b: float, limit_s: float
+    scenario: Any,
+    T: float,
+    method: str,
+    opts: dict[str, Any],
+    limit_b: float,
+    limit_s: float,
+    objective: Any = None,
 ) -> Callable[..., bool]:
     def fits(name: str, value: Any, t: float = T) -> bool:
         try:
-            est = estimate_request(scenario, t, method, {**opts, name: value} if name else opts)
+            est = estimate_request(
+                scenario, t, method, {**opts, name: value} if name else opts, objective
+            )
         except TrajoptError:
             return False
         return est.total_bytes <= limit_b and est.seconds <= limit_s
@@ -659,10 +747,16 @@ def _fits_limits(
 
 
 def _what_fits(
-    scenario: Any, T: float, method: str, opts: dict[str, Any], limit_b: float, limit_s: float
+    scenario: Any,
+    T: float,
+    method: str,
+    opts: dict[str, Any],
+    limit_b: float,
+    limit_s: float,
+    objective: Any = None,
 ) -> list[str]:
     """The values of the request's sizes, each changed alone, that fit the limits."""
-    fits = _fits_limits(scenario, T, method, opts, limit_b, limit_s)
+    fits = _fits_limits(scenario, T, method, opts, limit_b, limit_s, objective)
     out: list[str] = []
     lo, hi = scenario.flight_square
     name = "spacing" if opts.get("spacing") is not None else "grid_spacing"
@@ -693,6 +787,7 @@ def check_request(
     method: str = "dp",
     options: Mapping[str, Any] | None = None,
     *,
+    objective: Any = None,
     limit_gb: float | None = None,
     limit_s: float | None = None,
 ) -> Estimate:
@@ -703,7 +798,7 @@ def check_request(
 
     Parameters
     ----------
-    scenario, T, method, options
+    scenario, T, method, options, objective
         As :func:`estimate_request`.
     limit_gb : float [GiB], optional
         The memory limit (see :func:`memory_limit_bytes`).
@@ -723,12 +818,12 @@ def check_request(
         If an option is out of its range (:func:`check_options`).
     """
     opts = check_options(options)
-    est = estimate_request(scenario, T, method, opts)
+    est = estimate_request(scenario, T, method, opts, objective)
     limit_b, limit = memory_limit_bytes(limit_gb), time_limit_seconds(limit_s)
     memory_ok = est.total_bytes <= limit_b  # False for a NaN or infinite estimate too
     if memory_ok and est.seconds <= limit:
         return est
-    fits = _what_fits(scenario, T, method, opts, limit_b, limit)
+    fits = _what_fits(scenario, T, method, opts, limit_b, limit, objective)
     tail = "; fits: " + ", ".join(fits) if fits else "; no size of this request alone fits"
     if not memory_ok:
         raise MemoryLimitError(
