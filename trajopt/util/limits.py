@@ -725,27 +725,6 @@ def _smallest(fits: Callable[[float], bool], lo: float, hi: float) -> float | No
     return shown if shown >= hi and fits(shown) else hi
 
 
-def _fits_limits(
-    scenario: Any,
-    T: float,
-    method: str,
-    opts: dict[str, Any],
-    limit_b: float,
-    limit_s: float,
-    objective: Any = None,
-) -> Callable[..., bool]:
-    def fits(name: str, value: Any, t: float = T) -> bool:
-        try:
-            est = estimate_request(
-                scenario, t, method, {**opts, name: value} if name else opts, objective
-            )
-        except TrajoptError:
-            return False
-        return est.total_bytes <= limit_b and est.seconds <= limit_s
-
-    return fits
-
-
 def _what_fits(
     scenario: Any,
     T: float,
@@ -756,7 +735,16 @@ def _what_fits(
     objective: Any = None,
 ) -> list[str]:
     """The values of the request's sizes, each changed alone, that fit the limits."""
-    fits = _fits_limits(scenario, T, method, opts, limit_b, limit_s, objective)
+
+    def fits(name: str, value: Any, t: float = T) -> bool:
+        try:
+            est = estimate_request(
+                scenario, t, method, {**opts, name: value} if name else opts, objective
+            )
+        except TrajoptError:
+            return False
+        return est.total_bytes <= limit_b and est.seconds <= limit_s
+
     out: list[str] = []
     lo, hi = scenario.flight_square
     name = "spacing" if opts.get("spacing") is not None else "grid_spacing"
