@@ -16,13 +16,14 @@ the post-import mark, then one ``trajopt.solve`` is timed and the peak resident 
 reported is the peak above the mark. A point the request's estimate refuses (above
 ``--max-seconds`` or the memory limit) is reported as refused with the estimate, and the
 axis is not continued past it for that method. The exponent of an axis is the slope of the
-least-squares line through ``(log size, log cost)`` of the points that ran (time of at least
+least-squares line through ``(log size, log cost)`` of the points that ran (``--repeat N``:
+each point the median of N fresh interpreters; time of at least
 :data:`MIN_FIT_S`; memory above the mark of at least :data:`MIN_FIT_BYTES`). The goal is an
 exponent of at most 1.1 in the UEs for every method. It prints the table, writes the JSON
 (``--json``) and the log-log figure (``--figure``); it asserts nothing about time.
 
     python benchmarks/bench_scaling.py [--quick] [--methods dp,ipopt] [--axes ues,steps]
-        [--json out.json] [--figure scaling.png]
+        [--repeat 3] [--json out.json] [--figure scaling.png]
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import time
 from pathlib import Path
 from typing import Any
@@ -130,15 +132,26 @@ def measure_point(probe: Any, method: str, axis: str, size: float) -> dict[str, 
     }
 
 
-def run_axis(method: str, axis: str, sizes: tuple[float, ...]) -> list[dict[str, Any]]:
-    """Every point of one axis for one method, in fresh interpreters, until one is refused."""
+def run_axis(
+    method: str, axis: str, sizes: tuple[float, ...], repeat: int = 1
+) -> list[dict[str, Any]]:
+    """Every point of one axis for one method, until one is refused: ``repeat`` fresh
+    interpreters a point, its time and memory their medians."""
     rows = []
     for size in sizes:
-        mem = harness.run_function(__file__, "measure_point", method, axis, size)
-        row = {"method": method, "axis": axis, "size": size, "x": _nodes(axis, size), **mem.extra}
+        runs = [
+            harness.run_function(__file__, "measure_point", method, axis, size)
+            for _ in range(repeat)
+        ]
+        row = {"method": method, "axis": axis, "size": size, "x": _nodes(axis, size)}
+        row |= runs[0].extra
         if "refused" not in row:
-            row["memory_bytes"] = max(0.0, float(mem.peak_bytes - mem.mark_bytes))
-            row["peak_bytes"] = float(mem.peak_bytes)
+            row["seconds"] = statistics.median(r.extra["seconds"] for r in runs)
+            row["memory_bytes"] = statistics.median(
+                max(0.0, float(r.peak_bytes - r.mark_bytes)) for r in runs
+            )
+            row["peak_bytes"] = statistics.median(float(r.peak_bytes) for r in runs)
+            row["runs"] = repeat
         rows.append(row)
         shown = (
             f"refused ({row['refused'][:90]}...)"
@@ -242,7 +255,8 @@ def figure(rows: list[dict[str, Any]], axes: list[str], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        description=__doc__.split("\n")[0], parents=[harness.common_parser(repeat=False)]
+        description=__doc__.split("\n")[0],
+        parents=[harness.common_parser("fresh interpreters a point (default 1)")],
     )
     parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods")
     parser.add_argument("--axes", default=",".join(AXES), help="comma-separated axes")
@@ -280,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
         for method in methods:
             if axis in SKIP.get(method, ()):
                 continue
-            rows += run_axis(method, axis, sizes)
+            rows += run_axis(method, axis, sizes, args.repeat or 1)
     fits = exponents(rows)
     print()
     print(table(fits, axes))
