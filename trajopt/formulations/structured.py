@@ -113,13 +113,16 @@ def _cell_terms(
     if net.symbolic:
         return _cell_terms_symbolic(sc, net, w, d_w, jx, jy, phi)
     k_ue = sc.n_ue
-    cells = [(list(range(k_ue)), w, 1.0)]
+    # the UAV's cell holds every UE: in NumPy a slice, since an index list of K integers,
+    # converted at every call, made a call over one position O(K^2) at 10,000 UEs
+    every: Any = list(range(k_ue)) if ops is CASADI_OPS else slice(None)
+    cells = [(every, w, 1.0)]
     for m in range(sc.n_mbs):
         members = net.members(m)
         if len(members):
             cells.append((members, 1.0 - w[members], -1.0))
     value = ops.sum1(phi) - k_ue * math.log(LN2) / LN10
-    dpsi_of_ue: list[Any] = [None] * k_ue
+    dpsi_of_ue: list[Any] = [None] * k_ue if ops is CASADI_OPS else []
     # NumPy: each UE's cell by index, one gather of the cells' rows (the same numbers as
     # stacking K rows, without K Python objects: 0.7 million of them an IPOPT iteration at
     # 3,000 UEs)
