@@ -102,7 +102,7 @@ def measure_point(probe: Any, method: str, axis: str, size: float) -> dict[str, 
     name, options = METHODS[method]
     sc, T = _problem(axis, size)
     try:  # the evaluation's request is the DP's (it is part of every request)
-        est = check_request(sc, T, "dp" if name == "evaluate" else name, options)
+        est = check_request(sc, T, "dp" if name == "evaluate" else name, options, objective="pf")
     except TrajoptError as exc:
         return {"refused": str(exc)}
     channel_for(sc)

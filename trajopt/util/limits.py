@@ -129,17 +129,25 @@ _CHANNEL_TEMPS = 8
 # Grid set-up per (node, move): the neighbour table and the three index arrays it is made of.
 _GRID_TEMPS = 4
 # Rough bytes per arc of the MIP (a binary variable in about three sparse rows, as CVXPY
-# canonicalises it and HiGHS copies it), per (point, UE) term of the waypoint NLP and SCA
+# canonicalises it and HiGHS copies it: 770-1,500 B measured on the paper's network from
+# 50 m to 25 m and from 60 to 300 steps, benchmarks/bench_scaling.py), per (point, UE) term of the waypoint NLP and SCA
 # (the stage functions' SX graph and work, IPOPT's arrays: 770 B measured at 10,000 UEs
-# and 30 steps, 420 MB in all for the city problem's 10^6 terms), of the OCP (its NumPy
-# stage, (K, points) arrays: 210 B measured at 1,000 UEs, 18 MB at the paper's 100), and
+# and 30 steps in CasADi's virtual machine, 200 B with pf's NumPy stage, 580 B for SCA;
+# 430 MB in all for SCA on the city problem's 10^6 terms), of the OCP (its NumPy stage,
+# (K, points) arrays: 210 B measured at 1,000 UEs, 18 MB at the paper's 100; on a near-UE
+# window, per pair it keeps: 0.58 GB in all for the city's 1.6 million of 8 million), and
 # per RK4 substep of the OCP's stage function (unrolled in SX with its derivatives: 1.1 MiB
 # measured, doubled). A term is a (point, UE) pair whatever M: the soft cells are index
 # lists, one pass over the UEs (benchmarks/bench_scaling.py).
-_MIP_BYTES_PER_ARC = 512
-_NLP_BYTES_PER_TERM = 2048
+_MIP_BYTES_PER_ARC = 1536
+_NLP_BYTES_PER_TERM = 1024
 _OCP_BYTES_PER_TERM = 768
 _OCP_BYTES_PER_SUBSTEP = 2 * _MIB
+# And a part that grows as the steps to the power 1.5 (OCP: its intervals), whatever the
+# UEs: the OCP's and SCA's peak memory grew from 14 to 469 MiB and from 1.4 to 58 MiB from
+# 30 to 300 steps of the paper's 100 UEs (benchmarks/bench_scaling.py), 12 KiB n^1.5.
+_BYTES_PER_STEP_POW = 12 * 1024
+_STEP_POW = 1.5
 
 # Seconds per unit of work on the reference machine (2 cores; the ratios of estimate to
 # measurement are printed by benchmarks/bench_estimates.py). One rate (position, UE; or
@@ -525,7 +533,11 @@ def _ocp_part(
     )
     substeps = float(opts.get("substeps") or _SUBSTEPS) if shooting else 0.0
     terms = (2 * n + 1) * k * n_uav**2
-    memory = _OCP_BYTES_PER_TERM * terms + _OCP_BYTES_PER_SUBSTEP * substeps * n_uav
+    memory = (
+        _OCP_BYTES_PER_TERM * terms * share
+        + _OCP_BYTES_PER_SUBSTEP * substeps * n_uav
+        + _BYTES_PER_STEP_POW * (n * n_uav) ** _STEP_POW
+    )
     build = (_S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n) * n_uav
     if method == "ocp":
         per_term = _S_OCP_TERM if numpy_stage else _S_OCP_VM_TERM
@@ -678,13 +690,13 @@ def estimate_request(
         # instructions at U = 2 and 354,000 at U = 5, against about 15,000 for one UAV)
         n_uav = max(1, len(getattr(scenario, "uavs", ())))
         terms = n_steps * k * n_uav**2
-        parts.append(("NLP", _NLP_BYTES_PER_TERM * terms))
-        share = 1.0
+        numpy_pf = method == "ipopt" and n_uav == 1 and alt is None and _numpy_pf(objective)
+        share = _window_share(scenario, terms) if numpy_pf else 1.0
+        steps = _BYTES_PER_STEP_POW * (n_steps * n_uav) ** _STEP_POW if method == "sca" else 0.0
+        parts.append(("NLP", _NLP_BYTES_PER_TERM * terms * share + steps))
         if method == "ipopt":
             iters = _stages(opts) * _iterations("ipopt", opts)
-            numpy_pf = n_uav == 1 and alt is None and _numpy_pf(objective)
             if numpy_pf:
-                share = _window_share(scenario, terms)
                 seconds += iters * _S_NLP_NUMPY_TERM * terms * share
                 seconds += _S_PICK_TERM * terms * (_stages(opts) + 1) if share < 1.0 else 0.0
             else:
