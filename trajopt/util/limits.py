@@ -130,7 +130,7 @@ _CHANNEL_TEMPS = 8
 _GRID_TEMPS = 4
 # Rough bytes per arc of the MIP (a binary variable in about three sparse rows, as CVXPY
 # canonicalises it and HiGHS copies it: 770-1,500 B measured on the paper's network from
-# 50 m to 25 m and from 60 to 300 steps, benchmarks/bench_scaling.py), per (point, UE) term of the waypoint NLP and SCA
+# 50 m to 25 m and from 60 to 300 steps), per (point, UE) term of the waypoint NLP and SCA
 # (the stage functions' SX graph and work, IPOPT's arrays: 770 B measured at 10,000 UEs
 # and 30 steps in CasADi's virtual machine, 200 B with pf's NumPy stage, 580 B for SCA;
 # 430 MB in all for SCA on the city problem's 10^6 terms), of the OCP (its NumPy stage,
