@@ -158,3 +158,20 @@ def test_the_estimates_share_of_the_pairs_is_the_windows_on_the_city() -> None:
     assert "near" not in limits.estimate_request(city, 800.0, "ipopt", {}, "sum").detail
     paper = trajopt.make_scenario(0)
     assert "near" not in limits.estimate_request(paper, 240.0, "ocp", {}, "pf").detail
+
+
+def test_the_nlps_stages_record_their_window() -> None:
+    """On a district large enough for the window (2,500 UEs, 50 MBSs, 5 km, 100 steps), each
+    stage of ipopt says how its window answered; on the paper's network none has one."""
+    district = make_scenario(
+        4, n_mbs=50, n_ue=2500, ue_square=(0.0, 5000.0), flight_square=(-100.0, 5100.0),
+        start=(0.0, 0.0), destination=(5000.0, 5000.0),
+    )  # fmt: skip
+    assert district.n_ue * district.steps(800.0) >= limits.WINDOW_MIN_TERMS
+    res = trajopt.solve(district, "ipopt", "pf", 800.0)
+    assert res.ok and res.stats["stages"]
+    for stage in res.stats["stages"]:
+        window = stage["window"]
+        assert window["picks"] >= 1 and window["cut"] >= limits.WINDOW_MIN_CUT, window
+    paper = trajopt.solve(trajopt.make_scenario(0), "ipopt", "pf", 240.0)
+    assert all("window" not in stage for stage in paper.stats["stages"])
