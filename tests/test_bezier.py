@@ -228,3 +228,20 @@ def test_unknown_smoother_lists_valid_names() -> None:
         get_smoother("spline")
     with pytest.raises(UnknownNameError, match="bezier"):
         trajopt.solve(reference_scenario(), smooth="spline")
+
+
+def test_long_samplings_are_evaluated_in_blocks_with_the_same_curve() -> None:
+    """A degree-60 curve at 10,000 parameters (more weights than one block holds): de
+    Casteljau's points and derivative, and the first block's rows bit for bit as alone."""
+    from trajopt.util.limits import EVAL_CHUNK_ELEMENTS
+
+    rng = np.random.default_rng(11)
+    p = rng.uniform(0.0, 1000.0, size=(61, 2))
+    s = np.linspace(0.0, 1.0, 10_000)
+    assert s.size * p.shape[0] > EVAL_CHUNK_ELEMENTS  # the blocked path
+    np.testing.assert_allclose(bezier_curve(p, s), de_casteljau(p, s), rtol=0, atol=ABS)
+    d = bezier_derivative(p, s)
+    # N times a curve of differences: its rounding N times the curve's
+    np.testing.assert_allclose(d, 60 * de_casteljau(np.diff(p, axis=0), s), rtol=0, atol=60 * ABS)
+    rows = EVAL_CHUNK_ELEMENTS // p.shape[0]
+    np.testing.assert_array_equal(bezier_curve(p, s)[:rows], bezier_curve(p, s[:rows]))

@@ -38,6 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import gammaln, xlog1py, xlogy
 
 from trajopt.errors import lookup
+from trajopt.util.limits import EVAL_CHUNK_ELEMENTS
 
 __all__ = [
     "SMOOTHERS",
@@ -78,10 +79,23 @@ def bernstein_weights(s: ArrayLike, degree: int) -> NDArray[np.float64]:
     return w / w.sum(axis=1, keepdims=True)
 
 
+def _weighted(s: ArrayLike, degree: int, q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``bernstein_weights(s, degree) @ q`` a block of parameters at a time: the weights are
+    ``(S, degree + 1)``, 230 MB for a 300-step path sampled every 0.05 s in one piece."""
+    ss = np.atleast_1d(np.asarray(s, dtype=float))
+    rows = max(1, EVAL_CHUNK_ELEMENTS // (int(degree) + 1))
+    if ss.shape[0] <= rows:
+        return bernstein_weights(ss, degree) @ q
+    out = np.empty((ss.shape[0], q.shape[1]))
+    for i in range(0, ss.shape[0], rows):
+        out[i : i + rows] = bernstein_weights(ss[i : i + rows], degree) @ q
+    return out
+
+
 def bezier_curve(control: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:
     """``b(s) = sum_i B_{i,N}(s) P_i`` for control points ``(N+1, d)``; returns ``(S, d)``."""
     p = np.asarray(control, dtype=float)
-    return bernstein_weights(s, p.shape[0] - 1) @ p
+    return _weighted(s, p.shape[0] - 1, p)
 
 
 def bezier_derivative(control: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:
@@ -93,7 +107,7 @@ def bezier_derivative(control: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:
     n = p.shape[0] - 1
     if n == 0:
         return np.zeros((np.atleast_1d(np.asarray(s)).shape[0], p.shape[1]))
-    return bernstein_weights(s, n - 1) @ (n * np.diff(p, axis=0))
+    return _weighted(s, n - 1, n * np.diff(p, axis=0))
 
 
 def de_casteljau(control: ArrayLike, s: ArrayLike) -> NDArray[np.float64]:

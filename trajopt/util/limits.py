@@ -143,9 +143,9 @@ _MIP_BYTES_PER_ARC = 1536
 _NLP_BYTES_PER_TERM = 1024
 _OCP_BYTES_PER_TERM = 768
 _OCP_BYTES_PER_SUBSTEP = 2 * _MIB
-# And a part that grows as the steps to the power 1.5 (OCP: its intervals), whatever the
-# UEs: the OCP's and SCA's peak memory grew from 14 to 469 MiB and from 1.4 to 58 MiB from
-# 30 to 300 steps of the paper's 100 UEs (benchmarks/bench_scaling.py), 12 KiB n^1.5.
+# And SCA's part that grows as the steps to the power 1.5, whatever the UEs: CVXPY's
+# canonicalisation of its parametrised rows, from 1.4 to 58 MiB from 30 to 300 steps of the
+# paper's 100 UEs (benchmarks/bench_scaling.py), 12 KiB N^1.5.
 _BYTES_PER_STEP_POW = 12 * 1024
 _STEP_POW = 1.5
 
@@ -533,11 +533,7 @@ def _ocp_part(
     )
     substeps = float(opts.get("substeps") or _SUBSTEPS) if shooting else 0.0
     terms = (2 * n + 1) * k * n_uav**2
-    memory = (
-        _OCP_BYTES_PER_TERM * terms * share
-        + _OCP_BYTES_PER_SUBSTEP * substeps * n_uav
-        + _BYTES_PER_STEP_POW * (n * n_uav) ** _STEP_POW
-    )
+    memory = _OCP_BYTES_PER_TERM * terms * share + _OCP_BYTES_PER_SUBSTEP * substeps * n_uav
     build = (_S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n) * n_uav
     if method == "ocp":
         per_term = _S_OCP_TERM if numpy_stage else _S_OCP_VM_TERM
