@@ -69,8 +69,8 @@ def _excluded(argv: list[str]) -> str | None:
         )
     if argv[:1] == ["compare"] and "--preset" in argv:
         return (
-            "the city problem's rows take from half a minute (the DP) to several minutes each "
-            "on 2 cores (docs/scaling.md); tests/test_presets.py builds it and checks it"
+            "the city problem's comparison takes about 2 minutes on 2 cores, its OCP rows most "
+            "of it (docs/scaling.md); tests/test_presets.py builds it and checks it"
         )
     if argv[:3] == ["solve", "--method", "ocp"] and "fatrop" in argv:
         return (
