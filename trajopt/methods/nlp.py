@@ -77,7 +77,7 @@ from trajopt.methods.starts import Start, resolve_start
 from trajopt.methods.steps import (
     Clock,
     below_message,
-    broken,
+    broken_constraints,
     check_betas,
     check_bool,
     check_fleet_options,
@@ -85,7 +85,6 @@ from trajopt.methods.steps import (
     check_positive,
     exact_objective,
     gain,
-    side_verdicts,
     start_record,
     violation,
 )
@@ -211,12 +210,6 @@ def _window_record(stage: StageResult) -> dict[str, Any]:
     """``{"window": ...}`` of a stage solved on a near-UE window (its picks, their least cut,
     whether the answer was windowed), else nothing."""
     return {"window": stage.stats["window"]} if "window" in stage.stats else {}
-
-
-def broken_constraints(problem: Problem, waypoints: NDArray[np.float64]) -> list[str]:
-    """The side constraints ``waypoints`` ``(N+1, 2)`` [m] break as flown (straight
-    segments), by their exact verdicts."""
-    return broken(side_verdicts(problem, PiecewiseLinear(waypoints, problem.T)))
 
 
 def _per_iteration(record: Any, tr: Any) -> list[float] | None:

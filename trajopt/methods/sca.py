@@ -81,7 +81,6 @@ from trajopt.methods.continuation import TRUST_RADII_M, stage_tolerances
 from trajopt.methods.floor_start import DP_FLOORS, floor_start
 from trajopt.methods.sca_side import (
     RESTORE_WEIGHT,
-    broken_constraints,
     check_side,
     exact_value,
     restore,
@@ -94,6 +93,7 @@ from trajopt.methods.steps import (
     Clock,
     below,
     below_message,
+    broken_constraints,
     check_betas,
     check_bool,
     check_fleet_options,

@@ -29,8 +29,6 @@ from trajopt.errors import TrajoptError
 from trajopt.formulations.sca import subproblem
 from trajopt.methods.trust_region import ETA, PRED_FLOOR, converged, next_radius, run_status
 from trajopt.motion.energy import segment_energy
-from trajopt.motion.trajectory import PiecewiseLinear
-from trajopt.problem.constraints.min_rate import MinRate
 from trajopt.problem.problem import Problem
 from trajopt.status import Status
 
@@ -39,7 +37,6 @@ if TYPE_CHECKING:
 
 __all__ = [
     "RESTORE_WEIGHT",
-    "broken_constraints",
     "check_side",
     "exact_value",
     "restore",
@@ -96,26 +93,6 @@ def exact_value(problem: Problem, waypoints: NDArray[np.float64], rates: NDArray
             segment_energy(waypoints, problem.dt, obj.energy_model).sum()
         )
     return j
-
-
-def broken_constraints(
-    problem: Problem, waypoints: NDArray[np.float64], rates: NDArray[np.float64] | None = None
-) -> list[str]:
-    """The constraints the waypoints ``(N+1, 2)`` [m] flown straight break, by label; a
-    capacity floor judged, as its check does, on the discrete capacities, here from the
-    exact ``rates (N, K)`` at ``waypoints[:-1]`` when given (the run has them already; the
-    check would evaluate the continuous metric too, for its details)."""
-    flown = PiecewiseLinear(waypoints, problem.T)
-    capacities = None if rates is None else rates.mean(axis=0)
-    return [
-        c.label()
-        for c in problem.constraints
-        if not (
-            bool(np.all(c.kept(capacities)))
-            if capacities is not None and isinstance(c, MinRate)
-            else c.check(problem, flown).satisfied
-        )
-    ]
 
 
 def start_problem(problem: Problem) -> tuple[Problem, list[str]]:

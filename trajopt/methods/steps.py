@@ -24,8 +24,9 @@ from numpy.typing import NDArray
 from trajopt.errors import TrajoptError
 from trajopt.formulations.smoothing import DEFAULT_BETAS
 from trajopt.model.scenario import Scenario
-from trajopt.motion.trajectory import Trajectory
+from trajopt.motion.trajectory import PiecewiseLinear, Trajectory
 from trajopt.problem.constraints import Verdict
+from trajopt.problem.constraints.min_rate import MinRate
 from trajopt.problem.problem import Problem
 from trajopt.result import Solution
 from trajopt.status import Status
@@ -36,6 +37,7 @@ __all__ = [
     "below",
     "below_message",
     "broken",
+    "broken_constraints",
     "check_betas",
     "check_bool",
     "check_fleet_options",
@@ -150,6 +152,28 @@ def side_verdicts(problem: Problem, flight: Trajectory) -> tuple[Verdict, ...]:
 def broken(verdicts: Sequence[Verdict]) -> list[str]:
     """The constraints of ``verdicts`` that do not hold, by their labels."""
     return [v.constraint for v in verdicts if not v.satisfied]
+
+
+def broken_constraints(
+    problem: Problem, waypoints: NDArray[np.float64], rates: NDArray[np.float64] | None = None
+) -> list[str]:
+    """The constraints the waypoints ``(N+1, 2)`` [m] flown straight break, by label; a
+    capacity floor judged, as its check does, on the discrete capacities, here from the
+    exact ``rates (N, K)`` at ``waypoints[:-1]`` when given (a run that has them already
+    skips the check's evaluation of the continuous metric)."""
+    flown = PiecewiseLinear(waypoints, problem.T)
+    if rates is None:
+        return broken(side_verdicts(problem, flown))
+    capacities = rates.mean(axis=0)
+    return [
+        c.label()
+        for c in problem.constraints
+        if not (
+            bool(np.all(c.kept(capacities)))
+            if isinstance(c, MinRate)
+            else c.check(problem, flown).satisfied
+        )
+    ]
 
 
 def below(value: float, reference: float | None) -> bool:
