@@ -9,7 +9,7 @@ and cached builds do not count), its estimate and their ratio, and the estimated
 Target: every ratio of estimate to measurement within [1/5, 5]. It prints the numbers and
 whether the target is met; it asserts nothing about time. ``--city`` measures the requests of
 the ``city`` preset instead (``docs/scaling.md``), each once and cold (its builds counted, as
-the estimate counts them): about three minutes on 2 cores.
+the estimate counts them): about two minutes on 2 cores.
 
     python benchmarks/bench_estimates.py [--quick | --city] [--json out.json]
 """

@@ -464,8 +464,16 @@ def _build(
     smooth = smooth_objective(objective)
     # pf's NumPy stage (one pass per point) needs no SX stage functions: built only without it
     numpy_maps = None if per_shape else numpy_stage_maps(sc, smooth.surrogate, n)
-    fns = None if numpy_maps else shared_stage_functions(sc, smooth.surrogate, per_shape)[0]
-    n_aux, n_w, n_data = (0, 0, 0) if fns is None else (fns.n_aux, fns.n_weights, fns.n_data)
+    if numpy_maps is not None:
+        (value_map, grad_map, hess_map), native = numpy_maps.maps, "numpy"
+        n_aux = n_w = n_data = 0
+    else:
+        fns = shared_stage_functions(sc, smooth.surrogate, per_shape)[0]
+        n_aux, n_w, n_data = fns.n_aux, fns.n_weights, fns.n_data
+        # Compiled code pays only when shared by a shape's networks: a per-network programme
+        # would compile a library per network, seconds to a minute each.
+        shared = codegen.enabled() and n_data > 0
+        (value_map, grad_map, hess_map), native = objective_functions(fns, n, shared)
     d = 2 + n_aux
     n_z = d * n
     # x leaves the fixed endpoints out (see Transcription.pack); ``full`` puts them back.
@@ -485,13 +493,6 @@ def _build(
     aux = z[2:, :]
     scale = float(sc.n_ue)
     args = (z[:2, :], aux, beta, tau, theta, weights, *([net] if n_data else []))
-    # Compiled code pays only when shared by a shape's networks: a per-network programme
-    # would compile a library per network, seconds to a minute each.
-    shared = codegen.enabled() and n_data > 0
-    if fns is None:
-        (value_map, grad_map, hess_map), native = numpy_maps.maps, "numpy"
-    else:
-        (value_map, grad_map, hess_map), native = objective_functions(fns, n, shared)
     f = -ca.sum2(value_map(*args)) / scale
     c_g, grad = grad_map(*args)
     f_value = -ca.sum2(c_g) / scale

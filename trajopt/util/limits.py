@@ -159,8 +159,8 @@ _STEP_POW = 1.5
 # subproblem; a near-UE window's pair per evaluation is a term, and its pick one pass over
 # every term; one RK4 substep of one interval per iteration; building one RK4 substep of the
 # OCP's stage function and one interval of its programme. Set on an idle 2-core machine
-# where the paper's requests measured 0.6-2.5 times below these estimates and the city's
-# (the DP, ipopt, sca, ocp, trajopt compare) 1-4 times (docs/scaling.md).
+# where the paper's requests measured 0.6-4.5 times below these estimates and the city's
+# (the DP, ipopt, sca, ocp) 0.8-4.1 times (benchmarks/bench_estimates.py, --city).
 _S_RATE = 5e-8
 _S_BELLMAN = 5e-10
 _S_MIP_ARC = 2.5e-6
@@ -517,15 +517,15 @@ def _ocp_part(
     k: float,
     m: float,
     n_uav: int = 1,
-    share: float = 1.0,
-    numpy_stage: bool = True,
+    numpy_stage: bool = False,
+    scenario: Any = None,
 ) -> tuple[float, float, str]:
     """Bytes, seconds and detail of the OCP (``method="ocp"``, or SCA's ``"ocp"``
     formulation): ``n = T / h`` intervals, ``2n + 1`` quadrature points, RK4 substeps; a
     fleet's joint OCP has every UAV's intervals, and its per-point Hessian grows as ``U^2``
-    (as the fleet's NLP's); ``share`` of the terms are evaluated (a near-UE window), each
-    stage picking its window over all of them; ``numpy_stage``: pf's stage in NumPy, else
-    in CasADi's virtual machine."""
+    (as the fleet's NLP's); ``numpy_stage``: pf's stage in NumPy (else CasADi's virtual
+    machine), which the ``ocp`` method evaluates on a near-UE window on ``scenario``'s large
+    networks (:func:`_window_share` of the terms), each stage picking it over all of them."""
     h = opts.get("h")
     n = float(T) / (2.0 if h is None else float(h))
     shooting = method == "ocp" and opts.get("transcription", "multiple-shooting") == (
@@ -533,6 +533,8 @@ def _ocp_part(
     )
     substeps = float(opts.get("substeps") or _SUBSTEPS) if shooting else 0.0
     terms = (2 * n + 1) * k * n_uav**2
+    windowed = method == "ocp" and numpy_stage
+    share = _window_share(scenario, terms) if windowed else 1.0
     memory = _OCP_BYTES_PER_TERM * terms * share + _OCP_BYTES_PER_SUBSTEP * substeps * n_uav
     build = (_S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n) * n_uav
     if method == "ocp":
@@ -548,7 +550,7 @@ def _ocp_part(
         + (f" x {_count(substeps)} RK4 substeps" if substeps else "")
         + (f" x {n_uav} UAVs" if n_uav > 1 else "")
         + f", {_count(terms)} point x UE terms"
-        + (f" ({share:.0%} near)" if share < 1.0 and method == "ocp" else "")
+        + (f" ({share:.0%} near)" if share < 1.0 else "")
         + f", ~{_count(iters)} iterations"
     )
     return memory, build + iters * per_iter, detail
@@ -672,12 +674,8 @@ def estimate_request(
         detail.append(f"MIP: {_count(arcs)} arcs")
     elif method == "ocp" or (method == "sca" and opts.get("formulation") == "ocp"):
         n_uav = max(1, len(getattr(scenario, "uavs", ()))) if method == "ocp" else 1
-        h = opts.get("h")
-        points = 2 * float(T) / (2.0 if h is None else float(h)) + 1
         numpy_stage = n_uav == 1 and alt is None and _numpy_pf(objective)
-        windowed = method == "ocp" and numpy_stage
-        share = _window_share(scenario, points * k) if windowed else 1.0
-        memory, secs, text = _ocp_part(method, opts, T, k, m, n_uav, share, numpy_stage)
+        memory, secs, text = _ocp_part(method, opts, T, k, m, n_uav, numpy_stage, scenario)
         parts.append(("OCP", memory))
         seconds += secs
         detail.append(text)
