@@ -22,12 +22,16 @@ Bezier curve). Each pipeline first solves an untimed network of the same sizes, 
 it builds once per structure is not charged to the first fresh network.
 
     python benchmarks/bench_fresh.py [--networks 10] [--draw 20261223] [--only nlp,ocp]
-                                     [--json PATH]
+                                     [--betas 0.5,2,8] [--json PATH]
+
+``--betas`` measures the NLP pipeline under another continuation schedule (``betas=`` of
+``trajopt.solve``), against the same baseline.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import sys
 from typing import Any
@@ -68,8 +72,11 @@ def fresh_seeds(draw: int, n: int) -> list[int]:
 
 
 # --------------------------------------------------------------------------- the pipelines
-def nlp_pipeline(sc: trajopt.Scenario, _reference: None) -> dict[str, Any]:
-    elapsed, res = harness.sample(lambda: trajopt.solve(sc, "ipopt", OBJECTIVE, T))
+def nlp_pipeline(
+    sc: trajopt.Scenario, _reference: None, betas: tuple[float, ...] | None = None
+) -> dict[str, Any]:
+    options = {} if betas is None else {"betas": betas}
+    elapsed, res = harness.sample(lambda: trajopt.solve(sc, "ipopt", OBJECTIVE, T, **options))
     st = res.stats
     ref = st["dp_value"]
     return {
@@ -122,9 +129,14 @@ PAIRS = {
 
 
 # --------------------------------------------------------------------------- the report
-def run(kind: str, seeds: list[int]) -> list[dict[str, Any]]:
-    """Every network once through the pipeline and its baseline, the order alternating."""
+def run(
+    kind: str, seeds: list[int], betas: tuple[float, ...] | None = None
+) -> list[dict[str, Any]]:
+    """Every network once through the pipeline and its baseline, the order alternating
+    (``betas``: the NLP pipeline's schedule; None, its default)."""
     shared, pipeline, baseline = PAIRS[kind]
+    if kind == "nlp":
+        pipeline = functools.partial(pipeline, betas=betas)
     warm = trajopt.make_scenario(WARMUP_SEED)
     reference = shared(warm)
     pipeline(warm, reference)
@@ -179,6 +191,16 @@ def summarise(kind: str, rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _betas(text: str) -> tuple[float, ...]:
+    try:
+        betas = tuple(float(b) for b in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not numbers: {text!r}") from None
+    if not all(b > 0 for b in betas):
+        raise argparse.ArgumentTypeError(f"every beta must be > 0: {text!r}")
+    return betas
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0],
@@ -187,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--networks", type=harness.positive_int, default=None, help="10; --quick 2")
     ap.add_argument("--draw", type=int, default=DEFAULT_DRAW, help="seed of the seeds' draw")
     ap.add_argument("--only", default="nlp,ocp", help="comma-separated: nlp, ocp")
+    ap.add_argument(
+        "--betas", type=_betas, default=None, help="the NLP's schedule, e.g. 1,2,8 [1/dB]"
+    )
     args = ap.parse_args(argv)
     kinds = [k for k in args.only.split(",") if k]
     unknown = sorted(set(kinds) - set(PAIRS))
@@ -196,10 +221,16 @@ def main(argv: list[str] | None = None) -> int:
     seeds = fresh_seeds(args.draw, n)
     print(harness.environment_line())
     print(f"fresh networks (draw {args.draw}): {seeds}")
+    if args.betas is not None:
+        print(f"the NLP's schedule: betas = {args.betas}")
     print("kind  seed  pipeline (time, iterations)  baseline  ratio  gains  statuses")
-    report: dict[str, Any] = {"environment": harness.environment(), "seeds": seeds}
+    report: dict[str, Any] = {
+        "environment": harness.environment(),
+        "seeds": seeds,
+        "nlp_betas": args.betas,
+    }
     for kind in kinds:
-        rows = run(kind, seeds)
+        rows = run(kind, seeds, args.betas)
         summary = summarise(kind, rows)
         report[kind] = {"rows": rows, "summary": summary}
         median_target, worst_target = TARGETS[kind]
