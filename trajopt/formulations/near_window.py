@@ -181,7 +181,8 @@ class _Window:
     cell: NDArray[np.intp]  # (P,) pt * (M + 1) + 1 + the UE's strongest MBS
     net: dict[str, NDArray[np.float64]]  # the UEs' columns, gathered (P,)
     members: NDArray[np.float64]  # (n, M + 1): near members per (point, MBS), 0 for the UAV
-    chunks: list[tuple[int, int, int, int]]  # (first pair, end, first point, end point)
+    # (first pair, end, each cell's first pair in the chunk (from 0), those cells)
+    chunks: list[tuple[int, int, NDArray[np.intp], NDArray[np.intp]]]
     far_phi: NDArray[np.float64]  # (6, n): value, gradient, Hessian (xx, xy, yy) at r0
     far_n: NDArray[np.float64]  # (6, n, M + 1): the same of the cells' far soft sizes
     cut: float
@@ -248,18 +249,16 @@ class WindowedStage:
         pts = np.concatenate([np.asarray(h, dtype=np.intp) for h in hits if len(h)])
         del hits
         ues = np.repeat(np.arange(k_ue), counts)
-        order = np.lexsort((ues, pts))
+        m1 = self.sc.n_mbs + 1
+        # sorted by (point, cell): each cell's pairs are a run, which one reduceat sums
+        order = np.lexsort((ues, pts * m1 + 1 + self.best[ues]))
         pt, ue = pts[order], ues[order]
         net = {k: v[ue] for k, v in self.cols.items()}
-        m1 = self.sc.n_mbs + 1
         cell = pt * m1 + 1 + self.best[ue]
         far = self._far_model(r0, beta, pt, ue)
         members = np.bincount(cell, minlength=n * m1).reshape(n, m1).astype(float)
-        starts = np.arange(0, pt.size, PAIR_CHUNK)
-        ends = np.minimum(starts + PAIR_CHUNK, pt.size)
         chunks = [
-            (int(a), int(b), int(pt[a]), int(pt[b - 1]) + 1)
-            for a, b in zip(starts, ends, strict=True)
+            _runs(cell, lo, min(lo + PAIR_CHUNK, pt.size)) for lo in range(0, pt.size, PAIR_CHUNK)
         ]
         self.window = _Window(
             r0, margin_m / 1000.0, float(beta), pt, ue, cell, net, members, chunks, *far, cut
@@ -331,12 +330,11 @@ class WindowedStage:
         so that one pass gives everything.
         """
         n, m1 = r.shape[1], self.sc.n_mbs + 1
-        sums = np.zeros((len(_SUMS), n, m1))
-        for lo, hi, p0, p1 in w.chunks:
-            u = ue_terms(
-                {k: v[lo:hi] for k, v in w.net.items()}, r[:, w.pt[lo:hi]], w.beta, self.c1,
-                NUMPY_OPS,
-            )  # fmt: skip
+        sums = np.zeros((len(_SUMS), n * m1))
+        for lo, hi, runs, cells in w.chunks:
+            net = {k: v[lo:hi] for k, v in w.net.items()}
+            # np.take: a fifth of the time of r[:, idx] for a (2, n) array
+            u = ue_terms(net, np.take(r, w.pt[lo:hi], axis=1), w.beta, self.c1, NUMPY_OPS)
             cdp, cdw = u.dd_phi - u.d_phi, u.dd_w - u.d_w
             jxx, jxy, jyy = u.jx * u.jx, u.jx * u.jy, u.jy * u.jy
             terms = (
@@ -344,10 +342,10 @@ class WindowedStage:
                 cdp * jxy, cdp * jyy, u.w, u.d_w * u.jx, u.d_w * u.jy, u.d_w * u.inv_d2,
                 cdw * jxx, cdw * jxy, cdw * jyy,
             )  # fmt: skip
-            idx, size = w.cell[lo:hi] - p0 * m1, (p1 - p0) * m1
             for i, x in enumerate(terms):
-                sums[i, p0:p1] += np.bincount(idx, weights=x, minlength=size).reshape(-1, m1)
-        return self._assemble(sums, r - w.r0, w)
+                # a chunk's cells are distinct; a cell split between chunks adds twice
+                sums[i, cells] += np.add.reduceat(x, runs)
+        return self._assemble(sums.reshape(len(_SUMS), n, m1), r - w.r0, w)
 
     def _assemble(
         self, sums: NDArray[np.float64], dr: NDArray[np.float64], w: _Window
@@ -383,6 +381,16 @@ class WindowedStage:
             h.append(near + f_h[i] - cells + (iso if key != "xy" else 0.0))
         hxx, hxy, hyy = h
         return value, np.stack([grad_x, grad_y]), np.array([[hxx, hxy], [hxy, hyy]])
+
+
+def _runs(
+    cell: NDArray[np.intp], lo: int, hi: int
+) -> tuple[int, int, NDArray[np.intp], NDArray[np.intp]]:
+    """``(lo, hi, starts, cells)`` of the pairs ``lo:hi`` of ``cell`` (sorted): where each
+    run of one cell starts (from ``lo``) and its cell."""
+    c = cell[lo:hi]
+    starts = np.flatnonzero(np.r_[True, c[1:] != c[:-1]])
+    return lo, hi, starts, c[starts]
 
 
 def error_bound(stage: WindowedStage, r_km: NDArray[np.float64]) -> NDArray[np.float64]:

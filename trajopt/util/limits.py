@@ -156,11 +156,13 @@ _STEP_POW = 1.5
 # waypoint NLP (pf's NumPy stage: 1.0 ms an IPOPT iteration over the paper's 3,000 terms; the
 # other objectives' SX functions in CasADi's virtual machine, 2.0 ms), the OCP (pf's NumPy
 # stage; the others' and a fleet's in the virtual machine, 2.8 times its cost) and one SCA
-# subproblem; a near-UE window's pair per evaluation is a term, and its pick one pass over
-# every term; one RK4 substep of one interval per iteration; building one RK4 substep of the
-# OCP's stage function and one interval of its programme. Set on an idle 2-core machine
-# where the paper's requests measured 0.6-4.5 times below these estimates and the city's
-# (the DP, ipopt, sca, ocp) 0.8-4.1 times (benchmarks/bench_estimates.py, --city).
+# subproblem; one pair a near-UE window keeps, per iteration of the NLP or the OCP (3.7e-8 s
+# measured at the city's OCP: 55 ms an iteration over 1.5 million pairs), and its pick one
+# pass over every term; one RK4 substep of one interval per iteration; building one RK4
+# substep of the OCP's stage function and one interval of its programme. Set on an idle
+# 2-core machine where the paper's requests measured 0.6-4.5 times below these estimates
+# and the city's (the DP, ipopt, sca, ocp) 0.7-3.8 times (benchmarks/bench_estimates.py,
+# --city).
 _S_RATE = 5e-8
 _S_BELLMAN = 5e-10
 _S_MIP_ARC = 2.5e-6
@@ -169,6 +171,7 @@ _S_NLP_NUMPY_TERM = 4e-7
 _S_OCP_TERM = 1.5e-7
 _S_OCP_VM_TERM = 4e-7
 _S_SCA_TERM = 7e-7
+_S_WINDOW_TERM = 4e-8
 _S_PICK_TERM = 1e-7
 _S_RK4 = 1e-6
 _S_BUILD_SUBSTEP = 0.05
@@ -539,6 +542,7 @@ def _ocp_part(
     build = (_S_BUILD_SUBSTEP * substeps + _S_BUILD_INTERVAL * n) * n_uav
     if method == "ocp":
         per_term = _S_OCP_TERM if numpy_stage else _S_OCP_VM_TERM
+        per_term = _S_WINDOW_TERM if share < 1.0 else per_term
         per_iter = per_term * terms * share + _S_RK4 * n * substeps * n_uav
         iters = _stages(opts) * _iterations("ocp", opts)
         if share < 1.0:
@@ -691,7 +695,8 @@ def estimate_request(
         if method == "ipopt":
             iters = _stages(opts) * _iterations("ipopt", opts)
             if numpy_pf:
-                seconds += iters * _S_NLP_NUMPY_TERM * terms * share
+                per_term = _S_WINDOW_TERM if share < 1.0 else _S_NLP_NUMPY_TERM
+                seconds += iters * per_term * terms * share
                 seconds += _S_PICK_TERM * terms * (_stages(opts) + 1) if share < 1.0 else 0.0
             else:
                 seconds += iters * _S_NLP_TERM * terms
