@@ -13,19 +13,9 @@ import casadi as ca
 import numpy as np
 
 from trajopt.formulations.ocp import hermite_simpson, trapezoidal
-from trajopt.formulations.ocp.base import (
-    PARAM_NAMES,
-    OCPProgramme,
-    Scaling,
-    check_grid,
-    effort,
-    line_point,
-    objective,
-    plus,
-)
-from trajopt.formulations.ocp.derivatives import objective_derivatives
+from trajopt.formulations.ocp.assemble import assemble
+from trajopt.formulations.ocp.base import PARAM_NAMES, OCPProgramme, Scaling, check_grid
 from trajopt.formulations.ocp.rows import end_rows, interval_rows
-from trajopt.formulations.ocp.side import side_and_penalty
 from trajopt.formulations.surrogates import SmoothObjective
 from trajopt.model.scenario import Scenario
 from trajopt.motion.ocp_trajectory import interval_flown
@@ -130,14 +120,6 @@ def build_collocation(
         mid = M[:, ks] if hs else ca.MX(0, len(ks))
         return fn(B[:, ks], B[:, nxt], mid, ca.DM(ss).T)
 
-    x_line = line_point(scenario, veh, sc, T, n, int(x.numel()), idx[:, :nx])
-    side, penalty = side_and_penalty(
-        scenario, veh, kind, T, h, n, flight, smooth, constraints, x, p, x_line
-    )
-    if side is not None:
-        g = ca.vertcat(g, side.g)
-    equality = (True,) * (nx * n) + (False,) * (int(g.numel()) - nx * n)
-
     node_pos = B[:2, :]
     node_aux = B[nx + nu :, :]
     # Quadrature points: the nodes, then (Hermite-Simpson) the midpoints.
@@ -145,54 +127,11 @@ def build_collocation(
     if hs:
         z = ca.horzcat(z, ca.vertcat(pm, M[nu:, :]))
     times, weights = KINDS[kind].quadrature(n, h)
-    f = objective(scenario, smooth.surrogate, z, weights, p, n)
-    extra = plus(
-        effort(veh, ca.horzcat(B[nx : nx + nu, :], M[:nu, :]) if hs else B[nx : nx + nu, :]),
-        penalty,
-    )
-    derivs, f_cached, callbacks = objective_derivatives(
-        scenario,
-        smooth.surrogate,
-        x,
-        p,
-        z,
-        weights / (scenario.delta * scenario.n_ue),
-        g,
-        n,
-        extra,
-    )
-    if side is not None:  # the side rows' MX graph is slow to evaluate: its expanded SX
-        g = derivs["g"](x, p)
-    return OCPProgramme(
-        scenario=scenario,
-        vehicle=veh,
-        kind=kind,
-        objective_name=smooth.spec.name,
-        T=float(T),
-        h=float(h),
-        n=n,
-        substeps=1,
-        end_at_rest=end_at_rest,
-        scaling=sc,
-        nlp={"x": x, "p": p, "f": f if extra is None else f + extra, "g": g},
-        equality=equality,
-        ix_state=idx[:, :nx],
-        ix_control=idx[:, nx : nx + nu],
-        ix_mid=ix_mid,
-        ix_aux=ix_aux,
-        quad_times=times,
-        quad_weights=weights,
-        n_aux=na,
-        n_weights=fns.n_weights,
-        quad_positions=ca.Function("quad_positions", [x, p], [z[:2, :]]),
-        defects=ca.Function("defects", [x, p], [defect]),
-        f_fun=ca.Function("f", [x, p], [plus(f, penalty)]),
-        derivatives=derivs,
-        cached_nlp={"x": x, "p": p, "f": f_cached, "g": g},
-        callbacks=callbacks,
-        side=side,
-        constraints=tuple(constraints),
-        ranked=smooth.spec.ranked,
-        penalised=penalised,
-        flight=flight,
-    )
+    return assemble(
+        scenario, T, smooth, veh, kind, h, n, 1, end_at_rest, constraints,
+        sc=sc, x=x, p=p, g=g, equality=(True,) * (nx * n) + (False,) * (int(g.numel()) - nx * n),
+        flight=flight, z=z, times=times, weights=weights,
+        controls=ca.horzcat(B[nx : nx + nu, :], M[:nu, :]) if hs else B[nx : nx + nu, :],
+        defect=defect, n_aux=na, n_weights=fns.n_weights, ix_state=idx[:, :nx],
+        ix_control=idx[:, nx : nx + nu], ix_aux=ix_aux, ix_mid=ix_mid,
+    )  # fmt: skip

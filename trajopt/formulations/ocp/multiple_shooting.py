@@ -23,20 +23,15 @@ import casadi as ca
 import numpy as np
 
 from trajopt.errors import TrajoptError
+from trajopt.formulations.ocp.assemble import assemble
 from trajopt.formulations.ocp.base import (
     PARAM_NAMES,
     OCPProgramme,
     Scaling,
     check_grid,
-    effort,
-    line_point,
-    objective,
-    plus,
     weights_offset,
 )
-from trajopt.formulations.ocp.derivatives import objective_derivatives
 from trajopt.formulations.ocp.rows import interval_rows
-from trajopt.formulations.ocp.side import side_and_penalty
 from trajopt.formulations.surrogates import SmoothObjective
 from trajopt.model.scenario import Scenario
 from trajopt.motion.ocp_trajectory import interval_flown, rk4_step
@@ -137,13 +132,6 @@ def build_shooting(
         fn = _flight_function(veh, sc, h, d, m).map(len(ks), "serial")
         return fn(B[:, ks], ca.DM(ss).T)
 
-    x_line = line_point(scenario, veh, sc, T, n, int(x.numel()), ix_state)
-    side, penalty = side_and_penalty(
-        scenario, veh, kind, T, h, n, flight, smooth, constraints, x, p, x_line
-    )
-    if side is not None:
-        g = ca.vertcat(g, side.g)
-        equality += (False,) * side.n
     # Simpson on every interval, its end shared with the next one's start (equal once the
     # gaps close): the points are each stage's start and middle, and the last stage's end;
     # each point is its own stage's (what fatrop's structure needs). Auxiliaries (t_k0,
@@ -151,59 +139,16 @@ def build_shooting(
     sel = [3 * k + j for k in range(n) for j in (0, 1)] + [3 * n - 1]
     pts = ca.reshape(pos, 2, 3 * n)[:, sel]
     aux = ca.reshape(B[nx + nu :, :], na, 3 * n)[:, sel] if na else ca.MX(0, n_q)
-    z = ca.vertcat(pts, aux)
     weights = np.tile([h / 3, 2 * h / 3], n)
     weights[0] = h / 6
     weights = np.append(weights, h / 6)
     times = np.append((np.arange(2 * n) / 2) * h, n * h)
-    f = objective(scenario, smooth.surrogate, z, weights, p, n)
-    extra = plus(effort(veh, B[nx : nx + nu, :]), penalty)
-    derivs, f_cached, callbacks = objective_derivatives(
-        scenario,
-        smooth.surrogate,
-        x,
-        p,
-        z,
-        weights / (scenario.delta * scenario.n_ue),
-        g,
-        n,
-        extra,
-    )
-    if side is not None:  # the side rows' MX graph is slow to evaluate: its expanded SX
-        g = derivs["g"](x, p)
-    return OCPProgramme(
-        scenario=scenario,
-        vehicle=veh,
-        kind=kind,
-        objective_name=smooth.spec.name,
-        T=float(T),
-        h=float(h),
-        n=n,
-        substeps=m,
-        end_at_rest=end_at_rest,
-        scaling=sc,
-        nlp={"x": x, "p": p, "f": f if extra is None else f + extra, "g": g},
-        equality=equality,
-        ix_state=ix_state,
-        ix_control=idx[:, nx : nx + nu],
-        ix_mid=None,
-        ix_aux=idx[:, nx + nu :].reshape(n * 3, na)[sel] if na else np.zeros((n_q, 0), np.intp),
-        ix_unused=np.delete(idx[:, nx + nu :].reshape(n * 3, na), sel, axis=0).ravel()
-        if na
-        else np.zeros(0, np.intp),
-        quad_times=times,
-        quad_weights=weights,
-        n_aux=na,
-        n_weights=fns.n_weights,
-        quad_positions=ca.Function("quad_positions", [x, p], [pts]),
-        defects=ca.Function("defects", [x, p], [gap]),
-        f_fun=ca.Function("f", [x, p], [plus(f, penalty)]),
-        derivatives=derivs,
-        cached_nlp={"x": x, "p": p, "f": f_cached, "g": g},
-        callbacks=callbacks,
-        side=side,
-        constraints=tuple(constraints),
-        ranked=smooth.spec.ranked,
-        penalised=penalised,
-        flight=flight,
-    )
+    aux_ix = idx[:, nx + nu :].reshape(n * 3, na)
+    return assemble(
+        scenario, T, smooth, veh, kind, h, n, m, end_at_rest, constraints,
+        sc=sc, x=x, p=p, g=g, equality=equality, flight=flight, z=ca.vertcat(pts, aux),
+        times=times, weights=weights, controls=B[nx : nx + nu, :], defect=gap, n_aux=na,
+        n_weights=fns.n_weights, ix_state=ix_state, ix_control=idx[:, nx : nx + nu],
+        ix_aux=aux_ix[sel] if na else np.zeros((n_q, 0), np.intp),
+        ix_unused=np.delete(aux_ix, sel, axis=0).ravel() if na else np.zeros(0, np.intp),
+    )  # fmt: skip
