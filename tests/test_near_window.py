@@ -83,6 +83,33 @@ def test_window_within_its_bound(town: trajopt.Scenario, beta: float) -> None:
     assert stage(r0, empty, beta, 1.0, 1.0, empty)[0] is not None
 
 
+def test_chunks_that_split_a_cell_sum_it_whole(
+    town: trajopt.Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Chunks of a prime number of pairs cut most cells in two: their runs still add up to
+    the one-chunk stage, to rounding."""
+    from trajopt.formulations import near_window
+
+    full = numpy_stage_hessian(town, "pf")
+    r0, empty = _path(), np.zeros((0, N_POINTS))
+    r = _moved(r0, 2)
+    outs = []
+    for chunk in (10**9, 997):
+        monkeypatch.setattr(near_window, "PAIR_CHUNK", chunk)
+        stage = WindowedStage(town, full)
+        assert stage.pick(r0, 2.0, MARGIN_M, min_cut=1.0)
+        outs.append((stage(r, empty, 2.0, 1.0, 1.0, empty), len(stage.window.chunks)))
+    (one, n_one), (many, n_many) = outs
+    assert n_one == 1 and n_many > 20
+    split = sum(
+        int(np.any(stage.window.cell[a - 1] == stage.window.cell[a]))
+        for a, *_ in stage.window.chunks[1:]
+    )
+    assert split > n_many // 2  # most chunk boundaries fall inside a cell
+    for a, b in zip(one, many, strict=True):
+        np.testing.assert_allclose(b, a, rtol=0, atol=TOL["window_rounding_rel"] * np.abs(a).max())
+
+
 def test_radii_keep_every_far_ue_within_eps(town: trajopt.Scenario) -> None:
     """The closed-form radii: a UE beyond ``R_k`` of a point's start has a model error of at
     most ``eps`` anywhere within the margin."""

@@ -12,10 +12,10 @@ gradient and Hessian) anywhere within the point's margin ``m`` of that start
 pf_numpy_stage`): unpicked it is that stage, bit for bit; :meth:`~WindowedStage.pick` at a
 solve's start positions ``r0`` chooses, for every point, the UEs within ``d_k + m`` of its
 start (a k-d tree), and from then on each evaluation computes pf~'s univariate pieces on
-those pairs only (a flat layout sorted by point, segment sums by ``np.bincount``), adds the
-far pairs' frozen model (their terms' value, gradient and Hessian at ``r0``, a quadratic in
-``r - r0``), and takes the cell sizes from the near UEs' soft associations plus the far
-UEs' at ``r0``. :meth:`~WindowedStage.within` says whether every point stayed within its
+those pairs only (a flat layout sorted by point and cell, each cell's sums one run of
+``np.add.reduceat``), adds the far pairs' frozen model (their terms' value, gradient and
+Hessian at ``r0``, a quadratic in ``r - r0``), and takes the cell sizes from the near UEs'
+soft associations plus the far UEs' at ``r0``. :meth:`~WindowedStage.within` says whether every point stayed within its
 margin (else the caller picks again at the answer and solves again).
 """
 
