@@ -15,8 +15,9 @@ start (a k-d tree), and from then on each evaluation computes pf~'s univariate p
 those pairs only (a flat layout sorted by point and cell, each cell's sums one run of
 ``np.add.reduceat``), adds the far pairs' frozen model (their terms' value, gradient and
 Hessian at ``r0``, a quadratic in ``r - r0``), and takes the cell sizes from the near UEs'
-soft associations plus the far UEs' at ``r0``. :meth:`~WindowedStage.within` says whether every point stayed within its
-margin (else the caller picks again at the answer and solves again).
+soft associations plus the far UEs' at ``r0``. :meth:`~WindowedStage.within` says whether
+every point stayed within its margin (else the caller picks again at the answer and solves
+again).
 """
 
 from __future__ import annotations
