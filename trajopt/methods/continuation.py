@@ -111,7 +111,8 @@ class StageResult:
         )
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready record of the stage (with its side constraints' verdict, if any)."""
+        """JSON-ready record of the stage (with its side constraints' verdict and its near-UE
+        window's record, if any)."""
         out = {
             "start": self.start,
             "beta": self.beta,
@@ -128,6 +129,8 @@ class StageResult:
         if self.constraints_ok is not None:
             out["constraints_ok"] = self.constraints_ok
             out["constraints_broken"] = self.stats.get("constraints_broken", [])
+        if "window" in self.stats:  # solved on a near-UE window: how it answered
+            out["window"] = self.stats["window"]
         return out
 
 

@@ -88,7 +88,7 @@ from trajopt.methods.steps import (
     start_record,
     violation,
 )
-from trajopt.methods.window_solve import windowed_solve
+from trajopt.methods.window_solve import window_record, windowed_solve
 from trajopt.motion.trajectory import PiecewiseLinear
 from trajopt.problem.constraints.energy_budget import EnergyBudget
 from trajopt.problem.constraints.no_fly import NoFly
@@ -199,17 +199,10 @@ def solve_stage(
             "t_wall_total": out.stats.get("t_wall_total"),
             "surrogate_per_iteration": _per_iteration(out.stats.get("iterations"), tr),
             "constraints_broken": broken,
-            # a city's stage: how its near-UE window answered (as the OCP's stages record)
-            **({"window": out.stats["window"]} if "window" in out.stats else {}),
+            **window_record(out),  # a city's stage: how its near-UE window answered
         },
         constraints_ok=not broken if problem.constraints else None,
     )
-
-
-def _window_record(stage: StageResult) -> dict[str, Any]:
-    """``{"window": ...}`` of a stage solved on a near-UE window (its picks, their least cut,
-    whether the answer was windowed), else nothing."""
-    return {"window": stage.stats["window"]} if "window" in stage.stats else {}
 
 
 def _per_iteration(record: Any, tr: Any) -> list[float] | None:
@@ -624,7 +617,7 @@ def _stats(tr: Any, opts: _Options, start: Start, stages: list[StageResult]) -> 
         "kinematic": opts.kinematic,
         "first_init": opts.first_init,
         "betas": list(opts.schedule),
-        "stages": [{**s.summary(), **_window_record(s)} for s in stages],
+        "stages": [s.summary() for s in stages],
         "n_stages": len(stages),
         "nlp_time_s": sum(s.time for s in stages),
         "n_x": tr.n_x,

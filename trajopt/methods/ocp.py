@@ -86,7 +86,7 @@ from trajopt.methods.steps import (
     start_record,
     violation,
 )
-from trajopt.methods.window_solve import windowed_solve
+from trajopt.methods.window_solve import window_record, windowed_solve
 from trajopt.motion.kinematics import kinematics
 from trajopt.motion.trajectory import Trajectory
 from trajopt.motion.vehicles import VEHICLES
@@ -395,8 +395,7 @@ class _Runner:
             waypoints=traj.waypoints, surrogate=pr.surrogate_value(out.x, p),
             exact=continuous_metric(self.problem, traj),
             violation=max(violation(pr.scenario, out.x, out.g, b), flown_excess), start=start,
-            stats={**_stage_stats(pr, out.x, attempt, rep, verdicts),
-                   **({"window": out.stats["window"]} if "window" in out.stats else {})},
+            stats={**_stage_stats(pr, out.x, attempt, rep, verdicts), **window_record(out)},
             constraints_ok=all(v.satisfied for v in verdicts) if verdicts else None,
         )  # fmt: skip
 

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from trajopt.formulations.near_window import WindowedStage
 from trajopt.solvers.nlpsol import NLPOutcome
 
-__all__ = ["WINDOW_REPICKS", "windowed_solve"]
+__all__ = ["WINDOW_REPICKS", "window_record", "windowed_solve"]
 
 #: Re-picks of one solve's window before it is solved on the full stage.
 WINDOW_REPICKS = 3
@@ -80,3 +80,10 @@ def windowed_solve(
     record = {"picks": picks, "cut": min(cuts) if cuts else 1.0, "windowed": windowed}
     return replace(out, iterations=iterations, time=seconds,
                    stats={**out.stats, "window": record})  # fmt: skip
+
+
+def window_record(out: NLPOutcome) -> dict[str, Any]:
+    """``{"window": ...}`` of an outcome :func:`windowed_solve` answered on a window (its
+    picks, their least cut, whether the last solve was windowed), else nothing: what a
+    stage's record keeps of it."""
+    return {"window": out.stats["window"]} if "window" in out.stats else {}
