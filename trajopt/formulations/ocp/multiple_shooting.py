@@ -149,6 +149,5 @@ def build_shooting(
         sc=sc, x=x, p=p, g=g, equality=equality, flight=flight, z=ca.vertcat(pts, aux),
         times=times, weights=weights, controls=B[nx : nx + nu, :], defect=gap, n_aux=na,
         n_weights=fns.n_weights, ix_state=ix_state, ix_control=idx[:, nx : nx + nu],
-        ix_aux=aux_ix[sel] if na else np.zeros((n_q, 0), np.intp),
-        ix_unused=np.delete(aux_ix, sel, axis=0).ravel() if na else np.zeros(0, np.intp),
+        ix_aux=aux_ix[sel], ix_unused=np.delete(aux_ix, sel, axis=0).ravel(),
     )  # fmt: skip
